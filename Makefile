@@ -1,0 +1,34 @@
+# mnn-torch: `make test` and `make reproduce` work from a clean clone.
+VENV ?= .venv
+PY := $(VENV)/bin/python
+PIP := $(PY) -m pip
+# torch comes from the CPU wheel on disk; pinning it first keeps pip from
+# resolving `torch>=2.2` to a multi-GB CUDA build.
+TORCH_SPEC ?= torch==2.13.0
+OUT ?= results
+
+.PHONY: install test reproduce lint bench clean
+
+install: $(VENV)/.installed
+
+$(VENV)/.installed: pyproject.toml Makefile
+	test -x $(PY) || python3 -m venv $(VENV)
+	$(PIP) install -q $(TORCH_SPEC)
+	$(PIP) install -q -e '.[test]'
+	touch $@
+
+test: install
+	$(PY) -m pytest -q
+
+reproduce: install
+	$(VENV)/bin/mnn reproduce --out $(OUT)
+
+bench: install
+	$(VENV)/bin/mnn bench
+
+lint: install
+	$(PIP) install -q ruff
+	$(VENV)/bin/ruff check mnn_torch cli tests
+
+clean:
+	rm -rf $(VENV) $(OUT) .mnn_cache

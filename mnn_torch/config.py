@@ -1,0 +1,485 @@
+"""Typed configuration: YAML -> dataclasses -> validated once -> passed down.
+
+No other module reads YAML or the command line. Every error is a
+:class:`ConfigError` whose message names the key (``data.train_points``) and
+what would fix it, so the CLI can print it as one line.
+
+The defaults are the paper's E1 setup (paper.md section 4) unless a comment
+says otherwise; where the paper is silent, the comment gives the reason.
+"""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+import hashlib
+import json
+import math
+import types
+import typing
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Optional, Union
+
+import yaml
+
+__all__ = [
+    "ConfigError",
+    "ArmConfig",
+    "RegionConfig",
+    "DataConfig",
+    "ModelConfig",
+    "TrainConfig",
+    "LineConfig",
+    "CaseConfig",
+    "ControlConfig",
+    "EvalConfig",
+    "Config",
+    "load_config",
+    "config_from_dict",
+    "config_to_dict",
+    "apply_overrides",
+    "content_hash",
+]
+
+
+class ConfigError(ValueError):
+    """A bad configuration value; the message names the key."""
+
+
+@dataclass
+class ArmConfig:
+    # The paper's E1 arm (section 4): l = (2, 1, 0.5) m.
+    lengths: list = field(default_factory=lambda: [2.0, 1.0, 0.5])
+    # a_i of phi (eq. 5); null = all ones (the paper gives no values).
+    weights: Optional[list] = None
+
+
+@dataclass
+class RegionConfig:
+    # "sector": the part of the workspace annulus between two radii and two
+    # polar angles. The paper's region is "the first quadrant of the workspace".
+    kind: str = "sector"
+    # Radii in metres; null = the arm's reach shrunk by `margin`.
+    r_min: Optional[float] = None
+    r_max: Optional[float] = None
+    angle_min_deg: float = 0.0
+    angle_max_deg: float = 90.0
+    # Kept clear of the annulus boundary, where Ja and J_F are singular and the
+    # IK targets stop being a smooth function of x (metres).
+    margin: float = 0.05
+
+
+@dataclass
+class DataConfig:
+    region: RegionConfig = field(default_factory=RegionConfig)
+    # Table 1: 1000 training points, 500 test points not in the training set.
+    train_points: int = 1000
+    test_points: int = 500
+    # Points per ordered path. The MNN is dynamic, so points come as sequences.
+    sequence_length: int = 20
+    # Path kind for the training set: "raster" (serpentine over the region),
+    # "random" (smooth random walks) or "mixed" (half each). The test set is
+    # always random paths from another seed, so no point is shared.
+    paths: str = "mixed"
+    # Distance between successive points (m); ~ the mean spacing of 1000
+    # points over the paper's region (9.4 m^2 -> ~0.1 m).
+    step: float = 0.1
+    # Heading change per step of the random paths (std, degrees).
+    turn_deg: float = 25.0
+    # z = N^T dphi/dq values: each sequence either keeps z = 0 (the optimum,
+    # with probability z_zero_fraction) or one z drawn uniformly in z_range.
+    z_range: list = field(default_factory=lambda: [-0.1, 0.1])
+    z_zero_fraction: float = 0.5
+    # "previous": q0 = the previous configuration of the sequence (the paper's
+    # "joint displacement between two successive points"); "fixed": q0 = home.
+    q0_mode: str = "previous"
+    # Start posture of every sequence (and the fixed q0); null = an elbow-up
+    # posture of the arm (q = 0.3, 1.2, 0.8, 0, ... rad).
+    home: Optional[list] = None
+    seed: int = 0
+    tol: float = 1e-10
+    max_iter: int = 100
+    # A solution that moves any joint more than this from the previous point
+    # (rad) has left the sequence's branch of the self-motion manifold and is
+    # dropped. Successive points are ~0.1 m apart; 99% of joint steps < 0.25 rad.
+    max_joint_step: float = 0.75
+
+
+@dataclass
+class ModelConfig:
+    # "mnn" (the paper) or "mlp" (static baseline of the same sizes).
+    kind: str = "mnn"
+    # Hidden layer sizes: [15] is the paper's 3-15-3 with NBCC = 1.
+    hidden: list = field(default_factory=lambda: [15])
+    # 1: literal paper equation, memory at k holds V up to k-1; 0: up to k.
+    memory_delay: int = 1
+    # false: the paper's W^0 = 0 (input reaches the net only through memory).
+    direct_input: bool = False
+    # Carry the memory state from one sequence into the next (one long
+    # sequence) instead of resetting it to zero at each sequence start.
+    carry_state: bool = False
+    # Initial weights uniform in [-init_range, init_range] (paper: 1).
+    init_range: float = 1.0
+
+
+@dataclass
+class TrainConfig:
+    # "goldstein" (the paper), "lbfgs" (torch.optim.LBFGS) or "adam".
+    optimizer: str = "goldstein"
+    # Goldstein search direction: "sd" (paper), "cg" or "lbfgs".
+    direction: str = "sd"
+    max_iter: int = 2000
+    # Stop once the training SSE is at or below this (null = never).
+    target_sse: Optional[float] = None
+    # Stop after this many iterations without a relative SSE gain of 1e-9.
+    patience: int = 300
+    # Wall-clock budget in seconds (null = none).
+    time_limit_s: Optional[float] = None
+    # Goldstein rule (paper section 3.1): bracket [eta_min, eta_max] = [0, 10].
+    eta_init: float = 1.0
+    eta_min: float = 0.0
+    eta_max: float = 10.0
+    xi1: float = 1e-4
+    xi2: float = 0.9
+    max_evals: int = 20
+    history_size: int = 10
+    # Adam learning rate.
+    lr: float = 0.01
+    # Gradient path: "autograd" or "adjoint" (the paper's double back-propagation).
+    gradient: str = "autograd"
+    # float64 makes runs reproducible to the last bit and lets SSE go low.
+    dtype: str = "float64"
+    device: str = "cpu"
+    seed: int = 0
+    checkpoint_every: int = 50
+
+
+@dataclass
+class LineConfig:
+    # E2 / Fig. 5: the line x2 = -x1 + 2 sampled at 60 points, z = 0.
+    start: list = field(default_factory=lambda: [0.0, 2.0])
+    end: list = field(default_factory=lambda: [2.0, 0.0])
+    samples: int = 60
+
+
+@dataclass
+class CaseConfig:
+    name: str = "X1"
+    start: list = field(default_factory=lambda: [0.71, 0.71])
+    end: list = field(default_factory=lambda: [0.9, 0.9])
+
+
+def _default_cases() -> list:
+    # E3 / Figs. 6-8 (paper.md section 4) for the arm l = (2, 0.5, 0.5).
+    return [
+        CaseConfig("X1", [0.71, 0.71], [0.9, 0.9]),
+        CaseConfig("X2", [2.0, 2.0], [2.12, 2.12]),
+        CaseConfig("X3", [2.0, 2.0], [2.14, 2.14]),
+    ]
+
+
+@dataclass
+class ControlConfig:
+    # Plant: decoupled unit-inertia joints, q_ddot = tau, semi-implicit Euler
+    # with step dt. The paper gives no dynamics, gains or step.
+    dt: float = 0.001
+    # Time to traverse a case's path (s); the desired point moves linearly.
+    duration: float = 2.0
+    # Extra time holding the end point, to see settling or drift (s).
+    hold: float = 0.5
+    # Eq. (11): tau = Kv (J^-1 Kp (X_d - X) - q_dot); scalar diagonal gains.
+    kp: float = 20.0
+    kv: float = 40.0
+    # Joint PD of the neural controller: tau = kp_joint (q_d - q) - kd_joint q_dot.
+    kp_joint: float = 400.0
+    kd_joint: float = 40.0
+    dls_damping: float = 0.05
+    controllers: list = field(default_factory=lambda: ["rmrc", "neural", "dls", "pinv"])
+    # Joint speed (rad/s) above which a run counts as unstable (blow-up).
+    speed_limit: float = 50.0
+    cases: list = field(default_factory=_default_cases)
+
+
+@dataclass
+class EvalConfig:
+    line: Optional[LineConfig] = field(default_factory=LineConfig)
+    control: Optional[ControlConfig] = None
+
+
+@dataclass
+class Config:
+    name: str = "paper"
+    arm: ArmConfig = field(default_factory=ArmConfig)
+    data: DataConfig = field(default_factory=DataConfig)
+    model: ModelConfig = field(default_factory=ModelConfig)
+    train: TrainConfig = field(default_factory=TrainConfig)
+    eval: EvalConfig = field(default_factory=EvalConfig)
+
+
+# ---------------------------------------------------------------- conversion
+_LIST_ELEM = {
+    ("ArmConfig", "lengths"): float,
+    ("ArmConfig", "weights"): float,
+    ("DataConfig", "z_range"): float,
+    ("DataConfig", "home"): float,
+    ("ModelConfig", "hidden"): int,
+    ("LineConfig", "start"): float,
+    ("LineConfig", "end"): float,
+    ("CaseConfig", "start"): float,
+    ("CaseConfig", "end"): float,
+    ("ControlConfig", "controllers"): str,
+    ("ControlConfig", "cases"): "CaseConfig",
+}
+
+
+def _unwrap_optional(tp):
+    origin = typing.get_origin(tp)
+    if origin is Union or (hasattr(types, "UnionType") and origin is getattr(types, "UnionType")):
+        args = [a for a in typing.get_args(tp) if a is not type(None)]
+        return args[0], True
+    return tp, False
+
+
+def _convert_scalar(value: Any, tp, key: str):
+    if tp is bool:
+        if isinstance(value, bool):
+            return value
+        raise ConfigError(f"{key}: expected true or false, got {value!r}")
+    if tp is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            if isinstance(value, float) and value.is_integer():
+                return int(value)
+            raise ConfigError(f"{key}: expected an integer, got {value!r}")
+        return value
+    if tp is float:
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise ConfigError(f"{key}: expected a number, got {value!r}")
+        f = float(value)
+        if not math.isfinite(f):
+            raise ConfigError(f"{key}: expected a finite number, got {value!r}")
+        return f
+    if tp is str:
+        if not isinstance(value, str):
+            raise ConfigError(f"{key}: expected a string, got {value!r}")
+        return value
+    raise ConfigError(f"{key}: unsupported type {tp}")  # pragma: no cover
+
+
+def _build(cls, data: Any, prefix: str):
+    if data is None:
+        data = {}
+    if not isinstance(data, dict):
+        raise ConfigError(f"{prefix or 'config'}: expected a mapping of keys, got {data!r}")
+    hints = typing.get_type_hints(cls)
+    names = {f.name for f in dataclasses.fields(cls)}
+    for k in data:
+        if k not in names:
+            where = f"{prefix}.{k}" if prefix else str(k)
+            raise ConfigError(f"{where}: unknown key (valid keys: {', '.join(sorted(names))})")
+    kwargs = {}
+    for f in dataclasses.fields(cls):
+        if f.name not in data:
+            continue
+        key = f"{prefix}.{f.name}" if prefix else f.name
+        kwargs[f.name] = _value(cls, f.name, hints[f.name], data[f.name], key)
+    return cls(**kwargs)
+
+
+def _value(cls, name: str, tp, value: Any, key: str):
+    tp, optional = _unwrap_optional(tp)
+    if value is None:
+        if optional:
+            return None
+        raise ConfigError(f"{key}: a value is required (got null)")
+    if dataclasses.is_dataclass(tp):
+        return _build(tp, value, key)
+    if tp is list:
+        if not isinstance(value, (list, tuple)):
+            raise ConfigError(f"{key}: expected a list, got {value!r}")
+        elem = _LIST_ELEM[(cls.__name__, name)]
+        if elem == "CaseConfig":
+            return [_build(CaseConfig, v, f"{key}[{i}]") for i, v in enumerate(value)]
+        return [_convert_scalar(v, elem, f"{key}[{i}]") for i, v in enumerate(value)]
+    return _convert_scalar(value, tp, key)
+
+
+def config_from_dict(data: Any) -> Config:
+    """Build and validate a :class:`Config` from a plain mapping."""
+    cfg = _build(Config, data, "")
+    validate(cfg)
+    return cfg
+
+
+def config_to_dict(cfg: Config) -> dict:
+    return dataclasses.asdict(cfg)
+
+
+def load_config(path: str | Path, overrides: list[str] | None = None) -> Config:
+    """Read a YAML file, apply ``key=value`` overrides, validate."""
+    p = Path(path)
+    if not p.exists():
+        raise ConfigError(f"{p}: config file not found")
+    if p.is_dir():
+        raise ConfigError(f"{p}: is a directory, expected a YAML config file")
+    try:
+        text = p.read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError) as e:
+        raise ConfigError(f"{p}: cannot read config file ({e.__class__.__name__})") from None
+    try:
+        data = yaml.safe_load(text)
+    except yaml.YAMLError as e:
+        mark = getattr(e, "problem_mark", None)
+        where = f" at line {mark.line + 1}" if mark is not None else ""
+        raise ConfigError(f"{p}: not valid YAML{where}") from None
+    if data is None:
+        data = {}
+    if not isinstance(data, dict):
+        raise ConfigError(f"{p}: expected a mapping of config keys at the top level")
+    data = apply_overrides(data, overrides or [])
+    return config_from_dict(data)
+
+
+def apply_overrides(data: dict, overrides: list[str]) -> dict:
+    """Apply ``a.b.c=value`` strings (value parsed as YAML) to a nested mapping."""
+    data = copy.deepcopy(data)
+    for item in overrides:
+        if "=" not in item:
+            raise ConfigError(f"--set {item!r}: expected key=value, e.g. --set train.max_iter=500")
+        key, raw = item.split("=", 1)
+        key = key.strip()
+        if not key:
+            raise ConfigError(f"--set {item!r}: empty key")
+        try:
+            val = yaml.safe_load(raw)
+        except yaml.YAMLError:
+            raise ConfigError(f"--set {key}: value {raw!r} is not valid YAML") from None
+        node = data
+        parts = key.split(".")
+        for part in parts[:-1]:
+            nxt = node.get(part)
+            if nxt is None:
+                nxt = {}
+                node[part] = nxt
+            if not isinstance(nxt, dict):
+                raise ConfigError(f"--set {key}: {part} is not a section")
+            node = nxt
+        node[parts[-1]] = val
+    return data
+
+
+# ---------------------------------------------------------------- validation
+def _need(cond: bool, key: str, msg: str) -> None:
+    if not cond:
+        raise ConfigError(f"{key}: {msg}")
+
+
+def _choice(value: str, key: str, options: tuple) -> None:
+    _need(value in options, key, f"must be one of {', '.join(options)}, got {value!r}")
+
+
+def validate(cfg: Config) -> None:
+    """Check ranges and cross-field rules; raise ConfigError naming the key."""
+    a = cfg.arm
+    _need(len(a.lengths) >= 3, "arm.lengths", f"a redundant planar arm needs at least 3 links, got {len(a.lengths)}")
+    for i, v in enumerate(a.lengths):
+        _need(v > 0, f"arm.lengths[{i}]", f"must be positive, got {v}")
+    if a.weights is not None:
+        _need(len(a.weights) == len(a.lengths), "arm.weights", f"needs one weight per link ({len(a.lengths)}), got {len(a.weights)}")
+        for i, v in enumerate(a.weights):
+            _need(v > 0, f"arm.weights[{i}]", f"must be positive, got {v}")
+    n = len(a.lengths)
+    total = sum(a.lengths)
+    r_lo = max(0.0, 2 * max(a.lengths) - total)
+
+    d = cfg.data
+    r = d.region
+    _choice(r.kind, "data.region.kind", ("sector",))
+    _need(r.margin >= 0, "data.region.margin", f"must be >= 0, got {r.margin}")
+    rmin = r.r_min if r.r_min is not None else r_lo + r.margin
+    rmax = r.r_max if r.r_max is not None else total - r.margin
+    if r.r_min is not None:
+        _need(r.r_min >= r_lo, "data.region.r_min", f"must be >= the arm's inner reach {r_lo:g}, got {r.r_min}")
+    if r.r_max is not None:
+        _need(r.r_max <= total, "data.region.r_max", f"must be <= the arm's reach {total:g}, got {r.r_max}")
+    _need(rmax > rmin, "data.region", f"empty region: r_min={rmin:g} >= r_max={rmax:g}")
+    _need(r.angle_max_deg > r.angle_min_deg, "data.region", f"empty region: angle_min_deg={r.angle_min_deg:g} >= angle_max_deg={r.angle_max_deg:g}")
+    _need(r.angle_max_deg - r.angle_min_deg <= 360, "data.region.angle_max_deg", "angle span must be <= 360 degrees")
+    _need(d.train_points > 0, "data.train_points", f"must be a positive count, got {d.train_points}")
+    _need(d.test_points > 0, "data.test_points", f"must be a positive count, got {d.test_points}")
+    _need(d.sequence_length > 0, "data.sequence_length", f"must be a positive count, got {d.sequence_length}")
+    _choice(d.paths, "data.paths", ("raster", "random", "mixed"))
+    _need(d.step > 0, "data.step", f"must be positive, got {d.step}")
+    _need(d.turn_deg >= 0, "data.turn_deg", f"must be >= 0, got {d.turn_deg}")
+    _need(len(d.z_range) == 2 and d.z_range[0] <= d.z_range[1], "data.z_range", f"must be [low, high] with low <= high, got {d.z_range}")
+    _need(d.z_range[0] <= 0 <= d.z_range[1], "data.z_range", f"must include z = 0, got {d.z_range}")
+    _need(0 <= d.z_zero_fraction <= 1, "data.z_zero_fraction", f"must be in [0, 1], got {d.z_zero_fraction}")
+    _choice(d.q0_mode, "data.q0_mode", ("previous", "fixed"))
+    if d.home is not None:
+        _need(len(d.home) == n, "data.home", f"needs one angle per joint ({n}), got {len(d.home)}")
+    _need(d.tol > 0, "data.tol", f"must be positive, got {d.tol}")
+    _need(d.max_iter > 0, "data.max_iter", f"must be a positive count, got {d.max_iter}")
+    _need(d.max_joint_step > 0, "data.max_joint_step", f"must be positive, got {d.max_joint_step}")
+
+    m = cfg.model
+    _choice(m.kind, "model.kind", ("mnn", "mlp"))
+    _need(len(m.hidden) >= 1, "model.hidden", "needs at least one hidden layer (NBCC >= 1)")
+    for i, h in enumerate(m.hidden):
+        _need(h > 0, f"model.hidden[{i}]", f"must be a positive count, got {h}")
+    _need(m.memory_delay in (0, 1), "model.memory_delay", f"must be 0 or 1, got {m.memory_delay}")
+    _need(m.init_range > 0, "model.init_range", f"must be positive, got {m.init_range}")
+
+    t = cfg.train
+    _choice(t.optimizer, "train.optimizer", ("goldstein", "lbfgs", "adam"))
+    _choice(t.direction, "train.direction", ("sd", "cg", "lbfgs"))
+    _choice(t.gradient, "train.gradient", ("autograd", "adjoint"))
+    _choice(t.dtype, "train.dtype", ("float32", "float64"))
+    _need(t.max_iter > 0, "train.max_iter", f"must be a positive count, got {t.max_iter}")
+    _need(t.patience > 0, "train.patience", f"must be a positive count, got {t.patience}")
+    if t.target_sse is not None:
+        _need(t.target_sse >= 0, "train.target_sse", f"must be >= 0, got {t.target_sse}")
+    if t.time_limit_s is not None:
+        _need(t.time_limit_s > 0, "train.time_limit_s", f"must be positive, got {t.time_limit_s}")
+    _need(0 < t.xi1 < t.xi2 < 1, "train.xi1", f"must satisfy 0 < xi1 < xi2 < 1, got xi1={t.xi1}, xi2={t.xi2}")
+    _need(0 <= t.eta_min < t.eta_max, "train.eta_max", f"must satisfy 0 <= eta_min < eta_max, got eta_min={t.eta_min}, eta_max={t.eta_max}")
+    _need(t.eta_min < t.eta_init <= t.eta_max, "train.eta_init", f"must be in (eta_min, eta_max], got {t.eta_init}")
+    _need(t.max_evals > 0, "train.max_evals", f"must be a positive count, got {t.max_evals}")
+    _need(t.history_size > 0, "train.history_size", f"must be a positive count, got {t.history_size}")
+    _need(t.lr > 0, "train.lr", f"must be positive, got {t.lr}")
+    _need(t.checkpoint_every > 0, "train.checkpoint_every", f"must be a positive count, got {t.checkpoint_every}")
+    _need(t.device == "cpu" or t.device.startswith("cuda"), "train.device", f"must be cpu or cuda[:N], got {t.device!r}")
+
+    e = cfg.eval
+    if e.line is not None:
+        _need(len(e.line.start) == 2, "eval.line.start", f"must be [x1, x2], got {e.line.start}")
+        _need(len(e.line.end) == 2, "eval.line.end", f"must be [x1, x2], got {e.line.end}")
+        _need(e.line.samples >= 2, "eval.line.samples", f"must be >= 2, got {e.line.samples}")
+    c = e.control
+    if c is not None:
+        for key in ("dt", "duration", "kp", "kv", "kp_joint", "kd_joint", "speed_limit"):
+            _need(getattr(c, key) > 0, f"eval.control.{key}", f"must be positive, got {getattr(c, key)}")
+        _need(c.hold >= 0, "eval.control.hold", f"must be >= 0, got {c.hold}")
+        _need(c.dls_damping > 0, "eval.control.dls_damping", f"must be positive, got {c.dls_damping}")
+        _need(c.duration / c.dt <= 1e6, "eval.control.dt", "too many steps (duration / dt > 1e6)")
+        for i, ctl in enumerate(c.controllers):
+            _choice(ctl, f"eval.control.controllers[{i}]", ("rmrc", "neural", "dls", "pinv"))
+        _need(len(c.cases) >= 1, "eval.control.cases", "needs at least one case")
+        for i, case in enumerate(c.cases):
+            _need(len(case.start) == 2 and len(case.end) == 2, f"eval.control.cases[{i}]", "start and end must be [x1, x2]")
+
+
+def region_radii(cfg: Config) -> tuple[float, float]:
+    """The region's (r_min, r_max) after applying the defaults."""
+    a = cfg.arm.lengths
+    total = sum(a)
+    r_lo = max(0.0, 2 * max(a) - total)
+    r = cfg.data.region
+    rmin = r.r_min if r.r_min is not None else r_lo + r.margin
+    rmax = r.r_max if r.r_max is not None else total - r.margin
+    return rmin, rmax
+
+
+def content_hash(obj: Any) -> str:
+    """Stable short hash of a JSON-able object (dataset cache key)."""
+    blob = json.dumps(obj, sort_keys=True, default=str).encode()
+    return hashlib.sha256(blob).hexdigest()[:16]

@@ -1,0 +1,448 @@
+"""Training and test sets of paper section 4 (E1): regions, paths, the build,
+and the file format.
+
+The targets are solved, not sampled: task-space points (x1, x2) are laid out
+along ordered paths that span the chosen region evenly, each sequence gets a
+value of z (0, the optimum, or a value from ``z_range``), and the constrained
+IK solver (:func:`mnn_torch.solvers.solve_sequences`) finds q with
+F(q; q0) = (x, z). Points that do not converge, or that would flip the IK
+branch, are dropped and counted, never kept.
+
+File format (``train.npz`` / ``test.npz``, loaded with ``allow_pickle=False``):
+
+    inputs    (K, n) float64   network inputs (x1, x2, z_1..z_{n-2})
+    targets   (K, n) float64   joint solution q (rad)
+    q0        (K, n) float64   reference posture of phi used for that point
+    sequence  (K,)   int64     path id; points of a path are contiguous, in order
+    meta      ()     str       JSON: arm, weights, q0 mode, region, seed,
+                               solver tolerance, max residual, counts, ...
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import shutil
+import tempfile
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Callable, Optional
+
+import numpy as np
+import torch
+
+from .config import Config, config_to_dict, content_hash, region_radii
+from .kinematics import PlanarArm
+from .solvers import solve_sequences
+
+__all__ = [
+    "FORMAT_VERSION",
+    "DatasetError",
+    "Dataset",
+    "Sector",
+    "default_home",
+    "raster_path",
+    "random_paths",
+    "build_split",
+    "build_datasets",
+    "load_dataset",
+    "save_dataset",
+]
+
+FORMAT_VERSION = 1
+
+
+class DatasetError(ValueError):
+    """A missing, corrupt or inconsistent dataset file."""
+
+
+@dataclass
+class Sector:
+    """Polar sector of the workspace annulus: r in [r_min, r_max], angle in [a0, a1] (rad)."""
+
+    r_min: float
+    r_max: float
+    a0: float
+    a1: float
+
+    @classmethod
+    def from_config(cls, cfg: Config) -> "Sector":
+        rmin, rmax = region_radii(cfg)
+        r = cfg.data.region
+        return cls(rmin, rmax, math.radians(r.angle_min_deg), math.radians(r.angle_max_deg))
+
+    @property
+    def area(self) -> float:
+        return 0.5 * (self.a1 - self.a0) * (self.r_max**2 - self.r_min**2)
+
+    def contains(self, p: np.ndarray) -> np.ndarray:
+        """p: (..., 2). Returns (...) bool."""
+        rad = np.hypot(p[..., 0], p[..., 1])
+        ang = np.mod(np.arctan2(p[..., 1], p[..., 0]) - self.a0, 2 * np.pi)
+        # a point just below a0 wraps to ~2 pi: treat it as outside unless the span is full.
+        return (rad >= self.r_min) & (rad <= self.r_max) & (ang <= (self.a1 - self.a0) + 1e-12)
+
+    def sample(self, rng: np.random.Generator, size: int) -> np.ndarray:
+        """Area-uniform points. Returns (size, 2)."""
+        rad = np.sqrt(rng.uniform(self.r_min**2, self.r_max**2, size))
+        ang = rng.uniform(self.a0, self.a1, size)
+        return np.stack([rad * np.cos(ang), rad * np.sin(ang)], -1)
+
+
+def default_home(n: int) -> list:
+    """An elbow-up start posture away from singularities (rad)."""
+    return ([0.3, 1.2, 0.8] + [0.0] * n)[:n]
+
+
+def raster_path(sector: Sector, count: int) -> np.ndarray:
+    """A serpentine raster through the sector: rows of constant radius swept
+    alternately in +angle and -angle, joined by radial moves, with ``count``
+    points equally spaced along it (spacing ~ sqrt(area / count)).
+
+    Returns: (count, 2) ordered points.
+    """
+    h = math.sqrt(sector.area / count)
+    rows = max(1, int(round((sector.r_max - sector.r_min) / h)))
+    radii = sector.r_min + (np.arange(rows) + 0.5) * (sector.r_max - sector.r_min) / rows
+    poly = []
+    for i, rad in enumerate(radii):
+        m = max(2, int(math.ceil(rad * (sector.a1 - sector.a0) / (h / 4))))
+        ang = np.linspace(sector.a0, sector.a1, m)
+        if i % 2:
+            ang = ang[::-1]
+        poly.append(np.stack([rad * np.cos(ang), rad * np.sin(ang)], -1))
+    poly = np.concatenate(poly, 0)
+    seg = np.linalg.norm(np.diff(poly, axis=0), axis=1)
+    s = np.concatenate([[0.0], np.cumsum(seg)])
+    # half a spacing in from each end, so points do not sit on the region edge.
+    t = (np.arange(count) + 0.5) * s[-1] / count
+    return np.stack([np.interp(t, s, poly[:, 0]), np.interp(t, s, poly[:, 1])], -1)
+
+
+def random_paths(
+    sector: Sector, rng: np.random.Generator, sequences: int, length: int, step: float, turn: float
+) -> np.ndarray:
+    """Smooth random walks inside the sector: constant step, heading perturbed by
+    N(0, turn) each step; a step that would leave the region is retried with
+    fresh headings (then reversed). Returns: (sequences, length, 2)."""
+    p = sector.sample(rng, sequences)
+    heading = rng.uniform(0, 2 * np.pi, sequences)
+    out = np.empty((sequences, length, 2))
+    out[:, 0] = p
+    for k in range(1, length):
+        new_h = heading + rng.normal(0.0, turn, sequences)
+        cand = p + step * np.stack([np.cos(new_h), np.sin(new_h)], -1)
+        bad = ~sector.contains(cand)
+        for _ in range(32):
+            if not bad.any():
+                break
+            retry = rng.uniform(0, 2 * np.pi, bad.sum())
+            new_h[bad] = retry
+            cand[bad] = p[bad] + step * np.stack([np.cos(retry), np.sin(retry)], -1)
+            bad = ~sector.contains(cand)
+        # still outside (region thinner than a step): stay in place.
+        cand[bad] = p[bad]
+        p, heading = cand, new_h
+        out[:, k] = p
+    return out
+
+
+def _sequence_z(rng: np.random.Generator, sequences: int, r: int, cfg: Config) -> np.ndarray:
+    d = cfg.data
+    zero = rng.uniform(size=sequences) < d.z_zero_fraction
+    z = rng.uniform(d.z_range[0], d.z_range[1], (sequences, r))
+    z[zero] = 0.0
+    return z
+
+
+def _layout(cfg: Config, split: str, rng: np.random.Generator) -> list:
+    """List of (K_s, 2) point arrays, one per sequence."""
+    d = cfg.data
+    sector = Sector.from_config(cfg)
+    count = d.train_points if split == "train" else d.test_points
+    L = d.sequence_length
+    turn = math.radians(d.turn_deg)
+    kind = d.paths if split == "train" else "random"
+    n_raster = count if kind == "raster" else (count // 2 if kind == "mixed" else 0)
+    n_random = count - n_raster
+    seqs = []
+    if n_raster:
+        path = raster_path(sector, n_raster)
+        seqs += [path[i : i + L] for i in range(0, n_raster, L)]
+    if n_random:
+        S = math.ceil(n_random / L)
+        walks = random_paths(sector, rng, S, L, d.step, turn)
+        flat = walks.reshape(-1, 2)[:n_random]
+        seqs += [flat[i : i + L] for i in range(0, n_random, L)]
+    return seqs
+
+
+@dataclass
+class Dataset:
+    """One split. Arrays as in the module docstring; ``meta`` a dict."""
+
+    inputs: np.ndarray
+    targets: np.ndarray
+    q0: np.ndarray
+    sequence: np.ndarray
+    meta: dict
+
+    def __len__(self) -> int:
+        return int(self.inputs.shape[0])
+
+    def sequence_slices(self) -> list:
+        """Index ranges of the contiguous sequences, in file order."""
+        if len(self) == 0:
+            return []
+        cut = np.flatnonzero(np.diff(self.sequence) != 0) + 1
+        bounds = np.concatenate([[0], cut, [len(self)]])
+        return [slice(int(a), int(b)) for a, b in zip(bounds[:-1], bounds[1:])]
+
+    def padded(self, dtype=torch.float64, device="cpu", single_sequence: bool = False):
+        """(u, y, mask): (B, T, n_in), (B, T, n_out), (B, T) with sequences padded at the end.
+
+        ``single_sequence`` concatenates every sequence into one (B = 1): the
+        layout used when the memory state is carried across sequences.
+        """
+        if single_sequence:
+            sl = [slice(0, len(self))]
+        else:
+            sl = self.sequence_slices()
+        T = max(s.stop - s.start for s in sl)
+        B, n_in, n_out = len(sl), self.inputs.shape[1], self.targets.shape[1]
+        u = np.zeros((B, T, n_in))
+        y = np.zeros((B, T, n_out))
+        mask = np.zeros((B, T))
+        for b, s in enumerate(sl):
+            k = s.stop - s.start
+            u[b, :k] = self.inputs[s]
+            y[b, :k] = self.targets[s]
+            mask[b, :k] = 1.0
+            # pad with the last point (finite values; masked out of the loss).
+            u[b, k:] = self.inputs[s.stop - 1]
+            y[b, k:] = self.targets[s.stop - 1]
+        t = lambda a: torch.as_tensor(a, dtype=dtype, device=device)  # noqa: E731
+        return t(u), t(y), t(mask)
+
+    def unpad(self, values: torch.Tensor, single_sequence: bool = False) -> np.ndarray:
+        """Inverse of :meth:`padded` for a (B, T, c) tensor: (K, c) in file order."""
+        v = values.detach().cpu().numpy()
+        if single_sequence:
+            return v[0, : len(self)]
+        return np.concatenate([v[b, : s.stop - s.start] for b, s in enumerate(self.sequence_slices())], 0)
+
+
+def _arm(cfg: Config) -> PlanarArm:
+    return PlanarArm(cfg.arm.lengths, cfg.arm.weights)
+
+
+def build_split(cfg: Config, split: str, progress: Optional[Callable[[int, int], None]] = None) -> Dataset:
+    """Lay out the paths of one split and solve them. Deterministic for the seed."""
+    d = cfg.data
+    arm = _arm(cfg)
+    # Independent streams per split so the test set never reuses training draws.
+    rng = np.random.default_rng([d.seed, 0 if split == "train" else 1])
+    seqs = _layout(cfg, split, rng)
+    S = len(seqs)
+    K = max(len(s) for s in seqs)
+    x = np.zeros((S, K, 2))
+    valid = np.zeros((S, K), dtype=bool)
+    for i, s in enumerate(seqs):
+        x[i, : len(s)] = s
+        x[i, len(s) :] = s[-1]
+        valid[i, : len(s)] = True
+    z = _sequence_z(rng, S, arm.r, cfg)
+    zk = np.repeat(z[:, None, :], K, axis=1)
+    home = torch.tensor(d.home if d.home is not None else default_home(arm.n), dtype=torch.float64)
+    t0 = time.perf_counter()
+    sol = solve_sequences(
+        arm,
+        torch.as_tensor(x),
+        torch.as_tensor(zk),
+        home,
+        q0_mode=d.q0_mode,
+        tol=d.tol,
+        max_iter=d.max_iter,
+        max_joint_step=d.max_joint_step,
+        progress=progress,
+    )
+    build_s = time.perf_counter() - t0
+    kept = sol.kept.numpy() & valid
+    not_conv = valid & ~sol.converged_mask.numpy()
+    flips = valid & sol.converged_mask.numpy() & ~sol.kept.numpy()
+    inputs = np.concatenate([x, zk], -1)[kept]
+    targets = sol.q.numpy()[kept]
+    q0 = sol.q0.numpy()[kept]
+    seq_id = np.broadcast_to(np.arange(S)[:, None], (S, K))[kept].astype(np.int64)
+    res = sol.residual.numpy()[kept]
+    meta = {
+        "format_version": FORMAT_VERSION,
+        "split": split,
+        "arm": {"lengths": list(arm.lengths), "weights": list(arm.weights)},
+        "q0_mode": d.q0_mode,
+        "home": home.tolist(),
+        "region": {**config_to_dict(cfg)["data"]["region"], "r_min": Sector.from_config(cfg).r_min, "r_max": Sector.from_config(cfg).r_max},
+        "paths": d.paths if split == "train" else "random",
+        "sequence_length": d.sequence_length,
+        "z_range": list(d.z_range),
+        "z_zero_fraction": d.z_zero_fraction,
+        "seed": d.seed,
+        "solver_tol": d.tol,
+        "max_joint_step": d.max_joint_step,
+        "max_residual": float(res.max()) if res.size else None,
+        "counts": {
+            "requested": int(valid.sum()),
+            "kept": int(kept.sum()),
+            "dropped_not_converged": int(not_conv.sum()),
+            "dropped_branch_jump": int(flips.sum()),
+            "sequences": int(S),
+        },
+        "solve_s": round(build_s, 4),
+        "data_hash": data_hash(cfg),
+    }
+    return Dataset(inputs, targets, q0, seq_id, meta)
+
+
+def data_hash(cfg: Config) -> str:
+    """Cache key: everything that determines the built sets."""
+    full = config_to_dict(cfg)
+    return content_hash({"v": FORMAT_VERSION, "arm": full["arm"], "data": full["data"]})
+
+
+def save_dataset(ds: Dataset, path: Path) -> None:
+    """Atomic write of one split (temp file + rename)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp.npz")
+    os.close(fd)
+    try:
+        np.savez(
+            tmp,
+            inputs=ds.inputs,
+            targets=ds.targets,
+            q0=ds.q0,
+            sequence=ds.sequence,
+            meta=np.array(json.dumps(ds.meta)),
+        )
+        os.replace(tmp, path)
+    finally:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+
+
+def load_dataset(path: Path) -> Dataset:
+    """Load and check one split; raise DatasetError with one clear line."""
+    path = Path(path)
+    if not path.exists():
+        raise DatasetError(f"{path}: dataset file not found")
+    try:
+        with np.load(path, allow_pickle=False) as f:
+            arrays = {k: f[k] for k in ("inputs", "targets", "q0", "sequence", "meta")}
+    except KeyError as e:
+        raise DatasetError(f"{path}: not an mnn-torch dataset (missing array {e})") from None
+    except Exception as e:  # zipfile/np errors on truncated or foreign files
+        raise DatasetError(f"{path}: cannot read dataset ({e.__class__.__name__})") from None
+    try:
+        meta = json.loads(str(arrays["meta"]))
+    except json.JSONDecodeError:
+        raise DatasetError(f"{path}: corrupt dataset metadata") from None
+    if not isinstance(meta, dict) or meta.get("format_version") != FORMAT_VERSION:
+        raise DatasetError(f"{path}: unsupported dataset format version {meta.get('format_version') if isinstance(meta, dict) else None}, expected {FORMAT_VERSION}")
+    K = arrays["inputs"].shape[0]
+    n = arrays["targets"].shape[1] if arrays["targets"].ndim == 2 else -1
+    ok = (
+        arrays["inputs"].ndim == 2
+        and arrays["inputs"].shape == (K, n)
+        and arrays["targets"].shape == (K, n)
+        and arrays["q0"].shape == (K, n)
+        and arrays["sequence"].shape == (K,)
+        and n == len(meta.get("arm", {}).get("lengths", []))
+    )
+    if not ok:
+        raise DatasetError(f"{path}: inconsistent array shapes in dataset")
+    for k in ("inputs", "targets", "q0"):
+        if not np.isfinite(arrays[k]).all():
+            raise DatasetError(f"{path}: non-finite values in '{k}'")
+    return Dataset(
+        arrays["inputs"].astype(np.float64),
+        arrays["targets"].astype(np.float64),
+        arrays["q0"].astype(np.float64),
+        arrays["sequence"].astype(np.int64),
+        meta,
+    )
+
+
+def default_cache_dir() -> Path:
+    env = os.environ.get("MNN_CACHE")
+    if env:
+        return Path(env)
+    return Path(os.environ.get("XDG_CACHE_HOME", Path.home() / ".cache")) / "mnn-torch"
+
+
+def build_datasets(
+    cfg: Config,
+    out_dir: Optional[Path] = None,
+    cache_dir: Optional[Path] = None,
+    use_cache: bool = True,
+    progress: Optional[Callable[[int, int], None]] = None,
+) -> tuple[Dataset, Dataset, bool]:
+    """Build (or fetch from the cache) the train and test splits.
+
+    Returns (train, test, from_cache). Writes ``out_dir/train.npz`` and
+    ``out_dir/test.npz`` when ``out_dir`` is given. The cache is keyed by the
+    content of the arm and data sections, so any change rebuilds.
+    """
+    key = data_hash(cfg)
+    cdir = Path(cache_dir) if cache_dir is not None else default_cache_dir()
+    entry = cdir / "datasets" / key
+    from_cache = False
+    train = test = None
+    if use_cache and (entry / "train.npz").exists() and (entry / "test.npz").exists():
+        try:
+            train, test = load_dataset(entry / "train.npz"), load_dataset(entry / "test.npz")
+            from_cache = True
+        except DatasetError:
+            train = test = None  # a damaged cache entry is rebuilt
+    if train is None:
+        train = build_split(cfg, "train", progress)
+        test = build_split(cfg, "test", progress)
+        _check_disjoint(train, test)
+        if use_cache:
+            try:
+                save_dataset(train, entry / "train.npz")
+                save_dataset(test, entry / "test.npz")
+            except OSError:
+                pass  # a read-only cache is not an error
+    if out_dir is not None:
+        out = Path(out_dir)
+        out.mkdir(parents=True, exist_ok=True)
+        if from_cache:
+            for name in ("train.npz", "test.npz"):
+                tmp = out / (name + ".tmp")
+                shutil.copyfile(entry / name, tmp)
+                os.replace(tmp, out / name)
+        else:
+            save_dataset(train, out / "train.npz")
+            save_dataset(test, out / "test.npz")
+    return train, test, from_cache
+
+
+def _check_disjoint(train: Dataset, test: Dataset) -> None:
+    """Record the smallest train-test distance in (x, z); a shared point is removed from test."""
+    a = train.inputs
+    b = test.inputs
+    dmin = np.full(len(b), np.inf)
+    for i in range(0, len(b), 256):
+        d = np.linalg.norm(b[i : i + 256, None, :] - a[None, :, :], axis=-1)
+        dmin[i : i + 256] = d.min(1) if len(a) else np.inf
+    shared = dmin == 0
+    if shared.any():
+        keep = ~shared
+        test.inputs, test.targets, test.q0, test.sequence = (
+            test.inputs[keep], test.targets[keep], test.q0[keep], test.sequence[keep]
+        )
+        test.meta["counts"]["dropped_shared_with_train"] = int(shared.sum())
+        test.meta["counts"]["kept"] = int(keep.sum())
+    test.meta["min_distance_to_train"] = float(dmin[~shared].min()) if (~shared).any() else None
