@@ -199,6 +199,18 @@ class ControlConfig:
     # Joint speed (rad/s) above which a run counts as unstable (blow-up).
     speed_limit: float = 50.0
     cases: list = field(default_factory=_default_cases)
+    # Points of the desired path at which the neural controller queries the
+    # network (one memory step each, in path order); q_d is interpolated
+    # linearly in time between them. 20 = the training sequence length.
+    samples: int = 20
+    # Oscillation detector: a joint-velocity reversal counts only when qd
+    # swings from above +osc_amplitude to below -osc_amplitude (rad/s) or
+    # back, so sensor-level jitter around zero is ignored.
+    osc_amplitude: float = 0.05
+    # Reversal rate (full cycles per second of run, worst joint) above which a
+    # run is flagged unstable with reason "oscillation". Tracking one straight
+    # line needs at most a few reversals per joint (about 1 Hz over 2.5 s).
+    osc_max_hz: float = 2.0
 
 
 @dataclass
@@ -466,6 +478,9 @@ def validate(cfg: Config) -> None:
         _need(len(c.cases) >= 1, "eval.control.cases", "needs at least one case")
         for i, case in enumerate(c.cases):
             _need(len(case.start) == 2 and len(case.end) == 2, f"eval.control.cases[{i}]", "start and end must be [x1, x2]")
+        _need(c.samples >= 2, "eval.control.samples", f"must be >= 2, got {c.samples}")
+        _need(c.osc_amplitude > 0, "eval.control.osc_amplitude", f"must be positive, got {c.osc_amplitude}")
+        _need(c.osc_max_hz > 0, "eval.control.osc_max_hz", f"must be positive, got {c.osc_max_hz}")
 
 
 def region_radii(cfg: Config) -> tuple[float, float]:

@@ -1,0 +1,261 @@
+"""The `mnn` command line: thin typer commands over the mnn_torch library.
+
+Each command parses its options, loads and validates the config, calls one
+library function and prints a short table (or one JSON object with --json).
+A user error is one line on stderr: exit 2 for usage and config errors, 1 for
+runtime failures; `mnn --debug ...` shows the traceback instead.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+import traceback
+from pathlib import Path
+from typing import List, Optional
+
+import typer
+
+app = typer.Typer(
+    add_completion=False,
+    no_args_is_help=True,
+    pretty_exceptions_enable=False,
+    help="Memory Neural Network inverse kinematics for redundant arms (Daachi et al., ICAR 2003).",
+)
+dataset_app = typer.Typer(no_args_is_help=True, help="Build and inspect the training/test sets.")
+app.add_typer(dataset_app, name="dataset")
+
+_STATE = {"debug": False}
+
+
+class UsageFailure(Exception):
+    """A bad argument or config: exit code 2."""
+
+
+class RuntimeFailure(Exception):
+    """The command could not complete: exit code 1."""
+
+
+def _fail(exc: BaseException) -> None:
+    from mnn_torch.checkpoint import CheckpointError
+    from mnn_torch.config import ConfigError
+    from mnn_torch.data import DatasetError
+
+    if _STATE["debug"]:
+        traceback.print_exc()
+    msg = str(exc).strip().splitlines()[0] if str(exc).strip() else exc.__class__.__name__
+    typer.echo(f"error: {msg}", err=True)
+    if isinstance(exc, (ConfigError, UsageFailure)):
+        raise typer.Exit(2)
+    if isinstance(exc, (DatasetError, CheckpointError)):
+        raise typer.Exit(2)
+    raise typer.Exit(1)
+
+
+def _guard(fn):
+    """Turn library exceptions into one-line errors with the right exit code."""
+    import functools
+
+    @functools.wraps(fn)
+    def wrapper(*args, **kwargs):
+        try:
+            return fn(*args, **kwargs)
+        except typer.Exit:
+            raise
+        except KeyboardInterrupt:
+            typer.echo("error: interrupted", err=True)
+            raise typer.Exit(130)
+        except Exception as exc:  # noqa: BLE001 - every error becomes one line
+            _fail(exc)
+
+    return wrapper
+
+
+@app.callback()
+def _root(debug: bool = typer.Option(False, "--debug", help="Show tracebacks on errors.")):
+    _STATE["debug"] = debug
+
+
+def _load(config: Path, overrides: List[str]):
+    from mnn_torch.config import load_config
+
+    return load_config(config, overrides)
+
+
+def _print_json(obj) -> None:
+    typer.echo(json.dumps(obj, indent=2, sort_keys=True, default=str))
+
+
+def _table(title: str, rows: list) -> None:
+    from rich.console import Console
+    from rich.table import Table
+
+    tab = Table(title=title, show_header=True, header_style="bold")
+    tab.add_column("quantity")
+    tab.add_column("value", justify="right")
+    for k, v in rows:
+        tab.add_row(str(k), f"{v:.6g}" if isinstance(v, float) else str(v))
+    Console().print(tab)
+
+
+def _progress_bar(description: str):
+    from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
+
+    return Progress(
+        TextColumn("{task.description}"),
+        BarColumn(),
+        TextColumn("{task.completed}/{task.total}"),
+        TextColumn("{task.fields[extra]}"),
+        TimeElapsedColumn(),
+        transient=True,
+        console=__import__("rich.console", fromlist=["Console"]).Console(stderr=True),
+    )
+
+
+# --------------------------------------------------------------------- dataset
+@dataset_app.command("build")
+@_guard
+def dataset_build(
+    config: Path = typer.Argument(..., help="YAML config (e.g. configs/paper.yaml)."),
+    out: Path = typer.Option(..., "--out", help="Folder for train.npz and test.npz."),
+    set_: List[str] = typer.Option([], "--set", help="Override a config key: --set data.seed=3"),
+    no_cache: bool = typer.Option(False, "--no-cache", help="Rebuild even if cached."),
+    as_json: bool = typer.Option(False, "--json", help="Print one JSON object."),
+):
+    """Solve the constrained IK over the config's region and write the sets."""
+    from mnn_torch.data import build_datasets
+
+    cfg = _load(config, set_)
+    with _progress_bar("solving") as bar:
+        task = bar.add_task("solving", total=None, extra="")
+
+        def progress(k, K):
+            bar.update(task, completed=k, total=K)
+
+        train_ds, test_ds, cached = build_datasets(cfg, out_dir=out, use_cache=not no_cache, progress=progress)
+    summary = {
+        "out": str(out),
+        "from_cache": cached,
+        "train": train_ds.meta["counts"],
+        "test": test_ds.meta["counts"],
+        "max_residual": max(train_ds.meta["max_residual"] or 0.0, test_ds.meta["max_residual"] or 0.0),
+        "q0_mode": train_ds.meta["q0_mode"],
+        "data_hash": train_ds.meta["data_hash"],
+    }
+    if as_json:
+        _print_json(summary)
+        return
+    _table(
+        f"datasets -> {out}",
+        [
+            ("train points kept", train_ds.meta["counts"]["kept"]),
+            ("train dropped (no convergence)", train_ds.meta["counts"]["dropped_not_converged"]),
+            ("train dropped (branch jump)", train_ds.meta["counts"]["dropped_branch_jump"]),
+            ("test points kept", test_ds.meta["counts"]["kept"]),
+            ("test dropped", test_ds.meta["counts"]["requested"] - test_ds.meta["counts"]["kept"]),
+            ("sequences (train/test)", f"{train_ds.meta['counts']['sequences']}/{test_ds.meta['counts']['sequences']}"),
+            ("max solver residual", summary["max_residual"]),
+            ("q0 mode", summary["q0_mode"]),
+            ("from cache", cached),
+        ],
+    )
+
+
+@dataset_app.command("show")
+@_guard
+def dataset_show(
+    path: Path = typer.Argument(..., help="A train.npz or test.npz file."),
+):
+    """Print a dataset file's metadata as JSON."""
+    from mnn_torch.data import load_dataset
+
+    ds = load_dataset(path)
+    _print_json({"points": len(ds), "meta": ds.meta})
+
+
+# ----------------------------------------------------------------------- train
+def _train_overrides(set_: List[str], seed, device, dtype) -> List[str]:
+    extra = list(set_)
+    if seed is not None:
+        extra += [f"train.seed={seed}"]
+    if device is not None:
+        extra += [f"train.device={device}"]
+    if dtype is not None:
+        extra += [f"train.dtype={dtype}"]
+    return extra
+
+
+@app.command("train")
+@_guard
+def train_cmd(
+    config: Path = typer.Argument(..., help="YAML config (e.g. configs/paper.yaml)."),
+    out: Path = typer.Option(..., "--out", help="Run folder (checkpoints, metrics, summary)."),
+    set_: List[str] = typer.Option([], "--set", help="Override a config key: --set train.max_iter=500"),
+    seed: Optional[int] = typer.Option(None, "--seed", help="Training seed (train.seed)."),
+    device: Optional[str] = typer.Option(None, "--device", help="cpu or cuda[:N] (train.device)."),
+    dtype: Optional[str] = typer.Option(None, "--dtype", help="float32 or float64 (train.dtype)."),
+    resume: Optional[Path] = typer.Option(None, "--resume", help="Continue from a last.ckpt."),
+    as_json: bool = typer.Option(False, "--json", help="Print the summary as JSON."),
+):
+    """Build (or reuse) the datasets and train the network."""
+    from mnn_torch.data import build_datasets
+    from mnn_torch.train import train
+
+    cfg = _load(config, _train_overrides(set_, seed, device, dtype))
+    train_ds, test_ds, _ = build_datasets(cfg)
+    with _progress_bar("training") as bar:
+        task = bar.add_task("training", total=cfg.train.max_iter, extra="")
+
+        def progress(it, total, sse):
+            bar.update(task, completed=it, extra=f"SSE {sse:.5g}")
+
+        result = train(cfg, train_ds, test_ds, out, resume=resume, progress=progress)
+    s = result.summary
+    if as_json:
+        _print_json(s)
+        return
+    _table(
+        f"training -> {out}",
+        [
+            ("SSE (train)", s["sse"]),
+            ("SSET (test)", s["sset"]),
+            ("iterations", s["iterations"]),
+            ("function evaluations", s["evaluations"]),
+            ("wall time (s)", s["wall_s"]),
+            ("stopped because", s["stopped_because"]),
+        ],
+    )
+
+
+def _is_a(exc: BaseException, name: str) -> bool:
+    """Class-name test, so this works with click and with typer's vendored copy."""
+    return any(c.__name__ == name for c in type(exc).__mro__)
+
+
+def main(argv: Optional[List[str]] = None) -> None:
+    """Console entry point: usage errors become one line on stderr (exit 2)."""
+    try:
+        rc = app(args=argv, prog_name="mnn", standalone_mode=False)
+    except SystemExit:
+        raise
+    except BaseException as e:  # noqa: BLE001 - the one place errors become exit codes
+        if _is_a(e, "NoArgsIsHelpError"):
+            sys.exit(2)
+        if _is_a(e, "UsageError") or _is_a(e, "BadParameter"):
+            msg = e.format_message().strip().replace("\n", " ")
+            typer.echo(f"error: {msg} (try: mnn --help)", err=True)
+            sys.exit(2)
+        if _is_a(e, "Abort") or isinstance(e, KeyboardInterrupt):
+            typer.echo("error: aborted", err=True)
+            sys.exit(130)
+        if _is_a(e, "Exit"):
+            sys.exit(getattr(e, "exit_code", 1))
+        if _STATE["debug"]:
+            traceback.print_exc()
+        typer.echo(f"error: {e}", err=True)
+        sys.exit(1)
+    sys.exit(rc if isinstance(rc, int) else 0)
+
+
+if __name__ == "__main__":
+    main()
