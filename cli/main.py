@@ -227,6 +227,137 @@ def train_cmd(
     )
 
 
+# ------------------------------------------------------------------------ eval
+@app.command("eval")
+@_guard
+def eval_cmd(
+    ckpt: Path = typer.Argument(..., help="A checkpoint (e.g. runs/paper/best.ckpt)."),
+    out: Optional[Path] = typer.Option(None, "--out", help="Folder for eval.json and the PNG figures."),
+    data: Optional[Path] = typer.Option(None, "--data", help="Folder with train.npz/test.npz (default: rebuild from the checkpoint's config)."),
+    device: str = typer.Option("cpu", "--device", help="cpu or cuda[:N]."),
+    no_control: bool = typer.Option(False, "--no-control", help="Skip the E3 controller runs."),
+    as_json: bool = typer.Option(False, "--json", help="Print one JSON object."),
+):
+    """Table 1 (SSE, SSET) and the tracking experiments the checkpoint's config names."""
+    from mnn_torch.evaluate import evaluate_checkpoint
+
+    if device.startswith("cuda"):
+        import torch
+
+        if not torch.cuda.is_available():
+            raise UsageFailure(f"--device {device}: CUDA is not available")
+    rep = evaluate_checkpoint(ckpt, out_dir=out, device=device, data_dir=data, control=not no_control)
+    if as_json:
+        _print_json(rep)
+        return
+    pe = rep["position_error_m"]
+    rows = [
+        ("SSE (train)", rep["sse"]),
+        ("SSET (test)", rep["sset"]),
+        ("points train / test", f"{rep['n_train']} / {rep['n_test']}"),
+        ("joint RMS error test (rad)", rep["joint_rms_rad"]["test"]),
+        ("position error test median / p95 / max (m)", f"{pe['median']:.3g} / {pe['p95']:.3g} / {pe['max']:.3g}"),
+        ("max |z| at outputs (test)", rep["abs_z"]["max"]),
+    ]
+    line = rep["tracking"].get("line")
+    if line:
+        m = line["neural"]
+        rows += [("line: max / RMS error (m)", f"{m['max_error_m']:.3g} / {m['rms_error_m']:.3g}"), ("line: max |z|", m["max_abs_z"])]
+    for case, res in rep["tracking"].items():
+        if case == "line":
+            continue
+        for name, m in res.items():
+            if name == "path":
+                continue
+            flag = f" UNSTABLE ({m['reason']})" if m["unstable"] else ""
+            rows.append((f"{case} {name}: max dev / final err (m)", f"{m['max_dev_m']:.3g} / {m['final_error_m']:.3g}{flag}"))
+    _table(f"evaluation of {ckpt}", rows)
+
+
+# ------------------------------------------------------- ablation / optimizers
+def _run_group(kind: str, config: Path, out: Path, set_: List[str], workers: int, as_json: bool, **kw):
+    import yaml
+
+    from mnn_torch.config import apply_overrides, config_from_dict
+    from mnn_torch.reproduce import ablation_jobs, optimizer_jobs, run_jobs
+
+    cfg = _load(config, set_)  # validates the file and the overrides
+    base = apply_overrides(yaml.safe_load(config.read_text()) or {}, set_)
+    config_from_dict(base)
+    jobs = ablation_jobs(base, out, kw["max_iter"]) if kind == "ablation" else optimizer_jobs(base, out, kw["target"], kw["time_limit"], 100000)
+    with _progress_bar(kind) as bar:
+        task = bar.add_task(kind, total=len(jobs), extra="")
+        results = run_jobs(jobs, workers, lambda name, i, n: bar.update(task, completed=i, extra=name))
+    if as_json:
+        _print_json(results)
+        return
+    from rich.console import Console
+    from rich.table import Table
+
+    tab = Table(title=f"{kind}: {cfg.name}")
+    for col in ("run", "SSE", "SSET", "iterations", "evaluations", "wall (s)", "stopped"):
+        tab.add_column(col)
+    for r in results:
+        tab.add_row(r["name"], f"{r['sse']:.4g}", f"{r['sset']:.4g}", str(r["iterations"]), str(r["evaluations"]), f"{r['wall_s']:.1f}", str(r["stopped_because"]))
+    Console().print(tab)
+
+
+@app.command("ablation")
+@_guard
+def ablation_cmd(
+    config: Path = typer.Argument(..., help="YAML config (e.g. configs/paper.yaml)."),
+    out: Path = typer.Option(..., "--out", help="Folder for one run per variant."),
+    max_iter: int = typer.Option(3000, "--max-iter", min=1, help="Iterations per variant."),
+    workers: int = typer.Option(2, "--workers", min=1, help="Parallel training processes."),
+    set_: List[str] = typer.Option([], "--set", help="Override a config key."),
+    as_json: bool = typer.Option(False, "--json"),
+):
+    """q0 fixed/previous x memory_delay 1/0 x direct_input off/on, plus the static MLP."""
+    _run_group("ablation", config, out, set_, workers, as_json, max_iter=max_iter)
+
+
+@app.command("optimizers")
+@_guard
+def optimizers_cmd(
+    config: Path = typer.Argument(..., help="YAML config (e.g. configs/paper.yaml)."),
+    out: Path = typer.Option(..., "--out", help="Folder for one run per optimizer."),
+    target: float = typer.Option(0.05, "--target", help="SSE to reach."),
+    time_limit: float = typer.Option(60.0, "--time-limit", help="Seconds per optimizer."),
+    workers: int = typer.Option(2, "--workers", min=1),
+    set_: List[str] = typer.Option([], "--set", help="Override a config key."),
+    as_json: bool = typer.Option(False, "--json"),
+):
+    """Iterations, evaluations and time to reach SSE --target for each optimizer."""
+    _run_group("optimizers", config, out, set_, workers, as_json, target=target, time_limit=time_limit)
+
+
+# ------------------------------------------------------------------- reproduce
+@app.command("reproduce")
+@_guard
+def reproduce_cmd(
+    out: Path = typer.Option(Path("results"), "--out", help="Folder for report.md, report.json and figures."),
+    configs: Path = typer.Option(Path("configs"), "--configs", help="Folder with paper.yaml and singular.yaml."),
+    workers: int = typer.Option(2, "--workers", min=1, help="Parallel training processes."),
+    quick: bool = typer.Option(False, "--quick", help="Tiny smoke run of the whole pipeline."),
+):
+    """Paper section 4 end to end: Table 1, Fig. 5, Figs. 6-8, ablation, optimizers."""
+    from mnn_torch.reproduce import reproduce
+
+    for name in ("paper.yaml", "singular.yaml"):
+        if not (configs / name).exists():
+            raise UsageFailure(f"{configs / name}: not found (run from the repository root or pass --configs)")
+        _load(configs / name, [])
+    with _progress_bar("reproduce") as bar:
+        task = bar.add_task("reproduce", total=None, extra="")
+        rep = reproduce(out, configs, quick=quick, workers=workers,
+                        progress=lambda name, i, n: bar.update(task, completed=i, total=n, extra=name))
+    pe = rep["ours"]["paper"]
+    _table(
+        f"reproduction -> {out}/report.md ({rep['wall_s']} s)",
+        [("SSE (paper 0.05)", pe["sse"]), ("SSET (paper 0.08)", pe["sset"])],
+    )
+
+
 def _is_a(exc: BaseException, name: str) -> bool:
     """Class-name test, so this works with click and with typer's vendored copy."""
     return any(c.__name__ == name for c in type(exc).__mro__)

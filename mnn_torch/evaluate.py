@@ -1,0 +1,203 @@
+"""Evaluation: Table 1 (SSE / SSET), the E2 line tracking (Fig. 5) and the E3
+singularity runs (Figs. 6-8), from a checkpoint alone.
+
+Definitions used in every report:
+
+- SSE / SSET: the paper's J (section 3.1) on the training / test set, the
+  network run over each sequence with its memory state reset per sequence
+  (or carried, when the model was trained that way), exactly as in training.
+- joint RMS error: sqrt(mean over points and joints of (q_hat - q)^2), rad.
+- position error: |x - f(q_hat)| per point, metres (the arm's fk).
+- |z| at the outputs: |g(q_hat; q0)| with the dataset's q0 for that point.
+- E2 line: the network queried along the line with z = 0 and its memory
+  carried along the path; the position loop below it is taken as perfect, so
+  the arm is at q_hat(k). ex = x_d - f(q_hat); z = N^T dphi/dq at q_hat with
+  q0 = the previous network output (home for the first sample) when the model
+  was trained with q0 = previous, else the fixed home posture.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Optional
+
+import numpy as np
+import torch
+
+from .checkpoint import CheckpointError
+from .config import Config
+from .data import Dataset, build_datasets, data_hash, load_dataset
+from .kinematics import PlanarArm
+from .model import sse_loss
+from .train import dataset_tensors, load_model
+
+__all__ = ["point_metrics", "line_tracking", "evaluate_checkpoint", "network_ik"]
+
+
+def _arm(cfg: Config) -> PlanarArm:
+    return PlanarArm(cfg.arm.lengths, cfg.arm.weights)
+
+
+def point_metrics(arm: PlanarArm, inputs: np.ndarray, targets: np.ndarray, q0: np.ndarray, q_hat: np.ndarray) -> dict:
+    """Per-set metrics of predictions ``q_hat`` (K, n) against ``targets`` (K, n)."""
+    qh = torch.as_tensor(q_hat, dtype=torch.float64)
+    x = inputs[:, :2]
+    pos = np.linalg.norm(x - arm.fk(qh).numpy(), axis=1)
+    z = arm.constraint(qh, torch.as_tensor(q0, dtype=torch.float64)).numpy()
+    err = q_hat - targets
+    return {
+        "points": int(len(targets)),
+        "sse": float(0.5 * (err**2).sum() / targets.shape[1]),
+        "joint_rms_rad": float(np.sqrt((err**2).mean())),
+        "joint_max_rad": float(np.abs(err).max()),
+        "position_error_m": {
+            "median": float(np.median(pos)),
+            "p95": float(np.percentile(pos, 95)),
+            "max": float(pos.max()),
+        },
+        "abs_z": {"median": float(np.median(np.abs(z))), "max": float(np.abs(z).max())},
+    }
+
+
+@torch.no_grad()
+def predict(model, cfg: Config, ds: Dataset) -> np.ndarray:
+    """The network's outputs (K, n) over a dataset, sequences as in training."""
+    p = next(model.parameters())
+    u, y, mask = dataset_tensors(ds, cfg, p.dtype, p.device)
+    out, _ = model(u)
+    return ds.unpad(out.double(), single_sequence=cfg.model.carry_state)
+
+
+def network_ik(model, n: int):
+    """``ik(x (S, 2)) -> q (S, n)``: the network along one path, z = 0, memory carried."""
+    p = next(model.parameters())
+
+    @torch.no_grad()
+    def ik(x: torch.Tensor) -> torch.Tensor:
+        x = torch.as_tensor(x, dtype=p.dtype, device=p.device)
+        z = torch.zeros(*x.shape[:-1], n - 2, dtype=p.dtype, device=p.device)
+        out, _ = model(torch.cat([x, z], -1)[None])
+        return out[0].to(torch.float64).cpu()
+
+    return ik
+
+
+def line_tracking(model, cfg: Config, home: list, q0_mode: str) -> dict:
+    """E2 / Fig. 5: returns metrics and the arrays to plot."""
+    line = cfg.eval.line
+    arm = _arm(cfg)
+    s = np.linspace(0.0, 1.0, line.samples)[:, None]
+    x_d = (1 - s) * np.array(line.start) + s * np.array(line.end)
+    q_hat = network_ik(model, arm.n)(torch.as_tensor(x_d))
+    h = torch.as_tensor(home, dtype=torch.float64)
+    if q0_mode == "previous":
+        q0 = torch.cat([h[None], q_hat[:-1]], 0)
+    else:
+        q0 = h.expand_as(q_hat)
+    x = arm.fk(q_hat).numpy()
+    e = x_d - x
+    z = arm.constraint(q_hat, q0).numpy()
+    dist = np.linalg.norm(e, axis=1)
+    metrics = {
+        "max_error_m": float(dist.max()),
+        "rms_error_m": float(np.sqrt((dist**2).mean())),
+        "max_abs_z": float(np.abs(z).max()),
+        "final_error_m": float(dist[-1]),
+        "samples": int(line.samples),
+    }
+    return {"metrics": metrics, "x_d": x_d, "x": x, "q": q_hat.numpy(), "e": e, "z": z}
+
+
+def _datasets_for(cfg: Config, info: dict, data_dir: Optional[Path]):
+    """The checkpoint's sets: rebuilt from its config (deterministic, cached) or
+    loaded from ``data_dir``; refused if they belong to another arm or config."""
+    if data_dir is not None:
+        train_ds = load_dataset(Path(data_dir) / "train.npz")
+        test_ds = load_dataset(Path(data_dir) / "test.npz")
+    else:
+        train_ds, test_ds, _ = build_datasets(cfg)
+    want_arm = info["dataset"]["train"]["arm"]
+    for ds in (train_ds, test_ds):
+        if ds.meta.get("arm") != want_arm:
+            raise CheckpointError(
+                f"the dataset's arm {ds.meta.get('arm', {}).get('lengths')} does not match the checkpoint's arm {want_arm['lengths']}"
+            )
+    if data_dir is None and train_ds.meta.get("data_hash") != info["dataset"]["train"].get("data_hash"):
+        raise CheckpointError("rebuilt datasets differ from the ones the checkpoint was trained on")
+    return train_ds, test_ds
+
+
+def evaluate_checkpoint(
+    ckpt: str | Path,
+    out_dir: Optional[str | Path] = None,
+    device: str = "cpu",
+    data_dir: Optional[str | Path] = None,
+    plots: bool = True,
+    control: bool = True,
+) -> dict:
+    """Everything ``mnn eval`` reports, as one JSON-able dict (plots into out_dir)."""
+    model, info, cfg = load_model(ckpt, device=device)
+    arm = _arm(cfg)
+    train_ds, test_ds = _datasets_for(cfg, info, Path(data_dir) if data_dir else None)
+    q_train = predict(model, cfg, train_ds)
+    q_test = predict(model, cfg, test_ds)
+    tr = point_metrics(arm, train_ds.inputs, train_ds.targets, train_ds.q0, q_train)
+    te = point_metrics(arm, test_ds.inputs, test_ds.targets, test_ds.q0, q_test)
+    report = {
+        "checkpoint": str(ckpt),
+        "name": cfg.name,
+        "sse": tr["sse"],
+        "sset": te["sse"],
+        "n_train": tr["points"],
+        "n_test": te["points"],
+        "joint_rms_rad": {"train": tr["joint_rms_rad"], "test": te["joint_rms_rad"]},
+        "position_error_m": te["position_error_m"],
+        "position_error_train_m": tr["position_error_m"],
+        "abs_z": te["abs_z"],
+        "iteration": info.get("iteration"),
+        "model": info.get("model_config"),
+        "q0_mode": cfg.data.q0_mode,
+        "tracking": {},
+        "plots": [],
+    }
+    out = Path(out_dir) if out_dir is not None else None
+    if out is not None:
+        out.mkdir(parents=True, exist_ok=True)
+    home = train_ds.meta["home"]
+    if cfg.eval.line is not None:
+        lt = line_tracking(model, cfg, home, cfg.data.q0_mode)
+        report["tracking"]["line"] = {"neural": lt["metrics"]}
+        if out is not None and plots:
+            from .plots import plot_postures, plot_tracking
+
+            report["plots"].append(str(plot_tracking(lt["e"][:, 0], lt["e"][:, 1], lt["z"], out / "fig5_tracking.png")))
+            report["plots"].append(str(plot_postures(arm, lt["q"], lt["x_d"], out / "fig5_postures.png")))
+    if control and cfg.eval.control is not None:
+        report["tracking"].update(_control_cases(model, cfg, arm, home, out if plots else None, report))
+    if out is not None:
+        (out / "eval.json").write_text(json.dumps(report, indent=2, sort_keys=True))
+    return report
+
+
+def _control_cases(model, cfg: Config, arm: PlanarArm, home: list, out: Optional[Path], report: dict) -> dict:
+    """E3: every configured controller on every case, from the same start posture."""
+    from . import control as ctl
+
+    results = {}
+    c = cfg.eval.control
+    controllers = ctl.make_controllers(arm, c, ik_fn=network_ik(model, arm.n))
+    for case in c.cases:
+        res = ctl.run_case(arm, case, c, controllers, torch.as_tensor(home, dtype=torch.float64))
+        d = res.to_dict()
+        results[case.name] = {**d["controllers"], "path": d["path"]}
+        if out is not None:
+            from .plots import plot_case
+
+            unstable = {k: m.get("reason") for k, m in d["controllers"].items() if m.get("unstable")}
+            report["plots"].append(
+                str(plot_case(case.name, res.plot_traces(), out / f"fig_{case.name}.png", unstable=unstable, reach=arm.reach()))
+            )
+    return results

@@ -1,0 +1,256 @@
+"""`mnn reproduce`: every table and figure of paper section 4 beside ours.
+
+One deterministic job list: build the datasets, train the paper and singular
+presets, evaluate them (Table 1, Fig. 5, Figs. 6-8), run the ablation over the
+paper's ambiguous readings and the optimizer comparison, and write
+``DIR/report.md`` (+ ``report.json`` and the PNGs). Training jobs run in a
+pool of worker processes (one torch thread each), so the 2-core budget is
+used fully; results do not depend on the pool size.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import platform
+import time
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable, Optional
+
+import yaml
+
+from .config import Config, apply_overrides, config_from_dict, config_to_dict
+
+__all__ = ["Job", "run_jobs", "reproduce", "ablation_jobs", "optimizer_jobs", "PAPER"]
+
+# The paper's own numbers (section 4), quoted beside ours.
+PAPER = {
+    "sse": 0.05,
+    "sset": 0.08,
+    "fig5": "errors ex1, ex2 within about 0.03 (larger at the start); z up to about 0.15 at the start, small afterwards",
+    "X1": "RMRC oscillates and leaves the arm uncontrolled; neural: small deviations at the start, then follows",
+    "X2": "RMRC behaves unexpectedly near D; neural approximately follows",
+    "X3": "RMRC deviates very far; neural stays close to the path",
+}
+
+
+@dataclass
+class Job:
+    name: str
+    config: dict  # plain config mapping (validated in the worker)
+    out: str
+    group: str = ""
+    label: dict = field(default_factory=dict)
+
+
+def _run_job(job: Job) -> dict:
+    import torch
+
+    from .data import build_datasets
+    from .train import train
+
+    torch.set_num_threads(1)
+    cfg = config_from_dict(job.config)
+    train_ds, test_ds, _ = build_datasets(cfg)
+    res = train(cfg, train_ds, test_ds, job.out)
+    return {"name": job.name, "group": job.group, "label": job.label, "out": job.out, **res.summary}
+
+
+def run_jobs(jobs: list, workers: int, progress: Optional[Callable[[str, int, int], None]] = None) -> list:
+    """Run training jobs, ``workers`` at a time; results in job order."""
+    results = [None] * len(jobs)
+    if workers <= 1:
+        for i, j in enumerate(jobs):
+            results[i] = _run_job(j)
+            if progress:
+                progress(j.name, i + 1, len(jobs))
+        return results
+    import multiprocessing as mp
+
+    with ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn")) as ex:
+        futs = {ex.submit(_run_job, j): i for i, j in enumerate(jobs)}
+        done = 0
+        from concurrent.futures import as_completed
+
+        for f in as_completed(futs):
+            i = futs[f]
+            results[i] = f.result()
+            done += 1
+            if progress:
+                progress(jobs[i].name, done, len(jobs))
+    return results
+
+
+def _load_yaml(path: Path) -> dict:
+    return yaml.safe_load(Path(path).read_text()) or {}
+
+
+def ablation_jobs(base: dict, out: Path, max_iter: int) -> list:
+    """Both q0 readings x memory_delay {1, 0} x direct_input {off, on}, plus the static MLP."""
+    jobs = []
+    for q0 in ("fixed", "previous"):
+        for d in (1, 0):
+            for di in (False, True):
+                over = [f"data.q0_mode={q0}", f"model.memory_delay={d}", f"model.direct_input={str(di).lower()}",
+                        f"train.max_iter={max_iter}", "train.target_sse=null"]
+                name = f"abl_{q0}_d{d}_{'di' if di else 'nodi'}"
+                jobs.append(Job(name, apply_overrides(base, over), str(out / name), "ablation",
+                                {"q0_mode": q0, "model": "mnn", "memory_delay": d, "direct_input": di}))
+        over = [f"data.q0_mode={q0}", "model.kind=mlp", f"train.max_iter={max_iter}", "train.target_sse=null"]
+        name = f"abl_{q0}_mlp"
+        jobs.append(Job(name, apply_overrides(base, over), str(out / name), "ablation",
+                        {"q0_mode": q0, "model": "mlp", "memory_delay": None, "direct_input": None}))
+    return jobs
+
+
+def optimizer_jobs(base: dict, out: Path, target: float, time_limit: float, max_iter: int) -> list:
+    """Iterations, evaluations and wall time to reach SSE ``target``, same config and seed."""
+    variants = [
+        ("goldstein-sd", ["train.optimizer=goldstein", "train.direction=sd"]),
+        ("goldstein-cg", ["train.optimizer=goldstein", "train.direction=cg"]),
+        ("goldstein-lbfgs", ["train.optimizer=goldstein", "train.direction=lbfgs"]),
+        ("torch-lbfgs", ["train.optimizer=lbfgs"]),
+        ("adam", ["train.optimizer=adam"]),
+    ]
+    jobs = []
+    for name, over in variants:
+        over = over + [f"train.target_sse={target}", f"train.time_limit_s={time_limit}", f"train.max_iter={max_iter}",
+                       f"train.patience={max_iter}"]
+        jobs.append(Job(f"opt_{name}", apply_overrides(base, over), str(out / f"opt_{name}"), "optimizer", {"optimizer": name}))
+    return jobs
+
+
+def _fmt(v, digits=4) -> str:
+    if v is None:
+        return "-"
+    if isinstance(v, bool):
+        return "yes" if v else "no"
+    if isinstance(v, float):
+        return f"{v:.{digits}g}"
+    return str(v)
+
+
+def reproduce(
+    out: str | Path,
+    configs_dir: str | Path,
+    quick: bool = False,
+    workers: Optional[int] = None,
+    progress: Optional[Callable[[str, int, int], None]] = None,
+) -> dict:
+    """Run everything and write DIR/report.md; returns the report as a dict."""
+    from .evaluate import evaluate_checkpoint
+
+    t_start = time.perf_counter()
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    cdir = Path(configs_dir)
+    paper = _load_yaml(cdir / "paper.yaml")
+    singular = _load_yaml(cdir / "singular.yaml")
+    workers = workers or min(2, os.cpu_count() or 1)
+    if quick:
+        # a smoke run of the whole pipeline (tests): tiny sets, few iterations.
+        small = ["data.train_points=80", "data.test_points=40", "data.sequence_length=10", "model.hidden=[6]", "train.max_iter=15"]
+        paper = apply_overrides(paper, small)
+        singular = apply_overrides(singular, small + ["eval.control.duration=0.3", "eval.control.hold=0.1", "eval.control.dt=0.004"])
+    abl_iter = 20 if quick else 3000
+    opt_time = 5.0 if quick else 60.0
+    jobs = [
+        Job("paper", paper, str(out / "paper"), "main"),
+        Job("singular", singular, str(out / "singular"), "main"),
+    ]
+    jobs += ablation_jobs(paper, out / "ablation", abl_iter)
+    jobs += optimizer_jobs(paper, out / "optimizers", 0.05, opt_time, 100000)
+    results = run_jobs(jobs, workers, progress)
+    by_name = {r["name"]: r for r in results}
+    evals = {}
+    for name in ("paper", "singular"):
+        evals[name] = evaluate_checkpoint(Path(by_name[name]["out"]) / "best.ckpt", out_dir=out / name)
+    wall = time.perf_counter() - t_start
+    report = {
+        "paper": PAPER,
+        "ours": {k: {kk: vv for kk, vv in v.items() if kk != "plots"} for k, v in evals.items()},
+        "plots": {k: v["plots"] for k, v in evals.items()},
+        "training": {k: by_name[k] for k in ("paper", "singular")},
+        "ablation": [r for r in results if r["group"] == "ablation"],
+        "optimizers": [r for r in results if r["group"] == "optimizer"],
+        "wall_s": round(wall, 1),
+        "quick": quick,
+        "machine": {"cpus": os.cpu_count(), "python": platform.python_version(), "platform": platform.platform()},
+    }
+    import torch
+
+    report["machine"]["torch"] = torch.__version__
+    report["machine"]["workers"] = workers
+    (out / "report.json").write_text(json.dumps(report, indent=2, sort_keys=True, default=str))
+    (out / "report.md").write_text(render_report(report, out))
+    return report
+
+
+def render_report(rep: dict, out: Path) -> str:
+    p, o = rep["paper"], rep["ours"]
+    pe, se = o["paper"], o.get("singular")
+    L = []
+    L.append("# mnn-torch reproduction of Daachi et al. (ICAR 2003), section 4\n")
+    L.append(f"Made by `mnn reproduce --out {out}` in {rep['wall_s']} s on {rep['machine']['cpus']} CPU(s), "
+             f"torch {rep['machine']['torch']}, {rep['machine']['workers']} worker process(es)"
+             + (" (QUICK smoke run: numbers are not meaningful)." if rep["quick"] else ".") + "\n")
+    tp = rep["training"]["paper"]
+    L.append("## Table 1 (E1): training SSE and test SSET\n")
+    L.append("| quantity | paper | ours |\n|---|---|---|")
+    L.append(f"| SSE (training, {pe['n_train']} points) | {p['sse']} | {_fmt(pe['sse'])} |")
+    L.append(f"| SSET (test, {pe['n_test']} points) | {p['sset']} | {_fmt(pe['sset'])} |")
+    L.append(f"| joint RMS error, test (rad) | - | {_fmt(pe['joint_rms_rad']['test'])} |")
+    L.append(f"| position error, test: median / p95 / max (m) | - | {_fmt(pe['position_error_m']['median'])} / {_fmt(pe['position_error_m']['p95'])} / {_fmt(pe['position_error_m']['max'])} |")
+    L.append(f"| max abs z at the outputs, test | - | {_fmt(pe['abs_z']['max'])} |")
+    L.append("")
+    L.append(f"Preset `configs/paper.yaml` (q0 mode `{pe['q0_mode']}`, model {json.dumps(pe['model'])}); "
+             f"{tp['optimizer']}{'/' + tp['direction'] if tp.get('direction') else ''}, {tp['iterations']} iterations, "
+             f"{tp['evaluations']} evaluations, {tp['wall_s']} s, stopped because {tp['stopped_because']}. "
+             "Command: `mnn train configs/paper.yaml --out runs/paper && mnn eval runs/paper/best.ckpt`.\n")
+    if "line" in pe["tracking"]:
+        m = pe["tracking"]["line"]["neural"]
+        L.append("## Fig. 5 (E2): tracking the line x2 = -x1 + 2 (60 samples, z = 0)\n")
+        L.append("| quantity | paper | ours |\n|---|---|---|")
+        L.append(f"| max Cartesian error (m) | about 0.03 | {_fmt(m['max_error_m'])} |")
+        L.append(f"| RMS Cartesian error (m) | - | {_fmt(m['rms_error_m'])} |")
+        L.append(f"| max abs z = N^T dphi/dq | about 0.15 (at the start) | {_fmt(m['max_abs_z'])} |")
+        L.append(f"\nPaper: {p['fig5']}.\n")
+        L.append("![Fig. 5](paper/fig5_tracking.png)\n\n![postures](paper/fig5_postures.png)\n")
+    if se is not None:
+        L.append("## Figs. 6-8 (E3): RMRC vs neural near singularities (arm l = (2, 0.5, 0.5))\n")
+        L.append(f"Singular preset: SSE {_fmt(se['sse'])}, SSET {_fmt(se['sset'])}. Command: "
+                 "`mnn train configs/singular.yaml --out runs/singular && mnn eval runs/singular/best.ckpt --out runs/singular`.\n")
+        for case, res in se["tracking"].items():
+            if case == "line":
+                continue
+            L.append(f"### {case}\n\nPaper: {p.get(case, '-')}.\n")
+            ctrls = res
+            L.append("| controller | max dev (m) | RMS dev (m) | final error (m) | max joint speed (rad/s) | unstable | reason |")
+            L.append("|---|---|---|---|---|---|---|")
+            for name, m in ctrls.items():
+                if not isinstance(m, dict) or "max_dev_m" not in m:
+                    continue
+                L.append(f"| {name} | {_fmt(m['max_dev_m'])} | {_fmt(m['rms_dev_m'])} | {_fmt(m['final_error_m'])} | "
+                         f"{_fmt(m['max_joint_speed'])} | {_fmt(m['unstable'])} | {m.get('reason') or '-'} |")
+            pc = res.get("path", {})
+            L.append(f"\ncond(J_F) along the desired path: max {_fmt(pc.get('cond_JF_max'))}, at the end {_fmt(pc.get('cond_JF_end'))}"
+                     f" (None = exactly singular); end point outside the workspace by {_fmt(pc.get('end_outside_m'))} m.\n")
+            L.append(f"\n![{case}](singular/fig_{case}.png)\n")
+    L.append("## Ablation: the paper's ambiguous readings (paper preset, same seed)\n")
+    L.append("| q0 mode | model | memory_delay | direct_input | SSE | SSET | iterations | wall (s) |")
+    L.append("|---|---|---|---|---|---|---|---|")
+    for r in rep["ablation"]:
+        lb = r["label"]
+        L.append(f"| {lb['q0_mode']} | {lb['model']} | {_fmt(lb['memory_delay'])} | {_fmt(lb['direct_input'])} | "
+                 f"{_fmt(r['sse'])} | {_fmt(r['sset'])} | {r['iterations']} | {_fmt(r['wall_s'])} |")
+    L.append("\nCommand: `mnn ablation configs/paper.yaml --out runs/ablation`.\n")
+    L.append("## Optimizers: iterations, evaluations and wall time to reach SSE 0.05 (paper preset, same seed)\n")
+    L.append("| optimizer | reached | iterations | evaluations | wall (s) | final SSE | SSET |")
+    L.append("|---|---|---|---|---|---|---|")
+    for r in rep["optimizers"]:
+        L.append(f"| {r['label']['optimizer']} | {_fmt(r['stopped_because'] == 'target_sse')} | {r['iterations']} | "
+                 f"{r['evaluations']} | {_fmt(r['wall_s'])} | {_fmt(r['sse'])} | {_fmt(r['sset'])} |")
+    L.append("\nCommand: `mnn optimizers configs/paper.yaml --out runs/optimizers`.\n")
+    return "\n".join(L) + "\n"
