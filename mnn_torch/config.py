@@ -273,7 +273,10 @@ def _convert_scalar(value: Any, tp, key: str):
                 raise ConfigError(f"{key}: expected a number, got {value!r}") from None
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             raise ConfigError(f"{key}: expected a number, got {value!r}")
-        f = float(value)
+        try:
+            f = float(value)
+        except OverflowError:
+            raise ConfigError(f"{key}: number too large, got {value!r}") from None
         if not math.isfinite(f):
             raise ConfigError(f"{key}: expected a finite number, got {value!r}")
         return f

@@ -206,6 +206,8 @@ class Dataset:
         ``single_sequence`` concatenates every sequence into one (B = 1): the
         layout used when the memory state is carried across sequences.
         """
+        if len(self) == 0:
+            raise DatasetError("the dataset has no points (every point was dropped?)")
         if single_sequence:
             sl = [slice(0, len(self))]
         else:
@@ -350,16 +352,19 @@ def load_dataset(path: Path) -> Dataset:
         raise DatasetError(f"{path}: corrupt dataset metadata") from None
     if not isinstance(meta, dict) or meta.get("format_version") != FORMAT_VERSION:
         raise DatasetError(f"{path}: unsupported dataset format version {meta.get('format_version') if isinstance(meta, dict) else None}, expected {FORMAT_VERSION}")
-    K = arrays["inputs"].shape[0]
-    n = arrays["targets"].shape[1] if arrays["targets"].ndim == 2 else -1
-    ok = (
-        arrays["inputs"].ndim == 2
-        and arrays["inputs"].shape == (K, n)
-        and arrays["targets"].shape == (K, n)
-        and arrays["q0"].shape == (K, n)
-        and arrays["sequence"].shape == (K,)
-        and n == len(meta.get("arm", {}).get("lengths", []))
-    )
+    arm = meta.get("arm")
+    lengths = arm.get("lengths") if isinstance(arm, dict) else None
+    if not isinstance(lengths, list):
+        raise DatasetError(f"{path}: corrupt dataset metadata (arm)")
+    n = len(lengths)
+    inp, tgt, q0, seq = arrays["inputs"], arrays["targets"], arrays["q0"], arrays["sequence"]
+    for k in ("inputs", "targets", "q0"):
+        if arrays[k].dtype.kind not in "fi":
+            raise DatasetError(f"{path}: '{k}' must hold numbers, got dtype {arrays[k].dtype}")
+    if seq.dtype.kind not in "iu":
+        raise DatasetError(f"{path}: 'sequence' must hold integer path ids, got dtype {seq.dtype}")
+    K = inp.shape[0] if inp.ndim >= 1 else -1
+    ok = inp.ndim == 2 and inp.shape == (K, n) and tgt.shape == (K, n) and q0.shape == (K, n) and seq.shape == (K,)
     if not ok:
         raise DatasetError(f"{path}: inconsistent array shapes in dataset")
     for k in ("inputs", "targets", "q0"):

@@ -1,0 +1,400 @@
+"""Tests for mnn_torch.config: YAML -> typed dataclasses -> one validation, and
+every error a ConfigError that names the offending key."""
+
+import dataclasses
+import json
+import os
+import subprocess
+import sys
+
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from mnn_torch import config as C
+from mnn_torch.config import ConfigError, apply_overrides, config_from_dict, config_to_dict, content_hash, load_config
+
+
+def _raises_naming(key, data):
+    """config_from_dict(data) raises ConfigError whose message starts with the key."""
+    with pytest.raises(ConfigError) as e:
+        config_from_dict(data)
+    msg = str(e.value)
+    assert msg.startswith(key + ":") or msg.startswith(key + " "), msg
+    assert "\n" not in msg
+    return msg
+
+
+# ------------------------------------------------------------------ defaults
+def test_defaults_validate_and_are_the_paper_setup():
+    cfg = C.Config()
+    C.validate(cfg)
+    assert config_from_dict({}) == cfg
+    assert config_from_dict(None) == cfg
+    assert cfg.arm.lengths == [2.0, 1.0, 0.5]
+    assert cfg.data.train_points == 1000 and cfg.data.test_points == 500
+    assert cfg.data.q0_mode == "previous"
+    assert cfg.model.hidden == [15]
+    assert (cfg.eval.line.start, cfg.eval.line.end, cfg.eval.line.samples) == ([0.0, 2.0], [2.0, 0.0], 60)
+    assert C.region_radii(cfg) == pytest.approx((0.55, 3.45))
+
+
+def test_round_trip_through_dict_is_identity():
+    cfg = config_from_dict({"eval": {"control": {}}, "arm": {"weights": [1, 2, 3]}})
+    assert config_from_dict(config_to_dict(cfg)) == cfg
+    assert [c.name for c in cfg.eval.control.cases] == ["X1", "X2", "X3"]
+
+
+def test_load_config_reads_yaml_file(tmp_path):
+    p = tmp_path / "c.yaml"
+    p.write_text(
+        "# a comment\n"
+        "name: small\n"
+        "arm:\n  lengths: [2, 0.5, 0.5]\n"
+        "data:\n  train_points: 100\n  region:\n    angle_max_deg: 45\n"
+        "train:\n  optimizer: adam\n  lr: 0.001\n"
+        "eval:\n  control:\n    dt: 0.002\n    cases:\n      - {name: A, start: [1.5, 1.5], end: [1.6, 1.6]}\n"
+    )
+    cfg = load_config(p)
+    assert cfg.name == "small"
+    assert cfg.arm.lengths == [2.0, 0.5, 0.5] and all(type(v) is float for v in cfg.arm.lengths)
+    assert cfg.data.train_points == 100 and cfg.data.test_points == 500
+    assert cfg.data.region.angle_max_deg == 45.0
+    assert cfg.train.optimizer == "adam" and cfg.train.lr == 0.001
+    assert cfg.eval.control.dt == 0.002
+    assert cfg.eval.control.cases == [C.CaseConfig("A", [1.5, 1.5], [1.6, 1.6])]
+
+
+def test_load_config_applies_overrides_before_validation(tmp_path):
+    p = tmp_path / "c.yaml"
+    p.write_text("train:\n  max_iter: 10\n")
+    assert load_config(p, ["train.max_iter=5"]).train.max_iter == 5
+    with pytest.raises(ConfigError, match=r"^train\.max_iter:"):
+        load_config(p, ["train.max_iter=0"])
+    with pytest.raises(ConfigError, match=r"^train\.max_itr:"):
+        load_config(p, ["train.max_itr=5"])
+
+
+def test_empty_yaml_file_gives_defaults(tmp_path):
+    p = tmp_path / "empty.yaml"
+    p.write_text("# nothing\n")
+    assert load_config(p) == C.Config()
+
+
+# ---------------------------------------------------------------- unknown keys
+@pytest.mark.parametrize(
+    "data, key",
+    [
+        ({"trian": {}}, "trian"),
+        ({"data": {"regon": {}}}, "data.regon"),
+        ({"data": {"region": {"rmin": 1.0}}}, "data.region.rmin"),
+        ({"model": {"hiden": [3]}}, "model.hiden"),
+        ({"eval": {"control": {"cases": [{"name": "a", "strt": [0, 0]}]}}}, "eval.control.cases[0].strt"),
+        ({7: 1}, "7"),
+    ],
+)
+def test_unknown_key_raises_naming_the_key(data, key):
+    msg = _raises_naming(key, data)
+    assert "unknown key" in msg and "valid keys" in msg
+
+
+# ----------------------------------------------------------------- wrong types
+@pytest.mark.parametrize(
+    "data, key",
+    [
+        ({"data": {"train_points": "1000"}}, "data.train_points"),  # string for int
+        ({"data": {"train_points": 10.5}}, "data.train_points"),  # fractional for int
+        ({"data": {"seed": True}}, "data.seed"),  # bool for int
+        ({"train": {"xi1": True}}, "train.xi1"),  # bool for float
+        ({"data": {"step": "fast"}}, "data.step"),  # non-numeric string for float
+        ({"data": {"step": "nan"}}, "data.step"),  # numeric string, but not finite
+        ({"data": {"step": [0.1]}}, "data.step"),  # list for scalar
+        ({"name": ["paper"]}, "name"),  # list for string
+        ({"name": 3}, "name"),  # number for string
+        ({"model": {"direct_input": 1}}, "model.direct_input"),  # int for bool
+        ({"model": {"direct_input": "yes"}}, "model.direct_input"),
+        ({"arm": {"lengths": 2.0}}, "arm.lengths"),  # scalar for list
+        ({"arm": {"lengths": [2.0, "x", 1.0]}}, "arm.lengths[1]"),  # bad list element
+        ({"model": {"hidden": [15, 2.5]}}, "model.hidden[1]"),
+        ({"arm": {"lengths": None}}, "arm.lengths"),  # null for a required value
+        ({"data": 5}, "data"),  # scalar for a section
+        ({"data": {"region": [1, 2]}}, "data.region"),
+        ({"train": {"lr": float("nan")}}, "train.lr"),  # non-finite
+        ({"train": {"lr": float("inf")}}, "train.lr"),
+        ({"eval": {"control": {"cases": [5]}}}, "eval.control.cases[0]"),
+    ],
+)
+def test_wrong_type_raises_naming_the_key(data, key):
+    _raises_naming(key, data)
+
+
+def test_top_level_not_a_mapping_raises():
+    with pytest.raises(ConfigError, match="^config:"):
+        config_from_dict([1, 2])
+
+
+def test_integral_float_for_int_and_int_for_float_are_accepted():
+    cfg = config_from_dict({"data": {"train_points": 100.0, "step": 1}})
+    assert cfg.data.train_points == 100 and type(cfg.data.train_points) is int
+    assert cfg.data.step == 1.0 and type(cfg.data.step) is float
+
+
+def test_yaml_exponent_without_dot_is_read_as_number(tmp_path):
+    # PyYAML (YAML 1.1) returns "1e-12" as a string; a float key must still take it
+    p = tmp_path / "c.yaml"
+    p.write_text("data:\n  tol: 1e-12\n")
+    assert load_config(p).data.tol == 1e-12
+    assert apply_overrides({}, ["data.tol=1e-11"]) == {"data": {"tol": "1e-11"}}
+    assert config_from_dict(apply_overrides({}, ["data.tol=1e-11"])).data.tol == 1e-11
+
+
+def test_optional_values_accept_null():
+    cfg = config_from_dict({"arm": {"weights": None}, "data": {"home": None}, "eval": {"line": None, "control": None}})
+    assert cfg.arm.weights is None and cfg.eval.line is None
+
+
+# ---------------------------------------------------------------- value ranges
+@pytest.mark.parametrize(
+    "data, key",
+    [
+        ({"data": {"train_points": 0}}, "data.train_points"),
+        ({"data": {"train_points": -5}}, "data.train_points"),
+        ({"data": {"test_points": 0}}, "data.test_points"),
+        ({"data": {"sequence_length": 0}}, "data.sequence_length"),
+        ({"arm": {"lengths": [2.0, 0.0, 1.0]}}, "arm.lengths[1]"),
+        ({"arm": {"lengths": [2.0, 1.0, -1.0]}}, "arm.lengths[2]"),
+        ({"arm": {"lengths": [2.0, 1.0]}}, "arm.lengths"),
+        ({"arm": {"weights": [1.0, 1.0]}}, "arm.weights"),
+        ({"arm": {"weights": [1.0, 0.0, 1.0]}}, "arm.weights[1]"),
+        ({"train": {"xi1": 0.9, "xi2": 0.9}}, "train.xi1"),
+        ({"train": {"xi1": 0.95, "xi2": 0.9}}, "train.xi1"),
+        ({"train": {"xi1": 0.0}}, "train.xi1"),
+        ({"train": {"xi2": 1.0}}, "train.xi1"),
+        ({"train": {"eta_min": 10.0}}, "train.eta_max"),
+        ({"train": {"eta_init": 11.0}}, "train.eta_init"),
+        ({"data": {"region": {"r_min": 2.0, "r_max": 2.0}}}, "data.region"),
+        ({"data": {"region": {"r_min": 3.0, "r_max": 2.0}}}, "data.region"),
+        ({"data": {"region": {"margin": 2.0}}}, "data.region"),  # margins eat the whole annulus
+        ({"data": {"region": {"angle_min_deg": 90, "angle_max_deg": 0}}}, "data.region"),
+        ({"data": {"region": {"r_min": 0.1}}}, "data.region.r_min"),  # inside the arm's inner reach 0.5
+        ({"data": {"region": {"r_max": 4.0}}}, "data.region.r_max"),  # beyond the reach 3.5
+        ({"data": {"region": {"margin": -0.1}}}, "data.region.margin"),
+        ({"data": {"region": {"kind": "disc"}}}, "data.region.kind"),
+        ({"data": {"z_range": [0.1, -0.1]}}, "data.z_range"),
+        ({"data": {"z_range": [0.1, 0.2]}}, "data.z_range"),
+        ({"data": {"z_range": [0.0]}}, "data.z_range"),
+        ({"data": {"z_zero_fraction": 1.5}}, "data.z_zero_fraction"),
+        ({"data": {"q0_mode": "prev"}}, "data.q0_mode"),
+        ({"data": {"paths": "spiral"}}, "data.paths"),
+        ({"data": {"home": [0.0, 0.0]}}, "data.home"),
+        ({"data": {"tol": 0.0}}, "data.tol"),
+        ({"data": {"max_joint_step": -1.0}}, "data.max_joint_step"),
+        ({"model": {"hidden": []}}, "model.hidden"),
+        ({"model": {"hidden": [15, 0]}}, "model.hidden[1]"),
+        ({"model": {"memory_delay": 2}}, "model.memory_delay"),
+        ({"model": {"kind": "rnn"}}, "model.kind"),
+        ({"train": {"optimizer": "sgd"}}, "train.optimizer"),
+        ({"train": {"dtype": "float16"}}, "train.dtype"),
+        ({"train": {"device": "tpu"}}, "train.device"),
+        ({"train": {"lr": 0.0}}, "train.lr"),
+        ({"train": {"time_limit_s": 0}}, "train.time_limit_s"),
+        ({"eval": {"line": {"samples": 1}}}, "eval.line.samples"),
+        ({"eval": {"line": {"start": [0.0]}}}, "eval.line.start"),
+        ({"eval": {"control": {"dt": 0.0}}}, "eval.control.dt"),
+        ({"eval": {"control": {"dt": 1e-9}}}, "eval.control.dt"),
+        ({"eval": {"control": {"controllers": ["rmrc", "pid"]}}}, "eval.control.controllers[1]"),
+        ({"eval": {"control": {"cases": []}}}, "eval.control.cases"),
+        ({"eval": {"control": {"cases": [{"start": [0.0]}]}}}, "eval.control.cases[0]"),
+    ],
+)
+def test_out_of_range_value_raises_naming_the_key(data, key):
+    _raises_naming(key, data)
+
+
+# ------------------------------------------------------------------- overrides
+def test_apply_overrides_sets_existing_and_new_nested_paths_without_mutating_input():
+    base = {"train": {"max_iter": 100, "lr": 0.1}}
+    out = apply_overrides(base, ["train.max_iter=5", "eval.control.dt=0.01", "arm.lengths=[1, 1, 1]", "name=x"])
+    assert out == {"train": {"max_iter": 5, "lr": 0.1}, "eval": {"control": {"dt": 0.01}},
+                   "arm": {"lengths": [1, 1, 1]}, "name": "x"}
+    assert base == {"train": {"max_iter": 100, "lr": 0.1}}
+    cfg = config_from_dict(out)
+    assert cfg.train.max_iter == 5 and cfg.eval.control.dt == 0.01 and cfg.arm.lengths == [1.0, 1.0, 1.0]
+
+
+def test_later_override_wins_and_value_is_parsed_as_yaml():
+    out = apply_overrides({}, ["train.max_iter=5", "train.max_iter=7", "eval.line=null", "name=a=b"])
+    assert out["train"]["max_iter"] == 7 and out["eval"]["line"] is None and out["name"] == "a=b"
+
+
+@pytest.mark.parametrize(
+    "item, fragment",
+    [
+        ("train.max_iter", "expected key=value"),
+        ("=5", "empty key"),
+        ("  =5", "empty key"),
+        ("train.max_iter=[1", "not valid YAML"),
+        ("train.max_iter.x=1", "not a section"),
+    ],
+)
+def test_bad_override_raises_config_error(item, fragment):
+    with pytest.raises(ConfigError, match=fragment):
+        apply_overrides({"train": {"max_iter": 3}}, [item])
+
+
+# ------------------------------------------------------------------ bad files
+def test_missing_file_raises(tmp_path):
+    with pytest.raises(ConfigError, match="not found"):
+        load_config(tmp_path / "missing.yaml")
+
+
+def test_directory_raises(tmp_path):
+    with pytest.raises(ConfigError, match="directory"):
+        load_config(tmp_path)
+
+
+@pytest.mark.parametrize(
+    "content",
+    [b"train: [1, 2\n", b"a: b: c\n", b"\tname: x\n", b"key: 'unterminated\n"],
+)
+def test_non_yaml_file_raises(tmp_path, content):
+    p = tmp_path / "bad.yaml"
+    p.write_bytes(content)
+    with pytest.raises(ConfigError, match="not valid YAML"):
+        load_config(p)
+
+
+@pytest.mark.parametrize("content", [b"- 1\n- 2\n", b"just a string\n", b"42\n"])
+def test_yaml_that_is_not_a_mapping_raises(tmp_path, content):
+    p = tmp_path / "list.yaml"
+    p.write_bytes(content)
+    with pytest.raises(ConfigError, match="mapping"):
+        load_config(p)
+
+
+def test_binary_file_raises(tmp_path):
+    p = tmp_path / "bin.yaml"
+    p.write_bytes(b"\xff\xfe\x00\x81" * 20)
+    with pytest.raises(ConfigError):
+        load_config(p)
+
+
+# ---------------------------------------------------------------- content hash
+def test_content_hash_is_stable_and_order_independent():
+    d = config_to_dict(C.Config())
+    h = content_hash(d)
+    assert h == content_hash(config_to_dict(C.Config()))
+    reordered = json.loads(json.dumps(d, sort_keys=True))
+    reordered = {k: reordered[k] for k in reversed(list(reordered))}
+    assert content_hash(reordered) == h
+    assert len(h) == 16 and int(h, 16) >= 0
+    # same config written differently (ints for floats) hashes the same
+    assert content_hash(config_to_dict(config_from_dict({"arm": {"lengths": [2, 1, 0.5]}}))) == h
+
+
+def test_content_hash_is_the_same_in_another_process():
+    d = config_to_dict(C.Config())
+    code = "from mnn_torch import config as C; print(C.content_hash(C.config_to_dict(C.Config())))"
+    env = {**os.environ, "PYTHONHASHSEED": "12345", "PYTHONPATH": os.pathsep.join(sys.path)}
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, check=True)
+    assert out.stdout.strip() == content_hash(d)
+
+
+@pytest.mark.parametrize("override", ["data.seed=1", "train.lr=0.02", "arm.lengths=[2, 1, 0.6]", "name=x",
+                                      "eval.control={}"])
+def test_content_hash_changes_when_a_value_changes(override):
+    base = content_hash(config_to_dict(C.Config()))
+    assert content_hash(config_to_dict(config_from_dict(apply_overrides({}, [override])))) != base
+
+
+# ------------------------------------------------------------ edge values
+def test_huge_integer_for_float_key_raises_config_error():
+    with pytest.raises(ConfigError, match=r"^data\.step:"):
+        config_from_dict({"data": {"step": 10**400}})
+
+
+
+
+# ---------------------------------------------------------- property: no crash
+def _all_keys():
+    keys = set()
+    for cls in (C.Config, C.ArmConfig, C.RegionConfig, C.DataConfig, C.ModelConfig, C.TrainConfig,
+                C.LineConfig, C.CaseConfig, C.ControlConfig, C.EvalConfig):
+        keys |= {f.name for f in dataclasses.fields(cls)}
+    return sorted(keys)
+
+
+KEYS = _all_keys()
+# Ints are kept within float range: a larger one hits the OverflowError bug above.
+scalars = st.one_of(
+    st.none(),
+    st.booleans(),
+    st.integers(min_value=-(2**63), max_value=2**63),
+    st.floats(allow_nan=True, allow_infinity=True),
+    st.sampled_from([0, 1, -1, 0.5, 1e-300, 1e300, 3, 15, 1000]),
+    st.text(max_size=8),
+    st.sampled_from(["mnn", "mlp", "sector", "previous", "fixed", "raster", "mixed", "adam", "cpu", "cuda:0",
+                     "float32", "rmrc", "X1"]),
+)
+key_st = st.one_of(st.sampled_from(KEYS), st.text(max_size=6), st.integers(-3, 3))
+junk = st.recursive(
+    scalars,
+    lambda inner: st.one_of(st.lists(inner, max_size=5), st.dictionaries(key_st, inner, max_size=5)),
+    max_leaves=25,
+)
+
+
+def _defaults_dict():
+    d = config_to_dict(C.Config())
+    d["eval"]["control"] = dataclasses.asdict(C.ControlConfig())
+    return d
+
+
+def _paths(node, prefix=()):
+    """Every real path (sections, leaves, list items) of the default config tree."""
+    out = []
+    items = node.items() if isinstance(node, dict) else enumerate(node) if isinstance(node, list) else ()
+    for k, v in items:
+        out.append(prefix + (k,))
+        out += _paths(v, prefix + (k,))
+    return out
+
+
+PATHS = _paths(_defaults_dict())
+
+
+def _set(d, path, value):
+    node = d
+    for p in path[:-1]:
+        node = node[p]
+    node[path[-1]] = value
+
+
+@st.composite
+def config_like(draw):
+    kind = draw(st.integers(0, 2))
+    if kind == 0:  # arbitrary junk
+        return draw(junk)
+    if kind == 1:  # sections with valid key names and junk values
+        return draw(st.dictionaries(st.sampled_from(KEYS), junk, max_size=6))
+    # a valid config with one to three real places replaced by a scalar or by junk
+    d = _defaults_dict()
+    for _ in range(draw(st.integers(1, 3))):
+        path = draw(st.sampled_from(PATHS))
+        try:
+            _set(d, path, draw(st.one_of(scalars, scalars, junk)))
+        except (KeyError, IndexError, TypeError):
+            pass  # an earlier replacement removed this path
+    return d
+
+
+@settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(config_like())
+def test_config_from_dict_returns_config_or_raises_config_error(data):
+    try:
+        cfg = config_from_dict(data)
+    except ConfigError as e:
+        assert str(e)  # a message, naming something
+        return
+    assert isinstance(cfg, C.Config)
+    C.validate(cfg)  # what was returned is valid
