@@ -20,18 +20,27 @@ data:
   step: 0.1                # metres between successive points
   z_range: [-0.1, 0.1]
   z_zero_fraction: 0.5
-  q0_mode: previous        # q0 = previous configuration (the paper's wording)
+  # q0 = the fixed home posture. The paper's wording suggests q0 = previous
+  # configuration, but that makes q path-dependent (the minimal-displacement
+  # rule is not integrable): no network we trained gets near Table 1 with it
+  # (see the ablation in README.md). `mnn ablation` measures both readings.
+  q0_mode: fixed
   seed: 0
 model:
   kind: mnn
   hidden: [15]             # NBCC = 1, 15 cells (I^2 < 15 < 2 O^2)
-  memory_delay: 1
-  direct_input: false      # the paper's W^0 = 0
+  # d = 0: the memory at k holds V up to k. The literal d = 1 with W^0 = 0
+  # never lets the output at k see the input at k (measured in the ablation).
+  memory_delay: 0
+  direct_input: false      # the paper's W^0 = 0 (clear in the paper: kept)
   carry_state: false
 train:
-  optimizer: goldstein
-  direction: sd
-  max_iter: 3000
+  optimizer: goldstein     # the paper's step-size rule, eqs. (9)-(10)
+  # The paper's steepest descent stalls near SSE 0.36 after 150 s (optimizer
+  # table); the same Goldstein step along L-BFGS directions reaches Table 1.
+  direction: lbfgs
+  max_iter: 15000
+  patience: 2000
   dtype: float64
   seed: 0
 eval:

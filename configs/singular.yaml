@@ -18,17 +18,18 @@ data:
   step: 0.1
   z_range: [-0.05, 0.05]
   z_zero_fraction: 0.5
-  q0_mode: previous
+  q0_mode: fixed           # as configs/paper.yaml, for the same reason
   seed: 0
 model:
   kind: mnn
   hidden: [15]
-  memory_delay: 1
+  memory_delay: 0
   direct_input: false
 train:
   optimizer: goldstein
-  direction: sd
-  max_iter: 3000
+  direction: lbfgs
+  max_iter: 10000
+  patience: 2000
   dtype: float64
 eval:
   line: null

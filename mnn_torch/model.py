@@ -1,0 +1,483 @@
+"""The Memory Neural Network (MNN) and its static-MLP ablation baseline.
+
+Paper section 3 ("Generalized MNN equations" and "Double back-propagation";
+docs/paper.md section 2). Layers c = 0 (input), 1..NBCC (hidden, sigmoid) and
+N = NBCC + 1 (linear output). The input layer and every hidden layer carry
+memory neurons (:class:`mnn_torch.memory.MemoryNeurons`):
+
+    V^0(k)  = u(k)                                           (normalised input)
+    Vm^c(k) = M^c Vm^c(k-1) + (I - M^c) V^c(k-d)             c = 0..NBCC
+    A^c(k)  = Wm^(c-1) Vm^(c-1)(k) + W^(c-1) V^(c-1)(k) + B^c   c = 1..N
+    V^c(k)  = sigmoid(A^c(k))  (c <= NBCC),   V^N(k) = A^N(k)
+
+d = 1 is the paper's equation; d = 0 lets the memory see V^c(k) as well.
+W^0 = 0 in the paper ("to avoid direct relation between input and output");
+here it is simply not created unless ``direct_input=True``.
+
+Parameter names follow the paper's indices: ``stages[c]`` is everything that
+maps layer c to layer c + 1, i.e. ``stages.{c}.memory.theta`` (M^c through
+M = sigmoid(theta)), ``stages.{c}.wm`` (Wm^c), ``stages.{c}.w`` (W^c) and
+``stages.{c}.bias`` (B^(c+1)). Weights are ``(NBC(c+1), NBC(c))`` as in
+``nn.Linear``.
+
+The network sees normalised data; the normalisation is stored with the model
+(buffers ``in_mean``, ``in_std``, ``out_mean``, ``out_std``) and ``forward``
+takes and returns raw units.
+"""
+
+from __future__ import annotations
+
+from typing import Any, Dict, List, Optional, Sequence, Tuple
+
+import torch
+import torch.nn.functional as F
+from torch import Tensor, nn
+
+from mnn_torch.memory import MemoryNeurons, memory_loop, memory_scan
+
+__all__ = ["MNN", "StaticMLP", "build_model", "sse_loss", "adjoint_gradients"]
+
+State = Tuple[Tensor, ...]
+
+
+def _uniform_(param: Tensor, bound: float, generator: Optional[torch.Generator]) -> None:
+    """Fill ``param`` with U[-bound, bound] draws from ``generator`` (or the global RNG)."""
+    device = generator.device if generator is not None else param.device
+    values = torch.empty(param.shape, dtype=param.dtype, device=device)
+    values.uniform_(-bound, bound, generator=generator)
+    param.copy_(values)
+
+
+def _check_sizes(n_in: int, hidden: Sequence[int], n_out: int) -> List[int]:
+    sizes = [n_in, *hidden, n_out]
+    for name, value in [("n_in", n_in), ("n_out", n_out)] + [
+        (f"hidden[{i}]", h) for i, h in enumerate(hidden)
+    ]:
+        if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+            raise ValueError(f"{name} must be a positive int, got {value!r}")
+    return sizes
+
+
+class _Normalized(nn.Module):
+    """Input/output normalisation buffers shared by :class:`MNN` and :class:`StaticMLP`."""
+
+    def __init__(self, n_in: int, n_out: int) -> None:
+        super().__init__()
+        self.register_buffer("in_mean", torch.zeros(n_in))
+        self.register_buffer("in_std", torch.ones(n_in))
+        self.register_buffer("out_mean", torch.zeros(n_out))
+        self.register_buffer("out_std", torch.ones(n_out))
+
+    @torch.no_grad()
+    def set_normalization(self, in_mean, in_std, out_mean, out_std) -> None:
+        """Store the data normalisation: ``x = (u - in_mean) / in_std``, ``y = out_mean + out_std * net``.
+
+        Args: array-likes of shape (n_in,), (n_in,), (n_out,), (n_out,) (or
+        scalars); the stds must be > 0.
+        """
+        for name, value in [
+            ("in_mean", in_mean),
+            ("in_std", in_std),
+            ("out_mean", out_mean),
+            ("out_std", out_std),
+        ]:
+            buffer = getattr(self, name)
+            tensor = torch.as_tensor(value, dtype=buffer.dtype, device=buffer.device)
+            if tensor.dim() > 1 or (tensor.dim() == 1 and tensor.shape != buffer.shape):
+                raise ValueError(f"{name} must have shape {tuple(buffer.shape)}, got {tuple(tensor.shape)}")
+            if not torch.isfinite(tensor).all():
+                raise ValueError(f"{name} must be finite")
+            if name.endswith("std") and not (tensor > 0).all():
+                raise ValueError(f"{name} must be > 0 everywhere, got {tensor.tolist()}")
+            buffer.copy_(tensor)
+
+    def _normalize(self, u: Tensor) -> Tensor:
+        return (u - self.in_mean) / self.in_std
+
+    def _denormalize(self, v: Tensor) -> Tensor:
+        return torch.addcmul(self.out_mean, self.out_std, v)
+
+
+class _Stage(nn.Module):
+    """The connections from layer c to layer c + 1: M^c, Wm^c, W^c (optional), B^(c+1)."""
+
+    def __init__(self, n_from: int, n_to: int, direct: bool, delay: int, parallel: bool) -> None:
+        super().__init__()
+        self.memory = MemoryNeurons(n_from, delay=delay, parallel=parallel)
+        self.wm = nn.Parameter(torch.empty(n_to, n_from))
+        if direct:
+            self.w = nn.Parameter(torch.empty(n_to, n_from))
+        else:
+            self.register_parameter("w", None)
+        self.bias = nn.Parameter(torch.empty(n_to))
+
+
+class MNN(_Normalized):
+    """Memory Neural Network (paper section 3), batch-first.
+
+    Args:
+        n_in: NBC(0), number of inputs.
+        hidden: NBC(1..NBCC), hidden layer sizes (sigmoid neurons).
+        n_out: NBC(N), number of (linear) outputs.
+        memory_delay: d in {1, 0}; 1 is the paper's Vm(k) = M Vm(k-1) + (I - M) V(k-1).
+        direct_input: create W^0 (the paper fixes W^0 = 0: the first hidden
+            layer then sees the input only through its memory neurons).
+        parallel: evaluate the memory recurrence with the doubling scan (True)
+            or the reference step loop (False).
+        init_range: weights and biases start U[-init_range, init_range]
+            (paper: [-1, 1]); memory coefficients as in ``MemoryNeurons``.
+
+    The state is a flat tuple ``(Vm^0, V^0, Vm^1, V^1, ..., Vm^NBCC, V^NBCC)``
+    of the last time step, each (B, NBC(c)), in normalised units.
+    """
+
+    kind = "mnn"
+
+    def __init__(
+        self,
+        n_in: int,
+        hidden: Sequence[int],
+        n_out: int,
+        memory_delay: int = 1,
+        direct_input: bool = False,
+        parallel: bool = True,
+        init_range: float = 1.0,
+    ) -> None:
+        sizes = _check_sizes(n_in, list(hidden), n_out)
+        if memory_delay not in (0, 1):
+            raise ValueError(f"memory_delay must be 0 or 1, got {memory_delay!r}")
+        if not init_range > 0:
+            raise ValueError(f"init_range must be > 0, got {init_range!r}")
+        super().__init__(n_in, n_out)
+        self.n_in, self.hidden, self.n_out = n_in, [int(h) for h in hidden], n_out
+        self.memory_delay = int(memory_delay)
+        self.direct_input = bool(direct_input)
+        self.parallel = bool(parallel)
+        self.init_range = float(init_range)
+        self.sizes = sizes
+        self.stages = nn.ModuleList(
+            _Stage(sizes[c], sizes[c + 1], c > 0 or self.direct_input, self.memory_delay, self.parallel)
+            for c in range(len(sizes) - 1)
+        )
+        self.reset_parameters()
+
+    @torch.no_grad()
+    def reset_parameters(self, generator: Optional[torch.Generator] = None) -> None:
+        """Re-draw all parameters (global RNG or ``generator``), layer by layer."""
+        for stage in self.stages:
+            stage.memory.reset_parameters(generator)
+            for param in (stage.wm, stage.w, stage.bias):
+                if param is not None:
+                    _uniform_(param, self.init_range, generator)
+
+    def init_state(
+        self,
+        batch: int,
+        dtype: Optional[torch.dtype] = None,
+        device: Optional[torch.device] = None,
+    ) -> State:
+        """The zero state: ``2 * (NBCC + 1)`` tensors, (batch, NBC(c)) each."""
+        state: List[Tensor] = []
+        for stage in self.stages:
+            state.extend(stage.memory.init_state(batch, dtype or self.in_mean.dtype, device or self.in_mean.device))
+        return tuple(state)
+
+    def _run(self, x: Tensor, state: State) -> Tuple[List[Tensor], List[Tensor], State]:
+        """All layer activities for a normalised input sequence.
+
+        Args:
+            x: (B, T, n_in) normalised input V^0.
+            state: as returned by ``init_state``.
+
+        Returns:
+            ``(v, vm, new_state)``: v[c] = V^c for c = 0..N and vm[c] = Vm^c
+            for c = 0..NBCC, each (B, T, NBC(c)).
+        """
+        if len(state) != 2 * len(self.stages):
+            raise ValueError(f"state must hold {2 * len(self.stages)} tensors, got {len(state)}")
+        last = len(self.stages) - 1
+        v, vs, vms, new_state = x, [x], [], []
+        for c, stage in enumerate(self.stages):
+            vm, layer_state = stage.memory(v, (state[2 * c], state[2 * c + 1]))
+            a = F.linear(vm, stage.wm, stage.bias)
+            if stage.w is not None:
+                a = a + F.linear(v, stage.w)
+            v = torch.sigmoid(a) if c < last else a
+            vs.append(v)
+            vms.append(vm)
+            new_state.extend(layer_state)
+        return vs, vms, tuple(new_state)
+
+    def forward(self, u: Tensor, state: Optional[State] = None) -> Tuple[Tensor, State]:
+        """Run a batch of sequences.
+
+        Args:
+            u: (B, T, n_in) raw inputs.
+            state: state after the previous chunk of the same sequences;
+                zeros (``init_state``) when None.
+
+        Returns:
+            ``(y, state)``: y (B, T, n_out) raw outputs and the state after the
+            last step, so that running a sequence in chunks equals running it whole.
+        """
+        if u.dim() != 3:
+            raise ValueError(f"u must be (B, T, n_in), got shape {tuple(u.shape)}")
+        if state is None:
+            state = self.init_state(u.shape[0], u.dtype, u.device)
+        vs, _, state = self._run(self._normalize(u), state)
+        return self._denormalize(vs[-1]), state
+
+    def step(self, u_k: Tensor, state: State) -> Tuple[Tensor, State]:
+        """One time step (the streaming call of a control loop).
+
+        Args:
+            u_k: (B, n_in) raw input at time k.
+            state: state after time k-1 (``init_state`` at the start).
+
+        Returns:
+            ``(y_k, state)``: y_k (B, n_out) raw output and the state after time k.
+        """
+        v = (u_k - self.in_mean) / self.in_std
+        new_state: List[Tensor] = []
+        last = len(self.stages) - 1
+        for c, stage in enumerate(self.stages):
+            vm, layer_state = stage.memory.step(v, (state[2 * c], state[2 * c + 1]))
+            new_state.extend(layer_state)
+            a = F.linear(vm, stage.wm, stage.bias)
+            if stage.w is not None:
+                a = a + F.linear(v, stage.w)
+            v = torch.sigmoid(a) if c < last else a
+        return torch.addcmul(self.out_mean, self.out_std, v), tuple(new_state)
+
+    def config(self) -> Dict[str, Any]:
+        """JSON-able constructor arguments (plus ``kind``) for :meth:`from_config` / :func:`build_model`."""
+        return {
+            "kind": self.kind,
+            "n_in": self.n_in,
+            "hidden": list(self.hidden),
+            "n_out": self.n_out,
+            "memory_delay": self.memory_delay,
+            "direct_input": self.direct_input,
+            "parallel": self.parallel,
+            "init_range": self.init_range,
+        }
+
+    @classmethod
+    def from_config(cls, d: Dict[str, Any]) -> "MNN":
+        """Inverse of :meth:`config` (parameters freshly initialised; load a state_dict after)."""
+        d = dict(d)
+        kind = d.pop("kind", cls.kind)
+        if kind != cls.kind:
+            raise ValueError(f"config is for kind {kind!r}, not {cls.kind!r}")
+        return cls(**d)
+
+
+class StaticMLP(_Normalized):
+    """Static multilayer perceptron: the MNN without memory neurons (ablation baseline).
+
+    ``V^(c+1) = sigmoid(W^c V^c + B^(c+1))`` for hidden layers, linear output;
+    the output at time k depends on u(k) only. Same interface as :class:`MNN`
+    (the state is an empty tuple); ``forward`` accepts any ``(..., n_in)``.
+    Parameters: ``layers.{c}.weight`` (W^c) and ``layers.{c}.bias`` (B^(c+1)).
+    """
+
+    kind = "mlp"
+
+    def __init__(self, n_in: int, hidden: Sequence[int], n_out: int, init_range: float = 1.0) -> None:
+        sizes = _check_sizes(n_in, list(hidden), n_out)
+        if not init_range > 0:
+            raise ValueError(f"init_range must be > 0, got {init_range!r}")
+        super().__init__(n_in, n_out)
+        self.n_in, self.hidden, self.n_out = n_in, [int(h) for h in hidden], n_out
+        self.init_range = float(init_range)
+        self.sizes = sizes
+        self.layers = nn.ModuleList(nn.Linear(sizes[c], sizes[c + 1]) for c in range(len(sizes) - 1))
+        self.reset_parameters()
+
+    @torch.no_grad()
+    def reset_parameters(self, generator: Optional[torch.Generator] = None) -> None:
+        """Re-draw all weights and biases U[-init_range, init_range]."""
+        for layer in self.layers:
+            _uniform_(layer.weight, self.init_range, generator)
+            _uniform_(layer.bias, self.init_range, generator)
+
+    def init_state(
+        self,
+        batch: int = 1,
+        dtype: Optional[torch.dtype] = None,
+        device: Optional[torch.device] = None,
+    ) -> State:
+        """The (empty) state of a static map."""
+        return ()
+
+    def _run(self, x: Tensor) -> List[Tensor]:
+        """Layer activities V^0..V^N for a normalised input x (..., n_in)."""
+        vs = [x]
+        last = len(self.layers) - 1
+        for c, layer in enumerate(self.layers):
+            a = layer(vs[-1])
+            vs.append(torch.sigmoid(a) if c < last else a)
+        return vs
+
+    def forward(self, u: Tensor, state: Optional[State] = None) -> Tuple[Tensor, State]:
+        """u (..., n_in) raw inputs -> ``(y, ())`` with y (..., n_out) raw outputs."""
+        return self._denormalize(self._run(self._normalize(u))[-1]), ()
+
+    def step(self, u_k: Tensor, state: State = ()) -> Tuple[Tensor, State]:
+        """u_k (B, n_in) -> ``(y_k, ())`` with y_k (B, n_out)."""
+        return self.forward(u_k)
+
+    def config(self) -> Dict[str, Any]:
+        """JSON-able constructor arguments (plus ``kind``)."""
+        return {
+            "kind": self.kind,
+            "n_in": self.n_in,
+            "hidden": list(self.hidden),
+            "n_out": self.n_out,
+            "init_range": self.init_range,
+        }
+
+    @classmethod
+    def from_config(cls, d: Dict[str, Any]) -> "StaticMLP":
+        """Inverse of :meth:`config`."""
+        d = dict(d)
+        kind = d.pop("kind", cls.kind)
+        if kind != cls.kind:
+            raise ValueError(f"config is for kind {kind!r}, not {cls.kind!r}")
+        return cls(**d)
+
+
+_KINDS = {MNN.kind: MNN, StaticMLP.kind: StaticMLP}
+
+
+def build_model(kind: str, **kwargs: Any) -> nn.Module:
+    """``build_model("mnn", n_in=3, hidden=[15], n_out=3)``; also ``build_model(**model.config())``."""
+    if kind not in _KINDS:
+        raise ValueError(f"unknown model kind {kind!r}; choose one of {sorted(_KINDS)}")
+    return _KINDS[kind](**kwargs)
+
+
+def sse_loss(y: Tensor, y_target: Tensor, mask: Optional[Tensor] = None) -> Tensor:
+    """The paper's training criterion (Table 1 "SSE").
+
+        J = 1/NBC(N) sum_s J_s,   J_s = 1/2 sum_{b,k} mask[b,k] (y_s[b,k] - y_s^d[b,k])^2
+
+    Args:
+        y, y_target: (..., n_out) outputs and targets (raw units).
+        mask: (...) weights, 0/1 for padding; None means all ones.
+
+    Returns:
+        Scalar J.
+    """
+    sq = (y - y_target).square()
+    if mask is not None:
+        sq = sq * mask.unsqueeze(-1).to(sq.dtype)
+    return 0.5 * sq.sum() / y.shape[-1]
+
+
+def _output_adjoint(model: _Normalized, v_out: Tensor, y_target: Tensor, mask: Optional[Tensor]):
+    """Loss J and psi^N = dJ/dA^N = out_std * mask * (y - y^d) / NBC(N), (..., n_out)."""
+    y = model._denormalize(v_out)
+    err = y - y_target
+    if mask is not None:
+        err = err * mask.unsqueeze(-1).to(err.dtype)
+    loss = sse_loss(y, y_target, mask)
+    return loss, err * (model.out_std / y.shape[-1])
+
+
+def _outer_sum(psi: Tensor, v: Tensor) -> Tensor:
+    """sum over all leading dims of psi_k v_k^T: (..., n) x (..., m) -> (n, m)."""
+    return psi.reshape(-1, psi.shape[-1]).T @ v.reshape(-1, v.shape[-1])
+
+
+@torch.no_grad()
+def adjoint_gradients(
+    model: nn.Module,
+    u: Tensor,
+    y_target: Tensor,
+    mask: Optional[Tensor] = None,
+    state: Optional[State] = None,
+) -> Tuple[Tensor, Dict[str, Tensor]]:
+    """The paper's "double back-propagation": J and dJ/dparameters without autograd.
+
+    Spatial recursion over layers c = N down to 0, temporal recursion over
+    k = K down to 1 (here K = T - 1 down to 0). With the multipliers taken as
+    total derivatives, psi^c_k = dJ/dA^c(k) and psi^mc_k = dJ/dVm^c(k) (the
+    paper's Lagrangian gives the same recursions with the opposite sign of psi,
+    hence its minus signs)::
+
+        psi^N_k   = out_std (y(k) - y^d(k)) mask(k) / NBC(N)                output layer
+        psi^mc_k  = M^c psi^mc_(k+1) + Wm^cT psi^(c+1)_k,  psi^mc_K+1 = 0   temporal
+        dJ/dV^c_k = W^cT psi^(c+1)_k + (I - M^c) psi^mc_(k+d)               spatial
+        psi^c_k   = F^c_k dJ/dV^c_k,  F^c_k = V^c(k) (1 - V^c(k))          sigmoid'
+        dJ/dWm^c  = sum_k psi^(c+1)_k Vm^c(k)^T,  dJ/dW^c = sum_k psi^(c+1)_k V^c(k)^T
+        dJ/dB^c   = sum_k psi^c_k
+        dJ/dM^c   = sum_k (Vm^c(k-1) - V^c(k-d)) psi^mc_k,   dJ/dtheta^c = M^c (1 - M^c) dJ/dM^c
+
+    (psi^mc_(T) is 0 for d = 1: V^c(T-1) only feeds the next, unseen chunk.)
+    The temporal recursion is the memory recurrence run backwards, evaluated
+    by :func:`memory_scan` (``reverse=True``), or the loop if
+    ``model.parallel`` is False. For a :class:`StaticMLP` only the spatial
+    recursion remains.
+
+    Args:
+        model: an :class:`MNN` (or :class:`StaticMLP`).
+        u: (B, T, n_in) raw inputs ((..., n_in) for a StaticMLP).
+        y_target: (B, T, n_out) raw targets.
+        mask: (B, T) 0/1 (padding at the end of sequences), None for all ones.
+        state: initial state (no gradient flows to it); zeros when None.
+
+    Returns:
+        ``(loss, grads)``: J as in :func:`sse_loss` and a dict name -> tensor
+        in the order and shapes of ``model.named_parameters()``.
+    """
+    grads: Dict[str, Tensor] = {}
+    if isinstance(model, StaticMLP):
+        vs = model._run(model._normalize(u))
+        loss, psi = _output_adjoint(model, vs[-1], y_target, mask)
+        for c in range(len(model.layers) - 1, -1, -1):
+            layer = model.layers[c]
+            grads[f"layers.{c}.weight"] = _outer_sum(psi, vs[c])
+            grads[f"layers.{c}.bias"] = psi.reshape(-1, psi.shape[-1]).sum(0)
+            if c > 0:
+                psi = (psi @ layer.weight) * vs[c] * (1.0 - vs[c])
+        return loss, {name: grads[name] for name, _ in model.named_parameters()}
+    if not isinstance(model, MNN):
+        raise TypeError(f"adjoint_gradients supports MNN and StaticMLP, not {type(model).__name__}")
+
+    if state is None:
+        state = model.init_state(u.shape[0], u.dtype, u.device)
+    vs, vms, _ = model._run(model._normalize(u), state)
+    loss, psi = _output_adjoint(model, vs[-1], y_target, mask)
+    delay = model.memory_delay
+    for c in range(len(model.stages) - 1, -1, -1):
+        stage = model.stages[c]
+        vm, v = vms[c], vs[c]
+        vm_start, v_start = state[2 * c], state[2 * c + 1]
+        m = stage.memory.coefficient
+        # psi holds psi^(c+1): the gradients of the connections into layer c + 1.
+        grads[f"stages.{c}.wm"] = _outer_sum(psi, vm)
+        grads[f"stages.{c}.bias"] = psi.sum((0, 1))
+        if stage.w is not None:
+            grads[f"stages.{c}.w"] = _outer_sum(psi, v)
+        # Temporal recursion: psi^mc_k = M^c psi^mc_(k+1) + Wm^cT psi^(c+1)_k.
+        drive = psi @ stage.wm
+        zeros = torch.zeros_like(vm_start)
+        if model.parallel:
+            psi_m = memory_scan(m, drive, zeros, reverse=True)
+        else:
+            psi_m = memory_loop(m, drive, zeros, reverse=True)
+        vm_prev = torch.cat([vm_start.unsqueeze(1), vm[:, :-1]], dim=1)
+        v_source = torch.cat([v_start.unsqueeze(1), v[:, :-1]], dim=1) if delay == 1 else v
+        grad_m = ((vm_prev - v_source) * psi_m).sum((0, 1))
+        grads[f"stages.{c}.memory.theta"] = grad_m * m * (1.0 - m)
+        if c == 0:
+            break
+        # Spatial recursion into layer c: through the memory (time k + d) and W^c (time k).
+        if delay == 1:
+            psi_m = torch.cat([psi_m[:, 1:], torch.zeros_like(psi_m[:, :1])], dim=1)
+        grad_v = (1.0 - m) * psi_m
+        if stage.w is not None:
+            grad_v = grad_v + psi @ stage.w
+        psi = grad_v * v * (1.0 - v)
+    return loss, {name: grads[name] for name, _ in model.named_parameters()}
