@@ -1,0 +1,354 @@
+"""Performance figures of the implementation, measured in one run (`mnn bench`).
+
+What is measured (all on the CPU this runs on; machine info is part of the
+result):
+
+- recurrence: the memory-neuron recurrence (paper section 3, docs/paper.md
+  section 2) forward + backward, the reference step loop
+  (:func:`memory_loop`) against the doubling scan (:func:`memory_scan`), for
+  K = 1000 and 10000 steps, 15 channels, B = 1, float64 (the training dtype).
+  ``recurrence_speedup`` is loop time / scan time at the largest K.
+- batched IK: 100k targets drawn area-uniformly from the paper's region
+  (first quadrant of the annulus, ``Sector.from_config``), z = 0, q0 = the
+  model's home posture. The network (float32, one batched static-map pass,
+  :func:`mnn_torch.solve.static_map`) against batched
+  :func:`solve_extended` from the fixed start q = home (float64, tol 1e-10):
+  ``batch_ik_speedup`` = solver time / network time, ``queries_per_s`` of the
+  network.
+- hybrid vs cold Newton on the same targets: the network's q refined by
+  Newton (:func:`mnn_torch.solve.solve` with ``refine=True``) against the
+  cold start from home. Iteration medians, the fraction converged to 1e-10,
+  and ``hybrid_solves_per_s`` (network + refinement, batched).
+- streaming latency of one query at B = 1 with the memory state carried:
+  ``model.step`` (float32, ``torch.inference_mode``) is ``latency_us_*``;
+  the same step traced with TorchScript, in the lean numpy path
+  (:class:`mnn_torch.export.NumpyStep`, float64) and, when onnxruntime is
+  installed, through the exported ONNX graph, under their own keys.
+- ``dataset_build_s``: building the paper's training and test sets from
+  scratch (``use_cache=False``).
+
+The model is trained in-process (300 Goldstein iterations with the L-BFGS
+direction on the paper config, float64; its SSE is reported) unless a
+checkpoint is given. ``quick=True`` shrinks every size so the run takes a few
+seconds (for CI; its numbers are not meaningful as performance figures).
+"""
+
+from __future__ import annotations
+
+import os
+import platform
+import tempfile
+import time
+from pathlib import Path
+from typing import Callable, Optional
+
+import numpy as np
+import torch
+
+from .config import Config, config_from_dict, load_config
+from .data import Sector, build_datasets, default_home
+from .kinematics import PlanarArm
+from .memory import memory_loop, memory_scan
+from .solve import solve, static_map
+from .solvers import solve_extended
+
+__all__ = ["SIZES", "bench_batch_ik", "bench_latency", "bench_recurrence", "figures", "machine_info", "paper_config", "run_bench"]
+
+#: Problem sizes of a full run and of ``quick``.
+SIZES = {
+    "full": {"recurrence_k": (1000, 10000), "targets": 100_000, "latency_calls": 20_000, "train_iter": 300,
+             "train_points": None, "test_points": None},
+    "quick": {"recurrence_k": (100, 1000), "targets": 2_000, "latency_calls": 2_000, "train_iter": 10,
+              "train_points": 60, "test_points": 30},
+}
+
+_REPO_PAPER = Path(__file__).resolve().parents[1] / "configs" / "paper.yaml"
+
+
+def machine_info() -> dict:
+    """Cores, CPU model, torch/numpy/python versions and torch's thread count."""
+    cpu = platform.processor() or ""
+    try:
+        with open("/proc/cpuinfo") as f:
+            for line in f:
+                if line.startswith("model name"):
+                    cpu = line.split(":", 1)[1].strip()
+                    break
+    except OSError:
+        pass
+    try:
+        usable = len(os.sched_getaffinity(0))
+    except AttributeError:
+        usable = os.cpu_count()
+    try:  # other load on the machine makes every timing here slower
+        load = round(os.getloadavg()[0], 2)
+    except (AttributeError, OSError):
+        load = None
+    return {
+        "cpu": cpu,
+        "cores": os.cpu_count(),
+        "cores_usable": usable,
+        "torch_threads": torch.get_num_threads(),
+        "torch_interop_threads": torch.get_num_interop_threads(),
+        "torch": torch.__version__,
+        "numpy": np.__version__,
+        "python": platform.python_version(),
+        "platform": platform.platform(),
+        "load_average_1m": load,
+    }
+
+
+def paper_config() -> tuple[Config, str]:
+    """The repository's configs/paper.yaml when present, else the config defaults
+    (which are the paper's E1 setup). Returns (config, where it came from)."""
+    if _REPO_PAPER.exists():
+        return load_config(_REPO_PAPER), str(_REPO_PAPER)
+    return config_from_dict({"name": "paper"}), "mnn_torch.config defaults (paper E1)"
+
+
+def _timeit(fn: Callable[[], object], repeats: int) -> float:
+    """Median wall time of ``repeats`` calls (seconds), after one warm-up call."""
+    fn()
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t0)
+    return float(np.median(times))
+
+
+def bench_recurrence(ks=(1000, 10000), channels: int = 15, batch: int = 1, dtype=torch.float64) -> dict:
+    """Forward + backward of h_k = a h_(k-1) + b_k: loop vs scan, per K."""
+    gen = torch.Generator().manual_seed(0)
+    out = {}
+    for K in ks:
+        theta = torch.randn(channels, generator=gen, dtype=dtype).requires_grad_(True)
+        b = torch.randn(batch, K, channels, generator=gen, dtype=dtype).requires_grad_(True)
+        h0 = torch.zeros(batch, channels, dtype=dtype)
+
+        def run(fn):
+            def go():
+                theta.grad = b.grad = None
+                h = fn(torch.sigmoid(theta), b, h0)
+                (h * h).sum().backward()
+
+            return go
+
+        loop_s = _timeit(run(memory_loop), 3 if K <= 2000 else 2)
+        scan_s = _timeit(run(memory_scan), 20)
+        out[K] = {"loop_ms": 1e3 * loop_s, "scan_ms": 1e3 * scan_s, "speedup": loop_s / scan_s}
+    return out
+
+
+def _latency(fn: Callable[[], object], calls: int) -> tuple[float, float]:
+    """(median, p99) in microseconds of single calls, after 200 warm-up calls."""
+    for _ in range(min(200, calls)):
+        fn()
+    clock = time.perf_counter_ns
+    ts = np.empty(calls)
+    for i in range(calls):
+        t0 = clock()
+        fn()
+        ts[i] = clock() - t0
+    return float(np.median(ts)) / 1e3, float(np.percentile(ts, 99)) / 1e3
+
+
+def bench_latency(model: torch.nn.Module, calls: int) -> dict:
+    """Streaming single-query latency, state carried, for each step path."""
+    import copy
+
+    from .export import NumpyStep, StepModule
+
+    out = {}
+    m32 = copy.deepcopy(model).float().eval()
+    u = torch.tensor([[1.0, 2.0] + [0.0] * (m32.n_in - 2)], dtype=torch.float32)
+    holder = [m32.init_state(1, torch.float32)]
+
+    def eager():
+        _, holder[0] = m32.step(u, holder[0])
+
+    with torch.inference_mode():
+        out["latency_us_median"], out["latency_us_p99"] = _latency(eager, calls)
+
+    with torch.no_grad():
+        import warnings
+
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            traced = torch.jit.trace(StepModule(m32), (u, *m32.init_state(1, torch.float32)), check_trace=False)
+            traced = torch.jit.optimize_for_inference(torch.jit.freeze(traced.eval()))
+    ts_state = [list(m32.init_state(1, torch.float32))]
+
+    def scripted():
+        _, *ts_state[0] = traced(u, *ts_state[0])
+
+    with torch.inference_mode():
+        out["latency_torchscript_us_median"], out["latency_torchscript_us_p99"] = _latency(scripted, calls)
+
+    ns = NumpyStep.from_model(model)
+    un = u[0].double().numpy()
+    np_state = [ns.init_state()]
+
+    def lean():
+        _, np_state[0] = ns.step(un, np_state[0])
+
+    out["latency_numpy_us_median"], out["latency_numpy_us_p99"] = _latency(lean, calls)
+
+    try:
+        import onnxruntime  # noqa: F401
+    except ImportError:
+        return out
+    from .export import export_onnx, onnx_session
+
+    with tempfile.TemporaryDirectory() as tmp:
+        export_onnx(model, Path(tmp) / "step.onnx")
+        sess = onnx_session(Path(tmp) / "step.onnx")
+    names = [i.name for i in sess.get_inputs()]
+    feed = {name: np.zeros((1, i.shape[1]), dtype=np.float32) for name, i in zip(names, sess.get_inputs())}
+    feed["u"] = u.numpy()
+
+    def ort():
+        res = sess.run(None, feed)
+        for name, value in zip(names[1:], res[1:]):
+            feed[name] = value
+
+    out["latency_onnxruntime_us_median"], out["latency_onnxruntime_us_p99"] = _latency(ort, calls)
+    return out
+
+
+def bench_batch_ik(model: torch.nn.Module, arm: PlanarArm, x: torch.Tensor, home: torch.Tensor) -> dict:
+    """Network vs cold Newton vs hybrid (network + Newton) on the same targets."""
+    import copy
+
+    B = x.shape[0]
+    m32 = copy.deepcopy(model).float().eval()
+    u32 = torch.cat([x, torch.zeros(B, arm.r, dtype=x.dtype)], -1).float()
+    with torch.inference_mode():
+        net_s = _timeit(lambda: static_map(m32, u32), 5)
+        q_net = static_map(m32, u32).double()
+    pos = torch.linalg.vector_norm(arm.fk(q_net) - x, dim=-1)
+
+    t0 = time.perf_counter()
+    cold = solve_extended(arm, x, home, q0=home, tol=1e-10)
+    cold_s = time.perf_counter() - t0
+
+    t0 = time.perf_counter()
+    hyb = solve(m32, arm, x, q0=home, refine=True, tol=1e-10)
+    hybrid_s = time.perf_counter() - t0
+    hyb_ok = hyb.reachable & (hyb.residual <= 1e-10)
+    return {
+        "targets": B,
+        "network_s": net_s,
+        "queries_per_s": B / net_s,
+        "network_position_error_m_median": float(pos.median()),
+        "cold_s": cold_s,
+        "batch_ik_speedup": cold_s / net_s,
+        "cold_iters_median": float(cold.iterations.double().median()),
+        "cold_iters_max": int(cold.iterations.max()),
+        "cold_success": float(cold.converged.double().mean()),
+        "cold_solves_per_s": B / cold_s,
+        "hybrid_s": hybrid_s,
+        "hybrid_iters_median": float(hyb.iterations.double().median()),
+        "hybrid_iters_max": int(hyb.iterations.max()),
+        "hybrid_success": float(hyb_ok.double().mean()),
+        "hybrid_solves_per_s": B / hybrid_s,
+        "hybrid_vs_cold_speedup": cold_s / hybrid_s,
+    }
+
+
+def _train_model(cfg: Config, train_ds, test_ds, iterations: int):
+    from .config import config_to_dict
+    from .train import train
+
+    d = config_to_dict(cfg)
+    d["train"].update(optimizer="goldstein", direction="lbfgs", max_iter=iterations, dtype="float64",
+                      checkpoint_every=max(iterations, 1), patience=max(iterations, 1))
+    tcfg = config_from_dict(d)
+    with tempfile.TemporaryDirectory() as tmp:
+        result = train(tcfg, train_ds, test_ds, tmp, make_plot=False)
+    return result.model.eval(), {"source": f"trained in-process: {iterations} Goldstein (L-BFGS direction) iterations",
+                                 "sse": result.summary["sse"], "sset": result.summary["sset"],
+                                 "train_s": result.summary["wall_s"]}
+
+
+def run_bench(quick: bool = False, ckpt: Optional[str | Path] = None,
+              progress: Optional[Callable[[str], None]] = None, threads: Optional[int] = None) -> dict:
+    """All figures of the module docstring in one run. Returns one flat-ish dict.
+
+    ``threads`` sets torch's intra-op thread count for the run (restored
+    after); None keeps torch's default. On a machine that is busy with other
+    work (``machine.load_average_1m`` above the core count), multi-threaded
+    kernels can be many times slower than single-threaded ones, because a
+    parallel region waits for its slowest, descheduled thread; ``busy`` flags it.
+    """
+    if threads is not None and (isinstance(threads, bool) or not isinstance(threads, int) or threads < 1):
+        raise ValueError(f"threads must be a positive int, got {threads!r}")
+    before = torch.get_num_threads()
+    if threads is not None:
+        torch.set_num_threads(threads)
+    try:
+        return _run(quick, ckpt, progress)
+    finally:
+        torch.set_num_threads(before)
+
+
+def _run(quick, ckpt, progress) -> dict:
+    sizes = SIZES["quick" if quick else "full"]
+    say = progress or (lambda name: None)
+    cfg, cfg_source = paper_config()
+    if quick:
+        from .config import config_to_dict
+
+        d = config_to_dict(cfg)
+        d["data"].update(train_points=sizes["train_points"], test_points=sizes["test_points"])
+        cfg = config_from_dict(d)
+    result = {"quick": bool(quick), "config": cfg_source, "machine": machine_info()}
+    result.update({k: v for k, v in result["machine"].items() if k in ("cores", "torch", "torch_threads")})
+    load = result["machine"]["load_average_1m"]
+    result["busy"] = bool(load is not None and load > (result["machine"]["cores_usable"] or 1))
+
+    say("dataset build")
+    with tempfile.TemporaryDirectory() as cache:
+        t0 = time.perf_counter()
+        train_ds, test_ds, _ = build_datasets(cfg, cache_dir=Path(cache), use_cache=False)
+        result["dataset_build_s"] = time.perf_counter() - t0
+    result["dataset_points"] = {"train": len(train_ds), "test": len(test_ds)}
+
+    say("model")
+    if ckpt is not None:
+        from .solve import load_solver
+
+        solver = load_solver(ckpt, dtype="float64")
+        model, arm, home = solver.model, solver.arm, solver.home
+        region_cfg = solver.cfg
+        result["model"] = {"source": str(ckpt), "sse": solver.info.get("sse"), "sset": solver.info.get("sset")}
+    else:
+        model, result["model"] = _train_model(cfg, train_ds, test_ds, sizes["train_iter"])
+        arm = PlanarArm(cfg.arm.lengths, cfg.arm.weights)
+        home = torch.tensor(train_ds.meta.get("home") or default_home(arm.n), dtype=torch.float64)
+        region_cfg = cfg
+    result["model"]["static_map"] = "steady"
+
+    say("recurrence")
+    rec = bench_recurrence(sizes["recurrence_k"])
+    for K, r in rec.items():
+        result[f"recurrence_loop_ms_k{K}"] = r["loop_ms"]
+        result[f"recurrence_scan_ms_k{K}"] = r["scan_ms"]
+        result[f"recurrence_speedup_k{K}"] = r["speedup"]
+    result["recurrence_speedup"] = rec[max(rec)]["speedup"]
+
+    say("batched IK")
+    sector = Sector.from_config(region_cfg)
+    x = torch.as_tensor(sector.sample(np.random.default_rng(0), sizes["targets"]), dtype=torch.float64)
+    result.update(bench_batch_ik(model, arm, x, home))
+
+    say("latency")
+    result["latency_calls"] = sizes["latency_calls"]
+    result.update(bench_latency(model, sizes["latency_calls"]))
+    result["machine"]["load_average_1m_end"] = machine_info()["load_average_1m"]
+    return result
+
+
+def figures(result: dict) -> dict:
+    """The numeric top-level figures (for tables and finiteness checks)."""
+    return {k: v for k, v in result.items() if isinstance(v, (int, float)) and not isinstance(v, bool)}

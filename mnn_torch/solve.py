@@ -1,0 +1,309 @@
+"""Inverse-kinematics queries with a trained network, optionally refined by Newton.
+
+The trained MNN answers "which q puts the end effector at x with the
+optimality condition at value z?" (paper section 4, E2: "the trained network as
+a static map"). :func:`solve` asks it for a batch of independent targets and,
+with ``refine=True``, uses its answer as the warm start of the constrained
+Newton solver (:func:`mnn_torch.solvers.solve_extended`) on the extended model
+F(q; q0) = (f(q), g(q; q0)) = (x, z), eq. (2), so the result satisfies F to
+``tol`` in float64 and stays on the IK branch the network chose (the solver
+clips every step to 0.5 rad).
+
+How a dynamic network becomes a static map. The brief for this module asked
+for "each target one time step from the zero state" (a batch of sequences of
+length 1). For the paper's network that map does not depend on the target:
+with memory delay d = 1 and W^0 = 0 the first hidden layer sees the input only
+through Vm^0(0) = M Vm^0(-1) + (I - M) V^0(-1), which is 0 from the zero state,
+so every target gets the same q. The default here is therefore the network's
+*steady state for a held input* (``static="steady"``): the limit of
+``model(u repeated T times)`` as T -> infinity. At that fixed point every
+memory neuron equals its layer's output (Vm^c = V^c), so the map is the
+closed-form static network
+
+    V^0 = u,   V^(c+1) = sigmoid((Wm^c + W^c) V^c + B^(c+1)),   y = (Wm^N-1 + W^N-1) V^N-1 + B^N
+
+evaluated in one batched pass (no recurrence). ``static="first_step"`` is the
+literal one-step-from-zero-state reading, kept for comparison (it is the
+trained behaviour for the first point of each training sequence; with d = 0 it
+does depend on the input). A :class:`~mnn_torch.model.StaticMLP` has no state,
+so both modes are its plain forward pass; any other module is run as a batch
+of sequences of length 1.
+
+The reference posture q0 of phi (eq. 5) is, unless given, the posture the
+model was trained around: the ``home`` recorded in the checkpoint's dataset
+metadata (:class:`Solver` / :func:`load_solver` fill it in), else
+:func:`mnn_torch.data.default_home`.
+
+A poor network answer can lie in the basin of a singular point of F (e.g. the
+folded arm q2 = pi, q3 = -pi, where N = 0 and Newton stalls at |F - X| > 0).
+With ``refine`` such targets are retried once from q0, as a cold solve would
+(``fallback=True``, the default; ``SolveOutput.fallback`` marks them), so the
+network's branch is kept wherever its start converges.
+
+Targets outside the workspace annulus [r_min, r_max], or (with ``refine``)
+where Newton does not reach ``tol`` from either start, are reported ``reachable=False``; they
+still get a finite q (with ``refine``, the solution at the nearest reachable
+point when that one converges), the residual |F(q; q0) - (x, z)| against the
+requested target, and ``nearest``, the nearest point of the annulus. Work is
+done in chunks of ``chunk`` targets, so memory beyond the outputs is bounded.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Optional
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from torch import Tensor, nn
+
+from .data import default_home
+from .kinematics import PlanarArm
+from .model import MNN, StaticMLP
+from .solvers import nearest_reachable, solve_extended
+
+__all__ = ["NET_BLOCK", "STATIC_MODES", "SolveOutput", "Solver", "load_solver", "solve", "static_map"]
+
+STATIC_MODES = ("steady", "first_step")
+#: Targets per network pass (fixed, see :func:`solve`).
+NET_BLOCK = 65536
+
+
+@dataclass
+class SolveOutput:
+    """Per-target result of :func:`solve`; B targets, n joints.
+
+    q: (B, n) float64 joint solution (finite for every target);
+    q0: (B, n) float64 reference posture of phi used (a broadcast view when one
+        posture was given for all);
+    residual: (B,) float64 |F(q; q0) - (x, z)|, against the requested target;
+    reachable: (B,) bool, inside the annulus and (with refine) converged to tol;
+    iterations: (B,) int64 Newton iterations (0 without refine);
+    nearest: (B, 2) float64 nearest reachable point (the target itself when it
+        lies in the annulus);
+    fallback: (B,) bool, q comes from the cold retry from q0, not from the
+        network's start (refine only; see :func:`solve`).
+    """
+
+    q: Tensor
+    q0: Tensor
+    residual: Tensor
+    reachable: Tensor
+    iterations: Tensor
+    nearest: Tensor
+    fallback: Tensor
+
+    def __len__(self) -> int:
+        return int(self.q.shape[0])
+
+    def to_numpy(self) -> dict:
+        """The fields as numpy arrays (the ``--output`` npz layout)."""
+        return {
+            "q": self.q.detach().cpu().numpy(),
+            "q0": np.ascontiguousarray(self.q0.detach().cpu().numpy()),
+            "residual": self.residual.detach().cpu().numpy(),
+            "reachable": self.reachable.detach().cpu().numpy(),
+            "iterations": self.iterations.detach().cpu().numpy(),
+            "nearest": self.nearest.detach().cpu().numpy(),
+            "fallback": self.fallback.detach().cpu().numpy(),
+        }
+
+
+def _model_param(model: nn.Module) -> Tensor:
+    for t in list(model.parameters()) + list(model.buffers()):
+        return t
+    return torch.zeros((), dtype=torch.float32)
+
+
+@torch.no_grad()
+def static_map(model: nn.Module, u: Tensor, mode: str = "steady") -> Tensor:
+    """The network as a map from independent inputs to outputs (see the module docstring).
+
+    Args:
+        model: an :class:`MNN`, a :class:`StaticMLP`, or any module with the
+            ``forward(u (B, T, n_in), state) -> (y, state)`` interface.
+        u: (B, n_in) raw inputs (x1, x2, z...), any dtype (cast to the model's).
+        mode: ``"steady"`` (held-input fixed point) or ``"first_step"`` (one
+            step from the zero state, a batch of sequences of length 1).
+    Returns:
+        (B, n_out) raw outputs in the model's dtype.
+    """
+    if mode not in STATIC_MODES:
+        raise ValueError(f"static mode must be one of {STATIC_MODES}, got {mode!r}")
+    p = _model_param(model)
+    u = u.to(dtype=p.dtype, device=p.device)
+    if isinstance(model, StaticMLP):
+        return model(u)[0]
+    if isinstance(model, MNN) and mode == "steady":
+        v = model._normalize(u)
+        last = len(model.stages) - 1
+        for c, stage in enumerate(model.stages):
+            a = F.linear(v, stage.wm, stage.bias)
+            if stage.w is not None:
+                a = a + F.linear(v, stage.w)
+            v = torch.sigmoid(a) if c < last else a
+        return model._denormalize(v)
+    y, _ = model(u[:, None, :])
+    return y[:, 0]
+
+
+def _as_rows(name: str, value: Any, width: int, batch: Optional[int], device) -> Tensor:
+    """A float64 (B, width) tensor from an array-like; (width,) broadcasts to B rows."""
+    t = torch.as_tensor(np.asarray(value, dtype=np.float64) if not isinstance(value, Tensor) else value)
+    t = t.to(dtype=torch.float64, device=device)
+    if t.dim() == 1 and batch is not None and t.shape[0] == width:
+        t = t.expand(batch, width)
+    if t.dim() != 2 or t.shape[1] != width or (batch is not None and t.shape[0] != batch):
+        want = f"({batch if batch is not None else 'B'}, {width})"
+        raise ValueError(f"{name} must have shape {want}, got {tuple(t.shape)}")
+    bad = ~torch.isfinite(t).all(-1)
+    if bool(bad.any()):
+        i = int(torch.nonzero(bad)[0, 0])
+        raise ValueError(f"{name} row {i} is not finite: {t[i].tolist()}")
+    return t
+
+
+def solve(
+    model: nn.Module,
+    arm: PlanarArm,
+    x: Any,
+    z: Any = None,
+    q0: Any = None,
+    refine: bool = False,
+    tol: float = 1e-10,
+    chunk: int = 262144,
+    max_iter: int = 100,
+    static: str = "steady",
+    fallback: bool = True,
+) -> SolveOutput:
+    """Inverse kinematics for B independent targets with the trained network.
+
+    Each target is its own query: the network is used as a static map
+    (:func:`static_map`; default ``static="steady"``, the fixed point of the
+    network for the target held constant; ``"first_step"`` is one time step
+    from the zero state, a batch of sequences of length 1, which for the
+    paper's memory delay 1 does not depend on the target).
+
+    Args:
+        model: trained network, inputs (x1, x2, z), outputs q (raw units).
+        arm: the arm it was trained for.
+        x: (B, 2) end-effector targets (array-like), finite.
+        z: (B, n-2) or (n-2,) constraint values; default 0 (phi optimal).
+        q0: (B, n) or (n,) reference posture of phi; default the arm's
+            :func:`default_home` (use :class:`Solver` to get the checkpoint's).
+        refine: warm-start :func:`solve_extended` (float64) from the network's
+            q and solve F(q; q0) = (x, z) to ``tol``.
+        tol: convergence threshold on |F(q; q0) - (x, z)| for ``refine``.
+        chunk: targets per Newton batch (bounds the working memory; the
+            result is the same for every chunk size).
+        max_iter: Newton iterations per target for ``refine``.
+        static: see :func:`static_map`.
+        fallback: with ``refine``, retry the targets Newton could not solve
+            from the network's q once more from q0 (a cold start), keeping
+            the better of the two; ``SolveOutput.fallback`` marks them.
+    Returns:
+        :class:`SolveOutput`.
+    """
+    if static not in STATIC_MODES:
+        raise ValueError(f"static mode must be one of {STATIC_MODES}, got {static!r}")
+    if isinstance(chunk, bool) or not isinstance(chunk, int) or chunk < 1:
+        raise ValueError(f"chunk must be a positive int, got {chunk!r}")
+    if not tol > 0:
+        raise ValueError(f"tol must be > 0, got {tol!r}")
+    device = _model_param(model).device
+    x = _as_rows("x", x, 2, None, device)
+    B, n, r = x.shape[0], arm.n, arm.r
+    z = torch.zeros(B, r, dtype=torch.float64, device=device) if z is None else _as_rows("z", z, r, B, device)
+    if q0 is None:
+        q0 = default_home(n)
+    q0 = _as_rows("q0", q0, n, B, device)
+    r_min, r_max = arm.reach()
+
+    # The network pass runs in fixed blocks of NET_BLOCK targets whatever
+    # ``chunk`` is: vectorised kernels round the tail of a tensor differently
+    # from its body, so this keeps the result independent of ``chunk``.
+    q_out = torch.empty(B, n, dtype=torch.float64, device=device)
+    for s in range(0, B, NET_BLOCK):
+        sl = slice(s, min(s + NET_BLOCK, B))
+        q = static_map(model, torch.cat([x[sl], z[sl]], -1), static).to(torch.float64)
+        # a non-finite network output (never seen in practice) falls back to q0.
+        q_out[sl] = torch.where(torch.isfinite(q).all(-1, keepdim=True), q, q0[sl])
+    res_out = torch.empty(B, dtype=torch.float64, device=device)
+    ok_out = torch.empty(B, dtype=torch.bool, device=device)
+    it_out = torch.zeros(B, dtype=torch.int64, device=device)
+    near_out = torch.empty(B, 2, dtype=torch.float64, device=device)
+    fb_out = torch.zeros(B, dtype=torch.bool, device=device)
+    for s in range(0, B, chunk):
+        sl = slice(s, min(s + chunk, B))
+        xs, zs, q0s, q = x[sl], z[sl], q0[sl], q_out[sl]
+        rad = torch.linalg.vector_norm(xs, dim=-1)
+        inside = (rad >= r_min) & (rad <= r_max)
+        near = torch.where(inside[:, None], xs, nearest_reachable(arm, xs))
+        ok = inside
+        if refine:
+            # Out-of-reach targets are solved at their nearest point: the
+            # closest the arm can get, still reported unreachable.
+            sol = solve_extended(arm, near, q, q0=q0s, z=zs, tol=tol, max_iter=max_iter)
+            q, its, conv = sol.q, sol.iterations, sol.converged
+            retry = ~conv if fallback else torch.zeros_like(conv)
+            if bool(retry.any()):
+                idx = torch.nonzero(retry)[:, 0]
+                cold = solve_extended(arm, near[idx], q0s[idx], q0=q0s[idx], z=zs[idx], tol=tol, max_iter=max_iter)
+                take = cold.converged | (cold.residual < sol.residual[idx])
+                q = q.clone()
+                q[idx] = torch.where(take[:, None], cold.q, q[idx])
+                its = its.clone()
+                its[idx] += cold.iterations
+                conv = conv.clone()
+                conv[idx] = cold.converged | conv[idx]
+                fb_out[s + idx] = take
+            q_out[sl] = q
+            it_out[sl] = its
+            ok = inside & conv
+        res_out[sl] = torch.linalg.vector_norm(arm.extended(q, q0s) - torch.cat([xs, zs], -1), dim=-1)
+        ok_out[sl] = ok
+        near_out[sl] = near
+    return SolveOutput(
+        q=q_out, q0=q0, residual=res_out, reachable=ok_out, iterations=it_out, nearest=near_out, fallback=fb_out
+    )
+
+
+class Solver:
+    """A trained network with its arm and reference posture, ready for :func:`solve`.
+
+    Attributes: ``model``, ``arm``, ``home`` ((n,) float64, the training
+    reference posture), ``info`` and ``cfg`` of the checkpoint (None when
+    built directly).
+    """
+
+    def __init__(self, model: nn.Module, arm: PlanarArm, home=None, info: Optional[dict] = None, cfg=None):
+        self.model = model
+        self.arm = arm
+        self.home = torch.as_tensor(default_home(arm.n) if home is None else home, dtype=torch.float64)
+        if self.home.shape != (arm.n,):
+            raise ValueError(f"home must have {arm.n} entries, got {tuple(self.home.shape)}")
+        self.info = info
+        self.cfg = cfg
+
+    def solve(self, x: Any, z: Any = None, q0: Any = None, **kwargs) -> SolveOutput:
+        """:func:`solve` with this model and arm; q0 defaults to :attr:`home`."""
+        return solve(self.model, self.arm, x, z=z, q0=self.home if q0 is None else q0, **kwargs)
+
+    __call__ = solve
+
+
+def load_solver(ckpt: str | Path, device: str = "cpu", dtype: Optional[str] = None) -> Solver:
+    """A :class:`Solver` from a training checkpoint (network, arm and home posture).
+
+    ``dtype`` ("float32"/"float64") overrides the stored one for the network;
+    the Newton refinement is always float64.
+    """
+    from .train import load_model
+
+    model, info, cfg = load_model(ckpt, device=device, dtype=dtype)
+    arm = PlanarArm(cfg.arm.lengths, cfg.arm.weights)
+    meta = info.get("dataset", {}).get("train", {}) or {}
+    home = meta.get("home") or cfg.data.home
+    return Solver(model, arm, home=home, info=info, cfg=cfg)
