@@ -11,9 +11,9 @@ Per channel this is the linear recurrence ``h_k = a h_(k-1) + b_k`` with
 network, so the recurrence can be evaluated in parallel over time:
 
 * :func:`memory_loop` -- the reference step loop, one python step per k;
-* :func:`memory_scan` -- a log-depth Hillis-Steele doubling scan with powers
-  ``a^(2^l)`` obtained by repeated squaring (no division by ``a`` or ``1 - a``,
-  so ``a = 0`` and ``a = 1`` are exact). Its backward pass is the adjoint
+* :func:`memory_scan` -- a log-depth Hillis-Steele doubling scan with the
+  integer powers ``a^(2^l)`` (no division by ``a`` or ``1 - a``, so ``a = 0``
+  and ``a = 1`` are exact). Its backward pass is the adjoint
   recurrence ``lambda_k = a lambda_(k+1) + dL/dh_k`` run backwards in time by
   the same scan (the paper's temporal back-propagation of ``psi^mc``);
 * :class:`MemoryNeurons` -- the learnable coefficients of one layer.
@@ -23,7 +23,7 @@ Tensors are batch-first: sequences are ``(B, T, C)``.
 
 from __future__ import annotations
 
-from typing import Optional, Tuple
+from typing import List, Optional, Tuple
 
 import torch
 from torch import Tensor, nn
@@ -65,35 +65,42 @@ def memory_loop(a: Tensor, b: Tensor, h0: Tensor, *, reverse: bool = False) -> T
     return torch.stack(out, dim=1)
 
 
-def _next_power(power: Tensor) -> Tensor:
-    """``a^(2^(l+1))`` from ``a^(2^l)``, flushed to 0 below sqrt(finfo.tiny).
+def _level_powers(a: Tensor, T: int) -> List[Tensor]:
+    """The coefficients ``a^(2^l)`` of the L = ceil(log2 T) doubling levels, each like ``a``.
 
-    A dropped power is below 1e-154 (float64) or 1e-19 (float32), far under
-    the rounding of any term it multiplies, and the flush keeps subnormal
-    numbers (which are ~50x slower on CPUs) out of the scan.
+    Level 0 is ``a`` itself; the others are integer powers (``0^n = 0`` and
+    ``1^n = 1`` exactly; autograd's pow derivative is right at 0 for n >= 2,
+    not for n = 1). Powers below sqrt(finfo.tiny) (1e-154 in float64, 1e-19
+    in float32) are flushed to 0: they are far under the rounding of any term
+    they multiply, and the flush keeps subnormal numbers, ~50x slower on
+    CPUs, out of the scan.
     """
-    squared = power * power
-    return squared.masked_fill(squared < torch.finfo(squared.dtype).tiny ** 0.5, 0.0)
+    levels = (T - 1).bit_length()
+    if levels <= 1:
+        return [a] * levels
+    exponents = 2.0 ** torch.arange(1, levels, dtype=a.dtype, device=a.device)
+    powers = torch.pow(a.unsqueeze(0), exponents.view(-1, *([1] * a.dim())))
+    powers = powers.masked_fill(powers < torch.finfo(a.dtype).tiny ** 0.5, 0.0)
+    return [a, *powers.unbind(0)]
 
 
-def _doubling_scan_(h: Tensor, a: Tensor, h0: Tensor, reverse: bool) -> Tensor:
+def _doubling_scan_(
+    h: Tensor, a: Tensor, h0: Optional[Tensor], reverse: bool, powers: List[Tensor]
+) -> Tensor:
     """In-place Hillis-Steele scan: ``h`` holds ``b`` on entry, the result on exit.
 
     After level ``l`` (shift ``s = 2^l``), ``h_k`` holds the sum of the last
-    ``2s`` terms ``a^j b_(k-j)``; the coefficient of the shifted block is
-    ``a^s``, kept up to date by squaring. Each level reads the old values
-    into one reused buffer before writing, so the overlapping slices are safe
-    and the scan allocates nothing per level.
+    ``2s`` terms ``a^j b_(k-j)``, and the shifted block enters with weight
+    ``powers[l] = a^s``. Each level reads the old values into one reused
+    buffer before writing, so the overlapping slices are safe and no level
+    allocates. ``h0 = None`` means a zero initial state.
     """
     T = h.shape[1]
-    if reverse:
-        h[:, T - 1].addcmul_(a, h0)
-    else:
-        h[:, 0].addcmul_(a, h0)
+    if h0 is not None:
+        h[:, T - 1 if reverse else 0].addcmul_(a, h0)
     buffer = torch.empty_like(h)
-    power = a
-    shift = 1
-    while shift < T:
+    for level, power in enumerate(powers):
+        shift = 1 << level
         shifted = buffer[:, : T - shift]
         if reverse:
             torch.mul(h[:, shift:], power, out=shifted)
@@ -101,9 +108,6 @@ def _doubling_scan_(h: Tensor, a: Tensor, h0: Tensor, reverse: bool) -> Tensor:
         else:
             torch.mul(h[:, : T - shift], power, out=shifted)
             h[:, shift:] += shifted
-        shift *= 2
-        if shift < T:
-            power = _next_power(power)
     return h
 
 
@@ -113,13 +117,9 @@ def _doubling_scan(a: Tensor, b: Tensor, h0: Tensor, reverse: bool) -> Tensor:
         return _doubling_scan(a, b.flip(1), h0, False).flip(1)
     T = b.shape[1]
     h = torch.cat([b[:, :1] + (a * h0).unsqueeze(1), b[:, 1:]], dim=1)
-    power = a
-    shift = 1
-    while shift < T:
+    for level, power in enumerate(_level_powers(a, T)):
+        shift = 1 << level
         h = torch.cat([h[:, :shift], h[:, shift:] + power * h[:, : T - shift]], dim=1)
-        shift *= 2
-        if shift < T:
-            power = _next_power(power)
     return h
 
 
@@ -131,14 +131,18 @@ class _MemoryScan(torch.autograd.Function):
         lambda_k = a lambda_(k+1) + g_k,   lambda_T = 0
         dL/db_k  = lambda_k,   dL/dh0 = a lambda_0,   dL/da = sum_k lambda_k h_(k-1)
 
-    The backward is written with ``_MemoryScan`` itself and plain tensor ops,
-    so it is differentiable again (double backward works).
+    Under ``create_graph`` the backward is written with ``_MemoryScan`` itself
+    and plain tensor ops, so it is differentiable again (double backward
+    works); otherwise it scans in place, reusing the forward's powers.
     """
 
     @staticmethod
     def forward(ctx, a: Tensor, b: Tensor, h0: Tensor, reverse: bool) -> Tensor:
-        h = _doubling_scan_(b.clone(memory_format=torch.contiguous_format), a, h0, reverse)
+        powers = _level_powers(a, b.shape[1])
+        h = b.clone(memory_format=torch.contiguous_format)
+        _doubling_scan_(h, a, h0, reverse, powers)
         ctx.reverse = reverse
+        ctx.powers = powers
         ctx.save_for_backward(a, h0, h)
         return h
 
@@ -147,7 +151,11 @@ class _MemoryScan(torch.autograd.Function):
         a, h0, h = ctx.saved_tensors
         reverse = ctx.reverse
         need_a, need_b, need_h0, _ = ctx.needs_input_grad
-        lam = _MemoryScan.apply(a, grad_h, torch.zeros_like(grad_h[:, 0]), not reverse)
+        if torch.is_grad_enabled():  # create_graph: keep the adjoint differentiable
+            lam = _MemoryScan.apply(a, grad_h, torch.zeros_like(grad_h[:, 0]), not reverse)
+        else:
+            lam = grad_h.clone(memory_format=torch.contiguous_format)
+            _doubling_scan_(lam, a, None, not reverse, ctx.powers)
         grad_a = grad_b = grad_h0 = None
         if need_a:
             if reverse:
@@ -168,9 +176,9 @@ def memory_scan(
 ) -> Tensor:
     """``h_k = a * h_(k-1) + b_k`` for all k at once (log2(T) doubling levels).
 
-    Same result as :func:`memory_loop` up to rounding. Only products of ``a``
-    with itself are formed (``a^(2^l)`` by squaring), never ``1 / a`` or
-    ``1 / (1 - a)``, so ``a`` exactly 0 or 1 (and anything near them) is safe.
+    Same result as :func:`memory_loop` up to rounding. Only integer powers
+    ``a^(2^l)`` are formed, never ``1 / a``, ``log a`` or ``1 / (1 - a)``, so
+    ``a`` exactly 0 or 1 (and anything near them) is safe.
 
     Args:
         a: (C,) per-channel coefficient (anything broadcasting to ``(B, C)``).

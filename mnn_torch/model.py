@@ -27,6 +27,7 @@ takes and returns raw units.
 
 from __future__ import annotations
 
+import operator
 from typing import Any, Dict, List, Optional, Sequence, Tuple
 
 import torch
@@ -49,12 +50,17 @@ def _uniform_(param: Tensor, bound: float, generator: Optional[torch.Generator])
 
 
 def _check_sizes(n_in: int, hidden: Sequence[int], n_out: int) -> List[int]:
-    sizes = [n_in, *hidden, n_out]
-    for name, value in [("n_in", n_in), ("n_out", n_out)] + [
-        (f"hidden[{i}]", h) for i, h in enumerate(hidden)
-    ]:
-        if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+    """[n_in, *hidden, n_out] as ints, or a ValueError naming the bad size."""
+    named = [("n_in", n_in), *((f"hidden[{i}]", h) for i, h in enumerate(hidden)), ("n_out", n_out)]
+    sizes = []
+    for name, value in named:
+        try:
+            size = operator.index(value)
+        except TypeError:
+            size = 0
+        if isinstance(value, bool) or size < 1:
             raise ValueError(f"{name} must be a positive int, got {value!r}")
+        sizes.append(size)
     return sizes
 
 
@@ -70,10 +76,11 @@ class _Normalized(nn.Module):
 
     @torch.no_grad()
     def set_normalization(self, in_mean, in_std, out_mean, out_std) -> None:
-        """Store the data normalisation: ``x = (u - in_mean) / in_std``, ``y = out_mean + out_std * net``.
+        """Store the data normalisation used by ``forward`` and ``step``.
 
-        Args: array-likes of shape (n_in,), (n_in,), (n_out,), (n_out,) (or
-        scalars); the stds must be > 0.
+        The net sees ``x = (u - in_mean) / in_std`` and returns
+        ``y = out_mean + out_std * V^N``. Args: array-likes of shape (n_in,),
+        (n_in,), (n_out,), (n_out,) (or scalars); the stds must be > 0.
         """
         for name, value in [
             ("in_mean", in_mean),
@@ -149,14 +156,14 @@ class MNN(_Normalized):
         if not init_range > 0:
             raise ValueError(f"init_range must be > 0, got {init_range!r}")
         super().__init__(n_in, n_out)
-        self.n_in, self.hidden, self.n_out = n_in, [int(h) for h in hidden], n_out
+        self.n_in, self.hidden, self.n_out = sizes[0], sizes[1:-1], sizes[-1]
         self.memory_delay = int(memory_delay)
         self.direct_input = bool(direct_input)
         self.parallel = bool(parallel)
         self.init_range = float(init_range)
         self.sizes = sizes
         self.stages = nn.ModuleList(
-            _Stage(sizes[c], sizes[c + 1], c > 0 or self.direct_input, self.memory_delay, self.parallel)
+            _Stage(sizes[c], sizes[c + 1], c > 0 or self.direct_input, self.memory_delay, parallel)
             for c in range(len(sizes) - 1)
         )
         self.reset_parameters()
@@ -177,9 +184,11 @@ class MNN(_Normalized):
         device: Optional[torch.device] = None,
     ) -> State:
         """The zero state: ``2 * (NBCC + 1)`` tensors, (batch, NBC(c)) each."""
+        dtype = dtype or self.in_mean.dtype
+        device = device or self.in_mean.device
         state: List[Tensor] = []
         for stage in self.stages:
-            state.extend(stage.memory.init_state(batch, dtype or self.in_mean.dtype, device or self.in_mean.device))
+            state.extend(stage.memory.init_state(batch, dtype, device))
         return tuple(state)
 
     def _run(self, x: Tensor, state: State) -> Tuple[List[Tensor], List[Tensor], State]:
@@ -199,6 +208,7 @@ class MNN(_Normalized):
         v, vs, vms, new_state = x, [x], [], []
         for c, stage in enumerate(self.stages):
             vm, layer_state = stage.memory(v, (state[2 * c], state[2 * c + 1]))
+            # A^(c+1)(k) = Wm^c Vm^c(k) + W^c V^c(k) + B^(c+1); sigmoid except at the output.
             a = F.linear(vm, stage.wm, stage.bias)
             if stage.w is not None:
                 a = a + F.linear(v, stage.w)
@@ -288,7 +298,7 @@ class StaticMLP(_Normalized):
         if not init_range > 0:
             raise ValueError(f"init_range must be > 0, got {init_range!r}")
         super().__init__(n_in, n_out)
-        self.n_in, self.hidden, self.n_out = n_in, [int(h) for h in hidden], n_out
+        self.n_in, self.hidden, self.n_out = sizes[0], sizes[1:-1], sizes[-1]
         self.init_range = float(init_range)
         self.sizes = sizes
         self.layers = nn.ModuleList(nn.Linear(sizes[c], sizes[c + 1]) for c in range(len(sizes) - 1))
@@ -376,7 +386,7 @@ def sse_loss(y: Tensor, y_target: Tensor, mask: Optional[Tensor] = None) -> Tens
 
 
 def _output_adjoint(model: _Normalized, v_out: Tensor, y_target: Tensor, mask: Optional[Tensor]):
-    """Loss J and psi^N = dJ/dA^N = out_std * mask * (y - y^d) / NBC(N), (..., n_out)."""
+    """Loss J and psi^N = dJ/dV^N = out_std * mask * (y - y^d) / NBC(N), (..., n_out)."""
     y = model._denormalize(v_out)
     err = y - y_target
     if mask is not None:
@@ -401,24 +411,26 @@ def adjoint_gradients(
     """The paper's "double back-propagation": J and dJ/dparameters without autograd.
 
     Spatial recursion over layers c = N down to 0, temporal recursion over
-    k = K down to 1 (here K = T - 1 down to 0). With the multipliers taken as
-    total derivatives, psi^c_k = dJ/dA^c(k) and psi^mc_k = dJ/dVm^c(k) (the
-    paper's Lagrangian gives the same recursions with the opposite sign of psi,
-    hence its minus signs)::
+    k = K down to 1 (here k = T-1 down to 0). Names as in the paper:
+    psi^c_k is the multiplier of V^c(k), psi^mc_k that of Vm^c(k), and
+    F^c_k = diag(f'(A^c(k))) = diag(V^c(k) (1 - V^c(k))) (F^N = I, linear
+    output). The paper's Lagrangian L = J + sum psi^T (V - f(...)) makes its
+    psi = -dJ/dV, hence its minus signs; here psi^c_k = dJ/dV^c(k) and
+    psi^mc_k = dJ/dVm^c(k) (total derivatives), so every sign is +::
 
-        psi^N_k   = out_std (y(k) - y^d(k)) mask(k) / NBC(N)                output layer
-        psi^mc_k  = M^c psi^mc_(k+1) + Wm^cT psi^(c+1)_k,  psi^mc_K+1 = 0   temporal
-        dJ/dV^c_k = W^cT psi^(c+1)_k + (I - M^c) psi^mc_(k+d)               spatial
-        psi^c_k   = F^c_k dJ/dV^c_k,  F^c_k = V^c(k) (1 - V^c(k))          sigmoid'
-        dJ/dWm^c  = sum_k psi^(c+1)_k Vm^c(k)^T,  dJ/dW^c = sum_k psi^(c+1)_k V^c(k)^T
-        dJ/dB^c   = sum_k psi^c_k
+        psi^N_k   = out_std mask(k) (y(k) - y^d(k)) / NBC(N)             output layer
+        psi^mc_k  = M^c psi^mc_(k+1) + Wm^cT F^(c+1)_k psi^(c+1)_k        temporal, psi^mc_T = 0
+        psi^c_k   = (I - M^c) psi^mc_(k+d) + W^cT F^(c+1)_k psi^(c+1)_k   spatial (W^0 = 0)
+        dJ/dWm^c  = sum_k F^(c+1)_k psi^(c+1)_k Vm^c(k)^T
+        dJ/dW^c   = sum_k F^(c+1)_k psi^(c+1)_k V^c(k)^T
+        dJ/dB^c   = sum_k F^c_k psi^c_k
         dJ/dM^c   = sum_k (Vm^c(k-1) - V^c(k-d)) psi^mc_k,   dJ/dtheta^c = M^c (1 - M^c) dJ/dM^c
 
-    (psi^mc_(T) is 0 for d = 1: V^c(T-1) only feeds the next, unseen chunk.)
-    The temporal recursion is the memory recurrence run backwards, evaluated
-    by :func:`memory_scan` (``reverse=True``), or the loop if
-    ``model.parallel`` is False. For a :class:`StaticMLP` only the spatial
-    recursion remains.
+    With d = 1, psi^mc_T = 0 in the spatial line: V^c(T-1) only feeds the
+    next, unseen chunk. The temporal recursion is the memory recurrence run
+    backwards, evaluated by :func:`memory_scan` (``reverse=True``), or by the
+    loop if ``model.parallel`` is False. For a :class:`StaticMLP` only the
+    spatial recursion remains.
 
     Args:
         model: an :class:`MNN` (or :class:`StaticMLP`).
@@ -434,13 +446,13 @@ def adjoint_gradients(
     grads: Dict[str, Tensor] = {}
     if isinstance(model, StaticMLP):
         vs = model._run(model._normalize(u))
-        loss, psi = _output_adjoint(model, vs[-1], y_target, mask)
+        loss, delta = _output_adjoint(model, vs[-1], y_target, mask)
         for c in range(len(model.layers) - 1, -1, -1):
             layer = model.layers[c]
-            grads[f"layers.{c}.weight"] = _outer_sum(psi, vs[c])
-            grads[f"layers.{c}.bias"] = psi.reshape(-1, psi.shape[-1]).sum(0)
+            grads[f"layers.{c}.weight"] = _outer_sum(delta, vs[c])
+            grads[f"layers.{c}.bias"] = delta.reshape(-1, delta.shape[-1]).sum(0)
             if c > 0:
-                psi = (psi @ layer.weight) * vs[c] * (1.0 - vs[c])
+                delta = (delta @ layer.weight) * vs[c] * (1.0 - vs[c])
         return loss, {name: grads[name] for name, _ in model.named_parameters()}
     if not isinstance(model, MNN):
         raise TypeError(f"adjoint_gradients supports MNN and StaticMLP, not {type(model).__name__}")
@@ -448,20 +460,20 @@ def adjoint_gradients(
     if state is None:
         state = model.init_state(u.shape[0], u.dtype, u.device)
     vs, vms, _ = model._run(model._normalize(u), state)
-    loss, psi = _output_adjoint(model, vs[-1], y_target, mask)
+    # delta = F^(c+1)_k psi^(c+1)_k, starting at the linear output layer N.
+    loss, delta = _output_adjoint(model, vs[-1], y_target, mask)
     delay = model.memory_delay
     for c in range(len(model.stages) - 1, -1, -1):
         stage = model.stages[c]
         vm, v = vms[c], vs[c]
         vm_start, v_start = state[2 * c], state[2 * c + 1]
         m = stage.memory.coefficient
-        # psi holds psi^(c+1): the gradients of the connections into layer c + 1.
-        grads[f"stages.{c}.wm"] = _outer_sum(psi, vm)
-        grads[f"stages.{c}.bias"] = psi.sum((0, 1))
+        grads[f"stages.{c}.wm"] = _outer_sum(delta, vm)
+        grads[f"stages.{c}.bias"] = delta.sum((0, 1))
         if stage.w is not None:
-            grads[f"stages.{c}.w"] = _outer_sum(psi, v)
-        # Temporal recursion: psi^mc_k = M^c psi^mc_(k+1) + Wm^cT psi^(c+1)_k.
-        drive = psi @ stage.wm
+            grads[f"stages.{c}.w"] = _outer_sum(delta, v)
+        # Temporal: psi^mc_k = M^c psi^mc_(k+1) + Wm^cT delta_k.
+        drive = delta @ stage.wm
         zeros = torch.zeros_like(vm_start)
         if model.parallel:
             psi_m = memory_scan(m, drive, zeros, reverse=True)
@@ -473,11 +485,11 @@ def adjoint_gradients(
         grads[f"stages.{c}.memory.theta"] = grad_m * m * (1.0 - m)
         if c == 0:
             break
-        # Spatial recursion into layer c: through the memory (time k + d) and W^c (time k).
+        # Spatial: psi^c_k = (I - M^c) psi^mc_(k+d) + W^cT delta_k, then delta = F^c_k psi^c_k.
         if delay == 1:
             psi_m = torch.cat([psi_m[:, 1:], torch.zeros_like(psi_m[:, :1])], dim=1)
-        grad_v = (1.0 - m) * psi_m
+        psi = (1.0 - m) * psi_m
         if stage.w is not None:
-            grad_v = grad_v + psi @ stage.w
-        psi = grad_v * v * (1.0 - v)
+            psi = psi + delta @ stage.w
+        delta = psi * v * (1.0 - v)
     return loss, {name: grads[name] for name, _ in model.named_parameters()}
