@@ -2,8 +2,11 @@
 
 Each command parses its options, loads and validates the config, calls one
 library function and prints a short table (or one JSON object with --json).
-A user error is one line on stderr: exit 2 for usage and config errors, 1 for
-runtime failures; `mnn --debug ...` shows the traceback instead.
+A user error is one line on stderr: exit 2 for usage and config errors
+(including a missing or corrupt checkpoint, an unavailable CUDA device), 1 for
+runtime failures; `mnn --debug ...` shows the traceback instead. Ctrl-C during
+`mnn train` finishes the iteration, saves last.ckpt and exits 0 with
+stopped_because "interrupted"; Ctrl-C elsewhere exits 130.
 """
 
 from __future__ import annotations
@@ -99,8 +102,10 @@ def _table(title: str, rows: list) -> None:
 
 
 def _progress_bar(description: str):
+    from rich.console import Console
     from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
+    console = Console(stderr=True)
     return Progress(
         TextColumn("{task.description}"),
         BarColumn(),
@@ -108,8 +113,19 @@ def _progress_bar(description: str):
         TextColumn("{task.fields[extra]}"),
         TimeElapsedColumn(),
         transient=True,
-        console=__import__("rich.console", fromlist=["Console"]).Console(stderr=True),
+        console=console,
+        # off when stderr is a file or pipe: a bar stopped there leaves a
+        # blank line in front of the one-line error message.
+        disable=not console.is_terminal,
     )
+
+
+def _check_device(option: str, device: Optional[str]) -> None:
+    if device is not None and device.startswith("cuda"):
+        import torch
+
+        if not torch.cuda.is_available():
+            raise UsageFailure(f"{option} {device}: CUDA is not available")
 
 
 # --------------------------------------------------------------------- dataset
@@ -198,10 +214,14 @@ def train_cmd(
     as_json: bool = typer.Option(False, "--json", help="Print the summary as JSON."),
 ):
     """Build (or reuse) the datasets and train the network."""
+    from mnn_torch.checkpoint import load_checkpoint
     from mnn_torch.data import build_datasets
     from mnn_torch.train import train
 
     cfg = _load(config, _train_overrides(set_, seed, device, dtype))
+    _check_device("--device" if device is not None else "train.device", cfg.train.device)
+    if resume is not None:
+        load_checkpoint(resume)  # a missing or corrupt file is a usage error (exit 2), as in `mnn eval`
     train_ds, test_ds, _ = build_datasets(cfg)
     with _progress_bar("training") as bar:
         task = bar.add_task("training", total=cfg.train.max_iter, extra="")
@@ -241,11 +261,7 @@ def eval_cmd(
     """Table 1 (SSE, SSET) and the tracking experiments the checkpoint's config names."""
     from mnn_torch.evaluate import evaluate_checkpoint
 
-    if device.startswith("cuda"):
-        import torch
-
-        if not torch.cuda.is_available():
-            raise UsageFailure(f"--device {device}: CUDA is not available")
+    _check_device("--device", device)
     rep = evaluate_checkpoint(ckpt, out_dir=out, device=device, data_dir=data, control=not no_control)
     if as_json:
         _print_json(rep)
@@ -285,6 +301,8 @@ def _run_group(kind: str, config: Path, out: Path, set_: List[str], workers: int
     base = apply_overrides(yaml.safe_load(config.read_text()) or {}, set_)
     config_from_dict(base)
     jobs = ablation_jobs(base, out, kw["max_iter"]) if kind == "ablation" else optimizer_jobs(base, out, kw["target"], kw["time_limit"], 100000)
+    for job in jobs:  # a bad --target / --time-limit fails here, before any worker starts
+        config_from_dict(job.config)
     with _progress_bar(kind) as bar:
         task = bar.add_task(kind, total=len(jobs), extra="")
         results = run_jobs(jobs, workers, lambda name, i, n: bar.update(task, completed=i, extra=name))
@@ -356,6 +374,11 @@ def reproduce_cmd(
         f"reproduction -> {out}/report.md ({rep['wall_s']} s)",
         [("SSE (paper 0.05)", pe["sse"]), ("SSET (paper 0.08)", pe["sset"])],
     )
+
+
+from cli import tools as _tools  # noqa: E402  (solve, export, bench)
+
+_tools.register(app)
 
 
 def _is_a(exc: BaseException, name: str) -> bool:

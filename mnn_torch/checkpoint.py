@@ -24,6 +24,7 @@ import json
 import os
 import pickle
 import tempfile
+import warnings
 import zipfile
 from dataclasses import dataclass
 from pathlib import Path
@@ -83,18 +84,26 @@ def load_checkpoint(path: str | Path, map_location: str | torch.device = "cpu") 
     if path.is_dir():
         raise CheckpointError(f"{path}: is a directory, expected a checkpoint file (e.g. {path}/best.ckpt)")
     try:
-        payload = torch.load(path, map_location=map_location, weights_only=True)
-    except pickle.UnpicklingError:
-        raise CheckpointError(
-            f"{path}: refused: the file contains objects other than tensors and plain data (possible code payload)"
-        ) from None
+        with warnings.catch_warnings():
+            # torch warns about foreign pickle protocols; the error below is
+            # the one line a user should see.
+            warnings.simplefilter("ignore")
+            payload = torch.load(path, map_location=map_location, weights_only=True)
+    except pickle.UnpicklingError as e:
+        if "global" in str(e).lower():
+            raise CheckpointError(
+                f"{path}: refused: the file references Python objects other than tensors and plain data "
+                "(possible code payload)"
+            ) from None
+        raise CheckpointError(f"{path}: not a readable checkpoint (not a torch checkpoint, or a corrupt file)") from None
     except (RuntimeError, EOFError, zipfile.BadZipFile, OSError, ValueError, KeyError, AttributeError, TypeError):
         raise CheckpointError(f"{path}: not a readable checkpoint (truncated or corrupt file)") from None
     if not isinstance(payload, dict) or payload.get("format") != FORMAT:
         raise CheckpointError(f"{path}: not an mnn-torch checkpoint")
-    if payload.get("version") != FORMAT_VERSION:
+    version = payload.get("version")
+    if type(version) is not int or version != FORMAT_VERSION:
         raise CheckpointError(
-            f"{path}: checkpoint format version {payload.get('version')!r} is not supported (expected {FORMAT_VERSION})"
+            f"{path}: checkpoint format version {version!r} is not supported (expected {FORMAT_VERSION})"
         )
     try:
         info = json.loads(payload["info"])

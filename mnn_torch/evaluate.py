@@ -119,13 +119,16 @@ def _datasets_for(cfg: Config, info: dict, data_dir: Optional[Path]):
         test_ds = load_dataset(Path(data_dir) / "test.npz")
     else:
         train_ds, test_ds, _ = build_datasets(cfg)
-    want_arm = info["dataset"]["train"]["arm"]
+    trained_on = (info.get("dataset") or {}).get("train") or {}
+    want_arm = trained_on.get("arm")
+    if not isinstance(want_arm, dict):
+        raise CheckpointError("the checkpoint does not record the arm of its training set")
     for ds in (train_ds, test_ds):
         if ds.meta.get("arm") != want_arm:
             raise CheckpointError(
-                f"the dataset's arm {ds.meta.get('arm', {}).get('lengths')} does not match the checkpoint's arm {want_arm['lengths']}"
+                f"the dataset's arm {ds.meta.get('arm', {}).get('lengths')} does not match the checkpoint's arm {want_arm.get('lengths')}"
             )
-    if data_dir is None and train_ds.meta.get("data_hash") != info["dataset"]["train"].get("data_hash"):
+    if data_dir is None and train_ds.meta.get("data_hash") != trained_on.get("data_hash"):
         raise CheckpointError("rebuilt datasets differ from the ones the checkpoint was trained on")
     return train_ds, test_ds
 

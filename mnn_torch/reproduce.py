@@ -55,7 +55,7 @@ def _run_job(job: Job) -> dict:
     cfg = config_from_dict(job.config)
     train_ds, test_ds, _ = build_datasets(cfg)
     res = train(cfg, train_ds, test_ds, job.out)
-    return {"name": job.name, "group": job.group, "label": job.label, "out": job.out, **res.summary}
+    return {**res.summary, "name": job.name, "group": job.group, "label": job.label, "out": job.out}
 
 
 def run_jobs(jobs: list, workers: int, progress: Optional[Callable[[str, int, int], None]] = None) -> list:

@@ -87,35 +87,42 @@ def solve_extended(
         :class:`SolveResult` with per-target q, residual, iterations, converged.
     """
     target = _targets(arm, x, z)
-    q = q_init.clone().to(x).expand(*target.shape[:-1], arm.n).clone()
-    q0 = q.clone() if q0 is None else q0.to(x).expand_as(q)
+    batch = target.shape[:-1]
     n = arm.n
+    q = q_init.to(x).expand(*batch, n).reshape(-1, n).clone()
+    q0 = q.clone() if q0 is None else q0.to(x).expand(*batch, n).reshape(-1, n)
+    target = target.reshape(-1, n)
     eye = torch.eye(n, dtype=x.dtype, device=x.device)
     lam = torch.full(q.shape[:-1], float(damping), dtype=x.dtype, device=x.device)
     r = arm.extended(q, q0) - target
     res = torch.linalg.vector_norm(r, dim=-1)
     iters = torch.zeros(q.shape[:-1], dtype=torch.long, device=x.device)
+    # Work only on the rows still iterating: solved rows drop out of the batch.
+    idx = torch.nonzero((res > tol) & torch.isfinite(res)).flatten()
     for _ in range(max_iter):
-        active = (res > tol) & (lam < 1e12) & torch.isfinite(res)
-        if not bool(active.any()):
+        if idx.numel() == 0:
             break
-        JF = arm.extended_jacobian(q, q0)
-        JtJ = JF.transpose(-1, -2) @ JF
-        D = eye + torch.diag_embed(torch.diagonal(JtJ, dim1=-2, dim2=-1))
-        A = JtJ + lam[..., None, None] * D
-        rhs = (JF.transpose(-1, -2) @ r[..., None])[..., 0]
-        dq = -torch.linalg.solve(A, rhs)
+        qa, q0a, ra, resa, lama = q[idx], q0[idx], r[idx], res[idx], lam[idx]
+        JF = arm.extended_jacobian(qa, q0a)
+        JFt = JF.transpose(-1, -2)
+        JtJ = JFt @ JF
+        A = JtJ + lama[:, None, None] * (eye + torch.diag_embed(torch.diagonal(JtJ, dim1=-2, dim2=-1)))
+        dq = -torch.linalg.solve(A, (JFt @ ra[:, :, None])[:, :, 0])
         big = dq.abs().amax(-1, keepdim=True)
         dq = dq * torch.clamp(max_step / big.clamp_min(1e-300), max=1.0)
-        q_new = q + dq
-        r_new = arm.extended(q_new, q0) - target
+        q_new = qa + dq
+        r_new = arm.extended(q_new, q0a) - target[idx]
         res_new = torch.linalg.vector_norm(r_new, dim=-1)
-        better = active & (res_new < res) & torch.isfinite(res_new)
-        q = torch.where(better[..., None], q_new, q)
-        r = torch.where(better[..., None], r_new, r)
-        res = torch.where(better, res_new, res)
-        lam = torch.where(better, (lam / 4).clamp_min(1e-15), torch.where(active, lam * 8, lam))
-        iters = iters + active.long()
+        better = (res_new < resa) & torch.isfinite(res_new)
+        q[idx] = torch.where(better[:, None], q_new, qa)
+        r[idx] = torch.where(better[:, None], r_new, ra)
+        res[idx] = torch.where(better, res_new, resa)
+        lama = torch.where(better, (lama / 4).clamp_min(1e-15), lama * 8)
+        lam[idx] = lama
+        iters[idx] += 1
+        keep = (res[idx] > tol) & (lama < 1e12) & torch.isfinite(res[idx])
+        idx = idx[keep]
+    q, res, iters = q.reshape(*batch, n), res.reshape(batch), iters.reshape(batch)
     converged = res <= tol
     return SolveResult(q=q, residual=res, iterations=iters, converged=converged)
 

@@ -73,8 +73,9 @@ def make_model(cfg: Config, n: int) -> torch.nn.Module:
 def set_normalization(model: torch.nn.Module, ds: Dataset) -> None:
     """Inputs and targets scaled to zero mean, unit std (a constant column keeps std 1)."""
     def stats(a):
-        mean = a.mean(0)
-        std = a.std(0)
+        with np.errstate(over="ignore", invalid="ignore"):  # overflow is reported by set_normalization
+            mean = a.mean(0)
+            std = a.std(0)
         std = np.where(std > 1e-12, std, 1.0)
         return torch.as_tensor(mean), torch.as_tensor(std)
 
@@ -145,9 +146,13 @@ def train(
         raise TrainError("the dataset was built for another arm than the config's arm.lengths")
 
     torch.manual_seed(t.seed)
-    model = make_model(cfg, n)
-    set_normalization(model, train_ds)
-    model = model.to(device=device, dtype=dtype)
+    # cast first, so the normalisation statistics are stored in the training
+    # dtype (not rounded to float32 and overflowing above 3e38).
+    model = make_model(cfg, n).to(device=device, dtype=dtype)
+    try:
+        set_normalization(model, train_ds)
+    except ValueError:
+        raise TrainError("the dataset's inputs or targets are too large to normalise (non-finite mean or std)") from None
     optimizer = _make_optimizer(cfg, model.parameters())
     start_iter = 0
     evaluations = 0
@@ -163,7 +168,10 @@ def train(
         info = ck.info
         if info.get("kind") != "train":
             raise TrainError(f"{resume}: not a training checkpoint")
-        saved_cfg = config_to_dict(config_from_dict(info["config"]))
+        try:
+            saved_cfg = config_to_dict(config_from_dict(info["config"]))
+        except (KeyError, ValueError):
+            raise TrainError(f"{resume}: checkpoint holds no valid config; cannot resume") from None
         mine = config_to_dict(cfg)
         for section in ("arm", "data", "model"):
             if saved_cfg[section] != mine[section]:
@@ -172,16 +180,16 @@ def train(
             model.load_state_dict(ck.model)
             if ck.optimizer is not None:
                 optimizer.load_state_dict(ck.optimizer)
-        except (RuntimeError, KeyError, ValueError) as e:
+            if ck.rng is not None:
+                torch.set_rng_state(ck.rng)
+            start_iter = int(info["iteration"])
+            evaluations = int(info["evaluations"])
+            best_sse = float(info["best_sse"])
+            best_iter = int(info["best_iter"])
+            stale = int(info["stale"])
+            wall_before = float(info["wall_s"])
+        except (RuntimeError, KeyError, ValueError, TypeError, IndexError) as e:
             raise TrainError(f"{resume}: checkpoint does not match the model/optimizer ({e.__class__.__name__})") from None
-        if ck.rng is not None:
-            torch.set_rng_state(ck.rng)
-        start_iter = int(info["iteration"])
-        evaluations = int(info["evaluations"])
-        best_sse = float(info["best_sse"])
-        best_iter = int(info["best_iter"])
-        stale = int(info["stale"])
-        wall_before = float(info["wall_s"])
 
     u, y, mask = dataset_tensors(train_ds, cfg, dtype, device)
     ut, yt, maskt = dataset_tensors(test_ds, cfg, dtype, device)
@@ -201,6 +209,13 @@ def train(
         loss = sse_loss(out_, y, mask)
         loss.backward()
         return loss
+
+    # Checked before the metrics file is opened and the SIGINT handler is
+    # installed, so a failure here leaves neither behind.
+    sse = evaluate_sse(model, u, y, mask)
+    sset = evaluate_sse(model, ut, yt, maskt)
+    if not math.isfinite(sse):
+        raise TrainError("the initial SSE is not finite (check the dataset)")
 
     metrics_path = out / "metrics.csv"
     rows = _read_metrics(metrics_path, start_iter) if resume is not None else []
@@ -247,10 +262,6 @@ def train(
 
     t0 = time.perf_counter()
     it = start_iter
-    sse = evaluate_sse(model, u, y, mask)
-    sset = evaluate_sse(model, ut, yt, maskt)
-    if not math.isfinite(sse):
-        raise TrainError("the initial SSE is not finite (check the dataset)")
     if resume is None:
         save("last.ckpt", 0, sse, sset, wall=0.0)
     stopped = None
@@ -354,10 +365,22 @@ def _last_eta(optimizer) -> float:
 
 
 def _read_metrics(path: Path, upto: int) -> list:
+    """Complete rows with iteration <= upto. A row cut short by a crash (kill -9
+    mid-write) or any other unparsable row is dropped, not kept or fatal."""
     if not path.exists():
         return []
+    rows = []
     with open(path, newline="") as f:
-        return [r for r in csv.DictReader(f) if r.get("iteration") and int(r["iteration"]) <= upto]
+        for r in csv.DictReader(f):
+            if any(not r.get(k) for k in METRIC_FIELDS):
+                continue
+            try:
+                k = int(r["iteration"])
+            except ValueError:
+                continue
+            if k <= upto:
+                rows.append(r)
+    return rows
 
 
 def _write_metrics(path: Path, rows: list) -> None:
@@ -378,16 +401,19 @@ def _atomic_json(path: Path, obj: dict) -> None:
 
 def load_model(ckpt_path: str | Path, device: str = "cpu", dtype: str | None = None):
     """Rebuild the trained network from a checkpoint alone. Returns (model, info, cfg)."""
+    if dtype is not None and dtype not in DTYPES:
+        raise ValueError(f"dtype must be one of {', '.join(DTYPES)}, got {dtype!r}")
     ck = load_checkpoint(ckpt_path, map_location=device)
     info = ck.info
     try:
         cfg = config_from_dict(info["config"])
         mc = dict(info["model_config"])
-        model = build_model(**mc)
+        dt = DTYPES[dtype] if dtype else next(iter(ck.model.values())).dtype
+        # cast before loading: load_state_dict copies into the existing
+        # (float32) parameters, which would round float64 weights.
+        model = build_model(**mc).to(device=device, dtype=dt)
         model.load_state_dict(ck.model)
-    except (KeyError, TypeError, ValueError, RuntimeError) as e:
+    except (KeyError, TypeError, ValueError, RuntimeError, StopIteration) as e:
         raise CheckpointError(f"{ckpt_path}: checkpoint does not describe a valid model ({e.__class__.__name__})") from None
-    dt = DTYPES[dtype] if dtype else next(iter(ck.model.values())).dtype
-    model = model.to(device=device, dtype=dt)
     model.eval()
     return model, info, cfg

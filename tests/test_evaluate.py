@@ -1,0 +1,180 @@
+"""Evaluation (issue 4): point metrics on hand-made predictions, E2 line
+tracking with an exact inverse, and the eval report's schema and plots."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from mnn_torch.config import config_from_dict, load_config
+from mnn_torch.data import build_datasets, default_home
+from mnn_torch.evaluate import evaluate_checkpoint, line_tracking, point_metrics
+from mnn_torch.kinematics import PlanarArm
+from mnn_torch.solvers import solve_sequences
+from mnn_torch.train import train
+
+DEBUG = Path(__file__).resolve().parents[1] / "configs" / "debug.yaml"
+PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
+CONTROL_KEYS = ("max_dev_m", "rms_dev_m", "final_error_m", "max_joint_speed", "unstable")
+
+
+@pytest.fixture(autouse=True)
+def _cache(monkeypatch, tmp_path_factory):
+    monkeypatch.setenv("MNN_CACHE", str(tmp_path_factory.getbasetemp() / "mnn-cache"))
+
+
+@pytest.fixture(scope="module")
+def debug_sets(tmp_path_factory):
+    cfg = load_config(DEBUG)
+    tr, te, _ = build_datasets(cfg, cache_dir=tmp_path_factory.getbasetemp() / "mnn-cache")
+    return cfg, tr, te
+
+
+def fk_numpy(lengths, q):
+    """Independent forward kinematics (paper eq. 7): (K, n) -> (K, 2)."""
+    th = np.cumsum(q, axis=-1)
+    l = np.asarray(lengths)
+    return np.stack([(l * np.cos(th)).sum(-1), (l * np.sin(th)).sum(-1)], -1)
+
+
+# ------------------------------------------------------------ point metrics
+def test_perfect_inverse_has_zero_sse_and_zero_position_error(debug_sets):
+    cfg, tr, _ = debug_sets
+    arm = PlanarArm(cfg.arm.lengths)
+    m = point_metrics(arm, tr.inputs, tr.targets, tr.q0, tr.targets.copy())
+    assert m["points"] == len(tr) == 60
+    assert m["sse"] == 0.0 and m["joint_rms_rad"] == 0.0 and m["joint_max_rad"] == 0.0
+    # the targets were solved to 1e-10: the position error is zero to that tolerance
+    assert m["position_error_m"]["max"] < 1e-9
+    # |g(q_hat; q0)| of the exact solution is the commanded |z| of each point
+    assert m["abs_z"]["max"] == pytest.approx(np.abs(tr.inputs[:, 2]).max(), abs=1e-9)
+    assert m["abs_z"]["median"] == pytest.approx(np.median(np.abs(tr.inputs[:, 2])), abs=1e-9)
+
+
+@pytest.mark.parametrize("joint, delta", [(0, 0.01), (1, -0.05), (2, 0.2)])
+def test_joint_offset_gives_k_delta_squared_over_2n_and_the_fk_displacement(debug_sets, joint, delta):
+    cfg, tr, _ = debug_sets
+    arm = PlanarArm(cfg.arm.lengths)
+    K, n = tr.targets.shape
+    q_hat = tr.targets.copy()
+    q_hat[:, joint] += delta
+    m = point_metrics(arm, tr.inputs, tr.targets, tr.q0, q_hat)
+    assert m["sse"] == pytest.approx(K * delta**2 / (2 * n), rel=1e-12)
+    assert m["joint_rms_rad"] == pytest.approx(abs(delta) / np.sqrt(n), rel=1e-12)
+    assert m["joint_max_rad"] == pytest.approx(abs(delta), rel=1e-12)
+    shift = np.linalg.norm(fk_numpy(cfg.arm.lengths, q_hat) - fk_numpy(cfg.arm.lengths, tr.targets), axis=1)
+    assert shift.min() > 0
+    pe = m["position_error_m"]
+    assert pe["median"] == pytest.approx(np.median(shift), abs=1e-9)
+    assert pe["p95"] == pytest.approx(np.percentile(shift, 95), abs=1e-9)
+    assert pe["max"] == pytest.approx(shift.max(), abs=1e-9)
+
+
+# ------------------------------------------------------------ line tracking
+class ExactInverse(torch.nn.Module):
+    """Stands in for the network: the constrained IK solution (z = 0) along the
+    queried path, q0 = the previous solution (home first), like the MNN's
+    memory carried along the path."""
+
+    def __init__(self, arm, home, offset=0.0):
+        super().__init__()
+        self.arm, self.home, self.offset = arm, torch.as_tensor(home, dtype=torch.float64), offset
+        self.dummy = torch.nn.Parameter(torch.zeros(1, dtype=torch.float64))
+
+    def forward(self, u):
+        x, z = u[..., :2], u[..., 2:]
+        sol = solve_sequences(self.arm, x.double(), z.double(), self.home, q0_mode="previous", tol=1e-12)
+        assert sol.converged_mask.all()
+        return sol.q + self.offset, None
+
+
+def test_line_tracking_with_an_exact_inverse_has_no_error_and_no_z(debug_sets):
+    cfg, _, _ = debug_sets
+    arm = PlanarArm(cfg.arm.lengths)
+    home = default_home(arm.n)
+    res = line_tracking(ExactInverse(arm, home), cfg, home, "previous")
+    m = res["metrics"]
+    assert m["samples"] == cfg.eval.line.samples == res["x_d"].shape[0]
+    assert m["max_error_m"] < 1e-9 and m["rms_error_m"] < 1e-9 and m["final_error_m"] < 1e-9
+    assert m["max_abs_z"] < 1e-9
+    np.testing.assert_allclose(res["x_d"][0], cfg.eval.line.start, atol=1e-15)
+    np.testing.assert_allclose(res["x_d"][-1], cfg.eval.line.end, atol=1e-15)
+
+
+def test_line_tracking_error_is_the_fk_displacement_of_a_wrong_inverse(debug_sets):
+    cfg, _, _ = debug_sets
+    arm = PlanarArm(cfg.arm.lengths)
+    home = default_home(arm.n)
+    res = line_tracking(ExactInverse(arm, home, offset=0.02), cfg, home, "previous")
+    want = np.linalg.norm(res["x_d"] - fk_numpy(cfg.arm.lengths, res["q"]), axis=1)
+    assert res["metrics"]["max_error_m"] == pytest.approx(want.max(), abs=1e-12)
+    assert res["metrics"]["rms_error_m"] == pytest.approx(np.sqrt((want**2).mean()), abs=1e-12)
+    assert res["metrics"]["max_error_m"] > 1e-3
+
+
+# --------------------------------------------------------------- reports
+@pytest.fixture(scope="module")
+def debug_run(tmp_path_factory, debug_sets):
+    cfg, tr, te = debug_sets
+    out = tmp_path_factory.mktemp("eval-run")
+    res = train(cfg, tr, te, out, make_plot=False)
+    return out, res.summary
+
+
+def test_eval_report_has_the_documented_schema_and_writes_its_plots(tmp_path, debug_run):
+    run_dir, summary = debug_run
+    rep = evaluate_checkpoint(run_dir / "best.ckpt", out_dir=tmp_path)
+    for key in ("sse", "sset", "n_train", "n_test", "position_error_m", "tracking"):
+        assert key in rep, key
+    assert set(rep["position_error_m"]) >= {"median", "p95", "max"}
+    assert set(rep["tracking"]["line"]["neural"]) >= {"max_error_m", "rms_error_m", "max_abs_z"}
+    assert rep["n_train"] == summary["n_train"] == 60 and rep["n_test"] == summary["n_test"]
+    # Table 1 from the checkpoint alone equals what training reported
+    assert rep["sse"] == pytest.approx(summary["sse"], rel=1e-12)
+    assert rep["sset"] == pytest.approx(summary["sset"], rel=1e-12)
+    on_disk = json.loads((tmp_path / "eval.json").read_text())
+    assert on_disk == json.loads(json.dumps(rep))
+    assert {Path(p).name for p in rep["plots"]} == {"fig5_tracking.png", "fig5_postures.png"}
+    for p in rep["plots"]:
+        data = Path(p).read_bytes()
+        assert data.startswith(PNG_MAGIC) and len(data) > 1000
+
+
+SINGULAR_TINY = {
+    "name": "singular-tiny",
+    "arm": {"lengths": [2.0, 0.5, 0.5]},
+    "data": {
+        "region": {"angle_min_deg": 15.0, "angle_max_deg": 75.0, "margin": 0.002},
+        "train_points": 60, "test_points": 30, "sequence_length": 10, "z_range": [-0.05, 0.05],
+    },
+    "model": {"hidden": [6]},
+    "train": {"max_iter": 5, "checkpoint_every": 5},
+    "eval": {"line": None, "control": {"dt": 0.004, "duration": 0.3, "hold": 0.1}},
+}
+
+
+def test_control_report_has_every_case_and_controller_with_their_metrics_and_plots(tmp_path):
+    cfg = config_from_dict(SINGULAR_TINY)
+    tr, te, _ = build_datasets(cfg)
+    train(cfg, tr, te, tmp_path / "run", make_plot=False)
+    rep = evaluate_checkpoint(tmp_path / "run" / "best.ckpt", out_dir=tmp_path / "eval")
+    assert "line" not in rep["tracking"]
+    assert set(rep["tracking"]) == {"X1", "X2", "X3"}
+    for case in ("X1", "X2", "X3"):
+        res = rep["tracking"][case]
+        for ctl in ("rmrc", "neural", "dls", "pinv"):
+            m = res[ctl]
+            for key in CONTROL_KEYS:
+                assert key in m, (case, ctl, key)
+            assert isinstance(m["unstable"], bool)
+            assert m["max_dev_m"] >= m["rms_dev_m"] >= 0
+    # RMRC along X1 (inside the workspace) tracks to well under a centimetre here
+    assert rep["tracking"]["X1"]["rmrc"]["max_dev_m"] < 0.05
+    names = {Path(p).name for p in rep["plots"]}
+    assert names == {"fig_X1.png", "fig_X2.png", "fig_X3.png"}
+    for p in rep["plots"]:
+        assert Path(p).read_bytes().startswith(PNG_MAGIC) and Path(p).stat().st_size > 1000
