@@ -429,6 +429,9 @@ def validate(cfg: Config) -> None:
     _need(d.train_points > 0, "data.train_points", f"must be a positive count, got {d.train_points}")
     _need(d.test_points > 0, "data.test_points", f"must be a positive count, got {d.test_points}")
     _need(d.sequence_length > 0, "data.sequence_length", f"must be a positive count, got {d.sequence_length}")
+    _need(d.sequence_length <= max(d.train_points, d.test_points), "data.sequence_length",
+          f"must be <= the number of points ({max(d.train_points, d.test_points)}), got {d.sequence_length}")
+    _need(d.train_points + d.test_points <= 10_000_000, "data.train_points", "train_points + test_points must be <= 10 million")
     _choice(d.paths, "data.paths", ("raster", "random", "mixed"))
     _need(d.step > 0, "data.step", f"must be positive, got {d.step}")
     _need(d.turn_deg >= 0, "data.turn_deg", f"must be >= 0, got {d.turn_deg}")

@@ -19,8 +19,6 @@ Definitions used in every report:
 from __future__ import annotations
 
 import json
-import math
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Optional
 
@@ -29,9 +27,8 @@ import torch
 
 from .checkpoint import CheckpointError
 from .config import Config
-from .data import Dataset, build_datasets, data_hash, load_dataset
+from .data import Dataset, build_datasets, load_dataset
 from .kinematics import PlanarArm
-from .model import sse_loss
 from .train import dataset_tensors, load_model
 
 __all__ = ["point_metrics", "line_tracking", "evaluate_checkpoint", "network_ik"]

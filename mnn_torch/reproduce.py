@@ -21,7 +21,7 @@ from typing import Callable, Optional
 
 import yaml
 
-from .config import Config, apply_overrides, config_from_dict, config_to_dict
+from .config import apply_overrides, config_from_dict
 
 __all__ = ["Job", "run_jobs", "reproduce", "ablation_jobs", "optimizer_jobs", "PAPER"]
 

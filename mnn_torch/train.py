@@ -252,13 +252,20 @@ def train(
             ),
         )
 
-    # Ctrl-C: finish the current iteration, save, exit cleanly.
+    # Ctrl-C or SIGTERM: finish the current iteration, save, exit cleanly.
     interrupted = {"flag": False}
-    old_handler = None
-    try:
-        old_handler = signal.signal(signal.SIGINT, lambda *a: interrupted.__setitem__("flag", True))
-    except ValueError:  # not the main thread
-        old_handler = None
+    old_handlers = {}
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        try:
+            old_handlers[sig] = signal.signal(sig, lambda *a: interrupted.__setitem__("flag", True))
+        except ValueError:  # not the main thread
+            pass
+    # temp files of a save that a kill -9 interrupted
+    for stale in out.glob(".*.ckpt.*.tmp"):
+        try:
+            stale.unlink()
+        except OSError:
+            pass
 
     t0 = time.perf_counter()
     it = start_iter
@@ -313,8 +320,8 @@ def train(
                     save("best.ckpt", it, sse, sset, wall=wall)
     finally:
         mf.close()
-        if old_handler is not None:
-            signal.signal(signal.SIGINT, old_handler)
+        for sig, handler in old_handlers.items():
+            signal.signal(sig, handler)
 
     wall = wall_before + time.perf_counter() - t0
     if stopped != "non_finite":
