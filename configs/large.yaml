@@ -1,15 +1,16 @@
-# Beyond the paper: the E1 task (arm (2, 1, 0.5), first quadrant, 1000/500
-# points, q0 fixed) with a larger network and a long Goldstein/L-BFGS run,
-# to see how far below the paper's SSET = 0.08 the method goes.
+# Beyond the paper: the E1 task (arm (2, 1, 0.5), first quadrant, q0 fixed,
+# the same 500-point test set size, so SSET compares with Table 1) with 3x
+# the training points, a larger network and a long Goldstein/L-BFGS run.
+# With 1000 training points a 30-30 network overfits (SSE 0.0018, SSET 0.009).
 name: large
 arm:
   lengths: [2.0, 1.0, 0.5]
 data:
-  train_points: 1000
+  train_points: 3000
   test_points: 500
   sequence_length: 20
   paths: mixed
-  step: 0.1
+  step: 0.06               # denser paths for the denser set
   z_range: [-0.1, 0.1]
   z_zero_fraction: 0.5
   q0_mode: fixed
@@ -23,7 +24,7 @@ train:
   optimizer: goldstein
   direction: lbfgs
   history_size: 20
-  max_iter: 40000
+  max_iter: 20000
   patience: 3000
   checkpoint_every: 500
 eval:
