@@ -24,7 +24,7 @@ train:
   optimizer: goldstein
   direction: lbfgs
   history_size: 20
-  max_iter: 20000
+  max_iter: 25000
   patience: 3000
   checkpoint_every: 500
 eval:
