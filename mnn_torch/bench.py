@@ -49,7 +49,7 @@ from .config import Config, config_from_dict, load_config
 from .data import Sector, build_datasets, default_home
 from .kinematics import PlanarArm
 from .memory import memory_loop, memory_scan
-from .solve import solve, static_map
+from .solve import resolve_static_mode, solve, static_map
 from .solvers import solve_extended
 
 __all__ = ["SIZES", "bench_batch_ik", "bench_latency", "bench_recurrence", "figures", "machine_info", "paper_config", "run_bench"]
@@ -327,7 +327,7 @@ def _run(quick, ckpt, progress) -> dict:
         arm = PlanarArm(cfg.arm.lengths, cfg.arm.weights)
         home = torch.tensor(train_ds.meta.get("home") or default_home(arm.n), dtype=torch.float64)
         region_cfg = cfg
-    result["model"]["static_map"] = "steady"
+    result["model"]["static_map"] = resolve_static_mode(model, "auto")
 
     say("recurrence")
     rec = bench_recurrence(sizes["recurrence_k"])

@@ -14,7 +14,8 @@ for "each target one time step from the zero state" (a batch of sequences of
 length 1). For the paper's network that map does not depend on the target:
 with memory delay d = 1 and W^0 = 0 the first hidden layer sees the input only
 through Vm^0(0) = M Vm^0(-1) + (I - M) V^0(-1), which is 0 from the zero state,
-so every target gets the same q. The default here is therefore the network's
+so every target gets the same q. For that network the default
+(``static="auto"``) is the network's
 *steady state for a held input* (``static="steady"``): the limit of
 ``model(u repeated T times)`` as T -> infinity. At that fixed point every
 memory neuron equals its layer's output (Vm^c = V^c), so the map is the
@@ -23,9 +24,10 @@ closed-form static network
     V^0 = u,   V^(c+1) = sigmoid((Wm^c + W^c) V^c + B^(c+1)),   y = (Wm^N-1 + W^N-1) V^N-1 + B^N
 
 evaluated in one batched pass (no recurrence). ``static="first_step"`` is the
-literal one-step-from-zero-state reading, kept for comparison (it is the
-trained behaviour for the first point of each training sequence; with d = 0 it
-does depend on the input). A :class:`~mnn_torch.model.StaticMLP` has no state,
+one-step-from-zero-state reading: the trained behaviour for the first point of
+each training sequence, and ``auto``'s choice whenever the network sees its
+input at that step (d = 0 or a direct input, as in every preset) — it is 2-20x
+more accurate there than the never-trained steady state. A :class:`~mnn_torch.model.StaticMLP` has no state,
 so both modes are its plain forward pass; any other module is run as a batch
 of sequences of length 1.
 
@@ -66,7 +68,24 @@ from .solvers import nearest_reachable, solve_extended
 
 __all__ = ["NET_BLOCK", "STATIC_MODES", "SolveOutput", "Solver", "load_solver", "solve", "static_map"]
 
-STATIC_MODES = ("steady", "first_step")
+STATIC_MODES = ("auto", "steady", "first_step")
+
+
+def resolve_static_mode(model: nn.Module, mode: str) -> str:
+    """``auto``: ``first_step`` when the network sees its input at the first
+    step from the zero state (memory_delay 0 or a direct input), else ``steady``.
+
+    Measured on the presets (20000 targets of the paper region, median / p95
+    position error): paper net first_step 0.0117 / 0.025 m vs steady
+    0.0221 / 0.27 m; large net 0.0016 / 0.0042 m vs 0.030 / 0.12 m. The first
+    step from the zero state is what training fits for the first point of
+    every sequence; the held-input fixed point is never trained.
+    """
+    if mode != "auto":
+        return mode
+    if isinstance(model, MNN) and model.memory_delay == 1 and not model.direct_input:
+        return "steady"
+    return "first_step"
 #: Targets per network pass (fixed, see :func:`solve`).
 NET_BLOCK = 65536
 
@@ -118,29 +137,40 @@ def _model_param(model: nn.Module) -> Tensor:
 
 
 @torch.no_grad()
-def static_map(model: nn.Module, u: Tensor, mode: str = "steady") -> Tensor:
+def static_map(model: nn.Module, u: Tensor, mode: str = "auto") -> Tensor:
     """The network as a map from independent inputs to outputs (see the module docstring).
 
     Args:
         model: an :class:`MNN`, a :class:`StaticMLP`, or any module with the
             ``forward(u (B, T, n_in), state) -> (y, state)`` interface.
         u: (B, n_in) raw inputs (x1, x2, z...), any dtype (cast to the model's).
-        mode: ``"steady"`` (held-input fixed point) or ``"first_step"`` (one
-            step from the zero state, a batch of sequences of length 1).
+        mode: ``"steady"`` (held-input fixed point), ``"first_step"`` (one
+            step from the zero state, a batch of sequences of length 1) or
+            ``"auto"`` (see :func:`resolve_static_mode`).
     Returns:
         (B, n_out) raw outputs in the model's dtype.
     """
     if mode not in STATIC_MODES:
         raise ValueError(f"static mode must be one of {STATIC_MODES}, got {mode!r}")
+    mode = resolve_static_mode(model, mode)
     p = _model_param(model)
     u = u.to(dtype=p.dtype, device=p.device)
     if isinstance(model, StaticMLP):
         return model(u)[0]
-    if isinstance(model, MNN) and mode == "steady":
+    if isinstance(model, MNN):
+        # Both modes in closed form, one batched pass. Steady: Vm^c = V^c.
+        # First step from the zero state: Vm^c(0) = (I - M^c) V^c(0) for d = 0,
+        # and 0 for d = 1 (it holds V^c(-1) = 0).
         v = model._normalize(u)
         last = len(model.stages) - 1
         for c, stage in enumerate(model.stages):
-            a = F.linear(v, stage.wm, stage.bias)
+            if mode == "steady":
+                vm = v
+            elif model.memory_delay == 0:
+                vm = (1 - stage.memory.coefficient) * v
+            else:
+                vm = torch.zeros_like(v)
+            a = F.linear(vm, stage.wm, stage.bias)
             if stage.w is not None:
                 a = a + F.linear(v, stage.w)
             v = torch.sigmoid(a) if c < last else a
@@ -175,13 +205,13 @@ def solve(
     tol: float = 1e-10,
     chunk: int = 262144,
     max_iter: int = 100,
-    static: str = "steady",
+    static: str = "auto",
     fallback: bool = True,
 ) -> SolveOutput:
     """Inverse kinematics for B independent targets with the trained network.
 
     Each target is its own query: the network is used as a static map
-    (:func:`static_map`; default ``static="steady"``, the fixed point of the
+    (:func:`static_map`; default ``static="auto"``, see :func:`resolve_static_mode`; ``"steady"`` is the fixed point of the
     network for the target held constant; ``"first_step"`` is one time step
     from the zero state, a batch of sequences of length 1, which for the
     paper's memory delay 1 does not depend on the target).

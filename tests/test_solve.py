@@ -301,3 +301,34 @@ def test_cli_solve_non_numeric_x_is_a_one_line_usage_error(trained, capsys):
 def test_cli_solve_wrong_number_of_z_values_is_a_usage_error(trained):
     res = runner.invoke(app, ["solve", str(trained["ckpt"]), "--x", "1", "1", "--z", "0.1", "--z", "0.2"])
     assert res.exit_code == 2 and "--z" in res.stderr
+
+
+def test_auto_static_mode_uses_first_step_only_when_the_first_step_sees_the_input():
+    from mnn_torch.model import MNN
+    from mnn_torch.solve import resolve_static_mode
+
+    torch.manual_seed(0)
+    u = torch.randn(7, 3, dtype=torch.float64)
+    blind = MNN(3, [5], 3, memory_delay=1, direct_input=False).double()
+    seeing = MNN(3, [5], 3, memory_delay=0, direct_input=False).double()
+    direct = MNN(3, [5], 3, memory_delay=1, direct_input=True).double()
+    assert resolve_static_mode(blind, "auto") == "steady"
+    assert resolve_static_mode(seeing, "auto") == "first_step"
+    assert resolve_static_mode(direct, "auto") == "first_step"
+    # the blind network's first step ignores the input: auto must not pick it
+    first = static_map(blind, u, "first_step")
+    assert torch.allclose(first, first[:1].expand_as(first))
+    assert torch.equal(static_map(blind, u), static_map(blind, u, "steady"))
+    assert torch.equal(static_map(seeing, u), static_map(seeing, u, "first_step"))
+    assert not torch.allclose(static_map(seeing, u, "steady"), static_map(seeing, u, "first_step"))
+
+
+@pytest.mark.parametrize("delay,direct", [(0, False), (1, True), (1, False), (0, True)])
+def test_closed_form_first_step_equals_a_length_one_sequence(delay, direct):
+    from mnn_torch.model import MNN
+
+    torch.manual_seed(1)
+    model = MNN(3, [6, 4], 3, memory_delay=delay, direct_input=direct).double()
+    u = torch.randn(9, 3, dtype=torch.float64)
+    seq, _ = model(u[:, None, :])
+    torch.testing.assert_close(static_map(model, u, "first_step"), seq[:, 0], rtol=0, atol=1e-12)
