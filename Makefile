@@ -31,4 +31,4 @@ lint: install
 	$(VENV)/bin/ruff check mnn_torch cli tests
 
 clean:
-	rm -rf $(VENV) $(OUT) .mnn_cache
+	rm -rf $(VENV) $(OUT)

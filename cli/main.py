@@ -274,6 +274,7 @@ def eval_cmd(
         ("joint RMS error test (rad)", rep["joint_rms_rad"]["test"]),
         ("position error test median / p95 / max (m)", f"{pe['median']:.3g} / {pe['p95']:.3g} / {pe['max']:.3g}"),
         ("max |z| at outputs (test)", rep["abs_z"]["max"]),
+        ("|g(q) - z| median / max (test)", f"{rep['z_error']['median']:.3g} / {rep['z_error']['max']:.3g}"),
     ]
     line = rep["tracking"].get("line")
     if line:

@@ -8,7 +8,9 @@ Definitions used in every report:
   (or carried, when the model was trained that way), exactly as in training.
 - joint RMS error: sqrt(mean over points and joints of (q_hat - q)^2), rad.
 - position error: |x - f(q_hat)| per point, metres (the arm's fk).
-- |z| at the outputs: |g(q_hat; q0)| with the dataset's q0 for that point.
+- |z| at the outputs: |g(q_hat; q0)| with the dataset's q0 for that point;
+  z error: |g(q_hat; q0) - z| against the z the input asked for (half the
+  test paths ask for z != 0, so |z| alone mixes request and error).
 - E2 line: the network queried along the line with z = 0 and its memory
   carried along the path; the position loop below it is taken as perfect, so
   the arm is at q_hat(k). ex = x_d - f(q_hat); z = N^T dphi/dq at q_hat with
@@ -44,6 +46,7 @@ def point_metrics(arm: PlanarArm, inputs: np.ndarray, targets: np.ndarray, q0: n
     x = inputs[:, :2]
     pos = np.linalg.norm(x - arm.fk(qh).numpy(), axis=1)
     z = arm.constraint(qh, torch.as_tensor(q0, dtype=torch.float64)).numpy()
+    z_err = np.abs(z - inputs[:, 2:]).max(1)
     err = q_hat - targets
     return {
         "points": int(len(targets)),
@@ -56,6 +59,7 @@ def point_metrics(arm: PlanarArm, inputs: np.ndarray, targets: np.ndarray, q0: n
             "max": float(pos.max()),
         },
         "abs_z": {"median": float(np.median(np.abs(z))), "max": float(np.abs(z).max())},
+        "z_error": {"median": float(np.median(z_err)), "max": float(z_err.max())},
     }
 
 
@@ -157,6 +161,7 @@ def evaluate_checkpoint(
         "position_error_m": te["position_error_m"],
         "position_error_train_m": tr["position_error_m"],
         "abs_z": te["abs_z"],
+        "z_error": te["z_error"],
         "iteration": info.get("iteration"),
         "model": info.get("model_config"),
         "q0_mode": cfg.data.q0_mode,

@@ -10,6 +10,10 @@ memory neurons (:class:`mnn_torch.memory.MemoryNeurons`):
     A^c(k)  = Wm^(c-1) Vm^(c-1)(k) + W^(c-1) V^(c-1)(k) + B^c   c = 1..N
     V^c(k)  = sigmoid(A^c(k))  (c <= NBCC),   V^N(k) = A^N(k)
 
+The paper's prose says the memory neurons sit on the "hidden layer and output
+layer", but its equations and Lagrangian put them on the input and hidden
+layers (the output layer is linear and memoryless); we follow the equations.
+
 d = 1 is the paper's equation; d = 0 lets the memory see V^c(k) as well.
 W^0 = 0 in the paper ("to avoid direct relation between input and output");
 here it is simply not created unless ``direct_input=True``.

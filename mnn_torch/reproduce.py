@@ -204,6 +204,7 @@ def render_report(rep: dict, out: Path) -> str:
     L.append(f"| joint RMS error, test (rad) | - | {_fmt(pe['joint_rms_rad']['test'])} |")
     L.append(f"| position error, test: median / p95 / max (m) | - | {_fmt(pe['position_error_m']['median'])} / {_fmt(pe['position_error_m']['p95'])} / {_fmt(pe['position_error_m']['max'])} |")
     L.append(f"| max abs z at the outputs, test | - | {_fmt(pe['abs_z']['max'])} |")
+    L.append(f"| constraint error abs(g(q_hat) - z), test: median / max | - | {_fmt(pe['z_error']['median'])} / {_fmt(pe['z_error']['max'])} |")
     L.append("")
     L.append(f"Preset `configs/paper.yaml` (q0 mode `{pe['q0_mode']}`, model {json.dumps(pe['model'])}); "
              f"{tp['optimizer']}{'/' + tp['direction'] if tp.get('direction') else ''}, {tp['iterations']} iterations, "

@@ -9,9 +9,9 @@ F(q; q0) = (f(q), g(q; q0)) = (x, z), eq. (2), so the result satisfies F to
 ``tol`` in float64 and stays on the IK branch the network chose (the solver
 clips every step to 0.5 rad).
 
-How a dynamic network becomes a static map. The brief for this module asked
-for "each target one time step from the zero state" (a batch of sequences of
-length 1). For the paper's network that map does not depend on the target:
+How a dynamic network becomes a static map. The natural reading is "each
+target one time step from the zero state" (a batch of sequences of length 1).
+For the literal paper network that map does not depend on the target:
 with memory delay d = 1 and W^0 = 0 the first hidden layer sees the input only
 through Vm^0(0) = M Vm^0(-1) + (I - M) V^0(-1), which is 0 from the zero state,
 so every target gets the same q. For that network the default
@@ -165,12 +165,12 @@ def static_map(model: nn.Module, u: Tensor, mode: str = "auto") -> Tensor:
         last = len(model.stages) - 1
         for c, stage in enumerate(model.stages):
             if mode == "steady":
-                vm = v
+                a = F.linear(v, stage.wm, stage.bias)
             elif model.memory_delay == 0:
-                vm = (1 - stage.memory.coefficient) * v
+                # Wm ((I - M) v) with (I - M) folded into the (small) weight
+                a = F.linear(v, stage.wm * (1 - stage.memory.coefficient), stage.bias)
             else:
-                vm = torch.zeros_like(v)
-            a = F.linear(vm, stage.wm, stage.bias)
+                a = stage.bias.expand(*v.shape[:-1], stage.bias.shape[0])
             if stage.w is not None:
                 a = a + F.linear(v, stage.w)
             v = torch.sigmoid(a) if c < last else a

@@ -7,8 +7,8 @@ over all training sequences at once (padded, masked), with the Goldstein step
 
     metrics.csv    one row per iteration: iteration, sse, sset, eta, evals, wall_s
     last.ckpt      every ``checkpoint_every`` iterations and at the end
-    best.ckpt      lowest training SSE seen at a checkpoint time
-    sse.png        SSE (and SSET) vs iteration, log scale, as in the paper
+    best.ckpt      the lowest training SSE among the checkpoint times and the end
+    sse.png        SSE vs iteration, log scale, as in the paper
     summary.json   sse, sset, iterations, evaluations, wall_s, stopped_because, ...
 
 A run resumed from ``last.ckpt`` continues bit for bit: the weights, the
@@ -159,6 +159,7 @@ def train(
     best_sse = math.inf
     best_iter = -1
     stale = 0
+    best_saved = math.inf  # training SSE held by best.ckpt
     wall_before = 0.0
     if resume is not None:
         try:
@@ -187,6 +188,7 @@ def train(
             best_sse = float(info["best_sse"])
             best_iter = int(info["best_iter"])
             stale = int(info["stale"])
+            best_saved = float(info.get("best_saved_sse", math.inf))
             wall_before = float(info["wall_s"])
         except (RuntimeError, KeyError, ValueError, TypeError, IndexError) as e:
             raise TrainError(f"{resume}: checkpoint does not match the model/optimizer ({e.__class__.__name__})") from None
@@ -236,6 +238,7 @@ def train(
             "best_sse": best_sse,
             "best_iter": best_iter,
             "stale": stale,
+            "best_saved_sse": best_saved,
             "wall_s": wall,
             "stopped_because": stopped,
             "torch": torch.__version__,
@@ -261,9 +264,9 @@ def train(
         except ValueError:  # not the main thread
             pass
     # temp files of a save that a kill -9 interrupted
-    for stale in out.glob(".*.ckpt.*.tmp"):
+    for tmp_file in out.glob(".*.ckpt.*.tmp"):
         try:
-            stale.unlink()
+            tmp_file.unlink()
         except OSError:
             pass
 
@@ -315,22 +318,24 @@ def train(
                 progress(it, t.max_iter, sse)
             if it % t.checkpoint_every == 0:
                 mf.flush()
-                save("last.ckpt", it, sse, sset, wall=wall)
-                if best_iter == it:
+                if sse < best_saved:
+                    best_saved = sse
                     save("best.ckpt", it, sse, sset, wall=wall)
+                save("last.ckpt", it, sse, sset, wall=wall)
     finally:
         mf.close()
         for sig, handler in old_handlers.items():
             signal.signal(sig, handler)
 
     wall = wall_before + time.perf_counter() - t0
+    best_path = out / "best.ckpt"
+    if sse < best_saved or not best_path.exists():
+        best_saved = sse
+        save("best.ckpt", it, sse, sset, stopped, wall)
     if stopped != "non_finite":
         # after a NaN/Inf the optimizer state is spoilt: the last good
         # checkpoint on disk stays as it is.
         save("last.ckpt", it, sse, sset, stopped, wall)
-    best_path = out / "best.ckpt"
-    if best_iter == it or not best_path.exists():
-        save("best.ckpt", it, sse, sset, stopped, wall)
     summary = {
         "name": cfg.name,
         "sse": sse,

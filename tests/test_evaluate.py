@@ -53,6 +53,9 @@ def test_perfect_inverse_has_zero_sse_and_zero_position_error(debug_sets):
     # |g(q_hat; q0)| of the exact solution is the commanded |z| of each point
     assert m["abs_z"]["max"] == pytest.approx(np.abs(tr.inputs[:, 2]).max(), abs=1e-9)
     assert m["abs_z"]["median"] == pytest.approx(np.median(np.abs(tr.inputs[:, 2])), abs=1e-9)
+    # ... so the constraint error against the commanded z is zero
+    assert np.abs(tr.inputs[:, 2]).max() > 1e-3
+    assert m["z_error"]["max"] < 1e-9
 
 
 @pytest.mark.parametrize("joint, delta", [(0, 0.01), (1, -0.05), (2, 0.2)])

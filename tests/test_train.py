@@ -270,3 +270,31 @@ def test_adjoint_gradient_gives_the_autograd_sse_trajectory(sets, tmp_path, opti
     np.testing.assert_allclose(sb, sa, rtol=1e-9, atol=0)
     assert sa[-1] < sa[0]  # the runs did move
     assert a.summary["evaluations"] == b.summary["evaluations"]
+
+
+@pytest.mark.parametrize("resume", [False, True])
+def test_a_temp_file_left_by_a_killed_save_does_not_break_training(sets, tmp_path, resume):
+    out = tmp_path / "run"
+    if resume:
+        run(sets, out, "train.max_iter=10", "train.checkpoint_every=5")
+    out.mkdir(exist_ok=True)
+    leftover = out / ".last.ckpt.abc123.tmp"
+    leftover.write_bytes(b"half a checkpoint")
+    res = run(sets, out, "train.max_iter=20", "train.checkpoint_every=5",
+              resume=(out / "last.ckpt") if resume else None)
+    assert res.summary["iterations"] == 20
+    assert not leftover.exists()
+    assert load_checkpoint(out / "last.ckpt").info["iteration"] == 20
+
+
+def test_best_checkpoint_holds_the_lowest_sse_among_checkpoint_times(sets, tmp_path):
+    # Adam with a large step is not monotone: best.ckpt must still be the
+    # lowest SSE seen at a checkpoint time (or the end), not the last one.
+    out = tmp_path / "adam"
+    run(sets, out, "train.optimizer=adam", "train.lr=3.0", "train.max_iter=60", "train.checkpoint_every=5",
+        "train.patience=1000")
+    rows = metric_rows(out)
+    at_ckpt = [float(r["sse"]) for r in rows if int(r["iteration"]) % 5 == 0]
+    assert at_ckpt[-1] > min(at_ckpt)  # the run really is non-monotone
+    best = load_checkpoint(out / "best.ckpt").info
+    assert best["sse"] == pytest.approx(min(at_ckpt), rel=0, abs=0)
