@@ -69,12 +69,13 @@ def wait_for_rows(proc, run_dir, rows, timeout=90.0):
 
 
 @pytest.mark.slow
-def test_ctrl_c_stops_cleanly_with_exit_0_a_loadable_last_ckpt_and_reason_interrupted(tmp_path):
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["ctrl_c", "sigterm"])
+def test_ctrl_c_stops_cleanly_with_exit_0_a_loadable_last_ckpt_and_reason_interrupted(tmp_path, sig):
     run_dir = tmp_path / "run"
     proc = start_training(run_dir, every=5)
     try:
         wait_for_rows(proc, run_dir, 10)
-        proc.send_signal(signal.SIGINT)
+        proc.send_signal(sig)
         out, err = proc.communicate(timeout=60)
     finally:
         if proc.poll() is None:
