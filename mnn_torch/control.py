@@ -146,13 +146,8 @@ class LinePath:
 
 
 # ------------------------------------------------------------------ controllers
-class RMRC:
-    """Resolved motion rate control on the extended model, eq. (11).
-
-    tau = kv (J_F^-1 kp (X_d - X) - qd), X = F(q; q0), X_d = (x_d, 0), q0 =
-    the posture at reset. No regularisation: near a singular J_F the rate is
-    huge by design.
-    """
+class _AroundStart:
+    """Rate controllers whose redundancy reference q0 is the posture at reset."""
 
     def __init__(self, arm: PlanarArm, kp: float, kv: float):
         self.arm, self.kp, self.kv = arm, float(kp), float(kv)
@@ -161,10 +156,22 @@ class RMRC:
     def reset(self, q_init: torch.Tensor, path=None) -> None:
         self.q0 = _vec(q_init, "q_init", self.arm.n)
 
+    def _need_reset(self) -> None:
+        if self.q0 is None:
+            raise RuntimeError(f"{type(self).__name__}.reset(q_init) must be called before the first step")
+
+
+class RMRC(_AroundStart):
+    """Resolved motion rate control on the extended model, eq. (11).
+
+    tau = kv (J_F^-1 kp (X_d - X) - qd), X = F(q; q0), X_d = (x_d, 0), q0 =
+    the posture at reset. No regularisation: near a singular J_F the rate is
+    huge by design.
+    """
+
     def __call__(self, t: float, q: torch.Tensor, qd: torch.Tensor, x_des: torch.Tensor) -> torch.Tensor:
         """q, qd: (n,), x_des: (2,). Returns: tau (n,)."""
-        if self.q0 is None:
-            raise RuntimeError("RMRC.reset(q_init) must be called before the first step")
+        self._need_reset()
         X = self.arm.extended(q, self.q0)
         X_d = torch.cat([x_des, torch.zeros(self.arm.r, dtype=q.dtype)])
         JF = self.arm.extended_jacobian(q, self.q0)
@@ -190,24 +197,16 @@ class DLS:
         return self.kv * (rate - qd)
 
 
-class PseudoInverse:
+class PseudoInverse(_AroundStart):
     """Eq. (1) in the rate loop: tau = kv (J^+ kp (x_d - x) + (I - J^+ J) v - qd).
 
     v = -dphi/dq (q; q0) (eq. 5), q0 = the posture at reset, so the null-space
     term pulls the self-motion back toward the start posture.
     """
 
-    def __init__(self, arm: PlanarArm, kp: float, kv: float):
-        self.arm, self.kp, self.kv = arm, float(kp), float(kv)
-        self.q0: Optional[torch.Tensor] = None
-
-    def reset(self, q_init: torch.Tensor, path=None) -> None:
-        self.q0 = _vec(q_init, "q_init", self.arm.n)
-
     def __call__(self, t: float, q: torch.Tensor, qd: torch.Tensor, x_des: torch.Tensor) -> torch.Tensor:
         """q, qd: (n,), x_des: (2,). Returns: tau (n,)."""
-        if self.q0 is None:
-            raise RuntimeError("PseudoInverse.reset(q_init) must be called before the first step")
+        self._need_reset()
         J = self.arm.jacobian(q)
         v = -self.arm.criterion_grad(q, self.q0)
         rate = pinv_rate(J, self.kp * (x_des - self.arm.fk(q)), v)  # eq. (1)

@@ -78,6 +78,15 @@ class _Normalized(nn.Module):
         self.register_buffer("out_mean", torch.zeros(n_out))
         self.register_buffer("out_std", torch.ones(n_out))
 
+    @classmethod
+    def from_config(cls, d: Dict[str, Any]):
+        """Inverse of ``config()`` (parameters freshly initialised; load a state_dict after)."""
+        d = dict(d)
+        kind = d.pop("kind", cls.kind)
+        if kind != cls.kind:
+            raise ValueError(f"config is for kind {kind!r}, not {cls.kind!r}")
+        return cls(**d)
+
     @torch.no_grad()
     def set_normalization(self, in_mean, in_std, out_mean, out_std) -> None:
         """Store the data normalisation used by ``forward`` and ``step``.
@@ -276,15 +285,6 @@ class MNN(_Normalized):
             "init_range": self.init_range,
         }
 
-    @classmethod
-    def from_config(cls, d: Dict[str, Any]) -> "MNN":
-        """Inverse of :meth:`config` (parameters freshly initialised; load a state_dict after)."""
-        d = dict(d)
-        kind = d.pop("kind", cls.kind)
-        if kind != cls.kind:
-            raise ValueError(f"config is for kind {kind!r}, not {cls.kind!r}")
-        return cls(**d)
-
 
 class StaticMLP(_Normalized):
     """Static multilayer perceptron: the MNN without memory neurons (ablation baseline).
@@ -350,15 +350,6 @@ class StaticMLP(_Normalized):
             "n_out": self.n_out,
             "init_range": self.init_range,
         }
-
-    @classmethod
-    def from_config(cls, d: Dict[str, Any]) -> "StaticMLP":
-        """Inverse of :meth:`config`."""
-        d = dict(d)
-        kind = d.pop("kind", cls.kind)
-        if kind != cls.kind:
-            raise ValueError(f"config is for kind {kind!r}, not {cls.kind!r}")
-        return cls(**d)
 
 
 _KINDS = {MNN.kind: MNN, StaticMLP.kind: StaticMLP}
