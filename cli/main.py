@@ -293,14 +293,11 @@ def eval_cmd(
 
 # ------------------------------------------------------- ablation / optimizers
 def _run_group(kind: str, config: Path, out: Path, set_: List[str], workers: int, as_json: bool, **kw):
-    import yaml
-
-    from mnn_torch.config import apply_overrides, config_from_dict
+    from mnn_torch.config import config_from_dict, load_config_dict
     from mnn_torch.reproduce import ablation_jobs, optimizer_jobs, run_jobs
 
-    cfg = _load(config, set_)  # validates the file and the overrides
-    base = apply_overrides(yaml.safe_load(config.read_text()) or {}, set_)
-    config_from_dict(base)
+    base = load_config_dict(config, set_)
+    cfg = config_from_dict(base)  # validates the file and the overrides
     jobs = ablation_jobs(base, out, kw["max_iter"]) if kind == "ablation" else optimizer_jobs(base, out, kw["target"], kw["time_limit"], 100000)
     for job in jobs:  # a bad --target / --time-limit fails here, before any worker starts
         config_from_dict(job.config)

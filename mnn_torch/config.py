@@ -36,6 +36,7 @@ __all__ = [
     "EvalConfig",
     "Config",
     "load_config",
+    "load_config_dict",
     "config_from_dict",
     "config_to_dict",
     "apply_overrides",
@@ -338,6 +339,13 @@ def config_to_dict(cfg: Config) -> dict:
 
 def load_config(path: str | Path, overrides: list[str] | None = None) -> Config:
     """Read a YAML file, apply ``key=value`` overrides, validate."""
+    return config_from_dict(load_config_dict(path, overrides))
+
+
+def load_config_dict(path: str | Path, overrides: list[str] | None = None) -> dict:
+    """The YAML file as a plain mapping with the overrides applied (not yet
+    validated: :func:`config_from_dict` does that). ConfigError on a missing,
+    unreadable or non-mapping file."""
     p = Path(path)
     if not p.exists():
         raise ConfigError(f"{p}: config file not found")
@@ -357,8 +365,7 @@ def load_config(path: str | Path, overrides: list[str] | None = None) -> Config:
         data = {}
     if not isinstance(data, dict):
         raise ConfigError(f"{p}: expected a mapping of config keys at the top level")
-    data = apply_overrides(data, overrides or [])
-    return config_from_dict(data)
+    return apply_overrides(data, overrides or [])
 
 
 def apply_overrides(data: dict, overrides: list[str]) -> dict:

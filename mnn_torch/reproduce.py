@@ -19,9 +19,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable, Optional
 
-import yaml
-
-from .config import apply_overrides, config_from_dict
+from .config import apply_overrides, config_from_dict, load_config_dict
 
 __all__ = ["Job", "run_jobs", "reproduce", "ablation_jobs", "optimizer_jobs", "PAPER"]
 
@@ -83,10 +81,6 @@ def run_jobs(jobs: list, workers: int, progress: Optional[Callable[[str, int, in
     return results
 
 
-def _load_yaml(path: Path) -> dict:
-    return yaml.safe_load(Path(path).read_text()) or {}
-
-
 def ablation_jobs(base: dict, out: Path, max_iter: int) -> list:
     """Both q0 readings x memory_delay {1, 0} x direct_input {off, on}, plus the static MLP."""
     jobs = []
@@ -146,8 +140,8 @@ def reproduce(
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     cdir = Path(configs_dir)
-    paper = _load_yaml(cdir / "paper.yaml")
-    singular = _load_yaml(cdir / "singular.yaml")
+    paper = load_config_dict(cdir / "paper.yaml")
+    singular = load_config_dict(cdir / "singular.yaml")
     workers = workers or min(2, os.cpu_count() or 1)
     if quick:
         # a smoke run of the whole pipeline (tests): tiny sets, few iterations.
