@@ -184,7 +184,11 @@ class PlanarArm:
 
     def extended(self, q: torch.Tensor, q0: torch.Tensor) -> torch.Tensor:
         """The extended direct model F(q) = (f(q), g(q)), eq. (2). Returns: (..., n)."""
-        return torch.cat([self.fk(q), self.constraint(q, q0)], dim=-1)
+        self._check(q)
+        C, S = self._suffix(q)  # once for both f and N (the solver's hot path)
+        N, _ = self._null_from_suffix(C, S)
+        g = (N * self.criterion_grad(q, q0)[..., :, None]).sum(-2)
+        return torch.cat([C[..., :1], S[..., :1], g], dim=-1)
 
     def extended_jacobian(self, q: torch.Tensor, q0: torch.Tensor) -> torch.Tensor:
         """J_F = dF/dq, analytic. q, q0: (..., n). Returns: (..., n, n).
@@ -214,7 +218,7 @@ class PlanarArm:
             - ddet[..., None, :] * gphi[..., 2:, None]
         )
         dg = dg + N.transpose(-1, -2) * self._w(q)
-        return torch.cat([self.jacobian(q), dg], dim=-2)
+        return torch.cat([torch.stack([-S, C], dim=-2), dg], dim=-2)  # rows 0-1: J
 
     # --------------------------------------------------------------- workspace
     def reach(self) -> tuple[float, float]:
