@@ -324,7 +324,7 @@ def _run(quick, ckpt, progress) -> dict:
         result["model"] = {"source": str(ckpt), "sse": solver.info.get("sse"), "sset": solver.info.get("sset")}
     else:
         model, result["model"] = _train_model(cfg, train_ds, test_ds, sizes["train_iter"])
-        arm = PlanarArm(cfg.arm.lengths, cfg.arm.weights)
+        arm = PlanarArm.from_config(cfg.arm)
         home = torch.tensor(train_ds.meta.get("home") or default_home(arm.n), dtype=torch.float64)
         region_cfg = cfg
     result["model"]["static_map"] = resolve_static_mode(model, "auto")

@@ -236,14 +236,11 @@ class Dataset:
         return np.concatenate([v[b, : s.stop - s.start] for b, s in enumerate(self.sequence_slices())], 0)
 
 
-def _arm(cfg: Config) -> PlanarArm:
-    return PlanarArm(cfg.arm.lengths, cfg.arm.weights)
-
-
 def build_split(cfg: Config, split: str, progress: Optional[Callable[[int, int], None]] = None) -> Dataset:
     """Lay out the paths of one split and solve them. Deterministic for the seed."""
     d = cfg.data
-    arm = _arm(cfg)
+    arm = PlanarArm.from_config(cfg.arm)
+    sector = Sector.from_config(cfg)
     # Independent streams per split so the test set never reuses training draws.
     rng = np.random.default_rng([d.seed, 0 if split == "train" else 1])
     seqs = _layout(cfg, split, rng)
@@ -285,7 +282,7 @@ def build_split(cfg: Config, split: str, progress: Optional[Callable[[int, int],
         "arm": {"lengths": list(arm.lengths), "weights": list(arm.weights)},
         "q0_mode": d.q0_mode,
         "home": home.tolist(),
-        "region": {**config_to_dict(cfg)["data"]["region"], "r_min": Sector.from_config(cfg).r_min, "r_max": Sector.from_config(cfg).r_max},
+        "region": {**config_to_dict(cfg)["data"]["region"], "r_min": sector.r_min, "r_max": sector.r_max},
         "paths": d.paths if split == "train" else "random",
         "sequence_length": d.sequence_length,
         "z_range": list(d.z_range),

@@ -36,10 +36,6 @@ from .train import dataset_tensors, load_model
 __all__ = ["point_metrics", "line_tracking", "evaluate_checkpoint", "network_ik"]
 
 
-def _arm(cfg: Config) -> PlanarArm:
-    return PlanarArm(cfg.arm.lengths, cfg.arm.weights)
-
-
 def point_metrics(arm: PlanarArm, inputs: np.ndarray, targets: np.ndarray, q0: np.ndarray, q_hat: np.ndarray) -> dict:
     """Per-set metrics of predictions ``q_hat`` (K, n) against ``targets`` (K, n)."""
     qh = torch.as_tensor(q_hat, dtype=torch.float64)
@@ -89,7 +85,7 @@ def network_ik(model, n: int):
 def line_tracking(model, cfg: Config, home: list, q0_mode: str) -> dict:
     """E2 / Fig. 5: returns metrics and the arrays to plot."""
     line = cfg.eval.line
-    arm = _arm(cfg)
+    arm = PlanarArm.from_config(cfg.arm)
     s = np.linspace(0.0, 1.0, line.samples)[:, None]
     x_d = (1 - s) * np.array(line.start) + s * np.array(line.end)
     q_hat = network_ik(model, arm.n)(torch.as_tensor(x_d))
@@ -144,7 +140,7 @@ def evaluate_checkpoint(
 ) -> dict:
     """Everything ``mnn eval`` reports, as one JSON-able dict (plots into out_dir)."""
     model, info, cfg = load_model(ckpt, device=device)
-    arm = _arm(cfg)
+    arm = PlanarArm.from_config(cfg.arm)
     train_ds, test_ds = _datasets_for(cfg, info, Path(data_dir) if data_dir else None)
     q_train = predict(model, cfg, train_ds)
     q_test = predict(model, cfg, test_ds)

@@ -74,6 +74,11 @@ class PlanarArm:
         idx = torch.arange(self.n)
         self._maxjk = torch.maximum(idx[:, None], idx[None, :])
 
+    @classmethod
+    def from_config(cls, arm_cfg) -> "PlanarArm":
+        """From an ``ArmConfig`` (anything with ``lengths`` and ``weights``)."""
+        return cls(arm_cfg.lengths, arm_cfg.weights)
+
     def __repr__(self) -> str:
         return f"PlanarArm(lengths={list(self.lengths)}, weights={list(self.weights)})"
 

@@ -333,7 +333,7 @@ def load_solver(ckpt: str | Path, device: str = "cpu", dtype: Optional[str] = No
     from .train import load_model
 
     model, info, cfg = load_model(ckpt, device=device, dtype=dtype)
-    arm = PlanarArm(cfg.arm.lengths, cfg.arm.weights)
+    arm = PlanarArm.from_config(cfg.arm)
     meta = info.get("dataset", {}).get("train", {}) or {}
     home = meta.get("home") or cfg.data.home
     return Solver(model, arm, home=home, info=info, cfg=cfg)
