@@ -417,15 +417,13 @@ def validate(cfg: Config) -> None:
         for i, v in enumerate(a.weights):
             _need(v > 0, f"arm.weights[{i}]", f"must be positive, got {v}")
     n = len(a.lengths)
-    total = sum(a.lengths)
-    r_lo = max(0.0, 2 * max(a.lengths) - total)
+    r_lo, total = _reach(a.lengths)
 
     d = cfg.data
     r = d.region
     _choice(r.kind, "data.region.kind", ("sector",))
     _need(r.margin >= 0, "data.region.margin", f"must be >= 0, got {r.margin}")
-    rmin = r.r_min if r.r_min is not None else r_lo + r.margin
-    rmax = r.r_max if r.r_max is not None else total - r.margin
+    rmin, rmax = region_radii(cfg)
     if r.r_min is not None:
         _need(r.r_min >= r_lo, "data.region.r_min", f"must be >= the arm's inner reach {r_lo:g}, got {r.r_min}")
     if r.r_max is not None:
@@ -502,11 +500,15 @@ def validate(cfg: Config) -> None:
         _need(c.osc_max_hz > 0, "eval.control.osc_max_hz", f"must be positive, got {c.osc_max_hz}")
 
 
+def _reach(lengths: list) -> tuple[float, float]:
+    """(r_min, r_max) of the arm's workspace annulus (as PlanarArm.reach)."""
+    total = sum(lengths)
+    return max(0.0, 2 * max(lengths) - total), total
+
+
 def region_radii(cfg: Config) -> tuple[float, float]:
     """The region's (r_min, r_max) after applying the defaults."""
-    a = cfg.arm.lengths
-    total = sum(a)
-    r_lo = max(0.0, 2 * max(a) - total)
+    r_lo, total = _reach(cfg.arm.lengths)
     r = cfg.data.region
     rmin = r.r_min if r.r_min is not None else r_lo + r.margin
     rmax = r.r_max if r.r_max is not None else total - r.margin
