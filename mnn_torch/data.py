@@ -24,7 +24,6 @@ import json
 import math
 import os
 import shutil
-import tempfile
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -33,6 +32,7 @@ from typing import Callable, Optional
 import numpy as np
 import torch
 
+from .checkpoint import atomic_write
 from .config import Config, config_to_dict, content_hash, region_radii
 from .kinematics import PlanarArm
 from .solvers import solve_sequences
@@ -312,23 +312,8 @@ def data_hash(cfg: Config) -> str:
 
 def save_dataset(ds: Dataset, path: Path) -> None:
     """Atomic write of one split (temp file + rename)."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp.npz")
-    os.close(fd)
-    try:
-        np.savez(
-            tmp,
-            inputs=ds.inputs,
-            targets=ds.targets,
-            q0=ds.q0,
-            sequence=ds.sequence,
-            meta=np.array(json.dumps(ds.meta)),
-        )
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
+    arrays = dict(inputs=ds.inputs, targets=ds.targets, q0=ds.q0, sequence=ds.sequence, meta=np.array(json.dumps(ds.meta)))
+    atomic_write(path, lambda f: np.savez(f, **arrays))
 
 
 def load_dataset(path: Path) -> Dataset:
@@ -422,9 +407,8 @@ def build_datasets(
         out.mkdir(parents=True, exist_ok=True)
         if from_cache:
             for name in ("train.npz", "test.npz"):
-                tmp = out / (name + ".tmp")
-                shutil.copyfile(entry / name, tmp)
-                os.replace(tmp, out / name)
+                with open(entry / name, "rb") as src:
+                    atomic_write(out / name, lambda f: shutil.copyfileobj(src, f))
         else:
             save_dataset(train, out / "train.npz")
             save_dataset(test, out / "test.npz")

@@ -21,7 +21,6 @@ from __future__ import annotations
 import csv
 import json
 import math
-import os
 import signal
 import time
 from dataclasses import dataclass
@@ -31,7 +30,7 @@ from typing import Callable, Optional
 import numpy as np
 import torch
 
-from .checkpoint import Checkpoint, CheckpointError, load_checkpoint, save_checkpoint
+from .checkpoint import Checkpoint, CheckpointError, atomic_write, load_checkpoint, save_checkpoint
 from .config import Config, config_from_dict, config_to_dict
 from .data import Dataset
 from .model import adjoint_gradients, build_model, sse_loss
@@ -264,7 +263,7 @@ def train(
         except ValueError:  # not the main thread
             pass
     # temp files of a save that a kill -9 interrupted
-    for tmp_file in out.glob(".*.ckpt.*.tmp"):
+    for tmp_file in out.glob(".*.tmp"):  # atomic_write's temp names
         try:
             tmp_file.unlink()
         except OSError:
@@ -396,19 +395,17 @@ def _read_metrics(path: Path, upto: int) -> list:
 
 
 def _write_metrics(path: Path, rows: list) -> None:
-    tmp = path.with_suffix(".csv.tmp")
-    with open(tmp, "w", newline="") as f:
+    def write(f):
         w = csv.DictWriter(f, fieldnames=METRIC_FIELDS)
         w.writeheader()
         for r in rows:
             w.writerow({k: r[k] for k in METRIC_FIELDS})
-    os.replace(tmp, path)
+
+    atomic_write(path, write, mode="w")
 
 
 def _atomic_json(path: Path, obj: dict) -> None:
-    tmp = path.with_suffix(".json.tmp")
-    tmp.write_text(json.dumps(obj, indent=2, sort_keys=True))
-    os.replace(tmp, path)
+    atomic_write(path, lambda f: f.write(json.dumps(obj, indent=2, sort_keys=True)), mode="w")
 
 
 def load_model(ckpt_path: str | Path, device: str = "cpu", dtype: str | None = None):

@@ -253,3 +253,18 @@ def test_checkpoint_of_one_arm_is_refused_with_a_dataset_of_another_arm(tmp_path
     build_datasets(other, out_dir=tmp_path / "other")
     with pytest.raises(CheckpointError, match=r"arm \[2\.0, 0\.5, 0\.5\] does not match the checkpoint's arm \[2\.0, 1\.0, 0\.5\]"):
         evaluate_checkpoint(run_dir / "best.ckpt", data_dir=tmp_path / "other", plots=False)
+
+
+def test_atomic_write_follows_the_umask_and_leaves_no_temp_file(tmp_path):
+    import os
+
+    from mnn_torch.checkpoint import atomic_write
+
+    old = os.umask(0o027)
+    try:
+        p = atomic_write(tmp_path / "f.bin", lambda f: f.write(b"abc"))
+    finally:
+        os.umask(old)
+    assert p.read_bytes() == b"abc"
+    assert (p.stat().st_mode & 0o777) == 0o640
+    assert [q.name for q in tmp_path.iterdir()] == ["f.bin"]
