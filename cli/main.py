@@ -48,11 +48,8 @@ def _fail(exc: BaseException) -> None:
         traceback.print_exc()
     msg = str(exc).strip().splitlines()[0] if str(exc).strip() else exc.__class__.__name__
     typer.echo(f"error: {msg}", err=True)
-    if isinstance(exc, (ConfigError, UsageFailure)):
-        raise typer.Exit(2)
-    if isinstance(exc, (DatasetError, CheckpointError)):
-        raise typer.Exit(2)
-    raise typer.Exit(1)
+    # a bad config, argument or input file is a usage error (2); the rest runtime (1)
+    raise typer.Exit(2 if isinstance(exc, (ConfigError, UsageFailure, DatasetError, CheckpointError)) else 1)
 
 
 def _guard(fn):

@@ -14,7 +14,7 @@ import json
 import os
 import platform
 import time
-from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable, Optional
@@ -70,8 +70,6 @@ def run_jobs(jobs: list, workers: int, progress: Optional[Callable[[str, int, in
     with ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn")) as ex:
         futs = {ex.submit(_run_job, j): i for i, j in enumerate(jobs)}
         done = 0
-        from concurrent.futures import as_completed
-
         for f in as_completed(futs):
             i = futs[f]
             results[i] = f.result()
