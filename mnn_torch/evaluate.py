@@ -31,6 +31,7 @@ from .checkpoint import CheckpointError
 from .config import Config
 from .data import Dataset, build_datasets, load_dataset
 from .kinematics import PlanarArm
+from .model import sse_loss
 from .train import dataset_tensors, load_model
 
 __all__ = ["point_metrics", "line_tracking", "evaluate_checkpoint", "network_ik"]
@@ -39,14 +40,14 @@ __all__ = ["point_metrics", "line_tracking", "evaluate_checkpoint", "network_ik"
 def point_metrics(arm: PlanarArm, inputs: np.ndarray, targets: np.ndarray, q0: np.ndarray, q_hat: np.ndarray) -> dict:
     """Per-set metrics of predictions ``q_hat`` (K, n) against ``targets`` (K, n)."""
     qh = torch.as_tensor(q_hat, dtype=torch.float64)
-    x = inputs[:, :2]
-    pos = np.linalg.norm(x - arm.fk(qh).numpy(), axis=1)
-    z = arm.constraint(qh, torch.as_tensor(q0, dtype=torch.float64)).numpy()
+    F = arm.extended(qh, torch.as_tensor(q0, dtype=torch.float64)).numpy()  # (f, g) at q_hat
+    pos = np.linalg.norm(inputs[:, :2] - F[:, :2], axis=1)
+    z = F[:, 2:]
     z_err = np.abs(z - inputs[:, 2:]).max(1)
     err = q_hat - targets
     return {
         "points": int(len(targets)),
-        "sse": float(0.5 * (err**2).sum() / targets.shape[1]),
+        "sse": float(sse_loss(qh, torch.as_tensor(targets, dtype=torch.float64))),
         "joint_rms_rad": float(np.sqrt((err**2).mean())),
         "joint_max_rad": float(np.abs(err).max()),
         "position_error_m": {
