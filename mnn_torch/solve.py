@@ -66,7 +66,7 @@ from .kinematics import PlanarArm
 from .model import MNN, StaticMLP
 from .solvers import nearest_reachable, solve_extended
 
-__all__ = ["NET_BLOCK", "STATIC_MODES", "SolveOutput", "Solver", "load_solver", "solve", "static_map"]
+__all__ = ["NET_BLOCK", "STATIC_MODES", "SolveOutput", "Solver", "load_solver", "resolve_static_mode", "solve", "static_map"]
 
 STATIC_MODES = ("auto", "steady", "first_step")
 
@@ -86,6 +86,8 @@ def resolve_static_mode(model: nn.Module, mode: str) -> str:
     if isinstance(model, MNN) and model.memory_delay == 1 and not model.direct_input:
         return "steady"
     return "first_step"
+
+
 #: Targets per network pass (fixed, see :func:`solve`).
 NET_BLOCK = 65536
 
@@ -249,7 +251,6 @@ def solve(
     if q0 is None:
         q0 = default_home(n)
     q0 = _as_rows("q0", q0, n, B, device)
-    r_min, r_max = arm.reach()
 
     # The network pass runs in fixed blocks of NET_BLOCK targets whatever
     # ``chunk`` is: vectorised kernels round the tail of a tensor differently
@@ -268,8 +269,7 @@ def solve(
     for s in range(0, B, chunk):
         sl = slice(s, min(s + chunk, B))
         xs, zs, q0s, q = x[sl], z[sl], q0[sl], q_out[sl]
-        rad = torch.linalg.vector_norm(xs, dim=-1)
-        inside = (rad >= r_min) & (rad <= r_max)
+        inside = arm.boundary_distance(xs) >= 0
         near = torch.where(inside[:, None], xs, nearest_reachable(arm, xs))
         ok = inside
         if refine:
