@@ -38,6 +38,7 @@ import numpy as np
 import torch
 from torch import Tensor, nn
 
+from .checkpoint import atomic_write
 from .model import MNN, StaticMLP
 
 __all__ = [
@@ -368,9 +369,7 @@ class NumpyStep:
         return cls(arrays)
 
     def save(self, path: str | Path) -> None:
-        Path(path).parent.mkdir(parents=True, exist_ok=True)
-        with open(path, "wb") as fh:
-            np.savez(fh, **self._arrays)
+        atomic_write(path, lambda fh: np.savez(fh, **self._arrays))
 
     @classmethod
     def load(cls, path: str | Path) -> "NumpyStep":
