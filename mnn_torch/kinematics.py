@@ -27,7 +27,55 @@ from typing import Sequence
 
 import torch
 
-__all__ = ["PlanarArm"]
+__all__ = ["Kinematics", "PlanarArm"]
+
+
+class Kinematics:
+    """The interface every consumer of an arm uses (solvers, data, evaluation,
+    control, network queries, export). Implemented by :class:`PlanarArm` and by
+    :class:`mnn_torch.robot.SerialChain` (URDF arms).
+
+    Sizes:
+        n: joints;  m: task dimension (2 planar position, 3 spatial position,
+        6 pose);  r = n - m: redundancy, the number of constraint values z.
+        task: "planar" | "position" | "pose".
+        x_dim: size of the task coordinates x that files and the network use:
+        2 (planar), 3 (position), 9 (pose: position, then the first two
+        columns of R, a continuous orientation code).
+
+    Every method is batch-first and differentiable, any floating dtype/device:
+        fk(q) (..., n) -> (..., x_dim) task coordinates
+        jacobian(q) -> (..., m, n) (pose: geometric [J_v; J_w], base frame)
+        null_space(q) -> (..., n, r) smooth basis of null(J)
+        criterion(q, q0) -> (...) phi;  criterion_grad(q, q0) -> (..., n)
+        constraint(q, q0) -> (..., r) g = N^T grad phi
+        extended(q, q0) -> (..., x_dim + r) F = (fk, g)
+        task_error(q, x) -> (..., m) Newton residual of the task: fk(q) - x
+            (pose: (p - p_d, log(R_d^T R)))
+        extended_jacobian(q, q0) -> (..., n, n): d(task_error, g)/dq
+            (the pose rows are exact at zero orientation error)
+        joint_limits(dtype, device) -> (lower (n,), upper (n,)) tensors
+            (-inf / inf where unlimited)
+        to_dict() -> JSON-able description (stored in datasets/checkpoints)
+    """
+
+    n: int
+    m: int
+    task: str
+    x_dim: int
+
+    @property
+    def r(self) -> int:
+        return self.n - self.m
+
+    def extended_residual(self, q: torch.Tensor, q0: torch.Tensor, x: torch.Tensor, z: torch.Tensor) -> torch.Tensor:
+        """(task_error(q, x), g(q; q0) - z): the n-vector Newton drives to 0. Returns: (..., n)."""
+        return torch.cat([self.task_error(q, x), self.constraint(q, q0) - z.to(q)], dim=-1)
+
+    def within_limits(self, q: torch.Tensor, tol: float = 0.0) -> torch.Tensor:
+        """(...) bool: every joint inside [lower - tol, upper + tol]."""
+        lo, hi = self.joint_limits(q.dtype, q.device)
+        return ((q >= lo - tol) & (q <= hi + tol)).all(-1)
 
 
 def _check_positive_finite(name: str, values: Sequence[float]) -> tuple[float, ...]:
@@ -43,7 +91,7 @@ def _check_positive_finite(name: str, values: Sequence[float]) -> tuple[float, .
     return tuple(out)
 
 
-class PlanarArm:
+class PlanarArm(Kinematics):
     """An n-joint revolute planar arm, task space m = 2, redundancy r = n - 2.
 
     Args:
@@ -69,7 +117,9 @@ class PlanarArm:
             )
         self.weights = _check_positive_finite("weights", weights)
         self.n = len(self.lengths)
-        self.r = self.n - 2
+        self.m = 2
+        self.task = "planar"
+        self.x_dim = 2
         # max(j, k) index table for the derivatives of the suffix sums.
         idx = torch.arange(self.n)
         self._maxjk = torch.maximum(idx[:, None], idx[None, :])
@@ -224,6 +274,15 @@ class PlanarArm:
         )
         dg = dg + N.transpose(-1, -2) * self._w(q)
         return torch.cat([torch.stack([-S, C], dim=-2), dg], dim=-2)  # rows 0-1: J
+
+    def task_error(self, q: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
+        """f(q) - x. q: (..., n), x: (..., 2). Returns: (..., 2)."""
+        return self.fk(q) - x.to(q)
+
+    def joint_limits(self, dtype=torch.float64, device="cpu") -> tuple[torch.Tensor, torch.Tensor]:
+        """The paper's planar arm has unlimited joints: (-inf, inf) each."""
+        inf = torch.full((self.n,), math.inf, dtype=dtype, device=device)
+        return -inf, inf
 
     # --------------------------------------------------------------- workspace
     def reach(self) -> tuple[float, float]:
