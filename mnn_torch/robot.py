@@ -1,0 +1,793 @@
+"""Serial chains read from a URDF: the paper's extended model for spatial arms.
+
+Implements ``shared/docs/paper.md`` section 5 (the paper's section 2
+construction for any serial arm): task map f (position, m = 3, or pose,
+m = 6), geometric Jacobian J, a smooth null-space basis N (n x r, r = n - m),
+phi = 1/2 sum a_i (q_i - q0_i)^2, g = N^T grad phi (eq. 6) and the extended
+model F = (f, g) (eq. 2) with its analytic Jacobian.
+
+URDF reading. The URDF is parsed with the standard library's
+``xml.etree.ElementTree`` and every constant (origins, rpy, axes, limits) is
+read as a Python float (float64). Reason: the torch-native reader
+(pytorch_kinematics 0.10) builds its chain in float32 and ``.to(float64)``
+keeps the float32-rounded constants (measured: 2e-8 m FK error on a 7-DOF
+URDF), which breaks the 1e-12 cross-checks against pinocchio; the kinematic
+subset of URDF needed here (links, revolute/continuous/fixed joints, origin,
+axis, limit) is small enough to read directly and validate with one-line
+errors. Prismatic, planar, floating and mimic joints are refused
+(:class:`URDFError`); prismatic joints are left out on purpose (their
+second-derivative terms differ and no target robot here needs them).
+
+Model / functions split (as pinocchio's Model / Data): :func:`parse_urdf`
+returns an immutable :class:`ChainModel` (float64 constants of the chain from
+``base_link`` to ``tip_link``, fixed joints folded into the constant transform
+before the next movable joint or into the tip transform); :class:`SerialChain`
+holds one and evaluates batched torch functions over it, any dtype/device.
+
+Conventions.
+- Each movable joint i has a constant transform (R0_i, t_i) from the previous
+  movable joint's moving frame (or the base) to its joint frame, then the
+  rotation Rot(a_i, q_i) about its unit axis a_i (joint frame).
+- Jacobian in the base frame: J_v[:, i] = z_i x (p_tip - p_i), J_w[:, i] = z_i
+  (z_i the joint axis and p_i the joint origin, in base coordinates).
+- Pose code (x_dim = 9): (p, R[:, 0], R[:, 1]). A target code is turned back
+  into R_d by Gram-Schmidt: b1 = c1/|c1|, b2 = (c2 - (b1.c2) b1)/|..|,
+  b3 = b1 x b2, so any code near a rotation maps to the nearest-by-GS rotation.
+- Pose task error: (p - p_d, log(R_d^T R)), the rotation error in the tip
+  frame. Its derivative is R^T J_w exactly where R = R_d, so the task rows of
+  :meth:`SerialChain.extended_jacobian` are [J_v; R^T J_w]: exact at the
+  solution, which keeps Newton quadratic.
+- Null space, r = 1: the cofactor vector (generalised cross product of the
+  rows of J) N_i = (-1)^(i+1) det(J without column i), i = 1..n. It is
+  polynomial in J, never needs a choice of joints, and vanishes only where J
+  loses rank. For a planar 3-link arm this is -1 times the paper's eq. (4)
+  (which PlanarArm keeps). It is computed without n determinants: with s the
+  joint of largest |N_s| (found by one pivoted LU of J^T and one refinement)
+  and P the others, N = N_s [-J_P^-1 J_s ; 1] (rows in joint order), which is
+  the same vector.
+- Null space, r > 1: Baillieul's N = [-J_a^-1 J_b ; I_r] for m fixed primary
+  joints a (``primary_joints``), rows placed in joint order (N[a] =
+  -J_a^-1 J_b, N[b] = I). Smooth wherever J_a is invertible. Default: the
+  m-subset with the best worst-case cond(J_a) over 256 seeded postures
+  around :meth:`SerialChain.home_default` (see :func:`choose_primary_joints`).
+- dg/dq is analytic: for revolute joints dJ_v[:, i]/dq_k = z_min(i,k) x
+  J_v[:, max(i,k)] and dz_i/dq_k = z_k x z_i (k < i), so with
+  lam = J_a^-T grad(phi)_a: dg_c/dq_k = -lam^T (dJ/dq_k) N_c + a_k N_kc
+  (+ g tr(J_a^-1 dJ_a/dq_k) for the cofactor, from d det = det tr(A^-1 dA)).
+  All contractions are O(n^2) per sample with prefix sums; no loop over the
+  batch.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import itertools
+import math
+import time
+import xml.etree.ElementTree as ET
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Optional, Sequence
+
+import torch
+
+from .kinematics import Kinematics
+
+__all__ = [
+    "URDFError",
+    "ChainModel",
+    "SerialChain",
+    "parse_urdf",
+    "panda_urdf_path",
+    "choose_primary_joints",
+    "so3_log",
+    "rotation_from_code",
+    "bench_chain",
+]
+
+_MOVABLE = ("revolute", "continuous")
+_KNOWN_TYPES = ("revolute", "continuous", "fixed", "prismatic", "planar", "floating")
+_TASK_M = {"position": 3, "pose": 6}
+_TASK_XDIM = {"position": 3, "pose": 9}
+
+#: The published home posture of the Franka Panda (issue 13's presets).
+PANDA_HOME = (0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785)
+
+
+class URDFError(ValueError):
+    """A URDF that cannot be turned into a redundant serial chain (one-line message)."""
+
+
+def panda_urdf_path() -> Path:
+    """Path of the Franka Panda URDF shipped with the package (base panda_link0, tip panda_link8)."""
+    return Path(__file__).resolve().parent / "robots" / "panda.urdf"
+
+
+# ------------------------------------------------------------------- parsing
+def _floats(text: Optional[str], count: int, what: str, default: Sequence[float]) -> tuple[float, ...]:
+    if text is None:
+        return tuple(float(v) for v in default)
+    parts = text.split()
+    if len(parts) != count:
+        raise URDFError(f"{what}: expected {count} numbers, got {text!r}")
+    try:
+        vals = tuple(float(p) for p in parts)
+    except ValueError:
+        raise URDFError(f"{what}: not numbers: {text!r}") from None
+    if not all(math.isfinite(v) for v in vals):
+        raise URDFError(f"{what}: not finite: {text!r}")
+    return vals
+
+
+def _rpy_matrix(r: float, p: float, y: float) -> list[list[float]]:
+    """URDF fixed-axis roll-pitch-yaw: R = Rz(y) Ry(p) Rx(r)."""
+    cr, sr, cp, sp, cy, sy = math.cos(r), math.sin(r), math.cos(p), math.sin(p), math.cos(y), math.sin(y)
+    return [
+        [cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
+        [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
+        [-sp, cp * sr, cp * cr],
+    ]
+
+
+def _mat_mul(A, B):
+    return [[sum(A[i][k] * B[k][j] for k in range(3)) for j in range(3)] for i in range(3)]
+
+
+def _mat_vec(A, v):
+    return [sum(A[i][k] * v[k] for k in range(3)) for i in range(3)]
+
+
+def _compose(T1, T2):
+    """(R1, t1) o (R2, t2) = (R1 R2, t1 + R1 t2)."""
+    R1, t1 = T1
+    R2, t2 = T2
+    Rt = _mat_vec(R1, t2)
+    return _mat_mul(R1, R2), [t1[i] + Rt[i] for i in range(3)]
+
+
+_IDENT = ([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]], [0.0, 0.0, 0.0])
+
+
+def _few(names: Sequence[str], k: int = 8) -> str:
+    names = list(names)
+    shown = ", ".join(names[:k])
+    return shown + (f", ... ({len(names)} in all)" if len(names) > k else "")
+
+
+@dataclass(frozen=True)
+class ChainModel:
+    """The constant, parsed chain from ``base_link`` to ``tip_link`` (float64 Python floats).
+
+    For movable joint i (chain order): ``pre_rot[i]`` (3x3 row tuples) and
+    ``pre_trans[i]`` map the previous moving frame (the base for i = 0) to the
+    joint frame, ``axes[i]`` is the unit axis in the joint frame, ``lower[i]``
+    / ``upper[i]`` the limits (+-inf for continuous joints). ``tip_rot`` /
+    ``tip_trans``: last moving frame -> tip link frame.
+    """
+
+    urdf: str
+    urdf_sha256: str
+    robot_name: str
+    base_link: str
+    tip_link: str
+    joint_names: tuple[str, ...]
+    joint_types: tuple[str, ...]
+    pre_rot: tuple
+    pre_trans: tuple
+    axes: tuple
+    lower: tuple[float, ...]
+    upper: tuple[float, ...]
+    tip_rot: tuple
+    tip_trans: tuple
+
+    @property
+    def n(self) -> int:
+        return len(self.joint_names)
+
+
+def parse_urdf(path: str | Path, tip_link: str, base_link: Optional[str] = None) -> ChainModel:
+    """Read the chain base_link -> tip_link of a URDF file. Raises :class:`URDFError`."""
+    path = Path(path)
+    try:
+        raw = path.read_bytes()
+    except FileNotFoundError:
+        raise URDFError(f"URDF file not found: {path}") from None
+    except IsADirectoryError:
+        raise URDFError(f"URDF path is a directory, not a file: {path}") from None
+    except OSError as e:
+        raise URDFError(f"cannot read URDF file {path}: {e.strerror or e}") from None
+    try:
+        root = ET.fromstring(raw)
+    except ET.ParseError as e:
+        raise URDFError(f"{path} is not valid XML: {e}") from None
+    if root.tag != "robot":
+        raise URDFError(f"{path} is not a URDF: the root element is <{root.tag}>, expected <robot>")
+    links = []
+    for el in root.findall("link"):
+        name = el.get("name")
+        if not name:
+            raise URDFError(f"{path}: a <link> has no name")
+        if name in links:
+            raise URDFError(f"{path}: link {name!r} is defined twice")
+        links.append(name)
+    if not links:
+        raise URDFError(f"{path}: the URDF has no <link>")
+    link_set = set(links)
+    parent_joint: dict[str, ET.Element] = {}
+    joint_names = set()
+    for el in root.findall("joint"):
+        jname = el.get("name") or "?"
+        if jname in joint_names:
+            raise URDFError(f"{path}: joint {jname!r} is defined twice")
+        joint_names.add(jname)
+        jtype = el.get("type")
+        if jtype not in _KNOWN_TYPES:
+            raise URDFError(f"{path}: joint {jname!r} has unknown type {jtype!r} (URDF types: {', '.join(_KNOWN_TYPES)})")
+        par, chi = el.find("parent"), el.find("child")
+        if par is None or chi is None or not par.get("link") or not chi.get("link"):
+            raise URDFError(f"{path}: joint {jname!r} needs <parent link=...> and <child link=...>")
+        for role, ln in (("parent", par.get("link")), ("child", chi.get("link"))):
+            if ln not in link_set:
+                raise URDFError(f"{path}: joint {jname!r} names {role} link {ln!r}, which is not a <link>")
+        child = chi.get("link")
+        if child in parent_joint:
+            other = parent_joint[child].get("name")
+            raise URDFError(
+                f"{path}: link {child!r} is the child of two joints ({other!r} and {jname!r}): "
+                "a kinematic loop; a URDF must be a tree"
+            )
+        parent_joint[child] = el
+
+    if tip_link not in link_set:
+        leaves = [ln for ln in links if ln not in {j.find("parent").get("link") for j in parent_joint.values()}]
+        raise URDFError(f"{path}: unknown tip link {tip_link!r}; end links are: {_few(leaves)}; all links: {_few(links)}")
+    if base_link is not None and base_link not in link_set:
+        raise URDFError(f"{path}: unknown base link {base_link!r}; links are: {_few(links)}")
+
+    # Walk up from the tip to the base (or the root), detecting cycles.
+    path_joints: list[ET.Element] = []
+    seen = {tip_link}
+    cur = tip_link
+    while cur != base_link and cur in parent_joint:
+        j = parent_joint[cur]
+        path_joints.append(j)
+        cur = j.find("parent").get("link")
+        if cur in seen:
+            raise URDFError(f"{path}: the joints above link {tip_link!r} form a loop through link {cur!r}; a URDF must be a tree")
+        seen.add(cur)
+    if base_link is None:
+        base_link = cur
+    elif cur != base_link:
+        raise URDFError(f"{path}: tip link {tip_link!r} is not a descendant of base link {base_link!r} (its root is {cur!r})")
+    path_joints.reverse()
+
+    names, types, pre_rot, pre_trans, axes, lower, upper = [], [], [], [], [], [], []
+    acc = _IDENT
+    for j in path_joints:
+        jname, jtype = j.get("name"), j.get("type")
+        if jtype not in _MOVABLE + ("fixed",):
+            raise URDFError(
+                f"{path}: joint {jname!r} has type {jtype!r}; supported: revolute, continuous, fixed "
+                "(prismatic joints are not implemented)"
+            )
+        if j.find("mimic") is not None:
+            raise URDFError(f"{path}: joint {jname!r} is a mimic joint, which is not supported")
+        org = j.find("origin")
+        xyz = _floats(org.get("xyz") if org is not None else None, 3, f"joint {jname!r} origin xyz", (0, 0, 0))
+        rpy = _floats(org.get("rpy") if org is not None else None, 3, f"joint {jname!r} origin rpy", (0, 0, 0))
+        acc = _compose(acc, (_rpy_matrix(*rpy), list(xyz)))
+        if jtype == "fixed":
+            continue
+        ax_el = j.find("axis")
+        axis = _floats(ax_el.get("xyz") if ax_el is not None else None, 3, f"joint {jname!r} axis", (1, 0, 0))
+        norm = math.sqrt(sum(a * a for a in axis))
+        if norm < 1e-12:
+            raise URDFError(f"{path}: joint {jname!r} has a zero axis {axis}")
+        axis = tuple(a / norm for a in axis)
+        if jtype == "revolute":
+            lim = j.find("limit")
+            if lim is None:
+                raise URDFError(f"{path}: revolute joint {jname!r} has no <limit> (use type='continuous' for an unlimited joint)")
+            lo = _floats(lim.get("lower"), 1, f"joint {jname!r} limit lower", (0.0,))[0]
+            hi = _floats(lim.get("upper"), 1, f"joint {jname!r} limit upper", (0.0,))[0]
+            if not lo < hi:
+                raise URDFError(f"{path}: revolute joint {jname!r} has an empty range lower={lo} >= upper={hi}")
+        else:
+            lo, hi = -math.inf, math.inf
+        names.append(jname)
+        types.append(jtype)
+        pre_rot.append(tuple(tuple(r) for r in acc[0]))
+        pre_trans.append(tuple(acc[1]))
+        axes.append(axis)
+        lower.append(lo)
+        upper.append(hi)
+        acc = _IDENT
+    if not names:
+        raise URDFError(f"{path}: no movable (revolute or continuous) joint between {base_link!r} and {tip_link!r}")
+    return ChainModel(
+        urdf=str(path),
+        urdf_sha256=hashlib.sha256(raw).hexdigest(),
+        robot_name=root.get("name", ""),
+        base_link=base_link,
+        tip_link=tip_link,
+        joint_names=tuple(names),
+        joint_types=tuple(types),
+        pre_rot=tuple(pre_rot),
+        pre_trans=tuple(pre_trans),
+        axes=tuple(axes),
+        lower=tuple(lower),
+        upper=tuple(upper),
+        tip_rot=tuple(tuple(r) for r in acc[0]),
+        tip_trans=tuple(acc[1]),
+    )
+
+
+# ------------------------------------------------------------------ rotations
+def _cross(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+    """Cross product over the last dim (broadcasting; faster than torch.linalg.cross for small sizes)."""
+    a0, a1, a2 = a.unbind(-1)
+    b0, b1, b2 = b.unbind(-1)
+    return torch.stack([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0], dim=-1)
+
+
+def rotation_from_code(c1: torch.Tensor, c2: torch.Tensor) -> torch.Tensor:
+    """Gram-Schmidt: the rotation whose first two columns are c1, c2 made orthonormal. (..., 3) x2 -> (..., 3, 3)."""
+    b1 = c1 / torch.linalg.vector_norm(c1, dim=-1, keepdim=True)
+    u2 = c2 - (b1 * c2).sum(-1, keepdim=True) * b1
+    b2 = u2 / torch.linalg.vector_norm(u2, dim=-1, keepdim=True)
+    b3 = _cross(b1, b2)
+    return torch.stack([b1, b2, b3], dim=-1)
+
+
+def so3_log(E: torch.Tensor) -> torch.Tensor:
+    """Rotation vector w (angle in [0, pi]) with exp([w]x) = E. E: (..., 3, 3). Returns: (..., 3).
+
+    Three regimes, each well conditioned and differentiable: small angles
+    (sin^2 < 1e-6) use theta/sin(theta) = 1 + s^2/6 + 3 s^4/40 in s^2 = sin^2
+    (no square root, so the gradient at E = I is exact); middle angles
+    theta/sin(theta) v with theta = atan2(|v|, c); near pi (c < -0.5) the axis
+    is read from the symmetric part (E + E^T)/2 - c I = (1 - c) u u^T (its
+    largest column), its sign from v.
+    """
+    v = 0.5 * torch.stack([E[..., 2, 1] - E[..., 1, 2], E[..., 0, 2] - E[..., 2, 0], E[..., 1, 0] - E[..., 0, 1]], -1)
+    c = 0.5 * (E[..., 0, 0] + E[..., 1, 1] + E[..., 2, 2] - 1.0)
+    s2 = (v * v).sum(-1)
+    small = s2 < 1e-6
+    near_pi = (c < -0.5) & ~small
+    mid = ~small & ~near_pi
+    # small
+    f_small = 1.0 + s2 / 6.0 + 3.0 * s2 * s2 / 40.0
+    # middle (safe inputs where not used so no nan gradients leak)
+    s_safe = torch.sqrt(torch.where(mid, s2, torch.ones_like(s2)))
+    c_mid = torch.where(mid, c, torch.zeros_like(c))
+    f_mid = torch.atan2(s_safe, c_mid) / s_safe
+    w = torch.where(small[..., None], f_small[..., None] * v, f_mid[..., None] * v)
+    # near pi
+    eye = torch.eye(3, dtype=E.dtype, device=E.device)
+    S = 0.5 * (E + E.transpose(-1, -2)) - c[..., None, None] * eye
+    diag = torch.diagonal(S, dim1=-2, dim2=-1)
+    k = diag.argmax(-1)
+    col = torch.gather(S, -1, k[..., None, None].expand(*S.shape[:-1], 1))[..., 0]
+    col_n = torch.linalg.vector_norm(col, dim=-1, keepdim=True)
+    u = col / torch.where(near_pi[..., None], col_n, torch.ones_like(col_n))
+    sign = torch.where((u * v).sum(-1, keepdim=True) < 0, -1.0, 1.0).to(E.dtype)
+    s_pi = torch.sqrt(torch.where(near_pi, s2, torch.ones_like(s2)))
+    theta_pi = torch.atan2(s_pi, torch.where(near_pi, c, -torch.ones_like(c)))
+    w_pi = sign * u * theta_pi[..., None]
+    return torch.where(near_pi[..., None], w_pi, w)
+
+
+# ---------------------------------------------------------------- the chain
+class SerialChain(Kinematics):
+    """A URDF serial chain implementing :class:`~mnn_torch.kinematics.Kinematics`.
+
+    Args:
+        urdf: path of the URDF file.
+        tip_link: the end-effector link.
+        base_link: the link whose frame is the base frame (default: the root
+            of the tree the tip hangs from).
+        task: "position" (m = 3, x = p) or "pose" (m = 6, x = (p, R[:,0], R[:,1])).
+        weights: the a_i of phi = 1/2 sum a_i (q_i - q0_i)^2, default all ones.
+        primary_joints: r > 1 only: the m joint indices (chain order, 0-based)
+            of J_a in Baillieul's basis; default :func:`choose_primary_joints`.
+    Raises:
+        URDFError (a ValueError) for every bad URDF / chain / option.
+    """
+
+    def __init__(
+        self,
+        urdf: str | Path,
+        tip_link: str,
+        base_link: Optional[str] = None,
+        task: str = "position",
+        weights: Optional[Sequence[float]] = None,
+        primary_joints: Optional[Sequence[int]] = None,
+    ):
+        if task not in _TASK_M:
+            raise URDFError(f"task must be 'position' or 'pose', got {task!r}")
+        model = parse_urdf(urdf, tip_link, base_link)
+        self.model = model
+        self.task = task
+        self.n = model.n
+        self.m = _TASK_M[task]
+        self.x_dim = _TASK_XDIM[task]
+        if self.n <= self.m:
+            raise URDFError(
+                f"{model.urdf}: the chain {model.base_link!r} -> {model.tip_link!r} has n={self.n} movable joints; "
+                f"the {task!r} task (m={self.m}) needs n > m to be redundant"
+            )
+        if weights is None:
+            weights = [1.0] * self.n
+        if isinstance(weights, (str, bytes)) or not hasattr(weights, "__len__"):
+            raise URDFError(f"weights must be a list of numbers, got {weights!r}")
+        if len(weights) != self.n:
+            raise URDFError(f"weights must have one entry per movable joint ({self.n}: {', '.join(model.joint_names)}), got {len(weights)}")
+        w = []
+        for i, v in enumerate(weights):
+            try:
+                f = float(v)
+            except (TypeError, ValueError):
+                raise URDFError(f"weights[{i}] must be a number, got {v!r}") from None
+            if not math.isfinite(f) or f <= 0.0:
+                raise URDFError(f"weights[{i}] must be a positive finite number, got {v!r}")
+            w.append(f)
+        self.weights = tuple(w)
+        self._cache: dict = {}
+        if self.r == 1:
+            if primary_joints is not None:
+                raise URDFError("primary_joints applies only when n - m > 1 (for n - m = 1 the cofactor basis needs no choice)")
+            self.primary_joints: Optional[tuple[int, ...]] = None
+        else:
+            if primary_joints is None:
+                primary_joints = choose_primary_joints(self)[0]
+            pj = tuple(int(i) for i in primary_joints)
+            if len(pj) != self.m or len(set(pj)) != self.m or not all(0 <= i < self.n for i in pj):
+                raise URDFError(f"primary_joints must be {self.m} distinct joint indices in 0..{self.n - 1}, got {list(primary_joints)}")
+            self.primary_joints = tuple(sorted(pj))
+        if self.primary_joints is not None:
+            self._prim = list(self.primary_joints)
+            self._sec = [i for i in range(self.n) if i not in self.primary_joints]
+        idx = torch.arange(self.n)
+        self._lower_tri = idx[:, None] > idx[None, :]  # [i, k]: k < i
+        # For the cofactor path: P(s) = all joints but s, in order.
+        self._others = torch.tensor([[j for j in range(self.n) if j != s] for s in range(self.n)], dtype=torch.long)
+
+    @classmethod
+    def from_dict(cls, d: dict, check_sha256: bool = True) -> "SerialChain":
+        """Rebuild from :meth:`to_dict`; raises URDFError if the URDF file changed since."""
+        chain = cls(d["urdf"], d["tip_link"], d.get("base_link"), d.get("task", "position"), d.get("weights"),
+                    d.get("primary_joints"))
+        if check_sha256 and d.get("urdf_sha256") and d["urdf_sha256"] != chain.model.urdf_sha256:
+            raise URDFError(f"{d['urdf']} changed since this was saved (sha256 {chain.model.urdf_sha256[:12]} != {d['urdf_sha256'][:12]})")
+        return chain
+
+    def __repr__(self) -> str:
+        return (f"SerialChain({self.model.urdf!r}, tip_link={self.model.tip_link!r}, base_link={self.model.base_link!r}, "
+                f"task={self.task!r}, n={self.n})")
+
+    @property
+    def joint_names(self) -> tuple[str, ...]:
+        return self.model.joint_names
+
+    def to_dict(self) -> dict:
+        lim = [[None if math.isinf(lo) else lo, None if math.isinf(hi) else hi] for lo, hi in zip(self.model.lower, self.model.upper)]
+        return {
+            "urdf": self.model.urdf,
+            "urdf_sha256": self.model.urdf_sha256,
+            "tip_link": self.model.tip_link,
+            "base_link": self.model.base_link,
+            "task": self.task,
+            "weights": list(self.weights),
+            "joint_names": list(self.model.joint_names),
+            "limits": lim,
+            "primary_joints": None if self.primary_joints is None else list(self.primary_joints),
+        }
+
+    def joint_limits(self, dtype=torch.float64, device="cpu") -> tuple[torch.Tensor, torch.Tensor]:
+        """(lower (n,), upper (n,)) from the URDF; -inf/inf for continuous joints."""
+        return (torch.tensor(self.model.lower, dtype=dtype, device=device),
+                torch.tensor(self.model.upper, dtype=dtype, device=device))
+
+    def home_default(self, dtype=torch.float64, device="cpu") -> torch.Tensor:
+        """Mid-range of the joint limits (0 for continuous joints). Returns: (n,)."""
+        mid = [0.0 if math.isinf(lo) or math.isinf(hi) else 0.5 * (lo + hi) for lo, hi in zip(self.model.lower, self.model.upper)]
+        return torch.tensor(mid, dtype=dtype, device=device)
+
+    # ------------------------------------------------------------ constants
+    def _const(self, dtype, device) -> dict:
+        key = (dtype, torch.device(device))
+        c = self._cache.get(key)
+        if c is None:
+            md = self.model
+            f64 = dict(dtype=torch.float64)
+            R0 = torch.tensor(md.pre_rot, **f64)  # (n, 3, 3)
+            a = torch.tensor(md.axes, **f64)  # (n, 3)
+            K = torch.zeros(self.n, 3, 3, **f64)
+            K[:, 0, 1], K[:, 0, 2], K[:, 1, 2] = -a[:, 2], a[:, 1], -a[:, 0]
+            K[:, 1, 0], K[:, 2, 0], K[:, 2, 1] = a[:, 2], -a[:, 1], a[:, 0]
+            RK = R0 @ K
+            c = {
+                "A": R0, "B": RK, "C": RK @ K,  # R0 Rot(a, q) = A + sin q B + (1 - cos q) C
+                "t": torch.tensor(md.pre_trans, **f64),
+                "w": (R0 @ a[..., None])[..., 0],  # axis in the previous moving frame
+                "Rtip": torch.tensor(md.tip_rot, **f64),
+                "ttip": torch.tensor(md.tip_trans, **f64),
+                "a": torch.tensor(self.weights, **f64),
+            }
+            c = {k: v.to(dtype=dtype, device=device) for k, v in c.items()}
+            self._cache[key] = c
+        return c
+
+    def _check(self, q: torch.Tensor, name: str = "q") -> None:
+        if not isinstance(q, torch.Tensor):
+            raise ValueError(f"{name} must be a torch.Tensor, got {type(q).__name__}")
+        if q.dim() < 1 or q.shape[-1] != self.n:
+            raise ValueError(f"{name} must have shape (..., {self.n}) for this {self.n}-joint chain, got {tuple(q.shape)}")
+        if not q.is_floating_point():
+            raise ValueError(f"{name} must be a floating tensor, got dtype {q.dtype}")
+
+    # ------------------------------------------------------------ kinematics
+    def _forward(self, q: torch.Tensor):
+        """Joint origins p (..., n, 3), axes z (..., n, 3), tip position (..., 3), tip rotation (..., 3, 3)."""
+        self._check(q)
+        c = self._const(q.dtype, q.device)
+        s, co = torch.sin(q), 1.0 - torch.cos(q)
+        ps, zs = [], []
+        R = None
+        p = None
+        for i in range(self.n):
+            M = c["A"][i] + s[..., i, None, None] * c["B"][i] + co[..., i, None, None] * c["C"][i]
+            if R is None:
+                p = c["t"][i].expand(*q.shape[:-1], 3)
+                z = c["w"][i].expand(*q.shape[:-1], 3)
+                R = M
+            else:
+                p = p + (R * c["t"][i]).sum(-1)
+                z = (R * c["w"][i]).sum(-1)
+                R = R @ M
+            ps.append(p)
+            zs.append(z)
+        p_tip = p + (R * c["ttip"]).sum(-1)
+        R_tip = R @ c["Rtip"]
+        return torch.stack(ps, -2), torch.stack(zs, -2), p_tip, R_tip
+
+    def fk_pose(self, q: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Tip pose in the base frame. q: (..., n). Returns: p (..., 3), R (..., 3, 3)."""
+        _, _, p, R = self._forward(q)
+        return p, R
+
+    def fk(self, q: torch.Tensor) -> torch.Tensor:
+        """Task coordinates. q: (..., n). Returns: (..., 3) position or (..., 9) (p, R[:,0], R[:,1])."""
+        p, R = self.fk_pose(q)
+        if self.task == "position":
+            return p
+        return torch.cat([p, R[..., :, 0], R[..., :, 1]], dim=-1)
+
+    def frames(self, q: torch.Tensor) -> torch.Tensor:
+        """Base origin, every joint origin and the tip (for plotting). q: (..., n). Returns: (..., n + 2, 3)."""
+        pj, _, p_tip, _ = self._forward(q)
+        return torch.cat([torch.zeros_like(pj[..., :1, :]), pj, p_tip[..., None, :]], dim=-2)
+
+    @staticmethod
+    def _jv(pj, z, p_tip):
+        return _cross(z, p_tip[..., None, :] - pj)  # (..., n, 3): column i of J_v
+
+    def _jac_from(self, pj, z, p_tip) -> torch.Tensor:
+        Jv = self._jv(pj, z, p_tip)
+        if self.task == "position":
+            return Jv.transpose(-1, -2)
+        return torch.cat([Jv, z], dim=-1).transpose(-1, -2)
+
+    def jacobian(self, q: torch.Tensor) -> torch.Tensor:
+        """Geometric Jacobian in the base frame. q: (..., n). Returns: (..., 3, n) J_v or (..., 6, n) [J_v; J_w]."""
+        pj, z, p_tip, _ = self._forward(q)
+        return self._jac_from(pj, z, p_tip)
+
+    # ------------------------------------------------------------ null space
+    def _null(self, J: torch.Tensor):
+        """N (..., n, r) and what dg/dq needs: (P index (..., m), LU, pivots, s or None)."""
+        if self.r > 1:
+            Ja, Jb = J[..., self._prim], J[..., self._sec]
+            LU, piv, _ = torch.linalg.lu_factor_ex(Ja)
+            Na = -torch.linalg.lu_solve(LU, piv, Jb)
+            N = J.new_zeros(*J.shape[:-2], self.n, self.r)
+            N[..., self._prim, :] = Na
+            N[..., self._sec, :] = torch.eye(self.r, dtype=J.dtype, device=J.device)
+            P = torch.tensor(self._prim, device=J.device).expand(*J.shape[:-2], self.m)
+            return N, (P, LU, piv, None)
+        # r == 1: the cofactor vector through the best-conditioned J_P.
+        others = self._others.to(J.device)
+        with torch.no_grad():
+            s = self._pivot_joint(J.detach())
+            B0 = self._cofactor_direction(J.detach(), s, others)[0]
+            s = B0.abs().argmax(-1)
+        Bv, LU, piv, P = self._cofactor_direction(J, s, others)
+        diag = torch.diagonal(LU, dim1=-2, dim2=-1)
+        swaps = (piv != torch.arange(1, self.m + 1, device=J.device, dtype=piv.dtype)).sum(-1)
+        det = diag.prod(-1) * (1 - 2 * (swaps % 2)).to(J.dtype)
+        c = det * (1 - 2 * (s % 2)).to(J.dtype)  # N_s = (-1)^s det(J without column s), 0-based s
+        N = (c[..., None] * Bv)[..., None]
+        return N, (P, LU, piv, s)
+
+    def _pivot_joint(self, J: torch.Tensor) -> torch.Tensor:
+        """The joint left out by partial pivoting of J^T (a nonsingular J_P whenever rank J = m). Returns: (...) long."""
+        _, piv, _ = torch.linalg.lu_factor_ex(J.transpose(-1, -2))
+        perm = torch.arange(self.n, device=J.device).expand(*J.shape[:-2], self.n).clone()
+        for i in range(self.m):
+            j = (piv[..., i] - 1).long()[..., None]
+            pi = perm[..., i:i + 1].clone()
+            pj = perm.gather(-1, j)
+            perm[..., i:i + 1] = pj
+            perm.scatter_(-1, j, pi)
+        return perm[..., self.n - 1]
+
+    def _cofactor_direction(self, J, s, others):
+        """B with B_s = 1, B_P = -J_P^-1 J_s (P = joints but s). Returns: B (..., n), LU, piv, P."""
+        P = others[s]  # (..., m)
+        JP = torch.gather(J, -1, P[..., None, :].expand(*J.shape[:-1], self.m))
+        Js = torch.gather(J, -1, s[..., None, None].expand(*J.shape[:-1], 1))
+        LU, piv, _ = torch.linalg.lu_factor_ex(JP)
+        BP = -torch.linalg.lu_solve(LU, piv, Js)[..., 0]
+        B = torch.ones(*J.shape[:-2], self.n, dtype=J.dtype, device=J.device)
+        B = B.scatter(-1, P, BP)
+        return B, LU, piv, P
+
+    def null_space(self, q: torch.Tensor) -> torch.Tensor:
+        """Smooth null-space basis (cofactor for r = 1, Baillieul for r > 1), J N = 0. Returns: (..., n, r)."""
+        return self._null(self.jacobian(q))[0]
+
+    # ------------------------------------------------------------ criterion
+    def criterion(self, q: torch.Tensor, q0: torch.Tensor) -> torch.Tensor:
+        """phi = 1/2 sum a_i (q_i - q0_i)^2. q, q0: (..., n). Returns: (...)."""
+        self._check(q)
+        self._check(q0, "q0")
+        return 0.5 * (self._const(q.dtype, q.device)["a"] * (q - q0) ** 2).sum(-1)
+
+    def criterion_grad(self, q: torch.Tensor, q0: torch.Tensor) -> torch.Tensor:
+        """dphi/dq_i = a_i (q_i - q0_i). Returns: (..., n)."""
+        self._check(q)
+        self._check(q0, "q0")
+        return self._const(q.dtype, q.device)["a"] * (q - q0.to(q))
+
+    def constraint(self, q: torch.Tensor, q0: torch.Tensor) -> torch.Tensor:
+        """g = N^T grad phi (eq. 6). Returns: (..., r)."""
+        N = self.null_space(q)
+        return (N * self.criterion_grad(q, q0)[..., :, None]).sum(-2)
+
+    def extended(self, q: torch.Tensor, q0: torch.Tensor) -> torch.Tensor:
+        """F = (fk(q), g(q)) (eq. 2). Returns: (..., x_dim + r)."""
+        pj, z, p_tip, R = self._forward(q)
+        N = self._null(self._jac_from(pj, z, p_tip))[0]
+        g = (N * self.criterion_grad(q, q0)[..., :, None]).sum(-2)
+        x = p_tip if self.task == "position" else torch.cat([p_tip, R[..., :, 0], R[..., :, 1]], -1)
+        return torch.cat([x, g], dim=-1)
+
+    def task_error(self, q: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
+        """Position: p - x (..., 3). Pose: (p - p_d, log(R_d^T R)) (..., 6), R_d = Gram-Schmidt of x[3:9]."""
+        p, R = self.fk_pose(q)
+        x = x.to(p)
+        if x.shape[-1] != self.x_dim:
+            raise ValueError(f"x must have shape (..., {self.x_dim}) for the {self.task!r} task, got {tuple(x.shape)}")
+        if self.task == "position":
+            return p - x
+        Rd = rotation_from_code(x[..., 3:6], x[..., 6:9])
+        return torch.cat([p - x[..., :3], so3_log(Rd.transpose(-1, -2) @ R)], dim=-1)
+
+    def extended_jacobian(self, q: torch.Tensor, q0: torch.Tensor) -> torch.Tensor:
+        """d(task_error, g)/dq, analytic. q, q0: (..., n). Returns: (..., n, n).
+
+        Task rows: J_v (position) or [J_v; R^T J_w] (pose; exact at zero
+        orientation error). Constraint rows: dg/dq exactly (module docstring).
+        """
+        self._check(q0, "q0")
+        pj, z, p_tip, R = self._forward(q)
+        Jv = self._jv(pj, z, p_tip)  # (..., n, 3)
+        J = self._jac_from(pj, z, p_tip)
+        N, (P, LU, piv, s) = self._null(J)
+        gphi = self.criterion_grad(q, q0)
+        a = self._const(q.dtype, q.device)["a"]
+        lam = torch.linalg.lu_solve(LU, piv, torch.gather(gphi, -1, P)[..., None], adjoint=True)[..., 0]  # (..., m)
+        lam_v = lam[..., :3]
+        # G[i, k] = lam . dJ[:, i]/dq_k;  Y[a, b] = z_a . (Jv_b x lam_v) = lam_v . (z_a x Jv_b)
+        Y = torch.einsum("...ax,...bx->...ab", z, _cross(Jv, lam_v[..., None, :]))
+        G = torch.where(self._lower_tri.to(q.device), Y.transpose(-1, -2), Y)  # [i,k] -> Y[min, max]
+        if self.task == "pose":
+            lam_w = lam[..., 3:]
+            W = torch.einsum("...kx,...ix->...ik", z, _cross(z, lam_w[..., None, :]))  # [i,k] = z_k.(z_i x lam_w)
+            G = G + torch.where(self._lower_tri.to(q.device), W, torch.zeros_like(W))
+        dg = -torch.einsum("...ik,...ic->...ck", G, N) + N.transpose(-1, -2) * a
+        if self.r == 1:
+            g = (N[..., 0] * gphi).sum(-1)
+            dg = dg + g[..., None, None] * self._trace_term(LU, piv, P, z, Jv)[..., None, :]
+        if self.task == "position":
+            top = Jv.transpose(-1, -2)
+        else:
+            top = torch.cat([Jv.transpose(-1, -2), R.transpose(-1, -2) @ z.transpose(-1, -2)], dim=-2)
+        return torch.cat([top, dg], dim=-2)
+
+    def _trace_term(self, LU, piv, P, z, Jv) -> torch.Tensor:
+        """t_k = tr(J_P^-1 dJ_P/dq_k). Returns: (..., n)."""
+        eye = torch.eye(self.m, dtype=LU.dtype, device=LU.device).expand(LU.shape)
+        inv = torch.linalg.lu_solve(LU, piv, eye)  # (..., m, m), row b belongs to joint P_b
+        mu = LU.new_zeros(*LU.shape[:-2], self.n, self.m).scatter(-2, P[..., None].expand(*P.shape, self.m), inv)
+        mu_v = mu[..., :3]
+        # sum_{i<=k} mu_vi.(z_i x Jv_k) = Jv_k . cumsum_i<=k (mu_vi x z_i)
+        pre = torch.cumsum(_cross(mu_v, z), dim=-2)
+        t = (Jv * pre).sum(-1)
+        # sum_{i>k} mu_vi.(z_k x Jv_i) = z_k . sum_{i>k} (Jv_i x mu_vi)
+        u = _cross(Jv, mu_v)
+        suf = torch.flip(torch.cumsum(torch.flip(u, [-2]), -2), [-2]) - u
+        t = t + (z * suf).sum(-1)
+        if self.task == "pose":
+            # sum_{i>k} mu_wi.(z_k x z_i) = z_k . sum_{i>k} (z_i x mu_wi)
+            uw = _cross(z, mu[..., 3:])
+            sufw = torch.flip(torch.cumsum(torch.flip(uw, [-2]), -2), [-2]) - uw
+            t = t + (z * sufw).sum(-1)
+        return t
+
+
+def choose_primary_joints(chain: SerialChain, home: Optional[Sequence[float]] = None, spread: float = 0.3,
+                          samples: int = 256, seed: int = 0) -> tuple[tuple[int, ...], list[dict]]:
+    """Pick the m primary joints of Baillieul's basis (r > 1) by the conditioning of J_a.
+
+    Postures: home (default: chain.home_default()) plus uniform noise of
+    +-spread rad per joint, clipped to the limits, ``samples`` of them from a
+    seeded generator (deterministic). For every m-subset, the median and the
+    maximum of cond(J_a) over the postures; the subset with the smallest
+    maximum wins (ties by median). Returns: (subset, table sorted best first).
+    """
+    gen = torch.Generator().manual_seed(seed)
+    h = chain.home_default() if home is None else torch.as_tensor(home, dtype=torch.float64)
+    lo, hi = chain.joint_limits()
+    q = h + spread * (2 * torch.rand(samples, chain.n, generator=gen, dtype=torch.float64) - 1)
+    q = torch.maximum(torch.minimum(q, hi), lo)
+    pj, z, p_tip, _ = chain._forward(q)
+    J = chain._jac_from(pj, z, p_tip)
+    rows = []
+    for sub in itertools.combinations(range(chain.n), chain.m):
+        cond = torch.linalg.cond(J[..., list(sub)])
+        cond = torch.where(torch.isfinite(cond), cond, torch.full_like(cond, math.inf))
+        rows.append({"joints": sub, "cond_median": float(cond.median()), "cond_max": float(cond.max())})
+    rows.sort(key=lambda r: (r["cond_max"], r["cond_median"]))
+    return rows[0]["joints"], rows
+
+
+def bench_chain(batch: int = 100_000, repeats: int = 3, urdf: Optional[str | Path] = None, tip_link: str = "panda_link8") -> dict:
+    """FK + Jacobian rows/s of :class:`SerialChain` vs pytorch_kinematics on the same float64 batch.
+
+    Both compute the tip pose and the 6 x n geometric Jacobian (ours: pose task
+    fk + jacobian; pytorch_kinematics: ``forward_kinematics`` + ``jacobian``).
+    Best of ``repeats``. Returns a dict of rows/s, their ratio and the max FK
+    position difference (m); pytorch_kinematics missing -> its keys are None.
+    """
+    path = Path(urdf) if urdf is not None else panda_urdf_path()
+    chain = SerialChain(path, tip_link, task="pose")
+    lo, hi = chain.joint_limits()
+    gen = torch.Generator().manual_seed(0)
+    q = lo + (hi - lo) * torch.rand(batch, chain.n, generator=gen, dtype=torch.float64)
+
+    def best(fn):
+        t = math.inf
+        for _ in range(repeats):
+            t0 = time.perf_counter()
+            fn()
+            t = min(t, time.perf_counter() - t0)
+        return t
+
+    with torch.no_grad():
+        t_ours = best(lambda: (chain.fk(q), chain.jacobian(q)))
+        t_ext = best(lambda: chain.extended_jacobian(q, q))
+    out = {"batch": batch, "threads": torch.get_num_threads(), "ours_rows_per_s": batch / t_ours,
+           "ours_extended_jacobian_rows_per_s": batch / t_ext,
+           "pk_rows_per_s": None, "speedup_vs_pk": None, "pk_fk_max_diff_m": None}
+    try:
+        import pytorch_kinematics as pk
+    except ImportError:
+        return out
+    pkc = pk.build_serial_chain_from_urdf(path.read_bytes(), tip_link).to(dtype=torch.float64)
+    with torch.no_grad():
+        t_pk = best(lambda: (pkc.forward_kinematics(q), pkc.jacobian(q)))
+        p_pk = pkc.forward_kinematics(q).get_matrix()[:, :3, 3]
+        diff = float((p_pk - chain.fk_pose(q)[0]).abs().max())
+    out.update(pk_rows_per_s=batch / t_pk, speedup_vs_pk=t_pk / t_ours, pk_fk_max_diff_m=diff)
+    return out
