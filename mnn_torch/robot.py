@@ -48,7 +48,7 @@ Conventions.
 - Null space, r > 1: Baillieul's N = [-J_a^-1 J_b ; I_r] for m fixed primary
   joints a (``primary_joints``), rows placed in joint order (N[a] =
   -J_a^-1 J_b, N[b] = I). Smooth wherever J_a is invertible. Default: the
-  m-subset with the best worst-case cond(J_a) over 256 seeded postures
+  m-subset with the best 95th-percentile cond(J_a) over 1024 seeded postures
   around :meth:`SerialChain.home_default` (see :func:`choose_primary_joints`).
 - dg/dq is analytic: for revolute joints dJ_v[:, i]/dq_k = z_min(i,k) x
   J_v[:, max(i,k)] and dz_i/dq_k = z_k x z_i (k < i), so with
@@ -343,7 +343,7 @@ def so3_log(E: torch.Tensor) -> torch.Tensor:
     """Rotation vector w (angle in [0, pi]) with exp([w]x) = E. E: (..., 3, 3). Returns: (..., 3).
 
     Three regimes, each well conditioned and differentiable: small angles
-    (sin^2 < 1e-6) use theta/sin(theta) = 1 + s^2/6 + 3 s^4/40 in s^2 = sin^2
+    (sin^2 < 1e-6, cos > 0) use theta/sin(theta) = 1 + s^2/6 + 3 s^4/40 in s^2 = sin^2
     (no square root, so the gradient at E = I is exact); middle angles
     theta/sin(theta) v with theta = atan2(|v|, c); near pi (c < -0.5) the axis
     is read from the symmetric part (E + E^T)/2 - c I = (1 - c) u u^T (its
@@ -352,8 +352,8 @@ def so3_log(E: torch.Tensor) -> torch.Tensor:
     v = 0.5 * torch.stack([E[..., 2, 1] - E[..., 1, 2], E[..., 0, 2] - E[..., 2, 0], E[..., 1, 0] - E[..., 0, 1]], -1)
     c = 0.5 * (E[..., 0, 0] + E[..., 1, 1] + E[..., 2, 2] - 1.0)
     s2 = (v * v).sum(-1)
-    small = s2 < 1e-6
-    near_pi = (c < -0.5) & ~small
+    small = (s2 < 1e-6) & (c > 0)  # sin^2 is small near pi too
+    near_pi = c < -0.5
     mid = ~small & ~near_pi
     # small
     f_small = 1.0 + s2 / 6.0 + 3.0 * s2 * s2 / 40.0
@@ -726,15 +726,23 @@ class SerialChain(Kinematics):
         return t
 
 
-def choose_primary_joints(chain: SerialChain, home: Optional[Sequence[float]] = None, spread: float = 0.3,
-                          samples: int = 256, seed: int = 0) -> tuple[tuple[int, ...], list[dict]]:
+def choose_primary_joints(chain: SerialChain, home: Optional[Sequence[float]] = None, spread: float = 0.6,
+                          samples: int = 1024, seed: int = 0) -> tuple[tuple[int, ...], list[dict]]:
     """Pick the m primary joints of Baillieul's basis (r > 1) by the conditioning of J_a.
 
     Postures: home (default: chain.home_default()) plus uniform noise of
     +-spread rad per joint, clipped to the limits, ``samples`` of them from a
-    seeded generator (deterministic). For every m-subset, the median and the
-    maximum of cond(J_a) over the postures; the subset with the smallest
-    maximum wins (ties by median). Returns: (subset, table sorted best first).
+    seeded generator (deterministic). For every m-subset, the median, 95th
+    percentile and maximum of cond(J_a) (2-norm) over the postures; the
+    subset with the smallest 95th percentile wins (ties by median).
+    Returns: (subset, table sorted best first).
+
+    Panda, position task (measured with 1024 postures): around the preset
+    home (0, -0.785, 0, -2.356, 0, 1.571, 0.785) +-0.3 rad the best subset is
+    joints (1, 2, 3) (0-based; Franka's joints 2-4): cond median 2.67, max
+    3.01; next (1, 2, 5) 3.02 / 4.11. Around the limits' mid-range +-0.6 rad
+    (this default) it is also (1, 2, 3): 4.34 / 10.88. Joints (0, 1, 2) are
+    singular everywhere (the shoulder axes meet in one point).
     """
     gen = torch.Generator().manual_seed(seed)
     h = chain.home_default() if home is None else torch.as_tensor(home, dtype=torch.float64)
@@ -747,8 +755,9 @@ def choose_primary_joints(chain: SerialChain, home: Optional[Sequence[float]] = 
     for sub in itertools.combinations(range(chain.n), chain.m):
         cond = torch.linalg.cond(J[..., list(sub)])
         cond = torch.where(torch.isfinite(cond), cond, torch.full_like(cond, math.inf))
-        rows.append({"joints": sub, "cond_median": float(cond.median()), "cond_max": float(cond.max())})
-    rows.sort(key=lambda r: (r["cond_max"], r["cond_median"]))
+        rows.append({"joints": sub, "cond_median": float(cond.median()), "cond_p95": float(torch.quantile(cond, 0.95)),
+                     "cond_max": float(cond.max())})
+    rows.sort(key=lambda r: (r["cond_p95"], r["cond_median"]))
     return rows[0]["joints"], rows
 
 
