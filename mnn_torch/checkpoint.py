@@ -25,14 +25,13 @@ import os
 import pickle
 import tempfile
 import warnings
-import zipfile
 from dataclasses import dataclass
 from pathlib import Path
 from typing import IO, Any, Callable, Optional
 
 import torch
 
-__all__ = ["FORMAT", "FORMAT_VERSION", "CheckpointError", "Checkpoint", "save_checkpoint", "load_checkpoint", "atomic_write"]
+__all__ = ["FORMAT", "FORMAT_VERSION", "CheckpointError", "Checkpoint", "save_checkpoint", "load_checkpoint", "not_readable", "atomic_write"]
 
 FORMAT = "mnn-torch-checkpoint"
 FORMAT_VERSION = 1
@@ -91,7 +90,12 @@ def atomic_write(path: str | Path, write: Callable[[IO], None], mode: str = "wb"
 
 
 def load_checkpoint(path: str | Path, map_location: str | torch.device = "cpu") -> Checkpoint:
-    """Load a checkpoint without executing code from it; CheckpointError on any problem."""
+    """Load a checkpoint without executing code from it; CheckpointError on any problem.
+
+    Any file that is not a checkpoint of this format and version gets the one
+    message ``FILE: not a readable mnn-torch checkpoint (REASON)``, whatever
+    the unpickler raised (IndexError on a text file, EOFError, zip errors, ...).
+    """
     path = Path(path)
     if not path.exists():
         raise CheckpointError(f"{path}: checkpoint file not found")
@@ -105,33 +109,49 @@ def load_checkpoint(path: str | Path, map_location: str | torch.device = "cpu") 
             payload = torch.load(path, map_location=map_location, weights_only=True)
     except pickle.UnpicklingError as e:
         if "global" in str(e).lower():
-            raise CheckpointError(
-                f"{path}: refused: the file references Python objects other than tensors and plain data "
-                "(possible code payload)"
+            raise not_readable(
+                path, "refused: the file references Python objects other than tensors and plain data, possible code payload"
             ) from None
-        raise CheckpointError(f"{path}: not a readable checkpoint (not a torch checkpoint, or a corrupt file)") from None
-    except (RuntimeError, EOFError, zipfile.BadZipFile, OSError, ValueError, KeyError, AttributeError, TypeError):
-        raise CheckpointError(f"{path}: not a readable checkpoint (truncated or corrupt file)") from None
+        raise not_readable(path, "not a torch file, or a corrupt one") from None
+    except Exception as e:  # noqa: BLE001 - torch's unpickler raises IndexError, EOFError, zip and runtime errors on junk
+        raise not_readable(path, f"not a torch file, or a truncated or corrupt one: {e.__class__.__name__}") from None
+    return _check_payload(path, payload)
+
+
+def not_readable(path: str | Path, reason: str) -> CheckpointError:
+    """The one error for a file that is not a usable checkpoint."""
+    return CheckpointError(f"{path}: not a readable mnn-torch checkpoint ({reason})")
+
+
+def _check_payload(path: Path, payload: Any) -> Checkpoint:
+    """Every field of the format present with its type, or CheckpointError."""
     if not isinstance(payload, dict) or payload.get("format") != FORMAT:
-        raise CheckpointError(f"{path}: not an mnn-torch checkpoint")
+        held = type(payload).__name__ if not isinstance(payload, dict) else f"format {payload.get('format')!r}"
+        raise not_readable(path, f"a torch file, but not an mnn-torch checkpoint: {held}")
     version = payload.get("version")
     if type(version) is not int or version != FORMAT_VERSION:
-        raise CheckpointError(
-            f"{path}: checkpoint format version {version!r} is not supported (expected {FORMAT_VERSION})"
-        )
+        raise not_readable(path, f"format version {version!r} is not supported, expected {FORMAT_VERSION}")
+    missing = [k for k in ("info", "model", "optimizer", "rng") if k not in payload]
+    if missing:
+        raise not_readable(path, f"corrupt contents: missing {', '.join(missing)}")
     try:
-        info = json.loads(payload["info"])
-        model = payload["model"]
-        if not isinstance(info, dict) or not isinstance(model, dict):
-            raise TypeError
-        if not all(isinstance(v, torch.Tensor) for v in model.values()):
-            raise TypeError
-    except (KeyError, TypeError, json.JSONDecodeError):
-        raise CheckpointError(f"{path}: corrupt checkpoint contents") from None
-    rng = payload.get("rng")
-    if rng is not None and not isinstance(rng, torch.Tensor):
-        raise CheckpointError(f"{path}: corrupt checkpoint contents (rng)")
-    return Checkpoint(info=info, model=model, optimizer=payload.get("optimizer"), rng=rng)
+        info = json.loads(payload["info"]) if isinstance(payload["info"], str) else None
+    except (ValueError, RecursionError):
+        info = None
+    if not isinstance(info, dict):
+        raise not_readable(path, "corrupt contents: info")
+    model = payload["model"]
+    if not isinstance(model, dict) or not model or not all(
+        isinstance(k, str) and isinstance(v, torch.Tensor) for k, v in model.items()
+    ):
+        raise not_readable(path, "corrupt contents: model")
+    optimizer = payload["optimizer"]
+    if optimizer is not None and not isinstance(optimizer, dict):
+        raise not_readable(path, "corrupt contents: optimizer")
+    rng = payload["rng"]
+    if rng is not None and not (isinstance(rng, torch.Tensor) and rng.dtype == torch.uint8):
+        raise not_readable(path, "corrupt contents: rng")
+    return Checkpoint(info=info, model=model, optimizer=optimizer, rng=rng)
 
 
 def _to_cpu(obj: Any) -> Any:

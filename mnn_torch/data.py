@@ -317,41 +317,67 @@ def save_dataset(ds: Dataset, path: Path) -> None:
 
 
 def load_dataset(path: Path) -> Dataset:
-    """Load and check one split; raise DatasetError with one clear line."""
+    """Load and check one split; raise DatasetError with one clear line.
+
+    Any file that is not a dataset of this format gets the one message
+    ``FILE: not a readable mnn-torch dataset (REASON)``, whatever numpy or
+    zipfile raised; nothing in the file is unpickled.
+    """
     path = Path(path)
     if not path.exists():
         raise DatasetError(f"{path}: dataset file not found")
+    if path.is_dir():
+        raise DatasetError(f"{path}: is a directory, expected a dataset file (e.g. {path}/train.npz)")
+
+    def bad(reason: str) -> DatasetError:
+        return DatasetError(f"{path}: not a readable mnn-torch dataset ({reason})")
+
+    names = ("inputs", "targets", "q0", "sequence", "meta")
     try:
-        with np.load(path, allow_pickle=False) as f:
-            arrays = {k: f[k] for k in ("inputs", "targets", "q0", "sequence", "meta")}
-    except KeyError as e:
-        raise DatasetError(f"{path}: not an mnn-torch dataset (missing array {e})") from None
-    except Exception as e:  # zipfile/np errors on truncated or foreign files
-        raise DatasetError(f"{path}: cannot read dataset ({e.__class__.__name__})") from None
+        loaded = np.load(path, allow_pickle=False)
+    except Exception as e:  # noqa: BLE001 - numpy and zipfile raise many kinds on foreign files
+        raise bad(f"not an .npz archive, or a corrupt one: {e.__class__.__name__}") from None
+    if not isinstance(loaded, np.lib.npyio.NpzFile):
+        raise bad("a numpy array file, not an .npz archive")
     try:
-        meta = json.loads(str(arrays["meta"]))
-    except json.JSONDecodeError:
-        raise DatasetError(f"{path}: corrupt dataset metadata") from None
-    if not isinstance(meta, dict) or meta.get("format_version") != FORMAT_VERSION:
-        raise DatasetError(f"{path}: unsupported dataset format version {meta.get('format_version') if isinstance(meta, dict) else None}, expected {FORMAT_VERSION}")
+        with loaded as f:
+            missing = [k for k in names if k not in f.files]
+            if missing:
+                raise bad(f"missing array {', '.join(missing)}")
+            arrays = {k: f[k] for k in names}
+    except DatasetError:
+        raise
+    except Exception as e:  # noqa: BLE001 - a damaged member, an object array (pickle refused), ...
+        raise bad(f"corrupt archive member: {e.__class__.__name__}") from None
+    try:
+        meta = json.loads(str(arrays["meta"])) if arrays["meta"].shape == () else None
+    except (ValueError, RecursionError):
+        meta = None
+    if not isinstance(meta, dict):
+        raise bad("corrupt metadata")
+    if meta.get("format_version") != FORMAT_VERSION:
+        raise bad(f"format version {meta.get('format_version')!r} is not supported, expected {FORMAT_VERSION}")
     arm = meta.get("arm")
     lengths = arm.get("lengths") if isinstance(arm, dict) else None
-    if not isinstance(lengths, list):
-        raise DatasetError(f"{path}: corrupt dataset metadata (arm)")
+    if not isinstance(lengths, list) or not lengths or not all(_is_number(v) for v in lengths):
+        raise bad("corrupt metadata: arm")
     n = len(lengths)
+    home = meta.get("home")
+    if not isinstance(home, list) or len(home) != n or not all(_is_number(v) for v in home):
+        raise bad("corrupt metadata: home")
     inp, tgt, q0, seq = arrays["inputs"], arrays["targets"], arrays["q0"], arrays["sequence"]
     for k in ("inputs", "targets", "q0"):
         if arrays[k].dtype.kind not in "fi":
-            raise DatasetError(f"{path}: '{k}' must hold numbers, got dtype {arrays[k].dtype}")
+            raise bad(f"'{k}' must hold numbers, got dtype {arrays[k].dtype}")
     if seq.dtype.kind not in "iu":
-        raise DatasetError(f"{path}: 'sequence' must hold integer path ids, got dtype {seq.dtype}")
+        raise bad(f"'sequence' must hold integer path ids, got dtype {seq.dtype}")
     K = inp.shape[0] if inp.ndim >= 1 else -1
     ok = inp.ndim == 2 and inp.shape == (K, n) and tgt.shape == (K, n) and q0.shape == (K, n) and seq.shape == (K,)
     if not ok:
-        raise DatasetError(f"{path}: inconsistent array shapes in dataset")
+        raise bad("inconsistent array shapes")
     for k in ("inputs", "targets", "q0"):
         if not np.isfinite(arrays[k]).all():
-            raise DatasetError(f"{path}: non-finite values in '{k}'")
+            raise bad(f"non-finite values in '{k}'")
     return Dataset(
         arrays["inputs"].astype(np.float64),
         arrays["targets"].astype(np.float64),
@@ -359,6 +385,10 @@ def load_dataset(path: Path) -> Dataset:
         arrays["sequence"].astype(np.int64),
         meta,
     )
+
+
+def _is_number(v) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
 
 
 def default_cache_dir() -> Path:

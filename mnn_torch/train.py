@@ -30,7 +30,7 @@ from typing import Callable, Optional
 import numpy as np
 import torch
 
-from .checkpoint import Checkpoint, CheckpointError, atomic_write, load_checkpoint, save_checkpoint
+from .checkpoint import Checkpoint, CheckpointError, atomic_write, load_checkpoint, not_readable, save_checkpoint
 from .config import Config, config_from_dict, config_to_dict
 from .data import Dataset
 from .model import adjoint_gradients, build_model, sse_loss
@@ -423,6 +423,6 @@ def load_model(ckpt_path: str | Path, device: str = "cpu", dtype: str | None = N
         model = build_model(**mc).to(device=device, dtype=dt)
         model.load_state_dict(ck.model)
     except (KeyError, TypeError, ValueError, RuntimeError, StopIteration) as e:
-        raise CheckpointError(f"{ckpt_path}: checkpoint does not describe a valid model ({e.__class__.__name__})") from None
+        raise not_readable(ckpt_path, f"does not describe a valid model: {e.__class__.__name__}") from None
     model.eval()
     return model, info, cfg

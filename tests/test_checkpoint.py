@@ -156,18 +156,18 @@ def _field(key, value):
 
 
 BAD_FILES = {
-    "truncated": (_truncated, "not a readable checkpoint"),
-    "random-bytes": (lambda p, r: p.write_bytes(random.Random(0).randbytes(4096)), "not a readable checkpoint"),
-    "empty": (lambda p, r: p.write_bytes(b""), "not a readable checkpoint"),
-    "text": (lambda p, r: p.write_text("name: debug\n"), "not a readable checkpoint"),
+    "truncated": (_truncated, "not a readable mnn-torch checkpoint"),
+    "random-bytes": (lambda p, r: p.write_bytes(random.Random(0).randbytes(4096)), "not a readable mnn-torch checkpoint"),
+    "empty": (lambda p, r: p.write_bytes(b""), "not a readable mnn-torch checkpoint"),
+    "text": (lambda p, r: p.write_text("name: debug\n"), "not a readable mnn-torch checkpoint"),
     "version-999": (_version(999), "format version 999 is not supported"),
     "version-true": (_version(True), "format version True is not supported"),
     "version-str": (_version("1"), "format version '1' is not supported"),
     "other-format": (_field("format", "something-else"), "not an mnn-torch checkpoint"),
     "not-a-dict": (lambda p, r: torch.save([1, 2, 3], p), "not an mnn-torch checkpoint"),
-    "info-not-json": (_field("info", "{not json"), "corrupt checkpoint contents"),
-    "model-not-tensors": (_field("model", {"w": 1.0}), "corrupt checkpoint contents"),
-    "rng-not-tensor": (_field("rng", [1, 2]), "corrupt checkpoint contents"),
+    "info-not-json": (_field("info", "{not json"), "corrupt contents"),
+    "model-not-tensors": (_field("model", {"w": 1.0}), "corrupt contents"),
+    "rng-not-tensor": (_field("rng", [1, 2]), "corrupt contents"),
 }
 
 

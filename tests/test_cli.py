@@ -215,9 +215,9 @@ def _payload_file(path, marker):
     [
         ("missing", None, "checkpoint file not found"),
         ("directory", "dir", "is a directory"),
-        ("random-bytes", lambda p, real, m: p.write_bytes(bytes(range(256)) * 8), "not a readable checkpoint"),
-        ("truncated", lambda p, real, m: p.write_bytes(real.read_bytes()[:3000]), "not a readable checkpoint"),
-        ("empty", lambda p, real, m: p.write_bytes(b""), "not a readable checkpoint"),
+        ("random-bytes", lambda p, real, m: p.write_bytes(bytes(range(256)) * 8), "not a readable mnn-torch checkpoint"),
+        ("truncated", lambda p, real, m: p.write_bytes(real.read_bytes()[:3000]), "not a readable mnn-torch checkpoint"),
+        ("empty", lambda p, real, m: p.write_bytes(b""), "not a readable mnn-torch checkpoint"),
         ("pickle-payload", lambda p, real, m: _payload_file(p, m), "possible code payload"),
     ],
 )
@@ -244,7 +244,7 @@ def test_eval_device_cuda_without_cuda_is_a_usage_error(debug_run):
 
 def test_dataset_show_of_missing_or_foreign_file_is_a_usage_error(tmp_path):
     assert_one_error_line(*call(["dataset", "show", tmp_path / "nope.npz"]), 2, "dataset file not found")
-    assert_one_error_line(*call(["dataset", "show", DEBUG]), 2, "cannot read dataset")
+    assert_one_error_line(*call(["dataset", "show", DEBUG]), 2, "not a readable mnn-torch dataset")
 
 
 def test_eval_with_another_arms_data_is_refused(tmp_path, debug_run):
@@ -285,7 +285,7 @@ def test_python_m_cli_main_reports_a_corrupt_checkpoint_in_one_line(tmp_path, tm
     p = subprocess.run([sys.executable, "-m", "cli.main", "eval", str(bad)], cwd=ROOT,
                        capture_output=True, text=True, env=_env(tmp_path_factory), timeout=120)
     assert p.returncode == 2
-    assert len(p.stderr.splitlines()) == 1 and p.stderr.startswith("error: ") and "not a readable checkpoint" in p.stderr
+    assert len(p.stderr.splitlines()) == 1 and p.stderr.startswith("error: ") and "not a readable mnn-torch checkpoint" in p.stderr
     assert "Traceback" not in p.stderr + p.stdout
 
 

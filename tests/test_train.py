@@ -126,7 +126,7 @@ def test_resume_with_a_different_model_config_is_refused(sets, tmp_path):
 def test_resume_from_a_corrupt_file_is_a_train_error(sets, tmp_path):
     bad = tmp_path / "bad.ckpt"
     bad.write_bytes(b"\x00" * 64)
-    with pytest.raises(TrainError, match="not a readable checkpoint"):
+    with pytest.raises(TrainError, match="not a readable mnn-torch checkpoint"):
         run(sets, tmp_path / "run", resume=bad)
 
 
