@@ -136,8 +136,10 @@ def register(app) -> None:
         out = solver.solve(xs, zs, refine=refine, tol=tol)
         arrays = out.to_numpy()
         if output is not None:
-            output.parent.mkdir(parents=True, exist_ok=True)
-            np.savez(output, x=xs, z=zs, **arrays)
+            from mnn_torch.io import atomic_write
+
+            target = output if output.suffix == ".npz" else output.with_name(output.name + ".npz")  # as np.savez names it
+            atomic_write(target, lambda f: np.savez(f, x=xs, z=zs, **arrays))
         summary = {
             "input": str(input_),
             "output": str(output) if output is not None else None,

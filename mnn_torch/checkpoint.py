@@ -14,22 +14,23 @@ tensors, numbers, strings, lists and dicts:
 Loading uses ``torch.load(weights_only=True)``, whose restricted unpickler
 refuses any global other than tensor types: a file carrying a pickle payload
 (``__reduce__`` calling os.system, say) is rejected before anything runs.
-Writing goes to a temporary file in the same folder, is fsynced, then renamed
-over the target, so an interruption leaves the previous checkpoint intact.
+Writing goes through :func:`mnn_torch.io.atomic_write` (a temporary file in
+the same folder, fsynced, renamed over the target), so an interruption leaves
+the previous checkpoint intact.
 """
 
 from __future__ import annotations
 
 import json
-import os
 import pickle
-import tempfile
 import warnings
 from dataclasses import dataclass
 from pathlib import Path
-from typing import IO, Any, Callable, Optional
+from typing import Any, Optional
 
 import torch
+
+from .io import atomic_write  # noqa: F401 - re-exported: old imports keep working
 
 __all__ = ["FORMAT", "FORMAT_VERSION", "CheckpointError", "Checkpoint", "save_checkpoint", "load_checkpoint", "not_readable", "atomic_write"]
 
@@ -60,33 +61,6 @@ def save_checkpoint(path: str | Path, ckpt: Checkpoint) -> Path:
         "rng": ckpt.rng,
     }
     return atomic_write(path, lambda f: torch.save(payload, f))
-
-
-def atomic_write(path: str | Path, write: Callable[[IO], None], mode: str = "wb") -> Path:
-    """Write a file so that readers see the old or the new version, never a part.
-
-    ``write(f)`` fills a temporary file ``.NAME.XXXX.tmp`` in the same folder,
-    which is fsynced and renamed over ``path``; on any error (or interruption)
-    the temporary file is removed and ``path`` is untouched. The file gets the
-    permissions of the user's umask.
-    """
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    umask = os.umask(0)
-    os.umask(umask)
-    try:
-        os.chmod(tmp, 0o666 & ~umask)  # as open() would create it, not mkstemp's 0600
-        with os.fdopen(fd, mode, **({} if "b" in mode else {"newline": "", "encoding": "utf-8"})) as f:
-            write(f)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-    return path
 
 
 def load_checkpoint(path: str | Path, map_location: str | torch.device = "cpu") -> Checkpoint:

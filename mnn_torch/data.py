@@ -32,8 +32,8 @@ from typing import Callable, Optional
 import numpy as np
 import torch
 
-from .checkpoint import atomic_write
 from .config import Config, config_to_dict, content_hash, region_radii
+from .io import atomic_write
 from .kinematics import PlanarArm
 from .solvers import solve_sequences
 

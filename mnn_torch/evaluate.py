@@ -20,7 +20,6 @@ Definitions used in every report:
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 from typing import Optional
 
@@ -30,6 +29,7 @@ import torch
 from .checkpoint import CheckpointError
 from .config import Config
 from .data import Dataset, build_datasets, load_dataset
+from .io import write_json
 from .kinematics import PlanarArm
 from .model import sse_loss
 from .train import dataset_tensors, load_model
@@ -180,7 +180,7 @@ def evaluate_checkpoint(
     if control and cfg.eval.control is not None:
         report["tracking"].update(_control_cases(model, cfg, arm, home, out if plots else None, report))
     if out is not None:
-        (out / "eval.json").write_text(json.dumps(report, indent=2, sort_keys=True))
+        write_json(out / "eval.json", report)
     return report
 
 

@@ -28,6 +28,7 @@ tuple of ``MNN.step`` (as numpy arrays).
 from __future__ import annotations
 
 import copy
+import io
 import json
 import warnings
 from dataclasses import dataclass, field
@@ -38,7 +39,7 @@ import numpy as np
 import torch
 from torch import Tensor, nn
 
-from .checkpoint import atomic_write
+from .io import atomic_write
 from .model import MNN, StaticMLP
 
 __all__ = [
@@ -160,17 +161,18 @@ def export_onnx(model: nn.Module, path: str | Path, dtype: str = "float32", opse
         # torch >= 2.9 calls this exporter legacy; the new one needs onnxscript.
         warnings.simplefilter("ignore", category=DeprecationWarning)
         warnings.simplefilter("ignore", category=FutureWarning)
+        buffer = io.BytesIO()
         torch.onnx.export(
             StepModule(m),
             _example(m, 2, _DTYPES[dtype]),
-            str(path),
+            buffer,
             input_names=ins,
             output_names=outs,
             dynamic_axes=axes,
             opset_version=opset,
             dynamo=False,
         )
-    proto = onnx.load(str(path))
+    proto = onnx.load_model_from_string(buffer.getvalue())
     # The exporter drops inputs the graph does not read (V^c(k-1) when the
     # memory delay is 0); declare them again so every model has the same
     # signature: u and every state tensor in, y and every new state out.
@@ -184,7 +186,7 @@ def export_onnx(model: nn.Module, path: str | Path, dtype: str = "float32", opse
     entry = proto.metadata_props.add()
     entry.key, entry.value = "mnn_io", json.dumps({"inputs": ins, "outputs": outs, "model": m.config()})
     onnx.checker.check_model(proto)
-    onnx.save(proto, str(path))
+    atomic_write(path, lambda f: f.write(proto.SerializeToString()))
     return ExportInfo(str(path), "onnx", dtype, ins, outs, _shapes(m))
 
 
@@ -203,7 +205,7 @@ def export_torchscript(model: nn.Module, path: str | Path, dtype: str = "float32
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", category=DeprecationWarning)
         warnings.simplefilter("ignore", category=FutureWarning)
-        torch.jit.save(traced, str(path), _extra_files={"mnn_io.json": meta})
+        atomic_write(path, lambda f: torch.jit.save(traced, f, _extra_files={"mnn_io.json": meta}))
     return ExportInfo(str(path), "torchscript", dtype, ins, outs, _shapes(m))
 
 

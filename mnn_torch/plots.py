@@ -18,6 +18,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 import torch  # noqa: E402
 
+from .io import atomic_write  # noqa: E402
 from .kinematics import PlanarArm  # noqa: E402
 
 __all__ = ["plot_sse", "plot_tracking", "plot_postures", "plot_case"]
@@ -36,7 +37,7 @@ def _save(fig, path: PathLike) -> Path:
     p = Path(path)
     p.parent.mkdir(parents=True, exist_ok=True)
     try:
-        fig.savefig(p, dpi=DPI)
+        atomic_write(p, lambda f: fig.savefig(f, dpi=DPI, format=p.suffix.lstrip(".") or "png"))
     finally:
         plt.close(fig)
     return p

@@ -20,6 +20,7 @@ from pathlib import Path
 from typing import Callable, Optional
 
 from .config import apply_overrides, config_from_dict, load_config_dict
+from .io import write_json, write_text
 
 __all__ = ["Job", "run_jobs", "reproduce", "ablation_jobs", "optimizer_jobs", "PAPER"]
 
@@ -175,8 +176,8 @@ def reproduce(
 
     report["machine"]["torch"] = torch.__version__
     report["machine"]["workers"] = workers
-    (out / "report.json").write_text(json.dumps(report, indent=2, sort_keys=True, default=str))
-    (out / "report.md").write_text(render_report(report, out))
+    write_json(out / "report.json", report, default=str)
+    write_text(out / "report.md", render_report(report, out))
     return report
 
 

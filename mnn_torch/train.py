@@ -19,7 +19,6 @@ the checkpoint, and the metrics rows after the checkpoint are discarded.
 from __future__ import annotations
 
 import csv
-import json
 import math
 import signal
 import time
@@ -30,9 +29,10 @@ from typing import Callable, Optional
 import numpy as np
 import torch
 
-from .checkpoint import Checkpoint, CheckpointError, atomic_write, load_checkpoint, not_readable, save_checkpoint
+from .checkpoint import Checkpoint, CheckpointError, load_checkpoint, not_readable, save_checkpoint
 from .config import Config, config_from_dict, config_to_dict
 from .data import Dataset
+from .io import TEMP_GLOB, atomic_write, write_json
 from .model import adjoint_gradients, build_model, sse_loss
 from .optim import Goldstein
 
@@ -263,7 +263,7 @@ def train(
         except ValueError:  # not the main thread
             pass
     # temp files of a save that a kill -9 interrupted
-    for tmp_file in out.glob(".*.tmp"):  # atomic_write's temp names
+    for tmp_file in out.glob(TEMP_GLOB):
         try:
             tmp_file.unlink()
         except OSError:
@@ -351,7 +351,7 @@ def train(
         "n_test": len(test_ds),
         "parameters": sum(p.numel() for p in params),
     }
-    _atomic_json(out / "summary.json", summary)
+    write_json(out / "summary.json", summary)
     if make_plot:
         from .plots import plot_sse
 
@@ -402,10 +402,6 @@ def _write_metrics(path: Path, rows: list) -> None:
             w.writerow({k: r[k] for k in METRIC_FIELDS})
 
     atomic_write(path, write, mode="w")
-
-
-def _atomic_json(path: Path, obj: dict) -> None:
-    atomic_write(path, lambda f: f.write(json.dumps(obj, indent=2, sort_keys=True)), mode="w")
 
 
 def load_model(ckpt_path: str | Path, device: str = "cpu", dtype: str | None = None):

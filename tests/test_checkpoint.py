@@ -12,6 +12,7 @@ import pytest
 import torch
 
 import mnn_torch.checkpoint as ckpt_mod
+import mnn_torch.io as io_mod
 from mnn_torch.checkpoint import FORMAT, FORMAT_VERSION, Checkpoint, CheckpointError, load_checkpoint, save_checkpoint
 from mnn_torch.config import config_from_dict, load_config
 from mnn_torch.data import build_datasets
@@ -229,7 +230,7 @@ def test_save_failing_at_the_rename_leaves_the_previous_file_intact_and_no_temp_
     def failing_replace(src, dst):
         raise OSError("rename failed")
 
-    monkeypatch.setattr(ckpt_mod.os, "replace", failing_replace)
+    monkeypatch.setattr(io_mod.os, "replace", failing_replace)
     with pytest.raises(OSError, match="rename failed"):
         save_checkpoint(target, small_ckpt(2.0))
     monkeypatch.undo()

@@ -1,0 +1,60 @@
+"""The one way this project writes a file: atomically.
+
+Every output (checkpoints, datasets, metrics.csv, summary.json, eval.json,
+report.json/report.md, exports, figures, solve results) goes through
+:func:`atomic_write`: the content is written to a temporary file
+``.NAME.XXXX.tmp`` in the target's folder, fsynced, and renamed over the
+target, so a reader (or a crash, Ctrl-C, kill -9) sees the old file or the
+new one, never a part. Not a paper section: infrastructure.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+from pathlib import Path
+from typing import IO, Any, Callable
+
+__all__ = ["atomic_write", "write_json", "write_text", "TEMP_GLOB"]
+
+#: Names of the temporary files (a run folder's leftovers after kill -9).
+TEMP_GLOB = ".*.tmp"
+
+
+def atomic_write(path: str | Path, write: Callable[[IO], None], mode: str = "wb") -> Path:
+    """Write a file so that readers see the old or the new version, never a part.
+
+    ``write(f)`` fills a temporary file ``.NAME.XXXX.tmp`` in the same folder,
+    which is fsynced and renamed over ``path``; on any error (or interruption)
+    the temporary file is removed and ``path`` is untouched. The file gets the
+    permissions of the user's umask. ``mode`` is ``"wb"`` or ``"w"`` (UTF-8,
+    no newline translation).
+    """
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    umask = os.umask(0)
+    os.umask(umask)
+    try:
+        os.chmod(tmp, 0o666 & ~umask)  # as open() would create it, not mkstemp's 0600
+        with os.fdopen(fd, mode, **({} if "b" in mode else {"newline": "", "encoding": "utf-8"})) as f:
+            write(f)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+    return path
+
+
+def write_text(path: str | Path, text: str) -> Path:
+    """Atomically write a UTF-8 text file."""
+    return atomic_write(path, lambda f: f.write(text), mode="w")
+
+
+def write_json(path: str | Path, obj: Any, **dumps: Any) -> Path:
+    """Atomically write ``obj`` as indented, key-sorted JSON (``dumps`` go to json.dumps)."""
+    return write_text(path, json.dumps(obj, **{"indent": 2, "sort_keys": True, **dumps}))
