@@ -269,7 +269,11 @@ class Goldstein(Optimizer):
         accepted point, flags ``moved``, ``condition_9``, ``condition_10``,
         ``goldstein_ok`` (both hold), ``at_upper_bound``, ``hit_max_evals``,
         ``restarted`` ("cg"/"lbfgs" used -grad: no memory, periodic restart
-        or not a descent direction), and the direction memory
+        or not a descent direction), the counts over all steps of the steps
+        accepted although (10) fails, ``accepted_without_10`` =
+        ``accepted_at_upper_bound`` (eta = eta_max, (9) holds there) +
+        ``accepted_at_cap`` (``max_evals`` reached or the bracket collapsed:
+        the lowest tried g satisfying (9)), and the direction memory
         ``prev_flat_grad``, ``cg_steps``, ``old_dirs``, ``old_stps``, ``ro``,
         ``H_diag``. Stored tensors are never modified in place.
     """
@@ -443,6 +447,8 @@ class Goldstein(Optimizer):
         state.setdefault("old_dirs", [])
         state.setdefault("old_stps", [])
         state.setdefault("ro", [])
+        for counter in ("accepted_without_10", "accepted_at_upper_bound", "accepted_at_cap"):
+            state.setdefault(counter, 0)
 
         orig_loss = closure()
         g0 = _as_float(orig_loss)
@@ -497,6 +503,11 @@ class Goldstein(Optimizer):
         state["goldstein_ok"] = state["condition_10"]
         state["at_upper_bound"] = moved and result.at_upper_bound
         state["hit_max_evals"] = result is not None and result.hit_cap
+        if moved and not result.condition_10:
+            # accepted although (10) fails: the bracket's upper end or the cap
+            state["accepted_without_10"] += 1
+            state["accepted_at_upper_bound"] += int(result.at_upper_bound)
+            state["accepted_at_cap"] += int(not result.at_upper_bound)
         if moved:
             state["eta_prev"] = result.eta
             state["dg0_prev"] = dg0

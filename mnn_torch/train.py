@@ -5,11 +5,14 @@
 over all training sequences at once (padded, masked), with the Goldstein step
 (paper, default), L-BFGS or Adam. Writes into the run folder:
 
-    metrics.csv    one row per iteration: iteration, sse, sset, eta, evals, wall_s
+    metrics.csv    one row per iteration: iteration, sse, sset, eta, evals, wall_s,
+                   accepted_without_10 (Goldstein: steps so far accepted although
+                   condition (10) failed, at the bracket's upper end or the cap)
     last.ckpt      every ``checkpoint_every`` iterations and at the end
     best.ckpt      the lowest training SSE among the checkpoint times and the end
     sse.png        SSE vs iteration, log scale, as in the paper
-    summary.json   sse, sset, iterations, evaluations, wall_s, stopped_because, ...
+    summary.json   sse, sset, iterations, evaluations, wall_s, stopped_because,
+                   goldstein {accepted_without_10, accepted_at_upper_bound, accepted_at_cap}, ...
 
 A run resumed from ``last.ckpt`` continues bit for bit: the weights, the
 optimizer state, the RNG, the counters and the patience bookkeeping are all in
@@ -39,7 +42,9 @@ from .optim import Goldstein
 __all__ = ["TrainError", "TrainResult", "make_model", "train", "dataset_tensors", "evaluate_sse"]
 
 DTYPES = {"float32": torch.float32, "float64": torch.float64}
-METRIC_FIELDS = ["iteration", "sse", "sset", "eta", "evals", "wall_s"]
+METRIC_FIELDS = ["iteration", "sse", "sset", "eta", "evals", "wall_s", "accepted_without_10"]
+#: Columns every kept row must have (accepted_without_10 is blank for other optimizers).
+_REQUIRED_FIELDS = METRIC_FIELDS[:6]
 
 
 class TrainError(RuntimeError):
@@ -312,7 +317,8 @@ def train(
             last_good = {k: v.detach().clone() for k, v in model.state_dict().items()}
             eta = _last_eta(optimizer)
             wall = wall_before + time.perf_counter() - t0
-            writer.writerow([it, repr(sse), repr(sset), repr(eta), counter["evals"], f"{wall:.4f}"])
+            writer.writerow([it, repr(sse), repr(sset), repr(eta), counter["evals"], f"{wall:.4f}",
+                             _goldstein_counts(optimizer).get("accepted_without_10", "")])
             if progress is not None:
                 progress(it, t.max_iter, sse)
             if it % t.checkpoint_every == 0:
@@ -346,6 +352,7 @@ def train(
         "stopped_because": stopped,
         "optimizer": cfg.train.optimizer,
         "direction": cfg.train.direction if cfg.train.optimizer == "goldstein" else None,
+        "goldstein": _goldstein_counts(optimizer) or None,
         "model": model.config(),
         "n_train": len(train_ds),
         "n_test": len(test_ds),
@@ -375,6 +382,14 @@ def _last_eta(optimizer) -> float:
     return float(optimizer.param_groups[0]["lr"])
 
 
+def _goldstein_counts(optimizer) -> dict:
+    """Accepted steps where condition (10) failed, over the whole run (resumes included)."""
+    if not isinstance(optimizer, Goldstein):
+        return {}
+    st = optimizer.state[optimizer.param_groups[0]["params"][0]]
+    return {k: int(st.get(k, 0)) for k in ("accepted_without_10", "accepted_at_upper_bound", "accepted_at_cap")}
+
+
 def _read_metrics(path: Path, upto: int) -> list:
     """Complete rows with iteration <= upto. A row cut short by a crash (kill -9
     mid-write) or any other unparsable row is dropped, not kept or fatal."""
@@ -383,7 +398,7 @@ def _read_metrics(path: Path, upto: int) -> list:
     rows = []
     with open(path, newline="") as f:
         for r in csv.DictReader(f):
-            if any(not r.get(k) for k in METRIC_FIELDS):
+            if any(not r.get(k) for k in _REQUIRED_FIELDS):
                 continue
             try:
                 k = int(r["iteration"])
@@ -399,7 +414,7 @@ def _write_metrics(path: Path, rows: list) -> None:
         w = csv.DictWriter(f, fieldnames=METRIC_FIELDS)
         w.writeheader()
         for r in rows:
-            w.writerow({k: r[k] for k in METRIC_FIELDS})
+            w.writerow({k: r.get(k) or "" for k in METRIC_FIELDS})
 
     atomic_write(path, write, mode="w")
 

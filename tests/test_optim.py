@@ -484,3 +484,117 @@ def test_failed_line_search_leaves_params_and_grad_unchanged():
     assert torch.equal(x.grad, torch.full((2,), -1.0, dtype=torch.float64))
     assert not st["moved"] and not st["condition_9"] and st["hit_max_evals"]
     assert st["eta"] == 0.0 and st["ls_evals"] == 6 and st["evals"] == 8
+
+
+# ------------------------------------------- the real network's loss (issue 14)
+def _mnn_problem(seed=0):
+    """A tiny MNN, float64, on random sequences; returns (model, u, y)."""
+    from mnn_torch.model import MNN
+
+    g = torch.Generator().manual_seed(seed)
+    model = MNN(3, [5], 3, memory_delay=0, direct_input=True).double()
+    model.reset_parameters(g)
+    u = torch.rand(4, 8, 3, generator=g, dtype=torch.float64)
+    y = torch.sin(2.0 * u.cumsum(1))
+    return model, u, y
+
+
+def _loss_and_grad(model, u, y):
+    from mnn_torch.model import sse_loss
+
+    params = list(model.parameters())
+    with torch.enable_grad():
+        loss = sse_loss(model(u)[0], y)
+        grads = torch.autograd.grad(loss, params)
+    return float(loss.detach()), torch.cat([g.reshape(-1) for g in grads])
+
+
+@pytest.mark.parametrize(
+    "direction, eta_init, eta_max, max_evals",
+    [("lbfgs", 1.0, 10.0, 20), ("sd", 1.0, 10.0, 20), ("lbfgs", 0.05, 0.05, 20), ("sd", 1e-4, 10.0, 1)],
+    ids=["lbfgs", "sd", "lbfgs-short-bracket", "sd-cap-1"],
+)
+def test_every_accepted_step_on_the_network_loss_satisfies_9_and_10_or_is_counted(direction, eta_init, eta_max, max_evals):
+    """Each step is re-checked outside the optimizer: J and grad J . dW at the
+    old weights by autograd, J at the new weights by a fresh forward pass. (9)
+    must hold at every step that moved; (10) at every step except those the
+    optimizer counts as accepted without it (bracket end or evaluation cap)."""
+    from mnn_torch.model import sse_loss
+
+    model, u, y = _mnn_problem()
+    xi1, xi2 = 1e-4, 0.9
+    opt = Goldstein(model.parameters(), direction=direction, eta_init=eta_init, eta_max=eta_max, max_evals=max_evals,
+                    xi1=xi1, xi2=xi2)
+    params = list(model.parameters())
+
+    def closure():
+        opt.zero_grad()
+        loss = sse_loss(model(u)[0], y)
+        loss.backward()
+        return loss
+
+    without_10 = moved = 0
+    for _ in range(40):
+        w0 = torch.cat([p.detach().reshape(-1) for p in params]).clone()
+        j0, g0 = _loss_and_grad(model, u, y)
+        before = opt.state[params[0]].get("accepted_without_10", 0)
+        opt.step(closure)
+        st = opt.state[params[0]]
+        w1 = torch.cat([p.detach().reshape(-1) for p in params])
+        j1, _ = _loss_and_grad(model, u, y)
+        slope = float(g0 @ (w1 - w0))  # eta g'(0)
+        if not st["moved"]:
+            assert torch.equal(w0, w1)
+            continue
+        moved += 1
+        tol = 1e-12 * max(1.0, abs(j0))
+        assert slope < 0
+        assert j1 < j0 + xi1 * slope + tol  # (9)
+        holds_10 = j1 >= j0 + xi2 * slope - tol
+        counted = st["accepted_without_10"] - before
+        assert counted in (0, 1)
+        if not holds_10:
+            assert counted == 1 and (st["at_upper_bound"] or st["hit_max_evals"])
+        if counted:
+            without_10 += 1
+            assert not st["condition_10"]
+    assert moved >= 30
+    st = opt.state[params[0]]
+    assert st["accepted_without_10"] == without_10 == st["accepted_at_upper_bound"] + st["accepted_at_cap"]
+    if eta_max < 1 or max_evals < 5:  # the settings that force acceptances without (10)
+        assert without_10 > 0
+    # the counters round-trip with the rest of the state
+    other = Goldstein(_mnn_problem()[0].parameters(), direction=direction)
+    other.load_state_dict(opt.state_dict())
+    assert other.state[list(other.param_groups[0]["params"])[0]]["accepted_without_10"] == without_10
+
+
+def test_training_writes_the_count_of_steps_accepted_without_10_to_metrics_and_summary(tmp_path, monkeypatch):
+    import csv
+    import json
+    from pathlib import Path
+
+    from mnn_torch.config import load_config
+    from mnn_torch.data import build_datasets
+    from mnn_torch.train import train
+
+    monkeypatch.setenv("MNN_CACHE", str(tmp_path / "cache"))
+    debug = Path(__file__).resolve().parents[1] / "configs" / "debug.yaml"
+    cfg = load_config(debug, ["train.max_iter=12", "train.optimizer=goldstein", "train.eta_max=0.01", "train.eta_init=0.01", "train.direction=sd"])
+    tr, te, _ = build_datasets(cfg)
+    res = train(cfg, tr, te, tmp_path / "run", make_plot=False)
+    with open(tmp_path / "run" / "metrics.csv", newline="") as f:
+        rows = list(csv.DictReader(f))
+    counts = [int(r["accepted_without_10"]) for r in rows]
+    assert counts == sorted(counts) and all(b - a in (0, 1) for a, b in zip(counts, counts[1:]))
+    summary = json.loads((tmp_path / "run" / "summary.json").read_text())
+    g = summary["goldstein"]
+    assert g == res.summary["goldstein"]
+    assert g["accepted_without_10"] == counts[-1] == g["accepted_at_upper_bound"] + g["accepted_at_cap"]
+    # eta_max = 0.01 is far below the natural step: the bracket end is hit
+    assert g["accepted_at_upper_bound"] > 0
+    cfg_adam = load_config(debug, ["train.max_iter=3", "train.optimizer=adam"])
+    res = train(cfg_adam, tr, te, tmp_path / "adam", make_plot=False)
+    assert res.summary["goldstein"] is None
+    with open(tmp_path / "adam" / "metrics.csv", newline="") as f:
+        assert {r["accepted_without_10"] for r in csv.DictReader(f)} == {""}
