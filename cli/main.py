@@ -1,23 +1,39 @@
 """The `mnn` command line: thin typer commands over the mnn_torch library.
 
-Each command parses its options, loads and validates the config, calls one
-library function and prints a short table (or one JSON object with --json).
-A user error is one line on stderr: exit 2 for usage and config errors
-(including a missing or corrupt checkpoint, an unavailable CUDA device), 1 for
-runtime failures; `mnn --debug ...` shows the traceback instead. Ctrl-C during
-`mnn train` finishes the iteration, saves last.ckpt and exits 0 with
-stopped_because "interrupted"; Ctrl-C elsewhere exits 130.
+Each command parses its options, calls one library function and prints a
+short table (or one JSON object with --json). Shared helpers, the failure
+classes and the one mapping from exceptions to exit codes are in
+:mod:`cli.common`; `mnn solve`, `mnn export` and `mnn bench` are in
+:mod:`cli.tools`. A user error is one line on stderr: exit 2 for usage, config
+and bad input files, 1 for runtime failures; `mnn --debug ...` shows the
+traceback instead. Ctrl-C during `mnn train` finishes the iteration, saves
+last.ckpt and exits 0 with stopped_because "interrupted"; Ctrl-C elsewhere
+exits 130.
 """
 
 from __future__ import annotations
 
-import json
 import sys
 import traceback
 from pathlib import Path
 from typing import List, Optional
 
 import typer
+
+from cli import tools
+from cli.common import (
+    STATE,
+    UsageFailure,
+    check_checkpoint_path,
+    check_device,
+    exit_code,
+    guard,
+    load_config,
+    message,
+    print_json,
+    progress,
+    table,
+)
 
 app = typer.Typer(
     add_completion=False,
@@ -28,106 +44,26 @@ app = typer.Typer(
 dataset_app = typer.Typer(no_args_is_help=True, help="Build and inspect the training/test sets.")
 app.add_typer(dataset_app, name="dataset")
 
-_STATE = {"debug": False}
 
+def _version(value: bool) -> None:
+    if value:
+        from mnn_torch import __version__
 
-class UsageFailure(Exception):
-    """A bad argument or config: exit code 2."""
-
-
-class RuntimeFailure(Exception):
-    """The command could not complete: exit code 1."""
-
-
-def _fail(exc: BaseException) -> None:
-    from mnn_torch.checkpoint import CheckpointError
-    from mnn_torch.config import ConfigError
-    from mnn_torch.data import DatasetError
-
-    if _STATE["debug"]:
-        traceback.print_exc()
-    msg = str(exc).strip().splitlines()[0] if str(exc).strip() else exc.__class__.__name__
-    typer.echo(f"error: {msg}", err=True)
-    # a bad config, argument or input file is a usage error (2); the rest runtime (1)
-    raise typer.Exit(2 if isinstance(exc, (ConfigError, UsageFailure, DatasetError, CheckpointError)) else 1)
-
-
-def _guard(fn):
-    """Turn library exceptions into one-line errors with the right exit code."""
-    import functools
-
-    @functools.wraps(fn)
-    def wrapper(*args, **kwargs):
-        try:
-            return fn(*args, **kwargs)
-        except typer.Exit:
-            raise
-        except KeyboardInterrupt:
-            typer.echo("error: interrupted", err=True)
-            raise typer.Exit(130)
-        except Exception as exc:  # noqa: BLE001 - every error becomes one line
-            _fail(exc)
-
-    return wrapper
+        typer.echo(f"mnn-torch {__version__}")
+        raise typer.Exit(0)
 
 
 @app.callback()
-def _root(debug: bool = typer.Option(False, "--debug", help="Show tracebacks on errors.")):
-    _STATE["debug"] = debug
-
-
-def _load(config: Path, overrides: List[str]):
-    from mnn_torch.config import load_config
-
-    return load_config(config, overrides)
-
-
-def _print_json(obj) -> None:
-    typer.echo(json.dumps(obj, indent=2, sort_keys=True, default=str))
-
-
-def _table(title: str, rows: list) -> None:
-    from rich.console import Console
-    from rich.table import Table
-
-    tab = Table(title=title, show_header=True, header_style="bold")
-    tab.add_column("quantity")
-    tab.add_column("value", justify="right")
-    for k, v in rows:
-        tab.add_row(str(k), f"{v:.6g}" if isinstance(v, float) else str(v))
-    Console().print(tab)
-
-
-def _progress_bar(description: str):
-    from rich.console import Console
-    from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
-
-    console = Console(stderr=True)
-    return Progress(
-        TextColumn("{task.description}"),
-        BarColumn(),
-        TextColumn("{task.completed}/{task.total}"),
-        TextColumn("{task.fields[extra]}"),
-        TimeElapsedColumn(),
-        transient=True,
-        console=console,
-        # off when stderr is a file or pipe: a bar stopped there leaves a
-        # blank line in front of the one-line error message.
-        disable=not console.is_terminal,
-    )
-
-
-def _check_device(option: str, device: Optional[str]) -> None:
-    if device is not None and device.startswith("cuda"):
-        import torch
-
-        if not torch.cuda.is_available():
-            raise UsageFailure(f"{option} {device}: CUDA is not available")
+def _root(
+    debug: bool = typer.Option(False, "--debug", help="Show tracebacks on errors."),
+    version: bool = typer.Option(False, "--version", callback=_version, is_eager=True, help="Print the version and exit."),
+):
+    STATE["debug"] = debug
 
 
 # --------------------------------------------------------------------- dataset
 @dataset_app.command("build")
-@_guard
+@guard
 def dataset_build(
     config: Path = typer.Argument(..., help="YAML config (e.g. configs/paper.yaml)."),
     out: Path = typer.Option(..., "--out", help="Folder for train.npz and test.npz."),
@@ -138,14 +74,9 @@ def dataset_build(
     """Solve the constrained IK over the config's region and write the sets."""
     from mnn_torch.data import build_datasets
 
-    cfg = _load(config, set_)
-    with _progress_bar("solving") as bar:
-        task = bar.add_task("solving", total=None, extra="")
-
-        def progress(k, K):
-            bar.update(task, completed=k, total=K)
-
-        train_ds, test_ds, cached = build_datasets(cfg, out_dir=out, use_cache=not no_cache, progress=progress)
+    cfg = load_config(config, set_, "dataset build")
+    with progress("solving") as bar:
+        train_ds, test_ds, cached = build_datasets(cfg, out_dir=out, use_cache=not no_cache, progress=lambda k, K: bar.update(k, K))
     summary = {
         "out": str(out),
         "from_cache": cached,
@@ -156,9 +87,9 @@ def dataset_build(
         "data_hash": train_ds.meta["data_hash"],
     }
     if as_json:
-        _print_json(summary)
+        print_json(summary)
         return
-    _table(
+    table(
         f"datasets -> {out}",
         [
             ("train points kept", train_ds.meta["counts"]["kept"]),
@@ -175,7 +106,7 @@ def dataset_build(
 
 
 @dataset_app.command("show")
-@_guard
+@guard
 def dataset_show(
     path: Path = typer.Argument(..., help="A train.npz or test.npz file."),
 ):
@@ -183,7 +114,7 @@ def dataset_show(
     from mnn_torch.data import load_dataset
 
     ds = load_dataset(path)
-    _print_json({"points": len(ds), "meta": ds.meta})
+    print_json({"points": len(ds), "meta": ds.meta})
 
 
 # ----------------------------------------------------------------------- train
@@ -199,7 +130,7 @@ def _train_overrides(set_: List[str], seed, device, dtype) -> List[str]:
 
 
 @app.command("train")
-@_guard
+@guard
 def train_cmd(
     config: Path = typer.Argument(..., help="YAML config (e.g. configs/paper.yaml)."),
     out: Path = typer.Option(..., "--out", help="Run folder (checkpoints, metrics, summary)."),
@@ -215,23 +146,18 @@ def train_cmd(
     from mnn_torch.data import build_datasets
     from mnn_torch.train import train
 
-    cfg = _load(config, _train_overrides(set_, seed, device, dtype))
-    _check_device("--device" if device is not None else "train.device", cfg.train.device)
+    cfg = load_config(config, _train_overrides(set_, seed, device, dtype))
+    check_device("--device" if device is not None else "train.device", cfg.train.device)
     if resume is not None:
         load_checkpoint(resume)  # a missing or corrupt file is a usage error (exit 2), as in `mnn eval`
     train_ds, test_ds, _ = build_datasets(cfg)
-    with _progress_bar("training") as bar:
-        task = bar.add_task("training", total=cfg.train.max_iter, extra="")
-
-        def progress(it, total, sse):
-            bar.update(task, completed=it, extra=f"SSE {sse:.5g}")
-
-        result = train(cfg, train_ds, test_ds, out, resume=resume, progress=progress)
+    with progress("training", total=cfg.train.max_iter) as bar:
+        result = train(cfg, train_ds, test_ds, out, resume=resume, progress=lambda it, total, sse: bar.update(it, extra=f"SSE {sse:.5g}"))
     s = result.summary
     if as_json:
-        _print_json(s)
+        print_json(s)
         return
-    _table(
+    table(
         f"training -> {out}",
         [
             ("SSE (train)", s["sse"]),
@@ -246,7 +172,7 @@ def train_cmd(
 
 # ------------------------------------------------------------------------ eval
 @app.command("eval")
-@_guard
+@guard
 def eval_cmd(
     ckpt: Path = typer.Argument(..., help="A checkpoint (e.g. runs/paper/best.ckpt)."),
     out: Optional[Path] = typer.Option(None, "--out", help="Folder for eval.json and the PNG figures."),
@@ -258,10 +184,10 @@ def eval_cmd(
     """Table 1 (SSE, SSET) and the tracking experiments the checkpoint's config names."""
     from mnn_torch.evaluate import evaluate_checkpoint
 
-    _check_device("--device", device)
+    check_device("--device", device)
     rep = evaluate_checkpoint(ckpt, out_dir=out, device=device, data_dir=data, control=not no_control)
     if as_json:
-        _print_json(rep)
+        print_json(rep)
         return
     pe = rep["position_error_m"]
     rows = [
@@ -285,7 +211,7 @@ def eval_cmd(
                 continue
             flag = f" UNSTABLE ({m['reason']})" if m["unstable"] else ""
             rows.append((f"{case} {name}: max dev / final err (m)", f"{m['max_dev_m']:.3g} / {m['final_error_m']:.3g}{flag}"))
-    _table(f"evaluation of {ckpt}", rows)
+    table(f"evaluation of {ckpt}", rows)
 
 
 # ------------------------------------------------------- ablation / optimizers
@@ -298,11 +224,10 @@ def _run_group(kind: str, config: Path, out: Path, set_: List[str], workers: int
     jobs = ablation_jobs(base, out, kw["max_iter"]) if kind == "ablation" else optimizer_jobs(base, out, kw["target"], kw["time_limit"], 100000)
     for job in jobs:  # a bad --target / --time-limit fails here, before any worker starts
         config_from_dict(job.config)
-    with _progress_bar(kind) as bar:
-        task = bar.add_task(kind, total=len(jobs), extra="")
-        results = run_jobs(jobs, workers, lambda name, i, n: bar.update(task, completed=i, extra=name))
+    with progress(kind, total=len(jobs)) as bar:
+        results = run_jobs(jobs, workers, lambda name, i, n: bar.update(i, extra=name))
     if as_json:
-        _print_json(results)
+        print_json(results)
         return
     from rich.console import Console
     from rich.table import Table
@@ -316,7 +241,7 @@ def _run_group(kind: str, config: Path, out: Path, set_: List[str], workers: int
 
 
 @app.command("ablation")
-@_guard
+@guard
 def ablation_cmd(
     config: Path = typer.Argument(..., help="YAML config (e.g. configs/paper.yaml)."),
     out: Path = typer.Option(..., "--out", help="Folder for one run per variant."),
@@ -330,7 +255,7 @@ def ablation_cmd(
 
 
 @app.command("optimizers")
-@_guard
+@guard
 def optimizers_cmd(
     config: Path = typer.Argument(..., help="YAML config (e.g. configs/paper.yaml)."),
     out: Path = typer.Option(..., "--out", help="Folder for one run per optimizer."),
@@ -346,7 +271,7 @@ def optimizers_cmd(
 
 # ------------------------------------------------------------------- reproduce
 @app.command("reproduce")
-@_guard
+@guard
 def reproduce_cmd(
     out: Path = typer.Option(Path("results"), "--out", help="Folder for report.md, report.json and figures."),
     configs: Path = typer.Option(Path("configs"), "--configs", help="Folder with paper.yaml and singular.yaml."),
@@ -359,21 +284,17 @@ def reproduce_cmd(
     for name in ("paper.yaml", "singular.yaml"):
         if not (configs / name).exists():
             raise UsageFailure(f"{configs / name}: not found (run from the repository root or pass --configs)")
-        _load(configs / name, [])
-    with _progress_bar("reproduce") as bar:
-        task = bar.add_task("reproduce", total=None, extra="")
-        rep = reproduce(out, configs, quick=quick, workers=workers,
-                        progress=lambda name, i, n: bar.update(task, completed=i, total=n, extra=name))
+        load_config(configs / name, [], "reproduce")
+    with progress("reproduce") as bar:
+        rep = reproduce(out, configs, quick=quick, workers=workers, progress=lambda name, i, n: bar.update(i, n, extra=name))
     pe = rep["ours"]["paper"]
-    _table(
+    table(
         f"reproduction -> {out}/report.md ({rep['wall_s']} s)",
         [("SSE (paper 0.05)", pe["sse"]), ("SSET (paper 0.08)", pe["sset"])],
     )
 
 
-from cli import tools as _tools  # noqa: E402  (solve, export, bench)
-
-_tools.register(app)
+tools.register(app)
 
 
 def _is_a(exc: BaseException, name: str) -> bool:
@@ -392,17 +313,19 @@ def main(argv: Optional[List[str]] = None) -> None:
             sys.exit(2)
         if _is_a(e, "UsageError") or _is_a(e, "BadParameter"):
             msg = e.format_message().strip().replace("\n", " ")
-            typer.echo(f"error: {msg} (try: mnn --help)", err=True)
+            ctx = getattr(e, "ctx", None)
+            where = ctx.command_path if ctx is not None and ctx.command_path else "mnn"
+            typer.echo(f"error: {msg} (try: {where} --help)", err=True)
             sys.exit(2)
         if _is_a(e, "Abort") or isinstance(e, KeyboardInterrupt):
             typer.echo("error: aborted", err=True)
             sys.exit(130)
         if _is_a(e, "Exit"):
             sys.exit(getattr(e, "exit_code", 1))
-        if _STATE["debug"]:
+        if STATE["debug"]:
             traceback.print_exc()
-        typer.echo(f"error: {e}", err=True)
-        sys.exit(1)
+        typer.echo(f"error: {message(e)}", err=True)
+        sys.exit(exit_code(e))
     sys.exit(rc if isinstance(rc, int) else 0)
 
 

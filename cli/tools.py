@@ -11,12 +11,12 @@ from __future__ import annotations
 from pathlib import Path
 from typing import List, Optional, Tuple
 
+from cli.common import RuntimeFailure, UsageFailure, guard, print_json, table
+
 
 def _read_targets(path: Path, r: int):
     """(x (B, 2), z (B, r)) from a .npy or .csv file of rows x1, x2[, z_1..z_r]."""
     import numpy as np
-
-    from cli.main import UsageFailure
 
     if not path.exists():
         raise UsageFailure(f"{path}: input file not found")
@@ -59,10 +59,8 @@ def register(app) -> None:
     """Attach the commands to ``app`` (called by cli.main)."""
     import typer
 
-    from cli.main import RuntimeFailure, UsageFailure, _guard, _print_json, _table
-
     @app.command("solve")
-    @_guard
+    @guard
     def solve_cmd(
         ckpt: Path = typer.Argument(..., help="A training checkpoint (e.g. runs/paper/best.ckpt)."),
         x: Optional[Tuple[float, float]] = typer.Option(None, "--x", help="One target: --x X1 X2 (metres)."),
@@ -108,9 +106,9 @@ def register(app) -> None:
                 "refined": bool(refine),
             }
             if as_json:
-                _print_json(res)
+                print_json(res)
             else:
-                _table(
+                table(
                     f"solve ({x[0]:g}, {x[1]:g})",
                     [
                         ("q (rad)", ", ".join(f"{v:.6g}" for v in res["q"])),
@@ -150,9 +148,9 @@ def register(app) -> None:
             "refined": bool(refine),
         }
         if as_json:
-            _print_json(summary)
+            print_json(summary)
             return
-        _table(
+        table(
             f"solve {input_}" + (f" -> {output}" if output is not None else ""),
             [
                 ("targets", summary["targets"]),
@@ -164,7 +162,7 @@ def register(app) -> None:
         )
 
     @app.command("export")
-    @_guard
+    @guard
     def export_cmd(
         ckpt: Path = typer.Argument(..., help="A training checkpoint."),
         fmt: str = typer.Option(..., "--format", help="onnx, torchscript or numpy (a folded .npz for NumpyStep)."),
@@ -204,7 +202,7 @@ def register(app) -> None:
                 raise RuntimeFailure(f"{out}: the exported step differs from model.step by {diff:.3g} (> {limit:g})")
         rep = info.to_dict()
         if as_json:
-            _print_json(rep)
+            print_json(rep)
             return
         rows = [
             ("file", rep["path"]),
@@ -214,10 +212,10 @@ def register(app) -> None:
         ]
         if rep["check_max_abs_diff"] is not None:
             rows.append((f"max |y - model.step| over {rep['check_steps']} steps", rep["check_max_abs_diff"]))
-        _table(f"export {ckpt}", rows)
+        table(f"export {ckpt}", rows)
 
     @app.command("bench")
-    @_guard
+    @guard
     def bench_cmd(
         quick: bool = typer.Option(False, "--quick", help="Tiny sizes (a few seconds; for CI)."),
         ckpt: Optional[Path] = typer.Option(None, "--ckpt", help="Use this checkpoint instead of training one in-process."),
@@ -232,13 +230,13 @@ def register(app) -> None:
         say = (lambda name: typer.echo(f"bench: {name} ...", err=True)) if not as_json else None
         rep = run_bench(quick=quick, ckpt=ckpt, progress=say, threads=threads)
         if as_json:
-            _print_json(rep)
+            print_json(rep)
             return
         m = rep["machine"]
         rows = [("machine", f"{m['cpu']}, {m['cores']} cores, torch {m['torch']}, {m['torch_threads']} threads"),
                 ("model", f"{rep['model']['source']} (SSE {rep['model']['sse']:.4g})")]
         rows += list(figures(rep).items())
-        _table("mnn bench" + (" (quick)" if quick else ""), rows)
+        table("mnn bench" + (" (quick)" if quick else ""), rows)
         if rep["busy"]:
             typer.echo(
                 f"warning: load average {m['load_average_1m']} > {m['cores_usable']} cores: other work slows these timings",
