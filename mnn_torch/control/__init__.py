@@ -1,0 +1,51 @@
+"""Closed-loop control near singularities: experiment E3 (paper section 4, Figs. 6-8).
+
+Where each part lives:
+
+    plant.py        the ideal plant q_ddot = tau (semi-implicit Euler), the
+                    plant protocol and :func:`simulate`, the closed-loop run
+    controllers.py  the desired path and the control laws: RMRC (eq. 11), DLS,
+                    the pseudo-inverse rate (eq. 1) and the neural position
+                    controller; plain arrays and gains, no config objects
+    experiment.py   the E3 cases from the config: controllers, initial
+                    posture, the runs and their metrics
+
+The names below are re-exported so ``from mnn_torch.control import RMRC``
+works.
+"""
+
+from .controllers import DLS, RMRC, LinePath, NeuralController, PseudoInverse
+from .experiment import (
+    CaseResult,
+    case_path,
+    exact_inverse,
+    initial_posture,
+    make_controllers,
+    oscillation_hz,
+    path_conditioning,
+    run_case,
+    segment_distance,
+    trace_metrics,
+)
+from .plant import IdealPlant, SimResult, simulate
+
+__all__ = [
+    "LinePath",
+    "SimResult",
+    "IdealPlant",
+    "CaseResult",
+    "RMRC",
+    "DLS",
+    "PseudoInverse",
+    "NeuralController",
+    "case_path",
+    "make_controllers",
+    "exact_inverse",
+    "initial_posture",
+    "simulate",
+    "segment_distance",
+    "oscillation_hz",
+    "trace_metrics",
+    "path_conditioning",
+    "run_case",
+]
