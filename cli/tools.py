@@ -180,7 +180,7 @@ def register(app) -> None:
         Start with zero states and feed each *_next back.
         """
         from mnn_torch.export import FORMATS, check_export, export_model
-        from mnn_torch.train import load_model
+        from mnn_torch.checkpoint import load_model
 
         if fmt not in FORMATS:
             raise UsageFailure(f"--format must be one of {', '.join(FORMATS)}, got {fmt!r}")

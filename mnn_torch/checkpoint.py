@@ -32,7 +32,9 @@ from typing import IO, Any, Callable, Optional
 
 import torch
 
-__all__ = ["FORMAT", "FORMAT_VERSION", "CheckpointError", "Checkpoint", "save_checkpoint", "load_checkpoint", "atomic_write"]
+__all__ = [
+    "FORMAT", "FORMAT_VERSION", "CheckpointError", "Checkpoint", "save_checkpoint", "load_checkpoint", "load_model", "atomic_write",
+]
 
 FORMAT = "mnn-torch-checkpoint"
 FORMAT_VERSION = 1
@@ -132,6 +134,29 @@ def load_checkpoint(path: str | Path, map_location: str | torch.device = "cpu") 
     if rng is not None and not isinstance(rng, torch.Tensor):
         raise CheckpointError(f"{path}: corrupt checkpoint contents (rng)")
     return Checkpoint(info=info, model=model, optimizer=payload.get("optimizer"), rng=rng)
+
+
+def load_model(ckpt_path: str | Path, device: str = "cpu", dtype: str | None = None):
+    """Rebuild the trained network from a checkpoint alone. Returns (model, info, cfg)."""
+    from .config import config_from_dict
+    from .model import DTYPES, build_model
+
+    if dtype is not None and dtype not in DTYPES:
+        raise ValueError(f"dtype must be one of {', '.join(DTYPES)}, got {dtype!r}")
+    ck = load_checkpoint(ckpt_path, map_location=device)
+    info = ck.info
+    try:
+        cfg = config_from_dict(info["config"])
+        mc = dict(info["model_config"])
+        dt = DTYPES[dtype] if dtype else next(iter(ck.model.values())).dtype
+        # cast before loading: load_state_dict copies into the existing
+        # (float32) parameters, which would round float64 weights.
+        model = build_model(**mc).to(device=device, dtype=dt)
+        model.load_state_dict(ck.model)
+    except (KeyError, TypeError, ValueError, RuntimeError, StopIteration) as e:
+        raise CheckpointError(f"{ckpt_path}: checkpoint does not describe a valid model ({e.__class__.__name__})") from None
+    model.eval()
+    return model, info, cfg
 
 
 def _to_cpu(obj: Any) -> Any:

@@ -27,12 +27,11 @@ from typing import Optional
 import numpy as np
 import torch
 
-from .checkpoint import CheckpointError
+from .checkpoint import CheckpointError, load_model
 from .config import Config
 from .data import Dataset, build_datasets, load_dataset
 from .kinematics import PlanarArm
 from .model import sse_loss
-from .train import dataset_tensors, load_model
 
 __all__ = ["point_metrics", "line_tracking", "evaluate_checkpoint", "network_ik"]
 
@@ -64,7 +63,7 @@ def point_metrics(arm: PlanarArm, inputs: np.ndarray, targets: np.ndarray, q0: n
 def predict(model, cfg: Config, ds: Dataset) -> np.ndarray:
     """The network's outputs (K, n) over a dataset, sequences as in training."""
     p = next(model.parameters())
-    u, y, mask = dataset_tensors(ds, cfg, p.dtype, p.device)
+    u, _, _ = ds.padded(dtype=p.dtype, device=p.device, single_sequence=cfg.model.carry_state)
     out, _ = model(u)
     return ds.unpad(out.double(), single_sequence=cfg.model.carry_state)
 

@@ -40,7 +40,10 @@ from torch import Tensor, nn
 
 from mnn_torch.memory import MemoryNeurons, memory_loop, memory_scan
 
-__all__ = ["MNN", "StaticMLP", "build_model", "sse_loss", "adjoint_gradients"]
+__all__ = ["DTYPES", "MNN", "StaticMLP", "build_model", "make_model", "sse_loss", "adjoint_gradients"]
+
+#: The training/inference dtypes by their config names.
+DTYPES = {"float32": torch.float32, "float64": torch.float64}
 
 State = Tuple[Tensor, ...]
 
@@ -360,6 +363,23 @@ def build_model(kind: str, **kwargs: Any) -> nn.Module:
     if kind not in _KINDS:
         raise ValueError(f"unknown model kind {kind!r}; choose one of {sorted(_KINDS)}")
     return _KINDS[kind](**kwargs)
+
+
+def make_model(cfg: Any, n: int) -> nn.Module:
+    """The network of ``cfg.model`` (a :class:`mnn_torch.config.Config`) for an
+    n-joint arm: inputs (x, z), outputs q, both of size n."""
+    m = cfg.model
+    if m.kind == "mnn":
+        return build_model(
+            "mnn",
+            n_in=n,
+            hidden=list(m.hidden),
+            n_out=n,
+            memory_delay=m.memory_delay,
+            direct_input=m.direct_input,
+            init_range=m.init_range,
+        )
+    return build_model("mlp", n_in=n, hidden=list(m.hidden), n_out=n, init_range=m.init_range)
 
 
 def sse_loss(y: Tensor, y_target: Tensor, mask: Optional[Tensor] = None) -> Tensor:

@@ -330,7 +330,7 @@ def load_solver(ckpt: str | Path, device: str = "cpu", dtype: Optional[str] = No
     ``dtype`` ("float32"/"float64") overrides the stored one for the network;
     the Newton refinement is always float64.
     """
-    from .train import load_model
+    from .checkpoint import load_model
 
     model, info, cfg = load_model(ckpt, device=device, dtype=dtype)
     arm = PlanarArm.from_config(cfg.arm)

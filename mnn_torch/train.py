@@ -14,6 +14,12 @@ over all training sequences at once (padded, masked), with the Goldstein step
 A run resumed from ``last.ckpt`` continues bit for bit: the weights, the
 optimizer state, the RNG, the counters and the patience bookkeeping are all in
 the checkpoint, and the metrics rows after the checkpoint are discarded.
+
+The parts of a run, in order: :class:`_Trainer` (setup, and resume from a
+checkpoint), :meth:`_Trainer.stop_reason` (the stop criteria, checked before
+each iteration), :meth:`_Trainer.iterate` (one optimizer step and its
+bookkeeping), :meth:`_Trainer.save` and :meth:`_Trainer.finish` (checkpoints,
+summary.json, the plot); :func:`train` strings them together.
 """
 
 from __future__ import annotations
@@ -33,12 +39,11 @@ import torch
 from .checkpoint import Checkpoint, CheckpointError, atomic_write, load_checkpoint, save_checkpoint
 from .config import Config, config_from_dict, config_to_dict
 from .data import Dataset
-from .model import adjoint_gradients, build_model, sse_loss
+from .model import DTYPES, adjoint_gradients, make_model, sse_loss
 from .optim import Goldstein
 
-__all__ = ["TrainError", "TrainResult", "make_model", "train", "dataset_tensors", "evaluate_sse"]
+__all__ = ["TrainError", "TrainResult", "train", "evaluate_sse"]
 
-DTYPES = {"float32": torch.float32, "float64": torch.float64}
 METRIC_FIELDS = ["iteration", "sse", "sset", "eta", "evals", "wall_s"]
 
 
@@ -53,20 +58,17 @@ class TrainResult:
     out_dir: Path
 
 
-def make_model(cfg: Config, n: int) -> torch.nn.Module:
-    """The network of ``cfg.model`` for an n-joint arm: inputs (x1, x2, z), outputs q."""
-    m = cfg.model
-    if m.kind == "mnn":
-        return build_model(
-            "mnn",
-            n_in=n,
-            hidden=list(m.hidden),
-            n_out=n,
-            memory_delay=m.memory_delay,
-            direct_input=m.direct_input,
-            init_range=m.init_range,
-        )
-    return build_model("mlp", n_in=n, hidden=list(m.hidden), n_out=n, init_range=m.init_range)
+@dataclass
+class _Counters:
+    """The bookkeeping a checkpoint carries besides weights, optimizer state and RNG."""
+
+    iteration: int = 0
+    evaluations: int = 0
+    best_sse: float = math.inf
+    best_iter: int = -1
+    stale: int = 0  # iterations since the last relative SSE gain of 1e-9 (patience)
+    best_saved: float = math.inf  # training SSE held by best.ckpt
+    wall_before: float = 0.0  # wall time of the run before this process resumed it
 
 
 def set_normalization(model: torch.nn.Module, ds: Dataset) -> None:
@@ -81,10 +83,6 @@ def set_normalization(model: torch.nn.Module, ds: Dataset) -> None:
     im, is_ = stats(ds.inputs)
     om, os_ = stats(ds.targets)
     model.set_normalization(im, is_, om, os_)
-
-
-def dataset_tensors(ds: Dataset, cfg: Config, dtype, device):
-    return ds.padded(dtype=dtype, device=device, single_sequence=cfg.model.carry_state)
 
 
 @torch.no_grad()
@@ -122,6 +120,249 @@ def _resolve_device(name: str) -> torch.device:
     return torch.device(name)
 
 
+class _Trainer:
+    """One training run: the model, its optimizer, the data tensors and the counters."""
+
+    def __init__(self, cfg: Config, train_ds: Dataset, test_ds: Dataset, out: Path) -> None:
+        t = cfg.train
+        self.cfg, self.train_ds, self.test_ds, self.out = cfg, train_ds, test_ds, out
+        self.dtype = DTYPES[t.dtype]
+        self.device = _resolve_device(t.device)
+        n = train_ds.targets.shape[1]
+        if len(cfg.arm.lengths) != n or train_ds.meta.get("arm", {}).get("lengths") != list(cfg.arm.lengths):
+            raise TrainError("the dataset was built for another arm than the config's arm.lengths")
+        torch.manual_seed(t.seed)
+        # cast first, so the normalisation statistics are stored in the training
+        # dtype (not rounded to float32 and overflowing above 3e38).
+        self.model = make_model(cfg, n).to(device=self.device, dtype=self.dtype)
+        try:
+            set_normalization(self.model, train_ds)
+        except ValueError:
+            raise TrainError("the dataset's inputs or targets are too large to normalise (non-finite mean or std)") from None
+        self.optimizer = _make_optimizer(cfg, self.model.parameters())
+        self.counters = _Counters()
+        self.params = list(self.model.parameters())
+        self.names = [name for name, _ in self.model.named_parameters()]
+        self.step_evals = 0  # closure calls in the current iteration
+        self.sse = self.sset = math.nan
+        self.t0 = time.perf_counter()
+
+    # ------------------------------------------------------- setup and resume
+    def resume(self, path: str | Path) -> None:
+        """Weights, optimizer state, RNG and counters from a training checkpoint of the same arm/data/model."""
+        try:
+            ck = load_checkpoint(path, map_location=self.device)
+        except CheckpointError as e:
+            raise TrainError(str(e)) from None
+        info = ck.info
+        if info.get("kind") != "train":
+            raise TrainError(f"{path}: not a training checkpoint")
+        try:
+            saved_cfg = config_to_dict(config_from_dict(info["config"]))
+        except (KeyError, ValueError):
+            raise TrainError(f"{path}: checkpoint holds no valid config; cannot resume") from None
+        mine = config_to_dict(self.cfg)
+        for section in ("arm", "data", "model"):
+            if saved_cfg[section] != mine[section]:
+                raise TrainError(f"{path}: checkpoint was made with a different '{section}' config; cannot resume")
+        try:
+            self.model.load_state_dict(ck.model)
+            if ck.optimizer is not None:
+                self.optimizer.load_state_dict(ck.optimizer)
+            if ck.rng is not None:
+                torch.set_rng_state(ck.rng)
+            self.counters = _Counters(
+                iteration=int(info["iteration"]),
+                evaluations=int(info["evaluations"]),
+                best_sse=float(info["best_sse"]),
+                best_iter=int(info["best_iter"]),
+                stale=int(info["stale"]),
+                best_saved=float(info.get("best_saved_sse", math.inf)),
+                wall_before=float(info["wall_s"]),
+            )
+        except (RuntimeError, KeyError, ValueError, TypeError, IndexError) as e:
+            raise TrainError(f"{path}: checkpoint does not match the model/optimizer ({e.__class__.__name__})") from None
+
+    def load_data(self) -> None:
+        """The padded training and test tensors and the SSE figures at the start."""
+        single = self.cfg.model.carry_state
+        self.u, self.y, self.mask = self.train_ds.padded(dtype=self.dtype, device=self.device, single_sequence=single)
+        self.ut, self.yt, self.maskt = self.test_ds.padded(dtype=self.dtype, device=self.device, single_sequence=single)
+        self.sse = self.train_sse()
+        self.sset = self.test_sse()
+        if not math.isfinite(self.sse):
+            raise TrainError("the initial SSE is not finite (check the dataset)")
+
+    def train_sse(self) -> float:
+        return evaluate_sse(self.model, self.u, self.y, self.mask)
+
+    def test_sse(self) -> float:
+        return evaluate_sse(self.model, self.ut, self.yt, self.maskt)
+
+    def wall(self) -> float:
+        return self.counters.wall_before + time.perf_counter() - self.t0
+
+    # ------------------------------------------------------------ iteration
+    def closure(self):
+        """The loss at the current weights, its gradient left in ``.grad``."""
+        self.step_evals += 1
+        self.optimizer.zero_grad(set_to_none=False)
+        if self.cfg.train.gradient == "adjoint":
+            loss, grads = adjoint_gradients(self.model, self.u, self.y, self.mask)
+            for name, p in zip(self.names, self.params):
+                p.grad = grads[name].to(p)
+            return loss
+        out_, _ = self.model(self.u)
+        loss = sse_loss(out_, self.y, self.mask)
+        loss.backward()
+        return loss
+
+    def iterate(self) -> bool:
+        """One optimizer step and its bookkeeping. False (weights restored to
+        the last good ones, nothing counted) when the step made the SSE or a
+        weight non-finite."""
+        c = self.counters
+        last_good = {k: v.detach().clone() for k, v in self.model.state_dict().items()}
+        self.step_evals = 0
+        self.optimizer.step(self.closure)
+        c.evaluations += self.step_evals
+        new_sse = self.train_sse()
+        if not math.isfinite(new_sse) or not all(torch.isfinite(p).all() for p in self.params):
+            self.model.load_state_dict(last_good)
+            return False
+        c.iteration += 1
+        self.sset = self.test_sse()
+        if new_sse < c.best_sse * (1 - 1e-9):
+            c.best_sse, c.best_iter, c.stale = new_sse, c.iteration, 0
+        else:
+            c.stale += 1
+        self.sse = new_sse
+        return True
+
+    def metrics_row(self) -> list:
+        eta = _last_eta(self.optimizer)
+        return [self.counters.iteration, repr(self.sse), repr(self.sset), repr(eta), self.step_evals, f"{self.wall():.4f}"]
+
+    # ------------------------------------------------------------- stopping
+    def stop_reason(self, interrupted: bool) -> Optional[str]:
+        """Why the run stops before the next iteration, or None to go on."""
+        t, c = self.cfg.train, self.counters
+        if c.iteration >= t.max_iter:
+            return "max_iter"
+        if t.target_sse is not None and self.sse <= t.target_sse:
+            return "target_sse"
+        if c.stale >= t.patience:
+            return "patience"
+        if t.time_limit_s is not None and self.wall() >= t.time_limit_s:
+            return "time_limit"
+        if interrupted:
+            return "interrupted"
+        return None
+
+    # --------------------------------------------------------------- saving
+    def info(self, stopped: Optional[str], wall: float) -> dict:
+        c = self.counters
+        return {
+            "kind": "train",
+            "config": config_to_dict(self.cfg),
+            "model_config": self.model.config(),
+            "dataset": {"train": self.train_ds.meta, "test": self.test_ds.meta},
+            "iteration": c.iteration,
+            "evaluations": c.evaluations,
+            "sse": self.sse,
+            "sset": self.sset,
+            "best_sse": c.best_sse,
+            "best_iter": c.best_iter,
+            "stale": c.stale,
+            "best_saved_sse": c.best_saved,
+            "wall_s": wall,
+            "stopped_because": stopped,
+            "torch": torch.__version__,
+        }
+
+    def save(self, name: str, stopped: Optional[str] = None, wall: float = 0.0) -> None:
+        save_checkpoint(
+            self.out / name,
+            Checkpoint(
+                info=self.info(stopped, wall),
+                model=self.model.state_dict(),
+                optimizer=self.optimizer.state_dict(),
+                rng=torch.get_rng_state(),
+            ),
+        )
+
+    def checkpoint(self, wall: float) -> None:
+        """The periodic save: best.ckpt when the SSE is the lowest saved yet, then last.ckpt."""
+        if self.sse < self.counters.best_saved:
+            self.counters.best_saved = self.sse
+            self.save("best.ckpt", wall=wall)
+        self.save("last.ckpt", wall=wall)
+
+    def finish(self, stopped: str) -> dict:
+        """The final checkpoints and summary.json; returns the summary."""
+        c = self.counters
+        wall = self.wall()
+        if self.sse < c.best_saved or not (self.out / "best.ckpt").exists():
+            c.best_saved = self.sse
+            self.save("best.ckpt", stopped, wall)
+        if stopped != "non_finite":
+            # after a NaN/Inf the optimizer state is spoilt: the last good
+            # checkpoint on disk stays as it is.
+            self.save("last.ckpt", stopped, wall)
+        t = self.cfg.train
+        summary = {
+            "name": self.cfg.name,
+            "sse": self.sse,
+            "sset": self.sset,
+            "best_sse": min(c.best_sse, self.sse),
+            "iterations": c.iteration,
+            "evaluations": c.evaluations,
+            "wall_s": round(wall, 3),
+            "stopped_because": stopped,
+            "optimizer": t.optimizer,
+            "direction": t.direction if t.optimizer == "goldstein" else None,
+            "model": self.model.config(),
+            "n_train": len(self.train_ds),
+            "n_test": len(self.test_ds),
+            "parameters": sum(p.numel() for p in self.params),
+        }
+        _atomic_json(self.out / "summary.json", summary)
+        return summary
+
+
+class _StopSignals:
+    """Ctrl-C or SIGTERM inside the block sets ``requested`` (the run then
+    finishes its iteration, saves and stops); the old handlers come back after."""
+
+    def __init__(self) -> None:
+        self.requested = False
+        self._old: dict = {}
+
+    def _handle(self, *args) -> None:
+        self.requested = True
+
+    def __enter__(self) -> "_StopSignals":
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            try:
+                self._old[sig] = signal.signal(sig, self._handle)
+            except ValueError:  # not the main thread
+                pass
+        return self
+
+    def __exit__(self, *exc) -> None:
+        for sig, handler in self._old.items():
+            signal.signal(sig, handler)
+
+
+def _remove_stale_temps(out: Path) -> None:
+    """Temp files of a save that a kill -9 interrupted (atomic_write's names)."""
+    for tmp_file in out.glob(".*.tmp"):
+        try:
+            tmp_file.unlink()
+        except OSError:
+            pass
+
+
 def train(
     cfg: Config,
     train_ds: Dataset,
@@ -137,232 +378,47 @@ def train(
     """
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    t = cfg.train
-    dtype = DTYPES[t.dtype]
-    device = _resolve_device(t.device)
-    n = train_ds.targets.shape[1]
-    if len(cfg.arm.lengths) != n or train_ds.meta.get("arm", {}).get("lengths") != list(cfg.arm.lengths):
-        raise TrainError("the dataset was built for another arm than the config's arm.lengths")
-
-    torch.manual_seed(t.seed)
-    # cast first, so the normalisation statistics are stored in the training
-    # dtype (not rounded to float32 and overflowing above 3e38).
-    model = make_model(cfg, n).to(device=device, dtype=dtype)
-    try:
-        set_normalization(model, train_ds)
-    except ValueError:
-        raise TrainError("the dataset's inputs or targets are too large to normalise (non-finite mean or std)") from None
-    optimizer = _make_optimizer(cfg, model.parameters())
-    start_iter = 0
-    evaluations = 0
-    best_sse = math.inf
-    best_iter = -1
-    stale = 0
-    best_saved = math.inf  # training SSE held by best.ckpt
-    wall_before = 0.0
+    run = _Trainer(cfg, train_ds, test_ds, out)
     if resume is not None:
-        try:
-            ck = load_checkpoint(resume, map_location=device)
-        except CheckpointError as e:
-            raise TrainError(str(e)) from None
-        info = ck.info
-        if info.get("kind") != "train":
-            raise TrainError(f"{resume}: not a training checkpoint")
-        try:
-            saved_cfg = config_to_dict(config_from_dict(info["config"]))
-        except (KeyError, ValueError):
-            raise TrainError(f"{resume}: checkpoint holds no valid config; cannot resume") from None
-        mine = config_to_dict(cfg)
-        for section in ("arm", "data", "model"):
-            if saved_cfg[section] != mine[section]:
-                raise TrainError(f"{resume}: checkpoint was made with a different '{section}' config; cannot resume")
-        try:
-            model.load_state_dict(ck.model)
-            if ck.optimizer is not None:
-                optimizer.load_state_dict(ck.optimizer)
-            if ck.rng is not None:
-                torch.set_rng_state(ck.rng)
-            start_iter = int(info["iteration"])
-            evaluations = int(info["evaluations"])
-            best_sse = float(info["best_sse"])
-            best_iter = int(info["best_iter"])
-            stale = int(info["stale"])
-            best_saved = float(info.get("best_saved_sse", math.inf))
-            wall_before = float(info["wall_s"])
-        except (RuntimeError, KeyError, ValueError, TypeError, IndexError) as e:
-            raise TrainError(f"{resume}: checkpoint does not match the model/optimizer ({e.__class__.__name__})") from None
-
-    u, y, mask = dataset_tensors(train_ds, cfg, dtype, device)
-    ut, yt, maskt = dataset_tensors(test_ds, cfg, dtype, device)
-    params = [p for p in model.parameters()]
-    names = [name for name, _ in model.named_parameters()]
-    counter = {"evals": 0}
-
-    def closure():
-        counter["evals"] += 1
-        optimizer.zero_grad(set_to_none=False)
-        if t.gradient == "adjoint":
-            loss, grads = adjoint_gradients(model, u, y, mask)
-            for name, p in zip(names, params):
-                p.grad = grads[name].to(p)
-            return loss
-        out_, _ = model(u)
-        loss = sse_loss(out_, y, mask)
-        loss.backward()
-        return loss
-
-    # Checked before the metrics file is opened and the SIGINT handler is
+        run.resume(resume)
+    # Checked before the metrics file is opened and the signal handlers are
     # installed, so a failure here leaves neither behind.
-    sse = evaluate_sse(model, u, y, mask)
-    sset = evaluate_sse(model, ut, yt, maskt)
-    if not math.isfinite(sse):
-        raise TrainError("the initial SSE is not finite (check the dataset)")
+    run.load_data()
 
     metrics_path = out / "metrics.csv"
-    rows = _read_metrics(metrics_path, start_iter) if resume is not None else []
-    _write_metrics(metrics_path, rows)
-    mf = open(metrics_path, "a", newline="")
-    writer = csv.writer(mf)
-
-    def info_dict(iteration: int, sse: float, sset: float, stopped: Optional[str], wall: float) -> dict:
-        return {
-            "kind": "train",
-            "config": config_to_dict(cfg),
-            "model_config": model.config(),
-            "dataset": {"train": train_ds.meta, "test": test_ds.meta},
-            "iteration": iteration,
-            "evaluations": evaluations,
-            "sse": sse,
-            "sset": sset,
-            "best_sse": best_sse,
-            "best_iter": best_iter,
-            "stale": stale,
-            "best_saved_sse": best_saved,
-            "wall_s": wall,
-            "stopped_because": stopped,
-            "torch": torch.__version__,
-        }
-
-    def save(name: str, iteration: int, sse: float, sset: float, stopped=None, wall=0.0):
-        save_checkpoint(
-            out / name,
-            Checkpoint(
-                info=info_dict(iteration, sse, sset, stopped, wall),
-                model=model.state_dict(),
-                optimizer=optimizer.state_dict(),
-                rng=torch.get_rng_state(),
-            ),
-        )
-
-    # Ctrl-C or SIGTERM: finish the current iteration, save, exit cleanly.
-    interrupted = {"flag": False}
-    old_handlers = {}
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        try:
-            old_handlers[sig] = signal.signal(sig, lambda *a: interrupted.__setitem__("flag", True))
-        except ValueError:  # not the main thread
-            pass
-    # temp files of a save that a kill -9 interrupted
-    for tmp_file in out.glob(".*.tmp"):  # atomic_write's temp names
-        try:
-            tmp_file.unlink()
-        except OSError:
-            pass
-
-    t0 = time.perf_counter()
-    it = start_iter
-    if resume is None:
-        save("last.ckpt", 0, sse, sset, wall=0.0)
-    stopped = None
-    last_good = model.state_dict()
-    last_good = {k: v.clone() for k, v in last_good.items()}
-    try:
+    _write_metrics(metrics_path, _read_metrics(metrics_path, run.counters.iteration) if resume is not None else [])
+    with open(metrics_path, "a", newline="") as mf, _StopSignals() as signals:
+        writer = csv.writer(mf)
+        _remove_stale_temps(out)
+        run.t0 = time.perf_counter()
+        if resume is None:
+            run.save("last.ckpt", wall=0.0)
         while True:
-            if it >= t.max_iter:
-                stopped = "max_iter"
+            stopped = run.stop_reason(signals.requested)
+            if stopped is not None:
                 break
-            if t.target_sse is not None and sse <= t.target_sse:
-                stopped = "target_sse"
-                break
-            if stale >= t.patience:
-                stopped = "patience"
-                break
-            if t.time_limit_s is not None and wall_before + time.perf_counter() - t0 >= t.time_limit_s:
-                stopped = "time_limit"
-                break
-            if interrupted["flag"]:
-                stopped = "interrupted"
-                break
-            counter["evals"] = 0
-            optimizer.step(closure)
-            evaluations += counter["evals"]
-            it += 1
-            new_sse = evaluate_sse(model, u, y, mask)
-            if not math.isfinite(new_sse) or not all(torch.isfinite(p).all() for p in params):
-                model.load_state_dict(last_good)
+            if not run.iterate():
                 stopped = "non_finite"
-                it -= 1
                 break
-            sset = evaluate_sse(model, ut, yt, maskt)
-            if new_sse < best_sse * (1 - 1e-9):
-                best_sse, best_iter, stale = new_sse, it, 0
-            else:
-                stale += 1
-            sse = new_sse
-            last_good = {k: v.detach().clone() for k, v in model.state_dict().items()}
-            eta = _last_eta(optimizer)
-            wall = wall_before + time.perf_counter() - t0
-            writer.writerow([it, repr(sse), repr(sset), repr(eta), counter["evals"], f"{wall:.4f}"])
+            writer.writerow(run.metrics_row())
             if progress is not None:
-                progress(it, t.max_iter, sse)
-            if it % t.checkpoint_every == 0:
+                progress(run.counters.iteration, cfg.train.max_iter, run.sse)
+            if run.counters.iteration % cfg.train.checkpoint_every == 0:
                 mf.flush()
-                if sse < best_saved:
-                    best_saved = sse
-                    save("best.ckpt", it, sse, sset, wall=wall)
-                save("last.ckpt", it, sse, sset, wall=wall)
-    finally:
-        mf.close()
-        for sig, handler in old_handlers.items():
-            signal.signal(sig, handler)
+                run.checkpoint(run.wall())
 
-    wall = wall_before + time.perf_counter() - t0
-    best_path = out / "best.ckpt"
-    if sse < best_saved or not best_path.exists():
-        best_saved = sse
-        save("best.ckpt", it, sse, sset, stopped, wall)
-    if stopped != "non_finite":
-        # after a NaN/Inf the optimizer state is spoilt: the last good
-        # checkpoint on disk stays as it is.
-        save("last.ckpt", it, sse, sset, stopped, wall)
-    summary = {
-        "name": cfg.name,
-        "sse": sse,
-        "sset": sset,
-        "best_sse": min(best_sse, sse),
-        "iterations": it,
-        "evaluations": evaluations,
-        "wall_s": round(wall, 3),
-        "stopped_because": stopped,
-        "optimizer": cfg.train.optimizer,
-        "direction": cfg.train.direction if cfg.train.optimizer == "goldstein" else None,
-        "model": model.config(),
-        "n_train": len(train_ds),
-        "n_test": len(test_ds),
-        "parameters": sum(p.numel() for p in params),
-    }
-    _atomic_json(out / "summary.json", summary)
+    summary = run.finish(stopped)
     if make_plot:
-        from .plots import plot_sse
+        _plot(metrics_path, run.counters.iteration, out / "sse.png")
+    return TrainResult(summary=summary, model=run.model, out_dir=out)
 
-        rows = _read_metrics(metrics_path, it)
-        if rows:
-            plot_sse(
-                [int(r["iteration"]) for r in rows],
-                [float(r["sse"]) for r in rows],
-                out / "sse.png",
-            )
-    return TrainResult(summary=summary, model=model, out_dir=out)
+
+def _plot(metrics_path: Path, upto: int, png: Path) -> None:
+    from .plots import plot_sse
+
+    rows = _read_metrics(metrics_path, upto)
+    if rows:
+        plot_sse([int(r["iteration"]) for r in rows], [float(r["sse"]) for r in rows], png)
 
 
 def _last_eta(optimizer) -> float:
@@ -406,23 +462,3 @@ def _write_metrics(path: Path, rows: list) -> None:
 
 def _atomic_json(path: Path, obj: dict) -> None:
     atomic_write(path, lambda f: f.write(json.dumps(obj, indent=2, sort_keys=True)), mode="w")
-
-
-def load_model(ckpt_path: str | Path, device: str = "cpu", dtype: str | None = None):
-    """Rebuild the trained network from a checkpoint alone. Returns (model, info, cfg)."""
-    if dtype is not None and dtype not in DTYPES:
-        raise ValueError(f"dtype must be one of {', '.join(DTYPES)}, got {dtype!r}")
-    ck = load_checkpoint(ckpt_path, map_location=device)
-    info = ck.info
-    try:
-        cfg = config_from_dict(info["config"])
-        mc = dict(info["model_config"])
-        dt = DTYPES[dtype] if dtype else next(iter(ck.model.values())).dtype
-        # cast before loading: load_state_dict copies into the existing
-        # (float32) parameters, which would round float64 weights.
-        model = build_model(**mc).to(device=device, dtype=dt)
-        model.load_state_dict(ck.model)
-    except (KeyError, TypeError, ValueError, RuntimeError, StopIteration) as e:
-        raise CheckpointError(f"{ckpt_path}: checkpoint does not describe a valid model ({e.__class__.__name__})") from None
-    model.eval()
-    return model, info, cfg

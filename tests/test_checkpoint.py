@@ -12,11 +12,11 @@ import pytest
 import torch
 
 import mnn_torch.checkpoint as ckpt_mod
-from mnn_torch.checkpoint import FORMAT, FORMAT_VERSION, Checkpoint, CheckpointError, load_checkpoint, save_checkpoint
+from mnn_torch.checkpoint import FORMAT, FORMAT_VERSION, Checkpoint, CheckpointError, load_checkpoint, load_model, save_checkpoint
 from mnn_torch.config import config_from_dict, load_config
 from mnn_torch.data import build_datasets
 from mnn_torch.evaluate import evaluate_checkpoint
-from mnn_torch.train import load_model, train
+from mnn_torch.train import train
 
 DEBUG = Path(__file__).resolve().parents[1] / "configs" / "debug.yaml"
 

@@ -16,6 +16,7 @@ import torch
 from typer.testing import CliRunner
 
 from cli.main import app
+from mnn_torch.checkpoint import load_model
 from mnn_torch.config import config_from_dict
 from mnn_torch.data import build_datasets
 from mnn_torch.export import (
@@ -28,7 +29,7 @@ from mnn_torch.export import (
     onnx_session,
 )
 from mnn_torch.model import MNN, StaticMLP
-from mnn_torch.train import load_model, train
+from mnn_torch.train import train
 
 F32, F64 = torch.float32, torch.float64
 STEPS = 50

@@ -21,7 +21,8 @@ import mnn_torch.train as train_mod
 from mnn_torch.checkpoint import load_checkpoint
 from mnn_torch.config import load_config
 from mnn_torch.data import build_datasets
-from mnn_torch.train import TrainError, load_model, train
+from mnn_torch.checkpoint import load_model
+from mnn_torch.train import TrainError, train
 
 DEBUG = Path(__file__).resolve().parents[1] / "configs" / "debug.yaml"
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
@@ -298,3 +299,19 @@ def test_best_checkpoint_holds_the_lowest_sse_among_checkpoint_times(sets, tmp_p
     assert at_ckpt[-1] > min(at_ckpt)  # the run really is non-monotone
     best = load_checkpoint(out / "best.ckpt").info
     assert best["sse"] == pytest.approx(min(at_ckpt), rel=0, abs=0)
+
+
+# ---------------------------------------------------------------- layering
+def test_solve_export_evaluate_and_the_cli_import_no_trainer():
+    import os
+    import subprocess
+    import sys
+
+    code = (
+        "import sys; import mnn_torch.solve, mnn_torch.export, mnn_torch.evaluate, mnn_torch.checkpoint, cli.main; "
+        "print('mnn_torch.train' in sys.modules)"
+    )
+    root = Path(__file__).resolve().parents[1]
+    out = subprocess.run([sys.executable, "-c", code], cwd=root, capture_output=True, text=True, check=True,
+                         env={**os.environ, "PYTHONPATH": str(root)})
+    assert out.stdout.strip() == "False"
