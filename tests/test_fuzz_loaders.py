@@ -24,7 +24,8 @@ from cli.main import main
 from mnn_torch.checkpoint import CheckpointError, load_checkpoint
 from mnn_torch.config import load_config
 from mnn_torch.data import DatasetError, build_datasets, load_dataset
-from mnn_torch.train import load_model, train
+from mnn_torch.checkpoint import load_model
+from mnn_torch.train import train
 
 DEBUG = Path(__file__).resolve().parents[1] / "configs" / "debug.yaml"
 CKPT_LINE = "not a readable mnn-torch checkpoint ("

@@ -98,8 +98,6 @@ def test_the_walk_sees_every_module_and_known_edges():
     assert _cycle({"a": {"b"}, "b": set()}) is None
 
 
-@pytest.mark.xfail(strict=True, reason="cli/main.py and cli/tools.py import each other on this branch; "
-                   "branch `user` (b04c925, cli/common.py) removes the cycle: drop this mark when merging it")
 def test_no_import_cycle_between_project_modules():
     cycle = _cycle(import_graph())
     assert cycle is None, " -> ".join(cycle)
@@ -111,7 +109,5 @@ def _imports_trainer() -> list:
                   if m.startswith("mnn_torch.") and m not in TRAINERS | {"mnn_torch.train"} and "mnn_torch.train" in deps)
 
 
-@pytest.mark.xfail(strict=True, reason="load_model still lives in train.py on this branch; branch `ddp` "
-                   "(20668d3) moves it to checkpoint.py: drop this mark when merging it")
 def test_no_library_module_imports_the_trainer_except_those_that_train():
     assert _imports_trainer() == []
