@@ -24,7 +24,6 @@ from cli import tools
 from cli.common import (
     STATE,
     UsageFailure,
-    check_checkpoint_path,
     check_device,
     exit_code,
     guard,
