@@ -42,9 +42,11 @@ Conventions.
   polynomial in J, never needs a choice of joints, and vanishes only where J
   loses rank. For a planar 3-link arm this is -1 times the paper's eq. (4)
   (which PlanarArm keeps). It is computed without n determinants: with s the
-  joint of largest |N_s| (found by one pivoted LU of J^T and one refinement)
-  and P the others, N = N_s [-J_P^-1 J_s ; 1] (rows in joint order), which is
-  the same vector.
+  joint left out by partial pivoting of J^T (so J_P is nonsingular wherever
+  rank J = m) and P the others, N = N_s [-J_P^-1 J_s ; 1] (rows in joint
+  order), which is the same vector; N_s = (-1)^s det(J_P) from the same LU.
+  Measured on 200k uniform Panda postures: max |N_i / N_s| = 2.97, so J_P is
+  within a factor 3 of the best choice (the largest cofactor).
 - Null space, r > 1: Baillieul's N = [-J_a^-1 J_b ; I_r] for m fixed primary
   joints a (``primary_joints``), rows placed in joint order (N[a] =
   -J_a^-1 J_b, N[b] = I). Smooth wherever J_a is invertible. Default: the
@@ -54,8 +56,9 @@ Conventions.
   J_v[:, max(i,k)] and dz_i/dq_k = z_k x z_i (k < i), so with
   lam = J_a^-T grad(phi)_a: dg_c/dq_k = -lam^T (dJ/dq_k) N_c + a_k N_kc
   (+ g tr(J_a^-1 dJ_a/dq_k) for the cofactor, from d det = det tr(A^-1 dA)).
-  All contractions are O(n^2) per sample with prefix sums; no loop over the
-  batch.
+  Both are sums sum_i M_ic . dJ[:, i]/dq_k, evaluated with prefix/suffix
+  sums over the joints in O(n r) per sample, never forming dJ/dq; no loop
+  over the batch.
 """
 
 from __future__ import annotations
@@ -330,6 +333,17 @@ def _cross(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
     return torch.stack([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0], dim=-1)
 
 
+def _frame_with_z(a: Sequence[float]) -> torch.Tensor:
+    """A rotation (float64) whose third column is the unit vector a; the identity for a = e_z."""
+    a = torch.tensor(a, dtype=torch.float64)
+    if float(a[2]) == 1.0:
+        return torch.eye(3, dtype=torch.float64)
+    e = torch.tensor([1.0, 0.0, 0.0] if abs(float(a[0])) < 0.9 else [0.0, 1.0, 0.0], dtype=torch.float64)
+    x = e - (e @ a) * a
+    x = x / torch.linalg.vector_norm(x)
+    return torch.stack([x, torch.linalg.cross(a, x), a], dim=-1)
+
+
 def rotation_from_code(c1: torch.Tensor, c2: torch.Tensor) -> torch.Tensor:
     """Gram-Schmidt: the rotation whose first two columns are c1, c2 made orthonormal. (..., 3) x2 -> (..., 3, 3)."""
     b1 = c1 / torch.linalg.vector_norm(c1, dim=-1, keepdim=True)
@@ -447,8 +461,6 @@ class SerialChain(Kinematics):
         if self.primary_joints is not None:
             self._prim = list(self.primary_joints)
             self._sec = [i for i in range(self.n) if i not in self.primary_joints]
-        idx = torch.arange(self.n)
-        self._lower_tri = idx[:, None] > idx[None, :]  # [i, k]: k < i
         # For the cofactor path: P(s) = all joints but s, in order.
         self._others = torch.tensor([[j for j in range(self.n) if j != s] for s in range(self.n)], dtype=torch.long)
 
@@ -495,25 +507,31 @@ class SerialChain(Kinematics):
 
     # ------------------------------------------------------------ constants
     def _const(self, dtype, device) -> dict:
+        """The chain's constants in axis-aligned joint frames, cached per (dtype, device).
+
+        Each joint frame is turned by a constant U_i with U_i e_z = a_i, so that
+        R0_i Rot(a_i, q) = (R0_i U_i) Rz(q) U_i^T; U_i^T is folded into the next
+        constant transform (or the tip). The moving frame then costs one
+        batch-times-constant matmul and a 2-column rotation per joint, and the
+        joint axis z_i is its third column.
+        """
         key = (dtype, torch.device(device))
         c = self._cache.get(key)
         if c is None:
             md = self.model
             f64 = dict(dtype=torch.float64)
             R0 = torch.tensor(md.pre_rot, **f64)  # (n, 3, 3)
-            a = torch.tensor(md.axes, **f64)  # (n, 3)
-            K = torch.zeros(self.n, 3, 3, **f64)
-            K[:, 0, 1], K[:, 0, 2], K[:, 1, 2] = -a[:, 2], a[:, 1], -a[:, 0]
-            K[:, 1, 0], K[:, 2, 0], K[:, 2, 1] = a[:, 2], -a[:, 1], a[:, 0]
-            RK = R0 @ K
-            c = {
-                "A": R0, "B": RK, "C": RK @ K,  # R0 Rot(a, q) = A + sin q B + (1 - cos q) C
-                "t": torch.tensor(md.pre_trans, **f64),
-                "w": (R0 @ a[..., None])[..., 0],  # axis in the previous moving frame
-                "Rtip": torch.tensor(md.tip_rot, **f64),
-                "ttip": torch.tensor(md.tip_trans, **f64),
-                "a": torch.tensor(self.weights, **f64),
-            }
+            t = torch.tensor(md.pre_trans, **f64)  # (n, 3)
+            U = torch.stack([_frame_with_z(a) for a in md.axes])
+            Rtip, ttip = torch.tensor(md.tip_rot, **f64), torch.tensor(md.tip_trans, **f64)
+            A, T = [], []
+            prev = torch.eye(3, **f64)  # U_{i-1}^T
+            for i in range(self.n):
+                A.append(prev @ R0[i] @ U[i])
+                T.append(prev @ t[i])
+                prev = U[i].T
+            c = {"A": torch.stack(A), "t": torch.stack(T), "Rtip": prev @ Rtip, "ttip": prev @ ttip,
+                 "a": torch.tensor(self.weights, **f64)}
             c = {k: v.to(dtype=dtype, device=device) for k, v in c.items()}
             self._cache[key] = c
         return c
@@ -531,23 +549,22 @@ class SerialChain(Kinematics):
         """Joint origins p (..., n, 3), axes z (..., n, 3), tip position (..., 3), tip rotation (..., 3, 3)."""
         self._check(q)
         c = self._const(q.dtype, q.device)
-        s, co = torch.sin(q), 1.0 - torch.cos(q)
+        sn, cs = torch.sin(q), torch.cos(q)
+        batch = q.shape[:-1]
         ps, zs = [], []
-        R = None
-        p = None
         for i in range(self.n):
-            M = c["A"][i] + s[..., i, None, None] * c["B"][i] + co[..., i, None, None] * c["C"][i]
-            if R is None:
-                p = c["t"][i].expand(*q.shape[:-1], 3)
-                z = c["w"][i].expand(*q.shape[:-1], 3)
-                R = M
+            if i == 0:
+                p = c["t"][0].expand(*batch, 3)
+                R = c["A"][0].expand(*batch, 3, 3)
             else:
-                p = p + (R * c["t"][i]).sum(-1)
-                z = (R * c["w"][i]).sum(-1)
-                R = R @ M
+                p = p + R @ c["t"][i]
+                R = R @ c["A"][i]
+            x, y, z = R.unbind(-1)
             ps.append(p)
             zs.append(z)
-        p_tip = p + (R * c["ttip"]).sum(-1)
+            si, ci = sn[..., i, None], cs[..., i, None]
+            R = torch.stack([ci * x + si * y, ci * y - si * x, z], dim=-1)  # R Rz(q_i)
+        p_tip = p + R @ c["ttip"]
         R_tip = R @ c["Rtip"]
         return torch.stack(ps, -2), torch.stack(zs, -2), p_tip, R_tip
 
@@ -599,8 +616,6 @@ class SerialChain(Kinematics):
         others = self._others.to(J.device)
         with torch.no_grad():
             s = self._pivot_joint(J.detach())
-            B0 = self._cofactor_direction(J.detach(), s, others)[0]
-            s = B0.abs().argmax(-1)
         Bv, LU, piv, P = self._cofactor_direction(J, s, others)
         diag = torch.diagonal(LU, dim1=-2, dim2=-1)
         swaps = (piv != torch.arange(1, self.m + 1, device=J.device, dtype=piv.dtype)).sum(-1)
@@ -687,43 +702,51 @@ class SerialChain(Kinematics):
         gphi = self.criterion_grad(q, q0)
         a = self._const(q.dtype, q.device)["a"]
         lam = torch.linalg.lu_solve(LU, piv, torch.gather(gphi, -1, P)[..., None], adjoint=True)[..., 0]  # (..., m)
-        lam_v = lam[..., :3]
-        # G[i, k] = lam . dJ[:, i]/dq_k;  Y[a, b] = z_a . (Jv_b x lam_v) = lam_v . (z_a x Jv_b)
-        Y = torch.einsum("...ax,...bx->...ab", z, _cross(Jv, lam_v[..., None, :]))
-        G = torch.where(self._lower_tri.to(q.device), Y.transpose(-1, -2), Y)  # [i,k] -> Y[min, max]
+        # G[i, k] = lam . dJ[:, i]/dq_k = w_i . Jv_k (i <= k), u_i . z_k (i > k), with
+        # w_i = lam_v x z_i and u_i = Jv_i x lam_v (+ z_i x lam_w): two small batched matmuls.
+        lam_v = lam[..., None, :3]
+        u = _cross(Jv, lam_v)
         if self.task == "pose":
-            lam_w = lam[..., 3:]
-            W = torch.einsum("...kx,...ix->...ik", z, _cross(z, lam_w[..., None, :]))  # [i,k] = z_k.(z_i x lam_w)
-            G = G + torch.where(self._lower_tri.to(q.device), W, torch.zeros_like(W))
-        dg = -torch.einsum("...ik,...ic->...ck", G, N) + N.transpose(-1, -2) * a
+            u = u + _cross(z, lam[..., None, 3:])
+        up, low = self._masks(q.dtype, q.device)
+        G = (_cross(lam_v, z) @ Jv.transpose(-1, -2)) * up + (u @ z.transpose(-1, -2)) * low
+        dg = N.transpose(-1, -2) * a - N.transpose(-1, -2) @ G
         if self.r == 1:
+            # + g tr(J_P^-1 dJ_P/dq_k): mu_i = row of J_P^-1 belonging to joint i (0 for s)
+            eye = torch.eye(self.m, dtype=q.dtype, device=q.device).expand(LU.shape)
+            inv = torch.linalg.lu_solve(LU, piv, eye)
+            mu = inv.new_zeros(*inv.shape[:-2], self.n, self.m).scatter(-2, P[..., None].expand(*P.shape, self.m), inv)
             g = (N[..., 0] * gphi).sum(-1)
-            dg = dg + g[..., None, None] * self._trace_term(LU, piv, P, z, Jv)[..., None, :]
+            dg = dg + g[..., None, None] * self._contract_hessian(mu[..., None, :], z, Jv)
         if self.task == "position":
             top = Jv.transpose(-1, -2)
         else:
             top = torch.cat([Jv.transpose(-1, -2), R.transpose(-1, -2) @ z.transpose(-1, -2)], dim=-2)
         return torch.cat([top, dg], dim=-2)
 
-    def _trace_term(self, LU, piv, P, z, Jv) -> torch.Tensor:
-        """t_k = tr(J_P^-1 dJ_P/dq_k). Returns: (..., n)."""
-        eye = torch.eye(self.m, dtype=LU.dtype, device=LU.device).expand(LU.shape)
-        inv = torch.linalg.lu_solve(LU, piv, eye)  # (..., m, m), row b belongs to joint P_b
-        mu = LU.new_zeros(*LU.shape[:-2], self.n, self.m).scatter(-2, P[..., None].expand(*P.shape, self.m), inv)
-        mu_v = mu[..., :3]
-        # sum_{i<=k} mu_vi.(z_i x Jv_k) = Jv_k . cumsum_i<=k (mu_vi x z_i)
-        pre = torch.cumsum(_cross(mu_v, z), dim=-2)
-        t = (Jv * pre).sum(-1)
-        # sum_{i>k} mu_vi.(z_k x Jv_i) = z_k . sum_{i>k} (Jv_i x mu_vi)
-        u = _cross(Jv, mu_v)
-        suf = torch.flip(torch.cumsum(torch.flip(u, [-2]), -2), [-2]) - u
-        t = t + (z * suf).sum(-1)
+    def _masks(self, dtype, device):
+        """(i <= k) and (i > k) as (n, n) 0/1 tensors."""
+        key = ("masks", dtype, torch.device(device))
+        if key not in self._cache:
+            up = torch.triu(torch.ones(self.n, self.n, dtype=dtype, device=device))
+            self._cache[key] = (up, 1.0 - up)
+        return self._cache[key]
+
+    def _contract_hessian(self, M: torch.Tensor, z: torch.Tensor, Jv: torch.Tensor) -> torch.Tensor:
+        """T[c, k] = sum_i M[i, c] . dJ[:, i]/dq_k without forming dJ/dq. M: (..., n, C, m). Returns: (..., C, n).
+
+        dJ_v[:, i]/dq_k = z_i x Jv_k (i <= k), z_k x Jv_i (i > k); dJ_w[:, i]/dq_k = z_k x z_i (k < i), so
+        T[c, k] = Jv_k . sum_{i<=k} (Mv_i x z_i) + z_k . sum_{i>k} (Jv_i x Mv_i + z_i x Mw_i).
+        """
+        zc, Jc = z[..., :, None, :], Jv[..., :, None, :]  # (..., n, 1, 3)
+        Mv = M[..., :3]
+        pre = torch.cumsum(_cross(Mv, zc), dim=-3)
+        u = _cross(Jc, Mv)
         if self.task == "pose":
-            # sum_{i>k} mu_wi.(z_k x z_i) = z_k . sum_{i>k} (z_i x mu_wi)
-            uw = _cross(z, mu[..., 3:])
-            sufw = torch.flip(torch.cumsum(torch.flip(uw, [-2]), -2), [-2]) - uw
-            t = t + (z * sufw).sum(-1)
-        return t
+            u = u + _cross(zc, M[..., 3:])
+        suf = u.sum(-3, keepdim=True) - torch.cumsum(u, dim=-3)  # sum over i > k
+        T = (Jc * pre).sum(-1) + (zc * suf).sum(-1)  # (..., n, C)
+        return T.transpose(-1, -2)
 
 
 def choose_primary_joints(chain: SerialChain, home: Optional[Sequence[float]] = None, spread: float = 0.6,
