@@ -677,9 +677,7 @@ class SerialChain(Kinematics):
         x = p_tip if self.task == "position" else torch.cat([p_tip, R[..., :, 0], R[..., :, 1]], -1)
         return torch.cat([x, g], dim=-1)
 
-    def task_error(self, q: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
-        """Position: p - x (..., 3). Pose: (p - p_d, log(R_d^T R)) (..., 6), R_d = Gram-Schmidt of x[3:9]."""
-        p, R = self.fk_pose(q)
+    def _task_error_from(self, p: torch.Tensor, R: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
         x = x.to(p)
         if x.shape[-1] != self.x_dim:
             raise ValueError(f"x must have shape (..., {self.x_dim}) for the {self.task!r} task, got {tuple(x.shape)}")
@@ -688,18 +686,41 @@ class SerialChain(Kinematics):
         Rd = rotation_from_code(x[..., 3:6], x[..., 6:9])
         return torch.cat([p - x[..., :3], so3_log(Rd.transpose(-1, -2) @ R)], dim=-1)
 
+    def task_error(self, q: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
+        """Position: p - x (..., 3). Pose: (p - p_d, log(R_d^T R)) (..., 6), R_d = Gram-Schmidt of x[3:9]."""
+        p, R = self.fk_pose(q)
+        return self._task_error_from(p, R, x)
+
+    def fk_jacobian(self, q: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """fk(q) and jacobian(q) from one forward pass. Returns: (..., x_dim), (..., m, n)."""
+        pj, z, p_tip, R = self._forward(q)
+        x = p_tip if self.task == "position" else torch.cat([p_tip, R[..., :, 0], R[..., :, 1]], -1)
+        return x, self._jac_from(pj, z, p_tip)
+
     def extended_jacobian(self, q: torch.Tensor, q0: torch.Tensor) -> torch.Tensor:
         """d(task_error, g)/dq, analytic. q, q0: (..., n). Returns: (..., n, n).
 
         Task rows: J_v (position) or [J_v; R^T J_w] (pose; exact at zero
         orientation error). Constraint rows: dg/dq exactly (module docstring).
         """
+        return self._extended_parts(q, q0)[2]
+
+    def extended_residual_and_jacobian(self, q: torch.Tensor, q0: torch.Tensor, x: torch.Tensor,
+                                       z: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """(extended_residual(q, q0, x, z), extended_jacobian(q, q0)) from one forward pass and one
+        null-space factorisation (a Newton step's two inputs). Returns: (..., n), (..., n, n)."""
+        p, R, JF, g = self._extended_parts(q, q0)
+        return torch.cat([self._task_error_from(p, R, x), g - z.to(g)], dim=-1), JF
+
+    def _extended_parts(self, q: torch.Tensor, q0: torch.Tensor):
+        """Tip p, R, J_F and g. See extended_jacobian."""
         self._check(q0, "q0")
         pj, z, p_tip, R = self._forward(q)
         Jv = self._jv(pj, z, p_tip)  # (..., n, 3)
         J = self._jac_from(pj, z, p_tip)
         N, (P, LU, piv, s) = self._null(J)
         gphi = self.criterion_grad(q, q0)
+        g = (N * gphi[..., :, None]).sum(-2)  # (..., r)
         a = self._const(q.dtype, q.device)["a"]
         lam = torch.linalg.lu_solve(LU, piv, torch.gather(gphi, -1, P)[..., None], adjoint=True)[..., 0]  # (..., m)
         # G[i, k] = lam . dJ[:, i]/dq_k = w_i . Jv_k (i <= k), u_i . z_k (i > k), with
@@ -716,13 +737,12 @@ class SerialChain(Kinematics):
             eye = torch.eye(self.m, dtype=q.dtype, device=q.device).expand(LU.shape)
             inv = torch.linalg.lu_solve(LU, piv, eye)
             mu = inv.new_zeros(*inv.shape[:-2], self.n, self.m).scatter(-2, P[..., None].expand(*P.shape, self.m), inv)
-            g = (N[..., 0] * gphi).sum(-1)
-            dg = dg + g[..., None, None] * self._contract_hessian(mu[..., None, :], z, Jv)
+            dg = dg + g[..., None] * self._contract_hessian(mu[..., None, :], z, Jv)
         if self.task == "position":
             top = Jv.transpose(-1, -2)
         else:
             top = torch.cat([Jv.transpose(-1, -2), R.transpose(-1, -2) @ z.transpose(-1, -2)], dim=-2)
-        return torch.cat([top, dg], dim=-2)
+        return p_tip, R, torch.cat([top, dg], dim=-2), g
 
     def _masks(self, dtype, device):
         """(i <= k) and (i > k) as (n, n) 0/1 tensors."""
@@ -788,7 +808,8 @@ def bench_chain(batch: int = 100_000, repeats: int = 3, urdf: Optional[str | Pat
     """FK + Jacobian rows/s of :class:`SerialChain` vs pytorch_kinematics on the same float64 batch.
 
     Both compute the tip pose and the 6 x n geometric Jacobian (ours: pose task
-    fk + jacobian; pytorch_kinematics: ``forward_kinematics`` + ``jacobian``).
+    ``fk_jacobian``, one pass; pytorch_kinematics: ``forward_kinematics`` +
+    ``jacobian``, as a user calls them). Also: our ``extended_jacobian`` alone.
     Best of ``repeats``. Returns a dict of rows/s, their ratio and the max FK
     position difference (m); pytorch_kinematics missing -> its keys are None.
     """
@@ -807,7 +828,7 @@ def bench_chain(batch: int = 100_000, repeats: int = 3, urdf: Optional[str | Pat
         return t
 
     with torch.no_grad():
-        t_ours = best(lambda: (chain.fk(q), chain.jacobian(q)))
+        t_ours = best(lambda: chain.fk_jacobian(q))
         t_ext = best(lambda: chain.extended_jacobian(q, q))
     out = {"batch": batch, "threads": torch.get_num_threads(), "ours_rows_per_s": batch / t_ours,
            "ours_extended_jacobian_rows_per_s": batch / t_ext,

@@ -462,3 +462,17 @@ def test_bench_chain_reports_both_chains_on_a_tiny_batch():
     out = bench_chain(batch=64, repeats=1)
     assert out["batch"] == 64 and out["ours_rows_per_s"] > 0
     assert out["pk_rows_per_s"] > 0 and out["pk_fk_max_diff_m"] < 1e-6
+
+
+@pytest.mark.parametrize("task", ["position", "pose"])
+def test_fused_residual_and_jacobian_equal_the_separate_calls(task):
+    chain = SerialChain(MIXED, "tool", task=task)
+    q = random_q(chain, 32, seed=11)
+    q0 = random_q(chain, 32, seed=12)
+    x = chain.fk(random_q(chain, 32, seed=13))
+    z = torch.full((32, chain.r), 0.01, dtype=F64)
+    res, JF = chain.extended_residual_and_jacobian(q, q0, x, z)
+    assert torch.allclose(res, chain.extended_residual(q, q0, x, z), rtol=0, atol=1e-14)
+    assert torch.equal(JF, chain.extended_jacobian(q, q0))
+    xk, J = chain.fk_jacobian(q)
+    assert torch.equal(xk, chain.fk(q)) and torch.equal(J, chain.jacobian(q))
