@@ -621,6 +621,10 @@ class SerialChain(Kinematics):
         swaps = (piv != torch.arange(1, self.m + 1, device=J.device, dtype=piv.dtype)).sum(-1)
         det = diag.prod(-1) * (1 - 2 * (swaps % 2)).to(J.dtype)
         c = det * (1 - 2 * (s % 2)).to(J.dtype)  # N_s = (-1)^s det(J without column s), 0-based s
+        # A zero pivot means rank J < m exactly, where every cofactor is 0.
+        singular = det == 0
+        if bool(singular.any()):
+            Bv = torch.where(singular[..., None], torch.zeros_like(Bv), Bv)
         N = (c[..., None] * Bv)[..., None]
         return N, (P, LU, piv, s)
 
@@ -738,11 +742,43 @@ class SerialChain(Kinematics):
             inv = torch.linalg.lu_solve(LU, piv, eye)
             mu = inv.new_zeros(*inv.shape[:-2], self.n, self.m).scatter(-2, P[..., None].expand(*P.shape, self.m), inv)
             dg = dg + g[..., None] * self._contract_hessian(mu[..., None, :], z, Jv)
+            singular = ~torch.isfinite(dg).all(-1).all(-1)
+            if bool(singular.any()):  # rank J < m exactly (e.g. a stretched arm): the slow exact path
+                dg = dg.clone()
+                dg[singular] = self._dg_cofactor_by_minors(z[singular], Jv[singular], gphi[singular])
         if self.task == "position":
             top = Jv.transpose(-1, -2)
         else:
             top = torch.cat([Jv.transpose(-1, -2), R.transpose(-1, -2) @ z.transpose(-1, -2)], dim=-2)
         return p_tip, R, torch.cat([top, dg], dim=-2), g
+
+    def _dg_cofactor_by_minors(self, z: torch.Tensor, Jv: torch.Tensor, gphi: torch.Tensor) -> torch.Tensor:
+        """dg/dq for r = 1 where N = 0 (rank J < m): sum_i gphi_i dN_i/dq_k with d det(A)/dq_k =
+        sum_c det(A, column c replaced by dA[:, c]/dq_k) (multilinearity; no inverse). Rows: (R, n, 3).
+        Returns: (R, 1, n). O(n^2 m) determinants per row: only for the rare exactly singular rows."""
+        n, m = self.n, self.m
+        up = self._masks(z.dtype, z.device)[0].bool()
+        zi, Ji = z[:, :, None, :], Jv[:, :, None, :]  # index i
+        zk, Jk = z[:, None, :, :], Jv[:, None, :, :]  # index k
+        Hv = torch.where(up[..., None], _cross(zi, Jk), _cross(zk, Ji))  # (R, i, k, 3)
+        if self.task == "pose":
+            Hw = torch.where(up[..., None], torch.zeros_like(Hv), _cross(zk, zi))
+            H = torch.cat([Hv, Hw], -1)
+        else:
+            H = Hv
+        J = torch.cat([Jv, z], -1).transpose(-1, -2)[:, :m] if self.task == "pose" else Jv.transpose(-1, -2)
+        out = torch.zeros(z.shape[0], 1, n, dtype=z.dtype, device=z.device)
+        for i in range(n):
+            cols = [j for j in range(n) if j != i]
+            A = J[:, :, cols]  # (R, m, m)
+            dA = H[:, cols].permute(0, 2, 3, 1)  # (R, k, m rows, m cols)
+            total = torch.zeros(z.shape[0], n, dtype=z.dtype, device=z.device)
+            for c in range(m):
+                Ac = A[:, None].expand(-1, n, -1, -1).clone()
+                Ac[..., c] = dA[..., c]
+                total = total + torch.linalg.det(Ac)
+            out[:, 0] += (-1) ** i * gphi[:, i, None] * total
+        return out
 
     def _masks(self, dtype, device):
         """(i <= k) and (i > k) as (n, n) 0/1 tensors."""

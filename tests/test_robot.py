@@ -476,3 +476,26 @@ def test_fused_residual_and_jacobian_equal_the_separate_calls(task):
     assert torch.equal(JF, chain.extended_jacobian(q, q0))
     xk, J = chain.fk_jacobian(q)
     assert torch.equal(xk, chain.fk(q)) and torch.equal(J, chain.jacobian(q))
+
+
+def test_exactly_singular_posture_gives_zero_cofactor_and_finite_exact_jacobian():
+    # Stretched arm: rank J = 2 < m = 3 at q = 0, so N = 0 exactly while dg/dq is not 0. The
+    # reference is central differences of g from explicit cofactor determinants (autograd of
+    # torch.linalg.det is not used: at singular matrices it returns 0 here).
+    chain = SerialChain(DATA / "stretched_4dof.urdf", "tip")
+    q0 = torch.tensor([0.1, 0.2, -0.3, 0.4], dtype=F64)
+
+    def g_ref(qq):
+        J = chain.jacobian(qq)
+        N = torch.stack([(-1) ** i * torch.linalg.det(J[..., [j for j in range(4) if j != i]]) for i in range(4)], -1)
+        return (N * chain.criterion_grad(qq, q0)).sum(-1)
+
+    q = torch.zeros(4, dtype=F64)
+    assert torch.equal(chain.null_space(q), torch.zeros(4, 1, dtype=F64))
+    h, E = 1e-5, torch.eye(4, dtype=F64)
+    fd = torch.stack([(g_ref(q + h * E[k]) - g_ref(q - h * E[k])) / (2 * h) for k in range(4)])
+    qb = torch.stack([q, q + 0.3])
+    JF = chain.extended_jacobian(qb, q0)
+    assert torch.isfinite(JF).all()
+    assert float(fd.abs().max()) > 0.05 and (JF[0, 3] - fd).abs().max() < 1e-8
+    assert (JF[1] - chain.extended_jacobian(q + 0.3, q0)).abs().max() < 1e-15  # the regular row: the fast path
