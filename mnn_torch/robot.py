@@ -56,9 +56,13 @@ Conventions.
   J_v[:, max(i,k)] and dz_i/dq_k = z_k x z_i (k < i), so with
   lam = J_a^-T grad(phi)_a: dg_c/dq_k = -lam^T (dJ/dq_k) N_c + a_k N_kc
   (+ g tr(J_a^-1 dJ_a/dq_k) for the cofactor, from d det = det tr(A^-1 dA)).
-  Both are sums sum_i M_ic . dJ[:, i]/dq_k, evaluated with prefix/suffix
-  sums over the joints in O(n r) per sample, never forming dJ/dq; no loop
-  over the batch.
+  The lam term is two small batched matmuls (an n x n table per sample),
+  the trace term prefix/suffix sums over the joints; dJ/dq (m x n x n) is
+  never formed and nothing loops over the batch. Where J is exactly rank
+  deficient (a zero LU pivot, e.g. a stretched arm at q = 0) every cofactor
+  is 0, N = 0 is returned and those rows of dg/dq take a slow exact path
+  (multilinearity of det, no inverse). Baillieul's basis (r > 1) is
+  undefined where J_a is singular (non-finite there), as its formula says.
 """
 
 from __future__ import annotations
