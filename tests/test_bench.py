@@ -65,3 +65,49 @@ def test_machine_info_names_cores_threads_and_versions():
     info = machine_info()
     assert {"cpu", "cores", "cores_usable", "torch", "torch_threads", "numpy", "python"} <= set(info)
     assert info["cores_usable"] <= info["cores"]
+
+
+def test_batch_ik_figures_match_their_definitions_recomputed_independently():
+    """Each deterministic figure of bench_batch_ik recomputed from its
+    definition: the network's median position error by a numpy forward pass
+    and numpy kinematics, the success rates and iteration counts by separate
+    solver runs, the throughputs from the reported times."""
+    import numpy as np
+
+    import reference_numpy as ref
+    from mnn_torch.bench import bench_batch_ik
+    from mnn_torch.kinematics import PlanarArm
+    from mnn_torch.model import MNN
+    from mnn_torch.solve import solve
+    from mnn_torch.solvers import solve_extended
+
+    torch.manual_seed(0)
+    arm = PlanarArm([2.0, 1.0, 0.5])
+    model = MNN(3, [6], 3, memory_delay=0).double().eval()
+    model.set_normalization([1.2, 1.2, 0.0], [0.6, 0.6, 1.0], [0.5, 1.0, 0.5], [0.5, 0.5, 0.5])
+    home = torch.tensor([0.3, 1.2, 0.8], dtype=torch.float64)
+    rng = np.random.default_rng(0)
+    r, a = rng.uniform(1.0, 3.0, 40), rng.uniform(0.2, 1.4, 40)
+    x = torch.tensor(np.stack([r * np.cos(a), r * np.sin(a)], -1))
+    rep = bench_batch_ik(model, arm, x, home)
+
+    assert rep["targets"] == 40
+    assert rep["queries_per_s"] == pytest.approx(40 / rep["network_s"], rel=1e-12)
+    assert rep["batch_ik_speedup"] == pytest.approx(rep["cold_s"] / rep["network_s"], rel=1e-12)
+    assert rep["hybrid_solves_per_s"] == pytest.approx(40 / rep["hybrid_s"], rel=1e-12)
+    # the network runs in float32: its first step from the zero state, by numpy
+    u = np.concatenate([x.numpy(), np.zeros((40, 1))], -1)
+    q_net = ref.mnn_forward(u[None], ref.mnn_params(model), delay=0)[0]
+    pos = np.linalg.norm(ref.fk(arm.lengths, q_net) - x.numpy(), axis=-1)
+    # torch's median: the lower of the two middle values for an even count
+    lower_median = lambda v: float(np.sort(np.asarray(v, dtype=float))[(len(v) - 1) // 2])  # noqa: E731
+    assert rep["network_position_error_m_median"] == pytest.approx(lower_median(pos), rel=1e-4, abs=1e-6)
+    cold = solve_extended(arm, x, home, q0=home, tol=1e-10)
+    assert rep["cold_success"] == pytest.approx(float(cold.converged.double().mean()))
+    assert rep["cold_iters_median"] == lower_median(cold.iterations.numpy())
+    assert rep["cold_iters_max"] == int(cold.iterations.max())
+    hyb = solve(model.float(), arm, x, q0=home, refine=True, tol=1e-10)
+    residual = np.array([np.linalg.norm(ref.extended(arm.lengths, arm.weights, q, home.numpy()) - np.array([*xi, 0.0]))
+                         for q, xi in zip(hyb.q.numpy(), x.numpy())])
+    assert rep["hybrid_success"] == pytest.approx(float(np.mean(hyb.reachable.numpy() & (residual <= 1e-10 * (1 + 1e-6)))))
+    assert rep["hybrid_iters_median"] == lower_median(hyb.iterations.numpy())

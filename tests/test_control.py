@@ -24,6 +24,8 @@ from mnn_torch.control import (
 )
 from mnn_torch.kinematics import PlanarArm
 
+import reference_numpy as ref
+
 F64 = torch.float64
 HOME = torch.tensor([0.3, 1.2, 0.8], dtype=F64)
 
@@ -96,17 +98,36 @@ def test_simulate_stops_before_a_non_finite_torque_and_keeps_finite_arrays():
 
 
 # ------------------------------------------------------------------ controllers
-def test_rmrc_torque_is_zero_at_rest_on_the_path_start():
+def test_rmrc_torque_is_eq_11_computed_by_hand():
+    """tau = Kv (J_F^-1 Kp (X_d - X) - q_dot) in plain numpy (J_F by central
+    differences of F) at moving, off-path states; a swapped Kp/Kv, the plain
+    Jacobian J instead of J_F, or a missing -q_dot would each be caught."""
     arm = PlanarArm([2.0, 0.5, 0.5])
-    path = LinePath([2.0, 2.0], [2.12, 2.12], duration=1.0)
-    q_start, ok = initial_posture(arm, path.start, HOME)
+    kp, kv = 20.0, 40.0
+    rng = np.random.default_rng(3)
+    q_start = torch.tensor([0.3, 1.2, -0.7], dtype=F64)
+    ctl = RMRC(arm, kp=kp, kv=kv)
+    ctl.reset(q_start, LinePath([2.0, 2.0], [2.12, 2.12], duration=1.0))
+    for _ in range(5):
+        q = q_start.numpy() + rng.uniform(-0.3, 0.3, 3)
+        qd = rng.uniform(-1.0, 1.0, 3)
+        x_des = ref.fk(arm.lengths, q) + rng.uniform(-0.05, 0.05, 2)
+        tau = ctl(0.0, torch.tensor(q), torch.tensor(qd), torch.tensor(x_des)).numpy()
+        want = ref.rmrc_torque(arm.lengths, arm.weights, q, qd, x_des, q_start.numpy(), kp, kv)
+        np.testing.assert_allclose(tau, want, rtol=1e-7, atol=1e-7)
+        # the check discriminates: the usual mistakes give other torques
+        swapped = ref.rmrc_torque(arm.lengths, arm.weights, q, qd, x_des, q_start.numpy(), kv, kp)
+        X_d = np.concatenate([x_des, [0.0]])
+        X = ref.extended(arm.lengths, arm.weights, q, q_start.numpy())
+        with_J = kv * (np.linalg.pinv(ref.jacobian(arm.lengths, q)) @ (kp * (X_d - X)[:2]) - qd)
+        no_qd = ref.rmrc_torque(arm.lengths, arm.weights, q, 0 * qd, x_des, q_start.numpy(), kp, kv)
+        for wrong in (swapped, with_J, no_qd):
+            assert np.abs(tau - wrong).max() > 1e-2
+    # at rest on the path start the torque vanishes
+    q_on, ok = initial_posture(arm, torch.tensor([2.0, 2.0], dtype=F64), HOME)
     assert ok
-    ctl = RMRC(arm, kp=20.0, kv=40.0)
-    ctl.reset(q_start, path)
-    tau = ctl(0.0, q_start, torch.zeros(3, dtype=F64), path(0.0))
-    assert float(tau.abs().max()) < 1e-9
-    tau_off = ctl(0.0, q_start, torch.zeros(3, dtype=F64), path(0.0) + torch.tensor([0.01, 0.0], dtype=F64))
-    assert float(tau_off.abs().max()) > 1e-3
+    ctl.reset(q_on)
+    assert float(ctl(0.0, q_on, torch.zeros(3, dtype=F64), torch.tensor([2.0, 2.0], dtype=F64)).abs().max()) < 1e-9
 
 
 @pytest.mark.parametrize("name", ["rmrc", "dls", "pinv"])

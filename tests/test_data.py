@@ -101,13 +101,31 @@ def test_paper_sets_drop_no_points(paper_sets):
 
 
 def test_test_set_shares_no_point_with_train(paper_sets):
-    a, b = paper_sets["train"].inputs, paper_sets["test"].inputs
-    d = np.linalg.norm(b[:, None, :] - a[None, :, :], axis=-1)
-    assert d.min() > 0
-    assert paper_sets["test"].meta["min_distance_to_train"] == pytest.approx(d.min(), rel=1e-12)
-    # not even a shared task-space position
-    dx = np.linalg.norm(b[:, None, :2] - a[None, :, :2], axis=-1)
-    assert dx.min() > 0
+    a, b = paper_sets["train"].inputs.tolist(), paper_sets["test"].inputs.tolist()
+    # brute force, one pair at a time (no numpy broadcasting, no chunks)
+    best = min(math.dist(p, q) for p in b for q in a)
+    best_x = min(math.dist(p[:2], q[:2]) for p in b for q in a)
+    assert paper_sets["test"].meta["min_distance_to_train"] == pytest.approx(best, rel=1e-12)
+    # not even a shared task-space position: no test point repeats a training one
+    assert best >= best_x > 1e-9
+
+
+def test_a_test_point_shared_with_train_is_removed_and_counted():
+    from mnn_torch.data import Dataset, _check_disjoint
+
+    rng = np.random.default_rng(0)
+    train = Dataset(rng.uniform(size=(30, 3)), rng.uniform(size=(30, 3)), np.zeros((30, 3)), np.arange(30) // 10, {})
+    test_in = rng.uniform(size=(12, 3))
+    shared = [2, 5, 11]
+    test_in[shared] = train.inputs[[7, 0, 29]]
+    test = Dataset(test_in.copy(), rng.uniform(size=(12, 3)), np.zeros((12, 3)), np.arange(12) // 4,
+                   {"counts": {"kept": 12}})
+    keep = [i for i in range(12) if i not in shared]
+    _check_disjoint(train, test)
+    np.testing.assert_array_equal(test.inputs, test_in[keep])
+    assert test.meta["counts"] == {"kept": 9, "dropped_shared_with_train": 3}
+    brute = min(math.dist(p, q) for p in test_in[keep].tolist() for q in train.inputs.tolist())
+    assert test.meta["min_distance_to_train"] == pytest.approx(brute, rel=1e-12)
 
 
 @pytest.mark.parametrize("split", ["train", "test"])

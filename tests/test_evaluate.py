@@ -17,6 +17,8 @@ from mnn_torch.kinematics import PlanarArm
 from mnn_torch.solvers import solve_sequences
 from mnn_torch.train import train
 
+import reference_numpy as ref
+
 DEBUG = Path(__file__).resolve().parents[1] / "configs" / "debug.yaml"
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 CONTROL_KEYS = ("max_dev_m", "rms_dev_m", "final_error_m", "max_joint_speed", "unstable")
@@ -174,10 +176,92 @@ def test_control_report_has_every_case_and_controller_with_their_metrics_and_plo
             for key in CONTROL_KEYS:
                 assert key in m, (case, ctl, key)
             assert isinstance(m["unstable"], bool)
-            assert m["max_dev_m"] >= m["rms_dev_m"] >= 0
-    # RMRC along X1 (inside the workspace) tracks to well under a centimetre here
-    assert rep["tracking"]["X1"]["rmrc"]["max_dev_m"] < 0.05
+    # RMRC's figures against an independent run: the plant, eq. (11) with a
+    # finite-difference J_F and the deviation, all in plain numpy
+    arm, c = PlanarArm.from_config(cfg.arm), cfg.eval.control
+    compared = []
+    for case in c.cases:
+        m = rep["tracking"][case.name]["rmrc"]
+        if m["unstable"]:
+            assert case.name == "X3"  # the target leaves the workspace
+            continue
+        xs = ref.simulate_rmrc(arm.lengths, arm.weights, rep["tracking"][case.name]["path"]["q_start"],
+                               case.start, case.end, c.duration, c.hold, c.dt, c.kp, c.kv)
+        dev = ref.segment_distance(xs, case.start, case.end)
+        assert m["max_dev_m"] == pytest.approx(dev.max(), rel=1e-5, abs=1e-10)
+        assert m["rms_dev_m"] == pytest.approx(np.sqrt(np.mean(dev**2)), rel=1e-5, abs=1e-10)
+        assert m["final_error_m"] == pytest.approx(np.linalg.norm(xs[-1] - np.asarray(case.end)), rel=1e-5, abs=1e-10)
+        compared.append(case.name)
+    assert compared[:2] == ["X1", "X2"]
     names = {Path(p).name for p in rep["plots"]}
     assert names == {"fig_X1.png", "fig_X2.png", "fig_X3.png"}
     for p in rep["plots"]:
         assert Path(p).read_bytes().startswith(PNG_MAGIC) and Path(p).stat().st_size > 1000
+
+
+# ------------------------------- readings end to end, checked independently
+def _sse_numpy(q, target):
+    return 0.5 * float(((q - target) ** 2).sum()) / q.shape[1]
+
+
+def test_carry_state_trains_and_evaluates_the_sets_as_one_long_sequence(tmp_path):
+    """model.carry_state: true keeps the memory across sequences; eval's SSE
+    is the numpy network run over the whole set as one sequence."""
+    from mnn_torch.train import load_model
+
+    cfg = load_config(DEBUG, ["model.carry_state=true", "train.max_iter=8", "model.memory_delay=0"])
+    tr, te, _ = build_datasets(cfg)
+    res = train(cfg, tr, te, tmp_path / "run", make_plot=False)
+    rep = evaluate_checkpoint(tmp_path / "run" / "last.ckpt", control=False)
+    model, _, _ = load_model(tmp_path / "run" / "last.ckpt")
+    params = ref.mnn_params(model)
+    for ds, key in ((tr, "sse"), (te, "sset")):
+        whole = ref.mnn_forward(ds.inputs[:, None, :], params, delay=0)[:, 0]
+        assert rep[key] == pytest.approx(_sse_numpy(whole, ds.targets), rel=1e-10)
+        assert res.summary[key] == pytest.approx(rep[key], rel=1e-10)
+        # and that is not what the per-sequence reading gives
+        per_seq = np.concatenate([ref.mnn_forward(ds.inputs[s, None, :], params, delay=0)[:, 0] for s in ds.sequence_slices()])
+        assert abs(_sse_numpy(per_seq, ds.targets) - rep[key]) > 1e-6 * rep[key]
+
+
+def test_q0_previous_end_to_end_targets_training_and_eval_use_the_previous_posture(tmp_path):
+    """data.q0_mode: previous: the set's q0 is the previous target of the same
+    path (home at a path start) and each target solves F(q; q0) = (x, z);
+    eval's line figures use the network's previous answer as q0 (numpy)."""
+    from mnn_torch.train import load_model
+
+    cfg = load_config(DEBUG, ["data.q0_mode=previous", "train.max_iter=5", "model.memory_delay=0"])
+    tr, te, _ = build_datasets(cfg)
+    arm = PlanarArm.from_config(cfg.arm)
+    home = np.array(tr.meta["home"])
+    for ds in (tr, te):
+        for s in ds.sequence_slices():
+            np.testing.assert_array_equal(ds.q0[s][0], home)
+            np.testing.assert_array_equal(ds.q0[s][1:], ds.targets[s][:-1])
+        for k in range(0, len(ds), 7):
+            F = ref.extended(arm.lengths, arm.weights, ds.targets[k], ds.q0[k])
+            np.testing.assert_allclose(F, ds.inputs[k], atol=1e-9)
+    train(cfg, tr, te, tmp_path / "run", make_plot=False)
+    rep = evaluate_checkpoint(tmp_path / "run" / "last.ckpt", control=False)
+    assert rep["q0_mode"] == "previous"
+    model, _, _ = load_model(tmp_path / "run" / "last.ckpt")
+    line = cfg.eval.line
+    s = np.linspace(0.0, 1.0, line.samples)[:, None]
+    x_d = (1 - s) * np.array(line.start) + s * np.array(line.end)
+    u = np.concatenate([x_d, np.zeros((len(x_d), 1))], -1)
+    q_hat = ref.mnn_forward(u[:, None, :], ref.mnn_params(model), delay=0)[:, 0]
+    q0 = np.vstack([home, q_hat[:-1]])
+    z = np.array([ref.extended(arm.lengths, arm.weights, q_hat[k], q0[k])[2] for k in range(len(q_hat))])
+    err = np.linalg.norm(x_d - ref.fk(arm.lengths, q_hat), axis=-1)
+    m = rep["tracking"]["line"]["neural"]
+    assert m["max_abs_z"] == pytest.approx(np.abs(z).max(), rel=1e-9)
+    assert m["max_error_m"] == pytest.approx(err.max(), rel=1e-9)
+    # every z of the line, and the fixed reading gives other values
+    lt = line_tracking(model, cfg, tr.meta["home"], "previous")
+    np.testing.assert_allclose(lt["z"][:, 0], z, rtol=0, atol=1e-12)
+    z_fixed = np.array([ref.extended(arm.lengths, arm.weights, q, home)[2] for q in q_hat])
+    assert np.abs(z_fixed[1:] - z[1:]).max() > 1e-3
+    # the SSE against the set's own targets, by numpy
+    q_test = np.concatenate([ref.mnn_forward(te.inputs[s, None, :], ref.mnn_params(model), delay=0)[:, 0]
+                             for s in te.sequence_slices()])
+    assert rep["sset"] == pytest.approx(_sse_numpy(q_test, te.targets), rel=1e-10)

@@ -207,10 +207,35 @@ def test_criterion_grad_and_constraint_match_numpy_and_autograd(n):
                                    rtol=0, atol=1e-12)
 
 
-def test_constraint_is_zero_at_reference_posture():
+def test_constraint_is_the_slope_of_phi_along_the_null_space_and_zero_at_its_minimum():
+    """g = N^T dphi/dq is the derivative of phi along each null-space column,
+    d/ds phi(q + s N_j) at s = 0 (checked by central differences of phi,
+    with no gradient formula), and vanishes where phi is minimal on the
+    self-motion manifold: at q = q0, and at the optimum scipy finds."""
     arm = _random_arm(5, seed=9)
     q = _random_q(5, 10, seed=11)
+    q0 = _random_q(5, 10, seed=12)
+    g = arm.constraint(q, q0)
+    N = arm.null_space(q)
+    h = 1e-6
+    for j in range(N.shape[-1]):
+        step = h * N[..., :, j]
+        slope = (arm.criterion(q + step, q0) - arm.criterion(q - step, q0)) / (2 * h)
+        torch.testing.assert_close(g[..., j], slope, rtol=1e-6, atol=1e-7)
+    assert float(g.abs().min()) > 1e-6  # away from the optimum the slope is not zero
     assert arm.constraint(q, q).abs().max().item() == 0.0
+    # min phi subject to f(q) = x, by SLSQP, satisfies g = 0
+    import scipy.optimize
+
+    arm3 = PlanarArm([2.0, 1.0, 0.5])
+    q_ref = torch.tensor([0.3, 1.2, 0.8], dtype=torch.float64)
+    x = arm3.fk(torch.tensor([0.6, 0.9, 0.4], dtype=torch.float64)).numpy()
+    phi = lambda v: float(arm3.criterion(torch.tensor(v), q_ref))  # noqa: E731
+    fk_gap = lambda v: arm3.fk(torch.tensor(v)).numpy() - x  # noqa: E731
+    opt = scipy.optimize.minimize(phi, [0.6, 0.9, 0.4], constraints=[{"type": "eq", "fun": fk_gap}],
+                                  method="SLSQP", options={"ftol": 1e-14, "maxiter": 500})
+    assert opt.success
+    assert abs(float(arm3.constraint(torch.tensor(opt.x), q_ref))) < 1e-5
 
 
 # ------------------------------------------------------------------- workspace

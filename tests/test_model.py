@@ -259,3 +259,62 @@ def test_forward_and_step_work_in_float32_and_float64(kind, dtype):
     assert y_k.dtype == dtype and y_k.shape == (2, 3)
     tol = 1e-5 if dtype == torch.float32 else 1e-12
     torch.testing.assert_close(y.double(), reference(u)[0], rtol=tol, atol=tol)
+
+
+# ------------------------------------------------- a forward pass by hand
+def _sig(a):
+    import numpy as np
+
+    return 1.0 / (1.0 + np.exp(-a))
+
+
+@pytest.mark.parametrize("delay", [0, 1])
+@pytest.mark.parametrize("direct", [False, True])
+def test_two_steps_of_a_tiny_mnn_equal_the_paper_equations_written_out(delay, direct):
+    """A 2-2-1 MNN with given weights, two time steps, every term of paper
+    section 3 written out in numpy; forward and the step loop must match."""
+    import numpy as np
+
+    M0, Wm0, W0, B1 = np.array([0.2, 0.7]), np.array([[0.5, -1.0], [2.0, 0.25]]), np.array([[1.0, 0.0], [0.5, -1.0]]), np.array([0.1, -0.3])
+    M1, Wm1, W1, B2 = np.array([0.4, 0.9]), np.array([[1.5, -0.5]]), np.array([[0.2, 0.3]]), np.array([0.05])
+    in_mean, in_std, out_mean, out_std = np.array([0.1, -0.2]), np.array([2.0, 0.5]), np.array([0.3]), np.array([1.5])
+    u = np.array([[0.5, -1.0], [1.5, 0.25]])
+
+    model = MNN(2, [2], 1, memory_delay=delay, direct_input=direct).double()
+    with torch.no_grad():
+        s0, s1 = model.stages
+        s0.memory.theta.copy_(torch.logit(torch.tensor(M0)))
+        s1.memory.theta.copy_(torch.logit(torch.tensor(M1)))
+        s0.wm.copy_(torch.tensor(Wm0)), s0.bias.copy_(torch.tensor(B1))
+        s1.wm.copy_(torch.tensor(Wm1)), s1.w.copy_(torch.tensor(W1)), s1.bias.copy_(torch.tensor(B2))
+        if direct:
+            s0.w.copy_(torch.tensor(W0))
+    model.set_normalization(in_mean, in_std, out_mean, out_std)
+
+    # k = 0 from the zero state: V^0(-1) = Vm^0(-1) = 0, V^1(-1) = Vm^1(-1) = 0
+    v0_0 = (u[0] - in_mean) / in_std
+    vm0_0 = M0 * 0.0 + (1 - M0) * (v0_0 if delay == 0 else 0.0)
+    v1_0 = _sig(Wm0 @ vm0_0 + (W0 @ v0_0 if direct else 0.0) + B1)
+    vm1_0 = M1 * 0.0 + (1 - M1) * (v1_0 if delay == 0 else 0.0)
+    y_0 = out_mean + out_std * (Wm1 @ vm1_0 + W1 @ v1_0 + B2)
+    # k = 1
+    v0_1 = (u[1] - in_mean) / in_std
+    vm0_1 = M0 * vm0_0 + (1 - M0) * (v0_1 if delay == 0 else v0_0)
+    v1_1 = _sig(Wm0 @ vm0_1 + (W0 @ v0_1 if direct else 0.0) + B1)
+    vm1_1 = M1 * vm1_0 + (1 - M1) * (v1_1 if delay == 0 else v1_0)
+    y_1 = out_mean + out_std * (Wm1 @ vm1_1 + W1 @ v1_1 + B2)
+    want = np.stack([y_0, y_1])
+
+    with torch.no_grad():
+        y, _ = model(torch.tensor(u)[None])
+        state = model.init_state(1)
+        steps = []
+        for k in range(2):
+            yk, state = model.step(torch.tensor(u[k])[None], state)
+            steps.append(yk[0])
+    np.testing.assert_allclose(y[0].numpy(), want, rtol=0, atol=1e-14)
+    np.testing.assert_allclose(torch.stack(steps).numpy(), want, rtol=0, atol=1e-14)
+    # the state after two steps holds (Vm^c(1), V^c(1)) per layer
+    np.testing.assert_allclose(np.concatenate([t[0].numpy() for t in state]), np.concatenate([vm0_1, v0_1, vm1_1, v1_1]), atol=1e-14)
+    if delay == 1 and not direct:  # the literal reading: y(0) does not see u(0)
+        np.testing.assert_allclose(y_0, out_mean + out_std * (Wm1 @ (0 * M1) + W1 @ _sig(B1) + B2), atol=1e-15)

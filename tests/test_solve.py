@@ -23,6 +23,8 @@ from mnn_torch.solve import Solver, load_solver, solve, static_map
 from mnn_torch.solvers import solve_extended
 from mnn_torch.train import train
 
+import reference_numpy as ref
+
 F64 = torch.float64
 FIELDS = ("q", "q0", "residual", "reachable", "iterations", "nearest", "fallback")
 
@@ -109,8 +111,17 @@ def test_network_answer_without_refine_reports_its_true_residual(trained):
     out = solver.solve(x)
     z = torch.zeros(50, 1, dtype=F64)
     torch.testing.assert_close(out.residual, extended_residual(solver.arm, out, x, z), rtol=0, atol=1e-14)
-    u = torch.cat([x, z], -1)
-    torch.testing.assert_close(out.q, static_map(solver.model, u).double(), rtol=0, atol=0)
+    # the answer is the network's held-input steady state (static mode "auto"
+    # for this d = 1, W^0 = 0 net), computed independently: a numpy step loop
+    # run until every memory has forgotten its zero start (M^T < 1e-15)
+    assert solver.model.memory_delay == 1 and not solver.model.direct_input
+    params = ref.mnn_params(solver.model)
+    m_max = max(float(s["M"].max()) for s in params["stages"])
+    T = int(math.ceil(math.log(1e-15) / math.log(m_max))) + 20
+    u = torch.cat([x, z], -1).numpy()
+    want = ref.mnn_forward(np.broadcast_to(u, (T, *u.shape)), params, delay=1)[-1]
+    tol = 1e-10 if solver.model.in_mean.dtype == F64 else 1e-4
+    np.testing.assert_allclose(out.q.numpy(), want, rtol=0, atol=tol)
     assert bool(out.reachable.all()) and int(out.iterations.abs().sum()) == 0
     assert float(out.residual.min()) > 1e-9  # an untuned network is not exact
 

@@ -13,6 +13,8 @@ import torch
 from mnn_torch.kinematics import PlanarArm
 from mnn_torch.solvers import dls_rate, nearest_reachable, pinv_rate, solve_extended, solve_sequences
 
+import reference_numpy as ref
+
 F64 = torch.float64
 ARM = PlanarArm([2.0, 1.0, 0.5])  # the paper's E1 arm
 ARM_E3 = PlanarArm([2.0, 0.5, 0.5])  # the paper's E3 arm: annulus [1, 3]
@@ -145,9 +147,20 @@ def test_unreachable_target_is_reported_not_converged_without_nan(arm, x):
 def test_target_at_exact_singularity_gives_finite_result(arm, x):
     sol = solve_extended(arm, T(x), HOME)
     assert torch.isfinite(sol.q).all() and torch.isfinite(sol.residual).all()
-    assert bool(sol.converged) == (sol.residual.item() <= 1e-10)
+    # the reported residual is |F(q) - (x, 0)| recomputed in plain numpy
+    F = ref.extended(arm.lengths, arm.weights, sol.q.numpy(), HOME.numpy())
+    assert sol.residual.item() == pytest.approx(np.linalg.norm(F - np.array([*x, 0.0])), rel=1e-9, abs=1e-15)
     # it gets to the boundary point: f(q) = x to well within the distance to any other reachable point
     assert torch.linalg.vector_norm(arm.fk(sol.q) - T(x)).item() <= 1e-6
+    # and to the one posture that reaches it, known in closed form: the arm
+    # stretched (q2 = q3 = 0) on the outer boundary, folded back (q2 = pi,
+    # q3 = 0) on the inner one, pointing along x
+    r = math.hypot(*x)
+    folded = r < sum(arm.lengths) - 1e-9
+    want = np.array([math.atan2(x[1], x[0]), math.pi if folded else 0.0, 0.0])
+    got = sol.q.numpy()
+    wrap = lambda a: (a + math.pi) % (2 * math.pi) - math.pi  # noqa: E731
+    np.testing.assert_allclose(wrap(got - want), 0.0, atol=2e-3)
 
 
 def test_solver_starting_at_singular_posture_gives_finite_result():
