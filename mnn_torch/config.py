@@ -122,6 +122,10 @@ class ModelConfig:
     carry_state: bool = False
     # Initial weights uniform in [-init_range, init_range] (paper: 1).
     init_range: float = 1.0
+    # A memory neuron on each output neuron too, fed back with a learnable
+    # coefficient (the paper's prose, Sastry et al. 1994); false: the paper's
+    # equations, whose output layer is memoryless (see README, readings).
+    output_memory: bool = False
 
 
 @dataclass

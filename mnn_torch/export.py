@@ -8,6 +8,7 @@ the state as explicit inputs and outputs, so the caller owns it:
     inputs   u           (B, n_in)    raw input at time k: x1, x2, z_1..z_r
              vm{c}       (B, NBC(c))  memory output Vm^c(k-1), c = 0..NBCC
              v{c}        (B, NBC(c))  layer output  V^c(k-1),  c = 0..NBCC
+                                      (and c = N, the output layer, with model.output_memory)
     outputs  y           (B, n_out)   raw output at time k: q_1..q_n (rad)
              vm{c}_next  (B, NBC(c))  Vm^c(k)
              v{c}_next   (B, NBC(c))  V^c(k)
@@ -78,6 +79,8 @@ def io_names(model: nn.Module) -> Tuple[List[str], List[str]]:
     if isinstance(model, MNN):
         for c in range(len(model.stages)):
             state += [f"vm{c}", f"v{c}"]
+        if model.output_memory:
+            state += [f"vm{len(model.stages)}", f"v{len(model.stages)}"]
     return ["u", *state], ["y", *[f"{s}_next" for s in state]]
 
 
@@ -131,6 +134,8 @@ def _shapes(model: nn.Module) -> dict:
     if isinstance(model, MNN):
         for c in range(len(model.stages)):
             sizes += [model.sizes[c], model.sizes[c]]
+        if model.output_memory:
+            sizes += [model.n_out, model.n_out]
     shapes = {name: ["B", s] for name, s in zip(ins, sizes)}
     shapes.update({name: ["B", s] for name, s in zip(outs, [model.n_out] + sizes[1:])})
     return shapes
@@ -324,6 +329,7 @@ class NumpyStep:
         self.in_mean, self.inv_std = a["in_mean"], a["inv_std"]
         self.n_in = self.in_mean.shape[0]
         self.memory = bool(a["memory"])
+        self.out_memory = bool(a.get("out_memory", 0))
         self.stages = []
         for c in range(self.n_stages):
             w = a.get(f"w{c}")
@@ -339,6 +345,10 @@ class NumpyStep:
         # NBC(c) of every layer that carries memory (the input of each stage).
         self.sizes = [s[1].shape[0] for s in self.stages]
         self.n_out = self.stages[-1][1].shape[1]
+        if self.out_memory:
+            self.sizes.append(self.n_out)
+            self.out_m, self.out_beta = a["om"], a["ob"]
+            self.out_mean, self.out_std = a["out_mean"], a["out_std"]
         from scipy.special import expit
 
         self._expit = expit
@@ -351,9 +361,12 @@ class NumpyStep:
         f = lambda t: t.detach().numpy()  # noqa: E731
         out_std, out_mean = f(model.out_std), f(model.out_mean)
         arrays = {"in_mean": f(model.in_mean), "inv_std": 1.0 / f(model.in_std)}
+        out_memory = isinstance(model, MNN) and model.output_memory
         if isinstance(model, MNN):
             stages = [(s.memory.coefficient, s.wm, s.w, s.bias) for s in model.stages]
-            arrays.update(delay=model.memory_delay, memory=1)
+            arrays.update(delay=model.memory_delay, memory=1, out_memory=int(out_memory))
+            if out_memory:  # V^N in normalised units feeds the output memory: no folding
+                arrays.update(om=f(model.out_memory.coefficient), ob=f(model.out_feedback), out_mean=out_mean, out_std=out_std)
         else:
             stages = [(None, layer.weight, None, layer.bias) for layer in model.layers]
             arrays.update(delay=1, memory=0)
@@ -362,7 +375,7 @@ class NumpyStep:
         for c, (m, wm, w, b) in enumerate(stages):
             wmT, bb = f(wm).T.copy(), f(b)
             wT = f(w).T.copy() if w is not None else np.zeros((0, 0))
-            if c == last:  # y = out_mean + out_std * a
+            if c == last and not out_memory:  # y = out_mean + out_std * a
                 wmT, bb = wmT * out_std, bb * out_std + out_mean
                 wT = wT * out_std if wT.size else wT
             arrays[f"wm{c}"], arrays[f"w{c}"], arrays[f"b{c}"] = wmT, wT, bb
@@ -406,4 +419,10 @@ class NumpyStep:
             new.append(vm)
             new.append(v)
             v = self._expit(a) if sig else a
+        if self.out_memory:  # V^N = A^N + beta Vm^N, Vm^N = M Vm^N(k-1) + (1 - M) V^N(k-1)
+            vm_prev, v_prev = state[-2], state[-1]
+            vm = v_prev + self.out_m * (vm_prev - v_prev)
+            v = v + self.out_beta * vm
+            new += [vm, v]
+            return self.out_mean + self.out_std * v, tuple(new)
         return v, tuple(new)

@@ -289,6 +289,14 @@ class MemoryNeurons(nn.Module):
             vm = memory_loop(m, b, vm_last)
         return vm, (vm[:, -1], v[:, -1])
 
+    def first_step(self, v: Tensor) -> Tensor:
+        """Vm(0) from the zero state for layer outputs V(0) (..., C): ``(1 - M) V(0)``
+        with ``delay = 0``, zeros with ``delay = 1`` (it holds V(-1) = 0). The
+        same arithmetic as :meth:`forward` at k = 0, so the values are equal bit for bit."""
+        if self.delay == 1:
+            return torch.zeros_like(v)
+        return (1.0 - self.coefficient) * v
+
     def step(self, v_k: Tensor, state: MemoryState) -> Tuple[Tensor, MemoryState]:
         """One time step: v_k (B, C), state ``(Vm(k-1), V(k-1))`` -> ``(Vm(k), (Vm(k), V(k)))``."""
         vm_prev, v_prev = state

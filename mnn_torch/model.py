@@ -12,7 +12,17 @@ memory neurons (:class:`mnn_torch.memory.MemoryNeurons`):
 
 The paper's prose says the memory neurons sit on the "hidden layer and output
 layer", but its equations and Lagrangian put them on the input and hidden
-layers (the output layer is linear and memoryless); we follow the equations.
+layers (the output layer is linear and memoryless); we follow the equations by
+default. ``output_memory=True`` adds the prose's reading in the form of
+Sastry et al. (1994): each output neuron gets a memory neuron fed back into it
+with a learnable coefficient beta (parameters ``out_memory.theta``, M^N =
+sigmoid(theta), and ``out_feedback``, beta):
+
+    V^N(k)  = A^N(k) + beta Vm^N(k),   Vm^N(k) = M^N Vm^N(k-1) + (I - M^N) V^N(k-1)
+
+always with the unit delay. The recurrence stays linear (Vm^N(k) =
+(M^N + (I - M^N) beta) Vm^N(k-1) + (I - M^N) A^N(k-1)), so the parallel scan
+and the adjoint cover it.
 
 d = 1 is the paper's equation; d = 0 lets the memory see V^c(k) as well.
 W^0 = 0 in the paper ("to avoid direct relation between input and output");
@@ -146,9 +156,21 @@ class MNN(_Normalized):
             or the reference step loop (False).
         init_range: weights and biases start U[-init_range, init_range]
             (paper: [-1, 1]); memory coefficients as in ``MemoryNeurons``.
+        output_memory: a memory neuron on each output neuron too, fed back
+            into it (the paper's prose; Sastry et al. 1994), see the module
+            docstring. Off by default: the paper's equations have none.
 
     The state is a flat tuple ``(Vm^0, V^0, Vm^1, V^1, ..., Vm^NBCC, V^NBCC)``
-    of the last time step, each (B, NBC(c)), in normalised units.
+    of the last time step, each (B, NBC(c)), in normalised units, followed by
+    ``(Vm^N, V^N)`` with ``output_memory``.
+
+    Where each computation lives: the layer map A -> V of eq. "hidden" and
+    "output" is :meth:`_layer` (the one definition); the memory neurons are
+    :class:`~mnn_torch.memory.MemoryNeurons` (scan, loop, step, first step)
+    and, at the output, :meth:`_output_memory` (sequence) / :meth:`step`.
+    :meth:`forward` (sequences), :meth:`step` (one time step) and
+    :meth:`static` (the two static maps) only choose how the memory neurons
+    are evaluated.
     """
 
     kind = "mnn"
@@ -162,23 +184,36 @@ class MNN(_Normalized):
         direct_input: bool = False,
         parallel: bool = True,
         init_range: float = 1.0,
+        output_memory: bool = False,
     ) -> None:
         sizes = _check_sizes(n_in, list(hidden), n_out)
         if memory_delay not in (0, 1):
             raise ValueError(f"memory_delay must be 0 or 1, got {memory_delay!r}")
         if not init_range > 0:
             raise ValueError(f"init_range must be > 0, got {init_range!r}")
+        if not isinstance(output_memory, bool):
+            raise ValueError(f"output_memory must be true or false, got {output_memory!r}")
         super().__init__(n_in, n_out)
         self.n_in, self.hidden, self.n_out = sizes[0], sizes[1:-1], sizes[-1]
         self.memory_delay = int(memory_delay)
         self.direct_input = bool(direct_input)
         self.parallel = bool(parallel)
         self.init_range = float(init_range)
+        self.output_memory = output_memory
         self.sizes = sizes
         self.stages = nn.ModuleList(
             _Stage(sizes[c], sizes[c + 1], c > 0 or self.direct_input, self.memory_delay, parallel)
             for c in range(len(sizes) - 1)
         )
+        if output_memory:
+            # Vm^N(k) = M^N Vm^N(k-1) + (I - M^N) V^N(k-1): always the unit
+            # delay (d = 0 would feed V^N(k) into itself, an algebraic loop).
+            with torch.random.fork_rng(devices=[]):  # drawn below, after the stages
+                self.out_memory = MemoryNeurons(n_out, delay=1, parallel=parallel)
+            self.out_feedback = nn.Parameter(torch.empty(n_out))
+        else:
+            self.out_memory = None
+            self.register_parameter("out_feedback", None)
         self.reset_parameters()
 
     @torch.no_grad()
@@ -189,6 +224,9 @@ class MNN(_Normalized):
             for param in (stage.wm, stage.w, stage.bias):
                 if param is not None:
                     _uniform_(param, self.init_range, generator)
+        if self.out_memory is not None:  # after the stages: the other draws do not move
+            self.out_memory.reset_parameters(generator)
+            _uniform_(self.out_feedback, self.init_range, generator)
 
     def init_state(
         self,
@@ -196,13 +234,51 @@ class MNN(_Normalized):
         dtype: Optional[torch.dtype] = None,
         device: Optional[torch.device] = None,
     ) -> State:
-        """The zero state: ``2 * (NBCC + 1)`` tensors, (batch, NBC(c)) each."""
+        """The zero state: ``2 * (NBCC + 1)`` tensors (+ 2 with output memory), (batch, NBC(c)) each."""
         dtype = dtype or self.in_mean.dtype
         device = device or self.in_mean.device
         state: List[Tensor] = []
         for stage in self.stages:
             state.extend(stage.memory.init_state(batch, dtype, device))
+        if self.out_memory is not None:
+            state.extend(self.out_memory.init_state(batch, dtype, device))
         return tuple(state)
+
+    def _layer(self, c: int, vm: Tensor, v: Tensor) -> Tensor:
+        """Layer c + 1 from layer c (the one definition of the layer map):
+
+            A^(c+1) = Wm^c Vm^c + W^c V^c + B^(c+1),   V^(c+1) = sigmoid(A^(c+1)),
+
+        linear (V^N = A^N) at the output. vm, v: (..., NBC(c)) -> (..., NBC(c+1)).
+        """
+        stage = self.stages[c]
+        a = F.linear(vm, stage.wm, stage.bias)
+        if stage.w is not None:
+            a = a + F.linear(v, stage.w)
+        return torch.sigmoid(a) if c < len(self.stages) - 1 else a
+
+    @property
+    def output_coefficient(self) -> Tensor:
+        """(n_out,) ``M^N + (1 - M^N) beta``: the output memory's own recurrence coefficient."""
+        m = self.out_memory.coefficient
+        return m + (1.0 - m) * self.out_feedback
+
+    def _output_memory(self, a: Tensor, state: Tuple[Tensor, Tensor]) -> Tuple[Tensor, Tensor]:
+        """Output memory over a sequence (Sastry et al. 1994): for A^N (B, T, n_out),
+
+            V^N(k) = A^N(k) + beta Vm^N(k),   Vm^N(k) = M Vm^N(k-1) + (I - M) V^N(k-1),
+
+        which is linear in Vm^N: Vm^N(k) = (M + (I - M) beta) Vm^N(k-1) + (I - M) A^N(k-1),
+        one more first-order recurrence for the scan (A^N(-1) = V^N(-1) - beta Vm^N(-1)).
+        Returns ``(V^N, Vm^N)``, each (B, T, n_out).
+        """
+        vm_last, v_last = state
+        m = self.out_memory.coefficient
+        a_prev = torch.cat([(v_last - self.out_feedback * vm_last).unsqueeze(1), a[:, :-1]], dim=1)
+        b = (1.0 - m) * a_prev
+        coef = self.output_coefficient
+        vm = memory_scan(coef, b, vm_last) if self.parallel else memory_loop(coef, b, vm_last)
+        return a + self.out_feedback * vm, vm
 
     def _run(self, x: Tensor, state: State) -> Tuple[List[Tensor], List[Tensor], State]:
         """All layer activities for a normalised input sequence.
@@ -213,22 +289,26 @@ class MNN(_Normalized):
 
         Returns:
             ``(v, vm, new_state)``: v[c] = V^c for c = 0..N and vm[c] = Vm^c
-            for c = 0..NBCC, each (B, T, NBC(c)).
+            for c = 0..NBCC (and vm[N] = Vm^N with output memory), each (B, T, NBC(c)).
         """
-        if len(state) != 2 * len(self.stages):
-            raise ValueError(f"state must hold {2 * len(self.stages)} tensors, got {len(state)}")
-        last = len(self.stages) - 1
+        n_state = 2 * len(self.stages) + (2 if self.out_memory is not None else 0)
+        if len(state) != n_state:
+            raise ValueError(f"state must hold {n_state} tensors, got {len(state)}")
         v, vs, vms, new_state = x, [x], [], []
         for c, stage in enumerate(self.stages):
             vm, layer_state = stage.memory(v, (state[2 * c], state[2 * c + 1]))
-            # A^(c+1)(k) = Wm^c Vm^c(k) + W^c V^c(k) + B^(c+1); sigmoid except at the output.
-            a = F.linear(vm, stage.wm, stage.bias)
-            if stage.w is not None:
-                a = a + F.linear(v, stage.w)
-            v = torch.sigmoid(a) if c < last else a
+            v = self._layer(c, vm, v)
             vs.append(v)
             vms.append(vm)
             new_state.extend(layer_state)
+        if self.out_memory is not None and x.shape[1] > 0:
+            v, vm = self._output_memory(v, state[-2:])
+            vs[-1] = v
+            vms.append(vm)
+            new_state.extend((vm[:, -1], v[:, -1]))
+        elif self.out_memory is not None:
+            vms.append(v)
+            new_state.extend(state[-2:])
         return vs, vms, tuple(new_state)
 
     def forward(self, u: Tensor, state: Optional[State] = None) -> Tuple[Tensor, State]:
@@ -260,17 +340,36 @@ class MNN(_Normalized):
         Returns:
             ``(y_k, state)``: y_k (B, n_out) raw output and the state after time k.
         """
-        v = (u_k - self.in_mean) / self.in_std
+        v = self._normalize(u_k)
         new_state: List[Tensor] = []
-        last = len(self.stages) - 1
         for c, stage in enumerate(self.stages):
             vm, layer_state = stage.memory.step(v, (state[2 * c], state[2 * c + 1]))
             new_state.extend(layer_state)
-            a = F.linear(vm, stage.wm, stage.bias)
-            if stage.w is not None:
-                a = a + F.linear(v, stage.w)
-            v = torch.sigmoid(a) if c < last else a
-        return torch.addcmul(self.out_mean, self.out_std, v), tuple(new_state)
+            v = self._layer(c, vm, v)
+        if self.out_memory is not None:
+            vm, _ = self.out_memory.step(v, (state[-2], state[-1]))  # d = 1: uses V^N(k-1) only
+            v = v + self.out_feedback * vm
+            new_state.extend((vm, v))
+        return self._denormalize(v), tuple(new_state)
+
+    def static(self, u: Tensor, mode: str) -> Tensor:
+        """The network as a static map of independent inputs u (..., n_in) -> (..., n_out), raw units.
+
+        ``"first_step"``: one step from the zero state (the memories hold
+        :meth:`MemoryNeurons.first_step`; equal to ``forward`` on sequences of
+        length 1). ``"steady"``: the fixed point for a held input, where every
+        memory equals its layer's output (Vm^c = V^c), so that
+        V^(c+1) = layer(V^c, V^c); with output memory V^N = A^N / (1 - beta).
+        """
+        if mode not in ("first_step", "steady"):
+            raise ValueError(f"static mode must be 'first_step' or 'steady', got {mode!r}")
+        v = self._normalize(u)
+        for c, stage in enumerate(self.stages):
+            vm = v if mode == "steady" else stage.memory.first_step(v)
+            v = self._layer(c, vm, v)
+        if self.out_memory is not None and mode == "steady":
+            v = v / (1.0 - self.out_feedback)  # first step: Vm^N(0) = 0, V^N(0) = A^N(0)
+        return self._denormalize(v)
 
     def config(self) -> Dict[str, Any]:
         """JSON-able constructor arguments (plus ``kind``) for :meth:`from_config` / :func:`build_model`."""
@@ -283,6 +382,7 @@ class MNN(_Normalized):
             "direct_input": self.direct_input,
             "parallel": self.parallel,
             "init_range": self.init_range,
+            "output_memory": self.output_memory,
         }
 
 
@@ -341,6 +441,12 @@ class StaticMLP(_Normalized):
         """u_k (B, n_in) -> ``(y_k, ())`` with y_k (B, n_out)."""
         return self.forward(u_k)
 
+    def static(self, u: Tensor, mode: str = "first_step") -> Tensor:
+        """A static map has one reading: the plain forward pass, u (..., n_in) -> (..., n_out)."""
+        if mode not in ("first_step", "steady"):
+            raise ValueError(f"static mode must be 'first_step' or 'steady', got {mode!r}")
+        return self.forward(u)[0]
+
     def config(self) -> Dict[str, Any]:
         """JSON-able constructor arguments (plus ``kind``)."""
         return {
@@ -388,6 +494,29 @@ def _output_adjoint(model: _Normalized, v_out: Tensor, y_target: Tensor, mask: O
         err = err * mask.unsqueeze(-1).to(err.dtype)
     loss = sse_loss(y, y_target, mask)
     return loss, err * (model.out_std / y.shape[-1])
+
+
+def _output_memory_adjoint(model: "MNN", g: Tensor, v: Tensor, vm: Tensor, start, grads: Dict[str, Tensor]) -> Tensor:
+    """Adjoint of the output memory (``MNN._output_memory``); returns dJ/dA^N.
+
+    With g_k = dJ/dV^N(k) from the loss alone and lam_k = dJ/dVm^N(k) (total):
+
+        lam_k    = (M + (I - M) beta) lam_(k+1) + beta g_k,   lam_T = 0    (reverse scan)
+        dJ/dA_k  = dJ/dV^N(k) = g_k + (I - M) lam_(k+1)
+        dJ/dbeta = sum_k dJ/dV^N(k) Vm^N(k),   dJ/dM = sum_k (Vm^N(k-1) - V^N(k-1)) lam_k
+    """
+    m, beta = model.out_memory.coefficient, model.out_feedback
+    vm_start, v_start = start
+    zeros = torch.zeros_like(vm_start)
+    scan = memory_scan if model.parallel else memory_loop
+    lam = scan(model.output_coefficient, beta * g, zeros, reverse=True)
+    lam_next = torch.cat([lam[:, 1:], torch.zeros_like(lam[:, :1])], dim=1)
+    delta = g + (1.0 - m) * lam_next
+    grads["out_feedback"] = (delta * vm).sum((0, 1))
+    vm_prev = torch.cat([vm_start.unsqueeze(1), vm[:, :-1]], dim=1)
+    v_prev = torch.cat([v_start.unsqueeze(1), v[:, :-1]], dim=1)
+    grads["out_memory.theta"] = ((vm_prev - v_prev) * lam).sum((0, 1)) * m * (1.0 - m)
+    return delta
 
 
 def _outer_sum(psi: Tensor, v: Tensor) -> Tensor:
@@ -457,6 +586,8 @@ def adjoint_gradients(
     vs, vms, _ = model._run(model._normalize(u), state)
     # delta = F^(c+1)_k psi^(c+1)_k, starting at the linear output layer N.
     loss, delta = _output_adjoint(model, vs[-1], y_target, mask)
+    if model.out_memory is not None:
+        delta = _output_memory_adjoint(model, delta, vs[-1], vms[-1], state[-2:], grads)
     delay = model.memory_delay
     for c in range(len(model.stages) - 1, -1, -1):
         stage = model.stages[c]

@@ -23,7 +23,8 @@ closed-form static network
 
     V^0 = u,   V^(c+1) = sigmoid((Wm^c + W^c) V^c + B^(c+1)),   y = (Wm^N-1 + W^N-1) V^N-1 + B^N
 
-evaluated in one batched pass (no recurrence). ``static="first_step"`` is the
+evaluated in one batched pass (no recurrence). Both static modes are
+:meth:`mnn_torch.model.MNN.static`, built on the model's one layer map. ``static="first_step"`` is the
 one-step-from-zero-state reading: the trained behaviour for the first point of
 each training sequence, and ``auto``'s choice whenever the network sees its
 input at that step (d = 0 or a direct input, as in every preset) — it is 2-20x
@@ -58,7 +59,6 @@ from typing import Any, Optional
 
 import numpy as np
 import torch
-import torch.nn.functional as F
 from torch import Tensor, nn
 
 from .data import default_home
@@ -157,26 +157,8 @@ def static_map(model: nn.Module, u: Tensor, mode: str = "auto") -> Tensor:
     mode = resolve_static_mode(model, mode)
     p = _model_param(model)
     u = u.to(dtype=p.dtype, device=p.device)
-    if isinstance(model, StaticMLP):
-        return model(u)[0]
-    if isinstance(model, MNN):
-        # Both modes in closed form, one batched pass. Steady: Vm^c = V^c.
-        # First step from the zero state: Vm^c(0) = (I - M^c) V^c(0) for d = 0,
-        # and 0 for d = 1 (it holds V^c(-1) = 0).
-        v = model._normalize(u)
-        last = len(model.stages) - 1
-        for c, stage in enumerate(model.stages):
-            if mode == "steady":
-                a = F.linear(v, stage.wm, stage.bias)
-            elif model.memory_delay == 0:
-                # Wm ((I - M) v) with (I - M) folded into the (small) weight
-                a = F.linear(v, stage.wm * (1 - stage.memory.coefficient), stage.bias)
-            else:
-                a = stage.bias.expand(*v.shape[:-1], stage.bias.shape[0])
-            if stage.w is not None:
-                a = a + F.linear(v, stage.w)
-            v = torch.sigmoid(a) if c < last else a
-        return model._denormalize(v)
+    if isinstance(model, (MNN, StaticMLP)):
+        return model.static(u, mode)  # both modes in closed form, one batched pass
     y, _ = model(u[:, None, :])
     return y[:, 0]
 

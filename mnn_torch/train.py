@@ -70,6 +70,7 @@ def make_model(cfg: Config, n: int) -> torch.nn.Module:
             memory_delay=m.memory_delay,
             direct_input=m.direct_input,
             init_range=m.init_range,
+            output_memory=m.output_memory,
         )
     return build_model("mlp", n_in=n, hidden=list(m.hidden), n_out=n, init_range=m.init_range)
 

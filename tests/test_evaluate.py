@@ -265,3 +265,33 @@ def test_q0_previous_end_to_end_targets_training_and_eval_use_the_previous_postu
     q_test = np.concatenate([ref.mnn_forward(te.inputs[s, None, :], ref.mnn_params(model), delay=0)[:, 0]
                              for s in te.sequence_slices()])
     assert rep["sset"] == pytest.approx(_sse_numpy(q_test, te.targets), rel=1e-10)
+
+
+def test_output_memory_trains_resumes_evaluates_and_exports(tmp_path):
+    from mnn_torch.export import NumpyStep
+    from mnn_torch.train import load_model
+
+    cfg = load_config(DEBUG, ["model.output_memory=true", "model.memory_delay=0", "train.max_iter=6",
+                              "train.checkpoint_every=3", "train.gradient=adjoint"])
+    tr, te, _ = build_datasets(cfg)
+    first = train(cfg, tr, te, tmp_path / "run", make_plot=False)
+    assert first.summary["model"]["output_memory"] is True
+    model, _, _ = load_model(tmp_path / "run" / "last.ckpt")
+    assert model.output_memory and "out_feedback" in dict(model.named_parameters())
+    rep = evaluate_checkpoint(tmp_path / "run" / "last.ckpt", control=False)
+    assert rep["sse"] == pytest.approx(first.summary["sse"], rel=1e-10)
+    # numpy step over the test set's first sequence equals the network
+    s = te.sequence_slices()[0]
+    ns = NumpyStep.from_model(model)
+    state, ys = ns.init_state(), []
+    for u in te.inputs[s]:
+        y, state = ns.step(u, state)
+        ys.append(y)
+    with torch.no_grad():
+        want, _ = model(torch.as_tensor(te.inputs[s])[None])
+    np.testing.assert_allclose(np.stack(ys), want[0].numpy(), rtol=0, atol=1e-12)
+    # resume from the iteration-3 checkpoint continues the same run
+    cfg9 = load_config(DEBUG, ["model.output_memory=true", "model.memory_delay=0", "train.max_iter=9",
+                               "train.checkpoint_every=3", "train.gradient=adjoint"])
+    resumed = train(cfg9, tr, te, tmp_path / "run", resume=tmp_path / "run" / "last.ckpt", make_plot=False)
+    assert resumed.summary["iterations"] == 9

@@ -156,6 +156,8 @@ def test_torchscript_step_matches_model_step_over_50_steps(trained, tmp_path):
     [
         lambda: MNN(3, [8], 3),
         lambda: MNN(3, [6, 4], 3, memory_delay=0, direct_input=True),
+        lambda: MNN(3, [8], 3, memory_delay=0, output_memory=True),
+        lambda: MNN(3, [6, 4], 3, memory_delay=1, direct_input=True, output_memory=True),
         lambda: StaticMLP(3, [5], 3),
     ],
 )
@@ -217,3 +219,41 @@ def test_cli_export_unknown_format_is_a_usage_error(trained, tmp_path):
 def test_export_model_rejects_unknown_formats():
     with pytest.raises(ExportError, match="unknown export format"):
         export_model(MNN(3, [4], 3), "tflite", "x")
+
+
+@pytest.mark.parametrize("output_memory", [False, True])
+@pytest.mark.parametrize("delay", [0, 1])
+def test_numpy_step_is_the_network_to_1e12_over_2000_steps(delay, output_memory):
+    """The numpy copy of the step against the one definition on the model,
+    over a long streaming run in float64: both the torch step loop and the
+    sequence forward pass (parallel scan)."""
+    torch.manual_seed(11)
+    model = MNN(3, [7], 3, memory_delay=delay, direct_input=True, output_memory=output_memory).double()
+    model.set_normalization([0.5, 1.0, 0.0], [0.7, 0.8, 0.05], [0.1, 1.2, -0.3], [0.6, 0.9, 1.1])
+    T = 2000
+    rng = np.random.default_rng(5)
+    u = np.array([0.5, 1.0, 0.0]) + np.array([0.7, 0.8, 0.05]) * np.tanh(np.cumsum(rng.normal(0, 0.1, (T, 2, 3)), 0))
+    ns = NumpyStep.from_model(model)
+    state, got = ns.init_state(2), []
+    for k in range(T):
+        y, state = ns.step(u[k], state)
+        got.append(y)
+    got = np.stack(got)
+    with torch.no_grad():
+        whole, _ = model(torch.as_tensor(u.transpose(1, 0, 2)))
+    assert np.abs(got - torch_steps(model, u, F64)).max() <= 1e-12
+    assert np.abs(got - whole.numpy().transpose(1, 0, 2)).max() <= 1e-12
+
+
+def test_onnx_and_torchscript_export_carry_the_output_memory_state(tmp_path):
+    pytest.importorskip("onnxruntime")
+    torch.manual_seed(2)
+    model = MNN(3, [6], 3, memory_delay=0, output_memory=True)
+    ins, outs = io_names(model)
+    assert ins == ["u", "vm0", "v0", "vm1", "v1", "vm2", "v2"] and outs[-2:] == ["vm2_next", "v2_next"]
+    path = tmp_path / "om.onnx"
+    export_onnx(model, path)
+    u = np.random.default_rng(1).normal(size=(STEPS, 2, 3))
+    assert np.abs(ort_loop(path, model, u) - torch_steps(model, u, F32)).max() <= 1e-5
+    info = export_torchscript(model, tmp_path / "om.pt")
+    assert info.inputs == ins

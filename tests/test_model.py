@@ -318,3 +318,103 @@ def test_two_steps_of_a_tiny_mnn_equal_the_paper_equations_written_out(delay, di
     np.testing.assert_allclose(np.concatenate([t[0].numpy() for t in state]), np.concatenate([vm0_1, v0_1, vm1_1, v1_1]), atol=1e-14)
     if delay == 1 and not direct:  # the literal reading: y(0) does not see u(0)
         np.testing.assert_allclose(y_0, out_mean + out_std * (Wm1 @ (0 * M1) + W1 @ _sig(B1) + B2), atol=1e-15)
+
+
+# ------------------------------------------------------ output-layer memory
+def _om_model(delay=0, direct=False, parallel=True, seed=0, hidden=(5,)):
+    torch.manual_seed(seed)
+    model = MNN(3, list(hidden), 2, memory_delay=delay, direct_input=direct, parallel=parallel, output_memory=True).double()
+    model.set_normalization([0.2, -0.1, 0.3], [0.8, 1.3, 0.6], [0.4, -0.2], [1.5, 0.7])
+    return model
+
+
+@pytest.mark.parametrize("direct", [False, True])
+@pytest.mark.parametrize("delay", [0, 1])
+def test_output_memory_forward_scan_loop_and_step_equal_the_numpy_equations(delay, direct):
+    import numpy as np
+
+    import reference_numpy as ref
+
+    model = _om_model(delay, direct, seed=delay + 2 * direct)
+    loop = copy_model(model, parallel=False)
+    u = torch.randn(3, 40, 3, dtype=F64, generator=torch.Generator().manual_seed(1))
+    with torch.no_grad():
+        y, state = model(u)
+        y_loop, _ = loop(u)
+        st, steps = model.init_state(3), []
+        for k in range(u.shape[1]):
+            yk, st = model.step(u[:, k], st)
+            steps.append(yk)
+        y_half, s_half = model(u[:, :17])
+        y_rest, _ = model(u[:, 17:], s_half)
+    p = ref.mnn_params(model)
+    om = {"M": model.out_memory.coefficient.detach().numpy(), "beta": model.out_feedback.detach().numpy()}
+    want = ref.mnn_forward(u.numpy().transpose(1, 0, 2), p, delay, out_memory=om).transpose(1, 0, 2)
+    np.testing.assert_allclose(y.numpy(), want, rtol=0, atol=1e-12)
+    torch.testing.assert_close(y_loop, y, **TOL)
+    torch.testing.assert_close(torch.stack(steps, 1), y, **TOL)
+    torch.testing.assert_close(torch.cat([y_half, y_rest], 1), y, **TOL)
+    for a, b in zip(st, state):
+        torch.testing.assert_close(a, b, **TOL)
+    # the feedback matters: the same weights without it give other outputs
+    om0 = {**om, "beta": 0 * om["beta"]}
+    assert np.abs(ref.mnn_forward(u.numpy().transpose(1, 0, 2), p, delay, out_memory=om0).transpose(1, 0, 2) - want).max() > 1e-3
+
+
+def copy_model(model, parallel):
+    other = build_model(**{**model.config(), "parallel": parallel}).double()
+    other.load_state_dict(model.state_dict())
+    return other
+
+
+@pytest.mark.parametrize("parallel", [True, False])
+@pytest.mark.parametrize("delay", [0, 1])
+@pytest.mark.parametrize("hidden", [(5,), (4, 3)])
+def test_adjoint_gradients_with_output_memory_equal_autograd(hidden, delay, parallel):
+    model = _om_model(delay, direct=True, parallel=parallel, seed=3, hidden=hidden)
+    g = torch.Generator().manual_seed(8)
+    B, T = 3, 11
+    u = torch.randn(B, T, 3, generator=g, dtype=F64)
+    y_target = torch.randn(B, T, 2, generator=g, dtype=F64)
+    mask = torch.ones(B, T, dtype=F64)
+    mask[0, 7:] = 0.0
+    state = _random_state(model, B)
+    loss, grads = adjoint_gradients(model, u, y_target, mask, state)
+    y, _ = model(u, state)
+    reference = sse_loss(y, y_target, mask)
+    names, params = zip(*model.named_parameters())
+    auto = torch.autograd.grad(reference, params)
+    assert list(grads) == list(names) and {"out_memory.theta", "out_feedback"} <= set(names)
+    torch.testing.assert_close(loss, reference.detach(), rtol=1e-12, atol=0.0)
+    for name, want in zip(names, auto):
+        torch.testing.assert_close(grads[name], want, rtol=1e-10, atol=1e-10, msg=name)
+
+
+def test_static_maps_with_output_memory_are_the_first_step_and_the_held_input_limit():
+    import math
+
+    model = _om_model(delay=0, direct=True, seed=5)
+    with torch.no_grad():
+        model.out_feedback.mul_(0.5)  # a contraction: |M + (1 - M) beta| < 1
+    u = torch.randn(6, 3, dtype=F64, generator=torch.Generator().manual_seed(2))
+    coef = float(model.output_coefficient.detach().abs().max())
+    m_max = max(coef, *(float(s.memory.coefficient.detach().max()) for s in model.stages))
+    T = int(math.ceil(math.log(1e-14) / math.log(m_max))) + 50
+    with torch.no_grad():
+        first, _ = model(u[:, None, :])
+        held, _ = model(u[:, None, :].expand(-1, T, -1))
+        torch.testing.assert_close(model.static(u, "first_step"), first[:, 0], rtol=0, atol=0)
+        torch.testing.assert_close(model.static(u, "steady"), held[:, -1], rtol=0, atol=1e-10)
+
+
+def test_output_memory_is_off_by_default_and_does_not_move_the_other_initial_weights():
+    torch.manual_seed(0)
+    plain = MNN(3, [5], 3)
+    torch.manual_seed(0)
+    om = MNN(3, [5], 3, output_memory=True)
+    assert plain.out_memory is None and plain.config()["output_memory"] is False
+    for name, p in plain.named_parameters():
+        torch.testing.assert_close(om.state_dict()[name], p.detach(), rtol=0, atol=0)
+    assert build_model(**om.config()).output_memory is True
+    with pytest.raises(ValueError, match="output_memory"):
+        MNN(3, [5], 3, output_memory=1)
