@@ -267,6 +267,7 @@ def eval_cmd(
     rows = [
         ("SSE (train)", rep["sse"]),
         ("SSET (test)", rep["sset"]),
+        ("SSET (test outside the training region)", rep["sset_outside"]),
         ("points train / test", f"{rep['n_train']} / {rep['n_test']}"),
         ("joint RMS error test (rad)", rep["joint_rms_rad"]["test"]),
         ("position error test median / p95 / max (m)", f"{pe['median']:.3g} / {pe['p95']:.3g} / {pe['max']:.3g}"),
@@ -325,7 +326,7 @@ def ablation_cmd(
     set_: List[str] = typer.Option([], "--set", help="Override a config key."),
     as_json: bool = typer.Option(False, "--json"),
 ):
-    """q0 fixed/previous x memory_delay 1/0 x direct_input off/on, plus the static MLP."""
+    """q0 fixed/previous x memory_delay 1/0 x direct_input off/on, output-layer memory, plus the static MLP."""
     _run_group("ablation", config, out, set_, workers, as_json, max_iter=max_iter)
 
 

@@ -95,6 +95,12 @@ class DataConfig:
     # "previous": q0 = the previous configuration of the sequence (the paper's
     # "joint displacement between two successive points"); "fixed": q0 = home.
     q0_mode: str = "previous"
+    # "inside": the test paths lie in the training region (interpolation);
+    # "outside": in a band just beyond it (the paper's test points "out of the
+    # range of the learning set interval"): the sector widened by 10 degrees
+    # on each side and by margin/2 in radius, minus the training sector
+    # (mnn_torch.data.OutsideBand). `mnn eval` reports both SSETs either way.
+    test_region: str = "inside"
     # Start posture of every sequence (and the fixed q0); null = an elbow-up
     # posture of the arm (q = 0.3, 1.2, 0.8, 0, ... rad).
     home: Optional[list] = None
@@ -442,6 +448,10 @@ def validate(cfg: Config) -> None:
           f"must be <= the number of points ({max(d.train_points, d.test_points)}), got {d.sequence_length}")
     _need(d.train_points + d.test_points <= 10_000_000, "data.train_points", "train_points + test_points must be <= 10 million")
     _choice(d.paths, "data.paths", ("raster", "random", "mixed"))
+    _choice(d.test_region, "data.test_region", ("inside", "outside"))
+    if d.test_region == "outside":
+        _need(r.angle_max_deg - r.angle_min_deg <= 340, "data.test_region",
+              "outside needs an angle span <= 340 degrees (the band adds 10 degrees on each side)")
     _need(d.step > 0, "data.step", f"must be positive, got {d.step}")
     _need(d.turn_deg >= 0, "data.turn_deg", f"must be >= 0, got {d.turn_deg}")
     _need(len(d.z_range) == 2 and d.z_range[0] <= d.z_range[1], "data.z_range", f"must be [low, high] with low <= high, got {d.z_range}")

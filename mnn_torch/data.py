@@ -42,6 +42,7 @@ __all__ = [
     "DatasetError",
     "Dataset",
     "Sector",
+    "OutsideBand",
     "default_home",
     "raster_path",
     "random_paths",
@@ -89,6 +90,45 @@ class Sector:
         rad = np.sqrt(rng.uniform(self.r_min**2, self.r_max**2, size))
         ang = rng.uniform(self.a0, self.a1, size)
         return np.stack([rad * np.cos(ang), rad * np.sin(ang)], -1)
+
+
+@dataclass
+class OutsideBand:
+    """The test band of ``data.test_region: outside``: just beyond the training sector.
+
+    The sector widened by ``ANGLE_DEG`` (10 degrees) on each side in angle
+    and by half the region margin in radius on each side (never past the
+    arm's reach), minus the training sector itself. For the paper preset:
+    angles [-10, 100] degrees, radii [0.525, 3.475] m (reach [0.5, 3.5]),
+    without the training quadrant [0, 90] x [0.55, 3.45]. Has the
+    ``sample`` / ``contains`` interface of :class:`Sector` that
+    :func:`random_paths` uses.
+    """
+
+    ANGLE_DEG = 10.0
+    inner: Sector
+    outer: Sector
+
+    @classmethod
+    def from_config(cls, cfg: Config) -> "OutsideBand":
+        inner = Sector.from_config(cfg)
+        r_lo, total = PlanarArm.from_config(cfg.arm).reach()
+        dr = 0.5 * cfg.data.region.margin
+        da = math.radians(cls.ANGLE_DEG)
+        outer = Sector(max(r_lo, inner.r_min - dr), min(total, inner.r_max + dr), inner.a0 - da, inner.a1 + da)
+        return cls(inner, outer)
+
+    def contains(self, p: np.ndarray) -> np.ndarray:
+        """p: (..., 2). Returns (...) bool: in the widened sector, not in the training one."""
+        return self.outer.contains(p) & ~self.inner.contains(p)
+
+    def sample(self, rng: np.random.Generator, size: int) -> np.ndarray:
+        """Area-uniform points of the band (rejection from the widened sector). Returns (size, 2)."""
+        out = np.empty((0, 2))
+        while len(out) < size:
+            p = self.outer.sample(rng, 4 * size)
+            out = np.concatenate([out, p[self.contains(p)]])
+        return out[:size]
 
 
 def default_home(n: int) -> list:
@@ -165,6 +205,8 @@ def _layout(cfg: Config, split: str, rng: np.random.Generator) -> list:
     L = d.sequence_length
     turn = math.radians(d.turn_deg)
     kind = d.paths if split == "train" else "random"
+    if split == "test" and d.test_region == "outside":
+        sector = OutsideBand.from_config(cfg)
     n_raster = count if kind == "raster" else (count // 2 if kind == "mixed" else 0)
     n_random = count - n_raster
     seqs = []
@@ -284,6 +326,7 @@ def build_split(cfg: Config, split: str, progress: Optional[Callable[[int, int],
         "home": home.tolist(),
         "region": {**config_to_dict(cfg)["data"]["region"], "r_min": sector.r_min, "r_max": sector.r_max},
         "paths": d.paths if split == "train" else "random",
+        "test_region": d.test_region if split == "test" else "inside",
         "sequence_length": d.sequence_length,
         "z_range": list(d.z_range),
         "z_zero_fraction": d.z_zero_fraction,
@@ -307,7 +350,10 @@ def build_split(cfg: Config, split: str, progress: Optional[Callable[[int, int],
 def data_hash(cfg: Config) -> str:
     """Cache key: everything that determines the built sets."""
     full = config_to_dict(cfg)
-    return content_hash({"v": FORMAT_VERSION, "arm": full["arm"], "data": full["data"]})
+    data = dict(full["data"])
+    if data.get("test_region") == "inside":
+        del data["test_region"]  # the default keeps the key of sets (and checkpoints) made before it existed
+    return content_hash({"v": FORMAT_VERSION, "arm": full["arm"], "data": data})
 
 
 def save_dataset(ds: Dataset, path: Path) -> None:

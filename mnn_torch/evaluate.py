@@ -6,6 +6,10 @@ Definitions used in every report:
 - SSE / SSET: the paper's J (section 3.1) on the training / test set, the
   network run over each sequence with its memory state reset per sequence
   (or carried, when the model was trained that way), exactly as in training.
+  ``sset`` is on test paths inside the training region (interpolation),
+  ``sset_outside`` on test paths in the band just beyond it
+  (:class:`mnn_torch.data.OutsideBand`, the paper's "out of the range of the
+  learning set interval"), whichever ``data.test_region`` trained with.
 - joint RMS error: sqrt(mean over points and joints of (q_hat - q)^2), rad.
 - position error: |x - f(q_hat)| per point, metres (the arm's fk).
 - |z| at the outputs: |g(q_hat; q0)| with the dataset's q0 for that point;
@@ -27,7 +31,7 @@ import numpy as np
 import torch
 
 from .checkpoint import CheckpointError
-from .config import Config
+from .config import Config, config_from_dict, config_to_dict
 from .data import Dataset, build_datasets, load_dataset
 from .io import write_json
 from .kinematics import PlanarArm
@@ -131,6 +135,14 @@ def _datasets_for(cfg: Config, info: dict, data_dir: Optional[Path]):
     return train_ds, test_ds
 
 
+def _test_set(cfg: Config, region: str) -> Dataset:
+    """The test split of ``cfg`` laid out ``inside`` the training region or in
+    the band ``outside`` it (``data.test_region``; deterministic, cached)."""
+    d = config_to_dict(cfg)
+    d["data"]["test_region"] = region
+    return build_datasets(config_from_dict(d))[1]
+
+
 def evaluate_checkpoint(
     ckpt: str | Path,
     out_dir: Optional[str | Path] = None,
@@ -143,17 +155,28 @@ def evaluate_checkpoint(
     model, info, cfg = load_model(ckpt, device=device)
     arm = PlanarArm.from_config(cfg.arm)
     train_ds, test_ds = _datasets_for(cfg, info, Path(data_dir) if data_dir else None)
+    sets = {test_ds.meta.get("test_region", "inside"): test_ds}
+    for region in ("inside", "outside"):
+        if region not in sets:
+            sets[region] = _test_set(cfg, region)
+    test_ds = sets["inside"]
     q_train = predict(model, cfg, train_ds)
     q_test = predict(model, cfg, test_ds)
     tr = point_metrics(arm, train_ds.inputs, train_ds.targets, train_ds.q0, q_train)
     te = point_metrics(arm, test_ds.inputs, test_ds.targets, test_ds.q0, q_test)
+    out_ds = sets["outside"]
+    to = point_metrics(arm, out_ds.inputs, out_ds.targets, out_ds.q0, predict(model, cfg, out_ds))
     report = {
         "checkpoint": str(ckpt),
         "name": cfg.name,
         "sse": tr["sse"],
         "sset": te["sse"],
+        "sset_outside": to["sse"],
         "n_train": tr["points"],
         "n_test": te["points"],
+        "n_test_outside": to["points"],
+        "position_error_outside_m": to["position_error_m"],
+        "joint_rms_outside_rad": to["joint_rms_rad"],
         "joint_rms_rad": {"train": tr["joint_rms_rad"], "test": te["joint_rms_rad"]},
         "position_error_m": te["position_error_m"],
         "position_error_train_m": tr["position_error_m"],

@@ -81,20 +81,21 @@ def run_jobs(jobs: list, workers: int, progress: Optional[Callable[[str, int, in
 
 
 def ablation_jobs(base: dict, out: Path, max_iter: int) -> list:
-    """Both q0 readings x memory_delay {1, 0} x direct_input {off, on}, plus the static MLP."""
+    """Both q0 readings x memory_delay {1, 0} x direct_input {off, on}, the
+    output-layer memory (paper prose, on the presets' d = 0 network), plus the static MLP."""
     jobs = []
     for q0 in ("fixed", "previous"):
-        for d in (1, 0):
-            for di in (False, True):
-                over = [f"data.q0_mode={q0}", f"model.memory_delay={d}", f"model.direct_input={str(di).lower()}",
-                        f"train.max_iter={max_iter}", "train.target_sse=null"]
-                name = f"abl_{q0}_d{d}_{'di' if di else 'nodi'}"
-                jobs.append(Job(name, apply_overrides(base, over), str(out / name), "ablation",
-                                {"q0_mode": q0, "model": "mnn", "memory_delay": d, "direct_input": di}))
+        variants = [(d, di, False) for d in (1, 0) for di in (False, True)] + [(0, False, True)]
+        for d, di, om in variants:
+            over = [f"data.q0_mode={q0}", f"model.memory_delay={d}", f"model.direct_input={str(di).lower()}",
+                    f"model.output_memory={str(om).lower()}", f"train.max_iter={max_iter}", "train.target_sse=null"]
+            name = f"abl_{q0}_d{d}_{'di' if di else 'nodi'}" + ("_om" if om else "")
+            jobs.append(Job(name, apply_overrides(base, over), str(out / name), "ablation",
+                            {"q0_mode": q0, "model": "mnn", "memory_delay": d, "direct_input": di, "output_memory": om}))
         over = [f"data.q0_mode={q0}", "model.kind=mlp", f"train.max_iter={max_iter}", "train.target_sse=null"]
         name = f"abl_{q0}_mlp"
         jobs.append(Job(name, apply_overrides(base, over), str(out / name), "ablation",
-                        {"q0_mode": q0, "model": "mlp", "memory_delay": None, "direct_input": None}))
+                        {"q0_mode": q0, "model": "mlp", "memory_delay": None, "direct_input": None, "output_memory": None}))
     return jobs
 
 
@@ -193,7 +194,8 @@ def render_report(rep: dict, out: Path) -> str:
     L.append("## Table 1 (E1): training SSE and test SSET\n")
     L.append("| quantity | paper | ours |\n|---|---|---|")
     L.append(f"| SSE (training, {pe['n_train']} points) | {p['sse']} | {_fmt(pe['sse'])} |")
-    L.append(f"| SSET (test, {pe['n_test']} points) | {p['sset']} | {_fmt(pe['sset'])} |")
+    L.append(f"| SSET (test, {pe['n_test']} points inside the training region) | {p['sset']} | {_fmt(pe['sset'])} |")
+    L.append(f"| SSET (test, {pe['n_test_outside']} points in the band just outside it) | {p['sset']} (the paper's test: \"out of the range of the learning set\") | {_fmt(pe['sset_outside'])} |")
     L.append(f"| joint RMS error, test (rad) | - | {_fmt(pe['joint_rms_rad']['test'])} |")
     L.append(f"| position error, test: median / p95 / max (m) | - | {_fmt(pe['position_error_m']['median'])} / {_fmt(pe['position_error_m']['p95'])} / {_fmt(pe['position_error_m']['max'])} |")
     L.append(f"| max abs z at the outputs, test | - | {_fmt(pe['abs_z']['max'])} |")
@@ -233,12 +235,12 @@ def render_report(rep: dict, out: Path) -> str:
                      f" (None = exactly singular); end point outside the workspace by {_fmt(pc.get('end_outside_m'))} m.\n")
             L.append(f"\n![{case}](singular/fig_{case}.png)\n")
     L.append("## Ablation: the paper's ambiguous readings (paper preset, same seed)\n")
-    L.append("| q0 mode | model | memory_delay | direct_input | SSE | SSET | iterations | wall (s) |")
-    L.append("|---|---|---|---|---|---|---|---|")
+    L.append("| q0 mode | model | memory_delay | direct_input | output memory | SSE | SSET | iterations | wall (s) |")
+    L.append("|---|---|---|---|---|---|---|---|---|")
     for r in rep["ablation"]:
         lb = r["label"]
         L.append(f"| {lb['q0_mode']} | {lb['model']} | {_fmt(lb['memory_delay'])} | {_fmt(lb['direct_input'])} | "
-                 f"{_fmt(r['sse'])} | {_fmt(r['sset'])} | {r['iterations']} | {_fmt(r['wall_s'])} |")
+                 f"{_fmt(lb.get('output_memory'))} | {_fmt(r['sse'])} | {_fmt(r['sset'])} | {r['iterations']} | {_fmt(r['wall_s'])} |")
     L.append("\nCommand: `mnn ablation configs/paper.yaml --out runs/ablation`.\n")
     L.append("## Optimizers: iterations, evaluations and wall time to reach SSE 0.05 (paper preset, same seed)\n")
     L.append("| optimizer | reached | iterations | evaluations | wall (s) | final SSE | SSET |")

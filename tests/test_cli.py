@@ -117,7 +117,7 @@ def test_reproduce_quick_runs_end_to_end_and_writes_report(tmp_path):
     report = (tmp_path / "report.md").read_text()
     assert "Table 1" in report and "QUICK" in report
     rep = json.loads((tmp_path / "report.json").read_text())
-    assert rep["quick"] is True and len(rep["ablation"]) == 10 and len(rep["optimizers"]) == 5
+    assert rep["quick"] is True and len(rep["ablation"]) == 12 and len(rep["optimizers"]) == 5
     assert (tmp_path / "paper" / "fig5_tracking.png").exists()
 
 

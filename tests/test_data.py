@@ -24,6 +24,7 @@ from mnn_torch.data import (
     load_dataset,
     save_dataset,
 )
+from mnn_torch.config import config_from_dict
 from mnn_torch.kinematics import PlanarArm
 
 ARRAYS = ("inputs", "targets", "q0", "sequence")
@@ -390,3 +391,41 @@ def test_load_npz_with_wrong_array_kinds_raises_dataset_error(tmp_path, kind):
     p = _write_npz(tmp_path / f"{kind}.npz", **_foreign(kind))
     with pytest.raises(DatasetError):
         load_dataset(p)
+
+
+def test_outside_test_set_lies_in_the_documented_band_beyond_the_training_sector():
+    from mnn_torch.data import OutsideBand, Sector
+
+    cfg = config_from_dict({"data": {"train_points": 60, "test_points": 60, "sequence_length": 10, "test_region": "outside"}})
+    _, te, _ = build_datasets(cfg, use_cache=False)
+    assert te.meta["test_region"] == "outside" and len(te) > 0
+    x = te.inputs[:, :2]
+    r, ang = np.hypot(x[:, 0], x[:, 1]), np.degrees(np.arctan2(x[:, 1], x[:, 0]))
+    # the band by hand: angles [-10, 100] deg, radii [0.55 - 0.025, 3.45 + 0.025] m, not in [0, 90] x [0.55, 3.45]
+    in_wide = (ang >= -10 - 1e-9) & (ang <= 100 + 1e-9) & (r >= 0.525 - 1e-12) & (r <= 3.475 + 1e-12)
+    in_train = (ang >= 0) & (ang <= 90) & (r >= 0.55) & (r <= 3.45)
+    assert in_wide.all() and not in_train.any()
+    assert (r >= 0.5).all() and (r <= 3.5).all()  # within the arm's reach
+    band = OutsideBand.from_config(cfg)
+    assert band.outer == Sector(0.525, 3.475, math.radians(-10), math.radians(100))
+    # both sides of the quadrant are used
+    assert (ang < 0).any() and (ang > 90).any()
+
+
+def test_test_region_is_validated_and_inside_keeps_the_old_cache_key():
+    from mnn_torch.config import ConfigError
+    from mnn_torch.data import data_hash
+
+    with pytest.raises(ConfigError, match="data.test_region"):
+        config_from_dict({"data": {"test_region": "beyond"}})
+    with pytest.raises(ConfigError, match="data.test_region"):
+        config_from_dict({"data": {"test_region": "outside", "region": {"angle_min_deg": 0, "angle_max_deg": 350}}})
+    inside, outside = config_from_dict({}), config_from_dict({"data": {"test_region": "outside"}})
+    assert data_hash(inside) != data_hash(outside)
+    # the key of the default is computed without the new field (checkpoints made before it still evaluate)
+    from mnn_torch.config import config_to_dict, content_hash
+    from mnn_torch.data import FORMAT_VERSION
+
+    full = config_to_dict(inside)
+    old = {k: v for k, v in full["data"].items() if k != "test_region"}
+    assert data_hash(inside) == content_hash({"v": FORMAT_VERSION, "arm": full["arm"], "data": old})

@@ -295,3 +295,23 @@ def test_output_memory_trains_resumes_evaluates_and_exports(tmp_path):
                                "train.checkpoint_every=3", "train.gradient=adjoint"])
     resumed = train(cfg9, tr, te, tmp_path / "run", resume=tmp_path / "run" / "last.ckpt", make_plot=False)
     assert resumed.summary["iterations"] == 9
+
+
+@pytest.mark.parametrize("trained_with", ["inside", "outside"])
+def test_eval_reports_sset_inside_and_sset_outside_whichever_test_region_trained(tmp_path, trained_with):
+    from mnn_torch.data import Sector
+    from mnn_torch.train import load_model
+
+    cfg = load_config(DEBUG, ["train.max_iter=3", "model.memory_delay=0", f"data.test_region={trained_with}"])
+    tr, te, _ = build_datasets(cfg)
+    train(cfg, tr, te, tmp_path / "run", make_plot=False)
+    rep = evaluate_checkpoint(tmp_path / "run" / "last.ckpt", control=False)
+    model, _, _ = load_model(tmp_path / "run" / "last.ckpt")
+    params = ref.mnn_params(model)
+    sets = {r: build_datasets(load_config(DEBUG, [f"data.test_region={r}"]))[1] for r in ("inside", "outside")}
+    sector = Sector.from_config(cfg)
+    assert sector.contains(sets["inside"].inputs[:, :2]).all() and not sector.contains(sets["outside"].inputs[:, :2]).any()
+    for key, ds in (("sset", sets["inside"]), ("sset_outside", sets["outside"])):
+        q = np.concatenate([ref.mnn_forward(ds.inputs[s, None, :], params, delay=0)[:, 0] for s in ds.sequence_slices()])
+        assert rep[key] == pytest.approx(_sse_numpy(q, ds.targets), rel=1e-10)
+    assert rep["n_test_outside"] == len(sets["outside"]) and rep["n_test"] == len(sets["inside"])
