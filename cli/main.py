@@ -253,13 +253,21 @@ def eval_cmd(
     data: Optional[Path] = typer.Option(None, "--data", help="Folder with train.npz/test.npz (default: rebuild from the checkpoint's config)."),
     device: str = typer.Option("cpu", "--device", help="cpu or cuda[:N]."),
     no_control: bool = typer.Option(False, "--no-control", help="Skip the E3 controller runs."),
+    plant: Optional[str] = typer.Option(None, "--plant", help="E3 plant, ideal or mujoco (default: the checkpoint's eval.control.plant)."),
+    compensation: Optional[str] = typer.Option(
+        None, "--compensation", help="E3 motor torque: none, gravity or computed_torque (default: the checkpoint's)."
+    ),
+    animate: bool = typer.Option(False, "--animate", help="Also write an animated GIF and a filmstrip PNG per E3 case (needs --out)."),
     as_json: bool = typer.Option(False, "--json", help="Print one JSON object."),
 ):
     """Table 1 (SSE, SSET) and the tracking experiments the checkpoint's config names."""
     from mnn_torch.evaluate import evaluate_checkpoint
 
     _check_device("--device", device)
-    rep = evaluate_checkpoint(ckpt, out_dir=out, device=device, data_dir=data, control=not no_control)
+    if animate and out is None:
+        raise UsageFailure("--animate needs --out (the folder for the GIFs)")
+    rep = evaluate_checkpoint(ckpt, out_dir=out, device=device, data_dir=data, control=not no_control,
+                              plant=plant, compensation=compensation, animate=animate)
     if as_json:
         _print_json(rep)
         return

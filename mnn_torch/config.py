@@ -54,6 +54,11 @@ class ArmConfig:
     lengths: list = field(default_factory=lambda: [2.0, 1.0, 0.5])
     # a_i of phi (eq. 5); null = all ones (the paper gives no values).
     weights: Optional[list] = None
+    # Link masses (kg) for the MuJoCo plant (eval.control.plant: mujoco), each
+    # link a uniform rod; null = 1 kg per metre of link (a light aluminium
+    # tube; mnn_torch.control.sim_mujoco.LINEAR_DENSITY). Kinematics and the
+    # datasets do not depend on it.
+    masses: Optional[list] = None
 
 
 @dataclass
@@ -182,8 +187,25 @@ def _default_cases() -> list:
 
 @dataclass
 class ControlConfig:
-    # Plant: decoupled unit-inertia joints, q_ddot = tau, semi-implicit Euler
-    # with step dt. The paper gives no dynamics, gains or step.
+    # "ideal": decoupled unit-inertia joints, q_ddot = tau, semi-implicit Euler
+    # with step dt (the paper gives no dynamics, gains or step; this isolates
+    # the control laws). "mujoco": the arm in MuJoCo, uniform-rod links of
+    # arm.masses, same step (mnn_torch/control/sim_mujoco.py).
+    plant: str = "ideal"
+    # Gravity along -x2 (the arm in a vertical plane, x2 up); null = the
+    # plant's own: off for ideal (it has no gravity), on for mujoco.
+    gravity: Optional[bool] = None
+    # How a law's output u reaches the motors: "none" (tau = u), "gravity"
+    # (tau = u + g(q)) or "computed_torque" (tau = M(q) u + c + g, which turns
+    # the real arm into the ideal plant). Every mode is tau = u on the ideal plant.
+    compensation: str = "gravity"
+    # MuJoCo plant: reflected rotor inertia of each joint's drive (kg m^2),
+    # added to the diagonal of M(q). 1 = the ideal plant's unit inertia, so the
+    # MuJoCo arm is today's plant plus the links' inertia, coupling and
+    # gravity. With 0 (bare links) every law, tuned for unit inertia, is
+    # unstable at dt = 1 ms: the last link's inertia about its joint is
+    # 0.04 kg m^2, and kd dt / I > 1.
+    armature: float = 1.0
     dt: float = 0.001
     # Time to traverse a case's path (s); the desired point moves linearly.
     duration: float = 2.0
@@ -234,6 +256,7 @@ class Config:
 _LIST_ELEM = {
     ("ArmConfig", "lengths"): float,
     ("ArmConfig", "weights"): float,
+    ("ArmConfig", "masses"): float,
     ("DataConfig", "z_range"): float,
     ("DataConfig", "home"): float,
     ("ModelConfig", "hidden"): int,
@@ -416,6 +439,10 @@ def validate(cfg: Config) -> None:
         _need(len(a.weights) == len(a.lengths), "arm.weights", f"needs one weight per link ({len(a.lengths)}), got {len(a.weights)}")
         for i, v in enumerate(a.weights):
             _need(v > 0, f"arm.weights[{i}]", f"must be positive, got {v}")
+    if a.masses is not None:
+        _need(len(a.masses) == len(a.lengths), "arm.masses", f"needs one mass per link ({len(a.lengths)}), got {len(a.masses)}")
+        for i, v in enumerate(a.masses):
+            _need(v > 0, f"arm.masses[{i}]", f"must be positive (kg), got {v}")
     n = len(a.lengths)
     r_lo, total = _reach(a.lengths)
 
@@ -485,6 +512,11 @@ def validate(cfg: Config) -> None:
         _need(e.line.samples >= 2, "eval.line.samples", f"must be >= 2, got {e.line.samples}")
     c = e.control
     if c is not None:
+        _choice(c.plant, "eval.control.plant", ("ideal", "mujoco"))
+        _need(not (c.plant == "ideal" and c.gravity), "eval.control.gravity",
+              "the ideal plant has no gravity: use plant: mujoco, or gravity: false / null")
+        _choice(c.compensation, "eval.control.compensation", ("none", "gravity", "computed_torque"))
+        _need(c.armature >= 0, "eval.control.armature", f"must be >= 0 (kg m^2), got {c.armature}")
         for key in ("dt", "duration", "kp", "kv", "kp_joint", "kd_joint", "speed_limit"):
             _need(getattr(c, key) > 0, f"eval.control.{key}", f"must be positive, got {getattr(c, key)}")
         _need(c.hold >= 0, "eval.control.hold", f"must be >= 0, got {c.hold}")

@@ -307,7 +307,8 @@ def build_split(cfg: Config, split: str, progress: Optional[Callable[[int, int],
 def data_hash(cfg: Config) -> str:
     """Cache key: everything that determines the built sets."""
     full = config_to_dict(cfg)
-    return content_hash({"v": FORMAT_VERSION, "arm": full["arm"], "data": full["data"]})
+    arm = {k: v for k, v in full["arm"].items() if k != "masses"}  # dynamics only, not in the sets
+    return content_hash({"v": FORMAT_VERSION, "arm": arm, "data": full["data"]})
 
 
 def save_dataset(ds: Dataset, path: Path) -> None:

@@ -20,6 +20,7 @@ Definitions used in every report:
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from pathlib import Path
 from typing import Optional
@@ -28,7 +29,7 @@ import numpy as np
 import torch
 
 from .checkpoint import CheckpointError
-from .config import Config
+from .config import Config, ConfigError, validate
 from .data import Dataset, build_datasets, load_dataset
 from .kinematics import PlanarArm
 from .model import sse_loss
@@ -138,9 +139,18 @@ def evaluate_checkpoint(
     data_dir: Optional[str | Path] = None,
     plots: bool = True,
     control: bool = True,
+    plant: Optional[str] = None,
+    compensation: Optional[str] = None,
+    animate: bool = False,
 ) -> dict:
-    """Everything ``mnn eval`` reports, as one JSON-able dict (plots into out_dir)."""
+    """Everything ``mnn eval`` reports, as one JSON-able dict (plots into out_dir).
+
+    plant, compensation: override the checkpoint's ``eval.control.plant`` /
+    ``compensation`` (E3). animate: also write an animated GIF and a
+    filmstrip PNG per E3 case into out_dir.
+    """
     model, info, cfg = load_model(ckpt, device=device)
+    cfg = _with_control_overrides(cfg, plant, compensation)
     arm = PlanarArm.from_config(cfg.arm)
     train_ds, test_ds = _datasets_for(cfg, info, Path(data_dir) if data_dir else None)
     q_train = predict(model, cfg, train_ds)
@@ -178,28 +188,51 @@ def evaluate_checkpoint(
             report["plots"].append(str(plot_tracking(lt["e"][:, 0], lt["e"][:, 1], lt["z"], out / "fig5_tracking.png")))
             report["plots"].append(str(plot_postures(arm, lt["q"], lt["x_d"], out / "fig5_postures.png")))
     if control and cfg.eval.control is not None:
-        report["tracking"].update(_control_cases(model, cfg, arm, home, out if plots else None, report))
+        report["tracking"].update(_control_cases(model, cfg, arm, home, out if plots else None, report, animate and out is not None))
     if out is not None:
         (out / "eval.json").write_text(json.dumps(report, indent=2, sort_keys=True))
     return report
 
 
-def _control_cases(model, cfg: Config, arm: PlanarArm, home: list, out: Optional[Path], report: dict) -> dict:
+def _with_control_overrides(cfg: Config, plant: Optional[str], compensation: Optional[str]) -> Config:
+    """The config with eval.control.plant / compensation replaced, validated again."""
+    if plant is None and compensation is None:
+        return cfg
+    if cfg.eval.control is None:
+        raise ConfigError("--plant / --compensation: the checkpoint's config has no eval.control (E3) section")
+    c = cfg.eval.control
+    c = dataclasses.replace(c, plant=c.plant if plant is None else plant, compensation=c.compensation if compensation is None else compensation)
+    cfg = dataclasses.replace(cfg, eval=dataclasses.replace(cfg.eval, control=c))
+    validate(cfg)
+    return cfg
+
+
+def _control_cases(model, cfg: Config, arm: PlanarArm, home: list, out: Optional[Path], report: dict, animate: bool = False) -> dict:
     """E3: every configured controller on every case, from the same start posture."""
     from . import control as ctl
 
     results = {}
     c = cfg.eval.control
     controllers = ctl.make_controllers(arm, c, ik_fn=network_ik(model, arm.n))
+    plant = ctl.make_plant(arm, c, cfg.arm.masses)
+    report["plant"] = ctl.plant_info(plant, c)
     for case in c.cases:
-        res = ctl.run_case(arm, case, c, controllers, torch.as_tensor(home, dtype=torch.float64))
+        res = ctl.run_case(arm, case, c, controllers, torch.as_tensor(home, dtype=torch.float64), plant=plant)
         d = res.to_dict()
         results[case.name] = {**d["controllers"], "path": d["path"]}
+        unstable = {k: m.get("reason") for k, m in d["controllers"].items() if m.get("unstable")}
         if out is not None:
             from .plots import plot_case
 
-            unstable = {k: m.get("reason") for k, m in d["controllers"].items() if m.get("unstable")}
             report["plots"].append(
                 str(plot_case(case.name, res.plot_traces(), out / f"fig_{case.name}.png", unstable=unstable, reach=arm.reach()))
             )
+        if animate:
+            from .animate import animate_case, filmstrip_case
+
+            title = f"Case {case.name}, {plant.name} plant"
+            report.setdefault("animations", []).append(
+                str(animate_case(arm, res.traces, out / f"anim_{case.name}.gif", title=title, unstable=unstable))
+            )
+            report["plots"].append(str(filmstrip_case(arm, res.traces, out / f"filmstrip_{case.name}.png", title=title, unstable=unstable)))
     return results

@@ -7,20 +7,24 @@ Where each part lives:
     controllers.py  the desired path and the control laws: RMRC (eq. 11), DLS,
                     the pseudo-inverse rate (eq. 1) and the neural position
                     controller; plain arrays and gains, no config objects
-    experiment.py   the E3 cases from the config: controllers, initial
+    experiment.py   the E3 cases from the config: plant, controllers, initial
                     posture, the runs and their metrics
+    sim_mujoco.py   the physics plant: the arm as a generated MJCF in MuJoCo
+                    (imported only when eval.control.plant is mujoco)
 
 The names below are re-exported so ``from mnn_torch.control import RMRC``
 works.
 """
 
-from .controllers import DLS, RMRC, LinePath, NeuralController, PseudoInverse
+from .controllers import DLS, RMRC, Compensated, LinePath, NeuralController, PseudoInverse
 from .experiment import (
     CaseResult,
     case_path,
     exact_inverse,
     initial_posture,
     make_controllers,
+    make_plant,
+    plant_info,
     oscillation_hz,
     path_conditioning,
     run_case,
@@ -38,8 +42,11 @@ __all__ = [
     "DLS",
     "PseudoInverse",
     "NeuralController",
+    "Compensated",
     "case_path",
     "make_controllers",
+    "make_plant",
+    "plant_info",
     "exact_inverse",
     "initial_posture",
     "simulate",

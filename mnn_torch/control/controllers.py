@@ -27,6 +27,17 @@ config onto them. Each has ``reset(q_init, path)`` and
                       linearly in time between them, and tau = Kp_j (q_d - q) -
                       Kd_j qd. The map is any callable ``ik_fn(x (S, 2)) -> q (S, n)``.
 
+On a plant with dynamics the law's output u reaches the motors through
+:class:`Compensated`: ``none`` applies u as the joint torque, ``gravity`` adds
+the plant's gravity torque g(q), ``computed_torque`` applies M(q) u + c(q, qd)
++ g(q) (the plant's inverse dynamics with u as the joint acceleration).
+Eq. (11) as the paper writes it, tau = Kv (J^-1 Kp (X_d - X) - q_dot), is a
+velocity servo on a unit-inertia joint: on a real arm that is the
+``computed_torque`` mode (with it MuJoCo reproduces the ideal plant's run);
+``gravity`` is eq. (11) used as a torque law on the real arm, the common
+industrial reading (a joint velocity loop of gain Kv, gravity held by the
+drive).
+
 The desired path (:class:`LinePath`): x_d(t) moves linearly from ``start`` to
 ``end`` in ``duration`` seconds and then holds ``end`` for ``hold`` seconds.
 """
@@ -43,9 +54,11 @@ from ..kinematics import PlanarArm
 from ..solvers import dls_rate, pinv_rate
 from .plant import DTYPE, as_vector
 
-__all__ = ["LinePath", "RMRC", "DLS", "PseudoInverse", "NeuralController", "IKFn"]
+__all__ = ["LinePath", "RMRC", "DLS", "PseudoInverse", "NeuralController", "Compensated", "COMPENSATIONS", "IKFn"]
 
 IKFn = Callable[[torch.Tensor], torch.Tensor]
+# How a law's output u becomes the motor torque (see the module docstring).
+COMPENSATIONS = ("none", "gravity", "computed_torque")
 
 
 @dataclass
@@ -202,3 +215,33 @@ class NeuralController:
     def __call__(self, t: float, q: torch.Tensor, qd: torch.Tensor, x_des: torch.Tensor) -> torch.Tensor:
         """q, qd: (n,); x_des is not used (the path was sampled at reset). Returns: tau (n,)."""
         return self.kp * (self.desired_joints(t) - q) - self.kd * qd
+
+
+class Compensated:
+    """A control law whose output u reaches the motors through the plant's dynamics.
+
+    mode ``none``: tau = u; ``gravity``: tau = u + g(q); ``computed_torque``:
+    tau = M(q) u + c(q, qd) + g(q) = ``plant.inverse_dynamics(q, qd, u)``.
+    ``plant`` is anything with ``gravity(q)`` and ``inverse_dynamics(q, qd,
+    qdd)`` (:class:`~mnn_torch.control.plant.IdealPlant`, where every mode is
+    tau = u, or :class:`~mnn_torch.control.sim_mujoco.MujocoPlant`).
+    """
+
+    def __init__(self, law: Callable, plant, mode: str):
+        if mode not in COMPENSATIONS:
+            raise ValueError(f"compensation must be one of {', '.join(COMPENSATIONS)}, got {mode!r}")
+        self.law, self.plant, self.mode = law, plant, mode
+
+    def reset(self, q_init: torch.Tensor, path=None) -> None:
+        reset = getattr(self.law, "reset", None)
+        if reset is not None:
+            reset(q_init, path)
+
+    def __call__(self, t: float, q: torch.Tensor, qd: torch.Tensor, x_des: torch.Tensor) -> torch.Tensor:
+        """q, qd: (n,), x_des: (2,). Returns: the motor torque (n,)."""
+        u = torch.as_tensor(self.law(t, q, qd, x_des), dtype=DTYPE)
+        if self.mode == "none" or not bool(torch.isfinite(u).all()):
+            return u
+        if self.mode == "gravity":
+            return u + self.plant.gravity(q)
+        return self.plant.inverse_dynamics(q, qd, u)

@@ -35,8 +35,8 @@ import torch
 from ..config import CaseConfig, ControlConfig
 from ..kinematics import PlanarArm
 from ..solvers import nearest_reachable, solve_extended
-from .controllers import DLS, RMRC, IKFn, LinePath, NeuralController, PseudoInverse
-from .plant import DTYPE, SimResult, as_vector, simulate
+from .controllers import DLS, RMRC, Compensated, IKFn, LinePath, NeuralController, PseudoInverse
+from .plant import DTYPE, IdealPlant, SimResult, as_vector, simulate
 
 __all__ = [
     "case_path",
@@ -48,6 +48,8 @@ __all__ = [
     "trace_metrics",
     "path_conditioning",
     "CaseResult",
+    "make_plant",
+    "plant_info",
     "run_case",
 ]
 
@@ -260,25 +262,60 @@ class CaseResult:
         return {k: (s.x_des, s.x) for k, s in self.traces.items()}
 
 
+def make_plant(arm: PlanarArm, cfg: ControlConfig, masses: Optional[Sequence[float]] = None):
+    """The plant ``cfg.plant`` names, stepping cfg.dt: ideal or the arm in MuJoCo.
+
+    masses: the link masses (kg) of the MuJoCo arm (``arm.masses``; None = uniform
+    rods of :data:`~mnn_torch.control.sim_mujoco.LINEAR_DENSITY`). ``cfg.gravity``
+    null = on for MuJoCo.
+    """
+    if cfg.plant == "ideal":
+        if cfg.gravity:
+            raise ValueError("the ideal plant has no gravity (eval.control.gravity must be false or null)")
+        return IdealPlant(arm.n, cfg.dt)
+    if cfg.plant == "mujoco":
+        from .sim_mujoco import MujocoPlant
+
+        gravity = True if cfg.gravity is None else bool(cfg.gravity)
+        return MujocoPlant.planar([float(l) for l in arm.lengths], masses, cfg.dt, gravity, cfg.armature)
+    raise ValueError(f"unknown plant {cfg.plant!r}: use ideal or mujoco")
+
+
+def plant_info(plant, cfg: ControlConfig) -> dict:
+    """What ran the E3 cases, JSON-able: kind, gravity, compensation, dt (s), link masses (kg)."""
+    info = {"kind": plant.name, "gravity": plant.gravity_on, "compensation": cfg.compensation, "dt": plant.dt}
+    if plant.name == "mujoco":
+        info["masses"] = [float(v) for v in plant.model.body_mass[1:]]
+        info["armature"] = [float(v) for v in plant.model.dof_armature]
+    return info
+
+
 def run_case(
     arm: PlanarArm,
     case: CaseConfig,
     cfg: ControlConfig,
     controllers: Mapping[str, Callable],
     q_home: torch.Tensor,
+    plant=None,
 ) -> CaseResult:
     """Run every controller on one case from the same initial posture.
 
     q_home: (n,) warm start of the initial constrained IK (selects the branch).
+    plant: the plant of every run (default :class:`IdealPlant`); each law's
+    output reaches its motors through :class:`Compensated` with
+    ``cfg.compensation`` (every mode is the identity on the ideal plant).
     Returns: :class:`CaseResult`.
     """
+    if plant is None:
+        plant = IdealPlant(arm.n, cfg.dt)
     path = case_path(case, cfg)
     q_start, start_ok = initial_posture(arm, path.start, q_home)
     info = path_conditioning(arm, path, q_start)
     info.update(q_start=[float(v) for v in q_start], start_converged=start_ok)
     result = CaseResult(case.name, [float(v) for v in case.start], [float(v) for v in case.end], path=info)
     for name, ctl in controllers.items():
-        sim = simulate(arm, ctl, q_start, path, path.t_end, cfg.dt, cfg.speed_limit)
+        law = Compensated(ctl, plant, cfg.compensation)
+        sim = simulate(arm, law, q_start, path, path.t_end, cfg.dt, cfg.speed_limit, plant=plant)
         result.metrics[name] = trace_metrics(arm, sim, path, cfg.osc_amplitude, cfg.osc_max_hz)
         result.traces[name] = sim
     return result

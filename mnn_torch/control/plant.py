@@ -56,6 +56,7 @@ class IdealPlant:
     """Decoupled unit-inertia joints q_ddot = tau, semi-implicit Euler with step dt."""
 
     name = "ideal"
+    gravity_on = False
 
     def __init__(self, n: int, dt: float):
         if not (dt > 0 and math.isfinite(dt)):
