@@ -25,9 +25,9 @@ link lengths and masses, and :class:`MujocoPlant` compiles it
   the two plants differ only by the dynamics (with computed torque they give
   the same run to round-off; ``tests/test_sim_mujoco.py``).
 
-MuJoCo resets a simulation whose acceleration, velocity or position blow up
-(its "bad qacc" warnings); :meth:`MujocoPlant.step` reports that as a
-non-finite state, so the run stops with reason ``"non-finite"`` instead of
+MuJoCo resets a simulation whose acceleration, velocity or position blow up,
+and zeroes a huge control (its "bad qacc / qvel / qpos / ctrl" warnings);
+:meth:`MujocoPlant.step` reports either as a non-finite state, so the run stops with reason ``"non-finite"`` instead of
 restarting silently from the reset posture.
 """
 
@@ -156,7 +156,8 @@ class MujocoPlant:
 
     def _bad_count(self) -> int:
         w = self.data.warning
-        return sum(int(w[k].number) for k in (mujoco.mjtWarning.mjWARN_BADQACC, mujoco.mjtWarning.mjWARN_BADQVEL, mujoco.mjtWarning.mjWARN_BADQPOS))
+        kinds = (mujoco.mjtWarning.mjWARN_BADQACC, mujoco.mjtWarning.mjWARN_BADQVEL, mujoco.mjtWarning.mjWARN_BADQPOS, mujoco.mjtWarning.mjWARN_BADCTRL)
+        return sum(int(w[k].number) for k in kinds)
 
     def reset(self, q: torch.Tensor, qd: torch.Tensor) -> None:
         mujoco.mj_resetData(self.model, self.data)
