@@ -34,7 +34,11 @@ train:
 eval:
   line: null
   control:
-    dt: 0.001              # s; plant q_ddot = tau, semi-implicit Euler
+    plant: ideal           # q_ddot = tau; mujoco (mnn eval --plant mujoco): the arm in MuJoCo
+    gravity: null          # null: off for ideal, on (along -x2, vertical plane) for mujoco
+    compensation: gravity  # mujoco motor torque: law + g(q); none; computed_torque
+    armature: 1.0          # kg m^2 per joint drive (mujoco): the ideal plant's unit inertia
+    dt: 0.001              # s; the step of either plant (semi-implicit Euler)
     duration: 2.0          # s to traverse each path
     hold: 0.5              # s holding the end point
     kp: 20.0               # eq. (11) gains Kp, Kv (scalar diagonal)

@@ -157,8 +157,12 @@ def reproduce(
     results = run_jobs(jobs, workers, progress)
     by_name = {r["name"]: r for r in results}
     evals = {}
-    for name in ("paper", "singular"):
-        evals[name] = evaluate_checkpoint(Path(by_name[name]["out"]) / "best.ckpt", out_dir=out / name)
+    evals["paper"] = evaluate_checkpoint(Path(by_name["paper"]["out"]) / "best.ckpt", out_dir=out / "paper")
+    singular_ckpt = Path(by_name["singular"]["out"]) / "best.ckpt"
+    evals["singular"] = evaluate_checkpoint(singular_ckpt, out_dir=out / "singular", animate=True)
+    # E3 again on the arm in MuJoCo (gravity on, gravity compensation): the same
+    # laws and gains on an arm with inertia, coupling and gravity.
+    evals["singular_mujoco"] = evaluate_checkpoint(singular_ckpt, out_dir=out / "singular_mujoco", plant="mujoco", animate=True)
     wall = time.perf_counter() - t_start
     report = {
         "paper": PAPER,
@@ -178,6 +182,18 @@ def reproduce(
     (out / "report.json").write_text(json.dumps(report, indent=2, sort_keys=True, default=str))
     (out / "report.md").write_text(render_report(report, out))
     return report
+
+
+def _plant_line(info: dict) -> str:
+    """One line on the plant that ran E3 (eval.json's "plant")."""
+    if info.get("kind") != "mujoco":
+        return "decoupled unit-inertia joints q_ddot = tau, semi-implicit Euler, dt " + _fmt(info.get("dt")) + " s"
+    return (f"MuJoCo, uniform-rod links of {', '.join(_fmt(m) for m in info.get('masses', []))} kg, drive armature "
+            f"{_fmt((info.get('armature') or [None])[0])} kg m^2, gravity {'on (along -x2)' if info.get('gravity') else 'off'}, "
+            f"motor torque = {_TORQUE.get(info.get('compensation'), '?')}, dt {_fmt(info.get('dt'))} s")
+
+
+_TORQUE = {"none": "the law's output u", "gravity": "u + g(q) (gravity compensation)", "computed_torque": "M(q) u + c + g (computed torque)"}
 
 
 def render_report(rep: dict, out: Path) -> str:
@@ -212,25 +228,37 @@ def render_report(rep: dict, out: Path) -> str:
         L.append(f"\nPaper: {p['fig5']}.\n")
         L.append("![Fig. 5](paper/fig5_tracking.png)\n\n![postures](paper/fig5_postures.png)\n")
     if se is not None:
+        sm = o.get("singular_mujoco")
+        runs = [("ideal", "singular", se)] + ([("mujoco", "singular_mujoco", sm)] if sm is not None else [])
         L.append("## Figs. 6-8 (E3): RMRC vs neural near singularities (arm l = (2, 0.5, 0.5))\n")
         L.append(f"Singular preset: SSE {_fmt(se['sse'])}, SSET {_fmt(se['sset'])}. Command: "
-                 "`mnn train configs/singular.yaml --out runs/singular && mnn eval runs/singular/best.ckpt --out runs/singular`.\n")
-        for case, res in se["tracking"].items():
+                 "`mnn train configs/singular.yaml --out runs/singular && mnn eval runs/singular/best.ckpt --out runs/singular --animate`"
+                 " (`--plant mujoco` for the MuJoCo rows).\n")
+        for kind, _, ev in runs:
+            L.append(f"- plant `{kind}`: {_plant_line(ev.get('plant', {}))}")
+        L.append("")
+        for case in se["tracking"]:
             if case == "line":
                 continue
             L.append(f"### {case}\n\nPaper: {p.get(case, '-')}.\n")
-            ctrls = res
-            L.append("| controller | max dev (m) | RMS dev (m) | final error (m) | max joint speed (rad/s) | unstable | reason |")
-            L.append("|---|---|---|---|---|---|---|")
-            for name, m in ctrls.items():
+            L.append("| controller | plant | max dev (m) | RMS dev (m) | final error (m) | max joint speed (rad/s) | oscillation (Hz) | unstable | reason |")
+            L.append("|---|---|---|---|---|---|---|---|---|")
+            for name, m in se["tracking"][case].items():
                 if not isinstance(m, dict) or "max_dev_m" not in m:
                     continue
-                L.append(f"| {name} | {_fmt(m['max_dev_m'])} | {_fmt(m['rms_dev_m'])} | {_fmt(m['final_error_m'])} | "
-                         f"{_fmt(m['max_joint_speed'])} | {_fmt(m['unstable'])} | {m.get('reason') or '-'} |")
-            pc = res.get("path", {})
+                for kind, _, ev in runs:
+                    mm = ev["tracking"].get(case, {}).get(name)
+                    if mm is None:
+                        continue
+                    L.append(f"| {name} | {kind} | {_fmt(mm['max_dev_m'])} | {_fmt(mm['rms_dev_m'])} | {_fmt(mm['final_error_m'])} | "
+                             f"{_fmt(mm['max_joint_speed'])} | {_fmt(mm['oscillation_hz'])} | {_fmt(mm['unstable'])} | {mm.get('reason') or '-'} |")
+            pc = se["tracking"][case].get("path", {})
             L.append(f"\ncond(J_F) along the desired path: max {_fmt(pc.get('cond_JF_max'))}, at the end {_fmt(pc.get('cond_JF_end'))}"
                      f" (None = exactly singular); end point outside the workspace by {_fmt(pc.get('end_outside_m'))} m.\n")
-            L.append(f"\n![{case}](singular/fig_{case}.png)\n")
+            for kind, folder, ev in runs:
+                L.append(f"\n![{case} {kind}]({folder}/fig_{case}.png)\n")
+                if (out / folder / f"anim_{case}.gif").exists():
+                    L.append(f"![{case} {kind} animation]({folder}/anim_{case}.gif)\n\n![{case} {kind} filmstrip]({folder}/filmstrip_{case}.png)\n")
     L.append("## Ablation: the paper's ambiguous readings (paper preset, same seed)\n")
     L.append("| q0 mode | model | memory_delay | direct_input | SSE | SSET | iterations | wall (s) |")
     L.append("|---|---|---|---|---|---|---|---|")
