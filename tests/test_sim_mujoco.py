@@ -260,3 +260,55 @@ def test_mnn_eval_plant_mujoco_animate_writes_the_same_keys_the_plant_and_one_gi
     assert bad.exit_code == 2 and "--out" in bad.output
     bad = runner.invoke(app, ["eval", ckpt, "--plant", "bullet"])
     assert bad.exit_code == 2 and "eval.control.plant" in bad.output
+
+
+# ------------------------------------------------------------ URDF arms
+TRI_URDF = """<?xml version="1.0"?>
+<robot name="tri">
+  <link name="base"/>
+  <link name="l1"><inertial><origin xyz="0.01 0 0.2" rpy="0 0 0"/><mass value="2.0"/>
+    <inertia ixx="0.03" ixy="0" ixz="0" iyy="0.031" iyz="0" izz="0.004"/></inertial></link>
+  <link name="l2"><inertial><origin xyz="0 0.02 0.15" rpy="0.1 0 0"/><mass value="1.2"/>
+    <inertia ixx="0.012" ixy="0" ixz="0" iyy="0.011" iyz="0" izz="0.002"/></inertial></link>
+  <link name="l3"><inertial><origin xyz="0.03 0 0.1" rpy="0 0 0"/><mass value="0.6"/>
+    <inertia ixx="0.004" ixy="0" ixz="0" iyy="0.005" iyz="0" izz="0.001"/></inertial></link>
+  <link name="tip"/>
+  <joint name="j1" type="revolute"><parent link="base"/><child link="l1"/><origin xyz="0 0 0.1" rpy="0 0 0"/>
+    <axis xyz="0 0 1"/><limit lower="-3" upper="3" effort="100" velocity="10"/></joint>
+  <joint name="j2" type="revolute"><parent link="l1"/><child link="l2"/><origin xyz="0 0 0.4" rpy="0.3 0 0"/>
+    <axis xyz="0 1 0"/><limit lower="-3" upper="3" effort="100" velocity="10"/></joint>
+  <joint name="j3" type="revolute"><parent link="l2"/><child link="l3"/><origin xyz="0.05 0 0.35" rpy="0 0.2 0.1"/>
+    <axis xyz="1 0 0"/><limit lower="-3" upper="3" effort="100" velocity="10"/></joint>
+  <joint name="tip_joint" type="fixed"><parent link="l3"/><child link="tip"/><origin xyz="0.1 0.02 0.3" rpy="0 0 0"/></joint>
+</robot>
+"""
+
+
+def test_a_urdf_arm_in_mujoco_has_pinocchios_kinematics_mass_matrix_and_gravity(tmp_path):
+    import pinocchio as pin
+
+    path = tmp_path / "tri.urdf"
+    path.write_text(TRI_URDF)
+    plant = MujocoPlant.from_urdf(path, "tip", 0.001, gravity=True, armature=0.1)
+    assert plant.n == 3 and plant.model.nu == 3 and plant.gravity_on and not plant.planar
+    model = pin.buildModelFromUrdf(str(path))
+    data = model.createData()
+    tip = model.getFrameId("tip")
+    for q in np.random.default_rng(0).uniform(-2.5, 2.5, size=(10, 3)):
+        pin.framesForwardKinematics(model, data, q)
+        M = pin.crba(model, data, q)
+        M = np.triu(M) + np.triu(M, 1).T  # crba fills the upper triangle
+        np.testing.assert_allclose(plant.end_effector(q), data.oMf[tip].translation, rtol=0, atol=1e-12)
+        np.testing.assert_allclose(plant.mass_matrix(q), M + 0.1 * np.eye(3), rtol=1e-10, atol=1e-12)
+        np.testing.assert_allclose(plant.gravity(q).numpy(), pin.computeGeneralizedGravity(model, data, q), rtol=1e-10, atol=1e-12)
+
+
+def test_a_urdf_link_that_moves_without_an_inertial_is_one_error_naming_it(tmp_path):
+    import re
+
+    path = tmp_path / "bad.urdf"
+    path.write_text(re.sub(r'<link name="l2"><inertial>.*?</inertial></link>', '<link name="l2"/>', TRI_URDF, flags=re.S))
+    with pytest.raises(ValueError, match="link 'l2' moves"):
+        MujocoPlant.from_urdf(path, "tip", 0.001, gravity=True)
+    with pytest.raises(ValueError, match="no link 'hand'"):
+        MujocoPlant.from_urdf(tmp_path / "bad.urdf", "hand", 0.001, gravity=True)

@@ -7,7 +7,9 @@ the kind of arm a roboticist would run them on.
 
 The model has one source: :func:`planar_arm_mjcf` generates the MJCF from the
 link lengths and masses, and :class:`MujocoPlant` compiles it
-(``mujoco.MjModel.from_xml_string``). Choices, all documented in the MJCF:
+(``mujoco.MjModel.from_xml_string``); a URDF arm is read by MuJoCo's own URDF
+loader with the URDF's inertials (:meth:`MujocoPlant.from_urdf`; motors added
+through ``MjSpec``). Choices for the planar arm, all documented in the MJCF:
 
 - Links are uniform thin rods: link i of length l_i and mass m_i has its
   centre of mass at l_i / 2 and the inertia m_i l_i^2 / 12 about its centre
@@ -128,7 +130,7 @@ class MujocoPlant:
 
     name = "mujoco"
 
-    def __init__(self, model):
+    def __init__(self, model, planar: bool = False):
         mj = require_mujoco()
         if model.nu != model.nv:
             raise ValueError(f"the model needs one motor per joint: nv = {model.nv}, nu = {model.nu}")
@@ -137,6 +139,7 @@ class MujocoPlant:
         self.scratch = mj.MjData(model)
         self.n = int(model.nv)
         self.dt = float(model.opt.timestep)
+        self.planar = bool(planar)  # the arm moves in the x-y plane (x, y) = (x1, x2)
         self.xml: Optional[str] = None
 
     @classmethod
@@ -146,13 +149,58 @@ class MujocoPlant:
         """The plant of a planar arm, compiled from :func:`planar_arm_mjcf`."""
         mj = require_mujoco()
         xml = planar_arm_mjcf(lengths, rod_masses(lengths, masses), dt, gravity, armature)
-        plant = cls(mj.MjModel.from_xml_string(xml))
+        plant = cls(mj.MjModel.from_xml_string(xml), planar=True)
         plant.xml = xml
         return plant
 
     @property
     def gravity_on(self) -> bool:
         return bool(np.any(self.model.opt.gravity != 0))
+
+    @classmethod
+    def from_urdf(cls, urdf, tip_link: str, dt: float, gravity: bool, armature: float = 0.0) -> "MujocoPlant":
+        """A URDF arm through MuJoCo's own URDF loader, with the URDF's inertials.
+
+        Every hinge joint gets a motor (gear 1, no control limit) and ``armature``;
+        an ``end_effector`` site sits at the origin of ``tip_link``. Gravity
+        (when on) is along -z, the URDF convention; the URDF's joint limits are
+        kept (MuJoCo enforces them as soft constraints); contacts are off, the
+        integrator is Euler with step dt. Static links are not fused, so every
+        URDF link is a body. A URDF link that moves but has no inertial (MuJoCo
+        would refuse a massless moving body) is one ValueError naming it.
+        """
+        mj = require_mujoco()
+        if not (dt > 0):
+            raise ValueError(f"dt must be positive, got {dt}")
+        try:
+            spec = mj.MjSpec.from_file(str(urdf))
+        except Exception as e:  # noqa: BLE001 - MuJoCo's parser errors become one ValueError
+            raise ValueError(f"{urdf}: MuJoCo cannot read it ({str(e).strip().splitlines()[0]})") from None
+        spec.compiler.fusestatic = False
+        spec.option.timestep = float(dt)
+        spec.option.integrator = mj.mjtIntegrator.mjINT_EULER
+        spec.option.gravity = [0.0, 0.0, -GRAVITY if gravity else 0.0]
+        spec.option.disableflags |= int(mj.mjtDisableBit.mjDSBL_CONTACT)
+        names = [b.name for b in spec.bodies]
+        if tip_link not in names:
+            raise ValueError(f"{urdf}: no link {tip_link!r} (links: {', '.join(n for n in names if n != 'world')})")
+        for b in spec.bodies:
+            if len(b.joints) and not b.mass > 0:
+                raise ValueError(f"{urdf}: link {b.name!r} moves (joint {b.joints[0].name!r}) but has no <inertial> with a positive mass")
+        spec.body(tip_link).add_site(name="end_effector")
+        for j in spec.joints:
+            if j.type != mj.mjtJoint.mjJNT_HINGE:
+                raise ValueError(f"{urdf}: joint {j.name!r} is not revolute; the plant drives hinge joints only")
+            j.armature = float(armature)
+            motor = spec.add_actuator()
+            motor.name, motor.target, motor.trntype = f"motor_{j.name}", j.name, mj.mjtTrn.mjTRN_JOINT
+            motor.gear[0] = 1.0
+        try:
+            model = spec.compile()
+        except Exception as e:  # noqa: BLE001
+            msg = str(e).strip().splitlines()[0]
+            raise ValueError(f"{urdf}: {msg} (every moving link needs an <inertial> with positive mass and inertia)") from None
+        return cls(model)
 
     def _bad_count(self) -> int:
         w = self.data.warning
@@ -203,8 +251,11 @@ class MujocoPlant:
         return M
 
     def end_effector(self, q: torch.Tensor) -> np.ndarray:
-        """MuJoCo's forward kinematics: the x, y of the end-effector site at q. Returns: (2,)."""
+        """MuJoCo's forward kinematics: the position of the end-effector site at q.
+
+        Returns: (2,) x, y for a planar arm (:meth:`planar`), else (3,)."""
         s = self.scratch
         s.qpos[:] = as_vector(q, "q", self.n).numpy()
         mujoco.mj_kinematics(self.model, s)
-        return s.site("end_effector").xpos[:2].copy()
+        p = s.site("end_effector").xpos
+        return p[:2].copy() if self.planar else p.copy()
