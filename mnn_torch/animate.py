@@ -9,14 +9,12 @@ animations: one row per controller, ``columns`` instants of the run.
 
 Both use matplotlib (Agg backend; the GIF through matplotlib.animation's
 Pillow writer, the static parts drawn once and the moving ones blitted on
-them for each frame) and write through a temporary file renamed into place, so a
-reader never sees half a file.
+them for each frame) and write through :func:`~mnn_torch.io.atomic_write`.
 """
 
 from __future__ import annotations
 
 import math
-import os
 from pathlib import Path
 from typing import Mapping, Optional, Union
 
@@ -28,6 +26,7 @@ import numpy as np  # noqa: E402
 import torch  # noqa: E402
 from matplotlib.animation import PillowWriter  # noqa: E402
 
+from .io import atomic_write  # noqa: E402
 from .kinematics import PlanarArm  # noqa: E402
 
 __all__ = ["frame_indices", "animate_case", "filmstrip_case"]
@@ -85,18 +84,6 @@ def _title(name: str, unstable: Mapping) -> tuple:
     if not flag:
         return name, "black"
     return name + " (unstable" + (f": {flag})" if isinstance(flag, str) else ")"), "tab:red"
-
-
-def _atomic_save(path: Path, save) -> Path:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.stem}.{os.getpid()}.tmp{path.suffix}")
-    try:
-        save(tmp)
-        os.replace(tmp, path)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
-    return path
 
 
 def animate_case(
@@ -166,31 +153,36 @@ def animate_case(
     fig.set_layout_engine("none")
     background = fig.canvas.copy_from_bbox(fig.bbox)
 
-    def save(tmp: Path) -> None:
-        writer = _CanvasPillowWriter(fps=fps)
-        with writer.saving(fig, tmp, dpi):
+    path = Path(path)
+    writer = _CanvasPillowWriter(fps=fps)
+    try:
+        with writer.saving(fig, path, dpi):
             for frame in range(len(idx)):
                 draw(frame)
                 fig.canvas.restore_region(background)
                 for a in dynamic:
                     fig.draw_artist(a)
                 writer.grab_frame()
-
-    try:
-        return _atomic_save(Path(path), save)
     finally:
         plt.close(fig)
+    return path
 
 
 class _CanvasPillowWriter(PillowWriter):
     """matplotlib's Pillow GIF writer, grabbing the canvas as it is (blitted)
-    instead of re-rendering the whole figure for every frame."""
+    instead of re-rendering the whole figure for every frame, and writing the
+    GIF through :func:`~mnn_torch.io.atomic_write`."""
 
     def grab_frame(self, **savefig_kwargs):
         from PIL import Image
 
         w, h = self.fig.canvas.get_width_height()
         self._frames.append(Image.frombuffer("RGBA", (w, h), bytes(self.fig.canvas.buffer_rgba()), "raw", "RGBA", 0, 1))
+
+    def finish(self):
+        first, rest = self._frames[0], self._frames[1:]
+        atomic_write(self.outfile, lambda f: first.save(f, format="GIF", save_all=True, append_images=rest,
+                                                        duration=int(1000 / self.fps), loop=0))
 
 
 def filmstrip_case(
@@ -228,7 +220,9 @@ def filmstrip_case(
             if r == 0:
                 ax.set_title(f"t = {times[int(k)]:.2f} s", fontsize=8)
     fig.suptitle(title, fontsize=10)
+    path = Path(path)
     try:
-        return _atomic_save(Path(path), lambda p: fig.savefig(p, dpi=dpi))
+        atomic_write(path, lambda f: fig.savefig(f, dpi=dpi, format="png"))
     finally:
         plt.close(fig)
+    return path

@@ -21,19 +21,18 @@ Definitions used in every report:
 from __future__ import annotations
 
 import dataclasses
-import json
 from pathlib import Path
 from typing import Optional
 
 import numpy as np
 import torch
 
-from .checkpoint import CheckpointError
+from .checkpoint import CheckpointError, load_model
 from .config import Config, ConfigError, validate
 from .data import Dataset, build_datasets, load_dataset
+from .io import write_json
 from .kinematics import PlanarArm
 from .model import sse_loss
-from .train import dataset_tensors, load_model
 
 __all__ = ["point_metrics", "line_tracking", "evaluate_checkpoint", "network_ik"]
 
@@ -65,7 +64,7 @@ def point_metrics(arm: PlanarArm, inputs: np.ndarray, targets: np.ndarray, q0: n
 def predict(model, cfg: Config, ds: Dataset) -> np.ndarray:
     """The network's outputs (K, n) over a dataset, sequences as in training."""
     p = next(model.parameters())
-    u, y, mask = dataset_tensors(ds, cfg, p.dtype, p.device)
+    u, _, _ = ds.padded(dtype=p.dtype, device=p.device, single_sequence=cfg.model.carry_state)
     out, _ = model(u)
     return ds.unpad(out.double(), single_sequence=cfg.model.carry_state)
 
@@ -190,7 +189,7 @@ def evaluate_checkpoint(
     if control and cfg.eval.control is not None:
         report["tracking"].update(_control_cases(model, cfg, arm, home, out if plots else None, report, animate and out is not None))
     if out is not None:
-        (out / "eval.json").write_text(json.dumps(report, indent=2, sort_keys=True))
+        write_json(out / "eval.json", report)
     return report
 
 
