@@ -353,7 +353,8 @@ def data_hash(cfg: Config) -> str:
     data = dict(full["data"])
     if data.get("test_region") == "inside":
         del data["test_region"]  # the default keeps the key of sets (and checkpoints) made before it existed
-    return content_hash({"v": FORMAT_VERSION, "arm": full["arm"], "data": data})
+    arm = {k: v for k, v in full["arm"].items() if k != "masses"}  # dynamics only, not in the sets
+    return content_hash({"v": FORMAT_VERSION, "arm": arm, "data": data})
 
 
 def save_dataset(ds: Dataset, path: Path) -> None:
