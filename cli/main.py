@@ -12,6 +12,7 @@ stopped_because "interrupted"; Ctrl-C elsewhere exits 130.
 from __future__ import annotations
 
 import json
+import os
 import sys
 import traceback
 from pathlib import Path
@@ -207,27 +208,25 @@ def train_cmd(
     seed: Optional[int] = typer.Option(None, "--seed", help="Training seed (train.seed)."),
     device: Optional[str] = typer.Option(None, "--device", help="cpu or cuda[:N] (train.device)."),
     dtype: Optional[str] = typer.Option(None, "--dtype", help="float32 or float64 (train.dtype)."),
-    resume: Optional[Path] = typer.Option(None, "--resume", help="Continue from a last.ckpt."),
+    resume: Optional[Path] = typer.Option(None, "--resume", help="Continue from a last.ckpt (of a run on any number of ranks)."),
+    nproc: int = typer.Option(1, "--nproc", min=1, help="Data-parallel worker processes on this machine (torch.distributed, "
+                              "gloo on CPU, nccl on CUDA); under torchrun leave it out (torchrun's --nproc-per-node)."),
     as_json: bool = typer.Option(False, "--json", help="Print the summary as JSON."),
 ):
     """Build (or reuse) the datasets and train the network."""
     from mnn_torch.checkpoint import load_checkpoint
-    from mnn_torch.data import build_datasets
-    from mnn_torch.train import train
+    from mnn_torch.distributed import in_torchrun
 
     cfg = _load(config, _train_overrides(set_, seed, device, dtype))
     _check_device("--device" if device is not None else "train.device", cfg.train.device)
-    if resume is not None:
+    if resume is not None and os.environ.get("RANK", "0") == "0":
         load_checkpoint(resume)  # a missing or corrupt file is a usage error (exit 2), as in `mnn eval`
-    train_ds, test_ds, _ = build_datasets(cfg)
-    with _progress_bar("training") as bar:
-        task = bar.add_task("training", total=cfg.train.max_iter, extra="")
-
-        def progress(it, total, sse):
-            bar.update(task, completed=it, extra=f"SSE {sse:.5g}")
-
-        result = train(cfg, train_ds, test_ds, out, resume=resume, progress=progress)
-    s = result.summary
+    if nproc > 1 or in_torchrun():
+        s = _train_ranks(cfg, out, resume, nproc)
+        if s is None:  # not rank 0: rank 0 reports
+            return
+    else:
+        s = _train_here(cfg, out, resume)
     if as_json:
         _print_json(s)
         return
@@ -242,6 +241,52 @@ def train_cmd(
             ("stopped because", s["stopped_because"]),
         ],
     )
+
+
+def _train_here(cfg, out: Path, resume: Optional[Path]) -> dict:
+    from mnn_torch.data import build_datasets
+    from mnn_torch.train import train
+
+    train_ds, test_ds, _ = build_datasets(cfg)
+    with _progress_bar("training") as bar:
+        task = bar.add_task("training", total=cfg.train.max_iter, extra="")
+
+        def progress(it, total, sse):
+            bar.update(task, completed=it, extra=f"SSE {sse:.5g}")
+
+        return train(cfg, train_ds, test_ds, out, resume=resume, progress=progress).summary
+
+
+def _train_ranks(cfg, out: Path, resume: Optional[Path], nproc: int) -> Optional[dict]:
+    """Data-parallel training: this process is one torchrun worker, or it launches ``nproc``."""
+    import time
+
+    from torch.distributed.elastic.multiprocessing import SignalException
+
+    from mnn_torch.config import config_to_dict
+    from mnn_torch.distributed import LaunchFailed, in_torchrun, launch_training, read_summary, train_worker
+
+    args = (config_to_dict(cfg), str(out), None if resume is None else str(resume))
+    if in_torchrun():
+        if nproc != 1:
+            raise UsageFailure("--nproc: under torchrun the workers are torchrun's (--nproc-per-node); leave --nproc out")
+        return train_worker(*args)
+    if cfg.train.device.startswith("cuda"):
+        import torch
+
+        if nproc > torch.cuda.device_count():
+            raise UsageFailure(f"--nproc {nproc}: only {torch.cuda.device_count()} CUDA device(s) for nccl (one per rank)")
+    started = time.time()
+    try:
+        return launch_training(args[0], args[1], nproc, resume=args[2])
+    except LaunchFailed as e:
+        raise (UsageFailure if e.usage else RuntimeFailure)(
+            f"{e}; the last checkpoint ({out / 'last.ckpt'}) is intact: continue with --resume") from None
+    except SignalException:
+        try:  # Ctrl-C / SIGTERM: the ranks finished their iteration and rank 0 saved
+            return read_summary(out, started)
+        except LaunchFailed:
+            raise KeyboardInterrupt from None
 
 
 # ------------------------------------------------------------------------ eval
@@ -315,13 +360,17 @@ def _run_group(kind: str, config: Path, out: Path, set_: List[str], workers: int
     Console().print(tab)
 
 
+_WORKERS_HELP = ("Runs trained at once, each in its own process of a spawn pool on this machine (one torch thread each; "
+                 "results do not depend on it). For one big run over several processes or machines use mnn train --nproc / torchrun.")
+
+
 @app.command("ablation")
 @_guard
 def ablation_cmd(
     config: Path = typer.Argument(..., help="YAML config (e.g. configs/paper.yaml)."),
     out: Path = typer.Option(..., "--out", help="Folder for one run per variant."),
     max_iter: int = typer.Option(3000, "--max-iter", min=1, help="Iterations per variant."),
-    workers: int = typer.Option(2, "--workers", min=1, help="Parallel training processes."),
+    workers: int = typer.Option(2, "--workers", min=1, help=_WORKERS_HELP),
     set_: List[str] = typer.Option([], "--set", help="Override a config key."),
     as_json: bool = typer.Option(False, "--json"),
 ):
@@ -336,7 +385,7 @@ def optimizers_cmd(
     out: Path = typer.Option(..., "--out", help="Folder for one run per optimizer."),
     target: float = typer.Option(0.05, "--target", help="SSE to reach."),
     time_limit: float = typer.Option(60.0, "--time-limit", help="Seconds per optimizer."),
-    workers: int = typer.Option(2, "--workers", min=1),
+    workers: int = typer.Option(2, "--workers", min=1, help=_WORKERS_HELP),
     set_: List[str] = typer.Option([], "--set", help="Override a config key."),
     as_json: bool = typer.Option(False, "--json"),
 ):

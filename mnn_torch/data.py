@@ -236,8 +236,11 @@ class Dataset:
         return np.concatenate([v[b, : s.stop - s.start] for b, s in enumerate(self.sequence_slices())], 0)
 
 
-def build_split(cfg: Config, split: str, progress: Optional[Callable[[int, int], None]] = None) -> Dataset:
-    """Lay out the paths of one split and solve them. Deterministic for the seed."""
+def build_split(cfg: Config, split: str, progress: Optional[Callable[[int, int], None]] = None, comm=None) -> Dataset:
+    """Lay out the paths of one split and solve them. Deterministic for the seed.
+
+    ``comm`` (:class:`mnn_torch.distributed.Comm`): the ranks share the paths
+    and gather the solutions; the same bits whatever the number of ranks."""
     d = cfg.data
     arm = PlanarArm.from_config(cfg.arm)
     sector = Sector.from_config(cfg)
@@ -256,17 +259,14 @@ def build_split(cfg: Config, split: str, progress: Optional[Callable[[int, int],
     zk = np.repeat(z[:, None, :], K, axis=1)
     home = torch.tensor(d.home if d.home is not None else default_home(arm.n), dtype=torch.float64)
     t0 = time.perf_counter()
-    sol = solve_sequences(
-        arm,
-        torch.as_tensor(x),
-        torch.as_tensor(zk),
-        home,
-        q0_mode=d.q0_mode,
-        tol=d.tol,
-        max_iter=d.max_iter,
-        max_joint_step=d.max_joint_step,
-        progress=progress,
-    )
+    def solve(xs, zs):
+        return solve_sequences(
+            arm, xs, zs, home, q0_mode=d.q0_mode, tol=d.tol, max_iter=d.max_iter, max_joint_step=d.max_joint_step,
+            progress=progress,
+        )
+
+    xt, zt = torch.as_tensor(x), torch.as_tensor(zk)
+    sol = solve(xt, zt) if comm is None else comm.map_rows(solve, xt, zt)
     build_s = time.perf_counter() - t0
     kept = sol.kept.numpy() & valid
     not_conv = valid & ~sol.converged_mask.numpy()
@@ -374,12 +374,17 @@ def build_datasets(
     cache_dir: Optional[Path] = None,
     use_cache: bool = True,
     progress: Optional[Callable[[int, int], None]] = None,
+    comm=None,
 ) -> tuple[Dataset, Dataset, bool]:
     """Build (or fetch from the cache) the train and test splits.
 
     Returns (train, test, from_cache). Writes ``out_dir/train.npz`` and
     ``out_dir/test.npz`` when ``out_dir`` is given. The cache is keyed by the
     content of the arm and data sections, so any change rebuilds.
+
+    ``comm`` (:class:`mnn_torch.distributed.Comm`): every rank calls this; a
+    build is shared by the ranks (all build unless every one finds the
+    cache), local rank 0 of each machine writes the cache, rank 0 ``out_dir``.
     """
     key = data_hash(cfg)
     cdir = Path(cache_dir) if cache_dir is not None else default_cache_dir()
@@ -392,17 +397,20 @@ def build_datasets(
             from_cache = True
         except DatasetError:
             train = test = None  # a damaged cache entry is rebuilt
+    if comm is not None and not comm.all(train is not None):
+        train = test = None
+        from_cache = False
     if train is None:
-        train = build_split(cfg, "train", progress)
-        test = build_split(cfg, "test", progress)
+        train = build_split(cfg, "train", progress, comm)
+        test = build_split(cfg, "test", progress, comm)
         _check_disjoint(train, test)
-        if use_cache:
+        if use_cache and (comm is None or comm.local_rank == 0):
             try:
                 save_dataset(train, entry / "train.npz")
                 save_dataset(test, entry / "test.npz")
             except OSError:
                 pass  # a read-only cache is not an error
-    if out_dir is not None:
+    if out_dir is not None and (comm is None or comm.rank == 0):
         out = Path(out_dir)
         out.mkdir(parents=True, exist_ok=True)
         if from_cache:

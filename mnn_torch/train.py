@@ -15,6 +15,11 @@ A run resumed from ``last.ckpt`` continues bit for bit: the weights, the
 optimizer state, the RNG, the counters and the patience bookkeeping are all in
 the checkpoint, and the metrics rows after the checkpoint are discarded.
 
+Data-parallel (``comm`` from :mod:`mnn_torch.distributed`): each rank holds a
+block of whole sequences, every loss/gradient evaluation is summed over the
+ranks, every rank takes the same step, and rank 0 alone writes the files
+above. A checkpoint does not depend on the number of ranks.
+
 The parts of a run, in order: :class:`_Trainer` (setup, and resume from a
 checkpoint), :meth:`_Trainer.stop_reason` (the stop criteria, checked before
 each iteration), :meth:`_Trainer.iterate` (one optimizer step and its
@@ -24,6 +29,7 @@ summary.json, the plot); :func:`train` strings them together.
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import json
 import math
@@ -39,6 +45,7 @@ import torch
 from .checkpoint import Checkpoint, CheckpointError, atomic_write, load_checkpoint, save_checkpoint
 from .config import Config, config_from_dict, config_to_dict
 from .data import Dataset
+from .distributed import SINGLE, Comm, fetch_for_all, shard_dataset
 from .model import DTYPES, adjoint_gradients, make_model, sse_loss
 from .optim import Goldstein
 
@@ -87,6 +94,9 @@ def set_normalization(model: torch.nn.Module, ds: Dataset) -> None:
 
 @torch.no_grad()
 def evaluate_sse(model, u, y, mask) -> float:
+    """The SSE of ``model`` on padded tensors; 0.0 for no sequences (``u`` None)."""
+    if u is None:
+        return 0.0
     out, _ = model(u)
     return float(sse_loss(out, y, mask))
 
@@ -123,9 +133,10 @@ def _resolve_device(name: str) -> torch.device:
 class _Trainer:
     """One training run: the model, its optimizer, the data tensors and the counters."""
 
-    def __init__(self, cfg: Config, train_ds: Dataset, test_ds: Dataset, out: Path) -> None:
+    def __init__(self, cfg: Config, train_ds: Dataset, test_ds: Dataset, out: Path, comm: Comm = SINGLE) -> None:
         t = cfg.train
-        self.cfg, self.train_ds, self.test_ds, self.out = cfg, train_ds, test_ds, out
+        self.cfg, self.train_ds, self.test_ds, self.out, self.comm = cfg, train_ds, test_ds, out, comm
+        self.writer = comm.rank == 0  # rank 0 alone writes files
         self.dtype = DTYPES[t.dtype]
         self.device = _resolve_device(t.device)
         n = train_ds.targets.shape[1]
@@ -150,10 +161,14 @@ class _Trainer:
     # ------------------------------------------------------- setup and resume
     def resume(self, path: str | Path) -> None:
         """Weights, optimizer state, RNG and counters from a training checkpoint of the same arm/data/model."""
+        local = fetch_for_all(Path(path), self.comm)
         try:
-            ck = load_checkpoint(path, map_location=self.device)
+            ck = load_checkpoint(local, map_location=self.device)
         except CheckpointError as e:
-            raise TrainError(str(e)) from None
+            raise TrainError(str(e).replace(str(local), str(path))) from None
+        finally:
+            if local != Path(path):
+                local.unlink()
         info = ck.info
         if info.get("kind") != "train":
             raise TrainError(f"{path}: not a training checkpoint")
@@ -184,38 +199,55 @@ class _Trainer:
             raise TrainError(f"{path}: checkpoint does not match the model/optimizer ({e.__class__.__name__})") from None
 
     def load_data(self) -> None:
-        """The padded training and test tensors and the SSE figures at the start."""
+        """This rank's padded training and test tensors and the SSE figures at the start."""
         single = self.cfg.model.carry_state
-        self.u, self.y, self.mask = self.train_ds.padded(dtype=self.dtype, device=self.device, single_sequence=single)
-        self.ut, self.yt, self.maskt = self.test_ds.padded(dtype=self.dtype, device=self.device, single_sequence=single)
+        if single and self.comm.distributed:
+            raise TrainError("model.carry_state makes the whole set one sequence, which cannot be split across ranks; "
+                             "train it on one rank")
+        # every rank starts from rank 0's weights (the same seed gives the same
+        # ones; this makes it so on any mix of machines)
+        self.comm.broadcast_(list(self.model.state_dict().values()))
+
+        def tensors(ds):
+            part = shard_dataset(ds, self.comm)
+            if len(part) == 0:  # more ranks than sequences: this one adds nothing
+                return None, None, None
+            return part.padded(dtype=self.dtype, device=self.device, single_sequence=single)
+
+        self.u, self.y, self.mask = tensors(self.train_ds)
+        self.ut, self.yt, self.maskt = tensors(self.test_ds)
         self.sse = self.train_sse()
         self.sset = self.test_sse()
         if not math.isfinite(self.sse):
             raise TrainError("the initial SSE is not finite (check the dataset)")
 
     def train_sse(self) -> float:
-        return evaluate_sse(self.model, self.u, self.y, self.mask)
+        return self.comm.sum(evaluate_sse(self.model, self.u, self.y, self.mask))
 
     def test_sse(self) -> float:
-        return evaluate_sse(self.model, self.ut, self.yt, self.maskt)
+        return self.comm.sum(evaluate_sse(self.model, self.ut, self.yt, self.maskt))
 
     def wall(self) -> float:
         return self.counters.wall_before + time.perf_counter() - self.t0
 
     # ------------------------------------------------------------ iteration
     def closure(self):
-        """The loss at the current weights, its gradient left in ``.grad``."""
+        """The loss at the current weights (summed over the ranks), its gradient left in ``.grad``."""
         self.step_evals += 1
         self.optimizer.zero_grad(set_to_none=False)
-        if self.cfg.train.gradient == "adjoint":
+        if self.u is None:  # no sequences on this rank
+            for p in self.params:
+                p.grad = torch.zeros_like(p)
+            loss = torch.zeros((), dtype=self.dtype, device=self.device)
+        elif self.cfg.train.gradient == "adjoint":
             loss, grads = adjoint_gradients(self.model, self.u, self.y, self.mask)
             for name, p in zip(self.names, self.params):
                 p.grad = grads[name].to(p)
-            return loss
-        out_, _ = self.model(self.u)
-        loss = sse_loss(out_, self.y, self.mask)
-        loss.backward()
-        return loss
+        else:
+            out_, _ = self.model(self.u)
+            loss = sse_loss(out_, self.y, self.mask)
+            loss.backward()
+        return self.comm.sum_loss_and_grads(loss, self.params)
 
     def iterate(self) -> bool:
         """One optimizer step and its bookkeeping. False (weights restored to
@@ -245,7 +277,10 @@ class _Trainer:
 
     # ------------------------------------------------------------- stopping
     def stop_reason(self, interrupted: bool) -> Optional[str]:
-        """Why the run stops before the next iteration, or None to go on."""
+        """Why the run stops before the next iteration, or None to go on.
+
+        The clock and the signals are each rank's own: a stop that any rank
+        asks for is agreed on by all (one all-reduce), so all stop together."""
         t, c = self.cfg.train, self.counters
         if c.iteration >= t.max_iter:
             return "max_iter"
@@ -253,7 +288,9 @@ class _Trainer:
             return "target_sse"
         if c.stale >= t.patience:
             return "patience"
-        if t.time_limit_s is not None and self.wall() >= t.time_limit_s:
+        time_up = t.time_limit_s is not None and self.wall() >= t.time_limit_s
+        time_up, interrupted = self.comm.any(time_up, interrupted)
+        if time_up:
             return "time_limit"
         if interrupted:
             return "interrupted"
@@ -281,6 +318,8 @@ class _Trainer:
         }
 
     def save(self, name: str, stopped: Optional[str] = None, wall: float = 0.0) -> None:
+        if not self.writer:
+            return
         save_checkpoint(
             self.out / name,
             Checkpoint(
@@ -292,7 +331,8 @@ class _Trainer:
         )
 
     def checkpoint(self, wall: float) -> None:
-        """The periodic save: best.ckpt when the SSE is the lowest saved yet, then last.ckpt."""
+        """The periodic save: best.ckpt when the SSE is the lowest saved yet, then last.ckpt.
+        (Every rank keeps the bookkeeping; rank 0 writes.)"""
         if self.sse < self.counters.best_saved:
             self.counters.best_saved = self.sse
             self.save("best.ckpt", wall=wall)
@@ -302,7 +342,7 @@ class _Trainer:
         """The final checkpoints and summary.json; returns the summary."""
         c = self.counters
         wall = self.wall()
-        if self.sse < c.best_saved or not (self.out / "best.ckpt").exists():
+        if self.sse < c.best_saved or (self.writer and not (self.out / "best.ckpt").exists()):
             c.best_saved = self.sse
             self.save("best.ckpt", stopped, wall)
         if stopped != "non_finite":
@@ -325,8 +365,10 @@ class _Trainer:
             "n_train": len(self.train_ds),
             "n_test": len(self.test_ds),
             "parameters": sum(p.numel() for p in self.params),
+            "ranks": self.comm.world_size,
         }
-        _atomic_json(self.out / "summary.json", summary)
+        if self.writer:
+            _atomic_json(self.out / "summary.json", summary)
         return summary
 
 
@@ -371,14 +413,18 @@ def train(
     resume: Optional[str | Path] = None,
     progress: Optional[Callable[[int, int, float], None]] = None,
     make_plot: bool = True,
+    comm: Comm = SINGLE,
 ) -> TrainResult:
     """Train ``cfg.model`` on ``train_ds``; see the module docstring for the outputs.
 
-    ``progress(iteration, max_iter, sse)`` is called after each iteration.
+    ``progress(iteration, max_iter, sse)`` is called after each iteration (on
+    rank 0). ``comm``: the ranks to share the work with (every rank calls
+    ``train`` with the same arguments and the full datasets).
     """
     out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    run = _Trainer(cfg, train_ds, test_ds, out)
+    run = _Trainer(cfg, train_ds, test_ds, out, comm)
+    if run.writer:
+        out.mkdir(parents=True, exist_ok=True)
     if resume is not None:
         run.resume(resume)
     # Checked before the metrics file is opened and the signal handlers are
@@ -386,10 +432,14 @@ def train(
     run.load_data()
 
     metrics_path = out / "metrics.csv"
-    _write_metrics(metrics_path, _read_metrics(metrics_path, run.counters.iteration) if resume is not None else [])
-    with open(metrics_path, "a", newline="") as mf, _StopSignals() as signals:
-        writer = csv.writer(mf)
-        _remove_stale_temps(out)
+    with contextlib.ExitStack() as stack:
+        writer = None
+        if run.writer:
+            _write_metrics(metrics_path, _read_metrics(metrics_path, run.counters.iteration) if resume is not None else [])
+            mf = stack.enter_context(open(metrics_path, "a", newline=""))
+            writer = csv.writer(mf)
+            _remove_stale_temps(out)
+        signals = stack.enter_context(_StopSignals())
         run.t0 = time.perf_counter()
         if resume is None:
             run.save("last.ckpt", wall=0.0)
@@ -400,15 +450,17 @@ def train(
             if not run.iterate():
                 stopped = "non_finite"
                 break
-            writer.writerow(run.metrics_row())
-            if progress is not None:
-                progress(run.counters.iteration, cfg.train.max_iter, run.sse)
+            if writer is not None:
+                writer.writerow(run.metrics_row())
+                if progress is not None:
+                    progress(run.counters.iteration, cfg.train.max_iter, run.sse)
             if run.counters.iteration % cfg.train.checkpoint_every == 0:
-                mf.flush()
+                if writer is not None:
+                    mf.flush()
                 run.checkpoint(run.wall())
 
     summary = run.finish(stopped)
-    if make_plot:
+    if make_plot and run.writer:
         _plot(metrics_path, run.counters.iteration, out / "sse.png")
     return TrainResult(summary=summary, model=run.model, out_dir=out)
 

@@ -1,0 +1,264 @@
+"""Data-parallel training and dataset builds (issue 10): 2 gloo ranks on CPU
+against the 1-rank run, the sharding, and the faults (a killed rank, SIGTERM).
+
+The 2-rank runs start real processes through torch.distributed's elastic
+launcher; each takes a few seconds, so the few that exist do as much as they
+can per launch.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from typer.testing import CliRunner
+
+from cli.main import app
+from mnn_torch.checkpoint import load_checkpoint
+from mnn_torch.config import config_to_dict, load_config
+from mnn_torch.data import build_datasets
+from mnn_torch.distributed import Comm, shard_dataset
+from mnn_torch.train import TrainError, train
+
+ROOT = Path(__file__).resolve().parents[1]
+DEBUG = ROOT / "configs" / "debug.yaml"
+RUNS = {  # name: overrides; float64 is the debug preset's dtype
+    "goldstein-lbfgs": ["train.optimizer=goldstein", "train.direction=lbfgs", "train.max_iter=12", "train.checkpoint_every=6"],
+    "adam": ["train.optimizer=adam", "train.lr=0.05", "train.max_iter=12", "train.checkpoint_every=6"],
+}
+
+
+def cfg_of(*overrides):
+    return load_config(DEBUG, list(overrides))
+
+
+def sse_rows(run_dir):
+    with open(Path(run_dir) / "metrics.csv", newline="") as f:
+        return [(int(r["iteration"]), float(r["sse"]), int(r["evals"])) for r in csv.DictReader(f)]
+
+
+def flat_weights(model) -> bytes:
+    return b"".join(p.detach().cpu().numpy().tobytes() for p in model.parameters())
+
+
+def dataset_bytes(ds) -> dict:
+    meta = {k: v for k, v in ds.meta.items() if k != "solve_s"}  # solve_s: the build's wall time
+    return {"inputs": ds.inputs.tobytes(), "targets": ds.targets.tobytes(), "q0": ds.q0.tobytes(),
+            "sequence": ds.sequence.tobytes(), "meta": json.dumps(meta, sort_keys=True)}
+
+
+# --------------------------------------------------------------- sharding
+@pytest.mark.parametrize("world", [1, 2, 3, 7])
+def test_shards_cover_every_item_once_in_order_with_sizes_within_one(world):
+    for count in (0, 1, 5, 6, 100):
+        parts = [Comm(rank=r, world_size=world).shard(count) for r in range(world)]
+        assert [i for p in parts for i in range(p.start, p.stop)] == list(range(count))
+        sizes = [p.stop - p.start for p in parts]
+        assert max(sizes) - min(sizes) <= 1
+
+
+def test_dataset_shards_hold_whole_sequences_and_together_the_whole_set(tmp_path):
+    train_ds, _, _ = build_datasets(cfg_of(), cache_dir=tmp_path)
+    parts = [shard_dataset(train_ds, Comm(rank=r, world_size=4)) for r in range(4)]
+    assert np.array_equal(np.concatenate([p.inputs for p in parts]), train_ds.inputs)
+    assert np.array_equal(np.concatenate([p.sequence for p in parts]), train_ds.sequence)
+    seen = [set(p.sequence.tolist()) for p in parts]
+    for a in range(4):
+        for b in range(a + 1, 4):
+            assert not seen[a] & seen[b]  # no sequence is cut between ranks
+
+
+def test_carry_state_cannot_be_split_across_ranks(tmp_path):
+    cfg = cfg_of("model.carry_state=true")
+    train_ds, test_ds, _ = build_datasets(cfg, cache_dir=tmp_path)
+    with pytest.raises(TrainError, match="cannot be split across ranks"):
+        train(cfg, train_ds, test_ds, tmp_path / "run", make_plot=False, comm=Comm(rank=0, world_size=2))
+
+
+# ----------------------------------------------- 2 ranks against 1 rank
+def _equivalence_worker(cache: str, out: str, resume_from: str) -> dict:
+    """One rank: a sharded dataset build, the RUNS, and a resume of a 1-rank checkpoint."""
+    from mnn_torch.distributed import init_from_env
+
+    torch.set_num_threads(1)
+    comm = init_from_env()
+    try:
+        train_ds, test_ds, _ = build_datasets(cfg_of(), cache_dir=Path(cache), use_cache=False, comm=comm)
+        result = {"rank": comm.rank, "data": [dataset_bytes(train_ds), dataset_bytes(test_ds)], "weights": {}}
+        for name, over in RUNS.items():
+            res = train(cfg_of(*over), train_ds, test_ds, Path(out) / name, make_plot=False, comm=comm)
+            result["weights"][name] = flat_weights(res.model)
+        res = train(cfg_of(*RUNS["goldstein-lbfgs"]), train_ds, test_ds, Path(out) / "resumed",
+                    resume=resume_from, make_plot=False, comm=comm)
+        result["weights"]["resumed"] = flat_weights(res.model)
+        return result
+    finally:
+        torch.distributed.destroy_process_group()
+
+
+@pytest.fixture(scope="module")
+def two_ranks(tmp_path_factory):
+    """The 1-rank reference runs here, then the same on 2 launched ranks."""
+    from torch.distributed.launcher.api import LaunchConfig, elastic_launch
+
+    base = tmp_path_factory.mktemp("ddp")
+    train_ds, test_ds, _ = build_datasets(cfg_of(), cache_dir=base / "cache", use_cache=False)
+    one = {}
+    for name, over in RUNS.items():
+        one[name] = train(cfg_of(*over), train_ds, test_ds, base / "one" / name, make_plot=False)
+    # a 1-rank run stopped at 6, for the 2 ranks to resume
+    train(cfg_of(*RUNS["goldstein-lbfgs"], "train.max_iter=6"), train_ds, test_ds, base / "half", make_plot=False)
+    lc = LaunchConfig(min_nodes=1, max_nodes=1, nproc_per_node=2, rdzv_backend="c10d", rdzv_endpoint="localhost:0",
+                      run_id="mnn-test-equivalence", max_restarts=0, monitor_interval=0.1)
+    res = elastic_launch(lc, _equivalence_worker)(str(base / "cache"), str(base / "two"), str(base / "half" / "last.ckpt"))
+    return {"base": base, "one": one, "two": res, "sets": (train_ds, test_ds)}
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", list(RUNS))
+def test_two_ranks_match_one_rank_in_sse_at_every_iteration(two_ranks, name):
+    a = sse_rows(two_ranks["base"] / "one" / name)
+    b = sse_rows(two_ranks["base"] / "two" / name)
+    assert len(a) == len(b) == 12
+    assert [r[0] for r in a] == [r[0] for r in b]
+    assert [r[2] for r in a] == [r[2] for r in b]  # the same line-search decisions
+    rel = max(abs(x[1] - y[1]) / abs(x[1]) for x, y in zip(a, b))
+    assert rel <= 1e-10
+    assert a[-1][1] < 0.9 * a[0][1]  # the runs did train
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", list(RUNS) + ["resumed"])
+def test_every_rank_holds_bit_identical_weights(two_ranks, name):
+    w0, w1 = (two_ranks["two"][r]["weights"][name] for r in (0, 1))
+    assert w0 == w1
+    if name in RUNS:  # and the 1-rank weights up to summation order
+        ref = np.frombuffer(flat_weights(two_ranks["one"][name].model), dtype=np.float64)
+        np.testing.assert_allclose(np.frombuffer(w0, dtype=np.float64), ref, rtol=1e-8, atol=1e-10)
+
+
+@pytest.mark.slow
+def test_a_dataset_built_on_two_ranks_is_byte_identical_to_the_one_rank_build(two_ranks):
+    train_ds, test_ds = two_ranks["sets"]
+    for r in (0, 1):
+        assert two_ranks["two"][r]["data"] == [dataset_bytes(train_ds), dataset_bytes(test_ds)]
+
+
+@pytest.mark.slow
+def test_only_rank_0_writes_and_a_one_rank_checkpoint_resumes_on_two_ranks(two_ranks):
+    base = two_ranks["base"]
+    for name in list(RUNS) + ["resumed"]:
+        files = sorted(p.name for p in (base / "two" / name).iterdir())
+        assert files == ["best.ckpt", "last.ckpt", "metrics.csv", "summary.json"], files
+    straight = sse_rows(base / "one" / "goldstein-lbfgs")
+    resumed = sse_rows(base / "two" / "resumed")
+    assert [r[0] for r in resumed] == list(range(7, 13))
+    rel = max(abs(x[1] - y[1]) / abs(x[1]) for x, y in zip(straight[6:], resumed))
+    assert rel <= 1e-10
+    assert json.loads((base / "two" / "resumed" / "summary.json").read_text())["ranks"] == 2
+
+
+# ------------------------------------------------------------------ CLI
+def _cli(*args):
+    return [sys.executable, "-c", "from cli.main import main; main()", *args]
+
+
+def _descendants(pid: int) -> list:
+    kids = []
+    for task in Path(f"/proc/{pid}/task").iterdir():
+        try:
+            kids += [int(c) for c in (task / "children").read_text().split()]
+        except OSError:
+            pass
+    return [d for k in kids for d in [k, *_descendants(k)]]
+
+
+def _rank_pids(pid: int) -> dict:
+    ranks = {}
+    for d in _descendants(pid):
+        try:
+            env = Path(f"/proc/{d}/environ").read_bytes().split(b"\0")
+        except OSError:
+            continue
+        for e in env:
+            if e.startswith(b"RANK="):
+                ranks[int(e[5:])] = d
+    return ranks
+
+
+def _wait_rows(path: Path, rows: int, proc, limit: float = 120.0) -> None:
+    t0 = time.time()
+    while time.time() - t0 < limit and proc.poll() is None:
+        if path.exists() and len(path.read_text().splitlines()) > rows:
+            return
+        time.sleep(0.1)
+    raise AssertionError(f"{path}: fewer than {rows} rows after {limit} s (rc {proc.poll()})")
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(not Path("/proc/self/task").exists(), reason="finds the ranks' pids in /proc")
+def test_a_killed_rank_stops_the_run_with_one_line_and_sigterm_stops_all_ranks_with_a_resumable_checkpoint(tmp_path):
+    out = tmp_path / "run"
+    env = {**os.environ, "MNN_CACHE": str(tmp_path / "cache"), "PYTHONPATH": str(ROOT), "OMP_NUM_THREADS": "1"}
+    args = ["train", str(DEBUG), "--out", str(out), "--nproc", "2", "--set", "train.max_iter=100000",
+            "--set", "train.patience=100000", "--set", "train.checkpoint_every=5"]
+    proc = subprocess.Popen(_cli(*args), cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        _wait_rows(out / "metrics.csv", 12, proc)
+        os.kill(_rank_pids(proc.pid)[1], signal.SIGKILL)
+        t0 = time.time()
+        _, err = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert time.time() - t0 < 30  # no hang
+    assert proc.returncode == 1
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and "rank 1" in lines[0] and "SIGKILL" in lines[0], err
+    at_kill = load_checkpoint(out / "last.ckpt").info["iteration"]  # intact
+    assert at_kill >= 10 and at_kill % 5 == 0
+
+    # resume on 2 ranks; SIGTERM to the launcher stops both after an iteration
+    proc = subprocess.Popen(_cli(*args, "--resume", str(out / "last.ckpt"), "--json"), cwd=ROOT, env=env,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        _wait_rows(out / "metrics.csv", at_kill + 8, proc)
+        proc.send_signal(signal.SIGTERM)
+        so, err = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 0, err
+    summary = json.loads(so)
+    assert summary["stopped_because"] == "interrupted" and summary["ranks"] == 2
+    last = load_checkpoint(out / "last.ckpt").info
+    assert last["iteration"] == summary["iterations"] and last["stopped_because"] == "interrupted"
+    rows = sse_rows(out)
+    assert [r[0] for r in rows] == list(range(1, summary["iterations"] + 1))
+
+    # and the 2-rank checkpoint resumes on 1 rank
+    cfg = cfg_of("train.max_iter=100000", "train.patience=100000", "train.checkpoint_every=5")
+    d = config_to_dict(cfg)
+    d["train"]["max_iter"] = summary["iterations"] + 3
+    from mnn_torch.config import config_from_dict
+
+    train_ds, test_ds, _ = build_datasets(cfg, cache_dir=tmp_path / "cache")
+    more = train(config_from_dict(d), train_ds, test_ds, out, resume=out / "last.ckpt", make_plot=False)
+    assert more.summary["iterations"] == summary["iterations"] + 3 and more.summary["ranks"] == 1
+
+
+def test_nproc_under_torchrun_is_a_usage_error(monkeypatch, tmp_path):
+    monkeypatch.setenv("RANK", "0")
+    monkeypatch.setenv("WORLD_SIZE", "1")
+    res = CliRunner().invoke(app, ["train", str(DEBUG), "--out", str(tmp_path), "--nproc", "2"])
+    assert res.exit_code == 2
+    assert "torchrun" in res.output
