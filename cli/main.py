@@ -222,11 +222,27 @@ def train_cmd(
     if resume is not None and os.environ.get("RANK", "0") == "0":
         load_checkpoint(resume)  # a missing or corrupt file is a usage error (exit 2), as in `mnn eval`
     if nproc > 1 or in_torchrun():
-        s = _train_ranks(cfg, out, resume, nproc)
+        from mnn_torch.config import config_to_dict
+        from mnn_torch.distributed import LaunchFailed, train_ranks
+
+        try:
+            s = train_ranks(config_to_dict(cfg), out, resume, nproc)
+        except LaunchFailed as e:
+            raise (UsageFailure if e.usage else RuntimeFailure)(str(e)) from None
         if s is None:  # not rank 0: rank 0 reports
             return
     else:
-        s = _train_here(cfg, out, resume)
+        from mnn_torch.data import build_datasets
+        from mnn_torch.train import train
+
+        train_ds, test_ds, _ = build_datasets(cfg)
+        with _progress_bar("training") as bar:
+            task = bar.add_task("training", total=cfg.train.max_iter, extra="")
+
+            def progress(it, total, sse):
+                bar.update(task, completed=it, extra=f"SSE {sse:.5g}")
+
+            s = train(cfg, train_ds, test_ds, out, resume=resume, progress=progress).summary
     if as_json:
         _print_json(s)
         return
@@ -241,52 +257,6 @@ def train_cmd(
             ("stopped because", s["stopped_because"]),
         ],
     )
-
-
-def _train_here(cfg, out: Path, resume: Optional[Path]) -> dict:
-    from mnn_torch.data import build_datasets
-    from mnn_torch.train import train
-
-    train_ds, test_ds, _ = build_datasets(cfg)
-    with _progress_bar("training") as bar:
-        task = bar.add_task("training", total=cfg.train.max_iter, extra="")
-
-        def progress(it, total, sse):
-            bar.update(task, completed=it, extra=f"SSE {sse:.5g}")
-
-        return train(cfg, train_ds, test_ds, out, resume=resume, progress=progress).summary
-
-
-def _train_ranks(cfg, out: Path, resume: Optional[Path], nproc: int) -> Optional[dict]:
-    """Data-parallel training: this process is one torchrun worker, or it launches ``nproc``."""
-    import time
-
-    from torch.distributed.elastic.multiprocessing import SignalException
-
-    from mnn_torch.config import config_to_dict
-    from mnn_torch.distributed import LaunchFailed, in_torchrun, launch_training, read_summary, train_worker
-
-    args = (config_to_dict(cfg), str(out), None if resume is None else str(resume))
-    if in_torchrun():
-        if nproc != 1:
-            raise UsageFailure("--nproc: under torchrun the workers are torchrun's (--nproc-per-node); leave --nproc out")
-        return train_worker(*args)
-    if cfg.train.device.startswith("cuda"):
-        import torch
-
-        if nproc > torch.cuda.device_count():
-            raise UsageFailure(f"--nproc {nproc}: only {torch.cuda.device_count()} CUDA device(s) for nccl (one per rank)")
-    started = time.time()
-    try:
-        return launch_training(args[0], args[1], nproc, resume=args[2])
-    except LaunchFailed as e:
-        raise (UsageFailure if e.usage else RuntimeFailure)(
-            f"{e}; the last checkpoint ({out / 'last.ckpt'}) is intact: continue with --resume") from None
-    except SignalException:
-        try:  # Ctrl-C / SIGTERM: the ranks finished their iteration and rank 0 saved
-            return read_summary(out, started)
-        except LaunchFailed:
-            raise KeyboardInterrupt from None
 
 
 # ------------------------------------------------------------------------ eval

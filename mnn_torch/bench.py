@@ -26,6 +26,12 @@ result):
   installed, through the exported ONNX graph, under their own keys.
 - ``dataset_build_s``: building the paper's training and test sets from
   scratch (``use_cache=False``).
+- ``ddp`` (:func:`bench_ddp`): data-parallel training (mnn_torch.distributed)
+  on the large preset (configs/large.yaml, 30-30 network) with its training
+  set raised to 200k points (planar), Goldstein/L-BFGS in float64: iterations
+  per second of 1 rank x 2 threads against 2 ranks x 1 thread (gloo over
+  loopback), the all-reduce share of an iteration, the all-reduce latency,
+  time at the model's size and bandwidth, and the projection to 8 machines.
 
 The model is trained in-process (300 Goldstein iterations with the L-BFGS
 direction on the paper config, float64; its SSE is reported) unless a
@@ -52,14 +58,14 @@ from .memory import memory_loop, memory_scan
 from .solve import resolve_static_mode, solve, static_map
 from .solvers import solve_extended
 
-__all__ = ["SIZES", "bench_batch_ik", "bench_latency", "bench_recurrence", "figures", "machine_info", "paper_config", "run_bench"]
+__all__ = ["SIZES", "bench_batch_ik", "bench_ddp", "bench_latency", "bench_recurrence", "figures", "machine_info", "paper_config", "run_bench"]
 
 #: Problem sizes of a full run and of ``quick``.
 SIZES = {
     "full": {"recurrence_k": (1000, 10000), "targets": 100_000, "latency_calls": 20_000, "train_iter": 300,
-             "train_points": None, "test_points": None},
+             "train_points": None, "test_points": None, "ddp_points": 200_000, "ddp_iter": 3, "ddp_repeats": 200},
     "quick": {"recurrence_k": (100, 1000), "targets": 2_000, "latency_calls": 2_000, "train_iter": 10,
-              "train_points": 60, "test_points": 30},
+              "train_points": 60, "test_points": 30, "ddp_points": 200, "ddp_iter": 2, "ddp_repeats": 20},
 }
 
 _REPO_PAPER = Path(__file__).resolve().parents[1] / "configs" / "paper.yaml"
@@ -104,6 +110,12 @@ def paper_config() -> tuple[Config, str]:
     if _REPO_PAPER.exists():
         return load_config(_REPO_PAPER), str(_REPO_PAPER)
     return config_from_dict({"name": "paper"}), "mnn_torch.config defaults (paper E1)"
+
+
+def _large_config() -> Config:
+    """configs/large.yaml (the largest preset: 30-30 network) when present, else the paper config."""
+    path = _REPO_PAPER.parent / "large.yaml"
+    return load_config(path) if path.exists() else paper_config()[0]
 
 
 def _timeit(fn: Callable[[], object], repeats: int) -> float:
@@ -345,6 +357,9 @@ def _run(quick, ckpt, progress) -> dict:
     say("latency")
     result["latency_calls"] = sizes["latency_calls"]
     result.update(bench_latency(model, sizes["latency_calls"]))
+
+    say("data-parallel")
+    result["ddp"] = bench_ddp(_large_config(), sizes["ddp_points"], sizes["ddp_iter"], sizes["ddp_repeats"])
     result["machine"]["load_average_1m_end"] = machine_info()["load_average_1m"]
     return result
 
@@ -352,3 +367,148 @@ def _run(quick, ckpt, progress) -> dict:
 def figures(result: dict) -> dict:
     """The numeric top-level figures (for tables and finiteness checks)."""
     return {k: v for k, v in result.items() if isinstance(v, (int, float)) and not isinstance(v, bool)}
+
+
+# ----------------------------------------------------------- data-parallel
+#: Assumed figures of a real cluster network for the 8-machine projection
+#: (10 GbE: ~50 us per message, 1.25 GB/s); loopback gives the best case.
+NETWORK_10GBE = {"latency_s": 50e-6, "bandwidth_Bps": 1.25e9}
+
+
+def _ddp_config(cfg: Config, points: Optional[int], iterations: int) -> Config:
+    from .config import config_to_dict
+
+    d = config_to_dict(cfg)
+    if points is not None:
+        d["data"]["train_points"] = points
+    d["train"].update(optimizer="goldstein", direction="lbfgs", dtype="float64", device="cpu", max_iter=iterations,
+                      checkpoint_every=iterations, patience=iterations + 1, target_sse=None, time_limit_s=None)
+    return config_from_dict(d)
+
+
+def _iteration_s(run_dir: Path) -> tuple[float, int, list]:
+    """(seconds per iteration, evaluations, SSE per iteration) from metrics.csv:
+    the wall_s of the last row is the time of all iterations (saves excluded)."""
+    import csv
+
+    with open(run_dir / "metrics.csv", newline="") as f:
+        rows = list(csv.DictReader(f))
+    return float(rows[-1]["wall_s"]) / len(rows), sum(int(r["evals"]) for r in rows), [float(r["sse"]) for r in rows]
+
+
+def _time_allreduce(numel: int, repeats: int) -> float:
+    """Median seconds of one all-reduce of ``numel`` float64 on the current group."""
+    import torch.distributed as dist
+
+    t = torch.ones(numel, dtype=torch.float64)
+    for _ in range(3):
+        dist.all_reduce(t)
+    times = []
+    for _ in range(repeats):
+        dist.barrier()
+        t0 = time.perf_counter()
+        dist.all_reduce(t)
+        times.append(time.perf_counter() - t0)
+    return float(np.median(times))
+
+
+def _ddp_worker(cfg_dict: dict, train_ds, test_ds, out: str, repeats: int) -> Optional[dict]:
+    """One rank of the 2 x 1-thread run, then the all-reduce micro-benchmarks."""
+    import torch.distributed as dist
+
+    from .distributed import init_from_env
+    from .train import train
+
+    torch.set_num_threads(1)
+    comm = init_from_env()
+    try:
+        cfg = config_from_dict(cfg_dict)
+        res = train(cfg, train_ds, test_ds, out, make_plot=False, comm=comm)
+        numel = res.summary["parameters"] + 1  # the loss and every gradient, as the closure sends them
+        small = _time_allreduce(1, repeats)
+        model = _time_allreduce(numel, repeats)
+        big_numel = 1 << 20  # 8 MiB
+        big = _time_allreduce(big_numel, max(3, repeats // 20))
+        if comm.rank != 0:
+            return None
+        return {"reduce_s": comm.reduce_s, "reduce_calls": comm.reduce_calls, "numel": numel,
+                "small_s": small, "model_s": model, "big_s": big, "big_bytes": big_numel * 8}
+    finally:
+        dist.destroy_process_group()
+
+
+def _ring_allreduce_s(ranks: int, nbytes: float, latency_s: float, bandwidth_Bps: float) -> float:
+    """Ring all-reduce time: 2 (P-1) messages, each rank sends 2 (P-1)/P of the data."""
+    return 2 * (ranks - 1) * latency_s + 2 * (ranks - 1) / ranks * nbytes / bandwidth_Bps
+
+
+def bench_ddp(cfg: Config, points: Optional[int], iterations: int, repeats: int = 200) -> dict:
+    """Goldstein/L-BFGS iterations per second, 1 rank x 2 threads against 2
+    ranks x 1 thread (gloo, loopback) on the same set, config and seed, the
+    all-reduce share of an iteration, the loopback all-reduce latency and
+    bandwidth, and what they imply for 8 machines."""
+    from torch.distributed.launcher.api import LaunchConfig, elastic_launch
+
+    from .train import train
+
+    dcfg = _ddp_config(cfg, points, iterations)
+    with tempfile.TemporaryDirectory() as tmp:
+        train_ds, test_ds, _ = build_datasets(dcfg, cache_dir=Path(tmp), use_cache=False)
+        load_before = machine_info()["load_average_1m"]
+        before = torch.get_num_threads()
+        torch.set_num_threads(2)
+        try:
+            train(dcfg, train_ds, test_ds, Path(tmp) / "one", make_plot=False)
+        finally:
+            torch.set_num_threads(before)
+        t1, evals1, sse1 = _iteration_s(Path(tmp) / "one")
+        from .config import config_to_dict
+
+        lc = LaunchConfig(min_nodes=1, max_nodes=1, nproc_per_node=2, rdzv_backend="c10d", rdzv_endpoint="localhost:0",
+                          run_id=f"mnn-bench-{os.getpid()}", max_restarts=0, monitor_interval=0.1)
+        net = elastic_launch(lc, _ddp_worker)(config_to_dict(dcfg), train_ds, test_ds, str(Path(tmp) / "two"), repeats)[0]
+        t2, evals2, sse2 = _iteration_s(Path(tmp) / "two")
+        load_after = machine_info()["load_average_1m"]
+    reduce_per_iter = net["reduce_s"] / iterations
+    # loopback: 2 ranks make one ring of 2 messages; alpha from the 1-value
+    # all-reduce, beta from the 8 MiB one
+    alpha = net["small_s"] / 2
+    beta = net["big_bytes"] / max(net["big_s"] - 2 * alpha, 1e-12)
+    evals_per_iter = evals2 / iterations
+    compute_1 = 2 * (t2 - reduce_per_iter)  # one thread, the whole set, one iteration
+    nbytes = net["numel"] * 8
+
+    def projected(ranks: int, latency_s: float, bandwidth_Bps: float) -> float:
+        # the E loss/gradient all-reduces plus 3 one-value ones (SSE, SSET, stop flags)
+        comm = evals_per_iter * _ring_allreduce_s(ranks, nbytes, latency_s, bandwidth_Bps)
+        comm += 3 * _ring_allreduce_s(ranks, 8, latency_s, bandwidth_Bps)
+        return compute_1 / ranks + comm
+
+    def speedup(latency_s, bandwidth_Bps):
+        t8 = projected(8, latency_s, bandwidth_Bps)
+        return {"iteration_s": t8, "speedup_vs_1_thread": compute_1 / t8,
+                "allreduce_share": 1 - (compute_1 / 8) / t8}
+
+    return {
+        "set": {"train_points": len(train_ds), "sequences": len(train_ds.sequence_slices()),
+                "hidden": list(dcfg.model.hidden), "parameters": net["numel"] - 1, "allreduce_bytes": nbytes},
+        "iterations": iterations,
+        "evaluations_per_iteration": evals_per_iter,
+        "same_trajectory": evals1 == evals2 and max(abs(a - b) / abs(a) for a, b in zip(sse1, sse2)) <= 1e-10,
+        "one_rank_two_threads_it_per_s": 1 / t1,
+        "two_ranks_one_thread_it_per_s": 1 / t2,
+        "two_ranks_vs_two_threads": t1 / t2,
+        "allreduce_share": reduce_per_iter / t2,
+        "allreduce_latency_us": 1e6 * net["small_s"],
+        "allreduce_model_us": 1e6 * net["model_s"],
+        "allreduce_bandwidth_GBps": beta / 1e9,
+        "projection_8_machines": {
+            "model": "t(P) = t_compute(1 thread)/P + (E + 3) ring all-reduces of 2(P-1) messages",
+            "compute_1_thread_s": compute_1,
+            "loopback": speedup(alpha, beta),
+            "10GbE": {**speedup(NETWORK_10GBE["latency_s"], NETWORK_10GBE["bandwidth_Bps"]), "assumed": NETWORK_10GBE},
+        },
+        "conditions": {"load_average_1m_before": load_before, "load_average_1m_after": load_after,
+                       "cores_usable": machine_info()["cores_usable"], "backend": "gloo", "dtype": "float64",
+                       "optimizer": "goldstein/lbfgs"},
+    }

@@ -47,9 +47,10 @@ from typing import Any, Callable, Optional, Sequence
 
 import numpy as np
 import torch
+import torch.distributed as dist
 
 __all__ = ["Comm", "SINGLE", "PeerLost", "LaunchFailed", "in_torchrun", "init_from_env", "shard_dataset",
-           "fetch_for_all", "launch_training", "read_summary", "train_worker"]
+           "fetch_for_all", "launch_training", "read_summary", "train_ranks", "train_worker"]
 
 TIMEOUT_ENV = "MNN_DIST_TIMEOUT_S"
 DEFAULT_TIMEOUT_S = 300.0
@@ -93,18 +94,20 @@ class Comm:
             raise PeerLost(f"rank {self.rank}: lost contact with another rank ({_first_line(e)})") from None
 
     # ------------------------------------------------------------- sharding
-    def shard(self, count: int) -> slice:
-        """This rank's contiguous block of ``count`` items (sizes differ by at most one)."""
+    def shard(self, count: int, rank: Optional[int] = None) -> slice:
+        """The contiguous block of ``count`` items of this rank (or ``rank``); sizes differ by at most one."""
+        r = self.rank if rank is None else rank
         bounds = np.linspace(0, count, self.world_size + 1).round().astype(int)
-        return slice(int(bounds[self.rank]), int(bounds[self.rank + 1]))
+        return slice(int(bounds[r]), int(bounds[r + 1]))
 
     # ---------------------------------------------------------- reductions
     def sum_loss_and_grads(self, loss: torch.Tensor, params: Sequence[torch.Tensor]) -> torch.Tensor:
         """Sum ``loss`` and every ``p.grad`` over the ranks (one all-reduce); returns the summed loss."""
         if not self.distributed:
             return loss
-        import torch.distributed as dist
-
+        for p in params:
+            if p.grad is None:  # a weight the loss does not reach on this rank
+                p.grad = torch.zeros_like(p)
         flat = torch.cat([loss.detach().reshape(1), *(p.grad.reshape(-1) for p in params)]).to(self.device)
         t0 = time.perf_counter()
         self._collective(lambda: dist.all_reduce(flat))
@@ -120,8 +123,6 @@ class Comm:
         """A float summed over the ranks (float64)."""
         if not self.distributed:
             return value
-        import torch.distributed as dist
-
         t = torch.tensor([value], dtype=torch.float64, device=self.device)
         self._collective(lambda: dist.all_reduce(t))
         return float(t[0])
@@ -130,8 +131,6 @@ class Comm:
         """Each flag OR-ed over the ranks."""
         if not self.distributed:
             return [bool(f) for f in flags]
-        import torch.distributed as dist
-
         t = torch.tensor([1 if f else 0 for f in flags], dtype=torch.int32, device=self.device)
         self._collective(lambda: dist.all_reduce(t, op=dist.ReduceOp.MAX))
         return [bool(v) for v in t.tolist()]
@@ -144,8 +143,6 @@ class Comm:
         """Overwrite ``tensors`` with rank 0's values (in place)."""
         if not self.distributed:
             return
-        import torch.distributed as dist
-
         for t in tensors:
             buf = t.detach().to(self.device).contiguous()
             self._collective(lambda: dist.broadcast(buf, src=0))
@@ -155,8 +152,6 @@ class Comm:
         """Rank 0's ``data`` on every rank (the others pass None)."""
         if not self.distributed:
             return data
-        import torch.distributed as dist
-
         n = torch.tensor([len(data) if self.rank == 0 else 0], dtype=torch.int64, device=self.device)
         self._collective(lambda: dist.broadcast(n, src=0))
         buf = torch.zeros(int(n[0]), dtype=torch.uint8, device=self.device)
@@ -184,9 +179,7 @@ class Comm:
         return type(local)(**fields)
 
     def _gather_rows(self, t: torch.Tensor, rows: int) -> torch.Tensor:
-        import torch.distributed as dist
-
-        sizes = [self.shard_size(r, rows) for r in range(self.world_size)]
+        sizes = [self.shard(rows, r).stop - self.shard(rows, r).start for r in range(self.world_size)]
         width = max(sizes)
         as_bool = t.dtype == torch.bool
         src = t.to(torch.uint8) if as_bool else t
@@ -196,10 +189,6 @@ class Comm:
         self._collective(lambda: dist.all_gather(parts, pad))
         out = torch.cat([p[:n] for p, n in zip(parts, sizes)]).to(t.device)
         return out.bool() if as_bool else out
-
-    def shard_size(self, rank: int, count: int) -> int:
-        bounds = np.linspace(0, count, self.world_size + 1).round().astype(int)
-        return int(bounds[rank + 1] - bounds[rank])
 
 
 #: The single-process group.
@@ -232,8 +221,6 @@ def _timeout_s() -> float:
 def init_from_env(device: str = "cpu") -> Comm:
     """Join the process group the environment describes (``env://``): gloo on
     CPU, nccl on CUDA (each local rank its own GPU)."""
-    import torch.distributed as dist
-
     rank, world = int(os.environ["RANK"]), int(os.environ["WORLD_SIZE"])
     local = int(os.environ.get("LOCAL_RANK", "0"))
     cuda = device.startswith("cuda")
@@ -295,8 +282,6 @@ def train_worker(cfg_dict: dict, out: str, resume: Optional[str] = None, make_pl
     """One rank of a data-parallel run: join the group, build the datasets
     (sharded), train (sharded). Returns the summary on rank 0, None elsewhere.
     Errors propagate (a lost peer as :class:`PeerLost`, no file written)."""
-    import torch.distributed as dist
-
     from .config import config_from_dict
     from .data import build_datasets
     from .train import train
@@ -423,6 +408,33 @@ def launch_training(cfg_dict: dict, out: str | Path, nproc: int, resume: Optiona
         else:
             os.environ[LAUNCHED_ENV] = before
     return read_summary(out, started)
+
+
+def train_ranks(cfg_dict: dict, out: str | Path, resume: Optional[str | Path], nproc: int) -> Optional[dict]:
+    """`mnn train` on several ranks: as one worker under torchrun (``nproc`` 1),
+    else as the launcher of ``nproc`` local workers. Returns the summary (None
+    on ranks other than 0). LaunchFailed for a bad request or a failed rank
+    (with what to do next); KeyboardInterrupt when a signal stopped the
+    launch before rank 0 could save."""
+    from torch.distributed.elastic.multiprocessing import SignalException
+
+    if in_torchrun():
+        if nproc != 1:
+            raise LaunchFailed("--nproc: under torchrun the workers are torchrun's (--nproc-per-node); leave --nproc out", True)
+        return train_worker(cfg_dict, str(out), None if resume is None else str(resume))
+    if cfg_dict["train"]["device"].startswith("cuda") and nproc > torch.cuda.device_count():
+        raise LaunchFailed(f"--nproc {nproc}: only {torch.cuda.device_count()} CUDA device(s) for nccl (one per rank)", True)
+    started = time.time()
+    try:
+        return launch_training(cfg_dict, out, nproc, resume)
+    except LaunchFailed as e:
+        raise LaunchFailed(f"{e}; the last checkpoint ({Path(out) / 'last.ckpt'}) is intact: continue with --resume",
+                           e.usage) from None
+    except SignalException:
+        try:  # Ctrl-C / SIGTERM: the ranks finished their iteration and rank 0 saved
+            return read_summary(out, started)
+        except LaunchFailed:
+            raise KeyboardInterrupt from None
 
 
 def read_summary(out: str | Path, since: float) -> dict:

@@ -51,6 +51,14 @@ def test_bench_quick_json_reports_every_figure_finite(tmp_path, monkeypatch):
     assert m["cores"] >= 1 and m["torch"] == torch.__version__ and m["torch_threads"] >= 1
     assert not (tmp_path / "cache").exists()  # the bench builds its sets without the cache
     assert torch.get_num_threads() == threads
+    ddp = rep["ddp"]
+    assert ddp["same_trajectory"] is True  # 2 ranks took the 1-rank steps
+    assert ddp["one_rank_two_threads_it_per_s"] > 0 and ddp["two_ranks_one_thread_it_per_s"] > 0
+    assert 0 < ddp["allreduce_share"] < 1
+    assert ddp["set"]["allreduce_bytes"] == 8 * (ddp["set"]["parameters"] + 1)
+    for net in ("loopback", "10GbE"):
+        p8 = ddp["projection_8_machines"][net]
+        assert p8["iteration_s"] > ddp["projection_8_machines"]["compute_1_thread_s"] / 8
 
 
 def test_recurrence_bench_reports_loop_and_scan_for_each_k():

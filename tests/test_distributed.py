@@ -262,3 +262,11 @@ def test_nproc_under_torchrun_is_a_usage_error(monkeypatch, tmp_path):
     res = CliRunner().invoke(app, ["train", str(DEBUG), "--out", str(tmp_path), "--nproc", "2"])
     assert res.exit_code == 2
     assert "torchrun" in res.output
+
+
+@pytest.mark.parametrize("command", ["ablation", "optimizers"])
+def test_sweep_help_says_how_runs_spread_over_workers(command):
+    res = CliRunner().invoke(app, [command, "--help"], terminal_width=200)
+    assert res.exit_code == 0
+    text = " ".join(res.output.split())
+    assert "spawn pool" in text and "--nproc" in text
