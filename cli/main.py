@@ -13,6 +13,7 @@ exits 130.
 
 from __future__ import annotations
 
+import os
 import sys
 import traceback
 from pathlib import Path
@@ -23,6 +24,7 @@ import typer
 from cli import tools
 from cli.common import (
     STATE,
+    RuntimeFailure,
     UsageFailure,
     check_device,
     exit_code,
@@ -137,22 +139,37 @@ def train_cmd(
     seed: Optional[int] = typer.Option(None, "--seed", help="Training seed (train.seed)."),
     device: Optional[str] = typer.Option(None, "--device", help="cpu or cuda[:N] (train.device)."),
     dtype: Optional[str] = typer.Option(None, "--dtype", help="float32 or float64 (train.dtype)."),
-    resume: Optional[Path] = typer.Option(None, "--resume", help="Continue from a last.ckpt."),
+    resume: Optional[Path] = typer.Option(None, "--resume", help="Continue from a last.ckpt (of a run on any number of ranks)."),
+    nproc: int = typer.Option(1, "--nproc", min=1, help="Data-parallel worker processes on this machine (torch.distributed, "
+                              "gloo on CPU, nccl on CUDA); under torchrun leave it out (torchrun's --nproc-per-node)."),
     as_json: bool = typer.Option(False, "--json", help="Print the summary as JSON."),
 ):
     """Build (or reuse) the datasets and train the network."""
     from mnn_torch.checkpoint import load_checkpoint
-    from mnn_torch.data import build_datasets
-    from mnn_torch.train import train
+    from mnn_torch.distributed import in_torchrun
 
     cfg = load_config(config, _train_overrides(set_, seed, device, dtype))
     check_device("--device" if device is not None else "train.device", cfg.train.device)
-    if resume is not None:
+    if resume is not None and os.environ.get("RANK", "0") == "0":
         load_checkpoint(resume)  # a missing or corrupt file is a usage error (exit 2), as in `mnn eval`
-    train_ds, test_ds, _ = build_datasets(cfg)
-    with progress("training", total=cfg.train.max_iter) as bar:
-        result = train(cfg, train_ds, test_ds, out, resume=resume, progress=lambda it, total, sse: bar.update(it, extra=f"SSE {sse:.5g}"))
-    s = result.summary
+    if nproc > 1 or in_torchrun():
+        from mnn_torch.config import config_to_dict
+        from mnn_torch.distributed import LaunchFailed, train_ranks
+
+        try:
+            s = train_ranks(config_to_dict(cfg), out, resume, nproc)
+        except LaunchFailed as e:
+            raise (UsageFailure if e.usage else RuntimeFailure)(str(e)) from None
+        if s is None:  # not rank 0: rank 0 reports
+            return
+    else:
+        from mnn_torch.data import build_datasets
+        from mnn_torch.train import train
+
+        train_ds, test_ds, _ = build_datasets(cfg)
+        with progress("training", total=cfg.train.max_iter) as bar:
+            s = train(cfg, train_ds, test_ds, out, resume=resume,
+                      progress=lambda it, total, sse: bar.update(it, extra=f"SSE {sse:.5g}")).summary
     if as_json:
         print_json(s)
         return
@@ -248,13 +265,17 @@ def _run_group(kind: str, config: Path, out: Path, set_: List[str], workers: int
     Console().print(tab)
 
 
+_WORKERS_HELP = ("Runs trained at once, each in its own process of a spawn pool on this machine (one torch thread each; "
+                 "results do not depend on it). For one big run over several processes or machines use mnn train --nproc / torchrun.")
+
+
 @app.command("ablation")
 @guard
 def ablation_cmd(
     config: Path = typer.Argument(..., help="YAML config (e.g. configs/paper.yaml)."),
     out: Path = typer.Option(..., "--out", help="Folder for one run per variant."),
     max_iter: int = typer.Option(3000, "--max-iter", min=1, help="Iterations per variant."),
-    workers: int = typer.Option(2, "--workers", min=1, help="Parallel training processes."),
+    workers: int = typer.Option(2, "--workers", min=1, help=_WORKERS_HELP),
     set_: List[str] = typer.Option([], "--set", help="Override a config key."),
     as_json: bool = typer.Option(False, "--json"),
 ):
@@ -269,7 +290,7 @@ def optimizers_cmd(
     out: Path = typer.Option(..., "--out", help="Folder for one run per optimizer."),
     target: float = typer.Option(0.05, "--target", help="SSE to reach."),
     time_limit: float = typer.Option(60.0, "--time-limit", help="Seconds per optimizer."),
-    workers: int = typer.Option(2, "--workers", min=1),
+    workers: int = typer.Option(2, "--workers", min=1, help=_WORKERS_HELP),
     set_: List[str] = typer.Option([], "--set", help="Override a config key."),
     as_json: bool = typer.Option(False, "--json"),
 ):
