@@ -34,6 +34,8 @@ __all__ = [
     "load_config",
     "check_out_file",
     "check_out_dir",
+    "existing_run",
+    "clear_run",
     "check_config_path",
     "check_checkpoint_path",
     "sniff",
@@ -203,13 +205,13 @@ def sniff(path: Path) -> Optional[str]:
     return None
 
 
-def check_config_path(path: Path, command: str) -> None:
+def check_config_path(path: Path) -> None:
     """A checkpoint or dataset given where a YAML config belongs: say so."""
     if path.is_file():
         kind = sniff(path)
         if kind == "checkpoint":
             raise UsageFailure(
-                f"{path}: is a checkpoint, not a YAML config; to continue that run: mnn {command} CONFIG --out DIR --resume {path}"
+                f"{path}: is a checkpoint, not a YAML config; to continue its run: mnn train CONFIG --out DIR --resume {path}"
             )
         if kind == "dataset":
             raise UsageFailure(f"{path}: is a dataset file, not a YAML config (e.g. configs/paper.yaml)")
@@ -226,10 +228,10 @@ def check_checkpoint_path(path: Path) -> None:
             raise UsageFailure(f"{path}: is a YAML config, not a checkpoint; train it first: mnn train {path} --out DIR")
 
 
-def load_config(path: Path, overrides: List[str], command: str = "train"):
+def load_config(path: Path, overrides: List[str]):
     from mnn_torch.config import load_config as _load
 
-    check_config_path(path, command)
+    check_config_path(path)
     return _load(path, overrides)
 
 
@@ -244,6 +246,22 @@ def check_out_file(option: str, path: Path, suffixes: tuple) -> None:
             if not parent.is_dir():
                 raise UsageFailure(f"{option} {path}: {parent} is a file, not a folder")
             break
+
+
+#: The files `mnn train` writes into its --out folder.
+RUN_FILES = ("last.ckpt", "best.ckpt", "metrics.csv", "summary.json", "sse.png")
+
+
+def existing_run(path: Path) -> bool:
+    """Does the folder hold a training run (a checkpoint, metrics or summary)?"""
+    return path.is_dir() and any((path / name).exists() for name in RUN_FILES[:4])
+
+
+def clear_run(path: Path) -> None:
+    """Remove a run's files from its folder (`mnn train --force`); other files stay."""
+    for name in RUN_FILES:
+        if (path / name).is_file():
+            (path / name).unlink()
 
 
 def check_out_dir(option: str, path: Path) -> None:

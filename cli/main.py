@@ -13,6 +13,7 @@ exits 130.
 
 from __future__ import annotations
 
+import shlex
 import sys
 import traceback
 from pathlib import Path
@@ -25,7 +26,11 @@ from cli.common import (
     STATE,
     UsageFailure,
     check_checkpoint_path,
+    check_config_path,
     check_device,
+    check_out_dir,
+    clear_run,
+    existing_run,
     exit_code,
     guard,
     load_config,
@@ -74,7 +79,8 @@ def dataset_build(
     """Solve the constrained IK over the config's region and write the sets."""
     from mnn_torch.data import build_datasets
 
-    cfg = load_config(config, set_, "dataset build")
+    cfg = load_config(config, set_)
+    check_out_dir("--out", out)
     with progress("solving") as bar:
         train_ds, test_ds, cached = build_datasets(cfg, out_dir=out, use_cache=not no_cache, progress=lambda k, K: bar.update(k, K))
     summary = {
@@ -139,21 +145,35 @@ def train_cmd(
     device: Optional[str] = typer.Option(None, "--device", help="cpu or cuda[:N] (train.device)."),
     dtype: Optional[str] = typer.Option(None, "--dtype", help="float32 or float64 (train.dtype)."),
     resume: Optional[Path] = typer.Option(None, "--resume", help="Continue from a last.ckpt."),
+    force: bool = typer.Option(False, "--force", help="Replace an existing run in --out (its checkpoints, metrics and summary)."),
     as_json: bool = typer.Option(False, "--json", help="Print the summary as JSON."),
 ):
-    """Build (or reuse) the datasets and train the network."""
+    """Build (or reuse) the datasets and train the network.
+
+    An --out folder that holds a run is refused unless --resume continues it
+    or --force replaces it. An interrupted run (Ctrl-C, SIGTERM) saves and
+    prints the command that resumes it.
+    """
     from mnn_torch.checkpoint import load_checkpoint
     from mnn_torch.data import build_datasets
     from mnn_torch.train import train
 
     cfg = load_config(config, _train_overrides(set_, seed, device, dtype))
     check_device("--device" if device is not None else "train.device", cfg.train.device)
+    check_out_dir("--out", out)
     if resume is not None:
         load_checkpoint(resume)  # a missing or corrupt file is a usage error (exit 2), as in `mnn eval`
+    elif existing_run(out) and not force:
+        raise UsageFailure(f"--out {out}: holds a run already; continue it with --resume {out / 'last.ckpt'}, or replace it with --force")
+    elif force:
+        clear_run(out)
     train_ds, test_ds, _ = build_datasets(cfg)
     with progress("training", total=cfg.train.max_iter) as bar:
         result = train(cfg, train_ds, test_ds, out, resume=resume, progress=lambda it, total, sse: bar.update(it, extra=f"SSE {sse:.5g}"))
     s = result.summary
+    if s["stopped_because"] == "interrupted":
+        again = ["mnn", "train", str(config), "--out", str(out), *[a for kv in set_ for a in ("--set", kv)], "--resume", str(out / "last.ckpt")]
+        typer.echo(f"interrupted at iteration {s['iterations']}: resume with: {shlex.join(again)}", err=True)
     if as_json:
         print_json(s)
         return
@@ -185,8 +205,13 @@ def eval_cmd(
     from mnn_torch.evaluate import evaluate_checkpoint
 
     check_device("--device", device)
+    check_checkpoint_path(ckpt)
+    if out is not None:
+        check_out_dir("--out", out)
     rep = evaluate_checkpoint(ckpt, out_dir=out, device=device, data_dir=data, control=not no_control)
     if as_json:
+        if "skipped" in rep["tracking"].get("line", {}):
+            typer.echo(f"warning: E2 line skipped: {rep['tracking']['line']['skipped']}", err=True)
         print_json(rep)
         return
     pe = rep["position_error_m"]
@@ -200,7 +225,10 @@ def eval_cmd(
         ("|g(q) - z| median / max (test)", f"{rep['z_error']['median']:.3g} / {rep['z_error']['max']:.3g}"),
     ]
     line = rep["tracking"].get("line")
-    if line:
+    if line and "skipped" in line:
+        rows.append(("E2 line", "skipped (see the warning)"))
+        typer.echo(f"warning: E2 line skipped: {line['skipped']}", err=True)
+    elif line:
         m = line["neural"]
         rows += [("line: max / RMS error (m)", f"{m['max_error_m']:.3g} / {m['rms_error_m']:.3g}"), ("line: max |z|", m["max_abs_z"])]
     for case, res in rep["tracking"].items():
@@ -219,6 +247,8 @@ def _run_group(kind: str, config: Path, out: Path, set_: List[str], workers: int
     from mnn_torch.config import config_from_dict, load_config_dict
     from mnn_torch.reproduce import ablation_jobs, optimizer_jobs, run_jobs
 
+    check_config_path(config)
+    check_out_dir("--out", out)
     base = load_config_dict(config, set_)
     cfg = config_from_dict(base)  # validates the file and the overrides
     jobs = ablation_jobs(base, out, kw["max_iter"]) if kind == "ablation" else optimizer_jobs(base, out, kw["target"], kw["time_limit"], 100000)
@@ -284,7 +314,7 @@ def reproduce_cmd(
     for name in ("paper.yaml", "singular.yaml"):
         if not (configs / name).exists():
             raise UsageFailure(f"{configs / name}: not found (run from the repository root or pass --configs)")
-        load_config(configs / name, [], "reproduce")
+        load_config(configs / name, [])
     with progress("reproduce") as bar:
         rep = reproduce(out, configs, quick=quick, workers=workers, progress=lambda name, i, n: bar.update(i, n, extra=name))
     pe = rep["ours"]["paper"]
@@ -302,8 +332,38 @@ def _is_a(exc: BaseException, name: str) -> bool:
     return any(c.__name__ == name for c in type(exc).__mro__)
 
 
+#: Options that take one value per redundant joint: ``--z 0.1 0.2`` means ``--z 0.1 --z 0.2``.
+MULTI_VALUE = ("--z",)
+
+
+def expand_multi_values(argv: List[str]) -> List[str]:
+    """``--z A B C`` -> ``--z A --z B --z C`` (numbers after the option, up
+    to the next non-number), so a vector is typed like ``--x X1 X2``."""
+    out, i = [], 0
+    while i < len(argv):
+        out.append(argv[i])
+        if argv[i] in MULTI_VALUE and i + 1 < len(argv):
+            out.append(argv[i + 1])
+            i += 2
+            while i < len(argv) and _is_number(argv[i]):
+                out += [out[-2], argv[i]]
+                i += 1
+            continue
+        i += 1
+    return out
+
+
+def _is_number(token: str) -> bool:
+    try:
+        float(token)
+    except ValueError:
+        return False
+    return True
+
+
 def main(argv: Optional[List[str]] = None) -> None:
     """Console entry point: usage errors become one line on stderr (exit 2)."""
+    argv = expand_multi_values(list(sys.argv[1:] if argv is None else argv))
     try:
         rc = app(args=argv, prog_name="mnn", standalone_mode=False)
     except SystemExit:

@@ -1,8 +1,8 @@
 """`mnn solve`, `mnn export`, `mnn bench`: registered on the main app.
 
     mnn solve CKPT --x X1 X2 [--z Z ...] [--refine] [--json]
-    mnn solve CKPT --input FILE.npy|.csv [--output FILE.npz] [--refine] [--json]
-    mnn export CKPT --format onnx|torchscript|numpy --out FILE [--dtype float32] [--no-check] [--json]
+    mnn solve CKPT --input FILE.npy|.csv [--out FILE.npz|.csv|.json] [--refine] [--json]
+    mnn export CKPT --out FILE.onnx|.pt|.npz [--format onnx|torchscript|numpy] [--dtype float32] [--no-check] [--json]
     mnn bench [--quick] [--ckpt CKPT] [--threads N] [--json]
 """
 
@@ -11,48 +11,79 @@ from __future__ import annotations
 from pathlib import Path
 from typing import List, Optional, Tuple
 
-from cli.common import RuntimeFailure, UsageFailure, guard, print_json, table
+from cli.common import RuntimeFailure, UsageFailure, check_checkpoint_path, check_out_file, guard, print_json, table
+from cli.targets import OUT_SUFFIXES, read_targets, records, write_results
 
 
-def _read_targets(path: Path, r: int):
-    """(x (B, 2), z (B, r)) from a .npy or .csv file of rows x1, x2[, z_1..z_r]."""
+def _fmt(values) -> str:
+    return ", ".join(f"{v:.6g}" for v in values)
+
+
+def _domain_text(solver) -> str:
+    d = solver.domain
+    if d is None:
+        return "unknown"
+    reg = d["region"]
+    return (f"r in [{reg['r_min']:.4g}, {reg['r_max']:.4g}] m, angle in [{reg['angle_min_deg']:g}, {reg['angle_max_deg']:g}] deg, "
+            f"z in [{d['z_range'][0]:g}, {d['z_range'][1]:g}]")
+
+
+def _single(solver, x, zs, refine: bool, tol: float) -> dict:
+    """The one-target result record (`mnn solve --x`)."""
     import numpy as np
 
-    if not path.exists():
-        raise UsageFailure(f"{path}: input file not found")
-    suffix = path.suffix.lower()
-    try:
-        if suffix == ".npy":
-            data = np.load(path, allow_pickle=False)
-        elif suffix in (".csv", ".txt"):
-            try:
-                data = np.loadtxt(path, delimiter=",", ndmin=2)
-            except ValueError:  # a header line
-                data = np.loadtxt(path, delimiter=",", ndmin=2, skiprows=1)
-        else:
-            raise UsageFailure(f"{path}: unsupported input type {suffix!r}; use .npy or .csv")
-    except UsageFailure:
-        raise
-    except Exception as e:  # noqa: BLE001 - any parse error is a bad file
-        raise UsageFailure(f"{path}: cannot read targets ({e.__class__.__name__}: {str(e).splitlines()[0] if str(e) else ''})") from None
-    data = np.asarray(data)
-    if data.ndim == 1:
-        data = data[None, :]
-    if data.ndim != 2 or data.shape[1] not in (2, 2 + r) or data.shape[0] == 0:
-        raise UsageFailure(
-            f"{path}: expected rows of 2 (x1, x2) or {2 + r} (x1, x2, z) columns, got shape {data.shape}"
-        )
-    try:
-        data = data.astype(np.float64)
-    except (TypeError, ValueError):
-        raise UsageFailure(f"{path}: targets must be numbers") from None
-    bad = ~np.isfinite(data).all(1)
-    if bad.any():
-        i = int(np.flatnonzero(bad)[0])
-        raise UsageFailure(f"{path}: row {i} is not finite ({int(bad.sum())} bad rows): {data[i].tolist()}")
-    x = data[:, :2]
-    z = data[:, 2:] if data.shape[1] > 2 else np.zeros((len(data), r))
-    return x, z
+    out = solver.solve(np.array([x]), np.array([zs]), refine=refine, tol=tol)
+    a = out.to_numpy()
+    return {
+        "x": [float(v) for v in x],
+        "z": [float(v) for v in zs],
+        "q": a["q"][0].tolist(),
+        "q0": a["q0"][0].tolist(),
+        "position_error_m": float(a["position_error"][0]),
+        "z_error": float(a["z_error"][0]),
+        "residual": float(a["residual"][0]),
+        "status": str(a["status"][0]),
+        "reachable": bool(a["reachable"][0]),
+        "in_domain": bool(a["in_domain"][0]),
+        "iterations": int(a["iterations"][0]),
+        "nearest": a["nearest"][0].tolist(),
+        "refined": bool(refine),
+    }
+
+
+def _why_not(solver, res: dict, tol: float) -> str:
+    x, z = res["x"], res["z"]
+    if res["status"] == "unreachable":
+        r_min, r_max = solver.arm.reach()
+        near = res["nearest"]
+        return (f"target ({x[0]:g}, {x[1]:g}) is unreachable: outside the workspace annulus [{r_min:g}, {r_max:g}] m; "
+                f"nearest reachable point ({near[0]:.6g}, {near[1]:.6g})")
+    if res["status"] == "z_not_attainable":
+        return (f"target ({x[0]:g}, {x[1]:g}) is reachable, but z = {_fmt(z)} is not attainable there "
+                f"(|g(q) - z| = {res['z_error']:.3g} after Newton; z = 0 solves)")
+    return f"target ({x[0]:g}, {x[1]:g}) is unreachable: Newton did not reach tol {tol:g} (residual {res['residual']:.3g})"
+
+
+def _summary(input_, out, x, arrays, refine: bool) -> dict:
+    import numpy as np
+
+    ok = arrays["reachable"]
+    status = arrays["status"]
+    return {
+        "input": str(input_),
+        "output": str(out) if out is not None else None,
+        "targets": int(len(x)),
+        "reachable": int(ok.sum()),
+        "unreachable": int((~ok).sum()),
+        "status": {s: int((status == s).sum()) for s in sorted(set(status.tolist()))},
+        "outside_domain": int((~arrays["in_domain"]).sum()),
+        "position_error_max_m": float(arrays["position_error"][ok].max()) if ok.any() else None,
+        "position_error_median_m": float(np.median(arrays["position_error"])),
+        "z_error_max": float(arrays["z_error"][ok].max()) if ok.any() else None,
+        "residual_max_reachable": float(arrays["residual"][ok].max()) if ok.any() else None,
+        "iterations_median": float(np.median(arrays["iterations"])),
+        "refined": bool(refine),
+    }
 
 
 def register(app) -> None:
@@ -64,109 +95,86 @@ def register(app) -> None:
     def solve_cmd(
         ckpt: Path = typer.Argument(..., help="A training checkpoint (e.g. runs/paper/best.ckpt)."),
         x: Optional[Tuple[float, float]] = typer.Option(None, "--x", help="One target: --x X1 X2 (metres)."),
-        z: Optional[List[float]] = typer.Option(None, "--z", help="Constraint value(s) z, one --z per redundant joint (default 0)."),
+        z: Optional[List[float]] = typer.Option(None, "--z", help="Constraint value(s) z, one per redundant joint: --z Z1 [Z2 ...] (default 0)."),
         input_: Optional[Path] = typer.Option(None, "--input", help="Targets file (.npy or .csv): rows x1, x2[, z...]."),
-        output: Optional[Path] = typer.Option(None, "--output", help="Write q, q0, residual, reachable, iterations, nearest (.npz)."),
+        out: Optional[Path] = typer.Option(None, "--out", "--output", help="Results file for --input: .npz, .csv or .json (by extension)."),
         refine: bool = typer.Option(False, "--refine", help="Refine the network's answer with Newton to --tol."),
-        tol: float = typer.Option(1e-10, "--tol", help="Residual tolerance of the refinement."),
-        as_json: bool = typer.Option(False, "--json", help="Print one JSON object."),
+        tol: float = typer.Option(1e-10, "--tol", help="Residual tolerance of the refinement (> 0)."),
+        as_json: bool = typer.Option(False, "--json", help="Print one JSON object (with q for every target)."),
     ):
-        """Inverse kinematics with the trained network (one target, or a file of targets)."""
+        """Inverse kinematics with the trained network (one target, or a file of targets).
+
+        Every result says its status (reachable, unreachable, z_not_attainable,
+        not_converged), the position error (m) and the z error apart, and
+        in_domain: whether the target lies in the region and z range the
+        network was trained on (outside it the answer is an extrapolation).
+        """
         import numpy as np
 
         from mnn_torch.solve import load_solver
 
         if (x is None) == (input_ is None):
             raise UsageFailure("give exactly one of --x X1 X2 or --input FILE")
-        if output is not None and input_ is None:
-            raise UsageFailure("--output goes with --input (a single --x target is printed)")
-        if output is not None and output.suffix.lower() != ".npz":
-            raise UsageFailure(f"--output {output}: must be an .npz file")
-        if not ckpt.exists():
-            raise UsageFailure(f"{ckpt}: checkpoint not found")
+        if out is not None and input_ is None:
+            raise UsageFailure("--out goes with --input (a single --x target is printed)")
+        if out is not None:
+            check_out_file("--out", out, OUT_SUFFIXES)
+        if not tol > 0:
+            raise UsageFailure(f"--tol must be > 0, got {tol:g}")
+        check_checkpoint_path(ckpt)
         solver = load_solver(ckpt)
         r = solver.arm.r
         if x is not None:
             zs = list(z) if z else [0.0] * r
             if len(zs) != r:
                 raise UsageFailure(f"this {solver.arm.n}-joint arm needs {r} --z value(s), got {len(zs)}")
-            targets = np.array([x], dtype=np.float64)
-            if not np.isfinite(targets).all() or not np.isfinite(zs).all():
+            if not np.isfinite(list(x) + zs).all():
                 raise UsageFailure(f"target ({x[0]}, {x[1]}) must be finite")
-            out = solver.solve(targets, np.array([zs]), refine=refine, tol=tol)
-            res = {
-                "x": list(map(float, x)),
-                "z": [float(v) for v in zs],
-                "q": out.q[0].tolist(),
-                "q0": out.q0[0].tolist(),
-                "residual": float(out.residual[0]),
-                "reachable": bool(out.reachable[0]),
-                "iterations": int(out.iterations[0]),
-                "nearest": out.nearest[0].tolist(),
-                "refined": bool(refine),
-            }
+            res = _single(solver, x, zs, refine, tol)
             if as_json:
                 print_json(res)
             else:
-                table(
-                    f"solve ({x[0]:g}, {x[1]:g})",
-                    [
-                        ("q (rad)", ", ".join(f"{v:.6g}" for v in res["q"])),
-                        ("q0 (rad)", ", ".join(f"{v:.6g}" for v in res["q0"])),
-                        ("residual |F(q) - (x, z)|", res["residual"]),
-                        ("reachable", res["reachable"]),
-                        ("Newton iterations", res["iterations"]),
-                        ("nearest reachable point", ", ".join(f"{v:.6g}" for v in res["nearest"])),
-                    ],
-                )
+                table(f"solve ({x[0]:g}, {x[1]:g})", [
+                    ("q (rad)", _fmt(res["q"])),
+                    ("q0 (rad)", _fmt(res["q0"])),
+                    ("position error |f(q) - x| (m)", res["position_error_m"]),
+                    ("z error max |g(q) - z|", res["z_error"]),
+                    ("status", res["status"]),
+                    ("in the training domain", res["in_domain"]),
+                    ("Newton iterations", res["iterations"]),
+                    ("nearest reachable point", _fmt(res["nearest"])),
+                ])
+            if res["status"] == "reachable" and not res["in_domain"]:
+                typer.echo(f"warning: ({x[0]:g}, {x[1]:g}), z = {_fmt(zs)} lies outside the training domain "
+                           f"({_domain_text(solver)}): the network extrapolates" + ("" if refine else "; add --refine"), err=True)
             if not res["reachable"]:
-                r_min, r_max = solver.arm.reach()
-                why = (
-                    f"outside the workspace annulus [{r_min:g}, {r_max:g}] m; nearest reachable point "
-                    f"({res['nearest'][0]:.6g}, {res['nearest'][1]:.6g})"
-                    if not r_min <= float(np.hypot(*x)) <= r_max
-                    else f"Newton did not reach tol {tol:g} (residual {res['residual']:.3g})"
-                )
-                raise RuntimeFailure(f"target ({x[0]:g}, {x[1]:g}) is unreachable: {why}")
+                raise RuntimeFailure(_why_not(solver, res, tol))
             return
 
-        xs, zs = _read_targets(input_, r)
-        out = solver.solve(xs, zs, refine=refine, tol=tol)
-        arrays = out.to_numpy()
-        if output is not None:
-            output.parent.mkdir(parents=True, exist_ok=True)
-            np.savez(output, x=xs, z=zs, **arrays)
-        summary = {
-            "input": str(input_),
-            "output": str(output) if output is not None else None,
-            "targets": int(len(xs)),
-            "reachable": int(arrays["reachable"].sum()),
-            "unreachable": int((~arrays["reachable"]).sum()),
-            "residual_max_reachable": float(arrays["residual"][arrays["reachable"]].max()) if arrays["reachable"].any() else None,
-            "residual_median": float(np.median(arrays["residual"])),
-            "iterations_median": float(np.median(arrays["iterations"])),
-            "refined": bool(refine),
-        }
+        xs, zs = read_targets(input_, r)
+        arrays = solver.solve(xs, zs, refine=refine, tol=tol).to_numpy()
+        summary = _summary(input_, out, xs, arrays, refine)
+        if out is not None:
+            write_results(out, xs, zs, arrays, summary)
         if as_json:
-            print_json(summary)
+            print_json(summary if out is not None else {**summary, "results": records(xs, zs, arrays)})
             return
-        table(
-            f"solve {input_}" + (f" -> {output}" if output is not None else ""),
-            [
-                ("targets", summary["targets"]),
-                ("reachable / unreachable", f"{summary['reachable']} / {summary['unreachable']}"),
-                ("max residual (reachable)", summary["residual_max_reachable"]),
-                ("median residual", summary["residual_median"]),
-                ("median Newton iterations", summary["iterations_median"]),
-            ],
-        )
+        table(f"solve {input_}" + (f" -> {out}" if out is not None else ""), [
+            ("targets", summary["targets"]),
+            ("reachable / unreachable", f"{summary['reachable']} / {summary['unreachable']}"),
+            ("status counts", ", ".join(f"{k} {v}" for k, v in summary["status"].items())),
+            ("outside the training domain", summary["outside_domain"]),
+            ("max position error, reachable (m)", summary["position_error_max_m"]),
+            ("max z error, reachable", summary["z_error_max"]),
+            ("median Newton iterations", summary["iterations_median"]),
+        ])
 
     @app.command("export")
     @guard
     def export_cmd(
         ckpt: Path = typer.Argument(..., help="A training checkpoint."),
-        fmt: str = typer.Option(..., "--format", help="onnx, torchscript or numpy (a folded .npz for NumpyStep)."),
-        out: Path = typer.Option(..., "--out", help="File to write."),
+        out: Path = typer.Option(..., "--out", help="File to write: .onnx, .pt (TorchScript) or .npz (numpy step)."),
+        fmt: Optional[str] = typer.Option(None, "--format", help="onnx, torchscript or numpy (default: from the --out extension)."),
         dtype: str = typer.Option("float32", "--dtype", help="float32 or float64 (onnx, torchscript)."),
         check: bool = typer.Option(True, "--check/--no-check", help="Run 50 steps against model.step (onnx needs onnxruntime)."),
         as_json: bool = typer.Option(False, "--json", help="Print one JSON object."),
@@ -175,32 +183,28 @@ def register(app) -> None:
 
         Inputs u (B, n_in) then vm0, v0, vm1, v1, ... (the state at k-1);
         outputs y (B, n_out) then vm0_next, v0_next, ... (the state at k).
-        Start with zero states and feed each *_next back.
+        Start with zero states and feed each *_next back. The file carries
+        its metadata (arm, weights, home, region, z range, normalisation,
+        version).
         """
-        from mnn_torch.export import FORMATS, check_export, export_model
-        from mnn_torch.train import load_model
+        from mnn_torch.export import EXTENSIONS, FORMATS, format_for
+        from mnn_torch.solve import load_solver
 
-        if fmt not in FORMATS:
+        if fmt is not None and fmt not in FORMATS:
             raise UsageFailure(f"--format must be one of {', '.join(FORMATS)}, got {fmt!r}")
         if dtype not in ("float32", "float64"):
             raise UsageFailure(f"--dtype must be float32 or float64, got {dtype!r}")
-        if not ckpt.exists():
-            raise UsageFailure(f"{ckpt}: checkpoint not found")
-        if fmt == "onnx" and check:
+        want = fmt or _format_of(out, format_for)
+        check_out_file("--out", out, EXTENSIONS[want])
+        check_checkpoint_path(ckpt)
+        if want == "onnx" and check:
             try:
                 import onnxruntime  # noqa: F401
             except ImportError:
                 raise UsageFailure(
                     "onnxruntime is not installed (optional extra): pip install 'mnn-torch[onnx]', or pass --no-check"
                 ) from None
-        model, _, _ = load_model(ckpt)
-        info = export_model(model, fmt, out, dtype)
-        if check:
-            diff = check_export(model, info)
-            limit = 1e-4 if info.dtype == "float32" else 1e-9
-            if not diff <= limit:
-                raise RuntimeFailure(f"{out}: the exported step differs from model.step by {diff:.3g} (> {limit:g})")
-        rep = info.to_dict()
+        rep = load_solver(ckpt).export(out, want, dtype, check=check).to_dict()
         if as_json:
             print_json(rep)
             return
@@ -225,8 +229,8 @@ def register(app) -> None:
         """Recurrence, batched IK, hybrid Newton, streaming latency and dataset build timings."""
         from mnn_torch.bench import figures, run_bench
 
-        if ckpt is not None and not ckpt.exists():
-            raise UsageFailure(f"{ckpt}: checkpoint not found")
+        if ckpt is not None:
+            check_checkpoint_path(ckpt)
         say = (lambda name: typer.echo(f"bench: {name} ...", err=True)) if not as_json else None
         rep = run_bench(quick=quick, ckpt=ckpt, progress=say, threads=threads)
         if as_json:
@@ -242,3 +246,12 @@ def register(app) -> None:
                 f"warning: load average {m['load_average_1m']} > {m['cores_usable']} cores: other work slows these timings",
                 err=True,
             )
+
+
+def _format_of(out: Path, format_for) -> str:
+    from mnn_torch.export import ExportError
+
+    try:
+        return format_for(out)
+    except ExportError as e:
+        raise UsageFailure(f"--out {e}; or pass --format") from None

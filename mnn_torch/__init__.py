@@ -1,0 +1,45 @@
+"""mnn-torch: Memory Neural Network inverse kinematics for redundant arms
+(B. Daachi et al., ICAR 2003), in PyTorch.
+
+The Python API in three lines::
+
+    import mnn_torch
+    solver = mnn_torch.load("runs/paper/best.ckpt")      # network + arm + home + domain
+    out = solver.solve([[1.0, 1.5]], refine=True)        # SolveOutput: q, position_error, status, in_domain
+
+``solver.step(u, state)`` is the streaming (memory-carrying) call of a
+control loop; ``solver.export(path, fmt)`` writes ONNX, TorchScript or a
+numpy step with its metadata. See :mod:`mnn_torch.solve`.
+"""
+
+from __future__ import annotations
+
+__all__ = ["__version__", "load"]
+
+
+def _version() -> str:
+    """The installed package's version; from pyproject.toml in a source tree that is not installed."""
+    try:
+        from importlib.metadata import PackageNotFoundError, version
+
+        return version("mnn-torch")
+    except PackageNotFoundError:
+        import re
+        from pathlib import Path
+
+        pyproject = Path(__file__).resolve().parents[1] / "pyproject.toml"
+        try:
+            m = re.search(r'^version\s*=\s*"([^"]+)"', pyproject.read_text(), re.M)
+        except OSError:
+            m = None
+        return m.group(1) if m else "0+unknown"
+
+
+__version__ = _version()
+
+
+def load(ckpt, device: str = "cpu", dtype=None):
+    """A :class:`mnn_torch.solve.Solver` from a training checkpoint (see :func:`mnn_torch.solve.load_solver`)."""
+    from .solve import load_solver
+
+    return load_solver(ckpt, device=device, dtype=dtype)

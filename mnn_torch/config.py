@@ -94,7 +94,10 @@ class DataConfig:
     z_zero_fraction: float = 0.5
     # "previous": q0 = the previous configuration of the sequence (the paper's
     # "joint displacement between two successive points"); "fixed": q0 = home.
-    q0_mode: str = "previous"
+    # Default fixed, as every preset: with "previous" the target q depends on
+    # the whole path and no network reaches Table 1 (README ablation: SSET
+    # >= 19.5 vs 0.042). configs/paper-literal.yaml keeps the paper's reading.
+    q0_mode: str = "fixed"
     # Start posture of every sequence (and the fixed q0); null = an elbow-up
     # posture of the arm (q = 0.3, 1.2, 0.8, 0, ... rad).
     home: Optional[list] = None
@@ -114,7 +117,9 @@ class ModelConfig:
     # Hidden layer sizes: [15] is the paper's 3-15-3 with NBCC = 1.
     hidden: list = field(default_factory=lambda: [15])
     # 1: literal paper equation, memory at k holds V up to k-1; 0: up to k.
-    memory_delay: int = 1
+    # Default 0, as the presets: with W^0 = 0 the literal 1 never lets the
+    # output at k see the input at k (ablation: SSE 7.1 vs 0.10).
+    memory_delay: int = 0
     # false: the paper's W^0 = 0 (input reaches the net only through memory).
     direct_input: bool = False
     # Carry the memory state from one sequence into the next (one long
@@ -128,8 +133,11 @@ class ModelConfig:
 class TrainConfig:
     # "goldstein" (the paper), "lbfgs" (torch.optim.LBFGS) or "adam".
     optimizer: str = "goldstein"
-    # Goldstein search direction: "sd" (paper), "cg" or "lbfgs".
-    direction: str = "sd"
+    # Goldstein search direction: "sd" (paper), "cg" or "lbfgs". Default
+    # lbfgs, as the presets: the paper's steepest descent stalls near SSE 0.4
+    # (README optimizer table); the same Goldstein step along L-BFGS
+    # directions reaches Table 1.
+    direction: str = "lbfgs"
     max_iter: int = 2000
     # Stop once the training SSE is at or below this (null = never).
     target_sse: Optional[float] = None
@@ -407,7 +415,17 @@ def _choice(value: str, key: str, options: tuple) -> None:
 
 
 def validate(cfg: Config) -> None:
-    """Check ranges and cross-field rules; raise ConfigError naming the key."""
+    """Check ranges and cross-field rules; raise ConfigError naming the key.
+
+    Each choice list comes from the module that implements the choice
+    (optimizer directions: optim, q0 modes: solvers, controllers: control,
+    model kinds: model), imported here, never restated.
+    """
+    from .control import CONTROLLERS
+    from .model import MODEL_KINDS
+    from .optim import DIRECTIONS
+    from .solvers import Q0_MODES
+
     a = cfg.arm
     _need(len(a.lengths) >= 3, "arm.lengths", f"a redundant planar arm needs at least 3 links, got {len(a.lengths)}")
     for i, v in enumerate(a.lengths):
@@ -417,7 +435,7 @@ def validate(cfg: Config) -> None:
         for i, v in enumerate(a.weights):
             _need(v > 0, f"arm.weights[{i}]", f"must be positive, got {v}")
     n = len(a.lengths)
-    r_lo, total = _reach(a.lengths)
+    r_lo, total = _arm(a).reach()
 
     d = cfg.data
     r = d.region
@@ -443,7 +461,7 @@ def validate(cfg: Config) -> None:
     _need(len(d.z_range) == 2 and d.z_range[0] <= d.z_range[1], "data.z_range", f"must be [low, high] with low <= high, got {d.z_range}")
     _need(d.z_range[0] <= 0 <= d.z_range[1], "data.z_range", f"must include z = 0, got {d.z_range}")
     _need(0 <= d.z_zero_fraction <= 1, "data.z_zero_fraction", f"must be in [0, 1], got {d.z_zero_fraction}")
-    _choice(d.q0_mode, "data.q0_mode", ("previous", "fixed"))
+    _choice(d.q0_mode, "data.q0_mode", Q0_MODES)
     if d.home is not None:
         _need(len(d.home) == n, "data.home", f"needs one angle per joint ({n}), got {len(d.home)}")
     _need(d.tol > 0, "data.tol", f"must be positive, got {d.tol}")
@@ -451,7 +469,7 @@ def validate(cfg: Config) -> None:
     _need(d.max_joint_step > 0, "data.max_joint_step", f"must be positive, got {d.max_joint_step}")
 
     m = cfg.model
-    _choice(m.kind, "model.kind", ("mnn", "mlp"))
+    _choice(m.kind, "model.kind", MODEL_KINDS)
     _need(len(m.hidden) >= 1, "model.hidden", "needs at least one hidden layer (NBCC >= 1)")
     for i, h in enumerate(m.hidden):
         _need(h > 0, f"model.hidden[{i}]", f"must be a positive count, got {h}")
@@ -460,7 +478,7 @@ def validate(cfg: Config) -> None:
 
     t = cfg.train
     _choice(t.optimizer, "train.optimizer", ("goldstein", "lbfgs", "adam"))
-    _choice(t.direction, "train.direction", ("sd", "cg", "lbfgs"))
+    _choice(t.direction, "train.direction", DIRECTIONS)
     _choice(t.gradient, "train.gradient", ("autograd", "adjoint"))
     _choice(t.dtype, "train.dtype", ("float32", "float64"))
     _need(t.max_iter > 0, "train.max_iter", f"must be a positive count, got {t.max_iter}")
@@ -491,7 +509,7 @@ def validate(cfg: Config) -> None:
         _need(c.dls_damping > 0, "eval.control.dls_damping", f"must be positive, got {c.dls_damping}")
         _need(c.duration / c.dt <= 1e6, "eval.control.dt", "too many steps (duration / dt > 1e6)")
         for i, ctl in enumerate(c.controllers):
-            _choice(ctl, f"eval.control.controllers[{i}]", ("rmrc", "neural", "dls", "pinv"))
+            _choice(ctl, f"eval.control.controllers[{i}]", CONTROLLERS)
         _need(len(c.cases) >= 1, "eval.control.cases", "needs at least one case")
         for i, case in enumerate(c.cases):
             _need(len(case.start) == 2 and len(case.end) == 2, f"eval.control.cases[{i}]", "start and end must be [x1, x2]")
@@ -500,15 +518,15 @@ def validate(cfg: Config) -> None:
         _need(c.osc_max_hz > 0, "eval.control.osc_max_hz", f"must be positive, got {c.osc_max_hz}")
 
 
-def _reach(lengths: list) -> tuple[float, float]:
-    """(r_min, r_max) of the arm's workspace annulus (as PlanarArm.reach)."""
-    total = sum(lengths)
-    return max(0.0, 2 * max(lengths) - total), total
+def _arm(a: ArmConfig):
+    from .kinematics import PlanarArm
+
+    return PlanarArm(a.lengths, a.weights)
 
 
 def region_radii(cfg: Config) -> tuple[float, float]:
     """The region's (r_min, r_max) after applying the defaults."""
-    r_lo, total = _reach(cfg.arm.lengths)
+    r_lo, total = _arm(cfg.arm).reach()
     r = cfg.data.region
     rmin = r.r_min if r.r_min is not None else r_lo + r.margin
     rmax = r.r_max if r.r_max is not None else total - r.margin

@@ -262,6 +262,11 @@ class NeuralController:
         return self.kp * (self.desired_joints(t) - q) - self.kd * qd
 
 
+#: The controllers :func:`make_controllers` builds (eq. 11 RMRC, damped least
+#: squares, pseudo-inverse eq. 1, the neural controller). Config validation uses it.
+CONTROLLERS = ("rmrc", "neural", "dls", "pinv")
+
+
 def make_controllers(
     arm: PlanarArm, cfg: ControlConfig, ik_fn: Optional[IKFn] = None, names: Optional[Sequence[str]] = None
 ) -> dict:
@@ -282,7 +287,7 @@ def make_controllers(
                 raise ValueError("the neural controller needs ik_fn (a trained model or exact_inverse)")
             out[name] = NeuralController(ik_fn, cfg.kp_joint, cfg.kd_joint, cfg.samples)
         else:
-            raise ValueError(f"unknown controller {name!r}: use rmrc, dls, pinv or neural")
+            raise ValueError(f"unknown controller {name!r}: use one of {', '.join(CONTROLLERS)}")
     return out
 
 

@@ -29,7 +29,7 @@ import torch
 
 from .checkpoint import CheckpointError
 from .config import Config
-from .data import Dataset, build_datasets, load_dataset
+from .data import Dataset, DatasetError, build_datasets, load_dataset
 from .kinematics import PlanarArm
 from .model import sse_loss
 from .train import dataset_tensors, load_model
@@ -109,6 +109,20 @@ def line_tracking(model, cfg: Config, home: list, q0_mode: str) -> dict:
     return {"metrics": metrics, "x_d": x_d, "x": x, "q": q_hat.numpy(), "e": e, "z": z}
 
 
+def line_outside_reach(cfg: Config, arm: PlanarArm) -> Optional[str]:
+    """Why the E2 line cannot be tracked by this arm (a sample outside the
+    workspace annulus), or None when every sample is reachable."""
+    line = cfg.eval.line
+    s = np.linspace(0.0, 1.0, line.samples)[:, None]
+    x_d = (1 - s) * np.array(line.start) + s * np.array(line.end)
+    out = arm.boundary_distance(torch.as_tensor(x_d)) < 0
+    if not bool(out.any()):
+        return None
+    r_min, r_max = arm.reach()
+    return (f"the E2 line {line.start} -> {line.end} leaves this arm's workspace annulus [{r_min:g}, {r_max:g}] m "
+            f"at {int(out.sum())} of {line.samples} samples; set eval.line to a segment inside it (or null)")
+
+
 def _datasets_for(cfg: Config, info: dict, data_dir: Optional[Path]):
     """The checkpoint's sets: rebuilt from its config (deterministic, cached) or
     loaded from ``data_dir``; refused if they belong to another arm or config."""
@@ -122,10 +136,16 @@ def _datasets_for(cfg: Config, info: dict, data_dir: Optional[Path]):
     if not isinstance(want_arm, dict):
         raise CheckpointError("the checkpoint does not record the arm of its training set")
     for ds in (train_ds, test_ds):
-        if ds.meta.get("arm") != want_arm:
-            raise CheckpointError(
-                f"the dataset's arm {ds.meta.get('arm', {}).get('lengths')} does not match the checkpoint's arm {want_arm.get('lengths')}"
-            )
+        have = ds.meta.get("arm") or {}
+        if have != want_arm:
+            diff = "; ".join(f"{k} {have.get(k)} vs {want_arm.get(k)}" for k in sorted(set(have) | set(want_arm)) if have.get(k) != want_arm.get(k))
+            raise DatasetError(f"the dataset's arm does not match the checkpoint's arm ({diff}, dataset vs checkpoint)")
+        for key in ("q0_mode", "home"):
+            if key in trained_on and ds.meta.get(key) != trained_on[key]:
+                raise DatasetError(
+                    f"the dataset was built with {key} {ds.meta.get(key)}, the checkpoint was trained with {trained_on[key]}: "
+                    "its targets answer another question; rebuild with the checkpoint's config (omit --data)"
+                )
     if data_dir is None and train_ds.meta.get("data_hash") != trained_on.get("data_hash"):
         raise CheckpointError("rebuilt datasets differ from the ones the checkpoint was trained on")
     return train_ds, test_ds
@@ -169,7 +189,10 @@ def evaluate_checkpoint(
     if out is not None:
         out.mkdir(parents=True, exist_ok=True)
     home = train_ds.meta["home"]
-    if cfg.eval.line is not None:
+    skip = line_outside_reach(cfg, arm) if cfg.eval.line is not None else None
+    if skip is not None:
+        report["tracking"]["line"] = {"skipped": skip}
+    elif cfg.eval.line is not None:
         lt = line_tracking(model, cfg, home, cfg.data.q0_mode)
         report["tracking"]["line"] = {"neural": lt["metrics"]}
         if out is not None and plots:

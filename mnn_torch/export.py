@@ -23,6 +23,13 @@ de-normalisation folded into the last layer's weights: a handful of small
 array operations per call, for loops where torch's per-operator overhead
 (tens of microseconds at B = 1) is too much. It takes and returns the state
 tuple of ``MNN.step`` (as numpy arrays).
+
+Every exported file carries the metadata a user needs to call it correctly
+(:func:`export_metadata`: the arm's lengths and weights, the home posture,
+the trained region and z range, the q0 mode, the normalisation, the model
+sizes and the mnn-torch version): the ONNX metadata property ``mnn_meta``,
+the TorchScript extra file ``mnn_meta.json``, the numpy ``.npz`` array
+``meta`` (:attr:`NumpyStep.meta`), each as one JSON object.
 """
 
 from __future__ import annotations
@@ -42,6 +49,7 @@ from .checkpoint import atomic_write
 from .model import MNN, StaticMLP
 
 __all__ = [
+    "EXTENSIONS",
     "FORMATS",
     "ExportError",
     "ExportInfo",
@@ -49,6 +57,8 @@ __all__ = [
     "NumpyStep",
     "check_export",
     "io_names",
+    "export_metadata",
+    "format_for",
     "export_model",
     "export_onnx",
     "export_torchscript",
@@ -58,11 +68,45 @@ __all__ = [
 ]
 
 FORMATS = ("onnx", "torchscript", "numpy")
+#: The file extensions of each format (the first is the usual one).
+EXTENSIONS = {"onnx": (".onnx",), "torchscript": (".pt", ".ts", ".torchscript"), "numpy": (".npz",)}
+
+
+def format_for(path: str | Path) -> str:
+    """The export format a file name's extension stands for (ExportError if none)."""
+    suffix = Path(path).suffix.lower()
+    for fmt, exts in EXTENSIONS.items():
+        if suffix in exts:
+            return fmt
+    known = ", ".join(f"{e} ({f})" for f, exts in EXTENSIONS.items() for e in exts)
+    raise ExportError(f"{path}: unknown export extension {suffix!r}; use {known}")
 _DTYPES = {"float32": torch.float32, "float64": torch.float64}
 
 
 class ExportError(RuntimeError):
     """The model cannot be exported or checked (missing optional package, bad format)."""
+
+
+def export_metadata(model: nn.Module, info: Optional[dict] = None) -> dict:
+    """What a user of an exported step needs besides the weights, as JSON-able data.
+
+    ``info``: the checkpoint's info (its training set's metadata gives the
+    arm, home, region, z range and q0 mode); without it only the model part.
+    """
+    from . import __version__
+
+    f = lambda t: t.detach().cpu().double().tolist()  # noqa: E731
+    meta = {
+        "mnn_torch_version": __version__,
+        "model": model.config(),
+        "normalisation": {"in_mean": f(model.in_mean), "in_std": f(model.in_std),
+                          "out_mean": f(model.out_mean), "out_std": f(model.out_std)},
+    }
+    train_meta = ((info or {}).get("dataset") or {}).get("train") or {}
+    for key in ("arm", "home", "region", "z_range", "q0_mode"):
+        if key in train_meta:
+            meta[key] = train_meta[key]
+    return meta
 
 
 def _check_model(model: nn.Module) -> None:
@@ -105,6 +149,7 @@ class ExportInfo:
     shapes: dict = field(default_factory=dict)
     check_max_abs_diff: Optional[float] = None
     check_steps: Optional[int] = None
+    meta: Optional[dict] = None
 
     def to_dict(self) -> dict:
         return dict(self.__dict__)
@@ -144,7 +189,7 @@ def _doc(model: nn.Module) -> str:
     )
 
 
-def export_onnx(model: nn.Module, path: str | Path, dtype: str = "float32", opset: int = 17) -> ExportInfo:
+def export_onnx(model: nn.Module, path: str | Path, dtype: str = "float32", opset: int = 17, meta: Optional[dict] = None) -> ExportInfo:
     """Write the step as an ONNX graph (TorchScript-based exporter, dynamic batch)."""
     m = _prepare(model, dtype)
     ins, outs = io_names(m)
@@ -183,12 +228,15 @@ def export_onnx(model: nn.Module, path: str | Path, dtype: str = "float32", opse
     proto.doc_string = _doc(m)
     entry = proto.metadata_props.add()
     entry.key, entry.value = "mnn_io", json.dumps({"inputs": ins, "outputs": outs, "model": m.config()})
+    if meta is not None:
+        entry = proto.metadata_props.add()
+        entry.key, entry.value = "mnn_meta", json.dumps(meta)
     onnx.checker.check_model(proto)
     onnx.save(proto, str(path))
-    return ExportInfo(str(path), "onnx", dtype, ins, outs, _shapes(m))
+    return ExportInfo(str(path), "onnx", dtype, ins, outs, _shapes(m), meta=meta)
 
 
-def export_torchscript(model: nn.Module, path: str | Path, dtype: str = "float32") -> ExportInfo:
+def export_torchscript(model: nn.Module, path: str | Path, dtype: str = "float32", meta: Optional[dict] = None) -> ExportInfo:
     """Write the step as a traced TorchScript module (``torch.jit.load`` it; same I/O order)."""
     m = _prepare(model, dtype)
     ins, outs = io_names(m)
@@ -199,24 +247,27 @@ def export_torchscript(model: nn.Module, path: str | Path, dtype: str = "float32
         warnings.simplefilter("ignore", category=DeprecationWarning)
         warnings.simplefilter("ignore", category=FutureWarning)
         traced = torch.jit.trace(StepModule(m), _example(m, 2, _DTYPES[dtype]), check_trace=False)
-    meta = json.dumps({"inputs": ins, "outputs": outs, "model": m.config(), "doc": _doc(m)})
+    io_meta = json.dumps({"inputs": ins, "outputs": outs, "model": m.config(), "doc": _doc(m)})
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", category=DeprecationWarning)
         warnings.simplefilter("ignore", category=FutureWarning)
-        torch.jit.save(traced, str(path), _extra_files={"mnn_io.json": meta})
-    return ExportInfo(str(path), "torchscript", dtype, ins, outs, _shapes(m))
+        extra = {"mnn_io.json": io_meta} if meta is None else {"mnn_io.json": io_meta, "mnn_meta.json": json.dumps(meta)}
+        torch.jit.save(traced, str(path), _extra_files=extra)
+    return ExportInfo(str(path), "torchscript", dtype, ins, outs, _shapes(m), meta=meta)
 
 
-def export_model(model: nn.Module, fmt: str, path: str | Path, dtype: str = "float32") -> ExportInfo:
-    """Dispatch on ``fmt`` in :data:`FORMATS`."""
+def export_model(model: nn.Module, fmt: str, path: str | Path, dtype: str = "float32", meta: Optional[dict] = None) -> ExportInfo:
+    """Dispatch on ``fmt`` in :data:`FORMATS`; ``meta`` (e.g. :func:`export_metadata`) goes into the file."""
     if fmt == "onnx":
-        return export_onnx(model, path, dtype)
+        return export_onnx(model, path, dtype, meta=meta)
     if fmt == "torchscript":
-        return export_torchscript(model, path, dtype)
+        return export_torchscript(model, path, dtype, meta=meta)
     if fmt == "numpy":
-        NumpyStep.from_model(model).save(path)
+        step = NumpyStep.from_model(model)
+        step.meta = meta
+        step.save(path)
         ins, outs = io_names(model)
-        return ExportInfo(str(path), "numpy", "float64", ins, outs, _shapes(model))
+        return ExportInfo(str(path), "numpy", "float64", ins, outs, _shapes(model), meta=meta)
     raise ExportError(f"unknown export format {fmt!r}; choose one of {', '.join(FORMATS)}")
 
 
@@ -314,7 +365,9 @@ class NumpyStep:
     ``.npz`` of the folded arrays (no torch needed to run it).
     """
 
-    def __init__(self, arrays: dict) -> None:
+    def __init__(self, arrays: dict, meta: Optional[dict] = None) -> None:
+        #: the export metadata (:func:`export_metadata`), or None
+        self.meta = meta
         self._arrays = {k: np.asarray(v, dtype=np.float64) for k, v in arrays.items()}
         a = self._arrays
         self.delay = int(a["delay"])
@@ -369,12 +422,14 @@ class NumpyStep:
         return cls(arrays)
 
     def save(self, path: str | Path) -> None:
-        atomic_write(path, lambda fh: np.savez(fh, **self._arrays))
+        extra = {} if self.meta is None else {"meta": np.array(json.dumps(self.meta))}
+        atomic_write(path, lambda fh: np.savez(fh, **self._arrays, **extra))
 
     @classmethod
     def load(cls, path: str | Path) -> "NumpyStep":
         with np.load(path, allow_pickle=False) as f:
-            return cls({k: f[k] for k in f.files})
+            meta = json.loads(str(f["meta"])) if "meta" in f.files else None
+            return cls({k: f[k] for k in f.files if k != "meta"}, meta=meta)
 
     def init_state(self, batch: Optional[int] = None) -> Tuple[np.ndarray, ...]:
         if not self.memory:

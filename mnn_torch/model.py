@@ -353,6 +353,8 @@ class StaticMLP(_Normalized):
 
 
 _KINDS = {MNN.kind: MNN, StaticMLP.kind: StaticMLP}
+#: The model kinds :func:`build_model` builds (config ``model.kind``).
+MODEL_KINDS = tuple(_KINDS)
 
 
 def build_model(kind: str, **kwargs: Any) -> nn.Module:

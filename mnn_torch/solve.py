@@ -66,7 +66,7 @@ from .kinematics import PlanarArm
 from .model import MNN, StaticMLP
 from .solvers import nearest_reachable, solve_extended
 
-__all__ = ["NET_BLOCK", "STATIC_MODES", "SolveOutput", "Solver", "load_solver", "resolve_static_mode", "solve", "static_map"]
+__all__ = ["NET_BLOCK", "STATIC_MODES", "STATUS", "SolveOutput", "Solver", "load_solver", "resolve_static_mode", "solve", "static_map"]
 
 STATIC_MODES = ("auto", "steady", "first_step")
 
@@ -91,6 +91,15 @@ def resolve_static_mode(model: nn.Module, mode: str) -> str:
 #: Targets per network pass (fixed, see :func:`solve`).
 NET_BLOCK = 65536
 
+#: Per-target outcome (``SolveOutput.status`` indexes it):
+#: ``reachable``: the position lies in the workspace annulus (with refine: and
+#: F(q) = (x, z) to tol); ``unreachable``: the position lies outside the
+#: annulus; ``z_not_attainable`` (refine): Newton does not reach the requested
+#: z, but the same position with z = 0 solves, so the position is reachable and
+#: z is outside the values g takes on its self-motion manifold;
+#: ``not_converged`` (refine): neither converged.
+STATUS = ("reachable", "unreachable", "z_not_attainable", "not_converged")
+
 
 @dataclass
 class SolveOutput:
@@ -105,7 +114,13 @@ class SolveOutput:
     nearest: (B, 2) float64 nearest reachable point (the target itself when it
         lies in the annulus);
     fallback: (B,) bool, q comes from the cold retry from q0, not from the
-        network's start (refine only; see :func:`solve`).
+        network's start (refine only; see :func:`solve`);
+    position_error: (B,) float64 |f(q) - x| (m);
+    z_error: (B,) float64 max_j |g_j(q; q0) - z_j| (units of z);
+    status: (B,) int64 index into :data:`STATUS`;
+    in_domain: (B,) bool, the target lies in the trained region and z range
+        (set by :meth:`Solver.solve` from the checkpoint's dataset metadata;
+        None from :func:`solve`, which knows no training domain).
     """
 
     q: Tensor
@@ -115,6 +130,14 @@ class SolveOutput:
     iterations: Tensor
     nearest: Tensor
     fallback: Tensor
+    position_error: Tensor
+    z_error: Tensor
+    status: Tensor
+    in_domain: Optional[Tensor] = None
+
+    def status_names(self) -> list:
+        """:data:`STATUS` name of every target."""
+        return [STATUS[i] for i in self.status.tolist()]
 
     def __len__(self) -> int:
         return int(self.q.shape[0])
@@ -129,6 +152,10 @@ class SolveOutput:
             "iterations": self.iterations.detach().cpu().numpy(),
             "nearest": self.nearest.detach().cpu().numpy(),
             "fallback": self.fallback.detach().cpu().numpy(),
+            "position_error": self.position_error.detach().cpu().numpy(),
+            "z_error": self.z_error.detach().cpu().numpy(),
+            "status": np.array(self.status_names()),
+            **({} if self.in_domain is None else {"in_domain": self.in_domain.detach().cpu().numpy()}),
         }
 
 
@@ -266,6 +293,9 @@ def solve(
     it_out = torch.zeros(B, dtype=torch.int64, device=device)
     near_out = torch.empty(B, 2, dtype=torch.float64, device=device)
     fb_out = torch.zeros(B, dtype=torch.bool, device=device)
+    st_out = torch.zeros(B, dtype=torch.int64, device=device)
+    pos_out = torch.empty(B, dtype=torch.float64, device=device)
+    zerr_out = torch.empty(B, dtype=torch.float64, device=device)
     for s in range(0, B, chunk):
         sl = slice(s, min(s + chunk, B))
         xs, zs, q0s, q = x[sl], z[sl], q0[sl], q_out[sl]
@@ -292,23 +322,34 @@ def solve(
             q_out[sl] = q
             it_out[sl] = its
             ok = inside & conv
-        res_out[sl] = torch.linalg.vector_norm(arm.extended(q, q0s) - torch.cat([xs, zs], -1), dim=-1)
+            failed = torch.nonzero(inside & ~conv)[:, 0]
+            if len(failed):
+                # does the position solve with z = 0? then only z is out of reach
+                zero = solve_extended(arm, xs[failed], q0s[failed], q0=q0s[failed], z=torch.zeros_like(zs[failed]), tol=tol, max_iter=max_iter)
+                st_out[s + failed] = torch.where(zero.converged, STATUS.index("z_not_attainable"), STATUS.index("not_converged"))
+        st_out[sl] = torch.where(inside, st_out[sl], STATUS.index("unreachable"))
+        F = arm.extended(q, q0s) - torch.cat([xs, zs], -1)
+        res_out[sl] = torch.linalg.vector_norm(F, dim=-1)
+        pos_out[sl] = torch.linalg.vector_norm(F[:, :2], dim=-1)
+        zerr_out[sl] = F[:, 2:].abs().amax(-1)
         ok_out[sl] = ok
         near_out[sl] = near
     return SolveOutput(
-        q=q_out, q0=q0, residual=res_out, reachable=ok_out, iterations=it_out, nearest=near_out, fallback=fb_out
+        q=q_out, q0=q0, residual=res_out, reachable=ok_out, iterations=it_out, nearest=near_out, fallback=fb_out,
+        position_error=pos_out, z_error=zerr_out, status=st_out,
     )
 
 
 class Solver:
-    """A trained network with its arm and reference posture, ready for :func:`solve`.
+    """A trained network with its arm, reference posture and training domain.
 
     Attributes: ``model``, ``arm``, ``home`` ((n,) float64, the training
-    reference posture), ``info`` and ``cfg`` of the checkpoint (None when
-    built directly).
+    reference posture), ``domain`` (the training set's ``region`` and
+    ``z_range`` metadata, or None), ``info`` and ``cfg`` of the checkpoint
+    (None when built directly). ``mnn_torch.load(ckpt)`` returns one.
     """
 
-    def __init__(self, model: nn.Module, arm: PlanarArm, home=None, info: Optional[dict] = None, cfg=None):
+    def __init__(self, model: nn.Module, arm: PlanarArm, home=None, info: Optional[dict] = None, cfg=None, domain: Optional[dict] = None):
         self.model = model
         self.arm = arm
         self.home = torch.as_tensor(default_home(arm.n) if home is None else home, dtype=torch.float64)
@@ -316,12 +357,71 @@ class Solver:
             raise ValueError(f"home must have {arm.n} entries, got {tuple(self.home.shape)}")
         self.info = info
         self.cfg = cfg
+        self.domain = domain
 
-    def solve(self, x: Any, z: Any = None, q0: Any = None, **kwargs) -> SolveOutput:
-        """:func:`solve` with this model and arm; q0 defaults to :attr:`home`."""
-        return solve(self.model, self.arm, x, z=z, q0=self.home if q0 is None else q0, **kwargs)
+    def in_domain(self, x: Any, z: Any = None) -> Tensor:
+        """(B,) bool: x (B, 2) inside the trained region and every z (B, r) in the
+        trained z range. All True when the solver knows no domain."""
+        from .data import Sector
+
+        x = _as_rows("x", x, 2, None, "cpu")
+        z = torch.zeros(len(x), self.arm.r, dtype=torch.float64) if z is None else _as_rows("z", z, self.arm.r, len(x), "cpu")
+        if self.domain is None:
+            return torch.ones(len(x), dtype=torch.bool)
+        reg = self.domain["region"]
+        sector = Sector(reg["r_min"], reg["r_max"], np.radians(reg["angle_min_deg"]), np.radians(reg["angle_max_deg"]))
+        lo, hi = self.domain["z_range"]
+        inside = torch.as_tensor(sector.contains(x.numpy()))
+        return inside & ((z >= lo) & (z <= hi)).all(-1)
+
+    def solve(self, x: Any, z: Any = None, refine: bool = False, q0: Any = None, **kwargs) -> SolveOutput:
+        """:func:`solve` with this model and arm; q0 defaults to :attr:`home`.
+
+        x: (B, 2) targets or one target (2,); z: (B, r), (r,) or None (0).
+        The result's ``in_domain`` marks targets inside the training domain.
+        """
+        x = np.atleast_2d(np.asarray(x.cpu() if isinstance(x, Tensor) else x, dtype=np.float64))
+        out = solve(self.model, self.arm, x, z=z, q0=self.home if q0 is None else q0, refine=refine, **kwargs)
+        z_rows = None if z is None else out.q.new_tensor(np.asarray(z.cpu() if isinstance(z, Tensor) else z, dtype=np.float64)).expand(len(x), self.arm.r)
+        out.in_domain = self.in_domain(x, None if z_rows is None else z_rows.cpu()).to(out.q.device)
+        return out
 
     __call__ = solve
+
+    def init_state(self, batch: int = 1):
+        """The zero memory state for :meth:`step` (a sequence start)."""
+        return self.model.init_state(batch)
+
+    @torch.no_grad()
+    def step(self, x: Any, z: Any = None, state=None):
+        """One streaming query with the memory carried (a control loop's call).
+
+        x: (B, 2) or (2,), z: (B, r), (r,) or None (0); state: from the last
+        call (None: the zero state). Returns ``(q (B, n) float64, state)``.
+        """
+        p = _model_param(self.model)
+        x = torch.as_tensor(np.atleast_2d(np.asarray(x, dtype=np.float64)), dtype=p.dtype, device=p.device)
+        z = torch.zeros(len(x), self.arm.r, dtype=p.dtype, device=p.device) if z is None else \
+            torch.as_tensor(np.asarray(z, dtype=np.float64), dtype=p.dtype, device=p.device).expand(len(x), self.arm.r)
+        if state is None:
+            state = self.model.init_state(len(x))
+        y, state = self.model.step(torch.cat([x, z], -1), state)
+        return y.to(torch.float64), state
+
+    def export(self, path: str | Path, fmt: Optional[str] = None, dtype: str = "float32", check: bool = True):
+        """Write the single-step network (``fmt``: onnx, torchscript or numpy;
+        default from the extension) with its metadata. Returns the ExportInfo;
+        ``check`` runs 50 steps against ``model.step`` (ExportError beyond 1e-4 / 1e-9)."""
+        from .export import ExportError, check_export, export_metadata, export_model, format_for
+
+        fmt = fmt or format_for(path)
+        info = export_model(self.model, fmt, path, dtype, meta=export_metadata(self.model, self.info))
+        if check:
+            diff = check_export(self.model, info)
+            limit = 1e-4 if info.dtype == "float32" else 1e-9
+            if not diff <= limit:
+                raise ExportError(f"{path}: the exported step differs from model.step by {diff:.3g} (> {limit:g})")
+        return info
 
 
 def load_solver(ckpt: str | Path, device: str = "cpu", dtype: Optional[str] = None) -> Solver:
@@ -336,4 +436,5 @@ def load_solver(ckpt: str | Path, device: str = "cpu", dtype: Optional[str] = No
     arm = PlanarArm.from_config(cfg.arm)
     meta = info.get("dataset", {}).get("train", {}) or {}
     home = meta.get("home") or cfg.data.home
-    return Solver(model, arm, home=home, info=info, cfg=cfg)
+    domain = {"region": meta["region"], "z_range": meta["z_range"]} if "region" in meta and "z_range" in meta else None
+    return Solver(model, arm, home=home, info=info, cfg=cfg, domain=domain)

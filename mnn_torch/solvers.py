@@ -139,6 +139,12 @@ class SequenceSolve:
     kept: torch.Tensor  # (S, K) bool: converged and on the branch of the sequence
 
 
+#: The reference posture q0 of phi (eq. 5) along a path: the previous
+#: solution (the paper's "joint displacement between two successive points")
+#: or the fixed home posture. The one list; config validation uses it.
+Q0_MODES = ("previous", "fixed")
+
+
 @torch.no_grad()
 def solve_sequences(
     arm: PlanarArm,
@@ -164,8 +170,8 @@ def solve_sequences(
     of a sequence is exempt from the jump rule: it starts from ``home``.
     ``progress(k, K)`` is called after each of the K sequential steps.
     """
-    if q0_mode not in ("previous", "fixed"):
-        raise ValueError(f"q0_mode must be 'previous' or 'fixed', got {q0_mode!r}")
+    if q0_mode not in Q0_MODES:
+        raise ValueError(f"q0_mode must be one of {', '.join(Q0_MODES)}, got {q0_mode!r}")
     S, K = x.shape[:2]
     home = home.to(x).expand(S, arm.n).clone()
     last = home.clone()

@@ -253,11 +253,14 @@ def test_eval_with_another_arms_data_is_refused(tmp_path, debug_run):
     assert_one_error_line(*call(["eval", debug_run / "best.ckpt", "--data", tmp_path / "other"]), 2, "does not match the checkpoint's arm")
 
 
-def test_runtime_failures_are_one_error_line_with_exit_1(tmp_path, debug_run):
+def test_an_out_folder_blocked_by_a_file_is_a_usage_error_naming_it(tmp_path):
     blocker = tmp_path / "a-file"
     blocker.write_text("x")
-    assert_one_error_line(*call(["train", DEBUG, "--out", blocker, "--set", "train.max_iter=1"]), 1)
-    assert_one_error_line(*call(["dataset", "build", DEBUG, "--out", blocker / "sub"]), 1)
+    assert_one_error_line(*call(["train", DEBUG, "--out", blocker, "--set", "train.max_iter=1"]), 2, "is a file; give a folder")
+    assert_one_error_line(*call(["dataset", "build", DEBUG, "--out", blocker / "sub"]), 2, f"{blocker} is a file, not a folder")
+
+
+def test_runtime_failures_are_one_error_line_with_exit_1(tmp_path, debug_run):
     # a readable checkpoint of another model cannot be resumed
     assert_one_error_line(
         *call(["train", DEBUG, "--out", tmp_path / "r", "--set", "model.hidden=[4]", "--resume", debug_run / "last.ckpt"]),

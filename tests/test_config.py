@@ -33,7 +33,7 @@ def test_defaults_validate_and_are_the_paper_setup():
     assert config_from_dict(None) == cfg
     assert cfg.arm.lengths == [2.0, 1.0, 0.5]
     assert cfg.data.train_points == 1000 and cfg.data.test_points == 500
-    assert cfg.data.q0_mode == "previous"
+    assert cfg.data.q0_mode == "fixed"  # the presets' reading (README ablation)
     assert cfg.model.hidden == [15]
     assert (cfg.eval.line.start, cfg.eval.line.end, cfg.eval.line.samples) == ([0.0, 2.0], [2.0, 0.0], 60)
     assert C.region_radii(cfg) == pytest.approx((0.55, 3.45))
