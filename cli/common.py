@@ -122,18 +122,22 @@ class progress:
     """Progress of a long command on stderr.
 
     On a terminal: a rich bar that disappears when done. Elsewhere (a file, a
-    pipe, a batch job): one plain line every ``every`` seconds, e.g.
+    pipe, a batch job): one plain line every ``every`` (default
+    :attr:`EVERY`) seconds, e.g.
     ``training: 1200/15000 SSE 0.081 (32 s)``, so a long run is never silent.
 
     Use as a context manager; ``update(completed, total=None, extra="")``.
     """
 
-    def __init__(self, description: str, total: Optional[int] = None, every: float = 5.0, stream=None):
+    #: seconds between two plain progress lines
+    EVERY = 5.0
+
+    def __init__(self, description: str, total: Optional[int] = None, every: Optional[float] = None, stream=None):
         from rich.console import Console
 
         self.description = description
         self.total = total
-        self.every = every
+        self.every = self.EVERY if every is None else every
         self.stream = stream
         self.console = Console(stderr=True)
         self.bar = None

@@ -58,8 +58,8 @@ def _why_not(solver, res: dict, tol: float) -> str:
         near = res["nearest"]
         return (f"target ({x[0]:g}, {x[1]:g}) is unreachable: outside the workspace annulus [{r_min:g}, {r_max:g}] m; "
                 f"nearest reachable point ({near[0]:.6g}, {near[1]:.6g})")
-    if res["status"] == "z_not_attainable":
-        return (f"target ({x[0]:g}, {x[1]:g}) is reachable, but z = {_fmt(z)} is not attainable there "
+    if res["status"] == "z_not_attained":
+        return (f"target ({x[0]:g}, {x[1]:g}) is reachable, but z = {_fmt(z)} was not attained there "
                 f"(|g(q) - z| = {res['z_error']:.3g} after Newton; z = 0 solves)")
     return f"target ({x[0]:g}, {x[1]:g}) is unreachable: Newton did not reach tol {tol:g} (residual {res['residual']:.3g})"
 
@@ -104,7 +104,7 @@ def register(app) -> None:
     ):
         """Inverse kinematics with the trained network (one target, or a file of targets).
 
-        Every result says its status (reachable, unreachable, z_not_attainable,
+        Every result says its status (reachable, unreachable, z_not_attained,
         not_converged), the position error (m) and the z error apart, and
         in_domain: whether the target lies in the region and z range the
         network was trained on (outside it the answer is an extrapolation).

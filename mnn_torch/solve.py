@@ -94,11 +94,12 @@ NET_BLOCK = 65536
 #: Per-target outcome (``SolveOutput.status`` indexes it):
 #: ``reachable``: the position lies in the workspace annulus (with refine: and
 #: F(q) = (x, z) to tol); ``unreachable``: the position lies outside the
-#: annulus; ``z_not_attainable`` (refine): Newton does not reach the requested
-#: z, but the same position with z = 0 solves, so the position is reachable and
-#: z is outside the values g takes on its self-motion manifold;
-#: ``not_converged`` (refine): neither converged.
-STATUS = ("reachable", "unreachable", "z_not_attainable", "not_converged")
+#: annulus; ``z_not_attained`` (refine): Newton, from the network's answer and
+#: from q0, does not reach the requested z, but the same position with z = 0
+#: solves: the position is reachable, the z value is the problem (g is bounded
+#: near q0 on the self-motion manifold; far windings of unlimited joints are
+#: not searched); ``not_converged`` (refine): neither converged.
+STATUS = ("reachable", "unreachable", "z_not_attained", "not_converged")
 
 
 @dataclass
@@ -326,7 +327,7 @@ def solve(
             if len(failed):
                 # does the position solve with z = 0? then only z is out of reach
                 zero = solve_extended(arm, xs[failed], q0s[failed], q0=q0s[failed], z=torch.zeros_like(zs[failed]), tol=tol, max_iter=max_iter)
-                st_out[s + failed] = torch.where(zero.converged, STATUS.index("z_not_attainable"), STATUS.index("not_converged"))
+                st_out[s + failed] = torch.where(zero.converged, STATUS.index("z_not_attained"), STATUS.index("not_converged"))
         st_out[sl] = torch.where(inside, st_out[sl], STATUS.index("unreachable"))
         F = arm.extended(q, q0s) - torch.cat([xs, zs], -1)
         res_out[sl] = torch.linalg.vector_norm(F, dim=-1)
