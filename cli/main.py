@@ -224,6 +224,11 @@ def eval_cmd(
         ("max |z| at outputs (test)", rep["abs_z"]["max"]),
         ("|g(q) - z| median / max (test)", f"{rep['z_error']['median']:.3g} / {rep['z_error']['max']:.3g}"),
     ]
+    em = rep.get("error_map")
+    if em and em["median_in_region_m"] is not None:
+        rows.append(("error map z = 0: median in / outside trained region (m)",
+                     f"{em['median_in_region_m']:.3g} / {em['median_outside_region_m']:.3g}" if em["median_outside_region_m"] is not None
+                     else f"{em['median_in_region_m']:.3g} / -"))
     line = rep["tracking"].get("line")
     if line and "skipped" in line:
         rows.append(("E2 line", "skipped (see the warning)"))

@@ -109,6 +109,33 @@ def line_tracking(model, cfg: Config, home: list, q0_mode: str) -> dict:
     return {"metrics": metrics, "x_d": x_d, "x": x, "q": q_hat.numpy(), "e": e, "z": z}
 
 
+@torch.no_grad()
+def error_map(model, arm: PlanarArm, points: int = 121):
+    """The network's position error |f(q_hat(x, z=0)) - x| (m) on a points x
+    points grid over the workspace box, each x one query from the zero state
+    (the static map of ``mnn solve``). Returns (x1 (W,), x2 (H,), error (H, W)),
+    NaN outside the workspace annulus."""
+    from .solve import static_map
+
+    r_min, r_max = arm.reach()
+    g = np.linspace(-1.02 * r_max, 1.02 * r_max, points)
+    X1, X2 = np.meshgrid(g, g)
+    x = torch.as_tensor(np.stack([X1.ravel(), X2.ravel()], 1))
+    u = torch.cat([x, torch.zeros(len(x), arm.r, dtype=x.dtype)], -1)
+    q = static_map(model, u).to(torch.float64).cpu()
+    err = torch.linalg.vector_norm(arm.fk(q) - x, dim=-1).numpy()
+    err[(arm.boundary_distance(x) < 0).numpy()] = np.nan
+    return g, g, err.reshape(X1.shape)
+
+
+def _in_sector(region: dict, x1: np.ndarray, x2: np.ndarray) -> np.ndarray:
+    from .data import Sector
+
+    X1, X2 = np.meshgrid(x1, x2)
+    sector = Sector(region["r_min"], region["r_max"], np.radians(region["angle_min_deg"]), np.radians(region["angle_max_deg"]))
+    return sector.contains(np.stack([X1, X2], -1))
+
+
 def line_outside_reach(cfg: Config, arm: PlanarArm) -> Optional[str]:
     """Why the E2 line cannot be tracked by this arm (a sample outside the
     workspace annulus), or None when every sample is reachable."""
@@ -189,6 +216,23 @@ def evaluate_checkpoint(
     if out is not None:
         out.mkdir(parents=True, exist_ok=True)
     home = train_ds.meta["home"]
+    from .plots import run_title
+
+    title = run_title(cfg.name, arm.lengths)
+    region = train_ds.meta.get("region")
+    grid = error_map(model, arm)
+    inside = _in_sector(region, grid[0], grid[1]) if region else np.isfinite(grid[2])
+    e = grid[2]
+    report["error_map"] = {
+        "grid": int(len(grid[0])),
+        "median_in_region_m": float(np.nanmedian(e[inside])) if inside.any() else None,
+        "max_in_region_m": float(np.nanmax(e[inside])) if inside.any() else None,
+        "median_outside_region_m": float(np.nanmedian(e[~inside & np.isfinite(e)])) if (~inside & np.isfinite(e)).any() else None,
+    }
+    if out is not None and plots:
+        from .plots import plot_error_map
+
+        report["plots"].append(str(plot_error_map(*grid, out / "fig_error_map.png", reach=arm.reach(), region=region, title=title)))
     skip = line_outside_reach(cfg, arm) if cfg.eval.line is not None else None
     if skip is not None:
         report["tracking"]["line"] = {"skipped": skip}
@@ -198,16 +242,17 @@ def evaluate_checkpoint(
         if out is not None and plots:
             from .plots import plot_postures, plot_tracking
 
-            report["plots"].append(str(plot_tracking(lt["e"][:, 0], lt["e"][:, 1], lt["z"], out / "fig5_tracking.png")))
-            report["plots"].append(str(plot_postures(arm, lt["q"], lt["x_d"], out / "fig5_postures.png")))
+            along = np.linalg.norm(lt["x_d"] - lt["x_d"][0], axis=1)  # position along the line (m)
+            report["plots"].append(str(plot_tracking(lt["e"][:, 0], lt["e"][:, 1], lt["z"], out / "fig5_tracking.png", s=along, title=title)))
+            report["plots"].append(str(plot_postures(arm, lt["q"], lt["x_d"], out / "fig5_postures.png", s=along, title=title)))
     if control and cfg.eval.control is not None:
-        report["tracking"].update(_control_cases(model, cfg, arm, home, out if plots else None, report))
+        report["tracking"].update(_control_cases(model, cfg, arm, home, out if plots else None, report, title))
     if out is not None:
         (out / "eval.json").write_text(json.dumps(report, indent=2, sort_keys=True))
     return report
 
 
-def _control_cases(model, cfg: Config, arm: PlanarArm, home: list, out: Optional[Path], report: dict) -> dict:
+def _control_cases(model, cfg: Config, arm: PlanarArm, home: list, out: Optional[Path], report: dict, title: str = "") -> dict:
     """E3: every configured controller on every case, from the same start posture."""
     from . import control as ctl
 
@@ -223,6 +268,7 @@ def _control_cases(model, cfg: Config, arm: PlanarArm, home: list, out: Optional
 
             unstable = {k: m.get("reason") for k, m in d["controllers"].items() if m.get("unstable")}
             report["plots"].append(
-                str(plot_case(case.name, res.plot_traces(), out / f"fig_{case.name}.png", unstable=unstable, reach=arm.reach()))
+                str(plot_case(case.name, res.plot_traces(), out / f"fig_{case.name}.png", unstable=unstable, reach=arm.reach(),
+                              speeds={k: (sim.t, sim.qd) for k, sim in res.traces.items()}, speed_limit=c.speed_limit, title=title))
             )
     return results

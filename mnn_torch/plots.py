@@ -1,13 +1,21 @@
-"""Matplotlib figures of the paper's experiments (section 4): training SSE,
-Fig. 5 (E2 tracking errors and criterion), arm postures along a path, and
-Figs. 6-8 (E3 desired vs end-effector paths, one panel per controller).
+"""Matplotlib figures of the paper's experiments (section 4), sized and styled
+for a paper: training SSE and SSET (Table 1's criterion), Fig. 5 (E2 tracking
+errors and criterion over the position along the line), the arm's postures
+along a path, Figs. 6-8 (E3 desired vs end-effector paths, one panel per
+controller, with the joint speeds over time under each), and a map of the
+network's position error over the workspace.
 
-Every function writes one PNG, closes its figure and returns the path. The
-Agg backend is selected here, so plotting needs no display.
+Conventions in every figure: the desired path is a wide light-grey line
+underneath, the end effector a thin coloured line on top (coloured by time,
+with a colour bar), start o and end x; ``title`` (e.g. "paper, arm (2, 1,
+0.5)") names the run and the arm; fonts are 11 pt or larger. Every function
+writes one PNG, closes its figure and returns the path. The Agg backend is
+selected here, so plotting needs no display.
 """
 
 from __future__ import annotations
 
+import functools
 from pathlib import Path
 from typing import Mapping, Optional, Sequence, Union
 
@@ -17,13 +25,44 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 import torch  # noqa: E402
+from matplotlib.collections import LineCollection  # noqa: E402
+from matplotlib.colors import LogNorm  # noqa: E402
 
 from .kinematics import PlanarArm  # noqa: E402
 
-__all__ = ["plot_sse", "plot_tracking", "plot_postures", "plot_case"]
+__all__ = ["STYLE", "plot_sse", "plot_tracking", "plot_postures", "plot_case", "plot_error_map", "run_title"]
 
 PathLike = Union[str, Path]
-DPI = 120
+DPI = 150
+#: Font sizes and line widths of every figure (readable at print size).
+STYLE = {
+    "font.size": 11,
+    "axes.titlesize": 12,
+    "axes.labelsize": 11,
+    "legend.fontsize": 10,
+    "xtick.labelsize": 10,
+    "ytick.labelsize": 10,
+    "figure.titlesize": 13,
+    "lines.linewidth": 1.6,
+}
+DESIRED = {"color": "0.75", "lw": 4.0, "solid_capstyle": "round", "zorder": 1, "label": "desired"}
+ACTUAL_Z = 3
+TIME_CMAP = "viridis"
+
+
+def run_title(name: Optional[str], lengths: Optional[Sequence[float]]) -> str:
+    """"paper, arm (2, 1, 0.5) m": the run and the arm, for figure titles."""
+    arm = f"arm ({', '.join(f'{v:g}' for v in lengths)}) m" if lengths is not None else ""
+    return ", ".join(p for p in (name, arm) if p)
+
+
+def _styled(fn):
+    @functools.wraps(fn)
+    def wrapper(*args, **kwargs):
+        with plt.rc_context(STYLE):
+            return fn(*args, **kwargs)
+
+    return wrapper
 
 
 def _np(a) -> np.ndarray:
@@ -42,56 +81,85 @@ def _save(fig, path: PathLike) -> Path:
     return p
 
 
-def plot_sse(iterations: Sequence[float], sse: Sequence[float], path: PathLike) -> Path:
-    """Training criterion vs iteration, log y (Table 1's SSE). iterations, sse: (K,)."""
+def _timed_line(ax, x: np.ndarray, t: np.ndarray, norm, label: str = "end effector"):
+    """The end-effector path x (T, 2) coloured by t (T,), drawn above the desired path."""
+    ok = np.isfinite(x).all(-1)
+    x, t = x[ok], t[ok]
+    seg = np.stack([x[:-1], x[1:]], 1)
+    lc = LineCollection(seg, cmap=TIME_CMAP, norm=norm, lw=1.8, zorder=ACTUAL_Z, label=label)
+    lc.set_array(0.5 * (t[:-1] + t[1:]))
+    ax.add_collection(lc)
+    if len(x):
+        ax.plot(x[:1, 0], x[:1, 1], "o", color="tab:green", ms=6, zorder=ACTUAL_Z + 1, label="start")
+        ax.plot(x[-1:, 0], x[-1:, 1], "x", color="tab:red", ms=8, mew=2, zorder=ACTUAL_Z + 1, label="end")
+    return lc
+
+
+@_styled
+def plot_sse(iterations: Sequence[float], sse: Sequence[float], path: PathLike, sset: Optional[Sequence[float]] = None,
+             title: Optional[str] = None) -> Path:
+    """Training SSE and (when given) test SSET vs iteration, log y (Table 1's criterion). All (K,)."""
     it, y = _np(iterations), _np(sse)
-    fig, ax = plt.subplots(figsize=(6, 4), layout="constrained")
-    positive = y > 0
-    ax.semilogy(it[positive], y[positive], lw=1.2)
+    fig, ax = plt.subplots(figsize=(6.4, 4.2), layout="constrained")
+    ax.semilogy(it[y > 0], y[y > 0], label="SSE (training)")
+    if sset is not None:
+        yt = _np(sset)
+        ax.semilogy(it[yt > 0], yt[yt > 0], ls="--", label="SSET (test)")
     ax.set_xlabel("iteration")
-    ax.set_ylabel("SSE")
-    ax.set_title("Training SSE")
+    ax.set_ylabel("criterion J (rad$^2$)")
+    ax.set_title("Training criterion" + (f" — {title}" if title else ""))
     ax.grid(True, which="both", alpha=0.3)
+    ax.legend()
     return _save(fig, path)
 
 
-def plot_tracking(ex1: Sequence[float], ex2: Sequence[float], z: Sequence[float], path: PathLike) -> Path:
-    """Fig. 5: (a) Cartesian tracking errors ex1, ex2 (K,) and (b) criterion z (K,) or (K, r) vs sample."""
+@_styled
+def plot_tracking(ex1: Sequence[float], ex2: Sequence[float], z: Sequence[float], path: PathLike,
+                  s: Optional[Sequence[float]] = None, title: Optional[str] = None) -> Path:
+    """Fig. 5: (a) Cartesian tracking errors ex1, ex2 (K,) and (b) criterion z (K,) or (K, r)
+    over s (K,), the position along the line (m); over the sample index when s is None."""
     e1, e2, zz = _np(ex1), _np(ex2), _np(z)
-    k = np.arange(len(e1))
-    fig, (a, b) = plt.subplots(2, 1, figsize=(6, 6), sharex=True, layout="constrained")
-    a.plot(k, e1, label="ex1")
-    a.plot(k, e2, label="ex2")
-    a.axhline(0.0, color="k", lw=0.5)
+    k = np.arange(len(e1)) if s is None else _np(s)
+    fig, (a, b) = plt.subplots(2, 1, figsize=(6.4, 6.4), sharex=True, layout="constrained")
+    a.plot(k, e1, "-o", ms=3, label="$e_{x1}$")
+    a.plot(k, e2, "-s", ms=3, label="$e_{x2}$")
+    a.axhline(0.0, color="k", lw=0.6)
     a.set_ylabel("error (m)")
     a.set_title("(a) Cartesian tracking error")
     a.legend()
     a.grid(True, alpha=0.3)
     zz = zz.reshape(len(zz), -1)
     for c in range(zz.shape[1]):
-        b.plot(np.arange(len(zz)), zz[:, c], label=f"z{c + 1}" if zz.shape[1] > 1 else "z")
-    b.axhline(0.0, color="k", lw=0.5)
-    b.set_xlabel("sample")
-    b.set_ylabel("z = N^T dphi/dq")
-    b.set_title("(b) Criterion")
+        b.plot(k, zz[:, c], "-o", ms=3, label=f"$z_{c + 1}$" if zz.shape[1] > 1 else "z")
+    b.axhline(0.0, color="k", lw=0.6)
+    b.set_xlabel("position along the line (m)" if s is not None else "sample")
+    b.set_ylabel(r"$z = N^T\,\partial\varphi/\partial q$")
+    b.set_title("(b) Optimality criterion")
     b.legend()
     b.grid(True, alpha=0.3)
+    fig.suptitle("Fig. 5: line tracking" + (f" — {title}" if title else ""))
     return _save(fig, path)
 
 
-def plot_postures(arm: PlanarArm, q, x_des, path: PathLike, count: int = 10) -> Path:
-    """The arm at ``count`` postures evenly spread over q (K, n), with the desired path x_des (K, 2)."""
+@_styled
+def plot_postures(arm: PlanarArm, q, x_des, path: PathLike, count: int = 10, s: Optional[Sequence[float]] = None,
+                  title: Optional[str] = None) -> Path:
+    """The arm at ``count`` postures evenly spread over q (K, n), with the desired path x_des (K, 2);
+    postures and the end-effector trace are coloured by s (K,) (position along the path, m;
+    the sample index when None), with a colour bar."""
     qt = torch.as_tensor(_np(q), dtype=torch.float64)
     xd = _np(x_des)
     pts = arm.joint_positions(qt).numpy()  # (K, n + 1, 2)
     K = len(pts)
+    ss = np.arange(K, dtype=float) if s is None else _np(s)
+    norm = plt.Normalize(float(ss.min()), float(ss.max()) if ss.max() > ss.min() else float(ss.min()) + 1)
     idx = np.unique(np.linspace(0, K - 1, min(count, K)).round().astype(int))
-    fig, ax = plt.subplots(figsize=(6, 6), layout="constrained")
-    colors = plt.cm.viridis(np.linspace(0, 1, len(idx)))
-    for c, i in zip(colors, idx):
-        ax.plot(pts[i, :, 0], pts[i, :, 1], "-o", color=c, lw=1.5, ms=3, alpha=0.8)
-    ax.plot(pts[:, -1, 0], pts[:, -1, 1], color="tab:red", lw=1, label="end effector")
-    ax.plot(xd[:, 0], xd[:, 1], "k--", lw=1, label="desired")
+    fig, ax = plt.subplots(figsize=(6.4, 5.6), layout="constrained")
+    cmap = plt.get_cmap(TIME_CMAP)
+    for i in idx:
+        ax.plot(pts[i, :, 0], pts[i, :, 1], "-o", color=cmap(norm(ss[i])), lw=1.2, ms=3, alpha=0.7, zorder=2)
+    ax.plot(xd[:, 0], xd[:, 1], **DESIRED)
+    lc = _timed_line(ax, pts[:, -1], ss, norm)
     _reach_circles(ax, arm.reach())
     allpts = np.concatenate([pts.reshape(-1, 2), xd.reshape(-1, 2)])
     allpts = allpts[np.isfinite(allpts).all(-1)]
@@ -100,11 +168,12 @@ def plot_postures(arm: PlanarArm, q, x_des, path: PathLike, count: int = 10) -> 
     ax.set_xlim(lo[0] - pad, hi[0] + pad)
     ax.set_ylim(lo[1] - pad, hi[1] + pad)
     ax.set_aspect("equal")
-    ax.set_xlabel("x1 (m)")
-    ax.set_ylabel("x2 (m)")
-    ax.set_title("Arm postures along the path")
+    ax.set_xlabel("$x_1$ (m)")
+    ax.set_ylabel("$x_2$ (m)")
+    ax.set_title("Arm postures along the path" + (f"\n{title}" if title else ""))
     ax.legend(loc="best")
     ax.grid(True, alpha=0.3)
+    fig.colorbar(lc, ax=ax, label="position along the path (m)" if s is not None else "sample")
     return _save(fig, path)
 
 
@@ -114,7 +183,7 @@ def _reach_circles(ax, reach: Optional[tuple]) -> None:
     th = np.linspace(0, 2 * np.pi, 721)
     for r in reach:
         if r > 0:
-            ax.plot(r * np.cos(th), r * np.sin(th), color="0.6", lw=0.8, ls=":")
+            ax.plot(r * np.cos(th), r * np.sin(th), color="0.5", lw=0.9, ls=":", zorder=0)
 
 
 def _limits(xd: np.ndarray, xs: list) -> tuple:
@@ -137,51 +206,116 @@ def _limits(xd: np.ndarray, xs: list) -> tuple:
     return (center[0] - half, center[0] + half), (center[1] - half, center[1] + half)
 
 
+@_styled
 def plot_case(
     case_name: str,
     traces: Mapping[str, tuple],
     path: PathLike,
     unstable: Optional[Mapping[str, Union[bool, str, None]]] = None,
     reach: Optional[tuple] = None,
+    speeds: Optional[Mapping[str, tuple]] = None,
+    speed_limit: Optional[float] = None,
+    title: Optional[str] = None,
 ) -> Path:
-    """Figs. 6-8: one panel per controller, desired path vs end-effector path.
+    """Figs. 6-8: one panel per controller, desired path vs end-effector path,
+    and under it (when ``speeds`` is given) the joint speeds |qd_i| over time.
 
-    traces: name -> (x_des (T, 2), x (T, 2)). unstable: name -> reason (or
-    True) for runs to mark "unstable" in their title. reach: (r_min, r_max)
-    to draw the workspace boundary. All panels share one axis box, clipped
-    (see :func:`_limits`) so a run that blew up does not hide the others.
+    traces: name -> (x_des (T, 2), x (T, 2)). speeds: name -> (t (T,), qd
+    (T, n)); the end-effector paths are coloured by that time (else by the
+    sample index). unstable: name -> reason (or True) for runs to mark
+    "unstable" in their title. reach: (r_min, r_max) to draw the workspace
+    boundary. speed_limit: drawn on the speed panels. All path panels share
+    one axis box, clipped (see :func:`_limits`) so a run that blew up does not
+    hide the others; two controllers per row.
     """
     names = list(traces)
     if not names:
         raise ValueError("plot_case needs at least one trace")
     unstable = dict(unstable or {})
+    speeds = dict(speeds or {})
     data = {k: (_np(traces[k][0]), _np(traces[k][1])) for k in names}
     xd_all = np.concatenate([d[0] for d in data.values()])
     xd_all = xd_all[np.isfinite(xd_all).all(-1)]
     xlim, ylim = _limits(xd_all, [d[1] for d in data.values()])
-    cols = min(len(names), 4)
+    times = {k: (_np(speeds[k][0]) if k in speeds else np.arange(len(data[k][1]), dtype=float)) for k in names}
+    t_max = max(float(t.max()) if len(t) else 1.0 for t in times.values())
+    norm = plt.Normalize(0.0, t_max if t_max > 0 else 1.0)
+    cols = 1 if len(names) == 1 else 2
     rows = (len(names) + cols - 1) // cols
-    fig, axes = plt.subplots(rows, cols, figsize=(3.6 * cols, 3.8 * rows), squeeze=False, layout="constrained")
-    for ax in axes.flat[len(names):]:
+    per = 2 if speeds else 1
+    ratios = [3.0, 1.4] * rows if speeds else [1.0] * rows
+    fig, axes = plt.subplots(rows * per, cols, figsize=(4.6 * cols, (4.0 + (1.9 if speeds else 0.0)) * rows),
+                             squeeze=False, layout="constrained", gridspec_kw={"height_ratios": ratios})
+    for ax in axes.flat:
         ax.set_visible(False)
-    for ax, name in zip(axes.flat, names):
+    lc = None
+    for i, name in enumerate(names):
+        r, c = divmod(i, cols)
+        ax = axes[r * per, c]
+        ax.set_visible(True)
         xd, x = data[name]
         _reach_circles(ax, reach)
-        ax.plot(xd[:, 0], xd[:, 1], "k--", lw=1.5, label="desired")
-        ax.plot(x[:, 0], x[:, 1], ":", color="tab:blue", lw=1.8, label="end effector")
-        ax.plot(x[:1, 0], x[:1, 1], "o", color="tab:green", ms=4)
-        ax.plot(x[-1:, 0], x[-1:, 1], "x", color="tab:red", ms=6)
+        ax.plot(xd[:, 0], xd[:, 1], **DESIRED)
+        lc = _timed_line(ax, x, times[name][: len(x)], norm)
         ax.set_xlim(*xlim)
         ax.set_ylim(*ylim)
         ax.set_aspect("equal", adjustable="box")
         flag = unstable.get(name)
-        title = name
-        if flag:
-            title += " (unstable" + (f": {flag})" if isinstance(flag, str) else ")")
-        ax.set_title(title, color="tab:red" if flag else "black")
-        ax.set_xlabel("x1 (m)")
-        ax.set_ylabel("x2 (m)")
+        head = name + (" (unstable" + (f": {flag})" if isinstance(flag, str) else ")") if flag else "")
+        ax.set_title(head, color="tab:red" if flag else "black")
+        ax.set_xlabel("$x_1$ (m)")
+        ax.set_ylabel("$x_2$ (m)")
         ax.grid(True, alpha=0.3)
-    axes.flat[0].legend(loc="best", fontsize=8)
-    fig.suptitle(f"Case {case_name}")
+        if name in speeds:
+            sx = axes[r * per + 1, c]
+            sx.set_visible(True)
+            t, qd = _np(speeds[name][0]), np.abs(_np(speeds[name][1]))
+            for j in range(qd.shape[1]):
+                sx.semilogy(t, np.maximum(qd[:, j], 1e-6), lw=1.1, label=f"$|\\dot q_{j + 1}|$")
+            if speed_limit is not None:
+                sx.axhline(speed_limit, color="tab:red", ls="--", lw=1.0, label="limit")
+            sx.set_xlim(0.0, t_max)
+            sx.set_ylim(1e-4, max(1.0, float(np.nanmax(qd)) if np.isfinite(qd).any() else 1.0, speed_limit or 0) * 2)
+            sx.set_xlabel("time (s)")
+            sx.set_ylabel("joint speed (rad/s)")
+            sx.grid(True, which="major", alpha=0.3)
+    axes[0, 0].legend(loc="best", fontsize=9)
+    if speeds:
+        axes[1, 0].legend(loc="lower right", fontsize=8, ncol=2)
+    if lc is not None:
+        fig.colorbar(lc, ax=[a for a in axes.flat if a.get_visible()], label="time (s)" if speeds else "sample",
+                     shrink=0.6, location="right")
+    fig.suptitle(f"Case {case_name}" + (f" — {title}" if title else ""))
+    return _save(fig, path)
+
+
+@_styled
+def plot_error_map(x1: np.ndarray, x2: np.ndarray, error: np.ndarray, path: PathLike, reach: Optional[tuple] = None,
+                   region: Optional[Mapping] = None, title: Optional[str] = None) -> Path:
+    """The network's position error |f(q_hat(x)) - x| (m) over a grid of the workspace.
+
+    x1 (W,), x2 (H,): grid axes; error (H, W), NaN where nothing is plotted
+    (outside the workspace). region: the trained sector (``r_min``, ``r_max``,
+    ``angle_min_deg``, ``angle_max_deg``), outlined. Log colour scale.
+    """
+    e = _np(error)
+    fig, ax = plt.subplots(figsize=(6.6, 5.6), layout="constrained")
+    finite = e[np.isfinite(e) & (e > 0)]
+    lo, hi = (float(finite.min()), float(finite.max())) if finite.size else (1e-6, 1.0)
+    mesh = ax.pcolormesh(_np(x1), _np(x2), np.where(e > 0, e, np.nan), shading="nearest", cmap="magma_r",
+                         norm=LogNorm(vmin=max(lo, hi * 1e-5), vmax=hi))
+    _reach_circles(ax, reach)
+    if region is not None:
+        a = np.radians(np.linspace(region["angle_min_deg"], region["angle_max_deg"], 200))
+        r0, r1 = region["r_min"], region["r_max"]
+        outline = np.concatenate([np.stack([r1 * np.cos(a), r1 * np.sin(a)], 1),
+                                  np.stack([r0 * np.cos(a[::-1]), r0 * np.sin(a[::-1])], 1)])
+        outline = np.concatenate([outline, outline[:1]])
+        ax.plot(outline[:, 0], outline[:, 1], color="tab:cyan", lw=2.0, label="trained region")
+        ax.legend(loc="lower left")
+    ax.set_aspect("equal")
+    ax.set_xlabel("$x_1$ (m)")
+    ax.set_ylabel("$x_2$ (m)")
+    ax.set_title("Network position error, z = 0" + (f"\n{title}" if title else ""))
+    fig.colorbar(mesh, ax=ax, label="$|f(\\hat q) - x|$ (m)")
     return _save(fig, path)

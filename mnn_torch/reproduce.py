@@ -202,7 +202,7 @@ def render_report(rep: dict, out: Path) -> str:
              f"{tp['optimizer']}{'/' + tp['direction'] if tp.get('direction') else ''}, {tp['iterations']} iterations, "
              f"{tp['evaluations']} evaluations, {tp['wall_s']} s, stopped because {tp['stopped_because']}. "
              "Command: `mnn train configs/paper.yaml --out runs/paper && mnn eval runs/paper/best.ckpt`.\n")
-    if "line" in pe["tracking"]:
+    if "neural" in pe["tracking"].get("line", {}):
         m = pe["tracking"]["line"]["neural"]
         L.append("## Fig. 5 (E2): tracking the line x2 = -x1 + 2 (60 samples, z = 0)\n")
         L.append("| quantity | paper | ours |\n|---|---|---|")
@@ -211,6 +211,12 @@ def render_report(rep: dict, out: Path) -> str:
         L.append(f"| max abs z = N^T dphi/dq | about 0.15 (at the start) | {_fmt(m['max_abs_z'])} |")
         L.append(f"\nPaper: {p['fig5']}.\n")
         L.append("![Fig. 5](paper/fig5_tracking.png)\n\n![postures](paper/fig5_postures.png)\n")
+    em = pe.get("error_map")
+    if em:
+        L.append("## Beyond the paper: the network's position error over the workspace (z = 0)\n")
+        L.append(f"Median {_fmt(em['median_in_region_m'])} m inside the trained region (max {_fmt(em['max_in_region_m'])} m), "
+                 f"{_fmt(em['median_outside_region_m'])} m outside it: `mnn solve` flags targets outside as `in_domain: false`.\n")
+        L.append("![error map](paper/fig_error_map.png)\n")
     if se is not None:
         L.append("## Figs. 6-8 (E3): RMRC vs neural near singularities (arm l = (2, 0.5, 0.5))\n")
         L.append(f"Singular preset: SSE {_fmt(se['sse'])}, SSET {_fmt(se['sset'])}. Command: "

@@ -353,7 +353,7 @@ def train(
     }
     _atomic_json(out / "summary.json", summary)
     if make_plot:
-        from .plots import plot_sse
+        from .plots import plot_sse, run_title
 
         rows = _read_metrics(metrics_path, it)
         if rows:
@@ -361,6 +361,8 @@ def train(
                 [int(r["iteration"]) for r in rows],
                 [float(r["sse"]) for r in rows],
                 out / "sse.png",
+                sset=[float(r["sset"]) for r in rows],
+                title=run_title(cfg.name, cfg.arm.lengths),
             )
     return TrainResult(summary=summary, model=model, out_dir=out)
 

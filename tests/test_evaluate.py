@@ -141,7 +141,7 @@ def test_eval_report_has_the_documented_schema_and_writes_its_plots(tmp_path, de
     assert rep["sset"] == pytest.approx(summary["sset"], rel=1e-12)
     on_disk = json.loads((tmp_path / "eval.json").read_text())
     assert on_disk == json.loads(json.dumps(rep))
-    assert {Path(p).name for p in rep["plots"]} == {"fig5_tracking.png", "fig5_postures.png"}
+    assert {Path(p).name for p in rep["plots"]} == {"fig5_tracking.png", "fig5_postures.png", "fig_error_map.png"}
     for p in rep["plots"]:
         data = Path(p).read_bytes()
         assert data.startswith(PNG_MAGIC) and len(data) > 1000
@@ -178,6 +178,6 @@ def test_control_report_has_every_case_and_controller_with_their_metrics_and_plo
     # RMRC along X1 (inside the workspace) tracks to well under a centimetre here
     assert rep["tracking"]["X1"]["rmrc"]["max_dev_m"] < 0.05
     names = {Path(p).name for p in rep["plots"]}
-    assert names == {"fig_X1.png", "fig_X2.png", "fig_X3.png"}
+    assert names == {"fig_X1.png", "fig_X2.png", "fig_X3.png", "fig_error_map.png"}
     for p in rep["plots"]:
         assert Path(p).read_bytes().startswith(PNG_MAGIC) and Path(p).stat().st_size > 1000
