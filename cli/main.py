@@ -209,11 +209,17 @@ def eval_cmd(
     if out is not None:
         check_out_dir("--out", out)
     rep = evaluate_checkpoint(ckpt, out_dir=out, device=device, data_dir=data, control=not no_control)
+    skipped = rep["tracking"].get("line", {}).get("skipped")
+    if skipped:
+        typer.echo(f"warning: E2 line skipped: {skipped}", err=True)
     if as_json:
-        if "skipped" in rep["tracking"].get("line", {}):
-            typer.echo(f"warning: E2 line skipped: {rep['tracking']['line']['skipped']}", err=True)
         print_json(rep)
-        return
+    else:
+        table(f"evaluation of {ckpt}", _eval_rows(rep))
+
+
+def _eval_rows(rep: dict) -> list:
+    """The `mnn eval` table: Table 1, the error map, E2 and E3 lines."""
     pe = rep["position_error_m"]
     rows = [
         ("SSE (train)", rep["sse"]),
@@ -226,13 +232,11 @@ def eval_cmd(
     ]
     em = rep.get("error_map")
     if em and em["median_in_region_m"] is not None:
-        rows.append(("error map z = 0: median in / outside trained region (m)",
-                     f"{em['median_in_region_m']:.3g} / {em['median_outside_region_m']:.3g}" if em["median_outside_region_m"] is not None
-                     else f"{em['median_in_region_m']:.3g} / -"))
+        outside = f"{em['median_outside_region_m']:.3g}" if em["median_outside_region_m"] is not None else "-"
+        rows.append(("error map z = 0: median in / outside trained region (m)", f"{em['median_in_region_m']:.3g} / {outside}"))
     line = rep["tracking"].get("line")
     if line and "skipped" in line:
         rows.append(("E2 line", "skipped (see the warning)"))
-        typer.echo(f"warning: E2 line skipped: {line['skipped']}", err=True)
     elif line:
         m = line["neural"]
         rows += [("line: max / RMS error (m)", f"{m['max_error_m']:.3g} / {m['rms_error_m']:.3g}"), ("line: max |z|", m["max_abs_z"])]
@@ -244,7 +248,7 @@ def eval_cmd(
                 continue
             flag = f" UNSTABLE ({m['reason']})" if m["unstable"] else ""
             rows.append((f"{case} {name}: max dev / final err (m)", f"{m['max_dev_m']:.3g} / {m['final_error_m']:.3g}{flag}"))
-    table(f"evaluation of {ckpt}", rows)
+    return rows
 
 
 # ------------------------------------------------------- ablation / optimizers

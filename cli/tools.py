@@ -86,6 +86,59 @@ def _summary(input_, out, x, arrays, refine: bool) -> dict:
     }
 
 
+def _solve_one(solver, x, z, refine: bool, tol: float, as_json: bool) -> None:
+    """`mnn solve --x`: print the result; warn outside the domain; exit 1 when not reachable."""
+    import numpy as np
+    import typer
+
+    r = solver.arm.r
+    zs = list(z) if z else [0.0] * r
+    if len(zs) != r:
+        raise UsageFailure(f"this {solver.arm.n}-joint arm needs {r} --z value(s), got {len(zs)}")
+    if not np.isfinite(list(x) + zs).all():
+        raise UsageFailure(f"target ({x[0]}, {x[1]}) must be finite")
+    res = _single(solver, x, zs, refine, tol)
+    if as_json:
+        print_json(res)
+    else:
+        table(f"solve ({x[0]:g}, {x[1]:g})", [
+            ("q (rad)", _fmt(res["q"])),
+            ("q0 (rad)", _fmt(res["q0"])),
+            ("position error |f(q) - x| (m)", res["position_error_m"]),
+            ("z error max |g(q) - z|", res["z_error"]),
+            ("status", res["status"]),
+            ("in the training domain", res["in_domain"]),
+            ("Newton iterations", res["iterations"]),
+            ("nearest reachable point", _fmt(res["nearest"])),
+        ])
+    if res["status"] == "reachable" and not res["in_domain"]:
+        typer.echo(f"warning: ({x[0]:g}, {x[1]:g}), z = {_fmt(zs)} lies outside the training domain "
+                   f"({_domain_text(solver)}): the network extrapolates" + ("" if refine else "; add --refine"), err=True)
+    if not res["reachable"]:
+        raise RuntimeFailure(_why_not(solver, res, tol))
+
+
+def _solve_file(solver, input_: Path, out: Optional[Path], refine: bool, tol: float, as_json: bool) -> None:
+    """`mnn solve --input`: solve every row, write --out, print the summary."""
+    xs, zs = read_targets(input_, solver.arm.r)
+    arrays = solver.solve(xs, zs, refine=refine, tol=tol).to_numpy()
+    summary = _summary(input_, out, xs, arrays, refine)
+    if out is not None:
+        write_results(out, xs, zs, arrays, summary)
+    if as_json:
+        print_json(summary if out is not None else {**summary, "results": records(xs, zs, arrays)})
+        return
+    table(f"solve {input_}" + (f" -> {out}" if out is not None else ""), [
+        ("targets", summary["targets"]),
+        ("reachable / unreachable", f"{summary['reachable']} / {summary['unreachable']}"),
+        ("status counts", ", ".join(f"{k} {v}" for k, v in summary["status"].items())),
+        ("outside the training domain", summary["outside_domain"]),
+        ("max position error, reachable (m)", summary["position_error_max_m"]),
+        ("max z error, reachable", summary["z_error_max"]),
+        ("median Newton iterations", summary["iterations_median"]),
+    ])
+
+
 def register(app) -> None:
     """Attach the commands to ``app`` (called by cli.main)."""
     import typer
@@ -109,8 +162,6 @@ def register(app) -> None:
         in_domain: whether the target lies in the region and z range the
         network was trained on (outside it the answer is an extrapolation).
         """
-        import numpy as np
-
         from mnn_torch.solve import load_solver
 
         if (x is None) == (input_ is None):
@@ -123,51 +174,10 @@ def register(app) -> None:
             raise UsageFailure(f"--tol must be > 0, got {tol:g}")
         check_checkpoint_path(ckpt)
         solver = load_solver(ckpt)
-        r = solver.arm.r
         if x is not None:
-            zs = list(z) if z else [0.0] * r
-            if len(zs) != r:
-                raise UsageFailure(f"this {solver.arm.n}-joint arm needs {r} --z value(s), got {len(zs)}")
-            if not np.isfinite(list(x) + zs).all():
-                raise UsageFailure(f"target ({x[0]}, {x[1]}) must be finite")
-            res = _single(solver, x, zs, refine, tol)
-            if as_json:
-                print_json(res)
-            else:
-                table(f"solve ({x[0]:g}, {x[1]:g})", [
-                    ("q (rad)", _fmt(res["q"])),
-                    ("q0 (rad)", _fmt(res["q0"])),
-                    ("position error |f(q) - x| (m)", res["position_error_m"]),
-                    ("z error max |g(q) - z|", res["z_error"]),
-                    ("status", res["status"]),
-                    ("in the training domain", res["in_domain"]),
-                    ("Newton iterations", res["iterations"]),
-                    ("nearest reachable point", _fmt(res["nearest"])),
-                ])
-            if res["status"] == "reachable" and not res["in_domain"]:
-                typer.echo(f"warning: ({x[0]:g}, {x[1]:g}), z = {_fmt(zs)} lies outside the training domain "
-                           f"({_domain_text(solver)}): the network extrapolates" + ("" if refine else "; add --refine"), err=True)
-            if not res["reachable"]:
-                raise RuntimeFailure(_why_not(solver, res, tol))
-            return
-
-        xs, zs = read_targets(input_, r)
-        arrays = solver.solve(xs, zs, refine=refine, tol=tol).to_numpy()
-        summary = _summary(input_, out, xs, arrays, refine)
-        if out is not None:
-            write_results(out, xs, zs, arrays, summary)
-        if as_json:
-            print_json(summary if out is not None else {**summary, "results": records(xs, zs, arrays)})
-            return
-        table(f"solve {input_}" + (f" -> {out}" if out is not None else ""), [
-            ("targets", summary["targets"]),
-            ("reachable / unreachable", f"{summary['reachable']} / {summary['unreachable']}"),
-            ("status counts", ", ".join(f"{k} {v}" for k, v in summary["status"].items())),
-            ("outside the training domain", summary["outside_domain"]),
-            ("max position error, reachable (m)", summary["position_error_max_m"]),
-            ("max z error, reachable", summary["z_error_max"]),
-            ("median Newton iterations", summary["iterations_median"]),
-        ])
+            _solve_one(solver, x, z, refine, tol, as_json)
+        else:
+            _solve_file(solver, input_, out, refine, tol, as_json)
 
     @app.command("export")
     @guard
