@@ -239,17 +239,22 @@ def load_config(path: Path, overrides: List[str]):
     return _load(path, overrides)
 
 
+def _no_file_above(option: str, path: Path) -> None:
+    """The nearest existing ancestor of ``path`` must be a folder (else mkdir fails with an errno)."""
+    for parent in path.parents:
+        if parent.exists():
+            if not parent.is_dir():
+                raise UsageFailure(f"{option} {path}: {parent} is a file, not a folder")
+            return
+
+
 def check_out_file(option: str, path: Path, suffixes: tuple) -> None:
     """An output file path: the right extension, not a folder, no file in the way of its folder."""
     if path.suffix.lower() not in suffixes:
         raise UsageFailure(f"{option} {path}: must end in {' or '.join(suffixes)}")
     if path.is_dir():
         raise UsageFailure(f"{option} {path}: is a folder; give a file name, e.g. {path / ('out' + suffixes[0])}")
-    for parent in path.parents:
-        if parent.exists():
-            if not parent.is_dir():
-                raise UsageFailure(f"{option} {path}: {parent} is a file, not a folder")
-            break
+    _no_file_above(option, path)
 
 
 #: The files `mnn train` writes into its --out folder.
@@ -272,8 +277,4 @@ def check_out_dir(option: str, path: Path) -> None:
     """An output folder path: not an existing file, no file in the way above it."""
     if path.exists() and not path.is_dir():
         raise UsageFailure(f"{option} {path}: is a file; give a folder")
-    for parent in path.parents:
-        if parent.exists():
-            if not parent.is_dir():
-                raise UsageFailure(f"{option} {path}: {parent} is a file, not a folder")
-            break
+    _no_file_above(option, path)

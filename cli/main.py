@@ -158,7 +158,8 @@ def train_cmd(
     from mnn_torch.data import build_datasets
     from mnn_torch.train import train
 
-    cfg = load_config(config, _train_overrides(set_, seed, device, dtype))
+    overrides = _train_overrides(set_, seed, device, dtype)
+    cfg = load_config(config, overrides)
     check_device("--device" if device is not None else "train.device", cfg.train.device)
     check_out_dir("--out", out)
     if resume is not None:
@@ -167,12 +168,13 @@ def train_cmd(
         raise UsageFailure(f"--out {out}: holds a run already; continue it with --resume {out / 'last.ckpt'}, or replace it with --force")
     elif force:
         clear_run(out)
-    train_ds, test_ds, _ = build_datasets(cfg)
+    with progress("solving") as bar:
+        train_ds, test_ds, _ = build_datasets(cfg, progress=lambda k, K: bar.update(k, K))
     with progress("training", total=cfg.train.max_iter) as bar:
         result = train(cfg, train_ds, test_ds, out, resume=resume, progress=lambda it, total, sse: bar.update(it, extra=f"SSE {sse:.5g}"))
     s = result.summary
     if s["stopped_because"] == "interrupted":
-        again = ["mnn", "train", str(config), "--out", str(out), *[a for kv in set_ for a in ("--set", kv)], "--resume", str(out / "last.ckpt")]
+        again = ["mnn", "train", str(config), "--out", str(out), *[a for kv in overrides for a in ("--set", kv)], "--resume", str(out / "last.ckpt")]
         typer.echo(f"interrupted at iteration {s['iterations']}: resume with: {shlex.join(again)}", err=True)
     if as_json:
         print_json(s)
@@ -324,6 +326,7 @@ def reproduce_cmd(
         if not (configs / name).exists():
             raise UsageFailure(f"{configs / name}: not found (run from the repository root or pass --configs)")
         load_config(configs / name, [])
+    check_out_dir("--out", out)
     with progress("reproduce") as bar:
         rep = reproduce(out, configs, quick=quick, workers=workers, progress=lambda name, i, n: bar.update(i, n, extra=name))
     pe = rep["ours"]["paper"]

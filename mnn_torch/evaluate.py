@@ -29,7 +29,7 @@ import torch
 
 from .checkpoint import CheckpointError
 from .config import Config
-from .data import Dataset, DatasetError, build_datasets, load_dataset
+from .data import Dataset, build_datasets, load_dataset
 from .kinematics import PlanarArm
 from .model import sse_loss
 from .train import dataset_tensors, load_model
@@ -166,10 +166,12 @@ def _datasets_for(cfg: Config, info: dict, data_dir: Optional[Path]):
         have = ds.meta.get("arm") or {}
         if have != want_arm:
             diff = "; ".join(f"{k} {have.get(k)} vs {want_arm.get(k)}" for k in sorted(set(have) | set(want_arm)) if have.get(k) != want_arm.get(k))
-            raise DatasetError(f"the dataset's arm does not match the checkpoint's arm ({diff}, dataset vs checkpoint)")
+            raise CheckpointError(
+                f"the dataset's arm {have.get('lengths')} does not match the checkpoint's arm {want_arm.get('lengths')} ({diff}, dataset vs checkpoint)"
+            )
         for key in ("q0_mode", "home"):
             if key in trained_on and ds.meta.get(key) != trained_on[key]:
-                raise DatasetError(
+                raise CheckpointError(
                     f"the dataset was built with {key} {ds.meta.get(key)}, the checkpoint was trained with {trained_on[key]}: "
                     "its targets answer another question; rebuild with the checkpoint's config (omit --data)"
                 )

@@ -25,8 +25,8 @@ import torch
 import yaml
 
 import cli.common as common
+from test_cli import call
 import mnn_torch
-from cli.main import main
 from mnn_torch.config import config_from_dict, load_config
 from mnn_torch.data import build_datasets, load_dataset
 from mnn_torch.kinematics import PlanarArm
@@ -42,18 +42,6 @@ SMALL = {"train_points": 60, "test_points": 30, "sequence_length": 10}
 @pytest.fixture(autouse=True)
 def _cache(monkeypatch, tmp_path_factory):
     monkeypatch.setenv("MNN_CACHE", str(tmp_path_factory.getbasetemp() / "mnn-cache"))
-
-
-def call(args) -> tuple:
-    """(exit code, stdout, stderr) of ``mnn ARGS`` through the console entry point."""
-    out, err = io.StringIO(), io.StringIO()
-    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
-        try:
-            main([str(a) for a in args])
-            code = 0
-        except SystemExit as e:
-            code = e.code if isinstance(e.code, int) else (0 if e.code is None else 1)
-    return code, out.getvalue(), err.getvalue()
 
 
 def one_error(code, out, err, want_code, *fragments):
@@ -429,7 +417,7 @@ def test_progress_lines_go_to_stderr_when_it_is_not_a_terminal(tmp_path, monkeyp
     monkeypatch.setattr(common.progress, "EVERY", 0.0)
     code, out, err = call(["train", DEBUG, "--out", tmp_path / "r", "--set", "train.max_iter=3", "--json"])
     assert code == 0
-    lines = err.splitlines()
+    lines = [ln for ln in err.splitlines() if not ln.startswith("solving: ")]  # a dataset build, unless cached
     assert [ln.split(" SSE")[0] for ln in lines] == ["training: 1/3", "training: 2/3", "training: 3/3"]
     sse = float(lines[-1].split("SSE ")[1].split()[0])
     assert sse == pytest.approx(json.loads(out)["sse"], rel=1e-4)

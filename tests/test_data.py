@@ -32,7 +32,7 @@ ARRAYS = ("inputs", "targets", "q0", "sequence")
 @pytest.fixture(scope="module")
 def paper_sets(tmp_path_factory):
     root = tmp_path_factory.mktemp("paper")
-    cfg = C.Config()
+    cfg = C.config_from_dict({"data": {"q0_mode": "previous"}})  # the paper's wording (the default is fixed)
     train, test, from_cache = build_datasets(cfg, out_dir=root / "out", cache_dir=root / "cache")
     return {"cfg": cfg, "train": train, "test": test, "from_cache": from_cache, "root": root}
 
@@ -214,7 +214,7 @@ def test_second_build_comes_from_cache_with_identical_arrays(paper_sets, tmp_pat
 
 @pytest.mark.parametrize(
     "override",
-    ["data.seed=1", "data.train_points=999", "data.q0_mode=fixed", "data.region.margin=0.1",
+    ["data.seed=1", "data.train_points=999", "data.q0_mode=previous", "data.region.margin=0.1",
      "arm.lengths=[2, 1, 0.6]", "arm.weights=[1, 2, 1]", "data.tol=1.0e-11"],
 )
 def test_changing_a_data_key_changes_the_cache_key(override):
