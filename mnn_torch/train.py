@@ -468,16 +468,22 @@ def train(
 
     summary = run.finish(stopped)
     if make_plot and run.writer:
-        _plot(metrics_path, run.counters.iteration, out / "sse.png")
+        _plot(metrics_path, run.counters.iteration, out / "sse.png", cfg)
     return TrainResult(summary=summary, model=run.model, out_dir=out)
 
 
-def _plot(metrics_path: Path, upto: int, png: Path) -> None:
-    from .plots import plot_sse
+def _plot(metrics_path: Path, upto: int, png: Path, cfg: Config) -> None:
+    from .plots import plot_sse, run_title
 
     rows = _read_metrics(metrics_path, upto)
     if rows:
-        plot_sse([int(r["iteration"]) for r in rows], [float(r["sse"]) for r in rows], png)
+        plot_sse(
+            [int(r["iteration"]) for r in rows],
+            [float(r["sse"]) for r in rows],
+            png,
+            sset=[float(r["sset"]) for r in rows],
+            title=run_title(cfg.name, cfg.arm.lengths),
+        )
 
 
 def _last_eta(optimizer) -> float:

@@ -59,6 +59,11 @@ def case_path(case: CaseConfig, cfg: ControlConfig) -> LinePath:
     return LinePath(case.start, case.end, cfg.duration, cfg.hold)
 
 
+#: The controllers :func:`make_controllers` builds (eq. 11 RMRC, damped least
+#: squares, pseudo-inverse eq. 1, the neural controller). Config validation uses it.
+CONTROLLERS = ("rmrc", "neural", "dls", "pinv")
+
+
 def make_controllers(
     arm: PlanarArm, cfg: ControlConfig, ik_fn: Optional[IKFn] = None, names: Optional[Sequence[str]] = None
 ) -> dict:
@@ -79,7 +84,7 @@ def make_controllers(
                 raise ValueError("the neural controller needs ik_fn (a trained model or exact_inverse)")
             out[name] = NeuralController(ik_fn, cfg.kp_joint, cfg.kd_joint, cfg.samples)
         else:
-            raise ValueError(f"unknown controller {name!r}: use rmrc, dls, pinv or neural")
+            raise ValueError(f"unknown controller {name!r}: use one of {', '.join(CONTROLLERS)}")
     return out
 
 
