@@ -428,4 +428,5 @@ def test_test_region_is_validated_and_inside_keeps_the_old_cache_key():
 
     full = config_to_dict(inside)
     old = {k: v for k, v in full["data"].items() if k != "test_region"}
-    assert data_hash(inside) == content_hash({"v": FORMAT_VERSION, "arm": full["arm"], "data": old})
+    old_arm = {k: v for k, v in full["arm"].items() if k != "masses"}  # dynamics: not part of the sets either
+    assert data_hash(inside) == content_hash({"v": FORMAT_VERSION, "arm": old_arm, "data": old})
