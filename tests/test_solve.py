@@ -111,15 +111,19 @@ def test_network_answer_without_refine_reports_its_true_residual(trained):
     out = solver.solve(x)
     z = torch.zeros(50, 1, dtype=F64)
     torch.testing.assert_close(out.residual, extended_residual(solver.arm, out, x, z), rtol=0, atol=1e-14)
-    # the answer is the network's held-input steady state (static mode "auto"
-    # for this d = 1, W^0 = 0 net), computed independently: a numpy step loop
-    # run until every memory has forgotten its zero start (M^T < 1e-15)
-    assert solver.model.memory_delay == 1 and not solver.model.direct_input
+    # the answer, computed independently with a numpy step loop: static mode
+    # "auto" is the held-input steady state for a d = 1, W^0 = 0 net (run
+    # until every memory has forgotten its zero start, M^T < 1e-15) and the
+    # first step from the zero state otherwise (d = 0, the default)
     params = ref.mnn_params(solver.model)
-    m_max = max(float(s["M"].max()) for s in params["stages"])
-    T = int(math.ceil(math.log(1e-15) / math.log(m_max))) + 20
+    delay = solver.model.memory_delay
     u = torch.cat([x, z], -1).numpy()
-    want = ref.mnn_forward(np.broadcast_to(u, (T, *u.shape)), params, delay=1)[-1]
+    if delay == 1 and not solver.model.direct_input:
+        m_max = max(float(s["M"].max()) for s in params["stages"])
+        T = int(math.ceil(math.log(1e-15) / math.log(m_max))) + 20
+    else:
+        T = 1
+    want = ref.mnn_forward(np.broadcast_to(u, (T, *u.shape)), params, delay=delay)[-1]
     tol = 1e-10 if solver.model.in_mean.dtype == F64 else 1e-4
     np.testing.assert_allclose(out.q.numpy(), want, rtol=0, atol=tol)
     assert bool(out.reachable.all()) and int(out.iterations.abs().sum()) == 0
