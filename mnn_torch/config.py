@@ -41,6 +41,7 @@ __all__ = [
     "config_to_dict",
     "apply_overrides",
     "content_hash",
+    "resolve_urdf",
 ]
 
 
@@ -50,10 +51,26 @@ class ConfigError(ValueError):
 
 @dataclass
 class ArmConfig:
-    # The paper's E1 arm (section 4): l = (2, 1, 0.5) m.
-    lengths: list = field(default_factory=lambda: [2.0, 1.0, 0.5])
-    # a_i of phi (eq. 5); null = all ones (the paper gives no values).
+    # A planar arm: link lengths (m). The paper's E1 arm (section 4):
+    # l = (2, 1, 0.5). Mutually exclusive with `urdf` (then null).
+    lengths: Optional[list] = field(default_factory=lambda: [2.0, 1.0, 0.5])
+    # a_i of phi (eq. 5; spatial arms: phi = 1/2 sum a_i (q_i - q0_i)^2);
+    # null = all ones (the paper gives no values).
     weights: Optional[list] = None
+    # A spatial serial arm from a URDF file (paper.md section 5). A path
+    # relative to the config file, absolute, or `package://mnn_torch/...` for
+    # a file shipped with the package (e.g. package://mnn_torch/robots/panda.urdf).
+    urdf: Optional[str] = None
+    # The link whose frame is the end effector (URDF arms; required).
+    tip_link: Optional[str] = None
+    # The link the task coordinates are expressed in; null = the URDF's root.
+    base_link: Optional[str] = None
+    # "position" (m = 3) or "pose" (m = 6); null = position. URDF arms only
+    # (a planar arm's task is its position, m = 2).
+    task: Optional[str] = None
+    # m joint indices (0-based) of the Baillieul basis N = [-J_a^-1 J_b; I]
+    # when n - m > 1; null = the chain's documented default.
+    primary_joints: Optional[list] = None
 
 
 @dataclass
@@ -69,6 +86,13 @@ class RegionConfig:
     # Kept clear of the annulus boundary, where Ja and J_F are singular and the
     # IK targets stop being a smooth function of x (metres).
     margin: float = 0.05
+    # "box" (spatial arms): the tip position within `half_size` of `center`
+    # (metres, base frame); center null = the tip position at data.home.
+    center: Optional[list] = None
+    half_size: Optional[list] = None
+    # Pose tasks: the orientation within this angle of the home orientation
+    # (degrees; required for pose, not allowed for position).
+    max_angle_deg: Optional[float] = None
 
 
 @dataclass
@@ -88,6 +112,10 @@ class DataConfig:
     step: float = 0.1
     # Heading change per step of the random paths (std, degrees).
     turn_deg: float = 25.0
+    # Pose tasks: rotation between successive points (degrees); null = the
+    # same fraction of max_angle_deg that `step` is of the largest half_size,
+    # so orientation and position sweep their ranges at the same pace.
+    angle_step_deg: Optional[float] = None
     # z = N^T dphi/dq values: each sequence either keeps z = 0 (the optimum,
     # with probability z_zero_fraction) or one z drawn uniformly in z_range.
     z_range: list = field(default_factory=lambda: [-0.1, 0.1])
@@ -234,6 +262,9 @@ class Config:
 _LIST_ELEM = {
     ("ArmConfig", "lengths"): float,
     ("ArmConfig", "weights"): float,
+    ("ArmConfig", "primary_joints"): int,
+    ("RegionConfig", "center"): float,
+    ("RegionConfig", "half_size"): float,
     ("DataConfig", "z_range"): float,
     ("DataConfig", "home"): float,
     ("ModelConfig", "hidden"): int,
@@ -329,6 +360,11 @@ def _value(cls, name: str, tp, value: Any, key: str):
 def config_from_dict(data: Any) -> Config:
     """Build and validate a :class:`Config` from a plain mapping."""
     cfg = _build(Config, data, "")
+    arm = data.get("arm") if isinstance(data, dict) else None
+    if cfg.arm.urdf is not None:
+        if isinstance(arm, dict) and arm.get("lengths") is not None:
+            raise ConfigError("arm.lengths, arm.urdf: give one of them (lengths for a planar arm, urdf for a spatial one), not both")
+        cfg.arm.lengths = None
     validate(cfg)
     return cfg
 
@@ -342,10 +378,36 @@ def load_config(path: str | Path, overrides: list[str] | None = None) -> Config:
     return config_from_dict(load_config_dict(path, overrides))
 
 
+PACKAGE_PREFIX = "package://mnn_torch/"
+
+
+def resolve_urdf(value: str, base_dir: str | Path | None = None) -> str:
+    """``arm.urdf`` as an absolute path: ``package://mnn_torch/...`` inside the
+    installed package, a relative path against ``base_dir`` (the config
+    file's folder; default the working directory)."""
+    if value.startswith(PACKAGE_PREFIX):
+        return str(Path(__file__).resolve().parent / value[len(PACKAGE_PREFIX):])
+    p = Path(value).expanduser()
+    if not p.is_absolute():
+        p = Path(base_dir if base_dir is not None else Path.cwd()) / p
+    return str(p.resolve())
+
+
+def _resolve_urdf_in(data: dict, base_dir) -> None:
+    arm = data.get("arm")
+    if isinstance(arm, dict) and isinstance(arm.get("urdf"), str) and arm["urdf"] and not arm["urdf"].startswith(PACKAGE_PREFIX):
+        arm["urdf"] = resolve_urdf(arm["urdf"], base_dir)
+
+
 def load_config_dict(path: str | Path, overrides: list[str] | None = None) -> dict:
     """The YAML file as a plain mapping with the overrides applied (not yet
     validated: :func:`config_from_dict` does that). ConfigError on a missing,
-    unreadable or non-mapping file."""
+    unreadable or non-mapping file.
+
+    A relative ``arm.urdf`` in the file is made absolute against the file's
+    folder; one given as an override, against the working directory.
+    ``package://mnn_torch/...`` is kept as written (portable; resolved when
+    the arm is built)."""
     p = Path(path)
     if not p.exists():
         raise ConfigError(f"{p}: config file not found")
@@ -365,7 +427,12 @@ def load_config_dict(path: str | Path, overrides: list[str] | None = None) -> di
         data = {}
     if not isinstance(data, dict):
         raise ConfigError(f"{p}: expected a mapping of config keys at the top level")
-    return apply_overrides(data, overrides or [])
+    _resolve_urdf_in(data, p.resolve().parent)
+    urdf_before = (data.get("arm") or {}).get("urdf") if isinstance(data.get("arm"), dict) else None
+    data = apply_overrides(data, overrides or [])
+    if isinstance(data.get("arm"), dict) and data["arm"].get("urdf") != urdf_before:
+        _resolve_urdf_in(data, None)
+    return data
 
 
 def apply_overrides(data: dict, overrides: list[str]) -> dict:
@@ -409,28 +476,61 @@ def _choice(value: str, key: str, options: tuple) -> None:
 def validate(cfg: Config) -> None:
     """Check ranges and cross-field rules; raise ConfigError naming the key."""
     a = cfg.arm
-    _need(len(a.lengths) >= 3, "arm.lengths", f"a redundant planar arm needs at least 3 links, got {len(a.lengths)}")
-    for i, v in enumerate(a.lengths):
-        _need(v > 0, f"arm.lengths[{i}]", f"must be positive, got {v}")
-    if a.weights is not None:
-        _need(len(a.weights) == len(a.lengths), "arm.weights", f"needs one weight per link ({len(a.lengths)}), got {len(a.weights)}")
-        for i, v in enumerate(a.weights):
-            _need(v > 0, f"arm.weights[{i}]", f"must be positive, got {v}")
-    n = len(a.lengths)
-    r_lo, total = _reach(a.lengths)
-
     d = cfg.data
     r = d.region
-    _choice(r.kind, "data.region.kind", ("sector",))
-    _need(r.margin >= 0, "data.region.margin", f"must be >= 0, got {r.margin}")
-    rmin, rmax = region_radii(cfg)
-    if r.r_min is not None:
-        _need(r.r_min >= r_lo, "data.region.r_min", f"must be >= the arm's inner reach {r_lo:g}, got {r.r_min}")
-    if r.r_max is not None:
-        _need(r.r_max <= total, "data.region.r_max", f"must be <= the arm's reach {total:g}, got {r.r_max}")
-    _need(rmax > rmin, "data.region", f"empty region: r_min={rmin:g} >= r_max={rmax:g}")
-    _need(r.angle_max_deg > r.angle_min_deg, "data.region", f"empty region: angle_min_deg={r.angle_min_deg:g} >= angle_max_deg={r.angle_max_deg:g}")
-    _need(r.angle_max_deg - r.angle_min_deg <= 360, "data.region.angle_max_deg", "angle span must be <= 360 degrees")
+    if a.urdf is None:
+        _need(a.lengths is not None, "arm.lengths", "a value is required (got null): give arm.lengths (planar) or arm.urdf (spatial)")
+        for key in ("tip_link", "base_link", "task", "primary_joints"):
+            _need(getattr(a, key) is None, f"arm.{key}", "is for URDF arms (arm.urdf); a planar arm has only lengths and weights")
+        _need(len(a.lengths) >= 3, "arm.lengths", f"a redundant planar arm needs at least 3 links, got {len(a.lengths)}")
+        for i, v in enumerate(a.lengths):
+            _need(v > 0, f"arm.lengths[{i}]", f"must be positive, got {v}")
+        n = len(a.lengths)
+    else:
+        n = _validate_urdf_arm(cfg)
+        if d.home is not None and len(d.home) == n:
+            lo, hi = _urdf_limits(cfg)
+            for i, v in enumerate(d.home):
+                _need(lo[i] <= v <= hi[i], f"data.home[{i}]", f"{v} is outside the joint limits [{lo[i]:g}, {hi[i]:g}]")
+    if a.weights is not None:
+        _need(len(a.weights) == n, "arm.weights", f"needs one weight per joint ({n}), got {len(a.weights)}")
+        for i, v in enumerate(a.weights):
+            _need(v > 0, f"arm.weights[{i}]", f"must be positive, got {v}")
+
+    _choice(r.kind, "data.region.kind", ("sector", "box"))
+    if a.urdf is None:
+        _need(r.kind == "sector", "data.region.kind", "a planar arm's region is a sector of its workspace annulus")
+        for key in ("center", "half_size", "max_angle_deg"):
+            _need(getattr(r, key) is None, f"data.region.{key}", "is for box regions of URDF arms")
+        _need(d.angle_step_deg is None, "data.angle_step_deg", "is for pose tasks of URDF arms")
+        r_lo, total = _reach(a.lengths)
+        _need(r.margin >= 0, "data.region.margin", f"must be >= 0, got {r.margin}")
+        rmin, rmax = region_radii(cfg)
+        if r.r_min is not None:
+            _need(r.r_min >= r_lo, "data.region.r_min", f"must be >= the arm's inner reach {r_lo:g}, got {r.r_min}")
+        if r.r_max is not None:
+            _need(r.r_max <= total, "data.region.r_max", f"must be <= the arm's reach {total:g}, got {r.r_max}")
+        _need(rmax > rmin, "data.region", f"empty region: r_min={rmin:g} >= r_max={rmax:g}")
+        _need(r.angle_max_deg > r.angle_min_deg, "data.region", f"empty region: angle_min_deg={r.angle_min_deg:g} >= angle_max_deg={r.angle_max_deg:g}")
+        _need(r.angle_max_deg - r.angle_min_deg <= 360, "data.region.angle_max_deg", "angle span must be <= 360 degrees")
+    else:
+        _need(r.kind == "box", "data.region.kind", "a URDF arm's region must be a box (data.region.kind: box)")
+        _need(r.half_size is not None, "data.region.half_size", "a box needs half_size [hx, hy, hz] (metres)")
+        _need(len(r.half_size) == 3, "data.region.half_size", f"must be [hx, hy, hz], got {r.half_size}")
+        for i, v in enumerate(r.half_size):
+            _need(v >= 0, f"data.region.half_size[{i}]", f"must be >= 0, got {v}")
+        _need(max(r.half_size) > 0, "data.region.half_size", "empty box: every half size is 0")
+        if r.center is not None:
+            _need(len(r.center) == 3, "data.region.center", f"must be [x, y, z] or null, got {r.center}")
+        if (a.task or "position") == "pose":
+            _need(r.max_angle_deg is not None, "data.region.max_angle_deg", "a pose task needs the orientation range (degrees)")
+            _need(0 <= r.max_angle_deg <= 180, "data.region.max_angle_deg", f"must be in [0, 180], got {r.max_angle_deg}")
+            if d.angle_step_deg is not None:
+                _need(d.angle_step_deg >= 0, "data.angle_step_deg", f"must be >= 0, got {d.angle_step_deg}")
+        else:
+            _need(r.max_angle_deg is None, "data.region.max_angle_deg", "is for pose tasks (arm.task: pose)")
+            _need(d.angle_step_deg is None, "data.angle_step_deg", "is for pose tasks (arm.task: pose)")
+        _need(d.paths == "random", "data.paths", f"box regions use smooth random paths: set data.paths: random, got {d.paths!r}")
     _need(d.train_points > 0, "data.train_points", f"must be a positive count, got {d.train_points}")
     _need(d.test_points > 0, "data.test_points", f"must be a positive count, got {d.test_points}")
     _need(d.sequence_length > 0, "data.sequence_length", f"must be a positive count, got {d.sequence_length}")
@@ -498,6 +598,34 @@ def validate(cfg: Config) -> None:
         _need(c.samples >= 2, "eval.control.samples", f"must be >= 2, got {c.samples}")
         _need(c.osc_amplitude > 0, "eval.control.osc_amplitude", f"must be positive, got {c.osc_amplitude}")
         _need(c.osc_max_hz > 0, "eval.control.osc_max_hz", f"must be positive, got {c.osc_max_hz}")
+
+
+def _validate_urdf_arm(cfg: Config) -> int:
+    """Checks of a URDF arm's keys; builds the chain once (errors name arm.urdf). Returns n."""
+    a = cfg.arm
+    _need(a.urdf != "", "arm.urdf", "must be a file path, got ''")
+    _need(a.tip_link is not None and a.tip_link != "", "arm.tip_link", "a URDF arm needs the end-effector link name")
+    if a.task is not None:
+        _choice(a.task, "arm.task", ("position", "pose"))
+    path = Path(resolve_urdf(a.urdf))
+    _need(path.is_file(), "arm.urdf", f"file not found: {path}")
+    from .kinematics import make_arm
+
+    try:
+        arm = make_arm(a)
+    except (ValueError, OSError, KeyError) as e:
+        msg = str(e).strip().splitlines()[0] if str(e).strip() else e.__class__.__name__
+        raise ConfigError(f"arm.urdf: {msg}") from None
+    if a.primary_joints is not None:
+        _need(len(a.primary_joints) == arm.m, "arm.primary_joints", f"needs m = {arm.m} joint indices, got {len(a.primary_joints)}")
+    return arm.n
+
+
+def _urdf_limits(cfg: Config) -> tuple[list, list]:
+    from .kinematics import make_arm
+
+    lo, hi = make_arm(cfg.arm).joint_limits()
+    return lo.tolist(), hi.tolist()
 
 
 def _reach(lengths: list) -> tuple[float, float]:

@@ -8,9 +8,20 @@ IK solver (:func:`mnn_torch.solvers.solve_sequences`) finds q with
 F(q; q0) = (x, z). Points that do not converge, or that would flip the IK
 branch, are dropped and counted, never kept.
 
+Spatial (URDF) arms (paper.md section 5) use a box region: the tip position
+within ``half_size`` of ``center`` and, for pose tasks, the orientation within
+``max_angle_deg`` of the home orientation. Their paths are smooth random
+walks: the position moves ``data.step`` per point along a heading turned by
+about ``turn_deg`` per step, the orientation (pose) rotates ``angle_step_deg``
+per point about an axis that turns the same way; a step that would leave the
+region is retried with fresh directions (else the point stays). Points whose
+solution would lie beyond a joint limit are dropped and counted.
+
 File format (``train.npz`` / ``test.npz``, loaded with ``allow_pickle=False``):
 
-    inputs    (K, n) float64   network inputs (x1, x2, z_1..z_{n-2})
+    inputs    (K, x_dim + r)   network inputs: task coordinates (planar x1, x2;
+                               position x, y, z; pose x, y, z, R[:, 0], R[:, 1])
+                               then z_1..z_r
     targets   (K, n) float64   joint solution q (rad)
     q0        (K, n) float64   reference posture of phi used for that point
     sequence  (K,)   int64     path id; points of a path are contiguous, in order
@@ -33,8 +44,8 @@ import numpy as np
 import torch
 
 from .checkpoint import atomic_write
-from .config import Config, config_to_dict, content_hash, region_radii
-from .kinematics import PlanarArm
+from .config import Config, config_to_dict, content_hash, region_radii, resolve_urdf
+from .kinematics import Kinematics, make_arm, pose_code
 from .solvers import solve_sequences
 
 __all__ = [
@@ -42,7 +53,10 @@ __all__ = [
     "DatasetError",
     "Dataset",
     "Sector",
+    "Box",
     "default_home",
+    "home_posture",
+    "box_paths",
     "raster_path",
     "random_paths",
     "build_split",
@@ -94,6 +108,132 @@ class Sector:
 def default_home(n: int) -> list:
     """An elbow-up start posture away from singularities (rad)."""
     return ([0.3, 1.2, 0.8] + [0.0] * n)[:n]
+
+
+def home_posture(cfg: Config, arm: Kinematics) -> list:
+    """``data.home``, else the planar :func:`default_home` or, for a URDF arm,
+    the centre of every joint's range (:meth:`Kinematics.home_default`)."""
+    if cfg.data.home is not None:
+        return list(cfg.data.home)
+    return default_home(arm.n) if arm.task == "planar" else arm.home_default()
+
+
+def _so3_exp(w: np.ndarray) -> np.ndarray:
+    """Rodrigues: rotation vectors (..., 3) -> (..., 3, 3)."""
+    th = np.linalg.norm(w, axis=-1)[..., None, None]
+    K = np.zeros(w.shape[:-1] + (3, 3))
+    K[..., 0, 1], K[..., 0, 2], K[..., 1, 2] = -w[..., 2], w[..., 1], -w[..., 0]
+    K[..., 1, 0], K[..., 2, 0], K[..., 2, 1] = w[..., 2], -w[..., 1], w[..., 0]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        a = np.where(th > 1e-12, np.sin(th) / th, 1.0)
+        b = np.where(th > 1e-12, (1 - np.cos(th)) / th**2, 0.5)
+    return np.eye(3) + a * K + b * (K @ K)
+
+
+def _rot_angle(R: np.ndarray) -> np.ndarray:
+    """Rotation angle of R (..., 3, 3), accurate at small angles (|R - I|_F = 2 sqrt2 sin(th/2))."""
+    d = np.linalg.norm(R - np.eye(3), axis=(-2, -1))
+    return 2 * np.arcsin(np.clip(d / (2 * np.sqrt(2)), 0, 1))
+
+
+def _unit(rng: np.random.Generator, size: int) -> np.ndarray:
+    v = rng.normal(size=(size, 3))
+    return v / np.linalg.norm(v, axis=1, keepdims=True)
+
+
+def _turn(rng: np.random.Generator, d: np.ndarray, turn: float) -> np.ndarray:
+    """Unit directions d (S, 3) turned by about ``turn`` rad in a random perpendicular direction."""
+    g = rng.normal(0.0, turn, d.shape)
+    g -= (g * d).sum(1, keepdims=True) * d
+    out = d + g
+    return out / np.linalg.norm(out, axis=1, keepdims=True)
+
+
+@dataclass
+class Box:
+    """The spatial region: tip position in ``center +- half`` (m, base frame);
+    for pose tasks the orientation R with angle(R_home^T R) <= ``max_angle`` (rad)."""
+
+    center: np.ndarray  # (3,)
+    half: np.ndarray  # (3,)
+    R_home: Optional[np.ndarray] = None  # (3, 3), pose tasks
+    max_angle: Optional[float] = None
+
+    @classmethod
+    def from_config(cls, cfg: Config, arm: Kinematics, home: list) -> "Box":
+        r = cfg.data.region
+        y = arm.fk(torch.as_tensor(home, dtype=torch.float64)).numpy()
+        center = np.asarray(r.center if r.center is not None else y[:3], dtype=np.float64)
+        R_home = max_angle = None
+        if arm.task == "pose":
+            R_home = np.stack([y[3:6], y[6:9], np.cross(y[3:6], y[6:9])], -1)
+            max_angle = math.radians(r.max_angle_deg)
+        return cls(center, np.asarray(r.half_size, dtype=np.float64), R_home, max_angle)
+
+    def contains(self, p: np.ndarray) -> np.ndarray:
+        """p: (..., 3). Returns (...) bool."""
+        return (np.abs(p - self.center) <= self.half + 1e-12).all(-1)
+
+    def contains_rotation(self, R: np.ndarray) -> np.ndarray:
+        """R: (..., 3, 3). Returns (...) bool (always True for position tasks)."""
+        if self.R_home is None:
+            return np.ones(R.shape[:-2], dtype=bool)
+        return _rot_angle(np.swapaxes(self.R_home, -1, -2) @ R) <= self.max_angle + 1e-12
+
+    def sample(self, rng: np.random.Generator, size: int) -> np.ndarray:
+        """Uniform positions in the box. Returns (size, 3)."""
+        return self.center + rng.uniform(-1.0, 1.0, (size, 3)) * self.half
+
+    def sample_rotation(self, rng: np.random.Generator, size: int) -> np.ndarray:
+        """R_home exp(w), w uniform in the ball |w| <= max_angle. Returns (size, 3, 3)."""
+        w = _unit(rng, size) * (self.max_angle * rng.uniform(size=size) ** (1 / 3))[:, None]
+        return self.R_home @ _so3_exp(w)
+
+
+def box_paths(
+    box: Box, rng: np.random.Generator, sequences: int, length: int, step: float, turn: float, angle_step: float = 0.0
+) -> tuple[np.ndarray, Optional[np.ndarray]]:
+    """Smooth random walks in the box (see the module docstring).
+
+    Returns (p (sequences, length, 3), R (sequences, length, 3, 3) or None for
+    position tasks)."""
+    p = box.sample(rng, sequences)
+    heading = _unit(rng, sequences)
+    P = np.empty((sequences, length, 3))
+    P[:, 0] = p
+    pose = box.R_home is not None
+    if pose:
+        R = box.sample_rotation(rng, sequences)
+        axis = _unit(rng, sequences)
+        Rs = np.empty((sequences, length, 3, 3))
+        Rs[:, 0] = R
+    for k in range(1, length):
+        new_h = _turn(rng, heading, turn)
+        cand = p + step * new_h
+        bad = ~box.contains(cand)
+        for _ in range(32):
+            if not bad.any():
+                break
+            new_h[bad] = _unit(rng, int(bad.sum()))
+            cand[bad] = p[bad] + step * new_h[bad]
+            bad = ~box.contains(cand)
+        cand[bad] = p[bad]  # box thinner than a step: stay in place
+        p, heading = cand, new_h
+        P[:, k] = p
+        if pose:
+            new_a = _turn(rng, axis, turn)
+            candR = R @ _so3_exp(angle_step * new_a)
+            bad = ~box.contains_rotation(candR)
+            for _ in range(32):
+                if not bad.any():
+                    break
+                new_a[bad] = _unit(rng, int(bad.sum()))
+                candR[bad] = R[bad] @ _so3_exp(angle_step * new_a[bad])
+                bad = ~box.contains_rotation(candR)
+            candR[bad] = R[bad]
+            R, axis = candR, new_a
+            Rs[:, k] = R
+    return P, (Rs if pose else None)
 
 
 def raster_path(sector: Sector, count: int) -> np.ndarray:
@@ -236,10 +376,39 @@ class Dataset:
         return np.concatenate([v[b, : s.stop - s.start] for b, s in enumerate(self.sequence_slices())], 0)
 
 
-def build_split(cfg: Config, split: str, progress: Optional[Callable[[int, int], None]] = None) -> Dataset:
-    """Lay out the paths of one split and solve them. Deterministic for the seed."""
+def _angle_step(cfg: Config) -> float:
+    """Rotation per point of the pose paths (rad): data.angle_step_deg, else
+    max_angle_deg * step / max(half_size)."""
+    d, r = cfg.data, cfg.data.region
+    if d.angle_step_deg is not None:
+        return math.radians(d.angle_step_deg)
+    return math.radians(r.max_angle_deg) * d.step / max(r.half_size)
+
+
+def _layout_box(cfg: Config, split: str, rng: np.random.Generator, box: Box) -> np.ndarray:
+    """(S, L, x_dim) task codes of the random walks of a spatial split."""
     d = cfg.data
-    arm = PlanarArm.from_config(cfg.arm)
+    count = d.train_points if split == "train" else d.test_points
+    L = d.sequence_length
+    S = math.ceil(count / L)
+    angle_step = _angle_step(cfg) if box.R_home is not None else 0.0
+    P, R = box_paths(box, rng, S, L, d.step, math.radians(d.turn_deg), angle_step)
+    if R is None:
+        return P
+    return pose_code(torch.as_tensor(P), torch.as_tensor(R)).numpy()
+
+
+def build_split(
+    cfg: Config, split: str, progress: Optional[Callable[[int, int], None]] = None, arm: Optional[Kinematics] = None
+) -> Dataset:
+    """Lay out the paths of one split and solve them. Deterministic for the seed.
+
+    ``arm`` overrides the config's arm (default :func:`make_arm`); tests use
+    it for arms with other joint limits."""
+    arm = make_arm(cfg.arm) if arm is None else arm
+    if arm.task != "planar":
+        return _build_spatial(cfg, split, progress, arm)
+    d = cfg.data
     sector = Sector.from_config(cfg)
     # Independent streams per split so the test set never reuses training draws.
     rng = np.random.default_rng([d.seed, 0 if split == "train" else 1])
@@ -304,10 +473,89 @@ def build_split(cfg: Config, split: str, progress: Optional[Callable[[int, int],
     return Dataset(inputs, targets, q0, seq_id, meta)
 
 
+def _build_spatial(cfg: Config, split: str, progress, arm: Kinematics) -> Dataset:
+    """:func:`build_split` for a URDF arm: box region, random walks, joint limits."""
+    d = cfg.data
+    home_list = home_posture(cfg, arm)
+    box = Box.from_config(cfg, arm, home_list)
+    rng = np.random.default_rng([d.seed, 0 if split == "train" else 1])
+    x = _layout_box(cfg, split, rng, box)
+    S, K = x.shape[:2]
+    count = d.train_points if split == "train" else d.test_points
+    valid = (np.arange(S * K) < count).reshape(S, K)
+    z = _sequence_z(rng, S, arm.r, cfg)
+    zk = np.repeat(z[:, None, :], K, axis=1)
+    home = torch.tensor(home_list, dtype=torch.float64)
+    t0 = time.perf_counter()
+    sol = solve_sequences(
+        arm, torch.as_tensor(x), torch.as_tensor(zk), home, q0_mode=d.q0_mode, tol=d.tol,
+        max_iter=d.max_iter, max_joint_step=d.max_joint_step, progress=progress,
+    )
+    build_s = time.perf_counter() - t0
+    conv, kept_all, at_lim = sol.converged_mask.numpy(), sol.kept.numpy(), sol.at_limit.numpy()
+    kept = kept_all & valid
+    limit = valid & ~conv & at_lim
+    not_conv = valid & ~conv & ~at_lim
+    flips = valid & conv & ~kept_all
+    inputs = np.concatenate([x, zk], -1)[kept]
+    res = sol.residual.numpy()[kept]
+    region = {**config_to_dict(cfg)["data"]["region"], "center": box.center.tolist()}
+    meta = {
+        "format_version": FORMAT_VERSION,
+        "split": split,
+        "arm": arm.to_dict(),
+        "task": arm.task,
+        "n": arm.n,
+        "x_dim": arm.x_dim,
+        "q0_mode": d.q0_mode,
+        "home": home.tolist(),
+        "region": region,
+        "paths": "random",
+        "sequence_length": d.sequence_length,
+        "step": d.step,
+        "angle_step_deg": math.degrees(_angle_step(cfg)) if arm.task == "pose" else None,
+        "z_range": list(d.z_range),
+        "z_zero_fraction": d.z_zero_fraction,
+        "seed": d.seed,
+        "solver_tol": d.tol,
+        "max_joint_step": d.max_joint_step,
+        "max_residual": float(res.max()) if res.size else None,
+        "counts": {
+            "requested": int(valid.sum()),
+            "kept": int(kept.sum()),
+            "dropped_not_converged": int(not_conv.sum()),
+            "dropped_joint_limits": int(limit.sum()),
+            "dropped_branch_jump": int(flips.sum()),
+            "sequences": int(S),
+        },
+        "solve_s": round(build_s, 4),
+        "data_hash": data_hash(cfg),
+    }
+    seq_id = np.broadcast_to(np.arange(S)[:, None], (S, K))[kept].astype(np.int64)
+    return Dataset(inputs, sol.q.numpy()[kept], sol.q0.numpy()[kept], seq_id, meta)
+
+
+# Keys a planar config leaves null: left out of the cache key when null, so
+# planar keys (and caches) stay what they were before URDF arms existed.
+_SPATIAL_KEYS = {"arm": ("urdf", "tip_link", "base_link", "task", "primary_joints"),
+                 "region": ("center", "half_size", "max_angle_deg"), "data": ("angle_step_deg",)}
+
+
 def data_hash(cfg: Config) -> str:
-    """Cache key: everything that determines the built sets."""
+    """Cache key: everything that determines the built sets (for a URDF arm
+    also the file's content, so an edited URDF rebuilds)."""
     full = config_to_dict(cfg)
-    return content_hash({"v": FORMAT_VERSION, "arm": full["arm"], "data": full["data"]})
+    arm, data = dict(full["arm"]), dict(full["data"])
+    data["region"] = dict(data["region"])
+    for section, keys in ((arm, _SPATIAL_KEYS["arm"]), (data["region"], _SPATIAL_KEYS["region"]), (data, _SPATIAL_KEYS["data"])):
+        for k in keys:
+            if section.get(k) is None:
+                section.pop(k, None)
+    if cfg.arm.urdf is not None:
+        import hashlib
+
+        arm["urdf_sha256"] = hashlib.sha256(Path(resolve_urdf(cfg.arm.urdf)).read_bytes()).hexdigest()
+    return content_hash({"v": FORMAT_VERSION, "arm": arm, "data": data})
 
 
 def save_dataset(ds: Dataset, path: Path) -> None:
@@ -335,10 +583,16 @@ def load_dataset(path: Path) -> Dataset:
     if not isinstance(meta, dict) or meta.get("format_version") != FORMAT_VERSION:
         raise DatasetError(f"{path}: unsupported dataset format version {meta.get('format_version') if isinstance(meta, dict) else None}, expected {FORMAT_VERSION}")
     arm = meta.get("arm")
-    lengths = arm.get("lengths") if isinstance(arm, dict) else None
-    if not isinstance(lengths, list):
-        raise DatasetError(f"{path}: corrupt dataset metadata (arm)")
-    n = len(lengths)
+    if "x_dim" in meta:  # a spatial arm: sizes recorded in the metadata
+        n, x_dim = meta.get("n"), meta.get("x_dim")
+        if not isinstance(arm, dict) or not isinstance(n, int) or not isinstance(x_dim, int) or meta.get("task") not in ("position", "pose"):
+            raise DatasetError(f"{path}: corrupt dataset metadata (arm)")
+        n_in = x_dim + n - (3 if meta["task"] == "position" else 6)
+    else:
+        lengths = arm.get("lengths") if isinstance(arm, dict) else None
+        if not isinstance(lengths, list):
+            raise DatasetError(f"{path}: corrupt dataset metadata (arm)")
+        n = n_in = len(lengths)
     inp, tgt, q0, seq = arrays["inputs"], arrays["targets"], arrays["q0"], arrays["sequence"]
     for k in ("inputs", "targets", "q0"):
         if arrays[k].dtype.kind not in "fi":
@@ -346,7 +600,7 @@ def load_dataset(path: Path) -> Dataset:
     if seq.dtype.kind not in "iu":
         raise DatasetError(f"{path}: 'sequence' must hold integer path ids, got dtype {seq.dtype}")
     K = inp.shape[0] if inp.ndim >= 1 else -1
-    ok = inp.ndim == 2 and inp.shape == (K, n) and tgt.shape == (K, n) and q0.shape == (K, n) and seq.shape == (K,)
+    ok = inp.ndim == 2 and inp.shape == (K, n_in) and tgt.shape == (K, n) and q0.shape == (K, n) and seq.shape == (K,)
     if not ok:
         raise DatasetError(f"{path}: inconsistent array shapes in dataset")
     for k in ("inputs", "targets", "q0"):
@@ -419,10 +673,15 @@ def _check_disjoint(train: Dataset, test: Dataset) -> None:
     """Record the smallest train-test distance in (x, z); a shared point is removed from test."""
     a = train.inputs
     b = test.inputs
-    dmin = np.full(len(b), np.inf)
-    for i in range(0, len(b), 256):
-        d = np.linalg.norm(b[i : i + 256, None, :] - a[None, :, :], axis=-1)
-        dmin[i : i + 256] = d.min(1) if len(a) else np.inf
+    if len(a) * len(b) > 10**8:  # large sets: exact nearest neighbours by k-d tree
+        from scipy.spatial import cKDTree
+
+        dmin = cKDTree(a).query(b, k=1)[0] if len(b) else np.zeros(0)
+    else:
+        dmin = np.full(len(b), np.inf)
+        for i in range(0, len(b), 256):
+            d = np.linalg.norm(b[i : i + 256, None, :] - a[None, :, :], axis=-1)
+            dmin[i : i + 256] = d.min(1) if len(a) else np.inf
     shared = dmin == 0
     if shared.any():
         keep = ~shared

@@ -27,7 +27,16 @@ from typing import Sequence
 
 import torch
 
-__all__ = ["Kinematics", "PlanarArm"]
+__all__ = [
+    "Kinematics",
+    "PlanarArm",
+    "make_arm",
+    "pose_code",
+    "code_rotation",
+    "rotation_angle",
+    "quat_to_rotation",
+    "rotation_to_quat",
+]
 
 
 class Kinematics:
@@ -76,6 +85,116 @@ class Kinematics:
         """(...) bool: every joint inside [lower - tol, upper + tol]."""
         lo, hi = self.joint_limits(q.dtype, q.device)
         return ((q >= lo - tol) & (q <= hi + tol)).all(-1)
+
+    def task_errors(self, q: torch.Tensor, x: torch.Tensor) -> dict:
+        """Distances of fk(q) to task targets x (..., x_dim), computed from the
+        codes alone (independent of ``task_error``): ``position`` (...) metres
+        (the first 2 or 3 coordinates) and, for pose tasks, ``orientation``
+        (...) radians, the rotation angle between R(q) and the target's R
+        (:func:`rotation_angle`)."""
+        y = self.fk(q)
+        x = x.to(y)
+        k = 2 if self.task == "planar" else 3
+        out = {"position": torch.linalg.vector_norm(y[..., :k] - x[..., :k], dim=-1)}
+        if self.task == "pose":
+            out["orientation"] = rotation_angle(code_rotation(y), code_rotation(x))
+        return out
+
+    def home_default(self) -> list:
+        """Default start posture: the centre of each joint's range (0 where unlimited)."""
+        lo, hi = self.joint_limits()
+        mid = torch.where(torch.isfinite(lo) & torch.isfinite(hi), (lo + hi) / 2, torch.zeros_like(lo))
+        return mid.tolist()
+
+
+# ------------------------------------------------------------ pose helpers
+def pose_code(p: torch.Tensor, R: torch.Tensor) -> torch.Tensor:
+    """The pose code the network and files use: (p, R[:, 0], R[:, 1]).
+    p: (..., 3), R: (..., 3, 3). Returns: (..., 9)."""
+    return torch.cat([p, R[..., :, 0], R[..., :, 1]], dim=-1)
+
+
+def code_rotation(x: torch.Tensor) -> torch.Tensor:
+    """R from a pose code (..., 9): Gram-Schmidt on the two stored columns (an
+    exact code gives R back to rounding), third column their cross product.
+    Returns: (..., 3, 3)."""
+    a, b = x[..., 3:6], x[..., 6:9]
+    c0 = a / torch.linalg.vector_norm(a, dim=-1, keepdim=True)
+    b = b - (c0 * b).sum(-1, keepdim=True) * c0
+    c1 = b / torch.linalg.vector_norm(b, dim=-1, keepdim=True)
+    return torch.stack([c0, c1, torch.linalg.cross(c0, c1, dim=-1)], dim=-1)
+
+
+def rotation_angle(Ra: torch.Tensor, Rb: torch.Tensor) -> torch.Tensor:
+    """Angle (rad) of Ra^T Rb, accurate at small angles: |Ra - Rb|_F = 2 sqrt(2) sin(theta / 2).
+    Ra, Rb: (..., 3, 3). Returns: (...)."""
+    d = torch.linalg.matrix_norm(Ra - Rb)
+    return 2.0 * torch.asin(torch.clamp(d / (2.0 * math.sqrt(2.0)), max=1.0))
+
+
+def quat_to_rotation(qwxyz: torch.Tensor) -> torch.Tensor:
+    """Unit quaternions (w, x, y, z) (..., 4) (normalised here) -> R (..., 3, 3)."""
+    q = qwxyz / torch.linalg.vector_norm(qwxyz, dim=-1, keepdim=True)
+    w, x, y, z = q.unbind(-1)
+    rows = [
+        torch.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], -1),
+        torch.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], -1),
+        torch.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], -1),
+    ]
+    return torch.stack(rows, -2)
+
+
+def rotation_to_quat(R: torch.Tensor) -> torch.Tensor:
+    """R (..., 3, 3) -> unit quaternions (w, x, y, z) (..., 4) with w >= 0
+    (Shepperd's method: the largest of the four diagonal combinations)."""
+    m00, m11, m22 = R[..., 0, 0], R[..., 1, 1], R[..., 2, 2]
+    cand = torch.stack([1 + m00 + m11 + m22, 1 + m00 - m11 - m22, 1 - m00 + m11 - m22, 1 - m00 - m11 + m22], -1)
+    k = cand.argmax(-1, keepdim=True)
+    s = torch.sqrt(cand.gather(-1, k).clamp_min(1e-300))[..., 0] * 2  # 4 |component k|
+    r21, r12 = R[..., 2, 1], R[..., 1, 2]
+    r02, r20 = R[..., 0, 2], R[..., 2, 0]
+    r10, r01 = R[..., 1, 0], R[..., 0, 1]
+    qs = [
+        torch.stack([s / 4, (r21 - r12) / s, (r02 - r20) / s, (r10 - r01) / s], -1),
+        torch.stack([(r21 - r12) / s, s / 4, (r01 + r10) / s, (r02 + r20) / s], -1),
+        torch.stack([(r02 - r20) / s, (r01 + r10) / s, s / 4, (r12 + r21) / s], -1),
+        torch.stack([(r10 - r01) / s, (r02 + r20) / s, (r12 + r21) / s, s / 4], -1),
+    ]
+    q = torch.stack(qs, -2).gather(-2, k[..., None].expand(*k.shape[:-1], 1, 4))[..., 0, :]
+    return q * torch.where(q[..., :1] < 0, -1.0, 1.0).to(q)
+
+
+_ARM_CACHE: dict = {}
+
+
+def make_arm(arm_cfg) -> Kinematics:
+    """The arm of an ``ArmConfig`` (every consumer builds it here): a
+    :class:`PlanarArm` from ``lengths``, else a
+    :class:`mnn_torch.robot.SerialChain` from ``urdf`` (parsed once per
+    file content and options, then reused)."""
+    if getattr(arm_cfg, "urdf", None) is None:
+        return PlanarArm.from_config(arm_cfg)
+    import hashlib
+    from pathlib import Path
+
+    from .config import resolve_urdf
+    from .robot import SerialChain
+
+    path = Path(resolve_urdf(arm_cfg.urdf))
+    digest = hashlib.sha256(path.read_bytes()).hexdigest()
+    weights = None if arm_cfg.weights is None else tuple(arm_cfg.weights)
+    primary = None if arm_cfg.primary_joints is None else tuple(arm_cfg.primary_joints)
+    key = (str(path), digest, arm_cfg.tip_link, arm_cfg.base_link, arm_cfg.task or "position", weights, primary)
+    if key not in _ARM_CACHE:
+        _ARM_CACHE[key] = SerialChain(
+            str(path),
+            arm_cfg.tip_link,
+            base_link=arm_cfg.base_link,
+            task=arm_cfg.task or "position",
+            weights=None if weights is None else list(weights),
+            primary_joints=None if primary is None else list(primary),
+        )
+    return _ARM_CACHE[key]
 
 
 def _check_positive_finite(name: str, values: Sequence[float]) -> tuple[float, ...]:

@@ -6,7 +6,17 @@ appending the optimality condition g(q) = N^T dphi/dq = 0 to the task: solve
 F(q; q0) = (x, z), F = (f, g), eq. (2). :func:`solve_extended` does this for a
 batch of targets with a damped (Levenberg-Marquardt) Newton iteration on J_F,
 warm-started, and reports per target whether it converged; it never hides a
-target it could not solve (out of reach, at a singularity).
+target it could not solve (out of reach, at a singularity, beyond a joint
+limit).
+
+Any :class:`~mnn_torch.kinematics.Kinematics` works (paper.md section 5): the
+residual is ``arm.extended_residual(q, q0, x, z)`` (n values: the task error,
+for a pose (p - p_d, log(R_d^T R)), then g - z) and the Newton matrix
+``arm.extended_jacobian``. For the planar arm the residual is computed as
+``arm.extended(q, q0) - (x, z)`` (the same numbers, one suffix-sum pass).
+Joint limits are enforced by projection: every iterate is clamped into
+[lower, upper], so a target whose solution lies beyond a limit stalls on the
+limit and is reported not converged (``SolveResult.at_limit`` says which).
 
 :func:`pinv_rate` and :func:`dls_rate` are the resolved-rate laws of eq. (1)
 and its damped least-squares variant, used as baselines by the control
@@ -19,7 +29,7 @@ from dataclasses import dataclass
 
 import torch
 
-from .kinematics import PlanarArm
+from .kinematics import Kinematics, PlanarArm
 
 __all__ = [
     "SolveResult",
@@ -35,31 +45,48 @@ __all__ = [
 class SolveResult:
     """Per-target result of a batched solve.
 
-    q: (..., n) joint solution (the last iterate where not converged);
-    residual: (...) Euclidean norm of F(q) - (x, z);
+    q: (..., n) joint solution (the last iterate where not converged), inside
+        the joint limits when they are enforced;
+    residual: (...) Euclidean norm of the extended residual (task error, g - z);
     iterations: (...) Newton iterations used;
-    converged: (...) bool, residual <= tol.
+    converged: (...) bool, residual <= tol and q within the joint limits;
+    within_limits: (...) bool, every joint of q inside [lower, upper];
+    at_limit: (...) bool, some joint of q on a limit (within 1e-9 rad): where
+        not converged, the solution lies beyond that limit (or the start did).
     """
 
     q: torch.Tensor
     residual: torch.Tensor
     iterations: torch.Tensor
     converged: torch.Tensor
+    within_limits: torch.Tensor
+    at_limit: torch.Tensor
 
 
-def _targets(arm: PlanarArm, x: torch.Tensor, z: torch.Tensor | None) -> torch.Tensor:
-    if x.shape[-1] != 2:
-        raise ValueError(f"x must have shape (..., 2), got {tuple(x.shape)}")
+def _targets(arm: Kinematics, x: torch.Tensor, z: torch.Tensor | None) -> tuple[torch.Tensor, torch.Tensor]:
+    if x.shape[-1] != arm.x_dim:
+        raise ValueError(f"x must have shape (..., {arm.x_dim}) for this {arm.task} arm, got {tuple(x.shape)}")
     if z is None:
         z = torch.zeros(*x.shape[:-1], arm.r, dtype=x.dtype, device=x.device)
     if z.shape[-1] != arm.r:
         raise ValueError(f"z must have shape (..., {arm.r}) for this arm, got {tuple(z.shape)}")
-    return torch.cat([x, z.to(x)], dim=-1)
+    z = z.to(x)
+    batch = torch.broadcast_shapes(x.shape[:-1], z.shape[:-1])
+    return x.expand(*batch, x.shape[-1]), z.expand(*batch, arm.r)
+
+
+def limit_flags(arm: Kinematics, q: torch.Tensor, eps: float = 1e-9) -> tuple[torch.Tensor, torch.Tensor]:
+    """(within_limits, at_limit) of q (..., n): every joint in [lower, upper];
+    some joint within ``eps`` of a finite limit. Each (...) bool."""
+    lo, hi = arm.joint_limits(q.dtype, q.device)
+    within = ((q >= lo) & (q <= hi)).all(-1)
+    at = (((q - lo).abs() <= eps) | ((hi - q).abs() <= eps)).any(-1)
+    return within, at
 
 
 @torch.no_grad()
 def solve_extended(
-    arm: PlanarArm,
+    arm: Kinematics,
     x: torch.Tensor,
     q_init: torch.Tensor,
     q0: torch.Tensor | None = None,
@@ -68,6 +95,7 @@ def solve_extended(
     max_iter: int = 100,
     max_step: float = 0.5,
     damping: float = 1e-9,
+    enforce_limits: bool = True,
 ) -> SolveResult:
     """Solve F(q; q0) = (x, z) for a batch of targets.
 
@@ -77,24 +105,46 @@ def solve_extended(
     the iterate stays on the branch of the warm start. Near a regular solution
     lam -> 0 and the step is Newton's, so convergence is quadratic.
 
+    Joint limits (``arm.joint_limits``, ``enforce_limits``): the start and
+    every iterate are clamped into [lower, upper]; the planar arm has none.
+
     Args:
-        x: (..., 2) end-effector targets.
+        x: (..., x_dim) task targets (planar (x1, x2); position (x, y, z);
+            pose: position, R[:, 0], R[:, 1]).
         q_init: (..., n) warm start (also selects the IK branch).
         q0: (..., n) reference posture of phi (eq. 5); default ``q_init``.
-        z: (..., n-2) constraint values; default 0 (phi optimal).
+        z: (..., r) constraint values; default 0 (phi optimal).
         tol: residual norm for convergence (1e-10 suits float64).
+        enforce_limits: clamp iterates into the joint limits (else a solution
+            beyond a limit converges and is only flagged ``within_limits=False``).
     Returns:
-        :class:`SolveResult` with per-target q, residual, iterations, converged.
+        :class:`SolveResult` with per-target q, residual, iterations, converged,
+        within_limits, at_limit.
     """
-    target = _targets(arm, x, z)
-    batch = target.shape[:-1]
+    x, z = _targets(arm, x, z)
+    batch = x.shape[:-1]
     n = arm.n
     q = q_init.to(x).expand(*batch, n).reshape(-1, n).clone()
+    lo, hi = arm.joint_limits(x.dtype, x.device)
+    clamp = enforce_limits and bool(torch.isfinite(lo).any() or torch.isfinite(hi).any())
+    if clamp:
+        q = torch.clamp(q, lo, hi)
     q0 = q.clone() if q0 is None else q0.to(x).expand(*batch, n).reshape(-1, n)
-    target = target.reshape(-1, n)
+    x, z = x.reshape(-1, x.shape[-1]), z.reshape(-1, arm.r)
+    if isinstance(arm, PlanarArm):
+        # F(q) - (x, z): the same numbers as extended_residual, one suffix-sum pass.
+        target = torch.cat([x, z], dim=-1)
+
+        def residual(qa, q0a, rows):
+            return arm.extended(qa, q0a) - (target if rows is None else target[rows])
+    else:
+
+        def residual(qa, q0a, rows):
+            return arm.extended_residual(qa, q0a, x if rows is None else x[rows], z if rows is None else z[rows])
+
     eye = torch.eye(n, dtype=x.dtype, device=x.device)
     lam = torch.full(q.shape[:-1], float(damping), dtype=x.dtype, device=x.device)
-    r = arm.extended(q, q0) - target
+    r = residual(q, q0, None)
     res = torch.linalg.vector_norm(r, dim=-1)
     iters = torch.zeros(q.shape[:-1], dtype=torch.long, device=x.device)
     # Work only on the rows still iterating: solved rows drop out of the batch.
@@ -111,7 +161,9 @@ def solve_extended(
         big = dq.abs().amax(-1, keepdim=True)
         dq = dq * torch.clamp(max_step / big.clamp_min(1e-300), max=1.0)
         q_new = qa + dq
-        r_new = arm.extended(q_new, q0a) - target[idx]
+        if clamp:
+            q_new = torch.clamp(q_new, lo, hi)
+        r_new = residual(q_new, q0a, idx)
         res_new = torch.linalg.vector_norm(r_new, dim=-1)
         better = (res_new < resa) & torch.isfinite(res_new)
         q[idx] = torch.where(better[:, None], q_new, qa)
@@ -123,8 +175,9 @@ def solve_extended(
         keep = (res[idx] > tol) & (lama < 1e12) & torch.isfinite(res[idx])
         idx = idx[keep]
     q, res, iters = q.reshape(*batch, n), res.reshape(batch), iters.reshape(batch)
-    converged = res <= tol
-    return SolveResult(q=q, residual=res, iterations=iters, converged=converged)
+    within, at = limit_flags(arm, q)
+    converged = (res <= tol) & within
+    return SolveResult(q=q, residual=res, iterations=iters, converged=converged, within_limits=within, at_limit=at)
 
 
 @dataclass
@@ -135,13 +188,14 @@ class SequenceSolve:
     q0: torch.Tensor
     residual: torch.Tensor
     iterations: torch.Tensor
-    converged_mask: torch.Tensor  # (S, K) bool: the solver converged
+    converged_mask: torch.Tensor  # (S, K) bool: the solver converged (inside the joint limits)
     kept: torch.Tensor  # (S, K) bool: converged and on the branch of the sequence
+    at_limit: torch.Tensor  # (S, K) bool: the last iterate is on a joint limit
 
 
 @torch.no_grad()
 def solve_sequences(
-    arm: PlanarArm,
+    arm: Kinematics,
     x: torch.Tensor,
     z: torch.Tensor,
     home: torch.Tensor,
@@ -153,7 +207,7 @@ def solve_sequences(
 ) -> SequenceSolve:
     """Solve ordered paths point by point, all sequences in one batch.
 
-    x: (S, K, 2), z: (S, K, n-2), home: (n,) start posture (and the fixed q0).
+    x: (S, K, x_dim), z: (S, K, r), home: (n,) start posture (and the fixed q0).
     q0_mode ``previous``: q0 of point k is the solution at the last kept point
     (the home posture for the first), the paper's "joint displacement between
     two successive points"; ``fixed``: q0 = home everywhere.
@@ -170,7 +224,7 @@ def solve_sequences(
     home = home.to(x).expand(S, arm.n).clone()
     last = home.clone()
     started = torch.zeros(S, dtype=torch.bool, device=x.device)
-    qs, q0s, res, its, conv, kept = [], [], [], [], [], []
+    qs, q0s, res, its, conv, kept, lim = [], [], [], [], [], [], []
     for k in range(K):
         q0 = last if q0_mode == "previous" else home
         sol = solve_extended(arm, x[:, k], last, q0=q0, z=z[:, k], tol=tol, max_iter=max_iter)
@@ -183,6 +237,7 @@ def solve_sequences(
         its.append(sol.iterations)
         conv.append(sol.converged)
         kept.append(ok)
+        lim.append(sol.at_limit)
         if progress is not None:
             progress(k + 1, K)
         last = torch.where(ok[:, None], sol.q, last)
@@ -194,6 +249,7 @@ def solve_sequences(
         iterations=torch.stack(its, 1),
         converged_mask=torch.stack(conv, 1),
         kept=torch.stack(kept, 1),
+        at_limit=torch.stack(lim, 1),
     )
 
 
