@@ -273,6 +273,13 @@ def eval_cmd(
         ("max |z| at outputs (test)", rep["abs_z"]["max"]),
         ("|g(q) - z| median / max (test)", f"{rep['z_error']['median']:.3g} / {rep['z_error']['max']:.3g}"),
     ]
+    oe = rep.get("orientation_error_deg")
+    if oe:
+        rows.append(("orientation error test median / p95 / max (deg)", f"{oe['median']:.3g} / {oe['p95']:.3g} / {oe['max']:.3g}"))
+    if "joint_limit_violations" in rep:
+        rows.append(("points outside the joint limits (test)", rep["joint_limit_violations"]))
+    if rep.get("skipped"):
+        rows.append(("skipped (planar-only experiments)", ", ".join(rep["skipped"])))
     line = rep["tracking"].get("line")
     if line:
         m = line["neural"]

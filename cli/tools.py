@@ -1,6 +1,7 @@
 """`mnn solve`, `mnn export`, `mnn bench`: registered on the main app.
 
-    mnn solve CKPT --x X1 X2 [--z Z ...] [--refine] [--json]
+    mnn solve CKPT --x X1 X2 [--z Z ...] [--refine] [--json]            (planar)
+    mnn solve CKPT --p X Y Z [--quat QW QX QY QZ] [--z Z ...] [--refine]  (URDF arms)
     mnn solve CKPT --input FILE.npy|.csv [--output FILE.npz] [--refine] [--json]
     mnn export CKPT --format onnx|torchscript|numpy --out FILE [--dtype float32] [--no-check] [--json]
     mnn bench [--quick] [--ckpt CKPT] [--threads N] [--json]
@@ -12,8 +13,35 @@ from pathlib import Path
 from typing import List, Optional, Tuple
 
 
-def _read_targets(path: Path, r: int):
-    """(x (B, 2), z (B, r)) from a .npy or .csv file of rows x1, x2[, z_1..z_r]."""
+def _row_layout(arm) -> tuple[int, str]:
+    """(task columns, their names) of one --input row for this arm."""
+    return {"planar": (2, "x1, x2"), "position": (3, "x, y, z"), "pose": (7, "x, y, z, qw, qx, qy, qz")}[arm.task]
+
+
+def _to_code(arm, task_cols):
+    """Task columns of the input rows -> the network's task code: a pose row's
+    unit quaternion (w, x, y, z) becomes R[:, 0], R[:, 1]."""
+    import numpy as np
+    import torch
+
+    from cli.main import UsageFailure
+    from mnn_torch.kinematics import pose_code, quat_to_rotation
+
+    if arm.task != "pose":
+        return task_cols
+    quat = task_cols[:, 3:7]
+    norm = np.linalg.norm(quat, axis=1)
+    bad = np.flatnonzero(np.abs(norm - 1.0) > 1e-6)
+    if bad.size:
+        raise UsageFailure(f"row {int(bad[0])}: the quaternion (qw, qx, qy, qz) must have unit norm, got |q| = {norm[bad[0]]:.6g}")
+    R = quat_to_rotation(torch.as_tensor(quat, dtype=torch.float64))
+    return pose_code(torch.as_tensor(task_cols[:, :3], dtype=torch.float64), R).numpy()
+
+
+def _read_targets(path: Path, r: int, arm=None):
+    """(x (B, x_dim), z (B, r)) from a .npy or .csv file of rows: planar
+    x1, x2; position x, y, z; pose x, y, z, qw, qx, qy, qz; then optionally
+    z_1..z_r (default 0). Pose rows are converted to the network's code."""
     import numpy as np
 
     from cli.main import UsageFailure
@@ -38,9 +66,10 @@ def _read_targets(path: Path, r: int):
     data = np.asarray(data)
     if data.ndim == 1:
         data = data[None, :]
-    if data.ndim != 2 or data.shape[1] not in (2, 2 + r) or data.shape[0] == 0:
+    k, names = _row_layout(arm) if arm is not None else (2, "x1, x2")
+    if data.ndim != 2 or data.shape[1] not in (k, k + r) or data.shape[0] == 0:
         raise UsageFailure(
-            f"{path}: expected rows of 2 (x1, x2) or {2 + r} (x1, x2, z) columns, got shape {data.shape}"
+            f"{path}: expected rows of {k} ({names}) or {k + r} ({names}, z_1..z_{r}) columns, got shape {data.shape}"
         )
     try:
         data = data.astype(np.float64)
@@ -50,8 +79,13 @@ def _read_targets(path: Path, r: int):
     if bad.any():
         i = int(np.flatnonzero(bad)[0])
         raise UsageFailure(f"{path}: row {i} is not finite ({int(bad.sum())} bad rows): {data[i].tolist()}")
-    x = data[:, :2]
-    z = data[:, 2:] if data.shape[1] > 2 else np.zeros((len(data), r))
+    x = data[:, :k]
+    z = data[:, k:] if data.shape[1] > k else np.zeros((len(data), r))
+    if arm is not None:
+        try:
+            x = _to_code(arm, x)
+        except UsageFailure as e:
+            raise UsageFailure(f"{path}: {e}") from None
     return x, z
 
 
@@ -65,9 +99,15 @@ def register(app) -> None:
     @_guard
     def solve_cmd(
         ckpt: Path = typer.Argument(..., help="A training checkpoint (e.g. runs/paper/best.ckpt)."),
-        x: Optional[Tuple[float, float]] = typer.Option(None, "--x", help="One target: --x X1 X2 (metres)."),
+        x: Optional[Tuple[float, float]] = typer.Option(None, "--x", help="One planar target: --x X1 X2 (metres)."),
+        p: Optional[Tuple[float, float, float]] = typer.Option(None, "--p", help="One URDF-arm target position: --p X Y Z (metres, base frame)."),
+        quat: Optional[Tuple[float, float, float, float]] = typer.Option(
+            None, "--quat", help="Pose task: target orientation as a unit quaternion --quat QW QX QY QZ (w first)."),
         z: Optional[List[float]] = typer.Option(None, "--z", help="Constraint value(s) z, one --z per redundant joint (default 0)."),
-        input_: Optional[Path] = typer.Option(None, "--input", help="Targets file (.npy or .csv): rows x1, x2[, z...]."),
+        input_: Optional[Path] = typer.Option(
+            None, "--input",
+            help="Targets file (.npy or .csv), one row per target: planar x1, x2; position task x, y, z; "
+                 "pose task x, y, z, qw, qx, qy, qz (quaternion w, x, y, z); then optionally z_1..z_r (default 0)."),
         output: Optional[Path] = typer.Option(None, "--output", help="Write q, q0, residual, reachable, iterations, nearest (.npz)."),
         refine: bool = typer.Option(False, "--refine", help="Refine the network's answer with Newton to --tol."),
         tol: float = typer.Option(1e-10, "--tol", help="Residual tolerance of the refinement."),
@@ -78,8 +118,10 @@ def register(app) -> None:
 
         from mnn_torch.solve import load_solver
 
-        if (x is None) == (input_ is None):
-            raise UsageFailure("give exactly one of --x X1 X2 or --input FILE")
+        if sum(v is not None for v in (x, p, input_)) != 1:
+            raise UsageFailure("give exactly one of --x X1 X2 (planar), --p X Y Z (URDF arms) or --input FILE")
+        if quat is not None and p is None:
+            raise UsageFailure("--quat goes with --p X Y Z")
         if output is not None and input_ is None:
             raise UsageFailure("--output goes with --input (a single --x target is printed)")
         if output is not None and output.suffix.lower() != ".npz":
@@ -88,6 +130,46 @@ def register(app) -> None:
             raise UsageFailure(f"{ckpt}: checkpoint not found")
         solver = load_solver(ckpt)
         r = solver.arm.r
+        task = solver.arm.task
+        if x is not None and task != "planar":
+            raise UsageFailure(f"this checkpoint is for a {task} task of a URDF arm: give --p X Y Z" + (" --quat QW QX QY QZ" if task == "pose" else ""))
+        if p is not None:
+            if task == "planar":
+                raise UsageFailure("this checkpoint is for a planar arm: give --x X1 X2")
+            if (quat is None) != (task == "position"):
+                raise UsageFailure("a pose task needs --quat QW QX QY QZ" if task == "pose" else "a position task takes no --quat")
+            zs = list(z) if z else [0.0] * r
+            if len(zs) != r:
+                raise UsageFailure(f"this {solver.arm.n}-joint arm needs {r} --z value(s), got {len(zs)}")
+            row = np.array([list(p) + list(quat or [])], dtype=np.float64)
+            if not np.isfinite(row).all() or not np.isfinite(zs).all():
+                raise UsageFailure("the target must be finite")
+            out = solver.solve(_to_code(solver.arm, row), np.array([zs]), refine=refine, tol=tol)
+            res = {
+                "p": list(map(float, p)),
+                "quat": None if quat is None else list(map(float, quat)),
+                "z": [float(v) for v in zs],
+                "q": out.q[0].tolist(),
+                "q0": out.q0[0].tolist(),
+                "residual": float(out.residual[0]),
+                "reachable": bool(out.reachable[0]),
+                "iterations": int(out.iterations[0]),
+                "refined": bool(refine),
+            }
+            if as_json:
+                _print_json(res)
+            else:
+                _table("solve " + " ".join(f"{v:g}" for v in row[0]), [
+                    ("q (rad)", ", ".join(f"{v:.6g}" for v in res["q"])),
+                    ("residual |(task error, g - z)|", res["residual"]),
+                    ("reachable", res["reachable"]),
+                    ("Newton iterations", res["iterations"]),
+                ])
+            if not res["reachable"]:
+                why = (f"Newton did not reach tol {tol:g} inside the joint limits (residual {res['residual']:.3g})"
+                       if refine else "the network's answer is outside the joint limits (try --refine)")
+                raise RuntimeFailure(f"target is unreachable: {why}")
+            return
         if x is not None:
             zs = list(z) if z else [0.0] * r
             if len(zs) != r:
@@ -132,7 +214,7 @@ def register(app) -> None:
                 raise RuntimeFailure(f"target ({x[0]:g}, {x[1]:g}) is unreachable: {why}")
             return
 
-        xs, zs = _read_targets(input_, r)
+        xs, zs = _read_targets(input_, r, solver.arm)
         out = solver.solve(xs, zs, refine=refine, tol=tol)
         arrays = out.to_numpy()
         if output is not None:

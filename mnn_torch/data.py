@@ -115,7 +115,7 @@ def home_posture(cfg: Config, arm: Kinematics) -> list:
     the centre of every joint's range (:meth:`Kinematics.home_default`)."""
     if cfg.data.home is not None:
         return list(cfg.data.home)
-    return default_home(arm.n) if arm.task == "planar" else arm.home_default()
+    return default_home(arm.n) if arm.task == "planar" else [float(v) for v in arm.home_default()]
 
 
 def _so3_exp(w: np.ndarray) -> np.ndarray:

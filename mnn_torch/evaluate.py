@@ -8,6 +8,12 @@ Definitions used in every report:
   (or carried, when the model was trained that way), exactly as in training.
 - joint RMS error: sqrt(mean over points and joints of (q_hat - q)^2), rad.
 - position error: |x - f(q_hat)| per point, metres (the arm's fk).
+- spatial arms (URDF): position error |p_d - p(q_hat)| (m); pose tasks also
+  the orientation error, the rotation angle between R_d and R(q_hat)
+  (degrees, from |R_d - R|_F, accurate at small angles);
+  ``joint_limit_violations``: points whose q_hat has a joint outside its
+  limits. The E2 line and E3 control experiments are planar (the paper's
+  arm): for a spatial checkpoint they are skipped and listed in ``skipped``.
 - |z| at the outputs: |g(q_hat; q0)| with the dataset's q0 for that point;
   z error: |g(q_hat; q0) - z| against the z the input asked for (half the
   test paths ask for z != 0, so |z| alone mixes request and error).
@@ -30,31 +36,44 @@ import torch
 from .checkpoint import CheckpointError
 from .config import Config
 from .data import Dataset, build_datasets, load_dataset
-from .kinematics import PlanarArm
+from .kinematics import Kinematics, PlanarArm, make_arm
 from .model import sse_loss
 from .train import dataset_tensors, load_model
 
 __all__ = ["point_metrics", "line_tracking", "evaluate_checkpoint", "network_ik"]
 
 
-def point_metrics(arm: PlanarArm, inputs: np.ndarray, targets: np.ndarray, q0: np.ndarray, q_hat: np.ndarray) -> dict:
-    """Per-set metrics of predictions ``q_hat`` (K, n) against ``targets`` (K, n)."""
+def _stats(v: np.ndarray) -> dict:
+    return {"median": float(np.median(v)), "p95": float(np.percentile(v, 95)), "max": float(v.max())}
+
+
+def point_metrics(arm: Kinematics, inputs: np.ndarray, targets: np.ndarray, q0: np.ndarray, q_hat: np.ndarray) -> dict:
+    """Per-set metrics of predictions ``q_hat`` (K, n) against ``targets`` (K, n).
+
+    ``inputs`` (K, x_dim + r): the task coordinates then z."""
     qh = torch.as_tensor(q_hat, dtype=torch.float64)
-    F = arm.extended(qh, torch.as_tensor(q0, dtype=torch.float64)).numpy()  # (f, g) at q_hat
-    pos = np.linalg.norm(inputs[:, :2] - F[:, :2], axis=1)
-    z = F[:, 2:]
-    z_err = np.abs(z - inputs[:, 2:]).max(1)
+    q0t = torch.as_tensor(q0, dtype=torch.float64)
+    xd = arm.x_dim
+    extra = {}
+    if arm.task == "planar":
+        F = arm.extended(qh, q0t).numpy()  # (f, g) at q_hat
+        pos = np.linalg.norm(inputs[:, :2] - F[:, :2], axis=1)
+        z = F[:, 2:]
+    else:
+        errs = arm.task_errors(qh, torch.as_tensor(inputs[:, :xd], dtype=torch.float64))
+        pos = errs["position"].numpy()
+        z = arm.constraint(qh, q0t).numpy()
+        if "orientation" in errs:
+            extra["orientation_error_deg"] = _stats(np.degrees(errs["orientation"].numpy()))
+        extra["joint_limit_violations"] = int((~arm.within_limits(qh)).sum())
+    z_err = np.abs(z - inputs[:, xd:]).max(1)
     err = q_hat - targets
-    return {
+    return {**extra,
         "points": int(len(targets)),
         "sse": float(sse_loss(qh, torch.as_tensor(targets, dtype=torch.float64))),
         "joint_rms_rad": float(np.sqrt((err**2).mean())),
         "joint_max_rad": float(np.abs(err).max()),
-        "position_error_m": {
-            "median": float(np.median(pos)),
-            "p95": float(np.percentile(pos, 95)),
-            "max": float(pos.max()),
-        },
+        "position_error_m": _stats(pos),
         "abs_z": {"median": float(np.median(np.abs(z))), "max": float(np.abs(z).max())},
         "z_error": {"median": float(np.median(z_err)), "max": float(z_err.max())},
     }
@@ -123,8 +142,9 @@ def _datasets_for(cfg: Config, info: dict, data_dir: Optional[Path]):
         raise CheckpointError("the checkpoint does not record the arm of its training set")
     for ds in (train_ds, test_ds):
         if ds.meta.get("arm") != want_arm:
+            have = ds.meta.get("arm") or {}
             raise CheckpointError(
-                f"the dataset's arm {ds.meta.get('arm', {}).get('lengths')} does not match the checkpoint's arm {want_arm.get('lengths')}"
+                f"the dataset's arm {have.get('lengths', have.get('urdf'))} does not match the checkpoint's arm {want_arm.get('lengths', want_arm.get('urdf'))}"
             )
     if data_dir is None and train_ds.meta.get("data_hash") != trained_on.get("data_hash"):
         raise CheckpointError("rebuilt datasets differ from the ones the checkpoint was trained on")
@@ -141,7 +161,7 @@ def evaluate_checkpoint(
 ) -> dict:
     """Everything ``mnn eval`` reports, as one JSON-able dict (plots into out_dir)."""
     model, info, cfg = load_model(ckpt, device=device)
-    arm = PlanarArm.from_config(cfg.arm)
+    arm = make_arm(cfg.arm)
     train_ds, test_ds = _datasets_for(cfg, info, Path(data_dir) if data_dir else None)
     q_train = predict(model, cfg, train_ds)
     q_test = predict(model, cfg, test_ds)
@@ -162,14 +182,24 @@ def evaluate_checkpoint(
         "iteration": info.get("iteration"),
         "model": info.get("model_config"),
         "q0_mode": cfg.data.q0_mode,
+        "task": arm.task,
         "tracking": {},
+        "skipped": [],
         "plots": [],
     }
+    for key in ("orientation_error_deg", "joint_limit_violations"):
+        if key in te:
+            report[key] = te[key]
+    if "joint_limit_violations" in tr:
+        report["joint_limit_violations_train"] = tr["joint_limit_violations"]
     out = Path(out_dir) if out_dir is not None else None
     if out is not None:
         out.mkdir(parents=True, exist_ok=True)
     home = train_ds.meta["home"]
-    if cfg.eval.line is not None:
+    if arm.task != "planar":
+        # E2 (line) and E3 (controllers) are the paper's planar experiments.
+        report["skipped"] = [k for k, v in (("line", cfg.eval.line), ("control", cfg.eval.control)) if v is not None]
+    elif cfg.eval.line is not None:
         lt = line_tracking(model, cfg, home, cfg.data.q0_mode)
         report["tracking"]["line"] = {"neural": lt["metrics"]}
         if out is not None and plots:
@@ -177,7 +207,7 @@ def evaluate_checkpoint(
 
             report["plots"].append(str(plot_tracking(lt["e"][:, 0], lt["e"][:, 1], lt["z"], out / "fig5_tracking.png")))
             report["plots"].append(str(plot_postures(arm, lt["q"], lt["x_d"], out / "fig5_postures.png")))
-    if control and cfg.eval.control is not None:
+    if control and cfg.eval.control is not None and arm.task == "planar":
         report["tracking"].update(_control_cases(model, cfg, arm, home, out if plots else None, report))
     if out is not None:
         (out / "eval.json").write_text(json.dumps(report, indent=2, sort_keys=True))

@@ -100,11 +100,10 @@ class Kinematics:
             out["orientation"] = rotation_angle(code_rotation(y), code_rotation(x))
         return out
 
-    def home_default(self) -> list:
-        """Default start posture: the centre of each joint's range (0 where unlimited)."""
-        lo, hi = self.joint_limits()
-        mid = torch.where(torch.isfinite(lo) & torch.isfinite(hi), (lo + hi) / 2, torch.zeros_like(lo))
-        return mid.tolist()
+    def home_default(self, dtype=torch.float64, device="cpu") -> torch.Tensor:
+        """Default start posture: the centre of each joint's range (0 where unlimited). Returns: (n,)."""
+        lo, hi = self.joint_limits(dtype, device)
+        return torch.where(torch.isfinite(lo) & torch.isfinite(hi), (lo + hi) / 2, torch.zeros_like(lo))
 
 
 # ------------------------------------------------------------ pose helpers

@@ -42,7 +42,16 @@ With ``refine`` such targets are retried once from q0, as a cold solve would
 (``fallback=True``, the default; ``SolveOutput.fallback`` marks them), so the
 network's branch is kept wherever its start converges.
 
-Targets outside the workspace annulus [r_min, r_max], or (with ``refine``)
+Spatial (URDF) arms (paper.md section 5) work the same way: x is the task
+code (position x, y, z; pose x, y, z, R[:, 0], R[:, 1]), the residual is
+``arm.extended_residual`` (task error, for a pose (p - p_d, log(R_d^T R)),
+then g - z) and Newton keeps every joint inside its limits. There is no
+closed-form workspace: a spatial target is ``reachable`` when (with
+``refine``) Newton converges to ``tol`` inside the joint limits, or (without)
+when the network's q is inside them; ``nearest`` is the task code the
+returned q reaches (fk(q)).
+
+Planar targets outside the workspace annulus [r_min, r_max], or (with ``refine``)
 where Newton does not reach ``tol`` from either start, are reported ``reachable=False``; they
 still get a finite q (with ``refine``, the solution at the nearest reachable
 point when that one converges), the residual |F(q; q0) - (x, z)| against the
@@ -52,6 +61,7 @@ done in chunks of ``chunk`` targets, so memory beyond the outputs is bounded.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Optional
@@ -62,7 +72,7 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 
 from .data import default_home
-from .kinematics import PlanarArm
+from .kinematics import Kinematics, make_arm
 from .model import MNN, StaticMLP
 from .solvers import nearest_reachable, solve_extended
 
@@ -102,8 +112,8 @@ class SolveOutput:
     residual: (B,) float64 |F(q; q0) - (x, z)|, against the requested target;
     reachable: (B,) bool, inside the annulus and (with refine) converged to tol;
     iterations: (B,) int64 Newton iterations (0 without refine);
-    nearest: (B, 2) float64 nearest reachable point (the target itself when it
-        lies in the annulus);
+    nearest: (B, x_dim) float64 nearest reachable point (planar: the target
+        itself when it lies in the annulus; spatial: fk(q), what q reaches);
     fallback: (B,) bool, q comes from the cold retry from q0, not from the
         network's start (refine only; see :func:`solve`).
     """
@@ -197,9 +207,13 @@ def _as_rows(name: str, value: Any, width: int, batch: Optional[int], device) ->
     return t
 
 
+def _default_home(arm: Kinematics) -> list:
+    return default_home(arm.n) if arm.task == "planar" else [float(v) for v in arm.home_default()]
+
+
 def solve(
     model: nn.Module,
-    arm: PlanarArm,
+    arm: Kinematics,
     x: Any,
     z: Any = None,
     q0: Any = None,
@@ -221,10 +235,12 @@ def solve(
     Args:
         model: trained network, inputs (x1, x2, z), outputs q (raw units).
         arm: the arm it was trained for.
-        x: (B, 2) end-effector targets (array-like), finite.
-        z: (B, n-2) or (n-2,) constraint values; default 0 (phi optimal).
+        x: (B, x_dim) task targets (array-like), finite: planar (x1, x2),
+            position (x, y, z), pose (x, y, z, R[:, 0], R[:, 1]).
+        z: (B, r) or (r,) constraint values; default 0 (phi optimal).
         q0: (B, n) or (n,) reference posture of phi; default the arm's
-            :func:`default_home` (use :class:`Solver` to get the checkpoint's).
+            :func:`default_home` (spatial: the centre of the joint ranges;
+            use :class:`Solver` to get the checkpoint's).
         refine: warm-start :func:`solve_extended` (float64) from the network's
             q and solve F(q; q0) = (x, z) to ``tol``.
         tol: convergence threshold on |F(q; q0) - (x, z)| for ``refine``.
@@ -245,12 +261,13 @@ def solve(
     if not tol > 0:
         raise ValueError(f"tol must be > 0, got {tol!r}")
     device = _model_param(model).device
-    x = _as_rows("x", x, 2, None, device)
+    x = _as_rows("x", x, arm.x_dim, None, device)
     B, n, r = x.shape[0], arm.n, arm.r
     z = torch.zeros(B, r, dtype=torch.float64, device=device) if z is None else _as_rows("z", z, r, B, device)
     if q0 is None:
-        q0 = default_home(n)
+        q0 = _default_home(arm)
     q0 = _as_rows("q0", q0, n, B, device)
+    planar = arm.task == "planar"
 
     # The network pass runs in fixed blocks of NET_BLOCK targets whatever
     # ``chunk`` is: vectorised kernels round the tail of a tensor differently
@@ -264,14 +281,18 @@ def solve(
     res_out = torch.empty(B, dtype=torch.float64, device=device)
     ok_out = torch.empty(B, dtype=torch.bool, device=device)
     it_out = torch.zeros(B, dtype=torch.int64, device=device)
-    near_out = torch.empty(B, 2, dtype=torch.float64, device=device)
+    near_out = torch.empty(B, arm.x_dim, dtype=torch.float64, device=device)
     fb_out = torch.zeros(B, dtype=torch.bool, device=device)
     for s in range(0, B, chunk):
         sl = slice(s, min(s + chunk, B))
         xs, zs, q0s, q = x[sl], z[sl], q0[sl], q_out[sl]
-        inside = arm.boundary_distance(xs) >= 0
-        near = torch.where(inside[:, None], xs, nearest_reachable(arm, xs))
-        ok = inside
+        if planar:
+            inside = arm.boundary_distance(xs) >= 0
+            near = torch.where(inside[:, None], xs, nearest_reachable(arm, xs))
+        else:  # no closed-form workspace: Newton (or the limits) decides
+            inside = torch.ones(xs.shape[0], dtype=torch.bool, device=device)
+            near = xs
+        ok = inside if planar else arm.within_limits(q)
         if refine:
             # Out-of-reach targets are solved at their nearest point: the
             # closest the arm can get, still reported unreachable.
@@ -292,7 +313,12 @@ def solve(
             q_out[sl] = q
             it_out[sl] = its
             ok = inside & conv
-        res_out[sl] = torch.linalg.vector_norm(arm.extended(q, q0s) - torch.cat([xs, zs], -1), dim=-1)
+        if planar:
+            res_out[sl] = torch.linalg.vector_norm(arm.extended(q, q0s) - torch.cat([xs, zs], -1), dim=-1)
+        else:
+            res = torch.linalg.vector_norm(arm.extended_residual(q, q0s, xs, zs), dim=-1)
+            res_out[sl] = torch.where(torch.isfinite(res), res, torch.full_like(res, math.inf))
+            near = arm.fk(q)
         ok_out[sl] = ok
         near_out[sl] = near
     return SolveOutput(
@@ -308,10 +334,10 @@ class Solver:
     built directly).
     """
 
-    def __init__(self, model: nn.Module, arm: PlanarArm, home=None, info: Optional[dict] = None, cfg=None):
+    def __init__(self, model: nn.Module, arm: Kinematics, home=None, info: Optional[dict] = None, cfg=None):
         self.model = model
         self.arm = arm
-        self.home = torch.as_tensor(default_home(arm.n) if home is None else home, dtype=torch.float64)
+        self.home = torch.as_tensor(_default_home(arm) if home is None else home, dtype=torch.float64)
         if self.home.shape != (arm.n,):
             raise ValueError(f"home must have {arm.n} entries, got {tuple(self.home.shape)}")
         self.info = info
@@ -333,7 +359,7 @@ def load_solver(ckpt: str | Path, device: str = "cpu", dtype: Optional[str] = No
     from .train import load_model
 
     model, info, cfg = load_model(ckpt, device=device, dtype=dtype)
-    arm = PlanarArm.from_config(cfg.arm)
+    arm = make_arm(cfg.arm)
     meta = info.get("dataset", {}).get("train", {}) or {}
     home = meta.get("home") or cfg.data.home
     return Solver(model, arm, home=home, info=info, cfg=cfg)

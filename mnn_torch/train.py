@@ -33,6 +33,7 @@ import torch
 from .checkpoint import Checkpoint, CheckpointError, atomic_write, load_checkpoint, save_checkpoint
 from .config import Config, config_from_dict, config_to_dict
 from .data import Dataset
+from .kinematics import make_arm
 from .model import adjoint_gradients, build_model, sse_loss
 from .optim import Goldstein
 
@@ -53,20 +54,24 @@ class TrainResult:
     out_dir: Path
 
 
-def make_model(cfg: Config, n: int) -> torch.nn.Module:
-    """The network of ``cfg.model`` for an n-joint arm: inputs (x1, x2, z), outputs q."""
+def make_model(cfg: Config, n_in: int, n_out: Optional[int] = None) -> torch.nn.Module:
+    """The network of ``cfg.model``: inputs (x, z), outputs q.
+
+    n_in = x_dim + r (planar and position: n; pose: n + 3), n_out = n
+    (default ``n_in``, the planar and position case)."""
     m = cfg.model
+    n_out = n_in if n_out is None else n_out
     if m.kind == "mnn":
         return build_model(
             "mnn",
-            n_in=n,
+            n_in=n_in,
             hidden=list(m.hidden),
-            n_out=n,
+            n_out=n_out,
             memory_delay=m.memory_delay,
             direct_input=m.direct_input,
             init_range=m.init_range,
         )
-    return build_model("mlp", n_in=n, hidden=list(m.hidden), n_out=n, init_range=m.init_range)
+    return build_model("mlp", n_in=n_in, hidden=list(m.hidden), n_out=n_out, init_range=m.init_range)
 
 
 def set_normalization(model: torch.nn.Module, ds: Dataset) -> None:
@@ -141,13 +146,19 @@ def train(
     dtype = DTYPES[t.dtype]
     device = _resolve_device(t.device)
     n = train_ds.targets.shape[1]
-    if len(cfg.arm.lengths) != n or train_ds.meta.get("arm", {}).get("lengths") != list(cfg.arm.lengths):
-        raise TrainError("the dataset was built for another arm than the config's arm.lengths")
+    n_in = train_ds.inputs.shape[1]
+    if cfg.arm.urdf is None:
+        if len(cfg.arm.lengths) != n or train_ds.meta.get("arm", {}).get("lengths") != list(cfg.arm.lengths):
+            raise TrainError("the dataset was built for another arm than the config's arm.lengths")
+    else:
+        arm = make_arm(cfg.arm)
+        if train_ds.meta.get("arm") != arm.to_dict() or n != arm.n or n_in != arm.x_dim + arm.r:
+            raise TrainError("the dataset was built for another arm than the config's arm (urdf, tip_link, task, weights)")
 
     torch.manual_seed(t.seed)
     # cast first, so the normalisation statistics are stored in the training
     # dtype (not rounded to float32 and overflowing above 3e38).
-    model = make_model(cfg, n).to(device=device, dtype=dtype)
+    model = make_model(cfg, n_in, n).to(device=device, dtype=dtype)
     try:
         set_normalization(model, train_ds)
     except ValueError:
