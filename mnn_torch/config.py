@@ -611,20 +611,28 @@ def _validate_urdf_arm(cfg: Config) -> int:
     _need(path.is_file(), "arm.urdf", f"file not found: {path}")
     from .kinematics import make_arm
 
+    # weights and primary_joints are checked on their own keys: build the bare chain first.
+    bare = dataclasses.replace(a, weights=None, primary_joints=None)
     try:
-        arm = make_arm(a)
+        arm = make_arm(bare)
     except (ValueError, OSError, KeyError) as e:
-        msg = str(e).strip().splitlines()[0] if str(e).strip() else e.__class__.__name__
-        raise ConfigError(f"arm.urdf: {msg}") from None
+        raise ConfigError(f"arm.urdf: {_first_line(e)}") from None
     if a.primary_joints is not None:
-        _need(len(a.primary_joints) == arm.m, "arm.primary_joints", f"needs m = {arm.m} joint indices, got {len(a.primary_joints)}")
+        try:
+            make_arm(dataclasses.replace(a, weights=None))
+        except ValueError as e:
+            raise ConfigError(f"arm.primary_joints: {_first_line(e)}") from None
     return arm.n
+
+
+def _first_line(e: BaseException) -> str:
+    return str(e).strip().splitlines()[0] if str(e).strip() else e.__class__.__name__
 
 
 def _urdf_limits(cfg: Config) -> tuple[list, list]:
     from .kinematics import make_arm
 
-    lo, hi = make_arm(cfg.arm).joint_limits()
+    lo, hi = make_arm(dataclasses.replace(cfg.arm, weights=None, primary_joints=None)).joint_limits()
     return lo.tolist(), hi.tolist()
 
 

@@ -5,7 +5,9 @@ the network inside a position-control scheme), carrying the memory state from
 one call to the next. The exported graphs are therefore :meth:`MNN.step` with
 the state as explicit inputs and outputs, so the caller owns it:
 
-    inputs   u           (B, n_in)    raw input at time k: x1, x2, z_1..z_r
+    inputs   u           (B, n_in)    raw input at time k: the task coordinates
+                                      (planar x1, x2; position x, y, z; pose
+                                      x, y, z, R[:, 0], R[:, 1]), then z_1..z_r
              vm{c}       (B, NBC(c))  memory output Vm^c(k-1), c = 0..NBCC
              v{c}        (B, NBC(c))  layer output  V^c(k-1),  c = 0..NBCC
     outputs  y           (B, n_out)   raw output at time k: q_1..q_n (rad)
@@ -139,7 +141,7 @@ def _doc(model: nn.Module) -> str:
     ins, outs = io_names(model)
     return (
         "mnn-torch single-step network (Daachi et al., ICAR 2003). "
-        f"inputs {ins}, outputs {outs}; u = (x1, x2, z...) raw, y = q (rad); "
+        f"inputs {ins}, outputs {outs}; u = (task coordinates, z...) raw ({model.n_in}), y = q (rad, {model.n_out}); "
         "state in normalised units, zeros at a sequence start, feed *_next back."
     )
 

@@ -1,0 +1,45 @@
+# Franka Panda, position task (m = 3, r = 4): learned, redundancy-resolving IK
+# beyond the paper (issue 13; docs/paper.md section 5). Keys left out take the
+# defaults documented in mnn_torch/config.py.
+name: panda-position
+arm:
+  # The Panda URDF shipped with the package (Franka's published kinematic
+  # parameters and joint limits). `package://mnn_torch/...` resolves inside
+  # the installed package; any other relative path is relative to this file.
+  urdf: package://mnn_torch/robots/panda.urdf
+  tip_link: panda_link8      # the flange
+  task: position
+  weights: null              # phi = 1/2 sum (q_i - q0_i)^2
+data:
+  region:
+    kind: box
+    center: null             # the flange position at data.home
+    half_size: [0.25, 0.25, 0.25]
+  home: [0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785]
+  q0_mode: fixed             # q0 = home: the target map (x, z) -> q is static
+  train_points: 30000
+  test_points: 5000
+  sequence_length: 20
+  paths: random              # smooth random walks inside the box
+  step: 0.02                 # metres between successive points
+  # z = N^T grad phi per path: 0 on half the paths, else uniform in the range
+  # (+-0.1 moves the posture about 0.1 rad along the self-motion manifold).
+  z_range: [-0.1, 0.1]
+  z_zero_fraction: 0.5
+  seed: 0
+model:
+  # q0 fixed makes the map static: the static MLP is as good as the MNN
+  # (README ablation) and cheaper.
+  kind: mlp
+  hidden: [64, 64]
+train:
+  optimizer: goldstein       # the paper's step rule along L-BFGS directions
+  direction: lbfgs
+  history_size: 20
+  max_iter: 100000
+  patience: 3000
+  time_limit_s: 600          # the issue's budget: 10 minutes
+  dtype: float64
+  checkpoint_every: 200
+eval:
+  line: null                 # E2/E3 are the paper's planar experiments

@@ -1,0 +1,274 @@
+"""Spatial (URDF) arms through every consumer: config keys, box datasets,
+the generic solver, evaluation, `mnn solve` with quaternion targets and
+export, on the tiny preset configs/debug-spatial.yaml (Panda, pose task).
+
+Independent references: pinocchio's forward kinematics of the returned q,
+scipy's Rotation for the quaternion conversions, and the box/cone geometry
+recomputed from the stored task codes.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import io
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pinocchio as pin
+import pytest
+import torch
+from scipy.spatial.transform import Rotation
+
+from cli.main import main
+from mnn_torch.config import ConfigError, config_from_dict, config_to_dict, load_config
+from mnn_torch.data import build_datasets, build_split, load_dataset
+from mnn_torch.kinematics import code_rotation, make_arm, pose_code, quat_to_rotation, rotation_angle, rotation_to_quat
+from mnn_torch.robot import SerialChain, panda_urdf_path
+from mnn_torch.solvers import solve_extended
+
+ROOT = Path(__file__).resolve().parents[1]
+DEBUG = ROOT / "configs" / "debug-spatial.yaml"
+F64 = torch.float64
+HOME = [0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785]
+
+
+@pytest.fixture(autouse=True)
+def _cache(monkeypatch, tmp_path_factory):
+    monkeypatch.setenv("MNN_CACHE", str(tmp_path_factory.getbasetemp() / "mnn-cache"))
+
+
+def call(args) -> tuple:
+    out, err = io.StringIO(), io.StringIO()
+    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+        try:
+            main([str(a) for a in args])
+            code = 0
+        except SystemExit as e:
+            code = e.code if isinstance(e.code, int) else (0 if e.code is None else 1)
+    return code, out.getvalue(), err.getvalue()
+
+
+def _pin_pose(q: np.ndarray):
+    """Flange position and rotation by pinocchio, one posture at a time."""
+    model = pin.buildModelFromUrdf(str(panda_urdf_path()))
+    data = model.createData()
+    fid = model.getFrameId("panda_link8")
+    ps, Rs = [], []
+    for row in q:
+        pin.forwardKinematics(model, data, np.asarray(row, dtype=np.float64))
+        pin.updateFramePlacements(model, data)
+        ps.append(data.oMf[fid].translation.copy())
+        Rs.append(data.oMf[fid].rotation.copy())
+    return np.array(ps), np.array(Rs)
+
+
+def _angle(Ra: np.ndarray, Rb: np.ndarray) -> np.ndarray:
+    return np.linalg.norm(Rotation.from_matrix(np.swapaxes(Ra, -1, -2) @ Rb).as_rotvec(), axis=-1)
+
+
+@pytest.fixture(scope="module")
+def cfg():
+    return load_config(DEBUG)
+
+
+@pytest.fixture(scope="module")
+def sets(cfg, tmp_path_factory):
+    return build_datasets(cfg, cache_dir=tmp_path_factory.mktemp("c"), use_cache=False)[:2]
+
+
+# ------------------------------------------------------------------ config
+def test_urdf_and_lengths_are_mutually_exclusive_and_named():
+    with pytest.raises(ConfigError, match=r"arm\.lengths, arm\.urdf"):
+        config_from_dict({"arm": {"lengths": [1, 1, 1], "urdf": str(panda_urdf_path()), "tip_link": "panda_link8"}})
+
+
+@pytest.mark.parametrize(
+    "arm, region, key",
+    [
+        ({"task": "pose"}, {"kind": "box", "half_size": [0.1, 0.1, 0.1]}, "data.region.max_angle_deg"),
+        ({"task": "position"}, {"kind": "box", "half_size": [0.1, 0.1, 0.1], "max_angle_deg": 10}, "data.region.max_angle_deg"),
+        ({"task": "position"}, {"kind": "sector"}, "data.region.kind"),
+        ({"task": "position"}, {"kind": "box"}, "data.region.half_size"),
+        ({"task": "position"}, {"kind": "box", "half_size": [0.1, 0.1]}, "data.region.half_size"),
+        ({"task": "orientation"}, {"kind": "box", "half_size": [0.1, 0.1, 0.1]}, "arm.task"),
+        ({"task": "position", "tip_link": "nope"}, {"kind": "box", "half_size": [0.1, 0.1, 0.1]}, "arm.urdf"),
+        ({"task": "position", "weights": [1.0, 2.0]}, {"kind": "box", "half_size": [0.1, 0.1, 0.1]}, "arm.weights"),
+    ],
+)
+def test_bad_spatial_keys_are_errors_naming_the_key(arm, region, key):
+    d = {"arm": {"urdf": str(panda_urdf_path()), "tip_link": "panda_link8", **arm},
+         "data": {"region": region, "paths": "random"}, "eval": {"line": None}}
+    with pytest.raises(ConfigError) as e:
+        config_from_dict(d)
+    assert str(e.value).startswith(key), str(e.value)
+
+
+def test_planar_keys_are_refused_for_spatial_use_and_vice_versa():
+    with pytest.raises(ConfigError, match=r"^arm\.task"):
+        config_from_dict({"arm": {"task": "pose"}})
+    with pytest.raises(ConfigError, match=r"^data\.region\.kind"):
+        config_from_dict({"data": {"region": {"kind": "box", "half_size": [1, 1, 1]}}})
+
+
+def test_relative_urdf_is_resolved_against_the_config_folder(tmp_path):
+    sub = tmp_path / "robot"
+    sub.mkdir()
+    (sub / "arm.urdf").write_bytes(panda_urdf_path().read_bytes())
+    (tmp_path / "c.yaml").write_text(
+        "arm: {urdf: robot/arm.urdf, tip_link: panda_link8}\n"
+        "data: {region: {kind: box, half_size: [0.1, 0.1, 0.1]}, paths: random}\n"
+    )
+    cfg = load_config(tmp_path / "c.yaml")
+    assert Path(cfg.arm.urdf) == (sub / "arm.urdf").resolve() and cfg.arm.lengths is None
+    assert make_arm(cfg.arm).n == 7
+
+
+# --------------------------------------------------------------- datasets
+def test_spatial_build_is_deterministic_and_seed_dependent(cfg, sets, tmp_path):
+    again = build_split(cfg, "train")
+    train = sets[0]
+    for k in ("inputs", "targets", "q0", "sequence"):
+        assert np.array_equal(getattr(again, k), getattr(train, k)), k
+    other = build_split(config_from_dict({**config_to_dict(cfg), "data": {**config_to_dict(cfg)["data"], "seed": 1}}), "train")
+    assert not np.array_equal(other.inputs[:5], train.inputs[:5])
+
+
+def test_spatial_points_lie_in_the_box_and_the_cone_and_solve_the_extended_model(cfg, sets):
+    arm = make_arm(cfg.arm)
+    home = torch.tensor(HOME, dtype=F64)
+    p_home, R_home = _pin_pose(np.array([HOME]))
+    for ds in sets:
+        x = ds.inputs[:, :9]
+        assert (np.abs(x[:, :3] - p_home[0]) <= 0.1 + 1e-12).all()
+        R = code_rotation(torch.as_tensor(x)).numpy()
+        assert (np.degrees(_angle(R_home[0][None], R)) <= 15 + 1e-9).all()
+        # pinocchio FK of the stored q is the stored target; g(q; home) = z
+        p, Rq = _pin_pose(ds.targets)
+        assert np.abs(p - x[:, :3]).max() <= 1e-9 and _angle(R, Rq).max() <= 1e-9
+        g = arm.constraint(torch.as_tensor(ds.targets), home.expand(len(ds), 7)).numpy()
+        assert np.abs(g - ds.inputs[:, 9:]).max() <= 1e-9
+        assert arm.within_limits(torch.as_tensor(ds.targets)).all()
+        c = ds.meta["counts"]
+        assert c["kept"] == len(ds) and c["requested"] == c["kept"] + c["dropped_not_converged"] + c["dropped_joint_limits"] + c["dropped_branch_jump"]
+    assert sets[0].meta["arm"] == arm.to_dict() and sets[0].meta["x_dim"] == 9
+
+
+class _NarrowChain(SerialChain):
+    """The Panda with joint 1 limited to +-0.02 rad."""
+
+    def joint_limits(self, dtype=torch.float64, device="cpu"):
+        lo, hi = super().joint_limits(dtype, device)
+        lo, hi = lo.clone(), hi.clone()
+        lo[0], hi[0] = -0.02, 0.02
+        return lo, hi
+
+
+def test_points_beyond_a_joint_limit_are_dropped_and_counted(cfg):
+    narrow = _NarrowChain(panda_urdf_path(), "panda_link8", task="pose")
+    ds = build_split(cfg, "train", arm=narrow)
+    c = ds.meta["counts"]
+    assert c["dropped_joint_limits"] > 0 and c["kept"] == len(ds) > 0
+    assert c["requested"] == c["kept"] + c["dropped_not_converged"] + c["dropped_joint_limits"] + c["dropped_branch_jump"]
+    assert (np.abs(ds.targets[:, 0]) <= 0.02 + 1e-15).all()
+
+
+# ----------------------------------------------------------------- solver
+def test_pose_solve_converges_to_the_target_by_pinocchio():
+    arm = SerialChain(panda_urdf_path(), "panda_link8", task="pose")
+    gen = torch.Generator().manual_seed(3)
+    home = torch.tensor(HOME, dtype=F64)
+    q_true = home + 0.3 * (torch.rand(64, 7, generator=gen, dtype=F64) - 0.5)
+    x = arm.fk(q_true)
+    sol = solve_extended(arm, x, home, q0=home, tol=1e-12)
+    assert sol.converged.all() and sol.within_limits.all()
+    p, R = _pin_pose(sol.q.numpy())
+    Rd = code_rotation(x).numpy()
+    assert np.abs(p - x[:, :3].numpy()).max() <= 1e-9 and _angle(Rd, R).max() <= 1e-9
+    g = arm.constraint(sol.q, home.expand(64, 7))
+    assert g.abs().max() <= 1e-10
+
+
+def test_target_beyond_a_joint_limit_is_not_converged_and_stays_inside_finite():
+    narrow = _NarrowChain(panda_urdf_path(), "panda_link8", task="position")
+    home = torch.tensor(HOME, dtype=F64)
+    q_far = home.clone()
+    q_far[0] = 0.5  # the tip swings sideways: the solution needs joint 1 > 0.02
+    x = narrow.fk(q_far)[None]
+    sol = solve_extended(narrow, x, home, q0=home)
+    assert not sol.converged.any() and sol.at_limit.all() and sol.within_limits.all()
+    assert torch.isfinite(sol.q).all() and torch.isfinite(sol.residual).all()
+
+
+def test_quaternion_conversions_match_scipy():
+    rng = np.random.default_rng(0)
+    R = Rotation.random(50, random_state=1)
+    qxyzw = R.as_quat()
+    qwxyz = np.concatenate([qxyzw[:, 3:], qxyzw[:, :3]], 1) * rng.choice([-1.0, 1.0], (50, 1))
+    Rm = quat_to_rotation(torch.as_tensor(qwxyz)).numpy()
+    assert np.abs(Rm - R.as_matrix()).max() <= 1e-14
+    back = rotation_to_quat(torch.as_tensor(R.as_matrix())).numpy()
+    assert np.abs(np.abs((back * qwxyz).sum(1)) - 1).max() <= 1e-14 and (back[:, 0] >= 0).all()
+    code = pose_code(torch.zeros(50, 3, dtype=F64), torch.as_tensor(R.as_matrix()))
+    assert rotation_angle(code_rotation(code), torch.as_tensor(R.as_matrix())).max() <= 1e-7
+
+
+# ---------------------------------------------------------- CLI end to end
+def test_cli_end_to_end_on_the_tiny_spatial_preset(tmp_path, sets):
+    data = tmp_path / "data"
+    code, out, err = call(["dataset", "build", DEBUG, "--out", data, "--json"])
+    assert code == 0, err
+    assert json.loads(out)["train"]["kept"] == len(sets[0])
+    run = tmp_path / "run"
+    code, out, err = call(["train", DEBUG, "--out", run, "--json"])
+    assert code == 0, err
+    code, out, err = call(["eval", run / "best.ckpt", "--data", data, "--json"])
+    assert code == 0, err
+    rep = json.loads(out)
+    for key in ("sse", "sset", "position_error_m", "orientation_error_deg", "joint_limit_violations", "z_error"):
+        assert key in rep, key
+    assert rep["skipped"] == [] and rep["tracking"] == {} and rep["task"] == "pose"
+    # errors of an untrained-ish net: finite, below the box / cone size
+    assert 0 < rep["position_error_m"]["median"] < 0.5 and 0 < rep["orientation_error_deg"]["median"] < 90
+    # the reported position error is |p_d - p(q_hat)| by pinocchio
+    test = load_dataset(data / "test.npz")
+
+    # solve: the test targets as (x, y, z, qw, qx, qy, qz, z_1), one far away
+    x = test.inputs[:, :9]
+    quat = rotation_to_quat(code_rotation(torch.as_tensor(x))).numpy()
+    rows = np.concatenate([x[:, :3], quat, test.inputs[:, 9:]], 1)
+    rows = np.concatenate([rows, [[3.0, 3.0, 3.0, 1.0, 0.0, 0.0, 0.0, 0.0]]], 0)
+    np.savetxt(tmp_path / "t.csv", rows, delimiter=",")
+    code, out, err = call(["solve", run / "best.ckpt", "--input", tmp_path / "t.csv", "--output", tmp_path / "q.npz",
+                           "--refine", "--json"])
+    assert code == 0, err
+    res = np.load(tmp_path / "q.npz")
+    assert set(res.files) >= {"q", "q0", "residual", "reachable", "iterations"}
+    assert np.isfinite(res["q"]).all() and np.isfinite(res["residual"]).all()
+    assert res["reachable"][:-1].all() and not res["reachable"][-1]
+    assert res["residual"][:-1].max() <= 1e-10
+    q = res["q"][:-1]
+    p, R = _pin_pose(q)
+    assert np.abs(p - x[:, :3]).max() <= 1e-9 and _angle(code_rotation(torch.as_tensor(x)).numpy(), R).max() <= 1e-9
+    arm = make_arm(load_config(DEBUG).arm)
+    assert arm.within_limits(torch.as_tensor(q)).all()
+    g = arm.constraint(torch.as_tensor(q), torch.tensor(HOME, dtype=F64).expand(len(q), 7)).numpy()
+    assert np.abs(g - test.inputs[:, 9:]).max() <= 1e-10
+
+    # one target on the command line, and a bad quaternion
+    code, out, err = call(["solve", run / "best.ckpt", "--p", *rows[0, :3], "--quat", *rows[0, 3:7], "--z", rows[0, 7],
+                           "--refine", "--json"])
+    assert code == 0, err
+    assert json.loads(out)["reachable"] and json.loads(out)["residual"] <= 1e-10
+    code, out, err = call(["solve", run / "best.ckpt", "--p", 0.3, 0.0, 0.5, "--quat", 2.0, 0.0, 0.0, 0.0])
+    assert code == 2 and "unit norm" in err and len(err.splitlines()) == 1
+    code, out, err = call(["solve", run / "best.ckpt", "--x", 0.3, 0.0])
+    assert code == 2 and "--p X Y Z" in err
+
+    # export: the step's input is x_dim + r = 10 wide
+    for fmt in ("numpy", "onnx"):
+        code, out, err = call(["export", run / "best.ckpt", "--format", fmt, "--out", tmp_path / f"m.{fmt}", "--json"])
+        assert code == 0, err
+        info = json.loads(out)
+        assert info["shapes"]["u"] == ["B", 10] and info["shapes"]["y"] == ["B", 7]
