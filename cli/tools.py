@@ -304,21 +304,30 @@ def register(app) -> None:
         quick: bool = typer.Option(False, "--quick", help="Tiny sizes (a few seconds; for CI)."),
         ckpt: Optional[Path] = typer.Option(None, "--ckpt", help="Use this checkpoint instead of training one in-process."),
         threads: Optional[int] = typer.Option(None, "--threads", min=1, help="torch intra-op threads for the run (default: torch's)."),
+        spatial: bool = typer.Option(False, "--spatial", help="Add the Panda pose section (exact solves/s, chain FK + J rows/s)."),
+        spatial_ckpt: Optional[Path] = typer.Option(None, "--spatial-ckpt", help="Pose-task checkpoint for the spatial section (implies --spatial)."),
+        planar: bool = typer.Option(True, "--planar/--no-planar", help="Run the planar (paper) sections."),
         as_json: bool = typer.Option(False, "--json", help="Print one JSON object."),
     ):
         """Recurrence, batched IK, hybrid Newton, streaming latency and dataset build timings."""
         from mnn_torch.bench import figures, run_bench
 
-        if ckpt is not None and not ckpt.exists():
-            raise UsageFailure(f"{ckpt}: checkpoint not found")
+        for path in (ckpt, spatial_ckpt):
+            if path is not None and not path.exists():
+                raise UsageFailure(f"{path}: checkpoint not found")
+        if not planar and not (spatial or spatial_ckpt):
+            raise UsageFailure("--no-planar leaves nothing to run: add --spatial")
         say = (lambda name: typer.echo(f"bench: {name} ...", err=True)) if not as_json else None
-        rep = run_bench(quick=quick, ckpt=ckpt, progress=say, threads=threads)
+        rep = run_bench(quick=quick, ckpt=ckpt, progress=say, threads=threads, spatial=spatial,
+                        spatial_ckpt=spatial_ckpt, planar=planar)
         if as_json:
             _print_json(rep)
             return
         m = rep["machine"]
-        rows = [("machine", f"{m['cpu']}, {m['cores']} cores, torch {m['torch']}, {m['torch_threads']} threads"),
-                ("model", f"{rep['model']['source']} (SSE {rep['model']['sse']:.4g})")]
+        rows = [("machine", f"{m['cpu']}, {m['cores']} cores, torch {m['torch']}, {m['torch_threads']} threads")]
+        for key in ("model", "spatial_model"):
+            if key in rep:
+                rows.append((key.replace("_", " "), f"{rep[key]['source']} (SSE {rep[key]['sse']:.4g})"))
         rows += list(figures(rep).items())
         _table("mnn bench" + (" (quick)" if quick else ""), rows)
         if rep["busy"]:

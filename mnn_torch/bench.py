@@ -27,6 +27,22 @@ result):
 - ``dataset_build_s``: building the paper's training and test sets from
   scratch (``use_cache=False``).
 
+- spatial (``spatial=True``, ``mnn bench --spatial``): the Franka Panda pose
+  task (configs/panda-pose.yaml, m = 6, r = 1). 100k targets (quick: 2000)
+  drawn from the preset's region (position uniform in the box, orientation
+  uniform in the 30 degree axis-angle ball), z = 0, q0 = home. Exact
+  redundancy-resolved solves: the network's q refined by Newton to 1e-10
+  (:func:`mnn_torch.solve.solve`, ``refine=True``; the cold retry from home
+  included) against the same batched Newton cold from home:
+  ``spatial_hybrid_solves_per_s``, ``spatial_cold_solves_per_s``, their
+  ratio, iteration medians and success fractions (converged to 1e-10 inside
+  the joint limits; targets whose solution lies beyond a limit fail both).
+  The network is ``spatial_ckpt`` when given (e.g. the trained preset), else
+  trained in-process (a small MLP, a few hundred iterations: a weak warm
+  start; its position error is reported). Also
+  :func:`mnn_torch.robot.bench_chain`: FK + Jacobian rows/s of our chain
+  against pytorch_kinematics on the same batch.
+
 The model is trained in-process (300 Goldstein iterations with the L-BFGS
 direction on the paper config, float64; its SSE is reported) unless a
 checkpoint is given. ``quick=True`` shrinks every size so the run takes a few
@@ -35,6 +51,7 @@ seconds (for CI; its numbers are not meaningful as performance figures).
 
 from __future__ import annotations
 
+import math
 import os
 import platform
 import tempfile
@@ -52,17 +69,19 @@ from .memory import memory_loop, memory_scan
 from .solve import resolve_static_mode, solve, static_map
 from .solvers import solve_extended
 
-__all__ = ["SIZES", "bench_batch_ik", "bench_latency", "bench_recurrence", "figures", "machine_info", "paper_config", "run_bench"]
+__all__ = ["SIZES", "bench_batch_ik", "bench_latency", "bench_recurrence", "bench_spatial", "figures", "machine_info",
+           "paper_config", "run_bench"]
 
 #: Problem sizes of a full run and of ``quick``.
 SIZES = {
     "full": {"recurrence_k": (1000, 10000), "targets": 100_000, "latency_calls": 20_000, "train_iter": 300,
-             "train_points": None, "test_points": None},
+             "train_points": None, "test_points": None, "spatial_train_points": 4000, "spatial_train_iter": 300},
     "quick": {"recurrence_k": (100, 1000), "targets": 2_000, "latency_calls": 2_000, "train_iter": 10,
-              "train_points": 60, "test_points": 30},
+              "train_points": 60, "test_points": 30, "spatial_train_points": 200, "spatial_train_iter": 10},
 }
 
 _REPO_PAPER = Path(__file__).resolve().parents[1] / "configs" / "paper.yaml"
+_REPO_PANDA_POSE = Path(__file__).resolve().parents[1] / "configs" / "panda-pose.yaml"
 
 
 def machine_info() -> dict:
@@ -271,8 +290,109 @@ def _train_model(cfg: Config, train_ds, test_ds, iterations: int):
                                  "train_s": result.summary["wall_s"]}
 
 
+def _panda_pose_config() -> Config:
+    """configs/panda-pose.yaml when present, else the same task written inline."""
+    if _REPO_PANDA_POSE.exists():
+        return load_config(_REPO_PANDA_POSE)
+    return config_from_dict({
+        "name": "panda-pose",
+        "arm": {"urdf": "package://mnn_torch/robots/panda.urdf", "tip_link": "panda_link8", "task": "pose"},
+        "data": {"region": {"kind": "box", "half_size": [0.2, 0.2, 0.2], "max_angle_deg": 30},
+                 "home": [0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785], "q0_mode": "fixed", "paths": "random",
+                 "step": 0.02, "z_range": [-0.01, 0.01]},
+        "model": {"kind": "mlp", "hidden": [64, 64]},
+        "eval": {"line": None},
+    })
+
+
+def bench_spatial(model: torch.nn.Module, arm, x: torch.Tensor, home: torch.Tensor, chain_batch: int) -> dict:
+    """Exact pose solves/s: network + Newton vs cold Newton from home (same targets), and bench_chain."""
+    import copy
+
+    from .robot import bench_chain
+
+    B = x.shape[0]
+    m32 = copy.deepcopy(model).float().eval()
+    u32 = torch.cat([x, torch.zeros(B, arm.r, dtype=x.dtype)], -1).float()
+    with torch.inference_mode():
+        net_s = _timeit(lambda: static_map(m32, u32), 3)
+        q_net = static_map(m32, u32).double()
+    errs = arm.task_errors(q_net, x)
+
+    t0 = time.perf_counter()
+    cold = solve_extended(arm, x, home, q0=home, tol=1e-10)
+    cold_s = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    hyb = solve(m32, arm, x, q0=home, refine=True, tol=1e-10)
+    hybrid_s = time.perf_counter() - t0
+    hyb_ok = hyb.reachable & (hyb.residual <= 1e-10)
+    out = {
+        "spatial_targets": B,
+        "spatial_network_s": net_s,
+        "spatial_network_position_error_m_median": float(errs["position"].median()),
+        "spatial_network_orientation_error_deg_median": math.degrees(float(errs["orientation"].median())),
+        "spatial_cold_s": cold_s,
+        "spatial_cold_iters_median": float(cold.iterations.double().median()),
+        "spatial_cold_success": float(cold.converged.double().mean()),
+        "spatial_cold_solves_per_s": B / cold_s,
+        "spatial_hybrid_s": hybrid_s,
+        "spatial_hybrid_iters_median": float(hyb.iterations.double().median()),
+        "spatial_hybrid_success": float(hyb_ok.double().mean()),
+        "spatial_hybrid_solves_per_s": B / hybrid_s,
+        "spatial_hybrid_vs_cold_speedup": cold_s / hybrid_s,
+    }
+    chain = bench_chain(batch=chain_batch, repeats=3)
+    out.update({
+        "chain_batch": chain["batch"],
+        "chain_fk_jacobian_rows_per_s": chain["ours_rows_per_s"],
+        "chain_extended_jacobian_rows_per_s": chain["ours_extended_jacobian_rows_per_s"],
+        "pytorch_kinematics_rows_per_s": chain["pk_rows_per_s"],
+        "chain_vs_pytorch_kinematics_speedup": chain["speedup_vs_pk"],
+    })
+    return out
+
+
+def _spatial_section(quick: bool, spatial_ckpt, say) -> dict:
+    from .data import Box, home_posture
+    from .kinematics import make_arm, pose_code
+
+    sizes = SIZES["quick" if quick else "full"]
+    if spatial_ckpt is not None:
+        from .solve import load_solver
+
+        solver = load_solver(spatial_ckpt, dtype="float64")
+        model, arm, home, cfg = solver.model, solver.arm, solver.home, solver.cfg
+        if arm.task != "pose":
+            raise ValueError(f"{spatial_ckpt}: the spatial bench needs a pose-task checkpoint, got task {arm.task!r}")
+        src = {"source": str(spatial_ckpt), "sse": solver.info.get("sse"), "sset": solver.info.get("sset")}
+    else:
+        from .config import config_to_dict
+
+        d = config_to_dict(_panda_pose_config())
+        d["data"].update(train_points=sizes["spatial_train_points"], test_points=sizes["spatial_train_points"] // 4)
+        d["model"].update(kind="mlp", hidden=[32, 32])
+        cfg = config_from_dict(d)
+        say("spatial dataset")
+        with tempfile.TemporaryDirectory() as cache:
+            train_ds, test_ds, _ = build_datasets(cfg, cache_dir=Path(cache), use_cache=False)
+        say("spatial model")
+        model, src = _train_model(cfg, train_ds, test_ds, sizes["spatial_train_iter"])
+        arm = make_arm(cfg.arm)
+        home = torch.tensor(home_posture(cfg, arm), dtype=torch.float64)
+    box = Box.from_config(cfg, arm, home.tolist())
+    rng = np.random.default_rng(0)
+    P = torch.as_tensor(box.sample(rng, sizes["targets"]))
+    R = torch.as_tensor(box.sample_rotation(rng, sizes["targets"]))
+    x = pose_code(P, R)
+    say("spatial solves")
+    out = {"spatial_model": src}
+    out.update(bench_spatial(model, arm, x, home, sizes["targets"]))
+    return out
+
+
 def run_bench(quick: bool = False, ckpt: Optional[str | Path] = None,
-              progress: Optional[Callable[[str], None]] = None, threads: Optional[int] = None) -> dict:
+              progress: Optional[Callable[[str], None]] = None, threads: Optional[int] = None,
+              spatial: bool = False, spatial_ckpt: Optional[str | Path] = None, planar: bool = True) -> dict:
     """All figures of the module docstring in one run. Returns one flat-ish dict.
 
     ``threads`` sets torch's intra-op thread count for the run (restored
@@ -287,7 +407,16 @@ def run_bench(quick: bool = False, ckpt: Optional[str | Path] = None,
     if threads is not None:
         torch.set_num_threads(threads)
     try:
-        return _run(quick, ckpt, progress)
+        if planar:
+            result = _run(quick, ckpt, progress)
+        else:
+            result = {"quick": bool(quick), "machine": machine_info()}
+            result.update({k: v for k, v in result["machine"].items() if k in ("cores", "torch", "torch_threads")})
+            load = result["machine"]["load_average_1m"]
+            result["busy"] = bool(load is not None and load > (result["machine"]["cores_usable"] or 1))
+        if spatial or spatial_ckpt is not None:
+            result.update(_spatial_section(quick, spatial_ckpt, progress or (lambda name: None)))
+        return result
     finally:
         torch.set_num_threads(before)
 

@@ -131,6 +131,9 @@ def solve_extended(
         q = torch.clamp(q, lo, hi)
     q0 = q.clone() if q0 is None else q0.to(x).expand(*batch, n).reshape(-1, n)
     x, z = x.reshape(-1, x.shape[-1]), z.reshape(-1, arm.r)
+    # One forward pass per Newton step where the arm offers it (SerialChain):
+    # the residual and J_F at a trial point together, J_F kept if accepted.
+    fused = not isinstance(arm, PlanarArm) and hasattr(arm, "extended_residual_and_jacobian")
     if isinstance(arm, PlanarArm):
         # F(q) - (x, z): the same numbers as extended_residual, one suffix-sum pass.
         target = torch.cat([x, z], dim=-1)
@@ -144,7 +147,10 @@ def solve_extended(
 
     eye = torch.eye(n, dtype=x.dtype, device=x.device)
     lam = torch.full(q.shape[:-1], float(damping), dtype=x.dtype, device=x.device)
-    r = residual(q, q0, None)
+    if fused:
+        r, JF_all = arm.extended_residual_and_jacobian(q, q0, x, z)
+    else:
+        r = residual(q, q0, None)
     res = torch.linalg.vector_norm(r, dim=-1)
     iters = torch.zeros(q.shape[:-1], dtype=torch.long, device=x.device)
     # Work only on the rows still iterating: solved rows drop out of the batch.
@@ -153,7 +159,7 @@ def solve_extended(
         if idx.numel() == 0:
             break
         qa, q0a, ra, resa, lama = q[idx], q0[idx], r[idx], res[idx], lam[idx]
-        JF = arm.extended_jacobian(qa, q0a)
+        JF = JF_all[idx] if fused else arm.extended_jacobian(qa, q0a)
         JFt = JF.transpose(-1, -2)
         JtJ = JFt @ JF
         A = JtJ + lama[:, None, None] * (eye + torch.diag_embed(torch.diagonal(JtJ, dim1=-2, dim2=-1)))
@@ -163,12 +169,17 @@ def solve_extended(
         q_new = qa + dq
         if clamp:
             q_new = torch.clamp(q_new, lo, hi)
-        r_new = residual(q_new, q0a, idx)
+        if fused:
+            r_new, JF_new = arm.extended_residual_and_jacobian(q_new, q0a, x[idx], z[idx])
+        else:
+            r_new = residual(q_new, q0a, idx)
         res_new = torch.linalg.vector_norm(r_new, dim=-1)
         better = (res_new < resa) & torch.isfinite(res_new)
         q[idx] = torch.where(better[:, None], q_new, qa)
         r[idx] = torch.where(better[:, None], r_new, ra)
         res[idx] = torch.where(better, res_new, resa)
+        if fused:
+            JF_all[idx] = torch.where(better[:, None, None], JF_new, JF)
         lama = torch.where(better, (lama / 4).clamp_min(1e-15), lama * 8)
         lam[idx] = lama
         iters[idx] += 1
