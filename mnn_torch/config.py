@@ -493,7 +493,8 @@ def validate(cfg: Config) -> None:
             for i, v in enumerate(d.home):
                 _need(lo[i] <= v <= hi[i], f"data.home[{i}]", f"{v} is outside the joint limits [{lo[i]:g}, {hi[i]:g}]")
     if a.weights is not None:
-        _need(len(a.weights) == n, "arm.weights", f"needs one weight per joint ({n}), got {len(a.weights)}")
+        what = "link" if a.urdf is None else "movable joint"
+        _need(len(a.weights) == n, "arm.weights", f"needs one weight per {what} ({n}), got {len(a.weights)}")
         for i, v in enumerate(a.weights):
             _need(v > 0, f"arm.weights[{i}]", f"must be positive, got {v}")
 

@@ -96,6 +96,7 @@ def solve_extended(
     max_step: float = 0.5,
     damping: float = 1e-9,
     enforce_limits: bool = True,
+    limit_patience: int = 8,
 ) -> SolveResult:
     """Solve F(q; q0) = (x, z) for a batch of targets.
 
@@ -107,6 +108,9 @@ def solve_extended(
 
     Joint limits (``arm.joint_limits``, ``enforce_limits``): the start and
     every iterate are clamped into [lower, upper]; the planar arm has none.
+    A target pinned on a limit whose residual has not halved for
+    ``limit_patience`` successive iterations is given up (its solution lies
+    beyond the limit): this keeps such rows from running to ``max_iter``.
 
     Args:
         x: (..., x_dim) task targets (planar (x1, x2); position (x, y, z);
@@ -153,6 +157,7 @@ def solve_extended(
         r = residual(q, q0, None)
     res = torch.linalg.vector_norm(r, dim=-1)
     iters = torch.zeros(q.shape[:-1], dtype=torch.long, device=x.device)
+    stall = torch.zeros(q.shape[:-1], dtype=torch.long, device=x.device)
     # Work only on the rows still iterating: solved rows drop out of the batch.
     idx = torch.nonzero((res > tol) & torch.isfinite(res)).flatten()
     for _ in range(max_iter):
@@ -184,6 +189,11 @@ def solve_extended(
         lam[idx] = lama
         iters[idx] += 1
         keep = (res[idx] > tol) & (lama < 1e12) & torch.isfinite(res[idx])
+        if clamp:
+            pinned = limit_flags(arm, q[idx])[1] & ~(res[idx] <= 0.5 * resa)
+            st = torch.where(pinned, stall[idx] + 1, torch.zeros_like(stall[idx]))
+            stall[idx] = st
+            keep = keep & (st < limit_patience)
         idx = idx[keep]
     q, res, iters = q.reshape(*batch, n), res.reshape(batch), iters.reshape(batch)
     within, at = limit_flags(arm, q)

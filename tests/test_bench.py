@@ -65,3 +65,31 @@ def test_machine_info_names_cores_threads_and_versions():
     info = machine_info()
     assert {"cpu", "cores", "cores_usable", "torch", "torch_threads", "numpy", "python"} <= set(info)
     assert info["cores_usable"] <= info["cores"]
+
+
+SPATIAL = [
+    "spatial_hybrid_solves_per_s",
+    "spatial_cold_solves_per_s",
+    "spatial_hybrid_vs_cold_speedup",
+    "spatial_hybrid_iters_median",
+    "spatial_cold_iters_median",
+    "spatial_hybrid_success",
+    "spatial_cold_success",
+    "spatial_network_position_error_m_median",
+    "chain_fk_jacobian_rows_per_s",
+    "pytorch_kinematics_rows_per_s",
+    "chain_vs_pytorch_kinematics_speedup",
+]
+
+
+def test_bench_quick_spatial_section_reports_every_figure_finite(tmp_path, monkeypatch):
+    monkeypatch.setenv("MNN_CACHE", str(tmp_path / "cache"))
+    res = CliRunner().invoke(app, ["bench", "--quick", "--spatial", "--no-planar", "--json"])
+    assert res.exit_code == 0, res.output
+    rep = json.loads(res.stdout)
+    missing = [k for k in SPATIAL if not isinstance(rep.get(k), (int, float))]
+    assert not missing
+    assert all(math.isfinite(rep[k]) and rep[k] >= 0 for k in SPATIAL)
+    assert 0.0 <= rep["spatial_hybrid_success"] <= 1.0 and 0.0 <= rep["spatial_cold_success"] <= 1.0
+    assert rep["spatial_hybrid_vs_cold_speedup"] == pytest.approx(rep["spatial_cold_s"] / rep["spatial_hybrid_s"])
+    assert "recurrence_speedup" not in rep  # --no-planar
