@@ -31,7 +31,7 @@ import numpy as np
 import torch
 
 from .checkpoint import Checkpoint, CheckpointError, atomic_write, load_checkpoint, save_checkpoint
-from .config import Config, config_from_dict, config_to_dict
+from .config import Config, ConfigError, config_from_dict, config_to_dict
 from .data import Dataset
 from .kinematics import make_arm
 from .model import adjoint_gradients, build_model, sse_loss
@@ -427,6 +427,11 @@ def load_model(ckpt_path: str | Path, device: str = "cpu", dtype: str | None = N
     info = ck.info
     try:
         cfg = config_from_dict(info["config"])
+    except ConfigError as e:  # e.g. the URDF it names has moved: say so
+        raise CheckpointError(f"{ckpt_path}: the checkpoint's config is not usable here: {e}") from None
+    except (KeyError, TypeError, ValueError) as e:
+        raise CheckpointError(f"{ckpt_path}: checkpoint does not describe a valid model ({e.__class__.__name__})") from None
+    try:
         mc = dict(info["model_config"])
         dt = DTYPES[dtype] if dtype else next(iter(ck.model.values())).dtype
         # cast before loading: load_state_dict copies into the existing
