@@ -263,6 +263,13 @@ def _eval_rows(rep: dict) -> list:
     if em and em["median_in_region_m"] is not None:
         outside = f"{em['median_outside_region_m']:.3g}" if em["median_outside_region_m"] is not None else "-"
         rows.append(("error map z = 0: median in / outside trained region (m)", f"{em['median_in_region_m']:.3g} / {outside}"))
+    oe = rep.get("orientation_error_deg")
+    if oe:
+        rows.append(("orientation error test median / p95 / max (deg)", f"{oe['median']:.3g} / {oe['p95']:.3g} / {oe['max']:.3g}"))
+    if "joint_limit_violations" in rep:
+        rows.append(("points outside the joint limits (test)", rep["joint_limit_violations"]))
+    if rep.get("skipped"):
+        rows.append(("skipped (planar-only experiments)", ", ".join(rep["skipped"])))
     line = rep["tracking"].get("line")
     if line and "skipped" in line:
         rows.append(("E2 line", "skipped (see the warning)"))

@@ -1,7 +1,10 @@
 """Target files in and result files out, for `mnn solve --input FILE --out FILE`.
 
-Input: ``.npy`` (a (B, 2) or (B, 2 + r) float array) or ``.csv`` / ``.txt``
-(comma-separated rows x1, x2[, z_1..z_r]). A CSV header is a first row in
+Input: ``.npy`` (a (B, k) or (B, k + r) float array) or ``.csv`` / ``.txt``
+(comma-separated rows), k task columns then optionally z_1..z_r (default 0):
+planar arms x1, x2; URDF position tasks x, y, z; pose tasks x, y, z, qw, qx,
+qy, qz (a unit quaternion, w first), converted to the network's orientation
+code (R[:, 0], R[:, 1]). A CSV header is a first row in
 which no field is a number; any other field that is not a number is an error
 naming its line and column, so no row is ever dropped: output row i answers
 input row i (its ``index``).
@@ -22,7 +25,7 @@ import numpy as np
 
 from cli.common import UsageFailure
 
-__all__ = ["OUT_SUFFIXES", "read_targets", "records", "write_results"]
+__all__ = ["OUT_SUFFIXES", "read_targets", "records", "row_layout", "to_code", "write_results"]
 
 OUT_SUFFIXES = (".npz", ".csv", ".json")
 
@@ -57,8 +60,33 @@ def _read_csv(path: Path) -> np.ndarray:
     return data
 
 
-def read_targets(path: Path, r: int):
-    """(x (B, 2), z (B, r)) from a .npy or .csv file of rows x1, x2[, z_1..z_r]."""
+def row_layout(arm) -> tuple[int, str]:
+    """(task columns, their names) of one input row for this arm."""
+    return {"planar": (2, "x1, x2"), "position": (3, "x, y, z"), "pose": (7, "x, y, z, qw, qx, qy, qz")}[arm.task]
+
+
+def to_code(arm, task_cols: np.ndarray, where: str = "row") -> np.ndarray:
+    """Task columns -> the network's task code: a pose row's unit quaternion
+    (w, x, y, z) becomes R[:, 0], R[:, 1]; other tasks are unchanged."""
+    if arm is None or arm.task != "pose":
+        return task_cols
+    import torch
+
+    from mnn_torch.kinematics import pose_code, quat_to_rotation
+
+    quat = task_cols[:, 3:7]
+    norm = np.linalg.norm(quat, axis=1)
+    bad = np.flatnonzero(np.abs(norm - 1.0) > 1e-6)
+    if bad.size:
+        raise UsageFailure(f"{where} {int(bad[0])}: the quaternion (qw, qx, qy, qz) must have unit norm, got |q| = {norm[bad[0]]:.6g}")
+    R = quat_to_rotation(torch.as_tensor(quat, dtype=torch.float64))
+    return pose_code(torch.as_tensor(task_cols[:, :3], dtype=torch.float64), R).numpy()
+
+
+def read_targets(path: Path, r: int, arm=None):
+    """(x (B, x_dim), z (B, r)) from a .npy or .csv file of rows: planar
+    x1, x2; position x, y, z; pose x, y, z, qw, qx, qy, qz; then optionally
+    z_1..z_r (default 0). Pose rows are converted to the network's code."""
     if not path.exists():
         raise UsageFailure(f"{path}: input file not found")
     if path.is_dir():
@@ -78,14 +106,19 @@ def read_targets(path: Path, r: int):
         raise UsageFailure(f"{path}: unsupported input type {suffix!r}; use .npy or .csv")
     if data.ndim == 1:
         data = data[None, :]
-    if data.ndim != 2 or data.shape[1] not in (2, 2 + r) or data.shape[0] == 0:
-        raise UsageFailure(f"{path}: expected rows of 2 (x1, x2) or {2 + r} (x1, x2, z) columns, got shape {data.shape}")
+    k, names = row_layout(arm) if arm is not None else (2, "x1, x2")
+    if data.ndim != 2 or data.shape[1] not in (k, k + r) or data.shape[0] == 0:
+        raise UsageFailure(f"{path}: expected rows of {k} ({names}) or {k + r} ({names}, z_1..z_{r}) columns, got shape {data.shape}")
     bad = ~np.isfinite(data).all(1)
     if bad.any():
         i = int(np.flatnonzero(bad)[0])
         raise UsageFailure(f"{path}: row {i} is not finite ({int(bad.sum())} bad rows): {data[i].tolist()}")
-    x = data[:, :2]
-    z = data[:, 2:] if data.shape[1] > 2 else np.zeros((len(data), r))
+    x = data[:, :k]
+    z = data[:, k:] if data.shape[1] > k else np.zeros((len(data), r))
+    try:
+        x = to_code(arm, x)
+    except UsageFailure as e:
+        raise UsageFailure(f"{path}: {e}") from None
     return x, z
 
 
@@ -118,7 +151,7 @@ def write_results(path: Path, x: np.ndarray, z: np.ndarray, arrays: dict, summar
         n, r = arrays["q"].shape[1], z.shape[1]
         cols = ["position_error", "z_error", "residual", "status", "in_domain", "reachable", "iterations"]
         cols = [c for c in cols if c in arrays]
-        header = ["index", "x1", "x2", *[f"z{j + 1}" for j in range(r)], *[f"q{j + 1}" for j in range(n)],
+        header = ["index", *[f"x{j + 1}" for j in range(x.shape[1])], *[f"z{j + 1}" for j in range(r)], *[f"q{j + 1}" for j in range(n)],
                   *["position_error_m" if c == "position_error" else c for c in cols]]
 
         def write(f):

@@ -133,7 +133,7 @@ def _check_payload(path: Path, payload: Any) -> Checkpoint:
 
 def load_model(ckpt_path: str | Path, device: str = "cpu", dtype: str | None = None):
     """Rebuild the trained network from a checkpoint alone. Returns (model, info, cfg)."""
-    from .config import config_from_dict
+    from .config import ConfigError, config_from_dict
     from .model import DTYPES, build_model
 
     if dtype is not None and dtype not in DTYPES:
@@ -142,6 +142,11 @@ def load_model(ckpt_path: str | Path, device: str = "cpu", dtype: str | None = N
     info = ck.info
     try:
         cfg = config_from_dict(info["config"])
+    except ConfigError as e:  # e.g. the URDF it names has moved: say so
+        raise CheckpointError(f"{ckpt_path}: the checkpoint's config is not usable here: {e}") from None
+    except (KeyError, TypeError, ValueError) as e:
+        raise not_readable(ckpt_path, f"does not describe a valid model: {e.__class__.__name__}") from None
+    try:
         mc = dict(info["model_config"])
         dt = DTYPES[dtype] if dtype else next(iter(ck.model.values())).dtype
         # cast before loading: load_state_dict copies into the existing

@@ -12,6 +12,12 @@ Definitions used in every report:
   learning set interval"), whichever ``data.test_region`` trained with.
 - joint RMS error: sqrt(mean over points and joints of (q_hat - q)^2), rad.
 - position error: |x - f(q_hat)| per point, metres (the arm's fk).
+- spatial arms (URDF): position error |p_d - p(q_hat)| (m); pose tasks also
+  the orientation error, the rotation angle between R_d and R(q_hat)
+  (degrees, from |R_d - R|_F, accurate at small angles);
+  ``joint_limit_violations``: points whose q_hat has a joint outside its
+  limits. The E2 line and E3 control experiments are planar (the paper's
+  arm): for a spatial checkpoint they are skipped and listed in ``skipped``.
 - |z| at the outputs: |g(q_hat; q0)| with the dataset's q0 for that point;
   z error: |g(q_hat; q0) - z| against the z the input asked for (half the
   test paths ask for z != 0, so |z| alone mixes request and error).
@@ -35,30 +41,43 @@ from .checkpoint import CheckpointError, load_model
 from .config import Config, ConfigError, config_from_dict, config_to_dict, validate
 from .data import Dataset, build_datasets, load_dataset
 from .io import write_json
-from .kinematics import PlanarArm
+from .kinematics import Kinematics, PlanarArm, make_arm
 from .model import sse_loss
 
 __all__ = ["point_metrics", "line_tracking", "evaluate_checkpoint", "network_ik"]
 
 
-def point_metrics(arm: PlanarArm, inputs: np.ndarray, targets: np.ndarray, q0: np.ndarray, q_hat: np.ndarray) -> dict:
-    """Per-set metrics of predictions ``q_hat`` (K, n) against ``targets`` (K, n)."""
+def _stats(v: np.ndarray) -> dict:
+    return {"median": float(np.median(v)), "p95": float(np.percentile(v, 95)), "max": float(v.max())}
+
+
+def point_metrics(arm: Kinematics, inputs: np.ndarray, targets: np.ndarray, q0: np.ndarray, q_hat: np.ndarray) -> dict:
+    """Per-set metrics of predictions ``q_hat`` (K, n) against ``targets`` (K, n).
+
+    ``inputs`` (K, x_dim + r): the task coordinates then z."""
     qh = torch.as_tensor(q_hat, dtype=torch.float64)
-    F = arm.extended(qh, torch.as_tensor(q0, dtype=torch.float64)).numpy()  # (f, g) at q_hat
-    pos = np.linalg.norm(inputs[:, :2] - F[:, :2], axis=1)
-    z = F[:, 2:]
-    z_err = np.abs(z - inputs[:, 2:]).max(1)
+    q0t = torch.as_tensor(q0, dtype=torch.float64)
+    xd = arm.x_dim
+    extra = {}
+    if arm.task == "planar":
+        F = arm.extended(qh, q0t).numpy()  # (f, g) at q_hat
+        pos = np.linalg.norm(inputs[:, :2] - F[:, :2], axis=1)
+        z = F[:, 2:]
+    else:
+        errs = arm.task_errors(qh, torch.as_tensor(inputs[:, :xd], dtype=torch.float64))
+        pos = errs["position"].numpy()
+        z = arm.constraint(qh, q0t).numpy()
+        if "orientation" in errs:
+            extra["orientation_error_deg"] = _stats(np.degrees(errs["orientation"].numpy()))
+        extra["joint_limit_violations"] = int((~arm.within_limits(qh)).sum())
+    z_err = np.abs(z - inputs[:, xd:]).max(1)
     err = q_hat - targets
-    return {
+    return {**extra,
         "points": int(len(targets)),
         "sse": float(sse_loss(qh, torch.as_tensor(targets, dtype=torch.float64))),
         "joint_rms_rad": float(np.sqrt((err**2).mean())),
         "joint_max_rad": float(np.abs(err).max()),
-        "position_error_m": {
-            "median": float(np.median(pos)),
-            "p95": float(np.percentile(pos, 95)),
-            "max": float(pos.max()),
-        },
+        "position_error_m": _stats(pos),
         "abs_z": {"median": float(np.median(np.abs(z))), "max": float(np.abs(z).max())},
         "z_error": {"median": float(np.median(z_err)), "max": float(z_err.max())},
     }
@@ -171,7 +190,7 @@ def _datasets_for(cfg: Config, info: dict, data_dir: Optional[Path]):
         if have != want_arm:
             diff = "; ".join(f"{k} {have.get(k)} vs {want_arm.get(k)}" for k in sorted(set(have) | set(want_arm)) if have.get(k) != want_arm.get(k))
             raise CheckpointError(
-                f"the dataset's arm {have.get('lengths')} does not match the checkpoint's arm {want_arm.get('lengths')} ({diff}, dataset vs checkpoint)"
+                f"the dataset's arm {have.get('lengths', have.get('urdf'))} does not match the checkpoint's arm {want_arm.get('lengths', want_arm.get('urdf'))} ({diff}, dataset vs checkpoint)"
             )
         for key in ("q0_mode", "home"):
             if key in trained_on and ds.meta.get(key) != trained_on[key]:
@@ -211,10 +230,13 @@ def evaluate_checkpoint(
     """
     model, info, cfg = load_model(ckpt, device=device)
     cfg = _with_control_overrides(cfg, plant, compensation)
-    arm = PlanarArm.from_config(cfg.arm)
+    arm = make_arm(cfg.arm)
     train_ds, test_ds = _datasets_for(cfg, info, Path(data_dir) if data_dir else None)
+    planar = arm.task == "planar"
     sets = {test_ds.meta.get("test_region", "inside"): test_ds}
-    for region in ("inside", "outside"):
+    # the outside band is a widened sector: planar arms only (a URDF arm's
+    # box region has no outside reading yet)
+    for region in ("inside", "outside") if planar else ():
         if region not in sets:
             sets[region] = _test_set(cfg, region)
     test_ds = sets["inside"]
@@ -222,8 +244,9 @@ def evaluate_checkpoint(
     q_test = predict(model, cfg, test_ds)
     tr = point_metrics(arm, train_ds.inputs, train_ds.targets, train_ds.q0, q_train)
     te = point_metrics(arm, test_ds.inputs, test_ds.targets, test_ds.q0, q_test)
-    out_ds = sets["outside"]
-    to = point_metrics(arm, out_ds.inputs, out_ds.targets, out_ds.q0, predict(model, cfg, out_ds))
+    out_ds = sets.get("outside")
+    empty = {"sse": None, "points": 0, "position_error_m": None, "joint_rms_rad": None}
+    to = point_metrics(arm, out_ds.inputs, out_ds.targets, out_ds.q0, predict(model, cfg, out_ds)) if out_ds is not None else empty
     report = {
         "checkpoint": str(ckpt),
         "name": cfg.name,
@@ -243,34 +266,46 @@ def evaluate_checkpoint(
         "iteration": info.get("iteration"),
         "model": info.get("model_config"),
         "q0_mode": cfg.data.q0_mode,
+        "task": arm.task,
         "tracking": {},
+        "skipped": [],
         "plots": [],
     }
+    for key in ("orientation_error_deg", "joint_limit_violations"):
+        if key in te:
+            report[key] = te[key]
+    if "joint_limit_violations" in tr:
+        report["joint_limit_violations_train"] = tr["joint_limit_violations"]
     out = Path(out_dir) if out_dir is not None else None
     if out is not None:
         out.mkdir(parents=True, exist_ok=True)
     home = train_ds.meta["home"]
-    from .plots import run_title
+    title, skip = "", None
+    if arm.task != "planar":
+        # E2 (line) and E3 (controllers) are the paper's planar experiments.
+        report["skipped"] = [k for k, v in (("line", cfg.eval.line), ("control", cfg.eval.control)) if v is not None]
+    else:
+        from .plots import run_title
 
-    title = run_title(cfg.name, arm.lengths)
-    region = train_ds.meta.get("region")
-    grid = error_map(model, arm)
-    inside = _in_sector(region, grid[0], grid[1]) if region else np.isfinite(grid[2])
-    e = grid[2]
-    report["error_map"] = {
-        "grid": int(len(grid[0])),
-        "median_in_region_m": float(np.nanmedian(e[inside])) if inside.any() else None,
-        "max_in_region_m": float(np.nanmax(e[inside])) if inside.any() else None,
-        "median_outside_region_m": float(np.nanmedian(e[~inside & np.isfinite(e)])) if (~inside & np.isfinite(e)).any() else None,
-    }
-    if out is not None and plots:
-        from .plots import plot_error_map
+        title = run_title(cfg.name, arm.lengths)
+        region = train_ds.meta.get("region")
+        grid = error_map(model, arm)
+        inside = _in_sector(region, grid[0], grid[1]) if region else np.isfinite(grid[2])
+        e = grid[2]
+        report["error_map"] = {
+            "grid": int(len(grid[0])),
+            "median_in_region_m": float(np.nanmedian(e[inside])) if inside.any() else None,
+            "max_in_region_m": float(np.nanmax(e[inside])) if inside.any() else None,
+            "median_outside_region_m": float(np.nanmedian(e[~inside & np.isfinite(e)])) if (~inside & np.isfinite(e)).any() else None,
+        }
+        if out is not None and plots:
+            from .plots import plot_error_map
 
-        report["plots"].append(str(plot_error_map(*grid, out / "fig_error_map.png", reach=arm.reach(), region=region, title=title)))
-    skip = line_outside_reach(cfg, arm) if cfg.eval.line is not None else None
+            report["plots"].append(str(plot_error_map(*grid, out / "fig_error_map.png", reach=arm.reach(), region=region, title=title)))
+        skip = line_outside_reach(cfg, arm) if cfg.eval.line is not None else None
     if skip is not None:
         report["tracking"]["line"] = {"skipped": skip}
-    elif cfg.eval.line is not None:
+    elif arm.task == "planar" and cfg.eval.line is not None:
         lt = line_tracking(model, cfg, home, cfg.data.q0_mode)
         report["tracking"]["line"] = {"neural": lt["metrics"]}
         if out is not None and plots:
@@ -279,7 +314,7 @@ def evaluate_checkpoint(
             along = np.linalg.norm(lt["x_d"] - lt["x_d"][0], axis=1)  # position along the line (m)
             report["plots"].append(str(plot_tracking(lt["e"][:, 0], lt["e"][:, 1], lt["z"], out / "fig5_tracking.png", s=along, title=title)))
             report["plots"].append(str(plot_postures(arm, lt["q"], lt["x_d"], out / "fig5_postures.png", s=along, title=title)))
-    if control and cfg.eval.control is not None:
+    if control and cfg.eval.control is not None and arm.task == "planar":
         report["tracking"].update(_control_cases(model, cfg, arm, home, out if plots else None, report, title, animate and out is not None))
     if out is not None:
         write_json(out / "eval.json", report)

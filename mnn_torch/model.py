@@ -473,22 +473,24 @@ def build_model(kind: str, **kwargs: Any) -> nn.Module:
     return _KINDS[kind](**kwargs)
 
 
-def make_model(cfg: Any, n: int) -> nn.Module:
-    """The network of ``cfg.model`` (a :class:`mnn_torch.config.Config`) for an
-    n-joint arm: inputs (x, z), outputs q, both of size n."""
+def make_model(cfg: Any, n_in: int, n_out: Optional[int] = None) -> nn.Module:
+    """The network of ``cfg.model`` (a :class:`mnn_torch.config.Config`):
+    inputs (x, z), outputs q. n_in = x_dim + r (planar and position: n; pose:
+    n + 3), n_out = n (default ``n_in``, the planar and position case)."""
     m = cfg.model
+    n_out = n_in if n_out is None else n_out
     if m.kind == "mnn":
         return build_model(
             "mnn",
-            n_in=n,
+            n_in=n_in,
             hidden=list(m.hidden),
-            n_out=n,
+            n_out=n_out,
             memory_delay=m.memory_delay,
             direct_input=m.direct_input,
             init_range=m.init_range,
             output_memory=m.output_memory,
         )
-    return build_model("mlp", n_in=n, hidden=list(m.hidden), n_out=n, init_range=m.init_range)
+    return build_model("mlp", n_in=n_in, hidden=list(m.hidden), n_out=n_out, init_range=m.init_range)
 
 
 def sse_loss(y: Tensor, y_target: Tensor, mask: Optional[Tensor] = None) -> Tensor:

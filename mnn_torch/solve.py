@@ -43,7 +43,16 @@ With ``refine`` such targets are retried once from q0, as a cold solve would
 (``fallback=True``, the default; ``SolveOutput.fallback`` marks them), so the
 network's branch is kept wherever its start converges.
 
-Targets outside the workspace annulus [r_min, r_max], or (with ``refine``)
+Spatial (URDF) arms (paper.md section 5) work the same way: x is the task
+code (position x, y, z; pose x, y, z, R[:, 0], R[:, 1]), the residual is
+``arm.extended_residual`` (task error, for a pose (p - p_d, log(R_d^T R)),
+then g - z) and Newton keeps every joint inside its limits. There is no
+closed-form workspace: a spatial target is ``reachable`` when (with
+``refine``) Newton converges to ``tol`` inside the joint limits, or (without)
+when the network's q is inside them; ``nearest`` is the task code the
+returned q reaches (fk(q)).
+
+Planar targets outside the workspace annulus [r_min, r_max], or (with ``refine``)
 where Newton does not reach ``tol`` from either start, are reported ``reachable=False``; they
 still get a finite q (with ``refine``, the solution at the nearest reachable
 point when that one converges), the residual |F(q; q0) - (x, z)| against the
@@ -53,6 +62,7 @@ done in chunks of ``chunk`` targets, so memory beyond the outputs is bounded.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Optional
@@ -62,7 +72,7 @@ import torch
 from torch import Tensor, nn
 
 from .data import default_home
-from .kinematics import PlanarArm
+from .kinematics import Kinematics, make_arm
 from .model import MNN, StaticMLP
 from .solvers import nearest_reachable, solve_extended
 
@@ -112,8 +122,8 @@ class SolveOutput:
     residual: (B,) float64 |F(q; q0) - (x, z)|, against the requested target;
     reachable: (B,) bool, inside the annulus and (with refine) converged to tol;
     iterations: (B,) int64 Newton iterations (0 without refine);
-    nearest: (B, 2) float64 nearest reachable point (the target itself when it
-        lies in the annulus);
+    nearest: (B, x_dim) float64 nearest reachable point (planar: the target
+        itself when it lies in the annulus; spatial: fk(q), what q reaches);
     fallback: (B,) bool, q comes from the cold retry from q0, not from the
         network's start (refine only; see :func:`solve`);
     position_error: (B,) float64 |f(q) - x| (m);
@@ -207,9 +217,13 @@ def _as_rows(name: str, value: Any, width: int, batch: Optional[int], device) ->
     return t
 
 
+def _default_home(arm: Kinematics) -> list:
+    return default_home(arm.n) if arm.task == "planar" else [float(v) for v in arm.home_default()]
+
+
 def solve(
     model: nn.Module,
-    arm: PlanarArm,
+    arm: Kinematics,
     x: Any,
     z: Any = None,
     q0: Any = None,
@@ -231,10 +245,12 @@ def solve(
     Args:
         model: trained network, inputs (x1, x2, z), outputs q (raw units).
         arm: the arm it was trained for.
-        x: (B, 2) end-effector targets (array-like), finite.
-        z: (B, n-2) or (n-2,) constraint values; default 0 (phi optimal).
+        x: (B, x_dim) task targets (array-like), finite: planar (x1, x2),
+            position (x, y, z), pose (x, y, z, R[:, 0], R[:, 1]).
+        z: (B, r) or (r,) constraint values; default 0 (phi optimal).
         q0: (B, n) or (n,) reference posture of phi; default the arm's
-            :func:`default_home` (use :class:`Solver` to get the checkpoint's).
+            :func:`default_home` (spatial: the centre of the joint ranges;
+            use :class:`Solver` to get the checkpoint's).
         refine: warm-start :func:`solve_extended` (float64) from the network's
             q and solve F(q; q0) = (x, z) to ``tol``.
         tol: convergence threshold on |F(q; q0) - (x, z)| for ``refine``.
@@ -255,12 +271,13 @@ def solve(
     if not tol > 0:
         raise ValueError(f"tol must be > 0, got {tol!r}")
     device = _model_param(model).device
-    x = _as_rows("x", x, 2, None, device)
+    x = _as_rows("x", x, arm.x_dim, None, device)
     B, n, r = x.shape[0], arm.n, arm.r
     z = torch.zeros(B, r, dtype=torch.float64, device=device) if z is None else _as_rows("z", z, r, B, device)
     if q0 is None:
-        q0 = default_home(n)
+        q0 = _default_home(arm)
     q0 = _as_rows("q0", q0, n, B, device)
+    planar = arm.task == "planar"
 
     # The network pass runs in fixed blocks of NET_BLOCK targets whatever
     # ``chunk`` is: vectorised kernels round the tail of a tensor differently
@@ -274,7 +291,7 @@ def solve(
     res_out = torch.empty(B, dtype=torch.float64, device=device)
     ok_out = torch.empty(B, dtype=torch.bool, device=device)
     it_out = torch.zeros(B, dtype=torch.int64, device=device)
-    near_out = torch.empty(B, 2, dtype=torch.float64, device=device)
+    near_out = torch.empty(B, arm.x_dim, dtype=torch.float64, device=device)
     fb_out = torch.zeros(B, dtype=torch.bool, device=device)
     st_out = torch.zeros(B, dtype=torch.int64, device=device)
     pos_out = torch.empty(B, dtype=torch.float64, device=device)
@@ -282,9 +299,13 @@ def solve(
     for s in range(0, B, chunk):
         sl = slice(s, min(s + chunk, B))
         xs, zs, q0s, q = x[sl], z[sl], q0[sl], q_out[sl]
-        inside = arm.boundary_distance(xs) >= 0
-        near = torch.where(inside[:, None], xs, nearest_reachable(arm, xs))
-        ok = inside
+        if planar:
+            inside = arm.boundary_distance(xs) >= 0
+            near = torch.where(inside[:, None], xs, nearest_reachable(arm, xs))
+        else:  # no closed-form workspace: Newton (or the limits) decides
+            inside = torch.ones(xs.shape[0], dtype=torch.bool, device=device)
+            near = xs
+        ok = inside if planar else arm.within_limits(q)
         if refine:
             # Out-of-reach targets are solved at their nearest point: the
             # closest the arm can get, still reported unreachable.
@@ -311,10 +332,16 @@ def solve(
                 zero = solve_extended(arm, xs[failed], q0s[failed], q0=q0s[failed], z=torch.zeros_like(zs[failed]), tol=tol, max_iter=max_iter)
                 st_out[s + failed] = torch.where(zero.converged, STATUS.index("z_not_attained"), STATUS.index("not_converged"))
         st_out[sl] = torch.where(inside, st_out[sl], STATUS.index("unreachable"))
-        F = arm.extended(q, q0s) - torch.cat([xs, zs], -1)
+        if planar:
+            F = arm.extended(q, q0s) - torch.cat([xs, zs], -1)
+        else:
+            # (task error: position, then for pose log(R_d^T R); then g - z)
+            F = arm.extended_residual(q, q0s, xs, zs)
+            F = torch.where(torch.isfinite(F), F, torch.full_like(F, math.inf))
+            near = arm.fk(q)
         res_out[sl] = torch.linalg.vector_norm(F, dim=-1)
-        pos_out[sl] = torch.linalg.vector_norm(F[:, :2], dim=-1)
-        zerr_out[sl] = F[:, 2:].abs().amax(-1)
+        pos_out[sl] = torch.linalg.vector_norm(F[:, : min(arm.m, 3)], dim=-1)
+        zerr_out[sl] = F[:, arm.m :].abs().amax(-1) if arm.r else torch.zeros_like(res_out[sl])
         ok_out[sl] = ok
         near_out[sl] = near
     return SolveOutput(
@@ -332,10 +359,10 @@ class Solver:
     (None when built directly). ``mnn_torch.load(ckpt)`` returns one.
     """
 
-    def __init__(self, model: nn.Module, arm: PlanarArm, home=None, info: Optional[dict] = None, cfg=None, domain: Optional[dict] = None):
+    def __init__(self, model: nn.Module, arm: Kinematics, home=None, info: Optional[dict] = None, cfg=None, domain: Optional[dict] = None):
         self.model = model
         self.arm = arm
-        self.home = torch.as_tensor(default_home(arm.n) if home is None else home, dtype=torch.float64)
+        self.home = torch.as_tensor(_default_home(arm) if home is None else home, dtype=torch.float64)
         if self.home.shape != (arm.n,):
             raise ValueError(f"home must have {arm.n} entries, got {tuple(self.home.shape)}")
         self.info = info
@@ -343,18 +370,32 @@ class Solver:
         self.domain = domain
 
     def in_domain(self, x: Any, z: Any = None) -> Tensor:
-        """(B,) bool: x (B, 2) inside the trained region and every z (B, r) in the
-        trained z range. All True when the solver knows no domain."""
-        from .data import Sector
+        """(B,) bool: x (B, x_dim) inside the trained region (planar: the
+        sector; URDF arms: the box and, for pose tasks, the orientation cone
+        around the home orientation) and every z (B, r) in the trained z
+        range. All True when the solver knows no domain."""
+        from .data import Box, Sector
 
-        x = _as_rows("x", x, 2, None, "cpu")
+        x = _as_rows("x", x, self.arm.x_dim, None, "cpu")
         z = torch.zeros(len(x), self.arm.r, dtype=torch.float64) if z is None else _as_rows("z", z, self.arm.r, len(x), "cpu")
         if self.domain is None:
             return torch.ones(len(x), dtype=torch.bool)
         reg = self.domain["region"]
-        sector = Sector(reg["r_min"], reg["r_max"], np.radians(reg["angle_min_deg"]), np.radians(reg["angle_max_deg"]))
         lo, hi = self.domain["z_range"]
-        inside = torch.as_tensor(sector.contains(x.numpy()))
+        if reg.get("kind", "sector") == "box":
+            box = Box(np.asarray(reg["center"], dtype=np.float64), np.asarray(reg["half_size"], dtype=np.float64))
+            inside = box.contains(x[:, :3].numpy())
+            if self.arm.task == "pose" and reg.get("max_angle_deg") is not None:
+                from .kinematics import code_rotation
+
+                R = code_rotation(x[:, 3:9]).numpy()
+                R_home = code_rotation(self.arm.fk(self.home)[3:9]).numpy()
+                box = Box(box.center, box.half, R_home, np.radians(reg["max_angle_deg"]))
+                inside = inside & box.contains_rotation(R)
+            inside = torch.as_tensor(inside)
+        else:
+            sector = Sector(reg["r_min"], reg["r_max"], np.radians(reg["angle_min_deg"]), np.radians(reg["angle_max_deg"]))
+            inside = torch.as_tensor(sector.contains(x.numpy()))
         return inside & ((z >= lo) & (z <= hi)).all(-1)
 
     def solve(self, x: Any, z: Any = None, refine: bool = False, q0: Any = None, **kwargs) -> SolveOutput:
@@ -416,7 +457,7 @@ def load_solver(ckpt: str | Path, device: str = "cpu", dtype: Optional[str] = No
     from .checkpoint import load_model
 
     model, info, cfg = load_model(ckpt, device=device, dtype=dtype)
-    arm = PlanarArm.from_config(cfg.arm)
+    arm = make_arm(cfg.arm)
     meta = info.get("dataset", {}).get("train", {}) or {}
     home = meta.get("home") or cfg.data.home
     domain = {"region": meta["region"], "z_range": meta["z_range"]} if "region" in meta and "z_range" in meta else None

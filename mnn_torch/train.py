@@ -47,6 +47,7 @@ import torch
 from .checkpoint import Checkpoint, CheckpointError, load_checkpoint, save_checkpoint
 from .config import Config, config_from_dict, config_to_dict
 from .data import Dataset
+from .kinematics import make_arm
 from .io import TEMP_GLOB, atomic_write, write_json
 from .distributed import SINGLE, Comm, fetch_for_all, shard_dataset
 from .model import DTYPES, adjoint_gradients, make_model, sse_loss
@@ -145,12 +146,18 @@ class _Trainer:
         self.dtype = DTYPES[t.dtype]
         self.device = _resolve_device(t.device)
         n = train_ds.targets.shape[1]
-        if len(cfg.arm.lengths) != n or train_ds.meta.get("arm", {}).get("lengths") != list(cfg.arm.lengths):
-            raise TrainError("the dataset was built for another arm than the config's arm.lengths")
+        n_in = train_ds.inputs.shape[1]
+        if cfg.arm.urdf is None:
+            if len(cfg.arm.lengths) != n or train_ds.meta.get("arm", {}).get("lengths") != list(cfg.arm.lengths):
+                raise TrainError("the dataset was built for another arm than the config's arm.lengths")
+        else:
+            arm = make_arm(cfg.arm)
+            if train_ds.meta.get("arm") != arm.to_dict() or n != arm.n or n_in != arm.x_dim + arm.r:
+                raise TrainError("the dataset was built for another arm than the config's arm (urdf, tip_link, task, weights)")
         torch.manual_seed(t.seed)
         # cast first, so the normalisation statistics are stored in the training
         # dtype (not rounded to float32 and overflowing above 3e38).
-        self.model = make_model(cfg, n).to(device=self.device, dtype=self.dtype)
+        self.model = make_model(cfg, n_in, n).to(device=self.device, dtype=self.dtype)
         try:
             set_normalization(self.model, train_ds)
         except ValueError:
