@@ -388,8 +388,8 @@ class Solver:
             if self.arm.task == "pose" and reg.get("max_angle_deg") is not None:
                 from .kinematics import code_rotation
 
-                R = code_rotation(x[:, 3:9]).numpy()
-                R_home = code_rotation(self.arm.fk(self.home)[3:9]).numpy()
+                R = code_rotation(x[:, :9]).numpy()
+                R_home = code_rotation(self.arm.fk(self.home)).numpy()
                 box = Box(box.center, box.half, R_home, np.radians(reg["max_angle_deg"]))
                 inside = inside & box.contains_rotation(R)
             inside = torch.as_tensor(inside)

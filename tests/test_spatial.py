@@ -23,6 +23,7 @@ from scipy.spatial.transform import Rotation
 from cli.main import main
 from mnn_torch.config import ConfigError, config_from_dict, config_to_dict, load_config
 from mnn_torch.data import build_datasets, build_split, load_dataset
+from mnn_torch.export import EXTENSIONS
 from mnn_torch.kinematics import code_rotation, make_arm, pose_code, quat_to_rotation, rotation_angle, rotation_to_quat
 from mnn_torch.robot import SerialChain, panda_urdf_path
 from mnn_torch.solvers import solve_extended
@@ -267,7 +268,7 @@ def test_cli_end_to_end_on_the_tiny_spatial_preset(tmp_path, sets):
 
     # export: the step's input is x_dim + r = 10 wide
     for fmt in ("numpy", "onnx"):
-        code, out, err = call(["export", run / "best.ckpt", "--format", fmt, "--out", tmp_path / f"m.{fmt}", "--json"])
+        code, out, err = call(["export", run / "best.ckpt", "--format", fmt, "--out", tmp_path / ("m" + EXTENSIONS[fmt][0]), "--json"])
         assert code == 0, err
         info = json.loads(out)
         assert info["shapes"]["u"] == ["B", 10] and info["shapes"]["y"] == ["B", 7]
