@@ -44,7 +44,8 @@ Conventions.
   (which PlanarArm keeps). It is computed without n determinants: with s the
   joint left out by partial pivoting of J^T (so J_P is nonsingular wherever
   rank J = m) and P the others, N = N_s [-J_P^-1 J_s ; 1] (rows in joint
-  order), which is the same vector; N_s = (-1)^s det(J_P) from the same LU.
+  order), which is the same vector; B, N_s and every later solve with J_P
+  come from that one LU (see SerialChain._cofactor).
   Measured on 200k uniform Panda postures: max |N_i / N_s| = 2.97, so J_P is
   within a factor 3 of the best choice (the largest cofactor).
 - Null space, r > 1: Baillieul's N = [-J_a^-1 J_b ; I_r] for m fixed primary
@@ -465,8 +466,6 @@ class SerialChain(Kinematics):
         if self.primary_joints is not None:
             self._prim = list(self.primary_joints)
             self._sec = [i for i in range(self.n) if i not in self.primary_joints]
-        # For the cofactor path: P(s) = all joints but s, in order.
-        self._others = torch.tensor([[j for j in range(self.n) if j != s] for s in range(self.n)], dtype=torch.long)
 
     @classmethod
     def from_dict(cls, d: dict, check_sha256: bool = True) -> "SerialChain":
@@ -606,7 +605,9 @@ class SerialChain(Kinematics):
 
     # ------------------------------------------------------------ null space
     def _null(self, J: torch.Tensor):
-        """N (..., n, r) and what dg/dq needs: (P index (..., m), LU, pivots, s or None)."""
+        """N (..., n, r) and the factorisation dg/dq reuses, as functions of it:
+        ``lam(v)`` = J_a^-T v_a (v: (..., n)) and ``inv_rows()`` = J_a^-1 with row b
+        placed at the row of its joint, zeros elsewhere ((..., n, m); cofactor only)."""
         if self.r > 1:
             Ja, Jb = J[..., self._prim], J[..., self._sec]
             LU, piv, _ = torch.linalg.lu_factor_ex(Ja)
@@ -614,46 +615,55 @@ class SerialChain(Kinematics):
             N = J.new_zeros(*J.shape[:-2], self.n, self.r)
             N[..., self._prim, :] = Na
             N[..., self._sec, :] = torch.eye(self.r, dtype=J.dtype, device=J.device)
-            P = torch.tensor(self._prim, device=J.device).expand(*J.shape[:-2], self.m)
-            return N, (P, LU, piv, None)
-        # r == 1: the cofactor vector through the best-conditioned J_P.
-        others = self._others.to(J.device)
+
+            def lam(v):
+                return torch.linalg.lu_solve(LU, piv, v[..., self._prim, None], adjoint=True)[..., 0]
+
+            return N, lam, None
+        return self._cofactor(J)
+
+    def _cofactor(self, J: torch.Tensor):
+        """r = 1 from one partially pivoted LU of J^T (n x m): P^T J^T = [L1; l2^T] U.
+
+        The pivot rows P (in pivot order) give J_P = U^T L1^T, the left-out joint s
+        gives J_s = U^T l2, so B_P = -J_P^-1 J_s = -L1^-T l2 (one unit-triangular
+        solve), and expanding det([J^T, e_s]) = (-1)^swaps det U along its last
+        column gives N_s = (-1)^s det(J without column s) = (-1)^(n-1+swaps) det U.
+        """
+        n, m = self.n, self.m
+        LU, piv, _ = torch.linalg.lu_factor_ex(J.transpose(-1, -2))  # (..., n, m)
         with torch.no_grad():
-            s = self._pivot_joint(J.detach())
-        Bv, LU, piv, P = self._cofactor_direction(J, s, others)
-        diag = torch.diagonal(LU, dim1=-2, dim2=-1)
-        swaps = (piv != torch.arange(1, self.m + 1, device=J.device, dtype=piv.dtype)).sum(-1)
-        det = diag.prod(-1) * (1 - 2 * (swaps % 2)).to(J.dtype)
-        c = det * (1 - 2 * (s % 2)).to(J.dtype)  # N_s = (-1)^s det(J without column s), 0-based s
+            perm = torch.arange(n, device=J.device).expand(*J.shape[:-2], n).clone()
+            for i in range(m):
+                j = (piv[..., i] - 1).long()[..., None]
+                pi = perm[..., i:i + 1].clone()
+                perm[..., i:i + 1] = perm.gather(-1, j)
+                perm.scatter_(-1, j, pi)
+            swaps = (piv != torch.arange(1, m + 1, device=J.device, dtype=piv.dtype)).sum(-1)
+        U = torch.triu(LU[..., :m, :])
+        L1 = LU[..., :m, :]  # unit lower triangle (the diagonal is not read)
+        BP = -torch.linalg.solve_triangular(L1.transpose(-1, -2), LU[..., m, :, None], upper=True, unitriangular=True)[..., 0]
+        detU = torch.diagonal(U, dim1=-2, dim2=-1).prod(-1)
+        Ns = detU * (1 - 2 * ((n - 1 + swaps) % 2)).to(J.dtype)
+        vals = torch.cat([Ns[..., None] * BP, Ns[..., None]], dim=-1)  # in pivot-row order
         # A zero pivot means rank J < m exactly, where every cofactor is 0.
-        singular = det == 0
+        singular = detU == 0
         if bool(singular.any()):
-            Bv = torch.where(singular[..., None], torch.zeros_like(Bv), Bv)
-        N = (c[..., None] * Bv)[..., None]
-        return N, (P, LU, piv, s)
+            vals = torch.where(singular[..., None], torch.zeros_like(vals), vals)
+        N = torch.zeros_like(vals).scatter(-1, perm, vals)[..., None]
+        Pm = perm[..., :m]
 
-    def _pivot_joint(self, J: torch.Tensor) -> torch.Tensor:
-        """The joint left out by partial pivoting of J^T (a nonsingular J_P whenever rank J = m). Returns: (...) long."""
-        _, piv, _ = torch.linalg.lu_factor_ex(J.transpose(-1, -2))
-        perm = torch.arange(self.n, device=J.device).expand(*J.shape[:-2], self.n).clone()
-        for i in range(self.m):
-            j = (piv[..., i] - 1).long()[..., None]
-            pi = perm[..., i:i + 1].clone()
-            pj = perm.gather(-1, j)
-            perm[..., i:i + 1] = pj
-            perm.scatter_(-1, j, pi)
-        return perm[..., self.n - 1]
+        def lam(v):  # J_P^-T v_P = (L1 U)^-1 v_P
+            y = torch.linalg.solve_triangular(L1, torch.gather(v, -1, Pm)[..., None], upper=False, unitriangular=True)
+            return torch.linalg.solve_triangular(U, y, upper=True)[..., 0]
 
-    def _cofactor_direction(self, J, s, others):
-        """B with B_s = 1, B_P = -J_P^-1 J_s (P = joints but s). Returns: B (..., n), LU, piv, P."""
-        P = others[s]  # (..., m)
-        JP = torch.gather(J, -1, P[..., None, :].expand(*J.shape[:-1], self.m))
-        Js = torch.gather(J, -1, s[..., None, None].expand(*J.shape[:-1], 1))
-        LU, piv, _ = torch.linalg.lu_factor_ex(JP)
-        BP = -torch.linalg.lu_solve(LU, piv, Js)[..., 0]
-        B = torch.ones(*J.shape[:-2], self.n, dtype=J.dtype, device=J.device)
-        B = B.scatter(-1, P, BP)
-        return B, LU, piv, P
+        def inv_rows():  # J_P^-1 = L1^-T U^-T, row b -> joint P_b
+            eye = torch.eye(m, dtype=J.dtype, device=J.device).expand(*J.shape[:-2], m, m)
+            UiT = torch.linalg.solve_triangular(U.transpose(-1, -2), eye, upper=False)
+            inv = torch.linalg.solve_triangular(L1.transpose(-1, -2), UiT, upper=True, unitriangular=True)
+            return inv.new_zeros(*inv.shape[:-2], n, m).scatter(-2, Pm[..., None].expand(*Pm.shape, m), inv)
+
+        return N, lam, inv_rows
 
     def null_space(self, q: torch.Tensor) -> torch.Tensor:
         """Smooth null-space basis (cofactor for r = 1, Baillieul for r > 1), J N = 0. Returns: (..., n, r)."""
@@ -725,31 +735,31 @@ class SerialChain(Kinematics):
         self._check(q0, "q0")
         pj, z, p_tip, R = self._forward(q)
         Jv = self._jv(pj, z, p_tip)  # (..., n, 3)
-        J = self._jac_from(pj, z, p_tip)
-        N, (P, LU, piv, s) = self._null(J)
+        J = Jv.transpose(-1, -2) if self.task == "position" else torch.cat([Jv, z], -1).transpose(-1, -2)
+        N, lam_fn, inv_rows = self._null(J)
         gphi = self.criterion_grad(q, q0)
         g = (N * gphi[..., :, None]).sum(-2)  # (..., r)
         a = self._const(q.dtype, q.device)["a"]
-        lam = torch.linalg.lu_solve(LU, piv, torch.gather(gphi, -1, P)[..., None], adjoint=True)[..., 0]  # (..., m)
-        # G[i, k] = lam . dJ[:, i]/dq_k = w_i . Jv_k (i <= k), u_i . z_k (i > k), with
-        # w_i = lam_v x z_i and u_i = Jv_i x lam_v (+ z_i x lam_w): two small batched matmuls.
-        lam_v = lam[..., None, :3]
-        u = _cross(Jv, lam_v)
-        if self.task == "pose":
-            u = u + _cross(z, lam[..., None, 3:])
-        up, low = self._masks(q.dtype, q.device)
-        G = (_cross(lam_v, z) @ Jv.transpose(-1, -2)) * up + (u @ z.transpose(-1, -2)) * low
-        dg = N.transpose(-1, -2) * a - N.transpose(-1, -2) @ G
+        lam = lam_fn(gphi)  # (..., m)
         if self.r == 1:
-            # + g tr(J_P^-1 dJ_P/dq_k): mu_i = row of J_P^-1 belonging to joint i (0 for s)
-            eye = torch.eye(self.m, dtype=q.dtype, device=q.device).expand(LU.shape)
-            inv = torch.linalg.lu_solve(LU, piv, eye)
-            mu = inv.new_zeros(*inv.shape[:-2], self.n, self.m).scatter(-2, P[..., None].expand(*P.shape, self.m), inv)
-            dg = dg + g[..., None] * self._contract_hessian(mu[..., None, :], z, Jv)
+            # dg_k = sum_i M_i . dJ[:, i]/dq_k + a_k N_k with M_i = -N_i lam + g mu_i, mu_i the row of
+            # J_P^-1 that belongs to joint i (0 for s): the g mu term is g tr(J_P^-1 dJ_P/dq_k).
+            M = -N * lam[..., None, :] + g[..., None] * inv_rows()  # (..., n, m)
+            dg = self._contract_hessian(M[..., None, :], z, Jv) + N.transpose(-1, -2) * a
             singular = ~torch.isfinite(dg).all(-1).all(-1)
             if bool(singular.any()):  # rank J < m exactly (e.g. a stretched arm): the slow exact path
                 dg = dg.clone()
                 dg[singular] = self._dg_cofactor_by_minors(z[singular], Jv[singular], gphi[singular])
+        else:
+            # G[i, k] = lam . dJ[:, i]/dq_k = w_i . Jv_k (i <= k), u_i . z_k (i > k), with
+            # w_i = lam_v x z_i and u_i = Jv_i x lam_v (+ z_i x lam_w): two small batched matmuls.
+            lam_v = lam[..., None, :3]
+            u = _cross(Jv, lam_v)
+            if self.task == "pose":
+                u = u + _cross(z, lam[..., None, 3:])
+            up, low = self._masks(q.dtype, q.device)
+            G = (_cross(lam_v, z) @ Jv.transpose(-1, -2)) * up + (u @ z.transpose(-1, -2)) * low
+            dg = N.transpose(-1, -2) * a - N.transpose(-1, -2) @ G
         if self.task == "position":
             top = Jv.transpose(-1, -2)
         else:
