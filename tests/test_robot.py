@@ -454,8 +454,9 @@ def test_float32_and_extended_match_the_parts():
     assert torch.equal(F[..., :9], chain.fk(q)) and torch.allclose(F[..., 9:], chain.constraint(q, q0), rtol=0, atol=1e-15)
     F32 = chain.extended(q.float(), q0.float())
     assert F32.dtype == torch.float32 and (F32.double() - F).abs().max() < 1e-4
-    assert torch.allclose(chain.criterion_grad(q, q0),
-                          torch.func.vmap(torch.func.grad(chain.criterion))(q, q0), atol=1e-15)
+    qg = q.clone().requires_grad_(True)
+    (grad,) = torch.autograd.grad(chain.criterion(qg, q0).sum(), qg)
+    assert torch.allclose(chain.criterion_grad(q, q0), grad, rtol=0, atol=1e-15)
 
 
 def test_bench_chain_reports_both_chains_on_a_tiny_batch():
@@ -499,3 +500,27 @@ def test_exactly_singular_posture_gives_zero_cofactor_and_finite_exact_jacobian(
     assert torch.isfinite(JF).all()
     assert float(fd.abs().max()) > 0.05 and (JF[0, 3] - fd).abs().max() < 1e-8
     assert (JF[1] - chain.extended_jacobian(q + 0.3, q0)).abs().max() < 1e-15  # the regular row: the fast path
+
+
+@pytest.mark.parametrize("task", ["position", "pose"])
+def test_every_method_is_batch_first_for_any_leading_shape(task):
+    chain = SerialChain(PANDA, "panda_link8", task=task)
+    q = random_q(chain, 6, seed=14).reshape(2, 3, 7)
+    q0 = torch.tensor(PANDA_HOME, dtype=F64)
+    x = chain.fk(q)
+    outs = {
+        "fk": (x, (2, 3, chain.x_dim)),
+        "jacobian": (chain.jacobian(q), (2, 3, chain.m, 7)),
+        "null_space": (chain.null_space(q), (2, 3, 7, chain.r)),
+        "constraint": (chain.constraint(q, q0), (2, 3, chain.r)),
+        "extended": (chain.extended(q, q0), (2, 3, chain.x_dim + chain.r)),
+        "task_error": (chain.task_error(q, x), (2, 3, chain.m)),
+        "extended_jacobian": (chain.extended_jacobian(q, q0), (2, 3, 7, 7)),
+        "frames": (chain.frames(q), (2, 3, 9, 3)),
+    }
+    for name, (val, shape) in outs.items():
+        assert val.shape == shape, name
+    # element (1, 2) alone, unbatched, gives the same values
+    single = chain.extended_jacobian(q[1, 2], q0)
+    assert (single - outs["extended_jacobian"][0][1, 2]).abs().max() < 1e-14
+    assert (chain.extended(q[1, 2], q0) - outs["extended"][0][1, 2]).abs().max() < 1e-14
