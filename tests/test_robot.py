@@ -524,3 +524,19 @@ def test_every_method_is_batch_first_for_any_leading_shape(task):
     single = chain.extended_jacobian(q[1, 2], q0)
     assert (single - outs["extended_jacobian"][0][1, 2]).abs().max() < 1e-14
     assert (chain.extended(q[1, 2], q0) - outs["extended"][0][1, 2]).abs().max() < 1e-14
+
+
+def test_panda_urdf_loads_in_mujoco_with_the_same_frames_and_limits():
+    import mujoco
+    model = mujoco.MjModel.from_xml_path(str(PANDA))
+    data = mujoco.MjData(model)
+    chain = SerialChain(PANDA, "panda_link8")
+    q = random_q(chain, 3, seed=15)
+    for qq in q:
+        data.qpos[:] = qq.numpy()
+        mujoco.mj_forward(model, data)
+        # MuJoCo fuses link0 into the world and link8 into link7: bodies 1..7 are links 1..7.
+        assert np.abs(data.xpos[1:8] - chain.frames(qq)[1:-1].numpy()).max() < 1e-12
+    lo, hi = chain.joint_limits()
+    assert np.array_equal(model.jnt_range, torch.stack([lo, hi], -1).numpy())
+    assert model.body_mass.sum() > 15.0  # the Gaz et al. masses of links 1-7 (16.06 kg)
