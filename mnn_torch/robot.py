@@ -832,9 +832,10 @@ def choose_primary_joints(chain: SerialChain, home: Optional[Sequence[float]] = 
 
     Panda, position task (measured with 1024 postures): around the preset
     home (0, -0.785, 0, -2.356, 0, 1.571, 0.785) +-0.3 rad the best subset is
-    joints (1, 2, 3) (0-based; Franka's joints 2-4): cond median 2.67, max
-    3.01; next (1, 2, 5) 3.02 / 4.11. Around the limits' mid-range +-0.6 rad
-    (this default) it is also (1, 2, 3): 4.34 / 10.88. Joints (0, 1, 2) are
+    joints (1, 2, 3) (0-based; Franka's joints 2-4): cond median 2.67, p95
+    2.91, max 3.01; next (0, 1, 3) 2.72 / 3.05 / 4.22. Around the limits'
+    mid-range +-0.6 rad (this default) it is also (1, 2, 3): 4.34 / 8.13 /
+    10.88, ahead of (0, 1, 3) 4.37 / 8.65 / 38.75. Joints (0, 1, 2) are
     singular everywhere (the shoulder axes meet in one point).
     """
     gen = torch.Generator().manual_seed(seed)
@@ -859,9 +860,12 @@ def bench_chain(batch: int = 100_000, repeats: int = 3, urdf: Optional[str | Pat
 
     Both compute the tip pose and the 6 x n geometric Jacobian (ours: pose task
     ``fk_jacobian``, one pass; pytorch_kinematics: ``forward_kinematics`` +
-    ``jacobian``, as a user calls them). Also: our ``extended_jacobian`` alone.
-    Best of ``repeats``. Returns a dict of rows/s, their ratio and the max FK
-    position difference (m); pytorch_kinematics missing -> its keys are None.
+    ``jacobian``, as a user calls them), and the Jacobian alone (``jacobian``
+    each). Also ours: one Newton step's inputs (``extended_residual_and_jacobian``,
+    pose task, q0 = home_default). Best of ``repeats``, wall clock. Returns a
+    dict of rows/s, the ratios and the max FK position difference (m, the
+    float32 constants of pytorch_kinematics); pytorch_kinematics missing ->
+    its keys are None.
     """
     path = Path(urdf) if urdf is not None else panda_urdf_path()
     chain = SerialChain(path, tip_link, task="pose")
@@ -877,12 +881,15 @@ def bench_chain(batch: int = 100_000, repeats: int = 3, urdf: Optional[str | Pat
             t = min(t, time.perf_counter() - t0)
         return t
 
+    q0 = chain.home_default().expand_as(q)
     with torch.no_grad():
         t_ours = best(lambda: chain.fk_jacobian(q))
-        t_ext = best(lambda: chain.extended_jacobian(q, q))
+        t_ours_j = best(lambda: chain.jacobian(q))
+        t_ext = best(lambda: chain.extended_residual_and_jacobian(q, q0, chain.fk(q0), torch.zeros(chain.r, dtype=q.dtype)))
     out = {"batch": batch, "threads": torch.get_num_threads(), "ours_rows_per_s": batch / t_ours,
-           "ours_extended_jacobian_rows_per_s": batch / t_ext,
-           "pk_rows_per_s": None, "speedup_vs_pk": None, "pk_fk_max_diff_m": None}
+           "ours_jacobian_rows_per_s": batch / t_ours_j, "ours_newton_step_rows_per_s": batch / t_ext,
+           "pk_rows_per_s": None, "pk_jacobian_rows_per_s": None, "speedup_vs_pk": None,
+           "jacobian_speedup_vs_pk": None, "pk_fk_max_diff_m": None}
     try:
         import pytorch_kinematics as pk
     except ImportError:
@@ -890,7 +897,9 @@ def bench_chain(batch: int = 100_000, repeats: int = 3, urdf: Optional[str | Pat
     pkc = pk.build_serial_chain_from_urdf(path.read_bytes(), tip_link).to(dtype=torch.float64)
     with torch.no_grad():
         t_pk = best(lambda: (pkc.forward_kinematics(q), pkc.jacobian(q)))
+        t_pk_j = best(lambda: pkc.jacobian(q))
         p_pk = pkc.forward_kinematics(q).get_matrix()[:, :3, 3]
         diff = float((p_pk - chain.fk_pose(q)[0]).abs().max())
-    out.update(pk_rows_per_s=batch / t_pk, speedup_vs_pk=t_pk / t_ours, pk_fk_max_diff_m=diff)
+    out.update(pk_rows_per_s=batch / t_pk, pk_jacobian_rows_per_s=batch / t_pk_j, speedup_vs_pk=t_pk / t_ours,
+               jacobian_speedup_vs_pk=t_pk_j / t_ours_j, pk_fk_max_diff_m=diff)
     return out
