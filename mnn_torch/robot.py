@@ -631,7 +631,16 @@ class SerialChain(Kinematics):
         column gives N_s = (-1)^s det(J without column s) = (-1)^(n-1+swaps) det U.
         """
         n, m = self.n, self.m
-        LU, piv, _ = torch.linalg.lu_factor_ex(J.transpose(-1, -2))  # (..., n, m)
+        JT = J.transpose(-1, -2)
+        if JT.requires_grad:
+            LU, piv, _ = torch.linalg.lu_factor_ex(JT)  # (..., n, m), differentiable
+        else:
+            # Padded to n x n with a constant column: batched GPU LU kernels take square matrices
+            # only (a tall batch is factorised one matrix at a time), and the first m columns of
+            # the factorisation, all that is used below, do not depend on the extra column.
+            w = torch.arange(1, n + 1, dtype=J.dtype, device=J.device).expand(*JT.shape[:-1])[..., None]
+            LU, piv, _ = torch.linalg.lu_factor_ex(torch.cat([JT, w], dim=-1))
+            LU, piv = LU[..., :m], piv[..., :m]
         with torch.no_grad():
             perm = torch.arange(n, device=J.device).expand(*J.shape[:-2], n).clone()
             for i in range(m):

@@ -540,3 +540,17 @@ def test_panda_urdf_loads_in_mujoco_with_the_same_frames_and_limits():
     lo, hi = chain.joint_limits()
     assert np.array_equal(model.jnt_range, torch.stack([lo, hi], -1).numpy())
     assert model.body_mass.sum() > 15.0  # the Gaz et al. masses of links 1-7 (16.06 kg)
+
+
+@pytest.mark.parametrize("name,task", [("panda", "pose"), ("mixed_sub", "position")])
+def test_cofactor_square_lu_path_equals_the_differentiable_tall_lu_path(name, task):
+    urdf, tip, base = CHAINS[name]
+    chain = SerialChain(urdf, tip, base, task=task)
+    q = random_q(chain, 100, seed=16)
+    q0 = random_q(chain, 100, seed=17)
+    N_fast = chain.null_space(q)  # no grad: the padded square LU
+    qg = q.clone().requires_grad_(True)
+    N_grad = chain.null_space(qg)  # requires grad: the tall LU
+    assert (N_fast - N_grad.detach()).abs().max() < 1e-14
+    JF_grad = chain.extended_jacobian(qg, q0).detach()
+    assert (chain.extended_jacobian(q, q0) - JF_grad).abs().max() < 1e-12
