@@ -749,17 +749,19 @@ class SerialChain(Kinematics):
         gphi = self.criterion_grad(q, q0)
         g = (N * gphi[..., :, None]).sum(-2)  # (..., r)
         a = self._const(q.dtype, q.device)["a"]
-        lam = lam_fn(gphi)  # (..., m)
         if self.r == 1:
             # dg_k = sum_i M_i . dJ[:, i]/dq_k + a_k N_k with M_i = -N_i lam + g mu_i, mu_i the row of
             # J_P^-1 that belongs to joint i (0 for s): the g mu term is g tr(J_P^-1 dJ_P/dq_k).
-            M = -N * lam[..., None, :] + g[..., None] * inv_rows()  # (..., n, m)
+            mu = inv_rows()  # (..., n, m)
+            lam = (mu * gphi[..., :, None]).sum(-2)  # J_P^-T gphi_P
+            M = -N * lam[..., None, :] + g[..., None] * mu
             dg = self._contract_hessian(M[..., None, :], z, Jv) + N.transpose(-1, -2) * a
             singular = ~torch.isfinite(dg).all(-1).all(-1)
             if bool(singular.any()):  # rank J < m exactly (e.g. a stretched arm): the slow exact path
                 dg = dg.clone()
                 dg[singular] = self._dg_cofactor_by_minors(z[singular], Jv[singular], gphi[singular])
         else:
+            lam = lam_fn(gphi)  # (..., m)
             # G[i, k] = lam . dJ[:, i]/dq_k = w_i . Jv_k (i <= k), u_i . z_k (i > k), with
             # w_i = lam_v x z_i and u_i = Jv_i x lam_v (+ z_i x lam_w): two small batched matmuls.
             lam_v = lam[..., None, :3]
