@@ -82,6 +82,7 @@ import torch
 from .kinematics import Kinematics
 
 __all__ = [
+    "PANDA_HOME",
     "URDFError",
     "ChainModel",
     "SerialChain",
@@ -411,6 +412,12 @@ class SerialChain(Kinematics):
             of J_a in Baillieul's basis; default :func:`choose_primary_joints`.
     Raises:
         URDFError (a ValueError) for every bad URDF / chain / option.
+
+    Beyond the Kinematics interface: ``fk_pose`` (p, R), ``frames`` (joint
+    origins for plotting), ``fk_jacobian`` and ``extended_residual_and_jacobian``
+    (one forward pass each, for solvers), ``home_default``, ``joint_names``,
+    ``model`` (the parsed :class:`ChainModel`) and ``from_dict`` (rebuild from
+    ``to_dict``, refusing a URDF whose sha256 changed).
     """
 
     def __init__(
