@@ -554,3 +554,25 @@ def test_cofactor_square_lu_path_equals_the_differentiable_tall_lu_path(name, ta
     assert (N_fast - N_grad.detach()).abs().max() < 1e-14
     JF_grad = chain.extended_jacobian(qg, q0).detach()
     assert (chain.extended_jacobian(q, q0) - JF_grad).abs().max() < 1e-12
+
+
+def test_newton_on_the_pose_task_converges_quadratically():
+    # The pose rows [J_v; R^T J_w] are exact only at zero orientation error; their error is
+    # O(|e|), which keeps Newton quadratic: each residual is at most C times the previous squared.
+    chain = SerialChain(PANDA, "panda_link8", task="pose")
+    q0 = torch.tensor(PANDA_HOME, dtype=F64)
+    gen = torch.Generator().manual_seed(18)
+    q_t = q0 + 0.3 * (2 * torch.rand(64, 7, generator=gen, dtype=F64) - 1)
+    x = chain.fk(q_t)
+    q = q_t + 0.05 * (2 * torch.rand(64, 7, generator=gen, dtype=F64) - 1)
+    z = torch.zeros(1, dtype=F64)
+    norms = []
+    for _ in range(6):
+        res, JF = chain.extended_residual_and_jacobian(q, q0, x, z)
+        norms.append(res.norm(dim=-1))
+        q = q - torch.linalg.solve(JF, res[..., None])[..., 0]
+    norms = torch.stack(norms)
+    assert float(norms[-1].max()) < 1e-12
+    big = norms[:-1] > 1e-7  # above round-off
+    ratio = norms[1:][big] / norms[:-1][big] ** 2
+    assert float(ratio.max()) < 100.0
