@@ -879,8 +879,8 @@ def bench_chain(batch: int = 100_000, repeats: int = 3, urdf: Optional[str | Pat
     Both compute the tip pose and the 6 x n geometric Jacobian (ours: pose task
     ``fk_jacobian``, one pass; pytorch_kinematics: ``forward_kinematics`` +
     ``jacobian``, as a user calls them), and the Jacobian alone (``jacobian``
-    each). Also ours: one Newton step's inputs (``extended_residual_and_jacobian``,
-    pose task, q0 = home_default). Best of ``repeats``, wall clock. Returns a
+    each). Also ours: ``extended_jacobian`` and one Newton step's inputs
+    (``extended_residual_and_jacobian``), pose task, q0 = home_default. Best of ``repeats``, wall clock. Returns a
     dict of rows/s, the ratios and the max FK position difference (m, the
     float32 constants of pytorch_kinematics); pytorch_kinematics missing ->
     its keys are None.
@@ -903,9 +903,11 @@ def bench_chain(batch: int = 100_000, repeats: int = 3, urdf: Optional[str | Pat
     with torch.no_grad():
         t_ours = best(lambda: chain.fk_jacobian(q))
         t_ours_j = best(lambda: chain.jacobian(q))
+        t_extj = best(lambda: chain.extended_jacobian(q, q0))
         t_ext = best(lambda: chain.extended_residual_and_jacobian(q, q0, chain.fk(q0), torch.zeros(chain.r, dtype=q.dtype)))
     out = {"batch": batch, "threads": torch.get_num_threads(), "ours_rows_per_s": batch / t_ours,
-           "ours_jacobian_rows_per_s": batch / t_ours_j, "ours_newton_step_rows_per_s": batch / t_ext,
+           "ours_jacobian_rows_per_s": batch / t_ours_j, "ours_extended_jacobian_rows_per_s": batch / t_extj,
+           "ours_newton_step_rows_per_s": batch / t_ext,
            "pk_rows_per_s": None, "pk_jacobian_rows_per_s": None, "speedup_vs_pk": None,
            "jacobian_speedup_vs_pk": None, "pk_fk_max_diff_m": None}
     try:

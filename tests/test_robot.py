@@ -462,6 +462,7 @@ def test_float32_and_extended_match_the_parts():
 def test_bench_chain_reports_both_chains_on_a_tiny_batch():
     out = bench_chain(batch=64, repeats=1)
     assert out["batch"] == 64 and out["ours_rows_per_s"] > 0 and out["ours_newton_step_rows_per_s"] > 0
+    assert out["ours_extended_jacobian_rows_per_s"] > 0 and out["ours_jacobian_rows_per_s"] > 0
     assert out["pk_rows_per_s"] > 0 and out["pk_fk_max_diff_m"] < 1e-6
 
 
