@@ -577,3 +577,21 @@ def test_newton_on_the_pose_task_converges_quadratically():
     big = norms[:-1] > 1e-7  # above round-off
     ratio = norms[1:][big] / norms[:-1][big] ** 2
     assert float(ratio.max()) < 100.0
+
+
+@pytest.mark.parametrize("joint,words", [
+    ('<joint name="j" type="revolute"><parent link="c"/><child link="d"/><axis xyz="0 0 1"/></joint>', ["'j'", "no <limit>"]),
+    ('<joint name="j" type="revolute"><parent link="c"/><child link="d"/><axis xyz="0 0 0"/>'
+     '<limit lower="-1" upper="1" effort="1" velocity="1"/></joint>', ["'j'", "zero axis"]),
+    ('<joint name="j" type="revolute"><parent link="c"/><child link="d"/><axis xyz="0 0 1"/>'
+     '<limit lower="1" upper="-1" effort="1" velocity="1"/></joint>', ["'j'", "empty range"]),
+    ('<joint name="j" type="revolute"><parent link="c"/><child link="d"/><origin xyz="0 0"/>'
+     '<limit lower="-1" upper="1" effort="1" velocity="1"/></joint>', ["'j'", "origin xyz", "3 numbers"]),
+    ('<joint name="j" type="hinge"><parent link="c"/><child link="d"/></joint>', ["'j'", "unknown type 'hinge'"]),
+    ('<joint name="j" type="revolute"><parent link="c"/><child link="zz"/></joint>', ["'j'", "'zz'", "not a <link>"]),
+])
+def test_malformed_joints_are_one_line_errors_naming_the_joint(tmp_path, joint, words):
+    body = _links("a", "b", "c", "d") + _rev("j1", "a", "b") + _rev("j2", "b", "c") + joint
+    with pytest.raises(URDFError) as e:
+        SerialChain(_write(tmp_path, body), "d")
+    _assert_one_line(e, *words)
