@@ -250,10 +250,10 @@ def _no_file_above(option: str, path: Path) -> None:
 
 def check_out_file(option: str, path: Path, suffixes: tuple) -> None:
     """An output file path: the right extension, not a folder, no file in the way of its folder."""
-    if path.suffix.lower() not in suffixes:
-        raise UsageFailure(f"{option} {path}: must end in {' or '.join(suffixes)}")
     if path.is_dir():
         raise UsageFailure(f"{option} {path}: is a folder; give a file name, e.g. {path / ('out' + suffixes[0])}")
+    if path.suffix.lower() not in suffixes:
+        raise UsageFailure(f"{option} {path}: must end in {' or '.join(suffixes)}")
     _no_file_above(option, path)
 
 
