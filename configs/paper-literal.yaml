@@ -5,8 +5,10 @@
 # W^0 = 0, and the paper's steepest-descent direction with the Goldstein step.
 # It does not reach Table 1: with W^0 = 0 and delay 1 the output at k never
 # sees the input at k, and with q0 = previous the target q depends on the
-# whole path (README ablation: SSE 12.5, SSET 30.5 at 3000 iterations).
-# configs/paper.yaml is the same experiment with the readings that work.
+# whole path. Measured at 3000 iterations (--set train.max_iter=3000):
+# SSE 18.3, SSET 23.7, against 0.102 / 0.0722 for configs/paper.yaml, the same
+# experiment with the readings that work (the ablation's literal row, same
+# q0 and memory readings with L-BFGS directions: 12.5 / 30.5).
 name: paper-literal
 arm:
   lengths: [2.0, 1.0, 0.5]
