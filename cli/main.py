@@ -37,6 +37,7 @@ from cli.common import (
     message,
     print_json,
     progress,
+    sniff,
     table,
 )
 
@@ -119,6 +120,8 @@ def dataset_show(
     """Print a dataset file's metadata as JSON."""
     from mnn_torch.data import load_dataset
 
+    if path.is_file() and sniff(path) == "checkpoint":
+        raise UsageFailure(f"{path}: is a checkpoint, not a dataset file (mnn eval {path} evaluates it)")
     ds = load_dataset(path)
     print_json({"points": len(ds), "meta": ds.meta})
 

@@ -259,6 +259,7 @@ def test_a_checkpoint_given_as_config_and_a_dataset_given_as_checkpoint_are_name
     one_error(*call(["eval", tmp_path / "data" / "train.npz"]), 2, "is a dataset file", "not a checkpoint")
     one_error(*call(["solve", tmp_path / "data" / "train.npz", "--x", "1", "1"]), 2, "is a dataset file")
     one_error(*call(["eval", DEBUG]), 2, "is a YAML config, not a checkpoint")
+    one_error(*call(["dataset", "show", ckpt]), 2, "is a checkpoint, not a dataset file")
 
 
 def test_z_takes_its_values_like_x_and_a_wrong_count_names_the_option(ckpt, ckpt4):
