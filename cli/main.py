@@ -114,6 +114,17 @@ def dataset_build(
     )
 
 
+def _is_checkpoint(path: Path) -> bool:
+    """A torch zip that really is an mnn-torch checkpoint (the safe loader says so)."""
+    from mnn_torch.checkpoint import CheckpointError, load_checkpoint
+
+    try:
+        load_checkpoint(path)
+    except CheckpointError:
+        return False
+    return True
+
+
 @dataset_app.command("show")
 @guard
 def dataset_show(
@@ -122,7 +133,7 @@ def dataset_show(
     """Print a dataset file's metadata as JSON."""
     from mnn_torch.data import load_dataset
 
-    if path.is_file() and sniff(path) == "checkpoint":
+    if path.is_file() and sniff(path) == "checkpoint" and _is_checkpoint(path):
         raise UsageFailure(f"{path}: is a checkpoint, not a dataset file (mnn eval {path} evaluates it)")
     ds = load_dataset(path)
     print_json({"points": len(ds), "meta": ds.meta})
