@@ -7,7 +7,7 @@ PIP := $(PY) -m pip
 TORCH_SPEC ?= torch==2.13.0
 OUT ?= results
 
-.PHONY: install test reproduce lint bench clean
+.PHONY: install test reproduce check lint bench clean
 
 install: $(VENV)/.installed
 
@@ -22,6 +22,10 @@ test: install
 
 reproduce: install
 	$(VENV)/bin/mnn reproduce --out $(OUT)
+
+# the reproduction, failing when a deterministic figure leaves configs/reproduce-band.json
+check: install
+	$(VENV)/bin/mnn reproduce --out $(OUT) --check
 
 bench: install
 	$(VENV)/bin/mnn bench

@@ -353,23 +353,58 @@ def reproduce_cmd(
     configs: Path = typer.Option(Path("configs"), "--configs", help="Folder with paper.yaml and singular.yaml."),
     workers: int = typer.Option(2, "--workers", min=1, help="Parallel training processes."),
     quick: bool = typer.Option(False, "--quick", help="Tiny smoke run of the whole pipeline."),
+    check: bool = typer.Option(False, "--check", help="Exit 1 when a deterministic figure leaves the committed band (--band)."),
+    band: Path = typer.Option(Path("configs/reproduce-band.json"), "--band", help="Tolerance band of the deterministic figures."),
+    report: Optional[Path] = typer.Option(None, "--report", help="Use this report.json instead of running (with --check or --write-band)."),
+    write_band: Optional[Path] = typer.Option(None, "--write-band", help="Write the band around this run's figures to this file."),
 ):
     """Paper section 4 end to end: Table 1, Fig. 5, Figs. 6-8, ablation, optimizers."""
-    from mnn_torch.reproduce import reproduce
+    from mnn_torch.io import write_json
+    from mnn_torch.reproduce import check_report, make_band, reproduce
 
-    for name in ("paper.yaml", "singular.yaml"):
-        if not (configs / name).exists():
-            raise UsageFailure(f"{configs / name}: not found (run from the repository root or pass --configs)")
-        _load(configs / name, [])
-    with _progress_bar("reproduce") as bar:
-        task = bar.add_task("reproduce", total=None, extra="")
-        rep = reproduce(out, configs, quick=quick, workers=workers,
-                        progress=lambda name, i, n: bar.update(task, completed=i, total=n, extra=name))
-    pe = rep["ours"]["paper"]
-    _table(
-        f"reproduction -> {out}/report.md ({rep['wall_s']} s)",
-        [("SSE (paper 0.05)", pe["sse"]), ("SSET (paper 0.08)", pe["sset"])],
-    )
+    if report is not None and not (check or write_band):
+        raise UsageFailure("--report needs --check or --write-band")
+    want = _read_json(band, "band file") if check else None
+    if report is not None:
+        rep = _read_json(report, "report")
+    else:
+        for name in ("paper.yaml", "singular.yaml"):
+            if not (configs / name).exists():
+                raise UsageFailure(f"{configs / name}: not found (run from the repository root or pass --configs)")
+            _load(configs / name, [])
+        with _progress_bar("reproduce") as bar:
+            task = bar.add_task("reproduce", total=None, extra="")
+            rep = reproduce(out, configs, quick=quick, workers=workers,
+                            progress=lambda name, i, n: bar.update(task, completed=i, total=n, extra=name))
+        pe = rep["ours"]["paper"]
+        _table(
+            f"reproduction -> {out}/report.md ({rep['wall_s']} s)",
+            [("SSE (paper 0.05)", pe["sse"]), ("SSET (paper 0.08)", pe["sset"]), ("SSET outside the training region", pe.get("sset_outside"))],
+        )
+    if write_band is not None:
+        write_json(write_band, make_band(rep))
+    if check:
+        try:
+            bad = check_report(rep, want)
+        except (KeyError, TypeError, AttributeError):
+            raise UsageFailure(f"{band}: not a band file, or {report or out / 'report.json'} not a report") from None
+        for line in bad:
+            typer.echo(f"outside the band: {line}")
+        if bad:
+            raise RuntimeFailure(f"{len(bad)} of {len(want['figures'])} figures outside the band {band}; first: {bad[0]}")
+        typer.echo(f"check: all {len(want['figures'])} deterministic figures inside the band {band}")
+
+
+def _read_json(path: Path, what: str):
+    try:
+        obj = json.loads(Path(path).read_text())
+    except FileNotFoundError:
+        raise UsageFailure(f"{path}: {what} not found") from None
+    except (OSError, ValueError, UnicodeDecodeError) as e:
+        raise UsageFailure(f"{path}: not a readable {what} ({e.__class__.__name__})") from None
+    if not isinstance(obj, dict):
+        raise UsageFailure(f"{path}: not a readable {what} (not a JSON object)")
+    return obj
 
 
 from cli import tools as _tools  # noqa: E402  (solve, export, bench)

@@ -22,7 +22,10 @@ from typing import Callable, Optional
 from .config import apply_overrides, config_from_dict, load_config_dict
 from .io import write_json, write_text
 
-__all__ = ["Job", "run_jobs", "reproduce", "ablation_jobs", "optimizer_jobs", "PAPER"]
+__all__ = [
+    "Job", "run_jobs", "reproduce", "ablation_jobs", "optimizer_jobs", "PAPER",
+    "deterministic_figures", "make_band", "check_report", "BAND_REL", "BAND_ABS",
+]
 
 # The paper's own numbers (section 4), quoted beside ours.
 PAPER = {
@@ -180,6 +183,71 @@ def reproduce(
     write_json(out / "report.json", report, default=str)
     write_text(out / "report.md", render_report(report, out))
     return report
+
+
+# ---------------------------------------------------------- results check
+#: Width of the committed band around each deterministic figure: |v - v_ref| <=
+#: BAND_REL |v_ref| + BAND_ABS. The runs are bit-identical on one machine; the
+#: band absorbs what another CPU, BLAS or thread count changes over 15000
+#: L-BFGS iterations, and still fails a regression of a quarter or more.
+BAND_REL = 0.25
+BAND_ABS = 1e-4
+
+
+def deterministic_figures(report: dict) -> dict:
+    """The report's figures that a fixed seed and iteration count determine
+    (not wall times, not the time-limited optimizer race), as flat
+    ``"path.to.figure" -> number or bool``."""
+    figs = {}
+    for preset in ("paper", "singular"):
+        o = report["ours"].get(preset)
+        if o is None:
+            continue
+        for key in ("sse", "sset", "sset_outside"):
+            if key in o:
+                figs[f"ours.{preset}.{key}"] = o[key]
+        figs[f"ours.{preset}.position_error_m.median"] = o["position_error_m"]["median"]
+        for case, res in o["tracking"].items():
+            for ctl, m in res.items():
+                if ctl == "path" or not isinstance(m, dict):
+                    continue
+                for key in ("max_error_m", "max_abs_z", "max_dev_m", "final_error_m", "unstable"):
+                    if key in m:
+                        figs[f"ours.{preset}.tracking.{case}.{ctl}.{key}"] = m[key]
+        figs[f"training.{preset}.iterations"] = report["training"][preset]["iterations"]
+    for r in report["ablation"]:
+        figs[f"ablation.{r['name']}.sse"] = r["sse"]
+        figs[f"ablation.{r['name']}.sset"] = r["sset"]
+    return figs
+
+
+def make_band(report: dict, rel: float = BAND_REL, abs_: float = BAND_ABS) -> dict:
+    """The tolerance band (JSON-able) around a report's deterministic figures."""
+    band = {}
+    for key, v in deterministic_figures(report).items():
+        if isinstance(v, bool) or v is None:
+            band[key] = {"equals": v}
+        else:
+            tol = rel * abs(float(v)) + abs_
+            band[key] = {"min": float(v) - tol, "max": float(v) + tol, "reference": float(v)}
+    return {"made_from": {k: report.get(k) for k in ("wall_s", "machine")}, "rel": rel, "abs": abs_, "figures": band}
+
+
+def check_report(report: dict, band: dict) -> list:
+    """One line per figure of ``band`` that ``report`` misses or leaves; [] if all are inside."""
+    figs = deterministic_figures(report)
+    bad = []
+    for key, want in band["figures"].items():
+        if key not in figs:
+            bad.append(f"{key}: missing from the report")
+            continue
+        v = figs[key]
+        if "equals" in want:
+            if v != want["equals"]:
+                bad.append(f"{key}: {v!r}, expected {want['equals']!r}")
+        elif not isinstance(v, (int, float)) or isinstance(v, bool) or not (want["min"] <= float(v) <= want["max"]):
+            bad.append(f"{key}: {v!r} outside [{want['min']:.6g}, {want['max']:.6g}] (reference {want['reference']:.6g})")
+    return bad
 
 
 def render_report(rep: dict, out: Path) -> str:
