@@ -7,10 +7,16 @@ import contextlib
 import copy
 import io
 import json
+from pathlib import Path
+
+import pytest
 
 
 from cli.main import main
 from mnn_torch.reproduce import BAND_ABS, BAND_REL, check_report, deterministic_figures, make_band
+
+ROOT = Path(__file__).resolve().parents[1]
+BAND = ROOT / "configs" / "reproduce-band.json"
 
 
 
@@ -68,6 +74,23 @@ def test_band_accepts_its_own_report_and_fails_a_figure_that_moved_out():
     gone = copy.deepcopy(rep)
     del gone["ours"]["paper"]["sset_outside"]
     assert check_report(gone, band) == ["ours.paper.sset_outside: missing from the report"]
+
+
+def test_the_committed_band_is_well_formed_and_covers_table_1():
+    band = json.loads(BAND.read_text())
+    figs = band["figures"]
+    for key in ("ours.paper.sse", "ours.paper.sset", "ours.paper.sset_outside", "ours.singular.sse",
+                "ours.paper.tracking.line.neural.max_error_m", "ablation.abl_fixed_d0_nodi_om.sse",
+                "ablation.abl_previous_d0_nodi_om.sset"):
+        assert key in figs, key
+    for key, f in figs.items():
+        if "equals" in f:
+            assert isinstance(f["equals"], bool), key
+        else:
+            assert f["min"] < f["reference"] < f["max"], key
+            assert f["max"] - f["reference"] == pytest.approx(band["rel"] * abs(f["reference"]) + band["abs"], rel=1e-9)
+    # the committed reference is the Table 1 the README quotes: below the paper's 0.05 / 0.08
+    assert figs["ours.paper.sse"]["reference"] < 0.05 and figs["ours.paper.sset"]["reference"] < 0.08
 
 
 def test_cli_check_of_a_report_exits_0_inside_1_outside_2_for_a_bad_band(tmp_path):
