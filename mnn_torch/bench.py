@@ -26,6 +26,12 @@ result):
   installed, through the exported ONNX graph, under their own keys.
 - ``dataset_build_s``: building the paper's training and test sets from
   scratch (``use_cache=False``).
+- ``animate_gifs_s``: ``mnn eval --animate``'s drawing for the singular
+  preset, the three E3 GIFs and their filmstrips (:mod:`mnn_torch.animate`),
+  of runs made beforehand (not timed) on the ideal plant with the exact
+  inverse standing in for the network (wall and this process's CPU
+  seconds, the latter less sensitive to a busy machine); ``animate_frames``
+  per GIF.
 
 The model is trained in-process (300 Goldstein iterations with the L-BFGS
 direction on the paper config, float64; its SSE is reported) unless a
@@ -52,7 +58,7 @@ from .memory import memory_loop, memory_scan
 from .solve import resolve_static_mode, solve, static_map
 from .solvers import solve_extended
 
-__all__ = ["SIZES", "bench_batch_ik", "bench_latency", "bench_recurrence", "figures", "machine_info", "paper_config", "run_bench"]
+__all__ = ["SIZES", "bench_animate", "bench_batch_ik", "bench_latency", "bench_recurrence", "figures", "machine_info", "paper_config", "run_bench"]
 
 #: Problem sizes of a full run and of ``quick``.
 SIZES = {
@@ -345,8 +351,39 @@ def _run(quick, ckpt, progress) -> dict:
     say("latency")
     result["latency_calls"] = sizes["latency_calls"]
     result.update(bench_latency(model, sizes["latency_calls"]))
+
+    say("animations")
+    result.update(bench_animate(quick))
     result["machine"]["load_average_1m_end"] = machine_info()["load_average_1m"]
     return result
+
+
+def bench_animate(quick: bool = False) -> dict:
+    """Seconds to draw the singular preset's three E3 GIFs and filmstrips (runs made first, not timed)."""
+    from .animate import animate_case, filmstrip_case, frame_indices
+    from .control import exact_inverse, initial_posture, make_controllers, run_case
+
+    cfg = load_config(_REPO_PAPER.with_name("singular.yaml"))
+    c = cfg.eval.control
+    if quick:
+        import dataclasses
+
+        c = dataclasses.replace(c, dt=0.004, duration=0.3, hold=0.1)
+    arm = PlanarArm.from_config(cfg.arm)
+    home = torch.tensor(default_home(arm.n), dtype=torch.float64)
+    runs = []
+    for case in c.cases:
+        q_start, _ = initial_posture(arm, torch.tensor(case.start, dtype=torch.float64), home)
+        res = run_case(arm, case, c, make_controllers(arm, c, ik_fn=exact_inverse(arm, q_start)), home)
+        runs.append(res)
+    with tempfile.TemporaryDirectory() as out:
+        t0, c0 = time.perf_counter(), time.process_time()
+        for res in runs:
+            animate_case(arm, res.traces, Path(out) / f"anim_{res.name}.gif", title=res.name)
+            filmstrip_case(arm, res.traces, Path(out) / f"filmstrip_{res.name}.png", title=res.name)
+        seconds, cpu = time.perf_counter() - t0, time.process_time() - c0
+    steps = max(len(s.t) for s in runs[0].traces.values())
+    return {"animate_gifs_s": seconds, "animate_gifs_cpu_s": cpu, "animate_frames": int(len(frame_indices(steps)))}
 
 
 def figures(result: dict) -> dict:
