@@ -312,3 +312,18 @@ def test_a_urdf_link_that_moves_without_an_inertial_is_one_error_naming_it(tmp_p
         MujocoPlant.from_urdf(path, "tip", 0.001, gravity=True)
     with pytest.raises(ValueError, match="no link 'hand'"):
         MujocoPlant.from_urdf(tmp_path / "bad.urdf", "hand", 0.001, gravity=True)
+
+
+def test_plant_overrides_need_an_e3_section_and_are_validated():
+    from mnn_torch.config import Config
+    from mnn_torch.evaluate import _with_control_overrides
+
+    with pytest.raises(ConfigError, match="no eval.control"):
+        _with_control_overrides(Config(), "mujoco", None)
+    cfg = config_from_dict({"eval": {"control": {}}})
+    assert _with_control_overrides(cfg, None, None) is cfg
+    over = _with_control_overrides(cfg, "mujoco", "none")
+    assert (over.eval.control.plant, over.eval.control.compensation) == ("mujoco", "none")
+    assert cfg.eval.control.plant == "ideal"  # the checkpoint's config is left alone
+    with pytest.raises(ConfigError, match="eval.control.compensation"):
+        _with_control_overrides(cfg, None, "feedforward")
