@@ -34,6 +34,8 @@ __all__ = [
     "load_config",
     "check_out_file",
     "check_out_dir",
+    "existing_run",
+    "clear_run",
     "check_config_path",
     "check_checkpoint_path",
     "sniff",
@@ -120,18 +122,22 @@ class progress:
     """Progress of a long command on stderr.
 
     On a terminal: a rich bar that disappears when done. Elsewhere (a file, a
-    pipe, a batch job): one plain line every ``every`` seconds, e.g.
+    pipe, a batch job): one plain line every ``every`` (default
+    :attr:`EVERY`) seconds, e.g.
     ``training: 1200/15000 SSE 0.081 (32 s)``, so a long run is never silent.
 
     Use as a context manager; ``update(completed, total=None, extra="")``.
     """
 
-    def __init__(self, description: str, total: Optional[int] = None, every: float = 5.0, stream=None):
+    #: seconds between two plain progress lines
+    EVERY = 5.0
+
+    def __init__(self, description: str, total: Optional[int] = None, every: Optional[float] = None, stream=None):
         from rich.console import Console
 
         self.description = description
         self.total = total
-        self.every = every
+        self.every = self.EVERY if every is None else every
         self.stream = stream
         self.console = Console(stderr=True)
         self.bar = None
@@ -203,13 +209,13 @@ def sniff(path: Path) -> Optional[str]:
     return None
 
 
-def check_config_path(path: Path, command: str) -> None:
+def check_config_path(path: Path) -> None:
     """A checkpoint or dataset given where a YAML config belongs: say so."""
     if path.is_file():
         kind = sniff(path)
         if kind == "checkpoint":
             raise UsageFailure(
-                f"{path}: is a checkpoint, not a YAML config; to continue that run: mnn {command} CONFIG --out DIR --resume {path}"
+                f"{path}: is a checkpoint, not a YAML config; to continue its run: mnn train CONFIG --out DIR --resume {path}"
             )
         if kind == "dataset":
             raise UsageFailure(f"{path}: is a dataset file, not a YAML config (e.g. configs/paper.yaml)")
@@ -226,11 +232,20 @@ def check_checkpoint_path(path: Path) -> None:
             raise UsageFailure(f"{path}: is a YAML config, not a checkpoint; train it first: mnn train {path} --out DIR")
 
 
-def load_config(path: Path, overrides: List[str], command: str = "train"):
+def load_config(path: Path, overrides: List[str]):
     from mnn_torch.config import load_config as _load
 
-    check_config_path(path, command)
+    check_config_path(path)
     return _load(path, overrides)
+
+
+def _no_file_above(option: str, path: Path) -> None:
+    """The nearest existing ancestor of ``path`` must be a folder (else mkdir fails with an errno)."""
+    for parent in path.parents:
+        if parent.exists():
+            if not parent.is_dir():
+                raise UsageFailure(f"{option} {path}: {parent} is a file, not a folder")
+            return
 
 
 def check_out_file(option: str, path: Path, suffixes: tuple) -> None:
@@ -239,19 +254,27 @@ def check_out_file(option: str, path: Path, suffixes: tuple) -> None:
         raise UsageFailure(f"{option} {path}: must end in {' or '.join(suffixes)}")
     if path.is_dir():
         raise UsageFailure(f"{option} {path}: is a folder; give a file name, e.g. {path / ('out' + suffixes[0])}")
-    for parent in path.parents:
-        if parent.exists():
-            if not parent.is_dir():
-                raise UsageFailure(f"{option} {path}: {parent} is a file, not a folder")
-            break
+    _no_file_above(option, path)
+
+
+#: The files `mnn train` writes into its --out folder.
+RUN_FILES = ("last.ckpt", "best.ckpt", "metrics.csv", "summary.json", "sse.png")
+
+
+def existing_run(path: Path) -> bool:
+    """Does the folder hold a training run (a checkpoint, metrics or summary)?"""
+    return path.is_dir() and any((path / name).exists() for name in RUN_FILES[:4])
+
+
+def clear_run(path: Path) -> None:
+    """Remove a run's files from its folder (`mnn train --force`); other files stay."""
+    for name in RUN_FILES:
+        if (path / name).is_file():
+            (path / name).unlink()
 
 
 def check_out_dir(option: str, path: Path) -> None:
     """An output folder path: not an existing file, no file in the way above it."""
     if path.exists() and not path.is_dir():
         raise UsageFailure(f"{option} {path}: is a file; give a folder")
-    for parent in path.parents:
-        if parent.exists():
-            if not parent.is_dir():
-                raise UsageFailure(f"{option} {path}: {parent} is a file, not a folder")
-            break
+    _no_file_above(option, path)

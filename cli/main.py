@@ -13,6 +13,8 @@ exits 130.
 
 from __future__ import annotations
 
+import os
+import shlex
 import sys
 import traceback
 from pathlib import Path
@@ -23,8 +25,14 @@ import typer
 from cli import tools
 from cli.common import (
     STATE,
+    RuntimeFailure,
     UsageFailure,
+    check_checkpoint_path,
+    check_config_path,
     check_device,
+    check_out_dir,
+    clear_run,
+    existing_run,
     exit_code,
     guard,
     load_config,
@@ -73,7 +81,8 @@ def dataset_build(
     """Solve the constrained IK over the config's region and write the sets."""
     from mnn_torch.data import build_datasets
 
-    cfg = load_config(config, set_, "dataset build")
+    cfg = load_config(config, set_)
+    check_out_dir("--out", out)
     with progress("solving") as bar:
         train_ds, test_ds, cached = build_datasets(cfg, out_dir=out, use_cache=not no_cache, progress=lambda k, K: bar.update(k, K))
     summary = {
@@ -137,22 +146,54 @@ def train_cmd(
     seed: Optional[int] = typer.Option(None, "--seed", help="Training seed (train.seed)."),
     device: Optional[str] = typer.Option(None, "--device", help="cpu or cuda[:N] (train.device)."),
     dtype: Optional[str] = typer.Option(None, "--dtype", help="float32 or float64 (train.dtype)."),
-    resume: Optional[Path] = typer.Option(None, "--resume", help="Continue from a last.ckpt."),
+    resume: Optional[Path] = typer.Option(None, "--resume", help="Continue from a last.ckpt (of a run on any number of ranks)."),
+    nproc: int = typer.Option(1, "--nproc", min=1, help="Data-parallel worker processes on this machine (torch.distributed, "
+                              "gloo on CPU, nccl on CUDA); under torchrun leave it out (torchrun's --nproc-per-node)."),
+    force: bool = typer.Option(False, "--force", help="Replace an existing run in --out (its checkpoints, metrics and summary)."),
     as_json: bool = typer.Option(False, "--json", help="Print the summary as JSON."),
 ):
-    """Build (or reuse) the datasets and train the network."""
-    from mnn_torch.checkpoint import load_checkpoint
-    from mnn_torch.data import build_datasets
-    from mnn_torch.train import train
+    """Build (or reuse) the datasets and train the network.
 
-    cfg = load_config(config, _train_overrides(set_, seed, device, dtype))
+    An --out folder that holds a run is refused unless --resume continues it
+    or --force replaces it. An interrupted run (Ctrl-C, SIGTERM) saves and
+    prints the command that resumes it.
+    """
+    from mnn_torch.checkpoint import load_checkpoint
+    from mnn_torch.distributed import in_torchrun
+
+    overrides = _train_overrides(set_, seed, device, dtype)
+    cfg = load_config(config, overrides)
     check_device("--device" if device is not None else "train.device", cfg.train.device)
-    if resume is not None:
-        load_checkpoint(resume)  # a missing or corrupt file is a usage error (exit 2), as in `mnn eval`
-    train_ds, test_ds, _ = build_datasets(cfg)
-    with progress("training", total=cfg.train.max_iter) as bar:
-        result = train(cfg, train_ds, test_ds, out, resume=resume, progress=lambda it, total, sse: bar.update(it, extra=f"SSE {sse:.5g}"))
-    s = result.summary
+    check_out_dir("--out", out)
+    if os.environ.get("RANK", "0") == "0":
+        if resume is not None:
+            load_checkpoint(resume)  # a missing or corrupt file is a usage error (exit 2), as in `mnn eval`
+        elif existing_run(out) and not force:
+            raise UsageFailure(f"--out {out}: holds a run already; continue it with --resume {out / 'last.ckpt'}, or replace it with --force")
+        elif force:
+            clear_run(out)
+    if nproc > 1 or in_torchrun():
+        from mnn_torch.config import config_to_dict
+        from mnn_torch.distributed import LaunchFailed, train_ranks
+
+        try:
+            s = train_ranks(config_to_dict(cfg), out, resume, nproc)
+        except LaunchFailed as e:
+            raise (UsageFailure if e.usage else RuntimeFailure)(str(e)) from None
+        if s is None:  # not rank 0: rank 0 reports
+            return
+    else:
+        from mnn_torch.data import build_datasets
+        from mnn_torch.train import train
+
+        with progress("solving") as bar:
+            train_ds, test_ds, _ = build_datasets(cfg, progress=lambda k, K: bar.update(k, K))
+        with progress("training", total=cfg.train.max_iter) as bar:
+            s = train(cfg, train_ds, test_ds, out, resume=resume,
+                      progress=lambda it, total, sse: bar.update(it, extra=f"SSE {sse:.5g}")).summary
+    if s["stopped_because"] == "interrupted":
+        again = ["mnn", "train", str(config), "--out", str(out), *[a for kv in overrides for a in ("--set", kv)], "--resume", str(out / "last.ckpt")]
+        typer.echo(f"interrupted at iteration {s['iterations']}: resume with: {shlex.join(again)}", err=True)
     if as_json:
         print_json(s)
         return
@@ -189,25 +230,43 @@ def eval_cmd(
     from mnn_torch.evaluate import evaluate_checkpoint
 
     check_device("--device", device)
+    check_checkpoint_path(ckpt)
+    if out is not None:
+        check_out_dir("--out", out)
     if animate and out is None:
         raise UsageFailure("--animate needs --out (the folder for the GIFs)")
     rep = evaluate_checkpoint(ckpt, out_dir=out, device=device, data_dir=data, control=not no_control,
                               plant=plant, compensation=compensation, animate=animate)
+    skipped = rep["tracking"].get("line", {}).get("skipped")
+    if skipped:
+        typer.echo(f"warning: E2 line skipped: {skipped}", err=True)
     if as_json:
         print_json(rep)
-        return
+    else:
+        table(f"evaluation of {ckpt}", _eval_rows(rep))
+
+
+def _eval_rows(rep: dict) -> list:
+    """The `mnn eval` table: Table 1, the error map, E2 and E3 lines."""
     pe = rep["position_error_m"]
     rows = [
         ("SSE (train)", rep["sse"]),
         ("SSET (test)", rep["sset"]),
+        ("SSET (test outside the training region)", rep["sset_outside"]),
         ("points train / test", f"{rep['n_train']} / {rep['n_test']}"),
         ("joint RMS error test (rad)", rep["joint_rms_rad"]["test"]),
         ("position error test median / p95 / max (m)", f"{pe['median']:.3g} / {pe['p95']:.3g} / {pe['max']:.3g}"),
         ("max |z| at outputs (test)", rep["abs_z"]["max"]),
         ("|g(q) - z| median / max (test)", f"{rep['z_error']['median']:.3g} / {rep['z_error']['max']:.3g}"),
     ]
+    em = rep.get("error_map")
+    if em and em["median_in_region_m"] is not None:
+        outside = f"{em['median_outside_region_m']:.3g}" if em["median_outside_region_m"] is not None else "-"
+        rows.append(("error map z = 0: median in / outside trained region (m)", f"{em['median_in_region_m']:.3g} / {outside}"))
     line = rep["tracking"].get("line")
-    if line:
+    if line and "skipped" in line:
+        rows.append(("E2 line", "skipped (see the warning)"))
+    elif line:
         m = line["neural"]
         rows += [("line: max / RMS error (m)", f"{m['max_error_m']:.3g} / {m['rms_error_m']:.3g}"), ("line: max |z|", m["max_abs_z"])]
     for case, res in rep["tracking"].items():
@@ -218,7 +277,7 @@ def eval_cmd(
                 continue
             flag = f" UNSTABLE ({m['reason']})" if m["unstable"] else ""
             rows.append((f"{case} {name}: max dev / final err (m)", f"{m['max_dev_m']:.3g} / {m['final_error_m']:.3g}{flag}"))
-    table(f"evaluation of {ckpt}", rows)
+    return rows
 
 
 # ------------------------------------------------------- ablation / optimizers
@@ -226,6 +285,8 @@ def _run_group(kind: str, config: Path, out: Path, set_: List[str], workers: int
     from mnn_torch.config import config_from_dict, load_config_dict
     from mnn_torch.reproduce import ablation_jobs, optimizer_jobs, run_jobs
 
+    check_config_path(config)
+    check_out_dir("--out", out)
     base = load_config_dict(config, set_)
     cfg = config_from_dict(base)  # validates the file and the overrides
     jobs = ablation_jobs(base, out, kw["max_iter"]) if kind == "ablation" else optimizer_jobs(base, out, kw["target"], kw["time_limit"], 100000)
@@ -247,17 +308,21 @@ def _run_group(kind: str, config: Path, out: Path, set_: List[str], workers: int
     Console().print(tab)
 
 
+_WORKERS_HELP = ("Runs trained at once, each in its own process of a spawn pool on this machine (one torch thread each; "
+                 "results do not depend on it). For one big run over several processes or machines use mnn train --nproc / torchrun.")
+
+
 @app.command("ablation")
 @guard
 def ablation_cmd(
     config: Path = typer.Argument(..., help="YAML config (e.g. configs/paper.yaml)."),
     out: Path = typer.Option(..., "--out", help="Folder for one run per variant."),
     max_iter: int = typer.Option(3000, "--max-iter", min=1, help="Iterations per variant."),
-    workers: int = typer.Option(2, "--workers", min=1, help="Parallel training processes."),
+    workers: int = typer.Option(2, "--workers", min=1, help=_WORKERS_HELP),
     set_: List[str] = typer.Option([], "--set", help="Override a config key."),
     as_json: bool = typer.Option(False, "--json"),
 ):
-    """q0 fixed/previous x memory_delay 1/0 x direct_input off/on, plus the static MLP."""
+    """q0 fixed/previous x memory_delay 1/0 x direct_input off/on, output-layer memory, plus the static MLP."""
     _run_group("ablation", config, out, set_, workers, as_json, max_iter=max_iter)
 
 
@@ -268,7 +333,7 @@ def optimizers_cmd(
     out: Path = typer.Option(..., "--out", help="Folder for one run per optimizer."),
     target: float = typer.Option(0.05, "--target", help="SSE to reach."),
     time_limit: float = typer.Option(60.0, "--time-limit", help="Seconds per optimizer."),
-    workers: int = typer.Option(2, "--workers", min=1),
+    workers: int = typer.Option(2, "--workers", min=1, help=_WORKERS_HELP),
     set_: List[str] = typer.Option([], "--set", help="Override a config key."),
     as_json: bool = typer.Option(False, "--json"),
 ):
@@ -291,7 +356,8 @@ def reproduce_cmd(
     for name in ("paper.yaml", "singular.yaml"):
         if not (configs / name).exists():
             raise UsageFailure(f"{configs / name}: not found (run from the repository root or pass --configs)")
-        load_config(configs / name, [], "reproduce")
+        load_config(configs / name, [])
+    check_out_dir("--out", out)
     with progress("reproduce") as bar:
         rep = reproduce(out, configs, quick=quick, workers=workers, progress=lambda name, i, n: bar.update(i, n, extra=name))
     pe = rep["ours"]["paper"]
@@ -309,8 +375,38 @@ def _is_a(exc: BaseException, name: str) -> bool:
     return any(c.__name__ == name for c in type(exc).__mro__)
 
 
+#: Options that take one value per redundant joint: ``--z 0.1 0.2`` means ``--z 0.1 --z 0.2``.
+MULTI_VALUE = ("--z",)
+
+
+def expand_multi_values(argv: List[str]) -> List[str]:
+    """``--z A B C`` -> ``--z A --z B --z C`` (numbers after the option, up
+    to the next non-number), so a vector is typed like ``--x X1 X2``."""
+    out, i = [], 0
+    while i < len(argv):
+        out.append(argv[i])
+        if argv[i] in MULTI_VALUE and i + 1 < len(argv):
+            out.append(argv[i + 1])
+            i += 2
+            while i < len(argv) and _is_number(argv[i]):
+                out += [out[-2], argv[i]]
+                i += 1
+            continue
+        i += 1
+    return out
+
+
+def _is_number(token: str) -> bool:
+    try:
+        float(token)
+    except ValueError:
+        return False
+    return True
+
+
 def main(argv: Optional[List[str]] = None) -> None:
     """Console entry point: usage errors become one line on stderr (exit 2)."""
+    argv = expand_multi_values(list(sys.argv[1:] if argv is None else argv))
     try:
         rc = app(args=argv, prog_name="mnn", standalone_mode=False)
     except SystemExit:

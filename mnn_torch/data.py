@@ -42,6 +42,7 @@ __all__ = [
     "DatasetError",
     "Dataset",
     "Sector",
+    "OutsideBand",
     "default_home",
     "raster_path",
     "random_paths",
@@ -89,6 +90,45 @@ class Sector:
         rad = np.sqrt(rng.uniform(self.r_min**2, self.r_max**2, size))
         ang = rng.uniform(self.a0, self.a1, size)
         return np.stack([rad * np.cos(ang), rad * np.sin(ang)], -1)
+
+
+@dataclass
+class OutsideBand:
+    """The test band of ``data.test_region: outside``: just beyond the training sector.
+
+    The sector widened by ``ANGLE_DEG`` (10 degrees) on each side in angle
+    and by half the region margin in radius on each side (never past the
+    arm's reach), minus the training sector itself. For the paper preset:
+    angles [-10, 100] degrees, radii [0.525, 3.475] m (reach [0.5, 3.5]),
+    without the training quadrant [0, 90] x [0.55, 3.45]. Has the
+    ``sample`` / ``contains`` interface of :class:`Sector` that
+    :func:`random_paths` uses.
+    """
+
+    ANGLE_DEG = 10.0
+    inner: Sector
+    outer: Sector
+
+    @classmethod
+    def from_config(cls, cfg: Config) -> "OutsideBand":
+        inner = Sector.from_config(cfg)
+        r_lo, total = PlanarArm.from_config(cfg.arm).reach()
+        dr = 0.5 * cfg.data.region.margin
+        da = math.radians(cls.ANGLE_DEG)
+        outer = Sector(max(r_lo, inner.r_min - dr), min(total, inner.r_max + dr), inner.a0 - da, inner.a1 + da)
+        return cls(inner, outer)
+
+    def contains(self, p: np.ndarray) -> np.ndarray:
+        """p: (..., 2). Returns (...) bool: in the widened sector, not in the training one."""
+        return self.outer.contains(p) & ~self.inner.contains(p)
+
+    def sample(self, rng: np.random.Generator, size: int) -> np.ndarray:
+        """Area-uniform points of the band (rejection from the widened sector). Returns (size, 2)."""
+        out = np.empty((0, 2))
+        while len(out) < size:
+            p = self.outer.sample(rng, 4 * size)
+            out = np.concatenate([out, p[self.contains(p)]])
+        return out[:size]
 
 
 def default_home(n: int) -> list:
@@ -165,6 +205,8 @@ def _layout(cfg: Config, split: str, rng: np.random.Generator) -> list:
     L = d.sequence_length
     turn = math.radians(d.turn_deg)
     kind = d.paths if split == "train" else "random"
+    if split == "test" and d.test_region == "outside":
+        sector = OutsideBand.from_config(cfg)
     n_raster = count if kind == "raster" else (count // 2 if kind == "mixed" else 0)
     n_random = count - n_raster
     seqs = []
@@ -236,8 +278,11 @@ class Dataset:
         return np.concatenate([v[b, : s.stop - s.start] for b, s in enumerate(self.sequence_slices())], 0)
 
 
-def build_split(cfg: Config, split: str, progress: Optional[Callable[[int, int], None]] = None) -> Dataset:
-    """Lay out the paths of one split and solve them. Deterministic for the seed."""
+def build_split(cfg: Config, split: str, progress: Optional[Callable[[int, int], None]] = None, comm=None) -> Dataset:
+    """Lay out the paths of one split and solve them. Deterministic for the seed.
+
+    ``comm`` (:class:`mnn_torch.distributed.Comm`): the ranks share the paths
+    and gather the solutions; the same bits whatever the number of ranks."""
     d = cfg.data
     arm = PlanarArm.from_config(cfg.arm)
     sector = Sector.from_config(cfg)
@@ -256,17 +301,14 @@ def build_split(cfg: Config, split: str, progress: Optional[Callable[[int, int],
     zk = np.repeat(z[:, None, :], K, axis=1)
     home = torch.tensor(d.home if d.home is not None else default_home(arm.n), dtype=torch.float64)
     t0 = time.perf_counter()
-    sol = solve_sequences(
-        arm,
-        torch.as_tensor(x),
-        torch.as_tensor(zk),
-        home,
-        q0_mode=d.q0_mode,
-        tol=d.tol,
-        max_iter=d.max_iter,
-        max_joint_step=d.max_joint_step,
-        progress=progress,
-    )
+    def solve(xs, zs):
+        return solve_sequences(
+            arm, xs, zs, home, q0_mode=d.q0_mode, tol=d.tol, max_iter=d.max_iter, max_joint_step=d.max_joint_step,
+            progress=progress,
+        )
+
+    xt, zt = torch.as_tensor(x), torch.as_tensor(zk)
+    sol = solve(xt, zt) if comm is None else comm.map_rows(solve, xt, zt)
     build_s = time.perf_counter() - t0
     kept = sol.kept.numpy() & valid
     not_conv = valid & ~sol.converged_mask.numpy()
@@ -284,6 +326,7 @@ def build_split(cfg: Config, split: str, progress: Optional[Callable[[int, int],
         "home": home.tolist(),
         "region": {**config_to_dict(cfg)["data"]["region"], "r_min": sector.r_min, "r_max": sector.r_max},
         "paths": d.paths if split == "train" else "random",
+        "test_region": d.test_region if split == "test" else "inside",
         "sequence_length": d.sequence_length,
         "z_range": list(d.z_range),
         "z_zero_fraction": d.z_zero_fraction,
@@ -307,8 +350,11 @@ def build_split(cfg: Config, split: str, progress: Optional[Callable[[int, int],
 def data_hash(cfg: Config) -> str:
     """Cache key: everything that determines the built sets."""
     full = config_to_dict(cfg)
+    data = dict(full["data"])
+    if data.get("test_region") == "inside":
+        del data["test_region"]  # the default keeps the key of sets (and checkpoints) made before it existed
     arm = {k: v for k, v in full["arm"].items() if k != "masses"}  # dynamics only, not in the sets
-    return content_hash({"v": FORMAT_VERSION, "arm": arm, "data": full["data"]})
+    return content_hash({"v": FORMAT_VERSION, "arm": arm, "data": data})
 
 
 def save_dataset(ds: Dataset, path: Path) -> None:
@@ -405,12 +451,17 @@ def build_datasets(
     cache_dir: Optional[Path] = None,
     use_cache: bool = True,
     progress: Optional[Callable[[int, int], None]] = None,
+    comm=None,
 ) -> tuple[Dataset, Dataset, bool]:
     """Build (or fetch from the cache) the train and test splits.
 
     Returns (train, test, from_cache). Writes ``out_dir/train.npz`` and
     ``out_dir/test.npz`` when ``out_dir`` is given. The cache is keyed by the
     content of the arm and data sections, so any change rebuilds.
+
+    ``comm`` (:class:`mnn_torch.distributed.Comm`): every rank calls this; a
+    build is shared by the ranks (all build unless every one finds the
+    cache), local rank 0 of each machine writes the cache, rank 0 ``out_dir``.
     """
     key = data_hash(cfg)
     cdir = Path(cache_dir) if cache_dir is not None else default_cache_dir()
@@ -423,17 +474,20 @@ def build_datasets(
             from_cache = True
         except DatasetError:
             train = test = None  # a damaged cache entry is rebuilt
+    if comm is not None and not comm.all(train is not None):
+        train = test = None
+        from_cache = False
     if train is None:
-        train = build_split(cfg, "train", progress)
-        test = build_split(cfg, "test", progress)
+        train = build_split(cfg, "train", progress, comm)
+        test = build_split(cfg, "test", progress, comm)
         _check_disjoint(train, test)
-        if use_cache:
+        if use_cache and (comm is None or comm.local_rank == 0):
             try:
                 save_dataset(train, entry / "train.npz")
                 save_dataset(test, entry / "test.npz")
             except OSError:
                 pass  # a read-only cache is not an error
-    if out_dir is not None:
+    if out_dir is not None and (comm is None or comm.rank == 0):
         out = Path(out_dir)
         out.mkdir(parents=True, exist_ok=True)
         if from_cache:

@@ -18,6 +18,7 @@ works.
 
 from .controllers import DLS, RMRC, Compensated, LinePath, NeuralController, PseudoInverse
 from .experiment import (
+    CONTROLLERS,
     CaseResult,
     case_path,
     exact_inverse,
@@ -34,6 +35,7 @@ from .experiment import (
 from .plant import IdealPlant, SimResult, simulate
 
 __all__ = [
+    "CONTROLLERS",
     "LinePath",
     "SimResult",
     "IdealPlant",
