@@ -327,3 +327,22 @@ def test_plant_overrides_need_an_e3_section_and_are_validated():
     assert cfg.eval.control.plant == "ideal"  # the checkpoint's config is left alone
     with pytest.raises(ConfigError, match="eval.control.compensation"):
         _with_control_overrides(cfg, None, "feedforward")
+
+
+def test_the_panda_urdf_in_mujoco_has_the_serial_chains_kinematics_and_pinocchios_mass_matrix():
+    import pinocchio as pin
+
+    from mnn_torch.robot import SerialChain, panda_urdf_path
+
+    path = panda_urdf_path()
+    plant = MujocoPlant.from_urdf(path, "panda_link8", 0.001, gravity=True)
+    chain = SerialChain(path, "panda_link8")
+    assert plant.n == chain.n == 7
+    model = pin.buildModelFromUrdf(str(path))
+    data = model.createData()
+    lo, hi = chain.joint_limits()
+    for q in np.random.default_rng(2).uniform(lo.numpy(), hi.numpy(), size=(10, 7)):
+        np.testing.assert_allclose(plant.end_effector(q), chain.fk(torch.from_numpy(q)).numpy(), rtol=0, atol=1e-12)
+        M = pin.crba(model, data, q)
+        np.testing.assert_allclose(plant.mass_matrix(q), np.triu(M) + np.triu(M, 1).T, rtol=1e-9, atol=1e-12)
+        np.testing.assert_allclose(plant.gravity(q).numpy(), pin.computeGeneralizedGravity(model, data, q), rtol=1e-9, atol=1e-10)
