@@ -39,6 +39,7 @@ from cli.common import (
     message,
     print_json,
     progress,
+    sniff,
     table,
 )
 
@@ -121,6 +122,8 @@ def dataset_show(
     """Print a dataset file's metadata as JSON."""
     from mnn_torch.data import load_dataset
 
+    if path.is_file() and sniff(path) == "checkpoint":
+        raise UsageFailure(f"{path}: is a checkpoint, not a dataset file (mnn eval {path} evaluates it)")
     ds = load_dataset(path)
     print_json({"points": len(ds), "meta": ds.meta})
 
@@ -263,6 +266,13 @@ def _eval_rows(rep: dict) -> list:
     if em and em["median_in_region_m"] is not None:
         outside = f"{em['median_outside_region_m']:.3g}" if em["median_outside_region_m"] is not None else "-"
         rows.append(("error map z = 0: median in / outside trained region (m)", f"{em['median_in_region_m']:.3g} / {outside}"))
+    oe = rep.get("orientation_error_deg")
+    if oe:
+        rows.append(("orientation error test median / p95 / max (deg)", f"{oe['median']:.3g} / {oe['p95']:.3g} / {oe['max']:.3g}"))
+    if "joint_limit_violations" in rep:
+        rows.append(("points outside the joint limits (test)", rep["joint_limit_violations"]))
+    if rep.get("skipped"):
+        rows.append(("skipped (planar-only experiments)", ", ".join(rep["skipped"])))
     line = rep["tracking"].get("line")
     if line and "skipped" in line:
         rows.append(("E2 line", "skipped (see the warning)"))

@@ -1,6 +1,7 @@
 """`mnn solve`, `mnn export`, `mnn bench`: registered on the main app.
 
-    mnn solve CKPT --x X1 X2 [--z Z ...] [--refine] [--json]
+    mnn solve CKPT --x X1 X2 [--z Z ...] [--refine] [--json]              (planar)
+    mnn solve CKPT --p X Y Z [--quat QW QX QY QZ] [--z Z ...] [--refine]  (URDF arms)
     mnn solve CKPT --input FILE.npy|.csv [--out FILE.npz|.csv|.json] [--refine] [--json]
     mnn export CKPT --out FILE.onnx|.pt|.npz [--format onnx|torchscript|numpy] [--dtype float32] [--no-check] [--json]
     mnn bench [--quick] [--ckpt CKPT] [--threads N] [--json]
@@ -24,17 +25,29 @@ def _domain_text(solver) -> str:
     if d is None:
         return "unknown"
     reg = d["region"]
+    if reg.get("kind") == "box":
+        ang = f", orientation within {reg['max_angle_deg']:g} deg of home" if reg.get("max_angle_deg") is not None else ""
+        return (f"box center ({_fmt(reg['center'])}) +- ({_fmt(reg['half_size'])}) m{ang}, "
+                f"z in [{d['z_range'][0]:g}, {d['z_range'][1]:g}]")
     return (f"r in [{reg['r_min']:.4g}, {reg['r_max']:.4g}] m, angle in [{reg['angle_min_deg']:g}, {reg['angle_max_deg']:g}] deg, "
             f"z in [{d['z_range'][0]:g}, {d['z_range'][1]:g}]")
 
 
+def _pt(values) -> str:
+    return "(" + ", ".join(f"{v:g}" for v in values) + ")"
+
+
 def _single(solver, x, zs, refine: bool, tol: float) -> dict:
-    """The one-target result record (`mnn solve --x`)."""
+    """The one-target result record (`mnn solve --x` / `--p [--quat]`); x is
+    the row as given (planar x1, x2; URDF arms the position [+ quaternion])."""
     import numpy as np
 
-    out = solver.solve(np.array([x]), np.array([zs]), refine=refine, tol=tol)
+    from cli.targets import to_code
+
+    code = to_code(solver.arm, np.array([x], dtype=np.float64), where="target")
+    out = solver.solve(code, np.array([zs]), refine=refine, tol=tol)
     a = out.to_numpy()
-    return {
+    rec = {
         "x": [float(v) for v in x],
         "z": [float(v) for v in zs],
         "q": a["q"][0].tolist(),
@@ -49,6 +62,10 @@ def _single(solver, x, zs, refine: bool, tol: float) -> dict:
         "nearest": a["nearest"][0].tolist(),
         "refined": bool(refine),
     }
+    if solver.arm.task != "planar":
+        rec["p"] = rec["x"][:3]
+        rec["quat"] = rec["x"][3:7] if solver.arm.task == "pose" else None
+    return rec
 
 
 def _why_not(solver, res: dict, tol: float) -> str:
@@ -56,12 +73,15 @@ def _why_not(solver, res: dict, tol: float) -> str:
     if res["status"] == "unreachable":
         r_min, r_max = solver.arm.reach()
         near = res["nearest"]
-        return (f"target ({x[0]:g}, {x[1]:g}) is unreachable: outside the workspace annulus [{r_min:g}, {r_max:g}] m; "
+        return (f"target {_pt(x)} is unreachable: outside the workspace annulus [{r_min:g}, {r_max:g}] m; "
                 f"nearest reachable point ({near[0]:.6g}, {near[1]:.6g})")
     if res["status"] == "z_not_attained":
-        return (f"target ({x[0]:g}, {x[1]:g}) is reachable, but z = {_fmt(z)} was not attained there "
+        return (f"target {_pt(x)} is reachable, but z = {_fmt(z)} was not attained there "
                 f"(|g(q) - z| = {res['z_error']:.3g} after Newton; z = 0 solves)")
-    return f"target ({x[0]:g}, {x[1]:g}) is unreachable: Newton did not reach tol {tol:g} (residual {res['residual']:.3g})"
+    if not res["refined"]:  # URDF arms: the network's answer left the joint limits
+        return f"target {_pt(x)}: the network's answer is outside the joint limits (try --refine)"
+    limits = " inside the joint limits" if solver.arm.task != "planar" else ""
+    return f"target {_pt(x)} is unreachable: Newton did not reach tol {tol:g}{limits} (residual {res['residual']:.3g})"
 
 
 def _summary(input_, out, x, arrays, refine: bool) -> dict:
@@ -87,7 +107,7 @@ def _summary(input_, out, x, arrays, refine: bool) -> dict:
 
 
 def _solve_one(solver, x, z, refine: bool, tol: float, as_json: bool) -> None:
-    """`mnn solve --x`: print the result; warn outside the domain; exit 1 when not reachable."""
+    """`mnn solve --x` / `--p`: print the result; warn outside the domain; exit 1 when not reachable."""
     import numpy as np
     import typer
 
@@ -96,12 +116,12 @@ def _solve_one(solver, x, z, refine: bool, tol: float, as_json: bool) -> None:
     if len(zs) != r:
         raise UsageFailure(f"this {solver.arm.n}-joint arm needs {r} --z value(s), got {len(zs)}")
     if not np.isfinite(list(x) + zs).all():
-        raise UsageFailure(f"target ({x[0]}, {x[1]}) must be finite")
+        raise UsageFailure(f"target {_pt(x)} must be finite")
     res = _single(solver, x, zs, refine, tol)
     if as_json:
         print_json(res)
     else:
-        table(f"solve ({x[0]:g}, {x[1]:g})", [
+        table(f"solve {_pt(x)}", [
             ("q (rad)", _fmt(res["q"])),
             ("q0 (rad)", _fmt(res["q0"])),
             ("position error |f(q) - x| (m)", res["position_error_m"]),
@@ -112,7 +132,7 @@ def _solve_one(solver, x, z, refine: bool, tol: float, as_json: bool) -> None:
             ("nearest reachable point", _fmt(res["nearest"])),
         ])
     if res["status"] == "reachable" and not res["in_domain"]:
-        typer.echo(f"warning: ({x[0]:g}, {x[1]:g}), z = {_fmt(zs)} lies outside the training domain "
+        typer.echo(f"warning: {_pt(x)}, z = {_fmt(zs)} lies outside the training domain "
                    f"({_domain_text(solver)}): the network extrapolates" + ("" if refine else "; add --refine"), err=True)
     if not res["reachable"]:
         raise RuntimeFailure(_why_not(solver, res, tol))
@@ -120,7 +140,7 @@ def _solve_one(solver, x, z, refine: bool, tol: float, as_json: bool) -> None:
 
 def _solve_file(solver, input_: Path, out: Optional[Path], refine: bool, tol: float, as_json: bool) -> None:
     """`mnn solve --input`: solve every row, write --out, print the summary."""
-    xs, zs = read_targets(input_, solver.arm.r)
+    xs, zs = read_targets(input_, solver.arm.r, solver.arm)
     arrays = solver.solve(xs, zs, refine=refine, tol=tol).to_numpy()
     summary = _summary(input_, out, xs, arrays, refine)
     if out is not None:
@@ -147,9 +167,15 @@ def register(app) -> None:
     @guard
     def solve_cmd(
         ckpt: Path = typer.Argument(..., help="A training checkpoint (e.g. runs/paper/best.ckpt)."),
-        x: Optional[Tuple[float, float]] = typer.Option(None, "--x", help="One target: --x X1 X2 (metres)."),
+        x: Optional[Tuple[float, float]] = typer.Option(None, "--x", help="One planar target: --x X1 X2 (metres)."),
+        p: Optional[Tuple[float, float, float]] = typer.Option(None, "--p", help="One URDF-arm target position: --p X Y Z (metres, base frame)."),
+        quat: Optional[Tuple[float, float, float, float]] = typer.Option(
+            None, "--quat", help="Pose task: target orientation as a unit quaternion --quat QW QX QY QZ (w first)."),
         z: Optional[List[float]] = typer.Option(None, "--z", help="Constraint value(s) z, one per redundant joint: --z Z1 [Z2 ...] (default 0)."),
-        input_: Optional[Path] = typer.Option(None, "--input", help="Targets file (.npy or .csv): rows x1, x2[, z...]."),
+        input_: Optional[Path] = typer.Option(
+            None, "--input",
+            help="Targets file (.npy or .csv), one row per target: planar x1, x2; position task x, y, z; "
+                 "pose task x, y, z, qw, qx, qy, qz (quaternion w, x, y, z); then optionally z_1..z_r (default 0)."),
         out: Optional[Path] = typer.Option(None, "--out", "--output", help="Results file for --input: .npz, .csv or .json (by extension)."),
         refine: bool = typer.Option(False, "--refine", help="Refine the network's answer with Newton to --tol."),
         tol: float = typer.Option(1e-10, "--tol", help="Residual tolerance of the refinement (> 0)."),
@@ -164,18 +190,28 @@ def register(app) -> None:
         """
         from mnn_torch.solve import load_solver
 
-        if (x is None) == (input_ is None):
-            raise UsageFailure("give exactly one of --x X1 X2 or --input FILE")
+        if sum(v is not None for v in (x, p, input_)) != 1:
+            raise UsageFailure("give exactly one of --x X1 X2 (planar), --p X Y Z (URDF arms) or --input FILE")
+        if quat is not None and p is None:
+            raise UsageFailure("--quat goes with --p X Y Z")
         if out is not None and input_ is None:
-            raise UsageFailure("--out goes with --input (a single --x target is printed)")
+            raise UsageFailure("--out goes with --input (a single target is printed)")
         if out is not None:
             check_out_file("--out", out, OUT_SUFFIXES)
         if not tol > 0:
             raise UsageFailure(f"--tol must be > 0, got {tol:g}")
         check_checkpoint_path(ckpt)
         solver = load_solver(ckpt)
-        if x is not None:
-            _solve_one(solver, x, z, refine, tol, as_json)
+        task = solver.arm.task
+        if x is not None and task != "planar":
+            raise UsageFailure(f"this checkpoint is for a {task} task of a URDF arm: give --p X Y Z" + (" --quat QW QX QY QZ" if task == "pose" else ""))
+        if p is not None:
+            if task == "planar":
+                raise UsageFailure("this checkpoint is for a planar arm: give --x X1 X2")
+            if (quat is None) != (task == "position"):
+                raise UsageFailure("a pose task needs --quat QW QX QY QZ" if task == "pose" else "a position task takes no --quat")
+        if input_ is None:
+            _solve_one(solver, list(x) if x is not None else list(p) + list(quat or []), z, refine, tol, as_json)
         else:
             _solve_file(solver, input_, out, refine, tol, as_json)
 
@@ -234,21 +270,30 @@ def register(app) -> None:
         quick: bool = typer.Option(False, "--quick", help="Tiny sizes (a few seconds; for CI)."),
         ckpt: Optional[Path] = typer.Option(None, "--ckpt", help="Use this checkpoint instead of training one in-process."),
         threads: Optional[int] = typer.Option(None, "--threads", min=1, help="torch intra-op threads for the run (default: torch's)."),
+        spatial: bool = typer.Option(False, "--spatial", help="Add the Panda pose section (exact solves/s, chain FK + J rows/s)."),
+        spatial_ckpt: Optional[Path] = typer.Option(None, "--spatial-ckpt", help="Pose-task checkpoint for the spatial section (implies --spatial)."),
+        planar: bool = typer.Option(True, "--planar/--no-planar", help="Run the planar (paper) sections."),
         as_json: bool = typer.Option(False, "--json", help="Print one JSON object."),
     ):
         """Recurrence, batched IK, hybrid Newton, streaming latency and dataset build timings."""
         from mnn_torch.bench import figures, run_bench
 
-        if ckpt is not None:
-            check_checkpoint_path(ckpt)
+        for path in (ckpt, spatial_ckpt):
+            if path is not None:
+                check_checkpoint_path(path)
+        if not planar and not (spatial or spatial_ckpt):
+            raise UsageFailure("--no-planar leaves nothing to run: add --spatial")
         say = (lambda name: typer.echo(f"bench: {name} ...", err=True)) if not as_json else None
-        rep = run_bench(quick=quick, ckpt=ckpt, progress=say, threads=threads)
+        rep = run_bench(quick=quick, ckpt=ckpt, progress=say, threads=threads, spatial=spatial,
+                        spatial_ckpt=spatial_ckpt, planar=planar)
         if as_json:
             print_json(rep)
             return
         m = rep["machine"]
-        rows = [("machine", f"{m['cpu']}, {m['cores']} cores, torch {m['torch']}, {m['torch_threads']} threads"),
-                ("model", f"{rep['model']['source']} (SSE {rep['model']['sse']:.4g})")]
+        rows = [("machine", f"{m['cpu']}, {m['cores']} cores, torch {m['torch']}, {m['torch_threads']} threads")]
+        for key in ("model", "spatial_model"):
+            if key in rep:
+                rows.append((key.replace("_", " "), f"{rep[key]['source']} (SSE {rep[key]['sse']:.4g})"))
         rows += list(figures(rep).items())
         table("mnn bench" + (" (quick)" if quick else ""), rows)
         if rep["busy"]:

@@ -454,13 +454,15 @@ def test_float32_and_extended_match_the_parts():
     assert torch.equal(F[..., :9], chain.fk(q)) and torch.allclose(F[..., 9:], chain.constraint(q, q0), rtol=0, atol=1e-15)
     F32 = chain.extended(q.float(), q0.float())
     assert F32.dtype == torch.float32 and (F32.double() - F).abs().max() < 1e-4
-    assert torch.allclose(chain.criterion_grad(q, q0),
-                          torch.func.vmap(torch.func.grad(chain.criterion))(q, q0), atol=1e-15)
+    qg = q.clone().requires_grad_(True)
+    (grad,) = torch.autograd.grad(chain.criterion(qg, q0).sum(), qg)
+    assert torch.allclose(chain.criterion_grad(q, q0), grad, rtol=0, atol=1e-15)
 
 
 def test_bench_chain_reports_both_chains_on_a_tiny_batch():
     out = bench_chain(batch=64, repeats=1)
-    assert out["batch"] == 64 and out["ours_rows_per_s"] > 0
+    assert out["batch"] == 64 and out["ours_rows_per_s"] > 0 and out["ours_newton_step_rows_per_s"] > 0
+    assert out["ours_extended_jacobian_rows_per_s"] > 0 and out["ours_jacobian_rows_per_s"] > 0
     assert out["pk_rows_per_s"] > 0 and out["pk_fk_max_diff_m"] < 1e-6
 
 
@@ -499,3 +501,97 @@ def test_exactly_singular_posture_gives_zero_cofactor_and_finite_exact_jacobian(
     assert torch.isfinite(JF).all()
     assert float(fd.abs().max()) > 0.05 and (JF[0, 3] - fd).abs().max() < 1e-8
     assert (JF[1] - chain.extended_jacobian(q + 0.3, q0)).abs().max() < 1e-15  # the regular row: the fast path
+
+
+@pytest.mark.parametrize("task", ["position", "pose"])
+def test_every_method_is_batch_first_for_any_leading_shape(task):
+    chain = SerialChain(PANDA, "panda_link8", task=task)
+    q = random_q(chain, 6, seed=14).reshape(2, 3, 7)
+    q0 = torch.tensor(PANDA_HOME, dtype=F64)
+    x = chain.fk(q)
+    outs = {
+        "fk": (x, (2, 3, chain.x_dim)),
+        "jacobian": (chain.jacobian(q), (2, 3, chain.m, 7)),
+        "null_space": (chain.null_space(q), (2, 3, 7, chain.r)),
+        "constraint": (chain.constraint(q, q0), (2, 3, chain.r)),
+        "extended": (chain.extended(q, q0), (2, 3, chain.x_dim + chain.r)),
+        "task_error": (chain.task_error(q, x), (2, 3, chain.m)),
+        "extended_jacobian": (chain.extended_jacobian(q, q0), (2, 3, 7, 7)),
+        "frames": (chain.frames(q), (2, 3, 9, 3)),
+    }
+    for name, (val, shape) in outs.items():
+        assert val.shape == shape, name
+    # element (1, 2) alone, unbatched, gives the same values
+    single = chain.extended_jacobian(q[1, 2], q0)
+    assert (single - outs["extended_jacobian"][0][1, 2]).abs().max() < 1e-14
+    assert (chain.extended(q[1, 2], q0) - outs["extended"][0][1, 2]).abs().max() < 1e-14
+
+
+def test_panda_urdf_loads_in_mujoco_with_the_same_frames_and_limits():
+    import mujoco
+    model = mujoco.MjModel.from_xml_path(str(PANDA))
+    data = mujoco.MjData(model)
+    chain = SerialChain(PANDA, "panda_link8")
+    q = random_q(chain, 3, seed=15)
+    for qq in q:
+        data.qpos[:] = qq.numpy()
+        mujoco.mj_forward(model, data)
+        # MuJoCo fuses link0 into the world and link8 into link7: bodies 1..7 are links 1..7.
+        assert np.abs(data.xpos[1:8] - chain.frames(qq)[1:-1].numpy()).max() < 1e-12
+    lo, hi = chain.joint_limits()
+    assert np.array_equal(model.jnt_range, torch.stack([lo, hi], -1).numpy())
+    assert model.body_mass.sum() > 15.0  # the Gaz et al. masses of links 1-7 (16.06 kg)
+
+
+@pytest.mark.parametrize("name,task", [("panda", "pose"), ("mixed_sub", "position")])
+def test_cofactor_square_lu_path_equals_the_differentiable_tall_lu_path(name, task):
+    urdf, tip, base = CHAINS[name]
+    chain = SerialChain(urdf, tip, base, task=task)
+    q = random_q(chain, 100, seed=16)
+    q0 = random_q(chain, 100, seed=17)
+    N_fast = chain.null_space(q)  # no grad: the padded square LU
+    qg = q.clone().requires_grad_(True)
+    N_grad = chain.null_space(qg)  # requires grad: the tall LU
+    assert (N_fast - N_grad.detach()).abs().max() < 1e-14
+    JF_grad = chain.extended_jacobian(qg, q0).detach()
+    assert (chain.extended_jacobian(q, q0) - JF_grad).abs().max() < 1e-12
+
+
+def test_newton_on_the_pose_task_converges_quadratically():
+    # The pose rows [J_v; R^T J_w] are exact only at zero orientation error; their error is
+    # O(|e|), which keeps Newton quadratic: each residual is at most C times the previous squared.
+    chain = SerialChain(PANDA, "panda_link8", task="pose")
+    q0 = torch.tensor(PANDA_HOME, dtype=F64)
+    gen = torch.Generator().manual_seed(18)
+    q_t = q0 + 0.3 * (2 * torch.rand(64, 7, generator=gen, dtype=F64) - 1)
+    x = chain.fk(q_t)
+    q = q_t + 0.05 * (2 * torch.rand(64, 7, generator=gen, dtype=F64) - 1)
+    z = torch.zeros(1, dtype=F64)
+    norms = []
+    for _ in range(6):
+        res, JF = chain.extended_residual_and_jacobian(q, q0, x, z)
+        norms.append(res.norm(dim=-1))
+        q = q - torch.linalg.solve(JF, res[..., None])[..., 0]
+    norms = torch.stack(norms)
+    assert float(norms[-1].max()) < 1e-12
+    big = norms[:-1] > 1e-7  # above round-off
+    ratio = norms[1:][big] / norms[:-1][big] ** 2
+    assert float(ratio.max()) < 100.0
+
+
+@pytest.mark.parametrize("joint,words", [
+    ('<joint name="j" type="revolute"><parent link="c"/><child link="d"/><axis xyz="0 0 1"/></joint>', ["'j'", "no <limit>"]),
+    ('<joint name="j" type="revolute"><parent link="c"/><child link="d"/><axis xyz="0 0 0"/>'
+     '<limit lower="-1" upper="1" effort="1" velocity="1"/></joint>', ["'j'", "zero axis"]),
+    ('<joint name="j" type="revolute"><parent link="c"/><child link="d"/><axis xyz="0 0 1"/>'
+     '<limit lower="1" upper="-1" effort="1" velocity="1"/></joint>', ["'j'", "empty range"]),
+    ('<joint name="j" type="revolute"><parent link="c"/><child link="d"/><origin xyz="0 0"/>'
+     '<limit lower="-1" upper="1" effort="1" velocity="1"/></joint>', ["'j'", "origin xyz", "3 numbers"]),
+    ('<joint name="j" type="hinge"><parent link="c"/><child link="d"/></joint>', ["'j'", "unknown type 'hinge'"]),
+    ('<joint name="j" type="revolute"><parent link="c"/><child link="zz"/></joint>', ["'j'", "'zz'", "not a <link>"]),
+])
+def test_malformed_joints_are_one_line_errors_naming_the_joint(tmp_path, joint, words):
+    body = _links("a", "b", "c", "d") + _rev("j1", "a", "b") + _rev("j2", "b", "c") + joint
+    with pytest.raises(URDFError) as e:
+        SerialChain(_write(tmp_path, body), "d")
+    _assert_one_line(e, *words)

@@ -132,7 +132,8 @@ def test_gravity_compensation_holds_the_arm_and_without_it_the_arm_falls():
     assert fell.x[-1, 1] < fell.x[0, 1] - 0.3  # down is -x2
 
 
-def test_a_blow_up_that_mujoco_resets_stops_the_run_as_non_finite():
+def test_a_blow_up_that_mujoco_resets_stops_the_run_as_non_finite(tmp_path, monkeypatch, capfd):
+    monkeypatch.chdir(tmp_path)
     plant = MujocoPlant.planar([2.0, 0.5, 0.5], None, 0.001, gravity=False)
     arm = PlanarArm([2.0, 0.5, 0.5])
     kick = lambda t, q, qd, x: torch.full((3,), 1e13, dtype=F64)
@@ -140,6 +141,8 @@ def test_a_blow_up_that_mujoco_resets_stops_the_run_as_non_finite():
     assert sim.reason == "non-finite"
     assert sim.t[-1] < 0.01
     assert np.isfinite(sim.q).all()
+    # reported through the stop reason, not by MuJoCo's printer and log file
+    assert not list(tmp_path.iterdir()) and "WARNING" not in capfd.readouterr().err
 
 
 # ------------------------------------------------------------ E3 through MuJoCo
