@@ -132,7 +132,8 @@ def test_gravity_compensation_holds_the_arm_and_without_it_the_arm_falls():
     assert fell.x[-1, 1] < fell.x[0, 1] - 0.3  # down is -x2
 
 
-def test_a_blow_up_that_mujoco_resets_stops_the_run_as_non_finite():
+def test_a_blow_up_that_mujoco_resets_stops_the_run_as_non_finite(tmp_path, monkeypatch, capfd):
+    monkeypatch.chdir(tmp_path)
     plant = MujocoPlant.planar([2.0, 0.5, 0.5], None, 0.001, gravity=False)
     arm = PlanarArm([2.0, 0.5, 0.5])
     kick = lambda t, q, qd, x: torch.full((3,), 1e13, dtype=F64)
@@ -140,6 +141,8 @@ def test_a_blow_up_that_mujoco_resets_stops_the_run_as_non_finite():
     assert sim.reason == "non-finite"
     assert sim.t[-1] < 0.01
     assert np.isfinite(sim.q).all()
+    # reported through the stop reason, not by MuJoCo's printer and log file
+    assert not list(tmp_path.iterdir()) and "WARNING" not in capfd.readouterr().err
 
 
 # ------------------------------------------------------------ E3 through MuJoCo
@@ -312,3 +315,37 @@ def test_a_urdf_link_that_moves_without_an_inertial_is_one_error_naming_it(tmp_p
         MujocoPlant.from_urdf(path, "tip", 0.001, gravity=True)
     with pytest.raises(ValueError, match="no link 'hand'"):
         MujocoPlant.from_urdf(tmp_path / "bad.urdf", "hand", 0.001, gravity=True)
+
+
+def test_plant_overrides_need_an_e3_section_and_are_validated():
+    from mnn_torch.config import Config
+    from mnn_torch.evaluate import _with_control_overrides
+
+    with pytest.raises(ConfigError, match="no eval.control"):
+        _with_control_overrides(Config(), "mujoco", None)
+    cfg = config_from_dict({"eval": {"control": {}}})
+    assert _with_control_overrides(cfg, None, None) is cfg
+    over = _with_control_overrides(cfg, "mujoco", "none")
+    assert (over.eval.control.plant, over.eval.control.compensation) == ("mujoco", "none")
+    assert cfg.eval.control.plant == "ideal"  # the checkpoint's config is left alone
+    with pytest.raises(ConfigError, match="eval.control.compensation"):
+        _with_control_overrides(cfg, None, "feedforward")
+
+
+def test_the_panda_urdf_in_mujoco_has_the_serial_chains_kinematics_and_pinocchios_mass_matrix():
+    import pinocchio as pin
+
+    from mnn_torch.robot import SerialChain, panda_urdf_path
+
+    path = panda_urdf_path()
+    plant = MujocoPlant.from_urdf(path, "panda_link8", 0.001, gravity=True)
+    chain = SerialChain(path, "panda_link8")
+    assert plant.n == chain.n == 7
+    model = pin.buildModelFromUrdf(str(path))
+    data = model.createData()
+    lo, hi = chain.joint_limits()
+    for q in np.random.default_rng(2).uniform(lo.numpy(), hi.numpy(), size=(10, 7)):
+        np.testing.assert_allclose(plant.end_effector(q), chain.fk(torch.from_numpy(q)).numpy(), rtol=0, atol=1e-12)
+        M = pin.crba(model, data, q)
+        np.testing.assert_allclose(plant.mass_matrix(q), np.triu(M) + np.triu(M, 1).T, rtol=1e-9, atol=1e-12)
+        np.testing.assert_allclose(plant.gravity(q).numpy(), pin.computeGeneralizedGravity(model, data, q), rtol=1e-9, atol=1e-10)

@@ -30,7 +30,8 @@ through ``MjSpec``). Choices for the planar arm, all documented in the MJCF:
 MuJoCo resets a simulation whose acceleration, velocity or position blow up,
 and zeroes a huge control (its "bad qacc / qvel / qpos / ctrl" warnings);
 :meth:`MujocoPlant.step` reports either as a non-finite state, so the run stops with reason ``"non-finite"`` instead of
-restarting silently from the reset posture.
+restarting silently from the reset posture. MuJoCo's own warning printer
+(stderr and a MUJOCO_LOG.TXT in the working directory) is switched off.
 """
 
 from __future__ import annotations
@@ -46,6 +47,12 @@ try:
     import mujoco
 except ImportError:  # pragma: no cover - the sim extra is part of `make install`
     mujoco = None
+else:
+    # MuJoCo's default warning handler prints to stderr and appends to
+    # MUJOCO_LOG.TXT in the working directory. The plant reads the warning
+    # counters instead (MujocoPlant.step) and reports a blow-up as the run's
+    # stop reason, so the handler is silenced (it is process-wide in MuJoCo).
+    mujoco.set_mju_user_warning(lambda message: None)
 
 __all__ = ["LINEAR_DENSITY", "GRAVITY", "rod_masses", "planar_arm_mjcf", "MujocoPlant", "require_mujoco"]
 
