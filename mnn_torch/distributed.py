@@ -154,6 +154,8 @@ class Comm:
             return data
         n = torch.tensor([len(data) if self.rank == 0 else 0], dtype=torch.int64, device=self.device)
         self._collective(lambda: dist.broadcast(n, src=0))
+        if int(n[0]) == 0:
+            return b""
         buf = torch.zeros(int(n[0]), dtype=torch.uint8, device=self.device)
         if self.rank == 0:
             buf.copy_(torch.frombuffer(bytearray(data), dtype=torch.uint8))
