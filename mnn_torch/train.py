@@ -418,7 +418,7 @@ def train(
     """Train ``cfg.model`` on ``train_ds``; see the module docstring for the outputs.
 
     ``progress(iteration, max_iter, sse)`` is called after each iteration (on
-    rank 0). ``comm``: the ranks to share the work with (every rank calls
+    every rank). ``comm``: the ranks to share the work with (every rank calls
     ``train`` with the same arguments and the full datasets).
     """
     out = Path(out_dir)
@@ -452,8 +452,8 @@ def train(
                 break
             if writer is not None:
                 writer.writerow(run.metrics_row())
-                if progress is not None:
-                    progress(run.counters.iteration, cfg.train.max_iter, run.sse)
+            if progress is not None:
+                progress(run.counters.iteration, cfg.train.max_iter, run.sse)
             if run.counters.iteration % cfg.train.checkpoint_every == 0:
                 if writer is not None:
                     mf.flush()

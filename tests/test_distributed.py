@@ -100,6 +100,14 @@ def _equivalence_worker(cache: str, out: str, resume_from: str) -> dict:
         res = train(cfg_of(*RUNS["goldstein-lbfgs"]), train_ds, test_ds, Path(out) / "resumed",
                     resume=resume_from, make_plot=False, comm=comm)
         result["weights"]["resumed"] = flat_weights(res.model)
+
+        def sigterm_rank_1(it, total, sse):  # as a scheduler would signal one machine
+            if comm.rank == 1 and it == 5:
+                os.kill(os.getpid(), signal.SIGTERM)
+
+        res = train(cfg_of("train.max_iter=1000", "train.checkpoint_every=100"), train_ds, test_ds, Path(out) / "signal",
+                    make_plot=False, comm=comm, progress=sigterm_rank_1)
+        result["signal"] = res.summary
         return result
     finally:
         torch.distributed.destroy_process_group()
@@ -165,6 +173,16 @@ def test_only_rank_0_writes_and_a_one_rank_checkpoint_resumes_on_two_ranks(two_r
     rel = max(abs(x[1] - y[1]) / abs(x[1]) for x, y in zip(straight[6:], resumed))
     assert rel <= 1e-10
     assert json.loads((base / "two" / "resumed" / "summary.json").read_text())["ranks"] == 2
+
+
+@pytest.mark.slow
+def test_sigterm_to_one_rank_stops_every_rank_after_that_iteration_with_one_checkpoint(two_ranks):
+    for r in (0, 1):
+        s = two_ranks["two"][r]["signal"]
+        assert s["stopped_because"] == "interrupted" and s["iterations"] == 5
+    last = load_checkpoint(two_ranks["base"] / "two" / "signal" / "last.ckpt").info
+    assert last["iteration"] == 5 and last["stopped_because"] == "interrupted"
+    assert [r[0] for r in sse_rows(two_ranks["base"] / "two" / "signal")] == [1, 2, 3, 4, 5]
 
 
 # ------------------------------------------------------------------ CLI
