@@ -77,6 +77,30 @@ def test_dataset_shards_hold_whole_sequences_and_together_the_whole_set(tmp_path
             assert not seen[a] & seen[b]  # no sequence is cut between ranks
 
 
+class _BlocksInTurn(Comm):
+    """All ranks' blocks solved one after the other in this process: the row
+    sharding of a dataset build without the processes."""
+
+    def map_rows(self, fn, *tensors):
+        import dataclasses
+
+        rows = tensors[0].shape[0]
+        parts = [fn(*(t[self.shard(rows, r)] for t in tensors)) for r in range(self.world_size)]
+        return type(parts[0])(**{f.name: torch.cat([getattr(p, f.name) for p in parts])
+                                 for f in dataclasses.fields(parts[0])})
+
+
+@pytest.mark.parametrize("world", [5])  # blocks of 1-2 train and 0-1 test sequences
+def test_solving_the_paths_in_rank_blocks_gives_the_one_batch_bytes(world):
+    from mnn_torch.data import build_split
+
+    cfg = cfg_of()
+    for split in ("train", "test"):
+        whole = build_split(cfg, split)
+        blocks = build_split(cfg, split, comm=_BlocksInTurn(rank=0, world_size=world))
+        assert dataset_bytes(blocks) == dataset_bytes(whole)
+
+
 def test_carry_state_cannot_be_split_across_ranks(tmp_path):
     cfg = cfg_of("model.carry_state=true")
     train_ds, test_ds, _ = build_datasets(cfg, cache_dir=tmp_path)
