@@ -1,24 +1,46 @@
 """The `mnn` command line: thin typer commands over the mnn_torch library.
 
-Each command parses its options, loads and validates the config, calls one
-library function and prints a short table (or one JSON object with --json).
-A user error is one line on stderr: exit 2 for usage and config errors
-(including a missing or corrupt checkpoint, an unavailable CUDA device), 1 for
-runtime failures; `mnn --debug ...` shows the traceback instead. Ctrl-C during
-`mnn train` finishes the iteration, saves last.ckpt and exits 0 with
-stopped_because "interrupted"; Ctrl-C elsewhere exits 130.
+Each command parses its options, calls one library function and prints a
+short table (or one JSON object with --json). Shared helpers, the failure
+classes and the one mapping from exceptions to exit codes are in
+:mod:`cli.common`; `mnn solve`, `mnn export` and `mnn bench` are in
+:mod:`cli.tools`. A user error is one line on stderr: exit 2 for usage, config
+and bad input files, 1 for runtime failures; `mnn --debug ...` shows the
+traceback instead. Ctrl-C during `mnn train` finishes the iteration, saves
+last.ckpt and exits 0 with stopped_because "interrupted"; Ctrl-C elsewhere
+exits 130.
 """
 
 from __future__ import annotations
 
-import json
 import os
+import shlex
 import sys
 import traceback
 from pathlib import Path
 from typing import List, Optional
 
 import typer
+
+from cli import tools
+from cli.common import (
+    STATE,
+    RuntimeFailure,
+    UsageFailure,
+    check_checkpoint_path,
+    check_config_path,
+    check_device,
+    check_out_dir,
+    clear_run,
+    existing_run,
+    exit_code,
+    guard,
+    load_config,
+    message,
+    print_json,
+    progress,
+    table,
+)
 
 app = typer.Typer(
     add_completion=False,
@@ -29,106 +51,26 @@ app = typer.Typer(
 dataset_app = typer.Typer(no_args_is_help=True, help="Build and inspect the training/test sets.")
 app.add_typer(dataset_app, name="dataset")
 
-_STATE = {"debug": False}
 
+def _version(value: bool) -> None:
+    if value:
+        from mnn_torch import __version__
 
-class UsageFailure(Exception):
-    """A bad argument or config: exit code 2."""
-
-
-class RuntimeFailure(Exception):
-    """The command could not complete: exit code 1."""
-
-
-def _fail(exc: BaseException) -> None:
-    from mnn_torch.checkpoint import CheckpointError
-    from mnn_torch.config import ConfigError
-    from mnn_torch.data import DatasetError
-
-    if _STATE["debug"]:
-        traceback.print_exc()
-    msg = str(exc).strip().splitlines()[0] if str(exc).strip() else exc.__class__.__name__
-    typer.echo(f"error: {msg}", err=True)
-    # a bad config, argument or input file is a usage error (2); the rest runtime (1)
-    raise typer.Exit(2 if isinstance(exc, (ConfigError, UsageFailure, DatasetError, CheckpointError)) else 1)
-
-
-def _guard(fn):
-    """Turn library exceptions into one-line errors with the right exit code."""
-    import functools
-
-    @functools.wraps(fn)
-    def wrapper(*args, **kwargs):
-        try:
-            return fn(*args, **kwargs)
-        except typer.Exit:
-            raise
-        except KeyboardInterrupt:
-            typer.echo("error: interrupted", err=True)
-            raise typer.Exit(130)
-        except Exception as exc:  # noqa: BLE001 - every error becomes one line
-            _fail(exc)
-
-    return wrapper
+        typer.echo(f"mnn-torch {__version__}")
+        raise typer.Exit(0)
 
 
 @app.callback()
-def _root(debug: bool = typer.Option(False, "--debug", help="Show tracebacks on errors.")):
-    _STATE["debug"] = debug
-
-
-def _load(config: Path, overrides: List[str]):
-    from mnn_torch.config import load_config
-
-    return load_config(config, overrides)
-
-
-def _print_json(obj) -> None:
-    typer.echo(json.dumps(obj, indent=2, sort_keys=True, default=str))
-
-
-def _table(title: str, rows: list) -> None:
-    from rich.console import Console
-    from rich.table import Table
-
-    tab = Table(title=title, show_header=True, header_style="bold")
-    tab.add_column("quantity")
-    tab.add_column("value", justify="right")
-    for k, v in rows:
-        tab.add_row(str(k), f"{v:.6g}" if isinstance(v, float) else str(v))
-    Console().print(tab)
-
-
-def _progress_bar(description: str):
-    from rich.console import Console
-    from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
-
-    console = Console(stderr=True)
-    return Progress(
-        TextColumn("{task.description}"),
-        BarColumn(),
-        TextColumn("{task.completed}/{task.total}"),
-        TextColumn("{task.fields[extra]}"),
-        TimeElapsedColumn(),
-        transient=True,
-        console=console,
-        # off when stderr is a file or pipe: a bar stopped there leaves a
-        # blank line in front of the one-line error message.
-        disable=not console.is_terminal,
-    )
-
-
-def _check_device(option: str, device: Optional[str]) -> None:
-    if device is not None and device.startswith("cuda"):
-        import torch
-
-        if not torch.cuda.is_available():
-            raise UsageFailure(f"{option} {device}: CUDA is not available")
+def _root(
+    debug: bool = typer.Option(False, "--debug", help="Show tracebacks on errors."),
+    version: bool = typer.Option(False, "--version", callback=_version, is_eager=True, help="Print the version and exit."),
+):
+    STATE["debug"] = debug
 
 
 # --------------------------------------------------------------------- dataset
 @dataset_app.command("build")
-@_guard
+@guard
 def dataset_build(
     config: Path = typer.Argument(..., help="YAML config (e.g. configs/paper.yaml)."),
     out: Path = typer.Option(..., "--out", help="Folder for train.npz and test.npz."),
@@ -139,14 +81,10 @@ def dataset_build(
     """Solve the constrained IK over the config's region and write the sets."""
     from mnn_torch.data import build_datasets
 
-    cfg = _load(config, set_)
-    with _progress_bar("solving") as bar:
-        task = bar.add_task("solving", total=None, extra="")
-
-        def progress(k, K):
-            bar.update(task, completed=k, total=K)
-
-        train_ds, test_ds, cached = build_datasets(cfg, out_dir=out, use_cache=not no_cache, progress=progress)
+    cfg = load_config(config, set_)
+    check_out_dir("--out", out)
+    with progress("solving") as bar:
+        train_ds, test_ds, cached = build_datasets(cfg, out_dir=out, use_cache=not no_cache, progress=lambda k, K: bar.update(k, K))
     summary = {
         "out": str(out),
         "from_cache": cached,
@@ -157,9 +95,9 @@ def dataset_build(
         "data_hash": train_ds.meta["data_hash"],
     }
     if as_json:
-        _print_json(summary)
+        print_json(summary)
         return
-    _table(
+    table(
         f"datasets -> {out}",
         [
             ("train points kept", train_ds.meta["counts"]["kept"]),
@@ -176,7 +114,7 @@ def dataset_build(
 
 
 @dataset_app.command("show")
-@_guard
+@guard
 def dataset_show(
     path: Path = typer.Argument(..., help="A train.npz or test.npz file."),
 ):
@@ -184,7 +122,7 @@ def dataset_show(
     from mnn_torch.data import load_dataset
 
     ds = load_dataset(path)
-    _print_json({"points": len(ds), "meta": ds.meta})
+    print_json({"points": len(ds), "meta": ds.meta})
 
 
 # ----------------------------------------------------------------------- train
@@ -200,7 +138,7 @@ def _train_overrides(set_: List[str], seed, device, dtype) -> List[str]:
 
 
 @app.command("train")
-@_guard
+@guard
 def train_cmd(
     config: Path = typer.Argument(..., help="YAML config (e.g. configs/paper.yaml)."),
     out: Path = typer.Option(..., "--out", help="Run folder (checkpoints, metrics, summary)."),
@@ -211,16 +149,29 @@ def train_cmd(
     resume: Optional[Path] = typer.Option(None, "--resume", help="Continue from a last.ckpt (of a run on any number of ranks)."),
     nproc: int = typer.Option(1, "--nproc", min=1, help="Data-parallel worker processes on this machine (torch.distributed, "
                               "gloo on CPU, nccl on CUDA); under torchrun leave it out (torchrun's --nproc-per-node)."),
+    force: bool = typer.Option(False, "--force", help="Replace an existing run in --out (its checkpoints, metrics and summary)."),
     as_json: bool = typer.Option(False, "--json", help="Print the summary as JSON."),
 ):
-    """Build (or reuse) the datasets and train the network."""
+    """Build (or reuse) the datasets and train the network.
+
+    An --out folder that holds a run is refused unless --resume continues it
+    or --force replaces it. An interrupted run (Ctrl-C, SIGTERM) saves and
+    prints the command that resumes it.
+    """
     from mnn_torch.checkpoint import load_checkpoint
     from mnn_torch.distributed import in_torchrun
 
-    cfg = _load(config, _train_overrides(set_, seed, device, dtype))
-    _check_device("--device" if device is not None else "train.device", cfg.train.device)
-    if resume is not None and os.environ.get("RANK", "0") == "0":
-        load_checkpoint(resume)  # a missing or corrupt file is a usage error (exit 2), as in `mnn eval`
+    overrides = _train_overrides(set_, seed, device, dtype)
+    cfg = load_config(config, overrides)
+    check_device("--device" if device is not None else "train.device", cfg.train.device)
+    check_out_dir("--out", out)
+    if os.environ.get("RANK", "0") == "0":
+        if resume is not None:
+            load_checkpoint(resume)  # a missing or corrupt file is a usage error (exit 2), as in `mnn eval`
+        elif existing_run(out) and not force:
+            raise UsageFailure(f"--out {out}: holds a run already; continue it with --resume {out / 'last.ckpt'}, or replace it with --force")
+        elif force:
+            clear_run(out)
     if nproc > 1 or in_torchrun():
         from mnn_torch.config import config_to_dict
         from mnn_torch.distributed import LaunchFailed, train_ranks
@@ -235,18 +186,18 @@ def train_cmd(
         from mnn_torch.data import build_datasets
         from mnn_torch.train import train
 
-        train_ds, test_ds, _ = build_datasets(cfg)
-        with _progress_bar("training") as bar:
-            task = bar.add_task("training", total=cfg.train.max_iter, extra="")
-
-            def progress(it, total, sse):
-                bar.update(task, completed=it, extra=f"SSE {sse:.5g}")
-
-            s = train(cfg, train_ds, test_ds, out, resume=resume, progress=progress).summary
+        with progress("solving") as bar:
+            train_ds, test_ds, _ = build_datasets(cfg, progress=lambda k, K: bar.update(k, K))
+        with progress("training", total=cfg.train.max_iter) as bar:
+            s = train(cfg, train_ds, test_ds, out, resume=resume,
+                      progress=lambda it, total, sse: bar.update(it, extra=f"SSE {sse:.5g}")).summary
+    if s["stopped_because"] == "interrupted":
+        again = ["mnn", "train", str(config), "--out", str(out), *[a for kv in overrides for a in ("--set", kv)], "--resume", str(out / "last.ckpt")]
+        typer.echo(f"interrupted at iteration {s['iterations']}: resume with: {shlex.join(again)}", err=True)
     if as_json:
-        _print_json(s)
+        print_json(s)
         return
-    _table(
+    table(
         f"training -> {out}",
         [
             ("SSE (train)", s["sse"]),
@@ -261,35 +212,61 @@ def train_cmd(
 
 # ------------------------------------------------------------------------ eval
 @app.command("eval")
-@_guard
+@guard
 def eval_cmd(
     ckpt: Path = typer.Argument(..., help="A checkpoint (e.g. runs/paper/best.ckpt)."),
     out: Optional[Path] = typer.Option(None, "--out", help="Folder for eval.json and the PNG figures."),
     data: Optional[Path] = typer.Option(None, "--data", help="Folder with train.npz/test.npz (default: rebuild from the checkpoint's config)."),
     device: str = typer.Option("cpu", "--device", help="cpu or cuda[:N]."),
     no_control: bool = typer.Option(False, "--no-control", help="Skip the E3 controller runs."),
+    plant: Optional[str] = typer.Option(None, "--plant", help="E3 plant, ideal or mujoco (default: the checkpoint's eval.control.plant)."),
+    compensation: Optional[str] = typer.Option(
+        None, "--compensation", help="E3 motor torque: none, gravity or computed_torque (default: the checkpoint's)."
+    ),
+    animate: bool = typer.Option(False, "--animate", help="Also write an animated GIF and a filmstrip PNG per E3 case (needs --out)."),
     as_json: bool = typer.Option(False, "--json", help="Print one JSON object."),
 ):
     """Table 1 (SSE, SSET) and the tracking experiments the checkpoint's config names."""
     from mnn_torch.evaluate import evaluate_checkpoint
 
-    _check_device("--device", device)
-    rep = evaluate_checkpoint(ckpt, out_dir=out, device=device, data_dir=data, control=not no_control)
+    check_device("--device", device)
+    check_checkpoint_path(ckpt)
+    if out is not None:
+        check_out_dir("--out", out)
+    if animate and out is None:
+        raise UsageFailure("--animate needs --out (the folder for the GIFs)")
+    rep = evaluate_checkpoint(ckpt, out_dir=out, device=device, data_dir=data, control=not no_control,
+                              plant=plant, compensation=compensation, animate=animate)
+    skipped = rep["tracking"].get("line", {}).get("skipped")
+    if skipped:
+        typer.echo(f"warning: E2 line skipped: {skipped}", err=True)
     if as_json:
-        _print_json(rep)
-        return
+        print_json(rep)
+    else:
+        table(f"evaluation of {ckpt}", _eval_rows(rep))
+
+
+def _eval_rows(rep: dict) -> list:
+    """The `mnn eval` table: Table 1, the error map, E2 and E3 lines."""
     pe = rep["position_error_m"]
     rows = [
         ("SSE (train)", rep["sse"]),
         ("SSET (test)", rep["sset"]),
+        ("SSET (test outside the training region)", rep["sset_outside"]),
         ("points train / test", f"{rep['n_train']} / {rep['n_test']}"),
         ("joint RMS error test (rad)", rep["joint_rms_rad"]["test"]),
         ("position error test median / p95 / max (m)", f"{pe['median']:.3g} / {pe['p95']:.3g} / {pe['max']:.3g}"),
         ("max |z| at outputs (test)", rep["abs_z"]["max"]),
         ("|g(q) - z| median / max (test)", f"{rep['z_error']['median']:.3g} / {rep['z_error']['max']:.3g}"),
     ]
+    em = rep.get("error_map")
+    if em and em["median_in_region_m"] is not None:
+        outside = f"{em['median_outside_region_m']:.3g}" if em["median_outside_region_m"] is not None else "-"
+        rows.append(("error map z = 0: median in / outside trained region (m)", f"{em['median_in_region_m']:.3g} / {outside}"))
     line = rep["tracking"].get("line")
-    if line:
+    if line and "skipped" in line:
+        rows.append(("E2 line", "skipped (see the warning)"))
+    elif line:
         m = line["neural"]
         rows += [("line: max / RMS error (m)", f"{m['max_error_m']:.3g} / {m['rms_error_m']:.3g}"), ("line: max |z|", m["max_abs_z"])]
     for case, res in rep["tracking"].items():
@@ -300,7 +277,7 @@ def eval_cmd(
                 continue
             flag = f" UNSTABLE ({m['reason']})" if m["unstable"] else ""
             rows.append((f"{case} {name}: max dev / final err (m)", f"{m['max_dev_m']:.3g} / {m['final_error_m']:.3g}{flag}"))
-    _table(f"evaluation of {ckpt}", rows)
+    return rows
 
 
 # ------------------------------------------------------- ablation / optimizers
@@ -308,16 +285,17 @@ def _run_group(kind: str, config: Path, out: Path, set_: List[str], workers: int
     from mnn_torch.config import config_from_dict, load_config_dict
     from mnn_torch.reproduce import ablation_jobs, optimizer_jobs, run_jobs
 
+    check_config_path(config)
+    check_out_dir("--out", out)
     base = load_config_dict(config, set_)
     cfg = config_from_dict(base)  # validates the file and the overrides
     jobs = ablation_jobs(base, out, kw["max_iter"]) if kind == "ablation" else optimizer_jobs(base, out, kw["target"], kw["time_limit"], 100000)
     for job in jobs:  # a bad --target / --time-limit fails here, before any worker starts
         config_from_dict(job.config)
-    with _progress_bar(kind) as bar:
-        task = bar.add_task(kind, total=len(jobs), extra="")
-        results = run_jobs(jobs, workers, lambda name, i, n: bar.update(task, completed=i, extra=name))
+    with progress(kind, total=len(jobs)) as bar:
+        results = run_jobs(jobs, workers, lambda name, i, n: bar.update(i, extra=name))
     if as_json:
-        _print_json(results)
+        print_json(results)
         return
     from rich.console import Console
     from rich.table import Table
@@ -335,7 +313,7 @@ _WORKERS_HELP = ("Runs trained at once, each in its own process of a spawn pool 
 
 
 @app.command("ablation")
-@_guard
+@guard
 def ablation_cmd(
     config: Path = typer.Argument(..., help="YAML config (e.g. configs/paper.yaml)."),
     out: Path = typer.Option(..., "--out", help="Folder for one run per variant."),
@@ -344,12 +322,12 @@ def ablation_cmd(
     set_: List[str] = typer.Option([], "--set", help="Override a config key."),
     as_json: bool = typer.Option(False, "--json"),
 ):
-    """q0 fixed/previous x memory_delay 1/0 x direct_input off/on, plus the static MLP."""
+    """q0 fixed/previous x memory_delay 1/0 x direct_input off/on, output-layer memory, plus the static MLP."""
     _run_group("ablation", config, out, set_, workers, as_json, max_iter=max_iter)
 
 
 @app.command("optimizers")
-@_guard
+@guard
 def optimizers_cmd(
     config: Path = typer.Argument(..., help="YAML config (e.g. configs/paper.yaml)."),
     out: Path = typer.Option(..., "--out", help="Folder for one run per optimizer."),
@@ -365,7 +343,7 @@ def optimizers_cmd(
 
 # ------------------------------------------------------------------- reproduce
 @app.command("reproduce")
-@_guard
+@guard
 def reproduce_cmd(
     out: Path = typer.Option(Path("results"), "--out", help="Folder for report.md, report.json and figures."),
     configs: Path = typer.Option(Path("configs"), "--configs", help="Folder with paper.yaml and singular.yaml."),
@@ -378,21 +356,18 @@ def reproduce_cmd(
     for name in ("paper.yaml", "singular.yaml"):
         if not (configs / name).exists():
             raise UsageFailure(f"{configs / name}: not found (run from the repository root or pass --configs)")
-        _load(configs / name, [])
-    with _progress_bar("reproduce") as bar:
-        task = bar.add_task("reproduce", total=None, extra="")
-        rep = reproduce(out, configs, quick=quick, workers=workers,
-                        progress=lambda name, i, n: bar.update(task, completed=i, total=n, extra=name))
+        load_config(configs / name, [])
+    check_out_dir("--out", out)
+    with progress("reproduce") as bar:
+        rep = reproduce(out, configs, quick=quick, workers=workers, progress=lambda name, i, n: bar.update(i, n, extra=name))
     pe = rep["ours"]["paper"]
-    _table(
+    table(
         f"reproduction -> {out}/report.md ({rep['wall_s']} s)",
         [("SSE (paper 0.05)", pe["sse"]), ("SSET (paper 0.08)", pe["sset"])],
     )
 
 
-from cli import tools as _tools  # noqa: E402  (solve, export, bench)
-
-_tools.register(app)
+tools.register(app)
 
 
 def _is_a(exc: BaseException, name: str) -> bool:
@@ -400,8 +375,38 @@ def _is_a(exc: BaseException, name: str) -> bool:
     return any(c.__name__ == name for c in type(exc).__mro__)
 
 
+#: Options that take one value per redundant joint: ``--z 0.1 0.2`` means ``--z 0.1 --z 0.2``.
+MULTI_VALUE = ("--z",)
+
+
+def expand_multi_values(argv: List[str]) -> List[str]:
+    """``--z A B C`` -> ``--z A --z B --z C`` (numbers after the option, up
+    to the next non-number), so a vector is typed like ``--x X1 X2``."""
+    out, i = [], 0
+    while i < len(argv):
+        out.append(argv[i])
+        if argv[i] in MULTI_VALUE and i + 1 < len(argv):
+            out.append(argv[i + 1])
+            i += 2
+            while i < len(argv) and _is_number(argv[i]):
+                out += [out[-2], argv[i]]
+                i += 1
+            continue
+        i += 1
+    return out
+
+
+def _is_number(token: str) -> bool:
+    try:
+        float(token)
+    except ValueError:
+        return False
+    return True
+
+
 def main(argv: Optional[List[str]] = None) -> None:
     """Console entry point: usage errors become one line on stderr (exit 2)."""
+    argv = expand_multi_values(list(sys.argv[1:] if argv is None else argv))
     try:
         rc = app(args=argv, prog_name="mnn", standalone_mode=False)
     except SystemExit:
@@ -411,17 +416,19 @@ def main(argv: Optional[List[str]] = None) -> None:
             sys.exit(2)
         if _is_a(e, "UsageError") or _is_a(e, "BadParameter"):
             msg = e.format_message().strip().replace("\n", " ")
-            typer.echo(f"error: {msg} (try: mnn --help)", err=True)
+            ctx = getattr(e, "ctx", None)
+            where = ctx.command_path if ctx is not None and ctx.command_path else "mnn"
+            typer.echo(f"error: {msg} (try: {where} --help)", err=True)
             sys.exit(2)
         if _is_a(e, "Abort") or isinstance(e, KeyboardInterrupt):
             typer.echo("error: aborted", err=True)
             sys.exit(130)
         if _is_a(e, "Exit"):
             sys.exit(getattr(e, "exit_code", 1))
-        if _STATE["debug"]:
+        if STATE["debug"]:
             traceback.print_exc()
-        typer.echo(f"error: {e}", err=True)
-        sys.exit(1)
+        typer.echo(f"error: {message(e)}", err=True)
+        sys.exit(exit_code(e))
     sys.exit(rc if isinstance(rc, int) else 0)
 
 

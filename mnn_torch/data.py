@@ -32,8 +32,8 @@ from typing import Callable, Optional
 import numpy as np
 import torch
 
-from .checkpoint import atomic_write
 from .config import Config, config_to_dict, content_hash, region_radii
+from .io import atomic_write
 from .kinematics import PlanarArm
 from .solvers import solve_sequences
 
@@ -42,6 +42,7 @@ __all__ = [
     "DatasetError",
     "Dataset",
     "Sector",
+    "OutsideBand",
     "default_home",
     "raster_path",
     "random_paths",
@@ -89,6 +90,45 @@ class Sector:
         rad = np.sqrt(rng.uniform(self.r_min**2, self.r_max**2, size))
         ang = rng.uniform(self.a0, self.a1, size)
         return np.stack([rad * np.cos(ang), rad * np.sin(ang)], -1)
+
+
+@dataclass
+class OutsideBand:
+    """The test band of ``data.test_region: outside``: just beyond the training sector.
+
+    The sector widened by ``ANGLE_DEG`` (10 degrees) on each side in angle
+    and by half the region margin in radius on each side (never past the
+    arm's reach), minus the training sector itself. For the paper preset:
+    angles [-10, 100] degrees, radii [0.525, 3.475] m (reach [0.5, 3.5]),
+    without the training quadrant [0, 90] x [0.55, 3.45]. Has the
+    ``sample`` / ``contains`` interface of :class:`Sector` that
+    :func:`random_paths` uses.
+    """
+
+    ANGLE_DEG = 10.0
+    inner: Sector
+    outer: Sector
+
+    @classmethod
+    def from_config(cls, cfg: Config) -> "OutsideBand":
+        inner = Sector.from_config(cfg)
+        r_lo, total = PlanarArm.from_config(cfg.arm).reach()
+        dr = 0.5 * cfg.data.region.margin
+        da = math.radians(cls.ANGLE_DEG)
+        outer = Sector(max(r_lo, inner.r_min - dr), min(total, inner.r_max + dr), inner.a0 - da, inner.a1 + da)
+        return cls(inner, outer)
+
+    def contains(self, p: np.ndarray) -> np.ndarray:
+        """p: (..., 2). Returns (...) bool: in the widened sector, not in the training one."""
+        return self.outer.contains(p) & ~self.inner.contains(p)
+
+    def sample(self, rng: np.random.Generator, size: int) -> np.ndarray:
+        """Area-uniform points of the band (rejection from the widened sector). Returns (size, 2)."""
+        out = np.empty((0, 2))
+        while len(out) < size:
+            p = self.outer.sample(rng, 4 * size)
+            out = np.concatenate([out, p[self.contains(p)]])
+        return out[:size]
 
 
 def default_home(n: int) -> list:
@@ -165,6 +205,8 @@ def _layout(cfg: Config, split: str, rng: np.random.Generator) -> list:
     L = d.sequence_length
     turn = math.radians(d.turn_deg)
     kind = d.paths if split == "train" else "random"
+    if split == "test" and d.test_region == "outside":
+        sector = OutsideBand.from_config(cfg)
     n_raster = count if kind == "raster" else (count // 2 if kind == "mixed" else 0)
     n_random = count - n_raster
     seqs = []
@@ -284,6 +326,7 @@ def build_split(cfg: Config, split: str, progress: Optional[Callable[[int, int],
         "home": home.tolist(),
         "region": {**config_to_dict(cfg)["data"]["region"], "r_min": sector.r_min, "r_max": sector.r_max},
         "paths": d.paths if split == "train" else "random",
+        "test_region": d.test_region if split == "test" else "inside",
         "sequence_length": d.sequence_length,
         "z_range": list(d.z_range),
         "z_zero_fraction": d.z_zero_fraction,
@@ -307,7 +350,11 @@ def build_split(cfg: Config, split: str, progress: Optional[Callable[[int, int],
 def data_hash(cfg: Config) -> str:
     """Cache key: everything that determines the built sets."""
     full = config_to_dict(cfg)
-    return content_hash({"v": FORMAT_VERSION, "arm": full["arm"], "data": full["data"]})
+    data = dict(full["data"])
+    if data.get("test_region") == "inside":
+        del data["test_region"]  # the default keeps the key of sets (and checkpoints) made before it existed
+    arm = {k: v for k, v in full["arm"].items() if k != "masses"}  # dynamics only, not in the sets
+    return content_hash({"v": FORMAT_VERSION, "arm": arm, "data": data})
 
 
 def save_dataset(ds: Dataset, path: Path) -> None:
@@ -317,41 +364,67 @@ def save_dataset(ds: Dataset, path: Path) -> None:
 
 
 def load_dataset(path: Path) -> Dataset:
-    """Load and check one split; raise DatasetError with one clear line."""
+    """Load and check one split; raise DatasetError with one clear line.
+
+    Any file that is not a dataset of this format gets the one message
+    ``FILE: not a readable mnn-torch dataset (REASON)``, whatever numpy or
+    zipfile raised; nothing in the file is unpickled.
+    """
     path = Path(path)
     if not path.exists():
         raise DatasetError(f"{path}: dataset file not found")
+    if path.is_dir():
+        raise DatasetError(f"{path}: is a directory, expected a dataset file (e.g. {path}/train.npz)")
+
+    def bad(reason: str) -> DatasetError:
+        return DatasetError(f"{path}: not a readable mnn-torch dataset ({reason})")
+
+    names = ("inputs", "targets", "q0", "sequence", "meta")
     try:
-        with np.load(path, allow_pickle=False) as f:
-            arrays = {k: f[k] for k in ("inputs", "targets", "q0", "sequence", "meta")}
-    except KeyError as e:
-        raise DatasetError(f"{path}: not an mnn-torch dataset (missing array {e})") from None
-    except Exception as e:  # zipfile/np errors on truncated or foreign files
-        raise DatasetError(f"{path}: cannot read dataset ({e.__class__.__name__})") from None
+        loaded = np.load(path, allow_pickle=False)
+    except Exception as e:  # noqa: BLE001 - numpy and zipfile raise many kinds on foreign files
+        raise bad(f"not an .npz archive, or a corrupt one: {e.__class__.__name__}") from None
+    if not isinstance(loaded, np.lib.npyio.NpzFile):
+        raise bad("a numpy array file, not an .npz archive")
     try:
-        meta = json.loads(str(arrays["meta"]))
-    except json.JSONDecodeError:
-        raise DatasetError(f"{path}: corrupt dataset metadata") from None
-    if not isinstance(meta, dict) or meta.get("format_version") != FORMAT_VERSION:
-        raise DatasetError(f"{path}: unsupported dataset format version {meta.get('format_version') if isinstance(meta, dict) else None}, expected {FORMAT_VERSION}")
+        with loaded as f:
+            missing = [k for k in names if k not in f.files]
+            if missing:
+                raise bad(f"missing array {', '.join(missing)}")
+            arrays = {k: f[k] for k in names}
+    except DatasetError:
+        raise
+    except Exception as e:  # noqa: BLE001 - a damaged member, an object array (pickle refused), ...
+        raise bad(f"corrupt archive member: {e.__class__.__name__}") from None
+    try:
+        meta = json.loads(str(arrays["meta"])) if arrays["meta"].shape == () else None
+    except (ValueError, RecursionError):
+        meta = None
+    if not isinstance(meta, dict):
+        raise bad("corrupt metadata")
+    if meta.get("format_version") != FORMAT_VERSION:
+        raise bad(f"format version {meta.get('format_version')!r} is not supported, expected {FORMAT_VERSION}")
     arm = meta.get("arm")
     lengths = arm.get("lengths") if isinstance(arm, dict) else None
-    if not isinstance(lengths, list):
-        raise DatasetError(f"{path}: corrupt dataset metadata (arm)")
+    if not isinstance(lengths, list) or not lengths or not all(_is_number(v) for v in lengths):
+        raise bad("corrupt metadata: arm")
     n = len(lengths)
+    home = meta.get("home")
+    if not isinstance(home, list) or len(home) != n or not all(_is_number(v) for v in home):
+        raise bad("corrupt metadata: home")
     inp, tgt, q0, seq = arrays["inputs"], arrays["targets"], arrays["q0"], arrays["sequence"]
     for k in ("inputs", "targets", "q0"):
         if arrays[k].dtype.kind not in "fi":
-            raise DatasetError(f"{path}: '{k}' must hold numbers, got dtype {arrays[k].dtype}")
+            raise bad(f"'{k}' must hold numbers, got dtype {arrays[k].dtype}")
     if seq.dtype.kind not in "iu":
-        raise DatasetError(f"{path}: 'sequence' must hold integer path ids, got dtype {seq.dtype}")
+        raise bad(f"'sequence' must hold integer path ids, got dtype {seq.dtype}")
     K = inp.shape[0] if inp.ndim >= 1 else -1
     ok = inp.ndim == 2 and inp.shape == (K, n) and tgt.shape == (K, n) and q0.shape == (K, n) and seq.shape == (K,)
     if not ok:
-        raise DatasetError(f"{path}: inconsistent array shapes in dataset")
+        raise bad("inconsistent array shapes")
     for k in ("inputs", "targets", "q0"):
         if not np.isfinite(arrays[k]).all():
-            raise DatasetError(f"{path}: non-finite values in '{k}'")
+            raise bad(f"non-finite values in '{k}'")
     return Dataset(
         arrays["inputs"].astype(np.float64),
         arrays["targets"].astype(np.float64),
@@ -359,6 +432,10 @@ def load_dataset(path: Path) -> Dataset:
         arrays["sequence"].astype(np.int64),
         meta,
     )
+
+
+def _is_number(v) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
 
 
 def default_cache_dir() -> Path:

@@ -6,6 +6,10 @@ Definitions used in every report:
 - SSE / SSET: the paper's J (section 3.1) on the training / test set, the
   network run over each sequence with its memory state reset per sequence
   (or carried, when the model was trained that way), exactly as in training.
+  ``sset`` is on test paths inside the training region (interpolation),
+  ``sset_outside`` on test paths in the band just beyond it
+  (:class:`mnn_torch.data.OutsideBand`, the paper's "out of the range of the
+  learning set interval"), whichever ``data.test_region`` trained with.
 - joint RMS error: sqrt(mean over points and joints of (q_hat - q)^2), rad.
 - position error: |x - f(q_hat)| per point, metres (the arm's fk).
 - |z| at the outputs: |g(q_hat; q0)| with the dataset's q0 for that point;
@@ -20,7 +24,7 @@ Definitions used in every report:
 
 from __future__ import annotations
 
-import json
+import dataclasses
 from pathlib import Path
 from typing import Optional
 
@@ -28,8 +32,9 @@ import numpy as np
 import torch
 
 from .checkpoint import CheckpointError, load_model
-from .config import Config
+from .config import Config, ConfigError, config_from_dict, config_to_dict, validate
 from .data import Dataset, build_datasets, load_dataset
+from .io import write_json
 from .kinematics import PlanarArm
 from .model import sse_loss
 
@@ -108,6 +113,47 @@ def line_tracking(model, cfg: Config, home: list, q0_mode: str) -> dict:
     return {"metrics": metrics, "x_d": x_d, "x": x, "q": q_hat.numpy(), "e": e, "z": z}
 
 
+@torch.no_grad()
+def error_map(model, arm: PlanarArm, points: int = 121):
+    """The network's position error |f(q_hat(x, z=0)) - x| (m) on a points x
+    points grid over the workspace box, each x one query from the zero state
+    (the static map of ``mnn solve``). Returns (x1 (W,), x2 (H,), error (H, W)),
+    NaN outside the workspace annulus."""
+    from .solve import static_map
+
+    r_min, r_max = arm.reach()
+    g = np.linspace(-1.02 * r_max, 1.02 * r_max, points)
+    X1, X2 = np.meshgrid(g, g)
+    x = torch.as_tensor(np.stack([X1.ravel(), X2.ravel()], 1))
+    u = torch.cat([x, torch.zeros(len(x), arm.r, dtype=x.dtype)], -1)
+    q = static_map(model, u).to(torch.float64).cpu()
+    err = torch.linalg.vector_norm(arm.fk(q) - x, dim=-1).numpy()
+    err[(arm.boundary_distance(x) < 0).numpy()] = np.nan
+    return g, g, err.reshape(X1.shape)
+
+
+def _in_sector(region: dict, x1: np.ndarray, x2: np.ndarray) -> np.ndarray:
+    from .data import Sector
+
+    X1, X2 = np.meshgrid(x1, x2)
+    sector = Sector(region["r_min"], region["r_max"], np.radians(region["angle_min_deg"]), np.radians(region["angle_max_deg"]))
+    return sector.contains(np.stack([X1, X2], -1))
+
+
+def line_outside_reach(cfg: Config, arm: PlanarArm) -> Optional[str]:
+    """Why the E2 line cannot be tracked by this arm (a sample outside the
+    workspace annulus), or None when every sample is reachable."""
+    line = cfg.eval.line
+    s = np.linspace(0.0, 1.0, line.samples)[:, None]
+    x_d = (1 - s) * np.array(line.start) + s * np.array(line.end)
+    out = arm.boundary_distance(torch.as_tensor(x_d)) < 0
+    if not bool(out.any()):
+        return None
+    r_min, r_max = arm.reach()
+    return (f"the E2 line {line.start} -> {line.end} leaves this arm's workspace annulus [{r_min:g}, {r_max:g}] m "
+            f"at {int(out.sum())} of {line.samples} samples; set eval.line to a segment inside it (or null)")
+
+
 def _datasets_for(cfg: Config, info: dict, data_dir: Optional[Path]):
     """The checkpoint's sets: rebuilt from its config (deterministic, cached) or
     loaded from ``data_dir``; refused if they belong to another arm or config."""
@@ -121,13 +167,29 @@ def _datasets_for(cfg: Config, info: dict, data_dir: Optional[Path]):
     if not isinstance(want_arm, dict):
         raise CheckpointError("the checkpoint does not record the arm of its training set")
     for ds in (train_ds, test_ds):
-        if ds.meta.get("arm") != want_arm:
+        have = ds.meta.get("arm") or {}
+        if have != want_arm:
+            diff = "; ".join(f"{k} {have.get(k)} vs {want_arm.get(k)}" for k in sorted(set(have) | set(want_arm)) if have.get(k) != want_arm.get(k))
             raise CheckpointError(
-                f"the dataset's arm {ds.meta.get('arm', {}).get('lengths')} does not match the checkpoint's arm {want_arm.get('lengths')}"
+                f"the dataset's arm {have.get('lengths')} does not match the checkpoint's arm {want_arm.get('lengths')} ({diff}, dataset vs checkpoint)"
             )
+        for key in ("q0_mode", "home"):
+            if key in trained_on and ds.meta.get(key) != trained_on[key]:
+                raise CheckpointError(
+                    f"the dataset was built with {key} {ds.meta.get(key)}, the checkpoint was trained with {trained_on[key]}: "
+                    "its targets answer another question; rebuild with the checkpoint's config (omit --data)"
+                )
     if data_dir is None and train_ds.meta.get("data_hash") != trained_on.get("data_hash"):
         raise CheckpointError("rebuilt datasets differ from the ones the checkpoint was trained on")
     return train_ds, test_ds
+
+
+def _test_set(cfg: Config, region: str) -> Dataset:
+    """The test split of ``cfg`` laid out ``inside`` the training region or in
+    the band ``outside`` it (``data.test_region``; deterministic, cached)."""
+    d = config_to_dict(cfg)
+    d["data"]["test_region"] = region
+    return build_datasets(config_from_dict(d))[1]
 
 
 def evaluate_checkpoint(
@@ -137,22 +199,42 @@ def evaluate_checkpoint(
     data_dir: Optional[str | Path] = None,
     plots: bool = True,
     control: bool = True,
+    plant: Optional[str] = None,
+    compensation: Optional[str] = None,
+    animate: bool = False,
 ) -> dict:
-    """Everything ``mnn eval`` reports, as one JSON-able dict (plots into out_dir)."""
+    """Everything ``mnn eval`` reports, as one JSON-able dict (plots into out_dir).
+
+    plant, compensation: override the checkpoint's ``eval.control.plant`` /
+    ``compensation`` (E3). animate: also write an animated GIF and a
+    filmstrip PNG per E3 case into out_dir.
+    """
     model, info, cfg = load_model(ckpt, device=device)
+    cfg = _with_control_overrides(cfg, plant, compensation)
     arm = PlanarArm.from_config(cfg.arm)
     train_ds, test_ds = _datasets_for(cfg, info, Path(data_dir) if data_dir else None)
+    sets = {test_ds.meta.get("test_region", "inside"): test_ds}
+    for region in ("inside", "outside"):
+        if region not in sets:
+            sets[region] = _test_set(cfg, region)
+    test_ds = sets["inside"]
     q_train = predict(model, cfg, train_ds)
     q_test = predict(model, cfg, test_ds)
     tr = point_metrics(arm, train_ds.inputs, train_ds.targets, train_ds.q0, q_train)
     te = point_metrics(arm, test_ds.inputs, test_ds.targets, test_ds.q0, q_test)
+    out_ds = sets["outside"]
+    to = point_metrics(arm, out_ds.inputs, out_ds.targets, out_ds.q0, predict(model, cfg, out_ds))
     report = {
         "checkpoint": str(ckpt),
         "name": cfg.name,
         "sse": tr["sse"],
         "sset": te["sse"],
+        "sset_outside": to["sse"],
         "n_train": tr["points"],
         "n_test": te["points"],
+        "n_test_outside": to["points"],
+        "position_error_outside_m": to["position_error_m"],
+        "joint_rms_outside_rad": to["joint_rms_rad"],
         "joint_rms_rad": {"train": tr["joint_rms_rad"], "test": te["joint_rms_rad"]},
         "position_error_m": te["position_error_m"],
         "position_error_train_m": tr["position_error_m"],
@@ -168,37 +250,82 @@ def evaluate_checkpoint(
     if out is not None:
         out.mkdir(parents=True, exist_ok=True)
     home = train_ds.meta["home"]
-    if cfg.eval.line is not None:
+    from .plots import run_title
+
+    title = run_title(cfg.name, arm.lengths)
+    region = train_ds.meta.get("region")
+    grid = error_map(model, arm)
+    inside = _in_sector(region, grid[0], grid[1]) if region else np.isfinite(grid[2])
+    e = grid[2]
+    report["error_map"] = {
+        "grid": int(len(grid[0])),
+        "median_in_region_m": float(np.nanmedian(e[inside])) if inside.any() else None,
+        "max_in_region_m": float(np.nanmax(e[inside])) if inside.any() else None,
+        "median_outside_region_m": float(np.nanmedian(e[~inside & np.isfinite(e)])) if (~inside & np.isfinite(e)).any() else None,
+    }
+    if out is not None and plots:
+        from .plots import plot_error_map
+
+        report["plots"].append(str(plot_error_map(*grid, out / "fig_error_map.png", reach=arm.reach(), region=region, title=title)))
+    skip = line_outside_reach(cfg, arm) if cfg.eval.line is not None else None
+    if skip is not None:
+        report["tracking"]["line"] = {"skipped": skip}
+    elif cfg.eval.line is not None:
         lt = line_tracking(model, cfg, home, cfg.data.q0_mode)
         report["tracking"]["line"] = {"neural": lt["metrics"]}
         if out is not None and plots:
             from .plots import plot_postures, plot_tracking
 
-            report["plots"].append(str(plot_tracking(lt["e"][:, 0], lt["e"][:, 1], lt["z"], out / "fig5_tracking.png")))
-            report["plots"].append(str(plot_postures(arm, lt["q"], lt["x_d"], out / "fig5_postures.png")))
+            along = np.linalg.norm(lt["x_d"] - lt["x_d"][0], axis=1)  # position along the line (m)
+            report["plots"].append(str(plot_tracking(lt["e"][:, 0], lt["e"][:, 1], lt["z"], out / "fig5_tracking.png", s=along, title=title)))
+            report["plots"].append(str(plot_postures(arm, lt["q"], lt["x_d"], out / "fig5_postures.png", s=along, title=title)))
     if control and cfg.eval.control is not None:
-        report["tracking"].update(_control_cases(model, cfg, arm, home, out if plots else None, report))
+        report["tracking"].update(_control_cases(model, cfg, arm, home, out if plots else None, report, title, animate and out is not None))
     if out is not None:
-        (out / "eval.json").write_text(json.dumps(report, indent=2, sort_keys=True))
+        write_json(out / "eval.json", report)
     return report
 
 
-def _control_cases(model, cfg: Config, arm: PlanarArm, home: list, out: Optional[Path], report: dict) -> dict:
+def _with_control_overrides(cfg: Config, plant: Optional[str], compensation: Optional[str]) -> Config:
+    """The config with eval.control.plant / compensation replaced, validated again."""
+    if plant is None and compensation is None:
+        return cfg
+    if cfg.eval.control is None:
+        raise ConfigError("--plant / --compensation: the checkpoint's config has no eval.control (E3) section")
+    c = cfg.eval.control
+    c = dataclasses.replace(c, plant=c.plant if plant is None else plant, compensation=c.compensation if compensation is None else compensation)
+    cfg = dataclasses.replace(cfg, eval=dataclasses.replace(cfg.eval, control=c))
+    validate(cfg)
+    return cfg
+
+
+def _control_cases(model, cfg: Config, arm: PlanarArm, home: list, out: Optional[Path], report: dict, title: str = "", animate: bool = False) -> dict:
     """E3: every configured controller on every case, from the same start posture."""
     from . import control as ctl
 
     results = {}
     c = cfg.eval.control
     controllers = ctl.make_controllers(arm, c, ik_fn=network_ik(model, arm.n))
+    plant = ctl.make_plant(arm, c, cfg.arm.masses)
+    report["plant"] = ctl.plant_info(plant, c)
     for case in c.cases:
-        res = ctl.run_case(arm, case, c, controllers, torch.as_tensor(home, dtype=torch.float64))
+        res = ctl.run_case(arm, case, c, controllers, torch.as_tensor(home, dtype=torch.float64), plant=plant)
         d = res.to_dict()
         results[case.name] = {**d["controllers"], "path": d["path"]}
+        unstable = {k: m.get("reason") for k, m in d["controllers"].items() if m.get("unstable")}
         if out is not None:
             from .plots import plot_case
 
-            unstable = {k: m.get("reason") for k, m in d["controllers"].items() if m.get("unstable")}
             report["plots"].append(
-                str(plot_case(case.name, res.plot_traces(), out / f"fig_{case.name}.png", unstable=unstable, reach=arm.reach()))
+                str(plot_case(case.name, res.plot_traces(), out / f"fig_{case.name}.png", unstable=unstable, reach=arm.reach(),
+                              speeds={k: (sim.t, sim.qd) for k, sim in res.traces.items()}, speed_limit=c.speed_limit, title=title))
             )
+        if animate:
+            from .animate import animate_case, filmstrip_case
+
+            anim_title = f"Case {case.name}, {plant.name} plant"
+            report.setdefault("animations", []).append(
+                str(animate_case(arm, res.traces, out / f"anim_{case.name}.gif", title=anim_title, unstable=unstable))
+            )
+            report["plots"].append(str(filmstrip_case(arm, res.traces, out / f"filmstrip_{case.name}.png", title=anim_title, unstable=unstable)))
     return results

@@ -5,11 +5,14 @@
 over all training sequences at once (padded, masked), with the Goldstein step
 (paper, default), L-BFGS or Adam. Writes into the run folder:
 
-    metrics.csv    one row per iteration: iteration, sse, sset, eta, evals, wall_s
+    metrics.csv    one row per iteration: iteration, sse, sset, eta, evals, wall_s,
+                   accepted_without_10 (Goldstein: steps so far accepted although
+                   condition (10) failed, at the bracket's upper end or the cap)
     last.ckpt      every ``checkpoint_every`` iterations and at the end
     best.ckpt      the lowest training SSE among the checkpoint times and the end
     sse.png        SSE vs iteration, log scale, as in the paper
-    summary.json   sse, sset, iterations, evaluations, wall_s, stopped_because, ...
+    summary.json   sse, sset, iterations, evaluations, wall_s, stopped_because,
+                   goldstein {accepted_without_10, accepted_at_upper_bound, accepted_at_cap}, ...
 
 A run resumed from ``last.ckpt`` continues bit for bit: the weights, the
 optimizer state, the RNG, the counters and the patience bookkeeping are all in
@@ -31,7 +34,6 @@ from __future__ import annotations
 
 import contextlib
 import csv
-import json
 import math
 import signal
 import time
@@ -42,16 +44,19 @@ from typing import Callable, Optional
 import numpy as np
 import torch
 
-from .checkpoint import Checkpoint, CheckpointError, atomic_write, load_checkpoint, save_checkpoint
+from .checkpoint import Checkpoint, CheckpointError, load_checkpoint, save_checkpoint
 from .config import Config, config_from_dict, config_to_dict
 from .data import Dataset
+from .io import TEMP_GLOB, atomic_write, write_json
 from .distributed import SINGLE, Comm, fetch_for_all, shard_dataset
 from .model import DTYPES, adjoint_gradients, make_model, sse_loss
 from .optim import Goldstein
 
 __all__ = ["TrainError", "TrainResult", "train", "evaluate_sse"]
 
-METRIC_FIELDS = ["iteration", "sse", "sset", "eta", "evals", "wall_s"]
+METRIC_FIELDS = ["iteration", "sse", "sset", "eta", "evals", "wall_s", "accepted_without_10"]
+#: Columns every kept row must have (accepted_without_10 is blank for other optimizers).
+_REQUIRED_FIELDS = METRIC_FIELDS[:6]
 
 
 class TrainError(RuntimeError):
@@ -273,7 +278,8 @@ class _Trainer:
 
     def metrics_row(self) -> list:
         eta = _last_eta(self.optimizer)
-        return [self.counters.iteration, repr(self.sse), repr(self.sset), repr(eta), self.step_evals, f"{self.wall():.4f}"]
+        return [self.counters.iteration, repr(self.sse), repr(self.sset), repr(eta), self.step_evals, f"{self.wall():.4f}",
+                _goldstein_counts(self.optimizer).get("accepted_without_10", "")]
 
     # ------------------------------------------------------------- stopping
     def stop_reason(self, interrupted: bool) -> Optional[str]:
@@ -361,6 +367,7 @@ class _Trainer:
             "stopped_because": stopped,
             "optimizer": t.optimizer,
             "direction": t.direction if t.optimizer == "goldstein" else None,
+            "goldstein": _goldstein_counts(self.optimizer) or None,
             "model": self.model.config(),
             "n_train": len(self.train_ds),
             "n_test": len(self.test_ds),
@@ -368,7 +375,7 @@ class _Trainer:
             "ranks": self.comm.world_size,
         }
         if self.writer:
-            _atomic_json(self.out / "summary.json", summary)
+            write_json(self.out / "summary.json", summary)
         return summary
 
 
@@ -398,7 +405,7 @@ class _StopSignals:
 
 def _remove_stale_temps(out: Path) -> None:
     """Temp files of a save that a kill -9 interrupted (atomic_write's names)."""
-    for tmp_file in out.glob(".*.tmp"):
+    for tmp_file in out.glob(TEMP_GLOB):
         try:
             tmp_file.unlink()
         except OSError:
@@ -461,16 +468,22 @@ def train(
 
     summary = run.finish(stopped)
     if make_plot and run.writer:
-        _plot(metrics_path, run.counters.iteration, out / "sse.png")
+        _plot(metrics_path, run.counters.iteration, out / "sse.png", cfg)
     return TrainResult(summary=summary, model=run.model, out_dir=out)
 
 
-def _plot(metrics_path: Path, upto: int, png: Path) -> None:
-    from .plots import plot_sse
+def _plot(metrics_path: Path, upto: int, png: Path, cfg: Config) -> None:
+    from .plots import plot_sse, run_title
 
     rows = _read_metrics(metrics_path, upto)
     if rows:
-        plot_sse([int(r["iteration"]) for r in rows], [float(r["sse"]) for r in rows], png)
+        plot_sse(
+            [int(r["iteration"]) for r in rows],
+            [float(r["sse"]) for r in rows],
+            png,
+            sset=[float(r["sset"]) for r in rows],
+            title=run_title(cfg.name, cfg.arm.lengths),
+        )
 
 
 def _last_eta(optimizer) -> float:
@@ -491,7 +504,7 @@ def _read_metrics(path: Path, upto: int) -> list:
     rows = []
     with open(path, newline="") as f:
         for r in csv.DictReader(f):
-            if any(not r.get(k) for k in METRIC_FIELDS):
+            if any(not r.get(k) for k in _REQUIRED_FIELDS):
                 continue
             try:
                 k = int(r["iteration"])
@@ -507,10 +520,14 @@ def _write_metrics(path: Path, rows: list) -> None:
         w = csv.DictWriter(f, fieldnames=METRIC_FIELDS)
         w.writeheader()
         for r in rows:
-            w.writerow({k: r[k] for k in METRIC_FIELDS})
+            w.writerow({k: r.get(k) or "" for k in METRIC_FIELDS})
 
     atomic_write(path, write, mode="w")
 
 
-def _atomic_json(path: Path, obj: dict) -> None:
-    atomic_write(path, lambda f: f.write(json.dumps(obj, indent=2, sort_keys=True)), mode="w")
+def _goldstein_counts(optimizer) -> dict:
+    """Accepted steps where condition (10) failed, over the whole run (resumes included)."""
+    if not isinstance(optimizer, Goldstein):
+        return {}
+    st = optimizer.state[optimizer.param_groups[0]["params"][0]]
+    return {k: int(st.get(k, 0)) for k in ("accepted_without_10", "accepted_at_upper_bound", "accepted_at_cap")}

@@ -12,6 +12,7 @@ import pytest
 import torch
 
 import mnn_torch.checkpoint as ckpt_mod
+import mnn_torch.io as io_mod
 from mnn_torch.checkpoint import FORMAT, FORMAT_VERSION, Checkpoint, CheckpointError, load_checkpoint, load_model, save_checkpoint
 from mnn_torch.config import config_from_dict, load_config
 from mnn_torch.data import build_datasets
@@ -156,18 +157,18 @@ def _field(key, value):
 
 
 BAD_FILES = {
-    "truncated": (_truncated, "not a readable checkpoint"),
-    "random-bytes": (lambda p, r: p.write_bytes(random.Random(0).randbytes(4096)), "not a readable checkpoint"),
-    "empty": (lambda p, r: p.write_bytes(b""), "not a readable checkpoint"),
-    "text": (lambda p, r: p.write_text("name: debug\n"), "not a readable checkpoint"),
+    "truncated": (_truncated, "not a readable mnn-torch checkpoint"),
+    "random-bytes": (lambda p, r: p.write_bytes(random.Random(0).randbytes(4096)), "not a readable mnn-torch checkpoint"),
+    "empty": (lambda p, r: p.write_bytes(b""), "not a readable mnn-torch checkpoint"),
+    "text": (lambda p, r: p.write_text("name: debug\n"), "not a readable mnn-torch checkpoint"),
     "version-999": (_version(999), "format version 999 is not supported"),
     "version-true": (_version(True), "format version True is not supported"),
     "version-str": (_version("1"), "format version '1' is not supported"),
     "other-format": (_field("format", "something-else"), "not an mnn-torch checkpoint"),
     "not-a-dict": (lambda p, r: torch.save([1, 2, 3], p), "not an mnn-torch checkpoint"),
-    "info-not-json": (_field("info", "{not json"), "corrupt checkpoint contents"),
-    "model-not-tensors": (_field("model", {"w": 1.0}), "corrupt checkpoint contents"),
-    "rng-not-tensor": (_field("rng", [1, 2]), "corrupt checkpoint contents"),
+    "info-not-json": (_field("info", "{not json"), "corrupt contents"),
+    "model-not-tensors": (_field("model", {"w": 1.0}), "corrupt contents"),
+    "rng-not-tensor": (_field("rng", [1, 2]), "corrupt contents"),
 }
 
 
@@ -229,7 +230,7 @@ def test_save_failing_at_the_rename_leaves_the_previous_file_intact_and_no_temp_
     def failing_replace(src, dst):
         raise OSError("rename failed")
 
-    monkeypatch.setattr(ckpt_mod.os, "replace", failing_replace)
+    monkeypatch.setattr(io_mod.os, "replace", failing_replace)
     with pytest.raises(OSError, match="rename failed"):
         save_checkpoint(target, small_ckpt(2.0))
     monkeypatch.undo()
