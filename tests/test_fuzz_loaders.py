@@ -240,7 +240,8 @@ def test_mnn_eval_of_random_bytes_and_of_a_dataset_prints_one_line_and_exits_2(t
         path = tmp_path / f"r{length}"
         path.write_bytes(random.Random(length).randbytes(length))
         assert_one_line(*call(["eval", path, "--no-control"]), f"{path}: {CKPT_LINE}")
-    assert_one_line(*call(["eval", run[1] / "train.npz", "--no-control"]), CKPT_LINE)
+    # a dataset given for a checkpoint is named as one (cli.common's path check)
+    assert_one_line(*call(["eval", run[1] / "train.npz", "--no-control"]), "is a dataset file")
 
 
 # ------------------------------------------------------------- datasets
