@@ -174,7 +174,7 @@ def train_cmd(
             clear_run(out)
     if nproc > 1 or in_torchrun():
         from mnn_torch.config import config_to_dict
-        from mnn_torch.distributed import LaunchFailed, train_ranks
+        from mnn_torch.launch import LaunchFailed, train_ranks
 
         try:
             s = train_ranks(config_to_dict(cfg), out, resume, nproc)

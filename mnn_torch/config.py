@@ -454,7 +454,7 @@ def validate(cfg: Config) -> None:
     (optimizer directions: optim, q0 modes: solvers, controllers: control,
     model kinds: model), imported here, never restated.
     """
-    from .control import CONTROLLERS
+    from .control.controllers import CONTROLLERS
     from .model import MODEL_KINDS
     from .optim import DIRECTIONS
     from .solvers import Q0_MODES

@@ -16,8 +16,8 @@ Dataset builds (the constrained-IK solve of every path, paper section 4)
 split the paths the same way and gather the solutions; each path is solved
 independently, so the result is the same bits whatever the number of ranks.
 
-Launching: ``mnn train CONFIG --out DIR --nproc N`` starts N local workers
-with torch.distributed's elastic launcher (:func:`launch_training`, the
+Launching (:mod:`mnn_torch.launch`): ``mnn train CONFIG --out DIR --nproc N``
+starts N local workers with torch.distributed's elastic launcher (the
 ``torchrun --standalone`` set-up), and the same command runs as one worker
 under ``torchrun`` on several machines (the environment variables RANK,
 WORLD_SIZE, LOCAL_RANK, MASTER_ADDR, MASTER_PORT, as ``env://``). Backend
@@ -37,9 +37,7 @@ from __future__ import annotations
 
 import dataclasses
 import datetime
-import logging
 import os
-import sys
 import tempfile
 import time
 from pathlib import Path
@@ -49,8 +47,7 @@ import numpy as np
 import torch
 import torch.distributed as dist
 
-__all__ = ["Comm", "SINGLE", "PeerLost", "LaunchFailed", "in_torchrun", "init_from_env", "shard_dataset",
-           "fetch_for_all", "launch_training", "read_summary", "train_ranks", "train_worker"]
+__all__ = ["Comm", "SINGLE", "PeerLost", "in_torchrun", "init_from_env", "shard_dataset", "fetch_for_all"]
 
 TIMEOUT_ENV = "MNN_DIST_TIMEOUT_S"
 DEFAULT_TIMEOUT_S = 300.0
@@ -58,14 +55,6 @@ DEFAULT_TIMEOUT_S = 300.0
 
 class PeerLost(RuntimeError):
     """A collective failed: another rank died or stopped answering."""
-
-
-class LaunchFailed(RuntimeError):
-    """A launched worker failed; the message names the rank and why."""
-
-    def __init__(self, message: str, usage: bool = False) -> None:
-        super().__init__(message)
-        self.usage = usage  # a bad config, dataset or checkpoint (the CLI's exit code 2)
 
 
 class Comm:
@@ -265,191 +254,3 @@ def fetch_for_all(path: Path, comm: Comm) -> Path:
     with os.fdopen(fd, "wb") as f:
         f.write(data)
     return Path(tmp)
-
-
-# ------------------------------------------------------------------ workers
-def _set_threads() -> None:
-    """One share of the cores per local worker, unless OMP_NUM_THREADS says otherwise."""
-    if "OMP_NUM_THREADS" in os.environ:
-        return
-    local_world = int(os.environ.get("LOCAL_WORLD_SIZE", "1"))
-    try:
-        cores = len(os.sched_getaffinity(0))
-    except AttributeError:
-        cores = os.cpu_count() or 1
-    torch.set_num_threads(max(1, cores // local_world))
-
-
-def train_worker(cfg_dict: dict, out: str, resume: Optional[str] = None, make_plot: bool = True) -> Optional[dict]:
-    """One rank of a data-parallel run: join the group, build the datasets
-    (sharded), train (sharded). Returns the summary on rank 0, None elsewhere.
-    Errors propagate (a lost peer as :class:`PeerLost`, no file written)."""
-    from .config import config_from_dict
-    from .data import build_datasets
-    from .train import train
-
-    cfg = config_from_dict(cfg_dict)
-    comm = init_from_env(cfg.train.device)
-    _set_threads()
-    try:
-        train_ds, test_ds, _ = build_datasets(cfg, comm=comm)
-        res = train(cfg, train_ds, test_ds, out, resume=resume, make_plot=make_plot, comm=comm)
-        return res.summary if comm.rank == 0 else None
-    finally:
-        if dist.is_initialized():
-            try:
-                dist.destroy_process_group()
-            except Exception:  # noqa: BLE001 - a broken group cannot always be torn down
-                pass
-
-
-#: Exit code of a worker that stopped because another rank was lost.
-PEER_LOST_EXIT = 3
-#: Set (to "1") in the workers of :func:`launch_training`: they leave the
-#: one-line report to the launcher (through torchelastic's error file).
-LAUNCHED_ENV = "MNN_LAUNCHED"
-
-
-def _worker_main(argv: Sequence[str]) -> int:
-    """``python -m mnn_torch.distributed CONFIG_JSON OUT [RESUME]``: the worker
-    command of :func:`launch_training`. Exit codes as the CLI's: 2 for a bad
-    config, dataset or checkpoint, 1 for other failures, 3 for a lost peer."""
-    import json
-
-    from .checkpoint import CheckpointError
-    from .config import ConfigError
-    from .data import DatasetError
-
-    cfg_dict, out = json.loads(argv[0]), argv[1]
-    resume = argv[2] if len(argv) > 2 else None
-    try:
-        train_worker(cfg_dict, out, resume)
-        return 0
-    except KeyboardInterrupt:
-        return 130
-    except Exception as e:  # noqa: BLE001 - every error becomes one line
-        code = PEER_LOST_EXIT if isinstance(e, PeerLost) else 2 if isinstance(e, (ConfigError, DatasetError, CheckpointError)) else 1
-        if os.environ.get(LAUNCHED_ENV) == "1":
-            from torch.distributed.elastic.multiprocessing.errors import get_error_handler
-
-            get_error_handler().record_exception(e)  # read by the launcher
-        else:
-            print(f"error: rank {os.environ.get('RANK', '?')}: {_first_line(e)}", file=sys.stderr, flush=True)
-        return code
-
-
-def _failure_text(f) -> str:
-    """The worker's one-line error from an elastic ProcessFailure ("" if none)."""
-    msg = f.message.get("message", "") if isinstance(f.message, dict) else ""
-    kind, sep, text = msg.partition(": ")
-    return _first_line(Exception(text if sep and " " not in kind else msg)) if msg else ""
-
-
-def _describe(failures: dict) -> "LaunchFailed":
-    """The rank that failed first for its own reason (not for a lost peer), in one line."""
-    items = sorted(failures.items(), key=lambda kv: kv[1].timestamp)
-    own = [kv for kv in items if kv[1].exitcode != PEER_LOST_EXIT]
-    rank, f = (own or items)[0]
-    text = _failure_text(f)
-    if f.exitcode is not None and f.exitcode < 0:
-        import signal
-
-        why = f"was killed by signal {signal.Signals(-f.exitcode).name}"
-    elif f.exitcode == PEER_LOST_EXIT:
-        why = "lost contact with another rank"
-    elif text:
-        why = f"failed: {text}"
-    else:
-        why = f"exited with code {f.exitcode}"
-    return LaunchFailed(f"rank {rank} (pid {f.pid}) {why}; the other ranks stopped", f.exitcode == 2)
-
-
-def launch_training(cfg_dict: dict, out: str | Path, nproc: int, resume: Optional[str | Path] = None) -> dict:
-    """Train on ``nproc`` local ranks started by torch.distributed's elastic
-    launcher (what ``torchrun --standalone --nproc-per-node nproc`` does), each
-    running ``python -m mnn_torch.distributed``; returns rank 0's summary.
-
-    Raises :class:`LaunchFailed` naming the rank that failed (no restarts: a
-    failed run continues from its last checkpoint). When this process gets
-    SIGINT/SIGTERM the launcher passes it on to the workers, which finish the
-    iteration, save and stop; the launcher's ``SignalException`` is then
-    raised here (``out/summary.json`` holds the stopped run's summary).
-    """
-    import json
-    import uuid
-
-    from torch.distributed.elastic.multiprocessing.errors import ChildFailedError
-    from torch.distributed.launcher.api import LaunchConfig, elastic_launch
-
-    args = ["-m", "mnn_torch.distributed", json.dumps(cfg_dict), str(out)] + ([] if resume is None else [str(resume)])
-    lc = LaunchConfig(
-        min_nodes=1, max_nodes=1, nproc_per_node=nproc,
-        rdzv_backend="c10d", rdzv_endpoint="localhost:0", run_id=f"mnn-{uuid.uuid4().hex[:12]}",
-        max_restarts=0, monitor_interval=0.1,
-        # time for every rank to finish its iteration and rank 0 to save after SIGINT/SIGTERM
-        shutdown_timeout=int(_timeout_s()),
-    )
-    # torchelastic's loggers each carry their own level: quiet them one by one
-    quiet = [lg for name, lg in logging.root.manager.loggerDict.items()
-             if name.startswith("torch.distributed") and isinstance(lg, logging.Logger)]
-    levels = [lg.level for lg in quiet]
-    for lg in quiet:
-        lg.setLevel(logging.CRITICAL)  # their reports are replaced by LaunchFailed's one line
-    before = os.environ.get(LAUNCHED_ENV)
-    os.environ[LAUNCHED_ENV] = "1"  # inherited by the workers
-    started = time.time()
-    try:
-        elastic_launch(lc, sys.executable)(*args)
-    except ChildFailedError as e:
-        raise _describe(e.failures) from None
-    finally:
-        for lg, level in zip(quiet, levels):
-            lg.setLevel(level)
-        if before is None:
-            os.environ.pop(LAUNCHED_ENV, None)
-        else:
-            os.environ[LAUNCHED_ENV] = before
-    return read_summary(out, started)
-
-
-def train_ranks(cfg_dict: dict, out: str | Path, resume: Optional[str | Path], nproc: int) -> Optional[dict]:
-    """`mnn train` on several ranks: as one worker under torchrun (``nproc`` 1),
-    else as the launcher of ``nproc`` local workers. Returns the summary (None
-    on ranks other than 0). LaunchFailed for a bad request or a failed rank
-    (with what to do next); KeyboardInterrupt when a signal stopped the
-    launch before rank 0 could save."""
-    from torch.distributed.elastic.multiprocessing import SignalException
-
-    if in_torchrun():
-        if nproc != 1:
-            raise LaunchFailed("--nproc: under torchrun the workers are torchrun's (--nproc-per-node); leave --nproc out", True)
-        return train_worker(cfg_dict, str(out), None if resume is None else str(resume))
-    if cfg_dict["train"]["device"].startswith("cuda") and nproc > torch.cuda.device_count():
-        raise LaunchFailed(f"--nproc {nproc}: only {torch.cuda.device_count()} CUDA device(s) for nccl (one per rank)", True)
-    started = time.time()
-    try:
-        return launch_training(cfg_dict, out, nproc, resume)
-    except LaunchFailed as e:
-        raise LaunchFailed(f"{e}; the last checkpoint ({Path(out) / 'last.ckpt'}) is intact: continue with --resume",
-                           e.usage) from None
-    except SignalException:
-        try:  # Ctrl-C / SIGTERM: the ranks finished their iteration and rank 0 saved
-            return read_summary(out, started)
-        except LaunchFailed:
-            raise KeyboardInterrupt from None
-
-
-def read_summary(out: str | Path, since: float) -> dict:
-    """``out/summary.json`` if rank 0 wrote it at or after ``since`` (a time.time())."""
-    import json
-
-    path = Path(out) / "summary.json"
-    if not path.exists() or path.stat().st_mtime < since:
-        raise LaunchFailed(f"{path}: rank 0 wrote no summary")
-    return json.loads(path.read_text())
-
-
-if __name__ == "__main__":
-    from mnn_torch.distributed import _worker_main as main  # the package's module, not a second __main__ copy
-
-    sys.exit(main(sys.argv[1:]))

@@ -243,7 +243,8 @@ def _wait_rows(path: Path, rows: int, proc, limit: float = 120.0) -> None:
         if path.exists() and len(path.read_text().splitlines()) > rows:
             return
         time.sleep(0.1)
-    raise AssertionError(f"{path}: fewer than {rows} rows after {limit} s (rc {proc.poll()})")
+    why = proc.communicate(timeout=30)[1] if proc.poll() is not None else "still running"
+    raise AssertionError(f"{path}: fewer than {rows} rows after {limit} s (rc {proc.poll()}): {why}")
 
 
 @pytest.mark.slow

@@ -1,6 +1,6 @@
 """The import graph (issue 9): no module of mnn_torch or cli imports another
 in a cycle (counting the imports inside functions too), and no library
-module imports the trainer except those that train (reproduce, bench).
+module imports the trainer except those that train (reproduce, bench, launch).
 
 The graph is read from the source with ``ast`` (every ``import`` and
 ``from ... import`` statement, at any depth), so a lazy import inside a
@@ -15,7 +15,7 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 PACKAGES = ("mnn_torch", "cli")
-TRAINERS = {"mnn_torch.reproduce", "mnn_torch.bench"}
+TRAINERS = {"mnn_torch.reproduce", "mnn_torch.bench", "mnn_torch.launch"}
 
 
 def _modules() -> dict:

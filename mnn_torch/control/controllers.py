@@ -54,6 +54,11 @@ from ..kinematics import PlanarArm
 from ..solvers import dls_rate, pinv_rate
 from .plant import DTYPE, as_vector
 
+#: The controllers :func:`mnn_torch.control.experiment.make_controllers` builds
+#: (eq. 11 RMRC, damped least squares, pseudo-inverse eq. 1, the neural
+#: controller). Config validation uses it (from here: this module imports no config).
+CONTROLLERS = ("rmrc", "neural", "dls", "pinv")
+
 __all__ = ["LinePath", "RMRC", "DLS", "PseudoInverse", "NeuralController", "Compensated", "COMPENSATIONS", "IKFn"]
 
 IKFn = Callable[[torch.Tensor], torch.Tensor]

@@ -35,7 +35,7 @@ import torch
 from ..config import CaseConfig, ControlConfig
 from ..kinematics import PlanarArm
 from ..solvers import nearest_reachable, solve_extended
-from .controllers import DLS, RMRC, Compensated, IKFn, LinePath, NeuralController, PseudoInverse
+from .controllers import CONTROLLERS, DLS, RMRC, Compensated, IKFn, LinePath, NeuralController, PseudoInverse
 from .plant import DTYPE, IdealPlant, SimResult, as_vector, simulate
 
 __all__ = [
@@ -57,11 +57,6 @@ __all__ = [
 def case_path(case: CaseConfig, cfg: ControlConfig) -> LinePath:
     """The desired path of one case: start -> end in cfg.duration s, then cfg.hold s."""
     return LinePath(case.start, case.end, cfg.duration, cfg.hold)
-
-
-#: The controllers :func:`make_controllers` builds (eq. 11 RMRC, damped least
-#: squares, pseudo-inverse eq. 1, the neural controller). Config validation uses it.
-CONTROLLERS = ("rmrc", "neural", "dls", "pinv")
 
 
 def make_controllers(
