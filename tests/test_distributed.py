@@ -77,6 +77,30 @@ def test_dataset_shards_hold_whole_sequences_and_together_the_whole_set(tmp_path
             assert not seen[a] & seen[b]  # no sequence is cut between ranks
 
 
+class _BlocksInTurn(Comm):
+    """All ranks' blocks solved one after the other in this process: the row
+    sharding of a dataset build without the processes."""
+
+    def map_rows(self, fn, *tensors):
+        import dataclasses
+
+        rows = tensors[0].shape[0]
+        parts = [fn(*(t[self.shard(rows, r)] for t in tensors)) for r in range(self.world_size)]
+        return type(parts[0])(**{f.name: torch.cat([getattr(p, f.name) for p in parts])
+                                 for f in dataclasses.fields(parts[0])})
+
+
+@pytest.mark.parametrize("world", [5])  # blocks of 1-2 train and 0-1 test sequences
+def test_solving_the_paths_in_rank_blocks_gives_the_one_batch_bytes(world):
+    from mnn_torch.data import build_split
+
+    cfg = cfg_of()
+    for split in ("train", "test"):
+        whole = build_split(cfg, split)
+        blocks = build_split(cfg, split, comm=_BlocksInTurn(rank=0, world_size=world))
+        assert dataset_bytes(blocks) == dataset_bytes(whole)
+
+
 def test_carry_state_cannot_be_split_across_ranks(tmp_path):
     cfg = cfg_of("model.carry_state=true")
     train_ds, test_ds, _ = build_datasets(cfg, cache_dir=tmp_path)
@@ -100,6 +124,14 @@ def _equivalence_worker(cache: str, out: str, resume_from: str) -> dict:
         res = train(cfg_of(*RUNS["goldstein-lbfgs"]), train_ds, test_ds, Path(out) / "resumed",
                     resume=resume_from, make_plot=False, comm=comm)
         result["weights"]["resumed"] = flat_weights(res.model)
+
+        def sigterm_rank_1(it, total, sse):  # as a scheduler would signal one machine
+            if comm.rank == 1 and it == 5:
+                os.kill(os.getpid(), signal.SIGTERM)
+
+        res = train(cfg_of("train.max_iter=1000", "train.checkpoint_every=100"), train_ds, test_ds, Path(out) / "signal",
+                    make_plot=False, comm=comm, progress=sigterm_rank_1)
+        result["signal"] = res.summary
         return result
     finally:
         torch.distributed.destroy_process_group()
@@ -167,6 +199,16 @@ def test_only_rank_0_writes_and_a_one_rank_checkpoint_resumes_on_two_ranks(two_r
     assert json.loads((base / "two" / "resumed" / "summary.json").read_text())["ranks"] == 2
 
 
+@pytest.mark.slow
+def test_sigterm_to_one_rank_stops_every_rank_after_that_iteration_with_one_checkpoint(two_ranks):
+    for r in (0, 1):
+        s = two_ranks["two"][r]["signal"]
+        assert s["stopped_because"] == "interrupted" and s["iterations"] == 5
+    last = load_checkpoint(two_ranks["base"] / "two" / "signal" / "last.ckpt").info
+    assert last["iteration"] == 5 and last["stopped_because"] == "interrupted"
+    assert [r[0] for r in sse_rows(two_ranks["base"] / "two" / "signal")] == [1, 2, 3, 4, 5]
+
+
 # ------------------------------------------------------------------ CLI
 def _cli(*args):
     return [sys.executable, "-c", "from cli.main import main; main()", *args]
@@ -201,7 +243,8 @@ def _wait_rows(path: Path, rows: int, proc, limit: float = 120.0) -> None:
         if path.exists() and len(path.read_text().splitlines()) > rows:
             return
         time.sleep(0.1)
-    raise AssertionError(f"{path}: fewer than {rows} rows after {limit} s (rc {proc.poll()})")
+    why = proc.communicate(timeout=30)[1] if proc.poll() is not None else "still running"
+    raise AssertionError(f"{path}: fewer than {rows} rows after {limit} s (rc {proc.poll()}): {why}")
 
 
 @pytest.mark.slow
