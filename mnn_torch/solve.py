@@ -297,7 +297,7 @@ def solve(
             # Out-of-reach targets are solved at their nearest point: the
             # closest the arm can get, still reported unreachable.
             sol = solve_extended(arm, near, q, q0=q0s, z=zs, tol=tol, max_iter=max_iter)
-            q, its, conv = sol.q, sol.iterations, sol.converged
+            q, its, conv, res = sol.q, sol.iterations, sol.converged, sol.residual
             retry = ~conv if fallback else torch.zeros_like(conv)
             if bool(retry.any()):
                 idx = torch.nonzero(retry)[:, 0]
@@ -309,6 +309,8 @@ def solve(
                 its[idx] += cold.iterations
                 conv = conv.clone()
                 conv[idx] = cold.converged | conv[idx]
+                res = res.clone()
+                res[idx] = torch.where(take, cold.residual, res[idx])
                 fb_out[s + idx] = take
             q_out[sl] = q
             it_out[sl] = its
@@ -316,7 +318,9 @@ def solve(
         if planar:
             res_out[sl] = torch.linalg.vector_norm(arm.extended(q, q0s) - torch.cat([xs, zs], -1), dim=-1)
         else:
-            res = torch.linalg.vector_norm(arm.extended_residual(q, q0s, xs, zs), dim=-1)
+            # refined: the solver's own residual of the returned q (no second pass)
+            if not refine:
+                res = torch.linalg.vector_norm(arm.extended_residual(q, q0s, xs, zs), dim=-1)
             res_out[sl] = torch.where(torch.isfinite(res), res, torch.full_like(res, math.inf))
             near = arm.fk(q)
         ok_out[sl] = ok
