@@ -44,7 +44,8 @@ Conventions.
   (which PlanarArm keeps). It is computed without n determinants: with s the
   joint left out by partial pivoting of J^T (so J_P is nonsingular wherever
   rank J = m) and P the others, N = N_s [-J_P^-1 J_s ; 1] (rows in joint
-  order), which is the same vector; N_s = (-1)^s det(J_P) from the same LU.
+  order), which is the same vector; B, N_s and every later solve with J_P
+  come from that one LU (see SerialChain._cofactor).
   Measured on 200k uniform Panda postures: max |N_i / N_s| = 2.97, so J_P is
   within a factor 3 of the best choice (the largest cofactor).
 - Null space, r > 1: Baillieul's N = [-J_a^-1 J_b ; I_r] for m fixed primary
@@ -81,6 +82,7 @@ import torch
 from .kinematics import Kinematics
 
 __all__ = [
+    "PANDA_HOME",
     "URDFError",
     "ChainModel",
     "SerialChain",
@@ -410,6 +412,12 @@ class SerialChain(Kinematics):
             of J_a in Baillieul's basis; default :func:`choose_primary_joints`.
     Raises:
         URDFError (a ValueError) for every bad URDF / chain / option.
+
+    Beyond the Kinematics interface: ``fk_pose`` (p, R), ``frames`` (joint
+    origins for plotting), ``fk_jacobian`` and ``extended_residual_and_jacobian``
+    (one forward pass each, for solvers), ``home_default``, ``joint_names``,
+    ``model`` (the parsed :class:`ChainModel`) and ``from_dict`` (rebuild from
+    ``to_dict``, refusing a URDF whose sha256 changed).
     """
 
     def __init__(
@@ -465,8 +473,6 @@ class SerialChain(Kinematics):
         if self.primary_joints is not None:
             self._prim = list(self.primary_joints)
             self._sec = [i for i in range(self.n) if i not in self.primary_joints]
-        # For the cofactor path: P(s) = all joints but s, in order.
-        self._others = torch.tensor([[j for j in range(self.n) if j != s] for s in range(self.n)], dtype=torch.long)
 
     @classmethod
     def from_dict(cls, d: dict, check_sha256: bool = True) -> "SerialChain":
@@ -606,7 +612,9 @@ class SerialChain(Kinematics):
 
     # ------------------------------------------------------------ null space
     def _null(self, J: torch.Tensor):
-        """N (..., n, r) and what dg/dq needs: (P index (..., m), LU, pivots, s or None)."""
+        """N (..., n, r) and the factorisation dg/dq reuses, as functions of it:
+        ``lam(v)`` = J_a^-T v_a (v: (..., n)) and ``inv_rows()`` = J_a^-1 with row b
+        placed at the row of its joint, zeros elsewhere ((..., n, m); cofactor only)."""
         if self.r > 1:
             Ja, Jb = J[..., self._prim], J[..., self._sec]
             LU, piv, _ = torch.linalg.lu_factor_ex(Ja)
@@ -614,46 +622,64 @@ class SerialChain(Kinematics):
             N = J.new_zeros(*J.shape[:-2], self.n, self.r)
             N[..., self._prim, :] = Na
             N[..., self._sec, :] = torch.eye(self.r, dtype=J.dtype, device=J.device)
-            P = torch.tensor(self._prim, device=J.device).expand(*J.shape[:-2], self.m)
-            return N, (P, LU, piv, None)
-        # r == 1: the cofactor vector through the best-conditioned J_P.
-        others = self._others.to(J.device)
+
+            def lam(v):
+                return torch.linalg.lu_solve(LU, piv, v[..., self._prim, None], adjoint=True)[..., 0]
+
+            return N, lam, None
+        return self._cofactor(J)
+
+    def _cofactor(self, J: torch.Tensor):
+        """r = 1 from one partially pivoted LU of J^T (n x m): P^T J^T = [L1; l2^T] U.
+
+        The pivot rows P (in pivot order) give J_P = U^T L1^T, the left-out joint s
+        gives J_s = U^T l2, so B_P = -J_P^-1 J_s = -L1^-T l2 (one unit-triangular
+        solve), and expanding det([J^T, e_s]) = (-1)^swaps det U along its last
+        column gives N_s = (-1)^s det(J without column s) = (-1)^(n-1+swaps) det U.
+        """
+        n, m = self.n, self.m
+        JT = J.transpose(-1, -2)
+        if JT.requires_grad:
+            LU, piv, _ = torch.linalg.lu_factor_ex(JT)  # (..., n, m), differentiable
+        else:
+            # Padded to n x n with a constant column: batched GPU LU kernels take square matrices
+            # only (a tall batch is factorised one matrix at a time), and the first m columns of
+            # the factorisation, all that is used below, do not depend on the extra column.
+            w = torch.arange(1, n + 1, dtype=J.dtype, device=J.device).expand(*JT.shape[:-1])[..., None]
+            LU, piv, _ = torch.linalg.lu_factor_ex(torch.cat([JT, w], dim=-1))
+            LU, piv = LU[..., :m], piv[..., :m]
         with torch.no_grad():
-            s = self._pivot_joint(J.detach())
-        Bv, LU, piv, P = self._cofactor_direction(J, s, others)
-        diag = torch.diagonal(LU, dim1=-2, dim2=-1)
-        swaps = (piv != torch.arange(1, self.m + 1, device=J.device, dtype=piv.dtype)).sum(-1)
-        det = diag.prod(-1) * (1 - 2 * (swaps % 2)).to(J.dtype)
-        c = det * (1 - 2 * (s % 2)).to(J.dtype)  # N_s = (-1)^s det(J without column s), 0-based s
+            perm = torch.arange(n, device=J.device).expand(*J.shape[:-2], n).clone()
+            for i in range(m):
+                j = (piv[..., i] - 1).long()[..., None]
+                pi = perm[..., i:i + 1].clone()
+                perm[..., i:i + 1] = perm.gather(-1, j)
+                perm.scatter_(-1, j, pi)
+            swaps = (piv != torch.arange(1, m + 1, device=J.device, dtype=piv.dtype)).sum(-1)
+        U = torch.triu(LU[..., :m, :])
+        L1 = LU[..., :m, :]  # unit lower triangle (the diagonal is not read)
+        BP = -torch.linalg.solve_triangular(L1.transpose(-1, -2), LU[..., m, :, None], upper=True, unitriangular=True)[..., 0]
+        detU = torch.diagonal(U, dim1=-2, dim2=-1).prod(-1)
+        Ns = detU * (1 - 2 * ((n - 1 + swaps) % 2)).to(J.dtype)
+        vals = torch.cat([Ns[..., None] * BP, Ns[..., None]], dim=-1)  # in pivot-row order
         # A zero pivot means rank J < m exactly, where every cofactor is 0.
-        singular = det == 0
+        singular = detU == 0
         if bool(singular.any()):
-            Bv = torch.where(singular[..., None], torch.zeros_like(Bv), Bv)
-        N = (c[..., None] * Bv)[..., None]
-        return N, (P, LU, piv, s)
+            vals = torch.where(singular[..., None], torch.zeros_like(vals), vals)
+        N = torch.zeros_like(vals).scatter(-1, perm, vals)[..., None]
+        Pm = perm[..., :m]
 
-    def _pivot_joint(self, J: torch.Tensor) -> torch.Tensor:
-        """The joint left out by partial pivoting of J^T (a nonsingular J_P whenever rank J = m). Returns: (...) long."""
-        _, piv, _ = torch.linalg.lu_factor_ex(J.transpose(-1, -2))
-        perm = torch.arange(self.n, device=J.device).expand(*J.shape[:-2], self.n).clone()
-        for i in range(self.m):
-            j = (piv[..., i] - 1).long()[..., None]
-            pi = perm[..., i:i + 1].clone()
-            pj = perm.gather(-1, j)
-            perm[..., i:i + 1] = pj
-            perm.scatter_(-1, j, pi)
-        return perm[..., self.n - 1]
+        def lam(v):  # J_P^-T v_P = (L1 U)^-1 v_P
+            y = torch.linalg.solve_triangular(L1, torch.gather(v, -1, Pm)[..., None], upper=False, unitriangular=True)
+            return torch.linalg.solve_triangular(U, y, upper=True)[..., 0]
 
-    def _cofactor_direction(self, J, s, others):
-        """B with B_s = 1, B_P = -J_P^-1 J_s (P = joints but s). Returns: B (..., n), LU, piv, P."""
-        P = others[s]  # (..., m)
-        JP = torch.gather(J, -1, P[..., None, :].expand(*J.shape[:-1], self.m))
-        Js = torch.gather(J, -1, s[..., None, None].expand(*J.shape[:-1], 1))
-        LU, piv, _ = torch.linalg.lu_factor_ex(JP)
-        BP = -torch.linalg.lu_solve(LU, piv, Js)[..., 0]
-        B = torch.ones(*J.shape[:-2], self.n, dtype=J.dtype, device=J.device)
-        B = B.scatter(-1, P, BP)
-        return B, LU, piv, P
+        def inv_rows():  # J_P^-1 = L1^-T U^-T, row b -> joint P_b
+            eye = torch.eye(m, dtype=J.dtype, device=J.device).expand(*J.shape[:-2], m, m)
+            UiT = torch.linalg.solve_triangular(U.transpose(-1, -2), eye, upper=False)
+            inv = torch.linalg.solve_triangular(L1.transpose(-1, -2), UiT, upper=True, unitriangular=True)
+            return inv.new_zeros(*inv.shape[:-2], n, m).scatter(-2, Pm[..., None].expand(*Pm.shape, m), inv)
+
+        return N, lam, inv_rows
 
     def null_space(self, q: torch.Tensor) -> torch.Tensor:
         """Smooth null-space basis (cofactor for r = 1, Baillieul for r > 1), J N = 0. Returns: (..., n, r)."""
@@ -725,31 +751,33 @@ class SerialChain(Kinematics):
         self._check(q0, "q0")
         pj, z, p_tip, R = self._forward(q)
         Jv = self._jv(pj, z, p_tip)  # (..., n, 3)
-        J = self._jac_from(pj, z, p_tip)
-        N, (P, LU, piv, s) = self._null(J)
+        J = Jv.transpose(-1, -2) if self.task == "position" else torch.cat([Jv, z], -1).transpose(-1, -2)
+        N, lam_fn, inv_rows = self._null(J)
         gphi = self.criterion_grad(q, q0)
         g = (N * gphi[..., :, None]).sum(-2)  # (..., r)
         a = self._const(q.dtype, q.device)["a"]
-        lam = torch.linalg.lu_solve(LU, piv, torch.gather(gphi, -1, P)[..., None], adjoint=True)[..., 0]  # (..., m)
-        # G[i, k] = lam . dJ[:, i]/dq_k = w_i . Jv_k (i <= k), u_i . z_k (i > k), with
-        # w_i = lam_v x z_i and u_i = Jv_i x lam_v (+ z_i x lam_w): two small batched matmuls.
-        lam_v = lam[..., None, :3]
-        u = _cross(Jv, lam_v)
-        if self.task == "pose":
-            u = u + _cross(z, lam[..., None, 3:])
-        up, low = self._masks(q.dtype, q.device)
-        G = (_cross(lam_v, z) @ Jv.transpose(-1, -2)) * up + (u @ z.transpose(-1, -2)) * low
-        dg = N.transpose(-1, -2) * a - N.transpose(-1, -2) @ G
         if self.r == 1:
-            # + g tr(J_P^-1 dJ_P/dq_k): mu_i = row of J_P^-1 belonging to joint i (0 for s)
-            eye = torch.eye(self.m, dtype=q.dtype, device=q.device).expand(LU.shape)
-            inv = torch.linalg.lu_solve(LU, piv, eye)
-            mu = inv.new_zeros(*inv.shape[:-2], self.n, self.m).scatter(-2, P[..., None].expand(*P.shape, self.m), inv)
-            dg = dg + g[..., None] * self._contract_hessian(mu[..., None, :], z, Jv)
+            # dg_k = sum_i M_i . dJ[:, i]/dq_k + a_k N_k with M_i = -N_i lam + g mu_i, mu_i the row of
+            # J_P^-1 that belongs to joint i (0 for s): the g mu term is g tr(J_P^-1 dJ_P/dq_k).
+            mu = inv_rows()  # (..., n, m)
+            lam = (mu * gphi[..., :, None]).sum(-2)  # J_P^-T gphi_P
+            M = -N * lam[..., None, :] + g[..., None] * mu
+            dg = self._contract_hessian(M[..., None, :], z, Jv) + N.transpose(-1, -2) * a
             singular = ~torch.isfinite(dg).all(-1).all(-1)
             if bool(singular.any()):  # rank J < m exactly (e.g. a stretched arm): the slow exact path
                 dg = dg.clone()
                 dg[singular] = self._dg_cofactor_by_minors(z[singular], Jv[singular], gphi[singular])
+        else:
+            lam = lam_fn(gphi)  # (..., m)
+            # G[i, k] = lam . dJ[:, i]/dq_k = w_i . Jv_k (i <= k), u_i . z_k (i > k), with
+            # w_i = lam_v x z_i and u_i = Jv_i x lam_v (+ z_i x lam_w): two small batched matmuls.
+            lam_v = lam[..., None, :3]
+            u = _cross(Jv, lam_v)
+            if self.task == "pose":
+                u = u + _cross(z, lam[..., None, 3:])
+            up, low = self._masks(q.dtype, q.device)
+            G = (_cross(lam_v, z) @ Jv.transpose(-1, -2)) * up + (u @ z.transpose(-1, -2)) * low
+            dg = N.transpose(-1, -2) * a - N.transpose(-1, -2) @ G
         if self.task == "position":
             top = Jv.transpose(-1, -2)
         else:
@@ -822,9 +850,10 @@ def choose_primary_joints(chain: SerialChain, home: Optional[Sequence[float]] = 
 
     Panda, position task (measured with 1024 postures): around the preset
     home (0, -0.785, 0, -2.356, 0, 1.571, 0.785) +-0.3 rad the best subset is
-    joints (1, 2, 3) (0-based; Franka's joints 2-4): cond median 2.67, max
-    3.01; next (1, 2, 5) 3.02 / 4.11. Around the limits' mid-range +-0.6 rad
-    (this default) it is also (1, 2, 3): 4.34 / 10.88. Joints (0, 1, 2) are
+    joints (1, 2, 3) (0-based; Franka's joints 2-4): cond median 2.67, p95
+    2.91, max 3.01; next (0, 1, 3) 2.72 / 3.05 / 4.22. Around the limits'
+    mid-range +-0.6 rad (this default) it is also (1, 2, 3): 4.34 / 8.13 /
+    10.88, ahead of (0, 1, 3) 4.37 / 8.65 / 38.75. Joints (0, 1, 2) are
     singular everywhere (the shoulder axes meet in one point).
     """
     gen = torch.Generator().manual_seed(seed)
@@ -849,9 +878,12 @@ def bench_chain(batch: int = 100_000, repeats: int = 3, urdf: Optional[str | Pat
 
     Both compute the tip pose and the 6 x n geometric Jacobian (ours: pose task
     ``fk_jacobian``, one pass; pytorch_kinematics: ``forward_kinematics`` +
-    ``jacobian``, as a user calls them). Also: our ``extended_jacobian`` alone.
-    Best of ``repeats``. Returns a dict of rows/s, their ratio and the max FK
-    position difference (m); pytorch_kinematics missing -> its keys are None.
+    ``jacobian``, as a user calls them), and the Jacobian alone (``jacobian``
+    each). Also ours: ``extended_jacobian`` and one Newton step's inputs
+    (``extended_residual_and_jacobian``), pose task, q0 = home_default. Best of ``repeats``, wall clock. Returns a
+    dict of rows/s, the ratios and the max FK position difference (m, the
+    float32 constants of pytorch_kinematics); pytorch_kinematics missing ->
+    its keys are None.
     """
     path = Path(urdf) if urdf is not None else panda_urdf_path()
     chain = SerialChain(path, tip_link, task="pose")
@@ -867,12 +899,17 @@ def bench_chain(batch: int = 100_000, repeats: int = 3, urdf: Optional[str | Pat
             t = min(t, time.perf_counter() - t0)
         return t
 
+    q0 = chain.home_default().expand_as(q)
     with torch.no_grad():
         t_ours = best(lambda: chain.fk_jacobian(q))
-        t_ext = best(lambda: chain.extended_jacobian(q, q))
+        t_ours_j = best(lambda: chain.jacobian(q))
+        t_extj = best(lambda: chain.extended_jacobian(q, q0))
+        t_ext = best(lambda: chain.extended_residual_and_jacobian(q, q0, chain.fk(q0), torch.zeros(chain.r, dtype=q.dtype)))
     out = {"batch": batch, "threads": torch.get_num_threads(), "ours_rows_per_s": batch / t_ours,
-           "ours_extended_jacobian_rows_per_s": batch / t_ext,
-           "pk_rows_per_s": None, "speedup_vs_pk": None, "pk_fk_max_diff_m": None}
+           "ours_jacobian_rows_per_s": batch / t_ours_j, "ours_extended_jacobian_rows_per_s": batch / t_extj,
+           "ours_newton_step_rows_per_s": batch / t_ext,
+           "pk_rows_per_s": None, "pk_jacobian_rows_per_s": None, "speedup_vs_pk": None,
+           "jacobian_speedup_vs_pk": None, "pk_fk_max_diff_m": None}
     try:
         import pytorch_kinematics as pk
     except ImportError:
@@ -880,7 +917,9 @@ def bench_chain(batch: int = 100_000, repeats: int = 3, urdf: Optional[str | Pat
     pkc = pk.build_serial_chain_from_urdf(path.read_bytes(), tip_link).to(dtype=torch.float64)
     with torch.no_grad():
         t_pk = best(lambda: (pkc.forward_kinematics(q), pkc.jacobian(q)))
+        t_pk_j = best(lambda: pkc.jacobian(q))
         p_pk = pkc.forward_kinematics(q).get_matrix()[:, :3, 3]
         diff = float((p_pk - chain.fk_pose(q)[0]).abs().max())
-    out.update(pk_rows_per_s=batch / t_pk, speedup_vs_pk=t_pk / t_ours, pk_fk_max_diff_m=diff)
+    out.update(pk_rows_per_s=batch / t_pk, pk_jacobian_rows_per_s=batch / t_pk_j, speedup_vs_pk=t_pk / t_ours,
+               jacobian_speedup_vs_pk=t_pk_j / t_ours_j, pk_fk_max_diff_m=diff)
     return out
