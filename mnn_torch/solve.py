@@ -310,7 +310,7 @@ def solve(
             # Out-of-reach targets are solved at their nearest point: the
             # closest the arm can get, still reported unreachable.
             sol = solve_extended(arm, near, q, q0=q0s, z=zs, tol=tol, max_iter=max_iter)
-            q, its, conv = sol.q, sol.iterations, sol.converged
+            q, its, conv, res = sol.q, sol.iterations, sol.converged, sol.residual
             retry = ~conv if fallback else torch.zeros_like(conv)
             if bool(retry.any()):
                 idx = torch.nonzero(retry)[:, 0]
@@ -322,6 +322,8 @@ def solve(
                 its[idx] += cold.iterations
                 conv = conv.clone()
                 conv[idx] = cold.converged | conv[idx]
+                res = res.clone()
+                res[idx] = torch.where(take, cold.residual, res[idx])
                 fb_out[s + idx] = take
             q_out[sl] = q
             it_out[sl] = its
