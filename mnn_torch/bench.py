@@ -374,7 +374,8 @@ def bench_spatial(model: torch.nn.Module, arm, x: torch.Tensor, home: torch.Tens
 
 def _spatial_section(quick: bool, spatial_ckpt, say) -> dict:
     from .data import Box, home_posture
-    from .kinematics import make_arm, pose_code
+    from .arms import make_arm
+    from .kinematics import pose_code
 
     sizes = SIZES["quick" if quick else "full"]
     if spatial_ckpt is not None:

@@ -23,6 +23,8 @@ from typing import Any, Optional, Union
 
 import yaml
 
+from .robot import PACKAGE_PREFIX, resolve_urdf
+
 __all__ = [
     "ConfigError",
     "ArmConfig",
@@ -419,21 +421,6 @@ def load_config(path: str | Path, overrides: list[str] | None = None) -> Config:
     return config_from_dict(load_config_dict(path, overrides))
 
 
-PACKAGE_PREFIX = "package://mnn_torch/"
-
-
-def resolve_urdf(value: str, base_dir: str | Path | None = None) -> str:
-    """``arm.urdf`` as an absolute path: ``package://mnn_torch/...`` inside the
-    installed package, a relative path against ``base_dir`` (the config
-    file's folder; default the working directory)."""
-    if value.startswith(PACKAGE_PREFIX):
-        return str(Path(__file__).resolve().parent / value[len(PACKAGE_PREFIX):])
-    p = Path(value).expanduser()
-    if not p.is_absolute():
-        p = Path(base_dir if base_dir is not None else Path.cwd()) / p
-    return str(p.resolve())
-
-
 def _resolve_urdf_in(data: dict, base_dir) -> None:
     arm = data.get("arm")
     if isinstance(arm, dict) and isinstance(arm.get("urdf"), str) and arm["urdf"] and not arm["urdf"].startswith(PACKAGE_PREFIX):
@@ -681,7 +668,7 @@ def _validate_urdf_arm(cfg: Config) -> int:
         _choice(a.task, "arm.task", ("position", "pose"))
     path = Path(resolve_urdf(a.urdf))
     _need(path.is_file(), "arm.urdf", f"file not found: {path}")
-    from .kinematics import make_arm
+    from .arms import make_arm
 
     # weights and primary_joints are checked on their own keys: build the bare chain first.
     bare = dataclasses.replace(a, weights=None, primary_joints=None)
@@ -702,7 +689,7 @@ def _first_line(e: BaseException) -> str:
 
 
 def _urdf_limits(cfg: Config) -> tuple[list, list]:
-    from .kinematics import make_arm
+    from .arms import make_arm
 
     lo, hi = make_arm(dataclasses.replace(cfg.arm, weights=None, primary_joints=None)).joint_limits()
     return lo.tolist(), hi.tolist()

@@ -45,7 +45,8 @@ import torch
 
 from .config import Config, config_to_dict, content_hash, region_radii, resolve_urdf
 from .io import atomic_write
-from .kinematics import Kinematics, PlanarArm, make_arm, pose_code
+from .arms import make_arm
+from .kinematics import Kinematics, PlanarArm, pose_code
 from .solvers import solve_sequences
 
 __all__ = [

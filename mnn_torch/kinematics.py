@@ -30,7 +30,6 @@ import torch
 __all__ = [
     "Kinematics",
     "PlanarArm",
-    "make_arm",
     "pose_code",
     "code_rotation",
     "rotation_angle",
@@ -163,37 +162,6 @@ def rotation_to_quat(R: torch.Tensor) -> torch.Tensor:
     return q * torch.where(q[..., :1] < 0, -1.0, 1.0).to(q)
 
 
-_ARM_CACHE: dict = {}
-
-
-def make_arm(arm_cfg) -> Kinematics:
-    """The arm of an ``ArmConfig`` (every consumer builds it here): a
-    :class:`PlanarArm` from ``lengths``, else a
-    :class:`mnn_torch.robot.SerialChain` from ``urdf`` (parsed once per
-    file content and options, then reused)."""
-    if getattr(arm_cfg, "urdf", None) is None:
-        return PlanarArm.from_config(arm_cfg)
-    import hashlib
-    from pathlib import Path
-
-    from .config import resolve_urdf
-    from .robot import SerialChain
-
-    path = Path(resolve_urdf(arm_cfg.urdf))
-    digest = hashlib.sha256(path.read_bytes()).hexdigest()
-    weights = None if arm_cfg.weights is None else tuple(arm_cfg.weights)
-    primary = None if arm_cfg.primary_joints is None else tuple(arm_cfg.primary_joints)
-    key = (str(path), digest, arm_cfg.tip_link, arm_cfg.base_link, arm_cfg.task or "position", weights, primary)
-    if key not in _ARM_CACHE:
-        _ARM_CACHE[key] = SerialChain(
-            str(path),
-            arm_cfg.tip_link,
-            base_link=arm_cfg.base_link,
-            task=arm_cfg.task or "position",
-            weights=None if weights is None else list(weights),
-            primary_joints=None if primary is None else list(primary),
-        )
-    return _ARM_CACHE[key]
 
 
 def _check_positive_finite(name: str, values: Sequence[float]) -> tuple[float, ...]:

@@ -103,6 +103,21 @@ _TASK_XDIM = {"position": 3, "pose": 9}
 PANDA_HOME = (0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785)
 
 
+PACKAGE_PREFIX = "package://mnn_torch/"
+
+
+def resolve_urdf(value: str, base_dir: str | Path | None = None) -> str:
+    """``arm.urdf`` as an absolute path: ``package://mnn_torch/...`` inside the
+    installed package, a relative path against ``base_dir`` (the config
+    file's folder; default the working directory)."""
+    if value.startswith(PACKAGE_PREFIX):
+        return str(Path(__file__).resolve().parent / value[len(PACKAGE_PREFIX):])
+    p = Path(value).expanduser()
+    if not p.is_absolute():
+        p = Path(base_dir if base_dir is not None else Path.cwd()) / p
+    return str(p.resolve())
+
+
 class URDFError(ValueError):
     """A URDF that cannot be turned into a redundant serial chain (one-line message)."""
 

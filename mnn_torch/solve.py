@@ -72,7 +72,8 @@ import torch
 from torch import Tensor, nn
 
 from .data import default_home
-from .kinematics import Kinematics, make_arm
+from .arms import make_arm
+from .kinematics import Kinematics
 from .model import MNN, StaticMLP
 from .solvers import nearest_reachable, solve_extended
 

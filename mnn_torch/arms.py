@@ -1,0 +1,40 @@
+"""The one place a config's arm becomes a :class:`~mnn_torch.kinematics.Kinematics`:
+a :class:`~mnn_torch.kinematics.PlanarArm` (the paper's arm, link lengths) or
+a :class:`~mnn_torch.robot.SerialChain` (a URDF arm, paper.md section 5).
+"""
+
+from __future__ import annotations
+
+import hashlib
+from pathlib import Path
+
+from .kinematics import Kinematics, PlanarArm
+from .robot import SerialChain, resolve_urdf
+
+__all__ = ["make_arm"]
+
+_ARM_CACHE: dict = {}
+
+
+def make_arm(arm_cfg) -> Kinematics:
+    """The arm of an ``ArmConfig`` (every consumer builds it here): a
+    :class:`PlanarArm` from ``lengths``, else a
+    :class:`mnn_torch.robot.SerialChain` from ``urdf`` (parsed once per
+    file content and options, then reused)."""
+    if getattr(arm_cfg, "urdf", None) is None:
+        return PlanarArm.from_config(arm_cfg)
+    path = Path(resolve_urdf(arm_cfg.urdf))
+    digest = hashlib.sha256(path.read_bytes()).hexdigest()
+    weights = None if arm_cfg.weights is None else tuple(arm_cfg.weights)
+    primary = None if arm_cfg.primary_joints is None else tuple(arm_cfg.primary_joints)
+    key = (str(path), digest, arm_cfg.tip_link, arm_cfg.base_link, arm_cfg.task or "position", weights, primary)
+    if key not in _ARM_CACHE:
+        _ARM_CACHE[key] = SerialChain(
+            str(path),
+            arm_cfg.tip_link,
+            base_link=arm_cfg.base_link,
+            task=arm_cfg.task or "position",
+            weights=None if weights is None else list(weights),
+            primary_joints=None if primary is None else list(primary),
+        )
+    return _ARM_CACHE[key]
