@@ -188,7 +188,7 @@ def register(app) -> None:
         in_domain: whether the target lies in the region and z range the
         network was trained on (outside it the answer is an extrapolation).
         """
-        from mnn_torch.solve import load_solver
+        from mnn_torch.network_ik import load_network_ik
 
         if sum(v is not None for v in (x, p, input_)) != 1:
             raise UsageFailure("give exactly one of --x X1 X2 (planar), --p X Y Z (URDF arms) or --input FILE")
@@ -201,7 +201,7 @@ def register(app) -> None:
         if not tol > 0:
             raise UsageFailure(f"--tol must be > 0, got {tol:g}")
         check_checkpoint_path(ckpt)
-        solver = load_solver(ckpt)
+        solver = load_network_ik(ckpt)
         task = solver.arm.task
         if x is not None and task != "planar":
             raise UsageFailure(f"this checkpoint is for a {task} task of a URDF arm: give --p X Y Z" + (" --quat QW QX QY QZ" if task == "pose" else ""))
@@ -234,7 +234,7 @@ def register(app) -> None:
         version).
         """
         from mnn_torch.export import EXTENSIONS, FORMATS, format_for
-        from mnn_torch.solve import load_solver
+        from mnn_torch.network_ik import load_network_ik
 
         if fmt is not None and fmt not in FORMATS:
             raise UsageFailure(f"--format must be one of {', '.join(FORMATS)}, got {fmt!r}")
@@ -250,7 +250,7 @@ def register(app) -> None:
                 raise UsageFailure(
                     "onnxruntime is not installed (optional extra): pip install 'mnn-torch[onnx]', or pass --no-check"
                 ) from None
-        rep = load_solver(ckpt).export(out, want, dtype, check=check).to_dict()
+        rep = load_network_ik(ckpt).export(out, want, dtype, check=check).to_dict()
         if as_json:
             print_json(rep)
             return

@@ -5,11 +5,11 @@ The Python API in three lines::
 
     import mnn_torch
     solver = mnn_torch.load("runs/paper/best.ckpt")      # network + arm + home + domain
-    out = solver.solve([[1.0, 1.5]], refine=True)        # SolveOutput: q, position_error, status, in_domain
+    out = solver.solve([[1.0, 1.5]], refine=True)        # NetworkIKResult: q, position_error, status, in_domain
 
 ``solver.step(u, state)`` is the streaming (memory-carrying) call of a
 control loop; ``solver.export(path, fmt)`` writes ONNX, TorchScript or a
-numpy step with its metadata. See :mod:`mnn_torch.solve`.
+numpy step with its metadata. See :mod:`mnn_torch.network_ik`.
 """
 
 from __future__ import annotations
@@ -39,7 +39,7 @@ __version__ = _version()
 
 
 def load(ckpt, device: str = "cpu", dtype=None):
-    """A :class:`mnn_torch.solve.Solver` from a training checkpoint (see :func:`mnn_torch.solve.load_solver`)."""
-    from .solve import load_solver
+    """A :class:`mnn_torch.network_ik.NetworkIK` from a training checkpoint (see :func:`mnn_torch.network_ik.load_network_ik`)."""
+    from .network_ik import load_network_ik
 
-    return load_solver(ckpt, device=device, dtype=dtype)
+    return load_network_ik(ckpt, device=device, dtype=dtype)

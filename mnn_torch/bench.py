@@ -11,12 +11,12 @@ result):
 - batched IK: 100k targets drawn area-uniformly from the paper's region
   (first quadrant of the annulus, ``Sector.from_config``), z = 0, q0 = the
   model's home posture. The network (float32, one batched static-map pass,
-  :func:`mnn_torch.solve.static_map`) against batched
+  :func:`mnn_torch.network_ik.static_map`) against batched
   :func:`solve_extended` from the fixed start q = home (float64, tol 1e-10):
   ``batch_ik_speedup`` = solver time / network time, ``queries_per_s`` of the
   network.
 - hybrid vs cold Newton on the same targets: the network's q refined by
-  Newton (:func:`mnn_torch.solve.solve` with ``refine=True``) against the
+  Newton (:func:`mnn_torch.network_ik.query` with ``refine=True``) against the
   cold start from home. Iteration medians, the fraction converged to 1e-10,
   and ``hybrid_solves_per_s`` (network + refinement, batched).
 - streaming latency of one query at B = 1 with the memory state carried:
@@ -44,7 +44,7 @@ result):
   drawn from the preset's region (position uniform in the box, orientation
   uniform in the 30 degree axis-angle ball), z = 0, q0 = home. Exact
   redundancy-resolved solves: the network's q refined by Newton to 1e-10
-  (:func:`mnn_torch.solve.solve`, ``refine=True``; the cold retry from home
+  (:func:`mnn_torch.network_ik.query`, ``refine=True``; the cold retry from home
   included) against the same batched Newton cold from home:
   ``spatial_hybrid_solves_per_s``, ``spatial_cold_solves_per_s``, their
   ratio, iteration medians and success fractions (converged to 1e-10 inside
@@ -78,7 +78,7 @@ from .config import Config, config_from_dict, load_config
 from .data import Sector, build_datasets, default_home
 from .kinematics import PlanarArm
 from .memory import memory_loop, memory_scan
-from .solve import resolve_static_mode, solve, static_map
+from .network_ik import query, resolve_static_mode, static_map
 from .solvers import solve_extended
 
 __all__ = ["SIZES", "bench_animate", "bench_batch_ik", "bench_ddp", "bench_latency", "bench_recurrence", "bench_spatial", "figures",
@@ -272,7 +272,7 @@ def bench_batch_ik(model: torch.nn.Module, arm: PlanarArm, x: torch.Tensor, home
     cold_s = time.perf_counter() - t0
 
     t0 = time.perf_counter()
-    hyb = solve(m32, arm, x, q0=home, refine=True, tol=1e-10)
+    hyb = query(m32, arm, x, q0=home, refine=True, tol=1e-10)
     hybrid_s = time.perf_counter() - t0
     hyb_ok = hyb.reachable & (hyb.residual <= 1e-10)
     return {
@@ -343,7 +343,7 @@ def bench_spatial(model: torch.nn.Module, arm, x: torch.Tensor, home: torch.Tens
     cold = solve_extended(arm, x, home, q0=home, tol=1e-10)
     cold_s = time.perf_counter() - t0
     t0 = time.perf_counter()
-    hyb = solve(m32, arm, x, q0=home, refine=True, tol=1e-10)
+    hyb = query(m32, arm, x, q0=home, refine=True, tol=1e-10)
     hybrid_s = time.perf_counter() - t0
     hyb_ok = hyb.reachable & (hyb.residual <= 1e-10)
     out = {
@@ -379,9 +379,9 @@ def _spatial_section(quick: bool, spatial_ckpt, say) -> dict:
 
     sizes = SIZES["quick" if quick else "full"]
     if spatial_ckpt is not None:
-        from .solve import load_solver
+        from .network_ik import load_network_ik
 
-        solver = load_solver(spatial_ckpt, dtype="float64")
+        solver = load_network_ik(spatial_ckpt, dtype="float64")
         model, arm, home, cfg = solver.model, solver.arm, solver.home, solver.cfg
         if arm.task != "pose":
             raise ValueError(f"{spatial_ckpt}: the spatial bench needs a pose-task checkpoint, got task {arm.task!r}")
@@ -466,9 +466,9 @@ def _run(quick, ckpt, progress) -> dict:
 
     say("model")
     if ckpt is not None:
-        from .solve import load_solver
+        from .network_ik import load_network_ik
 
-        solver = load_solver(ckpt, dtype="float64")
+        solver = load_network_ik(ckpt, dtype="float64")
         model, arm, home = solver.model, solver.arm, solver.home
         region_cfg = solver.cfg
         result["model"] = {"source": str(ckpt), "sse": solver.info.get("sse"), "sset": solver.info.get("sset")}

@@ -139,7 +139,7 @@ def error_map(model, arm: PlanarArm, points: int = 121):
     points grid over the workspace box, each x one query from the zero state
     (the static map of ``mnn solve``). Returns (x1 (W,), x2 (H,), error (H, W)),
     NaN outside the workspace annulus."""
-    from .solve import static_map
+    from .network_ik import static_map
 
     r_min, r_max = arm.reach()
     g = np.linspace(-1.02 * r_max, 1.02 * r_max, points)

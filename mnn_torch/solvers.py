@@ -16,7 +16,7 @@ for a pose (p - p_d, log(R_d^T R)), then g - z) and the Newton matrix
 ``arm.extended(q, q0) - (x, z)`` (the same numbers, one suffix-sum pass).
 Joint limits are enforced by projection: every iterate is clamped into
 [lower, upper], so a target whose solution lies beyond a limit stalls on the
-limit and is reported not converged (``SolveResult.at_limit`` says which).
+limit and is reported not converged (``NewtonResult.at_limit`` says which).
 
 :func:`pinv_rate` and :func:`dls_rate` are the resolved-rate laws of eq. (1)
 and its damped least-squares variant, used as baselines by the control
@@ -32,7 +32,7 @@ import torch
 from .kinematics import Kinematics, PlanarArm
 
 __all__ = [
-    "SolveResult",
+    "NewtonResult",
     "solve_extended",
     "solve_sequences",
     "pinv_rate",
@@ -42,7 +42,7 @@ __all__ = [
 
 
 @dataclass
-class SolveResult:
+class NewtonResult:
     """Per-target result of a batched solve.
 
     q: (..., n) joint solution (the last iterate where not converged), inside
@@ -97,7 +97,7 @@ def solve_extended(
     damping: float = 1e-9,
     enforce_limits: bool = True,
     limit_patience: int = 8,
-) -> SolveResult:
+) -> NewtonResult:
     """Solve F(q; q0) = (x, z) for a batch of targets.
 
     Levenberg-Marquardt on the square system: dq = -(J_F^T J_F + lam D)^-1 J_F^T r
@@ -122,7 +122,7 @@ def solve_extended(
         enforce_limits: clamp iterates into the joint limits (else a solution
             beyond a limit converges and is only flagged ``within_limits=False``).
     Returns:
-        :class:`SolveResult` with per-target q, residual, iterations, converged,
+        :class:`NewtonResult` with per-target q, residual, iterations, converged,
         within_limits, at_limit.
     """
     x, z = _targets(arm, x, z)
@@ -198,11 +198,11 @@ def solve_extended(
     q, res, iters = q.reshape(*batch, n), res.reshape(batch), iters.reshape(batch)
     within, at = limit_flags(arm, q)
     converged = (res <= tol) & within
-    return SolveResult(q=q, residual=res, iterations=iters, converged=converged, within_limits=within, at_limit=at)
+    return NewtonResult(q=q, residual=res, iterations=iters, converged=converged, within_limits=within, at_limit=at)
 
 
 @dataclass
-class SequenceSolve:
+class PathSolution:
     """Solutions along sequences. Shapes (S, K, ...) for S sequences of K points."""
 
     q: torch.Tensor
@@ -231,7 +231,7 @@ def solve_sequences(
     max_iter: int = 100,
     max_joint_step: float = 0.75,
     progress=None,
-) -> SequenceSolve:
+) -> PathSolution:
     """Solve ordered paths point by point, all sequences in one batch.
 
     x: (S, K, x_dim), z: (S, K, r), home: (n,) start posture (and the fixed q0).
@@ -269,7 +269,7 @@ def solve_sequences(
             progress(k + 1, K)
         last = torch.where(ok[:, None], sol.q, last)
         started = started | ok
-    return SequenceSolve(
+    return PathSolution(
         q=torch.stack(qs, 1),
         q0=torch.stack(q0s, 1),
         residual=torch.stack(res, 1),

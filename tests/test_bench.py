@@ -86,7 +86,7 @@ def test_batch_ik_figures_match_their_definitions_recomputed_independently():
     from mnn_torch.bench import bench_batch_ik
     from mnn_torch.kinematics import PlanarArm
     from mnn_torch.model import MNN
-    from mnn_torch.solve import solve
+    from mnn_torch.network_ik import query
     from mnn_torch.solvers import solve_extended
 
     torch.manual_seed(0)
@@ -114,7 +114,7 @@ def test_batch_ik_figures_match_their_definitions_recomputed_independently():
     assert rep["cold_success"] == pytest.approx(float(cold.converged.double().mean()))
     assert rep["cold_iters_median"] == lower_median(cold.iterations.numpy())
     assert rep["cold_iters_max"] == int(cold.iterations.max())
-    hyb = solve(model.float(), arm, x, q0=home, refine=True, tol=1e-10)
+    hyb = query(model.float(), arm, x, q0=home, refine=True, tol=1e-10)
     residual = np.array([np.linalg.norm(ref.extended(arm.lengths, arm.weights, q, home.numpy()) - np.array([*xi, 0.0]))
                          for q, xi in zip(hyb.q.numpy(), x.numpy())])
     assert rep["hybrid_success"] == pytest.approx(float(np.mean(hyb.reachable.numpy() & (residual <= 1e-10 * (1 + 1e-6)))))

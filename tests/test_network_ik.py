@@ -1,4 +1,4 @@
-"""Tests for mnn_torch.solve (network IK queries, Newton refinement) and `mnn solve`.
+"""Tests for mnn_torch.network_ik (network IK queries, Newton refinement) and `mnn solve`.
 
 A tiny network is trained once per module on a small paper-region set (cache
 in a temporary folder). Every solution is re-checked with the arm's extended
@@ -19,7 +19,7 @@ from mnn_torch.config import config_from_dict
 from mnn_torch.data import Sector, build_datasets
 from mnn_torch.kinematics import PlanarArm
 from mnn_torch.model import MNN, StaticMLP
-from mnn_torch.solve import Solver, load_solver, solve, static_map
+from mnn_torch.network_ik import NetworkIK, load_network_ik, query, static_map
 from mnn_torch.solvers import solve_extended
 from mnn_torch.train import train
 
@@ -49,7 +49,7 @@ def trained(tmp_path_factory):
     train_ds, test_ds, _ = build_datasets(cfg, cache_dir=root / "cache")
     train(cfg, train_ds, test_ds, root / "run", make_plot=False)
     ckpt = root / "run" / "best.ckpt"
-    return {"ckpt": ckpt, "solver": load_solver(ckpt), "cfg": cfg, "root": root}
+    return {"ckpt": ckpt, "solver": load_network_ik(ckpt), "cfg": cfg, "root": root}
 
 
 def region_targets(cfg, count, seed=0):
@@ -154,7 +154,7 @@ def test_refinement_keeps_the_branch_of_the_network_answer():
     assert float((up.q - down.q).abs().amax(-1).min()) > 0.5  # two distinct solutions
     noise = 0.05 * torch.tensor([[1.0, -1.0, 0.5], [-0.5, 1.0, 1.0], [1.0, 0.5, -1.0]], dtype=F64)
     for branch in (up.q, down.q):
-        out = solve(Oracle(branch + noise), arm, x, q0=home, refine=True, static="first_step")
+        out = query(Oracle(branch + noise), arm, x, q0=home, refine=True, static="first_step")
         assert bool(out.reachable.all()) and not bool(out.fallback.any())
         torch.testing.assert_close(out.q, branch, rtol=0, atol=1e-7)
 
@@ -164,9 +164,9 @@ def test_refinement_falls_back_to_a_cold_start_from_a_singular_network_answer():
     home = torch.tensor([0.3, 1.2, 0.8], dtype=F64)
     x = torch.tensor([[1.0, 0.9]], dtype=F64)
     folded = torch.tensor([[0.7, math.pi, -math.pi]], dtype=F64)  # N = 0: Newton stalls here
-    stuck = solve(Oracle(folded), arm, x, q0=home, refine=True, static="first_step", fallback=False)
+    stuck = query(Oracle(folded), arm, x, q0=home, refine=True, static="first_step", fallback=False)
     assert not bool(stuck.reachable[0])
-    out = solve(Oracle(folded), arm, x, q0=home, refine=True, static="first_step")
+    out = query(Oracle(folded), arm, x, q0=home, refine=True, static="first_step")
     assert bool(out.reachable[0]) and bool(out.fallback[0])
     assert float(extended_residual(arm, out, x, torch.zeros(1, 1, dtype=F64))[0]) <= 1e-9
 
@@ -226,7 +226,7 @@ def test_solver_reference_posture_is_the_checkpoint_home(trained):
 def test_solver_wraps_a_model_without_a_checkpoint():
     torch.manual_seed(3)
     arm = PlanarArm([2.0, 1.0, 0.5])
-    s = Solver(MNN(3, [4], 3).double(), arm)
+    s = NetworkIK(MNN(3, [4], 3).double(), arm)
     out = s(torch.tensor([[1.5, 1.0]], dtype=F64), refine=True)
     assert bool(out.reachable[0]) and float(out.residual[0]) <= 1e-9
 
@@ -322,7 +322,7 @@ def test_cli_solve_wrong_number_of_z_values_is_a_usage_error(trained):
 
 def test_auto_static_mode_uses_first_step_only_when_the_first_step_sees_the_input():
     from mnn_torch.model import MNN
-    from mnn_torch.solve import resolve_static_mode
+    from mnn_torch.network_ik import resolve_static_mode
 
     torch.manual_seed(0)
     u = torch.randn(7, 3, dtype=torch.float64)

@@ -1,8 +1,14 @@
 """Inverse-kinematics queries with a trained network, optionally refined by Newton.
 
+Names: this module is the *network* side (:func:`query`, :class:`NetworkIK`,
+:class:`NetworkIKResult`, :func:`load_network_ik`); the numerical Newton
+solver it refines with is :mod:`mnn_torch.solvers` (:func:`solve_extended`
+returning a :class:`~mnn_torch.solvers.NewtonResult`, and
+:func:`solve_sequences` returning a :class:`~mnn_torch.solvers.PathSolution`).
+
 The trained MNN answers "which q puts the end effector at x with the
 optimality condition at value z?" (paper section 4, E2: "the trained network as
-a static map"). :func:`solve` asks it for a batch of independent targets and,
+a static map"). :func:`query` asks it for a batch of independent targets and,
 with ``refine=True``, uses its answer as the warm start of the constrained
 Newton solver (:func:`mnn_torch.solvers.solve_extended`) on the extended model
 F(q; q0) = (f(q), g(q; q0)) = (x, z), eq. (2), so the result satisfies F to
@@ -34,13 +40,13 @@ of sequences of length 1.
 
 The reference posture q0 of phi (eq. 5) is, unless given, the posture the
 model was trained around: the ``home`` recorded in the checkpoint's dataset
-metadata (:class:`Solver` / :func:`load_solver` fill it in), else
+metadata (:class:`NetworkIK` / :func:`load_network_ik` fill it in), else
 :func:`mnn_torch.data.default_home`.
 
 A poor network answer can lie in the basin of a singular point of F (e.g. the
 folded arm q2 = pi, q3 = -pi, where N = 0 and Newton stalls at |F - X| > 0).
 With ``refine`` such targets are retried once from q0, as a cold solve would
-(``fallback=True``, the default; ``SolveOutput.fallback`` marks them), so the
+(``fallback=True``, the default; ``NetworkIKResult.fallback`` marks them), so the
 network's branch is kept wherever its start converges.
 
 Spatial (URDF) arms (paper.md section 5) work the same way: x is the task
@@ -77,7 +83,7 @@ from .kinematics import Kinematics
 from .model import MNN, StaticMLP
 from .solvers import nearest_reachable, solve_extended
 
-__all__ = ["NET_BLOCK", "STATIC_MODES", "STATUS", "SolveOutput", "Solver", "load_solver", "resolve_static_mode", "solve", "static_map"]
+__all__ = ["NET_BLOCK", "STATIC_MODES", "STATUS", "NetworkIKResult", "NetworkIK", "load_network_ik", "query", "resolve_static_mode", "static_map"]
 
 STATIC_MODES = ("auto", "steady", "first_step")
 
@@ -99,10 +105,10 @@ def resolve_static_mode(model: nn.Module, mode: str) -> str:
     return "first_step"
 
 
-#: Targets per network pass (fixed, see :func:`solve`).
+#: Targets per network pass (fixed, see :func:`query`).
 NET_BLOCK = 65536
 
-#: Per-target outcome (``SolveOutput.status`` indexes it):
+#: Per-target outcome (``NetworkIKResult.status`` indexes it):
 #: ``reachable``: the position lies in the workspace annulus (with refine: and
 #: F(q) = (x, z) to tol); ``unreachable``: the position lies outside the
 #: annulus; ``z_not_attained`` (refine): Newton, from the network's answer and
@@ -114,8 +120,8 @@ STATUS = ("reachable", "unreachable", "z_not_attained", "not_converged")
 
 
 @dataclass
-class SolveOutput:
-    """Per-target result of :func:`solve`; B targets, n joints.
+class NetworkIKResult:
+    """Per-target result of :func:`query`; B targets, n joints.
 
     q: (B, n) float64 joint solution (finite for every target);
     q0: (B, n) float64 reference posture of phi used (a broadcast view when one
@@ -126,13 +132,13 @@ class SolveOutput:
     nearest: (B, x_dim) float64 nearest reachable point (planar: the target
         itself when it lies in the annulus; spatial: fk(q), what q reaches);
     fallback: (B,) bool, q comes from the cold retry from q0, not from the
-        network's start (refine only; see :func:`solve`);
+        network's start (refine only; see :func:`query`);
     position_error: (B,) float64 |f(q) - x| (m);
     z_error: (B,) float64 max_j |g_j(q; q0) - z_j| (units of z);
     status: (B,) int64 index into :data:`STATUS`;
     in_domain: (B,) bool, the target lies in the trained region and z range
-        (set by :meth:`Solver.solve` from the checkpoint's dataset metadata;
-        None from :func:`solve`, which knows no training domain).
+        (set by :meth:`NetworkIK.solve` from the checkpoint's dataset metadata;
+        None from :func:`query`, which knows no training domain).
     """
 
     q: Tensor
@@ -222,7 +228,7 @@ def _default_home(arm: Kinematics) -> list:
     return default_home(arm.n) if arm.task == "planar" else [float(v) for v in arm.home_default()]
 
 
-def solve(
+def query(
     model: nn.Module,
     arm: Kinematics,
     x: Any,
@@ -234,7 +240,7 @@ def solve(
     max_iter: int = 100,
     static: str = "auto",
     fallback: bool = True,
-) -> SolveOutput:
+) -> NetworkIKResult:
     """Inverse kinematics for B independent targets with the trained network.
 
     Each target is its own query: the network is used as a static map
@@ -251,7 +257,7 @@ def solve(
         z: (B, r) or (r,) constraint values; default 0 (phi optimal).
         q0: (B, n) or (n,) reference posture of phi; default the arm's
             :func:`default_home` (spatial: the centre of the joint ranges;
-            use :class:`Solver` to get the checkpoint's).
+            use :class:`NetworkIK` to get the checkpoint's).
         refine: warm-start :func:`solve_extended` (float64) from the network's
             q and solve F(q; q0) = (x, z) to ``tol``.
         tol: convergence threshold on |F(q; q0) - (x, z)| for ``refine``.
@@ -261,9 +267,9 @@ def solve(
         static: see :func:`static_map`.
         fallback: with ``refine``, retry the targets Newton could not solve
             from the network's q once more from q0 (a cold start), keeping
-            the better of the two; ``SolveOutput.fallback`` marks them.
+            the better of the two; ``NetworkIKResult.fallback`` marks them.
     Returns:
-        :class:`SolveOutput`.
+        :class:`NetworkIKResult`.
     """
     if static not in STATIC_MODES:
         raise ValueError(f"static mode must be one of {STATIC_MODES}, got {static!r}")
@@ -347,13 +353,13 @@ def solve(
         zerr_out[sl] = F[:, arm.m :].abs().amax(-1) if arm.r else torch.zeros_like(res_out[sl])
         ok_out[sl] = ok
         near_out[sl] = near
-    return SolveOutput(
+    return NetworkIKResult(
         q=q_out, q0=q0, residual=res_out, reachable=ok_out, iterations=it_out, nearest=near_out, fallback=fb_out,
         position_error=pos_out, z_error=zerr_out, status=st_out,
     )
 
 
-class Solver:
+class NetworkIK:
     """A trained network with its arm, reference posture and training domain.
 
     Attributes: ``model``, ``arm``, ``home`` ((n,) float64, the training
@@ -401,14 +407,14 @@ class Solver:
             inside = torch.as_tensor(sector.contains(x.numpy()))
         return inside & ((z >= lo) & (z <= hi)).all(-1)
 
-    def solve(self, x: Any, z: Any = None, refine: bool = False, q0: Any = None, **kwargs) -> SolveOutput:
-        """:func:`solve` with this model and arm; q0 defaults to :attr:`home`.
+    def solve(self, x: Any, z: Any = None, refine: bool = False, q0: Any = None, **kwargs) -> NetworkIKResult:
+        """:func:`query` with this model and arm; q0 defaults to :attr:`home`.
 
         x: (B, 2) targets or one target (2,); z: (B, r), (r,) or None (0).
         The result's ``in_domain`` marks targets inside the training domain.
         """
         x = np.atleast_2d(np.asarray(x.cpu() if isinstance(x, Tensor) else x, dtype=np.float64))
-        out = solve(self.model, self.arm, x, z=z, q0=self.home if q0 is None else q0, refine=refine, **kwargs)
+        out = query(self.model, self.arm, x, z=z, q0=self.home if q0 is None else q0, refine=refine, **kwargs)
         z_rows = None if z is None else out.q.new_tensor(np.asarray(z.cpu() if isinstance(z, Tensor) else z, dtype=np.float64)).expand(len(x), self.arm.r)
         out.in_domain = self.in_domain(x, None if z_rows is None else z_rows.cpu()).to(out.q.device)
         return out
@@ -451,8 +457,8 @@ class Solver:
         return info
 
 
-def load_solver(ckpt: str | Path, device: str = "cpu", dtype: Optional[str] = None) -> Solver:
-    """A :class:`Solver` from a training checkpoint (network, arm and home posture).
+def load_network_ik(ckpt: str | Path, device: str = "cpu", dtype: Optional[str] = None) -> NetworkIK:
+    """A :class:`NetworkIK` from a training checkpoint (network, arm and home posture).
 
     ``dtype`` ("float32"/"float64") overrides the stored one for the network;
     the Newton refinement is always float64.
@@ -464,4 +470,4 @@ def load_solver(ckpt: str | Path, device: str = "cpu", dtype: Optional[str] = No
     meta = info.get("dataset", {}).get("train", {}) or {}
     home = meta.get("home") or cfg.data.home
     domain = {"region": meta["region"], "z_range": meta["z_range"]} if "region" in meta and "z_range" in meta else None
-    return Solver(model, arm, home=home, info=info, cfg=cfg, domain=domain)
+    return NetworkIK(model, arm, home=home, info=info, cfg=cfg, domain=domain)
