@@ -508,7 +508,8 @@ def validate(cfg: Config) -> None:
     (optimizer directions: optim, q0 modes: solvers, controllers: control,
     model kinds: model), imported here, never restated.
     """
-    from .control.controllers import CONTROLLERS
+    from .control.controllers import COMPENSATIONS, CONTROLLERS
+    from .control.plant import PLANTS
     from .model import MODEL_KINDS
     from .optim import DIRECTIONS
     from .solvers import Q0_MODES
@@ -633,10 +634,10 @@ def validate(cfg: Config) -> None:
         _need(e.line.samples >= 2, "eval.line.samples", f"must be >= 2, got {e.line.samples}")
     c = e.control
     if c is not None:
-        _choice(c.plant, "eval.control.plant", ("ideal", "mujoco"))
+        _choice(c.plant, "eval.control.plant", PLANTS)
         _need(not (c.plant == "ideal" and c.gravity), "eval.control.gravity",
               "the ideal plant has no gravity: use plant: mujoco, or gravity: false / null")
-        _choice(c.compensation, "eval.control.compensation", ("none", "gravity", "computed_torque"))
+        _choice(c.compensation, "eval.control.compensation", COMPENSATIONS)
         _need(c.armature >= 0, "eval.control.armature", f"must be >= 0 (kg m^2), got {c.armature}")
         for key in ("dt", "duration", "kp", "kv", "kp_joint", "kd_joint", "speed_limit"):
             _need(getattr(c, key) > 0, f"eval.control.{key}", f"must be positive, got {getattr(c, key)}")

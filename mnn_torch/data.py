@@ -451,13 +451,12 @@ def build_split(
     """Lay out the paths of one split and solve them. Deterministic for the seed.
 
     ``comm`` (:class:`mnn_torch.distributed.Comm`): the ranks share the paths
-    and gather the solutions; the same bits whatever the number of ranks
-    (planar arms; a URDF arm's split is solved on each rank in full).
+    and gather the solutions; the same bits whatever the number of ranks.
     ``arm`` overrides the config's arm (default :func:`make_arm`); tests use
     it for arms with other joint limits."""
     arm = make_arm(cfg.arm) if arm is None else arm
     if arm.task != "planar":
-        return _build_spatial(cfg, split, progress, arm)
+        return _build_spatial(cfg, split, progress, arm, comm)
     d = cfg.data
     sector = Sector.from_config(cfg)
     # Independent streams per split so the test set never reuses training draws.
@@ -521,7 +520,7 @@ def build_split(
     return Dataset(inputs, targets, q0, seq_id, meta)
 
 
-def _build_spatial(cfg: Config, split: str, progress, arm: Kinematics) -> Dataset:
+def _build_spatial(cfg: Config, split: str, progress, arm: Kinematics, comm=None) -> Dataset:
     """:func:`build_split` for a URDF arm: box region, random walks, joint limits."""
     d = cfg.data
     home_list = home_posture(cfg, arm)
@@ -535,10 +534,14 @@ def _build_spatial(cfg: Config, split: str, progress, arm: Kinematics) -> Datase
     zk = np.repeat(z[:, None, :], K, axis=1)
     home = torch.tensor(home_list, dtype=torch.float64)
     t0 = time.perf_counter()
-    sol = solve_sequences(
-        arm, torch.as_tensor(x), torch.as_tensor(zk), home, q0_mode=d.q0_mode, tol=d.tol,
-        max_iter=d.max_iter, max_joint_step=d.max_joint_step, progress=progress,
-    )
+    def solve(xs, zs):
+        return solve_sequences(
+            arm, xs, zs, home, q0_mode=d.q0_mode, tol=d.tol,
+            max_iter=d.max_iter, max_joint_step=d.max_joint_step, progress=progress,
+        )
+
+    xt, zt = torch.as_tensor(x), torch.as_tensor(zk)
+    sol = solve(xt, zt) if comm is None else comm.map_rows(solve, xt, zt)
     build_s = time.perf_counter() - t0
     conv, kept_all, at_lim = sol.converged_mask.numpy(), sol.kept.numpy(), sol.at_limit.numpy()
     kept = kept_all & valid

@@ -39,7 +39,11 @@ import torch
 
 from ..kinematics import PlanarArm
 
-__all__ = ["DTYPE", "IdealPlant", "SimResult", "simulate", "as_vector"]
+__all__ = ["DTYPE", "PLANTS", "IdealPlant", "SimResult", "simulate", "as_vector"]
+
+#: The plants E3 can run on (eval.control.plant): this module's ideal plant, or
+#: the arm in MuJoCo (:mod:`mnn_torch.control.sim_mujoco`). Config validation uses it.
+PLANTS = ("ideal", "mujoco")
 
 DTYPE = torch.float64
 
