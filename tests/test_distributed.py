@@ -101,6 +101,22 @@ def test_solving_the_paths_in_rank_blocks_gives_the_one_batch_bytes(world):
         assert dataset_bytes(blocks) == dataset_bytes(whole)
 
 
+def test_a_spatial_build_in_rank_blocks_gives_the_one_batch_bytes():
+    from mnn_torch.config import load_config
+    from mnn_torch.data import build_split
+
+    cfg = load_config(Path(__file__).resolve().parents[1] / "configs" / "debug-spatial.yaml",
+                      ["data.train_points=60", "data.test_points=30"])
+    for split in ("train", "test"):
+        whole = build_split(cfg, split)
+        comm = _BlocksInTurn(rank=0, world_size=3)
+        calls = []
+        comm.map_rows = lambda fn, *t, _m=comm.map_rows: calls.append(1) or _m(fn, *t)
+        blocks = build_split(cfg, split, comm=comm)
+        assert calls, "the spatial build did not go through the ranks' row sharding"
+        assert len(whole) > 0 and dataset_bytes(blocks) == dataset_bytes(whole)
+
+
 def test_carry_state_cannot_be_split_across_ranks(tmp_path):
     cfg = cfg_of("model.carry_state=true")
     train_ds, test_ds, _ = build_datasets(cfg, cache_dir=tmp_path)
