@@ -491,33 +491,47 @@ def build_split(
     q0 = sol.q0.numpy()[kept]
     seq_id = np.broadcast_to(np.arange(S)[:, None], (S, K))[kept].astype(np.int64)
     res = sol.residual.numpy()[kept]
-    meta = {
-        "format_version": FORMAT_VERSION,
-        "split": split,
-        "arm": {"lengths": list(arm.lengths), "weights": list(arm.weights)},
-        "q0_mode": d.q0_mode,
-        "home": home.tolist(),
-        "region": {**config_to_dict(cfg)["data"]["region"], "r_min": sector.r_min, "r_max": sector.r_max},
-        "paths": d.paths if split == "train" else "random",
-        "test_region": d.test_region if split == "test" else "inside",
-        "sequence_length": d.sequence_length,
-        "z_range": list(d.z_range),
-        "z_zero_fraction": d.z_zero_fraction,
-        "seed": d.seed,
-        "solver_tol": d.tol,
-        "max_joint_step": d.max_joint_step,
-        "max_residual": float(res.max()) if res.size else None,
-        "counts": {
+    meta = _meta(
+        cfg, split, home, res, build_s,
+        {"arm": {"lengths": list(arm.lengths), "weights": list(arm.weights)}},
+        {
+            "region": {**config_to_dict(cfg)["data"]["region"], "r_min": sector.r_min, "r_max": sector.r_max},
+            "paths": d.paths if split == "train" else "random",
+            "test_region": d.test_region if split == "test" else "inside",
+            "sequence_length": d.sequence_length,
+        },
+        {
             "requested": int(valid.sum()),
             "kept": int(kept.sum()),
             "dropped_not_converged": int(not_conv.sum()),
             "dropped_branch_jump": int(flips.sum()),
             "sequences": int(S),
         },
+    )
+    return Dataset(inputs, targets, q0, seq_id, meta)
+
+
+def _meta(cfg: Config, split: str, home: torch.Tensor, res: np.ndarray, build_s: float,
+          arm_part: dict, layout: dict, counts: dict) -> dict:
+    """A split's metadata: the keys every build records around its arm, layout and counts."""
+    d = cfg.data
+    return {
+        "format_version": FORMAT_VERSION,
+        "split": split,
+        **arm_part,
+        "q0_mode": d.q0_mode,
+        "home": home.tolist(),
+        **layout,
+        "z_range": list(d.z_range),
+        "z_zero_fraction": d.z_zero_fraction,
+        "seed": d.seed,
+        "solver_tol": d.tol,
+        "max_joint_step": d.max_joint_step,
+        "max_residual": float(res.max()) if res.size else None,
+        "counts": counts,
         "solve_s": round(build_s, 4),
         "data_hash": data_hash(cfg),
     }
-    return Dataset(inputs, targets, q0, seq_id, meta)
 
 
 def _build_spatial(cfg: Config, split: str, progress, arm: Kinematics, comm=None) -> Dataset:
@@ -551,27 +565,17 @@ def _build_spatial(cfg: Config, split: str, progress, arm: Kinematics, comm=None
     inputs = np.concatenate([x, zk], -1)[kept]
     res = sol.residual.numpy()[kept]
     region = {**config_to_dict(cfg)["data"]["region"], "center": box.center.tolist()}
-    meta = {
-        "format_version": FORMAT_VERSION,
-        "split": split,
-        "arm": arm.to_dict(),
-        "task": arm.task,
-        "n": arm.n,
-        "x_dim": arm.x_dim,
-        "q0_mode": d.q0_mode,
-        "home": home.tolist(),
-        "region": region,
-        "paths": "random",
-        "sequence_length": d.sequence_length,
-        "step": d.step,
-        "angle_step_deg": math.degrees(_angle_step(cfg)) if arm.task == "pose" else None,
-        "z_range": list(d.z_range),
-        "z_zero_fraction": d.z_zero_fraction,
-        "seed": d.seed,
-        "solver_tol": d.tol,
-        "max_joint_step": d.max_joint_step,
-        "max_residual": float(res.max()) if res.size else None,
-        "counts": {
+    meta = _meta(
+        cfg, split, home, res, build_s,
+        {"arm": arm.to_dict(), "task": arm.task, "n": arm.n, "x_dim": arm.x_dim},
+        {
+            "region": region,
+            "paths": "random",
+            "sequence_length": d.sequence_length,
+            "step": d.step,
+            "angle_step_deg": math.degrees(_angle_step(cfg)) if arm.task == "pose" else None,
+        },
+        {
             "requested": int(valid.sum()),
             "kept": int(kept.sum()),
             "dropped_not_converged": int(not_conv.sum()),
@@ -579,9 +583,7 @@ def _build_spatial(cfg: Config, split: str, progress, arm: Kinematics, comm=None
             "dropped_branch_jump": int(flips.sum()),
             "sequences": int(S),
         },
-        "solve_s": round(build_s, 4),
-        "data_hash": data_hash(cfg),
-    }
+    )
     seq_id = np.broadcast_to(np.arange(S)[:, None], (S, K))[kept].astype(np.int64)
     return Dataset(inputs, sol.q.numpy()[kept], sol.q0.numpy()[kept], seq_id, meta)
 
