@@ -255,6 +255,19 @@ def bench_latency(model: torch.nn.Module, calls: int) -> dict:
     return out
 
 
+def _cold_and_hybrid(m32, arm, x: torch.Tensor, home: torch.Tensor):
+    """Exact solves of the targets x to 1e-10, timed: Newton cold from home, and
+    the network's answer refined by Newton. Returns (cold, cold_s, hybrid,
+    hybrid_s, hybrid_ok)."""
+    t0 = time.perf_counter()
+    cold = solve_extended(arm, x, home, q0=home, tol=1e-10)
+    cold_s = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    hyb = query(m32, arm, x, q0=home, refine=True, tol=1e-10)
+    hybrid_s = time.perf_counter() - t0
+    return cold, cold_s, hyb, hybrid_s, hyb.reachable & (hyb.residual <= 1e-10)
+
+
 def bench_batch_ik(model: torch.nn.Module, arm: PlanarArm, x: torch.Tensor, home: torch.Tensor) -> dict:
     """Network vs cold Newton vs hybrid (network + Newton) on the same targets."""
     import copy
@@ -267,14 +280,7 @@ def bench_batch_ik(model: torch.nn.Module, arm: PlanarArm, x: torch.Tensor, home
         q_net = static_map(m32, u32).double()
     pos = torch.linalg.vector_norm(arm.fk(q_net) - x, dim=-1)
 
-    t0 = time.perf_counter()
-    cold = solve_extended(arm, x, home, q0=home, tol=1e-10)
-    cold_s = time.perf_counter() - t0
-
-    t0 = time.perf_counter()
-    hyb = query(m32, arm, x, q0=home, refine=True, tol=1e-10)
-    hybrid_s = time.perf_counter() - t0
-    hyb_ok = hyb.reachable & (hyb.residual <= 1e-10)
+    cold, cold_s, hyb, hybrid_s, hyb_ok = _cold_and_hybrid(m32, arm, x, home)
     return {
         "targets": B,
         "network_s": net_s,
@@ -339,13 +345,7 @@ def bench_spatial(model: torch.nn.Module, arm, x: torch.Tensor, home: torch.Tens
         q_net = static_map(m32, u32).double()
     errs = arm.task_errors(q_net, x)
 
-    t0 = time.perf_counter()
-    cold = solve_extended(arm, x, home, q0=home, tol=1e-10)
-    cold_s = time.perf_counter() - t0
-    t0 = time.perf_counter()
-    hyb = query(m32, arm, x, q0=home, refine=True, tol=1e-10)
-    hybrid_s = time.perf_counter() - t0
-    hyb_ok = hyb.reachable & (hyb.residual <= 1e-10)
+    cold, cold_s, hyb, hybrid_s, hyb_ok = _cold_and_hybrid(m32, arm, x, home)
     out = {
         "spatial_targets": B,
         "spatial_network_s": net_s,
