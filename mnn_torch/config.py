@@ -510,7 +510,7 @@ def validate(cfg: Config) -> None:
     """
     from .control.controllers import COMPENSATIONS, CONTROLLERS
     from .control.plant import PLANTS
-    from .model import MODEL_KINDS
+    from .model import DTYPES, MODEL_KINDS
     from .optim import DIRECTIONS
     from .solvers import Q0_MODES
 
@@ -611,7 +611,7 @@ def validate(cfg: Config) -> None:
     _choice(t.optimizer, "train.optimizer", ("goldstein", "lbfgs", "adam"))
     _choice(t.direction, "train.direction", DIRECTIONS)
     _choice(t.gradient, "train.gradient", ("autograd", "adjoint"))
-    _choice(t.dtype, "train.dtype", ("float32", "float64"))
+    _choice(t.dtype, "train.dtype", tuple(DTYPES))
     _need(t.max_iter > 0, "train.max_iter", f"must be a positive count, got {t.max_iter}")
     _need(t.patience > 0, "train.patience", f"must be a positive count, got {t.patience}")
     if t.target_sse is not None:
