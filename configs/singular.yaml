@@ -48,6 +48,7 @@ eval:
     dls_damping: 0.05
     controllers: [rmrc, neural, dls, pinv]
     speed_limit: 50.0      # rad/s: above this a run counts as blown up
+    samples: 20            # network queries per path (null: at the training step, data.step)
     cases:
       - {name: X1, start: [0.71, 0.71], end: [0.9, 0.9]}
       - {name: X2, start: [2.0, 2.0], end: [2.12, 2.12]}

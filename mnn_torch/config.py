@@ -211,10 +211,14 @@ class TrainConfig:
 
 @dataclass
 class LineConfig:
-    # E2 / Fig. 5: the line x2 = -x1 + 2 sampled at 60 points, z = 0.
+    # E2 / Fig. 5: the line x2 = -x1 + 2, z = 0.
     start: list = field(default_factory=lambda: [0.0, 2.0])
     end: list = field(default_factory=lambda: [2.0, 0.0])
-    samples: int = 60
+    # Points at which the network is queried along the line (one memory step
+    # each). null = at the training step data.step (a memory network depends
+    # on its input history, so it is queried as it was trained); the paper's
+    # Fig. 5 has 60 (every 0.047 m), which configs/paper.yaml keeps.
+    samples: Optional[int] = None
 
 
 @dataclass
@@ -272,8 +276,9 @@ class ControlConfig:
     cases: list = field(default_factory=_default_cases)
     # Points of the desired path at which the neural controller queries the
     # network (one memory step each, in path order); q_d is interpolated
-    # linearly in time between them. 20 = the training sequence length.
-    samples: int = 20
+    # linearly in time between them. null = at the training step data.step
+    # along each case's path; configs/singular.yaml keeps 20 per path.
+    samples: Optional[int] = None
     # Oscillation detector: a joint-velocity reversal counts only when qd
     # swings from above +osc_amplitude to below -osc_amplitude (rad/s) or
     # back, so sensor-level jitter around zero is ignored.
@@ -631,7 +636,8 @@ def validate(cfg: Config) -> None:
     if e.line is not None:
         _need(len(e.line.start) == 2, "eval.line.start", f"must be [x1, x2], got {e.line.start}")
         _need(len(e.line.end) == 2, "eval.line.end", f"must be [x1, x2], got {e.line.end}")
-        _need(e.line.samples >= 2, "eval.line.samples", f"must be >= 2, got {e.line.samples}")
+        if e.line.samples is not None:
+            _need(e.line.samples >= 2, "eval.line.samples", f"must be >= 2 or null (the training step), got {e.line.samples}")
     c = e.control
     if c is not None:
         _choice(c.plant, "eval.control.plant", PLANTS)
@@ -649,7 +655,8 @@ def validate(cfg: Config) -> None:
         _need(len(c.cases) >= 1, "eval.control.cases", "needs at least one case")
         for i, case in enumerate(c.cases):
             _need(len(case.start) == 2 and len(case.end) == 2, f"eval.control.cases[{i}]", "start and end must be [x1, x2]")
-        _need(c.samples >= 2, "eval.control.samples", f"must be >= 2, got {c.samples}")
+        if c.samples is not None:
+            _need(c.samples >= 2, "eval.control.samples", f"must be >= 2 or null (the training step), got {c.samples}")
         _need(c.osc_amplitude > 0, "eval.control.osc_amplitude", f"must be positive, got {c.osc_amplitude}")
         _need(c.osc_max_hz > 0, "eval.control.osc_max_hz", f"must be positive, got {c.osc_max_hz}")
 

@@ -107,11 +107,28 @@ def network_ik(model, n: int):
     return ik
 
 
-def line_tracking(model, cfg: Config, home: list, q0_mode: str) -> dict:
-    """E2 / Fig. 5: returns metrics and the arrays to plot."""
+#: The sampling steps of the E2 / E3 sweeps, as multiples of the training step data.step.
+STEP_FACTORS = (0.25, 0.5, 1.0, 2.0)
+
+
+def line_samples(cfg: Config, step: Optional[float] = None) -> int:
+    """Query points of the E2 line: eval.line.samples, or (null, or a given
+    ``step``) spaced at the step along the line (default the training step)."""
+    from .control.controllers import samples_at_step
+
+    line = cfg.eval.line
+    if step is None and line.samples is not None:
+        return int(line.samples)
+    return samples_at_step(line.start, line.end, cfg.data.step if step is None else step)
+
+
+def line_tracking(model, cfg: Config, home: list, q0_mode: str, samples: Optional[int] = None) -> dict:
+    """E2 / Fig. 5: returns metrics and the arrays to plot. ``samples``
+    overrides :func:`line_samples` (the step sweep)."""
     line = cfg.eval.line
     arm = PlanarArm.from_config(cfg.arm)
-    s = np.linspace(0.0, 1.0, line.samples)[:, None]
+    count = line_samples(cfg) if samples is None else int(samples)
+    s = np.linspace(0.0, 1.0, count)[:, None]
     x_d = (1 - s) * np.array(line.start) + s * np.array(line.end)
     q_hat = network_ik(model, arm.n)(torch.as_tensor(x_d))
     h = torch.as_tensor(home, dtype=torch.float64)
@@ -128,7 +145,8 @@ def line_tracking(model, cfg: Config, home: list, q0_mode: str) -> dict:
         "rms_error_m": float(np.sqrt((dist**2).mean())),
         "max_abs_z": float(np.abs(z).max()),
         "final_error_m": float(dist[-1]),
-        "samples": int(line.samples),
+        "samples": count,
+        "step_m": float(np.linalg.norm(x_d[1] - x_d[0])),
     }
     return {"metrics": metrics, "x_d": x_d, "x": x, "q": q_hat.numpy(), "e": e, "z": z}
 
@@ -164,14 +182,15 @@ def line_outside_reach(cfg: Config, arm: PlanarArm) -> Optional[str]:
     """Why the E2 line cannot be tracked by this arm (a sample outside the
     workspace annulus), or None when every sample is reachable."""
     line = cfg.eval.line
-    s = np.linspace(0.0, 1.0, line.samples)[:, None]
+    count = line_samples(cfg)
+    s = np.linspace(0.0, 1.0, count)[:, None]
     x_d = (1 - s) * np.array(line.start) + s * np.array(line.end)
     out = arm.boundary_distance(torch.as_tensor(x_d)) < 0
     if not bool(out.any()):
         return None
     r_min, r_max = arm.reach()
     return (f"the E2 line {line.start} -> {line.end} leaves this arm's workspace annulus [{r_min:g}, {r_max:g}] m "
-            f"at {int(out.sum())} of {line.samples} samples; set eval.line to a segment inside it (or null)")
+            f"at {int(out.sum())} of {count} samples; set eval.line to a segment inside it (or null)")
 
 
 def _datasets_for(cfg: Config, info: dict, data_dir: Optional[Path]):
@@ -308,7 +327,11 @@ def evaluate_checkpoint(
         report["tracking"]["line"] = {"skipped": skip}
     elif arm.task == "planar" and cfg.eval.line is not None:
         lt = line_tracking(model, cfg, home, cfg.data.q0_mode)
-        report["tracking"]["line"] = {"neural": lt["metrics"]}
+        steps = []
+        for f in STEP_FACTORS:  # the same line queried at other spacings (a memory network depends on it)
+            m = line_tracking(model, cfg, home, cfg.data.q0_mode, samples=line_samples(cfg, f * cfg.data.step))["metrics"]
+            steps.append({"step_factor": f, **m})
+        report["tracking"]["line"] = {"neural": lt["metrics"], "steps": steps}
         if out is not None and plots:
             from .plots import plot_postures, plot_tracking
 
@@ -341,13 +364,26 @@ def _control_cases(model, cfg: Config, arm: PlanarArm, home: list, out: Optional
 
     results = {}
     c = cfg.eval.control
-    controllers = ctl.make_controllers(arm, c, ik_fn=network_ik(model, arm.n))
+    ik = network_ik(model, arm.n)
     plant = ctl.make_plant(arm, c, cfg.arm.masses)
     report["plant"] = ctl.plant_info(plant, c)
+    q_home = torch.as_tensor(home, dtype=torch.float64)
     for case in c.cases:
-        res = ctl.run_case(arm, case, c, controllers, torch.as_tensor(home, dtype=torch.float64), plant=plant)
+        count = c.samples if c.samples is not None else ctl.samples_at_step(case.start, case.end, cfg.data.step)
+        controllers = ctl.make_controllers(arm, c, ik_fn=ik, samples=count)
+        res = ctl.run_case(arm, case, c, controllers, q_home, plant=plant)
         d = res.to_dict()
         results[case.name] = {**d["controllers"], "path": d["path"]}
+        if "neural" in controllers:
+            # the neural controller with the network queried at other spacings along the path
+            steps = []
+            for f in STEP_FACTORS:
+                n_s = ctl.samples_at_step(case.start, case.end, f * cfg.data.step)
+                one = ctl.run_case(arm, case, c, ctl.make_controllers(arm, c, ik_fn=ik, names=["neural"], samples=n_s), q_home, plant=plant)
+                m = one.to_dict()["controllers"]["neural"]
+                steps.append({"step_factor": f, "samples": n_s, **{k: m.get(k) for k in ("max_dev_m", "final_error_m", "unstable")}})
+            results[case.name]["path"]["neural_steps"] = steps
+            results[case.name]["path"]["neural_samples"] = count
         unstable = {k: m.get("reason") for k, m in d["controllers"].items() if m.get("unstable")}
         if out is not None:
             from .plots import plot_case

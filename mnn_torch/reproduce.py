@@ -297,6 +297,15 @@ def render_report(rep: dict, out: Path) -> str:
         L.append(f"| RMS Cartesian error (m) | - | {_fmt(m['rms_error_m'])} |")
         L.append(f"| max abs z = N^T dphi/dq | about 0.15 (at the start) | {_fmt(m['max_abs_z'])} |")
         L.append(f"\nPaper: {p['fig5']}.\n")
+        steps = pe["tracking"]["line"].get("steps")
+        if steps:
+            L.append("The same line queried at other spacings (the network is a memory network: training paths are "
+                     "`data.step` apart; the paper's 60 samples are every 0.047 m):\n")
+            L.append("| step / data.step | spacing (m) | samples | max error (m) | RMS error (m) | max abs z |\n|---|---|---|---|---|---|")
+            for st in steps:
+                L.append(f"| {_fmt(st['step_factor'])} | {_fmt(st['step_m'])} | {st['samples']} | {_fmt(st['max_error_m'])} | "
+                         f"{_fmt(st['rms_error_m'])} | {_fmt(st['max_abs_z'])} |")
+            L.append("")
         L.append("![Fig. 5](paper/fig5_tracking.png)\n\n![postures](paper/fig5_postures.png)\n")
     em = pe.get("error_map")
     if em:
@@ -330,6 +339,10 @@ def render_report(rep: dict, out: Path) -> str:
                     L.append(f"| {name} | {kind} | {_fmt(mm['max_dev_m'])} | {_fmt(mm['rms_dev_m'])} | {_fmt(mm['final_error_m'])} | "
                              f"{_fmt(mm['max_joint_speed'])} | {_fmt(mm['oscillation_hz'])} | {_fmt(mm['unstable'])} | {mm.get('reason') or '-'} |")
             pc = se["tracking"][case].get("path", {})
+            if pc.get("neural_steps"):
+                L.append("\nNeural controller (ideal plant) with the network queried at other spacings along the path: " + "; ".join(
+                    f"{_fmt(st['step_factor'])} x data.step ({st['samples']} samples): max dev {_fmt(st['max_dev_m'])} m"
+                    + (" (unstable)" if st.get("unstable") else "") for st in pc["neural_steps"]) + ".")
             L.append(f"\ncond(J_F) along the desired path: max {_fmt(pc.get('cond_JF_max'))}, at the end {_fmt(pc.get('cond_JF_end'))}"
                      f" (None = exactly singular); end point outside the workspace by {_fmt(pc.get('end_outside_m'))} m.\n")
             for kind, folder, ev in runs:

@@ -315,3 +315,42 @@ def test_eval_reports_sset_inside_and_sset_outside_whichever_test_region_trained
         q = np.concatenate([ref.mnn_forward(ds.inputs[s, None, :], params, delay=0)[:, 0] for s in ds.sequence_slices()])
         assert rep[key] == pytest.approx(_sse_numpy(q, ds.targets), rel=1e-10)
     assert rep["n_test_outside"] == len(sets["outside"]) and rep["n_test"] == len(sets["inside"])
+
+
+def test_e2_and_e3_are_queried_at_the_training_step_by_default_and_swept_over_steps(tmp_path, debug_run):
+    """Issue 14: a memory network depends on its input history, so E2 / E3
+    query it at data.step unless the config says otherwise, and the report
+    gives the tracking figures at 0.25-2x that step, each equal to a separate
+    run at that sample count."""
+    import math
+
+    from mnn_torch.checkpoint import load_model
+    from mnn_torch.evaluate import STEP_FACTORS, line_tracking
+
+    run_dir, _ = debug_run
+    rep = evaluate_checkpoint(run_dir / "best.ckpt", control=False)
+    model, info, cfg = load_model(run_dir / "best.ckpt")
+    line = rep["tracking"]["line"]
+    assert line["neural"]["samples"] == cfg.eval.line.samples == 12  # debug.yaml sets it explicitly
+    length = math.dist(cfg.eval.line.start, cfg.eval.line.end)
+    assert [s["step_factor"] for s in line["steps"]] == list(STEP_FACTORS)
+    for s in line["steps"]:
+        step = s["step_factor"] * cfg.data.step
+        assert s["samples"] == math.ceil(length / step - 1e-9) + 1 and s["step_m"] <= step + 1e-12
+        again = line_tracking(model, cfg, info["dataset"]["train"]["home"], cfg.data.q0_mode, samples=s["samples"])["metrics"]
+        assert s["max_error_m"] == again["max_error_m"] and s["max_abs_z"] == again["max_abs_z"]
+
+    tiny = {**SINGULAR_TINY, "eval": {"line": None, "control": {**SINGULAR_TINY["eval"]["control"], "controllers": ["neural"]}}}
+    cfg = config_from_dict(tiny)
+    assert cfg.eval.control.samples is None
+    tr, te, _ = build_datasets(cfg)
+    train(cfg, tr, te, tmp_path / "run", make_plot=False)
+    rep = evaluate_checkpoint(tmp_path / "run" / "best.ckpt")
+    for case in cfg.eval.control.cases:
+        path = rep["tracking"][case.name]["path"]
+        length = math.dist(case.start, case.end)
+        assert path["neural_samples"] == max(2, math.ceil(length / cfg.data.step - 1e-9) + 1)
+        assert [s["samples"] for s in path["neural_steps"]] == [
+            max(2, math.ceil(length / (f * cfg.data.step) - 1e-9) + 1) for f in STEP_FACTORS]
+        at_train = next(s for s in path["neural_steps"] if s["step_factor"] == 1.0)
+        assert at_train["max_dev_m"] == rep["tracking"][case.name]["neural"]["max_dev_m"]

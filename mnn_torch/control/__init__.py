@@ -16,7 +16,7 @@ The names below are re-exported so ``from mnn_torch.control import RMRC``
 works.
 """
 
-from .controllers import DLS, RMRC, Compensated, LinePath, NeuralController, PseudoInverse
+from .controllers import DLS, RMRC, Compensated, LinePath, NeuralController, PseudoInverse, samples_at_step
 from .experiment import (
     CONTROLLERS,
     CaseResult,
@@ -35,6 +35,7 @@ from .experiment import (
 from .plant import IdealPlant, SimResult, simulate
 
 __all__ = [
+    "samples_at_step",
     "CONTROLLERS",
     "LinePath",
     "SimResult",

@@ -59,7 +59,7 @@ from .plant import DTYPE, as_vector
 #: controller). Config validation uses it (from here: this module imports no config).
 CONTROLLERS = ("rmrc", "neural", "dls", "pinv")
 
-__all__ = ["LinePath", "RMRC", "DLS", "PseudoInverse", "NeuralController", "Compensated", "COMPENSATIONS", "IKFn"]
+__all__ = ["samples_at_step", "LinePath", "RMRC", "DLS", "PseudoInverse", "NeuralController", "Compensated", "COMPENSATIONS", "IKFn"]
 
 IKFn = Callable[[torch.Tensor], torch.Tensor]
 # How a law's output u becomes the motor torque (see the module docstring).
@@ -104,6 +104,14 @@ class LinePath:
             raise ValueError(f"need at least 2 samples of the path, got {count}")
         s = torch.linspace(0.0, 1.0, count, dtype=DTYPE)
         return s * self.duration, self.start + s[:, None] * (self.end - self.start)
+
+
+def samples_at_step(start, end, step: float) -> int:
+    """Query points of a straight path start -> end spaced at most ``step``
+    apart, both ends included (at least 2): the network sees its inputs at the
+    spacing it was trained at (data.step)."""
+    length = float(torch.linalg.vector_norm(as_vector(end, "end", 2) - as_vector(start, "start", 2)))
+    return max(2, int(math.ceil(length / step - 1e-9)) + 1)
 
 
 class _AroundStart:

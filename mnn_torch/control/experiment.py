@@ -60,7 +60,8 @@ def case_path(case: CaseConfig, cfg: ControlConfig) -> LinePath:
 
 
 def make_controllers(
-    arm: PlanarArm, cfg: ControlConfig, ik_fn: Optional[IKFn] = None, names: Optional[Sequence[str]] = None
+    arm: PlanarArm, cfg: ControlConfig, ik_fn: Optional[IKFn] = None, names: Optional[Sequence[str]] = None,
+    samples: Optional[int] = None,
 ) -> dict:
     """The controllers named in ``names`` (default ``cfg.controllers``), in that order.
 
@@ -77,7 +78,10 @@ def make_controllers(
         elif name == "neural":
             if ik_fn is None:
                 raise ValueError("the neural controller needs ik_fn (a trained model or exact_inverse)")
-            out[name] = NeuralController(ik_fn, cfg.kp_joint, cfg.kd_joint, cfg.samples)
+            # samples= (evaluate passes the per-case count at the training
+            # step), else eval.control.samples, else 20 queries per path
+            count = samples if samples is not None else (cfg.samples if cfg.samples is not None else 20)
+            out[name] = NeuralController(ik_fn, cfg.kp_joint, cfg.kd_joint, count)
         else:
             raise ValueError(f"unknown controller {name!r}: use one of {', '.join(CONTROLLERS)}")
     return out
