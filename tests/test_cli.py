@@ -8,8 +8,6 @@ run the installed ``mnn`` / ``python -m cli.main`` to check what a shell sees.
 
 from __future__ import annotations
 
-import contextlib
-import io
 import json
 import os
 import subprocess
@@ -24,10 +22,11 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from typer.testing import CliRunner
 
-from cli.main import app, main
+from cli.main import app
 from mnn_torch.config import config_from_dict, load_config
 from mnn_torch.data import build_datasets
 from mnn_torch.train import train
+from cli_call import call
 
 ROOT = Path(__file__).resolve().parents[1]
 DEBUG = ROOT / "configs" / "debug.yaml"
@@ -40,16 +39,6 @@ def _cache(monkeypatch, tmp_path_factory):
     monkeypatch.setenv("MNN_CACHE", str(tmp_path_factory.getbasetemp() / "mnn-cache"))
 
 
-def call(args) -> tuple:
-    """(exit code, stdout, stderr) of ``mnn ARGS`` through the console entry point."""
-    out, err = io.StringIO(), io.StringIO()
-    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
-        try:
-            main([str(a) for a in args])
-            code = 0
-        except SystemExit as e:
-            code = e.code if isinstance(e.code, int) else (0 if e.code is None else 1)
-    return code, out.getvalue(), err.getvalue()
 
 
 def assert_one_error_line(code, out, err, want_code, fragment=""):

@@ -7,8 +7,6 @@ whatever torch's unpickler or numpy raise inside, and ``mnn eval`` /
 
 from __future__ import annotations
 
-import contextlib
-import io
 import json
 import random
 import zipfile
@@ -20,12 +18,12 @@ import torch
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from cli.main import main
 from mnn_torch.checkpoint import CheckpointError, load_checkpoint
 from mnn_torch.config import load_config
 from mnn_torch.data import DatasetError, build_datasets, load_dataset
 from mnn_torch.checkpoint import load_model
 from mnn_torch.train import train
+from cli_call import call
 
 DEBUG = Path(__file__).resolve().parents[1] / "configs" / "debug.yaml"
 CKPT_LINE = "not a readable mnn-torch checkpoint ("
@@ -52,16 +50,6 @@ def run(tmp_path_factory):
     return out, data
 
 
-def call(args) -> tuple:
-    """(exit code, stdout, stderr) of ``mnn ARGS`` through the console entry point."""
-    out, err = io.StringIO(), io.StringIO()
-    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
-        try:
-            main([str(a) for a in args])
-            code = 0
-        except SystemExit as e:
-            code = e.code if isinstance(e.code, int) else (0 if e.code is None else 1)
-    return code, out.getvalue(), err.getvalue()
 
 
 def assert_one_line(code, out, err, fragment):

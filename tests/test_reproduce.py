@@ -3,17 +3,15 @@ committed tolerance band (configs/reproduce-band.json)."""
 
 from __future__ import annotations
 
-import contextlib
 import copy
-import io
 import json
 from pathlib import Path
 
 import pytest
 
 
-from cli.main import main
 from mnn_torch.reproduce import BAND_ABS, BAND_REL, check_report, deterministic_figures, make_band
+from cli_call import call
 
 ROOT = Path(__file__).resolve().parents[1]
 BAND = ROOT / "configs" / "reproduce-band.json"
@@ -37,15 +35,6 @@ def _report(sse=0.046, dev=0.0004, unstable=False):
     }
 
 
-def call(args) -> tuple:
-    out, err = io.StringIO(), io.StringIO()
-    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
-        try:
-            main([str(a) for a in args])
-            code = 0
-        except SystemExit as e:
-            code = e.code if isinstance(e.code, int) else (0 if e.code is None else 1)
-    return code, out.getvalue(), err.getvalue()
 
 
 def test_deterministic_figures_leave_out_wall_times_and_the_optimizer_race():

@@ -9,8 +9,6 @@ recomputed from the stored task codes.
 
 from __future__ import annotations
 
-import contextlib
-import io
 import json
 from pathlib import Path
 
@@ -20,7 +18,6 @@ import pytest
 import torch
 from scipy.spatial.transform import Rotation
 
-from cli.main import main
 from mnn_torch.config import ConfigError, config_from_dict, config_to_dict, load_config
 from mnn_torch.data import build_datasets, build_split, load_dataset
 from mnn_torch.export import EXTENSIONS
@@ -28,6 +25,7 @@ from mnn_torch.arms import make_arm
 from mnn_torch.kinematics import code_rotation, pose_code, quat_to_rotation, rotation_angle, rotation_to_quat
 from mnn_torch.robot import SerialChain, panda_urdf_path
 from mnn_torch.solvers import solve_extended
+from cli_call import call
 
 ROOT = Path(__file__).resolve().parents[1]
 DEBUG = ROOT / "configs" / "debug-spatial.yaml"
@@ -40,15 +38,6 @@ def _cache(monkeypatch, tmp_path_factory):
     monkeypatch.setenv("MNN_CACHE", str(tmp_path_factory.getbasetemp() / "mnn-cache"))
 
 
-def call(args) -> tuple:
-    out, err = io.StringIO(), io.StringIO()
-    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
-        try:
-            main([str(a) for a in args])
-            code = 0
-        except SystemExit as e:
-            code = e.code if isinstance(e.code, int) else (0 if e.code is None else 1)
-    return code, out.getvalue(), err.getvalue()
 
 
 def _pin_pose(q: np.ndarray):
