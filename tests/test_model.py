@@ -30,6 +30,22 @@ def _random_state(model, batch, seed=0):
     return tuple(torch.rand(s.shape, generator=g, dtype=s.dtype) for s in model.init_state(batch))
 
 
+def _assert_adjoint_equals_autograd(model, u, y_target, mask, state) -> dict:
+    """The paper's double back-propagation (adjoint_gradients) against
+    autograd of the same SSE: the loss to 1e-12, every parameter's gradient
+    to 1e-10, in parameter order. Returns the adjoint gradients."""
+    loss, grads = adjoint_gradients(model, u, y_target, mask, state)
+    y, _ = model(u, state)
+    reference = sse_loss(y, y_target, mask)
+    names, params = zip(*model.named_parameters())
+    auto = torch.autograd.grad(reference, params)
+    assert list(grads) == list(names)
+    torch.testing.assert_close(loss, reference.detach(), rtol=1e-12, atol=0.0)
+    for name, want in zip(names, auto):
+        torch.testing.assert_close(grads[name], want, rtol=1e-10, atol=1e-10, msg=name)
+    return grads
+
+
 @pytest.mark.parametrize("parallel", [True, False])
 @pytest.mark.parametrize("direct", [False, True])
 @pytest.mark.parametrize("delay", [0, 1])
@@ -43,18 +59,7 @@ def test_adjoint_gradients_equal_autograd(hidden, delay, direct, parallel):
     mask = torch.ones(B, T, dtype=F64)
     mask[1, 6:] = 0.0
     mask[2, 2:] = 0.0
-    state = _random_state(model, B)
-
-    loss, grads = adjoint_gradients(model, u, y_target, mask, state)
-
-    y, _ = model(u, state)
-    reference = sse_loss(y, y_target, mask)
-    names, params = zip(*model.named_parameters())
-    auto = torch.autograd.grad(reference, params)
-    assert list(grads) == list(names)
-    torch.testing.assert_close(loss, reference.detach(), rtol=1e-12, atol=0.0)
-    for name, want in zip(names, auto):
-        torch.testing.assert_close(grads[name], want, rtol=1e-10, atol=1e-10, msg=name)
+    grads = _assert_adjoint_equals_autograd(model, u, y_target, mask, _random_state(model, B))
     assert not any(g.requires_grad for g in grads.values())
     assert "stages.0.w" in grads if direct else "stages.0.w" not in grads
 
@@ -378,16 +383,8 @@ def test_adjoint_gradients_with_output_memory_equal_autograd(hidden, delay, para
     y_target = torch.randn(B, T, 2, generator=g, dtype=F64)
     mask = torch.ones(B, T, dtype=F64)
     mask[0, 7:] = 0.0
-    state = _random_state(model, B)
-    loss, grads = adjoint_gradients(model, u, y_target, mask, state)
-    y, _ = model(u, state)
-    reference = sse_loss(y, y_target, mask)
-    names, params = zip(*model.named_parameters())
-    auto = torch.autograd.grad(reference, params)
-    assert list(grads) == list(names) and {"out_memory.theta", "out_feedback"} <= set(names)
-    torch.testing.assert_close(loss, reference.detach(), rtol=1e-12, atol=0.0)
-    for name, want in zip(names, auto):
-        torch.testing.assert_close(grads[name], want, rtol=1e-10, atol=1e-10, msg=name)
+    grads = _assert_adjoint_equals_autograd(model, u, y_target, mask, _random_state(model, B))
+    assert {"out_memory.theta", "out_feedback"} <= set(grads)
 
 
 def test_static_maps_with_output_memory_are_the_first_step_and_the_held_input_limit():
