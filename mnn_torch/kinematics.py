@@ -361,6 +361,11 @@ class PlanarArm(Kinematics):
         dg = dg + N.transpose(-1, -2) * self._w(q)
         return torch.cat([torch.stack([-S, C], dim=-2), dg], dim=-2)  # rows 0-1: J
 
+    def extended_residual(self, q: torch.Tensor, q0: torch.Tensor, x: torch.Tensor, z: torch.Tensor) -> torch.Tensor:
+        """F(q; q0) - (x, z): the base class's (task_error, g - z) in one
+        suffix-sum pass (the solver's hot path). Returns: (..., n)."""
+        return self.extended(q, q0) - torch.cat([x.to(q), z.to(q)], dim=-1)
+
     def task_error(self, q: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
         """f(q) - x. q: (..., n), x: (..., 2). Returns: (..., 2)."""
         return self.fk(q) - x.to(q)

@@ -341,12 +341,10 @@ def query(
                 zero = solve_extended(arm, xs[failed], q0s[failed], q0=q0s[failed], z=torch.zeros_like(zs[failed]), tol=tol, max_iter=max_iter)
                 st_out[s + failed] = torch.where(zero.converged, STATUS.index("z_not_attained"), STATUS.index("not_converged"))
         st_out[sl] = torch.where(inside, st_out[sl], STATUS.index("unreachable"))
-        if planar:
-            F = arm.extended(q, q0s) - torch.cat([xs, zs], -1)
-        else:
-            # (task error: position, then for pose log(R_d^T R); then g - z)
-            F = arm.extended_residual(q, q0s, xs, zs)
-            F = torch.where(torch.isfinite(F), F, torch.full_like(F, math.inf))
+        # (task error: position, then for pose log(R_d^T R); then g - z)
+        F = arm.extended_residual(q, q0s, xs, zs)
+        F = torch.where(torch.isfinite(F), F, torch.full_like(F, math.inf))
+        if not planar:
             near = arm.fk(q)
         res_out[sl] = torch.linalg.vector_norm(F, dim=-1)
         pos_out[sl] = torch.linalg.vector_norm(F[:, : min(arm.m, 3)], dim=-1)

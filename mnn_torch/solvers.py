@@ -12,8 +12,8 @@ limit).
 Any :class:`~mnn_torch.kinematics.Kinematics` works (paper.md section 5): the
 residual is ``arm.extended_residual(q, q0, x, z)`` (n values: the task error,
 for a pose (p - p_d, log(R_d^T R)), then g - z) and the Newton matrix
-``arm.extended_jacobian``. For the planar arm the residual is computed as
-``arm.extended(q, q0) - (x, z)`` (the same numbers, one suffix-sum pass).
+``arm.extended_jacobian`` (for the planar arm ``extended_residual`` is
+``extended(q, q0) - (x, z)``, one suffix-sum pass).
 Joint limits are enforced by projection: every iterate is clamped into
 [lower, upper], so a target whose solution lies beyond a limit stalls on the
 limit and is reported not converged (``NewtonResult.at_limit`` says which).
@@ -137,17 +137,10 @@ def solve_extended(
     x, z = x.reshape(-1, x.shape[-1]), z.reshape(-1, arm.r)
     # One forward pass per Newton step where the arm offers it (SerialChain):
     # the residual and J_F at a trial point together, J_F kept if accepted.
-    fused = not isinstance(arm, PlanarArm) and hasattr(arm, "extended_residual_and_jacobian")
-    if isinstance(arm, PlanarArm):
-        # F(q) - (x, z): the same numbers as extended_residual, one suffix-sum pass.
-        target = torch.cat([x, z], dim=-1)
+    fused = hasattr(arm, "extended_residual_and_jacobian")
 
-        def residual(qa, q0a, rows):
-            return arm.extended(qa, q0a) - (target if rows is None else target[rows])
-    else:
-
-        def residual(qa, q0a, rows):
-            return arm.extended_residual(qa, q0a, x if rows is None else x[rows], z if rows is None else z[rows])
+    def residual(qa, q0a, rows):
+        return arm.extended_residual(qa, q0a, x if rows is None else x[rows], z if rows is None else z[rows])
 
     eye = torch.eye(n, dtype=x.dtype, device=x.device)
     lam = torch.full(q.shape[:-1], float(damping), dtype=x.dtype, device=x.device)
