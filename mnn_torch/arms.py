@@ -11,7 +11,7 @@ from pathlib import Path
 from .kinematics import Kinematics, PlanarArm
 from .robot import SerialChain, resolve_urdf
 
-__all__ = ["make_arm"]
+__all__ = ["make_arm", "same_arm"]
 
 _ARM_CACHE: dict = {}
 
@@ -38,3 +38,14 @@ def make_arm(arm_cfg) -> Kinematics:
             primary_joints=None if primary is None else list(primary),
         )
     return _ARM_CACHE[key]
+
+
+def same_arm(a, b) -> bool:
+    """Whether two ``to_dict()`` arm records describe the same arm. A URDF
+    arm is its file's content (``urdf_sha256``) and options, not where the
+    file lies: a set or checkpoint made in another checkout or install of the
+    package (another absolute ``package://`` path) is the same arm."""
+    if not isinstance(a, dict) or not isinstance(b, dict):
+        return False
+    return {k: v for k, v in a.items() if k != "urdf"} == {k: v for k, v in b.items() if k != "urdf"}
+

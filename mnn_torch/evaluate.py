@@ -41,7 +41,7 @@ from .checkpoint import CheckpointError, load_model
 from .config import Config, ConfigError, config_from_dict, config_to_dict, validate
 from .data import Dataset, build_datasets, load_dataset
 from .io import write_json
-from .arms import make_arm
+from .arms import make_arm, same_arm
 from .kinematics import Kinematics, PlanarArm
 from .model import sse_loss
 
@@ -207,7 +207,7 @@ def _datasets_for(cfg: Config, info: dict, data_dir: Optional[Path]):
         raise CheckpointError("the checkpoint does not record the arm of its training set")
     for ds in (train_ds, test_ds):
         have = ds.meta.get("arm") or {}
-        if have != want_arm:
+        if not same_arm(have, want_arm):
             diff = "; ".join(f"{k} {have.get(k)} vs {want_arm.get(k)}" for k in sorted(set(have) | set(want_arm)) if have.get(k) != want_arm.get(k))
             raise CheckpointError(
                 f"the dataset's arm {have.get('lengths', have.get('urdf'))} does not match the checkpoint's arm {want_arm.get('lengths', want_arm.get('urdf'))} ({diff}, dataset vs checkpoint)"
