@@ -50,7 +50,7 @@ import torch
 from torch import Tensor, nn
 
 from .io import atomic_write
-from .model import MNN, StaticMLP
+from .model import ACTIVATIONS, MNN, StaticMLP
 
 __all__ = [
     "EXTENSIONS",
@@ -404,9 +404,12 @@ class NumpyStep:
             self.sizes.append(self.n_out)
             self.out_m, self.out_beta = a["om"], a["ob"]
             self.out_mean, self.out_std = a["out_mean"], a["out_std"]
+        # hidden activation: 0 sigmoid (the paper's, and files written before
+        # the choice existed), 1 tanh, 2 silu (model.ACTIVATIONS order)
         from scipy.special import expit
 
-        self._expit = expit
+        kind = ACTIVATIONS[int(a.get("activation", 0))]
+        self._expit = {"sigmoid": expit, "tanh": np.tanh, "silu": lambda x: x * expit(x)}[kind]
 
     @classmethod
     @torch.no_grad()
@@ -424,7 +427,7 @@ class NumpyStep:
                 arrays.update(om=f(model.out_memory.coefficient), ob=f(model.out_feedback), out_mean=out_mean, out_std=out_std)
         else:
             stages = [(None, layer.weight, None, layer.bias) for layer in model.layers]
-            arrays.update(delay=1, memory=0)
+            arrays.update(delay=1, memory=0, activation=ACTIVATIONS.index(model.activation))
         arrays["n_stages"] = len(stages)
         last = len(stages) - 1
         for c, (m, wm, w, b) in enumerate(stages):

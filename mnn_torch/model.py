@@ -50,10 +50,16 @@ from torch import Tensor, nn
 
 from mnn_torch.memory import MemoryNeurons, memory_loop, memory_scan
 
-__all__ = ["DTYPES", "MNN", "StaticMLP", "build_model", "make_model", "sse_loss", "adjoint_gradients"]
+__all__ = ["ACTIVATIONS", "DTYPES", "MNN", "StaticMLP", "build_model", "make_model", "sse_loss", "adjoint_gradients"]
 
 #: The training/inference dtypes by their config names.
 DTYPES = {"float32": torch.float32, "float64": torch.float64}
+
+#: Hidden-layer activations of the static MLP (config ``model.activation``):
+#: the paper's sigmoid, and tanh and SiLU (x sigmoid(x)) for the larger nets
+#: of the URDF presets. The MNN keeps the paper's sigmoid.
+_ACT = {"sigmoid": torch.sigmoid, "tanh": torch.tanh, "silu": F.silu}
+ACTIVATIONS = tuple(_ACT)
 
 State = Tuple[Tensor, ...]
 
@@ -392,7 +398,8 @@ class MNN(_Normalized):
 class StaticMLP(_Normalized):
     """Static multilayer perceptron: the MNN without memory neurons (ablation baseline).
 
-    ``V^(c+1) = sigmoid(W^c V^c + B^(c+1))`` for hidden layers, linear output;
+    ``V^(c+1) = f(W^c V^c + B^(c+1))`` for hidden layers (f = ``activation``,
+    the paper's sigmoid by default), linear output;
     the output at time k depends on u(k) only. Same interface as :class:`MNN`
     (the state is an empty tuple); ``forward`` accepts any ``(..., n_in)``.
     Parameters: ``layers.{c}.weight`` (W^c) and ``layers.{c}.bias`` (B^(c+1)).
@@ -400,23 +407,32 @@ class StaticMLP(_Normalized):
 
     kind = "mlp"
 
-    def __init__(self, n_in: int, hidden: Sequence[int], n_out: int, init_range: float = 1.0) -> None:
+    def __init__(self, n_in: int, hidden: Sequence[int], n_out: int, init_range: Optional[float] = 1.0,
+                 activation: str = "sigmoid") -> None:
         sizes = _check_sizes(n_in, list(hidden), n_out)
-        if not init_range > 0:
-            raise ValueError(f"init_range must be > 0, got {init_range!r}")
+        if init_range is not None and not init_range > 0:
+            raise ValueError(f"init_range must be > 0 or None, got {init_range!r}")
+        if activation not in _ACT:
+            raise ValueError(f"activation must be one of {ACTIVATIONS}, got {activation!r}")
         super().__init__(n_in, n_out)
         self.n_in, self.hidden, self.n_out = sizes[0], sizes[1:-1], sizes[-1]
-        self.init_range = float(init_range)
+        self.init_range = None if init_range is None else float(init_range)
+        self.activation = activation
+        self._act = _ACT[activation]
         self.sizes = sizes
         self.layers = nn.ModuleList(nn.Linear(sizes[c], sizes[c + 1]) for c in range(len(sizes) - 1))
         self.reset_parameters()
 
     @torch.no_grad()
     def reset_parameters(self, generator: Optional[torch.Generator] = None) -> None:
-        """Re-draw all weights and biases U[-init_range, init_range]."""
+        """Re-draw all weights and biases U[-init_range, init_range]; with
+        ``init_range`` None, U[-1/sqrt(fan_in), 1/sqrt(fan_in)] per layer (the
+        scale that keeps wide layers out of saturation; torch's nn.Linear bias
+        bound, used for the weights too)."""
         for layer in self.layers:
-            _uniform_(layer.weight, self.init_range, generator)
-            _uniform_(layer.bias, self.init_range, generator)
+            bound = self.init_range if self.init_range is not None else layer.in_features ** -0.5
+            _uniform_(layer.weight, bound, generator)
+            _uniform_(layer.bias, bound, generator)
 
     def init_state(
         self,
@@ -433,7 +449,7 @@ class StaticMLP(_Normalized):
         last = len(self.layers) - 1
         for c, layer in enumerate(self.layers):
             a = layer(vs[-1])
-            vs.append(torch.sigmoid(a) if c < last else a)
+            vs.append(self._act(a) if c < last else a)
         return vs
 
     def forward(self, u: Tensor, state: Optional[State] = None) -> Tuple[Tensor, State]:
@@ -458,6 +474,7 @@ class StaticMLP(_Normalized):
             "hidden": list(self.hidden),
             "n_out": self.n_out,
             "init_range": self.init_range,
+            "activation": self.activation,
         }
 
 
@@ -490,7 +507,8 @@ def make_model(cfg: Any, n_in: int, n_out: Optional[int] = None) -> nn.Module:
             init_range=m.init_range,
             output_memory=m.output_memory,
         )
-    return build_model("mlp", n_in=n_in, hidden=list(m.hidden), n_out=n_out, init_range=m.init_range)
+    return build_model("mlp", n_in=n_in, hidden=list(m.hidden), n_out=n_out, init_range=m.init_range,
+                       activation=m.activation)
 
 
 def sse_loss(y: Tensor, y_target: Tensor, mask: Optional[Tensor] = None) -> Tensor:
@@ -542,6 +560,15 @@ def _output_memory_adjoint(model: "MNN", g: Tensor, v: Tensor, vm: Tensor, start
     v_prev = torch.cat([v_start.unsqueeze(1), v[:, :-1]], dim=1)
     grads["out_memory.theta"] = ((vm_prev - v_prev) * lam).sum((0, 1)) * m * (1.0 - m)
     return delta
+
+
+def _act_slope(activation: str, v: Tensor) -> Tensor:
+    """f'(a) from v = f(a), for the activations whose slope v determines (the adjoint's F^c)."""
+    if activation == "sigmoid":
+        return v * (1.0 - v)
+    if activation == "tanh":
+        return 1.0 - v * v
+    raise ValueError(f"the adjoint gradient supports the sigmoid and tanh activations, not {activation!r}")
 
 
 def _outer_sum(psi: Tensor, v: Tensor) -> Tensor:
@@ -601,7 +628,7 @@ def adjoint_gradients(
             grads[f"layers.{c}.weight"] = _outer_sum(delta, vs[c])
             grads[f"layers.{c}.bias"] = delta.reshape(-1, delta.shape[-1]).sum(0)
             if c > 0:
-                delta = (delta @ layer.weight) * vs[c] * (1.0 - vs[c])
+                delta = (delta @ layer.weight) * _act_slope(model.activation, vs[c])
         return loss, {name: grads[name] for name, _ in model.named_parameters()}
     if not isinstance(model, MNN):
         raise TypeError(f"adjoint_gradients supports MNN and StaticMLP, not {type(model).__name__}")

@@ -21,6 +21,7 @@ from mnn_torch.config import config_from_dict
 from mnn_torch.data import build_datasets
 from mnn_torch.export import (
     ExportError,
+    check_export,
     NumpyStep,
     export_model,
     export_onnx,
@@ -160,6 +161,8 @@ def test_torchscript_step_matches_model_step_over_50_steps(trained, tmp_path):
         lambda: MNN(3, [8], 3, memory_delay=0, output_memory=True),
         lambda: MNN(3, [6, 4], 3, memory_delay=1, direct_input=True, output_memory=True),
         lambda: StaticMLP(3, [5], 3),
+        lambda: StaticMLP(3, [5, 4], 3, activation="tanh"),
+        lambda: StaticMLP(3, [5, 4], 3, init_range=None, activation="silu"),
     ],
 )
 def test_numpy_step_matches_model_step_in_float64_after_save_and_load(make, tmp_path):
@@ -258,3 +261,12 @@ def test_onnx_and_torchscript_export_carry_the_output_memory_state(tmp_path):
     assert np.abs(ort_loop(path, model, u) - torch_steps(model, u, F32)).max() <= 1e-5
     info = export_torchscript(model, tmp_path / "om.pt")
     assert info.inputs == ins
+
+
+@pytest.mark.parametrize("activation", ["tanh", "silu"])
+def test_onnx_export_of_a_tanh_or_silu_mlp_matches_torch(activation, tmp_path):
+    torch.manual_seed(5)
+    model = StaticMLP(4, [16, 16], 3, init_range=None, activation=activation)
+    model.set_normalization([0.1, 0.2, 0.3, 0.0], [0.5, 0.5, 0.5, 0.1], [0.0, 1.0, -1.0], [0.3, 0.3, 0.3])
+    info = export_model(model, "onnx", tmp_path / "m.onnx")
+    assert check_export(model, info) <= 1e-5
