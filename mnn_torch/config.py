@@ -166,8 +166,14 @@ class ModelConfig:
     # Carry the memory state from one sequence into the next (one long
     # sequence) instead of resetting it to zero at each sequence start.
     carry_state: bool = False
-    # Initial weights uniform in [-init_range, init_range] (paper: 1).
-    init_range: float = 1.0
+    # Initial weights uniform in [-init_range, init_range] (paper: 1); null =
+    # U[-1/sqrt(fan_in), 1/sqrt(fan_in)] per layer (mlp only: keeps the wide
+    # layers of the URDF presets out of saturation).
+    init_range: Optional[float] = 1.0
+    # Hidden activation of the static mlp: "sigmoid" (the paper's neuron),
+    # "tanh" or "silu" (x sigmoid(x); the URDF presets: median position error
+    # 0.12 vs 0.18 mm for tanh at the same budget). The MNN is always sigmoid.
+    activation: str = "sigmoid"
     # A memory neuron on each output neuron too, fed back with a learnable
     # coefficient (the paper's prose, Sastry et al. 1994); false: the paper's
     # equations, whose output layer is memoryless (see README, readings).
@@ -198,8 +204,20 @@ class TrainConfig:
     xi2: float = 0.9
     max_evals: int = 20
     history_size: int = 10
-    # Adam learning rate.
+    # Adam learning rate (the start of the schedule).
     lr: float = 0.01
+    # Adam's learning-rate schedule: "constant" (lr throughout) or "cosine"
+    # (lr -> lr_end along a half cosine over the run: the progress is the larger
+    # of iteration / max_iter and wall time / time_limit_s, so a run stopped by
+    # its time budget ends at lr_end). The URDF presets use cosine.
+    lr_schedule: str = "constant"
+    lr_end: float = 1.0e-5
+    # Adam minibatch size in points (null = the full batch). An iteration is
+    # then one epoch: one pass over the training set in a random order (seeded
+    # by train.seed and the epoch, so a resumed run draws the same batches).
+    # The mnn takes whole sequences (batch_points // data.sequence_length of
+    # them, at least one); the mlp takes single points. With ranks, per rank.
+    batch_points: Optional[int] = None
     # Gradient path: "autograd" or "adjoint" (the paper's double back-propagation).
     gradient: str = "autograd"
     # float64 makes runs reproducible to the last bit and lets SSE go low.
@@ -515,7 +533,7 @@ def validate(cfg: Config) -> None:
     """
     from .control.controllers import COMPENSATIONS, CONTROLLERS
     from .control.plant import PLANTS
-    from .model import DTYPES, MODEL_KINDS
+    from .model import ACTIVATIONS, DTYPES, MODEL_KINDS
     from .optim import DIRECTIONS
     from .solvers import Q0_MODES
 
@@ -610,7 +628,13 @@ def validate(cfg: Config) -> None:
     for i, h in enumerate(m.hidden):
         _need(h > 0, f"model.hidden[{i}]", f"must be a positive count, got {h}")
     _need(m.memory_delay in (0, 1), "model.memory_delay", f"must be 0 or 1, got {m.memory_delay}")
-    _need(m.init_range > 0, "model.init_range", f"must be positive, got {m.init_range}")
+    if m.init_range is None:
+        _need(m.kind == "mlp", "model.init_range", "null (fan-in scaled) is for model.kind mlp; the mnn takes a positive range")
+    else:
+        _need(m.init_range > 0, "model.init_range", f"must be positive or null, got {m.init_range}")
+    _choice(m.activation, "model.activation", ACTIVATIONS)
+    _need(m.activation == "sigmoid" or m.kind == "mlp", "model.activation",
+          f"{m.activation!r} is for model.kind mlp; the mnn's neurons are the paper's sigmoid")
 
     t = cfg.train
     _choice(t.optimizer, "train.optimizer", ("goldstein", "lbfgs", "adam"))
@@ -629,6 +653,17 @@ def validate(cfg: Config) -> None:
     _need(t.max_evals > 0, "train.max_evals", f"must be a positive count, got {t.max_evals}")
     _need(t.history_size > 0, "train.history_size", f"must be a positive count, got {t.history_size}")
     _need(t.lr > 0, "train.lr", f"must be positive, got {t.lr}")
+    _choice(t.lr_schedule, "train.lr_schedule", ("constant", "cosine"))
+    _need(t.lr_end > 0, "train.lr_end", f"must be positive, got {t.lr_end}")
+    if t.lr_schedule == "cosine":
+        _need(t.lr_end <= t.lr, "train.lr_end", f"must be <= train.lr ({t.lr}) for the cosine schedule, got {t.lr_end}")
+    if t.batch_points is not None:
+        _need(t.batch_points > 0, "train.batch_points", f"must be a positive count or null (full batch), got {t.batch_points}")
+        _need(t.optimizer == "adam", "train.batch_points",
+              f"minibatches are for train.optimizer adam; {t.optimizer} takes the full batch (null)")
+    if t.gradient == "adjoint":
+        _need(m.activation in ("sigmoid", "tanh"), "train.gradient",
+              f"adjoint supports the sigmoid and tanh activations, not {m.activation!r} (use autograd)")
     _need(t.checkpoint_every > 0, "train.checkpoint_every", f"must be a positive count, got {t.checkpoint_every}")
     _need(t.device == "cpu" or t.device.startswith("cuda"), "train.device", f"must be cpu or cuda[:N], got {t.device!r}")
 

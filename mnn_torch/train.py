@@ -3,7 +3,9 @@
     J = 1/NBC(N) sum_s 1/2 sum_k (y_s(k) - y_s^d(k))^2                  (Table 1 "SSE")
 
 over all training sequences at once (padded, masked), with the Goldstein step
-(paper, default), L-BFGS or Adam. Writes into the run folder:
+(paper, default), L-BFGS or Adam; Adam also on minibatches
+(``train.batch_points``: an iteration is then one epoch) with a constant or
+cosine learning rate (``train.lr_schedule``). Writes into the run folder:
 
     metrics.csv    one row per iteration: iteration, sse, sset, eta, evals, wall_s,
                    accepted_without_10 (Goldstein: steps so far accepted although
@@ -47,7 +49,7 @@ import torch
 from .checkpoint import Checkpoint, CheckpointError, load_checkpoint, save_checkpoint
 from .config import Config, config_from_dict, config_to_dict
 from .data import Dataset
-from .arms import make_arm
+from .arms import make_arm, same_arm
 from .io import TEMP_GLOB, atomic_write, write_json
 from .distributed import SINGLE, Comm, fetch_for_all, shard_dataset
 from .model import DTYPES, adjoint_gradients, make_model, sse_loss
@@ -152,7 +154,7 @@ class _Trainer:
                 raise TrainError("the dataset was built for another arm than the config's arm.lengths")
         else:
             arm = make_arm(cfg.arm)
-            if train_ds.meta.get("arm") != arm.to_dict() or n != arm.n or n_in != arm.x_dim + arm.r:
+            if not same_arm(train_ds.meta.get("arm"), arm.to_dict()) or n != arm.n or n_in != arm.x_dim + arm.r:
                 raise TrainError("the dataset was built for another arm than the config's arm (urdf, tip_link, task, weights)")
         torch.manual_seed(t.seed)
         # cast first, so the normalisation statistics are stored in the training
@@ -228,6 +230,7 @@ class _Trainer:
 
         self.u, self.y, self.mask = tensors(self.train_ds)
         self.ut, self.yt, self.maskt = tensors(self.test_ds)
+        self._setup_minibatches()
         self.sse = self.train_sse()
         self.sset = self.test_sse()
         if not math.isfinite(self.sse):
@@ -242,24 +245,111 @@ class _Trainer:
     def wall(self) -> float:
         return self.counters.wall_before + time.perf_counter() - self.t0
 
+    def _setup_minibatches(self) -> None:
+        """The rows minibatches are drawn from (``train.batch_points``): single
+        points for the static mlp (flattened, padding dropped), whole padded
+        sequences for the mnn; rows per batch and batches per epoch, the same
+        on every rank (each draws from its own shard)."""
+        t = self.cfg.train
+        self.batch_rows = None
+        if t.batch_points is None:
+            return
+        if self.u is None:
+            self.bu = self.by = self.bmask = None
+            rows = 0
+        elif self.cfg.model.kind == "mlp":
+            keep = self.mask.reshape(-1) > 0
+            self.bu = self.u.reshape(-1, self.u.shape[-1])[keep]
+            self.by = self.y.reshape(-1, self.y.shape[-1])[keep]
+            self.bmask = None
+            rows = self.bu.shape[0]
+        else:
+            self.bu, self.by, self.bmask = self.u, self.y, self.mask
+            rows = self.u.shape[0]
+        per_row = 1 if self.cfg.model.kind == "mlp" else self.cfg.data.sequence_length
+        self.batch_rows = max(1, t.batch_points // per_row)
+        self.local_rows = rows
+        total = int(round(self.comm.sum(float(rows))))
+        self.batches_per_epoch = max(1, math.ceil(total / self.comm.world_size / self.batch_rows))
+
     # ------------------------------------------------------------ iteration
-    def closure(self):
-        """The loss at the current weights (summed over the ranks), its gradient left in ``.grad``."""
+    def closure(self, rows: Optional[torch.Tensor] = None):
+        """The loss at the current weights (summed over the ranks), its gradient left in ``.grad``.
+
+        rows: the minibatch (indices into the minibatch rows), None = the full batch."""
         self.step_evals += 1
         self.optimizer.zero_grad(set_to_none=False)
-        if self.u is None:  # no sequences on this rank
+        if rows is None:
+            u, y, mask = self.u, self.y, self.mask
+        elif self.bu is None:
+            u = None
+        else:
+            u, y = self.bu[rows], self.by[rows]
+            mask = None if self.bmask is None else self.bmask[rows]
+        if u is None:  # no sequences on this rank
             for p in self.params:
                 p.grad = torch.zeros_like(p)
             loss = torch.zeros((), dtype=self.dtype, device=self.device)
         elif self.cfg.train.gradient == "adjoint":
-            loss, grads = adjoint_gradients(self.model, self.u, self.y, self.mask)
+            loss, grads = adjoint_gradients(self.model, u, y, mask)
             for name, p in zip(self.names, self.params):
                 p.grad = grads[name].to(p)
         else:
-            out_, _ = self.model(self.u)
-            loss = sse_loss(out_, self.y, self.mask)
+            out_, _ = self.model(u)
+            loss = sse_loss(out_, y, mask)
             loss.backward()
         return self.comm.sum_loss_and_grads(loss, self.params)
+
+    def _progress(self) -> float:
+        """How far the run is, in [0, 1]: the larger of iterations / max_iter and
+        wall / time_limit_s (rank 0's, so every rank agrees)."""
+        t = self.cfg.train
+        p = self.counters.iteration / t.max_iter
+        if t.time_limit_s is not None:
+            p = max(p, self.wall() / t.time_limit_s)
+        v = torch.tensor([min(p, 1.0)], dtype=torch.float64)
+        self.comm.broadcast_([v])
+        return float(v)
+
+    def _set_lr(self, progress: float) -> None:
+        """Adam's rate at this progress under ``train.lr_schedule``."""
+        t = self.cfg.train
+        if t.lr_schedule == "constant":
+            lr = t.lr
+        else:
+            lr = t.lr_end + 0.5 * (t.lr - t.lr_end) * (1.0 + math.cos(math.pi * min(max(progress, 0.0), 1.0)))
+        for group in self.optimizer.param_groups:
+            group["lr"] = lr
+        self.lr = lr
+
+    def _step(self) -> None:
+        """One trainer iteration: one optimizer step on the full batch, or one
+        epoch of minibatch steps (``train.batch_points``)."""
+        t = self.cfg.train
+        if t.optimizer != "adam":
+            self.optimizer.step(self.closure)
+            return
+        start = self._progress()
+        if self.batch_rows is None:
+            self._set_lr(start)
+            self.optimizer.step(self.closure)
+            return
+        # the progress one epoch adds: one iteration's; with a time budget, the
+        # last epoch's wall time share when that is more
+        per_epoch = 1.0 / t.max_iter
+        if t.time_limit_s is not None:
+            per_epoch = max(per_epoch, getattr(self, "_epoch_progress", 0.0))
+        g = torch.Generator().manual_seed(int(t.seed) * 1_000_003 + self.counters.iteration)
+        n = max(self.local_rows, 1)
+        b = min(self.batch_rows, n)  # a batch never holds a row twice
+        perm = torch.randperm(n, generator=g).to(self.device)
+        for i in range(self.batches_per_epoch):
+            self._set_lr(start + per_epoch * i / self.batches_per_epoch)
+            # a shard smaller than the others wraps around (every rank takes as many steps)
+            rows = perm[(i * b + torch.arange(b, device=self.device)) % n]
+            self.optimizer.step(lambda: self.closure(rows))
+        if t.time_limit_s is not None:
+            self._epoch_progress = self._progress() - start
 
     def iterate(self) -> bool:
         """One optimizer step and its bookkeeping. False (weights restored to
@@ -268,7 +358,7 @@ class _Trainer:
         c = self.counters
         last_good = {k: v.detach().clone() for k, v in self.model.state_dict().items()}
         self.step_evals = 0
-        self.optimizer.step(self.closure)
+        self._step()
         c.evaluations += self.step_evals
         new_sse = self.train_sse()
         if not math.isfinite(new_sse) or not all(torch.isfinite(p).all() for p in self.params):

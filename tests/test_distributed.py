@@ -35,6 +35,12 @@ RUNS = {  # name: overrides; float64 is the debug preset's dtype
     "goldstein-lbfgs": ["train.optimizer=goldstein", "train.direction=lbfgs", "train.max_iter=12", "train.checkpoint_every=6"],
     "adam": ["train.optimizer=adam", "train.lr=0.05", "train.max_iter=12", "train.checkpoint_every=6"],
 }
+# Minibatch epochs: each rank draws from its own shard (3 sequences of 10
+# points each here), so the run is not the 1-rank one; the ranks must still
+# take the same steps (2 batches of 2 sequences per epoch, the odd shard
+# wrapping around) and hold the same weights.
+MINIBATCH = {"adam-minibatch": ["train.optimizer=adam", "train.lr=0.05", "train.max_iter=6", "train.batch_points=20",
+                                "train.lr_schedule=cosine", "train.checkpoint_every=3"]}
 
 
 def cfg_of(*overrides):
@@ -134,9 +140,10 @@ def _equivalence_worker(cache: str, out: str, resume_from: str) -> dict:
     try:
         train_ds, test_ds, _ = build_datasets(cfg_of(), cache_dir=Path(cache), use_cache=False, comm=comm)
         result = {"rank": comm.rank, "data": [dataset_bytes(train_ds), dataset_bytes(test_ds)], "weights": {}}
-        for name, over in RUNS.items():
+        for name, over in {**RUNS, **MINIBATCH}.items():
             res = train(cfg_of(*over), train_ds, test_ds, Path(out) / name, make_plot=False, comm=comm)
             result["weights"][name] = flat_weights(res.model)
+            result.setdefault("evaluations", {})[name] = res.summary["evaluations"]
         res = train(cfg_of(*RUNS["goldstein-lbfgs"]), train_ds, test_ds, Path(out) / "resumed",
                     resume=resume_from, make_plot=False, comm=comm)
         result["weights"]["resumed"] = flat_weights(res.model)
@@ -185,10 +192,12 @@ def test_two_ranks_match_one_rank_in_sse_at_every_iteration(two_ranks, name):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("name", list(RUNS) + ["resumed"])
+@pytest.mark.parametrize("name", list(RUNS) + list(MINIBATCH) + ["resumed"])
 def test_every_rank_holds_bit_identical_weights(two_ranks, name):
     w0, w1 = (two_ranks["two"][r]["weights"][name] for r in (0, 1))
     assert w0 == w1
+    if name in MINIBATCH:  # 6 sequences over 2 ranks, 2 per batch: 2 steps per epoch on each
+        assert [two_ranks["two"][r]["evaluations"][name] for r in (0, 1)] == [6 * 2, 6 * 2]
     if name in RUNS:  # and the 1-rank weights up to summation order
         ref = np.frombuffer(flat_weights(two_ranks["one"][name].model), dtype=np.float64)
         np.testing.assert_allclose(np.frombuffer(w0, dtype=np.float64), ref, rtol=1e-8, atol=1e-10)

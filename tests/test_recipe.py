@@ -1,0 +1,188 @@
+"""The training recipe of the URDF presets (issue 13): the static MLP's
+activations and fan-in init, minibatch Adam epochs, the cosine learning rate,
+their config validation, and arm records that do not depend on where the
+package lies."""
+
+from __future__ import annotations
+
+import csv
+import math
+from pathlib import Path
+
+import pytest
+import torch
+
+from mnn_torch.arms import same_arm
+from mnn_torch.checkpoint import load_checkpoint
+from mnn_torch.config import ConfigError, load_config
+from mnn_torch.data import build_datasets
+from mnn_torch.model import StaticMLP, adjoint_gradients, sse_loss
+from mnn_torch.train import train
+
+F64 = torch.float64
+DEBUG = Path(__file__).resolve().parents[1] / "configs" / "debug.yaml"
+
+
+@pytest.fixture(autouse=True)
+def _cache(monkeypatch, tmp_path_factory):
+    monkeypatch.setenv("MNN_CACHE", str(tmp_path_factory.getbasetemp() / "mnn-cache"))
+
+
+def cfg_of(*overrides):
+    return load_config(DEBUG, list(overrides))
+
+
+@pytest.fixture(scope="module")
+def sets(tmp_path_factory):
+    train_ds, test_ds, _ = build_datasets(cfg_of(), cache_dir=tmp_path_factory.getbasetemp() / "mnn-cache")
+    return train_ds, test_ds
+
+
+def run(sets, out, *overrides, **kw):
+    return train(cfg_of(*overrides), sets[0], sets[1], out, make_plot=False, **kw)
+
+
+def rows(run_dir):
+    with open(Path(run_dir) / "metrics.csv", newline="") as f:
+        return list(csv.DictReader(f))
+
+
+MLP = ["model.kind=mlp", "model.hidden=[8, 8]", "model.activation=silu", "model.init_range=null", "train.optimizer=adam",
+       "train.lr=0.01"]
+
+
+# ------------------------------------------------------------------ model
+@pytest.mark.parametrize("activation, f", [("sigmoid", torch.sigmoid), ("tanh", torch.tanh),
+                                           ("silu", lambda a: a / (1 + torch.exp(-a)))])
+def test_mlp_forward_is_the_layer_equations_with_its_activation(activation, f):
+    torch.manual_seed(0)
+    m = StaticMLP(3, [5, 4], 2, activation=activation).double()
+    m.set_normalization([0.1, 0.2, 0.3], [2.0, 0.5, 1.0], [1.0, -1.0], [0.5, 2.0])
+    u = torch.randn(7, 3, dtype=F64)
+    v = (u - m.in_mean) / m.in_std
+    for c, layer in enumerate(m.layers):
+        a = v @ layer.weight.T + layer.bias
+        v = f(a) if c < 2 else a
+    torch.testing.assert_close(m(u)[0], m.out_mean + m.out_std * v, rtol=1e-13, atol=1e-13)
+
+
+def test_null_init_range_draws_each_layer_within_one_over_sqrt_fan_in():
+    torch.manual_seed(1)
+    m = StaticMLP(7, [256, 64], 7, init_range=None, activation="silu")
+    for layer in m.layers:
+        bound = layer.in_features ** -0.5
+        for p in (layer.weight.detach(), layer.bias.detach()):
+            assert float(p.abs().max()) <= bound
+            assert float(p.abs().max()) > 0.9 * bound  # it uses the range, not a smaller one
+    assert m.config()["init_range"] is None and m.config()["activation"] == "silu"
+
+
+def test_tanh_adjoint_equals_autograd_and_silu_adjoint_is_refused():
+    torch.manual_seed(2)
+    m = StaticMLP(3, [6, 4], 2, activation="tanh").double()
+    u, y = torch.randn(4, 5, 3, dtype=F64), torch.randn(4, 5, 2, dtype=F64)
+    loss, grads = adjoint_gradients(m, u, y, None)
+    names, params = zip(*m.named_parameters())
+    auto = torch.autograd.grad(sse_loss(m(u)[0], y), params)
+    for name, want in zip(names, auto):
+        torch.testing.assert_close(grads[name], want, rtol=1e-10, atol=1e-12, msg=name)
+    with pytest.raises(ValueError, match="sigmoid and tanh"):
+        adjoint_gradients(StaticMLP(3, [4], 2, activation="silu").double(), u, y, None)
+
+
+def test_mlp_rejects_an_unknown_activation_and_a_bad_range():
+    with pytest.raises(ValueError, match="activation"):
+        StaticMLP(3, [4], 2, activation="relu6")
+    with pytest.raises(ValueError, match="init_range"):
+        StaticMLP(3, [4], 2, init_range=0.0)
+
+
+# ------------------------------------------------------------------ config
+@pytest.mark.parametrize("overrides, key", [
+    (["model.activation=relu"], "model.activation"),
+    (["model.activation=tanh"], "model.activation"),  # the mnn stays sigmoid
+    (["model.init_range=null"], "model.init_range"),  # the mnn needs a range
+    (["train.batch_points=64"], "train.batch_points"),  # goldstein takes the full batch
+    (["train.optimizer=adam", "train.batch_points=0"], "train.batch_points"),
+    (["train.lr_schedule=linear"], "train.lr_schedule"),
+    (["train.lr=0.01", "train.lr_end=0.1", "train.lr_schedule=cosine"], "train.lr_end"),
+    (["train.lr_end=0"], "train.lr_end"),
+    (["model.kind=mlp", "model.activation=silu", "train.gradient=adjoint"], "train.gradient"),
+])
+def test_bad_recipe_values_are_config_errors_naming_the_key(overrides, key):
+    with pytest.raises(ConfigError, match=key.replace(".", r"\.")):
+        cfg_of(*overrides)
+
+
+# ------------------------------------------------------------------ training
+def test_an_adam_epoch_over_one_batch_of_every_point_is_the_full_batch_step(sets, tmp_path):
+    """A batch at least as large as the set is the full batch: the same Adam
+    steps, up to summation order (points vs padded sequences)."""
+    full = run(sets, tmp_path / "full", *MLP, "train.max_iter=5", "train.dtype=float64")
+    mini = run(sets, tmp_path / "mini", *MLP, "train.max_iter=5", "train.dtype=float64", "train.batch_points=100000")
+    assert mini.summary["evaluations"] == full.summary["evaluations"] == 5
+    for a, b in zip(full.model.parameters(), mini.model.parameters()):
+        torch.testing.assert_close(a, b, rtol=1e-10, atol=1e-12)
+
+
+def test_an_epoch_takes_ceil_points_over_batch_steps_and_trains(sets, tmp_path):
+    points = len(sets[0])
+    res = run(sets, tmp_path / "r", *MLP, "train.max_iter=6", "train.batch_points=16")
+    assert res.summary["iterations"] == 6
+    assert res.summary["evaluations"] == 6 * math.ceil(points / 16)
+    sse = [float(r["sse"]) for r in rows(tmp_path / "r")]
+    assert sse[-1] < 0.5 * sse[0]
+
+
+def test_mnn_minibatches_hold_whole_sequences(sets, tmp_path):
+    seqs = len(sets[0].sequence_slices())
+    # sequence_length 10: 25 points -> 2 sequences per batch
+    res = run(sets, tmp_path / "m", "train.optimizer=adam", "train.lr=0.05", "train.max_iter=3", "train.batch_points=25")
+    assert res.summary["evaluations"] == 3 * math.ceil(seqs / 2)
+
+
+def test_cosine_rate_follows_the_half_cosine_over_max_iter(sets, tmp_path):
+    E, lr, end = 8, 0.02, 1e-4
+    run(sets, tmp_path / "c", *MLP, f"train.max_iter={E}", f"train.lr={lr}", f"train.lr_end={end}",
+        "train.lr_schedule=cosine", "train.batch_points=16")
+    steps = math.ceil(len(sets[0]) / 16)
+    for r in rows(tmp_path / "c"):
+        e = int(r["iteration"]) - 1  # the row holds the rate of the epoch's last step
+        p = (e + (steps - 1) / steps) / E
+        want = end + 0.5 * (lr - end) * (1 + math.cos(math.pi * p))
+        assert float(r["eta"]) == pytest.approx(want, rel=1e-12)
+
+
+def test_constant_schedule_keeps_lr(sets, tmp_path):
+    run(sets, tmp_path / "k", *MLP, "train.max_iter=3", "train.lr=0.007", "train.batch_points=16")
+    assert {float(r["eta"]) for r in rows(tmp_path / "k")} == {0.007}
+
+
+def test_minibatch_run_resumes_bit_for_bit(sets, tmp_path):
+    """Each epoch's batches are drawn from (seed, epoch): a run cut at 4 and
+    resumed to 8 is the straight 8-epoch run, weights and trajectory."""
+    opts = [*MLP, "train.batch_points=16", "train.checkpoint_every=2"]
+    straight = run(sets, tmp_path / "a", *opts, "train.max_iter=8")
+    run(sets, tmp_path / "b", *opts, "train.max_iter=4")
+    resumed = run(sets, tmp_path / "b", *opts, "train.max_iter=8", resume=tmp_path / "b" / "last.ckpt")
+    assert resumed.summary["iterations"] == 8
+    assert resumed.summary["sse"] == straight.summary["sse"]
+    keep = ("iteration", "sse", "sset", "eta", "evals")
+    assert [tuple(r[k] for k in keep) for r in rows(tmp_path / "a")] == [tuple(r[k] for k in keep) for r in rows(tmp_path / "b")]
+    a, b = load_checkpoint(tmp_path / "a" / "last.ckpt").model, load_checkpoint(tmp_path / "b" / "last.ckpt").model
+    assert all(torch.equal(a[k], b[k]) for k in a)
+
+
+def test_another_seed_draws_other_batches(sets, tmp_path):
+    a = run(sets, tmp_path / "a", *MLP, "train.max_iter=3", "train.batch_points=16")
+    b = run(sets, tmp_path / "b", *MLP, "train.max_iter=3", "train.batch_points=16", "train.seed=1")
+    assert a.summary["sse"] != b.summary["sse"]
+
+
+# ------------------------------------------------------------------ arms
+def test_an_arm_record_is_the_same_arm_wherever_the_urdf_lies():
+    a = {"urdf": "/one/checkout/panda.urdf", "urdf_sha256": "ab", "tip_link": "t", "weights": [1.0]}
+    assert same_arm(a, dict(a, urdf="/another/install/panda.urdf"))
+    assert not same_arm(a, dict(a, urdf_sha256="cd"))
+    assert not same_arm(a, dict(a, tip_link="u"))
+    assert not same_arm(a, None)
