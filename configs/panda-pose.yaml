@@ -18,7 +18,7 @@ data:
     max_angle_deg: 30        # orientation within 30 degrees of the home orientation
   home: [0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785]
   q0_mode: fixed             # q0 = home: the target map (x, z) -> q is static
-  train_points: 40000
+  train_points: 100000
   test_points: 5000
   sequence_length: 20
   paths: random              # smooth random walks inside the box
@@ -31,17 +31,25 @@ data:
   seed: 0
 model:
   # q0 fixed makes the map static: the static MLP is as good as the MNN
-  # (README ablation) and cheaper.
+  # (README ablation) and cheaper. SiLU, fan-in scaled initial weights.
   kind: mlp
-  hidden: [64, 64]
+  hidden: [256, 256]
+  activation: silu
+  init_range: null
 train:
-  optimizer: goldstein       # the paper's step rule along L-BFGS directions
-  direction: lbfgs
-  history_size: 20
-  max_iter: 100000
-  patience: 3000
-  time_limit_s: 600          # the issue's budget: 10 minutes
-  dtype: float64
-  checkpoint_every: 200
+  # Minibatch Adam with a cosine learning rate that reaches lr_end when the
+  # time budget ends: 10x more accurate than the paper's full-batch Goldstein
+  # rule at the same budget (README, "Your own robot"); the Goldstein trainer
+  # stays available (--set train.optimizer=goldstein).
+  optimizer: adam
+  lr: 0.003
+  lr_schedule: cosine
+  lr_end: 1.0e-5
+  batch_points: 512
+  max_iter: 100000           # epochs; the time budget ends the run first
+  patience: 100000
+  time_limit_s: 540          # with the data build: within the issue's 10 minutes
+  dtype: float32             # 2x faster than float64 and far below the error floor
+  checkpoint_every: 20
 eval:
   line: null                 # E2/E3 are the paper's planar experiments
