@@ -37,6 +37,7 @@ eval:
     plant: ideal           # q_ddot = tau; mujoco (mnn eval --plant mujoco): the arm in MuJoCo
     gravity: null          # null: off for ideal, on (along -x2, vertical plane) for mujoco
     compensation: gravity  # mujoco motor torque: law + g(q); none; computed_torque
+    gain_scaling: inertia  # mujoco: joint gains x M_jj(q_start) (independent-joint tuning); none
     armature: 1.0          # kg m^2 per joint drive (mujoco): the ideal plant's unit inertia
     dt: 0.001              # s; the step of either plant (semi-implicit Euler)
     duration: 2.0          # s to traverse each path

@@ -251,6 +251,15 @@ class ControlConfig:
     # (tau = u + g(q)) or "computed_torque" (tau = M(q) u + c + g, which turns
     # the real arm into the ideal plant). Every mode is tau = u on the ideal plant.
     compensation: str = "gravity"
+    # Joint-space gains (kp_joint, kd_joint, kv) on a plant with inertia:
+    # "inertia" scales them per joint by M_jj at the start posture (the
+    # standard independent-joint tuning: each joint then responds like the
+    # unit-inertia joint the gains were tuned for; with "none", joint 1 of the
+    # singular arm in MuJoCo, M_11 = 8.3 kg m^2, lags: the neural max
+    # deviation on X2 was 2.5x its ideal figure, 1.0x with "inertia").
+    # computed_torque multiplies by the full M(q) and ignores it; on the ideal
+    # plant M = I, so both give the same run.
+    gain_scaling: str = "inertia"
     # MuJoCo plant: reflected rotor inertia of each joint's drive (kg m^2),
     # added to the diagonal of M(q). 1 = the ideal plant's unit inertia, so the
     # MuJoCo arm is today's plant plus the links' inertia, coupling and
@@ -513,7 +522,7 @@ def validate(cfg: Config) -> None:
     (optimizer directions: optim, q0 modes: solvers, controllers: control,
     model kinds: model), imported here, never restated.
     """
-    from .control.controllers import COMPENSATIONS, CONTROLLERS
+    from .control.controllers import COMPENSATIONS, CONTROLLERS, GAIN_SCALINGS
     from .control.plant import PLANTS
     from .model import DTYPES, MODEL_KINDS
     from .optim import DIRECTIONS
@@ -644,6 +653,7 @@ def validate(cfg: Config) -> None:
         _need(not (c.plant == "ideal" and c.gravity), "eval.control.gravity",
               "the ideal plant has no gravity: use plant: mujoco, or gravity: false / null")
         _choice(c.compensation, "eval.control.compensation", COMPENSATIONS)
+        _choice(c.gain_scaling, "eval.control.gain_scaling", GAIN_SCALINGS)
         _need(c.armature >= 0, "eval.control.armature", f"must be >= 0 (kg m^2), got {c.armature}")
         for key in ("dt", "duration", "kp", "kv", "kp_joint", "kd_joint", "speed_limit"):
             _need(getattr(c, key) > 0, f"eval.control.{key}", f"must be positive, got {getattr(c, key)}")

@@ -145,6 +145,37 @@ def test_a_blow_up_that_mujoco_resets_stops_the_run_as_non_finite(tmp_path, monk
     assert not list(tmp_path.iterdir()) and "WARNING" not in capfd.readouterr().err
 
 
+def test_inertia_gain_scaling_multiplies_each_joints_output_by_its_start_inertia_and_is_the_identity_on_the_ideal_plant():
+    lengths, masses = [2.0, 0.5, 0.5], [2.0, 0.5, 0.5]
+    plant = MujocoPlant.planar(lengths, masses, 0.001, gravity=True, armature=1.0)
+    u = torch.tensor([0.7, -1.1, 0.4], dtype=F64)
+    law = lambda t, q, qd, x: u.clone()
+    q_init, q = np.array([0.3, 1.2, 0.8]), torch.tensor([0.5, 0.9, -0.2], dtype=F64)
+    comp = Compensated(law, plant, "gravity", "inertia")
+    comp.reset(torch.from_numpy(q_init))
+    D = np.diag(_hand_mass_matrix(lengths, masses, q_init, armature=1.0))  # M_jj at the start posture
+    assert D[0] > 5.0 and D[2] < 1.1  # joint 1 drives the whole arm
+    tau = comp(0.0, q, torch.zeros(3, dtype=F64), torch.zeros(2, dtype=F64)).numpy()
+    np.testing.assert_allclose(tau, D * u.numpy() + _hand_gravity(lengths, masses, q.numpy()), rtol=1e-10)
+    # computed torque already multiplies by the full M(q): the scaling does not apply
+    ct = Compensated(law, plant, "computed_torque", "inertia")
+    ct.reset(torch.from_numpy(q_init))
+    np.testing.assert_allclose(ct(0.0, q, torch.zeros(3, dtype=F64), None).numpy(),
+                               _hand_mass_matrix(lengths, masses, q.numpy(), 1.0) @ u.numpy() + _hand_gravity(lengths, masses, q.numpy()), rtol=1e-10)
+    ideal = IdealPlant(3, 0.001)
+    arm = PlanarArm(lengths)
+    runs = {}
+    for scaling in ("none", "inertia"):
+        cfg = ControlConfig(dt=0.001, duration=0.3, hold=0.1, samples=8, gain_scaling=scaling)
+        q_start, _ = initial_posture(arm, torch.tensor([2.0, 2.0], dtype=F64), HOME)
+        ctls = make_controllers(arm, cfg, ik_fn=exact_inverse(arm, q_start))
+        runs[scaling] = run_case(arm, CaseConfig("X2", [2.0, 2.0], [2.12, 2.12]), cfg, ctls, HOME, plant=ideal)
+    for name in runs["none"].traces:
+        assert np.array_equal(runs["none"].traces[name].q, runs["inertia"].traces[name].q), name
+    with pytest.raises(ConfigError, match="eval.control.gain_scaling"):
+        config_from_dict({"eval": {"control": {"gain_scaling": "mass"}}})
+
+
 # ------------------------------------------------------------ E3 through MuJoCo
 def test_computed_torque_in_mujoco_reproduces_the_ideal_plant_run():
     arm = PlanarArm([2.0, 1.0, 0.5])

@@ -31,6 +31,13 @@ On a plant with dynamics the law's output u reaches the motors through
 :class:`Compensated`: ``none`` applies u as the joint torque, ``gravity`` adds
 the plant's gravity torque g(q), ``computed_torque`` applies M(q) u + c(q, qd)
 + g(q) (the plant's inverse dynamics with u as the joint acceleration).
+With ``gain_scaling="inertia"`` (modes none and gravity) u is first scaled
+per joint by D = diag M(q_start), the inertia each joint drives at the start
+posture: every joint-space gain of the law (the neural PD's kp_joint and
+kd_joint, the rate laws' velocity gain kv) becomes gain x M_jj, the standard
+independent-joint tuning, so each joint responds as the unit-inertia joint
+the gains were tuned for (coupling and the change of M(q) along the run are
+left to the loop). On the ideal plant D = I: the same run bit for bit.
 Eq. (11) as the paper writes it, tau = Kv (J^-1 Kp (X_d - X) - q_dot), is a
 velocity servo on a unit-inertia joint: on a real arm that is the
 ``computed_torque`` mode (with it MuJoCo reproduces the ideal plant's run);
@@ -59,11 +66,13 @@ from .plant import DTYPE, as_vector
 #: controller). Config validation uses it (from here: this module imports no config).
 CONTROLLERS = ("rmrc", "neural", "dls", "pinv")
 
-__all__ = ["samples_at_step", "LinePath", "RMRC", "DLS", "PseudoInverse", "NeuralController", "Compensated", "COMPENSATIONS", "IKFn"]
+__all__ = ["samples_at_step", "LinePath", "RMRC", "DLS", "PseudoInverse", "NeuralController", "Compensated", "COMPENSATIONS", "GAIN_SCALINGS", "IKFn"]
 
 IKFn = Callable[[torch.Tensor], torch.Tensor]
 # How a law's output u becomes the motor torque (see the module docstring).
 COMPENSATIONS = ("none", "gravity", "computed_torque")
+# How the law's joint-space gains meet the plant's inertia (see the module docstring).
+GAIN_SCALINGS = ("none", "inertia")
 
 
 @dataclass
@@ -233,28 +242,40 @@ class NeuralController:
 class Compensated:
     """A control law whose output u reaches the motors through the plant's dynamics.
 
-    mode ``none``: tau = u; ``gravity``: tau = u + g(q); ``computed_torque``:
+    mode ``none``: tau = D u; ``gravity``: tau = D u + g(q); ``computed_torque``:
     tau = M(q) u + c(q, qd) + g(q) = ``plant.inverse_dynamics(q, qd, u)``.
-    ``plant`` is anything with ``gravity(q)`` and ``inverse_dynamics(q, qd,
-    qdd)`` (:class:`~mnn_torch.control.plant.IdealPlant`, where every mode is
-    tau = u, or :class:`~mnn_torch.control.sim_mujoco.MujocoPlant`).
+    D = I, or with ``gain_scaling="inertia"`` diag M(q_init) from
+    ``plant.mass_matrix`` at reset (modes none and gravity; computed torque
+    already multiplies by the full M(q)). ``plant`` is anything with
+    ``gravity(q)``, ``inverse_dynamics(q, qd, qdd)`` and ``mass_matrix(q)``
+    (:class:`~mnn_torch.control.plant.IdealPlant`, where every mode and
+    scaling is tau = u, or :class:`~mnn_torch.control.sim_mujoco.MujocoPlant`).
     """
 
-    def __init__(self, law: Callable, plant, mode: str):
+    def __init__(self, law: Callable, plant, mode: str, gain_scaling: str = "none"):
         if mode not in COMPENSATIONS:
             raise ValueError(f"compensation must be one of {', '.join(COMPENSATIONS)}, got {mode!r}")
-        self.law, self.plant, self.mode = law, plant, mode
+        if gain_scaling not in GAIN_SCALINGS:
+            raise ValueError(f"gain_scaling must be one of {', '.join(GAIN_SCALINGS)}, got {gain_scaling!r}")
+        self.law, self.plant, self.mode, self.gain_scaling = law, plant, mode, gain_scaling
+        self.scale: Optional[torch.Tensor] = None
 
     def reset(self, q_init: torch.Tensor, path=None) -> None:
+        self.scale = None
+        if self.gain_scaling == "inertia" and self.mode != "computed_torque":
+            M = torch.as_tensor(self.plant.mass_matrix(q_init), dtype=DTYPE)
+            self.scale = torch.diagonal(M).clone()  # M_jj(q_init), (n,)
         reset = getattr(self.law, "reset", None)
         if reset is not None:
             reset(q_init, path)
 
     def __call__(self, t: float, q: torch.Tensor, qd: torch.Tensor, x_des: torch.Tensor) -> torch.Tensor:
-        """q, qd: (n,), x_des: (2,). Returns: the motor torque (n,)."""
+        """q, qd: (n,), x_des: the desired task point. Returns: the motor torque (n,)."""
         u = torch.as_tensor(self.law(t, q, qd, x_des), dtype=DTYPE)
+        if self.mode == "computed_torque":
+            return self.plant.inverse_dynamics(q, qd, u) if bool(torch.isfinite(u).all()) else u
+        if self.scale is not None:
+            u = self.scale * u
         if self.mode == "none" or not bool(torch.isfinite(u).all()):
             return u
-        if self.mode == "gravity":
-            return u + self.plant.gravity(q)
-        return self.plant.inverse_dynamics(q, qd, u)
+        return u + self.plant.gravity(q)

@@ -286,8 +286,9 @@ def make_plant(arm: PlanarArm, cfg: ControlConfig, masses: Optional[Sequence[flo
 
 
 def plant_info(plant, cfg: ControlConfig) -> dict:
-    """What ran the E3 cases, JSON-able: kind, gravity, compensation, dt (s), link masses (kg)."""
-    info = {"kind": plant.name, "gravity": plant.gravity_on, "compensation": cfg.compensation, "dt": plant.dt}
+    """What ran the E3 cases, JSON-able: kind, gravity, compensation, gain scaling, dt (s), link masses (kg)."""
+    info = {"kind": plant.name, "gravity": plant.gravity_on, "compensation": cfg.compensation,
+            "gain_scaling": cfg.gain_scaling, "dt": plant.dt}
     if plant.name == "mujoco":
         info["masses"] = [float(v) for v in plant.model.body_mass[1:]]
         info["armature"] = [float(v) for v in plant.model.dof_armature]
@@ -307,7 +308,8 @@ def run_case(
     q_home: (n,) warm start of the initial constrained IK (selects the branch).
     plant: the plant of every run (default :class:`IdealPlant`); each law's
     output reaches its motors through :class:`Compensated` with
-    ``cfg.compensation`` (every mode is the identity on the ideal plant).
+    ``cfg.compensation`` and ``cfg.gain_scaling`` (every mode and scaling is
+    the identity on the ideal plant).
     Returns: :class:`CaseResult`.
     """
     if plant is None:
@@ -318,7 +320,7 @@ def run_case(
     info.update(q_start=[float(v) for v in q_start], start_converged=start_ok)
     result = CaseResult(case.name, [float(v) for v in case.start], [float(v) for v in case.end], path=info)
     for name, ctl in controllers.items():
-        law = Compensated(ctl, plant, cfg.compensation)
+        law = Compensated(ctl, plant, cfg.compensation, cfg.gain_scaling)
         sim = simulate(arm, law, q_start, path, path.t_end, cfg.dt, cfg.speed_limit, plant=plant)
         result.metrics[name] = trace_metrics(arm, sim, path, cfg.osc_amplitude, cfg.osc_max_hz)
         result.traces[name] = sim

@@ -16,10 +16,11 @@ both implement the plant protocol used by :func:`simulate`:
     step(tau) -> (q, qd)              apply tau (n,) for one step dt
     inverse_dynamics(q, qd, qdd)      tau (n,) that gives qdd at (q, qd)
     gravity(q)                        the joint torque (n,) that holds q at rest
+    mass_matrix(q)                    M(q) (n, n)
 
-For the ideal plant the last two are ``qdd`` and 0, so every compensation
-mode of :class:`~mnn_torch.control.controllers.Compensated` is the identity
-on it.
+For the ideal plant the last three are ``qdd``, 0 and I, so every
+compensation mode and gain scaling of
+:class:`~mnn_torch.control.controllers.Compensated` is the identity on it.
 
 A run stops early, and is marked unstable, when a state or torque is not
 finite (``"non-finite"``) or a joint speed exceeds ``speed_limit``
@@ -37,7 +38,7 @@ from typing import Callable, Optional
 import numpy as np
 import torch
 
-from ..kinematics import PlanarArm
+from ..kinematics import Kinematics
 
 __all__ = ["DTYPE", "PLANTS", "IdealPlant", "SimResult", "simulate", "as_vector"]
 
@@ -87,13 +88,18 @@ class IdealPlant:
         """No gravity: zeros (n,)."""
         return torch.zeros(self.n, dtype=DTYPE)
 
+    def mass_matrix(self, q: torch.Tensor) -> torch.Tensor:
+        """Unit inertia, decoupled: I (n, n)."""
+        return torch.eye(self.n, dtype=DTYPE)
+
 
 @dataclass
 class SimResult:
     """One closed-loop run. T = recorded steps (fewer than planned if it stopped).
 
     t: (T,) s; q, qd, tau: (T, n) (tau[k] is the torque applied after state k,
-    NaN for the last state); x: (T, 2) end effector; x_des: (T, 2);
+    NaN for the last state); x: (T, x_dim) end effector (``arm.fk``: (x1, x2)
+    for a planar arm, a spatial arm's task code); x_des: (T, x_dim);
     reason: None, "non-finite" or "speed>limit" (the run stopped early).
     """
 
@@ -112,7 +118,7 @@ class SimResult:
 
 @torch.no_grad()
 def simulate(
-    arm: PlanarArm,
+    arm: Kinematics,
     controller: Callable,
     q_init: torch.Tensor,
     desired_fn: Callable[[float], torch.Tensor],
@@ -127,7 +133,7 @@ def simulate(
     ``plant`` defaults to :class:`IdealPlant` (arm.n, dt); another plant must
     use the same step dt. ``controller.reset(q_init, desired_fn)`` is called
     first when it exists; ``controller(t, q, qd, x_des) -> tau`` at every
-    step, x_des = desired_fn(t) (2,). Stops after recording a state with max
+    step, x_des = desired_fn(t) (arm.x_dim,). Stops after recording a state with max
     |qd| > speed_limit, or before a non-finite torque or state.
     q_init, qd_init: (n,). Returns: :class:`SimResult`.
     """
@@ -148,12 +154,12 @@ def simulate(
     Q = torch.empty(steps + 1, n, dtype=DTYPE)
     QD = torch.empty_like(Q)
     TAU = torch.full_like(Q, math.nan)
-    XD = torch.empty(steps + 1, 2, dtype=DTYPE)
+    XD = torch.empty(steps + 1, arm.x_dim, dtype=DTYPE)
     reason = None
     k = 0
     while True:
         t = k * dt
-        x_des = as_vector(desired_fn(t), "desired_fn(t)", 2)
+        x_des = as_vector(desired_fn(t), "desired_fn(t)", arm.x_dim)
         Q[k], QD[k], XD[k] = q, qd, x_des
         if float(qd.abs().max()) > speed_limit:
             reason = "speed>limit"
