@@ -27,3 +27,8 @@ train:
   checkpoint_every: 5
 eval:
   line: null
+  # the Cartesian circle (eval.circle), short and coarse so tests stay fast
+  circle:
+    period: 1.0
+    hold: 0.2
+    dt: 0.004

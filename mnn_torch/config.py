@@ -35,6 +35,7 @@ __all__ = [
     "LineConfig",
     "CaseConfig",
     "ControlConfig",
+    "CircleConfig",
     "EvalConfig",
     "Config",
     "load_config",
@@ -299,9 +300,59 @@ class ControlConfig:
 
 
 @dataclass
+class CircleConfig:
+    # Beyond the paper (issue 11 item 4): a URDF arm's tip follows a circle
+    # under the learned IK + joint PD, the exact IK + the same PD, and DLS rate
+    # control (mnn_torch/control/circle.py). On by default for URDF arms
+    # (eval.circle: null turns it off); planar arms have E2/E3 instead and
+    # must leave it at its defaults.
+    # Centre (m, base frame); null = the tip at data.home, which is the centre
+    # of the default training box, so the circle stays within `radius` of it.
+    center: Optional[list] = None
+    # 0.1 m: inside the Panda presets' boxes (+-0.25 m, pose +-0.2 m) with
+    # room to spare, where the network is trained.
+    radius: float = 0.1
+    # Normal of the circle's plane; [0, 0, 1] = horizontal (URDF z up).
+    normal: list = field(default_factory=lambda: [0.0, 0.0, 1.0])
+    # Seconds per revolution (constant speed, 0.16 m/s for r = 0.1 m, well
+    # below the Panda's joint speed limits) and the number of revolutions.
+    period: float = 4.0
+    revolutions: float = 1.0
+    # Extra time holding the start point at the end, to see settling (s).
+    hold: float = 0.5
+    # The plant, as eval.control: "ideal" (n unit-inertia joints) or
+    # "mujoco" (the URDF in MuJoCo, its inertials, gravity along -z).
+    plant: str = "ideal"
+    gravity: Optional[bool] = None
+    compensation: str = "gravity"
+    gain_scaling: str = "inertia"
+    # Reflected rotor inertia per joint (kg m^2, MuJoCo): 0.1, the order of
+    # the Panda's drives (MuJoCo Menagerie's Panda model uses 0.1); the
+    # README gives the circle with 0 and 1 too.
+    armature: float = 0.1
+    dt: float = 0.001
+    # The E3 defaults: DLS kp, kv, the joint PD of neural/exact.
+    kp: float = 20.0
+    kv: float = 40.0
+    kp_joint: float = 400.0
+    kd_joint: float = 40.0
+    # lam of DLS (units of J: m per rad); small, the circle stays far from
+    # singular postures.
+    dls_damping: float = 0.01
+    controllers: list = field(default_factory=lambda: ["neural", "exact", "dls"])
+    # Network / exact-IK queries around the circle; null = spaced at the
+    # training step data.step along the arc (one memory step each).
+    samples: Optional[int] = None
+    speed_limit: float = 50.0
+    osc_amplitude: float = 0.05
+    osc_max_hz: float = 2.0
+
+
+@dataclass
 class EvalConfig:
     line: Optional[LineConfig] = field(default_factory=LineConfig)
     control: Optional[ControlConfig] = None
+    circle: Optional[CircleConfig] = field(default_factory=CircleConfig)
 
 
 @dataclass
@@ -331,6 +382,9 @@ _LIST_ELEM = {
     ("CaseConfig", "end"): float,
     ("ControlConfig", "controllers"): str,
     ("ControlConfig", "cases"): "CaseConfig",
+    ("CircleConfig", "center"): float,
+    ("CircleConfig", "normal"): float,
+    ("CircleConfig", "controllers"): str,
 }
 
 
@@ -669,6 +723,41 @@ def validate(cfg: Config) -> None:
             _need(c.samples >= 2, "eval.control.samples", f"must be >= 2 or null (the training step), got {c.samples}")
         _need(c.osc_amplitude > 0, "eval.control.osc_amplitude", f"must be positive, got {c.osc_amplitude}")
         _need(c.osc_max_hz > 0, "eval.control.osc_max_hz", f"must be positive, got {c.osc_max_hz}")
+    _validate_circle(cfg)
+
+
+def _validate_circle(cfg: Config) -> None:
+    """eval.circle: URDF arms only (a planar arm keeps the defaults); ranges and choices."""
+    from .control.circle import CIRCLE_CONTROLLERS
+    from .control.controllers import COMPENSATIONS, GAIN_SCALINGS
+    from .control.plant import PLANTS
+
+    c = cfg.eval.circle
+    if c is None:
+        return
+    if cfg.arm.urdf is None:
+        _need(c == CircleConfig(), "eval.circle", "is for URDF arms (the planar arm has E2/E3: eval.line, eval.control); leave it out or null")
+        return
+    if c.center is not None:
+        _need(len(c.center) == 3, "eval.circle.center", f"must be [x, y, z] or null (the tip at data.home), got {c.center}")
+    _need(len(c.normal) == 3, "eval.circle.normal", f"must be [nx, ny, nz], got {c.normal}")
+    _need(math.sqrt(sum(v * v for v in c.normal)) > 1e-9, "eval.circle.normal", f"must be a non-zero vector, got {c.normal}")
+    for key in ("radius", "period", "revolutions", "dt", "kp", "kv", "kp_joint", "kd_joint", "dls_damping", "speed_limit",
+                "osc_amplitude", "osc_max_hz"):
+        _need(getattr(c, key) > 0, f"eval.circle.{key}", f"must be positive, got {getattr(c, key)}")
+    _need(c.hold >= 0, "eval.circle.hold", f"must be >= 0, got {c.hold}")
+    _need(c.armature >= 0, "eval.circle.armature", f"must be >= 0 (kg m^2), got {c.armature}")
+    _need((c.period * c.revolutions + c.hold) / c.dt <= 1e6, "eval.circle.dt", "too many steps ((period x revolutions + hold) / dt > 1e6)")
+    _choice(c.plant, "eval.circle.plant", PLANTS)
+    _need(not (c.plant == "ideal" and c.gravity), "eval.circle.gravity",
+          "the ideal plant has no gravity: use plant: mujoco, or gravity: false / null")
+    _choice(c.compensation, "eval.circle.compensation", COMPENSATIONS)
+    _choice(c.gain_scaling, "eval.circle.gain_scaling", GAIN_SCALINGS)
+    _need(len(c.controllers) >= 1, "eval.circle.controllers", "needs at least one controller")
+    for i, ctl in enumerate(c.controllers):
+        _choice(ctl, f"eval.circle.controllers[{i}]", CIRCLE_CONTROLLERS)
+    if c.samples is not None:
+        _need(c.samples >= 2, "eval.circle.samples", f"must be >= 2 or null (the training step), got {c.samples}")
 
 
 def _arm(a: ArmConfig):

@@ -17,7 +17,11 @@ Definitions used in every report:
   (degrees, from |R_d - R|_F, accurate at small angles);
   ``joint_limit_violations``: points whose q_hat has a joint outside its
   limits. The E2 line and E3 control experiments are planar (the paper's
-  arm): for a spatial checkpoint they are skipped and listed in ``skipped``.
+  arm): for a spatial checkpoint they are skipped and listed in ``skipped``
+  (so is ``animate``: the animations draw planar arms).
+- circle (spatial arms, ``eval.circle``): the tip around a Cartesian circle
+  under the network + joint PD, the exact IK + the same PD and DLS rate
+  control (:mod:`mnn_torch.control.circle`), under ``tracking.circle``.
 - |z| at the outputs: |g(q_hat; q0)| with the dataset's q0 for that point;
   z error: |g(q_hat; q0) - z| against the z the input asked for (half the
   test paths ask for z != 0, so |z| alone mixes request and error).
@@ -93,14 +97,16 @@ def predict(model, cfg: Config, ds: Dataset) -> np.ndarray:
     return ds.unpad(out.double(), single_sequence=cfg.model.carry_state)
 
 
-def network_ik(model, n: int):
-    """``ik(x (S, 2)) -> q (S, n)``: the network along one path, z = 0, memory carried."""
+def network_ik(model, n: int, r: Optional[int] = None):
+    """``ik(x (S, x_dim)) -> q (S, n)``: the network along one path, z = 0 (r values,
+    default n - 2, the planar arm's), memory carried."""
     p = next(model.parameters())
+    r = n - 2 if r is None else int(r)
 
     @torch.no_grad()
     def ik(x: torch.Tensor) -> torch.Tensor:
         x = torch.as_tensor(x, dtype=p.dtype, device=p.device)
-        z = torch.zeros(*x.shape[:-1], n - 2, dtype=p.dtype, device=p.device)
+        z = torch.zeros(*x.shape[:-1], r, dtype=p.dtype, device=p.device)
         out, _ = model(torch.cat([x, z], -1)[None])
         return out[0].to(torch.float64).cpu()
 
@@ -304,6 +310,8 @@ def evaluate_checkpoint(
     if arm.task != "planar":
         # E2 (line) and E3 (controllers) are the paper's planar experiments.
         report["skipped"] = [k for k, v in (("line", cfg.eval.line), ("control", cfg.eval.control)) if v is not None]
+        if animate:
+            report["skipped"].append("animate")
     else:
         from .plots import run_title
 
@@ -338,6 +346,8 @@ def evaluate_checkpoint(
             along = np.linalg.norm(lt["x_d"] - lt["x_d"][0], axis=1)  # position along the line (m)
             report["plots"].append(str(plot_tracking(lt["e"][:, 0], lt["e"][:, 1], lt["z"], out / "fig5_tracking.png", s=along, title=title)))
             report["plots"].append(str(plot_postures(arm, lt["q"], lt["x_d"], out / "fig5_postures.png", s=along, title=title)))
+    if control and cfg.eval.circle is not None and arm.task != "planar":
+        report["tracking"]["circle"] = _circle(model, cfg, arm, home, out if plots else None, report)
     if control and cfg.eval.control is not None and arm.task == "planar":
         report["tracking"].update(_control_cases(model, cfg, arm, home, out if plots else None, report, title, animate and out is not None))
     if out is not None:
@@ -346,16 +356,67 @@ def evaluate_checkpoint(
 
 
 def _with_control_overrides(cfg: Config, plant: Optional[str], compensation: Optional[str]) -> Config:
-    """The config with eval.control.plant / compensation replaced, validated again."""
+    """The config with the plant / compensation of eval.control (E3, planar arms) and
+    eval.circle (URDF arms) replaced, validated again."""
     if plant is None and compensation is None:
         return cfg
-    if cfg.eval.control is None:
-        raise ConfigError("--plant / --compensation: the checkpoint's config has no eval.control (E3) section")
-    c = cfg.eval.control
-    c = dataclasses.replace(c, plant=c.plant if plant is None else plant, compensation=c.compensation if compensation is None else compensation)
-    cfg = dataclasses.replace(cfg, eval=dataclasses.replace(cfg.eval, control=c))
+    sections = {"control": cfg.eval.control if cfg.arm.urdf is None else None,
+                "circle": cfg.eval.circle if cfg.arm.urdf is not None else None}
+    if all(v is None for v in sections.values()):
+        raise ConfigError("--plant / --compensation: the checkpoint's config has no eval.control (E3) section"
+                          if cfg.arm.urdf is None else "--plant / --compensation: the checkpoint's config has no eval.circle section")
+    new = {}
+    for key, c in sections.items():
+        if c is not None:
+            new[key] = dataclasses.replace(c, plant=c.plant if plant is None else plant,
+                                           compensation=c.compensation if compensation is None else compensation)
+    cfg = dataclasses.replace(cfg, eval=dataclasses.replace(cfg.eval, **new))
     validate(cfg)
     return cfg
+
+
+def _circle(model, cfg: Config, arm, home: list, out: Optional[Path], report: dict) -> dict:
+    """The Cartesian circle of a spatial arm (eval.circle): every controller, metrics and path info."""
+    from .control.circle import CirclePath, ExactPathIK, TaskDLS, make_circle_plant, run_circle
+    from .control.controllers import NeuralController
+
+    c = cfg.eval.circle
+    q_home = torch.as_tensor(home, dtype=torch.float64)
+    p_home, R_home = arm.fk_pose(q_home)
+    center = p_home if c.center is None else c.center
+    path = CirclePath(center, c.radius, c.normal, c.period, c.revolutions, c.hold, R_home if arm.task == "pose" else None)
+    count = c.samples if c.samples is not None else path.samples_at_step(cfg.data.step)
+    plant = make_circle_plant(arm, c.plant, c.dt, c.gravity, c.armature)
+    controllers = {}
+    for name in c.controllers:
+        if name == "dls":
+            controllers[name] = TaskDLS(arm, c.kp, c.kv, c.dls_damping)
+        else:
+            ik = network_ik(model, arm.n, arm.r) if name == "neural" else ExactPathIK(arm, q_home, cfg.data.q0_mode, q_home)
+            controllers[name] = NeuralController(ik, c.kp_joint, c.kd_joint, count)
+    res = run_circle(arm, path, controllers, q_home, plant, c.compensation, c.gain_scaling, c.speed_limit,
+                     c.osc_amplitude, c.osc_max_hz)
+    result = res.to_dict()
+    # is the circle inside the training box (where the network was trained)?
+    region = cfg.data.region
+    box_c = p_home.numpy() if region.center is None else np.asarray(region.center, dtype=float)
+    ring = path.position(torch.linspace(0.0, 2.0 * np.pi, 361, dtype=torch.float64)).numpy()
+    result["path"]["inside_training_box"] = bool((np.abs(ring - box_c) <= np.asarray(region.half_size) + 1e-12).all())
+    info = {"kind": plant.name, "gravity": plant.gravity_on, "compensation": c.compensation, "gain_scaling": c.gain_scaling, "dt": plant.dt}
+    if plant.name == "mujoco":
+        info["armature"] = [float(v) for v in plant.model.dof_armature]
+    result["plant"] = info
+    if out is not None:
+        from .plots import plot_circle
+
+        lo, hi = arm.joint_limits()
+        margins = {k: (s.t, np.minimum(s.q - lo.numpy(), hi.numpy() - s.q).min(-1)) for k, s in res.traces.items()}
+        unstable = {k: m["reason"] for k, m in res.metrics.items() if m.get("unstable")}
+        title = f"{cfg.name}: circle r = {c.radius:g} m, {plant.name} plant"
+        report["plots"].append(str(plot_circle({k: (s.t, s.x_des[:, :3], s.x[:, :3]) for k, s in res.traces.items()},
+                                               path.center.numpy(), path.unit_normal.numpy(), path.radius, out / "fig_circle.png",
+                                               margins=margins, title=title, unstable=unstable)))
+    return result
 
 
 def _control_cases(model, cfg: Config, arm: PlanarArm, home: list, out: Optional[Path], report: dict, title: str = "", animate: bool = False) -> dict:

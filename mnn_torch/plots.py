@@ -3,7 +3,9 @@ for a paper: training SSE and SSET (Table 1's criterion), Fig. 5 (E2 tracking
 errors and criterion over the position along the line), the arm's postures
 along a path, Figs. 6-8 (E3 desired vs end-effector paths, one panel per
 controller, with the joint speeds over time under each), and a map of the
-network's position error over the workspace.
+network's position error over the workspace, and a spatial arm's tip around
+the Cartesian circle (in the circle's plane, deviation and joint-limit margin
+over time).
 
 Conventions in every figure: the desired path is a wide light-grey line
 underneath, the end effector a thin coloured line on top (coloured by time,
@@ -319,4 +321,64 @@ def plot_error_map(x1: np.ndarray, x2: np.ndarray, error: np.ndarray, path: Path
     ax.set_ylabel("$x_2$ (m)")
     ax.set_title("Network position error, z = 0" + (f"\n{title}" if title else ""))
     fig.colorbar(mesh, ax=ax, label="$|f(\\hat q) - x|$ (m)")
+    return _save(fig, path)
+
+
+@_styled
+def plot_circle(traces: Mapping[str, tuple], center: Sequence[float], normal: Sequence[float], radius: float,
+                path: PathLike, margins: Optional[Mapping[str, tuple]] = None, title: str = "",
+                unstable: Optional[Mapping[str, str]] = None) -> Path:
+    """The Cartesian circle of a spatial arm (mnn_torch/control/circle.py).
+
+    traces: controller -> (t (T,), p_des (T, 3), p (T, 3)); margins:
+    controller -> (t (T,), joint-limit margin (T,) rad). Top row: the tip in
+    the circle's plane (the plane's axes, desired path underneath), one panel
+    per controller; bottom: the deviation from the circle over time (mm) and
+    the joint-limit margin over time.
+    """
+    from .control.circle import _plane_axes, circle_deviation
+
+    n, a, b = (v.numpy() for v in _plane_axes(torch.as_tensor(list(normal), dtype=torch.float64)))
+    c = np.asarray(center, dtype=float)
+    names = list(traces)
+    k = max(1, len(names))
+    fig = plt.figure(figsize=(4.2 * k, 8.4), constrained_layout=True)
+    gs = fig.add_gridspec(2, k)
+    for i, name in enumerate(names):
+        t, pd, p = (_np(v) for v in traces[name])
+        ax = fig.add_subplot(gs[0, i])
+        dpl = np.stack([(pd - c) @ a, (pd - c) @ b], -1)
+        xpl = np.stack([(p - c) @ a, (p - c) @ b], -1)
+        ax.plot(dpl[:, 0], dpl[:, 1], **DESIRED)
+        norm = plt.Normalize(float(t[0]), float(t[-1]) if t[-1] > t[0] else float(t[0]) + 1.0)
+        lc = _timed_line(ax, xpl, t, norm, "tip")
+        ax.set_aspect("equal")
+        lim = 1.25 * radius
+        ax.set_xlim(-lim, lim)
+        ax.set_ylim(-lim, lim)
+        ax.set_xlabel("in-plane a (m)")
+        if i == 0:
+            ax.set_ylabel("in-plane b (m)")
+        label = name + (f" ({unstable[name]})" if unstable and name in unstable else "")
+        ax.set_title(label)
+        if i == k - 1:
+            fig.colorbar(lc, ax=ax, label="t (s)", shrink=0.8)
+    ax = fig.add_subplot(gs[1, : max(1, k // 2 + k % 2)] if k > 1 else gs[1, 0])
+    for name in names:
+        t, _, p = (_np(v) for v in traces[name])
+        ok = np.isfinite(p).all(-1)
+        ax.plot(t[ok], 1e3 * circle_deviation(p[ok], c, n, radius), label=name)
+    ax.set_xlabel("t (s)")
+    ax.set_ylabel("deviation from the circle (mm)")
+    ax.legend()
+    if margins and k > 1:
+        ax = fig.add_subplot(gs[1, k // 2 + k % 2:])
+        for name, (t, m) in margins.items():
+            ax.plot(_np(t), _np(m), label=name)
+        ax.axhline(0.0, color="k", lw=0.8)
+        ax.set_xlabel("t (s)")
+        ax.set_ylabel("joint-limit margin (rad)")
+        ax.legend()
+    if title:
+        fig.suptitle(title)
     return _save(fig, path)

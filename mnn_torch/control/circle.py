@@ -58,7 +58,7 @@ __all__ = [
     "CIRCLE_CONTROLLERS",
     "CirclePath",
     "TaskDLS",
-    "exact_path_ik",
+    "ExactPathIK",
     "circle_deviation",
     "joint_limit_margin",
     "circle_metrics",
@@ -190,33 +190,34 @@ class TaskDLS:
         return self.kv * (rate - qd)
 
 
-def exact_path_ik(arm: Kinematics, q_start: torch.Tensor, q0_mode: str = "fixed", q_home: Optional[torch.Tensor] = None,
-                  tol: float = 1e-10) -> IKFn:
+class ExactPathIK:
     """A perfect stand-in for the network: Newton on F(q; q0) = (x, 0) along the samples.
 
     Each sample is solved warm-started from the previous solution (``q_start``
     for the first), q0 = ``q_home`` (``"fixed"``, default q_start) or the
-    previous solution (``"previous"``), as the training targets were.
-    Returns: ik_fn (S, x_dim) -> (S, n); raises ValueError naming the first
-    sample Newton did not solve (outside the reach or the joint limits).
+    previous solution (``"previous"``), as the training targets were. A sample
+    Newton does not solve (beyond the reach or a joint limit) keeps its last
+    iterate and is counted in ``failed``. ``__call__(x (S, x_dim)) -> q (S, n)``.
     """
-    if q0_mode not in ("previous", "fixed"):
-        raise ValueError(f"q0_mode must be 'previous' or 'fixed', got {q0_mode!r}")
-    q_start = as_vector(q_start, "q_start", arm.n)
-    home = q_start if q_home is None else as_vector(q_home, "q_home", arm.n)
 
-    def ik_fn(x: torch.Tensor) -> torch.Tensor:
-        last, out = q_start, []
+    def __init__(self, arm: Kinematics, q_start: torch.Tensor, q0_mode: str = "fixed", q_home: Optional[torch.Tensor] = None,
+                 tol: float = 1e-10):
+        if q0_mode not in ("previous", "fixed"):
+            raise ValueError(f"q0_mode must be 'previous' or 'fixed', got {q0_mode!r}")
+        self.arm, self.q0_mode, self.tol = arm, q0_mode, float(tol)
+        self.q_start = as_vector(q_start, "q_start", arm.n)
+        self.q_home = self.q_start if q_home is None else as_vector(q_home, "q_home", arm.n)
+        self.failed = 0
+
+    def __call__(self, x: torch.Tensor) -> torch.Tensor:
+        last, out, self.failed = self.q_start, [], 0
         for k in range(x.shape[0]):
-            q0 = last if q0_mode == "previous" else home
-            sol = solve_extended(arm, x[k].to(DTYPE), last, q0=q0, tol=tol)
-            if not bool(sol.converged):
-                raise ValueError(f"the exact IK did not converge at sample {k} of the circle ({x[k, :3].tolist()})")
+            q0 = last if self.q0_mode == "previous" else self.q_home
+            sol = solve_extended(self.arm, x[k].to(DTYPE), last, q0=q0, tol=self.tol)
+            self.failed += int(not bool(sol.converged))
             last = sol.q
             out.append(last)
         return torch.stack(out)
-
-    return ik_fn
 
 
 # ------------------------------------------------------------------ metrics
@@ -361,4 +362,6 @@ def run_circle(
         result.traces[name] = sim
         if isinstance(ctl, NeuralController) and "samples" not in info:
             info["samples"] = ctl.samples
+        if isinstance(ctl, NeuralController) and isinstance(ctl.ik_fn, ExactPathIK):
+            info["exact_ik_failed"] = ctl.ik_fn.failed
     return result
