@@ -233,10 +233,10 @@ def eval_cmd(
     out: Optional[Path] = typer.Option(None, "--out", help="Folder for eval.json and the PNG figures."),
     data: Optional[Path] = typer.Option(None, "--data", help="Folder with train.npz/test.npz (default: rebuild from the checkpoint's config)."),
     device: str = typer.Option("cpu", "--device", help="cpu or cuda[:N]."),
-    no_control: bool = typer.Option(False, "--no-control", help="Skip the E3 controller runs."),
-    plant: Optional[str] = typer.Option(None, "--plant", help="E3 plant, ideal or mujoco (default: the checkpoint's eval.control.plant)."),
+    no_control: bool = typer.Option(False, "--no-control", help="Skip the E3 controller runs (URDF arms: the circle)."),
+    plant: Optional[str] = typer.Option(None, "--plant", help="E3 / circle plant, ideal or mujoco (default: the checkpoint's eval.control.plant / eval.circle.plant)."),
     compensation: Optional[str] = typer.Option(
-        None, "--compensation", help="E3 motor torque: none, gravity or computed_torque (default: the checkpoint's)."
+        None, "--compensation", help="E3 / circle motor torque: none, gravity or computed_torque (default: the checkpoint's)."
     ),
     animate: bool = typer.Option(False, "--animate", help="Also write an animated GIF and a filmstrip PNG per E3 case (needs --out)."),
     as_json: bool = typer.Option(False, "--json", help="Print one JSON object."),
@@ -295,10 +295,17 @@ def _eval_rows(rep: dict) -> list:
         if case == "line":
             continue
         for name, m in res.items():
-            if name == "path":
+            if name in ("path", "plant"):
                 continue
             flag = f" UNSTABLE ({m['reason']})" if m["unstable"] else ""
             rows.append((f"{case} {name}: max dev / final err (m)", f"{m['max_dev_m']:.3g} / {m['final_error_m']:.3g}{flag}"))
+            if case == "circle":
+                if "max_orient_dev_deg" in m:
+                    rows.append((f"circle {name}: max orientation dev (deg)", f"{m['max_orient_dev_deg']:.3g}"))
+                margin = m["joint_limit_margin_rad"]
+                crossed = " CROSSED" if m["joint_limit_crossed"] else ""
+                rows.append((f"circle {name}: joint-limit margin (rad)",
+                             f"{margin:.3g} ({m['joint_limit_joint']}){crossed}" if margin is not None else "no limits"))
     return rows
 
 

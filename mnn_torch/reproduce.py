@@ -195,7 +195,9 @@ def _plant_line(info: dict) -> str:
         return "decoupled unit-inertia joints q_ddot = tau, semi-implicit Euler, dt " + _fmt(info.get("dt")) + " s"
     return (f"MuJoCo, uniform-rod links of {', '.join(_fmt(m) for m in info.get('masses', []))} kg, drive armature "
             f"{_fmt((info.get('armature') or [None])[0])} kg m^2, gravity {'on (along -x2)' if info.get('gravity') else 'off'}, "
-            f"motor torque = {_TORQUE.get(info.get('compensation'), '?')}, dt {_fmt(info.get('dt'))} s")
+            f"motor torque = {_TORQUE.get(info.get('compensation'), '?')}"
+            f"{', joint gains x M_jj(q_start)' if info.get('gain_scaling') == 'inertia' and info.get('compensation') != 'computed_torque' else ''}, "
+            f"dt {_fmt(info.get('dt'))} s")
 
 
 _TORQUE = {"none": "the law's output u", "gravity": "u + g(q) (gravity compensation)", "computed_torque": "M(q) u + c + g (computed torque)"}

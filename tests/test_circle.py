@@ -219,3 +219,9 @@ def test_mnn_eval_reports_the_circle_for_both_plants_and_writes_its_figure(tiny_
     assert c2["path"]["q_start"] == circle["path"]["q_start"]
     code, out, err = call(["eval", ckpt, "--plant", "bullet"])
     assert code == 2 and "eval.circle.plant" in err
+    code, out, err = call(["eval", ckpt, "--compensation", "none"])  # the human table
+    assert code == 0, err
+    for name in ("neural", "exact", "dls"):
+        assert f"circle {name}: max dev" in out and f"circle {name}: max orientation dev" in out
+    code, out, err = call(["eval", ckpt, "--no-control", "--json"])
+    assert code == 0 and "circle" not in json.loads(out)["tracking"]

@@ -9,8 +9,11 @@ Where each part lives:
                     controller; plain arrays and gains, no config objects
     experiment.py   the E3 cases from the config: plant, controllers, initial
                     posture, the runs and their metrics
-    sim_mujoco.py   the physics plant: the arm as a generated MJCF in MuJoCo
-                    (imported only when eval.control.plant is mujoco)
+    sim_mujoco.py   the physics plant: the arm as a generated MJCF in MuJoCo,
+                    or a URDF through MuJoCo's loader (imported only when a
+                    plant is mujoco)
+    circle.py       URDF arms: the tip around a Cartesian circle (eval.circle),
+                    learned IK + joint PD, exact IK + PD, DLS rate control
 
 The names below are re-exported so ``from mnn_torch.control import RMRC``
 works.
