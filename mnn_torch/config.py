@@ -728,8 +728,7 @@ def validate(cfg: Config) -> None:
 
 def _validate_circle(cfg: Config) -> None:
     """eval.circle: URDF arms only (a planar arm keeps the defaults); ranges and choices."""
-    from .control.circle import CIRCLE_CONTROLLERS
-    from .control.controllers import COMPENSATIONS, GAIN_SCALINGS
+    from .control.controllers import CIRCLE_CONTROLLERS, COMPENSATIONS, GAIN_SCALINGS
     from .control.plant import PLANTS
 
     c = cfg.eval.circle

@@ -336,9 +336,9 @@ def plot_circle(traces: Mapping[str, tuple], center: Sequence[float], normal: Se
     per controller; bottom: the deviation from the circle over time (mm) and
     the joint-limit margin over time.
     """
-    from .control.circle import _plane_axes, circle_deviation
+    from .control.circle import plane_axes, circle_deviation
 
-    n, a, b = (v.numpy() for v in _plane_axes(torch.as_tensor(list(normal), dtype=torch.float64)))
+    n, a, b = (v.numpy() for v in plane_axes(torch.as_tensor(list(normal), dtype=torch.float64)))
     c = np.asarray(center, dtype=float)
     names = list(traces)
     k = max(1, len(names))

@@ -48,14 +48,15 @@ from typing import Callable, Mapping, Optional, Sequence
 import numpy as np
 import torch
 
-from ..kinematics import Kinematics, rotation_angle
+from ..kinematics import Kinematics, code_rotation, rotation_angle
 from ..solvers import dls_rate, solve_extended
-from .controllers import Compensated, IKFn, NeuralController
+from .controllers import CIRCLE_CONTROLLERS, Compensated, NeuralController
 from .experiment import oscillation_hz
 from .plant import DTYPE, IdealPlant, SimResult, as_vector, simulate
 
 __all__ = [
     "CIRCLE_CONTROLLERS",
+    "plane_axes",
     "CirclePath",
     "TaskDLS",
     "ExactPathIK",
@@ -67,11 +68,9 @@ __all__ = [
     "run_circle",
 ]
 
-#: The controllers of the circle experiment (eval.circle.controllers).
-CIRCLE_CONTROLLERS = ("neural", "exact", "dls")
 
 
-def _plane_axes(normal: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+def plane_axes(normal: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """Unit normal n and the in-plane axes a (base x projected, or y if n is along x), b = n x a."""
     n = normal / torch.linalg.vector_norm(normal)
     e = torch.tensor([1.0, 0.0, 0.0], dtype=DTYPE)
@@ -112,7 +111,7 @@ class CirclePath:
             raise ValueError(f"hold must be >= 0 seconds, got {self.hold}")
         if self.orientation is not None:
             self.orientation = torch.as_tensor(self.orientation, dtype=DTYPE).reshape(3, 3)
-        self.unit_normal, self.a, self.b = _plane_axes(self.normal)
+        self.unit_normal, self.a, self.b = plane_axes(self.normal)
 
     @property
     def duration(self) -> float:
@@ -271,10 +270,8 @@ def circle_metrics(arm: Kinematics, sim: SimResult, path: CirclePath, osc_amplit
         "final_error_m": float(track[-1]),
     }
     if path.orientation is not None:
-        R = torch.from_numpy(sim.x)
-        from ..kinematics import code_rotation
-
-        ang = np.degrees(rotation_angle(code_rotation(R), path.orientation.expand(len(R), 3, 3)).numpy())
+        codes = torch.from_numpy(sim.x)
+        ang = np.degrees(rotation_angle(code_rotation(codes), path.orientation.expand(len(codes), 3, 3)).numpy())
         out.update(max_orient_dev_deg=float(ang.max()), rms_orient_dev_deg=float(np.sqrt(np.mean(ang**2))),
                    final_orient_error_deg=float(ang[-1]))
     out.update(

@@ -65,6 +65,9 @@ from .plant import DTYPE, as_vector
 #: (eq. 11 RMRC, damped least squares, pseudo-inverse eq. 1, the neural
 #: controller). Config validation uses it (from here: this module imports no config).
 CONTROLLERS = ("rmrc", "neural", "dls", "pinv")
+#: The controllers of the Cartesian circle of URDF arms (eval.circle.controllers,
+#: :mod:`mnn_torch.control.circle`): network IK + PD, exact IK + PD, task-space DLS.
+CIRCLE_CONTROLLERS = ("neural", "exact", "dls")
 
 __all__ = ["samples_at_step", "LinePath", "RMRC", "DLS", "PseudoInverse", "NeuralController", "Compensated", "COMPENSATIONS", "GAIN_SCALINGS", "IKFn"]
 
