@@ -38,7 +38,7 @@ train:
   # Minibatch Adam with a cosine learning rate that reaches lr_end when the
   # time budget ends: 10x more accurate than the paper's full-batch Goldstein
   # rule at the same budget (README, "Your own robot"); the Goldstein trainer
-  # stays available (--set train.optimizer=goldstein).
+  # stays available (--set train.optimizer=goldstein --set train.batch_points=null).
   optimizer: adam
   lr: 0.003
   lr_schedule: cosine
