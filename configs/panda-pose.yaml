@@ -42,7 +42,7 @@ train:
   # rule at the same budget (README, "Your own robot"); the Goldstein trainer
   # stays available (--set train.optimizer=goldstein --set train.batch_points=null).
   optimizer: adam
-  lr: 0.003
+  lr: 0.006
   lr_schedule: cosine
   lr_end: 1.0e-5
   batch_points: 512
