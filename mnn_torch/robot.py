@@ -347,11 +347,21 @@ def parse_urdf(path: str | Path, tip_link: str, base_link: Optional[str] = None)
 
 
 # ------------------------------------------------------------------ rotations
-def _cross(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
-    """Cross product over the last dim (broadcasting; faster than torch.linalg.cross for small sizes)."""
+def _cross(a: torch.Tensor, b: torch.Tensor, out: Optional[torch.Tensor] = None) -> torch.Tensor:
+    """Cross product over the last dim (broadcasting). Without autograd the three components are
+    written into one preallocated output (measured 3x faster than torch.stack or torch.linalg.cross
+    on (100k, 7, 3)), or into ``out``; the same products and differences, so the same bits either way."""
     a0, a1, a2 = a.unbind(-1)
     b0, b1, b2 = b.unbind(-1)
-    return torch.stack([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0], dim=-1)
+    if (a.requires_grad or b.requires_grad) and torch.is_grad_enabled():
+        return torch.stack([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0], dim=-1)
+    if out is None:
+        out = torch.empty(torch.broadcast_shapes(a.shape, b.shape), dtype=torch.result_type(a, b), device=a.device)
+    o0, o1, o2 = out.unbind(-1)
+    torch.sub(torch.mul(a1, b2, out=o0), a2 * b1, out=o0)
+    torch.sub(torch.mul(a2, b0, out=o1), a0 * b2, out=o1)
+    torch.sub(torch.mul(a0, b1, out=o2), a1 * b0, out=o2)
+    return out
 
 
 def _frame_with_z(a: Sequence[float]) -> torch.Tensor:
@@ -382,7 +392,8 @@ def so3_log(E: torch.Tensor) -> torch.Tensor:
     (no square root, so the gradient at E = I is exact); middle angles
     theta/sin(theta) v with theta = atan2(|v|, c); near pi (c < -0.5) the axis
     is read from the symmetric part (E + E^T)/2 - c I = (1 - c) u u^T (its
-    largest column), its sign from v.
+    largest column), its sign from v; that branch is evaluated only when some
+    row needs it.
     """
     v = 0.5 * torch.stack([E[..., 2, 1] - E[..., 1, 2], E[..., 0, 2] - E[..., 2, 0], E[..., 1, 0] - E[..., 0, 1]], -1)
     c = 0.5 * (E[..., 0, 0] + E[..., 1, 1] + E[..., 2, 2] - 1.0)
@@ -397,6 +408,8 @@ def so3_log(E: torch.Tensor) -> torch.Tensor:
     c_mid = torch.where(mid, c, torch.zeros_like(c))
     f_mid = torch.atan2(s_safe, c_mid) / s_safe
     w = torch.where(small[..., None], f_small[..., None] * v, f_mid[..., None] * v)
+    if not bool(near_pi.any()):  # the usual case (a Newton solve near its target): w as it stands
+        return w
     # near pi
     eye = torch.eye(3, dtype=E.dtype, device=E.device)
     S = 0.5 * (E + E.transpose(-1, -2)) - c[..., None, None] * eye
@@ -571,12 +584,21 @@ class SerialChain(Kinematics):
 
     # ------------------------------------------------------------ kinematics
     def _forward(self, q: torch.Tensor):
-        """Joint origins p (..., n, 3), axes z (..., n, 3), tip position (..., 3), tip rotation (..., 3, 3)."""
+        """Joint origins p (..., n, 3), axes z (..., n, 3), tip position (..., 3), tip rotation (..., 3, 3).
+
+        Without autograd the outputs are written into preallocated tensors (no
+        torch.stack: measured 3.6 -> 2.3 ms at 8192 rows); the same
+        arithmetic either way, so the same bits."""
         self._check(q)
         c = self._const(q.dtype, q.device)
         sn, cs = torch.sin(q), torch.cos(q)
         batch = q.shape[:-1]
-        ps, zs = [], []
+        graph = torch.is_grad_enabled() and q.requires_grad
+        if not graph:
+            ps = torch.empty(*batch, self.n, 3, dtype=q.dtype, device=q.device)
+            zs = torch.empty_like(ps)
+        else:
+            ps, zs = [], []
         for i in range(self.n):
             if i == 0:
                 p = c["t"][0].expand(*batch, 3)
@@ -585,13 +607,25 @@ class SerialChain(Kinematics):
                 p = p + R @ c["t"][i]
                 R = R @ c["A"][i]
             x, y, z = R.unbind(-1)
-            ps.append(p)
-            zs.append(z)
             si, ci = sn[..., i, None], cs[..., i, None]
-            R = torch.stack([ci * x + si * y, ci * y - si * x, z], dim=-1)  # R Rz(q_i)
+            if graph:
+                ps.append(p)
+                zs.append(z)
+                R = torch.stack([ci * x + si * y, ci * y - si * x, z], dim=-1)  # R Rz(q_i)
+            else:
+                ps[..., i, :] = p
+                zs[..., i, :] = z
+                Rn = torch.empty(*batch, 3, 3, dtype=q.dtype, device=q.device)
+                c0, c1, c2 = Rn.unbind(-1)
+                torch.add(ci * x, si * y, out=c0)
+                torch.sub(ci * y, si * x, out=c1)
+                c2.copy_(z)
+                R = Rn
         p_tip = p + R @ c["ttip"]
         R_tip = R @ c["Rtip"]
-        return torch.stack(ps, -2), torch.stack(zs, -2), p_tip, R_tip
+        if graph:
+            ps, zs = torch.stack(ps, -2), torch.stack(zs, -2)
+        return ps, zs, p_tip, R_tip
 
     def fk_pose(self, q: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Tip pose in the base frame. q: (..., n). Returns: p (..., 3), R (..., 3, 3)."""
@@ -626,10 +660,10 @@ class SerialChain(Kinematics):
         return self._jac_from(pj, z, p_tip)
 
     # ------------------------------------------------------------ null space
-    def _null(self, J: torch.Tensor):
-        """N (..., n, r) and the factorisation dg/dq reuses, as functions of it:
-        ``lam(v)`` = J_a^-T v_a (v: (..., n)) and ``inv_rows()`` = J_a^-1 with row b
-        placed at the row of its joint, zeros elsewhere ((..., n, m); cofactor only)."""
+    def _null(self, J: torch.Tensor, padded: Optional[torch.Tensor] = None):
+        """N (..., n, r) and the factorisation dg/dq reuses, a tuple of batch-first tensors:
+        r > 1 the LU (LU, piv) of J_a; r = 1 the LU of C = [J^T, e_s] (see _cofactor, and
+        _stage for ``padded``)."""
         if self.r > 1:
             Ja, Jb = J[..., self._prim], J[..., self._sec]
             LU, piv, _ = torch.linalg.lu_factor_ex(Ja)
@@ -637,64 +671,55 @@ class SerialChain(Kinematics):
             N = J.new_zeros(*J.shape[:-2], self.n, self.r)
             N[..., self._prim, :] = Na
             N[..., self._sec, :] = torch.eye(self.r, dtype=J.dtype, device=J.device)
+            return N, (LU, piv)
+        return self._cofactor(J, padded)
 
-            def lam(v):
-                return torch.linalg.lu_solve(LU, piv, v[..., self._prim, None], adjoint=True)[..., 0]
+    def _pad_column(self, dtype, device) -> torch.Tensor:
+        """The constant column (1, ..., n) that makes J^T square for the LU (see _cofactor)."""
+        return torch.arange(1, self.n + 1, dtype=dtype, device=device)
 
-            return N, lam, None
-        return self._cofactor(J)
-
-    def _cofactor(self, J: torch.Tensor):
+    def _cofactor(self, J: torch.Tensor, padded: Optional[torch.Tensor] = None):
         """r = 1 from one partially pivoted LU of J^T (n x m): P^T J^T = [L1; l2^T] U.
 
-        The pivot rows P (in pivot order) give J_P = U^T L1^T, the left-out joint s
-        gives J_s = U^T l2, so B_P = -J_P^-1 J_s = -L1^-T l2 (one unit-triangular
-        solve), and expanding det([J^T, e_s]) = (-1)^swaps det U along its last
-        column gives N_s = (-1)^s det(J without column s) = (-1)^(n-1+swaps) det U.
+        The pivot rows P (in pivot order) give J_P = U^T L1^T and the left-out joint s
+        gives J_s = U^T l2. Completed by the column e_s, C = [J^T, e_s] is square and,
+        as P^T e_s = e_n, factorises as P^T C = [L1 0; l2^T 1] [U 0; 0 1]: the same LU
+        with the last column e_n. The last row of C^-1 is orthogonal to the columns of
+        J^T and equals 1 at s, so it is N / N_s (one solve with C^T); expanding det C
+        along its last column gives N_s = (-1)^s det(J without column s) =
+        (-1)^(n-1+swaps) det U. The first m rows of C^-1 are J_P^-1 with row b at the
+        column of joint P_b and 0 at s: what dg/dq needs (_jacobian_stage).
+        ``padded``: [J^T, (1..n)] when the caller has it (column-major, so the LU needs
+        no transposing copy). Returns: N (..., n, 1) and (LU, pivots) of C.
         """
         n, m = self.n, self.m
-        JT = J.transpose(-1, -2)
-        if JT.requires_grad:
-            LU, piv, _ = torch.linalg.lu_factor_ex(JT)  # (..., n, m), differentiable
+        en = torch.zeros(n, 1, dtype=J.dtype, device=J.device)
+        en[-1] = 1.0
+        if J.requires_grad and torch.is_grad_enabled():
+            LU, piv, _ = torch.linalg.lu_factor_ex(J.transpose(-1, -2))  # (..., n, m), differentiable
+            LUc = torch.cat([LU, en.expand(*LU.shape[:-1], 1)], dim=-1)
+            pivc = torch.cat([piv, torch.full_like(piv[..., :1], n)], dim=-1)
         else:
             # Padded to n x n with a constant column: batched GPU LU kernels take square matrices
             # only (a tall batch is factorised one matrix at a time), and the first m columns of
-            # the factorisation, all that is used below, do not depend on the extra column.
-            w = torch.arange(1, n + 1, dtype=J.dtype, device=J.device).expand(*JT.shape[:-1])[..., None]
-            LU, piv, _ = torch.linalg.lu_factor_ex(torch.cat([JT, w], dim=-1))
-            LU, piv = LU[..., :m], piv[..., :m]
-        with torch.no_grad():
-            perm = torch.arange(n, device=J.device).expand(*J.shape[:-2], n).clone()
-            for i in range(m):
-                j = (piv[..., i] - 1).long()[..., None]
-                pi = perm[..., i:i + 1].clone()
-                perm[..., i:i + 1] = perm.gather(-1, j)
-                perm.scatter_(-1, j, pi)
-            swaps = (piv != torch.arange(1, m + 1, device=J.device, dtype=piv.dtype)).sum(-1)
-        U = torch.triu(LU[..., :m, :])
-        L1 = LU[..., :m, :]  # unit lower triangle (the diagonal is not read)
-        BP = -torch.linalg.solve_triangular(L1.transpose(-1, -2), LU[..., m, :, None], upper=True, unitriangular=True)[..., 0]
-        detU = torch.diagonal(U, dim1=-2, dim2=-1).prod(-1)
+            # the factorisation, all that is used below, do not depend on the extra column; its
+            # last pivot is n (one row is left).
+            if padded is None:
+                w = self._pad_column(J.dtype, J.device).expand(*J.shape[:-2], 1, n)
+                padded = torch.cat([J, w], dim=-2).transpose(-1, -2)
+            LUc, pivc, _ = torch.linalg.lu_factor_ex(padded)
+            LUc[..., :, m] = en[:, 0]
+            LU, piv = LUc[..., :m], pivc[..., :m]
+        swaps = (piv != torch.arange(1, m + 1, device=J.device, dtype=piv.dtype)).sum(-1)
+        detU = torch.diagonal(LU[..., :m, :], dim1=-2, dim2=-1).prod(-1)
         Ns = detU * (1 - 2 * ((n - 1 + swaps) % 2)).to(J.dtype)
-        vals = torch.cat([Ns[..., None] * BP, Ns[..., None]], dim=-1)  # in pivot-row order
+        y = torch.linalg.lu_solve(LUc, pivc, en.expand(*LU.shape[:-2], n, 1), adjoint=True)  # N / N_s
+        N = Ns[..., None, None] * y
         # A zero pivot means rank J < m exactly, where every cofactor is 0.
         singular = detU == 0
         if bool(singular.any()):
-            vals = torch.where(singular[..., None], torch.zeros_like(vals), vals)
-        N = torch.zeros_like(vals).scatter(-1, perm, vals)[..., None]
-        Pm = perm[..., :m]
-
-        def lam(v):  # J_P^-T v_P = (L1 U)^-1 v_P
-            y = torch.linalg.solve_triangular(L1, torch.gather(v, -1, Pm)[..., None], upper=False, unitriangular=True)
-            return torch.linalg.solve_triangular(U, y, upper=True)[..., 0]
-
-        def inv_rows():  # J_P^-1 = L1^-T U^-T, row b -> joint P_b
-            eye = torch.eye(m, dtype=J.dtype, device=J.device).expand(*J.shape[:-2], m, m)
-            UiT = torch.linalg.solve_triangular(U.transpose(-1, -2), eye, upper=False)
-            inv = torch.linalg.solve_triangular(L1.transpose(-1, -2), UiT, upper=True, unitriangular=True)
-            return inv.new_zeros(*inv.shape[:-2], n, m).scatter(-2, Pm[..., None].expand(*Pm.shape, m), inv)
-
-        return N, lam, inv_rows
+            N = torch.where(singular[..., None, None], torch.zeros_like(N), N)
+        return N, (LUc, pivc)
 
     def null_space(self, q: torch.Tensor) -> torch.Tensor:
         """Smooth null-space basis (cofactor for r = 1, Baillieul for r > 1), J N = 0. Returns: (..., n, r)."""
@@ -752,29 +777,68 @@ class SerialChain(Kinematics):
         Task rows: J_v (position) or [J_v; R^T J_w] (pose; exact at zero
         orientation error). Constraint rows: dg/dq exactly (module docstring).
         """
-        return self._extended_parts(q, q0)[2]
+        return self._jacobian_stage(self._stage(q, q0)[3])
+
+    def extended_residual(self, q: torch.Tensor, q0: torch.Tensor, x: torch.Tensor, z: torch.Tensor) -> torch.Tensor:
+        """(task_error(q, x), g(q; q0) - z) from one forward pass. Returns: (..., n)."""
+        return self.extended_residual_staged(q, q0, x, z)[0]
 
     def extended_residual_and_jacobian(self, q: torch.Tensor, q0: torch.Tensor, x: torch.Tensor,
                                        z: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """(extended_residual(q, q0, x, z), extended_jacobian(q, q0)) from one forward pass and one
         null-space factorisation (a Newton step's two inputs). Returns: (..., n), (..., n, n)."""
-        p, R, JF, g = self._extended_parts(q, q0)
-        return torch.cat([self._task_error_from(p, R, x), g - z.to(g)], dim=-1), JF
+        r, jacobian = self.extended_residual_staged(q, q0, x, z)
+        return r, jacobian()
 
-    def _extended_parts(self, q: torch.Tensor, q0: torch.Tensor):
-        """Tip p, R, J_F and g. See extended_jacobian."""
+    def extended_residual_staged(self, q: torch.Tensor, q0: torch.Tensor, x: torch.Tensor, z: torch.Tensor):
+        """The extended residual (..., n) and ``jacobian(rows=None)``, a function that returns
+        extended_jacobian at q[rows] ((R, n, n); rows: an index tensor into the first batch
+        dimension, None for every row) from this evaluation's forward pass and factorisation.
+        For a solver that needs J_F only at the rows that go on iterating."""
+        p, R, g, parts = self._stage(q, q0)
+        r = torch.cat([self._task_error_from(p, R, x), g - z.to(g)], dim=-1)
+
+        def jacobian(rows: Optional[torch.Tensor] = None) -> torch.Tensor:
+            return self._jacobian_stage(parts if rows is None else tuple(t[rows] for t in parts))
+
+        return r, jacobian
+
+    def _stage(self, q: torch.Tensor, q0: torch.Tensor):
+        """One forward pass and one null-space factorisation. Returns tip p, R, g and the
+        tuple of tensors _jacobian_stage reads (each batch-first)."""
         self._check(q0, "q0")
         pj, z, p_tip, R = self._forward(q)
         Jv = self._jv(pj, z, p_tip)  # (..., n, 3)
-        J = Jv.transpose(-1, -2) if self.task == "position" else torch.cat([Jv, z], -1).transpose(-1, -2)
-        N, lam_fn, inv_rows = self._null(J)
+        padded = None
+        if torch.is_grad_enabled() and q.requires_grad:
+            J = Jv.transpose(-1, -2) if self.task == "position" else torch.cat([Jv, z], -1).transpose(-1, -2)
+        else:
+            # J (..., m, n) as the first m rows of one buffer; for r = 1 its last row is the LU's
+            # padding column, so the buffer's transpose is [J^T, (1..n)], column-major.
+            n, m = self.n, self.m
+            buf = torch.empty(*q.shape[:-1], m + 1 if self.r == 1 else m, n, dtype=q.dtype, device=q.device)
+            buf[..., :3, :] = Jv.transpose(-1, -2)
+            if self.task == "pose":
+                buf[..., 3:6, :] = z.transpose(-1, -2)
+            J = buf[..., :m, :]
+            if self.r == 1:
+                buf[..., m, :] = self._pad_column(q.dtype, q.device)
+                padded = buf.transpose(-1, -2)
+        N, fac = self._null(J, padded)
         gphi = self.criterion_grad(q, q0)
         g = (N * gphi[..., :, None]).sum(-2)  # (..., r)
-        a = self._const(q.dtype, q.device)["a"]
+        return p_tip, R, g, (z, Jv, R, N, g, gphi) + fac
+
+    def _jacobian_stage(self, parts) -> torch.Tensor:
+        """J_F (..., n, n) from the tensors of _stage. See extended_jacobian."""
+        z, Jv, R, N, g, gphi, LU, piv = parts
+        n, m = self.n, self.m
+        a = self._const(z.dtype, z.device)["a"]
         if self.r == 1:
             # dg_k = sum_i M_i . dJ[:, i]/dq_k + a_k N_k with M_i = -N_i lam + g mu_i, mu_i the row of
             # J_P^-1 that belongs to joint i (0 for s): the g mu term is g tr(J_P^-1 dJ_P/dq_k).
-            mu = inv_rows()  # (..., n, m)
+            eye = torch.eye(n, dtype=z.dtype, device=z.device).expand(*LU.shape[:-2], n, n)
+            mu = torch.linalg.lu_solve(LU, piv, eye)[..., :m, :].transpose(-1, -2)  # (..., n, m)
             lam = (mu * gphi[..., :, None]).sum(-2)  # J_P^-T gphi_P
             M = -N * lam[..., None, :] + g[..., None] * mu
             dg = self._contract_hessian(M[..., None, :], z, Jv) + N.transpose(-1, -2) * a
@@ -783,21 +847,21 @@ class SerialChain(Kinematics):
                 dg = dg.clone()
                 dg[singular] = self._dg_cofactor_by_minors(z[singular], Jv[singular], gphi[singular])
         else:
-            lam = lam_fn(gphi)  # (..., m)
+            lam = torch.linalg.lu_solve(LU, piv, gphi[..., self._prim, None], adjoint=True)[..., 0]  # (..., m)
             # G[i, k] = lam . dJ[:, i]/dq_k = w_i . Jv_k (i <= k), u_i . z_k (i > k), with
             # w_i = lam_v x z_i and u_i = Jv_i x lam_v (+ z_i x lam_w): two small batched matmuls.
             lam_v = lam[..., None, :3]
             u = _cross(Jv, lam_v)
             if self.task == "pose":
                 u = u + _cross(z, lam[..., None, 3:])
-            up, low = self._masks(q.dtype, q.device)
+            up, low = self._masks(z.dtype, z.device)
             G = (_cross(lam_v, z) @ Jv.transpose(-1, -2)) * up + (u @ z.transpose(-1, -2)) * low
             dg = N.transpose(-1, -2) * a - N.transpose(-1, -2) @ G
         if self.task == "position":
             top = Jv.transpose(-1, -2)
         else:
             top = torch.cat([Jv.transpose(-1, -2), R.transpose(-1, -2) @ z.transpose(-1, -2)], dim=-2)
-        return p_tip, R, torch.cat([top, dg], dim=-2), g
+        return torch.cat([top, dg], dim=-2)
 
     def _dg_cofactor_by_minors(self, z: torch.Tensor, Jv: torch.Tensor, gphi: torch.Tensor) -> torch.Tensor:
         """dg/dq for r = 1 where N = 0 (rank J < m): sum_i gphi_i dN_i/dq_k with d det(A)/dq_k =

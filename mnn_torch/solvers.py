@@ -75,6 +75,13 @@ def _targets(arm: Kinematics, x: torch.Tensor, z: torch.Tensor | None) -> tuple[
     return x.expand(*batch, x.shape[-1]), z.expand(*batch, arm.r)
 
 
+#: Rows per block of work in :func:`solve_extended`: the intermediates of a
+#: block of 8192 (7 x 7 Jacobians, 7 x 6 factors) stay in a CPU's L2/L3 cache
+#: (measured on the Panda pose task, 100k rows, 1 thread: one residual +
+#: J_F evaluation 1.7x faster in blocks of 2k-8k rows than in one batch).
+CHUNK = 8192
+
+
 def limit_flags(arm: Kinematics, q: torch.Tensor, eps: float = 1e-9) -> tuple[torch.Tensor, torch.Tensor]:
     """(within_limits, at_limit) of q (..., n): every joint in [lower, upper];
     some joint within ``eps`` of a finite limit. Each (...) bool."""
@@ -97,6 +104,7 @@ def solve_extended(
     damping: float = 1e-9,
     enforce_limits: bool = True,
     limit_patience: int = 8,
+    chunk: int = CHUNK,
 ) -> NewtonResult:
     """Solve F(q; q0) = (x, z) for a batch of targets.
 
@@ -112,6 +120,14 @@ def solve_extended(
     ``limit_patience`` successive iterations is given up (its solution lies
     beyond the limit): this keeps such rows from running to ``max_iter``.
 
+    Cost: only the rows still iterating are carried (solved rows drop out of
+    the batch), each iteration runs over them in blocks of ``chunk`` rows
+    (the intermediates of a block stay in the CPU cache), and where the arm
+    offers ``extended_residual_staged`` (SerialChain) J_F is formed only at
+    the accepted iterates that have not converged, from the forward pass and
+    factorisation of their residual. Every row's arithmetic is the same
+    whatever ``chunk`` is.
+
     Args:
         x: (..., x_dim) task targets (planar (x1, x2); position (x, y, z);
             pose: position, R[:, 0], R[:, 1]).
@@ -121,10 +137,13 @@ def solve_extended(
         tol: residual norm for convergence (1e-10 suits float64).
         enforce_limits: clamp iterates into the joint limits (else a solution
             beyond a limit converges and is only flagged ``within_limits=False``).
+        chunk: rows per block of work (memory and cache; not the result).
     Returns:
         :class:`NewtonResult` with per-target q, residual, iterations, converged,
         within_limits, at_limit.
     """
+    if isinstance(chunk, bool) or not isinstance(chunk, int) or chunk < 1:
+        raise ValueError(f"chunk must be a positive int, got {chunk!r}")
     x, z = _targets(arm, x, z)
     batch = x.shape[:-1]
     n = arm.n
@@ -135,59 +154,89 @@ def solve_extended(
         q = torch.clamp(q, lo, hi)
     q0 = q.clone() if q0 is None else q0.to(x).expand(*batch, n).reshape(-1, n)
     x, z = x.reshape(-1, x.shape[-1]), z.reshape(-1, arm.r)
-    # One forward pass per Newton step where the arm offers it (SerialChain):
-    # the residual and J_F at a trial point together, J_F kept if accepted.
-    fused = hasattr(arm, "extended_residual_and_jacobian")
+    staged = hasattr(arm, "extended_residual_staged")
 
-    def residual(qa, q0a, rows):
-        return arm.extended_residual(qa, q0a, x if rows is None else x[rows], z if rows is None else z[rows])
+    def evaluate(qa, q0a, xa, za):  # (residual, J_F(rows) or None)
+        if staged:
+            return arm.extended_residual_staged(qa, q0a, xa, za)
+        return arm.extended_residual(qa, q0a, xa, za), None
 
+    def unfinished(res):
+        return (res > tol) & torch.isfinite(res)
+
+    B = q.shape[0]
     eye = torch.eye(n, dtype=x.dtype, device=x.device)
-    lam = torch.full(q.shape[:-1], float(damping), dtype=x.dtype, device=x.device)
-    if fused:
-        r, JF_all = arm.extended_residual_and_jacobian(q, q0, x, z)
-    else:
-        r = residual(q, q0, None)
-    res = torch.linalg.vector_norm(r, dim=-1)
-    iters = torch.zeros(q.shape[:-1], dtype=torch.long, device=x.device)
-    stall = torch.zeros(q.shape[:-1], dtype=torch.long, device=x.device)
+    r = torch.empty(B, n, dtype=x.dtype, device=x.device)
+    res = torch.empty(B, dtype=x.dtype, device=x.device)
+    JF_parts = []
+    for s in range(0, B, chunk):
+        sl = slice(s, s + chunk)
+        rc, jac = evaluate(q[sl], q0[sl], x[sl], z[sl])
+        r[sl] = rc
+        res[sl] = torch.linalg.vector_norm(rc, dim=-1)
+        if staged:
+            act = torch.nonzero(unfinished(res[sl])).flatten()
+            JF_parts.append(jac() if act.numel() == rc.shape[0] else jac(act))
+    iters = torch.zeros(B, dtype=torch.long, device=x.device)
     # Work only on the rows still iterating: solved rows drop out of the batch.
-    idx = torch.nonzero((res > tol) & torch.isfinite(res)).flatten()
+    ids = torch.nonzero(unfinished(res)).flatten()
+    qa, q0a, xa, za, ra, resa = q[ids], q0[ids], x[ids], z[ids], r[ids], res[ids]
+    lama = torch.full(ids.shape, float(damping), dtype=x.dtype, device=x.device)
+    stall = torch.zeros(ids.shape, dtype=torch.long, device=x.device)
+    itera = torch.zeros(ids.shape, dtype=torch.long, device=x.device)
+    JF = torch.cat(JF_parts) if staged else None
     for _ in range(max_iter):
-        if idx.numel() == 0:
+        A = ids.numel()
+        if A == 0:
             break
-        qa, q0a, ra, resa, lama = q[idx], q0[idx], r[idx], res[idx], lam[idx]
-        JF = JF_all[idx] if fused else arm.extended_jacobian(qa, q0a)
-        JFt = JF.transpose(-1, -2)
-        JtJ = JFt @ JF
-        A = JtJ + lama[:, None, None] * (eye + torch.diag_embed(torch.diagonal(JtJ, dim1=-2, dim2=-1)))
-        dq = -torch.linalg.solve(A, (JFt @ ra[:, :, None])[:, :, 0])
-        big = dq.abs().amax(-1, keepdim=True)
-        dq = dq * torch.clamp(max_step / big.clamp_min(1e-300), max=1.0)
-        q_new = qa + dq
-        if clamp:
-            q_new = torch.clamp(q_new, lo, hi)
-        if fused:
-            r_new, JF_new = arm.extended_residual_and_jacobian(q_new, q0a, x[idx], z[idx])
-        else:
-            r_new = residual(q_new, q0a, idx)
-        res_new = torch.linalg.vector_norm(r_new, dim=-1)
-        better = (res_new < resa) & torch.isfinite(res_new)
-        q[idx] = torch.where(better[:, None], q_new, qa)
-        r[idx] = torch.where(better[:, None], r_new, ra)
-        res[idx] = torch.where(better, res_new, resa)
-        if fused:
-            JF_all[idx] = torch.where(better[:, None, None], JF_new, JF)
-        lama = torch.where(better, (lama / 4).clamp_min(1e-15), lama * 8)
-        lam[idx] = lama
-        iters[idx] += 1
-        keep = (res[idx] > tol) & (lama < 1e12) & torch.isfinite(res[idx])
-        if clamp:
-            pinned = limit_flags(arm, q[idx])[1] & ~(res[idx] <= 0.5 * resa)
-            st = torch.where(pinned, stall[idx] + 1, torch.zeros_like(stall[idx]))
-            stall[idx] = st
-            keep = keep & (st < limit_patience)
-        idx = idx[keep]
+        keep = torch.empty(A, dtype=torch.bool, device=x.device)
+        for s in range(0, A, chunk):
+            sl = slice(s, s + chunk)
+            Jc = JF[sl] if staged else arm.extended_jacobian(qa[sl], q0a[sl])
+            Jt = Jc.transpose(-1, -2)
+            JtJ = Jt @ Jc
+            lam = lama[sl]
+            M = JtJ + lam[:, None, None] * (eye + torch.diag_embed(torch.diagonal(JtJ, dim1=-2, dim2=-1)))
+            dq = -torch.linalg.solve(M, (Jt @ ra[sl, :, None])[:, :, 0])
+            big = dq.abs().amax(-1, keepdim=True)
+            dq = dq * torch.clamp(max_step / big.clamp_min(1e-300), max=1.0)
+            q_new = qa[sl] + dq
+            if clamp:
+                q_new = torch.clamp(q_new, lo, hi)
+            r_new, jac = evaluate(q_new, q0a[sl], xa[sl], za[sl])
+            res_new = torch.linalg.vector_norm(r_new, dim=-1)
+            res_old = resa[sl]
+            better = (res_new < res_old) & torch.isfinite(res_new)
+            res_c = torch.where(better, res_new, res_old)
+            qa[sl] = torch.where(better[:, None], q_new, qa[sl])
+            ra[sl] = torch.where(better[:, None], r_new, ra[sl])
+            lam = torch.where(better, (lam / 4).clamp_min(1e-15), lam * 8)
+            lama[sl] = lam
+            itera[sl] += 1
+            kc = (res_c > tol) & (lam < 1e12) & torch.isfinite(res_c)
+            if clamp:
+                pinned = limit_flags(arm, qa[sl])[1] & ~(res_c <= 0.5 * res_old)
+                st = torch.where(pinned, stall[sl] + 1, torch.zeros_like(stall[sl]))
+                stall[sl] = st
+                kc = kc & (st < limit_patience)
+            resa[sl] = res_c
+            keep[sl] = kc
+            if staged:  # J_F at the accepted iterates that go on; a rejected row keeps its J_F
+                go = better & kc
+                if bool(go.all()):
+                    JF[sl] = jac()
+                elif bool(go.any()):
+                    need = torch.nonzero(go).flatten()
+                    JF[s + need] = jac(need)
+        if not bool(keep.all()):
+            done = torch.nonzero(~keep).flatten()
+            q[ids[done]], res[ids[done]], iters[ids[done]] = qa[done], resa[done], itera[done]
+            kept = torch.nonzero(keep).flatten()
+            ids, qa, q0a, xa, za, ra, resa, lama, stall, itera = (
+                t[kept] for t in (ids, qa, q0a, xa, za, ra, resa, lama, stall, itera))
+            if staged:
+                JF = JF[kept]
+    q[ids], res[ids], iters[ids] = qa, resa, itera
     q, res, iters = q.reshape(*batch, n), res.reshape(batch), iters.reshape(batch)
     within, at = limit_flags(arm, q)
     converged = (res <= tol) & within
