@@ -364,6 +364,14 @@ def _cross(a: torch.Tensor, b: torch.Tensor, out: Optional[torch.Tensor] = None)
     return out
 
 
+def _dot(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+    """Dot product over a last dim of size 3 (broadcasting), as three products and two sums
+    (a reduction over a dimension of 3 is measured 3x slower). Returns: (...)."""
+    a0, a1, a2 = a.unbind(-1)
+    b0, b1, b2 = b.unbind(-1)
+    return a0 * b0 + a1 * b1 + a2 * b2
+
+
 def _frame_with_z(a: Sequence[float]) -> torch.Tensor:
     """A rotation (float64) whose third column is the unit vector a; the identity for a = e_z."""
     a = torch.tensor(a, dtype=torch.float64)
@@ -827,11 +835,11 @@ class SerialChain(Kinematics):
         N, fac = self._null(J, padded)
         gphi = self.criterion_grad(q, q0)
         g = (N * gphi[..., :, None]).sum(-2)  # (..., r)
-        return p_tip, R, g, (z, Jv, R, N, g, gphi) + fac
+        return p_tip, R, g, (z, Jv, J, R, N, g, gphi) + fac
 
     def _jacobian_stage(self, parts) -> torch.Tensor:
         """J_F (..., n, n) from the tensors of _stage. See extended_jacobian."""
-        z, Jv, R, N, g, gphi, LU, piv = parts
+        z, Jv, J, R, N, g, gphi, LU, piv = parts
         n, m = self.n, self.m
         a = self._const(z.dtype, z.device)["a"]
         if self.r == 1:
@@ -841,7 +849,7 @@ class SerialChain(Kinematics):
             mu = torch.linalg.lu_solve(LU, piv, eye)[..., :m, :].transpose(-1, -2)  # (..., n, m)
             lam = (mu * gphi[..., :, None]).sum(-2)  # J_P^-T gphi_P
             M = -N * lam[..., None, :] + g[..., None] * mu
-            dg = self._contract_hessian(M[..., None, :], z, Jv) + N.transpose(-1, -2) * a
+            dg = self._contract_hessian(M, z, Jv) + N.transpose(-1, -2) * a
             singular = ~torch.isfinite(dg).all(-1).all(-1)
             if bool(singular.any()):  # rank J < m exactly (e.g. a stretched arm): the slow exact path
                 dg = dg.clone()
@@ -857,11 +865,12 @@ class SerialChain(Kinematics):
             up, low = self._masks(z.dtype, z.device)
             G = (_cross(lam_v, z) @ Jv.transpose(-1, -2)) * up + (u @ z.transpose(-1, -2)) * low
             dg = N.transpose(-1, -2) * a - N.transpose(-1, -2) @ G
-        if self.task == "position":
-            top = Jv.transpose(-1, -2)
-        else:
-            top = torch.cat([Jv.transpose(-1, -2), R.transpose(-1, -2) @ z.transpose(-1, -2)], dim=-2)
-        return torch.cat([top, dg], dim=-2)
+        JF = torch.empty(*Jv.shape[:-2], n, n, dtype=Jv.dtype, device=Jv.device)
+        JF[..., :3, :] = J[..., :3, :]
+        if self.task == "pose":
+            JF[..., 3:6, :] = R.transpose(-1, -2) @ J[..., 3:6, :]
+        JF[..., m:, :] = dg
+        return JF
 
     def _dg_cofactor_by_minors(self, z: torch.Tensor, Jv: torch.Tensor, gphi: torch.Tensor) -> torch.Tensor:
         """dg/dq for r = 1 where N = 0 (rank J < m): sum_i gphi_i dN_i/dq_k with d det(A)/dq_k =
@@ -900,20 +909,18 @@ class SerialChain(Kinematics):
         return self._cache[key]
 
     def _contract_hessian(self, M: torch.Tensor, z: torch.Tensor, Jv: torch.Tensor) -> torch.Tensor:
-        """T[c, k] = sum_i M[i, c] . dJ[:, i]/dq_k without forming dJ/dq. M: (..., n, C, m). Returns: (..., C, n).
+        """T[k] = sum_i M_i . dJ[:, i]/dq_k without forming dJ/dq. M: (..., n, m). Returns: (..., 1, n).
 
         dJ_v[:, i]/dq_k = z_i x Jv_k (i <= k), z_k x Jv_i (i > k); dJ_w[:, i]/dq_k = z_k x z_i (k < i), so
-        T[c, k] = Jv_k . sum_{i<=k} (Mv_i x z_i) + z_k . sum_{i>k} (Jv_i x Mv_i + z_i x Mw_i).
+        T[k] = Jv_k . sum_{i<=k} (Mv_i x z_i) + z_k . sum_{i>k} (Jv_i x Mv_i + z_i x Mw_i).
         """
-        zc, Jc = z[..., :, None, :], Jv[..., :, None, :]  # (..., n, 1, 3)
         Mv = M[..., :3]
-        pre = torch.cumsum(_cross(Mv, zc), dim=-3)
-        u = _cross(Jc, Mv)
+        pre = torch.cumsum(_cross(Mv, z), dim=-2)
+        u = _cross(Jv, Mv)
         if self.task == "pose":
-            u = u + _cross(zc, M[..., 3:])
-        suf = u.sum(-3, keepdim=True) - torch.cumsum(u, dim=-3)  # sum over i > k
-        T = (Jc * pre).sum(-1) + (zc * suf).sum(-1)  # (..., n, C)
-        return T.transpose(-1, -2)
+            u = u + _cross(z, M[..., 3:])
+        suf = u.sum(-2, keepdim=True) - torch.cumsum(u, dim=-2)  # sum over i > k
+        return (_dot(Jv, pre) + _dot(z, suf))[..., None, :]
 
 
 def choose_primary_joints(chain: SerialChain, home: Optional[Sequence[float]] = None, spread: float = 0.6,
