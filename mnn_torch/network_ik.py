@@ -317,7 +317,7 @@ def query(
             # Out-of-reach targets are solved at their nearest point: the
             # closest the arm can get, still reported unreachable.
             sol = solve_extended(arm, near, q, q0=q0s, z=zs, tol=tol, max_iter=max_iter)
-            q, its, conv, res = sol.q, sol.iterations, sol.converged, sol.residual
+            q, its, conv, res, F = sol.q, sol.iterations, sol.converged, sol.residual, sol.F
             retry = ~conv if fallback else torch.zeros_like(conv)
             if bool(retry.any()):
                 idx = torch.nonzero(retry)[:, 0]
@@ -331,6 +331,8 @@ def query(
                 conv[idx] = cold.converged | conv[idx]
                 res = res.clone()
                 res[idx] = torch.where(take, cold.residual, res[idx])
+                F = F.clone()
+                F[idx] = torch.where(take[:, None], cold.F, F[idx])
                 fb_out[s + idx] = take
             q_out[sl] = q
             it_out[sl] = its
@@ -341,8 +343,11 @@ def query(
                 zero = solve_extended(arm, xs[failed], q0s[failed], q0=q0s[failed], z=torch.zeros_like(zs[failed]), tol=tol, max_iter=max_iter)
                 st_out[s + failed] = torch.where(zero.converged, STATUS.index("z_not_attained"), STATUS.index("not_converged"))
         st_out[sl] = torch.where(inside, st_out[sl], STATUS.index("unreachable"))
-        # (task error: position, then for pose log(R_d^T R); then g - z)
-        F = arm.extended_residual(q, q0s, xs, zs)
+        # (task error: position, then for pose log(R_d^T R); then g - z) at the reported q: with
+        # refine on a spatial arm the solver's own (it solved for x itself); a planar target
+        # outside the annulus was solved at its nearest point, so its residual is taken against x
+        if not refine or planar:
+            F = arm.extended_residual(q, q0s, xs, zs)
         F = torch.where(torch.isfinite(F), F, torch.full_like(F, math.inf))
         if not planar:
             near = arm.fk(q)

@@ -26,6 +26,7 @@ experiments.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Optional
 
 import torch
 
@@ -52,7 +53,9 @@ class NewtonResult:
     converged: (...) bool, residual <= tol and q within the joint limits;
     within_limits: (...) bool, every joint of q inside [lower, upper];
     at_limit: (...) bool, some joint of q on a limit (within 1e-9 rad): where
-        not converged, the solution lies beyond that limit (or the start did).
+        not converged, the solution lies beyond that limit (or the start did);
+    F: (..., n) the extended residual vector at q (task error, g - z), whose
+        norm is ``residual``.
     """
 
     q: torch.Tensor
@@ -61,6 +64,7 @@ class NewtonResult:
     converged: torch.Tensor
     within_limits: torch.Tensor
     at_limit: torch.Tensor
+    F: Optional[torch.Tensor] = None
 
 
 def _targets(arm: Kinematics, x: torch.Tensor, z: torch.Tensor | None) -> tuple[torch.Tensor, torch.Tensor]:
@@ -230,17 +234,18 @@ def solve_extended(
                     JF[s + need] = jac(need)
         if not bool(keep.all()):
             done = torch.nonzero(~keep).flatten()
-            q[ids[done]], res[ids[done]], iters[ids[done]] = qa[done], resa[done], itera[done]
+            q[ids[done]], r[ids[done]], res[ids[done]], iters[ids[done]] = qa[done], ra[done], resa[done], itera[done]
             kept = torch.nonzero(keep).flatten()
             ids, qa, q0a, xa, za, ra, resa, lama, stall, itera = (
                 t[kept] for t in (ids, qa, q0a, xa, za, ra, resa, lama, stall, itera))
             if staged:
                 JF = JF[kept]
-    q[ids], res[ids], iters[ids] = qa, resa, itera
+    q[ids], r[ids], res[ids], iters[ids] = qa, ra, resa, itera
     q, res, iters = q.reshape(*batch, n), res.reshape(batch), iters.reshape(batch)
     within, at = limit_flags(arm, q)
     converged = (res <= tol) & within
-    return NewtonResult(q=q, residual=res, iterations=iters, converged=converged, within_limits=within, at_limit=at)
+    return NewtonResult(q=q, residual=res, iterations=iters, converged=converged, within_limits=within, at_limit=at,
+                        F=r.reshape(*batch, n))
 
 
 @dataclass
