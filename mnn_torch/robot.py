@@ -44,8 +44,10 @@ Conventions.
   (which PlanarArm keeps). It is computed without n determinants: with s the
   joint left out by partial pivoting of J^T (so J_P is nonsingular wherever
   rank J = m) and P the others, N = N_s [-J_P^-1 J_s ; 1] (rows in joint
-  order), which is the same vector; B, N_s and every later solve with J_P
-  come from that one LU (see SerialChain._cofactor).
+  order), which is the same vector. The square C = [J^T, e_s] has the LU of
+  J^T with the last column e_n: N / N_s is the last row of C^-1 (one solve),
+  N_s = +-det U, and J_P^-1 (the first m rows of C^-1), which dg/dq needs,
+  comes from the same LU (see SerialChain._cofactor).
   Measured on 200k uniform Panda postures: max |N_i / N_s| = 2.97, so J_P is
   within a factor 3 of the best choice (the largest cofactor).
 - Null space, r > 1: Baillieul's N = [-J_a^-1 J_b ; I_r] for m fixed primary
@@ -64,6 +66,13 @@ Conventions.
   is 0, N = 0 is returned and those rows of dg/dq take a slow exact path
   (multilinearity of det, no inverse). Baillieul's basis (r > 1) is
   undefined where J_a is singular (non-finite there), as its formula says.
+- Speed (issue 13): :meth:`SerialChain.extended_residual_staged` splits a
+  Newton evaluation in two: the residual (one forward pass, J, the LU, g)
+  and, on request and for chosen rows only, J_F from the same tensors, so a
+  solver forms J_F only where it goes on iterating. Without autograd the
+  hot loops write into preallocated tensors (forward pass, cross products,
+  J_F) and the LU input is built column-major; under autograd the same
+  arithmetic runs through torch.stack / torch.cat.
 """
 
 from __future__ import annotations

@@ -13,7 +13,9 @@ Any :class:`~mnn_torch.kinematics.Kinematics` works (paper.md section 5): the
 residual is ``arm.extended_residual(q, q0, x, z)`` (n values: the task error,
 for a pose (p - p_d, log(R_d^T R)), then g - z) and the Newton matrix
 ``arm.extended_jacobian`` (for the planar arm ``extended_residual`` is
-``extended(q, q0) - (x, z)``, one suffix-sum pass).
+``extended(q, q0) - (x, z)``, one suffix-sum pass); an arm with
+``extended_residual_staged`` (SerialChain) gives both from one forward pass,
+J_F only for the rows that need it.
 Joint limits are enforced by projection: every iterate is clamped into
 [lower, upper], so a target whose solution lies beyond a limit stalls on the
 limit and is reported not converged (``NewtonResult.at_limit`` says which).
