@@ -364,8 +364,9 @@ def _cross(a: torch.Tensor, b: torch.Tensor, out: Optional[torch.Tensor] = None)
     b0, b1, b2 = b.unbind(-1)
     if (a.requires_grad or b.requires_grad) and torch.is_grad_enabled():
         return torch.stack([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0], dim=-1)
-    if out is None:
-        out = torch.empty(torch.broadcast_shapes(a.shape, b.shape), dtype=torch.result_type(a, b), device=a.device)
+    if out is None:  # (torch.broadcast_shapes costs about 0.1 ms of Python: only where the shapes differ)
+        shape = a.shape if a.shape == b.shape else torch.broadcast_shapes(a.shape, b.shape)
+        out = torch.empty(shape, dtype=torch.result_type(a, b), device=a.device)
     o0, o1, o2 = out.unbind(-1)
     torch.sub(torch.mul(a1, b2, out=o0), a2 * b1, out=o0)
     torch.sub(torch.mul(a2, b0, out=o1), a0 * b2, out=o1)

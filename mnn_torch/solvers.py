@@ -77,7 +77,8 @@ def _targets(arm: Kinematics, x: torch.Tensor, z: torch.Tensor | None) -> tuple[
     if z.shape[-1] != arm.r:
         raise ValueError(f"z must have shape (..., {arm.r}) for this arm, got {tuple(z.shape)}")
     z = z.to(x)
-    batch = torch.broadcast_shapes(x.shape[:-1], z.shape[:-1])
+    # (torch.broadcast_shapes imports torch._refs on first use, 0.7 s: only where the shapes differ)
+    batch = x.shape[:-1] if x.shape[:-1] == z.shape[:-1] else torch.broadcast_shapes(x.shape[:-1], z.shape[:-1])
     return x.expand(*batch, x.shape[-1]), z.expand(*batch, arm.r)
 
 
