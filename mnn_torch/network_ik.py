@@ -259,7 +259,8 @@ def query(
             :func:`default_home` (spatial: the centre of the joint ranges;
             use :class:`NetworkIK` to get the checkpoint's).
         refine: warm-start :func:`solve_extended` (float64) from the network's
-            q and solve F(q; q0) = (x, z) to ``tol``.
+            q and solve F(q; q0) = (x, z) to ``tol`` (plain Newton steps,
+            ``newton=True``; the cold retry uses the damped default).
         tol: convergence threshold on |F(q; q0) - (x, z)| for ``refine``.
         chunk: targets per Newton batch (bounds the working memory; the
             result is the same for every chunk size).
@@ -316,7 +317,9 @@ def query(
         if refine:
             # Out-of-reach targets are solved at their nearest point: the
             # closest the arm can get, still reported unreachable.
-            sol = solve_extended(arm, near, q, q0=q0s, z=zs, tol=tol, max_iter=max_iter)
+            # From the network's answer the damping is negligible: plain Newton steps (the damped
+            # ones after a rejected step), one square LU per step instead of J_F^T J_F.
+            sol = solve_extended(arm, near, q, q0=q0s, z=zs, tol=tol, max_iter=max_iter, newton=True)
             q, its, conv, res, F = sol.q, sol.iterations, sol.converged, sol.residual, sol.F
             retry = ~conv if fallback else torch.zeros_like(conv)
             if bool(retry.any()):

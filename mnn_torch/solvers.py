@@ -89,6 +89,15 @@ def _targets(arm: Kinematics, x: torch.Tensor, z: torch.Tensor | None) -> tuple[
 CHUNK = 8192
 
 
+def _damped_step(J: torch.Tensor, r: torch.Tensor, lam: torch.Tensor, eye: torch.Tensor) -> torch.Tensor:
+    """The Levenberg-Marquardt step -(J^T J + lam (I + diag J^T J))^-1 J^T r. J: (R, n, n), r: (R, n),
+    lam: (R,). Returns: (R, n)."""
+    Jt = J.transpose(-1, -2)
+    JtJ = Jt @ J
+    M = JtJ + lam[:, None, None] * (eye + torch.diag_embed(torch.diagonal(JtJ, dim1=-2, dim2=-1)))
+    return -torch.linalg.solve(M, (Jt @ r[:, :, None])[:, :, 0])
+
+
 def limit_flags(arm: Kinematics, q: torch.Tensor, eps: float = 1e-9) -> tuple[torch.Tensor, torch.Tensor]:
     """(within_limits, at_limit) of q (..., n): every joint in [lower, upper];
     some joint within ``eps`` of a finite limit. Each (...) bool."""
@@ -112,6 +121,7 @@ def solve_extended(
     enforce_limits: bool = True,
     limit_patience: int = 8,
     chunk: int = CHUNK,
+    newton: bool = False,
 ) -> NewtonResult:
     """Solve F(q; q0) = (x, z) for a batch of targets.
 
@@ -145,6 +155,11 @@ def solve_extended(
         enforce_limits: clamp iterates into the joint limits (else a solution
             beyond a limit converges and is only flagged ``within_limits=False``).
         chunk: rows per block of work (memory and cache; not the result).
+        newton: take plain Newton steps dq = -J_F^-1 r (one LU of the square
+            J_F, no J_F^T J_F) while they reduce the residual; a row whose
+            Newton step is rejected (or singular) goes on with the damped
+            steps above. Off by default (the datasets are built with the
+            damped steps); ``network_ik.query(refine=True)`` turns it on.
     Returns:
         :class:`NewtonResult` with per-target q, residual, iterations, converged,
         within_limits, at_limit.
@@ -189,6 +204,7 @@ def solve_extended(
     ids = torch.nonzero(unfinished(res)).flatten()
     qa, q0a, xa, za, ra, resa = q[ids], q0[ids], x[ids], z[ids], r[ids], res[ids]
     lama = torch.full(ids.shape, float(damping), dtype=x.dtype, device=x.device)
+    lm = torch.full(ids.shape, not newton, dtype=torch.bool, device=x.device)  # rows on damped steps
     stall = torch.zeros(ids.shape, dtype=torch.long, device=x.device)
     itera = torch.zeros(ids.shape, dtype=torch.long, device=x.device)
     JF = torch.cat(JF_parts) if staged else None
@@ -200,11 +216,16 @@ def solve_extended(
         for s in range(0, A, chunk):
             sl = slice(s, s + chunk)
             Jc = JF[sl] if staged else arm.extended_jacobian(qa[sl], q0a[sl])
-            Jt = Jc.transpose(-1, -2)
-            JtJ = Jt @ Jc
             lam = lama[sl]
-            M = JtJ + lam[:, None, None] * (eye + torch.diag_embed(torch.diagonal(JtJ, dim1=-2, dim2=-1)))
-            dq = -torch.linalg.solve(M, (Jt @ ra[sl, :, None])[:, :, 0])
+            if newton:
+                dq, info = torch.linalg.solve_ex(Jc, -ra[sl])
+                damped = lm[sl] | (info != 0) | ~torch.isfinite(dq).all(-1)
+                lm[sl] = damped
+                if bool(damped.any()):
+                    rows = torch.nonzero(damped).flatten()
+                    dq[rows] = _damped_step(Jc[rows], ra[sl][rows], lam[rows], eye)
+            else:
+                dq = _damped_step(Jc, ra[sl], lam, eye)
             big = dq.abs().amax(-1, keepdim=True)
             dq = dq * torch.clamp(max_step / big.clamp_min(1e-300), max=1.0)
             q_new = qa[sl] + dq
@@ -219,6 +240,8 @@ def solve_extended(
             ra[sl] = torch.where(better[:, None], r_new, ra[sl])
             lam = torch.where(better, (lam / 4).clamp_min(1e-15), lam * 8)
             lama[sl] = lam
+            if newton:
+                lm[sl] = lm[sl] | ~better
             itera[sl] += 1
             kc = (res_c > tol) & (lam < 1e12) & torch.isfinite(res_c)
             if clamp:
@@ -239,8 +262,8 @@ def solve_extended(
             done = torch.nonzero(~keep).flatten()
             q[ids[done]], r[ids[done]], res[ids[done]], iters[ids[done]] = qa[done], ra[done], resa[done], itera[done]
             kept = torch.nonzero(keep).flatten()
-            ids, qa, q0a, xa, za, ra, resa, lama, stall, itera = (
-                t[kept] for t in (ids, qa, q0a, xa, za, ra, resa, lama, stall, itera))
+            ids, qa, q0a, xa, za, ra, resa, lama, lm, stall, itera = (
+                t[kept] for t in (ids, qa, q0a, xa, za, ra, resa, lama, lm, stall, itera))
             if staged:
                 JF = JF[kept]
     q[ids], r[ids], res[ids], iters[ids] = qa, ra, resa, itera

@@ -10,6 +10,8 @@
   extended_jacobian at those rows; the residual equals the separate calls.
 - The cofactor path (one LU of [J^T, e_s], lu_solve) against explicit
   determinants and autograd J_F on random and near-singular Panda postures.
+- ``newton=True`` (plain Newton steps, damped after a rejection; used by
+  network_ik.query's refinement): the same solutions as the damped default.
 """
 
 import math
@@ -183,3 +185,28 @@ def test_cofactor_path_equals_explicit_determinants_and_autograd_near_singularit
     ])
     scale = 1.0 + ref.abs().amax((-1, -2))
     assert float(((JF - ref).abs().amax((-1, -2)) / scale).max()) < 1e-12
+
+
+@pytest.mark.parametrize("task,noise", [("pose", 0.01), ("pose", 0.3), ("position", 0.1)])
+def test_newton_steps_find_the_same_solutions_as_the_damped_steps(task, noise):
+    chain, x, q_init, q0, z = _panda_targets(task, 300, seed=7, noise=noise)
+    lm = solve_extended(chain, x, q_init, q0=q0, z=z)
+    nt = solve_extended(chain, x, q_init, q0=q0, z=z, newton=True)
+    assert torch.equal(nt.converged, lm.converged) and float(lm.converged.double().mean()) > 0.5
+    c = lm.converged
+    assert (nt.q - lm.q)[c].abs().max() < 1e-8  # two points of the same 1e-10 residual ball
+    assert float(nt.residual[c].max()) <= 1e-10
+    assert (nt.iterations[c] - lm.iterations[c]).abs().max() <= 1
+
+
+def test_newton_steps_fall_back_to_damped_steps_at_a_singular_start():
+    # q = (0.5, 0, 0) is a stretched planar arm: J_F is singular, the Newton step is not
+    # finite (or rejected), and the damped steps take over as in the default solver.
+    arm = PlanarArm([2.0, 1.0, 0.5])
+    x = torch.tensor([[2.0, 1.0], [1.0, 2.0]], dtype=F64)
+    q_init = torch.tensor([[0.5, 0.0, 0.0], [0.5, math.pi, 0.0]], dtype=F64)
+    lm = solve_extended(arm, x, q_init)
+    nt = solve_extended(arm, x, q_init, newton=True)
+    assert torch.isfinite(nt.q).all() and torch.equal(nt.converged, lm.converged)
+    assert bool(nt.converged.all())
+    assert (arm.extended_residual(nt.q, q_init, x, torch.zeros(2, 1, dtype=F64)).norm(dim=-1) <= 1e-10).all()
