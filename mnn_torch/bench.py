@@ -44,8 +44,9 @@ result):
   drawn from the preset's region (position uniform in the box, orientation
   uniform in the 30 degree axis-angle ball), z = 0, q0 = home. Exact
   redundancy-resolved solves: the network's q refined by Newton to 1e-10
-  (:func:`mnn_torch.network_ik.query`, ``refine=True``; the cold retry from home
-  included) against the same batched Newton cold from home:
+  (:func:`mnn_torch.network_ik.query`, ``refine=True``: plain Newton steps,
+  damped after a rejection; the cold retry from home included) against the
+  batched damped Newton (:func:`solve_extended`'s default) cold from home:
   ``spatial_hybrid_solves_per_s``, ``spatial_cold_solves_per_s``, their
   ratio, iteration medians and success fractions (converged to 1e-10 inside
   the joint limits; targets whose solution lies beyond a limit fail both).

@@ -120,7 +120,7 @@ def solve_extended(
     damping: float = 1e-9,
     enforce_limits: bool = True,
     limit_patience: int = 8,
-    chunk: int = CHUNK,
+    chunk: Optional[int] = None,
     newton: bool = False,
 ) -> NewtonResult:
     """Solve F(q; q0) = (x, z) for a batch of targets.
@@ -154,7 +154,8 @@ def solve_extended(
         tol: residual norm for convergence (1e-10 suits float64).
         enforce_limits: clamp iterates into the joint limits (else a solution
             beyond a limit converges and is only flagged ``within_limits=False``).
-        chunk: rows per block of work (memory and cache; not the result).
+        chunk: rows per block of work (memory and cache; not the result);
+            default :data:`CHUNK` on the CPU, the whole batch on a GPU.
         newton: take plain Newton steps dq = -J_F^-1 r (one LU of the square
             J_F, no J_F^T J_F) while they reduce the residual; a row whose
             Newton step is rejected (or singular) goes on with the damped
@@ -164,7 +165,7 @@ def solve_extended(
         :class:`NewtonResult` with per-target q, residual, iterations, converged,
         within_limits, at_limit.
     """
-    if isinstance(chunk, bool) or not isinstance(chunk, int) or chunk < 1:
+    if chunk is not None and (isinstance(chunk, bool) or not isinstance(chunk, int) or chunk < 1):
         raise ValueError(f"chunk must be a positive int, got {chunk!r}")
     x, z = _targets(arm, x, z)
     batch = x.shape[:-1]
@@ -187,6 +188,8 @@ def solve_extended(
         return (res > tol) & torch.isfinite(res)
 
     B = q.shape[0]
+    if chunk is None:
+        chunk = CHUNK if x.device.type == "cpu" else max(B, 1)
     eye = torch.eye(n, dtype=x.dtype, device=x.device)
     r = torch.empty(B, n, dtype=x.dtype, device=x.device)
     res = torch.empty(B, dtype=x.dtype, device=x.device)
