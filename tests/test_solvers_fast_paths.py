@@ -210,3 +210,30 @@ def test_newton_steps_fall_back_to_damped_steps_at_a_singular_start():
     assert torch.isfinite(nt.q).all() and torch.equal(nt.converged, lm.converged)
     assert bool(nt.converged.all())
     assert (arm.extended_residual(nt.q, q_init, x, torch.zeros(2, 1, dtype=F64)).norm(dim=-1) <= 1e-10).all()
+
+
+class _Oracle(torch.nn.Module):
+    """Stands in for a network: fixed joint angles (B, n) for a batch of length-1 sequences."""
+
+    def __init__(self, q):
+        super().__init__()
+        self.register_buffer("q", q)
+
+    def forward(self, u, state=None):
+        return self.q[:, None, :], ()
+
+
+def test_refined_query_reports_the_residual_at_the_q_it_returns():
+    # The refinement reports the solver's own residual vector (NewtonResult.F, with the cold
+    # retry's where it was taken) instead of evaluating it again: it must be the residual at q.
+    from mnn_torch.network_ik import query
+
+    chain, x, q_init, q0, z = _panda_targets("pose", 120, seed=8, noise=0.02)
+    q_init[:5] = torch.tensor(PANDA_HOME, dtype=F64) + 1.5  # far starts: some take the cold retry
+    out = query(_Oracle(q_init), chain, x, z=z, q0=q0, refine=True, static="first_step")
+    F = chain.extended_residual(out.q, q0, x, z)
+    assert float(out.reachable.double().mean()) > 0.5 and bool(out.fallback.any())
+    assert (out.residual - F.norm(dim=-1)).abs().max() < 1e-15
+    assert (out.position_error - F[:, :3].norm(dim=-1)).abs().max() < 1e-15
+    assert (out.z_error - F[:, 6:].abs().amax(-1)).abs().max() < 1e-15
+    assert bool((out.residual[out.reachable] <= 1e-10).all())
