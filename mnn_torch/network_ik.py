@@ -342,9 +342,14 @@ def query(
             ok = inside & conv
             failed = torch.nonzero(inside & ~conv)[:, 0]
             if len(failed):
-                # does the position solve with z = 0? then only z is out of reach
-                zero = solve_extended(arm, xs[failed], q0s[failed], q0=q0s[failed], z=torch.zeros_like(zs[failed]), tol=tol, max_iter=max_iter)
-                st_out[s + failed] = torch.where(zero.converged, STATUS.index("z_not_attained"), STATUS.index("not_converged"))
+                # does the position solve with z = 0? then only z is out of reach. Where z is 0
+                # already and the cold retry ran, that retry was this very solve (same start q0,
+                # same x, z = 0) and did not converge: not_converged without solving it again.
+                st_out[s + failed] = STATUS.index("not_converged")
+                ask = failed[(zs[failed] != 0).any(-1)] if fallback else failed
+                if len(ask):
+                    zero = solve_extended(arm, xs[ask], q0s[ask], q0=q0s[ask], z=torch.zeros_like(zs[ask]), tol=tol, max_iter=max_iter)
+                    st_out[s + ask] = torch.where(zero.converged, STATUS.index("z_not_attained"), STATUS.index("not_converged"))
         st_out[sl] = torch.where(inside, st_out[sl], STATUS.index("unreachable"))
         # (task error: position, then for pose log(R_d^T R); then g - z) at the reported q: with
         # refine on a spatial arm the solver's own (it solved for x itself); a planar target

@@ -191,6 +191,38 @@ def test_target_beyond_a_joint_limit_is_not_converged_and_stays_inside_finite():
     assert torch.isfinite(sol.q).all() and torch.isfinite(sol.residual).all()
 
 
+def test_query_status_of_a_target_beyond_a_limit_is_the_explicit_z_zero_check(monkeypatch):
+    """With z = 0 the query skips its z = 0 re-solve (the cold retry was that solve): the
+    statuses equal those of the explicit check, and one solve fewer runs."""
+    import mnn_torch.network_ik as nik
+
+    narrow = _NarrowChain(panda_urdf_path(), "panda_link8", task="position")
+    home = torch.tensor(HOME, dtype=F64)
+    q_far, q_near = home.clone(), home.clone()
+    q_far[0], q_near[0] = 0.5, 0.01  # beyond joint 1's 0.02 limit, and inside it
+    x = narrow.fk(torch.stack([q_far, q_near, q_far]))
+    z = torch.tensor([[0.0] * 4, [0.0] * 4, [0.05, 0.0, 0.0, 0.0]], dtype=F64)
+
+    class Echo(torch.nn.Module):  # a "network" answering home for every target
+        def forward(self, u):
+            return home.expand(*u.shape[:-1], 7), ()
+
+    solves = []
+    real = nik.solve_extended
+    monkeypatch.setattr(nik, "solve_extended", lambda *a, **k: solves.append(a[1].shape[0]) or real(*a, **k))
+    res = nik.query(Echo(), narrow, x, z=z, q0=home, refine=True)
+    want = []
+    for i in range(3):
+        if bool(res.reachable[i]):
+            want.append("reachable")
+            continue
+        zero = real(narrow, x[i:i + 1], home, q0=home, z=torch.zeros(1, 4, dtype=F64))
+        want.append("z_not_attained" if bool(zero.converged[0]) else "not_converged")
+    assert [nik.STATUS[int(v)] for v in res.status] == want
+    assert want[0] == "not_converged" and want[1] == "reachable"
+    assert solves == [3, 2, 1]  # the refinement, the cold retry of both failures, the z = 0 check of the z != 0 one
+
+
 def test_quaternion_conversions_match_scipy():
     rng = np.random.default_rng(0)
     R = Rotation.random(50, random_state=1)
