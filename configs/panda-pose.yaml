@@ -38,8 +38,8 @@ model:
   init_range: null
 train:
   # Minibatch Adam with a cosine learning rate that reaches lr_end when the
-  # time budget ends: 10x more accurate than the paper's full-batch Goldstein
-  # rule at the same budget (README, "Your own robot"); the Goldstein trainer
+  # time budget ends: 43x more accurate (position) than the paper's full-batch Goldstein
+  # rule on the same net and budget (README, "Spatial arms"); the Goldstein trainer
   # stays available (--set train.optimizer=goldstein --set train.batch_points=null).
   optimizer: adam
   lr: 0.006
