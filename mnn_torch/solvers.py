@@ -122,6 +122,7 @@ def solve_extended(
     limit_patience: int = 8,
     chunk: Optional[int] = None,
     newton: bool = False,
+    stall_patience: Optional[int] = None,
 ) -> NewtonResult:
     """Solve F(q; q0) = (x, z) for a batch of targets.
 
@@ -136,6 +137,12 @@ def solve_extended(
     A target pinned on a limit whose residual has not halved for
     ``limit_patience`` successive iterations is given up (its solution lies
     beyond the limit): this keeps such rows from running to ``max_iter``.
+    With ``stall_patience`` a row anywhere is given up after that many
+    successive accepted steps that did not halve its residual (rejected steps,
+    which only grow the damping, and steps clipped to ``max_step``, a row still
+    travelling towards its target from far away, do not count): Newton converges
+    quadratically near a regular solution, so such a row is creeping towards a
+    target it cannot reach (a singular or out-of-reach one).
 
     Cost: only the rows still iterating are carried (solved rows drop out of
     the batch), each iteration runs over them in blocks of ``chunk`` rows
@@ -156,6 +163,7 @@ def solve_extended(
             beyond a limit converges and is only flagged ``within_limits=False``).
         chunk: rows per block of work (memory and cache; not the result);
             default :data:`CHUNK` on the CPU, the whole batch on a GPU.
+        stall_patience: see above; None (default) gives up only rows pinned on a limit.
         newton: take plain Newton steps dq = -J_F^-1 r (one LU of the square
             J_F, no J_F^T J_F) while they reduce the residual; a row whose
             Newton step is rejected (or singular) goes on with the damped
@@ -209,6 +217,7 @@ def solve_extended(
     lama = torch.full(ids.shape, float(damping), dtype=x.dtype, device=x.device)
     lm = torch.full(ids.shape, not newton, dtype=torch.bool, device=x.device)  # rows on damped steps
     stall = torch.zeros(ids.shape, dtype=torch.long, device=x.device)
+    creep = torch.zeros(ids.shape, dtype=torch.long, device=x.device) if stall_patience is not None else None
     itera = torch.zeros(ids.shape, dtype=torch.long, device=x.device)
     JF = torch.cat(JF_parts) if staged else None
     for _ in range(max_iter):
@@ -231,6 +240,7 @@ def solve_extended(
                 dq = _damped_step(Jc, ra[sl], lam, eye)
             big = dq.abs().amax(-1, keepdim=True)
             dq = dq * torch.clamp(max_step / big.clamp_min(1e-300), max=1.0)
+            clipped = big[:, 0] > max_step
             q_new = qa[sl] + dq
             if clamp:
                 q_new = torch.clamp(q_new, lo, hi)
@@ -252,6 +262,11 @@ def solve_extended(
                 st = torch.where(pinned, stall[sl] + 1, torch.zeros_like(stall[sl]))
                 stall[sl] = st
                 kc = kc & (st < limit_patience)
+            if creep is not None:
+                halved = res_c <= 0.5 * res_old
+                cr = torch.where(halved, torch.zeros_like(creep[sl]), creep[sl] + (better & ~halved & ~clipped).long())
+                creep[sl] = cr
+                kc = kc & (cr < stall_patience)
             resa[sl] = res_c
             keep[sl] = kc
             if staged:  # J_F at the accepted iterates that go on; a rejected row keeps its J_F
@@ -267,6 +282,8 @@ def solve_extended(
             kept = torch.nonzero(keep).flatten()
             ids, qa, q0a, xa, za, ra, resa, lama, lm, stall, itera = (
                 t[kept] for t in (ids, qa, q0a, xa, za, ra, resa, lama, lm, stall, itera))
+            if creep is not None:
+                creep = creep[kept]
             if staged:
                 JF = JF[kept]
     q[ids], r[ids], res[ids], iters[ids] = qa, ra, resa, itera

@@ -237,3 +237,22 @@ def test_refined_query_reports_the_residual_at_the_q_it_returns():
     assert (out.position_error - F[:, :3].norm(dim=-1)).abs().max() < 1e-15
     assert (out.z_error - F[:, 6:].abs().amax(-1)).abs().max() < 1e-15
     assert bool((out.residual[out.reachable] <= 1e-10).all())
+
+
+@pytest.mark.parametrize("newton,patience", [(True, 4), (False, 8)])
+def test_stall_patience_gives_up_creeping_rows_only(newton, patience):
+    # Targets with an exact solution (warm starts nearby) and targets out of reach (the
+    # positions pushed 0.6 m out): the rule must give up only rows that cannot converge, so
+    # the converged set and its solutions are those of the solve without it, while the
+    # unreachable rows stop well before max_iter (without it some creep on to the cap).
+    chain, x, q_init, q0, z = _panda_targets("pose", 200, seed=11, noise=0.05)
+    x = x.clone()
+    x[:40, :3] += 1.0 * x[:40, :3] / x[:40, :3].norm(dim=-1, keepdim=True)
+    ref = solve_extended(chain, x, q_init, q0=q0, z=z, newton=newton)
+    sol = solve_extended(chain, x, q_init, q0=q0, z=z, newton=newton, stall_patience=patience)
+    assert not bool(ref.converged[:40].any()) and float(ref.converged[40:].double().mean()) > 0.8
+    assert torch.equal(sol.converged, ref.converged)
+    c = ref.converged
+    assert torch.equal(sol.iterations[c], ref.iterations[c]) and torch.equal(sol.q[c], ref.q[c])
+    assert int(ref.iterations[~c].max()) == 100
+    assert int(sol.iterations[~c].max()) < 50
