@@ -110,11 +110,12 @@ NET_BLOCK = 65536
 
 #: ``solve_extended(stall_patience=...)`` of the refinement: from the network's
 #: answer (Newton steps) a row is given up after 4 accepted steps in a row that
-#: did not halve its residual, in the cold retry and the z = 0 check (damped
-#: steps from q0) after 8. Measured on 100k Panda pose targets (`mnn bench`'s):
-#: the converged rows converge in 2-5 iterations, the same converged set and
-#: solutions as without the rule, and the 1.4% that cannot be solved stop after
-#: at most 20-25 iterations instead of creeping on to max_iter.
+#: neither halved its residual nor were clipped to max_step, in the cold retry
+#: and the z = 0 check (damped steps from q0) after 8. Measured on 100k Panda
+#: pose targets (`mnn bench`'s): the converged rows converge in 2-5 iterations,
+#: the same statuses and solutions as without the rule, and the 1.4% that cannot
+#: be solved stop after at most 51 (cold retry 34) iterations instead of creeping
+#: on to max_iter: 57.9k -> 69.7k solves/s.
 REFINE_STALL = 4
 RETRY_STALL = 8
 
@@ -274,7 +275,8 @@ def query(
         tol: convergence threshold on |F(q; q0) - (x, z)| for ``refine``.
         chunk: targets per Newton batch (bounds the working memory; the
             result is the same for every chunk size).
-        max_iter: Newton iterations per target for ``refine``.
+        max_iter: Newton iterations per target for ``refine`` (a row that
+            stalls stops earlier: :data:`REFINE_STALL`, :data:`RETRY_STALL`).
         static: see :func:`static_map`.
         fallback: with ``refine``, retry the targets Newton could not solve
             from the network's q once more from q0 (a cold start), keeping
