@@ -214,11 +214,20 @@ class TrainConfig:
     lr_schedule: str = "constant"
     lr_end: float = 1.0e-5
     # Adam minibatch size in points (null = the full batch). An iteration is
-    # then one epoch: one pass over the training set in a random order (seeded
-    # by train.seed and the epoch, so a resumed run draws the same batches).
+    # then train.epochs_per_iteration epochs, each one pass over the training
+    # set in a random order (seeded by train.seed and the epoch, so a resumed
+    # run draws the same batches).
     # The mnn takes whole sequences (batch_points // data.sequence_length of
     # them, at least one); the mlp takes single points. With ranks, per rank.
     batch_points: Optional[int] = None
+    # Minibatch epochs per trainer iteration (with batch_points). The SSE on the
+    # whole training set, the metrics row, the best/patience bookkeeping and
+    # checkpoint_every count iterations; the full-set SSE costs as much as a
+    # quarter of an epoch of the Panda presets, so they take several epochs per
+    # iteration. The epochs are seeded in order (epoch e of iteration i draws
+    # the batches of epoch i * k + e), so k epochs per iteration with a constant
+    # rate train exactly as k iterations of one epoch.
+    epochs_per_iteration: int = 1
     # Gradient path: "autograd" or "adjoint" (the paper's double back-propagation).
     gradient: str = "autograd"
     # float64 makes runs reproducible to the last bit and lets SSE go low.
@@ -724,6 +733,10 @@ def validate(cfg: Config) -> None:
         _need(t.batch_points > 0, "train.batch_points", f"must be a positive count or null (full batch), got {t.batch_points}")
         _need(t.optimizer == "adam", "train.batch_points",
               f"minibatches are for train.optimizer adam; {t.optimizer} takes the full batch (null)")
+    _need(t.epochs_per_iteration > 0, "train.epochs_per_iteration", f"must be a positive count, got {t.epochs_per_iteration}")
+    if t.epochs_per_iteration > 1:
+        _need(t.batch_points is not None, "train.epochs_per_iteration",
+              "more than one epoch per iteration needs minibatches (train.batch_points)")
     if t.gradient == "adjoint":
         _need(m.activation in ("sigmoid", "tanh"), "train.gradient",
               f"adjoint supports the sigmoid and tanh activations, not {m.activation!r} (use autograd)")

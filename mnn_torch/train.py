@@ -4,7 +4,8 @@
 
 over all training sequences at once (padded, masked), with the Goldstein step
 (paper, default), L-BFGS or Adam; Adam also on minibatches
-(``train.batch_points``: an iteration is then one epoch) with a constant or
+(``train.batch_points``: an iteration is then
+``train.epochs_per_iteration`` epochs, default one) with a constant or
 cosine learning rate (``train.lr_schedule``). Writes into the run folder:
 
     metrics.csv    one row per iteration: iteration, sse, sset, eta, evals, wall_s,
@@ -330,8 +331,8 @@ class _Trainer:
         self.lr = lr
 
     def _step(self) -> None:
-        """One trainer iteration: one optimizer step on the full batch, or one
-        epoch of minibatch steps (``train.batch_points``)."""
+        """One trainer iteration: one optimizer step on the full batch, or
+        ``train.epochs_per_iteration`` epochs of minibatch steps (``train.batch_points``)."""
         t = self.cfg.train
         if t.optimizer != "adam":
             self.optimizer.step(self.closure)
@@ -341,20 +342,22 @@ class _Trainer:
             self._set_lr(start)
             self.optimizer.step(self.closure)
             return
-        # the progress one epoch adds: one iteration's; with a time budget, the
-        # last epoch's wall time share when that is more
-        per_epoch = 1.0 / t.max_iter
+        # the progress one iteration adds: 1 / max_iter; with a time budget, the
+        # last iteration's wall time share when that is more
+        per_iter = 1.0 / t.max_iter
         if t.time_limit_s is not None:
-            per_epoch = max(per_epoch, getattr(self, "_epoch_progress", 0.0))
-        g = torch.Generator().manual_seed(int(t.seed) * 1_000_003 + self.counters.iteration)
+            per_iter = max(per_iter, getattr(self, "_epoch_progress", 0.0))
         n = max(self.local_rows, 1)
         b = min(self.batch_rows, n)  # a batch never holds a row twice
-        perm = torch.randperm(n, generator=g).to(self.device)
-        for i in range(self.batches_per_epoch):
-            self._set_lr(start + per_epoch * i / self.batches_per_epoch)
-            # a shard smaller than the others wraps around (every rank takes as many steps)
-            rows = perm[(i * b + torch.arange(b, device=self.device)) % n]
-            self.optimizer.step(lambda: self.closure(rows))
+        k, bpe = t.epochs_per_iteration, self.batches_per_epoch
+        for e in range(k):
+            g = torch.Generator().manual_seed(int(t.seed) * 1_000_003 + self.counters.iteration * k + e)
+            perm = torch.randperm(n, generator=g).to(self.device)
+            for i in range(bpe):
+                self._set_lr(start + per_iter * (e * bpe + i) / (k * bpe))
+                # a shard smaller than the others wraps around (every rank takes as many steps)
+                rows = perm[(i * b + torch.arange(b, device=self.device)) % n]
+                self.optimizer.step(lambda: self.closure(rows))
         if t.time_limit_s is not None:
             self._epoch_progress = self._progress() - start
 

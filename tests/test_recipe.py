@@ -173,6 +173,24 @@ def test_minibatch_run_resumes_bit_for_bit(sets, tmp_path):
     assert all(torch.equal(a[k], b[k]) for k in a)
 
 
+def test_k_epochs_per_iteration_train_as_k_iterations_of_one_epoch(sets, tmp_path):
+    """With a constant rate, 3 iterations of 2 epochs draw the batches of epochs 0..5
+    in order: the 6-iteration one-epoch run's weights bit for bit, with half the
+    SSE evaluations (the rows of every second iteration)."""
+    one = run(sets, tmp_path / "one", *MLP, "train.max_iter=6", "train.batch_points=16")
+    two = run(sets, tmp_path / "two", *MLP, "train.max_iter=3", "train.batch_points=16", "train.epochs_per_iteration=2")
+    assert two.summary["iterations"] == 3 and two.summary["evaluations"] == one.summary["evaluations"]
+    assert all(torch.equal(a, b) for a, b in zip(one.model.parameters(), two.model.parameters()))
+    assert [r["sse"] for r in rows(tmp_path / "two")] == [r["sse"] for r in rows(tmp_path / "one")][1::2]
+
+
+@pytest.mark.parametrize("overrides", [["train.epochs_per_iteration=0", "train.batch_points=16"],
+                                       ["train.epochs_per_iteration=2"]])
+def test_epochs_per_iteration_needs_a_positive_count_and_minibatches(sets, tmp_path, overrides):
+    with pytest.raises(ConfigError, match="train.epochs_per_iteration"):
+        run(sets, tmp_path / "e", *MLP, "train.max_iter=2", *overrides)
+
+
 def test_another_seed_draws_other_batches(sets, tmp_path):
     a = run(sets, tmp_path / "a", *MLP, "train.max_iter=3", "train.batch_points=16")
     b = run(sets, tmp_path / "b", *MLP, "train.max_iter=3", "train.batch_points=16", "train.seed=1")
