@@ -309,7 +309,7 @@ def _train_model(cfg: Config, train_ds, test_ds, iterations: int):
     d = config_to_dict(cfg)
     d["train"].update(optimizer="goldstein", direction="lbfgs", max_iter=iterations, dtype="float64",
                       checkpoint_every=max(iterations, 1), patience=max(iterations, 1), batch_points=None,
-                      time_limit_s=None)
+                      epochs_per_iteration=1, time_limit_s=None)
     tcfg = config_from_dict(d)
     with tempfile.TemporaryDirectory() as tmp:
         result = train(tcfg, train_ds, test_ds, tmp, make_plot=False)

@@ -228,6 +228,19 @@ class TrainConfig:
     # the batches of epoch i * k + e), so k epochs per iteration with a constant
     # rate train exactly as k iterations of one epoch.
     epochs_per_iteration: int = 1
+    # Training loss: "joint" (the paper's SSE, 1/2 sum (q - q*)^2 over the joint
+    # angles) or "task" (the same sum over W(q*) (q - q*): the tip's position
+    # error over task_length, its orientation error in radians and the error
+    # along the self-motion, train.task_space_weights). With "task" the SSE in
+    # the metrics and the summary is that loss; `mnn eval`'s sse stays the joint one.
+    loss: str = "joint"
+    # Metres of position error that weigh as one radian of orientation error
+    # (the task loss): 0.3 m makes the Panda goals 0.2 mm and 0.04 deg alike.
+    task_length: float = 0.3
+    # Weight of the squared self-motion error (rad^2) in the task loss: below 1
+    # the network spends less of its accuracy on the posture along the
+    # self-motion (the z it is asked for) and more on the tip.
+    task_null_weight: float = 1.0
     # Gradient path: "autograd" or "adjoint" (the paper's double back-propagation).
     gradient: str = "autograd"
     # float64 makes runs reproducible to the last bit and lets SSE go low.
@@ -605,7 +618,7 @@ def validate(cfg: Config) -> None:
     """
     from .control.controllers import COMPENSATIONS, CONTROLLERS, GAIN_SCALINGS
     from .control.plant import PLANTS
-    from .model import ACTIVATIONS, DTYPES, MODEL_KINDS
+    from .model import ACTIVATIONS, DTYPES, LOSSES, MODEL_KINDS
     from .optim import DIRECTIONS
     from .solvers import Q0_MODES
 
@@ -737,7 +750,11 @@ def validate(cfg: Config) -> None:
     if t.epochs_per_iteration > 1:
         _need(t.batch_points is not None, "train.epochs_per_iteration",
               "more than one epoch per iteration needs minibatches (train.batch_points)")
+    _choice(t.loss, "train.loss", LOSSES)
+    _need(t.task_length > 0, "train.task_length", f"must be positive (metres), got {t.task_length}")
+    _need(t.task_null_weight > 0, "train.task_null_weight", f"must be positive, got {t.task_null_weight}")
     if t.gradient == "adjoint":
+        _need(t.loss == "joint", "train.loss", "the adjoint gradient is the joint SSE's; the task loss takes train.gradient autograd")
         _need(m.activation in ("sigmoid", "tanh"), "train.gradient",
               f"adjoint supports the sigmoid and tanh activations, not {m.activation!r} (use autograd)")
     _need(t.checkpoint_every > 0, "train.checkpoint_every", f"must be a positive count, got {t.checkpoint_every}")

@@ -50,7 +50,7 @@ from torch import Tensor, nn
 
 from mnn_torch.memory import MemoryNeurons, memory_loop, memory_scan
 
-__all__ = ["ACTIVATIONS", "DTYPES", "MNN", "StaticMLP", "build_model", "make_model", "sse_loss", "adjoint_gradients"]
+__all__ = ["ACTIVATIONS", "DTYPES", "LOSSES", "MNN", "StaticMLP", "build_model", "make_model", "sse_loss", "adjoint_gradients"]
 
 #: The training/inference dtypes by their config names.
 DTYPES = {"float32": torch.float32, "float64": torch.float64}
@@ -509,6 +509,11 @@ def make_model(cfg: Any, n_in: int, n_out: Optional[int] = None) -> nn.Module:
         )
     return build_model("mlp", n_in=n_in, hidden=list(m.hidden), n_out=n_out, init_range=m.init_range,
                        activation=m.activation)
+
+
+#: The training loss (``train.loss``): ``joint`` the paper's SSE on the joint
+#: angles; ``task`` the same sum on W(q*) (q - q*) (train.task_space_weights).
+LOSSES = ("joint", "task")
 
 
 def sse_loss(y: Tensor, y_target: Tensor, mask: Optional[Tensor] = None) -> Tensor:

@@ -102,12 +102,45 @@ def set_normalization(model: torch.nn.Module, ds: Dataset) -> None:
 
 
 @torch.no_grad()
-def evaluate_sse(model, u, y, mask) -> float:
-    """The SSE of ``model`` on padded tensors; 0.0 for no sequences (``u`` None)."""
+def task_space_weights(arm, q: torch.Tensor, length: float, null_weight: float = 1.0) -> torch.Tensor:
+    """W(q) (..., n, n) of the task-space loss at the targets q (..., n):
+    |W dq|^2 = |J_p dq|^2 / length^2 + |J_w dq|^2 + null_weight |N_o^T dq|^2.
+
+    J_p: the position rows of the task Jacobian (metres per radian; divided by
+    ``length``, metres that weigh as one radian of orientation), J_w: the
+    orientation rows of a pose task, N_o: an orthonormal basis of the null
+    space (QR of the arm's N), the self-motion the task rows do not see. So the
+    loss weighs a joint error by what it does to the tip, and the network
+    spends its accuracy where the IK is measured (position, orientation),
+    keeping the posture along the self-motion at the radian scale of the joint
+    loss times ``null_weight``. Non-finite q (none in a dataset) give W = 0."""
+    ok = torch.isfinite(q).all(-1)
+    qq = torch.where(ok[..., None], q, torch.zeros_like(q)).to(torch.float64)
+    J = arm.jacobian(qq)
+    p = min(arm.m, 3)
+    rows = [J[..., :p, :] / length, J[..., p:, :]]
+    if arm.r:
+        Q = torch.linalg.qr(arm.null_space(qq))[0]
+        rows.append(math.sqrt(null_weight) * Q.transpose(-1, -2))
+    W = torch.cat(rows, -2)
+    return torch.where(ok[..., None, None], W, torch.zeros_like(W)).to(q.dtype)
+
+
+def training_loss(out: torch.Tensor, y: torch.Tensor, mask: Optional[torch.Tensor], w: Optional[torch.Tensor]) -> torch.Tensor:
+    """:func:`sse_loss` of out vs y, or with ``w`` (..., n, n) of W (out - y) (``train.loss: task``)."""
+    if w is None:
+        return sse_loss(out, y, mask)
+    d = (w @ (out - y).unsqueeze(-1)).squeeze(-1)
+    return sse_loss(d, torch.zeros_like(d), mask)
+
+
+@torch.no_grad()
+def evaluate_sse(model, u, y, mask, w: Optional[torch.Tensor] = None) -> float:
+    """The training loss of ``model`` on padded tensors; 0.0 for no sequences (``u`` None)."""
     if u is None:
         return 0.0
     out, _ = model(u)
-    return float(sse_loss(out, y, mask))
+    return float(training_loss(out, y, mask, w))
 
 
 def _make_optimizer(cfg: Config, params):
@@ -238,6 +271,12 @@ class _Trainer:
 
         self.u, self.y, self.mask = tensors(self.train_ds)
         self.ut, self.yt, self.maskt = tensors(self.test_ds)
+        self.w = self.wt = None
+        if self.cfg.train.loss == "task":
+            t = self.cfg.train
+            arm, length, nw = make_arm(self.cfg.arm), t.task_length, t.task_null_weight
+            self.w = None if self.y is None else task_space_weights(arm, self.y, length, nw)
+            self.wt = None if self.yt is None else task_space_weights(arm, self.yt, length, nw)
         self._setup_minibatches()
         self.sse = self.train_sse()
         self.sset = self.test_sse()
@@ -245,10 +284,10 @@ class _Trainer:
             raise TrainError("the initial SSE is not finite (check the dataset)")
 
     def train_sse(self) -> float:
-        return self.comm.sum(evaluate_sse(self.model, self.u, self.y, self.mask))
+        return self.comm.sum(evaluate_sse(self.model, self.u, self.y, self.mask, self.w))
 
     def test_sse(self) -> float:
-        return self.comm.sum(evaluate_sse(self.model, self.ut, self.yt, self.maskt))
+        return self.comm.sum(evaluate_sse(self.model, self.ut, self.yt, self.maskt, self.wt))
 
     def wall(self) -> float:
         return self.counters.wall_before + time.perf_counter() - self.t0
@@ -262,6 +301,7 @@ class _Trainer:
         self.batch_rows = None
         if t.batch_points is None:
             return
+        self.bw = None
         if self.u is None:
             self.bu = self.by = self.bmask = None
             rows = 0
@@ -269,10 +309,12 @@ class _Trainer:
             keep = self.mask.reshape(-1) > 0
             self.bu = self.u.reshape(-1, self.u.shape[-1])[keep]
             self.by = self.y.reshape(-1, self.y.shape[-1])[keep]
+            if self.w is not None:
+                self.bw = self.w.reshape(-1, *self.w.shape[-2:])[keep]
             self.bmask = None
             rows = self.bu.shape[0]
         else:
-            self.bu, self.by, self.bmask = self.u, self.y, self.mask
+            self.bu, self.by, self.bmask, self.bw = self.u, self.y, self.mask, self.w
             rows = self.u.shape[0]
         per_row = 1 if self.cfg.model.kind == "mlp" else self.cfg.data.sequence_length
         self.batch_rows = max(1, t.batch_points // per_row)
@@ -288,12 +330,13 @@ class _Trainer:
         self.step_evals += 1
         self.optimizer.zero_grad(set_to_none=False)
         if rows is None:
-            u, y, mask = self.u, self.y, self.mask
+            u, y, mask, w = self.u, self.y, self.mask, self.w
         elif self.bu is None:
             u = None
         else:
             u, y = self.bu[rows], self.by[rows]
             mask = None if self.bmask is None else self.bmask[rows]
+            w = None if self.bw is None else self.bw[rows]
         if u is None:  # no sequences on this rank
             for p in self.params:
                 p.grad = torch.zeros_like(p)
@@ -304,7 +347,7 @@ class _Trainer:
                 p.grad = grads[name].to(p)
         else:
             out_, _ = self.model(u)
-            loss = sse_loss(out_, y, mask)
+            loss = training_loss(out_, y, mask, w)
             loss.backward()
         return self.comm.sum_loss_and_grads(loss, self.params)
 

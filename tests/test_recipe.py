@@ -204,3 +204,64 @@ def test_an_arm_record_is_the_same_arm_wherever_the_urdf_lies():
     assert not same_arm(a, dict(a, urdf_sha256="cd"))
     assert not same_arm(a, dict(a, tip_link="u"))
     assert not same_arm(a, None)
+
+
+# ------------------------------------------------------------------ the task-space loss
+def _quadratic_form(arm, q, length, null_weight=1.0):
+    """J_p^T J_p / length^2 + J_w^T J_w + null_weight (I - J^+ J): the task loss's metric, from
+    the Jacobian and its SVD pseudo-inverse (not from the null-space basis W uses)."""
+    J = arm.jacobian(q)
+    p = min(arm.m, 3)
+    Jp, Jw = J[..., :p, :], J[..., p:, :]
+    P = torch.eye(arm.n, dtype=q.dtype) - torch.linalg.pinv(J) @ J
+    return Jp.transpose(-1, -2) @ Jp / length**2 + Jw.transpose(-1, -2) @ Jw + null_weight * P
+
+
+@pytest.mark.parametrize("task,null_weight", [("pose", 1.0), ("pose", 0.25), ("position", 1.0), ("planar", 0.5)])
+def test_task_space_weights_give_the_tip_error_over_length_the_orientation_and_the_self_motion(task, null_weight):
+    from mnn_torch.kinematics import PlanarArm
+    from mnn_torch.robot import PANDA_HOME, SerialChain, panda_urdf_path
+    from mnn_torch.train import task_space_weights
+
+    gen = torch.Generator().manual_seed(5)
+    if task == "planar":
+        arm = PlanarArm([2.0, 1.0, 0.5])
+        q = 3 * torch.rand(64, 3, generator=gen, dtype=torch.float64)
+    else:
+        arm = SerialChain(panda_urdf_path(), "panda_link8", task=task)
+        q = torch.tensor(PANDA_HOME, dtype=torch.float64) + 0.5 * torch.randn(64, 7, generator=gen, dtype=torch.float64)
+    W = task_space_weights(arm, q, 0.3, null_weight)
+    assert W.shape == (64, arm.n, arm.n)
+    dq = torch.randn(64, arm.n, generator=gen, dtype=torch.float64)
+    got = ((W @ dq[..., None])[..., 0] ** 2).sum(-1)
+    want = (dq[:, None, :] @ _quadratic_form(arm, q, 0.3, null_weight) @ dq[..., None])[:, 0, 0]
+    torch.testing.assert_close(got, want, rtol=1e-10, atol=1e-12)
+    bad = q.clone()
+    bad[0, 0] = float("nan")
+    assert torch.equal(task_space_weights(arm, bad, 0.3)[0], torch.zeros(arm.n, arm.n, dtype=torch.float64))
+
+
+@pytest.mark.parametrize("batch", [[], ["train.batch_points=16"]])
+def test_the_task_loss_run_reports_the_task_space_sse_at_its_final_weights(sets, tmp_path, batch):
+    from mnn_torch.arms import make_arm
+
+    res = run(sets, tmp_path / "t", *MLP, "train.max_iter=4", "train.dtype=float64", "train.loss=task",
+              "train.task_length=0.5", "train.task_null_weight=0.5", *batch)
+    cfg, ds = cfg_of(), sets[0]
+    arm = make_arm(cfg.arm)
+    u, q = torch.as_tensor(ds.inputs, dtype=torch.float64), torch.as_tensor(ds.targets, dtype=torch.float64)
+    with torch.no_grad():
+        d = res.model(u)[0] - q
+    M = _quadratic_form(arm, q, 0.5, 0.5)
+    want = 0.5 * float((d[:, None, :] @ M @ d[..., None]).sum()) / arm.n
+    joint = 0.5 * float((d ** 2).sum()) / arm.n
+    assert res.summary["sse"] == pytest.approx(want, rel=1e-9)
+    assert abs(want - joint) > 1e-3 * joint  # the two losses differ: the test tells them apart
+
+
+@pytest.mark.parametrize("overrides,key", [(["train.loss=tip"], "train.loss"), (["train.task_length=0"], "train.task_length"),
+                                           (["train.task_null_weight=-1"], "train.task_null_weight"),
+                                           (["train.loss=task", "train.gradient=adjoint"], "train.loss")])
+def test_bad_task_loss_settings_are_config_errors_naming_the_key(overrides, key):
+    with pytest.raises(ConfigError, match=key):
+        cfg_of(*overrides)
