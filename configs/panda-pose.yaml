@@ -40,16 +40,23 @@ train:
   # Minibatch Adam with a cosine learning rate that reaches lr_end when the
   # time budget ends: 43x more accurate (position) than the paper's full-batch Goldstein
   # rule on the same net and budget (README, "Spatial arms"); the Goldstein trainer
-  # stays available (--set train.optimizer=goldstein --set train.batch_points=null).
+  # stays available (--set train.optimizer=goldstein --set train.batch_points=null
+  # --set train.epochs_per_iteration=1).
   optimizer: adam
   lr: 0.006
   lr_schedule: cosine
   lr_end: 1.0e-5
   batch_points: 512
-  max_iter: 100000           # epochs; the time budget ends the run first
+  epochs_per_iteration: 5    # the full-set SSE (a quarter of an epoch's time) every 5 epochs
+  # The loss on the tip's error (W(q*) (q - q*): position / task_length, orientation in
+  # radians, the self-motion in radians) instead of the joint angles' (README, "Spatial arms").
+  loss: task
+  task_length: 0.3
+  task_null_weight: 0.25     # the self-motion error weighs a quarter
+  max_iter: 100000           # iterations; the time budget ends the run first
   patience: 100000
   time_limit_s: 540          # with the data build: within the issue's 10 minutes
   dtype: float32             # 2x faster than float64 and far below the error floor
-  checkpoint_every: 20
+  checkpoint_every: 4        # iterations (20 epochs)
 eval:
   line: null                 # E2/E3 are the paper's planar experiments
