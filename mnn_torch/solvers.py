@@ -217,7 +217,7 @@ def solve_extended(
     lama = torch.full(ids.shape, float(damping), dtype=x.dtype, device=x.device)
     lm = torch.full(ids.shape, not newton, dtype=torch.bool, device=x.device)  # rows on damped steps
     stall = torch.zeros(ids.shape, dtype=torch.long, device=x.device)
-    creep = torch.zeros(ids.shape, dtype=torch.long, device=x.device) if stall_patience is not None else None
+    creep = torch.zeros(ids.shape, dtype=torch.long, device=x.device)  # the stall_patience counter
     itera = torch.zeros(ids.shape, dtype=torch.long, device=x.device)
     JF = torch.cat(JF_parts) if staged else None
     for _ in range(max_iter):
@@ -240,7 +240,6 @@ def solve_extended(
                 dq = _damped_step(Jc, ra[sl], lam, eye)
             big = dq.abs().amax(-1, keepdim=True)
             dq = dq * torch.clamp(max_step / big.clamp_min(1e-300), max=1.0)
-            clipped = big[:, 0] > max_step
             q_new = qa[sl] + dq
             if clamp:
                 q_new = torch.clamp(q_new, lo, hi)
@@ -257,13 +256,14 @@ def solve_extended(
                 lm[sl] = lm[sl] | ~better
             itera[sl] += 1
             kc = (res_c > tol) & (lam < 1e12) & torch.isfinite(res_c)
+            halved = res_c <= 0.5 * res_old
             if clamp:
-                pinned = limit_flags(arm, qa[sl])[1] & ~(res_c <= 0.5 * res_old)
+                pinned = limit_flags(arm, qa[sl])[1] & ~halved
                 st = torch.where(pinned, stall[sl] + 1, torch.zeros_like(stall[sl]))
                 stall[sl] = st
                 kc = kc & (st < limit_patience)
-            if creep is not None:
-                halved = res_c <= 0.5 * res_old
+            if stall_patience is not None:
+                clipped = big[:, 0] > max_step
                 cr = torch.where(halved, torch.zeros_like(creep[sl]), creep[sl] + (better & ~halved & ~clipped).long())
                 creep[sl] = cr
                 kc = kc & (cr < stall_patience)
@@ -280,10 +280,8 @@ def solve_extended(
             done = torch.nonzero(~keep).flatten()
             q[ids[done]], r[ids[done]], res[ids[done]], iters[ids[done]] = qa[done], ra[done], resa[done], itera[done]
             kept = torch.nonzero(keep).flatten()
-            ids, qa, q0a, xa, za, ra, resa, lama, lm, stall, itera = (
-                t[kept] for t in (ids, qa, q0a, xa, za, ra, resa, lama, lm, stall, itera))
-            if creep is not None:
-                creep = creep[kept]
+            ids, qa, q0a, xa, za, ra, resa, lama, lm, stall, creep, itera = (
+                t[kept] for t in (ids, qa, q0a, xa, za, ra, resa, lama, lm, stall, creep, itera))
             if staged:
                 JF = JF[kept]
     q[ids], r[ids], res[ids], iters[ids] = qa, ra, resa, itera

@@ -389,7 +389,7 @@ class _Trainer:
         # last iteration's wall time share when that is more
         per_iter = 1.0 / t.max_iter
         if t.time_limit_s is not None:
-            per_iter = max(per_iter, getattr(self, "_epoch_progress", 0.0))
+            per_iter = max(per_iter, getattr(self, "_iter_progress", 0.0))
         n = max(self.local_rows, 1)
         b = min(self.batch_rows, n)  # a batch never holds a row twice
         k, bpe = t.epochs_per_iteration, self.batches_per_epoch
@@ -402,7 +402,7 @@ class _Trainer:
                 rows = perm[(i * b + torch.arange(b, device=self.device)) % n]
                 self.optimizer.step(lambda: self.closure(rows))
         if t.time_limit_s is not None:
-            self._epoch_progress = self._progress() - start
+            self._iter_progress = self._progress() - start
 
     def iterate(self) -> bool:
         """One optimizer step and its bookkeeping. False (weights restored to

@@ -242,7 +242,7 @@ def test_refined_query_reports_the_residual_at_the_q_it_returns():
 @pytest.mark.parametrize("newton,patience", [(True, 4), (False, 8)])
 def test_stall_patience_gives_up_creeping_rows_only(newton, patience):
     # Targets with an exact solution (warm starts nearby) and targets out of reach (the
-    # positions pushed 0.6 m out): the rule must give up only rows that cannot converge, so
+    # positions pushed 1 m out, beyond the reach): the rule must give up only rows that cannot converge, so
     # the converged set and its solutions are those of the solve without it, while the
     # unreachable rows stop well before max_iter (without it some creep on to the cap).
     chain, x, q_init, q0, z = _panda_targets("pose", 200, seed=11, noise=0.05)
