@@ -294,6 +294,8 @@ def register(app) -> None:
         for key in ("model", "spatial_model"):
             if key in rep:
                 rows.append((key.replace("_", " "), f"{rep[key]['source']} (SSE {rep[key]['sse']:.4g})"))
+        if "spatial_solver" in rep:
+            rows.append(("spatial solver", rep["spatial_solver"]))
         rows += list(figures(rep).items())
         table("mnn bench" + (" (quick)" if quick else ""), rows)
         if rep["busy"]:

@@ -50,6 +50,11 @@ result):
   ``spatial_hybrid_solves_per_s``, ``spatial_cold_solves_per_s``, their
   ratio, iteration medians and success fractions (converged to 1e-10 inside
   the joint limits; targets whose solution lies beyond a limit fail both).
+  ``spatial_solver`` says which Newton loop ran (``numba``, the compiled one
+  of :mod:`mnn_torch.fastsolve`, where installed); with it, the torch loop
+  runs on the same targets too (``spatial_torch_*``) and
+  ``spatial_compiled_vs_torch_hybrid_speedup`` / ``..._cold_speedup`` are
+  the ratios. Each timing follows one small warm-up solve (kernel loading).
   The network is ``spatial_ckpt`` when given (e.g. the trained preset), else
   trained in-process (a small MLP, a few hundred iterations: a weak warm
   start; its position error is reported). Also
@@ -256,15 +261,17 @@ def bench_latency(model: torch.nn.Module, calls: int) -> dict:
     return out
 
 
-def _cold_and_hybrid(m32, arm, x: torch.Tensor, home: torch.Tensor):
+def _cold_and_hybrid(m32, arm, x: torch.Tensor, home: torch.Tensor, backend: str = "auto"):
     """Exact solves of the targets x to 1e-10, timed: Newton cold from home, and
-    the network's answer refined by Newton. Returns (cold, cold_s, hybrid,
-    hybrid_s, hybrid_ok)."""
+    the network's answer refined by Newton (``backend``: solve_extended's).
+    Returns (cold, cold_s, hybrid, hybrid_s, hybrid_ok)."""
+    # one small solve first, so that neither time includes loading (or compiling) a kernel
+    query(m32, arm, x[:64], q0=home, refine=True, tol=1e-10, backend=backend)
     t0 = time.perf_counter()
-    cold = solve_extended(arm, x, home, q0=home, tol=1e-10)
+    cold = solve_extended(arm, x, home, q0=home, tol=1e-10, backend=backend)
     cold_s = time.perf_counter() - t0
     t0 = time.perf_counter()
-    hyb = query(m32, arm, x, q0=home, refine=True, tol=1e-10)
+    hyb = query(m32, arm, x, q0=home, refine=True, tol=1e-10, backend=backend)
     hybrid_s = time.perf_counter() - t0
     return cold, cold_s, hyb, hybrid_s, hyb.reachable & (hyb.residual <= 1e-10)
 
@@ -347,8 +354,12 @@ def bench_spatial(model: torch.nn.Module, arm, x: torch.Tensor, home: torch.Tens
         q_net = static_map(m32, u32).double()
     errs = arm.task_errors(q_net, x)
 
+    from . import fastsolve
+
+    compiled = fastsolve.supported(arm, x) is None
     cold, cold_s, hyb, hybrid_s, hyb_ok = _cold_and_hybrid(m32, arm, x, home)
     out = {
+        "spatial_solver": "numba" if compiled else "torch",
         "spatial_targets": B,
         "spatial_network_s": net_s,
         "spatial_network_position_error_m_median": float(errs["position"].median()),
@@ -363,6 +374,15 @@ def bench_spatial(model: torch.nn.Module, arm, x: torch.Tensor, home: torch.Tens
         "spatial_hybrid_solves_per_s": B / hybrid_s,
         "spatial_hybrid_vs_cold_speedup": cold_s / hybrid_s,
     }
+    if compiled:  # the torch reference loop on the same targets, in the same run
+        tcold, tcold_s, thyb, thybrid_s, thyb_ok = _cold_and_hybrid(m32, arm, x, home, backend="torch")
+        out.update({
+            "spatial_torch_cold_solves_per_s": B / tcold_s,
+            "spatial_torch_hybrid_solves_per_s": B / thybrid_s,
+            "spatial_torch_hybrid_success": float(thyb_ok.double().mean()),
+            "spatial_compiled_vs_torch_hybrid_speedup": thybrid_s / hybrid_s,
+            "spatial_compiled_vs_torch_cold_speedup": tcold_s / cold_s,
+        })
     chain = bench_chain(batch=chain_batch, repeats=3)
     out.update({
         "chain_batch": chain["batch"],

@@ -251,6 +251,7 @@ def query(
     max_iter: int = 100,
     static: str = "auto",
     fallback: bool = True,
+    backend: str = "auto",
 ) -> NetworkIKResult:
     """Inverse kinematics for B independent targets with the trained network.
 
@@ -281,6 +282,8 @@ def query(
         fallback: with ``refine``, retry the targets Newton could not solve
             from the network's q once more from q0 (a cold start), keeping
             the better of the two; ``NetworkIKResult.fallback`` marks them.
+        backend: :func:`solve_extended`'s (``auto``: the compiled loop for a
+            URDF chain where numba is installed, else the torch loop).
     Returns:
         :class:`NetworkIKResult`.
     """
@@ -332,13 +335,13 @@ def query(
             # From the network's answer the damping is negligible: plain Newton steps (the damped
             # ones after a rejected step), one square LU per step instead of J_F^T J_F.
             sol = solve_extended(arm, near, q, q0=q0s, z=zs, tol=tol, max_iter=max_iter, newton=True,
-                                 stall_patience=REFINE_STALL)
+                                 stall_patience=REFINE_STALL, backend=backend)
             q, its, conv, res, F = sol.q, sol.iterations, sol.converged, sol.residual, sol.F
             retry = ~conv if fallback else torch.zeros_like(conv)
             if bool(retry.any()):
                 idx = torch.nonzero(retry)[:, 0]
                 cold = solve_extended(arm, near[idx], q0s[idx], q0=q0s[idx], z=zs[idx], tol=tol, max_iter=max_iter,
-                                      stall_patience=RETRY_STALL)
+                                      stall_patience=RETRY_STALL, backend=backend)
                 take = cold.converged | (cold.residual < sol.residual[idx])
                 q = q.clone()
                 q[idx] = torch.where(take[:, None], cold.q, q[idx])
@@ -363,7 +366,7 @@ def query(
                 ask = failed[(zs[failed] != 0).any(-1)] if fallback else failed
                 if len(ask):
                     zero = solve_extended(arm, xs[ask], q0s[ask], q0=q0s[ask], z=torch.zeros_like(zs[ask]), tol=tol,
-                                          max_iter=max_iter, stall_patience=RETRY_STALL)
+                                          max_iter=max_iter, stall_patience=RETRY_STALL, backend=backend)
                     st_out[s + ask] = torch.where(zero.converged, STATUS.index("z_not_attained"), STATUS.index("not_converged"))
         st_out[sl] = torch.where(inside, st_out[sl], STATUS.index("unreachable"))
         # (task error: position, then for pose log(R_d^T R); then g - z) at the reported q: with

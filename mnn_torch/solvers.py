@@ -32,6 +32,7 @@ from typing import Optional
 
 import torch
 
+from . import fastsolve
 from .kinematics import Kinematics, PlanarArm
 
 __all__ = [
@@ -123,6 +124,7 @@ def solve_extended(
     chunk: Optional[int] = None,
     newton: bool = False,
     stall_patience: Optional[int] = None,
+    backend: str = "auto",
 ) -> NewtonResult:
     """Solve F(q; q0) = (x, z) for a batch of targets.
 
@@ -169,12 +171,20 @@ def solve_extended(
             Newton step is rejected (or singular) goes on with the damped
             steps above. Off by default (the datasets are built with the
             damped steps); ``network_ik.query(refine=True)`` turns it on.
+        backend: ``auto`` (default) runs the compiled per-row loop of
+            :mod:`mnn_torch.fastsolve` where it applies (a URDF chain, float64
+            on the CPU, numba installed) and this torch loop elsewhere;
+            ``torch`` always this loop (the reference); ``numba`` requires
+            the compiled one (ValueError saying why where it cannot run).
+            Both give the same solutions to rounding.
     Returns:
         :class:`NewtonResult` with per-target q, residual, iterations, converged,
         within_limits, at_limit.
     """
     if chunk is not None and (isinstance(chunk, bool) or not isinstance(chunk, int) or chunk < 1):
         raise ValueError(f"chunk must be a positive int, got {chunk!r}")
+    if backend not in fastsolve.BACKENDS:
+        raise ValueError(f"backend must be one of {', '.join(fastsolve.BACKENDS)}, got {backend!r}")
     x, z = _targets(arm, x, z)
     batch = x.shape[:-1]
     n = arm.n
@@ -185,6 +195,34 @@ def solve_extended(
         q = torch.clamp(q, lo, hi)
     q0 = q.clone() if q0 is None else q0.to(x).expand(*batch, n).reshape(-1, n)
     x, z = x.reshape(-1, x.shape[-1]), z.reshape(-1, arm.r)
+    opts = dict(tol=tol, max_iter=max_iter, max_step=max_step, damping=damping, clamp=clamp,
+                limit_patience=limit_patience, newton=newton, stall_patience=stall_patience)
+    why_not = fastsolve.supported(arm, x) if backend != "torch" else "backend='torch'"
+    if backend == "numba" and why_not:
+        raise ValueError(f"backend='numba': {why_not}")
+    if why_not is None:
+        qs, r, res, iters, slow = fastsolve.solve_rows(arm, q, q0, x, z, **opts)
+        if bool(slow.any()):  # J_F not finite somewhere on the way: the torch loop's exact formula
+            rows = torch.nonzero(slow).flatten()
+            qs[rows], r[rows], res[rows], iters[rows] = _solve_rows_torch(arm, q[rows], q0[rows], x[rows], z[rows],
+                                                                          chunk=chunk, **opts)
+        q = qs
+    else:
+        q, r, res, iters = _solve_rows_torch(arm, q, q0, x, z, chunk=chunk, **opts)
+    q, res, iters = q.reshape(*batch, n), res.reshape(batch), iters.reshape(batch)
+    within, at = limit_flags(arm, q)
+    converged = (res <= tol) & within
+    return NewtonResult(q=q, residual=res, iterations=iters, converged=converged, within_limits=within, at_limit=at,
+                        F=r.reshape(*batch, n))
+
+
+def _solve_rows_torch(arm: Kinematics, q: torch.Tensor, q0: torch.Tensor, x: torch.Tensor, z: torch.Tensor, *,
+                      tol: float, max_iter: int, max_step: float, damping: float, clamp: bool, limit_patience: int,
+                      newton: bool, stall_patience: Optional[int], chunk: Optional[int]):
+    """solve_extended's torch loop on flat rows (q clamped, q0: (B, n); x: (B, x_dim); z: (B, r)).
+    Returns q (B, n), the residual vector (B, n), its norm (B,) and the iterations (B,)."""
+    n = arm.n
+    lo, hi = arm.joint_limits(x.dtype, x.device)
     staged = hasattr(arm, "extended_residual_staged")
 
     def evaluate(qa, q0a, xa, za):  # (residual, J_F(rows) or None)
@@ -285,11 +323,7 @@ def solve_extended(
             if staged:
                 JF = JF[kept]
     q[ids], r[ids], res[ids], iters[ids] = qa, ra, resa, itera
-    q, res, iters = q.reshape(*batch, n), res.reshape(batch), iters.reshape(batch)
-    within, at = limit_flags(arm, q)
-    converged = (res <= tol) & within
-    return NewtonResult(q=q, residual=res, iterations=iters, converged=converged, within_limits=within, at_limit=at,
-                        F=r.reshape(*batch, n))
+    return q, r, res, iters
 
 
 @dataclass

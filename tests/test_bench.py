@@ -147,3 +147,9 @@ def test_bench_quick_spatial_section_reports_every_figure_finite(tmp_path, monke
     assert 0.0 <= rep["spatial_hybrid_success"] <= 1.0 and 0.0 <= rep["spatial_cold_success"] <= 1.0
     assert rep["spatial_hybrid_vs_cold_speedup"] == pytest.approx(rep["spatial_cold_s"] / rep["spatial_hybrid_s"])
     assert "recurrence_speedup" not in rep  # --no-planar
+    # numba is installed (the fast extra): the compiled loop ran, and the torch loop beside it on the same
+    # targets solved the same fraction (the two agree to rounding: tests/test_fastsolve.py)
+    assert rep["spatial_solver"] == "numba"
+    assert rep["spatial_torch_hybrid_success"] == rep["spatial_hybrid_success"]
+    ratio = rep["spatial_hybrid_solves_per_s"] / rep["spatial_torch_hybrid_solves_per_s"]
+    assert rep["spatial_compiled_vs_torch_hybrid_speedup"] == pytest.approx(ratio)

@@ -1,6 +1,7 @@
 """The fast paths of the Newton solve (issue 13's speed goal) against their references.
 
-- :func:`solve_extended` (active rows compacted, blocks of ``chunk`` rows, J_F
+- :func:`solve_extended`'s torch loop (``backend="torch"``; the compiled one is
+  held to it in tests/test_fastsolve.py) (active rows compacted, blocks of ``chunk`` rows, J_F
   formed only at accepted unconverged iterates) against the plain full-batch
   Levenberg-Marquardt loop it replaced (``_reference_solve`` below, the
   previous code of solve_extended kept here as the reference): the same q,
@@ -107,7 +108,7 @@ def test_solve_extended_equals_the_previous_full_batch_loop_on_the_panda(task, n
     chain, x, q_init, q0, z = _panda_targets(task, 300, seed=3, noise=noise)
     q_ref, res_ref, it_ref, conv_ref = _reference_solve(chain, x, q_init, q0, z)
     for chunk in (8192, 37):
-        sol = solve_extended(chain, x, q_init, q0=q0, z=z, chunk=chunk)
+        sol = solve_extended(chain, x, q_init, q0=q0, z=z, chunk=chunk, backend="torch")
         assert torch.equal(sol.iterations, it_ref) and torch.equal(sol.converged, conv_ref)
         assert float(conv_ref.double().mean()) > 0.5  # the test is not about failures only
         # converged rows: the same solution to rounding; the others stop at the same iterate count

@@ -1,0 +1,105 @@
+"""The compiled fast path of :func:`mnn_torch.solvers.solve_extended` for URDF
+chains (issue 13's exact-solve throughput).
+
+The torch solver runs each Newton iteration as some fifty batched kernels
+over 100k-row tensors of 7 x 7 and 7 x 6 matrices; the time goes to memory
+traffic and kernel launches, not to arithmetic (measured: residual + J_F
+346k rows/s on 2 threads, about 1.0 s of the 1.4 s that 100k exact pose
+solves took). Here the same loop runs one row at a time, every intermediate
+in registers, compiled by numba (the standard JIT for numeric Python loops:
+no C toolchain or build step for the user, and the kernel is plain Python
+that reads like the torch path) and parallel over blocks of rows.
+
+Used by ``solve_extended(..., backend="auto")`` (the default) when the arm is
+a :class:`~mnn_torch.robot.SerialChain`, the tensors are float64 on the CPU
+and numba imports (the ``fast`` extra; ``make install`` installs it);
+otherwise the torch path runs. ``backend="torch"`` forces the reference path,
+``"numba"`` requires this one. The two agree to rounding (tests/test_fastsolve.py):
+the same rows converge, with the same iteration counts where no step
+decision sits within rounding of its threshold. A row where J_F is not
+finite (rank J < m exactly, a measure-zero set) is handed back to the torch
+path, which has the slow exact formula for it.
+
+numba compiles the kernel once per machine (about 20 s) and caches it next
+to this module (``__pycache__``), or in NUMBA_CACHE_DIR when that is set.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+
+import numpy as np
+import torch
+
+__all__ = ["available", "supported", "solve_rows", "chain_constants", "BACKENDS"]
+
+#: solve_extended's ``backend`` values.
+BACKENDS = ("auto", "torch", "numba")
+
+
+def available() -> bool:
+    """True when numba can be imported (the ``fast`` extra)."""
+    return importlib.util.find_spec("numba") is not None
+
+
+def supported(arm, x: torch.Tensor) -> str | None:
+    """None when the fast path can solve for ``arm`` on ``x``'s dtype and device, else why not."""
+    from .robot import SerialChain
+
+    if not isinstance(arm, SerialChain):
+        return f"the compiled solver covers URDF chains only, not {type(arm).__name__}"
+    if x.device.type != "cpu":
+        return f"the compiled solver runs on the CPU, not {x.device.type}"
+    if x.dtype != torch.float64:
+        return f"the compiled solver is float64 only, not {x.dtype}"
+    if not available():
+        return "numba is not installed (pip install 'mnn-torch[fast]')"
+    return None
+
+
+def _kernel():
+    from . import _newton_kernel
+
+    return _newton_kernel
+
+
+def _set_threads():
+    import numba
+
+    numba.set_num_threads(max(1, min(torch.get_num_threads(), numba.config.NUMBA_NUM_THREADS)))
+
+
+def chain_constants(arm) -> tuple:
+    """The kernel's view of a SerialChain: (A (n, 3, 3), t (n, 3), Rtip (3, 3), ttip (3,), a (n,),
+    lower (n,), upper (n,), primary joints, secondary joints) as float64 / int64 numpy arrays
+    (the axis-aligned constants of ``SerialChain._const``; the joint lists empty for r = 1)."""
+    c = arm._const(torch.float64, "cpu")
+    lo, hi = arm.joint_limits(torch.float64, "cpu")
+    baillieul = arm.primary_joints is not None
+    prim = np.asarray(arm.primary_joints if baillieul else (), dtype=np.int64)
+    sec = np.asarray(arm._sec if baillieul else (), dtype=np.int64)
+    return (*(np.ascontiguousarray(c[key].numpy()) for key in ("A", "t", "Rtip", "ttip", "a")),
+            lo.numpy(), hi.numpy(), prim, sec)
+
+
+def solve_rows(arm, q: torch.Tensor, q0: torch.Tensor, x: torch.Tensor, z: torch.Tensor, *, tol: float, max_iter: int,
+               max_step: float, damping: float, clamp: bool, limit_patience: int, newton: bool,
+               stall_patience: int | None):
+    """The per-row solve of solve_extended on flat rows (q, q0: (B, n) with q already clamped,
+    x: (B, x_dim), z: (B, r), all float64 CPU). Returns q (B, n), the residual vector F (B, n),
+    its norm (B,), iterations (B,) and ``slow`` (B,) bool: the rows left for the torch path
+    (their q, F are meaningless: solve them again from their start)."""
+    k = _kernel()
+    B, n = q.shape
+    Q = q.detach().contiguous().clone().numpy()
+    F = np.zeros((B, n))
+    res = np.zeros(B)
+    iters = np.zeros(B, dtype=np.int64)
+    slow = np.zeros(B, dtype=np.bool_)
+    _set_threads()
+    k.solve_rows(Q, np.ascontiguousarray(q0.detach().numpy()), np.ascontiguousarray(x.detach().numpy()),
+                 np.ascontiguousarray(z.detach().numpy()), arm.task == "pose", arm.m, *chain_constants(arm), float(tol), int(max_iter), float(max_step), float(damping),
+                 bool(clamp), int(limit_patience), bool(newton), -1 if stall_patience is None else int(stall_patience),
+                 F, res, iters, slow)
+    return (torch.from_numpy(Q), torch.from_numpy(F), torch.from_numpy(res), torch.from_numpy(iters),
+            torch.from_numpy(slow))
