@@ -206,25 +206,21 @@ def _residual(q, q0, x, zt, Rd, pose, m, C, S, rv):
                 N[i, 0] = 0.0
         else:
             Ns = detU if (n - 1 + swaps) % 2 == 0 else -detU
-            # X^T = (L1 U)^-1 = (J[:, P]^T)^-1: column c solves L1 U X^T[:, c] = e_c (rows in pivot order)
-            for c in range(m):
-                for i in range(m):
-                    s_ = 1.0 if i == c else 0.0
-                    for j in range(i):
-                        s_ -= W[i, j] * col[j]
-                    col[i] = s_
-                for i in range(m - 1, -1, -1):
-                    s_ = col[i]
-                    for j in range(i + 1, m):
-                        s_ -= W[i, j] * X[j, c]
-                    X[i, c] = s_ / W[i, i]
-            # N / N_s: 1 at s, -(J[:, P]^-1 J[:, s]) at the pivot joints
+            # N / N_s: 1 at s, y = -(J[:, P]^-1 J[:, s]) at the pivot joints P, where
+            # J[:, P] = (L1 U)^T: U^T w = -J[:, s] (forward), then L1^T y = w (backward)
+            for i in range(m):
+                s_ = -J[i, s]
+                for j in range(i):
+                    s_ -= W[j, i] * v1[j]
+                v1[i] = s_ / W[i, i]
+            for i in range(m - 1, -1, -1):
+                s_ = v1[i]
+                for j in range(i + 1, m):
+                    s_ -= W[j, i] * v2[j]
+                v2[i] = s_
             N[s, 0] = Ns
             for b in range(m):
-                acc = 0.0
-                for j in range(m):
-                    acc += X[j, b] * J[j, s]
-                N[perm[b], 0] = -acc * Ns
+                N[perm[b], 0] = v2[b] * Ns
         acc = 0.0
         for i in range(n):
             acc += N[i, 0] * gphi[i]
@@ -270,7 +266,21 @@ def _jacobian(pose, m, C, S):
             for k in range(n):
                 JF[3 + j, k] = Rt[0, j] * Zx[k, 0] + Rt[1, j] * Zx[k, 1] + Rt[2, j] * Zx[k, 2]
     if r == 1:
-        # mu (n x m): J mu = I, 0 at s; lam = mu^T gphi; M_i = -N_i lam + g mu_i (M2 holds M).
+        # X = (L1 U)^-1 = (J[:, P]^T)^-1 from the residual's LU of J^T (W, before W is reused
+        # below): column c solves L1 U X[:, c] = e_c, rows in pivot order.
+        for c in range(m):
+            for i in range(m):
+                s_ = 1.0 if i == c else 0.0
+                for j in range(i):
+                    s_ -= W[i, j] * col[j]
+                col[i] = s_
+            for i in range(m - 1, -1, -1):
+                s_ = col[i]
+                for j in range(i + 1, m):
+                    s_ -= W[i, j] * X[j, c]
+                X[i, c] = s_ / W[i, i]
+        # mu (n x m): J mu = I, 0 at s, mu[P_b, j] = X[j, b]; lam = mu^T gphi;
+        # M_i = -N_i lam + g mu_i (M2 holds M).
         g0 = g[0]
         for j in range(m):
             acc = 0.0
@@ -434,10 +444,24 @@ def _scratch(n, m):
 
 
 @njit(**_JIT)
-def _solve_row(q, q0, x, zt, pose, m, C, S, Rd, rv, rn, qn, dq, LU, piv, tmp,
+def _reached(q, pose, C, S, at_q, xo):
+    """The task code fk(q) into xo (position; pose: p, R[:, 0], R[:, 1]), from the scratch
+    when its last evaluation was at q (``at_q``), else from a fresh forward pass."""
+    P, Zx, ptip, Rt, R, Rn = S[0], S[1], S[2], S[3], S[4], S[5]
+    if not at_q:
+        _fk(q, C[0], C[1], C[2], C[3], P, Zx, ptip, Rt, R, Rn)
+    for a in range(3):
+        xo[a] = ptip[a]
+        if pose:
+            xo[3 + a] = Rt[a, 0]
+            xo[6 + a] = Rt[a, 1]
+
+
+@njit(**_JIT)
+def _solve_row(q, q0, x, zt, pose, m, C, S, Rd, rv, rn, qn, dq, LU, piv, tmp, xo,
                tol, max_iter, max_step, damping, clamp, limit_patience, newton, stall_patience):
-    """solve_extended's loop for one row; q, rv are updated in place.
-    Returns (residual norm, iterations, needs the slow path)."""
+    """solve_extended's loop for one row; q, rv and xo (fk(q), the task code reached) are
+    written in place. Returns (residual norm, iterations, needs the slow path)."""
     lo, hi = C[5], C[6]
     JF = S[17]
     n = q.shape[0]
@@ -446,11 +470,13 @@ def _solve_row(q, q0, x, zt, pose, m, C, S, Rd, rv, rn, qn, dq, LU, piv, tmp,
     singular = _residual(q, q0, x, zt, Rd, pose, m, C, S, rv)
     res = _norm(rv)
     if not (res > tol and math.isfinite(res)):
+        _reached(q, pose, C, S, True, xo)
         return res, 0, False
     if singular or not _jacobian(pose, m, C, S):
         return res, 0, True
     lam = damping
     lm = not newton
+    at_q = True
     stall = 0
     creep = 0
     it = 0
@@ -480,6 +506,7 @@ def _solve_row(q, q0, x, zt, pose, m, C, S, Rd, rv, rn, qn, dq, LU, piv, tmp,
         singular = _residual(qn, q0, x, zt, Rd, pose, m, C, S, rn)
         res_new = _norm(rn)
         better = res_new < res and math.isfinite(res_new)
+        at_q = better  # the scratch holds qn's evaluation, which becomes q's if accepted
         res_old = res
         if better:
             res = res_new
@@ -512,15 +539,16 @@ def _solve_row(q, q0, x, zt, pose, m, C, S, Rd, rv, rn, qn, dq, LU, piv, tmp,
         # step keeps the J_F of q, which lives apart in JF.
         if better and (singular or not _jacobian(pose, m, C, S)):
             return res, it, True
+    _reached(q, pose, C, S, at_q, xo)
     return res, it, False
 
 
 @njit(parallel=True, **_JIT)
 def solve_rows(Q, Q0, X, Z, pose, m, A, t, Rtip, ttip, a, lo, hi, prim, sec,
                tol, max_iter, max_step, damping, clamp, limit_patience, newton, stall_patience,
-               F, res, iters, slow):
+               F, Xo, res, iters, slow):
     """Solve every row of Q (B, n) in place (see solvers.solve_extended for the arguments);
-    F (B, n) the extended residual, res (B,) its norm, iters (B,) the iterations, slow (B,)
+    F (B, n) the extended residual, Xo (B, x_dim) fk(q), res (B,) its norm, iters (B,) the iterations, slow (B,)
     the rows whose J_F was not finite (rank J < m exactly): left for the torch path.
     stall_patience < 0: no stall rule (solve_extended's None)."""
     B, n = Q.shape
@@ -537,7 +565,7 @@ def solve_rows(Q, Q0, X, Z, pose, m, A, t, Rtip, ttip, a, lo, hi, prim, sec,
         tmp = np.empty(n)
         for row in range(blk * BLOCK, min(B, (blk + 1) * BLOCK)):
             rr, it, sl = _solve_row(Q[row], Q0[row], X[row], Z[row], pose, m, C, S, Rd, F[row], rn, qn, dq, LU, piv, tmp,
-                                    tol, max_iter, max_step, damping, clamp, limit_patience, newton, stall_patience)
+                                    Xo[row], tol, max_iter, max_step, damping, clamp, limit_patience, newton, stall_patience)
             res[row] = rr
             iters[row] = it
             slow[row] = sl

@@ -87,12 +87,13 @@ def solve_rows(arm, q: torch.Tensor, q0: torch.Tensor, x: torch.Tensor, z: torch
                stall_patience: int | None):
     """The per-row solve of solve_extended on flat rows (q, q0: (B, n) with q already clamped,
     x: (B, x_dim), z: (B, r), all float64 CPU). Returns q (B, n), the residual vector F (B, n),
-    its norm (B,), iterations (B,) and ``slow`` (B,) bool: the rows left for the torch path
-    (their q, F are meaningless: solve them again from their start)."""
+    fk(q) (B, x_dim), its norm (B,), iterations (B,) and ``slow`` (B,) bool: the rows left for the torch path
+    (their q, F, fk are meaningless: solve them again from their start)."""
     k = _kernel()
     B, n = q.shape
     Q = q.detach().contiguous().clone().numpy()
     F = np.zeros((B, n))
+    Xo = np.zeros((B, arm.x_dim))
     res = np.zeros(B)
     iters = np.zeros(B, dtype=np.int64)
     slow = np.zeros(B, dtype=np.bool_)
@@ -100,6 +101,6 @@ def solve_rows(arm, q: torch.Tensor, q0: torch.Tensor, x: torch.Tensor, z: torch
     k.solve_rows(Q, np.ascontiguousarray(q0.detach().numpy()), np.ascontiguousarray(x.detach().numpy()),
                  np.ascontiguousarray(z.detach().numpy()), arm.task == "pose", arm.m, *chain_constants(arm), float(tol), int(max_iter), float(max_step), float(damping),
                  bool(clamp), int(limit_patience), bool(newton), -1 if stall_patience is None else int(stall_patience),
-                 F, res, iters, slow)
-    return (torch.from_numpy(Q), torch.from_numpy(F), torch.from_numpy(res), torch.from_numpy(iters),
-            torch.from_numpy(slow))
+                 F, Xo, res, iters, slow)
+    return (torch.from_numpy(Q), torch.from_numpy(F), torch.from_numpy(Xo), torch.from_numpy(res),
+            torch.from_numpy(iters), torch.from_numpy(slow))

@@ -336,7 +336,7 @@ def query(
             # ones after a rejected step), one square LU per step instead of J_F^T J_F.
             sol = solve_extended(arm, near, q, q0=q0s, z=zs, tol=tol, max_iter=max_iter, newton=True,
                                  stall_patience=REFINE_STALL, backend=backend)
-            q, its, conv, res, F = sol.q, sol.iterations, sol.converged, sol.residual, sol.F
+            q, its, conv, res, F, reached = sol.q, sol.iterations, sol.converged, sol.residual, sol.F, sol.fk
             retry = ~conv if fallback else torch.zeros_like(conv)
             if bool(retry.any()):
                 idx = torch.nonzero(retry)[:, 0]
@@ -353,6 +353,8 @@ def query(
                 res[idx] = torch.where(take, cold.residual, res[idx])
                 F = F.clone()
                 F[idx] = torch.where(take[:, None], cold.F, F[idx])
+                reached = reached.clone()
+                reached[idx] = torch.where(take[:, None], cold.fk, reached[idx])
                 fb_out[s + idx] = take
             q_out[sl] = q
             it_out[sl] = its
@@ -375,8 +377,8 @@ def query(
         if not refine or planar:
             F = arm.extended_residual(q, q0s, xs, zs)
         F = torch.where(torch.isfinite(F), F, torch.full_like(F, math.inf))
-        if not planar:
-            near = arm.fk(q)
+        if not planar:  # the task code q reaches (the solver's own with refine)
+            near = reached if refine else arm.fk(q)
         res_out[sl] = torch.linalg.vector_norm(F, dim=-1)
         pos_out[sl] = torch.linalg.vector_norm(F[:, : min(arm.m, 3)], dim=-1)
         zerr_out[sl] = F[:, arm.m :].abs().amax(-1) if arm.r else torch.zeros_like(res_out[sl])

@@ -58,7 +58,8 @@ class NewtonResult:
     at_limit: (...) bool, some joint of q on a limit (within 1e-9 rad): where
         not converged, the solution lies beyond that limit (or the start did);
     F: (..., n) the extended residual vector at q (task error, g - z), whose
-        norm is ``residual``.
+        norm is ``residual``;
+    fk: (..., x_dim) the task coordinates arm.fk(q) that q reaches.
     """
 
     q: torch.Tensor
@@ -68,6 +69,7 @@ class NewtonResult:
     within_limits: torch.Tensor
     at_limit: torch.Tensor
     F: Optional[torch.Tensor] = None
+    fk: Optional[torch.Tensor] = None
 
 
 def _targets(arm: Kinematics, x: torch.Tensor, z: torch.Tensor | None) -> tuple[torch.Tensor, torch.Tensor]:
@@ -200,20 +202,22 @@ def solve_extended(
     why_not = fastsolve.supported(arm, x) if backend != "torch" else "backend='torch'"
     if backend == "numba" and why_not:
         raise ValueError(f"backend='numba': {why_not}")
-    if why_not is None:
-        qs, r, res, iters, slow = fastsolve.solve_rows(arm, q, q0, x, z, **opts)
+    if why_not is None:  # fk(q) comes from the compiled loop's last forward pass
+        qs, r, fk, res, iters, slow = fastsolve.solve_rows(arm, q, q0, x, z, **opts)
         if bool(slow.any()):  # J_F not finite somewhere on the way: the torch loop's exact formula
             rows = torch.nonzero(slow).flatten()
             qs[rows], r[rows], res[rows], iters[rows] = _solve_rows_torch(arm, q[rows], q0[rows], x[rows], z[rows],
                                                                           chunk=chunk, **opts)
+            fk[rows] = arm.fk(qs[rows])
         q = qs
     else:
         q, r, res, iters = _solve_rows_torch(arm, q, q0, x, z, chunk=chunk, **opts)
+        fk = arm.fk(q)
     q, res, iters = q.reshape(*batch, n), res.reshape(batch), iters.reshape(batch)
     within, at = limit_flags(arm, q)
     converged = (res <= tol) & within
     return NewtonResult(q=q, residual=res, iterations=iters, converged=converged, within_limits=within, at_limit=at,
-                        F=r.reshape(*batch, n))
+                        F=r.reshape(*batch, n), fk=fk.reshape(*batch, arm.x_dim))
 
 
 def _solve_rows_torch(arm: Kinematics, q: torch.Tensor, q0: torch.Tensor, x: torch.Tensor, z: torch.Tensor, *,

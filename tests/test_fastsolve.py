@@ -60,7 +60,7 @@ def _targets(chain, count, seed, noise, spread=0.8, home=None):
     return x, q_init, q0, z
 
 
-def _assert_agree(fast, ref, it_exact=0.95):
+def _assert_agree(chain, fast, ref, it_exact=0.95):
     assert torch.equal(fast.converged, ref.converged)
     conv = ref.converged
     assert float(conv.double().mean()) > 0.5  # not a test of failures only
@@ -71,6 +71,8 @@ def _assert_agree(fast, ref, it_exact=0.95):
     assert torch.equal(fast.within_limits, ref.within_limits)
     # F is the residual vector whose norm is the residual, at the returned q
     assert torch.allclose(torch.linalg.vector_norm(fast.F, dim=-1), fast.residual, rtol=1e-12, atol=0)
+    # fk is the task code the returned q reaches
+    assert (fast.fk - chain.fk(fast.q)).abs().max() < 1e-14 and (ref.fk - chain.fk(ref.q)).abs().max() == 0
 
 
 CASES = {
@@ -90,7 +92,7 @@ def test_compiled_loop_equals_the_torch_loop(case, newton, noise, tmp_path):
     x, q_init, q0, z = _targets(chain, 400, seed=5, noise=noise, home=home)
     ref = solve_extended(chain, x, q_init, q0=q0, z=z, newton=newton, backend="torch")
     fast = solve_extended(chain, x, q_init, q0=q0, z=z, newton=newton, backend="numba")
-    _assert_agree(fast, ref)
+    _assert_agree(chain, fast, ref)
 
 
 def test_the_nine_joint_chain_has_a_baillieul_pose_basis(tmp_path):
@@ -117,6 +119,9 @@ def test_compiled_loop_applies_the_stall_and_limit_rules_like_the_torch_loop(tas
         assert float((fast.at_limit == ref.at_limit).double().mean()) > 0.97
         lo, hi = chain.joint_limits()
         assert ((fast.q >= lo) & (fast.q <= hi)).all()  # clamped in the compiled loop too
+        # fk(q) also where the last step was rejected (the compiled loop's scratch then holds the
+        # rejected point's forward pass, so it runs q's again)
+        assert (fast.fk - chain.fk(fast.q)).abs().max() < 1e-14
     # the stall rule stops the hopeless rows much sooner in both loops
     slow = solve_extended(chain, x, q_init, q0=q0, z=z, newton=True, backend="numba")
     quick = solve_extended(chain, x, q_init, q0=q0, z=z, newton=True, stall_patience=3, backend="numba")
@@ -135,7 +140,7 @@ def test_a_singular_start_is_handed_to_the_torch_loop():
     lo, hi = chain.joint_limits()
     opts = dict(tol=1e-10, max_iter=100, max_step=0.5, damping=1e-9, clamp=True, limit_patience=8, newton=False,
                 stall_patience=None)
-    slow = fastsolve.solve_rows(chain, torch.clamp(q_init, lo, hi), q0.expand(2, 4), x, z, **opts)[4]
+    slow = fastsolve.solve_rows(chain, torch.clamp(q_init, lo, hi), q0.expand(2, 4), x, z, **opts)[5]
     assert slow.tolist() == [True, False]
     fast = solve_extended(chain, x, q_init, q0=q0, z=z, backend="numba")
     ref = solve_extended(chain, x, q_init, q0=q0, z=z, backend="torch")
