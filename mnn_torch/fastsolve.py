@@ -37,9 +37,21 @@ __all__ = ["available", "supported", "solve_rows", "chain_constants", "BACKENDS"
 BACKENDS = ("auto", "torch", "numba")
 
 
+_AVAILABLE: list = []
+
+
 def available() -> bool:
-    """True when numba can be imported (the ``fast`` extra)."""
-    return importlib.util.find_spec("numba") is not None
+    """True when numba imports (the ``fast`` extra). Tried once per process: a numba that is
+    installed but does not import (say, built for another numpy) leaves the torch loop."""
+    if not _AVAILABLE:
+        ok = importlib.util.find_spec("numba") is not None
+        if ok:
+            try:
+                import numba  # noqa: F401
+            except Exception:  # any import failure: not usable here
+                ok = False
+        _AVAILABLE.append(ok)
+    return _AVAILABLE[0]
 
 
 def supported(arm, x: torch.Tensor) -> str | None:
@@ -53,7 +65,7 @@ def supported(arm, x: torch.Tensor) -> str | None:
     if x.dtype != torch.float64:
         return f"the compiled solver is float64 only, not {x.dtype}"
     if not available():
-        return "numba is not installed (pip install 'mnn-torch[fast]')"
+        return "numba is not installed or does not import (pip install 'mnn-torch[fast]')"
     return None
 
 

@@ -248,3 +248,16 @@ def test_kernel_rotation_log_equals_so3_log_in_all_three_regimes():
         k._so3_log(np.ascontiguousarray(E[i].numpy()), w)
         assert np.abs(w - ref[i].numpy()).max() < 1e-12
         assert abs(np.linalg.norm(w) - float(angles[i])) < 1e-7
+
+
+def test_without_numba_auto_runs_the_torch_loop_and_numba_says_why(monkeypatch):
+    chain = SerialChain(panda_urdf_path(), "panda_link8", task="pose")
+    x, q_init, q0, z = _targets(chain, 8, seed=6, noise=0.01, home=PANDA_HOME)
+    monkeypatch.setattr(fastsolve, "available", lambda: False)
+    called = []
+    monkeypatch.setattr(fastsolve, "solve_rows", lambda *a, **k: called.append(1))
+    auto = solve_extended(chain, x, q_init, q0=q0, z=z)
+    ref = solve_extended(chain, x, q_init, q0=q0, z=z, backend="torch")
+    assert not called and torch.equal(auto.q, ref.q) and bool(auto.converged.all())
+    with pytest.raises(ValueError, match=r"numba is not installed or does not import \(pip install 'mnn-torch\[fast\]'\)"):
+        solve_extended(chain, x, q_init, backend="numba")
