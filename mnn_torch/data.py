@@ -47,6 +47,7 @@ from .config import Config, config_to_dict, content_hash, region_radii, resolve_
 from .io import atomic_write
 from .arms import make_arm
 from .kinematics import Kinematics, PlanarArm, pose_code
+from . import fastsolve
 from .solvers import solve_sequences
 
 __all__ = [
@@ -567,7 +568,9 @@ def _build_spatial(cfg: Config, split: str, progress, arm: Kinematics, comm=None
     region = {**config_to_dict(cfg)["data"]["region"], "center": box.center.tolist()}
     meta = _meta(
         cfg, split, home, res, build_s,
-        {"arm": arm.to_dict(), "task": arm.task, "n": arm.n, "x_dim": arm.x_dim},
+        # (newton_loop: the solver loop that built it; the two agree to rounding, so not in data_hash)
+        {"arm": arm.to_dict(), "task": arm.task, "n": arm.n, "x_dim": arm.x_dim,
+         "newton_loop": fastsolve.loop_for(arm)},
         {
             "region": region,
             "paths": "random",

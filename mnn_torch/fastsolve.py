@@ -31,7 +31,7 @@ import importlib.util
 import numpy as np
 import torch
 
-__all__ = ["available", "supported", "solve_rows", "chain_constants", "BACKENDS"]
+__all__ = ["available", "supported", "loop_for", "solve_rows", "chain_constants", "BACKENDS"]
 
 #: solve_extended's ``backend`` values.
 BACKENDS = ("auto", "torch", "numba")
@@ -67,6 +67,12 @@ def supported(arm, x: torch.Tensor) -> str | None:
     if not available():
         return "numba is not installed or does not import (pip install 'mnn-torch[fast]')"
     return None
+
+
+def loop_for(arm, dtype=torch.float64, device="cpu") -> str:
+    """The Newton loop ``solve_extended(backend="auto")`` runs for ``arm`` at that dtype and device:
+    "numba" (this module's) or "torch" (the reference). Datasets record it."""
+    return "numba" if supported(arm, torch.empty(0, dtype=dtype, device=device)) is None else "torch"
 
 
 def _kernel():

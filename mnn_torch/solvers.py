@@ -187,6 +187,12 @@ def solve_extended(
         raise ValueError(f"chunk must be a positive int, got {chunk!r}")
     if backend not in fastsolve.BACKENDS:
         raise ValueError(f"backend must be one of {', '.join(fastsolve.BACKENDS)}, got {backend!r}")
+    for name, value in (("max_iter", max_iter), ("limit_patience", limit_patience), ("stall_patience", stall_patience)):
+        if not (value is None and name == "stall_patience") and (
+                isinstance(value, bool) or not isinstance(value, int) or value < 0):
+            raise ValueError(f"{name} must be an int >= 0, got {value!r}")
+    if not damping > 0:  # (lam grows from it by x8 per rejected step: 0 would never grow)
+        raise ValueError(f"damping must be > 0, got {damping!r}")
     x, z = _targets(arm, x, z)
     batch = x.shape[:-1]
     n = arm.n
@@ -261,7 +267,7 @@ def _solve_rows_torch(arm: Kinematics, q: torch.Tensor, q0: torch.Tensor, x: tor
     stall = torch.zeros(ids.shape, dtype=torch.long, device=x.device)
     creep = torch.zeros(ids.shape, dtype=torch.long, device=x.device)  # the stall_patience counter
     itera = torch.zeros(ids.shape, dtype=torch.long, device=x.device)
-    JF = torch.cat(JF_parts) if staged else None
+    JF = torch.cat(JF_parts) if staged and JF_parts else None
     for _ in range(max_iter):
         A = ids.numel()
         if A == 0:
