@@ -50,7 +50,8 @@ result):
   ``spatial_hybrid_solves_per_s``, ``spatial_cold_solves_per_s``, their
   ratio, iteration medians and success fractions (converged to 1e-10 inside
   the joint limits; targets whose solution lies beyond a limit fail both).
-  ``spatial_solver`` says which Newton loop ran (``numba``, the compiled one
+  ``spatial_network_s`` is the network pass alone, in query's blocks of
+  ``network_ik.NET_BLOCK`` targets. ``spatial_solver`` says which Newton loop ran (``numba``, the compiled one
   of :mod:`mnn_torch.fastsolve`, where installed); with it, the torch loop
   runs on the same targets too (``spatial_torch_*``) and
   ``spatial_compiled_vs_torch_hybrid_speedup`` / ``..._cold_speedup`` are
@@ -84,7 +85,7 @@ from .config import Config, config_from_dict, load_config
 from .data import Sector, build_datasets, default_home
 from .kinematics import PlanarArm
 from .memory import memory_loop, memory_scan
-from .network_ik import query, resolve_static_mode, static_map
+from .network_ik import NET_BLOCK, query, resolve_static_mode, static_map
 from .solvers import solve_extended
 
 __all__ = ["SIZES", "bench_animate", "bench_batch_ik", "bench_ddp", "bench_latency", "bench_recurrence", "bench_spatial", "figures",
@@ -350,8 +351,12 @@ def bench_spatial(model: torch.nn.Module, arm, x: torch.Tensor, home: torch.Tens
     m32 = copy.deepcopy(model).float().eval()
     u32 = torch.cat([x, torch.zeros(B, arm.r, dtype=x.dtype)], -1).float()
     with torch.inference_mode():
-        net_s = _timeit(lambda: static_map(m32, u32), 3)
-        q_net = static_map(m32, u32).double()
+        # in query's blocks of NET_BLOCK targets (the cache-sized pass the hybrid runs)
+        def blocked():
+            return torch.cat([static_map(m32, u32[i:i + NET_BLOCK]) for i in range(0, B, NET_BLOCK)])
+
+        net_s = _timeit(blocked, 3)
+        q_net = blocked().double()
     errs = arm.task_errors(q_net, x)
 
     from . import fastsolve

@@ -105,8 +105,12 @@ def resolve_static_mode(model: nn.Module, mode: str) -> str:
     return "first_step"
 
 
-#: Targets per network pass (fixed, see :func:`query`).
-NET_BLOCK = 65536
+#: Targets per network pass (fixed, see :func:`query`). Small enough that a
+#: block's activations stay in the CPU cache: measured on the Panda pose preset
+#: (SiLU 256-256, float32, 2 threads, 100k targets) the network pass takes
+#: 0.10 s in blocks of 4096 against 0.20-0.23 s in blocks of 5000-65536 (the
+#: same bits), the refined query 1.25x faster.
+NET_BLOCK = 4096
 
 #: ``solve_extended(stall_patience=...)`` of the refinement: from the network's
 #: answer (Newton steps) a row is given up after 4 accepted steps in a row that
