@@ -164,6 +164,22 @@ def _lu_solve(LU, perm, b, out, k):
 
 
 @njit(**_JIT)
+def _lu_solve_t(LU, w, y, k):
+    """Solve (L U)^T y = w for the k x k factor of :func:`_lu`, without its row permutation
+    (the callers scatter y by perm): U^T w' = w forward, in place in w, then L^T y = w'."""
+    for i in range(k):
+        s = w[i]
+        for j in range(i):
+            s -= LU[j, i] * w[j]
+        w[i] = s / LU[i, i]
+    for i in range(k - 1, -1, -1):
+        s = w[i]
+        for j in range(i + 1, k):
+            s -= LU[j, i] * y[j]
+        y[i] = s
+
+
+@njit(**_JIT)
 def _residual(q, q0, x, zt, Rd, pose, m, C, S, rv):
     """The extended residual (task error, g - z) of one row into rv (n,), leaving in the
     scratch S what :func:`_jacobian` needs. Returns True where rank J < m exactly for
@@ -207,17 +223,10 @@ def _residual(q, q0, x, zt, Rd, pose, m, C, S, rv):
         else:
             Ns = detU if (n - 1 + swaps) % 2 == 0 else -detU
             # N / N_s: 1 at s, y = -(J[:, P]^-1 J[:, s]) at the pivot joints P, where
-            # J[:, P] = (L1 U)^T: U^T w = -J[:, s] (forward), then L1^T y = w (backward)
+            # J[:, P] = (L1 U)^T
             for i in range(m):
-                s_ = -J[i, s]
-                for j in range(i):
-                    s_ -= W[j, i] * v1[j]
-                v1[i] = s_ / W[i, i]
-            for i in range(m - 1, -1, -1):
-                s_ = v1[i]
-                for j in range(i + 1, m):
-                    s_ -= W[j, i] * v2[j]
-                v2[i] = s_
+                v1[i] = -J[i, s]
+            _lu_solve_t(W, v1, v2, m)
             N[s, 0] = Ns
             for b in range(m):
                 N[perm[b], 0] = v2[b] * Ns
@@ -267,18 +276,14 @@ def _jacobian(pose, m, C, S):
                 JF[3 + j, k] = Rt[0, j] * Zx[k, 0] + Rt[1, j] * Zx[k, 1] + Rt[2, j] * Zx[k, 2]
     if r == 1:
         # X = (L1 U)^-1 = (J[:, P]^T)^-1 from the residual's LU of J^T (W, before W is reused
-        # below): column c solves L1 U X[:, c] = e_c, rows in pivot order.
+        # below): column c solves L1 U X[:, c] = e_c in pivot order, i.e. b = e_{perm[c]}.
         for c in range(m):
+            for i in range(n):
+                v1[i] = 0.0
+            v1[perm[c]] = 1.0
+            _lu_solve(W, perm, v1, v2, m)
             for i in range(m):
-                s_ = 1.0 if i == c else 0.0
-                for j in range(i):
-                    s_ -= W[i, j] * col[j]
-                col[i] = s_
-            for i in range(m - 1, -1, -1):
-                s_ = col[i]
-                for j in range(i + 1, m):
-                    s_ -= W[i, j] * X[j, c]
-                X[i, c] = s_ / W[i, i]
+                X[i, c] = v2[i]
         # mu (n x m): J mu = I, 0 at s, mu[P_b, j] = X[j, b]; lam = mu^T gphi;
         # M_i = -N_i lam + g mu_i (M2 holds M).
         g0 = g[0]
@@ -337,17 +342,10 @@ def _jacobian(pose, m, C, S):
                 return False
         return True
     # r > 1: lam = J_a^-T gphi_a; G[i, k] = (lam_v x z_i) . Jv_k (i <= k), (Jv_i x lam_v + z_i x lam_w) . z_k (i > k)
-    # Solve (P^T L U)^T lam = gphi_a: U^T w = gphi_a, L^T y = w, lam[perm[k]] = y[k].
+    # Solve (P^T L U)^T lam = gphi_a: (L U)^T y = gphi_a, lam[perm[k]] = y[k].
     for i in range(m):
-        s_ = gphi[prim[i]]
-        for j in range(i):
-            s_ -= W[j, i] * v1[j]
-        v1[i] = s_ / W[i, i]
-    for i in range(m - 1, -1, -1):
-        s_ = v1[i]
-        for j in range(i + 1, m):
-            s_ -= W[j, i] * v2[j]
-        v2[i] = s_
+        v1[i] = gphi[prim[i]]
+    _lu_solve_t(W, v1, v2, m)
     for k in range(m):
         col[perm[k]] = v2[k]
     l0, l1, l2 = col[0], col[1], col[2]
