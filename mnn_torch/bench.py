@@ -85,7 +85,7 @@ from .config import Config, config_from_dict, load_config
 from .data import Sector, build_datasets, default_home
 from .kinematics import PlanarArm
 from .memory import memory_loop, memory_scan
-from .network_ik import NET_BLOCK, query, resolve_static_mode, static_map
+from .network_ik import network_pass, query, resolve_static_mode, static_map
 from .solvers import solve_extended
 
 __all__ = ["SIZES", "bench_animate", "bench_batch_ik", "bench_ddp", "bench_latency", "bench_recurrence", "bench_spatial", "figures",
@@ -351,20 +351,16 @@ def bench_spatial(model: torch.nn.Module, arm, x: torch.Tensor, home: torch.Tens
     m32 = copy.deepcopy(model).float().eval()
     u32 = torch.cat([x, torch.zeros(B, arm.r, dtype=x.dtype)], -1).float()
     with torch.inference_mode():
-        # in query's blocks of NET_BLOCK targets (the cache-sized pass the hybrid runs)
-        def blocked():
-            return torch.cat([static_map(m32, u32[i:i + NET_BLOCK]) for i in range(0, B, NET_BLOCK)])
-
-        net_s = _timeit(blocked, 3)
-        q_net = blocked().double()
+        net_s = _timeit(lambda: network_pass(m32, u32), 3)  # query's pass, in its blocks
+        q_net = network_pass(m32, u32).double()
     errs = arm.task_errors(q_net, x)
 
-    from . import fastsolve
+    from .fastsolve import loop_for
 
-    compiled = fastsolve.supported(arm, x) is None
+    solver = loop_for(arm, x.dtype, x.device)
     cold, cold_s, hyb, hybrid_s, hyb_ok = _cold_and_hybrid(m32, arm, x, home)
     out = {
-        "spatial_solver": "numba" if compiled else "torch",
+        "spatial_solver": solver,
         "spatial_targets": B,
         "spatial_network_s": net_s,
         "spatial_network_position_error_m_median": float(errs["position"].median()),
@@ -379,7 +375,7 @@ def bench_spatial(model: torch.nn.Module, arm, x: torch.Tensor, home: torch.Tens
         "spatial_hybrid_solves_per_s": B / hybrid_s,
         "spatial_hybrid_vs_cold_speedup": cold_s / hybrid_s,
     }
-    if compiled:  # the torch reference loop on the same targets, in the same run
+    if solver == "numba":  # the torch reference loop on the same targets, in the same run
         tcold, tcold_s, thyb, thybrid_s, thyb_ok = _cold_and_hybrid(m32, arm, x, home, backend="torch")
         out.update({
             "spatial_torch_cold_solves_per_s": B / tcold_s,

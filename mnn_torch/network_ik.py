@@ -83,7 +83,7 @@ from .kinematics import Kinematics
 from .model import MNN, StaticMLP
 from .solvers import nearest_reachable, solve_extended
 
-__all__ = ["NET_BLOCK", "STATIC_MODES", "STATUS", "NetworkIKResult", "NetworkIK", "load_network_ik", "query", "resolve_static_mode", "static_map"]
+__all__ = ["NET_BLOCK", "STATIC_MODES", "STATUS", "NetworkIKResult", "NetworkIK", "load_network_ik", "network_pass", "query", "resolve_static_mode", "static_map"]
 
 STATIC_MODES = ("auto", "steady", "first_step")
 
@@ -239,6 +239,14 @@ def _as_rows(name: str, value: Any, width: int, batch: Optional[int], device) ->
     return t
 
 
+def network_pass(model: nn.Module, u: Tensor, static: str = "auto") -> Tensor:
+    """:func:`static_map` over u (B, n_in) in fixed blocks of :data:`NET_BLOCK` rows, the pass
+    :func:`query` runs: vectorised kernels round the tail of a tensor differently from its
+    body, so fixed blocks keep the result independent of query's ``chunk``. Returns (B, n_out)."""
+    blocks = [static_map(model, u[s:s + NET_BLOCK], static) for s in range(0, u.shape[0], NET_BLOCK)]
+    return torch.cat(blocks) if blocks else static_map(model, u, static)
+
+
 def _default_home(arm: Kinematics) -> list:
     return default_home(arm.n) if arm.task == "planar" else [float(v) for v in arm.home_default()]
 
@@ -306,15 +314,9 @@ def query(
     q0 = _as_rows("q0", q0, n, B, device)
     planar = arm.task == "planar"
 
-    # The network pass runs in fixed blocks of NET_BLOCK targets whatever
-    # ``chunk`` is: vectorised kernels round the tail of a tensor differently
-    # from its body, so this keeps the result independent of ``chunk``.
-    q_out = torch.empty(B, n, dtype=torch.float64, device=device)
-    for s in range(0, B, NET_BLOCK):
-        sl = slice(s, min(s + NET_BLOCK, B))
-        q = static_map(model, torch.cat([x[sl], z[sl]], -1), static).to(torch.float64)
-        # a non-finite network output (never seen in practice) falls back to q0.
-        q_out[sl] = torch.where(torch.isfinite(q).all(-1, keepdim=True), q, q0[sl])
+    q = network_pass(model, torch.cat([x, z], -1), static).to(torch.float64)
+    # a non-finite network output (never seen in practice) falls back to q0.
+    q_out = torch.where(torch.isfinite(q).all(-1, keepdim=True), q, q0)
     res_out = torch.empty(B, dtype=torch.float64, device=device)
     ok_out = torch.empty(B, dtype=torch.bool, device=device)
     it_out = torch.zeros(B, dtype=torch.int64, device=device)

@@ -183,14 +183,16 @@ def solve_extended(
         :class:`NewtonResult` with per-target q, residual, iterations, converged,
         within_limits, at_limit.
     """
-    if chunk is not None and (isinstance(chunk, bool) or not isinstance(chunk, int) or chunk < 1):
-        raise ValueError(f"chunk must be a positive int, got {chunk!r}")
+    # (the two loops must read the counts alike: the torch loop compares, the kernel takes ints)
+    for name, value, least, optional in (("chunk", chunk, 1, True), ("max_iter", max_iter, 0, False),
+                                         ("limit_patience", limit_patience, 0, False),
+                                         ("stall_patience", stall_patience, 0, True)):
+        if value is None and optional:
+            continue
+        if isinstance(value, bool) or not isinstance(value, int) or value < least:
+            raise ValueError(f"{name} must be an int >= {least}, got {value!r}")
     if backend not in fastsolve.BACKENDS:
         raise ValueError(f"backend must be one of {', '.join(fastsolve.BACKENDS)}, got {backend!r}")
-    for name, value in (("max_iter", max_iter), ("limit_patience", limit_patience), ("stall_patience", stall_patience)):
-        if not (value is None and name == "stall_patience") and (
-                isinstance(value, bool) or not isinstance(value, int) or value < 0):
-            raise ValueError(f"{name} must be an int >= 0, got {value!r}")
     if not damping > 0:  # (lam grows from it by x8 per rejected step: 0 would never grow)
         raise ValueError(f"damping must be > 0, got {damping!r}")
     x, z = _targets(arm, x, z)
@@ -205,10 +207,10 @@ def solve_extended(
     x, z = x.reshape(-1, x.shape[-1]), z.reshape(-1, arm.r)
     opts = dict(tol=tol, max_iter=max_iter, max_step=max_step, damping=damping, clamp=clamp,
                 limit_patience=limit_patience, newton=newton, stall_patience=stall_patience)
-    why_not = fastsolve.supported(arm, x) if backend != "torch" else "backend='torch'"
+    why_not = None if backend == "torch" else fastsolve.supported(arm, x)
     if backend == "numba" and why_not:
         raise ValueError(f"backend='numba': {why_not}")
-    if why_not is None:  # fk(q) comes from the compiled loop's last forward pass
+    if backend != "torch" and why_not is None:  # fk(q) comes from the compiled loop's last forward pass
         qs, r, fk, res, iters, slow = fastsolve.solve_rows(arm, q, q0, x, z, **opts)
         if bool(slow.any()):  # J_F not finite somewhere on the way: the torch loop's exact formula
             rows = torch.nonzero(slow).flatten()
