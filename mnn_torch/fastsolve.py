@@ -26,7 +26,7 @@ to this module (``__pycache__``), or in NUMBA_CACHE_DIR when that is set.
 
 from __future__ import annotations
 
-import importlib.util
+import functools
 
 import numpy as np
 import torch
@@ -37,21 +37,15 @@ __all__ = ["available", "supported", "loop_for", "solve_rows", "chain_constants"
 BACKENDS = ("auto", "torch", "numba")
 
 
-_AVAILABLE: list = []
-
-
+@functools.lru_cache(maxsize=None)
 def available() -> bool:
     """True when numba imports (the ``fast`` extra). Tried once per process: a numba that is
     installed but does not import (say, built for another numpy) leaves the torch loop."""
-    if not _AVAILABLE:
-        ok = importlib.util.find_spec("numba") is not None
-        if ok:
-            try:
-                import numba  # noqa: F401
-            except Exception:  # any import failure: not usable here
-                ok = False
-        _AVAILABLE.append(ok)
-    return _AVAILABLE[0]
+    try:
+        import numba  # noqa: F401
+    except Exception:  # not installed, or any import failure: not usable here
+        return False
+    return True
 
 
 def supported(arm, x: torch.Tensor) -> str | None:
@@ -73,12 +67,6 @@ def loop_for(arm, dtype=torch.float64, device="cpu") -> str:
     """The Newton loop ``solve_extended(backend="auto")`` runs for ``arm`` at that dtype and device:
     "numba" (this module's) or "torch" (the reference). Datasets record it."""
     return "numba" if supported(arm, torch.empty(0, dtype=dtype, device=device)) is None else "torch"
-
-
-def _kernel():
-    from . import _newton_kernel
-
-    return _newton_kernel
 
 
 def _set_threads():
@@ -107,7 +95,8 @@ def solve_rows(arm, q: torch.Tensor, q0: torch.Tensor, x: torch.Tensor, z: torch
     x: (B, x_dim), z: (B, r), all float64 CPU). Returns q (B, n), the residual vector F (B, n),
     fk(q) (B, x_dim), its norm (B,), iterations (B,) and ``slow`` (B,) bool: the rows left for the torch path
     (their q, F, fk are meaningless: solve them again from their start)."""
-    k = _kernel()
+    from . import _newton_kernel  # (imports numba: only when a solve needs it)
+
     B, n = q.shape
     Q = q.detach().contiguous().clone().numpy()
     F = np.zeros((B, n))
@@ -116,9 +105,10 @@ def solve_rows(arm, q: torch.Tensor, q0: torch.Tensor, x: torch.Tensor, z: torch
     iters = np.zeros(B, dtype=np.int64)
     slow = np.zeros(B, dtype=np.bool_)
     _set_threads()
-    k.solve_rows(Q, np.ascontiguousarray(q0.detach().numpy()), np.ascontiguousarray(x.detach().numpy()),
-                 np.ascontiguousarray(z.detach().numpy()), arm.task == "pose", arm.m, *chain_constants(arm), float(tol), int(max_iter), float(max_step), float(damping),
-                 bool(clamp), int(limit_patience), bool(newton), -1 if stall_patience is None else int(stall_patience),
-                 F, Xo, res, iters, slow)
+    rows = (np.ascontiguousarray(t.detach().numpy()) for t in (q0, x, z))
+    _newton_kernel.solve_rows(Q, *rows, arm.task == "pose", arm.m, *chain_constants(arm),
+                              float(tol), int(max_iter), float(max_step), float(damping), bool(clamp),
+                              int(limit_patience), bool(newton), -1 if stall_patience is None else int(stall_patience),
+                              F, Xo, res, iters, slow)
     return (torch.from_numpy(Q), torch.from_numpy(F), torch.from_numpy(Xo), torch.from_numpy(res),
             torch.from_numpy(iters), torch.from_numpy(slow))
