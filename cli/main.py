@@ -382,6 +382,7 @@ def reproduce_cmd(
     band: Path = typer.Option(Path("configs/reproduce-band.json"), "--band", help="Tolerance band of the deterministic figures."),
     report: Optional[Path] = typer.Option(None, "--report", help="Use this report.json instead of running (with --check or --write-band)."),
     write_band: Optional[Path] = typer.Option(None, "--write-band", help="Write the band around this run's figures to this file."),
+    seed: int = typer.Option(0, "--seed", min=0, help="Added to train.seed of every training job (initial weights; the datasets stay)."),
 ):
     """Paper section 4 end to end: Table 1, Fig. 5, Figs. 6-8, ablation, optimizers."""
     from mnn_torch.io import write_json
@@ -399,7 +400,8 @@ def reproduce_cmd(
             load_config(configs / name, [])
         check_out_dir("--out", out)
         with progress("reproduce") as bar:
-            rep = reproduce(out, configs, quick=quick, workers=workers, progress=lambda name, i, n: bar.update(i, n, extra=name))
+            rep = reproduce(out, configs, quick=quick, workers=workers, seed=seed,
+                            progress=lambda name, i, n: bar.update(i, n, extra=name))
         pe = rep["ours"]["paper"]
         table(
             f"reproduction -> {out}/report.md ({rep['wall_s']} s)",

@@ -135,8 +135,14 @@ def reproduce(
     quick: bool = False,
     workers: Optional[int] = None,
     progress: Optional[Callable[[str, int, int], None]] = None,
+    seed: int = 0,
 ) -> dict:
-    """Run everything and write DIR/report.md; returns the report as a dict."""
+    """Run everything and write DIR/report.md; returns the report as a dict.
+
+    ``seed`` is added to train.seed of every training job (the network's
+    initial weights and the training's random draws; the datasets stay those
+    of the presets): the reports of several seeds give the spread
+    that :func:`make_band` turns into the reproduction band."""
     from .evaluate import evaluate_checkpoint
 
     t_start = time.perf_counter()
@@ -146,6 +152,8 @@ def reproduce(
     paper = load_config_dict(cdir / "paper.yaml")
     singular = load_config_dict(cdir / "singular.yaml")
     workers = workers or min(2, os.cpu_count() or 1)
+    if seed:
+        paper, singular = (apply_overrides(c, [f"train.seed={c.get('train', {}).get('seed', 0) + seed}"]) for c in (paper, singular))
     if quick:
         # a smoke run of the whole pipeline (tests): tiny sets, few iterations.
         small = ["data.train_points=80", "data.test_points=40", "data.sequence_length=10", "model.hidden=[6]", "train.max_iter=15"]
@@ -178,6 +186,7 @@ def reproduce(
         "optimizers": [r for r in results if r["group"] == "optimizer"],
         "wall_s": round(wall, 1),
         "quick": quick,
+        "seed": seed,
         "machine": {"cpus": os.cpu_count(), "python": platform.python_version(), "platform": platform.platform()},
     }
     import torch

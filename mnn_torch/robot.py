@@ -53,7 +53,7 @@ Conventions.
 - Null space, r > 1: Baillieul's N = [-J_a^-1 J_b ; I_r] for m fixed primary
   joints a (``primary_joints``), rows placed in joint order (N[a] =
   -J_a^-1 J_b, N[b] = I). Smooth wherever J_a is invertible. Default: the
-  m-subset with the best 95th-percentile cond(J_a) over 1024 seeded postures
+  m-subset with the best 5th-percentile s_min / s_max of J_a over 1024 seeded postures
   around :meth:`SerialChain.home_default` (see :func:`choose_primary_joints`).
 - dg/dq is analytic: for revolute joints dJ_v[:, i]/dq_k = z_min(i,k) x
   J_v[:, max(i,k)] and dz_i/dq_k = z_k x z_i (k < i), so with
@@ -98,6 +98,9 @@ __all__ = [
     "parse_urdf",
     "panda_urdf_path",
     "choose_primary_joints",
+    "rank_by_keys",
+    "rcond_summary",
+    "SINGULAR_RCOND",
     "so3_log",
     "rotation_from_code",
     "bench_chain",
@@ -933,15 +936,56 @@ class SerialChain(Kinematics):
         return (_dot(Jv, pre) + _dot(z, suf))[..., None, :]
 
 
+#: Below this ratio s_min / s_max, J_a counts as singular: an exactly singular
+#: J_a (axes that meet in a point) comes out of an SVD as s_min = 0 on some
+#: CPUs and as 1e-17 s_max on others; both read as 0 here, so the choice of
+#: joints cannot depend on which kernel ran.
+SINGULAR_RCOND = 1e-12
+#: Figures within this relative distance are a tie (broken by the next key,
+#: then by the joint indices): a last-bit difference between CPUs never flips an order.
+TIE_REL = 1e-9
+
+
+def rank_by_keys(rows: list, keys: Sequence[str], rel: float = TIE_REL) -> list:
+    """``rows`` (dicts) sorted best first by the finite, larger-is-better
+    figures ``keys`` in turn, figures within ``rel`` (relative) of the row
+    ahead counting as equal, the remaining ties by ``row["joints"]``.
+
+    NaN counts as the worst value (never a winner). The order is the same
+    for any input order and for perturbations far below ``rel``: the values
+    of a key, sorted, are grouped into runs that lie within ``rel`` of the
+    run's largest value, and every row takes its run's largest value."""
+    def clean(v):
+        v = float(v)
+        return -math.inf if math.isnan(v) else v
+
+    def snapped(key):
+        vals = sorted({clean(r[key]) for r in rows}, reverse=True)
+        head, out = None, {}
+        for v in vals:
+            if head is None or not (head == v or (math.isfinite(head) and math.isfinite(v)
+                                                  and abs(head - v) <= rel * max(abs(head), abs(v)))):
+                head = v
+            out[v] = head
+        return {id(r): out[clean(r[key])] for r in rows}
+
+    snaps = [snapped(k) for k in keys]
+    return sorted(rows, key=lambda r: tuple(-s[id(r)] for s in snaps) + (tuple(r["joints"]),))
+
+
 def choose_primary_joints(chain: SerialChain, home: Optional[Sequence[float]] = None, spread: float = 0.6,
                           samples: int = 1024, seed: int = 0) -> tuple[tuple[int, ...], list[dict]]:
     """Pick the m primary joints of Baillieul's basis (r > 1) by the conditioning of J_a.
 
     Postures: home (default: chain.home_default()) plus uniform noise of
     +-spread rad per joint, clipped to the limits, ``samples`` of them from a
-    seeded generator (deterministic). For every m-subset, the median, 95th
-    percentile and maximum of cond(J_a) (2-norm) over the postures; the
-    subset with the smallest 95th percentile wins (ties by median).
+    seeded generator (deterministic). For every m-subset, the reciprocal
+    condition number rcond = s_min / s_max of J_a (in [0, 1], 0 where J_a is
+    singular: below :data:`SINGULAR_RCOND`, or not finite) over the postures:
+    the subset with the largest 5th percentile of rcond wins, ties (within
+    :data:`TIE_REL`) by the median, then by the joint indices
+    (:func:`rank_by_keys`). The table also gives cond = 1 / rcond (median,
+    95th percentile, max; inf where singular).
     Returns: (subset, table sorted best first).
 
     Panda, position task (measured with 1024 postures): around the preset
@@ -961,12 +1005,26 @@ def choose_primary_joints(chain: SerialChain, home: Optional[Sequence[float]] = 
     J = chain._jac_from(pj, z, p_tip)
     rows = []
     for sub in itertools.combinations(range(chain.n), chain.m):
-        cond = torch.linalg.cond(J[..., list(sub)])
-        cond = torch.where(torch.isfinite(cond), cond, torch.full_like(cond, math.inf))
-        rows.append({"joints": sub, "cond_median": float(cond.median()), "cond_p95": float(torch.quantile(cond, 0.95)),
-                     "cond_max": float(cond.max())})
-    rows.sort(key=lambda r: (r["cond_p95"], r["cond_median"]))
+        rows.append({"joints": sub, **rcond_summary(torch.linalg.svdvals(J[..., list(sub)]))})
+    rows = rank_by_keys(rows, ("rcond_p05", "rcond_median"))
     return rows[0]["joints"], rows
+
+
+def rcond_summary(s: torch.Tensor) -> dict:
+    """Singular values s (samples, m), descending -> the figures
+    :func:`choose_primary_joints` ranks by: rcond 5th percentile and median,
+    cond median / 95th percentile / max. rcond is s_min / s_max, set to 0
+    where it is below :data:`SINGULAR_RCOND` or not finite (a NaN or inf
+    singular value, an all-zero J_a), so every figure is well defined."""
+    rcond = s[..., -1] / s[..., 0]
+    rcond = torch.where(torch.isfinite(rcond) & (rcond >= SINGULAR_RCOND), rcond, torch.zeros_like(rcond))
+    cond = torch.where(rcond > 0, 1.0 / rcond, torch.full_like(rcond, math.inf))
+    # the 95th percentile of cond is 1 / the 5th of rcond (lower interpolation keeps inf as inf)
+    return {"rcond_p05": float(torch.quantile(rcond, 0.05, interpolation="lower")),
+            "rcond_median": float(rcond.median()),
+            "cond_median": float(cond.median()),
+            "cond_p95": float(torch.quantile(cond, 0.95, interpolation="higher")),
+            "cond_max": float(cond.max())}
 
 
 def bench_chain(batch: int = 100_000, repeats: int = 3, urdf: Optional[str | Path] = None, tip_link: str = "panda_link8") -> dict:
