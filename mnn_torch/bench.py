@@ -686,7 +686,8 @@ def bench_ddp(cfg: Config, points: Optional[int], iterations: int, repeats: int 
                 "hidden": list(dcfg.model.hidden), "parameters": net["numel"] - 1, "allreduce_bytes": nbytes},
         "iterations": iterations,
         "evaluations_per_iteration": evals_per_iter,
-        "same_trajectory": evals1 == evals2 and max(abs(a - b) / abs(a) for a, b in zip(sse1, sse2)) <= 1e-10,
+        "same_trajectory": evals1 == evals2 and all(math.isfinite(a) and math.isfinite(b) and abs(a - b) <= 1e-10 * max(abs(a), abs(b))
+                                                  for a, b in zip(sse1, sse2)),
         "one_rank_two_threads_it_per_s": 1 / t1,
         "two_ranks_one_thread_it_per_s": 1 / t2,
         "two_ranks_vs_two_threads": t1 / t2,

@@ -53,7 +53,9 @@ __all__ = ["point_metrics", "line_tracking", "evaluate_checkpoint", "network_ik"
 
 
 def _stats(v: np.ndarray) -> dict:
-    return {"median": float(np.median(v)), "p95": float(np.percentile(v, 95)), "max": float(v.max())}
+    # linear interpolation turns an inf neighbour into NaN: then the next value up
+    p95 = np.percentile(v, 95, method="linear" if np.isfinite(v).all() else "higher")
+    return {"median": float(np.median(v)), "p95": float(p95), "max": float(v.max())}
 
 
 def point_metrics(arm: Kinematics, inputs: np.ndarray, targets: np.ndarray, q0: np.ndarray, q_hat: np.ndarray) -> dict:
@@ -162,7 +164,7 @@ def error_map(model, arm: PlanarArm, points: int = 121):
     """The network's position error |f(q_hat(x, z=0)) - x| (m) on a points x
     points grid over the workspace box, each x one query from the zero state
     (the static map of ``mnn solve``). Returns (x1 (W,), x2 (H,), error (H, W)),
-    NaN outside the workspace annulus."""
+    NaN outside the workspace annulus, inf where the network's answer is not finite."""
     from .network_ik import static_map
 
     r_min, r_max = arm.reach()
@@ -172,6 +174,7 @@ def error_map(model, arm: PlanarArm, points: int = 121):
     u = torch.cat([x, torch.zeros(len(x), arm.r, dtype=x.dtype)], -1)
     q = static_map(model, u).to(torch.float64).cpu()
     err = torch.linalg.vector_norm(arm.fk(q) - x, dim=-1).numpy()
+    err[~np.isfinite(err)] = np.inf  # a non-finite answer counts as the worst, not as "outside"
     err[(arm.boundary_distance(x) < 0).numpy()] = np.nan
     return g, g, err.reshape(X1.shape)
 

@@ -27,7 +27,15 @@ from typing import Sequence
 
 import torch
 
+#: Below this ratio s_min / s_max (or of the smallest to the largest LU pivot)
+#: a matrix counts as singular. An exactly singular Jacobian (axes that meet in
+#: a point, a stretched arm) comes out of an SVD or an LU as an exact 0 on some
+#: CPUs and as 1e-17 of the largest value on others; both read as singular, so
+#: no choice, status or stop depends on which kernel ran.
+SINGULAR_RCOND = 1e-12
+
 __all__ = [
+    "SINGULAR_RCOND",
     "Kinematics",
     "PlanarArm",
     "pose_code",

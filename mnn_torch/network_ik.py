@@ -88,6 +88,11 @@ __all__ = ["NET_BLOCK", "STATIC_MODES", "STATUS", "NetworkIKResult", "NetworkIK"
 STATIC_MODES = ("auto", "steady", "first_step")
 
 
+def _worst_if_nan(r: torch.Tensor) -> torch.Tensor:
+    """Residuals with NaN read as +inf, so that a comparison ranks them last."""
+    return torch.nan_to_num(r, nan=math.inf)
+
+
 def resolve_static_mode(model: nn.Module, mode: str) -> str:
     """``auto``: ``first_step`` when the network sees its input at the first
     step from the zero state (memory_delay 0 or a direct input), else ``steady``.
@@ -348,7 +353,8 @@ def query(
                 idx = torch.nonzero(retry)[:, 0]
                 cold = solve_extended(arm, near[idx], q0s[idx], q0=q0s[idx], z=zs[idx], tol=tol, max_iter=max_iter,
                                       stall_patience=RETRY_STALL, backend=backend)
-                take = cold.converged | (cold.residual < sol.residual[idx])
+                # a NaN residual (a start where the basis is undefined) is the worst, never kept over a finite one
+                take = cold.converged | (_worst_if_nan(cold.residual) < _worst_if_nan(sol.residual[idx]))
                 q = q.clone()
                 q[idx] = torch.where(take[:, None], cold.q, q[idx])
                 its = its.clone()

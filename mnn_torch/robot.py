@@ -88,7 +88,7 @@ from typing import Optional, Sequence
 
 import torch
 
-from .kinematics import Kinematics
+from .kinematics import SINGULAR_RCOND, Kinematics
 
 __all__ = [
     "PANDA_HOME",
@@ -936,11 +936,6 @@ class SerialChain(Kinematics):
         return (_dot(Jv, pre) + _dot(z, suf))[..., None, :]
 
 
-#: Below this ratio s_min / s_max, J_a counts as singular: an exactly singular
-#: J_a (axes that meet in a point) comes out of an SVD as s_min = 0 on some
-#: CPUs and as 1e-17 s_max on others; both read as 0 here, so the choice of
-#: joints cannot depend on which kernel ran.
-SINGULAR_RCOND = 1e-12
 #: Figures within this relative distance are a tie (broken by the next key,
 #: then by the joint indices): a last-bit difference between CPUs never flips an order.
 TIE_REL = 1e-9

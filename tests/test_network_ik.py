@@ -171,6 +171,33 @@ def test_refinement_falls_back_to_a_cold_start_from_a_singular_network_answer():
     assert float(extended_residual(arm, out, x, torch.zeros(1, 1, dtype=F64))[0]) <= 1e-9
 
 
+def test_a_nan_warm_residual_never_beats_a_finite_cold_one(monkeypatch):
+    """Where the warm Newton start has a NaN residual (a basis undefined at the
+    network's q) and the cold retry does not converge but ends finite, the cold
+    answer is kept: NaN ranks last, as inf does."""
+    import mnn_torch.network_ik as nik
+
+    arm = PlanarArm([2.0, 1.0, 0.5])
+    home = torch.tensor([0.3, 1.2, 0.8], dtype=F64)
+    x = torch.tensor([[1.0, 0.9], [1.8, 1.2]], dtype=F64)
+    real, calls = nik.solve_extended, []
+
+    def fake(*args, **kw):
+        sol = real(*args, **kw)
+        calls.append(sol)
+        if len(calls) == 1:  # the warm solve: row 0 NaN
+            sol.residual[0], sol.converged[0] = math.nan, False
+        elif len(calls) == 2:  # the cold retry of row 0: finite, not converged
+            sol.residual[0], sol.converged[0] = 1e-3, False
+        return sol
+
+    monkeypatch.setattr(nik, "solve_extended", fake)
+    out = query(Oracle(home.expand(2, 3) + 0.01), arm, x, q0=home, refine=True, static="first_step")
+    assert len(calls) >= 2
+    assert bool(out.fallback[0]) and not bool(out.fallback[1])
+    torch.testing.assert_close(out.q[0], calls[1].q[0], rtol=0, atol=0)
+
+
 @pytest.mark.parametrize("refine", [False, True])
 def test_out_of_reach_targets_are_flagged_with_finite_q_and_nearest_on_the_annulus(trained, refine):
     solver = trained["solver"]

@@ -5,6 +5,7 @@ Exactly singular cases come out of an SVD as an exact 0 on one CPU and as
 Checked by injecting those values and by perturbing every figure by far
 more than rounding."""
 
+import json
 import math
 import random
 
@@ -139,3 +140,69 @@ def test_rcond_summary_maps_every_bad_value_to_singular():
     healthy = rcond_summary(s[[0, 6]])
     assert healthy["rcond_p05"] == 0.25 and healthy["cond_max"] == 4.0 and healthy["cond_median"] == 2.0
     assert all(not math.isnan(v) for v in out.values())
+
+
+def _scaled_singular(eps):
+    """A 3 x 3 matrix with singular values (2, 1, eps), rotated so no entry is 0."""
+    gen = torch.Generator().manual_seed(3)
+    U, _ = torch.linalg.qr(torch.randn(3, 3, generator=gen, dtype=torch.float64))
+    V, _ = torch.linalg.qr(torch.randn(3, 3, generator=gen, dtype=torch.float64))
+    return U @ torch.diag(torch.tensor([2.0, 1.0, eps], dtype=torch.float64)) @ V.T
+
+
+@pytest.mark.parametrize("eps", [0.0, 1e-17, 1e-14])
+def test_e3_cond_reads_a_matrix_singular_to_rounding_as_singular(eps):
+    from mnn_torch.control.experiment import _cond
+
+    assert float(_cond(_scaled_singular(eps))) == math.inf
+    nan = torch.full((3, 3), math.nan, dtype=torch.float64)
+    assert float(_cond(nan)) == math.inf  # no LinAlgError on a NaN J_F
+    healthy = _scaled_singular(0.5)
+    assert float(_cond(healthy)) == pytest.approx(np.linalg.cond(healthy.numpy()), rel=1e-12)
+    batch = _cond(torch.stack([healthy, _scaled_singular(eps), nan]))
+    assert batch[0] == pytest.approx(4.0) and bool(torch.isinf(batch[1:]).all())
+
+
+@pytest.mark.parametrize("eps", [0.0, 1e-17])
+def test_rmrc_refuses_a_jf_singular_to_rounding_whatever_the_pivot(eps, monkeypatch):
+    """RMRC has no inverse at a singular J_F: the rate is NaN (the run stops as
+    non-finite) for an exact 0 pivot and for a 1e-17 one alike; a regular J_F
+    gives J_F^-1 kp (X_d - X), checked against numpy's solve."""
+    from mnn_torch.control.controllers import RMRC
+    from mnn_torch.kinematics import PlanarArm
+
+    arm = PlanarArm([2.0, 1.0, 0.5])
+    ctl = RMRC(arm, kp=3.0, kv=2.0)
+    q = torch.tensor([0.3, 1.2, 0.8], dtype=torch.float64)
+    ctl.reset(q)
+    qd, x_des = torch.zeros(3, dtype=torch.float64), torch.tensor([1.0, 1.5], dtype=torch.float64)
+    good = ctl(0.0, q, qd, x_des)
+    JF = arm.extended_jacobian(q, q).numpy()
+    X = arm.extended(q, q).numpy()
+    want = 2.0 * np.linalg.solve(JF, 3.0 * (np.r_[x_des.numpy(), 0.0] - X))
+    np.testing.assert_allclose(good.numpy(), want, rtol=1e-12, atol=1e-14)
+    monkeypatch.setattr(arm, "extended_jacobian", lambda q, q0: _scaled_singular(eps))
+    assert bool(torch.isnan(ctl(0.0, q, qd, x_des)).all())
+
+
+def test_json_outputs_are_strict_with_null_for_non_finite(tmp_path, capsys):
+    """write_json and the CLI's --json write null, never NaN / Infinity, which strict readers refuse."""
+    from cli.common import print_json
+    from mnn_torch.io import write_json
+
+    obj = {"a": math.inf, "b": [math.nan, 1.5, -math.inf], "c": np.float64("inf"), "d": np.float32(2.0), "e": (1, "x")}
+    strict = lambda text: json.loads(text, parse_constant=lambda c: pytest.fail(f"non-strict JSON constant {c}"))
+    got = strict(write_json(tmp_path / "o.json", obj).read_text())
+    assert got == {"a": None, "b": [None, 1.5, None], "c": None, "d": 2.0, "e": [1, "x"]}
+    print_json(obj)
+    assert strict(capsys.readouterr().out) == got
+
+
+def test_stats_p95_of_errors_with_an_inf_is_not_nan():
+    from mnn_torch.evaluate import _stats
+
+    v = np.array([1.0, 2.0, 3.0, np.inf])
+    s = _stats(v)
+    assert s["p95"] == np.inf and s["max"] == np.inf and s["median"] == 2.5
+    w = np.arange(1.0, 21.0)
+    assert _stats(w)["p95"] == np.percentile(w, 95)  # finite data: the usual linear percentile

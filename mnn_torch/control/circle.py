@@ -318,7 +318,7 @@ def make_circle_plant(arm: Kinematics, plant: str, dt: float, gravity: Optional[
         raise ValueError(f"{model.urdf}: MuJoCo sees {sim.n} joints, the chain {arm.n}: the URDF must hold the chain alone")
     q = arm.home_default()
     gap = float(np.abs(sim.end_effector(q) - arm.fk_pose(q)[0].numpy()).max())
-    if gap > 1e-9:
+    if not gap <= 1e-9:  # NaN too
         raise ValueError(f"{model.urdf}: MuJoCo's tip differs from the chain's by {gap:.3g} m (is arm.base_link the URDF root?)")
     return sim
 

@@ -57,7 +57,7 @@ from typing import Callable, Optional
 
 import torch
 
-from ..kinematics import PlanarArm
+from ..kinematics import SINGULAR_RCOND, PlanarArm
 from ..solvers import dls_rate, pinv_rate
 from .plant import DTYPE, as_vector
 
@@ -155,9 +155,13 @@ class RMRC(_AroundStart):
         X = self.arm.extended(q, self.q0)
         X_d = torch.cat([x_des, torch.zeros(self.arm.r, dtype=q.dtype)])
         JF = self.arm.extended_jacobian(q, self.q0)
-        rate, info = torch.linalg.solve_ex(JF, self.kp * (X_d - X))  # J_F^-1 Kp (X_d - X)
-        if int(info) != 0:  # exactly singular: the inverse of eq. (11) does not exist
+        LU, piv, info = torch.linalg.lu_factor_ex(JF)
+        d = LU.diagonal().abs()
+        if int(info) != 0 or not bool(d.min() >= SINGULAR_RCOND * d.max()):
+            # singular (an exact 0 pivot on one CPU is 1e-17 on another): the inverse of eq. (11) does not exist
             rate = torch.full_like(q, math.nan)
+        else:
+            rate = torch.linalg.lu_solve(LU, piv, (self.kp * (X_d - X))[:, None])[:, 0]  # J_F^-1 Kp (X_d - X)
         return self.kv * (rate - qd)  # eq. (11)
 
 

@@ -33,7 +33,7 @@ import numpy as np
 import torch
 
 from ..config import CaseConfig, ControlConfig
-from ..kinematics import PlanarArm
+from ..kinematics import SINGULAR_RCOND, PlanarArm
 from ..solvers import nearest_reachable, solve_extended
 from .controllers import CONTROLLERS, DLS, RMRC, Compensated, IKFn, LinePath, NeuralController, PseudoInverse
 from .plant import DTYPE, IdealPlant, SimResult, as_vector, simulate
@@ -156,9 +156,14 @@ def oscillation_hz(t: np.ndarray, qd: np.ndarray, amplitude: float) -> float:
 
 
 def _cond(JF: torch.Tensor) -> torch.Tensor:
-    """2-norm condition number of (..., n, n) matrices; inf where singular."""
-    s = torch.linalg.svdvals(JF)
-    return s[..., 0] / s[..., -1]
+    """2-norm condition number of (..., n, n) matrices; inf where singular
+    (s_min / s_max below SINGULAR_RCOND: an exact 0 on one CPU is 1e-17 on
+    another) or not finite."""
+    finite = torch.isfinite(JF).all(-1).all(-1)
+    s = torch.linalg.svdvals(torch.where(finite[..., None, None], JF, torch.zeros_like(JF)))
+    rcond = s[..., -1] / s[..., 0]
+    ok = finite & torch.isfinite(rcond) & (rcond >= SINGULAR_RCOND)
+    return torch.where(ok, 1.0 / torch.where(ok, rcond, torch.ones_like(rcond)), torch.full_like(rcond, math.inf))
 
 
 def _json_float(v: float) -> Optional[float]:
