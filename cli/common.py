@@ -11,7 +11,6 @@ one line on stderr starting with ``error:``; ``mnn --debug`` adds the traceback.
 from __future__ import annotations
 
 import functools
-import json
 import sys
 import time
 import traceback
@@ -102,7 +101,9 @@ def guard(fn):
 
 
 def print_json(obj) -> None:
-    typer.echo(json.dumps(obj, indent=2, sort_keys=True, default=str))
+    from mnn_torch.io import json_text
+
+    typer.echo(json_text(obj, indent=2, sort_keys=True, default=str))
 
 
 def table(title: str, rows: list) -> None:

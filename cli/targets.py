@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import csv
 import io
-import json
 from pathlib import Path
 
 import numpy as np
@@ -138,7 +137,7 @@ def records(x: np.ndarray, z: np.ndarray, arrays: dict) -> list:
 
 def write_results(path: Path, x: np.ndarray, z: np.ndarray, arrays: dict, summary: dict) -> None:
     """Write the per-target results in the format the extension names."""
-    from mnn_torch.io import atomic_write
+    from mnn_torch.io import atomic_write, json_text
 
     suffix = path.suffix.lower()
     index = np.arange(len(x))
@@ -146,7 +145,7 @@ def write_results(path: Path, x: np.ndarray, z: np.ndarray, arrays: dict, summar
         atomic_write(path, lambda f: np.savez(f, index=index, x=x, z=z, **arrays))
     elif suffix == ".json":
         doc = {"summary": summary, "results": records(x, z, arrays)}
-        atomic_write(path, lambda f: f.write(json.dumps(doc, indent=1)), mode="w")
+        atomic_write(path, lambda f: f.write(json_text(doc, indent=1)), mode="w")
     elif suffix == ".csv":
         n, r = arrays["q"].shape[1], z.shape[1]
         cols = ["position_error", "z_error", "residual", "status", "in_domain", "reachable", "iterations"]

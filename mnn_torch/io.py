@@ -11,12 +11,13 @@ new one, never a part. Not a paper section: infrastructure.
 from __future__ import annotations
 
 import json
+import math
 import os
 import tempfile
 from pathlib import Path
 from typing import IO, Any, Callable
 
-__all__ = ["atomic_write", "write_json", "write_text", "TEMP_GLOB"]
+__all__ = ["atomic_write", "write_json", "write_text", "json_text", "finite_for_json", "TEMP_GLOB"]
 
 #: Names of the temporary files (a run folder's leftovers after kill -9).
 TEMP_GLOB = ".*.tmp"
@@ -55,6 +56,28 @@ def write_text(path: str | Path, text: str) -> Path:
     return atomic_write(path, lambda f: f.write(text), mode="w")
 
 
+def finite_for_json(obj: Any) -> Any:
+    """``obj`` with every non-finite float (Python or numpy) replaced by None.
+
+    JSON has no NaN or infinity: ``json.dumps`` writes ``NaN`` / ``Infinity``,
+    which strict readers (jq, JavaScript, Go) refuse. null is what the
+    reports document for "infinite / undefined" (e.g. cond of an exactly
+    singular J_F, the residual of a target the arm cannot reach)."""
+    if isinstance(obj, float) or (type(obj).__module__ == "numpy" and hasattr(obj, "dtype") and obj.dtype.kind == "f" and obj.ndim == 0):
+        return float(obj) if math.isfinite(float(obj)) else None
+    if isinstance(obj, dict):
+        return {k: finite_for_json(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [finite_for_json(v) for v in obj]
+    return obj
+
+
+def json_text(obj: Any, **dumps: Any) -> str:
+    """Strict JSON text of ``obj`` (non-finite floats as null, see :func:`finite_for_json`);
+    ``dumps`` go to json.dumps."""
+    return json.dumps(finite_for_json(obj), **{"allow_nan": False, **dumps})
+
+
 def write_json(path: str | Path, obj: Any, **dumps: Any) -> Path:
-    """Atomically write ``obj`` as indented, key-sorted JSON (``dumps`` go to json.dumps)."""
-    return write_text(path, json.dumps(obj, **{"indent": 2, "sort_keys": True, **dumps}))
+    """Atomically write ``obj`` as indented, key-sorted strict JSON (``dumps`` go to json.dumps)."""
+    return write_text(path, json_text(obj, **{"indent": 2, "sort_keys": True, **dumps}))
