@@ -380,19 +380,24 @@ def reproduce_cmd(
     quick: bool = typer.Option(False, "--quick", help="Tiny smoke run of the whole pipeline."),
     check: bool = typer.Option(False, "--check", help="Exit 1 when a deterministic figure leaves the committed band (--band)."),
     band: Path = typer.Option(Path("configs/reproduce-band.json"), "--band", help="Tolerance band of the deterministic figures."),
-    report: Optional[Path] = typer.Option(None, "--report", help="Use this report.json instead of running (with --check or --write-band)."),
-    write_band: Optional[Path] = typer.Option(None, "--write-band", help="Write the band around this run's figures to this file."),
+    report: Optional[List[Path]] = typer.Option(
+        None, "--report", help="Use this report.json instead of running (with --check; repeat it with --write-band for a band over seeds)."),
+    write_band: Optional[Path] = typer.Option(None, "--write-band", help="Write the band around the figures of this run (or of every --report)."),
     seed: int = typer.Option(0, "--seed", min=0, help="Added to train.seed of every training job (initial weights; the datasets stay)."),
 ):
     """Paper section 4 end to end: Table 1, Fig. 5, Figs. 6-8, ablation, optimizers."""
     from mnn_torch.io import write_json
     from mnn_torch.reproduce import check_report, make_band, reproduce
 
-    if report is not None and not (check or write_band):
+    report = list(report or [])
+    if report and not (check or write_band):
         raise UsageFailure("--report needs --check or --write-band")
+    if check and len(report) > 1:
+        raise UsageFailure("--check takes one --report")
     want = _read_json(band, "band file") if check else None
-    if report is not None:
-        rep = _read_json(report, "report")
+    reps = [_read_json(r, "report") for r in report]
+    if reps:
+        rep = reps[0]
     else:
         for name in ("paper.yaml", "singular.yaml"):
             if not (configs / name).exists():
@@ -408,12 +413,15 @@ def reproduce_cmd(
             [("SSE (paper 0.05)", pe["sse"]), ("SSET (paper 0.08)", pe["sset"]), ("SSET outside the training region", pe.get("sset_outside"))],
         )
     if write_band is not None:
-        write_json(write_band, make_band(rep))
+        try:
+            write_json(write_band, make_band(reps or [rep]))
+        except (KeyError, TypeError, AttributeError):
+            raise UsageFailure(f"{', '.join(map(str, report))}: not a report (no deterministic figures)") from None
     if check:
         try:
             bad = check_report(rep, want)
         except (KeyError, TypeError, AttributeError):
-            raise UsageFailure(f"{band}: not a band file, or {report or out / 'report.json'} not a report") from None
+            raise UsageFailure(f"{band}: not a band file, or {report[0] if report else out / 'report.json'} not a report") from None
         for line in bad:
             typer.echo(f"outside the band: {line}")
         if bad:

@@ -11,6 +11,7 @@ used fully; results do not depend on the pool size.
 from __future__ import annotations
 
 import json
+import math
 import os
 import platform
 import time
@@ -24,7 +25,7 @@ from .io import write_json, write_text
 
 __all__ = [
     "Job", "run_jobs", "reproduce", "ablation_jobs", "optimizer_jobs", "PAPER",
-    "deterministic_figures", "make_band", "check_report", "BAND_REL", "BAND_ABS",
+    "deterministic_figures", "make_band", "check_report", "BAND_REL", "BAND_ABS", "BAND_SPREAD",
 ]
 
 # The paper's own numbers (section 4), quoted beside ours.
@@ -213,18 +214,26 @@ _TORQUE = {"none": "the law's output u", "gravity": "u + g(q) (gravity compensat
 
 
 # ---------------------------------------------------------- results check
-#: Width of the committed band around each deterministic figure: |v - v_ref| <=
-#: BAND_REL |v_ref| + BAND_ABS. The runs are bit-identical on one machine; the
-#: band absorbs what another CPU, BLAS or thread count changes over 15000
-#: L-BFGS iterations, and still fails a regression of a quarter or more.
+#: Width of the committed band. Training is a long chaotic iteration: another
+#: CPU, BLAS code path or thread count changes the last bits of the first
+#: iterations, and 15000 iterations later the network is another one. So the
+#: band is the spread of the figure over several seeds (and machines), widened
+#: by BAND_SPREAD times that spread plus BAND_REL of the figure plus BAND_ABS:
+#: lo = min - BAND_SPREAD (max - min) - BAND_REL |min| - BAND_ABS, and the
+#: same above max. It still fails a regression that doubles a figure.
 BAND_REL = 0.25
 BAND_ABS = 1e-4
+BAND_SPREAD = 0.5
 
 
 def deterministic_figures(report: dict) -> dict:
     """The report's figures that a fixed seed and iteration count determine
-    (not wall times, not the time-limited optimizer race), as flat
-    ``"path.to.figure" -> number or bool``."""
+    on one machine (not wall times, not the time-limited optimizer race), as
+    flat ``"path.to.figure" -> number or bool``.
+
+    A controller run that went unstable gives its ``unstable`` flag only:
+    the deviation and final error of a diverging run are chaotic (they
+    differ by 40x between CPUs for the same code and seed)."""
     figs = {}
     for preset in ("paper", "singular"):
         o = report["ours"].get(preset)
@@ -238,7 +247,8 @@ def deterministic_figures(report: dict) -> dict:
             for ctl, m in res.items():
                 if ctl == "path" or not isinstance(m, dict):
                     continue
-                for key in ("max_error_m", "max_abs_z", "max_dev_m", "final_error_m", "unstable"):
+                keys = ("unstable",) if m.get("unstable") else ("max_error_m", "max_abs_z", "max_dev_m", "final_error_m", "unstable")
+                for key in keys:
                     if key in m:
                         figs[f"ours.{preset}.tracking.{case}.{ctl}.{key}"] = m[key]
         figs[f"training.{preset}.iterations"] = report["training"][preset]["iterations"]
@@ -248,31 +258,62 @@ def deterministic_figures(report: dict) -> dict:
     return figs
 
 
-def make_band(report: dict, rel: float = BAND_REL, abs_: float = BAND_ABS) -> dict:
-    """The tolerance band (JSON-able) around a report's deterministic figures."""
-    band = {}
-    for key, v in deterministic_figures(report).items():
-        if isinstance(v, bool) or v is None:
-            band[key] = {"equals": v}
+def _is_number(v) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(float(v))
+
+
+def make_band(reports, rel: float = BAND_REL, abs_: float = BAND_ABS, spread: float = BAND_SPREAD) -> dict:
+    """The tolerance band (JSON-able) around the deterministic figures of one
+    report or a list of them (several seeds, several machines). An entry may
+    also be the flat figures of a run alone, ``{"figures": {...}, "seed": ..,
+    "machine": ..}`` (e.g. a band's reference run, whose report is gone).
+
+    A flag (bool) is checked exactly when every report agrees on it; a figure
+    that is a number in every report gets [lo, hi] as in :data:`BAND_SPREAD`
+    with ``reference`` its median and ``values`` the reports' values. Figures
+    that are missing from a report, not finite in one, or flags that differ
+    between the reports are left out and listed under ``unchecked`` (e.g. the
+    deviation of a controller that went unstable in one of the runs)."""
+    reports = [reports] if isinstance(reports, dict) else list(reports)
+    if not reports:
+        raise ValueError("make_band needs at least one report")
+    figs = [r["figures"] if "ours" not in r and "figures" in r else deterministic_figures(r) for r in reports]
+    band, unchecked = {}, []
+    for key in sorted(set().union(*figs)):
+        vals = [f.get(key, "missing") for f in figs]
+        if all(isinstance(v, bool) for v in vals) and len(set(vals)) == 1:
+            band[key] = {"equals": vals[0]}
+        elif all(_is_number(v) for v in vals):
+            v = sorted(float(x) for x in vals)
+            lo, hi = v[0], v[-1]
+            w = spread * (hi - lo)
+            band[key] = {"min": lo - w - rel * abs(lo) - abs_, "max": hi + w + rel * abs(hi) + abs_,
+                         "reference": v[(len(v) - 1) // 2], "values": [float(x) for x in vals]}
         else:
-            tol = rel * abs(float(v)) + abs_
-            band[key] = {"min": float(v) - tol, "max": float(v) + tol, "reference": float(v)}
-    return {"made_from": {k: report.get(k) for k in ("wall_s", "machine")}, "rel": rel, "abs": abs_, "figures": band}
+            unchecked.append(key)
+    return {"made_from": [{"seed": r.get("seed", 0), "wall_s": r.get("wall_s"), "machine": r.get("machine")} for r in reports],
+            "rel": rel, "abs": abs_, "spread": spread, "figures": band, "unchecked": unchecked}
 
 
 def check_report(report: dict, band: dict) -> list:
-    """One line per figure of ``band`` that ``report`` misses or leaves; [] if all are inside."""
+    """One line per figure of ``band`` that ``report`` misses or leaves; [] if all are inside.
+
+    A number the report lacks because its run went unstable is not listed
+    again: the run's ``unstable`` flag, which the band checks exactly, says it."""
     figs = deterministic_figures(report)
     bad = []
     for key, want in band["figures"].items():
         if key not in figs:
+            flag = key.rsplit(".", 1)[0] + ".unstable"
+            if figs.get(flag) is True and flag in band["figures"]:
+                continue
             bad.append(f"{key}: missing from the report")
             continue
         v = figs[key]
         if "equals" in want:
             if v != want["equals"]:
                 bad.append(f"{key}: {v!r}, expected {want['equals']!r}")
-        elif not isinstance(v, (int, float)) or isinstance(v, bool) or not (want["min"] <= float(v) <= want["max"]):
+        elif not _is_number(v) or not (want["min"] <= float(v) <= want["max"]):
             bad.append(f"{key}: {v!r} outside [{want['min']:.6g}, {want['max']:.6g}] (reference {want['reference']:.6g})")
     return bad
 

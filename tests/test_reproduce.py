@@ -10,11 +10,12 @@ from pathlib import Path
 import pytest
 
 
-from mnn_torch.reproduce import BAND_ABS, BAND_REL, check_report, deterministic_figures, make_band
+from mnn_torch.reproduce import BAND_ABS, BAND_REL, BAND_SPREAD, check_report, deterministic_figures, make_band
 from cli_call import call
 
 ROOT = Path(__file__).resolve().parents[1]
 BAND = ROOT / "configs" / "reproduce-band.json"
+AMD_REPORT = ROOT / "tests" / "data" / "report-amd-6fa8c38.json"
 
 
 
@@ -70,16 +71,66 @@ def test_the_committed_band_is_well_formed_and_covers_table_1():
     figs = band["figures"]
     for key in ("ours.paper.sse", "ours.paper.sset", "ours.paper.sset_outside", "ours.singular.sse",
                 "ours.paper.tracking.line.neural.max_error_m", "ablation.abl_fixed_d0_nodi_om.sse",
-                "ablation.abl_previous_d0_nodi_om.sset"):
+                "ablation.abl_previous_d0_nodi_om.sset", "ours.singular.tracking.X3.pinv.unstable",
+                "ours.singular.tracking.X1.neural.max_dev_m"):
         assert key in figs, key
+    assert len(band["made_from"]) >= 2  # several seeds and machines
     for key, f in figs.items():
         if "equals" in f:
             assert isinstance(f["equals"], bool), key
-        else:
-            assert f["min"] < f["reference"] < f["max"], key
-            assert f["max"] - f["reference"] == pytest.approx(band["rel"] * abs(f["reference"]) + band["abs"], rel=1e-9)
-    # the committed reference is the Table 1 the README quotes: below the paper's 0.05 / 0.08
-    assert figs["ours.paper.sse"]["reference"] < 0.05 and figs["ours.paper.sset"]["reference"] < 0.08
+            continue
+        v = sorted(f["values"])
+        assert len(v) == len(band["made_from"]), key
+        w = band["spread"] * (v[-1] - v[0])
+        assert f["reference"] == v[(len(v) - 1) // 2], key
+        assert f["max"] == pytest.approx(v[-1] + w + band["rel"] * abs(v[-1]) + band["abs"], rel=1e-12, abs=1e-15), key
+        assert f["min"] == pytest.approx(v[0] - w - band["rel"] * abs(v[0]) - band["abs"], rel=1e-12, abs=1e-15), key
+    # the deviations of a controller that diverges are not checked: only its flag
+    assert figs["ours.singular.tracking.X3.pinv.unstable"] == {"equals": True}
+    assert "ours.singular.tracking.X3.pinv.final_error_m" not in figs
+    # every run the band was made from is below the paper's Table 1
+    assert max(figs["ours.paper.sse"]["values"]) < 0.05 and max(figs["ours.paper.sset"]["values"]) < 0.08
+
+
+def test_the_committed_band_passes_a_report_from_an_amd_cpu_and_fails_broken_figures():
+    """The band holds across machines: the report of a run on an AMD CPU (whose
+    single-run band failed 10 figures) passes; a run whose SSE doubled, whose
+    neural E3 deviation grew 5x, or whose stable controller went unstable fails."""
+    band = json.loads(BAND.read_text())
+    amd = json.loads(AMD_REPORT.read_text())
+    assert check_report(amd, band) == []
+    broken = copy.deepcopy(amd)
+    broken["ours"]["paper"]["sse"] *= 2
+    broken["ours"]["singular"]["tracking"]["X2"]["neural"]["max_dev_m"] *= 5
+    broken["ours"]["singular"]["tracking"]["X1"]["dls"]["unstable"] = True
+    bad = check_report(broken, band)
+    assert [b.split(":")[0] for b in bad] == ["ours.paper.sse", "ours.singular.tracking.X1.dls.unstable",
+                                              "ours.singular.tracking.X2.neural.max_dev_m"]
+
+
+def test_a_band_over_seeds_is_their_spread_widened_and_leaves_out_what_they_disagree_on():
+    a, b, c = _report(sse=0.040), _report(sse=0.050), _report(sse=0.045, unstable=True)
+    band = make_band([a, b, c])
+    f = band["figures"]["ours.paper.sse"]
+    assert f["values"] == [0.040, 0.050, 0.045] and f["reference"] == 0.045
+    assert f["min"] == pytest.approx(0.040 - BAND_SPREAD * 0.010 - BAND_REL * 0.040 - BAND_ABS)
+    assert f["max"] == pytest.approx(0.050 + BAND_SPREAD * 0.010 + BAND_REL * 0.050 + BAND_ABS)
+    # rmrc went unstable in one run: neither its flag nor its numbers are checked
+    assert "ours.singular.tracking.X1.rmrc.unstable" in band["unchecked"]
+    assert "ours.singular.tracking.X1.rmrc.max_dev_m" in band["unchecked"]
+    assert not any(k.startswith("ours.singular.tracking.X1.rmrc") for k in band["figures"])
+    assert check_report(_report(sse=0.045), band) == [] and check_report(_report(sse=0.045, unstable=True), band) == []
+    assert check_report(_report(sse=0.080), band)[0].startswith("ours.paper.sse: ")
+    # a NaN figure is never inside
+    assert check_report(_report(sse=float("nan")), band)[0].startswith("ours.paper.sse: nan outside")
+    # a run that diverges reports its flag only (its deviation is chaotic)
+    assert "ours.singular.tracking.X1.rmrc.max_dev_m" not in deterministic_figures(c)
+    assert deterministic_figures(c)["ours.singular.tracking.X1.rmrc.unstable"] is True
+    # the flat figures of a run stand for its report
+    flat = make_band([{"figures": deterministic_figures(a), "seed": 0, "machine": {}}, b, c])
+    assert flat["figures"] == band["figures"]
+    with pytest.raises(ValueError):
+        make_band([])
 
 
 def test_cli_check_of_a_report_exits_0_inside_1_outside_2_for_a_bad_band(tmp_path):
@@ -101,3 +152,13 @@ def test_cli_check_of_a_report_exits_0_inside_1_outside_2_for_a_bad_band(tmp_pat
         assert code == 2 and len(err.splitlines()) == 1 and err.startswith("error: ")
     code, out, err = call(["reproduce", "--report", report])
     assert code == 2 and "--report needs --check" in err
+    code, out, err = call(["reproduce", "--check", "--report", report, "--report", report, "--band", band])
+    assert code == 2 and "--check takes one --report" in err
+    # a band over several reports, each row's values those of the reports in order
+    other = tmp_path / "other.json"
+    other.write_text(json.dumps(_report(sse=2.0)))
+    code, out, err = call(["reproduce", "--report", report, "--report", other, "--write-band", band])
+    assert code == 0 and json.loads(band.read_text())["figures"]["ours.paper.sse"]["values"] == [1.0, 2.0]
+    other.write_text(json.dumps({"ours": 1}))
+    code, out, err = call(["reproduce", "--report", report, "--report", other, "--write-band", band])
+    assert code == 2 and len(err.splitlines()) == 1 and "not a report" in err
