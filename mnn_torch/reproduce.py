@@ -120,6 +120,19 @@ def optimizer_jobs(base: dict, out: Path, target: float, time_limit: float, max_
     return jobs
 
 
+def cpu_model() -> str:
+    """The CPU's model name (Linux /proc/cpuinfo; else platform.processor()):
+    figures of a chaotic training run differ between CPUs, so a report says
+    which CPU made it."""
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or "unknown"
+
+
 def _fmt(v, digits=4) -> str:
     if v is None:
         return "-"
@@ -188,7 +201,7 @@ def reproduce(
         "wall_s": round(wall, 1),
         "quick": quick,
         "seed": seed,
-        "machine": {"cpus": os.cpu_count(), "python": platform.python_version(), "platform": platform.platform()},
+        "machine": {"cpus": os.cpu_count(), "cpu": cpu_model(), "python": platform.python_version(), "platform": platform.platform()},
     }
     import torch
 
