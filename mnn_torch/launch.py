@@ -119,18 +119,32 @@ def _failure_text(f) -> str:
     return _first_line(Exception(text if sep and " " not in kind else msg)) if msg else ""
 
 
+def _lost_peer(f) -> bool:
+    """Whether a failed rank stopped only because another rank was lost: its exit
+    code, or the PeerLost its error file records. The second covers a rank that
+    recorded PeerLost and was then ended on its way out by the launcher's SIGTERM
+    to the survivors (exit code -15, not PEER_LOST_EXIT)."""
+    msg = f.message.get("message", "") if isinstance(f.message, dict) else ""
+    return f.exitcode == PEER_LOST_EXIT or msg.startswith(f"{PeerLost.__name__}: ")
+
+
 def _describe(failures: dict) -> "LaunchFailed":
-    """The rank that failed first for its own reason (not for a lost peer), in one line."""
+    """The rank that failed first for its own reason (not for a lost peer), in one line.
+
+    The timestamps are whole seconds, and a lost-peer rank's comes from its
+    error file, so it can be earlier than the failed rank's (taken when the
+    launcher noticed it): the lost-peer ranks are left out by what they
+    report, not by the order."""
     items = sorted(failures.items(), key=lambda kv: kv[1].timestamp)
-    own = [kv for kv in items if kv[1].exitcode != PEER_LOST_EXIT]
+    own = [kv for kv in items if not _lost_peer(kv[1])]
     rank, f = (own or items)[0]
     text = _failure_text(f)
-    if f.exitcode is not None and f.exitcode < 0:
+    if _lost_peer(f):
+        why = "lost contact with another rank"
+    elif f.exitcode is not None and f.exitcode < 0:
         import signal
 
         why = f"was killed by signal {signal.Signals(-f.exitcode).name}"
-    elif f.exitcode == PEER_LOST_EXIT:
-        why = "lost contact with another rank"
     elif text:
         why = f"failed: {text}"
     else:

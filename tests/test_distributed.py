@@ -324,6 +324,48 @@ def test_a_killed_rank_stops_the_run_with_one_line_and_sigterm_stops_all_ranks_w
     assert more.summary["iterations"] == summary["iterations"] + 3 and more.summary["ranks"] == 1
 
 
+def _failure(exitcode, timestamp, pid, message):
+    """What torchelastic's ProcessFailure carries to the launcher's report."""
+    from types import SimpleNamespace
+
+    return SimpleNamespace(exitcode=exitcode, timestamp=timestamp, pid=pid, message=message)
+
+
+def _peer_lost(rank):
+    return {"message": f"PeerLost: rank {rank}: lost contact with another rank (Connection closed by peer)",
+            "extraInfo": {"py_callstack": "...", "timestamp": "100"}}
+
+
+@pytest.mark.parametrize("order", ["killed first", "survivor first"])
+def test_the_report_names_the_killed_rank_when_the_launchers_sigterm_ends_the_survivor_on_its_way_out(order):
+    """Rank 1 is killed; rank 0 records PeerLost (error file, second 100), and
+    the launcher's SIGTERM to the survivors ends it before it exits with
+    PEER_LOST_EXIT (-15). The launcher noticed rank 1 in the next second (101):
+    the report must still name rank 1, whatever the order or the seconds."""
+    from mnn_torch.launch import _describe
+
+    killed = _failure(-signal.SIGKILL, 101, 22, "Signal 9 (SIGKILL) received by PID 22")
+    survivor = _failure(-signal.SIGTERM, 100, 11, _peer_lost(0))
+    failures = {1: killed, 0: survivor} if order == "killed first" else {0: survivor, 1: killed}
+    e = _describe(failures)
+    assert str(e) == "rank 1 (pid 22) was killed by signal SIGKILL; the other ranks stopped"
+    assert e.usage is False
+
+
+def test_the_report_names_a_rank_that_failed_for_its_own_reason_not_the_ranks_that_lost_it():
+    from mnn_torch.launch import PEER_LOST_EXIT, _describe
+
+    own = _failure(2, 101, 22, {"message": "DatasetError: train.npz: not a dataset", "extraInfo": {}})
+    lost = _failure(PEER_LOST_EXIT, 100, 11, _peer_lost(0))
+    lost_then_terminated = _failure(-signal.SIGTERM, 100, 33, _peer_lost(2))
+    e = _describe({0: lost, 2: lost_then_terminated, 1: own})
+    assert str(e) == "rank 1 (pid 22) failed: train.npz: not a dataset; the other ranks stopped"
+    assert e.usage is True  # exit code 2: a bad config, dataset or checkpoint
+    # only ranks that lost a peer (none reports its own failure): the earliest of them, said as such
+    earlier = _failure(-signal.SIGTERM, 99, 33, _peer_lost(2))
+    assert str(_describe({0: lost, 2: earlier})) == "rank 2 (pid 33) lost contact with another rank; the other ranks stopped"
+
+
 def test_nproc_under_torchrun_is_a_usage_error(monkeypatch, tmp_path):
     monkeypatch.setenv("RANK", "0")
     monkeypatch.setenv("WORLD_SIZE", "1")
