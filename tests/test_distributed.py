@@ -14,7 +14,6 @@ import os
 import signal
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
@@ -239,75 +238,53 @@ def _cli(*args):
     return [sys.executable, "-c", "from cli.main import main; main()", *args]
 
 
-def _descendants(pid: int) -> list:
-    kids = []
-    for task in Path(f"/proc/{pid}/task").iterdir():
-        try:
-            kids += [int(c) for c in (task / "children").read_text().split()]
-        except OSError:
-            pass
-    return [d for k in kids for d in [k, *_descendants(k)]]
-
-
-def _rank_pids(pid: int) -> dict:
-    ranks = {}
-    for d in _descendants(pid):
-        try:
-            env = Path(f"/proc/{d}/environ").read_bytes().split(b"\0")
-        except OSError:
-            continue
-        for e in env:
-            if e.startswith(b"RANK="):
-                ranks[int(e[5:])] = d
-    return ranks
-
-
-def _wait_rows(path: Path, rows: int, proc, limit: float = 120.0) -> None:
-    t0 = time.time()
-    while time.time() - t0 < limit and proc.poll() is None:
-        if path.exists() and len(path.read_text().splitlines()) > rows:
-            return
-        time.sleep(0.1)
-    why = proc.communicate(timeout=30)[1] if proc.poll() is not None else "still running"
-    raise AssertionError(f"{path}: fewer than {rows} rows after {limit} s (rc {proc.poll()}): {why}")
-
-
 @pytest.mark.slow
-@pytest.mark.skipif(not Path("/proc/self/task").exists(), reason="finds the ranks' pids in /proc")
+@pytest.mark.skipif(sys.platform != "linux", reason="train_events: an abstract unix socket and os.waitid")
 def test_a_killed_rank_stops_the_run_with_one_line_and_sigterm_stops_all_ranks_with_a_resumable_checkpoint(tmp_path):
+    from train_events import HANG_S, Events
+
     out = tmp_path / "run"
     env = {**os.environ, "MNN_CACHE": str(tmp_path / "cache"), "PYTHONPATH": str(ROOT), "OMP_NUM_THREADS": "1"}
     args = ["train", str(DEBUG), "--out", str(out), "--nproc", "2", "--set", "train.max_iter=100000",
             "--set", "train.patience=100000", "--set", "train.checkpoint_every=5"]
-    proc = subprocess.Popen(_cli(*args), cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    try:
-        _wait_rows(out / "metrics.csv", 12, proc)
-        os.kill(_rank_pids(proc.pid)[1], signal.SIGKILL)
-        t0 = time.time()
-        _, err = proc.communicate(timeout=60)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-    assert time.time() - t0 < 30  # no hang
+    # Rank 1 is SIGKILLed once every rank has finished iteration 10 (rank 0 has
+    # then written row 10 and checkpoint 10) and before iteration 11 starts.
+    with Events() as ev:
+        proc = subprocess.Popen(_cli(*args), cwd=ROOT, env=ev.env(env, rank=1, iteration=10, kill=True),
+                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        try:
+            killed = ev.wait(proc)
+            _, err = proc.communicate(timeout=HANG_S)  # the timeout only guards against a hang
+        finally:
+            if proc.poll() is None:
+                proc.kill()
+    assert (killed["rank"], killed["iteration"]) == (1, 10)
     assert proc.returncode == 1
     lines = err.strip().splitlines()
-    assert len(lines) == 1 and "rank 1" in lines[0] and "SIGKILL" in lines[0], err
+    assert len(lines) == 1 and f"rank 1 (pid {killed['pid']})" in lines[0] and "SIGKILL" in lines[0], err
+    assert "--resume" in lines[0]
     at_kill = load_checkpoint(out / "last.ckpt").info["iteration"]  # intact
-    assert at_kill >= 10 and at_kill % 5 == 0
+    assert at_kill == 10
+    assert [r[0] for r in sse_rows(out)] == list(range(1, 11))  # no rank took another step
+    assert not list(out.glob("summary.json"))  # the ranks exited without writing
 
-    # resume on 2 ranks; SIGTERM to the launcher stops both after an iteration
-    proc = subprocess.Popen(_cli(*args, "--resume", str(out / "last.ckpt"), "--json"), cwd=ROOT, env=env,
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    try:
-        _wait_rows(out / "metrics.csv", at_kill + 8, proc)
-        proc.send_signal(signal.SIGTERM)
-        so, err = proc.communicate(timeout=60)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
+    # resume on 2 ranks; SIGTERM to the launcher, once rank 0 is past iteration
+    # at_kill + 8, stops both after an iteration
+    with Events() as ev:
+        proc = subprocess.Popen(_cli(*args, "--resume", str(out / "last.ckpt"), "--json"), cwd=ROOT,
+                                env=ev.env(env, rank=0, iteration=at_kill + 8),
+                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        try:
+            ev.wait(proc)
+            proc.send_signal(signal.SIGTERM)
+            so, err = proc.communicate(timeout=HANG_S)
+        finally:
+            if proc.poll() is None:
+                proc.kill()
     assert proc.returncode == 0, err
     summary = json.loads(so)
     assert summary["stopped_because"] == "interrupted" and summary["ranks"] == 2
+    assert summary["iterations"] >= at_kill + 8
     last = load_checkpoint(out / "last.ckpt").info
     assert last["iteration"] == summary["iterations"] and last["stopped_because"] == "interrupted"
     rows = sse_rows(out)
