@@ -16,7 +16,6 @@ import os
 import signal
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import pytest
@@ -28,6 +27,7 @@ from mnn_torch.config import load_config
 from mnn_torch.data import build_datasets
 from mnn_torch.model import MNN, adjoint_gradients, sse_loss
 from mnn_torch.train import train
+from train_events import HANG_S, Events
 
 ROOT = Path(__file__).resolve().parents[1]
 DEBUG = ROOT / "configs" / "debug.yaml"
@@ -48,38 +48,32 @@ def complete_rows(run_dir):
         return [r for r in csv.DictReader(f) if all(r.get(k) for k in ("iteration", "sse", "sset", "eta", "evals", "wall_s"))]
 
 
-def start_training(run_dir, every):
+def start_training(run_dir, every, events, iteration, kill=False):
+    """`mnn train` in a subprocess that reports on ``events`` when it is about to
+    start iteration ``iteration + 1`` (and with ``kill`` then SIGKILLs itself)."""
     # the installed console script; `python -m cli.main` where it is not installed
     entry = [str(MNN_BIN)] if MNN_BIN.exists() else [sys.executable, "-m", "cli.main"]
     args = [*entry, "train", str(DEBUG), "--out", str(run_dir),
             "--set", "train.max_iter=1000000", "--set", "train.patience=1000000",
             "--set", f"train.checkpoint_every={every}"]
-    return subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=dict(os.environ), cwd=ROOT)
-
-
-def wait_for_rows(proc, run_dir, rows, timeout=90.0):
-    t0 = time.monotonic()
-    while len(complete_rows(run_dir)) < rows:
-        if proc.poll() is not None:
-            raise AssertionError(f"mnn train ended early ({proc.returncode}): {proc.stderr.read()}")
-        if time.monotonic() - t0 > timeout:
-            proc.kill()
-            raise AssertionError("mnn train produced no metrics rows in time")
-        time.sleep(0.05)
+    env = events.env(dict(os.environ), rank=0, iteration=iteration, kill=kill)
+    return subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env, cwd=ROOT)
 
 
 @pytest.mark.slow
+@pytest.mark.skipif(sys.platform != "linux", reason="train_events: an abstract unix socket and os.waitid")
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["ctrl_c", "sigterm"])
 def test_ctrl_c_stops_cleanly_with_exit_0_a_loadable_last_ckpt_and_reason_interrupted(tmp_path, sig):
     run_dir = tmp_path / "run"
-    proc = start_training(run_dir, every=5)
-    try:
-        wait_for_rows(proc, run_dir, 10)
-        proc.send_signal(sig)
-        out, err = proc.communicate(timeout=60)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
+    with Events() as events:
+        proc = start_training(run_dir, 5, events, iteration=10)
+        try:
+            events.wait(proc)  # iteration 10 done (and checkpointed), training goes on
+            proc.send_signal(sig)
+            out, err = proc.communicate(timeout=HANG_S)  # the timeout only guards against a hang
+        finally:
+            if proc.poll() is None:
+                proc.kill()
     assert proc.returncode == 0, err
     assert "Traceback" not in out + err
     summary = json.loads((run_dir / "summary.json").read_text())
@@ -92,21 +86,23 @@ def test_ctrl_c_stops_cleanly_with_exit_0_a_loadable_last_ckpt_and_reason_interr
 
 
 @pytest.mark.slow
+@pytest.mark.skipif(sys.platform != "linux", reason="train_events: an abstract unix socket and os.waitid")
 def test_kill_9_loses_at_most_checkpoint_every_iterations_and_resume_finishes_exactly(tmp_path):
     every = 7
     run_dir = tmp_path / "run"
-    proc = start_training(run_dir, every=every)
-    try:
-        wait_for_rows(proc, run_dir, 3 * every)
-        proc.send_signal(signal.SIGKILL)
-        proc.communicate(timeout=60)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
+    # SIGKILL 3 iterations after the third checkpoint: mid-interval, work since it unsaved
+    with Events() as events:
+        proc = start_training(run_dir, every, events, iteration=3 * every + 3, kill=True)
+        try:
+            events.wait(proc)
+            proc.communicate(timeout=HANG_S)
+        finally:
+            if proc.poll() is None:
+                proc.kill()
     assert proc.returncode == -signal.SIGKILL
     saved = load_checkpoint(run_dir / "last.ckpt").info["iteration"]
     logged = int(complete_rows(run_dir)[-1]["iteration"])
-    assert saved > 0 and saved % every == 0, saved
+    assert saved == 3 * every, saved  # the last checkpoint before the kill, intact
     assert saved <= logged <= saved + every, (saved, logged)  # the work lost is at most one checkpoint interval
 
     goal = saved + 10
