@@ -199,14 +199,27 @@ def test_patience_stops_after_that_many_iterations_without_gain(sets, tmp_path):
     assert res.summary["iterations"] == 4
 
 
-def test_time_limit_stops_a_run_part_way(sets, tmp_path):
-    import time
+def test_time_limit_stops_a_run_part_way(sets, tmp_path, monkeypatch):
+    # the trainer's clock (time.perf_counter in mnn_torch.train) made to advance
+    # by one second during each iteration, and not otherwise
+    import types
 
-    res = run(sets, tmp_path, "train.max_iter=1000", "train.time_limit_s=0.3",
-              progress=lambda it, n, sse: time.sleep(0.05))
+    clock = {"now": 1000.0}
+    monkeypatch.setattr(train_mod, "time", types.SimpleNamespace(perf_counter=lambda: clock["now"]))
+    iterate = train_mod._Trainer.iterate
+
+    def one_second_iteration(self):
+        clock["now"] += 1.0
+        return iterate(self)
+
+    monkeypatch.setattr(train_mod._Trainer, "iterate", one_second_iteration)
+    res = run(sets, tmp_path, "train.max_iter=1000", "train.time_limit_s=2.5")
+    # 2 s < 2.5 s after iteration 2, 3 s >= 2.5 s after iteration 3: the check before iteration 4 stops it
     assert res.summary["stopped_because"] == "time_limit"
-    assert 1 <= res.summary["iterations"] < 1000
-    assert res.summary["wall_s"] >= 0.3
+    assert res.summary["iterations"] == 3
+    assert res.summary["wall_s"] == 3.0 >= 2.5
+    assert [float(r["wall_s"]) for r in metric_rows(tmp_path)] == [1.0, 2.0, 3.0]
+    assert load_checkpoint(tmp_path / "last.ckpt").info["stopped_because"] == "time_limit"
 
 
 # ----------------------------------------------------------- NaN / Inf
