@@ -13,7 +13,6 @@ import contextlib
 import io
 import json
 import math
-import os
 import re
 import signal
 import warnings
@@ -163,14 +162,20 @@ def test_an_interrupted_run_prints_the_command_that_resumes_it(tmp_path, monkeyp
 
     def interrupt_at_3(self, completed, total=None, extra=""):
         if self.description == "training" and completed == 3:
-            os.kill(os.getpid(), signal.SIGINT)
+            # what Ctrl-C does here, without signalling the test runner: Python runs
+            # the SIGINT handler in force, which must be the trainer's (the default
+            # one would raise KeyboardInterrupt and the run would end with exit 130)
+            handler = signal.getsignal(signal.SIGINT)
+            assert callable(handler) and handler is not signal.default_int_handler, handler
+            handler(signal.SIGINT, None)
         update(self, completed, total, extra)
 
     monkeypatch.setattr(common.progress, "update", interrupt_at_3)
     code, out, err = call(["train", DEBUG, "--out", run, "--set", "train.max_iter=8", "--json"])
     assert code == 0 and json.loads(out)["stopped_because"] == "interrupted"
+    assert json.loads(out)["iterations"] == 3  # the iteration under way when interrupted, finished
     lines = err.splitlines()
-    assert len(lines) == 1 and "resume with: mnn train" in lines[0], err
+    assert len(lines) == 1 and lines[0].startswith("interrupted at iteration 3: resume with: mnn train"), err
     command = lines[0].split("resume with: ")[1].split()
     monkeypatch.setattr(common.progress, "update", update)
     code, out, err = call([*command[1:], "--json"])
