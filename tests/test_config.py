@@ -2,10 +2,13 @@
 every error a ConfigError that names the offending key."""
 
 import dataclasses
+import hashlib
 import json
 import os
+import re
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 from hypothesis import HealthCheck, given, settings
@@ -292,7 +295,13 @@ def test_content_hash_is_stable_and_order_independent():
     reordered = json.loads(json.dumps(d, sort_keys=True))
     reordered = {k: reordered[k] for k in reversed(list(reordered))}
     assert content_hash(reordered) == h
-    assert len(h) == 16 and int(h, 16) >= 0
+    assert re.fullmatch(r"[0-9a-f]{16}", h), h  # 16 lower-case hex digits
+    # the first 16 hex digits of the SHA-256 of the canonical JSON (keys sorted,
+    # json's default separators), recomputed from text written out here
+    expected = hashlib.sha256(b'{"a": 1, "b": [1.5, "x"], "c": {"d": null, "e": true}}').hexdigest()[:16]
+    assert content_hash({"c": {"e": True, "d": None}, "b": [1.5, "x"], "a": 1}) == expected
+    assert content_hash({"a": 1, "b": ["x", 1.5], "c": {"d": None, "e": True}}) != expected  # list order counts
+    assert content_hash({"p": Path("/data/a.urdf")}) == content_hash({"p": "/data/a.urdf"})  # non-JSON values as str
     # same config written differently (ints for floats) hashes the same
     assert content_hash(config_to_dict(config_from_dict({"arm": {"lengths": [2, 1, 0.5]}}))) == h
 
