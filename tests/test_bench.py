@@ -11,8 +11,9 @@ import pytest
 import torch
 from typer.testing import CliRunner
 
+import mnn_torch.bench as bench_mod
 from cli.main import app
-from mnn_torch.bench import bench_recurrence, machine_info
+from mnn_torch.bench import SIZES, bench_recurrence, machine_info
 
 REQUIRED = [
     "recurrence_speedup",
@@ -31,6 +32,20 @@ REQUIRED = [
 ]
 
 
+def _numbers(node):
+    """Every int or float (not bool) in a nested dict / list."""
+    if isinstance(node, dict):
+        return [v for x in node.values() for v in _numbers(x)]
+    if isinstance(node, list):
+        return [v for x in node for v in _numbers(x)]
+    return [node] if isinstance(node, (int, float)) and not isinstance(node, bool) else []
+
+
+def _ring_s(nbytes, latency_s, bandwidth_Bps, ranks=8):
+    """A ring all-reduce: 2 (P-1) messages, each rank sending 2 (P-1)/P of the bytes."""
+    return 2 * (ranks - 1) * latency_s + 2 * (ranks - 1) / ranks * nbytes / bandwidth_Bps
+
+
 def test_bench_quick_json_reports_every_figure_finite(tmp_path, monkeypatch):
     monkeypatch.setenv("MNN_CACHE", str(tmp_path / "cache"))
     threads = torch.get_num_threads()
@@ -44,21 +59,51 @@ def test_bench_quick_json_reports_every_figure_finite(tmp_path, monkeypatch):
     assert set(REQUIRED) <= set(numeric)
     bad = {k: v for k, v in numeric.items() if not math.isfinite(v)}
     assert not bad
-    assert all(numeric[k] > 0 for k in ("recurrence_speedup", "queries_per_s", "latency_us_median", "dataset_build_s"))
-    assert 0.0 <= rep["hybrid_success"] <= 1.0 and 0.0 <= rep["cold_success"] <= 1.0
-    assert any(k.startswith("recurrence_speedup_k") for k in rep)
+    assert numeric["latency_us_median"] > 0 and numeric["dataset_build_s"] > 0  # something was timed
+    # the ratios are the ratios of the reported times, the rates targets per reported time
+    ks = sorted(int(k[len("recurrence_speedup_k"):]) for k in rep if k.startswith("recurrence_speedup_k"))
+    assert ks == sorted(SIZES["quick"]["recurrence_k"])
+    for K in ks:
+        assert rep[f"recurrence_speedup_k{K}"] == pytest.approx(rep[f"recurrence_loop_ms_k{K}"] / rep[f"recurrence_scan_ms_k{K}"])
+    assert rep["recurrence_speedup"] == rep[f"recurrence_speedup_k{max(ks)}"]  # at the largest K
+    B = rep["targets"]
+    assert B == SIZES["quick"]["targets"]
+    assert rep["queries_per_s"] == pytest.approx(B / rep["network_s"])
+    assert rep["cold_solves_per_s"] == pytest.approx(B / rep["cold_s"])
+    assert rep["hybrid_solves_per_s"] == pytest.approx(B / rep["hybrid_s"])
+    assert rep["batch_ik_speedup"] == pytest.approx(rep["cold_s"] / rep["network_s"])
+    assert rep["hybrid_vs_cold_speedup"] == pytest.approx(rep["cold_s"] / rep["hybrid_s"])
+    # success fractions: a count of the targets over the targets
+    for k in ("hybrid_success", "cold_success"):
+        assert 0.0 <= rep[k] <= 1.0 and rep[k] * B == pytest.approx(round(rep[k] * B), abs=1e-6), (k, rep[k])
     m = rep["machine"]
     assert m["cores"] >= 1 and m["torch"] == torch.__version__ and m["torch_threads"] >= 1
     assert not (tmp_path / "cache").exists()  # the bench builds its sets without the cache
     assert torch.get_num_threads() == threads
     ddp = rep["ddp"]
     assert ddp["same_trajectory"] is True  # 2 ranks took the 1-rank steps
-    assert ddp["one_rank_two_threads_it_per_s"] > 0 and ddp["two_ranks_one_thread_it_per_s"] > 0
-    assert 0 < ddp["allreduce_share"] < 1
+    assert not [v for v in _numbers(ddp) if not math.isfinite(v)]
+    assert ddp["iterations"] == SIZES["quick"]["ddp_iter"]
+    evals = ddp["evaluations_per_iteration"] * ddp["iterations"]  # closure calls of the run: a count, one at least per iteration
+    assert evals == pytest.approx(round(evals)) and round(evals) >= ddp["iterations"]
     assert ddp["set"]["allreduce_bytes"] == 8 * (ddp["set"]["parameters"] + 1)
-    for net in ("loopback", "10GbE"):
-        p8 = ddp["projection_8_machines"][net]
-        assert p8["iteration_s"] > ddp["projection_8_machines"]["compute_1_thread_s"] / 8
+    t1, t2 = 1 / ddp["one_rank_two_threads_it_per_s"], 1 / ddp["two_ranks_one_thread_it_per_s"]
+    assert ddp["two_ranks_vs_two_threads"] == pytest.approx(t1 / t2)
+    # the 8-machine projection from the reported figures: compute = 2 x (iteration - all-reduce), each
+    # iteration E loss/gradient all-reduces of allreduce_bytes and 3 one-value ones, in a ring of 8
+    proj = ddp["projection_8_machines"]
+    compute_1 = proj["compute_1_thread_s"]
+    assert compute_1 == pytest.approx(2 * t2 * (1 - ddp["allreduce_share"]))
+    loopback = (ddp["allreduce_latency_us"] / 1e6 / 2, ddp["allreduce_bandwidth_GBps"] * 1e9)  # one 2-message ring
+    assumed = proj["10GbE"]["assumed"]
+    assert assumed == bench_mod.NETWORK_10GBE
+    for net, (latency, bandwidth) in (("loopback", loopback), ("10GbE", (assumed["latency_s"], assumed["bandwidth_Bps"]))):
+        t8 = (compute_1 / 8 + ddp["evaluations_per_iteration"] * _ring_s(ddp["set"]["allreduce_bytes"], latency, bandwidth)
+              + 3 * _ring_s(8, latency, bandwidth))
+        p8 = proj[net]
+        assert p8["iteration_s"] == pytest.approx(t8, rel=1e-9), net
+        assert p8["speedup_vs_1_thread"] == pytest.approx(compute_1 / t8, rel=1e-9), net
+        assert p8["allreduce_share"] == pytest.approx(1 - compute_1 / 8 / t8, rel=1e-9, abs=1e-12), net
 
 
 def test_recurrence_bench_reports_loop_and_scan_for_each_k():
@@ -143,9 +188,20 @@ def test_bench_quick_spatial_section_reports_every_figure_finite(tmp_path, monke
     rep = json.loads(res.stdout)
     missing = [k for k in SPATIAL if not isinstance(rep.get(k), (int, float))]
     assert not missing
-    assert all(math.isfinite(rep[k]) and rep[k] >= 0 for k in SPATIAL)
-    assert 0.0 <= rep["spatial_hybrid_success"] <= 1.0 and 0.0 <= rep["spatial_cold_success"] <= 1.0
+    assert all(math.isfinite(rep[k]) for k in SPATIAL)
+    assert all(rep[k] >= 0 for k in ("spatial_hybrid_iters_median", "spatial_cold_iters_median",
+                                     "spatial_network_position_error_m_median"))
+    # success fractions: a count of the targets over the targets
+    B = rep["spatial_targets"]
+    assert B == SIZES["quick"]["targets"]
+    for k in ("spatial_hybrid_success", "spatial_cold_success"):
+        assert 0.0 <= rep[k] <= 1.0 and rep[k] * B == pytest.approx(round(rep[k] * B), abs=1e-6), (k, rep[k])
+    # the rates are targets (rows) per reported time, the ratios those of the reported times or rates
+    assert rep["spatial_hybrid_solves_per_s"] == pytest.approx(B / rep["spatial_hybrid_s"])
+    assert rep["spatial_cold_solves_per_s"] == pytest.approx(B / rep["spatial_cold_s"])
     assert rep["spatial_hybrid_vs_cold_speedup"] == pytest.approx(rep["spatial_cold_s"] / rep["spatial_hybrid_s"])
+    assert rep["chain_vs_pytorch_kinematics_speedup"] == pytest.approx(
+        rep["chain_fk_jacobian_rows_per_s"] / rep["pytorch_kinematics_rows_per_s"])
     assert "recurrence_speedup" not in rep  # --no-planar
     # numba is installed (the fast extra): the compiled loop ran, and the torch loop beside it on the same
     # targets solved the same fraction (the two agree to rounding: tests/test_fastsolve.py)
@@ -153,3 +209,5 @@ def test_bench_quick_spatial_section_reports_every_figure_finite(tmp_path, monke
     assert rep["spatial_torch_hybrid_success"] == rep["spatial_hybrid_success"]
     ratio = rep["spatial_hybrid_solves_per_s"] / rep["spatial_torch_hybrid_solves_per_s"]
     assert rep["spatial_compiled_vs_torch_hybrid_speedup"] == pytest.approx(ratio)
+    ratio = rep["spatial_cold_solves_per_s"] / rep["spatial_torch_cold_solves_per_s"]
+    assert rep["spatial_compiled_vs_torch_cold_speedup"] == pytest.approx(ratio)
