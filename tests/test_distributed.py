@@ -130,6 +130,17 @@ def test_carry_state_cannot_be_split_across_ranks(tmp_path):
 
 
 # ----------------------------------------------- 2 ranks against 1 rank
+def first_evaluation(cfg, train_ds, test_ds, out, comm=None):
+    """The training loss and its gradient at the initial weights, summed over the ranks: [loss, *grad]."""
+    from mnn_torch.distributed import SINGLE
+    from mnn_torch.train import _Trainer
+
+    tr = _Trainer(cfg, train_ds, test_ds, out, comm or SINGLE)
+    tr.load_data()
+    loss = float(tr.closure().detach())
+    return [loss] + [float(v) for p in tr.params for v in p.grad.reshape(-1)]
+
+
 def _equivalence_worker(cache: str, out: str, resume_from: str) -> dict:
     """One rank: a sharded dataset build, the RUNS, and a resume of a 1-rank checkpoint."""
     from mnn_torch.distributed import init_from_env
@@ -139,6 +150,7 @@ def _equivalence_worker(cache: str, out: str, resume_from: str) -> dict:
     try:
         train_ds, test_ds, _ = build_datasets(cfg_of(), cache_dir=Path(cache), use_cache=False, comm=comm)
         result = {"rank": comm.rank, "data": [dataset_bytes(train_ds), dataset_bytes(test_ds)], "weights": {}}
+        result["first_evaluation"] = first_evaluation(cfg_of(*RUNS["goldstein-lbfgs"]), train_ds, test_ds, Path(out) / "eval", comm)
         for name, over in {**RUNS, **MINIBATCH}.items():
             res = train(cfg_of(*over), train_ds, test_ds, Path(out) / name, make_plot=False, comm=comm)
             result["weights"][name] = flat_weights(res.model)
@@ -166,7 +178,7 @@ def two_ranks(tmp_path_factory):
 
     base = tmp_path_factory.mktemp("ddp")
     train_ds, test_ds, _ = build_datasets(cfg_of(), cache_dir=base / "cache", use_cache=False)
-    one = {}
+    one = {"first_evaluation": first_evaluation(cfg_of(*RUNS["goldstein-lbfgs"]), train_ds, test_ds, base / "eval1")}
     for name, over in RUNS.items():
         one[name] = train(cfg_of(*over), train_ds, test_ds, base / "one" / name, make_plot=False)
     # a 1-rank run stopped at 6, for the 2 ranks to resume
@@ -178,8 +190,25 @@ def two_ranks(tmp_path_factory):
 
 
 @pytest.mark.slow
+def test_one_evaluation_on_two_ranks_is_the_one_rank_loss_and_gradient_to_rounding(two_ranks):
+    """What holds on every machine: one loss and gradient evaluation summed
+    over 2 ranks equals the 1-rank one up to the summation order (a few ulps
+    relative); the iterations then amplify that rounding (next test)."""
+    one = np.array(two_ranks["one"]["first_evaluation"])
+    for r in (0, 1):
+        two = np.array(two_ranks["two"][r]["first_evaluation"])
+        assert two.shape == one.shape and one.size > 10
+        assert abs(two[0] - one[0]) <= 1e-14 * abs(one[0])
+        assert np.abs(two[1:] - one[1:]).max() <= 1e-13 * np.abs(one[1:]).max()
+    assert two_ranks["two"][0]["first_evaluation"] == two_ranks["two"][1]["first_evaluation"]
+
+
+@pytest.mark.slow
 @pytest.mark.parametrize("name", list(RUNS))
 def test_two_ranks_match_one_rank_in_sse_at_every_iteration(two_ranks, name):
+    """Over 12 iterations the summation-order rounding of each evaluation grows
+    but stays within 1e-10 relative (on an AMD CPU 60 iterations of the debug
+    preset reached 2.8e-9: over thousands of iterations the runs part)."""
     a = sse_rows(two_ranks["base"] / "one" / name)
     b = sse_rows(two_ranks["base"] / "two" / name)
     assert len(a) == len(b) == 12
