@@ -71,7 +71,7 @@ def to_code(arm, task_cols: np.ndarray, where: str = "row") -> np.ndarray:
         return task_cols
     import torch
 
-    from mnn_torch.kinematics import pose_code, quat_to_rotation
+    from mnn_torch.kinematics.rotations import pose_code, quat_to_rotation
 
     quat = task_cols[:, 3:7]
     norm = np.linalg.norm(quat, axis=1)

@@ -27,7 +27,7 @@ import torch  # noqa: E402
 from matplotlib.animation import PillowWriter  # noqa: E402
 
 from .io import atomic_write  # noqa: E402
-from .kinematics import PlanarArm  # noqa: E402
+from .kinematics.planar import PlanarArm  # noqa: E402
 
 __all__ = ["frame_indices", "animate_case", "filmstrip_case"]
 

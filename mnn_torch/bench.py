@@ -59,7 +59,7 @@ result):
   The network is ``spatial_ckpt`` when given (e.g. the trained preset), else
   trained in-process (a small MLP, a few hundred iterations: a weak warm
   start; its position error is reported). Also
-  :func:`mnn_torch.robot.bench_chain`: FK + Jacobian rows/s of our chain
+  :func:`mnn_torch.bench.bench_chain`: FK + Jacobian rows/s of our chain
   against pytorch_kinematics on the same batch.
 
 The model is trained in-process (300 Goldstein iterations with the L-BFGS
@@ -83,7 +83,9 @@ import torch
 
 from .config import Config, config_from_dict, load_config
 from .data import Sector, build_datasets, default_home
-from .kinematics import PlanarArm
+from .kinematics.planar import PlanarArm
+from .kinematics.chain import SerialChain
+from .kinematics.urdf import panda_urdf_path
 from .memory import memory_loop, memory_scan
 from .network_ik import network_pass, query, resolve_static_mode, static_map
 from .solvers import solve_extended
@@ -345,7 +347,6 @@ def bench_spatial(model: torch.nn.Module, arm, x: torch.Tensor, home: torch.Tens
     """Exact pose solves/s: network + Newton vs cold Newton from home (same targets), and bench_chain."""
     import copy
 
-    from .robot import bench_chain
 
     B = x.shape[0]
     m32 = copy.deepcopy(model).float().eval()
@@ -397,8 +398,8 @@ def bench_spatial(model: torch.nn.Module, arm, x: torch.Tensor, home: torch.Tens
 
 def _spatial_section(quick: bool, spatial_ckpt, say) -> dict:
     from .data import Box, home_posture
-    from .arms import make_arm
-    from .kinematics import pose_code
+    from .kinematics.arms import make_arm
+    from .kinematics.rotations import pose_code
 
     sizes = SIZES["quick" if quick else "full"]
     if spatial_ckpt is not None:
@@ -705,3 +706,55 @@ def bench_ddp(cfg: Config, points: Optional[int], iterations: int, repeats: int 
                        "cores_usable": machine_info()["cores_usable"], "backend": "gloo", "dtype": "float64",
                        "optimizer": "goldstein/lbfgs"},
     }
+
+
+def bench_chain(batch: int = 100_000, repeats: int = 3, urdf: Optional[str | Path] = None, tip_link: str = "panda_link8") -> dict:
+    """FK + Jacobian rows/s of :class:`SerialChain` vs pytorch_kinematics on the same float64 batch.
+
+    Both compute the tip pose and the 6 x n geometric Jacobian (ours: pose task
+    ``fk_jacobian``, one pass; pytorch_kinematics: ``forward_kinematics`` +
+    ``jacobian``, as a user calls them), and the Jacobian alone (``jacobian``
+    each). Also ours: ``extended_jacobian`` and one Newton step's inputs
+    (``extended_residual_and_jacobian``), pose task, q0 = home_default. Best of ``repeats``, wall clock. Returns a
+    dict of rows/s, the ratios and the max FK position difference (m, the
+    float32 constants of pytorch_kinematics); pytorch_kinematics missing ->
+    its keys are None.
+    """
+    path = Path(urdf) if urdf is not None else panda_urdf_path()
+    chain = SerialChain(path, tip_link, task="pose")
+    lo, hi = chain.joint_limits()
+    gen = torch.Generator().manual_seed(0)
+    q = lo + (hi - lo) * torch.rand(batch, chain.n, generator=gen, dtype=torch.float64)
+
+    def best(fn):
+        t = math.inf
+        for _ in range(repeats):
+            t0 = time.perf_counter()
+            fn()
+            t = min(t, time.perf_counter() - t0)
+        return t
+
+    q0 = chain.home_default().expand_as(q)
+    with torch.no_grad():
+        t_ours = best(lambda: chain.fk_jacobian(q))
+        t_ours_j = best(lambda: chain.jacobian(q))
+        t_extj = best(lambda: chain.extended_jacobian(q, q0))
+        t_ext = best(lambda: chain.extended_residual_and_jacobian(q, q0, chain.fk(q0), torch.zeros(chain.r, dtype=q.dtype)))
+    out = {"batch": batch, "threads": torch.get_num_threads(), "ours_rows_per_s": batch / t_ours,
+           "ours_jacobian_rows_per_s": batch / t_ours_j, "ours_extended_jacobian_rows_per_s": batch / t_extj,
+           "ours_newton_step_rows_per_s": batch / t_ext,
+           "pk_rows_per_s": None, "pk_jacobian_rows_per_s": None, "speedup_vs_pk": None,
+           "jacobian_speedup_vs_pk": None, "pk_fk_max_diff_m": None}
+    try:
+        import pytorch_kinematics as pk
+    except ImportError:
+        return out
+    pkc = pk.build_serial_chain_from_urdf(path.read_bytes(), tip_link).to(dtype=torch.float64)
+    with torch.no_grad():
+        t_pk = best(lambda: (pkc.forward_kinematics(q), pkc.jacobian(q)))
+        t_pk_j = best(lambda: pkc.jacobian(q))
+        p_pk = pkc.forward_kinematics(q).get_matrix()[:, :3, 3]
+        diff = float((p_pk - chain.fk_pose(q)[0]).abs().max())
+    out.update(pk_rows_per_s=batch / t_pk, pk_jacobian_rows_per_s=batch / t_pk_j, speedup_vs_pk=t_pk / t_ours,
+               jacobian_speedup_vs_pk=t_pk_j / t_ours_j, pk_fk_max_diff_m=diff)
+    return out

@@ -23,7 +23,7 @@ from typing import Any, Optional, Union
 
 import yaml
 
-from .robot import PACKAGE_PREFIX, resolve_urdf
+from .kinematics.urdf import PACKAGE_PREFIX, resolve_urdf
 
 __all__ = [
     "ConfigError",
@@ -825,7 +825,7 @@ def _validate_circle(cfg: Config) -> None:
 
 
 def _arm(a: ArmConfig):
-    from .kinematics import PlanarArm
+    from .kinematics.planar import PlanarArm
 
     return PlanarArm(a.lengths, a.weights)
 
@@ -839,7 +839,7 @@ def _validate_urdf_arm(cfg: Config) -> int:
         _choice(a.task, "arm.task", ("position", "pose"))
     path = Path(resolve_urdf(a.urdf))
     _need(path.is_file(), "arm.urdf", f"file not found: {path}")
-    from .arms import make_arm
+    from .kinematics.arms import make_arm
 
     # weights and primary_joints are checked on their own keys: build the bare chain first.
     bare = dataclasses.replace(a, weights=None, primary_joints=None)
@@ -860,7 +860,7 @@ def _first_line(e: BaseException) -> str:
 
 
 def _urdf_limits(cfg: Config) -> tuple[list, list]:
-    from .arms import make_arm
+    from .kinematics.arms import make_arm
 
     lo, hi = make_arm(dataclasses.replace(cfg.arm, weights=None, primary_joints=None)).joint_limits()
     return lo.tolist(), hi.tolist()

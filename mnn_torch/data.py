@@ -45,8 +45,10 @@ import torch
 
 from .config import Config, config_to_dict, content_hash, region_radii, resolve_urdf
 from .io import atomic_write
-from .arms import make_arm
-from .kinematics import Kinematics, PlanarArm, pose_code
+from .kinematics.arms import make_arm
+from .kinematics.base import Kinematics
+from .kinematics.planar import PlanarArm
+from .kinematics.rotations import pose_code
 from . import fastsolve
 from .solvers import solve_sequences
 

@@ -45,8 +45,9 @@ from .checkpoint import CheckpointError, load_model
 from .config import Config, ConfigError, config_from_dict, config_to_dict, validate
 from .data import Dataset, build_datasets, load_dataset
 from .io import write_json
-from .arms import make_arm, same_arm
-from .kinematics import Kinematics, PlanarArm
+from .kinematics.arms import make_arm, same_arm
+from .kinematics.base import Kinematics
+from .kinematics.planar import PlanarArm
 from .model import sse_loss
 
 __all__ = ["point_metrics", "line_tracking", "evaluate_checkpoint", "network_ik"]

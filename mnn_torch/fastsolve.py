@@ -11,7 +11,7 @@ no C toolchain or build step for the user, and the kernel is plain Python
 that reads like the torch path) and parallel over blocks of rows.
 
 Used by ``solve_extended(..., backend="auto")`` (the default) when the arm is
-a :class:`~mnn_torch.robot.SerialChain`, the tensors are float64 on the CPU
+a :class:`~mnn_torch.kinematics.chain.SerialChain`, the tensors are float64 on the CPU
 and numba imports (the ``fast`` extra; ``make install`` installs it);
 otherwise the torch path runs. ``backend="torch"`` forces the reference path,
 ``"numba"`` requires this one. The two agree to rounding (tests/test_fastsolve.py):
@@ -50,7 +50,7 @@ def available() -> bool:
 
 def supported(arm, x: torch.Tensor) -> str | None:
     """None when the fast path can solve for ``arm`` on ``x``'s dtype and device, else why not."""
-    from .robot import SerialChain
+    from .kinematics.chain import SerialChain
 
     if not isinstance(arm, SerialChain):
         return f"the compiled solver covers URDF chains only, not {type(arm).__name__}"

@@ -78,8 +78,8 @@ import torch
 from torch import Tensor, nn
 
 from .data import default_home
-from .arms import make_arm
-from .kinematics import Kinematics
+from .kinematics.arms import make_arm
+from .kinematics.base import Kinematics
 from .model import MNN, StaticMLP
 from .solvers import nearest_reachable, solve_extended
 
@@ -438,7 +438,7 @@ class NetworkIK:
             box = Box(np.asarray(reg["center"], dtype=np.float64), np.asarray(reg["half_size"], dtype=np.float64))
             inside = box.contains(x[:, :3].numpy())
             if self.arm.task == "pose" and reg.get("max_angle_deg") is not None:
-                from .kinematics import code_rotation
+                from .kinematics.rotations import code_rotation
 
                 R = code_rotation(x[:, :9]).numpy()
                 R_home = code_rotation(self.arm.fk(self.home)).numpy()

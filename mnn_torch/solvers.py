@@ -9,7 +9,7 @@ warm-started, and reports per target whether it converged; it never hides a
 target it could not solve (out of reach, at a singularity, beyond a joint
 limit).
 
-Any :class:`~mnn_torch.kinematics.Kinematics` works (paper.md section 5): the
+Any :class:`~mnn_torch.kinematics.base.Kinematics` works (paper.md section 5): the
 residual is ``arm.extended_residual(q, q0, x, z)`` (n values: the task error,
 for a pose (p - p_d, log(R_d^T R)), then g - z) and the Newton matrix
 ``arm.extended_jacobian`` (for the planar arm ``extended_residual`` is
@@ -33,7 +33,8 @@ from typing import Optional
 import torch
 
 from . import fastsolve
-from .kinematics import Kinematics, PlanarArm
+from .kinematics.base import Kinematics
+from .kinematics.planar import PlanarArm
 
 __all__ = [
     "NewtonResult",

@@ -10,7 +10,7 @@ from PIL import Image
 
 from mnn_torch.animate import animate_case, filmstrip_case, frame_indices
 from mnn_torch.control import LinePath, simulate
-from mnn_torch.kinematics import PlanarArm
+from mnn_torch.kinematics.planar import PlanarArm
 
 F64 = torch.float64
 HOME = torch.tensor([0.3, 1.2, 0.8], dtype=F64)

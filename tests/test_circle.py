@@ -27,7 +27,8 @@ from mnn_torch.control.circle import (
     run_circle,
 )
 from mnn_torch.control.controllers import NeuralController
-from mnn_torch.robot import SerialChain, panda_urdf_path
+from mnn_torch.kinematics.chain import SerialChain
+from mnn_torch.kinematics.urdf import panda_urdf_path
 from cli_call import call
 
 ROOT = Path(__file__).resolve().parents[1]

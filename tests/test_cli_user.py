@@ -29,7 +29,7 @@ from test_cli import call
 import mnn_torch
 from mnn_torch.config import config_from_dict, load_config
 from mnn_torch.data import build_datasets, load_dataset
-from mnn_torch.kinematics import PlanarArm
+from mnn_torch.kinematics.planar import PlanarArm
 from mnn_torch.solvers import solve_extended
 from mnn_torch.train import train
 

@@ -22,7 +22,7 @@ from mnn_torch.control import (
     simulate,
     trace_metrics,
 )
-from mnn_torch.kinematics import PlanarArm
+from mnn_torch.kinematics.planar import PlanarArm
 
 import reference_numpy as ref
 

@@ -25,7 +25,7 @@ from mnn_torch.data import (
     save_dataset,
 )
 from mnn_torch.config import config_from_dict
-from mnn_torch.kinematics import PlanarArm
+from mnn_torch.kinematics.planar import PlanarArm
 
 ARRAYS = ("inputs", "targets", "q0", "sequence")
 

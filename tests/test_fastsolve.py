@@ -24,8 +24,9 @@ import pytest
 import torch
 
 from mnn_torch import fastsolve
-from mnn_torch.kinematics import PlanarArm
-from mnn_torch.robot import PANDA_HOME, SerialChain, panda_urdf_path
+from mnn_torch.kinematics.planar import PlanarArm
+from mnn_torch.kinematics.urdf import PANDA_HOME, panda_urdf_path
+from mnn_torch.kinematics.chain import SerialChain
 from mnn_torch.solvers import solve_extended
 
 pytest.importorskip("numba")  # the `fast` extra: make install installs it, so this runs in CI
@@ -238,8 +239,8 @@ def test_kernel_residual_and_jacobian_equal_the_chains(case, tmp_path):
 def test_kernel_rotation_log_equals_so3_log_in_all_three_regimes():
     # small angles (the series), middle angles, and angles near pi (the axis from the symmetric part)
     from mnn_torch import _newton_kernel as k
-    from mnn_torch.kinematics import quat_to_rotation
-    from mnn_torch.robot import so3_log
+    from mnn_torch.kinematics.rotations import quat_to_rotation
+    from mnn_torch.kinematics.rotations import so3_log
 
     gen = torch.Generator().manual_seed(3)
     axes = torch.nn.functional.normalize(torch.randn(60, 3, generator=gen, dtype=F64), dim=-1)
@@ -317,7 +318,7 @@ def test_bad_solver_options_are_refused_before_either_loop_runs(bad):
 
 
 def test_a_spatial_dataset_records_the_newton_loop_that_built_it(monkeypatch):
-    from mnn_torch.arms import make_arm
+    from mnn_torch.kinematics.arms import make_arm
     from mnn_torch.config import config_from_dict
     from mnn_torch.data import build_split
 

@@ -12,7 +12,7 @@ import pytest
 import torch
 from torch.func import jacrev
 
-from mnn_torch.kinematics import PlanarArm
+from mnn_torch.kinematics.planar import PlanarArm
 
 F64 = torch.float64
 NS = [3, 4, 5, 6, 7]

@@ -17,7 +17,7 @@ from typer.testing import CliRunner
 from cli.main import app, main
 from mnn_torch.config import config_from_dict
 from mnn_torch.data import Sector, build_datasets
-from mnn_torch.kinematics import PlanarArm
+from mnn_torch.kinematics.planar import PlanarArm
 from mnn_torch.model import MNN, StaticMLP
 from mnn_torch.network_ik import NetworkIK, load_network_ik, query, static_map
 from mnn_torch.solvers import solve_extended

@@ -13,15 +13,10 @@ import numpy as np
 import pytest
 import torch
 
-from mnn_torch import robot
-from mnn_torch.robot import (
-    SINGULAR_RCOND,
-    SerialChain,
-    choose_primary_joints,
-    panda_urdf_path,
-    rank_by_keys,
-    rcond_summary,
-)
+from mnn_torch.kinematics import chain as robot
+from mnn_torch.kinematics.base import SINGULAR_RCOND
+from mnn_torch.kinematics.chain import SerialChain, choose_primary_joints, rank_by_keys, rcond_summary
+from mnn_torch.kinematics.urdf import panda_urdf_path
 
 # Five revolute joints whose first three axes meet in one point (a spherical
 # joint at the base, then two elbow joints): for the position task (m = 3,
@@ -169,7 +164,7 @@ def test_rmrc_refuses_a_jf_singular_to_rounding_whatever_the_pivot(eps, monkeypa
     non-finite) for an exact 0 pivot and for a 1e-17 one alike; a regular J_F
     gives J_F^-1 kp (X_d - X), checked against numpy's solve."""
     from mnn_torch.control.controllers import RMRC
-    from mnn_torch.kinematics import PlanarArm
+    from mnn_torch.kinematics.planar import PlanarArm
 
     arm = PlanarArm([2.0, 1.0, 0.5])
     ctl = RMRC(arm, kp=3.0, kv=2.0)

@@ -9,7 +9,7 @@ import pytest
 import torch
 
 from mnn_torch import plots
-from mnn_torch.kinematics import PlanarArm
+from mnn_torch.kinematics.planar import PlanarArm
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 

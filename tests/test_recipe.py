@@ -12,7 +12,7 @@ from pathlib import Path
 import pytest
 import torch
 
-from mnn_torch.arms import same_arm
+from mnn_torch.kinematics.arms import same_arm
 from mnn_torch.checkpoint import load_checkpoint
 from mnn_torch.config import ConfigError, load_config
 from mnn_torch.data import build_datasets
@@ -219,8 +219,9 @@ def _quadratic_form(arm, q, length, null_weight=1.0):
 
 @pytest.mark.parametrize("task,null_weight", [("pose", 1.0), ("pose", 0.25), ("position", 1.0), ("planar", 0.5)])
 def test_task_space_weights_give_the_tip_error_over_length_the_orientation_and_the_self_motion(task, null_weight):
-    from mnn_torch.kinematics import PlanarArm
-    from mnn_torch.robot import PANDA_HOME, SerialChain, panda_urdf_path
+    from mnn_torch.kinematics.planar import PlanarArm
+    from mnn_torch.kinematics.urdf import PANDA_HOME, panda_urdf_path
+    from mnn_torch.kinematics.chain import SerialChain
     from mnn_torch.train import task_space_weights
 
     gen = torch.Generator().manual_seed(5)
@@ -243,7 +244,7 @@ def test_task_space_weights_give_the_tip_error_over_length_the_orientation_and_t
 
 @pytest.mark.parametrize("batch", [[], ["train.batch_points=16"]])
 def test_the_task_loss_run_reports_the_task_space_sse_at_its_final_weights(sets, tmp_path, batch):
-    from mnn_torch.arms import make_arm
+    from mnn_torch.kinematics.arms import make_arm
 
     res = run(sets, tmp_path / "t", *MLP, "train.max_iter=4", "train.dtype=float64", "train.loss=task",
               "train.task_length=0.5", "train.task_null_weight=0.5", *batch)

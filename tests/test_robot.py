@@ -11,17 +11,10 @@ import pinocchio as pin
 import pytest
 import torch
 
-from mnn_torch.robot import (
-    PANDA_HOME,
-    SerialChain,
-    URDFError,
-    bench_chain,
-    choose_primary_joints,
-    panda_urdf_path,
-    parse_urdf,
-    rotation_from_code,
-    so3_log,
-)
+from mnn_torch.kinematics.urdf import PANDA_HOME, URDFError, panda_urdf_path, parse_urdf
+from mnn_torch.kinematics.chain import SerialChain, choose_primary_joints
+from mnn_torch.bench import bench_chain
+from mnn_torch.kinematics.rotations import rotation_from_code, so3_log
 
 DATA = Path(__file__).parent / "data"
 MIXED = DATA / "mixed_axes.urdf"

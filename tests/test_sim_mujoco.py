@@ -23,7 +23,7 @@ from mnn_torch.control import (
     simulate,
 )
 from mnn_torch.control.sim_mujoco import GRAVITY, LINEAR_DENSITY, MujocoPlant, planar_arm_mjcf, rod_masses
-from mnn_torch.kinematics import PlanarArm
+from mnn_torch.kinematics.planar import PlanarArm
 
 F64 = torch.float64
 HOME = torch.tensor([0.3, 1.2, 0.8], dtype=F64)
@@ -366,7 +366,8 @@ def test_plant_overrides_need_an_e3_section_and_are_validated():
 def test_the_panda_urdf_in_mujoco_has_the_serial_chains_kinematics_and_pinocchios_mass_matrix():
     import pinocchio as pin
 
-    from mnn_torch.robot import SerialChain, panda_urdf_path
+    from mnn_torch.kinematics.chain import SerialChain
+    from mnn_torch.kinematics.urdf import panda_urdf_path
 
     path = panda_urdf_path()
     plant = MujocoPlant.from_urdf(path, "panda_link8", 0.001, gravity=True)

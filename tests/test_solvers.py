@@ -10,7 +10,7 @@ import pytest
 import scipy.optimize
 import torch
 
-from mnn_torch.kinematics import PlanarArm
+from mnn_torch.kinematics.planar import PlanarArm
 from mnn_torch.solvers import dls_rate, nearest_reachable, pinv_rate, solve_extended, solve_sequences
 
 import reference_numpy as ref

@@ -21,9 +21,10 @@ from scipy.spatial.transform import Rotation
 from mnn_torch.config import ConfigError, config_from_dict, config_to_dict, load_config
 from mnn_torch.data import build_datasets, build_split, load_dataset
 from mnn_torch.export import EXTENSIONS
-from mnn_torch.arms import make_arm
-from mnn_torch.kinematics import code_rotation, pose_code, quat_to_rotation, rotation_angle, rotation_to_quat
-from mnn_torch.robot import SerialChain, panda_urdf_path
+from mnn_torch.kinematics.arms import make_arm
+from mnn_torch.kinematics.rotations import code_rotation, pose_code, quat_to_rotation, rotation_angle, rotation_to_quat
+from mnn_torch.kinematics.chain import SerialChain
+from mnn_torch.kinematics.urdf import panda_urdf_path
 from mnn_torch.solvers import solve_extended
 from cli_call import call
 

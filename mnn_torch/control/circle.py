@@ -48,7 +48,8 @@ from typing import Callable, Mapping, Optional, Sequence
 import numpy as np
 import torch
 
-from ..kinematics import Kinematics, code_rotation, rotation_angle
+from ..kinematics.base import Kinematics
+from ..kinematics.rotations import code_rotation, rotation_angle
 from ..solvers import dls_rate, solve_extended
 from .controllers import CIRCLE_CONTROLLERS, Compensated, NeuralController
 from .experiment import oscillation_hz

@@ -57,7 +57,8 @@ from typing import Callable, Optional
 
 import torch
 
-from ..kinematics import SINGULAR_RCOND, PlanarArm
+from ..kinematics.base import SINGULAR_RCOND
+from ..kinematics.planar import PlanarArm
 from ..solvers import dls_rate, pinv_rate
 from .plant import DTYPE, as_vector
 

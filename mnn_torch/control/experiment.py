@@ -33,7 +33,8 @@ import numpy as np
 import torch
 
 from ..config import CaseConfig, ControlConfig
-from ..kinematics import SINGULAR_RCOND, PlanarArm
+from ..kinematics.base import SINGULAR_RCOND
+from ..kinematics.planar import PlanarArm
 from ..solvers import nearest_reachable, solve_extended
 from .controllers import CONTROLLERS, DLS, RMRC, Compensated, IKFn, LinePath, NeuralController, PseudoInverse
 from .plant import DTYPE, IdealPlant, SimResult, as_vector, simulate

@@ -38,7 +38,7 @@ from typing import Callable, Optional
 import numpy as np
 import torch
 
-from ..kinematics import Kinematics
+from ..kinematics.base import Kinematics
 
 __all__ = ["DTYPE", "PLANTS", "IdealPlant", "SimResult", "simulate", "as_vector"]
 

@@ -1,6 +1,6 @@
-"""The one place a config's arm becomes a :class:`~mnn_torch.kinematics.Kinematics`:
-a :class:`~mnn_torch.kinematics.PlanarArm` (the paper's arm, link lengths) or
-a :class:`~mnn_torch.robot.SerialChain` (a URDF arm, paper.md section 5).
+"""The one place a config's arm becomes a :class:`~mnn_torch.kinematics.base.Kinematics`:
+a :class:`~mnn_torch.kinematics.planar.PlanarArm` (the paper's arm, link lengths) or
+a :class:`~mnn_torch.kinematics.chain.SerialChain` (a URDF arm, paper.md section 5).
 """
 
 from __future__ import annotations
@@ -8,8 +8,10 @@ from __future__ import annotations
 import hashlib
 from pathlib import Path
 
-from .kinematics import Kinematics, PlanarArm
-from .robot import SerialChain, resolve_urdf
+from .base import Kinematics
+from .planar import PlanarArm
+from .chain import SerialChain
+from .urdf import resolve_urdf
 
 __all__ = ["make_arm", "same_arm"]
 
@@ -19,7 +21,7 @@ _ARM_CACHE: dict = {}
 def make_arm(arm_cfg) -> Kinematics:
     """The arm of an ``ArmConfig`` (every consumer builds it here): a
     :class:`PlanarArm` from ``lengths``, else a
-    :class:`mnn_torch.robot.SerialChain` from ``urdf`` (parsed once per
+    :class:`mnn_torch.kinematics.chain.SerialChain` from ``urdf`` (parsed once per
     file content and options, then reused)."""
     if getattr(arm_cfg, "urdf", None) is None:
         return PlanarArm.from_config(arm_cfg)

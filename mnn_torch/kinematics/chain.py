@@ -6,24 +6,6 @@ m = 6), geometric Jacobian J, a smooth null-space basis N (n x r, r = n - m),
 phi = 1/2 sum a_i (q_i - q0_i)^2, g = N^T grad phi (eq. 6) and the extended
 model F = (f, g) (eq. 2) with its analytic Jacobian.
 
-URDF reading. The URDF is parsed with the standard library's
-``xml.etree.ElementTree`` and every constant (origins, rpy, axes, limits) is
-read as a Python float (float64). Reason: the torch-native reader
-(pytorch_kinematics 0.10) builds its chain in float32 and ``.to(float64)``
-keeps the float32-rounded constants (measured: 2e-8 m FK error on a 7-DOF
-URDF), which breaks the 1e-12 cross-checks against pinocchio; the kinematic
-subset of URDF needed here (links, revolute/continuous/fixed joints, origin,
-axis, limit) is small enough to read directly and validate with one-line
-errors. Prismatic, planar, floating and mimic joints are refused
-(:class:`URDFError`); prismatic joints are left out on purpose (their
-second-derivative terms differ and no target robot here needs them).
-
-Model / functions split (as pinocchio's Model / Data): :func:`parse_urdf`
-returns an immutable :class:`ChainModel` (float64 constants of the chain from
-``base_link`` to ``tip_link``, fixed joints folded into the constant transform
-before the next movable joint or into the tip transform); :class:`SerialChain`
-holds one and evaluates batched torch functions over it, any dtype/device.
-
 Conventions.
 - Each movable joint i has a constant transform (R0_i, t_i) from the previous
   movable joint's moving frame (or the base) to its joint frame, then the
@@ -77,304 +59,26 @@ Conventions.
 
 from __future__ import annotations
 
-import hashlib
 import itertools
 import math
-import time
-import xml.etree.ElementTree as ET
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Optional, Sequence
 
 import torch
 
-from .kinematics import SINGULAR_RCOND, Kinematics
+from .base import SINGULAR_RCOND, Kinematics
+from .urdf import URDFError, parse_urdf
+from .rotations import cross3, rotation_from_code, so3_log
 
-__all__ = [
-    "PANDA_HOME",
-    "URDFError",
-    "ChainModel",
-    "SerialChain",
-    "parse_urdf",
-    "panda_urdf_path",
-    "choose_primary_joints",
-    "rank_by_keys",
-    "rcond_summary",
-    "SINGULAR_RCOND",
-    "so3_log",
-    "rotation_from_code",
-    "bench_chain",
-]
+__all__ = ["SerialChain", "choose_primary_joints", "rank_by_keys", "rcond_summary", "TIE_REL"]
 
-_MOVABLE = ("revolute", "continuous")
-_KNOWN_TYPES = ("revolute", "continuous", "fixed", "prismatic", "planar", "floating")
+# the task's dimension m and its code's size x_dim
+
+
 _TASK_M = {"position": 3, "pose": 6}
+
+
 _TASK_XDIM = {"position": 3, "pose": 9}
-
-#: The published home posture of the Franka Panda (issue 13's presets).
-PANDA_HOME = (0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785)
-
-
-PACKAGE_PREFIX = "package://mnn_torch/"
-
-
-def resolve_urdf(value: str, base_dir: str | Path | None = None) -> str:
-    """``arm.urdf`` as an absolute path: ``package://mnn_torch/...`` inside the
-    installed package, a relative path against ``base_dir`` (the config
-    file's folder; default the working directory)."""
-    if value.startswith(PACKAGE_PREFIX):
-        return str(Path(__file__).resolve().parent / value[len(PACKAGE_PREFIX):])
-    p = Path(value).expanduser()
-    if not p.is_absolute():
-        p = Path(base_dir if base_dir is not None else Path.cwd()) / p
-    return str(p.resolve())
-
-
-class URDFError(ValueError):
-    """A URDF that cannot be turned into a redundant serial chain (one-line message)."""
-
-
-def panda_urdf_path() -> Path:
-    """Path of the Franka Panda URDF shipped with the package (base panda_link0, tip panda_link8)."""
-    return Path(__file__).resolve().parent / "robots" / "panda.urdf"
-
-
-# ------------------------------------------------------------------- parsing
-def _floats(text: Optional[str], count: int, what: str, default: Sequence[float]) -> tuple[float, ...]:
-    if text is None:
-        return tuple(float(v) for v in default)
-    parts = text.split()
-    if len(parts) != count:
-        raise URDFError(f"{what}: expected {count} numbers, got {text!r}")
-    try:
-        vals = tuple(float(p) for p in parts)
-    except ValueError:
-        raise URDFError(f"{what}: not numbers: {text!r}") from None
-    if not all(math.isfinite(v) for v in vals):
-        raise URDFError(f"{what}: not finite: {text!r}")
-    return vals
-
-
-def _rpy_matrix(r: float, p: float, y: float) -> list[list[float]]:
-    """URDF fixed-axis roll-pitch-yaw: R = Rz(y) Ry(p) Rx(r)."""
-    cr, sr, cp, sp, cy, sy = math.cos(r), math.sin(r), math.cos(p), math.sin(p), math.cos(y), math.sin(y)
-    return [
-        [cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
-        [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
-        [-sp, cp * sr, cp * cr],
-    ]
-
-
-def _mat_mul(A, B):
-    return [[sum(A[i][k] * B[k][j] for k in range(3)) for j in range(3)] for i in range(3)]
-
-
-def _mat_vec(A, v):
-    return [sum(A[i][k] * v[k] for k in range(3)) for i in range(3)]
-
-
-def _compose(T1, T2):
-    """(R1, t1) o (R2, t2) = (R1 R2, t1 + R1 t2)."""
-    R1, t1 = T1
-    R2, t2 = T2
-    Rt = _mat_vec(R1, t2)
-    return _mat_mul(R1, R2), [t1[i] + Rt[i] for i in range(3)]
-
-
-_IDENT = ([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]], [0.0, 0.0, 0.0])
-
-
-def _few(names: Sequence[str], k: int = 8) -> str:
-    names = list(names)
-    shown = ", ".join(names[:k])
-    return shown + (f", ... ({len(names)} in all)" if len(names) > k else "")
-
-
-@dataclass(frozen=True)
-class ChainModel:
-    """The constant, parsed chain from ``base_link`` to ``tip_link`` (float64 Python floats).
-
-    For movable joint i (chain order): ``pre_rot[i]`` (3x3 row tuples) and
-    ``pre_trans[i]`` map the previous moving frame (the base for i = 0) to the
-    joint frame, ``axes[i]`` is the unit axis in the joint frame, ``lower[i]``
-    / ``upper[i]`` the limits (+-inf for continuous joints). ``tip_rot`` /
-    ``tip_trans``: last moving frame -> tip link frame.
-    """
-
-    urdf: str
-    urdf_sha256: str
-    robot_name: str
-    base_link: str
-    tip_link: str
-    joint_names: tuple[str, ...]
-    joint_types: tuple[str, ...]
-    pre_rot: tuple
-    pre_trans: tuple
-    axes: tuple
-    lower: tuple[float, ...]
-    upper: tuple[float, ...]
-    tip_rot: tuple
-    tip_trans: tuple
-
-    @property
-    def n(self) -> int:
-        return len(self.joint_names)
-
-
-def parse_urdf(path: str | Path, tip_link: str, base_link: Optional[str] = None) -> ChainModel:
-    """Read the chain base_link -> tip_link of a URDF file. Raises :class:`URDFError`."""
-    path = Path(path)
-    try:
-        raw = path.read_bytes()
-    except FileNotFoundError:
-        raise URDFError(f"URDF file not found: {path}") from None
-    except IsADirectoryError:
-        raise URDFError(f"URDF path is a directory, not a file: {path}") from None
-    except OSError as e:
-        raise URDFError(f"cannot read URDF file {path}: {e.strerror or e}") from None
-    try:
-        root = ET.fromstring(raw)
-    except ET.ParseError as e:
-        raise URDFError(f"{path} is not valid XML: {e}") from None
-    if root.tag != "robot":
-        raise URDFError(f"{path} is not a URDF: the root element is <{root.tag}>, expected <robot>")
-    links = []
-    for el in root.findall("link"):
-        name = el.get("name")
-        if not name:
-            raise URDFError(f"{path}: a <link> has no name")
-        if name in links:
-            raise URDFError(f"{path}: link {name!r} is defined twice")
-        links.append(name)
-    if not links:
-        raise URDFError(f"{path}: the URDF has no <link>")
-    link_set = set(links)
-    parent_joint: dict[str, ET.Element] = {}
-    joint_names = set()
-    for el in root.findall("joint"):
-        jname = el.get("name") or "?"
-        if jname in joint_names:
-            raise URDFError(f"{path}: joint {jname!r} is defined twice")
-        joint_names.add(jname)
-        jtype = el.get("type")
-        if jtype not in _KNOWN_TYPES:
-            raise URDFError(f"{path}: joint {jname!r} has unknown type {jtype!r} (URDF types: {', '.join(_KNOWN_TYPES)})")
-        par, chi = el.find("parent"), el.find("child")
-        if par is None or chi is None or not par.get("link") or not chi.get("link"):
-            raise URDFError(f"{path}: joint {jname!r} needs <parent link=...> and <child link=...>")
-        for role, ln in (("parent", par.get("link")), ("child", chi.get("link"))):
-            if ln not in link_set:
-                raise URDFError(f"{path}: joint {jname!r} names {role} link {ln!r}, which is not a <link>")
-        child = chi.get("link")
-        if child in parent_joint:
-            other = parent_joint[child].get("name")
-            raise URDFError(
-                f"{path}: link {child!r} is the child of two joints ({other!r} and {jname!r}): "
-                "a kinematic loop; a URDF must be a tree"
-            )
-        parent_joint[child] = el
-
-    if tip_link not in link_set:
-        leaves = [ln for ln in links if ln not in {j.find("parent").get("link") for j in parent_joint.values()}]
-        raise URDFError(f"{path}: unknown tip link {tip_link!r}; end links are: {_few(leaves)}; all links: {_few(links)}")
-    if base_link is not None and base_link not in link_set:
-        raise URDFError(f"{path}: unknown base link {base_link!r}; links are: {_few(links)}")
-
-    # Walk up from the tip to the base (or the root), detecting cycles.
-    path_joints: list[ET.Element] = []
-    seen = {tip_link}
-    cur = tip_link
-    while cur != base_link and cur in parent_joint:
-        j = parent_joint[cur]
-        path_joints.append(j)
-        cur = j.find("parent").get("link")
-        if cur in seen:
-            raise URDFError(f"{path}: the joints above link {tip_link!r} form a loop through link {cur!r}; a URDF must be a tree")
-        seen.add(cur)
-    if base_link is None:
-        base_link = cur
-    elif cur != base_link:
-        raise URDFError(f"{path}: tip link {tip_link!r} is not a descendant of base link {base_link!r} (its root is {cur!r})")
-    path_joints.reverse()
-
-    names, types, pre_rot, pre_trans, axes, lower, upper = [], [], [], [], [], [], []
-    acc = _IDENT
-    for j in path_joints:
-        jname, jtype = j.get("name"), j.get("type")
-        if jtype not in _MOVABLE + ("fixed",):
-            raise URDFError(
-                f"{path}: joint {jname!r} has type {jtype!r}; supported: revolute, continuous, fixed "
-                "(prismatic joints are not implemented)"
-            )
-        if j.find("mimic") is not None:
-            raise URDFError(f"{path}: joint {jname!r} is a mimic joint, which is not supported")
-        org = j.find("origin")
-        xyz = _floats(org.get("xyz") if org is not None else None, 3, f"joint {jname!r} origin xyz", (0, 0, 0))
-        rpy = _floats(org.get("rpy") if org is not None else None, 3, f"joint {jname!r} origin rpy", (0, 0, 0))
-        acc = _compose(acc, (_rpy_matrix(*rpy), list(xyz)))
-        if jtype == "fixed":
-            continue
-        ax_el = j.find("axis")
-        axis = _floats(ax_el.get("xyz") if ax_el is not None else None, 3, f"joint {jname!r} axis", (1, 0, 0))
-        norm = math.sqrt(sum(a * a for a in axis))
-        if norm < 1e-12:
-            raise URDFError(f"{path}: joint {jname!r} has a zero axis {axis}")
-        axis = tuple(a / norm for a in axis)
-        if jtype == "revolute":
-            lim = j.find("limit")
-            if lim is None:
-                raise URDFError(f"{path}: revolute joint {jname!r} has no <limit> (use type='continuous' for an unlimited joint)")
-            lo = _floats(lim.get("lower"), 1, f"joint {jname!r} limit lower", (0.0,))[0]
-            hi = _floats(lim.get("upper"), 1, f"joint {jname!r} limit upper", (0.0,))[0]
-            if not lo < hi:
-                raise URDFError(f"{path}: revolute joint {jname!r} has an empty range lower={lo} >= upper={hi}")
-        else:
-            lo, hi = -math.inf, math.inf
-        names.append(jname)
-        types.append(jtype)
-        pre_rot.append(tuple(tuple(r) for r in acc[0]))
-        pre_trans.append(tuple(acc[1]))
-        axes.append(axis)
-        lower.append(lo)
-        upper.append(hi)
-        acc = _IDENT
-    if not names:
-        raise URDFError(f"{path}: no movable (revolute or continuous) joint between {base_link!r} and {tip_link!r}")
-    return ChainModel(
-        urdf=str(path),
-        urdf_sha256=hashlib.sha256(raw).hexdigest(),
-        robot_name=root.get("name", ""),
-        base_link=base_link,
-        tip_link=tip_link,
-        joint_names=tuple(names),
-        joint_types=tuple(types),
-        pre_rot=tuple(pre_rot),
-        pre_trans=tuple(pre_trans),
-        axes=tuple(axes),
-        lower=tuple(lower),
-        upper=tuple(upper),
-        tip_rot=tuple(tuple(r) for r in acc[0]),
-        tip_trans=tuple(acc[1]),
-    )
-
-
-# ------------------------------------------------------------------ rotations
-def _cross(a: torch.Tensor, b: torch.Tensor, out: Optional[torch.Tensor] = None) -> torch.Tensor:
-    """Cross product over the last dim (broadcasting). Without autograd the three components are
-    written into one preallocated output (measured 3x faster than torch.stack or torch.linalg.cross
-    on (100k, 7, 3)), or into ``out``; the same products and differences, so the same bits either way."""
-    a0, a1, a2 = a.unbind(-1)
-    b0, b1, b2 = b.unbind(-1)
-    if (a.requires_grad or b.requires_grad) and torch.is_grad_enabled():
-        return torch.stack([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0], dim=-1)
-    if out is None:  # (torch.broadcast_shapes costs about 0.1 ms of Python: only where the shapes differ)
-        shape = a.shape if a.shape == b.shape else torch.broadcast_shapes(a.shape, b.shape)
-        out = torch.empty(shape, dtype=torch.result_type(a, b), device=a.device)
-    o0, o1, o2 = out.unbind(-1)
-    torch.sub(torch.mul(a1, b2, out=o0), a2 * b1, out=o0)
-    torch.sub(torch.mul(a2, b0, out=o1), a0 * b2, out=o1)
-    torch.sub(torch.mul(a0, b1, out=o2), a1 * b0, out=o2)
-    return out
 
 
 def _dot(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
@@ -396,59 +100,8 @@ def _frame_with_z(a: Sequence[float]) -> torch.Tensor:
     return torch.stack([x, torch.linalg.cross(a, x), a], dim=-1)
 
 
-def rotation_from_code(c1: torch.Tensor, c2: torch.Tensor) -> torch.Tensor:
-    """Gram-Schmidt: the rotation whose first two columns are c1, c2 made orthonormal. (..., 3) x2 -> (..., 3, 3)."""
-    b1 = c1 / torch.linalg.vector_norm(c1, dim=-1, keepdim=True)
-    u2 = c2 - (b1 * c2).sum(-1, keepdim=True) * b1
-    b2 = u2 / torch.linalg.vector_norm(u2, dim=-1, keepdim=True)
-    b3 = _cross(b1, b2)
-    return torch.stack([b1, b2, b3], dim=-1)
-
-
-def so3_log(E: torch.Tensor) -> torch.Tensor:
-    """Rotation vector w (angle in [0, pi]) with exp([w]x) = E. E: (..., 3, 3). Returns: (..., 3).
-
-    Three regimes, each well conditioned and differentiable: small angles
-    (sin^2 < 1e-6, cos > 0) use theta/sin(theta) = 1 + s^2/6 + 3 s^4/40 in s^2 = sin^2
-    (no square root, so the gradient at E = I is exact); middle angles
-    theta/sin(theta) v with theta = atan2(|v|, c); near pi (c < -0.5) the axis
-    is read from the symmetric part (E + E^T)/2 - c I = (1 - c) u u^T (its
-    largest column), its sign from v; that branch is evaluated only when some
-    row needs it.
-    """
-    v = 0.5 * torch.stack([E[..., 2, 1] - E[..., 1, 2], E[..., 0, 2] - E[..., 2, 0], E[..., 1, 0] - E[..., 0, 1]], -1)
-    c = 0.5 * (E[..., 0, 0] + E[..., 1, 1] + E[..., 2, 2] - 1.0)
-    s2 = (v * v).sum(-1)
-    small = (s2 < 1e-6) & (c > 0)  # sin^2 is small near pi too
-    near_pi = c < -0.5
-    mid = ~small & ~near_pi
-    # small
-    f_small = 1.0 + s2 / 6.0 + 3.0 * s2 * s2 / 40.0
-    # middle (safe inputs where not used so no nan gradients leak)
-    s_safe = torch.sqrt(torch.where(mid, s2, torch.ones_like(s2)))
-    c_mid = torch.where(mid, c, torch.zeros_like(c))
-    f_mid = torch.atan2(s_safe, c_mid) / s_safe
-    w = torch.where(small[..., None], f_small[..., None] * v, f_mid[..., None] * v)
-    if not bool(near_pi.any()):  # the usual case (a Newton solve near its target): w as it stands
-        return w
-    # near pi
-    eye = torch.eye(3, dtype=E.dtype, device=E.device)
-    S = 0.5 * (E + E.transpose(-1, -2)) - c[..., None, None] * eye
-    diag = torch.diagonal(S, dim1=-2, dim2=-1)
-    k = diag.argmax(-1)
-    col = torch.gather(S, -1, k[..., None, None].expand(*S.shape[:-1], 1))[..., 0]
-    col_n = torch.linalg.vector_norm(col, dim=-1, keepdim=True)
-    u = col / torch.where(near_pi[..., None], col_n, torch.ones_like(col_n))
-    sign = torch.where((u * v).sum(-1, keepdim=True) < 0, -1.0, 1.0).to(E.dtype)
-    s_pi = torch.sqrt(torch.where(near_pi, s2, torch.ones_like(s2)))
-    theta_pi = torch.atan2(s_pi, torch.where(near_pi, c, -torch.ones_like(c)))
-    w_pi = sign * u * theta_pi[..., None]
-    return torch.where(near_pi[..., None], w_pi, w)
-
-
-# ---------------------------------------------------------------- the chain
 class SerialChain(Kinematics):
-    """A URDF serial chain implementing :class:`~mnn_torch.kinematics.Kinematics`.
+    """A URDF serial chain implementing :class:`~mnn_torch.kinematics.base.Kinematics`.
 
     Args:
         urdf: path of the URDF file.
@@ -667,7 +320,7 @@ class SerialChain(Kinematics):
 
     @staticmethod
     def _jv(pj, z, p_tip):
-        return _cross(z, p_tip[..., None, :] - pj)  # (..., n, 3): column i of J_v
+        return cross3(z, p_tip[..., None, :] - pj)  # (..., n, 3): column i of J_v
 
     def _jac_from(self, pj, z, p_tip) -> torch.Tensor:
         Jv = self._jv(pj, z, p_tip)
@@ -872,11 +525,11 @@ class SerialChain(Kinematics):
             # G[i, k] = lam . dJ[:, i]/dq_k = w_i . Jv_k (i <= k), u_i . z_k (i > k), with
             # w_i = lam_v x z_i and u_i = Jv_i x lam_v (+ z_i x lam_w): two small batched matmuls.
             lam_v = lam[..., None, :3]
-            u = _cross(Jv, lam_v)
+            u = cross3(Jv, lam_v)
             if self.task == "pose":
-                u = u + _cross(z, lam[..., None, 3:])
+                u = u + cross3(z, lam[..., None, 3:])
             up, low = self._masks(z.dtype, z.device)
-            G = (_cross(lam_v, z) @ Jv.transpose(-1, -2)) * up + (u @ z.transpose(-1, -2)) * low
+            G = (cross3(lam_v, z) @ Jv.transpose(-1, -2)) * up + (u @ z.transpose(-1, -2)) * low
             dg = N.transpose(-1, -2) * a - N.transpose(-1, -2) @ G
         JF = torch.empty(*Jv.shape[:-2], n, n, dtype=Jv.dtype, device=Jv.device)
         JF[..., :3, :] = J[..., :3, :]
@@ -893,9 +546,9 @@ class SerialChain(Kinematics):
         up = self._masks(z.dtype, z.device)[0].bool()
         zi, Ji = z[:, :, None, :], Jv[:, :, None, :]  # index i
         zk, Jk = z[:, None, :, :], Jv[:, None, :, :]  # index k
-        Hv = torch.where(up[..., None], _cross(zi, Jk), _cross(zk, Ji))  # (R, i, k, 3)
+        Hv = torch.where(up[..., None], cross3(zi, Jk), cross3(zk, Ji))  # (R, i, k, 3)
         if self.task == "pose":
-            Hw = torch.where(up[..., None], torch.zeros_like(Hv), _cross(zk, zi))
+            Hw = torch.where(up[..., None], torch.zeros_like(Hv), cross3(zk, zi))
             H = torch.cat([Hv, Hw], -1)
         else:
             H = Hv
@@ -928,10 +581,10 @@ class SerialChain(Kinematics):
         T[k] = Jv_k . sum_{i<=k} (Mv_i x z_i) + z_k . sum_{i>k} (Jv_i x Mv_i + z_i x Mw_i).
         """
         Mv = M[..., :3]
-        pre = torch.cumsum(_cross(Mv, z), dim=-2)
-        u = _cross(Jv, Mv)
+        pre = torch.cumsum(cross3(Mv, z), dim=-2)
+        u = cross3(Jv, Mv)
         if self.task == "pose":
-            u = u + _cross(z, M[..., 3:])
+            u = u + cross3(z, M[..., 3:])
         suf = u.sum(-2, keepdim=True) - torch.cumsum(u, dim=-2)  # sum over i > k
         return (_dot(Jv, pre) + _dot(z, suf))[..., None, :]
 
@@ -1020,55 +673,3 @@ def rcond_summary(s: torch.Tensor) -> dict:
             "cond_median": float(cond.median()),
             "cond_p95": float(torch.quantile(cond, 0.95, interpolation="higher")),
             "cond_max": float(cond.max())}
-
-
-def bench_chain(batch: int = 100_000, repeats: int = 3, urdf: Optional[str | Path] = None, tip_link: str = "panda_link8") -> dict:
-    """FK + Jacobian rows/s of :class:`SerialChain` vs pytorch_kinematics on the same float64 batch.
-
-    Both compute the tip pose and the 6 x n geometric Jacobian (ours: pose task
-    ``fk_jacobian``, one pass; pytorch_kinematics: ``forward_kinematics`` +
-    ``jacobian``, as a user calls them), and the Jacobian alone (``jacobian``
-    each). Also ours: ``extended_jacobian`` and one Newton step's inputs
-    (``extended_residual_and_jacobian``), pose task, q0 = home_default. Best of ``repeats``, wall clock. Returns a
-    dict of rows/s, the ratios and the max FK position difference (m, the
-    float32 constants of pytorch_kinematics); pytorch_kinematics missing ->
-    its keys are None.
-    """
-    path = Path(urdf) if urdf is not None else panda_urdf_path()
-    chain = SerialChain(path, tip_link, task="pose")
-    lo, hi = chain.joint_limits()
-    gen = torch.Generator().manual_seed(0)
-    q = lo + (hi - lo) * torch.rand(batch, chain.n, generator=gen, dtype=torch.float64)
-
-    def best(fn):
-        t = math.inf
-        for _ in range(repeats):
-            t0 = time.perf_counter()
-            fn()
-            t = min(t, time.perf_counter() - t0)
-        return t
-
-    q0 = chain.home_default().expand_as(q)
-    with torch.no_grad():
-        t_ours = best(lambda: chain.fk_jacobian(q))
-        t_ours_j = best(lambda: chain.jacobian(q))
-        t_extj = best(lambda: chain.extended_jacobian(q, q0))
-        t_ext = best(lambda: chain.extended_residual_and_jacobian(q, q0, chain.fk(q0), torch.zeros(chain.r, dtype=q.dtype)))
-    out = {"batch": batch, "threads": torch.get_num_threads(), "ours_rows_per_s": batch / t_ours,
-           "ours_jacobian_rows_per_s": batch / t_ours_j, "ours_extended_jacobian_rows_per_s": batch / t_extj,
-           "ours_newton_step_rows_per_s": batch / t_ext,
-           "pk_rows_per_s": None, "pk_jacobian_rows_per_s": None, "speedup_vs_pk": None,
-           "jacobian_speedup_vs_pk": None, "pk_fk_max_diff_m": None}
-    try:
-        import pytorch_kinematics as pk
-    except ImportError:
-        return out
-    pkc = pk.build_serial_chain_from_urdf(path.read_bytes(), tip_link).to(dtype=torch.float64)
-    with torch.no_grad():
-        t_pk = best(lambda: (pkc.forward_kinematics(q), pkc.jacobian(q)))
-        t_pk_j = best(lambda: pkc.jacobian(q))
-        p_pk = pkc.forward_kinematics(q).get_matrix()[:, :3, 3]
-        diff = float((p_pk - chain.fk_pose(q)[0]).abs().max())
-    out.update(pk_rows_per_s=batch / t_pk, pk_jacobian_rows_per_s=batch / t_pk_j, speedup_vs_pk=t_pk / t_ours,
-               jacobian_speedup_vs_pk=t_pk_j / t_ours_j, pk_fk_max_diff_m=diff)
-    return out

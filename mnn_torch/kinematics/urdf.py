@@ -1,0 +1,270 @@
+"""URDF reading: a serial chain's float64 constants from the file (the spatial arms of
+paper.md section 5).
+
+URDF reading. The URDF is parsed with the standard library's
+``xml.etree.ElementTree`` and every constant (origins, rpy, axes, limits) is
+read as a Python float (float64). Reason: the torch-native reader
+(pytorch_kinematics 0.10) builds its chain in float32 and ``.to(float64)``
+keeps the float32-rounded constants (measured: 2e-8 m FK error on a 7-DOF
+URDF), which breaks the 1e-12 cross-checks against pinocchio; the kinematic
+subset of URDF needed here (links, revolute/continuous/fixed joints, origin,
+axis, limit) is small enough to read directly and validate with one-line
+errors. Prismatic, planar, floating and mimic joints are refused
+(:class:`URDFError`); prismatic joints are left out on purpose (their
+second-derivative terms differ and no target robot here needs them).
+
+Model / functions split (as pinocchio's Model / Data): :func:`parse_urdf`
+returns an immutable :class:`ChainModel` (float64 constants of the chain from
+``base_link`` to ``tip_link``, fixed joints folded into the constant transform
+before the next movable joint or into the tip transform); :class:`SerialChain`
+holds one and evaluates batched torch functions over it, any dtype/device.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import math
+import xml.etree.ElementTree as ET
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Optional, Sequence
+
+__all__ = ["PANDA_HOME", "PACKAGE_PREFIX", "URDFError", "ChainModel", "parse_urdf", "panda_urdf_path", "resolve_urdf"]
+
+
+_MOVABLE = ("revolute", "continuous")
+
+_KNOWN_TYPES = ("revolute", "continuous", "fixed", "prismatic", "planar", "floating")
+
+#: The published home posture of the Franka Panda (issue 13's presets).
+PANDA_HOME = (0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785)
+
+PACKAGE_PREFIX = "package://mnn_torch/"
+
+def resolve_urdf(value: str, base_dir: str | Path | None = None) -> str:
+    """``arm.urdf`` as an absolute path: ``package://mnn_torch/...`` inside the
+    installed package, a relative path against ``base_dir`` (the config
+    file's folder; default the working directory)."""
+    if value.startswith(PACKAGE_PREFIX):
+        return str(Path(__file__).resolve().parents[1] / value[len(PACKAGE_PREFIX):])
+    p = Path(value).expanduser()
+    if not p.is_absolute():
+        p = Path(base_dir if base_dir is not None else Path.cwd()) / p
+    return str(p.resolve())
+
+class URDFError(ValueError):
+    """A URDF that cannot be turned into a redundant serial chain (one-line message)."""
+
+def panda_urdf_path() -> Path:
+    """Path of the Franka Panda URDF shipped with the package (base panda_link0, tip panda_link8)."""
+    return Path(__file__).resolve().parents[1] / "robots" / "panda.urdf"
+
+# ------------------------------------------------------------------- parsing
+def _floats(text: Optional[str], count: int, what: str, default: Sequence[float]) -> tuple[float, ...]:
+    if text is None:
+        return tuple(float(v) for v in default)
+    parts = text.split()
+    if len(parts) != count:
+        raise URDFError(f"{what}: expected {count} numbers, got {text!r}")
+    try:
+        vals = tuple(float(p) for p in parts)
+    except ValueError:
+        raise URDFError(f"{what}: not numbers: {text!r}") from None
+    if not all(math.isfinite(v) for v in vals):
+        raise URDFError(f"{what}: not finite: {text!r}")
+    return vals
+
+def _rpy_matrix(r: float, p: float, y: float) -> list[list[float]]:
+    """URDF fixed-axis roll-pitch-yaw: R = Rz(y) Ry(p) Rx(r)."""
+    cr, sr, cp, sp, cy, sy = math.cos(r), math.sin(r), math.cos(p), math.sin(p), math.cos(y), math.sin(y)
+    return [
+        [cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
+        [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
+        [-sp, cp * sr, cp * cr],
+    ]
+
+def _mat_mul(A, B):
+    return [[sum(A[i][k] * B[k][j] for k in range(3)) for j in range(3)] for i in range(3)]
+
+def _mat_vec(A, v):
+    return [sum(A[i][k] * v[k] for k in range(3)) for i in range(3)]
+
+def _compose(T1, T2):
+    """(R1, t1) o (R2, t2) = (R1 R2, t1 + R1 t2)."""
+    R1, t1 = T1
+    R2, t2 = T2
+    Rt = _mat_vec(R1, t2)
+    return _mat_mul(R1, R2), [t1[i] + Rt[i] for i in range(3)]
+
+_IDENT = ([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]], [0.0, 0.0, 0.0])
+
+def _few(names: Sequence[str], k: int = 8) -> str:
+    names = list(names)
+    shown = ", ".join(names[:k])
+    return shown + (f", ... ({len(names)} in all)" if len(names) > k else "")
+
+@dataclass(frozen=True)
+class ChainModel:
+    """The constant, parsed chain from ``base_link`` to ``tip_link`` (float64 Python floats).
+
+    For movable joint i (chain order): ``pre_rot[i]`` (3x3 row tuples) and
+    ``pre_trans[i]`` map the previous moving frame (the base for i = 0) to the
+    joint frame, ``axes[i]`` is the unit axis in the joint frame, ``lower[i]``
+    / ``upper[i]`` the limits (+-inf for continuous joints). ``tip_rot`` /
+    ``tip_trans``: last moving frame -> tip link frame.
+    """
+
+    urdf: str
+    urdf_sha256: str
+    robot_name: str
+    base_link: str
+    tip_link: str
+    joint_names: tuple[str, ...]
+    joint_types: tuple[str, ...]
+    pre_rot: tuple
+    pre_trans: tuple
+    axes: tuple
+    lower: tuple[float, ...]
+    upper: tuple[float, ...]
+    tip_rot: tuple
+    tip_trans: tuple
+
+    @property
+    def n(self) -> int:
+        return len(self.joint_names)
+
+def parse_urdf(path: str | Path, tip_link: str, base_link: Optional[str] = None) -> ChainModel:
+    """Read the chain base_link -> tip_link of a URDF file. Raises :class:`URDFError`."""
+    path = Path(path)
+    try:
+        raw = path.read_bytes()
+    except FileNotFoundError:
+        raise URDFError(f"URDF file not found: {path}") from None
+    except IsADirectoryError:
+        raise URDFError(f"URDF path is a directory, not a file: {path}") from None
+    except OSError as e:
+        raise URDFError(f"cannot read URDF file {path}: {e.strerror or e}") from None
+    try:
+        root = ET.fromstring(raw)
+    except ET.ParseError as e:
+        raise URDFError(f"{path} is not valid XML: {e}") from None
+    if root.tag != "robot":
+        raise URDFError(f"{path} is not a URDF: the root element is <{root.tag}>, expected <robot>")
+    links = []
+    for el in root.findall("link"):
+        name = el.get("name")
+        if not name:
+            raise URDFError(f"{path}: a <link> has no name")
+        if name in links:
+            raise URDFError(f"{path}: link {name!r} is defined twice")
+        links.append(name)
+    if not links:
+        raise URDFError(f"{path}: the URDF has no <link>")
+    link_set = set(links)
+    parent_joint: dict[str, ET.Element] = {}
+    joint_names = set()
+    for el in root.findall("joint"):
+        jname = el.get("name") or "?"
+        if jname in joint_names:
+            raise URDFError(f"{path}: joint {jname!r} is defined twice")
+        joint_names.add(jname)
+        jtype = el.get("type")
+        if jtype not in _KNOWN_TYPES:
+            raise URDFError(f"{path}: joint {jname!r} has unknown type {jtype!r} (URDF types: {', '.join(_KNOWN_TYPES)})")
+        par, chi = el.find("parent"), el.find("child")
+        if par is None or chi is None or not par.get("link") or not chi.get("link"):
+            raise URDFError(f"{path}: joint {jname!r} needs <parent link=...> and <child link=...>")
+        for role, ln in (("parent", par.get("link")), ("child", chi.get("link"))):
+            if ln not in link_set:
+                raise URDFError(f"{path}: joint {jname!r} names {role} link {ln!r}, which is not a <link>")
+        child = chi.get("link")
+        if child in parent_joint:
+            other = parent_joint[child].get("name")
+            raise URDFError(
+                f"{path}: link {child!r} is the child of two joints ({other!r} and {jname!r}): "
+                "a kinematic loop; a URDF must be a tree"
+            )
+        parent_joint[child] = el
+
+    if tip_link not in link_set:
+        leaves = [ln for ln in links if ln not in {j.find("parent").get("link") for j in parent_joint.values()}]
+        raise URDFError(f"{path}: unknown tip link {tip_link!r}; end links are: {_few(leaves)}; all links: {_few(links)}")
+    if base_link is not None and base_link not in link_set:
+        raise URDFError(f"{path}: unknown base link {base_link!r}; links are: {_few(links)}")
+
+    # Walk up from the tip to the base (or the root), detecting cycles.
+    path_joints: list[ET.Element] = []
+    seen = {tip_link}
+    cur = tip_link
+    while cur != base_link and cur in parent_joint:
+        j = parent_joint[cur]
+        path_joints.append(j)
+        cur = j.find("parent").get("link")
+        if cur in seen:
+            raise URDFError(f"{path}: the joints above link {tip_link!r} form a loop through link {cur!r}; a URDF must be a tree")
+        seen.add(cur)
+    if base_link is None:
+        base_link = cur
+    elif cur != base_link:
+        raise URDFError(f"{path}: tip link {tip_link!r} is not a descendant of base link {base_link!r} (its root is {cur!r})")
+    path_joints.reverse()
+
+    names, types, pre_rot, pre_trans, axes, lower, upper = [], [], [], [], [], [], []
+    acc = _IDENT
+    for j in path_joints:
+        jname, jtype = j.get("name"), j.get("type")
+        if jtype not in _MOVABLE + ("fixed",):
+            raise URDFError(
+                f"{path}: joint {jname!r} has type {jtype!r}; supported: revolute, continuous, fixed "
+                "(prismatic joints are not implemented)"
+            )
+        if j.find("mimic") is not None:
+            raise URDFError(f"{path}: joint {jname!r} is a mimic joint, which is not supported")
+        org = j.find("origin")
+        xyz = _floats(org.get("xyz") if org is not None else None, 3, f"joint {jname!r} origin xyz", (0, 0, 0))
+        rpy = _floats(org.get("rpy") if org is not None else None, 3, f"joint {jname!r} origin rpy", (0, 0, 0))
+        acc = _compose(acc, (_rpy_matrix(*rpy), list(xyz)))
+        if jtype == "fixed":
+            continue
+        ax_el = j.find("axis")
+        axis = _floats(ax_el.get("xyz") if ax_el is not None else None, 3, f"joint {jname!r} axis", (1, 0, 0))
+        norm = math.sqrt(sum(a * a for a in axis))
+        if norm < 1e-12:
+            raise URDFError(f"{path}: joint {jname!r} has a zero axis {axis}")
+        axis = tuple(a / norm for a in axis)
+        if jtype == "revolute":
+            lim = j.find("limit")
+            if lim is None:
+                raise URDFError(f"{path}: revolute joint {jname!r} has no <limit> (use type='continuous' for an unlimited joint)")
+            lo = _floats(lim.get("lower"), 1, f"joint {jname!r} limit lower", (0.0,))[0]
+            hi = _floats(lim.get("upper"), 1, f"joint {jname!r} limit upper", (0.0,))[0]
+            if not lo < hi:
+                raise URDFError(f"{path}: revolute joint {jname!r} has an empty range lower={lo} >= upper={hi}")
+        else:
+            lo, hi = -math.inf, math.inf
+        names.append(jname)
+        types.append(jtype)
+        pre_rot.append(tuple(tuple(r) for r in acc[0]))
+        pre_trans.append(tuple(acc[1]))
+        axes.append(axis)
+        lower.append(lo)
+        upper.append(hi)
+        acc = _IDENT
+    if not names:
+        raise URDFError(f"{path}: no movable (revolute or continuous) joint between {base_link!r} and {tip_link!r}")
+    return ChainModel(
+        urdf=str(path),
+        urdf_sha256=hashlib.sha256(raw).hexdigest(),
+        robot_name=root.get("name", ""),
+        base_link=base_link,
+        tip_link=tip_link,
+        joint_names=tuple(names),
+        joint_types=tuple(types),
+        pre_rot=tuple(pre_rot),
+        pre_trans=tuple(pre_trans),
+        axes=tuple(axes),
+        lower=tuple(lower),
+        upper=tuple(upper),
+        tip_rot=tuple(tuple(r) for r in acc[0]),
+        tip_trans=tuple(acc[1]),
+    )
