@@ -52,7 +52,7 @@ result):
   the joint limits; targets whose solution lies beyond a limit fail both).
   ``spatial_network_s`` is the network pass alone, in query's blocks of
   ``network_ik.NET_BLOCK`` targets. ``spatial_solver`` says which Newton loop ran (``numba``, the compiled one
-  of :mod:`mnn_torch.fastsolve`, where installed); with it, the torch loop
+  of :mod:`mnn_torch.solve.fast`, where installed); with it, the torch loop
   runs on the same targets too (``spatial_torch_*``) and
   ``spatial_compiled_vs_torch_hybrid_speedup`` / ``..._cold_speedup`` are
   the ratios. Each timing follows one small warm-up solve (kernel loading).
@@ -88,7 +88,7 @@ from .kinematics.chain import SerialChain
 from .kinematics.urdf import panda_urdf_path
 from .memory import memory_loop, memory_scan
 from .network_ik import network_pass, query, resolve_static_mode, static_map
-from .solvers import solve_extended
+from .solve.newton import solve_extended
 
 __all__ = ["SIZES", "bench_animate", "bench_batch_ik", "bench_ddp", "bench_latency", "bench_recurrence", "bench_spatial", "figures",
            "machine_info", "paper_config", "run_bench"]
@@ -356,7 +356,7 @@ def bench_spatial(model: torch.nn.Module, arm, x: torch.Tensor, home: torch.Tens
         q_net = network_pass(m32, u32).double()
     errs = arm.task_errors(q_net, x)
 
-    from .fastsolve import loop_for
+    from .solve.fast import loop_for
 
     solver = loop_for(arm, x.dtype, x.device)
     cold, cold_s, hyb, hybrid_s, hyb_ok = _cold_and_hybrid(m32, arm, x, home)

@@ -620,7 +620,7 @@ def validate(cfg: Config) -> None:
     from .control.plant import PLANTS
     from .model import ACTIVATIONS, DTYPES, LOSSES, MODEL_KINDS
     from .optim import DIRECTIONS
-    from .solvers import Q0_MODES
+    from .solve.newton import Q0_MODES
 
     a = cfg.arm
     d = cfg.data

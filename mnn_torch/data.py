@@ -4,7 +4,7 @@ and the file format.
 The targets are solved, not sampled: task-space points (x1, x2) are laid out
 along ordered paths that span the chosen region evenly, each sequence gets a
 value of z (0, the optimum, or a value from ``z_range``), and the constrained
-IK solver (:func:`mnn_torch.solvers.solve_sequences`) finds q with
+IK solver (:func:`mnn_torch.solve.newton.solve_sequences`) finds q with
 F(q; q0) = (x, z). Points that do not converge, or that would flip the IK
 branch, are dropped and counted, never kept.
 
@@ -49,8 +49,8 @@ from .kinematics.arms import make_arm
 from .kinematics.base import Kinematics
 from .kinematics.planar import PlanarArm
 from .kinematics.rotations import pose_code
-from . import fastsolve
-from .solvers import solve_sequences
+from .solve import fast
+from .solve.newton import solve_sequences
 
 __all__ = [
     "FORMAT_VERSION",
@@ -572,7 +572,7 @@ def _build_spatial(cfg: Config, split: str, progress, arm: Kinematics, comm=None
         cfg, split, home, res, build_s,
         # (newton_loop: the solver loop that built it; the two agree to rounding, so not in data_hash)
         {"arm": arm.to_dict(), "task": arm.task, "n": arm.n, "x_dim": arm.x_dim,
-         "newton_loop": fastsolve.loop_for(arm)},
+         "newton_loop": fast.loop_for(arm)},
         {
             "region": region,
             "paths": "random",

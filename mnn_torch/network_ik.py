@@ -2,15 +2,15 @@
 
 Names: this module is the *network* side (:func:`query`, :class:`NetworkIK`,
 :class:`NetworkIKResult`, :func:`load_network_ik`); the numerical Newton
-solver it refines with is :mod:`mnn_torch.solvers` (:func:`solve_extended`
-returning a :class:`~mnn_torch.solvers.NewtonResult`, and
-:func:`solve_sequences` returning a :class:`~mnn_torch.solvers.PathSolution`).
+solver it refines with is :mod:`mnn_torch.solve.newton` (:func:`solve_extended`
+returning a :class:`~mnn_torch.solve.newton.NewtonResult`, and
+:func:`solve_sequences` returning a :class:`~mnn_torch.solve.newton.PathSolution`).
 
 The trained MNN answers "which q puts the end effector at x with the
 optimality condition at value z?" (paper section 4, E2: "the trained network as
 a static map"). :func:`query` asks it for a batch of independent targets and,
 with ``refine=True``, uses its answer as the warm start of the constrained
-Newton solver (:func:`mnn_torch.solvers.solve_extended`) on the extended model
+Newton solver (:func:`mnn_torch.solve.newton.solve_extended`) on the extended model
 F(q; q0) = (f(q), g(q; q0)) = (x, z), eq. (2), so the result satisfies F to
 ``tol`` in float64 and stays on the IK branch the network chose (the solver
 clips every step to 0.5 rad).
@@ -81,7 +81,7 @@ from .data import default_home
 from .kinematics.arms import make_arm
 from .kinematics.base import Kinematics
 from .model import MNN, StaticMLP
-from .solvers import nearest_reachable, solve_extended
+from .solve.newton import nearest_reachable, solve_extended
 
 __all__ = ["NET_BLOCK", "STATIC_MODES", "STATUS", "NetworkIKResult", "NetworkIK", "load_network_ik", "network_pass", "query", "resolve_static_mode", "static_map"]
 

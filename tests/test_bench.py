@@ -87,7 +87,7 @@ def test_batch_ik_figures_match_their_definitions_recomputed_independently():
     from mnn_torch.kinematics.planar import PlanarArm
     from mnn_torch.model import MNN
     from mnn_torch.network_ik import query
-    from mnn_torch.solvers import solve_extended
+    from mnn_torch.solve.newton import solve_extended
 
     torch.manual_seed(0)
     arm = PlanarArm([2.0, 1.0, 0.5])

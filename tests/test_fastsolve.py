@@ -1,4 +1,4 @@
-"""The compiled Newton loop (mnn_torch.fastsolve, numba) against the torch
+"""The compiled Newton loop (mnn_torch.solve.fast, numba) against the torch
 reference loop of solve_extended (``backend="torch"``).
 
 Both run the same algorithm on the same rows in float64, in a different order
@@ -23,11 +23,11 @@ import numpy as np
 import pytest
 import torch
 
-from mnn_torch import fastsolve
+from mnn_torch.solve import fast as fastsolve
 from mnn_torch.kinematics.planar import PlanarArm
 from mnn_torch.kinematics.urdf import PANDA_HOME, panda_urdf_path
 from mnn_torch.kinematics.chain import SerialChain
-from mnn_torch.solvers import solve_extended
+from mnn_torch.solve.newton import solve_extended
 
 pytest.importorskip("numba")  # the `fast` extra: make install installs it, so this runs in CI
 
@@ -209,7 +209,7 @@ def test_kernel_residual_and_jacobian_equal_the_chains(case, tmp_path):
     # One row at a time through the compiled residual and J_F, against SerialChain's batched
     # extended_residual and extended_jacobian (themselves checked against pinocchio and autograd
     # in test_robot.py), at random postures anywhere in the joint ranges.
-    from mnn_torch import _newton_kernel as k
+    from mnn_torch.solve import _kernel as k
 
     chain = CASES[case](tmp_path)
     C = fastsolve.chain_constants(chain)
@@ -238,7 +238,7 @@ def test_kernel_residual_and_jacobian_equal_the_chains(case, tmp_path):
 
 def test_kernel_rotation_log_equals_so3_log_in_all_three_regimes():
     # small angles (the series), middle angles, and angles near pi (the axis from the symmetric part)
-    from mnn_torch import _newton_kernel as k
+    from mnn_torch.solve import _kernel as k
     from mnn_torch.kinematics.rotations import quat_to_rotation
     from mnn_torch.kinematics.rotations import so3_log
 

@@ -1,4 +1,4 @@
-"""Tests for mnn_torch.solvers: the extended-Jacobian Newton solver of F(q) = (x, z)
+"""Tests for mnn_torch.solve.newton: the extended-Jacobian Newton solver of F(q) = (x, z)
 (paper eq. (2)) checked against scipy's SLSQP on the constrained problem it
 encodes, and the rate laws of eq. (1) against their defining equations.
 """
@@ -11,7 +11,8 @@ import scipy.optimize
 import torch
 
 from mnn_torch.kinematics.planar import PlanarArm
-from mnn_torch.solvers import dls_rate, nearest_reachable, pinv_rate, solve_extended, solve_sequences
+from mnn_torch.solve.rates import dls_rate, pinv_rate
+from mnn_torch.solve.newton import nearest_reachable, solve_extended, solve_sequences
 
 import reference_numpy as ref
 

@@ -23,7 +23,7 @@ import torch
 from mnn_torch.kinematics.planar import PlanarArm
 from mnn_torch.kinematics.urdf import PANDA_HOME, panda_urdf_path
 from mnn_torch.kinematics.chain import SerialChain
-from mnn_torch.solvers import limit_flags, solve_extended
+from mnn_torch.solve.newton import limit_flags, solve_extended
 
 F64 = torch.float64
 

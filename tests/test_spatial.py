@@ -25,7 +25,7 @@ from mnn_torch.kinematics.arms import make_arm
 from mnn_torch.kinematics.rotations import code_rotation, pose_code, quat_to_rotation, rotation_angle, rotation_to_quat
 from mnn_torch.kinematics.chain import SerialChain
 from mnn_torch.kinematics.urdf import panda_urdf_path
-from mnn_torch.solvers import solve_extended
+from mnn_torch.solve.newton import solve_extended
 from cli_call import call
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -22,7 +22,7 @@ tau``, through :class:`~mnn_torch.control.controllers.Compensated` as E3's):
                 step each), interpolated linearly in time, joint PD
                 (:class:`~mnn_torch.control.controllers.NeuralController`).
     ``exact``   the same PD on q_d from the exact constrained IK, Newton on
-                F(q; q0) = (x_d, 0) (:func:`~mnn_torch.solvers.solve_extended`,
+                F(q; q0) = (x_d, 0) (:func:`~mnn_torch.solve.newton.solve_extended`,
                 warm-started along the samples): the loop's own error, so
                 ``neural`` minus ``exact`` is the network's.
     ``dls``     damped least-squares rate control on the task Jacobian,
@@ -50,7 +50,8 @@ import torch
 
 from ..kinematics.base import Kinematics
 from ..kinematics.rotations import code_rotation, rotation_angle
-from ..solvers import dls_rate, solve_extended
+from ..solve.rates import dls_rate
+from ..solve.newton import solve_extended
 from .controllers import CIRCLE_CONTROLLERS, Compensated, NeuralController
 from .experiment import oscillation_hz
 from .plant import DTYPE, IdealPlant, SimResult, as_vector, simulate

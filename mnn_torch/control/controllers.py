@@ -59,7 +59,7 @@ import torch
 
 from ..kinematics.base import SINGULAR_RCOND
 from ..kinematics.planar import PlanarArm
-from ..solvers import dls_rate, pinv_rate
+from ..solve.rates import dls_rate, pinv_rate
 from .plant import DTYPE, as_vector
 
 #: The controllers :func:`mnn_torch.control.experiment.make_controllers` builds

@@ -12,7 +12,7 @@ Each case is a :class:`~mnn_torch.control.controllers.LinePath` from
 ``case.start`` to ``case.end``. The run starts at rest in the constrained IK
 solution F(q; q_home) = (start, 0) (:func:`initial_posture`, warm-started from
 the caller's ``q_home``); a start outside the workspace is first projected onto
-it (:func:`~mnn_torch.solvers.nearest_reachable`). The end point is never
+it (:func:`~mnn_torch.solve.newton.nearest_reachable`). The end point is never
 projected: X3's E = (2.14, 2.14) lies 0.026 m outside the reach 3 m of this
 arm, and how each law copes with that is part of the experiment.
 
@@ -35,7 +35,7 @@ import torch
 from ..config import CaseConfig, ControlConfig
 from ..kinematics.base import SINGULAR_RCOND
 from ..kinematics.planar import PlanarArm
-from ..solvers import nearest_reachable, solve_extended
+from ..solve.newton import nearest_reachable, solve_extended
 from .controllers import CONTROLLERS, DLS, RMRC, Compensated, IKFn, LinePath, NeuralController, PseudoInverse
 from .plant import DTYPE, IdealPlant, SimResult, as_vector, simulate
 

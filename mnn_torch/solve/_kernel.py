@@ -1,5 +1,5 @@
-"""The per-row Newton loop of :func:`mnn_torch.solvers.solve_extended` for a
-URDF chain, compiled with numba (imported only by :mod:`mnn_torch.fastsolve`).
+"""The per-row Newton loop of :func:`mnn_torch.solve.newton.solve_extended` for a
+URDF chain, compiled with numba (imported only by :mod:`mnn_torch.solve.fast`).
 
 Every function here works on one target at a time, on arrays of a few
 numbers (a 7 x 7 J_F, a 7 x 6 factor), so its intermediates stay in registers

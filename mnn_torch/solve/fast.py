@@ -1,4 +1,4 @@
-"""The compiled fast path of :func:`mnn_torch.solvers.solve_extended` for URDF
+"""The compiled fast path of :func:`mnn_torch.solve.newton.solve_extended` for URDF
 chains (issue 13's exact-solve throughput).
 
 The torch solver runs each Newton iteration as some fifty batched kernels
@@ -50,7 +50,7 @@ def available() -> bool:
 
 def supported(arm, x: torch.Tensor) -> str | None:
     """None when the fast path can solve for ``arm`` on ``x``'s dtype and device, else why not."""
-    from .kinematics.chain import SerialChain
+    from ..kinematics.chain import SerialChain
 
     if not isinstance(arm, SerialChain):
         return f"the compiled solver covers URDF chains only, not {type(arm).__name__}"
@@ -95,7 +95,7 @@ def solve_rows(arm, q: torch.Tensor, q0: torch.Tensor, x: torch.Tensor, z: torch
     x: (B, x_dim), z: (B, r), all float64 CPU). Returns q (B, n), the residual vector F (B, n),
     fk(q) (B, x_dim), its norm (B,), iterations (B,) and ``slow`` (B,) bool: the rows left for the torch path
     (their q, F, fk are meaningless: solve them again from their start)."""
-    from . import _newton_kernel  # (imports numba: only when a solve needs it)
+    from . import _kernel  # (imports numba: only when a solve needs it)
 
     B, n = q.shape
     Q = q.detach().contiguous().clone().numpy()
@@ -106,9 +106,9 @@ def solve_rows(arm, q: torch.Tensor, q0: torch.Tensor, x: torch.Tensor, z: torch
     slow = np.zeros(B, dtype=np.bool_)
     _set_threads()
     rows = (np.ascontiguousarray(t.detach().numpy()) for t in (q0, x, z))
-    _newton_kernel.solve_rows(Q, *rows, arm.task == "pose", arm.m, *chain_constants(arm),
-                              float(tol), int(max_iter), float(max_step), float(damping), bool(clamp),
-                              int(limit_patience), bool(newton), -1 if stall_patience is None else int(stall_patience),
-                              F, Xo, res, iters, slow)
+    _kernel.solve_rows(Q, *rows, arm.task == "pose", arm.m, *chain_constants(arm),
+                       float(tol), int(max_iter), float(max_step), float(damping), bool(clamp),
+                       int(limit_patience), bool(newton), -1 if stall_patience is None else int(stall_patience),
+                       F, Xo, res, iters, slow)
     return (torch.from_numpy(Q), torch.from_numpy(F), torch.from_numpy(Xo), torch.from_numpy(res),
             torch.from_numpy(iters), torch.from_numpy(slow))

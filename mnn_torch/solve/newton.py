@@ -1,5 +1,4 @@
-"""Numerical inverse kinematics: the constrained (extended) Newton solver and
-the classical rate-control laws it is compared with.
+"""Numerical inverse kinematics: the constrained (extended) Newton solver (paper section 2, eq. 2).
 
 The paper (section 2, paper.md section 1) makes the redundant problem square by
 appending the optimality condition g(q) = N^T dphi/dq = 0 to the task: solve
@@ -19,10 +18,6 @@ J_F only for the rows that need it.
 Joint limits are enforced by projection: every iterate is clamped into
 [lower, upper], so a target whose solution lies beyond a limit stalls on the
 limit and is reported not converged (``NewtonResult.at_limit`` says which).
-
-:func:`pinv_rate` and :func:`dls_rate` are the resolved-rate laws of eq. (1)
-and its damped least-squares variant, used as baselines by the control
-experiments.
 """
 
 from __future__ import annotations
@@ -32,16 +27,14 @@ from typing import Optional
 
 import torch
 
-from . import fastsolve
-from .kinematics.base import Kinematics
-from .kinematics.planar import PlanarArm
+from . import fast
+from ..kinematics.base import Kinematics
+from ..kinematics.planar import PlanarArm
 
 __all__ = [
     "NewtonResult",
     "solve_extended",
     "solve_sequences",
-    "pinv_rate",
-    "dls_rate",
     "nearest_reachable",
 ]
 
@@ -175,7 +168,7 @@ def solve_extended(
             steps above. Off by default (the datasets are built with the
             damped steps); ``network_ik.query(refine=True)`` turns it on.
         backend: ``auto`` (default) runs the compiled per-row loop of
-            :mod:`mnn_torch.fastsolve` where it applies (a URDF chain, float64
+            :mod:`mnn_torch.solve.fast` where it applies (a URDF chain, float64
             on the CPU, numba installed) and this torch loop elsewhere;
             ``torch`` always this loop (the reference); ``numba`` requires
             the compiled one (ValueError saying why where it cannot run).
@@ -192,8 +185,8 @@ def solve_extended(
             continue
         if isinstance(value, bool) or not isinstance(value, int) or value < least:
             raise ValueError(f"{name} must be an int >= {least}, got {value!r}")
-    if backend not in fastsolve.BACKENDS:
-        raise ValueError(f"backend must be one of {', '.join(fastsolve.BACKENDS)}, got {backend!r}")
+    if backend not in fast.BACKENDS:
+        raise ValueError(f"backend must be one of {', '.join(fast.BACKENDS)}, got {backend!r}")
     if not damping > 0:  # (lam grows from it by x8 per rejected step: 0 would never grow)
         raise ValueError(f"damping must be > 0, got {damping!r}")
     x, z = _targets(arm, x, z)
@@ -208,11 +201,11 @@ def solve_extended(
     x, z = x.reshape(-1, x.shape[-1]), z.reshape(-1, arm.r)
     opts = dict(tol=tol, max_iter=max_iter, max_step=max_step, damping=damping, clamp=clamp,
                 limit_patience=limit_patience, newton=newton, stall_patience=stall_patience)
-    why_not = None if backend == "torch" else fastsolve.supported(arm, x)
+    why_not = None if backend == "torch" else fast.supported(arm, x)
     if backend == "numba" and why_not:
         raise ValueError(f"backend='numba': {why_not}")
     if backend != "torch" and why_not is None:  # fk(q) comes from the compiled loop's last forward pass
-        qs, r, fk, res, iters, slow = fastsolve.solve_rows(arm, q, q0, x, z, **opts)
+        qs, r, fk, res, iters, slow = fast.solve_rows(arm, q, q0, x, z, **opts)
         if bool(slow.any()):  # J_F not finite somewhere on the way: the torch loop's exact formula
             rows = torch.nonzero(slow).flatten()
             qs[rows], r[rows], res[rows], iters[rows] = _solve_rows_torch(arm, q[rows], q0[rows], x[rows], z[rows],
@@ -416,23 +409,6 @@ def solve_sequences(
         kept=torch.stack(kept, 1),
         at_limit=torch.stack(lim, 1),
     )
-
-
-def pinv_rate(J: torch.Tensor, xdot: torch.Tensor, v: torch.Tensor | None = None) -> torch.Tensor:
-    """q_dot = J^+ x_dot + (I - J^+ J) v, eq. (1). J: (..., 2, n), xdot: (..., 2), v: (..., n)."""
-    Jp = torch.linalg.pinv(J)
-    qd = (Jp @ xdot[..., None])[..., 0]
-    if v is not None:
-        eye = torch.eye(J.shape[-1], dtype=J.dtype, device=J.device)
-        qd = qd + ((eye - Jp @ J) @ v[..., None])[..., 0]
-    return qd
-
-
-def dls_rate(J: torch.Tensor, xdot: torch.Tensor, damping: float = 0.05) -> torch.Tensor:
-    """Damped least squares q_dot = J^T (J J^T + lam^2 I)^-1 x_dot. Shapes as :func:`pinv_rate`."""
-    eye = torch.eye(J.shape[-2], dtype=J.dtype, device=J.device)
-    A = J @ J.transpose(-1, -2) + (damping**2) * eye
-    return (J.transpose(-1, -2) @ torch.linalg.solve(A, xdot[..., None]))[..., 0]
 
 
 def nearest_reachable(arm: PlanarArm, x: torch.Tensor, margin: float = 0.0) -> torch.Tensor:
