@@ -86,7 +86,7 @@ from .data import Sector, build_datasets, default_home
 from .kinematics.planar import PlanarArm
 from .kinematics.chain import SerialChain
 from .kinematics.urdf import panda_urdf_path
-from .memory import memory_loop, memory_scan
+from .nn.memory import memory_loop, memory_scan
 from .network_ik import network_pass, query, resolve_static_mode, static_map
 from .solve.newton import solve_extended
 

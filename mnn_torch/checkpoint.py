@@ -134,7 +134,7 @@ def _check_payload(path: Path, payload: Any) -> Checkpoint:
 def load_model(ckpt_path: str | Path, device: str = "cpu", dtype: str | None = None):
     """Rebuild the trained network from a checkpoint alone. Returns (model, info, cfg)."""
     from .config import ConfigError, config_from_dict
-    from .model import DTYPES, build_model
+    from .nn.model import DTYPES, build_model
 
     if dtype is not None and dtype not in DTYPES:
         raise ValueError(f"dtype must be one of {', '.join(DTYPES)}, got {dtype!r}")

@@ -618,7 +618,7 @@ def validate(cfg: Config) -> None:
     """
     from .control.controllers import COMPENSATIONS, CONTROLLERS, GAIN_SCALINGS
     from .control.plant import PLANTS
-    from .model import ACTIVATIONS, DTYPES, LOSSES, MODEL_KINDS
+    from .nn.model import ACTIVATIONS, DTYPES, LOSSES, MODEL_KINDS
     from .optim import DIRECTIONS
     from .solve.newton import Q0_MODES
 

@@ -48,7 +48,7 @@ from .io import write_json
 from .kinematics.arms import make_arm, same_arm
 from .kinematics.base import Kinematics
 from .kinematics.planar import PlanarArm
-from .model import sse_loss
+from .nn.model import sse_loss
 
 __all__ = ["point_metrics", "line_tracking", "evaluate_checkpoint", "network_ik"]
 

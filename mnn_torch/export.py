@@ -18,7 +18,7 @@ the state as explicit inputs and outputs, so the caller owns it:
 in the order u, vm0, v0, vm1, v1, ... (the order of ``MNN.init_state``). The
 state is in the network's normalised units; start a sequence with zeros and
 feed every ``*_next`` back as the matching input. B is a dynamic axis. A
-:class:`~mnn_torch.model.StaticMLP` has no state: just ``u -> y``.
+:class:`~mnn_torch.nn.model.StaticMLP` has no state: just ``u -> y``.
 :func:`io_names` gives the names for a model.
 
 :class:`NumpyStep` is the same step in plain numpy with the output
@@ -50,7 +50,7 @@ import torch
 from torch import Tensor, nn
 
 from .io import atomic_write
-from .model import ACTIVATIONS, MNN, StaticMLP
+from .nn.model import ACTIVATIONS, MNN, StaticMLP
 
 __all__ = [
     "EXTENSIONS",

@@ -30,11 +30,11 @@ closed-form static network
     V^0 = u,   V^(c+1) = sigmoid((Wm^c + W^c) V^c + B^(c+1)),   y = (Wm^N-1 + W^N-1) V^N-1 + B^N
 
 evaluated in one batched pass (no recurrence). Both static modes are
-:meth:`mnn_torch.model.MNN.static`, built on the model's one layer map. ``static="first_step"`` is the
+:meth:`mnn_torch.nn.model.MNN.static`, built on the model's one layer map. ``static="first_step"`` is the
 one-step-from-zero-state reading: the trained behaviour for the first point of
 each training sequence, and ``auto``'s choice whenever the network sees its
 input at that step (d = 0 or a direct input, as in every preset) — it is 2-20x
-more accurate there than the never-trained steady state. A :class:`~mnn_torch.model.StaticMLP` has no state,
+more accurate there than the never-trained steady state. A :class:`~mnn_torch.nn.model.StaticMLP` has no state,
 so both modes are its plain forward pass; any other module is run as a batch
 of sequences of length 1.
 
@@ -80,7 +80,7 @@ from torch import Tensor, nn
 from .data import default_home
 from .kinematics.arms import make_arm
 from .kinematics.base import Kinematics
-from .model import MNN, StaticMLP
+from .nn.model import MNN, StaticMLP
 from .solve.newton import nearest_reachable, solve_extended
 
 __all__ = ["NET_BLOCK", "STATIC_MODES", "STATUS", "NetworkIKResult", "NetworkIK", "load_network_ik", "network_pass", "query", "resolve_static_mode", "static_map"]

@@ -53,7 +53,7 @@ from .data import Dataset
 from .kinematics.arms import make_arm, same_arm
 from .io import TEMP_GLOB, atomic_write, write_json
 from .distributed import SINGLE, Comm, fetch_for_all, shard_dataset
-from .model import DTYPES, adjoint_gradients, make_model, sse_loss
+from .nn.model import DTYPES, adjoint_gradients, make_model, sse_loss
 from .optim import Goldstein
 
 __all__ = ["TrainError", "TrainResult", "train", "evaluate_sse"]

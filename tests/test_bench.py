@@ -85,7 +85,7 @@ def test_batch_ik_figures_match_their_definitions_recomputed_independently():
     import reference_numpy as ref
     from mnn_torch.bench import bench_batch_ik
     from mnn_torch.kinematics.planar import PlanarArm
-    from mnn_torch.model import MNN
+    from mnn_torch.nn.model import MNN
     from mnn_torch.network_ik import query
     from mnn_torch.solve.newton import solve_extended
 

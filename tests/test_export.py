@@ -29,7 +29,7 @@ from mnn_torch.export import (
     io_names,
     onnx_session,
 )
-from mnn_torch.model import MNN, StaticMLP
+from mnn_torch.nn.model import MNN, StaticMLP
 from mnn_torch.train import train
 
 F32, F64 = torch.float32, torch.float64

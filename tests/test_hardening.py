@@ -26,7 +26,7 @@ import cli.main as cli_main
 from mnn_torch.checkpoint import load_checkpoint
 from mnn_torch.config import load_config
 from mnn_torch.data import build_datasets
-from mnn_torch.model import MNN, adjoint_gradients, sse_loss
+from mnn_torch.nn.model import MNN, adjoint_gradients, sse_loss
 from mnn_torch.train import train
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -89,9 +89,9 @@ def _cycle(graph: dict):
 
 def test_the_walk_sees_every_module_and_known_edges():
     graph = import_graph()
-    assert {"mnn_torch.model", "mnn_torch.io", "cli.main", "cli.tools"} <= set(graph)
+    assert {"mnn_torch.nn.model", "mnn_torch.io", "cli.main", "cli.tools"} <= set(graph)
     # a check of the walker itself: edges that certainly exist
-    assert "mnn_torch.memory" in graph["mnn_torch.model"]
+    assert "mnn_torch.nn.memory" in graph["mnn_torch.nn.model"]
     assert "mnn_torch.io" in graph["mnn_torch.checkpoint"]
     assert _cycle({"a": {"b"}, "b": {"c"}, "c": {"a"}}) == ["a", "b", "c", "a"]
     assert _cycle({"a": {"b"}, "b": set()}) is None

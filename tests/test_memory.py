@@ -1,11 +1,11 @@
-"""Tests for mnn_torch.memory: the memory-neuron recurrence and its parallel scan."""
+"""Tests for mnn_torch.nn.memory: the memory-neuron recurrence and its parallel scan."""
 
 import math
 
 import pytest
 import torch
 
-from mnn_torch.memory import MemoryNeurons, memory_loop, memory_scan
+from mnn_torch.nn.memory import MemoryNeurons, memory_loop, memory_scan
 
 F64 = torch.float64
 TOL = dict(rtol=1e-12, atol=1e-12)

@@ -1,11 +1,11 @@
-"""Tests for mnn_torch.model: MNN, StaticMLP, the explicit adjoint and the SSE criterion."""
+"""Tests for mnn_torch.nn.model: MNN, StaticMLP, the explicit adjoint and the SSE criterion."""
 
 import json
 
 import pytest
 import torch
 
-from mnn_torch.model import MNN, StaticMLP, adjoint_gradients, build_model, sse_loss
+from mnn_torch.nn.model import MNN, StaticMLP, adjoint_gradients, build_model, sse_loss
 
 F64 = torch.float64
 TOL = dict(rtol=1e-12, atol=1e-12)

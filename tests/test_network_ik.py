@@ -18,7 +18,7 @@ from cli.main import app, main
 from mnn_torch.config import config_from_dict
 from mnn_torch.data import Sector, build_datasets
 from mnn_torch.kinematics.planar import PlanarArm
-from mnn_torch.model import MNN, StaticMLP
+from mnn_torch.nn.model import MNN, StaticMLP
 from mnn_torch.network_ik import NetworkIK, load_network_ik, query, static_map
 from mnn_torch.solve.newton import solve_extended
 from mnn_torch.train import train
@@ -348,7 +348,7 @@ def test_cli_solve_wrong_number_of_z_values_is_a_usage_error(trained):
 
 
 def test_auto_static_mode_uses_first_step_only_when_the_first_step_sees_the_input():
-    from mnn_torch.model import MNN
+    from mnn_torch.nn.model import MNN
     from mnn_torch.network_ik import resolve_static_mode
 
     torch.manual_seed(0)
@@ -369,7 +369,7 @@ def test_auto_static_mode_uses_first_step_only_when_the_first_step_sees_the_inpu
 
 @pytest.mark.parametrize("delay,direct", [(0, False), (1, True), (1, False), (0, True)])
 def test_closed_form_first_step_equals_a_length_one_sequence(delay, direct):
-    from mnn_torch.model import MNN
+    from mnn_torch.nn.model import MNN
 
     torch.manual_seed(1)
     model = MNN(3, [6, 4], 3, memory_delay=delay, direct_input=direct).double()

@@ -174,7 +174,7 @@ def test_sse_figure_shows_sse_and_sset_together(tmp_path, figures):
 
 def test_error_map_matches_an_independent_fk_of_the_networks_answers(tmp_path):
     from mnn_torch.evaluate import error_map
-    from mnn_torch.model import MNN
+    from mnn_torch.nn.model import MNN
 
     torch.manual_seed(0)
     arm = PlanarArm([2.0, 1.0, 0.5])

@@ -3,7 +3,7 @@
 Paper section 3 ("Generalized MNN equations" and "Double back-propagation";
 docs/paper.md section 2). Layers c = 0 (input), 1..NBCC (hidden, sigmoid) and
 N = NBCC + 1 (linear output). The input layer and every hidden layer carry
-memory neurons (:class:`mnn_torch.memory.MemoryNeurons`):
+memory neurons (:class:`mnn_torch.nn.memory.MemoryNeurons`):
 
     V^0(k)  = u(k)                                           (normalised input)
     Vm^c(k) = M^c Vm^c(k-1) + (I - M^c) V^c(k-d)             c = 0..NBCC
@@ -48,7 +48,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
-from mnn_torch.memory import MemoryNeurons, memory_loop, memory_scan
+from mnn_torch.nn.memory import MemoryNeurons, memory_loop, memory_scan
 
 __all__ = ["ACTIVATIONS", "DTYPES", "LOSSES", "MNN", "StaticMLP", "build_model", "make_model", "sse_loss", "adjoint_gradients"]
 
@@ -175,7 +175,7 @@ class MNN(_Normalized):
 
     Where each computation lives: the layer map A -> V of eq. "hidden" and
     "output" is :meth:`_layer` (the one definition); the memory neurons are
-    :class:`~mnn_torch.memory.MemoryNeurons` (scan, loop, step, first step)
+    :class:`~mnn_torch.nn.memory.MemoryNeurons` (scan, loop, step, first step)
     and, at the output, :meth:`_output_memory` (sequence) / :meth:`step`.
     :meth:`forward` (sequences), :meth:`step` (one time step) and
     :meth:`static` (the two static maps) only choose how the memory neurons
