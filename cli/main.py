@@ -174,7 +174,7 @@ def train_cmd(
     prints the command that resumes it.
     """
     from mnn_torch.checkpoint import load_checkpoint
-    from mnn_torch.distributed import in_torchrun
+    from mnn_torch.train.distributed import in_torchrun
 
     overrides = _train_overrides(set_, seed, device, dtype)
     cfg = load_config(config, overrides)
@@ -189,7 +189,7 @@ def train_cmd(
             clear_run(out)
     if nproc > 1 or in_torchrun():
         from mnn_torch.config import config_to_dict
-        from mnn_torch.launch import LaunchFailed, train_ranks
+        from mnn_torch.train.launch import LaunchFailed, train_ranks
 
         try:
             s = train_ranks(config_to_dict(cfg), out, resume, nproc)
@@ -199,7 +199,7 @@ def train_cmd(
             return
     else:
         from mnn_torch.data import build_datasets
-        from mnn_torch.train import train
+        from mnn_torch.train.trainer import train
 
         with progress("solving") as bar:
             train_ds, test_ds, _ = build_datasets(cfg, progress=lambda k, K: bar.update(k, K))

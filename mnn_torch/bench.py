@@ -32,7 +32,7 @@ result):
   inverse standing in for the network (wall and this process's CPU
   seconds, the latter less sensitive to a busy machine); ``animate_frames``
   per GIF.
-- ``ddp`` (:func:`bench_ddp`): data-parallel training (mnn_torch.distributed)
+- ``ddp`` (:func:`bench_ddp`): data-parallel training (mnn_torch.train.distributed)
   on the large preset (configs/large.yaml, 30-30 network) with its training
   set raised to 200k points (planar), Goldstein/L-BFGS in float64: iterations
   per second of 1 rank x 2 threads against 2 ranks x 1 thread (gloo over
@@ -314,7 +314,7 @@ def bench_batch_ik(model: torch.nn.Module, arm: PlanarArm, x: torch.Tensor, home
 
 def _train_model(cfg: Config, train_ds, test_ds, iterations: int):
     from .config import config_to_dict
-    from .train import train
+    from .train.trainer import train
 
     d = config_to_dict(cfg)
     d["train"].update(optimizer="goldstein", direction="lbfgs", max_iter=iterations, dtype="float64",
@@ -609,8 +609,8 @@ def _ddp_worker(cfg_dict: dict, train_ds, test_ds, out: str, repeats: int) -> Op
     """One rank of the 2 x 1-thread run, then the all-reduce micro-benchmarks."""
     import torch.distributed as dist
 
-    from .distributed import init_from_env
-    from .train import train
+    from .train.distributed import init_from_env
+    from .train.trainer import train
 
     torch.set_num_threads(1)
     comm = init_from_env()
@@ -642,7 +642,7 @@ def bench_ddp(cfg: Config, points: Optional[int], iterations: int, repeats: int 
     bandwidth, and what they imply for 8 machines."""
     from torch.distributed.launcher.api import LaunchConfig, elastic_launch
 
-    from .train import train
+    from .train.trainer import train
 
     dcfg = _ddp_config(cfg, points, iterations)
     with tempfile.TemporaryDirectory() as tmp:

@@ -619,7 +619,7 @@ def validate(cfg: Config) -> None:
     from .control.controllers import COMPENSATIONS, CONTROLLERS, GAIN_SCALINGS
     from .control.plant import PLANTS
     from .nn.model import ACTIVATIONS, DTYPES, LOSSES, MODEL_KINDS
-    from .optim import DIRECTIONS
+    from .train.optim import DIRECTIONS
     from .solve.newton import Q0_MODES
 
     a = cfg.arm

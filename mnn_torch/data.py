@@ -453,7 +453,7 @@ def build_split(
 ) -> Dataset:
     """Lay out the paths of one split and solve them. Deterministic for the seed.
 
-    ``comm`` (:class:`mnn_torch.distributed.Comm`): the ranks share the paths
+    ``comm`` (:class:`mnn_torch.train.distributed.Comm`): the ranks share the paths
     and gather the solutions; the same bits whatever the number of ranks.
     ``arm`` overrides the config's arm (default :func:`make_arm`); tests use
     it for arms with other joint limits."""
@@ -727,7 +727,7 @@ def build_datasets(
     ``out_dir/test.npz`` when ``out_dir`` is given. The cache is keyed by the
     content of the arm and data sections, so any change rebuilds.
 
-    ``comm`` (:class:`mnn_torch.distributed.Comm`): every rank calls this; a
+    ``comm`` (:class:`mnn_torch.train.distributed.Comm`): every rank calls this; a
     build is shared by the ranks (all build unless every one finds the
     cache), local rank 0 of each machine writes the cache, rank 0 ``out_dir``.
     """

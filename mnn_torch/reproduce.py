@@ -52,7 +52,7 @@ def _run_job(job: Job) -> dict:
     import torch
 
     from .data import build_datasets
-    from .train import train
+    from .train.trainer import train
 
     torch.set_num_threads(1)
     cfg = config_from_dict(job.config)

@@ -31,7 +31,7 @@ from mnn_torch.config import config_from_dict, load_config
 from mnn_torch.data import build_datasets, load_dataset
 from mnn_torch.kinematics.planar import PlanarArm
 from mnn_torch.solve.newton import solve_extended
-from mnn_torch.train import train
+from mnn_torch.train.trainer import train
 
 ROOT = Path(__file__).resolve().parents[1]
 DEBUG = ROOT / "configs" / "debug.yaml"

@@ -26,8 +26,8 @@ from cli.main import app
 from mnn_torch.checkpoint import load_checkpoint
 from mnn_torch.config import config_to_dict, load_config
 from mnn_torch.data import build_datasets
-from mnn_torch.distributed import Comm, shard_dataset
-from mnn_torch.train import TrainError, train
+from mnn_torch.train.distributed import Comm, shard_dataset
+from mnn_torch.train.trainer import TrainError, train
 
 ROOT = Path(__file__).resolve().parents[1]
 DEBUG = ROOT / "configs" / "debug.yaml"
@@ -133,7 +133,7 @@ def test_carry_state_cannot_be_split_across_ranks(tmp_path):
 # ----------------------------------------------- 2 ranks against 1 rank
 def _equivalence_worker(cache: str, out: str, resume_from: str) -> dict:
     """One rank: a sharded dataset build, the RUNS, and a resume of a 1-rank checkpoint."""
-    from mnn_torch.distributed import init_from_env
+    from mnn_torch.train.distributed import init_from_env
 
     torch.set_num_threads(1)
     comm = init_from_env()

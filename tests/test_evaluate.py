@@ -15,7 +15,7 @@ from mnn_torch.data import build_datasets, default_home
 from mnn_torch.evaluate import evaluate_checkpoint, line_tracking, point_metrics
 from mnn_torch.kinematics.planar import PlanarArm
 from mnn_torch.solve.newton import solve_sequences
-from mnn_torch.train import train
+from mnn_torch.train.trainer import train
 
 import reference_numpy as ref
 

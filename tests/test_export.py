@@ -30,7 +30,7 @@ from mnn_torch.export import (
     onnx_session,
 )
 from mnn_torch.nn.model import MNN, StaticMLP
-from mnn_torch.train import train
+from mnn_torch.train.trainer import train
 
 F32, F64 = torch.float32, torch.float64
 STEPS = 50

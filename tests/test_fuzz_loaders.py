@@ -22,7 +22,7 @@ from mnn_torch.checkpoint import CheckpointError, load_checkpoint
 from mnn_torch.config import load_config
 from mnn_torch.data import DatasetError, build_datasets, load_dataset
 from mnn_torch.checkpoint import load_model
-from mnn_torch.train import train
+from mnn_torch.train.trainer import train
 from cli_call import call
 
 DEBUG = Path(__file__).resolve().parents[1] / "configs" / "debug.yaml"

@@ -27,7 +27,7 @@ from mnn_torch.checkpoint import load_checkpoint
 from mnn_torch.config import load_config
 from mnn_torch.data import build_datasets
 from mnn_torch.nn.model import MNN, adjoint_gradients, sse_loss
-from mnn_torch.train import train
+from mnn_torch.train.trainer import train
 
 ROOT = Path(__file__).resolve().parents[1]
 DEBUG = ROOT / "configs" / "debug.yaml"

@@ -15,7 +15,7 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 PACKAGES = ("mnn_torch", "cli")
-TRAINERS = {"mnn_torch.reproduce", "mnn_torch.bench", "mnn_torch.launch"}
+TRAINERS = {"mnn_torch.reproduce", "mnn_torch.bench", "mnn_torch.train.launch"}
 
 
 def _modules() -> dict:
@@ -105,7 +105,7 @@ def test_no_import_cycle_between_project_modules():
 def _imports_trainer() -> list:
     graph = import_graph()
     return sorted(m for m, deps in graph.items()
-                  if m.startswith("mnn_torch.") and m not in TRAINERS | {"mnn_torch.train"} and "mnn_torch.train" in deps)
+                  if m.startswith("mnn_torch.") and m not in TRAINERS | {"mnn_torch.train.trainer"} and "mnn_torch.train.trainer" in deps)
 
 
 def test_no_library_module_imports_the_trainer_except_those_that_train():

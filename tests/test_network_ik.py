@@ -21,7 +21,7 @@ from mnn_torch.kinematics.planar import PlanarArm
 from mnn_torch.nn.model import MNN, StaticMLP
 from mnn_torch.network_ik import NetworkIK, load_network_ik, query, static_map
 from mnn_torch.solve.newton import solve_extended
-from mnn_torch.train import train
+from mnn_torch.train.trainer import train
 
 import reference_numpy as ref
 

@@ -1,4 +1,4 @@
-"""Tests for mnn_torch.optim: the Goldstein step-size rule (paper eqs. (9), (10))."""
+"""Tests for mnn_torch.train.optim: the Goldstein step-size rule (paper eqs. (9), (10))."""
 
 import copy
 import math
@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 import torch
 
-from mnn_torch.optim import Goldstein, _goldstein_search
+from mnn_torch.train.optim import Goldstein, _goldstein_search
 
 DIRECTIONS = ["sd", "cg", "lbfgs"]
 
@@ -576,7 +576,7 @@ def test_training_writes_the_count_of_steps_accepted_without_10_to_metrics_and_s
 
     from mnn_torch.config import load_config
     from mnn_torch.data import build_datasets
-    from mnn_torch.train import train
+    from mnn_torch.train.trainer import train
 
     monkeypatch.setenv("MNN_CACHE", str(tmp_path / "cache"))
     debug = Path(__file__).resolve().parents[1] / "configs" / "debug.yaml"

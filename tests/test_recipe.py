@@ -17,7 +17,7 @@ from mnn_torch.checkpoint import load_checkpoint
 from mnn_torch.config import ConfigError, load_config
 from mnn_torch.data import build_datasets
 from mnn_torch.nn.model import StaticMLP, adjoint_gradients, sse_loss
-from mnn_torch.train import train
+from mnn_torch.train.trainer import train
 
 F64 = torch.float64
 DEBUG = Path(__file__).resolve().parents[1] / "configs" / "debug.yaml"
@@ -222,7 +222,7 @@ def test_task_space_weights_give_the_tip_error_over_length_the_orientation_and_t
     from mnn_torch.kinematics.planar import PlanarArm
     from mnn_torch.kinematics.urdf import PANDA_HOME, panda_urdf_path
     from mnn_torch.kinematics.chain import SerialChain
-    from mnn_torch.train import task_space_weights
+    from mnn_torch.train.trainer import task_space_weights
 
     gen = torch.Generator().manual_seed(5)
     if task == "planar":

@@ -255,7 +255,7 @@ def test_mnn_eval_plant_mujoco_animate_writes_the_same_keys_the_plant_and_one_gi
     from cli.main import app
     from mnn_torch.animate import frame_indices
     from mnn_torch.data import build_datasets
-    from mnn_torch.train import train
+    from mnn_torch.train.trainer import train
 
     monkeypatch.setenv("MNN_CACHE", str(tmp_path / "cache"))
     tiny = {

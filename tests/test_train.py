@@ -17,12 +17,12 @@ import numpy as np
 import pytest
 import torch
 
-import mnn_torch.train as train_mod
+import mnn_torch.train.trainer as train_mod
 from mnn_torch.checkpoint import load_checkpoint
 from mnn_torch.config import load_config
 from mnn_torch.data import build_datasets
 from mnn_torch.checkpoint import load_model
-from mnn_torch.train import TrainError, train
+from mnn_torch.train.trainer import TrainError, train
 
 DEBUG = Path(__file__).resolve().parents[1] / "configs" / "debug.yaml"
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
@@ -309,7 +309,7 @@ def test_solve_export_evaluate_and_the_cli_import_no_trainer():
 
     code = (
         "import sys; import mnn_torch.network_ik, mnn_torch.export, mnn_torch.evaluate, mnn_torch.checkpoint, cli.main; "
-        "print('mnn_torch.train' in sys.modules)"
+        "print('mnn_torch.train.trainer' in sys.modules)"
     )
     root = Path(__file__).resolve().parents[1]
     out = subprocess.run([sys.executable, "-c", code], cwd=root, capture_output=True, text=True, check=True,

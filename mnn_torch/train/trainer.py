@@ -21,7 +21,7 @@ A run resumed from ``last.ckpt`` continues bit for bit: the weights, the
 optimizer state, the RNG, the counters and the patience bookkeeping are all in
 the checkpoint, and the metrics rows after the checkpoint are discarded.
 
-Data-parallel (``comm`` from :mod:`mnn_torch.distributed`): each rank holds a
+Data-parallel (``comm`` from :mod:`mnn_torch.train.distributed`): each rank holds a
 block of whole sequences, every loss/gradient evaluation is summed over the
 ranks, every rank takes the same step, and rank 0 alone writes the files
 above. A checkpoint does not depend on the number of ranks.
@@ -47,13 +47,13 @@ from typing import Callable, Optional
 import numpy as np
 import torch
 
-from .checkpoint import Checkpoint, CheckpointError, load_checkpoint, save_checkpoint
-from .config import Config, config_from_dict, config_to_dict
-from .data import Dataset
-from .kinematics.arms import make_arm, same_arm
-from .io import TEMP_GLOB, atomic_write, write_json
+from ..checkpoint import Checkpoint, CheckpointError, load_checkpoint, save_checkpoint
+from ..config import Config, config_from_dict, config_to_dict
+from ..data import Dataset
+from ..kinematics.arms import make_arm, same_arm
+from ..io import TEMP_GLOB, atomic_write, write_json
 from .distributed import SINGLE, Comm, fetch_for_all, shard_dataset
-from .nn.model import DTYPES, adjoint_gradients, make_model, sse_loss
+from ..nn.model import DTYPES, adjoint_gradients, make_model, sse_loss
 from .optim import Goldstein
 
 __all__ = ["TrainError", "TrainResult", "train", "evaluate_sse"]
@@ -623,7 +623,7 @@ def train(
 
 
 def _plot(metrics_path: Path, upto: int, png: Path, cfg: Config) -> None:
-    from .plots import plot_sse, run_title
+    from ..plots import plot_sse, run_title
 
     rows = _read_metrics(metrics_path, upto)
     if rows:

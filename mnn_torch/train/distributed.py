@@ -16,7 +16,7 @@ Dataset builds (the constrained-IK solve of every path, paper section 4)
 split the paths the same way and gather the solutions; each path is solved
 independently, so the result is the same bits whatever the number of ranks.
 
-Launching (:mod:`mnn_torch.launch`): ``mnn train CONFIG --out DIR --nproc N``
+Launching (:mod:`mnn_torch.train.launch`): ``mnn train CONFIG --out DIR --nproc N``
 starts N local workers with torch.distributed's elastic launcher (the
 ``torchrun --standalone`` set-up), and the same command runs as one worker
 under ``torchrun`` on several machines (the environment variables RANK,

@@ -2,12 +2,12 @@
 and the local launcher of N ranks, on torch.distributed's elastic agent.
 
 :func:`train_ranks` is ``mnn train --nproc N`` (and ``mnn train`` under
-torchrun): as the launcher it starts N workers ``python -m mnn_torch.launch``
+torchrun): as the launcher it starts N workers ``python -m mnn_torch.train.launch``
 through ``torch.distributed.launcher.api.elastic_launch`` (what
 ``torchrun --standalone --nproc-per-node N`` does); under torchrun this
 process is one worker (:func:`train_worker`). The computation each rank does
-is :mod:`mnn_torch.distributed` (sharded sequences, summed loss/gradient, the
-paper's criterion of section 3.1) and :mod:`mnn_torch.train`.
+is :mod:`mnn_torch.train.distributed` (sharded sequences, summed loss/gradient, the
+paper's criterion of section 3.1) and :mod:`mnn_torch.train.trainer`.
 
 A failed rank is reported as one line naming it (:class:`LaunchFailed`); a
 worker that only lost its peer exits with ``PEER_LOST_EXIT`` and is not the
@@ -58,9 +58,9 @@ def train_worker(cfg_dict: dict, out: str, resume: Optional[str] = None, make_pl
     """One rank of a data-parallel run: join the group, build the datasets
     (sharded), train (sharded). Returns the summary on rank 0, None elsewhere.
     Errors propagate (a lost peer as :class:`PeerLost`, no file written)."""
-    from .config import config_from_dict
-    from .data import build_datasets
-    from .train import train
+    from ..config import config_from_dict
+    from ..data import build_datasets
+    from .trainer import train
 
     cfg = config_from_dict(cfg_dict)
     comm = init_from_env(cfg.train.device)
@@ -85,14 +85,14 @@ LAUNCHED_ENV = "MNN_LAUNCHED"
 
 
 def _worker_main(argv: Sequence[str]) -> int:
-    """``python -m mnn_torch.launch CONFIG_JSON OUT [RESUME]``: the worker
+    """``python -m mnn_torch.train.launch CONFIG_JSON OUT [RESUME]``: the worker
     command of :func:`launch_training`. Exit codes as the CLI's: 2 for a bad
     config, dataset or checkpoint, 1 for other failures, 3 for a lost peer."""
     import json
 
-    from .checkpoint import CheckpointError
-    from .config import ConfigError
-    from .data import DatasetError
+    from ..checkpoint import CheckpointError
+    from ..config import ConfigError
+    from ..data import DatasetError
 
     cfg_dict, out = json.loads(argv[0]), argv[1]
     resume = argv[2] if len(argv) > 2 else None
@@ -141,7 +141,7 @@ def _describe(failures: dict) -> "LaunchFailed":
 def launch_training(cfg_dict: dict, out: str | Path, nproc: int, resume: Optional[str | Path] = None) -> dict:
     """Train on ``nproc`` local ranks started by torch.distributed's elastic
     launcher (what ``torchrun --standalone --nproc-per-node nproc`` does), each
-    running ``python -m mnn_torch.launch``; returns rank 0's summary.
+    running ``python -m mnn_torch.train.launch``; returns rank 0's summary.
 
     Raises :class:`LaunchFailed` naming the rank that failed (no restarts: a
     failed run continues from its last checkpoint). When this process gets
@@ -155,7 +155,7 @@ def launch_training(cfg_dict: dict, out: str | Path, nproc: int, resume: Optiona
     from torch.distributed.elastic.multiprocessing.errors import ChildFailedError
     from torch.distributed.launcher.api import LaunchConfig, elastic_launch
 
-    args = ["-m", "mnn_torch.launch", json.dumps(cfg_dict), str(out)] + ([] if resume is None else [str(resume)])
+    args = ["-m", "mnn_torch.train.launch", json.dumps(cfg_dict), str(out)] + ([] if resume is None else [str(resume)])
     lc = LaunchConfig(
         min_nodes=1, max_nodes=1, nproc_per_node=nproc,
         rdzv_backend="c10d", rdzv_endpoint="localhost:0", run_id=f"mnn-{uuid.uuid4().hex[:12]}",
@@ -224,6 +224,6 @@ def read_summary(out: str | Path, since: float) -> dict:
 
 
 if __name__ == "__main__":
-    from mnn_torch.launch import _worker_main as main  # the package's module, not a second __main__ copy
+    from mnn_torch.train.launch import _worker_main as main  # the package's module, not a second __main__ copy
 
     sys.exit(main(sys.argv[1:]))
