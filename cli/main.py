@@ -242,7 +242,7 @@ def eval_cmd(
     as_json: bool = typer.Option(False, "--json", help="Print one JSON object."),
 ):
     """Table 1 (SSE, SSET) and the tracking experiments the checkpoint's config names."""
-    from mnn_torch.evaluate import evaluate_checkpoint
+    from mnn_torch.paper.evaluate import evaluate_checkpoint
 
     check_device("--device", device)
     check_checkpoint_path(ckpt)
@@ -312,7 +312,7 @@ def _eval_rows(rep: dict) -> list:
 # ------------------------------------------------------- ablation / optimizers
 def _run_group(kind: str, config: Path, out: Path, set_: List[str], workers: int, as_json: bool, **kw):
     from mnn_torch.config import config_from_dict, load_config_dict
-    from mnn_torch.reproduce import ablation_jobs, optimizer_jobs, run_jobs
+    from mnn_torch.paper.reproduce import ablation_jobs, optimizer_jobs, run_jobs
 
     check_config_path(config)
     check_out_dir("--out", out)
@@ -387,7 +387,7 @@ def reproduce_cmd(
 ):
     """Paper section 4 end to end: Table 1, Fig. 5, Figs. 6-8, ablation, optimizers."""
     from mnn_torch.io import write_json
-    from mnn_torch.reproduce import check_report, make_band, reproduce
+    from mnn_torch.paper.reproduce import check_report, make_band, reproduce
 
     report = list(report or [])
     if report and not (check or write_band):

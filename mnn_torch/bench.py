@@ -27,7 +27,7 @@ result):
 - ``dataset_build_s``: building the paper's training and test sets from
   scratch (``use_cache=False``).
 - ``animate_gifs_s``: ``mnn eval --animate``'s drawing for the singular
-  preset, the three E3 GIFs and their filmstrips (:mod:`mnn_torch.animate`),
+  preset, the three E3 GIFs and their filmstrips (:mod:`mnn_torch.paper.animate`),
   of runs made beforehand (not timed) on the ideal plant with the exact
   inverse standing in for the network (wall and this process's CPU
   seconds, the latter less sensitive to a busy machine); ``animate_frames``
@@ -531,8 +531,8 @@ def _run(quick, ckpt, progress) -> dict:
 
 def bench_animate(quick: bool = False) -> dict:
     """Seconds to draw the singular preset's three E3 GIFs and filmstrips (runs made first, not timed)."""
-    from .animate import animate_case, filmstrip_case, frame_indices
-    from .control import exact_inverse, initial_posture, make_controllers, run_case
+    from .paper.animate import animate_case, filmstrip_case, frame_indices
+    from .paper.control import exact_inverse, initial_posture, make_controllers, run_case
 
     cfg = load_config(_REPO_PAPER.with_name("singular.yaml"))
     c = cfg.eval.control

@@ -62,7 +62,7 @@ class ArmConfig:
     weights: Optional[list] = None
     # Link masses (kg) for the MuJoCo plant (eval.control.plant: mujoco), each
     # link a uniform rod; null = 1 kg per metre of link (a light aluminium
-    # tube; mnn_torch.control.sim_mujoco.LINEAR_DENSITY). Kinematics and the
+    # tube; mnn_torch.paper.control.sim_mujoco.LINEAR_DENSITY). Kinematics and the
     # datasets do not depend on it.
     masses: Optional[list] = None
     # A spatial serial arm from a URDF file (paper.md section 5). A path
@@ -616,8 +616,8 @@ def validate(cfg: Config) -> None:
     (optimizer directions: optim, q0 modes: solvers, controllers: control,
     model kinds: model), imported here, never restated.
     """
-    from .control.controllers import COMPENSATIONS, CONTROLLERS, GAIN_SCALINGS
-    from .control.plant import PLANTS
+    from .paper.control.controllers import COMPENSATIONS, CONTROLLERS, GAIN_SCALINGS
+    from .paper.control.plant import PLANTS
     from .nn.model import ACTIVATIONS, DTYPES, LOSSES, MODEL_KINDS
     from .train.optim import DIRECTIONS
     from .solve.newton import Q0_MODES
@@ -793,8 +793,8 @@ def validate(cfg: Config) -> None:
 
 def _validate_circle(cfg: Config) -> None:
     """eval.circle: URDF arms only (a planar arm keeps the defaults); ranges and choices."""
-    from .control.controllers import CIRCLE_CONTROLLERS, COMPENSATIONS, GAIN_SCALINGS
-    from .control.plant import PLANTS
+    from .paper.control.controllers import CIRCLE_CONTROLLERS, COMPENSATIONS, GAIN_SCALINGS
+    from .paper.control.plant import PLANTS
 
     c = cfg.eval.circle
     if c is None:

@@ -1,4 +1,4 @@
-"""Tests for mnn_torch.animate: frame decimation, the GIF's frames read back
+"""Tests for mnn_torch.paper.animate: frame decimation, the GIF's frames read back
 with Pillow, and the filmstrip."""
 
 from __future__ import annotations
@@ -8,8 +8,8 @@ import pytest
 import torch
 from PIL import Image
 
-from mnn_torch.animate import animate_case, filmstrip_case, frame_indices
-from mnn_torch.control import LinePath, simulate
+from mnn_torch.paper.animate import animate_case, filmstrip_case, frame_indices
+from mnn_torch.paper.control import LinePath, simulate
 from mnn_torch.kinematics.planar import PlanarArm
 
 F64 = torch.float64

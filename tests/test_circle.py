@@ -17,7 +17,7 @@ import pytest
 import torch
 
 from mnn_torch.config import ConfigError, config_from_dict, load_config
-from mnn_torch.control.circle import (
+from mnn_torch.paper.control.circle import (
     CirclePath,
     ExactPathIK,
     TaskDLS,
@@ -26,7 +26,7 @@ from mnn_torch.control.circle import (
     make_circle_plant,
     run_circle,
 )
-from mnn_torch.control.controllers import NeuralController
+from mnn_torch.paper.control.controllers import NeuralController
 from mnn_torch.kinematics.chain import SerialChain
 from mnn_torch.kinematics.urdf import panda_urdf_path
 from cli_call import call

@@ -38,7 +38,7 @@ def test_defaults_validate_and_are_the_paper_setup():
     # E2 line x2 = -x1 + 2; null samples = queried at the training step (issue 14):
     # 2 sqrt(2) m at <= 0.1 m spacing is 29 intervals, 30 points
     assert (cfg.eval.line.start, cfg.eval.line.end, cfg.eval.line.samples) == ([0.0, 2.0], [2.0, 0.0], None)
-    from mnn_torch.evaluate import line_samples
+    from mnn_torch.paper.evaluate import line_samples
 
     assert line_samples(cfg) == 30 and 2 * 2**0.5 / 29 <= cfg.data.step < 2 * 2**0.5 / 28
     assert C.region_radii(cfg) == pytest.approx((0.55, 3.45))

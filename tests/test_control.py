@@ -1,4 +1,4 @@
-"""Tests for mnn_torch.control: the plant, the four controllers of E3 and the metrics."""
+"""Tests for mnn_torch.paper.control: the plant, the four controllers of E3 and the metrics."""
 
 import json
 import math
@@ -8,7 +8,7 @@ import pytest
 import torch
 
 from mnn_torch.config import CaseConfig, ConfigError, ControlConfig, config_from_dict
-from mnn_torch.control import (
+from mnn_torch.paper.control import (
     RMRC,
     LinePath,
     NeuralController,

@@ -12,7 +12,7 @@ import torch
 
 from mnn_torch.config import config_from_dict, load_config
 from mnn_torch.data import build_datasets, default_home
-from mnn_torch.evaluate import evaluate_checkpoint, line_tracking, point_metrics
+from mnn_torch.paper.evaluate import evaluate_checkpoint, line_tracking, point_metrics
 from mnn_torch.kinematics.planar import PlanarArm
 from mnn_torch.solve.newton import solve_sequences
 from mnn_torch.train.trainer import train
@@ -325,7 +325,7 @@ def test_e2_and_e3_are_queried_at_the_training_step_by_default_and_swept_over_st
     import math
 
     from mnn_torch.checkpoint import load_model
-    from mnn_torch.evaluate import STEP_FACTORS, line_tracking
+    from mnn_torch.paper.evaluate import STEP_FACTORS, line_tracking
 
     run_dir, _ = debug_run
     rep = evaluate_checkpoint(run_dir / "best.ckpt", control=False)

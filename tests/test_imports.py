@@ -15,7 +15,7 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 PACKAGES = ("mnn_torch", "cli")
-TRAINERS = {"mnn_torch.reproduce", "mnn_torch.bench", "mnn_torch.train.launch"}
+TRAINERS = {"mnn_torch.paper.reproduce", "mnn_torch.bench", "mnn_torch.train.launch"}
 
 
 def _modules() -> dict:

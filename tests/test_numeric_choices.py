@@ -147,7 +147,7 @@ def _scaled_singular(eps):
 
 @pytest.mark.parametrize("eps", [0.0, 1e-17, 1e-14])
 def test_e3_cond_reads_a_matrix_singular_to_rounding_as_singular(eps):
-    from mnn_torch.control.experiment import _cond
+    from mnn_torch.paper.control.experiment import _cond
 
     assert float(_cond(_scaled_singular(eps))) == math.inf
     nan = torch.full((3, 3), math.nan, dtype=torch.float64)
@@ -163,7 +163,7 @@ def test_rmrc_refuses_a_jf_singular_to_rounding_whatever_the_pivot(eps, monkeypa
     """RMRC has no inverse at a singular J_F: the rate is NaN (the run stops as
     non-finite) for an exact 0 pivot and for a 1e-17 one alike; a regular J_F
     gives J_F^-1 kp (X_d - X), checked against numpy's solve."""
-    from mnn_torch.control.controllers import RMRC
+    from mnn_torch.paper.control.controllers import RMRC
     from mnn_torch.kinematics.planar import PlanarArm
 
     arm = PlanarArm([2.0, 1.0, 0.5])
@@ -194,7 +194,7 @@ def test_json_outputs_are_strict_with_null_for_non_finite(tmp_path, capsys):
 
 
 def test_stats_p95_of_errors_with_an_inf_is_not_nan():
-    from mnn_torch.evaluate import _stats
+    from mnn_torch.paper.evaluate import _stats
 
     v = np.array([1.0, 2.0, 3.0, np.inf])
     s = _stats(v)

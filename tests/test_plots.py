@@ -1,4 +1,4 @@
-"""Tests for mnn_torch.plots: every figure writes a non-empty PNG and closes itself."""
+"""Tests for mnn_torch.paper.plots: every figure writes a non-empty PNG and closes itself."""
 
 from pathlib import Path
 
@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 import torch
 
-from mnn_torch import plots
+from mnn_torch.paper import plots
 from mnn_torch.kinematics.planar import PlanarArm
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
@@ -173,7 +173,7 @@ def test_sse_figure_shows_sse_and_sset_together(tmp_path, figures):
 
 
 def test_error_map_matches_an_independent_fk_of_the_networks_answers(tmp_path):
-    from mnn_torch.evaluate import error_map
+    from mnn_torch.paper.evaluate import error_map
     from mnn_torch.nn.model import MNN
 
     torch.manual_seed(0)

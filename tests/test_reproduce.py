@@ -10,7 +10,7 @@ from pathlib import Path
 import pytest
 
 
-from mnn_torch.reproduce import BAND_ABS, BAND_REL, BAND_SPREAD, check_report, deterministic_figures, make_band
+from mnn_torch.paper.reproduce import BAND_ABS, BAND_REL, BAND_SPREAD, check_report, deterministic_figures, make_band
 from cli_call import call
 
 ROOT = Path(__file__).resolve().parents[1]

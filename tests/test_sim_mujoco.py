@@ -1,4 +1,4 @@
-"""Tests for mnn_torch.control.sim_mujoco: the generated MJCF against the planar
+"""Tests for mnn_torch.paper.control.sim_mujoco: the generated MJCF against the planar
 arm's kinematics and hand-derived rod dynamics, the compensation modes, and
 E3 through MuJoCo (config, evaluation, CLI)."""
 
@@ -12,7 +12,7 @@ import pytest
 import torch
 
 from mnn_torch.config import CaseConfig, ConfigError, ControlConfig, config_from_dict
-from mnn_torch.control import (
+from mnn_torch.paper.control import (
     Compensated,
     IdealPlant,
     exact_inverse,
@@ -22,7 +22,7 @@ from mnn_torch.control import (
     run_case,
     simulate,
 )
-from mnn_torch.control.sim_mujoco import GRAVITY, LINEAR_DENSITY, MujocoPlant, planar_arm_mjcf, rod_masses
+from mnn_torch.paper.control.sim_mujoco import GRAVITY, LINEAR_DENSITY, MujocoPlant, planar_arm_mjcf, rod_masses
 from mnn_torch.kinematics.planar import PlanarArm
 
 F64 = torch.float64
@@ -253,7 +253,7 @@ def test_mnn_eval_plant_mujoco_animate_writes_the_same_keys_the_plant_and_one_gi
     from typer.testing import CliRunner
 
     from cli.main import app
-    from mnn_torch.animate import frame_indices
+    from mnn_torch.paper.animate import frame_indices
     from mnn_torch.data import build_datasets
     from mnn_torch.train.trainer import train
 
@@ -350,7 +350,7 @@ def test_a_urdf_link_that_moves_without_an_inertial_is_one_error_naming_it(tmp_p
 
 def test_plant_overrides_need_an_e3_section_and_are_validated():
     from mnn_torch.config import Config
-    from mnn_torch.evaluate import _with_control_overrides
+    from mnn_torch.paper.evaluate import _with_control_overrides
 
     with pytest.raises(ConfigError, match="no eval.control"):
         _with_control_overrides(Config(), "mujoco", None)

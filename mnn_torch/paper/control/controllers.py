@@ -1,7 +1,7 @@
 """The control laws of E3 (paper section 4, Figs. 6-8) and the desired path.
 
 Every controller takes the arm and plain gains (floats), never a config
-object; ``make_controllers`` in :mod:`mnn_torch.control.experiment` maps the
+object; ``make_controllers`` in :mod:`mnn_torch.paper.control.experiment` maps the
 config onto them. Each has ``reset(q_init, path)`` and
 ``__call__(t, q, qd, x_d) -> tau`` with (n,) float64 tensors.
 
@@ -57,17 +57,17 @@ from typing import Callable, Optional
 
 import torch
 
-from ..kinematics.base import SINGULAR_RCOND
-from ..kinematics.planar import PlanarArm
-from ..solve.rates import dls_rate, pinv_rate
+from ...kinematics.base import SINGULAR_RCOND
+from ...kinematics.planar import PlanarArm
+from ...solve.rates import dls_rate, pinv_rate
 from .plant import DTYPE, as_vector
 
-#: The controllers :func:`mnn_torch.control.experiment.make_controllers` builds
+#: The controllers :func:`mnn_torch.paper.control.experiment.make_controllers` builds
 #: (eq. 11 RMRC, damped least squares, pseudo-inverse eq. 1, the neural
 #: controller). Config validation uses it (from here: this module imports no config).
 CONTROLLERS = ("rmrc", "neural", "dls", "pinv")
 #: The controllers of the Cartesian circle of URDF arms (eval.circle.controllers,
-#: :mod:`mnn_torch.control.circle`): network IK + PD, exact IK + PD, task-space DLS.
+#: :mod:`mnn_torch.paper.control.circle`): network IK + PD, exact IK + PD, task-space DLS.
 CIRCLE_CONTROLLERS = ("neural", "exact", "dls")
 
 __all__ = ["samples_at_step", "LinePath", "RMRC", "DLS", "PseudoInverse", "NeuralController", "Compensated", "COMPENSATIONS", "GAIN_SCALINGS", "IKFn"]
@@ -256,8 +256,8 @@ class Compensated:
     ``plant.mass_matrix`` at reset (modes none and gravity; computed torque
     already multiplies by the full M(q)). ``plant`` is anything with
     ``gravity(q)``, ``inverse_dynamics(q, qd, qdd)`` and ``mass_matrix(q)``
-    (:class:`~mnn_torch.control.plant.IdealPlant`, where every mode and
-    scaling is tau = u, or :class:`~mnn_torch.control.sim_mujoco.MujocoPlant`).
+    (:class:`~mnn_torch.paper.control.plant.IdealPlant`, where every mode and
+    scaling is tau = u, or :class:`~mnn_torch.paper.control.sim_mujoco.MujocoPlant`).
     """
 
     def __init__(self, law: Callable, plant, mode: str, gain_scaling: str = "none"):

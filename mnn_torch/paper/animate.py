@@ -26,8 +26,8 @@ import numpy as np  # noqa: E402
 import torch  # noqa: E402
 from matplotlib.animation import PillowWriter  # noqa: E402
 
-from .io import atomic_write  # noqa: E402
-from .kinematics.planar import PlanarArm  # noqa: E402
+from ..io import atomic_write  # noqa: E402
+from ..kinematics.planar import PlanarArm  # noqa: E402
 
 __all__ = ["frame_indices", "animate_case", "filmstrip_case"]
 
@@ -98,7 +98,7 @@ def animate_case(
 ) -> Path:
     """One case as an animated GIF: one panel per controller.
 
-    traces: name -> :class:`~mnn_torch.control.plant.SimResult` (q (T, n),
+    traces: name -> :class:`~mnn_torch.paper.control.plant.SimResult` (q (T, n),
     x_des (T, 2), t (T,)). A run that stopped early stays at its last state.
     Frames: :func:`frame_indices` (longest T, max_frames). Returns the path.
     """

@@ -30,8 +30,8 @@ import torch  # noqa: E402
 from matplotlib.collections import LineCollection  # noqa: E402
 from matplotlib.colors import LogNorm  # noqa: E402
 
-from .io import atomic_write  # noqa: E402
-from .kinematics.planar import PlanarArm  # noqa: E402
+from ..io import atomic_write  # noqa: E402
+from ..kinematics.planar import PlanarArm  # noqa: E402
 
 __all__ = ["STYLE", "plot_sse", "plot_tracking", "plot_postures", "plot_case", "plot_error_map", "run_title"]
 

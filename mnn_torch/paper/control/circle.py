@@ -15,12 +15,12 @@ a pose task the orientation is held at ``orientation`` (the home
 orientation), so the desired task code is (p_d(t), R_d[:, 0], R_d[:, 1]).
 
 Controllers (each ``reset(q_init, path)`` and ``__call__(t, q, qd, x_d) ->
-tau``, through :class:`~mnn_torch.control.controllers.Compensated` as E3's):
+tau``, through :class:`~mnn_torch.paper.control.controllers.Compensated` as E3's):
 
     ``neural``  the network as the inverse geometric model: q_d = net(x_d, z = 0)
                 at ``samples`` points of the circle in path order (one memory
                 step each), interpolated linearly in time, joint PD
-                (:class:`~mnn_torch.control.controllers.NeuralController`).
+                (:class:`~mnn_torch.paper.control.controllers.NeuralController`).
     ``exact``   the same PD on q_d from the exact constrained IK, Newton on
                 F(q; q0) = (x_d, 0) (:func:`~mnn_torch.solve.newton.solve_extended`,
                 warm-started along the samples): the loop's own error, so
@@ -48,10 +48,10 @@ from typing import Callable, Mapping, Optional, Sequence
 import numpy as np
 import torch
 
-from ..kinematics.base import Kinematics
-from ..kinematics.rotations import code_rotation, rotation_angle
-from ..solve.rates import dls_rate
-from ..solve.newton import solve_extended
+from ...kinematics.base import Kinematics
+from ...kinematics.rotations import code_rotation, rotation_angle
+from ...solve.rates import dls_rate
+from ...solve.newton import solve_extended
 from .controllers import CIRCLE_CONTROLLERS, Compensated, NeuralController
 from .experiment import oscillation_hz
 from .plant import DTYPE, IdealPlant, SimResult, as_vector, simulate
@@ -253,7 +253,7 @@ def circle_metrics(arm: Kinematics, sim: SimResult, path: CirclePath, osc_amplit
     between R(q) and R_d) and final_orient_error_deg; joint_limit_margin_rad,
     joint_limit_joint (the URDF name), joint_limit_crossed; max_joint_speed,
     oscillation_hz, t_stop_s, unstable, reason (as E3's
-    :func:`~mnn_torch.control.experiment.trace_metrics`).
+    :func:`~mnn_torch.paper.control.experiment.trace_metrics`).
     """
     p = sim.x[:, :3]
     dev = circle_deviation(p, path.center.numpy(), path.unit_normal.numpy(), path.radius)

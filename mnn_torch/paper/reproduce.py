@@ -20,8 +20,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable, Optional
 
-from .config import apply_overrides, config_from_dict, load_config_dict
-from .io import write_json, write_text
+from ..config import apply_overrides, config_from_dict, load_config_dict
+from ..io import write_json, write_text
 
 __all__ = [
     "Job", "run_jobs", "reproduce", "ablation_jobs", "optimizer_jobs", "PAPER",
@@ -51,8 +51,8 @@ class Job:
 def _run_job(job: Job) -> dict:
     import torch
 
-    from .data import build_datasets
-    from .train.trainer import train
+    from ..data import build_datasets
+    from ..train.trainer import train
 
     torch.set_num_threads(1)
     cfg = config_from_dict(job.config)

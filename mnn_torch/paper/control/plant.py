@@ -9,7 +9,7 @@ unit-inertia joints, ``q_ddot = tau``, integrated by semi-implicit
     q_(k+1)  = q_k + dt qd_(k+1)
 
 No gravity, friction, joint limits or torque limits. A physics plant with
-inertia, coupling and gravity is :class:`mnn_torch.control.sim_mujoco.MujocoPlant`;
+inertia, coupling and gravity is :class:`mnn_torch.paper.control.sim_mujoco.MujocoPlant`;
 both implement the plant protocol used by :func:`simulate`:
 
     reset(q, qd)                      set the state (n,), (n,)
@@ -20,7 +20,7 @@ both implement the plant protocol used by :func:`simulate`:
 
 For the ideal plant the last three are ``qdd``, 0 and I, so every
 compensation mode and gain scaling of
-:class:`~mnn_torch.control.controllers.Compensated` is the identity on it.
+:class:`~mnn_torch.paper.control.controllers.Compensated` is the identity on it.
 
 A run stops early, and is marked unstable, when a state or torque is not
 finite (``"non-finite"``) or a joint speed exceeds ``speed_limit``
@@ -38,12 +38,12 @@ from typing import Callable, Optional
 import numpy as np
 import torch
 
-from ..kinematics.base import Kinematics
+from ...kinematics.base import Kinematics
 
 __all__ = ["DTYPE", "PLANTS", "IdealPlant", "SimResult", "simulate", "as_vector"]
 
 #: The plants E3 can run on (eval.control.plant): this module's ideal plant, or
-#: the arm in MuJoCo (:mod:`mnn_torch.control.sim_mujoco`). Config validation uses it.
+#: the arm in MuJoCo (:mod:`mnn_torch.paper.control.sim_mujoco`). Config validation uses it.
 PLANTS = ("ideal", "mujoco")
 
 DTYPE = torch.float64

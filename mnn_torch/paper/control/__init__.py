@@ -15,7 +15,7 @@ Where each part lives:
     circle.py       URDF arms: the tip around a Cartesian circle (eval.circle),
                     learned IK + joint PD, exact IK + PD, DLS rate control
 
-The names below are re-exported so ``from mnn_torch.control import RMRC``
+The names below are re-exported so ``from mnn_torch.paper.control import RMRC``
 works.
 """
 

@@ -5,10 +5,10 @@ network used as an inverse geometric model in a position-control loop, on
 straight lines that start at, run to, or leave the workspace boundary of the
 arm l = (2, 0.5, 0.5). It gives no robot dynamics, gains or time step, so the
 project fixes them (values in :class:`~mnn_torch.config.ControlConfig`; the
-plant in :mod:`mnn_torch.control.plant`, the laws in
-:mod:`mnn_torch.control.controllers`).
+plant in :mod:`mnn_torch.paper.control.plant`, the laws in
+:mod:`mnn_torch.paper.control.controllers`).
 
-Each case is a :class:`~mnn_torch.control.controllers.LinePath` from
+Each case is a :class:`~mnn_torch.paper.control.controllers.LinePath` from
 ``case.start`` to ``case.end``. The run starts at rest in the constrained IK
 solution F(q; q_home) = (start, 0) (:func:`initial_posture`, warm-started from
 the caller's ``q_home``); a start outside the workspace is first projected onto
@@ -32,10 +32,10 @@ from typing import Callable, Mapping, Optional, Sequence
 import numpy as np
 import torch
 
-from ..config import CaseConfig, ControlConfig
-from ..kinematics.base import SINGULAR_RCOND
-from ..kinematics.planar import PlanarArm
-from ..solve.newton import nearest_reachable, solve_extended
+from ...config import CaseConfig, ControlConfig
+from ...kinematics.base import SINGULAR_RCOND
+from ...kinematics.planar import PlanarArm
+from ...solve.newton import nearest_reachable, solve_extended
 from .controllers import CONTROLLERS, DLS, RMRC, Compensated, IKFn, LinePath, NeuralController, PseudoInverse
 from .plant import DTYPE, IdealPlant, SimResult, as_vector, simulate
 
@@ -268,7 +268,7 @@ class CaseResult:
         return {"name": self.name, "start": self.start, "end": self.end, "path": self.path, "controllers": self.metrics}
 
     def plot_traces(self) -> dict:
-        """name -> (x_des (T, 2), x (T, 2)), the input of :func:`mnn_torch.plots.plot_case`."""
+        """name -> (x_des (T, 2), x (T, 2)), the input of :func:`mnn_torch.paper.plots.plot_case`."""
         return {k: (s.x_des, s.x) for k, s in self.traces.items()}
 
 
@@ -276,7 +276,7 @@ def make_plant(arm: PlanarArm, cfg: ControlConfig, masses: Optional[Sequence[flo
     """The plant ``cfg.plant`` names, stepping cfg.dt: ideal or the arm in MuJoCo.
 
     masses: the link masses (kg) of the MuJoCo arm (``arm.masses``; None = uniform
-    rods of :data:`~mnn_torch.control.sim_mujoco.LINEAR_DENSITY`). ``cfg.gravity``
+    rods of :data:`~mnn_torch.paper.control.sim_mujoco.LINEAR_DENSITY`). ``cfg.gravity``
     null = on for MuJoCo.
     """
     if cfg.plant == "ideal":

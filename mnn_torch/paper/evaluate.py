@@ -21,7 +21,7 @@ Definitions used in every report:
   (so is ``animate``: the animations draw planar arms).
 - circle (spatial arms, ``eval.circle``): the tip around a Cartesian circle
   under the network + joint PD, the exact IK + the same PD and DLS rate
-  control (:mod:`mnn_torch.control.circle`), under ``tracking.circle``.
+  control (:mod:`mnn_torch.paper.control.circle`), under ``tracking.circle``.
 - |z| at the outputs: |g(q_hat; q0)| with the dataset's q0 for that point;
   z error: |g(q_hat; q0) - z| against the z the input asked for (half the
   test paths ask for z != 0, so |z| alone mixes request and error).
@@ -41,14 +41,14 @@ from typing import Optional
 import numpy as np
 import torch
 
-from .checkpoint import CheckpointError, load_model
-from .config import Config, ConfigError, config_from_dict, config_to_dict, validate
-from .data import Dataset, build_datasets, load_dataset
-from .io import write_json
-from .kinematics.arms import make_arm, same_arm
-from .kinematics.base import Kinematics
-from .kinematics.planar import PlanarArm
-from .nn.model import sse_loss
+from ..checkpoint import CheckpointError, load_model
+from ..config import Config, ConfigError, config_from_dict, config_to_dict, validate
+from ..data import Dataset, build_datasets, load_dataset
+from ..io import write_json
+from ..kinematics.arms import make_arm, same_arm
+from ..kinematics.base import Kinematics
+from ..kinematics.planar import PlanarArm
+from ..nn.model import sse_loss
 
 __all__ = ["point_metrics", "line_tracking", "evaluate_checkpoint", "network_ik"]
 
@@ -166,7 +166,7 @@ def error_map(model, arm: PlanarArm, points: int = 121):
     points grid over the workspace box, each x one query from the zero state
     (the static map of ``mnn solve``). Returns (x1 (W,), x2 (H,), error (H, W)),
     NaN outside the workspace annulus, inf where the network's answer is not finite."""
-    from .network_ik import static_map
+    from ..network_ik import static_map
 
     r_min, r_max = arm.reach()
     g = np.linspace(-1.02 * r_max, 1.02 * r_max, points)
@@ -181,7 +181,7 @@ def error_map(model, arm: PlanarArm, points: int = 121):
 
 
 def _in_sector(region: dict, x1: np.ndarray, x2: np.ndarray) -> np.ndarray:
-    from .data import Sector
+    from ..data import Sector
 
     X1, X2 = np.meshgrid(x1, x2)
     sector = Sector(region["r_min"], region["r_max"], np.radians(region["angle_min_deg"]), np.radians(region["angle_max_deg"]))
