@@ -45,7 +45,36 @@ __all__ = [
     "apply_overrides",
     "content_hash",
     "resolve_urdf",
+    "CONTROLLERS",
+    "CIRCLE_CONTROLLERS",
+    "COMPENSATIONS",
+    "GAIN_SCALINGS",
+    "PLANTS",
+    "DIRECTIONS",
 ]
+
+# The choice lists the config validates against. They live here, in the
+# library, so that validating a config imports neither the paper's control
+# lab nor the trainer; the modules that implement each choice import them
+# from here (control: paper.control.controllers / plant, directions:
+# train.optim).
+
+#: The controllers :func:`mnn_torch.paper.control.experiment.make_controllers` builds
+#: (eq. 11 RMRC, damped least squares, pseudo-inverse eq. 1, the neural
+#: controller): eval.control.cases[].controllers.
+CONTROLLERS = ("rmrc", "neural", "dls", "pinv")
+#: The controllers of the Cartesian circle of URDF arms (eval.circle.controllers,
+#: :mod:`mnn_torch.paper.control.circle`): network IK + PD, exact IK + PD, task-space DLS.
+CIRCLE_CONTROLLERS = ("neural", "exact", "dls")
+#: How a law's output u becomes the motor torque (see :mod:`mnn_torch.paper.control.controllers`).
+COMPENSATIONS = ("none", "gravity", "computed_torque")
+#: How the law's joint-space gains meet the plant's inertia (see :mod:`mnn_torch.paper.control.controllers`).
+GAIN_SCALINGS = ("none", "inertia")
+#: The plants E3 can run on (eval.control.plant): the ideal plant
+#: (:mod:`mnn_torch.paper.control.plant`) or the arm in MuJoCo (:mod:`mnn_torch.paper.control.sim_mujoco`).
+PLANTS = ("ideal", "mujoco")
+#: The search directions of the Goldstein optimizer (train.direction, :mod:`mnn_torch.train.optim`).
+DIRECTIONS = ("sd", "cg", "lbfgs")
 
 
 class ConfigError(ValueError):
@@ -612,14 +641,13 @@ def _choice(value: str, key: str, options: tuple) -> None:
 def validate(cfg: Config) -> None:
     """Check ranges and cross-field rules; raise ConfigError naming the key.
 
-    Each choice list comes from the module that implements the choice
-    (optimizer directions: optim, q0 modes: solvers, controllers: control,
-    model kinds: model), imported here, never restated.
+    Each choice list is stated once: the library's own (q0 modes: solve.newton,
+    model kinds: nn.model) come from the module that implements the choice;
+    those of the paper's control lab and the optimizer directions are this
+    module's constants above, which those modules import (so validating a
+    config imports neither the lab nor the trainer).
     """
-    from .paper.control.controllers import COMPENSATIONS, CONTROLLERS, GAIN_SCALINGS
-    from .paper.control.plant import PLANTS
     from .nn.model import ACTIVATIONS, DTYPES, LOSSES, MODEL_KINDS
-    from .train.optim import DIRECTIONS
     from .solve.newton import Q0_MODES
 
     a = cfg.arm
@@ -793,9 +821,6 @@ def validate(cfg: Config) -> None:
 
 def _validate_circle(cfg: Config) -> None:
     """eval.circle: URDF arms only (a planar arm keeps the defaults); ranges and choices."""
-    from .paper.control.controllers import CIRCLE_CONTROLLERS, COMPENSATIONS, GAIN_SCALINGS
-    from .paper.control.plant import PLANTS
-
     c = cfg.eval.circle
     if c is None:
         return

@@ -44,9 +44,9 @@ import torch
 from torch import Tensor
 from torch.optim import Optimizer
 
-__all__ = ["Goldstein"]
+from ..config import DIRECTIONS  # the search directions, stated in config
 
-DIRECTIONS = ("sd", "cg", "lbfgs")
+__all__ = ["Goldstein"]
 
 
 @dataclass(frozen=True)

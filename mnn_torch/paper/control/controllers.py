@@ -57,26 +57,16 @@ from typing import Callable, Optional
 
 import torch
 
+from ...config import CIRCLE_CONTROLLERS, COMPENSATIONS, CONTROLLERS, GAIN_SCALINGS  # the choice lists, stated in config
 from ...kinematics.base import SINGULAR_RCOND
 from ...kinematics.planar import PlanarArm
 from ...solve.rates import dls_rate, pinv_rate
 from .plant import DTYPE, as_vector
 
-#: The controllers :func:`mnn_torch.paper.control.experiment.make_controllers` builds
-#: (eq. 11 RMRC, damped least squares, pseudo-inverse eq. 1, the neural
-#: controller). Config validation uses it (from here: this module imports no config).
-CONTROLLERS = ("rmrc", "neural", "dls", "pinv")
-#: The controllers of the Cartesian circle of URDF arms (eval.circle.controllers,
-#: :mod:`mnn_torch.paper.control.circle`): network IK + PD, exact IK + PD, task-space DLS.
-CIRCLE_CONTROLLERS = ("neural", "exact", "dls")
-
-__all__ = ["samples_at_step", "LinePath", "RMRC", "DLS", "PseudoInverse", "NeuralController", "Compensated", "COMPENSATIONS", "GAIN_SCALINGS", "IKFn"]
+__all__ = ["samples_at_step", "LinePath", "RMRC", "DLS", "PseudoInverse", "NeuralController", "Compensated", "COMPENSATIONS", "GAIN_SCALINGS", "CONTROLLERS",
+           "CIRCLE_CONTROLLERS", "IKFn"]
 
 IKFn = Callable[[torch.Tensor], torch.Tensor]
-# How a law's output u becomes the motor torque (see the module docstring).
-COMPENSATIONS = ("none", "gravity", "computed_torque")
-# How the law's joint-space gains meet the plant's inertia (see the module docstring).
-GAIN_SCALINGS = ("none", "inertia")
 
 
 @dataclass

@@ -38,13 +38,10 @@ from typing import Callable, Optional
 import numpy as np
 import torch
 
+from ...config import PLANTS  # the plants E3 can run on, stated in config
 from ...kinematics.base import Kinematics
 
 __all__ = ["DTYPE", "PLANTS", "IdealPlant", "SimResult", "simulate", "as_vector"]
-
-#: The plants E3 can run on (eval.control.plant): this module's ideal plant, or
-#: the arm in MuJoCo (:mod:`mnn_torch.paper.control.sim_mujoco`). Config validation uses it.
-PLANTS = ("ideal", "mujoco")
 
 DTYPE = torch.float64
 
