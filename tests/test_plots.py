@@ -9,6 +9,7 @@ import pytest
 import torch
 
 from mnn_torch.paper import plots
+from mnn_torch.train import curve
 from mnn_torch.kinematics.planar import PlanarArm
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
@@ -60,7 +61,7 @@ def test_plot_case_writes_a_png_with_a_blown_up_controller(tmp_path):
 def test_plot_case_limits_are_clipped_around_the_desired_path():
     x_des = np.array([[2.0, 2.0], [2.14, 2.14]])
     wild = np.array([[2.0, 2.0], [40.0, -40.0]])
-    (x0, x1), (y0, y1) = plots._limits(x_des, [wild])
+    (x0, x1), (y0, y1) = plots.axis_limits(x_des, [wild])
     assert x1 - x0 < 1.0 and y1 - y0 < 1.0
     assert x0 < 2.0 and x1 > 2.14 and y0 < 2.0 and y1 > 2.14
 
@@ -82,6 +83,7 @@ def figures(monkeypatch):
         return Path(path)
 
     monkeypatch.setattr(plots, "_save", keep)
+    monkeypatch.setattr(curve, "save_figure", keep)  # plot_sse, drawn by the training-curve module
     yield kept
     for fig in kept:
         plt.close(fig)

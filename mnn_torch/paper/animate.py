@@ -61,7 +61,7 @@ def _prepare(arm: PlanarArm, traces: Mapping) -> tuple:
 
 def _boxes(arm: PlanarArm, xd: np.ndarray, pts: Mapping) -> tuple:
     """The whole-arm box (base and reach) and the zoom box around the path."""
-    from .plots import _limits
+    from .plots import axis_limits
 
     r = float(sum(arm.lengths))
     allp = np.concatenate([p.reshape(-1, 2) for p in pts.values()] + [xd, np.zeros((1, 2))])
@@ -70,7 +70,7 @@ def _boxes(arm: PlanarArm, xd: np.ndarray, pts: Mapping) -> tuple:
     hi = np.minimum(allp.max(0), r) + 0.1
     c, h = (lo + hi) / 2, float(np.max(hi - lo)) / 2
     full = ((c[0] - h, c[0] + h), (c[1] - h, c[1] + h))
-    zoom = _limits(xd[np.isfinite(xd).all(-1)], [p[:, -1] for p in pts.values()])
+    zoom = axis_limits(xd[np.isfinite(xd).all(-1)], [p[:, -1] for p in pts.values()])
     return full, zoom
 
 

@@ -17,7 +17,6 @@ selected here, so plotting needs no display.
 
 from __future__ import annotations
 
-import functools
 from pathlib import Path
 from typing import Mapping, Optional, Sequence, Union
 
@@ -30,58 +29,15 @@ import torch  # noqa: E402
 from matplotlib.collections import LineCollection  # noqa: E402
 from matplotlib.colors import LogNorm  # noqa: E402
 
-from ..io import atomic_write  # noqa: E402
+from ..train.curve import STYLE, PathLike, plot_sse, run_title  # noqa: E402 - the shared style; sse.png is the trainer's
+from ..train.curve import as_array as _np, save_figure as _save, styled as _styled  # noqa: E402
 from ..kinematics.planar import PlanarArm  # noqa: E402
 
-__all__ = ["STYLE", "plot_sse", "plot_tracking", "plot_postures", "plot_case", "plot_error_map", "run_title"]
+__all__ = ["STYLE", "plot_sse", "plot_tracking", "plot_postures", "plot_case", "plot_error_map", "run_title", "axis_limits"]
 
-PathLike = Union[str, Path]
-DPI = 150
-#: Font sizes and line widths of every figure (readable at print size).
-STYLE = {
-    "font.size": 11,
-    "axes.titlesize": 12,
-    "axes.labelsize": 11,
-    "legend.fontsize": 10,
-    "xtick.labelsize": 10,
-    "ytick.labelsize": 10,
-    "figure.titlesize": 13,
-    "lines.linewidth": 1.6,
-}
 DESIRED = {"color": "0.75", "lw": 4.0, "solid_capstyle": "round", "zorder": 1, "label": "desired"}
 ACTUAL_Z = 3
 TIME_CMAP = "viridis"
-
-
-def run_title(name: Optional[str], lengths: Optional[Sequence[float]]) -> str:
-    """"paper, arm (2, 1, 0.5) m": the run and the arm, for figure titles."""
-    arm = f"arm ({', '.join(f'{v:g}' for v in lengths)}) m" if lengths is not None else ""
-    return ", ".join(p for p in (name, arm) if p)
-
-
-def _styled(fn):
-    @functools.wraps(fn)
-    def wrapper(*args, **kwargs):
-        with plt.rc_context(STYLE):
-            return fn(*args, **kwargs)
-
-    return wrapper
-
-
-def _np(a) -> np.ndarray:
-    if isinstance(a, torch.Tensor):
-        a = a.detach().cpu().numpy()
-    return np.asarray(a, dtype=float)
-
-
-def _save(fig, path: PathLike) -> Path:
-    p = Path(path)
-    p.parent.mkdir(parents=True, exist_ok=True)
-    try:
-        atomic_write(p, lambda f: fig.savefig(f, dpi=DPI, format=p.suffix.lstrip(".") or "png"))
-    finally:
-        plt.close(fig)
-    return p
 
 
 def _timed_line(ax, x: np.ndarray, t: np.ndarray, norm, label: str = "end effector"):
@@ -96,24 +52,6 @@ def _timed_line(ax, x: np.ndarray, t: np.ndarray, norm, label: str = "end effect
         ax.plot(x[:1, 0], x[:1, 1], "o", color="tab:green", ms=6, zorder=ACTUAL_Z + 1, label="start")
         ax.plot(x[-1:, 0], x[-1:, 1], "x", color="tab:red", ms=8, mew=2, zorder=ACTUAL_Z + 1, label="end")
     return lc
-
-
-@_styled
-def plot_sse(iterations: Sequence[float], sse: Sequence[float], path: PathLike, sset: Optional[Sequence[float]] = None,
-             title: Optional[str] = None) -> Path:
-    """Training SSE and (when given) test SSET vs iteration, log y (Table 1's criterion). All (K,)."""
-    it, y = _np(iterations), _np(sse)
-    fig, ax = plt.subplots(figsize=(6.4, 4.2), layout="constrained")
-    ax.semilogy(it[y > 0], y[y > 0], label="SSE (training)")
-    if sset is not None:
-        yt = _np(sset)
-        ax.semilogy(it[yt > 0], yt[yt > 0], ls="--", label="SSET (test)")
-    ax.set_xlabel("iteration")
-    ax.set_ylabel("criterion J (rad$^2$)")
-    ax.set_title("Training criterion" + (f" — {title}" if title else ""))
-    ax.grid(True, which="both", alpha=0.3)
-    ax.legend()
-    return _save(fig, path)
 
 
 @_styled
@@ -189,7 +127,7 @@ def _reach_circles(ax, reach: Optional[tuple]) -> None:
             ax.plot(r * np.cos(th), r * np.sin(th), color="0.5", lw=0.9, ls=":", zorder=0)
 
 
-def _limits(xd: np.ndarray, xs: list) -> tuple:
+def axis_limits(xd: np.ndarray, xs: list) -> tuple:
     """Axis box: the desired path padded, grown to fit trajectories up to a cap.
 
     The cap (the desired box padded by max(2 x its size, 0.2 m)) keeps one
@@ -228,7 +166,7 @@ def plot_case(
     sample index). unstable: name -> reason (or True) for runs to mark
     "unstable" in their title. reach: (r_min, r_max) to draw the workspace
     boundary. speed_limit: drawn on the speed panels. All path panels share
-    one axis box, clipped (see :func:`_limits`) so a run that blew up does not
+    one axis box, clipped (see :func:`axis_limits`) so a run that blew up does not
     hide the others; two controllers per row.
     """
     names = list(traces)
@@ -239,7 +177,7 @@ def plot_case(
     data = {k: (_np(traces[k][0]), _np(traces[k][1])) for k in names}
     xd_all = np.concatenate([d[0] for d in data.values()])
     xd_all = xd_all[np.isfinite(xd_all).all(-1)]
-    xlim, ylim = _limits(xd_all, [d[1] for d in data.values()])
+    xlim, ylim = axis_limits(xd_all, [d[1] for d in data.values()])
     times = {k: (_np(speeds[k][0]) if k in speeds else np.arange(len(data[k][1]), dtype=float)) for k in names}
     t_max = max(float(t.max()) if len(t) else 1.0 for t in times.values())
     norm = plt.Normalize(0.0, t_max if t_max > 0 else 1.0)

@@ -623,7 +623,7 @@ def train(
 
 
 def _plot(metrics_path: Path, upto: int, png: Path, cfg: Config) -> None:
-    from ..paper.plots import plot_sse, run_title
+    from .curve import plot_sse, run_title
 
     rows = _read_metrics(metrics_path, upto)
     if rows:
