@@ -54,7 +54,7 @@ class RuntimeFailure(Exception):
 def _usage_errors() -> tuple:
     from mnn_torch.checkpoint import CheckpointError
     from mnn_torch.config import ConfigError
-    from mnn_torch.data import DatasetError
+    from mnn_torch.data.store import DatasetError
 
     return (UsageFailure, ConfigError, DatasetError, CheckpointError)
 

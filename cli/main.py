@@ -81,7 +81,7 @@ def dataset_build(
     as_json: bool = typer.Option(False, "--json", help="Print one JSON object."),
 ):
     """Solve the constrained IK over the config's region and write the sets."""
-    from mnn_torch.data import build_datasets
+    from mnn_torch.data.build import build_datasets
 
     cfg = load_config(config, set_)
     check_out_dir("--out", out)
@@ -132,7 +132,7 @@ def dataset_show(
     path: Path = typer.Argument(..., help="A train.npz or test.npz file."),
 ):
     """Print a dataset file's metadata as JSON."""
-    from mnn_torch.data import load_dataset
+    from mnn_torch.data.store import load_dataset
 
     if path.is_file() and sniff(path) == "checkpoint" and _is_checkpoint(path):
         raise UsageFailure(f"{path}: is a checkpoint, not a dataset file (mnn eval {path} evaluates it)")
@@ -198,7 +198,7 @@ def train_cmd(
         if s is None:  # not rank 0: rank 0 reports
             return
     else:
-        from mnn_torch.data import build_datasets
+        from mnn_torch.data.build import build_datasets
         from mnn_torch.train.trainer import train
 
         with progress("solving") as bar:

@@ -82,7 +82,8 @@ import numpy as np
 import torch
 
 from .config import Config, config_from_dict, load_config
-from .data import Sector, build_datasets, default_home
+from .data.regions import Sector, default_home
+from .data.build import build_datasets
 from .kinematics.planar import PlanarArm
 from .kinematics.chain import SerialChain
 from .kinematics.urdf import panda_urdf_path
@@ -397,7 +398,7 @@ def bench_spatial(model: torch.nn.Module, arm, x: torch.Tensor, home: torch.Tens
 
 
 def _spatial_section(quick: bool, spatial_ckpt, say) -> dict:
-    from .data import Box, home_posture
+    from .data.regions import Box, home_posture
     from .kinematics.arms import make_arm
     from .kinematics.rotations import pose_code
 

@@ -167,7 +167,7 @@ class DataConfig:
     # "outside": in a band just beyond it (the paper's test points "out of the
     # range of the learning set interval"): the sector widened by 10 degrees
     # on each side and by margin/2 in radius, minus the training sector
-    # (mnn_torch.data.OutsideBand). `mnn eval` reports both SSETs either way.
+    # (mnn_torch.data.regions.OutsideBand). `mnn eval` reports both SSETs either way.
     test_region: str = "inside"
     # Start posture of every sequence (and the fixed q0); null = an elbow-up
     # posture of the arm (q = 0.3, 1.2, 0.8, 0, ... rad).

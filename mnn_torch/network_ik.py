@@ -41,7 +41,7 @@ of sequences of length 1.
 The reference posture q0 of phi (eq. 5) is, unless given, the posture the
 model was trained around: the ``home`` recorded in the checkpoint's dataset
 metadata (:class:`NetworkIK` / :func:`load_network_ik` fill it in), else
-:func:`mnn_torch.data.default_home`.
+:func:`mnn_torch.data.regions.default_home`.
 
 A poor network answer can lie in the basin of a singular point of F (e.g. the
 folded arm q2 = pi, q3 = -pi, where N = 0 and Newton stalls at |F - X| > 0).
@@ -77,7 +77,7 @@ import numpy as np
 import torch
 from torch import Tensor, nn
 
-from .data import default_home
+from .data.regions import default_home
 from .kinematics.arms import make_arm
 from .kinematics.base import Kinematics
 from .nn.model import MNN, StaticMLP
@@ -426,7 +426,7 @@ class NetworkIK:
         sector; URDF arms: the box and, for pose tasks, the orientation cone
         around the home orientation) and every z (B, r) in the trained z
         range. All True when the solver knows no domain."""
-        from .data import Box, Sector
+        from .data.regions import Box, Sector
 
         x = _as_rows("x", x, self.arm.x_dim, None, "cpu")
         z = torch.zeros(len(x), self.arm.r, dtype=torch.float64) if z is None else _as_rows("z", z, self.arm.r, len(x), "cpu")

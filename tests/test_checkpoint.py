@@ -15,7 +15,7 @@ import mnn_torch.checkpoint as ckpt_mod
 import mnn_torch.io as io_mod
 from mnn_torch.checkpoint import FORMAT, FORMAT_VERSION, Checkpoint, CheckpointError, load_checkpoint, load_model, save_checkpoint
 from mnn_torch.config import config_from_dict, load_config
-from mnn_torch.data import build_datasets
+from mnn_torch.data.build import build_datasets
 from mnn_torch.paper.evaluate import evaluate_checkpoint
 from mnn_torch.train.trainer import train
 

@@ -24,7 +24,7 @@ from typer.testing import CliRunner
 
 from cli.main import app
 from mnn_torch.config import config_from_dict, load_config
-from mnn_torch.data import build_datasets
+from mnn_torch.data.build import build_datasets
 from mnn_torch.train.trainer import train
 from cli_call import call
 

@@ -10,7 +10,7 @@ from pathlib import Path
 from cli.common import RuntimeFailure, UsageFailure, exit_code
 from mnn_torch.checkpoint import CheckpointError
 from mnn_torch.config import ConfigError
-from mnn_torch.data import DatasetError
+from mnn_torch.data.store import DatasetError
 
 CLI = Path(__file__).resolve().parents[1] / "cli"
 

@@ -28,7 +28,8 @@ import cli.common as common
 from test_cli import call
 import mnn_torch
 from mnn_torch.config import config_from_dict, load_config
-from mnn_torch.data import build_datasets, load_dataset
+from mnn_torch.data.build import build_datasets
+from mnn_torch.data.store import load_dataset
 from mnn_torch.kinematics.planar import PlanarArm
 from mnn_torch.solve.newton import solve_extended
 from mnn_torch.train.trainer import train

@@ -15,15 +15,9 @@ import pytest
 import torch
 
 from mnn_torch import config as C
-from mnn_torch.data import (
-    Dataset,
-    DatasetError,
-    build_datasets,
-    data_hash,
-    default_home,
-    load_dataset,
-    save_dataset,
-)
+from mnn_torch.data.store import Dataset, DatasetError, load_dataset, save_dataset
+from mnn_torch.data.build import build_datasets, data_hash
+from mnn_torch.data.regions import default_home
 from mnn_torch.config import config_from_dict
 from mnn_torch.kinematics.planar import PlanarArm
 
@@ -112,7 +106,8 @@ def test_test_set_shares_no_point_with_train(paper_sets):
 
 
 def test_a_test_point_shared_with_train_is_removed_and_counted():
-    from mnn_torch.data import Dataset, _check_disjoint
+    from mnn_torch.data.store import Dataset
+    from mnn_torch.data.build import _check_disjoint
 
     rng = np.random.default_rng(0)
     train = Dataset(rng.uniform(size=(30, 3)), rng.uniform(size=(30, 3)), np.zeros((30, 3)), np.arange(30) // 10, {})
@@ -394,7 +389,7 @@ def test_load_npz_with_wrong_array_kinds_raises_dataset_error(tmp_path, kind):
 
 
 def test_outside_test_set_lies_in_the_documented_band_beyond_the_training_sector():
-    from mnn_torch.data import OutsideBand, Sector
+    from mnn_torch.data.regions import OutsideBand, Sector
 
     cfg = config_from_dict({"data": {"train_points": 60, "test_points": 60, "sequence_length": 10, "test_region": "outside"}})
     _, te, _ = build_datasets(cfg, use_cache=False)
@@ -414,7 +409,7 @@ def test_outside_test_set_lies_in_the_documented_band_beyond_the_training_sector
 
 def test_test_region_is_validated_and_inside_keeps_the_old_cache_key():
     from mnn_torch.config import ConfigError
-    from mnn_torch.data import data_hash
+    from mnn_torch.data.build import data_hash
 
     with pytest.raises(ConfigError, match="data.test_region"):
         config_from_dict({"data": {"test_region": "beyond"}})
@@ -424,7 +419,7 @@ def test_test_region_is_validated_and_inside_keeps_the_old_cache_key():
     assert data_hash(inside) != data_hash(outside)
     # the key of the default is computed without the new field (checkpoints made before it still evaluate)
     from mnn_torch.config import config_to_dict, content_hash
-    from mnn_torch.data import FORMAT_VERSION
+    from mnn_torch.data.store import FORMAT_VERSION
 
     full = config_to_dict(inside)
     # the config as it was before test_region, arm.masses and the URDF-arm keys existed

@@ -25,7 +25,7 @@ from typer.testing import CliRunner
 from cli.main import app
 from mnn_torch.checkpoint import load_checkpoint
 from mnn_torch.config import config_to_dict, load_config
-from mnn_torch.data import build_datasets
+from mnn_torch.data.build import build_datasets
 from mnn_torch.train.distributed import Comm, shard_dataset
 from mnn_torch.train.trainer import TrainError, train
 
@@ -98,7 +98,7 @@ class _BlocksInTurn(Comm):
 
 @pytest.mark.parametrize("world", [5])  # blocks of 1-2 train and 0-1 test sequences
 def test_solving_the_paths_in_rank_blocks_gives_the_one_batch_bytes(world):
-    from mnn_torch.data import build_split
+    from mnn_torch.data.build import build_split
 
     cfg = cfg_of()
     for split in ("train", "test"):
@@ -109,7 +109,7 @@ def test_solving_the_paths_in_rank_blocks_gives_the_one_batch_bytes(world):
 
 def test_a_spatial_build_in_rank_blocks_gives_the_one_batch_bytes():
     from mnn_torch.config import load_config
-    from mnn_torch.data import build_split
+    from mnn_torch.data.build import build_split
 
     cfg = load_config(Path(__file__).resolve().parents[1] / "configs" / "debug-spatial.yaml",
                       ["data.train_points=60", "data.test_points=30"])

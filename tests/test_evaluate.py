@@ -11,7 +11,8 @@ import pytest
 import torch
 
 from mnn_torch.config import config_from_dict, load_config
-from mnn_torch.data import build_datasets, default_home
+from mnn_torch.data.build import build_datasets
+from mnn_torch.data.regions import default_home
 from mnn_torch.paper.evaluate import evaluate_checkpoint, line_tracking, point_metrics
 from mnn_torch.kinematics.planar import PlanarArm
 from mnn_torch.solve.newton import solve_sequences
@@ -299,7 +300,7 @@ def test_output_memory_trains_resumes_evaluates_and_exports(tmp_path):
 
 @pytest.mark.parametrize("trained_with", ["inside", "outside"])
 def test_eval_reports_sset_inside_and_sset_outside_whichever_test_region_trained(tmp_path, trained_with):
-    from mnn_torch.data import Sector
+    from mnn_torch.data.regions import Sector
     from mnn_torch.checkpoint import load_model
 
     cfg = load_config(DEBUG, ["train.max_iter=3", "model.memory_delay=0", f"data.test_region={trained_with}"])

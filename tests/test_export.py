@@ -18,7 +18,7 @@ from typer.testing import CliRunner
 from cli.main import app
 from mnn_torch.checkpoint import load_model
 from mnn_torch.config import config_from_dict
-from mnn_torch.data import build_datasets
+from mnn_torch.data.build import build_datasets
 from mnn_torch.export import (
     ExportError,
     check_export,

@@ -320,7 +320,7 @@ def test_bad_solver_options_are_refused_before_either_loop_runs(bad):
 def test_a_spatial_dataset_records_the_newton_loop_that_built_it(monkeypatch):
     from mnn_torch.kinematics.arms import make_arm
     from mnn_torch.config import config_from_dict
-    from mnn_torch.data import build_split
+    from mnn_torch.data.build import build_split
 
     cfg = config_from_dict({
         "name": "t", "arm": {"urdf": str(panda_urdf_path()), "tip_link": "panda_link8", "task": "pose"},

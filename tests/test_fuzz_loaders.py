@@ -20,7 +20,8 @@ from hypothesis import strategies as st
 
 from mnn_torch.checkpoint import CheckpointError, load_checkpoint
 from mnn_torch.config import load_config
-from mnn_torch.data import DatasetError, build_datasets, load_dataset
+from mnn_torch.data.store import DatasetError, load_dataset
+from mnn_torch.data.build import build_datasets
 from mnn_torch.checkpoint import load_model
 from mnn_torch.train.trainer import train
 from cli_call import call

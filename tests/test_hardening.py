@@ -25,7 +25,7 @@ import torch
 import cli.main as cli_main
 from mnn_torch.checkpoint import load_checkpoint
 from mnn_torch.config import load_config
-from mnn_torch.data import build_datasets
+from mnn_torch.data.build import build_datasets
 from mnn_torch.nn.model import MNN, adjoint_gradients, sse_loss
 from mnn_torch.train.trainer import train
 
@@ -131,7 +131,7 @@ def test_kill_9_loses_at_most_checkpoint_every_iterations_and_resume_finishes_ex
 
 
 def test_ctrl_c_before_training_starts_is_one_line_and_exit_130(tmp_path, monkeypatch, capsys):
-    import mnn_torch.data as data_mod
+    import mnn_torch.data.build as data_mod
 
     def interrupted(*a, **k):
         raise KeyboardInterrupt

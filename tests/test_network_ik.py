@@ -16,7 +16,8 @@ from typer.testing import CliRunner
 
 from cli.main import app, main
 from mnn_torch.config import config_from_dict
-from mnn_torch.data import Sector, build_datasets
+from mnn_torch.data.regions import Sector
+from mnn_torch.data.build import build_datasets
 from mnn_torch.kinematics.planar import PlanarArm
 from mnn_torch.nn.model import MNN, StaticMLP
 from mnn_torch.network_ik import NetworkIK, load_network_ik, query, static_map

@@ -575,7 +575,7 @@ def test_training_writes_the_count_of_steps_accepted_without_10_to_metrics_and_s
     from pathlib import Path
 
     from mnn_torch.config import load_config
-    from mnn_torch.data import build_datasets
+    from mnn_torch.data.build import build_datasets
     from mnn_torch.train.trainer import train
 
     monkeypatch.setenv("MNN_CACHE", str(tmp_path / "cache"))

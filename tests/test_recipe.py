@@ -15,7 +15,7 @@ import torch
 from mnn_torch.kinematics.arms import same_arm
 from mnn_torch.checkpoint import load_checkpoint
 from mnn_torch.config import ConfigError, load_config
-from mnn_torch.data import build_datasets
+from mnn_torch.data.build import build_datasets
 from mnn_torch.nn.model import StaticMLP, adjoint_gradients, sse_loss
 from mnn_torch.train.trainer import train
 

@@ -235,7 +235,7 @@ def test_plant_keys_are_validated_with_the_key_named():
 
 
 def test_masses_do_not_change_the_dataset_hash():
-    from mnn_torch.data import data_hash
+    from mnn_torch.data.build import data_hash
 
     base = {"arm": {"lengths": [2.0, 0.5, 0.5]}}
     heavy = {"arm": {"lengths": [2.0, 0.5, 0.5], "masses": [9.0, 9.0, 9.0]}}
@@ -254,7 +254,7 @@ def test_mnn_eval_plant_mujoco_animate_writes_the_same_keys_the_plant_and_one_gi
 
     from cli.main import app
     from mnn_torch.paper.animate import frame_indices
-    from mnn_torch.data import build_datasets
+    from mnn_torch.data.build import build_datasets
     from mnn_torch.train.trainer import train
 
     monkeypatch.setenv("MNN_CACHE", str(tmp_path / "cache"))

@@ -19,7 +19,8 @@ import torch
 from scipy.spatial.transform import Rotation
 
 from mnn_torch.config import ConfigError, config_from_dict, config_to_dict, load_config
-from mnn_torch.data import build_datasets, build_split, load_dataset
+from mnn_torch.data.build import build_datasets, build_split
+from mnn_torch.data.store import load_dataset
 from mnn_torch.export import EXTENSIONS
 from mnn_torch.kinematics.arms import make_arm
 from mnn_torch.kinematics.rotations import code_rotation, pose_code, quat_to_rotation, rotation_angle, rotation_to_quat

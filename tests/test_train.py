@@ -20,7 +20,7 @@ import torch
 import mnn_torch.train.trainer as train_mod
 from mnn_torch.checkpoint import load_checkpoint
 from mnn_torch.config import load_config
-from mnn_torch.data import build_datasets
+from mnn_torch.data.build import build_datasets
 from mnn_torch.checkpoint import load_model
 from mnn_torch.train.trainer import TrainError, train
 

@@ -8,7 +8,7 @@ Definitions used in every report:
   (or carried, when the model was trained that way), exactly as in training.
   ``sset`` is on test paths inside the training region (interpolation),
   ``sset_outside`` on test paths in the band just beyond it
-  (:class:`mnn_torch.data.OutsideBand`, the paper's "out of the range of the
+  (:class:`mnn_torch.data.regions.OutsideBand`, the paper's "out of the range of the
   learning set interval"), whichever ``data.test_region`` trained with.
 - joint RMS error: sqrt(mean over points and joints of (q_hat - q)^2), rad.
 - position error: |x - f(q_hat)| per point, metres (the arm's fk).
@@ -43,7 +43,8 @@ import torch
 
 from ..checkpoint import CheckpointError, load_model
 from ..config import Config, ConfigError, config_from_dict, config_to_dict, validate
-from ..data import Dataset, build_datasets, load_dataset
+from ..data.store import Dataset, load_dataset
+from ..data.build import build_datasets
 from ..io import write_json
 from ..kinematics.arms import make_arm, same_arm
 from ..kinematics.base import Kinematics
@@ -181,7 +182,7 @@ def error_map(model, arm: PlanarArm, points: int = 121):
 
 
 def _in_sector(region: dict, x1: np.ndarray, x2: np.ndarray) -> np.ndarray:
-    from ..data import Sector
+    from ..data.regions import Sector
 
     X1, X2 = np.meshgrid(x1, x2)
     sector = Sector(region["r_min"], region["r_max"], np.radians(region["angle_min_deg"]), np.radians(region["angle_max_deg"]))

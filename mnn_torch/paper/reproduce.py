@@ -51,7 +51,7 @@ class Job:
 def _run_job(job: Job) -> dict:
     import torch
 
-    from ..data import build_datasets
+    from ..data.build import build_datasets
     from ..train.trainer import train
 
     torch.set_num_threads(1)

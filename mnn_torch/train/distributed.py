@@ -224,7 +224,7 @@ def init_from_env(device: str = "cpu") -> Comm:
 
 
 def shard_dataset(ds, comm: Comm):
-    """This rank's whole sequences of a :class:`mnn_torch.data.Dataset` (a contiguous block)."""
+    """This rank's whole sequences of a :class:`mnn_torch.data.store.Dataset` (a contiguous block)."""
     if not comm.distributed:
         return ds
     slices = ds.sequence_slices()

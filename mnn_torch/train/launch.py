@@ -59,7 +59,7 @@ def train_worker(cfg_dict: dict, out: str, resume: Optional[str] = None, make_pl
     (sharded), train (sharded). Returns the summary on rank 0, None elsewhere.
     Errors propagate (a lost peer as :class:`PeerLost`, no file written)."""
     from ..config import config_from_dict
-    from ..data import build_datasets
+    from ..data.build import build_datasets
     from .trainer import train
 
     cfg = config_from_dict(cfg_dict)
@@ -92,7 +92,7 @@ def _worker_main(argv: Sequence[str]) -> int:
 
     from ..checkpoint import CheckpointError
     from ..config import ConfigError
-    from ..data import DatasetError
+    from ..data.store import DatasetError
 
     cfg_dict, out = json.loads(argv[0]), argv[1]
     resume = argv[2] if len(argv) > 2 else None

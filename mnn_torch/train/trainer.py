@@ -49,7 +49,7 @@ import torch
 
 from ..checkpoint import Checkpoint, CheckpointError, load_checkpoint, save_checkpoint
 from ..config import Config, config_from_dict, config_to_dict
-from ..data import Dataset
+from ..data.store import Dataset
 from ..kinematics.arms import make_arm, same_arm
 from ..io import TEMP_GLOB, atomic_write, write_json
 from .distributed import SINGLE, Comm, fetch_for_all, shard_dataset
