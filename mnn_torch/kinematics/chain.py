@@ -218,8 +218,10 @@ class SerialChain(Kinematics):
         return torch.tensor(mid, dtype=dtype, device=device)
 
     # ------------------------------------------------------------ constants
-    def _const(self, dtype, device) -> dict:
-        """The chain's constants in axis-aligned joint frames, cached per (dtype, device).
+    def constants(self, dtype, device) -> dict:
+        """The chain's constants in axis-aligned joint frames, cached per (dtype, device):
+        ``A`` (n, 3, 3), ``t`` (n, 3), ``Rtip`` (3, 3), ``ttip`` (3,) and the weights ``a`` (n,).
+        The forward pass and the compiled Newton loop (:mod:`mnn_torch.solve.fast`) read them.
 
         Each joint frame is turned by a constant U_i with U_i e_z = a_i, so that
         R0_i Rot(a_i, q) = (R0_i U_i) Rz(q) U_i^T; U_i^T is folded into the next
@@ -264,7 +266,7 @@ class SerialChain(Kinematics):
         torch.stack: measured 3.6 -> 2.3 ms at 8192 rows); the same
         arithmetic either way, so the same bits."""
         self._check(q)
-        c = self._const(q.dtype, q.device)
+        c = self.constants(q.dtype, q.device)
         sn, cs = torch.sin(q), torch.cos(q)
         batch = q.shape[:-1]
         graph = torch.is_grad_enabled() and q.requires_grad
@@ -404,13 +406,13 @@ class SerialChain(Kinematics):
         """phi = 1/2 sum a_i (q_i - q0_i)^2. q, q0: (..., n). Returns: (...)."""
         self._check(q)
         self._check(q0, "q0")
-        return 0.5 * (self._const(q.dtype, q.device)["a"] * (q - q0) ** 2).sum(-1)
+        return 0.5 * (self.constants(q.dtype, q.device)["a"] * (q - q0) ** 2).sum(-1)
 
     def criterion_grad(self, q: torch.Tensor, q0: torch.Tensor) -> torch.Tensor:
         """dphi/dq_i = a_i (q_i - q0_i). Returns: (..., n)."""
         self._check(q)
         self._check(q0, "q0")
-        return self._const(q.dtype, q.device)["a"] * (q - q0.to(q))
+        return self.constants(q.dtype, q.device)["a"] * (q - q0.to(q))
 
     def constraint(self, q: torch.Tensor, q0: torch.Tensor) -> torch.Tensor:
         """g = N^T grad phi (eq. 6). Returns: (..., r)."""
@@ -507,7 +509,7 @@ class SerialChain(Kinematics):
         """J_F (..., n, n) from the tensors of _stage. See extended_jacobian."""
         z, Jv, J, R, N, g, gphi, LU, piv = parts
         n, m = self.n, self.m
-        a = self._const(z.dtype, z.device)["a"]
+        a = self.constants(z.dtype, z.device)["a"]
         if self.r == 1:
             # dg_k = sum_i M_i . dJ[:, i]/dq_k + a_k N_k with M_i = -N_i lam + g mu_i, mu_i the row of
             # J_P^-1 that belongs to joint i (0 for s): the g mu term is g tr(J_P^-1 dJ_P/dq_k).

@@ -78,12 +78,12 @@ def _set_threads():
 def chain_constants(arm) -> tuple:
     """The kernel's view of a SerialChain: (A (n, 3, 3), t (n, 3), Rtip (3, 3), ttip (3,), a (n,),
     lower (n,), upper (n,), primary joints, secondary joints) as float64 / int64 numpy arrays
-    (the axis-aligned constants of ``SerialChain._const``; the joint lists empty for r = 1)."""
-    c = arm._const(torch.float64, "cpu")
+    (the axis-aligned constants of :meth:`SerialChain.constants`; the joint lists empty for r = 1)."""
+    c = arm.constants(torch.float64, "cpu")
     lo, hi = arm.joint_limits(torch.float64, "cpu")
     baillieul = arm.primary_joints is not None
     prim = np.asarray(arm.primary_joints if baillieul else (), dtype=np.int64)
-    sec = np.asarray(arm._sec if baillieul else (), dtype=np.int64)
+    sec = np.asarray([i for i in range(arm.n) if i not in arm.primary_joints] if baillieul else (), dtype=np.int64)
     return (*(np.ascontiguousarray(c[key].numpy()) for key in ("A", "t", "Rtip", "ttip", "a")),
             lo.numpy(), hi.numpy(), prim, sec)
 

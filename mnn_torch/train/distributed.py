@@ -80,7 +80,7 @@ class Comm:
         try:
             return op()
         except (RuntimeError, ValueError) as e:  # gloo/nccl errors on a closed or silent peer
-            raise PeerLost(f"rank {self.rank}: lost contact with another rank ({_first_line(e)})") from None
+            raise PeerLost(f"rank {self.rank}: lost contact with another rank ({first_line(e)})") from None
 
     # ------------------------------------------------------------- sharding
     def shard(self, count: int, rank: Optional[int] = None) -> slice:
@@ -186,7 +186,8 @@ class Comm:
 SINGLE = Comm()
 
 
-def _first_line(e: BaseException) -> str:
+def first_line(e: BaseException) -> str:
+    """The first line of an exception's message (its class name when empty): how a rank's error is reported."""
     text = str(e).strip()
     return text.splitlines()[0] if text else e.__class__.__name__
 
@@ -196,7 +197,9 @@ def in_torchrun() -> bool:
     return "RANK" in os.environ and "WORLD_SIZE" in os.environ
 
 
-def _timeout_s() -> float:
+def timeout_s() -> float:
+    """Seconds a rank waits for the others: MNN_DIST_TIMEOUT_S (TIMEOUT_ENV), else DEFAULT_TIMEOUT_S;
+    ValueError on a value that is not a positive number."""
     raw = os.environ.get(TIMEOUT_ENV)
     if raw is None:
         return DEFAULT_TIMEOUT_S
@@ -219,7 +222,7 @@ def init_from_env(device: str = "cpu") -> Comm:
         torch.cuda.set_device(local % max(torch.cuda.device_count(), 1))
         device = f"cuda:{torch.cuda.current_device()}"
     if not dist.is_initialized():
-        dist.init_process_group("nccl" if cuda else "gloo", timeout=datetime.timedelta(seconds=_timeout_s()))
+        dist.init_process_group("nccl" if cuda else "gloo", timeout=datetime.timedelta(seconds=timeout_s()))
     return Comm(rank=rank, world_size=world, local_rank=local, device=device if cuda else "cpu")
 
 

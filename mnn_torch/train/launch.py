@@ -27,7 +27,7 @@ from typing import Optional, Sequence
 import torch
 import torch.distributed as dist
 
-from .distributed import PeerLost, _first_line, _timeout_s, in_torchrun, init_from_env
+from .distributed import PeerLost, first_line, in_torchrun, init_from_env, timeout_s
 
 __all__ = ["LaunchFailed", "PEER_LOST_EXIT", "launch_training", "read_summary", "train_ranks", "train_worker"]
 
@@ -108,7 +108,7 @@ def _worker_main(argv: Sequence[str]) -> int:
 
             get_error_handler().record_exception(e)  # read by the launcher
         else:
-            print(f"error: rank {os.environ.get('RANK', '?')}: {_first_line(e)}", file=sys.stderr, flush=True)
+            print(f"error: rank {os.environ.get('RANK', '?')}: {first_line(e)}", file=sys.stderr, flush=True)
         return code
 
 
@@ -116,7 +116,7 @@ def _failure_text(f) -> str:
     """The worker's one-line error from an elastic ProcessFailure ("" if none)."""
     msg = f.message.get("message", "") if isinstance(f.message, dict) else ""
     kind, sep, text = msg.partition(": ")
-    return _first_line(Exception(text if sep and " " not in kind else msg)) if msg else ""
+    return first_line(Exception(text if sep and " " not in kind else msg)) if msg else ""
 
 
 def _describe(failures: dict) -> "LaunchFailed":
@@ -161,7 +161,7 @@ def launch_training(cfg_dict: dict, out: str | Path, nproc: int, resume: Optiona
         rdzv_backend="c10d", rdzv_endpoint="localhost:0", run_id=f"mnn-{uuid.uuid4().hex[:12]}",
         max_restarts=0, monitor_interval=0.1,
         # time for every rank to finish its iteration and rank 0 to save after SIGINT/SIGTERM
-        shutdown_timeout=int(_timeout_s()),
+        shutdown_timeout=int(timeout_s()),
     )
     # torchelastic's loggers each carry their own level: quiet them one by one
     quiet = [lg for name, lg in logging.root.manager.loggerDict.items()
