@@ -312,7 +312,7 @@ class ControlConfig:
     # "ideal": decoupled unit-inertia joints, q_ddot = tau, semi-implicit Euler
     # with step dt (the paper gives no dynamics, gains or step; this isolates
     # the control laws). "mujoco": the arm in MuJoCo, uniform-rod links of
-    # arm.masses, same step (mnn_torch/control/sim_mujoco.py).
+    # arm.masses, same step (mnn_torch/paper/control/sim_mujoco.py).
     plant: str = "ideal"
     # Gravity along -x2 (the arm in a vertical plane, x2 up); null = the
     # plant's own: off for ideal (it has no gravity), on for mujoco.
@@ -372,7 +372,7 @@ class ControlConfig:
 class CircleConfig:
     # Beyond the paper (issue 11 item 4): a URDF arm's tip follows a circle
     # under the learned IK + joint PD, the exact IK + the same PD, and DLS rate
-    # control (mnn_torch/control/circle.py). On by default for URDF arms
+    # control (mnn_torch/paper/control/circle.py). On by default for URDF arms
     # (eval.circle: null turns it off); planar arms have E2/E3 instead and
     # must leave it at its defaults.
     # Centre (m, base frame); null = the tip at data.home, which is the centre

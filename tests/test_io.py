@@ -19,7 +19,7 @@ DIRECT = {"write_text", "write_bytes", "savefig", "savez", "savez_compressed", "
 #: The one deliberate exception: the per-iteration metrics rows are appended
 #: (a row cut short by kill -9 is dropped on resume); the header and any
 #: rewrite go through atomic_write.
-ALLOWED_OPEN = {("mnn_torch/train.py", "a")}
+ALLOWED_OPEN = {("mnn_torch/train/trainer.py", "a")}
 
 
 def _direct_writes() -> list:

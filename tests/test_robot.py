@@ -1,4 +1,4 @@
-"""URDF serial chains (mnn_torch/robot.py): checked against pinocchio, autograd,
+"""URDF serial chains (mnn_torch/kinematics/chain.py): checked against pinocchio, autograd,
 explicit cofactor determinants, scipy SLSQP and hand-computed values."""
 
 import json

@@ -266,7 +266,7 @@ def plot_error_map(x1: np.ndarray, x2: np.ndarray, error: np.ndarray, path: Path
 def plot_circle(traces: Mapping[str, tuple], center: Sequence[float], normal: Sequence[float], radius: float,
                 path: PathLike, margins: Optional[Mapping[str, tuple]] = None, title: str = "",
                 unstable: Optional[Mapping[str, str]] = None) -> Path:
-    """The Cartesian circle of a spatial arm (mnn_torch/control/circle.py).
+    """The Cartesian circle of a spatial arm (mnn_torch/paper/control/circle.py).
 
     traces: controller -> (t (T,), p_des (T, 3), p (T, 3)); margins:
     controller -> (t (T,), joint-limit margin (T,) rad). Top row: the tip in

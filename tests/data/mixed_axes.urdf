@@ -1,5 +1,5 @@
 <?xml version="1.0"?>
-<!-- Test arm for mnn_torch.robot: 7 movable joints with non-unit and tilted
+<!-- Test arm for mnn_torch.kinematics.chain: 7 movable joints with non-unit and tilted
      axes (one continuous), a fixed joint mid-chain, a fixed base mount, a tool
      offset, and two side branches off the chain (the chain walk must skip them). -->
 <robot name="mixed_axes">
