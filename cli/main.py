@@ -81,7 +81,7 @@ def dataset_build(
     as_json: bool = typer.Option(False, "--json", help="Print one JSON object."),
 ):
     """Solve the constrained IK over the config's region and write the sets."""
-    from mnn_torch.data import build_datasets
+    from mnn_torch.data.build import build_datasets
 
     cfg = load_config(config, set_)
     check_out_dir("--out", out)
@@ -132,7 +132,7 @@ def dataset_show(
     path: Path = typer.Argument(..., help="A train.npz or test.npz file."),
 ):
     """Print a dataset file's metadata as JSON."""
-    from mnn_torch.data import load_dataset
+    from mnn_torch.data.store import load_dataset
 
     if path.is_file() and sniff(path) == "checkpoint" and _is_checkpoint(path):
         raise UsageFailure(f"{path}: is a checkpoint, not a dataset file (mnn eval {path} evaluates it)")
@@ -174,7 +174,7 @@ def train_cmd(
     prints the command that resumes it.
     """
     from mnn_torch.checkpoint import load_checkpoint
-    from mnn_torch.distributed import in_torchrun
+    from mnn_torch.train.distributed import in_torchrun
 
     overrides = _train_overrides(set_, seed, device, dtype)
     cfg = load_config(config, overrides)
@@ -189,7 +189,7 @@ def train_cmd(
             clear_run(out)
     if nproc > 1 or in_torchrun():
         from mnn_torch.config import config_to_dict
-        from mnn_torch.launch import LaunchFailed, train_ranks
+        from mnn_torch.train.launch import LaunchFailed, train_ranks
 
         try:
             s = train_ranks(config_to_dict(cfg), out, resume, nproc)
@@ -198,8 +198,8 @@ def train_cmd(
         if s is None:  # not rank 0: rank 0 reports
             return
     else:
-        from mnn_torch.data import build_datasets
-        from mnn_torch.train import train
+        from mnn_torch.data.build import build_datasets
+        from mnn_torch.train.trainer import train
 
         with progress("solving") as bar:
             train_ds, test_ds, _ = build_datasets(cfg, progress=lambda k, K: bar.update(k, K))
@@ -242,7 +242,7 @@ def eval_cmd(
     as_json: bool = typer.Option(False, "--json", help="Print one JSON object."),
 ):
     """Table 1 (SSE, SSET) and the tracking experiments the checkpoint's config names."""
-    from mnn_torch.evaluate import evaluate_checkpoint
+    from mnn_torch.paper.evaluate import evaluate_checkpoint
 
     check_device("--device", device)
     check_checkpoint_path(ckpt)
@@ -312,7 +312,7 @@ def _eval_rows(rep: dict) -> list:
 # ------------------------------------------------------- ablation / optimizers
 def _run_group(kind: str, config: Path, out: Path, set_: List[str], workers: int, as_json: bool, **kw):
     from mnn_torch.config import config_from_dict, load_config_dict
-    from mnn_torch.reproduce import ablation_jobs, optimizer_jobs, run_jobs
+    from mnn_torch.paper.reproduce import ablation_jobs, optimizer_jobs, run_jobs
 
     check_config_path(config)
     check_out_dir("--out", out)
@@ -387,7 +387,7 @@ def reproduce_cmd(
 ):
     """Paper section 4 end to end: Table 1, Fig. 5, Figs. 6-8, ablation, optimizers."""
     from mnn_torch.io import write_json
-    from mnn_torch.reproduce import check_report, make_band, reproduce
+    from mnn_torch.paper.reproduce import check_report, make_band, reproduce
 
     report = list(report or [])
     if report and not (check or write_band):

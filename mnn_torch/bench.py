@@ -27,12 +27,12 @@ result):
 - ``dataset_build_s``: building the paper's training and test sets from
   scratch (``use_cache=False``).
 - ``animate_gifs_s``: ``mnn eval --animate``'s drawing for the singular
-  preset, the three E3 GIFs and their filmstrips (:mod:`mnn_torch.animate`),
+  preset, the three E3 GIFs and their filmstrips (:mod:`mnn_torch.paper.animate`),
   of runs made beforehand (not timed) on the ideal plant with the exact
   inverse standing in for the network (wall and this process's CPU
   seconds, the latter less sensitive to a busy machine); ``animate_frames``
   per GIF.
-- ``ddp`` (:func:`bench_ddp`): data-parallel training (mnn_torch.distributed)
+- ``ddp`` (:func:`bench_ddp`): data-parallel training (mnn_torch.train.distributed)
   on the large preset (configs/large.yaml, 30-30 network) with its training
   set raised to 200k points (planar), Goldstein/L-BFGS in float64: iterations
   per second of 1 rank x 2 threads against 2 ranks x 1 thread (gloo over
@@ -52,14 +52,14 @@ result):
   the joint limits; targets whose solution lies beyond a limit fail both).
   ``spatial_network_s`` is the network pass alone, in query's blocks of
   ``network_ik.NET_BLOCK`` targets. ``spatial_solver`` says which Newton loop ran (``numba``, the compiled one
-  of :mod:`mnn_torch.fastsolve`, where installed); with it, the torch loop
+  of :mod:`mnn_torch.solve.fast`, where installed); with it, the torch loop
   runs on the same targets too (``spatial_torch_*``) and
   ``spatial_compiled_vs_torch_hybrid_speedup`` / ``..._cold_speedup`` are
   the ratios. Each timing follows one small warm-up solve (kernel loading).
   The network is ``spatial_ckpt`` when given (e.g. the trained preset), else
   trained in-process (a small MLP, a few hundred iterations: a weak warm
   start; its position error is reported). Also
-  :func:`mnn_torch.robot.bench_chain`: FK + Jacobian rows/s of our chain
+  :func:`mnn_torch.bench.bench_chain`: FK + Jacobian rows/s of our chain
   against pytorch_kinematics on the same batch.
 
 The model is trained in-process (300 Goldstein iterations with the L-BFGS
@@ -82,11 +82,14 @@ import numpy as np
 import torch
 
 from .config import Config, config_from_dict, load_config
-from .data import Sector, build_datasets, default_home
-from .kinematics import PlanarArm
-from .memory import memory_loop, memory_scan
+from .data.regions import Sector, default_home
+from .data.build import build_datasets
+from .kinematics.planar import PlanarArm
+from .kinematics.chain import SerialChain
+from .kinematics.urdf import panda_urdf_path
+from .nn.memory import memory_loop, memory_scan
 from .network_ik import network_pass, query, resolve_static_mode, static_map
-from .solvers import solve_extended
+from .solve.newton import solve_extended
 
 __all__ = ["SIZES", "bench_animate", "bench_batch_ik", "bench_ddp", "bench_latency", "bench_recurrence", "bench_spatial", "figures",
            "machine_info", "paper_config", "run_bench"]
@@ -312,7 +315,7 @@ def bench_batch_ik(model: torch.nn.Module, arm: PlanarArm, x: torch.Tensor, home
 
 def _train_model(cfg: Config, train_ds, test_ds, iterations: int):
     from .config import config_to_dict
-    from .train import train
+    from .train.trainer import train
 
     d = config_to_dict(cfg)
     d["train"].update(optimizer="goldstein", direction="lbfgs", max_iter=iterations, dtype="float64",
@@ -345,7 +348,6 @@ def bench_spatial(model: torch.nn.Module, arm, x: torch.Tensor, home: torch.Tens
     """Exact pose solves/s: network + Newton vs cold Newton from home (same targets), and bench_chain."""
     import copy
 
-    from .robot import bench_chain
 
     B = x.shape[0]
     m32 = copy.deepcopy(model).float().eval()
@@ -355,7 +357,7 @@ def bench_spatial(model: torch.nn.Module, arm, x: torch.Tensor, home: torch.Tens
         q_net = network_pass(m32, u32).double()
     errs = arm.task_errors(q_net, x)
 
-    from .fastsolve import loop_for
+    from .solve.fast import loop_for
 
     solver = loop_for(arm, x.dtype, x.device)
     cold, cold_s, hyb, hybrid_s, hyb_ok = _cold_and_hybrid(m32, arm, x, home)
@@ -396,9 +398,9 @@ def bench_spatial(model: torch.nn.Module, arm, x: torch.Tensor, home: torch.Tens
 
 
 def _spatial_section(quick: bool, spatial_ckpt, say) -> dict:
-    from .data import Box, home_posture
-    from .arms import make_arm
-    from .kinematics import pose_code
+    from .data.regions import Box, home_posture
+    from .kinematics.arms import make_arm
+    from .kinematics.rotations import pose_code
 
     sizes = SIZES["quick" if quick else "full"]
     if spatial_ckpt is not None:
@@ -530,8 +532,8 @@ def _run(quick, ckpt, progress) -> dict:
 
 def bench_animate(quick: bool = False) -> dict:
     """Seconds to draw the singular preset's three E3 GIFs and filmstrips (runs made first, not timed)."""
-    from .animate import animate_case, filmstrip_case, frame_indices
-    from .control import exact_inverse, initial_posture, make_controllers, run_case
+    from .paper.animate import animate_case, filmstrip_case, frame_indices
+    from .paper.control import exact_inverse, initial_posture, make_controllers, run_case
 
     cfg = load_config(_REPO_PAPER.with_name("singular.yaml"))
     c = cfg.eval.control
@@ -608,8 +610,8 @@ def _ddp_worker(cfg_dict: dict, train_ds, test_ds, out: str, repeats: int) -> Op
     """One rank of the 2 x 1-thread run, then the all-reduce micro-benchmarks."""
     import torch.distributed as dist
 
-    from .distributed import init_from_env
-    from .train import train
+    from .train.distributed import init_from_env
+    from .train.trainer import train
 
     torch.set_num_threads(1)
     comm = init_from_env()
@@ -641,7 +643,7 @@ def bench_ddp(cfg: Config, points: Optional[int], iterations: int, repeats: int 
     bandwidth, and what they imply for 8 machines."""
     from torch.distributed.launcher.api import LaunchConfig, elastic_launch
 
-    from .train import train
+    from .train.trainer import train
 
     dcfg = _ddp_config(cfg, points, iterations)
     with tempfile.TemporaryDirectory() as tmp:
@@ -705,3 +707,55 @@ def bench_ddp(cfg: Config, points: Optional[int], iterations: int, repeats: int 
                        "cores_usable": machine_info()["cores_usable"], "backend": "gloo", "dtype": "float64",
                        "optimizer": "goldstein/lbfgs"},
     }
+
+
+def bench_chain(batch: int = 100_000, repeats: int = 3, urdf: Optional[str | Path] = None, tip_link: str = "panda_link8") -> dict:
+    """FK + Jacobian rows/s of :class:`SerialChain` vs pytorch_kinematics on the same float64 batch.
+
+    Both compute the tip pose and the 6 x n geometric Jacobian (ours: pose task
+    ``fk_jacobian``, one pass; pytorch_kinematics: ``forward_kinematics`` +
+    ``jacobian``, as a user calls them), and the Jacobian alone (``jacobian``
+    each). Also ours: ``extended_jacobian`` and one Newton step's inputs
+    (``extended_residual_and_jacobian``), pose task, q0 = home_default. Best of ``repeats``, wall clock. Returns a
+    dict of rows/s, the ratios and the max FK position difference (m, the
+    float32 constants of pytorch_kinematics); pytorch_kinematics missing ->
+    its keys are None.
+    """
+    path = Path(urdf) if urdf is not None else panda_urdf_path()
+    chain = SerialChain(path, tip_link, task="pose")
+    lo, hi = chain.joint_limits()
+    gen = torch.Generator().manual_seed(0)
+    q = lo + (hi - lo) * torch.rand(batch, chain.n, generator=gen, dtype=torch.float64)
+
+    def best(fn):
+        t = math.inf
+        for _ in range(repeats):
+            t0 = time.perf_counter()
+            fn()
+            t = min(t, time.perf_counter() - t0)
+        return t
+
+    q0 = chain.home_default().expand_as(q)
+    with torch.no_grad():
+        t_ours = best(lambda: chain.fk_jacobian(q))
+        t_ours_j = best(lambda: chain.jacobian(q))
+        t_extj = best(lambda: chain.extended_jacobian(q, q0))
+        t_ext = best(lambda: chain.extended_residual_and_jacobian(q, q0, chain.fk(q0), torch.zeros(chain.r, dtype=q.dtype)))
+    out = {"batch": batch, "threads": torch.get_num_threads(), "ours_rows_per_s": batch / t_ours,
+           "ours_jacobian_rows_per_s": batch / t_ours_j, "ours_extended_jacobian_rows_per_s": batch / t_extj,
+           "ours_newton_step_rows_per_s": batch / t_ext,
+           "pk_rows_per_s": None, "pk_jacobian_rows_per_s": None, "speedup_vs_pk": None,
+           "jacobian_speedup_vs_pk": None, "pk_fk_max_diff_m": None}
+    try:
+        import pytorch_kinematics as pk
+    except ImportError:
+        return out
+    pkc = pk.build_serial_chain_from_urdf(path.read_bytes(), tip_link).to(dtype=torch.float64)
+    with torch.no_grad():
+        t_pk = best(lambda: (pkc.forward_kinematics(q), pkc.jacobian(q)))
+        t_pk_j = best(lambda: pkc.jacobian(q))
+        p_pk = pkc.forward_kinematics(q).get_matrix()[:, :3, 3]
+        diff = float((p_pk - chain.fk_pose(q)[0]).abs().max())
+    out.update(pk_rows_per_s=batch / t_pk, pk_jacobian_rows_per_s=batch / t_pk_j, speedup_vs_pk=t_pk / t_ours,
+               jacobian_speedup_vs_pk=t_pk_j / t_ours_j, pk_fk_max_diff_m=diff)
+    return out

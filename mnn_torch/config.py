@@ -23,7 +23,7 @@ from typing import Any, Optional, Union
 
 import yaml
 
-from .robot import PACKAGE_PREFIX, resolve_urdf
+from .kinematics.urdf import PACKAGE_PREFIX, resolve_urdf
 
 __all__ = [
     "ConfigError",
@@ -45,7 +45,36 @@ __all__ = [
     "apply_overrides",
     "content_hash",
     "resolve_urdf",
+    "CONTROLLERS",
+    "CIRCLE_CONTROLLERS",
+    "COMPENSATIONS",
+    "GAIN_SCALINGS",
+    "PLANTS",
+    "DIRECTIONS",
 ]
+
+# The choice lists the config validates against. They live here, in the
+# library, so that validating a config imports neither the paper's control
+# lab nor the trainer; the modules that implement each choice import them
+# from here (control: paper.control.controllers / plant, directions:
+# train.optim).
+
+#: The controllers :func:`mnn_torch.paper.control.experiment.make_controllers` builds
+#: (eq. 11 RMRC, damped least squares, pseudo-inverse eq. 1, the neural
+#: controller): eval.control.cases[].controllers.
+CONTROLLERS = ("rmrc", "neural", "dls", "pinv")
+#: The controllers of the Cartesian circle of URDF arms (eval.circle.controllers,
+#: :mod:`mnn_torch.paper.control.circle`): network IK + PD, exact IK + PD, task-space DLS.
+CIRCLE_CONTROLLERS = ("neural", "exact", "dls")
+#: How a law's output u becomes the motor torque (see :mod:`mnn_torch.paper.control.controllers`).
+COMPENSATIONS = ("none", "gravity", "computed_torque")
+#: How the law's joint-space gains meet the plant's inertia (see :mod:`mnn_torch.paper.control.controllers`).
+GAIN_SCALINGS = ("none", "inertia")
+#: The plants E3 can run on (eval.control.plant): the ideal plant
+#: (:mod:`mnn_torch.paper.control.plant`) or the arm in MuJoCo (:mod:`mnn_torch.paper.control.sim_mujoco`).
+PLANTS = ("ideal", "mujoco")
+#: The search directions of the Goldstein optimizer (train.direction, :mod:`mnn_torch.train.optim`).
+DIRECTIONS = ("sd", "cg", "lbfgs")
 
 
 class ConfigError(ValueError):
@@ -62,7 +91,7 @@ class ArmConfig:
     weights: Optional[list] = None
     # Link masses (kg) for the MuJoCo plant (eval.control.plant: mujoco), each
     # link a uniform rod; null = 1 kg per metre of link (a light aluminium
-    # tube; mnn_torch.control.sim_mujoco.LINEAR_DENSITY). Kinematics and the
+    # tube; mnn_torch.paper.control.sim_mujoco.LINEAR_DENSITY). Kinematics and the
     # datasets do not depend on it.
     masses: Optional[list] = None
     # A spatial serial arm from a URDF file (paper.md section 5). A path
@@ -138,7 +167,7 @@ class DataConfig:
     # "outside": in a band just beyond it (the paper's test points "out of the
     # range of the learning set interval"): the sector widened by 10 degrees
     # on each side and by margin/2 in radius, minus the training sector
-    # (mnn_torch.data.OutsideBand). `mnn eval` reports both SSETs either way.
+    # (mnn_torch.data.regions.OutsideBand). `mnn eval` reports both SSETs either way.
     test_region: str = "inside"
     # Start posture of every sequence (and the fixed q0); null = an elbow-up
     # posture of the arm (q = 0.3, 1.2, 0.8, 0, ... rad).
@@ -283,7 +312,7 @@ class ControlConfig:
     # "ideal": decoupled unit-inertia joints, q_ddot = tau, semi-implicit Euler
     # with step dt (the paper gives no dynamics, gains or step; this isolates
     # the control laws). "mujoco": the arm in MuJoCo, uniform-rod links of
-    # arm.masses, same step (mnn_torch/control/sim_mujoco.py).
+    # arm.masses, same step (mnn_torch/paper/control/sim_mujoco.py).
     plant: str = "ideal"
     # Gravity along -x2 (the arm in a vertical plane, x2 up); null = the
     # plant's own: off for ideal (it has no gravity), on for mujoco.
@@ -343,7 +372,7 @@ class ControlConfig:
 class CircleConfig:
     # Beyond the paper (issue 11 item 4): a URDF arm's tip follows a circle
     # under the learned IK + joint PD, the exact IK + the same PD, and DLS rate
-    # control (mnn_torch/control/circle.py). On by default for URDF arms
+    # control (mnn_torch/paper/control/circle.py). On by default for URDF arms
     # (eval.circle: null turns it off); planar arms have E2/E3 instead and
     # must leave it at its defaults.
     # Centre (m, base frame); null = the tip at data.home, which is the centre
@@ -612,15 +641,14 @@ def _choice(value: str, key: str, options: tuple) -> None:
 def validate(cfg: Config) -> None:
     """Check ranges and cross-field rules; raise ConfigError naming the key.
 
-    Each choice list comes from the module that implements the choice
-    (optimizer directions: optim, q0 modes: solvers, controllers: control,
-    model kinds: model), imported here, never restated.
+    Each choice list is stated once: the library's own (q0 modes: solve.newton,
+    model kinds: nn.model) come from the module that implements the choice;
+    those of the paper's control lab and the optimizer directions are this
+    module's constants above, which those modules import (so validating a
+    config imports neither the lab nor the trainer).
     """
-    from .control.controllers import COMPENSATIONS, CONTROLLERS, GAIN_SCALINGS
-    from .control.plant import PLANTS
-    from .model import ACTIVATIONS, DTYPES, LOSSES, MODEL_KINDS
-    from .optim import DIRECTIONS
-    from .solvers import Q0_MODES
+    from .nn.model import ACTIVATIONS, DTYPES, LOSSES, MODEL_KINDS
+    from .solve.newton import Q0_MODES
 
     a = cfg.arm
     d = cfg.data
@@ -793,9 +821,6 @@ def validate(cfg: Config) -> None:
 
 def _validate_circle(cfg: Config) -> None:
     """eval.circle: URDF arms only (a planar arm keeps the defaults); ranges and choices."""
-    from .control.controllers import CIRCLE_CONTROLLERS, COMPENSATIONS, GAIN_SCALINGS
-    from .control.plant import PLANTS
-
     c = cfg.eval.circle
     if c is None:
         return
@@ -825,7 +850,7 @@ def _validate_circle(cfg: Config) -> None:
 
 
 def _arm(a: ArmConfig):
-    from .kinematics import PlanarArm
+    from .kinematics.planar import PlanarArm
 
     return PlanarArm(a.lengths, a.weights)
 
@@ -839,7 +864,7 @@ def _validate_urdf_arm(cfg: Config) -> int:
         _choice(a.task, "arm.task", ("position", "pose"))
     path = Path(resolve_urdf(a.urdf))
     _need(path.is_file(), "arm.urdf", f"file not found: {path}")
-    from .arms import make_arm
+    from .kinematics.arms import make_arm
 
     # weights and primary_joints are checked on their own keys: build the bare chain first.
     bare = dataclasses.replace(a, weights=None, primary_joints=None)
@@ -860,7 +885,7 @@ def _first_line(e: BaseException) -> str:
 
 
 def _urdf_limits(cfg: Config) -> tuple[list, list]:
-    from .arms import make_arm
+    from .kinematics.arms import make_arm
 
     lo, hi = make_arm(dataclasses.replace(cfg.arm, weights=None, primary_joints=None)).joint_limits()
     return lo.tolist(), hi.tolist()

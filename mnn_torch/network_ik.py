@@ -2,15 +2,15 @@
 
 Names: this module is the *network* side (:func:`query`, :class:`NetworkIK`,
 :class:`NetworkIKResult`, :func:`load_network_ik`); the numerical Newton
-solver it refines with is :mod:`mnn_torch.solvers` (:func:`solve_extended`
-returning a :class:`~mnn_torch.solvers.NewtonResult`, and
-:func:`solve_sequences` returning a :class:`~mnn_torch.solvers.PathSolution`).
+solver it refines with is :mod:`mnn_torch.solve.newton` (:func:`solve_extended`
+returning a :class:`~mnn_torch.solve.newton.NewtonResult`, and
+:func:`solve_sequences` returning a :class:`~mnn_torch.solve.newton.PathSolution`).
 
 The trained MNN answers "which q puts the end effector at x with the
 optimality condition at value z?" (paper section 4, E2: "the trained network as
 a static map"). :func:`query` asks it for a batch of independent targets and,
 with ``refine=True``, uses its answer as the warm start of the constrained
-Newton solver (:func:`mnn_torch.solvers.solve_extended`) on the extended model
+Newton solver (:func:`mnn_torch.solve.newton.solve_extended`) on the extended model
 F(q; q0) = (f(q), g(q; q0)) = (x, z), eq. (2), so the result satisfies F to
 ``tol`` in float64 and stays on the IK branch the network chose (the solver
 clips every step to 0.5 rad).
@@ -30,18 +30,18 @@ closed-form static network
     V^0 = u,   V^(c+1) = sigmoid((Wm^c + W^c) V^c + B^(c+1)),   y = (Wm^N-1 + W^N-1) V^N-1 + B^N
 
 evaluated in one batched pass (no recurrence). Both static modes are
-:meth:`mnn_torch.model.MNN.static`, built on the model's one layer map. ``static="first_step"`` is the
+:meth:`mnn_torch.nn.model.MNN.static`, built on the model's one layer map. ``static="first_step"`` is the
 one-step-from-zero-state reading: the trained behaviour for the first point of
 each training sequence, and ``auto``'s choice whenever the network sees its
 input at that step (d = 0 or a direct input, as in every preset) — it is 2-20x
-more accurate there than the never-trained steady state. A :class:`~mnn_torch.model.StaticMLP` has no state,
+more accurate there than the never-trained steady state. A :class:`~mnn_torch.nn.model.StaticMLP` has no state,
 so both modes are its plain forward pass; any other module is run as a batch
 of sequences of length 1.
 
 The reference posture q0 of phi (eq. 5) is, unless given, the posture the
 model was trained around: the ``home`` recorded in the checkpoint's dataset
 metadata (:class:`NetworkIK` / :func:`load_network_ik` fill it in), else
-:func:`mnn_torch.data.default_home`.
+:func:`mnn_torch.data.regions.default_home`.
 
 A poor network answer can lie in the basin of a singular point of F (e.g. the
 folded arm q2 = pi, q3 = -pi, where N = 0 and Newton stalls at |F - X| > 0).
@@ -77,11 +77,11 @@ import numpy as np
 import torch
 from torch import Tensor, nn
 
-from .data import default_home
-from .arms import make_arm
-from .kinematics import Kinematics
-from .model import MNN, StaticMLP
-from .solvers import nearest_reachable, solve_extended
+from .data.regions import default_home
+from .kinematics.arms import make_arm
+from .kinematics.base import Kinematics
+from .nn.model import MNN, StaticMLP
+from .solve.newton import nearest_reachable, solve_extended
 
 __all__ = ["NET_BLOCK", "STATIC_MODES", "STATUS", "NetworkIKResult", "NetworkIK", "load_network_ik", "network_pass", "query", "resolve_static_mode", "static_map"]
 
@@ -426,7 +426,7 @@ class NetworkIK:
         sector; URDF arms: the box and, for pose tasks, the orientation cone
         around the home orientation) and every z (B, r) in the trained z
         range. All True when the solver knows no domain."""
-        from .data import Box, Sector
+        from .data.regions import Box, Sector
 
         x = _as_rows("x", x, self.arm.x_dim, None, "cpu")
         z = torch.zeros(len(x), self.arm.r, dtype=torch.float64) if z is None else _as_rows("z", z, self.arm.r, len(x), "cpu")
@@ -438,7 +438,7 @@ class NetworkIK:
             box = Box(np.asarray(reg["center"], dtype=np.float64), np.asarray(reg["half_size"], dtype=np.float64))
             inside = box.contains(x[:, :3].numpy())
             if self.arm.task == "pose" and reg.get("max_angle_deg") is not None:
-                from .kinematics import code_rotation
+                from .kinematics.rotations import code_rotation
 
                 R = code_rotation(x[:, :9]).numpy()
                 R_home = code_rotation(self.arm.fk(self.home)).numpy()

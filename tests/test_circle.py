@@ -1,4 +1,4 @@
-"""The Cartesian circle of spatial arms (mnn_torch/control/circle.py, issue 11 item 4).
+"""The Cartesian circle of spatial arms (mnn_torch/paper/control/circle.py, issue 11 item 4).
 
 Independent references: the circle's points and the deviation / joint-limit
 margin against hand computations; the exact IK's postures against the
@@ -17,7 +17,7 @@ import pytest
 import torch
 
 from mnn_torch.config import ConfigError, config_from_dict, load_config
-from mnn_torch.control.circle import (
+from mnn_torch.paper.control.circle import (
     CirclePath,
     ExactPathIK,
     TaskDLS,
@@ -26,8 +26,9 @@ from mnn_torch.control.circle import (
     make_circle_plant,
     run_circle,
 )
-from mnn_torch.control.controllers import NeuralController
-from mnn_torch.robot import SerialChain, panda_urdf_path
+from mnn_torch.paper.control.controllers import NeuralController
+from mnn_torch.kinematics.chain import SerialChain
+from mnn_torch.kinematics.urdf import panda_urdf_path
 from cli_call import call
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -24,9 +24,9 @@ from typer.testing import CliRunner
 from cli.main import app
 from mnn_torch.checkpoint import load_checkpoint
 from mnn_torch.config import config_to_dict, load_config
-from mnn_torch.data import build_datasets
-from mnn_torch.distributed import Comm, shard_dataset
-from mnn_torch.train import TrainError, train
+from mnn_torch.data.build import build_datasets
+from mnn_torch.train.distributed import Comm, shard_dataset
+from mnn_torch.train.trainer import TrainError, train
 
 ROOT = Path(__file__).resolve().parents[1]
 DEBUG = ROOT / "configs" / "debug.yaml"
@@ -97,7 +97,7 @@ class _BlocksInTurn(Comm):
 
 @pytest.mark.parametrize("world", [5])  # blocks of 1-2 train and 0-1 test sequences
 def test_solving_the_paths_in_rank_blocks_gives_the_one_batch_bytes(world):
-    from mnn_torch.data import build_split
+    from mnn_torch.data.build import build_split
 
     cfg = cfg_of()
     for split in ("train", "test"):
@@ -108,7 +108,7 @@ def test_solving_the_paths_in_rank_blocks_gives_the_one_batch_bytes(world):
 
 def test_a_spatial_build_in_rank_blocks_gives_the_one_batch_bytes():
     from mnn_torch.config import load_config
-    from mnn_torch.data import build_split
+    from mnn_torch.data.build import build_split
 
     cfg = load_config(Path(__file__).resolve().parents[1] / "configs" / "debug-spatial.yaml",
                       ["data.train_points=60", "data.test_points=30"])
@@ -132,8 +132,8 @@ def test_carry_state_cannot_be_split_across_ranks(tmp_path):
 # ----------------------------------------------- 2 ranks against 1 rank
 def first_evaluation(cfg, train_ds, test_ds, out, comm=None):
     """The training loss and its gradient at the initial weights, summed over the ranks: [loss, *grad]."""
-    from mnn_torch.distributed import SINGLE
-    from mnn_torch.train import _Trainer
+    from mnn_torch.train.distributed import SINGLE
+    from mnn_torch.train.trainer import _Trainer
 
     tr = _Trainer(cfg, train_ds, test_ds, out, comm or SINGLE)
     tr.load_data()
@@ -143,7 +143,7 @@ def first_evaluation(cfg, train_ds, test_ds, out, comm=None):
 
 def _equivalence_worker(cache: str, out: str, resume_from: str) -> dict:
     """One rank: a sharded dataset build, the RUNS, and a resume of a 1-rank checkpoint."""
-    from mnn_torch.distributed import init_from_env
+    from mnn_torch.train.distributed import init_from_env
 
     torch.set_num_threads(1)
     comm = init_from_env()
@@ -348,7 +348,7 @@ def test_the_report_names_the_killed_rank_when_the_launchers_sigterm_ends_the_su
     the launcher's SIGTERM to the survivors ends it before it exits with
     PEER_LOST_EXIT (-15). The launcher noticed rank 1 in the next second (101):
     the report must still name rank 1, whatever the order or the seconds."""
-    from mnn_torch.launch import _describe
+    from mnn_torch.train.launch import _describe
 
     killed = _failure(-signal.SIGKILL, 101, 22, "Signal 9 (SIGKILL) received by PID 22")
     survivor = _failure(-signal.SIGTERM, 100, 11, _peer_lost(0))
@@ -359,7 +359,7 @@ def test_the_report_names_the_killed_rank_when_the_launchers_sigterm_ends_the_su
 
 
 def test_the_report_names_a_rank_that_failed_for_its_own_reason_not_the_ranks_that_lost_it():
-    from mnn_torch.launch import PEER_LOST_EXIT, _describe
+    from mnn_torch.train.launch import PEER_LOST_EXIT, _describe
 
     own = _failure(2, 101, 22, {"message": "DatasetError: train.npz: not a dataset", "extraInfo": {}})
     lost = _failure(PEER_LOST_EXIT, 100, 11, _peer_lost(0))

@@ -11,11 +11,12 @@ import pytest
 import torch
 
 from mnn_torch.config import config_from_dict, load_config
-from mnn_torch.data import build_datasets, default_home
-from mnn_torch.evaluate import evaluate_checkpoint, line_tracking, point_metrics
-from mnn_torch.kinematics import PlanarArm
-from mnn_torch.solvers import solve_sequences
-from mnn_torch.train import train
+from mnn_torch.data.build import build_datasets
+from mnn_torch.data.regions import default_home
+from mnn_torch.paper.evaluate import evaluate_checkpoint, line_tracking, point_metrics
+from mnn_torch.kinematics.planar import PlanarArm
+from mnn_torch.solve.newton import solve_sequences
+from mnn_torch.train.trainer import train
 
 import reference_numpy as ref
 
@@ -299,7 +300,7 @@ def test_output_memory_trains_resumes_evaluates_and_exports(tmp_path):
 
 @pytest.mark.parametrize("trained_with", ["inside", "outside"])
 def test_eval_reports_sset_inside_and_sset_outside_whichever_test_region_trained(tmp_path, trained_with):
-    from mnn_torch.data import Sector
+    from mnn_torch.data.regions import Sector
     from mnn_torch.checkpoint import load_model
 
     cfg = load_config(DEBUG, ["train.max_iter=3", "model.memory_delay=0", f"data.test_region={trained_with}"])
@@ -325,7 +326,7 @@ def test_e2_and_e3_are_queried_at_the_training_step_by_default_and_swept_over_st
     import math
 
     from mnn_torch.checkpoint import load_model
-    from mnn_torch.evaluate import STEP_FACTORS, line_tracking
+    from mnn_torch.paper.evaluate import STEP_FACTORS, line_tracking
 
     run_dir, _ = debug_run
     rep = evaluate_checkpoint(run_dir / "best.ckpt", control=False)

@@ -18,7 +18,7 @@ from typer.testing import CliRunner
 from cli.main import app
 from mnn_torch.checkpoint import load_model
 from mnn_torch.config import config_from_dict
-from mnn_torch.data import build_datasets
+from mnn_torch.data.build import build_datasets
 from mnn_torch.export import (
     ExportError,
     check_export,
@@ -29,8 +29,8 @@ from mnn_torch.export import (
     io_names,
     onnx_session,
 )
-from mnn_torch.model import MNN, StaticMLP
-from mnn_torch.train import train
+from mnn_torch.nn.model import MNN, StaticMLP
+from mnn_torch.train.trainer import train
 
 F32, F64 = torch.float32, torch.float64
 STEPS = 50

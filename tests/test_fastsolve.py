@@ -1,4 +1,4 @@
-"""The compiled Newton loop (mnn_torch.fastsolve, numba) against the torch
+"""The compiled Newton loop (mnn_torch.solve.fast, numba) against the torch
 reference loop of solve_extended (``backend="torch"``).
 
 Both run the same algorithm on the same rows in float64, in a different order
@@ -23,10 +23,11 @@ import numpy as np
 import pytest
 import torch
 
-from mnn_torch import fastsolve
-from mnn_torch.kinematics import PlanarArm
-from mnn_torch.robot import PANDA_HOME, SerialChain, panda_urdf_path
-from mnn_torch.solvers import solve_extended
+from mnn_torch.solve import fast as fastsolve
+from mnn_torch.kinematics.planar import PlanarArm
+from mnn_torch.kinematics.urdf import PANDA_HOME, panda_urdf_path
+from mnn_torch.kinematics.chain import SerialChain
+from mnn_torch.solve.newton import solve_extended
 
 pytest.importorskip("numba")  # the `fast` extra: make install installs it, so this runs in CI
 
@@ -208,7 +209,7 @@ def test_kernel_residual_and_jacobian_equal_the_chains(case, tmp_path):
     # One row at a time through the compiled residual and J_F, against SerialChain's batched
     # extended_residual and extended_jacobian (themselves checked against pinocchio and autograd
     # in test_robot.py), at random postures anywhere in the joint ranges.
-    from mnn_torch import _newton_kernel as k
+    from mnn_torch.solve import _kernel as k
 
     chain = CASES[case](tmp_path)
     C = fastsolve.chain_constants(chain)
@@ -237,9 +238,9 @@ def test_kernel_residual_and_jacobian_equal_the_chains(case, tmp_path):
 
 def test_kernel_rotation_log_equals_so3_log_in_all_three_regimes():
     # small angles (the series), middle angles, and angles near pi (the axis from the symmetric part)
-    from mnn_torch import _newton_kernel as k
-    from mnn_torch.kinematics import quat_to_rotation
-    from mnn_torch.robot import so3_log
+    from mnn_torch.solve import _kernel as k
+    from mnn_torch.kinematics.rotations import quat_to_rotation
+    from mnn_torch.kinematics.rotations import so3_log
 
     gen = torch.Generator().manual_seed(3)
     axes = torch.nn.functional.normalize(torch.randn(60, 3, generator=gen, dtype=F64), dim=-1)
@@ -317,9 +318,9 @@ def test_bad_solver_options_are_refused_before_either_loop_runs(bad):
 
 
 def test_a_spatial_dataset_records_the_newton_loop_that_built_it(monkeypatch):
-    from mnn_torch.arms import make_arm
+    from mnn_torch.kinematics.arms import make_arm
     from mnn_torch.config import config_from_dict
-    from mnn_torch.data import build_split
+    from mnn_torch.data.build import build_split
 
     cfg = config_from_dict({
         "name": "t", "arm": {"urdf": str(panda_urdf_path()), "tip_link": "panda_link8", "task": "pose"},

@@ -1,4 +1,4 @@
-"""Tests for mnn_torch.optim: the Goldstein step-size rule (paper eqs. (9), (10))."""
+"""Tests for mnn_torch.train.optim: the Goldstein step-size rule (paper eqs. (9), (10))."""
 
 import copy
 import math
@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 import torch
 
-from mnn_torch.optim import Goldstein, _goldstein_search
+from mnn_torch.train.optim import Goldstein, _goldstein_search
 
 DIRECTIONS = ["sd", "cg", "lbfgs"]
 
@@ -489,7 +489,7 @@ def test_failed_line_search_leaves_params_and_grad_unchanged():
 # ------------------------------------------- the real network's loss (issue 14)
 def _mnn_problem(seed=0):
     """A tiny MNN, float64, on random sequences; returns (model, u, y)."""
-    from mnn_torch.model import MNN
+    from mnn_torch.nn.model import MNN
 
     g = torch.Generator().manual_seed(seed)
     model = MNN(3, [5], 3, memory_delay=0, direct_input=True).double()
@@ -500,7 +500,7 @@ def _mnn_problem(seed=0):
 
 
 def _loss_and_grad(model, u, y):
-    from mnn_torch.model import sse_loss
+    from mnn_torch.nn.model import sse_loss
 
     params = list(model.parameters())
     with torch.enable_grad():
@@ -519,7 +519,7 @@ def test_every_accepted_step_on_the_network_loss_satisfies_9_and_10_or_is_counte
     old weights by autograd, J at the new weights by a fresh forward pass. (9)
     must hold at every step that moved; (10) at every step except those the
     optimizer counts as accepted without it (bracket end or evaluation cap)."""
-    from mnn_torch.model import sse_loss
+    from mnn_torch.nn.model import sse_loss
 
     model, u, y = _mnn_problem()
     xi1, xi2 = 1e-4, 0.9
@@ -575,8 +575,8 @@ def test_training_writes_the_count_of_steps_accepted_without_10_to_metrics_and_s
     from pathlib import Path
 
     from mnn_torch.config import load_config
-    from mnn_torch.data import build_datasets
-    from mnn_torch.train import train
+    from mnn_torch.data.build import build_datasets
+    from mnn_torch.train.trainer import train
 
     monkeypatch.setenv("MNN_CACHE", str(tmp_path / "cache"))
     debug = Path(__file__).resolve().parents[1] / "configs" / "debug.yaml"

@@ -1,4 +1,4 @@
-"""Tests for mnn_torch.plots: every figure writes a non-empty PNG and closes itself."""
+"""Tests for mnn_torch.paper.plots: every figure writes a non-empty PNG and closes itself."""
 
 from pathlib import Path
 
@@ -8,8 +8,9 @@ import numpy as np
 import pytest
 import torch
 
-from mnn_torch import plots
-from mnn_torch.kinematics import PlanarArm
+from mnn_torch.paper import plots
+from mnn_torch.train import curve
+from mnn_torch.kinematics.planar import PlanarArm
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 
@@ -60,7 +61,7 @@ def test_plot_case_writes_a_png_with_a_blown_up_controller(tmp_path):
 def test_plot_case_limits_are_clipped_around_the_desired_path():
     x_des = np.array([[2.0, 2.0], [2.14, 2.14]])
     wild = np.array([[2.0, 2.0], [40.0, -40.0]])
-    (x0, x1), (y0, y1) = plots._limits(x_des, [wild])
+    (x0, x1), (y0, y1) = plots.axis_limits(x_des, [wild])
     assert x1 - x0 < 1.0 and y1 - y0 < 1.0
     assert x0 < 2.0 and x1 > 2.14 and y0 < 2.0 and y1 > 2.14
 
@@ -82,6 +83,7 @@ def figures(monkeypatch):
         return Path(path)
 
     monkeypatch.setattr(plots, "_save", keep)
+    monkeypatch.setattr(curve, "save_figure", keep)  # plot_sse, drawn by the training-curve module
     yield kept
     for fig in kept:
         plt.close(fig)
@@ -173,8 +175,8 @@ def test_sse_figure_shows_sse_and_sset_together(tmp_path, figures):
 
 
 def test_error_map_matches_an_independent_fk_of_the_networks_answers(tmp_path):
-    from mnn_torch.evaluate import error_map
-    from mnn_torch.model import MNN
+    from mnn_torch.paper.evaluate import error_map
+    from mnn_torch.nn.model import MNN
 
     torch.manual_seed(0)
     arm = PlanarArm([2.0, 1.0, 0.5])

@@ -1,4 +1,4 @@
-"""Tests for mnn_torch.control.sim_mujoco: the generated MJCF against the planar
+"""Tests for mnn_torch.paper.control.sim_mujoco: the generated MJCF against the planar
 arm's kinematics and hand-derived rod dynamics, the compensation modes, and
 E3 through MuJoCo (config, evaluation, CLI)."""
 
@@ -12,7 +12,7 @@ import pytest
 import torch
 
 from mnn_torch.config import CaseConfig, ConfigError, ControlConfig, config_from_dict
-from mnn_torch.control import (
+from mnn_torch.paper.control import (
     Compensated,
     IdealPlant,
     exact_inverse,
@@ -22,8 +22,8 @@ from mnn_torch.control import (
     run_case,
     simulate,
 )
-from mnn_torch.control.sim_mujoco import GRAVITY, LINEAR_DENSITY, MujocoPlant, planar_arm_mjcf, rod_masses
-from mnn_torch.kinematics import PlanarArm
+from mnn_torch.paper.control.sim_mujoco import GRAVITY, LINEAR_DENSITY, MujocoPlant, planar_arm_mjcf, rod_masses
+from mnn_torch.kinematics.planar import PlanarArm
 
 F64 = torch.float64
 HOME = torch.tensor([0.3, 1.2, 0.8], dtype=F64)
@@ -235,7 +235,7 @@ def test_plant_keys_are_validated_with_the_key_named():
 
 
 def test_masses_do_not_change_the_dataset_hash():
-    from mnn_torch.data import data_hash
+    from mnn_torch.data.build import data_hash
 
     base = {"arm": {"lengths": [2.0, 0.5, 0.5]}}
     heavy = {"arm": {"lengths": [2.0, 0.5, 0.5], "masses": [9.0, 9.0, 9.0]}}
@@ -253,9 +253,9 @@ def test_mnn_eval_plant_mujoco_animate_writes_the_same_keys_the_plant_and_one_gi
     from typer.testing import CliRunner
 
     from cli.main import app
-    from mnn_torch.animate import frame_indices
-    from mnn_torch.data import build_datasets
-    from mnn_torch.train import train
+    from mnn_torch.paper.animate import frame_indices
+    from mnn_torch.data.build import build_datasets
+    from mnn_torch.train.trainer import train
 
     monkeypatch.setenv("MNN_CACHE", str(tmp_path / "cache"))
     tiny = {
@@ -350,7 +350,7 @@ def test_a_urdf_link_that_moves_without_an_inertial_is_one_error_naming_it(tmp_p
 
 def test_plant_overrides_need_an_e3_section_and_are_validated():
     from mnn_torch.config import Config
-    from mnn_torch.evaluate import _with_control_overrides
+    from mnn_torch.paper.evaluate import _with_control_overrides
 
     with pytest.raises(ConfigError, match="no eval.control"):
         _with_control_overrides(Config(), "mujoco", None)
@@ -366,7 +366,8 @@ def test_plant_overrides_need_an_e3_section_and_are_validated():
 def test_the_panda_urdf_in_mujoco_has_the_serial_chains_kinematics_and_pinocchios_mass_matrix():
     import pinocchio as pin
 
-    from mnn_torch.robot import SerialChain, panda_urdf_path
+    from mnn_torch.kinematics.chain import SerialChain
+    from mnn_torch.kinematics.urdf import panda_urdf_path
 
     path = panda_urdf_path()
     plant = MujocoPlant.from_urdf(path, "panda_link8", 0.001, gravity=True)

@@ -19,7 +19,7 @@ def _install() -> None:
     import signal
     import socket
 
-    from mnn_torch import train
+    from mnn_torch.train import trainer as train
 
     address = "\0" + os.environ["MNN_TEST_EVENTS"]
     rank, iteration = (int(v) for v in os.environ["MNN_TEST_AT"].split(":"))

@@ -26,8 +26,8 @@ import numpy as np  # noqa: E402
 import torch  # noqa: E402
 from matplotlib.animation import PillowWriter  # noqa: E402
 
-from .io import atomic_write  # noqa: E402
-from .kinematics import PlanarArm  # noqa: E402
+from ..io import atomic_write  # noqa: E402
+from ..kinematics.planar import PlanarArm  # noqa: E402
 
 __all__ = ["frame_indices", "animate_case", "filmstrip_case"]
 
@@ -61,7 +61,7 @@ def _prepare(arm: PlanarArm, traces: Mapping) -> tuple:
 
 def _boxes(arm: PlanarArm, xd: np.ndarray, pts: Mapping) -> tuple:
     """The whole-arm box (base and reach) and the zoom box around the path."""
-    from .plots import _limits
+    from .plots import axis_limits
 
     r = float(sum(arm.lengths))
     allp = np.concatenate([p.reshape(-1, 2) for p in pts.values()] + [xd, np.zeros((1, 2))])
@@ -70,7 +70,7 @@ def _boxes(arm: PlanarArm, xd: np.ndarray, pts: Mapping) -> tuple:
     hi = np.minimum(allp.max(0), r) + 0.1
     c, h = (lo + hi) / 2, float(np.max(hi - lo)) / 2
     full = ((c[0] - h, c[0] + h), (c[1] - h, c[1] + h))
-    zoom = _limits(xd[np.isfinite(xd).all(-1)], [p[:, -1] for p in pts.values()])
+    zoom = axis_limits(xd[np.isfinite(xd).all(-1)], [p[:, -1] for p in pts.values()])
     return full, zoom
 
 
@@ -98,7 +98,7 @@ def animate_case(
 ) -> Path:
     """One case as an animated GIF: one panel per controller.
 
-    traces: name -> :class:`~mnn_torch.control.plant.SimResult` (q (T, n),
+    traces: name -> :class:`~mnn_torch.paper.control.plant.SimResult` (q (T, n),
     x_des (T, 2), t (T,)). A run that stopped early stays at its last state.
     Frames: :func:`frame_indices` (longest T, max_frames). Returns the path.
     """

@@ -1,4 +1,4 @@
-"""The compiled fast path of :func:`mnn_torch.solvers.solve_extended` for URDF
+"""The compiled fast path of :func:`mnn_torch.solve.newton.solve_extended` for URDF
 chains (issue 13's exact-solve throughput).
 
 The torch solver runs each Newton iteration as some fifty batched kernels
@@ -11,7 +11,7 @@ no C toolchain or build step for the user, and the kernel is plain Python
 that reads like the torch path) and parallel over blocks of rows.
 
 Used by ``solve_extended(..., backend="auto")`` (the default) when the arm is
-a :class:`~mnn_torch.robot.SerialChain`, the tensors are float64 on the CPU
+a :class:`~mnn_torch.kinematics.chain.SerialChain`, the tensors are float64 on the CPU
 and numba imports (the ``fast`` extra; ``make install`` installs it);
 otherwise the torch path runs. ``backend="torch"`` forces the reference path,
 ``"numba"`` requires this one. The two agree to rounding (tests/test_fastsolve.py):
@@ -50,7 +50,7 @@ def available() -> bool:
 
 def supported(arm, x: torch.Tensor) -> str | None:
     """None when the fast path can solve for ``arm`` on ``x``'s dtype and device, else why not."""
-    from .robot import SerialChain
+    from ..kinematics.chain import SerialChain
 
     if not isinstance(arm, SerialChain):
         return f"the compiled solver covers URDF chains only, not {type(arm).__name__}"
@@ -78,12 +78,12 @@ def _set_threads():
 def chain_constants(arm) -> tuple:
     """The kernel's view of a SerialChain: (A (n, 3, 3), t (n, 3), Rtip (3, 3), ttip (3,), a (n,),
     lower (n,), upper (n,), primary joints, secondary joints) as float64 / int64 numpy arrays
-    (the axis-aligned constants of ``SerialChain._const``; the joint lists empty for r = 1)."""
-    c = arm._const(torch.float64, "cpu")
+    (the axis-aligned constants of :meth:`SerialChain.constants`; the joint lists empty for r = 1)."""
+    c = arm.constants(torch.float64, "cpu")
     lo, hi = arm.joint_limits(torch.float64, "cpu")
     baillieul = arm.primary_joints is not None
     prim = np.asarray(arm.primary_joints if baillieul else (), dtype=np.int64)
-    sec = np.asarray(arm._sec if baillieul else (), dtype=np.int64)
+    sec = np.asarray([i for i in range(arm.n) if i not in arm.primary_joints] if baillieul else (), dtype=np.int64)
     return (*(np.ascontiguousarray(c[key].numpy()) for key in ("A", "t", "Rtip", "ttip", "a")),
             lo.numpy(), hi.numpy(), prim, sec)
 
@@ -95,7 +95,7 @@ def solve_rows(arm, q: torch.Tensor, q0: torch.Tensor, x: torch.Tensor, z: torch
     x: (B, x_dim), z: (B, r), all float64 CPU). Returns q (B, n), the residual vector F (B, n),
     fk(q) (B, x_dim), its norm (B,), iterations (B,) and ``slow`` (B,) bool: the rows left for the torch path
     (their q, F, fk are meaningless: solve them again from their start)."""
-    from . import _newton_kernel  # (imports numba: only when a solve needs it)
+    from . import _kernel  # (imports numba: only when a solve needs it)
 
     B, n = q.shape
     Q = q.detach().contiguous().clone().numpy()
@@ -106,9 +106,9 @@ def solve_rows(arm, q: torch.Tensor, q0: torch.Tensor, x: torch.Tensor, z: torch
     slow = np.zeros(B, dtype=np.bool_)
     _set_threads()
     rows = (np.ascontiguousarray(t.detach().numpy()) for t in (q0, x, z))
-    _newton_kernel.solve_rows(Q, *rows, arm.task == "pose", arm.m, *chain_constants(arm),
-                              float(tol), int(max_iter), float(max_step), float(damping), bool(clamp),
-                              int(limit_patience), bool(newton), -1 if stall_patience is None else int(stall_patience),
-                              F, Xo, res, iters, slow)
+    _kernel.solve_rows(Q, *rows, arm.task == "pose", arm.m, *chain_constants(arm),
+                       float(tol), int(max_iter), float(max_step), float(damping), bool(clamp),
+                       int(limit_patience), bool(newton), -1 if stall_patience is None else int(stall_patience),
+                       F, Xo, res, iters, slow)
     return (torch.from_numpy(Q), torch.from_numpy(F), torch.from_numpy(Xo), torch.from_numpy(res),
             torch.from_numpy(iters), torch.from_numpy(slow))
