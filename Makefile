@@ -7,7 +7,7 @@ PIP := $(PY) -m pip
 TORCH_SPEC ?= torch==2.13.0
 OUT ?= results
 
-.PHONY: install test reproduce check lint bench clean
+.PHONY: install test reproduce check docs lint bench clean
 
 install: $(VENV)/.installed
 
@@ -26,6 +26,12 @@ reproduce: install
 # the reproduction, failing when a deterministic figure leaves configs/reproduce-band.json
 check: install
 	$(VENV)/bin/mnn reproduce --out $(OUT) --check
+
+# the results tables of docs/results.md and README.md from $(OUT)/report.json
+# and any further reports (other seeds, machines): make docs REPORTS="a.json b.json"
+REPORTS ?=
+docs: install
+	$(PY) -m mnn_torch.paper.tables --report $(OUT)/report.json $(foreach r,$(REPORTS),--report $(r)) --results docs/results.md --readme README.md
 
 bench: install
 	$(VENV)/bin/mnn bench

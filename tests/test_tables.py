@@ -1,0 +1,216 @@
+"""The results tables (mnn_torch.paper.tables): they hold the reports'
+numbers, the spread is the min / max of the inputs, the README block
+replacement is idempotent and touches nothing else, a bad report is one line
+and exit code 2."""
+
+from __future__ import annotations
+
+import copy
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from mnn_torch.paper import tables
+
+ROOT = Path(__file__).resolve().parents[1]
+AMD_REPORT = ROOT / "tests" / "data" / "report-amd-6fa8c38.json"
+
+
+def _report():
+    return json.loads(AMD_REPORT.read_text())
+
+
+def _scaled(report: dict, factor: float, seed: int) -> dict:
+    """The report with every Table 1, Fig. 5, E3 max-dev and ablation figure times ``factor``."""
+    r = copy.deepcopy(report)
+    r["seed"] = seed
+    p = r["ours"]["paper"]
+    for k in ("sse", "sset", "sset_outside"):
+        p[k] *= factor
+    line = p["tracking"]["line"]["neural"]
+    line["max_error_m"] *= factor
+    line["max_abs_z"] *= factor
+    for preset in ("singular", "singular_mujoco"):
+        for case, res in r["ours"][preset]["tracking"].items():
+            for ctl, m in res.items():
+                if ctl != "path" and isinstance(m, dict) and "max_dev_m" in m:
+                    m["max_dev_m"] *= factor
+    for a in r["ablation"]:
+        a["sse"] *= factor
+        a["sset"] *= factor
+    return r
+
+
+def _rows(markdown: str) -> list:
+    """The cells of every table row of ``markdown`` (header and separator rows dropped)."""
+    out = []
+    for line in markdown.splitlines():
+        if line.startswith("|") and not line.startswith("|---"):
+            out.append([c.strip() for c in line.strip().strip("|").split("|")])
+    return out
+
+
+def _row(markdown: str, first: str, *more: str) -> list:
+    hits = [r for r in _rows(markdown) if r[0] == first and r[1:1 + len(more)] == list(more)]
+    assert len(hits) == 1, (first, more, hits)
+    return hits[0]
+
+
+def _spread(cell: str) -> tuple:
+    lo, rest = cell.split(" - ", 1)
+    hi, count = rest.split(" (")
+    return float(lo), float(hi), int(count.rstrip(")"))
+
+
+def _close(cell: str, value: float) -> bool:
+    return float(cell) == pytest.approx(value, rel=5e-3)
+
+
+def test_table1_and_fig5_hold_the_reports_figures():
+    rep = _report()
+    runs = [tables.run_from_report(rep, "amd")]
+    t1, f5 = tables.table1(runs), tables.fig5(runs)
+    p = rep["ours"]["paper"]
+    sse = _row(t1, "SSE (training, 1000 points)")
+    assert sse[1] == "0.05" and _close(sse[2], p["sse"])
+    inside = _row(t1, "SSET (test, 500 points inside the training region)")
+    assert inside[1] == "0.08" and _close(inside[2], p["sset"])
+    assert _close(_row(t1, "SSET (test, 500 points just outside it)")[2], p["sset_outside"])
+    assert _close(_row(f5, "max Cartesian error (m)")[2], p["tracking"]["line"]["neural"]["max_error_m"])
+    assert _close(_row(f5, "max abs z = N^T dphi/dq")[2], p["tracking"]["line"]["neural"]["max_abs_z"])
+    assert len(_rows(t1)[0]) == 3  # one report: no spread column
+
+
+def test_e3_rows_hold_max_dev_and_unstable_per_case_controller_and_plant():
+    rep = _report()
+    md = tables.e3([tables.run_from_report(rep, "amd")])
+    for preset, plant in tables.PLANTS:
+        for case, res in rep["ours"][preset]["tracking"].items():
+            for ctl, m in res.items():
+                if ctl == "path" or not isinstance(m, dict) or "max_dev_m" not in m:
+                    continue
+                row = _row(md, case, tables.CONTROLLER_NAMES[ctl], plant)
+                assert row[4] == ("yes" if m["unstable"] else "no")
+                assert _close(row[3].strip("()"), m["max_dev_m"])
+                assert row[3].startswith("(") == bool(m["unstable"])
+
+
+def test_ablation_rows_hold_every_reading():
+    rep = _report()
+    md = tables.ablation([tables.run_from_report(rep, "amd")])
+    rows = _rows(md)[1:]
+    assert len(rows) == len(rep["ablation"])
+    for row, a in zip(rows, rep["ablation"]):
+        assert row[0] == a["label"]["q0_mode"] and row[1] == a["label"]["model"]
+        assert _close(row[5], a["sse"]) and _close(row[6], a["sset"])
+
+
+def test_spread_is_min_and_max_of_the_inputs_with_their_count():
+    rep = _report()
+    reps = [rep, _scaled(rep, 1.5, 1), _scaled(rep, 0.5, 2)]
+    runs = [tables.run_from_report(r, f"r{i}") for i, r in enumerate(reps)]
+    t1 = tables.table1(runs)
+    row = _row(t1, "SSE (training, 1000 points)")
+    assert _close(row[2], rep["ours"]["paper"]["sse"])  # the first report's value
+    lo, hi, n = _spread(row[3])
+    sses = [r["ours"]["paper"]["sse"] for r in reps]
+    assert (lo, hi, n) == (pytest.approx(min(sses), rel=5e-3), pytest.approx(max(sses), rel=5e-3), 3)
+    abl = tables.ablation(runs)
+    first = _rows(abl)[1]
+    vals = [r["ablation"][0]["sset"] for r in reps]
+    lo, hi, n = _spread(first[8])
+    assert (lo, hi, n) == (pytest.approx(min(vals), rel=5e-3), pytest.approx(max(vals), rel=5e-3), 3)
+    e3 = tables.e3(runs)
+    dev = [r["ours"]["singular"]["tracking"]["X1"]["neural"]["max_dev_m"] for r in reps]
+    lo, hi, n = _spread(_row(e3, "X1", "neural", "ideal")[5])
+    assert (lo, hi, n) == (pytest.approx(min(dev), rel=5e-3), pytest.approx(max(dev), rel=5e-3), 3)
+    assert tables.spread([3.0, 1.0, 2.0, None, float("nan")]) == (1.0, 3.0, 3)
+
+
+def test_unstable_runs_are_left_out_of_the_deviation_spread():
+    rep = _report()
+    other = copy.deepcopy(rep)
+    other["ours"]["singular"]["tracking"]["X1"]["neural"].update(unstable=True, max_dev_m=5.0)
+    runs = [tables.run_from_report(rep, "a"), tables.run_from_report(other, "b")]
+    row = _row(tables.e3(runs), "X1", "neural", "ideal")
+    lo, hi, n = _spread(row[5])
+    assert n == 1 and hi < 1.0
+    assert row[6] == "1 of 2"
+
+
+def test_runs_are_named_by_seed_and_machine():
+    rep = _report()
+    s1 = copy.deepcopy(rep)
+    s1["seed"] = 1
+    s1["machine"]["name"] = "test box"
+    text = tables.results_section([tables.run_from_report(rep, "a.json"), tables.run_from_report(s1, "b.json")])
+    assert "run 1: `a.json`: seed 0, 2 CPUs, " + rep["machine"]["platform"] in text
+    assert "run 2: `b.json`: seed 1, test box" in text
+
+
+def test_readme_block_replacement_is_idempotent_and_leaves_the_rest_byte_identical(tmp_path):
+    before = "# title\r\n\nsome text \u00e9\n\n"
+    after = "\n## Next\n\ntrailing   \n"
+    readme = tmp_path / "README.md"
+    readme.write_bytes((before + tables.BEGIN + "\nold table\n" + tables.END + after).encode())
+    results = tmp_path / "docs" / "results.md"
+    results.parent.mkdir()
+    args = ["--report", str(AMD_REPORT), "--readme", str(readme), "--results", str(results)]
+    assert tables.main(args) == 0
+    once_readme, once_results = readme.read_bytes(), results.read_bytes()
+    assert once_readme.startswith((before + tables.BEGIN).encode())
+    assert once_readme.endswith((tables.END + after).encode())
+    assert b"old table" not in once_readme and b"| Table 1: SSE (training) | 0.05 |" in once_readme
+    assert tables.main(args) == 0
+    assert readme.read_bytes() == once_readme and results.read_bytes() == once_results
+
+
+def test_results_page_keeps_its_hand_written_text(tmp_path):
+    results = tmp_path / "results.md"
+    results.write_text("# Results\n\nintro\n\n" + tables.BEGIN + "\n" + tables.END + "\n\n## Panda\n\ntext\n")
+    assert tables.main(["--report", str(AMD_REPORT), "--results", str(results)]) == 0
+    text = results.read_text()
+    assert text.startswith("# Results\n\nintro\n\n" + tables.BEGIN + "\n")
+    assert text.endswith(tables.END + "\n\n## Panda\n\ntext\n")
+    assert "### Table 1 (E1)" in text and "### Ablation" in text
+
+
+def _cli(*args, cwd=ROOT):
+    return subprocess.run([sys.executable, "-m", "mnn_torch.paper.tables", *args], cwd=cwd, capture_output=True, text=True,
+                          env={"PYTHONPATH": str(ROOT), "PATH": "/usr/bin:/bin"})
+
+
+@pytest.mark.parametrize("content", [None, "{not json", "[1, 2]", '{"ours": {}}', '{"ours": {"paper": {"sse": "x"}}}',
+                                     '{"ours": {"paper": {"sse": 1, "sset": 1}}, "ablation": [{"name": "a"}]}'])
+def test_missing_or_malformed_report_is_one_line_and_exit_2(tmp_path, content):
+    bad = tmp_path / "report.json"
+    if content is not None:
+        bad.write_text(content)
+    readme = tmp_path / "README.md"
+    readme.write_text(tables.BEGIN + "\n" + tables.END + "\n")
+    r = _cli("--report", str(AMD_REPORT), "--report", str(bad), "--readme", str(readme))
+    assert r.returncode == 2
+    assert r.stderr.startswith("error: ") and str(bad) in r.stderr
+    assert len(r.stderr.strip().splitlines()) == 1 and "Traceback" not in r.stderr
+    assert readme.read_text() == tables.BEGIN + "\n" + tables.END + "\n"
+
+
+def test_readme_without_the_markers_is_one_line_and_exit_2(tmp_path):
+    readme = tmp_path / "README.md"
+    readme.write_text("# no markers\n")
+    r = _cli("--report", str(AMD_REPORT), "--readme", str(readme))
+    assert r.returncode == 2 and r.stderr.count("\n") == 1 and "results:begin" in r.stderr
+    assert readme.read_text() == "# no markers\n"
+
+
+def test_flat_figures_of_a_run_add_to_the_spread():
+    rep = _report()
+    flat = {"figures": {"ours.paper.sse": 1.0, "ours.paper.sset": 2.0}, "seed": 3, "machine": {"cpus": 4}}
+    runs = [tables.run_from_report(rep, "a"), tables.run_from_report(flat, "b")]
+    lo, hi, n = _spread(_row(tables.table1(runs), "SSE (training, 1000 points)")[3])
+    assert n == 2 and hi == 1.0
+    _, _, n = _spread(_row(tables.table1(runs), "SSET (test, 500 points just outside it)")[3])
+    assert n == 1
