@@ -166,6 +166,7 @@ def spread_cell(values: Sequence) -> str:
 
 
 def flag_cell(values: Sequence) -> str:
+    """How many of the runs holding the flag have it set: "k of N"."""
     flags = [v for v in values if isinstance(v, bool)]
     if not flags:
         return "-"
@@ -183,7 +184,7 @@ def _figure_rows(runs: Sequence[Run], items: Sequence[tuple]) -> list:
         vals = [r.figures.get(key) for r in runs]
         row = [quantity, paper, fmt(vals[0])]
         if len(runs) > 1:
-            row.append(spread_cell(vals))
+            row.append(flag_cell(vals) if any(isinstance(v, bool) for v in vals) else spread_cell(vals))
         rows.append(row)
     return rows
 
@@ -210,7 +211,8 @@ HEADLINE = (
     ("Table 1: SSET (test just outside it)", fmt(PAPER_SSET), "ours.paper.sset_outside"),
     ("Fig. 5: max Cartesian error on the line (m)", "about 0.03", "ours.paper.tracking.line.neural.max_error_m"),
     ("Fig. 5: max abs z on the line", "about 0.15", "ours.paper.tracking.line.neural.max_abs_z"),
-    ("E3 X3 (target outside the workspace): neural max deviation (m)", "stays close", "ours.singular.tracking.X3.neural.max_dev_m"),
+    ("E3 X3 (target outside the workspace): RMRC (eq. 11) unstable", "deviates very far", "ours.singular.tracking.X3.rmrc.unstable"),
+    ("E3 X3: neural max deviation (m)", "stays close", "ours.singular.tracking.X3.neural.max_dev_m"),
 )
 
 
@@ -316,7 +318,7 @@ def runs_list(runs: Sequence[Run]) -> str:
 def headline(runs: Sequence[Run]) -> str:
     """The README's table: Table 1, the Fig. 5 line and E3's X3 beside the paper."""
     return "\n".join(_table(["figure", "paper"] + _header(runs), _figure_rows(runs, HEADLINE))
-                     + ["", "Runs:", runs_list(runs)])
+                     + ["", "Runs:", "", runs_list(runs)])
 
 
 def _note(runs: Sequence[Run]) -> str:
