@@ -5,6 +5,7 @@
     reproduce.py  `mnn reproduce`: every table and figure, the ablation and the optimizer comparison
     plots.py      the figures
     animate.py    the E3 animations and filmstrips
+    tables.py     the results tables of README.md and docs/results.md, from report.json files
 
 No library module imports this package. It imports none of its modules.
 """
