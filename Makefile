@@ -7,7 +7,7 @@ PIP := $(PY) -m pip
 TORCH_SPEC ?= torch==2.13.0
 OUT ?= results
 
-.PHONY: install test reproduce check docs lint bench clean
+.PHONY: install test reproduce check docs band lint bench clean
 
 install: $(VENV)/.installed
 
@@ -27,11 +27,15 @@ reproduce: install
 check: install
 	$(VENV)/bin/mnn reproduce --out $(OUT) --check
 
-# the results tables of docs/results.md and README.md from $(OUT)/report.json
-# and any further reports (other seeds, machines): make docs REPORTS="a.json b.json"
-REPORTS ?=
+# The runs the results tables and the band are made from (seeds, machines):
+# docs/reports/. `make docs REPORTS=results/report.json` tables your own run.
+REPORTS ?= $(sort $(wildcard docs/reports/reproduce-*.json)) $(wildcard docs/reports/figures-*.json)
 docs: install
-	$(PY) -m mnn_torch.paper.tables --report $(OUT)/report.json $(foreach r,$(REPORTS),--report $(r)) --results docs/results.md --readme README.md
+	$(PY) -m mnn_torch.paper.tables $(foreach r,$(REPORTS),--report $(r)) --results docs/results.md --readme README.md
+
+# configs/reproduce-band.json from every run in docs/reports/
+band: install
+	$(VENV)/bin/mnn reproduce --write-band configs/reproduce-band.json $(foreach r,$(sort $(wildcard docs/reports/*.json)),--report $(r))
 
 bench: install
 	$(VENV)/bin/mnn bench

@@ -15,7 +15,7 @@ from cli_call import call
 
 ROOT = Path(__file__).resolve().parents[1]
 BAND = ROOT / "configs" / "reproduce-band.json"
-AMD_REPORT = ROOT / "tests" / "data" / "report-amd-6fa8c38.json"
+AMD_REPORT = ROOT / "docs" / "reports" / "reproduce-seed0-amd.json"
 
 
 
@@ -74,7 +74,10 @@ def test_the_committed_band_is_well_formed_and_covers_table_1():
                 "ablation.abl_previous_d0_nodi_om.sset", "ours.singular.tracking.X3.pinv.unstable",
                 "ours.singular.tracking.X1.neural.max_dev_m"):
         assert key in figs, key
-    assert len(band["made_from"]) >= 2  # several seeds and machines
+    assert len(band["made_from"]) >= 4  # several seeds and machines
+    # the band is the one `make band` writes from the committed runs
+    runs = sorted((ROOT / "docs" / "reports").glob("*.json"))
+    assert json.loads(json.dumps(make_band([json.loads(p.read_text()) for p in runs]))) == band
     for key, f in figs.items():
         if "equals" in f:
             assert isinstance(f["equals"], bool), key

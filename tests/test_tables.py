@@ -16,7 +16,7 @@ import pytest
 from mnn_torch.paper import tables
 
 ROOT = Path(__file__).resolve().parents[1]
-AMD_REPORT = ROOT / "tests" / "data" / "report-amd-6fa8c38.json"
+AMD_REPORT = ROOT / "docs" / "reports" / "reproduce-seed0-amd.json"
 
 
 def _report():
@@ -147,7 +147,7 @@ def test_runs_are_named_by_seed_and_machine():
     s1["seed"] = 1
     s1["machine"]["name"] = "test box"
     text = tables.results_section([tables.run_from_report(rep, "a.json"), tables.run_from_report(s1, "b.json")])
-    assert "run 1: `a.json`: seed 0, 2 CPUs, " + rep["machine"]["platform"] in text
+    assert "run 1: `a.json`: seed 0, AMD EPYC, 2 CPUs, " + rep["machine"]["platform"] in text
     assert "run 2: `b.json`: seed 1, test box" in text
 
 
