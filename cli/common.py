@@ -234,7 +234,7 @@ def check_checkpoint_path(path: Path) -> None:
 
 
 def load_config(path: Path, overrides: List[str]):
-    from mnn_torch.config import load_config as _load
+    from mnn_torch.paper.config import load_config as _load  # the library's sections and the lab's eval
 
     check_config_path(path)
     return _load(path, overrides)

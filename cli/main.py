@@ -311,7 +311,8 @@ def _eval_rows(rep: dict) -> list:
 
 # ------------------------------------------------------- ablation / optimizers
 def _run_group(kind: str, config: Path, out: Path, set_: List[str], workers: int, as_json: bool, **kw):
-    from mnn_torch.config import config_from_dict, load_config_dict
+    from mnn_torch.config import load_config_dict
+    from mnn_torch.paper.config import config_from_dict
     from mnn_torch.paper.reproduce import ablation_jobs, optimizer_jobs, run_jobs
 
     check_config_path(config)

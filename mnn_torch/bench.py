@@ -535,8 +535,10 @@ def bench_animate(quick: bool = False) -> dict:
     from .paper.animate import animate_case, filmstrip_case, frame_indices
     from .paper.control import exact_inverse, initial_posture, make_controllers, run_case
 
+    from .paper.config import eval_config
+
     cfg = load_config(_REPO_PAPER.with_name("singular.yaml"))
-    c = cfg.eval.control
+    c = eval_config(cfg).control
     if quick:
         import dataclasses
 

@@ -32,48 +32,22 @@ __all__ = [
     "DataConfig",
     "ModelConfig",
     "TrainConfig",
-    "LineConfig",
-    "CaseConfig",
-    "ControlConfig",
-    "CircleConfig",
-    "EvalConfig",
     "Config",
     "load_config",
     "load_config_dict",
     "config_from_dict",
     "config_to_dict",
     "apply_overrides",
+    "build_section",
+    "need",
+    "choice",
     "content_hash",
     "resolve_urdf",
-    "CONTROLLERS",
-    "CIRCLE_CONTROLLERS",
-    "COMPENSATIONS",
-    "GAIN_SCALINGS",
-    "PLANTS",
     "DIRECTIONS",
 ]
 
-# The choice lists the config validates against. They live here, in the
-# library, so that validating a config imports neither the paper's control
-# lab nor the trainer; the modules that implement each choice import them
-# from here (control: paper.control.controllers / plant, directions:
-# train.optim).
-
-#: The controllers :func:`mnn_torch.paper.control.experiment.make_controllers` builds
-#: (eq. 11 RMRC, damped least squares, pseudo-inverse eq. 1, the neural
-#: controller): eval.control.cases[].controllers.
-CONTROLLERS = ("rmrc", "neural", "dls", "pinv")
-#: The controllers of the Cartesian circle of URDF arms (eval.circle.controllers,
-#: :mod:`mnn_torch.paper.control.circle`): network IK + PD, exact IK + PD, task-space DLS.
-CIRCLE_CONTROLLERS = ("neural", "exact", "dls")
-#: How a law's output u becomes the motor torque (see :mod:`mnn_torch.paper.control.controllers`).
-COMPENSATIONS = ("none", "gravity", "computed_torque")
-#: How the law's joint-space gains meet the plant's inertia (see :mod:`mnn_torch.paper.control.controllers`).
-GAIN_SCALINGS = ("none", "inertia")
-#: The plants E3 can run on (eval.control.plant): the ideal plant
-#: (:mod:`mnn_torch.paper.control.plant`) or the arm in MuJoCo (:mod:`mnn_torch.paper.control.sim_mujoco`).
-PLANTS = ("ideal", "mujoco")
-#: The search directions of the Goldstein optimizer (train.direction, :mod:`mnn_torch.train.optim`).
+#: The search directions of the Goldstein optimizer (train.direction, :mod:`mnn_torch.train.optim`),
+#: stated here so that validating a config does not import the trainer.
 DIRECTIONS = ("sd", "cg", "lbfgs")
 
 
@@ -85,15 +59,15 @@ class ConfigError(ValueError):
 class ArmConfig:
     # A planar arm: link lengths (m). The paper's E1 arm (section 4):
     # l = (2, 1, 0.5). Mutually exclusive with `urdf` (then null).
-    lengths: Optional[list] = field(default_factory=lambda: [2.0, 1.0, 0.5])
+    lengths: Optional[list[float]] = field(default_factory=lambda: [2.0, 1.0, 0.5])
     # a_i of phi (eq. 5; spatial arms: phi = 1/2 sum a_i (q_i - q0_i)^2);
     # null = all ones (the paper gives no values).
-    weights: Optional[list] = None
+    weights: Optional[list[float]] = None
     # Link masses (kg) for the MuJoCo plant (eval.control.plant: mujoco), each
     # link a uniform rod; null = 1 kg per metre of link (a light aluminium
     # tube; mnn_torch.paper.control.sim_mujoco.LINEAR_DENSITY). Kinematics and the
     # datasets do not depend on it.
-    masses: Optional[list] = None
+    masses: Optional[list[float]] = None
     # A spatial serial arm from a URDF file (paper.md section 5). A path
     # relative to the config file, absolute, or `package://mnn_torch/...` for
     # a file shipped with the package (e.g. package://mnn_torch/robots/panda.urdf).
@@ -107,7 +81,33 @@ class ArmConfig:
     task: Optional[str] = None
     # m joint indices (0-based) of the Baillieul basis N = [-J_a^-1 J_b; I]
     # when n - m > 1; null = the chain's documented default.
-    primary_joints: Optional[list] = None
+    primary_joints: Optional[list[int]] = None
+
+
+    def check(self) -> int:
+        """arm.*: a planar arm's links or a URDF arm's keys (the chain is built
+        once); the weights. Returns the joint count n."""
+        if self.urdf is None:
+            need(self.lengths is not None, "arm.lengths", "a value is required (got null): give arm.lengths (planar) or arm.urdf (spatial)")
+            for key in ("tip_link", "base_link", "task", "primary_joints"):
+                need(getattr(self, key) is None, f"arm.{key}", "is for URDF arms (arm.urdf); a planar arm has only lengths and weights")
+            need(len(self.lengths) >= 3, "arm.lengths", f"a redundant planar arm needs at least 3 links, got {len(self.lengths)}")
+            for i, v in enumerate(self.lengths):
+                need(v > 0, f"arm.lengths[{i}]", f"must be positive, got {v}")
+            n = len(self.lengths)
+            if self.masses is not None:
+                need(len(self.masses) == n, "arm.masses", f"needs one mass per link ({n}), got {len(self.masses)}")
+                for i, v in enumerate(self.masses):
+                    need(v > 0, f"arm.masses[{i}]", f"must be positive (kg), got {v}")
+        else:
+            need(self.masses is None, "arm.masses", "is for planar arms; a URDF arm's masses come from its <inertial> elements")
+            n = _check_urdf_arm(self)
+        if self.weights is not None:
+            what = "link" if self.urdf is None else "movable joint"
+            need(len(self.weights) == n, "arm.weights", f"needs one weight per {what} ({n}), got {len(self.weights)}")
+            for i, v in enumerate(self.weights):
+                need(v > 0, f"arm.weights[{i}]", f"must be positive, got {v}")
+        return n
 
 
 @dataclass
@@ -125,11 +125,58 @@ class RegionConfig:
     margin: float = 0.05
     # "box" (spatial arms): the tip position within `half_size` of `center`
     # (metres, base frame); center null = the tip position at data.home.
-    center: Optional[list] = None
-    half_size: Optional[list] = None
+    center: Optional[list[float]] = None
+    half_size: Optional[list[float]] = None
     # Pose tasks: the orientation within this angle of the home orientation
     # (degrees; required for pose, not allowed for position).
     max_angle_deg: Optional[float] = None
+
+
+    def check(self, arm: ArmConfig) -> None:
+        """data.region.*: a sector of a planar arm's annulus or a URDF arm's box."""
+        choice(self.kind, "data.region.kind", ("sector", "box"))
+        if arm.urdf is None:
+            self._check_sector(arm)
+        else:
+            self._check_box(arm)
+
+    def _check_sector(self, arm: ArmConfig) -> None:
+        need(self.kind == "sector", "data.region.kind", "a planar arm's region is a sector of its workspace annulus")
+        for key in ("center", "half_size", "max_angle_deg"):
+            need(getattr(self, key) is None, f"data.region.{key}", "is for box regions of URDF arms")
+        r_lo, total = _arm(arm).reach()
+        need(self.margin >= 0, "data.region.margin", f"must be >= 0, got {self.margin}")
+        rmin, rmax = self.radii(arm)
+        if self.r_min is not None:
+            need(self.r_min >= r_lo, "data.region.r_min", f"must be >= the arm's inner reach {r_lo:g}, got {self.r_min}")
+        if self.r_max is not None:
+            need(self.r_max <= total, "data.region.r_max", f"must be <= the arm's reach {total:g}, got {self.r_max}")
+        need(rmax > rmin, "data.region", f"empty region: r_min={rmin:g} >= r_max={rmax:g}")
+        need(self.angle_max_deg > self.angle_min_deg, "data.region",
+             f"empty region: angle_min_deg={self.angle_min_deg:g} >= angle_max_deg={self.angle_max_deg:g}")
+        need(self.angle_max_deg - self.angle_min_deg <= 360, "data.region.angle_max_deg", "angle span must be <= 360 degrees")
+
+    def _check_box(self, arm: ArmConfig) -> None:
+        need(self.kind == "box", "data.region.kind", "a URDF arm's region must be a box (data.region.kind: box)")
+        need(self.half_size is not None, "data.region.half_size", "a box needs half_size [hx, hy, hz] (metres)")
+        need(len(self.half_size) == 3, "data.region.half_size", f"must be [hx, hy, hz], got {self.half_size}")
+        for i, v in enumerate(self.half_size):
+            need(v >= 0, f"data.region.half_size[{i}]", f"must be >= 0, got {v}")
+        need(max(self.half_size) > 0, "data.region.half_size", "empty box: every half size is 0")
+        if self.center is not None:
+            need(len(self.center) == 3, "data.region.center", f"must be [x, y, z] or null, got {self.center}")
+        if (arm.task or "position") == "pose":
+            need(self.max_angle_deg is not None, "data.region.max_angle_deg", "a pose task needs the orientation range (degrees)")
+            need(0 <= self.max_angle_deg <= 180, "data.region.max_angle_deg", f"must be in [0, 180], got {self.max_angle_deg}")
+        else:
+            need(self.max_angle_deg is None, "data.region.max_angle_deg", "is for pose tasks (arm.task: pose)")
+
+    def radii(self, arm: ArmConfig) -> tuple[float, float]:
+        """A sector's (r_min, r_max) after applying the defaults (planar arms)."""
+        r_lo, total = _arm(arm).reach()
+        rmin = self.r_min if self.r_min is not None else r_lo + self.margin
+        rmax = self.r_max if self.r_max is not None else total - self.margin
+        return rmin, rmax
 
 
 @dataclass
@@ -155,7 +202,7 @@ class DataConfig:
     angle_step_deg: Optional[float] = None
     # z = N^T dphi/dq values: each sequence either keeps z = 0 (the optimum,
     # with probability z_zero_fraction) or one z drawn uniformly in z_range.
-    z_range: list = field(default_factory=lambda: [-0.1, 0.1])
+    z_range: list[float] = field(default_factory=lambda: [-0.1, 0.1])
     z_zero_fraction: float = 0.5
     # "previous": q0 = the previous configuration of the sequence (the paper's
     # "joint displacement between two successive points"); "fixed": q0 = home.
@@ -171,7 +218,7 @@ class DataConfig:
     test_region: str = "inside"
     # Start posture of every sequence (and the fixed q0); null = an elbow-up
     # posture of the arm (q = 0.3, 1.2, 0.8, 0, ... rad).
-    home: Optional[list] = None
+    home: Optional[list[float]] = None
     seed: int = 0
     tol: float = 1e-10
     max_iter: int = 100
@@ -181,12 +228,53 @@ class DataConfig:
     max_joint_step: float = 0.75
 
 
+    def check(self, arm: ArmConfig, n: int) -> None:
+        """data.*: the region, counts, path kind and the solver's settings."""
+        from .solve.newton import Q0_MODES  # the q0 modes the solver implements
+
+        self.region.check(arm)
+        self._check_angle_step(arm)
+        if arm.urdf is not None:
+            need(self.paths == "random", "data.paths", f"box regions use smooth random paths: set data.paths: random, got {self.paths!r}")
+        need(self.train_points > 0, "data.train_points", f"must be a positive count, got {self.train_points}")
+        need(self.test_points > 0, "data.test_points", f"must be a positive count, got {self.test_points}")
+        need(self.sequence_length > 0, "data.sequence_length", f"must be a positive count, got {self.sequence_length}")
+        most = max(self.train_points, self.test_points)
+        need(self.sequence_length <= most, "data.sequence_length", f"must be <= the number of points ({most}), got {self.sequence_length}")
+        need(self.train_points + self.test_points <= 10_000_000, "data.train_points", "train_points + test_points must be <= 10 million")
+        choice(self.paths, "data.paths", ("raster", "random", "mixed"))
+        choice(self.test_region, "data.test_region", ("inside", "outside"))
+        if self.test_region == "outside":
+            need(self.region.angle_max_deg - self.region.angle_min_deg <= 340, "data.test_region",
+                 "outside needs an angle span <= 340 degrees (the band adds 10 degrees on each side)")
+        need(self.step > 0, "data.step", f"must be positive, got {self.step}")
+        need(self.turn_deg >= 0, "data.turn_deg", f"must be >= 0, got {self.turn_deg}")
+        z = self.z_range
+        need(len(z) == 2 and z[0] <= z[1], "data.z_range", f"must be [low, high] with low <= high, got {z}")
+        need(z[0] <= 0 <= z[1], "data.z_range", f"must include z = 0, got {z}")
+        need(0 <= self.z_zero_fraction <= 1, "data.z_zero_fraction", f"must be in [0, 1], got {self.z_zero_fraction}")
+        choice(self.q0_mode, "data.q0_mode", Q0_MODES)
+        if self.home is not None:
+            need(len(self.home) == n, "data.home", f"needs one angle per joint ({n}), got {len(self.home)}")
+        need(self.tol > 0, "data.tol", f"must be positive, got {self.tol}")
+        need(self.max_iter > 0, "data.max_iter", f"must be a positive count, got {self.max_iter}")
+        need(self.max_joint_step > 0, "data.max_joint_step", f"must be positive, got {self.max_joint_step}")
+
+    def _check_angle_step(self, arm: ArmConfig) -> None:
+        if arm.urdf is None:
+            need(self.angle_step_deg is None, "data.angle_step_deg", "is for pose tasks of URDF arms")
+        elif (arm.task or "position") != "pose":
+            need(self.angle_step_deg is None, "data.angle_step_deg", "is for pose tasks (arm.task: pose)")
+        elif self.angle_step_deg is not None:
+            need(self.angle_step_deg >= 0, "data.angle_step_deg", f"must be >= 0, got {self.angle_step_deg}")
+
+
 @dataclass
 class ModelConfig:
     # "mnn" (the paper) or "mlp" (static baseline of the same sizes).
     kind: str = "mnn"
     # Hidden layer sizes: [15] is the paper's 3-15-3 with NBCC = 1.
-    hidden: list = field(default_factory=lambda: [15])
+    hidden: list[int] = field(default_factory=lambda: [15])
     # 1: literal paper equation, memory at k holds V up to k-1; 0: up to k.
     # Default 0, as the presets: with W^0 = 0 the literal 1 never lets the
     # output at k see the input at k (ablation: SSE 7.1 vs 0.10).
@@ -208,6 +296,24 @@ class ModelConfig:
     # coefficient (the paper's prose, Sastry et al. 1994); false: the paper's
     # equations, whose output layer is memoryless (see README, readings).
     output_memory: bool = False
+
+
+    def check(self) -> None:
+        """model.*: kind, layer sizes, memory delay, initial range, activation."""
+        from .nn.model import ACTIVATIONS, MODEL_KINDS  # the choices the model implements
+
+        choice(self.kind, "model.kind", MODEL_KINDS)
+        need(len(self.hidden) >= 1, "model.hidden", "needs at least one hidden layer (NBCC >= 1)")
+        for i, h in enumerate(self.hidden):
+            need(h > 0, f"model.hidden[{i}]", f"must be a positive count, got {h}")
+        need(self.memory_delay in (0, 1), "model.memory_delay", f"must be 0 or 1, got {self.memory_delay}")
+        if self.init_range is None:
+            need(self.kind == "mlp", "model.init_range", "null (fan-in scaled) is for model.kind mlp; the mnn takes a positive range")
+        else:
+            need(self.init_range > 0, "model.init_range", f"must be positive or null, got {self.init_range}")
+        choice(self.activation, "model.activation", ACTIVATIONS)
+        need(self.activation == "sigmoid" or self.kind == "mlp", "model.activation",
+             f"{self.activation!r} is for model.kind mlp; the mnn's neurons are the paper's sigmoid")
 
 
 @dataclass
@@ -279,149 +385,40 @@ class TrainConfig:
     checkpoint_every: int = 50
 
 
-@dataclass
-class LineConfig:
-    # E2 / Fig. 5: the line x2 = -x1 + 2, z = 0.
-    start: list = field(default_factory=lambda: [0.0, 2.0])
-    end: list = field(default_factory=lambda: [2.0, 0.0])
-    # Points at which the network is queried along the line (one memory step
-    # each). null = at the training step data.step (a memory network depends
-    # on its input history, so it is queried as it was trained); the paper's
-    # Fig. 5 has 60 (every 0.047 m), which configs/paper.yaml keeps.
-    samples: Optional[int] = None
+    def check(self) -> None:
+        """train.*: optimizer and its settings, schedule, minibatches, loss, device."""
+        from .nn.model import DTYPES, LOSSES  # the choices the model implements
 
-
-@dataclass
-class CaseConfig:
-    name: str = "X1"
-    start: list = field(default_factory=lambda: [0.71, 0.71])
-    end: list = field(default_factory=lambda: [0.9, 0.9])
-
-
-def _default_cases() -> list:
-    # E3 / Figs. 6-8 (paper.md section 4) for the arm l = (2, 0.5, 0.5).
-    return [
-        CaseConfig("X1", [0.71, 0.71], [0.9, 0.9]),
-        CaseConfig("X2", [2.0, 2.0], [2.12, 2.12]),
-        CaseConfig("X3", [2.0, 2.0], [2.14, 2.14]),
-    ]
-
-
-@dataclass
-class ControlConfig:
-    # "ideal": decoupled unit-inertia joints, q_ddot = tau, semi-implicit Euler
-    # with step dt (the paper gives no dynamics, gains or step; this isolates
-    # the control laws). "mujoco": the arm in MuJoCo, uniform-rod links of
-    # arm.masses, same step (mnn_torch/paper/control/sim_mujoco.py).
-    plant: str = "ideal"
-    # Gravity along -x2 (the arm in a vertical plane, x2 up); null = the
-    # plant's own: off for ideal (it has no gravity), on for mujoco.
-    gravity: Optional[bool] = None
-    # How a law's output u reaches the motors: "none" (tau = u), "gravity"
-    # (tau = u + g(q)) or "computed_torque" (tau = M(q) u + c + g, which turns
-    # the real arm into the ideal plant). Every mode is tau = u on the ideal plant.
-    compensation: str = "gravity"
-    # Joint-space gains (kp_joint, kd_joint, kv) on a plant with inertia:
-    # "inertia" scales them per joint by M_jj at the start posture (the
-    # standard independent-joint tuning: each joint then responds like the
-    # unit-inertia joint the gains were tuned for; with "none", joint 1 of the
-    # singular arm in MuJoCo, M_11 = 8.3 kg m^2, lags: the neural max
-    # deviation on X2 was 2.5x its ideal figure, 1.0x with "inertia").
-    # computed_torque multiplies by the full M(q) and ignores it; on the ideal
-    # plant M = I, so both give the same run.
-    gain_scaling: str = "inertia"
-    # MuJoCo plant: reflected rotor inertia of each joint's drive (kg m^2),
-    # added to the diagonal of M(q). 1 = the ideal plant's unit inertia, so the
-    # MuJoCo arm is today's plant plus the links' inertia, coupling and
-    # gravity. With 0 (bare links) every law, tuned for unit inertia, is
-    # unstable at dt = 1 ms: the last link's inertia about its joint is
-    # 0.04 kg m^2, and kd dt / I > 1.
-    armature: float = 1.0
-    dt: float = 0.001
-    # Time to traverse a case's path (s); the desired point moves linearly.
-    duration: float = 2.0
-    # Extra time holding the end point, to see settling or drift (s).
-    hold: float = 0.5
-    # Eq. (11): tau = Kv (J^-1 Kp (X_d - X) - q_dot); scalar diagonal gains.
-    kp: float = 20.0
-    kv: float = 40.0
-    # Joint PD of the neural controller: tau = kp_joint (q_d - q) - kd_joint q_dot.
-    kp_joint: float = 400.0
-    kd_joint: float = 40.0
-    dls_damping: float = 0.05
-    controllers: list = field(default_factory=lambda: ["rmrc", "neural", "dls", "pinv"])
-    # Joint speed (rad/s) above which a run counts as unstable (blow-up).
-    speed_limit: float = 50.0
-    cases: list = field(default_factory=_default_cases)
-    # Points of the desired path at which the neural controller queries the
-    # network (one memory step each, in path order); q_d is interpolated
-    # linearly in time between them. null = at the training step data.step
-    # along each case's path; configs/singular.yaml keeps 20 per path.
-    samples: Optional[int] = None
-    # Oscillation detector: a joint-velocity reversal counts only when qd
-    # swings from above +osc_amplitude to below -osc_amplitude (rad/s) or
-    # back, so sensor-level jitter around zero is ignored.
-    osc_amplitude: float = 0.05
-    # Reversal rate (full cycles per second of run, worst joint) above which a
-    # run is flagged unstable with reason "oscillation". Tracking one straight
-    # line needs at most a few reversals per joint (about 1 Hz over 2.5 s).
-    osc_max_hz: float = 2.0
-
-
-@dataclass
-class CircleConfig:
-    # Beyond the paper (issue 11 item 4): a URDF arm's tip follows a circle
-    # under the learned IK + joint PD, the exact IK + the same PD, and DLS rate
-    # control (mnn_torch/paper/control/circle.py). On by default for URDF arms
-    # (eval.circle: null turns it off); planar arms have E2/E3 instead and
-    # must leave it at its defaults.
-    # Centre (m, base frame); null = the tip at data.home, which is the centre
-    # of the default training box, so the circle stays within `radius` of it.
-    center: Optional[list] = None
-    # 0.1 m: inside the Panda presets' boxes (+-0.25 m, pose +-0.2 m) with
-    # room to spare, where the network is trained.
-    radius: float = 0.1
-    # Normal of the circle's plane; [0, 0, 1] = horizontal (URDF z up).
-    normal: list = field(default_factory=lambda: [0.0, 0.0, 1.0])
-    # Seconds per revolution (constant speed, 0.16 m/s for r = 0.1 m, well
-    # below the Panda's joint speed limits) and the number of revolutions.
-    period: float = 4.0
-    revolutions: float = 1.0
-    # Extra time holding the start point at the end, to see settling (s).
-    hold: float = 0.5
-    # The plant, as eval.control: "ideal" (n unit-inertia joints) or
-    # "mujoco" (the URDF in MuJoCo, its inertials, gravity along -z).
-    plant: str = "ideal"
-    gravity: Optional[bool] = None
-    compensation: str = "gravity"
-    gain_scaling: str = "inertia"
-    # Reflected rotor inertia per joint (kg m^2, MuJoCo): 0.1, the order of
-    # the Panda's drives (MuJoCo Menagerie's Panda model uses 0.1); the
-    # README gives the circle with 0 and 1 too.
-    armature: float = 0.1
-    dt: float = 0.001
-    # The E3 defaults: DLS kp, kv, the joint PD of neural/exact.
-    kp: float = 20.0
-    kv: float = 40.0
-    kp_joint: float = 400.0
-    kd_joint: float = 40.0
-    # lam of DLS (units of J: m per rad); small, the circle stays far from
-    # singular postures.
-    dls_damping: float = 0.01
-    controllers: list = field(default_factory=lambda: ["neural", "exact", "dls"])
-    # Network / exact-IK queries around the circle; null = spaced at the
-    # training step data.step along the arc (one memory step each).
-    samples: Optional[int] = None
-    speed_limit: float = 50.0
-    osc_amplitude: float = 0.05
-    osc_max_hz: float = 2.0
-
-
-@dataclass
-class EvalConfig:
-    line: Optional[LineConfig] = field(default_factory=LineConfig)
-    control: Optional[ControlConfig] = None
-    circle: Optional[CircleConfig] = field(default_factory=CircleConfig)
+        choice(self.optimizer, "train.optimizer", ("goldstein", "lbfgs", "adam"))
+        choice(self.direction, "train.direction", DIRECTIONS)
+        choice(self.gradient, "train.gradient", ("autograd", "adjoint"))
+        choice(self.dtype, "train.dtype", tuple(DTYPES))
+        for key in ("max_iter", "patience", "max_evals", "history_size", "epochs_per_iteration", "checkpoint_every"):
+            need(getattr(self, key) > 0, f"train.{key}", f"must be a positive count, got {getattr(self, key)}")
+        if self.target_sse is not None:
+            need(self.target_sse >= 0, "train.target_sse", f"must be >= 0, got {self.target_sse}")
+        if self.time_limit_s is not None:
+            need(self.time_limit_s > 0, "train.time_limit_s", f"must be positive, got {self.time_limit_s}")
+        need(0 < self.xi1 < self.xi2 < 1, "train.xi1", f"must satisfy 0 < xi1 < xi2 < 1, got xi1={self.xi1}, xi2={self.xi2}")
+        need(0 <= self.eta_min < self.eta_max, "train.eta_max",
+             f"must satisfy 0 <= eta_min < eta_max, got eta_min={self.eta_min}, eta_max={self.eta_max}")
+        need(self.eta_min < self.eta_init <= self.eta_max, "train.eta_init", f"must be in (eta_min, eta_max], got {self.eta_init}")
+        for key in ("lr", "lr_end"):
+            need(getattr(self, key) > 0, f"train.{key}", f"must be positive, got {getattr(self, key)}")
+        choice(self.lr_schedule, "train.lr_schedule", ("constant", "cosine"))
+        if self.lr_schedule == "cosine":
+            need(self.lr_end <= self.lr, "train.lr_end", f"must be <= train.lr ({self.lr}) for the cosine schedule, got {self.lr_end}")
+        if self.batch_points is not None:
+            need(self.batch_points > 0, "train.batch_points", f"must be a positive count or null (full batch), got {self.batch_points}")
+            need(self.optimizer == "adam", "train.batch_points",
+                 f"minibatches are for train.optimizer adam; {self.optimizer} takes the full batch (null)")
+        if self.epochs_per_iteration > 1:
+            need(self.batch_points is not None, "train.epochs_per_iteration",
+                 "more than one epoch per iteration needs minibatches (train.batch_points)")
+        choice(self.loss, "train.loss", LOSSES)
+        need(self.task_length > 0, "train.task_length", f"must be positive (metres), got {self.task_length}")
+        need(self.task_null_weight > 0, "train.task_null_weight", f"must be positive, got {self.task_null_weight}")
+        need(self.device == "cpu" or self.device.startswith("cuda"), "train.device", f"must be cpu or cuda[:N], got {self.device!r}")
 
 
 @dataclass
@@ -431,32 +428,13 @@ class Config:
     data: DataConfig = field(default_factory=DataConfig)
     model: ModelConfig = field(default_factory=ModelConfig)
     train: TrainConfig = field(default_factory=TrainConfig)
-    eval: EvalConfig = field(default_factory=EvalConfig)
+    # The paper lab's section (eval.line, eval.control, eval.circle): kept as
+    # the mapping it was given; the library does not interpret it.
+    # mnn_torch.paper.config.eval_config builds and validates it.
+    eval: dict = field(default_factory=dict)
 
 
 # ---------------------------------------------------------------- conversion
-_LIST_ELEM = {
-    ("ArmConfig", "lengths"): float,
-    ("ArmConfig", "weights"): float,
-    ("ArmConfig", "masses"): float,
-    ("ArmConfig", "primary_joints"): int,
-    ("RegionConfig", "center"): float,
-    ("RegionConfig", "half_size"): float,
-    ("DataConfig", "z_range"): float,
-    ("DataConfig", "home"): float,
-    ("ModelConfig", "hidden"): int,
-    ("LineConfig", "start"): float,
-    ("LineConfig", "end"): float,
-    ("CaseConfig", "start"): float,
-    ("CaseConfig", "end"): float,
-    ("ControlConfig", "controllers"): str,
-    ("ControlConfig", "cases"): "CaseConfig",
-    ("CircleConfig", "center"): float,
-    ("CircleConfig", "normal"): float,
-    ("CircleConfig", "controllers"): str,
-}
-
-
 def _unwrap_optional(tp):
     origin = typing.get_origin(tp)
     if origin is Union or (hasattr(types, "UnionType") and origin is getattr(types, "UnionType")):
@@ -499,7 +477,10 @@ def _convert_scalar(value: Any, tp, key: str):
     raise ConfigError(f"{key}: unsupported type {tp}")  # pragma: no cover
 
 
-def _build(cls, data: Any, prefix: str):
+def build_section(cls, data: Any, prefix: str):
+    """The dataclass ``cls`` from a mapping, each value converted to its
+    field's type (``list[float]``, a nested dataclass, ``Optional[...]``);
+    ConfigError naming ``prefix.key`` on an unknown key or a wrong type."""
     if data is None:
         data = {}
     if not isinstance(data, dict):
@@ -515,31 +496,37 @@ def _build(cls, data: Any, prefix: str):
         if f.name not in data:
             continue
         key = f"{prefix}.{f.name}" if prefix else f.name
-        kwargs[f.name] = _value(cls, f.name, hints[f.name], data[f.name], key)
+        kwargs[f.name] = _value(hints[f.name], data[f.name], key)
     return cls(**kwargs)
 
 
-def _value(cls, name: str, tp, value: Any, key: str):
+def _value(tp, value: Any, key: str):
     tp, optional = _unwrap_optional(tp)
     if value is None:
         if optional:
             return None
         raise ConfigError(f"{key}: a value is required (got null)")
     if dataclasses.is_dataclass(tp):
-        return _build(tp, value, key)
-    if tp is list:
+        return build_section(tp, value, key)
+    if tp is dict:  # a section kept as given (Config.eval)
+        if not isinstance(value, dict):
+            raise ConfigError(f"{key}: expected a mapping of keys, got {value!r}")
+        return copy.deepcopy(value)
+    if typing.get_origin(tp) is list:
         if not isinstance(value, (list, tuple)):
             raise ConfigError(f"{key}: expected a list, got {value!r}")
-        elem = _LIST_ELEM[(cls.__name__, name)]
-        if elem == "CaseConfig":
-            return [_build(CaseConfig, v, f"{key}[{i}]") for i, v in enumerate(value)]
+        (elem,) = typing.get_args(tp)
+        if dataclasses.is_dataclass(elem):
+            return [build_section(elem, v, f"{key}[{i}]") for i, v in enumerate(value)]
         return [_convert_scalar(v, elem, f"{key}[{i}]") for i, v in enumerate(value)]
     return _convert_scalar(value, tp, key)
 
 
 def config_from_dict(data: Any) -> Config:
-    """Build and validate a :class:`Config` from a plain mapping."""
-    cfg = _build(Config, data, "")
+    """Build and validate a :class:`Config` from a plain mapping (the ``eval``
+    section is kept as given: :func:`mnn_torch.paper.config.config_from_dict`
+    validates it too)."""
+    cfg = build_section(Config, data, "")
     arm = data.get("arm") if isinstance(data, dict) else None
     if cfg.arm.urdf is not None:
         if isinstance(arm, dict) and arm.get("lengths") is not None:
@@ -629,224 +616,36 @@ def apply_overrides(data: dict, overrides: list[str]) -> dict:
 
 
 # ---------------------------------------------------------------- validation
-def _need(cond: bool, key: str, msg: str) -> None:
+def need(cond: bool, key: str, msg: str) -> None:
+    """Raise ConfigError ``key: msg`` unless ``cond``."""
     if not cond:
         raise ConfigError(f"{key}: {msg}")
 
 
-def _choice(value: str, key: str, options: tuple) -> None:
-    _need(value in options, key, f"must be one of {', '.join(options)}, got {value!r}")
+def choice(value: str, key: str, options: tuple) -> None:
+    """Raise ConfigError naming ``key`` unless ``value`` is one of ``options``."""
+    need(value in options, key, f"must be one of {', '.join(options)}, got {value!r}")
 
 
 def validate(cfg: Config) -> None:
     """Check ranges and cross-field rules; raise ConfigError naming the key.
 
-    Each choice list is stated once: the library's own (q0 modes: solve.newton,
-    model kinds: nn.model) come from the module that implements the choice;
-    those of the paper's control lab and the optimizer directions are this
-    module's constants above, which those modules import (so validating a
-    config imports neither the lab nor the trainer).
-    """
-    from .nn.model import ACTIVATIONS, DTYPES, LOSSES, MODEL_KINDS
-    from .solve.newton import Q0_MODES
-
-    a = cfg.arm
-    d = cfg.data
-    r = d.region
-    if a.urdf is None:
-        _need(a.lengths is not None, "arm.lengths", "a value is required (got null): give arm.lengths (planar) or arm.urdf (spatial)")
-        for key in ("tip_link", "base_link", "task", "primary_joints"):
-            _need(getattr(a, key) is None, f"arm.{key}", "is for URDF arms (arm.urdf); a planar arm has only lengths and weights")
-        _need(len(a.lengths) >= 3, "arm.lengths", f"a redundant planar arm needs at least 3 links, got {len(a.lengths)}")
-        for i, v in enumerate(a.lengths):
-            _need(v > 0, f"arm.lengths[{i}]", f"must be positive, got {v}")
-        n = len(a.lengths)
-        if a.masses is not None:
-            _need(len(a.masses) == n, "arm.masses", f"needs one mass per link ({n}), got {len(a.masses)}")
-            for i, v in enumerate(a.masses):
-                _need(v > 0, f"arm.masses[{i}]", f"must be positive (kg), got {v}")
-    else:
-        _need(a.masses is None, "arm.masses", "is for planar arms; a URDF arm's masses come from its <inertial> elements")
-        n = _validate_urdf_arm(cfg)
-        if d.home is not None and len(d.home) == n:
-            lo, hi = _urdf_limits(cfg)
-            for i, v in enumerate(d.home):
-                _need(lo[i] <= v <= hi[i], f"data.home[{i}]", f"{v} is outside the joint limits [{lo[i]:g}, {hi[i]:g}]")
-    if a.weights is not None:
-        what = "link" if a.urdf is None else "movable joint"
-        _need(len(a.weights) == n, "arm.weights", f"needs one weight per {what} ({n}), got {len(a.weights)}")
-        for i, v in enumerate(a.weights):
-            _need(v > 0, f"arm.weights[{i}]", f"must be positive, got {v}")
-
-    _choice(r.kind, "data.region.kind", ("sector", "box"))
-    if a.urdf is None:
-        _need(r.kind == "sector", "data.region.kind", "a planar arm's region is a sector of its workspace annulus")
-        for key in ("center", "half_size", "max_angle_deg"):
-            _need(getattr(r, key) is None, f"data.region.{key}", "is for box regions of URDF arms")
-        _need(d.angle_step_deg is None, "data.angle_step_deg", "is for pose tasks of URDF arms")
-        r_lo, total = _arm(a).reach()
-        _need(r.margin >= 0, "data.region.margin", f"must be >= 0, got {r.margin}")
-        rmin, rmax = region_radii(cfg)
-        if r.r_min is not None:
-            _need(r.r_min >= r_lo, "data.region.r_min", f"must be >= the arm's inner reach {r_lo:g}, got {r.r_min}")
-        if r.r_max is not None:
-            _need(r.r_max <= total, "data.region.r_max", f"must be <= the arm's reach {total:g}, got {r.r_max}")
-        _need(rmax > rmin, "data.region", f"empty region: r_min={rmin:g} >= r_max={rmax:g}")
-        _need(r.angle_max_deg > r.angle_min_deg, "data.region", f"empty region: angle_min_deg={r.angle_min_deg:g} >= angle_max_deg={r.angle_max_deg:g}")
-        _need(r.angle_max_deg - r.angle_min_deg <= 360, "data.region.angle_max_deg", "angle span must be <= 360 degrees")
-    else:
-        _need(r.kind == "box", "data.region.kind", "a URDF arm's region must be a box (data.region.kind: box)")
-        _need(r.half_size is not None, "data.region.half_size", "a box needs half_size [hx, hy, hz] (metres)")
-        _need(len(r.half_size) == 3, "data.region.half_size", f"must be [hx, hy, hz], got {r.half_size}")
-        for i, v in enumerate(r.half_size):
-            _need(v >= 0, f"data.region.half_size[{i}]", f"must be >= 0, got {v}")
-        _need(max(r.half_size) > 0, "data.region.half_size", "empty box: every half size is 0")
-        if r.center is not None:
-            _need(len(r.center) == 3, "data.region.center", f"must be [x, y, z] or null, got {r.center}")
-        if (a.task or "position") == "pose":
-            _need(r.max_angle_deg is not None, "data.region.max_angle_deg", "a pose task needs the orientation range (degrees)")
-            _need(0 <= r.max_angle_deg <= 180, "data.region.max_angle_deg", f"must be in [0, 180], got {r.max_angle_deg}")
-            if d.angle_step_deg is not None:
-                _need(d.angle_step_deg >= 0, "data.angle_step_deg", f"must be >= 0, got {d.angle_step_deg}")
-        else:
-            _need(r.max_angle_deg is None, "data.region.max_angle_deg", "is for pose tasks (arm.task: pose)")
-            _need(d.angle_step_deg is None, "data.angle_step_deg", "is for pose tasks (arm.task: pose)")
-        _need(d.paths == "random", "data.paths", f"box regions use smooth random paths: set data.paths: random, got {d.paths!r}")
-    _need(d.train_points > 0, "data.train_points", f"must be a positive count, got {d.train_points}")
-    _need(d.test_points > 0, "data.test_points", f"must be a positive count, got {d.test_points}")
-    _need(d.sequence_length > 0, "data.sequence_length", f"must be a positive count, got {d.sequence_length}")
-    _need(d.sequence_length <= max(d.train_points, d.test_points), "data.sequence_length",
-          f"must be <= the number of points ({max(d.train_points, d.test_points)}), got {d.sequence_length}")
-    _need(d.train_points + d.test_points <= 10_000_000, "data.train_points", "train_points + test_points must be <= 10 million")
-    _choice(d.paths, "data.paths", ("raster", "random", "mixed"))
-    _choice(d.test_region, "data.test_region", ("inside", "outside"))
-    if d.test_region == "outside":
-        _need(r.angle_max_deg - r.angle_min_deg <= 340, "data.test_region",
-              "outside needs an angle span <= 340 degrees (the band adds 10 degrees on each side)")
-    _need(d.step > 0, "data.step", f"must be positive, got {d.step}")
-    _need(d.turn_deg >= 0, "data.turn_deg", f"must be >= 0, got {d.turn_deg}")
-    _need(len(d.z_range) == 2 and d.z_range[0] <= d.z_range[1], "data.z_range", f"must be [low, high] with low <= high, got {d.z_range}")
-    _need(d.z_range[0] <= 0 <= d.z_range[1], "data.z_range", f"must include z = 0, got {d.z_range}")
-    _need(0 <= d.z_zero_fraction <= 1, "data.z_zero_fraction", f"must be in [0, 1], got {d.z_zero_fraction}")
-    _choice(d.q0_mode, "data.q0_mode", Q0_MODES)
-    if d.home is not None:
-        _need(len(d.home) == n, "data.home", f"needs one angle per joint ({n}), got {len(d.home)}")
-    _need(d.tol > 0, "data.tol", f"must be positive, got {d.tol}")
-    _need(d.max_iter > 0, "data.max_iter", f"must be a positive count, got {d.max_iter}")
-    _need(d.max_joint_step > 0, "data.max_joint_step", f"must be positive, got {d.max_joint_step}")
-
-    m = cfg.model
-    _choice(m.kind, "model.kind", MODEL_KINDS)
-    _need(len(m.hidden) >= 1, "model.hidden", "needs at least one hidden layer (NBCC >= 1)")
-    for i, h in enumerate(m.hidden):
-        _need(h > 0, f"model.hidden[{i}]", f"must be a positive count, got {h}")
-    _need(m.memory_delay in (0, 1), "model.memory_delay", f"must be 0 or 1, got {m.memory_delay}")
-    if m.init_range is None:
-        _need(m.kind == "mlp", "model.init_range", "null (fan-in scaled) is for model.kind mlp; the mnn takes a positive range")
-    else:
-        _need(m.init_range > 0, "model.init_range", f"must be positive or null, got {m.init_range}")
-    _choice(m.activation, "model.activation", ACTIVATIONS)
-    _need(m.activation == "sigmoid" or m.kind == "mlp", "model.activation",
-          f"{m.activation!r} is for model.kind mlp; the mnn's neurons are the paper's sigmoid")
-
-    t = cfg.train
-    _choice(t.optimizer, "train.optimizer", ("goldstein", "lbfgs", "adam"))
-    _choice(t.direction, "train.direction", DIRECTIONS)
-    _choice(t.gradient, "train.gradient", ("autograd", "adjoint"))
-    _choice(t.dtype, "train.dtype", tuple(DTYPES))
-    _need(t.max_iter > 0, "train.max_iter", f"must be a positive count, got {t.max_iter}")
-    _need(t.patience > 0, "train.patience", f"must be a positive count, got {t.patience}")
-    if t.target_sse is not None:
-        _need(t.target_sse >= 0, "train.target_sse", f"must be >= 0, got {t.target_sse}")
-    if t.time_limit_s is not None:
-        _need(t.time_limit_s > 0, "train.time_limit_s", f"must be positive, got {t.time_limit_s}")
-    _need(0 < t.xi1 < t.xi2 < 1, "train.xi1", f"must satisfy 0 < xi1 < xi2 < 1, got xi1={t.xi1}, xi2={t.xi2}")
-    _need(0 <= t.eta_min < t.eta_max, "train.eta_max", f"must satisfy 0 <= eta_min < eta_max, got eta_min={t.eta_min}, eta_max={t.eta_max}")
-    _need(t.eta_min < t.eta_init <= t.eta_max, "train.eta_init", f"must be in (eta_min, eta_max], got {t.eta_init}")
-    _need(t.max_evals > 0, "train.max_evals", f"must be a positive count, got {t.max_evals}")
-    _need(t.history_size > 0, "train.history_size", f"must be a positive count, got {t.history_size}")
-    _need(t.lr > 0, "train.lr", f"must be positive, got {t.lr}")
-    _choice(t.lr_schedule, "train.lr_schedule", ("constant", "cosine"))
-    _need(t.lr_end > 0, "train.lr_end", f"must be positive, got {t.lr_end}")
-    if t.lr_schedule == "cosine":
-        _need(t.lr_end <= t.lr, "train.lr_end", f"must be <= train.lr ({t.lr}) for the cosine schedule, got {t.lr_end}")
-    if t.batch_points is not None:
-        _need(t.batch_points > 0, "train.batch_points", f"must be a positive count or null (full batch), got {t.batch_points}")
-        _need(t.optimizer == "adam", "train.batch_points",
-              f"minibatches are for train.optimizer adam; {t.optimizer} takes the full batch (null)")
-    _need(t.epochs_per_iteration > 0, "train.epochs_per_iteration", f"must be a positive count, got {t.epochs_per_iteration}")
-    if t.epochs_per_iteration > 1:
-        _need(t.batch_points is not None, "train.epochs_per_iteration",
-              "more than one epoch per iteration needs minibatches (train.batch_points)")
-    _choice(t.loss, "train.loss", LOSSES)
-    _need(t.task_length > 0, "train.task_length", f"must be positive (metres), got {t.task_length}")
-    _need(t.task_null_weight > 0, "train.task_null_weight", f"must be positive, got {t.task_null_weight}")
-    if t.gradient == "adjoint":
-        _need(t.loss == "joint", "train.loss", "the adjoint gradient is the joint SSE's; the task loss takes train.gradient autograd")
-        _need(m.activation in ("sigmoid", "tanh"), "train.gradient",
-              f"adjoint supports the sigmoid and tanh activations, not {m.activation!r} (use autograd)")
-    _need(t.checkpoint_every > 0, "train.checkpoint_every", f"must be a positive count, got {t.checkpoint_every}")
-    _need(t.device == "cpu" or t.device.startswith("cuda"), "train.device", f"must be cpu or cuda[:N], got {t.device!r}")
-
-    e = cfg.eval
-    if e.line is not None:
-        _need(len(e.line.start) == 2, "eval.line.start", f"must be [x1, x2], got {e.line.start}")
-        _need(len(e.line.end) == 2, "eval.line.end", f"must be [x1, x2], got {e.line.end}")
-        if e.line.samples is not None:
-            _need(e.line.samples >= 2, "eval.line.samples", f"must be >= 2 or null (the training step), got {e.line.samples}")
-    c = e.control
-    if c is not None:
-        _choice(c.plant, "eval.control.plant", PLANTS)
-        _need(not (c.plant == "ideal" and c.gravity), "eval.control.gravity",
-              "the ideal plant has no gravity: use plant: mujoco, or gravity: false / null")
-        _choice(c.compensation, "eval.control.compensation", COMPENSATIONS)
-        _choice(c.gain_scaling, "eval.control.gain_scaling", GAIN_SCALINGS)
-        _need(c.armature >= 0, "eval.control.armature", f"must be >= 0 (kg m^2), got {c.armature}")
-        for key in ("dt", "duration", "kp", "kv", "kp_joint", "kd_joint", "speed_limit"):
-            _need(getattr(c, key) > 0, f"eval.control.{key}", f"must be positive, got {getattr(c, key)}")
-        _need(c.hold >= 0, "eval.control.hold", f"must be >= 0, got {c.hold}")
-        _need(c.dls_damping > 0, "eval.control.dls_damping", f"must be positive, got {c.dls_damping}")
-        _need(c.duration / c.dt <= 1e6, "eval.control.dt", "too many steps (duration / dt > 1e6)")
-        for i, ctl in enumerate(c.controllers):
-            _choice(ctl, f"eval.control.controllers[{i}]", CONTROLLERS)
-        _need(len(c.cases) >= 1, "eval.control.cases", "needs at least one case")
-        for i, case in enumerate(c.cases):
-            _need(len(case.start) == 2 and len(case.end) == 2, f"eval.control.cases[{i}]", "start and end must be [x1, x2]")
-        if c.samples is not None:
-            _need(c.samples >= 2, "eval.control.samples", f"must be >= 2 or null (the training step), got {c.samples}")
-        _need(c.osc_amplitude > 0, "eval.control.osc_amplitude", f"must be positive, got {c.osc_amplitude}")
-        _need(c.osc_max_hz > 0, "eval.control.osc_max_hz", f"must be positive, got {c.osc_max_hz}")
-    _validate_circle(cfg)
-
-
-def _validate_circle(cfg: Config) -> None:
-    """eval.circle: URDF arms only (a planar arm keeps the defaults); ranges and choices."""
-    c = cfg.eval.circle
-    if c is None:
-        return
-    if cfg.arm.urdf is None:
-        _need(c == CircleConfig(), "eval.circle", "is for URDF arms (the planar arm has E2/E3: eval.line, eval.control); leave it out or null")
-        return
-    if c.center is not None:
-        _need(len(c.center) == 3, "eval.circle.center", f"must be [x, y, z] or null (the tip at data.home), got {c.center}")
-    _need(len(c.normal) == 3, "eval.circle.normal", f"must be [nx, ny, nz], got {c.normal}")
-    _need(math.sqrt(sum(v * v for v in c.normal)) > 1e-9, "eval.circle.normal", f"must be a non-zero vector, got {c.normal}")
-    for key in ("radius", "period", "revolutions", "dt", "kp", "kv", "kp_joint", "kd_joint", "dls_damping", "speed_limit",
-                "osc_amplitude", "osc_max_hz"):
-        _need(getattr(c, key) > 0, f"eval.circle.{key}", f"must be positive, got {getattr(c, key)}")
-    _need(c.hold >= 0, "eval.circle.hold", f"must be >= 0, got {c.hold}")
-    _need(c.armature >= 0, "eval.circle.armature", f"must be >= 0 (kg m^2), got {c.armature}")
-    _need((c.period * c.revolutions + c.hold) / c.dt <= 1e6, "eval.circle.dt", "too many steps ((period x revolutions + hold) / dt > 1e6)")
-    _choice(c.plant, "eval.circle.plant", PLANTS)
-    _need(not (c.plant == "ideal" and c.gravity), "eval.circle.gravity",
-          "the ideal plant has no gravity: use plant: mujoco, or gravity: false / null")
-    _choice(c.compensation, "eval.circle.compensation", COMPENSATIONS)
-    _choice(c.gain_scaling, "eval.circle.gain_scaling", GAIN_SCALINGS)
-    _need(len(c.controllers) >= 1, "eval.circle.controllers", "needs at least one controller")
-    for i, ctl in enumerate(c.controllers):
-        _choice(ctl, f"eval.circle.controllers[{i}]", CIRCLE_CONTROLLERS)
-    if c.samples is not None:
-        _need(c.samples >= 2, "eval.circle.samples", f"must be >= 2 or null (the training step), got {c.samples}")
+    Each section checks its own keys (``ArmConfig.check`` ... ``TrainConfig.check``,
+    in this order); the rules between sections are here. The ``eval`` section
+    is the paper lab's (:func:`mnn_torch.paper.config.eval_config`)."""
+    n = cfg.arm.check()
+    cfg.data.check(cfg.arm, n)
+    if cfg.arm.urdf is not None and cfg.data.home is not None and len(cfg.data.home) == n:
+        lo, hi = _urdf_limits(cfg)
+        for i, v in enumerate(cfg.data.home):
+            need(lo[i] <= v <= hi[i], f"data.home[{i}]", f"{v} is outside the joint limits [{lo[i]:g}, {hi[i]:g}]")
+    cfg.model.check()
+    cfg.train.check()
+    if cfg.train.gradient == "adjoint":
+        need(cfg.train.loss == "joint", "train.loss", "the adjoint gradient is the joint SSE's; the task loss takes train.gradient autograd")
+        need(cfg.model.activation in ("sigmoid", "tanh"), "train.gradient",
+             f"adjoint supports the sigmoid and tanh activations, not {cfg.model.activation!r} (use autograd)")
+    need(isinstance(cfg.eval, dict), "eval", f"expected a mapping of keys, got {cfg.eval!r}")
 
 
 def _arm(a: ArmConfig):
@@ -855,15 +654,14 @@ def _arm(a: ArmConfig):
     return PlanarArm(a.lengths, a.weights)
 
 
-def _validate_urdf_arm(cfg: Config) -> int:
+def _check_urdf_arm(a: ArmConfig) -> int:
     """Checks of a URDF arm's keys; builds the chain once (errors name arm.urdf). Returns n."""
-    a = cfg.arm
-    _need(a.urdf != "", "arm.urdf", "must be a file path, got ''")
-    _need(a.tip_link is not None and a.tip_link != "", "arm.tip_link", "a URDF arm needs the end-effector link name")
+    need(a.urdf != "", "arm.urdf", "must be a file path, got ''")
+    need(a.tip_link is not None and a.tip_link != "", "arm.tip_link", "a URDF arm needs the end-effector link name")
     if a.task is not None:
-        _choice(a.task, "arm.task", ("position", "pose"))
+        choice(a.task, "arm.task", ("position", "pose"))
     path = Path(resolve_urdf(a.urdf))
-    _need(path.is_file(), "arm.urdf", f"file not found: {path}")
+    need(path.is_file(), "arm.urdf", f"file not found: {path}")
     from .kinematics.arms import make_arm
 
     # weights and primary_joints are checked on their own keys: build the bare chain first.
@@ -893,11 +691,7 @@ def _urdf_limits(cfg: Config) -> tuple[list, list]:
 
 def region_radii(cfg: Config) -> tuple[float, float]:
     """The region's (r_min, r_max) after applying the defaults."""
-    r_lo, total = _arm(cfg.arm).reach()
-    r = cfg.data.region
-    rmin = r.r_min if r.r_min is not None else r_lo + r.margin
-    rmax = r.r_max if r.r_max is not None else total - r.margin
-    return rmin, rmax
+    return cfg.data.region.radii(cfg.arm)
 
 
 def content_hash(obj: Any) -> str:

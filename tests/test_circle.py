@@ -16,7 +16,8 @@ import numpy as np
 import pytest
 import torch
 
-from mnn_torch.config import ConfigError, config_from_dict, load_config
+from mnn_torch.config import ConfigError
+from mnn_torch.paper.config import config_from_dict, eval_config, load_config
 from mnn_torch.paper.control.circle import (
     CirclePath,
     ExactPathIK,
@@ -169,7 +170,7 @@ def test_circle_keys_are_validated_with_the_key_named():
             config_from_dict({**base, "eval": {"line": None, "circle": bad}})
     with pytest.raises(ConfigError, match="eval.circle: is for URDF arms"):
         config_from_dict({"eval": {"circle": {"radius": 0.2}}})
-    assert config_from_dict({**base, "eval": {"line": None, "circle": None}}).eval.circle is None
+    assert eval_config(config_from_dict({**base, "eval": {"line": None, "circle": None}})).circle is None
 
 
 # ---------------------------------------------------------------- CLI

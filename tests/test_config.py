@@ -1,5 +1,6 @@
-"""Tests for mnn_torch.config: YAML -> typed dataclasses -> one validation, and
-every error a ConfigError that names the offending key."""
+"""Tests for mnn_torch.config and the lab's eval section (mnn_torch.paper.config):
+YAML -> typed dataclasses -> one validation, and every error a ConfigError that
+names the offending key."""
 
 import dataclasses
 import hashlib
@@ -15,7 +16,9 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from mnn_torch import config as C
-from mnn_torch.config import ConfigError, apply_overrides, config_from_dict, config_to_dict, content_hash, load_config
+from mnn_torch.config import ConfigError, apply_overrides, config_to_dict, content_hash
+from mnn_torch.paper import config as P
+from mnn_torch.paper.config import config_from_dict, eval_config, load_config
 
 
 def _raises_naming(key, data):
@@ -40,7 +43,7 @@ def test_defaults_validate_and_are_the_paper_setup():
     assert cfg.model.hidden == [15]
     # E2 line x2 = -x1 + 2; null samples = queried at the training step (issue 14):
     # 2 sqrt(2) m at <= 0.1 m spacing is 29 intervals, 30 points
-    assert (cfg.eval.line.start, cfg.eval.line.end, cfg.eval.line.samples) == ([0.0, 2.0], [2.0, 0.0], None)
+    assert (eval_config(cfg).line.start, eval_config(cfg).line.end, eval_config(cfg).line.samples) == ([0.0, 2.0], [2.0, 0.0], None)
     from mnn_torch.paper.evaluate import line_samples
 
     assert line_samples(cfg) == 30 and 2 * 2**0.5 / 29 <= cfg.data.step < 2 * 2**0.5 / 28
@@ -50,7 +53,7 @@ def test_defaults_validate_and_are_the_paper_setup():
 def test_round_trip_through_dict_is_identity():
     cfg = config_from_dict({"eval": {"control": {}}, "arm": {"weights": [1, 2, 3]}})
     assert config_from_dict(config_to_dict(cfg)) == cfg
-    assert [c.name for c in cfg.eval.control.cases] == ["X1", "X2", "X3"]
+    assert [c.name for c in eval_config(cfg).control.cases] == ["X1", "X2", "X3"]
 
 
 def test_load_config_reads_yaml_file(tmp_path):
@@ -69,8 +72,8 @@ def test_load_config_reads_yaml_file(tmp_path):
     assert cfg.data.train_points == 100 and cfg.data.test_points == 500
     assert cfg.data.region.angle_max_deg == 45.0
     assert cfg.train.optimizer == "adam" and cfg.train.lr == 0.001
-    assert cfg.eval.control.dt == 0.002
-    assert cfg.eval.control.cases == [C.CaseConfig("A", [1.5, 1.5], [1.6, 1.6])]
+    assert eval_config(cfg).control.dt == 0.002
+    assert eval_config(cfg).control.cases == [P.CaseConfig("A", [1.5, 1.5], [1.6, 1.6])]
 
 
 def test_load_config_applies_overrides_before_validation(tmp_path):
@@ -158,7 +161,16 @@ def test_yaml_exponent_without_dot_is_read_as_number(tmp_path):
 
 def test_optional_values_accept_null():
     cfg = config_from_dict({"arm": {"weights": None}, "data": {"home": None}, "eval": {"line": None, "control": None}})
-    assert cfg.arm.weights is None and cfg.eval.line is None
+    assert cfg.arm.weights is None and eval_config(cfg).line is None
+
+
+def test_the_library_keeps_eval_as_given_and_the_lab_checks_it():
+    data = {"eval": {"control": {"kp": -1}}}
+    assert C.config_from_dict(data).eval == {"control": {"kp": -1}}  # not interpreted by the library
+    _raises_naming("eval.control.kp", data)
+    with pytest.raises(ConfigError, match=r"^eval\.circle\.kp:"):
+        eval_config({"circle": {"kp": 0}})  # the shared plant / gains keys, named per section
+    assert isinstance(eval_config(C.Config()).circle, P.PlantGains)
 
 
 # ---------------------------------------------------------------- value ranges
@@ -227,7 +239,7 @@ def test_apply_overrides_sets_existing_and_new_nested_paths_without_mutating_inp
                    "arm": {"lengths": [1, 1, 1]}, "name": "x"}
     assert base == {"train": {"max_iter": 100, "lr": 0.1}}
     cfg = config_from_dict(out)
-    assert cfg.train.max_iter == 5 and cfg.eval.control.dt == 0.01 and cfg.arm.lengths == [1.0, 1.0, 1.0]
+    assert cfg.train.max_iter == 5 and eval_config(cfg).control.dt == 0.01 and cfg.arm.lengths == [1.0, 1.0, 1.0]
 
 
 def test_later_override_wins_and_value_is_parsed_as_yaml():
@@ -333,7 +345,7 @@ def test_huge_integer_for_float_key_raises_config_error():
 def _all_keys():
     keys = set()
     for cls in (C.Config, C.ArmConfig, C.RegionConfig, C.DataConfig, C.ModelConfig, C.TrainConfig,
-                C.LineConfig, C.CaseConfig, C.ControlConfig, C.EvalConfig):
+                P.LineConfig, P.CaseConfig, P.ControlConfig, P.EvalConfig):
         keys |= {f.name for f in dataclasses.fields(cls)}
     return sorted(keys)
 
@@ -360,7 +372,7 @@ junk = st.recursive(
 
 def _defaults_dict():
     d = config_to_dict(C.Config())
-    d["eval"]["control"] = dataclasses.asdict(C.ControlConfig())
+    d["eval"] = dataclasses.asdict(P.EvalConfig(control=P.ControlConfig()))  # every lab key too
     return d
 
 
@@ -412,3 +424,4 @@ def test_config_from_dict_returns_config_or_raises_config_error(data):
         return
     assert isinstance(cfg, C.Config)
     C.validate(cfg)  # what was returned is valid
+    eval_config(cfg)

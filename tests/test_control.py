@@ -7,7 +7,8 @@ import numpy as np
 import pytest
 import torch
 
-from mnn_torch.config import CaseConfig, ConfigError, ControlConfig, config_from_dict
+from mnn_torch.config import ConfigError
+from mnn_torch.paper.config import CaseConfig, ControlConfig, config_from_dict, eval_config
 from mnn_torch.paper.control import (
     RMRC,
     LinePath,
@@ -279,4 +280,4 @@ def test_control_config_rejects_fewer_than_two_samples():
     with pytest.raises(ConfigError, match="eval.control.samples"):
         config_from_dict({"eval": {"control": {"samples": 1}}})
     cfg = config_from_dict({"eval": {"control": {"samples": 7}}})
-    assert cfg.eval.control.samples == 7
+    assert eval_config(cfg).control.samples == 7

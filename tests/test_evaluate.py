@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 import torch
 
-from mnn_torch.config import config_from_dict, load_config
+from mnn_torch.paper.config import config_from_dict, eval_config, load_config
 from mnn_torch.data.build import build_datasets
 from mnn_torch.data.regions import default_home
 from mnn_torch.paper.evaluate import evaluate_checkpoint, line_tracking, point_metrics
@@ -104,11 +104,11 @@ def test_line_tracking_with_an_exact_inverse_has_no_error_and_no_z(debug_sets):
     home = default_home(arm.n)
     res = line_tracking(ExactInverse(arm, home), cfg, home, "previous")
     m = res["metrics"]
-    assert m["samples"] == cfg.eval.line.samples == res["x_d"].shape[0]
+    assert m["samples"] == eval_config(cfg).line.samples == res["x_d"].shape[0]
     assert m["max_error_m"] < 1e-9 and m["rms_error_m"] < 1e-9 and m["final_error_m"] < 1e-9
     assert m["max_abs_z"] < 1e-9
-    np.testing.assert_allclose(res["x_d"][0], cfg.eval.line.start, atol=1e-15)
-    np.testing.assert_allclose(res["x_d"][-1], cfg.eval.line.end, atol=1e-15)
+    np.testing.assert_allclose(res["x_d"][0], eval_config(cfg).line.start, atol=1e-15)
+    np.testing.assert_allclose(res["x_d"][-1], eval_config(cfg).line.end, atol=1e-15)
 
 
 def test_line_tracking_error_is_the_fk_displacement_of_a_wrong_inverse(debug_sets):
@@ -179,7 +179,7 @@ def test_control_report_has_every_case_and_controller_with_their_metrics_and_plo
             assert isinstance(m["unstable"], bool)
     # RMRC's figures against an independent run: the plant, eq. (11) with a
     # finite-difference J_F and the deviation, all in plain numpy
-    arm, c = PlanarArm.from_config(cfg.arm), cfg.eval.control
+    arm, c = PlanarArm.from_config(cfg.arm), eval_config(cfg).control
     compared = []
     for case in c.cases:
         m = rep["tracking"][case.name]["rmrc"]
@@ -246,7 +246,7 @@ def test_q0_previous_end_to_end_targets_training_and_eval_use_the_previous_postu
     rep = evaluate_checkpoint(tmp_path / "run" / "last.ckpt", control=False)
     assert rep["q0_mode"] == "previous"
     model, _, _ = load_model(tmp_path / "run" / "last.ckpt")
-    line = cfg.eval.line
+    line = eval_config(cfg).line
     s = np.linspace(0.0, 1.0, line.samples)[:, None]
     x_d = (1 - s) * np.array(line.start) + s * np.array(line.end)
     u = np.concatenate([x_d, np.zeros((len(x_d), 1))], -1)
@@ -332,8 +332,8 @@ def test_e2_and_e3_are_queried_at_the_training_step_by_default_and_swept_over_st
     rep = evaluate_checkpoint(run_dir / "best.ckpt", control=False)
     model, info, cfg = load_model(run_dir / "best.ckpt")
     line = rep["tracking"]["line"]
-    assert line["neural"]["samples"] == cfg.eval.line.samples == 12  # debug.yaml sets it explicitly
-    length = math.dist(cfg.eval.line.start, cfg.eval.line.end)
+    assert line["neural"]["samples"] == eval_config(cfg).line.samples == 12  # debug.yaml sets it explicitly
+    length = math.dist(eval_config(cfg).line.start, eval_config(cfg).line.end)
     assert [s["step_factor"] for s in line["steps"]] == list(STEP_FACTORS)
     for s in line["steps"]:
         step = s["step_factor"] * cfg.data.step
@@ -343,11 +343,11 @@ def test_e2_and_e3_are_queried_at_the_training_step_by_default_and_swept_over_st
 
     tiny = {**SINGULAR_TINY, "eval": {"line": None, "control": {**SINGULAR_TINY["eval"]["control"], "controllers": ["neural"]}}}
     cfg = config_from_dict(tiny)
-    assert cfg.eval.control.samples is None
+    assert eval_config(cfg).control.samples is None
     tr, te, _ = build_datasets(cfg)
     train(cfg, tr, te, tmp_path / "run", make_plot=False)
     rep = evaluate_checkpoint(tmp_path / "run" / "best.ckpt")
-    for case in cfg.eval.control.cases:
+    for case in eval_config(cfg).control.cases:
         path = rep["tracking"][case.name]["path"]
         length = math.dist(case.start, case.end)
         assert path["neural_samples"] == max(2, math.ceil(length / cfg.data.step - 1e-9) + 1)

@@ -11,7 +11,8 @@ import numpy as np
 import pytest
 import torch
 
-from mnn_torch.config import CaseConfig, ConfigError, ControlConfig, config_from_dict
+from mnn_torch.config import ConfigError
+from mnn_torch.paper.config import CaseConfig, ControlConfig, config_from_dict, eval_config
 from mnn_torch.paper.control import (
     Compensated,
     IdealPlant,
@@ -229,7 +230,7 @@ def test_plant_keys_are_validated_with_the_key_named():
     with pytest.raises(ConfigError, match=r"arm.masses\[1\]"):
         config_from_dict({"arm": {"lengths": [2.0, 0.5, 0.5], "masses": [1.0, 0.0, 1.0]}})
     cfg = config_from_dict({"arm": {"lengths": [2.0, 0.5, 0.5], "masses": [1, 2, 3]}, "eval": {"control": {"plant": "mujoco", "gravity": False}}})
-    plant = make_plant(PlanarArm(cfg.arm.lengths), cfg.eval.control, cfg.arm.masses)
+    plant = make_plant(PlanarArm(cfg.arm.lengths), eval_config(cfg).control, cfg.arm.masses)
     assert list(plant.model.body_mass[1:]) == [1.0, 2.0, 3.0] and not plant.gravity_on
     assert isinstance(make_plant(PlanarArm(cfg.arm.lengths), ControlConfig()), IdealPlant)
 
@@ -357,8 +358,8 @@ def test_plant_overrides_need_an_e3_section_and_are_validated():
     cfg = config_from_dict({"eval": {"control": {}}})
     assert _with_control_overrides(cfg, None, None) is cfg
     over = _with_control_overrides(cfg, "mujoco", "none")
-    assert (over.eval.control.plant, over.eval.control.compensation) == ("mujoco", "none")
-    assert cfg.eval.control.plant == "ideal"  # the checkpoint's config is left alone
+    assert (eval_config(over).control.plant, eval_config(over).control.compensation) == ("mujoco", "none")
+    assert eval_config(cfg).control.plant == "ideal"  # the checkpoint's config is left alone
     with pytest.raises(ConfigError, match="eval.control.compensation"):
         _with_control_overrides(cfg, None, "feedforward")
 

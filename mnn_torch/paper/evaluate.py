@@ -42,7 +42,7 @@ import numpy as np
 import torch
 
 from ..checkpoint import CheckpointError, load_model
-from ..config import Config, ConfigError, config_from_dict, config_to_dict, validate
+from ..config import Config, ConfigError, config_from_dict, config_to_dict
 from ..data.store import Dataset, load_dataset
 from ..data.build import build_datasets
 from ..io import write_json
@@ -50,6 +50,7 @@ from ..kinematics.arms import make_arm, same_arm
 from ..kinematics.base import Kinematics
 from ..kinematics.planar import PlanarArm
 from ..nn.model import sse_loss
+from .config import eval_config
 
 __all__ = ["point_metrics", "line_tracking", "evaluate_checkpoint", "network_ik"]
 
@@ -126,7 +127,7 @@ def line_samples(cfg: Config, step: Optional[float] = None) -> int:
     ``step``) spaced at the step along the line (default the training step)."""
     from .control.controllers import samples_at_step
 
-    line = cfg.eval.line
+    line = eval_config(cfg).line
     if step is None and line.samples is not None:
         return int(line.samples)
     return samples_at_step(line.start, line.end, cfg.data.step if step is None else step)
@@ -135,7 +136,7 @@ def line_samples(cfg: Config, step: Optional[float] = None) -> int:
 def line_tracking(model, cfg: Config, home: list, q0_mode: str, samples: Optional[int] = None) -> dict:
     """E2 / Fig. 5: returns metrics and the arrays to plot. ``samples``
     overrides :func:`line_samples` (the step sweep)."""
-    line = cfg.eval.line
+    line = eval_config(cfg).line
     arm = PlanarArm.from_config(cfg.arm)
     count = line_samples(cfg) if samples is None else int(samples)
     s = np.linspace(0.0, 1.0, count)[:, None]
@@ -192,7 +193,7 @@ def _in_sector(region: dict, x1: np.ndarray, x2: np.ndarray) -> np.ndarray:
 def line_outside_reach(cfg: Config, arm: PlanarArm) -> Optional[str]:
     """Why the E2 line cannot be tracked by this arm (a sample outside the
     workspace annulus), or None when every sample is reachable."""
-    line = cfg.eval.line
+    line = eval_config(cfg).line
     count = line_samples(cfg)
     s = np.linspace(0.0, 1.0, count)[:, None]
     x_d = (1 - s) * np.array(line.start) + s * np.array(line.end)
@@ -260,7 +261,12 @@ def evaluate_checkpoint(
     filmstrip PNG per E3 case into out_dir.
     """
     model, info, cfg = load_model(ckpt, device=device)
+    try:
+        eval_config(cfg)
+    except ConfigError as e:
+        raise CheckpointError(f"{ckpt}: the checkpoint's config is not usable here: {e}") from None
     cfg = _with_control_overrides(cfg, plant, compensation)
+    ev = eval_config(cfg)
     arm = make_arm(cfg.arm)
     train_ds, test_ds = _datasets_for(cfg, info, Path(data_dir) if data_dir else None)
     planar = arm.task == "planar"
@@ -314,7 +320,7 @@ def evaluate_checkpoint(
     title, skip = "", None
     if arm.task != "planar":
         # E2 (line) and E3 (controllers) are the paper's planar experiments.
-        report["skipped"] = [k for k, v in (("line", cfg.eval.line), ("control", cfg.eval.control)) if v is not None]
+        report["skipped"] = [k for k, v in (("line", ev.line), ("control", ev.control)) if v is not None]
         if animate:
             report["skipped"].append("animate")
     else:
@@ -335,10 +341,10 @@ def evaluate_checkpoint(
             from .plots import plot_error_map
 
             report["plots"].append(str(plot_error_map(*grid, out / "fig_error_map.png", reach=arm.reach(), region=region, title=title)))
-        skip = line_outside_reach(cfg, arm) if cfg.eval.line is not None else None
+        skip = line_outside_reach(cfg, arm) if ev.line is not None else None
     if skip is not None:
         report["tracking"]["line"] = {"skipped": skip}
-    elif arm.task == "planar" and cfg.eval.line is not None:
+    elif arm.task == "planar" and ev.line is not None:
         lt = line_tracking(model, cfg, home, cfg.data.q0_mode)
         steps = []
         for f in STEP_FACTORS:  # the same line queried at other spacings (a memory network depends on it)
@@ -351,9 +357,9 @@ def evaluate_checkpoint(
             along = np.linalg.norm(lt["x_d"] - lt["x_d"][0], axis=1)  # position along the line (m)
             report["plots"].append(str(plot_tracking(lt["e"][:, 0], lt["e"][:, 1], lt["z"], out / "fig5_tracking.png", s=along, title=title)))
             report["plots"].append(str(plot_postures(arm, lt["q"], lt["x_d"], out / "fig5_postures.png", s=along, title=title)))
-    if control and cfg.eval.circle is not None and arm.task != "planar":
+    if control and ev.circle is not None and arm.task != "planar":
         report["tracking"]["circle"] = _circle(model, cfg, arm, home, out if plots else None, report)
-    if control and cfg.eval.control is not None and arm.task == "planar":
+    if control and ev.control is not None and arm.task == "planar":
         report["tracking"].update(_control_cases(model, cfg, arm, home, out if plots else None, report, title, animate and out is not None))
     if out is not None:
         write_json(out / "eval.json", report)
@@ -365,18 +371,19 @@ def _with_control_overrides(cfg: Config, plant: Optional[str], compensation: Opt
     eval.circle (URDF arms) replaced, validated again."""
     if plant is None and compensation is None:
         return cfg
-    sections = {"control": cfg.eval.control if cfg.arm.urdf is None else None,
-                "circle": cfg.eval.circle if cfg.arm.urdf is not None else None}
+    ev = eval_config(cfg)
+    sections = {"control": ev.control if cfg.arm.urdf is None else None,
+                "circle": ev.circle if cfg.arm.urdf is not None else None}
     if all(v is None for v in sections.values()):
         raise ConfigError("--plant / --compensation: the checkpoint's config has no eval.control (E3) section"
                           if cfg.arm.urdf is None else "--plant / --compensation: the checkpoint's config has no eval.circle section")
-    new = {}
+    new = dict(cfg.eval)
     for key, c in sections.items():
         if c is not None:
-            new[key] = dataclasses.replace(c, plant=c.plant if plant is None else plant,
-                                           compensation=c.compensation if compensation is None else compensation)
-    cfg = dataclasses.replace(cfg, eval=dataclasses.replace(cfg.eval, **new))
-    validate(cfg)
+            new[key] = dataclasses.asdict(dataclasses.replace(c, plant=c.plant if plant is None else plant,
+                                                              compensation=c.compensation if compensation is None else compensation))
+    cfg = dataclasses.replace(cfg, eval=new)
+    eval_config(cfg)
     return cfg
 
 
@@ -385,7 +392,7 @@ def _circle(model, cfg: Config, arm, home: list, out: Optional[Path], report: di
     from .control.circle import CirclePath, ExactPathIK, TaskDLS, make_circle_plant, run_circle
     from .control.controllers import NeuralController
 
-    c = cfg.eval.circle
+    c = eval_config(cfg).circle
     q_home = torch.as_tensor(home, dtype=torch.float64)
     p_home, R_home = arm.fk_pose(q_home)
     center = p_home if c.center is None else c.center
@@ -429,7 +436,7 @@ def _control_cases(model, cfg: Config, arm: PlanarArm, home: list, out: Optional
     from . import control as ctl
 
     results = {}
-    c = cfg.eval.control
+    c = eval_config(cfg).control
     ik = network_ik(model, arm.n)
     plant = ctl.make_plant(arm, c, cfg.arm.masses)
     report["plant"] = ctl.plant_info(plant, c)

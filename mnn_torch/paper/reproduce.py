@@ -20,7 +20,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable, Optional
 
-from ..config import apply_overrides, config_from_dict, load_config_dict
+from ..config import apply_overrides, load_config_dict
+from .config import config_from_dict
 from ..io import write_json, write_text
 
 __all__ = [

@@ -57,7 +57,7 @@ from typing import Callable, Optional
 
 import torch
 
-from ...config import CIRCLE_CONTROLLERS, COMPENSATIONS, CONTROLLERS, GAIN_SCALINGS  # the choice lists, stated in config
+from ..config import CIRCLE_CONTROLLERS, COMPENSATIONS, CONTROLLERS, GAIN_SCALINGS  # the choice lists, stated in the lab's config
 from ...kinematics.base import SINGULAR_RCOND
 from ...kinematics.planar import PlanarArm
 from ...solve.rates import dls_rate, pinv_rate

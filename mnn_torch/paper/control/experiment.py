@@ -4,7 +4,7 @@ The paper compares resolved motion rate control (RMRC, eq. 11) with the trained
 network used as an inverse geometric model in a position-control loop, on
 straight lines that start at, run to, or leave the workspace boundary of the
 arm l = (2, 0.5, 0.5). It gives no robot dynamics, gains or time step, so the
-project fixes them (values in :class:`~mnn_torch.config.ControlConfig`; the
+project fixes them (values in :class:`~mnn_torch.paper.config.ControlConfig`; the
 plant in :mod:`mnn_torch.paper.control.plant`, the laws in
 :mod:`mnn_torch.paper.control.controllers`).
 
@@ -32,7 +32,7 @@ from typing import Callable, Mapping, Optional, Sequence
 import numpy as np
 import torch
 
-from ...config import CaseConfig, ControlConfig
+from ..config import CaseConfig, ControlConfig
 from ...kinematics.base import SINGULAR_RCOND
 from ...kinematics.planar import PlanarArm
 from ...solve.newton import nearest_reachable, solve_extended

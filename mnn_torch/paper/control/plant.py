@@ -38,7 +38,7 @@ from typing import Callable, Optional
 import numpy as np
 import torch
 
-from ...config import PLANTS  # the plants E3 can run on, stated in config
+from ..config import PLANTS  # the plants E3 can run on, stated in the lab's config
 from ...kinematics.base import Kinematics
 
 __all__ = ["DTYPE", "PLANTS", "IdealPlant", "SimResult", "simulate", "as_vector"]

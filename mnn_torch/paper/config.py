@@ -1,0 +1,285 @@
+"""The paper lab's configuration: the ``eval`` section of a config file.
+
+The library's :class:`mnn_torch.config.Config` keeps ``eval`` as the mapping it
+was given; :func:`eval_config` builds it into :class:`EvalConfig` (E2's line,
+E3's control cases, the circle of URDF arms) and validates it, every error a
+:class:`~mnn_torch.config.ConfigError` naming the key (``eval.control.kp``).
+:func:`config_from_dict` and :func:`load_config` check both the library's
+sections and this one: what the CLI and the lab's entry points load with.
+
+The YAML is flat: ``eval.control.kp`` and ``eval.circle.kp`` are the shared
+fields of :class:`PlantGains`, which both sections inherit.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Optional, Union
+
+from .. import config as core
+from ..config import Config, build_section, choice, need
+
+__all__ = [
+    "LineConfig",
+    "CaseConfig",
+    "PlantGains",
+    "ControlConfig",
+    "CircleConfig",
+    "EvalConfig",
+    "eval_config",
+    "config_from_dict",
+    "load_config",
+    "CONTROLLERS",
+    "CIRCLE_CONTROLLERS",
+    "COMPENSATIONS",
+    "GAIN_SCALINGS",
+    "PLANTS",
+]
+
+# The choice lists the lab's config validates against, stated here so that
+# validating a config does not import the control lab; the modules that
+# implement each choice (paper.control.controllers / plant) import them.
+
+#: The controllers :func:`mnn_torch.paper.control.experiment.make_controllers` builds
+#: (eq. 11 RMRC, damped least squares, pseudo-inverse eq. 1, the neural
+#: controller): eval.control.controllers.
+CONTROLLERS = ("rmrc", "neural", "dls", "pinv")
+#: The controllers of the Cartesian circle of URDF arms (eval.circle.controllers,
+#: :mod:`mnn_torch.paper.control.circle`): network IK + PD, exact IK + PD, task-space DLS.
+CIRCLE_CONTROLLERS = ("neural", "exact", "dls")
+#: How a law's output u becomes the motor torque (see :mod:`mnn_torch.paper.control.controllers`).
+COMPENSATIONS = ("none", "gravity", "computed_torque")
+#: How the law's joint-space gains meet the plant's inertia (see :mod:`mnn_torch.paper.control.controllers`).
+GAIN_SCALINGS = ("none", "inertia")
+#: The plants E3 and the circle can run on (eval.control.plant, eval.circle.plant): the ideal plant
+#: (:mod:`mnn_torch.paper.control.plant`) or the arm in MuJoCo (:mod:`mnn_torch.paper.control.sim_mujoco`).
+PLANTS = ("ideal", "mujoco")
+
+
+@dataclass
+class LineConfig:
+    # E2 / Fig. 5: the line x2 = -x1 + 2, z = 0.
+    start: list[float] = field(default_factory=lambda: [0.0, 2.0])
+    end: list[float] = field(default_factory=lambda: [2.0, 0.0])
+    # Points at which the network is queried along the line (one memory step
+    # each). null = at the training step data.step (a memory network depends
+    # on its input history, so it is queried as it was trained); the paper's
+    # Fig. 5 has 60 (every 0.047 m), which configs/paper.yaml keeps.
+    samples: Optional[int] = None
+
+    def check(self) -> None:
+        """eval.line.*"""
+        need(len(self.start) == 2, "eval.line.start", f"must be [x1, x2], got {self.start}")
+        need(len(self.end) == 2, "eval.line.end", f"must be [x1, x2], got {self.end}")
+        if self.samples is not None:
+            need(self.samples >= 2, "eval.line.samples", f"must be >= 2 or null (the training step), got {self.samples}")
+
+
+@dataclass
+class CaseConfig:
+    name: str = "X1"
+    start: list[float] = field(default_factory=lambda: [0.71, 0.71])
+    end: list[float] = field(default_factory=lambda: [0.9, 0.9])
+
+
+def _default_cases() -> list:
+    # E3 / Figs. 6-8 (paper.md section 4) for the arm l = (2, 0.5, 0.5).
+    return [
+        CaseConfig("X1", [0.71, 0.71], [0.9, 0.9]),
+        CaseConfig("X2", [2.0, 2.0], [2.12, 2.12]),
+        CaseConfig("X3", [2.0, 2.0], [2.14, 2.14]),
+    ]
+
+
+@dataclass
+class PlantGains:
+    """The plant, gains and stability limits that E3 (eval.control) and the
+    circle (eval.circle) share; the defaults are E3's, the circle overrides
+    armature, dls_damping and controllers."""
+
+    # "ideal": decoupled unit-inertia joints, q_ddot = tau, semi-implicit Euler
+    # with step dt (the paper gives no dynamics, gains or step; this isolates
+    # the control laws). "mujoco": the arm in MuJoCo (planar: uniform-rod links
+    # of arm.masses; URDF: its inertials, gravity along -z), same step
+    # (mnn_torch/paper/control/sim_mujoco.py).
+    plant: str = "ideal"
+    # Gravity along -x2 (the arm in a vertical plane, x2 up); null = the
+    # plant's own: off for ideal (it has no gravity), on for mujoco.
+    gravity: Optional[bool] = None
+    # How a law's output u reaches the motors: "none" (tau = u), "gravity"
+    # (tau = u + g(q)) or "computed_torque" (tau = M(q) u + c + g, which turns
+    # the real arm into the ideal plant). Every mode is tau = u on the ideal plant.
+    compensation: str = "gravity"
+    # Joint-space gains (kp_joint, kd_joint, kv) on a plant with inertia:
+    # "inertia" scales them per joint by M_jj at the start posture (the
+    # standard independent-joint tuning: each joint then responds like the
+    # unit-inertia joint the gains were tuned for; with "none", joint 1 of the
+    # singular arm in MuJoCo, M_11 = 8.3 kg m^2, lags: the neural max
+    # deviation on X2 was 2.5x its ideal figure, 1.0x with "inertia").
+    # computed_torque multiplies by the full M(q) and ignores it; on the ideal
+    # plant M = I, so both give the same run.
+    gain_scaling: str = "inertia"
+    # MuJoCo plant: reflected rotor inertia of each joint's drive (kg m^2),
+    # added to the diagonal of M(q). 1 = the ideal plant's unit inertia, so the
+    # MuJoCo arm is today's plant plus the links' inertia, coupling and
+    # gravity. With 0 (bare links) every law, tuned for unit inertia, is
+    # unstable at dt = 1 ms: the last link's inertia about its joint is
+    # 0.04 kg m^2, and kd dt / I > 1.
+    armature: float = 1.0
+    dt: float = 0.001
+    # Extra time holding the end point, to see settling or drift (s).
+    hold: float = 0.5
+    # Eq. (11): tau = Kv (J^-1 Kp (X_d - X) - q_dot); scalar diagonal gains.
+    kp: float = 20.0
+    kv: float = 40.0
+    # Joint PD of the neural controller: tau = kp_joint (q_d - q) - kd_joint q_dot.
+    kp_joint: float = 400.0
+    kd_joint: float = 40.0
+    dls_damping: float = 0.05
+    controllers: list[str] = field(default_factory=lambda: ["rmrc", "neural", "dls", "pinv"])
+    # Points of the desired path at which the neural controller queries the
+    # network (one memory step each, in path order); q_d is interpolated
+    # linearly in time between them. null = at the training step data.step
+    # along the path; configs/singular.yaml keeps 20 per path.
+    samples: Optional[int] = None
+    # Joint speed (rad/s) above which a run counts as unstable (blow-up).
+    speed_limit: float = 50.0
+    # Oscillation detector: a joint-velocity reversal counts only when qd
+    # swings from above +osc_amplitude to below -osc_amplitude (rad/s) or
+    # back, so sensor-level jitter around zero is ignored.
+    osc_amplitude: float = 0.05
+    # Reversal rate (full cycles per second of run, worst joint) above which a
+    # run is flagged unstable with reason "oscillation". Tracking one straight
+    # line needs at most a few reversals per joint (about 1 Hz over 2.5 s).
+    osc_max_hz: float = 2.0
+
+    def check_plant_gains(self, prefix: str, controllers: tuple) -> None:
+        """The shared keys, named ``prefix.key``; ``controllers``: the valid names."""
+        choice(self.plant, f"{prefix}.plant", PLANTS)
+        need(not (self.plant == "ideal" and self.gravity), f"{prefix}.gravity",
+             "the ideal plant has no gravity: use plant: mujoco, or gravity: false / null")
+        choice(self.compensation, f"{prefix}.compensation", COMPENSATIONS)
+        choice(self.gain_scaling, f"{prefix}.gain_scaling", GAIN_SCALINGS)
+        need(self.armature >= 0, f"{prefix}.armature", f"must be >= 0 (kg m^2), got {self.armature}")
+        for key in ("dt", "kp", "kv", "kp_joint", "kd_joint", "dls_damping", "speed_limit", "osc_amplitude", "osc_max_hz"):
+            need(getattr(self, key) > 0, f"{prefix}.{key}", f"must be positive, got {getattr(self, key)}")
+        need(self.hold >= 0, f"{prefix}.hold", f"must be >= 0, got {self.hold}")
+        for i, ctl in enumerate(self.controllers):
+            choice(ctl, f"{prefix}.controllers[{i}]", controllers)
+        if self.samples is not None:
+            need(self.samples >= 2, f"{prefix}.samples", f"must be >= 2 or null (the training step), got {self.samples}")
+
+
+@dataclass
+class ControlConfig(PlantGains):
+    """E3 (paper Figs. 6-8): the controllers on straight-line cases of a planar arm."""
+
+    # Time to traverse a case's path (s); the desired point moves linearly.
+    duration: float = 2.0
+    cases: list[CaseConfig] = field(default_factory=_default_cases)
+
+    def check(self) -> None:
+        """eval.control.*"""
+        self.check_plant_gains("eval.control", CONTROLLERS)
+        need(self.duration > 0, "eval.control.duration", f"must be positive, got {self.duration}")
+        need(self.duration / self.dt <= 1e6, "eval.control.dt", "too many steps (duration / dt > 1e6)")
+        need(len(self.cases) >= 1, "eval.control.cases", "needs at least one case")
+        for i, case in enumerate(self.cases):
+            need(len(case.start) == 2 and len(case.end) == 2, f"eval.control.cases[{i}]", "start and end must be [x1, x2]")
+
+
+@dataclass
+class CircleConfig(PlantGains):
+    """Beyond the paper: a URDF arm's tip follows a circle under the learned IK
+    + joint PD, the exact IK + the same PD, and DLS rate control
+    (mnn_torch/paper/control/circle.py). On by default for URDF arms
+    (eval.circle: null turns it off); planar arms have E2/E3 instead and must
+    leave it at its defaults. The plant and gains are E3's (PlantGains)."""
+
+    # Centre (m, base frame); null = the tip at data.home, which is the centre
+    # of the default training box, so the circle stays within `radius` of it.
+    center: Optional[list[float]] = None
+    # 0.1 m: inside the Panda presets' boxes (+-0.25 m, pose +-0.2 m) with
+    # room to spare, where the network is trained.
+    radius: float = 0.1
+    # Normal of the circle's plane; [0, 0, 1] = horizontal (URDF z up).
+    normal: list[float] = field(default_factory=lambda: [0.0, 0.0, 1.0])
+    # Seconds per revolution (constant speed, 0.16 m/s for r = 0.1 m, well
+    # below the Panda's joint speed limits) and the number of revolutions.
+    period: float = 4.0
+    revolutions: float = 1.0
+    # Reflected rotor inertia per joint (kg m^2, MuJoCo): 0.1, the order of
+    # the Panda's drives (MuJoCo Menagerie's Panda model uses 0.1); the
+    # README gives the circle with 0 and 1 too. (hold: at the start point.)
+    armature: float = 0.1
+    # lam of DLS (units of J: m per rad); small, the circle stays far from
+    # singular postures.
+    dls_damping: float = 0.01
+    # (samples: the network / exact-IK queries around the circle; null = spaced
+    # at the training step data.step along the arc.)
+    controllers: list[str] = field(default_factory=lambda: ["neural", "exact", "dls"])
+
+    def check(self, urdf: Optional[bool]) -> None:
+        """eval.circle.*: URDF arms only (a planar arm keeps the defaults;
+        ``urdf`` None: the arm is not known, that rule is not checked)."""
+        if urdf is False:
+            need(self == CircleConfig(), "eval.circle",
+                 "is for URDF arms (the planar arm has E2/E3: eval.line, eval.control); leave it out or null")
+            return
+        if self.center is not None:
+            need(len(self.center) == 3, "eval.circle.center", f"must be [x, y, z] or null (the tip at data.home), got {self.center}")
+        need(len(self.normal) == 3, "eval.circle.normal", f"must be [nx, ny, nz], got {self.normal}")
+        need(math.sqrt(sum(v * v for v in self.normal)) > 1e-9, "eval.circle.normal", f"must be a non-zero vector, got {self.normal}")
+        for key in ("radius", "period", "revolutions"):
+            need(getattr(self, key) > 0, f"eval.circle.{key}", f"must be positive, got {getattr(self, key)}")
+        need(len(self.controllers) >= 1, "eval.circle.controllers", "needs at least one controller")
+        self.check_plant_gains("eval.circle", CIRCLE_CONTROLLERS)
+        need((self.period * self.revolutions + self.hold) / self.dt <= 1e6, "eval.circle.dt",
+             "too many steps ((period x revolutions + hold) / dt > 1e6)")
+
+
+@dataclass
+class EvalConfig:
+    line: Optional[LineConfig] = field(default_factory=LineConfig)
+    control: Optional[ControlConfig] = None
+    circle: Optional[CircleConfig] = field(default_factory=CircleConfig)
+
+    def check(self, urdf: Optional[bool]) -> None:
+        """eval.*: each experiment's section that is on."""
+        if self.line is not None:
+            self.line.check()
+        if self.control is not None:
+            self.control.check()
+        if self.circle is not None:
+            self.circle.check(urdf)
+
+
+def eval_config(cfg: Union[Config, dict, None]) -> EvalConfig:
+    """The ``eval`` section of ``cfg`` built and validated; ``cfg`` is a
+    :class:`~mnn_torch.config.Config` or the eval mapping itself (then the
+    rule that a planar arm leaves eval.circle at its defaults is not checked).
+    ConfigError naming the key (``eval.control.kp``) on an unknown key, a
+    wrong type or a value out of range."""
+    if isinstance(cfg, Config):
+        data, urdf = cfg.eval, cfg.arm.urdf is not None
+    else:
+        data, urdf = cfg, None
+    ev = build_section(EvalConfig, data, "eval")
+    ev.check(urdf)
+    return ev
+
+
+def config_from_dict(data: Any) -> Config:
+    """:func:`mnn_torch.config.config_from_dict`, with the eval section checked too."""
+    cfg = core.config_from_dict(data)
+    eval_config(cfg)
+    return cfg
+
+
+def load_config(path: str | Path, overrides: list[str] | None = None) -> Config:
+    """:func:`mnn_torch.config.load_config`, with the eval section checked too."""
+    cfg = core.load_config(path, overrides)
+    eval_config(cfg)
+    return cfg
