@@ -134,7 +134,7 @@ def _check_payload(path: Path, payload: Any) -> Checkpoint:
 def load_model(ckpt_path: str | Path, device: str = "cpu", dtype: str | None = None):
     """Rebuild the trained network from a checkpoint alone. Returns (model, info, cfg)."""
     from .config import ConfigError, config_from_dict
-    from .nn.model import DTYPES, build_model
+    from .nn.model import DTYPES, model_from_spec
 
     if dtype is not None and dtype not in DTYPES:
         raise ValueError(f"dtype must be one of {', '.join(DTYPES)}, got {dtype!r}")
@@ -151,7 +151,7 @@ def load_model(ckpt_path: str | Path, device: str = "cpu", dtype: str | None = N
         dt = DTYPES[dtype] if dtype else next(iter(ck.model.values())).dtype
         # cast before loading: load_state_dict copies into the existing
         # (float32) parameters, which would round float64 weights.
-        model = build_model(**mc).to(device=device, dtype=dt)
+        model = model_from_spec(**mc).to(device=device, dtype=dt)
         model.load_state_dict(ck.model)
     except (KeyError, TypeError, ValueError, RuntimeError, StopIteration) as e:
         raise not_readable(ckpt_path, f"does not describe a valid model: {e.__class__.__name__}") from None

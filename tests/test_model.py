@@ -5,7 +5,7 @@ import json
 import pytest
 import torch
 
-from mnn_torch.nn.model import MNN, StaticMLP, adjoint_gradients, build_model, sse_loss
+from mnn_torch.nn.model import MNN, StaticMLP, adjoint_gradients, model_from_spec, sse_loss
 
 F64 = torch.float64
 TOL = dict(rtol=1e-12, atol=1e-12)
@@ -174,8 +174,8 @@ def test_static_mlp_output_at_k_depends_only_on_input_at_k():
 @pytest.mark.parametrize("kind", ["mnn", "mlp"])
 def test_normalization_round_trip(kind):
     torch.manual_seed(14)
-    model = build_model(kind, n_in=3, hidden=[5], n_out=2).double()
-    plain = build_model(kind, n_in=3, hidden=[5], n_out=2).double()
+    model = model_from_spec(kind, n_in=3, hidden=[5], n_out=2).double()
+    plain = model_from_spec(kind, n_in=3, hidden=[5], n_out=2).double()
     plain.load_state_dict(model.state_dict())
     in_mean, in_std = torch.tensor([1.0, -2.0, 0.5]), torch.tensor([2.0, 0.5, 3.0])
     out_mean, out_std = torch.tensor([0.3, -0.7]), torch.tensor([4.0, 0.25])
@@ -184,7 +184,7 @@ def test_normalization_round_trip(kind):
     y, _ = model(u)
     net, _ = plain((u - in_mean.double()) / in_std.double())
     torch.testing.assert_close(y, out_mean.double() + out_std.double() * net, **TOL)
-    restored = build_model(kind, n_in=3, hidden=[5], n_out=2).double()
+    restored = model_from_spec(kind, n_in=3, hidden=[5], n_out=2).double()
     restored.load_state_dict(model.state_dict())  # buffers travel with the weights
     torch.testing.assert_close(restored(u)[0], y, **TOL)
 
@@ -207,7 +207,7 @@ def test_set_normalization_rejects_bad_values():
 )
 def test_config_round_trip_reproduces_outputs(model):
     config = json.loads(json.dumps(model.config()))
-    for clone in (type(model).from_config(config), build_model(**config)):
+    for clone in (type(model).from_config(config), model_from_spec(**config)):
         assert clone.config() == model.config()
         clone.load_state_dict(model.state_dict())
         u = torch.randn(2, 7, 3)
@@ -217,7 +217,7 @@ def test_config_round_trip_reproduces_outputs(model):
 
 def test_build_model_rejects_unknown_kind():
     with pytest.raises(ValueError, match="mnn"):
-        build_model("rnn", n_in=3, hidden=[4], n_out=2)
+        model_from_spec("rnn", n_in=3, hidden=[4], n_out=2)
 
 
 def test_constructor_rejects_invalid_arguments():
@@ -252,8 +252,8 @@ def test_weights_start_in_init_range_and_are_seeded():
 @pytest.mark.parametrize("kind", ["mnn", "mlp"])
 def test_forward_and_step_work_in_float32_and_float64(kind, dtype):
     torch.manual_seed(16)
-    model = build_model(kind, n_in=3, hidden=[15], n_out=3)
-    reference = build_model(kind, n_in=3, hidden=[15], n_out=3).double()
+    model = model_from_spec(kind, n_in=3, hidden=[15], n_out=3)
+    reference = model_from_spec(kind, n_in=3, hidden=[15], n_out=3).double()
     reference.load_state_dict(model.state_dict())
     model = model.to(dtype)
     u = torch.randn(2, 12, 3, dtype=F64)
@@ -367,7 +367,7 @@ def test_output_memory_forward_scan_loop_and_step_equal_the_numpy_equations(dela
 
 
 def copy_model(model, parallel):
-    other = build_model(**{**model.config(), "parallel": parallel}).double()
+    other = model_from_spec(**{**model.config(), "parallel": parallel}).double()
     other.load_state_dict(model.state_dict())
     return other
 
@@ -412,6 +412,6 @@ def test_output_memory_is_off_by_default_and_does_not_move_the_other_initial_wei
     assert plain.out_memory is None and plain.config()["output_memory"] is False
     for name, p in plain.named_parameters():
         torch.testing.assert_close(om.state_dict()[name], p.detach(), rtol=0, atol=0)
-    assert build_model(**om.config()).output_memory is True
+    assert model_from_spec(**om.config()).output_memory is True
     with pytest.raises(ValueError, match="output_memory"):
         MNN(3, [5], 3, output_memory=1)

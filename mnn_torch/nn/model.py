@@ -50,7 +50,7 @@ from torch import Tensor, nn
 
 from mnn_torch.nn.memory import MemoryNeurons, memory_loop, memory_scan
 
-__all__ = ["ACTIVATIONS", "DTYPES", "LOSSES", "MNN", "StaticMLP", "build_model", "make_model", "sse_loss", "adjoint_gradients"]
+__all__ = ["ACTIVATIONS", "DTYPES", "LOSSES", "MNN", "StaticMLP", "model_from_spec", "model_for_config", "sse_loss", "adjoint_gradients"]
 
 #: The training/inference dtypes by their config names.
 DTYPES = {"float32": torch.float32, "float64": torch.float64}
@@ -381,7 +381,7 @@ class MNN(_Normalized):
         return self._denormalize(v)
 
     def config(self) -> Dict[str, Any]:
-        """JSON-able constructor arguments (plus ``kind``) for :meth:`from_config` / :func:`build_model`."""
+        """JSON-able constructor arguments (plus ``kind``) for :meth:`from_config` / :func:`model_from_spec`."""
         return {
             "kind": self.kind,
             "n_in": self.n_in,
@@ -479,25 +479,26 @@ class StaticMLP(_Normalized):
 
 
 _KINDS = {MNN.kind: MNN, StaticMLP.kind: StaticMLP}
-#: The model kinds :func:`build_model` builds (config ``model.kind``).
+#: The model kinds :func:`model_from_spec` builds (config ``model.kind``).
 MODEL_KINDS = tuple(_KINDS)
 
 
-def build_model(kind: str, **kwargs: Any) -> nn.Module:
-    """``build_model("mnn", n_in=3, hidden=[15], n_out=3)``; also ``build_model(**model.config())``."""
+def model_from_spec(kind: str, **kwargs: Any) -> nn.Module:
+    """A network from its own spec, as a checkpoint stores it: ``model_from_spec(**model.config())``,
+    or by hand ``model_from_spec("mnn", n_in=3, hidden=[15], n_out=3)``."""
     if kind not in _KINDS:
         raise ValueError(f"unknown model kind {kind!r}; choose one of {sorted(_KINDS)}")
     return _KINDS[kind](**kwargs)
 
 
-def make_model(cfg: Any, n_in: int, n_out: Optional[int] = None) -> nn.Module:
-    """The network of ``cfg.model`` (a :class:`mnn_torch.config.Config`):
+def model_for_config(cfg: Any, n_in: int, n_out: Optional[int] = None) -> nn.Module:
+    """A new network for a training config: that of ``cfg.model`` (a :class:`mnn_torch.config.Config`):
     inputs (x, z), outputs q. n_in = x_dim + r (planar and position: n; pose:
     n + 3), n_out = n (default ``n_in``, the planar and position case)."""
     m = cfg.model
     n_out = n_in if n_out is None else n_out
     if m.kind == "mnn":
-        return build_model(
+        return model_from_spec(
             "mnn",
             n_in=n_in,
             hidden=list(m.hidden),
@@ -507,7 +508,7 @@ def make_model(cfg: Any, n_in: int, n_out: Optional[int] = None) -> nn.Module:
             init_range=m.init_range,
             output_memory=m.output_memory,
         )
-    return build_model("mlp", n_in=n_in, hidden=list(m.hidden), n_out=n_out, init_range=m.init_range,
+    return model_from_spec("mlp", n_in=n_in, hidden=list(m.hidden), n_out=n_out, init_range=m.init_range,
                        activation=m.activation)
 
 

@@ -52,7 +52,7 @@ from ..kinematics.planar import PlanarArm
 from ..nn.model import sse_loss
 from .config import eval_config
 
-__all__ = ["point_metrics", "line_tracking", "evaluate_checkpoint", "network_ik"]
+__all__ = ["point_metrics", "line_tracking", "evaluate_checkpoint", "path_ik"]
 
 
 def _stats(v: np.ndarray) -> dict:
@@ -102,7 +102,7 @@ def predict(model, cfg: Config, ds: Dataset) -> np.ndarray:
     return ds.unpad(out.double(), single_sequence=cfg.model.carry_state)
 
 
-def network_ik(model, n: int, r: Optional[int] = None):
+def path_ik(model, n: int, r: Optional[int] = None):
     """``ik(x (S, x_dim)) -> q (S, n)``: the network along one path, z = 0 (r values,
     default n - 2, the planar arm's), memory carried."""
     p = next(model.parameters())
@@ -141,7 +141,7 @@ def line_tracking(model, cfg: Config, home: list, q0_mode: str, samples: Optiona
     count = line_samples(cfg) if samples is None else int(samples)
     s = np.linspace(0.0, 1.0, count)[:, None]
     x_d = (1 - s) * np.array(line.start) + s * np.array(line.end)
-    q_hat = network_ik(model, arm.n)(torch.as_tensor(x_d))
+    q_hat = path_ik(model, arm.n)(torch.as_tensor(x_d))
     h = torch.as_tensor(home, dtype=torch.float64)
     if q0_mode == "previous":
         q0 = torch.cat([h[None], q_hat[:-1]], 0)
@@ -404,7 +404,7 @@ def _circle(model, cfg: Config, arm, home: list, out: Optional[Path], report: di
         if name == "dls":
             controllers[name] = TaskDLS(arm, c.kp, c.kv, c.dls_damping)
         else:
-            ik = network_ik(model, arm.n, arm.r) if name == "neural" else ExactPathIK(arm, q_home, cfg.data.q0_mode, q_home)
+            ik = path_ik(model, arm.n, arm.r) if name == "neural" else ExactPathIK(arm, q_home, cfg.data.q0_mode, q_home)
             controllers[name] = NeuralController(ik, c.kp_joint, c.kd_joint, count)
     res = run_circle(arm, path, controllers, q_home, plant, c.compensation, c.gain_scaling, c.speed_limit,
                      c.osc_amplitude, c.osc_max_hz)
@@ -437,7 +437,7 @@ def _control_cases(model, cfg: Config, arm: PlanarArm, home: list, out: Optional
 
     results = {}
     c = eval_config(cfg).control
-    ik = network_ik(model, arm.n)
+    ik = path_ik(model, arm.n)
     plant = ctl.make_plant(arm, c, cfg.arm.masses)
     report["plant"] = ctl.plant_info(plant, c)
     q_home = torch.as_tensor(home, dtype=torch.float64)

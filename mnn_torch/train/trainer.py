@@ -53,7 +53,7 @@ from ..data.store import Dataset
 from ..kinematics.arms import make_arm, same_arm
 from ..io import TEMP_GLOB, atomic_write, write_json
 from .distributed import SINGLE, Comm, fetch_for_all, shard_dataset
-from ..nn.model import DTYPES, adjoint_gradients, make_model, sse_loss
+from ..nn.model import DTYPES, adjoint_gradients, model_for_config, sse_loss
 from .optim import Goldstein
 
 __all__ = ["TrainError", "TrainResult", "train", "evaluate_sse"]
@@ -200,7 +200,7 @@ class _Trainer:
         torch.manual_seed(t.seed)
         # cast first, so the normalisation statistics are stored in the training
         # dtype (not rounded to float32 and overflowing above 3e38).
-        self.model = make_model(cfg, n_in, n).to(device=self.device, dtype=self.dtype)
+        self.model = model_for_config(cfg, n_in, n).to(device=self.device, dtype=self.dtype)
         try:
             set_normalization(self.model, train_ds)
         except ValueError:
