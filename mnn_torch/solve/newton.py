@@ -177,6 +177,16 @@ def solve_extended(
         :class:`NewtonResult` with per-target q, residual, iterations, converged,
         within_limits, at_limit.
     """
+    _check_options(chunk, max_iter, limit_patience, stall_patience, backend, damping)
+    x, z, q, q0, batch, clamp = _flat_rows(arm, x, q_init, q0, z, enforce_limits)
+    opts = dict(tol=tol, max_iter=max_iter, max_step=max_step, damping=damping, clamp=clamp,
+                limit_patience=limit_patience, newton=newton, stall_patience=stall_patience)
+    q, r, fk, res, iters = _solve_rows(arm, q, q0, x, z, backend, chunk, opts)
+    return _newton_result(arm, batch, q, r, fk, res, iters, tol)
+
+
+def _check_options(chunk, max_iter, limit_patience, stall_patience, backend, damping) -> None:
+    """ValueError for a count, backend or damping :func:`solve_extended` cannot take."""
     # (the two loops must read the counts alike: the torch loop compares, the kernel takes ints)
     for name, value, least, optional in (("chunk", chunk, 1, True), ("max_iter", max_iter, 0, False),
                                          ("limit_patience", limit_patience, 0, False),
@@ -189,6 +199,11 @@ def solve_extended(
         raise ValueError(f"backend must be one of {', '.join(fast.BACKENDS)}, got {backend!r}")
     if not damping > 0:  # (lam grows from it by x8 per rejected step: 0 would never grow)
         raise ValueError(f"damping must be > 0, got {damping!r}")
+
+
+def _flat_rows(arm: Kinematics, x, q_init, q0, z, enforce_limits: bool):
+    """The targets and starts as flat rows: x (B, x_dim), z (B, r), q (B, n) clamped into the
+    limits where they are enforced, q0 (B, n); with the batch shape (...) and whether to clamp."""
     x, z = _targets(arm, x, z)
     batch = x.shape[:-1]
     n = arm.n
@@ -198,23 +213,31 @@ def solve_extended(
     if clamp:
         q = torch.clamp(q, lo, hi)
     q0 = q.clone() if q0 is None else q0.to(x).expand(*batch, n).reshape(-1, n)
-    x, z = x.reshape(-1, x.shape[-1]), z.reshape(-1, arm.r)
-    opts = dict(tol=tol, max_iter=max_iter, max_step=max_step, damping=damping, clamp=clamp,
-                limit_patience=limit_patience, newton=newton, stall_patience=stall_patience)
+    return x.reshape(-1, x.shape[-1]), z.reshape(-1, arm.r), q, q0, batch, clamp
+
+
+def _solve_rows(arm: Kinematics, q, q0, x, z, backend: str, chunk: Optional[int], opts: dict):
+    """The flat rows solved by the compiled loop where ``backend`` allows it, else by the torch loop.
+    Returns q (B, n), the residual vector (B, n), fk(q) (B, x_dim), its norm (B,), iterations (B,)."""
     why_not = None if backend == "torch" else fast.supported(arm, x)
     if backend == "numba" and why_not:
         raise ValueError(f"backend='numba': {why_not}")
-    if backend != "torch" and why_not is None:  # fk(q) comes from the compiled loop's last forward pass
-        qs, r, fk, res, iters, slow = fast.solve_rows(arm, q, q0, x, z, **opts)
-        if bool(slow.any()):  # J_F not finite somewhere on the way: the torch loop's exact formula
-            rows = torch.nonzero(slow).flatten()
-            qs[rows], r[rows], res[rows], iters[rows] = _solve_rows_torch(arm, q[rows], q0[rows], x[rows], z[rows],
-                                                                          chunk=chunk, **opts)
-            fk[rows] = arm.fk(qs[rows])
-        q = qs
-    else:
+    if backend == "torch" or why_not is not None:
         q, r, res, iters = _solve_rows_torch(arm, q, q0, x, z, chunk=chunk, **opts)
-        fk = arm.fk(q)
+        return q, r, arm.fk(q), res, iters
+    # fk(q) comes from the compiled loop's last forward pass
+    qs, r, fk, res, iters, slow = fast.solve_rows(arm, q, q0, x, z, **opts)
+    if bool(slow.any()):  # J_F not finite somewhere on the way: the torch loop's exact formula
+        rows = torch.nonzero(slow).flatten()
+        qs[rows], r[rows], res[rows], iters[rows] = _solve_rows_torch(arm, q[rows], q0[rows], x[rows], z[rows],
+                                                                      chunk=chunk, **opts)
+        fk[rows] = arm.fk(qs[rows])
+    return qs, r, fk, res, iters
+
+
+def _newton_result(arm: Kinematics, batch, q, r, fk, res, iters, tol: float) -> NewtonResult:
+    """The flat rows' outcome in the batch shape (...), with the limit flags and convergence."""
+    n = arm.n
     q, res, iters = q.reshape(*batch, n), res.reshape(batch), iters.reshape(batch)
     within, at = limit_flags(arm, q)
     converged = (res <= tol) & within
@@ -222,114 +245,171 @@ def solve_extended(
                         F=r.reshape(*batch, n), fk=fk.reshape(*batch, arm.x_dim))
 
 
-def _solve_rows_torch(arm: Kinematics, q: torch.Tensor, q0: torch.Tensor, x: torch.Tensor, z: torch.Tensor, *,
-                      tol: float, max_iter: int, max_step: float, damping: float, clamp: bool, limit_patience: int,
-                      newton: bool, stall_patience: Optional[int], chunk: Optional[int]):
-    """solve_extended's torch loop on flat rows (q clamped, q0: (B, n); x: (B, x_dim); z: (B, r)).
-    Returns q (B, n), the residual vector (B, n), its norm (B,) and the iterations (B,)."""
-    n = arm.n
-    lo, hi = arm.joint_limits(x.dtype, x.device)
-    staged = hasattr(arm, "extended_residual_staged")
+def _evaluate(arm: Kinematics, staged: bool, q, q0, x, z):
+    """The residual (R, n) at q and, for a staged arm, J_F's builder (else None)."""
+    if staged:
+        return arm.extended_residual_staged(q, q0, x, z)
+    return arm.extended_residual(q, q0, x, z), None
 
-    def evaluate(qa, q0a, xa, za):  # (residual, J_F(rows) or None)
-        if staged:
-            return arm.extended_residual_staged(qa, q0a, xa, za)
-        return arm.extended_residual(qa, q0a, xa, za), None
 
-    def unfinished(res):
-        return (res > tol) & torch.isfinite(res)
+def _unfinished(res: torch.Tensor, tol: float) -> torch.Tensor:
+    """(R,) bool: residual above tol and finite (the rows that iterate)."""
+    return (res > tol) & torch.isfinite(res)
 
-    B = q.shape[0]
-    if chunk is None:
-        chunk = CHUNK if x.device.type == "cpu" else max(B, 1)
-    eye = torch.eye(n, dtype=x.dtype, device=x.device)
+
+def _first_residuals(arm: Kinematics, q, q0, x, z, tol: float, chunk: int, staged: bool):
+    """The residual vector (B, n) and norm (B,) at the starts, in blocks of chunk rows; for a staged
+    arm also J_F of the unfinished rows, one part per block (else an empty list)."""
+    B, n = q.shape[0], arm.n
     r = torch.empty(B, n, dtype=x.dtype, device=x.device)
     res = torch.empty(B, dtype=x.dtype, device=x.device)
     JF_parts = []
     for s in range(0, B, chunk):
         sl = slice(s, s + chunk)
-        rc, jac = evaluate(q[sl], q0[sl], x[sl], z[sl])
+        rc, jac = _evaluate(arm, staged, q[sl], q0[sl], x[sl], z[sl])
         r[sl] = rc
         res[sl] = torch.linalg.vector_norm(rc, dim=-1)
         if staged:
-            act = torch.nonzero(unfinished(res[sl])).flatten()
+            act = torch.nonzero(_unfinished(res[sl], tol)).flatten()
             JF_parts.append(jac() if act.numel() == rc.shape[0] else jac(act))
+    return r, res, JF_parts
+
+
+class _Active:
+    """The rows :func:`_solve_rows_torch` still iterates (``ids`` into the batch) and their state:
+    q, q0, x, z, r (the residual vector), res (its norm), lam, lm (on damped steps), stall
+    (limit_patience counter), creep (stall_patience counter), iters; JF (staged arms, else None)."""
+
+    PER_ROW = ("ids", "q", "q0", "x", "z", "r", "res", "lam", "lm", "stall", "creep", "iters")
+
+    def __init__(self, ids, q, q0, x, z, r, res, damping: float, newton: bool, JF):
+        dev = x.device
+        self.ids, self.q, self.q0, self.x, self.z, self.r, self.res = ids, q[ids], q0[ids], x[ids], z[ids], r[ids], res[ids]
+        self.lam = torch.full(ids.shape, float(damping), dtype=x.dtype, device=dev)
+        self.lm = torch.full(ids.shape, not newton, dtype=torch.bool, device=dev)
+        self.stall = torch.zeros(ids.shape, dtype=torch.long, device=dev)
+        self.creep = torch.zeros(ids.shape, dtype=torch.long, device=dev)
+        self.iters = torch.zeros(ids.shape, dtype=torch.long, device=dev)
+        self.JF = JF
+
+    def store(self, q, r, res, iters, rows=None) -> None:
+        """Write the state of ``rows`` (default all) into the batch's q, r, res, iters."""
+        if rows is None:
+            q[self.ids], r[self.ids], res[self.ids], iters[self.ids] = self.q, self.r, self.res, self.iters
+            return
+        at = self.ids[rows]
+        q[at], r[at], res[at], iters[at] = self.q[rows], self.r[rows], self.res[rows], self.iters[rows]
+
+    def keep_only(self, kept) -> None:
+        """Drop every row but ``kept`` (indices)."""
+        for name in self.PER_ROW:
+            setattr(self, name, getattr(self, name)[kept])
+        if self.JF is not None:
+            self.JF = self.JF[kept]
+
+
+def _solve_rows_torch(arm: Kinematics, q: torch.Tensor, q0: torch.Tensor, x: torch.Tensor, z: torch.Tensor, *,
+                      tol: float, max_iter: int, max_step: float, damping: float, clamp: bool, limit_patience: int,
+                      newton: bool, stall_patience: Optional[int], chunk: Optional[int]):
+    """solve_extended's torch loop on flat rows (q clamped, q0: (B, n); x: (B, x_dim); z: (B, r)).
+    Returns q (B, n), the residual vector (B, n), its norm (B,) and the iterations (B,)."""
+    staged = hasattr(arm, "extended_residual_staged")
+    B = q.shape[0]
+    if chunk is None:
+        chunk = CHUNK if x.device.type == "cpu" else max(B, 1)
+    lo, hi = arm.joint_limits(x.dtype, x.device)
+    eye = torch.eye(arm.n, dtype=x.dtype, device=x.device)
+    r, res, JF_parts = _first_residuals(arm, q, q0, x, z, tol, chunk, staged)
     iters = torch.zeros(B, dtype=torch.long, device=x.device)
     # Work only on the rows still iterating: solved rows drop out of the batch.
-    ids = torch.nonzero(unfinished(res)).flatten()
-    qa, q0a, xa, za, ra, resa = q[ids], q0[ids], x[ids], z[ids], r[ids], res[ids]
-    lama = torch.full(ids.shape, float(damping), dtype=x.dtype, device=x.device)
-    lm = torch.full(ids.shape, not newton, dtype=torch.bool, device=x.device)  # rows on damped steps
-    stall = torch.zeros(ids.shape, dtype=torch.long, device=x.device)
-    creep = torch.zeros(ids.shape, dtype=torch.long, device=x.device)  # the stall_patience counter
-    itera = torch.zeros(ids.shape, dtype=torch.long, device=x.device)
-    JF = torch.cat(JF_parts) if staged and JF_parts else None
+    ids = torch.nonzero(_unfinished(res, tol)).flatten()
+    a = _Active(ids, q, q0, x, z, r, res, damping, newton, torch.cat(JF_parts) if staged and JF_parts else None)
+    step = dict(tol=tol, max_step=max_step, clamp=clamp, lo=lo, hi=hi, limit_patience=limit_patience,
+                newton=newton, stall_patience=stall_patience, staged=staged, eye=eye)
     for _ in range(max_iter):
-        A = ids.numel()
+        A = a.ids.numel()
         if A == 0:
             break
         keep = torch.empty(A, dtype=torch.bool, device=x.device)
         for s in range(0, A, chunk):
-            sl = slice(s, s + chunk)
-            Jc = JF[sl] if staged else arm.extended_jacobian(qa[sl], q0a[sl])
-            lam = lama[sl]
-            if newton:
-                dq, info = torch.linalg.solve_ex(Jc, -ra[sl])
-                damped = lm[sl] | (info != 0) | ~torch.isfinite(dq).all(-1)
-                lm[sl] = damped
-                if bool(damped.any()):
-                    rows = torch.nonzero(damped).flatten()
-                    dq[rows] = _damped_step(Jc[rows], ra[sl][rows], lam[rows], eye)
-            else:
-                dq = _damped_step(Jc, ra[sl], lam, eye)
-            big = dq.abs().amax(-1, keepdim=True)
-            dq = dq * torch.clamp(max_step / big.clamp_min(1e-300), max=1.0)
-            q_new = qa[sl] + dq
-            if clamp:
-                q_new = torch.clamp(q_new, lo, hi)
-            r_new, jac = evaluate(q_new, q0a[sl], xa[sl], za[sl])
-            res_new = torch.linalg.vector_norm(r_new, dim=-1)
-            res_old = resa[sl]
-            better = (res_new < res_old) & torch.isfinite(res_new)
-            res_c = torch.where(better, res_new, res_old)
-            qa[sl] = torch.where(better[:, None], q_new, qa[sl])
-            ra[sl] = torch.where(better[:, None], r_new, ra[sl])
-            lam = torch.where(better, (lam / 4).clamp_min(1e-15), lam * 8)
-            lama[sl] = lam
-            if newton:
-                lm[sl] = lm[sl] | ~better
-            itera[sl] += 1
-            kc = (res_c > tol) & (lam < 1e12) & torch.isfinite(res_c)
-            halved = res_c <= 0.5 * res_old
-            if clamp:
-                pinned = limit_flags(arm, qa[sl])[1] & ~halved
-                st = torch.where(pinned, stall[sl] + 1, torch.zeros_like(stall[sl]))
-                stall[sl] = st
-                kc = kc & (st < limit_patience)
-            if stall_patience is not None:
-                clipped = big[:, 0] > max_step
-                cr = torch.where(halved, torch.zeros_like(creep[sl]), creep[sl] + (better & ~halved & ~clipped).long())
-                creep[sl] = cr
-                kc = kc & (cr < stall_patience)
-            resa[sl] = res_c
-            keep[sl] = kc
-            if staged:  # J_F at the accepted iterates that go on; a rejected row keeps its J_F
-                go = better & kc
-                if bool(go.all()):
-                    JF[sl] = jac()
-                elif bool(go.any()):
-                    need = torch.nonzero(go).flatten()
-                    JF[s + need] = jac(need)
+            keep[s:s + chunk] = _block_step(arm, a, s, slice(s, s + chunk), **step)
         if not bool(keep.all()):
-            done = torch.nonzero(~keep).flatten()
-            q[ids[done]], r[ids[done]], res[ids[done]], iters[ids[done]] = qa[done], ra[done], resa[done], itera[done]
-            kept = torch.nonzero(keep).flatten()
-            ids, qa, q0a, xa, za, ra, resa, lama, lm, stall, creep, itera = (
-                t[kept] for t in (ids, qa, q0a, xa, za, ra, resa, lama, lm, stall, creep, itera))
-            if staged:
-                JF = JF[kept]
-    q[ids], r[ids], res[ids], iters[ids] = qa, ra, resa, itera
+            a.store(q, r, res, iters, torch.nonzero(~keep).flatten())
+            a.keep_only(torch.nonzero(keep).flatten())
+    a.store(q, r, res, iters)
     return q, r, res, iters
+
+
+def _block_step(arm: Kinematics, a: _Active, s: int, sl: slice, *, tol, max_step, clamp, lo, hi, limit_patience,
+                newton, stall_patience, staged, eye) -> torch.Tensor:
+    """One step of the active rows ``sl`` (starting at row s), in place. Returns (R,) bool: the rows that go on."""
+    Jc = a.JF[sl] if staged else arm.extended_jacobian(a.q[sl], a.q0[sl])
+    lam = a.lam[sl]
+    dq = _direction(a, sl, Jc, lam, newton, eye)
+    big = dq.abs().amax(-1, keepdim=True)
+    dq = dq * torch.clamp(max_step / big.clamp_min(1e-300), max=1.0)
+    q_new = a.q[sl] + dq
+    if clamp:
+        q_new = torch.clamp(q_new, lo, hi)
+    r_new, jac = _evaluate(arm, staged, q_new, a.q0[sl], a.x[sl], a.z[sl])
+    better, res_old, res_c, lam = _accept(a, sl, q_new, r_new, lam, newton)
+    kc = (res_c > tol) & (lam < 1e12) & torch.isfinite(res_c)
+    kc = _patience(arm, a, sl, kc, better, res_c <= 0.5 * res_old, big, max_step, clamp, limit_patience, stall_patience)
+    a.res[sl] = res_c
+    if staged:  # J_F at the accepted iterates that go on; a rejected row keeps its J_F
+        go = better & kc
+        if bool(go.all()):
+            a.JF[sl] = jac()
+        elif bool(go.any()):
+            need = torch.nonzero(go).flatten()
+            a.JF[s + need] = jac(need)
+    return kc
+
+
+def _direction(a: _Active, sl: slice, Jc, lam, newton: bool, eye) -> torch.Tensor:
+    """The unclipped step (R, n): Newton's where it applies (``newton``), else the damped one."""
+    if not newton:
+        return _damped_step(Jc, a.r[sl], lam, eye)
+    dq, info = torch.linalg.solve_ex(Jc, -a.r[sl])
+    damped = a.lm[sl] | (info != 0) | ~torch.isfinite(dq).all(-1)
+    a.lm[sl] = damped
+    if bool(damped.any()):
+        rows = torch.nonzero(damped).flatten()
+        dq[rows] = _damped_step(Jc[rows], a.r[sl][rows], lam[rows], eye)
+    return dq
+
+
+def _accept(a: _Active, sl: slice, q_new, r_new, lam, newton: bool):
+    """Take q_new where it lowers the residual, adapt lam, count the iteration (in place).
+    Returns (better, the old residual norm, the new one, lam), each (R,)."""
+    res_new = torch.linalg.vector_norm(r_new, dim=-1)
+    res_old = a.res[sl]
+    better = (res_new < res_old) & torch.isfinite(res_new)
+    res_c = torch.where(better, res_new, res_old)
+    a.q[sl] = torch.where(better[:, None], q_new, a.q[sl])
+    a.r[sl] = torch.where(better[:, None], r_new, a.r[sl])
+    lam = torch.where(better, (lam / 4).clamp_min(1e-15), lam * 8)
+    a.lam[sl] = lam
+    if newton:
+        a.lm[sl] = a.lm[sl] | ~better
+    a.iters[sl] += 1
+    return better, res_old, res_c, lam
+
+
+def _patience(arm: Kinematics, a: _Active, sl: slice, kc, better, halved, big, max_step, clamp, limit_patience,
+              stall_patience) -> torch.Tensor:
+    """kc (R,) less the rows given up: pinned on a limit, or creeping, for too many steps (counters updated)."""
+    if clamp:
+        pinned = limit_flags(arm, a.q[sl])[1] & ~halved
+        st = torch.where(pinned, a.stall[sl] + 1, torch.zeros_like(a.stall[sl]))
+        a.stall[sl] = st
+        kc = kc & (st < limit_patience)
+    if stall_patience is not None:
+        clipped = big[:, 0] > max_step
+        cr = torch.where(halved, torch.zeros_like(a.creep[sl]), a.creep[sl] + (better & ~halved & ~clipped).long())
+        a.creep[sl] = cr
+        kc = kc & (cr < stall_patience)
+    return kc
 
 
 @dataclass
