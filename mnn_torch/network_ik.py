@@ -304,6 +304,19 @@ def query(
     Returns:
         :class:`NetworkIKResult`.
     """
+    x, z, q0 = _query_rows(model, arm, x, z, q0, static, chunk, tol)
+    q = network_pass(model, torch.cat([x, z], -1), static).to(torch.float64)
+    # a non-finite network output (never seen in practice) falls back to q0.
+    out = _empty_result(arm, torch.where(torch.isfinite(q).all(-1, keepdim=True), q, q0), q0)
+    solve = dict(tol=tol, max_iter=max_iter, backend=backend)
+    for s in range(0, x.shape[0], chunk):
+        _query_chunk(arm, out, slice(s, min(s + chunk, x.shape[0])), x, z, q0, refine, fallback, solve)
+    return out
+
+
+def _query_rows(model: nn.Module, arm: Kinematics, x, z, q0, static: str, chunk, tol: float):
+    """:func:`query`'s options checked and its inputs as float64 rows on the model's device:
+    x (B, x_dim), z (B, r), q0 (B, n) (z and q0 broadcast or defaulted)."""
     if static not in STATIC_MODES:
         raise ValueError(f"static mode must be one of {STATIC_MODES}, got {static!r}")
     if isinstance(chunk, bool) or not isinstance(chunk, int) or chunk < 1:
@@ -312,94 +325,120 @@ def query(
         raise ValueError(f"tol must be > 0, got {tol!r}")
     device = _model_param(model).device
     x = _as_rows("x", x, arm.x_dim, None, device)
-    B, n, r = x.shape[0], arm.n, arm.r
-    z = torch.zeros(B, r, dtype=torch.float64, device=device) if z is None else _as_rows("z", z, r, B, device)
+    B = x.shape[0]
+    z = torch.zeros(B, arm.r, dtype=torch.float64, device=device) if z is None else _as_rows("z", z, arm.r, B, device)
     if q0 is None:
         q0 = _default_home(arm)
-    q0 = _as_rows("q0", q0, n, B, device)
-    planar = arm.task == "planar"
+    return x, z, _as_rows("q0", q0, arm.n, B, device)
 
-    q = network_pass(model, torch.cat([x, z], -1), static).to(torch.float64)
-    # a non-finite network output (never seen in practice) falls back to q0.
-    q_out = torch.where(torch.isfinite(q).all(-1, keepdim=True), q, q0)
-    res_out = torch.empty(B, dtype=torch.float64, device=device)
-    ok_out = torch.empty(B, dtype=torch.bool, device=device)
-    it_out = torch.zeros(B, dtype=torch.int64, device=device)
-    near_out = torch.empty(B, arm.x_dim, dtype=torch.float64, device=device)
-    fb_out = torch.zeros(B, dtype=torch.bool, device=device)
-    st_out = torch.zeros(B, dtype=torch.int64, device=device)
-    pos_out = torch.empty(B, dtype=torch.float64, device=device)
-    zerr_out = torch.empty(B, dtype=torch.float64, device=device)
-    for s in range(0, B, chunk):
-        sl = slice(s, min(s + chunk, B))
-        xs, zs, q0s, q = x[sl], z[sl], q0[sl], q_out[sl]
-        if planar:
-            inside = arm.boundary_distance(xs) >= 0
-            near = torch.where(inside[:, None], xs, nearest_reachable(arm, xs))
-        else:  # no closed-form workspace: Newton (or the limits) decides
-            inside = torch.ones(xs.shape[0], dtype=torch.bool, device=device)
-            near = xs
-        ok = inside if planar else arm.within_limits(q)
-        if refine:
-            # Out-of-reach targets are solved at their nearest point: the
-            # closest the arm can get, still reported unreachable.
-            # From the network's answer the damping is negligible: plain Newton steps (the damped
-            # ones after a rejected step), one square LU per step instead of J_F^T J_F.
-            sol = solve_extended(arm, near, q, q0=q0s, z=zs, tol=tol, max_iter=max_iter, newton=True,
-                                 stall_patience=REFINE_STALL, backend=backend)
-            q, its, conv, res, F, reached = sol.q, sol.iterations, sol.converged, sol.residual, sol.F, sol.fk
-            retry = ~conv if fallback else torch.zeros_like(conv)
-            if bool(retry.any()):
-                idx = torch.nonzero(retry)[:, 0]
-                cold = solve_extended(arm, near[idx], q0s[idx], q0=q0s[idx], z=zs[idx], tol=tol, max_iter=max_iter,
-                                      stall_patience=RETRY_STALL, backend=backend)
-                # a NaN residual (a start where the basis is undefined) is the worst, never kept over a finite one
-                take = cold.converged | (_worst_if_nan(cold.residual) < _worst_if_nan(sol.residual[idx]))
-                q = q.clone()
-                q[idx] = torch.where(take[:, None], cold.q, q[idx])
-                its = its.clone()
-                its[idx] += cold.iterations
-                conv = conv.clone()
-                conv[idx] = cold.converged | conv[idx]
-                res = res.clone()
-                res[idx] = torch.where(take, cold.residual, res[idx])
-                F = F.clone()
-                F[idx] = torch.where(take[:, None], cold.F, F[idx])
-                reached = reached.clone()
-                reached[idx] = torch.where(take[:, None], cold.fk, reached[idx])
-                fb_out[s + idx] = take
-            q_out[sl] = q
-            it_out[sl] = its
-            ok = inside & conv
-            failed = torch.nonzero(inside & ~conv)[:, 0]
-            if len(failed):
-                # does the position solve with z = 0? then only z is out of reach. Where z is 0
-                # already and the cold retry ran, that retry was this very solve (same start q0,
-                # same x, z = 0) and did not converge: not_converged without solving it again.
-                st_out[s + failed] = STATUS.index("not_converged")
-                ask = failed[(zs[failed] != 0).any(-1)] if fallback else failed
-                if len(ask):
-                    zero = solve_extended(arm, xs[ask], q0s[ask], q0=q0s[ask], z=torch.zeros_like(zs[ask]), tol=tol,
-                                          max_iter=max_iter, stall_patience=RETRY_STALL, backend=backend)
-                    st_out[s + ask] = torch.where(zero.converged, STATUS.index("z_not_attained"), STATUS.index("not_converged"))
-        st_out[sl] = torch.where(inside, st_out[sl], STATUS.index("unreachable"))
-        # (task error: position, then for pose log(R_d^T R); then g - z) at the reported q: with
-        # refine on a spatial arm the solver's own (it solved for x itself); a planar target
-        # outside the annulus was solved at its nearest point, so its residual is taken against x
-        if not refine or planar:
-            F = arm.extended_residual(q, q0s, xs, zs)
-        F = torch.where(torch.isfinite(F), F, torch.full_like(F, math.inf))
-        if not planar:  # the task code q reaches (the solver's own with refine)
-            near = reached if refine else arm.fk(q)
-        res_out[sl] = torch.linalg.vector_norm(F, dim=-1)
-        pos_out[sl] = torch.linalg.vector_norm(F[:, : min(arm.m, 3)], dim=-1)
-        zerr_out[sl] = F[:, arm.m :].abs().amax(-1) if arm.r else torch.zeros_like(res_out[sl])
-        ok_out[sl] = ok
-        near_out[sl] = near
+
+def _empty_result(arm: Kinematics, q: Tensor, q0: Tensor) -> NetworkIKResult:
+    """The result :func:`query` fills chunk by chunk: q (B, n) the network's start, the rest unset."""
+    B, device = q.shape[0], q.device
     return NetworkIKResult(
-        q=q_out, q0=q0, residual=res_out, reachable=ok_out, iterations=it_out, nearest=near_out, fallback=fb_out,
-        position_error=pos_out, z_error=zerr_out, status=st_out,
+        q=q, q0=q0,
+        residual=torch.empty(B, dtype=torch.float64, device=device),
+        reachable=torch.empty(B, dtype=torch.bool, device=device),
+        iterations=torch.zeros(B, dtype=torch.int64, device=device),
+        nearest=torch.empty(B, arm.x_dim, dtype=torch.float64, device=device),
+        fallback=torch.zeros(B, dtype=torch.bool, device=device),
+        position_error=torch.empty(B, dtype=torch.float64, device=device),
+        z_error=torch.empty(B, dtype=torch.float64, device=device),
+        status=torch.zeros(B, dtype=torch.int64, device=device),
     )
+
+
+def _query_chunk(arm: Kinematics, out: NetworkIKResult, sl: slice, x, z, q0, refine: bool, fallback: bool,
+                 solve: dict) -> None:
+    """:func:`query` on the rows ``sl``: workspace, refinement, status and residual figures into ``out``."""
+    xs, zs, q0s, q = x[sl], z[sl], q0[sl], out.q[sl]
+    planar = arm.task == "planar"
+    inside, near = _workspace(arm, xs)
+    ok = inside if planar else arm.within_limits(q)
+    F = reached = None
+    if refine:
+        q, its, conv, F, reached = _refine(arm, out, sl.start, near, q, q0s, zs, fallback, solve)
+        out.q[sl] = q
+        out.iterations[sl] = its
+        ok = inside & conv
+        _status_of_failed(arm, out, sl.start, xs, zs, q0s, inside & ~conv, fallback, solve)
+    out.status[sl] = torch.where(inside, out.status[sl], STATUS.index("unreachable"))
+    # (task error: position, then for pose log(R_d^T R); then g - z) at the reported q: with
+    # refine on a spatial arm the solver's own (it solved for x itself); a planar target
+    # outside the annulus was solved at its nearest point, so its residual is taken against x
+    if not refine or planar:
+        F = arm.extended_residual(q, q0s, xs, zs)
+    if not planar:  # the task code q reaches (the solver's own with refine)
+        near = reached if refine else arm.fk(q)
+    _residual_figures(arm, out, sl, F)
+    out.reachable[sl] = ok
+    out.nearest[sl] = near
+
+
+def _workspace(arm: Kinematics, xs: Tensor) -> tuple[Tensor, Tensor]:
+    """(inside (R,) bool, the point to solve for (R, x_dim)): planar, the annulus and its nearest
+    point; spatial, every row inside and the target itself."""
+    if arm.task == "planar":
+        inside = arm.boundary_distance(xs) >= 0
+        return inside, torch.where(inside[:, None], xs, nearest_reachable(arm, xs))
+    # no closed-form workspace: Newton (or the limits) decides
+    return torch.ones(xs.shape[0], dtype=torch.bool, device=xs.device), xs
+
+
+def _refine(arm: Kinematics, out: NetworkIKResult, s: int, near, q, q0s, zs, fallback: bool, solve: dict):
+    """Newton from the network's answer q (R, n), and (``fallback``) the cold retry of the rows it
+    does not solve, marked in ``out.fallback``. Returns q, iterations, converged, F (R, n), fk(q)."""
+    # Out-of-reach targets are solved at their nearest point: the
+    # closest the arm can get, still reported unreachable.
+    # From the network's answer the damping is negligible: plain Newton steps (the damped
+    # ones after a rejected step), one square LU per step instead of J_F^T J_F.
+    sol = solve_extended(arm, near, q, q0=q0s, z=zs, newton=True, stall_patience=REFINE_STALL, **solve)
+    q, its, conv, F, reached = sol.q, sol.iterations, sol.converged, sol.F, sol.fk
+    retry = ~conv if fallback else torch.zeros_like(conv)
+    if not bool(retry.any()):
+        return q, its, conv, F, reached
+    idx = torch.nonzero(retry)[:, 0]
+    cold = solve_extended(arm, near[idx], q0s[idx], q0=q0s[idx], z=zs[idx], stall_patience=RETRY_STALL, **solve)
+    # a NaN residual (a start where the basis is undefined) is the worst, never kept over a finite one
+    take = cold.converged | (_worst_if_nan(cold.residual) < _worst_if_nan(sol.residual[idx]))
+    q = q.clone()
+    q[idx] = torch.where(take[:, None], cold.q, q[idx])
+    its = its.clone()
+    its[idx] += cold.iterations
+    conv = conv.clone()
+    conv[idx] = cold.converged | conv[idx]
+    F = F.clone()
+    F[idx] = torch.where(take[:, None], cold.F, F[idx])
+    reached = reached.clone()
+    reached[idx] = torch.where(take[:, None], cold.fk, reached[idx])
+    out.fallback[s + idx] = take
+    return q, its, conv, F, reached
+
+
+def _status_of_failed(arm: Kinematics, out: NetworkIKResult, s: int, xs, zs, q0s, failed_rows, fallback: bool,
+                      solve: dict) -> None:
+    """Status of the in-reach rows Newton did not solve (failed_rows (R,) bool): z_not_attained
+    where the position solves with z = 0, else not_converged."""
+    failed = torch.nonzero(failed_rows)[:, 0]
+    if not len(failed):
+        return
+    # does the position solve with z = 0? then only z is out of reach. Where z is 0
+    # already and the cold retry ran, that retry was this very solve (same start q0,
+    # same x, z = 0) and did not converge: not_converged without solving it again.
+    out.status[s + failed] = STATUS.index("not_converged")
+    ask = failed[(zs[failed] != 0).any(-1)] if fallback else failed
+    if len(ask):
+        zero = solve_extended(arm, xs[ask], q0s[ask], q0=q0s[ask], z=torch.zeros_like(zs[ask]),
+                              stall_patience=RETRY_STALL, **solve)
+        out.status[s + ask] = torch.where(zero.converged, STATUS.index("z_not_attained"), STATUS.index("not_converged"))
+
+
+def _residual_figures(arm: Kinematics, out: NetworkIKResult, sl: slice, F: Tensor) -> None:
+    """|F|, the position error and the z error of the rows ``sl`` from F (R, n) (non-finite entries as inf)."""
+    F = torch.where(torch.isfinite(F), F, torch.full_like(F, math.inf))
+    out.residual[sl] = torch.linalg.vector_norm(F, dim=-1)
+    out.position_error[sl] = torch.linalg.vector_norm(F[:, : min(arm.m, 3)], dim=-1)
+    out.z_error[sl] = F[:, arm.m :].abs().amax(-1) if arm.r else torch.zeros_like(out.residual[sl])
 
 
 class NetworkIK:
