@@ -136,6 +136,33 @@ class ChainModel:
 def parse_urdf(path: str | Path, tip_link: str, base_link: Optional[str] = None) -> ChainModel:
     """Read the chain base_link -> tip_link of a URDF file. Raises :class:`URDFError`."""
     path = Path(path)
+    raw, root = _read_robot(path)
+    links = _link_names(path, root)
+    parent_joint = _parent_joints(path, root, set(links))
+    _check_end_links(path, links, parent_joint, tip_link, base_link)
+    path_joints, base_link = _joints_from_base(path, parent_joint, tip_link, base_link)
+    chain = _fold_joints(path, path_joints)
+    if not chain["names"]:
+        raise URDFError(f"{path}: no movable (revolute or continuous) joint between {base_link!r} and {tip_link!r}")
+    return ChainModel(
+        urdf=str(path),
+        urdf_sha256=hashlib.sha256(raw).hexdigest(),
+        robot_name=root.get("name", ""),
+        base_link=base_link,
+        tip_link=tip_link,
+        joint_names=tuple(chain["names"]),
+        joint_types=tuple(chain["types"]),
+        pre_rot=tuple(chain["pre_rot"]),
+        pre_trans=tuple(chain["pre_trans"]),
+        axes=tuple(chain["axes"]),
+        lower=tuple(chain["lower"]),
+        upper=tuple(chain["upper"]),
+        tip_rot=tuple(tuple(r) for r in chain["tip"][0]),
+        tip_trans=tuple(chain["tip"][1]),
+    )
+
+def _read_robot(path: Path) -> tuple[bytes, ET.Element]:
+    """The file's bytes and its <robot> root element."""
     try:
         raw = path.read_bytes()
     except FileNotFoundError:
@@ -150,6 +177,10 @@ def parse_urdf(path: str | Path, tip_link: str, base_link: Optional[str] = None)
         raise URDFError(f"{path} is not valid XML: {e}") from None
     if root.tag != "robot":
         raise URDFError(f"{path} is not a URDF: the root element is <{root.tag}>, expected <robot>")
+    return raw, root
+
+def _link_names(path: Path, root: ET.Element) -> list[str]:
+    """The <link> names in file order (each named once, at least one)."""
     links = []
     for el in root.findall("link"):
         name = el.get("name")
@@ -160,7 +191,10 @@ def parse_urdf(path: str | Path, tip_link: str, base_link: Optional[str] = None)
         links.append(name)
     if not links:
         raise URDFError(f"{path}: the URDF has no <link>")
-    link_set = set(links)
+    return links
+
+def _parent_joints(path: Path, root: ET.Element, link_set: set) -> dict[str, ET.Element]:
+    """Child link -> the <joint> above it (every joint checked: unique, known type, links that exist, a tree)."""
     parent_joint: dict[str, ET.Element] = {}
     joint_names = set()
     for el in root.findall("joint"):
@@ -185,13 +219,19 @@ def parse_urdf(path: str | Path, tip_link: str, base_link: Optional[str] = None)
                 "a kinematic loop; a URDF must be a tree"
             )
         parent_joint[child] = el
+    return parent_joint
 
+def _check_end_links(path: Path, links: list, parent_joint: dict, tip_link: str, base_link: Optional[str]) -> None:
+    """URDFError naming the end links (or all links) when tip_link or base_link is not a link."""
+    link_set = set(links)
     if tip_link not in link_set:
         leaves = [ln for ln in links if ln not in {j.find("parent").get("link") for j in parent_joint.values()}]
         raise URDFError(f"{path}: unknown tip link {tip_link!r}; end links are: {_few(leaves)}; all links: {_few(links)}")
     if base_link is not None and base_link not in link_set:
         raise URDFError(f"{path}: unknown base link {base_link!r}; links are: {_few(links)}")
 
+def _joints_from_base(path: Path, parent_joint: dict, tip_link: str, base_link: Optional[str]):
+    """The joints from base_link (default: the root above the tip) down to tip_link, and the base link."""
     # Walk up from the tip to the base (or the root), detecting cycles.
     path_joints: list[ET.Element] = []
     seen = {tip_link}
@@ -208,63 +248,63 @@ def parse_urdf(path: str | Path, tip_link: str, base_link: Optional[str] = None)
     elif cur != base_link:
         raise URDFError(f"{path}: tip link {tip_link!r} is not a descendant of base link {base_link!r} (its root is {cur!r})")
     path_joints.reverse()
+    return path_joints, base_link
 
-    names, types, pre_rot, pre_trans, axes, lower, upper = [], [], [], [], [], [], []
+def _fold_joints(path: Path, path_joints: list) -> dict:
+    """The movable joints' constants (lists names, types, pre_rot, pre_trans, axes, lower, upper), fixed
+    joints folded into the next pre-transform; ``tip``: the (R, t) after the last movable joint."""
+    chain: dict = {k: [] for k in ("names", "types", "pre_rot", "pre_trans", "axes", "lower", "upper")}
     acc = _IDENT
     for j in path_joints:
         jname, jtype = j.get("name"), j.get("type")
-        if jtype not in _MOVABLE + ("fixed",):
-            raise URDFError(
-                f"{path}: joint {jname!r} has type {jtype!r}; supported: revolute, continuous, fixed "
-                "(prismatic joints are not implemented)"
-            )
-        if j.find("mimic") is not None:
-            raise URDFError(f"{path}: joint {jname!r} is a mimic joint, which is not supported")
+        _check_joint_kind(path, j, jname, jtype)
         org = j.find("origin")
         xyz = _floats(org.get("xyz") if org is not None else None, 3, f"joint {jname!r} origin xyz", (0, 0, 0))
         rpy = _floats(org.get("rpy") if org is not None else None, 3, f"joint {jname!r} origin rpy", (0, 0, 0))
         acc = _compose(acc, (_rpy_matrix(*rpy), list(xyz)))
         if jtype == "fixed":
             continue
-        ax_el = j.find("axis")
-        axis = _floats(ax_el.get("xyz") if ax_el is not None else None, 3, f"joint {jname!r} axis", (1, 0, 0))
-        norm = math.sqrt(sum(a * a for a in axis))
-        if norm < 1e-12:
-            raise URDFError(f"{path}: joint {jname!r} has a zero axis {axis}")
-        axis = tuple(a / norm for a in axis)
-        if jtype == "revolute":
-            lim = j.find("limit")
-            if lim is None:
-                raise URDFError(f"{path}: revolute joint {jname!r} has no <limit> (use type='continuous' for an unlimited joint)")
-            lo = _floats(lim.get("lower"), 1, f"joint {jname!r} limit lower", (0.0,))[0]
-            hi = _floats(lim.get("upper"), 1, f"joint {jname!r} limit upper", (0.0,))[0]
-            if not lo < hi:
-                raise URDFError(f"{path}: revolute joint {jname!r} has an empty range lower={lo} >= upper={hi}")
-        else:
-            lo, hi = -math.inf, math.inf
-        names.append(jname)
-        types.append(jtype)
-        pre_rot.append(tuple(tuple(r) for r in acc[0]))
-        pre_trans.append(tuple(acc[1]))
-        axes.append(axis)
-        lower.append(lo)
-        upper.append(hi)
+        axis = _joint_axis(path, j, jname)
+        lo, hi = _joint_range(path, j, jname, jtype)
+        chain["names"].append(jname)
+        chain["types"].append(jtype)
+        chain["pre_rot"].append(tuple(tuple(r) for r in acc[0]))
+        chain["pre_trans"].append(tuple(acc[1]))
+        chain["axes"].append(axis)
+        chain["lower"].append(lo)
+        chain["upper"].append(hi)
         acc = _IDENT
-    if not names:
-        raise URDFError(f"{path}: no movable (revolute or continuous) joint between {base_link!r} and {tip_link!r}")
-    return ChainModel(
-        urdf=str(path),
-        urdf_sha256=hashlib.sha256(raw).hexdigest(),
-        robot_name=root.get("name", ""),
-        base_link=base_link,
-        tip_link=tip_link,
-        joint_names=tuple(names),
-        joint_types=tuple(types),
-        pre_rot=tuple(pre_rot),
-        pre_trans=tuple(pre_trans),
-        axes=tuple(axes),
-        lower=tuple(lower),
-        upper=tuple(upper),
-        tip_rot=tuple(tuple(r) for r in acc[0]),
-        tip_trans=tuple(acc[1]),
-    )
+    chain["tip"] = acc
+    return chain
+
+def _check_joint_kind(path: Path, j: ET.Element, jname: str, jtype: str) -> None:
+    """URDFError for a joint on the chain that is not revolute, continuous or fixed, or is a mimic joint."""
+    if jtype not in _MOVABLE + ("fixed",):
+        raise URDFError(
+            f"{path}: joint {jname!r} has type {jtype!r}; supported: revolute, continuous, fixed "
+            "(prismatic joints are not implemented)"
+        )
+    if j.find("mimic") is not None:
+        raise URDFError(f"{path}: joint {jname!r} is a mimic joint, which is not supported")
+
+def _joint_axis(path: Path, j: ET.Element, jname: str) -> tuple[float, float, float]:
+    """The joint's unit axis (default x)."""
+    ax_el = j.find("axis")
+    axis = _floats(ax_el.get("xyz") if ax_el is not None else None, 3, f"joint {jname!r} axis", (1, 0, 0))
+    norm = math.sqrt(sum(a * a for a in axis))
+    if norm < 1e-12:
+        raise URDFError(f"{path}: joint {jname!r} has a zero axis {axis}")
+    return tuple(a / norm for a in axis)
+
+def _joint_range(path: Path, j: ET.Element, jname: str, jtype: str) -> tuple[float, float]:
+    """(lower, upper) of a revolute joint's <limit>; +-inf for a continuous joint."""
+    if jtype != "revolute":
+        return -math.inf, math.inf
+    lim = j.find("limit")
+    if lim is None:
+        raise URDFError(f"{path}: revolute joint {jname!r} has no <limit> (use type='continuous' for an unlimited joint)")
+    lo = _floats(lim.get("lower"), 1, f"joint {jname!r} limit lower", (0.0,))[0]
+    hi = _floats(lim.get("upper"), 1, f"joint {jname!r} limit upper", (0.0,))[0]
+    if not lo < hi:
+        raise URDFError(f"{path}: revolute joint {jname!r} has an empty range lower={lo} >= upper={hi}")
+    return lo, hi
