@@ -12,6 +12,8 @@ from __future__ import annotations
 from pathlib import Path
 from typing import List, Optional, Tuple
 
+import typer
+
 from cli.common import RuntimeFailure, UsageFailure, check_checkpoint_path, check_out_file, guard, print_json, table
 from cli.targets import OUT_SUFFIXES, read_targets, records, write_results
 
@@ -109,7 +111,6 @@ def _summary(input_, out, x, arrays, refine: bool) -> dict:
 def _solve_one(solver, x, z, refine: bool, tol: float, as_json: bool) -> None:
     """`mnn solve --x` / `--p`: print the result; warn outside the domain; exit 1 when not reachable."""
     import numpy as np
-    import typer
 
     r = solver.arm.r
     zs = list(z) if z else [0.0] * r
@@ -159,150 +160,186 @@ def _solve_file(solver, input_: Path, out: Optional[Path], refine: bool, tol: fl
     ])
 
 
+def solve_cmd(
+    ckpt: Path = typer.Argument(..., help="A training checkpoint (e.g. runs/paper/best.ckpt)."),
+    x: Optional[Tuple[float, float]] = typer.Option(None, "--x", help="One planar target: --x X1 X2 (metres)."),
+    p: Optional[Tuple[float, float, float]] = typer.Option(None, "--p", help="One URDF-arm target position: --p X Y Z (metres, base frame)."),
+    quat: Optional[Tuple[float, float, float, float]] = typer.Option(
+        None, "--quat", help="Pose task: target orientation as a unit quaternion --quat QW QX QY QZ (w first)."),
+    z: Optional[List[float]] = typer.Option(None, "--z", help="Constraint value(s) z, one per redundant joint: --z Z1 [Z2 ...] (default 0)."),
+    input_: Optional[Path] = typer.Option(
+        None, "--input",
+        help="Targets file (.npy or .csv), one row per target: planar x1, x2; position task x, y, z; "
+             "pose task x, y, z, qw, qx, qy, qz (quaternion w, x, y, z); then optionally z_1..z_r (default 0)."),
+    out: Optional[Path] = typer.Option(None, "--out", "--output", help="Results file for --input: .npz, .csv or .json (by extension)."),
+    refine: bool = typer.Option(False, "--refine", help="Refine the network's answer with Newton to --tol."),
+    tol: float = typer.Option(1e-10, "--tol", help="Residual tolerance of the refinement (> 0)."),
+    as_json: bool = typer.Option(False, "--json", help="Print one JSON object (with q for every target)."),
+):
+    """Inverse kinematics with the trained network (one target, or a file of targets).
+
+    Every result says its status (reachable, unreachable, z_not_attained,
+    not_converged), the position error (m) and the z error apart, and
+    in_domain: whether the target lies in the region and z range the
+    network was trained on (outside it the answer is an extrapolation).
+    """
+    from mnn_torch.network_ik import load_network_ik
+
+    _check_solve_options(x, p, quat, input_, out, tol)
+    check_checkpoint_path(ckpt)
+    solver = load_network_ik(ckpt)
+    _check_target_for_task(solver.arm.task, x, p, quat)
+    if input_ is None:
+        _solve_one(solver, list(x) if x is not None else list(p) + list(quat or []), z, refine, tol, as_json)
+    else:
+        _solve_file(solver, input_, out, refine, tol, as_json)
+
+
+def _check_solve_options(x, p, quat, input_, out, tol: float) -> None:
+    """UsageFailure for a combination of `mnn solve` options that does not go together."""
+    if sum(v is not None for v in (x, p, input_)) != 1:
+        raise UsageFailure("give exactly one of --x X1 X2 (planar), --p X Y Z (URDF arms) or --input FILE")
+    if quat is not None and p is None:
+        raise UsageFailure("--quat goes with --p X Y Z")
+    if out is not None and input_ is None:
+        raise UsageFailure("--out goes with --input (a single target is printed)")
+    if out is not None:
+        check_out_file("--out", out, OUT_SUFFIXES)
+    if not tol > 0:
+        raise UsageFailure(f"--tol must be > 0, got {tol:g}")
+
+
+def _check_target_for_task(task: str, x, p, quat) -> None:
+    """UsageFailure where the one target given (--x, --p [--quat]) does not fit the checkpoint's task."""
+    if x is not None and task != "planar":
+        raise UsageFailure(f"this checkpoint is for a {task} task of a URDF arm: give --p X Y Z" + (" --quat QW QX QY QZ" if task == "pose" else ""))
+    if p is not None:
+        if task == "planar":
+            raise UsageFailure("this checkpoint is for a planar arm: give --x X1 X2")
+        if (quat is None) != (task == "position"):
+            raise UsageFailure("a pose task needs --quat QW QX QY QZ" if task == "pose" else "a position task takes no --quat")
+
+
+def export_cmd(
+    ckpt: Path = typer.Argument(..., help="A training checkpoint."),
+    out: Path = typer.Option(..., "--out", help="File to write: .onnx, .pt (TorchScript) or .npz (numpy step)."),
+    fmt: Optional[str] = typer.Option(None, "--format", help="onnx, torchscript or numpy (default: from the --out extension)."),
+    dtype: str = typer.Option("float32", "--dtype", help="float32 or float64 (onnx, torchscript)."),
+    check: bool = typer.Option(True, "--check/--no-check", help="Run 50 steps against model.step (onnx needs onnxruntime)."),
+    as_json: bool = typer.Option(False, "--json", help="Print one JSON object."),
+):
+    """The single-step network with the memory state as explicit inputs/outputs.
+
+    Inputs u (B, n_in) then vm0, v0, vm1, v1, ... (the state at k-1);
+    outputs y (B, n_out) then vm0_next, v0_next, ... (the state at k).
+    Start with zero states and feed each *_next back. The file carries
+    its metadata (arm, weights, home, region, z range, normalisation,
+    version).
+    """
+    from mnn_torch.network_ik import load_network_ik
+
+    want = _export_format(out, fmt, dtype)
+    check_checkpoint_path(ckpt)
+    if want == "onnx" and check:
+        _need_onnxruntime()
+    rep = load_network_ik(ckpt).export(out, want, dtype, check=check).to_dict()
+    if as_json:
+        print_json(rep)
+        return
+    table(f"export {ckpt}", _export_rows(rep))
+
+
+def _export_format(out: Path, fmt: Optional[str], dtype: str) -> str:
+    """The export format (--format, else from --out's extension), with --format, --dtype and --out checked."""
+    from mnn_torch.export import EXTENSIONS, FORMATS, format_for
+
+    if fmt is not None and fmt not in FORMATS:
+        raise UsageFailure(f"--format must be one of {', '.join(FORMATS)}, got {fmt!r}")
+    if dtype not in ("float32", "float64"):
+        raise UsageFailure(f"--dtype must be float32 or float64, got {dtype!r}")
+    want = fmt or _format_of(out, format_for)
+    check_out_file("--out", out, EXTENSIONS[want])
+    return want
+
+
+def _need_onnxruntime() -> None:
+    """UsageFailure where onnxruntime (needed by the onnx check) is not installed."""
+    try:
+        import onnxruntime  # noqa: F401
+    except ImportError:
+        raise UsageFailure(
+            "onnxruntime is not installed (optional extra): pip install 'mnn-torch[onnx]', or pass --no-check"
+        ) from None
+
+
+def _export_rows(rep: dict) -> list:
+    """The (quantity, value) rows of `mnn export`'s table from the export report."""
+    rows = [
+        ("file", rep["path"]),
+        ("format / dtype", f"{rep['format']} / {rep['dtype']}"),
+        ("inputs", ", ".join(f"{n} {tuple(rep['shapes'][n])}" for n in rep["inputs"])),
+        ("outputs", ", ".join(f"{n} {tuple(rep['shapes'][n])}" for n in rep["outputs"])),
+    ]
+    if rep["check_max_abs_diff"] is not None:
+        rows.append((f"max |y - model.step| over {rep['check_steps']} steps", rep["check_max_abs_diff"]))
+    return rows
+
+
+def bench_cmd(
+    quick: bool = typer.Option(False, "--quick", help="Tiny sizes (a few seconds; for CI)."),
+    ckpt: Optional[Path] = typer.Option(None, "--ckpt", help="Use this checkpoint instead of training one in-process."),
+    threads: Optional[int] = typer.Option(None, "--threads", min=1, help="torch intra-op threads for the run (default: torch's)."),
+    spatial: bool = typer.Option(False, "--spatial", help="Add the Panda pose section (exact solves/s, chain FK + J rows/s)."),
+    spatial_ckpt: Optional[Path] = typer.Option(None, "--spatial-ckpt", help="Pose-task checkpoint for the spatial section (implies --spatial)."),
+    planar: bool = typer.Option(True, "--planar/--no-planar", help="Run the planar (paper) sections."),
+    as_json: bool = typer.Option(False, "--json", help="Print one JSON object."),
+):
+    """Recurrence, batched IK, hybrid Newton, streaming latency and dataset build timings."""
+    from mnn_torch.bench import run_bench
+
+    for path in (ckpt, spatial_ckpt):
+        if path is not None:
+            check_checkpoint_path(path)
+    if not planar and not (spatial or spatial_ckpt):
+        raise UsageFailure("--no-planar leaves nothing to run: add --spatial")
+    say = (lambda name: typer.echo(f"bench: {name} ...", err=True)) if not as_json else None
+    rep = run_bench(quick=quick, ckpt=ckpt, progress=say, threads=threads, spatial=spatial,
+                    spatial_ckpt=spatial_ckpt, planar=planar)
+    if as_json:
+        print_json(rep)
+        return
+    table("mnn bench" + (" (quick)" if quick else ""), _bench_rows(rep))
+    if rep["busy"]:
+        m = rep["machine"]
+        typer.echo(
+            f"warning: load average {m['load_average_1m']} > {m['cores_usable']} cores: other work slows these timings",
+            err=True,
+        )
+
+
+def _bench_rows(rep: dict) -> list:
+    """The (quantity, value) rows of `mnn bench`'s table from the bench report."""
+    from mnn_torch.bench import figures
+
+    m = rep["machine"]
+    rows = [("machine", f"{m['cpu']}, {m['cores']} cores, torch {m['torch']}, {m['torch_threads']} threads")]
+    for key in ("model", "spatial_model"):
+        if key in rep:
+            rows.append((key.replace("_", " "), f"{rep[key]['source']} (SSE {rep[key]['sse']:.4g})"))
+    if "spatial_solver" in rep:
+        rows.append(("spatial solver", rep["spatial_solver"]))
+    rows += list(figures(rep).items())
+    return rows
+
+
+#: The commands this module adds: (name, function), each run under :func:`cli.common.guard`.
+COMMANDS = (("solve", solve_cmd), ("export", export_cmd), ("bench", bench_cmd))
+
+
 def register(app) -> None:
     """Attach the commands to ``app`` (called by cli.main)."""
-    import typer
-
-    @app.command("solve")
-    @guard
-    def solve_cmd(
-        ckpt: Path = typer.Argument(..., help="A training checkpoint (e.g. runs/paper/best.ckpt)."),
-        x: Optional[Tuple[float, float]] = typer.Option(None, "--x", help="One planar target: --x X1 X2 (metres)."),
-        p: Optional[Tuple[float, float, float]] = typer.Option(None, "--p", help="One URDF-arm target position: --p X Y Z (metres, base frame)."),
-        quat: Optional[Tuple[float, float, float, float]] = typer.Option(
-            None, "--quat", help="Pose task: target orientation as a unit quaternion --quat QW QX QY QZ (w first)."),
-        z: Optional[List[float]] = typer.Option(None, "--z", help="Constraint value(s) z, one per redundant joint: --z Z1 [Z2 ...] (default 0)."),
-        input_: Optional[Path] = typer.Option(
-            None, "--input",
-            help="Targets file (.npy or .csv), one row per target: planar x1, x2; position task x, y, z; "
-                 "pose task x, y, z, qw, qx, qy, qz (quaternion w, x, y, z); then optionally z_1..z_r (default 0)."),
-        out: Optional[Path] = typer.Option(None, "--out", "--output", help="Results file for --input: .npz, .csv or .json (by extension)."),
-        refine: bool = typer.Option(False, "--refine", help="Refine the network's answer with Newton to --tol."),
-        tol: float = typer.Option(1e-10, "--tol", help="Residual tolerance of the refinement (> 0)."),
-        as_json: bool = typer.Option(False, "--json", help="Print one JSON object (with q for every target)."),
-    ):
-        """Inverse kinematics with the trained network (one target, or a file of targets).
-
-        Every result says its status (reachable, unreachable, z_not_attained,
-        not_converged), the position error (m) and the z error apart, and
-        in_domain: whether the target lies in the region and z range the
-        network was trained on (outside it the answer is an extrapolation).
-        """
-        from mnn_torch.network_ik import load_network_ik
-
-        if sum(v is not None for v in (x, p, input_)) != 1:
-            raise UsageFailure("give exactly one of --x X1 X2 (planar), --p X Y Z (URDF arms) or --input FILE")
-        if quat is not None and p is None:
-            raise UsageFailure("--quat goes with --p X Y Z")
-        if out is not None and input_ is None:
-            raise UsageFailure("--out goes with --input (a single target is printed)")
-        if out is not None:
-            check_out_file("--out", out, OUT_SUFFIXES)
-        if not tol > 0:
-            raise UsageFailure(f"--tol must be > 0, got {tol:g}")
-        check_checkpoint_path(ckpt)
-        solver = load_network_ik(ckpt)
-        task = solver.arm.task
-        if x is not None and task != "planar":
-            raise UsageFailure(f"this checkpoint is for a {task} task of a URDF arm: give --p X Y Z" + (" --quat QW QX QY QZ" if task == "pose" else ""))
-        if p is not None:
-            if task == "planar":
-                raise UsageFailure("this checkpoint is for a planar arm: give --x X1 X2")
-            if (quat is None) != (task == "position"):
-                raise UsageFailure("a pose task needs --quat QW QX QY QZ" if task == "pose" else "a position task takes no --quat")
-        if input_ is None:
-            _solve_one(solver, list(x) if x is not None else list(p) + list(quat or []), z, refine, tol, as_json)
-        else:
-            _solve_file(solver, input_, out, refine, tol, as_json)
-
-    @app.command("export")
-    @guard
-    def export_cmd(
-        ckpt: Path = typer.Argument(..., help="A training checkpoint."),
-        out: Path = typer.Option(..., "--out", help="File to write: .onnx, .pt (TorchScript) or .npz (numpy step)."),
-        fmt: Optional[str] = typer.Option(None, "--format", help="onnx, torchscript or numpy (default: from the --out extension)."),
-        dtype: str = typer.Option("float32", "--dtype", help="float32 or float64 (onnx, torchscript)."),
-        check: bool = typer.Option(True, "--check/--no-check", help="Run 50 steps against model.step (onnx needs onnxruntime)."),
-        as_json: bool = typer.Option(False, "--json", help="Print one JSON object."),
-    ):
-        """The single-step network with the memory state as explicit inputs/outputs.
-
-        Inputs u (B, n_in) then vm0, v0, vm1, v1, ... (the state at k-1);
-        outputs y (B, n_out) then vm0_next, v0_next, ... (the state at k).
-        Start with zero states and feed each *_next back. The file carries
-        its metadata (arm, weights, home, region, z range, normalisation,
-        version).
-        """
-        from mnn_torch.export import EXTENSIONS, FORMATS, format_for
-        from mnn_torch.network_ik import load_network_ik
-
-        if fmt is not None and fmt not in FORMATS:
-            raise UsageFailure(f"--format must be one of {', '.join(FORMATS)}, got {fmt!r}")
-        if dtype not in ("float32", "float64"):
-            raise UsageFailure(f"--dtype must be float32 or float64, got {dtype!r}")
-        want = fmt or _format_of(out, format_for)
-        check_out_file("--out", out, EXTENSIONS[want])
-        check_checkpoint_path(ckpt)
-        if want == "onnx" and check:
-            try:
-                import onnxruntime  # noqa: F401
-            except ImportError:
-                raise UsageFailure(
-                    "onnxruntime is not installed (optional extra): pip install 'mnn-torch[onnx]', or pass --no-check"
-                ) from None
-        rep = load_network_ik(ckpt).export(out, want, dtype, check=check).to_dict()
-        if as_json:
-            print_json(rep)
-            return
-        rows = [
-            ("file", rep["path"]),
-            ("format / dtype", f"{rep['format']} / {rep['dtype']}"),
-            ("inputs", ", ".join(f"{n} {tuple(rep['shapes'][n])}" for n in rep["inputs"])),
-            ("outputs", ", ".join(f"{n} {tuple(rep['shapes'][n])}" for n in rep["outputs"])),
-        ]
-        if rep["check_max_abs_diff"] is not None:
-            rows.append((f"max |y - model.step| over {rep['check_steps']} steps", rep["check_max_abs_diff"]))
-        table(f"export {ckpt}", rows)
-
-    @app.command("bench")
-    @guard
-    def bench_cmd(
-        quick: bool = typer.Option(False, "--quick", help="Tiny sizes (a few seconds; for CI)."),
-        ckpt: Optional[Path] = typer.Option(None, "--ckpt", help="Use this checkpoint instead of training one in-process."),
-        threads: Optional[int] = typer.Option(None, "--threads", min=1, help="torch intra-op threads for the run (default: torch's)."),
-        spatial: bool = typer.Option(False, "--spatial", help="Add the Panda pose section (exact solves/s, chain FK + J rows/s)."),
-        spatial_ckpt: Optional[Path] = typer.Option(None, "--spatial-ckpt", help="Pose-task checkpoint for the spatial section (implies --spatial)."),
-        planar: bool = typer.Option(True, "--planar/--no-planar", help="Run the planar (paper) sections."),
-        as_json: bool = typer.Option(False, "--json", help="Print one JSON object."),
-    ):
-        """Recurrence, batched IK, hybrid Newton, streaming latency and dataset build timings."""
-        from mnn_torch.bench import figures, run_bench
-
-        for path in (ckpt, spatial_ckpt):
-            if path is not None:
-                check_checkpoint_path(path)
-        if not planar and not (spatial or spatial_ckpt):
-            raise UsageFailure("--no-planar leaves nothing to run: add --spatial")
-        say = (lambda name: typer.echo(f"bench: {name} ...", err=True)) if not as_json else None
-        rep = run_bench(quick=quick, ckpt=ckpt, progress=say, threads=threads, spatial=spatial,
-                        spatial_ckpt=spatial_ckpt, planar=planar)
-        if as_json:
-            print_json(rep)
-            return
-        m = rep["machine"]
-        rows = [("machine", f"{m['cpu']}, {m['cores']} cores, torch {m['torch']}, {m['torch_threads']} threads")]
-        for key in ("model", "spatial_model"):
-            if key in rep:
-                rows.append((key.replace("_", " "), f"{rep[key]['source']} (SSE {rep[key]['sse']:.4g})"))
-        if "spatial_solver" in rep:
-            rows.append(("spatial solver", rep["spatial_solver"]))
-        rows += list(figures(rep).items())
-        table("mnn bench" + (" (quick)" if quick else ""), rows)
-        if rep["busy"]:
-            typer.echo(
-                f"warning: load average {m['load_average_1m']} > {m['cores_usable']} cores: other work slows these timings",
-                err=True,
-            )
+    for name, fn in COMMANDS:
+        app.command(name)(guard(fn))
 
 
 def _format_of(out: Path, format_for) -> str:
