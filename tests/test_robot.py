@@ -588,3 +588,13 @@ def test_malformed_joints_are_one_line_errors_naming_the_joint(tmp_path, joint, 
     with pytest.raises(URDFError) as e:
         SerialChain(_write(tmp_path, body), "d")
     _assert_one_line(e, *words)
+
+
+def test_weights_are_checked_like_the_planar_arms():
+    from mnn_torch.kinematics.planar import PlanarArm
+
+    for bad, msg in ((["x"] * 7, r"weights\[0\] must be a number"), ([1.0] * 6 + [0.0], r"weights\[6\] must be a positive finite")):
+        with pytest.raises(URDFError, match=msg):
+            SerialChain(str(panda_urdf_path()), "panda_link8", weights=bad)
+        with pytest.raises(ValueError, match=msg.replace("6", "3")):
+            PlanarArm([1.0, 1.0, 1.0, 1.0], weights=bad[:3] + bad[-1:])

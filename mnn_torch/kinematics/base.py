@@ -4,6 +4,9 @@ Jacobian (paper section 2, ``shared/docs/paper.md`` sections 1 and 5).
 
 from __future__ import annotations
 
+import math
+from typing import Sequence
+
 import torch
 
 from .rotations import code_rotation, rotation_angle
@@ -16,6 +19,21 @@ from .rotations import code_rotation, rotation_angle
 SINGULAR_RCOND = 1e-12
 
 __all__ = ["SINGULAR_RCOND", "Kinematics"]
+
+
+
+def check_positive_finite(name: str, values: Sequence, error: type[ValueError] = ValueError) -> tuple[float, ...]:
+    """``values`` as floats, each positive and finite, else ``error`` naming ``name[i]`` (link lengths, weights a_i)."""
+    out = []
+    for i, v in enumerate(values):
+        try:
+            f = float(v)
+        except (TypeError, ValueError):
+            raise error(f"{name}[{i}] must be a number, got {v!r}") from None
+        if not math.isfinite(f) or f <= 0.0:
+            raise error(f"{name}[{i}] must be a positive finite number, got {v!r}")
+        out.append(f)
+    return tuple(out)
 
 
 class Kinematics:

@@ -66,7 +66,7 @@ from typing import Optional, Sequence
 
 import torch
 
-from .base import SINGULAR_RCOND, Kinematics
+from .base import SINGULAR_RCOND, Kinematics, check_positive_finite
 from .urdf import URDFError, parse_urdf
 from .rotations import cross3, rotation_from_code, so3_log
 
@@ -150,16 +150,7 @@ class SerialChain(Kinematics):
             raise URDFError(f"weights must be a list of numbers, got {weights!r}")
         if len(weights) != self.n:
             raise URDFError(f"weights must have one entry per movable joint ({self.n}: {', '.join(model.joint_names)}), got {len(weights)}")
-        w = []
-        for i, v in enumerate(weights):
-            try:
-                f = float(v)
-            except (TypeError, ValueError):
-                raise URDFError(f"weights[{i}] must be a number, got {v!r}") from None
-            if not math.isfinite(f) or f <= 0.0:
-                raise URDFError(f"weights[{i}] must be a positive finite number, got {v!r}")
-            w.append(f)
-        self.weights = tuple(w)
+        self.weights = check_positive_finite("weights", weights, URDFError)
         self._cache: dict = {}
         if self.r == 1:
             if primary_joints is not None:

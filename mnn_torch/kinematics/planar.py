@@ -27,22 +27,9 @@ from typing import Sequence
 
 import torch
 
-from .base import Kinematics
+from .base import Kinematics, check_positive_finite
 
 __all__ = ["PlanarArm"]
-
-
-def _check_positive_finite(name: str, values: Sequence[float]) -> tuple[float, ...]:
-    out = []
-    for i, v in enumerate(values):
-        try:
-            f = float(v)
-        except (TypeError, ValueError):
-            raise ValueError(f"{name}[{i}] must be a number, got {v!r}") from None
-        if not math.isfinite(f) or f <= 0.0:
-            raise ValueError(f"{name}[{i}] must be a positive finite number, got {v!r}")
-        out.append(f)
-    return tuple(out)
 
 
 class PlanarArm(Kinematics):
@@ -60,7 +47,7 @@ class PlanarArm(Kinematics):
             raise ValueError(
                 f"a redundant planar arm needs n >= 3 links, got n={len(lengths)} (lengths={list(lengths)})"
             )
-        self.lengths = _check_positive_finite("lengths", lengths)
+        self.lengths = check_positive_finite("lengths", lengths)
         if weights is None:
             weights = [1.0] * len(self.lengths)
         if isinstance(weights, (str, bytes)) or not hasattr(weights, "__len__"):
@@ -69,7 +56,7 @@ class PlanarArm(Kinematics):
             raise ValueError(
                 f"weights must have one entry per link ({len(self.lengths)}), got {len(weights)}"
             )
-        self.weights = _check_positive_finite("weights", weights)
+        self.weights = check_positive_finite("weights", weights)
         self.n = len(self.lengths)
         self.m = 2
         self.task = "planar"

@@ -24,11 +24,15 @@ def code_rotation(x: torch.Tensor) -> torch.Tensor:
     """R from a pose code (..., 9): Gram-Schmidt on the two stored columns (an
     exact code gives R back to rounding), third column their cross product.
     Returns: (..., 3, 3)."""
-    a, b = x[..., 3:6], x[..., 6:9]
-    c0 = a / torch.linalg.vector_norm(a, dim=-1, keepdim=True)
-    b = b - (c0 * b).sum(-1, keepdim=True) * c0
-    c1 = b / torch.linalg.vector_norm(b, dim=-1, keepdim=True)
+    c0, c1 = _orthonormal_pair(x[..., 3:6], x[..., 6:9])
     return torch.stack([c0, c1, torch.linalg.cross(c0, c1, dim=-1)], dim=-1)
+
+
+def _orthonormal_pair(c1: torch.Tensor, c2: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Gram-Schmidt of two columns (..., 3): c1 normalised, then c2 less its part along it, normalised."""
+    b1 = c1 / torch.linalg.vector_norm(c1, dim=-1, keepdim=True)
+    u2 = c2 - (b1 * c2).sum(-1, keepdim=True) * b1
+    return b1, u2 / torch.linalg.vector_norm(u2, dim=-1, keepdim=True)
 
 
 def rotation_angle(Ra: torch.Tensor, Rb: torch.Tensor) -> torch.Tensor:
@@ -89,12 +93,12 @@ def cross3(a: torch.Tensor, b: torch.Tensor, out: Optional[torch.Tensor] = None)
 
 
 def rotation_from_code(c1: torch.Tensor, c2: torch.Tensor) -> torch.Tensor:
-    """Gram-Schmidt: the rotation whose first two columns are c1, c2 made orthonormal. (..., 3) x2 -> (..., 3, 3)."""
-    b1 = c1 / torch.linalg.vector_norm(c1, dim=-1, keepdim=True)
-    u2 = c2 - (b1 * c2).sum(-1, keepdim=True) * b1
-    b2 = u2 / torch.linalg.vector_norm(u2, dim=-1, keepdim=True)
-    b3 = cross3(b1, b2)
-    return torch.stack([b1, b2, b3], dim=-1)
+    """Gram-Schmidt: the rotation whose first two columns are c1, c2 made orthonormal. (..., 3) x2 -> (..., 3, 3).
+
+    The residual's (and the compiled kernel's) R_d: the third column by :func:`cross3`, which
+    rounds differently from :func:`code_rotation`'s ``torch.linalg.cross`` (up to 2e-15)."""
+    b1, b2 = _orthonormal_pair(c1, c2)
+    return torch.stack([b1, b2, cross3(b1, b2)], dim=-1)
 
 
 def so3_log(E: torch.Tensor) -> torch.Tensor:
