@@ -68,8 +68,9 @@ def exit_code(exc: BaseException) -> int:
 
 def message(exc: BaseException) -> str:
     """The first line of an exception's text (its class name when empty)."""
-    text = str(exc).strip()
-    return text.splitlines()[0] if text else exc.__class__.__name__
+    from mnn_torch.io import first_line
+
+    return first_line(exc)
 
 
 def fail(exc: BaseException):

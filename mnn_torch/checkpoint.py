@@ -31,6 +31,7 @@ from typing import Any, Optional
 import torch
 
 from .io import atomic_write  # noqa: F401 - re-exported: old imports keep working
+from .io import input_file
 
 __all__ = [
     "FORMAT", "FORMAT_VERSION", "CheckpointError", "Checkpoint", "save_checkpoint", "load_checkpoint", "load_model",
@@ -73,11 +74,7 @@ def load_checkpoint(path: str | Path, map_location: str | torch.device = "cpu") 
     message ``FILE: not a readable mnn-torch checkpoint (REASON)``, whatever
     the unpickler raised (IndexError on a text file, EOFError, zip errors, ...).
     """
-    path = Path(path)
-    if not path.exists():
-        raise CheckpointError(f"{path}: checkpoint file not found")
-    if path.is_dir():
-        raise CheckpointError(f"{path}: is a directory, expected a checkpoint file (e.g. {path}/best.ckpt)")
+    path = input_file(path, "checkpoint", CheckpointError, f"a checkpoint file (e.g. {Path(path)}/best.ckpt)")
     try:
         with warnings.catch_warnings():
             # torch warns about foreign pickle protocols; the error below is

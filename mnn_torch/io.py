@@ -1,11 +1,15 @@
-"""The one way this project writes a file: atomically.
+"""The one way this project writes a file (atomically), checks a file it reads,
+and words an error in one line.
 
 Every output (checkpoints, datasets, metrics.csv, summary.json, eval.json,
 report.json/report.md, exports, figures, solve results) goes through
 :func:`atomic_write`: the content is written to a temporary file
 ``.NAME.XXXX.tmp`` in the target's folder, fsynced, and renamed over the
 target, so a reader (or a crash, Ctrl-C, kill -9) sees the old file or the
-new one, never a part. Not a paper section: infrastructure.
+new one, never a part. An input file a user names (a checkpoint, a dataset) is
+first checked by :func:`input_file` (missing, or a folder), and an error
+reported on one line gets :func:`first_line`. Not a paper section:
+infrastructure.
 """
 
 from __future__ import annotations
@@ -17,7 +21,8 @@ import tempfile
 from pathlib import Path
 from typing import IO, Any, Callable
 
-__all__ = ["atomic_write", "write_json", "write_text", "json_text", "finite_for_json", "TEMP_GLOB"]
+__all__ = ["atomic_write", "write_json", "write_text", "json_text", "finite_for_json", "input_file", "first_line",
+           "TEMP_GLOB"]
 
 #: Names of the temporary files (a run folder's leftovers after kill -9).
 TEMP_GLOB = ".*.tmp"
@@ -81,3 +86,20 @@ def json_text(obj: Any, **dumps: Any) -> str:
 def write_json(path: str | Path, obj: Any, **dumps: Any) -> Path:
     """Atomically write ``obj`` as indented, key-sorted strict JSON (``dumps`` go to json.dumps)."""
     return write_text(path, json_text(obj, **{"indent": 2, "sort_keys": True, **dumps}))
+
+
+def input_file(path: str | Path, what: str, error: type[Exception] = ValueError, expected: str | None = None) -> Path:
+    """``path`` as a Path once it names a file: ``error("PATH: WHAT file not found")`` where nothing is
+    there, ``error("PATH: is a directory, expected EXPECTED")`` (default "a WHAT file") for a folder."""
+    path = Path(path)
+    if not path.exists():
+        raise error(f"{path}: {what} file not found")
+    if path.is_dir():
+        raise error(f"{path}: is a directory, expected {expected if expected is not None else f'a {what} file'}")
+    return path
+
+
+def first_line(e: BaseException) -> str:
+    """The first line of an exception's message (its class name when empty): an error in one line."""
+    text = str(e).strip()
+    return text.splitlines()[0] if text else e.__class__.__name__

@@ -94,3 +94,25 @@ def test_an_error_inside_the_write_keeps_the_old_file_and_removes_the_temp(tmp_p
         atomic_write(target, broken, mode="w")
     assert json.loads(target.read_text()) == {"old": True}
     assert list(tmp_path.glob(io_mod.TEMP_GLOB)) == []
+
+
+def test_input_file_names_a_missing_file_and_a_folder(tmp_path):
+    f = tmp_path / "a.ckpt"
+    f.write_bytes(b"x")
+    assert io_mod.input_file(str(f), "checkpoint") == f
+    with pytest.raises(KeyError, match=r"a\.ckpt: checkpoint file not found"):
+        io_mod.input_file(tmp_path / "b" / "a.ckpt", "checkpoint", KeyError)
+    with pytest.raises(ValueError, match=r": is a directory, expected a config file$"):
+        io_mod.input_file(tmp_path, "config")
+    with pytest.raises(ValueError, match=r": is a directory, expected a YAML config file$"):
+        io_mod.input_file(tmp_path, "config", expected="a YAML config file")
+
+
+def test_first_line_is_the_one_line_of_an_error():
+    from cli.common import message
+    from mnn_torch.train.distributed import first_line as dist_first_line
+
+    assert io_mod.first_line(ValueError("  one\ntwo ")) == "one"
+    assert io_mod.first_line(KeyError()) == "KeyError"
+    assert dist_first_line is io_mod.first_line
+    assert message(RuntimeError("a\nb")) == "a"

@@ -24,7 +24,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from ..io import atomic_write
+from ..io import atomic_write, input_file
 
 __all__ = ["FORMAT_VERSION", "DatasetError", "Dataset", "save_dataset", "load_dataset", "default_cache_dir"]
 
@@ -106,11 +106,7 @@ def load_dataset(path: Path) -> Dataset:
     ``FILE: not a readable mnn-torch dataset (REASON)``, whatever numpy or
     zipfile raised; nothing in the file is unpickled.
     """
-    path = Path(path)
-    if not path.exists():
-        raise DatasetError(f"{path}: dataset file not found")
-    if path.is_dir():
-        raise DatasetError(f"{path}: is a directory, expected a dataset file (e.g. {path}/train.npz)")
+    path = input_file(path, "dataset", DatasetError, f"a dataset file (e.g. {Path(path)}/train.npz)")
 
     def bad(reason: str) -> DatasetError:
         return DatasetError(f"{path}: not a readable mnn-torch dataset ({reason})")

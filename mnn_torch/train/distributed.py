@@ -47,6 +47,8 @@ import numpy as np
 import torch
 import torch.distributed as dist
 
+from ..io import first_line
+
 __all__ = ["Comm", "SINGLE", "PeerLost", "in_torchrun", "init_from_env", "shard_dataset", "fetch_for_all"]
 
 TIMEOUT_ENV = "MNN_DIST_TIMEOUT_S"
@@ -184,12 +186,6 @@ class Comm:
 
 #: The single-process group.
 SINGLE = Comm()
-
-
-def first_line(e: BaseException) -> str:
-    """The first line of an exception's message (its class name when empty): how a rank's error is reported."""
-    text = str(e).strip()
-    return text.splitlines()[0] if text else e.__class__.__name__
 
 
 def in_torchrun() -> bool:

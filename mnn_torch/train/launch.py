@@ -27,7 +27,8 @@ from typing import Optional, Sequence
 import torch
 import torch.distributed as dist
 
-from .distributed import PeerLost, first_line, in_torchrun, init_from_env, timeout_s
+from ..io import first_line
+from .distributed import PeerLost, in_torchrun, init_from_env, timeout_s
 
 __all__ = ["LaunchFailed", "PEER_LOST_EXIT", "launch_training", "read_summary", "train_ranks", "train_worker"]
 
