@@ -23,6 +23,7 @@ from typing import Any, Optional, Union
 
 import yaml
 
+from .io import first_line, input_file
 from .kinematics.urdf import PACKAGE_PREFIX, resolve_urdf
 
 __all__ = [
@@ -560,11 +561,7 @@ def load_config_dict(path: str | Path, overrides: list[str] | None = None) -> di
     folder; one given as an override, against the working directory.
     ``package://mnn_torch/...`` is kept as written (portable; resolved when
     the arm is built)."""
-    p = Path(path)
-    if not p.exists():
-        raise ConfigError(f"{p}: config file not found")
-    if p.is_dir():
-        raise ConfigError(f"{p}: is a directory, expected a YAML config file")
+    p = input_file(path, "config", ConfigError, "a YAML config file")
     try:
         text = p.read_text(encoding="utf-8")
     except (OSError, UnicodeDecodeError) as e:
@@ -669,17 +666,13 @@ def _check_urdf_arm(a: ArmConfig) -> int:
     try:
         arm = make_arm(bare)
     except (ValueError, OSError, KeyError) as e:
-        raise ConfigError(f"arm.urdf: {_first_line(e)}") from None
+        raise ConfigError(f"arm.urdf: {first_line(e)}") from None
     if a.primary_joints is not None:
         try:
             make_arm(dataclasses.replace(a, weights=None))
         except ValueError as e:
-            raise ConfigError(f"arm.primary_joints: {_first_line(e)}") from None
+            raise ConfigError(f"arm.primary_joints: {first_line(e)}") from None
     return arm.n
-
-
-def _first_line(e: BaseException) -> str:
-    return str(e).strip().splitlines()[0] if str(e).strip() else e.__class__.__name__
 
 
 def _urdf_limits(cfg: Config) -> tuple[list, list]:

@@ -194,8 +194,8 @@ def test_backend_choice_and_its_errors():
         solve_extended(arm, torch.tensor([[1.5, 1.0]], dtype=F64), torch.zeros(1, 3, dtype=F64), backend="numba")
     with pytest.raises(ValueError, match="float64 only"):
         solve_extended(chain, x.float(), q_init.float(), tol=1e-5, backend="numba")
-    assert fastsolve.supported(chain, x) is None
-    assert "float64" in fastsolve.supported(chain, x.float())
+    assert fastsolve.why_unsupported(chain, x) is None
+    assert "float64" in fastsolve.why_unsupported(chain, x.float())
     # auto: float32 and the planar arm run the torch loop (no error), float64 chains the compiled one
     s32 = solve_extended(chain, x.float(), q_init.float(), q0=q0.float(), z=z.float(), tol=1e-4)
     assert s32.q.dtype == torch.float32 and bool(s32.converged.all())

@@ -30,6 +30,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Optional, Sequence
 
+from ..io import write_text
+
 BEGIN = "<!-- results:begin -->"
 END = "<!-- results:end -->"
 
@@ -374,8 +376,7 @@ def _rewrite(path: Path, body: str, create: bool) -> bool:
         raise ReportError(f"{path}: no such file")
     new = replace_block(old, body, str(path))
     if new != old or not path.exists():
-        with open(path, "w", newline="") as f:
-            f.write(new)
+        write_text(path, new)
         return True
     return False
 

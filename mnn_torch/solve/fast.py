@@ -31,7 +31,7 @@ import functools
 import numpy as np
 import torch
 
-__all__ = ["available", "supported", "loop_for", "solve_rows", "chain_constants", "BACKENDS"]
+__all__ = ["available", "why_unsupported", "loop_for", "solve_rows", "chain_constants", "BACKENDS"]
 
 #: solve_extended's ``backend`` values.
 BACKENDS = ("auto", "torch", "numba")
@@ -48,7 +48,7 @@ def available() -> bool:
     return True
 
 
-def supported(arm, x: torch.Tensor) -> str | None:
+def why_unsupported(arm, x: torch.Tensor) -> str | None:
     """None when the fast path can solve for ``arm`` on ``x``'s dtype and device, else why not."""
     from ..kinematics.chain import SerialChain
 
@@ -66,7 +66,7 @@ def supported(arm, x: torch.Tensor) -> str | None:
 def loop_for(arm, dtype=torch.float64, device="cpu") -> str:
     """The Newton loop ``solve_extended(backend="auto")`` runs for ``arm`` at that dtype and device:
     "numba" (this module's) or "torch" (the reference). Datasets record it."""
-    return "numba" if supported(arm, torch.empty(0, dtype=dtype, device=device)) is None else "torch"
+    return "numba" if why_unsupported(arm, torch.empty(0, dtype=dtype, device=device)) is None else "torch"
 
 
 def _set_threads():

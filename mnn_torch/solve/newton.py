@@ -219,7 +219,7 @@ def _flat_rows(arm: Kinematics, x, q_init, q0, z, enforce_limits: bool):
 def _solve_rows(arm: Kinematics, q, q0, x, z, backend: str, chunk: Optional[int], opts: dict):
     """The flat rows solved by the compiled loop where ``backend`` allows it, else by the torch loop.
     Returns q (B, n), the residual vector (B, n), fk(q) (B, x_dim), its norm (B,), iterations (B,)."""
-    why_not = None if backend == "torch" else fast.supported(arm, x)
+    why_not = None if backend == "torch" else fast.why_unsupported(arm, x)
     if backend == "numba" and why_not:
         raise ValueError(f"backend='numba': {why_not}")
     if backend == "torch" or why_not is not None:
