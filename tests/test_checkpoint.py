@@ -17,26 +17,15 @@ from mnn_torch.checkpoint import FORMAT, FORMAT_VERSION, Checkpoint, CheckpointE
 from mnn_torch.config import config_from_dict, load_config
 from mnn_torch.data.build import build_datasets
 from mnn_torch.paper.evaluate import evaluate_checkpoint
-from mnn_torch.train.trainer import train
-
-DEBUG = Path(__file__).resolve().parents[1] / "configs" / "debug.yaml"
+from conftest import DEBUG, train_run
 
 
-@pytest.fixture(autouse=True)
-def _cache(monkeypatch, tmp_path_factory):
-    monkeypatch.setenv("MNN_CACHE", str(tmp_path_factory.getbasetemp() / "mnn-cache"))
+pytestmark = pytest.mark.usefixtures("mnn_cache")
 
 
 @pytest.fixture(scope="module")
 def run_dir(tmp_path_factory):
-    cache = tmp_path_factory.getbasetemp() / "mnn-cache"
-    with pytest.MonkeyPatch.context() as mp:
-        mp.setenv("MNN_CACHE", str(cache))
-        cfg = load_config(DEBUG, ["train.max_iter=6", "train.checkpoint_every=3"])
-        tr, te, _ = build_datasets(cfg)
-        out = tmp_path_factory.mktemp("ckpt-run")
-        train(cfg, tr, te, out, make_plot=False)
-    return out
+    return train_run(tmp_path_factory, "ckpt-run", load_config(DEBUG, ["train.max_iter=6", "train.checkpoint_every=3"]))
 
 
 @pytest.fixture

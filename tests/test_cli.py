@@ -25,18 +25,14 @@ from typer.testing import CliRunner
 from cli.main import app
 from mnn_torch.config import config_from_dict, load_config
 from mnn_torch.data.build import build_datasets
-from mnn_torch.train.trainer import train
 from cli_call import call
+from conftest import DEBUG, ROOT, cache_dir, train_run
 
-ROOT = Path(__file__).resolve().parents[1]
-DEBUG = ROOT / "configs" / "debug.yaml"
 MNN = Path(sys.executable).parent / "mnn"
 TINY = ["--set", "data.train_points=30", "--set", "data.test_points=15", "--set", "data.sequence_length=10"]
 
 
-@pytest.fixture(autouse=True)
-def _cache(monkeypatch, tmp_path_factory):
-    monkeypatch.setenv("MNN_CACHE", str(tmp_path_factory.getbasetemp() / "mnn-cache"))
+pytestmark = pytest.mark.usefixtures("mnn_cache")
 
 
 
@@ -52,13 +48,7 @@ def assert_one_error_line(code, out, err, want_code, fragment=""):
 
 @pytest.fixture(scope="module")
 def debug_run(tmp_path_factory):
-    with pytest.MonkeyPatch.context() as mp:
-        mp.setenv("MNN_CACHE", str(tmp_path_factory.getbasetemp() / "mnn-cache"))
-        cfg = load_config(DEBUG, ["train.max_iter=5"])
-        tr, te, _ = build_datasets(cfg)
-        out = tmp_path_factory.mktemp("cli-run")
-        train(cfg, tr, te, out, make_plot=False)
-    return out
+    return train_run(tmp_path_factory, "cli-run", load_config(DEBUG, ["train.max_iter=5"]))
 
 
 # ------------------------------------------------------------- round trips
@@ -259,7 +249,7 @@ def test_runtime_failures_are_one_error_line_with_exit_1(tmp_path, debug_run):
 
 # ---------------------------------------------------- through a real shell
 def _env(tmp_path_factory):
-    return {**os.environ, "MNN_CACHE": str(tmp_path_factory.getbasetemp() / "mnn-cache")}
+    return {**os.environ, "MNN_CACHE": str(cache_dir(tmp_path_factory))}
 
 
 @pytest.mark.skipif(not MNN.exists(), reason="the mnn console script is not installed beside this python")

@@ -16,7 +16,6 @@ import math
 import re
 import signal
 import warnings
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -32,16 +31,13 @@ from mnn_torch.data.store import load_dataset
 from mnn_torch.kinematics.planar import PlanarArm
 from mnn_torch.solve.newton import solve_extended
 from mnn_torch.train.trainer import train
+from conftest import DEBUG, ROOT, train_run
 
-ROOT = Path(__file__).resolve().parents[1]
-DEBUG = ROOT / "configs" / "debug.yaml"
 F64 = torch.float64
 SMALL = {"train_points": 60, "test_points": 30, "sequence_length": 10}
 
 
-@pytest.fixture(autouse=True)
-def _cache(monkeypatch, tmp_path_factory):
-    monkeypatch.setenv("MNN_CACHE", str(tmp_path_factory.getbasetemp() / "mnn-cache"))
+pytestmark = pytest.mark.usefixtures("mnn_cache")
 
 
 def one_error(code, out, err, want_code, *fragments):
@@ -55,13 +51,7 @@ def one_error(code, out, err, want_code, *fragments):
 
 
 def _train(tmp_path_factory, name, doc, iters=4):
-    with pytest.MonkeyPatch.context() as mp:
-        mp.setenv("MNN_CACHE", str(tmp_path_factory.getbasetemp() / "mnn-cache"))
-        cfg = config_from_dict(doc)
-        tr, te, _ = build_datasets(cfg)
-        out = tmp_path_factory.mktemp(name)
-        train(cfg, tr, te, out, make_plot=False)
-    return out / "best.ckpt"
+    return train_run(tmp_path_factory, name, config_from_dict(doc)) / "best.ckpt"
 
 
 @pytest.fixture(scope="module")

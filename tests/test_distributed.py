@@ -27,9 +27,8 @@ from mnn_torch.config import config_to_dict, load_config
 from mnn_torch.data.build import build_datasets
 from mnn_torch.train.distributed import Comm, shard_dataset
 from mnn_torch.train.trainer import TrainError, train
+from conftest import DEBUG, ROOT, debug_config as cfg_of
 
-ROOT = Path(__file__).resolve().parents[1]
-DEBUG = ROOT / "configs" / "debug.yaml"
 RUNS = {  # name: overrides; float64 is the debug preset's dtype
     "goldstein-lbfgs": ["train.optimizer=goldstein", "train.direction=lbfgs", "train.max_iter=12", "train.checkpoint_every=6"],
     "adam": ["train.optimizer=adam", "train.lr=0.05", "train.max_iter=12", "train.checkpoint_every=6"],
@@ -40,10 +39,6 @@ RUNS = {  # name: overrides; float64 is the debug preset's dtype
 # wrapping around) and hold the same weights.
 MINIBATCH = {"adam-minibatch": ["train.optimizer=adam", "train.lr=0.05", "train.max_iter=6", "train.batch_points=20",
                                 "train.lr_schedule=cosine", "train.checkpoint_every=3"]}
-
-
-def cfg_of(*overrides):
-    return load_config(DEBUG, list(overrides))
 
 
 def sse_rows(run_dir):
@@ -107,7 +102,6 @@ def test_solving_the_paths_in_rank_blocks_gives_the_one_batch_bytes(world):
 
 
 def test_a_spatial_build_in_rank_blocks_gives_the_one_batch_bytes():
-    from mnn_torch.config import load_config
     from mnn_torch.data.build import build_split
 
     cfg = load_config(Path(__file__).resolve().parents[1] / "configs" / "debug-spatial.yaml",

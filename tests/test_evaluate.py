@@ -19,21 +19,19 @@ from mnn_torch.solve.newton import solve_sequences
 from mnn_torch.train.trainer import train
 
 import reference_numpy as ref
+from conftest import DEBUG, cache_dir
 
-DEBUG = Path(__file__).resolve().parents[1] / "configs" / "debug.yaml"
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 CONTROL_KEYS = ("max_dev_m", "rms_dev_m", "final_error_m", "max_joint_speed", "unstable")
 
 
-@pytest.fixture(autouse=True)
-def _cache(monkeypatch, tmp_path_factory):
-    monkeypatch.setenv("MNN_CACHE", str(tmp_path_factory.getbasetemp() / "mnn-cache"))
+pytestmark = pytest.mark.usefixtures("mnn_cache")
 
 
 @pytest.fixture(scope="module")
 def debug_sets(tmp_path_factory):
     cfg = load_config(DEBUG)
-    tr, te, _ = build_datasets(cfg, cache_dir=tmp_path_factory.getbasetemp() / "mnn-cache")
+    tr, te, _ = build_datasets(cfg, cache_dir=cache_dir(tmp_path_factory))
     return cfg, tr, te
 
 

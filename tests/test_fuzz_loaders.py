@@ -21,34 +21,24 @@ from hypothesis import strategies as st
 from mnn_torch.checkpoint import CheckpointError, load_checkpoint
 from mnn_torch.config import load_config
 from mnn_torch.data.store import DatasetError, load_dataset
-from mnn_torch.data.build import build_datasets
 from mnn_torch.checkpoint import load_model
-from mnn_torch.train.trainer import train
 from cli_call import call
+from conftest import DEBUG, train_run
 
-DEBUG = Path(__file__).resolve().parents[1] / "configs" / "debug.yaml"
 CKPT_LINE = "not a readable mnn-torch checkpoint ("
 DATA_LINE = "not a readable mnn-torch dataset ("
 PASSWD = "".join(f"user{i}:x:{1000 + i}:{1000 + i}:User {i},,,:/home/user{i}:/bin/bash\n" for i in range(12))
 LENGTHS = [*range(0, 70), 100, 255, 256, 511, 1000, 1023, 4096, 65537]
 
 
-@pytest.fixture(autouse=True)
-def _cache(monkeypatch, tmp_path_factory):
-    monkeypatch.setenv("MNN_CACHE", str(tmp_path_factory.getbasetemp() / "mnn-cache"))
+pytestmark = pytest.mark.usefixtures("mnn_cache")
 
 
 @pytest.fixture(scope="module")
 def run(tmp_path_factory):
     """A tiny trained run: (run folder, dataset folder)."""
-    with pytest.MonkeyPatch.context() as mp:
-        mp.setenv("MNN_CACHE", str(tmp_path_factory.getbasetemp() / "mnn-cache"))
-        cfg = load_config(DEBUG, ["train.max_iter=3"])
-        data = tmp_path_factory.mktemp("fuzz-data")
-        tr, te, _ = build_datasets(cfg, out_dir=data)
-        out = tmp_path_factory.mktemp("fuzz-run")
-        train(cfg, tr, te, out, make_plot=False)
-    return out, data
+    data = tmp_path_factory.mktemp("fuzz-data")
+    return train_run(tmp_path_factory, "fuzz-run", load_config(DEBUG, ["train.max_iter=3"]), data_dir=data), data
 
 
 

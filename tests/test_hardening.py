@@ -28,16 +28,13 @@ from mnn_torch.data.build import build_datasets
 from mnn_torch.nn.model import MNN, adjoint_gradients, sse_loss
 from mnn_torch.train.trainer import train
 from train_events import HANG_S, Events
+from conftest import DEBUG, ROOT
 
-ROOT = Path(__file__).resolve().parents[1]
-DEBUG = ROOT / "configs" / "debug.yaml"
 MNN_BIN = Path(sys.executable).parent / "mnn"
 F64 = torch.float64
 
 
-@pytest.fixture(autouse=True)
-def _cache(monkeypatch, tmp_path_factory):
-    monkeypatch.setenv("MNN_CACHE", str(tmp_path_factory.getbasetemp() / "mnn-cache"))
+pytestmark = pytest.mark.usefixtures("mnn_cache")
 
 
 def complete_rows(run_dir):

@@ -14,28 +14,15 @@ import torch
 
 from mnn_torch.kinematics.arms import same_arm
 from mnn_torch.checkpoint import load_checkpoint
-from mnn_torch.config import ConfigError, load_config
-from mnn_torch.data.build import build_datasets
+from mnn_torch.config import ConfigError
 from mnn_torch.nn.model import StaticMLP, adjoint_gradients, sse_loss
 from mnn_torch.train.trainer import train
+from conftest import debug_config as cfg_of
 
 F64 = torch.float64
-DEBUG = Path(__file__).resolve().parents[1] / "configs" / "debug.yaml"
 
 
-@pytest.fixture(autouse=True)
-def _cache(monkeypatch, tmp_path_factory):
-    monkeypatch.setenv("MNN_CACHE", str(tmp_path_factory.getbasetemp() / "mnn-cache"))
-
-
-def cfg_of(*overrides):
-    return load_config(DEBUG, list(overrides))
-
-
-@pytest.fixture(scope="module")
-def sets(tmp_path_factory):
-    train_ds, test_ds, _ = build_datasets(cfg_of(), cache_dir=tmp_path_factory.getbasetemp() / "mnn-cache")
-    return train_ds, test_ds
+pytestmark = pytest.mark.usefixtures("mnn_cache")
 
 
 def run(sets, out, *overrides, **kw):

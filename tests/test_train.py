@@ -19,28 +19,14 @@ import torch
 
 import mnn_torch.train.trainer as train_mod
 from mnn_torch.checkpoint import load_checkpoint
-from mnn_torch.config import load_config
-from mnn_torch.data.build import build_datasets
 from mnn_torch.checkpoint import load_model
 from mnn_torch.train.trainer import TrainError, train
+from conftest import debug_config as cfg_of
 
-DEBUG = Path(__file__).resolve().parents[1] / "configs" / "debug.yaml"
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 
 
-@pytest.fixture(autouse=True)
-def _cache(monkeypatch, tmp_path_factory):
-    monkeypatch.setenv("MNN_CACHE", str(tmp_path_factory.getbasetemp() / "mnn-cache"))
-
-
-def cfg_of(*overrides):
-    return load_config(DEBUG, list(overrides))
-
-
-@pytest.fixture(scope="module")
-def sets(tmp_path_factory):
-    train_ds, test_ds, _ = build_datasets(cfg_of(), cache_dir=tmp_path_factory.getbasetemp() / "mnn-cache")
-    return train_ds, test_ds
+pytestmark = pytest.mark.usefixtures("mnn_cache")
 
 
 def run(sets, out, *overrides, **kw):
