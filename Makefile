@@ -7,7 +7,7 @@ PIP := $(PY) -m pip
 TORCH_SPEC ?= torch==2.13.0
 OUT ?= results
 
-.PHONY: install test reproduce check docs lint bench clean
+.PHONY: install test test-fast reproduce check docs lint bench clean
 
 install: $(VENV)/.installed
 
@@ -19,6 +19,10 @@ $(VENV)/.installed: pyproject.toml Makefile
 
 test: install
 	$(PY) -m pytest -q
+
+# the developer's loop: everything but the tests marked slow (see pyproject.toml)
+test-fast: install
+	$(PY) -m pytest -q -m "not slow"
 
 reproduce: install
 	$(VENV)/bin/mnn reproduce --out $(OUT)

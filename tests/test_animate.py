@@ -40,6 +40,7 @@ def _runs():
     return arm, runs
 
 
+@pytest.mark.slow
 def test_gif_has_one_frame_per_decimated_control_sample_and_survives_a_run_that_stopped(tmp_path):
     arm, runs = _runs()
     assert runs["blown"].reason == "speed>limit" and len(runs["blown"].t) < len(runs["pd"].t)
@@ -55,6 +56,7 @@ def test_gif_has_one_frame_per_decimated_control_sample_and_survives_a_run_that_
     assert not list(tmp_path.glob(".*"))  # no temporary file left behind
 
 
+@pytest.mark.slow
 def test_filmstrip_is_one_row_per_controller(tmp_path):
     arm, runs = _runs()
     one = filmstrip_case(arm, {"pd": runs["pd"]}, tmp_path / "one.png", columns=5)

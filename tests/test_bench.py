@@ -46,6 +46,7 @@ def _ring_s(nbytes, latency_s, bandwidth_Bps, ranks=8):
     return 2 * (ranks - 1) * latency_s + 2 * (ranks - 1) / ranks * nbytes / bandwidth_Bps
 
 
+@pytest.mark.slow
 def test_bench_quick_json_reports_every_figure_finite(tmp_path, monkeypatch):
     monkeypatch.setenv("MNN_CACHE", str(tmp_path / "cache"))
     threads = torch.get_num_threads()
@@ -120,6 +121,7 @@ def test_machine_info_names_cores_threads_and_versions():
     assert info["cores_usable"] <= info["cores"]
 
 
+@pytest.mark.slow
 def test_batch_ik_figures_match_their_definitions_recomputed_independently():
     """Each deterministic figure of bench_batch_ik recomputed from its
     definition: the network's median position error by a numpy forward pass
@@ -181,6 +183,7 @@ SPATIAL = [
 ]
 
 
+@pytest.mark.slow
 def test_bench_quick_spatial_section_reports_every_figure_finite(tmp_path, monkeypatch):
     monkeypatch.setenv("MNN_CACHE", str(tmp_path / "cache"))
     res = CliRunner().invoke(app, ["bench", "--quick", "--spatial", "--no-planar", "--json"])

@@ -106,6 +106,7 @@ def _ideal_circle(arm, kp, kd, samples=60):
     return run_circle(arm, path, ctl, HOME, plant), path, ctl
 
 
+@pytest.mark.slow
 def test_exact_ik_with_the_joint_pd_follows_the_circle_closely_and_closer_with_higher_gains(panda):
     low, path, ctl = _ideal_circle(panda, 400.0, 40.0)
     high, _, _ = _ideal_circle(panda, 1600.0, 80.0)  # both critically damped on unit inertia
@@ -128,6 +129,7 @@ def test_exact_ik_with_the_joint_pd_follows_the_circle_closely_and_closer_with_h
     assert m_lo["joint_limit_margin_rad"] == pytest.approx(want) and not m_lo["joint_limit_crossed"]
 
 
+@pytest.mark.slow
 def test_the_pose_task_dls_holds_the_orientation_and_the_exact_pd_too():
     arm = SerialChain(panda_urdf_path(), "panda_link8", task="pose")
     p, R = arm.fk_pose(HOME)
@@ -141,6 +143,7 @@ def test_the_pose_task_dls_holds_the_orientation_and_the_exact_pd_too():
         assert 0 <= m["max_orient_dev_deg"] < 1.0 and m["final_orient_error_deg"] < 0.1, (name, m)
 
 
+@pytest.mark.slow
 def test_in_mujoco_gravity_compensation_and_inertia_scaled_gains_track_and_without_gravity_compensation_it_sags(panda):
     p, _ = panda.fk_pose(HOME)
     path = CirclePath(p, 0.05, [0, 0, 1], period=1.0, hold=0.2)
@@ -191,6 +194,7 @@ def tiny_ckpt(tmp_path_factory):
             os.environ["MNN_CACHE"] = old
 
 
+@pytest.mark.slow
 def test_mnn_eval_reports_the_circle_for_both_plants_and_writes_its_figure(tiny_ckpt, monkeypatch):
     ckpt, base = tiny_ckpt
     monkeypatch.setenv("MNN_CACHE", str(base / "cache"))

@@ -67,6 +67,7 @@ def test_dataset_build_writes_both_splits_and_show_prints_their_meta(tmp_path):
     assert shown["meta"]["data_hash"] == summary["data_hash"]
 
 
+@pytest.mark.slow
 def test_train_then_eval_json_on_the_debug_preset(tmp_path):
     runner = CliRunner()
     r = runner.invoke(app, ["train", str(DEBUG), "--out", str(tmp_path / "run"), "--set", "train.max_iter=6", "--json"])
@@ -304,6 +305,7 @@ def _targeted():
     return st.builds(nest, st.sampled_from(paths), _VALUES)
 
 
+@pytest.mark.slow
 @settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(doc=st.one_of(_targeted(), st.dictionaries(st.sampled_from(_KEYS) | st.text(max_size=5), _VALUES, max_size=4), _VALUES))
 def test_junk_yaml_never_gives_a_traceback(doc):

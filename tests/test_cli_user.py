@@ -134,6 +134,7 @@ def test_an_empty_csv_is_one_error_line_without_a_numpy_warning(ckpt, tmp_path):
 
 
 # ------------------------------------------------ 3. runs are not overwritten
+@pytest.mark.slow
 def test_train_over_an_existing_run_refuses_naming_resume_and_force_and_force_replaces_it(tmp_path):
     run = tmp_path / "run"
     assert call(["train", DEBUG, "--out", run, "--set", "train.max_iter=4"])[0] == 0
@@ -147,6 +148,7 @@ def test_train_over_an_existing_run_refuses_naming_resume_and_force_and_force_re
     assert len((run / "metrics.csv").read_text().splitlines()) == 1 + 2
 
 
+@pytest.mark.slow
 def test_an_interrupted_run_prints_the_command_that_resumes_it(tmp_path, monkeypatch):
     run = tmp_path / "run"
     update = common.progress.update
@@ -215,6 +217,7 @@ def test_batch_results_carry_in_domain_and_status_for_every_target(ckpt, tmp_pat
 
 
 # ------------------------------------------------ 5. eval: experiments and data that do not fit
+@pytest.mark.slow
 def test_eval_skips_an_e2_line_outside_the_arms_reach_with_one_warning(tmp_path_factory):
     small = _train(tmp_path_factory, "small-arm", {"arm": {"lengths": [0.5, 0.4, 0.3]}, "data": SMALL,
                                                    "model": {"hidden": [4]}, "train": {"max_iter": 2}})
@@ -227,6 +230,7 @@ def test_eval_skips_an_e2_line_outside_the_arms_reach_with_one_warning(tmp_path_
     assert code == 0 and "line: max" not in out and "skipped" in out
 
 
+@pytest.mark.slow
 def test_eval_refuses_data_built_with_another_q0_mode_or_other_weights(ckpt, tmp_path):
     cfg = load_config(DEBUG, ["data.q0_mode=previous"])
     build_datasets(cfg, out_dir=tmp_path / "prev")
@@ -327,7 +331,8 @@ def test_solve_out_with_an_unknown_extension_is_refused(ckpt, tmp_path):
     one_error(*call(["solve", ckpt, "--input", tmp_path / "t.npy", "--out", tmp_path / "r.txt"]), 2, ".npz or .csv or .json")
 
 
-@pytest.mark.parametrize("fmt, name", [("onnx", "m.onnx"), ("torchscript", "m.pt"), ("numpy", "m.npz")])
+@pytest.mark.parametrize("fmt, name", [pytest.param("onnx", "m.onnx", marks=pytest.mark.slow), ("torchscript", "m.pt"),
+                                       ("numpy", "m.npz")])
 def test_exports_carry_the_arm_home_region_z_range_normalisation_and_version(ckpt, tmp_path, fmt, name):
     out = tmp_path / name
     code, _, err = call(["export", ckpt, "--out", out, "--no-check"])  # format from the extension
@@ -410,6 +415,7 @@ def test_the_readme_python_example_runs_against_a_tiny_checkpoint(ckpt, tmp_path
 
 
 # ------------------------------------------------ 9. progress off a terminal
+@pytest.mark.slow
 def test_progress_lines_go_to_stderr_when_it_is_not_a_terminal(tmp_path, monkeypatch):
     monkeypatch.setattr(common.progress, "EVERY", 0.0)
     code, out, err = call(["train", DEBUG, "--out", tmp_path / "r", "--set", "train.max_iter=3", "--json"])

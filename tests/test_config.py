@@ -306,6 +306,7 @@ def test_content_hash_is_stable_and_order_independent():
     assert content_hash(config_to_dict(config_from_dict({"arm": {"lengths": [2, 1, 0.5]}}))) == h
 
 
+@pytest.mark.slow
 def test_content_hash_is_the_same_in_another_process():
     d = config_to_dict(C.Config())
     code = "from mnn_torch import config as C; print(C.content_hash(C.config_to_dict(C.Config())))"
@@ -402,6 +403,7 @@ def config_like(draw):
     return d
 
 
+@pytest.mark.slow
 @settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(config_like())
 def test_config_from_dict_returns_config_or_raises_config_error(data):

@@ -244,6 +244,7 @@ def test_trace_metrics_flags_oscillation_above_the_threshold():
 
 
 # ------------------------------------------------------------------ E3 geometry
+@pytest.mark.slow
 def test_unreachable_end_point_does_not_crash_and_is_reported():
     arm = PlanarArm([2.0, 0.5, 0.5])
     cfg = ControlConfig(dt=0.005, duration=2.0, hold=0.5)

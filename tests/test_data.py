@@ -204,6 +204,7 @@ def test_kept_solutions_stay_on_one_branch(paper_sets):
 
 
 # ------------------------------------------------------- determinism and cache
+@pytest.mark.slow
 def test_rebuilding_without_cache_is_bit_identical(paper_sets, tmp_path):
     train, test, from_cache = build_datasets(paper_sets["cfg"], cache_dir=tmp_path, use_cache=False)
     assert from_cache is False

@@ -90,6 +90,7 @@ class _BlocksInTurn(Comm):
                                  for f in dataclasses.fields(parts[0])})
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("world", [5])  # blocks of 1-2 train and 0-1 test sequences
 def test_solving_the_paths_in_rank_blocks_gives_the_one_batch_bytes(world):
     from mnn_torch.data.build import build_split

@@ -129,6 +129,7 @@ def debug_run(tmp_path_factory, debug_sets):
     return out, res.summary
 
 
+@pytest.mark.slow
 def test_eval_report_has_the_documented_schema_and_writes_its_plots(tmp_path, debug_run):
     run_dir, summary = debug_run
     rep = evaluate_checkpoint(run_dir / "best.ckpt", out_dir=tmp_path)
@@ -161,6 +162,7 @@ SINGULAR_TINY = {
 }
 
 
+@pytest.mark.slow
 def test_control_report_has_every_case_and_controller_with_their_metrics_and_plots(tmp_path):
     cfg = config_from_dict(SINGULAR_TINY)
     tr, te, _ = build_datasets(cfg)
@@ -203,6 +205,7 @@ def _sse_numpy(q, target):
     return 0.5 * float(((q - target) ** 2).sum()) / q.shape[1]
 
 
+@pytest.mark.slow
 def test_carry_state_trains_and_evaluates_the_sets_as_one_long_sequence(tmp_path):
     """model.carry_state: true keeps the memory across sequences; eval's SSE
     is the numpy network run over the whole set as one sequence."""
@@ -223,6 +226,7 @@ def test_carry_state_trains_and_evaluates_the_sets_as_one_long_sequence(tmp_path
         assert abs(_sse_numpy(per_seq, ds.targets) - rep[key]) > 1e-6 * rep[key]
 
 
+@pytest.mark.slow
 def test_q0_previous_end_to_end_targets_training_and_eval_use_the_previous_posture(tmp_path):
     """data.q0_mode: previous: the set's q0 is the previous target of the same
     path (home at a path start) and each target solves F(q; q0) = (x, z);
@@ -266,6 +270,7 @@ def test_q0_previous_end_to_end_targets_training_and_eval_use_the_previous_postu
     assert rep["sset"] == pytest.approx(_sse_numpy(q_test, te.targets), rel=1e-10)
 
 
+@pytest.mark.slow
 def test_output_memory_trains_resumes_evaluates_and_exports(tmp_path):
     from mnn_torch.export import NumpyStep
     from mnn_torch.checkpoint import load_model
@@ -316,6 +321,7 @@ def test_eval_reports_sset_inside_and_sset_outside_whichever_test_region_trained
     assert rep["n_test_outside"] == len(sets["outside"]) and rep["n_test"] == len(sets["inside"])
 
 
+@pytest.mark.slow
 def test_e2_and_e3_are_queried_at_the_training_step_by_default_and_swept_over_steps(tmp_path, debug_run):
     """Issue 14: a memory network depends on its input history, so E2 / E3
     query it at data.step unless the config says otherwise, and the report

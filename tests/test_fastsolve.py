@@ -89,6 +89,7 @@ CASES = {
 }
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("case", list(CASES))
 @pytest.mark.parametrize("newton,noise", [(True, 0.02), (False, 0.3)])
 def test_compiled_loop_equals_the_torch_loop(case, newton, noise, tmp_path):
@@ -100,6 +101,7 @@ def test_compiled_loop_equals_the_torch_loop(case, newton, noise, tmp_path):
     _assert_agree(chain, fast, ref)
 
 
+@pytest.mark.slow
 def test_the_nine_joint_chain_has_a_baillieul_pose_basis(tmp_path):
     chain = CASES["nine-joint-pose"](tmp_path)
     assert chain.r == 3 and chain.primary_joints is not None  # the r > 1 pose branch is the one tested

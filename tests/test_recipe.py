@@ -102,6 +102,7 @@ def test_bad_recipe_values_are_config_errors_naming_the_key(overrides, key):
 
 
 # ------------------------------------------------------------------ training
+@pytest.mark.slow
 def test_an_adam_epoch_over_one_batch_of_every_point_is_the_full_batch_step(sets, tmp_path):
     """A batch at least as large as the set is the full batch: the same Adam
     steps, up to summation order (points vs padded sequences)."""
@@ -145,6 +146,7 @@ def test_constant_schedule_keeps_lr(sets, tmp_path):
     assert {float(r["eta"]) for r in rows(tmp_path / "k")} == {0.007}
 
 
+@pytest.mark.slow
 def test_minibatch_run_resumes_bit_for_bit(sets, tmp_path):
     """Each epoch's batches are drawn from (seed, epoch): a run cut at 4 and
     resumed to 8 is the straight 8-epoch run, weights and trajectory."""
@@ -160,6 +162,7 @@ def test_minibatch_run_resumes_bit_for_bit(sets, tmp_path):
     assert all(torch.equal(a[k], b[k]) for k in a)
 
 
+@pytest.mark.slow
 def test_k_epochs_per_iteration_train_as_k_iterations_of_one_epoch(sets, tmp_path):
     """With a constant rate, 3 iterations of 2 epochs draw the batches of epochs 0..5
     in order: the 6-iteration one-epoch run's weights bit for bit, with half the

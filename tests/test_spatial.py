@@ -237,6 +237,7 @@ def test_quaternion_conversions_match_scipy():
 
 
 # ---------------------------------------------------------- CLI end to end
+@pytest.mark.slow
 def test_cli_end_to_end_on_the_tiny_spatial_preset(tmp_path, sets):
     data = tmp_path / "data"
     code, out, err = call(["dataset", "build", DEBUG, "--out", data, "--json"])

@@ -58,6 +58,7 @@ OPTIMIZERS = [
 
 
 # ------------------------------------------------------------------ resume
+@pytest.mark.slow
 @pytest.mark.parametrize("optimizer, direction", OPTIMIZERS)
 def test_resume_from_last_ckpt_reaches_the_same_sse_and_weights_bit_for_bit(sets, tmp_path, optimizer, direction):
     opts = [f"train.optimizer={optimizer}", f"train.direction={direction}", "train.checkpoint_every=5"]
@@ -78,6 +79,7 @@ def test_resume_from_last_ckpt_reaches_the_same_sse_and_weights_bit_for_bit(sets
     assert a == b and len(a) == 20
 
 
+@pytest.mark.slow
 def test_resume_after_a_crash_discards_rows_past_the_checkpoint_and_matches_a_straight_run(sets, tmp_path):
     straight = run(sets, tmp_path / "a", "train.checkpoint_every=5", "train.max_iter=20")
 
@@ -118,6 +120,7 @@ def test_resume_from_a_corrupt_file_is_a_train_error(sets, tmp_path):
 
 
 # ------------------------------------------------------------ determinism
+@pytest.mark.slow
 def test_same_config_and_seed_give_bit_identical_sse_and_another_seed_does_not(sets, tmp_path):
     a = run(sets, tmp_path / "a", "train.max_iter=8")
     b = run(sets, tmp_path / "b", "train.max_iter=8")
@@ -128,6 +131,7 @@ def test_same_config_and_seed_give_bit_identical_sse_and_another_seed_does_not(s
 
 
 # --------------------------------------------------------------- outputs
+@pytest.mark.slow
 def test_run_folder_holds_summary_one_metrics_row_per_iteration_plot_and_checkpoints(sets, tmp_path):
     res = run(sets, tmp_path, "train.max_iter=7", "train.checkpoint_every=3", make_plot=True)
     summary = json.loads((tmp_path / "summary.json").read_text())
@@ -168,6 +172,7 @@ def test_large_target_sse_stops_before_the_first_iteration(sets, tmp_path):
     assert res.summary["iterations"] == 0 and res.summary["evaluations"] == 0
 
 
+@pytest.mark.slow
 def test_target_sse_stops_once_reached(sets, tmp_path):
     run(sets, tmp_path / "ref", "train.max_iter=20")
     ref = [float(r["sse"]) for r in metric_rows(tmp_path / "ref")]
@@ -272,6 +277,7 @@ def test_adjoint_gradient_gives_the_autograd_sse_trajectory(sets, tmp_path, opti
     assert a.summary["evaluations"] == b.summary["evaluations"]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("resume", [False, True])
 def test_a_temp_file_left_by_a_killed_save_does_not_break_training(sets, tmp_path, resume):
     out = tmp_path / "run"
@@ -287,6 +293,7 @@ def test_a_temp_file_left_by_a_killed_save_does_not_break_training(sets, tmp_pat
     assert load_checkpoint(out / "last.ckpt").info["iteration"] == 20
 
 
+@pytest.mark.slow
 def test_best_checkpoint_holds_the_lowest_sse_among_checkpoint_times(sets, tmp_path):
     # Adam with a large step is not monotone: best.ckpt must still be the
     # lowest SSE seen at a checkpoint time (or the end), not the last one.
@@ -301,6 +308,7 @@ def test_best_checkpoint_holds_the_lowest_sse_among_checkpoint_times(sets, tmp_p
 
 
 # ---------------------------------------------------------------- layering
+@pytest.mark.slow
 def test_solve_export_evaluate_and_the_cli_import_no_trainer():
     import os
     import subprocess
