@@ -30,6 +30,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 
 ROOT = Path(__file__).resolve().parents[1]
 PACKAGES = ("mnn_torch", "cli")
@@ -242,12 +244,14 @@ def _use_in_a_fresh_interpreter(ckpt: Path, x: list, out: Path) -> list:
     return json.loads(res.stdout.strip().splitlines()[-1])
 
 
+@pytest.mark.slow
 def test_using_a_trained_planar_network_imports_no_trainer_build_lab_or_plotting(tmp_path):
     ckpt = _trained(ROOT / "configs" / "debug.yaml", tmp_path, "data.train_points=20", "data.test_points=10",
                     "train.max_iter=2", "train.checkpoint_every=1")
     assert _use_in_a_fresh_interpreter(ckpt, [[1.0, 1.5]], tmp_path) == []
 
 
+@pytest.mark.slow
 def test_using_a_trained_spatial_network_imports_no_trainer_build_lab_or_plotting(tmp_path):
     import torch
 

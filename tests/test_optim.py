@@ -509,6 +509,7 @@ def _loss_and_grad(model, u, y):
     return float(loss.detach()), torch.cat([g.reshape(-1) for g in grads])
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(
     "direction, eta_init, eta_max, max_evals",
     [("lbfgs", 1.0, 10.0, 20), ("sd", 1.0, 10.0, 20), ("lbfgs", 0.05, 0.05, 20), ("sd", 1e-4, 10.0, 1)],

@@ -145,6 +145,7 @@ def test_a_blow_up_that_mujoco_resets_stops_the_run_as_non_finite(tmp_path, monk
     assert not list(tmp_path.iterdir()) and "WARNING" not in capfd.readouterr().err
 
 
+@pytest.mark.slow
 def test_inertia_gain_scaling_multiplies_each_joints_output_by_its_start_inertia_and_is_the_identity_on_the_ideal_plant():
     lengths, masses = [2.0, 0.5, 0.5], [2.0, 0.5, 0.5]
     plant = MujocoPlant.planar(lengths, masses, 0.001, gravity=True, armature=1.0)
@@ -177,6 +178,7 @@ def test_inertia_gain_scaling_multiplies_each_joints_output_by_its_start_inertia
 
 
 # ------------------------------------------------------------ E3 through MuJoCo
+@pytest.mark.slow
 def test_computed_torque_in_mujoco_reproduces_the_ideal_plant_run():
     arm = PlanarArm([2.0, 1.0, 0.5])
     case = CaseConfig("mid", [1.8, 1.0], [1.6, 1.3])
@@ -194,6 +196,7 @@ def test_computed_torque_in_mujoco_reproduces_the_ideal_plant_run():
         assert np.nanmax(np.abs(real.traces[name].tau - ideal.traces[name].tau)) > 1.0
 
 
+@pytest.mark.slow
 def test_every_compensation_mode_is_the_ideal_plant_itself_on_the_ideal_plant():
     arm = PlanarArm([2.0, 0.5, 0.5])
     case = CaseConfig("X2", [2.0, 2.0], [2.12, 2.12])

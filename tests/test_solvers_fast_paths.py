@@ -104,6 +104,7 @@ def _panda_targets(task, count, seed, noise):
     return chain, x, q_init, q0, z
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("task,noise", [("pose", 0.01), ("pose", 0.3), ("position", 0.1)])
 def test_solve_extended_equals_the_previous_full_batch_loop_on_the_panda(task, noise):
     chain, x, q_init, q0, z = _panda_targets(task, 300, seed=3, noise=noise)
@@ -117,6 +118,7 @@ def test_solve_extended_equals_the_previous_full_batch_loop_on_the_panda(task, n
         assert ((sol.residual - res_ref)[conv_ref].abs() < 1e-14).all()
 
 
+@pytest.mark.slow
 def test_solve_extended_is_bit_identical_to_the_previous_loop_on_the_planar_arm():
     # The planar arm (the paper's datasets) takes J_F from extended_jacobian as before: the
     # same arithmetic on the same rows, so the same bits, for any chunk size.
@@ -169,6 +171,7 @@ def _near_singular_panda(count, seed):
     return q
 
 
+@pytest.mark.slow
 def test_cofactor_path_equals_explicit_determinants_and_autograd_near_singularities():
     chain = SerialChain(panda_urdf_path(), "panda_link8", task="pose")
     q = _near_singular_panda(60, seed=6)
