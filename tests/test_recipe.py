@@ -14,28 +14,15 @@ import torch
 
 from mnn_torch.kinematics.arms import same_arm
 from mnn_torch.checkpoint import load_checkpoint
-from mnn_torch.config import ConfigError, load_config
-from mnn_torch.data.build import build_datasets
+from mnn_torch.config import ConfigError
 from mnn_torch.nn.model import StaticMLP, adjoint_gradients, sse_loss
 from mnn_torch.train.trainer import train
+from conftest import debug_config as cfg_of
 
 F64 = torch.float64
-DEBUG = Path(__file__).resolve().parents[1] / "configs" / "debug.yaml"
 
 
-@pytest.fixture(autouse=True)
-def _cache(monkeypatch, tmp_path_factory):
-    monkeypatch.setenv("MNN_CACHE", str(tmp_path_factory.getbasetemp() / "mnn-cache"))
-
-
-def cfg_of(*overrides):
-    return load_config(DEBUG, list(overrides))
-
-
-@pytest.fixture(scope="module")
-def sets(tmp_path_factory):
-    train_ds, test_ds, _ = build_datasets(cfg_of(), cache_dir=tmp_path_factory.getbasetemp() / "mnn-cache")
-    return train_ds, test_ds
+pytestmark = pytest.mark.usefixtures("mnn_cache")
 
 
 def run(sets, out, *overrides, **kw):
@@ -115,6 +102,7 @@ def test_bad_recipe_values_are_config_errors_naming_the_key(overrides, key):
 
 
 # ------------------------------------------------------------------ training
+@pytest.mark.slow
 def test_an_adam_epoch_over_one_batch_of_every_point_is_the_full_batch_step(sets, tmp_path):
     """A batch at least as large as the set is the full batch: the same Adam
     steps, up to summation order (points vs padded sequences)."""
@@ -158,6 +146,7 @@ def test_constant_schedule_keeps_lr(sets, tmp_path):
     assert {float(r["eta"]) for r in rows(tmp_path / "k")} == {0.007}
 
 
+@pytest.mark.slow
 def test_minibatch_run_resumes_bit_for_bit(sets, tmp_path):
     """Each epoch's batches are drawn from (seed, epoch): a run cut at 4 and
     resumed to 8 is the straight 8-epoch run, weights and trajectory."""
@@ -173,6 +162,7 @@ def test_minibatch_run_resumes_bit_for_bit(sets, tmp_path):
     assert all(torch.equal(a[k], b[k]) for k in a)
 
 
+@pytest.mark.slow
 def test_k_epochs_per_iteration_train_as_k_iterations_of_one_epoch(sets, tmp_path):
     """With a constant rate, 3 iterations of 2 epochs draw the batches of epochs 0..5
     in order: the 6-iteration one-epoch run's weights bit for bit, with half the
