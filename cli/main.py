@@ -23,8 +23,8 @@ from typing import List, Optional
 
 import typer
 
-from cli import tools
-from cli.common import (
+from mnn_cli import tools
+from mnn_cli.common import (
     STATE,
     RuntimeFailure,
     UsageFailure,

@@ -22,7 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
-from cli.common import UsageFailure
+from mnn_cli.common import UsageFailure
 
 __all__ = ["OUT_SUFFIXES", "read_targets", "records", "row_layout", "to_code", "write_results"]
 

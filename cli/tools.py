@@ -14,8 +14,8 @@ from typing import List, Optional, Tuple
 
 import typer
 
-from cli.common import RuntimeFailure, UsageFailure, check_checkpoint_path, check_out_file, guard, print_json, table
-from cli.targets import OUT_SUFFIXES, read_targets, records, write_results
+from mnn_cli.common import RuntimeFailure, UsageFailure, check_checkpoint_path, check_out_file, guard, print_json, table
+from mnn_cli.targets import OUT_SUFFIXES, read_targets, records, write_results
 
 
 def _fmt(values) -> str:
@@ -44,7 +44,7 @@ def _single(solver, x, zs, refine: bool, tol: float) -> dict:
     the row as given (planar x1, x2; URDF arms the position [+ quaternion])."""
     import numpy as np
 
-    from cli.targets import to_code
+    from mnn_cli.targets import to_code
 
     code = to_code(solver.arm, np.array([x], dtype=np.float64), where="target")
     out = solver.solve(code, np.array([zs]), refine=refine, tol=tol)

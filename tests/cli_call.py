@@ -6,7 +6,7 @@ from __future__ import annotations
 import contextlib
 import io
 
-from cli.main import main
+from mnn_cli.main import main
 
 
 def call(args) -> tuple:

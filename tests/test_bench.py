@@ -12,7 +12,7 @@ import torch
 from typer.testing import CliRunner
 
 import mnn_torch.bench as bench_mod
-from cli.main import app
+from mnn_cli.main import app
 from mnn_torch.bench import SIZES, bench_recurrence, machine_info
 
 REQUIRED = [

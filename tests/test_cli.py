@@ -2,8 +2,8 @@
 giving exactly one `error:` line on stderr with exit 2 (config/usage) or 1
 (runtime), never a traceback.
 
-Most cases call ``cli.main.main`` (the console entry point) in-process; a few
-run the installed ``mnn`` / ``python -m cli.main`` to check what a shell sees.
+Most cases call ``mnn_cli.main.main`` (the console entry point) in-process; a few
+run the installed ``mnn`` / ``python -m mnn_cli.main`` to check what a shell sees.
 """
 
 from __future__ import annotations
@@ -22,7 +22,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from typer.testing import CliRunner
 
-from cli.main import app
+from mnn_cli.main import app
 from mnn_torch.config import config_from_dict, load_config
 from mnn_torch.data.build import build_datasets
 from cli_call import call
@@ -265,7 +265,7 @@ def test_installed_mnn_prints_one_error_line_and_exits_2_on_a_usage_error(tmp_pa
 def test_python_m_cli_main_reports_a_corrupt_checkpoint_in_one_line(tmp_path, tmp_path_factory):
     bad = tmp_path / "bad.ckpt"
     bad.write_bytes(b"PK\x03\x04" + b"\x00" * 100)
-    p = subprocess.run([sys.executable, "-m", "cli.main", "eval", str(bad)], cwd=ROOT,
+    p = subprocess.run([sys.executable, "-m", "mnn_cli.main", "eval", str(bad)], cwd=ROOT,
                        capture_output=True, text=True, env=_env(tmp_path_factory), timeout=120)
     assert p.returncode == 2
     assert len(p.stderr.splitlines()) == 1 and p.stderr.startswith("error: ") and "not a readable mnn-torch checkpoint" in p.stderr

@@ -7,7 +7,7 @@ from __future__ import annotations
 import ast
 from pathlib import Path
 
-from cli.common import RuntimeFailure, UsageFailure, exit_code
+from mnn_cli.common import RuntimeFailure, UsageFailure, exit_code
 from mnn_torch.checkpoint import CheckpointError
 from mnn_torch.config import ConfigError
 from mnn_torch.data.store import DatasetError
@@ -20,12 +20,12 @@ def _cli_imports(path: Path) -> set:
     found = set()
     for node in ast.walk(ast.parse(path.read_text())):
         if isinstance(node, ast.ImportFrom) and node.module:
-            if node.module == "cli":
+            if node.module == "mnn_cli":
                 found |= {a.name for a in node.names}
-            elif node.module.startswith("cli."):
+            elif node.module.startswith("mnn_cli."):
                 found.add(node.module.split(".")[1])
         elif isinstance(node, ast.Import):
-            found |= {a.name.split(".")[1] for a in node.names if a.name.startswith("cli.")}
+            found |= {a.name.split(".")[1] for a in node.names if a.name.startswith("mnn_cli.")}
     return found
 
 

@@ -22,7 +22,7 @@ import pytest
 import torch
 import yaml
 
-import cli.common as common
+import mnn_cli.common as common
 from test_cli import call
 import mnn_torch
 from mnn_torch.config import config_from_dict, load_config

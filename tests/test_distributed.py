@@ -21,7 +21,7 @@ import pytest
 import torch
 from typer.testing import CliRunner
 
-from cli.main import app
+from mnn_cli.main import app
 from mnn_torch.checkpoint import load_checkpoint
 from mnn_torch.config import config_to_dict, load_config
 from mnn_torch.data.build import build_datasets
@@ -259,7 +259,7 @@ def test_sigterm_to_one_rank_stops_every_rank_after_that_iteration_with_one_chec
 
 # ------------------------------------------------------------------ CLI
 def _cli(*args):
-    return [sys.executable, "-c", "from cli.main import main; main()", *args]
+    return [sys.executable, "-c", "from mnn_cli.main import main; main()", *args]
 
 
 @pytest.mark.slow

@@ -15,7 +15,7 @@ import pytest
 import torch
 from typer.testing import CliRunner
 
-from cli.main import app
+from mnn_cli.main import app
 from mnn_torch.checkpoint import load_model
 from mnn_torch.config import config_from_dict
 from mnn_torch.data.build import build_datasets

@@ -21,7 +21,7 @@ from pathlib import Path
 import pytest
 import torch
 
-import cli.main as cli_main
+import mnn_cli.main as cli_main
 from mnn_torch.checkpoint import load_checkpoint
 from mnn_torch.config import load_config
 from mnn_torch.data.build import build_datasets
@@ -48,8 +48,8 @@ def complete_rows(run_dir):
 def start_training(run_dir, every, events, iteration, kill=False):
     """`mnn train` in a subprocess that reports on ``events`` when it is about to
     start iteration ``iteration + 1`` (and with ``kill`` then SIGKILLs itself)."""
-    # the installed console script; `python -m cli.main` where it is not installed
-    entry = [str(MNN_BIN)] if MNN_BIN.exists() else [sys.executable, "-m", "cli.main"]
+    # the installed console script; `python -m mnn_cli.main` where it is not installed
+    entry = [str(MNN_BIN)] if MNN_BIN.exists() else [sys.executable, "-m", "mnn_cli.main"]
     args = [*entry, "train", str(DEBUG), "--out", str(run_dir),
             "--set", "train.max_iter=1000000", "--set", "train.patience=1000000",
             "--set", f"train.checkpoint_every={every}"]

@@ -34,7 +34,9 @@ import pytest
 
 
 ROOT = Path(__file__).resolve().parents[1]
-PACKAGES = ("mnn_torch", "cli")
+# import name -> folder (the cli/ folder installs as the package mnn_cli)
+FOLDERS = {"mnn_torch": "mnn_torch", "mnn_cli": "cli"}
+PACKAGES = tuple(FOLDERS)
 TRAINERS = {"mnn_torch.paper.reproduce", "mnn_torch.bench", "mnn_torch.train.launch"}
 TRAINER = "mnn_torch.train.trainer"
 LAB = "mnn_torch.paper"
@@ -43,9 +45,9 @@ LAB = "mnn_torch.paper"
 def _modules() -> dict:
     """module name -> source path for every .py file of the packages."""
     mods = {}
-    for pkg in PACKAGES:
-        for path in sorted((ROOT / pkg).rglob("*.py")):
-            parts = path.relative_to(ROOT).with_suffix("").parts
+    for pkg, folder in FOLDERS.items():
+        for path in sorted((ROOT / folder).rglob("*.py")):
+            parts = (pkg, *path.relative_to(ROOT / folder).with_suffix("").parts)
             name = ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
             mods[name] = path
     return mods
@@ -112,7 +114,7 @@ def _cycle(graph: dict):
 
 def test_the_walk_sees_every_module_and_known_edges():
     graph = import_graph()
-    assert {"mnn_torch.nn.model", "mnn_torch.io", "cli.main", "cli.tools", "mnn_torch.paper.evaluate", "mnn_torch.data.build"} <= set(graph)
+    assert {"mnn_torch.nn.model", "mnn_torch.io", "mnn_cli.main", "mnn_cli.tools", "mnn_torch.paper.evaluate", "mnn_torch.data.build"} <= set(graph)
     # a check of the walker itself: edges that certainly exist
     assert "mnn_torch.nn.memory" in graph["mnn_torch.nn.model"]
     assert "mnn_torch.io" in graph["mnn_torch.checkpoint"]
@@ -205,6 +207,7 @@ def test_the_private_name_walk_sees_what_it_refuses(tmp_path, monkeypatch):
     (pkg / "b.py").write_text("from .sub.a import _x\nfrom .sub import _kern\nfrom .sub import a\na._x\n")
     monkeypatch.setattr(me, "ROOT", tmp_path)
     monkeypatch.setattr(me, "PACKAGES", ("mnn_torch",))
+    monkeypatch.setattr(me, "FOLDERS", {"mnn_torch": "mnn_torch"})
     # a.py's own _x and its package's _kern are its to use; b.py takes both from outside
     assert private_imports() == ["mnn_torch.b: a._x", "mnn_torch.b: from mnn_torch.sub import _kern",
                                  "mnn_torch.b: from mnn_torch.sub.a import _x"]
@@ -263,3 +266,14 @@ def test_using_a_trained_spatial_network_imports_no_trainer_build_lab_or_plottin
     arm = make_arm(config_from_dict(load_config_dict(ROOT / "configs" / "debug-spatial.yaml")).arm)
     x = arm.fk(torch.tensor(PANDA_HOME, dtype=torch.float64)[None]).tolist()
     assert _use_in_a_fresh_interpreter(ckpt, x, tmp_path) == []
+
+
+def test_the_installed_package_list_holds_every_package_folder():
+    """pyproject.toml lists the packages by hand (cli/ installs as mnn_cli): every
+    folder with an __init__.py is in the list, and nothing else."""
+    import re
+
+    text = (ROOT / "pyproject.toml").read_text()
+    listed = set(ast.literal_eval(re.search(r"^packages = (\[.*?\])", text, re.M | re.S).group(1)))
+    found = {name for name, path in _modules().items() if path.name == "__init__.py"}
+    assert listed == found

@@ -109,7 +109,7 @@ def test_input_file_names_a_missing_file_and_a_folder(tmp_path):
 
 
 def test_first_line_is_the_one_line_of_an_error():
-    from cli.common import message
+    from mnn_cli.common import message
     from mnn_torch.train.distributed import first_line as dist_first_line
 
     assert io_mod.first_line(ValueError("  one\ntwo ")) == "one"

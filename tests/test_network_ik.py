@@ -14,7 +14,7 @@ import torch
 from torch import nn
 from typer.testing import CliRunner
 
-from cli.main import app, main
+from mnn_cli.main import app, main
 from mnn_torch.config import config_from_dict
 from mnn_torch.data.regions import Sector
 from mnn_torch.data.build import build_datasets

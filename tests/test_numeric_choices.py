@@ -182,7 +182,7 @@ def test_rmrc_refuses_a_jf_singular_to_rounding_whatever_the_pivot(eps, monkeypa
 
 def test_json_outputs_are_strict_with_null_for_non_finite(tmp_path, capsys):
     """write_json and the CLI's --json write null, never NaN / Infinity, which strict readers refuse."""
-    from cli.common import print_json
+    from mnn_cli.common import print_json
     from mnn_torch.io import write_json
 
     obj = {"a": math.inf, "b": [math.nan, 1.5, -math.inf], "c": np.float64("inf"), "d": np.float32(2.0), "e": (1, "x")}

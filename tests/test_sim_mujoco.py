@@ -256,7 +256,7 @@ def test_mnn_eval_plant_mujoco_animate_writes_the_same_keys_the_plant_and_one_gi
     from PIL import Image
     from typer.testing import CliRunner
 
-    from cli.main import app
+    from mnn_cli.main import app
     from mnn_torch.paper.animate import frame_indices
     from mnn_torch.data.build import build_datasets
     from mnn_torch.train.trainer import train

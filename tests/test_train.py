@@ -315,7 +315,7 @@ def test_solve_export_evaluate_and_the_cli_import_no_trainer():
     import sys
 
     code = (
-        "import sys; import mnn_torch.network_ik, mnn_torch.export, mnn_torch.paper.evaluate, mnn_torch.checkpoint, cli.main; "
+        "import sys; import mnn_torch.network_ik, mnn_torch.export, mnn_torch.paper.evaluate, mnn_torch.checkpoint, mnn_cli.main; "
         "print('mnn_torch.train.trainer' in sys.modules)"
     )
     root = Path(__file__).resolve().parents[1]
