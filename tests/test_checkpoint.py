@@ -1,4 +1,4 @@
-"""Checkpoints (issue 5): no code runs on load, every bad file is one clear
+"""Checkpoints: no code runs on load, every bad file is one clear
 CheckpointError, writes are atomic, and a checkpoint is not used with another
 arm's data."""
 

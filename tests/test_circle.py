@@ -1,4 +1,4 @@
-"""The Cartesian circle of spatial arms (mnn_torch/paper/control/circle.py, issue 11 item 4).
+"""The Cartesian circle of spatial arms (mnn_torch/paper/control/circle.py).
 
 Independent references: the circle's points and the deviation / joint-limit
 margin against hand computations; the exact IK's postures against the

@@ -1,4 +1,4 @@
-"""A new user's first hour (issue 12): each finding of the issue as a CLI test.
+"""A new user's first hour: each thing a new user tripped over, as a CLI test.
 
 Defaults that train, CSV input that never drops a row, runs that are not
 overwritten, answers outside the training domain flagged, eval refusing data

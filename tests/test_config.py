@@ -41,7 +41,7 @@ def test_defaults_validate_and_are_the_paper_setup():
     assert cfg.data.train_points == 1000 and cfg.data.test_points == 500
     assert cfg.data.q0_mode == "fixed"  # the presets' reading (README ablation)
     assert cfg.model.hidden == [15]
-    # E2 line x2 = -x1 + 2; null samples = queried at the training step (issue 14):
+    # E2 line x2 = -x1 + 2; null samples = queried at the training step:
     # 2 sqrt(2) m at <= 0.1 m spacing is 29 intervals, 30 points
     assert (eval_config(cfg).line.start, eval_config(cfg).line.end, eval_config(cfg).line.samples) == ([0.0, 2.0], [2.0, 0.0], None)
     from mnn_torch.paper.evaluate import line_samples

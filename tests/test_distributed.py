@@ -1,4 +1,4 @@
-"""Data-parallel training and dataset builds (issue 10): 2 gloo ranks on CPU
+"""Data-parallel training and dataset builds: 2 gloo ranks on CPU
 against the 1-rank run, the sharding, and the faults (a killed rank, SIGTERM).
 
 The 2-rank runs start real processes through torch.distributed's elastic

@@ -1,4 +1,4 @@
-"""Evaluation (issue 4): point metrics on hand-made predictions, E2 line
+"""Evaluation: point metrics on hand-made predictions, E2 line
 tracking with an exact inverse, and the eval report's schema and plots."""
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""The loaders never mislead (issue 14 section 3): every file that is not a
+"""The loaders never mislead: every file that is not a
 checkpoint (or not a dataset) is the one ``FILE: not a readable mnn-torch
 checkpoint (...)`` CheckpointError (``... dataset (...)`` DatasetError),
 whatever torch's unpickler or numpy raise inside, and ``mnn eval`` /
@@ -219,7 +219,7 @@ def test_mnn_eval_of_random_bytes_and_of_a_dataset_prints_one_line_and_exits_2(t
         path = tmp_path / f"r{length}"
         path.write_bytes(random.Random(length).randbytes(length))
         assert_one_line(*call(["eval", path, "--no-control"]), f"{path}: {CKPT_LINE}")
-    # a dataset is named as one (issue 12), still one line and exit 2
+    # a dataset is named as one, still one line and exit 2
     assert_one_line(*call(["eval", run[1] / "train.npz", "--no-control"]), "is a dataset file")
 
 

@@ -1,4 +1,4 @@
-"""One file-writing path (issue 9 item 6): mnn_torch.io.atomic_write, and no
+"""One file-writing path: mnn_torch.io.atomic_write, and no
 other place in mnn_torch/ or cli/ that writes a file by hand."""
 
 from __future__ import annotations

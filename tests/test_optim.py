@@ -486,7 +486,7 @@ def test_failed_line_search_leaves_params_and_grad_unchanged():
     assert st["eta"] == 0.0 and st["ls_evals"] == 6 and st["evals"] == 8
 
 
-# ------------------------------------------- the real network's loss (issue 14)
+# ------------------------------------------- the real network's loss
 def _mnn_problem(seed=0):
     """A tiny MNN, float64, on random sequences; returns (model, u, y)."""
     from mnn_torch.nn.model import MNN

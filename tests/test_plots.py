@@ -71,7 +71,7 @@ def test_plot_case_needs_a_trace(tmp_path):
         plots.plot_case("X1", {}, tmp_path / "none.png")
 
 
-# ------------------------------------------------ figures for a paper (issue 12)
+# ------------------------------------------------ figures for a paper
 @pytest.fixture
 def figures(monkeypatch):
     """Every figure a plot function makes, kept open for inspection (still saved)."""

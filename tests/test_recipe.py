@@ -1,4 +1,4 @@
-"""The training recipe of the URDF presets (issue 13): the static MLP's
+"""The training recipe of the URDF presets: the static MLP's
 activations and fan-in init, minibatch Adam epochs, the cosine learning rate,
 their config validation, and arm records that do not depend on where the
 package lies."""

@@ -1,4 +1,4 @@
-"""The fast paths of the Newton solve (issue 13's speed goal) against their references.
+"""The fast paths of the Newton solve against their references.
 
 - :func:`solve_extended`'s torch loop (``backend="torch"``; the compiled one is
   held to it in tests/test_fastsolve.py) (active rows compacted, blocks of ``chunk`` rows, J_F

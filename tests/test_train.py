@@ -1,4 +1,4 @@
-"""The trainer (issue 3): exact resume, determinism, run-folder outputs, stop
+"""The trainer: exact resume, determinism, run-folder outputs, stop
 criteria, NaN/Inf handling, adjoint vs autograd, and the SSE it reports.
 
 All runs use the debug preset (60/30 points, hidden [6]) so each takes well

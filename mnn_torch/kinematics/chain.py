@@ -48,7 +48,7 @@ Conventions.
   is 0, N = 0 is returned and those rows of dg/dq take a slow exact path
   (multilinearity of det, no inverse). Baillieul's basis (r > 1) is
   undefined where J_a is singular (non-finite there), as its formula says.
-- Speed (issue 13): :meth:`SerialChain.extended_residual_staged` splits a
+- Speed: :meth:`SerialChain.extended_residual_staged` splits a
   Newton evaluation in two: the residual (one forward pass, J, the LU, g)
   and, on request and for chosen rows only, J_F from the same tensors, so a
   solver forms J_F only where it goes on iterating. Without autograd the

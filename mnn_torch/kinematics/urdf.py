@@ -36,7 +36,7 @@ _MOVABLE = ("revolute", "continuous")
 
 _KNOWN_TYPES = ("revolute", "continuous", "fixed", "prismatic", "planar", "floating")
 
-#: The published home posture of the Franka Panda (issue 13's presets).
+#: The published home posture of the Franka Panda (the Panda presets' home).
 PANDA_HOME = (0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785)
 
 PACKAGE_PREFIX = "package://mnn_torch/"

@@ -1,5 +1,5 @@
 """The compiled fast path of :func:`mnn_torch.solve.newton.solve_extended` for URDF
-chains (issue 13's exact-solve throughput).
+chains (exact redundancy-resolved solves at hundreds of thousands per second).
 
 The torch solver runs each Newton iteration as some fifty batched kernels
 over 100k-row tensors of 7 x 7 and 7 x 6 matrices; the time goes to memory

@@ -1,6 +1,6 @@
 """A Cartesian circle for spatial (URDF) arms: the learned IK in a position loop.
 
-Beyond the paper (paper.md section 5; issue 11 item 4): the paper's
+Beyond the paper (paper.md section 5): the paper's
 position-control experiment (section 4, the trained network as an inverse
 geometric model under a joint loop, Figs. 5-8) on a real 7-DOF arm, the tip
 following a circle instead of the planar lines.
