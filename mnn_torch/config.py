@@ -131,15 +131,38 @@ class RegionConfig:
     # Pose tasks: the orientation within this angle of the home orientation
     # (degrees; required for pose, not allowed for position).
     max_angle_deg: Optional[float] = None
+    # "seeded" (URDF arms): a seed posture per target, drawn uniformly inside
+    # the joint limits, the target within `reach_m` metres and (pose tasks)
+    # `reach_deg` degrees of the seed's own pose, phi measured from the seed
+    # (q0 = seed). The network takes the seed as an input and answers
+    # anywhere in the workspace; farther targets are reached in steps.
+    reach_m: Optional[float] = None
+    reach_deg: Optional[float] = None
 
 
     def check(self, arm: ArmConfig) -> None:
-        """data.region.*: a sector of a planar arm's annulus or a URDF arm's box."""
-        choice(self.kind, "data.region.kind", ("sector", "box"))
+        """data.region.*: a sector of a planar arm's annulus, a URDF arm's box or its seeded reach."""
+        choice(self.kind, "data.region.kind", ("sector", "box", "seeded"))
         if arm.urdf is None:
             self._check_sector(arm)
+        elif self.kind == "seeded":
+            self._check_seeded(arm)
         else:
             self._check_box(arm)
+        if self.kind != "seeded":
+            for key in ("reach_m", "reach_deg"):
+                need(getattr(self, key) is None, f"data.region.{key}", "is for seeded regions (data.region.kind: seeded)")
+
+    def _check_seeded(self, arm: ArmConfig) -> None:
+        for key in ("center", "half_size", "max_angle_deg"):
+            need(getattr(self, key) is None, f"data.region.{key}", "is for box regions (data.region.kind: box)")
+        need(self.reach_m is not None, "data.region.reach_m", "a seeded region needs the reach from the seed (metres)")
+        need(self.reach_m > 0, "data.region.reach_m", f"must be positive, got {self.reach_m}")
+        if (arm.task or "position") == "pose":
+            need(self.reach_deg is not None, "data.region.reach_deg", "a pose task needs the orientation reach (degrees)")
+            need(0 < self.reach_deg <= 90, "data.region.reach_deg", f"must be in (0, 90], got {self.reach_deg}")
+        else:
+            need(self.reach_deg is None, "data.region.reach_deg", "is for pose tasks (arm.task: pose)")
 
     def _check_sector(self, arm: ArmConfig) -> None:
         need(self.kind == "sector", "data.region.kind", "a planar arm's region is a sector of its workspace annulus")
@@ -158,7 +181,7 @@ class RegionConfig:
         need(self.angle_max_deg - self.angle_min_deg <= 360, "data.region.angle_max_deg", "angle span must be <= 360 degrees")
 
     def _check_box(self, arm: ArmConfig) -> None:
-        need(self.kind == "box", "data.region.kind", "a URDF arm's region must be a box (data.region.kind: box)")
+        need(self.kind == "box", "data.region.kind", "a URDF arm's region must be a box or seeded (data.region.kind: box)")
         need(self.half_size is not None, "data.region.half_size", "a box needs half_size [hx, hy, hz] (metres)")
         need(len(self.half_size) == 3, "data.region.half_size", f"must be [hx, hy, hz], got {self.half_size}")
         for i, v in enumerate(self.half_size):
@@ -638,6 +661,9 @@ def validate(cfg: Config) -> None:
             need(lo[i] <= v <= hi[i], f"data.home[{i}]", f"{v} is outside the joint limits [{lo[i]:g}, {hi[i]:g}]")
     cfg.model.check()
     cfg.train.check()
+    if cfg.data.region.kind == "seeded":
+        need(cfg.model.kind == "mlp", "model.kind", "a seeded network is a static map of (seed, x, z): use mlp")
+        need(cfg.data.sequence_length == 1, "data.sequence_length", "a seeded set draws each target with its own seed: set 1")
     if cfg.train.gradient == "adjoint":
         need(cfg.train.loss == "joint", "train.loss", "the adjoint gradient is the joint SSE's; the task loss takes train.gradient autograd")
         need(cfg.model.activation in ("sigmoid", "tanh"), "train.gradient",

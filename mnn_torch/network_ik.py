@@ -83,7 +83,8 @@ from .kinematics.base import Kinematics
 from .nn.model import MNN, StaticMLP
 from .solve.newton import nearest_reachable, solve_extended
 
-__all__ = ["NET_BLOCK", "STATIC_MODES", "STATUS", "NetworkIKResult", "NetworkIK", "load_network_ik", "network_pass", "query", "resolve_static_mode", "static_map"]
+__all__ = ["NET_BLOCK", "STATIC_MODES", "STATUS", "NetworkIKResult", "NetworkIK", "load_network_ik", "network_pass", "query",
+           "query_seeded", "resolve_static_mode", "static_map"]
 
 STATIC_MODES = ("auto", "steady", "first_step")
 
@@ -172,6 +173,30 @@ class NetworkIKResult:
     z_error: Tensor
     status: Tensor
     in_domain: Optional[Tensor] = None
+    route: Optional[Tensor] = None
+    steps: Optional[Tensor] = None
+    restarts: Optional[Tensor] = None
+
+    @property
+    def seed(self) -> Tensor:
+        """(B, n): the seed posture phi is measured from (the same as ``q0``)."""
+        return self.q0
+
+    @property
+    def displacement(self) -> Tensor:
+        """(B,) |q - seed| (rad, Euclidean over the joints)."""
+        return torch.linalg.vector_norm(self.q - self.q0, dim=-1)
+
+    @property
+    def max_joint_move(self) -> Tensor:
+        """(B,) the largest single-joint move max_i |q_i - seed_i| (rad)."""
+        return (self.q - self.q0).abs().amax(-1)
+
+    def route_names(self) -> Optional[list]:
+        """:data:`mnn_torch.seeded.ROUTES` name of every target (seeded solves), else None."""
+        from .seeded import ROUTES
+
+        return None if self.route is None else [ROUTES[i] for i in self.route.tolist()]
 
     def status_names(self) -> list:
         """:data:`STATUS` name of every target."""
@@ -194,6 +219,12 @@ class NetworkIKResult:
             "z_error": self.z_error.detach().cpu().numpy(),
             "status": np.array(self.status_names()),
             **({} if self.in_domain is None else {"in_domain": self.in_domain.detach().cpu().numpy()}),
+            "seed": np.ascontiguousarray(self.q0.detach().cpu().numpy()),
+            "displacement": self.displacement.detach().cpu().numpy(),
+            "max_joint_move": self.max_joint_move.detach().cpu().numpy(),
+            **({} if self.route is None else {"route": np.array(self.route_names()),
+                                               "steps": self.steps.detach().cpu().numpy(),
+                                               "restarts": self.restarts.detach().cpu().numpy()}),
         }
 
 
@@ -314,7 +345,58 @@ def query(
     return out
 
 
-def _query_rows(model: nn.Module, arm: Kinematics, x, z, q0, static: str, chunk, tol: float):
+def query_seeded(
+    model: nn.Module,
+    arm: Kinematics,
+    x: Any,
+    seed: Any,
+    z: Any = None,
+    refine: bool = False,
+    tol: float = 1e-10,
+    max_iter: int = 100,
+    static: str = "auto",
+    backend: str = "auto",
+    seeded_net: bool = False,
+    reach=None,
+    restarts: Optional[int] = None,
+) -> NetworkIKResult:
+    """Inverse kinematics from a seed posture per target, anywhere in the workspace of a URDF arm
+    (:mod:`mnn_torch.seeded`: direct, in steps, or from restarts), phi measured from the seed.
+
+    x: (B, x_dim) targets; seed: (B, n) or (n,) postures inside the joint limits (ValueError
+    naming the row otherwise); z: (B, r), (r,) or None (0). ``seeded_net``: the model takes the
+    seed as an input (:mod:`mnn_torch.nn.seeded`), ``reach`` its
+    :class:`~mnn_torch.data.regions.Reach`; else it maps (x, z) (a box network) and the steps
+    are Newton's from the seed. ``restarts``: postures of the restart table to try (default
+    :data:`mnn_torch.seeded.RESTARTS`; 0 none). Returns a :class:`NetworkIKResult` with q0 = the
+    seed and ``route``, ``steps``, ``restarts`` per target."""
+    from .seeded import RESTARTS, check_seeds, solve_seeded
+
+    if arm.task == "planar":
+        raise ValueError("seeded solving is for URDF arms; a planar arm takes q0 (query)")
+    if restarts is None:
+        restarts = RESTARTS
+    if isinstance(restarts, bool) or not isinstance(restarts, int) or restarts < 0:
+        raise ValueError(f"restarts must be an int >= 0, got {restarts!r}")
+    x, z, seed = _query_rows(model, arm, x, z, seed, static, 1, tol, name="seed")
+    check_seeds(arm, seed)
+    seed = seed.contiguous()
+    o = solve_seeded(model, arm, x, z, seed, seeded_net=seeded_net, reach=reach, refine=refine, tol=tol,
+                     max_iter=max_iter, static=static, backend=backend, restarts=restarts, net_pass=network_pass)
+    q = o["q"]
+    F = arm.extended_residual(q, seed, x, z)
+    out = _empty_result(arm, q, seed)
+    _residual_figures(arm, out, slice(0, len(q)), F)
+    out.iterations = o["iterations"]
+    out.status = o["status"]
+    out.reachable = o["status"] == STATUS.index("reachable")
+    out.nearest = arm.fk(q)
+    out.route, out.steps, out.restarts = o["route"], o["steps"], o["restarts"]
+    out.fallback = o["route"] == 2
+    return out
+
+
+def _query_rows(model: nn.Module, arm: Kinematics, x, z, q0, static: str, chunk, tol: float, name: str = "q0"):
     """:func:`query`'s options checked and its inputs as float64 rows on the model's device:
     x (B, x_dim), z (B, r), q0 (B, n) (z and q0 broadcast or defaulted)."""
     if static not in STATIC_MODES:
@@ -329,7 +411,7 @@ def _query_rows(model: nn.Module, arm: Kinematics, x, z, q0, static: str, chunk,
     z = torch.zeros(B, arm.r, dtype=torch.float64, device=device) if z is None else _as_rows("z", z, arm.r, B, device)
     if q0 is None:
         q0 = _default_home(arm)
-    return x, z, _as_rows("q0", q0, arm.n, B, device)
+    return x, z, _as_rows(name, q0, arm.n, B, device)
 
 
 def _empty_result(arm: Kinematics, q: Tensor, q0: Tensor) -> NetworkIKResult:
@@ -460,11 +542,25 @@ class NetworkIK:
         self.cfg = cfg
         self.domain = domain
 
-    def in_domain(self, x: Any, z: Any = None) -> Tensor:
+    @property
+    def seeded(self) -> bool:
+        """Whether the network takes the seed as an input (trained on a seeded region)."""
+        return self.domain is not None and self.domain["region"].get("kind") == "seeded"
+
+    @property
+    def reach(self):
+        """The seeded network's :class:`~mnn_torch.data.regions.Reach` (None for other networks)."""
+        from .data.regions import Reach
+
+        return Reach.from_meta(self.domain["region"]) if self.seeded else None
+
+    def in_domain(self, x: Any, z: Any = None, seed: Any = None) -> Tensor:
         """(B,) bool: x (B, x_dim) inside the trained region (planar: the
         sector; URDF arms: the box and, for pose tasks, the orientation cone
-        around the home orientation) and every z (B, r) in the trained z
-        range. All True when the solver knows no domain."""
+        around the home orientation; a seeded network: within the reach of the
+        seed's pose (seed (B, n) or (n,), default :attr:`home`), the seed inside
+        the limits) and every z (B, r) in the trained z range. All True when
+        the solver knows no domain."""
         from .data.regions import Box, Sector
 
         x = _as_rows("x", x, self.arm.x_dim, None, "cpu")
@@ -473,7 +569,10 @@ class NetworkIK:
             return torch.ones(len(x), dtype=torch.bool)
         reg = self.domain["region"]
         lo, hi = self.domain["z_range"]
-        if reg.get("kind", "sector") == "box":
+        if self.seeded:
+            s = _as_rows("seed", self.home if seed is None else seed, self.arm.n, len(x), "cpu")
+            inside = self.reach.contains(self.arm.fk(s), x) & self.arm.within_limits(s)
+        elif reg.get("kind", "sector") == "box":
             box = Box(np.asarray(reg["center"], dtype=np.float64), np.asarray(reg["half_size"], dtype=np.float64))
             inside = box.contains(x[:, :3].numpy())
             if self.arm.task == "pose" and reg.get("max_angle_deg") is not None:
@@ -489,16 +588,33 @@ class NetworkIK:
             inside = torch.as_tensor(sector.contains(x.numpy()))
         return inside & ((z >= lo) & (z <= hi)).all(-1)
 
-    def solve(self, x: Any, z: Any = None, refine: bool = False, q0: Any = None, **kwargs) -> NetworkIKResult:
-        """:func:`query` with this model and arm; q0 defaults to :attr:`home`.
+    def solve(self, x: Any, z: Any = None, seed: Any = None, refine: bool = False, q0: Any = None,
+              **kwargs) -> NetworkIKResult:
+        """Inverse kinematics for targets x (B, x_dim) or one target (x_dim,); z: (B, r), (r,)
+        or None (0).
 
-        x: (B, 2) targets or one target (2,); z: (B, r), (r,) or None (0).
-        The result's ``in_domain`` marks targets inside the training domain.
+        seed: (B, n) or (n,) postures, one per target (where the arm is): phi is measured from
+        it (q0 = seed) and, on a URDF arm, the answer is the constrained optimum reached
+        continuously from it, anywhere in the workspace (:func:`query_seeded`; the result's
+        ``route``, ``steps`` and ``restarts`` say how). A seeded network's default seed is
+        :attr:`home`. Without a seed a box or planar network answers as :func:`query` with
+        q0 (default :attr:`home`). The result's ``in_domain`` marks targets inside the
+        training domain. Other keywords go to :func:`query` / :func:`query_seeded`.
         """
         x = np.atleast_2d(np.asarray(x.cpu() if isinstance(x, Tensor) else x, dtype=np.float64))
-        out = query(self.model, self.arm, x, z=z, q0=self.home if q0 is None else q0, refine=refine, **kwargs)
+        if seed is not None and q0 is not None:
+            raise ValueError("give seed (where the arm is, phi measured from it) or q0, not both")
+        if seed is None and self.seeded:
+            seed = self.home if q0 is None else q0
+        if seed is not None and self.arm.task != "planar":
+            out = query_seeded(self.model, self.arm, x, seed, z=z, refine=refine, seeded_net=self.seeded,
+                               reach=self.reach, **kwargs)
+        else:
+            q0 = seed if seed is not None else q0
+            out = query(self.model, self.arm, x, z=z, q0=self.home if q0 is None else q0, refine=refine, **kwargs)
         z_rows = None if z is None else out.q.new_tensor(np.asarray(z.cpu() if isinstance(z, Tensor) else z, dtype=np.float64)).expand(len(x), self.arm.r)
-        out.in_domain = self.in_domain(x, None if z_rows is None else z_rows.cpu()).to(out.q.device)
+        out.in_domain = self.in_domain(x, None if z_rows is None else z_rows.cpu(),
+                                       seed=out.q0.cpu() if self.seeded else None).to(out.q.device)
         return out
 
     __call__ = solve

@@ -29,10 +29,10 @@ from ..kinematics.arms import make_arm
 from ..kinematics.base import Kinematics
 from ..kinematics.rotations import pose_code
 from ..solve import fast
-from ..solve.newton import solve_sequences
+from ..solve.newton import solve_extended, solve_sequences
 
 from .paths import box_paths, random_paths, raster_path
-from .regions import Box, OutsideBand, Sector, default_home, home_posture
+from .regions import Box, OutsideBand, Reach, Sector, default_home, home_posture, uniform_postures
 from .store import FORMAT_VERSION, Dataset, DatasetError, default_cache_dir, load_dataset, save_dataset
 
 __all__ = ["build_split", "build_datasets", "data_hash"]
@@ -107,6 +107,8 @@ def build_split(
     it for arms with other joint limits."""
     arm = make_arm(cfg.arm) if arm is None else arm
     if arm.task != "planar":
+        if cfg.data.region.kind == "seeded":
+            return _build_seeded(cfg, split, progress, arm, comm)
         return _build_spatial(cfg, split, progress, arm, comm)
     d = cfg.data
     sector = Sector.from_config(cfg)
@@ -241,10 +243,58 @@ def _build_spatial(cfg: Config, split: str, progress, arm: Kinematics, comm=None
     return Dataset(inputs, sol.q.numpy()[kept], sol.q0.numpy()[kept], seq_id, meta)
 
 
+def _build_seeded(cfg: Config, split: str, progress, arm: Kinematics, comm=None) -> Dataset:
+    """:func:`build_split` for a seeded region: a seed uniform inside the joint limits per point,
+    the target within the reach of the seed's pose, q the constrained optimum with q0 = seed
+    reached from the seed (damped Newton, each step clipped to 0.5 rad). Every point is its own
+    sequence (inputs (x, z), q0 the seed). A point whose solution does not converge inside
+    the limits, or moves a joint more than ``data.max_joint_step`` from the seed (another
+    branch of the self-motion manifold), is dropped and counted."""
+    d = cfg.data
+    reach = Reach.from_config(cfg)
+    count = d.train_points if split == "train" else d.test_points
+    rng = np.random.default_rng([d.seed, 0 if split == "train" else 1])
+    seeds = uniform_postures(arm, rng, count)
+    x = reach.sample(rng, arm.fk(torch.as_tensor(seeds)).numpy())
+    z = _sequence_z(rng, count, arm.r, cfg)
+    home = torch.tensor(home_posture(cfg, arm), dtype=torch.float64)
+    t0 = time.perf_counter()
+
+    def solve(xs, zs, ss):
+        sol = solve_extended(arm, xs, ss, q0=ss, z=zs, tol=d.tol, max_iter=d.max_iter)
+        if progress is not None:
+            progress(1, 1)
+        return sol
+
+    xt, zt, st = torch.as_tensor(x), torch.as_tensor(z), torch.as_tensor(seeds)
+    sol = solve(xt, zt, st) if comm is None else comm.map_rows(solve, xt, zt, st)
+    build_s = time.perf_counter() - t0
+    conv, at_lim = sol.converged.numpy(), sol.at_limit.numpy()
+    jump = np.abs(sol.q.numpy() - seeds).max(1) > d.max_joint_step
+    kept = conv & ~jump
+    res = sol.residual.numpy()[kept]
+    meta = _meta(
+        cfg, split, home, res, build_s,
+        {"arm": arm.to_dict(), "task": arm.task, "n": arm.n, "x_dim": arm.x_dim, "newton_loop": fast.loop_for(arm)},
+        {"region": dict(config_to_dict(cfg)["data"]["region"]), "paths": "seeded", "sequence_length": 1},
+        {
+            "requested": int(count),
+            "kept": int(kept.sum()),
+            "dropped_not_converged": int((~conv & ~at_lim).sum()),
+            "dropped_joint_limits": int((~conv & at_lim).sum()),
+            "dropped_branch_jump": int((conv & jump).sum()),
+            "sequences": int(kept.sum()),
+        },
+    )
+    meta["q0_mode"] = "seed"
+    inputs = np.concatenate([x, z], -1)[kept]
+    return Dataset(inputs, sol.q.numpy()[kept], seeds[kept], np.arange(int(kept.sum()), dtype=np.int64), meta)
+
+
 # Keys a planar config leaves null: left out of the cache key when null, so
 # planar keys (and caches) stay what they were before URDF arms existed.
 _SPATIAL_KEYS = {"arm": ("urdf", "tip_link", "base_link", "task", "primary_joints"),
-                 "region": ("center", "half_size", "max_angle_deg"), "data": ("angle_step_deg",)}
+                 "region": ("center", "half_size", "max_angle_deg", "reach_m", "reach_deg"), "data": ("angle_step_deg",)}
 
 
 def data_hash(cfg: Config) -> str:

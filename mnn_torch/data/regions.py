@@ -14,7 +14,7 @@ from ..config import Config, region_radii
 from ..kinematics.base import Kinematics
 from ..kinematics.planar import PlanarArm
 
-__all__ = ["Sector", "OutsideBand", "Box", "default_home", "home_posture", "rodrigues", "random_unit_vectors"]
+__all__ = ["Sector", "OutsideBand", "Box", "Reach", "uniform_postures", "default_home", "home_posture", "rodrigues", "random_unit_vectors"]
 
 
 @dataclass
@@ -165,3 +165,95 @@ class Box:
         """R_home exp(w), w uniform in the ball |w| <= max_angle. Returns (size, 3, 3)."""
         w = random_unit_vectors(rng, size) * (self.max_angle * rng.uniform(size=size) ** (1 / 3))[:, None]
         return self.R_home @ rodrigues(w)
+
+
+@dataclass
+class Reach:
+    """The seeded region (``data.region.kind: seeded``): targets within ``reach_m`` metres and
+    (pose tasks) ``reach_rad`` of the seed's own pose, seeds anywhere inside the joint limits.
+
+    Also the geometry of the segments that cut a farther target into steps within the reach:
+    the position along the straight line, the orientation along the geodesic
+    R(t) = R_s exp(t log(R_s^T R_d)). Task codes (torch, float64) as everywhere: position
+    (x, y, z), pose (x, y, z, R[:, 0], R[:, 1])."""
+
+    reach_m: float
+    reach_rad: Optional[float] = None  # pose tasks
+
+    @classmethod
+    def from_config(cls, cfg: Config) -> "Reach":
+        r = cfg.data.region
+        return cls(float(r.reach_m), None if r.reach_deg is None else math.radians(r.reach_deg))
+
+    @classmethod
+    def from_meta(cls, region: dict) -> "Reach":
+        """From a dataset's recorded ``region`` (kind seeded)."""
+        deg = region.get("reach_deg")
+        return cls(float(region["reach_m"]), None if deg is None else math.radians(deg))
+
+    @staticmethod
+    def distance(x_from: torch.Tensor, x_to: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """(position distance (B,) m, rotation angle (B,) rad; 0 for position codes)."""
+        from ..kinematics.rotations import code_rotation, rotation_angle
+
+        dp = torch.linalg.vector_norm(x_to[..., :3] - x_from[..., :3], dim=-1)
+        if x_from.shape[-1] < 9:
+            return dp, torch.zeros_like(dp)
+        return dp, rotation_angle(code_rotation(x_from), code_rotation(x_to))
+
+    def steps(self, x_from: torch.Tensor, x_to: torch.Tensor) -> torch.Tensor:
+        """(B,) int64 >= 1: the fewest equal steps along the segment that each stay within the reach
+        (a non-finite distance counts as one step)."""
+        dp, ang = self.distance(x_from, x_to)
+        k = dp / self.reach_m
+        if self.reach_rad is not None:
+            k = torch.maximum(k, ang / self.reach_rad)
+        k = torch.where(torch.isfinite(k), k, torch.ones_like(k))
+        # (1e-9: a target exactly on the reach is one step, whatever the last bit of its distance)
+        return torch.clamp(torch.ceil(k - 1e-9), min=1).to(torch.int64)
+
+    def contains(self, x_from: torch.Tensor, x_to: torch.Tensor) -> torch.Tensor:
+        """(B,) bool: x_to within the reach of x_from."""
+        dp, ang = self.distance(x_from, x_to)
+        ok = dp <= self.reach_m * (1 + 1e-9)
+        if self.reach_rad is not None:
+            ok = ok & (ang <= self.reach_rad * (1 + 1e-9))
+        return ok
+
+    @staticmethod
+    def along(x_from: torch.Tensor, x_to: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
+        """The point at fraction t (B,) of the segment from x_from to x_to (B, x_dim); t = 1 gives x_to."""
+        from ..kinematics.rotations import code_rotation, pose_code, so3_exp, so3_log
+
+        tt = t.to(x_from)[:, None]
+        p = x_from[:, :3] + tt * (x_to[:, :3] - x_from[:, :3])
+        if x_from.shape[-1] < 9:
+            return torch.where(tt >= 1, x_to, p)
+        Rs, Rd = code_rotation(x_from), code_rotation(x_to)
+        R = Rs @ so3_exp(tt * so3_log(Rs.transpose(-1, -2) @ Rd))
+        return torch.where(tt >= 1, x_to, pose_code(p, R))
+
+    def sample(self, rng: np.random.Generator, x_seed: np.ndarray) -> np.ndarray:
+        """A target per seed pose x_seed (B, x_dim): the position moved a distance uniform in
+        [0, reach_m] along a uniform direction, the orientation (pose) rotated by an angle
+        uniform in [0, reach_rad] about a uniform axis (every size of step equally often).
+        Returns (B, x_dim)."""
+        B = len(x_seed)
+        p = x_seed[:, :3] + random_unit_vectors(rng, B) * (self.reach_m * rng.uniform(size=B))[:, None]
+        if x_seed.shape[1] < 9:
+            return p
+        c0 = x_seed[:, 3:6]
+        c1 = x_seed[:, 6:9]
+        Rs = np.stack([c0, c1, np.cross(c0, c1)], -1)
+        w = random_unit_vectors(rng, B) * (self.reach_rad * rng.uniform(size=B))[:, None]
+        R = Rs @ rodrigues(w)
+        return np.concatenate([p, R[:, :, 0], R[:, :, 1]], 1)
+
+
+def uniform_postures(arm: Kinematics, rng: np.random.Generator, size: int) -> np.ndarray:
+    """Joint angles drawn uniformly inside the joint limits (an unlimited joint in [-pi, pi]).
+    Returns (size, n) float64."""
+    lo, hi = (t.numpy() for t in arm.joint_limits())
+    lo = np.where(np.isfinite(lo), lo, -math.pi)
+    hi = np.where(np.isfinite(hi), hi, math.pi)
+    return lo + rng.uniform(size=(size, arm.n)) * (hi - lo)

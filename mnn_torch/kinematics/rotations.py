@@ -10,7 +10,7 @@ from typing import Optional
 import torch
 
 __all__ = ["pose_code", "code_rotation", "rotation_angle", "quat_to_rotation", "rotation_to_quat", "cross3",
-           "rotation_from_code", "so3_log"]
+           "rotation_from_code", "so3_log", "so3_exp"]
 
 
 # ------------------------------------------------------------ pose helpers
@@ -140,3 +140,19 @@ def so3_log(E: torch.Tensor) -> torch.Tensor:
     theta_pi = torch.atan2(s_pi, torch.where(near_pi, c, -torch.ones_like(c)))
     w_pi = sign * u * theta_pi[..., None]
     return torch.where(near_pi[..., None], w_pi, w)
+
+
+def so3_exp(w: torch.Tensor) -> torch.Tensor:
+    """Rodrigues: rotation vectors w (..., 3) -> exp([w]x) (..., 3, 3) (the inverse of :func:`so3_log`
+    for angles below pi); the series near 0 keeps it exact at w = 0."""
+    th2 = (w * w).sum(-1)[..., None, None]
+    small = th2 < 1e-12
+    th = torch.sqrt(torch.where(small, torch.ones_like(th2), th2))
+    a = torch.where(small, 1.0 - th2 / 6.0, torch.sin(th) / th)
+    b = torch.where(small, 0.5 - th2 / 24.0, (1.0 - torch.cos(th)) / torch.where(small, torch.ones_like(th2), th2))
+    zero = torch.zeros_like(w[..., 0])
+    K = torch.stack([torch.stack([zero, -w[..., 2], w[..., 1]], -1),
+                     torch.stack([w[..., 2], zero, -w[..., 0]], -1),
+                     torch.stack([-w[..., 1], w[..., 0], zero], -1)], -2)
+    eye = torch.eye(3, dtype=w.dtype, device=w.device)
+    return eye + a * K + b * (K @ K)

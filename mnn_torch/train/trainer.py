@@ -54,6 +54,7 @@ from ..kinematics.arms import make_arm, same_arm
 from ..io import TEMP_GLOB, atomic_write, write_json
 from .distributed import SINGLE, Comm, fetch_for_all, shard_dataset
 from ..nn.model import DTYPES, adjoint_gradients, model_for_config, sse_loss
+from ..nn.seeded import coded_dataset, is_seeded, seeded_width
 from .optim import Goldstein
 
 __all__ = ["TrainError", "TrainResult", "train", "evaluate_sse"]
@@ -188,6 +189,7 @@ class _Trainer:
         self.writer = comm.rank == 0  # rank 0 alone writes files
         self.dtype = DTYPES[t.dtype]
         self.device = _resolve_device(t.device)
+        self.absolute = None  # seeded sets: the (train, test) sets before the coding
         n = train_ds.targets.shape[1]
         n_in = train_ds.inputs.shape[1]
         if cfg.arm.urdf is None:
@@ -197,6 +199,13 @@ class _Trainer:
             arm = make_arm(cfg.arm)
             if not same_arm(train_ds.meta.get("arm"), arm.to_dict()) or n != arm.n or n_in != arm.x_dim + arm.r:
                 raise TrainError("the dataset was built for another arm than the config's arm (urdf, tip_link, task, weights)")
+            if is_seeded(train_ds.meta.get("region")) != (cfg.data.region.kind == "seeded"):
+                raise TrainError("the dataset's region kind (seeded or not) is not the config's data.region.kind")
+            if cfg.data.region.kind == "seeded":
+                # the network sees the seeded coding (mnn_torch.nn.seeded); the loss weights stay at q*
+                self.absolute = (train_ds, test_ds)
+                self.train_ds, self.test_ds = train_ds, test_ds = coded_dataset(arm, train_ds), coded_dataset(arm, test_ds)
+                n_in = seeded_width(n)
         torch.manual_seed(t.seed)
         # cast first, so the normalisation statistics are stored in the training
         # dtype (not rounded to float32 and overflowing above 3e38).
@@ -275,8 +284,11 @@ class _Trainer:
         if self.cfg.train.loss == "task":
             t = self.cfg.train
             arm, length, nw = make_arm(self.cfg.arm), t.task_length, t.task_null_weight
-            self.w = None if self.y is None else task_space_weights(arm, self.y, length, nw)
-            self.wt = None if self.yt is None else task_space_weights(arm, self.yt, length, nw)
+            y, yt = self.y, self.yt
+            if self.absolute is not None:  # W at the constrained optimum q*, not at the coded target
+                y, yt = tensors(self.absolute[0])[1], tensors(self.absolute[1])[1]
+            self.w = None if y is None else task_space_weights(arm, y, length, nw)
+            self.wt = None if yt is None else task_space_weights(arm, yt, length, nw)
         self._setup_minibatches()
         self.sse = self.train_sse()
         self.sset = self.test_sse()

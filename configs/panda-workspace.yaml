@@ -1,0 +1,51 @@
+# Franka Panda, pose task, the whole workspace: a seeded network. Every target
+# comes with a seed posture (where the arm is), phi is measured from the seed
+# (q0 = seed, the paper's "minimum joint displacement between two successive
+# points") and the network takes the seed as an input, so it answers anywhere
+# inside the joint limits. Targets farther than the reach are reached in
+# steps (docs/workspace.md). Keys left out take the defaults documented in
+# mnn_torch/config.py.
+name: panda-workspace
+arm:
+  urdf: package://mnn_torch/robots/panda.urdf
+  tip_link: panda_link8      # the flange
+  task: pose
+  weights: null              # phi = 1/2 sum (q_i - seed_i)^2
+data:
+  region:
+    kind: seeded
+    reach_m: 0.1             # targets within 0.1 m ...
+    reach_deg: 20            # ... and 20 degrees of the seed's own pose
+  home: [0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785]   # the default seed
+  train_points: 400000
+  test_points: 10000
+  sequence_length: 1         # each target its own seed
+  paths: random
+  # z = N^T grad phi: 0 on 80% of the targets, else uniform in the range
+  z_range: [-0.01, 0.01]
+  z_zero_fraction: 0.8
+  seed: 0
+model:
+  # the map (seed, x, z) -> q is static: an MLP on the seeded coding
+  # (mnn_torch/nn/seeded.py: the seed, its damped Newton step, sin/cos, the residual)
+  kind: mlp
+  hidden: [256, 256]
+  activation: silu
+  init_range: null
+train:
+  optimizer: adam
+  lr: 0.003
+  lr_schedule: cosine
+  lr_end: 1.0e-5
+  batch_points: 1024
+  epochs_per_iteration: 2
+  loss: task                 # the tip's error, as the box presets
+  task_length: 0.3
+  task_null_weight: 0.25
+  max_iter: 100000
+  patience: 100000
+  time_limit_s: 480          # with the data build: within 10 minutes on 2 cores
+  dtype: float32
+  checkpoint_every: 4
+eval:
+  line: null

@@ -1,0 +1,277 @@
+"""Seeded inverse kinematics anywhere in the workspace, from where the arm is.
+
+Each target comes with a seed posture (the arm's current one); phi is measured
+from it (q0 = seed, the paper's "minimum joint displacement between two
+successive points", eq. 5), and the answer is the constrained optimum
+F(q; seed) = (x, z) reached continuously from the seed. :func:`solve_seeded`
+does it for a batch, by one of three routes per target
+(``NetworkIKResult.route`` indexes :data:`ROUTES`):
+
+``direct``
+    The target lies within the network's reach of the seed's pose (a seeded
+    network, ``data.region.kind: seeded``; a box network answers for any
+    target): the network's answer, refined by Newton with q0 = seed.
+``steps``
+    Farther (or the direct refinement failed): the task-space segment from the
+    seed's pose to the target (position straight, orientation along the
+    geodesic, z scaled along it) cut into the fewest equal steps within the
+    reach (:class:`mnn_torch.data.regions.Reach`), each step predicted from
+    the last step's posture (a seeded network's answer; for a box network the
+    last posture itself) and corrected by Newton with q0 = seed, the
+    intermediate steps to :data:`STEP_TOL`, the last to ``tol``. A step that
+    does not converge inside the limits, or moves a joint more than
+    :data:`MAX_JUMP` rad (another branch), ends the route.
+``restart``
+    The steps failed (the segment leaves the workspace, or a joint pins on a
+    limit): starts from a fixed table of postures drawn uniformly inside the
+    limits (:func:`restart_postures`, the same on every machine), in order:
+    steps from the start to the target with phi measured from the start (a
+    pose solution), then Newton on F(q; seed) = (x, z) from there. The first
+    start that solves wins.
+
+Statuses stay honest (:data:`mnn_torch.network_ik.STATUS`): ``reachable`` only
+where F(q; seed) = (x, z) holds to ``tol`` inside the limits;
+``z_not_attained`` where the pose is reached to ``tol`` inside the limits but
+the optimality condition measured from the seed is not (its optimum lies
+beyond a limit, or on a part of the self-motion manifold the routes did not
+reach): q is then that pose solution; ``not_converged`` elsewhere (q: the
+last attempt).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Callable, Optional
+
+import numpy as np
+import torch
+from torch import Tensor, nn
+
+from .data.regions import Reach, uniform_postures
+from .kinematics.base import Kinematics
+from .nn.seeded import seeded_inputs
+from .solve.newton import solve_extended
+
+__all__ = ["ROUTES", "STEP_TOL", "MAX_STEPS", "MAX_JUMP", "RESTARTS", "BOX_REACH", "restart_postures",
+           "check_seeds", "solve_seeded"]
+
+#: How each target was solved (``NetworkIKResult.route``); ``none``: no route solved it.
+ROUTES = ("direct", "steps", "restart", "none")
+#: Residual the intermediate steps are corrected to (the last one goes to ``tol``).
+STEP_TOL = 1e-6
+#: Most steps along one segment.
+MAX_STEPS = 64
+#: Largest joint move between successive steps (rad): beyond it the step left the branch.
+MAX_JUMP = 0.75
+#: Restart postures tried per target, in order, after the steps failed.
+RESTARTS = 8
+#: The generator seed of the restart table (numpy's PCG64: the same draws on every machine).
+RESTART_SEED = 2003
+#: The steps of a box network (no seeded reach): position metres, orientation radians.
+BOX_REACH = Reach(0.1, math.radians(20.0))
+
+#: Newton options of the refinement (as :func:`mnn_torch.network_ik.query`'s).
+_REFINE_STALL = 4
+_RETRY_STALL = 8
+
+
+def restart_postures(arm: Kinematics, count: int = RESTARTS) -> Tensor:
+    """The restart table: ``count`` postures uniform inside the joint limits, (count, n) float64."""
+    return torch.as_tensor(uniform_postures(arm, np.random.default_rng(RESTART_SEED), count))
+
+
+def check_seeds(arm: Kinematics, seed: Tensor, name: str = "seed") -> None:
+    """ValueError naming the first row of ``seed`` (B, n) outside the joint limits."""
+    lo, hi = arm.joint_limits(seed.dtype, seed.device)
+    bad = ((seed < lo) | (seed > hi)).any(-1)
+    if bool(bad.any()):
+        i = int(torch.nonzero(bad)[0, 0])
+        j = int(torch.nonzero((seed[i] < lo) | (seed[i] > hi))[0, 0])
+        raise ValueError(f"{name} row {i} is outside the joint limits: joint {j} = {float(seed[i, j]):.6g} "
+                         f"not in [{float(lo[j]):.6g}, {float(hi[j]):.6g}]")
+
+
+class _Solver:
+    """The pieces the routes share: the predictors, the Newton corrector and the bookkeeping."""
+
+    def __init__(self, model: nn.Module, arm: Kinematics, seeded_net: bool, reach: Reach, static: str, tol: float,
+                 max_iter: int, backend: str, net_pass: Callable):
+        self.model, self.arm, self.seeded_net, self.reach = model, arm, seeded_net, reach
+        self.static, self.tol, self.max_iter, self.backend = static, tol, max_iter, backend
+        self.net_pass = net_pass
+
+    def network(self, q_from: Tensor, x: Tensor, z: Tensor) -> Tensor:
+        """The network's answer (R, n) for targets (x, z) near q_from (a box network ignores q_from)."""
+        if self.seeded_net:
+            u, base = seeded_inputs(self.arm, q_from, x, z)
+            q = base + self.net_pass(self.model, u, self.static).to(torch.float64)
+        else:
+            q = self.net_pass(self.model, torch.cat([x, z], -1), self.static).to(torch.float64)
+        return torch.where(torch.isfinite(q).all(-1, keepdim=True), q, q_from)
+
+    def step_prediction(self, q_from: Tensor, x: Tensor) -> Tensor:
+        """Where the next step starts: a seeded network's answer, else the last posture."""
+        if self.seeded_net:
+            return self.network(q_from, x, torch.zeros(len(x), self.arm.r, dtype=x.dtype, device=x.device))
+        return q_from
+
+    def newton(self, x: Tensor, q_start: Tensor, q0: Tensor, z: Tensor, tol: Optional[float] = None,
+               damped: bool = False):
+        return solve_extended(self.arm, x, q_start, q0=q0, z=z, tol=self.tol if tol is None else tol,
+                              max_iter=self.max_iter, newton=not damped,
+                              stall_patience=_RETRY_STALL if damped else _REFINE_STALL, backend=self.backend)
+
+    def march(self, q_start: Tensor, q0: Tensor, x: Tensor, z: Tensor, min_steps: int = 1):
+        """Steps from q_start to the targets (rows), phi measured from q0. Returns (q, converged,
+        iterations, steps): q the last posture reached (the target's where converged)."""
+        arm = self.arm
+        x_s = arm.fk(q_start)
+        K = torch.clamp(self.reach.steps(x_s, x), min=min_steps, max=MAX_STEPS)
+        q = q_start.clone()
+        ok = torch.ones(len(x), dtype=torch.bool, device=x.device)
+        done = torch.zeros_like(ok)
+        its = torch.zeros(len(x), dtype=torch.int64, device=x.device)
+        for k in range(1, int(K.max()) + 1 if len(x) else 1):
+            idx = torch.nonzero(ok & (k <= K))[:, 0]
+            if not len(idx):
+                break
+            t = k / K[idx].to(torch.float64)
+            xk = Reach.along(x_s[idx], x[idx], t)
+            zk = t[:, None] * z[idx]
+            qp = self.step_prediction(q[idx], xk)
+            last = K[idx] == k
+            q_new = q[idx].clone()
+            conv = torch.zeros(len(idx), dtype=torch.bool, device=x.device)
+            for rows, tol in ((last, self.tol), (~last, max(STEP_TOL, self.tol))):
+                if bool(rows.any()):
+                    sol = self.newton(xk[rows], qp[rows], q0[idx][rows], zk[rows], tol=tol)
+                    q_new[rows], conv[rows] = sol.q, sol.converged
+                    its[idx[rows]] += sol.iterations
+            conv = conv & ((q_new - q[idx]).abs().amax(-1) <= MAX_JUMP)
+            q[idx] = torch.where(conv[:, None], q_new, q[idx])
+            ok[idx] = conv
+            done[idx] = conv & last
+        return q, done, its, K
+
+
+def solve_seeded(
+    model: nn.Module,
+    arm: Kinematics,
+    x: Tensor,
+    z: Tensor,
+    seed: Tensor,
+    *,
+    seeded_net: bool,
+    reach: Optional[Reach],
+    refine: bool,
+    tol: float,
+    max_iter: int,
+    static: str,
+    backend: str,
+    restarts: int,
+    net_pass: Callable,
+) -> dict:
+    """The routes of the module docstring for rows x (B, x_dim), z (B, r), seed (B, n) (float64,
+    seeds inside the limits). Returns a dict of (B, ...) tensors: q, iterations, route, steps,
+    restarts, status (0 reachable, 2 z_not_attained, 3 not_converged) and within_reach.
+
+    Without ``refine`` the network alone: its answer where the target lies within the reach, else
+    its answers chained along the steps (no Newton); statuses then say only whether q is inside
+    the limits (0) or not (3)."""
+    s = _Solver(model, arm, seeded_net, reach or BOX_REACH, static, tol, max_iter, backend, net_pass)
+    B, dev = len(x), x.device
+    x_seed = arm.fk(seed)
+    within = s.reach.contains(x_seed, x) if seeded_net else torch.ones(B, dtype=torch.bool, device=dev)
+    out = {
+        "q": seed.clone(),
+        "iterations": torch.zeros(B, dtype=torch.int64, device=dev),
+        "route": torch.full((B,), ROUTES.index("none"), dtype=torch.int64, device=dev),
+        "steps": torch.zeros(B, dtype=torch.int64, device=dev),
+        "restarts": torch.zeros(B, dtype=torch.int64, device=dev),
+        "status": torch.full((B,), 3, dtype=torch.int64, device=dev),
+        "within_reach": within,
+    }
+    if not refine:
+        _network_only(s, out, seed, x, z, within)
+        return out
+    done = _direct(s, out, seed, x, z, within)
+    todo = torch.nonzero(~done)[:, 0]
+    if len(todo):
+        q, conv, its, K = s.march(seed[todo], seed[todo], x[todo], z[todo], min_steps=2)
+        out["iterations"][todo] += its
+        out["q"][todo] = torch.where(conv[:, None], q, out["q"][todo])
+        out["steps"][todo] = torch.where(conv, K, out["steps"][todo])
+        out["route"][todo[conv]] = ROUTES.index("steps")
+        done[todo] = conv
+    if restarts > 0 and not bool(done.all()):
+        _restarts(s, out, done, seed, x, z, restarts)
+    out["status"] = torch.where(done, 0, out["status"])
+    return out
+
+
+def _network_only(s: _Solver, out: dict, seed: Tensor, x: Tensor, z: Tensor, within: Tensor) -> None:
+    """Without refine: the network's answer (chained along the steps for targets beyond the reach)."""
+    q = s.network(seed, x, z)
+    far = torch.nonzero(~within)[:, 0]
+    if len(far) and s.seeded_net:
+        x_s = s.arm.fk(seed[far])
+        K = torch.clamp(s.reach.steps(x_s, x[far]), max=MAX_STEPS)
+        qf = seed[far].clone()
+        for k in range(1, int(K.max()) + 1):
+            rows = torch.nonzero(k <= K)[:, 0]
+            t = k / K[rows].to(torch.float64)
+            zk = torch.where((k == K[rows])[:, None], z[far][rows], torch.zeros_like(z[far][rows]))
+            qf[rows] = s.network(qf[rows], Reach.along(x_s[rows], x[far][rows], t), zk)
+        q[far] = qf
+        out["steps"][far] = K
+    out["steps"][within] = 1
+    out["q"] = q
+    out["status"] = torch.where(s.arm.within_limits(q), 0, 3)
+
+
+def _direct(s: _Solver, out: dict, seed: Tensor, x: Tensor, z: Tensor, within: Tensor) -> Tensor:
+    """The direct route for the rows within the reach. Returns done (B,) bool."""
+    done = torch.zeros(len(x), dtype=torch.bool, device=x.device)
+    idx = torch.nonzero(within)[:, 0]
+    if not len(idx):
+        return done
+    qp = s.network(seed[idx], x[idx], z[idx])
+    sol = s.newton(x[idx], qp, seed[idx], z[idx])
+    out["q"][idx] = sol.q
+    out["iterations"][idx] += sol.iterations
+    conv = sol.converged
+    out["route"][idx[conv]] = ROUTES.index("direct")
+    out["steps"][idx[conv]] = 1
+    done[idx] = conv
+    return done
+
+
+def _restarts(s: _Solver, out: dict, done: Tensor, seed: Tensor, x: Tensor, z: Tensor, count: int) -> None:
+    """The restart route for the rows not done (updates ``out`` and ``done`` in place)."""
+    table = restart_postures(s.arm, count).to(seed)
+    pose_found = torch.zeros_like(done)
+    zero = torch.zeros_like(z)
+    for j in range(count):
+        todo = torch.nonzero(~done)[:, 0]
+        if not len(todo):
+            break
+        start = table[j].expand(len(todo), -1).clone()
+        qp, conv, its, K = s.march(start, start, x[todo], zero[todo])
+        out["iterations"][todo] += its
+        out["restarts"][todo] += 1
+        # a pose solution: kept as the answer (z_not_attained) until a start also satisfies g
+        first_pose = conv & ~pose_found[todo]
+        out["q"][todo[first_pose]] = qp[first_pose]
+        out["status"][todo[first_pose]] = 2
+        pose_found[todo[first_pose]] = True
+        rows = torch.nonzero(conv)[:, 0]
+        if not len(rows):
+            continue
+        ids = todo[rows]
+        sol = s.newton(x[ids], qp[rows], seed[ids], z[ids], damped=True)
+        out["iterations"][ids] += sol.iterations
+        ok = sol.converged
+        out["q"][ids[ok]] = sol.q[ok]
+        out["route"][ids[ok]] = ROUTES.index("restart")
+        out["steps"][ids[ok]] = K[rows][ok]
+        done[ids[ok]] = True
