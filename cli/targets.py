@@ -9,9 +9,17 @@ which no field is a number; any other field that is not a number is an error
 naming its line and column, so no row is ever dropped: output row i answers
 input row i (its ``index``).
 
+Seeds (`mnn solve --input FILE --seeds FILE`): the same file types and reader,
+one row of n joint values q_1..q_n per target row (row i the seed of target
+row i), each finite and inside the joint limits; anything else is one error
+naming the row (:func:`read_seeds`).
+
 Output, by the extension of --out: ``.npz`` (arrays), ``.csv`` (one row per
 target with a header) or ``.json`` (``{"summary": ..., "results": [...]}``),
-written atomically.
+written atomically. Every format carries displacement (|q - seed|, rad; from
+the checkpoint's home without a seed) and max_joint_move (max_i |q_i - seed_i|),
+with seeds the seed (csv: seed_1..seed_n), and for seeded solves route, steps
+and restarts.
 """
 
 from __future__ import annotations
@@ -24,7 +32,8 @@ import numpy as np
 
 from mnn_cli.common import UsageFailure
 
-__all__ = ["OUT_SUFFIXES", "read_targets", "records", "row_layout", "to_code", "write_results"]
+__all__ = ["OUT_SUFFIXES", "RESULT_KEYS", "limit_violation", "read_seeds", "read_targets", "records", "row_layout", "to_code",
+           "write_results"]
 
 OUT_SUFFIXES = (".npz", ".csv", ".json")
 
@@ -36,16 +45,16 @@ def _number(text: str):
         return None
 
 
-def _read_csv(path: Path) -> np.ndarray:
+def _read_csv(path: Path, what: str = "targets", expect: str = "x1, x2[, z...]") -> np.ndarray:
     try:
         text = path.read_text(encoding="utf-8")
     except (OSError, UnicodeDecodeError) as e:
-        raise UsageFailure(f"{path}: cannot read targets ({e.__class__.__name__})") from None
+        raise UsageFailure(f"{path}: cannot read {what} ({e.__class__.__name__})") from None
     rows = [(i + 1, [f.strip() for f in row]) for i, row in enumerate(csv.reader(io.StringIO(text))) if any(f.strip() for f in row)]
     if rows and all(_number(f) is None for f in rows[0][1]):
         rows = rows[1:]  # a header: no field of the first row is a number
     if not rows:
-        raise UsageFailure(f"{path}: no targets in the file (expected rows x1, x2[, z...])")
+        raise UsageFailure(f"{path}: no {what} in the file (expected rows {expect})")
     width = len(rows[0][1])
     data = np.empty((len(rows), width))
     for r, (line, fields) in enumerate(rows):
@@ -54,7 +63,7 @@ def _read_csv(path: Path) -> np.ndarray:
         for c, f in enumerate(fields):
             v = _number(f)
             if v is None:
-                raise UsageFailure(f"{path}: cannot read targets: line {line}, column {c + 1}: {f!r} is not a number")
+                raise UsageFailure(f"{path}: cannot read {what}: line {line}, column {c + 1}: {f!r} is not a number")
             data[r, c] = v
     return data
 
@@ -82,29 +91,74 @@ def to_code(arm, task_cols: np.ndarray, where: str = "row") -> np.ndarray:
     return pose_code(torch.as_tensor(task_cols[:, :3], dtype=torch.float64), R).numpy()
 
 
-def read_targets(path: Path, r: int, arm=None):
-    """(x (B, x_dim), z (B, r)) from a .npy or .csv file of rows: planar
-    x1, x2; position x, y, z; pose x, y, z, qw, qx, qy, qz; then optionally
-    z_1..z_r (default 0). Pose rows are converted to the network's code."""
+def _read_rows(path: Path, what: str = "targets", expect: str = "x1, x2[, z...]", file: str = "input") -> np.ndarray:
+    """The float64 array of a .npy or .csv/.txt file (a 1-D array as one row), the one reader of
+    --input and --seeds: ``what`` names the rows in the messages, ``expect`` the columns."""
     if not path.exists():
-        raise UsageFailure(f"{path}: input file not found")
+        raise UsageFailure(f"{path}: {file} file not found")
     if path.is_dir():
-        raise UsageFailure(f"{path}: is a folder, expected a .npy or .csv file of targets")
+        raise UsageFailure(f"{path}: is a folder, expected a .npy or .csv file of {what}")
     suffix = path.suffix.lower()
     if suffix == ".npy":
         try:
             data = np.load(path, allow_pickle=False)
         except Exception as e:  # noqa: BLE001 - any parse error is a bad file
-            raise UsageFailure(f"{path}: cannot read targets ({e.__class__.__name__})") from None
+            raise UsageFailure(f"{path}: cannot read {what} ({e.__class__.__name__})") from None
         if data.dtype.kind not in "iuf":
-            raise UsageFailure(f"{path}: targets must be numbers, got dtype {data.dtype}")
+            raise UsageFailure(f"{path}: {what} must be numbers, got dtype {data.dtype}")
         data = np.asarray(data, dtype=np.float64)
     elif suffix in (".csv", ".txt"):
-        data = _read_csv(path)
+        data = _read_csv(path, what, expect)
     else:
         raise UsageFailure(f"{path}: unsupported input type {suffix!r}; use .npy or .csv")
-    if data.ndim == 1:
-        data = data[None, :]
+    return data[None, :] if data.ndim == 1 else data
+
+
+def limit_violation(arm, seeds: np.ndarray):
+    """The first row of seeds (B, n) outside the arm's joint limits, as (row, "qJ = v not in
+    [lo, hi]") with J counted from 1 like the q1..qn columns; None when every row is inside."""
+    import torch
+
+    lo, hi = (t.numpy() for t in arm.joint_limits(torch.float64, "cpu"))
+    out = (seeds < lo) | (seeds > hi)
+    if not out.any():
+        return None
+    i = int(np.flatnonzero(out.any(1))[0])
+    j = int(np.flatnonzero(out[i])[0])
+    return i, f"q{j + 1} = {seeds[i, j]:.6g} not in [{lo[j]:.6g}, {hi[j]:.6g}]"
+
+
+def read_seeds(path: Path, arm, count: int) -> np.ndarray:
+    """(count, n) float64 seeds from a .npy or .csv file (the reader of :func:`read_targets`,
+    header rule included): row i the joint posture q_1..q_n the arm starts target row i from.
+    A wrong column or row count, a non-finite value or a seed outside the joint limits is a
+    UsageFailure naming the row."""
+    n = arm.n
+    cols = f"q_1..q_{n}"
+    data = _read_rows(path, "seeds", cols, "--seeds")
+    if data.ndim != 2 or data.shape[0] == 0:
+        raise UsageFailure(f"{path}: expected rows of {n} joint values ({cols}), got shape {data.shape}")
+    if data.shape[1] != n:
+        raise UsageFailure(f"{path}: seed row 0 has {data.shape[1]} values, this {n}-joint arm needs {n} ({cols})")
+    if len(data) != count:
+        which = f"target row {len(data)} has no seed" if len(data) < count else f"seed row {count} has no target"
+        raise UsageFailure(f"{path}: {len(data)} seed rows for {count} targets ({which}); "
+                           "row i of --seeds is the seed of target row i of --input")
+    bad = ~np.isfinite(data).all(1)
+    if bad.any():
+        i = int(np.flatnonzero(bad)[0])
+        raise UsageFailure(f"{path}: seed row {i} is not finite ({int(bad.sum())} bad rows): {data[i].tolist()}")
+    hit = limit_violation(arm, data)
+    if hit is not None:
+        raise UsageFailure(f"{path}: seed row {hit[0]} is outside the joint limits: {hit[1]}")
+    return data
+
+
+def read_targets(path: Path, r: int, arm=None):
+    """(x (B, x_dim), z (B, r)) from a .npy or .csv file of rows: planar
+    x1, x2; position x, y, z; pose x, y, z, qw, qx, qy, qz; then optionally
+    z_1..z_r (default 0). Pose rows are converted to the network's code."""
+    data = _read_rows(path)
     k, names = row_layout(arm) if arm is not None else (2, "x1, x2")
     if data.ndim != 2 or data.shape[1] not in (k, k + r) or data.shape[0] == 0:
         raise UsageFailure(f"{path}: expected rows of {k} ({names}) or {k + r} ({names}, z_1..z_{r}) columns, got shape {data.shape}")
@@ -121,22 +175,42 @@ def read_targets(path: Path, r: int, arm=None):
     return x, z
 
 
-def records(x: np.ndarray, z: np.ndarray, arrays: dict) -> list:
-    """One JSON-able dict per target, in input order."""
-    keys = ("position_error", "z_error", "residual", "status", "in_domain", "reachable", "iterations")
+#: Per-target result fields of every output format, in order (``position_error`` is written
+#: ``position_error_m``); the seeded solves' route, steps and restarts come last where present.
+RESULT_KEYS = ("position_error", "z_error", "residual", "status", "in_domain", "reachable", "iterations",
+               "displacement", "max_joint_move", "route", "steps", "restarts")
+
+
+def _plain(v):
+    """A numpy scalar as the JSON value it stands for."""
+    return v.item() if hasattr(v, "item") else v
+
+
+def records(x: np.ndarray, z: np.ndarray, arrays: dict, seeded: bool = False) -> list:
+    """One JSON-able dict per target, in input order; ``seed`` the row's seed where seeds were
+    given (``seeded``), else None (displacement is then measured from the checkpoint's home)."""
     out = []
     for i in range(len(x)):
-        rec = {"index": i, "x": x[i].tolist(), "z": z[i].tolist(), "q": arrays["q"][i].tolist()}
-        for k in keys:
+        rec = {"index": i, "x": x[i].tolist(), "z": z[i].tolist(), "q": arrays["q"][i].tolist(),
+               "seed": arrays["seed"][i].tolist() if seeded else None}
+        for k in RESULT_KEYS:
             if k in arrays:
-                v = arrays[k][i]
-                rec[k if k not in ("position_error",) else "position_error_m"] = v.item() if hasattr(v, "item") else v
+                rec[k if k != "position_error" else "position_error_m"] = _plain(arrays[k][i])
         out.append(rec)
     return out
 
 
-def write_results(path: Path, x: np.ndarray, z: np.ndarray, arrays: dict, summary: dict) -> None:
-    """Write the per-target results in the format the extension names."""
+def _csv_value(v) -> str:
+    if isinstance(v, np.floating):
+        return repr(v.item())
+    if isinstance(v, np.bool_):
+        return str(v.item()).lower()
+    return str(v)
+
+
+def write_results(path: Path, x: np.ndarray, z: np.ndarray, arrays: dict, summary: dict, seeded: bool = False) -> None:
+    """Write the per-target results in the format the extension names (``seeded``: the seeds
+    were given, so the csv and json carry them; the npz carries every array)."""
     from mnn_torch.io import atomic_write, json_text
 
     suffix = path.suffix.lower()
@@ -144,22 +218,22 @@ def write_results(path: Path, x: np.ndarray, z: np.ndarray, arrays: dict, summar
     if suffix == ".npz":
         atomic_write(path, lambda f: np.savez(f, index=index, x=x, z=z, **arrays))
     elif suffix == ".json":
-        doc = {"summary": summary, "results": records(x, z, arrays)}
+        doc = {"summary": summary, "results": records(x, z, arrays, seeded)}
         atomic_write(path, lambda f: f.write(json_text(doc, indent=1)), mode="w")
     elif suffix == ".csv":
         n, r = arrays["q"].shape[1], z.shape[1]
-        cols = ["position_error", "z_error", "residual", "status", "in_domain", "reachable", "iterations"]
-        cols = [c for c in cols if c in arrays]
+        cols = [c for c in RESULT_KEYS if c in arrays]
+        seed_cols = [f"seed_{j + 1}" for j in range(n)] if seeded else []
         header = ["index", *[f"x{j + 1}" for j in range(x.shape[1])], *[f"z{j + 1}" for j in range(r)], *[f"q{j + 1}" for j in range(n)],
-                  *["position_error_m" if c == "position_error" else c for c in cols]]
+                  *seed_cols, *["position_error_m" if c == "position_error" else c for c in cols]]
 
         def write(f):
             w = csv.writer(f, lineterminator="\n")
             w.writerow(header)
             for i in range(len(x)):
-                vals = [arrays[c][i] for c in cols]
+                seed = list(map(repr, arrays["seed"][i].tolist())) if seeded else []
                 w.writerow([i, *map(repr, x[i].tolist()), *map(repr, z[i].tolist()), *map(repr, arrays["q"][i].tolist()),
-                            *[repr(v.item()) if isinstance(v, np.floating) else (str(v.item()).lower() if isinstance(v, np.bool_) else str(v)) for v in vals]])
+                            *seed, *[_csv_value(arrays[c][i]) for c in cols]])
 
         atomic_write(path, write, mode="w")
     else:  # checked before solving

@@ -1,10 +1,21 @@
 """`mnn solve`, `mnn export`, `mnn bench`: registered on the main app.
 
-    mnn solve CKPT --x X1 X2 [--z Z ...] [--refine] [--json]              (planar)
-    mnn solve CKPT --p X Y Z [--quat QW QX QY QZ] [--z Z ...] [--refine]  (URDF arms)
-    mnn solve CKPT --input FILE.npy|.csv [--out FILE.npz|.csv|.json] [--refine] [--json]
+    mnn solve CKPT --x X1 X2 [--z Z ...] [--seed Q1 .. Qn] [--refine] [--json]              (planar)
+    mnn solve CKPT --p X Y Z [--quat QW QX QY QZ] [--z Z ...] [--seed Q1 .. Qn] [--refine]  (URDF arms)
+    mnn solve CKPT --input FILE.npy|.csv [--seeds FILE.npy|.csv] [--out FILE.npz|.csv|.json] [--refine] [--json]
     mnn export CKPT --out FILE.onnx|.pt|.npz [--format onnx|torchscript|numpy] [--dtype float32] [--no-check] [--json]
     mnn bench [--quick] [--ckpt CKPT] [--threads N] [--json]
+
+Seeded solving: ``--seed`` (one target; its n joint values typed like --z's)
+or ``--seeds FILE`` (with --input; row i the seed of target row i) give the
+posture the arm is in. phi is measured from it (q0 = seed) and, on a URDF
+arm, the answer is the constrained optimum reached continuously from it,
+anywhere in the workspace (NetworkIK.solve(seed=...): route direct, steps or
+restart). Every result reports displacement |q - seed| and max_joint_move
+max_i |q_i - seed_i| (rad; from the checkpoint's home without a seed), with a
+seed the seed itself, and for seeded solves route, steps and restarts. A seed
+of the wrong length, not finite or outside the joint limits is one error line
+naming the row (exit 2).
 """
 
 from __future__ import annotations
@@ -13,9 +24,46 @@ from pathlib import Path
 from typing import List, Optional, Tuple
 
 import typer
+from typer.core import TyperCommand
 
 from mnn_cli.common import RuntimeFailure, UsageFailure, check_checkpoint_path, check_out_file, guard, print_json, table
-from mnn_cli.targets import OUT_SUFFIXES, read_targets, records, write_results
+from mnn_cli.targets import OUT_SUFFIXES, limit_violation, read_seeds, read_targets, records, write_results
+
+#: `mnn solve` options that take one value per joint, typed like --z: ``--seed A B C`` means
+#: ``--seed A --seed B --seed C`` (expanded by :class:`SolveCommand` before parsing).
+SOLVE_MULTI_VALUE = ("--seed",)
+
+
+def _is_number(token: str) -> bool:
+    try:
+        float(token)
+    except ValueError:
+        return False
+    return True
+
+
+def expand_values(args: List[str], options=SOLVE_MULTI_VALUE) -> List[str]:
+    """``--seed A B C`` -> ``--seed A --seed B --seed C``: the numbers after the option, up to the
+    next non-number (the rule of cli.main's expand_multi_values for --z)."""
+    out, i = [], 0
+    while i < len(args):
+        out.append(args[i])
+        if args[i] in options and i + 1 < len(args):
+            out.append(args[i + 1])
+            i += 2
+            while i < len(args) and _is_number(args[i]):
+                out += [out[-2], args[i]]
+                i += 1
+            continue
+        i += 1
+    return out
+
+
+class SolveCommand(TyperCommand):
+    """`mnn solve`'s click command: :data:`SOLVE_MULTI_VALUE` options expanded before parsing."""
+
+    def parse_args(self, ctx, args):
+        return super().parse_args(ctx, expand_values(list(args)))
 
 
 def _fmt(values) -> str:
@@ -27,6 +75,9 @@ def _domain_text(solver) -> str:
     if d is None:
         return "unknown"
     reg = d["region"]
+    if reg.get("kind") == "seeded":
+        ang = f" and {reg['reach_deg']:g} deg" if reg.get("reach_deg") is not None else ""
+        return f"within {reg['reach_m']:g} m{ang} of the seed's pose, z in [{d['z_range'][0]:g}, {d['z_range'][1]:g}]"
     if reg.get("kind") == "box":
         ang = f", orientation within {reg['max_angle_deg']:g} deg of home" if reg.get("max_angle_deg") is not None else ""
         return (f"box center ({_fmt(reg['center'])}) +- ({_fmt(reg['half_size'])}) m{ang}, "
@@ -39,15 +90,17 @@ def _pt(values) -> str:
     return "(" + ", ".join(f"{v:g}" for v in values) + ")"
 
 
-def _single(solver, x, zs, refine: bool, tol: float) -> dict:
-    """The one-target result record (`mnn solve --x` / `--p [--quat]`); x is
-    the row as given (planar x1, x2; URDF arms the position [+ quaternion])."""
+def _single(solver, x, zs, refine: bool, tol: float, seed=None) -> dict:
+    """The one-target result record (`mnn solve --x` / `--p [--quat]` [--seed]); x is
+    the row as given (planar x1, x2; URDF arms the position [+ quaternion]), seed the
+    checked --seed values or None."""
     import numpy as np
 
     from mnn_cli.targets import to_code
 
     code = to_code(solver.arm, np.array([x], dtype=np.float64), where="target")
-    out = solver.solve(code, np.array([zs]), refine=refine, tol=tol)
+    out = solver.solve(code, np.array([zs]), seed=None if seed is None else np.array([seed], dtype=np.float64),
+                       refine=refine, tol=tol)
     a = out.to_numpy()
     rec = {
         "x": [float(v) for v in x],
@@ -63,7 +116,12 @@ def _single(solver, x, zs, refine: bool, tol: float) -> dict:
         "iterations": int(a["iterations"][0]),
         "nearest": a["nearest"][0].tolist(),
         "refined": bool(refine),
+        "seed": a["seed"][0].tolist() if seed is not None else None,
+        "displacement": float(a["displacement"][0]),
+        "max_joint_move": float(a["max_joint_move"][0]),
     }
+    if "route" in a:
+        rec.update(route=str(a["route"][0]), steps=int(a["steps"][0]), restarts=int(a["restarts"][0]))
     if solver.arm.task != "planar":
         rec["p"] = rec["x"][:3]
         rec["quat"] = rec["x"][3:7] if solver.arm.task == "pose" else None
@@ -77,20 +135,28 @@ def _why_not(solver, res: dict, tol: float) -> str:
         near = res["nearest"]
         return (f"target {_pt(x)} is unreachable: outside the workspace annulus [{r_min:g}, {r_max:g}] m; "
                 f"nearest reachable point ({near[0]:.6g}, {near[1]:.6g})")
+    seeded = "route" in res
+    if res["status"] == "z_not_attained" and seeded:
+        return (f"target {_pt(x)} is reachable from the seed, but z = {_fmt(z)} measured from the seed was not attained "
+                f"inside the joint limits (|g(q) - z| = {res['z_error']:.3g}; q is the pose solution found)")
     if res["status"] == "z_not_attained":
         return (f"target {_pt(x)} is reachable, but z = {_fmt(z)} was not attained there "
                 f"(|g(q) - z| = {res['z_error']:.3g} after Newton; z = 0 solves)")
     if not res["refined"]:  # URDF arms: the network's answer left the joint limits
         return f"target {_pt(x)}: the network's answer is outside the joint limits (try --refine)"
+    if seeded:
+        return (f"target {_pt(x)} was not reached from the seed: no route (direct, steps, {res['restarts']} restarts) "
+                f"converged to tol {tol:g} inside the joint limits (residual {res['residual']:.3g})")
     limits = " inside the joint limits" if solver.arm.task != "planar" else ""
     return f"target {_pt(x)} is unreachable: Newton did not reach tol {tol:g}{limits} (residual {res['residual']:.3g})"
 
 
-def _summary(input_, out, x, arrays, refine: bool) -> dict:
+def _summary(input_, out, x, arrays, refine: bool, seeds=None) -> dict:
     import numpy as np
 
     ok = arrays["reachable"]
     status = arrays["status"]
+    routes = arrays.get("route")
     return {
         "input": str(input_),
         "output": str(out) if out is not None else None,
@@ -105,11 +171,53 @@ def _summary(input_, out, x, arrays, refine: bool) -> dict:
         "residual_max_reachable": float(arrays["residual"][ok].max()) if ok.any() else None,
         "iterations_median": float(np.median(arrays["iterations"])),
         "refined": bool(refine),
+        "seeds": str(seeds) if seeds is not None else None,
+        "displacement_median": float(np.median(arrays["displacement"])),
+        "displacement_max": float(arrays["displacement"].max()),
+        "max_joint_move_max": float(arrays["max_joint_move"].max()),
+        "route": None if routes is None else {s: int((routes == s).sum()) for s in sorted(set(routes.tolist()))},
     }
 
 
-def _solve_one(solver, x, z, refine: bool, tol: float, as_json: bool) -> None:
-    """`mnn solve --x` / `--p`: print the result; warn outside the domain; exit 1 when not reachable."""
+def _check_seed(arm, seed) -> Optional[list]:
+    """The --seed values as a list of n floats (None without --seed); UsageFailure for a wrong
+    count, a non-finite value or a posture outside the joint limits."""
+    import numpy as np
+
+    if not seed:
+        return None
+    seed = [float(v) for v in seed]
+    if len(seed) != arm.n:
+        raise UsageFailure(f"this {arm.n}-joint arm needs {arm.n} --seed values (q1..q{arm.n}), got {len(seed)}")
+    if not np.isfinite(seed).all():
+        raise UsageFailure(f"--seed {_pt(seed)} must be finite")
+    hit = limit_violation(arm, np.array([seed]))
+    if hit is not None:
+        raise UsageFailure(f"--seed is outside the joint limits: {hit[1]}")
+    return seed
+
+
+def _one_rows(res: dict) -> list:
+    """The (quantity, value) rows of the one-target table."""
+    seeded = res["seed"] is not None
+    rows = [("q (rad)", _fmt(res["q"])),
+            ("seed (rad; q0 of phi)", _fmt(res["seed"])) if seeded else ("q0 (rad)", _fmt(res["q0"])),
+            ("position error |f(q) - x| (m)", res["position_error_m"]),
+            ("z error max |g(q) - z|", res["z_error"]),
+            ("status", res["status"]),
+            ("in the training domain", res["in_domain"]),
+            ("Newton iterations", res["iterations"]),
+            ("nearest reachable point", _fmt(res["nearest"])),
+            ("displacement |q - seed| (rad)" if seeded else "displacement |q - home| (rad)", res["displacement"]),
+            ("largest joint move max |q_i - seed_i| (rad)" if seeded else "largest joint move from home (rad)",
+             res["max_joint_move"])]
+    if "route" in res:
+        rows += [("route", res["route"]), ("steps", res["steps"]), ("restarts", res["restarts"])]
+    return rows
+
+
+def _solve_one(solver, x, z, refine: bool, tol: float, as_json: bool, seed=None) -> None:
+    """`mnn solve --x` / `--p` [--seed]: print the result; warn outside the domain; exit 1 when not reachable."""
     import numpy as np
 
     r = solver.arm.r
@@ -118,38 +226,46 @@ def _solve_one(solver, x, z, refine: bool, tol: float, as_json: bool) -> None:
         raise UsageFailure(f"this {solver.arm.n}-joint arm needs {r} --z value(s), got {len(zs)}")
     if not np.isfinite(list(x) + zs).all():
         raise UsageFailure(f"target {_pt(x)} must be finite")
-    res = _single(solver, x, zs, refine, tol)
+    seed = _check_seed(solver.arm, seed)
+    res = _single(solver, x, zs, refine, tol, seed)
     if as_json:
         print_json(res)
     else:
-        table(f"solve {_pt(x)}", [
-            ("q (rad)", _fmt(res["q"])),
-            ("q0 (rad)", _fmt(res["q0"])),
-            ("position error |f(q) - x| (m)", res["position_error_m"]),
-            ("z error max |g(q) - z|", res["z_error"]),
-            ("status", res["status"]),
-            ("in the training domain", res["in_domain"]),
-            ("Newton iterations", res["iterations"]),
-            ("nearest reachable point", _fmt(res["nearest"])),
-        ])
-    if res["status"] == "reachable" and not res["in_domain"]:
-        typer.echo(f"warning: {_pt(x)}, z = {_fmt(zs)} lies outside the training domain "
-                   f"({_domain_text(solver)}): the network extrapolates" + ("" if refine else "; add --refine"), err=True)
+        table(f"solve {_pt(x)}", _one_rows(res))
+    _warn_outside(solver, x, zs, res, refine)
     if not res["reachable"]:
         raise RuntimeFailure(_why_not(solver, res, tol))
 
 
-def _solve_file(solver, input_: Path, out: Optional[Path], refine: bool, tol: float, as_json: bool) -> None:
-    """`mnn solve --input`: solve every row, write --out, print the summary."""
-    xs, zs = read_targets(input_, solver.arm.r, solver.arm)
-    arrays = solver.solve(xs, zs, refine=refine, tol=tol).to_numpy()
-    summary = _summary(input_, out, xs, arrays, refine)
-    if out is not None:
-        write_results(out, xs, zs, arrays, summary)
-    if as_json:
-        print_json(summary if out is not None else {**summary, "results": records(xs, zs, arrays)})
+def _warn_outside(solver, x, zs, res: dict, refine: bool) -> None:
+    """The one warning line of a reachable answer outside the training domain. A seeded solve
+    that went by steps or restarts did not extrapolate the network (no warning); without
+    --refine, a seeded network's answer beyond its reach chains uncorrected network steps."""
+    if res["status"] != "reachable" or res["in_domain"] or res.get("route") in ("steps", "restart"):
         return
-    table(f"solve {input_}" + (f" -> {out}" if out is not None else ""), [
+    if solver.seeded and not refine and res.get("steps", 1) > 1:
+        typer.echo(f"warning: {_pt(x)} lies beyond the network's reach ({_domain_text(solver)}): its answer chains "
+                   f"{res['steps']} network steps without Newton; add --refine", err=True)
+        return
+    typer.echo(f"warning: {_pt(x)}, z = {_fmt(zs)} lies outside the training domain "
+               f"({_domain_text(solver)}): the network extrapolates" + ("" if refine else "; add --refine"), err=True)
+
+
+def _solve_file(solver, input_: Path, out: Optional[Path], refine: bool, tol: float, as_json: bool,
+                seeds_file: Optional[Path] = None) -> None:
+    """`mnn solve --input` [--seeds]: solve every row, write --out, print the summary."""
+    xs, zs = read_targets(input_, solver.arm.r, solver.arm)
+    seeds = None if seeds_file is None else read_seeds(seeds_file, solver.arm, len(xs))
+    arrays = solver.solve(xs, zs, seed=seeds, refine=refine, tol=tol).to_numpy()
+    summary = _summary(input_, out, xs, arrays, refine, seeds_file)
+    seeded = seeds is not None
+    if out is not None:
+        write_results(out, xs, zs, arrays, summary, seeded)
+    if as_json:
+        print_json(summary if out is not None else {**summary, "results": records(xs, zs, arrays, seeded)})
+        return
+    frm = "seed" if seeded else "home"
+    rows = [
         ("targets", summary["targets"]),
         ("reachable / unreachable", f"{summary['reachable']} / {summary['unreachable']}"),
         ("status counts", ", ".join(f"{k} {v}" for k, v in summary["status"].items())),
@@ -157,7 +273,12 @@ def _solve_file(solver, input_: Path, out: Optional[Path], refine: bool, tol: fl
         ("max position error, reachable (m)", summary["position_error_max_m"]),
         ("max z error, reachable", summary["z_error_max"]),
         ("median Newton iterations", summary["iterations_median"]),
-    ])
+        (f"displacement |q - {frm}| median / max (rad)", f"{summary['displacement_median']:.6g} / {summary['displacement_max']:.6g}"),
+        (f"largest joint move from the {frm} (rad)", summary["max_joint_move_max"]),
+    ]
+    if summary["route"] is not None:
+        rows.append(("route counts", ", ".join(f"{k} {v}" for k, v in summary["route"].items())))
+    table(f"solve {input_}" + (f" -> {out}" if out is not None else ""), rows)
 
 
 def solve_cmd(
@@ -167,10 +288,17 @@ def solve_cmd(
     quat: Optional[Tuple[float, float, float, float]] = typer.Option(
         None, "--quat", help="Pose task: target orientation as a unit quaternion --quat QW QX QY QZ (w first)."),
     z: Optional[List[float]] = typer.Option(None, "--z", help="Constraint value(s) z, one per redundant joint: --z Z1 [Z2 ...] (default 0)."),
+    seed: Optional[List[float]] = typer.Option(
+        None, "--seed",
+        help="One target: the posture the arm is in, one value per joint: --seed Q1 .. Qn (rad, inside the joint limits). "
+             "phi is measured from it (q0 = seed); on a URDF arm the answer is reached continuously from it."),
     input_: Optional[Path] = typer.Option(
         None, "--input",
         help="Targets file (.npy or .csv), one row per target: planar x1, x2; position task x, y, z; "
              "pose task x, y, z, qw, qx, qy, qz (quaternion w, x, y, z); then optionally z_1..z_r (default 0)."),
+    seeds: Optional[Path] = typer.Option(
+        None, "--seeds",
+        help="With --input: seed postures (.npy of shape (B, n) or .csv, read like --input), row i the seed of target row i."),
     out: Optional[Path] = typer.Option(None, "--out", "--output", help="Results file for --input: .npz, .csv or .json (by extension)."),
     refine: bool = typer.Option(False, "--refine", help="Refine the network's answer with Newton to --tol."),
     tol: float = typer.Option(1e-10, "--tol", help="Residual tolerance of the refinement (> 0)."),
@@ -182,25 +310,43 @@ def solve_cmd(
     not_converged), the position error (m) and the z error apart, and
     in_domain: whether the target lies in the region and z range the
     network was trained on (outside it the answer is an extrapolation).
+
+    Seeded solving: --seed Q1 .. Qn (one target) or --seeds FILE (with
+    --input, row i the seed of target row i) is the posture the arm is in.
+    phi is measured from it (q0 = seed) and, on a URDF arm, the answer is the
+    constrained optimum reached continuously from it anywhere in the
+    workspace, by route direct, steps or restart (reported with the number of
+    steps and restarts). Results report displacement |q - seed| and
+    max_joint_move max_i |q_i - seed_i| (rad), from the checkpoint's home
+    without a seed; the table, --json and --out (csv: seed_1..seed_n,
+    displacement, max_joint_move, route, steps, restarts) carry them. A seed
+    of the wrong length, not finite or outside the joint limits is refused
+    with one error line naming the row.
     """
     from mnn_torch.network_ik import load_network_ik
 
-    _check_solve_options(x, p, quat, input_, out, tol)
+    _check_solve_options(x, p, quat, input_, out, tol, seed, seeds)
     check_checkpoint_path(ckpt)
     solver = load_network_ik(ckpt)
     _check_target_for_task(solver.arm.task, x, p, quat)
     if input_ is None:
-        _solve_one(solver, list(x) if x is not None else list(p) + list(quat or []), z, refine, tol, as_json)
+        _solve_one(solver, list(x) if x is not None else list(p) + list(quat or []), z, refine, tol, as_json, seed)
     else:
-        _solve_file(solver, input_, out, refine, tol, as_json)
+        _solve_file(solver, input_, out, refine, tol, as_json, seeds)
 
 
-def _check_solve_options(x, p, quat, input_, out, tol: float) -> None:
+def _check_solve_options(x, p, quat, input_, out, tol: float, seed=None, seeds=None) -> None:
     """UsageFailure for a combination of `mnn solve` options that does not go together."""
     if sum(v is not None for v in (x, p, input_)) != 1:
         raise UsageFailure("give exactly one of --x X1 X2 (planar), --p X Y Z (URDF arms) or --input FILE")
     if quat is not None and p is None:
         raise UsageFailure("--quat goes with --p X Y Z")
+    if seed and seeds is not None:
+        raise UsageFailure("give --seed Q1 .. Qn (one target) or --seeds FILE (with --input), not both")
+    if seeds is not None and input_ is None:
+        raise UsageFailure("--seeds FILE goes with --input FILE (one seed row per target row); for one target give --seed Q1 .. Qn")
+    if seed and input_ is not None:
+        raise UsageFailure("--seed is for one target; with --input give --seeds FILE (row i the seed of target row i)")
     if out is not None and input_ is None:
         raise UsageFailure("--out goes with --input (a single target is printed)")
     if out is not None:
@@ -292,19 +438,23 @@ def bench_cmd(
     spatial: bool = typer.Option(False, "--spatial", help="Add the Panda pose section (exact solves/s, chain FK + J rows/s)."),
     spatial_ckpt: Optional[Path] = typer.Option(None, "--spatial-ckpt", help="Pose-task checkpoint for the spatial section (implies --spatial)."),
     planar: bool = typer.Option(True, "--planar/--no-planar", help="Run the planar (paper) sections."),
+    workspace: bool = typer.Option(False, "--workspace", help="Add the whole-workspace Panda section (seeded network + Newton, "
+                                   "Newton alone and TRAC-IK when pytracik is installed)."),
+    workspace_ckpt: Optional[Path] = typer.Option(None, "--workspace-ckpt", help="Seeded Panda checkpoint for the workspace "
+                                                  "section (configs/panda-workspace.yaml; implies --workspace)."),
     as_json: bool = typer.Option(False, "--json", help="Print one JSON object."),
 ):
     """Recurrence, batched IK, hybrid Newton, streaming latency and dataset build timings."""
     from mnn_torch.bench import run_bench
 
-    for path in (ckpt, spatial_ckpt):
+    for path in (ckpt, spatial_ckpt, workspace_ckpt):
         if path is not None:
             check_checkpoint_path(path)
-    if not planar and not (spatial or spatial_ckpt):
-        raise UsageFailure("--no-planar leaves nothing to run: add --spatial")
+    if not planar and not (spatial or spatial_ckpt or workspace or workspace_ckpt):
+        raise UsageFailure("--no-planar leaves nothing to run: add --spatial or --workspace")
     say = (lambda name: typer.echo(f"bench: {name} ...", err=True)) if not as_json else None
     rep = run_bench(quick=quick, ckpt=ckpt, progress=say, threads=threads, spatial=spatial,
-                    spatial_ckpt=spatial_ckpt, planar=planar)
+                    spatial_ckpt=spatial_ckpt, planar=planar, workspace=workspace, workspace_ckpt=workspace_ckpt)
     if as_json:
         print_json(rep)
         return
@@ -334,12 +484,14 @@ def _bench_rows(rep: dict) -> list:
 
 #: The commands this module adds: (name, function), each run under :func:`cli.common.guard`.
 COMMANDS = (("solve", solve_cmd), ("export", export_cmd), ("bench", bench_cmd))
+#: The click command class of a command where it is not typer's default.
+COMMAND_CLASSES = {"solve": SolveCommand}
 
 
 def register(app) -> None:
     """Attach the commands to ``app`` (called by cli.main)."""
     for name, fn in COMMANDS:
-        app.command(name)(guard(fn))
+        app.command(name, cls=COMMAND_CLASSES.get(name))(guard(fn))
 
 
 def _format_of(out: Path, format_for) -> str:

@@ -53,7 +53,7 @@ from .nn.seeded import seeded_inputs
 from .solve.newton import solve_extended
 
 __all__ = ["ROUTES", "STEP_TOL", "MAX_STEPS", "MAX_JUMP", "RESTARTS", "BOX_REACH", "restart_postures",
-           "check_seeds", "solve_seeded"]
+           "check_seeds", "pose_near", "solve_seeded"]
 
 #: How each target was solved (``NetworkIKResult.route``); ``none``: no route solved it.
 ROUTES = ("direct", "steps", "restart", "none")
@@ -64,7 +64,9 @@ MAX_STEPS = 64
 #: Largest joint move between successive steps (rad): beyond it the step left the branch.
 MAX_JUMP = 0.75
 #: Restart postures tried per target, in order, after the steps failed.
-RESTARTS = 8
+RESTARTS = 32
+#: Restart postures tried at once (the rows a block solves do not try the next block).
+RESTART_BLOCK = 4
 #: The generator seed of the restart table (numpy's PCG64: the same draws on every machine).
 RESTART_SEED = 2003
 #: The steps of a box network (no seeded reach): position metres, orientation radians.
@@ -121,9 +123,11 @@ class _Solver:
                               max_iter=self.max_iter, newton=not damped,
                               stall_patience=_RETRY_STALL if damped else _REFINE_STALL, backend=self.backend)
 
-    def march(self, q_start: Tensor, q0: Tensor, x: Tensor, z: Tensor, min_steps: int = 1):
-        """Steps from q_start to the targets (rows), phi measured from q0. Returns (q, converged,
-        iterations, steps): q the last posture reached (the target's where converged)."""
+    def march(self, q_start: Tensor, q0: Tensor, x: Tensor, z: Tensor, min_steps: int = 1, pose_only: bool = False):
+        """Steps from q_start to the targets (rows), phi measured from q0 (``pose_only``: each step
+        corrected on the pose alone by :func:`pose_near`, joints pinned where a limit stops them).
+        Returns (q, converged, iterations, steps): q the last posture reached (the target's where
+        converged)."""
         arm = self.arm
         x_s = arm.fk(q_start)
         K = torch.clamp(self.reach.steps(x_s, x), min=min_steps, max=MAX_STEPS)
@@ -143,7 +147,10 @@ class _Solver:
             q_new = q[idx].clone()
             conv = torch.zeros(len(idx), dtype=torch.bool, device=x.device)
             for rows, tol in ((last, self.tol), (~last, max(STEP_TOL, self.tol))):
-                if bool(rows.any()):
+                if bool(rows.any()) and pose_only:
+                    q_new[rows], conv[rows], it = pose_near(arm, xk[rows], qp[rows], tol)
+                    its[idx[rows]] += it
+                elif bool(rows.any()):
                     sol = self.newton(xk[rows], qp[rows], q0[idx][rows], zk[rows], tol=tol)
                     q_new[rows], conv[rows] = sol.q, sol.converged
                     its[idx[rows]] += sol.iterations
@@ -152,6 +159,62 @@ class _Solver:
             ok[idx] = conv
             done[idx] = conv & last
         return q, done, its, K
+
+
+@torch.no_grad()
+def pose_near(arm: Kinematics, x: Tensor, q_start: Tensor, tol: float, max_iter: int = 30,
+              max_step: float = 0.5) -> tuple[Tensor, Tensor, Tensor]:
+    """The pose alone (f(q) = x, no optimality row), from q_start, inside the joint limits:
+    damped least-squares steps dq = -J^T (J J^T + lam^2 I)^-1 e, each clipped to ``max_step``
+    rad, where a joint on a limit whose step points out of the range loses its column (it stays
+    pinned; the others make up for it). Small steps from a near start move little, so the
+    answer lies near q_start. lam shrinks x0.1 per accepted step, grows x10 per rejected one.
+    Returns (q (R, n), converged (R,) |e| <= tol inside the limits, iterations (R,))."""
+    lo, hi = arm.joint_limits(x.dtype, x.device)
+    q = torch.clamp(q_start.clone(), lo, hi)
+    m = arm.m
+    zero_z = torch.zeros(len(x), arm.r, dtype=x.dtype, device=x.device)  # (arms without fk_pose)
+
+    def task(qq, rows):
+        if hasattr(arm, "task_error_and_jacobian"):  # one forward pass, no optimality rows
+            return arm.task_error_and_jacobian(qq, x[rows])
+        r, J = arm.extended_residual_and_jacobian(qq, qq, x[rows], zero_z[rows])
+        return r[:, :m], J[:, :m]
+
+    e, J = task(q, slice(None))
+    err = torch.linalg.vector_norm(e, dim=-1)
+    lam = torch.full((len(x),), 1e-3, dtype=x.dtype, device=x.device)
+    its = torch.zeros(len(x), dtype=torch.int64, device=x.device)
+    eye = torch.eye(m, dtype=x.dtype, device=x.device)
+    active = torch.isfinite(err) & (err > tol)
+    for _ in range(max_iter):
+        idx = torch.nonzero(active)[:, 0]
+        if not len(idx):
+            break
+        qa, ea, Ja, la = q[idx], e[idx], J[idx], lam[idx]
+        for _pass in range(2):  # the second pass without the columns pushing out of a limit
+            A = Ja @ Ja.transpose(-1, -2) + (la**2)[:, None, None] * eye
+            sol = torch.linalg.solve_ex(A, ea.unsqueeze(-1))[0]
+            dq = -(Ja.transpose(-1, -2) @ sol).squeeze(-1)
+            dq = torch.where(torch.isfinite(dq), dq, torch.zeros_like(dq))
+            out = ((qa <= lo) & (dq < 0)) | ((qa >= hi) & (dq > 0))
+            if not bool(out.any()):
+                break
+            Ja = Ja * (~out)[:, None, :].to(Ja.dtype)
+        big = dq.abs().amax(-1, keepdim=True)
+        dq = dq * torch.clamp(max_step / torch.clamp(big, min=1e-300), max=1.0)
+        qn = torch.clamp(qa + dq, lo, hi)
+        en, Jn = task(qn, idx)
+        errn = torch.linalg.vector_norm(en, dim=-1)
+        better = torch.isfinite(errn) & (errn < err[idx])
+        q[idx] = torch.where(better[:, None], qn, qa)
+        e[idx] = torch.where(better[:, None], en, ea)
+        J[idx] = torch.where(better[:, None, None], Jn, J[idx])
+        err[idx] = torch.where(better, errn, err[idx])
+        lam[idx] = torch.where(better, torch.clamp(la * 0.1, min=1e-6), la * 10.0)
+        its[idx] += 1
+        active[idx] = (err[idx] > tol) & (lam[idx] < 1e3)
+    return q, (err <= tol) & arm.within_limits(q), its
 
 
 def solve_seeded(
@@ -195,16 +258,21 @@ def solve_seeded(
         _network_only(s, out, seed, x, z, within)
         return out
     done = _direct(s, out, seed, x, z, within)
+    last = out["q"].clone()  # where each row's routes got to (the start of the last resorts)
     todo = torch.nonzero(~done)[:, 0]
     if len(todo):
         q, conv, its, K = s.march(seed[todo], seed[todo], x[todo], z[todo], min_steps=2)
         out["iterations"][todo] += its
         out["q"][todo] = torch.where(conv[:, None], q, out["q"][todo])
+        last[todo] = torch.where(within[todo, None], last[todo], q)
         out["steps"][todo] = torch.where(conv, K, out["steps"][todo])
         out["route"][todo[conv]] = ROUTES.index("steps")
         done[todo] = conv
-    if restarts > 0 and not bool(done.all()):
-        _restarts(s, out, done, seed, x, z, restarts)
+    # near the seed a failure is mostly a joint limit in the way: the pose with that joint pinned
+    pose_found = _pose_then_optimum(s, out, done, within & ~done, last, seed, x, z, "direct")
+    if restarts > 0:
+        _restarts(s, out, done, pose_found, seed, x, z, restarts)
+    _pose_then_optimum(s, out, done, ~done & ~pose_found, last, seed, x, z, "steps", pose_found)
     out["status"] = torch.where(done, 0, out["status"])
     return out
 
@@ -246,32 +314,73 @@ def _direct(s: _Solver, out: dict, seed: Tensor, x: Tensor, z: Tensor, within: T
     return done
 
 
-def _restarts(s: _Solver, out: dict, done: Tensor, seed: Tensor, x: Tensor, z: Tensor, count: int) -> None:
-    """The restart route for the rows not done (updates ``out`` and ``done`` in place)."""
+def _pose_then_optimum(s: _Solver, out: dict, done: Tensor, rows: Tensor, start: Tensor, seed: Tensor, x: Tensor,
+                       z: Tensor, route: str, pose_found: Optional[Tensor] = None) -> Tensor:
+    """For the rows (B,) bool: the pose alone from ``start`` (:func:`pose_near`: joints a limit
+    stops stay pinned there), then Newton on F(q; seed) = (x, z) from that pose: where it
+    converges the row is done, else the pose solution is the answer (z_not_attained: the optimum
+    measured from the seed lies beyond a limit). Updates ``out``, ``done`` and returns
+    ``pose_found`` (B,) bool (the rows left at z_not_attained)."""
+    pose_found = torch.zeros_like(done) if pose_found is None else pose_found
+    todo = torch.nonzero(rows)[:, 0]
+    if not len(todo):
+        return pose_found
+    qp, conv, its = pose_near(s.arm, x[todo], start[todo], s.tol)
+    out["iterations"][todo] += its
+    ids = todo[conv]
+    if not len(ids):
+        return pose_found
+    qp = qp[conv]
+    sol = s.newton(x[ids], qp, seed[ids], z[ids], damped=True)
+    out["iterations"][ids] += sol.iterations
+    ok = sol.converged & ((sol.q - qp).abs().amax(-1) <= MAX_JUMP)
+    out["q"][ids] = torch.where(ok[:, None], sol.q, qp)
+    out["route"][ids] = ROUTES.index(route)
+    out["steps"][ids] = torch.clamp(out["steps"][ids], min=1)
+    out["status"][ids[~ok]] = 2
+    done[ids[ok]] = True
+    pose_found[ids[~ok]] = True
+    return pose_found
+
+
+def _restarts(s: _Solver, out: dict, done: Tensor, pose_found: Tensor, seed: Tensor, x: Tensor, z: Tensor,
+              count: int) -> None:
+    """The restart route for the rows neither done nor with a pose solution (updates ``out``,
+    ``done`` and ``pose_found`` in place): :func:`pose_near` from every posture of the restart
+    table at once, the first in table order that reaches the pose taken (an order, not a
+    comparison of residuals: no last-bit tie can change the choice), then Newton on
+    F(q; seed) = (x, z) from it; where that does not converge the pose solution is the answer
+    (z_not_attained)."""
+    todo = torch.nonzero(~done & ~pose_found)[:, 0]
+    if not len(todo):
+        return
     table = restart_postures(s.arm, count).to(seed)
-    pose_found = torch.zeros_like(done)
-    zero = torch.zeros_like(z)
-    for j in range(count):
-        todo = torch.nonzero(~done)[:, 0]
+    for b in range(0, count, RESTART_BLOCK):  # a block of the table at a time, in table order
+        todo = torch.nonzero(~done & ~pose_found)[:, 0]
         if not len(todo):
             break
-        start = table[j].expand(len(todo), -1).clone()
-        qp, conv, its, K = s.march(start, start, x[todo], zero[todo])
-        out["iterations"][todo] += its
-        out["restarts"][todo] += 1
-        # a pose solution: kept as the answer (z_not_attained) until a start also satisfies g
-        first_pose = conv & ~pose_found[todo]
-        out["q"][todo[first_pose]] = qp[first_pose]
-        out["status"][todo[first_pose]] = 2
-        pose_found[todo[first_pose]] = True
-        rows = torch.nonzero(conv)[:, 0]
-        if not len(rows):
+        block = table[b:b + RESTART_BLOCK]
+        R, C, n = len(todo), len(block), s.arm.n
+        starts = block[None].expand(R, C, n).reshape(R * C, n)
+        xs = x[todo][:, None].expand(R, C, x.shape[-1]).reshape(R * C, -1)
+        # the pose, phi measured from the start: Newton's nearest pose solution to it
+        sol = s.newton(xs, starts, starts, torch.zeros(R * C, s.arm.r, dtype=x.dtype, device=x.device), damped=True)
+        conv, its, qp = sol.converged.reshape(R, C), sol.iterations.reshape(R, C), sol.q.reshape(R, C, n)
+        hit = conv.any(1)
+        first = torch.where(hit, conv.to(torch.int64).argmax(1), torch.full((R,), C - 1, device=conv.device))
+        # the starts tried: up to the first that reached the pose
+        out["restarts"][todo] += first + 1
+        out["iterations"][todo] += (its * (torch.arange(C, device=its.device)[None] <= first[:, None])).sum(1)
+        if not bool(hit.any()):
             continue
-        ids = todo[rows]
-        sol = s.newton(x[ids], qp[rows], seed[ids], z[ids], damped=True)
-        out["iterations"][ids] += sol.iterations
-        ok = sol.converged
-        out["q"][ids[ok]] = sol.q[ok]
-        out["route"][ids[ok]] = ROUTES.index("restart")
-        out["steps"][ids[ok]] = K[rows][ok]
+        ids = todo[hit]
+        q_pose = qp[hit, first[hit]]
+        fin = s.newton(x[ids], q_pose, seed[ids], z[ids], damped=True)
+        out["iterations"][ids] += fin.iterations
+        ok = fin.converged
+        out["q"][ids] = torch.where(ok[:, None], fin.q, q_pose)
+        out["route"][ids] = ROUTES.index("restart")
+        out["steps"][ids] = 1
+        out["status"][ids[~ok]] = 2
         done[ids[ok]] = True
+        pose_found[ids[~ok]] = True

@@ -432,6 +432,15 @@ class SerialChain(Kinematics):
         p, R = self.fk_pose(q)
         return self._task_error_from(p, R, x)
 
+    def task_error_and_jacobian(self, q: torch.Tensor, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """(task_error(q, x) (..., m), its Jacobian rows of J_F (..., m, n): J_v, and for a pose
+        R^T J_w) from one forward pass: the pose alone, without the optimality rows."""
+        pj, z, p_tip, R = self._forward(q)
+        J = self._jac_from(pj, z, p_tip)
+        if self.task == "pose":
+            J = torch.cat([J[..., :3, :], R.transpose(-1, -2) @ J[..., 3:6, :]], -2)
+        return self._task_error_from(p_tip, R, x), J
+
     def fk_jacobian(self, q: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """fk(q) and jacobian(q) from one forward pass. Returns: (..., x_dim), (..., m, n)."""
         pj, z, p_tip, R = self._forward(q)

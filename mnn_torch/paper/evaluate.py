@@ -95,8 +95,17 @@ def point_metrics(arm: Kinematics, inputs: np.ndarray, targets: np.ndarray, q0: 
 
 @torch.no_grad()
 def predict(model, cfg: Config, ds: Dataset) -> np.ndarray:
-    """The network's outputs (K, n) over a dataset, sequences as in training."""
+    """The network's answers q (K, n) over a dataset, sequences as in training (a seeded
+    network: from each point's seed, its coding and base added back)."""
     p = next(model.parameters())
+    if cfg.data.region.kind == "seeded":
+        from ..network_ik import network_pass
+        from ..nn.seeded import seeded_inputs
+
+        arm = make_arm(cfg.arm)
+        xz = torch.as_tensor(ds.inputs, dtype=torch.float64)
+        u, base = seeded_inputs(arm, torch.as_tensor(ds.q0, dtype=torch.float64), xz[:, : arm.x_dim], xz[:, arm.x_dim :])
+        return (base + network_pass(model, u).to(torch.float64)).numpy()
     u, _, _ = ds.padded(dtype=p.dtype, device=p.device, single_sequence=cfg.model.carry_state)
     out, _ = model(u)
     return ds.unpad(out.double(), single_sequence=cfg.model.carry_state)
@@ -357,7 +366,10 @@ def evaluate_checkpoint(
             along = np.linalg.norm(lt["x_d"] - lt["x_d"][0], axis=1)  # position along the line (m)
             report["plots"].append(str(plot_tracking(lt["e"][:, 0], lt["e"][:, 1], lt["z"], out / "fig5_tracking.png", s=along, title=title)))
             report["plots"].append(str(plot_postures(arm, lt["q"], lt["x_d"], out / "fig5_postures.png", s=along, title=title)))
-    if control and ev.circle is not None and arm.task != "planar":
+    if control and ev.circle is not None and cfg.data.region.kind == "seeded":
+        # the circle's controller queries a box network with (x, z) alone
+        report["skipped"].append("circle")
+    elif control and ev.circle is not None and arm.task != "planar":
         report["tracking"]["circle"] = _circle(model, cfg, arm, home, out if plots else None, report)
     if control and ev.control is not None and arm.task == "planar":
         report["tracking"].update(_control_cases(model, cfg, arm, home, out if plots else None, report, title, animate and out is not None))

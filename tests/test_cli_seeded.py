@@ -1,0 +1,352 @@
+"""`mnn solve --seed` / `--seeds FILE`: seeded solving through the command line, end to end on
+a tiny seeded Panda pose network trained by `mnn train` itself.
+
+The targets are flange poses of postures drawn inside the joint limits, computed by pinocchio
+(independent of mnn_torch's kinematics), and the seeds those postures moved by 0.05 rad. The
+checks are independent of the solver: the returned q reaches the target (pinocchio's FK), the
+reported displacement and largest joint move are |q - seed| and max_i |q_i - seed_i| of the
+printed q and seed, the seed written back is the seed given; bad seeds are one error line
+naming the row, never a traceback.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pinocchio as pin
+import pytest
+
+from cli_call import call
+from conftest import ROOT, cache_dir
+
+URDF = ROOT / "mnn_torch" / "robots" / "panda.urdf"
+JOINTS = [f"panda_joint{i}" for i in range(1, 8)]
+HOME = [0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785]
+ROUTES = {"direct", "steps", "restart", "none"}
+OFFSET = 0.05  # rad: seed = the target's posture + OFFSET (kept inside the limits)
+B = 5  # targets
+
+CONFIG = """\
+name: ws-tiny
+arm: {urdf: package://mnn_torch/robots/panda.urdf, tip_link: panda_link8, task: pose}
+data:
+  region: {kind: seeded, reach_m: 0.1, reach_deg: 20}
+  home: [0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785]
+  train_points: 2000
+  test_points: 200
+  sequence_length: 1
+  paths: random
+  z_range: [-0.01, 0.01]
+  z_zero_fraction: 0.8
+model: {kind: mlp, hidden: [32, 32], activation: silu, init_range: null}
+train: {optimizer: adam, lr: 0.003, lr_schedule: cosine, lr_end: 1.0e-5, batch_points: 256, epochs_per_iteration: 1, loss: task, task_null_weight: 0.25, max_iter: 20, patience: 1000, dtype: float32, checkpoint_every: 4}
+eval: {line: null}
+"""
+
+
+pytestmark = pytest.mark.usefixtures("mnn_cache")
+
+
+# ------------------------------------------------------------ helpers
+class Panda:
+    """pinocchio's Panda: joint limits and the flange (panda_link8) pose in panda_link0's frame."""
+
+    def __init__(self):
+        self.model = pin.buildModelFromUrdf(str(URDF))
+        self.data = self.model.createData()
+        self.idx = [self.model.joints[self.model.getJointId(n)].idx_q for n in JOINTS]
+        self.lo = np.array([self.model.lowerPositionLimit[i] for i in self.idx])
+        self.hi = np.array([self.model.upperPositionLimit[i] for i in self.idx])
+        self.tip, self.base = self.model.getFrameId("panda_link8"), self.model.getFrameId("panda_link0")
+
+    def pose(self, q) -> tuple:
+        """(p (3,), R (3, 3)) of the flange at the 7 joint values q."""
+        qp = pin.neutral(self.model)
+        qp[self.idx] = q
+        pin.forwardKinematics(self.model, self.data, qp)
+        pin.updateFramePlacements(self.model, self.data)
+        rel = self.data.oMf[self.base].inverse() * self.data.oMf[self.tip]
+        return rel.translation.copy(), rel.rotation.copy()
+
+    def target_row(self, q) -> list:
+        """x, y, z, qw, qx, qy, qz of the flange at q."""
+        p, R = self.pose(q)
+        quat = pin.Quaternion(R)
+        quat.normalize()
+        return [*p.tolist(), quat.w, quat.x, quat.y, quat.z]
+
+    def reaches(self, q, row, tol: float = 1e-9) -> bool:
+        """Does q put the flange at the target row (position and rotation to tol)?"""
+        p, R = self.pose(q)
+        w, x, y, z = row[3:]
+        R_t = pin.Quaternion(w, x, y, z).toRotationMatrix()
+        return bool(np.linalg.norm(p - np.asarray(row[:3])) <= tol and np.linalg.norm(R - R_t) <= tol)
+
+
+def one_error(code, out, err, *fragments):
+    """A refusal: exit code 2, exactly one non-empty stderr line naming the fragments, no traceback."""
+    assert "Traceback" not in out + err
+    lines = [line for line in err.splitlines() if line.strip()]
+    assert len(lines) == 1 and lines[0].startswith("error: "), err
+    for f in fragments:
+        assert f in lines[0], lines[0]
+    assert code == 2, (code, err)
+    return lines[0]
+
+
+def check_results(panda, rows, seeds, q, seed, displacement, max_joint_move, status) -> None:
+    """The properties every seeded result must have, checked from the printed values alone."""
+    np.testing.assert_array_equal(seed, seeds)  # the seed written back is the seed given
+    np.testing.assert_allclose(displacement, np.linalg.norm(q - seed, axis=1), rtol=1e-12, atol=1e-15)
+    np.testing.assert_allclose(max_joint_move, np.abs(q - seed).max(axis=1), rtol=1e-12, atol=1e-15)
+    assert list(status) == ["reachable"] * len(rows), status  # seeds 0.05 rad from a solution: all in reach
+    for i in range(len(rows)):
+        assert panda.reaches(q[i], rows[i]), i
+        assert np.all((q[i] >= panda.lo) & (q[i] <= panda.hi)), i
+
+
+# ------------------------------------------------------------ fixtures
+@pytest.fixture(scope="module")
+def panda():
+    return Panda()
+
+
+@pytest.fixture(scope="module")
+def ckpt(tmp_path_factory) -> Path:
+    """The tiny seeded pose network, trained through `mnn train`."""
+    folder = tmp_path_factory.mktemp("ws-tiny")
+    config = folder / "ws-tiny.yaml"
+    config.write_text(CONFIG)
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setenv("MNN_CACHE", str(cache_dir(tmp_path_factory)))
+        code, out, err = call(["train", config, "--out", folder / "run", "--json"])
+    assert code == 0, err
+    assert json.loads(out)["iterations"] == 20
+    return folder / "run" / "best.ckpt"
+
+
+@pytest.fixture(scope="module")
+def problem(panda):
+    """(targets (B, 7) x, y, z, qw, qx, qy, qz; seeds (B, 7)): flange poses of postures drawn
+    uniformly inside the limits (0.1 rad margin) and those postures + OFFSET rad."""
+    gen = np.random.default_rng(20030)
+    q = gen.uniform(panda.lo + 0.1, panda.hi - 0.1, size=(B, 7))
+    seeds = q + OFFSET
+    assert np.all((seeds >= panda.lo) & (seeds <= panda.hi))
+    return np.array([panda.target_row(qq) for qq in q]), seeds
+
+
+def _csv(path: Path, rows: np.ndarray, header=None) -> Path:
+    lines = ([",".join(header)] if header else []) + [",".join(repr(float(v)) for v in r) for r in rows]
+    path.write_text("\n".join(lines) + "\n")
+    return path
+
+
+# ------------------------------------------------------------ eval
+def test_eval_of_the_seeded_network_reports_finite_errors_and_skips_the_circle(ckpt):
+    code, out, err = call(["eval", ckpt, "--json"])
+    assert code == 0, err
+    rep = json.loads(out)
+    assert math.isfinite(rep["sse"]) and math.isfinite(rep["sset"])
+    assert "circle" in rep["skipped"]
+
+
+# ------------------------------------------------------------ one target
+def test_one_target_with_a_seed_is_reached_and_reports_seed_displacement_and_route(ckpt, panda, problem):
+    targets, seeds = problem
+    row, seed = targets[0], seeds[0]
+    args = ["solve", ckpt, "--p", *row[:3], "--quat", *row[3:], "--seed", *seed, "--refine"]
+    code, out, err = call([*args, "--json"])
+    assert code == 0, err
+    rep = json.loads(out)
+    assert rep["status"] == "reachable" and rep["refined"] is True
+    assert rep["seed"] == seed.tolist() and rep["q0"] == seed.tolist()
+    q = np.array([rep["q"]])
+    check_results(panda, [row], seed[None], q, np.array([rep["seed"]]), [rep["displacement"]],
+                  [rep["max_joint_move"]], [rep["status"]])
+    assert rep["route"] in ROUTES - {"none"} and rep["steps"] >= 1 and rep["restarts"] >= 0
+    code, table, err = call(args)  # the table carries the same figures
+    assert code == 0, err
+    for fragment in ("seed (rad", "displacement |q - seed|", "largest joint move", "route", rep["route"], "restarts"):
+        assert fragment in table, fragment
+
+
+def test_the_seed_is_typed_like_z_and_a_wrong_count_names_the_expected_count(ckpt, problem):
+    targets, seeds = problem
+    row, seed = targets[1], seeds[1]
+    base = ["solve", ckpt, "--p", *row[:3], "--quat", *row[3:], "--json"]
+    spaced = call([*base, "--seed", *seed])
+    repeated = call([*base, *[a for v in seed for a in ("--seed", v)]])
+    assert spaced[0] == 0 and spaced[1] == repeated[1], spaced[2]
+    assert json.loads(spaced[1])["seed"] == seed.tolist()
+    one_error(*call([*base, "--seed", *seed[:6]]), "needs 7 --seed values", "got 6")
+    one_error(*call([*base, "--seed", *seed, 0.1]), "needs 7 --seed values", "got 8")
+    outside = seed.copy()
+    outside[3] = 0.5  # joint 4's upper limit is -0.0698
+    one_error(*call([*base, "--seed", *outside]), "--seed is outside the joint limits", "q4 = 0.5")
+    one_error(*call([*base, "--seed", *seed[:6], "nan"]), "--seed", "must be finite")
+
+
+def test_a_far_target_is_reached_from_the_seed_by_steps_and_z_outside_the_range_is_one_warning(ckpt, panda, problem):
+    targets, seeds = problem
+    row = targets[0]
+    base = ["solve", ckpt, "--p", *row[:3], "--quat", *row[3:], "--refine", "--json"]
+    code, out, err = call([*base, "--seed", *HOME])  # the home posture is far from this target
+    assert code == 0 and err == "", err
+    rep = json.loads(out)
+    assert rep["status"] == "reachable" and rep["route"] in ("steps", "restart") and rep["steps"] > 1
+    assert rep["in_domain"] is False and panda.reaches(np.array(rep["q"]), row)
+    assert rep["displacement"] == pytest.approx(float(np.linalg.norm(np.subtract(rep["q"], HOME))), rel=1e-12)
+    code, out, err = call([*base, "--seed", *seeds[0], "--z", "0.05"])  # trained z range [-0.01, 0.01]
+    assert code == 0 and json.loads(out)["status"] == "reachable"
+    lines = err.splitlines()
+    assert len(lines) == 1 and lines[0].startswith("warning: ") and "Traceback" not in err, err
+    assert "within 0.1 m and 20 deg of the seed's pose, z in [-0.01, 0.01]" in lines[0]
+
+
+def test_without_a_seed_the_displacement_is_measured_from_the_home_posture(ckpt, problem):
+    row = problem[0][2]
+    code, out, err = call(["solve", ckpt, "--p", *row[:3], "--quat", *row[3:], "--json"])
+    assert "Traceback" not in err
+    rep = json.loads(out)
+    assert rep["seed"] is None and rep["q0"] == HOME
+    q = np.array(rep["q"])
+    assert rep["displacement"] == pytest.approx(float(np.linalg.norm(q - HOME)), rel=1e-12)
+    assert rep["max_joint_move"] == pytest.approx(float(np.abs(q - HOME).max()), rel=1e-12)
+
+
+# ------------------------------------------------------------ files of targets and seeds
+def _read_out(dst: Path):
+    """(q, seed, displacement, max_joint_move, status, route, steps, restarts) from an --out file."""
+    if dst.suffix == ".npz":
+        with np.load(dst, allow_pickle=False) as f:
+            np.testing.assert_array_equal(f["index"], np.arange(B))
+            return (f["q"], f["seed"], f["displacement"], f["max_joint_move"], list(f["status"]), list(f["route"]),
+                    f["steps"], f["restarts"])
+    if dst.suffix == ".csv":
+        lines = dst.read_text().splitlines()
+        head = lines[0].split(",")
+        body = [dict(zip(head, line.split(","))) for line in lines[1:]]
+        assert [int(b["index"]) for b in body] == list(range(B))
+        col = lambda name: np.array([float(b[name]) for b in body])  # noqa: E731
+        return (np.stack([col(f"q{j}") for j in range(1, 8)], 1), np.stack([col(f"seed_{j}") for j in range(1, 8)], 1),
+                col("displacement"), col("max_joint_move"), [b["status"] for b in body], [b["route"] for b in body],
+                col("steps"), col("restarts"))
+    doc = json.loads(dst.read_text())
+    res = doc["results"]
+    assert doc["summary"]["targets"] == B and [r["index"] for r in res] == list(range(B))
+    get = lambda name: [r[name] for r in res]  # noqa: E731
+    return (np.array(get("q")), np.array(get("seed")), np.array(get("displacement")), np.array(get("max_joint_move")),
+            get("status"), get("route"), np.array(get("steps")), np.array(get("restarts")))
+
+
+@pytest.mark.parametrize("targets_ext, seeds_ext, out_ext", [(".npy", ".npy", ".npz"), (".csv", ".csv", ".csv"),
+                                                             (".npy", ".csv", ".json")])
+def test_a_seeds_file_gives_row_i_the_seed_of_target_row_i_in_every_format(ckpt, panda, problem, tmp_path,
+                                                                            targets_ext, seeds_ext, out_ext):
+    targets, seeds = problem
+    src, seeds_file, dst = tmp_path / f"t{targets_ext}", tmp_path / f"s{seeds_ext}", tmp_path / f"r{out_ext}"
+    if targets_ext == ".npy":
+        np.save(src, targets)
+    else:
+        _csv(src, targets, ["x", "y", "z", "qw", "qx", "qy", "qz"])
+    if seeds_ext == ".npy":
+        np.save(seeds_file, seeds)
+    else:  # a header row is skipped as in the targets file (the .json case: no header)
+        _csv(seeds_file, seeds, [f"q{j}" for j in range(1, 8)] if out_ext == ".csv" else None)
+    code, out, err = call(["solve", ckpt, "--input", src, "--seeds", seeds_file, "--out", dst, "--refine", "--json"])
+    assert code == 0 and "Traceback" not in err, err
+    summary = json.loads(out)
+    assert summary["seeds"] == str(seeds_file) and summary["targets"] == B
+    q, seed, disp, move, status, route, steps, restarts = _read_out(dst)
+    check_results(panda, targets, seeds, q, seed, disp, move, status)
+    assert set(route) <= ROUTES and all(r != "none" for r, s in zip(route, status) if s == "reachable")
+    assert np.all(np.asarray(steps) >= 0) and np.all(np.asarray(restarts) >= 0)
+    assert sum(summary["route"].values()) == B
+    assert summary["displacement_max"] == pytest.approx(float(np.max(disp)), rel=1e-12)
+
+
+def test_the_batch_json_without_out_carries_seed_displacement_and_route_per_row(ckpt, panda, problem, tmp_path):
+    targets, seeds = problem
+    np.save(tmp_path / "t.npy", targets[:2])
+    np.save(tmp_path / "s.npy", seeds[:2])
+    code, out, err = call(["solve", ckpt, "--input", tmp_path / "t.npy", "--seeds", tmp_path / "s.npy", "--json"])
+    assert code == 0, err
+    res = json.loads(out)["results"]
+    assert [r["seed"] for r in res] == seeds[:2].tolist()
+    for r in res:
+        assert r["displacement"] == pytest.approx(float(np.linalg.norm(np.subtract(r["q"], r["seed"]))), rel=1e-12)
+        assert {"max_joint_move", "route", "steps", "restarts"} <= set(r)
+    code, out, err = call(["solve", ckpt, "--input", tmp_path / "t.npy", "--json"])  # no seeds: from home
+    assert code == 0, err
+    for r in json.loads(out)["results"]:
+        assert r["seed"] is None
+        assert r["displacement"] == pytest.approx(float(np.linalg.norm(np.subtract(r["q"], HOME))), rel=1e-12)
+
+
+# ------------------------------------------------------------ refusals
+def _bad_seeds(seeds: np.ndarray, case: str):
+    """(seeds array or CSV text, the fragments the error line must name) of one refusal."""
+    s = seeds.copy()
+    if case == "fewer-rows":
+        return s[:-1], ["4 seed rows for 5 targets", "target row 4 has no seed"]
+    if case == "more-rows":
+        return np.vstack([s, s[:1]]), ["6 seed rows for 5 targets", "seed row 5 has no target"]
+    if case == "outside-limits":
+        s[2, 3] = 0.5
+        return s, ["seed row 2 is outside the joint limits", "q4 = 0.5"]
+    if case == "too-few-columns":
+        return s[:, :6], ["seed row 0 has 6 values", "needs 7"]
+    if case == "too-many-columns":
+        return np.hstack([s, s[:, :1]]), ["seed row 0 has 8 values", "needs 7"]
+    if case == "nan":
+        s[3, 1] = np.nan
+        return s, ["seed row 3 is not finite"]
+    if case == "inf":
+        s[1, 6] = np.inf
+        return s, ["seed row 1 is not finite"]
+    raise AssertionError(case)
+
+
+@pytest.mark.parametrize("ext", [".npy", ".csv"])
+@pytest.mark.parametrize("case", ["fewer-rows", "more-rows", "outside-limits", "too-few-columns", "too-many-columns", "nan", "inf"])
+def test_a_bad_seeds_file_is_one_error_line_naming_the_row(ckpt, problem, tmp_path, case, ext):
+    targets, seeds = problem
+    np.save(tmp_path / "t.npy", targets)
+    bad, fragments = _bad_seeds(seeds, case)
+    seeds_file = tmp_path / f"s{ext}"
+    if ext == ".npy":
+        np.save(seeds_file, bad)
+    else:
+        _csv(seeds_file, bad)
+    dst = tmp_path / "r.npz"
+    line = one_error(*call(["solve", ckpt, "--input", tmp_path / "t.npy", "--seeds", seeds_file, "--out", dst, "--refine"]),
+                     str(seeds_file), *fragments)
+    assert "row" in line
+    assert not dst.exists()
+
+
+def test_a_ragged_seeds_csv_names_its_line(ckpt, problem, tmp_path):
+    targets, seeds = problem
+    np.save(tmp_path / "t.npy", targets)
+    text = [",".join(repr(float(v)) for v in r) for r in seeds]
+    text[2] = ",".join(text[2].split(",")[:6])
+    (tmp_path / "s.csv").write_text("\n".join(text) + "\n")
+    one_error(*call(["solve", ckpt, "--input", tmp_path / "t.npy", "--seeds", tmp_path / "s.csv"]),
+              "line 3 has 6 columns", "first data row has 7")
+
+
+def test_seed_and_seeds_options_that_do_not_go_together_are_usage_errors(ckpt, problem, tmp_path):
+    targets, seeds = problem
+    np.save(tmp_path / "t.npy", targets)
+    np.save(tmp_path / "s.npy", seeds)
+    row = targets[0]
+    one_target = ["solve", ckpt, "--p", *row[:3], "--quat", *row[3:]]
+    one_error(*call([*one_target, "--seed", *seeds[0], "--seeds", tmp_path / "s.npy"]), "not both")
+    one_error(*call([*one_target, "--seeds", tmp_path / "s.npy"]), "--seeds FILE goes with --input")
+    one_error(*call(["solve", ckpt, "--input", tmp_path / "t.npy", "--seed", *seeds[0]]), "--seed is for one target")
+    one_error(*call(["solve", ckpt, "--input", tmp_path / "t.npy", "--seeds", tmp_path / "none.npy"]),
+              "none.npy: --seeds file not found")
