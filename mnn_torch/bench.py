@@ -62,6 +62,21 @@ result):
   :func:`mnn_torch.bench.bench_chain`: FK + Jacobian rows/s of our chain
   against pytorch_kinematics on the same batch.
 
+- workspace (``workspace=True``, ``mnn bench --workspace``; ``--workspace-ckpt`` a seeded
+  Panda checkpoint of configs/panda-workspace.yaml, else a tiny one trained in-process:
+  2000 points, a 32-32 MLP, 20 iterations): :func:`bench_workspace`. 2000 targets
+  (quick: 24), poses of postures uniform inside the joint limits, from two seed sets (the
+  checkpoint's home; postures uniform inside the limits): the network + Newton
+  (``NetworkIK.solve(seed=..., refine=True)``, batched and one call at a time over the first
+  200) against damped Newton from the seed alone; solved = pose error (position m and
+  orientation rad) <= 1e-10 inside the limits by the arm's FK (also at 1e-6 and 1e-5);
+  routes, iteration medians and p95, |q - seed| medians. Seeded steps (targets within 5 cm
+  and 10 degrees of a random seed's pose): the network alone's errors, the refined solves.
+  TRAC-IK (``pytracik``, the ``peers`` extra; else ``trac_ik`` says skipped), Speed and
+  Distance, 5 ms timeout, epsilon 1e-5, on the first 1000 targets of each set, its chain
+  checked against ours (joints, limits, FK to 1e-9), and the ratios of this run. TRAC-IK
+  stops at its timeout: on a busy machine (``busy``) it finds fewer answers.
+
 The model is trained in-process (300 Goldstein iterations with the L-BFGS
 direction on the paper config, float64; its SSE is reported) unless a
 checkpoint is given. ``quick=True`` shrinks every size so the run takes a few
@@ -91,8 +106,9 @@ from .nn.memory import memory_loop, memory_scan
 from .network_ik import network_pass, query, resolve_static_mode, static_map
 from .solve.newton import solve_extended
 
-__all__ = ["SIZES", "bench_animate", "bench_batch_ik", "bench_ddp", "bench_latency", "bench_recurrence", "bench_spatial", "figures",
-           "machine_info", "paper_config", "run_bench"]
+__all__ = ["SIZES", "WORKSPACE_SIZES", "WORKSPACE_TOLS", "bench_animate", "bench_batch_ik", "bench_ddp", "bench_latency",
+           "bench_recurrence", "bench_spatial", "bench_workspace", "figures", "machine_info", "paper_config", "run_bench",
+           "train_workspace_network", "workspace_figures", "workspace_solved", "workspace_targets"]
 
 #: Problem sizes of a full run and of ``quick``.
 SIZES = {
@@ -438,7 +454,8 @@ def _spatial_section(quick: bool, spatial_ckpt, say) -> dict:
 
 def run_bench(quick: bool = False, ckpt: Optional[str | Path] = None,
               progress: Optional[Callable[[str], None]] = None, threads: Optional[int] = None,
-              spatial: bool = False, spatial_ckpt: Optional[str | Path] = None, planar: bool = True) -> dict:
+              spatial: bool = False, spatial_ckpt: Optional[str | Path] = None, planar: bool = True,
+              workspace: bool = False, workspace_ckpt: Optional[str | Path] = None) -> dict:
     """All figures of the module docstring in one run. Returns one flat-ish dict.
 
     ``threads`` sets torch's intra-op thread count for the run (restored
@@ -446,6 +463,9 @@ def run_bench(quick: bool = False, ckpt: Optional[str | Path] = None,
     work (``machine.load_average_1m`` above the core count), multi-threaded
     kernels can be many times slower than single-threaded ones, because a
     parallel region waits for its slowest, descheduled thread; ``busy`` flags it.
+
+    ``workspace`` (or a ``workspace_ckpt``, a seeded Panda checkpoint such as
+    configs/panda-workspace.yaml's) adds the ``workspace`` section (:func:`bench_workspace`).
     """
     if threads is not None and (isinstance(threads, bool) or not isinstance(threads, int) or threads < 1):
         raise ValueError(f"threads must be a positive int, got {threads!r}")
@@ -462,6 +482,8 @@ def run_bench(quick: bool = False, ckpt: Optional[str | Path] = None,
             result["busy"] = bool(load is not None and load > (result["machine"]["cores_usable"] or 1))
         if spatial or spatial_ckpt is not None:
             result.update(_spatial_section(quick, spatial_ckpt, progress or (lambda name: None)))
+        if workspace or workspace_ckpt is not None:
+            result.update(_workspace_section(quick, workspace_ckpt, progress or (lambda name: None)))
         return result
     finally:
         torch.set_num_threads(before)
@@ -561,8 +583,52 @@ def bench_animate(quick: bool = False) -> dict:
 
 
 def figures(result: dict) -> dict:
-    """The numeric top-level figures (for tables and finiteness checks)."""
-    return {k: v for k, v in result.items() if isinstance(v, (int, float)) and not isinstance(v, bool)}
+    """The numeric top-level figures (for tables and finiteness checks), and the headline
+    figures of the workspace section (:func:`workspace_figures`) when it ran."""
+    out = {k: v for k, v in result.items() if isinstance(v, (int, float)) and not isinstance(v, bool)}
+    if isinstance(result.get("workspace"), dict):
+        out.update(workspace_figures(result["workspace"]))
+    return out
+
+
+def workspace_figures(ws: dict) -> dict:
+    """The headline figures of a :func:`bench_workspace` result, flat (``workspace_*``); None-valued
+    figures (nothing solved, TRAC-IK skipped) are left out."""
+    out = {"workspace_targets": ws["targets"]}
+    for name, sets in ws["seed_sets"].items():
+        o, n = sets["ours"], sets["newton"]
+        out.update({
+            f"workspace_{name}_solved": o["solved"],
+            f"workspace_{name}_reachable": o["reachable"],
+            f"workspace_{name}_solves_per_s": o["solves_per_s"],
+            f"workspace_{name}_solves_per_s_one_at_a_time": o["solves_per_s_one_at_a_time"],
+            f"workspace_{name}_iters_median": o["iterations_median"],
+            f"workspace_{name}_displacement_median": o["displacement_median"],
+            f"workspace_{name}_newton_solved": n["solved"],
+            f"workspace_{name}_newton_solves_per_s": n["solves_per_s"],
+        })
+    st = ws["seeded_steps"]
+    out.update({
+        "workspace_steps_network_position_error_mm_median": st["network_position_error_mm_median"],
+        "workspace_steps_network_orientation_error_deg_median": st["network_orientation_error_deg_median"],
+        "workspace_steps_solved": st["ours"]["solved"],
+        "workspace_steps_iters_median": st["ours"]["iterations_median"],
+        "workspace_steps_displacement_median": st["ours"]["displacement_median"],
+        "workspace_steps_newton_iters_median": st["newton"]["iterations_median"],
+    })
+    tk = ws.get("trac_ik", {})
+    if "chain" in tk and "home" in tk:
+        out["tracik_subset"] = tk["subset"]
+        for name in ws["seed_sets"]:
+            r = tk[name]
+            for mode in ("speed", "distance"):
+                out[f"tracik_{mode}_{name}_solved_1e-5"] = r[mode]["solved_at"][_tol_key(TRACIK_EPSILON)]
+                out[f"tracik_{mode}_{name}_solves_per_s"] = r[mode]["solves_per_s"]
+            out[f"workspace_{name}_vs_tracik_speed_solves_per_s"] = r["ours_batched_vs_speed_solves_per_s"]
+        st = tk["seeded_steps"]
+        out["tracik_distance_steps_displacement_median"] = st["distance"]["displacement_median"]
+        out["workspace_steps_vs_tracik_distance_displacement"] = st["ours_vs_distance_displacement"]
+    return {k: v for k, v in out.items() if isinstance(v, (int, float)) and not isinstance(v, bool)}
 
 
 # ----------------------------------------------------------- data-parallel
@@ -761,3 +827,387 @@ def bench_chain(batch: int = 100_000, repeats: int = 3, urdf: Optional[str | Pat
     out.update(pk_rows_per_s=batch / t_pk, pk_jacobian_rows_per_s=batch / t_pk_j, speedup_vs_pk=t_pk / t_ours,
                jacobian_speedup_vs_pk=t_pk_j / t_ours_j, pk_fk_max_diff_m=diff)
     return out
+
+
+# ----------------------------------------------------------- whole workspace
+#: The pose tolerances every solved fraction of the workspace section is given at (position m and
+#: orientation rad both, inside the joint limits): 1e-10 is the exact solve; TRAC-IK stops at its
+#: epsilon (1e-5 by default), so 1e-6 and 1e-5 are reported for everyone too.
+WORKSPACE_TOLS = (1e-10, 1e-6, 1e-5)
+#: The workspace section's sizes: targets, of which the first ``loop`` are solved one call at a
+#: time and the first ``peer`` go to TRAC-IK (one call each, it has no batch).
+WORKSPACE_SIZES = {"full": {"targets": 2000, "loop": 200, "peer": 1000},
+                   "quick": {"targets": 24, "loop": 4, "peer": 24}}
+#: The seeded-steps targets: within 5 cm and 10 degrees of the seed's own pose.
+WORKSPACE_STEP = (0.05, 10.0)
+#: TRAC-IK's settings: its defaults (5 ms timeout, epsilon 1e-5).
+TRACIK_TIMEOUT_S = 0.005
+TRACIK_EPSILON = 1e-5
+TRACIK_SKIPPED = "pytracik is not installed (pip install 'mnn-torch[peers]')"
+
+_REPO_PANDA_WORKSPACE = _REPO_PAPER.parent / "panda-workspace.yaml"
+
+
+def _tol_key(tol: float) -> str:
+    return f"{tol:.0e}"  # "1e-10", "1e-06", "1e-05"
+
+
+def workspace_solved(arm, q, x, tol: float = 1e-10) -> np.ndarray:
+    """(B,) bool: q (B, n) reaches the pose x (B, 9) to ``tol`` in position (m) and orientation (rad)
+    inside the joint limits, by the arm's FK (:meth:`task_errors`), whatever the solver said.
+    A row of NaN (no answer) is not solved."""
+    q = torch.as_tensor(np.asarray(q, dtype=np.float64))
+    x = torch.as_tensor(np.asarray(x, dtype=np.float64))
+    e = arm.task_errors(q, x)
+    ok = (e["position"] <= tol) & arm.within_limits(q)
+    if "orientation" in e:
+        ok = ok & (e["orientation"] <= tol)
+    return ok.numpy()
+
+
+def _fractions(arm, q, x) -> dict:
+    """{tol key: solved fraction} at every :data:`WORKSPACE_TOLS`."""
+    return {_tol_key(t): float(workspace_solved(arm, q, x, t).mean()) if len(x) else None for t in WORKSPACE_TOLS}
+
+
+def _median(v) -> Optional[float]:
+    v = np.asarray(v, dtype=np.float64)
+    return float(np.median(v)) if v.size else None
+
+
+def _p95(v) -> Optional[float]:
+    v = np.asarray(v, dtype=np.float64)
+    return float(np.percentile(v, 95)) if v.size else None
+
+
+def workspace_targets(arm, home, n_targets: int, seed: int = 0) -> dict:
+    """The workspace section's targets and seeds, numpy float64 (a fixed generator):
+    ``q_target`` (N, n) uniform inside the limits, ``x`` their poses; seed sets ``home`` (n,) and
+    ``random`` (N, n) uniform inside the limits; the seeded steps ``step_seed`` (N, n) uniform inside
+    the limits and ``step_x`` within :data:`WORKSPACE_STEP` of their poses."""
+    from .data.regions import Reach, uniform_postures
+
+    rng = np.random.default_rng(seed)
+    q_target = uniform_postures(arm, rng, n_targets)
+    x = arm.fk(torch.as_tensor(q_target)).numpy()
+    random_seed = uniform_postures(arm, rng, n_targets)
+    step_seed = uniform_postures(arm, rng, n_targets)
+    step_x = Reach(WORKSPACE_STEP[0], math.radians(WORKSPACE_STEP[1])).sample(rng, arm.fk(torch.as_tensor(step_seed)).numpy())
+    return {"q_target": q_target, "x": x, "home": np.asarray(home, dtype=np.float64).copy(), "random": random_seed,
+            "step_seed": step_seed, "step_x": step_x}
+
+
+def _rows(seed: np.ndarray, n: int) -> np.ndarray:
+    """(n, joints): one seed per target (a single seed repeated)."""
+    return np.ascontiguousarray(np.broadcast_to(seed, (n, seed.shape[-1])) if seed.ndim == 1 else seed)
+
+
+def _ours(ik, x: np.ndarray, seed: np.ndarray, loop: int) -> tuple[dict, np.ndarray]:
+    """The network + Newton (``ik.solve(refine=True)``) on targets x from seeds, batched and one at a time."""
+    arm, N = ik.arm, len(x)
+    seeds = _rows(seed, N)
+    ik.solve(x[:8], seed=seeds[:8], refine=True, tol=1e-10)  # warm-up (kernels, the compiled loop)
+    t0 = time.perf_counter()
+    res = ik.solve(x, seed=seeds, refine=True, tol=1e-10)
+    batch_s = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    for i in range(loop):
+        ik.solve(x[i:i + 1], seed=seeds[i:i + 1], refine=True, tol=1e-10)
+    loop_s = time.perf_counter() - t0
+    q = res.q.cpu().numpy()
+    ok = workspace_solved(arm, q, x)
+    routes = res.route_names() or []
+    from .seeded import ROUTES
+
+    return {
+        "solved": float(ok.mean()),
+        "solved_at": _fractions(arm, q, x),
+        "reachable": float(np.mean([s == "reachable" for s in res.status_names()])),
+        "batch_s": batch_s,
+        "solves_per_s": N / batch_s,
+        "loop_targets": loop,
+        "loop_s": loop_s,
+        "solves_per_s_one_at_a_time": loop / loop_s if loop else None,
+        "iterations_median": _median(res.iterations.numpy()),
+        "iterations_p95": _p95(res.iterations.numpy()),
+        "routes": {r: int(sum(1 for v in routes if v == r)) for r in ROUTES},
+        "displacement_median": _median(res.displacement.numpy()[ok]),
+        "max_joint_move_median": _median(res.max_joint_move.numpy()[ok]),
+    }, q
+
+
+def _newton(arm, x: np.ndarray, seed: np.ndarray) -> tuple[dict, np.ndarray]:
+    """Damped Newton from the seed alone (phi measured from the seed) on the same targets."""
+    N = len(x)
+    xt = torch.as_tensor(x)
+    st = torch.as_tensor(np.ascontiguousarray(_rows(seed, N)))
+    solve_extended(arm, xt[:8], q_init=st[:8], q0=st[:8], z=None, tol=1e-10, max_iter=100, stall_patience=8)
+    t0 = time.perf_counter()
+    sol = solve_extended(arm, xt, q_init=st, q0=st, z=None, tol=1e-10, max_iter=100, stall_patience=8)
+    dt = time.perf_counter() - t0
+    q = sol.q.numpy()
+    ok = workspace_solved(arm, q, x)
+    return {
+        "solved": float(ok.mean()),
+        "solved_at": _fractions(arm, q, x),
+        "converged": float(sol.converged.double().mean()),
+        "batch_s": dt,
+        "solves_per_s": N / dt,
+        "iterations_median": _median(sol.iterations.numpy()),
+        "iterations_p95": _p95(sol.iterations.numpy()),
+        "displacement_median": _median(np.linalg.norm(q - _rows(seed, N), axis=-1)[ok]),
+    }, q
+
+
+class _FdToStderr:
+    """fd 1 to fd 2 while inside (pytracik's KDL parser prints a warning on C stdout, which
+    would break `mnn bench --json`); C stdio is flushed on both edges."""
+
+    def __enter__(self):
+        import ctypes
+        import sys
+
+        try:
+            self._libc = ctypes.CDLL(None)
+        except OSError:
+            self._libc = None
+        sys.stdout.flush()
+        self._flush()
+        try:
+            self._saved = os.dup(1)
+            os.dup2(2, 1)
+        except OSError:
+            self._saved = None
+        return self
+
+    def _flush(self):
+        if self._libc is not None:
+            self._libc.fflush(None)
+
+    def __exit__(self, *exc):
+        self._flush()
+        if self._saved is not None:
+            os.dup2(self._saved, 1)
+            os.close(self._saved)
+        return False
+
+
+def _tracik_solver(mode: str, urdf: Path, base: str, tip: str):
+    from trac_ik import TracIK
+
+    with _FdToStderr():
+        return TracIK(base, tip, str(urdf), TRACIK_TIMEOUT_S, TRACIK_EPSILON, mode)
+
+
+def _tracik_chain(tk, arm, postures: np.ndarray) -> dict:
+    """TRAC-IK's chain against ours: joint count, limits and FK on ``postures``."""
+    lo, hi = (t.numpy() for t in arm.joint_limits())
+    out = {"joints": int(tk.dof), "our_joints": int(arm.n)}
+    if tk.dof != arm.n:
+        out.update(same_joints=False, fk_agrees=False, note=f"TRAC-IK's chain has {tk.dof} joints, ours {arm.n}")
+        return out
+    tlo, thi = tk.joint_limits
+    lim = float(max(np.abs(tlo - lo).max(), np.abs(thi - hi).max()))
+    fk = 0.0
+    for q in postures:
+        p, R = tk.fk(np.ascontiguousarray(q))
+        x = arm.fk(torch.as_tensor(q)).numpy()
+        fk = max(fk, float(np.abs(p - x[:3]).max()), float(np.abs(R[:, 0] - x[3:6]).max()), float(np.abs(R[:, 1] - x[6:9]).max()))
+    # KDL keeps the URDF's limits in single precision (1.7628 -> 1.76279998): equal to 1e-6
+    out.update(same_joints=True, limits_max_diff=lim, same_limits=lim <= 1e-6, fk_postures=int(len(postures)),
+               fk_max_diff=fk, fk_agrees=fk <= 1e-9)
+    if not out["fk_agrees"]:
+        out["note"] = f"TRAC-IK's FK differs from ours by {fk:.3g} (> 1e-9): its answers are checked with our FK"
+    return out
+
+
+def _tracik_run(tk, arm, x: np.ndarray, seed: np.ndarray) -> tuple[dict, np.ndarray]:
+    """One TRAC-IK call per target (q or None); NaN rows where it found nothing."""
+    from .kinematics.rotations import code_rotation
+
+    N = len(x)
+    seeds = np.ascontiguousarray(_rows(seed, N))
+    P = np.ascontiguousarray(x[:, :3])
+    R = code_rotation(torch.as_tensor(x)).numpy()
+    q = np.full((N, arm.n), np.nan)
+    tk.ik(P[0], R[0], seeds[0])  # warm-up
+    t0 = time.perf_counter()
+    for i in range(N):
+        r = tk.ik(P[i], R[i], seeds[i])
+        if r is not None:
+            q[i] = r
+    dt = time.perf_counter() - t0
+    found = np.isfinite(q).all(-1)
+    ok5 = workspace_solved(arm, q, x, TRACIK_EPSILON)
+    return {
+        "targets": N,
+        "found": float(found.mean()),
+        "solved": float(workspace_solved(arm, q, x).mean()),
+        "solved_at": _fractions(arm, q, x),
+        "loop_s": dt,
+        "solves_per_s": N / dt,
+        "displacement_median": _median(np.linalg.norm(q - seeds, axis=-1)[ok5]),
+    }, q
+
+
+def _ratio(a, b) -> Optional[float]:
+    return a / b if a is not None and b not in (None, 0) else None
+
+
+def bench_workspace(ik, n_targets: int = 2000, loop_targets: int = 200, peer_targets: int = 1000, seed: int = 0,
+                    tracik: bool = True, arrays: Optional[dict] = None, say: Optional[Callable[[str], None]] = None) -> dict:
+    """The whole-workspace figures of a seeded Panda network ``ik`` (a :class:`NetworkIK`), beside
+    Newton from the seed alone and TRAC-IK (when ``pytracik`` imports).
+
+    Targets (:func:`workspace_targets`): ``n_targets`` poses of postures uniform inside the limits,
+    from two seed sets (``home``: ``ik.home``; ``random``: postures uniform inside the limits), and
+    the seeded steps (targets within 5 cm / 10 degrees of a random seed's pose). A target is solved
+    where the answer's pose error (position m and orientation rad) is <= 1e-10 inside the limits, by
+    the arm's FK (:func:`workspace_solved`); ``solved_at`` gives the fractions at every
+    :data:`WORKSPACE_TOLS`. ``solves_per_s``: targets per second of the run (solved or not).
+    The first ``loop_targets`` are also solved one call each, and the first ``peer_targets`` go to
+    TRAC-IK (Speed and Distance, 5 ms timeout, epsilon 1e-5; one call each). |q - seed| medians
+    (rad, Euclidean) are over the solved targets (TRAC-IK's over those solved to its 1e-5).
+
+    ``arrays``: a dict filled with the targets (:func:`workspace_targets`) and every answer q
+    (keys ``"<set>/<solver>"``), for checks; the returned dict is JSON-ready.
+    """
+    from .seeded import ROUTES
+
+    say = say or (lambda name: None)
+    arm = ik.arm
+    if arm.task != "pose":
+        raise ValueError(f"the workspace bench needs a pose-task network, got task {arm.task!r}")
+    N = int(n_targets)
+    loop, peer = min(N, int(loop_targets)), min(N, int(peer_targets))
+    t = workspace_targets(arm, ik.home.numpy(), N, seed)
+    keep = arrays if arrays is not None else {}
+    keep.update(t)
+    x = t["x"]
+    m = machine_info()
+    out = {"conditions": {"cores_usable": m["cores_usable"], "torch_threads": m["torch_threads"],
+                          "load_average_1m_start": m["load_average_1m"]},
+           "targets": N, "loop_targets": loop, "seed": seed, "seeded": bool(ik.seeded),
+           "tolerances": [_tol_key(v) for v in WORKSPACE_TOLS], "seed_sets": {}}
+    for name in ("home", "random"):
+        say(f"workspace: seeds {name}")
+        ours, q = _ours(ik, x, t[name], loop)
+        keep[f"{name}/ours"] = q
+        newton, qn = _newton(arm, x, t[name])
+        keep[f"{name}/newton"] = qn
+        out["seed_sets"][name] = {"ours": ours, "newton": newton}
+
+    say("workspace: seeded steps")
+    sx, ss = t["step_x"], t["step_seed"]
+    net = ik.solve(sx, seed=ss, refine=False)
+    e = arm.task_errors(net.q, torch.as_tensor(sx))
+    keep["steps/network"] = net.q.numpy()
+    ref = ik.solve(sx, seed=ss, refine=True, tol=1e-10)
+    qr = ref.q.numpy()
+    keep["steps/ours"] = qr
+    ok = workspace_solved(arm, qr, sx)
+    newton, qn = _newton(arm, sx, ss)
+    keep["steps/newton"] = qn
+    out["seeded_steps"] = {
+        "targets": N,
+        "reach_m": WORKSPACE_STEP[0],
+        "reach_deg": WORKSPACE_STEP[1],
+        "network_position_error_mm_median": 1e3 * float(e["position"].median()),
+        "network_orientation_error_deg_median": math.degrees(float(e["orientation"].median())),
+        "ours": {"solved": float(ok.mean()), "solved_at": _fractions(arm, qr, sx),
+                 "reachable": float(np.mean([v == "reachable" for v in ref.status_names()])),
+                 "routes": {r: int(sum(1 for v in (ref.route_names() or []) if v == r)) for r in ROUTES},
+                 "iterations_median": _median(ref.iterations.numpy()),
+                 "displacement_median": _median(np.linalg.norm(qr - ss, axis=-1)[ok])},
+        "newton": {"solved": newton["solved"], "solved_at": newton["solved_at"],
+                   "iterations_median": newton["iterations_median"], "displacement_median": newton["displacement_median"]},
+    }
+    out["trac_ik"] = _workspace_tracik(ik, t, keep, out, peer, say) if tracik else {"skipped": "not requested"}
+    out["conditions"]["load_average_1m_end"] = machine_info()["load_average_1m"]
+    return out
+
+
+def _workspace_tracik(ik, t: dict, keep: dict, out: dict, peer: int, say) -> dict:
+    """TRAC-IK (Speed and Distance) on the first ``peer`` targets of each set, and the ratios."""
+    try:
+        import pytracik  # noqa: F401
+        import trac_ik  # noqa: F401
+    except ImportError:
+        return {"skipped": TRACIK_SKIPPED}
+    say("workspace: TRAC-IK")
+    arm = ik.arm
+    urdf = panda_urdf_path()
+    base, tip = "panda_link0", "panda_link8"
+    solvers = {mode.lower(): _tracik_solver(mode, urdf, base, tip) for mode in ("Speed", "Distance")}
+    from .data.regions import uniform_postures
+
+    chain = _tracik_chain(solvers["speed"], arm, uniform_postures(arm, np.random.default_rng(seed=7), 5))
+    res = {"urdf": str(urdf), "base_link": base, "tip_link": tip, "timeout_s": TRACIK_TIMEOUT_S, "epsilon": TRACIK_EPSILON,
+           "subset": peer, "chain": chain}
+    if not chain["same_joints"]:
+        res["skipped"] = chain["note"]
+        return res
+    x = t["x"][:peer]
+    for name in ("home", "random"):
+        seed = t[name] if t[name].ndim == 1 else t[name][:peer]
+        ours = out["seed_sets"][name]["ours"]
+        r = {"ours_solved_on_subset": _fractions(arm, keep[f"{name}/ours"][:peer], x)}
+        for mode, tk in solvers.items():
+            r[mode], keep[f"{name}/trac_ik_{mode}"] = _tracik_run(tk, arm, x, seed)
+        r["ours_batched_vs_speed_solves_per_s"] = _ratio(ours["solves_per_s"], r["speed"]["solves_per_s"])
+        r["ours_one_at_a_time_vs_speed_solves_per_s"] = _ratio(ours["solves_per_s_one_at_a_time"], r["speed"]["solves_per_s"])
+        res[name] = r
+    sx, ss = t["step_x"][:peer], t["step_seed"][:peer]
+    qo = keep["steps/ours"][:peer]
+    r = {"ours_solved_on_subset": _fractions(arm, qo, sx)}
+    for mode, tk in solvers.items():
+        r[mode], keep[f"steps/trac_ik_{mode}"] = _tracik_run(tk, arm, sx, ss)
+    # |q - seed| on the targets both solved (ours to 1e-10, TRAC-IK Distance to its 1e-5)
+    both = workspace_solved(arm, qo, sx) & workspace_solved(arm, keep["steps/trac_ik_distance"], sx, TRACIK_EPSILON)
+    d_ours = _median(np.linalg.norm(qo - ss, axis=-1)[both])
+    d_tk = _median(np.linalg.norm(keep["steps/trac_ik_distance"] - ss, axis=-1)[both])
+    r.update(both_solved=int(both.sum()), ours_displacement_median_both=d_ours, distance_displacement_median_both=d_tk,
+             ours_vs_distance_displacement=_ratio(d_ours, d_tk))
+    res["seeded_steps"] = r
+    return res
+
+
+def _workspace_config() -> Config:
+    """configs/panda-workspace.yaml shrunk for a few seconds' training (2000 points, a 32-32 MLP,
+    20 iterations, no time limit)."""
+    overrides = ["data.train_points=2000", "data.test_points=200", "model.hidden=[32, 32]", "train.max_iter=20",
+                 "train.time_limit_s=null", "train.checkpoint_every=20"]
+    return load_config(_REPO_PANDA_WORKSPACE, overrides)
+
+
+def train_workspace_network():
+    """A tiny seeded Panda network trained in-process (:func:`_workspace_config`), as a NetworkIK,
+    and its source record."""
+    from .network_ik import load_network_ik
+    from .train.trainer import train
+
+    cfg = _workspace_config()
+    with tempfile.TemporaryDirectory() as tmp:
+        t0 = time.perf_counter()
+        train_ds, test_ds, _ = build_datasets(cfg, cache_dir=Path(tmp) / "cache", use_cache=False)
+        result = train(cfg, train_ds, test_ds, Path(tmp) / "run", make_plot=False)
+        ik = load_network_ik(Path(tmp) / "run" / "best.ckpt")
+        seconds = time.perf_counter() - t0
+    return ik, {"source": f"trained in-process: configs/panda-workspace.yaml, {cfg.data.train_points} points, "
+                          f"hidden {list(cfg.model.hidden)}, {cfg.train.max_iter} iterations",
+                "sse": result.summary["sse"], "sset": result.summary["sset"], "train_s": seconds}
+
+
+def _workspace_section(quick: bool, workspace_ckpt, say) -> dict:
+    sizes = WORKSPACE_SIZES["quick" if quick else "full"]
+    if workspace_ckpt is not None:
+        from .network_ik import load_network_ik
+
+        ik = load_network_ik(workspace_ckpt)  # as mnn_torch.load: the stored dtype
+        src = {"source": str(workspace_ckpt), "sse": ik.info.get("sse"), "sset": ik.info.get("sset")}
+    else:
+        say("workspace model")
+        ik, src = train_workspace_network()
+    out = bench_workspace(ik, sizes["targets"], sizes["loop"], sizes["peer"], say=say)
+    out["model"] = src
+    return {"workspace": out}

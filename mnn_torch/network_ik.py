@@ -645,6 +645,11 @@ class NetworkIK:
         ``check`` runs 50 steps against ``model.step`` (ExportError beyond 1e-4 / 1e-9)."""
         from .export import ExportError, check_export, export_metadata, export_model, format_for
 
+        if self.seeded:
+            # its inputs are the seeded coding (mnn_torch.nn.seeded), not (x, z): an export of the bare
+            # network would be fed the wrong inputs
+            raise ExportError(f"{path}: a seeded network takes the seed coding as its input; exporting it is not "
+                              "supported yet (use NetworkIK.solve(seed=...) or mnn solve --seed)")
         fmt = fmt or format_for(path)
         info = export_model(self.model, fmt, path, dtype, meta=export_metadata(self.model, self.info))
         if check:

@@ -64,9 +64,11 @@ MAX_STEPS = 64
 #: Largest joint move between successive steps (rad): beyond it the step left the branch.
 MAX_JUMP = 0.75
 #: Restart postures tried per target, in order, after the steps failed.
-RESTARTS = 32
+RESTARTS = 256
+#: Postures in the restart table (their poses are computed once per arm).
+TABLE_SIZE = 4096
 #: Restart postures tried at once (the rows a block solves do not try the next block).
-RESTART_BLOCK = 4
+RESTART_BLOCK = 8
 #: The generator seed of the restart table (numpy's PCG64: the same draws on every machine).
 RESTART_SEED = 2003
 #: The steps of a box network (no seeded reach): position metres, orientation radians.
@@ -77,7 +79,7 @@ _REFINE_STALL = 4
 _RETRY_STALL = 8
 
 
-def restart_postures(arm: Kinematics, count: int = RESTARTS) -> Tensor:
+def restart_postures(arm: Kinematics, count: int = TABLE_SIZE) -> Tensor:
     """The restart table: ``count`` postures uniform inside the joint limits, (count, n) float64."""
     return torch.as_tensor(uniform_postures(arm, np.random.default_rng(RESTART_SEED), count))
 
@@ -343,27 +345,64 @@ def _pose_then_optimum(s: _Solver, out: dict, done: Tensor, rows: Tensor, start:
     return pose_found
 
 
+def _restart_order(s: _Solver, x: Tensor, count: int) -> Tensor:
+    """(R, count) indices into the restart table, nearest pose to each target first: the key
+    |p - p_t|^2 / reach_m^2 + |c - c_t|^2 / reach_rad^2 (c the two stored rotation columns)
+    rounded to 1e-6 and made unique by the table index, compared as integers (a tie cannot
+    flip with the last bits of a distance: equal keys are ordered by the index)."""
+    table = restart_postures(s.arm)
+    codes = _table_codes(s.arm, table).to(x)
+    w_p = 1.0 / s.reach.reach_m
+    w_r = 1.0 / (s.reach.reach_rad or 1.0)
+    order = []
+    for c in range(0, len(x), 4096):
+        xc = x[c:c + 4096]
+        d = torch.cdist(xc[:, :3] * w_p, codes[:, :3] * w_p) ** 2
+        if x.shape[-1] >= 9:
+            d = d + torch.cdist(xc[:, 3:9] * w_r, codes[:, 3:9] * w_r) ** 2
+        key = torch.round(torch.clamp(d, max=1e9) * 1e6).to(torch.int64) * len(table) + torch.arange(len(table))
+        order.append(torch.topk(key, count, dim=1, largest=False, sorted=True).indices)
+    return torch.cat(order)
+
+
+_CODES: dict = {}
+
+
+def _table_codes(arm: Kinematics, table: Tensor) -> Tensor:
+    """fk of the restart table, computed once per arm (keyed by the arm's description)."""
+    key = repr(arm)
+    if key not in _CODES:
+        _CODES[key] = arm.fk(table)
+    return _CODES[key]
+
+
 def _restarts(s: _Solver, out: dict, done: Tensor, pose_found: Tensor, seed: Tensor, x: Tensor, z: Tensor,
               count: int) -> None:
     """The restart route for the rows neither done nor with a pose solution (updates ``out``,
-    ``done`` and ``pose_found`` in place): :func:`pose_near` from every posture of the restart
-    table at once, the first in table order that reaches the pose taken (an order, not a
-    comparison of residuals: no last-bit tie can change the choice), then Newton on
-    F(q; seed) = (x, z) from it; where that does not converge the pose solution is the answer
-    (z_not_attained)."""
+    ``done`` and ``pose_found`` in place): the postures of the restart table whose poses lie
+    nearest the target first (:func:`_restart_order`), in blocks of 1, 2, 4 ... up to
+    :data:`RESTART_BLOCK` at a time: steps from each to the target with phi measured from it (a pose solution), the first
+    in that order that reaches the pose taken (an order, not a comparison of residuals), then
+    Newton on F(q; seed) = (x, z) from it; where that does not converge the pose solution is
+    the answer (z_not_attained)."""
     todo = torch.nonzero(~done & ~pose_found)[:, 0]
     if not len(todo):
         return
-    table = restart_postures(s.arm, count).to(seed)
-    for b in range(0, count, RESTART_BLOCK):  # a block of the table at a time, in table order
+    table = restart_postures(s.arm).to(seed)
+    count = min(count, len(table))
+    order = torch.full((len(x), count), -1, dtype=torch.int64, device=x.device)
+    order[todo] = _restart_order(s, x[todo], count).to(x.device)
+    b, size = 0, 1
+    while b < count:  # blocks of 1, 2, 4, ... RESTART_BLOCK starts: most rows need only the nearest
         todo = torch.nonzero(~done & ~pose_found)[:, 0]
         if not len(todo):
             break
-        block = table[b:b + RESTART_BLOCK]
-        R, C, n = len(todo), len(block), s.arm.n
-        starts = block[None].expand(R, C, n).reshape(R * C, n)
+        idx = order[todo, b:b + size]
+        b, size = b + size, min(2 * size, RESTART_BLOCK)
+        R, C, n = idx.shape[0], idx.shape[1], s.arm.n
+        starts = table[idx.reshape(-1)]
         xs = x[todo][:, None].expand(R, C, x.shape[-1]).reshape(R * C, -1)
-        # the pose, phi measured from the start: Newton's nearest pose solution to it
+        # the pose, phi measured from the start: Newton's pose solution nearest the start
         sol = s.newton(xs, starts, starts, torch.zeros(R * C, s.arm.r, dtype=x.dtype, device=x.device), damped=True)
         conv, its, qp = sol.converged.reshape(R, C), sol.iterations.reshape(R, C), sol.q.reshape(R, C, n)
         hit = conv.any(1)

@@ -426,5 +426,6 @@ def test_test_region_is_validated_and_inside_keeps_the_old_cache_key():
     # the config as it was before test_region, arm.masses and the URDF-arm keys existed
     old_arm = {k: full["arm"][k] for k in ("lengths", "weights")}
     old = {k: v for k, v in full["data"].items() if k not in ("test_region", "angle_step_deg")}
-    old["region"] = {k: v for k, v in old["region"].items() if k not in ("center", "half_size", "max_angle_deg")}
+    old["region"] = {k: v for k, v in old["region"].items()
+                     if k not in ("center", "half_size", "max_angle_deg", "reach_m", "reach_deg")}
     assert data_hash(inside) == content_hash({"v": FORMAT_VERSION, "arm": old_arm, "data": old})
