@@ -14,7 +14,7 @@ install: $(VENV)/.installed
 $(VENV)/.installed: pyproject.toml Makefile
 	test -x $(PY) || python3 -m venv $(VENV)
 	$(PIP) install -q $(TORCH_SPEC)
-	$(PIP) install -q -e '.[test,onnx,robots,sim,fast]'
+	$(PIP) install -q -e '.[test,onnx,robots,sim,fast,peers]'
 	touch $@
 
 test: install

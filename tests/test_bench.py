@@ -7,6 +7,7 @@ tiny sizes so it fits in CI.
 import json
 import math
 
+import numpy as np
 import pytest
 import torch
 from typer.testing import CliRunner
@@ -214,3 +215,240 @@ def test_bench_quick_spatial_section_reports_every_figure_finite(tmp_path, monke
     assert rep["spatial_compiled_vs_torch_hybrid_speedup"] == pytest.approx(ratio)
     ratio = rep["spatial_cold_solves_per_s"] / rep["spatial_torch_cold_solves_per_s"]
     assert rep["spatial_compiled_vs_torch_cold_speedup"] == pytest.approx(ratio)
+
+
+# ----------------------------------------------------------- whole workspace
+# The workspace section (bench_workspace) on the tiny seeded Panda network the quick run trains,
+# its figures re-derived from the returned answers with pinocchio's FK and limits (independent of
+# mnn_torch's kinematics and of every solver's own status).
+WS_JOINTS = [f"panda_joint{i}" for i in range(1, 8)]
+
+
+class _PinPanda:
+    """pinocchio's Panda: joint limits and the flange (panda_link8) pose in panda_link0's frame."""
+
+    def __init__(self):
+        import pinocchio as pin
+
+        from mnn_torch.kinematics.urdf import panda_urdf_path
+
+        self.pin = pin
+        self.model = pin.buildModelFromUrdf(str(panda_urdf_path()))
+        self.data = self.model.createData()
+        self.idx = [self.model.joints[self.model.getJointId(n)].idx_q for n in WS_JOINTS]
+        self.lo = np.array([self.model.lowerPositionLimit[i] for i in self.idx])
+        self.hi = np.array([self.model.upperPositionLimit[i] for i in self.idx])
+        self.tip, self.base = self.model.getFrameId("panda_link8"), self.model.getFrameId("panda_link0")
+
+    def pose(self, q):
+        qp = self.pin.neutral(self.model)
+        qp[self.idx] = q
+        self.pin.forwardKinematics(self.model, self.data, qp)
+        self.pin.updateFramePlacements(self.model, self.data)
+        rel = self.data.oMf[self.base].inverse() * self.data.oMf[self.tip]
+        return rel.translation.copy(), rel.rotation.copy()
+
+    def errors(self, q, x):
+        """(position m, rotation angle rad) of each row of q against the pose codes x; inf for a NaN row."""
+        pos, ang = np.full(len(q), np.inf), np.full(len(q), np.inf)
+        for i, (qi, xi) in enumerate(zip(q, x)):
+            if not np.isfinite(qi).all():
+                continue
+            p, R = self.pose(qi)
+            c0 = xi[3:6] / np.linalg.norm(xi[3:6])
+            c1 = xi[6:9] - c0 * (c0 @ xi[6:9])
+            c1 /= np.linalg.norm(c1)
+            Rt = np.stack([c0, c1, np.cross(c0, c1)], -1)
+            pos[i] = np.linalg.norm(p - xi[:3])
+            ang[i] = 2 * np.arcsin(min(1.0, np.linalg.norm(R - Rt) / (2 * math.sqrt(2))))  # accurate at small angles
+        return pos, ang
+
+    def solved(self, q, x, tol):
+        pos, ang = self.errors(q, x)
+        inside = np.all((q >= self.lo) & (q <= self.hi), -1)  # NaN rows are not inside
+        return (pos <= tol) & (ang <= tol) & inside
+
+
+@pytest.fixture(scope="module")
+def ws_quick():
+    """The tiny seeded network of the quick run and its workspace section at the quick sizes, with the answers."""
+    from mnn_torch.bench import WORKSPACE_SIZES, bench_workspace, train_workspace_network
+
+    ik, src = train_workspace_network()
+    s = WORKSPACE_SIZES["quick"]
+    arrays = {}
+    ws = bench_workspace(ik, s["targets"], s["loop"], s["peer"], arrays=arrays)
+    return ik, src, ws, arrays
+
+
+def _tracik_importable() -> bool:
+    try:
+        import pytracik  # noqa: F401
+        import trac_ik  # noqa: F401
+    except ImportError:
+        return False
+    return True
+
+
+def test_workspace_solved_checks_pose_orientation_and_limits():
+    from mnn_torch.bench import _workspace_config, workspace_solved
+    from mnn_torch.data.regions import uniform_postures
+    from mnn_torch.kinematics.arms import make_arm
+
+    arm = make_arm(_workspace_config().arm)
+    q = uniform_postures(arm, np.random.default_rng(3), 6)
+    x = arm.fk(torch.as_tensor(q)).numpy()
+    assert workspace_solved(arm, q, x).all()
+    bad = q.copy()
+    bad[0, 0] += 1e-6  # moves the pose by more than 1e-10
+    bad[1] = np.nan  # no answer
+    lo, hi = (t.numpy() for t in arm.joint_limits())
+    x_out = x.copy()
+    bad[2, 3] = hi[3] + 1e-3  # outside the limits, its own pose the target: still not solved
+    x_out[2] = arm.fk(torch.as_tensor(bad[2])).numpy()
+    got = workspace_solved(arm, bad, x_out)
+    assert got.tolist() == [False, False, False, True, True, True]
+    assert workspace_solved(arm, bad[:1], x[:1], tol=1e-3).all()  # within a looser tolerance
+
+
+def test_workspace_tracik_part_says_skipped_without_pytracik(monkeypatch):
+    import sys
+
+    from mnn_torch.bench import TRACIK_SKIPPED, _workspace_tracik
+
+    monkeypatch.setitem(sys.modules, "pytracik", None)  # import pytracik -> ImportError
+    res = _workspace_tracik(None, {}, {}, {}, 10, lambda name: None)
+    assert res == {"skipped": "pytracik is not installed (pip install 'mnn-torch[peers]')"} == {"skipped": TRACIK_SKIPPED}
+    # figures leave TRAC-IK out rather than fail
+    from mnn_torch.bench import workspace_figures
+
+    ws = {"targets": 1, "seed_sets": {}, "trac_ik": res,
+          "seeded_steps": {"network_position_error_mm_median": 1.0, "network_orientation_error_deg_median": 1.0,
+                           "ours": {"solved": 1.0, "iterations_median": 2.0, "displacement_median": 0.1},
+                           "newton": {"iterations_median": 3.0}}}
+    figs = workspace_figures(ws)
+    assert not [k for k in figs if k.startswith("tracik")]
+
+
+@pytest.mark.slow
+def test_workspace_section_quick_figures_match_an_independent_fk_check(ws_quick):
+    from mnn_torch.bench import WORKSPACE_SIZES, WORKSPACE_TOLS, figures
+
+    ik, src, ws, arrays = ws_quick
+    json.dumps(ws)  # JSON-ready
+    pp = _PinPanda()
+    s = WORKSPACE_SIZES["quick"]
+    N = ws["targets"]
+    assert N == s["targets"] and ws["loop_targets"] == s["loop"] and ws["seeded"] is True
+    assert src["sse"] is not None and math.isfinite(src["sse"])
+    # the targets: poses (pinocchio's FK) of postures inside the limits; the seeds inside the limits
+    x = arrays["x"]
+    pos, ang = pp.errors(arrays["q_target"], x)
+    assert pos.max() <= 1e-12 and ang.max() <= 1e-12
+    for name in ("q_target", "random", "step_seed"):
+        assert np.all((arrays[name] >= pp.lo) & (arrays[name] <= pp.hi))
+    np.testing.assert_array_equal(arrays["home"], ik.home.numpy())
+    # the seeded-steps targets lie within 5 cm and 10 degrees of their seed's pose
+    seed_x = np.stack([np.concatenate([p, R[:, 0], R[:, 1]]) for p, R in (pp.pose(q) for q in arrays["step_seed"])])
+    dp, da = pp.errors(arrays["step_seed"], arrays["step_x"])
+    assert dp.max() <= 0.05 + 1e-12 and da.max() <= math.radians(10) + 1e-9
+    assert len(seed_x) == N
+
+    def fractions(q, xs):
+        return {f"{t:.0e}": float(pp.solved(q, xs, t).mean()) for t in WORKSPACE_TOLS}
+
+    for name in ("home", "random"):
+        seeds = np.broadcast_to(arrays[name], (N, 7))
+        for solver in ("ours", "newton"):
+            rep, q = ws["seed_sets"][name][solver], arrays[f"{name}/{solver}"]
+            assert rep["solved_at"] == fractions(q, x), (name, solver)
+            assert rep["solved"] == rep["solved_at"]["1e-10"]
+            assert rep["solves_per_s"] == pytest.approx(N / rep["batch_s"])
+            ok = pp.solved(q, x, 1e-10)
+            d = np.linalg.norm(q - seeds, axis=-1)[ok]
+            assert rep["displacement_median"] == (pytest.approx(float(np.median(d)), rel=1e-12) if ok.any() else None)
+            assert rep["iterations_median"] <= rep["iterations_p95"]
+        ours = ws["seed_sets"][name]["ours"]
+        assert sum(ours["routes"].values()) == N and set(ours["routes"]) == {"direct", "steps", "restart", "none"}
+        assert ours["solves_per_s_one_at_a_time"] == pytest.approx(s["loop"] / ours["loop_s"])
+        q = arrays[f"{name}/ours"]
+        ok = pp.solved(q, x, 1e-10)
+        if ok.any():
+            assert ours["max_joint_move_median"] == pytest.approx(float(np.median(np.abs(q - seeds).max(-1)[ok])), rel=1e-12)
+        assert 0.0 <= ours["reachable"] <= 1.0
+
+    # seeded steps: the network's median errors, and the refined answers, by pinocchio
+    st = ws["seeded_steps"]
+    sx, ss = arrays["step_x"], arrays["step_seed"]
+    pos, ang = pp.errors(arrays["steps/network"], sx)
+    lower_median = lambda v: float(np.sort(v)[(len(v) - 1) // 2])  # noqa: E731  (torch's median)
+    assert st["network_position_error_mm_median"] == pytest.approx(1e3 * lower_median(pos), rel=1e-9)
+    assert st["network_orientation_error_deg_median"] == pytest.approx(math.degrees(lower_median(ang)), rel=1e-6, abs=1e-9)
+    assert st["ours"]["solved_at"] == fractions(arrays["steps/ours"], sx)
+    assert st["newton"]["solved_at"] == fractions(arrays["steps/newton"], sx)
+    ok = pp.solved(arrays["steps/ours"], sx, 1e-10)
+    if ok.any():
+        d = np.linalg.norm(arrays["steps/ours"] - ss, axis=-1)[ok]
+        assert st["ours"]["displacement_median"] == pytest.approx(float(np.median(d)), rel=1e-12)
+
+    # the headline figures of the table
+    figs = figures({"workspace": ws})
+    for key in ("workspace_home_solved", "workspace_random_solved", "workspace_random_solves_per_s",
+                "workspace_random_newton_solved", "workspace_steps_network_position_error_mm_median", "workspace_steps_solved"):
+        assert key in figs and math.isfinite(figs[key]), key
+    assert figs["workspace_random_solved"] == ws["seed_sets"]["random"]["ours"]["solved"]
+
+    tk = ws["trac_ik"]
+    if not _tracik_importable():
+        assert tk == {"skipped": "pytracik is not installed (pip install 'mnn-torch[peers]')"}
+        return
+    # TRAC-IK's chain is ours (pinocchio agrees with both), and its answers re-checked with pinocchio
+    assert tk["chain"]["same_joints"] and tk["chain"]["same_limits"] and tk["chain"]["fk_agrees"], tk["chain"]
+    M = tk["subset"]
+    assert M == min(N, s["peer"])
+    for name, xs, seeds in (("home", x[:M], np.broadcast_to(arrays["home"], (M, 7))), ("random", x[:M], arrays["random"][:M]),
+                            ("seeded_steps", sx[:M], ss[:M])):
+        key = "steps" if name == "seeded_steps" else name
+        for mode in ("speed", "distance"):
+            rep, q = tk[name][mode], arrays[f"{key}/trac_ik_{mode}"]
+            assert q.shape == (M, 7) and rep["targets"] == M
+            assert rep["solved_at"] == fractions(q, xs), (name, mode)
+            assert rep["found"] == float(np.isfinite(q).all(-1).mean())
+            assert rep["solved_at"]["1e-05"] <= rep["found"]
+            assert rep["solves_per_s"] == pytest.approx(M / rep["loop_s"])
+            ok5 = pp.solved(q, xs, 1e-5)
+            if ok5.any():
+                assert rep["displacement_median"] == pytest.approx(float(np.median(np.linalg.norm(q - seeds, axis=-1)[ok5])), rel=1e-12)
+        assert tk[name]["ours_solved_on_subset"] == fractions(arrays[f"{key}/ours"][:M], xs)
+    for name in ("home", "random"):
+        ours = ws["seed_sets"][name]["ours"]
+        assert tk[name]["ours_batched_vs_speed_solves_per_s"] == pytest.approx(ours["solves_per_s"] / tk[name]["speed"]["solves_per_s"])
+    r = tk["seeded_steps"]
+    both = pp.solved(arrays["steps/ours"][:M], sx[:M], 1e-10) & pp.solved(arrays["steps/trac_ik_distance"], sx[:M], 1e-5)
+    assert r["both_solved"] == int(both.sum())
+    if both.any():
+        d_ours = np.median(np.linalg.norm(arrays["steps/ours"][:M] - ss[:M], axis=-1)[both])
+        d_tk = np.median(np.linalg.norm(arrays["steps/trac_ik_distance"] - ss[:M], axis=-1)[both])
+        assert r["ours_vs_distance_displacement"] == pytest.approx(d_ours / d_tk, rel=1e-9)
+    assert figs["workspace_random_vs_tracik_speed_solves_per_s"] == tk["random"]["ours_batched_vs_speed_solves_per_s"]
+
+
+@pytest.mark.slow
+def test_bench_workspace_option_adds_the_section_to_json_and_table(ws_quick, monkeypatch):
+    ik, src, _, _ = ws_quick
+    monkeypatch.setattr(bench_mod, "train_workspace_network", lambda: (ik, src))
+    monkeypatch.setitem(bench_mod.WORKSPACE_SIZES, "quick", {"targets": 3, "loop": 1, "peer": 3})
+    res = CliRunner().invoke(app, ["bench", "--quick", "--workspace", "--no-planar", "--json"])
+    assert res.exit_code == 0, res.output
+    rep = json.loads(res.stdout)
+    ws = rep["workspace"]
+    assert ws["targets"] == 3 and ws["model"] == src and "recurrence_speedup" not in rep
+    assert set(ws["seed_sets"]) == {"home", "random"}
+    assert ("skipped" in ws["trac_ik"]) != _tracik_importable()
+    # the printed table's rows carry the headline figures of the section
+    from mnn_cli.tools import _bench_rows
+
+    rows = dict(_bench_rows(rep))
+    assert rows["workspace_random_solved"] == ws["seed_sets"]["random"]["ours"]["solved"]
+    assert rows["workspace_steps_network_position_error_mm_median"] == ws["seeded_steps"]["network_position_error_mm_median"]
+    assert ("tracik_speed_random_solves_per_s" in rows) == _tracik_importable()
