@@ -108,7 +108,7 @@ from .solve.newton import solve_extended
 
 __all__ = ["SIZES", "WORKSPACE_SIZES", "WORKSPACE_TOLS", "bench_animate", "bench_batch_ik", "bench_ddp", "bench_latency",
            "bench_recurrence", "bench_spatial", "bench_workspace", "figures", "machine_info", "paper_config", "run_bench",
-           "train_workspace_network", "workspace_figures", "workspace_solved", "workspace_targets"]
+           "train_workspace_network", "workspace_figures", "workspace_solved", "workspace_table", "workspace_targets"]
 
 #: Problem sizes of a full run and of ``quick``.
 SIZES = {
@@ -836,7 +836,7 @@ def bench_chain(batch: int = 100_000, repeats: int = 3, urdf: Optional[str | Pat
 WORKSPACE_TOLS = (1e-10, 1e-6, 1e-5)
 #: The workspace section's sizes: targets, of which the first ``loop`` are solved one call at a
 #: time and the first ``peer`` go to TRAC-IK (one call each, it has no batch).
-WORKSPACE_SIZES = {"full": {"targets": 2000, "loop": 200, "peer": 1000},
+WORKSPACE_SIZES = {"full": {"targets": 10000, "loop": 200, "peer": 1000},
                    "quick": {"targets": 24, "loop": 4, "peer": 24}}
 #: The seeded-steps targets: within 5 cm and 10 degrees of the seed's own pose.
 WORKSPACE_STEP = (0.05, 10.0)
@@ -1211,3 +1211,63 @@ def _workspace_section(quick: bool, workspace_ckpt, say) -> dict:
     out = bench_workspace(ik, sizes["targets"], sizes["loop"], sizes["peer"], say=say)
     out["model"] = src
     return {"workspace": out}
+
+
+def _cell(v, fmt: str = "{:.4g}") -> str:
+    return "-" if v is None else fmt.format(v)
+
+
+def workspace_table(ws: dict) -> str:
+    """The workspace section of a bench result (``result["workspace"]``) as markdown tables:
+    the whole workspace from both seed sets, ours beside Newton from the seed and TRAC-IK, then
+    the seeded steps. Every figure is the run's."""
+    tk = ws.get("trac_ik", {})
+    have_tk = "home" in tk
+    at = lambda d, tol: (d.get("solved_at") or {}).get(tol)  # noqa: E731
+    pct = lambda v: _cell(None if v is None else 100 * v, "{:.2f}%")  # noqa: E731
+    L = [f"{ws['targets']} pose targets (joint angles uniform inside the limits, then FK); TRAC-IK on the first "
+         f"{tk.get('subset', 0) if have_tk else 0} (Speed and Distance, 5 ms, epsilon 1e-5, one call each). "
+         "Solved: the pose to the tolerance inside the limits, checked with the arm's FK.", "",
+         "| seeds | solver | solved at 1e-10 | at 1e-5 | solves/s | iterations (median) | median abs(q - seed) (rad) |",
+         "|---|---|---|---|---|---|---|"]
+    for name in ("home", "random"):
+        s = ws["seed_sets"][name]
+        o, n = s["ours"], s["newton"]
+        L.append(f"| {name} | network + Newton (batched) | {pct(o['solved'])} | {pct(at(o, '1e-05'))} | "
+                 f"{_cell(o['solves_per_s'], '{:.0f}')} | {_cell(o['iterations_median'])} | {_cell(o['displacement_median'], '{:.3g}')} |")
+        L.append(f"| {name} | network + Newton (one call per target) | | | {_cell(o['solves_per_s_one_at_a_time'], '{:.0f}')} | | |")
+        L.append(f"| {name} | Newton from the seed alone | {pct(n['solved'])} | {pct(at(n, '1e-05'))} | "
+                 f"{_cell(n['solves_per_s'], '{:.0f}')} | {_cell(n['iterations_median'])} | {_cell(n.get('displacement_median'), '{:.3g}')} |")
+        if have_tk:
+            for mode in ("speed", "distance"):
+                r = tk[name][mode]
+                L.append(f"| {name} | TRAC-IK {mode.capitalize()} | {pct(r['solved'])} | {pct(at(r, '1e-05'))} | "
+                         f"{_cell(r['solves_per_s'], '{:.0f}')} | | {_cell(r.get('displacement_median'), '{:.3g}')} |")
+    st = ws["seeded_steps"]
+    o, n = st["ours"], st["newton"]
+    L += ["", f"Seeded steps: {st['targets']} targets within {st['reach_m']} m and {st['reach_deg']} degrees of a seed "
+          "uniform inside the limits.", "",
+          "| solver | solved at 1e-10 | at 1e-5 | iterations (median) | median abs(q - seed) (rad) |", "|---|---|---|---|---|",
+          f"| network alone: median error {st['network_position_error_mm_median']:.3g} mm, "
+          f"{st['network_orientation_error_deg_median']:.3g} degrees | | | | |",
+          f"| network + Newton | {pct(o['solved'])} | {pct(at(o, '1e-05'))} | {_cell(o['iterations_median'])} | "
+          f"{_cell(o['displacement_median'], '{:.3g}')} |",
+          f"| Newton from the seed alone | {pct(n['solved'])} | {pct(at(n, '1e-05'))} | {_cell(n['iterations_median'])} | "
+          f"{_cell(n.get('displacement_median'), '{:.3g}')} |"]
+    if have_tk:
+        for mode in ("speed", "distance"):
+            r = tk["seeded_steps"][mode]
+            L.append(f"| TRAC-IK {mode.capitalize()} | {pct(r['solved'])} | {pct(at(r, '1e-05'))} | | "
+                     f"{_cell(r.get('displacement_median'), '{:.3g}')} |")
+        s = tk["seeded_steps"]
+        L += ["", f"On the {s['both_solved']} seeded-step targets both solved, our median abs(q - seed) is "
+              f"{_cell(s['ours_vs_distance_displacement'], '{:.3f}')}x TRAC-IK Distance's; batched, ours runs at "
+              f"{_cell(tk['home']['ours_batched_vs_speed_solves_per_s'], '{:.2f}')}x TRAC-IK Speed's solves/s (seed home) and "
+              f"{_cell(tk['random']['ours_batched_vs_speed_solves_per_s'], '{:.2f}')}x (random seeds)."]
+    else:
+        L += ["", f"TRAC-IK: {tk.get('skipped', 'not run')}"]
+    c = ws.get("conditions", {})
+    L += ["", f"Machine: {c.get('cores_usable')} cores, {c.get('torch_threads')} torch threads, load average "
+          f"{c.get('load_average_1m_start')} at the start and {c.get('load_average_1m_end')} at the end; "
+          f"model: {ws.get('model', {}).get('source', '-')}."]
+    return "\n".join(L)

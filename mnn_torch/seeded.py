@@ -66,7 +66,7 @@ MAX_JUMP = 0.75
 #: Restart postures tried per target, in order, after the steps failed.
 RESTARTS = 256
 #: Postures in the restart table (their poses are computed once per arm).
-TABLE_SIZE = 4096
+TABLE_SIZE = 1024
 #: Restart postures tried at once (the rows a block solves do not try the next block).
 RESTART_BLOCK = 8
 #: The generator seed of the restart table (numpy's PCG64: the same draws on every machine).

@@ -216,7 +216,7 @@ def test_a_seed_outside_the_limits_or_not_finite_is_refused_naming_its_row(arm, 
 
 def test_the_restart_table_is_inside_the_limits_and_the_same_on_every_call(arm):
     a, b = restart_postures(arm), restart_postures(arm)
-    assert torch.equal(a, b) and a.shape == (4096, arm.n)
+    assert torch.equal(a, b) and a.shape == (1024, arm.n)
     lo, hi = arm.joint_limits()
     assert bool(((a >= lo) & (a <= hi)).all())
 
