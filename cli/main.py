@@ -283,6 +283,12 @@ def _eval_rows(rep: dict) -> list:
         rows.append(("orientation error test median / p95 / max (deg)", f"{oe['median']:.3g} / {oe['p95']:.3g} / {oe['max']:.3g}"))
     if "joint_limit_violations" in rep:
         rows.append(("points outside the joint limits (test)", rep["joint_limit_violations"]))
+    if "limit_margin_rad" in rep:
+        m = rep["limit_margin_rad"]
+        rows.append(("smallest joint-limit margin median / p5 / min (rad)", f"{m['median']:.3g} / {m['p5']:.3g} / {m['min']:.3g}"))
+    if "criterion" in rep:
+        c = rep["criterion"]
+        rows.append((f"criterion {' + '.join(c['names'])} median / max", f"{c['median']:.4g} / {c['max']:.4g}"))
     if rep.get("skipped"):
         rows.append(("skipped (planar-only experiments)", ", ".join(rep["skipped"])))
     line = rep["tracking"].get("line")

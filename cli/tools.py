@@ -442,6 +442,8 @@ def bench_cmd(
                                    "Newton alone and TRAC-IK when pytracik is installed)."),
     workspace_ckpt: Optional[Path] = typer.Option(None, "--workspace-ckpt", help="Seeded Panda checkpoint for the workspace "
                                                   "section (configs/panda-workspace.yaml; implies --workspace)."),
+    criteria: bool = typer.Option(False, "--criteria", help="Add the joint-limit criterion section (Newton with "
+                                  "arm.criterion joint_limits beside TRAC-IK Distance when pytracik is installed)."),
     as_json: bool = typer.Option(False, "--json", help="Print one JSON object."),
 ):
     """Recurrence, batched IK, hybrid Newton, streaming latency and dataset build timings."""
@@ -450,11 +452,12 @@ def bench_cmd(
     for path in (ckpt, spatial_ckpt, workspace_ckpt):
         if path is not None:
             check_checkpoint_path(path)
-    if not planar and not (spatial or spatial_ckpt or workspace or workspace_ckpt):
-        raise UsageFailure("--no-planar leaves nothing to run: add --spatial or --workspace")
+    if not planar and not (spatial or spatial_ckpt or workspace or workspace_ckpt or criteria):
+        raise UsageFailure("--no-planar leaves nothing to run: add --spatial, --workspace or --criteria")
     say = (lambda name: typer.echo(f"bench: {name} ...", err=True)) if not as_json else None
     rep = run_bench(quick=quick, ckpt=ckpt, progress=say, threads=threads, spatial=spatial,
-                    spatial_ckpt=spatial_ckpt, planar=planar, workspace=workspace, workspace_ckpt=workspace_ckpt)
+                    spatial_ckpt=spatial_ckpt, planar=planar, workspace=workspace, workspace_ckpt=workspace_ckpt,
+                    criteria=criteria)
     if as_json:
         print_json(rep)
         return

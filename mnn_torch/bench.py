@@ -100,6 +100,7 @@ from .config import Config, config_from_dict, load_config
 from .data.regions import Sector, default_home
 from .data.build import build_datasets
 from .kinematics.planar import PlanarArm
+from .kinematics.arms import make_arm
 from .kinematics.chain import SerialChain
 from .kinematics.urdf import panda_urdf_path
 from .nn.memory import memory_loop, memory_scan
@@ -108,7 +109,7 @@ from .solve.newton import solve_extended
 
 __all__ = ["SIZES", "WORKSPACE_SIZES", "WORKSPACE_TOLS", "bench_animate", "bench_batch_ik", "bench_ddp", "bench_latency",
            "bench_recurrence", "bench_spatial", "bench_workspace", "figures", "machine_info", "paper_config", "run_bench",
-           "train_workspace_network", "workspace_figures", "workspace_solved", "workspace_table", "workspace_targets"]
+           "train_workspace_network", "bench_criteria", "workspace_figures", "workspace_solved", "workspace_table", "workspace_targets"]
 
 #: Problem sizes of a full run and of ``quick``.
 SIZES = {
@@ -455,7 +456,7 @@ def _spatial_section(quick: bool, spatial_ckpt, say) -> dict:
 def run_bench(quick: bool = False, ckpt: Optional[str | Path] = None,
               progress: Optional[Callable[[str], None]] = None, threads: Optional[int] = None,
               spatial: bool = False, spatial_ckpt: Optional[str | Path] = None, planar: bool = True,
-              workspace: bool = False, workspace_ckpt: Optional[str | Path] = None) -> dict:
+              workspace: bool = False, workspace_ckpt: Optional[str | Path] = None, criteria: bool = False) -> dict:
     """All figures of the module docstring in one run. Returns one flat-ish dict.
 
     ``threads`` sets torch's intra-op thread count for the run (restored
@@ -465,7 +466,8 @@ def run_bench(quick: bool = False, ckpt: Optional[str | Path] = None,
     parallel region waits for its slowest, descheduled thread; ``busy`` flags it.
 
     ``workspace`` (or a ``workspace_ckpt``, a seeded Panda checkpoint such as
-    configs/panda-workspace.yaml's) adds the ``workspace`` section (:func:`bench_workspace`).
+    configs/panda-workspace.yaml's) adds the ``workspace`` section (:func:`bench_workspace`);
+    ``criteria`` the ``criteria`` section (:func:`bench_criteria`).
     """
     if threads is not None and (isinstance(threads, bool) or not isinstance(threads, int) or threads < 1):
         raise ValueError(f"threads must be a positive int, got {threads!r}")
@@ -484,6 +486,9 @@ def run_bench(quick: bool = False, ckpt: Optional[str | Path] = None,
             result.update(_spatial_section(quick, spatial_ckpt, progress or (lambda name: None)))
         if workspace or workspace_ckpt is not None:
             result.update(_workspace_section(quick, workspace_ckpt, progress or (lambda name: None)))
+        if criteria:
+            (progress or (lambda name: None))("criteria")
+            result["criteria"] = bench_criteria(24 if quick else 1000)
         return result
     finally:
         torch.set_num_threads(before)
@@ -1271,3 +1276,55 @@ def workspace_table(ws: dict) -> str:
           f"{c.get('load_average_1m_start')} at the start and {c.get('load_average_1m_end')} at the end; "
           f"model: {ws.get('model', {}).get('source', '-')}."]
     return "\n".join(L)
+
+
+def bench_criteria(n_targets: int = 1000, seed: int = 0, arrays: Optional[dict] = None) -> dict:
+    """The joint-limit criterion beside TRAC-IK Distance, on ``n_targets`` pose targets of the Panda
+    box preset's region (configs/panda-pose.yaml): ours = Newton from home on F with
+    ``arm.criterion: joint_limits`` and z = 0 (what the refinement of a network trained with it
+    converges to), TRAC-IK Distance from the mid-range seed (5 ms, epsilon 1e-5, when pytracik
+    imports). Per solver: solved (the pose inside the limits, ours to 1e-10, TRAC-IK to 1e-5),
+    solves/s, the smallest joint-limit margin (rad); on the targets both solved, the fraction
+    where ours is at least TRAC-IK's. ``arrays`` gets the targets and the answers."""
+    from .data.regions import Box
+    from .kinematics.rotations import pose_code
+
+    cfg = load_config(_REPO_PANDA_POSE, ["arm.criterion=joint_limits"])
+    arm = make_arm(cfg.arm)
+    home = torch.as_tensor(cfg.data.home, dtype=torch.float64)
+    box = Box.from_config(cfg, arm, cfg.data.home)
+    rng = np.random.default_rng(seed)
+    P, R = box.sample(rng, n_targets), box.sample_rotation(rng, n_targets)
+    x = pose_code(torch.as_tensor(P), torch.as_tensor(R))
+    lo, hi = arm.joint_limits()
+    t0 = time.perf_counter()
+    sol = solve_extended(arm, x, home.expand(n_targets, arm.n), q0=home.expand(n_targets, arm.n), tol=1e-10)
+    dt = time.perf_counter() - t0
+    q = sol.q.numpy()
+    margin = lambda qq: np.minimum(qq - lo.numpy(), hi.numpy() - qq).min(1)  # noqa: E731
+    ok = workspace_solved(arm, q, x.numpy())
+    out = {"targets": n_targets, "criterion": "joint_limits", "region": "configs/panda-pose.yaml box",
+           "ours": {"solver": "Newton from home (torch loop)", "solved": float(ok.mean()), "solves_per_s": n_targets / dt,
+                    "margin_median": _median(margin(q)[ok]), "criterion_median": _median(arm.criterion(sol.q, sol.q).numpy()[ok])}}
+    if arrays is not None:
+        arrays.update(x=x.numpy(), ours=q)
+    try:
+        import pytracik  # noqa: F401
+        import trac_ik  # noqa: F401
+    except ImportError:
+        out["trac_ik"] = {"skipped": TRACIK_SKIPPED}
+        return out
+    tk = _tracik_solver("Distance", panda_urdf_path(), "panda_link0", "panda_link8")
+    mid = (0.5 * (lo + hi)).numpy()
+    r, qt = _tracik_run(tk, arm, x.numpy(), mid)
+    tk_ok = workspace_solved(arm, qt, x.numpy(), TRACIK_EPSILON)
+    both = ok & tk_ok
+    mo, mt = margin(q), margin(np.nan_to_num(qt))
+    out["trac_ik"] = {"mode": "Distance", "seed": "mid-range", "solved_at_1e-5": float(tk_ok.mean()),
+                      "solves_per_s": r["solves_per_s"], "margin_median": _median(mt[tk_ok]),
+                      "both_solved": int(both.sum()),
+                      "ours_margin_at_least_theirs": float(np.mean(mo[both] >= mt[both])) if both.any() else None,
+                      "ours_vs_trac_ik_solves_per_s": _ratio(out["ours"]["solves_per_s"], r["solves_per_s"])}
+    if arrays is not None:
+        arrays["trac_ik"] = qt
+    return out

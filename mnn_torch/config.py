@@ -83,14 +83,38 @@ class ArmConfig:
     # m joint indices (0-based) of the Baillieul basis N = [-J_a^-1 J_b; I]
     # when n - m > 1; null = the chain's documented default.
     primary_joints: Optional[list[int]] = None
+    # The redundancy criterion phi (URDF arms): "displacement" (null, the
+    # default: 1/2 sum a_i (q_i - q0_i)^2, eq. 5), "joint_limits" (a barrier
+    # that is 1 with every joint mid-range and grows without bound towards
+    # either limit), or a list of them summed with `criterion_weights`
+    # (null: ones). g = N^T grad phi for any of them (paper.md section 2).
+    criterion: Optional[Union[str, list[str]]] = None
+    criterion_weights: Optional[list[float]] = None
 
+
+    def _check_criterion(self) -> None:
+        from .kinematics.chain import CRITERIA  # the criteria the chain implements
+
+        if self.criterion is None:
+            need(self.criterion_weights is None, "arm.criterion_weights", "goes with arm.criterion")
+            return
+        names = [self.criterion] if isinstance(self.criterion, str) else list(self.criterion)
+        need(len(names) > 0, "arm.criterion", "needs at least one criterion")
+        for i, c in enumerate(names):
+            need(c in CRITERIA, "arm.criterion", f"must be one of {', '.join(CRITERIA)} (or a list of them), got {c!r}")
+        need(len(set(names)) == len(names), "arm.criterion", f"lists a criterion twice: {names}")
+        if self.criterion_weights is not None:
+            need(len(self.criterion_weights) == len(names), "arm.criterion_weights",
+                 f"needs one weight per criterion ({len(names)}), got {len(self.criterion_weights)}")
+            for i, v in enumerate(self.criterion_weights):
+                need(v > 0 and math.isfinite(v), f"arm.criterion_weights[{i}]", f"must be positive, got {v}")
 
     def check(self) -> int:
         """arm.*: a planar arm's links or a URDF arm's keys (the chain is built
         once); the weights. Returns the joint count n."""
         if self.urdf is None:
             need(self.lengths is not None, "arm.lengths", "a value is required (got null): give arm.lengths (planar) or arm.urdf (spatial)")
-            for key in ("tip_link", "base_link", "task", "primary_joints"):
+            for key in ("tip_link", "base_link", "task", "primary_joints", "criterion", "criterion_weights"):
                 need(getattr(self, key) is None, f"arm.{key}", "is for URDF arms (arm.urdf); a planar arm has only lengths and weights")
             need(len(self.lengths) >= 3, "arm.lengths", f"a redundant planar arm needs at least 3 links, got {len(self.lengths)}")
             for i, v in enumerate(self.lengths):
@@ -102,6 +126,7 @@ class ArmConfig:
                     need(v > 0, f"arm.masses[{i}]", f"must be positive (kg), got {v}")
         else:
             need(self.masses is None, "arm.masses", "is for planar arms; a URDF arm's masses come from its <inertial> elements")
+            self._check_criterion()
             n = _check_urdf_arm(self)
         if self.weights is not None:
             what = "link" if self.urdf is None else "movable joint"
@@ -463,6 +488,8 @@ def _unwrap_optional(tp):
     origin = typing.get_origin(tp)
     if origin is Union or (hasattr(types, "UnionType") and origin is getattr(types, "UnionType")):
         args = [a for a in typing.get_args(tp) if a is not type(None)]
+        if len(args) > 1:  # e.g. Optional[Union[str, list[str]]]: the union of the rest
+            return Union[tuple(args)], type(None) in typing.get_args(tp)
         return args[0], True
     return tp, False
 
@@ -530,6 +557,13 @@ def _value(tp, value: Any, key: str):
         if optional:
             return None
         raise ConfigError(f"{key}: a value is required (got null)")
+    if typing.get_origin(tp) is Union:  # the first member the value converts to
+        for member in typing.get_args(tp):
+            try:
+                return _value(member, value, key)
+            except ConfigError:
+                pass
+        raise ConfigError(f"{key}: expected a name or a list of names, got {value!r}")
     if dataclasses.is_dataclass(tp):
         return build_section(tp, value, key)
     if tp is dict:  # a section kept as given (Config.eval)
@@ -688,14 +722,14 @@ def _check_urdf_arm(a: ArmConfig) -> int:
     from .kinematics.arms import make_arm
 
     # weights and primary_joints are checked on their own keys: build the bare chain first.
-    bare = dataclasses.replace(a, weights=None, primary_joints=None)
+    bare = dataclasses.replace(a, weights=None, primary_joints=None, criterion=None, criterion_weights=None)
     try:
         arm = make_arm(bare)
     except (ValueError, OSError, KeyError) as e:
         raise ConfigError(f"arm.urdf: {first_line(e)}") from None
     if a.primary_joints is not None:
         try:
-            make_arm(dataclasses.replace(a, weights=None))
+            make_arm(dataclasses.replace(a, weights=None, criterion=None, criterion_weights=None))
         except ValueError as e:
             raise ConfigError(f"arm.primary_joints: {first_line(e)}") from None
     return arm.n
@@ -704,7 +738,8 @@ def _check_urdf_arm(a: ArmConfig) -> int:
 def _urdf_limits(cfg: Config) -> tuple[list, list]:
     from .kinematics.arms import make_arm
 
-    lo, hi = make_arm(dataclasses.replace(cfg.arm, weights=None, primary_joints=None)).joint_limits()
+    lo, hi = make_arm(dataclasses.replace(cfg.arm, weights=None, primary_joints=None, criterion=None,
+                                          criterion_weights=None)).joint_limits()
     return lo.tolist(), hi.tolist()
 
 

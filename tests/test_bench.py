@@ -452,3 +452,35 @@ def test_bench_workspace_option_adds_the_section_to_json_and_table(ws_quick, mon
     assert rows["workspace_random_solved"] == ws["seed_sets"]["random"]["ours"]["solved"]
     assert rows["workspace_steps_network_position_error_mm_median"] == ws["seeded_steps"]["network_position_error_mm_median"]
     assert ("tracik_speed_random_solves_per_s" in rows) == _tracik_importable()
+
+
+def test_criteria_section_figures_match_pinocchio_and_the_barrier():
+    """The joint-limit criterion section at quick size: solved fractions and margins re-derived with
+    pinocchio's FK and limits; ours satisfies g = 0 of the barrier (the criterion's optimum)."""
+    pytest.importorskip("pinocchio")
+    from mnn_torch.bench import bench_criteria
+    from mnn_torch.config import load_config
+    from mnn_torch.kinematics.arms import make_arm
+
+    arrays = {}
+    out = bench_criteria(24, arrays=arrays)
+    pin = _PinPanda()
+    x, q = arrays["x"], arrays["ours"]
+    ok = pin.solved(q, x, 1e-10)
+    assert out["ours"]["solved"] == pytest.approx(ok.mean())
+    margin = np.minimum(q - pin.lo, pin.hi - q).min(1)
+    assert out["ours"]["margin_median"] == pytest.approx(float(np.median(margin[ok])))
+    arm = make_arm(load_config("configs/panda-pose.yaml", ["arm.criterion=joint_limits"]).arm)
+    qt = torch.as_tensor(q[ok])
+    assert float(arm.constraint(qt, qt).abs().max()) < 1e-9
+    if _tracik_importable():
+        tk = arrays["trac_ik"]
+        tk_ok = pin.solved(tk, x, 1e-5)
+        assert out["trac_ik"]["solved_at_1e-5"] == pytest.approx(tk_ok.mean())
+        both = ok & tk_ok
+        mt = np.minimum(tk - pin.lo, pin.hi - tk).min(1)
+        assert out["trac_ik"]["both_solved"] == int(both.sum())
+        if both.any():
+            assert out["trac_ik"]["ours_margin_at_least_theirs"] == pytest.approx(float(np.mean(margin[both] >= mt[both])))
+    else:
+        assert "skipped" in out["trac_ik"]

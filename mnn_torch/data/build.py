@@ -293,7 +293,7 @@ def _build_seeded(cfg: Config, split: str, progress, arm: Kinematics, comm=None)
 
 # Keys a planar config leaves null: left out of the cache key when null, so
 # planar keys (and caches) stay what they were before URDF arms existed.
-_SPATIAL_KEYS = {"arm": ("urdf", "tip_link", "base_link", "task", "primary_joints"),
+_SPATIAL_KEYS = {"arm": ("urdf", "tip_link", "base_link", "task", "primary_joints", "criterion", "criterion_weights"),
                  "region": ("center", "half_size", "max_angle_deg", "reach_m", "reach_deg"), "data": ("angle_step_deg",)}
 
 

@@ -29,7 +29,11 @@ def make_arm(arm_cfg) -> Kinematics:
     digest = hashlib.sha256(path.read_bytes()).hexdigest()
     weights = None if arm_cfg.weights is None else tuple(arm_cfg.weights)
     primary = None if arm_cfg.primary_joints is None else tuple(arm_cfg.primary_joints)
-    key = (str(path), digest, arm_cfg.tip_link, arm_cfg.base_link, arm_cfg.task or "position", weights, primary)
+    crit = getattr(arm_cfg, "criterion", None)
+    crit = None if crit is None else ((crit,) if isinstance(crit, str) else tuple(crit))
+    cw = getattr(arm_cfg, "criterion_weights", None)
+    cw = None if cw is None else tuple(cw)
+    key = (str(path), digest, arm_cfg.tip_link, arm_cfg.base_link, arm_cfg.task or "position", weights, primary, crit, cw)
     if key not in _ARM_CACHE:
         _ARM_CACHE[key] = SerialChain(
             str(path),
@@ -38,6 +42,8 @@ def make_arm(arm_cfg) -> Kinematics:
             task=arm_cfg.task or "position",
             weights=None if weights is None else list(weights),
             primary_joints=None if primary is None else list(primary),
+            criterion=None if crit is None else list(crit),
+            criterion_weights=None if cw is None else list(cw),
         )
     return _ARM_CACHE[key]
 

@@ -70,7 +70,7 @@ from .base import SINGULAR_RCOND, Kinematics, check_positive_finite
 from .urdf import URDFError, parse_urdf
 from .rotations import cross3, rotation_from_code, so3_log
 
-__all__ = ["SerialChain", "choose_primary_joints", "rank_by_keys", "rcond_summary", "TIE_REL"]
+__all__ = ["CRITERIA", "DEFAULT_CRITERIA", "SerialChain", "choose_primary_joints", "rank_by_keys", "rcond_summary", "TIE_REL"]
 
 # the task's dimension m and its code's size x_dim
 
@@ -79,6 +79,27 @@ _TASK_M = {"position": 3, "pose": 6}
 
 
 _TASK_XDIM = {"position": 3, "pose": 9}
+
+
+#: The redundancy criteria phi of a URDF chain (``arm.criterion``): see :meth:`SerialChain.criterion`.
+CRITERIA = ("displacement", "joint_limits")
+DEFAULT_CRITERIA = (("displacement", 1.0),)
+
+
+def _criteria(names, weights) -> tuple:
+    """((name, weight), ...) from ``arm.criterion`` (a name or a list) and ``criterion_weights``."""
+    if names is None:
+        if weights is not None:
+            raise URDFError("criterion_weights goes with criterion (a list of names)")
+        return DEFAULT_CRITERIA
+    names = [names] if isinstance(names, str) else list(names)
+    if not names or any(c not in CRITERIA for c in names) or len(set(names)) != len(names):
+        raise URDFError(f"criterion must be one or more distinct of {', '.join(CRITERIA)}, got {names}")
+    weights = [1.0] * len(names) if weights is None else list(weights)
+    if len(weights) != len(names):
+        raise URDFError(f"criterion_weights needs one weight per criterion ({len(names)}), got {len(weights)}")
+    weights = check_positive_finite("criterion_weights", weights, URDFError)
+    return tuple((c, float(w)) for c, w in zip(names, weights))
 
 
 def _dot(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
@@ -130,6 +151,8 @@ class SerialChain(Kinematics):
         task: str = "position",
         weights: Optional[Sequence[float]] = None,
         primary_joints: Optional[Sequence[int]] = None,
+        criterion: Optional[Sequence[str] | str] = None,
+        criterion_weights: Optional[Sequence[float]] = None,
     ):
         if task not in _TASK_M:
             raise URDFError(f"task must be 'position' or 'pose', got {task!r}")
@@ -151,6 +174,7 @@ class SerialChain(Kinematics):
         if len(weights) != self.n:
             raise URDFError(f"weights must have one entry per movable joint ({self.n}: {', '.join(model.joint_names)}), got {len(weights)}")
         self.weights = check_positive_finite("weights", weights, URDFError)
+        self.criteria = _criteria(criterion, criterion_weights)
         self._cache: dict = {}
         if self.r == 1:
             if primary_joints is not None:
@@ -171,7 +195,7 @@ class SerialChain(Kinematics):
     def from_dict(cls, d: dict, check_sha256: bool = True) -> "SerialChain":
         """Rebuild from :meth:`to_dict`; raises URDFError if the URDF file changed since."""
         chain = cls(d["urdf"], d["tip_link"], d.get("base_link"), d.get("task", "position"), d.get("weights"),
-                    d.get("primary_joints"))
+                    d.get("primary_joints"), d.get("criterion"), d.get("criterion_weights"))
         if check_sha256 and d.get("urdf_sha256") and d["urdf_sha256"] != chain.model.urdf_sha256:
             raise URDFError(f"{d['urdf']} changed since this was saved (sha256 {chain.model.urdf_sha256[:12]} != {d['urdf_sha256'][:12]})")
         return chain
@@ -196,6 +220,9 @@ class SerialChain(Kinematics):
             "joint_names": list(self.model.joint_names),
             "limits": lim,
             "primary_joints": None if self.primary_joints is None else list(self.primary_joints),
+            # (the default, displacement alone, is left out: the records made before criteria existed)
+            **({} if self.criteria == DEFAULT_CRITERIA else {"criterion": [c for c, _ in self.criteria],
+                                                              "criterion_weights": [w for _, w in self.criteria]}),
         }
 
     def joint_limits(self, dtype=torch.float64, device="cpu") -> tuple[torch.Tensor, torch.Tensor]:
@@ -393,17 +420,58 @@ class SerialChain(Kinematics):
         return self._null(self.jacobian(q))[0]
 
     # ------------------------------------------------------------ criterion
+    def _barrier_parts(self, q: torch.Tensor):
+        """(c, A, A') of the joint-limit barrier term c / A, A = (u - q)(q - l), per joint; q held a
+        hair inside the limits (1e-9 of the range) so a clamped iterate on a limit stays finite;
+        c = 0 for a joint without finite limits."""
+        lo, hi = self.joint_limits(q.dtype, q.device)
+        finite = torch.isfinite(lo) & torch.isfinite(hi)
+        lo_f, hi_f = torch.where(finite, lo, -1.0), torch.where(finite, hi, 1.0)
+        span = hi_f - lo_f
+        qc = torch.minimum(torch.maximum(q, lo_f + 1e-9 * span), hi_f - 1e-9 * span)
+        c = torch.where(finite, span**2 / (4.0 * self.n), torch.zeros_like(span))
+        return c, (hi_f - qc) * (qc - lo_f), hi_f + lo_f - 2.0 * qc
+
     def criterion(self, q: torch.Tensor, q0: torch.Tensor) -> torch.Tensor:
-        """phi = 1/2 sum a_i (q_i - q0_i)^2. q, q0: (..., n). Returns: (...)."""
+        """phi = sum_k w_k phi_k over ``arm.criterion`` (:data:`CRITERIA`): displacement
+        1/2 sum a_i (q_i - q0_i)^2; joint_limits (1/n) sum (u_i - l_i)^2 / (4 (u_i - q_i)(q_i - l_i))
+        (1 with every joint mid-range, growing without bound towards either limit).
+        q, q0: (..., n). Returns: (...)."""
         self._check(q)
         self._check(q0, "q0")
-        return 0.5 * (self.constants(q.dtype, q.device)["a"] * (q - q0) ** 2).sum(-1)
+        out = torch.zeros(q.shape[:-1], dtype=q.dtype, device=q.device)
+        for name, w in self.criteria:
+            if name == "displacement":
+                out = out + w * 0.5 * (self.constants(q.dtype, q.device)["a"] * (q - q0) ** 2).sum(-1)
+            else:
+                c, A, _ = self._barrier_parts(q)
+                out = out + w * (c / A).sum(-1)
+        return out
 
     def criterion_grad(self, q: torch.Tensor, q0: torch.Tensor) -> torch.Tensor:
-        """dphi/dq_i = a_i (q_i - q0_i). Returns: (..., n)."""
+        """dphi/dq: displacement a_i (q_i - q0_i), joint_limits -c A'/A^2. Returns: (..., n)."""
         self._check(q)
         self._check(q0, "q0")
-        return self.constants(q.dtype, q.device)["a"] * (q - q0.to(q))
+        out = torch.zeros_like(q)
+        for name, w in self.criteria:
+            if name == "displacement":
+                out = out + w * self.constants(q.dtype, q.device)["a"] * (q - q0.to(q))
+            else:
+                c, A, dA = self._barrier_parts(q)
+                out = out + w * (-c * dA / A**2)
+        return out
+
+    def criterion_hess_diag(self, q: torch.Tensor) -> torch.Tensor:
+        """The diagonal of d^2 phi / dq^2 (every criterion here is a sum of one-joint terms, so the
+        Hessian is diagonal): displacement a_i, joint_limits c (2 A + 2 A'^2) / A^3. Returns: (..., n)."""
+        out = torch.zeros_like(q)
+        for name, w in self.criteria:
+            if name == "displacement":
+                out = out + w * self.constants(q.dtype, q.device)["a"]
+            else:
+                c, A, dA = self._barrier_parts(q)
+                out = out + w * c * (2.0 * A + 2.0 * dA**2) / A**3
+        return out
 
     def constraint(self, q: torch.Tensor, q0: torch.Tensor) -> torch.Tensor:
         """g = N^T grad phi (eq. 6). Returns: (..., r)."""
@@ -503,13 +571,13 @@ class SerialChain(Kinematics):
         N, fac = self._null(J, padded)
         gphi = self.criterion_grad(q, q0)
         g = (N * gphi[..., :, None]).sum(-2)  # (..., r)
-        return p_tip, R, g, (z, Jv, J, R, N, g, gphi) + fac
+        return p_tip, R, g, (z, Jv, J, R, N, g, gphi) + fac + (self.criterion_hess_diag(q),)
 
     def _jacobian_stage(self, parts) -> torch.Tensor:
         """J_F (..., n, n) from the tensors of _stage. See extended_jacobian."""
-        z, Jv, J, R, N, g, gphi, LU, piv = parts
+        z, Jv, J, R, N, g, gphi, LU, piv, a = parts  # a: the diagonal of phi's Hessian at q
         n, m = self.n, self.m
-        a = self.constants(z.dtype, z.device)["a"]
+        a = a[..., None, :]
         if self.r == 1:
             # dg_k = sum_i M_i . dJ[:, i]/dq_k + a_k N_k with M_i = -N_i lam + g mu_i, mu_i the row of
             # J_P^-1 that belongs to joint i (0 for s): the g mu term is g tr(J_P^-1 dJ_P/dq_k).

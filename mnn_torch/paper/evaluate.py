@@ -61,6 +61,12 @@ def _stats(v: np.ndarray) -> dict:
     return {"median": float(np.median(v)), "p95": float(p95), "max": float(v.max())}
 
 
+def _stats_low(v: np.ndarray) -> dict:
+    """median, 5th percentile and min (for figures where small is bad: a limit margin)."""
+    p5 = np.percentile(v, 5, method="linear" if np.isfinite(v).all() else "lower")
+    return {"median": float(np.median(v)), "p5": float(p5), "min": float(v.min())}
+
+
 def point_metrics(arm: Kinematics, inputs: np.ndarray, targets: np.ndarray, q0: np.ndarray, q_hat: np.ndarray) -> dict:
     """Per-set metrics of predictions ``q_hat`` (K, n) against ``targets`` (K, n).
 
@@ -80,6 +86,13 @@ def point_metrics(arm: Kinematics, inputs: np.ndarray, targets: np.ndarray, q0: 
         if "orientation" in errs:
             extra["orientation_error_deg"] = _stats(np.degrees(errs["orientation"].numpy()))
         extra["joint_limit_violations"] = int((~arm.within_limits(qh)).sum())
+        # the criterion phi at the answers, and each answer's smallest distance to a joint limit
+        lo, hi = arm.joint_limits(qh.dtype)
+        margin = torch.minimum(qh - lo, hi - qh).amin(-1).numpy()
+        extra["limit_margin_rad"] = _stats_low(margin)
+        if getattr(arm, "criteria", None) is not None:
+            extra["criterion"] = {"names": [c for c, _ in arm.criteria], "weights": [w for _, w in arm.criteria],
+                                  **_stats(arm.criterion(qh, q0t).numpy())}
     z_err = np.abs(z - inputs[:, xd:]).max(1)
     err = q_hat - targets
     return {**extra,
@@ -317,7 +330,7 @@ def evaluate_checkpoint(
         "skipped": [],
         "plots": [],
     }
-    for key in ("orientation_error_deg", "joint_limit_violations"):
+    for key in ("orientation_error_deg", "joint_limit_violations", "limit_margin_rad", "criterion"):
         if key in te:
             report[key] = te[key]
     if "joint_limit_violations" in tr:

@@ -50,10 +50,12 @@ def available() -> bool:
 
 def why_unsupported(arm, x: torch.Tensor) -> str | None:
     """None when the fast path can solve for ``arm`` on ``x``'s dtype and device, else why not."""
-    from ..kinematics.chain import SerialChain
+    from ..kinematics.chain import DEFAULT_CRITERIA, SerialChain
 
     if not isinstance(arm, SerialChain):
         return f"the compiled solver covers URDF chains only, not {type(arm).__name__}"
+    if arm.criteria != DEFAULT_CRITERIA:
+        return "the compiled solver implements the displacement criterion only (arm.criterion)"
     if x.device.type != "cpu":
         return f"the compiled solver runs on the CPU, not {x.device.type}"
     if x.dtype != torch.float64:

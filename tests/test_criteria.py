@@ -1,0 +1,157 @@
+"""Redundancy criteria beside the displacement (arm.criterion): joint_limits and weighted sums.
+
+Checked against autograd (gradient, Hessian, J_F) and scipy's SLSQP (the constrained optimum).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from mnn_torch.config import ConfigError, load_config
+from mnn_torch.data.regions import uniform_postures
+from mnn_torch.kinematics.arms import make_arm
+from mnn_torch.solve.newton import solve_extended
+
+POSE = "configs/panda-pose.yaml"
+
+
+def _arm(*overrides):
+    return make_arm(load_config(POSE, list(overrides)).arm)
+
+
+@pytest.fixture(scope="module")
+def jl():
+    return _arm("arm.criterion=joint_limits")
+
+
+@pytest.fixture(scope="module")
+def mixed():
+    return _arm("arm.criterion=[displacement, joint_limits]", "arm.criterion_weights=[1.0, 0.05]")
+
+
+def _inside(arm, count, seed, margin=0.1):
+    lo, hi = (t.numpy() for t in arm.joint_limits())
+    rng = np.random.default_rng(seed)
+    return torch.as_tensor(lo + margin + rng.uniform(size=(count, arm.n)) * (hi - lo - 2 * margin))
+
+
+def test_the_barrier_is_one_mid_range_and_grows_towards_both_limits(jl):
+    lo, hi = jl.joint_limits()
+    mid = 0.5 * (lo + hi)
+    assert float(jl.criterion(mid, mid)) == pytest.approx(1.0, abs=1e-12)
+    for j in range(jl.n):
+        for end in (lo[j], hi[j]):
+            q = mid.clone()
+            q[j] = mid[j] + 0.999 * (end - mid[j])
+            assert float(jl.criterion(q, mid)) > 10.0
+
+
+@pytest.mark.parametrize("which", ["jl", "mixed"])
+def test_gradient_and_hessian_are_autograds(which, request):
+    arm = request.getfixturevalue(which)
+    q = _inside(arm, 5, 1)
+    q0 = _inside(arm, 5, 2)
+    for i in range(5):
+        qi = q[i].clone().requires_grad_(True)
+        g, = torch.autograd.grad(arm.criterion(qi, q0[i]), qi)
+        assert torch.allclose(g, arm.criterion_grad(q[i], q0[i]), atol=1e-10)
+        H = torch.autograd.functional.hessian(lambda v: arm.criterion(v, q0[i]), q[i].clone())
+        assert torch.allclose(H, torch.diag(arm.criterion_hess_diag(q[i])), atol=1e-8)
+
+
+def test_the_extended_jacobian_with_the_barrier_is_autograds(jl):
+    q = _inside(jl, 4, 3)
+    x = jl.fk(q)  # zero task error: the orientation rows are exact there
+    z = torch.zeros(4, 1, dtype=torch.float64)
+    for i in range(4):
+        J = torch.autograd.functional.jacobian(lambda v: jl.extended_residual(v, q[i], x[i], z[i]), q[i].clone())
+        assert torch.allclose(J, jl.extended_jacobian(q[i], q[i]), atol=1e-9)
+
+
+@pytest.mark.parametrize("which", ["jl", "mixed"])
+def test_z_zero_is_the_constrained_optimum_of_the_criterion_by_slsqp(which, request):
+    from scipy.optimize import minimize
+
+    arm = request.getfixturevalue(which)
+    home = torch.as_tensor(load_config(POSE).data.home, dtype=torch.float64)
+    # targets near home: poses of postures a little off it
+    q_t = home + 0.15 * torch.as_tensor(np.random.default_rng(4).uniform(-1, 1, (6, arm.n)))
+    x = arm.fk(q_t)
+    sol = solve_extended(arm, x, home.expand(6, arm.n), q0=home.expand(6, arm.n), tol=1e-10, max_iter=200)
+    lo, hi = (t.numpy() for t in arm.joint_limits())
+    checked = 0
+    for i in range(6):
+        if not bool(sol.converged[i]):
+            continue
+        xi = x[i]
+
+        def task(v):
+            return arm.task_error(torch.as_tensor(v), xi).numpy()
+
+        def phi(v):
+            return float(arm.criterion(torch.as_tensor(v), home))
+
+        def dphi(v):
+            return arm.criterion_grad(torch.as_tensor(v), home).numpy()
+
+        opt = minimize(phi, sol.q[i].numpy() + 0.02, jac=dphi, constraints=[{"type": "eq", "fun": task}],
+                       bounds=list(zip(lo + 1e-3, hi - 1e-3)), method="SLSQP", options={"ftol": 1e-15, "maxiter": 1000})
+        assert opt.success and np.abs(task(opt.x)).max() < 1e-8
+        assert np.abs(sol.q[i].numpy() - opt.x).max() < 1e-6
+        checked += 1
+    assert checked >= 4
+
+
+def test_the_compiled_loop_declines_other_criteria_and_the_torch_loop_solves(jl):
+    q = _inside(jl, 3, 5)
+    x = jl.fk(q)
+    with pytest.raises(ValueError, match="displacement criterion only"):
+        solve_extended(jl, x, q, backend="numba")
+    auto = solve_extended(jl, x, q + 0.05, tol=1e-10)
+    assert bool(auto.converged.all())
+    g = jl.constraint(auto.q, auto.q)
+    assert float(g.abs().max()) < 1e-9 and float(jl.task_error(auto.q, x).abs().max()) < 1e-10
+
+
+def test_the_criterion_is_recorded_with_the_arm_and_the_default_record_is_unchanged(jl):
+    d = jl.to_dict()
+    assert d["criterion"] == ["joint_limits"] and d["criterion_weights"] == [1.0]
+    plain = _arm().to_dict()
+    assert "criterion" not in plain and "criterion_weights" not in plain
+    assert type(jl).from_dict(d).criteria == jl.criteria
+
+
+@pytest.mark.parametrize("override, key", [
+    (["arm.criterion=manip"], "arm.criterion"),
+    (["arm.criterion=[joint_limits, joint_limits]"], "arm.criterion"),
+    (["arm.criterion=[displacement, joint_limits]", "arm.criterion_weights=[1.0]"], "arm.criterion_weights"),
+    (["arm.criterion=joint_limits", "arm.criterion_weights=[-1.0]"], r"arm.criterion_weights\[0\]"),
+    (["arm.criterion_weights=[1.0]"], "arm.criterion_weights"),
+])
+def test_a_bad_criterion_names_its_key(override, key):
+    with pytest.raises(ConfigError, match=key):
+        load_config(POSE, override)
+
+
+def test_a_planar_arm_takes_no_criterion():
+    with pytest.raises(ConfigError, match="arm.criterion"):
+        load_config("configs/paper.yaml", ["arm.criterion=joint_limits"])
+
+
+def test_a_joint_limits_dataset_holds_its_optimum(tmp_path):
+    from mnn_torch.data.build import build_split, data_hash
+
+    cfg = load_config("configs/panda-pose.yaml", ["arm.criterion=joint_limits", "data.train_points=200",
+                                                  "data.test_points=40"])
+    ds = build_split(cfg, "train")
+    arm = make_arm(cfg.arm)
+    q, q0, xz = (torch.as_tensor(a) for a in (ds.targets, ds.q0, ds.inputs))
+    F = arm.extended_residual(q, q0, xz[:, :9], xz[:, 9:])
+    assert len(ds) > 100 and float(F.abs().max()) < 1e-9
+    assert ds.meta["arm"]["criterion"] == ["joint_limits"]
+    assert data_hash(cfg) != data_hash(load_config("configs/panda-pose.yaml"))
+    assert not math.isnan(float(arm.criterion(q, q0).max()))
