@@ -12,7 +12,6 @@ import pytest
 import torch
 
 from mnn_torch.config import ConfigError, load_config
-from mnn_torch.data.regions import uniform_postures
 from mnn_torch.kinematics.arms import make_arm
 from mnn_torch.solve.newton import solve_extended
 
