@@ -35,7 +35,7 @@ check: install
 # docs/reports/. `make docs REPORTS=results/report.json` tables your own run.
 REPORTS ?= $(sort $(wildcard docs/reports/reproduce-*.json)) $(wildcard docs/reports/figures-*.json)
 # the whole-workspace tables (README, docs/workspace.md) from an `mnn bench --workspace --json` output
-WORKSPACE_BENCH ?= $(firstword $(wildcard docs/reports/bench-workspace-*.json))
+WORKSPACE_BENCH ?= $(firstword $(wildcard docs/bench/workspace-*.json))
 docs: install
 	$(PY) -m mnn_torch.paper.tables $(foreach r,$(REPORTS),--report $(r)) --results docs/results.md --readme README.md \
 		$(if $(WORKSPACE_BENCH),--workspace $(WORKSPACE_BENCH) --workspace-doc docs/workspace.md)

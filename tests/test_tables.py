@@ -216,7 +216,7 @@ def test_flat_figures_of_a_run_add_to_the_spread():
     assert n == 1
 
 
-WORKSPACE_BENCH = sorted((ROOT / "docs" / "reports").glob("bench-workspace-*.json"))
+WORKSPACE_BENCH = sorted((ROOT / "docs" / "bench").glob("workspace-*.json"))
 
 
 @pytest.mark.skipif(not WORKSPACE_BENCH, reason="no committed workspace bench run")
