@@ -1279,7 +1279,8 @@ def workspace_table(ws: dict) -> str:
 
 
 def bench_criteria(n_targets: int = 1000, seed: int = 0, arrays: Optional[dict] = None) -> dict:
-    """The joint-limit criterion beside TRAC-IK Distance, on ``n_targets`` pose targets of the Panda
+    """The joint-limit criterion beside TRAC-IK Distance, and manipulability beside TRAC-IK Manip1
+    and Manip2 (``manipulability``: :func:`_bench_manipulability`), on ``n_targets`` pose targets of the Panda
     box preset's region (configs/panda-pose.yaml): ours = Newton from home on F with
     ``arm.criterion: joint_limits`` and z = 0 (what the refinement of a network trained with it
     converges to), TRAC-IK Distance from the mid-range seed (5 ms, epsilon 1e-5, when pytracik
@@ -1313,6 +1314,7 @@ def bench_criteria(n_targets: int = 1000, seed: int = 0, arrays: Optional[dict] 
         import trac_ik  # noqa: F401
     except ImportError:
         out["trac_ik"] = {"skipped": TRACIK_SKIPPED}
+        out["manipulability"] = _bench_manipulability(x, home, n_targets, arrays)
         return out
     tk = _tracik_solver("Distance", panda_urdf_path(), "panda_link0", "panda_link8")
     mid = (0.5 * (lo + hi)).numpy()
@@ -1327,4 +1329,47 @@ def bench_criteria(n_targets: int = 1000, seed: int = 0, arrays: Optional[dict] 
                       "ours_vs_trac_ik_solves_per_s": _ratio(out["ours"]["solves_per_s"], r["solves_per_s"])}
     if arrays is not None:
         arrays["trac_ik"] = qt
+    out["manipulability"] = _bench_manipulability(x, home, n_targets, arrays)
+    return out
+
+
+def _bench_manipulability(x: torch.Tensor, home: torch.Tensor, n_targets: int, arrays: Optional[dict]) -> dict:
+    """``arm.criterion: manipulability`` (Newton from home, z = 0) beside TRAC-IK Manip1 and Manip2
+    from home on the same targets: solved, solves/s, the manipulability sqrt(det(J J^T)) at each
+    answer; on the targets both solved, the fraction where ours is at least theirs."""
+    from .solve.pose import optimum_kind
+
+    cfg = load_config(_REPO_PANDA_POSE, ["arm.criterion=manipulability"])
+    arm = make_arm(cfg.arm)
+    t0 = time.perf_counter()
+    sol = solve_extended(arm, x, home.expand(n_targets, arm.n), q0=home.expand(n_targets, arm.n), tol=1e-10)
+    dt = time.perf_counter() - t0
+    q = sol.q.numpy()
+    ok = workspace_solved(arm, q, x.numpy())
+    manip = lambda qq: torch.linalg.svdvals(arm.jacobian(torch.as_tensor(np.nan_to_num(qq)))).prod(-1).numpy()  # noqa: E731
+    m_ours = manip(q)
+    kind = optimum_kind(arm, sol.q[torch.as_tensor(ok)], sol.q[torch.as_tensor(ok)], x[torch.as_tensor(ok)])
+    out = {"ours": {"solver": "Newton from home (torch loop)", "solved": float(ok.mean()), "solves_per_s": n_targets / dt,
+                    "manipulability_median": _median(m_ours[ok]),
+                    "maxima_of_manipulability": float((kind == 1).float().mean()) if len(kind) else None}}
+    if arrays is not None:
+        arrays["manip/ours"] = q
+    try:
+        import pytracik  # noqa: F401
+        import trac_ik  # noqa: F401
+    except ImportError:
+        out["trac_ik"] = {"skipped": TRACIK_SKIPPED}
+        return out
+    for mode in ("Manip1", "Manip2"):
+        tk = _tracik_solver(mode, panda_urdf_path(), "panda_link0", "panda_link8")
+        r, qt = _tracik_run(tk, arm, x.numpy(), home.numpy())
+        tk_ok = workspace_solved(arm, qt, x.numpy(), TRACIK_EPSILON)
+        both = ok & tk_ok
+        m_tk = manip(qt)
+        out[mode.lower()] = {"solved_at_1e-5": float(tk_ok.mean()), "solves_per_s": r["solves_per_s"],
+                             "manipulability_median": _median(m_tk[tk_ok]), "both_solved": int(both.sum()),
+                             "ours_at_least_theirs": float(np.mean(m_ours[both] >= m_tk[both])) if both.any() else None,
+                             "ours_vs_theirs_solves_per_s": _ratio(out["ours"]["solves_per_s"], r["solves_per_s"])}
+        if arrays is not None:
+            arrays[f"manip/{mode.lower()}"] = qt
     return out

@@ -51,9 +51,10 @@ from .data.regions import Reach, uniform_postures
 from .kinematics.base import Kinematics
 from .nn.seeded import seeded_inputs
 from .solve.newton import solve_extended
+from .solve.pose import pose_near
 
 __all__ = ["ROUTES", "STEP_TOL", "MAX_STEPS", "MAX_JUMP", "RESTARTS", "BOX_REACH", "restart_postures",
-           "check_seeds", "pose_near", "solve_seeded"]
+           "check_seeds", "solve_seeded"]
 
 #: How each target was solved (``NetworkIKResult.route``); ``none``: no route solved it.
 ROUTES = ("direct", "steps", "restart", "none")
@@ -161,62 +162,6 @@ class _Solver:
             ok[idx] = conv
             done[idx] = conv & last
         return q, done, its, K
-
-
-@torch.no_grad()
-def pose_near(arm: Kinematics, x: Tensor, q_start: Tensor, tol: float, max_iter: int = 30,
-              max_step: float = 0.5) -> tuple[Tensor, Tensor, Tensor]:
-    """The pose alone (f(q) = x, no optimality row), from q_start, inside the joint limits:
-    damped least-squares steps dq = -J^T (J J^T + lam^2 I)^-1 e, each clipped to ``max_step``
-    rad, where a joint on a limit whose step points out of the range loses its column (it stays
-    pinned; the others make up for it). Small steps from a near start move little, so the
-    answer lies near q_start. lam shrinks x0.1 per accepted step, grows x10 per rejected one.
-    Returns (q (R, n), converged (R,) |e| <= tol inside the limits, iterations (R,))."""
-    lo, hi = arm.joint_limits(x.dtype, x.device)
-    q = torch.clamp(q_start.clone(), lo, hi)
-    m = arm.m
-    zero_z = torch.zeros(len(x), arm.r, dtype=x.dtype, device=x.device)  # (arms without fk_pose)
-
-    def task(qq, rows):
-        if hasattr(arm, "task_error_and_jacobian"):  # one forward pass, no optimality rows
-            return arm.task_error_and_jacobian(qq, x[rows])
-        r, J = arm.extended_residual_and_jacobian(qq, qq, x[rows], zero_z[rows])
-        return r[:, :m], J[:, :m]
-
-    e, J = task(q, slice(None))
-    err = torch.linalg.vector_norm(e, dim=-1)
-    lam = torch.full((len(x),), 1e-3, dtype=x.dtype, device=x.device)
-    its = torch.zeros(len(x), dtype=torch.int64, device=x.device)
-    eye = torch.eye(m, dtype=x.dtype, device=x.device)
-    active = torch.isfinite(err) & (err > tol)
-    for _ in range(max_iter):
-        idx = torch.nonzero(active)[:, 0]
-        if not len(idx):
-            break
-        qa, ea, Ja, la = q[idx], e[idx], J[idx], lam[idx]
-        for _pass in range(2):  # the second pass without the columns pushing out of a limit
-            A = Ja @ Ja.transpose(-1, -2) + (la**2)[:, None, None] * eye
-            sol = torch.linalg.solve_ex(A, ea.unsqueeze(-1))[0]
-            dq = -(Ja.transpose(-1, -2) @ sol).squeeze(-1)
-            dq = torch.where(torch.isfinite(dq), dq, torch.zeros_like(dq))
-            out = ((qa <= lo) & (dq < 0)) | ((qa >= hi) & (dq > 0))
-            if not bool(out.any()):
-                break
-            Ja = Ja * (~out)[:, None, :].to(Ja.dtype)
-        big = dq.abs().amax(-1, keepdim=True)
-        dq = dq * torch.clamp(max_step / torch.clamp(big, min=1e-300), max=1.0)
-        qn = torch.clamp(qa + dq, lo, hi)
-        en, Jn = task(qn, idx)
-        errn = torch.linalg.vector_norm(en, dim=-1)
-        better = torch.isfinite(errn) & (errn < err[idx])
-        q[idx] = torch.where(better[:, None], qn, qa)
-        e[idx] = torch.where(better[:, None], en, ea)
-        J[idx] = torch.where(better[:, None, None], Jn, J[idx])
-        err[idx] = torch.where(better, errn, err[idx])
-        lam[idx] = torch.where(better, torch.clamp(la * 0.1, min=1e-6), la * 10.0)
-        its[idx] += 1
-        active[idx] = (err[idx] > tol) & (lam[idx] < 1e3)
-    return q, (err <= tol) & arm.within_limits(q), its
 
 
 def solve_seeded(

@@ -484,3 +484,19 @@ def test_criteria_section_figures_match_pinocchio_and_the_barrier():
             assert out["trac_ik"]["ours_margin_at_least_theirs"] == pytest.approx(float(np.mean(margin[both] >= mt[both])))
     else:
         assert "skipped" in out["trac_ik"]
+    # manipulability: our answers re-checked with pinocchio, their manipulability from the SVD of J
+    mp = out["manipulability"]
+    qm = arrays["manip/ours"]
+    okm = pin.solved(qm, x, 1e-10)
+    assert mp["ours"]["solved"] == pytest.approx(okm.mean())
+    marm = make_arm(load_config("configs/panda-pose.yaml", ["arm.criterion=manipulability"]).arm)
+    sv = np.linalg.svd(marm.jacobian(torch.as_tensor(qm)).numpy(), compute_uv=False)
+    assert mp["ours"]["manipulability_median"] == pytest.approx(float(np.median(sv.prod(-1)[okm])))
+    if _tracik_importable():
+        for mode in ("manip1", "manip2"):
+            qt = arrays[f"manip/{mode}"]
+            both = okm & pin.solved(qt, x, 1e-5)
+            st = np.linalg.svd(marm.jacobian(torch.as_tensor(np.nan_to_num(qt))).numpy(), compute_uv=False).prod(-1)
+            assert mp[mode]["both_solved"] == int(both.sum())
+            if both.any():
+                assert mp[mode]["ours_at_least_theirs"] == pytest.approx(float(np.mean(sv.prod(-1)[both] >= st[both])))

@@ -59,7 +59,7 @@ def test_gradient_and_hessian_are_autograds(which, request):
         g, = torch.autograd.grad(arm.criterion(qi, q0[i]), qi)
         assert torch.allclose(g, arm.criterion_grad(q[i], q0[i]), atol=1e-10)
         H = torch.autograd.functional.hessian(lambda v: arm.criterion(v, q0[i]), q[i].clone())
-        assert torch.allclose(H, torch.diag(arm.criterion_hess_diag(q[i])), atol=1e-8)
+        assert torch.allclose(H, torch.diag(arm.criterion_hessian(q[i])), atol=1e-8)
 
 
 def test_the_extended_jacobian_with_the_barrier_is_autograds(jl):
@@ -154,3 +154,80 @@ def test_a_joint_limits_dataset_holds_its_optimum(tmp_path):
     assert ds.meta["arm"]["criterion"] == ["joint_limits"]
     assert data_hash(cfg) != data_hash(load_config("configs/panda-pose.yaml"))
     assert not math.isnan(float(arm.criterion(q, q0).max()))
+
+
+# ---------------------------------------------------------------- manipulability
+@pytest.fixture(scope="module")
+def manip():
+    return _arm("arm.criterion=manipulability")
+
+
+def _fd(f, q, eps=1e-6):
+    """Central differences of f (n,) -> (...) along each joint: (..., n)."""
+    cols = [(f(q + eps * e) - f(q - eps * e)) / (2 * eps) for e in torch.eye(len(q), dtype=q.dtype)]
+    return torch.stack(cols, -1)
+
+
+def test_manipulability_is_minus_log_sqrt_det_and_its_derivatives_match_differences(manip):
+    q = _inside(manip, 3, 6)
+    for i in range(3):
+        J = manip.jacobian(q[i])
+        assert float(manip.criterion(q[i], q[i])) == pytest.approx(-0.5 * math.log(float(torch.det(J @ J.T))), rel=1e-12)
+        g = manip.criterion_grad(q[i][None], q[i][None])[0]
+        assert torch.allclose(g, _fd(lambda v: manip.criterion(v, v), q[i]), atol=1e-7)
+        H = manip.criterion_hessian(q[i][None])[0]
+        assert torch.allclose(H, _fd(lambda v: manip.criterion_grad(v[None], v[None])[0], q[i]).T, atol=1e-6)
+        x, z = manip.fk(q[i]), torch.zeros(1, dtype=torch.float64)
+        JF = _fd(lambda v: manip.extended_residual(v, q[i], x, z), q[i])
+        assert torch.allclose(manip.extended_jacobian(q[i], q[i]), JF, atol=1e-7)
+
+
+def test_newton_on_manipulability_ends_on_slsqps_maximum_of_it_and_tells_maxima_apart(manip):
+    from scipy.optimize import minimize
+
+    from mnn_torch.solve.pose import optimum_kind
+
+    home = torch.as_tensor(load_config(POSE).data.home, dtype=torch.float64)
+    q_t = home + 0.15 * torch.as_tensor(np.random.default_rng(4).uniform(-1, 1, (4, manip.n)))
+    x = manip.fk(q_t)
+    sol = solve_extended(manip, x, home.expand(4, manip.n), q0=home.expand(4, manip.n), tol=1e-10, max_iter=200)
+    assert bool(sol.converged.all())
+    lo, hi = (t.numpy() for t in manip.joint_limits())
+    worst = []
+    for i in range(4):
+        xi = x[i]
+
+        def task(v):
+            return manip.task_error(torch.as_tensor(v), xi).numpy()
+
+        def phi(v):
+            return float(manip.criterion(torch.as_tensor(v), home))
+
+        best = minimize(phi, sol.q[i].numpy() + 0.02, constraints=[{"type": "eq", "fun": task}],
+                        bounds=list(zip(lo + 1e-3, hi - 1e-3)), method="SLSQP", options={"ftol": 1e-15, "maxiter": 1000})
+        assert best.success and np.abs(sol.q[i].numpy() - best.x).max() < 1e-6
+        low = minimize(lambda v: -phi(v), sol.q[i].numpy() + 0.3, constraints=[{"type": "eq", "fun": task}],
+                       bounds=list(zip(lo + 1e-3, hi - 1e-3)), method="SLSQP", options={"ftol": 1e-14, "maxiter": 2000})
+        if low.success and np.all((low.x > lo + 0.01) & (low.x < hi - 0.01)):  # an interior least-manipulability posture
+            worst.append((i, low.x))
+    n_sol = optimum_kind(manip, sol.q, home.expand(4, manip.n), x)
+    assert n_sol.tolist() == [1, 1, 1, 1]
+    assert len(worst) >= 1
+    idx = [i for i, _ in worst]
+    qw = torch.as_tensor(np.array([w for _, w in worst]))
+    assert float(manip.constraint(qw, qw).abs().max()) < 1e-5  # stationary: g = 0 there too
+    assert optimum_kind(manip, qw, home.expand(len(idx), manip.n), x[idx]).tolist() == [-1] * len(idx)
+
+
+def test_a_manipulability_dataset_keeps_the_minima_of_phi_only():
+    from mnn_torch.data.build import build_split
+    from mnn_torch.solve.pose import optimum_kind
+
+    cfg = load_config(POSE, ["arm.criterion=manipulability", "data.train_points=60", "data.test_points=20",
+                             "data.sequence_length=10"])
+    ds = build_split(cfg, "train")
+    arm = make_arm(cfg.arm)
+    q, q0, xz = (torch.as_tensor(a) for a in (ds.targets, ds.q0, ds.inputs))
+    assert len(ds) > 30 and "dropped_not_minimum" in ds.meta["counts"]
+    assert float(arm.extended_residual(q, q0, xz[:, :9], xz[:, 9:]).abs().max()) < 1e-9
+    assert bool((optimum_kind(arm, q, q0, xz[:, :9]) >= 0).all())

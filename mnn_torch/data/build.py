@@ -27,6 +27,7 @@ from ..config import Config, config_to_dict, content_hash, resolve_urdf
 from ..io import atomic_write
 from ..kinematics.arms import make_arm
 from ..kinematics.base import Kinematics
+from ..kinematics.chain import DEFAULT_CRITERIA
 from ..kinematics.rotations import pose_code
 from ..solve import fast
 from ..solve.newton import solve_extended, solve_sequences
@@ -211,6 +212,9 @@ def _build_spatial(cfg: Config, split: str, progress, arm: Kinematics, comm=None
     sol = solve(xt, zt) if comm is None else comm.map_rows(solve, xt, zt)
     build_s = time.perf_counter() - t0
     conv, kept_all, at_lim = sol.converged_mask.numpy(), sol.kept.numpy(), sol.at_limit.numpy()
+    not_min = _not_minimum(arm, sol.q.reshape(-1, arm.n), sol.q0.reshape(-1, arm.n), xt.reshape(-1, arm.x_dim),
+                           (kept_all & valid).reshape(-1)).reshape(S, K)
+    kept_all = kept_all & ~not_min
     kept = kept_all & valid
     limit = valid & ~conv & at_lim
     not_conv = valid & ~conv & ~at_lim
@@ -235,12 +239,29 @@ def _build_spatial(cfg: Config, split: str, progress, arm: Kinematics, comm=None
             "kept": int(kept.sum()),
             "dropped_not_converged": int(not_conv.sum()),
             "dropped_joint_limits": int(limit.sum()),
-            "dropped_branch_jump": int(flips.sum()),
+            "dropped_branch_jump": int((flips & ~not_min).sum()),
+            **({"dropped_not_minimum": int((not_min & valid).sum())} if arm.criteria != DEFAULT_CRITERIA else {}),
             "sequences": int(S),
         },
     )
     seq_id = np.broadcast_to(np.arange(S)[:, None], (S, K))[kept].astype(np.int64)
     return Dataset(inputs, sol.q.numpy()[kept], sol.q0.numpy()[kept], seq_id, meta)
+
+
+def _not_minimum(arm: Kinematics, q: torch.Tensor, q0: torch.Tensor, x: torch.Tensor, rows: np.ndarray) -> np.ndarray:
+    """(R,) bool: the rows (a mask) whose solution is a stationary point of phi on the self-motion
+    manifold but not a minimum of it (:func:`mnn_torch.solve.pose.optimum_kind` -1), for a criterion
+    other than the displacement (g = 0 holds at maxima too: for manipulability, the postures of
+    least manipulability); all False for the displacement (its sets keep what they were)."""
+    out = np.zeros(len(rows), dtype=bool)
+    if getattr(arm, "criteria", DEFAULT_CRITERIA) == DEFAULT_CRITERIA or not rows.any():
+        return out
+    from ..solve.pose import optimum_kind
+
+    idx = np.nonzero(rows)[0]
+    t = torch.as_tensor(idx)
+    out[idx] = (optimum_kind(arm, q[t], q0[t], x[t]) == -1).numpy()
+    return out
 
 
 def _build_seeded(cfg: Config, split: str, progress, arm: Kinematics, comm=None) -> Dataset:
@@ -271,7 +292,8 @@ def _build_seeded(cfg: Config, split: str, progress, arm: Kinematics, comm=None)
     build_s = time.perf_counter() - t0
     conv, at_lim = sol.converged.numpy(), sol.at_limit.numpy()
     jump = np.abs(sol.q.numpy() - seeds).max(1) > d.max_joint_step
-    kept = conv & ~jump
+    not_min = _not_minimum(arm, sol.q, st, xt, conv & ~jump)
+    kept = conv & ~jump & ~not_min
     res = sol.residual.numpy()[kept]
     meta = _meta(
         cfg, split, home, res, build_s,
@@ -283,6 +305,7 @@ def _build_seeded(cfg: Config, split: str, progress, arm: Kinematics, comm=None)
             "dropped_not_converged": int((~conv & ~at_lim).sum()),
             "dropped_joint_limits": int((~conv & at_lim).sum()),
             "dropped_branch_jump": int((conv & jump).sum()),
+            **({"dropped_not_minimum": int(not_min.sum())} if arm.criteria != DEFAULT_CRITERIA else {}),
             "sequences": int(kept.sum()),
         },
     )

@@ -82,7 +82,7 @@ _TASK_XDIM = {"position": 3, "pose": 9}
 
 
 #: The redundancy criteria phi of a URDF chain (``arm.criterion``): see :meth:`SerialChain.criterion`.
-CRITERIA = ("displacement", "joint_limits")
+CRITERIA = ("displacement", "joint_limits", "manipulability")
 DEFAULT_CRITERIA = (("displacement", 1.0),)
 
 
@@ -432,10 +432,39 @@ class SerialChain(Kinematics):
         c = torch.where(finite, span**2 / (4.0 * self.n), torch.zeros_like(span))
         return c, (hi_f - qc) * (qc - lo_f), hi_f + lo_f - 2.0 * qc
 
+    def _manipulability_phi(self, q: torch.Tensor) -> torch.Tensor:
+        """-log sqrt(det(J J^T)) of the task Jacobian (J_v, and J_w for a pose): small where the
+        arm is far from singular; +inf where J J^T is singular. Returns: (...)."""
+        J = self.jacobian(q)
+        L, info = torch.linalg.cholesky_ex(J @ J.transpose(-1, -2))
+        d = torch.diagonal(L, dim1=-2, dim2=-1)
+        phi = -torch.log(torch.clamp(d, min=1e-300)).sum(-1)
+        return torch.where(info == 0, phi, torch.full_like(phi, math.inf))
+
+    def _manipulability_derivatives(self, q: torch.Tensor, hessian: bool):
+        """(gradient (..., n), Hessian (..., n, n) or None) of :meth:`_manipulability_phi` by
+        autograd (rows are independent, so the sum's gradient is each row's)."""
+        with torch.enable_grad():
+            qq = q.detach().clone().requires_grad_(True)
+            phi = self._manipulability_phi(qq)
+            ok = torch.isfinite(phi)
+            total = torch.where(ok, phi, torch.zeros_like(phi)).sum()
+            grad = torch.autograd.grad(total, qq, create_graph=hessian)[0]
+            H = None
+            if hessian:
+                H = torch.stack([torch.autograd.grad(grad[..., k].sum(), qq, retain_graph=True)[0]
+                                 for k in range(self.n)], -2)
+        nan = torch.full_like(grad, math.nan)
+        grad = torch.where(ok[..., None], grad, nan).detach()
+        if H is not None:
+            H = torch.where(ok[..., None, None], H, nan[..., None]).detach()
+        return grad, H
+
     def criterion(self, q: torch.Tensor, q0: torch.Tensor) -> torch.Tensor:
         """phi = sum_k w_k phi_k over ``arm.criterion`` (:data:`CRITERIA`): displacement
         1/2 sum a_i (q_i - q0_i)^2; joint_limits (1/n) sum (u_i - l_i)^2 / (4 (u_i - q_i)(q_i - l_i))
-        (1 with every joint mid-range, growing without bound towards either limit).
+        (1 with every joint mid-range, growing without bound towards either limit);
+        manipulability -log sqrt(det(J J^T)) (its minimum is the manipulability's maximum).
         q, q0: (..., n). Returns: (...)."""
         self._check(q)
         self._check(q0, "q0")
@@ -443,9 +472,11 @@ class SerialChain(Kinematics):
         for name, w in self.criteria:
             if name == "displacement":
                 out = out + w * 0.5 * (self.constants(q.dtype, q.device)["a"] * (q - q0) ** 2).sum(-1)
-            else:
+            elif name == "joint_limits":
                 c, A, _ = self._barrier_parts(q)
                 out = out + w * (c / A).sum(-1)
+            else:
+                out = out + w * self._manipulability_phi(q)
         return out
 
     def criterion_grad(self, q: torch.Tensor, q0: torch.Tensor) -> torch.Tensor:
@@ -456,22 +487,29 @@ class SerialChain(Kinematics):
         for name, w in self.criteria:
             if name == "displacement":
                 out = out + w * self.constants(q.dtype, q.device)["a"] * (q - q0.to(q))
-            else:
+            elif name == "joint_limits":
                 c, A, dA = self._barrier_parts(q)
                 out = out + w * (-c * dA / A**2)
+            else:
+                out = out + w * self._manipulability_derivatives(q, hessian=False)[0]
         return out
 
-    def criterion_hess_diag(self, q: torch.Tensor) -> torch.Tensor:
-        """The diagonal of d^2 phi / dq^2 (every criterion here is a sum of one-joint terms, so the
-        Hessian is diagonal): displacement a_i, joint_limits c (2 A + 2 A'^2) / A^3. Returns: (..., n)."""
+    def criterion_hessian(self, q: torch.Tensor) -> torch.Tensor:
+        """d^2 phi / dq^2: its diagonal (..., n) where every criterion is a sum of one-joint terms
+        (displacement a_i, joint_limits c (2 A + 2 A'^2) / A^3), else the full (..., n, n)
+        (manipulability, by autograd)."""
         out = torch.zeros_like(q)
+        full = None
         for name, w in self.criteria:
             if name == "displacement":
                 out = out + w * self.constants(q.dtype, q.device)["a"]
-            else:
+            elif name == "joint_limits":
                 c, A, dA = self._barrier_parts(q)
                 out = out + w * c * (2.0 * A + 2.0 * dA**2) / A**3
-        return out
+            else:
+                H = w * self._manipulability_derivatives(q, hessian=True)[1]
+                full = H if full is None else full + H
+        return out if full is None else full + torch.diag_embed(out)
 
     def constraint(self, q: torch.Tensor, q0: torch.Tensor) -> torch.Tensor:
         """g = N^T grad phi (eq. 6). Returns: (..., r)."""
@@ -571,13 +609,13 @@ class SerialChain(Kinematics):
         N, fac = self._null(J, padded)
         gphi = self.criterion_grad(q, q0)
         g = (N * gphi[..., :, None]).sum(-2)  # (..., r)
-        return p_tip, R, g, (z, Jv, J, R, N, g, gphi) + fac + (self.criterion_hess_diag(q),)
+        return p_tip, R, g, (z, Jv, J, R, N, g, gphi) + fac + (self.criterion_hessian(q),)
 
     def _jacobian_stage(self, parts) -> torch.Tensor:
         """J_F (..., n, n) from the tensors of _stage. See extended_jacobian."""
-        z, Jv, J, R, N, g, gphi, LU, piv, a = parts  # a: the diagonal of phi's Hessian at q
+        z, Jv, J, R, N, g, gphi, LU, piv, H = parts  # H: phi's Hessian at q, its diagonal (..., n) or full
         n, m = self.n, self.m
-        a = a[..., None, :]
+        NtH = N.transpose(-1, -2) @ H if H.dim() == N.dim() else N.transpose(-1, -2) * H[..., None, :]
         if self.r == 1:
             # dg_k = sum_i M_i . dJ[:, i]/dq_k + a_k N_k with M_i = -N_i lam + g mu_i, mu_i the row of
             # J_P^-1 that belongs to joint i (0 for s): the g mu term is g tr(J_P^-1 dJ_P/dq_k).
@@ -585,7 +623,7 @@ class SerialChain(Kinematics):
             mu = torch.linalg.lu_solve(LU, piv, eye)[..., :m, :].transpose(-1, -2)  # (..., n, m)
             lam = (mu * gphi[..., :, None]).sum(-2)  # J_P^-T gphi_P
             M = -N * lam[..., None, :] + g[..., None] * mu
-            dg = self._contract_hessian(M, z, Jv) + N.transpose(-1, -2) * a
+            dg = self._contract_hessian(M, z, Jv) + NtH
             singular = ~torch.isfinite(dg).all(-1).all(-1)
             if bool(singular.any()):  # rank J < m exactly (e.g. a stretched arm): the slow exact path
                 dg = dg.clone()
@@ -600,7 +638,7 @@ class SerialChain(Kinematics):
                 u = u + cross3(z, lam[..., None, 3:])
             up, low = self._masks(z.dtype, z.device)
             G = (cross3(lam_v, z) @ Jv.transpose(-1, -2)) * up + (u @ z.transpose(-1, -2)) * low
-            dg = N.transpose(-1, -2) * a - N.transpose(-1, -2) @ G
+            dg = NtH - N.transpose(-1, -2) @ G
         JF = torch.empty(*Jv.shape[:-2], n, n, dtype=Jv.dtype, device=Jv.device)
         JF[..., :3, :] = J[..., :3, :]
         if self.task == "pose":

@@ -93,6 +93,10 @@ def point_metrics(arm: Kinematics, inputs: np.ndarray, targets: np.ndarray, q0: 
         if getattr(arm, "criteria", None) is not None:
             extra["criterion"] = {"names": [c for c, _ in arm.criteria], "weights": [w for _, w in arm.criteria],
                                   **_stats(arm.criterion(qh, q0t).numpy())}
+            if any(c == "manipulability" for c, _ in arm.criteria):
+                sv = torch.linalg.svdvals(arm.jacobian(qh))
+                extra["manipulability"] = _stats_low(sv.prod(-1).numpy())
+                extra["smallest_singular_value"] = _stats_low(sv[..., -1].numpy())
     z_err = np.abs(z - inputs[:, xd:]).max(1)
     err = q_hat - targets
     return {**extra,
@@ -330,7 +334,8 @@ def evaluate_checkpoint(
         "skipped": [],
         "plots": [],
     }
-    for key in ("orientation_error_deg", "joint_limit_violations", "limit_margin_rad", "criterion"):
+    for key in ("orientation_error_deg", "joint_limit_violations", "limit_margin_rad", "criterion", "manipulability",
+                "smallest_singular_value"):
         if key in te:
             report[key] = te[key]
     if "joint_limit_violations" in tr:
