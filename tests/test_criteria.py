@@ -231,3 +231,24 @@ def test_a_manipulability_dataset_keeps_the_minima_of_phi_only():
     assert len(ds) > 30 and "dropped_not_minimum" in ds.meta["counts"]
     assert float(arm.extended_residual(q, q0, xz[:, :9], xz[:, 9:]).abs().max()) < 1e-9
     assert bool((optimum_kind(arm, q, q0, xz[:, :9]) >= 0).all())
+
+
+def test_a_network_trained_with_the_barrier_is_refined_to_its_optimum_and_records_it(tmp_path_factory):
+    """Training, the checkpoint, the solve and the export metadata with arm.criterion joint_limits
+    (tiny: the debug-spatial preset)."""
+    from conftest import train_run
+
+    from mnn_torch.network_ik import load_network_ik
+
+    cfg = load_config("configs/debug-spatial.yaml", ["arm.criterion=joint_limits"])
+    out = train_run(tmp_path_factory, "crit", cfg)
+    ik = load_network_ik(out / "best.ckpt")
+    assert ik.arm.criteria == (("joint_limits", 1.0),)
+    q = ik.home + 0.05
+    x = ik.arm.fk(q.expand(3, ik.arm.n) + torch.tensor([[0.0], [0.02], [-0.02]], dtype=torch.float64))
+    res = ik.solve(x, refine=True)
+    assert res.status_names() == ["reachable"] * 3
+    g = ik.arm.constraint(res.q, res.q)
+    assert float(g.abs().max()) < 1e-9 and float(ik.arm.task_error(res.q, x).abs().max()) < 1e-9
+    info = ik.export(tmp_path_factory.mktemp("crit_export") / "step.npz")
+    assert info.meta["arm"]["criterion"] == ["joint_limits"]
