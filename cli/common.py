@@ -280,3 +280,28 @@ def check_out_dir(option: str, path: Path) -> None:
     if path.exists() and not path.is_dir():
         raise UsageFailure(f"{option} {path}: is a file; give a folder")
     _no_file_above(option, path)
+
+
+def expand_multi_values(argv: List[str], options) -> List[str]:
+    """``--z A B C`` -> ``--z A --z B --z C`` for each of ``options`` (the numbers after the
+    option, up to the next non-number), so a vector is typed like ``--x X1 X2``."""
+    out, i = [], 0
+    while i < len(argv):
+        out.append(argv[i])
+        if argv[i] in options and i + 1 < len(argv):
+            out.append(argv[i + 1])
+            i += 2
+            while i < len(argv) and _is_number(argv[i]):
+                out += [out[-2], argv[i]]
+                i += 1
+            continue
+        i += 1
+    return out
+
+
+def _is_number(token: str) -> bool:
+    try:
+        float(token)
+    except ValueError:
+        return False
+    return True

@@ -34,6 +34,7 @@ from mnn_cli.common import (
     check_out_dir,
     clear_run,
     existing_run,
+    expand_multi_values,
     exit_code,
     guard,
     load_config,
@@ -460,34 +461,9 @@ def _is_a(exc: BaseException, name: str) -> bool:
 MULTI_VALUE = ("--z",)
 
 
-def expand_multi_values(argv: List[str]) -> List[str]:
-    """``--z A B C`` -> ``--z A --z B --z C`` (numbers after the option, up
-    to the next non-number), so a vector is typed like ``--x X1 X2``."""
-    out, i = [], 0
-    while i < len(argv):
-        out.append(argv[i])
-        if argv[i] in MULTI_VALUE and i + 1 < len(argv):
-            out.append(argv[i + 1])
-            i += 2
-            while i < len(argv) and _is_number(argv[i]):
-                out += [out[-2], argv[i]]
-                i += 1
-            continue
-        i += 1
-    return out
-
-
-def _is_number(token: str) -> bool:
-    try:
-        float(token)
-    except ValueError:
-        return False
-    return True
-
-
 def main(argv: Optional[List[str]] = None) -> None:
     """Console entry point: usage errors become one line on stderr (exit 2)."""
-    argv = expand_multi_values(list(sys.argv[1:] if argv is None else argv))
+    argv = expand_multi_values(list(sys.argv[1:] if argv is None else argv), MULTI_VALUE)
     try:
         rc = app(args=argv, prog_name="mnn", standalone_mode=False)
     except SystemExit:

@@ -26,7 +26,8 @@ from typing import List, Optional, Tuple
 import typer
 from typer.core import TyperCommand
 
-from mnn_cli.common import RuntimeFailure, UsageFailure, check_checkpoint_path, check_out_file, guard, print_json, table
+from mnn_cli.common import (RuntimeFailure, UsageFailure, check_checkpoint_path, check_out_file, expand_multi_values, guard,
+                            print_json, table)
 from mnn_cli.targets import OUT_SUFFIXES, limit_violation, read_seeds, read_targets, records, write_results
 
 #: `mnn solve` options that take one value per joint, typed like --z: ``--seed A B C`` means
@@ -34,36 +35,11 @@ from mnn_cli.targets import OUT_SUFFIXES, limit_violation, read_seeds, read_targ
 SOLVE_MULTI_VALUE = ("--seed",)
 
 
-def _is_number(token: str) -> bool:
-    try:
-        float(token)
-    except ValueError:
-        return False
-    return True
-
-
-def expand_values(args: List[str], options=SOLVE_MULTI_VALUE) -> List[str]:
-    """``--seed A B C`` -> ``--seed A --seed B --seed C``: the numbers after the option, up to the
-    next non-number (the rule of cli.main's expand_multi_values for --z)."""
-    out, i = [], 0
-    while i < len(args):
-        out.append(args[i])
-        if args[i] in options and i + 1 < len(args):
-            out.append(args[i + 1])
-            i += 2
-            while i < len(args) and _is_number(args[i]):
-                out += [out[-2], args[i]]
-                i += 1
-            continue
-        i += 1
-    return out
-
-
 class SolveCommand(TyperCommand):
     """`mnn solve`'s click command: :data:`SOLVE_MULTI_VALUE` options expanded before parsing."""
 
     def parse_args(self, ctx, args):
-        return super().parse_args(ctx, expand_values(list(args)))
+        return super().parse_args(ctx, expand_multi_values(list(args), SOLVE_MULTI_VALUE))
 
 
 def _fmt(values) -> str:
