@@ -997,6 +997,16 @@ class _FdToStderr:
         return False
 
 
+def _tracik_available() -> bool:
+    """Whether TRAC-IK's Python bindings (the optional ``pytracik`` package and its ``trac_ik``) import."""
+    try:
+        import pytracik  # noqa: F401
+        import trac_ik  # noqa: F401
+    except ImportError:
+        return False
+    return True
+
+
 def _tracik_solver(mode: str, urdf: Path, base: str, tip: str):
     from trac_ik import TracIK
 
@@ -1134,10 +1144,7 @@ def bench_workspace(ik, n_targets: int = 2000, loop_targets: int = 200, peer_tar
 
 def _workspace_tracik(ik, t: dict, keep: dict, out: dict, peer: int, say) -> dict:
     """TRAC-IK (Speed and Distance) on the first ``peer`` targets of each set, and the ratios."""
-    try:
-        import pytracik  # noqa: F401
-        import trac_ik  # noqa: F401
-    except ImportError:
+    if not _tracik_available():
         return {"skipped": TRACIK_SKIPPED}
     say("workspace: TRAC-IK")
     arm = ik.arm
@@ -1297,40 +1304,44 @@ def bench_criteria(n_targets: int = 1000, seed: int = 0, arrays: Optional[dict] 
     rng = np.random.default_rng(seed)
     P, R = box.sample(rng, n_targets), box.sample_rotation(rng, n_targets)
     x = pose_code(torch.as_tensor(P), torch.as_tensor(R))
-    lo, hi = arm.joint_limits()
     t0 = time.perf_counter()
     sol = solve_extended(arm, x, home.expand(n_targets, arm.n), q0=home.expand(n_targets, arm.n), tol=1e-10)
     dt = time.perf_counter() - t0
     q = sol.q.numpy()
-    margin = lambda qq: np.minimum(qq - lo.numpy(), hi.numpy() - qq).min(1)  # noqa: E731
     ok = workspace_solved(arm, q, x.numpy())
     out = {"targets": n_targets, "criterion": "joint_limits", "region": "configs/panda-pose.yaml box",
            "ours": {"solver": "Newton from home (torch loop)", "solved": float(ok.mean()), "solves_per_s": n_targets / dt,
-                    "margin_median": _median(margin(q)[ok]), "criterion_median": _median(arm.criterion(sol.q, sol.q).numpy()[ok])}}
+                    "margin_median": _median(_limit_margin(arm, q)[ok]), "criterion_median": _median(arm.criterion(sol.q, sol.q).numpy()[ok])}}
     if arrays is not None:
         arrays.update(x=x.numpy(), ours=q)
-    try:
-        import pytracik  # noqa: F401
-        import trac_ik  # noqa: F401
-    except ImportError:
-        out["trac_ik"] = {"skipped": TRACIK_SKIPPED}
-        out["manipulability"] = _bench_manipulability(x, home, n_targets, arrays)
-        return out
+    out["trac_ik"] = _criteria_tracik(arm, x, q, ok, out["ours"]["solves_per_s"], arrays) if _tracik_available() \
+        else {"skipped": TRACIK_SKIPPED}
+    out["manipulability"] = _bench_manipulability(x, home, n_targets, arrays)
+    return out
+
+
+def _limit_margin(arm, q: np.ndarray) -> np.ndarray:
+    """Each posture's (rows of q) smallest distance to a joint limit (rad)."""
+    lo, hi = (t.numpy() for t in arm.joint_limits())
+    return np.minimum(q - lo, hi - q).min(1)
+
+
+def _criteria_tracik(arm, x: torch.Tensor, q: np.ndarray, ok: np.ndarray, ours_per_s: float,
+                     arrays: Optional[dict]) -> dict:
+    """TRAC-IK Distance from the mid-range seed on the criteria targets, beside our joint_limits answers q."""
+    lo, hi = arm.joint_limits()
     tk = _tracik_solver("Distance", panda_urdf_path(), "panda_link0", "panda_link8")
     mid = (0.5 * (lo + hi)).numpy()
     r, qt = _tracik_run(tk, arm, x.numpy(), mid)
     tk_ok = workspace_solved(arm, qt, x.numpy(), TRACIK_EPSILON)
     both = ok & tk_ok
-    mo, mt = margin(q), margin(np.nan_to_num(qt))
-    out["trac_ik"] = {"mode": "Distance", "seed": "mid-range", "solved_at_1e-5": float(tk_ok.mean()),
-                      "solves_per_s": r["solves_per_s"], "margin_median": _median(mt[tk_ok]),
-                      "both_solved": int(both.sum()),
-                      "ours_margin_at_least_theirs": float(np.mean(mo[both] >= mt[both])) if both.any() else None,
-                      "ours_vs_trac_ik_solves_per_s": _ratio(out["ours"]["solves_per_s"], r["solves_per_s"])}
+    mo, mt = _limit_margin(arm, q), _limit_margin(arm, np.nan_to_num(qt))
     if arrays is not None:
         arrays["trac_ik"] = qt
-    out["manipulability"] = _bench_manipulability(x, home, n_targets, arrays)
-    return out
+    return {"mode": "Distance", "seed": "mid-range", "solved_at_1e-5": float(tk_ok.mean()),
+            "solves_per_s": r["solves_per_s"], "margin_median": _median(mt[tk_ok]), "both_solved": int(both.sum()),
+            "ours_margin_at_least_theirs": float(np.mean(mo[both] >= mt[both])) if both.any() else None,
+            "ours_vs_trac_ik_solves_per_s": _ratio(ours_per_s, r["solves_per_s"])}
 
 
 def _bench_manipulability(x: torch.Tensor, home: torch.Tensor, n_targets: int, arrays: Optional[dict]) -> dict:
@@ -1354,10 +1365,7 @@ def _bench_manipulability(x: torch.Tensor, home: torch.Tensor, n_targets: int, a
                     "maxima_of_manipulability": float((kind == 1).float().mean()) if len(kind) else None}}
     if arrays is not None:
         arrays["manip/ours"] = q
-    try:
-        import pytracik  # noqa: F401
-        import trac_ik  # noqa: F401
-    except ImportError:
+    if not _tracik_available():
         out["trac_ik"] = {"skipped": TRACIK_SKIPPED}
         return out
     for mode in ("Manip1", "Manip2"):
