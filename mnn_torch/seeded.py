@@ -24,10 +24,15 @@ does it for a batch, by one of three routes per target
 ``restart``
     The steps failed (the segment leaves the workspace, or a joint pins on a
     limit): starts from a fixed table of postures drawn uniformly inside the
-    limits (:func:`restart_postures`, the same on every machine), in order:
-    steps from the start to the target with phi measured from the start (a
-    pose solution), then Newton on F(q; seed) = (x, z) from there. The first
-    start that solves wins.
+    limits (:func:`restart_postures`, the same on every machine), those whose
+    poses lie nearest the target first: Newton on the pose from each (phi
+    measured from the start), then Newton on F(q; seed) = (x, z) from the
+    pose reached. The first start in that order that reaches the pose wins.
+
+A target within the reach that neither route solves is mostly a joint limit
+in the way: the pose with the limited joints pinned (:func:`pose_near` from
+the direct attempt), then F(q; seed) = (x, z) from there, before the
+restarts; a target no route reaches gets the same from where its steps ended.
 
 Statuses stay honest (:data:`mnn_torch.network_ik.STATUS`): ``reachable`` only
 where F(q; seed) = (x, z) holds to ``tol`` inside the limits;
@@ -126,11 +131,9 @@ class _Solver:
                               max_iter=self.max_iter, newton=not damped,
                               stall_patience=_RETRY_STALL if damped else _REFINE_STALL, backend=self.backend)
 
-    def march(self, q_start: Tensor, q0: Tensor, x: Tensor, z: Tensor, min_steps: int = 1, pose_only: bool = False):
-        """Steps from q_start to the targets (rows), phi measured from q0 (``pose_only``: each step
-        corrected on the pose alone by :func:`pose_near`, joints pinned where a limit stops them).
-        Returns (q, converged, iterations, steps): q the last posture reached (the target's where
-        converged)."""
+    def march(self, q_start: Tensor, q0: Tensor, x: Tensor, z: Tensor, min_steps: int = 1):
+        """Steps from q_start to the targets (rows), phi measured from q0. Returns (q, converged,
+        iterations, steps): q the last posture reached (the target's where converged)."""
         arm = self.arm
         x_s = arm.fk(q_start)
         K = torch.clamp(self.reach.steps(x_s, x), min=min_steps, max=MAX_STEPS)
@@ -150,10 +153,7 @@ class _Solver:
             q_new = q[idx].clone()
             conv = torch.zeros(len(idx), dtype=torch.bool, device=x.device)
             for rows, tol in ((last, self.tol), (~last, max(STEP_TOL, self.tol))):
-                if bool(rows.any()) and pose_only:
-                    q_new[rows], conv[rows], it = pose_near(arm, xk[rows], qp[rows], tol)
-                    its[idx[rows]] += it
-                elif bool(rows.any()):
+                if bool(rows.any()):
                     sol = self.newton(xk[rows], qp[rows], q0[idx][rows], zk[rows], tol=tol)
                     q_new[rows], conv[rows] = sol.q, sol.converged
                     its[idx[rows]] += sol.iterations
