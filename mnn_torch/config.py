@@ -698,6 +698,8 @@ def validate(cfg: Config) -> None:
     if cfg.data.region.kind == "seeded":
         need(cfg.model.kind == "mlp", "model.kind", "a seeded network is a static map of (seed, x, z): use mlp")
         need(cfg.data.sequence_length == 1, "data.sequence_length", "a seeded set draws each target with its own seed: set 1")
+        need(cfg.train.gradient == "autograd", "train.gradient",
+             "a seeded network is anchored (its output is 0 at the seed's own pose): use autograd")
     if cfg.train.gradient == "adjoint":
         need(cfg.train.loss == "joint", "train.loss", "the adjoint gradient is the joint SSE's; the task loss takes train.gradient autograd")
         need(cfg.model.activation in ("sigmoid", "tanh"), "train.gradient",

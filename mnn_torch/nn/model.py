@@ -408,7 +408,7 @@ class StaticMLP(_Normalized):
     kind = "mlp"
 
     def __init__(self, n_in: int, hidden: Sequence[int], n_out: int, init_range: Optional[float] = 1.0,
-                 activation: str = "sigmoid") -> None:
+                 activation: str = "sigmoid", anchor: Optional[Sequence[int]] = None) -> None:
         sizes = _check_sizes(n_in, list(hidden), n_out)
         if init_range is not None and not init_range > 0:
             raise ValueError(f"init_range must be > 0 or None, got {init_range!r}")
@@ -421,6 +421,14 @@ class StaticMLP(_Normalized):
         self._act = _ACT[activation]
         self.sizes = sizes
         self.layers = nn.ModuleList(nn.Linear(sizes[c], sizes[c + 1]) for c in range(len(sizes) - 1))
+        self.anchor = None if anchor is None else tuple(int(i) for i in anchor)
+        if self.anchor is not None:
+            if not self.anchor or len(set(self.anchor)) != len(self.anchor) or not all(0 <= i < sizes[0] for i in self.anchor):
+                raise ValueError(f"anchor must list distinct input indices in [0, {sizes[0]}), got {list(anchor)}")
+            keep = torch.ones(sizes[0])
+            keep[list(self.anchor)] = 0.0
+            # the anchor input u0 = u * keep: the anchored inputs zeroed (raw units)
+            self.register_buffer("anchor_keep", keep, persistent=False)
         self.reset_parameters()
 
     @torch.no_grad()
@@ -453,8 +461,15 @@ class StaticMLP(_Normalized):
         return vs
 
     def forward(self, u: Tensor, state: Optional[State] = None) -> Tuple[Tensor, State]:
-        """u (..., n_in) raw inputs -> ``(y, ())`` with y (..., n_out) raw outputs."""
-        return self._denormalize(self._run(self._normalize(u))[-1]), ()
+        """u (..., n_in) raw inputs -> ``(y, ())`` with y (..., n_out) raw outputs.
+
+        Anchored (``anchor``: input indices): y = out_std (net(u) - net(u0)), u0 = u with
+        those inputs set to 0, so y = 0 (to rounding) wherever they are 0 (the seeded network:
+        the answer is the seed itself when the target is the seed's own pose)."""
+        if self.anchor is None:
+            return self._denormalize(self._run(self._normalize(u))[-1]), ()
+        both = self._run(self._normalize(torch.stack([u, u * self.anchor_keep])))[-1]
+        return self.out_std * (both[0] - both[1]), ()
 
     def step(self, u_k: Tensor, state: State = ()) -> Tuple[Tensor, State]:
         """u_k (B, n_in) -> ``(y_k, ())`` with y_k (B, n_out)."""
@@ -468,7 +483,7 @@ class StaticMLP(_Normalized):
 
     def config(self) -> Dict[str, Any]:
         """JSON-able constructor arguments (plus ``kind``)."""
-        return {
+        out = {
             "kind": self.kind,
             "n_in": self.n_in,
             "hidden": list(self.hidden),
@@ -476,6 +491,9 @@ class StaticMLP(_Normalized):
             "init_range": self.init_range,
             "activation": self.activation,
         }
+        if self.anchor is not None:
+            out["anchor"] = list(self.anchor)
+        return out
 
 
 _KINDS = {MNN.kind: MNN, StaticMLP.kind: StaticMLP}
@@ -508,8 +526,13 @@ def model_for_config(cfg: Any, n_in: int, n_out: Optional[int] = None) -> nn.Mod
             init_range=m.init_range,
             output_memory=m.output_memory,
         )
+    anchor = None
+    if cfg.data.region.kind == "seeded":
+        from .seeded import anchored_inputs
+
+        anchor = anchored_inputs(n_out)
     return model_from_spec("mlp", n_in=n_in, hidden=list(m.hidden), n_out=n_out, init_range=m.init_range,
-                       activation=m.activation)
+                           activation=m.activation, anchor=anchor)
 
 
 #: The training loss (``train.loss``): ``joint`` the paper's SSE on the joint
@@ -626,6 +649,8 @@ def adjoint_gradients(
         in the order and shapes of ``model.named_parameters()``.
     """
     grads: Dict[str, Tensor] = {}
+    if getattr(model, "anchor", None) is not None:
+        raise ValueError("the adjoint gradient covers plain networks; an anchored MLP takes autograd")
     if isinstance(model, StaticMLP):
         vs = model._run(model._normalize(u))
         loss, delta = _output_adjoint(model, vs[-1], y_target, mask)

@@ -22,13 +22,23 @@ a tenth of that (docs/decisions.md, "The seeded network").
 
 The raw seed angles give the network the joint-limit position, sin/cos the
 kinematics (periodic in each angle).
+
+The network is anchored (:class:`~mnn_torch.nn.model.StaticMLP`'s ``anchor``,
+the inputs of :func:`anchored_inputs`): its output is net(u) - net(u0), u0 = u
+with dq and r set to 0, so it is 0 (to rounding) where the target is the seed's own
+pose (z = 0): there the answer is the seed, as the optimum measured from it is.
+A plain network carries a bias of its own at that point (about 0.9 mm on the
+Panda for targets within 0.1 m), which a control loop, querying targets a
+fraction of a millimetre from the measured posture every tick, would track
+instead of the path; anchored, the answer's error shrinks with the step.
 """
 
 from __future__ import annotations
 
 import torch
 
-__all__ = ["LAMBDA", "MAX_STEP", "seeded_width", "seeded_inputs", "is_seeded", "coded_dataset"]
+__all__ = ["LAMBDA", "MAX_STEP", "seeded_width", "anchored_inputs", "seeded_inputs", "seeded_answer", "is_seeded",
+           "coded_dataset"]
 
 #: Damping of the first-order step (units of J_F's rows: metres, radians, z).
 LAMBDA = 1e-2
@@ -39,6 +49,11 @@ MAX_STEP = 1.0
 def seeded_width(n: int) -> int:
     """Inputs of a seeded network for an n-joint arm (5 n)."""
     return 5 * n
+
+
+def anchored_inputs(n: int) -> list[int]:
+    """The coding's entries that vanish at the seed's own pose: dq (n .. 2n - 1) and r (4n .. 5n - 1)."""
+    return list(range(n, 2 * n)) + list(range(4 * n, 5 * n))
 
 
 @torch.no_grad()
@@ -58,6 +73,16 @@ def seeded_inputs(arm, seed: torch.Tensor, x: torch.Tensor, z: torch.Tensor) -> 
     r = torch.where(torch.isfinite(r), r, torch.zeros_like(r))
     u = torch.cat([seed, dq, torch.sin(seed), torch.cos(seed), r], -1)
     return u, seed + dq
+
+
+@torch.no_grad()
+def seeded_answer(model, arm, seed: torch.Tensor, x: torch.Tensor, z: torch.Tensor) -> torch.Tensor:
+    """The network's answer q (B, n) float64 = base + model(u) for seeds (B, n), targets x and z
+    (the model in its own dtype and device, the coding in float64)."""
+    u, base = seeded_inputs(arm, seed, x, z)
+    p = next(model.parameters())
+    y, _ = model.step(u.to(device=p.device, dtype=p.dtype), ())
+    return base + y.to(device=base.device, dtype=torch.float64)
 
 
 def is_seeded(region: dict | None) -> bool:
