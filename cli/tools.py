@@ -354,9 +354,10 @@ def export_cmd(
 
     Inputs u (B, n_in) then vm0, v0, vm1, v1, ... (the state at k-1);
     outputs y (B, n_out) then vm0_next, v0_next, ... (the state at k).
-    Start with zero states and feed each *_next back. The file carries
-    its metadata (arm, weights, home, region, z range, normalisation,
-    version).
+    Start with zero states and feed each *_next back. A seeded network
+    takes x (B, x_dim), z (B, r) and seed (B, n) and answers q (B, n), its
+    input coding inside the file. The file carries its metadata (arm,
+    weights, home, region, z range, normalisation, version).
     """
     from mnn_torch.network_ik import load_network_ik
 
@@ -402,7 +403,9 @@ def _export_rows(rep: dict) -> list:
         ("inputs", ", ".join(f"{n} {tuple(rep['shapes'][n])}" for n in rep["inputs"])),
         ("outputs", ", ".join(f"{n} {tuple(rep['shapes'][n])}" for n in rep["outputs"])),
     ]
-    if rep["check_max_abs_diff"] is not None:
+    if rep["check_max_abs_diff"] is not None and rep.get("check_targets"):
+        rows.append((f"max |q - torch path| over {rep['check_targets']} seeds", rep["check_max_abs_diff"]))
+    elif rep["check_max_abs_diff"] is not None:
         rows.append((f"max |y - model.step| over {rep['check_steps']} steps", rep["check_max_abs_diff"]))
     return rows
 

@@ -33,6 +33,10 @@ the trained region and z range, the q0 mode, the normalisation, the model
 sizes and the mnn-torch version): the ONNX metadata property ``mnn_meta``,
 the TorchScript extra file ``mnn_meta.json``, the numpy ``.npz`` array
 ``meta`` (:attr:`NumpyStep.meta`), each as one JSON object.
+
+A seeded network (its input the coding of a seed posture and a target) is
+exported by :mod:`mnn_torch.export_seeded` instead: inputs x, z and seed,
+output q, the coding inside the file.
 """
 
 from __future__ import annotations
@@ -84,7 +88,10 @@ def format_for(path: str | Path) -> str:
             return fmt
     known = ", ".join(f"{e} ({f})" for f, exts in EXTENSIONS.items() for e in exts)
     raise ExportError(f"{path}: unknown export extension {suffix!r}; use {known}")
-_DTYPES = {"float32": torch.float32, "float64": torch.float64}
+
+
+#: The dtypes of an ONNX or TorchScript export.
+DTYPES = {"float32": torch.float32, "float64": torch.float64}
 
 
 class ExportError(RuntimeError):
@@ -156,15 +163,18 @@ class ExportInfo:
     check_max_abs_diff: Optional[float] = None
     check_steps: Optional[int] = None
     meta: Optional[dict] = None
+    #: seeded exports: the seeds (one target each) the check compared (check_steps is a sequence's)
+    check_targets: Optional[int] = None
 
     def to_dict(self) -> dict:
         return dict(self.__dict__)
 
 
-def _prepare(model: nn.Module, dtype: str) -> nn.Module:
-    if dtype not in _DTYPES:
-        raise ExportError(f"dtype must be one of {sorted(_DTYPES)}, got {dtype!r}")
-    m = copy.deepcopy(model).to(device="cpu", dtype=_DTYPES[dtype]).eval()
+def cpu_copy(model: nn.Module, dtype: str) -> nn.Module:
+    """The model as every export writes it: a CPU copy in ``dtype``, in eval mode, without gradients."""
+    if dtype not in DTYPES:
+        raise ExportError(f"dtype must be one of {sorted(DTYPES)}, got {dtype!r}")
+    m = copy.deepcopy(model).to(device="cpu", dtype=DTYPES[dtype]).eval()
     for p in m.parameters():
         p.requires_grad_(False)
     return m
@@ -199,7 +209,7 @@ def _doc(model: nn.Module) -> str:
 
 def export_onnx(model: nn.Module, path: str | Path, dtype: str = "float32", opset: int = 17, meta: Optional[dict] = None) -> ExportInfo:
     """Write the step as an ONNX graph (TorchScript-based exporter, dynamic batch)."""
-    m = _prepare(model, dtype)
+    m = cpu_copy(model, dtype)
     ins, outs = io_names(m)
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -216,7 +226,7 @@ def export_onnx(model: nn.Module, path: str | Path, dtype: str = "float32", opse
         buffer = io.BytesIO()
         torch.onnx.export(
             StepModule(m),
-            _example(m, 2, _DTYPES[dtype]),
+            _example(m, 2, DTYPES[dtype]),
             buffer,
             input_names=ins,
             output_names=outs,
@@ -247,7 +257,7 @@ def export_onnx(model: nn.Module, path: str | Path, dtype: str = "float32", opse
 
 def export_torchscript(model: nn.Module, path: str | Path, dtype: str = "float32", meta: Optional[dict] = None) -> ExportInfo:
     """Write the step as a traced TorchScript module (``torch.jit.load`` it; same I/O order)."""
-    m = _prepare(model, dtype)
+    m = cpu_copy(model, dtype)
     ins, outs = io_names(m)
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -255,7 +265,7 @@ def export_torchscript(model: nn.Module, path: str | Path, dtype: str = "float32
         # torch.jit is deprecated in torch >= 2.9 but still the portable format.
         warnings.simplefilter("ignore", category=DeprecationWarning)
         warnings.simplefilter("ignore", category=FutureWarning)
-        traced = torch.jit.trace(StepModule(m), _example(m, 2, _DTYPES[dtype]), check_trace=False)
+        traced = torch.jit.trace(StepModule(m), _example(m, 2, DTYPES[dtype]), check_trace=False)
     io_meta = json.dumps({"inputs": ins, "outputs": outs, "model": m.config(), "doc": _doc(m)})
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", category=DeprecationWarning)
@@ -306,11 +316,11 @@ def _drive(model: nn.Module, steps: int, batch: int, seed: int) -> np.ndarray:
 @torch.no_grad()
 def run_torch_sequence(model: nn.Module, u: np.ndarray, dtype: str = "float32") -> np.ndarray:
     """``model.step`` over u (T, B, n_in), state fed back. Returns y (T, B, n_out)."""
-    m = _prepare(model, dtype)
-    state = m.init_state(u.shape[1], _DTYPES[dtype], torch.device("cpu"))
+    m = cpu_copy(model, dtype)
+    state = m.init_state(u.shape[1], DTYPES[dtype], torch.device("cpu"))
     out = []
     for k in range(u.shape[0]):
-        y, state = m.step(torch.as_tensor(u[k], dtype=_DTYPES[dtype]), state)
+        y, state = m.step(torch.as_tensor(u[k], dtype=DTYPES[dtype]), state)
         out.append(y.numpy())
     return np.stack(out)
 
@@ -342,8 +352,8 @@ def check_export(model: nn.Module, info: ExportInfo, steps: int = 50, batch: int
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", category=DeprecationWarning)
             mod = torch.jit.load(info.path)
-        dt = _DTYPES[info.dtype]
-        state = _prepare(model, info.dtype).init_state(batch, dt, torch.device("cpu"))
+        dt = DTYPES[info.dtype]
+        state = cpu_copy(model, info.dtype).init_state(batch, dt, torch.device("cpu"))
         got = []
         with torch.no_grad():
             for k in range(steps):
@@ -384,6 +394,8 @@ class NumpyStep:
         self.in_mean, self.inv_std = a["in_mean"], a["inv_std"]
         self.n_in = self.in_mean.shape[0]
         self.memory = bool(a["memory"])
+        #: an anchored MLP's mask: y = net(u) - net(u * anchor_keep) (None: y = net(u))
+        self.anchor_keep = a.get("anchor_keep")
         self.out_memory = bool(a.get("out_memory", 0))
         self.stages = []
         for c in range(self.n_stages):
@@ -415,7 +427,7 @@ class NumpyStep:
     @torch.no_grad()
     def from_model(cls, model: nn.Module) -> "NumpyStep":
         _check_model(model)
-        model = _prepare(model, "float64")  # M = sigmoid(theta) in float64 too
+        model = cpu_copy(model, "float64")  # M = sigmoid(theta) in float64 too
         f = lambda t: t.detach().numpy()  # noqa: E731
         out_std, out_mean = f(model.out_std), f(model.out_mean)
         arrays = {"in_mean": f(model.in_mean), "inv_std": 1.0 / f(model.in_std)}
@@ -428,6 +440,8 @@ class NumpyStep:
         else:
             stages = [(None, layer.weight, None, layer.bias) for layer in model.layers]
             arrays.update(delay=1, memory=0, activation=ACTIVATIONS.index(model.activation))
+            if getattr(model, "anchor", None) is not None:  # y = net(u) - net(u * keep): out_mean cancels
+                arrays["anchor_keep"] = f(model.anchor_keep)
         arrays["n_stages"] = len(stages)
         last = len(stages) - 1
         for c, (m, wm, w, b) in enumerate(stages):
@@ -449,7 +463,18 @@ class NumpyStep:
     def load(cls, path: str | Path) -> "NumpyStep":
         with np.load(path, allow_pickle=False) as f:
             meta = json.loads(str(f["meta"])) if "meta" in f.files else None
+            if isinstance(meta, dict) and "seeded" in meta:
+                raise ExportError(f"{path}: a seeded export (inputs x, z, seed): load it with "
+                                  "mnn_torch.export_seeded.NumpySeededStep")
             return cls({k: f[k] for k in f.files if k != "meta"}, meta=meta)
+
+    def _static(self, u: np.ndarray) -> np.ndarray:
+        """The MLP's forward pass (output de-normalisation folded in)."""
+        v = (u - self.in_mean) * self.inv_std
+        for m, wmT, wT, b, sig in self.stages:
+            a = v @ wmT + b
+            v = self._expit(a) if sig else a
+        return v
 
     def init_state(self, batch: Optional[int] = None) -> Tuple[np.ndarray, ...]:
         if not self.memory:
@@ -461,12 +486,11 @@ class NumpyStep:
         return tuple(state)
 
     def step(self, u: np.ndarray, state: Sequence[np.ndarray] = ()) -> Tuple[np.ndarray, tuple]:
-        v = (u - self.in_mean) * self.inv_std
         if not self.memory:
-            for m, wmT, wT, b, sig in self.stages:
-                a = v @ wmT + b
-                v = self._expit(a) if sig else a
-            return v, ()
+            if self.anchor_keep is not None:
+                return self._static(u) - self._static(u * self.anchor_keep), ()
+            return self._static(u), ()
+        v = (u - self.in_mean) * self.inv_std
         new = []
         delay1 = self.delay == 1
         for c, (m, wmT, wT, b, sig) in enumerate(self.stages):

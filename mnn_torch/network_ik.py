@@ -624,39 +624,61 @@ class NetworkIK:
         return self.model.init_state(batch)
 
     @torch.no_grad()
-    def step(self, x: Any, z: Any = None, state=None):
-        """One streaming query with the memory carried (a control loop's call).
+    def step(self, x: Any, z: Any = None, state=None, seed: Any = None):
+        """One streaming query (a control loop's call): the network alone, no refinement.
 
-        x: (B, 2) or (2,), z: (B, r), (r,) or None (0); state: from the last
-        call (None: the zero state). Returns ``(q (B, n) float64, state)``.
+        x: (B, x_dim) or (x_dim,), z: (B, r), (r,) or None (0). A memory network carries
+        its state: ``state`` from the last call (None: the zero state). A seeded network
+        takes ``seed`` instead, (B, n) or (n,): the measured posture, phi measured from it
+        (default :attr:`home`); its state stays empty. Returns ``(q (B, n) float64, state)``.
         """
         p = _model_param(self.model)
-        x = torch.as_tensor(np.atleast_2d(np.asarray(x, dtype=np.float64)), dtype=p.dtype, device=p.device)
-        z = torch.zeros(len(x), self.arm.r, dtype=p.dtype, device=p.device) if z is None else \
-            torch.as_tensor(np.asarray(z, dtype=np.float64), dtype=p.dtype, device=p.device).expand(len(x), self.arm.r)
+        x = torch.as_tensor(np.atleast_2d(np.asarray(x, dtype=np.float64)), dtype=torch.float64)
+        z = torch.zeros(len(x), self.arm.r, dtype=torch.float64) if z is None else \
+            torch.as_tensor(np.asarray(z, dtype=np.float64), dtype=torch.float64).expand(len(x), self.arm.r)
+        if self.seeded:
+            from .nn.seeded import seeded_answer
+            from .seeded import check_seeds
+
+            s = _as_rows("seed", self.home if seed is None else seed, self.arm.n, len(x), "cpu")
+            check_seeds(self.arm, s)
+            return seeded_answer(self.model, self.arm, s, x, z), ()
+        if seed is not None:
+            raise ValueError("this network does not take a seed (it was not trained on a seeded region)")
+        x, z = x.to(device=p.device, dtype=p.dtype), z.to(device=p.device, dtype=p.dtype)
         if state is None:
             state = self.model.init_state(len(x))
         y, state = self.model.step(torch.cat([x, z], -1), state)
         return y.to(torch.float64), state
 
     def export(self, path: str | Path, fmt: Optional[str] = None, dtype: str = "float32", check: bool = True):
-        """Write the single-step network (``fmt``: onnx, torchscript or numpy;
-        default from the extension) with its metadata. Returns the ExportInfo;
-        ``check`` runs 50 steps against ``model.step`` (ExportError beyond 1e-4 / 1e-9)."""
-        from .export import ExportError, check_export, export_metadata, export_model, format_for
+        """Write the network (``fmt``: onnx, torchscript or numpy; default from the extension) with
+        its metadata. Returns the ExportInfo.
 
-        if self.seeded:
-            # its inputs are the seeded coding (mnn_torch.nn.seeded), not (x, z): an export of the bare
-            # network would be fed the wrong inputs
-            raise ExportError(f"{path}: a seeded network takes the seed coding as its input; exporting it is not "
-                              "supported yet (use NetworkIK.solve(seed=...) or mnn solve --seed)")
+        A box or planar network is the single step (inputs u and the memory state,
+        :mod:`mnn_torch.export`); ``check`` runs 50 steps against ``model.step``. A seeded network
+        answers q from (x, z, seed), its input coding inside the file
+        (:mod:`mnn_torch.export_seeded`; ExportError for a criterion other than displacement);
+        ``check`` compares 64 seeds inside the limits and targets within the reach of their poses
+        with the torch path (the coding, then the model). ExportError beyond 1e-4 (float32) / 1e-9."""
+        from .export import ExportError, check_export, export_metadata, export_model, format_for
+        from .export_seeded import check_seeded_export, export_seeded, seeded_metadata
+
         fmt = fmt or format_for(path)
-        info = export_model(self.model, fmt, path, dtype, meta=export_metadata(self.model, self.info))
+        if self.seeded:
+            meta = seeded_metadata(self.model, self.arm, self.info)
+            info = export_seeded(self.model, self.arm, fmt, path, dtype, meta=meta)
+        else:
+            info = export_model(self.model, fmt, path, dtype, meta=export_metadata(self.model, self.info))
         if check:
-            diff = check_export(self.model, info)
+            if self.seeded:
+                diff = check_seeded_export(self.model, self.arm, info, reach=self.reach, z_range=self.domain["z_range"])
+                against = "the torch path (the seeded coding, then the model)"
+            else:
+                diff, against = check_export(self.model, info), "model.step"
             limit = 1e-4 if info.dtype == "float32" else 1e-9
             if not diff <= limit:
-                raise ExportError(f"{path}: the exported step differs from model.step by {diff:.3g} (> {limit:g})")
+                raise ExportError(f"{path}: the export differs from {against} by {diff:.3g} (> {limit:g})")
         return info
 
 

@@ -290,11 +290,3 @@ def test_reach_keys_are_refused_outside_a_seeded_region():
 
 def test_the_status_list_is_unchanged():
     assert STATUS == ("reachable", "unreachable", "z_not_attained", "not_converged")
-
-
-def test_a_seeded_network_is_not_exported_as_if_it_took_x_and_z(ik, tmp_path):
-    from mnn_torch.export import ExportError
-
-    with pytest.raises(ExportError, match="seed coding"):
-        ik.export(tmp_path / "step.npz")
-    assert not (tmp_path / "step.npz").exists()
