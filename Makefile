@@ -36,9 +36,12 @@ check: install
 REPORTS ?= $(sort $(wildcard docs/reports/reproduce-*.json)) $(wildcard docs/reports/figures-*.json)
 # the whole-workspace tables (README, docs/workspace.md) from an `mnn bench --workspace --json` output
 WORKSPACE_BENCH ?= $(firstword $(wildcard docs/bench/workspace-*.json))
+# the tracking table (README, docs/control.md) from an `mnn eval --json` report of the seeded network
+TRACK_EVAL ?= $(firstword $(wildcard docs/bench/track-*.json))
 docs: install
 	$(PY) -m mnn_torch.paper.tables $(foreach r,$(REPORTS),--report $(r)) --results docs/results.md --readme README.md \
-		$(if $(WORKSPACE_BENCH),--workspace $(WORKSPACE_BENCH) --workspace-doc docs/workspace.md)
+		$(if $(WORKSPACE_BENCH),--workspace $(WORKSPACE_BENCH) --workspace-doc docs/workspace.md) \
+		$(if $(TRACK_EVAL),--track $(TRACK_EVAL) --track-doc docs/control.md)
 
 # configs/reproduce-band.json from every run in docs/reports/
 band: install

@@ -49,3 +49,8 @@ train:
   checkpoint_every: 4
 eval:
   line: null
+  # the flange once round an ellipse 0.3 m x 0.64 m (horizontal, z = 0.45 m), turned by
+  # 90 degrees about the base y axis halfway and back, in 6 s; the seeded network
+  # queried every 1 ms tick from the measured posture (mnn_torch/paper/control/track.py)
+  track:
+    center: [0.45, 0.0, 0.45]

@@ -219,7 +219,8 @@ def test_mnn_eval_reports_the_circle_for_both_plants_and_writes_its_figure(tiny_
     c2 = real["tracking"]["circle"]
     assert c2["plant"]["kind"] == "mujoco" and c2["plant"]["gravity"] and c2["plant"]["armature"] == [0.1] * 7
     assert {k: set(v) for k, v in c2.items() if k != "plant"} == {k: set(v) for k, v in circle.items() if k != "plant"}
-    assert real["skipped"] == ["animate"]  # the animations draw planar arms
+    # the URDF animations draw the tracking across the workspace, which a box network skips
+    assert real["skipped"] == ["animate", "track"]
     assert (base / "ev" / "fig_circle.png").stat().st_size > 10_000 and str(base / "ev" / "fig_circle.png") in real["plots"]
     # the exact IK's run is the same reference in both plants' reports: q_start too
     assert c2["path"]["q_start"] == circle["path"]["q_start"]

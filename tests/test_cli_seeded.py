@@ -43,7 +43,10 @@ data:
   z_zero_fraction: 0.8
 model: {kind: mlp, hidden: [32, 32], activation: silu, init_range: null}
 train: {optimizer: adam, lr: 0.003, lr_schedule: cosine, lr_end: 1.0e-5, batch_points: 256, epochs_per_iteration: 1, loss: task, task_null_weight: 0.25, max_iter: 20, patience: 1000, dtype: float32, checkpoint_every: 4}
-eval: {line: null}
+eval:
+  line: null
+  # a short loop: 0.2 m across, the flange turned by 30 degrees, in 1.2 s at 2 ms ticks
+  track: {center: [0.45, 0.0, 0.45], semi_axes: [0.05, 0.1], tilt_deg: 30, period: 1.2, hold: 0.1, dt: 0.002}
 """
 
 
@@ -146,12 +149,32 @@ def _csv(path: Path, rows: np.ndarray, header=None) -> Path:
 
 
 # ------------------------------------------------------------ eval
-def test_eval_of_the_seeded_network_reports_finite_errors_and_skips_the_circle(ckpt):
-    code, out, err = call(["eval", ckpt, "--json"])
+def test_eval_of_the_seeded_network_reports_finite_errors_skips_the_circle_and_tracks_the_loop(ckpt, tmp_path):
+    code, out, err = call(["eval", ckpt, "--out", tmp_path / "ev", "--animate", "--json"])
     assert code == 0, err
     rep = json.loads(out)
     assert math.isfinite(rep["sse"]) and math.isfinite(rep["sset"])
-    assert "circle" in rep["skipped"]
+    assert "circle" in rep["skipped"] and "animate" not in rep["skipped"]
+    track = rep["tracking"]["track"]
+    assert track["path"]["span_m"] == pytest.approx(0.2, abs=1e-6) and track["path"]["turn_deg"] == 30.0
+    for plant in ("ideal", "mujoco"):
+        runs = track[plant]
+        assert set(runs) == {"neural", "exact", "dls", "plant"}
+        for name in ("neural", "exact", "dls"):
+            m = runs[name]
+            assert not m["unstable"] and not m["joint_limit_crossed"], (plant, name, m["reason"])
+            # the distance to the curve is never more than to the own desired point
+            assert m["max_dev_m"] <= m["max_track_err_m"] + 1e-12
+            assert m["t_stop_s"] == pytest.approx(1.3)
+        # the law on the exact answers: sub-millimetre on the ideal plant, MuJoCo adds the coupling
+        assert runs["exact"]["newton_failed"] == 0 and runs["exact"]["max_dev_m"] < (1e-3 if plant == "ideal" else 2e-2)
+        # one tick's command stays near the measured posture (no branch jump)
+        assert runs["neural"]["max_command_step_rad"] < 0.01 and runs["dls"]["max_command_step_rad"] is None
+    for plant in ("ideal", "mujoco"):
+        for name in (f"fig_track_{plant}.png", f"filmstrip_track_{plant}.png"):
+            assert str(tmp_path / "ev" / name) in rep["plots"] and (tmp_path / "ev" / name).stat().st_size > 10_000
+        gif = tmp_path / "ev" / f"anim_track_{plant}.gif"
+        assert str(gif) in rep["animations"] and gif.read_bytes()[:6] == b"GIF89a"
 
 
 # ------------------------------------------------------------ one target

@@ -251,7 +251,8 @@ def test_cli_end_to_end_on_the_tiny_spatial_preset(tmp_path, sets):
     rep = json.loads(out)
     for key in ("sse", "sset", "position_error_m", "orientation_error_deg", "joint_limit_violations", "z_error"):
         assert key in rep, key
-    assert rep["skipped"] == [] and set(rep["tracking"]) == {"circle"} and rep["task"] == "pose"
+    # the tracking across the workspace is for seeded networks: a box network skips it
+    assert rep["skipped"] == ["track"] and set(rep["tracking"]) == {"circle"} and rep["task"] == "pose"
     # errors of an untrained-ish net: finite, below the box / cone size
     assert 0 < rep["position_error_m"]["median"] < 0.5 and 0 < rep["orientation_error_deg"]["median"] < 90
     # the reported position error is |p_d - p(q_hat)| by pinocchio

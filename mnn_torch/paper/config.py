@@ -13,6 +13,7 @@ fields of :class:`PlantGains`, which both sections inherit.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -27,12 +28,14 @@ __all__ = [
     "PlantGains",
     "ControlConfig",
     "CircleConfig",
+    "TrackConfig",
     "EvalConfig",
     "eval_config",
     "config_from_dict",
     "load_config",
     "CONTROLLERS",
     "CIRCLE_CONTROLLERS",
+    "TRACK_CONTROLLERS",
     "COMPENSATIONS",
     "GAIN_SCALINGS",
     "PLANTS",
@@ -49,6 +52,9 @@ CONTROLLERS = ("rmrc", "neural", "dls", "pinv")
 #: The controllers of the Cartesian circle of URDF arms (eval.circle.controllers,
 #: :mod:`mnn_torch.paper.control.circle`): network IK + PD, exact IK + PD, task-space DLS.
 CIRCLE_CONTROLLERS = ("neural", "exact", "dls")
+#: The controllers of the tracking across the workspace (eval.track.controllers,
+#: :mod:`mnn_torch.paper.control.track`): the seeded network, the exact seeded IK, DLS.
+TRACK_CONTROLLERS = ("neural", "exact", "dls")
 #: How a law's output u becomes the motor torque (see :mod:`mnn_torch.paper.control.controllers`).
 COMPENSATIONS = ("none", "gravity", "computed_torque")
 #: How the law's joint-space gains meet the plant's inertia (see :mod:`mnn_torch.paper.control.controllers`).
@@ -241,10 +247,66 @@ class CircleConfig(PlantGains):
 
 
 @dataclass
+class TrackConfig(PlantGains):
+    """Beyond the paper: a URDF arm's flange follows a long closed pose path,
+    a seeded network queried every control tick from the measured posture,
+    beside the exact seeded IK and DLS (mnn_torch/paper/control/track.py).
+    Runs for seeded networks (a box network's box does not hold the path);
+    eval.track: null turns it off. Planar arms must leave it at its defaults."""
+
+    # Both plants, one run each per controller (the plant key of PlantGains is
+    # not used here: list the plants).
+    plants: list[str] = field(default_factory=lambda: ["ideal", "mujoco"])
+    # Centre of the ellipse (m, base frame); null = the tip at data.home.
+    # The Panda preset sets [0.45, 0, 0.45]: the loop then spans 0.64 m.
+    center: Optional[list[float]] = None
+    # Semi-axes (m): along the plane's first axis (base x projected) and the second.
+    semi_axes: list[float] = field(default_factory=lambda: [0.15, 0.32])
+    normal: list[float] = field(default_factory=lambda: [0.0, 0.0, 1.0])
+    # The flange turns about this base-frame axis, to tilt_deg halfway and back.
+    tilt_axis: list[float] = field(default_factory=lambda: [0.0, 1.0, 0.0])
+    tilt_deg: float = 90.0
+    # Seconds once round (at rest at both ends; the peak speed is twice the mean).
+    period: float = 6.0
+    # Central-difference step of the feed-forward (s): targets x_d(t -+ lookahead).
+    lookahead: float = 0.01
+    armature: float = 0.1
+    dls_damping: float = 0.01
+    controllers: list[str] = field(default_factory=lambda: ["neural", "exact", "dls"])
+
+    def check(self, urdf: Optional[bool]) -> None:
+        """eval.track.*: URDF arms only (``urdf`` None: the arm is not known, that rule is not checked)."""
+        if urdf is False:
+            need(self == TrackConfig(), "eval.track",
+                 "is for URDF arms (the planar arm has E2/E3: eval.line, eval.control); leave it out or null")
+            return
+        need(self.plant == PlantGains.plant, "eval.track.plant", "the tracking runs on every plant of eval.track.plants: list them there")
+        need(len(self.plants) >= 1, "eval.track.plants", "needs at least one plant")
+        for i, p in enumerate(self.plants):
+            choice(p, f"eval.track.plants[{i}]", PLANTS)
+        if self.center is not None:
+            need(len(self.center) == 3, "eval.track.center", f"must be [x, y, z] or null (the tip at data.home), got {self.center}")
+        need(len(self.semi_axes) == 2 and all(v > 0 for v in self.semi_axes), "eval.track.semi_axes",
+             f"must be two positive lengths [a, b] (m), got {self.semi_axes}")
+        for key in ("normal", "tilt_axis"):
+            v = getattr(self, key)
+            need(len(v) == 3, f"eval.track.{key}", f"must be [x, y, z], got {v}")
+            need(math.sqrt(sum(c * c for c in v)) > 1e-9, f"eval.track.{key}", f"must be a non-zero vector, got {v}")
+        need(math.isfinite(self.tilt_deg), "eval.track.tilt_deg", f"must be a finite angle, got {self.tilt_deg}")
+        for key in ("period", "lookahead"):
+            need(getattr(self, key) > 0, f"eval.track.{key}", f"must be positive, got {getattr(self, key)}")
+        need(len(self.controllers) >= 1, "eval.track.controllers", "needs at least one controller")
+        for p in self.plants:  # the shared keys, for each plant
+            dataclasses.replace(self, plant=p).check_plant_gains("eval.track", TRACK_CONTROLLERS)
+        need((self.period + self.hold) / self.dt <= 1e6, "eval.track.dt", "too many steps ((period + hold) / dt > 1e6)")
+
+
+@dataclass
 class EvalConfig:
     line: Optional[LineConfig] = field(default_factory=LineConfig)
     control: Optional[ControlConfig] = None
     circle: Optional[CircleConfig] = field(default_factory=CircleConfig)
+    track: Optional[TrackConfig] = field(default_factory=TrackConfig)
 
     def check(self, urdf: Optional[bool]) -> None:
         """eval.*: each experiment's section that is on."""
@@ -254,6 +316,8 @@ class EvalConfig:
             self.control.check()
         if self.circle is not None:
             self.circle.check(urdf)
+        if self.track is not None:
+            self.track.check(urdf)
 
 
 def eval_config(cfg: Union[Config, dict, None]) -> EvalConfig:

@@ -348,8 +348,8 @@ def evaluate_checkpoint(
     if arm.task != "planar":
         # E2 (line) and E3 (controllers) are the paper's planar experiments.
         report["skipped"] = [k for k, v in (("line", ev.line), ("control", ev.control)) if v is not None]
-        if animate:
-            report["skipped"].append("animate")
+        if animate and not (control and ev.track is not None and cfg.data.region.kind == "seeded"):
+            report["skipped"].append("animate")  # the URDF animations draw the tracking runs
     else:
         from .plots import run_title
 
@@ -389,6 +389,12 @@ def evaluate_checkpoint(
         report["skipped"].append("circle")
     elif control and ev.circle is not None and arm.task != "planar":
         report["tracking"]["circle"] = _circle(model, cfg, arm, home, out if plots else None, report)
+    if control and ev.track is not None and arm.task != "planar":
+        if cfg.data.region.kind == "seeded":
+            report["tracking"]["track"] = _track(model, cfg, arm, home, out if plots else None, report, animate and out is not None)
+        else:
+            # the path spans the workspace; a box network answers inside its box only
+            report["skipped"].append("track")
     if control and ev.control is not None and arm.task == "planar":
         report["tracking"].update(_control_cases(model, cfg, arm, home, out if plots else None, report, title, animate and out is not None))
     if out is not None:
@@ -458,6 +464,53 @@ def _circle(model, cfg: Config, arm, home: list, out: Optional[Path], report: di
         report["plots"].append(str(plot_circle({k: (s.t, s.x_des[:, :3], s.x[:, :3]) for k, s in res.traces.items()},
                                                path.center.numpy(), path.unit_normal.numpy(), path.radius, out / "fig_circle.png",
                                                margins=margins, title=title, unstable=unstable)))
+    return result
+
+
+def _track(model, cfg: Config, arm, home: list, out: Optional[Path], report: dict, animate: bool = False) -> dict:
+    """The tracking across the workspace (eval.track): per plant, every controller's metrics; the path info."""
+    from .control.circle import make_circle_plant
+    from .control.track import LoopPath, SeededRate, TaskDLSFeedForward, exact_answers, network_answers, run_track
+
+    c = eval_config(cfg).track
+    q_home = torch.as_tensor(home, dtype=torch.float64)
+    p_home, R_home = arm.fk_pose(q_home)
+    path = LoopPath(p_home if c.center is None else c.center, tuple(c.semi_axes), c.normal, c.tilt_axis, c.tilt_deg,
+                    c.period, c.hold, R_home if arm.task == "pose" else None)
+    result = {}
+    for plant_name in c.plants:
+        plant = make_circle_plant(arm, plant_name, c.dt, c.gravity, c.armature)
+        controllers = {}
+        for name in c.controllers:
+            if name == "dls":
+                controllers[name] = TaskDLSFeedForward(arm, c.kp, c.kv, c.dls_damping, c.dt, c.lookahead)
+            else:
+                answer = network_answers(model, arm) if name == "neural" else exact_answers(arm)
+                controllers[name] = SeededRate(answer, c.kp, c.kv, c.dt, c.lookahead)
+        res = run_track(arm, path, controllers, q_home, plant, c.compensation, c.gain_scaling, c.speed_limit,
+                        c.osc_amplitude, c.osc_max_hz)
+        d = res.to_dict()
+        result["path"] = d.pop("path")
+        info = {"gravity": plant.gravity_on, "compensation": c.compensation, "gain_scaling": c.gain_scaling, "dt": plant.dt}
+        if plant.name == "mujoco":
+            info["armature"] = [float(v) for v in plant.model.dof_armature]
+        result[plant_name] = {**d, "plant": info}
+        unstable = {k: m["reason"] for k, m in res.metrics.items() if m.get("unstable")}
+        title = f"{cfg.name}: across the workspace, {plant.name} plant"
+        if out is not None:
+            from .plots import plot_track
+
+            lo, hi = (v.numpy() for v in arm.joint_limits())
+            margins = {k: (sim.t, np.minimum(sim.q - lo, hi - sim.q).min(-1)) for k, sim in res.traces.items()}
+            report["plots"].append(str(plot_track(res.traces, path, out / f"fig_track_{plant_name}.png", margins=margins,
+                                                  title=title, unstable=unstable)))
+        if animate:
+            from .animate import animate_chain, filmstrip_chain
+
+            report.setdefault("animations", []).append(
+                str(animate_chain(arm, res.traces, out / f"anim_track_{plant_name}.gif", title=title, unstable=unstable)))
+            report["plots"].append(str(filmstrip_chain(arm, res.traces, out / f"filmstrip_track_{plant_name}.png", title=title,
+                                                       unstable=unstable)))
     return result
 
 

@@ -320,3 +320,54 @@ def plot_circle(traces: Mapping[str, tuple], center: Sequence[float], normal: Se
     if title:
         fig.suptitle(title)
     return _save(fig, path)
+
+
+
+def plot_track(traces: Mapping, path, out: PathLike, margins: Optional[Mapping[str, tuple]] = None, title: str = "",
+               unstable: Optional[Mapping[str, str]] = None) -> Path:
+    """The tracking across the workspace (mnn_torch/paper/control/track.py) on one plant.
+
+    traces: controller -> SimResult; path: the LoopPath; margins: controller -> (t (T,),
+    joint-limit margin (T,) rad). Panels: the flange's path seen along the loop's normal
+    (desired dashed), the deviation from the path curve over time (mm), the orientation
+    error to R_d(t) (degrees; pose tasks) and the joint-limit margin over time."""
+    from ..kinematics.rotations import code_rotation, rotation_angle
+    from .control.track import path_deviation
+
+    c, a, b = (v.numpy() for v in (path.center, path.a, path.b))
+    fig, axes = plt.subplots(2, 2, figsize=(10.5, 8.4), constrained_layout=True)
+    ax = axes[0, 0]
+    dense = path.position(torch.linspace(0.0, 1.0, 721, dtype=torch.float64)).numpy() - c
+    ax.plot(dense @ a, dense @ b, **DESIRED)
+    pose = path.orientation is not None
+    for name, sim in traces.items():
+        ok = np.isfinite(sim.x).all(-1)
+        p = sim.x[ok, :3] - c
+        ax.plot(p @ a, p @ b, lw=1.0, label=name + (f" ({unstable[name]})" if unstable and name in unstable else ""))
+        s = path.param(torch.as_tensor(sim.t[ok])).numpy()
+        axes[0, 1].plot(sim.t[ok], 1e3 * path_deviation(sim.x[ok, :3], path, s), lw=1.0, label=name)
+        if pose:
+            ang = rotation_angle(code_rotation(torch.from_numpy(sim.x[ok])), code_rotation(torch.from_numpy(sim.x_des[ok])))
+            axes[1, 0].plot(sim.t[ok], np.degrees(ang.numpy()), lw=1.0, label=name)
+    ax.set_aspect("equal")
+    ax.set_xlabel("in-plane a (m)")
+    ax.set_ylabel("in-plane b (m)")
+    ax.legend(fontsize=8)
+    axes[0, 1].set_xlabel("t (s)")
+    axes[0, 1].set_ylabel("deviation from the path (mm)")
+    axes[0, 1].legend(fontsize=8)
+    axes[1, 0].set_xlabel("t (s)")
+    axes[1, 0].set_ylabel("orientation error to R_d(t) (deg)")
+    if not pose:
+        axes[1, 0].set_visible(False)
+    ax = axes[1, 1]
+    for name, (t, m) in (margins or {}).items():
+        ax.plot(_np(t), _np(m), lw=1.0, label=name)
+    ax.axhline(0.0, color="k", lw=0.8)
+    ax.set_xlabel("t (s)")
+    ax.set_ylabel("joint-limit margin (rad)")
+    if margins:
+        ax.legend(fontsize=8)
+    if title:
+        fig.suptitle(title)
+    return _save(fig, out)
