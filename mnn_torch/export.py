@@ -394,7 +394,7 @@ class NumpyStep:
         self.in_mean, self.inv_std = a["in_mean"], a["inv_std"]
         self.n_in = self.in_mean.shape[0]
         self.memory = bool(a["memory"])
-        #: an anchored MLP's mask: y = net(u) - net(u * anchor_keep) (None: y = net(u))
+        #: an anchored MLP's mask: y = |u - u0| (net(u) - net(u0)), u0 = u * anchor_keep (None: y = net(u))
         self.anchor_keep = a.get("anchor_keep")
         self.out_memory = bool(a.get("out_memory", 0))
         self.stages = []
@@ -440,7 +440,7 @@ class NumpyStep:
         else:
             stages = [(None, layer.weight, None, layer.bias) for layer in model.layers]
             arrays.update(delay=1, memory=0, activation=ACTIVATIONS.index(model.activation))
-            if getattr(model, "anchor", None) is not None:  # y = net(u) - net(u * keep): out_mean cancels
+            if getattr(model, "anchor", None) is not None:  # y = |u - u0| (net(u) - net(u0)): out_mean cancels
                 arrays["anchor_keep"] = f(model.anchor_keep)
         arrays["n_stages"] = len(stages)
         last = len(stages) - 1
@@ -488,7 +488,9 @@ class NumpyStep:
     def step(self, u: np.ndarray, state: Sequence[np.ndarray] = ()) -> Tuple[np.ndarray, tuple]:
         if not self.memory:
             if self.anchor_keep is not None:
-                return self._static(u) - self._static(u * self.anchor_keep), ()
+                u0 = u * self.anchor_keep
+                size = np.linalg.norm(u - u0, axis=-1, keepdims=True)
+                return size * (self._static(u) - self._static(u0)), ()
             return self._static(u), ()
         v = (u - self.in_mean) * self.inv_std
         new = []

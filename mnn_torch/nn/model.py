@@ -463,13 +463,17 @@ class StaticMLP(_Normalized):
     def forward(self, u: Tensor, state: Optional[State] = None) -> Tuple[Tensor, State]:
         """u (..., n_in) raw inputs -> ``(y, ())`` with y (..., n_out) raw outputs.
 
-        Anchored (``anchor``: input indices): y = out_std (net(u) - net(u0)), u0 = u with
-        those inputs set to 0, so y = 0 (to rounding) wherever they are 0 (the seeded network:
-        the answer is the seed itself when the target is the seed's own pose)."""
+        Anchored (``anchor``: input indices): y = |u_a| out_std (net(u) - net(u0)), u0 = u with
+        those inputs u_a set to 0 and |u_a| their Euclidean norm, so y vanishes to second order
+        as they go to 0 (the seeded network: u_a is the step from the seed, the answer is the
+        seed itself for the seed's own pose and the first-order step near it, what the network
+        adds is the curvature, second order in the step)."""
         if self.anchor is None:
             return self._denormalize(self._run(self._normalize(u))[-1]), ()
-        both = self._run(self._normalize(torch.stack([u, u * self.anchor_keep])))[-1]
-        return self.out_std * (both[0] - both[1]), ()
+        u0 = u * self.anchor_keep
+        size = torch.linalg.vector_norm(u - u0, dim=-1, keepdim=True)
+        both = self._run(self._normalize(torch.stack([u, u0])))[-1]
+        return size * self.out_std * (both[0] - both[1]), ()
 
     def step(self, u_k: Tensor, state: State = ()) -> Tuple[Tensor, State]:
         """u_k (B, n_in) -> ``(y_k, ())`` with y_k (B, n_out)."""

@@ -24,13 +24,18 @@ The raw seed angles give the network the joint-limit position, sin/cos the
 kinematics (periodic in each angle).
 
 The network is anchored (:class:`~mnn_torch.nn.model.StaticMLP`'s ``anchor``,
-the inputs of :func:`anchored_inputs`): its output is net(u) - net(u0), u0 = u
-with dq and r set to 0, so it is 0 (to rounding) where the target is the seed's own
-pose (z = 0): there the answer is the seed, as the optimum measured from it is.
-A plain network carries a bias of its own at that point (about 0.9 mm on the
-Panda for targets within 0.1 m), which a control loop, querying targets a
-fraction of a millimetre from the measured posture every tick, would track
-instead of the path; anchored, the answer's error shrinks with the step.
+the inputs of :func:`anchored_inputs`): its output is |(dq, r)| (net(u) -
+net(u0)), u0 = u with dq and r set to 0. It vanishes to second order in the
+step, as the correction it learns does (the first-order step's own error is
+second order): for the seed's own pose (z = 0) the answer is the seed, as the
+optimum measured from it is, and for a target a fraction of a millimetre
+away it is the first-order step, accurate to a few micrometres. A plain
+network carries an error of its own there (about 0.9 mm on the Panda for a
+network trained on targets within 0.1 m), which a control loop, querying
+targets a fraction of a millimetre from the measured posture every tick,
+would track instead of the path; and without the factor |(dq, r)| the
+network's relative error (several percent of a small step) still moved the
+tracked path by half a millimetre at 0.5 m/s.
 """
 
 from __future__ import annotations
