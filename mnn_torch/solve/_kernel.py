@@ -567,3 +567,10 @@ def solve_rows(Q, Q0, X, Z, pose, m, A, t, Rtip, ttip, a, lo, hi, prim, sec,
             res[row] = rr
             iters[row] = it
             slow[row] = sl
+
+
+# The building blocks :mod:`mnn_torch.solve._stream_kernel` composes into its one-row
+# control-tick call (the same compiled functions, under the names it imports).
+JIT = _JIT
+residual, jacobian, solve_row, lu, lu_solve = _residual, _jacobian, _solve_row, _lu, _lu_solve
+norm, at_limit, rotation_from_code = _norm, _at_limit, _rotation_from_code

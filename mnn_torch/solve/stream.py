@@ -1,0 +1,301 @@
+"""One seeded inverse-kinematics answer per control tick: the network and the exact refinement
+for ONE target, in microseconds.
+
+A control loop holds the arm's encoder posture (the seed) and wants the posture for the next
+tick's target pose, a few millimetres away: the seeded network's answer
+(:mod:`mnn_torch.nn.seeded`: q = base + network(u)) refined by Newton on
+F(q; seed) = (x, z) with q0 = seed (paper section 2, eq. 2; :func:`solve_extended` with its
+default options). Through torch that one row costs milliseconds (tensor set-up and some fifty
+kernel launches per Newton iteration); :class:`SeededStream` runs the coding, the MLP and the
+Newton loop as one numba-compiled function on preallocated scratch
+(:mod:`mnn_torch.solve._stream_kernel`), with the torch path as its fallback where numba is
+missing, so a call always works and says whether it converged. Measured on the Panda pose
+network (35-256-256-7, SiLU), one thread of a busy 2-core EPYC: about 60 us at the median,
+most of it the MLP; the torch path with the compiled Newton loop about 5 ms.
+
+:func:`stream_latency` measures a call's latency along a smooth path of poses, the seed
+following the answers, on one thread.
+"""
+
+from __future__ import annotations
+
+import inspect
+import math
+import os
+import time
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from ..network_ik import NetworkIK, static_map
+from ..nn.model import StaticMLP
+from ..nn.seeded import LAMBDA, MAX_STEP, seeded_inputs
+from . import fast
+from .newton import limit_flags, solve_extended
+
+__all__ = ["StreamInfo", "SeededStream", "stream_latency", "STREAM_BACKENDS"]
+
+#: SeededStream's ``backend`` values: ``auto`` the compiled call where it applies, else torch.
+STREAM_BACKENDS = ("auto", "numba", "torch")
+
+#: solve_extended's defaults (read from its signature), which both paths refine with.
+_REFINE = {name: p.default for name, p in inspect.signature(solve_extended).parameters.items()
+           if name in ("tol", "max_iter", "max_step", "damping", "limit_patience", "newton", "stall_patience")}
+_ENFORCE_LIMITS = inspect.signature(solve_extended).parameters["enforce_limits"].default
+
+
+@dataclass
+class StreamInfo:
+    """How one :class:`SeededStream` call went.
+
+    converged: residual <= tol with q inside the joint limits (False also for an answer
+        that was not refined and misses the target);
+    residual: |F(q; seed) - (x, z)|, the extended residual's norm at the returned q;
+    iterations: Newton iterations (0 without refinement);
+    within_limits / at_limit: every joint of q inside its limits / some joint on a limit
+        (within 1e-9 rad; where not converged the solution lies beyond it);
+    backend: "numba" (the compiled call) or "torch" (the fallback ran this call).
+    """
+
+    converged: bool
+    residual: float
+    iterations: int
+    within_limits: bool
+    at_limit: bool
+    backend: str
+
+
+class SeededStream:
+    """The seeded answer for one target at a time, from the arm's posture (a control loop's call).
+
+    Built from a :class:`~mnn_torch.network_ik.NetworkIK` of a seeded network
+    (``ik.seeded``); ValueError for any other. ``stream(x, seed, z=None, refine=True)``
+    returns ``(q (n,) float64, StreamInfo)`` for x (x_dim,) the target's task code, seed (n,)
+    the posture the arm is in (phi measured from it, q0 = seed; inside the joint limits),
+    z (r,) the constraint values (default 0). With ``refine`` q solves F(q; seed) = (x, z) to
+    tol inside the joint limits where ``info.converged``; without, q is the network's answer.
+
+    ``backend``: ``auto`` runs the compiled call (a URDF chain with the displacement criterion,
+    a StaticMLP, numba installed) and the torch path (seeded_inputs, the model,
+    solve_extended) elsewhere; ``numba`` requires the compiled call (ValueError saying why
+    not); ``torch`` always runs the torch path. The compiled call evaluates the network in
+    float64 (the weights cast once), the torch path in the model's own dtype. The first
+    compiled call compiles (once per machine: numba caches it beside the module); each call
+    then reuses the same scratch and allocates only the returned q and its StreamInfo, so a
+    stream serves one call at a time (one stream per thread).
+    """
+
+    def __init__(self, ik: NetworkIK, backend: str = "auto") -> None:
+        if not isinstance(ik, NetworkIK) or not ik.seeded:
+            what = type(ik).__name__ if not isinstance(ik, NetworkIK) else "a network not trained on a seeded region"
+            raise ValueError(f"SeededStream needs the NetworkIK of a seeded network (data.region.kind: seeded), "
+                             f"got {what}; use NetworkIK.solve for other networks")
+        if backend not in STREAM_BACKENDS:
+            raise ValueError(f"backend must be one of {', '.join(STREAM_BACKENDS)}, got {backend!r}")
+        self.ik = ik
+        arm = ik.arm
+        self._n, self._x_dim, self._r = arm.n, arm.x_dim, arm.r
+        self._z0 = np.zeros(arm.r)  # (writable: numba compiles read-only arrays as another type)
+        why_not = None if backend == "torch" else self._why_not_compiled()
+        if backend == "numba" and why_not:
+            raise ValueError(f"backend='numba': {why_not}")
+        self.backend = "torch" if backend == "torch" or why_not else "numba"
+        if self.backend == "numba":
+            self._build_kernel()
+
+    def _why_not_compiled(self) -> str | None:
+        why = fast.why_unsupported(self.ik.arm, torch.empty(0, dtype=torch.float64))
+        if why is None and not isinstance(self.ik.model, StaticMLP):
+            why = f"the compiled call runs a StaticMLP, not {type(self.ik.model).__name__}"
+        return why
+
+    def _build_kernel(self) -> None:
+        from . import _stream_kernel as sk
+
+        arm, model = self.ik.arm, self.ik.model
+        lo, hi = arm.joint_limits(torch.float64, "cpu")
+        clamp = _ENFORCE_LIMITS and bool(torch.isfinite(lo).any() or torch.isfinite(hi).any())  # (as solve_extended)
+        as64 = [t.detach().to("cpu", torch.float64).numpy() for t in
+                (model.in_mean, model.in_std, model.out_mean, model.out_std)]
+        weights = [layer.weight.detach().to("cpu", torch.float64).numpy() for layer in model.layers]
+        biases = [layer.bias.detach().to("cpu", torch.float64).numpy() for layer in model.layers]
+        keep = getattr(model, "anchor_keep", None) if getattr(model, "anchor", None) is not None else None
+        keep = None if keep is None else keep.detach().to("cpu", torch.float64).numpy()
+        self._P, self._L = sk.pack(fast.chain_constants(arm), arm.x_dim, arm.m, arm.task == "pose", weights, biases,
+                                   tuple(as64), model.activation, keep, LAMBDA, MAX_STEP, clamp=clamp, **_REFINE)
+        self._dims = (arm.n, arm.m, arm.x_dim, int(self._L[sk.H_WIDEST]))
+        self._F, self._I = sk.scratch(*self._dims)
+        self._q = np.zeros(arm.n)
+        self._info = np.zeros(sk.INFO_SIZE)
+        self._sk = sk
+
+    def _vector(self, name: str, value, size: int) -> np.ndarray:
+        v = np.ascontiguousarray(value, dtype=np.float64)
+        if v.shape != (size,):
+            raise ValueError(f"{name} must be a 1-D array of {size} values, got shape {v.shape}")
+        if not v.flags.writeable:  # (numba types a read-only array apart: it would compile the call again)
+            v = v.copy()
+        return v
+
+    def __call__(self, x, seed, z=None, refine: bool = True) -> tuple[np.ndarray, StreamInfo]:
+        """(q (n,), StreamInfo) for one target x (x_dim,) from the posture seed (n,), z (r,) or None (0).
+        ValueError for a wrong shape, a non-finite value or a seed outside the joint limits."""
+        x = self._vector("x", x, self._x_dim)
+        seed = self._vector("seed", seed, self._n)
+        z = self._z0 if z is None else self._vector("z", z, self._r)
+        if self.backend == "torch":
+            return self._torch_call(x, seed, z, refine)
+        sk = self._sk
+        sk.stream_row(x, seed, z, self._P, self._L, self._F, self._I, self._q, self._info,
+                      sk.REFINE if refine else sk.NETWORK)
+        res, iterations, converged, within, at, status = self._info.tolist()  # (the INFO_* order)
+        if status != sk.OK:
+            return self._unusual(int(status), x, seed, z, refine)
+        return self._q.copy(), StreamInfo(converged != 0.0, res, int(iterations), within != 0.0, at != 0.0, "numba")
+
+    def coding(self, x, seed, z=None) -> tuple[np.ndarray, np.ndarray]:
+        """(u (5 n,), base (n,)): the seeded coding of one target (:func:`seeded_inputs`'s row)."""
+        x, seed = self._vector("x", x, self._x_dim), self._vector("seed", seed, self._n)
+        z = self._z0 if z is None else self._vector("z", z, self._r)
+        if self.backend == "numba":
+            sk = self._sk
+            sk.stream_row(x, seed, z, self._P, self._L, self._F, self._I, self._q, self._info, sk.CODING)
+            status = int(self._info[sk.INFO_STATUS])
+            if status == sk.OK:
+                u, base = sk.views(self._F, self._I, *self._dims)[11:13]
+                return u.copy(), base.copy()
+        self._check(x, seed, z)
+        u, base = seeded_inputs(self.ik.arm, *(torch.from_numpy(v)[None] for v in (seed, x, z)))
+        return u[0].numpy(), base[0].numpy()
+
+    def _check(self, x: np.ndarray, seed: np.ndarray, z: np.ndarray) -> None:
+        """ValueError naming a non-finite input, or the first joint of a seed outside the limits."""
+        for name, v in (("x", x), ("seed", seed), ("z", z)):
+            if not np.isfinite(v).all():
+                raise ValueError(f"{name} is not finite: {v.tolist()}")
+        lo, hi = (t.numpy() for t in self.ik.arm.joint_limits(torch.float64, "cpu"))
+        bad = np.nonzero((seed < lo) | (seed > hi))[0]
+        if len(bad):
+            j = int(bad[0])
+            raise ValueError(f"seed is outside the joint limits: joint {j} = {seed[j]:.6g} not in "
+                             f"[{lo[j]:.6g}, {hi[j]:.6g}]")
+
+    def _unusual(self, status: int, x, seed, z, refine: bool):
+        """A compiled call that did not finish: an input error, or a null space that needs the torch
+        path's exact formula (rank J < m exactly), which then answers this call."""
+        sk = self._sk
+        if status == sk.SLOW:
+            return self._torch_call(x, seed, z, refine)
+        if status == sk.SLOW_REFINE:
+            start = sk.views(self._F, self._I, *self._dims)[13]
+            return self._torch_refine(torch.from_numpy(start.copy())[None], x, seed, z)
+        self._check(x, seed, z)  # (NONFINITE, SEED_OUTSIDE: raises)
+        raise RuntimeError(f"unknown status {status} of the compiled stream call")
+
+    def _torch_call(self, x, seed, z, refine: bool):
+        """seeded_inputs, the model and (refine) solve_extended, as NetworkIK.solve's direct route runs them."""
+        self._check(x, seed, z)
+        arm = self.ik.arm
+        seed_t, x_t, z_t = (torch.from_numpy(v)[None] for v in (seed, x, z))
+        u, base = seeded_inputs(arm, seed_t, x_t, z_t)
+        q = base + static_map(self.ik.model, u).to(torch.float64)
+        q = torch.where(torch.isfinite(q).all(-1, keepdim=True), q, seed_t)
+        if refine:
+            return self._torch_refine(q, x, seed, z)
+        res = float(torch.linalg.vector_norm(arm.extended_residual(q, seed_t, x_t, z_t)))
+        within, at = (bool(f[0]) for f in limit_flags(arm, q))
+        return q[0].numpy().copy(), StreamInfo(res <= _REFINE["tol"] and within, res, 0, within, at, "torch")
+
+    def _torch_refine(self, q_start: torch.Tensor, x, seed, z):
+        """solve_extended's torch loop (which has the exact J_F where rank J < m) from q_start (1, n)."""
+        out = solve_extended(self.ik.arm, torch.from_numpy(x)[None], q_start, q0=torch.from_numpy(seed)[None],
+                             z=torch.from_numpy(z)[None], backend="torch", **_REFINE)
+        return out.q[0].numpy().copy(), StreamInfo(bool(out.converged[0]), float(out.residual[0]),
+                                                   int(out.iterations[0]), bool(out.within_limits[0]),
+                                                   bool(out.at_limit[0]), "torch")
+
+
+def _path(ik: NetworkIK, start: np.ndarray, calls: int, step_m: float, seed: int) -> np.ndarray:
+    """(calls, x_dim) task codes of a smooth closed-form path from start's pose: the position on a
+    Lissajous curve of 5 cm amplitude (frequencies 1, 2, 3 at random phases), the orientation
+    (pose tasks) turning up to 10 degrees about a random axis and back, sampled so that successive
+    positions lie ``step_m`` apart on average."""
+    from ..kinematics.rotations import so3_exp
+
+    arm = ik.arm
+    rng = np.random.default_rng(seed)
+    phase = rng.uniform(0, 2 * math.pi, 3)
+    axis = rng.normal(size=3)
+    axis /= np.linalg.norm(axis)
+    x0 = arm.fk(torch.as_tensor(start, dtype=torch.float64)[None])[0].numpy()
+
+    def positions(t):
+        k = np.arange(1, 4)
+        return x0[:3] + 0.05 * (np.sin(np.outer(t, k) + phase) - np.sin(phase))
+
+    probe = positions(np.arange(calls + 1) * 1e-3)
+    dt = 1e-3 * step_m / np.linalg.norm(np.diff(probe, axis=0), axis=1).mean()
+    t = np.arange(calls) * dt
+    x = np.empty((calls, arm.x_dim))
+    x[:, :3] = positions(t)
+    if arm.task == "pose":
+        R0 = np.stack([x0[3:6], x0[6:9], np.cross(x0[3:6], x0[6:9])], -1)
+        w = math.radians(10.0) * np.sin(t)[:, None] * axis
+        R = R0 @ so3_exp(torch.as_tensor(w)).numpy()
+        x[:, 3:6], x[:, 6:9] = R[:, :, 0], R[:, :, 1]
+    return x
+
+
+def stream_latency(ik: NetworkIK, calls: int = 2000, seed: int = 0, backend: str = "auto", refine: bool = True,
+                   step_m: float = 0.003, warmup: int = 20) -> dict:
+    """Latency of one :class:`SeededStream` call in a control loop, on one thread.
+
+    The targets: a smooth path of poses about ``step_m`` apart from the home posture's pose
+    (:func:`_path`, its phases drawn from ``seed``); each call's seed is the last answer (the
+    encoder following the commands). ``warmup`` calls (the compilation among them) run first,
+    untimed. numba and torch run on one thread for the duration (restored after).
+
+    Returns a dict: backend, calls, p50_us, p99_us, max_us, mean_us (the wall-clock time of each
+    call), converged (the fraction of calls that did), iterations_mean, step_mm (the mean
+    distance between successive target positions), threads (1) and load_average (the 1-minute
+    load of the machine while it ran, which makes the figures comparable or not).
+    """
+    if calls < 1:
+        raise ValueError(f"calls must be >= 1, got {calls!r}")
+    stream = SeededStream(ik, backend=backend)
+    start = ik.home.numpy().astype(np.float64)
+    x = _path(ik, start, calls, step_m, seed)
+    torch_threads = torch.get_num_threads()
+    numba_threads = None
+    if fast.available():
+        import numba
+
+        numba_threads = numba.get_num_threads()
+        numba.set_num_threads(1)
+    torch.set_num_threads(1)
+    try:
+        q = start.copy()
+        for k in range(min(warmup, calls)):
+            q, _ = stream(x[k], q, refine=refine)
+        q = start.copy()
+        times = np.empty(calls)
+        ok = np.zeros(calls, dtype=bool)
+        iters = np.zeros(calls)
+        clock = time.perf_counter_ns
+        for k in range(calls):
+            target = x[k]
+            t0 = clock()
+            q, info = stream(target, q, refine=refine)
+            times[k] = clock() - t0
+            ok[k], iters[k] = info.converged, info.iterations
+    finally:
+        torch.set_num_threads(torch_threads)
+        if numba_threads is not None:
+            numba.set_num_threads(numba_threads)
+    us = times / 1e3
+    return {"backend": stream.backend, "calls": calls, "p50_us": float(np.percentile(us, 50)),
+            "p99_us": float(np.percentile(us, 99)), "max_us": float(us.max()), "mean_us": float(us.mean()),
+            "converged": float(ok.mean()), "iterations_mean": float(iters.mean()),
+            "step_mm": float(1e3 * np.linalg.norm(np.diff(x[:, :3], axis=0), axis=1).mean()) if calls > 1 else 0.0,
+            "threads": 1, "load_average": float(os.getloadavg()[0])}
