@@ -621,6 +621,11 @@ def workspace_figures(ws: dict) -> dict:
         "workspace_steps_displacement_median": st["ours"]["displacement_median"],
         "workspace_steps_newton_iters_median": st["newton"]["iterations_median"],
     })
+    sm = ws.get("stream")
+    if sm:
+        out.update({f"workspace_stream_{part}_{k}": sm[part][k] for part in ("refined", "network") for k in ("p50_us", "p99_us")})
+        if sm.get("refined_vs_trac_ik_p99") is not None:
+            out["workspace_stream_refined_vs_trac_ik_p99"] = sm["refined_vs_trac_ik_p99"]
     tk = ws.get("trac_ik", {})
     if "chain" in tk and "home" in tk:
         out["tracik_subset"] = tk["subset"]
@@ -1222,7 +1227,40 @@ def _workspace_section(quick: bool, workspace_ckpt, say) -> dict:
         ik, src = train_workspace_network()
     out = bench_workspace(ik, sizes["targets"], sizes["loop"], sizes["peer"], say=say)
     out["model"] = src
+    say("control-tick latency")
+    out["stream"] = bench_stream(ik, 200 if quick else 5000)
     return {"workspace": out}
+
+
+def bench_stream(ik, calls: int = 5000, seed: int = 0) -> dict:
+    """One control-tick call on one thread (:func:`~mnn_torch.solve.stream.stream_latency`): the
+    compiled network + Newton to 1e-10, the network alone, and TRAC-IK Distance on the same path
+    from the previous answer (one call per target, when pytracik imports)."""
+    from .solve.stream import stream_latency, stream_path
+
+    out = {"refined": stream_latency(ik, calls, seed, refine=True), "network": stream_latency(ik, calls, seed, refine=False)}
+    if not _tracik_available() or getattr(ik.arm, "model", None) is None:
+        out["trac_ik"] = {"skipped": "pytracik is not installed (pip install 'mnn-torch[peers]')"}
+        return out
+    from .kinematics.rotations import code_rotation
+
+    arm = ik.arm
+    tk = _tracik_solver("Distance", arm.model.urdf, arm.model.base_link, arm.model.tip_link)
+    x = stream_path(ik, ik.home.numpy(), calls, 0.003, seed)
+    P, R = np.ascontiguousarray(x[:, :3]), code_rotation(torch.as_tensor(x)).numpy()
+    q = ik.home.numpy().astype(np.float64)
+    us, found = np.empty(calls), np.zeros(calls, dtype=bool)
+    for k in range(calls):
+        t0 = time.perf_counter_ns()
+        r = tk.ik(P[k], R[k], q)
+        us[k] = (time.perf_counter_ns() - t0) / 1e3
+        if r is not None:
+            q, found[k] = np.asarray(r, dtype=np.float64), True
+    out["trac_ik"] = {"solver": "Distance", "timeout_s": TRACIK_TIMEOUT_S, "epsilon": TRACIK_EPSILON, "calls": calls,
+                      "p50_us": float(np.percentile(us, 50)), "p99_us": float(np.percentile(us, 99)),
+                      "found": float(found.mean())}
+    out["refined_vs_trac_ik_p99"] = _ratio(out["trac_ik"]["p99_us"], out["refined"]["p99_us"])
+    return out
 
 
 def _cell(v, fmt: str = "{:.4g}") -> str:
@@ -1278,6 +1316,15 @@ def workspace_table(ws: dict) -> str:
               f"{_cell(tk['random']['ours_batched_vs_speed_solves_per_s'], '{:.2f}')}x (random seeds)."]
     else:
         L += ["", f"TRAC-IK: {tk.get('skipped', 'not run')}"]
+    sm = ws.get("stream")
+    if sm:
+        r, nw, tr = sm["refined"], sm["network"], sm.get("trac_ik", {})
+        L += ["", f"One control-tick call ({r['calls']} calls along a path of poses {r['step_mm']:.1f} mm apart, the seed "
+              f"the last answer, one thread, {r['backend']}): network + Newton to 1e-10 p50 {r['p50_us']:.0f} us, "
+              f"p99 {r['p99_us']:.0f} us ({100 * r['converged']:.1f}% converged); the network alone p50 "
+              f"{nw['p50_us']:.0f} us, p99 {nw['p99_us']:.0f} us"
+              + (f"; TRAC-IK Distance from the last answer p50 {tr['p50_us']:.0f} us, p99 {tr['p99_us']:.0f} us." if "p99_us" in tr
+                 else ".")]
     c = ws.get("conditions", {})
     L += ["", f"Machine: {c.get('cores_usable')} cores, {c.get('torch_threads')} torch threads, load average "
           f"{c.get('load_average_1m_start')} at the start and {c.get('load_average_1m_end')} at the end; "

@@ -500,3 +500,24 @@ def test_criteria_section_figures_match_pinocchio_and_the_barrier():
             assert mp[mode]["both_solved"] == int(both.sum())
             if both.any():
                 assert mp[mode]["ours_at_least_theirs"] == pytest.approx(float(np.mean(sv.prod(-1)[both] >= st[both])))
+
+
+def test_the_control_tick_section_converges_on_its_path_and_the_table_quotes_it(ws_quick):
+    """bench_stream on the quick network: every refined call converges (the answers of the stream
+    are checked against Newton in tests/test_stream.py); the percentiles are ordered, TRAC-IK runs
+    the same calls when it imports, and the workspace table quotes the run's figures."""
+    from mnn_torch.bench import bench_stream, workspace_table
+
+    ik, _, ws, _ = ws_quick
+    sm = bench_stream(ik, 60)
+    for part in ("refined", "network"):
+        r = sm[part]
+        assert r["calls"] == 60 and r["p50_us"] <= r["p99_us"] <= r["max_us"]
+    assert sm["refined"]["converged"] == 1.0 and sm["refined"]["iterations_mean"] >= 1
+    if _tracik_importable():
+        assert sm["trac_ik"]["calls"] == 60 and sm["trac_ik"]["found"] > 0.9
+        assert sm["refined_vs_trac_ik_p99"] == pytest.approx(sm["trac_ik"]["p99_us"] / sm["refined"]["p99_us"])
+    else:
+        assert "skipped" in sm["trac_ik"]
+    md = workspace_table({**ws, "stream": sm})
+    assert f"p99 {sm['refined']['p99_us']:.0f} us" in md and f"p50 {sm['network']['p50_us']:.0f} us" in md

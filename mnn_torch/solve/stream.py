@@ -34,7 +34,7 @@ from ..nn.seeded import LAMBDA, MAX_STEP, seeded_inputs
 from . import fast
 from .newton import limit_flags, solve_extended
 
-__all__ = ["StreamInfo", "SeededStream", "stream_latency", "STREAM_BACKENDS"]
+__all__ = ["StreamInfo", "SeededStream", "stream_path", "stream_latency", "STREAM_BACKENDS"]
 
 #: SeededStream's ``backend`` values: ``auto`` the compiled call where it applies, else torch.
 STREAM_BACKENDS = ("auto", "numba", "torch")
@@ -216,7 +216,7 @@ class SeededStream:
                                                    bool(out.at_limit[0]), "torch")
 
 
-def _path(ik: NetworkIK, start: np.ndarray, calls: int, step_m: float, seed: int) -> np.ndarray:
+def stream_path(ik: NetworkIK, start: np.ndarray, calls: int, step_m: float, seed: int) -> np.ndarray:
     """(calls, x_dim) task codes of a smooth closed-form path from start's pose: the position on a
     Lissajous curve of 5 cm amplitude (frequencies 1, 2, 3 at random phases), the orientation
     (pose tasks) turning up to 10 degrees about a random axis and back, sampled so that successive
@@ -252,7 +252,7 @@ def stream_latency(ik: NetworkIK, calls: int = 2000, seed: int = 0, backend: str
     """Latency of one :class:`SeededStream` call in a control loop, on one thread.
 
     The targets: a smooth path of poses about ``step_m`` apart from the home posture's pose
-    (:func:`_path`, its phases drawn from ``seed``); each call's seed is the last answer (the
+    (:func:`stream_path`, its phases drawn from ``seed``); each call's seed is the last answer (the
     encoder following the commands). ``warmup`` calls (the compilation among them) run first,
     untimed. numba and torch run on one thread for the duration (restored after).
 
@@ -265,7 +265,7 @@ def stream_latency(ik: NetworkIK, calls: int = 2000, seed: int = 0, backend: str
         raise ValueError(f"calls must be >= 1, got {calls!r}")
     stream = SeededStream(ik, backend=backend)
     start = ik.home.numpy().astype(np.float64)
-    x = _path(ik, start, calls, step_m, seed)
+    x = stream_path(ik, start, calls, step_m, seed)
     torch_threads = torch.get_num_threads()
     numba_threads = None
     if fast.available():
