@@ -345,7 +345,12 @@ class ModelConfig:
     # coefficient (the paper's prose, Sastry et al. 1994); false: the paper's
     # equations, whose output layer is memoryless (see README, readings).
     output_memory: bool = False
-
+    # The network takes the seed as an input: the seeded coding of
+    # mnn_torch/nn/seeded.py with the seed = each point's q0 (data.q0_mode
+    # previous: the previous configuration, the paper's "minimum displacement
+    # between two successive points"), so the target map is a plain function of
+    # (seed, x, z). mlp only. A seeded region (data.region.kind: seeded) implies it.
+    seed_input: bool = False
 
     def check(self) -> None:
         """model.*: kind, layer sizes, memory delay, initial range, activation."""
@@ -363,6 +368,8 @@ class ModelConfig:
         choice(self.activation, "model.activation", ACTIVATIONS)
         need(self.activation == "sigmoid" or self.kind == "mlp", "model.activation",
              f"{self.activation!r} is for model.kind mlp; the mnn's neurons are the paper's sigmoid")
+        need(not self.seed_input or self.kind == "mlp", "model.seed_input",
+             "a network that takes the seed is a static map of (seed, x, z): use model.kind mlp")
 
 
 @dataclass
@@ -698,6 +705,7 @@ def validate(cfg: Config) -> None:
     if cfg.data.region.kind == "seeded":
         need(cfg.model.kind == "mlp", "model.kind", "a seeded network is a static map of (seed, x, z): use mlp")
         need(cfg.data.sequence_length == 1, "data.sequence_length", "a seeded set draws each target with its own seed: set 1")
+    if cfg.data.region.kind == "seeded" or cfg.model.seed_input:
         need(cfg.train.gradient == "autograd", "train.gradient",
              "a seeded network is anchored (its output is 0 at the seed's own pose): use autograd")
     if cfg.train.gradient == "adjoint":

@@ -300,6 +300,7 @@ def query(
     static: str = "auto",
     fallback: bool = True,
     backend: str = "auto",
+    seed_input: bool = False,
 ) -> NetworkIKResult:
     """Inverse kinematics for B independent targets with the trained network.
 
@@ -332,11 +333,19 @@ def query(
             the better of the two; ``NetworkIKResult.fallback`` marks them.
         backend: :func:`solve_extended`'s (``auto``: the compiled loop for a
             URDF chain where numba is installed, else the torch loop).
+        seed_input: the model takes the seeded coding of (q0, x, z)
+            (:mod:`mnn_torch.nn.seeded`), q0 the seed, instead of (x, z).
     Returns:
         :class:`NetworkIKResult`.
     """
     x, z, q0 = _query_rows(model, arm, x, z, q0, static, chunk, tol)
-    q = network_pass(model, torch.cat([x, z], -1), static).to(torch.float64)
+    if seed_input:
+        from .nn.seeded import seeded_inputs
+
+        u, base = seeded_inputs(arm, q0, x, z)
+        q = base + network_pass(model, u, static).to(torch.float64)
+    else:
+        q = network_pass(model, torch.cat([x, z], -1), static).to(torch.float64)
     # a non-finite network output (never seen in practice) falls back to q0.
     out = _empty_result(arm, torch.where(torch.isfinite(q).all(-1, keepdim=True), q, q0), q0)
     solve = dict(tol=tol, max_iter=max_iter, backend=backend)
@@ -548,6 +557,12 @@ class NetworkIK:
         return self.domain is not None and self.domain["region"].get("kind") == "seeded"
 
     @property
+    def takes_seed(self) -> bool:
+        """Whether the network's inputs are the seeded coding: a seeded network, or one trained with
+        model.seed_input (its seed each point's q0)."""
+        return self.seeded or bool(self.cfg is not None and getattr(self.cfg.model, "seed_input", False))
+
+    @property
     def reach(self):
         """The seeded network's :class:`~mnn_torch.data.regions.Reach` (None for other networks)."""
         from .data.regions import Reach
@@ -611,7 +626,8 @@ class NetworkIK:
                                reach=self.reach, **kwargs)
         else:
             q0 = seed if seed is not None else q0
-            out = query(self.model, self.arm, x, z=z, q0=self.home if q0 is None else q0, refine=refine, **kwargs)
+            out = query(self.model, self.arm, x, z=z, q0=self.home if q0 is None else q0, refine=refine,
+                        seed_input=self.takes_seed, **kwargs)
         z_rows = None if z is None else out.q.new_tensor(np.asarray(z.cpu() if isinstance(z, Tensor) else z, dtype=np.float64)).expand(len(x), self.arm.r)
         out.in_domain = self.in_domain(x, None if z_rows is None else z_rows.cpu(),
                                        seed=out.q0.cpu() if self.seeded else None).to(out.q.device)
@@ -636,7 +652,7 @@ class NetworkIK:
         x = torch.as_tensor(np.atleast_2d(np.asarray(x, dtype=np.float64)), dtype=torch.float64)
         z = torch.zeros(len(x), self.arm.r, dtype=torch.float64) if z is None else \
             torch.as_tensor(np.asarray(z, dtype=np.float64), dtype=torch.float64).expand(len(x), self.arm.r)
-        if self.seeded:
+        if self.takes_seed:
             from .nn.seeded import seeded_answer
             from .seeded import check_seeds
 
@@ -665,6 +681,10 @@ class NetworkIK:
         from .export_seeded import check_seeded_export, export_seeded, seeded_metadata
 
         fmt = fmt or format_for(path)
+        if self.takes_seed and not self.seeded:
+            # its inputs are the seeded coding of (q0, x, z); the seeded exports cover URDF arms
+            raise ExportError(f"{path}: this network takes the seed as an input; exports of such a planar network "
+                              "are not written (use NetworkIK.solve(x, seed=...) or step(x, seed=...))")
         if self.seeded:
             meta = seeded_metadata(self.model, self.arm, self.info)
             info = export_seeded(self.model, self.arm, fmt, path, dtype, meta=meta)

@@ -216,6 +216,11 @@ class PlanarArm(Kinematics):
         dg = dg + N.transpose(-1, -2) * self._w(q)
         return torch.cat([torch.stack([-S, C], dim=-2), dg], dim=-2)  # rows 0-1: J
 
+    def extended_residual_and_jacobian(self, q: torch.Tensor, q0: torch.Tensor, x: torch.Tensor,
+                                       z: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """(extended_residual (..., n), extended_jacobian (..., n, n)), as SerialChain's."""
+        return self.extended_residual(q, q0, x, z), self.extended_jacobian(q, q0)
+
     def extended_residual(self, q: torch.Tensor, q0: torch.Tensor, x: torch.Tensor, z: torch.Tensor) -> torch.Tensor:
         """F(q; q0) - (x, z): the base class's (task_error, g - z) in one
         suffix-sum pass (the solver's hot path). Returns: (..., n)."""

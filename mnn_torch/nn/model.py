@@ -531,9 +531,9 @@ def model_for_config(cfg: Any, n_in: int, n_out: Optional[int] = None) -> nn.Mod
             output_memory=m.output_memory,
         )
     anchor = None
-    if cfg.data.region.kind == "seeded":
-        from .seeded import anchored_inputs
+    from .seeded import anchored_inputs, takes_seed
 
+    if takes_seed(cfg):
         anchor = anchored_inputs(n_out)
     return model_from_spec("mlp", n_in=n_in, hidden=list(m.hidden), n_out=n_out, init_range=m.init_range,
                            activation=m.activation, anchor=anchor)

@@ -42,7 +42,7 @@ from __future__ import annotations
 
 import torch
 
-__all__ = ["LAMBDA", "MAX_STEP", "seeded_width", "anchored_inputs", "seeded_inputs", "seeded_answer", "is_seeded",
+__all__ = ["LAMBDA", "MAX_STEP", "seeded_width", "anchored_inputs", "seeded_inputs", "seeded_answer", "takes_seed", "is_seeded",
            "coded_dataset"]
 
 #: Damping of the first-order step (units of J_F's rows: metres, radians, z).
@@ -88,6 +88,12 @@ def seeded_answer(model, arm, seed: torch.Tensor, x: torch.Tensor, z: torch.Tens
     p = next(model.parameters())
     y, _ = model.step(u.to(device=p.device, dtype=p.dtype), ())
     return base + y.to(device=base.device, dtype=torch.float64)
+
+
+def takes_seed(cfg) -> bool:
+    """Whether a config's network takes the seed as an input: a seeded region, or model.seed_input
+    (the seed = each point's q0)."""
+    return cfg.data.region.kind == "seeded" or bool(getattr(cfg.model, "seed_input", False))
 
 
 def is_seeded(region: dict | None) -> bool:

@@ -50,6 +50,7 @@ from ..kinematics.arms import make_arm, same_arm
 from ..kinematics.base import Kinematics
 from ..kinematics.planar import PlanarArm
 from ..nn.model import sse_loss
+from ..nn.seeded import seeded_answer, takes_seed
 from .config import eval_config
 
 __all__ = ["point_metrics", "line_tracking", "evaluate_checkpoint", "path_ik"]
@@ -115,7 +116,7 @@ def predict(model, cfg: Config, ds: Dataset) -> np.ndarray:
     """The network's answers q (K, n) over a dataset, sequences as in training (a seeded
     network: from each point's seed, its coding and base added back)."""
     p = next(model.parameters())
-    if cfg.data.region.kind == "seeded":
+    if takes_seed(cfg):
         from ..network_ik import network_pass
         from ..nn.seeded import seeded_inputs
 
@@ -144,6 +145,31 @@ def path_ik(model, n: int, r: Optional[int] = None):
     return ik
 
 
+def seeded_path_ik(model, arm, home):
+    """``ik(x (S, x_dim)) -> q (S, n)`` for a network that takes the seed: along one path, z = 0,
+    each point's seed its own answer to the previous point (``home`` for the first), the
+    previous posture fed back as a controller would."""
+    h = torch.as_tensor(home, dtype=torch.float64)
+    z = torch.zeros(1, arm.r, dtype=torch.float64)
+
+    @torch.no_grad()
+    def ik(x: torch.Tensor) -> torch.Tensor:
+        x = torch.as_tensor(x, dtype=torch.float64)
+        seed, out = h[None], []
+        for k in range(x.shape[0]):
+            seed = seeded_answer(model, arm, seed, x[k:k + 1], z)
+            out.append(seed[0])
+        return torch.stack(out)
+
+    return ik
+
+
+def network_path_ik(model, cfg: Config, arm, home):
+    """The path IK of the line and the controllers: :func:`seeded_path_ik` for a network that
+    takes the seed, else :func:`path_ik`."""
+    return seeded_path_ik(model, arm, home) if takes_seed(cfg) else path_ik(model, arm.n, arm.r)
+
+
 #: The sampling steps of the E2 / E3 sweeps, as multiples of the training step data.step.
 STEP_FACTORS = (0.25, 0.5, 1.0, 2.0)
 
@@ -167,7 +193,7 @@ def line_tracking(model, cfg: Config, home: list, q0_mode: str, samples: Optiona
     count = line_samples(cfg) if samples is None else int(samples)
     s = np.linspace(0.0, 1.0, count)[:, None]
     x_d = (1 - s) * np.array(line.start) + s * np.array(line.end)
-    q_hat = path_ik(model, arm.n)(torch.as_tensor(x_d))
+    q_hat = network_path_ik(model, cfg, arm, home)(torch.as_tensor(x_d))
     h = torch.as_tensor(home, dtype=torch.float64)
     if q0_mode == "previous":
         q0 = torch.cat([h[None], q_hat[:-1]], 0)
@@ -189,10 +215,11 @@ def line_tracking(model, cfg: Config, home: list, q0_mode: str, samples: Optiona
 
 
 @torch.no_grad()
-def error_map(model, arm: PlanarArm, points: int = 121):
+def error_map(model, arm: PlanarArm, points: int = 121, seed=None):
     """The network's position error |f(q_hat(x, z=0)) - x| (m) on a points x
     points grid over the workspace box, each x one query from the zero state
-    (the static map of ``mnn solve``). Returns (x1 (W,), x2 (H,), error (H, W)),
+    (the static map of ``mnn solve``; a network that takes the seed: from ``seed``
+    for every x). Returns (x1 (W,), x2 (H,), error (H, W)),
     NaN outside the workspace annulus, inf where the network's answer is not finite."""
     from ..network_ik import static_map
 
@@ -200,8 +227,11 @@ def error_map(model, arm: PlanarArm, points: int = 121):
     g = np.linspace(-1.02 * r_max, 1.02 * r_max, points)
     X1, X2 = np.meshgrid(g, g)
     x = torch.as_tensor(np.stack([X1.ravel(), X2.ravel()], 1))
-    u = torch.cat([x, torch.zeros(len(x), arm.r, dtype=x.dtype)], -1)
-    q = static_map(model, u).to(torch.float64).cpu()
+    zeros = torch.zeros(len(x), arm.r, dtype=x.dtype)
+    if seed is not None:
+        q = seeded_answer(model, arm, torch.as_tensor(seed, dtype=torch.float64).expand(len(x), arm.n), x, zeros).cpu()
+    else:
+        q = static_map(model, torch.cat([x, zeros], -1)).to(torch.float64).cpu()
     err = torch.linalg.vector_norm(arm.fk(q) - x, dim=-1).numpy()
     err[~np.isfinite(err)] = np.inf  # a non-finite answer counts as the worst, not as "outside"
     err[(arm.boundary_distance(x) < 0).numpy()] = np.nan
@@ -355,7 +385,7 @@ def evaluate_checkpoint(
 
         title = run_title(cfg.name, arm.lengths)
         region = train_ds.meta.get("region")
-        grid = error_map(model, arm)
+        grid = error_map(model, arm, seed=home if takes_seed(cfg) else None)
         inside = _in_sector(region, grid[0], grid[1]) if region else np.isfinite(grid[2])
         e = grid[2]
         report["error_map"] = {
@@ -520,7 +550,7 @@ def _control_cases(model, cfg: Config, arm: PlanarArm, home: list, out: Optional
 
     results = {}
     c = eval_config(cfg).control
-    ik = path_ik(model, arm.n)
+    ik = network_path_ik(model, cfg, arm, home)
     plant = ctl.make_plant(arm, c, cfg.arm.masses)
     report["plant"] = ctl.plant_info(plant, c)
     q_home = torch.as_tensor(home, dtype=torch.float64)
