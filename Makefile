@@ -38,10 +38,13 @@ REPORTS ?= $(sort $(wildcard docs/reports/reproduce-*.json)) $(wildcard docs/rep
 WORKSPACE_BENCH ?= $(firstword $(wildcard docs/bench/workspace-*.json))
 # the tracking table (README, docs/control.md) from an `mnn eval --json` report of the seeded network
 TRACK_EVAL ?= $(firstword $(wildcard docs/bench/track-*.json))
+# the paper's reading q0 = previous, learnable (README, docs/readings.md) from `mnn eval --json` of configs/paper-seeded.yaml
+PAPER_SEEDED_EVAL ?= $(firstword $(wildcard docs/bench/paper-seeded-*.json))
 docs: install
 	$(PY) -m mnn_torch.paper.tables $(foreach r,$(REPORTS),--report $(r)) --results docs/results.md --readme README.md \
 		$(if $(WORKSPACE_BENCH),--workspace $(WORKSPACE_BENCH) --workspace-doc docs/workspace.md) \
-		$(if $(TRACK_EVAL),--track $(TRACK_EVAL) --track-doc docs/control.md)
+		$(if $(TRACK_EVAL),--track $(TRACK_EVAL) --track-doc docs/control.md) \
+		$(if $(PAPER_SEEDED_EVAL),--paper-seeded $(PAPER_SEEDED_EVAL) --paper-seeded-doc docs/readings.md)
 
 # configs/reproduce-band.json from every run in docs/reports/
 band: install

@@ -268,8 +268,10 @@ class TrackConfig(PlantGains):
     tilt_deg: float = 90.0
     # Seconds once round (at rest at both ends; the peak speed is twice the mean).
     period: float = 6.0
-    # Central-difference step of the feed-forward (s): targets x_d(t -+ lookahead).
-    lookahead: float = 0.01
+    # Central-difference step of the feed-forward (s): targets x_d(t -+ lookahead);
+    # one tick (the network's share of an answer vanishes with the step squared:
+    # 0.043 mm max deviation at 1 ms, 0.047 at 2 ms, 0.088 at 10 ms on the Panda preset).
+    lookahead: float = 0.001
     armature: float = 0.1
     dls_damping: float = 0.01
     controllers: list[str] = field(default_factory=lambda: ["neural", "exact", "dls"])

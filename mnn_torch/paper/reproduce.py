@@ -166,19 +166,23 @@ def reproduce(
     cdir = Path(configs_dir)
     paper = load_config_dict(cdir / "paper.yaml")
     singular = load_config_dict(cdir / "singular.yaml")
+    seeded = load_config_dict(cdir / "paper-seeded.yaml")
     workers = workers or min(2, os.cpu_count() or 1)
     if seed:
-        paper, singular = (apply_overrides(c, [f"train.seed={c.get('train', {}).get('seed', 0) + seed}"]) for c in (paper, singular))
+        paper, singular, seeded = (apply_overrides(c, [f"train.seed={c.get('train', {}).get('seed', 0) + seed}"])
+                                   for c in (paper, singular, seeded))
     if quick:
         # a smoke run of the whole pipeline (tests): tiny sets, few iterations.
         small = ["data.train_points=80", "data.test_points=40", "data.sequence_length=10", "model.hidden=[6]", "train.max_iter=15"]
         paper = apply_overrides(paper, small)
+        seeded = apply_overrides(seeded, small)
         singular = apply_overrides(singular, small + ["eval.control.duration=0.3", "eval.control.hold=0.1", "eval.control.dt=0.004"])
     abl_iter = 20 if quick else 3000
     opt_time = 5.0 if quick else 60.0
     jobs = [
         Job("paper", paper, str(out / "paper"), "main"),
         Job("singular", singular, str(out / "singular"), "main"),
+        Job("paper_seeded", seeded, str(out / "paper_seeded"), "main"),
     ]
     jobs += ablation_jobs(paper, out / "ablation", abl_iter)
     jobs += optimizer_jobs(paper, out / "optimizers", 0.05, opt_time, 100000)
@@ -186,6 +190,7 @@ def reproduce(
     by_name = {r["name"]: r for r in results}
     evals = {}
     evals["paper"] = evaluate_checkpoint(Path(by_name["paper"]["out"]) / "best.ckpt", out_dir=out / "paper")
+    evals["paper_seeded"] = evaluate_checkpoint(Path(by_name["paper_seeded"]["out"]) / "best.ckpt", out_dir=out / "paper_seeded")
     singular_ckpt = Path(by_name["singular"]["out"]) / "best.ckpt"
     evals["singular"] = evaluate_checkpoint(singular_ckpt, out_dir=out / "singular", animate=True)
     # E3 again on the arm in MuJoCo (gravity on, gravity compensation): the same
@@ -196,7 +201,7 @@ def reproduce(
         "paper": PAPER,
         "ours": {k: {kk: vv for kk, vv in v.items() if kk != "plots"} for k, v in evals.items()},
         "plots": {k: v["plots"] for k, v in evals.items()},
-        "training": {k: by_name[k] for k in ("paper", "singular")},
+        "training": {k: by_name[k] for k in ("paper", "singular", "paper_seeded")},
         "ablation": [r for r in results if r["group"] == "ablation"],
         "optimizers": [r for r in results if r["group"] == "optimizer"],
         "wall_s": round(wall, 1),
@@ -249,7 +254,7 @@ def deterministic_figures(report: dict) -> dict:
     the deviation and final error of a diverging run are chaotic (they
     differ by 40x between CPUs for the same code and seed)."""
     figs = {}
-    for preset in ("paper", "singular"):
+    for preset in ("paper", "singular", "paper_seeded"):
         o = report["ours"].get(preset)
         if o is None:
             continue
@@ -265,7 +270,8 @@ def deterministic_figures(report: dict) -> dict:
                 for key in keys:
                     if key in m:
                         figs[f"ours.{preset}.tracking.{case}.{ctl}.{key}"] = m[key]
-        figs[f"training.{preset}.iterations"] = report["training"][preset]["iterations"]
+        if preset in report["training"]:
+            figs[f"training.{preset}.iterations"] = report["training"][preset]["iterations"]
     for r in report["ablation"]:
         figs[f"ablation.{r['name']}.sse"] = r["sse"]
         figs[f"ablation.{r['name']}.sset"] = r["sset"]
@@ -415,6 +421,29 @@ def render_report(rep: dict, out: Path) -> str:
                 L.append(f"\n![{case} {kind}]({folder}/fig_{case}.png)\n")
                 if (out / folder / f"anim_{case}.gif").exists():
                     L.append(f"![{case} {kind} animation]({folder}/anim_{case}.gif)\n\n![{case} {kind} filmstrip]({folder}/filmstrip_{case}.png)\n")
+    ps = o.get("paper_seeded")
+    if ps is not None:
+        L.append("## The paper's reading q0 = previous, learnable: the previous posture as an input\n")
+        L.append("With q0 = the previous configuration (eq. 5's \"minimum displacement between two successive points\") the "
+                 "target q depends on the whole path; given the previous posture as an input (the seeded coding, "
+                 "`model.seed_input`, `configs/paper-seeded.yaml`: a 15-cell sigmoid MLP on it) it is a plain map.\n")
+        L.append("| run | q0 | previous posture an input | SSE | SSET | SSET outside |\n|---|---|---|---|---|---|")
+        L.append(f"| paper (Table 1) | - | - | {p['sse']} | {p['sset']} | {p['sset']} |")
+        L.append(f"| configs/paper.yaml | fixed | no | {_fmt(pe['sse'])} | {_fmt(pe['sset'])} | {_fmt(pe['sset_outside'])} |")
+        for r in rep["ablation"]:
+            if r["label"]["q0_mode"] == "previous":
+                lb = r["label"]
+                L.append(f"| ablation: {lb['model']}, memory_delay {_fmt(lb['memory_delay'])} | previous | no | {_fmt(r['sse'])} | "
+                         f"{_fmt(r['sset'])} | - |")
+        L.append(f"| configs/paper-seeded.yaml | previous | yes | {_fmt(ps['sse'])} | {_fmt(ps['sset'])} | {_fmt(ps['sset_outside'])} |")
+        m = ps["tracking"].get("line", {}).get("neural")
+        if m:
+            L.append(f"\nFig. 5's line with the network's own previous answer fed back as the seed: max error {_fmt(m['max_error_m'])} m, "
+                     f"RMS {_fmt(m['rms_error_m'])} m, max abs z {_fmt(m['max_abs_z'])} (z measured from the previous answer).\n")
+            L.append("![Fig. 5, previous posture fed back](paper_seeded/fig5_tracking.png)\n")
+        tq = rep["training"].get("paper_seeded", {})
+        L.append(f"Training: {tq.get('iterations')} iterations, {tq.get('wall_s')} s, stopped because {tq.get('stopped_because')}. "
+                 "Command: `mnn train configs/paper-seeded.yaml --out runs/paper-seeded && mnn eval runs/paper-seeded/best.ckpt`.\n")
     L.append("## Ablation: the paper's ambiguous readings (paper preset, same seed)\n")
     L.append("| q0 mode | model | memory_delay | direct_input | output memory | SSE | SSET | iterations | wall (s) |")
     L.append("|---|---|---|---|---|---|---|---|---|")

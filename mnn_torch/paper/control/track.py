@@ -237,7 +237,7 @@ class SeededRate(_FeedForward):
 
     ``max_command_step`` records max_i |Q_t,i - q_i| over the run (rad)."""
 
-    def __init__(self, answer: AnswerFn, kp: float, kv: float, dt: float, lookahead: float = 0.01):
+    def __init__(self, answer: AnswerFn, kp: float, kv: float, dt: float, lookahead: float = 0.001):
         super().__init__(kp, kv, dt, lookahead)
         self.answer = answer
         self.max_command_step = 0.0
@@ -257,7 +257,7 @@ class TaskDLSFeedForward(_FeedForward):
     """Damped least-squares rate control on the task error e = ``arm.task_error(q, x_d)``:
     feedback J_t^+ (-kp e(t)), v_ff = J_t^+ (-(e(t + h) - e(t - h)) / (2 h)) (module docstring)."""
 
-    def __init__(self, arm: Kinematics, kp: float, kv: float, damping: float, dt: float, lookahead: float = 0.01):
+    def __init__(self, arm: Kinematics, kp: float, kv: float, damping: float, dt: float, lookahead: float = 0.001):
         super().__init__(kp, kv, dt, lookahead)
         self.arm, self.damping = arm, float(damping)
 
