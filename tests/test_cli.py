@@ -99,6 +99,10 @@ def test_reproduce_quick_runs_end_to_end_and_writes_report(tmp_path):
     rep = json.loads((tmp_path / "report.json").read_text())
     assert rep["quick"] is True and len(rep["ablation"]) == 12 and len(rep["optimizers"]) == 5
     assert (tmp_path / "paper" / "fig5_tracking.png").exists()
+    # the paper's reading q0 = previous with the previous posture as an input, beside the ablation's
+    ps = rep["ours"]["paper_seeded"]
+    assert ps["q0_mode"] == "previous" and rep["training"]["paper_seeded"]["iterations"] == 15
+    assert "q0 = previous, learnable" in report and f"| previous | yes | {ps['sse']:.4g} |" in report
 
 
 # --------------------------------------------------------------- bad input

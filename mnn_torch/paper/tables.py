@@ -432,6 +432,11 @@ def track_table(track: dict) -> str:
                      f"{f(m.get('max_orient_err_deg'), 1.0)} | {f(m['max_joint_step_rad'], 1.0, '{:.2g}')} | "
                      f"{f(m.get('max_command_step_rad'), 1.0, '{:.2g}')} | {f(m['joint_limit_margin_rad'], 1.0, '{:.2f}')} | "
                      f"{'no: ' + str(m['reason']) if m['unstable'] else 'yes'} |")
+    ratios = [f"{plant} {track[plant]['neural']['max_dev_m'] / track[plant]['dls']['max_dev_m']:.3g}x"
+              for plant in ("ideal", "mujoco") if {"neural", "dls"} <= set(track.get(plant, {}))
+              and track[plant]["dls"]["max_dev_m"] > 0]
+    if ratios:
+        L += ["", "The seeded network's max deviation over DLS's on the same path and plant: " + ", ".join(ratios) + "."]
     return "\n".join(L) + "\n"
 
 
