@@ -176,9 +176,11 @@ def read_targets(path: Path, r: int, arm=None):
 
 
 #: Per-target result fields of every output format, in order (``position_error`` is written
-#: ``position_error_m``); the seeded solves' route, steps and restarts come last where present.
+#: ``position_error_m``); the seeded solves' route, steps and restarts and, for refined solves with
+#: another criterion than the displacement, the optimum (minimum / not_minimum / undecided) come
+#: last where present.
 RESULT_KEYS = ("position_error", "z_error", "residual", "status", "in_domain", "reachable", "iterations",
-               "displacement", "max_joint_move", "route", "steps", "restarts")
+               "displacement", "max_joint_move", "route", "steps", "restarts", "optimum")
 
 
 def _plain(v):

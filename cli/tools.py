@@ -98,6 +98,8 @@ def _single(solver, x, zs, refine: bool, tol: float, seed=None) -> dict:
     }
     if "route" in a:
         rec.update(route=str(a["route"][0]), steps=int(a["steps"][0]), restarts=int(a["restarts"][0]))
+    if "optimum" in a:
+        rec["optimum"] = str(a["optimum"][0])
     if solver.arm.task != "planar":
         rec["p"] = rec["x"][:3]
         rec["quat"] = rec["x"][3:7] if solver.arm.task == "pose" else None
@@ -152,6 +154,8 @@ def _summary(input_, out, x, arrays, refine: bool, seeds=None) -> dict:
         "displacement_max": float(arrays["displacement"].max()),
         "max_joint_move_max": float(arrays["max_joint_move"].max()),
         "route": None if routes is None else {s: int((routes == s).sum()) for s in sorted(set(routes.tolist()))},
+        "optimum": None if "optimum" not in arrays else {s: int((arrays["optimum"] == s).sum())
+                                                          for s in sorted(set(arrays["optimum"].tolist()))},
     }
 
 
@@ -209,8 +213,15 @@ def _solve_one(solver, x, z, refine: bool, tol: float, as_json: bool, seed=None)
     else:
         table(f"solve {_pt(x)}", _one_rows(res))
     _warn_outside(solver, x, zs, res, refine)
+    if res.get("optimum") == "not_minimum":
+        typer.echo(f"warning: {_pt(x)}: q is a stationary point of phi ({_criterion_text(solver)}) that is not its minimum on "
+                   "the self-motion manifold (g = 0 holds at maxima and saddles too)", err=True)
     if not res["reachable"]:
         raise RuntimeFailure(_why_not(solver, res, tol))
+
+
+def _criterion_text(solver) -> str:
+    return " + ".join(f"{w:g} {name}" if w != 1 else name for name, w in solver.arm.criteria)
 
 
 def _warn_outside(solver, x, zs, res: dict, refine: bool) -> None:
@@ -254,7 +265,13 @@ def _solve_file(solver, input_: Path, out: Optional[Path], refine: bool, tol: fl
     ]
     if summary["route"] is not None:
         rows.append(("route counts", ", ".join(f"{k} {v}" for k, v in summary["route"].items())))
+    if summary["optimum"] is not None:
+        rows.append(("optimum of phi", ", ".join(f"{k} {v}" for k, v in summary["optimum"].items())))
     table(f"solve {input_}" + (f" -> {out}" if out is not None else ""), rows)
+    bad = (summary["optimum"] or {}).get("not_minimum", 0)
+    if bad:
+        typer.echo(f"warning: {bad} of {summary['targets']} answers are stationary points of phi ({_criterion_text(solver)}) "
+                   "that are not its minimum on the self-motion manifold (optimum: not_minimum)", err=True)
 
 
 def solve_cmd(

@@ -1234,8 +1234,9 @@ def _workspace_section(quick: bool, workspace_ckpt, say) -> dict:
 
 def bench_stream(ik, calls: int = 5000, seed: int = 0) -> dict:
     """One control-tick call on one thread (:func:`~mnn_torch.solve.stream.stream_latency`): the
-    compiled network + Newton to 1e-10, the network alone, and TRAC-IK Distance on the same path
-    from the previous answer (one call per target, when pytracik imports)."""
+    compiled network + Newton to 1e-10, the network alone, and TRAC-IK Speed on the same path
+    from the previous answer (one call per target, when pytracik imports; Speed returns at its
+    first solution, Distance always runs to its timeout)."""
     from .solve.stream import stream_latency, stream_path
 
     out = {"refined": stream_latency(ik, calls, seed, refine=True), "network": stream_latency(ik, calls, seed, refine=False)}
@@ -1245,7 +1246,7 @@ def bench_stream(ik, calls: int = 5000, seed: int = 0) -> dict:
     from .kinematics.rotations import code_rotation
 
     arm = ik.arm
-    tk = _tracik_solver("Distance", arm.model.urdf, arm.model.base_link, arm.model.tip_link)
+    tk = _tracik_solver("Speed", arm.model.urdf, arm.model.base_link, arm.model.tip_link)
     x = stream_path(ik, ik.home.numpy(), calls, 0.003, seed)
     P, R = np.ascontiguousarray(x[:, :3]), code_rotation(torch.as_tensor(x)).numpy()
     q = ik.home.numpy().astype(np.float64)
@@ -1256,7 +1257,7 @@ def bench_stream(ik, calls: int = 5000, seed: int = 0) -> dict:
         us[k] = (time.perf_counter_ns() - t0) / 1e3
         if r is not None:
             q, found[k] = np.asarray(r, dtype=np.float64), True
-    out["trac_ik"] = {"solver": "Distance", "timeout_s": TRACIK_TIMEOUT_S, "epsilon": TRACIK_EPSILON, "calls": calls,
+    out["trac_ik"] = {"solver": "Speed", "timeout_s": TRACIK_TIMEOUT_S, "epsilon": TRACIK_EPSILON, "calls": calls,
                       "p50_us": float(np.percentile(us, 50)), "p99_us": float(np.percentile(us, 99)),
                       "found": float(found.mean())}
     out["refined_vs_trac_ik_p99"] = _ratio(out["trac_ik"]["p99_us"], out["refined"]["p99_us"])
@@ -1323,7 +1324,7 @@ def workspace_table(ws: dict) -> str:
               f"the last answer, one thread, {r['backend']}): network + Newton to 1e-10 p50 {r['p50_us']:.0f} us, "
               f"p99 {r['p99_us']:.0f} us ({100 * r['converged']:.1f}% converged); the network alone p50 "
               f"{nw['p50_us']:.0f} us, p99 {nw['p99_us']:.0f} us"
-              + (f"; TRAC-IK Distance from the last answer p50 {tr['p50_us']:.0f} us, p99 {tr['p99_us']:.0f} us." if "p99_us" in tr
+              + (f"; TRAC-IK {tr['solver']} from the last answer p50 {tr['p50_us']:.0f} us, p99 {tr['p99_us']:.0f} us." if "p99_us" in tr
                  else ".")]
     c = ws.get("conditions", {})
     L += ["", f"Machine: {c.get('cores_usable')} cores, {c.get('torch_threads')} torch threads, load average "

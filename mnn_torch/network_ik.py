@@ -80,10 +80,11 @@ from torch import Tensor, nn
 from .data.regions import default_home
 from .kinematics.arms import make_arm
 from .kinematics.base import Kinematics
+from .kinematics.chain import DEFAULT_CRITERIA
 from .nn.model import MNN, StaticMLP
 from .solve.newton import nearest_reachable, solve_extended
 
-__all__ = ["NET_BLOCK", "STATIC_MODES", "STATUS", "NetworkIKResult", "NetworkIK", "load_network_ik", "network_pass", "query",
+__all__ = ["NET_BLOCK", "OPTIMUM", "STATIC_MODES", "STATUS", "NetworkIKResult", "NetworkIK", "load_network_ik", "network_pass", "query",
            "query_seeded", "resolve_static_mode", "static_map"]
 
 STATIC_MODES = ("auto", "steady", "first_step")
@@ -140,6 +141,10 @@ RETRY_STALL = 8
 STATUS = ("reachable", "unreachable", "z_not_attained", "not_converged")
 
 
+#: Names of NetworkIKResult.optimum's values.
+OPTIMUM = {1: "minimum", -1: "not_minimum", 0: "undecided"}
+
+
 @dataclass
 class NetworkIKResult:
     """Per-target result of :func:`query`; B targets, n joints.
@@ -160,6 +165,11 @@ class NetworkIKResult:
     in_domain: (B,) bool, the target lies in the trained region and z range
         (set by :meth:`NetworkIK.solve` from the checkpoint's dataset metadata;
         None from :func:`query`, which knows no training domain).
+    optimum: (B,) int64, refined solves with a criterion other than the
+        displacement (``arm.criterion``): +1 where q is a minimum of phi on the
+        self-motion manifold, -1 where it is a stationary point that is not (g = 0
+        holds at maxima and saddles too), 0 undecided or not solved
+        (:func:`~mnn_torch.solve.pose.optimum_kind`; names: :data:`OPTIMUM`); else None.
     """
 
     q: Tensor
@@ -176,6 +186,7 @@ class NetworkIKResult:
     route: Optional[Tensor] = None
     steps: Optional[Tensor] = None
     restarts: Optional[Tensor] = None
+    optimum: Optional[Tensor] = None
 
     @property
     def seed(self) -> Tensor:
@@ -222,6 +233,7 @@ class NetworkIKResult:
             "seed": np.ascontiguousarray(self.q0.detach().cpu().numpy()),
             "displacement": self.displacement.detach().cpu().numpy(),
             "max_joint_move": self.max_joint_move.detach().cpu().numpy(),
+            **({} if self.optimum is None else {"optimum": np.array([OPTIMUM[int(v)] for v in self.optimum.tolist()])}),
             **({} if self.route is None else {"route": np.array(self.route_names()),
                                                "steps": self.steps.detach().cpu().numpy(),
                                                "restarts": self.restarts.detach().cpu().numpy()}),
@@ -631,6 +643,8 @@ class NetworkIK:
         z_rows = None if z is None else out.q.new_tensor(np.asarray(z.cpu() if isinstance(z, Tensor) else z, dtype=np.float64)).expand(len(x), self.arm.r)
         out.in_domain = self.in_domain(x, None if z_rows is None else z_rows.cpu(),
                                        seed=out.q0.cpu() if self.seeded else None).to(out.q.device)
+        if refine and getattr(self.arm, "criteria", None) not in (None, DEFAULT_CRITERIA):
+            out.optimum = _optimum(self.arm, out, x)
         return out
 
     __call__ = solve
@@ -700,6 +714,18 @@ class NetworkIK:
             if not diff <= limit:
                 raise ExportError(f"{path}: the export differs from {against} by {diff:.3g} (> {limit:g})")
         return info
+
+
+def _optimum(arm, out: NetworkIKResult, x: np.ndarray) -> Tensor:
+    """:func:`~mnn_torch.solve.pose.optimum_kind` of the reachable rows of a refined result (0 elsewhere)."""
+    from .solve.pose import optimum_kind
+
+    kind = torch.zeros(len(out), dtype=torch.int64)
+    ok = out.reachable.cpu()
+    if bool(ok.any()):
+        q, q0 = out.q.cpu().to(torch.float64), out.q0.cpu().to(torch.float64)
+        kind[ok] = optimum_kind(arm, q[ok], q0[ok], torch.as_tensor(x, dtype=torch.float64)[ok])
+    return kind.to(out.q.device)
 
 
 def load_network_ik(ckpt: str | Path, device: str = "cpu", dtype: Optional[str] = None) -> NetworkIK:

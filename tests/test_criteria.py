@@ -250,5 +250,11 @@ def test_a_network_trained_with_the_barrier_is_refined_to_its_optimum_and_record
     assert res.status_names() == ["reachable"] * 3
     g = ik.arm.constraint(res.q, res.q)
     assert float(g.abs().max()) < 1e-9 and float(ik.arm.task_error(res.q, x).abs().max()) < 1e-9
+    # the refined answers are said to be minima of phi, as optimum_kind finds them on its own
+    from mnn_torch.solve.pose import optimum_kind
+
+    assert res.optimum.tolist() == optimum_kind(ik.arm, res.q, res.q0, x).tolist() == [1, 1, 1]
+    assert res.to_numpy()["optimum"].tolist() == ["minimum"] * 3
+    assert ik.solve(x).optimum is None  # unrefined: a network's answer is no stationary point to classify
     info = ik.export(tmp_path_factory.mktemp("crit_export") / "step.npz")
     assert info.meta["arm"]["criterion"] == ["joint_limits"]
