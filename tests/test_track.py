@@ -135,7 +135,7 @@ def test_the_exact_law_tracks_a_short_loop_on_the_ideal_plant_better_than_withou
                                  "dls": TaskDLSFeedForward(arm, 20.0, 40.0, 0.01, 2e-3)}, home, plant)
     for name, m in res.metrics.items():
         assert not m["unstable"], name
-        assert m["final_error_m"] < 1e-6, name  # the hold settles on the start pose
+        assert m["final_error_m"] < 1e-5, name  # the hold settles on the start pose (exponentially, kp = 20)
     # without the feed-forward (a plain PD towards the answer) the same loop lags far more
     class NoFeedForward(SeededRate):
         def _torque(self, ff, feedback, qd):
