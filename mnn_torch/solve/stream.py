@@ -9,9 +9,10 @@ default options). Through torch that one row costs milliseconds (tensor set-up a
 kernel launches per Newton iteration); :class:`SeededStream` runs the coding, the MLP and the
 Newton loop as one numba-compiled function on preallocated scratch
 (:mod:`mnn_torch.solve._stream_kernel`), with the torch path as its fallback where numba is
-missing, so a call always works and says whether it converged. Measured on the Panda pose
-network (35-256-256-7, SiLU), one thread of a busy 2-core EPYC: about 60 us at the median,
-most of it the MLP; the torch path with the compiled Newton loop about 5 ms.
+missing, so a call always works and says whether it converged. On the Panda pose network
+(35-256-256-7, SiLU, anchored: two passes) most of a call is the MLP; the torch path with the
+compiled Newton loop takes milliseconds (figures: ``mnn bench --workspace``, its ``stream``
+part, and the README).
 
 :func:`stream_latency` measures a call's latency along a smooth path of poses, the seed
 following the answers, on one thread.
