@@ -433,8 +433,10 @@ def render_report(rep: dict, out: Path) -> str:
         for r in rep["ablation"]:
             if r["label"]["q0_mode"] == "previous":
                 lb = r["label"]
-                L.append(f"| ablation: {lb['model']}, memory_delay {_fmt(lb['memory_delay'])} | previous | no | {_fmt(r['sse'])} | "
-                         f"{_fmt(r['sset'])} | - |")
+                what = "static MLP" if lb["model"] == "mlp" else (
+                    f"MNN, memory_delay {_fmt(lb['memory_delay'])}, direct_input {_fmt(lb['direct_input'])}"
+                    + (", output memory" if lb.get("output_memory") else ""))
+                L.append(f"| ablation: {what} | previous | no | {_fmt(r['sse'])} | {_fmt(r['sset'])} | - |")
         L.append(f"| configs/paper-seeded.yaml | previous | yes | {_fmt(ps['sse'])} | {_fmt(ps['sset'])} | {_fmt(ps['sset_outside'])} |")
         m = ps["tracking"].get("line", {}).get("neural")
         if m:
