@@ -65,6 +65,7 @@ __all__ = [
     "circle_deviation",
     "joint_limit_margin",
     "circle_metrics",
+    "run_flags",
     "CircleResult",
     "make_circle_plant",
     "run_circle",
@@ -258,13 +259,6 @@ def circle_metrics(arm: Kinematics, sim: SimResult, path: CirclePath, osc_amplit
     p = sim.x[:, :3]
     dev = circle_deviation(p, path.center.numpy(), path.unit_normal.numpy(), path.radius)
     track = np.linalg.norm(p - sim.x_des[:, :3], axis=-1)
-    osc = oscillation_hz(sim.t, sim.qd, osc_amplitude)
-    reason = sim.reason
-    if reason is None and osc > osc_max_hz:
-        reason = "oscillation"
-    lo, hi = arm.joint_limits()
-    margin, j = joint_limit_margin(sim.q, lo.numpy(), hi.numpy())
-    names = getattr(arm, "joint_names", None)
     out = {
         "max_dev_m": float(dev.max()),
         "rms_dev_m": float(np.sqrt(np.mean(dev**2))),
@@ -276,22 +270,37 @@ def circle_metrics(arm: Kinematics, sim: SimResult, path: CirclePath, osc_amplit
         ang = np.degrees(rotation_angle(code_rotation(codes), path.orientation.expand(len(codes), 3, 3)).numpy())
         out.update(max_orient_dev_deg=float(ang.max()), rms_orient_dev_deg=float(np.sqrt(np.mean(ang**2))),
                    final_orient_error_deg=float(ang[-1]))
-    out.update(
-        joint_limit_margin_rad=margin if math.isfinite(margin) else None,
-        joint_limit_joint=(names[j] if names is not None else j) if math.isfinite(margin) else None,
-        joint_limit_crossed=bool(margin < 0),
-        max_joint_speed=float(np.abs(sim.qd).max()),
-        oscillation_hz=float(osc),
-        t_stop_s=float(sim.t[-1]),
-        unstable=reason is not None,
-        reason=reason,
-    )
+    out.update(run_flags(arm, sim, osc_amplitude, osc_max_hz))
     return out
+
+
+def run_flags(arm: Kinematics, sim: SimResult, osc_amplitude: float = 0.05, osc_max_hz: float = 2.0) -> dict:
+    """The limit and stability part of a spatial run's metrics, JSON-able: joint_limit_margin_rad,
+    joint_limit_joint (the URDF name), joint_limit_crossed, max_joint_speed, oscillation_hz,
+    t_stop_s, unstable, reason (the run's stop reason, else "oscillation" above osc_max_hz)."""
+    osc = oscillation_hz(sim.t, sim.qd, osc_amplitude)
+    reason = sim.reason
+    if reason is None and osc > osc_max_hz:
+        reason = "oscillation"
+    lo, hi = arm.joint_limits()
+    margin, j = joint_limit_margin(sim.q, lo.numpy(), hi.numpy())
+    names = getattr(arm, "joint_names", None)
+    return {
+        "joint_limit_margin_rad": margin if math.isfinite(margin) else None,
+        "joint_limit_joint": (names[j] if names is not None else j) if math.isfinite(margin) else None,
+        "joint_limit_crossed": bool(margin < 0),
+        "max_joint_speed": float(np.abs(sim.qd).max()),
+        "oscillation_hz": float(osc),
+        "t_stop_s": float(sim.t[-1]),
+        "unstable": reason is not None,
+        "reason": reason,
+    }
 
 
 @dataclass
 class CircleResult:
-    """The circle runs: ``metrics`` per controller, ``path`` info (JSON-able) and the traces."""
+    """The runs on one path and plant (the circle's, and the tracking across the workspace's):
+    ``metrics`` per controller, ``path`` info (JSON-able) and the traces."""
 
     metrics: dict = field(default_factory=dict)
     path: dict = field(default_factory=dict)

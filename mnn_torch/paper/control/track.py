@@ -46,7 +46,7 @@ branches would show), the joint-limit margin and the stability flags of E3.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Callable, Mapping, Optional
 
 import numpy as np
@@ -56,13 +56,12 @@ from ...kinematics.base import Kinematics
 from ...kinematics.rotations import code_rotation, rotation_angle, so3_exp
 from ...solve.newton import solve_extended
 from ...solve.rates import dls_rate
-from .circle import joint_limit_margin, plane_axes
+from .circle import CircleResult, joint_limit_margin, plane_axes, run_flags
 from .controllers import Compensated
-from .experiment import oscillation_hz
 from .plant import DTYPE, SimResult, as_vector, simulate
 
 __all__ = ["TRACK_CONTROLLERS", "LoopPath", "SeededRate", "network_answers", "exact_answers", "TaskDLSFeedForward",
-           "path_deviation", "track_metrics", "TrackResult", "run_track"]
+           "path_deviation", "track_metrics", "run_track"]
 
 #: The controllers of eval.track.controllers (module docstring).
 TRACK_CONTROLLERS = ("neural", "exact", "dls")
@@ -314,38 +313,10 @@ def track_metrics(arm: Kinematics, sim: SimResult, path: LoopPath, osc_amplitude
         out.update(max_orient_err_deg=float(ang.max()), rms_orient_err_deg=float(np.sqrt(np.mean(ang**2))),
                    final_orient_error_deg=float(ang[-1]))
     steps = np.abs(np.diff(sim.q, axis=0))
-    osc = oscillation_hz(sim.t, sim.qd, osc_amplitude)
-    reason = sim.reason
-    if reason is None and osc > osc_max_hz:
-        reason = "oscillation"
-    lo, hi = arm.joint_limits()
-    margin, j = joint_limit_margin(sim.q, lo.numpy(), hi.numpy())
-    names = getattr(arm, "joint_names", None)
-    out.update(
-        max_joint_step_rad=float(steps.max()) if steps.size else 0.0,
-        max_command_step_rad=None if max_command_step is None else float(max_command_step),
-        joint_limit_margin_rad=margin if math.isfinite(margin) else None,
-        joint_limit_joint=(names[j] if names is not None else j) if math.isfinite(margin) else None,
-        joint_limit_crossed=bool(margin < 0),
-        max_joint_speed=float(np.abs(sim.qd).max()),
-        oscillation_hz=float(osc),
-        t_stop_s=float(sim.t[-1]),
-        unstable=reason is not None,
-        reason=reason,
-    )
+    out.update(max_joint_step_rad=float(steps.max()) if steps.size else 0.0,
+               max_command_step_rad=None if max_command_step is None else float(max_command_step))
+    out.update(run_flags(arm, sim, osc_amplitude, osc_max_hz))
     return out
-
-
-@dataclass
-class TrackResult:
-    """The runs on one plant: ``metrics`` per controller, ``path`` info and the traces."""
-
-    metrics: dict = field(default_factory=dict)
-    path: dict = field(default_factory=dict)
-    traces: dict = field(default_factory=dict)
-
-    def to_dict(self) -> dict:
-        return {**self.metrics, "path": self.path}
 
 
 @torch.no_grad()
@@ -360,16 +331,16 @@ def run_track(
     speed_limit: float = math.inf,
     osc_amplitude: float = 0.05,
     osc_max_hz: float = 2.0,
-) -> TrackResult:
+) -> CircleResult:
     """Every controller along the path from rest at the exact IK of its start pose (Newton from
-    ``q_home``, phi measured from it). Returns :class:`TrackResult`."""
+    ``q_home``, phi measured from it). Returns a :class:`~mnn_torch.paper.control.circle.CircleResult`."""
     q_home = as_vector(q_home, "q_home", arm.n)
     sol = solve_extended(arm, path(0.0), q_home, q0=q_home)
     q_start = sol.q
     lo, hi = arm.joint_limits()
     info = {**path.info(), "q_start": [float(v) for v in q_start], "start_converged": bool(sol.converged),
             "start_margin_rad": joint_limit_margin(q_start[None].numpy(), lo.numpy(), hi.numpy())[0]}
-    result = TrackResult(path=info)
+    result = CircleResult(path=info)
     for name, ctl in controllers.items():
         law = Compensated(ctl, plant, compensation, gain_scaling)
         sim = simulate(arm, law, q_start, path, path.t_end, plant.dt, speed_limit, plant=plant)
