@@ -144,8 +144,7 @@ def animate_case(
         ztraces[name], = inset.plot([], [], color="tab:blue", lw=1)
     clock = fig.suptitle(title, fontsize=10)
 
-    def draw(frame: int):
-        k = int(idx[frame])
+    def draw(k: int):
         for name in names:
             p = pts[name]
             j = min(k, len(p) - 1)
@@ -158,18 +157,22 @@ def animate_case(
         clock.set_text(f"{title}   t = {times[k]:.2f} s")
 
     dynamic = [*links.values(), *traces_l.values(), *zlinks.values(), *ztraces.values(), clock]
+    return _write_gif(fig, Path(path), fps, dpi, dynamic, idx, draw)
+
+
+def _write_gif(fig, path: Path, fps: int, dpi: int, dynamic: list, idx: np.ndarray, draw) -> Path:
+    """One GIF frame per sample k of ``idx``: ``draw(k)`` updates the ``dynamic`` artists, which are
+    blitted over the static parts (drawn once, the layout then frozen). Closes ``fig``."""
     for a in dynamic:
         a.set_animated(True)
-    fig.canvas.draw()  # the static parts and the layout, once
+    fig.canvas.draw()  # the static parts and the layout (3D: each panel's projection), once
     fig.set_layout_engine("none")
     background = fig.canvas.copy_from_bbox(fig.bbox)
-
-    path = Path(path)
     writer = _CanvasPillowWriter(fps=fps)
     try:
         with writer.saving(fig, path, dpi):
-            for frame in range(len(idx)):
-                draw(frame)
+            for k in idx:
+                draw(int(k))
                 fig.canvas.restore_region(background)
                 for a in dynamic:
                     fig.draw_artist(a)
@@ -361,26 +364,13 @@ def animate_chain(
     clock = fig.suptitle(title, fontsize=10, y=1 - 0.04 / h, va="top")
 
     dynamic = [a for arts in moving.values() for a in arts] + [clock]
-    for a in dynamic:
-        a.set_animated(True)
-    fig.canvas.draw()  # the static parts and each panel's projection, once
-    background = fig.canvas.copy_from_bbox(fig.bbox)
 
-    path = Path(path)
-    writer = _CanvasPillowWriter(fps=fps)
-    try:
-        with writer.saving(fig, path, dpi):
-            for k in idx:
-                for name in names:
-                    _pose_chain(moving[name], pts[name], min(int(k), len(pts[name]) - 1), box[2, 0])
-                clock.set_text(f"{title}   t = {times[k]:.2f} s")
-                fig.canvas.restore_region(background)
-                for a in dynamic:
-                    fig.draw_artist(a)
-                writer.grab_frame()
-    finally:
-        plt.close(fig)
-    return path
+    def draw(k: int):
+        for name in names:
+            _pose_chain(moving[name], pts[name], min(k, len(pts[name]) - 1), box[2, 0])
+        clock.set_text(f"{title}   t = {times[k]:.2f} s")
+
+    return _write_gif(fig, Path(path), fps, dpi, dynamic, idx, draw)
 
 
 def filmstrip_chain(
