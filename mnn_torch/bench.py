@@ -1333,6 +1333,32 @@ def workspace_table(ws: dict) -> str:
     return "\n".join(L)
 
 
+def workspace_headline(ws: dict) -> str:
+    """The README's short form of :func:`workspace_table`: ours beside TRAC-IK Speed from both seed
+    sets, the seeded steps and the control-tick call, every figure the run's."""
+    tk = ws.get("trac_ik", {})
+    pct = lambda v: _cell(None if v is None else 100 * v, "{:.2f}%")  # noqa: E731
+    L = [f"{ws['targets']} pose targets uniform over the joint ranges; solved: the pose to the tolerance inside the limits.", "",
+         "| seeds | ours (network + Newton, batched): solved at 1e-10, solves/s | TRAC-IK Speed: solved at 1e-5, solves/s |",
+         "|---|---|---|"]
+    for name in ("home", "random"):
+        o = ws["seed_sets"][name]["ours"]
+        r = tk.get(name, {}).get("speed")
+        theirs = "-" if r is None else f"{pct((r.get('solved_at') or {}).get('1e-05'))}, {_cell(r['solves_per_s'], '{:.0f}')}"
+        L.append(f"| {name} | {pct(o['solved'])}, {_cell(o['solves_per_s'], '{:.0f}')} | {theirs} |")
+    st = ws["seeded_steps"]
+    L += ["", f"Targets within {st['reach_m']} m / {st['reach_deg']} degrees of a seed: the network alone "
+          f"{st['network_position_error_mm_median']:.3g} mm / {st['network_orientation_error_deg_median']:.3g} degrees "
+          f"median, {pct(st['ours']['solved'])} solved exactly after Newton.", ""]
+    sm = ws.get("stream")
+    if sm:
+        r, tr = sm["refined"], sm.get("trac_ik", {})
+        L.append(f"One control-tick call (network + Newton to 1e-10, one thread): p50 {r['p50_us']:.0f} us, p99 "
+                 f"{r['p99_us']:.0f} us" + (f"; TRAC-IK {tr['solver']} p50 {tr['p50_us']:.0f} us, p99 {tr['p99_us']:.0f} us."
+                                           if "p99_us" in tr else "."))
+    return "\n".join(L) + "\n"
+
+
 def bench_criteria(n_targets: int = 1000, seed: int = 0, arrays: Optional[dict] = None) -> dict:
     """The joint-limit criterion beside TRAC-IK Distance, and manipulability beside TRAC-IK Manip1
     and Manip2 (``manipulability``: :func:`_bench_manipulability`), on ``n_targets`` pose targets of the Panda
