@@ -182,6 +182,19 @@ def test_manipulability_is_minus_log_sqrt_det_and_its_derivatives_match_differen
         assert torch.allclose(manip.extended_jacobian(q[i], q[i]), JF, atol=1e-7)
 
 
+def test_the_manipulability_gradient_and_hessian_along_n_are_autograds(manip):
+    q = _inside(manip, 6, 7, margin=0.3)
+    g_auto = torch.stack([torch.autograd.grad(manip.criterion(v, v), v)[0]
+                          for v in (qi.clone().requires_grad_(True) for qi in q)])
+    assert torch.allclose(manip.criterion_grad(q, q), g_auto, rtol=1e-10, atol=1e-12)
+    N = manip.null_space(q)
+    HN = manip.criterion_hessian_along(q, N)
+    for i in range(len(q)):
+        H = torch.autograd.functional.hessian(lambda v: manip.criterion(v, v), q[i].clone())
+        assert torch.allclose(HN[i], H @ N[i], rtol=1e-7, atol=1e-9)
+        assert torch.allclose(manip.criterion_hessian(q[i][None])[0], H, rtol=1e-7, atol=1e-8)
+
+
 def test_newton_on_manipulability_ends_on_slsqps_maximum_of_it_and_tells_maxima_apart(manip):
     from scipy.optimize import minimize
 
@@ -204,7 +217,9 @@ def test_newton_on_manipulability_ends_on_slsqps_maximum_of_it_and_tells_maxima_
             return float(manip.criterion(torch.as_tensor(v), home))
 
         best = minimize(phi, sol.q[i].numpy() + 0.02, constraints=[{"type": "eq", "fun": task}],
-                        bounds=list(zip(lo + 1e-3, hi - 1e-3)), method="SLSQP", options={"ftol": 1e-15, "maxiter": 1000})
+                        # ftol 1e-14: at 1e-15 SLSQP's differenced gradient cannot resolve the decrease and
+                        # it may cycle to maxiter from a start that differs in its last bits
+                        bounds=list(zip(lo + 1e-3, hi - 1e-3)), method="SLSQP", options={"ftol": 1e-14, "maxiter": 1000})
         assert best.success and np.abs(sol.q[i].numpy() - best.x).max() < 1e-6
         low = minimize(lambda v: -phi(v), sol.q[i].numpy() + 0.3, constraints=[{"type": "eq", "fun": task}],
                        bounds=list(zip(lo + 1e-3, hi - 1e-3)), method="SLSQP", options={"ftol": 1e-14, "maxiter": 2000})

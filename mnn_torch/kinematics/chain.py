@@ -81,6 +81,9 @@ _TASK_M = {"position": 3, "pose": 6}
 _TASK_XDIM = {"position": 3, "pose": 9}
 
 
+#: The joint step (rad) of the manipulability Hessian's central differences of its analytic gradient.
+HESSIAN_STEP = 1e-5
+
 #: The redundancy criteria phi of a URDF chain (``arm.criterion``): see :meth:`SerialChain.criterion`.
 CRITERIA = ("displacement", "joint_limits", "manipulability")
 DEFAULT_CRITERIA = (("displacement", 1.0),)
@@ -441,24 +444,31 @@ class SerialChain(Kinematics):
         phi = -torch.log(torch.clamp(d, min=1e-300)).sum(-1)
         return torch.where(info == 0, phi, torch.full_like(phi, math.inf))
 
-    def _manipulability_derivatives(self, q: torch.Tensor, hessian: bool):
-        """(gradient (..., n), Hessian (..., n, n) or None) of :meth:`_manipulability_phi` by
-        autograd (rows are independent, so the sum's gradient is each row's)."""
-        with torch.enable_grad():
-            qq = q.detach().clone().requires_grad_(True)
-            phi = self._manipulability_phi(qq)
-            ok = torch.isfinite(phi)
-            total = torch.where(ok, phi, torch.zeros_like(phi)).sum()
-            grad = torch.autograd.grad(total, qq, create_graph=hessian)[0]
-            H = None
-            if hessian:
-                H = torch.stack([torch.autograd.grad(grad[..., k].sum(), qq, retain_graph=True)[0]
-                                 for k in range(self.n)], -2)
-        nan = torch.full_like(grad, math.nan)
-        grad = torch.where(ok[..., None], grad, nan).detach()
-        if H is not None:
-            H = torch.where(ok[..., None, None], H, nan[..., None]).detach()
-        return grad, H
+    def _manipulability_grad(self, q: torch.Tensor) -> torch.Tensor:
+        """d phi / dq of :meth:`_manipulability_phi`, analytic: d log det(A) = tr(A^-1 dA), A = J J^T,
+        so dphi/dq_k = -sum_i M_i . dJ[:, i]/dq_k with M = (A^-1 J)^T (n, m), contracted with the
+        chain's first derivatives of J (:meth:`_contract_hessian`; no autograd). NaN where J J^T
+        is singular. Returns: (..., n)."""
+        pj, z, p_tip, _ = self._forward(q)
+        Jv = self._jv(pj, z, p_tip)
+        J = Jv.transpose(-1, -2) if self.task == "position" else torch.cat([Jv, z], -1).transpose(-1, -2)
+        L, info = torch.linalg.cholesky_ex(J @ J.transpose(-1, -2))
+        M = torch.cholesky_solve(J, L).transpose(-1, -2)
+        grad = -self._contract_hessian(M, z, Jv)[..., 0, :]
+        return torch.where((info == 0)[..., None] & torch.isfinite(grad), grad, torch.full_like(grad, math.nan))
+
+    def _manipulability_hessian(self, q: torch.Tensor) -> torch.Tensor:
+        """d^2 phi / dq^2 of :meth:`_manipulability_phi` by central differences of the analytic
+        gradient (step :data:`HESSIAN_STEP`, all 2n points in one batched call), symmetrised:
+        truncation ~ step^2 |phi'''| and rounding ~ 1e-16 |grad| / step, both near 1e-10 of the
+        entries; Newton on F then still converges to 1e-10 (the residual F itself is exact).
+        (The analytic form would need the chain's second derivatives of J.) Returns: (..., n, n)."""
+        n = self.n
+        E = HESSIAN_STEP * torch.eye(n, dtype=q.dtype, device=q.device)
+        pts = torch.cat([q[..., None, :] + E, q[..., None, :] - E], -2)  # (..., 2n, n)
+        g = self._manipulability_grad(pts)
+        H = (g[..., :n, :] - g[..., n:, :]) / (2.0 * HESSIAN_STEP)  # row l: d grad / dq_l
+        return 0.5 * (H + H.transpose(-1, -2))
 
     def criterion(self, q: torch.Tensor, q0: torch.Tensor) -> torch.Tensor:
         """phi = sum_k w_k phi_k over ``arm.criterion`` (:data:`CRITERIA`): displacement
@@ -491,13 +501,13 @@ class SerialChain(Kinematics):
                 c, A, dA = self._barrier_parts(q)
                 out = out + w * (-c * dA / A**2)
             else:
-                out = out + w * self._manipulability_derivatives(q, hessian=False)[0]
+                out = out + w * self._manipulability_grad(q)
         return out
 
     def criterion_hessian(self, q: torch.Tensor) -> torch.Tensor:
         """d^2 phi / dq^2: its diagonal (..., n) where every criterion is a sum of one-joint terms
         (displacement a_i, joint_limits c (2 A + 2 A'^2) / A^3), else the full (..., n, n)
-        (manipulability, by autograd)."""
+        (manipulability, by differences of its analytic gradient)."""
         out = torch.zeros_like(q)
         full = None
         for name, w in self.criteria:
@@ -507,9 +517,34 @@ class SerialChain(Kinematics):
                 c, A, dA = self._barrier_parts(q)
                 out = out + w * c * (2.0 * A + 2.0 * dA**2) / A**3
             else:
-                H = w * self._manipulability_derivatives(q, hessian=True)[1]
+                H = w * self._manipulability_hessian(q)
                 full = H if full is None else full + H
         return out if full is None else full + torch.diag_embed(out)
+
+    def criterion_hessian_along(self, q: torch.Tensor, N: torch.Tensor) -> torch.Tensor:
+        """H N, phi's Hessian at q times the columns of N (..., n, r): what J_F's optimality rows
+        need (N^T H = (H N)^T, H symmetric). Diagonal criteria multiply; manipulability takes
+        the directional central difference of its analytic gradient along each unit column,
+        2 r gradients instead of the full Hessian's 2 n. Returns: (..., n, r)."""
+        diag, manip = torch.zeros_like(q), None
+        for name, w in self.criteria:
+            if name == "displacement":
+                diag = diag + w * self.constants(q.dtype, q.device)["a"]
+            elif name == "joint_limits":
+                c, A, dA = self._barrier_parts(q)
+                diag = diag + w * c * (2.0 * A + 2.0 * dA**2) / A**3
+            else:
+                manip = w
+        out = diag[..., :, None] * N
+        if manip is not None:
+            size = torch.linalg.vector_norm(N, dim=-2, keepdim=True)  # (..., 1, r)
+            u = (N / torch.clamp(size, min=1e-300)).transpose(-1, -2)  # (..., r, n) unit directions
+            g = self._manipulability_grad(torch.cat([q[..., None, :] + HESSIAN_STEP * u,
+                                                     q[..., None, :] - HESSIAN_STEP * u], -2))
+            r = N.shape[-1]
+            Hu = ((g[..., :r, :] - g[..., r:, :]) / (2.0 * HESSIAN_STEP)).transpose(-1, -2)  # (..., n, r)
+            out = out + manip * Hu * size
+        return out
 
     def constraint(self, q: torch.Tensor, q0: torch.Tensor) -> torch.Tensor:
         """g = N^T grad phi (eq. 6). Returns: (..., r)."""
@@ -609,13 +644,13 @@ class SerialChain(Kinematics):
         N, fac = self._null(J, padded)
         gphi = self.criterion_grad(q, q0)
         g = (N * gphi[..., :, None]).sum(-2)  # (..., r)
-        return p_tip, R, g, (z, Jv, J, R, N, g, gphi) + fac + (self.criterion_hessian(q),)
+        return p_tip, R, g, (z, Jv, J, R, N, g, gphi) + fac + (self.criterion_hessian_along(q, N),)
 
     def _jacobian_stage(self, parts) -> torch.Tensor:
         """J_F (..., n, n) from the tensors of _stage. See extended_jacobian."""
-        z, Jv, J, R, N, g, gphi, LU, piv, H = parts  # H: phi's Hessian at q, its diagonal (..., n) or full
+        z, Jv, J, R, N, g, gphi, LU, piv, HN = parts  # HN: phi's Hessian at q times N (..., n, r)
         n, m = self.n, self.m
-        NtH = N.transpose(-1, -2) @ H if H.dim() == N.dim() else N.transpose(-1, -2) * H[..., None, :]
+        NtH = HN.transpose(-1, -2)
         if self.r == 1:
             # dg_k = sum_i M_i . dJ[:, i]/dq_k + a_k N_k with M_i = -N_i lam + g mu_i, mu_i the row of
             # J_P^-1 that belongs to joint i (0 for s): the g mu term is g tr(J_P^-1 dJ_P/dq_k).
