@@ -30,7 +30,8 @@ from ..kinematics.base import Kinematics
 from ..kinematics.chain import DEFAULT_CRITERIA
 from ..kinematics.rotations import pose_code
 from ..solve import fast
-from ..solve.newton import solve_extended, solve_sequences
+from ..solve.newton import PathSolution, solve_extended, solve_sequences
+from ..solve.selfmotion import trace_best
 
 from .paths import box_paths, random_paths, raster_path
 from .regions import Box, OutsideBand, Reach, Sector, default_home, home_posture, uniform_postures
@@ -202,10 +203,18 @@ def _build_spatial(cfg: Config, split: str, progress, arm: Kinematics, comm=None
     zk = np.repeat(z[:, None, :], K, axis=1)
     home = torch.tensor(home_list, dtype=torch.float64)
     t0 = time.perf_counter()
+    traced = _traces_starts(arm)
+
     def solve(xs, zs):
+        starts = None
+        if traced and d.q0_mode == "fixed":
+            return _solve_traced_points(arm, xs, zs, home, d, progress)
+        if traced:  # each path from the best point of phi on its first target's self-motion manifold
+            h = home.to(xs).expand(len(xs), arm.n)
+            starts = trace_best(arm, xs[:, 0], h, h).q
         return solve_sequences(
             arm, xs, zs, home, q0_mode=d.q0_mode, tol=d.tol,
-            max_iter=d.max_iter, max_joint_step=d.max_joint_step, progress=progress,
+            max_iter=d.max_iter, max_joint_step=d.max_joint_step, progress=progress, starts=starts,
         )
 
     xt, zt = torch.as_tensor(x), torch.as_tensor(zk)
@@ -233,6 +242,7 @@ def _build_spatial(cfg: Config, split: str, progress, arm: Kinematics, comm=None
             "sequence_length": d.sequence_length,
             "step": d.step,
             "angle_step_deg": math.degrees(_angle_step(cfg)) if arm.task == "pose" else None,
+            **({"starts": "self_motion_best_" + ("point" if d.q0_mode == "fixed" else "path")} if traced else {}),
         },
         {
             "requested": int(valid.sum()),
@@ -246,6 +256,34 @@ def _build_spatial(cfg: Config, split: str, progress, arm: Kinematics, comm=None
     )
     seq_id = np.broadcast_to(np.arange(S)[:, None], (S, K))[kept].astype(np.int64)
     return Dataset(inputs, sol.q.numpy()[kept], sol.q0.numpy()[kept], seq_id, meta)
+
+
+def _traces_starts(arm: Kinematics) -> bool:
+    """Whether a box set starts Newton from :func:`~mnn_torch.solve.selfmotion.trace_best` (the
+    best point of phi along the target's self-motion manifold) instead of from home: for a
+    criterion other than the displacement (whose stationary point nearest home need not be its
+    best: manipulability has several along a manifold) on an arm with one redundant degree.
+    With q0 fixed the map is static and every point is solved from its own trace (continuation
+    along a path kept a third of the Panda preset's points off their best stationary point);
+    with q0 = previous only each path's first point is, the rest by continuation."""
+    return getattr(arm, "criteria", DEFAULT_CRITERIA) != DEFAULT_CRITERIA and arm.r == 1
+
+
+def _solve_traced_points(arm: Kinematics, x: torch.Tensor, z: torch.Tensor, home: torch.Tensor, d, progress) -> PathSolution:
+    """Every point of the paths x (S, K, x_dim), z (S, K, r) on its own: Newton on F (q0 = home)
+    from the best sample of phi along its self-motion manifold. A point is kept where it converged
+    (no jump rule: the points do not depend on each other)."""
+    S, K = x.shape[:2]
+    flat = x.reshape(S * K, -1)
+    h = home.to(x).expand(S * K, arm.n)
+    starts = trace_best(arm, flat, h, h).q
+    sol = solve_extended(arm, flat, starts, q0=h, z=z.reshape(S * K, -1), tol=d.tol, max_iter=d.max_iter)
+    if progress is not None:
+        progress(K, K)
+    shape = (S, K)
+    return PathSolution(q=sol.q.reshape(*shape, arm.n), q0=h.reshape(*shape, arm.n), residual=sol.residual.reshape(shape),
+                        iterations=sol.iterations.reshape(shape), converged_mask=sol.converged.reshape(shape),
+                        kept=sol.converged.reshape(shape), at_limit=sol.at_limit.reshape(shape))
 
 
 def _not_minimum(arm: Kinematics, q: torch.Tensor, q0: torch.Tensor, x: torch.Tensor, rows: np.ndarray) -> np.ndarray:
@@ -337,6 +375,8 @@ def data_hash(cfg: Config) -> str:
         import hashlib
 
         arm["urdf_sha256"] = hashlib.sha256(Path(resolve_urdf(cfg.arm.urdf)).read_bytes()).hexdigest()
+    if arm.get("criterion") not in (None, "displacement", ["displacement"]):
+        data["starts"] = "self_motion_best"  # the sets of such criteria start there (r = 1; _traces_starts)
     return content_hash({"v": FORMAT_VERSION, "arm": arm, "data": data})
 
 

@@ -442,6 +442,7 @@ def solve_sequences(
     max_iter: int = 100,
     max_joint_step: float = 0.75,
     progress=None,
+    starts: Optional[torch.Tensor] = None,
 ) -> PathSolution:
     """Solve ordered paths point by point, all sequences in one batch.
 
@@ -453,18 +454,19 @@ def solve_sequences(
     branch; a point that does not converge, or whose solution jumps more than
     ``max_joint_step`` rad (any joint) from the last kept point (a switch to
     another branch of the self-motion manifold), is not kept. The first point
-    of a sequence is exempt from the jump rule: it starts from ``home``.
+    of a sequence is exempt from the jump rule: it starts from ``home``, or from
+    ``starts`` (S, n) where given (q0 stays home).
     ``progress(k, K)`` is called after each of the K sequential steps.
     """
     if q0_mode not in Q0_MODES:
         raise ValueError(f"q0_mode must be one of {', '.join(Q0_MODES)}, got {q0_mode!r}")
     S, K = x.shape[:2]
     home = home.to(x).expand(S, arm.n).clone()
-    last = home.clone()
+    last = home.clone() if starts is None else starts.to(x).clone()
     started = torch.zeros(S, dtype=torch.bool, device=x.device)
     qs, q0s, res, its, conv, kept, lim = [], [], [], [], [], [], []
     for k in range(K):
-        q0 = last if q0_mode == "previous" else home
+        q0 = torch.where(started[:, None], last, home) if q0_mode == "previous" else home
         sol = solve_extended(arm, x[:, k], last, q0=q0, z=z[:, k], tol=tol, max_iter=max_iter)
         jump = (sol.q - last).abs().amax(-1)
         same_branch = ~started | (jump <= max_joint_step)

@@ -1,0 +1,105 @@
+"""The best point of a criterion along the self-motion manifold (one redundant degree, r = 1).
+
+Newton on F = (f, g) ends on the stationary point of phi nearest its start; for manipulability
+(or the joint-limit barrier) the self-motion manifold of a pose can hold several, and the one
+nearest home need not be the best. :func:`trace_best` walks the manifold through the pose's
+answer near a start, both ways, in steps of ``step`` rad along its unit tangent (the null
+vector of J), each step projected back onto f(q) = x (Gauss-Newton, minimum norm), until a
+joint limit, a failed projection, the walk's length or a closed loop ends it, and keeps the
+sample of least phi. Newton on F from that sample then gives the best stationary point of the
+manifold's component (to within a step of its basin). A choice between samples whose phi
+agree to :data:`~mnn_torch.kinematics.chain.TIE_REL` keeps the earlier one: the pick does not
+flip with the last bits of a CPU.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+from torch import Tensor
+
+from ..kinematics.base import Kinematics
+from ..kinematics.chain import TIE_REL
+from .pose import pose_near
+
+__all__ = ["TraceResult", "trace_best", "TRACE_STEP", "TRACE_LENGTH"]
+
+#: Step along the self-motion manifold (rad, joint space).
+TRACE_STEP = 0.1
+#: Longest walk each way (rad): a Panda joint spans at most 5.8 rad.
+TRACE_LENGTH = 6.0
+#: Largest task error of a projected sample.
+TRACE_TOL = 1e-9
+
+
+@dataclass
+class TraceResult:
+    """q (R, n) the sample of least phi (the start's projection where nothing beat it); phi (R,);
+    on_manifold (R,) the start was projected onto f(q) = x inside the limits (else q is that
+    failed projection and phi inf); samples (R,) how many samples were compared."""
+
+    q: Tensor
+    phi: Tensor
+    on_manifold: Tensor
+    samples: Tensor
+
+
+def _tangent(arm: Kinematics, q: Tensor, ref: Tensor | None) -> Tensor:
+    """The unit null vector of J at q (R, n), turned to point along ``ref`` (R, n) if given."""
+    N = arm.null_space(q)[..., 0]
+    t = N / torch.clamp(torch.linalg.vector_norm(N, dim=-1, keepdim=True), min=1e-300)
+    if ref is not None:
+        t = torch.where(((t * ref).sum(-1) < 0)[:, None], -t, t)
+    return t
+
+
+def _project(arm: Kinematics, x: Tensor, q: Tensor, iters: int = 4) -> tuple[Tensor, Tensor]:
+    """Gauss-Newton, minimum-norm steps dq = -J^T (J J^T)^-1 e onto f(q) = x, at most ``iters``
+    (fewer once every row is within :data:`TRACE_TOL`). Returns (q, |e|)."""
+    for k in range(iters + 1):
+        e, J = arm.task_error_and_jacobian(q, x)
+        err = torch.linalg.vector_norm(e, dim=-1)
+        if k == iters or not bool((err > TRACE_TOL).any()):
+            return q, err
+        sol = torch.linalg.solve_ex(J @ J.transpose(-1, -2), e[..., None])[0]
+        q = q - (J.transpose(-1, -2) @ sol)[..., 0]
+    return q, err
+
+
+@torch.no_grad()
+def trace_best(arm: Kinematics, x: Tensor, q_start: Tensor, q0: Tensor, step: float = TRACE_STEP,
+               length: float = TRACE_LENGTH) -> TraceResult:
+    """The sample of least phi(.; q0) along the self-motion manifold of each target x (R, x_dim)
+    through the answer of the pose alone near q_start (R, n) (:func:`pose_near`). Only arms with
+    one redundant degree (r = 1): the manifold is a curve. See the module docstring."""
+    if arm.r != 1:
+        raise ValueError(f"trace_best walks a one-dimensional self-motion manifold (r = 1), this arm has r = {arm.r}")
+    lo, hi = arm.joint_limits(x.dtype, x.device)
+    q, on, _ = pose_near(arm, x, q_start, TRACE_TOL)
+    inf = torch.full((len(x),), torch.inf, dtype=x.dtype, device=x.device)
+    best_q, best_phi = q.clone(), torch.where(on, arm.criterion(q, q0), inf)
+    best_phi = torch.where(torch.isfinite(best_phi), best_phi, inf)
+    samples = on.to(torch.int64)
+    for sgn in (1.0, -1.0):
+        cur, alive = q.clone(), on.clone()
+        t = sgn * _tangent(arm, cur, None)
+        for k in range(int(round(length / step))):
+            idx = torch.nonzero(alive)[:, 0]
+            if not len(idx):
+                break
+            qa, err = _project(arm, x[idx], cur[idx] + step * t[idx])
+            ok = torch.isfinite(err) & (err <= TRACE_TOL) & ((qa >= lo) & (qa <= hi)).all(-1)
+            closed = torch.linalg.vector_norm(qa - q[idx], dim=-1) < 0.5 * step if k >= 2 else torch.zeros_like(ok)
+            ok = ok & ~closed
+            phi = torch.where(ok, arm.criterion(torch.where(ok[:, None], qa, cur[idx]), q0[idx]), inf[idx])
+            b = best_phi[idx]
+            better = phi < torch.where(torch.isfinite(b), b - TIE_REL * b.abs(), inf[idx])
+            best_q[idx] = torch.where(better[:, None], qa, best_q[idx])
+            best_phi[idx] = torch.where(better, phi, best_phi[idx])
+            samples[idx] += ok.to(torch.int64)
+            keep = idx[ok]
+            cur[keep] = qa[ok]
+            t[keep] = _tangent(arm, qa[ok], t[keep])
+            alive[idx] = ok
+    return TraceResult(best_q, best_phi, on, samples)
