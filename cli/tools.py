@@ -438,22 +438,25 @@ def bench_cmd(
                                    "Newton alone and TRAC-IK when pytracik is installed)."),
     workspace_ckpt: Optional[Path] = typer.Option(None, "--workspace-ckpt", help="Seeded Panda checkpoint for the workspace "
                                                   "section (configs/panda-workspace.yaml; implies --workspace)."),
-    criteria: bool = typer.Option(False, "--criteria", help="Add the joint-limit criterion section (Newton with "
-                                  "arm.criterion joint_limits beside TRAC-IK Distance when pytracik is installed)."),
+    criteria: bool = typer.Option(False, "--criteria", help="Add the criteria section (joint_limits beside TRAC-IK "
+                                  "Distance, manipulability beside Manip1 and Manip2 when pytracik is installed)."),
+    criteria_ckpt: Optional[list[Path]] = typer.Option(None, "--criteria-ckpt", help="A box pose checkpoint trained with "
+                                                       "joint_limits or manipulability for the criteria section (repeatable; "
+                                                       "implies --criteria)."),
     as_json: bool = typer.Option(False, "--json", help="Print one JSON object."),
 ):
     """Recurrence, batched IK, hybrid Newton, streaming latency and dataset build timings."""
     from mnn_torch.bench import run_bench
 
-    for path in (ckpt, spatial_ckpt, workspace_ckpt):
+    for path in (ckpt, spatial_ckpt, workspace_ckpt, *(criteria_ckpt or ())):
         if path is not None:
             check_checkpoint_path(path)
-    if not planar and not (spatial or spatial_ckpt or workspace or workspace_ckpt or criteria):
+    if not planar and not (spatial or spatial_ckpt or workspace or workspace_ckpt or criteria or criteria_ckpt):
         raise UsageFailure("--no-planar leaves nothing to run: add --spatial, --workspace or --criteria")
     say = (lambda name: typer.echo(f"bench: {name} ...", err=True)) if not as_json else None
     rep = run_bench(quick=quick, ckpt=ckpt, progress=say, threads=threads, spatial=spatial,
                     spatial_ckpt=spatial_ckpt, planar=planar, workspace=workspace, workspace_ckpt=workspace_ckpt,
-                    criteria=criteria)
+                    criteria=criteria, criteria_ckpts=tuple(criteria_ckpt or ()))
     if as_json:
         print_json(rep)
         return

@@ -91,7 +91,7 @@ import platform
 import tempfile
 import time
 from pathlib import Path
-from typing import Callable, Optional
+from typing import Callable, Optional, Sequence
 
 import numpy as np
 import torch
@@ -109,7 +109,7 @@ from .solve.newton import solve_extended
 
 __all__ = ["SIZES", "WORKSPACE_SIZES", "WORKSPACE_TOLS", "bench_animate", "bench_batch_ik", "bench_ddp", "bench_latency",
            "bench_recurrence", "bench_spatial", "bench_workspace", "figures", "machine_info", "paper_config", "run_bench",
-           "train_workspace_network", "bench_criteria", "workspace_figures", "workspace_solved", "workspace_table", "workspace_targets"]
+           "train_workspace_network", "bench_criteria", "criteria_figures", "workspace_figures", "workspace_solved", "workspace_table", "workspace_targets"]
 
 #: Problem sizes of a full run and of ``quick``.
 SIZES = {
@@ -456,7 +456,8 @@ def _spatial_section(quick: bool, spatial_ckpt, say) -> dict:
 def run_bench(quick: bool = False, ckpt: Optional[str | Path] = None,
               progress: Optional[Callable[[str], None]] = None, threads: Optional[int] = None,
               spatial: bool = False, spatial_ckpt: Optional[str | Path] = None, planar: bool = True,
-              workspace: bool = False, workspace_ckpt: Optional[str | Path] = None, criteria: bool = False) -> dict:
+              workspace: bool = False, workspace_ckpt: Optional[str | Path] = None, criteria: bool = False,
+              criteria_ckpts: Sequence[str | Path] = ()) -> dict:
     """All figures of the module docstring in one run. Returns one flat-ish dict.
 
     ``threads`` sets torch's intra-op thread count for the run (restored
@@ -467,7 +468,8 @@ def run_bench(quick: bool = False, ckpt: Optional[str | Path] = None,
 
     ``workspace`` (or a ``workspace_ckpt``, a seeded Panda checkpoint such as
     configs/panda-workspace.yaml's) adds the ``workspace`` section (:func:`bench_workspace`);
-    ``criteria`` the ``criteria`` section (:func:`bench_criteria`).
+    ``criteria`` (or ``criteria_ckpts``, box pose networks trained with joint_limits or
+    manipulability) the ``criteria`` section (:func:`bench_criteria`).
     """
     if threads is not None and (isinstance(threads, bool) or not isinstance(threads, int) or threads < 1):
         raise ValueError(f"threads must be a positive int, got {threads!r}")
@@ -486,9 +488,9 @@ def run_bench(quick: bool = False, ckpt: Optional[str | Path] = None,
             result.update(_spatial_section(quick, spatial_ckpt, progress or (lambda name: None)))
         if workspace or workspace_ckpt is not None:
             result.update(_workspace_section(quick, workspace_ckpt, progress or (lambda name: None)))
-        if criteria:
+        if criteria or criteria_ckpts:
             (progress or (lambda name: None))("criteria")
-            result["criteria"] = bench_criteria(24 if quick else 1000)
+            result["criteria"] = bench_criteria(24 if quick else 1000, ckpts=criteria_ckpts)
         return result
     finally:
         torch.set_num_threads(before)
@@ -593,7 +595,29 @@ def figures(result: dict) -> dict:
     out = {k: v for k, v in result.items() if isinstance(v, (int, float)) and not isinstance(v, bool)}
     if isinstance(result.get("workspace"), dict):
         out.update(workspace_figures(result["workspace"]))
+    if isinstance(result.get("criteria"), dict):
+        out.update(criteria_figures(result["criteria"]))
     return out
+
+
+def criteria_figures(cr: dict) -> dict:
+    """The headline figures of a :func:`bench_criteria` result, flat (``criteria_*``)."""
+    out = {}
+    for name in CRITERIA_PEERS:
+        sec = cr.get(name, {})
+        for sname in ("exact", "network"):
+            if sname in sec:
+                out[f"criteria_{name}_{sname}_solved"] = sec[sname]["solved"]
+                out[f"criteria_{name}_{sname}_solves_per_s"] = sec[sname]["solves_per_s"]
+        for key, row in sec.items():
+            if key.startswith("trac_ik_"):
+                out[f"criteria_{name}_{key}_solves_per_s"] = row["solves_per_s"]
+                for sname in ("exact", "network"):
+                    vs = row.get(f"vs_{sname}")
+                    if vs:
+                        out[f"criteria_{name}_{sname}_at_least_{key}"] = vs["ours_at_least_theirs"]
+                        out[f"criteria_{name}_{sname}_vs_{key}_solves_per_s"] = vs["ours_vs_theirs_solves_per_s"]
+    return {k: v for k, v in out.items() if isinstance(v, (int, float)) and not isinstance(v, bool)}
 
 
 def workspace_figures(ws: dict) -> dict:
@@ -1359,99 +1383,113 @@ def workspace_headline(ws: dict) -> str:
     return "\n".join(L) + "\n"
 
 
-def bench_criteria(n_targets: int = 1000, seed: int = 0, arrays: Optional[dict] = None) -> dict:
-    """The joint-limit criterion beside TRAC-IK Distance, and manipulability beside TRAC-IK Manip1
-    and Manip2 (``manipulability``: :func:`_bench_manipulability`), on ``n_targets`` pose targets of the Panda
-    box preset's region (configs/panda-pose.yaml): ours = Newton from home on F with
-    ``arm.criterion: joint_limits`` and z = 0 (what the refinement of a network trained with it
-    converges to), TRAC-IK Distance from the mid-range seed (5 ms, epsilon 1e-5, when pytracik
-    imports). Per solver: solved (the pose inside the limits, ours to 1e-10, TRAC-IK to 1e-5),
-    solves/s, the smallest joint-limit margin (rad); on the targets both solved, the fraction
-    where ours is at least TRAC-IK's. ``arrays`` gets the targets and the answers."""
+#: The criteria of the criteria section and, for each, the TRAC-IK modes beside it and their seed.
+CRITERIA_PEERS = {"joint_limits": (("Distance",), "mid-range"), "manipulability": (("Manip1", "Manip2"), "home")}
+
+
+def bench_criteria(n_targets: int = 1000, seed: int = 0, arrays: Optional[dict] = None,
+                   ckpts: Sequence[str | Path] = ()) -> dict:
+    """``arm.criterion: joint_limits`` beside TRAC-IK Distance (from the mid-range seed) and
+    ``manipulability`` beside TRAC-IK Manip1 and Manip2 (from home), on ``n_targets`` pose
+    targets of the Panda box preset's region (configs/panda-pose.yaml), per criterion
+    (:func:`_criterion_section`): ``exact``, Newton on F (z = 0) from the best sample of phi
+    along each target's self-motion manifold (:func:`~mnn_torch.solve.selfmotion.trace_best`);
+    ``network``, a checkpoint of ``ckpts`` trained with that criterion, refined (Newton from its
+    answer). Per solver: solved (the pose inside the limits, ours to 1e-10, TRAC-IK to 1e-5),
+    solves/s, the smallest joint-limit margin (rad) or the manipulability sqrt(det(J J^T)) and
+    the smallest singular value of J; on the targets both solved, the fraction where ours is at
+    least the peer's. ``arrays`` gets the targets and the answers (keys ``criterion/solver``)."""
     from .data.regions import Box
     from .kinematics.rotations import pose_code
+    from .network_ik import load_network_ik
 
-    cfg = load_config(_REPO_PANDA_POSE, ["arm.criterion=joint_limits"])
-    arm = make_arm(cfg.arm)
-    home = torch.as_tensor(cfg.data.home, dtype=torch.float64)
-    box = Box.from_config(cfg, arm, cfg.data.home)
+    base = load_config(_REPO_PANDA_POSE)
+    home = torch.as_tensor(base.data.home, dtype=torch.float64)
     rng = np.random.default_rng(seed)
+    box = Box.from_config(base, make_arm(base.arm), base.data.home)
     P, R = box.sample(rng, n_targets), box.sample_rotation(rng, n_targets)
     x = pose_code(torch.as_tensor(P), torch.as_tensor(R))
-    t0 = time.perf_counter()
-    sol = solve_extended(arm, x, home.expand(n_targets, arm.n), q0=home.expand(n_targets, arm.n), tol=1e-10)
-    dt = time.perf_counter() - t0
-    q = sol.q.numpy()
-    ok = workspace_solved(arm, q, x.numpy())
-    out = {"targets": n_targets, "criterion": "joint_limits", "region": "configs/panda-pose.yaml box",
-           "ours": {"solver": "Newton from home (torch loop)", "solved": float(ok.mean()), "solves_per_s": n_targets / dt,
-                    "margin_median": _median(_limit_margin(arm, q)[ok]), "criterion_median": _median(arm.criterion(sol.q, sol.q).numpy()[ok])}}
+    nets = {}
+    for path in ckpts:
+        ik = load_network_ik(path, dtype="float64")
+        names = [c for c, _ in getattr(ik.arm, "criteria", ())]
+        if len(names) != 1 or names[0] not in CRITERIA_PEERS or ik.arm.task != "pose" or ik.seeded:
+            raise ValueError(f"{path}: the criteria bench takes box pose networks trained with one of "
+                             f"{', '.join(CRITERIA_PEERS)}, this one has {' + '.join(names) or 'no criterion'}")
+        nets[names[0]] = (ik, str(path))
     if arrays is not None:
-        arrays.update(x=x.numpy(), ours=q)
-    out["trac_ik"] = _criteria_tracik(arm, x, q, ok, out["ours"]["solves_per_s"], arrays) if _tracik_available() \
-        else {"skipped": TRACIK_SKIPPED}
-    out["manipulability"] = _bench_manipulability(x, home, n_targets, arrays)
+        arrays["x"] = x.numpy()
+    out = {"targets": n_targets, "region": "configs/panda-pose.yaml box"}
+    for name in CRITERIA_PEERS:
+        out[name] = _criterion_section(name, x, home, nets.get(name), arrays)
     return out
+
+
+def _criterion_values(arm, name: str, q: np.ndarray) -> dict:
+    """Per posture (rows of q): ``margin`` (joint_limits) or ``manipulability`` and ``sigma_min``."""
+    if name == "joint_limits":
+        return {"margin": _limit_margin(arm, q)}
+    s = torch.linalg.svdvals(arm.jacobian(torch.as_tensor(np.nan_to_num(q)))).numpy()
+    return {"manipulability": s.prod(-1), "sigma_min": s.min(-1)}
+
+
+def _criterion_section(name: str, x: torch.Tensor, home: torch.Tensor, net, arrays: Optional[dict]) -> dict:
+    """One criterion of :func:`bench_criteria`: our solvers, the TRAC-IK modes, the comparisons."""
+    from .solve.selfmotion import trace_best
+
+    arm = make_arm(load_config(_REPO_PANDA_POSE, [f"arm.criterion={name}"]).arm)
+    B = len(x)
+    H = home.expand(B, arm.n)
+    key = "margin" if name == "joint_limits" else "manipulability"
+    solvers = {}
+    t0 = time.perf_counter()
+    start = trace_best(arm, x, H, H).q
+    q_exact = solve_extended(arm, x, start, q0=H, tol=1e-10).q.numpy()
+    solvers["exact"] = ({"solver": "Newton from the best sample along the self-motion manifold (trace_best)"},
+                        q_exact, time.perf_counter() - t0)
+    if net is not None:
+        ik, src = net
+        alone = ik.solve(x)
+        e = arm.task_errors(alone.q.detach().cpu().double(), x)
+        t0 = time.perf_counter()
+        q_net = ik.solve(x, refine=True).q.detach().cpu().double().numpy()
+        solvers["network"] = ({"solver": "network + Newton (torch loop)", "source": src,
+                               "alone_position_mm_median": 1e3 * float(e["position"].median()),
+                               "alone_orientation_deg_median": math.degrees(float(e["orientation"].median()))},
+                              q_net, time.perf_counter() - t0)
+    sec, ours_ok = {}, {}
+    for sname, (row, q, dt) in solvers.items():
+        ok = workspace_solved(arm, q, x.numpy())
+        vals = _criterion_values(arm, name, q)
+        row.update(solved=float(ok.mean()), solves_per_s=B / dt, **{f"{k}_median": _median(v[ok]) for k, v in vals.items()})
+        sec[sname], ours_ok[sname] = row, (ok, vals[key], row["solves_per_s"])
+        if arrays is not None:
+            arrays[f"{name}/{sname}"] = q
+    if not _tracik_available():
+        sec["trac_ik"] = {"skipped": TRACIK_SKIPPED}
+        return sec
+    modes, seed_name = CRITERIA_PEERS[name]
+    lo, hi = arm.joint_limits()
+    seed = (0.5 * (lo + hi)).numpy() if seed_name == "mid-range" else home.numpy()
+    for mode in modes:
+        tk = _tracik_solver(mode, panda_urdf_path(), "panda_link0", "panda_link8")
+        r, qt = _tracik_run(tk, arm, x.numpy(), seed)
+        tk_ok = workspace_solved(arm, qt, x.numpy(), TRACIK_EPSILON)
+        vals = _criterion_values(arm, name, qt)
+        row = {"solver": f"TRAC-IK {mode} from {seed_name}", "solved_at_1e-5": float(tk_ok.mean()),
+               "solves_per_s": r["solves_per_s"], **{f"{k}_median": _median(v[tk_ok]) for k, v in vals.items()}}
+        for sname, (ok, v, per_s) in ours_ok.items():
+            both = ok & tk_ok
+            row[f"vs_{sname}"] = {"both_solved": int(both.sum()),
+                                  "ours_at_least_theirs": float(np.mean(v[both] >= vals[key][both])) if both.any() else None,
+                                  "ours_vs_theirs_solves_per_s": _ratio(per_s, r["solves_per_s"])}
+        sec[f"trac_ik_{mode.lower()}"] = row
+        if arrays is not None:
+            arrays[f"{name}/trac_ik_{mode.lower()}"] = qt
+    return sec
 
 
 def _limit_margin(arm, q: np.ndarray) -> np.ndarray:
     """Each posture's (rows of q) smallest distance to a joint limit (rad)."""
     lo, hi = (t.numpy() for t in arm.joint_limits())
     return np.minimum(q - lo, hi - q).min(1)
-
-
-def _criteria_tracik(arm, x: torch.Tensor, q: np.ndarray, ok: np.ndarray, ours_per_s: float,
-                     arrays: Optional[dict]) -> dict:
-    """TRAC-IK Distance from the mid-range seed on the criteria targets, beside our joint_limits answers q."""
-    lo, hi = arm.joint_limits()
-    tk = _tracik_solver("Distance", panda_urdf_path(), "panda_link0", "panda_link8")
-    mid = (0.5 * (lo + hi)).numpy()
-    r, qt = _tracik_run(tk, arm, x.numpy(), mid)
-    tk_ok = workspace_solved(arm, qt, x.numpy(), TRACIK_EPSILON)
-    both = ok & tk_ok
-    mo, mt = _limit_margin(arm, q), _limit_margin(arm, np.nan_to_num(qt))
-    if arrays is not None:
-        arrays["trac_ik"] = qt
-    return {"mode": "Distance", "seed": "mid-range", "solved_at_1e-5": float(tk_ok.mean()),
-            "solves_per_s": r["solves_per_s"], "margin_median": _median(mt[tk_ok]), "both_solved": int(both.sum()),
-            "ours_margin_at_least_theirs": float(np.mean(mo[both] >= mt[both])) if both.any() else None,
-            "ours_vs_trac_ik_solves_per_s": _ratio(ours_per_s, r["solves_per_s"])}
-
-
-def _bench_manipulability(x: torch.Tensor, home: torch.Tensor, n_targets: int, arrays: Optional[dict]) -> dict:
-    """``arm.criterion: manipulability`` (Newton from home, z = 0) beside TRAC-IK Manip1 and Manip2
-    from home on the same targets: solved, solves/s, the manipulability sqrt(det(J J^T)) at each
-    answer; on the targets both solved, the fraction where ours is at least theirs."""
-    from .solve.pose import optimum_kind
-
-    cfg = load_config(_REPO_PANDA_POSE, ["arm.criterion=manipulability"])
-    arm = make_arm(cfg.arm)
-    t0 = time.perf_counter()
-    sol = solve_extended(arm, x, home.expand(n_targets, arm.n), q0=home.expand(n_targets, arm.n), tol=1e-10)
-    dt = time.perf_counter() - t0
-    q = sol.q.numpy()
-    ok = workspace_solved(arm, q, x.numpy())
-    manip = lambda qq: torch.linalg.svdvals(arm.jacobian(torch.as_tensor(np.nan_to_num(qq)))).prod(-1).numpy()  # noqa: E731
-    m_ours = manip(q)
-    kind = optimum_kind(arm, sol.q[torch.as_tensor(ok)], sol.q[torch.as_tensor(ok)], x[torch.as_tensor(ok)])
-    out = {"ours": {"solver": "Newton from home (torch loop)", "solved": float(ok.mean()), "solves_per_s": n_targets / dt,
-                    "manipulability_median": _median(m_ours[ok]),
-                    "maxima_of_manipulability": float((kind == 1).float().mean()) if len(kind) else None}}
-    if arrays is not None:
-        arrays["manip/ours"] = q
-    if not _tracik_available():
-        out["trac_ik"] = {"skipped": TRACIK_SKIPPED}
-        return out
-    for mode in ("Manip1", "Manip2"):
-        tk = _tracik_solver(mode, panda_urdf_path(), "panda_link0", "panda_link8")
-        r, qt = _tracik_run(tk, arm, x.numpy(), home.numpy())
-        tk_ok = workspace_solved(arm, qt, x.numpy(), TRACIK_EPSILON)
-        both = ok & tk_ok
-        m_tk = manip(qt)
-        out[mode.lower()] = {"solved_at_1e-5": float(tk_ok.mean()), "solves_per_s": r["solves_per_s"],
-                             "manipulability_median": _median(m_tk[tk_ok]), "both_solved": int(both.sum()),
-                             "ours_at_least_theirs": float(np.mean(m_ours[both] >= m_tk[both])) if both.any() else None,
-                             "ours_vs_theirs_solves_per_s": _ratio(out["ours"]["solves_per_s"], r["solves_per_s"])}
-        if arrays is not None:
-            arrays[f"manip/{mode.lower()}"] = qt
-    return out

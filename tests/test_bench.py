@@ -454,52 +454,72 @@ def test_bench_workspace_option_adds_the_section_to_json_and_table(ws_quick, mon
     assert ("tracik_speed_random_solves_per_s" in rows) == _tracik_importable()
 
 
-def test_criteria_section_figures_match_pinocchio_and_the_barrier():
-    """The joint-limit criterion section at quick size: solved fractions and margins re-derived with
-    pinocchio's FK and limits; ours satisfies g = 0 of the barrier (the criterion's optimum)."""
+def test_criteria_section_figures_match_pinocchio_and_each_answer_is_its_criterions_optimum(tmp_path_factory):
+    """The criteria section at quick size, with a tiny manipulability network: solved fractions,
+    margins and manipulabilities re-derived with pinocchio's FK and limits and numpy's SVD; the exact
+    answers satisfy g = 0 of their criterion and are minima of phi by optimum_kind; the comparisons
+    with TRAC-IK are recounted from the stored answers."""
     pytest.importorskip("pinocchio")
+    from conftest import train_run
+
     from mnn_torch.bench import bench_criteria
     from mnn_torch.config import load_config
     from mnn_torch.kinematics.arms import make_arm
+    from mnn_torch.solve.pose import optimum_kind
 
+    run = train_run(tmp_path_factory, "crit_bench", load_config("configs/debug-spatial.yaml", ["arm.criterion=manipulability"]))
     arrays = {}
-    out = bench_criteria(24, arrays=arrays)
+    out = bench_criteria(24, arrays=arrays, ckpts=[run / "best.ckpt"])
     pin = _PinPanda()
-    x, q = arrays["x"], arrays["ours"]
-    ok = pin.solved(q, x, 1e-10)
-    assert out["ours"]["solved"] == pytest.approx(ok.mean())
-    margin = np.minimum(q - pin.lo, pin.hi - q).min(1)
-    assert out["ours"]["margin_median"] == pytest.approx(float(np.median(margin[ok])))
-    arm = make_arm(load_config("configs/panda-pose.yaml", ["arm.criterion=joint_limits"]).arm)
-    qt = torch.as_tensor(q[ok])
-    assert float(arm.constraint(qt, qt).abs().max()) < 1e-9
-    if _tracik_importable():
-        tk = arrays["trac_ik"]
-        tk_ok = pin.solved(tk, x, 1e-5)
-        assert out["trac_ik"]["solved_at_1e-5"] == pytest.approx(tk_ok.mean())
-        both = ok & tk_ok
-        mt = np.minimum(tk - pin.lo, pin.hi - tk).min(1)
-        assert out["trac_ik"]["both_solved"] == int(both.sum())
-        if both.any():
-            assert out["trac_ik"]["ours_margin_at_least_theirs"] == pytest.approx(float(np.mean(margin[both] >= mt[both])))
-    else:
-        assert "skipped" in out["trac_ik"]
-    # manipulability: our answers re-checked with pinocchio, their manipulability from the SVD of J
-    mp = out["manipulability"]
-    qm = arrays["manip/ours"]
-    okm = pin.solved(qm, x, 1e-10)
-    assert mp["ours"]["solved"] == pytest.approx(okm.mean())
-    marm = make_arm(load_config("configs/panda-pose.yaml", ["arm.criterion=manipulability"]).arm)
-    sv = np.linalg.svd(marm.jacobian(torch.as_tensor(qm)).numpy(), compute_uv=False)
-    assert mp["ours"]["manipulability_median"] == pytest.approx(float(np.median(sv.prod(-1)[okm])))
-    if _tracik_importable():
-        for mode in ("manip1", "manip2"):
-            qt = arrays[f"manip/{mode}"]
-            both = okm & pin.solved(qt, x, 1e-5)
-            st = np.linalg.svd(marm.jacobian(torch.as_tensor(np.nan_to_num(qt))).numpy(), compute_uv=False).prod(-1)
-            assert mp[mode]["both_solved"] == int(both.sum())
-            if both.any():
-                assert mp[mode]["ours_at_least_theirs"] == pytest.approx(float(np.mean(sv.prod(-1)[both] >= st[both])))
+    x = arrays["x"]
+    for name, key in (("joint_limits", "margin"), ("manipulability", "manipulability")):
+        sec = out[name]
+        arm = make_arm(load_config("configs/panda-pose.yaml", [f"arm.criterion={name}"]).arm)
+
+        def value(q):
+            if key == "margin":
+                return np.minimum(q - pin.lo, pin.hi - q).min(1)
+            return np.linalg.svd(arm.jacobian(torch.as_tensor(np.nan_to_num(q))).numpy(), compute_uv=False).prod(-1)
+
+        solvers = ["exact"] + (["network"] if name == "manipulability" else [])
+        assert set(solvers) <= set(sec) and ("network" in sec) == (name == "manipulability")
+        ours = {}
+        for sname in solvers:
+            q = arrays[f"{name}/{sname}"]
+            ok = pin.solved(q, x, 1e-10)
+            assert sec[sname]["solved"] == pytest.approx(ok.mean()) and ok.mean() > 0.5
+            assert sec[sname][f"{key}_median"] == pytest.approx(float(np.median(value(q)[ok])))
+            ours[sname] = (ok, value(q))
+        qe = torch.as_tensor(arrays[f"{name}/exact"][ours["exact"][0]])
+        assert float(arm.constraint(qe, qe).abs().max()) < 1e-9
+        assert bool((optimum_kind(arm, qe, qe, torch.as_tensor(x[ours["exact"][0]])) >= 0).all())
+        if name == "manipulability":
+            net = sec["network"]
+            assert net["alone_position_mm_median"] > 0 and net["source"].endswith("best.ckpt")
+        if not _tracik_importable():
+            assert "skipped" in sec["trac_ik"]
+            continue
+        for mode in {"joint_limits": ("distance",), "manipulability": ("manip1", "manip2")}[name]:
+            qt = arrays[f"{name}/trac_ik_{mode}"]
+            tk_ok = pin.solved(qt, x, 1e-5)
+            row = sec[f"trac_ik_{mode}"]
+            assert row["solved_at_1e-5"] == pytest.approx(tk_ok.mean())
+            for sname, (ok, v) in ours.items():
+                both = ok & tk_ok
+                assert row[f"vs_{sname}"]["both_solved"] == int(both.sum())
+                if both.any():
+                    assert row[f"vs_{sname}"]["ours_at_least_theirs"] == pytest.approx(float(np.mean(v[both] >= value(qt)[both])))
+
+
+def test_the_criteria_bench_refuses_a_network_without_a_criterion_it_compares(tmp_path_factory):
+    from conftest import train_run
+
+    from mnn_torch.bench import bench_criteria
+    from mnn_torch.config import load_config
+
+    run = train_run(tmp_path_factory, "crit_bench_plain", load_config("configs/debug-spatial.yaml"))
+    with pytest.raises(ValueError, match="criteria bench takes"):
+        bench_criteria(4, ckpts=[run / "best.ckpt"])
 
 
 def test_the_control_tick_section_converges_on_its_path_and_the_table_quotes_it(ws_quick):

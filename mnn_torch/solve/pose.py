@@ -15,10 +15,20 @@ from torch import Tensor
 
 from ..kinematics.base import Kinematics
 
-__all__ = ["pose_near", "optimum_kind", "KIND_STEP"]
+__all__ = ["pose_near", "optimum_kind", "task_error_and_jacobian", "KIND_STEP"]
 
 #: The step along the self-motion manifold of :func:`optimum_kind` (rad).
 KIND_STEP = 1e-3
+
+
+def task_error_and_jacobian(arm: Kinematics, q: Tensor, x: Tensor) -> tuple[Tensor, Tensor]:
+    """The task rows alone: error e (R, m) and its Jacobian (R, m, n), J dq = -e the Newton step;
+    one forward pass where the arm has them (URDF chains), else the first m rows of F's."""
+    if hasattr(arm, "task_error_and_jacobian"):
+        return arm.task_error_and_jacobian(q, x)
+    z = torch.zeros(len(x), arm.r, dtype=x.dtype, device=x.device)
+    r, J = arm.extended_residual_and_jacobian(q, q, x, z)
+    return r[:, :arm.m], J[:, :arm.m]
 
 
 @torch.no_grad()
@@ -33,13 +43,9 @@ def pose_near(arm: Kinematics, x: Tensor, q_start: Tensor, tol: float, max_iter:
     lo, hi = arm.joint_limits(x.dtype, x.device)
     q = torch.clamp(q_start.clone(), lo, hi)
     m = arm.m
-    zero_z = torch.zeros(len(x), arm.r, dtype=x.dtype, device=x.device)  # (arms without fk_pose)
 
     def task(qq, rows):
-        if hasattr(arm, "task_error_and_jacobian"):  # one forward pass, no optimality rows
-            return arm.task_error_and_jacobian(qq, x[rows])
-        r, J = arm.extended_residual_and_jacobian(qq, qq, x[rows], zero_z[rows])
-        return r[:, :m], J[:, :m]
+        return task_error_and_jacobian(arm, qq, x[rows])
 
     e, J = task(q, slice(None))
     err = torch.linalg.vector_norm(e, dim=-1)

@@ -21,7 +21,7 @@ from torch import Tensor
 
 from ..kinematics.base import Kinematics
 from ..kinematics.chain import TIE_REL
-from .pose import pose_near
+from .pose import pose_near, task_error_and_jacobian
 
 __all__ = ["TraceResult", "trace_best", "TRACE_STEP", "TRACE_LENGTH"]
 
@@ -58,7 +58,7 @@ def _project(arm: Kinematics, x: Tensor, q: Tensor, iters: int = 4) -> tuple[Ten
     """Gauss-Newton, minimum-norm steps dq = -J^T (J J^T)^-1 e onto f(q) = x, at most ``iters``
     (fewer once every row is within :data:`TRACE_TOL`). Returns (q, |e|)."""
     for k in range(iters + 1):
-        e, J = arm.task_error_and_jacobian(q, x)
+        e, J = task_error_and_jacobian(arm, q, x)
         err = torch.linalg.vector_norm(e, dim=-1)
         if k == iters or not bool((err > TRACE_TOL).any()):
             return q, err
