@@ -444,13 +444,17 @@ class SerialChain(Kinematics):
         phi = -torch.log(torch.clamp(d, min=1e-300)).sum(-1)
         return torch.where(info == 0, phi, torch.full_like(phi, math.inf))
 
-    def _manipulability_grad(self, q: torch.Tensor) -> torch.Tensor:
+    def _manipulability_grad(self, q: torch.Tensor, axes_jv: Optional[tuple] = None) -> torch.Tensor:
         """d phi / dq of :meth:`_manipulability_phi`, analytic: d log det(A) = tr(A^-1 dA), A = J J^T,
         so dphi/dq_k = -sum_i M_i . dJ[:, i]/dq_k with M = (A^-1 J)^T (n, m), contracted with the
         chain's first derivatives of J (:meth:`_contract_hessian`; no autograd). NaN where J J^T
-        is singular. Returns: (..., n)."""
-        pj, z, p_tip, _ = self._forward(q)
-        Jv = self._jv(pj, z, p_tip)
+        is singular. ``axes_jv``: the axes z and J_v (..., n, 3) of q's forward pass where the
+        caller has them (Newton's stage), else computed. Returns: (..., n)."""
+        if axes_jv is None:
+            pj, z, p_tip, _ = self._forward(q)
+            Jv = self._jv(pj, z, p_tip)
+        else:
+            z, Jv = axes_jv
         J = Jv.transpose(-1, -2) if self.task == "position" else torch.cat([Jv, z], -1).transpose(-1, -2)
         L, info = torch.linalg.cholesky_ex(J @ J.transpose(-1, -2))
         M = torch.cholesky_solve(J, L).transpose(-1, -2)
@@ -489,8 +493,9 @@ class SerialChain(Kinematics):
                 out = out + w * self._manipulability_phi(q)
         return out
 
-    def criterion_grad(self, q: torch.Tensor, q0: torch.Tensor) -> torch.Tensor:
-        """dphi/dq: displacement a_i (q_i - q0_i), joint_limits -c A'/A^2. Returns: (..., n)."""
+    def criterion_grad(self, q: torch.Tensor, q0: torch.Tensor, axes_jv: Optional[tuple] = None) -> torch.Tensor:
+        """dphi/dq: displacement a_i (q_i - q0_i), joint_limits -c A'/A^2, manipulability
+        (:meth:`_manipulability_grad`, given ``axes_jv`` from the caller's forward pass). Returns: (..., n)."""
         self._check(q)
         self._check(q0, "q0")
         out = torch.zeros_like(q)
@@ -501,7 +506,7 @@ class SerialChain(Kinematics):
                 c, A, dA = self._barrier_parts(q)
                 out = out + w * (-c * dA / A**2)
             else:
-                out = out + w * self._manipulability_grad(q)
+                out = out + w * self._manipulability_grad(q, axes_jv)
         return out
 
     def criterion_hessian(self, q: torch.Tensor) -> torch.Tensor:
@@ -642,7 +647,7 @@ class SerialChain(Kinematics):
                 buf[..., m, :] = self._pad_column(q.dtype, q.device)
                 padded = buf.transpose(-1, -2)
         N, fac = self._null(J, padded)
-        gphi = self.criterion_grad(q, q0)
+        gphi = self.criterion_grad(q, q0, (z, Jv))
         g = (N * gphi[..., :, None]).sum(-2)  # (..., r)
         return p_tip, R, g, (z, Jv, J, R, N, g, gphi) + fac + (self.criterion_hessian_along(q, N),)
 
