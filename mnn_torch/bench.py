@@ -104,7 +104,7 @@ from .kinematics.arms import make_arm
 from .kinematics.chain import SerialChain
 from .kinematics.urdf import panda_urdf_path
 from .nn.memory import memory_loop, memory_scan
-from .network_ik import network_pass, query, resolve_static_mode, static_map
+from .network_ik import RETRY_STALL, network_pass, query, resolve_static_mode, static_map
 from .solve.newton import solve_extended
 
 __all__ = ["SIZES", "WORKSPACE_SIZES", "WORKSPACE_TOLS", "bench_animate", "bench_batch_ik", "bench_ddp", "bench_latency",
@@ -1444,7 +1444,8 @@ def _criterion_section(name: str, x: torch.Tensor, home: torch.Tensor, net, arra
     solvers = {}
     t0 = time.perf_counter()
     start = trace_best(arm, x, H, H).q
-    q_exact = solve_extended(arm, x, start, q0=H, tol=1e-10).q.numpy()
+    # the refinement's stall rule: a row that stops halving its residual is given up, not run to max_iter
+    q_exact = solve_extended(arm, x, start, q0=H, tol=1e-10, stall_patience=RETRY_STALL).q.numpy()
     solvers["exact"] = ({"solver": "Newton from the best sample along the self-motion manifold (trace_best)"},
                         q_exact, time.perf_counter() - t0)
     if net is not None:
