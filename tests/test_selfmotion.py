@@ -47,30 +47,28 @@ def test_the_walk_finds_the_best_minimum_of_the_closed_form_loop_where_newton_st
     lengths = (1.0, 1.0, 1.0)
     arm = PlanarArm(lengths)
     rng = np.random.default_rng(3)
-    beaten = used = 0
+    targets, loops, q0s, starts = [], [], [], []
     for _ in range(16):
         ang = rng.uniform(-0.5, 0.5)  # psi and atan2 near 0: the closed form does not wrap along the loop
         p = 2.55 * np.array([math.cos(ang), math.sin(ang)])  # near the reach: the loop is closed and short
         loop = _planar_loop(lengths, p)
         q0 = loop[rng.integers(len(loop))] + rng.uniform(-0.6, 0.6, 3)
+        start = loop[rng.integers(len(loop))]
         if np.abs(loop - q0).max() >= math.pi:  # keep to q0 within pi of the whole loop: phi is then
             continue  # the plain displacement whichever lift of the loop the walk is on
-        used += 1
-        start = loop[rng.integers(len(loop))]
-        x = torch.as_tensor(p)[None]
-        qs, q0t = torch.as_tensor(start)[None], torch.as_tensor(q0)[None]
-        tr = trace_best(arm, x, qs, q0t, step=0.02)
-        assert bool(tr.on_manifold.all()) and int(tr.samples[0]) > 10
-        assert float((arm.fk(tr.q) - x).abs().max()) < 1e-9  # every kept sample is on the pose
-        best = solve_extended(arm, x, tr.q, q0=q0t, tol=1e-12)
-        near = solve_extended(arm, x, qs, q0=q0t, tol=1e-12)
-        assert bool(best.converged.all())
-        grid_min = float(_wrapped_phi(loop, q0).min())
-        phi_best = float(arm.criterion(best.q, q0t))
-        assert phi_best == pytest.approx(grid_min, abs=1e-8)
-        beaten += bool(near.converged.all()) and float(arm.criterion(near.q, q0t)) > grid_min + 1e-3
-    assert used >= 8
-    assert beaten >= 1  # Newton from the start alone ended on a worse minimum at least once
+        targets.append(p), loops.append(loop), q0s.append(q0), starts.append(start)
+    assert len(targets) >= 8
+    x, q0t, qs = (torch.as_tensor(np.array(a)) for a in (targets, q0s, starts))
+    tr = trace_best(arm, x, qs, q0t, step=0.02)  # all targets in one batch
+    assert bool(tr.on_manifold.all()) and int(tr.samples.min()) > 10
+    assert float((arm.fk(tr.q) - x).abs().max()) < 1e-9  # every kept sample is on the pose
+    best = solve_extended(arm, x, tr.q, q0=q0t, tol=1e-12)
+    near = solve_extended(arm, x, qs, q0=q0t, tol=1e-12)
+    assert bool(best.converged.all())
+    grid_min = torch.as_tensor([_wrapped_phi(loop, q0).min() for loop, q0 in zip(loops, q0s)])
+    assert torch.allclose(arm.criterion(best.q, q0t), grid_min, rtol=0, atol=1e-8)
+    # Newton from the start alone ended on a worse minimum at least once
+    assert bool((near.converged & (arm.criterion(near.q, q0t) > grid_min + 1e-3)).any())
 
 
 @pytest.fixture(scope="module")
