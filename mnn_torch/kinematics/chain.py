@@ -509,28 +509,9 @@ class SerialChain(Kinematics):
                 out = out + w * self._manipulability_grad(q, axes_jv)
         return out
 
-    def criterion_hessian(self, q: torch.Tensor) -> torch.Tensor:
-        """d^2 phi / dq^2: its diagonal (..., n) where every criterion is a sum of one-joint terms
-        (displacement a_i, joint_limits c (2 A + 2 A'^2) / A^3), else the full (..., n, n)
-        (manipulability, by differences of its analytic gradient)."""
-        out = torch.zeros_like(q)
-        full = None
-        for name, w in self.criteria:
-            if name == "displacement":
-                out = out + w * self.constants(q.dtype, q.device)["a"]
-            elif name == "joint_limits":
-                c, A, dA = self._barrier_parts(q)
-                out = out + w * c * (2.0 * A + 2.0 * dA**2) / A**3
-            else:
-                H = w * self._manipulability_hessian(q)
-                full = H if full is None else full + H
-        return out if full is None else full + torch.diag_embed(out)
-
-    def criterion_hessian_along(self, q: torch.Tensor, N: torch.Tensor) -> torch.Tensor:
-        """H N, phi's Hessian at q times the columns of N (..., n, r): what J_F's optimality rows
-        need (N^T H = (H N)^T, H symmetric). Diagonal criteria multiply; manipulability takes
-        the directional central difference of its analytic gradient along each unit column,
-        2 r gradients instead of the full Hessian's 2 n. Returns: (..., n, r)."""
+    def _hessian_diagonal(self, q: torch.Tensor):
+        """(the diagonal (..., n) of the one-joint criteria's Hessians: displacement a_i, joint_limits
+        c (2 A + 2 A'^2) / A^3; manipulability's weight, or None where it is not a criterion)."""
         diag, manip = torch.zeros_like(q), None
         for name, w in self.criteria:
             if name == "displacement":
@@ -540,6 +521,21 @@ class SerialChain(Kinematics):
                 diag = diag + w * c * (2.0 * A + 2.0 * dA**2) / A**3
             else:
                 manip = w
+        return diag, manip
+
+    def criterion_hessian(self, q: torch.Tensor) -> torch.Tensor:
+        """d^2 phi / dq^2: its diagonal (..., n) where every criterion is a sum of one-joint terms
+        (:meth:`_hessian_diagonal`), else the full (..., n, n) (manipulability, by differences of
+        its analytic gradient)."""
+        diag, manip = self._hessian_diagonal(q)
+        return diag if manip is None else manip * self._manipulability_hessian(q) + torch.diag_embed(diag)
+
+    def criterion_hessian_along(self, q: torch.Tensor, N: torch.Tensor) -> torch.Tensor:
+        """H N, phi's Hessian at q times the columns of N (..., n, r): what J_F's optimality rows
+        need (N^T H = (H N)^T, H symmetric). Diagonal criteria multiply; manipulability takes
+        the directional central difference of its analytic gradient along each unit column,
+        2 r gradients instead of the full Hessian's 2 n. Returns: (..., n, r)."""
+        diag, manip = self._hessian_diagonal(q)
         out = diag[..., :, None] * N
         if manip is not None:
             size = torch.linalg.vector_norm(N, dim=-2, keepdim=True)  # (..., 1, r)
