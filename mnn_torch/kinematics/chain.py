@@ -461,17 +461,21 @@ class SerialChain(Kinematics):
         grad = -self._contract_hessian(M, z, Jv)[..., 0, :]
         return torch.where((info == 0)[..., None] & torch.isfinite(grad), grad, torch.full_like(grad, math.nan))
 
+    def _manipulability_grad_change(self, q: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
+        """d grad phi / ds along each direction (rows of u (..., k, n)) of :meth:`_manipulability_phi`,
+        by central differences of the analytic gradient (step :data:`HESSIAN_STEP`, all 2k points
+        in one batched call): truncation ~ step^2 |phi'''| and rounding ~ 1e-16 |grad| / step, both
+        near 1e-10 of the entries; Newton on F then still converges to 1e-10 (the residual F
+        itself is exact). (The analytic form would need the chain's second derivatives of J.)
+        Returns: (..., k, n)."""
+        k = u.shape[-2]
+        g = self._manipulability_grad(torch.cat([q[..., None, :] + HESSIAN_STEP * u, q[..., None, :] - HESSIAN_STEP * u], -2))
+        return (g[..., :k, :] - g[..., k:, :]) / (2.0 * HESSIAN_STEP)
+
     def _manipulability_hessian(self, q: torch.Tensor) -> torch.Tensor:
-        """d^2 phi / dq^2 of :meth:`_manipulability_phi` by central differences of the analytic
-        gradient (step :data:`HESSIAN_STEP`, all 2n points in one batched call), symmetrised:
-        truncation ~ step^2 |phi'''| and rounding ~ 1e-16 |grad| / step, both near 1e-10 of the
-        entries; Newton on F then still converges to 1e-10 (the residual F itself is exact).
-        (The analytic form would need the chain's second derivatives of J.) Returns: (..., n, n)."""
-        n = self.n
-        E = HESSIAN_STEP * torch.eye(n, dtype=q.dtype, device=q.device)
-        pts = torch.cat([q[..., None, :] + E, q[..., None, :] - E], -2)  # (..., 2n, n)
-        g = self._manipulability_grad(pts)
-        H = (g[..., :n, :] - g[..., n:, :]) / (2.0 * HESSIAN_STEP)  # row l: d grad / dq_l
+        """d^2 phi / dq^2 of :meth:`_manipulability_phi`: the gradient's change along each joint
+        (:meth:`_manipulability_grad_change`), symmetrised. Returns: (..., n, n)."""
+        H = self._manipulability_grad_change(q, torch.eye(self.n, dtype=q.dtype, device=q.device))  # row l: d grad / dq_l
         return 0.5 * (H + H.transpose(-1, -2))
 
     def criterion(self, q: torch.Tensor, q0: torch.Tensor) -> torch.Tensor:
@@ -540,10 +544,7 @@ class SerialChain(Kinematics):
         if manip is not None:
             size = torch.linalg.vector_norm(N, dim=-2, keepdim=True)  # (..., 1, r)
             u = (N / torch.clamp(size, min=1e-300)).transpose(-1, -2)  # (..., r, n) unit directions
-            g = self._manipulability_grad(torch.cat([q[..., None, :] + HESSIAN_STEP * u,
-                                                     q[..., None, :] - HESSIAN_STEP * u], -2))
-            r = N.shape[-1]
-            Hu = ((g[..., :r, :] - g[..., r:, :]) / (2.0 * HESSIAN_STEP)).transpose(-1, -2)  # (..., n, r)
+            Hu = self._manipulability_grad_change(q, u).transpose(-1, -2)  # (..., n, r)
             out = out + manip * Hu * size
         return out
 
