@@ -266,7 +266,14 @@ def _traces_starts(arm: Kinematics) -> bool:
     With q0 fixed the map is static and every point is solved from its own trace (continuation
     along a path kept a third of the Panda preset's points off their best stationary point);
     with q0 = previous only each path's first point is, the rest by continuation."""
-    return getattr(arm, "criteria", DEFAULT_CRITERIA) != DEFAULT_CRITERIA and arm.r == 1
+    return _beyond_displacement([c for c, _ in getattr(arm, "criteria", ())]) and arm.r == 1
+
+
+def _beyond_displacement(names) -> bool:
+    """Whether ``arm.criterion`` (None, a name or a list of names) holds a criterion other than
+    the displacement: the one test of :func:`_traces_starts` and of the cache key's mark."""
+    names = [] if names is None else [names] if isinstance(names, str) else list(names)
+    return any(c != "displacement" for c in names)
 
 
 def _solve_traced_points(arm: Kinematics, x: torch.Tensor, z: torch.Tensor, home: torch.Tensor, d, progress) -> PathSolution:
@@ -375,7 +382,7 @@ def data_hash(cfg: Config) -> str:
         import hashlib
 
         arm["urdf_sha256"] = hashlib.sha256(Path(resolve_urdf(cfg.arm.urdf)).read_bytes()).hexdigest()
-    if arm.get("criterion") not in (None, "displacement", ["displacement"]):
+    if _beyond_displacement(arm.get("criterion")):
         data["starts"] = "self_motion_best"  # the sets of such criteria start there (r = 1; _traces_starts)
     return content_hash({"v": FORMAT_VERSION, "arm": arm, "data": data})
 
