@@ -57,13 +57,15 @@ def _tangent(arm: Kinematics, q: Tensor, ref: Tensor | None) -> Tensor:
 def _project(arm: Kinematics, x: Tensor, q: Tensor, iters: int = 4) -> tuple[Tensor, Tensor]:
     """Gauss-Newton, minimum-norm steps dq = -J^T (J J^T)^-1 e onto f(q) = x, at most ``iters``
     (fewer once every row is within :data:`TRACE_TOL`). Returns (q, |e|)."""
-    for k in range(iters + 1):
-        e, J = task_error_and_jacobian(arm, q, x)
-        err = torch.linalg.vector_norm(e, dim=-1)
-        if k == iters or not bool((err > TRACE_TOL).any()):
-            return q, err
+    e, J = task_error_and_jacobian(arm, q, x)
+    err = torch.linalg.vector_norm(e, dim=-1)
+    for _ in range(iters):
+        if not bool((err > TRACE_TOL).any()):
+            break
         sol = torch.linalg.solve_ex(J @ J.transpose(-1, -2), e[..., None])[0]
         q = q - (J.transpose(-1, -2) @ sol)[..., 0]
+        e, J = task_error_and_jacobian(arm, q, x)
+        err = torch.linalg.vector_norm(e, dim=-1)
     return q, err
 
 
@@ -78,8 +80,8 @@ def trace_best(arm: Kinematics, x: Tensor, q_start: Tensor, q0: Tensor, step: fl
     lo, hi = arm.joint_limits(x.dtype, x.device)
     q, on, _ = pose_near(arm, x, q_start, TRACE_TOL)
     inf = torch.full((len(x),), torch.inf, dtype=x.dtype, device=x.device)
-    best_q, best_phi = q.clone(), torch.where(on, arm.criterion(q, q0), inf)
-    best_phi = torch.where(torch.isfinite(best_phi), best_phi, inf)
+    phi0 = arm.criterion(q, q0)
+    best_q, best_phi = q.clone(), torch.where(on & torch.isfinite(phi0), phi0, inf)
     samples = on.to(torch.int64)
     for sgn in (1.0, -1.0):
         cur, alive = q.clone(), on.clone()
@@ -92,7 +94,7 @@ def trace_best(arm: Kinematics, x: Tensor, q_start: Tensor, q0: Tensor, step: fl
             ok = torch.isfinite(err) & (err <= TRACE_TOL) & ((qa >= lo) & (qa <= hi)).all(-1)
             closed = torch.linalg.vector_norm(qa - q[idx], dim=-1) < 0.5 * step if k >= 2 else torch.zeros_like(ok)
             ok = ok & ~closed
-            phi = torch.where(ok, arm.criterion(torch.where(ok[:, None], qa, cur[idx]), q0[idx]), inf[idx])
+            phi = torch.where(ok, arm.criterion(qa, q0[idx]), inf[idx])  # inf where the sample is not kept
             b = best_phi[idx]
             better = phi < torch.where(torch.isfinite(b), b - TIE_REL * b.abs(), inf[idx])
             best_q[idx] = torch.where(better[:, None], qa, best_q[idx])
