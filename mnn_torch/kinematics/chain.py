@@ -646,13 +646,14 @@ class SerialChain(Kinematics):
         N, fac = self._null(J, padded)
         gphi = self.criterion_grad(q, q0, (z, Jv))
         g = (N * gphi[..., :, None]).sum(-2)  # (..., r)
-        return p_tip, R, g, (z, Jv, J, R, N, g, gphi) + fac + (self.criterion_hessian_along(q, N),)
+        # q last: phi's Hessian term is formed in _jacobian_stage, only at the rows that need J_F
+        return p_tip, R, g, (z, Jv, J, R, N, g, gphi) + fac + (q,)
 
     def _jacobian_stage(self, parts) -> torch.Tensor:
         """J_F (..., n, n) from the tensors of _stage. See extended_jacobian."""
-        z, Jv, J, R, N, g, gphi, LU, piv, HN = parts  # HN: phi's Hessian at q times N (..., n, r)
+        z, Jv, J, R, N, g, gphi, LU, piv, q = parts
         n, m = self.n, self.m
-        NtH = HN.transpose(-1, -2)
+        NtH = self.criterion_hessian_along(q, N).transpose(-1, -2)
         if self.r == 1:
             # dg_k = sum_i M_i . dJ[:, i]/dq_k + a_k N_k with M_i = -N_i lam + g mu_i, mu_i the row of
             # J_P^-1 that belongs to joint i (0 for s): the g mu term is g tr(J_P^-1 dJ_P/dq_k).
