@@ -88,11 +88,14 @@ CHUNK = 8192
 
 def _damped_step(J: torch.Tensor, r: torch.Tensor, lam: torch.Tensor, eye: torch.Tensor) -> torch.Tensor:
     """The Levenberg-Marquardt step -(J^T J + lam (I + diag J^T J))^-1 J^T r. J: (R, n, n), r: (R, n),
-    lam: (R,). Returns: (R, n)."""
+    lam: (R,). Returns: (R, n); NaN on a row whose matrix is singular to rounding (a J_F whose
+    optimality row dwarfs the damping's identity, at an iterate clamped onto a joint limit
+    under a barrier-like criterion): the step is rejected there and lam grows."""
     Jt = J.transpose(-1, -2)
     JtJ = Jt @ J
     M = JtJ + lam[:, None, None] * (eye + torch.diag_embed(torch.diagonal(JtJ, dim1=-2, dim2=-1)))
-    return -torch.linalg.solve(M, (Jt @ r[:, :, None])[:, :, 0])
+    dq, info = torch.linalg.solve_ex(M, (Jt @ r[:, :, None])[:, :, 0])
+    return torch.where((info == 0)[:, None], -dq, torch.nan)
 
 
 def limit_flags(arm: Kinematics, q: torch.Tensor, eps: float = 1e-9) -> tuple[torch.Tensor, torch.Tensor]:
