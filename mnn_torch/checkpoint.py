@@ -143,6 +143,7 @@ def load_model(ckpt_path: str | Path, device: str = "cpu", dtype: str | None = N
         raise CheckpointError(f"{ckpt_path}: the checkpoint's config is not usable here: {e}") from None
     except (KeyError, TypeError, ValueError) as e:
         raise not_readable(ckpt_path, f"does not describe a valid model: {e.__class__.__name__}") from None
+    _check_criterion_form(ckpt_path, cfg, info)
     try:
         mc = dict(info["model_config"])
         dt = DTYPES[dtype] if dtype else next(iter(ck.model.values())).dtype
@@ -154,6 +155,23 @@ def load_model(ckpt_path: str | Path, device: str = "cpu", dtype: str | None = N
         raise not_readable(ckpt_path, f"does not describe a valid model: {e.__class__.__name__}") from None
     model.eval()
     return model, info, cfg
+
+
+def _check_criterion_form(path, cfg, info: dict) -> None:
+    """CheckpointError where the network was trained for another joint_limits criterion than this
+    version's (its training set's arm record holds the soft minimum's p; one without it was trained
+    with an earlier barrier): its answers would resolve the redundancy by another phi."""
+    from .kinematics.chain import JOINT_LIMITS_POWER
+
+    names = cfg.arm.criterion
+    if "joint_limits" not in ([] if names is None else [names] if isinstance(names, str) else list(names)):
+        return
+    train = info.get("dataset", {}).get("train") if isinstance(info.get("dataset"), dict) else None
+    have = (train.get("arm") or {}).get("joint_limits_power") if isinstance(train, dict) else None
+    if have != JOINT_LIMITS_POWER:
+        was = "an earlier barrier" if have is None else f"the soft minimum with p = {have}"
+        raise CheckpointError(f"{path}: trained with another joint_limits criterion ({was}; this version's "
+                              f"is the soft minimum with p = {JOINT_LIMITS_POWER:g}): retrain it")
 
 
 def _to_cpu(obj: Any) -> Any:

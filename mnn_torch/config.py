@@ -84,10 +84,11 @@ class ArmConfig:
     # when n - m > 1; null = the chain's documented default.
     primary_joints: Optional[list[int]] = None
     # The redundancy criterion phi (URDF arms): "displacement" (null, the
-    # default: 1/2 sum a_i (q_i - q0_i)^2, eq. 5), "joint_limits" (a barrier
-    # that is 1 with every joint mid-range and grows without bound towards
-    # either limit), or a list of them summed with `criterion_weights`
-    # (null: ones). g = N^T grad phi for any of them (paper.md section 2).
+    # default: 1/2 sum a_i (q_i - q0_i)^2, eq. 5), "joint_limits" (a soft
+    # minimum of the margins to the limits, -log of the smallest to within
+    # log(2 n)/32, growing without bound towards either limit),
+    # "manipulability" (-log sqrt(det(J J^T))), or a list of them summed with
+    # `criterion_weights` (null: ones). g = N^T grad phi for any of them (paper.md section 2).
     criterion: Optional[Union[str, list[str]]] = None
     criterion_weights: Optional[list[float]] = None
 

@@ -14,6 +14,7 @@ import torch
 from mnn_torch.config import ConfigError, load_config
 from mnn_torch.kinematics.arms import make_arm
 from mnn_torch.solve.newton import solve_extended
+from mnn_torch.solve.selfmotion import trace_best
 
 POSE = "configs/panda-pose.yaml"
 
@@ -38,15 +39,54 @@ def _inside(arm, count, seed, margin=0.1):
     return torch.as_tensor(lo + margin + rng.uniform(size=(count, arm.n)) * (hi - lo - 2 * margin))
 
 
-def test_the_barrier_is_one_mid_range_and_grows_towards_both_limits(jl):
-    lo, hi = jl.joint_limits()
-    mid = 0.5 * (lo + hi)
-    assert float(jl.criterion(mid, mid)) == pytest.approx(1.0, abs=1e-12)
+def test_the_soft_minimum_is_minus_log_of_the_smallest_margin_within_its_bound(jl):
+    from mnn_torch.kinematics.chain import JOINT_LIMITS_POWER as p
+
+    lo, hi = (t.numpy() for t in jl.joint_limits())
+    q = _inside(jl, 20, 0, margin=1e-3)
+    m = np.concatenate([q.numpy() - lo, hi - q.numpy()], 1)  # (20, 2 n) by hand
+    by_hand = np.log((m ** -p).sum(1)) / p
+    phi = jl.criterion(q, q).numpy()
+    assert np.allclose(phi, by_hand, rtol=1e-12, atol=1e-12)
+    smallest = -np.log(m.min(1))
+    assert np.all(phi >= smallest - 1e-12) and np.all(phi <= smallest + math.log(2 * jl.n) / p + 1e-12)
+    mid = 0.5 * (torch.as_tensor(lo) + torch.as_tensor(hi))
     for j in range(jl.n):
         for end in (lo[j], hi[j]):
-            q = mid.clone()
-            q[j] = mid[j] + 0.999 * (end - mid[j])
-            assert float(jl.criterion(q, mid)) > 10.0
+            qe = mid.clone()
+            qe[j] = end - 1e-6 * np.sign(end - float(mid[j]))
+            assert float(jl.criterion(qe, mid)) > -math.log(1e-6) - 1e-9
+
+
+def test_the_optimum_keeps_the_smallest_margin_of_slsqps_max_min_within_the_bound(jl):
+    """Newton's optimum against scipy's SLSQP maximising the smallest margin t itself on the
+    same pose (variables (q, t), margins >= t): the soft minimum's optimum has a smallest margin
+    between (2 n)^(-1/p) t and t."""
+    from scipy.optimize import minimize
+
+    from mnn_torch.kinematics.chain import JOINT_LIMITS_POWER as p
+
+    home = torch.as_tensor(load_config(POSE).data.home, dtype=torch.float64)
+    q_t = home + 0.2 * torch.as_tensor(np.random.default_rng(7).uniform(-1, 1, (6, jl.n)))
+    x = jl.fk(q_t)
+    sol = solve_extended(jl, x, q_t, q0=q_t, tol=1e-10, max_iter=300)
+    lo, hi = (t.numpy() for t in jl.joint_limits())
+    checked = 0
+    for i in range(6):
+        if not bool(sol.converged[i]):
+            continue
+        qi = sol.q[i].numpy()
+        xi = x[i]
+        cons = [{"type": "eq", "fun": lambda v: jl.task_error(torch.as_tensor(v[:-1]), xi).numpy()},
+                {"type": "ineq", "fun": lambda v: np.concatenate([v[:-1] - lo, hi - v[:-1]]) - v[-1]}]
+        m0 = min((qi - lo).min(), (hi - qi).min())
+        opt = minimize(lambda v: -v[-1], np.append(qi, m0), jac=lambda v: np.append(np.zeros(jl.n), -1.0),
+                       constraints=cons, method="SLSQP", options={"ftol": 1e-14, "maxiter": 1000})
+        assert opt.success
+        t = opt.x[-1]
+        assert (2 * jl.n) ** (-1.0 / p) * t - 1e-9 <= m0 <= t + 1e-7
+        checked += 1
+    assert checked >= 4
 
 
 @pytest.mark.parametrize("which", ["jl", "mixed"])
@@ -59,10 +99,10 @@ def test_gradient_and_hessian_are_autograds(which, request):
         g, = torch.autograd.grad(arm.criterion(qi, q0[i]), qi)
         assert torch.allclose(g, arm.criterion_grad(q[i], q0[i]), atol=1e-10)
         H = torch.autograd.functional.hessian(lambda v: arm.criterion(v, q0[i]), q[i].clone())
-        assert torch.allclose(H, torch.diag(arm.criterion_hessian(q[i])), atol=1e-8)
+        assert torch.allclose(H, arm.criterion_hessian(q[i]), atol=1e-8)
 
 
-def test_the_extended_jacobian_with_the_barrier_is_autograds(jl):
+def test_the_extended_jacobian_with_the_soft_minimum_is_autograds(jl):
     q = _inside(jl, 4, 3)
     x = jl.fk(q)  # zero task error: the orientation rows are exact there
     z = torch.zeros(4, 1, dtype=torch.float64)
@@ -80,7 +120,9 @@ def test_z_zero_is_the_constrained_optimum_of_the_criterion_by_slsqp(which, requ
     # targets near home: poses of postures a little off it
     q_t = home + 0.15 * torch.as_tensor(np.random.default_rng(4).uniform(-1, 1, (6, arm.n)))
     x = arm.fk(q_t)
-    sol = solve_extended(arm, x, home.expand(6, arm.n), q0=home.expand(6, arm.n), tol=1e-10, max_iter=200)
+    H = home.expand(6, arm.n)
+    # from the best sample along the manifold: the soft minimum has maxima too (home is one for these)
+    sol = solve_extended(arm, x, trace_best(arm, x, H, H).q, q0=H, tol=1e-10, max_iter=200)
     lo, hi = (t.numpy() for t in arm.joint_limits())
     checked = 0
     for i in range(6):
@@ -117,10 +159,13 @@ def test_the_compiled_loop_declines_other_criteria_and_the_torch_loop_solves(jl)
 
 
 def test_the_criterion_is_recorded_with_the_arm_and_the_default_record_is_unchanged(jl):
+    from mnn_torch.kinematics.chain import JOINT_LIMITS_POWER
+
     d = jl.to_dict()
     assert d["criterion"] == ["joint_limits"] and d["criterion_weights"] == [1.0]
+    assert d["joint_limits_power"] == JOINT_LIMITS_POWER
     plain = _arm().to_dict()
-    assert "criterion" not in plain and "criterion_weights" not in plain
+    assert not {"criterion", "criterion_weights", "joint_limits_power"} & set(plain)
     assert type(jl).from_dict(d).criteria == jl.criteria
 
 
@@ -141,7 +186,7 @@ def test_a_planar_arm_takes_no_criterion():
         load_config("configs/paper.yaml", ["arm.criterion=joint_limits"])
 
 
-def test_a_joint_limits_dataset_holds_its_optimum(tmp_path):
+def test_a_joint_limits_dataset_holds_its_optimum(tmp_path, monkeypatch):
     from mnn_torch.data.build import build_split, data_hash
 
     cfg = load_config("configs/panda-pose.yaml", ["arm.criterion=joint_limits", "data.train_points=200",
@@ -153,6 +198,9 @@ def test_a_joint_limits_dataset_holds_its_optimum(tmp_path):
     assert len(ds) > 100 and float(F.abs().max()) < 1e-9
     assert ds.meta["arm"]["criterion"] == ["joint_limits"]
     assert data_hash(cfg) != data_hash(load_config("configs/panda-pose.yaml"))
+    key = data_hash(cfg)
+    monkeypatch.setattr("mnn_torch.data.build.JOINT_LIMITS_POWER", 16.0)  # another soft minimum, another set
+    assert data_hash(cfg) != key
     assert not math.isnan(float(arm.criterion(q, q0).max()))
 
 
@@ -248,7 +296,7 @@ def test_a_manipulability_dataset_keeps_the_minima_of_phi_only():
     assert bool((optimum_kind(arm, q, q0, xz[:, :9]) >= 0).all())
 
 
-def test_a_network_trained_with_the_barrier_is_refined_to_its_optimum_and_records_it(tmp_path_factory):
+def test_a_network_trained_with_joint_limits_is_refined_to_its_optimum_and_records_it(tmp_path_factory):
     """Training, the checkpoint, the solve and the export metadata with arm.criterion joint_limits
     (tiny: the debug-spatial preset)."""
     from conftest import train_run
@@ -273,3 +321,19 @@ def test_a_network_trained_with_the_barrier_is_refined_to_its_optimum_and_record
     assert ik.solve(x).optimum is None  # unrefined: a network's answer is no stationary point to classify
     info = ik.export(tmp_path_factory.mktemp("crit_export") / "step.npz")
     assert info.meta["arm"]["criterion"] == ["joint_limits"]
+    # a checkpoint whose training set carries another (or no) soft minimum p is refused, not re-read
+    import json
+
+    from mnn_torch.checkpoint import CheckpointError
+
+    payload = torch.load(out / "best.ckpt", weights_only=True)
+    for power in (None, 8.0):
+        rec = json.loads(payload["info"])
+        arm_rec = rec["dataset"]["train"]["arm"]
+        arm_rec.pop("joint_limits_power")
+        if power is not None:
+            arm_rec["joint_limits_power"] = power
+        stale = tmp_path_factory.mktemp("crit_stale") / "best.ckpt"
+        torch.save({**payload, "info": json.dumps(rec)}, stale)
+        with pytest.raises(CheckpointError, match="another joint_limits criterion.*retrain"):
+            load_network_ik(stale)

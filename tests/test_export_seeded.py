@@ -343,9 +343,9 @@ def test_mnn_export_of_a_seeded_checkpoint_writes_a_file_answering_the_torch_pat
 
 def test_mnn_export_refuses_a_seeded_checkpoint_of_another_criterion_in_one_line(ckpt, tmp_path):
     c = load_checkpoint(ckpt)
-    c.info["config"]["arm"]["criterion"] = "joint_limits"
-    other = save_checkpoint(tmp_path / "joint_limits.ckpt", c)
+    c.info["config"]["arm"]["criterion"] = "manipulability"
+    other = save_checkpoint(tmp_path / "manipulability.ckpt", c)
     out = tmp_path / "seeded.pt"
-    one_error(*call(["export", other, "--out", out]), "displacement criterion only", "joint_limits")
+    one_error(*call(["export", other, "--out", out]), "displacement criterion only", "manipulability")
     assert not out.exists()
     one_error(*call(["export", ckpt, "--out", tmp_path / "seeded.txt"]), "--out")

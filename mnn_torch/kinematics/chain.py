@@ -84,6 +84,13 @@ _TASK_XDIM = {"position": 3, "pose": 9}
 #: The joint step (rad) of the manipulability Hessian's central differences of its analytic gradient.
 HESSIAN_STEP = 1e-5
 
+#: p of the joint-limit criterion's soft minimum of the margins, (1/p) log sum m^-p: within
+#: log(2 n) / p of -log of the smallest margin. Measured on the Panda box preset's pose targets
+#: (docs/criteria.md): the smallest margin at least TRAC-IK Distance's on 67 / 91 / 95 / 97.5 / 99%
+#: of them at p = 1 / 8 / 16 / 32 / 64, with Newton's convergence slower the larger p (the
+#: curvature of the soft minimum grows with p where the nearest limit changes joint).
+JOINT_LIMITS_POWER = 32.0
+
 #: The redundancy criteria phi of a URDF chain (``arm.criterion``): see :meth:`SerialChain.criterion`.
 CRITERIA = ("displacement", "joint_limits", "manipulability")
 DEFAULT_CRITERIA = (("displacement", 1.0),)
@@ -226,6 +233,8 @@ class SerialChain(Kinematics):
             # (the default, displacement alone, is left out: the records made before criteria existed)
             **({} if self.criteria == DEFAULT_CRITERIA else {"criterion": [c for c, _ in self.criteria],
                                                               "criterion_weights": [w for _, w in self.criteria]}),
+            # the soft minimum's p: a set or checkpoint made with another p is another criterion
+            **({"joint_limits_power": JOINT_LIMITS_POWER} if any(c == "joint_limits" for c, _ in self.criteria) else {}),
         }
 
     def joint_limits(self, dtype=torch.float64, device="cpu") -> tuple[torch.Tensor, torch.Tensor]:
@@ -423,17 +432,28 @@ class SerialChain(Kinematics):
         return self._null(self.jacobian(q))[0]
 
     # ------------------------------------------------------------ criterion
-    def _barrier_parts(self, q: torch.Tensor):
-        """(c, A, A') of the joint-limit barrier term c / A, A = (u - q)(q - l), per joint; q held a
-        hair inside the limits (1e-9 of the range) so a clamped iterate on a limit stays finite;
-        c = 0 for a joint without finite limits."""
+    def _margin_parts(self, q: torch.Tensor):
+        """(m, w, lse) of the joint-limit criterion: the margins m (..., n, 2) to the lower and the
+        upper limit (q held a hair inside, 1e-9 of the range, so a clamped iterate on a limit stays
+        finite; dm/dq is +1 and -1), the weights w (..., n, 2) = softmax of -p log m over the finite
+        margins (0 for a joint without finite limits), and lse (...) = log sum m^-p (phi = lse / p).
+        An arm with no finite limit has w = 0 and lse = 0."""
         lo, hi = self.joint_limits(q.dtype, q.device)
         finite = torch.isfinite(lo) & torch.isfinite(hi)
         lo_f, hi_f = torch.where(finite, lo, -1.0), torch.where(finite, hi, 1.0)
         span = hi_f - lo_f
         qc = torch.minimum(torch.maximum(q, lo_f + 1e-9 * span), hi_f - 1e-9 * span)
-        c = torch.where(finite, span**2 / (4.0 * self.n), torch.zeros_like(span))
-        return c, (hi_f - qc) * (qc - lo_f), hi_f + lo_f - 2.0 * qc
+        m = torch.stack([qc - lo_f, hi_f - qc], -1)
+        if not bool(finite.any()):
+            return m, torch.zeros_like(m), torch.zeros(q.shape[:-1], dtype=q.dtype, device=q.device)
+        s = torch.where(finite[:, None], -JOINT_LIMITS_POWER * torch.log(m), -math.inf)
+        lse = torch.logsumexp(s.flatten(-2), -1)
+        return m, torch.exp(s - lse[..., None, None]), lse
+
+    def _margin_grad(self, m: torch.Tensor, w: torch.Tensor) -> torch.Tensor:
+        """dphi/dq of the joint-limit criterion from :meth:`_margin_parts`: sum over the two
+        margins of w (-dm/dq) / m. Returns: (..., n)."""
+        return w[..., 1] / m[..., 1] - w[..., 0] / m[..., 0]
 
     def _manipulability_phi(self, q: torch.Tensor) -> torch.Tensor:
         """-log sqrt(det(J J^T)) of the task Jacobian (J_v, and J_w for a pose): small where the
@@ -480,10 +500,11 @@ class SerialChain(Kinematics):
 
     def criterion(self, q: torch.Tensor, q0: torch.Tensor) -> torch.Tensor:
         """phi = sum_k w_k phi_k over ``arm.criterion`` (:data:`CRITERIA`): displacement
-        1/2 sum a_i (q_i - q0_i)^2; joint_limits (1/n) sum (u_i - l_i)^2 / (4 (u_i - q_i)(q_i - l_i))
-        (1 with every joint mid-range, growing without bound towards either limit);
-        manipulability -log sqrt(det(J J^T)) (its minimum is the manipulability's maximum).
-        q, q0: (..., n). Returns: (...)."""
+        1/2 sum a_i (q_i - q0_i)^2; joint_limits (1/p) log sum m^-p over the 2 n margins m to the
+        joints' limits, p = :data:`JOINT_LIMITS_POWER` (a soft minimum: -log of the smallest margin
+        to within log(2 n) / p, +inf on a limit; its minimum keeps the arm as far from its nearest
+        limit as the pose allows); manipulability -log sqrt(det(J J^T)) (its minimum is the
+        manipulability's maximum). q, q0: (..., n). Returns: (...)."""
         self._check(q)
         self._check(q0, "q0")
         out = torch.zeros(q.shape[:-1], dtype=q.dtype, device=q.device)
@@ -491,14 +512,13 @@ class SerialChain(Kinematics):
             if name == "displacement":
                 out = out + w * 0.5 * (self.constants(q.dtype, q.device)["a"] * (q - q0) ** 2).sum(-1)
             elif name == "joint_limits":
-                c, A, _ = self._barrier_parts(q)
-                out = out + w * (c / A).sum(-1)
+                out = out + w * self._margin_parts(q)[2] / JOINT_LIMITS_POWER
             else:
                 out = out + w * self._manipulability_phi(q)
         return out
 
     def criterion_grad(self, q: torch.Tensor, q0: torch.Tensor, axes_jv: Optional[tuple] = None) -> torch.Tensor:
-        """dphi/dq: displacement a_i (q_i - q0_i), joint_limits -c A'/A^2, manipulability
+        """dphi/dq: displacement a_i (q_i - q0_i), joint_limits (:meth:`_margin_grad`), manipulability
         (:meth:`_manipulability_grad`, given ``axes_jv`` from the caller's forward pass). Returns: (..., n)."""
         self._check(q)
         self._check(q0, "q0")
@@ -507,40 +527,47 @@ class SerialChain(Kinematics):
             if name == "displacement":
                 out = out + w * self.constants(q.dtype, q.device)["a"] * (q - q0.to(q))
             elif name == "joint_limits":
-                c, A, dA = self._barrier_parts(q)
-                out = out + w * (-c * dA / A**2)
+                m, wt, _ = self._margin_parts(q)
+                out = out + w * self._margin_grad(m, wt)
             else:
                 out = out + w * self._manipulability_grad(q, axes_jv)
         return out
 
-    def _hessian_diagonal(self, q: torch.Tensor):
-        """(the diagonal (..., n) of the one-joint criteria's Hessians: displacement a_i, joint_limits
-        c (2 A + 2 A'^2) / A^3; manipulability's weight, or None where it is not a criterion)."""
-        diag, manip = torch.zeros_like(q), None
+    def _hessian_parts(self, q: torch.Tensor):
+        """phi's Hessian as diag(d) - sum_k c_k v_k v_k^T + manipulability's weight times its own:
+        (d (..., n), [(c_k, v_k (..., n)), ...], that weight or None where it is not a criterion).
+        Displacement: d = a. joint_limits: d = (1 + p) sum w / m^2, one rank-one term c = p with
+        v its gradient (the soft minimum's p (diag w - w w^T) on -log m)."""
+        diag, outer, manip = torch.zeros_like(q), [], None
         for name, w in self.criteria:
             if name == "displacement":
                 diag = diag + w * self.constants(q.dtype, q.device)["a"]
             elif name == "joint_limits":
-                c, A, dA = self._barrier_parts(q)
-                diag = diag + w * c * (2.0 * A + 2.0 * dA**2) / A**3
+                m, wt, _ = self._margin_parts(q)
+                diag = diag + w * (1.0 + JOINT_LIMITS_POWER) * (wt / m**2).sum(-1)
+                outer.append((w * JOINT_LIMITS_POWER, self._margin_grad(m, wt)))
             else:
                 manip = w
-        return diag, manip
+        return diag, outer, manip
 
     def criterion_hessian(self, q: torch.Tensor) -> torch.Tensor:
-        """d^2 phi / dq^2: its diagonal (..., n) where every criterion is a sum of one-joint terms
-        (:meth:`_hessian_diagonal`), else the full (..., n, n) (manipulability, by differences of
+        """d^2 phi / dq^2 (..., n, n) (:meth:`_hessian_parts`; manipulability's by differences of
         its analytic gradient)."""
-        diag, manip = self._hessian_diagonal(q)
-        return diag if manip is None else manip * self._manipulability_hessian(q) + torch.diag_embed(diag)
+        diag, outer, manip = self._hessian_parts(q)
+        H = torch.diag_embed(diag)
+        for c, v in outer:
+            H = H - c * v[..., :, None] * v[..., None, :]
+        return H if manip is None else H + manip * self._manipulability_hessian(q)
 
     def criterion_hessian_along(self, q: torch.Tensor, N: torch.Tensor) -> torch.Tensor:
         """H N, phi's Hessian at q times the columns of N (..., n, r): what J_F's optimality rows
-        need (N^T H = (H N)^T, H symmetric). Diagonal criteria multiply; manipulability takes
-        the directional central difference of its analytic gradient along each unit column,
-        2 r gradients instead of the full Hessian's 2 n. Returns: (..., n, r)."""
-        diag, manip = self._hessian_diagonal(q)
+        need (N^T H = (H N)^T, H symmetric). The diagonal and rank-one parts multiply;
+        manipulability takes the directional central difference of its analytic gradient along
+        each unit column, 2 r gradients instead of the full Hessian's 2 n. Returns: (..., n, r)."""
+        diag, outer, manip = self._hessian_parts(q)
         out = diag[..., :, None] * N
+        for c, v in outer:
+            out = out - c * v[..., :, None] * (v[..., :, None] * N).sum(-2, keepdim=True)
         if manip is not None:
             size = torch.linalg.vector_norm(N, dim=-2, keepdim=True)  # (..., 1, r)
             u = (N / torch.clamp(size, min=1e-300)).transpose(-1, -2)  # (..., r, n) unit directions
