@@ -105,3 +105,38 @@ def test_an_arm_with_more_than_one_redundant_degree_is_refused():
     q = torch.zeros(1, arm.n, dtype=torch.float64)
     with pytest.raises(ValueError, match="r = 1"):
         trace_best(arm, arm.fk(q), q, q)
+
+
+def test_downhill_walks_from_a_maximum_end_at_a_minimum_past_which_phi_rises(manip):
+    """From SLSQP's least-manipulability posture (a maximum of phi on the manifold), the downhill
+    walk stops early and Newton from its pick ends on a minimum (the second differences of
+    optimum_kind) of lower phi; the full walk, which sees every sample the downhill one does,
+    is no worse."""
+    from scipy.optimize import minimize
+
+    from mnn_torch.solve.pose import optimum_kind
+
+    home = torch.as_tensor(load_config(POSE).data.home, dtype=torch.float64)
+    q_t = home + 0.15 * torch.as_tensor(np.random.default_rng(4).uniform(-1, 1, (4, manip.n)))
+    x = manip.fk(q_t)
+    lo, hi = (t.numpy() for t in manip.joint_limits())
+    worst, rows = [], []
+    for i in range(4):
+        xi = x[i]
+        low = minimize(lambda v: -float(manip.criterion(torch.as_tensor(v), home)), q_t[i].numpy() + 0.3,
+                       constraints=[{"type": "eq", "fun": lambda v: manip.task_error(torch.as_tensor(v), xi).numpy()}],
+                       bounds=list(zip(lo + 1e-3, hi - 1e-3)), method="SLSQP", options={"ftol": 1e-14, "maxiter": 2000})
+        if low.success and np.all((low.x > lo + 0.01) & (low.x < hi - 0.01)):
+            worst.append(low.x), rows.append(i)
+    assert len(rows) >= 1
+    qw, xw = torch.as_tensor(np.array(worst)), x[rows]
+    H = home.expand(len(rows), manip.n)
+    assert optimum_kind(manip, qw, H, xw).tolist() == [-1] * len(rows)
+    down = trace_best(manip, xw, qw, H, step=0.2, length=3.0, downhill=True)
+    full = trace_best(manip, xw, qw, H, step=0.2, length=3.0)
+    assert bool((down.samples < full.samples).all()) and bool((full.phi <= down.phi).all())
+    assert bool((down.phi < manip.criterion(qw, H)).all())
+    sol = solve_extended(manip, xw, down.q, q0=H, tol=1e-10)
+    assert bool(sol.converged.all())
+    assert optimum_kind(manip, sol.q, H, xw).tolist() == [1] * len(rows)
+    assert bool((manip.criterion(sol.q, H) < manip.criterion(qw, H)).all())

@@ -1,7 +1,7 @@
 """The best point of a criterion along the self-motion manifold (one redundant degree, r = 1).
 
 Newton on F = (f, g) ends on the stationary point of phi nearest its start; for manipulability
-(or the joint-limit barrier) the self-motion manifold of a pose can hold several, and the one
+(or the joint limits' soft minimum) the self-motion manifold of a pose can hold several, and the one
 nearest home need not be the best. :func:`trace_best` walks the manifold through the pose's
 answer near a start, both ways, in steps of ``step`` rad along its unit tangent (the null
 vector of J), each step projected back onto f(q) = x (Gauss-Newton, minimum norm), until a
@@ -71,37 +71,52 @@ def _project(arm: Kinematics, x: Tensor, q: Tensor, iters: int = 4) -> tuple[Ten
 
 @torch.no_grad()
 def trace_best(arm: Kinematics, x: Tensor, q_start: Tensor, q0: Tensor, step: float = TRACE_STEP,
-               length: float = TRACE_LENGTH) -> TraceResult:
+               length: float = TRACE_LENGTH, downhill: bool = False) -> TraceResult:
     """The sample of least phi(.; q0) along the self-motion manifold of each target x (R, x_dim)
     through the answer of the pose alone near q_start (R, n) (:func:`pose_near`). Only arms with
-    one redundant degree (r = 1): the manifold is a curve. See the module docstring."""
+    one redundant degree (r = 1): the manifold is a curve. See the module docstring.
+
+    ``downhill``: each way's walk also ends at the first sample where phi rises (beyond the
+    tie tolerance): from a maximum of phi, the two walks end just past the minima on either
+    side, at a fraction of the full length's cost."""
     if arm.r != 1:
         raise ValueError(f"trace_best walks a one-dimensional self-motion manifold (r = 1), this arm has r = {arm.r}")
     lo, hi = arm.joint_limits(x.dtype, x.device)
     q, on, _ = pose_near(arm, x, q_start, TRACE_TOL)
-    inf = torch.full((len(x),), torch.inf, dtype=x.dtype, device=x.device)
+    R = len(x)
     phi0 = arm.criterion(q, q0)
-    best_q, best_phi = q.clone(), torch.where(on & torch.isfinite(phi0), phi0, inf)
-    samples = on.to(torch.int64)
-    for sgn in (1.0, -1.0):
-        cur, alive = q.clone(), on.clone()
-        t = sgn * _tangent(arm, cur, None)
-        for k in range(int(round(length / step))):
-            idx = torch.nonzero(alive)[:, 0]
-            if not len(idx):
-                break
-            qa, err = _project(arm, x[idx], cur[idx] + step * t[idx])
-            ok = torch.isfinite(err) & (err <= TRACE_TOL) & ((qa >= lo) & (qa <= hi)).all(-1)
-            closed = torch.linalg.vector_norm(qa - q[idx], dim=-1) < 0.5 * step if k >= 2 else torch.zeros_like(ok)
-            ok = ok & ~closed
-            phi = torch.where(ok, arm.criterion(qa, q0[idx]), inf[idx])  # inf where the sample is not kept
-            b = best_phi[idx]
-            better = phi < torch.where(torch.isfinite(b), b - TIE_REL * b.abs(), inf[idx])
-            best_q[idx] = torch.where(better[:, None], qa, best_q[idx])
-            best_phi[idx] = torch.where(better, phi, best_phi[idx])
-            samples[idx] += ok.to(torch.int64)
-            keep = idx[ok]
-            cur[keep] = qa[ok]
-            t[keep] = _tangent(arm, qa[ok], t[keep])
-            alive[idx] = ok
-    return TraceResult(best_q, best_phi, on, samples)
+    # both ways walk in one batch: rows [0, R) along +t, rows [R, 2 R) along -t
+    x2, q2, q02, on2 = x.repeat(2, 1), q.repeat(2, 1), q0.repeat(2, 1), on.repeat(2)
+    inf = torch.full((2 * R,), torch.inf, dtype=x.dtype, device=x.device)
+    best_q, best_phi = q2.clone(), torch.where(on2 & torch.isfinite(phi0.repeat(2)), phi0.repeat(2), inf)
+    samples = torch.zeros(2 * R, dtype=torch.int64, device=x.device)
+    cur, alive, prev = q2.clone(), on2.clone(), phi0.repeat(2)
+    t = _tangent(arm, q, None)
+    t = torch.cat([t, -t])
+    for k in range(int(round(length / step))):
+        idx = torch.nonzero(alive)[:, 0]
+        if not len(idx):
+            break
+        qa, err = _project(arm, x2[idx], cur[idx] + step * t[idx])
+        ok = torch.isfinite(err) & (err <= TRACE_TOL) & ((qa >= lo) & (qa <= hi)).all(-1)
+        closed = torch.linalg.vector_norm(qa - q2[idx], dim=-1) < 0.5 * step if k >= 2 else torch.zeros_like(ok)
+        ok = ok & ~closed
+        phi = torch.where(ok, arm.criterion(qa, q02[idx]), inf[idx])  # inf where the sample is not kept
+        b = best_phi[idx]
+        better = phi < torch.where(torch.isfinite(b), b - TIE_REL * b.abs(), inf[idx])
+        best_q[idx] = torch.where(better[:, None], qa, best_q[idx])
+        best_phi[idx] = torch.where(better, phi, best_phi[idx])
+        samples[idx] += ok.to(torch.int64)
+        if downhill:
+            p = prev[idx]
+            ok = ok & ~(phi > p + TIE_REL * p.abs())
+            prev[idx] = torch.where(ok, phi, p)
+        keep = idx[ok]
+        cur[keep] = qa[ok]
+        t[keep] = _tangent(arm, qa[ok], t[keep])
+        alive[idx] = ok
+    # the -t way's best replaces the +t way's only where it is lower beyond the tie tolerance
+    bp, bm = best_phi[:R], best_phi[R:]
+    minus = bm < torch.where(torch.isfinite(bp), bp - TIE_REL * bp.abs(), inf[:R])
+    return TraceResult(torch.where(minus[:, None], best_q[R:], best_q[:R]), torch.where(minus, bm, bp), on,
+                       on.to(torch.int64) + samples[:R] + samples[R:])
