@@ -100,6 +100,8 @@ def _single(solver, x, zs, refine: bool, tol: float, seed=None) -> dict:
         rec.update(route=str(a["route"][0]), steps=int(a["steps"][0]), restarts=int(a["restarts"][0]))
     if "optimum" in a:
         rec["optimum"] = str(a["optimum"][0])
+    if "descended" in a:
+        rec["descended"] = bool(a["descended"][0])
     if solver.arm.task != "planar":
         rec["p"] = rec["x"][:3]
         rec["quat"] = rec["x"][3:7] if solver.arm.task == "pose" else None
@@ -156,6 +158,7 @@ def _summary(input_, out, x, arrays, refine: bool, seeds=None) -> dict:
         "route": None if routes is None else {s: int((routes == s).sum()) for s in sorted(set(routes.tolist()))},
         "optimum": None if "optimum" not in arrays else {s: int((arrays["optimum"] == s).sum())
                                                           for s in sorted(set(arrays["optimum"].tolist()))},
+        "descended": None if "descended" not in arrays else int(arrays["descended"].sum()),
     }
 
 
@@ -267,6 +270,8 @@ def _solve_file(solver, input_: Path, out: Optional[Path], refine: bool, tol: fl
         rows.append(("route counts", ", ".join(f"{k} {v}" for k, v in summary["route"].items())))
     if summary["optimum"] is not None:
         rows.append(("optimum of phi", ", ".join(f"{k} {v}" for k, v in summary["optimum"].items())))
+    if summary.get("descended"):
+        rows.append(("walked down from a refined answer that was no minimum", summary["descended"]))
     table(f"solve {input_}" + (f" -> {out}" if out is not None else ""), rows)
     bad = (summary["optimum"] or {}).get("not_minimum", 0)
     if bad:

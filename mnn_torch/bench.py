@@ -1387,6 +1387,10 @@ def workspace_headline(ws: dict) -> str:
 CRITERIA_PEERS = {"joint_limits": (("Distance",), "mid-range"), "manipulability": (("Manip1", "Manip2"), "home")}
 
 
+#: Timed calls of each of our criteria solvers on the whole target set (their median is quoted).
+CRITERIA_REPEATS = 3
+
+
 def bench_criteria(n_targets: int = 1000, seed: int = 0, arrays: Optional[dict] = None,
                    ckpts: Sequence[str | Path] = ()) -> dict:
     """``arm.criterion: joint_limits`` beside TRAC-IK Distance (from the mid-range seed) and
@@ -1396,7 +1400,7 @@ def bench_criteria(n_targets: int = 1000, seed: int = 0, arrays: Optional[dict] 
     along each target's self-motion manifold (:func:`~mnn_torch.solve.selfmotion.trace_best`);
     ``network``, a checkpoint of ``ckpts`` trained with that criterion, refined (Newton from its
     answer). Per solver: solved (the pose inside the limits, ours to 1e-10, TRAC-IK to 1e-5),
-    solves/s, the smallest joint-limit margin (rad) or the manipulability sqrt(det(J J^T)) and
+    solves/s (ours: the median of :data:`CRITERIA_REPEATS` calls on all targets after a warm-up one), the smallest joint-limit margin (rad) or the manipulability sqrt(det(J J^T)) and
     the smallest singular value of J; on the targets both solved, the fraction where ours is at
     least the peer's. ``arrays`` gets the targets and the answers (keys ``criterion/solver``)."""
     from .data.regions import Box
@@ -1442,22 +1446,31 @@ def _criterion_section(name: str, x: torch.Tensor, home: torch.Tensor, net, arra
     H = home.expand(B, arm.n)
     key = "margin" if name == "joint_limits" else "manipulability"
     solvers = {}
-    t0 = time.perf_counter()
-    start = trace_best(arm, x, H, H).q
-    # the refinement's stall rule: a row that stops halving its residual is given up, not run to max_iter
-    q_exact = solve_extended(arm, x, start, q0=H, tol=1e-10, stall_patience=RETRY_STALL).q.numpy()
+    last = {}
+
+    def exact():
+        start = trace_best(arm, x, H, H).q
+        # the refinement's stall rule: a row that stops halving its residual is given up, not run to max_iter
+        last["exact"] = solve_extended(arm, x, start, q0=H, tol=1e-10, stall_patience=RETRY_STALL).q.numpy()
+
+    dt = _timeit(exact, CRITERIA_REPEATS)
     solvers["exact"] = ({"solver": "Newton from the best sample along the self-motion manifold (trace_best)"},
-                        q_exact, time.perf_counter() - t0)
+                        last["exact"], dt)
     if net is not None:
         ik, src = net
         alone = ik.solve(x)
         e = arm.task_errors(alone.q.detach().cpu().double(), x)
-        t0 = time.perf_counter()
-        q_net = ik.solve(x, refine=True).q.detach().cpu().double().numpy()
-        solvers["network"] = ({"solver": "network + Newton (torch loop)", "source": src,
+
+        def network():
+            last["network"] = ik.solve(x, refine=True)
+
+        dt = _timeit(network, CRITERIA_REPEATS)
+        res = last["network"]
+        solvers["network"] = ({"solver": "network + Newton (torch loop; a walk down where it is no minimum)",
+                               "source": src, "descended": float(res.descended.float().mean()),
                                "alone_position_mm_median": 1e3 * float(e["position"].median()),
                                "alone_orientation_deg_median": math.degrees(float(e["orientation"].median()))},
-                              q_net, time.perf_counter() - t0)
+                              res.q.detach().cpu().double().numpy(), dt)
     sec, ours_ok = {}, {}
     for sname, (row, q, dt) in solvers.items():
         ok = workspace_solved(arm, q, x.numpy())

@@ -130,6 +130,14 @@ NET_BLOCK = 4096
 REFINE_STALL = 4
 RETRY_STALL = 8
 
+#: The walk of a refined answer that is no minimum of phi (:func:`_descend`): its step and its
+#: length each way along the self-motion manifold (rad). Measured on the manipulability preset's
+#: network (1000 box targets, 58 such answers): steps of 0.2 and 0.3 rad turn the same 48 of them
+#: into minima, the latter in two thirds of the walk's time; walks of 1.2 to 2 rad turn 30 to 46
+#: (the minima lie 1 rad and more from the maximum). docs/criteria.md.
+DESCENT_STEP = 0.3
+DESCENT_LENGTH = 3.0
+
 #: Per-target outcome (``NetworkIKResult.status`` indexes it):
 #: ``reachable``: the position lies in the workspace annulus (with refine: and
 #: F(q) = (x, z) to tol); ``unreachable``: the position lies outside the
@@ -170,6 +178,8 @@ class NetworkIKResult:
         self-motion manifold, -1 where it is a stationary point that is not (g = 0
         holds at maxima and saddles too), 0 undecided or not solved
         (:func:`~mnn_torch.solve.pose.optimum_kind`; names: :data:`OPTIMUM`); else None.
+    descended: (B,) bool with ``optimum``: q comes from the walk down the self-motion
+        manifold from a refined answer that was no minimum (:func:`_descend`); else None.
     """
 
     q: Tensor
@@ -187,6 +197,7 @@ class NetworkIKResult:
     steps: Optional[Tensor] = None
     restarts: Optional[Tensor] = None
     optimum: Optional[Tensor] = None
+    descended: Optional[Tensor] = None
 
     @property
     def seed(self) -> Tensor:
@@ -234,6 +245,7 @@ class NetworkIKResult:
             "displacement": self.displacement.detach().cpu().numpy(),
             "max_joint_move": self.max_joint_move.detach().cpu().numpy(),
             **({} if self.optimum is None else {"optimum": np.array([OPTIMUM[int(v)] for v in self.optimum.tolist()])}),
+            **({} if self.descended is None else {"descended": self.descended.detach().cpu().numpy()}),
             **({} if self.route is None else {"route": np.array(self.route_names()),
                                                "steps": self.steps.detach().cpu().numpy(),
                                                "restarts": self.restarts.detach().cpu().numpy()}),
@@ -536,7 +548,7 @@ def _status_of_failed(arm: Kinematics, out: NetworkIKResult, s: int, xs, zs, q0s
         out.status[s + ask] = torch.where(zero.converged, STATUS.index("z_not_attained"), STATUS.index("not_converged"))
 
 
-def _residual_figures(arm: Kinematics, out: NetworkIKResult, sl: slice, F: Tensor) -> None:
+def _residual_figures(arm: Kinematics, out: NetworkIKResult, sl: slice | Tensor, F: Tensor) -> None:
     """|F|, the position error and the z error of the rows ``sl`` from F (R, n) (non-finite entries as inf)."""
     F = torch.where(torch.isfinite(F), F, torch.full_like(F, math.inf))
     out.residual[sl] = torch.linalg.vector_norm(F, dim=-1)
@@ -645,6 +657,7 @@ class NetworkIK:
                                        seed=out.q0.cpu() if self.seeded else None).to(out.q.device)
         if refine and getattr(self.arm, "criteria", None) not in (None, DEFAULT_CRITERIA):
             out.optimum = _optimum(self.arm, out, x)
+            _descend(self.arm, out, x, z_rows, kwargs.get("tol", 1e-10))
         return out
 
     __call__ = solve
@@ -714,6 +727,44 @@ class NetworkIK:
             if not diff <= limit:
                 raise ExportError(f"{path}: the export differs from {against} by {diff:.3g} (> {limit:g})")
         return info
+
+
+def _descend(arm, out: NetworkIKResult, x: np.ndarray, z: Optional[Tensor], tol: float) -> None:
+    """The refined rows that stopped on a stationary point of phi that is no minimum (``optimum``
+    -1: g = 0 holds at maxima and saddles too, and a network trained on a map with jumps may
+    answer between two minima, near the maximum that parts them): on an arm with one redundant
+    degree each walks its self-motion manifold from there both ways, downhill only
+    (:func:`trace_best`, at most :data:`DESCENT_LENGTH` rad each way in :data:`DESCENT_STEP` steps),
+    and Newton (the refinement's stall rule) starts again from the walk's best sample. The new
+    answer replaces the old where it converged inside the limits to a minimum of lower phi; its
+    iterations are added, ``out.descended`` marks it."""
+    from .solve.pose import optimum_kind
+    from .solve.selfmotion import trace_best
+
+    out.descended = torch.zeros(len(out), dtype=torch.bool, device=out.q.device)
+    rows = torch.nonzero((out.optimum.cpu() == -1) & out.reachable.cpu())[:, 0]
+    if arm.r != 1 or not len(rows):
+        return
+    dev = out.q.device
+    q_old, q0 = out.q.cpu().to(torch.float64)[rows], out.q0.cpu().to(torch.float64)[rows]
+    xr = torch.as_tensor(x, dtype=torch.float64)[rows]
+    zr = torch.zeros(len(rows), 1, dtype=torch.float64) if z is None else z.cpu().to(torch.float64)[rows]
+    start = trace_best(arm, xr, q_old, q0, step=DESCENT_STEP, length=DESCENT_LENGTH, downhill=True).q
+    sol = solve_extended(arm, xr, start, q0=q0, z=zr, tol=tol, stall_patience=REFINE_STALL)
+    ok = sol.converged & sol.within_limits
+    kind = torch.zeros_like(out.optimum.cpu()[rows])
+    if bool(ok.any()):
+        kind[ok] = optimum_kind(arm, sol.q[ok], q0[ok], xr[ok])
+    take = ok & (kind == 1) & (arm.criterion(sol.q, q0) < arm.criterion(q_old, q0))
+    idx = rows[take]
+    if not len(idx):
+        return
+    out.q[idx.to(dev)] = sol.q[take].to(out.q)
+    out.optimum[idx.to(dev)] = 1
+    out.descended[idx.to(dev)] = True
+    out.iterations[idx.to(dev)] += sol.iterations[take].to(out.iterations)
+    out.nearest[idx.to(dev)] = sol.fk[take].to(out.nearest)
+    _residual_figures(arm, out, idx.to(dev), sol.F[take].to(out.residual))
 
 
 def _optimum(arm, out: NetworkIKResult, x: np.ndarray) -> Tensor:
