@@ -161,17 +161,17 @@ def _check_criterion_form(path, cfg, info: dict) -> None:
     """CheckpointError where the network was trained for another joint_limits criterion than this
     version's (its training set's arm record holds the soft minimum's p; one without it was trained
     with an earlier barrier): its answers would resolve the redundancy by another phi."""
-    from .kinematics.chain import JOINT_LIMITS_POWER
+    from .kinematics.chain import criterion_record
 
-    names = cfg.arm.criterion
-    if "joint_limits" not in ([] if names is None else [names] if isinstance(names, str) else list(names)):
+    want = criterion_record(cfg.arm.criterion).get("joint_limits_power")
+    if want is None:
         return
     train = info.get("dataset", {}).get("train") if isinstance(info.get("dataset"), dict) else None
     have = (train.get("arm") or {}).get("joint_limits_power") if isinstance(train, dict) else None
-    if have != JOINT_LIMITS_POWER:
+    if have != want:
         was = "an earlier barrier" if have is None else f"the soft minimum with p = {have}"
         raise CheckpointError(f"{path}: trained with another joint_limits criterion ({was}; this version's "
-                              f"is the soft minimum with p = {JOINT_LIMITS_POWER:g}): retrain it")
+                              f"is the soft minimum with p = {want:g}): retrain it")
 
 
 def _to_cpu(obj: Any) -> Any:

@@ -199,7 +199,7 @@ def test_a_joint_limits_dataset_holds_its_optimum(tmp_path, monkeypatch):
     assert ds.meta["arm"]["criterion"] == ["joint_limits"]
     assert data_hash(cfg) != data_hash(load_config("configs/panda-pose.yaml"))
     key = data_hash(cfg)
-    monkeypatch.setattr("mnn_torch.data.build.JOINT_LIMITS_POWER", 16.0)  # another soft minimum, another set
+    monkeypatch.setattr("mnn_torch.kinematics.chain.JOINT_LIMITS_POWER", 16.0)  # another soft minimum, another set
     assert data_hash(cfg) != key
     assert not math.isnan(float(arm.criterion(q, q0).max()))
 

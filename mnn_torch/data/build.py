@@ -27,7 +27,7 @@ from ..config import Config, config_to_dict, content_hash, resolve_urdf
 from ..io import atomic_write
 from ..kinematics.arms import make_arm
 from ..kinematics.base import Kinematics
-from ..kinematics.chain import DEFAULT_CRITERIA, JOINT_LIMITS_POWER
+from ..kinematics.chain import DEFAULT_CRITERIA, criterion_names, criterion_record
 from ..kinematics.rotations import pose_code
 from ..solve import fast
 from ..solve.newton import PathSolution, solve_extended, solve_sequences
@@ -272,12 +272,7 @@ def _traces_starts(arm: Kinematics) -> bool:
 def _beyond_displacement(names) -> bool:
     """Whether ``arm.criterion`` (None, a name or a list of names) holds a criterion other than
     the displacement: the one test of :func:`_traces_starts` and of the cache key's mark."""
-    return any(c != "displacement" for c in _names(names))
-
-
-def _names(names) -> list:
-    """``arm.criterion`` (None, a name or a list of names) as a list."""
-    return [] if names is None else [names] if isinstance(names, str) else list(names)
+    return any(c != "displacement" for c in criterion_names(names))
 
 
 def _solve_traced_points(arm: Kinematics, x: torch.Tensor, z: torch.Tensor, home: torch.Tensor, d, progress) -> PathSolution:
@@ -388,8 +383,7 @@ def data_hash(cfg: Config) -> str:
         arm["urdf_sha256"] = hashlib.sha256(Path(resolve_urdf(cfg.arm.urdf)).read_bytes()).hexdigest()
     if _beyond_displacement(arm.get("criterion")):
         data["starts"] = "self_motion_best"  # the sets of such criteria start there (r = 1; _traces_starts)
-    if "joint_limits" in _names(arm.get("criterion")):
-        data["joint_limits_power"] = JOINT_LIMITS_POWER  # the criterion's soft minimum (chain.criterion)
+    data.update(criterion_record(arm.get("criterion")))  # e.g. the joint-limit soft minimum's p
     return content_hash({"v": FORMAT_VERSION, "arm": arm, "data": data})
 
 

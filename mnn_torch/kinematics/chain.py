@@ -70,7 +70,7 @@ from .base import SINGULAR_RCOND, Kinematics, check_positive_finite
 from .urdf import URDFError, parse_urdf
 from .rotations import cross3, rotation_from_code, so3_log
 
-__all__ = ["CRITERIA", "DEFAULT_CRITERIA", "SerialChain", "choose_primary_joints", "rank_by_keys", "rcond_summary", "TIE_REL"]
+__all__ = ["CRITERIA", "DEFAULT_CRITERIA", "SerialChain", "choose_primary_joints", "criterion_names", "criterion_record", "rank_by_keys", "rcond_summary", "TIE_REL"]
 
 # the task's dimension m and its code's size x_dim
 
@@ -96,13 +96,25 @@ CRITERIA = ("displacement", "joint_limits", "manipulability")
 DEFAULT_CRITERIA = (("displacement", 1.0),)
 
 
+def criterion_names(names) -> list:
+    """``arm.criterion`` (None, a name or a list of names) as a list (None: [])."""
+    return [] if names is None else [names] if isinstance(names, str) else list(names)
+
+
+def criterion_record(names) -> dict:
+    """What a set or checkpoint records of the criteria ``names`` (:func:`criterion_names`) beyond
+    their names: the joint-limit soft minimum's p (``joint_limits_power``), as one made with
+    another p resolves the redundancy by another phi; {} without joint_limits."""
+    return {"joint_limits_power": JOINT_LIMITS_POWER} if "joint_limits" in criterion_names(names) else {}
+
+
 def _criteria(names, weights) -> tuple:
     """((name, weight), ...) from ``arm.criterion`` (a name or a list) and ``criterion_weights``."""
     if names is None:
         if weights is not None:
             raise URDFError("criterion_weights goes with criterion (a list of names)")
         return DEFAULT_CRITERIA
-    names = [names] if isinstance(names, str) else list(names)
+    names = criterion_names(names)
     if not names or any(c not in CRITERIA for c in names) or len(set(names)) != len(names):
         raise URDFError(f"criterion must be one or more distinct of {', '.join(CRITERIA)}, got {names}")
     weights = [1.0] * len(names) if weights is None else list(weights)
@@ -233,8 +245,7 @@ class SerialChain(Kinematics):
             # (the default, displacement alone, is left out: the records made before criteria existed)
             **({} if self.criteria == DEFAULT_CRITERIA else {"criterion": [c for c, _ in self.criteria],
                                                               "criterion_weights": [w for _, w in self.criteria]}),
-            # the soft minimum's p: a set or checkpoint made with another p is another criterion
-            **({"joint_limits_power": JOINT_LIMITS_POWER} if any(c == "joint_limits" for c, _ in self.criteria) else {}),
+            **criterion_record([c for c, _ in self.criteria]),
         }
 
     def joint_limits(self, dtype=torch.float64, device="cpu") -> tuple[torch.Tensor, torch.Tensor]:
