@@ -129,6 +129,8 @@ NET_BLOCK = 4096
 #: on to max_iter: 57.9k -> 69.7k solves/s.
 REFINE_STALL = 4
 RETRY_STALL = 8
+#: The refinement's default tolerance on |F(q; q0) - (x, z)|.
+REFINE_TOL = 1e-10
 
 #: The walk of a refined answer that is no minimum of phi (:func:`_descend`): its step and its
 #: length each way along the self-motion manifold (rad). Measured on the manipulability preset's
@@ -318,7 +320,7 @@ def query(
     z: Any = None,
     q0: Any = None,
     refine: bool = False,
-    tol: float = 1e-10,
+    tol: float = REFINE_TOL,
     chunk: int = 262144,
     max_iter: int = 100,
     static: str = "auto",
@@ -385,7 +387,7 @@ def query_seeded(
     seed: Any,
     z: Any = None,
     refine: bool = False,
-    tol: float = 1e-10,
+    tol: float = REFINE_TOL,
     max_iter: int = 100,
     static: str = "auto",
     backend: str = "auto",
@@ -657,7 +659,7 @@ class NetworkIK:
                                        seed=out.q0.cpu() if self.seeded else None).to(out.q.device)
         if refine and getattr(self.arm, "criteria", None) not in (None, DEFAULT_CRITERIA):
             out.optimum = _optimum(self.arm, out, x)
-            _descend(self.arm, out, x, z_rows, kwargs.get("tol", 1e-10))
+            _descend(self.arm, out, x, z_rows, kwargs.get("tol", REFINE_TOL))
         return out
 
     __call__ = solve
@@ -742,29 +744,29 @@ def _descend(arm, out: NetworkIKResult, x: np.ndarray, z: Optional[Tensor], tol:
     from .solve.selfmotion import trace_best
 
     out.descended = torch.zeros(len(out), dtype=torch.bool, device=out.q.device)
-    rows = torch.nonzero((out.optimum.cpu() == -1) & out.reachable.cpu())[:, 0]
+    optimum = out.optimum.cpu()
+    rows = torch.nonzero((optimum == -1) & out.reachable.cpu())[:, 0]
     if arm.r != 1 or not len(rows):
         return
-    dev = out.q.device
     q_old, q0 = out.q.cpu().to(torch.float64)[rows], out.q0.cpu().to(torch.float64)[rows]
     xr = torch.as_tensor(x, dtype=torch.float64)[rows]
     zr = torch.zeros(len(rows), 1, dtype=torch.float64) if z is None else z.cpu().to(torch.float64)[rows]
     start = trace_best(arm, xr, q_old, q0, step=DESCENT_STEP, length=DESCENT_LENGTH, downhill=True).q
     sol = solve_extended(arm, xr, start, q0=q0, z=zr, tol=tol, stall_patience=REFINE_STALL)
     ok = sol.converged & sol.within_limits
-    kind = torch.zeros_like(out.optimum.cpu()[rows])
+    kind = torch.zeros_like(optimum[rows])
     if bool(ok.any()):
         kind[ok] = optimum_kind(arm, sol.q[ok], q0[ok], xr[ok])
     take = ok & (kind == 1) & (arm.criterion(sol.q, q0) < arm.criterion(q_old, q0))
-    idx = rows[take]
-    if not len(idx):
+    if not bool(take.any()):
         return
-    out.q[idx.to(dev)] = sol.q[take].to(out.q)
-    out.optimum[idx.to(dev)] = 1
-    out.descended[idx.to(dev)] = True
-    out.iterations[idx.to(dev)] += sol.iterations[take].to(out.iterations)
-    out.nearest[idx.to(dev)] = sol.fk[take].to(out.nearest)
-    _residual_figures(arm, out, idx.to(dev), sol.F[take].to(out.residual))
+    at = rows[take].to(out.q.device)
+    out.q[at] = sol.q[take].to(out.q)
+    out.optimum[at] = 1
+    out.descended[at] = True
+    out.iterations[at] += sol.iterations[take].to(out.iterations)
+    out.nearest[at] = sol.fk[take].to(out.nearest)
+    _residual_figures(arm, out, at, sol.F[take].to(out.residual))
 
 
 def _optimum(arm, out: NetworkIKResult, x: np.ndarray) -> Tensor:

@@ -54,6 +54,11 @@ def _tangent(arm: Kinematics, q: Tensor, ref: Tensor | None) -> Tensor:
     return t
 
 
+def _lower(a: Tensor, b: Tensor) -> Tensor:
+    """a < b beyond the tie tolerance :data:`TIE_REL` (relative to b); any finite a is below b = inf."""
+    return a < torch.where(torch.isfinite(b), b - TIE_REL * b.abs(), torch.full_like(b, torch.inf))
+
+
 def _project(arm: Kinematics, x: Tensor, q: Tensor, iters: int = 4) -> tuple[Tensor, Tensor]:
     """Gauss-Newton, minimum-norm steps dq = -J^T (J J^T)^-1 e onto f(q) = x, at most ``iters``
     (fewer once every row is within :data:`TRACE_TOL`). Returns (q, |e|)."""
@@ -87,10 +92,10 @@ def trace_best(arm: Kinematics, x: Tensor, q_start: Tensor, q0: Tensor, step: fl
     phi0 = arm.criterion(q, q0)
     # both ways walk in one batch: rows [0, R) along +t, rows [R, 2 R) along -t
     x2, q2, q02, on2 = x.repeat(2, 1), q.repeat(2, 1), q0.repeat(2, 1), on.repeat(2)
-    inf = torch.full((2 * R,), torch.inf, dtype=x.dtype, device=x.device)
-    best_q, best_phi = q2.clone(), torch.where(on2 & torch.isfinite(phi0.repeat(2)), phi0.repeat(2), inf)
+    phi2, inf = phi0.repeat(2), torch.full((2 * R,), torch.inf, dtype=x.dtype, device=x.device)
+    best_q, best_phi = q2.clone(), torch.where(on2 & torch.isfinite(phi2), phi2, inf)
     samples = torch.zeros(2 * R, dtype=torch.int64, device=x.device)
-    cur, alive, prev = q2.clone(), on2.clone(), phi0.repeat(2)
+    cur, alive, prev = q2.clone(), on2.clone(), phi2
     t = _tangent(arm, q, None)
     t = torch.cat([t, -t])
     for k in range(int(round(length / step))):
@@ -102,8 +107,7 @@ def trace_best(arm: Kinematics, x: Tensor, q_start: Tensor, q0: Tensor, step: fl
         closed = torch.linalg.vector_norm(qa - q2[idx], dim=-1) < 0.5 * step if k >= 2 else torch.zeros_like(ok)
         ok = ok & ~closed
         phi = torch.where(ok, arm.criterion(qa, q02[idx]), inf[idx])  # inf where the sample is not kept
-        b = best_phi[idx]
-        better = phi < torch.where(torch.isfinite(b), b - TIE_REL * b.abs(), inf[idx])
+        better = _lower(phi, best_phi[idx])
         best_q[idx] = torch.where(better[:, None], qa, best_q[idx])
         best_phi[idx] = torch.where(better, phi, best_phi[idx])
         samples[idx] += ok.to(torch.int64)
@@ -117,6 +121,6 @@ def trace_best(arm: Kinematics, x: Tensor, q_start: Tensor, q0: Tensor, step: fl
         alive[idx] = ok
     # the -t way's best replaces the +t way's only where it is lower beyond the tie tolerance
     bp, bm = best_phi[:R], best_phi[R:]
-    minus = bm < torch.where(torch.isfinite(bp), bp - TIE_REL * bp.abs(), inf[:R])
+    minus = _lower(bm, bp)
     return TraceResult(torch.where(minus[:, None], best_q[R:], best_q[:R]), torch.where(minus, bm, bp), on,
                        on.to(torch.int64) + samples[:R] + samples[R:])
