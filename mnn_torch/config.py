@@ -352,6 +352,10 @@ class ModelConfig:
     # between two successive points"), so the target map is a plain function of
     # (seed, x, z). mlp only. A seeded region (data.region.kind: seeded) implies it.
     seed_input: bool = False
+    # Answers per target (mlp only): 1, or k heads trained winner-takes-all with a gate
+    # that picks one (mnn_torch.nn.model.heads_loss), for maps with jumps such as the
+    # best point of a criterion other than the displacement (docs/criteria.md).
+    heads: int = 1
 
     def check(self) -> None:
         """model.*: kind, layer sizes, memory delay, initial range, activation."""
@@ -371,6 +375,10 @@ class ModelConfig:
              f"{self.activation!r} is for model.kind mlp; the mnn's neurons are the paper's sigmoid")
         need(not self.seed_input or self.kind == "mlp", "model.seed_input",
              "a network that takes the seed is a static map of (seed, x, z): use model.kind mlp")
+        need(isinstance(self.heads, int) and not isinstance(self.heads, bool) and self.heads >= 1, "model.heads",
+             f"must be a positive count, got {self.heads!r}")
+        need(self.heads == 1 or self.kind == "mlp", "model.heads", "several heads are for model.kind mlp")
+        need(self.heads == 1 or not self.seed_input, "model.heads", "a network that takes the seed has one head")
 
 
 @dataclass
@@ -706,6 +714,9 @@ def validate(cfg: Config) -> None:
     if cfg.data.region.kind == "seeded":
         need(cfg.model.kind == "mlp", "model.kind", "a seeded network is a static map of (seed, x, z): use mlp")
         need(cfg.data.sequence_length == 1, "data.sequence_length", "a seeded set draws each target with its own seed: set 1")
+    if cfg.model.heads > 1:
+        need(cfg.data.region.kind != "seeded", "model.heads", "a seeded network has one head")
+        need(cfg.train.gradient == "autograd", "train.gradient", "several heads train by autograd (winner-takes-all loss)")
     if cfg.data.region.kind == "seeded" or cfg.model.seed_input:
         need(cfg.train.gradient == "autograd", "train.gradient",
              "a seeded network is anchored (its output is 0 at the seed's own pose): use autograd")

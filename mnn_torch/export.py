@@ -54,7 +54,7 @@ import torch
 from torch import Tensor, nn
 
 from .io import atomic_write
-from .nn.model import ACTIVATIONS, MNN, StaticMLP
+from .nn.model import ACTIVATIONS, GATE_TIE, MNN, StaticMLP
 
 __all__ = [
     "EXTENSIONS",
@@ -411,7 +411,9 @@ class NumpyStep:
             )
         # NBC(c) of every layer that carries memory (the input of each stage).
         self.sizes = [s[1].shape[0] for s in self.stages]
-        self.n_out = self.stages[-1][1].shape[1]
+        #: a network with k heads: the last layer gives k answers and k gate logits (1: the answer)
+        self.heads = int(a.get("heads", 1))
+        self.n_out = self.stages[-1][1].shape[1] // self.heads - (self.heads > 1)
         if self.out_memory:
             self.sizes.append(self.n_out)
             self.out_m, self.out_beta = a["om"], a["ob"]
@@ -442,6 +444,11 @@ class NumpyStep:
             arrays.update(delay=1, memory=0, activation=ACTIVATIONS.index(model.activation))
             if getattr(model, "anchor", None) is not None:  # y = |u - u0| (net(u) - net(u0)): out_mean cancels
                 arrays["anchor_keep"] = f(model.anchor_keep)
+            if model.heads > 1:  # k answers then k gate logits: the answers' columns de-normalised, the gate's kept
+                k = model.heads
+                arrays["heads"] = k
+                out_std = np.concatenate([np.tile(out_std, k), np.ones(k)])
+                out_mean = np.concatenate([np.tile(out_mean, k), np.zeros(k)])
         arrays["n_stages"] = len(stages)
         last = len(stages) - 1
         for c, (m, wm, w, b) in enumerate(stages):
@@ -474,7 +481,13 @@ class NumpyStep:
         for m, wmT, wT, b, sig in self.stages:
             a = v @ wmT + b
             v = self._expit(a) if sig else a
-        return v
+        if self.heads == 1:
+            return v
+        k, n = self.heads, self.n_out
+        q, logit = v[..., :k * n].reshape(*v.shape[:-1], k, n), v[..., k * n:]
+        score = np.where(np.isnan(logit), -np.inf, logit)  # as mnn_torch.nn.model.pick_head
+        first = np.argmax(score >= score.max(-1, keepdims=True) - GATE_TIE, axis=-1)
+        return np.take_along_axis(q, first[..., None, None], -2)[..., 0, :]
 
     def init_state(self, batch: Optional[int] = None) -> Tuple[np.ndarray, ...]:
         if not self.memory:

@@ -50,7 +50,8 @@ from torch import Tensor, nn
 
 from mnn_torch.nn.memory import MemoryNeurons, memory_loop, memory_scan
 
-__all__ = ["ACTIVATIONS", "DTYPES", "LOSSES", "MNN", "StaticMLP", "model_from_spec", "model_for_config", "sse_loss", "adjoint_gradients"]
+__all__ = ["ACTIVATIONS", "DTYPES", "LOSSES", "MNN", "StaticMLP", "model_from_spec", "model_for_config", "pick_head",
+           "sse_loss", "heads_loss", "adjoint_gradients"]
 
 #: The training/inference dtypes by their config names.
 DTYPES = {"float32": torch.float32, "float64": torch.float64}
@@ -204,6 +205,7 @@ class MNN(_Normalized):
             raise ValueError(f"output_memory must be true or false, got {output_memory!r}")
         super().__init__(n_in, n_out)
         self.n_in, self.hidden, self.n_out = sizes[0], sizes[1:-1], sizes[-1]
+        self.heads = 1  # one answer per input (several heads are the static MLP's)
         self.memory_delay = int(memory_delay)
         self.direct_input = bool(direct_input)
         self.parallel = bool(parallel)
@@ -403,23 +405,36 @@ class StaticMLP(_Normalized):
     the output at time k depends on u(k) only. Same interface as :class:`MNN`
     (the state is an empty tuple); ``forward`` accepts any ``(..., n_in)``.
     Parameters: ``layers.{c}.weight`` (W^c) and ``layers.{c}.bias`` (B^(c+1)).
+
+    ``heads`` k > 1: the output layer gives k answers and k gate logits
+    (:meth:`candidates`); ``forward`` answers with the head the gate rates best
+    (:func:`pick_head`). Trained by :func:`heads_loss` (winner-takes-all), each
+    head learns one branch of a map that jumps between branches, such as the
+    best stationary point of a criterion other than the displacement, where one
+    head would average across the jumps (docs/criteria.md).
     """
 
     kind = "mlp"
 
     def __init__(self, n_in: int, hidden: Sequence[int], n_out: int, init_range: Optional[float] = 1.0,
-                 activation: str = "sigmoid", anchor: Optional[Sequence[int]] = None) -> None:
+                 activation: str = "sigmoid", anchor: Optional[Sequence[int]] = None, heads: int = 1) -> None:
         sizes = _check_sizes(n_in, list(hidden), n_out)
+        if isinstance(heads, bool) or not isinstance(heads, int) or heads < 1:
+            raise ValueError(f"heads must be a positive int, got {heads!r}")
+        if heads > 1 and anchor is not None:
+            raise ValueError("a network with several heads takes no anchor (seeded networks have one head)")
         if init_range is not None and not init_range > 0:
             raise ValueError(f"init_range must be > 0 or None, got {init_range!r}")
         if activation not in _ACT:
             raise ValueError(f"activation must be one of {ACTIVATIONS}, got {activation!r}")
         super().__init__(n_in, n_out)
         self.n_in, self.hidden, self.n_out = sizes[0], sizes[1:-1], sizes[-1]
+        self.heads = heads
         self.init_range = None if init_range is None else float(init_range)
         self.activation = activation
         self._act = _ACT[activation]
-        self.sizes = sizes
+        # k heads: k answers (k n outputs) and k gate logits, one layer; one head: the n answers
+        self.sizes = sizes = sizes[:-1] + [heads * (sizes[-1] + 1) if heads > 1 else sizes[-1]]
         self.layers = nn.ModuleList(nn.Linear(sizes[c], sizes[c + 1]) for c in range(len(sizes) - 1))
         self.anchor = None if anchor is None else tuple(int(i) for i in anchor)
         if self.anchor is not None:
@@ -468,12 +483,22 @@ class StaticMLP(_Normalized):
         as they go to 0 (the seeded network: u_a is the step from the seed, the answer is the
         seed itself for the seed's own pose and the first-order step near it, what the network
         adds is the curvature, second order in the step)."""
+        if self.heads > 1:
+            q, logit = self.candidates(u)
+            return pick_head(q, logit), ()
         if self.anchor is None:
             return self._denormalize(self._run(self._normalize(u))[-1]), ()
         u0 = u * self.anchor_keep
         size = torch.linalg.vector_norm(u - u0, dim=-1, keepdim=True)
         both = self._run(self._normalize(torch.stack([u, u0])))[-1]
         return size * self.out_std * (both[0] - both[1]), ()
+
+    def candidates(self, u: Tensor) -> Tuple[Tensor, Tensor]:
+        """A network with k = ``heads`` heads: u (..., n_in) raw -> (every head's answer (..., k, n_out)
+        raw, the gate's logits (..., k)); ``forward`` answers with the head :func:`pick_head` takes."""
+        o = self._run(self._normalize(u))[-1]
+        k, n = self.heads, self.n_out
+        return self._denormalize(o[..., :k * n].reshape(*o.shape[:-1], k, n)), o[..., k * n:]
 
     def step(self, u_k: Tensor, state: State = ()) -> Tuple[Tensor, State]:
         """u_k (B, n_in) -> ``(y_k, ())`` with y_k (B, n_out)."""
@@ -497,12 +522,27 @@ class StaticMLP(_Normalized):
         }
         if self.anchor is not None:
             out["anchor"] = list(self.anchor)
+        if self.heads > 1:
+            out["heads"] = self.heads
         return out
 
 
 _KINDS = {MNN.kind: MNN, StaticMLP.kind: StaticMLP}
 #: The model kinds :func:`model_from_spec` builds (config ``model.kind``).
 MODEL_KINDS = tuple(_KINDS)
+
+#: Gate logits within this of the largest count as tied: :func:`pick_head` then takes the
+#: lowest such head, so a pick does not flip with a CPU's last bits at an exact tie.
+GATE_TIE = 1e-6
+
+
+def pick_head(q: Tensor, logit: Tensor) -> Tensor:
+    """The answer (..., n) of the head the gate rates best: q (..., k, n), logit (..., k). Ties
+    (within :data:`GATE_TIE`) go to the lowest index; a non-finite logit never wins over a finite one."""
+    score = torch.where(torch.isnan(logit), torch.full_like(logit, -torch.inf), logit)
+    best = score.amax(-1, keepdim=True)
+    first = (score >= best - GATE_TIE).to(score.dtype).argmax(-1)  # argmax returns the first maximum
+    return q.gather(-2, first[..., None, None].expand(*q.shape[:-2], 1, q.shape[-1])).squeeze(-2)
 
 
 def model_from_spec(kind: str, **kwargs: Any) -> nn.Module:
@@ -536,7 +576,7 @@ def model_for_config(cfg: Any, n_in: int, n_out: Optional[int] = None) -> nn.Mod
     if takes_seed(cfg):
         anchor = anchored_inputs(n_out)
     return model_from_spec("mlp", n_in=n_in, hidden=list(m.hidden), n_out=n_out, init_range=m.init_range,
-                           activation=m.activation, anchor=anchor)
+                           activation=m.activation, anchor=anchor, heads=m.heads)
 
 
 #: The training loss (``train.loss``): ``joint`` the paper's SSE on the joint
@@ -560,6 +600,37 @@ def sse_loss(y: Tensor, y_target: Tensor, mask: Optional[Tensor] = None) -> Tens
     if mask is not None:
         sq = sq * mask.unsqueeze(-1).to(sq.dtype)
     return 0.5 * sq.sum() / y.shape[-1]
+
+
+def heads_loss(q: Tensor, logit: Tensor, y_target: Tensor, mask: Optional[Tensor] = None,
+               w: Optional[Tensor] = None, relax: float = 0.0, gate_weight: float = 0.0) -> Tensor:
+    """The winner-takes-all loss of a network with k heads (``StaticMLP(heads=k)``).
+
+    Each target's loss is that of its best head (:func:`sse_loss`'s per-point term, on
+    W (q - y) with ``w``), so each head learns one branch of a map with jumps instead of
+    their average; ``relax`` (0..1) moves that much of the weight onto the mean over the
+    heads (so no head starts dead); the gate learns, by cross-entropy weighted by
+    ``gate_weight``, which head wins.
+
+    Args:
+        q: (..., k, n) every head's raw answer; logit: (..., k) the gate's.
+        y_target: (..., n); mask: (...) weights, None all ones; w: (..., n, n) or None.
+    Returns:
+        Scalar loss.
+    """
+    d = q - y_target.unsqueeze(-2)
+    if w is not None:
+        d = d @ w.transpose(-1, -2)  # (W d_k) for every head k, one batched product
+    e = 0.5 * d.square().sum(-1) / q.shape[-1]  # (..., k)
+    best, win = e.min(-1)
+    per = (1.0 - relax) * best + relax * e.mean(-1)
+    if gate_weight:
+        k = logit.shape[-1]
+        ce = F.cross_entropy(logit.reshape(-1, k), win.reshape(-1), reduction="none").reshape(win.shape)
+        per = per + gate_weight * ce
+    if mask is not None:
+        per = per * mask.to(per.dtype)
+    return per.sum()
 
 
 def _output_adjoint(model: _Normalized, v_out: Tensor, y_target: Tensor, mask: Optional[Tensor]):

@@ -53,11 +53,19 @@ from ..data.store import Dataset
 from ..kinematics.arms import make_arm, same_arm
 from ..io import TEMP_GLOB, atomic_write, write_json
 from .distributed import SINGLE, Comm, fetch_for_all, shard_dataset
-from ..nn.model import DTYPES, adjoint_gradients, model_for_config, sse_loss
+from ..nn.model import DTYPES, adjoint_gradients, heads_loss, model_for_config, sse_loss
 from ..nn.seeded import coded_dataset, is_seeded, seeded_width, takes_seed
 from .optim import Goldstein
 
 __all__ = ["TrainError", "TrainResult", "train", "evaluate_sse"]
+
+#: A network with several heads (``model.heads``) trains on :func:`mnn_torch.nn.model.heads_loss`:
+#: the relaxed part starts at HEADS_RELAX and falls to 0 by HEADS_RELAX_UNTIL of the run (a
+#: fixed relaxation pulls the losing heads, and the shared layers, towards every target);
+#: the gate's cross-entropy weighs HEADS_GATE_WEIGHT per point.
+HEADS_RELAX = 0.01
+HEADS_RELAX_UNTIL = 0.5
+HEADS_GATE_WEIGHT = 1e-5
 
 METRIC_FIELDS = ["iteration", "sse", "sset", "eta", "evals", "wall_s", "accepted_without_10"]
 #: Columns every kept row must have (accepted_without_10 is blank for other optimizers).
@@ -220,6 +228,7 @@ class _Trainer:
         self.params = list(self.model.parameters())
         self.names = [name for name, _ in self.model.named_parameters()]
         self.step_evals = 0  # closure calls in the current iteration
+        self.progress_at = 0.0  # the run's progress at the current step (Adam's schedule)
         self.sse = self.sset = math.nan
         self.t0 = time.perf_counter()
 
@@ -358,6 +367,11 @@ class _Trainer:
             loss, grads = adjoint_gradients(self.model, u, y, mask)
             for name, p in zip(self.names, self.params):
                 p.grad = grads[name].to(p)
+        elif getattr(self.model, "heads", 1) > 1:
+            q, logit = self.model.candidates(u)
+            relax = HEADS_RELAX * max(0.0, 1.0 - self.progress_at / HEADS_RELAX_UNTIL)
+            loss = heads_loss(q, logit, y, mask, w, relax=relax, gate_weight=HEADS_GATE_WEIGHT)
+            loss.backward()
         else:
             out_, _ = self.model(u)
             loss = training_loss(out_, y, mask, w)
@@ -384,13 +398,14 @@ class _Trainer:
             lr = t.lr_end + 0.5 * (t.lr - t.lr_end) * (1.0 + math.cos(math.pi * min(max(progress, 0.0), 1.0)))
         for group in self.optimizer.param_groups:
             group["lr"] = lr
-        self.lr = lr
+        self.lr, self.progress_at = lr, progress
 
     def _step(self) -> None:
         """One trainer iteration: one optimizer step on the full batch, or
         ``train.epochs_per_iteration`` epochs of minibatch steps (``train.batch_points``)."""
         t = self.cfg.train
         if t.optimizer != "adam":
+            self.progress_at = self._progress()
             self.optimizer.step(self.closure)
             return
         start = self._progress()
