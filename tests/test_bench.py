@@ -495,7 +495,7 @@ def test_criteria_section_figures_match_pinocchio_and_each_answer_is_its_criteri
         assert bool((optimum_kind(arm, qe, qe, torch.as_tensor(x[ours["exact"][0]])) >= 0).all())
         if name == "manipulability":
             net = sec["network"]
-            assert net["alone_position_mm_median"] > 0 and net["source"].endswith("best.ckpt")
+            assert net["alone_position_mm_median"] > 0 and net["source"].endswith("best.ckpt") and net["heads"] == 1
         if not _tracik_importable():
             assert "skipped" in sec["trac_ik"]
             continue

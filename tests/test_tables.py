@@ -327,6 +327,13 @@ def test_the_criteria_table_holds_the_bench_runs_figures_and_the_readme_holds_it
             if vs:
                 assert f"{vs['ours_at_least_theirs'] * 100:.1f}% of {vs['both_solved']}" in md
     _pages_hold(path, md, ("README.md", "docs/criteria.md"), tables.CR_BEGIN, tables.CR_END)
+    # a network's heads are named beside its figures alone (one head: nothing said)
+    for name in tables.CR_KEYS:
+        net = cr[name].get("network")
+        if net:
+            for k in (1, 5):
+                one = tables.criteria_table({**cr, name: {**cr[name], "network": {**net, "heads": k}}})
+                assert ("5 heads; network alone" in one) == (k == 5)
 
 
 def test_a_workspace_file_that_is_not_a_bench_result_is_one_error(tmp_path, capsys):
