@@ -1467,7 +1467,7 @@ def _criterion_section(name: str, x: torch.Tensor, home: torch.Tensor, net, arra
         dt = _timeit(network, CRITERIA_REPEATS)
         res = last["network"]
         solvers["network"] = ({"solver": "network + Newton (torch loop; a walk down where it is no minimum)",
-                               "source": src, "heads": int(getattr(ik.model, "heads", 1)),
+                               "source": src, "heads": ik.model.heads,
                                "descended": float(res.descended.float().mean()),
                                "alone_position_mm_median": 1e3 * float(e["position"].median()),
                                "alone_orientation_deg_median": math.degrees(float(e["orientation"].median()))},

@@ -378,7 +378,6 @@ class ModelConfig:
         need(isinstance(self.heads, int) and not isinstance(self.heads, bool) and self.heads >= 1, "model.heads",
              f"must be a positive count, got {self.heads!r}")
         need(self.heads == 1 or self.kind == "mlp", "model.heads", "several heads are for model.kind mlp")
-        need(self.heads == 1 or not self.seed_input, "model.heads", "a network that takes the seed has one head")
 
 
 @dataclass
@@ -715,9 +714,9 @@ def validate(cfg: Config) -> None:
         need(cfg.model.kind == "mlp", "model.kind", "a seeded network is a static map of (seed, x, z): use mlp")
         need(cfg.data.sequence_length == 1, "data.sequence_length", "a seeded set draws each target with its own seed: set 1")
     if cfg.model.heads > 1:
-        need(cfg.data.region.kind != "seeded", "model.heads", "a seeded network has one head")
         need(cfg.train.gradient == "autograd", "train.gradient", "several heads train by autograd (winner-takes-all loss)")
     if cfg.data.region.kind == "seeded" or cfg.model.seed_input:
+        need(cfg.model.heads == 1, "model.heads", "a seeded network (one that takes the seed) has one head")
         need(cfg.train.gradient == "autograd", "train.gradient",
              "a seeded network is anchored (its output is 0 at the seed's own pose): use autograd")
     if cfg.train.gradient == "adjoint":

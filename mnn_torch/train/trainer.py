@@ -367,7 +367,7 @@ class _Trainer:
             loss, grads = adjoint_gradients(self.model, u, y, mask)
             for name, p in zip(self.names, self.params):
                 p.grad = grads[name].to(p)
-        elif getattr(self.model, "heads", 1) > 1:
+        elif self.model.heads > 1:
             q, logit = self.model.candidates(u)
             relax = HEADS_RELAX * max(0.0, 1.0 - self.progress_at / HEADS_RELAX_UNTIL)
             loss = heads_loss(q, logit, y, mask, w, relax=relax, gate_weight=HEADS_GATE_WEIGHT)
