@@ -440,6 +440,12 @@ class TrainConfig:
     # the network spends less of its accuracy on the posture along the
     # self-motion (the z it is asked for) and more on the tip.
     task_null_weight: float = 1.0
+    # null: the squares. Else the size of a point's error (the norm of what the loss
+    # squares: W(q*) (q - q*) for "task", q - q* in radians for "joint") above which
+    # its loss grows linearly, not quadratically (pseudo-Huber,
+    # mnn_torch.nn.model.robust_terms), so the few points far off (beside a jump of
+    # the map) do not steer the fit of the rest. The run's SSE stays the squares.
+    loss_robust: Optional[float] = None
     # Gradient path: "autograd" or "adjoint" (the paper's double back-propagation).
     gradient: str = "autograd"
     # float64 makes runs reproducible to the last bit and lets SSE go low.
@@ -482,6 +488,10 @@ class TrainConfig:
         choice(self.loss, "train.loss", LOSSES)
         need(self.task_length > 0, "train.task_length", f"must be positive (metres), got {self.task_length}")
         need(self.task_null_weight > 0, "train.task_null_weight", f"must be positive, got {self.task_null_weight}")
+        if self.loss_robust is not None:
+            need(isinstance(self.loss_robust, (int, float)) and not isinstance(self.loss_robust, bool)
+                 and math.isfinite(self.loss_robust) and self.loss_robust > 0, "train.loss_robust",
+                 f"must be a positive error size or null (the squares), got {self.loss_robust!r}")
         need(self.device == "cpu" or self.device.startswith("cuda"), "train.device", f"must be cpu or cuda[:N], got {self.device!r}")
 
 
@@ -721,6 +731,8 @@ def validate(cfg: Config) -> None:
              "a seeded network is anchored (its output is 0 at the seed's own pose): use autograd")
     if cfg.train.gradient == "adjoint":
         need(cfg.train.loss == "joint", "train.loss", "the adjoint gradient is the joint SSE's; the task loss takes train.gradient autograd")
+        need(cfg.train.loss_robust is None, "train.loss_robust",
+             "the adjoint gradient is the SSE's (the squares); train.loss_robust takes train.gradient autograd")
         need(cfg.model.activation in ("sigmoid", "tanh"), "train.gradient",
              f"adjoint supports the sigmoid and tanh activations, not {cfg.model.activation!r} (use autograd)")
     need(isinstance(cfg.eval, dict), "eval", f"expected a mapping of keys, got {cfg.eval!r}")

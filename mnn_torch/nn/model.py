@@ -51,7 +51,7 @@ from torch import Tensor, nn
 from mnn_torch.nn.memory import MemoryNeurons, memory_loop, memory_scan
 
 __all__ = ["ACTIVATIONS", "DTYPES", "LOSSES", "MNN", "StaticMLP", "model_from_spec", "model_for_config", "pick_head",
-           "sse_loss", "heads_loss", "adjoint_gradients"]
+           "sse_loss", "robust_terms", "heads_loss", "adjoint_gradients"]
 
 #: The training/inference dtypes by their config names.
 DTYPES = {"float32": torch.float32, "float64": torch.float64}
@@ -584,7 +584,7 @@ def model_for_config(cfg: Any, n_in: int, n_out: Optional[int] = None) -> nn.Mod
 LOSSES = ("joint", "task")
 
 
-def sse_loss(y: Tensor, y_target: Tensor, mask: Optional[Tensor] = None) -> Tensor:
+def sse_loss(y: Tensor, y_target: Tensor, mask: Optional[Tensor] = None, robust: Optional[float] = None) -> Tensor:
     """The paper's training criterion (Table 1 "SSE").
 
         J = 1/NBC(N) sum_s J_s,   J_s = 1/2 sum_{b,k} mask[b,k] (y_s[b,k] - y_s^d[b,k])^2
@@ -592,18 +592,39 @@ def sse_loss(y: Tensor, y_target: Tensor, mask: Optional[Tensor] = None) -> Tens
     Args:
         y, y_target: (..., n_out) outputs and targets (raw units).
         mask: (...) weights, 0/1 for padding; None means all ones.
+        robust: None for the squares; else each point's term goes through
+            :func:`robust_terms` with this error scale (``train.loss_robust``).
 
     Returns:
         Scalar J.
     """
     sq = (y - y_target).square()
+    if robust is not None:
+        per = robust_terms(0.5 * sq.sum(-1) / y.shape[-1], robust, y.shape[-1])
+        return per.sum() if mask is None else (per * mask.to(per.dtype)).sum()
     if mask is not None:
         sq = sq * mask.unsqueeze(-1).to(sq.dtype)
     return 0.5 * sq.sum() / y.shape[-1]
 
 
+def robust_terms(e: Tensor, scale: float, n: int) -> Tensor:
+    """Pseudo-Huber of per-point loss terms e = 1/2 |d|^2 / n (``train.loss_robust``).
+
+        rho(e) = 2 c (sqrt(1 + e / c) - 1),   c = 1/2 scale^2 / n
+
+    rho(e) = e - e^2 / (4 c) + ... for |d| << scale (the squares, so the optimum of a fit
+    that reaches the targets is unchanged) and 2 sqrt(c e) = |d| scale / n for |d| >> scale
+    (linear in the error): the few points whose error is far above the rest (the targets
+    beside a jump of the map, a rare branch) no longer dominate the gradient, which
+    then goes to the bulk's accuracy.
+    """
+    c = 0.5 * scale * scale / n
+    return 2.0 * c * (torch.sqrt(1.0 + e / c) - 1.0)
+
+
 def heads_loss(q: Tensor, logit: Tensor, y_target: Tensor, mask: Optional[Tensor] = None,
-               w: Optional[Tensor] = None, relax: float = 0.0, gate_weight: float = 0.0) -> Tensor:
+               w: Optional[Tensor] = None, relax: float = 0.0, gate_weight: float = 0.0,
+               robust: Optional[float] = None) -> Tensor:
     """The winner-takes-all loss of a network with k heads (``StaticMLP(heads=k)``).
 
     Each target's loss is that of its best head (:func:`sse_loss`'s per-point term, on
@@ -615,6 +636,7 @@ def heads_loss(q: Tensor, logit: Tensor, y_target: Tensor, mask: Optional[Tensor
     Args:
         q: (..., k, n) every head's raw answer; logit: (..., k) the gate's.
         y_target: (..., n); mask: (...) weights, None all ones; w: (..., n, n) or None.
+        robust: None, or each head's term through :func:`robust_terms` with this scale.
     Returns:
         Scalar loss.
     """
@@ -622,6 +644,8 @@ def heads_loss(q: Tensor, logit: Tensor, y_target: Tensor, mask: Optional[Tensor
     if w is not None:
         d = d @ w.transpose(-1, -2)  # (W d_k) for every head k, one batched product
     e = 0.5 * d.square().sum(-1) / q.shape[-1]  # (..., k)
+    if robust is not None:
+        e = robust_terms(e, robust, q.shape[-1])  # increasing in e: the same winner
     best, win = e.min(-1)
     per = (1.0 - relax) * best + relax * e.mean(-1)
     if gate_weight:

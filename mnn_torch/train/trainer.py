@@ -135,12 +135,14 @@ def task_space_weights(arm, q: torch.Tensor, length: float, null_weight: float =
     return torch.where(ok[..., None, None], W, torch.zeros_like(W)).to(q.dtype)
 
 
-def training_loss(out: torch.Tensor, y: torch.Tensor, mask: Optional[torch.Tensor], w: Optional[torch.Tensor]) -> torch.Tensor:
-    """:func:`sse_loss` of out vs y, or with ``w`` (..., n, n) of W (out - y) (``train.loss: task``)."""
+def training_loss(out: torch.Tensor, y: torch.Tensor, mask: Optional[torch.Tensor], w: Optional[torch.Tensor],
+                  robust: Optional[float] = None) -> torch.Tensor:
+    """:func:`sse_loss` of out vs y, or with ``w`` (..., n, n) of W (out - y) (``train.loss: task``);
+    ``robust`` is ``train.loss_robust`` (None: the squares)."""
     if w is None:
-        return sse_loss(out, y, mask)
+        return sse_loss(out, y, mask, robust)
     d = (w @ (out - y).unsqueeze(-1)).squeeze(-1)
-    return sse_loss(d, torch.zeros_like(d), mask)
+    return sse_loss(d, torch.zeros_like(d), mask, robust)
 
 
 @torch.no_grad()
@@ -370,11 +372,12 @@ class _Trainer:
         elif self.model.heads > 1:
             q, logit = self.model.candidates(u)
             relax = HEADS_RELAX * max(0.0, 1.0 - self.progress_at / HEADS_RELAX_UNTIL)
-            loss = heads_loss(q, logit, y, mask, w, relax=relax, gate_weight=HEADS_GATE_WEIGHT)
+            loss = heads_loss(q, logit, y, mask, w, relax=relax, gate_weight=HEADS_GATE_WEIGHT,
+                              robust=self.cfg.train.loss_robust)
             loss.backward()
         else:
             out_, _ = self.model(u)
-            loss = training_loss(out_, y, mask, w)
+            loss = training_loss(out_, y, mask, w, self.cfg.train.loss_robust)
             loss.backward()
         return self.comm.sum_loss_and_grads(loss, self.params)
 
