@@ -331,9 +331,11 @@ def test_the_criteria_table_holds_the_bench_runs_figures_and_the_readme_holds_it
     for name in tables.CR_KEYS:
         net = cr[name].get("network")
         if net:
-            for k in (1, 5):
-                one = tables.criteria_table({**cr, name: {**cr[name], "network": {**net, "heads": k}}})
-                assert ("5 heads; network alone" in one) == (k == 5)
+            for k, r, said in ((5, None, "(5 heads; network alone"), (1, None, "(network alone"),
+                               (5, 0.002, "(5 heads, robust loss 0.002; network alone"),
+                               (1, 0.002, "(robust loss 0.002; network alone")):
+                one = tables.criteria_table({**cr, name: {**cr[name], "network": {**net, "heads": k, "loss_robust": r}}})
+                assert said in one
 
 
 def test_a_workspace_file_that_is_not_a_bench_result_is_one_error(tmp_path, capsys):

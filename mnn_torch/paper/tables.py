@@ -492,7 +492,9 @@ def criteria_table(cr: dict) -> str:
             extra = "; ".join(f"{sec[p]['solver'].split(' from ')[0]} {g(v['ours_at_least_theirs'] * 100, '{:.1f}')}% of {v['both_solved']}"
                               for p, v in vs)
             ratio = ", ".join(f"{g(v['ours_vs_theirs_solves_per_s'])}x" for _, v in vs)
-            heads = f"{row['heads']} heads; " if row.get("heads", 1) > 1 else ""
+            trained = ([f"{row['heads']} heads"] if row.get("heads", 1) > 1 else []) + (
+                [f"robust loss {row['loss_robust']:g}"] if row.get("loss_robust") is not None else [])
+            heads = ", ".join(trained) + "; " if trained else ""
             alone = (f" ({heads}network alone {row['alone_position_mm_median']:.3g} mm / {row['alone_orientation_deg_median']:.3g} deg median"
                      + (f"; {row['descended'] * 100:.1f}% walked down from a maximum" if "descended" in row else "") + ")"
                      if "alone_position_mm_median" in row else "")
