@@ -130,3 +130,14 @@ def test_the_trainer_trains_on_the_robust_loss_and_reports_the_squares(sets, tmp
 def test_a_bad_robust_setting_names_its_key(overrides):
     with pytest.raises(ConfigError, match="train.loss_robust"):
         cfg_of(*overrides)
+
+
+def test_the_robust_terms_keep_small_errors_in_float32():
+    """The form without cancellation: a float32 term of 1e-14 (far below the scale) keeps its
+    value to float32's precision, where 2 c (sqrt(1 + e / c) - 1) would round it to 0."""
+    e = torch.tensor([1e-14, 1e-9, 1e-3], dtype=torch.float32)
+    got = robust_terms(e, 0.002, 7).double()
+    want = robust_terms(e.double(), 0.002, 7)
+    assert torch.allclose(got, want, rtol=1e-6, atol=0)
+    c = 0.5 * 0.002 ** 2 / 7
+    assert float(2 * c * (torch.sqrt(1 + e[0] / c) - 1)) == 0.0  # the naive form loses it

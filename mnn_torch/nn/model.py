@@ -616,10 +616,11 @@ def robust_terms(e: Tensor, scale: float, n: int) -> Tensor:
     that reaches the targets is unchanged) and 2 sqrt(c e) = |d| scale / n for |d| >> scale
     (linear in the error): the few points whose error is far above the rest (the targets
     beside a jump of the map, a rare branch) no longer dominate the gradient, which
-    then goes to the bulk's accuracy.
+    then goes to the bulk's accuracy. Computed as 2 e / (1 + sqrt(1 + e / c)), the same
+    value without the cancellation of sqrt(1 + e / c) - 1 for small e in float32.
     """
     c = 0.5 * scale * scale / n
-    return 2.0 * c * (torch.sqrt(1.0 + e / c) - 1.0)
+    return 2.0 * e / (1.0 + torch.sqrt(1.0 + e / c))
 
 
 def heads_loss(q: Tensor, logit: Tensor, y_target: Tensor, mask: Optional[Tensor] = None,
