@@ -53,7 +53,9 @@ def test_forward_answers_with_the_gates_head_of_the_candidates():
     assert "heads" not in _net(heads=1).config()
 
 
-def test_heads_loss_is_the_best_heads_sse_term_plus_the_relaxation_and_the_gates_cross_entropy():
+@pytest.mark.parametrize("robust", [None, 0.3])
+def test_heads_loss_is_the_best_heads_sse_term_plus_the_relaxation_and_the_gates_cross_entropy(robust):
+    """With ``robust`` (train.loss_robust) each head's term is its pseudo-Huber, by hand."""
     g = torch.Generator().manual_seed(1)
     q = torch.randn(6, 4, 3, dtype=torch.float64, generator=g)
     logit = torch.randn(6, 4, dtype=torch.float64, generator=g)
@@ -64,11 +66,16 @@ def test_heads_loss_is_the_best_heads_sse_term_plus_the_relaxation_and_the_gates
     total = 0.0
     for i in range(6):
         e = [0.5 * float(((w[i] @ (q[i, k] - y[i])) ** 2).sum()) / 3 for k in range(4)]
+        if robust is not None:
+            c = 0.5 * robust ** 2 / 3
+            e = [2 * c * (math.sqrt(1 + v / c) - 1) for v in e]
         win = int(np.argmin(e))
         ce = -float(logit[i, win]) + math.log(sum(math.exp(float(v)) for v in logit[i]))
         total += float(mask[i]) * ((1 - relax) * min(e) + relax * sum(e) / 4 + gate * ce)
-    got = float(heads_loss(q, logit, y, mask, w, relax=relax, gate_weight=gate))
+    got = float(heads_loss(q, logit, y, mask, w, relax=relax, gate_weight=gate, robust=robust))
     assert got == pytest.approx(total, rel=1e-12)
+    if robust is not None:
+        return
     # one head, no relaxation, no gate: the plain SSE
     from mnn_torch.nn.model import sse_loss
 

@@ -1,6 +1,7 @@
 """The robust training loss (train.loss_robust): the pseudo-Huber of each point's term, checked
 against its formula by hand, its gradient against autograd, the fit it gives against
-scipy.optimize on the same objective, and its path through the trainer."""
+scipy.optimize on the same objective, and its path through the trainer (the heads' loss with it:
+tests/test_heads.py)."""
 
 from __future__ import annotations
 
@@ -11,7 +12,7 @@ import pytest
 import torch
 
 from mnn_torch.config import ConfigError
-from mnn_torch.nn.model import heads_loss, robust_terms, sse_loss
+from mnn_torch.nn.model import robust_terms, sse_loss
 from mnn_torch.train.trainer import train, training_loss
 from conftest import debug_config as cfg_of
 
@@ -56,23 +57,6 @@ def test_the_robust_sse_is_the_hand_sum_and_its_gradient_is_bounded_by_the_scale
     # far-off points pull with at most scale / n, the squares with |y| / n
     assert float(y.grad.norm(dim=-1).max()) <= scale / n * (1 + 1e-12)
     assert float(y.detach().norm(dim=-1).max()) / n > 10 * scale / n
-
-
-def test_the_robust_heads_loss_is_the_hand_loop_with_the_same_winner():
-    g = torch.Generator().manual_seed(4)
-    q = torch.randn(5, 3, 2, dtype=torch.float64, generator=g)
-    logit = torch.randn(5, 3, dtype=torch.float64, generator=g)
-    y = torch.randn(5, 2, dtype=torch.float64, generator=g)
-    w = torch.randn(5, 2, 2, dtype=torch.float64, generator=g)
-    scale, relax, gate = 0.3, 0.1, 0.02
-    total = 0.0
-    for i in range(5):
-        r = [_rho((w[i] @ (q[i, k] - y[i])).tolist(), scale) for k in range(3)]
-        win = int(np.argmin(r))
-        ce = -float(logit[i, win]) + math.log(sum(math.exp(float(v)) for v in logit[i]))
-        total += (1 - relax) * min(r) + relax * sum(r) / 3 + gate * ce
-    got = float(heads_loss(q, logit, y, None, w, relax=relax, gate_weight=gate, robust=scale))
-    assert got == pytest.approx(total, rel=1e-12)
 
 
 def test_the_robust_fit_of_a_line_with_outliers_is_scipys_optimum_and_near_the_line():
