@@ -494,8 +494,8 @@ def criteria_table(cr: dict) -> str:
             ratio = ", ".join(f"{g(v['ours_vs_theirs_solves_per_s'])}x" for _, v in vs)
             trained = ([f"{row['heads']} heads"] if row.get("heads", 1) > 1 else []) + (
                 [f"robust loss {row['loss_robust']:g}"] if row.get("loss_robust") is not None else [])
-            heads = ", ".join(trained) + "; " if trained else ""
-            alone = (f" ({heads}network alone {row['alone_position_mm_median']:.3g} mm / {row['alone_orientation_deg_median']:.3g} deg median"
+            how = ", ".join(trained) + "; " if trained else ""
+            alone = (f" ({how}network alone {row['alone_position_mm_median']:.3g} mm / {row['alone_orientation_deg_median']:.3g} deg median"
                      + (f"; {row['descended'] * 100:.1f}% walked down from a maximum" if "descended" in row else "") + ")"
                      if "alone_position_mm_median" in row else "")
             L.append(f"| {name} | {slabel}{alone} | {g(row['solved'] * 100, '{:.1f}')}% | {g(row['solves_per_s'], '{:,.0f}')} | "
