@@ -1469,6 +1469,7 @@ def _criterion_section(name: str, x: torch.Tensor, home: torch.Tensor, net, arra
         solvers["network"] = ({"solver": "network + Newton (torch loop; a walk down where it is no minimum)",
                                "source": src, "heads": ik.model.heads,
                                "loss_robust": None if ik.cfg is None else ik.cfg.train.loss_robust,
+                               "hidden": None if ik.cfg is None else list(ik.cfg.model.hidden),
                                "descended": float(res.descended.float().mean()),
                                "alone_position_mm_median": 1e3 * float(e["position"].median()),
                                "alone_orientation_deg_median": math.degrees(float(e["orientation"].median()))},

@@ -497,6 +497,7 @@ def test_criteria_section_figures_match_pinocchio_and_each_answer_is_its_criteri
             net = sec["network"]
             assert net["alone_position_mm_median"] > 0 and net["source"].endswith("best.ckpt") and net["heads"] == 1
             assert net["loss_robust"] is None  # the tests' network trains on the squares
+            assert net["hidden"] == list(load_config("configs/debug-spatial.yaml").model.hidden)
         if not _tracik_importable():
             assert "skipped" in sec["trac_ik"]
             continue

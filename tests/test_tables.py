@@ -331,10 +331,12 @@ def test_the_criteria_table_holds_the_bench_runs_figures_and_the_readme_holds_it
     for name in tables.CR_KEYS:
         net = cr[name].get("network")
         if net:
-            for k, r, said in ((5, None, "(5 heads; network alone"), (1, None, "(network alone"),
-                               (5, 0.002, "(5 heads, robust loss 0.002; network alone"),
-                               (1, 0.002, "(robust loss 0.002; network alone")):
-                one = tables.criteria_table({**cr, name: {**cr[name], "network": {**net, "heads": k, "loss_robust": r}}})
+            for k, h, r, said in ((5, None, None, "(5 heads; network alone"), (1, None, None, "(network alone"),
+                                  (5, None, 0.002, "(5 heads, robust loss 0.002; network alone"),
+                                  (1, None, 0.002, "(robust loss 0.002; network alone"),
+                                  (8, [256, 256, 256], 0.002, "(8 heads, 3 x 256 hidden, robust loss 0.002; network alone"),
+                                  (1, [64, 32], None, "(hidden 64, 32; network alone")):
+                one = tables.criteria_table({**cr, name: {**cr[name], "network": {**net, "heads": k, "hidden": h, "loss_robust": r}}})
                 assert said in one
 
 

@@ -471,6 +471,13 @@ CR_SOLVERS = {"exact": "ours, exact (best sample along the self-motion manifold 
               "network": "ours, network + Newton"}
 
 
+def _hidden_note(hidden) -> str:
+    """A network's hidden layer sizes in a table's words: "3 x 256 hidden", "hidden 256, 128"."""
+    if len(set(hidden)) == 1:
+        return f"{len(hidden)} x {hidden[0]} hidden"
+    return "hidden " + ", ".join(str(h) for h in hidden)
+
+
 def criteria_table(cr: dict) -> str:
     """The criteria section of an ``mnn bench --criteria --json`` output (``result["criteria"]``) as
     markdown: per criterion and solver, solved, solves/s and the criterion's figure, and for ours
@@ -493,6 +500,7 @@ def criteria_table(cr: dict) -> str:
                               for p, v in vs)
             ratio = ", ".join(f"{g(v['ours_vs_theirs_solves_per_s'])}x" for _, v in vs)
             trained = ([f"{row['heads']} heads"] if row.get("heads", 1) > 1 else []) + (
+                [_hidden_note(row["hidden"])] if row.get("hidden") else []) + (
                 [f"robust loss {row['loss_robust']:g}"] if row.get("loss_robust") is not None else [])
             how = ", ".join(trained) + "; " if trained else ""
             alone = (f" ({how}network alone {row['alone_position_mm_median']:.3g} mm / {row['alone_orientation_deg_median']:.3g} deg median"
