@@ -489,9 +489,8 @@ class TrainConfig:
         need(self.task_length > 0, "train.task_length", f"must be positive (metres), got {self.task_length}")
         need(self.task_null_weight > 0, "train.task_null_weight", f"must be positive, got {self.task_null_weight}")
         if self.loss_robust is not None:
-            need(isinstance(self.loss_robust, (int, float)) and not isinstance(self.loss_robust, bool)
-                 and math.isfinite(self.loss_robust) and self.loss_robust > 0, "train.loss_robust",
-                 f"must be a positive error size or null (the squares), got {self.loss_robust!r}")
+            need(self.loss_robust > 0, "train.loss_robust",
+                 f"must be a positive error size or null (the squares), got {self.loss_robust}")
         need(self.device == "cpu" or self.device.startswith("cuda"), "train.device", f"must be cpu or cuda[:N], got {self.device!r}")
 
 
