@@ -182,6 +182,8 @@ class NetworkIKResult:
         (:func:`~mnn_torch.solve.pose.optimum_kind`; names: :data:`OPTIMUM`); else None.
     descended: (B,) bool with ``optimum``: q comes from the walk down the self-motion
         manifold from a refined answer that was no minimum (:func:`_descend`); else None.
+    within_reach: (B,) bool, seeded solves (:func:`query_seeded`): the target lies within the
+        network's reach of the seed's pose (the direct route's condition); else None.
     """
 
     q: Tensor
@@ -200,6 +202,7 @@ class NetworkIKResult:
     restarts: Optional[Tensor] = None
     optimum: Optional[Tensor] = None
     descended: Optional[Tensor] = None
+    within_reach: Optional[Tensor] = None
 
     @property
     def seed(self) -> Tensor:
@@ -419,14 +422,15 @@ def query_seeded(
     o = solve_seeded(model, arm, x, z, seed, seeded_net=seeded_net, reach=reach, refine=refine, tol=tol,
                      max_iter=max_iter, static=static, backend=backend, restarts=restarts, net_pass=network_pass)
     q = o["q"]
-    F = arm.extended_residual(q, seed, x, z)
+    F = o["F"] if "F" in o else arm.extended_residual(q, seed, x, z)
     out = _empty_result(arm, q, seed)
     _residual_figures(arm, out, slice(0, len(q)), F)
     out.iterations = o["iterations"]
     out.status = o["status"]
     out.reachable = o["status"] == STATUS.index("reachable")
-    out.nearest = arm.fk(q)
+    out.nearest = o["fk"] if "fk" in o else arm.fk(q)
     out.route, out.steps, out.restarts = o["route"], o["steps"], o["restarts"]
+    out.within_reach = o["within_reach"]
     out.fallback = o["route"] == 2
     return out
 
@@ -655,8 +659,13 @@ class NetworkIK:
             out = query(self.model, self.arm, x, z=z, q0=self.home if q0 is None else q0, refine=refine,
                         seed_input=self.takes_seed, **kwargs)
         z_rows = None if z is None else out.q.new_tensor(np.asarray(z.cpu() if isinstance(z, Tensor) else z, dtype=np.float64)).expand(len(x), self.arm.r)
-        out.in_domain = self.in_domain(x, None if z_rows is None else z_rows.cpu(),
-                                       seed=out.q0.cpu() if self.seeded else None).to(out.q.device)
+        if self.seeded and out.within_reach is not None:  # (the seeds were checked inside the limits)
+            lo, hi = self.domain["z_range"]
+            zr = torch.zeros(len(x), self.arm.r, dtype=torch.float64) if z_rows is None else z_rows.cpu()
+            out.in_domain = (out.within_reach.cpu() & ((zr >= lo) & (zr <= hi)).all(-1)).to(out.q.device)
+        else:
+            out.in_domain = self.in_domain(x, None if z_rows is None else z_rows.cpu(),
+                                           seed=out.q0.cpu() if self.seeded else None).to(out.q.device)
         if refine and getattr(self.arm, "criteria", None) not in (None, DEFAULT_CRITERIA):
             out.optimum = _optimum(self.arm, out, x)
             _descend(self.arm, out, x, z_rows, kwargs.get("tol", REFINE_TOL))

@@ -55,6 +55,7 @@ from torch import Tensor, nn
 from .data.regions import Reach, uniform_postures
 from .kinematics.base import Kinematics
 from .nn.seeded import seeded_inputs
+from .solve import route
 from .solve.newton import solve_extended
 from .solve.pose import pose_near
 
@@ -190,8 +191,6 @@ def solve_seeded(
     the limits (0) or not (3)."""
     s = _Solver(model, arm, seeded_net, reach or BOX_REACH, static, tol, max_iter, backend, net_pass)
     B, dev = len(x), x.device
-    x_seed = arm.fk(seed)
-    within = s.reach.contains(x_seed, x) if seeded_net else torch.ones(B, dtype=torch.bool, device=dev)
     out = {
         "q": seed.clone(),
         "iterations": torch.zeros(B, dtype=torch.int64, device=dev),
@@ -199,8 +198,11 @@ def solve_seeded(
         "steps": torch.zeros(B, dtype=torch.int64, device=dev),
         "restarts": torch.zeros(B, dtype=torch.int64, device=dev),
         "status": torch.full((B,), 3, dtype=torch.int64, device=dev),
-        "within_reach": within,
     }
+    if refine and seeded_net and backend != "torch" and dev.type == "cpu" and route.why_unsupported(model, arm) is None:
+        return _compiled(s, route.compiled_route(model, arm, lambda: _table(arm)), out, seed, x, z, restarts)
+    within = s.reach.contains(arm.fk(seed), x) if seeded_net else torch.ones(B, dtype=torch.bool, device=dev)
+    out["within_reach"] = within
     if not refine:
         _network_only(s, out, seed, x, z, within)
         return out
@@ -222,6 +224,58 @@ def solve_seeded(
     _pose_then_optimum(s, out, done, ~done & ~pose_found, last, seed, x, z, "steps", pose_found)
     out["status"] = torch.where(done, 0, out["status"])
     return out
+
+
+def _compiled(s: _Solver, compiled: "route.CompiledRoute", out: dict, seed: Tensor, x: Tensor, z: Tensor,
+              restarts: int) -> dict:
+    """The routes in one compiled call (:mod:`mnn_torch.solve.route`), the torch route's stages for
+    the rows it hands back: the pose with a joint pinned (:func:`_pose_then_optimum`) from the
+    direct attempt, then the compiled restarts, then the pose from where the steps ended; and
+    the whole torch route for a row whose null space needs the exact formula. ``out`` also gets
+    ``F`` (B, n), the residual F(q; seed) - (x, z), and ``fk`` (B, x_dim) at the answers."""
+    arm = s.arm
+    rows = compiled.solve(*(np.ascontiguousarray(t.detach().numpy()) for t in (x, z, seed)), tol=s.tol,
+                          max_iter=s.max_iter, restarts=restarts, reach=s.reach, step_tol=max(STEP_TOL, s.tol),
+                          max_jump=MAX_JUMP, max_steps=MAX_STEPS, refine_stall=_REFINE_STALL, retry_stall=_RETRY_STALL)
+    keys = ("status", "route", "iterations", "steps", "restarts")
+    out.update({k: torch.from_numpy(rows.field(k).copy()) for k in keys})
+    out.update(q=torch.from_numpy(rows.arrays["q"]), F=torch.from_numpy(rows.arrays["F"]),
+               fk=torch.from_numpy(rows.arrays["fk"]), within_reach=torch.from_numpy(rows.field("within") != 0))
+    if bool(rows.handed_back("done").all()):
+        return out
+    slow, direct = torch.from_numpy(rows.handed_back("slow")), torch.from_numpy(rows.handed_back("pose_direct"))
+    redo = torch.from_numpy(~rows.handed_back("done"))
+    ids = torch.nonzero(slow)[:, 0]
+    if len(ids):  # the whole torch route for these rows
+        o = solve_seeded(s.model, arm, x[ids], z[ids], seed[ids], seeded_net=True, reach=s.reach, refine=True,
+                         tol=s.tol, max_iter=s.max_iter, static=s.static, backend="torch", restarts=restarts,
+                         net_pass=s.net_pass)
+        for k in ("q", "within_reach", *keys):
+            out[k][ids] = o[k]
+    done = out["status"] == 0
+    last = torch.from_numpy(rows.arrays["last"])
+    pose_found = _pose_then_optimum(s, out, done, direct, last, seed, x, z, "direct")
+    again = torch.nonzero(direct & ~done & ~pose_found)[:, 0]
+    if len(again) and restarts > 0:
+        compiled.restart(rows, again.numpy(), out["q"][again].numpy())
+        out["q"][again] = torch.from_numpy(rows.arrays["q"][again.numpy()])
+        for k in keys:
+            v = torch.from_numpy(rows.field(k)[again.numpy()])
+            out[k][again] = out[k][again] + v if k in ("iterations", "restarts") else v
+        done[again] = out["status"][again] == 0
+        pose_found[again] = out["status"][again] == 2
+    _pose_then_optimum(s, out, done, redo & ~slow & ~done & ~pose_found, last, seed, x, z, "steps", pose_found)
+    out["status"] = torch.where(done, 0, out["status"])
+    ids = torch.nonzero(redo)[:, 0]
+    out["F"][ids] = arm.extended_residual(out["q"][ids], seed[ids], x[ids], z[ids])
+    out["fk"][ids] = arm.fk(out["q"][ids])
+    return out
+
+
+def _table(arm: Kinematics) -> tuple[Tensor, Tensor]:
+    """The restart table and its poses (:func:`restart_postures`, :func:`_table_codes`)."""
+    table = restart_postures(arm)
+    return table, _table_codes(arm, table)
 
 
 def _network_only(s: _Solver, out: dict, seed: Tensor, x: Tensor, z: Tensor, within: Tensor) -> None:

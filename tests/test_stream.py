@@ -153,7 +153,8 @@ def test_an_anchored_network_runs_compiled_as_the_torch_model(arm):
 def test_the_scratch_the_newton_kernel_is_handed_has_its_own_scratch_shapes(stream):
     from mnn_torch.solve import _kernel, _stream_kernel
 
-    S = _stream_kernel.views(stream._F, stream._I, *stream._dims)[0]
+    F, I = stream._scratch()[:2]
+    S = _stream_kernel.views(F, I, *stream._dims)[0]
     n, m = stream._dims[:2]
     assert [a.shape for a in S] == [a.shape for a in _kernel._scratch(n, m)]
     assert [a.dtype for a in S] == [a.dtype for a in _kernel._scratch(n, m)]

@@ -569,8 +569,8 @@ def solve_rows(Q, Q0, X, Z, pose, m, A, t, Rtip, ttip, a, lo, hi, prim, sec,
             slow[row] = sl
 
 
-# The building blocks :mod:`mnn_torch.solve._stream_kernel` composes into its one-row
-# control-tick call (the same compiled functions, under the names it imports).
+# The building blocks :mod:`mnn_torch.solve._stream_kernel` and :mod:`mnn_torch.solve._route_kernel`
+# compose into their calls (the same compiled functions, under the names they import).
 JIT = _JIT
 residual, jacobian, solve_row, lu, lu_solve = _residual, _jacobian, _solve_row, _lu, _lu_solve
-norm, at_limit, rotation_from_code = _norm, _at_limit, _rotation_from_code
+norm, at_limit, rotation_from_code, reached, so3_log = _norm, _at_limit, _rotation_from_code, _reached, _so3_log

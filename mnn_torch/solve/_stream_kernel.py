@@ -174,7 +174,7 @@ def views(F, I, n, m, x_dim, widest):
 
 
 @njit(**_JIT)
-def _chain(P, L, n):
+def chain_views(P, L, n):
     """The Newton kernel's constants tuple C = (A, t, Rtip, ttip, a, lo, hi, prim, sec), views of P and L,
     and the offset in P where the normalisation starts."""
     o = _P_HEAD
@@ -237,7 +237,7 @@ def _affine(Wt, b, h, out, g, gout, both):
 
 
 @njit(**_JIT)
-def _mlp(P, o, L, u, h0, h1, g0, g1, y):
+def mlp(P, o, L, u, h0, h1, g0, g1, y):
     """The StaticMLP's forward pass on raw inputs u (n_in,) into y (n_out,), raw units; its
     parameters in P from offset o: in_mean, in_std, out_mean, out_std, keep, then per layer
     W^T, b. Anchored (L's H_ANCHORED): y = |u - u keep| out_std (net(u) - net(u keep)), both passes in one
@@ -279,7 +279,7 @@ def _mlp(P, o, L, u, h0, h1, g0, g1, y):
 
 
 @njit(**_JIT)
-def _coding(seed, x, z, pose, m, C, S, Rd, rv, AJ, piv, tmp, y, lam, coding_step, u, base):
+def coding(seed, x, z, pose, m, C, S, Rd, rv, AJ, piv, tmp, y, lam, coding_step, u, base):
     """seeded_inputs for one row into u (5 n,) and base (n,). Returns False where J_F at the seed
     needs the torch path's exact formula (rank J < m exactly)."""
     n = seed.shape[0]
@@ -351,7 +351,7 @@ def stream_row(x, seed, z, P, L, F, I, q, info, stage):
     refined by Newton to tol. A status other than OK leaves q meaningless; :func:`views` reads the
     coding (u, base) and, for a SLOW_REFINE, the refinement's ``start`` back."""
     n, m, pose, x_dim = L[H_N], L[H_M], L[H_POSE] != 0, L[H_XDIM]
-    C, o_net = _chain(P, L, n)
+    C, o_net = chain_views(P, L, n)
     lo, hi = C[5], C[6]
     S, Rd, rv, rn, qn, dq, LU, tmp, xo, piv, AJ, u, base, start, h0, h1, g0, g1, _ = views(F, I, n, m, x_dim,
                                                                                          L[H_WIDEST])
@@ -364,12 +364,12 @@ def stream_row(x, seed, z, P, L, F, I, q, info, stage):
         if seed[i] < lo[i] or seed[i] > hi[i]:
             info[INFO_STATUS] = SEED_OUTSIDE
             return
-    if not _coding(seed, x, z, pose, m, C, S, Rd, rv, AJ, piv, tmp, dq, P[P_LAMBDA], P[P_CODING_STEP], u, base):
+    if not coding(seed, x, z, pose, m, C, S, Rd, rv, AJ, piv, tmp, dq, P[P_LAMBDA], P[P_CODING_STEP], u, base):
         info[INFO_STATUS] = SLOW
         return
     if stage == CODING:
         return
-    _mlp(P, o_net, L, u, h0, h1, g0, g1, tmp)
+    mlp(P, o_net, L, u, h0, h1, g0, g1, tmp)
     for i in range(n):
         q[i] = base[i] + tmp[i]
     if not _finite(q):

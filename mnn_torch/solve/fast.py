@@ -71,7 +71,7 @@ def loop_for(arm, dtype=torch.float64, device="cpu") -> str:
     return "numba" if why_unsupported(arm, torch.empty(0, dtype=dtype, device=device)) is None else "torch"
 
 
-def _set_threads():
+def set_threads():
     import numba
 
     numba.set_num_threads(max(1, min(torch.get_num_threads(), numba.config.NUMBA_NUM_THREADS)))
@@ -106,7 +106,7 @@ def solve_rows(arm, q: torch.Tensor, q0: torch.Tensor, x: torch.Tensor, z: torch
     res = np.zeros(B)
     iters = np.zeros(B, dtype=np.int64)
     slow = np.zeros(B, dtype=np.bool_)
-    _set_threads()
+    set_threads()
     rows = (np.ascontiguousarray(t.detach().numpy()) for t in (q0, x, z))
     _kernel.solve_rows(Q, *rows, arm.task == "pose", arm.m, *chain_constants(arm),
                        float(tol), int(max_iter), float(max_step), float(damping), bool(clamp),

@@ -20,9 +20,9 @@ following the answers, on one thread.
 
 from __future__ import annotations
 
-import inspect
 import math
 import os
+import threading
 import time
 from dataclasses import dataclass
 
@@ -30,9 +30,8 @@ import numpy as np
 import torch
 
 from ..network_ik import NetworkIK, static_map
-from ..nn.model import StaticMLP
-from ..nn.seeded import LAMBDA, MAX_STEP, seeded_inputs
-from . import fast
+from ..nn.seeded import seeded_inputs
+from . import fast, route
 from .newton import limit_flags, solve_extended
 
 __all__ = ["StreamInfo", "SeededStream", "stream_path", "stream_latency", "STREAM_BACKENDS"]
@@ -40,10 +39,8 @@ __all__ = ["StreamInfo", "SeededStream", "stream_path", "stream_latency", "STREA
 #: SeededStream's ``backend`` values: ``auto`` the compiled call where it applies, else torch.
 STREAM_BACKENDS = ("auto", "numba", "torch")
 
-#: solve_extended's defaults (read from its signature), which both paths refine with.
-_REFINE = {name: p.default for name, p in inspect.signature(solve_extended).parameters.items()
-           if name in ("tol", "max_iter", "max_step", "damping", "limit_patience", "newton", "stall_patience")}
-_ENFORCE_LIMITS = inspect.signature(solve_extended).parameters["enforce_limits"].default
+#: solve_extended's defaults, which both paths refine with.
+_REFINE = route.REFINE_DEFAULTS
 
 
 @dataclass
@@ -83,8 +80,8 @@ class SeededStream:
     not); ``torch`` always runs the torch path. The compiled call evaluates the network in
     float64 (the weights cast once), the torch path in the model's own dtype. The first
     compiled call compiles (once per machine: numba caches it beside the module); each call
-    then reuses the same scratch and allocates only the returned q and its StreamInfo, so a
-    stream serves one call at a time (one stream per thread).
+    then reuses its thread's scratch (made on the thread's first call) and allocates only the
+    returned q and its StreamInfo, so one stream may be shared by several threads.
     """
 
     def __init__(self, ik: NetworkIK, backend: str = "auto") -> None:
@@ -106,30 +103,24 @@ class SeededStream:
             self._build_kernel()
 
     def _why_not_compiled(self) -> str | None:
-        why = fast.why_unsupported(self.ik.arm, torch.empty(0, dtype=torch.float64))
-        if why is None and not isinstance(self.ik.model, StaticMLP):
-            why = f"the compiled call runs a StaticMLP, not {type(self.ik.model).__name__}"
-        return why
+        return route.why_unsupported(self.ik.model, self.ik.arm)
 
     def _build_kernel(self) -> None:
         from . import _stream_kernel as sk
 
-        arm, model = self.ik.arm, self.ik.model
-        lo, hi = arm.joint_limits(torch.float64, "cpu")
-        clamp = _ENFORCE_LIMITS and bool(torch.isfinite(lo).any() or torch.isfinite(hi).any())  # (as solve_extended)
-        as64 = [t.detach().to("cpu", torch.float64).numpy() for t in
-                (model.in_mean, model.in_std, model.out_mean, model.out_std)]
-        weights = [layer.weight.detach().to("cpu", torch.float64).numpy() for layer in model.layers]
-        biases = [layer.bias.detach().to("cpu", torch.float64).numpy() for layer in model.layers]
-        keep = getattr(model, "anchor_keep", None) if getattr(model, "anchor", None) is not None else None
-        keep = None if keep is None else keep.detach().to("cpu", torch.float64).numpy()
-        self._P, self._L = sk.pack(fast.chain_constants(arm), arm.x_dim, arm.m, arm.task == "pose", weights, biases,
-                                   tuple(as64), model.activation, keep, LAMBDA, MAX_STEP, clamp=clamp, **_REFINE)
+        arm = self.ik.arm
+        self._P, self._L = route.pack_network(self.ik.model, arm)
         self._dims = (arm.n, arm.m, arm.x_dim, int(self._L[sk.H_WIDEST]))
-        self._F, self._I = sk.scratch(*self._dims)
-        self._q = np.zeros(arm.n)
-        self._info = np.zeros(sk.INFO_SIZE)
+        self._local = threading.local()
         self._sk = sk
+
+    def _scratch(self) -> tuple:
+        """(F, I, q, info): this thread's working memory of the compiled call, made on its first call."""
+        mem = getattr(self._local, "mem", None)
+        if mem is None:
+            F, I = self._sk.scratch(*self._dims)
+            mem = self._local.mem = (F, I, np.zeros(self._n), np.zeros(self._sk.INFO_SIZE))
+        return mem
 
     def _vector(self, name: str, value, size: int) -> np.ndarray:
         v = np.ascontiguousarray(value, dtype=np.float64)
@@ -148,12 +139,12 @@ class SeededStream:
         if self.backend == "torch":
             return self._torch_call(x, seed, z, refine)
         sk = self._sk
-        sk.stream_row(x, seed, z, self._P, self._L, self._F, self._I, self._q, self._info,
-                      sk.REFINE if refine else sk.NETWORK)
-        res, iterations, converged, within, at, status = self._info.tolist()  # (the INFO_* order)
+        F, I, q, info = self._scratch()
+        sk.stream_row(x, seed, z, self._P, self._L, F, I, q, info, sk.REFINE if refine else sk.NETWORK)
+        res, iterations, converged, within, at, status = info.tolist()  # (the INFO_* order)
         if status != sk.OK:
-            return self._unusual(int(status), x, seed, z, refine)
-        return self._q.copy(), StreamInfo(converged != 0.0, res, int(iterations), within != 0.0, at != 0.0, "numba")
+            return self._unusual(int(status), x, seed, z, refine, F, I)
+        return q.copy(), StreamInfo(converged != 0.0, res, int(iterations), within != 0.0, at != 0.0, "numba")
 
     def coding(self, x, seed, z=None) -> tuple[np.ndarray, np.ndarray]:
         """(u (5 n,), base (n,)): the seeded coding of one target (:func:`seeded_inputs`'s row)."""
@@ -161,10 +152,11 @@ class SeededStream:
         z = self._z0 if z is None else self._vector("z", z, self._r)
         if self.backend == "numba":
             sk = self._sk
-            sk.stream_row(x, seed, z, self._P, self._L, self._F, self._I, self._q, self._info, sk.CODING)
-            status = int(self._info[sk.INFO_STATUS])
+            F, I, q, info = self._scratch()
+            sk.stream_row(x, seed, z, self._P, self._L, F, I, q, info, sk.CODING)
+            status = int(info[sk.INFO_STATUS])
             if status == sk.OK:
-                u, base = sk.views(self._F, self._I, *self._dims)[11:13]
+                u, base = sk.views(F, I, *self._dims)[11:13]
                 return u.copy(), base.copy()
         self._check(x, seed, z)
         u, base = seeded_inputs(self.ik.arm, *(torch.from_numpy(v)[None] for v in (seed, x, z)))
@@ -182,14 +174,14 @@ class SeededStream:
             raise ValueError(f"seed is outside the joint limits: joint {j} = {seed[j]:.6g} not in "
                              f"[{lo[j]:.6g}, {hi[j]:.6g}]")
 
-    def _unusual(self, status: int, x, seed, z, refine: bool):
+    def _unusual(self, status: int, x, seed, z, refine: bool, F: np.ndarray, I: np.ndarray):
         """A compiled call that did not finish: an input error, or a null space that needs the torch
         path's exact formula (rank J < m exactly), which then answers this call."""
         sk = self._sk
         if status == sk.SLOW:
             return self._torch_call(x, seed, z, refine)
         if status == sk.SLOW_REFINE:
-            start = sk.views(self._F, self._I, *self._dims)[13]
+            start = sk.views(F, I, *self._dims)[13]
             return self._torch_refine(torch.from_numpy(start.copy())[None], x, seed, z)
         self._check(x, seed, z)  # (NONFINITE, SEED_OUTSIDE: raises)
         raise RuntimeError(f"unknown status {status} of the compiled stream call")

@@ -1,0 +1,351 @@
+"""The seeded routes of :func:`mnn_torch.seeded.solve_seeded` for a batch of targets, compiled
+with numba (imported only by :mod:`mnn_torch.solve.route`).
+
+One target at a time, parallel over blocks of targets, every stage in compiled code: the
+direct answer (the seeded coding, the MLP, Newton), the steps along the task-space segment
+(each step the network's answer from the last posture, corrected by Newton), and the restarts
+from the fixed table (nearest poses first, Newton on the pose, then on F(q; seed) = (x, z)).
+The arithmetic is the torch route's, stage by stage, built from the stream's and the Newton
+kernel's functions (:mod:`~mnn_torch.solve._stream_kernel`, :mod:`~mnn_torch.solve._kernel`);
+the network runs in float64.
+
+What the torch route does beyond these stages (the pose with a joint pinned on its limit,
+:func:`~mnn_torch.solve.pose.pose_near`) is left to it: a row that needs it comes back with
+``handoff`` saying from where (:data:`POSE_DIRECT`, :data:`POSE_STEPS`), and a row whose null
+space needs the torch path's exact formula (rank J < m exactly) comes back :data:`SLOW`.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit, prange
+
+from ._kernel import JIT as _JIT
+from ._kernel import reached as _reached
+from ._kernel import residual as _residual
+from ._kernel import rotation_from_code as _rotation_from_code
+from ._kernel import so3_log as _so3_log
+from ._kernel import solve_row as _solve_row
+from ._stream_kernel import H_M, H_POSE, H_WIDEST, H_XDIM, P_CODING_STEP, P_LAMBDA
+from ._stream_kernel import chain_views as _chain
+from ._stream_kernel import coding as _coding
+from ._stream_kernel import mlp as _mlp
+from ._stream_kernel import views as _views
+
+#: Routes (mnn_torch.seeded.ROUTES' order) and statuses (mnn_torch.network_ik.STATUS' indices).
+DIRECT, STEPS, RESTART, NONE = 0, 1, 2, 3
+REACHABLE, Z_NOT_ATTAINED, NOT_CONVERGED = 0, 2, 3
+#: handoff: the row is finished; the torch route goes on with the pose from the direct
+#: attempt (a target within the reach); with the pose from where the steps ended (no route
+#: found it); the whole row needs the torch route (a singular J_F on the way).
+DONE, POSE_DIRECT, POSE_STEPS, SLOW = 0, 1, 2, 3
+#: stage: the whole route; the restarts alone (after the torch route's pose_near).
+FULL, RESTARTS_ONLY = 0, 1
+#: per-row integer outputs (columns of ``info``)
+I_STATUS, I_ROUTE, I_ITERATIONS, I_STEPS, I_RESTARTS, I_WITHIN, I_HANDOFF = range(7)
+INFO_SIZE = 7
+
+#: targets per block of parallel work: the rows' costs differ by 100x (a direct answer
+#: against a restart search), so small blocks keep both threads busy.
+BLOCK = 4
+
+
+@njit(**_JIT)
+def _code_rotation(x, R):
+    _rotation_from_code(x, R)
+
+
+@njit(**_JIT)
+def _so3_exp(w, R):
+    """Rodrigues (rotations.so3_exp): R = I + a K + b K^2, the series near 0."""
+    th2 = w[0] * w[0] + w[1] * w[1] + w[2] * w[2]
+    if th2 < 1e-12:
+        a = 1.0 - th2 / 6.0
+        b = 0.5 - th2 / 24.0
+    else:
+        th = math.sqrt(th2)
+        a = math.sin(th) / th
+        b = (1.0 - math.cos(th)) / th2
+    w0, w1, w2 = w[0], w[1], w[2]
+    # K = [w]x; K^2 = w w^T - |w|^2 I
+    R[0, 0] = 1.0 + b * (w0 * w0 - th2)
+    R[1, 1] = 1.0 + b * (w1 * w1 - th2)
+    R[2, 2] = 1.0 + b * (w2 * w2 - th2)
+    R[0, 1] = -a * w2 + b * w0 * w1
+    R[1, 0] = a * w2 + b * w0 * w1
+    R[0, 2] = a * w1 + b * w0 * w2
+    R[2, 0] = -a * w1 + b * w0 * w2
+    R[1, 2] = -a * w0 + b * w1 * w2
+    R[2, 1] = a * w0 + b * w1 * w2
+
+
+@njit(**_JIT)
+def _distance(xs, x, pose, Ra, Rb):
+    """(position distance, rotation angle) from code xs to code x (Reach.distance)."""
+    dp = math.sqrt((x[0] - xs[0]) ** 2 + (x[1] - xs[1]) ** 2 + (x[2] - xs[2]) ** 2)
+    if not pose:
+        return dp, 0.0
+    _code_rotation(xs, Ra)
+    _code_rotation(x, Rb)
+    d = 0.0
+    for i in range(3):
+        for j in range(3):
+            d += (Ra[i, j] - Rb[i, j]) ** 2
+    return dp, 2.0 * math.asin(min(math.sqrt(d) / (2.0 * math.sqrt(2.0)), 1.0))
+
+
+@njit(**_JIT)
+def _within(xs, x, pose, reach_m, reach_rad, Ra, Rb):
+    """Reach.contains."""
+    dp, ang = _distance(xs, x, pose, Ra, Rb)
+    ok = dp <= reach_m * (1 + 1e-9)
+    if reach_rad > 0:
+        ok = ok and ang <= reach_rad * (1 + 1e-9)
+    return ok
+
+
+@njit(**_JIT)
+def _step_count(xs, x, pose, reach_m, reach_rad, Ra, Rb):
+    """Reach.steps: the fewest equal steps within the reach (a non-finite distance: 1)."""
+    dp, ang = _distance(xs, x, pose, Ra, Rb)
+    k = dp / reach_m
+    if reach_rad > 0:
+        k = max(k, ang / reach_rad)
+    if not math.isfinite(k):
+        k = 1.0
+    return max(int(math.ceil(k - 1e-9)), 1)
+
+
+@njit(**_JIT)
+def _along(xs, x, t, pose, Ra, Rb, E, w, Ex, R, out):
+    """Reach.along: the code at fraction t of the segment xs -> x (t >= 1: x itself)."""
+    if t >= 1.0:
+        for i in range(x.shape[0]):
+            out[i] = x[i]
+        return
+    for i in range(3):
+        out[i] = xs[i] + t * (x[i] - xs[i])
+    if not pose:
+        return
+    _code_rotation(xs, Ra)
+    _code_rotation(x, Rb)
+    for i in range(3):
+        for j in range(3):
+            E[i, j] = Ra[0, i] * Rb[0, j] + Ra[1, i] * Rb[1, j] + Ra[2, i] * Rb[2, j]
+    _so3_log(E, w)
+    for i in range(3):
+        w[i] *= t
+    _so3_exp(w, Ex)
+    for i in range(3):
+        for j in range(3):
+            R[i, j] = Ra[i, 0] * Ex[0, j] + Ra[i, 1] * Ex[1, j] + Ra[i, 2] * Ex[2, j]
+    for i in range(3):
+        out[3 + i] = R[i, 0]
+        out[6 + i] = R[i, 1]
+
+
+@njit(**_JIT)
+def _row(x, z, seed, P, L, F, I, table, codes, opts, iopts, stage, q, last, info, W):
+    """The route of one target (module docstring) into q (n,), last (n,) (where the routes got
+    to, the start of the torch route's pose_near) and info (INFO_SIZE,)."""
+    n = seed.shape[0]
+    m, pose, x_dim = L[H_M], L[H_POSE] != 0, L[H_XDIM]
+    C, o_net = _chain(P, L, n)
+    lo, hi = C[5], C[6]
+    S, Rd, rv, rn, qn, dq, LU, tmp, xo, piv, AJ, u, base, start, h0, h1, g0, g1, _ = _views(F, I, n, m, x_dim,
+                                                                                         L[H_WIDEST])
+    tol, step_tol, max_step, damping, max_jump, reach_m, reach_rad = opts[0], opts[1], opts[2], opts[3], opts[4], opts[5], opts[6]
+    max_iter, limit_patience, clamp, refine_stall, retry_stall, max_steps, restarts = (
+        iopts[0], iopts[1], iopts[2] != 0, iopts[3], iopts[4], iopts[5], iopts[6])
+    lam, cstep = P[P_LAMBDA], P[P_CODING_STEP]
+    qp, qc, xs, xk, zk, w3 = W[0, :n], W[1, :n], W[2, :x_dim], W[3, :x_dim], W[4, :n - m], W[5, :3]
+    Ra, Rb = W[6, :9].reshape((3, 3)), W[7, :9].reshape((3, 3))
+    E, Ex = W[8, :9].reshape((3, 3)), W[9, :9].reshape((3, 3))
+    Rm = W[10, :9].reshape((3, 3))
+    zero = W[11, :n - m]
+    for i in range(zero.shape[0]):
+        zero[i] = 0.0
+    its = 0
+
+    if stage == FULL:
+        for i in range(INFO_SIZE):
+            info[i] = 0
+        for i in range(n):
+            q[i] = seed[i]
+            last[i] = seed[i]
+        _reached(seed, pose, C, S, False, xs)
+        within = _within(xs, x, pose, reach_m, reach_rad, Ra, Rb)
+        info[I_WITHIN] = 1 if within else 0
+        # direct
+        if within:
+            if not _coding(seed, x, z, pose, m, C, S, Rd, rv, AJ, piv, tmp, dq, lam, cstep, u, base):
+                _finish(info, its, NOT_CONVERGED, NONE, 0, 0, SLOW)
+                return
+            _mlp(P, o_net, L, u, h0, h1, g0, g1, tmp)
+            _answer(base, tmp, seed, q, lo, hi, clamp)
+            res, it, slow = _solve_row(q, seed, x, z, pose, m, C, S, Rd, rv, rn, qn, dq, LU, piv, tmp, xo, tol,
+                                       max_iter, max_step, damping, clamp, limit_patience, True, refine_stall)
+            if slow:
+                _finish(info, its, NOT_CONVERGED, NONE, 0, 0, SLOW)
+                return
+            its += it
+            for i in range(n):
+                last[i] = q[i]
+            if _converged(res, tol, q, lo, hi):
+                _finish(info, its, REACHABLE, DIRECT, 1, 0, DONE)
+                return
+        # steps from the seed, at least two
+        K = min(max(_step_count(xs, x, pose, reach_m, reach_rad, Ra, Rb), 2), max_steps)
+        for i in range(n):
+            qc[i] = seed[i]
+        ok = True
+        for k in range(1, K + 1):
+            t = k / float(K)
+            _along(xs, x, t, pose, Ra, Rb, E, w3, Ex, Rm, xk)
+            for j in range(zk.shape[0]):
+                zk[j] = t * z[j]
+            if not _coding(qc, xk, zero, pose, m, C, S, Rd, rv, AJ, piv, tmp, dq, lam, cstep, u, base):
+                _finish(info, its, NOT_CONVERGED, NONE, 0, 0, SLOW)
+                return
+            _mlp(P, o_net, L, u, h0, h1, g0, g1, tmp)
+            _answer(base, tmp, qc, qp, lo, hi, clamp)
+            res, it, slow = _solve_row(qp, seed, xk, zk, pose, m, C, S, Rd, rv, rn, qn, dq, LU, piv, tmp, xo,
+                                       tol if k == K else max(step_tol, tol), max_iter, max_step, damping, clamp,
+                                       limit_patience, True, refine_stall)
+            if slow:
+                _finish(info, its, NOT_CONVERGED, NONE, 0, 0, SLOW)
+                return
+            its += it
+            jump = 0.0
+            for i in range(n):
+                jump = max(jump, abs(qp[i] - qc[i]))
+            if not (_converged(res, tol if k == K else max(step_tol, tol), qp, lo, hi) and jump <= max_jump):
+                ok = False
+                break
+            for i in range(n):
+                qc[i] = qp[i]
+        if ok:
+            for i in range(n):
+                q[i] = qc[i]
+            _finish(info, its, REACHABLE, STEPS, K, 0, DONE)
+            return
+        if not within:
+            for i in range(n):
+                last[i] = qc[i]
+        if within:  # near the seed: the torch route's pose with a joint pinned, then the restarts
+            _finish(info, its, NOT_CONVERGED, NONE, 0, 0, POSE_DIRECT)
+            return
+    # restarts: the table's postures whose poses lie nearest the target first
+    T = table.shape[0]
+    count = min(restarts, T)
+    if count > 0:
+        w_p = 1.0 / reach_m
+        w_r = 1.0 / (reach_rad if reach_rad > 0 else 1.0)
+        keys = np.empty(T, np.int64)
+        for j in range(T):
+            d = 0.0
+            for i in range(3):
+                d += ((x[i] - codes[j, i]) * w_p) ** 2
+            if x_dim >= 9:
+                for i in range(3, 9):
+                    d += ((x[i] - codes[j, i]) * w_r) ** 2
+            keys[j] = np.int64(np.rint(min(d, 1e9) * 1e6)) * T + j
+        order = np.argsort(keys)
+        for b in range(count):
+            j = order[b]
+            for i in range(n):
+                qp[i] = min(max(table[j, i], lo[i]), hi[i]) if clamp else table[j, i]
+                qc[i] = table[j, i]
+            res, it, slow = _solve_row(qp, qc, x, zero, pose, m, C, S, Rd, rv, rn, qn, dq, LU, piv, tmp, xo, tol,
+                                       max_iter, max_step, damping, clamp, limit_patience, False, retry_stall)
+            if slow:
+                _finish(info, its, NOT_CONVERGED, NONE, 0, b, SLOW)
+                return
+            its += it
+            if not _converged(res, tol, qp, lo, hi):
+                continue
+            for i in range(n):
+                q[i] = qp[i]
+            res, it, slow = _solve_row(q, seed, x, z, pose, m, C, S, Rd, rv, rn, qn, dq, LU, piv, tmp, xo, tol,
+                                       max_iter, max_step, damping, clamp, limit_patience, False, retry_stall)
+            if slow:
+                _finish(info, its, NOT_CONVERGED, NONE, 0, b + 1, SLOW)
+                return
+            its += it
+            if _converged(res, tol, q, lo, hi):
+                _finish(info, its, REACHABLE, RESTART, 1, b + 1, DONE)
+            else:
+                for i in range(n):
+                    q[i] = qp[i]
+                _finish(info, its, Z_NOT_ATTAINED, RESTART, 1, b + 1, DONE)
+            return
+        _finish(info, its, NOT_CONVERGED, NONE, 0, count, POSE_STEPS)
+        return
+    _finish(info, its, NOT_CONVERGED, NONE, 0, 0, POSE_STEPS)
+
+
+@njit(**_JIT)
+def _finish(info, its, status, route, steps, restarts, handoff):
+    info[I_STATUS], info[I_ROUTE], info[I_STEPS] = status, route, steps
+    info[I_ITERATIONS] += its
+    info[I_RESTARTS] += restarts
+    info[I_HANDOFF] = handoff
+
+
+@njit(**_JIT)
+def _answer(base, y, q_from, out, lo, hi, clamp):
+    """out = base + y, q_from where that is not finite, clamped into the limits (solve_extended's start)."""
+    n = base.shape[0]
+    fin = True
+    for i in range(n):
+        out[i] = base[i] + y[i]
+        if not math.isfinite(out[i]):
+            fin = False
+    for i in range(n):
+        v = out[i] if fin else q_from[i]
+        out[i] = min(max(v, lo[i]), hi[i]) if clamp else v
+
+
+@njit(**_JIT)
+def _converged(res, tol, q, lo, hi):
+    """NewtonResult.converged: residual <= tol with q inside the limits."""
+    if not res <= tol:
+        return False
+    for i in range(q.shape[0]):
+        if not (q[i] >= lo[i] and q[i] <= hi[i]):
+            return False
+    return True
+
+
+@njit(**_JIT)
+def _residual_at(q, seed, x, z, P, L, F, I, Fout, xout):
+    """The extended residual F(q; seed) - (x, z) into Fout (n,) and fk(q) into xout (x_dim,)."""
+    n = seed.shape[0]
+    m, pose, x_dim = L[H_M], L[H_POSE] != 0, L[H_XDIM]
+    C, _ = _chain(P, L, n)
+    S, Rd = _views(F, I, n, m, x_dim, L[H_WIDEST])[:2]
+    if pose:
+        _rotation_from_code(x, Rd)
+    _residual(q, seed, x, z, Rd, pose, m, C, S, Fout)
+    _reached(q, pose, C, S, True, xout)
+
+
+@njit(parallel=True, **_JIT)
+def route_rows(X, Z, SEED, P, L, size, table, codes, opts, iopts, stage, rows, Q, LAST, INFO, FV, XO):
+    """The route of each row listed in ``rows`` (int64 indices into the (B, ...) arrays) into Q, LAST
+    (B, n) and INFO (B, INFO_SIZE) int64, with the residual FV (B, n) and fk(q) XO (B, x_dim) at
+    the answer; ``size`` the length of one row's float scratch (:func:`scratch_size`)."""
+    R = rows.shape[0]
+    n = SEED.shape[1]
+    nb = (R + BLOCK - 1) // BLOCK
+    for blk in prange(nb):
+        F = np.zeros(size)
+        I = np.zeros(2 * n, np.int64)
+        W = np.zeros((12, max(n, 9)))
+        for k in range(blk * BLOCK, min(R, (blk + 1) * BLOCK)):
+            b = rows[k]
+            _row(X[b], Z[b], SEED[b], P, L, F, I, table, codes, opts, iopts, stage, Q[b], LAST[b], INFO[b], W)
+            if INFO[b, I_HANDOFF] == DONE:
+                _residual_at(Q[b], SEED[b], X[b], Z[b], P, L, F, I, FV[b], XO[b])

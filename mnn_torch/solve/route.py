@@ -1,0 +1,159 @@
+"""The compiled seeded route: when it applies, the network packed for it, the call.
+
+:func:`mnn_torch.seeded.solve_seeded` runs its routes (direct, steps, restarts) for a batch in
+one compiled call (:mod:`mnn_torch.solve._route_kernel`, numba), parallel over the targets, when
+the arm is a URDF chain with the displacement criterion, the network a
+:class:`~mnn_torch.nn.model.StaticMLP` on the seeded coding, the tensors float64 on the CPU and
+numba imports; the torch route runs elsewhere and is the reference the compiled one is tested
+against (tests/test_route.py). The network runs in float64 there (its weights cast once), so a
+float32 network's answers differ from the torch route's by the float32 rounding of the network
+alone, and Newton takes both to the same solution.
+
+:func:`pack_network` is also the packing :class:`~mnn_torch.solve.stream.SeededStream` uses; a
+:class:`CompiledRoute` is built once per network and kept while the network's parameters are
+not changed in place (:func:`compiled_route`).
+"""
+
+from __future__ import annotations
+
+import inspect
+import weakref
+from typing import Optional
+
+import numpy as np
+import torch
+
+from . import fast
+from ..nn.model import StaticMLP
+from ..nn.seeded import LAMBDA, MAX_STEP
+from .newton import solve_extended
+
+__all__ = ["why_unsupported", "pack_network", "CompiledRoute", "RouteRows", "compiled_route", "REFINE_DEFAULTS"]
+
+#: solve_extended's defaults (read from its signature), which the routes refine with.
+REFINE_DEFAULTS = {name: p.default for name, p in inspect.signature(solve_extended).parameters.items()
+                   if name in ("tol", "max_iter", "max_step", "damping", "limit_patience", "newton", "stall_patience")}
+_ENFORCE_LIMITS = inspect.signature(solve_extended).parameters["enforce_limits"].default
+
+
+def why_unsupported(model, arm) -> Optional[str]:
+    """None when the compiled calls (the route and the stream) can run ``model`` on ``arm``, else why not."""
+    why = fast.why_unsupported(arm, torch.empty(0, dtype=torch.float64))
+    if why is None and not isinstance(model, StaticMLP):
+        why = f"the compiled call runs a StaticMLP, not {type(model).__name__}"
+    elif why is None and getattr(model, "heads", 1) != 1:
+        why = "the compiled call runs a network with one head"
+    elif why is None and next(model.parameters()).device.type != "cpu":
+        why = "the compiled call runs a network on the CPU"
+    return why
+
+
+def clamps(arm) -> bool:
+    """Whether solve_extended clamps the iterates into the limits for this arm (it has finite ones)."""
+    lo, hi = arm.joint_limits(torch.float64, "cpu")
+    return _ENFORCE_LIMITS and bool(torch.isfinite(lo).any() or torch.isfinite(hi).any())
+
+
+def pack_network(model: StaticMLP, arm) -> tuple:
+    """(P float64, L int64): the chain, the refinement's options (solve_extended's defaults) and the
+    seeded network's weights in float64, flat (:func:`mnn_torch.solve._stream_kernel.pack`)."""
+    from . import _stream_kernel as sk
+
+    as64 = [t.detach().to("cpu", torch.float64).numpy() for t in
+            (model.in_mean, model.in_std, model.out_mean, model.out_std)]
+    weights = [layer.weight.detach().to("cpu", torch.float64).numpy() for layer in model.layers]
+    biases = [layer.bias.detach().to("cpu", torch.float64).numpy() for layer in model.layers]
+    keep = getattr(model, "anchor_keep", None) if getattr(model, "anchor", None) is not None else None
+    keep = None if keep is None else keep.detach().to("cpu", torch.float64).numpy()
+    return sk.pack(fast.chain_constants(arm), arm.x_dim, arm.m, arm.task == "pose", weights, biases, tuple(as64),
+                   model.activation, keep, LAMBDA, MAX_STEP, clamp=clamps(arm), **REFINE_DEFAULTS)
+
+
+class CompiledRoute:
+    """The packed network, restart table and scratch size of the compiled route for one network and arm.
+
+    table: (T, n) restart postures, codes: (T, x_dim) their poses (float64, as the torch route's)."""
+
+    def __init__(self, model: StaticMLP, arm, table: torch.Tensor, codes: torch.Tensor) -> None:
+        from . import _stream_kernel as sk
+
+        self.arm = arm
+        self.P, self.L = pack_network(model, arm)
+        self.table = np.ascontiguousarray(table.detach().to("cpu", torch.float64).numpy())
+        self.codes = np.ascontiguousarray(codes.detach().to("cpu", torch.float64).numpy())
+        self.size = int(sk.scratch(arm.n, arm.m, arm.x_dim, int(self.L[sk.H_WIDEST]))[0].shape[0])
+        self.clamp = clamps(arm)
+
+    def solve(self, x: np.ndarray, z: np.ndarray, seed: np.ndarray, **opts) -> "RouteRows":
+        """The whole route of every row of x (B, x_dim), z (B, r), seed (B, n) (float64, contiguous).
+        ``opts``: tol, max_iter, restarts, reach, step_tol, max_jump, max_steps, refine_stall,
+        retry_stall (:mod:`mnn_torch.seeded`'s)."""
+        from . import _route_kernel as rk
+
+        B, n = seed.shape
+        rows = RouteRows(x, z, seed, {"q": np.empty((B, n)), "last": np.empty((B, n)),
+                                      "info": np.zeros((B, rk.INFO_SIZE), np.int64), "F": np.zeros((B, n)),
+                                      "fk": np.zeros((B, self.arm.x_dim))}, opts)
+        self._run(rows, np.arange(B), rk.FULL)
+        return rows
+
+    def restart(self, rows: "RouteRows", which: np.ndarray, q: np.ndarray) -> None:
+        """The restarts alone for the rows ``which`` of an earlier :meth:`solve` (their answers so far
+        q (len(which), n), kept where no restart reaches the pose); their iterations and restarts
+        count from 0 again."""
+        from . import _route_kernel as rk
+
+        rows.arrays["q"][which] = q
+        rows.arrays["info"][which, rk.I_ITERATIONS] = 0
+        rows.arrays["info"][which, rk.I_RESTARTS] = 0
+        self._run(rows, which, rk.RESTARTS_ONLY)
+
+    def _run(self, rows: "RouteRows", which: np.ndarray, stage: int) -> None:
+        from . import _route_kernel as rk
+
+        o, d, a = rows.opts, REFINE_DEFAULTS, rows.arrays
+        opts = np.array([o["tol"], o["step_tol"], d["max_step"], d["damping"], o["max_jump"], o["reach"].reach_m,
+                         -1.0 if o["reach"].reach_rad is None else o["reach"].reach_rad], dtype=np.float64)
+        iopts = np.array([o["max_iter"], d["limit_patience"], int(self.clamp), o["refine_stall"], o["retry_stall"],
+                          o["max_steps"], o["restarts"]], dtype=np.int64)
+        fast.set_threads()
+        rk.route_rows(rows.x, rows.z, rows.seed, self.P, self.L, self.size, self.table, self.codes, opts, iopts, stage,
+                      np.ascontiguousarray(which, dtype=np.int64), a["q"], a["last"], a["info"], a["F"], a["fk"])
+
+
+class RouteRows:
+    """What a compiled route left per row: ``arrays`` q, last (where the routes got to), F (the
+    residual at q), fk (B, ...) and the integer fields of :meth:`field`; :meth:`handed_back` the rows
+    the torch route goes on with."""
+
+    FIELDS = ("status", "route", "iterations", "steps", "restarts", "within")
+    HANDOFFS = ("done", "pose_direct", "pose_steps", "slow")
+
+    def __init__(self, x, z, seed, arrays: dict, opts: dict) -> None:
+        self.x, self.z, self.seed, self.arrays, self.opts = x, z, seed, arrays, opts
+
+    def field(self, name: str) -> np.ndarray:
+        """(B,) int64: status (STATUS index), route (ROUTES index), iterations, steps, restarts, within (0/1)."""
+        return self.arrays["info"][:, self.FIELDS.index(name)]
+
+    def handed_back(self, name: str) -> np.ndarray:
+        """(B,) bool: the rows finished (``done``), or to go on with the torch route's pose_near from the
+        direct attempt (``pose_direct``) or from where the steps ended (``pose_steps``), or to solve
+        by the whole torch route (``slow``: a null space that needs the exact formula)."""
+        return self.arrays["info"][:, len(self.FIELDS)] == self.HANDOFFS.index(name)
+
+
+_CACHE: "weakref.WeakKeyDictionary" = weakref.WeakKeyDictionary()
+
+
+def compiled_route(model, arm, table_fn) -> CompiledRoute:
+    """The :class:`CompiledRoute` of ``model`` on ``arm``, built once and kept while the model's
+    parameters and buffers are not changed in place (their version counters are its key);
+    ``table_fn()`` gives (table, codes) when it is built."""
+    key = (repr(arm), tuple(t._version for t in list(model.parameters()) + list(model.buffers())))
+    hit = _CACHE.get(model)
+    if hit is not None and hit[0] == key:
+        return hit[1]
+    route = CompiledRoute(model, arm, *table_fn())
+    _CACHE[model] = (key, route)
+    return route

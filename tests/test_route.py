@@ -1,0 +1,190 @@
+"""The compiled seeded route (mnn_torch.solve.route): the direct answer, the steps and the
+restarts in one numba call, against the torch route it replaces (mnn_torch.seeded with
+backend="torch", the reference), on whole-workspace targets from random seeds, targets within
+the reach, and seeds on a joint limit (the rows it hands back to the torch route's pose_near).
+
+The network is test_stream's tiny seeded MLP fitted in float64, so both routes evaluate the same
+function (the compiled one in float64 by construction).
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+
+import numpy as np
+import pytest
+import torch
+
+from mnn_torch.data.regions import Reach, uniform_postures
+from mnn_torch.network_ik import NetworkIK
+from mnn_torch.seeded import restart_postures
+from mnn_torch.solve import route
+from mnn_torch.solve.stream import SeededStream
+
+from test_stream import DOMAIN, HOME, _fitted_mlp, arm  # noqa: F401 (arm: the module's fixture)
+
+pytest.importorskip("numba")
+
+pytestmark = pytest.mark.slow  # (the route kernel compiles once per machine, about 40 s)
+
+
+@pytest.fixture(scope="module")
+def ik(arm):  # noqa: F811
+    return NetworkIK(_fitted_mlp(arm), arm, home=HOME, domain=DOMAIN)
+
+
+def _targets(arm, count: int, seed: int):
+    """Whole-workspace targets (postures uniform inside the limits, then FK) and random seeds;
+    then targets within 5 cm / 10 degrees of random seeds; then seeds with joints on a limit
+    and targets near their poses (some optimum beyond the limit). Returns x, seeds, z."""
+    rng = np.random.default_rng(seed)
+    far_q, far_seed = uniform_postures(arm, rng, count), uniform_postures(arm, rng, count)
+    near_seed = uniform_postures(arm, rng, count)
+    near_x = Reach(0.05, math.radians(10)).sample(rng, arm.fk(torch.as_tensor(near_seed)).numpy())
+    lo, hi = (t.numpy() for t in arm.joint_limits())
+    lim_seed = uniform_postures(arm, rng, count)
+    j = rng.integers(0, arm.n, count)
+    lim_seed[np.arange(count), j] = np.where(rng.uniform(size=count) < 0.5, lo[j], hi[j])
+    lim_x = Reach(0.05, math.radians(10)).sample(rng, arm.fk(torch.as_tensor(lim_seed)).numpy())
+    x = np.concatenate([arm.fk(torch.as_tensor(far_q)).numpy(), near_x, lim_x])
+    seeds = np.concatenate([far_seed, near_seed, lim_seed])
+    z = np.where(rng.uniform(size=(3 * count, arm.r)) < 0.7, 0.0, rng.uniform(-0.01, 0.01, (3 * count, arm.r)))
+    return x, seeds, z
+
+
+@pytest.fixture(scope="module")
+def both(arm, ik):  # noqa: F811
+    x, seeds, z = _targets(arm, 80, 0)
+    compiled = ik.solve(x, z=z, seed=seeds, refine=True)
+    reference = ik.solve(x, z=z, seed=seeds, refine=True, backend="torch")
+    return x, seeds, z, compiled, reference
+
+
+def test_the_compiled_route_applies_to_a_seeded_mlp_on_a_urdf_chain(arm, ik):  # noqa: F811
+    assert route.why_unsupported(ik.model, arm) is None
+    assert "StaticMLP" in route.why_unsupported(torch.nn.Linear(2, 2), arm)
+
+
+def test_the_compiled_route_gives_the_torch_routes_answers(both):
+    x, seeds, z, a, b = both
+    for field in ("status", "route", "steps", "restarts", "within_reach"):
+        assert torch.equal(getattr(a, field), getattr(b, field)), field
+    # the same Newton iterations from the same starts (a step decision may sit within rounding of its
+    # threshold on a rare row: those few may differ)
+    assert float((a.iterations == b.iterations).double().mean()) >= 0.98
+    assert float((a.q - b.q).abs().max()) <= 1e-8
+    assert float((a.residual - b.residual).abs().max()) <= 1e-12
+    assert torch.equal(a.in_domain, b.in_domain)
+
+
+def test_the_comparison_covers_every_route_and_the_rows_handed_back(both):
+    x, seeds, z, a, b = both
+    routes = set(a.route_names())
+    assert {"direct", "steps", "restart"} <= routes
+    # a target within the reach whose optimum lies beyond a limit: the torch route's pose with the
+    # joint pinned, from the direct attempt (route direct, z_not_attained)
+    pinned = (a.route == 0) & (a.status == 2)
+    assert bool(pinned.any())
+
+
+def test_every_compiled_status_says_what_holds_checked_with_the_arms_own_residual(arm, both):  # noqa: F811
+    x, seeds, z, a, _ = both
+    xt, st, zt = (torch.as_tensor(v) for v in (x, seeds, z))
+    F = arm.extended_residual(a.q, st, xt, zt)
+    within = arm.within_limits(a.q)
+    reach = a.status == 0
+    assert bool((torch.linalg.vector_norm(F[reach], dim=-1) <= 1e-10).all() and within[reach].all())
+    pose = a.status == 2
+    assert bool((torch.linalg.vector_norm(F[pose, :arm.m], dim=-1) <= 1e-10).all() and within[pose].all())
+    assert bool((torch.linalg.vector_norm(F[pose], dim=-1) > 1e-10).all())
+    # the result's residual figures are the arm's at the answers
+    assert float((a.residual - torch.linalg.vector_norm(F, dim=-1)).abs().max()) <= 1e-12
+    assert float((a.nearest - arm.fk(a.q)).abs().max()) <= 1e-12
+
+
+def test_a_compiled_answer_does_not_depend_on_the_batch_or_its_order(arm, ik, both):  # noqa: F811
+    x, seeds, z, a, _ = both
+    rows = np.random.default_rng(3).permutation(len(x))[:40]
+    again = ik.solve(x[rows], z=z[rows], seed=seeds[rows], refine=True)
+    # bit for bit where the compiled call answered; the rows the torch route's batched pose_near
+    # finished (a joint pinned: status z_not_attained) to its rounding
+    compiled_rows = torch.as_tensor(a.status[rows] != 2)
+    assert torch.equal(again.q[compiled_rows], a.q[rows][compiled_rows])
+    assert float((again.q - a.q[rows]).abs().max()) <= 1e-12
+    one = ik.solve(x[rows[0]], z=z[rows[0]], seed=seeds[rows[0]], refine=True)
+    assert torch.equal(one.q[0], a.q[rows[0]])
+
+
+def test_the_compiled_route_is_rebuilt_when_the_network_changes(arm, ik, both):  # noqa: F811
+    x, seeds, z, a, _ = both
+    model = _fitted_mlp(arm)
+    other = NetworkIK(model, arm, home=HOME, domain=DOMAIN)
+    near = slice(80, 100)  # targets within the reach: the direct answer is the network's
+    before = other.solve(x[near], seed=seeds[near], refine=False).q
+    table = lambda: (restart_postures(arm), arm.fk(restart_postures(arm)))  # noqa: E731
+    first = route.compiled_route(model, arm, table)
+    assert route.compiled_route(model, arm, table) is first
+    with torch.no_grad():
+        model.layers[-1].bias.add_(0.01)
+    assert route.compiled_route(model, arm, table) is not first
+    after_torch = other.solve(x[near], seed=seeds[near], refine=False).q
+    assert float((after_torch - before).abs().max()) > 1e-6
+    c = other.solve(x[near], seed=seeds[near], refine=True)
+    t = other.solve(x[near], seed=seeds[near], refine=True, backend="torch")
+    assert float((c.q - t.q).abs().max()) <= 1e-8 and torch.equal(c.status, t.status)
+
+
+def test_restarts_zero_leaves_the_far_targets_to_the_steps_alone(arm, ik, both):  # noqa: F811
+    x, seeds, z, a, b = both
+    far = slice(0, 80)
+    c = ik.solve(x[far], z=z[far], seed=seeds[far], refine=True, restarts=0)
+    t = ik.solve(x[far], z=z[far], seed=seeds[far], refine=True, restarts=0, backend="torch")
+    assert torch.equal(c.status, t.status) and torch.equal(c.route, t.route)
+    assert int((c.route == 2).sum()) == 0 and int(c.restarts.sum()) == 0
+    # a reachable answer is the one optimum both reach; a pose solution (z_not_attained) is some
+    # point of the pose's self-motion manifold near where the steps ended; a not_converged q is
+    # the last attempt
+    reach, pose = c.status == 0, c.status == 2
+    if bool(reach.any()):
+        assert float((c.q - t.q)[reach].abs().max()) <= 1e-8
+    assert bool(pose.any()) and float(c.position_error[pose].max()) <= 1e-10
+
+
+def test_a_stream_shared_by_threads_answers_each_call_as_alone(arm, ik):  # noqa: F811
+    stream = SeededStream(ik)
+    x, seeds, z = (v[80:160] for v in _targets(arm, 80, 5))
+    alone = [stream(x[i], seeds[i], z[i])[0] for i in range(len(x))]
+    got = [[None] * len(x) for _ in range(4)]
+    start = threading.Barrier(4)
+
+    def work(k):
+        start.wait()
+        for rep in range(3):
+            for i in range(len(x)):
+                got[k][i] = stream(x[i], seeds[i], z[i])[0]
+
+    threads = [threading.Thread(target=work, args=(k,)) for k in range(4)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    for k in range(4):
+        for i in range(len(x)):
+            assert np.array_equal(got[k][i], alone[i])
+
+
+def test_the_result_layout_names_the_kernels_columns_and_handoffs():
+    from mnn_torch.solve import _route_kernel as rk
+
+    assert [route.RouteRows.FIELDS.index(k) for k in ("status", "route", "iterations", "steps", "restarts", "within")] == \
+        [rk.I_STATUS, rk.I_ROUTE, rk.I_ITERATIONS, rk.I_STEPS, rk.I_RESTARTS, rk.I_WITHIN]
+    assert rk.I_HANDOFF == len(route.RouteRows.FIELDS) and rk.INFO_SIZE == rk.I_HANDOFF + 1
+    assert [route.RouteRows.HANDOFFS.index(k) for k in ("done", "pose_direct", "pose_steps", "slow")] == \
+        [rk.DONE, rk.POSE_DIRECT, rk.POSE_STEPS, rk.SLOW]
+    from mnn_torch.network_ik import STATUS
+    from mnn_torch.seeded import ROUTES
+
+    assert (rk.REACHABLE, rk.Z_NOT_ATTAINED, rk.NOT_CONVERGED) == tuple(STATUS.index(k) for k in
+                                                                     ("reachable", "z_not_attained", "not_converged"))
+    assert (rk.DIRECT, rk.STEPS, rk.RESTART, rk.NONE) == tuple(ROUTES.index(k) for k in ("direct", "steps", "restart", "none"))
