@@ -22,7 +22,10 @@ from mnn_torch.seeded import restart_postures
 from mnn_torch.solve import route
 from mnn_torch.solve.stream import SeededStream
 
-from test_stream import DOMAIN, HOME, _fitted_mlp, arm  # noqa: F401 (arm: the module's fixture)
+from mnn_torch.config import load_config
+from mnn_torch.kinematics.arms import make_arm
+
+from test_stream import CONFIG, DOMAIN, HOME, _fitted_mlp
 
 pytest.importorskip("numba")
 
@@ -30,7 +33,12 @@ pytestmark = pytest.mark.slow  # (the route kernel compiles once per machine, ab
 
 
 @pytest.fixture(scope="module")
-def ik(arm):  # noqa: F811
+def arm():
+    return make_arm(load_config(CONFIG).arm)
+
+
+@pytest.fixture(scope="module")
+def ik(arm):
     return NetworkIK(_fitted_mlp(arm), arm, home=HOME, domain=DOMAIN)
 
 
@@ -54,14 +62,14 @@ def _targets(arm, count: int, seed: int):
 
 
 @pytest.fixture(scope="module")
-def both(arm, ik):  # noqa: F811
+def both(arm, ik):
     x, seeds, z = _targets(arm, 80, 0)
     compiled = ik.solve(x, z=z, seed=seeds, refine=True)
     reference = ik.solve(x, z=z, seed=seeds, refine=True, backend="torch")
     return x, seeds, z, compiled, reference
 
 
-def test_the_compiled_route_applies_to_a_seeded_mlp_on_a_urdf_chain(arm, ik):  # noqa: F811
+def test_the_compiled_route_applies_to_a_seeded_mlp_on_a_urdf_chain(arm, ik):
     assert route.why_unsupported(ik.model, arm) is None
     assert "StaticMLP" in route.why_unsupported(torch.nn.Linear(2, 2), arm)
 
@@ -88,7 +96,7 @@ def test_the_comparison_covers_every_route_and_the_rows_handed_back(both):
     assert bool(pinned.any())
 
 
-def test_every_compiled_status_says_what_holds_checked_with_the_arms_own_residual(arm, both):  # noqa: F811
+def test_every_compiled_status_says_what_holds_checked_with_the_arms_own_residual(arm, both):
     x, seeds, z, a, _ = both
     xt, st, zt = (torch.as_tensor(v) for v in (x, seeds, z))
     F = arm.extended_residual(a.q, st, xt, zt)
@@ -103,7 +111,7 @@ def test_every_compiled_status_says_what_holds_checked_with_the_arms_own_residua
     assert float((a.nearest - arm.fk(a.q)).abs().max()) <= 1e-12
 
 
-def test_a_compiled_answer_does_not_depend_on_the_batch_or_its_order(arm, ik, both):  # noqa: F811
+def test_a_compiled_answer_does_not_depend_on_the_batch_or_its_order(arm, ik, both):
     x, seeds, z, a, _ = both
     rows = np.random.default_rng(3).permutation(len(x))[:40]
     again = ik.solve(x[rows], z=z[rows], seed=seeds[rows], refine=True)
@@ -116,7 +124,7 @@ def test_a_compiled_answer_does_not_depend_on_the_batch_or_its_order(arm, ik, bo
     assert torch.equal(one.q[0], a.q[rows[0]])
 
 
-def test_the_compiled_route_is_rebuilt_when_the_network_changes(arm, ik, both):  # noqa: F811
+def test_the_compiled_route_is_rebuilt_when_the_network_changes(arm, ik, both):
     x, seeds, z, a, _ = both
     model = _fitted_mlp(arm)
     other = NetworkIK(model, arm, home=HOME, domain=DOMAIN)
@@ -135,7 +143,7 @@ def test_the_compiled_route_is_rebuilt_when_the_network_changes(arm, ik, both): 
     assert float((c.q - t.q).abs().max()) <= 1e-8 and torch.equal(c.status, t.status)
 
 
-def test_restarts_zero_leaves_the_far_targets_to_the_steps_alone(arm, ik, both):  # noqa: F811
+def test_restarts_zero_leaves_the_far_targets_to_the_steps_alone(arm, ik, both):
     x, seeds, z, a, b = both
     far = slice(0, 80)
     c = ik.solve(x[far], z=z[far], seed=seeds[far], refine=True, restarts=0)
@@ -151,7 +159,7 @@ def test_restarts_zero_leaves_the_far_targets_to_the_steps_alone(arm, ik, both):
     assert bool(pose.any()) and float(c.position_error[pose].max()) <= 1e-10
 
 
-def test_a_stream_shared_by_threads_answers_each_call_as_alone(arm, ik):  # noqa: F811
+def test_a_stream_shared_by_threads_answers_each_call_as_alone(arm, ik):
     stream = SeededStream(ik)
     x, seeds, z = (v[80:160] for v in _targets(arm, 80, 5))
     alone = [stream(x[i], seeds[i], z[i])[0] for i in range(len(x))]
