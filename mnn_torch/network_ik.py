@@ -68,6 +68,7 @@ done in chunks of ``chunk`` targets, so memory beyond the outputs is bounded.
 
 from __future__ import annotations
 
+import itertools
 import math
 from dataclasses import dataclass
 from pathlib import Path
@@ -258,7 +259,8 @@ class NetworkIKResult:
 
 
 def _model_param(model: nn.Module) -> Tensor:
-    for t in list(model.parameters()) + list(model.buffers()):
+    """The model's first parameter (else buffer): its dtype and device are the model's."""
+    for t in itertools.chain(model.parameters(), model.buffers()):
         return t
     return torch.zeros((), dtype=torch.float32)
 
@@ -408,7 +410,7 @@ def query_seeded(
     are Newton's from the seed. ``restarts``: postures of the restart table to try (default
     :data:`mnn_torch.seeded.RESTARTS`; 0 none). Returns a :class:`NetworkIKResult` with q0 = the
     seed and ``route``, ``steps``, ``restarts`` per target."""
-    from .seeded import RESTARTS, check_seeds, solve_seeded
+    from .seeded import RESTARTS, check_seeds, solve_compiled, solve_seeded
 
     if arm.task == "planar":
         raise ValueError("seeded solving is for URDF arms; a planar arm takes q0 (query)")
@@ -419,20 +421,36 @@ def query_seeded(
     x, z, seed = _query_rows(model, arm, x, z, seed, static, 1, tol, name="seed")
     check_seeds(arm, seed)
     seed = seed.contiguous()
+    o = solve_compiled(model, arm, x, z, seed, reach=reach, tol=tol, max_iter=max_iter, restarts=restarts, static=static,
+                       net_pass=network_pass) if refine and seeded_net and backend != "torch" else None
+    if o is not None:
+        return _compiled_result(arm, o, seed)
     o = solve_seeded(model, arm, x, z, seed, seeded_net=seeded_net, reach=reach, refine=refine, tol=tol,
                      max_iter=max_iter, static=static, backend=backend, restarts=restarts, net_pass=network_pass)
     q = o["q"]
-    F = o["F"] if "F" in o else arm.extended_residual(q, seed, x, z)
     out = _empty_result(arm, q, seed)
-    _residual_figures(arm, out, slice(0, len(q)), F)
+    _residual_figures(arm, out, slice(0, len(q)), arm.extended_residual(q, seed, x, z))
     out.iterations = o["iterations"]
     out.status = o["status"]
     out.reachable = o["status"] == STATUS.index("reachable")
-    out.nearest = o["fk"] if "fk" in o else arm.fk(q)
+    out.nearest = arm.fk(q)
     out.route, out.steps, out.restarts = o["route"], o["steps"], o["restarts"]
     out.within_reach = o["within_reach"]
     out.fallback = o["route"] == 2
     return out
+
+
+def _compiled_result(arm: Kinematics, o: dict, seed: Tensor) -> NetworkIKResult:
+    """The result of :func:`mnn_torch.seeded.solve_compiled`'s numpy arrays (the residual figures
+    as :func:`_residual_figures` computes them)."""
+    F = np.where(np.isfinite(o["F"]), o["F"], np.inf)
+    t = {k: torch.from_numpy(v) for k, v in o.items()}
+    z_error = np.abs(F[:, arm.m:]).max(-1) if arm.r else np.zeros(len(F))
+    return NetworkIKResult(
+        q=t["q"], q0=seed, residual=torch.from_numpy(np.linalg.norm(F, axis=-1)), reachable=t["status"] == 0,
+        iterations=t["iterations"], nearest=t["fk"], fallback=t["route"] == 2,
+        position_error=torch.from_numpy(np.linalg.norm(F[:, :min(arm.m, 3)], axis=-1)), z_error=torch.from_numpy(z_error),
+        status=t["status"], route=t["route"], steps=t["steps"], restarts=t["restarts"], within_reach=t["within_reach"])
 
 
 def _query_rows(model: nn.Module, arm: Kinematics, x, z, q0, static: str, chunk, tol: float, name: str = "q0"):

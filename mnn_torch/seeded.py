@@ -60,7 +60,7 @@ from .solve.newton import solve_extended
 from .solve.pose import pose_near
 
 __all__ = ["ROUTES", "STEP_TOL", "MAX_STEPS", "MAX_JUMP", "RESTARTS", "BOX_REACH", "restart_postures",
-           "check_seeds", "solve_seeded"]
+           "check_seeds", "solve_seeded", "solve_compiled"]
 
 #: How each target was solved (``NetworkIKResult.route``); ``none``: no route solved it.
 ROUTES = ("direct", "steps", "restart", "none")
@@ -199,8 +199,6 @@ def solve_seeded(
         "restarts": torch.zeros(B, dtype=torch.int64, device=dev),
         "status": torch.full((B,), 3, dtype=torch.int64, device=dev),
     }
-    if refine and seeded_net and backend != "torch" and dev.type == "cpu" and route.why_unsupported(model, arm) is None:
-        return _compiled(s, route.compiled_route(model, arm, lambda: _table(arm)), out, seed, x, z, restarts)
     within = s.reach.contains(arm.fk(seed), x) if seeded_net else torch.ones(B, dtype=torch.bool, device=dev)
     out["within_reach"] = within
     if not refine:
@@ -226,49 +224,31 @@ def solve_seeded(
     return out
 
 
-def _compiled(s: _Solver, compiled: "route.CompiledRoute", out: dict, seed: Tensor, x: Tensor, z: Tensor,
-              restarts: int) -> dict:
-    """The routes in one compiled call (:mod:`mnn_torch.solve.route`), the torch route's stages for
-    the rows it hands back: the pose with a joint pinned (:func:`_pose_then_optimum`) from the
-    direct attempt, then the compiled restarts, then the pose from where the steps ended; and
-    the whole torch route for a row whose null space needs the exact formula. ``out`` also gets
-    ``F`` (B, n), the residual F(q; seed) - (x, z), and ``fk`` (B, x_dim) at the answers."""
-    arm = s.arm
-    rows = compiled.solve(*(np.ascontiguousarray(t.detach().numpy()) for t in (x, z, seed)), tol=s.tol,
-                          max_iter=s.max_iter, restarts=restarts, reach=s.reach, step_tol=max(STEP_TOL, s.tol),
+def solve_compiled(model: nn.Module, arm: Kinematics, x: Tensor, z: Tensor, seed: Tensor, *, reach: Reach, tol: float,
+                   max_iter: int, restarts: int, static: str, net_pass: Callable) -> Optional[dict]:
+    """The routes of a seeded network with refinement in one compiled call (:mod:`mnn_torch.solve.route`),
+    where it applies (else None): as :func:`solve_seeded`'s for rows x, z, seed (float64 CPU), as
+    numpy arrays (q, status, route, iterations, steps, restarts, within_reach) with ``F`` (B, n), the
+    residual F(q; seed) - (x, z), and ``fk`` (B, x_dim) at the answers. A row whose null space needs
+    the exact formula (rank J < m exactly) is solved by the torch route."""
+    compiled = route.compiled_route(model, arm, lambda: _table(arm)) if x.device.type == "cpu" else None
+    if compiled is None:
+        return None
+    rows = compiled.solve(*(np.ascontiguousarray(t.detach().numpy()) for t in (x, z, seed)), tol=tol,
+                          max_iter=max_iter, restarts=restarts, reach=reach, step_tol=max(STEP_TOL, tol),
                           max_jump=MAX_JUMP, max_steps=MAX_STEPS, refine_stall=_REFINE_STALL, retry_stall=_RETRY_STALL)
     keys = ("status", "route", "iterations", "steps", "restarts")
-    out.update({k: torch.from_numpy(rows.field(k).copy()) for k in keys})
-    out.update(q=torch.from_numpy(rows.arrays["q"]), F=torch.from_numpy(rows.arrays["F"]),
-               fk=torch.from_numpy(rows.arrays["fk"]), within_reach=torch.from_numpy(rows.field("within") != 0))
-    if bool(rows.handed_back("done").all()):
-        return out
-    slow, direct = torch.from_numpy(rows.handed_back("slow")), torch.from_numpy(rows.handed_back("pose_direct"))
-    redo = torch.from_numpy(~rows.handed_back("done"))
-    ids = torch.nonzero(slow)[:, 0]
-    if len(ids):  # the whole torch route for these rows
-        o = solve_seeded(s.model, arm, x[ids], z[ids], seed[ids], seeded_net=True, reach=s.reach, refine=True,
-                         tol=s.tol, max_iter=s.max_iter, static=s.static, backend="torch", restarts=restarts,
-                         net_pass=s.net_pass)
+    out = {k: rows.field(k) for k in keys}
+    out.update(q=rows.arrays["q"], F=rows.arrays["F"], fk=rows.arrays["fk"], within_reach=rows.field("within") != 0)
+    slow = np.nonzero(rows.slow())[0]
+    if len(slow):
+        ids = torch.from_numpy(slow)
+        o = solve_seeded(model, arm, x[ids], z[ids], seed[ids], seeded_net=True, reach=reach, refine=True, tol=tol,
+                         max_iter=max_iter, static=static, backend="torch", restarts=restarts, net_pass=net_pass)
         for k in ("q", "within_reach", *keys):
-            out[k][ids] = o[k]
-    done = out["status"] == 0
-    last = torch.from_numpy(rows.arrays["last"])
-    pose_found = _pose_then_optimum(s, out, done, direct, last, seed, x, z, "direct")
-    again = torch.nonzero(direct & ~done & ~pose_found)[:, 0]
-    if len(again) and restarts > 0:
-        compiled.restart(rows, again.numpy(), out["q"][again].numpy())
-        out["q"][again] = torch.from_numpy(rows.arrays["q"][again.numpy()])
-        for k in keys:
-            v = torch.from_numpy(rows.field(k)[again.numpy()])
-            out[k][again] = out[k][again] + v if k in ("iterations", "restarts") else v
-        done[again] = out["status"][again] == 0
-        pose_found[again] = out["status"][again] == 2
-    _pose_then_optimum(s, out, done, redo & ~slow & ~done & ~pose_found, last, seed, x, z, "steps", pose_found)
-    out["status"] = torch.where(done, 0, out["status"])
-    ids = torch.nonzero(redo)[:, 0]
-    out["F"][ids] = arm.extended_residual(out["q"][ids], seed[ids], x[ids], z[ids])
-    out["fk"][ids] = arm.fk(out["q"][ids])
+            out[k][slow] = o[k].numpy()
+        out["F"][slow] = arm.extended_residual(o["q"], seed[ids], x[ids], z[ids]).numpy()
+        out["fk"][slow] = arm.fk(o["q"]).numpy()
     return out
 
 

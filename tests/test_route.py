@@ -187,9 +187,13 @@ def test_the_result_layout_names_the_kernels_columns_and_handoffs():
 
     assert [route.RouteRows.FIELDS.index(k) for k in ("status", "route", "iterations", "steps", "restarts", "within")] == \
         [rk.I_STATUS, rk.I_ROUTE, rk.I_ITERATIONS, rk.I_STEPS, rk.I_RESTARTS, rk.I_WITHIN]
-    assert rk.I_HANDOFF == len(route.RouteRows.FIELDS) and rk.INFO_SIZE == rk.I_HANDOFF + 1
-    assert [route.RouteRows.HANDOFFS.index(k) for k in ("done", "pose_direct", "pose_steps", "slow")] == \
-        [rk.DONE, rk.POSE_DIRECT, rk.POSE_STEPS, rk.SLOW]
+    assert rk.I_HANDOFF == len(route.RouteRows.FIELDS) and rk.INFO_SIZE == rk.I_HANDOFF + 1 and rk.DONE == 0
+    import inspect
+
+    from mnn_torch.solve.pose import pose_near
+
+    defaults = {k: p.default for k, p in inspect.signature(pose_near).parameters.items()}
+    assert (rk.POSE_MAX_ITER, rk.POSE_MAX_STEP) == (defaults["max_iter"], defaults["max_step"])
     from mnn_torch.network_ik import STATUS
     from mnn_torch.seeded import ROUTES
 

@@ -9,10 +9,10 @@ The arithmetic is the torch route's, stage by stage, built from the stream's and
 kernel's functions (:mod:`~mnn_torch.solve._stream_kernel`, :mod:`~mnn_torch.solve._kernel`);
 the network runs in float64.
 
-What the torch route does beyond these stages (the pose with a joint pinned on its limit,
-:func:`~mnn_torch.solve.pose.pose_near`) is left to it: a row that needs it comes back with
-``handoff`` saying from where (:data:`POSE_DIRECT`, :data:`POSE_STEPS`), and a row whose null
-space needs the torch path's exact formula (rank J < m exactly) comes back :data:`SLOW`.
+Where the routes fail, the pose with a joint pinned on its limit (:func:`_pose_near`, the
+arithmetic of :func:`~mnn_torch.solve.pose.pose_near`) and Newton on F(q; seed) = (x, z) from
+it, as the torch route does. A row whose null space needs the torch path's exact formula (rank
+J < m exactly) comes back with ``handoff`` :data:`SLOW`, for the torch route.
 """
 
 from __future__ import annotations
@@ -23,6 +23,8 @@ import numpy as np
 from numba import njit, prange
 
 from ._kernel import JIT as _JIT
+from ._kernel import lu as _lu
+from ._kernel import lu_solve as _lu_solve
 from ._kernel import reached as _reached
 from ._kernel import residual as _residual
 from ._kernel import rotation_from_code as _rotation_from_code
@@ -37,12 +39,11 @@ from ._stream_kernel import views as _views
 #: Routes (mnn_torch.seeded.ROUTES' order) and statuses (mnn_torch.network_ik.STATUS' indices).
 DIRECT, STEPS, RESTART, NONE = 0, 1, 2, 3
 REACHABLE, Z_NOT_ATTAINED, NOT_CONVERGED = 0, 2, 3
-#: handoff: the row is finished; the torch route goes on with the pose from the direct
-#: attempt (a target within the reach); with the pose from where the steps ended (no route
-#: found it); the whole row needs the torch route (a singular J_F on the way).
-DONE, POSE_DIRECT, POSE_STEPS, SLOW = 0, 1, 2, 3
-#: stage: the whole route; the restarts alone (after the torch route's pose_near).
-FULL, RESTARTS_ONLY = 0, 1
+#: handoff: the row is finished; the whole row needs the torch route (a J_F on the way that
+#: needs its exact formula, rank J < m exactly).
+DONE, SLOW = 0, 1
+#: pose_near's defaults (its max_iter and max_step), which the seeded route's pose search takes.
+POSE_MAX_ITER, POSE_MAX_STEP = 30, 0.5
 #: per-row integer outputs (columns of ``info``)
 I_STATUS, I_ROUTE, I_ITERATIONS, I_STEPS, I_RESTARTS, I_WITHIN, I_HANDOFF = range(7)
 INFO_SIZE = 7
@@ -147,9 +148,8 @@ def _along(xs, x, t, pose, Ra, Rb, E, w, Ex, R, out):
 
 
 @njit(**_JIT)
-def _row(x, z, seed, P, L, F, I, table, codes, opts, iopts, stage, q, last, info, W):
-    """The route of one target (module docstring) into q (n,), last (n,) (where the routes got
-    to, the start of the torch route's pose_near) and info (INFO_SIZE,)."""
+def _row(x, z, seed, P, L, F, I, table, codes, opts, iopts, q, info, W, PN):
+    """The route of one target (module docstring) into q (n,) and info (INFO_SIZE,); W and PN scratch."""
     n = seed.shape[0]
     m, pose, x_dim = L[H_M], L[H_POSE] != 0, L[H_XDIM]
     C, o_net = _chain(P, L, n)
@@ -165,77 +165,81 @@ def _row(x, z, seed, P, L, F, I, table, codes, opts, iopts, stage, q, last, info
     E, Ex = W[8, :9].reshape((3, 3)), W[9, :9].reshape((3, 3))
     Rm = W[10, :9].reshape((3, 3))
     zero = W[11, :n - m]
+    last = W[12, :n]  # where the routes got to: the start of the last pose search
     for i in range(zero.shape[0]):
         zero[i] = 0.0
     its = 0
 
-    if stage == FULL:
-        for i in range(INFO_SIZE):
-            info[i] = 0
-        for i in range(n):
-            q[i] = seed[i]
-            last[i] = seed[i]
-        _reached(seed, pose, C, S, False, xs)
-        within = _within(xs, x, pose, reach_m, reach_rad, Ra, Rb)
-        info[I_WITHIN] = 1 if within else 0
-        # direct
-        if within:
-            if not _coding(seed, x, z, pose, m, C, S, Rd, rv, AJ, piv, tmp, dq, lam, cstep, u, base):
-                _finish(info, its, NOT_CONVERGED, NONE, 0, 0, SLOW)
-                return
-            _mlp(P, o_net, L, u, h0, h1, g0, g1, tmp)
-            _answer(base, tmp, seed, q, lo, hi, clamp)
-            res, it, slow = _solve_row(q, seed, x, z, pose, m, C, S, Rd, rv, rn, qn, dq, LU, piv, tmp, xo, tol,
-                                       max_iter, max_step, damping, clamp, limit_patience, True, refine_stall)
-            if slow:
-                _finish(info, its, NOT_CONVERGED, NONE, 0, 0, SLOW)
-                return
-            its += it
-            for i in range(n):
-                last[i] = q[i]
-            if _converged(res, tol, q, lo, hi):
-                _finish(info, its, REACHABLE, DIRECT, 1, 0, DONE)
-                return
-        # steps from the seed, at least two
-        K = min(max(_step_count(xs, x, pose, reach_m, reach_rad, Ra, Rb), 2), max_steps)
-        for i in range(n):
-            qc[i] = seed[i]
-        ok = True
-        for k in range(1, K + 1):
-            t = k / float(K)
-            _along(xs, x, t, pose, Ra, Rb, E, w3, Ex, Rm, xk)
-            for j in range(zk.shape[0]):
-                zk[j] = t * z[j]
-            if not _coding(qc, xk, zero, pose, m, C, S, Rd, rv, AJ, piv, tmp, dq, lam, cstep, u, base):
-                _finish(info, its, NOT_CONVERGED, NONE, 0, 0, SLOW)
-                return
-            _mlp(P, o_net, L, u, h0, h1, g0, g1, tmp)
-            _answer(base, tmp, qc, qp, lo, hi, clamp)
-            res, it, slow = _solve_row(qp, seed, xk, zk, pose, m, C, S, Rd, rv, rn, qn, dq, LU, piv, tmp, xo,
-                                       tol if k == K else max(step_tol, tol), max_iter, max_step, damping, clamp,
-                                       limit_patience, True, refine_stall)
-            if slow:
-                _finish(info, its, NOT_CONVERGED, NONE, 0, 0, SLOW)
-                return
-            its += it
-            jump = 0.0
-            for i in range(n):
-                jump = max(jump, abs(qp[i] - qc[i]))
-            if not (_converged(res, tol if k == K else max(step_tol, tol), qp, lo, hi) and jump <= max_jump):
-                ok = False
-                break
-            for i in range(n):
-                qc[i] = qp[i]
-        if ok:
-            for i in range(n):
-                q[i] = qc[i]
-            _finish(info, its, REACHABLE, STEPS, K, 0, DONE)
+    for i in range(INFO_SIZE):
+        info[i] = 0
+    for i in range(n):
+        q[i] = seed[i]
+        last[i] = seed[i]
+    _reached(seed, pose, C, S, False, xs)
+    within = _within(xs, x, pose, reach_m, reach_rad, Ra, Rb)
+    info[I_WITHIN] = 1 if within else 0
+    # direct
+    if within:
+        if not _coding(seed, x, z, pose, m, C, S, Rd, rv, AJ, piv, tmp, dq, lam, cstep, u, base):
+            _finish(info, its, NOT_CONVERGED, NONE, 0, 0, SLOW)
             return
-        if not within:
-            for i in range(n):
-                last[i] = qc[i]
-        if within:  # near the seed: the torch route's pose with a joint pinned, then the restarts
-            _finish(info, its, NOT_CONVERGED, NONE, 0, 0, POSE_DIRECT)
+        _mlp(P, o_net, L, u, h0, h1, g0, g1, tmp)
+        _answer(base, tmp, seed, q, lo, hi, clamp)
+        res, it, slow = _solve_row(q, seed, x, z, pose, m, C, S, Rd, rv, rn, qn, dq, LU, piv, tmp, xo, tol,
+                                   max_iter, max_step, damping, clamp, limit_patience, True, refine_stall)
+        if slow:
+            _finish(info, its, NOT_CONVERGED, NONE, 0, 0, SLOW)
+            return
+        its += it
+        for i in range(n):
+            last[i] = q[i]
+        if _converged(res, tol, q, lo, hi):
+            _finish(info, its, REACHABLE, DIRECT, 1, 0, DONE)
+            return
+    # steps from the seed, at least two
+    K = min(max(_step_count(xs, x, pose, reach_m, reach_rad, Ra, Rb), 2), max_steps)
+    for i in range(n):
+        qc[i] = seed[i]
+    ok = True
+    for k in range(1, K + 1):
+        t = k / float(K)
+        _along(xs, x, t, pose, Ra, Rb, E, w3, Ex, Rm, xk)
+        for j in range(zk.shape[0]):
+            zk[j] = t * z[j]
+        if not _coding(qc, xk, zero, pose, m, C, S, Rd, rv, AJ, piv, tmp, dq, lam, cstep, u, base):
+            _finish(info, its, NOT_CONVERGED, NONE, 0, 0, SLOW)
+            return
+        _mlp(P, o_net, L, u, h0, h1, g0, g1, tmp)
+        _answer(base, tmp, qc, qp, lo, hi, clamp)
+        res, it, slow = _solve_row(qp, seed, xk, zk, pose, m, C, S, Rd, rv, rn, qn, dq, LU, piv, tmp, xo,
+                                   tol if k == K else max(step_tol, tol), max_iter, max_step, damping, clamp,
+                                   limit_patience, True, refine_stall)
+        if slow:
+            _finish(info, its, NOT_CONVERGED, NONE, 0, 0, SLOW)
+            return
+        its += it
+        jump = 0.0
+        for i in range(n):
+            jump = max(jump, abs(qp[i] - qc[i]))
+        if not (_converged(res, tol if k == K else max(step_tol, tol), qp, lo, hi) and jump <= max_jump):
+            ok = False
+            break
+        for i in range(n):
+            qc[i] = qp[i]
+    if ok:
+        for i in range(n):
+            q[i] = qc[i]
+        _finish(info, its, REACHABLE, STEPS, K, 0, DONE)
+        return
+    if not within:
+        for i in range(n):
+            last[i] = qc[i]
+    if within:  # near the seed a failure is mostly a joint limit in the way: that joint pinned
+        got, it = _pose_then(last, x, z, seed, zero, pose, m, C, S, Rd, rv, rn, qn, dq, LU, piv, tmp, xo, tol,
+                             max_iter, max_step, damping, clamp, limit_patience, retry_stall, max_jump, qp, q, PN)
+        its += it
+        if got != NOT_FOUND:
+            _finish(info, its, REACHABLE if got == FOUND else Z_NOT_ATTAINED, DIRECT, 1, 0, SLOW if got == GOT_SLOW else DONE)
             return
     # restarts: the table's postures whose poses lie nearest the target first
     T = table.shape[0]
@@ -281,9 +285,141 @@ def _row(x, z, seed, P, L, F, I, table, codes, opts, iopts, stage, q, last, info
                     q[i] = qp[i]
                 _finish(info, its, Z_NOT_ATTAINED, RESTART, 1, b + 1, DONE)
             return
-        _finish(info, its, NOT_CONVERGED, NONE, 0, count, POSE_STEPS)
-        return
-    _finish(info, its, NOT_CONVERGED, NONE, 0, 0, POSE_STEPS)
+    # no route reached the pose: the pose from where the routes got to
+    got, it = _pose_then(last, x, z, seed, zero, pose, m, C, S, Rd, rv, rn, qn, dq, LU, piv, tmp, xo, tol,
+                         max_iter, max_step, damping, clamp, limit_patience, retry_stall, max_jump, qp, q, PN)
+    its += it
+    if got == NOT_FOUND:
+        _finish(info, its, NOT_CONVERGED, NONE, 0, count, DONE)
+    else:
+        _finish(info, its, REACHABLE if got == FOUND else Z_NOT_ATTAINED, STEPS, 1, count, SLOW if got == GOT_SLOW else DONE)
+
+
+#: what :func:`_pose_then` found: no pose; the pose and the optimum; the pose alone; a J_F the
+#: torch path's exact formula must handle.
+NOT_FOUND, FOUND, POSE_ONLY, GOT_SLOW = 0, 1, 2, 3
+
+
+@njit(**_JIT)
+def _pose_then(start, x, z, seed, zero, pose, m, C, S, Rd, rv, rn, qn, dq, LU, piv, tmp, xo, tol, max_iter, max_step,
+               damping, clamp, limit_patience, retry_stall, max_jump, qp, q, PN):
+    """seeded._pose_then_optimum for one row: the pose alone from ``start`` (:func:`_pose_near`, joints a
+    limit stops pinned there), then damped Newton on F(q; seed) = (x, z) from it; q (n,) is that
+    optimum (FOUND) or, where Newton does not converge or jumps more than max_jump, the pose
+    solution (POSE_ONLY); NOT_FOUND leaves q as it was. Returns (what, iterations)."""
+    lo, hi = C[5], C[6]
+    n = q.shape[0]
+    for i in range(n):
+        qp[i] = start[i]
+    conv, its = _pose_near(qp, x, zero, pose, m, C, S, Rd, tol, POSE_MAX_ITER, POSE_MAX_STEP, PN)
+    if not conv:
+        return NOT_FOUND, its
+    for i in range(n):
+        q[i] = qp[i]
+    res, it, slow = _solve_row(q, seed, x, z, pose, m, C, S, Rd, rv, rn, qn, dq, LU, piv, tmp, xo, tol, max_iter,
+                               max_step, damping, clamp, limit_patience, False, retry_stall)
+    if slow:
+        return GOT_SLOW, its
+    its += it
+    jump = 0.0
+    for i in range(n):
+        jump = max(jump, abs(q[i] - qp[i]))
+    if _converged(res, tol, q, lo, hi) and jump <= max_jump:
+        return FOUND, its
+    for i in range(n):
+        q[i] = qp[i]
+    return POSE_ONLY, its
+
+
+@njit(**_JIT)
+def _task(q, x, zero, pose, m, C, S, Rd, e, Jt):
+    """The task rows alone at q (pose.task_error_and_jacobian): the error e (m,) and its Jacobian
+    Jt (m, n) (J_v; for a pose R^T J_w), from the residual's forward pass. Returns |e|."""
+    P, Zx, ptip, Rt, R, Rn, Jv, J = S[0], S[1], S[2], S[3], S[4], S[5], S[6], S[7]
+    n = q.shape[0]
+    _residual(q, q, x, zero, Rd, pose, m, C, S, e)
+    acc = 0.0
+    for i in range(m):
+        acc += e[i] * e[i]
+    for k in range(n):
+        for j in range(3):
+            Jt[j, k] = Jv[k, j]
+            if pose:
+                Jt[3 + j, k] = Rt[0, j] * Zx[k, 0] + Rt[1, j] * Zx[k, 1] + Rt[2, j] * Zx[k, 2]
+    return math.sqrt(acc)
+
+
+@njit(**_JIT)
+def _pose_near(q, x, zero, pose, m, C, S, Rd, tol, max_iter, max_step, PN):
+    """:func:`mnn_torch.solve.pose.pose_near` for one row, q (n,) the start, in place: damped
+    least-squares steps on the task alone, a joint on a limit whose step points out of the range
+    losing its column. Returns (converged: |e| <= tol inside the limits, iterations)."""
+    lo, hi = C[5], C[6]
+    n = q.shape[0]
+    e, en, Jt, Jn, A, y, dq, qn, piv = PN
+    for i in range(n):
+        q[i] = min(max(q[i], lo[i]), hi[i])
+    if pose:
+        _rotation_from_code(x, Rd)
+    err = _task(q, x, zero, pose, m, C, S, Rd, e, Jt)
+    lam = 1e-3
+    its = 0
+    active = math.isfinite(err) and err > tol
+    for _ in range(max_iter):
+        if not active:
+            break
+        for p in range(2):  # the second pass without the columns pushing out of a limit
+            for a in range(m):
+                piv[a] = a
+                for b in range(m):
+                    acc = 0.0
+                    for k in range(n):
+                        if p == 0 or not ((q[k] <= lo[k] and dq[k] < 0) or (q[k] >= hi[k] and dq[k] > 0)):
+                            acc += Jt[a, k] * Jt[b, k]
+                    A[a, b] = acc
+                A[a, a] += lam * lam
+            _lu(A, piv, m, m)
+            _lu_solve(A, piv, e, y, m)
+            out = False
+            for k in range(n):
+                if p == 1 and ((q[k] <= lo[k] and dq[k] < 0) or (q[k] >= hi[k] and dq[k] > 0)):
+                    qn[k] = 0.0  # (this column is out: its step is 0)
+                    continue
+                acc = 0.0
+                for a in range(m):
+                    acc -= Jt[a, k] * y[a]
+                qn[k] = acc if math.isfinite(acc) else 0.0
+            if p == 1:
+                for k in range(n):
+                    dq[k] = qn[k]
+                break
+            for k in range(n):
+                dq[k] = qn[k]
+                if (q[k] <= lo[k] and dq[k] < 0) or (q[k] >= hi[k] and dq[k] > 0):
+                    out = True
+            if not out:
+                break
+        big = 0.0
+        for k in range(n):
+            big = max(big, abs(dq[k]))
+        scale = min(max_step / max(big, 1e-300), 1.0)
+        for k in range(n):
+            qn[k] = min(max(q[k] + dq[k] * scale, lo[k]), hi[k])
+        errn = _task(qn, x, zero, pose, m, C, S, Rd, en, Jn)
+        if math.isfinite(errn) and errn < err:
+            for k in range(n):
+                q[k] = qn[k]
+            for a in range(m):
+                e[a] = en[a]
+                for k in range(n):
+                    Jt[a, k] = Jn[a, k]
+            err = errn
+            lam = max(lam * 0.1, 1e-6)
+        else:
+            lam = lam * 10.0
+        its += 1
+        active = err > tol and lam < 1e3
+    return _converged(err, tol, q, lo, hi), its
 
 
 @njit(**_JIT)
@@ -333,19 +469,20 @@ def _residual_at(q, seed, x, z, P, L, F, I, Fout, xout):
 
 
 @njit(parallel=True, **_JIT)
-def route_rows(X, Z, SEED, P, L, size, table, codes, opts, iopts, stage, rows, Q, LAST, INFO, FV, XO):
-    """The route of each row listed in ``rows`` (int64 indices into the (B, ...) arrays) into Q, LAST
-    (B, n) and INFO (B, INFO_SIZE) int64, with the residual FV (B, n) and fk(q) XO (B, x_dim) at
-    the answer; ``size`` the length of one row's float scratch (:func:`scratch_size`)."""
-    R = rows.shape[0]
-    n = SEED.shape[1]
-    nb = (R + BLOCK - 1) // BLOCK
+def route_rows(X, Z, SEED, P, L, size, table, codes, opts, iopts, Q, INFO, FV, XO):
+    """The route of every row of X (B, x_dim), Z (B, r), SEED (B, n) into Q (B, n) and INFO
+    (B, INFO_SIZE) int64, with the residual FV (B, n) and fk(q) XO (B, x_dim) at the answer;
+    ``size`` the length of one row's float scratch (the stream's :func:`scratch`)."""
+    B, n = SEED.shape
+    m = L[H_M]
+    nb = (B + BLOCK - 1) // BLOCK
     for blk in prange(nb):
         F = np.zeros(size)
         I = np.zeros(2 * n, np.int64)
-        W = np.zeros((12, max(n, 9)))
-        for k in range(blk * BLOCK, min(R, (blk + 1) * BLOCK)):
-            b = rows[k]
-            _row(X[b], Z[b], SEED[b], P, L, F, I, table, codes, opts, iopts, stage, Q[b], LAST[b], INFO[b], W)
+        W = np.zeros((13, max(n, 9)))
+        PN = (np.empty(n), np.empty(n), np.empty((m, n)), np.empty((m, n)), np.empty((m, m)), np.empty(n), np.empty(n),
+              np.empty(n), np.empty(n, np.int64))
+        for b in range(blk * BLOCK, min(B, (blk + 1) * BLOCK)):
+            _row(X[b], Z[b], SEED[b], P, L, F, I, table, codes, opts, iopts, Q[b], INFO[b], W, PN)
             if INFO[b, I_HANDOFF] == DONE:
                 _residual_at(Q[b], SEED[b], X[b], Z[b], P, L, F, I, FV[b], XO[b])

@@ -91,69 +91,52 @@ class CompiledRoute:
         from . import _route_kernel as rk
 
         B, n = seed.shape
-        rows = RouteRows(x, z, seed, {"q": np.empty((B, n)), "last": np.empty((B, n)),
-                                      "info": np.zeros((B, rk.INFO_SIZE), np.int64), "F": np.zeros((B, n)),
-                                      "fk": np.zeros((B, self.arm.x_dim))}, opts)
-        self._run(rows, np.arange(B), rk.FULL)
-        return rows
-
-    def restart(self, rows: "RouteRows", which: np.ndarray, q: np.ndarray) -> None:
-        """The restarts alone for the rows ``which`` of an earlier :meth:`solve` (their answers so far
-        q (len(which), n), kept where no restart reaches the pose); their iterations and restarts
-        count from 0 again."""
-        from . import _route_kernel as rk
-
-        rows.arrays["q"][which] = q
-        rows.arrays["info"][which, rk.I_ITERATIONS] = 0
-        rows.arrays["info"][which, rk.I_RESTARTS] = 0
-        self._run(rows, which, rk.RESTARTS_ONLY)
-
-    def _run(self, rows: "RouteRows", which: np.ndarray, stage: int) -> None:
-        from . import _route_kernel as rk
-
-        o, d, a = rows.opts, REFINE_DEFAULTS, rows.arrays
-        opts = np.array([o["tol"], o["step_tol"], d["max_step"], d["damping"], o["max_jump"], o["reach"].reach_m,
-                         -1.0 if o["reach"].reach_rad is None else o["reach"].reach_rad], dtype=np.float64)
+        rows = RouteRows({"q": np.empty((B, n)), "info": np.zeros((B, rk.INFO_SIZE), np.int64),
+                          "F": np.zeros((B, n)), "fk": np.zeros((B, self.arm.x_dim))})
+        o, d, a = opts, REFINE_DEFAULTS, rows.arrays
+        fopts = np.array([o["tol"], o["step_tol"], d["max_step"], d["damping"], o["max_jump"], o["reach"].reach_m,
+                          -1.0 if o["reach"].reach_rad is None else o["reach"].reach_rad], dtype=np.float64)
         iopts = np.array([o["max_iter"], d["limit_patience"], int(self.clamp), o["refine_stall"], o["retry_stall"],
                           o["max_steps"], o["restarts"]], dtype=np.int64)
         fast.set_threads()
-        rk.route_rows(rows.x, rows.z, rows.seed, self.P, self.L, self.size, self.table, self.codes, opts, iopts, stage,
-                      np.ascontiguousarray(which, dtype=np.int64), a["q"], a["last"], a["info"], a["F"], a["fk"])
+        rk.route_rows(x, z, seed, self.P, self.L, self.size, self.table, self.codes, fopts, iopts, a["q"], a["info"],
+                      a["F"], a["fk"])
+        return rows
 
 
 class RouteRows:
-    """What a compiled route left per row: ``arrays`` q, last (where the routes got to), F (the
-    residual at q), fk (B, ...) and the integer fields of :meth:`field`; :meth:`handed_back` the rows
-    the torch route goes on with."""
+    """What a compiled route left per row: ``arrays`` q, F (the residual at q), fk (B, ...) and the
+    integer fields of :meth:`field`; :meth:`slow` the rows for the torch route."""
 
     FIELDS = ("status", "route", "iterations", "steps", "restarts", "within")
-    HANDOFFS = ("done", "pose_direct", "pose_steps", "slow")
 
-    def __init__(self, x, z, seed, arrays: dict, opts: dict) -> None:
-        self.x, self.z, self.seed, self.arrays, self.opts = x, z, seed, arrays, opts
+    def __init__(self, arrays: dict) -> None:
+        self.arrays = arrays
 
     def field(self, name: str) -> np.ndarray:
         """(B,) int64: status (STATUS index), route (ROUTES index), iterations, steps, restarts, within (0/1)."""
         return self.arrays["info"][:, self.FIELDS.index(name)]
 
-    def handed_back(self, name: str) -> np.ndarray:
-        """(B,) bool: the rows finished (``done``), or to go on with the torch route's pose_near from the
-        direct attempt (``pose_direct``) or from where the steps ended (``pose_steps``), or to solve
-        by the whole torch route (``slow``: a null space that needs the exact formula)."""
-        return self.arrays["info"][:, len(self.FIELDS)] == self.HANDOFFS.index(name)
+    def slow(self) -> np.ndarray:
+        """(B,) bool: the rows the whole torch route solves (a null space on the way that needs its
+        exact formula, rank J < m exactly); the others are finished."""
+        return self.arrays["info"][:, len(self.FIELDS)] != 0
 
 
 _CACHE: "weakref.WeakKeyDictionary" = weakref.WeakKeyDictionary()
 
 
-def compiled_route(model, arm, table_fn) -> CompiledRoute:
-    """The :class:`CompiledRoute` of ``model`` on ``arm``, built once and kept while the model's
-    parameters and buffers are not changed in place (their version counters are its key);
-    ``table_fn()`` gives (table, codes) when it is built."""
-    key = (repr(arm), tuple(t._version for t in list(model.parameters()) + list(model.buffers())))
+def compiled_route(model, arm, table_fn) -> Optional[CompiledRoute]:
+    """The :class:`CompiledRoute` of ``model`` on ``arm`` (None where :func:`why_unsupported` says
+    why not), built once and kept while the model's parameters and buffers are not changed in
+    place (their version counters are its key); ``table_fn()`` gives (table, codes) when it is built."""
     hit = _CACHE.get(model)
-    if hit is not None and hit[0] == key:
-        return hit[1]
-    route = CompiledRoute(model, arm, *table_fn())
-    _CACHE[model] = (key, route)
-    return route
+    if hit is None or hit[0] is not arm:
+        tensors = list(model.parameters()) + list(model.buffers())
+        hit = [arm, tensors, None, None]
+        _CACHE[model] = hit
+    versions = tuple(t._version for t in hit[1])
+    if hit[2] != versions:
+        why = why_unsupported(model, arm)
+        hit[2], hit[3] = versions, None if why is not None else CompiledRoute(model, arm, *table_fn())
+    return hit[3]
