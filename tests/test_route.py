@@ -1,7 +1,7 @@
-"""The compiled seeded route (mnn_torch.solve.route): the direct answer, the steps and the
-restarts in one numba call, against the torch route it replaces (mnn_torch.seeded with
-backend="torch", the reference), on whole-workspace targets from random seeds, targets within
-the reach, and seeds on a joint limit (the rows it hands back to the torch route's pose_near).
+"""The compiled seeded route (mnn_torch.solve.route): the direct answer, the steps, the
+restarts and the pose search with a pinned joint in one numba call, against the torch route it
+replaces (mnn_torch.seeded with backend="torch", the reference), on whole-workspace targets from
+random seeds, targets within the reach, and seeds on a joint limit (optima beyond the limit).
 
 The network is test_stream's tiny seeded MLP fitted in float64, so both routes evaluate the same
 function (the compiled one in float64 by construction).
@@ -86,14 +86,14 @@ def test_the_compiled_route_gives_the_torch_routes_answers(both):
     assert torch.equal(a.in_domain, b.in_domain)
 
 
-def test_the_comparison_covers_every_route_and_the_rows_handed_back(both):
+def test_the_comparison_covers_every_route_and_the_pose_searches(both):
     x, seeds, z, a, b = both
     routes = set(a.route_names())
     assert {"direct", "steps", "restart"} <= routes
-    # a target within the reach whose optimum lies beyond a limit: the torch route's pose with the
-    # joint pinned, from the direct attempt (route direct, z_not_attained)
-    pinned = (a.route == 0) & (a.status == 2)
-    assert bool(pinned.any())
+    # a target within the reach whose optimum lies beyond a limit: the pose with the joint pinned,
+    # from the direct attempt (route direct, z_not_attained), and one that then reaches the optimum
+    assert bool(((a.route == 0) & (a.status == 2)).any())
+    assert bool(((a.route == 2) & (a.status == 2)).any())
 
 
 def test_every_compiled_status_says_what_holds_checked_with_the_arms_own_residual(arm, both):
@@ -200,3 +200,16 @@ def test_the_result_layout_names_the_kernels_columns_and_handoffs():
     assert (rk.REACHABLE, rk.Z_NOT_ATTAINED, rk.NOT_CONVERGED) == tuple(STATUS.index(k) for k in
                                                                      ("reachable", "z_not_attained", "not_converged"))
     assert (rk.DIRECT, rk.STEPS, rk.RESTART, rk.NONE) == tuple(ROUTES.index(k) for k in ("direct", "steps", "restart", "none"))
+
+
+def test_a_row_the_kernel_hands_back_is_solved_by_the_whole_torch_route(arm, ik, both, monkeypatch):
+    x, seeds, z, _, b = both
+    rows = [0, 85, 170]  # a far target, one within the reach, one from a seed on a limit
+    slow = route.RouteRows.slow
+    monkeypatch.setattr(route.RouteRows, "slow", lambda self: np.isin(np.arange(len(self.arrays["q"])), rows) | slow(self))
+    c = ik.solve(x, z=z, seed=seeds, refine=True)
+    for field in ("status", "route", "steps", "restarts", "iterations", "within_reach"):
+        assert torch.equal(getattr(c, field)[rows], getattr(b, field)[rows]), field
+    # (the torch route's batched kernels round a batch of 3 and one of 240 apart in the last bits)
+    assert float((c.q[rows] - b.q[rows]).abs().max()) <= 1e-12
+    assert float((c.residual[rows] - b.residual[rows]).abs().max()) <= 1e-12

@@ -335,7 +335,7 @@ def _pose_then(start, x, z, seed, zero, pose, m, C, S, Rd, rv, rn, qn, dq, LU, p
 def _task(q, x, zero, pose, m, C, S, Rd, e, Jt):
     """The task rows alone at q (pose.task_error_and_jacobian): the error e (m,) and its Jacobian
     Jt (m, n) (J_v; for a pose R^T J_w), from the residual's forward pass. Returns |e|."""
-    P, Zx, ptip, Rt, R, Rn, Jv, J = S[0], S[1], S[2], S[3], S[4], S[5], S[6], S[7]
+    Zx, Rt, Jv = S[1], S[3], S[6]
     n = q.shape[0]
     _residual(q, q, x, zero, Rd, pose, m, C, S, e)
     acc = 0.0
