@@ -936,18 +936,35 @@ def _rows(seed: np.ndarray, n: int) -> np.ndarray:
     return np.ascontiguousarray(np.broadcast_to(seed, (n, seed.shape[-1])) if seed.ndim == 1 else seed)
 
 
+def one_call_latency(ik, x: np.ndarray, seeds: np.ndarray, tol: float = 1e-10) -> dict:
+    """``ik.solve(x[i], seed=seeds[i], refine=True)`` one target per call on one thread (torch and
+    numba), after one untimed call: p50, p99 and mean milliseconds per call, and the calls."""
+    from .solve.fast import one_thread
+
+    ms = np.empty(len(x))
+    with one_thread():
+        if len(x):
+            ik.solve(x[0], seed=seeds[0], refine=True, tol=tol)
+        for i in range(len(x)):
+            t0 = time.perf_counter()
+            ik.solve(x[i], seed=seeds[i], refine=True, tol=tol)
+            ms[i] = 1e3 * (time.perf_counter() - t0)
+    if not len(x):
+        return {"calls": 0, "p50_ms": None, "p99_ms": None, "mean_ms": None}
+    return {"calls": int(len(x)), "p50_ms": float(np.percentile(ms, 50)), "p99_ms": float(np.percentile(ms, 99)),
+            "mean_ms": float(ms.mean())}
+
+
 def _ours(ik, x: np.ndarray, seed: np.ndarray, loop: int) -> tuple[dict, np.ndarray]:
-    """The network + Newton (``ik.solve(refine=True)``) on targets x from seeds, batched and one at a time."""
+    """The network + Newton (``ik.solve(refine=True)``) on targets x from seeds, batched, and the
+    first ``loop`` one call each (:func:`one_call_latency`)."""
     arm, N = ik.arm, len(x)
     seeds = _rows(seed, N)
     ik.solve(x[:8], seed=seeds[:8], refine=True, tol=1e-10)  # warm-up (kernels, the compiled loop)
     t0 = time.perf_counter()
     res = ik.solve(x, seed=seeds, refine=True, tol=1e-10)
     batch_s = time.perf_counter() - t0
-    t0 = time.perf_counter()
-    for i in range(loop):
-        ik.solve(x[i:i + 1], seed=seeds[i:i + 1], refine=True, tol=1e-10)
-    loop_s = time.perf_counter() - t0
+    one = one_call_latency(ik, x[:loop], seeds[:loop])
     q = res.q.cpu().numpy()
     ok = workspace_solved(arm, q, x)
     routes = res.route_names() or []
@@ -960,8 +977,8 @@ def _ours(ik, x: np.ndarray, seed: np.ndarray, loop: int) -> tuple[dict, np.ndar
         "batch_s": batch_s,
         "solves_per_s": N / batch_s,
         "loop_targets": loop,
-        "loop_s": loop_s,
-        "solves_per_s_one_at_a_time": loop / loop_s if loop else None,
+        "one_call": one,
+        "solves_per_s_one_at_a_time": 1e3 / one["mean_ms"] if loop else None,
         "iterations_median": _median(res.iterations.numpy()),
         "iterations_p95": _p95(res.iterations.numpy()),
         "routes": {r: int(sum(1 for v in routes if v == r)) for r in ROUTES},
@@ -1075,12 +1092,14 @@ def _tracik_run(tk, arm, x: np.ndarray, seed: np.ndarray) -> tuple[dict, np.ndar
     R = code_rotation(torch.as_tensor(x)).numpy()
     q = np.full((N, arm.n), np.nan)
     tk.ik(P[0], R[0], seeds[0])  # warm-up
-    t0 = time.perf_counter()
+    ms = np.empty(N)
     for i in range(N):
+        t0 = time.perf_counter()
         r = tk.ik(P[i], R[i], seeds[i])
+        ms[i] = 1e3 * (time.perf_counter() - t0)
         if r is not None:
             q[i] = r
-    dt = time.perf_counter() - t0
+    dt = float(ms.sum()) / 1e3
     found = np.isfinite(q).all(-1)
     ok5 = workspace_solved(arm, q, x, TRACIK_EPSILON)
     return {
@@ -1090,6 +1109,8 @@ def _tracik_run(tk, arm, x: np.ndarray, seed: np.ndarray) -> tuple[dict, np.ndar
         "solved_at": _fractions(arm, q, x),
         "loop_s": dt,
         "solves_per_s": N / dt,
+        "one_call": {"calls": N, "p50_ms": float(np.percentile(ms, 50)), "p99_ms": float(np.percentile(ms, 99)),
+                     "mean_ms": float(ms.mean())},
         "displacement_median": _median(np.linalg.norm(q - seeds, axis=-1)[ok5]),
     }, q
 
@@ -1160,6 +1181,7 @@ def bench_workspace(ik, n_targets: int = 2000, loop_targets: int = 200, peer_tar
         "network_orientation_error_deg_median": math.degrees(float(e["orientation"].median())),
         "ours": {"solved": float(ok.mean()), "solved_at": _fractions(arm, qr, sx),
                  "reachable": float(np.mean([v == "reachable" for v in ref.status_names()])),
+                 "one_call": one_call_latency(ik, sx[:loop], ss[:loop]),
                  "routes": {r: int(sum(1 for v in (ref.route_names() or []) if v == r)) for r in ROUTES},
                  "iterations_median": _median(ref.iterations.numpy()),
                  "displacement_median": _median(np.linalg.norm(qr - ss, axis=-1)[ok])},
@@ -1318,6 +1340,7 @@ def workspace_table(ws: dict) -> str:
                 r = tk[name][mode]
                 L.append(f"| {name} | TRAC-IK {mode.capitalize()} | {pct(r['solved'])} | {pct(at(r, '1e-05'))} | "
                          f"{_cell(r['solves_per_s'], '{:.0f}')} | | {_cell(r.get('displacement_median'), '{:.3g}')} |")
+    L += ["", *_one_call_table(ws)]
     st = ws["seeded_steps"]
     o, n = st["ours"], st["newton"]
     L += ["", f"Seeded steps: {st['targets']} targets within {st['reach_m']} m and {st['reach_deg']} degrees of a seed "
@@ -1357,6 +1380,22 @@ def workspace_table(ws: dict) -> str:
     return "\n".join(L)
 
 
+def _one_call_table(ws: dict) -> list:
+    """One target per ``solve()`` call on one thread: ours (far targets from both seed sets, and the
+    seeded steps) beside TRAC-IK Speed's call on the same targets, as markdown lines."""
+    tk = ws.get("trac_ik", {})
+    ms = lambda d, k: _cell((d or {}).get(k), "{:.3g}")  # noqa: E731
+    L = [f"One target per call through `solve()` (one thread; ours on the first {ws['loop_targets']} targets of each set, "
+         f"TRAC-IK Speed on its first {tk.get('subset', 0) if 'home' in tk else 0}): milliseconds per call.", "",
+         "| targets | ours p50 | ours p99 | TRAC-IK Speed p50 | TRAC-IK Speed p99 |", "|---|---|---|---|---|"]
+    rows = [(f"whole workspace, seeds {name}", ws["seed_sets"][name]["ours"].get("one_call"), name) for name in ("home", "random")]
+    rows.append((f"within {ws['seeded_steps']['reach_m']} m of the seed", ws["seeded_steps"]["ours"].get("one_call"), "seeded_steps"))
+    for label, ours, key in rows:
+        theirs = (tk.get(key) or {}).get("speed", {}).get("one_call")
+        L.append(f"| {label} | {ms(ours, 'p50_ms')} | {ms(ours, 'p99_ms')} | {ms(theirs, 'p50_ms')} | {ms(theirs, 'p99_ms')} |")
+    return L
+
+
 def workspace_headline(ws: dict) -> str:
     """The README's short form of :func:`workspace_table`: ours beside TRAC-IK Speed from both seed
     sets, the seeded steps and the control-tick call, every figure the run's."""
@@ -1374,6 +1413,11 @@ def workspace_headline(ws: dict) -> str:
     L += ["", f"Targets within {st['reach_m']} m / {st['reach_deg']} degrees of a seed: the network alone "
           f"{st['network_position_error_mm_median']:.3g} mm / {st['network_orientation_error_deg_median']:.3g} degrees "
           f"median, {pct(st['ours']['solved'])} solved exactly after Newton.", ""]
+    one, theirs = ws["seed_sets"]["home"]["ours"].get("one_call"), tk.get("home", {}).get("speed", {}).get("one_call")
+    if one and one.get("p50_ms") is not None:
+        L += [f"One target per `solve()` call anywhere in the workspace (home seeds, one thread): p50 {one['p50_ms']:.2f} ms, "
+              f"p99 {one['p99_ms']:.2f} ms" + (f"; TRAC-IK Speed p50 {theirs['p50_ms']:.2f} ms, p99 {theirs['p99_ms']:.2f} ms."
+                                              if theirs else "."), ""]
     sm = ws.get("stream")
     if sm:
         r, tr = sm["refined"], sm.get("trac_ik", {})

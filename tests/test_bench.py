@@ -370,7 +370,9 @@ def test_workspace_section_quick_figures_match_an_independent_fk_check(ws_quick)
             assert rep["iterations_median"] <= rep["iterations_p95"]
         ours = ws["seed_sets"][name]["ours"]
         assert sum(ours["routes"].values()) == N and set(ours["routes"]) == {"direct", "steps", "restart", "none"}
-        assert ours["solves_per_s_one_at_a_time"] == pytest.approx(s["loop"] / ours["loop_s"])
+        one = ours["one_call"]
+        assert one["calls"] == s["loop"] and one["p50_ms"] <= one["p99_ms"]
+        assert ours["solves_per_s_one_at_a_time"] == pytest.approx(1e3 / one["mean_ms"])
         q = arrays[f"{name}/ours"]
         ok = pp.solved(q, x, 1e-10)
         if ok.any():
@@ -385,6 +387,7 @@ def test_workspace_section_quick_figures_match_an_independent_fk_check(ws_quick)
     assert st["network_position_error_mm_median"] == pytest.approx(1e3 * lower_median(pos), rel=1e-9)
     assert st["network_orientation_error_deg_median"] == pytest.approx(math.degrees(lower_median(ang)), rel=1e-6, abs=1e-9)
     assert st["ours"]["solved_at"] == fractions(arrays["steps/ours"], sx)
+    assert st["ours"]["one_call"]["calls"] == s["loop"] and st["ours"]["one_call"]["p50_ms"] <= st["ours"]["one_call"]["p99_ms"]
     assert st["newton"]["solved_at"] == fractions(arrays["steps/newton"], sx)
     ok = pp.solved(arrays["steps/ours"], sx, 1e-10)
     if ok.any():
@@ -416,6 +419,7 @@ def test_workspace_section_quick_figures_match_an_independent_fk_check(ws_quick)
             assert rep["found"] == float(np.isfinite(q).all(-1).mean())
             assert rep["solved_at"]["1e-05"] <= rep["found"]
             assert rep["solves_per_s"] == pytest.approx(M / rep["loop_s"])
+            assert rep["one_call"]["calls"] == M and rep["one_call"]["mean_ms"] == pytest.approx(1e3 * rep["loop_s"] / M)
             ok5 = pp.solved(q, xs, 1e-5)
             if ok5.any():
                 assert rep["displacement_median"] == pytest.approx(float(np.median(np.linalg.norm(q - seeds, axis=-1)[ok5])), rel=1e-12)

@@ -26,12 +26,13 @@ to this module (``__pycache__``), or in NUMBA_CACHE_DIR when that is set.
 
 from __future__ import annotations
 
+import contextlib
 import functools
 
 import numpy as np
 import torch
 
-__all__ = ["available", "why_unsupported", "loop_for", "solve_rows", "chain_constants", "BACKENDS"]
+__all__ = ["available", "why_unsupported", "loop_for", "solve_rows", "chain_constants", "one_thread", "set_threads", "BACKENDS"]
 
 #: solve_extended's ``backend`` values.
 BACKENDS = ("auto", "torch", "numba")
@@ -69,6 +70,25 @@ def loop_for(arm, dtype=torch.float64, device="cpu") -> str:
     """The Newton loop ``solve_extended(backend="auto")`` runs for ``arm`` at that dtype and device:
     "numba" (this module's) or "torch" (the reference). Datasets record it."""
     return "numba" if why_unsupported(arm, torch.empty(0, dtype=dtype, device=device)) is None else "torch"
+
+
+@contextlib.contextmanager
+def one_thread():
+    """torch and numba (where it imports) on one thread inside, their thread counts restored after
+    (a one-call latency: what a control loop's single thread sees)."""
+    torch_threads, numba_threads = torch.get_num_threads(), None
+    if available():
+        import numba
+
+        numba_threads = numba.get_num_threads()
+        numba.set_num_threads(1)
+    torch.set_num_threads(1)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(torch_threads)
+        if numba_threads is not None:
+            numba.set_num_threads(numba_threads)
 
 
 def set_threads():

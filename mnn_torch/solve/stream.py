@@ -259,15 +259,7 @@ def stream_latency(ik: NetworkIK, calls: int = 2000, seed: int = 0, backend: str
     stream = SeededStream(ik, backend=backend)
     start = ik.home.numpy().astype(np.float64)
     x = stream_path(ik, start, calls, step_m, seed)
-    torch_threads = torch.get_num_threads()
-    numba_threads = None
-    if fast.available():
-        import numba
-
-        numba_threads = numba.get_num_threads()
-        numba.set_num_threads(1)
-    torch.set_num_threads(1)
-    try:
+    with fast.one_thread():
         q = start.copy()
         for k in range(min(warmup, calls)):
             q, _ = stream(x[k], q, refine=refine)
@@ -282,10 +274,6 @@ def stream_latency(ik: NetworkIK, calls: int = 2000, seed: int = 0, backend: str
             q, info = stream(target, q, refine=refine)
             times[k] = clock() - t0
             ok[k], iters[k] = info.converged, info.iterations
-    finally:
-        torch.set_num_threads(torch_threads)
-        if numba_threads is not None:
-            numba.set_num_threads(numba_threads)
     us = times / 1e3
     return {"backend": stream.backend, "calls": calls, "p50_us": float(np.percentile(us, 50)),
             "p99_us": float(np.percentile(us, 99)), "max_us": float(us.max()), "mean_us": float(us.mean()),
