@@ -32,8 +32,8 @@ import numpy as np
 
 from mnn_cli.common import UsageFailure
 
-__all__ = ["OUT_SUFFIXES", "RESULT_KEYS", "limit_violation", "read_seeds", "read_targets", "records", "row_layout", "to_code",
-           "write_results"]
+__all__ = ["OUT_SUFFIXES", "RESULT_KEYS", "limit_violation", "read_seeds", "read_targets", "records", "row_layout",
+           "solution_records", "to_code", "write_results"]
 
 OUT_SUFFIXES = (".npz", ".csv", ".json")
 
@@ -188,9 +188,16 @@ def _plain(v):
     return v.item() if hasattr(v, "item") else v
 
 
+def solution_records(arrays: dict, i: int) -> list:
+    """Target i's solutions (``solve(..., solutions=K)``) as JSON-able dicts {q, phi, optimum}, in order of phi."""
+    return [{"q": arrays["solutions"][i, k].tolist(), "phi": float(arrays["solution_phi"][i, k]),
+             "optimum": str(arrays["solution_optimum"][i, k])} for k in range(int(arrays["solution_count"][i]))]
+
+
 def records(x: np.ndarray, z: np.ndarray, arrays: dict, seeded: bool = False) -> list:
     """One JSON-able dict per target, in input order; ``seed`` the row's seed where seeds were
-    given (``seeded``), else None (displacement is then measured from the checkpoint's home)."""
+    given (``seeded``), else None (displacement is then measured from the checkpoint's home);
+    ``solutions`` where they were asked for."""
     out = []
     for i in range(len(x)):
         rec = {"index": i, "x": x[i].tolist(), "z": z[i].tolist(), "q": arrays["q"][i].tolist(),
@@ -198,6 +205,8 @@ def records(x: np.ndarray, z: np.ndarray, arrays: dict, seeded: bool = False) ->
         for k in RESULT_KEYS:
             if k in arrays:
                 rec[k if k != "position_error" else "position_error_m"] = _plain(arrays[k][i])
+        if "solutions" in arrays:
+            rec["solutions"] = solution_records(arrays, i)
         out.append(rec)
     return out
 
@@ -226,8 +235,21 @@ def write_results(path: Path, x: np.ndarray, z: np.ndarray, arrays: dict, summar
         n, r = arrays["q"].shape[1], z.shape[1]
         cols = [c for c in RESULT_KEYS if c in arrays]
         seed_cols = [f"seed_{j + 1}" for j in range(n)] if seeded else []
+        K = arrays["solutions"].shape[1] if "solutions" in arrays else 0
+        sol_cols = (["solution_count"] + [f"s{k + 1}_{c}" for k in range(K) for c in [*(f"q{j + 1}" for j in range(n)), "phi", "optimum"]]
+                    if K else [])
         header = ["index", *[f"x{j + 1}" for j in range(x.shape[1])], *[f"z{j + 1}" for j in range(r)], *[f"q{j + 1}" for j in range(n)],
-                  *seed_cols, *["position_error_m" if c == "position_error" else c for c in cols]]
+                  *seed_cols, *["position_error_m" if c == "position_error" else c for c in cols], *sol_cols]
+
+        def solution_cells(i):  # (empty cells past the target's count)
+            if not K:
+                return []
+            c = int(arrays["solution_count"][i])
+            cells = [str(c)]
+            for k in range(K):
+                cells += ([*map(repr, arrays["solutions"][i, k].tolist()), repr(float(arrays["solution_phi"][i, k])),
+                           str(arrays["solution_optimum"][i, k])] if k < c else [""] * (n + 2))
+            return cells
 
         def write(f):
             w = csv.writer(f, lineterminator="\n")
@@ -235,7 +257,7 @@ def write_results(path: Path, x: np.ndarray, z: np.ndarray, arrays: dict, summar
             for i in range(len(x)):
                 seed = list(map(repr, arrays["seed"][i].tolist())) if seeded else []
                 w.writerow([i, *map(repr, x[i].tolist()), *map(repr, z[i].tolist()), *map(repr, arrays["q"][i].tolist()),
-                            *seed, *[_csv_value(arrays[c][i]) for c in cols]])
+                            *seed, *[_csv_value(arrays[c][i]) for c in cols], *solution_cells(i)])
 
         atomic_write(path, write, mode="w")
     else:  # checked before solving

@@ -28,7 +28,7 @@ from typer.core import TyperCommand
 
 from mnn_cli.common import (RuntimeFailure, UsageFailure, check_checkpoint_path, check_out_file, expand_multi_values, guard,
                             print_json, table)
-from mnn_cli.targets import OUT_SUFFIXES, limit_violation, read_seeds, read_targets, records, write_results
+from mnn_cli.targets import OUT_SUFFIXES, limit_violation, read_seeds, read_targets, records, solution_records, write_results
 
 #: `mnn solve` options that take one value per joint, typed like --z: ``--seed A B C`` means
 #: ``--seed A --seed B --seed C`` (expanded by :class:`SolveCommand` before parsing).
@@ -66,7 +66,7 @@ def _pt(values) -> str:
     return "(" + ", ".join(f"{v:g}" for v in values) + ")"
 
 
-def _single(solver, x, zs, refine: bool, tol: float, seed=None) -> dict:
+def _single(solver, x, zs, refine: bool, tol: float, seed=None, solutions: int = 0) -> dict:
     """The one-target result record (`mnn solve --x` / `--p [--quat]` [--seed]); x is
     the row as given (planar x1, x2; URDF arms the position [+ quaternion]), seed the
     checked --seed values or None."""
@@ -76,7 +76,7 @@ def _single(solver, x, zs, refine: bool, tol: float, seed=None) -> dict:
 
     code = to_code(solver.arm, np.array([x], dtype=np.float64), where="target")
     out = solver.solve(code, np.array([zs]), seed=None if seed is None else np.array([seed], dtype=np.float64),
-                       refine=refine, tol=tol)
+                       refine=refine, tol=tol, **({"solutions": solutions} if solutions else {}))
     a = out.to_numpy()
     rec = {
         "x": [float(v) for v in x],
@@ -102,6 +102,8 @@ def _single(solver, x, zs, refine: bool, tol: float, seed=None) -> dict:
         rec["optimum"] = str(a["optimum"][0])
     if "descended" in a:
         rec["descended"] = bool(a["descended"][0])
+    if "solutions" in a:
+        rec["solutions"] = solution_records(a, 0)
     if solver.arm.task != "planar":
         rec["p"] = rec["x"][:3]
         rec["quat"] = rec["x"][3:7] if solver.arm.task == "pose" else None
@@ -196,10 +198,12 @@ def _one_rows(res: dict) -> list:
              res["max_joint_move"])]
     if "route" in res:
         rows += [("route", res["route"]), ("steps", res["steps"]), ("restarts", res["restarts"])]
+    for k, sol in enumerate(res.get("solutions") or []):
+        rows.append((f"solution {k + 1}: q (rad), phi, optimum", f"{_fmt(sol['q'])}, {sol['phi']:.6g}, {sol['optimum']}"))
     return rows
 
 
-def _solve_one(solver, x, z, refine: bool, tol: float, as_json: bool, seed=None) -> None:
+def _solve_one(solver, x, z, refine: bool, tol: float, as_json: bool, seed=None, solutions: int = 0) -> None:
     """`mnn solve --x` / `--p` [--seed]: print the result; warn outside the domain; exit 1 when not reachable."""
     import numpy as np
 
@@ -210,7 +214,7 @@ def _solve_one(solver, x, z, refine: bool, tol: float, as_json: bool, seed=None)
     if not np.isfinite(list(x) + zs).all():
         raise UsageFailure(f"target {_pt(x)} must be finite")
     seed = _check_seed(solver.arm, seed)
-    res = _single(solver, x, zs, refine, tol, seed)
+    res = _single(solver, x, zs, refine, tol, seed, solutions)
     if as_json:
         print_json(res)
     else:
@@ -242,11 +246,11 @@ def _warn_outside(solver, x, zs, res: dict, refine: bool) -> None:
 
 
 def _solve_file(solver, input_: Path, out: Optional[Path], refine: bool, tol: float, as_json: bool,
-                seeds_file: Optional[Path] = None) -> None:
+                seeds_file: Optional[Path] = None, solutions: int = 0) -> None:
     """`mnn solve --input` [--seeds]: solve every row, write --out, print the summary."""
     xs, zs = read_targets(input_, solver.arm.r, solver.arm)
     seeds = None if seeds_file is None else read_seeds(seeds_file, solver.arm, len(xs))
-    arrays = solver.solve(xs, zs, seed=seeds, refine=refine, tol=tol).to_numpy()
+    arrays = solver.solve(xs, zs, seed=seeds, refine=refine, tol=tol, **({"solutions": solutions} if solutions else {})).to_numpy()
     summary = _summary(input_, out, xs, arrays, refine, seeds_file)
     seeded = seeds is not None
     if out is not None:
@@ -272,6 +276,8 @@ def _solve_file(solver, input_: Path, out: Optional[Path], refine: bool, tol: fl
         rows.append(("optimum of phi", ", ".join(f"{k} {v}" for k, v in summary["optimum"].items())))
     if summary.get("descended"):
         rows.append(("walked down from a refined answer that was no minimum", summary["descended"]))
+    if "solution_count" in arrays:
+        rows.append(("solutions per target: mean / max", f"{arrays['solution_count'].mean():.3g} / {arrays['solution_count'].max()}"))
     table(f"solve {input_}" + (f" -> {out}" if out is not None else ""), rows)
     bad = (summary["optimum"] or {}).get("not_minimum", 0)
     if bad:
@@ -300,6 +306,8 @@ def solve_cmd(
     out: Optional[Path] = typer.Option(None, "--out", "--output", help="Results file for --input: .npz, .csv or .json (by extension)."),
     refine: bool = typer.Option(False, "--refine", help="Refine the network's answer with Newton to --tol."),
     tol: float = typer.Option(1e-10, "--tol", help="Residual tolerance of the refinement (> 0)."),
+    solutions: int = typer.Option(0, "--solutions", help="With --refine, on a URDF arm with a seed (or a seeded network): "
+                                  "also up to K distinct solutions per target, in order of phi measured from the seed."),
     as_json: bool = typer.Option(False, "--json", help="Print one JSON object (with q for every target)."),
 ):
     """Inverse kinematics with the trained network (one target, or a file of targets).
@@ -324,13 +332,17 @@ def solve_cmd(
     from mnn_torch.network_ik import load_network_ik
 
     _check_solve_options(x, p, quat, input_, out, tol, seed, seeds)
+    if solutions < 0 or (solutions and not refine):
+        raise UsageFailure(f"--solutions K takes K >= 1 with --refine, got {solutions}" + ("" if refine else " without --refine"))
     check_checkpoint_path(ckpt)
     solver = load_network_ik(ckpt)
     _check_target_for_task(solver.arm.task, x, p, quat)
+    if solutions and (solver.arm.task == "planar" or not (solver.seeded or seed or seeds is not None)):
+        raise UsageFailure("--solutions is for seeded solves of a URDF arm: give --seed (or --seeds), or use a seeded network")
     if input_ is None:
-        _solve_one(solver, list(x) if x is not None else list(p) + list(quat or []), z, refine, tol, as_json, seed)
+        _solve_one(solver, list(x) if x is not None else list(p) + list(quat or []), z, refine, tol, as_json, seed, solutions)
     else:
-        _solve_file(solver, input_, out, refine, tol, as_json, seeds)
+        _solve_file(solver, input_, out, refine, tol, as_json, seeds, solutions)
 
 
 def _check_solve_options(x, p, quat, input_, out, tol: float, seed=None, seeds=None) -> None:

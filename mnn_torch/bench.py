@@ -870,8 +870,11 @@ def bench_chain(batch: int = 100_000, repeats: int = 3, urdf: Optional[str | Pat
 WORKSPACE_TOLS = (1e-10, 1e-6, 1e-5)
 #: The workspace section's sizes: targets, of which the first ``loop`` are solved one call at a
 #: time and the first ``peer`` go to TRAC-IK (one call each, it has no batch).
-WORKSPACE_SIZES = {"full": {"targets": 10000, "loop": 200, "peer": 1000},
-                   "quick": {"targets": 24, "loop": 4, "peer": 24}}
+WORKSPACE_SIZES = {"full": {"targets": 10000, "loop": 200, "peer": 1000, "solutions": 200},
+                   "quick": {"targets": 24, "loop": 4, "peer": 24, "solutions": 3}}
+#: ``solve(..., solutions=K)``'s K in the workspace section, and the random starts of its reference.
+SOLUTIONS_K = 8
+SOLUTIONS_REFERENCE_STARTS = 512
 #: The seeded-steps targets: within 5 cm and 10 degrees of the seed's own pose.
 WORKSPACE_STEP = (0.05, 10.0)
 #: TRAC-IK's settings: its defaults (5 ms timeout, epsilon 1e-5).
@@ -1120,7 +1123,8 @@ def _ratio(a, b) -> Optional[float]:
 
 
 def bench_workspace(ik, n_targets: int = 2000, loop_targets: int = 200, peer_targets: int = 1000, seed: int = 0,
-                    tracik: bool = True, arrays: Optional[dict] = None, say: Optional[Callable[[str], None]] = None) -> dict:
+                    tracik: bool = True, arrays: Optional[dict] = None, say: Optional[Callable[[str], None]] = None,
+                    solution_targets: int = 0) -> dict:
     """The whole-workspace figures of a seeded Panda network ``ik`` (a :class:`NetworkIK`), beside
     Newton from the seed alone and TRAC-IK (when ``pytracik`` imports).
 
@@ -1133,6 +1137,8 @@ def bench_workspace(ik, n_targets: int = 2000, loop_targets: int = 200, peer_tar
     The first ``loop_targets`` are also solved one call each, and the first ``peer_targets`` go to
     TRAC-IK (Speed and Distance, 5 ms timeout, epsilon 1e-5; one call each). |q - seed| medians
     (rad, Euclidean) are over the solved targets (TRAC-IK's over those solved to its 1e-5).
+    ``solution_targets``: the first that many targets from the random seeds also solved with
+    ``solutions=8`` beside :func:`reference_solutions` (:func:`bench_solutions`).
 
     ``arrays``: a dict filled with the targets (:func:`workspace_targets`) and every answer q
     (keys ``"<set>/<solver>"``), for checks; the returned dict is JSON-ready.
@@ -1188,9 +1194,78 @@ def bench_workspace(ik, n_targets: int = 2000, loop_targets: int = 200, peer_tar
         "newton": {"solved": newton["solved"], "solved_at": newton["solved_at"],
                    "iterations_median": newton["iterations_median"], "displacement_median": newton["displacement_median"]},
     }
+    if solution_targets:
+        say("workspace: every solution")
+        S = min(N, int(solution_targets))
+        out["solutions"], arr = bench_solutions(ik, x[:S], t["random"][:S])
+        keep.update(arr)
     out["trac_ik"] = _workspace_tracik(ik, t, keep, out, peer, say) if tracik else {"skipped": "not requested"}
     out["conditions"]["load_average_1m_end"] = machine_info()["load_average_1m"]
     return out
+
+
+def reference_solutions(arm, x: np.ndarray, seeds: np.ndarray, starts: int, seed: int = 0) -> list:
+    """The distinct minima of phi(.; seed) among the solutions of F(q; seed) = (x, 0) that damped Newton
+    reaches from ``starts`` postures uniform inside the limits per target (the pose, phi measured
+    from the start, then F from it; inside the limits to 1e-10), those within
+    :data:`~mnn_torch.seeded.SOLUTION_TOL` of one another counted once, classified by
+    :func:`~mnn_torch.solve.pose.optimum_kind`. Returns, per target, an (M, n) array in order of phi."""
+    from .data.regions import uniform_postures
+    from .seeded import SOLUTION_TOL
+    from .solve.pose import optimum_kind
+
+    rng = np.random.default_rng(seed)
+    out = []
+    for i in range(len(x)):
+        start = torch.as_tensor(uniform_postures(arm, rng, starts))
+        xs = torch.as_tensor(x[i]).expand(starts, -1)
+        sd = torch.as_tensor(seeds[i]).expand(starts, -1)
+        pose = solve_extended(arm, xs, start, q0=start, tol=1e-10, stall_patience=8)
+        fin = solve_extended(arm, xs, pose.q, q0=sd, tol=1e-10, stall_patience=8)
+        q = fin.q[pose.converged & fin.converged]
+        kept = []
+        for row in q:
+            if all(float((row - k).abs().max()) > SOLUTION_TOL for k in kept):
+                kept.append(row)
+        if not kept:
+            out.append(np.zeros((0, arm.n)))
+            continue
+        Q = torch.stack(kept)
+        kind = optimum_kind(arm, Q, sd[:len(Q)], xs[:len(Q)])
+        Q = Q[kind == 1]
+        out.append(Q[torch.argsort(arm.criterion(Q, sd[:len(Q)]), stable=True)].numpy())
+    return out
+
+
+def bench_solutions(ik, x: np.ndarray, seeds: np.ndarray, k: int = SOLUTIONS_K,
+                    reference_starts: int = SOLUTIONS_REFERENCE_STARTS) -> tuple[dict, dict]:
+    """``ik.solve(x, seed=seeds, refine=True, solutions=k)`` beside :func:`reference_solutions` on the
+    same targets: the minima found per target, and the share of the reference's k lowest minima
+    ours holds (within 1e-6 rad). Returns (figures, arrays)."""
+    ik.solve(x[:2], seed=seeds[:2], refine=True, solutions=k)  # warm-up (the compiled call)
+    t0 = time.perf_counter()
+    res = ik.solve(x, seed=seeds, refine=True, solutions=k)
+    ours_s = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    ref = reference_solutions(ik.arm, x, seeds, reference_starts)
+    ref_s = time.perf_counter() - t0
+    sol = res.solutions
+    count, kinds = sol.count.numpy(), sol.optimum.numpy()
+    minima = [sol.q[i, :count[i]].numpy()[kinds[i, :count[i]] == 1] for i in range(len(x))]
+    wanted = found = extra = 0
+    for mine, theirs in zip(minima, ref):
+        top = theirs[:k]
+        wanted += len(top)
+        found += sum(1 for r in top if len(mine) and np.abs(mine - r).max(-1).min() <= 1e-6)
+        extra += sum(1 for q in mine if not len(theirs) or np.abs(theirs - q).max(-1).min() > 1e-6)
+    return {
+        "targets": int(len(x)), "k": k, "reference_starts": reference_starts,
+        "ours_s": ours_s, "reference_s": ref_s, "time_ratio": _ratio(ours_s, ref_s),
+        "ours_solutions_mean": float(count.mean()), "ours_minima_mean": float(np.mean([len(m) for m in minima])),
+        "reference_minima_mean": float(np.mean([len(r) for r in ref])),
+        "reference_top_k": wanted, "found_of_reference_top_k": found, "recall": _ratio(found, wanted),
+        "ours_minima_not_in_reference": extra,
+    }, {"solutions/ours": sol.q.numpy(), "solutions/count": count}
 
 
 def _workspace_tracik(ik, t: dict, keep: dict, out: dict, peer: int, say) -> dict:
@@ -1271,7 +1346,7 @@ def _workspace_section(quick: bool, workspace_ckpt, say) -> dict:
     else:
         say("workspace model")
         ik, src = train_workspace_network()
-    out = bench_workspace(ik, sizes["targets"], sizes["loop"], sizes["peer"], say=say)
+    out = bench_workspace(ik, sizes["targets"], sizes["loop"], sizes["peer"], say=say, solution_targets=sizes["solutions"])
     out["model"] = src
     say("control-tick latency")
     out["stream"] = bench_stream(ik, 200 if quick else 5000)

@@ -85,7 +85,7 @@ from .kinematics.chain import DEFAULT_CRITERIA
 from .nn.model import MNN, StaticMLP
 from .solve.newton import nearest_reachable, solve_extended
 
-__all__ = ["NET_BLOCK", "OPTIMUM", "STATIC_MODES", "STATUS", "NetworkIKResult", "NetworkIK", "load_network_ik", "network_pass", "query",
+__all__ = ["NET_BLOCK", "OPTIMUM", "STATIC_MODES", "STATUS", "NetworkIKResult", "SolutionSet", "NetworkIK", "load_network_ik", "network_pass", "query",
            "query_seeded", "resolve_static_mode", "static_map"]
 
 STATIC_MODES = ("auto", "steady", "first_step")
@@ -157,6 +157,29 @@ OPTIMUM = {1: "minimum", -1: "not_minimum", 0: "undecided"}
 
 
 @dataclass
+class SolutionSet:
+    """Every solution of each target found on request (``solve(..., solutions=K)``); B targets.
+
+    q: (B, K, n) the distinct solutions of F(q; seed) = (x, z) inside the joint limits (two within
+        1e-6 rad of each other are one), in order of phi measured from the seed; NaN past ``count``;
+    phi: (B, K) their phi(q; seed) (NaN past ``count``);
+    optimum: (B, K) int64, +1 a minimum of phi along the self-motion manifold, 0 undecided (phi
+        flat to rounding there, or z != 0: no stationary point to classify); solutions shown to be
+        no minimum (a maximum or a saddle) are left out;
+    count: (B,) int64, how many each target has (0 to K).
+    """
+
+    q: Tensor
+    phi: Tensor
+    optimum: Tensor
+    count: Tensor
+
+    def optimum_names(self) -> list:
+        """(B, count) :data:`OPTIMUM` names, one list per target."""
+        return [[OPTIMUM[int(v)] for v in row[:c]] for row, c in zip(self.optimum.tolist(), self.count.tolist())]
+
+
+@dataclass
 class NetworkIKResult:
     """Per-target result of :func:`query`; B targets, n joints.
 
@@ -185,6 +208,7 @@ class NetworkIKResult:
         manifold from a refined answer that was no minimum (:func:`_descend`); else None.
     within_reach: (B,) bool, seeded solves (:func:`query_seeded`): the target lies within the
         network's reach of the seed's pose (the direct route's condition); else None.
+    solutions: a :class:`SolutionSet` where asked for (``solutions=K``), else None.
     """
 
     q: Tensor
@@ -204,6 +228,7 @@ class NetworkIKResult:
     optimum: Optional[Tensor] = None
     descended: Optional[Tensor] = None
     within_reach: Optional[Tensor] = None
+    solutions: Optional[SolutionSet] = None
 
     @property
     def seed(self) -> Tensor:
@@ -255,6 +280,11 @@ class NetworkIKResult:
             **({} if self.route is None else {"route": np.array(self.route_names()),
                                                "steps": self.steps.detach().cpu().numpy(),
                                                "restarts": self.restarts.detach().cpu().numpy()}),
+            **({} if self.solutions is None else {
+                "solutions": self.solutions.q.detach().cpu().numpy(),
+                "solution_phi": self.solutions.phi.detach().cpu().numpy(),
+                "solution_optimum": np.array([[OPTIMUM[int(v)] for v in row] for row in self.solutions.optimum.tolist()]),
+                "solution_count": self.solutions.count.detach().cpu().numpy()}),
         }
 
 
@@ -399,6 +429,7 @@ def query_seeded(
     seeded_net: bool = False,
     reach=None,
     restarts: Optional[int] = None,
+    solutions: int = 0,
 ) -> NetworkIKResult:
     """Inverse kinematics from a seed posture per target, anywhere in the workspace of a URDF arm
     (:mod:`mnn_torch.seeded`: direct, in steps, or from restarts), phi measured from the seed.
@@ -408,9 +439,11 @@ def query_seeded(
     seed as an input (:mod:`mnn_torch.nn.seeded`), ``reach`` its
     :class:`~mnn_torch.data.regions.Reach`; else it maps (x, z) (a box network) and the steps
     are Newton's from the seed. ``restarts``: postures of the restart table to try (default
-    :data:`mnn_torch.seeded.RESTARTS`; 0 none). Returns a :class:`NetworkIKResult` with q0 = the
-    seed and ``route``, ``steps``, ``restarts`` per target."""
-    from .seeded import RESTARTS, check_seeds, solve_compiled, solve_seeded
+    :data:`mnn_torch.seeded.RESTARTS`; 0 none). ``solutions`` K > 0 (with ``refine``): also up to
+    K distinct solutions per target, ordered by phi (:func:`mnn_torch.seeded.solution_set`; the
+    result's ``solutions``). Returns a :class:`NetworkIKResult` with q0 = the seed and ``route``,
+    ``steps``, ``restarts`` per target."""
+    from .seeded import BOX_REACH, RESTARTS, check_seeds, solution_set, solve_compiled, solve_seeded
 
     if arm.task == "planar":
         raise ValueError("seeded solving is for URDF arms; a planar arm takes q0 (query)")
@@ -418,11 +451,15 @@ def query_seeded(
         restarts = RESTARTS
     if isinstance(restarts, bool) or not isinstance(restarts, int) or restarts < 0:
         raise ValueError(f"restarts must be an int >= 0, got {restarts!r}")
+    if isinstance(solutions, bool) or not isinstance(solutions, int) or solutions < 0:
+        raise ValueError(f"solutions must be an int >= 0, got {solutions!r}")
+    if solutions and not refine:
+        raise ValueError("solutions=K needs refine=True (every solution is one Newton reaches to tol)")
     x, z, seed = _query_rows(model, arm, x, z, seed, static, 1, tol, name="seed")
     check_seeds(arm, seed)
     seed = seed.contiguous()
     o = solve_compiled(model, arm, x, z, seed, reach=reach, tol=tol, max_iter=max_iter, restarts=restarts, static=static,
-                       net_pass=network_pass) if refine and seeded_net and backend != "torch" else None
+                       net_pass=network_pass, solutions=solutions) if refine and seeded_net and backend != "torch" else None
     if o is not None:
         return _compiled_result(arm, o, seed)
     o = solve_seeded(model, arm, x, z, seed, seeded_net=seeded_net, reach=reach, refine=refine, tol=tol,
@@ -437,6 +474,10 @@ def query_seeded(
     out.route, out.steps, out.restarts = o["route"], o["steps"], o["restarts"]
     out.within_reach = o["within_reach"]
     out.fallback = o["route"] == 2
+    if solutions:
+        sol = solution_set(arm, x, z, seed, q, out.reachable, solutions, reach=reach or BOX_REACH, tol=tol,
+                           max_iter=max_iter, backend=backend)
+        out.solutions = SolutionSet(sol["solutions"], sol["phi"], sol["optimum"], sol["count"])
     return out
 
 
@@ -450,7 +491,8 @@ def _compiled_result(arm: Kinematics, o: dict, seed: Tensor) -> NetworkIKResult:
         q=t["q"], q0=seed, residual=torch.from_numpy(np.linalg.norm(F, axis=-1)), reachable=t["status"] == 0,
         iterations=t["iterations"], nearest=t["fk"], fallback=t["route"] == 2,
         position_error=torch.from_numpy(np.linalg.norm(F[:, :min(arm.m, 3)], axis=-1)), z_error=torch.from_numpy(z_error),
-        status=t["status"], route=t["route"], steps=t["steps"], restarts=t["restarts"], within_reach=t["within_reach"])
+        status=t["status"], route=t["route"], steps=t["steps"], restarts=t["restarts"], within_reach=t["within_reach"],
+        solutions=SolutionSet(t["solutions"], t["phi"], t["optimum"], t["count"]) if "solutions" in t else None)
 
 
 def _query_rows(model: nn.Module, arm: Kinematics, x, z, q0, static: str, chunk, tol: float, name: str = "q0"):
@@ -669,6 +711,8 @@ class NetworkIK:
             raise ValueError("give seed (where the arm is, phi measured from it) or q0, not both")
         if seed is None and self.seeded:
             seed = self.home if q0 is None else q0
+        if kwargs.get("solutions") and (seed is None or self.arm.task == "planar"):
+            raise ValueError("solutions=K is for seeded solves of a URDF arm: give seed=..., or use a seeded network")
         if seed is not None and self.arm.task != "planar":
             out = query_seeded(self.model, self.arm, x, seed, z=z, refine=refine, seeded_net=self.seeded,
                                reach=self.reach, **kwargs)

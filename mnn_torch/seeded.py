@@ -60,7 +60,7 @@ from .solve.newton import solve_extended
 from .solve.pose import pose_near
 
 __all__ = ["ROUTES", "STEP_TOL", "MAX_STEPS", "MAX_JUMP", "RESTARTS", "BOX_REACH", "restart_postures",
-           "check_seeds", "solve_seeded", "solve_compiled"]
+           "SOLUTION_STARTS", "SOLUTION_TOL", "check_seeds", "solve_seeded", "solve_compiled", "solution_set"]
 
 #: How each target was solved (``NetworkIKResult.route``); ``none``: no route solved it.
 ROUTES = ("direct", "steps", "restart", "none")
@@ -78,6 +78,11 @@ TABLE_SIZE = 1024
 RESTART_BLOCK = 8
 #: The generator seed of the restart table (numpy's PCG64: the same draws on every machine).
 RESTART_SEED = 2003
+#: Table postures (nearest pose first) Newton starts from for every solution of a target
+#: (``solutions=K``), beside the route's own answer.
+SOLUTION_STARTS = 64
+#: Two solutions closer than this (rad, the largest joint difference) are one.
+SOLUTION_TOL = 1e-6
 #: The steps of a box network (no seeded reach): position metres, orientation radians.
 BOX_REACH = Reach(0.1, math.radians(20.0))
 
@@ -225,21 +230,25 @@ def solve_seeded(
 
 
 def solve_compiled(model: nn.Module, arm: Kinematics, x: Tensor, z: Tensor, seed: Tensor, *, reach: Reach, tol: float,
-                   max_iter: int, restarts: int, static: str, net_pass: Callable) -> Optional[dict]:
+                   max_iter: int, restarts: int, static: str, net_pass: Callable, solutions: int = 0) -> Optional[dict]:
     """The routes of a seeded network with refinement in one compiled call (:mod:`mnn_torch.solve.route`),
     where it applies (else None): as :func:`solve_seeded`'s for rows x, z, seed (float64 CPU), as
     numpy arrays (q, status, route, iterations, steps, restarts, within_reach) with ``F`` (B, n), the
-    residual F(q; seed) - (x, z), and ``fk`` (B, x_dim) at the answers. A row whose null space needs
-    the exact formula (rank J < m exactly) is solved by the torch route."""
+    residual F(q; seed) - (x, z), and ``fk`` (B, x_dim) at the answers; with ``solutions`` K > 0
+    also :func:`solution_set`'s arrays (solutions, phi, optimum, count). A row whose null space
+    needs the exact formula (rank J < m exactly) is solved by the torch route."""
     compiled = route.compiled_route(model, arm, lambda: _table(arm)) if x.device.type == "cpu" else None
     if compiled is None:
         return None
-    rows = compiled.solve(*(np.ascontiguousarray(t.detach().numpy()) for t in (x, z, seed)), tol=tol,
-                          max_iter=max_iter, restarts=restarts, reach=reach, step_tol=max(STEP_TOL, tol),
-                          max_jump=MAX_JUMP, max_steps=MAX_STEPS, refine_stall=_REFINE_STALL, retry_stall=_RETRY_STALL)
+    rows = compiled.solve(*(np.ascontiguousarray(t.detach().numpy()) for t in (x, z, seed)), solutions=solutions,
+                          starts=SOLUTION_STARTS, tol=tol, max_iter=max_iter, restarts=restarts, reach=reach,
+                          step_tol=max(STEP_TOL, tol), max_jump=MAX_JUMP, max_steps=MAX_STEPS, refine_stall=_REFINE_STALL,
+                          retry_stall=_RETRY_STALL)
     keys = ("status", "route", "iterations", "steps", "restarts")
     out = {k: rows.field(k) for k in keys}
     out.update(q=rows.arrays["q"], F=rows.arrays["F"], fk=rows.arrays["fk"], within_reach=rows.field("within") != 0)
+    sets = ("solutions", "phi", "optimum", "count")
+    out.update({k: rows.arrays[k] for k in sets if k in rows.arrays})
     slow = np.nonzero(rows.slow())[0]
     if len(slow):
         ids = torch.from_numpy(slow)
@@ -249,6 +258,67 @@ def solve_compiled(model: nn.Module, arm: Kinematics, x: Tensor, z: Tensor, seed
             out[k][slow] = o[k].numpy()
         out["F"][slow] = arm.extended_residual(o["q"], seed[ids], x[ids], z[ids]).numpy()
         out["fk"][slow] = arm.fk(o["q"]).numpy()
+        if solutions > 0:
+            sol = solution_set(arm, x[ids], z[ids], seed[ids], o["q"], o["status"] == 0, solutions, reach=reach, tol=tol,
+                               max_iter=max_iter, backend="torch")
+            for k in sets:
+                out[k][slow] = sol[k].numpy()
+    return out
+
+
+@torch.no_grad()
+def solution_set(arm: Kinematics, x: Tensor, z: Tensor, seed: Tensor, q: Tensor, reachable: Tensor, k: int, *,
+                 reach: Reach, tol: float, max_iter: int, backend: str = "auto", starts: int = SOLUTION_STARTS) -> dict:
+    """Up to ``k`` distinct solutions of F(q; seed) = (x, z) per row inside the limits (the torch
+    reference of the compiled route's, :func:`mnn_torch.solve._route_kernel.solution_rows`): the
+    route's answer q (R, n) where ``reachable``, then damped Newton from the ``starts`` restart-table
+    postures whose poses lie nearest the target (the pose, phi measured from the start, then
+    F(q; seed) = (x, z) from it), each kept where it converges inside the limits and lies more than
+    :data:`SOLUTION_TOL` from every one kept before. With z = 0 each is classified along the
+    self-motion manifold (:func:`~mnn_torch.solve.pose.optimum_kind`) and those that are no minimum
+    are dropped. In order of phi measured from the seed (integer keys rint(phi 1e12), ties in the
+    order found). Returns tensors solutions (R, k, n) and phi (R, k) (NaN past the count), optimum
+    (R, k) int64 (1 minimum, 0 undecided), count (R,) int64."""
+    from .solve.pose import optimum_kind
+
+    R, n = seed.shape
+    s = _Solver(None, arm, True, reach, "auto", tol, max_iter, backend, None)
+    table = restart_postures(arm).to(seed)
+    C = min(starts, len(table))
+    out = {"solutions": torch.full((R, k, n), math.nan, dtype=seed.dtype), "phi": torch.full((R, k), math.nan, dtype=seed.dtype),
+           "optimum": torch.zeros(R, k, dtype=torch.int64), "count": torch.zeros(R, dtype=torch.int64)}
+    if not R:
+        return out
+    order = _restart_order(s, x, C).reshape(-1) if C else torch.zeros(0, dtype=torch.int64)
+    xs, zs, ss = (t.repeat_interleave(C, 0) for t in (x, z, seed))
+    start = table[order]
+    pose = s.newton(xs, start, start, torch.zeros_like(zs), damped=True)
+    fin = s.newton(xs, pose.q, ss, zs, damped=True)
+    ok = (pose.converged & fin.converged).reshape(R, C)
+    qf = fin.q.reshape(R, C, n)
+    found, rows = [], []
+    for b in range(R):
+        cands = [q[b]] if bool(reachable[b]) else []
+        for c in torch.nonzero(ok[b])[:, 0].tolist():
+            if all(float((qf[b, c] - e).abs().max()) > SOLUTION_TOL for e in cands):
+                cands.append(qf[b, c])
+        found += cands
+        rows += [b] * len(cands)
+    if not found:
+        return out
+    Q, rows = torch.stack(found), torch.tensor(rows)
+    kind = torch.zeros(len(Q), dtype=torch.int64)
+    flat = (z[rows] == 0).all(-1)
+    if bool(flat.any()):
+        kind[flat] = optimum_kind(arm, Q[flat], seed[rows][flat], x[rows][flat])
+    phi = arm.criterion(Q, seed[rows])
+    key = torch.round(torch.clamp(phi, max=1e6) * 1e12).to(torch.int64)
+    for b in range(R):
+        idx = torch.nonzero((rows == b) & (kind != -1))[:, 0]
+        idx = idx[torch.sort(key[idx], stable=True).indices][:k]
+        m = len(idx)
+        out["solutions"][b, :m], out["phi"][b, :m], out["optimum"][b, :m] = Q[idx], phi[idx], kind[idx]
+        out["count"][b] = m
     return out
 
 

@@ -373,3 +373,47 @@ def test_seed_and_seeds_options_that_do_not_go_together_are_usage_errors(ckpt, p
     one_error(*call(["solve", ckpt, "--input", tmp_path / "t.npy", "--seed", *seeds[0]]), "--seed is for one target")
     one_error(*call(["solve", ckpt, "--input", tmp_path / "t.npy", "--seeds", tmp_path / "none.npy"]),
               "none.npy: --seeds file not found")
+
+
+def test_solutions_come_in_every_result_format_and_each_reaches_the_target(ckpt, panda, problem, tmp_path):
+    targets, seeds = problem
+    np.save(tmp_path / "t.npy", targets[:3])
+    np.save(tmp_path / "s.npy", seeds[:3])
+    got = {}
+    for ext in (".npz", ".csv", ".json"):
+        dst = tmp_path / f"r{ext}"
+        code, out, err = call(["solve", ckpt, "--input", tmp_path / "t.npy", "--seeds", tmp_path / "s.npy", "--out", dst,
+                               "--refine", "--solutions", 4, "--json"])
+        assert code == 0 and "Traceback" not in err, err
+        if ext == ".npz":
+            a = np.load(dst)
+            got[ext] = [[(a["solutions"][i, k], a["solution_phi"][i, k], str(a["solution_optimum"][i, k]))
+                         for k in range(int(a["solution_count"][i]))] for i in range(3)]
+        elif ext == ".json":
+            got[ext] = [[(np.array(s["q"]), s["phi"], s["optimum"]) for s in r["solutions"]] for r in json.loads(dst.read_text())["results"]]
+        else:
+            import csv
+
+            rows = list(csv.DictReader(dst.open()))
+            got[ext] = [[(np.array([float(r[f"s{k + 1}_q{j}"]) for j in range(1, 8)]), float(r[f"s{k + 1}_phi"]), r[f"s{k + 1}_optimum"])
+                         for k in range(int(r["solution_count"]))] for r in rows]
+    assert sum(len(v) for v in got[".npz"]) >= 3
+    for i in range(3):
+        assert len(got[".csv"][i]) == len(got[".json"][i]) == len(got[".npz"][i]) <= 4
+        for (q, phi, kind), (qc, phic, kc), (qj, phij, kj) in zip(got[".npz"][i], got[".csv"][i], got[".json"][i]):
+            np.testing.assert_array_equal(q, qc)
+            np.testing.assert_array_equal(q, qj)
+            assert phi == phic == phij and kind == kc == kj and kind in ("minimum", "undecided")
+            assert panda.reaches(q, targets[i]) and np.all((q >= panda.lo) & (q <= panda.hi))
+            assert phi == pytest.approx(0.5 * float(np.sum((q - seeds[i]) ** 2)), rel=1e-12)
+        phis = [s[1] for s in got[".npz"][i]]
+        assert phis == sorted(phis)
+
+
+def test_solutions_without_refine_or_a_seed_are_one_usage_error(ckpt, problem):
+    targets, seeds = problem
+    row = [str(v) for v in targets[0]]
+    code, out, err = call(["solve", ckpt, "--p", *row[:3], "--quat", *row[3:], "--seed", *map(str, seeds[0]), "--solutions", 3])
+    one_error(code, out, err, "--solutions", "--refine")
+    code, out, err = call(["solve", ckpt, "--p", *row[:3], "--quat", *row[3:], "--refine", "--solutions", -2])
+    one_error(code, out, err, "--solutions")

@@ -213,3 +213,99 @@ def test_a_row_the_kernel_hands_back_is_solved_by_the_whole_torch_route(arm, ik,
     # (the torch route's batched kernels round a batch of 3 and one of 240 apart in the last bits)
     assert float((c.q[rows] - b.q[rows]).abs().max()) <= 1e-12
     assert float((c.residual[rows] - b.residual[rows]).abs().max()) <= 1e-12
+
+
+# ---------------------------------------------------------------- every solution
+@pytest.fixture(scope="module")
+def sets(arm, ik, both):
+    x, seeds, z, _, _ = both
+    rows = np.r_[0:30, 80:90, 160:170]  # far targets, targets within the reach, seeds on a limit
+    compiled = ik.solve(x[rows], z=z[rows], seed=seeds[rows], refine=True, solutions=6)
+    reference = ik.solve(x[rows], z=z[rows], seed=seeds[rows], refine=True, solutions=6, backend="torch")
+    return x[rows], seeds[rows], z[rows], compiled, reference
+
+
+def test_the_compiled_solutions_are_the_torch_references(sets):
+    x, seeds, z, a, b = sets
+    sa, sb = a.solutions, b.solutions
+    assert torch.equal(sa.count, sb.count) and torch.equal(sa.optimum, sb.optimum)
+    assert int(sa.count.sum()) >= len(x)  # (solutions were found: the comparison compares something)
+    assert torch.equal(torch.isnan(sa.q), torch.isnan(sb.q))
+    assert float((sa.q - sb.q).nan_to_num(0.0).abs().max()) <= 1e-8
+    assert float((sa.phi - sb.phi).nan_to_num(0.0).abs().max()) <= 1e-10
+
+
+def test_every_solution_solves_f_inside_the_limits_is_distinct_and_they_come_in_order_of_phi(arm, sets):
+    x, seeds, z, a, _ = sets
+    sol = a.solutions
+    lo, hi = (t.numpy() for t in arm.joint_limits())
+    for i in range(len(x)):
+        c = int(sol.count[i])
+        q = sol.q[i, :c]
+        assert bool(torch.isnan(sol.q[i, c:]).all()) and bool(torch.isnan(sol.phi[i, c:]).all())
+        if not c:
+            continue
+        xi, si, zi = (torch.as_tensor(v).expand(c, -1) for v in (x[i], seeds[i], z[i]))
+        F = arm.extended_residual(q, si, xi, zi)
+        assert float(torch.linalg.vector_norm(F, dim=-1).max()) <= 1e-10
+        assert np.all((q.numpy() >= lo) & (q.numpy() <= hi))
+        phi = 0.5 * ((q - si) ** 2).sum(-1)  # the displacement criterion, by hand
+        assert float((phi - sol.phi[i, :c]).abs().max()) <= 1e-12
+        assert bool((phi[1:] >= phi[:-1] - 1e-12).all())
+        d = (q[:, None] - q[None]).abs().amax(-1) + torch.eye(c) * 1e9
+        assert float(d.min()) > 1e-6
+        if (z[i] == 0).all():  # a stationary point of phi classified, never a maximum kept
+            assert set(sol.optimum[i, :c].tolist()) <= {0, 1}
+
+
+def test_a_solution_called_a_minimum_is_one_by_slsqp_on_phi_along_the_pose(arm, sets):
+    from scipy.optimize import minimize
+
+    x, seeds, z, a, _ = sets
+    sol = a.solutions
+    lo, hi = (t.numpy() for t in arm.joint_limits())
+    checked = 0
+    for i in range(len(x)):
+        if not (z[i] == 0).all():
+            continue
+        xi = torch.as_tensor(x[i])
+        for k in range(int(sol.count[i])):
+            if int(sol.optimum[i, k]) != 1 or checked >= 12:
+                continue
+            q = sol.q[i, k].numpy()
+            # SLSQP on phi with the pose as its constraint, from 0.02 rad beside the minimum: back to it
+            start = np.clip(q + 0.02 * np.random.default_rng(k).standard_normal(arm.n), lo, hi)
+            opt = minimize(lambda v: 0.5 * np.sum((v - seeds[i]) ** 2), start, jac=lambda v: v - seeds[i],
+                           constraints=[{"type": "eq", "fun": lambda v: arm.task_error(torch.as_tensor(v), xi).numpy()}],
+                           bounds=list(zip(lo, hi)), method="SLSQP", options={"ftol": 1e-14, "maxiter": 500})
+            assert opt.success
+            # (SLSQP meets the pose to about 1e-8, so its phi may sit a hair below)
+            assert opt.fun >= float(sol.phi[i, k]) * (1 - 1e-7) and np.abs(opt.x - q).max() <= 1e-4
+            checked += 1
+    assert checked >= 6
+
+
+def test_the_routes_answer_is_among_the_solutions_unless_it_is_no_minimum(arm, sets):
+    from mnn_torch.solve.pose import optimum_kind
+
+    x, seeds, z, a, _ = sets
+    sol = a.solutions
+    checked = 0
+    for i in range(len(x)):
+        if int(a.status[i]) != 0 or int(sol.count[i]) >= 6:
+            continue
+        d = (sol.q[i, :int(sol.count[i])] - a.q[i]).abs().amax(-1)
+        if not bool((d <= 1e-6).any()):  # left out: only a stationary point shown to be no minimum
+            assert (z[i] == 0).all()
+            kind = optimum_kind(arm, a.q[i:i + 1], torch.as_tensor(seeds[i:i + 1]), torch.as_tensor(x[i:i + 1]))
+            assert int(kind[0]) == -1
+        checked += 1
+    assert checked >= 10
+
+
+def test_solutions_need_refine_and_a_count(ik):
+    x = ik.arm.fk(ik.home[None]).numpy()
+    with pytest.raises(ValueError, match="refine"):
+        ik.solve(x, seed=ik.home.numpy(), solutions=3)
+    with pytest.raises(ValueError, match="solutions must be an int"):
+        ik.solve(x, seed=ik.home.numpy(), refine=True, solutions=-1)

@@ -486,3 +486,198 @@ def route_rows(X, Z, SEED, P, L, size, table, codes, opts, iopts, Q, INFO, FV, X
             _row(X[b], Z[b], SEED[b], P, L, F, I, table, codes, opts, iopts, Q[b], INFO[b], W, PN)
             if INFO[b, I_HANDOFF] == DONE:
                 _residual_at(Q[b], SEED[b], X[b], Z[b], P, L, F, I, FV[b], XO[b])
+
+
+# ----------------------------------------------------------------- every solution
+#: optimum kinds of a solution (pose.optimum_kind's): a minimum of phi along the self-motion
+#: manifold, not decided, no minimum (a maximum or a saddle).
+MINIMUM, UNDECIDED, NOT_MINIMUM = 1, 0, -1
+#: pose.optimum_kind's step along the manifold (rad), its projection tolerance and flatness rule.
+KIND_STEP, KIND_TOL = 1e-3, 1e-12
+
+
+@njit(**_JIT)
+def _phi(q, seed, a):
+    acc = 0.0
+    for i in range(q.shape[0]):
+        d = q[i] - seed[i]
+        acc += a[i] * d * d
+    return 0.5 * acc
+
+
+@njit(**_JIT)
+def _kind(q, seed, x, zero, pose, m, C, S, Rd, PN, Nt, qs):
+    """pose.optimum_kind for one stationary point q of phi(.; seed): along each column of an
+    orthonormal basis Nt (n, r) of the null space at q, the points q +- KIND_STEP t projected back
+    onto the pose (:func:`_pose_near` to KIND_TOL) and the second difference of phi."""
+    a = C[4]
+    n, r = q.shape[0], q.shape[0] - m
+    if pose:
+        _rotation_from_code(x, Rd)
+    _residual(q, q, x, zero, Rd, pose, m, C, S, PN[5])
+    N = S[10]
+    for c in range(r):  # Gram-Schmidt of N's columns (QR's Q up to signs)
+        for i in range(n):
+            Nt[i, c] = N[i, c]
+        for b in range(c):
+            d = 0.0
+            for i in range(n):
+                d += Nt[i, b] * Nt[i, c]
+            for i in range(n):
+                Nt[i, c] -= d * Nt[i, b]
+        nrm = 0.0
+        for i in range(n):
+            nrm += Nt[i, c] * Nt[i, c]
+        nrm = math.sqrt(nrm)
+        for i in range(n):
+            Nt[i, c] /= nrm
+    phi0 = _phi(q, seed, a)
+    kind = MINIMUM
+    for c in range(r):
+        ok = True
+        d2 = -2.0 * phi0
+        for sgn in (1.0, -1.0):
+            for i in range(n):
+                qs[i] = q[i] + sgn * KIND_STEP * Nt[i, c]
+            conv, _ = _pose_near(qs, x, zero, pose, m, C, S, Rd, KIND_TOL, POSE_MAX_ITER, POSE_MAX_STEP, PN)
+            ok = ok and conv
+            d2 += _phi(qs, seed, a)
+        if not ok or abs(d2) <= max(1e-9 * abs(phi0), 1e-12) or not math.isfinite(d2):
+            kind = UNDECIDED
+        elif d2 < 0:
+            kind = NOT_MINIMUM
+            break
+    return kind
+
+
+@njit(parallel=True, **_JIT)
+def solution_rows(X, Z, SEED, P, L, size, table, codes, opts, iopts, starts, Q, INFO, FV, XO, QS, PHI, KIND, COUNT):
+    """The route of every row (as :func:`route_rows`) and then its distinct solutions: the route's
+    answer where reachable and Newton from the ``starts`` table postures nearest the target (the pose,
+    phi measured from the start, then F(q; seed) = (x, z)), those that converge inside the limits
+    and lie more than 1e-6 (max-abs) from every one found before; with z = 0 each is classified
+    (:func:`_kind`) and those shown to be no minimum are dropped; the rest in order of phi
+    (integer keys rint(phi 1e12), then the order found) into QS (B, K, n), PHI (B, K), KIND (B, K),
+    COUNT (B,) (the rows past COUNT are NaN)."""
+    B, n = SEED.shape
+    m = L[H_M]
+    K = QS.shape[1]
+    nb = (B + BLOCK - 1) // BLOCK
+    C0, _ = _chain(P, L, n)
+    for blk in prange(nb):
+        F = np.zeros(size)
+        I = np.zeros(2 * n, np.int64)
+        W = np.zeros((13, max(n, 9)))
+        PN = (np.empty(n), np.empty(n), np.empty((m, n)), np.empty((m, n)), np.empty((m, m)), np.empty(n), np.empty(n),
+              np.empty(n), np.empty(n, np.int64))
+        cand = np.empty((starts + 1, n))
+        keys = np.empty(starts + 1, np.int64)
+        kinds = np.empty(starts + 1, np.int64)
+        Nt = np.empty((n, n - m))
+        qs = np.empty(n)
+        for b in range(blk * BLOCK, min(B, (blk + 1) * BLOCK)):
+            _row(X[b], Z[b], SEED[b], P, L, F, I, table, codes, opts, iopts, Q[b], INFO[b], W, PN)
+            if INFO[b, I_HANDOFF] != DONE:
+                COUNT[b] = -1  # (the torch route's row: its solutions too)
+                continue
+            _residual_at(Q[b], SEED[b], X[b], Z[b], P, L, F, I, FV[b], XO[b])
+            count = _collect(X[b], Z[b], SEED[b], Q[b], INFO[b, I_STATUS] == REACHABLE, P, L, F, I, table, codes, opts,
+                             iopts, starts, W, PN, cand, kinds)
+            if count < 0:
+                COUNT[b] = -1
+                continue
+            zero_z = True
+            for j in range(Z.shape[1]):
+                if Z[b, j] != 0.0:
+                    zero_z = False
+            kept = 0
+            a = C0[4]
+            for c in range(count):
+                if zero_z:
+                    kinds[c] = _kind(cand[c], SEED[b], X[b], W[11, :n - m], L[H_POSE] != 0, m, C0, _views(F, I, n, m, L[H_XDIM], L[H_WIDEST])[0],
+                                     W[6, :9].reshape((3, 3)), PN, Nt, qs)
+                else:
+                    kinds[c] = UNDECIDED
+                if kinds[c] == NOT_MINIMUM:
+                    continue
+                for i in range(n):
+                    cand[kept, i] = cand[c, i]
+                kinds[kept] = kinds[c]
+                keys[kept] = np.int64(np.rint(min(_phi(cand[kept], SEED[b], a), 1e6) * 1e12))
+                kept += 1
+            order = np.argsort(keys[:kept], kind="mergesort")  # (stable: equal keys keep the order found)
+            COUNT[b] = min(kept, K)
+            for k in range(K):
+                for i in range(n):
+                    QS[b, k, i] = np.nan
+                PHI[b, k] = np.nan
+                KIND[b, k] = UNDECIDED
+            for k in range(min(kept, K)):
+                c = order[k]
+                for i in range(n):
+                    QS[b, k, i] = cand[c, i]
+                PHI[b, k] = _phi(cand[c], SEED[b], a)
+                KIND[b, k] = kinds[c]
+
+
+@njit(**_JIT)
+def _collect(x, z, seed, q, reachable, P, L, F, I, table, codes, opts, iopts, starts, W, PN, cand, kinds):
+    """The distinct solutions of one target into cand (count, n): q where ``reachable``, then Newton
+    from the ``starts`` table postures nearest the target. Returns the count (-1: a J_F that needs
+    the torch path's exact formula)."""
+    n = seed.shape[0]
+    m, pose, x_dim = L[H_M], L[H_POSE] != 0, L[H_XDIM]
+    C, _ = _chain(P, L, n)
+    lo, hi = C[5], C[6]
+    S, Rd, rv, rn, qn, dq, LU, tmp, xo, piv = _views(F, I, n, m, x_dim, L[H_WIDEST])[:10]
+    tol, max_step, damping, reach_m, reach_rad = opts[0], opts[2], opts[3], opts[5], opts[6]
+    max_iter, limit_patience, clamp, retry_stall = iopts[0], iopts[1], iopts[2] != 0, iopts[4]
+    qp, qc, zero = W[0, :n], W[1, :n], W[11, :n - m]
+    count = 0
+    if reachable:
+        for i in range(n):
+            cand[0, i] = q[i]
+        count = 1
+    T = table.shape[0]
+    w_p = 1.0 / reach_m
+    w_r = 1.0 / (reach_rad if reach_rad > 0 else 1.0)
+    keys = np.empty(T, np.int64)
+    for j in range(T):
+        d = 0.0
+        for i in range(3):
+            d += ((x[i] - codes[j, i]) * w_p) ** 2
+        if x_dim >= 9:
+            for i in range(3, 9):
+                d += ((x[i] - codes[j, i]) * w_r) ** 2
+        keys[j] = np.int64(np.rint(min(d, 1e9) * 1e6)) * T + j
+    order = np.argsort(keys)
+    for b in range(min(starts, T)):
+        j = order[b]
+        for i in range(n):
+            qp[i] = min(max(table[j, i], lo[i]), hi[i]) if clamp else table[j, i]
+            qc[i] = table[j, i]
+        res, it, slow = _solve_row(qp, qc, x, zero, pose, m, C, S, Rd, rv, rn, qn, dq, LU, piv, tmp, xo, tol,
+                                   max_iter, max_step, damping, clamp, limit_patience, False, retry_stall)
+        if slow:
+            return -1
+        if not _converged(res, tol, qp, lo, hi):
+            continue
+        res, it, slow = _solve_row(qp, seed, x, z, pose, m, C, S, Rd, rv, rn, qn, dq, LU, piv, tmp, xo, tol,
+                                   max_iter, max_step, damping, clamp, limit_patience, False, retry_stall)
+        if slow:
+            return -1
+        if not _converged(res, tol, qp, lo, hi):
+            continue
+        new = True
+        for c in range(count):
+            d = 0.0
+            for i in range(n):
+                d = max(d, abs(cand[c, i] - qp[i]))
+            if d <= 1e-6:
+                new = False
+                break
+        if new:
+            for i in range(n):
+                cand[count, i] = qp[i]
+            count += 1
+    return count

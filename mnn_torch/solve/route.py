@@ -84,10 +84,13 @@ class CompiledRoute:
         self.size = int(sk.scratch(arm.n, arm.m, arm.x_dim, int(self.L[sk.H_WIDEST]))[0].shape[0])
         self.clamp = clamps(arm)
 
-    def solve(self, x: np.ndarray, z: np.ndarray, seed: np.ndarray, **opts) -> "RouteRows":
+    def solve(self, x: np.ndarray, z: np.ndarray, seed: np.ndarray, solutions: int = 0, starts: int = 0,
+              **opts) -> "RouteRows":
         """The whole route of every row of x (B, x_dim), z (B, r), seed (B, n) (float64, contiguous).
         ``opts``: tol, max_iter, restarts, reach, step_tol, max_jump, max_steps, refine_stall,
-        retry_stall (:mod:`mnn_torch.seeded`'s)."""
+        retry_stall (:mod:`mnn_torch.seeded`'s). ``solutions`` K > 0: also up to K distinct
+        solutions per row from the route's answer and ``starts`` table postures (arrays
+        solutions (B, K, n), phi (B, K), optimum (B, K), count (B,); count -1 on a slow row)."""
         from . import _route_kernel as rk
 
         B, n = seed.shape
@@ -99,8 +102,14 @@ class CompiledRoute:
         iopts = np.array([o["max_iter"], d["limit_patience"], int(self.clamp), o["refine_stall"], o["retry_stall"],
                           o["max_steps"], o["restarts"]], dtype=np.int64)
         fast.set_threads()
-        rk.route_rows(x, z, seed, self.P, self.L, self.size, self.table, self.codes, fopts, iopts, a["q"], a["info"],
-                      a["F"], a["fk"])
+        args = (x, z, seed, self.P, self.L, self.size, self.table, self.codes, fopts, iopts)
+        if solutions <= 0:
+            rk.route_rows(*args, a["q"], a["info"], a["F"], a["fk"])
+            return rows
+        a.update(solutions=np.empty((B, solutions, n)), phi=np.empty((B, solutions)),
+                 optimum=np.zeros((B, solutions), np.int64), count=np.zeros(B, np.int64))
+        rk.solution_rows(*args, int(starts), a["q"], a["info"], a["F"], a["fk"], a["solutions"], a["phi"], a["optimum"],
+                         a["count"])
         return rows
 
 
@@ -119,8 +128,9 @@ class RouteRows:
 
     def slow(self) -> np.ndarray:
         """(B,) bool: the rows the whole torch route solves (a null space on the way that needs its
-        exact formula, rank J < m exactly); the others are finished."""
-        return self.arrays["info"][:, len(self.FIELDS)] != 0
+        exact formula, rank J < m exactly; with solutions, their solutions too); the others are finished."""
+        slow = self.arrays["info"][:, len(self.FIELDS)] != 0
+        return slow | (self.arrays["count"] < 0) if "count" in self.arrays else slow
 
 
 _CACHE: "weakref.WeakKeyDictionary" = weakref.WeakKeyDictionary()
