@@ -1346,7 +1346,7 @@ def _workspace_section(quick: bool, workspace_ckpt, say) -> dict:
     else:
         say("workspace model")
         ik, src = train_workspace_network()
-    out = bench_workspace(ik, sizes["targets"], sizes["loop"], sizes["peer"], say=say, solution_targets=sizes["solutions"])
+    out = bench_workspace(ik, sizes["targets"], sizes["loop"], sizes["peer"], say=say, solution_targets=sizes.get("solutions", 0))
     out["model"] = src
     say("control-tick latency")
     out["stream"] = bench_stream(ik, 200 if quick else 5000)
@@ -1439,6 +1439,15 @@ def workspace_table(ws: dict) -> str:
               f"{_cell(tk['random']['ours_batched_vs_speed_solves_per_s'], '{:.2f}')}x (random seeds)."]
     else:
         L += ["", f"TRAC-IK: {tk.get('skipped', 'not run')}"]
+    so = ws.get("solutions")
+    if so:
+        L += ["", f"Every solution (`solutions={so['k']}`, the first {so['targets']} targets, random seeds): ours "
+              f"{so['ours_minima_mean']:.3g} minima of phi per target in {1e3 * so['ours_s'] / so['targets']:.3g} ms a target; "
+              f"the reference (Newton from {so['reference_starts']} random starts per target) {so['reference_minima_mean']:.3g} "
+              f"in {1e3 * so['reference_s'] / so['targets']:.3g} ms. Ours holds {pct(so['recall'])} of the reference's "
+              f"{so['k']} lowest-phi minima ({so['found_of_reference_top_k']} of {so['reference_top_k']}) in "
+              f"{_cell(so['time_ratio'], '{:.3f}')}x its time; {so['ours_minima_not_in_reference']} of ours are minima the "
+              "reference missed."]
     sm = ws.get("stream")
     if sm:
         r, nw, tr = sm["refined"], sm["network"], sm.get("trac_ik", {})

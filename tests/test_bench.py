@@ -277,7 +277,7 @@ def ws_quick():
     ik, src = train_workspace_network()
     s = WORKSPACE_SIZES["quick"]
     arrays = {}
-    ws = bench_workspace(ik, s["targets"], s["loop"], s["peer"], arrays=arrays)
+    ws = bench_workspace(ik, s["targets"], s["loop"], s["peer"], arrays=arrays, solution_targets=s["solutions"])
     return ik, src, ws, arrays
 
 
@@ -393,6 +393,16 @@ def test_workspace_section_quick_figures_match_an_independent_fk_check(ws_quick)
     if ok.any():
         d = np.linalg.norm(arrays["steps/ours"] - ss, axis=-1)[ok]
         assert st["ours"]["displacement_median"] == pytest.approx(float(np.median(d)), rel=1e-12)
+
+    # every solution: ours recounted from the stored answers (each reaches its target by pinocchio)
+    so = ws["solutions"]
+    assert so["targets"] == s["solutions"] and so["k"] == 8 and 0 <= so["found_of_reference_top_k"] <= so["reference_top_k"]
+    counts = arrays["solutions/count"]
+    assert so["ours_solutions_mean"] == pytest.approx(float(counts.mean()))
+    for i in range(so["targets"]):
+        for q in arrays["solutions/ours"][i, :counts[i]]:
+            assert pp.solved(q[None], x[i:i + 1], 1e-10)[0]
+    assert so["time_ratio"] == pytest.approx(so["ours_s"] / so["reference_s"])
 
     # the headline figures of the table
     figs = figures({"workspace": ws})

@@ -309,3 +309,66 @@ def test_solutions_need_refine_and_a_count(ik):
         ik.solve(x, seed=ik.home.numpy(), solutions=3)
     with pytest.raises(ValueError, match="solutions must be an int"):
         ik.solve(x, seed=ik.home.numpy(), refine=True, solutions=-1)
+
+
+# ---------------------------------------------------------------- other arms
+def _other_arm(name: str, tmp_path):
+    from mnn_torch.kinematics.chain import SerialChain
+
+    from conftest import ROOT
+    from test_fastsolve import _chain_urdf
+
+    data = ROOT / "tests" / "data"
+    return {"mixed-pose": lambda: SerialChain(data / "mixed_axes.urdf", "tool", task="pose"),
+            "mixed-position": lambda: SerialChain(data / "mixed_axes.urdf", "tool", task="position"),
+            "nine-joint-pose": lambda: SerialChain(_chain_urdf(tmp_path / "arm9.urdf", 9), "l9", task="pose")}[name]()
+
+
+def _fitted_for(arm) -> NetworkIK:
+    """A [16] seeded MLP fitted (float64) to the constrained optima near seeds uniform inside the limits."""
+    from mnn_torch.nn.model import StaticMLP
+    from mnn_torch.nn.seeded import seeded_inputs, seeded_width
+    from mnn_torch.solve.newton import solve_extended
+
+    rng = np.random.default_rng(0)
+    seeds = torch.as_tensor(uniform_postures(arm, rng, 300))
+    x = torch.as_tensor(Reach(0.05, math.radians(10)).sample(rng, arm.fk(seeds).numpy()))
+    sol = solve_extended(arm, x, seeds, q0=seeds)
+    u, base = seeded_inputs(arm, seeds[sol.converged], x[sol.converged], torch.zeros(int(sol.converged.sum()), arm.r,
+                                                                                        dtype=torch.float64))
+    y = sol.q[sol.converged] - base
+    torch.manual_seed(0)
+    model = StaticMLP(seeded_width(arm.n), [16], arm.n, init_range=None, activation="silu").double()
+    model.set_normalization(u.mean(0), u.std(0).clamp_min(1e-3), y.mean(0), y.std(0).clamp_min(1e-6))
+    opt = torch.optim.Adam(model.parameters(), lr=1e-2)
+    for _ in range(200):
+        opt.zero_grad()
+        ((model(u)[0] - y) / model.out_std).square().mean().backward()
+        opt.step()
+    domain = {"region": {"kind": "seeded", "reach_m": 0.1, **({"reach_deg": 20.0} if arm.task == "pose" else {})},
+              "z_range": [-0.01, 0.01]}
+    return NetworkIK(model.eval(), arm, home=[float(v) for v in arm.home_default()], domain=domain)
+
+
+@pytest.mark.parametrize("name", ["mixed-pose", "mixed-position", "nine-joint-pose"])
+def test_the_compiled_route_and_solutions_equal_the_torch_ones_on_other_arms(name, tmp_path):
+    arm = _other_arm(name, tmp_path)  # (mixed-pose: r = 1; the others r = 4 and 3, Baillieul's null space)
+    ik = _fitted_for(arm)
+    assert route.why_unsupported(ik.model, arm) is None
+    rng = np.random.default_rng(1)
+    far = arm.fk(torch.as_tensor(uniform_postures(arm, rng, 20))).numpy()
+    near_seed = uniform_postures(arm, rng, 20)
+    near = Reach(0.05, math.radians(10)).sample(rng, arm.fk(torch.as_tensor(near_seed)).numpy())
+    x = np.concatenate([far, near])
+    seeds = np.concatenate([uniform_postures(arm, rng, 20), near_seed])
+    a = ik.solve(x, seed=seeds, refine=True, solutions=4)
+    b = ik.solve(x, seed=seeds, refine=True, solutions=4, backend="torch")
+    for field in ("status", "route", "steps", "restarts"):
+        assert torch.equal(getattr(a, field), getattr(b, field)), field
+    reach = a.status == 0
+    assert bool(reach.any()) and float((a.q - b.q)[reach].abs().max()) <= 1e-8
+    assert torch.equal(a.solutions.count, b.solutions.count) and torch.equal(a.solutions.optimum, b.solutions.optimum)
+    assert float((a.solutions.q - b.solutions.q).nan_to_num(0.0).abs().max()) <= 1e-8
+    F = arm.extended_residual(a.q[reach], torch.as_tensor(seeds)[reach], torch.as_tensor(x)[reach],
+                              torch.zeros(int(reach.sum()), arm.r, dtype=torch.float64))
+    assert float(torch.linalg.vector_norm(F, dim=-1).max()) <= 1e-10
