@@ -321,19 +321,22 @@ def static_map(model: nn.Module, u: Tensor, mode: str = "auto") -> Tensor:
 
 
 def _as_rows(name: str, value: Any, width: int, batch: Optional[int], device) -> Tensor:
-    """A float64 (B, width) tensor from an array-like; (width,) broadcasts to B rows."""
-    t = torch.as_tensor(np.asarray(value, dtype=np.float64) if not isinstance(value, Tensor) else value)
-    t = t.to(dtype=torch.float64, device=device)
-    if t.dim() == 1 and batch is not None and t.shape[0] == width:
-        t = t.expand(batch, width)
-    if t.dim() != 2 or t.shape[1] != width or (batch is not None and t.shape[0] != batch):
+    """A float64 (B, width) tensor from an array-like; (width,) broadcasts to B rows. ValueError
+    for another shape, or naming the first row that is not finite."""
+    tensor = isinstance(value, Tensor)
+    # (an array is checked in numpy: a few microseconds for the one-target call)
+    a = value.to(dtype=torch.float64, device=device) if tensor else np.asarray(value, dtype=np.float64)
+    one = a.ndim == 1 and batch is not None and a.shape[0] == width
+    rows = (batch, width) if one else tuple(a.shape)
+    if len(rows) != 2 or rows[1] != width or (batch is not None and rows[0] != batch):
         want = f"({batch if batch is not None else 'B'}, {width})"
-        raise ValueError(f"{name} must have shape {want}, got {tuple(t.shape)}")
-    bad = ~torch.isfinite(t).all(-1)
-    if bool(bad.any()):
-        i = int(torch.nonzero(bad)[0, 0])
-        raise ValueError(f"{name} row {i} is not finite: {t[i].tolist()}")
-    return t
+        raise ValueError(f"{name} must have shape {want}, got {rows}")
+    ok = (torch.isfinite(a).cpu().numpy() if tensor else np.isfinite(a)).reshape(-1, width).all(-1)
+    if not ok.all():
+        i = int(np.flatnonzero(~ok)[0])
+        raise ValueError(f"{name} row {i} is not finite: {(a if one else a[i]).tolist()}")
+    t = a if tensor else torch.from_numpy(a if a.flags.writeable else a.copy()).to(device)
+    return t.expand(batch, width) if one else t
 
 
 def network_pass(model: nn.Module, u: Tensor, static: str = "auto") -> Tensor:

@@ -98,12 +98,13 @@ def restart_postures(arm: Kinematics, count: int = TABLE_SIZE) -> Tensor:
 
 def check_seeds(arm: Kinematics, seed: Tensor, name: str = "seed") -> None:
     """ValueError naming the first row of ``seed`` (B, n) outside the joint limits."""
-    lo, hi = arm.joint_limits(seed.dtype, seed.device)
-    bad = ((seed < lo) | (seed > hi)).any(-1)
-    if bool(bad.any()):
-        i = int(torch.nonzero(bad)[0, 0])
-        j = int(torch.nonzero((seed[i] < lo) | (seed[i] > hi))[0, 0])
-        raise ValueError(f"{name} row {i} is outside the joint limits: joint {j} = {float(seed[i, j]):.6g} "
+    lo, hi = (t.numpy() for t in arm.joint_limits(torch.float64, "cpu"))
+    s = seed.detach().cpu().numpy()
+    bad = ((s < lo) | (s > hi)).any(-1)
+    if bad.any():
+        i = int(np.flatnonzero(bad)[0])
+        j = int(np.flatnonzero((s[i] < lo) | (s[i] > hi))[0])
+        raise ValueError(f"{name} row {i} is outside the joint limits: joint {j} = {float(s[i, j]):.6g} "
                          f"not in [{float(lo[j]):.6g}, {float(hi[j]):.6g}]")
 
 
