@@ -147,8 +147,48 @@ def _along(xs, x, t, pose, Ra, Rb, E, w, Ex, R, out):
         out[6 + i] = R[i, 1]
 
 
+#: Table postures picked one at a time (a scan for the next smallest key) before one sort orders
+#: the rest: most targets need one or two, and a sort of the whole table costs more than the solve.
+LAZY = 16
+
+
 @njit(**_JIT)
-def _row(x, z, seed, P, L, F, I, table, codes, opts, iopts, q, info, W, PN):
+def _table_keys(x, codes, reach_m, reach_rad, keys):
+    """seeded._restart_order's keys of every table posture for target x into keys (T,) int64:
+    |p - p_t|^2 / reach_m^2 + |c - c_t|^2 / reach_rad^2 rounded to 1e-6, times T plus the index
+    (unique: equal distances are ordered by the index)."""
+    T = codes.shape[0]
+    w_p = 1.0 / reach_m
+    w_r = 1.0 / (reach_rad if reach_rad > 0 else 1.0)
+    for j in range(T):
+        d = 0.0
+        for i in range(3):
+            d += ((x[i] - codes[j, i]) * w_p) ** 2
+        if x.shape[0] >= 9:
+            for i in range(3, 9):
+                d += ((x[i] - codes[j, i]) * w_r) ** 2
+        keys[j] = np.int64(np.rint(min(d, 1e9) * 1e6)) * T + j
+
+
+@njit(**_JIT)
+def _start(keys, order, b):
+    """The table index of the b-th smallest key (b = 0, 1, ... in turn), ``order`` (T,) its memory:
+    the first :data:`LAZY` by a scan for the smallest key above the last one, then all by one sort."""
+    if b < LAZY:
+        prev = keys[order[b - 1]] if b > 0 else -1
+        best, best_key = -1, np.iinfo(np.int64).max
+        for j in range(keys.shape[0]):
+            k = keys[j]
+            if k > prev and k < best_key:
+                best, best_key = j, k
+        order[b] = best
+    elif b == LAZY:
+        order[:] = np.argsort(keys)
+    return order[b]
+
+
+@njit(**_JIT)
+def _row(x, z, seed, P, L, F, I, table, codes, opts, iopts, q, info, W, PN, TK):
     """The route of one target (module docstring) into q (n,) and info (INFO_SIZE,); W and PN scratch."""
     n = seed.shape[0]
     m, pose, x_dim = L[H_M], L[H_POSE] != 0, L[H_XDIM]
@@ -245,20 +285,10 @@ def _row(x, z, seed, P, L, F, I, table, codes, opts, iopts, q, info, W, PN):
     T = table.shape[0]
     count = min(restarts, T)
     if count > 0:
-        w_p = 1.0 / reach_m
-        w_r = 1.0 / (reach_rad if reach_rad > 0 else 1.0)
-        keys = np.empty(T, np.int64)
-        for j in range(T):
-            d = 0.0
-            for i in range(3):
-                d += ((x[i] - codes[j, i]) * w_p) ** 2
-            if x_dim >= 9:
-                for i in range(3, 9):
-                    d += ((x[i] - codes[j, i]) * w_r) ** 2
-            keys[j] = np.int64(np.rint(min(d, 1e9) * 1e6)) * T + j
-        order = np.argsort(keys)
+        keys, order = TK[0, :T], TK[1, :T]
+        _table_keys(x, codes, reach_m, reach_rad, keys)
         for b in range(count):
-            j = order[b]
+            j = _start(keys, order, b)
             for i in range(n):
                 qp[i] = min(max(table[j, i], lo[i]), hi[i]) if clamp else table[j, i]
                 qc[i] = table[j, i]
@@ -482,8 +512,9 @@ def route_rows(X, Z, SEED, P, L, size, table, codes, opts, iopts, Q, INFO, FV, X
         W = np.zeros((13, max(n, 9)))
         PN = (np.empty(n), np.empty(n), np.empty((m, n)), np.empty((m, n)), np.empty((m, m)), np.empty(n), np.empty(n),
               np.empty(n), np.empty(n, np.int64))
+        TK = np.empty((2, table.shape[0]), np.int64)
         for b in range(blk * BLOCK, min(B, (blk + 1) * BLOCK)):
-            _row(X[b], Z[b], SEED[b], P, L, F, I, table, codes, opts, iopts, Q[b], INFO[b], W, PN)
+            _row(X[b], Z[b], SEED[b], P, L, F, I, table, codes, opts, iopts, Q[b], INFO[b], W, PN, TK)
             if INFO[b, I_HANDOFF] == DONE:
                 _residual_at(Q[b], SEED[b], X[b], Z[b], P, L, F, I, FV[b], XO[b])
 
@@ -570,19 +601,20 @@ def solution_rows(X, Z, SEED, P, L, size, table, codes, opts, iopts, starts, Q, 
         W = np.zeros((13, max(n, 9)))
         PN = (np.empty(n), np.empty(n), np.empty((m, n)), np.empty((m, n)), np.empty((m, m)), np.empty(n), np.empty(n),
               np.empty(n), np.empty(n, np.int64))
+        TK = np.empty((2, table.shape[0]), np.int64)
         cand = np.empty((starts + 1, n))
         keys = np.empty(starts + 1, np.int64)
         kinds = np.empty(starts + 1, np.int64)
         Nt = np.empty((n, n - m))
         qs = np.empty(n)
         for b in range(blk * BLOCK, min(B, (blk + 1) * BLOCK)):
-            _row(X[b], Z[b], SEED[b], P, L, F, I, table, codes, opts, iopts, Q[b], INFO[b], W, PN)
+            _row(X[b], Z[b], SEED[b], P, L, F, I, table, codes, opts, iopts, Q[b], INFO[b], W, PN, TK)
             if INFO[b, I_HANDOFF] != DONE:
                 COUNT[b] = -1  # (the torch route's row: its solutions too)
                 continue
             _residual_at(Q[b], SEED[b], X[b], Z[b], P, L, F, I, FV[b], XO[b])
             count = _collect(X[b], Z[b], SEED[b], Q[b], INFO[b, I_STATUS] == REACHABLE, P, L, F, I, table, codes, opts,
-                             iopts, starts, W, PN, cand, kinds)
+                             iopts, starts, W, PN, TK, cand, kinds)
             if count < 0:
                 COUNT[b] = -1
                 continue
@@ -621,7 +653,7 @@ def solution_rows(X, Z, SEED, P, L, size, table, codes, opts, iopts, starts, Q, 
 
 
 @njit(**_JIT)
-def _collect(x, z, seed, q, reachable, P, L, F, I, table, codes, opts, iopts, starts, W, PN, cand, kinds):
+def _collect(x, z, seed, q, reachable, P, L, F, I, table, codes, opts, iopts, starts, W, PN, TK, cand, kinds):
     """The distinct solutions of one target into cand (count, n): q where ``reachable``, then Newton
     from the ``starts`` table postures nearest the target. Returns the count (-1: a J_F that needs
     the torch path's exact formula)."""
@@ -639,20 +671,10 @@ def _collect(x, z, seed, q, reachable, P, L, F, I, table, codes, opts, iopts, st
             cand[0, i] = q[i]
         count = 1
     T = table.shape[0]
-    w_p = 1.0 / reach_m
-    w_r = 1.0 / (reach_rad if reach_rad > 0 else 1.0)
-    keys = np.empty(T, np.int64)
-    for j in range(T):
-        d = 0.0
-        for i in range(3):
-            d += ((x[i] - codes[j, i]) * w_p) ** 2
-        if x_dim >= 9:
-            for i in range(3, 9):
-                d += ((x[i] - codes[j, i]) * w_r) ** 2
-        keys[j] = np.int64(np.rint(min(d, 1e9) * 1e6)) * T + j
-    order = np.argsort(keys)
+    keys, order = TK[0, :T], TK[1, :T]
+    _table_keys(x, codes, reach_m, reach_rad, keys)
     for b in range(min(starts, T)):
-        j = order[b]
+        j = _start(keys, order, b)
         for i in range(n):
             qp[i] = min(max(table[j, i], lo[i]), hi[i]) if clamp else table[j, i]
             qc[i] = table[j, i]
