@@ -288,33 +288,21 @@ def _row(x, z, seed, P, L, F, I, table, codes, opts, iopts, q, info, W, PN, TK):
         keys, order = TK[0, :T], TK[1, :T]
         _table_keys(x, codes, reach_m, reach_rad, keys)
         for b in range(count):
-            j = _start(keys, order, b)
-            for i in range(n):
-                qp[i] = min(max(table[j, i], lo[i]), hi[i]) if clamp else table[j, i]
-                qc[i] = table[j, i]
-            res, it, slow = _solve_row(qp, qc, x, zero, pose, m, C, S, Rd, rv, rn, qn, dq, LU, piv, tmp, xo, tol,
-                                       max_iter, max_step, damping, clamp, limit_patience, False, retry_stall)
-            if slow:
-                _finish(info, its, NOT_CONVERGED, NONE, 0, b, SLOW)
-                return
+            got, it = _table_start(_start(keys, order, b), x, z, seed, table, zero, pose, m, C, S, Rd, rv, rn, qn, dq, LU,
+                                   piv, tmp, xo, tol, max_iter, max_step, damping, clamp, limit_patience, retry_stall, qp,
+                                   qc, q)
             its += it
-            if not _converged(res, tol, qp, lo, hi):
-                continue
-            for i in range(n):
-                q[i] = qp[i]
-            res, it, slow = _solve_row(q, seed, x, z, pose, m, C, S, Rd, rv, rn, qn, dq, LU, piv, tmp, xo, tol,
-                                       max_iter, max_step, damping, clamp, limit_patience, False, retry_stall)
-            if slow:
+            if got == GOT_SLOW:
                 _finish(info, its, NOT_CONVERGED, NONE, 0, b + 1, SLOW)
                 return
-            its += it
-            if _converged(res, tol, q, lo, hi):
+            if got == FOUND:
                 _finish(info, its, REACHABLE, RESTART, 1, b + 1, DONE)
-            else:
+                return
+            if got == POSE_ONLY:
                 for i in range(n):
                     q[i] = qp[i]
                 _finish(info, its, Z_NOT_ATTAINED, RESTART, 1, b + 1, DONE)
-            return
+                return
     # no route reached the pose: the pose from where the routes got to
     got, it = _pose_then(last, x, z, seed, zero, pose, m, C, S, Rd, rv, rn, qn, dq, LU, piv, tmp, xo, tol,
                          max_iter, max_step, damping, clamp, limit_patience, retry_stall, max_jump, qp, q, PN)
@@ -325,9 +313,35 @@ def _row(x, z, seed, P, L, F, I, table, codes, opts, iopts, q, info, W, PN, TK):
         _finish(info, its, REACHABLE if got == FOUND else Z_NOT_ATTAINED, STEPS, 1, count, SLOW if got == GOT_SLOW else DONE)
 
 
-#: what :func:`_pose_then` found: no pose; the pose and the optimum; the pose alone; a J_F the
-#: torch path's exact formula must handle.
+#: what :func:`_pose_then` and :func:`_table_start` found: no pose; the pose and the optimum; the
+#: pose alone; a J_F the torch path's exact formula must handle.
 NOT_FOUND, FOUND, POSE_ONLY, GOT_SLOW = 0, 1, 2, 3
+
+
+@njit(**_JIT)
+def _table_start(j, x, z, seed, table, zero, pose, m, C, S, Rd, rv, rn, qn, dq, LU, piv, tmp, xo, tol, max_iter, max_step,
+                 damping, clamp, limit_patience, retry_stall, qp, q0, q):
+    """Damped Newton from table posture j: the pose, phi measured from the start (q0 its copy), into
+    qp; then F(q; seed) = (x, z) from that pose into q. Returns (what, iterations): NOT_FOUND (no
+    pose), POSE_ONLY (the pose in qp, q did not converge), FOUND (q the optimum) or GOT_SLOW."""
+    lo, hi = C[5], C[6]
+    n = q.shape[0]
+    for i in range(n):
+        qp[i] = min(max(table[j, i], lo[i]), hi[i]) if clamp else table[j, i]
+        q0[i] = table[j, i]
+    res, its, slow = _solve_row(qp, q0, x, zero, pose, m, C, S, Rd, rv, rn, qn, dq, LU, piv, tmp, xo, tol, max_iter,
+                                max_step, damping, clamp, limit_patience, False, retry_stall)
+    if slow:
+        return GOT_SLOW, 0
+    if not _converged(res, tol, qp, lo, hi):
+        return NOT_FOUND, its
+    for i in range(n):
+        q[i] = qp[i]
+    res, it, slow = _solve_row(q, seed, x, z, pose, m, C, S, Rd, rv, rn, qn, dq, LU, piv, tmp, xo, tol, max_iter,
+                               max_step, damping, clamp, limit_patience, False, retry_stall)
+    if slow:
+        return GOT_SLOW, its
+    return (FOUND if _converged(res, tol, q, lo, hi) else POSE_ONLY), its + it
 
 
 @njit(**_JIT)
@@ -660,7 +674,6 @@ def _collect(x, z, seed, q, reachable, P, L, F, I, table, codes, opts, iopts, st
     n = seed.shape[0]
     m, pose, x_dim = L[H_M], L[H_POSE] != 0, L[H_XDIM]
     C, _ = _chain(P, L, n)
-    lo, hi = C[5], C[6]
     S, Rd, rv, rn, qn, dq, LU, tmp, xo, piv = _views(F, I, n, m, x_dim, L[H_WIDEST])[:10]
     tol, max_step, damping, reach_m, reach_rad = opts[0], opts[2], opts[3], opts[5], opts[6]
     max_iter, limit_patience, clamp, retry_stall = iopts[0], iopts[1], iopts[2] != 0, iopts[4]
@@ -674,21 +687,11 @@ def _collect(x, z, seed, q, reachable, P, L, F, I, table, codes, opts, iopts, st
     keys, order = TK[0, :T], TK[1, :T]
     _table_keys(x, codes, reach_m, reach_rad, keys)
     for b in range(min(starts, T)):
-        j = _start(keys, order, b)
-        for i in range(n):
-            qp[i] = min(max(table[j, i], lo[i]), hi[i]) if clamp else table[j, i]
-            qc[i] = table[j, i]
-        res, it, slow = _solve_row(qp, qc, x, zero, pose, m, C, S, Rd, rv, rn, qn, dq, LU, piv, tmp, xo, tol,
-                                   max_iter, max_step, damping, clamp, limit_patience, False, retry_stall)
-        if slow:
+        got, _ = _table_start(_start(keys, order, b), x, z, seed, table, zero, pose, m, C, S, Rd, rv, rn, qn, dq, LU, piv,
+                              tmp, xo, tol, max_iter, max_step, damping, clamp, limit_patience, retry_stall, qc, W[2, :n], qp)
+        if got == GOT_SLOW:
             return -1
-        if not _converged(res, tol, qp, lo, hi):
-            continue
-        res, it, slow = _solve_row(qp, seed, x, z, pose, m, C, S, Rd, rv, rn, qn, dq, LU, piv, tmp, xo, tol,
-                                   max_iter, max_step, damping, clamp, limit_patience, False, retry_stall)
-        if slow:
-            return -1
-        if not _converged(res, tol, qp, lo, hi):
+        if got != FOUND:
             continue
         new = True
         for c in range(count):
