@@ -148,7 +148,10 @@ DESCENT_LENGTH = 3.0
 #: from q0, does not reach the requested z, but the same position with z = 0
 #: solves: the position is reachable, the z value is the problem (g is bounded
 #: near q0 on the self-motion manifold; far windings of unlimited joints are
-#: not searched); ``not_converged`` (refine): neither converged.
+#: not searched); on a URDF arm also where no solve reached the optimum but the
+#: pose alone is reached inside the limits: q is then that pose solution
+#: (:func:`~mnn_torch.solve.pose.pose_near` from the network's answer);
+#: ``not_converged`` (refine): neither converged.
 STATUS = ("reachable", "unreachable", "z_not_attained", "not_converged")
 
 
@@ -541,11 +544,14 @@ def _query_chunk(arm: Kinematics, out: NetworkIKResult, sl: slice, x, z, q0, ref
     ok = inside if planar else arm.within_limits(q)
     F = reached = None
     if refine:
+        q_net = q.clone()
         q, its, conv, F, reached = _refine(arm, out, sl.start, near, q, q0s, zs, fallback, solve)
         out.q[sl] = q
         out.iterations[sl] = its
         ok = inside & conv
         _status_of_failed(arm, out, sl.start, xs, zs, q0s, inside & ~conv, fallback, solve)
+        if not planar:
+            q, F, reached = _pose_of_failed(arm, out, sl.start, xs, zs, q0s, q_net, F, reached, solve["tol"])
     out.status[sl] = torch.where(inside, out.status[sl], STATUS.index("unreachable"))
     # (task error: position, then for pose log(R_d^T R); then g - z) at the reported q: with
     # refine on a spatial arm the solver's own (it solved for x itself); a planar target
@@ -615,6 +621,30 @@ def _status_of_failed(arm: Kinematics, out: NetworkIKResult, s: int, xs, zs, q0s
         zero = solve_extended(arm, xs[ask], q0s[ask], q0=q0s[ask], z=torch.zeros_like(zs[ask]),
                               stall_patience=RETRY_STALL, **solve)
         out.status[s + ask] = torch.where(zero.converged, STATUS.index("z_not_attained"), STATUS.index("not_converged"))
+
+
+def _pose_of_failed(arm: Kinematics, out: NetworkIKResult, s: int, xs, zs, q0s, q_net, F, reached, tol: float):
+    """The URDF-arm rows left ``not_converged``: the pose alone from the network's answer q_net
+    (:func:`~mnn_torch.solve.pose.pose_near`, inside the limits); where it is reached, that pose
+    solution is the answer, ``z_not_attained`` (the optimum was not found; the pose holds). Updates
+    ``out``'s q, status and iterations; returns the chunk's q, F and fk(q) with those rows replaced."""
+    from .solve.pose import pose_near
+
+    rows = torch.nonzero(out.status[s:s + len(xs)] == STATUS.index("not_converged"))[:, 0]
+    q = out.q[s:s + len(xs)]
+    if not len(rows):
+        return q, F, reached
+    qp, conv, its = pose_near(arm, xs[rows], q_net[rows], tol)
+    out.iterations[s + rows] += its
+    ids = rows[conv]
+    if not len(ids):
+        return q, F, reached
+    out.q[s + ids] = qp[conv]
+    out.status[s + ids] = STATUS.index("z_not_attained")
+    F, reached = F.clone(), reached.clone()
+    F[ids] = arm.extended_residual(qp[conv], q0s[ids], xs[ids], zs[ids])
+    reached[ids] = arm.fk(qp[conv])
+    return out.q[s:s + len(xs)], F, reached
 
 
 def _residual_figures(arm: Kinematics, out: NetworkIKResult, sl: slice | Tensor, F: Tensor) -> None:

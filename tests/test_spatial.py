@@ -193,7 +193,11 @@ def test_target_beyond_a_joint_limit_is_not_converged_and_stays_inside_finite():
 
 def test_query_status_of_a_target_beyond_a_limit_is_the_explicit_z_zero_check(monkeypatch):
     """With z = 0 the query skips its z = 0 re-solve (the cold retry was that solve): the
-    statuses equal those of the explicit check, and one solve fewer runs."""
+    statuses equal those of the explicit check, and one solve fewer runs; a target whose
+    optimum no solve reaches gets the pose alone (pose_near from the network's answer) where
+    that is reached inside the limits, z_not_attained."""
+    from mnn_torch.solve.pose import pose_near
+
     import mnn_torch.network_ik as nik
 
     narrow = _NarrowChain(panda_urdf_path(), "panda_link8", task="position")
@@ -217,9 +221,15 @@ def test_query_status_of_a_target_beyond_a_limit_is_the_explicit_z_zero_check(mo
             want.append("reachable")
             continue
         zero = real(narrow, x[i:i + 1], home, q0=home, z=torch.zeros(1, 4, dtype=F64))
-        want.append("z_not_attained" if bool(zero.converged[0]) else "not_converged")
+        pose = pose_near(narrow, x[i:i + 1], home[None], 1e-10)[1]
+        want.append("z_not_attained" if bool(zero.converged[0]) or bool(pose[0]) else "not_converged")
     assert [nik.STATUS[int(v)] for v in res.status] == want
-    assert want[0] == "not_converged" and want[1] == "reachable"
+    assert want[0] == "z_not_attained" and want[1] == "reachable"
+    # the optimum lies beyond joint 1's limit; the other joints make up the position inside the limits
+    lo, hi = narrow.joint_limits()
+    reached = narrow.fk(res.q[0:1])[0]
+    assert float((reached - x[0]).norm()) <= 1e-10 and bool(((res.q[0] >= lo) & (res.q[0] <= hi)).all())
+    assert float(res.position_error[0]) <= 1e-10 and float(res.z_error[0]) > 1e-6
     assert solves == [3, 2, 1]  # the refinement, the cold retry of both failures, the z = 0 check of the z != 0 one
 
 
