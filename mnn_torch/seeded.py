@@ -286,11 +286,13 @@ def solution_set(arm: Kinematics, x: Tensor, z: Tensor, seed: Tensor, q: Tensor,
     s = _Solver(None, arm, True, reach, "auto", tol, max_iter, backend, None)
     table = restart_postures(arm).to(seed)
     C = min(starts, len(table))
-    out = {"solutions": torch.full((R, k, n), math.nan, dtype=seed.dtype), "phi": torch.full((R, k), math.nan, dtype=seed.dtype),
-           "optimum": torch.zeros(R, k, dtype=torch.int64), "count": torch.zeros(R, dtype=torch.int64)}
+    dev = seed.device
+    out = {"solutions": torch.full((R, k, n), math.nan, dtype=seed.dtype, device=dev),
+           "phi": torch.full((R, k), math.nan, dtype=seed.dtype, device=dev),
+           "optimum": torch.zeros(R, k, dtype=torch.int64, device=dev), "count": torch.zeros(R, dtype=torch.int64, device=dev)}
     if not R:
         return out
-    order = _restart_order(s, x, C).reshape(-1) if C else torch.zeros(0, dtype=torch.int64)
+    order = (_restart_order(s, x, C).reshape(-1) if C else torch.zeros(0, dtype=torch.int64)).to(dev)
     xs, zs, ss = (t.repeat_interleave(C, 0) for t in (x, z, seed))
     start = table[order]
     pose = s.newton(xs, start, start, torch.zeros_like(zs), damped=True)
@@ -307,8 +309,8 @@ def solution_set(arm: Kinematics, x: Tensor, z: Tensor, seed: Tensor, q: Tensor,
         rows += [b] * len(cands)
     if not found:
         return out
-    Q, rows = torch.stack(found), torch.tensor(rows)
-    kind = torch.zeros(len(Q), dtype=torch.int64)
+    Q, rows = torch.stack(found), torch.tensor(rows, device=dev)
+    kind = torch.zeros(len(Q), dtype=torch.int64, device=dev)
     flat = (z[rows] == 0).all(-1)
     if bool(flat.any()):
         kind[flat] = optimum_kind(arm, Q[flat], seed[rows][flat], x[rows][flat])
