@@ -115,11 +115,8 @@ def test_a_compiled_answer_does_not_depend_on_the_batch_or_its_order(arm, ik, bo
     x, seeds, z, a, _ = both
     rows = np.random.default_rng(3).permutation(len(x))[:40]
     again = ik.solve(x[rows], z=z[rows], seed=seeds[rows], refine=True)
-    # bit for bit where the compiled call answered; the rows the torch route's batched pose_near
-    # finished (a joint pinned: status z_not_attained) to its rounding
-    compiled_rows = torch.as_tensor(a.status[rows] != 2)
-    assert torch.equal(again.q[compiled_rows], a.q[rows][compiled_rows])
-    assert float((again.q - a.q[rows]).abs().max()) <= 1e-12
+    # bit for bit: every row is the compiled call's, one row at a time
+    assert torch.equal(again.q, a.q[rows])
     one = ik.solve(x[rows[0]], z=z[rows[0]], seed=seeds[rows[0]], refine=True)
     assert torch.equal(one.q[0], a.q[rows[0]])
 
@@ -157,6 +154,29 @@ def test_restarts_zero_leaves_the_far_targets_to_the_steps_alone(arm, ik, both):
     if bool(reach.any()):
         assert float((c.q - t.q)[reach].abs().max()) <= 1e-8
     assert bool(pose.any()) and float(c.position_error[pose].max()) <= 1e-10
+
+
+def test_solve_called_from_threads_at_once_answers_as_alone(ik, both):
+    x, seeds, z, a, _ = both
+    got, errors = [None] * 4, []
+    start = threading.Barrier(4)
+
+    def work(k):
+        try:
+            start.wait()
+            got[k] = torch.cat([ik.solve(x[i:i + 20], z=z[i:i + 20], seed=seeds[i:i + 20], refine=True).q
+                                for i in range(0, len(x), 20)])
+        except Exception as e:  # (reported below: a thread's exception would be lost)
+            errors.append(repr(e))
+
+    threads = [threading.Thread(target=work, args=(k,)) for k in range(4)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    assert errors == []
+    for q in got:  # (every row is the compiled call's, one row at a time: the same bits)
+        assert torch.equal(q, a.q)
 
 
 def test_a_stream_shared_by_threads_answers_each_call_as_alone(arm, ik):
