@@ -417,3 +417,20 @@ def test_solutions_without_refine_or_a_seed_are_one_usage_error(ckpt, problem):
     one_error(code, out, err, "--solutions", "--refine")
     code, out, err = call(["solve", ckpt, "--p", *row[:3], "--quat", *row[3:], "--refine", "--solutions", -2])
     one_error(code, out, err, "--solutions")
+
+
+def test_one_target_with_solutions_prints_them_in_json_and_the_table(ckpt, panda, problem):
+    targets, seeds = problem
+    row, seed = targets[1], seeds[1]
+    args = ["solve", ckpt, "--p", *row[:3], "--quat", *row[3:], "--seed", *seed, "--refine", "--solutions", 3]
+    code, out, err = call([*args, "--json"])
+    assert code == 0, err
+    sols = json.loads(out)["solutions"]
+    assert 1 <= len(sols) <= 3 and [s["phi"] for s in sols] == sorted(s["phi"] for s in sols)
+    for s in sols:
+        q = np.array(s["q"])
+        assert panda.reaches(q, row) and np.all((q >= panda.lo) & (q <= panda.hi))
+        assert s["phi"] == pytest.approx(0.5 * float(np.sum((q - seed) ** 2)), rel=1e-12)
+    code, table, err = call(args)
+    assert code == 0, err
+    assert all(f"solution {k + 1}" in table for k in range(len(sols)))
