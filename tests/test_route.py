@@ -132,7 +132,10 @@ def test_the_compiled_route_is_rebuilt_when_the_network_changes(arm, ik, both):
     assert route.compiled_route(model, arm, table) is first
     with torch.no_grad():
         model.layers[-1].bias.add_(0.01)
-    assert route.compiled_route(model, arm, table) is not first
+    second = route.compiled_route(model, arm, table)
+    assert second is not first
+    model.layers[0].weight.data = model.layers[0].weight.data * 1.01  # new data, no in-place change
+    assert route.compiled_route(model, arm, table) is not second
     after_torch = other.solve(x[near], seed=seeds[near], refine=False).q
     assert float((after_torch - before).abs().max()) > 1e-6
     c = other.solve(x[near], seed=seeds[near], refine=True)

@@ -138,14 +138,15 @@ _CACHE: "weakref.WeakKeyDictionary" = weakref.WeakKeyDictionary()
 
 def compiled_route(model, arm, table_fn) -> Optional[CompiledRoute]:
     """The :class:`CompiledRoute` of ``model`` on ``arm`` (None where :func:`why_unsupported` says
-    why not), built once and kept while the model's parameters and buffers are not changed in
-    place (their version counters are its key); ``table_fn()`` gives (table, codes) when it is built."""
+    why not), built once and kept while the model's parameters and buffers are neither changed in
+    place nor given new data (their version counters and data pointers are its key);
+    ``table_fn()`` gives (table, codes) when it is built."""
     hit = _CACHE.get(model)
     if hit is None or hit[0] is not arm:
         tensors = list(model.parameters()) + list(model.buffers())
         hit = [arm, tensors, None, None]
         _CACHE[model] = hit
-    versions = tuple(t._version for t in hit[1])
+    versions = tuple((t._version, t.data_ptr()) for t in hit[1])
     if hit[2] != versions:
         why = why_unsupported(model, arm)
         hit[2], hit[3] = versions, None if why is not None else CompiledRoute(model, arm, *table_fn())
