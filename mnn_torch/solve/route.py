@@ -43,8 +43,6 @@ def why_unsupported(model, arm) -> Optional[str]:
         why = f"the compiled call runs a StaticMLP, not {type(model).__name__}"
     elif why is None and getattr(model, "heads", 1) != 1:
         why = "the compiled call runs a network with one head"
-    elif why is None and next(model.parameters()).device.type != "cpu":
-        why = "the compiled call runs a network on the CPU"
     return why
 
 
