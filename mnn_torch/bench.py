@@ -1415,6 +1415,9 @@ def workspace_table(ws: dict) -> str:
                 r = tk[name][mode]
                 L.append(f"| {name} | TRAC-IK {mode.capitalize()} | {pct(r['solved'])} | {pct(at(r, '1e-05'))} | "
                          f"{_cell(r['solves_per_s'], '{:.0f}')} | | {_cell(r.get('displacement_median'), '{:.3g}')} |")
+    routes = "; ".join(f"seeds {name}: " + ", ".join(f"{r} {c}" for r, c in ws["seed_sets"][name]["ours"]["routes"].items())
+                       for name in ("home", "random"))
+    L += ["", f"How our batched answers were found (direct and steps: the network's; restart: the fixed table): {routes}."]
     L += ["", *_one_call_table(ws)]
     st = ws["seeded_steps"]
     o, n = st["ours"], st["newton"]
