@@ -274,7 +274,7 @@ def _row(x, z, seed, P, L, F, I, table, codes, opts, iopts, q, info, W, PN, TK):
     if not within:
         for i in range(n):
             last[i] = qc[i]
-    if within:  # near the seed a failure is mostly a joint limit in the way: that joint pinned
+    else:  # near the seed a failure is mostly a joint limit in the way: that joint pinned
         got, it = _pose_then(last, x, z, seed, zero, pose, m, C, S, Rd, rv, rn, qn, dq, LU, piv, tmp, xo, tol,
                              max_iter, max_step, damping, clamp, limit_patience, retry_stall, max_jump, qp, q, PN)
         its += it
@@ -335,13 +335,22 @@ def _table_start(j, x, z, seed, table, zero, pose, m, C, S, Rd, rv, rn, qn, dq, 
         return GOT_SLOW, 0
     if not _converged(res, tol, qp, lo, hi):
         return NOT_FOUND, its
-    for i in range(n):
-        q[i] = qp[i]
-    res, it, slow = _solve_row(q, seed, x, z, pose, m, C, S, Rd, rv, rn, qn, dq, LU, piv, tmp, xo, tol, max_iter,
-                               max_step, damping, clamp, limit_patience, False, retry_stall)
+    res, it, slow = _to_optimum(qp, q, x, z, seed, pose, m, C, S, Rd, rv, rn, qn, dq, LU, piv, tmp, xo, tol, max_iter,
+                                max_step, damping, clamp, limit_patience, retry_stall)
     if slow:
         return GOT_SLOW, its
     return (FOUND if _converged(res, tol, q, lo, hi) else POSE_ONLY), its + it
+
+
+@njit(**_JIT)
+def _to_optimum(qp, q, x, z, seed, pose, m, C, S, Rd, rv, rn, qn, dq, LU, piv, tmp, xo, tol, max_iter, max_step, damping,
+                clamp, limit_patience, retry_stall):
+    """Damped Newton on F(q; seed) = (x, z) from the pose solution qp, into q. Returns solve_row's
+    (residual, iterations, slow)."""
+    for i in range(q.shape[0]):
+        q[i] = qp[i]
+    return _solve_row(q, seed, x, z, pose, m, C, S, Rd, rv, rn, qn, dq, LU, piv, tmp, xo, tol, max_iter, max_step, damping,
+                      clamp, limit_patience, False, retry_stall)
 
 
 @njit(**_JIT)
@@ -358,10 +367,8 @@ def _pose_then(start, x, z, seed, zero, pose, m, C, S, Rd, rv, rn, qn, dq, LU, p
     conv, its = _pose_near(qp, x, zero, pose, m, C, S, Rd, tol, POSE_MAX_ITER, POSE_MAX_STEP, PN)
     if not conv:
         return NOT_FOUND, its
-    for i in range(n):
-        q[i] = qp[i]
-    res, it, slow = _solve_row(q, seed, x, z, pose, m, C, S, Rd, rv, rn, qn, dq, LU, piv, tmp, xo, tol, max_iter,
-                               max_step, damping, clamp, limit_patience, False, retry_stall)
+    res, it, slow = _to_optimum(qp, q, x, z, seed, pose, m, C, S, Rd, rv, rn, qn, dq, LU, piv, tmp, xo, tol, max_iter,
+                                max_step, damping, clamp, limit_patience, retry_stall)
     if slow:
         return GOT_SLOW, its
     its += it
@@ -512,6 +519,15 @@ def _residual_at(q, seed, x, z, P, L, F, I, Fout, xout):
     _reached(q, pose, C, S, True, xout)
 
 
+@njit(**_JIT)
+def _block_scratch(size, n, m, T):
+    """One block's working memory: the stream's float and int scratch (F, I), the route's rows W,
+    the pose search's arrays PN and the table keys and order TK."""
+    PN = (np.empty(n), np.empty(n), np.empty((m, n)), np.empty((m, n)), np.empty((m, m)), np.empty(n), np.empty(n),
+          np.empty(n), np.empty(n, np.int64))
+    return np.zeros(size), np.zeros(2 * n, np.int64), np.zeros((13, max(n, 9))), PN, np.empty((2, T), np.int64)
+
+
 @njit(parallel=True, **_JIT)
 def route_rows(X, Z, SEED, P, L, size, table, codes, opts, iopts, Q, INFO, FV, XO):
     """The route of every row of X (B, x_dim), Z (B, r), SEED (B, n) into Q (B, n) and INFO
@@ -521,12 +537,7 @@ def route_rows(X, Z, SEED, P, L, size, table, codes, opts, iopts, Q, INFO, FV, X
     m = L[H_M]
     nb = (B + BLOCK - 1) // BLOCK
     for blk in prange(nb):
-        F = np.zeros(size)
-        I = np.zeros(2 * n, np.int64)
-        W = np.zeros((13, max(n, 9)))
-        PN = (np.empty(n), np.empty(n), np.empty((m, n)), np.empty((m, n)), np.empty((m, m)), np.empty(n), np.empty(n),
-              np.empty(n), np.empty(n, np.int64))
-        TK = np.empty((2, table.shape[0]), np.int64)
+        F, I, W, PN, TK = _block_scratch(size, n, m, table.shape[0])
         for b in range(blk * BLOCK, min(B, (blk + 1) * BLOCK)):
             _row(X[b], Z[b], SEED[b], P, L, F, I, table, codes, opts, iopts, Q[b], INFO[b], W, PN, TK)
             if INFO[b, I_HANDOFF] == DONE:
@@ -610,17 +621,13 @@ def solution_rows(X, Z, SEED, P, L, size, table, codes, opts, iopts, starts, Q, 
     nb = (B + BLOCK - 1) // BLOCK
     C0, _ = _chain(P, L, n)
     for blk in prange(nb):
-        F = np.zeros(size)
-        I = np.zeros(2 * n, np.int64)
-        W = np.zeros((13, max(n, 9)))
-        PN = (np.empty(n), np.empty(n), np.empty((m, n)), np.empty((m, n)), np.empty((m, m)), np.empty(n), np.empty(n),
-              np.empty(n), np.empty(n, np.int64))
-        TK = np.empty((2, table.shape[0]), np.int64)
+        F, I, W, PN, TK = _block_scratch(size, n, m, table.shape[0])
         cand = np.empty((starts + 1, n))
         keys = np.empty(starts + 1, np.int64)
         kinds = np.empty(starts + 1, np.int64)
         Nt = np.empty((n, n - m))
         qs = np.empty(n)
+        S = _views(F, I, n, m, L[H_XDIM], L[H_WIDEST])[0]
         for b in range(blk * BLOCK, min(B, (blk + 1) * BLOCK)):
             _row(X[b], Z[b], SEED[b], P, L, F, I, table, codes, opts, iopts, Q[b], INFO[b], W, PN, TK)
             if INFO[b, I_HANDOFF] != DONE:
@@ -640,7 +647,7 @@ def solution_rows(X, Z, SEED, P, L, size, table, codes, opts, iopts, starts, Q, 
             a = C0[4]
             for c in range(count):
                 if zero_z:
-                    kinds[c] = _kind(cand[c], SEED[b], X[b], W[11, :n - m], L[H_POSE] != 0, m, C0, _views(F, I, n, m, L[H_XDIM], L[H_WIDEST])[0],
+                    kinds[c] = _kind(cand[c], SEED[b], X[b], W[11, :n - m], L[H_POSE] != 0, m, C0, S,
                                      W[6, :9].reshape((3, 3)), PN, Nt, qs)
                 else:
                     kinds[c] = UNDECIDED
