@@ -467,37 +467,37 @@ def query_seeded(
     o = solve_compiled(model, arm, x, z, seed, reach=reach, tol=tol, max_iter=max_iter, restarts=restarts, static=static,
                        net_pass=network_pass, solutions=solutions) if refine and seeded_net and backend != "torch" else None
     if o is not None:
-        return _compiled_result(arm, o, seed)
+        return _seeded_result(arm, o, seed)
     o = solve_seeded(model, arm, x, z, seed, seeded_net=seeded_net, reach=reach, refine=refine, tol=tol,
                      max_iter=max_iter, static=static, backend=backend, restarts=restarts, net_pass=network_pass)
-    q = o["q"]
-    out = _empty_result(arm, q, seed)
-    _residual_figures(arm, out, slice(0, len(q)), arm.extended_residual(q, seed, x, z))
-    out.iterations = o["iterations"]
-    out.status = o["status"]
-    out.reachable = o["status"] == STATUS.index("reachable")
-    out.nearest = arm.fk(q)
-    out.route, out.steps, out.restarts = o["route"], o["steps"], o["restarts"]
-    out.within_reach = o["within_reach"]
-    out.fallback = o["route"] == 2
+    o.update(F=arm.extended_residual(o["q"], seed, x, z), fk=arm.fk(o["q"]))
     if solutions:
-        sol = solution_set(arm, x, z, seed, q, out.reachable, solutions, reach=reach or BOX_REACH, tol=tol,
-                           max_iter=max_iter, backend=backend)
-        out.solutions = SolutionSet(sol["solutions"], sol["phi"], sol["optimum"], sol["count"])
-    return out
+        reachable = o["status"] == STATUS.index("reachable")
+        o.update(solution_set(arm, x, z, seed, o["q"], reachable, solutions, reach=reach or BOX_REACH, tol=tol,
+                              max_iter=max_iter, backend=backend))
+    return _seeded_result(arm, o, seed)
 
 
-def _compiled_result(arm: Kinematics, o: dict, seed: Tensor) -> NetworkIKResult:
-    """The result of :func:`mnn_torch.seeded.solve_compiled`'s numpy arrays (the residual figures
-    as :func:`_residual_figures` computes them)."""
-    F = np.where(np.isfinite(o["F"]), o["F"], np.inf)
-    t = {k: torch.from_numpy(v) for k, v in o.items()}
-    z_error = np.abs(F[:, arm.m:]).max(-1) if arm.r else np.zeros(len(F))
+def _seeded_result(arm: Kinematics, o: dict, seed: Tensor) -> NetworkIKResult:
+    """The result of a seeded solve from :func:`mnn_torch.seeded.solve_seeded`'s tensors or
+    ``solve_compiled``'s numpy arrays, with F, fk and, where asked for, the solutions. The residual
+    figures are :func:`_residual_figures`'; the compiled call's are computed in numpy (for one
+    target about 40 us less than through the result's tensors, a fifth of the call)."""
+    t = {k: torch.from_numpy(v) if isinstance(v, np.ndarray) else v for k, v in o.items()}
+    if isinstance(o["F"], np.ndarray):
+        F = np.where(np.isfinite(o["F"]), o["F"], np.inf)
+        z_error = np.abs(F[:, arm.m:]).max(-1) if arm.r else np.zeros(len(F))
+        fig = {"residual": np.linalg.norm(F, axis=-1), "position_error": np.linalg.norm(F[:, :min(arm.m, 3)], axis=-1),
+               "z_error": z_error}
+        fig = {k: torch.from_numpy(v) for k, v in fig.items()}
+    else:
+        out = _empty_result(arm, t["q"], seed)
+        _residual_figures(arm, out, slice(0, len(seed)), t["F"])
+        fig = {"residual": out.residual, "position_error": out.position_error, "z_error": out.z_error}
     return NetworkIKResult(
-        q=t["q"], q0=seed, residual=torch.from_numpy(np.linalg.norm(F, axis=-1)), reachable=t["status"] == 0,
-        iterations=t["iterations"], nearest=t["fk"], fallback=t["route"] == 2,
-        position_error=torch.from_numpy(np.linalg.norm(F[:, :min(arm.m, 3)], axis=-1)), z_error=torch.from_numpy(z_error),
-        status=t["status"], route=t["route"], steps=t["steps"], restarts=t["restarts"], within_reach=t["within_reach"],
+        q=t["q"], q0=seed, reachable=t["status"] == STATUS.index("reachable"), iterations=t["iterations"], nearest=t["fk"],
+        fallback=t["route"] == 2, status=t["status"], route=t["route"], steps=t["steps"], restarts=t["restarts"],
+        within_reach=t["within_reach"], **fig,
         solutions=SolutionSet(t["solutions"], t["phi"], t["optimum"], t["count"]) if "solutions" in t else None)
 
 
