@@ -60,7 +60,7 @@ from .solve.newton import solve_extended
 from .solve.pose import pose_near
 
 __all__ = ["ROUTES", "STEP_TOL", "MAX_STEPS", "MAX_JUMP", "RESTARTS", "BOX_REACH", "restart_postures",
-           "SOLUTION_STARTS", "SOLUTION_TOL", "check_seeds", "solve_seeded", "solve_compiled", "solution_set"]
+           "SOLUTION_STARTS", "SOLUTION_TOL", "check_seeds", "restart_table", "route_options", "solve_seeded", "solve_compiled", "solution_set"]
 
 #: How each target was solved (``NetworkIKResult.route``); ``none``: no route solved it.
 ROUTES = ("direct", "steps", "restart", "none")
@@ -238,13 +238,11 @@ def solve_compiled(model: nn.Module, arm: Kinematics, x: Tensor, z: Tensor, seed
     residual F(q; seed) - (x, z), and ``fk`` (B, x_dim) at the answers; with ``solutions`` K > 0
     also :func:`solution_set`'s arrays (solutions, phi, optimum, count). A row whose null space
     needs the exact formula (rank J < m exactly) is solved by the torch route."""
-    compiled = route.compiled_route(model, arm, lambda: _table(arm)) if x.device.type == "cpu" else None
+    compiled = route.compiled_route(model, arm, lambda: restart_table(arm)) if x.device.type == "cpu" else None
     if compiled is None:
         return None
     rows = compiled.solve(*(np.ascontiguousarray(t.detach().numpy()) for t in (x, z, seed)), solutions=solutions,
-                          starts=SOLUTION_STARTS, tol=tol, max_iter=max_iter, restarts=restarts, reach=reach,
-                          step_tol=max(STEP_TOL, tol), max_jump=MAX_JUMP, max_steps=MAX_STEPS, refine_stall=_REFINE_STALL,
-                          retry_stall=_RETRY_STALL)
+                          starts=SOLUTION_STARTS, **route_options(tol, max_iter, restarts, reach))
     keys = ("status", "route", "iterations", "steps", "restarts")
     out = {k: rows.field(k) for k in keys}
     out.update(q=rows.arrays["q"], F=rows.arrays["F"], fk=rows.arrays["fk"], within_reach=rows.field("within") != 0)
@@ -325,7 +323,14 @@ def solution_set(arm: Kinematics, x: Tensor, z: Tensor, seed: Tensor, q: Tensor,
     return out
 
 
-def _table(arm: Kinematics) -> tuple[Tensor, Tensor]:
+def route_options(tol: float, max_iter: int, restarts: int, reach: Reach) -> dict:
+    """The compiled route's options (:meth:`mnn_torch.solve.route.CompiledRoute.options`) for these
+    settings and this module's constants."""
+    return dict(tol=tol, max_iter=max_iter, restarts=restarts, reach=reach, step_tol=max(STEP_TOL, tol), max_jump=MAX_JUMP,
+                max_steps=MAX_STEPS, refine_stall=_REFINE_STALL, retry_stall=_RETRY_STALL)
+
+
+def restart_table(arm: Kinematics) -> tuple[Tensor, Tensor]:
     """The restart table and its poses (:func:`restart_postures`, :func:`_table_codes`)."""
     table = restart_postures(arm)
     return table, _table_codes(arm, table)

@@ -188,7 +188,7 @@ def _start(keys, order, b):
 
 
 @njit(**_JIT)
-def _row(x, z, seed, P, L, F, I, table, codes, opts, iopts, q, info, W, PN, TK):
+def route_row(x, z, seed, P, L, F, I, table, codes, opts, iopts, q, info, W, PN, TK):
     """The route of one target (module docstring) into q (n,) and info (INFO_SIZE,); W and PN scratch."""
     n = seed.shape[0]
     m, pose, x_dim = L[H_M], L[H_POSE] != 0, L[H_XDIM]
@@ -197,6 +197,7 @@ def _row(x, z, seed, P, L, F, I, table, codes, opts, iopts, q, info, W, PN, TK):
     S, Rd, rv, rn, qn, dq, LU, tmp, xo, piv, AJ, u, base, start, h0, h1, g0, g1, _ = _views(F, I, n, m, x_dim,
                                                                                          L[H_WIDEST])
     tol, step_tol, max_step, damping, max_jump, reach_m, reach_rad = opts[0], opts[1], opts[2], opts[3], opts[4], opts[5], opts[6]
+    direct_jump = opts[7]
     max_iter, limit_patience, clamp, refine_stall, retry_stall, max_steps, restarts = (
         iopts[0], iopts[1], iopts[2] != 0, iopts[3], iopts[4], iopts[5], iopts[6])
     lam, cstep = P[P_LAMBDA], P[P_CODING_STEP]
@@ -231,9 +232,11 @@ def _row(x, z, seed, P, L, F, I, table, codes, opts, iopts, q, info, W, PN, TK):
             _finish(info, its, NOT_CONVERGED, NONE, 0, 0, SLOW)
             return
         its += it
+        jump = 0.0
         for i in range(n):
             last[i] = q[i]
-        if _converged(res, tol, q, lo, hi):
+            jump = max(jump, abs(q[i] - seed[i]))
+        if converged(res, tol, q, lo, hi) and jump <= direct_jump:
             _finish(info, its, REACHABLE, DIRECT, 1, 0, DONE)
             return
     # steps from the seed, at least two
@@ -261,7 +264,7 @@ def _row(x, z, seed, P, L, F, I, table, codes, opts, iopts, q, info, W, PN, TK):
         jump = 0.0
         for i in range(n):
             jump = max(jump, abs(qp[i] - qc[i]))
-        if not (_converged(res, tol if k == K else max(step_tol, tol), qp, lo, hi) and jump <= max_jump):
+        if not (converged(res, tol if k == K else max(step_tol, tol), qp, lo, hi) and jump <= max_jump):
             ok = False
             break
         for i in range(n):
@@ -313,6 +316,22 @@ def _row(x, z, seed, P, L, F, I, table, codes, opts, iopts, q, info, W, PN, TK):
         _finish(info, its, REACHABLE if got == FOUND else Z_NOT_ATTAINED, STEPS, 1, count, SLOW if got == GOT_SLOW else DONE)
 
 
+@njit(**_JIT)
+def pose_from(start, x, z, seed, P, L, F, I, opts, iopts, W, PN, q):
+    """:func:`_pose_then` from ``start`` for one target (the pose alone, joints a limit stops pinned,
+    then F(q; seed) = (x, z) from it, kept within opts' max_jump of the pose) into q, with the
+    route's scratch. Returns (what, iterations): NOT_FOUND, FOUND, POSE_ONLY or GOT_SLOW."""
+    n = seed.shape[0]
+    m, pose, x_dim = L[H_M], L[H_POSE] != 0, L[H_XDIM]
+    C, _ = _chain(P, L, n)
+    S, Rd, rv, rn, qn, dq, LU, tmp, xo, piv = _views(F, I, n, m, x_dim, L[H_WIDEST])[:10]
+    zero = W[11, :n - m]
+    for i in range(zero.shape[0]):
+        zero[i] = 0.0
+    return _pose_then(start, x, z, seed, zero, pose, m, C, S, Rd, rv, rn, qn, dq, LU, piv, tmp, xo, opts[0], iopts[0],
+                      opts[2], opts[3], iopts[2] != 0, iopts[1], iopts[4], opts[4], W[0, :n], q, PN)
+
+
 #: what :func:`_pose_then` and :func:`_table_start` found: no pose; the pose and the optimum; the
 #: pose alone; a J_F the torch path's exact formula must handle.
 NOT_FOUND, FOUND, POSE_ONLY, GOT_SLOW = 0, 1, 2, 3
@@ -333,13 +352,13 @@ def _table_start(j, x, z, seed, table, zero, pose, m, C, S, Rd, rv, rn, qn, dq, 
                                 max_step, damping, clamp, limit_patience, False, retry_stall)
     if slow:
         return GOT_SLOW, 0
-    if not _converged(res, tol, qp, lo, hi):
+    if not converged(res, tol, qp, lo, hi):
         return NOT_FOUND, its
     res, it, slow = _to_optimum(qp, q, x, z, seed, pose, m, C, S, Rd, rv, rn, qn, dq, LU, piv, tmp, xo, tol, max_iter,
                                 max_step, damping, clamp, limit_patience, retry_stall)
     if slow:
         return GOT_SLOW, its
-    return (FOUND if _converged(res, tol, q, lo, hi) else POSE_ONLY), its + it
+    return (FOUND if converged(res, tol, q, lo, hi) else POSE_ONLY), its + it
 
 
 @njit(**_JIT)
@@ -375,7 +394,7 @@ def _pose_then(start, x, z, seed, zero, pose, m, C, S, Rd, rv, rn, qn, dq, LU, p
     jump = 0.0
     for i in range(n):
         jump = max(jump, abs(q[i] - qp[i]))
-    if _converged(res, tol, q, lo, hi) and jump <= max_jump:
+    if converged(res, tol, q, lo, hi) and jump <= max_jump:
         return FOUND, its
     for i in range(n):
         q[i] = qp[i]
@@ -470,7 +489,7 @@ def _pose_near(q, x, zero, pose, m, C, S, Rd, tol, max_iter, max_step, PN):
             lam = lam * 10.0
         its += 1
         active = err > tol and lam < 1e3
-    return _converged(err, tol, q, lo, hi), its
+    return converged(err, tol, q, lo, hi), its
 
 
 @njit(**_JIT)
@@ -496,7 +515,7 @@ def _answer(base, y, q_from, out, lo, hi, clamp):
 
 
 @njit(**_JIT)
-def _converged(res, tol, q, lo, hi):
+def converged(res, tol, q, lo, hi):
     """NewtonResult.converged: residual <= tol with q inside the limits."""
     if not res <= tol:
         return False
@@ -507,7 +526,7 @@ def _converged(res, tol, q, lo, hi):
 
 
 @njit(**_JIT)
-def _residual_at(q, seed, x, z, P, L, F, I, Fout, xout):
+def residual_at(q, seed, x, z, P, L, F, I, Fout, xout):
     """The extended residual F(q; seed) - (x, z) into Fout (n,) and fk(q) into xout (x_dim,)."""
     n = seed.shape[0]
     m, pose, x_dim = L[H_M], L[H_POSE] != 0, L[H_XDIM]
@@ -520,7 +539,7 @@ def _residual_at(q, seed, x, z, P, L, F, I, Fout, xout):
 
 
 @njit(**_JIT)
-def _block_scratch(size, n, m, T):
+def block_scratch(size, n, m, T):
     """One block's working memory: the stream's float and int scratch (F, I), the route's rows W,
     the pose search's arrays PN and the table keys and order TK."""
     PN = (np.empty(n), np.empty(n), np.empty((m, n)), np.empty((m, n)), np.empty((m, m)), np.empty(n), np.empty(n),
@@ -537,11 +556,11 @@ def route_rows(X, Z, SEED, P, L, size, table, codes, opts, iopts, Q, INFO, FV, X
     m = L[H_M]
     nb = (B + BLOCK - 1) // BLOCK
     for blk in prange(nb):
-        F, I, W, PN, TK = _block_scratch(size, n, m, table.shape[0])
+        F, I, W, PN, TK = block_scratch(size, n, m, table.shape[0])
         for b in range(blk * BLOCK, min(B, (blk + 1) * BLOCK)):
-            _row(X[b], Z[b], SEED[b], P, L, F, I, table, codes, opts, iopts, Q[b], INFO[b], W, PN, TK)
+            route_row(X[b], Z[b], SEED[b], P, L, F, I, table, codes, opts, iopts, Q[b], INFO[b], W, PN, TK)
             if INFO[b, I_HANDOFF] == DONE:
-                _residual_at(Q[b], SEED[b], X[b], Z[b], P, L, F, I, FV[b], XO[b])
+                residual_at(Q[b], SEED[b], X[b], Z[b], P, L, F, I, FV[b], XO[b])
 
 
 # ----------------------------------------------------------------- every solution
@@ -621,7 +640,7 @@ def solution_rows(X, Z, SEED, P, L, size, table, codes, opts, iopts, starts, Q, 
     nb = (B + BLOCK - 1) // BLOCK
     C0, _ = _chain(P, L, n)
     for blk in prange(nb):
-        F, I, W, PN, TK = _block_scratch(size, n, m, table.shape[0])
+        F, I, W, PN, TK = block_scratch(size, n, m, table.shape[0])
         cand = np.empty((starts + 1, n))
         keys = np.empty(starts + 1, np.int64)
         kinds = np.empty(starts + 1, np.int64)
@@ -629,11 +648,11 @@ def solution_rows(X, Z, SEED, P, L, size, table, codes, opts, iopts, starts, Q, 
         qs = np.empty(n)
         S = _views(F, I, n, m, L[H_XDIM], L[H_WIDEST])[0]
         for b in range(blk * BLOCK, min(B, (blk + 1) * BLOCK)):
-            _row(X[b], Z[b], SEED[b], P, L, F, I, table, codes, opts, iopts, Q[b], INFO[b], W, PN, TK)
+            route_row(X[b], Z[b], SEED[b], P, L, F, I, table, codes, opts, iopts, Q[b], INFO[b], W, PN, TK)
             if INFO[b, I_HANDOFF] != DONE:
                 COUNT[b] = -1  # (the torch route's row: its solutions too)
                 continue
-            _residual_at(Q[b], SEED[b], X[b], Z[b], P, L, F, I, FV[b], XO[b])
+            residual_at(Q[b], SEED[b], X[b], Z[b], P, L, F, I, FV[b], XO[b])
             count = _collect(X[b], Z[b], SEED[b], Q[b], INFO[b, I_STATUS] == REACHABLE, P, L, F, I, table, codes, opts,
                              iopts, starts, W, PN, TK, cand, kinds)
             if count < 0:

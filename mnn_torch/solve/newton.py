@@ -36,6 +36,7 @@ __all__ = [
     "solve_extended",
     "solve_sequences",
     "nearest_reachable",
+    "STATUS",
 ]
 
 
@@ -78,6 +79,19 @@ def _targets(arm: Kinematics, x: torch.Tensor, z: torch.Tensor | None) -> tuple[
     batch = x.shape[:-1] if x.shape[:-1] == z.shape[:-1] else torch.broadcast_shapes(x.shape[:-1], z.shape[:-1])
     return x.expand(*batch, x.shape[-1]), z.expand(*batch, arm.r)
 
+
+#: Per-target outcome (``NetworkIKResult.status`` indexes it):
+#: ``reachable``: the position lies in the workspace annulus (with refine: and
+#: F(q) = (x, z) to tol); ``unreachable``: the position lies outside the
+#: annulus; ``z_not_attained`` (refine): Newton, from the network's answer and
+#: from q0, does not reach the requested z, but the same position with z = 0
+#: solves: the position is reachable, the z value is the problem (g is bounded
+#: near q0 on the self-motion manifold; far windings of unlimited joints are
+#: not searched); on a URDF arm also where no solve reached the optimum but the
+#: pose alone is reached inside the limits: q is then that pose solution
+#: (:func:`~mnn_torch.solve.pose.pose_near` from the network's answer);
+#: ``not_converged`` (refine): neither converged.
+STATUS = ("reachable", "unreachable", "z_not_attained", "not_converged")
 
 #: Rows per block of work in :func:`solve_extended`: the intermediates of a
 #: block of 8192 (7 x 7 Jacobians, 7 x 6 factors) stay in a CPU's L2/L3 cache

@@ -17,6 +17,7 @@ not changed in place (:func:`compiled_route`).
 from __future__ import annotations
 
 import inspect
+import math
 import weakref
 from typing import Optional
 
@@ -82,6 +83,17 @@ class CompiledRoute:
         self.size = int(sk.scratch(arm.n, arm.m, arm.x_dim, int(self.L[sk.H_WIDEST]))[0].shape[0])
         self.clamp = clamps(arm)
 
+    def options(self, *, tol, step_tol, max_jump, reach, max_iter, refine_stall, retry_stall, max_steps, restarts,
+                direct_jump=math.inf) -> tuple:
+        """The kernel's (float, int) option arrays. ``direct_jump``: the largest joint move from the
+        seed a direct answer may make (beyond it the steps are tried; a path's bound)."""
+        d = REFINE_DEFAULTS
+        fopts = np.array([tol, step_tol, d["max_step"], d["damping"], max_jump, reach.reach_m,
+                          -1.0 if reach.reach_rad is None else reach.reach_rad, direct_jump], dtype=np.float64)
+        iopts = np.array([max_iter, d["limit_patience"], int(self.clamp), refine_stall, retry_stall, max_steps, restarts],
+                         dtype=np.int64)
+        return fopts, iopts
+
     def solve(self, x: np.ndarray, z: np.ndarray, seed: np.ndarray, solutions: int = 0, starts: int = 0,
               **opts) -> "RouteRows":
         """The whole route of every row of x (B, x_dim), z (B, r), seed (B, n) (float64, contiguous).
@@ -94,11 +106,8 @@ class CompiledRoute:
         B, n = seed.shape
         rows = RouteRows({"q": np.empty((B, n)), "info": np.zeros((B, rk.INFO_SIZE), np.int64),
                           "F": np.zeros((B, n)), "fk": np.zeros((B, self.arm.x_dim))})
-        o, d, a = opts, REFINE_DEFAULTS, rows.arrays
-        fopts = np.array([o["tol"], o["step_tol"], d["max_step"], d["damping"], o["max_jump"], o["reach"].reach_m,
-                          -1.0 if o["reach"].reach_rad is None else o["reach"].reach_rad], dtype=np.float64)
-        iopts = np.array([o["max_iter"], d["limit_patience"], int(self.clamp), o["refine_stall"], o["retry_stall"],
-                          o["max_steps"], o["restarts"]], dtype=np.int64)
+        a = rows.arrays
+        fopts, iopts = self.options(**opts)
         fast.set_threads()
         args = (x, z, seed, self.P, self.L, self.size, self.table, self.codes, fopts, iopts)
         if solutions <= 0:
@@ -129,6 +138,57 @@ class RouteRows:
         exact formula, rank J < m exactly; with solutions, their solutions too); the others are finished."""
         slow = self.arrays["info"][:, len(self.FIELDS)] != 0
         return slow | (self.arrays["count"] < 0) if "count" in self.arrays else slow
+
+
+class PathWalk:
+    """The arrays and options of the walks of one path on a :class:`CompiledRoute`
+    (:mod:`mnn_torch.path` is what a user calls): X (T, x_dim), Z (T, r) float64; ``full`` the
+    route's options (:meth:`CompiledRoute.options`' keywords) for a break's point; inside the path
+    no restarts, the steps and direct answers within ``bound``; ``centre`` (T,) each point's
+    centring fraction, ``back`` the backtracking's (points, strength) rows."""
+
+    def __init__(self, compiled: CompiledRoute, X: np.ndarray, Z: np.ndarray, bound: float, full: dict,
+                 centre: np.ndarray, back) -> None:
+        from . import _route_kernel as rk
+
+        self.c, self.X, self.Z, self.bound, self.opts = compiled, X, Z, bound, full
+        self.centre = np.ascontiguousarray(centre, dtype=np.float64)
+        self.back = np.array(back, dtype=np.float64).reshape(-1, 2)
+        self.full = compiled.options(**full)
+        self.path = compiled.options(**{**full, "restarts": 0, "max_jump": min(bound, full["max_jump"])},
+                                     direct_jump=bound)
+        T, n = len(X), compiled.arm.n
+        self.Q, self.INFO = np.zeros((T, n)), np.zeros((T, rk.INFO_SIZE), np.int64)
+        self.BREAK, self.CU = np.zeros(T, np.int64), np.zeros(T)
+
+    def field(self, name: str) -> np.ndarray:
+        """(T,) int64 of the primary walk: status, route, iterations (:attr:`RouteRows.FIELDS`)."""
+        return self.INFO[:, RouteRows.FIELDS.index(name)]
+
+    def _args(self) -> tuple:
+        return (self.c.P, self.c.L, self.c.size, self.c.table, self.c.codes, *self.path, *self.full)
+
+    def one(self, start: np.ndarray, resume: bool) -> int:
+        """The primary walk from ``start`` at point 0 into Q, INFO, BREAK, CU. Returns its first break (-1: none)."""
+        from . import _path_kernel as pk
+
+        fast.set_threads()
+        return int(pk.path_walk(self.X, self.Z, start, 0, len(self.X) - 1, resume, self.bound, self.centre, self.back,
+                                *self._args(), self.Q, self.INFO, self.BREAK, self.CU))
+
+    def many(self, starts: np.ndarray, anchors: np.ndarray) -> tuple:
+        """Walks from starts (A, n) at points anchors (A,), each stopping at its first break:
+        (Q (A, T, n), FIRST (A,) the first break, -1 none)."""
+        from . import _path_kernel as pk
+        from . import _route_kernel as rk
+
+        A, T = len(starts), len(self.X)
+        Q, INFO = np.zeros((A, T, starts.shape[1])), np.zeros((A, T, rk.INFO_SIZE), np.int64)
+        BREAK, FIRST, CU = np.zeros((A, T), np.int64), np.zeros(A, np.int64), np.zeros((A, T))
+        fast.set_threads()
+        pk.path_walks(self.X, self.Z, np.ascontiguousarray(starts), anchors.astype(np.int64), self.bound, self.centre,
+                      self.back, *self._args(), Q, INFO, BREAK, CU, FIRST)
+        return Q, FIRST
 
 
 _CACHE: "weakref.WeakKeyDictionary" = weakref.WeakKeyDictionary()
