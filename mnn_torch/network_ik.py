@@ -83,7 +83,7 @@ from .kinematics.arms import make_arm
 from .kinematics.base import Kinematics
 from .kinematics.chain import DEFAULT_CRITERIA
 from .nn.model import MNN, StaticMLP
-from .solve.newton import nearest_reachable, solve_extended
+from .solve.newton import STATUS, nearest_reachable, solve_extended
 
 __all__ = ["NET_BLOCK", "OPTIMUM", "STATIC_MODES", "STATUS", "NetworkIKResult", "SolutionSet", "NetworkIK", "load_network_ik", "network_pass", "query",
            "query_seeded", "resolve_static_mode", "static_map"]
@@ -140,19 +140,6 @@ REFINE_TOL = 1e-10
 #: (the minima lie 1 rad and more from the maximum). docs/criteria.md.
 DESCENT_STEP = 0.3
 DESCENT_LENGTH = 3.0
-
-#: Per-target outcome (``NetworkIKResult.status`` indexes it):
-#: ``reachable``: the position lies in the workspace annulus (with refine: and
-#: F(q) = (x, z) to tol); ``unreachable``: the position lies outside the
-#: annulus; ``z_not_attained`` (refine): Newton, from the network's answer and
-#: from q0, does not reach the requested z, but the same position with z = 0
-#: solves: the position is reachable, the z value is the problem (g is bounded
-#: near q0 on the self-motion manifold; far windings of unlimited joints are
-#: not searched); on a URDF arm also where no solve reached the optimum but the
-#: pose alone is reached inside the limits: q is then that pose solution
-#: (:func:`~mnn_torch.solve.pose.pose_near` from the network's answer);
-#: ``not_converged`` (refine): neither converged.
-STATUS = ("reachable", "unreachable", "z_not_attained", "not_converged")
 
 
 #: Names of NetworkIKResult.optimum's values.
@@ -737,9 +724,14 @@ class NetworkIK:
         ``route``, ``steps`` and ``restarts`` say how). A seeded network's default seed is
         :attr:`home`. Without a seed a box or planar network answers as :func:`query` with
         q0 (default :attr:`home`). The result's ``in_domain`` marks targets inside the
-        training domain. Other keywords go to :func:`query` / :func:`query_seeded`.
+        training domain. ``lock``: {joint name or index: value}, joints held at those values while
+        the others solve the task (:func:`_solve_locked`; always refined). Other keywords go to
+        :func:`query` / :func:`query_seeded`.
         """
         x = np.atleast_2d(np.asarray(x.cpu() if isinstance(x, Tensor) else x, dtype=np.float64))
+        if kwargs.get("lock") is not None:
+            return self._solve_locked(x, z, seed, q0, **kwargs)
+        kwargs.pop("lock", None)
         if seed is not None and q0 is not None:
             raise ValueError("give seed (where the arm is, phi measured from it) or q0, not both")
         if seed is None and self.seeded:
@@ -767,6 +759,58 @@ class NetworkIK:
         return out
 
     __call__ = solve
+
+    def _solve_locked(self, x: np.ndarray, z: Any, seed: Any, q0: Any, lock: Any, tol: float = REFINE_TOL,
+                      max_iter: int = 100, solutions: int = 0, refine: bool = True) -> NetworkIKResult:
+        """solve() with joints locked (:mod:`mnn_torch.lock`): the network's answer from the seed (or
+        q0, default :attr:`home`) with its locked joints set, then Newton over the free joints, phi
+        and its condition over them measured from the seed; the locked joints exactly at their values."""
+        from .lock import parse_lock, solve_locked
+        from .seeded import restart_postures
+
+        if self.arm.task == "planar":
+            raise ValueError("lock is for URDF arms")
+        lock = parse_lock(self.arm, lock)
+        if isinstance(solutions, bool) or not isinstance(solutions, int) or solutions < 0:
+            raise ValueError(f"solutions must be an int >= 0, got {solutions!r}")
+        if z is not None and np.any(np.asarray(z.cpu() if isinstance(z, Tensor) else z, dtype=np.float64) != 0):
+            raise ValueError("with lock, z is 0: the optimality condition is over the free joints")
+        start = self.solve(x, seed=seed, q0=q0, refine=False)
+        ref = start.q0.to("cpu", torch.float64).contiguous()
+        xt = torch.from_numpy(np.ascontiguousarray(x))
+        o = solve_locked(self.arm, lock, xt, start.q.to("cpu", torch.float64), ref, restart_postures(self.arm), tol=tol,
+                         max_iter=max_iter, solutions=solutions)
+        fk = self.arm.fk(o["q"])
+        F = o["F"]
+        m = self.arm.m
+        zero = torch.zeros(len(x), dtype=torch.float64)
+        return NetworkIKResult(
+            q=o["q"], q0=ref, residual=o["residual"], reachable=o["status"] == 0, iterations=o["iterations"], nearest=fk,
+            fallback=torch.zeros(len(x), dtype=torch.bool), position_error=torch.linalg.vector_norm(F[:, :min(m, 3)], dim=-1),
+            z_error=F[:, m:].abs().amax(-1) if F.shape[1] > m else zero, status=o["status"], in_domain=start.in_domain,
+            within_reach=start.within_reach,
+            solutions=SolutionSet(o["solutions"], o["phi"], o["optimum"], o["count"]) if solutions else None)
+
+    def solve_path(self, x: Any, z: Any = None, seed: Any = None, *, max_joint_step: Optional[float] = None,
+                   tol: float = REFINE_TOL, max_iter: int = 100, alternatives: Optional[int] = None,
+                   centre: Optional[float] = None):
+        """A path of targets x (T, x_dim), z (T, r), (r,) or None (0) from ``seed`` (n,) (default
+        :attr:`home`) as a joint trajectory: each point seeded by the answer before it, no joint
+        moving more than ``max_joint_step`` rad between points (default from the path's spacing),
+        breaks named, continuous alternatives on a break (:func:`mnn_torch.path.solve_path`; a
+        seeded network on a URDF arm). Returns a :class:`~mnn_torch.path.PathResult`."""
+        from .path import ALTERNATIVES, CENTRE, solve_path
+
+        if not self.seeded or self.arm.task == "planar":
+            raise ValueError("paths are solved by a seeded network of a URDF arm (data.region.kind: seeded)")
+        if seed is not None and np.ndim(seed.cpu() if isinstance(seed, Tensor) else seed) != 1:
+            raise ValueError(f"seed must be one posture of {self.arm.n} joints (the arm at the path's start)")
+        x, z, s = _query_rows(self.model, self.arm, x, z, self.home if seed is None else seed, "auto", 1, tol, name="seed")
+        if not len(x):
+            raise ValueError("the path has no point")
+        return solve_path(self.model, self.arm, x.cpu(), z.cpu(), s[0].cpu(), reach=self.reach, max_joint_step=max_joint_step,
+                          tol=tol, max_iter=max_iter, alternatives=ALTERNATIVES if alternatives is None else alternatives,
+                          centre=CENTRE if centre is None else centre)
 
     def init_state(self, batch: int = 1):
         """The zero memory state for :meth:`step` (a sequence start)."""

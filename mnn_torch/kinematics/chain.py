@@ -67,7 +67,7 @@ from typing import Optional, Sequence
 import torch
 
 from .base import SINGULAR_RCOND, Kinematics, check_positive_finite
-from .urdf import URDFError, parse_urdf
+from .urdf import ChainModel, URDFError, parse_urdf
 from .rotations import cross3, rotation_from_code, so3_log
 
 __all__ = ["CRITERIA", "DEFAULT_CRITERIA", "SerialChain", "choose_primary_joints", "criterion_names", "criterion_record", "rank_by_keys", "rcond_summary", "TIE_REL"]
@@ -176,15 +176,29 @@ class SerialChain(Kinematics):
         criterion: Optional[Sequence[str] | str] = None,
         criterion_weights: Optional[Sequence[float]] = None,
     ):
+        self._setup(parse_urdf(urdf, tip_link, base_link), task, weights, primary_joints, criterion, criterion_weights)
+
+    @classmethod
+    def from_model(cls, model: ChainModel, task: str = "position", weights: Optional[Sequence[float]] = None,
+                   criterion: Optional[Sequence[str] | str] = None, criterion_weights: Optional[Sequence[float]] = None,
+                   square: bool = False) -> "SerialChain":
+        """A chain over a parsed :class:`ChainModel` (e.g. one with joints held fixed,
+        :func:`mnn_torch.lock.locked_chain`). ``square``: n = m is allowed (no redundancy: the task
+        functions work, the null space and phi's condition do not apply)."""
+        chain = cls.__new__(cls)
+        chain._setup(model, task, weights, None, criterion, criterion_weights, square=square)
+        return chain
+
+    def _setup(self, model: ChainModel, task: str, weights, primary_joints, criterion, criterion_weights,
+               square: bool = False) -> None:
         if task not in _TASK_M:
             raise URDFError(f"task must be 'position' or 'pose', got {task!r}")
-        model = parse_urdf(urdf, tip_link, base_link)
         self.model = model
         self.task = task
         self.n = model.n
         self.m = _TASK_M[task]
         self.x_dim = _TASK_XDIM[task]
-        if self.n <= self.m:
+        if self.n < self.m or (self.n == self.m and not square):
             raise URDFError(
                 f"{model.urdf}: the chain {model.base_link!r} -> {model.tip_link!r} has n={self.n} movable joints; "
                 f"the {task!r} task (m={self.m}) needs n > m to be redundant"
@@ -198,7 +212,9 @@ class SerialChain(Kinematics):
         self.weights = check_positive_finite("weights", weights, URDFError)
         self.criteria = _criteria(criterion, criterion_weights)
         self._cache: dict = {}
-        if self.r == 1:
+        if self.r == 0:
+            self.primary_joints = None
+        elif self.r == 1:
             if primary_joints is not None:
                 raise URDFError("primary_joints applies only when n - m > 1 (for n - m = 1 the cofactor basis needs no choice)")
             self.primary_joints: Optional[tuple[int, ...]] = None

@@ -89,7 +89,7 @@ def _mat_mul(A, B):
 def _mat_vec(A, v):
     return [sum(A[i][k] * v[k] for k in range(3)) for i in range(3)]
 
-def _compose(T1, T2):
+def compose(T1, T2):
     """(R1, t1) o (R2, t2) = (R1 R2, t1 + R1 t2)."""
     R1, t1 = T1
     R2, t2 = T2
@@ -261,7 +261,7 @@ def _fold_joints(path: Path, path_joints: list) -> dict:
         org = j.find("origin")
         xyz = _floats(org.get("xyz") if org is not None else None, 3, f"joint {jname!r} origin xyz", (0, 0, 0))
         rpy = _floats(org.get("rpy") if org is not None else None, 3, f"joint {jname!r} origin rpy", (0, 0, 0))
-        acc = _compose(acc, (_rpy_matrix(*rpy), list(xyz)))
+        acc = compose(acc, (_rpy_matrix(*rpy), list(xyz)))
         if jtype == "fixed":
             continue
         axis = _joint_axis(path, j, jname)
