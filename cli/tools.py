@@ -3,6 +3,7 @@
     mnn solve CKPT --x X1 X2 [--z Z ...] [--seed Q1 .. Qn] [--refine] [--json]              (planar)
     mnn solve CKPT --p X Y Z [--quat QW QX QY QZ] [--z Z ...] [--seed Q1 .. Qn] [--refine]  (URDF arms)
     mnn solve CKPT --input FILE.npy|.csv [--seeds FILE.npy|.csv] [--out FILE.npz|.csv|.json] [--refine] [--json]
+    mnn solve CKPT --path FILE.npy|.csv [--seed Q1 .. Qn] [--max-joint-step R] [--out FILE] [--json]  (cli.paths)
     mnn export CKPT --out FILE.onnx|.pt|.npz [--format onnx|torchscript|numpy] [--dtype float32] [--no-check] [--json]
     mnn bench [--quick] [--ckpt CKPT] [--threads N] [--json]
 
@@ -28,6 +29,7 @@ from typer.core import TyperCommand
 
 from mnn_cli.common import (RuntimeFailure, UsageFailure, check_checkpoint_path, check_out_file, expand_multi_values, guard,
                             print_json, table)
+from mnn_cli.paths import solve_path_file
 from mnn_cli.targets import OUT_SUFFIXES, limit_violation, read_seeds, read_targets, records, solution_records, write_results
 
 #: `mnn solve` options that take one value per joint, typed like --z: ``--seed A B C`` means
@@ -66,7 +68,7 @@ def _pt(values) -> str:
     return "(" + ", ".join(f"{v:g}" for v in values) + ")"
 
 
-def _single(solver, x, zs, refine: bool, tol: float, seed=None, solutions: int = 0) -> dict:
+def _single(solver, x, zs, refine: bool, tol: float, seed=None, solutions: int = 0, lock=None) -> dict:
     """The one-target result record (`mnn solve --x` / `--p [--quat]` [--seed]); x is
     the row as given (planar x1, x2; URDF arms the position [+ quaternion]), seed the
     checked --seed values or None."""
@@ -76,7 +78,7 @@ def _single(solver, x, zs, refine: bool, tol: float, seed=None, solutions: int =
 
     code = to_code(solver.arm, np.array([x], dtype=np.float64), where="target")
     out = solver.solve(code, np.array([zs]), seed=None if seed is None else np.array([seed], dtype=np.float64),
-                       refine=refine, tol=tol, **({"solutions": solutions} if solutions else {}))
+                       refine=refine, tol=tol, **({"solutions": solutions} if solutions else {}), lock=lock)
     a = out.to_numpy()
     rec = {
         "x": [float(v) for v in x],
@@ -104,6 +106,8 @@ def _single(solver, x, zs, refine: bool, tol: float, seed=None, solutions: int =
         rec["descended"] = bool(a["descended"][0])
     if "solutions" in a:
         rec["solutions"] = solution_records(a, 0)
+    if lock is not None:
+        rec["lock"] = {str(k): float(v) for k, v in lock.items()}
     if solver.arm.task != "planar":
         rec["p"] = rec["x"][:3]
         rec["quat"] = rec["x"][3:7] if solver.arm.task == "pose" else None
@@ -198,12 +202,14 @@ def _one_rows(res: dict) -> list:
              res["max_joint_move"])]
     if "route" in res:
         rows += [("route", res["route"]), ("steps", res["steps"]), ("restarts", res["restarts"])]
+    if res.get("lock"):
+        rows.append(("locked joints (rad)", ", ".join(f"{k} = {v:.6g}" for k, v in res["lock"].items())))
     for k, sol in enumerate(res.get("solutions") or []):
         rows.append((f"solution {k + 1}: q (rad), phi, optimum", f"{_fmt(sol['q'])}, {sol['phi']:.6g}, {sol['optimum']}"))
     return rows
 
 
-def _solve_one(solver, x, z, refine: bool, tol: float, as_json: bool, seed=None, solutions: int = 0) -> None:
+def _solve_one(solver, x, z, refine: bool, tol: float, as_json: bool, seed=None, solutions: int = 0, lock=None) -> None:
     """`mnn solve --x` / `--p` [--seed]: print the result; warn outside the domain; exit 1 when not reachable."""
     import numpy as np
 
@@ -214,7 +220,7 @@ def _solve_one(solver, x, z, refine: bool, tol: float, as_json: bool, seed=None,
     if not np.isfinite(list(x) + zs).all():
         raise UsageFailure(f"target {_pt(x)} must be finite")
     seed = _check_seed(solver.arm, seed)
-    res = _single(solver, x, zs, refine, tol, seed, solutions)
+    res = _single(solver, x, zs, refine, tol, seed, solutions, lock)
     if as_json:
         print_json(res)
     else:
@@ -235,8 +241,8 @@ def _warn_outside(solver, x, zs, res: dict, refine: bool) -> None:
     """The one warning line of a reachable answer outside the training domain. A seeded solve
     that went by steps or restarts did not extrapolate the network (no warning); without
     --refine, a seeded network's answer beyond its reach chains uncorrected network steps."""
-    if res["status"] != "reachable" or res["in_domain"] or res.get("route") in ("steps", "restart"):
-        return
+    if res["status"] != "reachable" or res["in_domain"] or res.get("route") in ("steps", "restart") or res.get("lock"):
+        return  # (a locked solve takes the network's answer as a start only)
     if solver.seeded and not refine and res.get("steps", 1) > 1:
         typer.echo(f"warning: {_pt(x)} lies beyond the network's reach ({_domain_text(solver)}): its answer chains "
                    f"{res['steps']} network steps without Newton; add --refine", err=True)
@@ -246,11 +252,12 @@ def _warn_outside(solver, x, zs, res: dict, refine: bool) -> None:
 
 
 def _solve_file(solver, input_: Path, out: Optional[Path], refine: bool, tol: float, as_json: bool,
-                seeds_file: Optional[Path] = None, solutions: int = 0) -> None:
+                seeds_file: Optional[Path] = None, solutions: int = 0, lock=None) -> None:
     """`mnn solve --input` [--seeds]: solve every row, write --out, print the summary."""
     xs, zs = read_targets(input_, solver.arm.r, solver.arm)
     seeds = None if seeds_file is None else read_seeds(seeds_file, solver.arm, len(xs))
-    arrays = solver.solve(xs, zs, seed=seeds, refine=refine, tol=tol, **({"solutions": solutions} if solutions else {})).to_numpy()
+    arrays = solver.solve(xs, zs, seed=seeds, refine=refine, tol=tol, **({"solutions": solutions} if solutions else {}),
+                          lock=lock).to_numpy()
     summary = _summary(input_, out, xs, arrays, refine, seeds_file)
     seeded = seeds is not None
     if out is not None:
@@ -308,9 +315,17 @@ def solve_cmd(
     tol: float = typer.Option(1e-10, "--tol", help="Residual tolerance of the refinement (> 0)."),
     solutions: int = typer.Option(0, "--solutions", help="With --refine, on a URDF arm with a seed (or a seeded network): "
                                   "also up to K distinct solutions per target, in order of phi measured from the seed."),
+    lock: Optional[List[str]] = typer.Option(
+        None, "--lock", help="Hold a joint at a value: --lock NAME=VALUE (URDF joint name or 0-based index; rad; repeatable). "
+                             "The other joints solve the task, phi over them; implies --refine."),
+    path: Optional[Path] = typer.Option(
+        None, "--path", help="A path: the rows of FILE (read as --input's) are its points in order; the answer is a joint "
+                             "trajectory from --seed (default home) without a branch flip, breaks named (seeded networks)."),
+    max_joint_step: Optional[float] = typer.Option(
+        None, "--max-joint-step", help="With --path: the largest joint move between points (rad; default from the path's spacing)."),
     as_json: bool = typer.Option(False, "--json", help="Print one JSON object (with q for every target)."),
 ):
-    """Inverse kinematics with the trained network (one target, or a file of targets).
+    """Inverse kinematics with the trained network (one target, a file of targets, or a path).
 
     Every result says its status (reachable, unreachable, z_not_attained,
     not_converged), the position error (m) and the z error apart, and
@@ -331,18 +346,67 @@ def solve_cmd(
     """
     from mnn_torch.network_ik import load_network_ik
 
+    if path is not None:
+        _check_path_options(x, p, input_, seeds, solutions, out, tol)
+        check_checkpoint_path(ckpt)
+        solver = load_network_ik(ckpt)
+        solve_path_file(solver, path, _check_seed(solver.arm, seed), out, max_joint_step, tol, as_json)
+        return
+    if max_joint_step is not None:
+        raise UsageFailure("--max-joint-step goes with --path FILE")
     _check_solve_options(x, p, quat, input_, out, tol, seed, seeds)
-    if solutions < 0 or (solutions and not refine):
+    if solutions < 0 or (solutions and not (refine or lock)):
         raise UsageFailure(f"--solutions K takes K >= 1 with --refine, got {solutions}" + ("" if refine else " without --refine"))
     check_checkpoint_path(ckpt)
     solver = load_network_ik(ckpt)
     _check_target_for_task(solver.arm.task, x, p, quat)
-    if solutions and (solver.arm.task == "planar" or not (solver.seeded or seed or seeds is not None)):
+    locks = _check_lock(solver.arm, lock, z)
+    refine = refine or locks is not None
+    if solutions and locks is None and (solver.arm.task == "planar" or not (solver.seeded or seed or seeds is not None)):
         raise UsageFailure("--solutions is for seeded solves of a URDF arm: give --seed (or --seeds), or use a seeded network")
     if input_ is None:
-        _solve_one(solver, list(x) if x is not None else list(p) + list(quat or []), z, refine, tol, as_json, seed, solutions)
+        _solve_one(solver, list(x) if x is not None else list(p) + list(quat or []), z, refine, tol, as_json, seed, solutions,
+                   locks)
     else:
-        _solve_file(solver, input_, out, refine, tol, as_json, seeds, solutions)
+        _solve_file(solver, input_, out, refine, tol, as_json, seeds, solutions, locks)
+
+
+def _check_lock(arm, lock, z) -> Optional[dict]:
+    """The --lock NAME=VALUE entries as {name or index: value}, checked against the arm (None
+    without --lock); UsageFailure for a bad entry."""
+    from mnn_torch.lock import parse_lock
+
+    if not lock:
+        return None
+    if arm.task == "planar":
+        raise UsageFailure("--lock is for URDF arms")
+    if z and any(v != 0 for v in z):
+        raise UsageFailure("--lock leaves z at 0: the optimality condition is over the free joints")
+    out = {}
+    for entry in lock:
+        name, sep, value = entry.partition("=")
+        if not sep or not name.strip():
+            raise UsageFailure(f"--lock {entry!r}: write NAME=VALUE (a URDF joint name or index, then rad)")
+        try:
+            out[name.strip()] = float(value)
+        except ValueError:
+            raise UsageFailure(f"--lock {entry!r}: {value!r} is not a number") from None
+    try:
+        parse_lock(arm, out)
+    except ValueError as e:
+        raise UsageFailure(f"--{e}") from None
+    return out
+
+
+def _check_path_options(x, p, input_, seeds, solutions, out, tol: float) -> None:
+    """UsageFailure for an option that does not go with --path."""
+    if x is not None or p is not None or input_ is not None or seeds is not None or solutions:
+        raise UsageFailure("--path FILE takes its points from the file: leave out --x, --p, --input, --seeds and --solutions "
+                           "(give the start posture with --seed Q1 .. Qn)")
+    if out is not None:
+        check_out_file("--out", out, OUT_SUFFIXES)
+    if not tol > 0:
+        raise UsageFailure(f"--tol must be > 0, got {tol:g}")
 
 
 def _check_solve_options(x, p, quat, input_, out, tol: float, seed=None, seeds=None) -> None:
@@ -460,20 +524,25 @@ def bench_cmd(
     criteria_ckpt: Optional[list[Path]] = typer.Option(None, "--criteria-ckpt", help="A box pose checkpoint trained with "
                                                        "joint_limits or manipulability for the criteria section (repeatable; "
                                                        "implies --criteria)."),
+    paths: bool = typer.Option(False, "--paths", help="Add the paths section: smooth pose paths as joint trajectories, "
+                               "ours beside TRAC-IK Distance seeded with the answer before."),
+    paths_ckpt: Optional[Path] = typer.Option(None, "--paths-ckpt", help="Seeded Panda checkpoint for the paths section "
+                                              "(default: --workspace-ckpt's, else one trained; implies --paths)."),
     as_json: bool = typer.Option(False, "--json", help="Print one JSON object."),
 ):
     """Recurrence, batched IK, hybrid Newton, streaming latency and dataset build timings."""
     from mnn_torch.bench import run_bench
 
-    for path in (ckpt, spatial_ckpt, workspace_ckpt, *(criteria_ckpt or ())):
+    for path in (ckpt, spatial_ckpt, workspace_ckpt, paths_ckpt, *(criteria_ckpt or ())):
         if path is not None:
             check_checkpoint_path(path)
-    if not planar and not (spatial or spatial_ckpt or workspace or workspace_ckpt or criteria or criteria_ckpt):
-        raise UsageFailure("--no-planar leaves nothing to run: add --spatial, --workspace or --criteria")
+    if not planar and not (spatial or spatial_ckpt or workspace or workspace_ckpt or criteria or criteria_ckpt or paths or paths_ckpt):
+        raise UsageFailure("--no-planar leaves nothing to run: add --spatial, --workspace, --criteria or --paths")
     say = (lambda name: typer.echo(f"bench: {name} ...", err=True)) if not as_json else None
     rep = run_bench(quick=quick, ckpt=ckpt, progress=say, threads=threads, spatial=spatial,
                     spatial_ckpt=spatial_ckpt, planar=planar, workspace=workspace, workspace_ckpt=workspace_ckpt,
-                    criteria=criteria, criteria_ckpts=tuple(criteria_ckpt or ()))
+                    criteria=criteria, criteria_ckpts=tuple(criteria_ckpt or ()), paths=paths,
+                    paths_ckpt=paths_ckpt)
     if as_json:
         print_json(rep)
         return

@@ -434,3 +434,99 @@ def test_one_target_with_solutions_prints_them_in_json_and_the_table(ckpt, panda
     code, table, err = call(args)
     assert code == 0, err
     assert all(f"solution {k + 1}" in table for k in range(len(sols)))
+
+
+# ------------------------------------------------------------ paths
+@pytest.fixture(scope="module")
+def path_rows(panda):
+    """(rows (T, 7) flange poses along a straight joint-space path 0.01 rad per point, its start)."""
+    q0 = np.array(HOME)
+    q = q0 + np.linspace(0.0, 1.0, 60)[:, None] * np.array([0.4, 0.3, -0.2, 0.3, 0.2, -0.3, 0.4])
+    return np.array([panda.target_row(qq) for qq in q]), q0
+
+
+@pytest.mark.parametrize("ext", [".npz", ".csv", ".json"])
+def test_a_path_file_becomes_the_trajectory_the_api_gives_in_every_format(ckpt, panda, path_rows, tmp_path, ext):
+    from mnn_torch.network_ik import load_network_ik
+
+    rows, q0 = path_rows
+    src = _csv(tmp_path / "path.csv", rows, header=["x", "y", "z", "qw", "qx", "qy", "qz"])
+    out = tmp_path / f"traj{ext}"
+    code, stdout, err = call(["solve", ckpt, "--path", src, "--seed", *q0, "--out", out, "--json"])
+    summary = json.loads(stdout)
+    assert "Traceback" not in err
+    assert code == (1 if summary["breaks"] else 0), err
+    ik = load_network_ik(ckpt)
+    from mnn_cli.targets import read_targets
+
+    x, z = read_targets(src, ik.arm.r, ik.arm)
+    api = ik.solve_path(x, z, seed=q0)
+    if ext == ".npz":
+        got = np.load(out)
+        q, status = got["q"], list(got["status"])
+        assert got["break_index"].tolist() == [b.index for b in api.breaks]
+    elif ext == ".csv":
+        import csv
+
+        recs = list(csv.DictReader(out.open()))
+        q = np.array([[float(r[f"q{j + 1}"]) for j in range(7)] for r in recs])
+        status = [r["status"] for r in recs]
+        assert [int(r["index"]) for r in recs if r["break"]] == [b.index for b in api.breaks]
+    else:
+        doc = json.loads(out.read_text())
+        q, status = np.array([p["q"] for p in doc["points"]]), [p["status"] for p in doc["points"]]
+    np.testing.assert_array_equal(q, api.q.numpy())
+    assert status == api.status_names()
+    assert summary["points"] == len(rows) and math.isclose(summary["motion"], api.motion, rel_tol=1e-12)
+    steps = np.abs(np.diff(q, axis=0)).max(1)
+    assert math.isclose(summary["largest_step"], float(steps.max()), rel_tol=1e-12)
+    for t, s in enumerate(status):
+        if s in ("reachable", "z_not_attained"):
+            assert panda.reaches(q[t], rows[t]), t
+
+
+def test_a_bad_path_file_or_option_is_one_error_line(ckpt, path_rows, tmp_path):
+    rows, q0 = path_rows
+    bad = rows.copy()
+    bad[7, 2] = math.nan
+    src = _csv(tmp_path / "bad.csv", bad)
+    one_error(*call(["solve", ckpt, "--path", src, "--seed", *q0]), "row 7")
+    good = _csv(tmp_path / "good.csv", rows)
+    one_error(*call(["solve", ckpt, "--path", good, "--input", good]), "--path")
+    one_error(*call(["solve", ckpt, "--p", 0.3, 0.0, 0.5, "--quat", 1, 0, 0, 0, "--max-joint-step", 0.1]), "--max-joint-step")
+    one_error(*call(["solve", ckpt, "--path", good, "--max-joint-step", -1]), "--max-joint-step")
+    one_error(*call(["solve", ckpt, "--path", tmp_path / "missing.csv"]), "missing.csv")
+    one_error(*call(["solve", ckpt, "--path", good, "--seed", *(q0 + 10)]), "joint limits")
+
+
+# ------------------------------------------------------------ locked joints
+def test_a_locked_joint_comes_back_at_its_value_and_the_pose_is_reached(ckpt, panda, tmp_path):
+    q = np.array(HOME) + np.array([0.2, -0.1, 0.3, 0.2, -0.2, 0.1, 0.3])
+    row = panda.target_row(q)
+    code, out, err = call(["solve", ckpt, "--p", *row[:3], "--quat", *row[3:], "--seed", *HOME,
+                           "--lock", f"panda_joint3={float(q[2])!r}", "--json"])
+    assert code == 0, err
+    rec = json.loads(out)
+    assert rec["q"][2] == q[2] and rec["status"] == "reachable"
+    assert panda.reaches(np.array(rec["q"]), row)
+    assert rec["lock"] == {"panda_joint3": q[2]}
+    step = np.array([0.02, -0.02, 0.0, 0.02, 0.02, -0.02, 0.02])  # (joint 3 kept at its value)
+    rows_q = np.array([q + k * step for k in range(3)])
+    rows = np.array([panda.target_row(qq) for qq in rows_q])
+    src = _csv(tmp_path / "t.csv", rows)
+    out_file = tmp_path / "o.npz"
+    code, _, err = call(["solve", ckpt, "--input", src, "--seeds", _csv(tmp_path / "s.csv", rows_q + 0.01),
+                         "--lock", f"2={float(q[2])!r}", "--out", out_file])
+    assert code == 0, err
+    got = np.load(out_file)
+    assert np.all(got["q"][:, 2] == q[2])
+    assert list(got["status"]) == ["reachable"] * 3
+    for i in range(3):
+        assert panda.reaches(got["q"][i], rows[i])
+
+
+@pytest.mark.parametrize("lock, words", [("panda_joint3", "NAME=VALUE"), ("elbow=0.1", "unknown joint"),
+                                         ("panda_joint1=9", "outside its limits"), ("0=0.1 1=0.2", "fewer than")])
+def test_a_bad_lock_is_one_error_line(ckpt, lock, words):
+    args = [a for entry in lock.split() for a in ("--lock", entry)]
+    one_error(*call(["solve", ckpt, "--p", 0.4, 0.0, 0.5, "--quat", 0, 1, 0, 0, *args]), words)
