@@ -42,12 +42,15 @@ TRACK_EVAL ?= $(firstword $(wildcard docs/bench/track-*.json))
 PAPER_SEEDED_EVAL ?= $(firstword $(wildcard docs/bench/paper-seeded-*.json))
 # the criteria bench (`mnn bench --no-planar --criteria-ckpt ... --json`) behind README's and docs/criteria.md's table
 CRITERIA_BENCH ?= $(firstword $(wildcard docs/bench/criteria-*.json))
+# the paths bench (`mnn bench --no-planar --paths-ckpt ... --json`) behind docs/paths.md's table
+PATHS_BENCH ?= $(firstword $(wildcard docs/bench/paths-*.json))
 docs: install
 	$(PY) -m mnn_torch.paper.tables $(foreach r,$(REPORTS),--report $(r)) --results docs/results.md --readme README.md \
 		$(if $(WORKSPACE_BENCH),--workspace $(WORKSPACE_BENCH) --workspace-doc docs/workspace.md) \
 		$(if $(TRACK_EVAL),--track $(TRACK_EVAL) --track-doc docs/control.md) \
 		$(if $(PAPER_SEEDED_EVAL),--paper-seeded $(PAPER_SEEDED_EVAL) --paper-seeded-doc docs/readings.md) \
-		$(if $(CRITERIA_BENCH),--criteria $(CRITERIA_BENCH) --criteria-doc docs/criteria.md)
+		$(if $(CRITERIA_BENCH),--criteria $(CRITERIA_BENCH) --criteria-doc docs/criteria.md) \
+		$(if $(PATHS_BENCH),--paths $(PATHS_BENCH) --paths-doc docs/paths.md)
 
 # configs/reproduce-band.json from every run in docs/reports/
 band: install

@@ -105,6 +105,8 @@ from .kinematics.chain import SerialChain
 from .kinematics.urdf import panda_urdf_path
 from .nn.memory import memory_loop, memory_scan
 from .network_ik import RETRY_STALL, network_pass, query, resolve_static_mode, static_map
+from .peers import (TRACIK_EPSILON, TRACIK_SKIPPED, TRACIK_TIMEOUT_S, FdToStderr, tracik_available,  # noqa: F401
+                    tracik_solver, workspace_solved)
 from .solve.newton import solve_extended
 
 __all__ = ["SIZES", "WORKSPACE_SIZES", "WORKSPACE_TOLS", "bench_animate", "bench_batch_ik", "bench_ddp", "bench_latency",
@@ -457,7 +459,8 @@ def run_bench(quick: bool = False, ckpt: Optional[str | Path] = None,
               progress: Optional[Callable[[str], None]] = None, threads: Optional[int] = None,
               spatial: bool = False, spatial_ckpt: Optional[str | Path] = None, planar: bool = True,
               workspace: bool = False, workspace_ckpt: Optional[str | Path] = None, criteria: bool = False,
-              criteria_ckpts: Sequence[str | Path] = ()) -> dict:
+              criteria_ckpts: Sequence[str | Path] = (), paths: bool = False,
+              paths_ckpt: Optional[str | Path] = None) -> dict:
     """All figures of the module docstring in one run. Returns one flat-ish dict.
 
     ``threads`` sets torch's intra-op thread count for the run (restored
@@ -469,7 +472,9 @@ def run_bench(quick: bool = False, ckpt: Optional[str | Path] = None,
     ``workspace`` (or a ``workspace_ckpt``, a seeded Panda checkpoint such as
     configs/panda-workspace.yaml's) adds the ``workspace`` section (:func:`bench_workspace`);
     ``criteria`` (or ``criteria_ckpts``, box pose networks trained with joint_limits or
-    manipulability) the ``criteria`` section (:func:`bench_criteria`).
+    manipulability) the ``criteria`` section (:func:`bench_criteria`); ``paths`` the ``paths``
+    section (:func:`mnn_torch.bench_paths.bench_paths`; ``paths_ckpt`` its seeded Panda network,
+    else the workspace checkpoint's, else one trained as the workspace section's).
     """
     if threads is not None and (isinstance(threads, bool) or not isinstance(threads, int) or threads < 1):
         raise ValueError(f"threads must be a positive int, got {threads!r}")
@@ -488,6 +493,8 @@ def run_bench(quick: bool = False, ckpt: Optional[str | Path] = None,
             result.update(_spatial_section(quick, spatial_ckpt, progress or (lambda name: None)))
         if workspace or workspace_ckpt is not None:
             result.update(_workspace_section(quick, workspace_ckpt, progress or (lambda name: None)))
+        if paths or paths_ckpt is not None:
+            result["paths"] = _paths_section(quick, paths_ckpt or workspace_ckpt, progress or (lambda name: None))
         if criteria or criteria_ckpts:
             (progress or (lambda name: None))("criteria")
             result["criteria"] = bench_criteria(24 if quick else 1000, ckpts=criteria_ckpts)
@@ -597,6 +604,10 @@ def figures(result: dict) -> dict:
         out.update(workspace_figures(result["workspace"]))
     if isinstance(result.get("criteria"), dict):
         out.update(criteria_figures(result["criteria"]))
+    if isinstance(result.get("paths"), dict):
+        from .bench_paths import paths_figures
+
+        out.update(paths_figures(result["paths"]))
     return out
 
 
@@ -877,29 +888,12 @@ SOLUTIONS_K = 8
 SOLUTIONS_REFERENCE_STARTS = 512
 #: The seeded-steps targets: within 5 cm and 10 degrees of the seed's own pose.
 WORKSPACE_STEP = (0.05, 10.0)
-#: TRAC-IK's settings: its defaults (5 ms timeout, epsilon 1e-5).
-TRACIK_TIMEOUT_S = 0.005
-TRACIK_EPSILON = 1e-5
-TRACIK_SKIPPED = "pytracik is not installed (pip install 'mnn-torch[peers]')"
 
 _REPO_PANDA_WORKSPACE = _REPO_PAPER.parent / "panda-workspace.yaml"
 
 
 def _tol_key(tol: float) -> str:
     return f"{tol:.0e}"  # "1e-10", "1e-06", "1e-05"
-
-
-def workspace_solved(arm, q, x, tol: float = 1e-10) -> np.ndarray:
-    """(B,) bool: q (B, n) reaches the pose x (B, 9) to ``tol`` in position (m) and orientation (rad)
-    inside the joint limits, by the arm's FK (:meth:`task_errors`), whatever the solver said.
-    A row of NaN (no answer) is not solved."""
-    q = torch.as_tensor(np.asarray(q, dtype=np.float64))
-    x = torch.as_tensor(np.asarray(x, dtype=np.float64))
-    e = arm.task_errors(q, x)
-    ok = (e["position"] <= tol) & arm.within_limits(q)
-    if "orientation" in e:
-        ok = ok & (e["orientation"] <= tol)
-    return ok.numpy()
 
 
 def _fractions(arm, q, x) -> dict:
@@ -1011,56 +1005,6 @@ def _newton(arm, x: np.ndarray, seed: np.ndarray) -> tuple[dict, np.ndarray]:
         "iterations_p95": _p95(sol.iterations.numpy()),
         "displacement_median": _median(np.linalg.norm(q - _rows(seed, N), axis=-1)[ok]),
     }, q
-
-
-class _FdToStderr:
-    """fd 1 to fd 2 while inside (pytracik's KDL parser prints a warning on C stdout, which
-    would break `mnn bench --json`); C stdio is flushed on both edges."""
-
-    def __enter__(self):
-        import ctypes
-        import sys
-
-        try:
-            self._libc = ctypes.CDLL(None)
-        except OSError:
-            self._libc = None
-        sys.stdout.flush()
-        self._flush()
-        try:
-            self._saved = os.dup(1)
-            os.dup2(2, 1)
-        except OSError:
-            self._saved = None
-        return self
-
-    def _flush(self):
-        if self._libc is not None:
-            self._libc.fflush(None)
-
-    def __exit__(self, *exc):
-        self._flush()
-        if self._saved is not None:
-            os.dup2(self._saved, 1)
-            os.close(self._saved)
-        return False
-
-
-def _tracik_available() -> bool:
-    """Whether TRAC-IK's Python bindings (the optional ``pytracik`` package and its ``trac_ik``) import."""
-    try:
-        import pytracik  # noqa: F401
-        import trac_ik  # noqa: F401
-    except ImportError:
-        return False
-    return True
-
-
-def _tracik_solver(mode: str, urdf: Path, base: str, tip: str):
-    from trac_ik import TracIK
-
-    with _FdToStderr():
-        return TracIK(base, tip, str(urdf), TRACIK_TIMEOUT_S, TRACIK_EPSILON, mode)
 
 
 def _tracik_chain(tk, arm, postures: np.ndarray) -> dict:
@@ -1270,13 +1214,13 @@ def bench_solutions(ik, x: np.ndarray, seeds: np.ndarray, k: int = SOLUTIONS_K,
 
 def _workspace_tracik(ik, t: dict, keep: dict, out: dict, peer: int, say) -> dict:
     """TRAC-IK (Speed and Distance) on the first ``peer`` targets of each set, and the ratios."""
-    if not _tracik_available():
+    if not tracik_available():
         return {"skipped": TRACIK_SKIPPED}
     say("workspace: TRAC-IK")
     arm = ik.arm
     urdf = panda_urdf_path()
     base, tip = "panda_link0", "panda_link8"
-    solvers = {mode.lower(): _tracik_solver(mode, urdf, base, tip) for mode in ("Speed", "Distance")}
+    solvers = {mode.lower(): tracik_solver(mode, urdf, base, tip) for mode in ("Speed", "Distance")}
     from .data.regions import uniform_postures
 
     chain = _tracik_chain(solvers["speed"], arm, uniform_postures(arm, np.random.default_rng(seed=7), 5))
@@ -1336,6 +1280,21 @@ def train_workspace_network():
                 "sse": result.summary["sse"], "sset": result.summary["sset"], "train_s": seconds}
 
 
+def _paths_section(quick: bool, ckpt, say) -> dict:
+    from .bench_paths import bench_paths
+    from .network_ik import load_network_ik
+
+    if ckpt is not None:
+        ik = load_network_ik(ckpt)
+        src = {"source": str(ckpt)}
+    else:
+        say("paths model")
+        ik, src = train_workspace_network()
+    out = bench_paths(ik, quick=quick, say=say)
+    out["model"] = src
+    return out
+
+
 def _workspace_section(quick: bool, workspace_ckpt, say) -> dict:
     sizes = WORKSPACE_SIZES["quick" if quick else "full"]
     if workspace_ckpt is not None:
@@ -1361,13 +1320,13 @@ def bench_stream(ik, calls: int = 5000, seed: int = 0) -> dict:
     from .solve.stream import stream_latency, stream_path
 
     out = {"refined": stream_latency(ik, calls, seed, refine=True), "network": stream_latency(ik, calls, seed, refine=False)}
-    if not _tracik_available() or getattr(ik.arm, "model", None) is None:
+    if not tracik_available() or getattr(ik.arm, "model", None) is None:
         out["trac_ik"] = {"skipped": "pytracik is not installed (pip install 'mnn-torch[peers]')"}
         return out
     from .kinematics.rotations import code_rotation
 
     arm = ik.arm
-    tk = _tracik_solver("Speed", arm.model.urdf, arm.model.base_link, arm.model.tip_link)
+    tk = tracik_solver("Speed", arm.model.urdf, arm.model.base_link, arm.model.tip_link)
     x = stream_path(ik, ik.home.numpy(), calls, 0.003, seed)
     P, R = np.ascontiguousarray(x[:, :3]), code_rotation(torch.as_tensor(x)).numpy()
     q = ik.home.numpy().astype(np.float64)
@@ -1613,14 +1572,14 @@ def _criterion_section(name: str, x: torch.Tensor, home: torch.Tensor, net, arra
         sec[sname], ours_ok[sname] = row, (ok, vals[key], row["solves_per_s"])
         if arrays is not None:
             arrays[f"{name}/{sname}"] = q
-    if not _tracik_available():
+    if not tracik_available():
         sec["trac_ik"] = {"skipped": TRACIK_SKIPPED}
         return sec
     modes, seed_name = CRITERIA_PEERS[name]
     lo, hi = arm.joint_limits()
     seed = (0.5 * (lo + hi)).numpy() if seed_name == "mid-range" else home.numpy()
     for mode in modes:
-        tk = _tracik_solver(mode, panda_urdf_path(), "panda_link0", "panda_link8")
+        tk = tracik_solver(mode, panda_urdf_path(), "panda_link0", "panda_link8")
         r, qt = _tracik_run(tk, arm, x.numpy(), seed)
         tk_ok = workspace_solved(arm, qt, x.numpy(), TRACIK_EPSILON)
         vals = _criterion_values(arm, name, qt)

@@ -557,3 +557,32 @@ def test_the_control_tick_section_converges_on_its_path_and_the_table_quotes_it(
         assert "skipped" in sm["trac_ik"]
     md = workspace_table({**ws, "stream": sm})
     assert f"p99 {sm['refined']['p99_us']:.0f} us" in md and f"p50 {sm['network']['p50_us']:.0f} us" in md
+
+
+def test_the_paths_section_counts_what_the_trajectories_show(ws_quick, monkeypatch):
+    """`mnn bench --paths` at the quick size: the splines stay STEP apart inside the limits less the
+    margin; the counts of ours are those of solve_path's results on the same paths (recomputed
+    here from the joint steps), TRAC-IK's flips are the steps over the same bound plus the misses."""
+    from mnn_torch import bench_paths as bp
+
+    ik, src, _, _ = ws_quick
+    monkeypatch.setattr(bench_mod, "train_workspace_network", lambda: (ik, src))
+    res = CliRunner().invoke(app, ["bench", "--quick", "--paths", "--no-planar", "--json"])
+    assert res.exit_code == 0, res.output
+    p = json.loads(res.stdout)["paths"]
+    paths = bp.random_paths(ik.arm, np.random.default_rng(0), bp.SIZES["quick"]["paths"], bp.SIZES["quick"]["knots"])
+    lo, hi = (t.numpy() for t in ik.arm.joint_limits())
+    for P in paths:
+        assert np.abs(np.diff(P, axis=0)).max() <= bp.STEP + 1e-12
+        assert ((P >= lo + bp.MARGIN - 1e-12) & (P <= hi - bp.MARGIN + 1e-12)).all()
+    assert p["points"] == sum(len(P) for P in paths)
+    ours = [ik.solve_path(ik.arm.fk(torch.as_tensor(P)), seed=P[0]) for P in paths]
+    over = [int((np.abs(np.diff(r.q.numpy(), axis=0)).max(1) > r.max_joint_step).sum()) for r in ours]
+    lost = [r.status_names()[1:].count("not_converged") for r in ours]
+    assert p["ours"]["continuous"] == sum(o + m == 0 for o, m in zip(over, lost))
+    assert p["ours"]["breaks"] == sum(over) + sum(lost)
+    assert ("skipped" in p["trac_ik"]) != _tracik_importable()
+    md = "\n".join(bp.paths_table(p))
+    assert f"{p['ours']['us_per_point']:.0f}" in md and f"{p['paths']} paths, {p['points']} points" in md
+    rows = dict(__import__("mnn_cli.tools", fromlist=["_bench_rows"])._bench_rows(json.loads(res.stdout)))
+    assert rows["paths_continuous"] == p["ours"]["continuous"]

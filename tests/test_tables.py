@@ -348,3 +348,23 @@ def test_a_workspace_file_that_is_not_a_bench_result_is_one_error(tmp_path, caps
     assert tables.main(["--report", str(AMD_REPORT), "--workspace", str(bad), "--readme", str(readme)]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "not a bench result with a workspace section" in err[0]
+
+
+PATHS_BENCH = sorted((ROOT / "docs" / "bench").glob("paths-*.json"))
+
+
+def test_the_paths_table_holds_the_bench_runs_figures_and_the_page_holds_it():
+    import json
+
+    from mnn_torch.bench_paths import paths_table
+
+    assert PATHS_BENCH, "docs/bench/paths-*.json is committed with the paths page"
+    path = PATHS_BENCH[0]
+    p = json.loads(path.read_text())["paths"]
+    md = "\n".join(paths_table(p)) + "\n"
+    o, t = p["ours"], p["trac_ik"]
+    assert f"| ours (`solve_path`) | {o['continuous']} (with an alternative: {o['continuous_or_alternative']}) |" in md
+    assert f"| TRAC-IK Distance, seeded with the answer before | {t['continuous']} | {t['flips']} " in md
+    assert o["breaks"] == sum(o["break_reasons"].values())
+    assert f"{t['us_per_point'] / o['us_per_point']:.3g}x" in md
+    _pages_hold(path, md, ("docs/paths.md",), tables.PATHS_BEGIN, tables.PATHS_END)

@@ -522,6 +522,18 @@ def _write_criteria(path: Path, targets: Sequence[Path]) -> None:
                      "a bench output with a criteria section", CR_BEGIN, CR_END)
 
 
+PATHS_BEGIN = "<!-- paths:begin -->"
+PATHS_END = "<!-- paths:end -->"
+
+
+def _write_paths(path: Path, targets: Sequence[Path]) -> None:
+    """The paths table of a bench output (``mnn bench --paths --json``, its ``paths`` part) into each target file."""
+    from ..bench_paths import paths_table
+
+    _write_generated(path, targets, lambda d: "\n".join(paths_table(d["paths"] if "paths" in d else d)) + "\n",
+                     "a bench output with a paths section", PATHS_BEGIN, PATHS_END)
+
+
 PS_BEGIN = "<!-- paper-seeded:begin -->"
 PS_END = "<!-- paper-seeded:end -->"
 
@@ -586,6 +598,9 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     p.add_argument("--criteria", type=Path, help="an `mnn bench --criteria --json` output: its table goes between the "
                    "criteria markers of --readme and of docs/criteria.md (--criteria-doc)")
     p.add_argument("--criteria-doc", type=Path, help="docs/criteria.md")
+    p.add_argument("--paths", type=Path, help="an `mnn bench --paths --json` output: its table goes between the paths "
+                   "markers of docs/paths.md (--paths-doc)")
+    p.add_argument("--paths-doc", type=Path, help="docs/paths.md")
     a = p.parse_args(argv)
     try:
         if a.workspace is not None:
@@ -594,6 +609,8 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
             _write_track(a.track, [f for f in (a.readme, a.track_doc) if f is not None])
         if a.criteria is not None:
             _write_criteria(a.criteria, [f for f in (a.readme, a.criteria_doc) if f is not None])
+        if a.paths is not None and a.paths_doc is not None:
+            _write_paths(a.paths, [a.paths_doc])
         runs = [load_run(r) for r in a.report]
         if a.paper_seeded is not None:
             _write_paper_seeded(a.paper_seeded, runs[0], [f for f in (a.readme, a.paper_seeded_doc) if f is not None])
