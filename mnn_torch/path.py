@@ -12,7 +12,8 @@ Continuity: no joint moves more than ``max_joint_step`` (rad) between successive
 restart from the table and no direct answer beyond the bound, and where the route finds
 nothing within the bound the pose alone is searched from the posture before (continuity
 before phi's optimum: such a point is ``z_not_attained``). Where that fails too, the points
-before it are walked again with a stronger centring (:data:`BACKTRACK`); a point that still
+before it are walked again with the joints near a limit centred more strongly
+(:data:`BACKTRACK`); a point that still
 needs more is a **break**, named by its index and a reason (:data:`REASONS`):
 
 ``unreachable``
@@ -65,10 +66,11 @@ SINGULAR = 1e-2
 #: away from the limits along the self-motion manifold, the classic null-space limit
 #: avoidance, through the seed alone (docs/decisions.md: the measured choice).
 CENTRE = 0.2
-#: Before a break: the last 32, then 128, then 512 points walked again with the centring 32
-#: times as strong (at most halfway to the middle per point), the first that reaches the point
-#: kept: the self-motion moved away from the limit before the walk gets there.
-BACKTRACK = ((32, 32.0), (128, 32.0), (512, 32.0))
+#: Before a break: the last 32, then 128, then 512 points walked again, the joints within 10% of
+#: their range from a limit at the break (``solve._path_kernel.NEAR_LIMIT``) centred 32 times as
+#: strongly (at most halfway to the middle per point), the others as before; the first walk that
+#: reaches the point is kept. Rows: (points, the others' factor, the near joints' factor).
+BACKTRACK = ((32, 1.0, 32.0), (128, 1.0, 32.0), (512, 1.0, 32.0))
 #: Solutions per anchor (the first pose, the point before the first break) walked again.
 ALTERNATIVES = 8
 #: A joint this close to its limit (rad) is on it (for a break's reason).
@@ -102,7 +104,7 @@ class PathResult:
     route: (T,) int64 :data:`mnn_torch.seeded.ROUTES` index; iterations: (T,) int64;
     step: (T,) float64 the largest joint move into each point (point 0: from the seed);
     residual: (T,) |F(q_t; s_t) - (x_t, z_t)|, s_t the point's seed (:func:`point_seeds`);
-    centre: (T,) the fraction each point's seed was moved toward the middle of the ranges;
+    centre: (T, n) the fraction each point's seed was moved toward the middle of each joint's range;
     breaks: the :class:`PathBreak` of every point that moved a joint more than
     ``max_joint_step``; alternatives: walks without a break, least motion first.
     """
@@ -153,9 +155,9 @@ def _spacing(X: np.ndarray) -> np.ndarray:
 
 def point_seeds(arm: Kinematics, before: np.ndarray, centre: np.ndarray) -> np.ndarray:
     """(T, n) the seed of each point: the posture before it (T, n) moved toward the middle of the
-    joint ranges by the fraction centre (T,) (point 0's centre is 0: the user's seed)."""
+    joint ranges by the fractions centre (T, n) (point 0's are 0: the user's seed)."""
     lo, hi = (t.numpy() for t in arm.joint_limits(torch.float64, "cpu"))
-    return before + centre[:, None] * (0.5 * (lo + hi) - before)
+    return before + centre * (0.5 * (lo + hi) - before)
 
 
 def step_bound(arm: Kinematics, x: Tensor) -> float:

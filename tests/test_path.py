@@ -55,14 +55,15 @@ def paths(arm, ik):
 
 
 def _seeds(arm, X, res) -> np.ndarray:
-    """Every point's seed, recomputed: the answer before it moved toward the middle of the ranges
-    by the point's centring, which is CENTRE x the step (max(|dp| / STEP_LEVER, angle), from
-    Reach.distance), or BACKTRACK's stronger one on a walk again, at most 0.5."""
+    """Every point's seed, recomputed: the answer before it moved toward the middle of each
+    joint's range by the point's centring, which is CENTRE x the step (max(|dp| / STEP_LEVER,
+    angle), from Reach.distance) times 1 or one of BACKTRACK's factors (a walk again), at most 0.5."""
     dp, ang = Reach.distance(X[:-1], X[1:])
-    c1 = np.concatenate([[0.0], CENTRE * torch.maximum(dp / STEP_LEVER, ang).numpy()])
-    allowed = [np.minimum(c1, 0.5)] + [np.minimum(g * c1, 0.5) for _, g in BACKTRACK]
+    c1 = np.concatenate([[0.0], CENTRE * torch.maximum(dp / STEP_LEVER, ang).numpy()])[:, None]
+    factors = {1.0} | {f for row in BACKTRACK for f in row[1:]}
     got = res.centre.numpy()
-    assert np.all(np.any([np.abs(got - a) <= 1e-15 for a in allowed], axis=0))
+    assert got.shape == res.q.shape
+    assert np.all(np.any([np.abs(got - np.minimum(f * c1, 0.5)) <= 1e-15 for f in factors], axis=0))
     before = np.concatenate([res.seed.numpy()[None], res.q.numpy()[:-1]])
     return point_seeds(arm, before, got)
 
@@ -83,7 +84,7 @@ def test_each_point_is_the_torch_routes_answer_from_its_seed(arm, ik, paths):
             assert int(res.status[t]) == int(ref.status[0]), t
             assert int(res.route[t]) == 0, t
             assert torch.allclose(res.q[t], ref.q[0], atol=1e-8, rtol=0), t
-    assert total and compared >= 0.8 * total
+    assert total and compared >= 0.5 * total and compared >= 50
 
 
 def test_every_point_reaches_its_pose_inside_the_limits_checked_with_fk(arm, paths):

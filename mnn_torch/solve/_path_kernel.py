@@ -9,8 +9,9 @@ bound is not taken (the steps along the short segment are tried instead, each wi
 bound). Where the route finds nothing within the bound, the pose alone from the posture
 before (joints a limit stops pinned), then F from it: continuity comes before phi's optimum
 (such a point is ``z_not_attained`` where F does not converge). Where that fails too, the
-points before it are walked again with a stronger centring (``back``: how many, how much
-stronger), the self-motion moved away from the limit that ended the walk. A point whose
+points before it are walked again with the joints near a limit at the break centred more
+strongly (``back``: how many points, the other joints' factor, the near joints' factor), the
+self-motion moved away from the limit that ended the walk. A point whose
 answer still moves a joint more than the bound, or that no route reaches, is a break. A walk that ``resume``\\ s solves a break's point by the whole route
 (restarts included) and goes on from there; an unreachable point keeps the posture before
 it. Otherwise the walk stops at its first break.
@@ -27,6 +28,9 @@ from ._route_kernel import (DONE, FOUND, I_HANDOFF, I_ITERATIONS, I_ROUTE, I_STA
 from ._stream_kernel import H_M
 from ._stream_kernel import chain_views
 
+#: A joint closer to a limit than this share of its range is near it (the backtracking's own pull).
+NEAR_LIMIT = 0.1
+
 
 @njit(**_JIT)
 def _largest(a, b):
@@ -39,13 +43,14 @@ def _largest(a, b):
 @njit(**_JIT)
 def _point(X, Z, t, d, gain, bound, centre, P, L, F, I, W, PN, TK, table, codes, fpath, ipath, Q, INFO, CU, seed, qtry):
     """Point t from the posture Q[t - d] within the bound: the route without restarts from the
-    seed (Q[t - d] moved toward the middle of the ranges by min(gain x centre[t], 0.5)), else the
-    pose alone from Q[t - d], then F from it; CU[t] the fraction taken. Returns whether it holds."""
+    seed (Q[t - d] moved toward the middle of the ranges, joint i by min(gain[i] x centre[t], 0.5)),
+    else the pose alone from Q[t - d], then F from it; CU[t] (n,) the fractions taken. Returns
+    whether it holds."""
     n = Q.shape[1]
     lo, hi = chain_views(P, L, n)[0][5:7]
-    c = min(gain * centre[t], 0.5)
-    CU[t] = c
     for i in range(n):
+        c = min(gain[i] * centre[t], 0.5)
+        CU[t, i] = c
         seed[i] = Q[t - d, i] + c * (0.5 * (lo[i] + hi[i]) - Q[t - d, i])
     route_row(X[t], Z[t], seed, P, L, F, I, table, codes, fpath, ipath, Q[t], INFO[t], W, PN, TK)
     if INFO[t, I_HANDOFF] == DONE and INFO[t, I_STATUS] != NOT_CONVERGED and _largest(Q[t], Q[t - d]) <= bound:
@@ -65,10 +70,17 @@ def _point(X, Z, t, d, gain, bound, centre, P, L, F, I, W, PN, TK, table, codes,
 @njit(**_JIT)
 def _backtrack(X, Z, t0, t, d, back, bound, centre, P, L, F, I, W, PN, TK, table, codes, fpath, ipath, Q, INFO, CU, seed,
                qtry, QB, IB, CB):
-    """Point t broke: the last ``back[j, 0]`` points before it walked again with the centring
-    ``back[j, 1]`` times as strong, the first j that reaches t without a break kept; the points
+    """Point t broke: the last ``back[j, 0]`` points before it walked again with the centring of
+    the joints within NEAR_LIMIT of a limit at Q[t - d] ``back[j, 2]`` times as strong, the
+    others' ``back[j, 1]`` times; the first j that reaches t without a break kept, the points
     restored where none does. Returns whether one did."""
+    n = Q.shape[1]
+    lo, hi = chain_views(P, L, n)[0][5:7]
+    g = np.empty(n)
     for j in range(back.shape[0]):
+        for i in range(n):
+            near = min(Q[t - d, i] - lo[i], hi[i] - Q[t - d, i]) < NEAR_LIMIT * (hi[i] - lo[i])
+            g[i] = back[j, 2] if near else back[j, 1]
         s = t - d * int(back[j, 0])
         if (s - t0) * d < 0:
             s = t0
@@ -77,7 +89,7 @@ def _backtrack(X, Z, t0, t, d, back, bound, centre, P, L, F, I, W, PN, TK, table
         ok = True
         u = s + d
         while ok and (t - u) * d >= 0:
-            ok = _point(X, Z, u, d, back[j, 1], bound, centre, P, L, F, I, W, PN, TK, table, codes, fpath, ipath, Q, INFO,
+            ok = _point(X, Z, u, d, g, bound, centre, P, L, F, I, W, PN, TK, table, codes, fpath, ipath, Q, INFO,
                         CU, seed, qtry)
             u += d
         if ok:
@@ -98,8 +110,9 @@ def _walk(X, Z, t0, t1, resume, bound, centre, back, P, L, F, I, W, PN, TK, tabl
     first = -1
     t = t0 + d
     lo, hi = chain_views(P, L, Q.shape[1])[0][5:7]
+    ones = np.ones(Q.shape[1])
     while (t1 - t) * d >= 0:
-        ok = _point(X, Z, t, d, 1.0, bound, centre, P, L, F, I, W, PN, TK, table, codes, fpath, ipath, Q, INFO, CU, seed,
+        ok = _point(X, Z, t, d, ones, bound, centre, P, L, F, I, W, PN, TK, table, codes, fpath, ipath, Q, INFO, CU, seed,
                     qtry)
         if not ok:
             ok = _backtrack(X, Z, t0, t, d, back, bound, centre, P, L, F, I, W, PN, TK, table, codes, fpath, ipath, Q, INFO,
@@ -109,9 +122,9 @@ def _walk(X, Z, t0, t1, resume, bound, centre, back, P, L, F, I, W, PN, TK, tabl
             if not resume:
                 return t
             its = INFO[t, I_ITERATIONS]
-            CU[t] = min(centre[t], 0.5)
             for i in range(Q.shape[1]):
-                seed[i] = Q[t - d, i] + CU[t] * (0.5 * (lo[i] + hi[i]) - Q[t - d, i])
+                CU[t, i] = min(centre[t], 0.5)
+                seed[i] = Q[t - d, i] + CU[t, i] * (0.5 * (lo[i] + hi[i]) - Q[t - d, i])
             route_row(X[t], Z[t], seed, P, L, F, I, table, codes, ffull, ifull, Q[t], INFO[t], W, PN, TK)
             INFO[t, I_ITERATIONS] += its
             if INFO[t, I_HANDOFF] != DONE or INFO[t, I_STATUS] == NOT_CONVERGED:
@@ -154,7 +167,7 @@ def path_walks(X, Z, STARTS, T0, bound, centre, back, P, L, size, table, codes, 
         for i in range(INFO_SIZE):
             INFO[a, T0[a], i] = 0
         BREAK[a, T0[a]] = 0
-        seed, qtry, QB, IB, CB = np.empty(n), np.empty(n), np.empty((T, n)), np.empty((T, INFO_SIZE), np.int64), np.empty(T)
+        seed, qtry, QB, IB, CB = np.empty(n), np.empty(n), np.empty((T, n)), np.empty((T, INFO_SIZE), np.int64), np.empty((T, n))
         CU[a, T0[a]] = 0.0
         first = _walk(X, Z, T0[a], 0, False, bound, centre, back, P, L, F, I, W, PN, TK, table, codes, fpath, ipath, ffull,
                       ifull, Q[a], INFO[a], BREAK[a], CU[a], seed, qtry, QB, IB, CB)

@@ -153,13 +153,13 @@ class PathWalk:
 
         self.c, self.X, self.Z, self.bound, self.opts = compiled, X, Z, bound, full
         self.centre = np.ascontiguousarray(centre, dtype=np.float64)
-        self.back = np.array(back, dtype=np.float64).reshape(-1, 2)
+        self.back = np.array(back, dtype=np.float64).reshape(-1, 3)
         self.full = compiled.options(**full)
         self.path = compiled.options(**{**full, "restarts": 0, "max_jump": min(bound, full["max_jump"])},
                                      direct_jump=bound)
         T, n = len(X), compiled.arm.n
         self.Q, self.INFO = np.zeros((T, n)), np.zeros((T, rk.INFO_SIZE), np.int64)
-        self.BREAK, self.CU = np.zeros(T, np.int64), np.zeros(T)
+        self.BREAK, self.CU = np.zeros(T, np.int64), np.zeros((T, n))
 
     def field(self, name: str) -> np.ndarray:
         """(T,) int64 of the primary walk: status, route, iterations (:attr:`RouteRows.FIELDS`)."""
@@ -184,7 +184,7 @@ class PathWalk:
 
         A, T = len(starts), len(self.X)
         Q, INFO = np.zeros((A, T, starts.shape[1])), np.zeros((A, T, rk.INFO_SIZE), np.int64)
-        BREAK, FIRST, CU = np.zeros((A, T), np.int64), np.zeros(A, np.int64), np.zeros((A, T))
+        BREAK, FIRST, CU = np.zeros((A, T), np.int64), np.zeros(A, np.int64), np.zeros((A, T, starts.shape[1]))
         fast.set_threads()
         pk.path_walks(self.X, self.Z, np.ascontiguousarray(starts), anchors.astype(np.int64), self.bound, self.centre,
                       self.back, *self._args(), Q, INFO, BREAK, CU, FIRST)
