@@ -24,20 +24,12 @@ from numba import njit, prange
 
 from ._kernel import JIT as _JIT
 from ._route_kernel import (DONE, FOUND, I_HANDOFF, I_ITERATIONS, I_ROUTE, I_STATUS, INFO_SIZE, NOT_CONVERGED, POSE_ONLY,
-                            REACHABLE, STEPS, Z_NOT_ATTAINED, block_scratch, pose_from, route_row)
+                            REACHABLE, STEPS, Z_NOT_ATTAINED, block_scratch, largest_move, pose_from, route_row)
 from ._stream_kernel import H_M
 from ._stream_kernel import chain_views
 
 #: A joint closer to a limit than this share of its range is near it (the backtracking's own pull).
 NEAR_LIMIT = 0.1
-
-
-@njit(**_JIT)
-def _largest(a, b):
-    d = 0.0
-    for i in range(a.shape[0]):
-        d = max(d, abs(a[i] - b[i]))
-    return d
 
 
 @njit(**_JIT)
@@ -53,11 +45,11 @@ def _point(X, Z, t, d, gain, bound, centre, P, L, F, I, W, PN, TK, table, codes,
         CU[t, i] = c
         seed[i] = Q[t - d, i] + c * (0.5 * (lo[i] + hi[i]) - Q[t - d, i])
     route_row(X[t], Z[t], seed, P, L, F, I, table, codes, fpath, ipath, Q[t], INFO[t], W, PN, TK)
-    if INFO[t, I_HANDOFF] == DONE and INFO[t, I_STATUS] != NOT_CONVERGED and _largest(Q[t], Q[t - d]) <= bound:
+    if INFO[t, I_HANDOFF] == DONE and INFO[t, I_STATUS] != NOT_CONVERGED and largest_move(Q[t], Q[t - d]) <= bound:
         return True
     got, its = pose_from(Q[t - d], X[t], Z[t], seed, P, L, F, I, fpath, ipath, W, PN, qtry)
     INFO[t, I_ITERATIONS] += its
-    if (got == FOUND or got == POSE_ONLY) and _largest(qtry, Q[t - d]) <= bound:
+    if (got == FOUND or got == POSE_ONLY) and largest_move(qtry, Q[t - d]) <= bound:
         for i in range(n):
             Q[t, i] = qtry[i]
         INFO[t, I_STATUS] = REACHABLE if got == FOUND else Z_NOT_ATTAINED
@@ -132,7 +124,7 @@ def _walk(X, Z, t0, t1, resume, bound, centre, back, P, L, F, I, W, PN, TK, tabl
                     Q[t, i] = Q[t - d, i]
                 INFO[t, I_STATUS] = NOT_CONVERGED
                 INFO[t, I_HANDOFF] = DONE
-            elif _largest(Q[t], Q[t - d]) <= bound:
+            elif largest_move(Q[t], Q[t - d]) <= bound:
                 BREAK[t] = 0  # (a restart found a pose within the bound after all)
         if BREAK[t] != 0 and first < 0:
             first = t

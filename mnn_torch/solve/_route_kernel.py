@@ -232,11 +232,9 @@ def route_row(x, z, seed, P, L, F, I, table, codes, opts, iopts, q, info, W, PN,
             _finish(info, its, NOT_CONVERGED, NONE, 0, 0, SLOW)
             return
         its += it
-        jump = 0.0
         for i in range(n):
             last[i] = q[i]
-            jump = max(jump, abs(q[i] - seed[i]))
-        if converged(res, tol, q, lo, hi) and jump <= direct_jump:
+        if converged(res, tol, q, lo, hi) and largest_move(q, seed) <= direct_jump:
             _finish(info, its, REACHABLE, DIRECT, 1, 0, DONE)
             return
     # steps from the seed, at least two
@@ -261,10 +259,7 @@ def route_row(x, z, seed, P, L, F, I, table, codes, opts, iopts, q, info, W, PN,
             _finish(info, its, NOT_CONVERGED, NONE, 0, 0, SLOW)
             return
         its += it
-        jump = 0.0
-        for i in range(n):
-            jump = max(jump, abs(qp[i] - qc[i]))
-        if not (converged(res, tol if k == K else max(step_tol, tol), qp, lo, hi) and jump <= max_jump):
+        if not (converged(res, tol if k == K else max(step_tol, tol), qp, lo, hi) and largest_move(qp, qc) <= max_jump):
             ok = False
             break
         for i in range(n):
@@ -391,10 +386,7 @@ def _pose_then(start, x, z, seed, zero, pose, m, C, S, Rd, rv, rn, qn, dq, LU, p
     if slow:
         return GOT_SLOW, its
     its += it
-    jump = 0.0
-    for i in range(n):
-        jump = max(jump, abs(q[i] - qp[i]))
-    if converged(res, tol, q, lo, hi) and jump <= max_jump:
+    if converged(res, tol, q, lo, hi) and largest_move(q, qp) <= max_jump:
         return FOUND, its
     for i in range(n):
         q[i] = qp[i]
@@ -512,6 +504,15 @@ def _answer(base, y, q_from, out, lo, hi, clamp):
     for i in range(n):
         v = out[i] if fin else q_from[i]
         out[i] = min(max(v, lo[i]), hi[i]) if clamp else v
+
+
+@njit(**_JIT)
+def largest_move(a, b):
+    """max_i |a_i - b_i|: the largest joint move between two postures (n,)."""
+    d = 0.0
+    for i in range(a.shape[0]):
+        d = max(d, abs(a[i] - b[i]))
+    return d
 
 
 @njit(**_JIT)
@@ -721,10 +722,7 @@ def _collect(x, z, seed, q, reachable, P, L, F, I, table, codes, opts, iopts, st
             continue
         new = True
         for c in range(count):
-            d = 0.0
-            for i in range(n):
-                d = max(d, abs(cand[c, i] - qp[i]))
-            if d <= 1e-6:
+            if largest_move(cand[c], qp) <= 1e-6:
                 new = False
                 break
         if new:
