@@ -26,6 +26,7 @@ from torch import Tensor
 
 from .kinematics.chain import SerialChain
 from .kinematics.urdf import ChainModel, compose
+from .seeded import SOLUTION_TOL
 from .solve.newton import solve_extended
 from .solve.pose import pose_near
 
@@ -112,7 +113,7 @@ def locked_chain(arm: SerialChain, lock: dict) -> SerialChain:
     key = ("lock", tuple(lock.items()))
     hit = arm._cache.get(key)
     if hit is None:
-        free = [i for i in range(arm.n) if i not in lock]
+        free = _free(arm, lock)
         names = [c for c, _ in arm.criteria]
         hit = SerialChain.from_model(locked_model(arm.model, lock), arm.task, [arm.weights[i] for i in free],
                                      criterion=names, criterion_weights=[w for _, w in arm.criteria],
@@ -121,8 +122,13 @@ def locked_chain(arm: SerialChain, lock: dict) -> SerialChain:
     return hit
 
 
+def _free(arm, lock: dict) -> list:
+    """The indices of the joints ``lock`` leaves free, in chain order."""
+    return [i for i in range(arm.n) if i not in lock]
+
+
 def _full(arm, lock: dict, q_free: Tensor) -> Tensor:
-    free = [i for i in range(arm.n) if i not in lock]
+    free = _free(arm, lock)
     q = torch.empty(*q_free.shape[:-1], arm.n, dtype=q_free.dtype, device=q_free.device)
     q[..., free] = q_free
     for i, v in lock.items():
@@ -131,32 +137,34 @@ def _full(arm, lock: dict, q_free: Tensor) -> Tensor:
 
 
 def _solve_free(chain: SerialChain, x: Tensor, start: Tensor, seed: Tensor, tol: float, max_iter: int):
-    """(q, converged, pose_reached, iterations) of the free joints from ``start`` (R, n_f)."""
+    """(q, converged, iterations) of the free joints from ``start`` (R, n_f): F = (x, 0), or the
+    pose alone without redundancy."""
     if chain.r == 0:
-        q, ok, its = pose_near(chain, x, start, tol, max_iter=POSE_ITER)
-        return q, ok, ok, its
+        return pose_near(chain, x, start, tol, max_iter=POSE_ITER)
     sol = solve_extended(chain, x, start, q0=seed, z=torch.zeros(len(x), chain.r, dtype=x.dtype, device=x.device), tol=tol,
                          max_iter=max_iter)
-    return sol.q, sol.converged, sol.converged, sol.iterations
+    return sol.q, sol.converged, sol.iterations
 
 
-def _from_table(chain: SerialChain, x: Tensor, seed: Tensor, table: Tensor, tol: float, max_iter: int, begin: int,
-                end: int):
-    """Starts ``begin:end`` of the table's rows in order of their distance to the seed (integer
-    keys of the squared distance, then the index): the pose alone, then F = (x, 0). Returns per
-    start (R, C): q (R, C, n_f), found, pose_found (R, C), the poses (R, C, n_f), iterations (R,)."""
-    R = len(x)
+def _table_order(table: Tensor, seed: Tensor) -> Tensor:
+    """(R, T) the table's rows in order of their distance to each seed (R, n_f): integer keys of
+    the squared distance, then the index."""
     d2 = ((table[None] - seed[:, None]) ** 2).sum(-1)
     keys = torch.round(torch.clamp(d2, max=1e6) * 1e9).to(torch.int64) * len(table) + torch.arange(len(table))
-    order = torch.argsort(keys, dim=-1)[:, begin:end]
-    C = order.shape[1]
+    return torch.argsort(keys, dim=-1)
+
+
+def _from_table(chain: SerialChain, x: Tensor, seed: Tensor, table: Tensor, order: Tensor, tol: float, max_iter: int):
+    """Starts from the table's rows ``order`` (R, C): the pose alone, then F = (x, 0). Returns per
+    start (R, C): q (R, C, n_f), found, pose_found (R, C), the poses (R, C, n_f), iterations (R,)."""
+    R, C = order.shape
     start = table[order].reshape(R * C, -1)
     xs, ss = x.repeat_interleave(C, 0), seed.repeat_interleave(C, 0)
     pose, pose_ok, its = pose_near(chain, xs, start, tol, max_iter=POSE_ITER)
     if chain.r == 0:
         q, ok = pose, pose_ok
     else:
-        q, ok, _, it2 = _solve_free(chain, xs, pose, ss, tol, max_iter)
+        q, ok, it2 = _solve_free(chain, xs, pose, ss, tol, max_iter)
         its = its + it2
         ok = ok & pose_ok
     return q.reshape(R, C, -1), ok.reshape(R, C), pose_ok.reshape(R, C), pose.reshape(R, C, -1), its.reshape(R, C).sum(-1)
@@ -172,20 +180,21 @@ def solve_locked(arm: SerialChain, lock: dict, x: Tensor, q_start: Tensor, seed:
     ``residual`` (B,), and with
     ``solutions`` K the distinct solutions (B, K, n), phi (B, K) over the free joints, count (B,)."""
     chain = locked_chain(arm, lock)
-    free = [i for i in range(arm.n) if i not in lock]
+    free = _free(arm, lock)
     lo, hi = chain.joint_limits(x.dtype, x.device)
     s_f = seed[:, free]
-    q, ok, pose_ok, its = _solve_free(chain, x, torch.clamp(q_start[:, free], lo, hi), s_f, tol, max_iter)
+    q, ok, its = _solve_free(chain, x, torch.clamp(q_start[:, free], lo, hi), s_f, tol, max_iter)
     status = torch.where(ok, 0, 3)
     out = {"iterations": its.clone()}
     tab = table[:, free].to(x)
+    order = _table_order(tab, s_f) if not bool(ok.all()) or solutions else None
     begin = 0
     for end in LOCK_ROUNDS:  # (rounds of starts, each for the rows the last left unsolved)
         need = torch.nonzero(status != 0 if not (solutions and begin == 0) else torch.ones_like(ok))[:, 0]
         end = min(end, len(tab))
         if not len(need) or begin >= end:
             break
-        qt, found, pfound, poses, tits = _from_table(chain, x[need], s_f[need], tab, tol, max_iter, begin, end)
+        qt, found, pfound, poses, tits = _from_table(chain, x[need], s_f[need], tab, order[need, begin:end], tol, max_iter)
         out["iterations"][need] += tits
         for j, b in enumerate(need.tolist()):
             if int(status[b]) == 0:
@@ -195,8 +204,8 @@ def solve_locked(arm: SerialChain, lock: dict, x: Tensor, q_start: Tensor, seed:
                 q[b], status[b] = qt[j, hit[0]], 0
                 continue
             hit = torch.nonzero(pfound[j])[:, 0]
-            if int(status[b]) == 3 and (len(hit) or bool(pose_ok[b])):
-                q[b], status[b] = (poses[j, hit[0]] if len(hit) else q[b]), 2
+            if int(status[b]) == 3 and len(hit):
+                q[b], status[b] = poses[j, hit[0]], 2
         if solutions and begin == 0:
             out.update(_sets(chain, arm, lock, q, status == 0, s_f, need, qt, found, solutions))
         begin = end
@@ -214,21 +223,20 @@ def _residual(chain: SerialChain, q: Tensor, seed: Tensor, x: Tensor) -> Tensor:
 
 
 def _sets(chain, arm, lock, q, reachable, seed, rows, qt, found, k: int) -> dict:
-    """Up to k distinct solutions per row (1e-6 apart), the answer first where reachable, then the
+    """Up to k distinct solutions per row (SOLUTION_TOL apart), the answer first where reachable, then the
     table's, in order of phi over the free joints (integer keys rint(phi 1e12), ties as found)."""
     B, n = len(q), arm.n
     out = {"solutions": torch.full((B, k, n), math.nan, dtype=q.dtype), "phi": torch.full((B, k), math.nan, dtype=q.dtype),
            "optimum": torch.zeros(B, k, dtype=torch.int64), "count": torch.zeros(B, dtype=torch.int64)}
-    a = torch.as_tensor(chain.weights, dtype=q.dtype)
     for j, b in enumerate(rows.tolist()):
         cands = [q[b]] if bool(reachable[b]) else []
         for c in torch.nonzero(found[j])[:, 0].tolist():
-            if all(float((qt[j, c] - e).abs().max()) > 1e-6 for e in cands):
+            if all(float((qt[j, c] - e).abs().max()) > SOLUTION_TOL for e in cands):
                 cands.append(qt[j, c])
         if not cands:
             continue
         Q = torch.stack(cands)
-        phi = 0.5 * (a * (Q - seed[b]) ** 2).sum(-1)
+        phi = chain.criterion(Q, seed[b].expand_as(Q))
         key = torch.round(torch.clamp(phi, max=1e6) * 1e12).to(torch.int64)
         idx = torch.sort(key, stable=True).indices[:k]
         m = len(idx)
