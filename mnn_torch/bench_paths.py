@@ -18,6 +18,7 @@ import numpy as np
 import torch
 from scipy.interpolate import CubicSpline
 
+from .path import joint_motion
 from .peers import TRACIK_EPSILON, TRACIK_SKIPPED, tracik_available, tracik_solver, workspace_solved
 
 
@@ -43,10 +44,6 @@ def random_paths(arm, rng: np.random.Generator, count: int, knots: int = 3, step
         at = np.linspace(0, s[-1], int(np.ceil(s[-1] / step)) + 1)
         out.append(np.stack([np.interp(at, s, dense[:, j]) for j in range(arm.n)], axis=1))
     return out
-
-
-def _motion(q: np.ndarray, seed: np.ndarray) -> float:
-    return float(np.linalg.norm(q[0] - seed) + np.linalg.norm(np.diff(q, axis=0), axis=-1).sum())
 
 
 def _tracik_path(tk, arm, x: np.ndarray, seed: np.ndarray, bound: float) -> dict:
@@ -75,7 +72,7 @@ def _tracik_path(tk, arm, x: np.ndarray, seed: np.ndarray, bound: float) -> dict
     steps = np.abs(np.diff(np.concatenate([seed[None], held]), axis=0)).max(-1)
     flips = int((steps[1:] > bound).sum() + (~found[1:]).sum())
     inexact = int((found & ~workspace_solved(arm, q, x, TRACIK_EPSILON)).sum())
-    return {"s": dt, "flips": flips, "misses": int((~found).sum()), "inexact": inexact, "motion": _motion(held, seed)}
+    return {"s": dt, "flips": flips, "misses": int((~found).sum()), "inexact": inexact, "motion": joint_motion(held, seed)}
 
 
 def bench_paths(ik, quick: bool = False, seed: int = 0, tracik: bool = True,
@@ -104,7 +101,7 @@ def bench_paths(ik, quick: bool = False, seed: int = 0, tracik: bool = True,
         "paths": len(paths), "points": points, "step_rad": STEP, "margin_rad": MARGIN, "knots": size["knots"],
         "points_per_path_median": float(np.median([len(x) for x in xs])),
         "bound_median_rad": float(np.median([r.max_joint_step for r in ours])),
-        "reference_motion_median": float(np.median([_motion(P, P[0]) for P in paths])),
+        "reference_motion_median": float(np.median([joint_motion(P, P[0]) for P in paths])),
         "ours": {
             "continuous": int(sum(r.continuous for r in ours)),
             "continuous_or_alternative": int(sum(r.continuous or bool(r.alternatives) for r in ours)),

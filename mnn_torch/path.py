@@ -50,7 +50,7 @@ from .solve import route
 from .solve.newton import STATUS
 
 __all__ = ["REASONS", "MIN_STEP_BOUND", "STEP_LEVER", "STEP_FACTOR", "SINGULAR", "CENTRE", "BACKTRACK", "ALTERNATIVES", "PathBreak",
-           "PathAlternative", "PathResult", "point_seeds", "step_bound", "solve_path"]
+           "PathAlternative", "PathResult", "joint_motion", "point_seeds", "step_bound", "solve_path"]
 
 #: Why a path breaks at a point (module docstring).
 REASONS = ("jump", "limit", "singularity", "unreachable")
@@ -128,7 +128,7 @@ class PathResult:
     @property
     def motion(self) -> float:
         """Total joint motion (rad): |q_0 - seed| + sum_t |q_t - q_{t-1}| (Euclidean norms)."""
-        return _motion(self.q.numpy(), self.seed.numpy())
+        return joint_motion(self.q.numpy(), self.seed.numpy())
 
     @property
     def largest_step(self) -> float:
@@ -139,7 +139,9 @@ class PathResult:
         return [STATUS[i] for i in self.status.tolist()]
 
 
-def _motion(q: np.ndarray, seed: np.ndarray) -> float:
+def joint_motion(q: np.ndarray, seed: np.ndarray) -> float:
+    """Total joint motion (rad) of a trajectory q (T, n) from ``seed`` (n,): |q_0 - seed| + sum_t
+    |q_t - q_{t-1}| (Euclidean norms)."""
     return float(np.linalg.norm(q[0] - seed) + np.linalg.norm(np.diff(q, axis=0), axis=-1).sum())
 
 
@@ -164,11 +166,11 @@ def step_bound(arm: Kinematics, x: Tensor) -> float:
     """The default ``max_joint_step`` of path x (T, x_dim): max(:data:`MIN_STEP_BOUND`,
     :data:`STEP_FACTOR` x the path's largest step), a step counted as max(|dp| / :data:`STEP_LEVER`,
     the rotation angle), at most :data:`mnn_torch.seeded.MAX_JUMP` (the route's branch bound)."""
-    if len(x) < 2:
-        return MIN_STEP_BOUND
-    dp, ang = Reach.distance(x[:-1], x[1:])
-    s = float(torch.maximum(dp / STEP_LEVER, ang).max())
-    return min(max(MIN_STEP_BOUND, STEP_FACTOR * s), MAX_JUMP)
+    return _bound(_spacing(np.asarray(x, dtype=np.float64)))
+
+
+def _bound(spacing: np.ndarray) -> float:
+    return min(max(MIN_STEP_BOUND, STEP_FACTOR * float(spacing.max(initial=0.0))), MAX_JUMP)
 
 
 def _reason(arm: Kinematics, status: int, before: np.ndarray) -> str:
@@ -193,17 +195,18 @@ def solve_path(model: nn.Module, arm: Kinematics, x: Tensor, z: Tensor, seed: Te
     if compiled is None:
         raise ValueError(f"paths need the compiled seeded route: {route.why_unsupported(model, arm)}")
     check_seeds(arm, seed[None])
-    bound = step_bound(arm, x) if max_joint_step is None else float(max_joint_step)
-    if not (math.isfinite(bound) and bound > 0):
-        raise ValueError(f"max_joint_step must be a finite number > 0 (rad), got {max_joint_step!r}")
     if not (math.isfinite(centre) and centre >= 0):
         raise ValueError(f"centre must be a finite number >= 0, got {centre!r}")
     if isinstance(alternatives, bool) or not isinstance(alternatives, int) or alternatives < 0:
         raise ValueError(f"alternatives must be an int >= 0, got {alternatives!r}")
     X, Z, S = (np.ascontiguousarray(t.detach().to("cpu", torch.float64).numpy()) for t in (x, z, seed))
     T = len(X)
+    spacing = _spacing(X)
+    bound = _bound(spacing) if max_joint_step is None else float(max_joint_step)
+    if not (math.isfinite(bound) and bound > 0):
+        raise ValueError(f"max_joint_step must be a finite number > 0 (rad), got {max_joint_step!r}")
     full = route_options(tol, max_iter, restarts, reach)
-    walk = route.PathWalk(compiled, X, Z, bound, full, np.minimum(centre * _spacing(X), 0.5), BACKTRACK)
+    walk = route.PathWalk(compiled, X, Z, bound, full, np.minimum(centre * spacing, 0.5), BACKTRACK)
     first = compiled.solve(X[:1], Z[:1], S[None], **full)
     walk.Q[0], walk.INFO[0] = first.arrays["q"][0], first.arrays["info"][0]
     if T > 1:
@@ -250,7 +253,7 @@ def _alternatives(arm: Kinematics, compiled, walk: route.PathWalk, out: PathResu
     found = []
     for a in np.flatnonzero(first < 0):
         if all(np.abs(Q[a] - f.q.numpy()).max() > SOLUTION_TOL for f in found):
-            found.append(PathAlternative(torch.from_numpy(Q[a]), int(at[a]), _motion(Q[a], seed),
+            found.append(PathAlternative(torch.from_numpy(Q[a]), int(at[a]), joint_motion(Q[a], seed),
                                          float(np.abs(np.diff(Q[a], axis=0)).max()) if len(Q[a]) > 1 else 0.0))
     keys = [int(round(min(f.motion, 1e9) * 1e9)) for f in found]
     return [found[i] for i in sorted(range(len(found)), key=lambda i: (keys[i], i))]

@@ -13,8 +13,8 @@ import math
 import numpy as np
 import pytest
 import torch
-from scipy.interpolate import CubicSpline
 
+from mnn_torch.bench_paths import random_paths
 from mnn_torch.data.regions import Reach
 from mnn_torch.network_ik import STATUS, NetworkIK
 from mnn_torch.path import BACKTRACK, CENTRE, STEP_LEVER, point_seeds
@@ -30,16 +30,10 @@ pytestmark = pytest.mark.slow  # (the route kernels compile once per machine)
 arm, ik = test_route.arm, test_route.ik
 
 
-def joint_path(arm, rng, step: float = 0.02, knots: int = 3) -> np.ndarray:
-    """A cubic spline through random knots inside the limits (0.15 rad margin), resampled so that
-    no joint moves more than ``step`` between points."""
-    lo, hi = (t.numpy() for t in arm.joint_limits())
-    a, b = lo + 0.15, hi - 0.15
-    K = a + (b - a) * rng.random((knots, arm.n))
-    Q = np.clip(CubicSpline(np.arange(knots), K)(np.linspace(0, knots - 1, 4000)), a, b)
-    s = np.concatenate([[0.0], np.cumsum(np.abs(np.diff(Q, axis=0)).max(1))])
-    idx = np.searchsorted(s, np.linspace(0, s[-1], int(s[-1] / step) + 1))
-    return Q[np.minimum(idx, len(Q) - 1)]
+def joint_path(arm, rng) -> np.ndarray:
+    """A cubic spline through 3 random knots inside the limits (0.15 rad margin), no joint moving
+    more than 0.02 rad between points (the bench's paths)."""
+    return random_paths(arm, rng, 1)[0]
 
 
 @pytest.fixture(scope="module")
