@@ -32,6 +32,7 @@ from mnn_cli.common import (
     check_config_path,
     check_device,
     check_out_dir,
+    check_out_file,
     clear_run,
     existing_run,
     expand_multi_values,
@@ -447,6 +448,45 @@ def _read_json(path: Path, what: str):
     if not isinstance(obj, dict):
         raise UsageFailure(f"{path}: not a readable {what} (not a JSON object)")
     return obj
+
+
+# ---------------------------------------------------------------------- starts
+@app.command("starts")
+@guard
+def starts_cmd(
+    ckpt: Path = typer.Argument(..., help="A seeded checkpoint (e.g. runs/panda-workspace/best.ckpt)."),
+    out: Optional[Path] = typer.Option(None, "--out", help="The checkpoint to write (default: CKPT's folder, <stem>-starts.ckpt)."),
+    time_s: float = typer.Option(300.0, "--time", help="Training seconds (the default is what docs/decisions.md measured)."),
+    heads: int = typer.Option(8, "--heads", help="Postures proposed per target."),
+    hidden: str = typer.Option("512,512,512", "--hidden", help="Hidden layer widths, comma-separated."),
+    points: int = typer.Option(400_000, "--points", help="Training postures (uniform inside the joint limits)."),
+    seed: int = typer.Option(0, "--seed", help="Generator seed of the data and the weights."),
+    force: bool = typer.Option(False, "--force", help="Replace --out if it exists."),
+    as_json: bool = typer.Option(False, "--json", help="Print one JSON object."),
+):
+    """Learned starts: train a network that proposes where Newton starts for any target of the
+    arm, and write the checkpoint with it (the seeded routes try its postures before the table)."""
+    from mnn_torch.starts import StartsSettings, add_starts
+
+    check_checkpoint_path(ckpt)
+    try:
+        widths = [int(h) for h in hidden.split(",")]
+    except ValueError:
+        raise UsageFailure(f"--hidden {hidden!r}: give comma-separated positive ints, e.g. 512,512,512") from None
+    settings = StartsSettings(heads=heads, hidden=widths, points=points, time_s=time_s, seed=seed)
+    try:
+        settings.check()
+    except ValueError as e:
+        raise UsageFailure(f"--{str(e).split()[0].replace('_s', '').replace('_', '-')}: {e}") from None
+    out = out if out is not None else ckpt.with_name(f"{ckpt.stem}-starts.ckpt")
+    check_out_file("--out", out, (".ckpt",))
+    if out.exists() and not force:
+        raise UsageFailure(f"--out {out}: exists; give another --out, or --force to replace it")
+    rep = add_starts(str(ckpt), str(out), settings, force=force, log=None if as_json else (lambda line: typer.echo(line, err=True)))
+    if as_json:
+        print_json(rep)
+    else:
+        table(f"learned starts in {out}", [(k, v) for k, v in rep.items()])
 
 
 tools.register(app)

@@ -10,6 +10,8 @@ tensors, numbers, strings, lists and dicts:
     model             model state_dict (weights, memory coefficients, normalisation)
     optimizer         optimizer state_dict (or None)
     rng               torch CPU RNG state (uint8 tensor)
+    starts            optional: the state_dict of a starts network (mnn_torch.starts), its
+                      config and training under info["starts"]; absent in older files
 
 Loading uses ``torch.load(weights_only=True)``, whose restricted unpickler
 refuses any global other than tensor types: a file carrying a pickle payload
@@ -52,6 +54,7 @@ class Checkpoint:
     model: dict
     optimizer: Optional[dict]
     rng: Optional[torch.Tensor]
+    starts: Optional[dict] = None
 
 
 def save_checkpoint(path: str | Path, ckpt: Checkpoint) -> Path:
@@ -63,6 +66,7 @@ def save_checkpoint(path: str | Path, ckpt: Checkpoint) -> Path:
         "model": {k: v.detach().cpu() for k, v in ckpt.model.items()},
         "optimizer": _to_cpu(ckpt.optimizer),
         "rng": ckpt.rng,
+        **({} if ckpt.starts is None else {"starts": {k: v.detach().cpu() for k, v in ckpt.starts.items()}}),
     }
     return atomic_write(path, lambda f: torch.save(payload, f))
 
@@ -125,11 +129,16 @@ def _check_payload(path: Path, payload: Any) -> Checkpoint:
     rng = payload["rng"]
     if rng is not None and not (isinstance(rng, torch.Tensor) and rng.dtype == torch.uint8):
         raise not_readable(path, "corrupt contents: rng")
-    return Checkpoint(info=info, model=model, optimizer=optimizer, rng=rng)
+    starts = payload.get("starts")
+    if starts is not None and not (isinstance(starts, dict) and starts and isinstance(info.get("starts"), dict) and all(
+            isinstance(k, str) and isinstance(v, torch.Tensor) for k, v in starts.items())):
+        raise not_readable(path, "corrupt contents: starts")
+    return Checkpoint(info=info, model=model, optimizer=optimizer, rng=rng, starts=starts)
 
 
-def load_model(ckpt_path: str | Path, device: str = "cpu", dtype: str | None = None):
-    """Rebuild the trained network from a checkpoint alone. Returns (model, info, cfg)."""
+def load_model(ckpt_path: str | Path, device: str = "cpu", dtype: str | None = None, with_starts: bool = False):
+    """Rebuild the trained network from a checkpoint alone. Returns (model, info, cfg), and with
+    ``with_starts`` the starts network's tensors (None where the file has none) fourth."""
     from .config import ConfigError, config_from_dict
     from .nn.model import DTYPES, model_from_spec
 
@@ -154,7 +163,7 @@ def load_model(ckpt_path: str | Path, device: str = "cpu", dtype: str | None = N
     except (KeyError, TypeError, ValueError, RuntimeError, StopIteration) as e:
         raise not_readable(ckpt_path, f"does not describe a valid model: {e.__class__.__name__}") from None
     model.eval()
-    return model, info, cfg
+    return (model, info, cfg, ck.starts) if with_starts else (model, info, cfg)
 
 
 def _check_criterion_form(path, cfg, info: dict) -> None:

@@ -198,6 +198,7 @@ class NetworkIKResult:
         manifold from a refined answer that was no minimum (:func:`_descend`); else None.
     within_reach: (B,) bool, seeded solves (:func:`query_seeded`): the target lies within the
         network's reach of the seed's pose (the direct route's condition); else None.
+    proposals: (B,) int64, seeded solves: the learned starts tried (:mod:`mnn_torch.starts`); else None.
     solutions: a :class:`SolutionSet` where asked for (``solutions=K``), else None.
     """
 
@@ -219,6 +220,7 @@ class NetworkIKResult:
     descended: Optional[Tensor] = None
     within_reach: Optional[Tensor] = None
     solutions: Optional[SolutionSet] = None
+    proposals: Optional[Tensor] = None
 
     @property
     def seed(self) -> Tensor:
@@ -423,6 +425,8 @@ def query_seeded(
     reach=None,
     restarts: Optional[int] = None,
     solutions: int = 0,
+    starts: Optional[nn.Module] = None,
+    proposals: str = "before_steps",
 ) -> NetworkIKResult:
     """Inverse kinematics from a seed posture per target, anywhere in the workspace of a URDF arm
     (:mod:`mnn_torch.seeded`: direct, in steps, or from restarts), phi measured from the seed.
@@ -434,8 +438,10 @@ def query_seeded(
     are Newton's from the seed. ``restarts``: postures of the restart table to try (default
     :data:`mnn_torch.seeded.RESTARTS`; 0 none). ``solutions`` K > 0 (with ``refine``): also up to
     K distinct solutions per target, ordered by phi (:func:`mnn_torch.seeded.solution_set`; the
-    result's ``solutions``). Returns a :class:`NetworkIKResult` with q0 = the seed and ``route``,
-    ``steps``, ``restarts`` per target."""
+    result's ``solutions``). ``starts``: a starts network (:mod:`mnn_torch.starts`) whose
+    proposals the routes try (with ``refine``) where ``proposals`` says: ``before_steps`` (the
+    targets beyond the reach), ``after_steps``; both before the table. Returns a
+    :class:`NetworkIKResult` with q0 = the seed and ``route``, ``steps``, ``restarts`` per target."""
     from .seeded import BOX_REACH, RESTARTS, check_seeds, solution_set, solve_compiled, solve_seeded
 
     if arm.task == "planar":
@@ -448,20 +454,31 @@ def query_seeded(
         raise ValueError(f"solutions must be an int >= 0, got {solutions!r}")
     if solutions and not refine:
         raise ValueError("solutions=K needs refine=True (every solution is one Newton reaches to tol)")
+    from .solve.route import PROPOSAL_PLACES
+
+    if proposals not in PROPOSAL_PLACES:
+        raise ValueError(f"proposals must be one of {', '.join(PROPOSAL_PLACES)}, got {proposals!r}")
     x, z, seed = _query_rows(model, arm, x, z, seed, static, 1, tol, name="seed")
     check_seeds(arm, seed)
     seed = seed.contiguous()
+    prop = None
+    if starts is not None and refine:
+        from .starts import propose
+
+        prop = propose(starts, arm, x).to(seed.device)
     o = solve_compiled(model, arm, x, z, seed, reach=reach, tol=tol, max_iter=max_iter, restarts=restarts, static=static,
-                       net_pass=network_pass, solutions=solutions) if refine and seeded_net and backend != "torch" else None
+                       net_pass=network_pass, solutions=solutions, proposals=prop,
+                       place=proposals) if refine and seeded_net and backend != "torch" else None
     if o is not None:
         return _seeded_result(arm, o, seed)
     o = solve_seeded(model, arm, x, z, seed, seeded_net=seeded_net, reach=reach, refine=refine, tol=tol,
-                     max_iter=max_iter, static=static, backend=backend, restarts=restarts, net_pass=network_pass)
+                     max_iter=max_iter, static=static, backend=backend, restarts=restarts, net_pass=network_pass,
+                     proposals=prop, place=proposals)
     o.update(F=arm.extended_residual(o["q"], seed, x, z), fk=arm.fk(o["q"]))
     if solutions:
         reachable = o["status"] == STATUS.index("reachable")
         o.update(solution_set(arm, x, z, seed, o["q"], reachable, solutions, reach=reach or BOX_REACH, tol=tol,
-                              max_iter=max_iter, backend=backend))
+                              max_iter=max_iter, backend=backend, proposals=prop))
     return _seeded_result(arm, o, seed)
 
 
@@ -484,7 +501,7 @@ def _seeded_result(arm: Kinematics, o: dict, seed: Tensor) -> NetworkIKResult:
     return NetworkIKResult(
         q=t["q"], q0=seed, reachable=t["status"] == STATUS.index("reachable"), iterations=t["iterations"], nearest=t["fk"],
         fallback=t["route"] == 2, status=t["status"], route=t["route"], steps=t["steps"], restarts=t["restarts"],
-        within_reach=t["within_reach"], **fig,
+        within_reach=t["within_reach"], proposals=t.get("proposals"), **fig,
         solutions=SolutionSet(t["solutions"], t["phi"], t["optimum"], t["count"]) if "solutions" in t else None)
 
 
@@ -651,8 +668,11 @@ class NetworkIK:
     (None when built directly). ``mnn_torch.load(ckpt)`` returns one.
     """
 
-    def __init__(self, model: nn.Module, arm: Kinematics, home=None, info: Optional[dict] = None, cfg=None, domain: Optional[dict] = None):
+    def __init__(self, model: nn.Module, arm: Kinematics, home=None, info: Optional[dict] = None, cfg=None,
+                 domain: Optional[dict] = None, starts: Optional[nn.Module] = None):
         self.model = model
+        #: the starts network (:mod:`mnn_torch.starts`) the seeded routes try before the table, or None
+        self.starts = starts
         self.arm = arm
         self.home = torch.as_tensor(_default_home(arm) if home is None else home, dtype=torch.float64)
         if self.home.shape != (arm.n,):
@@ -738,9 +758,10 @@ class NetworkIK:
             seed = self.home if q0 is None else q0
         if kwargs.get("solutions") and (seed is None or self.arm.task == "planar"):
             raise ValueError("solutions=K is for seeded solves of a URDF arm: give seed=..., or use a seeded network")
+        learned = kwargs.pop("learned_starts", True)
         if seed is not None and self.arm.task != "planar":
             out = query_seeded(self.model, self.arm, x, seed, z=z, refine=refine, seeded_net=self.seeded,
-                               reach=self.reach, **kwargs)
+                               reach=self.reach, starts=self.starts if learned and self.seeded else None, **kwargs)
         else:
             q0 = seed if seed is not None else q0
             out = query(self.model, self.arm, x, z=z, q0=self.home if q0 is None else q0, refine=refine,
@@ -937,9 +958,17 @@ def load_network_ik(ckpt: str | Path, device: str = "cpu", dtype: Optional[str] 
     """
     from .checkpoint import load_model
 
-    model, info, cfg = load_model(ckpt, device=device, dtype=dtype)
+    model, info, cfg, starts = load_model(ckpt, device=device, dtype=dtype, with_starts=True)
     arm = make_arm(cfg.arm)
     meta = info.get("dataset", {}).get("train", {}) or {}
     home = meta.get("home") or cfg.data.home
     domain = {"region": meta["region"], "z_range": meta["z_range"]} if "region" in meta and "z_range" in meta else None
-    return NetworkIK(model, arm, home=home, info=info, cfg=cfg, domain=domain)
+    if starts is not None:
+        from .checkpoint import CheckpointError
+        from .starts import starts_from_state
+
+        try:
+            starts = starts_from_state(info["starts"], starts, arm).to(device)
+        except (KeyError, TypeError, ValueError, RuntimeError) as e:
+            raise CheckpointError(f"{ckpt}: the starts network it carries is not usable: {e}") from None
+    return NetworkIK(model, arm, home=home, info=info, cfg=cfg, domain=domain, starts=starts)

@@ -21,6 +21,11 @@ does it for a batch, by one of three routes per target
     intermediate steps to :data:`STEP_TOL`, the last to ``tol``. A step that
     does not converge inside the limits, or moves a joint more than
     :data:`MAX_JUMP` rad (another branch), ends the route.
+``proposal``
+    A learned start (:mod:`mnn_torch.starts`, where the checkpoint carries a starts network):
+    the network's k postures for the target alone, tried in the order of their own pose
+    error as the table's postures are (below), for the targets beyond the reach before the
+    steps (``proposals="before_steps"``, the default) or after them.
 ``restart``
     The steps failed (the segment leaves the workspace, or a joint pins on a
     limit): starts from a fixed table of postures drawn uniformly inside the
@@ -63,7 +68,7 @@ __all__ = ["ROUTES", "STEP_TOL", "MAX_STEPS", "MAX_JUMP", "RESTARTS", "BOX_REACH
            "SOLUTION_STARTS", "SOLUTION_TOL", "check_seeds", "restart_table", "route_options", "solve_seeded", "solve_compiled", "solution_set"]
 
 #: How each target was solved (``NetworkIKResult.route``); ``none``: no route solved it.
-ROUTES = ("direct", "steps", "restart", "none")
+ROUTES = ("direct", "steps", "restart", "none", "proposal")
 #: Residual the intermediate steps are corrected to (the last one goes to ``tol``).
 STEP_TOL = 1e-6
 #: Most steps along one segment.
@@ -83,6 +88,9 @@ RESTART_SEED = 2003
 SOLUTION_STARTS = 64
 #: Two solutions closer than this (rad, the largest joint difference) are one.
 SOLUTION_TOL = 1e-6
+#: The learned starts' order: their pose keys (the table's) plus this weight (rad^-2) times
+#: |start - seed|^2, so of two starts as near the pose the one nearer the seed comes first.
+PROPOSAL_NEAR = 0.5
 #: The steps of a box network (no seeded reach): position metres, orientation radians.
 BOX_REACH = Reach(0.1, math.radians(20.0))
 
@@ -187,6 +195,8 @@ def solve_seeded(
     backend: str,
     restarts: int,
     net_pass: Callable,
+    proposals: Optional[Tensor] = None,
+    place: str = "before_steps",
 ) -> dict:
     """The routes of the module docstring for rows x (B, x_dim), z (B, r), seed (B, n) (float64,
     seeds inside the limits). Returns a dict of (B, ...) tensors: q, iterations, route, steps,
@@ -204,6 +214,7 @@ def solve_seeded(
         "steps": torch.zeros(B, dtype=torch.int64, device=dev),
         "restarts": torch.zeros(B, dtype=torch.int64, device=dev),
         "status": torch.full((B,), 3, dtype=torch.int64, device=dev),
+        "proposals": torch.zeros(B, dtype=torch.int64, device=dev),
     }
     within = s.reach.contains(arm.fk(seed), x) if seeded_net else torch.ones(B, dtype=torch.bool, device=dev)
     out["within_reach"] = within
@@ -212,7 +223,11 @@ def solve_seeded(
         return out
     done = _direct(s, out, seed, x, z, within)
     last = out["q"].clone()  # where each row's routes got to (the start of the last resorts)
-    todo = torch.nonzero(~done)[:, 0]
+    pose_found = torch.zeros_like(done)
+    order = None if proposals is None or not proposals.shape[1] else _proposal_order(s, x, seed, proposals)
+    if order is not None and place == "before_steps":
+        _proposals(s, out, done, pose_found, seed, x, z, proposals, order, ~within)
+    todo = torch.nonzero(~done & ~pose_found)[:, 0]
     if len(todo):
         q, conv, its, K = s.march(seed[todo], seed[todo], x[todo], z[todo], min_steps=2)
         out["iterations"][todo] += its
@@ -222,28 +237,40 @@ def solve_seeded(
         out["route"][todo[conv]] = ROUTES.index("steps")
         done[todo] = conv
     # near the seed a failure is mostly a joint limit in the way: the pose with that joint pinned
-    pose_found = _pose_then_optimum(s, out, done, within & ~done, last, seed, x, z, "direct")
+    pose_found = _pose_then_optimum(s, out, done, within & ~done, last, seed, x, z, "direct", pose_found)
+    if order is not None:
+        _proposals(s, out, done, pose_found, seed, x, z, proposals, order,
+                   within if place == "before_steps" else torch.ones_like(done))
     if restarts > 0:
-        _restarts(s, out, done, pose_found, seed, x, z, restarts)
+        table = restart_postures(arm).to(seed)
+        count = min(restarts, len(table))
+        torder = torch.full((len(x), count), -1, dtype=torch.int64, device=x.device)
+        rows = torch.nonzero(~done & ~pose_found)[:, 0]
+        if len(rows):
+            torder[rows] = _restart_order(s, x[rows], count).to(x.device)
+        _restarts(s, out, done, pose_found, seed, x, z, count, lambda rows, a, b: table[torder[rows, a:b]])
     _pose_then_optimum(s, out, done, ~done & ~pose_found, last, seed, x, z, "steps", pose_found)
     out["status"] = torch.where(done, 0, out["status"])
     return out
 
 
 def solve_compiled(model: nn.Module, arm: Kinematics, x: Tensor, z: Tensor, seed: Tensor, *, reach: Reach, tol: float,
-                   max_iter: int, restarts: int, static: str, net_pass: Callable, solutions: int = 0) -> Optional[dict]:
+                   max_iter: int, restarts: int, static: str, net_pass: Callable, solutions: int = 0,
+                   proposals: Optional[Tensor] = None, place: str = "before_steps") -> Optional[dict]:
     """The routes of a seeded network with refinement in one compiled call (:mod:`mnn_torch.solve.route`),
     where it applies (else None): as :func:`solve_seeded`'s for rows x, z, seed (float64 CPU), as
     numpy arrays (q, status, route, iterations, steps, restarts, within_reach) with ``F`` (B, n), the
     residual F(q; seed) - (x, z), and ``fk`` (B, x_dim) at the answers; with ``solutions`` K > 0
-    also :func:`solution_set`'s arrays (solutions, phi, optimum, count). A row whose null space
-    needs the exact formula (rank J < m exactly) is solved by the torch route."""
+    also :func:`solution_set`'s arrays (solutions, phi, optimum, count); ``proposals`` and
+    ``place`` as :func:`solve_seeded`'s. A row whose null space needs the exact formula (rank
+    J < m exactly) is solved by the torch route."""
     compiled = route.compiled_route(model, arm, lambda: restart_table(arm)) if x.device.type == "cpu" else None
     if compiled is None:
         return None
+    prop = None if proposals is None else proposals.detach().numpy()
     rows = compiled.solve(*(np.ascontiguousarray(t.detach().numpy()) for t in (x, z, seed)), solutions=solutions,
-                          starts=SOLUTION_STARTS, **route_options(tol, max_iter, restarts, reach))
-    keys = ("status", "route", "iterations", "steps", "restarts")
+                          starts=SOLUTION_STARTS, prop=prop, **route_options(tol, max_iter, restarts, reach, place))
+    keys = ("status", "route", "iterations", "steps", "restarts", "proposals")
     out = {k: rows.field(k) for k in keys}
     out.update(q=rows.arrays["q"], F=rows.arrays["F"], fk=rows.arrays["fk"], within_reach=rows.field("within") != 0)
     sets = ("solutions", "phi", "optimum", "count")
@@ -251,15 +278,17 @@ def solve_compiled(model: nn.Module, arm: Kinematics, x: Tensor, z: Tensor, seed
     slow = np.nonzero(rows.slow())[0]
     if len(slow):
         ids = torch.from_numpy(slow)
+        sub = None if proposals is None else proposals[ids]
         o = solve_seeded(model, arm, x[ids], z[ids], seed[ids], seeded_net=True, reach=reach, refine=True, tol=tol,
-                         max_iter=max_iter, static=static, backend="torch", restarts=restarts, net_pass=net_pass)
+                         max_iter=max_iter, static=static, backend="torch", restarts=restarts, net_pass=net_pass,
+                         proposals=sub, place=place)
         for k in ("q", "within_reach", *keys):
             out[k][slow] = o[k].numpy()
         out["F"][slow] = arm.extended_residual(o["q"], seed[ids], x[ids], z[ids]).numpy()
         out["fk"][slow] = arm.fk(o["q"]).numpy()
         if solutions > 0:
             sol = solution_set(arm, x[ids], z[ids], seed[ids], o["q"], o["status"] == 0, solutions, reach=reach, tol=tol,
-                               max_iter=max_iter, backend="torch")
+                               max_iter=max_iter, backend="torch", proposals=sub)
             for k in sets:
                 out[k][slow] = sol[k].numpy()
     return out
@@ -267,10 +296,12 @@ def solve_compiled(model: nn.Module, arm: Kinematics, x: Tensor, z: Tensor, seed
 
 @torch.no_grad()
 def solution_set(arm: Kinematics, x: Tensor, z: Tensor, seed: Tensor, q: Tensor, reachable: Tensor, k: int, *,
-                 reach: Reach, tol: float, max_iter: int, backend: str = "auto", starts: int = SOLUTION_STARTS) -> dict:
+                 reach: Reach, tol: float, max_iter: int, backend: str = "auto", starts: int = SOLUTION_STARTS,
+                 proposals: Optional[Tensor] = None) -> dict:
     """Up to ``k`` distinct solutions of F(q; seed) = (x, z) per row inside the limits (the torch
     reference of the compiled route's, :func:`mnn_torch.solve._route_kernel.solution_rows`): the
-    route's answer q (R, n) where ``reachable``, then damped Newton from the ``starts`` restart-table
+    route's answer q (R, n) where ``reachable``, then damped Newton from every finite learned start
+    (``proposals`` (R, K, n), in its order) and from the ``starts`` restart-table
     postures whose poses lie nearest the target (the pose, phi measured from the start, then
     F(q; seed) = (x, z) from it), each kept where it converges inside the limits and lies more than
     :data:`SOLUTION_TOL` from every one kept before. With z = 0 each is classified along the
@@ -290,12 +321,17 @@ def solution_set(arm: Kinematics, x: Tensor, z: Tensor, seed: Tensor, q: Tensor,
            "optimum": torch.zeros(R, k, dtype=torch.int64, device=dev), "count": torch.zeros(R, dtype=torch.int64, device=dev)}
     if not R:
         return out
-    order = (_restart_order(s, x, C).reshape(-1) if C else torch.zeros(0, dtype=torch.int64)).to(dev)
+    order = (_restart_order(s, x, C) if C else torch.zeros(R, 0, dtype=torch.int64)).to(dev)
+    start = table[order]  # (R, C, n)
+    if proposals is not None and proposals.shape[1]:
+        start = torch.cat([proposals.to(start), start], 1)
+        C = start.shape[1]
+    finite = torch.isfinite(start).all(-1).reshape(-1)
+    start = torch.where(finite[:, None], start.reshape(R * C, n), torch.zeros(1, n, dtype=start.dtype, device=dev))
     xs, zs, ss = (t.repeat_interleave(C, 0) for t in (x, z, seed))
-    start = table[order]
     pose = s.newton(xs, start, start, torch.zeros_like(zs), damped=True)
     fin = s.newton(xs, pose.q, ss, zs, damped=True)
-    ok = (pose.converged & fin.converged).reshape(R, C)
+    ok = (pose.converged & fin.converged & finite).reshape(R, C)
     qf = fin.q.reshape(R, C, n)
     found, rows = [], []
     for b in range(R):
@@ -323,11 +359,12 @@ def solution_set(arm: Kinematics, x: Tensor, z: Tensor, seed: Tensor, q: Tensor,
     return out
 
 
-def route_options(tol: float, max_iter: int, restarts: int, reach: Reach) -> dict:
+def route_options(tol: float, max_iter: int, restarts: int, reach: Reach, place: str = "before_steps") -> dict:
     """The compiled route's options (:meth:`mnn_torch.solve.route.CompiledRoute.options`) for these
     settings and this module's constants."""
     return dict(tol=tol, max_iter=max_iter, restarts=restarts, reach=reach, step_tol=max(STEP_TOL, tol), max_jump=MAX_JUMP,
-                max_steps=MAX_STEPS, refine_stall=_REFINE_STALL, retry_stall=_RETRY_STALL)
+                max_steps=MAX_STEPS, refine_stall=_REFINE_STALL, retry_stall=_RETRY_STALL, proposals=place,
+                near=PROPOSAL_NEAR)
 
 
 def restart_table(arm: Kinematics) -> tuple[Tensor, Tensor]:
@@ -402,6 +439,24 @@ def _pose_then_optimum(s: _Solver, out: dict, done: Tensor, rows: Tensor, start:
     return pose_found
 
 
+def _proposal_order(s: _Solver, x: Tensor, seed: Tensor, prop: Tensor) -> Tensor:
+    """(B, K) the learned starts prop (B, K, n) of each target x (B, x_dim) in the order of
+    :func:`_restart_order`'s keys on their own poses plus :data:`PROPOSAL_NEAR` |start - seed|^2
+    (the kernel's ``_proposal_keys``): a start that is not finite sorts last."""
+    B, K, n = prop.shape
+    fin = torch.isfinite(prop).all(-1)
+    codes = s.arm.fk(torch.where(fin[..., None], prop, torch.zeros_like(prop)).reshape(B * K, n)).reshape(B, K, -1)
+    codes = torch.where((fin & torch.isfinite(codes).all(-1))[..., None], codes, torch.full_like(codes, 1e9))
+    w_p = 1.0 / s.reach.reach_m
+    w_r = 1.0 / (s.reach.reach_rad or 1.0)
+    d = (((x[:, None, :3] - codes[..., :3]) * w_p) ** 2).sum(-1)
+    if x.shape[-1] >= 9:
+        d = d + (((x[:, None, 3:9] - codes[..., 3:9]) * w_r) ** 2).sum(-1)
+    d = d + torch.where(codes[..., 0] != 1e9, PROPOSAL_NEAR * ((prop - seed[:, None]) ** 2).sum(-1), 0.0)
+    key = torch.round(torch.clamp(d, max=1e9) * 1e6).to(torch.int64) * K + torch.arange(K, device=x.device)
+    return torch.sort(key, dim=1).indices
+
+
 def _restart_order(s: _Solver, x: Tensor, count: int) -> Tensor:
     """(R, count) indices into the restart table, nearest pose to each target first: the key
     |p - p_t|^2 / reach_m^2 + |c - c_t|^2 / reach_rad^2 (c the two stored rotation columns)
@@ -433,34 +488,69 @@ def _table_codes(arm: Kinematics, table: Tensor) -> Tensor:
     return _CODES[key]
 
 
-def _restarts(s: _Solver, out: dict, done: Tensor, pose_found: Tensor, seed: Tensor, x: Tensor, z: Tensor,
-              count: int) -> None:
-    """The restart route for the rows neither done nor with a pose solution (updates ``out``,
-    ``done`` and ``pose_found`` in place): the postures of the restart table whose poses lie
-    nearest the target first (:func:`_restart_order`), in blocks of 1, 2, 4 ... up to
-    :data:`RESTART_BLOCK` at a time: steps from each to the target with phi measured from it (a pose solution), the first
-    in that order that reaches the pose taken (an order, not a comparison of residuals), then
-    Newton on F(q; seed) = (x, z) from it; where that does not converge the pose solution is
-    the answer (z_not_attained)."""
-    todo = torch.nonzero(~done & ~pose_found)[:, 0]
-    if not len(todo):
+def _proposals(s: _Solver, out: dict, done: Tensor, pose_found: Tensor, seed: Tensor, x: Tensor, z: Tensor,
+               prop: Tensor, order: Tensor, eligible: Tensor) -> None:
+    """The proposal route for the ``eligible`` rows neither done nor with a pose solution (updates
+    ``out``, ``done`` and ``pose_found`` in place): every finite learned start (prop (B, K, n) in
+    ``order`` (B, K)) as a restart posture (the pose, phi measured from the start, then
+    F(q; seed) = (x, z)); the first in that order that reaches the optimum wins, else the first
+    pose solution (z_not_attained). Iterations and starts are counted as tried in order, up to
+    the winner (the compiled route tries them one at a time)."""
+    rows = torch.nonzero(eligible & ~done & ~pose_found)[:, 0]
+    if not len(rows):
         return
-    table = restart_postures(s.arm).to(seed)
-    count = min(count, len(table))
-    order = torch.full((len(x), count), -1, dtype=torch.int64, device=x.device)
-    order[todo] = _restart_order(s, x[todo], count).to(x.device)
+    R, K, n = len(rows), prop.shape[1], s.arm.n
+    st = prop[rows[:, None], order[rows]]  # (R, K, n)
+    fin = torch.isfinite(st).all(-1)
+    flat = torch.where(fin[..., None], st, torch.zeros_like(st)).reshape(R * K, n)
+    xs = x[rows].repeat_interleave(K, 0)
+    zero = torch.zeros(R * K, s.arm.r, dtype=x.dtype, device=x.device)
+    pose = s.newton(xs, flat, flat, zero, damped=True)
+    fine = s.newton(xs, pose.q, seed[rows].repeat_interleave(K, 0), z[rows].repeat_interleave(K, 0), damped=True)
+    pconv = pose.converged.reshape(R, K) & fin
+    found = pconv & fine.converged.reshape(R, K)
+    its = torch.where(fin, pose.iterations.reshape(R, K) + torch.where(pconv, fine.iterations.reshape(R, K), 0), 0)
+    pos = torch.arange(K, device=x.device)[None]
+    hit = found.any(1)
+    first = torch.where(hit, found.to(torch.int64).argmax(1), torch.full((R,), K, device=x.device))
+    upto = pos <= first[:, None]
+    out["proposals"][rows] += (upto & fin).sum(1)
+    out["iterations"][rows] += (its * upto).sum(1)
+    r = torch.arange(R, device=x.device)
+    ids = rows[hit]
+    out["q"][ids] = fine.q.reshape(R, K, n)[r[hit], first[hit]]
+    out["route"][ids], out["steps"][ids] = ROUTES.index("proposal"), 1
+    done[ids] = True
+    po = ~hit & pconv.any(1)
+    if bool(po.any()):
+        ids = rows[po]
+        out["q"][ids] = pose.q.reshape(R, K, n)[r[po], pconv[po].to(torch.int64).argmax(1)]
+        out["route"][ids], out["steps"][ids] = ROUTES.index("proposal"), 1
+        out["status"][ids] = 2
+        pose_found[ids] = True
+
+
+def _restarts(s: _Solver, out: dict, done: Tensor, pose_found: Tensor, seed: Tensor, x: Tensor, z: Tensor,
+              count: int, starts: Callable) -> None:
+    """The restart route for the rows neither ``done`` nor with a pose solution (updates ``out``,
+    ``done`` and ``pose_found`` in place): ``starts(rows, a, b)`` gives the rows' starts a..b-1
+    (R, C, n) (the table's postures nearest the target first, :func:`_restart_order`), tried in
+    blocks of 1, 2, 4 ... up to :data:`RESTART_BLOCK` at a time: Newton on the pose from each,
+    phi measured from it (a pose solution), the first in that order that reaches the pose taken
+    (an order, not a comparison of residuals), then Newton on F(q; seed) = (x, z) from it; where
+    that does not converge the pose solution is the answer (z_not_attained)."""
     b, size = 0, 1
     while b < count:  # blocks of 1, 2, 4, ... RESTART_BLOCK starts: most rows need only the nearest
         todo = torch.nonzero(~done & ~pose_found)[:, 0]
         if not len(todo):
             break
-        idx = order[todo, b:b + size]
+        st = starts(todo, b, b + size)
         b, size = b + size, min(2 * size, RESTART_BLOCK)
-        R, C, n = idx.shape[0], idx.shape[1], s.arm.n
-        starts = table[idx.reshape(-1)]
+        R, C, n = st.shape[0], st.shape[1], s.arm.n
         xs = x[todo][:, None].expand(R, C, x.shape[-1]).reshape(R * C, -1)
         # the pose, phi measured from the start: Newton's pose solution nearest the start
-        sol = s.newton(xs, starts, starts, torch.zeros(R * C, s.arm.r, dtype=x.dtype, device=x.device), damped=True)
+        starts_ = st.reshape(R * C, n)
+        sol = s.newton(xs, starts_, starts_, torch.zeros(R * C, s.arm.r, dtype=x.dtype, device=x.device), damped=True)
         conv, its, qp = sol.converged.reshape(R, C), sol.iterations.reshape(R, C), sol.q.reshape(R, C, n)
         hit = conv.any(1)
         first = torch.where(hit, conv.to(torch.int64).argmax(1), torch.full((R,), C - 1, device=conv.device))

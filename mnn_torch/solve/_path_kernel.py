@@ -24,7 +24,8 @@ from numba import njit, prange
 
 from ._kernel import JIT as _JIT
 from ._route_kernel import (DONE, FOUND, I_HANDOFF, I_ITERATIONS, I_ROUTE, I_STATUS, INFO_SIZE, NOT_CONVERGED, POSE_ONLY,
-                            REACHABLE, STEPS, Z_NOT_ATTAINED, block_scratch, largest_move, pose_from, route_row)
+                            REACHABLE, STEPS, Z_NOT_ATTAINED, block_scratch, largest_move, pose_from, proposal_scratch,
+                            route_row)
 from ._stream_kernel import H_M
 from ._stream_kernel import chain_views
 
@@ -44,7 +45,8 @@ def _point(X, Z, t, d, gain, bound, centre, P, L, F, I, W, PN, TK, table, codes,
         c = min(gain[i] * centre[t], 0.5)
         CU[t, i] = c
         seed[i] = Q[t - d, i] + c * (0.5 * (lo[i] + hi[i]) - Q[t - d, i])
-    route_row(X[t], Z[t], seed, P, L, F, I, table, codes, fpath, ipath, Q[t], INFO[t], W, PN, TK)
+    route_row(X[t], Z[t], seed, P, L, F, I, table, codes, fpath, ipath, Q[t], INFO[t], W, PN, TK, np.empty((0, n)),
+              proposal_scratch(0, X.shape[1]))
     if INFO[t, I_HANDOFF] == DONE and INFO[t, I_STATUS] != NOT_CONVERGED and largest_move(Q[t], Q[t - d]) <= bound:
         return True
     got, its = pose_from(Q[t - d], X[t], Z[t], seed, P, L, F, I, fpath, ipath, W, PN, qtry)
@@ -117,7 +119,8 @@ def _walk(X, Z, t0, t1, resume, bound, centre, back, P, L, F, I, W, PN, TK, tabl
             for i in range(Q.shape[1]):
                 CU[t, i] = min(centre[t], 0.5)
                 seed[i] = Q[t - d, i] + CU[t, i] * (0.5 * (lo[i] + hi[i]) - Q[t - d, i])
-            route_row(X[t], Z[t], seed, P, L, F, I, table, codes, ffull, ifull, Q[t], INFO[t], W, PN, TK)
+            route_row(X[t], Z[t], seed, P, L, F, I, table, codes, ffull, ifull, Q[t], INFO[t], W, PN, TK,
+                      np.empty((0, Q.shape[1])), proposal_scratch(0, X.shape[1]))
             INFO[t, I_ITERATIONS] += its
             if INFO[t, I_HANDOFF] != DONE or INFO[t, I_STATUS] == NOT_CONVERGED:
                 for i in range(Q.shape[1]):  # no pose: the walk holds the posture before

@@ -37,7 +37,7 @@ from ._stream_kernel import mlp as _mlp
 from ._stream_kernel import views as _views
 
 #: Routes (mnn_torch.seeded.ROUTES' order) and statuses (mnn_torch.network_ik.STATUS' indices).
-DIRECT, STEPS, RESTART, NONE = 0, 1, 2, 3
+DIRECT, STEPS, RESTART, NONE, PROPOSAL = 0, 1, 2, 3, 4
 REACHABLE, Z_NOT_ATTAINED, NOT_CONVERGED = 0, 2, 3
 #: handoff: the row is finished; the whole row needs the torch route (a J_F on the way that
 #: needs its exact formula, rank J < m exactly).
@@ -45,8 +45,11 @@ DONE, SLOW = 0, 1
 #: pose_near's defaults (its max_iter and max_step), which the seeded route's pose search takes.
 POSE_MAX_ITER, POSE_MAX_STEP = 30, 0.5
 #: per-row integer outputs (columns of ``info``)
-I_STATUS, I_ROUTE, I_ITERATIONS, I_STEPS, I_RESTARTS, I_WITHIN, I_HANDOFF = range(7)
-INFO_SIZE = 7
+I_STATUS, I_ROUTE, I_ITERATIONS, I_STEPS, I_RESTARTS, I_WITHIN, I_PROPOSALS, I_HANDOFF = range(8)
+INFO_SIZE = 8
+#: where the learned starts (the ``prop`` rows) are tried (iopts[7]): after the steps, before the
+#: table; or before the steps, for the targets beyond the reach.
+AFTER_STEPS, BEFORE_STEPS = 0, 1
 
 #: targets per block of parallel work: the rows' costs differ by 100x (a direct answer
 #: against a restart search), so small blocks keep both threads busy.
@@ -171,6 +174,38 @@ def _table_keys(x, codes, reach_m, reach_rad, keys):
 
 
 @njit(**_JIT)
+def _proposal_keys(x, seed, prop, pose, C, S, reach_m, reach_rad, near, pcodes, keys):
+    """The learned starts prop (K, n)'s keys: :func:`_table_keys`' on their poses (into pcodes
+    (K, x_dim)) plus ``near`` |prop_j - seed|^2 (rad^-2), rounded to 1e-6 as the table's; a start
+    that is not finite (or whose pose is not) gets the largest key."""
+    K = prop.shape[0]
+    for j in range(K):
+        fin = True
+        for i in range(prop.shape[1]):
+            fin = fin and math.isfinite(prop[j, i])
+        if fin:
+            _reached(prop[j], pose, C, S, False, pcodes[j])
+        for i in range(pcodes.shape[1]):
+            fin = fin and math.isfinite(pcodes[j, i])
+        if not fin:
+            for i in range(pcodes.shape[1]):
+                pcodes[j, i] = 1e9
+    w_p = 1.0 / reach_m
+    w_r = 1.0 / (reach_rad if reach_rad > 0 else 1.0)
+    for j in range(K):
+        d = 0.0
+        for i in range(3):
+            d += ((x[i] - pcodes[j, i]) * w_p) ** 2
+        if x.shape[0] >= 9:
+            for i in range(3, 9):
+                d += ((x[i] - pcodes[j, i]) * w_r) ** 2
+        if pcodes[j, 0] != 1e9:
+            for i in range(seed.shape[0]):
+                d += near * (prop[j, i] - seed[i]) ** 2
+        keys[j] = np.int64(np.rint(min(d, 1e9) * 1e6)) * K + j
+
+
+@njit(**_JIT)
 def _start(keys, order, b):
     """The table index of the b-th smallest key (b = 0, 1, ... in turn), ``order`` (T,) its memory:
     the first :data:`LAZY` by a scan for the smallest key above the last one, then all by one sort."""
@@ -188,8 +223,11 @@ def _start(keys, order, b):
 
 
 @njit(**_JIT)
-def route_row(x, z, seed, P, L, F, I, table, codes, opts, iopts, q, info, W, PN, TK):
-    """The route of one target (module docstring) into q (n,) and info (INFO_SIZE,); W and PN scratch."""
+def route_row(x, z, seed, P, L, F, I, table, codes, opts, iopts, q, info, W, PN, TK, prop, PK):
+    """The route of one target (module docstring) into q (n,) and info (INFO_SIZE,); W and PN scratch.
+    ``prop`` (K, n): the learned starts for this target (K = 0: none), tried where iopts[7] says
+    (:data:`AFTER_STEPS`, :data:`BEFORE_STEPS`), PK (its poses (K, x_dim) float, keys (2, K) int64)
+    their scratch."""
     n = seed.shape[0]
     m, pose, x_dim = L[H_M], L[H_POSE] != 0, L[H_XDIM]
     C, o_net = _chain(P, L, n)
@@ -197,9 +235,9 @@ def route_row(x, z, seed, P, L, F, I, table, codes, opts, iopts, q, info, W, PN,
     S, Rd, rv, rn, qn, dq, LU, tmp, xo, piv, AJ, u, base, start, h0, h1, g0, g1, _ = _views(F, I, n, m, x_dim,
                                                                                          L[H_WIDEST])
     tol, step_tol, max_step, damping, max_jump, reach_m, reach_rad = opts[0], opts[1], opts[2], opts[3], opts[4], opts[5], opts[6]
-    direct_jump = opts[7]
-    max_iter, limit_patience, clamp, refine_stall, retry_stall, max_steps, restarts = (
-        iopts[0], iopts[1], iopts[2] != 0, iopts[3], iopts[4], iopts[5], iopts[6])
+    direct_jump, near = opts[7], opts[8]
+    max_iter, limit_patience, clamp, refine_stall, retry_stall, max_steps, restarts, where = (
+        iopts[0], iopts[1], iopts[2] != 0, iopts[3], iopts[4], iopts[5], iopts[6], iopts[7])
     lam, cstep = P[P_LAMBDA], P[P_CODING_STEP]
     qp, qc, xs, xk, zk, w3 = W[0, :n], W[1, :n], W[2, :x_dim], W[3, :x_dim], W[4, :n - m], W[5, :3]
     Ra, Rb = W[6, :9].reshape((3, 3)), W[7, :9].reshape((3, 3))
@@ -207,6 +245,7 @@ def route_row(x, z, seed, P, L, F, I, table, codes, opts, iopts, q, info, W, PN,
     Rm = W[10, :9].reshape((3, 3))
     zero = W[11, :n - m]
     last = W[12, :n]  # where the routes got to: the start of the last pose search
+    keep = W[13, :n]  # the learned starts' first pose solution
     for i in range(zero.shape[0]):
         zero[i] = 0.0
     its = 0
@@ -236,6 +275,13 @@ def route_row(x, z, seed, P, L, F, I, table, codes, opts, iopts, q, info, W, PN,
             last[i] = q[i]
         if converged(res, tol, q, lo, hi) and largest_move(q, seed) <= direct_jump:
             _finish(info, its, REACHABLE, DIRECT, 1, 0, DONE)
+            return
+    if prop.shape[0] > 0 and where == BEFORE_STEPS and not within:
+        got, it, b = _proposals(x, z, seed, prop, PK, zero, pose, m, C, S, Rd, rv, rn, qn, dq, LU, piv, tmp, xo, tol,
+                                max_iter, max_step, damping, clamp, limit_patience, retry_stall, reach_m, reach_rad, near,
+                                qp, qc, q, keep)
+        its += it
+        if _proposal_end(info, its, got, b, qp, q):
             return
     # steps from the seed, at least two
     K = min(max(_step_count(xs, x, pose, reach_m, reach_rad, Ra, Rb), 2), max_steps)
@@ -279,6 +325,13 @@ def route_row(x, z, seed, P, L, F, I, table, codes, opts, iopts, q, info, W, PN,
         if got != NOT_FOUND:
             _finish(info, its, REACHABLE if got == FOUND else Z_NOT_ATTAINED, DIRECT, 1, 0, SLOW if got == GOT_SLOW else DONE)
             return
+    if prop.shape[0] > 0 and (where == AFTER_STEPS or within):
+        got, it, b = _proposals(x, z, seed, prop, PK, zero, pose, m, C, S, Rd, rv, rn, qn, dq, LU, piv, tmp, xo, tol,
+                                max_iter, max_step, damping, clamp, limit_patience, retry_stall, reach_m, reach_rad, near,
+                                qp, qc, q, keep)
+        its += it
+        if _proposal_end(info, its, got, b, qp, q):
+            return
     # restarts: the table's postures whose poses lie nearest the target first
     T = table.shape[0]
     count = min(restarts, T)
@@ -309,6 +362,58 @@ def route_row(x, z, seed, P, L, F, I, table, codes, opts, iopts, q, info, W, PN,
         _finish(info, its, NOT_CONVERGED, NONE, 0, count, DONE)
     else:
         _finish(info, its, REACHABLE if got == FOUND else Z_NOT_ATTAINED, STEPS, 1, count, SLOW if got == GOT_SLOW else DONE)
+
+
+@njit(**_JIT)
+def _proposals(x, z, seed, prop, PK, zero, pose, m, C, S, Rd, rv, rn, qn, dq, LU, piv, tmp, xo, tol, max_iter, max_step,
+               damping, clamp, limit_patience, retry_stall, reach_m, reach_rad, near, qp, qc, q, keep):
+    """The learned starts prop (K, n) in the order of :func:`_proposal_keys`, each as a table
+    posture (:func:`_table_start`), up to the first that reaches the optimum: FOUND, q that
+    optimum; else POSE_ONLY with the first pose solution in qp (``keep`` (n,) its scratch), or
+    NOT_FOUND. Returns (what, iterations, starts tried); a start that is not finite is not tried."""
+    pcodes, PKEY = PK
+    K = prop.shape[0]
+    n = q.shape[0]
+    keys, order = PKEY[0, :K], PKEY[1, :K]
+    _proposal_keys(x, seed, prop, pose, C, S, reach_m, reach_rad, near, pcodes, keys)
+    its, tried, pose_only = 0, 0, False
+    for b in range(K):
+        j = _start(keys, order, b)
+        if pcodes[j, 0] == 1e9:
+            break  # (the rest are not finite either: they sort last)
+        got, it = _table_start(j, x, z, seed, prop, zero, pose, m, C, S, Rd, rv, rn, qn, dq, LU, piv, tmp, xo, tol,
+                               max_iter, max_step, damping, clamp, limit_patience, retry_stall, qp, qc, q)
+        its += it
+        tried += 1
+        if got == FOUND or got == GOT_SLOW:
+            return got, its, tried
+        if got == POSE_ONLY and not pose_only:
+            pose_only = True
+            for i in range(n):
+                keep[i] = qp[i]
+    if pose_only:
+        for i in range(n):
+            qp[i] = keep[i]
+        return POSE_ONLY, its, tried
+    return NOT_FOUND, its, tried
+
+
+@njit(**_JIT)
+def _proposal_end(info, its, got, tried, qp, q):
+    """Whether the learned starts ended the route (:func:`_finish` then called): the optimum
+    (reachable), the pose alone (z_not_attained, q the pose solution) or a J_F for the torch route."""
+    info[I_PROPOSALS] += tried
+    if got == NOT_FOUND:
+        return False
+    if got == GOT_SLOW:
+        _finish(info, its, NOT_CONVERGED, NONE, 0, 0, SLOW)
+    elif got == FOUND:
+        _finish(info, its, REACHABLE, PROPOSAL, 1, 0, DONE)
+    else:
+        for i in range(q.shape[0]):
+            q[i] = qp[i]
+        _finish(info, its, Z_NOT_ATTAINED, PROPOSAL, 1, 0, DONE)
+    return True
 
 
 @njit(**_JIT)
@@ -545,21 +650,29 @@ def block_scratch(size, n, m, T):
     the pose search's arrays PN and the table keys and order TK."""
     PN = (np.empty(n), np.empty(n), np.empty((m, n)), np.empty((m, n)), np.empty((m, m)), np.empty(n), np.empty(n),
           np.empty(n), np.empty(n, np.int64))
-    return np.zeros(size), np.zeros(2 * n, np.int64), np.zeros((13, max(n, 9))), PN, np.empty((2, T), np.int64)
+    return np.zeros(size), np.zeros(2 * n, np.int64), np.zeros((14, max(n, 9))), PN, np.empty((2, T), np.int64)
+
+
+@njit(**_JIT)
+def proposal_scratch(K, x_dim):
+    """The learned starts' scratch PK of :func:`route_row`: their poses (K, x_dim), keys and order (2, K)."""
+    return np.empty((K, x_dim)), np.empty((2, K), np.int64)
 
 
 @njit(parallel=True, **_JIT)
-def route_rows(X, Z, SEED, P, L, size, table, codes, opts, iopts, Q, INFO, FV, XO):
+def route_rows(X, Z, SEED, P, L, size, table, codes, opts, iopts, PROP, Q, INFO, FV, XO):
     """The route of every row of X (B, x_dim), Z (B, r), SEED (B, n) into Q (B, n) and INFO
     (B, INFO_SIZE) int64, with the residual FV (B, n) and fk(q) XO (B, x_dim) at the answer;
-    ``size`` the length of one row's float scratch (the stream's :func:`scratch`)."""
+    ``size`` the length of one row's float scratch (the stream's :func:`scratch`); PROP (B, K, n)
+    the learned starts of each row (K = 0: none)."""
     B, n = SEED.shape
     m = L[H_M]
     nb = (B + BLOCK - 1) // BLOCK
     for blk in prange(nb):
         F, I, W, PN, TK = block_scratch(size, n, m, table.shape[0])
+        PK = proposal_scratch(PROP.shape[1], X.shape[1])
         for b in range(blk * BLOCK, min(B, (blk + 1) * BLOCK)):
-            route_row(X[b], Z[b], SEED[b], P, L, F, I, table, codes, opts, iopts, Q[b], INFO[b], W, PN, TK)
+            route_row(X[b], Z[b], SEED[b], P, L, F, I, table, codes, opts, iopts, Q[b], INFO[b], W, PN, TK, PROP[b], PK)
             if INFO[b, I_HANDOFF] == DONE:
                 residual_at(Q[b], SEED[b], X[b], Z[b], P, L, F, I, FV[b], XO[b])
 
@@ -627,9 +740,10 @@ def _kind(q, seed, x, zero, pose, m, C, S, Rd, PN, Nt, qs):
 
 
 @njit(parallel=True, **_JIT)
-def solution_rows(X, Z, SEED, P, L, size, table, codes, opts, iopts, starts, Q, INFO, FV, XO, QS, PHI, KIND, COUNT):
+def solution_rows(X, Z, SEED, P, L, size, table, codes, opts, iopts, PROP, starts, Q, INFO, FV, XO, QS, PHI, KIND, COUNT):
     """The route of every row (as :func:`route_rows`) and then its distinct solutions: the route's
-    answer where reachable and Newton from the ``starts`` table postures nearest the target (the pose,
+    answer where reachable, Newton from every learned start PROP[b] and from the ``starts`` table
+    postures nearest the target (the pose,
     phi measured from the start, then F(q; seed) = (x, z)), those that converge inside the limits
     and lie more than 1e-6 (max-abs) from every one found before; with z = 0 each is classified
     (:func:`_kind`) and those shown to be no minimum are dropped; the rest in order of phi
@@ -642,20 +756,21 @@ def solution_rows(X, Z, SEED, P, L, size, table, codes, opts, iopts, starts, Q, 
     C0, _ = _chain(P, L, n)
     for blk in prange(nb):
         F, I, W, PN, TK = block_scratch(size, n, m, table.shape[0])
-        cand = np.empty((starts + 1, n))
-        keys = np.empty(starts + 1, np.int64)
-        kinds = np.empty(starts + 1, np.int64)
+        PK = proposal_scratch(PROP.shape[1], X.shape[1])
+        cand = np.empty((starts + PROP.shape[1] + 1, n))
+        keys = np.empty(starts + PROP.shape[1] + 1, np.int64)
+        kinds = np.empty(starts + PROP.shape[1] + 1, np.int64)
         Nt = np.empty((n, n - m))
         qs = np.empty(n)
         S = _views(F, I, n, m, L[H_XDIM], L[H_WIDEST])[0]
         for b in range(blk * BLOCK, min(B, (blk + 1) * BLOCK)):
-            route_row(X[b], Z[b], SEED[b], P, L, F, I, table, codes, opts, iopts, Q[b], INFO[b], W, PN, TK)
+            route_row(X[b], Z[b], SEED[b], P, L, F, I, table, codes, opts, iopts, Q[b], INFO[b], W, PN, TK, PROP[b], PK)
             if INFO[b, I_HANDOFF] != DONE:
                 COUNT[b] = -1  # (the torch route's row: its solutions too)
                 continue
             residual_at(Q[b], SEED[b], X[b], Z[b], P, L, F, I, FV[b], XO[b])
             count = _collect(X[b], Z[b], SEED[b], Q[b], INFO[b, I_STATUS] == REACHABLE, P, L, F, I, table, codes, opts,
-                             iopts, starts, W, PN, TK, cand, kinds)
+                             iopts, starts, W, PN, TK, cand, kinds, PROP[b])
             if count < 0:
                 COUNT[b] = -1
                 continue
@@ -694,10 +809,11 @@ def solution_rows(X, Z, SEED, P, L, size, table, codes, opts, iopts, starts, Q, 
 
 
 @njit(**_JIT)
-def _collect(x, z, seed, q, reachable, P, L, F, I, table, codes, opts, iopts, starts, W, PN, TK, cand, kinds):
+def _collect(x, z, seed, q, reachable, P, L, F, I, table, codes, opts, iopts, starts, W, PN, TK, cand, kinds, prop):
     """The distinct solutions of one target into cand (count, n): q where ``reachable``, then Newton
-    from the ``starts`` table postures nearest the target. Returns the count (-1: a J_F that needs
-    the torch path's exact formula)."""
+    from every finite learned start prop (K, n) in its order, then from the ``starts`` table
+    postures nearest the target. Returns the count (-1: a J_F that needs the torch path's exact
+    formula)."""
     n = seed.shape[0]
     m, pose, x_dim = L[H_M], L[H_POSE] != 0, L[H_XDIM]
     C, _ = _chain(P, L, n)
@@ -713,9 +829,20 @@ def _collect(x, z, seed, q, reachable, P, L, F, I, table, codes, opts, iopts, st
     T = table.shape[0]
     keys, order = TK[0, :T], TK[1, :T]
     _table_keys(x, codes, reach_m, reach_rad, keys)
-    for b in range(min(starts, T)):
-        got, _ = _table_start(_start(keys, order, b), x, z, seed, table, zero, pose, m, C, S, Rd, rv, rn, qn, dq, LU, piv,
-                              tmp, xo, tol, max_iter, max_step, damping, clamp, limit_patience, retry_stall, qc, W[2, :n], qp)
+    K = prop.shape[0]
+    for b in range(K + min(starts, T)):
+        if b < K:
+            fin = True
+            for i in range(n):
+                fin = fin and math.isfinite(prop[b, i])
+            if not fin:
+                continue
+            got, _ = _table_start(b, x, z, seed, prop, zero, pose, m, C, S, Rd, rv, rn, qn, dq, LU, piv, tmp, xo, tol,
+                                  max_iter, max_step, damping, clamp, limit_patience, retry_stall, qc, W[2, :n], qp)
+        else:
+            got, _ = _table_start(_start(keys, order, b - K), x, z, seed, table, zero, pose, m, C, S, Rd, rv, rn, qn, dq, LU,
+                                  piv, tmp, xo, tol, max_iter, max_step, damping, clamp, limit_patience, retry_stall, qc,
+                                  W[2, :n], qp)
         if got == GOT_SLOW:
             return -1
         if got != FOUND:

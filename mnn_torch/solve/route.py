@@ -31,6 +31,9 @@ from .newton import solve_extended
 
 __all__ = ["why_unsupported", "pack_network", "CompiledRoute", "RouteRows", "compiled_route", "REFINE_DEFAULTS"]
 
+#: Where the learned starts are tried (CompiledRoute.options' ``proposals``; the kernel's codes).
+PROPOSAL_PLACES = ("after_steps", "before_steps")
+
 #: solve_extended's defaults (read from its signature), which the routes refine with.
 REFINE_DEFAULTS = {name: p.default for name, p in inspect.signature(solve_extended).parameters.items()
                    if name in ("tol", "max_iter", "max_step", "damping", "limit_patience", "newton", "stall_patience")}
@@ -84,32 +87,38 @@ class CompiledRoute:
         self.clamp = clamps(arm)
 
     def options(self, *, tol, step_tol, max_jump, reach, max_iter, refine_stall, retry_stall, max_steps, restarts,
-                direct_jump=math.inf) -> tuple:
+                direct_jump=math.inf, proposals="before_steps", near=0.5) -> tuple:
         """The kernel's (float, int) option arrays. ``direct_jump``: the largest joint move from the
-        seed a direct answer may make (beyond it the steps are tried; a path's bound)."""
+        seed a direct answer may make (beyond it the steps are tried; a path's bound).
+        ``proposals``: where the learned starts are tried, ``before_steps`` (targets beyond the
+        reach) or ``after_steps`` (both before the table's); ``near`` the weight of |start - seed|^2
+        in their order (:func:`mnn_torch.solve._route_kernel._proposal_keys`)."""
         d = REFINE_DEFAULTS
         fopts = np.array([tol, step_tol, d["max_step"], d["damping"], max_jump, reach.reach_m,
-                          -1.0 if reach.reach_rad is None else reach.reach_rad, direct_jump], dtype=np.float64)
-        iopts = np.array([max_iter, d["limit_patience"], int(self.clamp), refine_stall, retry_stall, max_steps, restarts],
-                         dtype=np.int64)
+                          -1.0 if reach.reach_rad is None else reach.reach_rad, direct_jump, near], dtype=np.float64)
+        iopts = np.array([max_iter, d["limit_patience"], int(self.clamp), refine_stall, retry_stall, max_steps, restarts,
+                          PROPOSAL_PLACES.index(proposals)], dtype=np.int64)
         return fopts, iopts
 
     def solve(self, x: np.ndarray, z: np.ndarray, seed: np.ndarray, solutions: int = 0, starts: int = 0,
-              **opts) -> "RouteRows":
+              prop: Optional[np.ndarray] = None, **opts) -> "RouteRows":
         """The whole route of every row of x (B, x_dim), z (B, r), seed (B, n) (float64, contiguous).
         ``opts``: tol, max_iter, restarts, reach, step_tol, max_jump, max_steps, refine_stall,
-        retry_stall (:mod:`mnn_torch.seeded`'s). ``solutions`` K > 0: also up to K distinct
-        solutions per row from the route's answer and ``starts`` table postures (arrays
-        solutions (B, K, n), phi (B, K), optimum (B, K), count (B,); count -1 on a slow row)."""
+        retry_stall, proposals (:mod:`mnn_torch.seeded`'s). ``prop`` (B, K, n): each row's learned
+        starts (:mod:`mnn_torch.starts`), None none. ``solutions`` K > 0: also up to K distinct
+        solutions per row from the route's answer, the learned starts and ``starts`` table
+        postures (arrays solutions (B, K, n), phi (B, K), optimum (B, K), count (B,); count -1 on
+        a slow row)."""
         from . import _route_kernel as rk
 
         B, n = seed.shape
+        prop = np.empty((B, 0, n)) if prop is None else np.ascontiguousarray(prop, dtype=np.float64)
         rows = RouteRows({"q": np.empty((B, n)), "info": np.zeros((B, rk.INFO_SIZE), np.int64),
                           "F": np.zeros((B, n)), "fk": np.zeros((B, self.arm.x_dim))})
         a = rows.arrays
         fopts, iopts = self.options(**opts)
         fast.set_threads()
-        args = (x, z, seed, self.P, self.L, self.size, self.table, self.codes, fopts, iopts)
+        args = (x, z, seed, self.P, self.L, self.size, self.table, self.codes, fopts, iopts, prop)
         if solutions <= 0:
             rk.route_rows(*args, a["q"], a["info"], a["F"], a["fk"])
             return rows
@@ -124,13 +133,14 @@ class RouteRows:
     """What a compiled route left per row: ``arrays`` q, F (the residual at q), fk (B, ...) and the
     integer fields of :meth:`field`; :meth:`slow` the rows for the torch route."""
 
-    FIELDS = ("status", "route", "iterations", "steps", "restarts", "within")
+    FIELDS = ("status", "route", "iterations", "steps", "restarts", "within", "proposals")
 
     def __init__(self, arrays: dict) -> None:
         self.arrays = arrays
 
     def field(self, name: str) -> np.ndarray:
-        """(B,) int64: status (STATUS index), route (ROUTES index), iterations, steps, restarts, within (0/1)."""
+        """(B,) int64: status (STATUS index), route (ROUTES index), iterations, steps, restarts, within
+        (0/1), proposals (the learned starts tried)."""
         return self.arrays["info"][:, self.FIELDS.index(name)]
 
     def slow(self) -> np.ndarray:
