@@ -457,8 +457,9 @@ def starts_cmd(
     ckpt: Path = typer.Argument(..., help="A seeded checkpoint (e.g. runs/panda-workspace/best.ckpt)."),
     out: Optional[Path] = typer.Option(None, "--out", help="The checkpoint to write (default: CKPT's folder, <stem>-starts.ckpt)."),
     time_s: float = typer.Option(300.0, "--time", help="Training seconds (the default is what docs/decisions.md measured)."),
+    steps: Optional[int] = typer.Option(None, "--steps", help="Stop after this many Adam steps (reproducible anywhere; default: the time alone)."),
     heads: int = typer.Option(8, "--heads", help="Postures proposed per target."),
-    hidden: str = typer.Option("512,512,512", "--hidden", help="Hidden layer widths, comma-separated."),
+    hidden: str = typer.Option("256,256,256", "--hidden", help="Hidden layer widths, comma-separated."),
     points: int = typer.Option(400_000, "--points", help="Training postures (uniform inside the joint limits)."),
     seed: int = typer.Option(0, "--seed", help="Generator seed of the data and the weights."),
     force: bool = typer.Option(False, "--force", help="Replace --out if it exists."),
@@ -472,12 +473,14 @@ def starts_cmd(
     try:
         widths = [int(h) for h in hidden.split(",")]
     except ValueError:
-        raise UsageFailure(f"--hidden {hidden!r}: give comma-separated positive ints, e.g. 512,512,512") from None
-    settings = StartsSettings(heads=heads, hidden=widths, points=points, time_s=time_s, seed=seed)
+        raise UsageFailure(f"--hidden {hidden!r}: give comma-separated positive ints, e.g. 256,256,256") from None
+    settings = StartsSettings(heads=heads, hidden=widths, points=points, time_s=time_s, seed=seed,
+                              **({} if steps is None else {"max_steps": steps}))
     try:
         settings.check()
     except ValueError as e:
-        raise UsageFailure(f"--{str(e).split()[0].replace('_s', '').replace('_', '-')}: {e}") from None
+        option = {"time_s": "--time", "max_steps": "--steps"}.get(str(e).split()[0], f"--{str(e).split()[0]}")
+        raise UsageFailure(f"{option}: {e}") from None
     out = out if out is not None else ckpt.with_name(f"{ckpt.stem}-starts.ckpt")
     check_out_file("--out", out, (".ckpt",))
     if out.exists() and not force:

@@ -644,6 +644,9 @@ def workspace_figures(ws: dict) -> dict:
             f"workspace_{name}_solves_per_s_one_at_a_time": o["solves_per_s_one_at_a_time"],
             f"workspace_{name}_iters_median": o["iterations_median"],
             f"workspace_{name}_displacement_median": o["displacement_median"],
+            f"workspace_{name}_from_network": o.get("from_network"),
+            **({f"workspace_{name}_table_solves_per_s": sets["ours_table"]["solves_per_s"],
+                f"workspace_{name}_table_reachable": sets["ours_table"]["reachable"]} if "ours_table" in sets else {}),
             f"workspace_{name}_newton_solved": n["solved"],
             f"workspace_{name}_newton_solves_per_s": n["solves_per_s"],
         })
@@ -933,18 +936,18 @@ def _rows(seed: np.ndarray, n: int) -> np.ndarray:
     return np.ascontiguousarray(np.broadcast_to(seed, (n, seed.shape[-1])) if seed.ndim == 1 else seed)
 
 
-def one_call_latency(ik, x: np.ndarray, seeds: np.ndarray, tol: float = 1e-10) -> dict:
-    """``ik.solve(x[i], seed=seeds[i], refine=True)`` one target per call on one thread (torch and
-    numba), after one untimed call: p50, p99 and mean milliseconds per call, and the calls."""
+def one_call_latency(ik, x: np.ndarray, seeds: np.ndarray, tol: float = 1e-10, **kw) -> dict:
+    """``ik.solve(x[i], seed=seeds[i], refine=True, **kw)`` one target per call on one thread (torch
+    and numba), after one untimed call: p50, p99 and mean milliseconds per call, and the calls."""
     from .solve.fast import one_thread
 
     ms = np.empty(len(x))
     with one_thread():
         if len(x):
-            ik.solve(x[0], seed=seeds[0], refine=True, tol=tol)
+            ik.solve(x[0], seed=seeds[0], refine=True, tol=tol, **kw)
         for i in range(len(x)):
             t0 = time.perf_counter()
-            ik.solve(x[i], seed=seeds[i], refine=True, tol=tol)
+            ik.solve(x[i], seed=seeds[i], refine=True, tol=tol, **kw)
             ms[i] = 1e3 * (time.perf_counter() - t0)
     if not len(x):
         return {"calls": 0, "p50_ms": None, "p99_ms": None, "mean_ms": None}
@@ -952,16 +955,20 @@ def one_call_latency(ik, x: np.ndarray, seeds: np.ndarray, tol: float = 1e-10) -
             "mean_ms": float(ms.mean())}
 
 
-def _ours(ik, x: np.ndarray, seed: np.ndarray, loop: int) -> tuple[dict, np.ndarray]:
-    """The network + Newton (``ik.solve(refine=True)``) on targets x from seeds, batched, and the
-    first ``loop`` one call each (:func:`one_call_latency`)."""
+#: The routes whose answers start from a network (the seeded one's or the starts network's).
+NETWORK_ROUTES = ("direct", "steps", "proposal")
+
+
+def _ours(ik, x: np.ndarray, seed: np.ndarray, loop: int, **kw) -> tuple[dict, np.ndarray]:
+    """The network + Newton (``ik.solve(refine=True, **kw)``) on targets x from seeds, batched, and
+    the first ``loop`` one call each (:func:`one_call_latency`)."""
     arm, N = ik.arm, len(x)
     seeds = _rows(seed, N)
-    ik.solve(x[:8], seed=seeds[:8], refine=True, tol=1e-10)  # warm-up (kernels, the compiled loop)
+    ik.solve(x[:8], seed=seeds[:8], refine=True, tol=1e-10, **kw)  # warm-up (kernels, the compiled loop)
     t0 = time.perf_counter()
-    res = ik.solve(x, seed=seeds, refine=True, tol=1e-10)
+    res = ik.solve(x, seed=seeds, refine=True, tol=1e-10, **kw)
     batch_s = time.perf_counter() - t0
-    one = one_call_latency(ik, x[:loop], seeds[:loop])
+    one = one_call_latency(ik, x[:loop], seeds[:loop], **kw)
     q = res.q.cpu().numpy()
     ok = workspace_solved(arm, q, x)
     routes = res.route_names() or []
@@ -978,7 +985,10 @@ def _ours(ik, x: np.ndarray, seed: np.ndarray, loop: int) -> tuple[dict, np.ndar
         "solves_per_s_one_at_a_time": 1e3 / one["mean_ms"] if loop else None,
         "iterations_median": _median(res.iterations.numpy()),
         "iterations_p95": _p95(res.iterations.numpy()),
+        "iterations_mean": float(res.iterations.double().mean()) if N else None,
         "routes": {r: int(sum(1 for v in routes if v == r)) for r in ROUTES},
+        "from_network": float(np.mean([v in NETWORK_ROUTES for v in routes])) if N else None,
+        "proposals_mean": float(res.proposals.double().mean()) if N and res.proposals is not None else None,
         "displacement_median": _median(res.displacement.numpy()[ok]),
         "max_joint_move_median": _median(res.max_joint_move.numpy()[ok]),
     }, q
@@ -1111,6 +1121,11 @@ def bench_workspace(ik, n_targets: int = 2000, loop_targets: int = 200, peer_tar
         newton, qn = _newton(arm, x, t[name])
         keep[f"{name}/newton"] = qn
         out["seed_sets"][name] = {"ours": ours, "newton": newton}
+        if getattr(ik, "starts", None) is not None:  # the same route with the table in the network's place
+            say(f"workspace: seeds {name}, table starts only")
+            table, qt = _ours(ik, x, t[name], loop, learned_starts=False)
+            keep[f"{name}/table"] = qt
+            out["seed_sets"][name]["ours_table"] = table
 
     say("workspace: seeded steps")
     sx, ss = t["step_x"], t["step_seed"]
@@ -1301,7 +1316,8 @@ def _workspace_section(quick: bool, workspace_ckpt, say) -> dict:
         from .network_ik import load_network_ik
 
         ik = load_network_ik(workspace_ckpt)  # as mnn_torch.load: the stored dtype
-        src = {"source": str(workspace_ckpt), "sse": ik.info.get("sse"), "sset": ik.info.get("sset")}
+        src = {"source": str(workspace_ckpt), "sse": ik.info.get("sse"), "sset": ik.info.get("sset"),
+               "starts": (ik.info.get("starts") or {}).get("trained")}
     else:
         say("workspace model")
         ik, src = train_workspace_network()
@@ -1367,6 +1383,11 @@ def workspace_table(ws: dict) -> str:
         L.append(f"| {name} | network + Newton (batched) | {pct(o['solved'])} | {pct(at(o, '1e-05'))} | "
                  f"{_cell(o['solves_per_s'], '{:.0f}')} | {_cell(o['iterations_median'])} | {_cell(o['displacement_median'], '{:.3g}')} |")
         L.append(f"| {name} | network + Newton (one call per target) | | | {_cell(o['solves_per_s_one_at_a_time'], '{:.0f}')} | | |")
+        tb = s.get("ours_table")
+        if tb:
+            L.append(f"| {name} | the same, table starts only (batched) | {pct(tb['solved'])} | {pct(at(tb, '1e-05'))} | "
+                     f"{_cell(tb['solves_per_s'], '{:.0f}')} | {_cell(tb['iterations_median'])} | "
+                     f"{_cell(tb['displacement_median'], '{:.3g}')} |")
         L.append(f"| {name} | Newton from the seed alone | {pct(n['solved'])} | {pct(at(n, '1e-05'))} | "
                  f"{_cell(n['solves_per_s'], '{:.0f}')} | {_cell(n['iterations_median'])} | {_cell(n.get('displacement_median'), '{:.3g}')} |")
         if have_tk:
@@ -1376,7 +1397,9 @@ def workspace_table(ws: dict) -> str:
                          f"{_cell(r['solves_per_s'], '{:.0f}')} | | {_cell(r.get('displacement_median'), '{:.3g}')} |")
     routes = "; ".join(f"seeds {name}: " + ", ".join(f"{r} {c}" for r, c in ws["seed_sets"][name]["ours"]["routes"].items())
                        for name in ("home", "random"))
-    L += ["", f"How our batched answers were found (direct and steps: the network's; restart: the fixed table): {routes}."]
+    L += ["", "How our batched answers were found (direct and steps: the seeded network's; proposal: the starts "
+          f"network's; restart: the fixed table): {routes}."]
+    L += _starts_lines(ws)
     L += ["", *_one_call_table(ws)]
     st = ws["seeded_steps"]
     o, n = st["ours"], st["newton"]
@@ -1424,6 +1447,26 @@ def workspace_table(ws: dict) -> str:
           f"{c.get('load_average_1m_start')} at the start and {c.get('load_average_1m_end')} at the end; "
           f"model: {ws.get('model', {}).get('source', '-')}."]
     return "\n".join(L)
+
+
+def _starts_lines(ws: dict) -> list:
+    """The learned starts against the table in the workspace table: from the network, the optimum
+    reached (status reachable), iterations, as markdown lines (none without a table-only run)."""
+    pct = lambda v: _cell(None if v is None else 100 * v, "{:.1f}%")  # noqa: E731
+    parts = []
+    for name in ("home", "random"):
+        o, tb = ws["seed_sets"][name]["ours"], ws["seed_sets"][name].get("ours_table")
+        if not tb:
+            return []
+        parts.append(f"seeds {name}: {pct(o['from_network'])} of the targets solved from a network's answer against "
+                     f"{pct(tb['from_network'])} with the table's; the optimum measured from the seed reached (reachable) "
+                     f"on {pct(o['reachable'])} against {pct(tb['reachable'])}; Newton iterations median "
+                     f"{_cell(o['iterations_median'])} (mean {_cell(o.get('iterations_mean'), '{:.1f}')}) against "
+                     f"{_cell(tb['iterations_median'])} (mean {_cell(tb.get('iterations_mean'), '{:.1f}')}); "
+                     f"{_cell(_ratio(o['solves_per_s'], tb['solves_per_s']), '{:.2f}')}x the solves/s")
+    trained = (ws.get("model") or {}).get("starts") or {}
+    net = f" ({trained.get('heads')} heads, hidden {trained.get('hidden')})" if trained else ""
+    return ["", f"Learned starts{net} against the same route with the table in their place: " + "; ".join(parts) + "."]
 
 
 def _one_call_table(ws: dict) -> list:

@@ -38,7 +38,7 @@ __all__ = ["HEADS", "HIDDEN", "POINTS", "TIME_S", "StartsSettings", "train_start
 #: docs/decisions.md has 4 and 16 beside it).
 HEADS = 8
 #: Hidden layers of the starts network.
-HIDDEN = (512, 512, 512)
+HIDDEN = (256, 256, 256)
 #: Training pairs (postures uniform inside the limits).
 POINTS = 400_000
 #: Training time (s) on the machine's threads; the step count caps it too.

@@ -18,6 +18,7 @@ from pathlib import Path
 import numpy as np
 import pinocchio as pin
 import pytest
+import torch
 
 from cli_call import call
 from conftest import ROOT, cache_dir
@@ -25,7 +26,7 @@ from conftest import ROOT, cache_dir
 URDF = ROOT / "mnn_torch" / "robots" / "panda.urdf"
 JOINTS = [f"panda_joint{i}" for i in range(1, 8)]
 HOME = [0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785]
-ROUTES = {"direct", "steps", "restart", "none"}
+ROUTES = {"direct", "steps", "restart", "none", "proposal"}
 OFFSET = 0.05  # rad: seed = the target's posture + OFFSET (kept inside the limits)
 B = 5  # targets
 
@@ -530,3 +531,55 @@ def test_a_locked_joint_comes_back_at_its_value_and_the_pose_is_reached(ckpt, pa
 def test_a_bad_lock_is_one_error_line(ckpt, lock, words):
     args = [a for entry in lock.split() for a in ("--lock", entry)]
     one_error(*call(["solve", ckpt, "--p", 0.4, 0.0, 0.5, "--quat", 0, 1, 0, 0, *args]), words)
+
+
+# ------------------------------------------------------------ learned starts
+@pytest.fixture(scope="module")
+def starts_ckpt(ckpt, tmp_path_factory) -> Path:
+    """The tiny seeded network with a small starts network, through `mnn starts`."""
+    out = tmp_path_factory.mktemp("starts") / "with-starts.ckpt"
+    code, text, err = call(["starts", ckpt, "--out", out, "--steps", 300, "--points", 8000, "--hidden", "64,64",
+                            "--heads", 4, "--json"])
+    assert code == 0, err
+    rep = json.loads(text)
+    assert rep["out"] == str(out) and rep["steps"] == 300 and rep["heads"] == 4 and out.exists()
+    return out
+
+
+def test_far_targets_are_solved_from_the_learned_starts_and_reach_the_target(starts_ckpt, ckpt, panda):
+    gen = np.random.default_rng(5)
+    rows = [panda.target_row(gen.uniform(panda.lo, panda.hi)) for _ in range(6)]
+    routes = []
+    for row in rows:  # whole-workspace poses from the home seed
+        code, out, err = call(["solve", starts_ckpt, "--p", *row[:3], "--quat", *row[3:], "--seed", *HOME, "--refine",
+                               "--json"])
+        if code == 1:  # the pose alone (z_not_attained) is a runtime failure of one target, said in one line
+            assert "z = 0 measured from the seed was not attained" in err and len(err.strip().splitlines()) == 1, err
+            continue
+        assert code == 0, err
+        rep = json.loads(out)
+        assert rep["route"] in ROUTES and rep["status"] == "reachable"
+        q = np.array(rep["q"])
+        assert panda.reaches(q, row) and np.all((q >= panda.lo) & (q <= panda.hi))
+        routes.append(rep["route"])
+    assert len(routes) >= 3 and "proposal" in routes
+    # the file written carries the starts network beside the seeded one, which it leaves as it was
+    from mnn_torch.network_ik import load_network_ik
+
+    plain, with_starts = load_network_ik(ckpt), load_network_ik(starts_ckpt)
+    assert plain.starts is None and with_starts.starts is not None and with_starts.starts.heads == 4
+    for a, b in zip(plain.model.state_dict().values(), with_starts.model.state_dict().values()):
+        assert torch.equal(a, b)
+
+
+def test_mnn_starts_refuses_what_it_cannot_do_with_one_line(starts_ckpt, ckpt, tmp_path):
+    one_error(*call(["starts", ckpt, "--out", starts_ckpt, "--steps", 1]), "exists", "--force")
+    one_error(*call(["starts", ckpt, "--out", tmp_path / "a.ckpt", "--hidden", "64,x"]), "--hidden")
+    one_error(*call(["starts", ckpt, "--out", tmp_path / "a.ckpt", "--heads", 0]), "--heads", ">= 1")
+    one_error(*call(["starts", ckpt, "--out", tmp_path / "a.ckpt", "--time", "-1"]), "--time")
+    one_error(*call(["starts", ckpt, "--out", tmp_path / "a.txt"]), "--out", ".ckpt")
+    junk = tmp_path / "junk.ckpt"
+    junk.write_text("not a checkpoint")
+    code, out, err = call(["starts", junk, "--out", tmp_path / "b.ckpt"])
+    assert code != 0 and "Traceback" not in err and len(err.strip().splitlines()) == 1, err
+    assert not (tmp_path / "a.ckpt").exists() and not (tmp_path / "b.ckpt").exists()
