@@ -1271,16 +1271,21 @@ def _workspace_tracik(ik, t: dict, keep: dict, out: dict, peer: int, say) -> dic
 
 def _workspace_config() -> Config:
     """configs/panda-workspace.yaml shrunk for a few seconds' training (2000 points, a 32-32 MLP,
-    20 iterations, no time limit)."""
+    20 iterations, no time limit, the starts network left to :func:`train_workspace_network`)."""
     overrides = ["data.train_points=2000", "data.test_points=200", "model.hidden=[32, 32]", "train.max_iter=20",
-                 "train.time_limit_s=null", "train.checkpoint_every=20"]
+                 "train.time_limit_s=null", "train.checkpoint_every=20", "model.starts.time_s=0"]
     return load_config(_REPO_PANDA_WORKSPACE, overrides)
 
 
+#: The quick bench's starts network (a few hundred steps: enough for most far targets).
+QUICK_STARTS = dict(heads=4, hidden=[64, 64], points=20000, max_steps=300)
+
+
 def train_workspace_network():
-    """A tiny seeded Panda network trained in-process (:func:`_workspace_config`), as a NetworkIK,
-    and its source record."""
+    """A tiny seeded Panda network trained in-process (:func:`_workspace_config`) with a small
+    starts network (:data:`QUICK_STARTS`), as a NetworkIK, and its source record."""
     from .network_ik import load_network_ik
+    from .starts import StartsSettings, train_starts
     from .train.trainer import train
 
     cfg = _workspace_config()
@@ -1289,10 +1294,13 @@ def train_workspace_network():
         train_ds, test_ds, _ = build_datasets(cfg, cache_dir=Path(tmp) / "cache", use_cache=False)
         result = train(cfg, train_ds, test_ds, Path(tmp) / "run", make_plot=False)
         ik = load_network_ik(Path(tmp) / "run" / "best.ckpt")
+        settings = StartsSettings(**QUICK_STARTS)
+        ik.starts = train_starts(ik.arm, settings)
         seconds = time.perf_counter() - t0
     return ik, {"source": f"trained in-process: configs/panda-workspace.yaml, {cfg.data.train_points} points, "
                           f"hidden {list(cfg.model.hidden)}, {cfg.train.max_iter} iterations",
-                "sse": result.summary["sse"], "sset": result.summary["sset"], "train_s": seconds}
+                "sse": result.summary["sse"], "sset": result.summary["sset"], "train_s": seconds,
+                "starts": {"heads": settings.heads, "hidden": settings.hidden, **settings.report}}
 
 
 def _paths_section(quick: bool, ckpt, say) -> dict:

@@ -32,6 +32,7 @@ __all__ = [
     "RegionConfig",
     "DataConfig",
     "ModelConfig",
+    "StartsConfig",
     "TrainConfig",
     "Config",
     "load_config",
@@ -320,6 +321,29 @@ class DataConfig:
 
 
 @dataclass
+class StartsConfig:
+    # Learned starts (mnn_torch/starts.py): after a seeded network has trained, a
+    # network on the target alone with `heads` heads, trained winner-takes-all for
+    # `time_s` seconds on `points` postures uniform inside the joint limits, goes into
+    # best.ckpt and proposes where Newton starts for targets beyond the reach
+    # (docs/workspace.md; the sizes are docs/decisions.md's). 0 s: none (`mnn starts
+    # CKPT` adds one to any seeded checkpoint later).
+    time_s: float = 0.0
+    heads: int = 8
+    hidden: list[int] = field(default_factory=lambda: [256, 256, 256])
+    points: int = 400000
+
+    def check(self) -> None:
+        """model.starts.*: a time >= 0, positive counts."""
+        need(self.time_s >= 0, "model.starts.time_s", f"must be >= 0 (0: no starts network), got {self.time_s}")
+        need(self.heads >= 1, "model.starts.heads", f"must be a positive count, got {self.heads}")
+        need(self.points >= 2, "model.starts.points", f"must be at least 2, got {self.points}")
+        need(len(self.hidden) >= 1, "model.starts.hidden", "needs at least one hidden layer")
+        for i, h in enumerate(self.hidden):
+            need(h > 0, f"model.starts.hidden[{i}]", f"must be a positive count, got {h}")
+
+
+@dataclass
 class ModelConfig:
     # "mnn" (the paper) or "mlp" (static baseline of the same sizes).
     kind: str = "mnn"
@@ -356,6 +380,8 @@ class ModelConfig:
     # that picks one (mnn_torch.nn.model.heads_loss), for maps with jumps such as the
     # best point of a criterion other than the displacement (docs/criteria.md).
     heads: int = 1
+    # A seeded network's learned starts (StartsConfig above).
+    starts: StartsConfig = field(default_factory=StartsConfig)
 
     def check(self) -> None:
         """model.*: kind, layer sizes, memory delay, initial range, activation."""
@@ -378,6 +404,7 @@ class ModelConfig:
         need(isinstance(self.heads, int) and not isinstance(self.heads, bool) and self.heads >= 1, "model.heads",
              f"must be a positive count, got {self.heads!r}")
         need(self.heads == 1 or self.kind == "mlp", "model.heads", "several heads are for model.kind mlp")
+        self.starts.check()
 
 
 @dataclass
@@ -719,6 +746,8 @@ def validate(cfg: Config) -> None:
             need(lo[i] <= v <= hi[i], f"data.home[{i}]", f"{v} is outside the joint limits [{lo[i]:g}, {hi[i]:g}]")
     cfg.model.check()
     cfg.train.check()
+    need(cfg.model.starts.time_s == 0 or cfg.data.region.kind == "seeded", "model.starts.time_s",
+         "learned starts are for a seeded network (data.region.kind: seeded), whose routes take them")
     if cfg.data.region.kind == "seeded":
         need(cfg.model.kind == "mlp", "model.kind", "a seeded network is a static map of (seed, x, z): use mlp")
         need(cfg.data.sequence_length == 1, "data.sequence_length", "a seeded set draws each target with its own seed: set 1")

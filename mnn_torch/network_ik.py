@@ -461,16 +461,17 @@ def query_seeded(
     x, z, seed = _query_rows(model, arm, x, z, seed, static, 1, tol, name="seed")
     check_seeds(arm, seed)
     seed = seed.contiguous()
-    prop = None
-    if starts is not None and refine:
-        from .starts import propose
-
-        prop = propose(starts, arm, x).to(seed.device)
+    starts = starts if refine else None
     o = solve_compiled(model, arm, x, z, seed, reach=reach, tol=tol, max_iter=max_iter, restarts=restarts, static=static,
-                       net_pass=network_pass, solutions=solutions, proposals=prop,
+                       net_pass=network_pass, solutions=solutions, starts=starts,
                        place=proposals) if refine and seeded_net and backend != "torch" else None
     if o is not None:
         return _seeded_result(arm, o, seed)
+    prop = None
+    if starts is not None:
+        from .starts import propose
+
+        prop = propose(starts, arm, x).to(seed.device)
     o = solve_seeded(model, arm, x, z, seed, seeded_net=seeded_net, reach=reach, refine=refine, tol=tol,
                      max_iter=max_iter, static=static, backend=backend, restarts=restarts, net_pass=network_pass,
                      proposals=prop, place=proposals)

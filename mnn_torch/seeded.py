@@ -256,20 +256,20 @@ def solve_seeded(
 
 def solve_compiled(model: nn.Module, arm: Kinematics, x: Tensor, z: Tensor, seed: Tensor, *, reach: Reach, tol: float,
                    max_iter: int, restarts: int, static: str, net_pass: Callable, solutions: int = 0,
-                   proposals: Optional[Tensor] = None, place: str = "before_steps") -> Optional[dict]:
+                   starts: Optional[nn.Module] = None, place: str = "before_steps") -> Optional[dict]:
     """The routes of a seeded network with refinement in one compiled call (:mod:`mnn_torch.solve.route`),
     where it applies (else None): as :func:`solve_seeded`'s for rows x, z, seed (float64 CPU), as
     numpy arrays (q, status, route, iterations, steps, restarts, within_reach) with ``F`` (B, n), the
     residual F(q; seed) - (x, z), and ``fk`` (B, x_dim) at the answers; with ``solutions`` K > 0
-    also :func:`solution_set`'s arrays (solutions, phi, optimum, count); ``proposals`` and
-    ``place`` as :func:`solve_seeded`'s. A row whose null space needs the exact formula (rank
-    J < m exactly) is solved by the torch route."""
+    also :func:`solution_set`'s arrays (solutions, phi, optimum, count); ``starts``: a starts
+    network, whose postures the kernel computes for the rows that need them, tried at ``place``
+    (:func:`solve_seeded`'s). A row whose null space needs the exact formula (rank J < m exactly)
+    is solved by the torch route."""
     compiled = route.compiled_route(model, arm, lambda: restart_table(arm)) if x.device.type == "cpu" else None
     if compiled is None:
         return None
-    prop = None if proposals is None else proposals.detach().numpy()
     rows = compiled.solve(*(np.ascontiguousarray(t.detach().numpy()) for t in (x, z, seed)), solutions=solutions,
-                          starts=SOLUTION_STARTS, prop=prop, **route_options(tol, max_iter, restarts, reach, place))
+                          starts=SOLUTION_STARTS, learned=starts, **route_options(tol, max_iter, restarts, reach, place))
     keys = ("status", "route", "iterations", "steps", "restarts", "proposals")
     out = {k: rows.field(k) for k in keys}
     out.update(q=rows.arrays["q"], F=rows.arrays["F"], fk=rows.arrays["fk"], within_reach=rows.field("within") != 0)
@@ -278,7 +278,11 @@ def solve_compiled(model: nn.Module, arm: Kinematics, x: Tensor, z: Tensor, seed
     slow = np.nonzero(rows.slow())[0]
     if len(slow):
         ids = torch.from_numpy(slow)
-        sub = None if proposals is None else proposals[ids]
+        sub = None
+        if starts is not None:
+            from .starts import propose
+
+            sub = propose(starts, arm, x[ids])
         o = solve_seeded(model, arm, x[ids], z[ids], seed[ids], seeded_net=True, reach=reach, refine=True, tol=tol,
                          max_iter=max_iter, static=static, backend="torch", restarts=restarts, net_pass=net_pass,
                          proposals=sub, place=place)

@@ -21,27 +21,25 @@ import math
 import time
 import weakref
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Callable, Optional, Sequence
 
 import numpy as np
 import torch
 from torch import Tensor
 
+from .config import StartsConfig
 from .data.regions import uniform_postures
 from .kinematics.base import Kinematics
 from .nn.model import StaticMLP, heads_loss, model_from_spec
 
 __all__ = ["HEADS", "HIDDEN", "POINTS", "TIME_S", "StartsSettings", "train_starts", "propose", "starts_from_state",
-           "starts_state", "proposal_error"]
+           "starts_state", "proposal_error", "add_starts", "add_run_starts"]
 
-#: Heads: postures proposed per target (8 cover the Panda's parts of the self-motion manifold;
-#: docs/decisions.md has 4 and 16 beside it).
-HEADS = 8
-#: Hidden layers of the starts network.
-HIDDEN = (256, 256, 256)
-#: Training pairs (postures uniform inside the limits).
-POINTS = 400_000
-#: Training time (s) on the machine's threads; the step count caps it too.
+#: Heads (postures proposed per target), hidden layers and training pairs: the config's
+#: defaults (``model.starts``, :class:`mnn_torch.config.StartsConfig`; docs/decisions.md).
+HEADS, HIDDEN, POINTS = StartsConfig.heads, tuple(StartsConfig().hidden), StartsConfig.points
+#: Training time (s) of ``mnn starts`` on the machine's threads; the step count caps it too.
 TIME_S = 300.0
 #: Adam's learning rate, falling by a cosine to LR_END over the run; points per batch.
 LR, LR_END, BATCH = 3e-3, 1e-5, 1024
@@ -242,8 +240,6 @@ def add_starts(ckpt: str, out: str, settings: Optional[StartsSettings] = None, *
     training report (:attr:`StartsSettings.report`) with the file written. ValueError for a
     checkpoint that is not seeded (its routes are the ones that take starts); FileExistsError
     for an ``out`` in the way."""
-    from pathlib import Path
-
     from .checkpoint import Checkpoint, load_checkpoint, save_checkpoint
     from .network_ik import load_network_ik
 
@@ -261,3 +257,13 @@ def add_starts(ckpt: str, out: str, settings: Optional[StartsSettings] = None, *
     path = save_checkpoint(out, Checkpoint(info=info, model=ck.model, optimizer=ck.optimizer, rng=ck.rng,
                                            starts=state["state"]))
     return {**state["trained"], "out": str(path)}
+
+
+def add_run_starts(cfg, best: "str | Path") -> dict:
+    """The starts network of a training run whose config asks for one (``model.starts.time_s`` >
+    0): trained for the run's arm and written into its ``best`` checkpoint (atomically). Returns
+    the training report."""
+    sc = cfg.model.starts
+    settings = StartsSettings(heads=sc.heads, hidden=list(sc.hidden), points=sc.points, time_s=sc.time_s,
+                              seed=cfg.data.seed)
+    return add_starts(str(best), str(best), settings, force=True)

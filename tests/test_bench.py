@@ -359,8 +359,8 @@ def test_workspace_section_quick_figures_match_an_independent_fk_check(ws_quick)
 
     for name in ("home", "random"):
         seeds = np.broadcast_to(arrays[name], (N, 7))
-        for solver in ("ours", "newton"):
-            rep, q = ws["seed_sets"][name][solver], arrays[f"{name}/{solver}"]
+        for solver, key in (("ours", "ours"), ("newton", "newton"), ("ours_table", "table")):
+            rep, q = ws["seed_sets"][name][solver], arrays[f"{name}/{key}"]
             assert rep["solved_at"] == fractions(q, x), (name, solver)
             assert rep["solved"] == rep["solved_at"]["1e-10"]
             assert rep["solves_per_s"] == pytest.approx(N / rep["batch_s"])
@@ -368,8 +368,14 @@ def test_workspace_section_quick_figures_match_an_independent_fk_check(ws_quick)
             d = np.linalg.norm(q - seeds, axis=-1)[ok]
             assert rep["displacement_median"] == (pytest.approx(float(np.median(d)), rel=1e-12) if ok.any() else None)
             assert rep["iterations_median"] <= rep["iterations_p95"]
-        ours = ws["seed_sets"][name]["ours"]
-        assert sum(ours["routes"].values()) == N and set(ours["routes"]) == {"direct", "steps", "restart", "none"}
+        ours, table = ws["seed_sets"][name]["ours"], ws["seed_sets"][name]["ours_table"]
+        for rep in (ours, table):
+            assert sum(rep["routes"].values()) == N and set(rep["routes"]) == {"direct", "steps", "restart", "none", "proposal"}
+            net = sum(rep["routes"][r] for r in ("direct", "steps", "proposal"))
+            assert rep["from_network"] == pytest.approx(net / N)
+        # the table-only run never proposes; with the starts network most far targets are its
+        assert table["routes"]["proposal"] == 0 and table["proposals_mean"] == 0
+        assert ours["routes"]["proposal"] >= N // 2 and ours["proposals_mean"] >= ours["routes"]["proposal"] / N
         one = ours["one_call"]
         assert one["calls"] == s["loop"] and one["p50_ms"] <= one["p99_ms"]
         assert ours["solves_per_s_one_at_a_time"] == pytest.approx(1e3 / one["mean_ms"])
@@ -557,6 +563,12 @@ def test_the_control_tick_section_converges_on_its_path_and_the_table_quotes_it(
         assert "skipped" in sm["trac_ik"]
     md = workspace_table({**ws, "stream": sm})
     assert f"p99 {sm['refined']['p99_us']:.0f} us" in md and f"p50 {sm['network']['p50_us']:.0f} us" in md
+    # the learned starts against the table: the run's shares, statuses and ratio of rates
+    o, tb = ws["seed_sets"]["home"]["ours"], ws["seed_sets"]["home"]["ours_table"]
+    assert (f"seeds home: {100 * o['from_network']:.1f}% of the targets solved from a network's answer against "
+            f"{100 * tb['from_network']:.1f}%") in md
+    assert f"{o['solves_per_s'] / tb['solves_per_s']:.2f}x the solves/s" in md
+    assert f"| home | the same, table starts only (batched) | {100 * tb['solved']:.2f}%" in md
 
 
 def test_the_paths_section_counts_what_the_trajectories_show(ws_quick, monkeypatch):

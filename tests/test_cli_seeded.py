@@ -583,3 +583,24 @@ def test_mnn_starts_refuses_what_it_cannot_do_with_one_line(starts_ckpt, ckpt, t
     code, out, err = call(["starts", junk, "--out", tmp_path / "b.ckpt"])
     assert code != 0 and "Traceback" not in err and len(err.strip().splitlines()) == 1, err
     assert not (tmp_path / "a.ckpt").exists() and not (tmp_path / "b.ckpt").exists()
+
+
+def test_a_preset_with_starts_trains_them_into_best_ckpt(tmp_path, tmp_path_factory):
+    config = tmp_path / "ws-tiny.yaml"
+    config.write_text(CONFIG)
+    sets = ["model.starts.time_s=2", "model.starts.points=2000", "model.starts.hidden=[16]", "model.starts.heads=2",
+            "train.max_iter=2"]
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setenv("MNN_CACHE", str(cache_dir(tmp_path_factory)))
+        code, out, err = call(["train", config, "--out", tmp_path / "run", "--json", *[a for s in sets for a in ("--set", s)]])
+    assert code == 0, err
+    rep = json.loads(out)
+    assert rep["starts"]["heads"] == 2 and rep["starts"]["steps"] >= 1 and rep["starts"]["out"].endswith("best.ckpt")
+    assert json.loads((tmp_path / "run" / "summary.json").read_text())["starts"] == rep["starts"]
+    from mnn_torch.network_ik import load_network_ik
+
+    ik = load_network_ik(tmp_path / "run" / "best.ckpt")
+    assert ik.starts is not None and ik.starts.heads == 2 and list(ik.starts.hidden) == [16]
+    # a box preset refuses the key with one line naming it
+    one_error(*call(["train", "configs/panda-pose.yaml", "--out", tmp_path / "box", "--set", "model.starts.time_s=5"]),
+              "model.starts.time_s", "seeded")

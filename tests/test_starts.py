@@ -10,6 +10,7 @@ most far targets are solved from it (the comparison then covers the new route).
 
 from __future__ import annotations
 
+import copy
 import math
 
 import numpy as np
@@ -43,7 +44,9 @@ def starts(arm):
 
 @pytest.fixture(scope="module")
 def with_starts(arm, ik, starts):
-    return NetworkIK(ik.model, arm, home=HOME, domain=DOMAIN, starts=starts[0])
+    """The seeded network with the starts network in float64: the compiled route runs it in float64,
+    so both routes see the same postures to rounding (a float32 network's differ by its rounding)."""
+    return NetworkIK(ik.model, arm, home=HOME, domain=DOMAIN, starts=copy.deepcopy(starts[0]).double())
 
 
 @pytest.fixture(scope="module")
@@ -144,29 +147,28 @@ def test_a_proposal_route_answer_is_the_newton_solve_from_the_chosen_start(arm, 
     assert float((fin.q - a.q[rows]).abs().max()) <= 1e-8
 
 
-def test_proposals_that_are_not_finite_are_never_tried(arm, ik, with_starts, far, monkeypatch):
-    import mnn_torch.starts as st_mod
-
+def test_proposals_that_are_not_finite_are_never_tried(arm, with_starts, far):
     x, seeds, z = far
     table_only = with_starts.solve(x, z=z, seed=seeds, refine=True, learned_starts=False)
     assert table_only.proposals is not None and int(table_only.proposals.sum()) == 0
-    real = st_mod.propose
-    monkeypatch.setattr(st_mod, "propose", lambda m, a, xx: torch.full_like(real(m, a, xx), math.nan))
-    none = with_starts.solve(x, z=z, seed=seeds, refine=True)
+    K, n = with_starts.starts.heads, arm.n
+
+    def broken(heads) -> NetworkIK:  # those heads' postures NaN (their output biases), in both runtimes
+        net = copy.deepcopy(with_starts.starts)
+        with torch.no_grad():
+            for k in heads:
+                net.layers[-1].bias[k * n:(k + 1) * n] = math.nan
+        return NetworkIK(with_starts.model, arm, home=HOME, domain=DOMAIN, starts=net)
+
+    none = broken(range(K)).solve(x, z=z, seed=seeds, refine=True)
     assert torch.equal(none.q, table_only.q) and torch.equal(none.route, table_only.route)
     assert int(none.proposals.sum()) == 0
-
-    def half(m, a, xx):  # every other head NaN: the rest as before, in the same order
-        p = real(m, a, xx).clone()
-        p[:, 1::2] = math.nan
-        return p
-
-    monkeypatch.setattr(st_mod, "propose", half)
-    a = with_starts.solve(x, z=z, seed=seeds, refine=True)
-    b = with_starts.solve(x, z=z, seed=seeds, refine=True, backend="torch")
+    half = broken(range(1, K, 2))
+    a = half.solve(x, z=z, seed=seeds, refine=True)
+    b = half.solve(x, z=z, seed=seeds, refine=True, backend="torch")
     assert torch.equal(a.route, b.route) and torch.equal(a.proposals, b.proposals)
     assert float((a.q - b.q).abs().max()) <= 1e-8
-    assert int(a.proposals.max()) <= with_starts.starts.heads // 2
+    assert int(a.proposals.max()) <= K // 2 and "proposal" in a.route_names()
 
 
 def test_the_solutions_start_from_the_proposals_too_in_both_routes(arm, with_starts, far):

@@ -45,8 +45,8 @@ def _point(X, Z, t, d, gain, bound, centre, P, L, F, I, W, PN, TK, table, codes,
         c = min(gain[i] * centre[t], 0.5)
         CU[t, i] = c
         seed[i] = Q[t - d, i] + c * (0.5 * (lo[i] + hi[i]) - Q[t - d, i])
-    route_row(X[t], Z[t], seed, P, L, F, I, table, codes, fpath, ipath, Q[t], INFO[t], W, PN, TK, np.empty((0, n)),
-              proposal_scratch(0, X.shape[1]))
+    prop, PK, SP = proposal_scratch(0, n, X.shape[1], 1)
+    route_row(X[t], Z[t], seed, P, L, F, I, table, codes, fpath, ipath, Q[t], INFO[t], W, PN, TK, P, L, prop, PK, SP)
     if INFO[t, I_HANDOFF] == DONE and INFO[t, I_STATUS] != NOT_CONVERGED and largest_move(Q[t], Q[t - d]) <= bound:
         return True
     got, its = pose_from(Q[t - d], X[t], Z[t], seed, P, L, F, I, fpath, ipath, W, PN, qtry)
@@ -119,8 +119,9 @@ def _walk(X, Z, t0, t1, resume, bound, centre, back, P, L, F, I, W, PN, TK, tabl
             for i in range(Q.shape[1]):
                 CU[t, i] = min(centre[t], 0.5)
                 seed[i] = Q[t - d, i] + CU[t, i] * (0.5 * (lo[i] + hi[i]) - Q[t - d, i])
-            route_row(X[t], Z[t], seed, P, L, F, I, table, codes, ffull, ifull, Q[t], INFO[t], W, PN, TK,
-                      np.empty((0, Q.shape[1])), proposal_scratch(0, X.shape[1]))
+            prop, PK, SP = proposal_scratch(0, Q.shape[1], X.shape[1], 1)
+            route_row(X[t], Z[t], seed, P, L, F, I, table, codes, ffull, ifull, Q[t], INFO[t], W, PN, TK, P, L, prop, PK,
+                      SP)
             INFO[t, I_ITERATIONS] += its
             if INFO[t, I_HANDOFF] != DONE or INFO[t, I_STATUS] == NOT_CONVERGED:
                 for i in range(Q.shape[1]):  # no pose: the walk holds the posture before

@@ -174,6 +174,24 @@ def _table_keys(x, codes, reach_m, reach_rad, keys):
 
 
 @njit(**_JIT)
+def propose_row(x, P2, L2, lo, hi, SP, prop):
+    """The starts network packed in (P2, L2) (a StaticMLP with K heads, its output normalisation
+    repeated per head: route.pack_starts) on the target code x, in float64: every head's posture
+    into prop (K, n), clamped into [lo, hi]; a head whose posture is not finite stays NaN. SP
+    (5, widest) scratch."""
+    K, n = prop.shape
+    _, o = _chain(P2, L2, n)
+    y = SP[4]
+    _mlp(P2, o, L2, x, SP[0], SP[1], SP[2], SP[3], y)
+    for k in range(K):
+        fin = True
+        for i in range(n):
+            fin = fin and math.isfinite(y[k * n + i])
+        for i in range(n):
+            prop[k, i] = min(max(y[k * n + i], lo[i]), hi[i]) if fin else np.nan
+
+
+@njit(**_JIT)
 def _proposal_keys(x, seed, prop, pose, C, S, reach_m, reach_rad, near, pcodes, keys):
     """The learned starts prop (K, n)'s keys: :func:`_table_keys`' on their poses (into pcodes
     (K, x_dim)) plus ``near`` |prop_j - seed|^2 (rad^-2), rounded to 1e-6 as the table's; a start
@@ -223,11 +241,12 @@ def _start(keys, order, b):
 
 
 @njit(**_JIT)
-def route_row(x, z, seed, P, L, F, I, table, codes, opts, iopts, q, info, W, PN, TK, prop, PK):
+def route_row(x, z, seed, P, L, F, I, table, codes, opts, iopts, q, info, W, PN, TK, P2, L2, prop, PK, SP):
     """The route of one target (module docstring) into q (n,) and info (INFO_SIZE,); W and PN scratch.
-    ``prop`` (K, n): the learned starts for this target (K = 0: none), tried where iopts[7] says
-    (:data:`AFTER_STEPS`, :data:`BEFORE_STEPS`), PK (its poses (K, x_dim) float, keys (2, K) int64)
-    their scratch."""
+    The learned starts: the starts network packed in (P2, L2) gives ``prop`` (K, n) (K = 0: none)
+    when the route first needs them (:func:`propose_row`), tried where iopts[7] says
+    (:data:`AFTER_STEPS`, :data:`BEFORE_STEPS`); PK (their poses (K, x_dim) float, keys (2, K)
+    int64) and SP (the network's layers) their scratch."""
     n = seed.shape[0]
     m, pose, x_dim = L[H_M], L[H_POSE] != 0, L[H_XDIM]
     C, o_net = _chain(P, L, n)
@@ -277,6 +296,7 @@ def route_row(x, z, seed, P, L, F, I, table, codes, opts, iopts, q, info, W, PN,
             _finish(info, its, REACHABLE, DIRECT, 1, 0, DONE)
             return
     if prop.shape[0] > 0 and where == BEFORE_STEPS and not within:
+        propose_row(x, P2, L2, lo, hi, SP, prop)
         got, it, b = _proposals(x, z, seed, prop, PK, zero, pose, m, C, S, Rd, rv, rn, qn, dq, LU, piv, tmp, xo, tol,
                                 max_iter, max_step, damping, clamp, limit_patience, retry_stall, reach_m, reach_rad, near,
                                 qp, qc, q, keep)
@@ -326,6 +346,7 @@ def route_row(x, z, seed, P, L, F, I, table, codes, opts, iopts, q, info, W, PN,
             _finish(info, its, REACHABLE if got == FOUND else Z_NOT_ATTAINED, DIRECT, 1, 0, SLOW if got == GOT_SLOW else DONE)
             return
     if prop.shape[0] > 0 and (where == AFTER_STEPS or within):
+        propose_row(x, P2, L2, lo, hi, SP, prop)
         got, it, b = _proposals(x, z, seed, prop, PK, zero, pose, m, C, S, Rd, rv, rn, qn, dq, LU, piv, tmp, xo, tol,
                                 max_iter, max_step, damping, clamp, limit_patience, retry_stall, reach_m, reach_rad, near,
                                 qp, qc, q, keep)
@@ -654,25 +675,27 @@ def block_scratch(size, n, m, T):
 
 
 @njit(**_JIT)
-def proposal_scratch(K, x_dim):
-    """The learned starts' scratch PK of :func:`route_row`: their poses (K, x_dim), keys and order (2, K)."""
-    return np.empty((K, x_dim)), np.empty((2, K), np.int64)
+def proposal_scratch(K, n, x_dim, widest):
+    """The learned starts' scratch of :func:`route_row`: prop (K, n), PK (their poses (K, x_dim),
+    keys and order (2, K)) and SP (5, widest) the starts network's layers."""
+    return np.empty((K, n)), (np.empty((K, x_dim)), np.empty((2, K), np.int64)), np.zeros((5, max(widest, 1)))
 
 
 @njit(parallel=True, **_JIT)
-def route_rows(X, Z, SEED, P, L, size, table, codes, opts, iopts, PROP, Q, INFO, FV, XO):
+def route_rows(X, Z, SEED, P, L, size, table, codes, opts, iopts, P2, L2, K, Q, INFO, FV, XO):
     """The route of every row of X (B, x_dim), Z (B, r), SEED (B, n) into Q (B, n) and INFO
     (B, INFO_SIZE) int64, with the residual FV (B, n) and fk(q) XO (B, x_dim) at the answer;
-    ``size`` the length of one row's float scratch (the stream's :func:`scratch`); PROP (B, K, n)
-    the learned starts of each row (K = 0: none)."""
+    ``size`` the length of one row's float scratch (the stream's :func:`scratch`); (P2, L2) the
+    starts network with K heads (K = 0: none)."""
     B, n = SEED.shape
     m = L[H_M]
     nb = (B + BLOCK - 1) // BLOCK
     for blk in prange(nb):
         F, I, W, PN, TK = block_scratch(size, n, m, table.shape[0])
-        PK = proposal_scratch(PROP.shape[1], X.shape[1])
+        prop, PK, SP = proposal_scratch(K, n, X.shape[1], L2[H_WIDEST])
         for b in range(blk * BLOCK, min(B, (blk + 1) * BLOCK)):
-            route_row(X[b], Z[b], SEED[b], P, L, F, I, table, codes, opts, iopts, Q[b], INFO[b], W, PN, TK, PROP[b], PK)
+            route_row(X[b], Z[b], SEED[b], P, L, F, I, table, codes, opts, iopts, Q[b], INFO[b], W, PN, TK, P2, L2, prop,
+                      PK, SP)
             if INFO[b, I_HANDOFF] == DONE:
                 residual_at(Q[b], SEED[b], X[b], Z[b], P, L, F, I, FV[b], XO[b])
 
@@ -740,9 +763,10 @@ def _kind(q, seed, x, zero, pose, m, C, S, Rd, PN, Nt, qs):
 
 
 @njit(parallel=True, **_JIT)
-def solution_rows(X, Z, SEED, P, L, size, table, codes, opts, iopts, PROP, starts, Q, INFO, FV, XO, QS, PHI, KIND, COUNT):
+def solution_rows(X, Z, SEED, P, L, size, table, codes, opts, iopts, P2, L2, KP, starts, Q, INFO, FV, XO, QS, PHI, KIND,
+                  COUNT):
     """The route of every row (as :func:`route_rows`) and then its distinct solutions: the route's
-    answer where reachable, Newton from every learned start PROP[b] and from the ``starts`` table
+    answer where reachable, Newton from every learned start and from the ``starts`` table
     postures nearest the target (the pose,
     phi measured from the start, then F(q; seed) = (x, z)), those that converge inside the limits
     and lie more than 1e-6 (max-abs) from every one found before; with z = 0 each is classified
@@ -756,21 +780,24 @@ def solution_rows(X, Z, SEED, P, L, size, table, codes, opts, iopts, PROP, start
     C0, _ = _chain(P, L, n)
     for blk in prange(nb):
         F, I, W, PN, TK = block_scratch(size, n, m, table.shape[0])
-        PK = proposal_scratch(PROP.shape[1], X.shape[1])
-        cand = np.empty((starts + PROP.shape[1] + 1, n))
-        keys = np.empty(starts + PROP.shape[1] + 1, np.int64)
-        kinds = np.empty(starts + PROP.shape[1] + 1, np.int64)
+        prop, PK, SP = proposal_scratch(KP, n, X.shape[1], L2[H_WIDEST])
+        cand = np.empty((starts + KP + 1, n))
+        keys = np.empty(starts + KP + 1, np.int64)
+        kinds = np.empty(starts + KP + 1, np.int64)
         Nt = np.empty((n, n - m))
         qs = np.empty(n)
         S = _views(F, I, n, m, L[H_XDIM], L[H_WIDEST])[0]
         for b in range(blk * BLOCK, min(B, (blk + 1) * BLOCK)):
-            route_row(X[b], Z[b], SEED[b], P, L, F, I, table, codes, opts, iopts, Q[b], INFO[b], W, PN, TK, PROP[b], PK)
+            route_row(X[b], Z[b], SEED[b], P, L, F, I, table, codes, opts, iopts, Q[b], INFO[b], W, PN, TK, P2, L2, prop,
+                      PK, SP)
             if INFO[b, I_HANDOFF] != DONE:
                 COUNT[b] = -1  # (the torch route's row: its solutions too)
                 continue
             residual_at(Q[b], SEED[b], X[b], Z[b], P, L, F, I, FV[b], XO[b])
+            if KP > 0:
+                propose_row(X[b], P2, L2, C0[5], C0[6], SP, prop)
             count = _collect(X[b], Z[b], SEED[b], Q[b], INFO[b, I_STATUS] == REACHABLE, P, L, F, I, table, codes, opts,
-                             iopts, starts, W, PN, TK, cand, kinds, PROP[b])
+                             iopts, starts, W, PN, TK, cand, kinds, prop)
             if count < 0:
                 COUNT[b] = -1
                 continue

@@ -29,7 +29,8 @@ from ..nn.model import StaticMLP
 from ..nn.seeded import LAMBDA, MAX_STEP
 from .newton import solve_extended
 
-__all__ = ["why_unsupported", "pack_network", "CompiledRoute", "RouteRows", "compiled_route", "REFINE_DEFAULTS"]
+__all__ = ["why_unsupported", "pack_network", "pack_starts", "packed_starts", "CompiledRoute", "RouteRows", "compiled_route",
+           "REFINE_DEFAULTS", "PROPOSAL_PLACES"]
 
 #: Where the learned starts are tried (CompiledRoute.options' ``proposals``; the kernel's codes).
 PROPOSAL_PLACES = ("after_steps", "before_steps")
@@ -71,6 +72,43 @@ def pack_network(model: StaticMLP, arm) -> tuple:
                    model.activation, keep, LAMBDA, MAX_STEP, clamp=clamps(arm), **REFINE_DEFAULTS)
 
 
+def pack_starts(model: StaticMLP, arm) -> tuple:
+    """(P2, L2, K): a starts network (:mod:`mnn_torch.starts`, a StaticMLP with K heads on the
+    target code) packed as :func:`pack_network` packs the seeded one, its output normalisation
+    repeated for every head (the gate's logits left raw), so the kernel's MLP gives every head's
+    posture (:func:`mnn_torch.solve._route_kernel.propose_row`)."""
+    from . import _stream_kernel as sk
+
+    K, n = model.heads, model.n_out
+    f64 = [t.detach().to("cpu", torch.float64).numpy() for t in (model.in_mean, model.in_std, model.out_mean, model.out_std)]
+    out_mean = np.concatenate([np.tile(f64[2], K), np.zeros(K)])
+    out_std = np.concatenate([np.tile(f64[3], K), np.ones(K)])
+    weights = [layer.weight.detach().to("cpu", torch.float64).numpy() for layer in model.layers]
+    biases = [layer.bias.detach().to("cpu", torch.float64).numpy() for layer in model.layers]
+    P2, L2 = sk.pack(fast.chain_constants(arm), arm.x_dim, arm.m, arm.task == "pose", weights, biases,
+                     (f64[0], f64[1], out_mean, out_std), model.activation, None, LAMBDA, MAX_STEP, clamp=clamps(arm),
+                     **REFINE_DEFAULTS)
+    return P2, L2, K
+
+
+_STARTS: "weakref.WeakKeyDictionary" = weakref.WeakKeyDictionary()
+
+
+def packed_starts(model: Optional[StaticMLP], arm) -> tuple:
+    """:func:`pack_starts` of ``model`` on ``arm``, kept while its tensors are not changed (as
+    :func:`compiled_route`); ``model`` None: an empty pack (K = 0)."""
+    if model is None:
+        return np.zeros(1), np.zeros(32, np.int64), 0
+    hit = _STARTS.get(model)
+    if hit is None or hit[0] is not arm:
+        hit = [arm, list(model.parameters()) + list(model.buffers()), None, None]
+        _STARTS[model] = hit
+    versions = tuple((t._version, t.data_ptr()) for t in hit[1])
+    if hit[2] != versions:
+        hit[2], hit[3] = versions, pack_starts(model, arm)
+    return hit[3]
+
+
 class CompiledRoute:
     """The packed network, restart table and scratch size of the compiled route for one network and arm.
 
@@ -101,24 +139,24 @@ class CompiledRoute:
         return fopts, iopts
 
     def solve(self, x: np.ndarray, z: np.ndarray, seed: np.ndarray, solutions: int = 0, starts: int = 0,
-              prop: Optional[np.ndarray] = None, **opts) -> "RouteRows":
+              learned=None, **opts) -> "RouteRows":
         """The whole route of every row of x (B, x_dim), z (B, r), seed (B, n) (float64, contiguous).
         ``opts``: tol, max_iter, restarts, reach, step_tol, max_jump, max_steps, refine_stall,
-        retry_stall, proposals (:mod:`mnn_torch.seeded`'s). ``prop`` (B, K, n): each row's learned
-        starts (:mod:`mnn_torch.starts`), None none. ``solutions`` K > 0: also up to K distinct
+        retry_stall, proposals (:mod:`mnn_torch.seeded`'s). ``learned``: the starts network
+        (:mod:`mnn_torch.starts`) whose postures the kernel computes for the rows that need
+        them, None none. ``solutions`` K > 0: also up to K distinct
         solutions per row from the route's answer, the learned starts and ``starts`` table
         postures (arrays solutions (B, K, n), phi (B, K), optimum (B, K), count (B,); count -1 on
         a slow row)."""
         from . import _route_kernel as rk
 
         B, n = seed.shape
-        prop = np.empty((B, 0, n)) if prop is None else np.ascontiguousarray(prop, dtype=np.float64)
         rows = RouteRows({"q": np.empty((B, n)), "info": np.zeros((B, rk.INFO_SIZE), np.int64),
                           "F": np.zeros((B, n)), "fk": np.zeros((B, self.arm.x_dim))})
         a = rows.arrays
         fopts, iopts = self.options(**opts)
         fast.set_threads()
-        args = (x, z, seed, self.P, self.L, self.size, self.table, self.codes, fopts, iopts, prop)
+        args = (x, z, seed, self.P, self.L, self.size, self.table, self.codes, fopts, iopts, *packed_starts(learned, self.arm))
         if solutions <= 0:
             rk.route_rows(*args, a["q"], a["info"], a["F"], a["fk"])
             return rows

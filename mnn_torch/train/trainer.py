@@ -648,6 +648,11 @@ def train(
                 run.checkpoint(run.wall())
 
     summary = run.finish(stopped)
+    if run.writer and cfg.model.starts.time_s > 0 and stopped not in ("interrupted", "non_finite"):
+        from ..starts import add_run_starts
+
+        summary["starts"] = add_run_starts(cfg, out / "best.ckpt")
+        write_json(out / "summary.json", summary)
     if make_plot and run.writer:
         _plot(metrics_path, run.counters.iteration, out / "sse.png", cfg)
     return TrainResult(summary=summary, model=run.model, out_dir=out)
