@@ -93,7 +93,7 @@ def train_starts(arm: Kinematics, settings: Optional[StartsSettings] = None,
     s.check()
     rng = np.random.default_rng(s.seed)
     x, q = _pairs(arm, s.points + HELD_OUT, rng)
-    x_test, q_test = x[s.points:], q[s.points:]
+    x_test = x[s.points:]
     x, q = x[:s.points].float(), q[:s.points].float()
     gen = torch.Generator().manual_seed(s.seed)
     model = StaticMLP(arm.x_dim, list(s.hidden), arm.n, init_range=None, activation=s.activation, heads=s.heads)

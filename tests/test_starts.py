@@ -19,9 +19,9 @@ import torch
 
 from mnn_torch.checkpoint import Checkpoint, CheckpointError, load_checkpoint, save_checkpoint
 from mnn_torch.data.regions import uniform_postures
-from mnn_torch.network_ik import NetworkIK, load_network_ik
+from mnn_torch.network_ik import NetworkIK
 from mnn_torch.seeded import ROUTES
-from mnn_torch.starts import (StartsSettings, _Numpy, add_starts, proposal_error, propose, starts_from_state,
+from mnn_torch.starts import (StartsSettings, _Numpy, proposal_error, propose, starts_from_state,
                               starts_state, train_starts)
 
 import test_route

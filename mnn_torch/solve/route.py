@@ -79,7 +79,7 @@ def pack_starts(model: StaticMLP, arm) -> tuple:
     posture (:func:`mnn_torch.solve._route_kernel.propose_row`)."""
     from . import _stream_kernel as sk
 
-    K, n = model.heads, model.n_out
+    K = model.heads
     f64 = [t.detach().to("cpu", torch.float64).numpy() for t in (model.in_mean, model.in_std, model.out_mean, model.out_std)]
     out_mean = np.concatenate([np.tile(f64[2], K), np.zeros(K)])
     out_std = np.concatenate([np.tile(f64[3], K), np.ones(K)])
