@@ -48,7 +48,7 @@ train:
   task_null_weight: 0.25
   max_iter: 100000
   patience: 100000
-  time_limit_s: 480          # with the data build: within 10 minutes on 2 cores
+  time_limit_s: 480          # with the data build and the starts: within 15 minutes on 2 cores
   dtype: float32
   checkpoint_every: 4
 eval:

@@ -23,9 +23,12 @@ does it for a batch, by one of three routes per target
     :data:`MAX_JUMP` rad (another branch), ends the route.
 ``proposal``
     A learned start (:mod:`mnn_torch.starts`, where the checkpoint carries a starts network):
-    the network's k postures for the target alone, tried in the order of their own pose
-    error as the table's postures are (below), for the targets beyond the reach before the
-    steps (``proposals="before_steps"``, the default) or after them.
+    the network's k postures for the target alone, in the order of their own pose error plus
+    :data:`PROPOSAL_NEAR` |start - seed|^2: Newton on F(q; seed) = (x, z) from each, the first
+    that converges wins; where none does, each again as a restart posture (below), the first
+    that reaches the optimum wins, else the first pose solution (z_not_attained). For the
+    targets beyond the reach before the steps (``proposals="before_steps"``, the default) or
+    after them; within the reach, before the table.
 ``restart``
     The steps failed (the segment leaves the workspace, or a joint pins on a
     limit): starts from a fixed table of postures drawn uniformly inside the
@@ -495,11 +498,13 @@ def _table_codes(arm: Kinematics, table: Tensor) -> Tensor:
 def _proposals(s: _Solver, out: dict, done: Tensor, pose_found: Tensor, seed: Tensor, x: Tensor, z: Tensor,
                prop: Tensor, order: Tensor, eligible: Tensor) -> None:
     """The proposal route for the ``eligible`` rows neither done nor with a pose solution (updates
-    ``out``, ``done`` and ``pose_found`` in place): every finite learned start (prop (B, K, n) in
-    ``order`` (B, K)) as a restart posture (the pose, phi measured from the start, then
-    F(q; seed) = (x, z)); the first in that order that reaches the optimum wins, else the first
-    pose solution (z_not_attained). Iterations and starts are counted as tried in order, up to
-    the winner (the compiled route tries them one at a time)."""
+    ``out``, ``done`` and ``pose_found`` in place), with every finite learned start (prop (B, K, n)
+    in ``order`` (B, K)): damped Newton on F(q; seed) = (x, z) from each, the first in that order
+    that converges wins; for the rows where none does, each again as a restart posture (the
+    pose, phi measured from the start, then F(q; seed) = (x, z)): the first that reaches the
+    optimum wins, else the first pose solution (z_not_attained). Iterations and Newton starts
+    are counted as made in that order, up to the winner (the compiled route makes them one at
+    a time)."""
     rows = torch.nonzero(eligible & ~done & ~pose_found)[:, 0]
     if not len(rows):
         return
@@ -507,20 +512,40 @@ def _proposals(s: _Solver, out: dict, done: Tensor, pose_found: Tensor, seed: Te
     st = prop[rows[:, None], order[rows]]  # (R, K, n)
     fin = torch.isfinite(st).all(-1)
     flat = torch.where(fin[..., None], st, torch.zeros_like(st)).reshape(R * K, n)
-    xs = x[rows].repeat_interleave(K, 0)
-    zero = torch.zeros(R * K, s.arm.r, dtype=x.dtype, device=x.device)
-    pose = s.newton(xs, flat, flat, zero, damped=True)
-    fine = s.newton(xs, pose.q, seed[rows].repeat_interleave(K, 0), z[rows].repeat_interleave(K, 0), damped=True)
+    xs, ss, zs = (t[rows].repeat_interleave(K, 0) for t in (x, seed, z))
+    pos = torch.arange(K, device=x.device)[None]
+    r = torch.arange(R, device=x.device)
+    # the optimum directly from each start
+    direct = s.newton(xs, flat, ss, zs, damped=True)
+    found = direct.converged.reshape(R, K) & fin
+    hit = found.any(1)
+    first = torch.where(hit, found.to(torch.int64).argmax(1), torch.full((R,), K, device=x.device))
+    upto = (pos <= first[:, None]) & fin
+    out["proposals"][rows] += upto.sum(1)
+    out["iterations"][rows] += (direct.iterations.reshape(R, K) * upto).sum(1)
+    ids = rows[hit]
+    out["q"][ids] = direct.q.reshape(R, K, n)[r[hit], first[hit]]
+    out["route"][ids], out["steps"][ids] = ROUTES.index("proposal"), 1
+    done[ids] = True
+    # the rest: the pose from each start, then the optimum from the pose
+    keep = ~hit
+    if not bool(keep.any()):
+        return
+    rows, st, fin = rows[keep], st[keep], fin[keep]
+    R = len(rows)
+    r = torch.arange(R, device=x.device)
+    flat = torch.where(fin[..., None], st, torch.zeros_like(st)).reshape(R * K, n)
+    xs, ss, zs = (t[rows].repeat_interleave(K, 0) for t in (x, seed, z))
+    pose = s.newton(xs, flat, flat, torch.zeros_like(zs), damped=True)
+    fine = s.newton(xs, pose.q, ss, zs, damped=True)
     pconv = pose.converged.reshape(R, K) & fin
     found = pconv & fine.converged.reshape(R, K)
     its = torch.where(fin, pose.iterations.reshape(R, K) + torch.where(pconv, fine.iterations.reshape(R, K), 0), 0)
-    pos = torch.arange(K, device=x.device)[None]
     hit = found.any(1)
     first = torch.where(hit, found.to(torch.int64).argmax(1), torch.full((R,), K, device=x.device))
     upto = pos <= first[:, None]
     out["proposals"][rows] += (upto & fin).sum(1)
     out["iterations"][rows] += (its * upto).sum(1)
-    r = torch.arange(R, device=x.device)
     ids = rows[hit]
     out["q"][ids] = fine.q.reshape(R, K, n)[r[hit], first[hit]]
     out["route"][ids], out["steps"][ids] = ROUTES.index("proposal"), 1

@@ -9,10 +9,12 @@ and their forward kinematics. Each head learns one part of the map from a pose t
 that reach it (a pose has a whole self-motion manifold of them, in several parts), so the
 heads together propose starts on several parts, anywhere in the workspace.
 
-The routes (:mod:`mnn_torch.seeded`) try them in the order of their own pose error, as the
-restart table's postures are tried (Newton on the pose with phi measured from the start, then
-F(q; seed) = (x, z)); the table stays the last fallback. A checkpoint carries the network
-beside the seeded one (:func:`add_starts`, ``mnn starts``).
+The routes (:mod:`mnn_torch.seeded`) try them in the order of their own pose error (and
+nearness to the seed): Newton on F(q; seed) = (x, z) from each, then, where none converges,
+each as a restart-table posture (the pose with phi measured from the start, then F); the
+table stays the last fallback. The compiled route runs the network itself, in float64, for
+the rows that reach that stage. A checkpoint carries the network beside the seeded one
+(``model.starts`` in the config, :func:`add_starts`, ``mnn starts``).
 """
 
 from __future__ import annotations

@@ -117,15 +117,16 @@ def test_proposal_answers_say_what_holds_checked_with_the_arms_own_residual(arm,
     assert bool((torch.linalg.vector_norm(F[reach], dim=-1) <= 1e-10).all() and arm.within_limits(a.q[reach]).all())
     assert bool((torch.linalg.vector_norm(F[pose, :arm.m], dim=-1) <= 1e-10).all())
     assert bool((torch.linalg.vector_norm(F[pose], dim=-1) > 1e-10).all())
-    # a row solved from a proposal tried at least one; a row solved otherwise beyond the reach tried them all
+    # a row solved from a proposal made at least one start; a row solved otherwise beyond the reach made
+    # them all twice (the optimum directly, then the pose first)
     assert bool((a.proposals[prop] >= 1).all())
     far_rest = ~prop & ~a.within_reach
-    assert bool((a.proposals[far_rest] == with_starts.starts.heads).all())
+    assert bool((a.proposals[far_rest] == 2 * with_starts.starts.heads).all())
 
 
 def test_a_proposal_route_answer_is_the_newton_solve_from_the_chosen_start(arm, with_starts, far):
-    """Independent of the route's bookkeeping: the two Newton solves (the pose, phi from the start;
-    then F from the pose) from the proposal the route says it took, recomputed by solve_extended."""
+    """Independent of the route's bookkeeping: damped Newton on F(q; seed) = (x, z) from the first
+    proposal in the route's order, where the route says that start won, recomputed by solve_extended."""
     from mnn_torch.solve.newton import solve_extended
 
     x, seeds, z = far
@@ -140,9 +141,7 @@ def test_a_proposal_route_answer_is_the_newton_solve_from_the_chosen_start(arm, 
     key = ((xt[rows, None, :3] - fk[..., :3]) / with_starts.reach.reach_m).square().sum(-1) \
         + ((xt[rows, None, 3:9] - fk[..., 3:9]) * w_r).square().sum(-1) + 0.5 * (P[rows] - st[rows, None]).square().sum(-1)
     start = P[rows, key.argmin(1)]
-    zero = torch.zeros(len(rows), arm.r, dtype=torch.float64)
-    pose = solve_extended(arm, xt[rows], start, q0=start, z=zero, tol=1e-10, max_iter=100, stall_patience=8)
-    fin = solve_extended(arm, xt[rows], pose.q, q0=st[rows], z=zt[rows], tol=1e-10, max_iter=100, stall_patience=8)
+    fin = solve_extended(arm, xt[rows], start, q0=st[rows], z=zt[rows], tol=1e-10, max_iter=100, stall_patience=8)
     assert bool(fin.converged.all())
     assert float((fin.q - a.q[rows]).abs().max()) <= 1e-8
 
@@ -168,7 +167,7 @@ def test_proposals_that_are_not_finite_are_never_tried(arm, with_starts, far):
     b = half.solve(x, z=z, seed=seeds, refine=True, backend="torch")
     assert torch.equal(a.route, b.route) and torch.equal(a.proposals, b.proposals)
     assert float((a.q - b.q).abs().max()) <= 1e-8
-    assert int(a.proposals.max()) <= K // 2 and "proposal" in a.route_names()
+    assert int(a.proposals.max()) <= 2 * (K // 2) and "proposal" in a.route_names()
 
 
 def test_the_solutions_start_from_the_proposals_too_in_both_routes(arm, with_starts, far):

@@ -388,16 +388,33 @@ def route_row(x, z, seed, P, L, F, I, table, codes, opts, iopts, q, info, W, PN,
 @njit(**_JIT)
 def _proposals(x, z, seed, prop, PK, zero, pose, m, C, S, Rd, rv, rn, qn, dq, LU, piv, tmp, xo, tol, max_iter, max_step,
                damping, clamp, limit_patience, retry_stall, reach_m, reach_rad, near, qp, qc, q, keep):
-    """The learned starts prop (K, n) in the order of :func:`_proposal_keys`, each as a table
-    posture (:func:`_table_start`), up to the first that reaches the optimum: FOUND, q that
-    optimum; else POSE_ONLY with the first pose solution in qp (``keep`` (n,) its scratch), or
-    NOT_FOUND. Returns (what, iterations, starts tried); a start that is not finite is not tried."""
+    """The learned starts prop (K, n) in the order of :func:`_proposal_keys`: first damped Newton on
+    F(q; seed) = (x, z) from each, up to the first that converges inside the limits (FOUND, q
+    that optimum); where none does, each again as a table posture (:func:`_table_start`: the
+    pose, then F from it), up to the first that reaches the optimum (FOUND), else POSE_ONLY with
+    the first pose solution in qp (``keep`` (n,) its scratch), or NOT_FOUND. Returns (what,
+    iterations, Newton starts made from them); a start that is not finite is not tried."""
     pcodes, PKEY = PK
     K = prop.shape[0]
     n = q.shape[0]
+    lo, hi = C[5], C[6]
     keys, order = PKEY[0, :K], PKEY[1, :K]
     _proposal_keys(x, seed, prop, pose, C, S, reach_m, reach_rad, near, pcodes, keys)
     its, tried, pose_only = 0, 0, False
+    for b in range(K):
+        j = _start(keys, order, b)
+        if pcodes[j, 0] == 1e9:
+            break
+        for i in range(n):
+            q[i] = min(max(prop[j, i], lo[i]), hi[i]) if clamp else prop[j, i]
+        res, it, slow = _solve_row(q, seed, x, z, pose, m, C, S, Rd, rv, rn, qn, dq, LU, piv, tmp, xo, tol, max_iter,
+                                   max_step, damping, clamp, limit_patience, False, retry_stall)
+        its += it
+        tried += 1
+        if slow:
+            return GOT_SLOW, its, tried
+        if converged(res, tol, q, lo, hi):
+            return FOUND, its, tried
     for b in range(K):
         j = _start(keys, order, b)
         if pcodes[j, 0] == 1e9:
