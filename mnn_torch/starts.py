@@ -242,18 +242,19 @@ def add_starts(ckpt: str, out: str, settings: Optional[StartsSettings] = None, *
     training report (:attr:`StartsSettings.report`) with the file written. ValueError for a
     checkpoint that is not seeded (its routes are the ones that take starts); FileExistsError
     for an ``out`` in the way."""
-    from .checkpoint import Checkpoint, load_checkpoint, save_checkpoint
-    from .network_ik import load_network_ik
+    from .checkpoint import Checkpoint, load_checkpoint, load_model, save_checkpoint
+    from .kinematics.arms import make_arm
 
     s = settings or StartsSettings()
     s.check()
     if Path(out).exists() and not force:
         raise FileExistsError(f"{out} exists; give another --out, or --force to replace it")
-    ik = load_network_ik(ckpt)
-    if not ik.seeded:
+    _, info, cfg = load_model(ckpt)
+    region = (info.get("dataset", {}).get("train", {}) or {}).get("region") or {}
+    if region.get("kind") != "seeded":
         raise ValueError(f"{ckpt}: not a seeded network (data.region.kind: seeded); only its routes take learned starts")
     ck = load_checkpoint(ckpt)
-    model = train_starts(ik.arm, s, log=log)
+    model = train_starts(make_arm(cfg.arm), s, log=log)
     state = starts_state(model, s)
     info = dict(ck.info, starts={"model_config": state["model_config"], "trained": state["trained"]})
     path = save_checkpoint(out, Checkpoint(info=info, model=ck.model, optimizer=ck.optimizer, rng=ck.rng,

@@ -21,7 +21,7 @@ from mnn_torch.checkpoint import Checkpoint, CheckpointError, load_checkpoint, s
 from mnn_torch.data.regions import uniform_postures
 from mnn_torch.network_ik import NetworkIK
 from mnn_torch.seeded import ROUTES
-from mnn_torch.starts import (StartsSettings, _Numpy, proposal_error, propose, starts_from_state,
+from mnn_torch.starts import (StartsSettings, _Numpy, add_starts, proposal_error, propose, starts_from_state,
                               starts_state, train_starts)
 
 import test_route
@@ -200,3 +200,19 @@ def test_a_checkpoint_carries_the_starts_network_and_refuses_a_corrupt_one(arm, 
     # a starts network for another arm is refused with the shapes named
     with pytest.raises(ValueError, match="maps"):
         starts_from_state({"model_config": {**state["model_config"], "n_out": arm.n + 1}}, state["state"], arm)
+
+
+def test_mnn_starts_refuses_a_checkpoint_that_is_not_seeded(arm, tmp_path):
+    from mnn_torch.config import config_to_dict, load_config
+    from mnn_torch.nn.model import StaticMLP
+
+    cfg = load_config("configs/panda-pose.yaml")
+    net = StaticMLP(arm.x_dim + arm.r, [8], arm.n, init_range=None, activation="silu")
+    info = {"config": config_to_dict(cfg), "model_config": net.config(), "dataset": {"train": {"region": {"kind": "box"}}}}
+    ck = tmp_path / "box.ckpt"
+    save_checkpoint(ck, Checkpoint(info=info, model=net.state_dict(), optimizer=None, rng=None))
+    with pytest.raises(ValueError, match="not a seeded network"):
+        add_starts(str(ck), str(tmp_path / "out.ckpt"), StartsSettings(**{**SMALL, "max_steps": 1}))
+    assert not (tmp_path / "out.ckpt").exists()
+    with pytest.raises(FileExistsError, match="--force"):
+        add_starts(str(ck), str(ck), StartsSettings(**{**SMALL, "max_steps": 1}))
