@@ -458,7 +458,7 @@ def starts_cmd(
     out: Optional[Path] = typer.Option(None, "--out", help="The checkpoint to write (default: CKPT's folder, <stem>-starts.ckpt)."),
     time_s: float = typer.Option(300.0, "--time", help="Training seconds (the default is what docs/decisions.md measured)."),
     steps: Optional[int] = typer.Option(None, "--steps", help="Stop after this many Adam steps (reproducible anywhere; default: the time alone)."),
-    heads: int = typer.Option(8, "--heads", help="Postures proposed per target."),
+    heads: int = typer.Option(16, "--heads", help="Postures proposed per target (the route tries the first 8 in its order; solutions=K all)."),
     hidden: str = typer.Option("256,256,256", "--hidden", help="Hidden layer widths, comma-separated."),
     points: int = typer.Option(400_000, "--points", help="Training postures (uniform inside the joint limits)."),
     seed: int = typer.Option(0, "--seed", help="Generator seed of the data and the weights."),

@@ -33,7 +33,7 @@ model:
   activation: silu
   init_range: null
   # learned starts for the targets beyond the reach (mnn_torch/starts.py): a network on the
-  # target alone, 8 heads, trained for 5 more minutes after the seeded one, into best.ckpt
+  # target alone, 16 heads, trained for 5 more minutes after the seeded one, into best.ckpt
   starts:
     time_s: 300
 train:

@@ -329,7 +329,7 @@ class StartsConfig:
     # (docs/workspace.md; the sizes are docs/decisions.md's). 0 s: none (`mnn starts
     # CKPT` adds one to any seeded checkpoint later).
     time_s: float = 0.0
-    heads: int = 8
+    heads: int = 16
     hidden: list[int] = field(default_factory=lambda: [256, 256, 256])
     points: int = 400000
 

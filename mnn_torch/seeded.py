@@ -88,12 +88,14 @@ RESTART_BLOCK = 8
 RESTART_SEED = 2003
 #: Table postures (nearest pose first) Newton starts from for every solution of a target
 #: (``solutions=K``), beside the route's own answer.
-SOLUTION_STARTS = 64
+SOLUTION_STARTS = 32
 #: Two solutions closer than this (rad, the largest joint difference) are one.
 SOLUTION_TOL = 1e-6
 #: The learned starts' order: their pose keys (the table's) plus this weight (rad^-2) times
 #: |start - seed|^2, so of two starts as near the pose the one nearer the seed comes first.
 PROPOSAL_NEAR = 0.5
+#: The most learned starts a route tries (the first in that order; ``solutions=K`` takes them all).
+ROUTE_PROPOSALS = 8
 #: The steps of a box network (no seeded reach): position metres, orientation radians.
 BOX_REACH = Reach(0.1, math.radians(20.0))
 
@@ -307,8 +309,9 @@ def solution_set(arm: Kinematics, x: Tensor, z: Tensor, seed: Tensor, q: Tensor,
                  proposals: Optional[Tensor] = None) -> dict:
     """Up to ``k`` distinct solutions of F(q; seed) = (x, z) per row inside the limits (the torch
     reference of the compiled route's, :func:`mnn_torch.solve._route_kernel.solution_rows`): the
-    route's answer q (R, n) where ``reachable``, then damped Newton from every finite learned start
-    (``proposals`` (R, K, n), in its order) and from the ``starts`` restart-table
+    route's answer q (R, n) where ``reachable``, then from every finite learned start (``proposals``
+    (R, K, n), in its order) damped Newton on F(q; seed) = (x, z), then the pose first and F from
+    it, and the latter from the ``starts`` restart-table
     postures whose poses lie nearest the target (the pose, phi measured from the start, then
     F(q; seed) = (x, z) from it), each kept where it converges inside the limits and lies more than
     :data:`SOLUTION_TOL` from every one kept before. With z = 0 each is classified along the
@@ -330,8 +333,9 @@ def solution_set(arm: Kinematics, x: Tensor, z: Tensor, seed: Tensor, q: Tensor,
         return out
     order = (_restart_order(s, x, C) if C else torch.zeros(R, 0, dtype=torch.int64)).to(dev)
     start = table[order]  # (R, C, n)
-    if proposals is not None and proposals.shape[1]:
-        start = torch.cat([proposals.to(start), start], 1)
+    K = 0 if proposals is None else proposals.shape[1]
+    if K:
+        start = torch.cat([proposals.to(start), proposals.to(start), start], 1)
         C = start.shape[1]
     finite = torch.isfinite(start).all(-1).reshape(-1)
     start = torch.where(finite[:, None], start.reshape(R * C, n), torch.zeros(1, n, dtype=start.dtype, device=dev))
@@ -340,6 +344,12 @@ def solution_set(arm: Kinematics, x: Tensor, z: Tensor, seed: Tensor, q: Tensor,
     fin = s.newton(xs, pose.q, ss, zs, damped=True)
     ok = (pose.converged & fin.converged & finite).reshape(R, C)
     qf = fin.q.reshape(R, C, n)
+    if K:  # the first K: Newton on F directly from each learned start, not the pose first
+        direct = s.newton(xs.reshape(R, C, -1)[:, :K].reshape(R * K, -1), start.reshape(R, C, n)[:, :K].reshape(R * K, n),
+                          ss.reshape(R, C, n)[:, :K].reshape(R * K, n), zs.reshape(R, C, -1)[:, :K].reshape(R * K, -1),
+                          damped=True)
+        ok[:, :K] = direct.converged.reshape(R, K) & finite.reshape(R, C)[:, :K]
+        qf[:, :K] = direct.q.reshape(R, K, n)
     found, rows = [], []
     for b in range(R):
         cands = [q[b]] if bool(reachable[b]) else []
@@ -371,7 +381,7 @@ def route_options(tol: float, max_iter: int, restarts: int, reach: Reach, place:
     settings and this module's constants."""
     return dict(tol=tol, max_iter=max_iter, restarts=restarts, reach=reach, step_tol=max(STEP_TOL, tol), max_jump=MAX_JUMP,
                 max_steps=MAX_STEPS, refine_stall=_REFINE_STALL, retry_stall=_RETRY_STALL, proposals=place,
-                near=PROPOSAL_NEAR)
+                near=PROPOSAL_NEAR, route_proposals=ROUTE_PROPOSALS)
 
 
 def restart_table(arm: Kinematics) -> tuple[Tensor, Tensor]:
@@ -502,13 +512,14 @@ def _proposals(s: _Solver, out: dict, done: Tensor, pose_found: Tensor, seed: Te
     in ``order`` (B, K)): damped Newton on F(q; seed) = (x, z) from each, the first in that order
     that converges wins; for the rows where none does, each again as a restart posture (the
     pose, phi measured from the start, then F(q; seed) = (x, z)): the first that reaches the
-    optimum wins, else the first pose solution (z_not_attained). Iterations and Newton starts
-    are counted as made in that order, up to the winner (the compiled route makes them one at
-    a time)."""
+    optimum wins, else the first pose solution (z_not_attained); the first
+    :data:`ROUTE_PROPOSALS` in that order. Iterations and Newton starts are counted as made in
+    that order, up to the winner (the compiled route makes them one at a time)."""
     rows = torch.nonzero(eligible & ~done & ~pose_found)[:, 0]
     if not len(rows):
         return
-    R, K, n = len(rows), prop.shape[1], s.arm.n
+    order = order[:, :ROUTE_PROPOSALS]  # (the first in that order)
+    R, K, n = len(rows), order.shape[1], s.arm.n
     st = prop[rows[:, None], order[rows]]  # (R, K, n)
     fin = torch.isfinite(st).all(-1)
     flat = torch.where(fin[..., None], st, torch.zeros_like(st)).reshape(R * K, n)

@@ -216,3 +216,19 @@ def test_mnn_starts_refuses_a_checkpoint_that_is_not_seeded(arm, tmp_path):
     assert not (tmp_path / "out.ckpt").exists()
     with pytest.raises(FileExistsError, match="--force"):
         add_starts(str(ck), str(ck), StartsSettings(**{**SMALL, "max_steps": 1}))
+
+
+def test_a_route_tries_only_the_first_proposals_in_its_order(with_starts, far, monkeypatch):
+    import mnn_torch.seeded as sd
+
+    x, seeds, z = far
+    monkeypatch.setattr(sd, "ROUTE_PROPOSALS", 2)
+    a = with_starts.solve(x, z=z, seed=seeds, refine=True)
+    b = with_starts.solve(x, z=z, seed=seeds, refine=True, backend="torch")
+    assert torch.equal(a.route, b.route) and torch.equal(a.proposals, b.proposals) and torch.equal(a.status, b.status)
+    assert float((a.q - b.q).abs().max()) <= 1e-8
+    assert int(a.proposals.max()) == 4  # two starts, each twice (F directly, then the pose first)
+    full = with_starts.solve(x, z=z, seed=seeds, refine=True, proposals="before_steps")
+    # the rows the first two solve are solved the same way with all four
+    first = (a.route == ROUTES.index("proposal")) & (a.proposals <= 2) & (a.status == 0)
+    assert bool(first.any()) and torch.equal(a.q[first], full.q[first])

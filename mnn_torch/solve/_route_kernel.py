@@ -255,8 +255,8 @@ def route_row(x, z, seed, P, L, F, I, table, codes, opts, iopts, q, info, W, PN,
                                                                                          L[H_WIDEST])
     tol, step_tol, max_step, damping, max_jump, reach_m, reach_rad = opts[0], opts[1], opts[2], opts[3], opts[4], opts[5], opts[6]
     direct_jump, near = opts[7], opts[8]
-    max_iter, limit_patience, clamp, refine_stall, retry_stall, max_steps, restarts, where = (
-        iopts[0], iopts[1], iopts[2] != 0, iopts[3], iopts[4], iopts[5], iopts[6], iopts[7])
+    max_iter, limit_patience, clamp, refine_stall, retry_stall, max_steps, restarts, where, cap = (
+        iopts[0], iopts[1], iopts[2] != 0, iopts[3], iopts[4], iopts[5], iopts[6], iopts[7], iopts[8])
     lam, cstep = P[P_LAMBDA], P[P_CODING_STEP]
     qp, qc, xs, xk, zk, w3 = W[0, :n], W[1, :n], W[2, :x_dim], W[3, :x_dim], W[4, :n - m], W[5, :3]
     Ra, Rb = W[6, :9].reshape((3, 3)), W[7, :9].reshape((3, 3))
@@ -299,7 +299,7 @@ def route_row(x, z, seed, P, L, F, I, table, codes, opts, iopts, q, info, W, PN,
         propose_row(x, P2, L2, lo, hi, SP, prop)
         got, it, b = _proposals(x, z, seed, prop, PK, zero, pose, m, C, S, Rd, rv, rn, qn, dq, LU, piv, tmp, xo, tol,
                                 max_iter, max_step, damping, clamp, limit_patience, retry_stall, reach_m, reach_rad, near,
-                                qp, qc, q, keep)
+                                cap, qp, qc, q, keep)
         its += it
         if _proposal_end(info, its, got, b, qp, q):
             return
@@ -349,7 +349,7 @@ def route_row(x, z, seed, P, L, F, I, table, codes, opts, iopts, q, info, W, PN,
         propose_row(x, P2, L2, lo, hi, SP, prop)
         got, it, b = _proposals(x, z, seed, prop, PK, zero, pose, m, C, S, Rd, rv, rn, qn, dq, LU, piv, tmp, xo, tol,
                                 max_iter, max_step, damping, clamp, limit_patience, retry_stall, reach_m, reach_rad, near,
-                                qp, qc, q, keep)
+                                cap, qp, qc, q, keep)
         its += it
         if _proposal_end(info, its, got, b, qp, q):
             return
@@ -387,13 +387,14 @@ def route_row(x, z, seed, P, L, F, I, table, codes, opts, iopts, q, info, W, PN,
 
 @njit(**_JIT)
 def _proposals(x, z, seed, prop, PK, zero, pose, m, C, S, Rd, rv, rn, qn, dq, LU, piv, tmp, xo, tol, max_iter, max_step,
-               damping, clamp, limit_patience, retry_stall, reach_m, reach_rad, near, qp, qc, q, keep):
+               damping, clamp, limit_patience, retry_stall, reach_m, reach_rad, near, cap, qp, qc, q, keep):
     """The learned starts prop (K, n) in the order of :func:`_proposal_keys`: first damped Newton on
     F(q; seed) = (x, z) from each, up to the first that converges inside the limits (FOUND, q
     that optimum); where none does, each again as a table posture (:func:`_table_start`: the
     pose, then F from it), up to the first that reaches the optimum (FOUND), else POSE_ONLY with
-    the first pose solution in qp (``keep`` (n,) its scratch), or NOT_FOUND. Returns (what,
-    iterations, Newton starts made from them); a start that is not finite is not tried."""
+    the first pose solution in qp (``keep`` (n,) its scratch), or NOT_FOUND; only the first
+    ``cap`` in that order. Returns (what, iterations, Newton starts made from them); a start that
+    is not finite is not tried."""
     pcodes, PKEY = PK
     K = prop.shape[0]
     n = q.shape[0]
@@ -401,6 +402,7 @@ def _proposals(x, z, seed, prop, PK, zero, pose, m, C, S, Rd, rv, rn, qn, dq, LU
     keys, order = PKEY[0, :K], PKEY[1, :K]
     _proposal_keys(x, seed, prop, pose, C, S, reach_m, reach_rad, near, pcodes, keys)
     its, tried, pose_only = 0, 0, False
+    K = min(K, cap)
     for b in range(K):
         j = _start(keys, order, b)
         if pcodes[j, 0] == 1e9:
@@ -798,9 +800,9 @@ def solution_rows(X, Z, SEED, P, L, size, table, codes, opts, iopts, P2, L2, KP,
     for blk in prange(nb):
         F, I, W, PN, TK = block_scratch(size, n, m, table.shape[0])
         prop, PK, SP = proposal_scratch(KP, n, X.shape[1], L2[H_WIDEST])
-        cand = np.empty((starts + KP + 1, n))
-        keys = np.empty(starts + KP + 1, np.int64)
-        kinds = np.empty(starts + KP + 1, np.int64)
+        cand = np.empty((starts + 2 * KP + 1, n))
+        keys = np.empty(starts + 2 * KP + 1, np.int64)
+        kinds = np.empty(starts + 2 * KP + 1, np.int64)
         Nt = np.empty((n, n - m))
         qs = np.empty(n)
         S = _views(F, I, n, m, L[H_XDIM], L[H_WIDEST])[0]
@@ -854,10 +856,10 @@ def solution_rows(X, Z, SEED, P, L, size, table, codes, opts, iopts, P2, L2, KP,
 
 @njit(**_JIT)
 def _collect(x, z, seed, q, reachable, P, L, F, I, table, codes, opts, iopts, starts, W, PN, TK, cand, kinds, prop):
-    """The distinct solutions of one target into cand (count, n): q where ``reachable``, then Newton
-    from every finite learned start prop (K, n) in its order, then from the ``starts`` table
-    postures nearest the target. Returns the count (-1: a J_F that needs the torch path's exact
-    formula)."""
+    """The distinct solutions of one target into cand (count, n): q where ``reachable``, then from
+    every finite learned start prop (K, n) in its order Newton on F(q; seed) = (x, z), then the
+    pose first and F from it, then the latter from the ``starts`` table postures nearest the
+    target. Returns the count (-1: a J_F that needs the torch path's exact formula)."""
     n = seed.shape[0]
     m, pose, x_dim = L[H_M], L[H_POSE] != 0, L[H_XDIM]
     C, _ = _chain(P, L, n)
@@ -874,18 +876,27 @@ def _collect(x, z, seed, q, reachable, P, L, F, I, table, codes, opts, iopts, st
     keys, order = TK[0, :T], TK[1, :T]
     _table_keys(x, codes, reach_m, reach_rad, keys)
     K = prop.shape[0]
-    for b in range(K + min(starts, T)):
-        if b < K:
+    lo, hi = C[5], C[6]
+    for b in range(2 * K + min(starts, T)):
+        if b < 2 * K:
+            j = b % K
             fin = True
             for i in range(n):
-                fin = fin and math.isfinite(prop[b, i])
+                fin = fin and math.isfinite(prop[j, i])
             if not fin:
                 continue
-            got, _ = _table_start(b, x, z, seed, prop, zero, pose, m, C, S, Rd, rv, rn, qn, dq, LU, piv, tmp, xo, tol,
+        if b < K:
+            for i in range(n):
+                qp[i] = min(max(prop[j, i], lo[i]), hi[i]) if clamp else prop[j, i]
+            res, _, slow = _solve_row(qp, seed, x, z, pose, m, C, S, Rd, rv, rn, qn, dq, LU, piv, tmp, xo, tol, max_iter,
+                                      max_step, damping, clamp, limit_patience, False, retry_stall)
+            got = GOT_SLOW if slow else (FOUND if converged(res, tol, qp, lo, hi) else NOT_FOUND)
+        elif b < 2 * K:
+            got, _ = _table_start(j, x, z, seed, prop, zero, pose, m, C, S, Rd, rv, rn, qn, dq, LU, piv, tmp, xo, tol,
                                   max_iter, max_step, damping, clamp, limit_patience, retry_stall, qc, W[2, :n], qp)
         else:
-            got, _ = _table_start(_start(keys, order, b - K), x, z, seed, table, zero, pose, m, C, S, Rd, rv, rn, qn, dq, LU,
-                                  piv, tmp, xo, tol, max_iter, max_step, damping, clamp, limit_patience, retry_stall, qc,
+            got, _ = _table_start(_start(keys, order, b - 2 * K), x, z, seed, table, zero, pose, m, C, S, Rd, rv, rn, qn, dq,
+                                  LU, piv, tmp, xo, tol, max_iter, max_step, damping, clamp, limit_patience, retry_stall, qc,
                                   W[2, :n], qp)
         if got == GOT_SLOW:
             return -1

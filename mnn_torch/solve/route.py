@@ -125,17 +125,18 @@ class CompiledRoute:
         self.clamp = clamps(arm)
 
     def options(self, *, tol, step_tol, max_jump, reach, max_iter, refine_stall, retry_stall, max_steps, restarts,
-                direct_jump=math.inf, proposals="before_steps", near=0.5) -> tuple:
+                direct_jump=math.inf, proposals="before_steps", near=0.5, route_proposals=8) -> tuple:
         """The kernel's (float, int) option arrays. ``direct_jump``: the largest joint move from the
         seed a direct answer may make (beyond it the steps are tried; a path's bound).
         ``proposals``: where the learned starts are tried, ``before_steps`` (targets beyond the
         reach) or ``after_steps`` (both before the table's); ``near`` the weight of |start - seed|^2
-        in their order (:func:`mnn_torch.solve._route_kernel._proposal_keys`)."""
+        in their order (:func:`mnn_torch.solve._route_kernel._proposal_keys`), ``route_proposals``
+        the most of them the route tries (the solutions take all)."""
         d = REFINE_DEFAULTS
         fopts = np.array([tol, step_tol, d["max_step"], d["damping"], max_jump, reach.reach_m,
                           -1.0 if reach.reach_rad is None else reach.reach_rad, direct_jump, near], dtype=np.float64)
         iopts = np.array([max_iter, d["limit_patience"], int(self.clamp), refine_stall, retry_stall, max_steps, restarts,
-                          PROPOSAL_PLACES.index(proposals)], dtype=np.int64)
+                          PROPOSAL_PLACES.index(proposals), route_proposals], dtype=np.int64)
         return fopts, iopts
 
     def solve(self, x: np.ndarray, z: np.ndarray, seed: np.ndarray, solutions: int = 0, starts: int = 0,
