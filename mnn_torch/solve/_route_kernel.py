@@ -161,16 +161,28 @@ def _table_keys(x, codes, reach_m, reach_rad, keys):
     |p - p_t|^2 / reach_m^2 + |c - c_t|^2 / reach_rad^2 rounded to 1e-6, times T plus the index
     (unique: equal distances are ordered by the index)."""
     T = codes.shape[0]
+    for j in range(T):
+        keys[j] = _key(_pose_distance(x, codes[j], reach_m, reach_rad), T, j)
+
+
+@njit(**_JIT)
+def _pose_distance(x, c, reach_m, reach_rad):
+    """|p - p_c|^2 / reach_m^2 + |c - c_c|^2 / reach_rad^2 between target x and code c (x_dim,)."""
     w_p = 1.0 / reach_m
     w_r = 1.0 / (reach_rad if reach_rad > 0 else 1.0)
-    for j in range(T):
-        d = 0.0
-        for i in range(3):
-            d += ((x[i] - codes[j, i]) * w_p) ** 2
-        if x.shape[0] >= 9:
-            for i in range(3, 9):
-                d += ((x[i] - codes[j, i]) * w_r) ** 2
-        keys[j] = np.int64(np.rint(min(d, 1e9) * 1e6)) * T + j
+    d = 0.0
+    for i in range(3):
+        d += ((x[i] - c[i]) * w_p) ** 2
+    if x.shape[0] >= 9:
+        for i in range(3, 9):
+            d += ((x[i] - c[i]) * w_r) ** 2
+    return d
+
+
+@njit(**_JIT)
+def _key(d, T, j):
+    """An order key: d rounded to 1e-6 (at most 1e9), times T plus the index j (unique)."""
+    return np.int64(np.rint(min(d, 1e9) * 1e6)) * T + j
 
 
 @njit(**_JIT)
@@ -208,19 +220,12 @@ def _proposal_keys(x, seed, prop, pose, C, S, reach_m, reach_rad, near, pcodes, 
         if not fin:
             for i in range(pcodes.shape[1]):
                 pcodes[j, i] = 1e9
-    w_p = 1.0 / reach_m
-    w_r = 1.0 / (reach_rad if reach_rad > 0 else 1.0)
     for j in range(K):
-        d = 0.0
-        for i in range(3):
-            d += ((x[i] - pcodes[j, i]) * w_p) ** 2
-        if x.shape[0] >= 9:
-            for i in range(3, 9):
-                d += ((x[i] - pcodes[j, i]) * w_r) ** 2
+        d = _pose_distance(x, pcodes[j], reach_m, reach_rad)
         if pcodes[j, 0] != 1e9:
             for i in range(seed.shape[0]):
                 d += near * (prop[j, i] - seed[i]) ** 2
-        keys[j] = np.int64(np.rint(min(d, 1e9) * 1e6)) * K + j
+        keys[j] = _key(d, K, j)
 
 
 @njit(**_JIT)
@@ -296,12 +301,10 @@ def route_row(x, z, seed, P, L, F, I, table, codes, opts, iopts, q, info, W, PN,
             _finish(info, its, REACHABLE, DIRECT, 1, 0, DONE)
             return
     if prop.shape[0] > 0 and where == BEFORE_STEPS and not within:
-        propose_row(x, P2, L2, lo, hi, SP, prop)
-        got, it, b = _proposals(x, z, seed, prop, PK, zero, pose, m, C, S, Rd, rv, rn, qn, dq, LU, piv, tmp, xo, tol,
-                                max_iter, max_step, damping, clamp, limit_patience, retry_stall, reach_m, reach_rad, near,
-                                cap, qp, qc, q, keep)
-        its += it
-        if _proposal_end(info, its, got, b, qp, q):
+        ended, its = _learned(x, z, seed, P2, L2, SP, prop, PK, zero, pose, m, C, S, Rd, rv, rn, qn, dq, LU, piv, tmp, xo,
+                              tol, max_iter, max_step, damping, clamp, limit_patience, retry_stall, reach_m, reach_rad,
+                              near, cap, qp, qc, q, keep, info, its)
+        if ended:
             return
     # steps from the seed, at least two
     K = min(max(_step_count(xs, x, pose, reach_m, reach_rad, Ra, Rb), 2), max_steps)
@@ -346,12 +349,10 @@ def route_row(x, z, seed, P, L, F, I, table, codes, opts, iopts, q, info, W, PN,
             _finish(info, its, REACHABLE if got == FOUND else Z_NOT_ATTAINED, DIRECT, 1, 0, SLOW if got == GOT_SLOW else DONE)
             return
     if prop.shape[0] > 0 and (where == AFTER_STEPS or within):
-        propose_row(x, P2, L2, lo, hi, SP, prop)
-        got, it, b = _proposals(x, z, seed, prop, PK, zero, pose, m, C, S, Rd, rv, rn, qn, dq, LU, piv, tmp, xo, tol,
-                                max_iter, max_step, damping, clamp, limit_patience, retry_stall, reach_m, reach_rad, near,
-                                cap, qp, qc, q, keep)
-        its += it
-        if _proposal_end(info, its, got, b, qp, q):
+        ended, its = _learned(x, z, seed, P2, L2, SP, prop, PK, zero, pose, m, C, S, Rd, rv, rn, qn, dq, LU, piv, tmp, xo,
+                              tol, max_iter, max_step, damping, clamp, limit_patience, retry_stall, reach_m, reach_rad,
+                              near, cap, qp, qc, q, keep, info, its)
+        if ended:
             return
     # restarts: the table's postures whose poses lie nearest the target first
     T = table.shape[0]
@@ -436,6 +437,20 @@ def _proposals(x, z, seed, prop, PK, zero, pose, m, C, S, Rd, rv, rn, qn, dq, LU
             qp[i] = keep[i]
         return POSE_ONLY, its, tried
     return NOT_FOUND, its, tried
+
+
+@njit(**_JIT)
+def _learned(x, z, seed, P2, L2, SP, prop, PK, zero, pose, m, C, S, Rd, rv, rn, qn, dq, LU, piv, tmp, xo, tol, max_iter,
+             max_step, damping, clamp, limit_patience, retry_stall, reach_m, reach_rad, near, cap, qp, qc, q, keep, info, its):
+    """The learned starts' stage of :func:`route_row`: the starts network's postures
+    (:func:`propose_row`), tried (:func:`_proposals`). Returns (whether it ended the route, the
+    row's iterations so far)."""
+    propose_row(x, P2, L2, C[5], C[6], SP, prop)
+    got, it, tried = _proposals(x, z, seed, prop, PK, zero, pose, m, C, S, Rd, rv, rn, qn, dq, LU, piv, tmp, xo, tol, max_iter,
+                                max_step, damping, clamp, limit_patience, retry_stall, reach_m, reach_rad, near, cap, qp, qc,
+                                q, keep)
+    its += it
+    return _proposal_end(info, its, got, tried, qp, q), its
 
 
 @njit(**_JIT)
