@@ -488,20 +488,23 @@ def _seeded_result(arm: Kinematics, o: dict, seed: Tensor) -> NetworkIKResult:
     ``solve_compiled``'s numpy arrays, with F, fk and, where asked for, the solutions. The residual
     figures are :func:`_residual_figures`'; the compiled call's are computed in numpy (for one
     target about 40 us less than through the result's tensors, a fifth of the call)."""
+    if isinstance(o["status"], np.ndarray):  # (the flags in numpy: a few microseconds for one target)
+        o = {**o, "reachable": o["status"] == STATUS.index("reachable"), "fallback": o["route"] == 2}
     t = {k: torch.from_numpy(v) if isinstance(v, np.ndarray) else v for k, v in o.items()}
     if isinstance(o["F"], np.ndarray):
         F = np.where(np.isfinite(o["F"]), o["F"], np.inf)
+        F2 = F * F
         z_error = np.abs(F[:, arm.m:]).max(-1) if arm.r else np.zeros(len(F))
-        fig = {"residual": np.linalg.norm(F, axis=-1), "position_error": np.linalg.norm(F[:, :min(arm.m, 3)], axis=-1),
-               "z_error": z_error}
+        fig = {"residual": np.sqrt(F2.sum(-1)), "position_error": np.sqrt(F2[:, :min(arm.m, 3)].sum(-1)), "z_error": z_error}
         fig = {k: torch.from_numpy(v) for k, v in fig.items()}
     else:
         out = _empty_result(arm, t["q"], seed)
         _residual_figures(arm, out, slice(0, len(seed)), t["F"])
         fig = {"residual": out.residual, "position_error": out.position_error, "z_error": out.z_error}
     return NetworkIKResult(
-        q=t["q"], q0=seed, reachable=t["status"] == STATUS.index("reachable"), iterations=t["iterations"], nearest=t["fk"],
-        fallback=t["route"] == 2, status=t["status"], route=t["route"], steps=t["steps"], restarts=t["restarts"],
+        q=t["q"], q0=seed, reachable=t["reachable"] if "reachable" in t else t["status"] == STATUS.index("reachable"),
+        iterations=t["iterations"], nearest=t["fk"], fallback=t["fallback"] if "fallback" in t else t["route"] == 2,
+        status=t["status"], route=t["route"], steps=t["steps"], restarts=t["restarts"],
         within_reach=t["within_reach"], proposals=t.get("proposals"), **fig,
         solutions=SolutionSet(t["solutions"], t["phi"], t["optimum"], t["count"]) if "solutions" in t else None)
 
@@ -767,11 +770,13 @@ class NetworkIK:
             q0 = seed if seed is not None else q0
             out = query(self.model, self.arm, x, z=z, q0=self.home if q0 is None else q0, refine=refine,
                         seed_input=self.takes_seed, **kwargs)
-        z_rows = None if z is None else out.q.new_tensor(np.asarray(z.cpu() if isinstance(z, Tensor) else z, dtype=np.float64)).expand(len(x), self.arm.r)
+        z_np = None if z is None else np.asarray(z.cpu() if isinstance(z, Tensor) else z, dtype=np.float64)
+        z_rows = None if z is None else out.q.new_tensor(z_np).expand(len(x), self.arm.r)
         if self.seeded and out.within_reach is not None:  # (the seeds were checked inside the limits)
             lo, hi = self.domain["z_range"]
-            zr = torch.zeros(len(x), self.arm.r, dtype=torch.float64) if z_rows is None else z_rows.cpu()
-            out.in_domain = (out.within_reach.cpu() & ((zr >= lo) & (zr <= hi)).all(-1)).to(out.q.device)
+            inside = np.ones(len(x), dtype=bool) if z_np is None else \
+                np.broadcast_to(((z_np >= lo) & (z_np <= hi)).reshape(-1, self.arm.r).all(-1), (len(x),))
+            out.in_domain = (torch.from_numpy(out.within_reach.cpu().numpy() & inside)).to(out.q.device)
         else:
             out.in_domain = self.in_domain(x, None if z_rows is None else z_rows.cpu(),
                                            seed=out.q0.cpu() if self.seeded else None).to(out.q.device)

@@ -111,7 +111,7 @@ def restart_postures(arm: Kinematics, count: int = TABLE_SIZE) -> Tensor:
 
 def check_seeds(arm: Kinematics, seed: Tensor, name: str = "seed") -> None:
     """ValueError naming the first row of ``seed`` (B, n) outside the joint limits."""
-    lo, hi = (t.numpy() for t in arm.joint_limits(torch.float64, "cpu"))
+    lo, hi = arm.joint_limits_np()
     s = seed.detach().cpu().numpy()
     bad = ((s < lo) | (s > hi)).any(-1)
     if bad.any():

@@ -140,7 +140,7 @@ def propose(model: StaticMLP, arm: Kinematics, x: Tensor) -> Tensor:
     torch's call), the rest in torch (whose threads, unlike numpy's BLAS threads, leave the
     compiled route's threads the cores); both in the network's dtype."""
     if x.device.type == "cpu" and len(x) <= NUMPY_ROWS:
-        lo, hi = _limits(arm)
+        lo, hi = arm.joint_limits_np()
         cand = _numpy_net(model).candidates(x.detach().numpy())
         with np.errstate(invalid="ignore"):
             return torch.from_numpy(np.where(np.isfinite(cand), np.clip(cand, lo, hi), cand))
@@ -148,17 +148,6 @@ def propose(model: StaticMLP, arm: Kinematics, x: Tensor) -> Tensor:
     cand = model.candidates(x.to(p.device, p.dtype))[0].to(torch.float64)
     lo, hi = arm.joint_limits(torch.float64, cand.device)
     return torch.minimum(torch.maximum(cand, lo), hi).where(torch.isfinite(cand), cand)
-
-
-def _limits(arm: Kinematics) -> tuple:
-    """The arm's joint limits as float64 numpy arrays, computed once per arm."""
-    cache = getattr(arm, "_cache", None)
-    hit = None if cache is None else cache.get("starts_limits")
-    if hit is None:
-        hit = tuple(t.numpy() for t in arm.joint_limits(torch.float64, "cpu"))
-        if cache is not None:
-            cache["starts_limits"] = hit
-    return hit
 
 
 class _Numpy:

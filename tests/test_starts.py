@@ -232,3 +232,12 @@ def test_a_route_tries_only_the_first_proposals_in_its_order(with_starts, far, m
     # the rows the first two solve are solved the same way with all four
     first = (a.route == ROUTES.index("proposal")) & (a.proposals <= 2) & (a.status == 0)
     assert bool(first.any()) and torch.equal(a.q[first], full.q[first])
+
+
+def test_the_cached_numpy_limits_are_the_arms_and_cannot_be_changed(arm):
+    lo, hi = arm.joint_limits_np()
+    tlo, thi = arm.joint_limits(torch.float64, "cpu")
+    assert np.array_equal(lo, tlo.numpy()) and np.array_equal(hi, thi.numpy())
+    assert arm.joint_limits_np()[0] is lo  # computed once
+    with pytest.raises(ValueError):
+        lo[0] = 0.0

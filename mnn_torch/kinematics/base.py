@@ -78,6 +78,17 @@ class Kinematics:
         """(task_error(q, x), g(q; q0) - z): the n-vector Newton drives to 0. Returns: (..., n)."""
         return torch.cat([self.task_error(q, x), self.constraint(q, q0) - z.to(q)], dim=-1)
 
+    def joint_limits_np(self) -> tuple:
+        """(lower (n,), upper (n,)) float64 numpy arrays, read-only, computed once per arm (the
+        limits of an arm do not change)."""
+        hit = self.__dict__.get("_limits_np")
+        if hit is None:
+            hit = tuple(t.numpy() for t in self.joint_limits(torch.float64, "cpu"))
+            for a in hit:
+                a.setflags(write=False)
+            self.__dict__["_limits_np"] = hit
+        return hit
+
     def within_limits(self, q: torch.Tensor, tol: float = 0.0) -> torch.Tensor:
         """(...) bool: every joint inside [lower - tol, upper + tol]."""
         lo, hi = self.joint_limits(q.dtype, q.device)

@@ -734,6 +734,18 @@ def route_rows(X, Z, SEED, P, L, size, table, codes, opts, iopts, P2, L2, K, Q, 
                 residual_at(Q[b], SEED[b], X[b], Z[b], P, L, F, I, FV[b], XO[b])
 
 
+@njit(**_JIT)
+def route_one(X, Z, SEED, P, L, size, table, codes, opts, iopts, P2, L2, K, Q, INFO, FV, XO):
+    """:func:`route_rows` for one row (B = 1), without the parallel region's start-up: the same
+    arithmetic, the same answer."""
+    n = SEED.shape[1]
+    F, I, W, PN, TK = block_scratch(size, n, L[H_M], table.shape[0])
+    prop, PK, SP = proposal_scratch(K, n, X.shape[1], L2[H_WIDEST])
+    route_row(X[0], Z[0], SEED[0], P, L, F, I, table, codes, opts, iopts, Q[0], INFO[0], W, PN, TK, P2, L2, prop, PK, SP)
+    if INFO[0, I_HANDOFF] == DONE:
+        residual_at(Q[0], SEED[0], X[0], Z[0], P, L, F, I, FV[0], XO[0])
+
+
 # ----------------------------------------------------------------- every solution
 #: optimum kinds of a solution (pose.optimum_kind's): a minimum of phi along the self-motion
 #: manifold, not decided, no minimum (a maximum or a saddle).

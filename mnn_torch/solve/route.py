@@ -156,8 +156,11 @@ class CompiledRoute:
                           "F": np.zeros((B, n)), "fk": np.zeros((B, self.arm.x_dim))})
         a = rows.arrays
         fopts, iopts = self.options(**opts)
-        fast.set_threads()
         args = (x, z, seed, self.P, self.L, self.size, self.table, self.codes, fopts, iopts, *packed_starts(learned, self.arm))
+        if solutions <= 0 and B == 1:  # (one row: no parallel region, no threads to set)
+            rk.route_one(*args, a["q"], a["info"], a["F"], a["fk"])
+            return rows
+        fast.set_threads()
         if solutions <= 0:
             rk.route_rows(*args, a["q"], a["info"], a["F"], a["fk"])
             return rows
