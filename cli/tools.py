@@ -131,7 +131,8 @@ def _why_not(solver, res: dict, tol: float) -> str:
     if not res["refined"]:  # URDF arms: the network's answer left the joint limits
         return f"target {_pt(x)}: the network's answer is outside the joint limits (try --refine)"
     if seeded:
-        return (f"target {_pt(x)} was not reached from the seed: no route (direct, steps, {res['restarts']} restarts) "
+        return (f"target {_pt(x)} was not reached from the seed: no route (direct, learned starts, steps, "
+                f"{res['restarts']} restarts) "
                 f"converged to tol {tol:g} inside the joint limits (residual {res['residual']:.3g})")
     limits = " inside the joint limits" if solver.arm.task != "planar" else ""
     return f"target {_pt(x)} is unreachable: Newton did not reach tol {tol:g}{limits} (residual {res['residual']:.3g})"
@@ -239,9 +240,9 @@ def _criterion_text(solver) -> str:
 
 def _warn_outside(solver, x, zs, res: dict, refine: bool) -> None:
     """The one warning line of a reachable answer outside the training domain. A seeded solve
-    that went by steps or restarts did not extrapolate the network (no warning); without
+    that went by steps, a learned start or restarts did not extrapolate the network (no warning); without
     --refine, a seeded network's answer beyond its reach chains uncorrected network steps."""
-    if res["status"] != "reachable" or res["in_domain"] or res.get("route") in ("steps", "restart") or res.get("lock"):
+    if res["status"] != "reachable" or res["in_domain"] or res.get("route") in ("steps", "restart", "proposal") or res.get("lock"):
         return  # (a locked solve takes the network's answer as a start only)
     if solver.seeded and not refine and res.get("steps", 1) > 1:
         typer.echo(f"warning: {_pt(x)} lies beyond the network's reach ({_domain_text(solver)}): its answer chains "
@@ -336,7 +337,7 @@ def solve_cmd(
     --input, row i the seed of target row i) is the posture the arm is in.
     phi is measured from it (q0 = seed) and, on a URDF arm, the answer is the
     constrained optimum reached continuously from it anywhere in the
-    workspace, by route direct, steps or restart (reported with the number of
+    workspace, by route direct, proposal (learned starts), steps or restart (reported with the number of
     steps and restarts). Results report displacement |q - seed| and
     max_joint_move max_i |q_i - seed_i| (rad), from the checkpoint's home
     without a seed; the table, --json and --out (csv: seed_1..seed_n,

@@ -1025,7 +1025,9 @@ def _tracik_chain(tk, arm, postures: np.ndarray) -> dict:
         out.update(same_joints=False, fk_agrees=False, note=f"TRAC-IK's chain has {tk.dof} joints, ours {arm.n}")
         return out
     tlo, thi = tk.joint_limits
-    lim = float(max(np.abs(tlo - lo).max(), np.abs(thi - hi).max()))
+    with np.errstate(invalid="ignore"):  # (an unlimited joint: inf on both sides is the same limit)
+        gap = [np.where(np.asarray(a) == np.asarray(c), 0.0, np.abs(np.asarray(a) - np.asarray(c))) for a, c in ((tlo, lo), (thi, hi))]
+    lim = float(max(np.nan_to_num(g, nan=np.inf).max() for g in gap))
     fk = 0.0
     for q in postures:
         p, R = tk.fk(np.ascontiguousarray(q))
@@ -1233,15 +1235,17 @@ def _workspace_tracik(ik, t: dict, keep: dict, out: dict, peer: int, say) -> dic
         return {"skipped": TRACIK_SKIPPED}
     say("workspace: TRAC-IK")
     arm = ik.arm
-    urdf = panda_urdf_path()
-    base, tip = "panda_link0", "panda_link8"
+    # the arm's own chain (the Panda's where the arm does not say which URDF it is)
+    model = getattr(arm, "model", None)
+    urdf = Path(model.urdf) if getattr(model, "urdf", None) else panda_urdf_path()
+    base, tip = (model.base_link, model.tip_link) if getattr(model, "urdf", None) else ("panda_link0", "panda_link8")
     solvers = {mode.lower(): tracik_solver(mode, urdf, base, tip) for mode in ("Speed", "Distance")}
     from .data.regions import uniform_postures
 
     chain = _tracik_chain(solvers["speed"], arm, uniform_postures(arm, np.random.default_rng(seed=7), 5))
     res = {"urdf": str(urdf), "base_link": base, "tip_link": tip, "timeout_s": TRACIK_TIMEOUT_S, "epsilon": TRACIK_EPSILON,
            "subset": peer, "chain": chain}
-    if not chain["same_joints"]:
+    if not (chain["same_joints"] and chain["fk_agrees"]):  # (another chain's answers would be judged as ours)
         res["skipped"] = chain["note"]
         return res
     x = t["x"][:peer]

@@ -330,6 +330,33 @@ def test_workspace_tracik_part_says_skipped_without_pytracik(monkeypatch):
     assert not [k for k in figs if k.startswith("tracik")]
 
 
+def test_workspace_tracik_part_runs_the_arms_own_chain_or_says_why_not(monkeypatch):
+    """TRAC-IK is built on the arm's own URDF, base and tip (not the Panda's): on another chain its
+    FK agrees with ours to rounding, or the part says why it was skipped instead of scoring it."""
+    from mnn_torch import bench as b
+    from mnn_torch.config import ArmConfig
+    from mnn_torch.kinematics.arms import make_arm
+
+    from conftest import ROOT
+
+    arm = make_arm(ArmConfig(urdf=str(ROOT / "tests" / "data" / "mixed_axes.urdf"), tip_link="tool", task="pose"))
+    built = []
+
+    class Fake:  # a TRAC-IK whose FK is another arm's (so that the chain check must refuse it)
+        dof, joint_limits = arm.n, tuple(t.numpy() for t in arm.joint_limits())
+
+        def fk(self, q):
+            return np.zeros(3) + 1.0, np.eye(3)
+
+    monkeypatch.setattr(b, "tracik_available", lambda: True)
+    monkeypatch.setattr(b, "tracik_solver", lambda mode, urdf, base, tip: built.append((str(urdf), base, tip)) or Fake())
+    ik = type("IK", (), {"arm": arm})()
+    res = b._workspace_tracik(ik, {}, {}, {}, 10, lambda name: None)
+    assert {u for u, _, _ in built} == {arm.model.urdf} and {t for _, _, t in built} == {"tool"}
+    assert res["urdf"] == arm.model.urdf and res["chain"]["fk_agrees"] is False and "FK differs" in res["skipped"]
+    assert "home" not in res  # nothing scored against another chain
+
+
 @pytest.mark.slow
 def test_workspace_section_quick_figures_match_an_independent_fk_check(ws_quick):
     from mnn_torch.bench import WORKSPACE_SIZES, WORKSPACE_TOLS, figures
