@@ -247,13 +247,7 @@ def solve_seeded(
         _proposals(s, out, done, pose_found, seed, x, z, proposals, order,
                    within if place == "before_steps" else torch.ones_like(done))
     if restarts > 0:
-        table = restart_postures(arm).to(seed)
-        count = min(restarts, len(table))
-        torder = torch.full((len(x), count), -1, dtype=torch.int64, device=x.device)
-        rows = torch.nonzero(~done & ~pose_found)[:, 0]
-        if len(rows):
-            torder[rows] = _restart_order(s, x[rows], count).to(x.device)
-        _restarts(s, out, done, pose_found, seed, x, z, count, lambda rows, a, b: table[torder[rows, a:b]])
+        _restarts(s, out, done, pose_found, seed, x, z, restarts)
     _pose_then_optimum(s, out, done, ~done & ~pose_found, last, seed, x, z, "steps", pose_found)
     out["status"] = torch.where(done, 0, out["status"])
     return out
@@ -332,24 +326,23 @@ def solution_set(arm: Kinematics, x: Tensor, z: Tensor, seed: Tensor, q: Tensor,
     if not R:
         return out
     order = (_restart_order(s, x, C) if C else torch.zeros(R, 0, dtype=torch.int64)).to(dev)
-    start = table[order]  # (R, C, n)
+    start = table[order]  # (R, C, n): the pose first, then F, from each
     K = 0 if proposals is None else proposals.shape[1]
     if K:
-        start = torch.cat([proposals.to(start), proposals.to(start), start], 1)
+        start = torch.cat([proposals.to(start), start], 1)
         C = start.shape[1]
-    finite = torch.isfinite(start).all(-1).reshape(-1)
-    start = torch.where(finite[:, None], start.reshape(R * C, n), torch.zeros(1, n, dtype=start.dtype, device=dev))
+    finite = torch.isfinite(start).all(-1)
+    flat = torch.where(finite[..., None], start, torch.zeros_like(start)).reshape(R * C, n)
     xs, zs, ss = (t.repeat_interleave(C, 0) for t in (x, z, seed))
-    pose = s.newton(xs, start, start, torch.zeros_like(zs), damped=True)
+    pose = s.newton(xs, flat, flat, torch.zeros_like(zs), damped=True)
     fin = s.newton(xs, pose.q, ss, zs, damped=True)
-    ok = (pose.converged & fin.converged & finite).reshape(R, C)
+    ok = (pose.converged & fin.converged).reshape(R, C) & finite
     qf = fin.q.reshape(R, C, n)
-    if K:  # the first K: Newton on F directly from each learned start, not the pose first
-        direct = s.newton(xs.reshape(R, C, -1)[:, :K].reshape(R * K, -1), start.reshape(R, C, n)[:, :K].reshape(R * K, n),
-                          ss.reshape(R, C, n)[:, :K].reshape(R * K, n), zs.reshape(R, C, -1)[:, :K].reshape(R * K, -1),
-                          damped=True)
-        ok[:, :K] = direct.converged.reshape(R, K) & finite.reshape(R, C)[:, :K]
-        qf[:, :K] = direct.q.reshape(R, K, n)
+    if K:  # before them, Newton on F directly from each learned start (the kernel's order)
+        first = lambda t: t.reshape(R, C, -1)[:, :K].reshape(R * K, -1)  # noqa: E731
+        direct = s.newton(first(xs), first(flat), first(ss), first(zs), damped=True)
+        ok = torch.cat([direct.converged.reshape(R, K) & finite[:, :K], ok], 1)
+        qf = torch.cat([direct.q.reshape(R, K, n), qf], 1)
     found, rows = [], []
     for b in range(R):
         cands = [q[b]] if bool(reachable[b]) else []
@@ -571,26 +564,33 @@ def _proposals(s: _Solver, out: dict, done: Tensor, pose_found: Tensor, seed: Te
 
 
 def _restarts(s: _Solver, out: dict, done: Tensor, pose_found: Tensor, seed: Tensor, x: Tensor, z: Tensor,
-              count: int, starts: Callable) -> None:
-    """The restart route for the rows neither ``done`` nor with a pose solution (updates ``out``,
-    ``done`` and ``pose_found`` in place): ``starts(rows, a, b)`` gives the rows' starts a..b-1
-    (R, C, n) (the table's postures nearest the target first, :func:`_restart_order`), tried in
-    blocks of 1, 2, 4 ... up to :data:`RESTART_BLOCK` at a time: Newton on the pose from each,
-    phi measured from it (a pose solution), the first in that order that reaches the pose taken
-    (an order, not a comparison of residuals), then Newton on F(q; seed) = (x, z) from it; where
-    that does not converge the pose solution is the answer (z_not_attained)."""
+              count: int) -> None:
+    """The restart route for the rows neither done nor with a pose solution (updates ``out``,
+    ``done`` and ``pose_found`` in place): the postures of the restart table whose poses lie
+    nearest the target first (:func:`_restart_order`), in blocks of 1, 2, 4 ... up to
+    :data:`RESTART_BLOCK` at a time: steps from each to the target with phi measured from it (a pose solution), the first
+    in that order that reaches the pose taken (an order, not a comparison of residuals), then
+    Newton on F(q; seed) = (x, z) from it; where that does not converge the pose solution is
+    the answer (z_not_attained)."""
+    todo = torch.nonzero(~done & ~pose_found)[:, 0]
+    if not len(todo):
+        return
+    table = restart_postures(s.arm).to(seed)
+    count = min(count, len(table))
+    order = torch.full((len(x), count), -1, dtype=torch.int64, device=x.device)
+    order[todo] = _restart_order(s, x[todo], count).to(x.device)
     b, size = 0, 1
     while b < count:  # blocks of 1, 2, 4, ... RESTART_BLOCK starts: most rows need only the nearest
         todo = torch.nonzero(~done & ~pose_found)[:, 0]
         if not len(todo):
             break
-        st = starts(todo, b, b + size)
+        idx = order[todo, b:b + size]
         b, size = b + size, min(2 * size, RESTART_BLOCK)
-        R, C, n = st.shape[0], st.shape[1], s.arm.n
+        R, C, n = idx.shape[0], idx.shape[1], s.arm.n
+        starts = table[idx.reshape(-1)]
         xs = x[todo][:, None].expand(R, C, x.shape[-1]).reshape(R * C, -1)
         # the pose, phi measured from the start: Newton's pose solution nearest the start
-        starts_ = st.reshape(R * C, n)
-        sol = s.newton(xs, starts_, starts_, torch.zeros(R * C, s.arm.r, dtype=x.dtype, device=x.device), damped=True)
+        sol = s.newton(xs, starts, starts, torch.zeros(R * C, s.arm.r, dtype=x.dtype, device=x.device), damped=True)
         conv, its, qp = sol.converged.reshape(R, C), sol.iterations.reshape(R, C), sol.q.reshape(R, C, n)
         hit = conv.any(1)
         first = torch.where(hit, conv.to(torch.int64).argmax(1), torch.full((R,), C - 1, device=conv.device))
