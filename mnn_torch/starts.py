@@ -186,14 +186,9 @@ _NUMPY: "weakref.WeakKeyDictionary" = weakref.WeakKeyDictionary()
 def _numpy_net(model: StaticMLP) -> _Numpy:
     """The :class:`_Numpy` copy of ``model``, rebuilt when a parameter or buffer is changed in place
     or given new data (their version counters and data pointers are its key)."""
-    hit = _NUMPY.get(model)
-    if hit is None:
-        hit = [list(model.parameters()) + list(model.buffers()), None, None]
-        _NUMPY[model] = hit
-    key = tuple((t._version, t.data_ptr()) for t in hit[0])
-    if hit[1] != key:
-        hit[1], hit[2] = key, _Numpy(model)
-    return hit[2]
+    from .solve.fast import model_cached
+
+    return model_cached(_NUMPY, model, None, lambda: _Numpy(model))
 
 
 @torch.no_grad()

@@ -32,7 +32,8 @@ import functools
 import numpy as np
 import torch
 
-__all__ = ["available", "why_unsupported", "loop_for", "solve_rows", "chain_constants", "one_thread", "set_threads", "BACKENDS"]
+__all__ = ["available", "why_unsupported", "loop_for", "solve_rows", "chain_constants", "one_thread", "set_threads", "BACKENDS",
+           "model_cached"]
 
 #: solve_extended's ``backend`` values.
 BACKENDS = ("auto", "torch", "numba")
@@ -89,6 +90,20 @@ def one_thread():
         torch.set_num_threads(torch_threads)
         if numba_threads is not None:
             numba.set_num_threads(numba_threads)
+
+
+def model_cached(cache, model, arm, build):
+    """``build()`` for ``model`` (on ``arm``, any object compared by identity), kept in ``cache`` (a
+    WeakKeyDictionary) while the model's parameters and buffers are neither changed in place nor
+    given new data: their version counters and data pointers are the key."""
+    hit = cache.get(model)
+    if hit is None or hit[0] is not arm:
+        hit = [arm, list(model.parameters()) + list(model.buffers()), None, None]
+        cache[model] = hit
+    versions = tuple((t._version, t.data_ptr()) for t in hit[1])
+    if hit[2] != versions:
+        hit[2], hit[3] = versions, build()
+    return hit[3]
 
 
 def set_threads():

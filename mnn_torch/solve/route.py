@@ -99,14 +99,7 @@ def packed_starts(model: Optional[StaticMLP], arm) -> tuple:
     :func:`compiled_route`); ``model`` None: an empty pack (K = 0)."""
     if model is None:
         return np.zeros(1), np.zeros(32, np.int64), 0
-    hit = _STARTS.get(model)
-    if hit is None or hit[0] is not arm:
-        hit = [arm, list(model.parameters()) + list(model.buffers()), None, None]
-        _STARTS[model] = hit
-    versions = tuple((t._version, t.data_ptr()) for t in hit[1])
-    if hit[2] != versions:
-        hit[2], hit[3] = versions, pack_starts(model, arm)
-    return hit[3]
+    return fast.model_cached(_STARTS, model, arm, lambda: pack_starts(model, arm))
 
 
 class CompiledRoute:
@@ -251,13 +244,8 @@ def compiled_route(model, arm, table_fn) -> Optional[CompiledRoute]:
     why not), built once and kept while the model's parameters and buffers are neither changed in
     place nor given new data (their version counters and data pointers are its key);
     ``table_fn()`` gives (table, codes) when it is built."""
-    hit = _CACHE.get(model)
-    if hit is None or hit[0] is not arm:
-        tensors = list(model.parameters()) + list(model.buffers())
-        hit = [arm, tensors, None, None]
-        _CACHE[model] = hit
-    versions = tuple((t._version, t.data_ptr()) for t in hit[1])
-    if hit[2] != versions:
-        why = why_unsupported(model, arm)
-        hit[2], hit[3] = versions, None if why is not None else CompiledRoute(model, arm, *table_fn())
-    return hit[3]
+
+    def build():
+        return None if why_unsupported(model, arm) is not None else CompiledRoute(model, arm, *table_fn())
+
+    return fast.model_cached(_CACHE, model, arm, build)
