@@ -488,8 +488,8 @@ def _seeded_result(arm: Kinematics, o: dict, seed: Tensor) -> NetworkIKResult:
     ``solve_compiled``'s numpy arrays, with F, fk and, where asked for, the solutions. The residual
     figures are :func:`_residual_figures`'; the compiled call's are computed in numpy (for one
     target about 40 us less than through the result's tensors, a fifth of the call)."""
-    if isinstance(o["status"], np.ndarray):  # (the flags in numpy: a few microseconds for one target)
-        o = {**o, "reachable": o["status"] == STATUS.index("reachable"), "fallback": o["route"] == 2}
+    # the flags before the conversion: numpy's for the compiled call (a few microseconds for one target)
+    o = {**o, "reachable": o["status"] == STATUS.index("reachable"), "fallback": o["route"] == 2}
     t = {k: torch.from_numpy(v) if isinstance(v, np.ndarray) else v for k, v in o.items()}
     if isinstance(o["F"], np.ndarray):
         F = np.where(np.isfinite(o["F"]), o["F"], np.inf)
@@ -502,8 +502,7 @@ def _seeded_result(arm: Kinematics, o: dict, seed: Tensor) -> NetworkIKResult:
         _residual_figures(arm, out, slice(0, len(seed)), t["F"])
         fig = {"residual": out.residual, "position_error": out.position_error, "z_error": out.z_error}
     return NetworkIKResult(
-        q=t["q"], q0=seed, reachable=t["reachable"] if "reachable" in t else t["status"] == STATUS.index("reachable"),
-        iterations=t["iterations"], nearest=t["fk"], fallback=t["fallback"] if "fallback" in t else t["route"] == 2,
+        q=t["q"], q0=seed, reachable=t["reachable"], iterations=t["iterations"], nearest=t["fk"], fallback=t["fallback"],
         status=t["status"], route=t["route"], steps=t["steps"], restarts=t["restarts"],
         within_reach=t["within_reach"], proposals=t.get("proposals"), **fig,
         solutions=SolutionSet(t["solutions"], t["phi"], t["optimum"], t["count"]) if "solutions" in t else None)
