@@ -351,8 +351,8 @@ def test_not_xml_is_a_one_line_error(tmp_path):
 
 def test_unknown_tip_link_lists_valid_names():
     with pytest.raises(URDFError) as e:
-        SerialChain(PANDA, "panda_hand")
-    _assert_one_line(e, "unknown tip link 'panda_hand'", "panda_link8", "panda_link0")
+        SerialChain(PANDA, "panda_gripper")
+    _assert_one_line(e, "unknown tip link 'panda_gripper'", "end links are: panda_hand", "panda_link0")
 
 
 def test_unknown_base_and_tip_not_below_base(tmp_path):

@@ -269,6 +269,11 @@ class SerialChain(Kinematics):
         return (torch.tensor(self.model.lower, dtype=dtype, device=device),
                 torch.tensor(self.model.upper, dtype=dtype, device=device))
 
+    def axis_frames(self) -> torch.Tensor:
+        """U_i (n, 3, 3) float64 of :meth:`constants`: the rotation turning joint i's frame so
+        that its axis is z (the moving frame of the constants is the URDF's times U_i)."""
+        return torch.stack([_frame_with_z(a) for a in self.model.axes])
+
     def home_default(self, dtype=torch.float64, device="cpu") -> torch.Tensor:
         """Mid-range of the joint limits (0 for continuous joints). Returns: (n,)."""
         mid = [0.0 if math.isinf(lo) or math.isinf(hi) else 0.5 * (lo + hi) for lo, hi in zip(self.model.lower, self.model.upper)]
@@ -293,7 +298,7 @@ class SerialChain(Kinematics):
             f64 = dict(dtype=torch.float64)
             R0 = torch.tensor(md.pre_rot, **f64)  # (n, 3, 3)
             t = torch.tensor(md.pre_trans, **f64)  # (n, 3)
-            U = torch.stack([_frame_with_z(a) for a in md.axes])
+            U = self.axis_frames()
             Rtip, ttip = torch.tensor(md.tip_rot, **f64), torch.tensor(md.tip_trans, **f64)
             A, T = [], []
             prev = torch.eye(3, **f64)  # U_{i-1}^T

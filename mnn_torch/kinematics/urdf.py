@@ -29,7 +29,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Optional, Sequence
 
-__all__ = ["PANDA_HOME", "PACKAGE_PREFIX", "URDFError", "ChainModel", "parse_urdf", "panda_urdf_path", "resolve_urdf"]
+__all__ = ["PANDA_HOME", "PACKAGE_PREFIX", "URDFError", "ChainModel", "LinkCollision", "parse_urdf", "parse_collision",
+           "panda_urdf_path", "resolve_urdf"]
 
 
 _MOVABLE = ("revolute", "continuous")
@@ -258,10 +259,7 @@ def _fold_joints(path: Path, path_joints: list) -> dict:
     for j in path_joints:
         jname, jtype = j.get("name"), j.get("type")
         _check_joint_kind(path, j, jname, jtype)
-        org = j.find("origin")
-        xyz = _floats(org.get("xyz") if org is not None else None, 3, f"joint {jname!r} origin xyz", (0, 0, 0))
-        rpy = _floats(org.get("rpy") if org is not None else None, 3, f"joint {jname!r} origin rpy", (0, 0, 0))
-        acc = compose(acc, (_rpy_matrix(*rpy), list(xyz)))
+        acc = compose(acc, _origin(path, j, f"joint {jname!r}"))
         if jtype == "fixed":
             continue
         axis = _joint_axis(path, j, jname)
@@ -308,3 +306,142 @@ def _joint_range(path: Path, j: ET.Element, jname: str, jtype: str) -> tuple[flo
     if not lo < hi:
         raise URDFError(f"{path}: revolute joint {jname!r} has an empty range lower={lo} >= upper={hi}")
     return lo, hi
+
+
+# ------------------------------------------------------------ collision geometry
+#: The <geometry> children read from a <collision> element.
+GEOMETRIES = ("sphere", "cylinder", "capsule", "box", "mesh")
+
+
+@dataclass(frozen=True)
+class LinkCollision:
+    """One <collision> element of a link rigidly attached to the chain.
+
+    ``frame``: -1 for the base link's frame, else the index of the movable joint whose
+    moving frame carries the link; ``rot`` / ``trans``: that frame -> the element's
+    origin (the fixed joints between folded in). ``geometry``: the <geometry> child's tag
+    (:data:`GEOMETRIES`); ``size``: sphere (r,), cylinder / capsule (r, length), box (sx, sy, sz),
+    mesh (sx, sy, sz) scale with ``mesh`` the file's resolved path.
+    """
+
+    link: str
+    frame: int
+    rot: tuple
+    trans: tuple
+    geometry: str
+    size: tuple
+    mesh: Optional[str] = None
+
+
+def parse_collision(path: str | Path, tip_link: str, base_link: Optional[str] = None) -> tuple[list, list, frozenset]:
+    """The <collision> elements of the links rigidly attached to the chain base_link -> tip_link
+    (the chain's links and every link hung below one of them by fixed joints, the tip's hand
+    included). Returns (elements, skipped, adjacent): :class:`LinkCollision` in file order of
+    links; the links below a joint off the chain that moves (a gripper's fingers), which are not
+    read; the link pairs a joint joins (frozensets of two names)."""
+    path = Path(path)
+    _, root = _read_robot(path)
+    links = _link_names(path, root)
+    parent_joint = _parent_joints(path, root, set(links))
+    _check_end_links(path, links, parent_joint, tip_link, base_link)
+    path_joints, base_link = _joints_from_base(path, parent_joint, tip_link, base_link)
+    place = {base_link: (-1, _IDENT)}
+    k = 0
+    for j in path_joints:
+        parent, child = j.find("parent").get("link"), j.find("child").get("link")
+        if j.get("type") == "fixed":
+            place[child] = (place[parent][0], compose(place[parent][1], _origin(path, j, f"joint {j.get('name')!r}")))
+        else:
+            place[child] = (k, _IDENT)
+            k += 1
+    on_chain = {id(j) for j in path_joints}
+    skipped = _hang_fixed(path, parent_joint, place, on_chain)
+    by_link = {el.get("name"): el for el in root.findall("link")}
+    out = []
+    for name in links:
+        if name in place:
+            out.extend(_link_collisions(path, by_link[name], name, *place[name]))
+    adjacent = frozenset(frozenset((j.find("parent").get("link"), child)) for child, j in parent_joint.items())
+    return out, skipped, adjacent
+
+
+def _origin(path: Path, el: ET.Element, what: str):
+    """The (R, t) of an element's <origin> (identity where absent)."""
+    org = el.find("origin")
+    xyz = _floats(org.get("xyz") if org is not None else None, 3, f"{what} origin xyz", (0, 0, 0))
+    rpy = _floats(org.get("rpy") if org is not None else None, 3, f"{what} origin rpy", (0, 0, 0))
+    return _rpy_matrix(*rpy), list(xyz)
+
+
+def _hang_fixed(path: Path, parent_joint: dict, place: dict, on_chain: set) -> list:
+    """Adds to ``place`` the links hung by fixed joints below placed links; returns the links
+    below moving joints off the chain (not placed)."""
+    children: dict = {}
+    for child, j in parent_joint.items():
+        children.setdefault(j.find("parent").get("link"), []).append((child, j))
+    skipped, todo = [], list(place)
+    while todo:
+        link = todo.pop()
+        for child, j in children.get(link, []):
+            if id(j) in on_chain or child in place:
+                continue
+            if j.get("type") == "fixed":
+                place[child] = (place[link][0], compose(place[link][1], _origin(path, j, f"joint {j.get('name')!r}")))
+                todo.append(child)
+            else:
+                skipped.append(child)
+    return sorted(skipped)
+
+
+def _link_collisions(path: Path, el: ET.Element, name: str, frame: int, T) -> list:
+    """The link's <collision> elements as :class:`LinkCollision` (URDFError naming the link)."""
+    out = []
+    for c in el.findall("collision"):
+        what = f"link {name!r} <collision>"
+        geo = c.find("geometry")
+        shape = None if geo is None or len(geo) == 0 else geo[0]
+        if shape is None or shape.tag not in GEOMETRIES:
+            tag = None if shape is None else shape.tag
+            raise URDFError(f"{path}: {what} needs a <geometry> with one of {', '.join(GEOMETRIES)}, got {tag!r}")
+        R, t = compose(T, _origin(path, c, what))
+        size, mesh = _geometry_size(path, shape, what)
+        out.append(LinkCollision(name, frame, tuple(tuple(r) for r in R), tuple(t), shape.tag, size, mesh))
+    return out
+
+
+def _geometry_size(path: Path, shape: ET.Element, what: str) -> tuple[tuple, Optional[str]]:
+    """A <geometry> child's sizes (positive and finite) and, for a mesh, its file."""
+    tag = shape.tag
+    if tag == "mesh":
+        scale = _floats(shape.get("scale"), 3, f"{what} mesh scale", (1, 1, 1))
+        name = shape.get("filename")
+        if not name:
+            raise URDFError(f"{path}: {what} <mesh> has no filename")
+        return scale, _mesh_path(path, name)
+    need = {"sphere": ("radius",), "box": ("size",)}.get(tag, ("radius", "length"))
+    missing = [a for a in need if shape.get(a) is None]
+    if missing:
+        raise URDFError(f"{path}: {what} <{tag}> needs {' and '.join(missing)}")
+    size = _floats(shape.get(need[0]), 3 if tag == "box" else 1, f"{what} {tag} {need[0]}", ())
+    if tag in ("cylinder", "capsule"):
+        size += _floats(shape.get("length"), 1, f"{what} {tag} length", ())
+    if not (all(v > 0 for v in size[:3 if tag == "box" else 1]) and all(v >= 0 for v in size)):
+        raise URDFError(f"{path}: {what} <{tag}> needs positive sizes, got {list(size)}")
+    return size, None
+
+
+def _mesh_path(path: Path, name: str) -> str:
+    """A mesh filename as a path: ``package://PKG/rest`` found in a folder PKG beside or above
+    the URDF, ``file://`` or a path relative to the URDF's folder."""
+    if name.startswith("package://"):
+        pkg, _, rest = name[len("package://"):].partition("/")
+        for d in [path.resolve().parent, *path.resolve().parents]:
+            if d.name == pkg and (d / rest).is_file():
+                return str(d / rest)
+            if (d / pkg / rest).is_file():
+                return str(d / pkg / rest)
+        return name
+    if name.startswith("file://"):
+        name = name[len("file://"):]
+    p = Path(name)
+    return str(p if p.is_absolute() else path.resolve().parent / p)
