@@ -58,6 +58,39 @@ class ConfigError(ValueError):
 
 
 @dataclass
+class CollisionConfig:
+    # Collision checking of the answers (URDF arms; mnn_torch/collision, docs/collision.md):
+    # the bodies of the URDF's <collision> elements against each other and a scene's
+    # obstacles. With neither on, nothing is checked and answers are as without it.
+    # Check the arm against itself: every two links not joined by a joint.
+    self_collision: bool = False
+    # Link-name pairs never checked, e.g. [[panda_link5, panda_link7]] (docs/collision.md
+    # gives how the Panda presets' list was made: `mnn collision-pairs`).
+    ignore_pairs: list[list[str]] = field(default_factory=list)
+    # A scene of obstacles in the base frame (YAML, docs/collision.md): a path relative to the
+    # config file, absolute, or package://mnn_torch/...; null: none.
+    scene: Optional[str] = None
+    # An answer is collision-free when every checked pair is at least this far apart (m).
+    margin: float = 0.0
+
+    def active(self) -> bool:
+        return self.self_collision or self.scene is not None
+
+    def check(self) -> None:
+        """arm.collision.*: a margin >= 0, pairs of two names, a scene file that reads."""
+        need(self.margin >= 0, "arm.collision.margin", f"must be >= 0 (m), got {self.margin}")
+        for i, pair in enumerate(self.ignore_pairs):
+            need(len(pair) == 2, f"arm.collision.ignore_pairs[{i}]", f"expected two link names, got {pair}")
+        if self.scene is not None:
+            from .collision.scene import SceneError, load_scene
+
+            try:
+                load_scene(resolve_urdf(self.scene))
+            except SceneError as e:
+                raise ConfigError(f"arm.collision.scene: {e}") from None
+
+
+@dataclass
 class ArmConfig:
     # A planar arm: link lengths (m). The paper's E1 arm (section 4):
     # l = (2, 1, 0.5). Mutually exclusive with `urdf` (then null).
@@ -92,6 +125,8 @@ class ArmConfig:
     # `criterion_weights` (null: ones). g = N^T grad phi for any of them (paper.md section 2).
     criterion: Optional[Union[str, list[str]]] = None
     criterion_weights: Optional[list[float]] = None
+    # Collision checking of the answers (CollisionConfig above; URDF arms).
+    collision: CollisionConfig = field(default_factory=CollisionConfig)
 
 
     def _check_criterion(self) -> None:
@@ -118,6 +153,7 @@ class ArmConfig:
             need(self.lengths is not None, "arm.lengths", "a value is required (got null): give arm.lengths (planar) or arm.urdf (spatial)")
             for key in ("tip_link", "base_link", "task", "primary_joints", "criterion", "criterion_weights"):
                 need(getattr(self, key) is None, f"arm.{key}", "is for URDF arms (arm.urdf); a planar arm has only lengths and weights")
+            need(self.collision == CollisionConfig(), "arm.collision", "is for URDF arms (arm.urdf), whose links have collision geometry")
             need(len(self.lengths) >= 3, "arm.lengths", f"a redundant planar arm needs at least 3 links, got {len(self.lengths)}")
             for i, v in enumerate(self.lengths):
                 need(v > 0, f"arm.lengths[{i}]", f"must be positive, got {v}")
@@ -130,6 +166,9 @@ class ArmConfig:
             need(self.masses is None, "arm.masses", "is for planar arms; a URDF arm's masses come from its <inertial> elements")
             self._check_criterion()
             n = _check_urdf_arm(self)
+            self.collision.check()
+            if self.collision.active():
+                _check_collision(self)
         if self.weights is not None:
             what = "link" if self.urdf is None else "movable joint"
             need(len(self.weights) == n, "arm.weights", f"needs one weight per {what} ({n}), got {len(self.weights)}")
@@ -627,6 +666,8 @@ def _value(tp, value: Any, key: str):
         (elem,) = typing.get_args(tp)
         if dataclasses.is_dataclass(elem):
             return [build_section(elem, v, f"{key}[{i}]") for i, v in enumerate(value)]
+        if typing.get_origin(elem) is list:
+            return [_value(elem, v, f"{key}[{i}]") for i, v in enumerate(value)]
         return [_convert_scalar(v, elem, f"{key}[{i}]") for i, v in enumerate(value)]
     return _convert_scalar(value, tp, key)
 
@@ -655,9 +696,13 @@ def load_config(path: str | Path, overrides: list[str] | None = None) -> Config:
 
 
 def _resolve_urdf_in(data: dict, base_dir) -> None:
+    """arm.urdf and arm.collision.scene made absolute against base_dir (package:// kept)."""
     arm = data.get("arm")
-    if isinstance(arm, dict) and isinstance(arm.get("urdf"), str) and arm["urdf"] and not arm["urdf"].startswith(PACKAGE_PREFIX):
-        arm["urdf"] = resolve_urdf(arm["urdf"], base_dir)
+    if not isinstance(arm, dict):
+        return
+    for sec, key in ((arm, "urdf"), (arm.get("collision"), "scene")):
+        if isinstance(sec, dict) and isinstance(sec.get(key), str) and sec[key] and not sec[key].startswith(PACKAGE_PREFIX):
+            sec[key] = resolve_urdf(sec[key], base_dir)
 
 
 def load_config_dict(path: str | Path, overrides: list[str] | None = None) -> dict:
@@ -665,8 +710,8 @@ def load_config_dict(path: str | Path, overrides: list[str] | None = None) -> di
     validated: :func:`config_from_dict` does that). ConfigError on a missing,
     unreadable or non-mapping file.
 
-    A relative ``arm.urdf`` in the file is made absolute against the file's
-    folder; one given as an override, against the working directory.
+    A relative ``arm.urdf`` or ``arm.collision.scene`` in the file is made absolute
+    against the file's folder; one given as an override, against the working directory.
     ``package://mnn_torch/...`` is kept as written (portable; resolved when
     the arm is built)."""
     p = input_file(path, "config", ConfigError, "a YAML config file")
@@ -685,10 +730,8 @@ def load_config_dict(path: str | Path, overrides: list[str] | None = None) -> di
     if not isinstance(data, dict):
         raise ConfigError(f"{p}: expected a mapping of config keys at the top level")
     _resolve_urdf_in(data, p.resolve().parent)
-    urdf_before = (data.get("arm") or {}).get("urdf") if isinstance(data.get("arm"), dict) else None
     data = apply_overrides(data, overrides or [])
-    if isinstance(data.get("arm"), dict) and data["arm"].get("urdf") != urdf_before:
-        _resolve_urdf_in(data, None)
+    _resolve_urdf_in(data, None)  # an override's relative path, against the working directory
     return data
 
 
@@ -794,6 +837,17 @@ def _check_urdf_arm(a: ArmConfig) -> int:
         except ValueError as e:
             raise ConfigError(f"arm.primary_joints: {first_line(e)}") from None
     return arm.n
+
+
+def _check_collision(a: ArmConfig) -> None:
+    """The arm's collision bodies build with the ignore list (errors name arm.collision)."""
+    from .collision.model import CollisionError, CollisionModel
+    from .kinematics.arms import make_arm
+
+    try:
+        CollisionModel(make_arm(a), self_collision=a.collision.self_collision, ignore_pairs=a.collision.ignore_pairs)
+    except CollisionError as e:
+        raise ConfigError(f"arm.collision: {first_line(e)}") from None
 
 
 def _urdf_limits(cfg: Config) -> tuple[list, list]:

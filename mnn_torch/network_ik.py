@@ -82,6 +82,7 @@ from .data.regions import default_home
 from .kinematics.arms import make_arm
 from .kinematics.base import Kinematics
 from .kinematics.chain import DEFAULT_CRITERIA
+from .kinematics.urdf import resolve_urdf
 from .nn.model import MNN, StaticMLP
 from .solve.newton import STATUS, nearest_reachable, solve_extended
 
@@ -199,6 +200,10 @@ class NetworkIKResult:
     within_reach: (B,) bool, seeded solves (:func:`query_seeded`): the target lies within the
         network's reach of the seed's pose (the direct route's condition); else None.
     proposals: (B,) int64, seeded solves: the learned starts tried (:mod:`mnn_torch.starts`); else None.
+    clearance: (B,) float64 with collision checking (:mod:`mnn_torch.collision`): the least signed
+        distance (m) over the checked pairs, negative where bodies overlap; else None.
+    contact: with collision checking, per target the pair (``link|link`` or ``link|obstacle``)
+        closer than the margin, "" where collision-free.
     solutions: a :class:`SolutionSet` where asked for (``solutions=K``), else None.
     """
 
@@ -221,6 +226,8 @@ class NetworkIKResult:
     within_reach: Optional[Tensor] = None
     solutions: Optional[SolutionSet] = None
     proposals: Optional[Tensor] = None
+    clearance: Optional[Tensor] = None
+    contact: Optional[list] = None
 
     @property
     def seed(self) -> Tensor:
@@ -272,6 +279,8 @@ class NetworkIKResult:
             **({} if self.route is None else {"route": np.array(self.route_names()),
                                                "steps": self.steps.detach().cpu().numpy(),
                                                "restarts": self.restarts.detach().cpu().numpy()}),
+            **({} if self.clearance is None else {"clearance": self.clearance.detach().cpu().numpy(),
+                                                   "contact": np.array(self.contact)}),
             **({} if self.solutions is None else {
                 "solutions": self.solutions.q.detach().cpu().numpy(),
                 "solution_phi": self.solutions.phi.detach().cpu().numpy(),
@@ -736,10 +745,19 @@ class NetworkIK:
             inside = torch.as_tensor(sector.contains(x.numpy()))
         return inside & ((z >= lo) & (z <= hi)).all(-1)
 
-    def solve(self, x: Any, z: Any = None, seed: Any = None, refine: bool = False, q0: Any = None,
+    def solve(self, x: Any, z: Any = None, seed: Any = None, refine: bool = False, q0: Any = None, *,
+              scene: Any = None, margin: Optional[float] = None, self_collision: Optional[bool] = None,
               **kwargs) -> NetworkIKResult:
         """Inverse kinematics for targets x (B, x_dim) or one target (x_dim,); z: (B, r), (r,)
         or None (0).
+
+        Collision checking (URDF arms; :mod:`mnn_torch.collision`): ``self_collision`` (default
+        the config's ``arm.collision.self_collision``), ``scene`` (a Scene, a YAML file or its
+        mapping; default the config's) and ``margin`` (m, default the config's). With either on,
+        an answer is ``reachable`` only when collision-free; one that collides is replaced by a
+        free solution of its target where one is found, else its status is ``in_collision``;
+        the result's ``clearance`` and ``contact`` say how far and which pair. With a ``lock``
+        the answers are checked and marked, not searched.
 
         seed: (B, n) or (n,) postures, one per target (where the arm is): phi is measured from
         it (q0 = seed) and, on a URDF arm, the answer is the constrained optimum reached
@@ -752,6 +770,77 @@ class NetworkIK:
         :func:`query` / :func:`query_seeded`.
         """
         x = np.atleast_2d(np.asarray(x.cpu() if isinstance(x, Tensor) else x, dtype=np.float64))
+        checker = self.collision_model(scene, margin, self_collision)
+        out = self._answer(x, z, seed, refine, q0, **kwargs)
+        if checker is not None:
+            from .collision.avoid import avoid
+
+            xt = torch.from_numpy(np.ascontiguousarray(x))
+            zt = torch.zeros(len(x), self.arm.r, dtype=torch.float64) if z is None else torch.as_tensor(
+                np.asarray(z.cpu() if isinstance(z, Tensor) else z, dtype=np.float64)).expand(len(x), self.arm.r)
+            opts = {k: kwargs[k] for k in ("tol", "max_iter") if k in kwargs}
+
+            def solve_set(rows: Tensor, k: int) -> NetworkIKResult:
+                return self._answer(x[rows.numpy()], zt[rows], out.q0[rows].to("cpu", torch.float64), True, None,
+                                    solutions=k, **opts)
+
+            avoid(out, checker, xt, zt, None if kwargs.get("lock") is not None else solve_set,
+                  tol=kwargs.get("tol", REFINE_TOL))
+        return out
+
+    __call__ = solve
+
+    def collision_model(self, scene: Any = None, margin: Optional[float] = None, self_collision: Optional[bool] = None):
+        """The :class:`~mnn_torch.collision.CollisionModel` a solve checks with (see :meth:`solve`),
+        or None where nothing is checked. ValueError (CollisionError, SceneError) for a bad scene
+        or geometry."""
+        from .collision import CollisionModel, Scene, load_scene, scene_from_dict
+        from .config import CollisionConfig
+
+        cfg = self.cfg.arm.collision if self.cfg is not None else CollisionConfig()
+        want_self = cfg.self_collision if self_collision is None else bool(self_collision)
+        if scene is None and cfg.scene is not None:
+            scene = resolve_urdf(cfg.scene)
+        if not want_self and scene is None:
+            return None
+        if self.arm.task == "planar":
+            raise ValueError("collision checking is for URDF arms, whose links have collision geometry")
+        if isinstance(scene, (str, Path)):
+            scene = load_scene(scene)
+        elif isinstance(scene, dict):
+            scene = scene_from_dict(scene)
+        elif scene is not None and not isinstance(scene, Scene):
+            raise ValueError(f"scene must be a Scene, a YAML file or its mapping, got {type(scene).__name__}")
+        margin = cfg.margin if margin is None else float(margin)
+        cache = self.__dict__.setdefault("_collision", {})
+        key = (want_self, scene, margin)
+        if key not in cache:
+            base = cache.get(want_self)
+            if base is None:
+                base = cache[want_self] = CollisionModel(self.arm, self_collision=want_self, ignore_pairs=cfg.ignore_pairs)
+            if len(cache) > 16:  # a few scenes at a time
+                cache.clear()
+                cache[want_self] = base
+            cache[key] = base.with_scene(scene, margin)
+        return cache[key]
+
+    def unchecked(self) -> "NetworkIK":
+        """This network with the config's collision checking off (its answers as without
+        ``arm.collision``; a call's ``scene`` or ``self_collision`` still checks)."""
+        import copy
+        import dataclasses
+
+        from .config import CollisionConfig
+
+        if self.cfg is None or not self.cfg.arm.collision.active():
+            return self
+        out = copy.copy(self)
+        out.__dict__.pop("_collision", None)
+        out.cfg = dataclasses.replace(self.cfg, arm=dataclasses.replace(self.cfg.arm, collision=CollisionConfig()))
+        return out
+
+    def _answer(self, x: np.ndarray, z: Any, seed: Any, refine: bool, q0: Any, **kwargs) -> NetworkIKResult:
+        """:meth:`solve` before collision checking."""
         if kwargs.get("lock") is not None:
             return self._solve_locked(x, z, seed, q0, **kwargs)
         kwargs.pop("lock", None)
@@ -784,8 +873,6 @@ class NetworkIK:
             _descend(self.arm, out, x, z_rows, kwargs.get("tol", REFINE_TOL))
         return out
 
-    __call__ = solve
-
     def _solve_locked(self, x: np.ndarray, z: Any, seed: Any, q0: Any, lock: Any, tol: float = REFINE_TOL,
                       max_iter: int = 100, solutions: int = 0, refine: bool = True) -> NetworkIKResult:
         """solve() with joints locked (:mod:`mnn_torch.lock`): the network's answer from the seed (or
@@ -801,7 +888,7 @@ class NetworkIK:
             raise ValueError(f"solutions must be an int >= 0, got {solutions!r}")
         if z is not None and np.any(np.asarray(z.cpu() if isinstance(z, Tensor) else z, dtype=np.float64) != 0):
             raise ValueError("with lock, z is 0: the optimality condition is over the free joints")
-        start = self.solve(x, seed=seed, q0=q0, refine=False)
+        start = self._answer(x, None, seed, False, q0)
         ref = start.q0.to("cpu", torch.float64).contiguous()
         xt = torch.from_numpy(np.ascontiguousarray(x))
         o = solve_locked(self.arm, lock, xt, start.q.to("cpu", torch.float64), ref, restart_postures(self.arm), tol=tol,

@@ -370,6 +370,7 @@ def data_hash(cfg: Config) -> str:
     full = config_to_dict(cfg)
     arm, data = dict(full["arm"]), dict(full["data"])
     arm.pop("masses", None)  # dynamics only, not in the sets
+    arm.pop("collision", None)  # checked on the answers, not in the sets
     if data.get("test_region") == "inside":
         del data["test_region"]  # the default keeps the key of sets (and checkpoints) made before it existed
     data["region"] = dict(data["region"])

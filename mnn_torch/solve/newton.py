@@ -90,8 +90,10 @@ def _targets(arm: Kinematics, x: torch.Tensor, z: torch.Tensor | None) -> tuple[
 #: not searched); on a URDF arm also where no solve reached the optimum but the
 #: pose alone is reached inside the limits: q is then that pose solution
 #: (:func:`~mnn_torch.solve.pose.pose_near` from the network's answer);
-#: ``not_converged`` (refine): neither converged.
-STATUS = ("reachable", "unreachable", "z_not_attained", "not_converged")
+#: ``not_converged`` (refine): neither converged; ``in_collision`` (collision checking on,
+#: :mod:`mnn_torch.collision`): the pose and the condition are met, but every solution found
+#: collides (q is the solver's answer).
+STATUS = ("reachable", "unreachable", "z_not_attained", "not_converged", "in_collision")
 
 #: Rows per block of work in :func:`solve_extended`: the intermediates of a
 #: block of 8192 (7 x 7 Jacobians, 7 x 6 factors) stay in a CPU's L2/L3 cache

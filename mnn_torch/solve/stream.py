@@ -25,6 +25,7 @@ import os
 import threading
 import time
 from dataclasses import dataclass
+from typing import Optional
 
 import numpy as np
 import torch
@@ -53,7 +54,9 @@ class StreamInfo:
     iterations: Newton iterations (0 without refinement);
     within_limits / at_limit: every joint of q inside its limits / some joint on a limit
         (within 1e-9 rad; where not converged the solution lies beyond it);
-    backend: "numba" (the compiled call) or "torch" (the fallback ran this call).
+    backend: "numba" (the compiled call) or "torch" (the fallback ran this call);
+    clearance / collision_free: with a stream's collision model, q's least signed distance (m)
+        over the checked pairs and whether it keeps the margin; else None.
     """
 
     converged: bool
@@ -62,6 +65,8 @@ class StreamInfo:
     within_limits: bool
     at_limit: bool
     backend: str
+    clearance: Optional[float] = None
+    collision_free: Optional[bool] = None
 
 
 class SeededStream:
@@ -84,7 +89,7 @@ class SeededStream:
     returned q and its StreamInfo, so one stream may be shared by several threads.
     """
 
-    def __init__(self, ik: NetworkIK, backend: str = "auto") -> None:
+    def __init__(self, ik: NetworkIK, backend: str = "auto", collision=None) -> None:
         if not isinstance(ik, NetworkIK) or not ik.seeded:
             what = type(ik).__name__ if not isinstance(ik, NetworkIK) else "a network not trained on a seeded region"
             raise ValueError(f"SeededStream needs the NetworkIK of a seeded network (data.region.kind: seeded), "
@@ -92,6 +97,9 @@ class SeededStream:
         if backend not in STREAM_BACKENDS:
             raise ValueError(f"backend must be one of {', '.join(STREAM_BACKENDS)}, got {backend!r}")
         self.ik = ik
+        #: a :class:`~mnn_torch.collision.CollisionModel` each answer is checked with (a flag per
+        #: call: the stream does not search for another answer), or None
+        self.collision = collision if collision is not None and collision.active else None
         arm = ik.arm
         self._n, self._x_dim, self._r = arm.n, arm.x_dim, arm.r
         self._z0 = np.zeros(arm.r)  # (writable: numba compiles read-only arrays as another type)
@@ -133,6 +141,13 @@ class SeededStream:
     def __call__(self, x, seed, z=None, refine: bool = True) -> tuple[np.ndarray, StreamInfo]:
         """(q (n,), StreamInfo) for one target x (x_dim,) from the posture seed (n,), z (r,) or None (0).
         ValueError for a wrong shape, a non-finite value or a seed outside the joint limits."""
+        q, info = self._answer(x, seed, z, refine)
+        if self.collision is not None:
+            c = float(self.collision.clearance(q[None])[0][0])
+            info.clearance, info.collision_free = c, c >= self.collision.margin
+        return q, info
+
+    def _answer(self, x, seed, z, refine: bool) -> tuple[np.ndarray, StreamInfo]:
         x = self._vector("x", x, self._x_dim)
         seed = self._vector("seed", seed, self._n)
         z = self._z0 if z is None else self._vector("z", z, self._r)
