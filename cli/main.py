@@ -492,6 +492,40 @@ def starts_cmd(
         table(f"learned starts in {out}", [(k, v) for k, v in rep.items()])
 
 
+@app.command("collision-pairs")
+@guard
+def collision_pairs_cmd(
+    config: Path = typer.Argument(..., help="A config whose arm (a URDF with <collision> geometry) to sample."),
+    set_: List[str] = typer.Option([], "--set", help="Override a config value: --set key=value (repeatable)."),
+    samples: int = typer.Option(100_000, "--samples", help="Postures sampled uniformly inside the joint limits."),
+    seed: int = typer.Option(0, "--seed", help="Generator seed of the postures."),
+    as_json: bool = typer.Option(False, "--json", help="Print one JSON object (with every pair's count)."),
+):
+    """The self pairs that collide in none or in all of the sampled postures (as MoveIt's setup
+    assistant derives its disabled pairs): the arm.collision.ignore_pairs list to put in a config."""
+    from mnn_torch.collision import CollisionError
+    from mnn_torch.collision.model import sampled_pairs
+    from mnn_torch.kinematics.arms import make_arm
+
+    if samples < 1:
+        raise UsageFailure(f"--samples must be >= 1, got {samples}")
+    cfg = load_config(config, set_)
+    if cfg.arm.urdf is None:
+        raise UsageFailure("collision-pairs is for URDF arms (arm.urdf)")
+    try:
+        rep = sampled_pairs(make_arm(cfg.arm), samples, seed)
+    except CollisionError as e:
+        raise UsageFailure(str(e)) from None
+    if as_json:
+        print_json(rep)
+        return
+    typer.echo(f"# {samples} postures (seed {seed}): {len(rep['never'])} pairs never in collision, "
+               f"{len(rep['always'])} always, {len(rep['checked'])} checked")
+    typer.echo("    ignore_pairs:")
+    for a, b in rep["never"] + rep["always"]:
+        typer.echo(f"      - [{a}, {b}]")
+
+
 tools.register(app)
 
 

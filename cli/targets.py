@@ -178,9 +178,10 @@ def read_targets(path: Path, r: int, arm=None):
 #: Per-target result fields of every output format, in order (``position_error`` is written
 #: ``position_error_m``); the seeded solves' route, steps and restarts and, for refined solves with
 #: another criterion than the displacement, the optimum (minimum / not_minimum / undecided) and
-#: whether the answer walked down from one that was no minimum (descended) come last where present.
+#: whether the answer walked down from one that was no minimum (descended) come last where present,
+#: then with collision checking the clearance (m) and the pair in contact ("" where free).
 RESULT_KEYS = ("position_error", "z_error", "residual", "status", "in_domain", "reachable", "iterations",
-               "displacement", "max_joint_move", "route", "steps", "restarts", "optimum", "descended")
+               "displacement", "max_joint_move", "route", "steps", "restarts", "optimum", "descended", "clearance", "contact")
 
 
 def _plain(v):

@@ -21,6 +21,7 @@ naming the row (exit 2).
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 from typing import List, Optional, Tuple
 
@@ -68,7 +69,7 @@ def _pt(values) -> str:
     return "(" + ", ".join(f"{v:g}" for v in values) + ")"
 
 
-def _single(solver, x, zs, refine: bool, tol: float, seed=None, solutions: int = 0, lock=None) -> dict:
+def _single(solver, x, zs, refine: bool, tol: float, seed=None, solutions: int = 0, lock=None, collision=None) -> dict:
     """The one-target result record (`mnn solve --x` / `--p [--quat]` [--seed]); x is
     the row as given (planar x1, x2; URDF arms the position [+ quaternion]), seed the
     checked --seed values or None."""
@@ -78,7 +79,8 @@ def _single(solver, x, zs, refine: bool, tol: float, seed=None, solutions: int =
 
     code = to_code(solver.arm, np.array([x], dtype=np.float64), where="target")
     out = solver.solve(code, np.array([zs]), seed=None if seed is None else np.array([seed], dtype=np.float64),
-                       refine=refine, tol=tol, **({"solutions": solutions} if solutions else {}), lock=lock)
+                       refine=refine, tol=tol, **({"solutions": solutions} if solutions else {}), lock=lock,
+                       **(collision or {}))
     a = out.to_numpy()
     rec = {
         "x": [float(v) for v in x],
@@ -106,6 +108,8 @@ def _single(solver, x, zs, refine: bool, tol: float, seed=None, solutions: int =
         rec["descended"] = bool(a["descended"][0])
     if "solutions" in a:
         rec["solutions"] = solution_records(a, 0)
+    if "clearance" in a:
+        rec.update(clearance_m=float(a["clearance"][0]), contact=str(a["contact"][0]))
     if lock is not None:
         rec["lock"] = {str(k): float(v) for k, v in lock.items()}
     if solver.arm.task != "planar":
@@ -122,6 +126,9 @@ def _why_not(solver, res: dict, tol: float) -> str:
         return (f"target {_pt(x)} is unreachable: outside the workspace annulus [{r_min:g}, {r_max:g}] m; "
                 f"nearest reachable point ({near[0]:.6g}, {near[1]:.6g})")
     seeded = "route" in res
+    if res["status"] == "in_collision":
+        return (f"target {_pt(x)} is reached, but every solution found collides: {res['contact']} "
+                f"(clearance {res['clearance_m']:.3g} m; q is the solver's answer)")
     if res["status"] == "z_not_attained" and seeded:
         return (f"target {_pt(x)} is reachable from the seed, but z = {_fmt(z)} measured from the seed was not attained "
                 f"inside the joint limits (|g(q) - z| = {res['z_error']:.3g}; q is the pose solution found)")
@@ -166,6 +173,9 @@ def _summary(input_, out, x, arrays, refine: bool, seeds=None) -> dict:
         "optimum": None if "optimum" not in arrays else {s: int((arrays["optimum"] == s).sum())
                                                           for s in sorted(set(arrays["optimum"].tolist()))},
         "descended": None if "descended" not in arrays else int(arrays["descended"].sum()),
+        **({} if "clearance" not in arrays else {
+            "clearance_min_m": float(np.min(arrays["clearance"])) if len(x) else None,
+            "in_contact": int((arrays["contact"] != "").sum())}),
     }
 
 
@@ -203,6 +213,8 @@ def _one_rows(res: dict) -> list:
              res["max_joint_move"])]
     if "route" in res:
         rows += [("route", res["route"]), ("steps", res["steps"]), ("restarts", res["restarts"])]
+    if "clearance_m" in res:
+        rows += [("clearance, least signed distance (m)", res["clearance_m"]), ("in contact", res["contact"] or "none")]
     if res.get("lock"):
         rows.append(("locked joints (rad)", ", ".join(f"{k} = {v:.6g}" for k, v in res["lock"].items())))
     for k, sol in enumerate(res.get("solutions") or []):
@@ -210,7 +222,8 @@ def _one_rows(res: dict) -> list:
     return rows
 
 
-def _solve_one(solver, x, z, refine: bool, tol: float, as_json: bool, seed=None, solutions: int = 0, lock=None) -> None:
+def _solve_one(solver, x, z, refine: bool, tol: float, as_json: bool, seed=None, solutions: int = 0, lock=None,
+               collision=None) -> None:
     """`mnn solve --x` / `--p` [--seed]: print the result; warn outside the domain; exit 1 when not reachable."""
     import numpy as np
 
@@ -221,7 +234,7 @@ def _solve_one(solver, x, z, refine: bool, tol: float, as_json: bool, seed=None,
     if not np.isfinite(list(x) + zs).all():
         raise UsageFailure(f"target {_pt(x)} must be finite")
     seed = _check_seed(solver.arm, seed)
-    res = _single(solver, x, zs, refine, tol, seed, solutions, lock)
+    res = _single(solver, x, zs, refine, tol, seed, solutions, lock, collision)
     if as_json:
         print_json(res)
     else:
@@ -253,12 +266,12 @@ def _warn_outside(solver, x, zs, res: dict, refine: bool) -> None:
 
 
 def _solve_file(solver, input_: Path, out: Optional[Path], refine: bool, tol: float, as_json: bool,
-                seeds_file: Optional[Path] = None, solutions: int = 0, lock=None) -> None:
+                seeds_file: Optional[Path] = None, solutions: int = 0, lock=None, collision=None) -> None:
     """`mnn solve --input` [--seeds]: solve every row, write --out, print the summary."""
     xs, zs = read_targets(input_, solver.arm.r, solver.arm)
     seeds = None if seeds_file is None else read_seeds(seeds_file, solver.arm, len(xs))
     arrays = solver.solve(xs, zs, seed=seeds, refine=refine, tol=tol, **({"solutions": solutions} if solutions else {}),
-                          lock=lock).to_numpy()
+                          lock=lock, **(collision or {})).to_numpy()
     summary = _summary(input_, out, xs, arrays, refine, seeds_file)
     seeded = seeds is not None
     if out is not None:
@@ -284,6 +297,8 @@ def _solve_file(solver, input_: Path, out: Optional[Path], refine: bool, tol: fl
         rows.append(("optimum of phi", ", ".join(f"{k} {v}" for k, v in summary["optimum"].items())))
     if summary.get("descended"):
         rows.append(("walked down from a refined answer that was no minimum", summary["descended"]))
+    if "clearance_min_m" in summary:
+        rows.append(("answers in contact / least clearance (m)", f"{summary['in_contact']} / {summary['clearance_min_m']:.6g}"))
     if "solution_count" in arrays:
         rows.append(("solutions per target: mean / max", f"{arrays['solution_count'].mean():.3g} / {arrays['solution_count'].max()}"))
     table(f"solve {input_}" + (f" -> {out}" if out is not None else ""), rows)
@@ -324,12 +339,19 @@ def solve_cmd(
                              "trajectory from --seed (default home) without a branch flip, breaks named (seeded networks)."),
     max_joint_step: Optional[float] = typer.Option(
         None, "--max-joint-step", help="With --path: the largest joint move between points (rad; default from the path's spacing)."),
+    scene: Optional[Path] = typer.Option(
+        None, "--scene", help="Obstacles (a YAML scene, docs/collision.md): an answer must keep clear of them (URDF arms)."),
+    margin: Optional[float] = typer.Option(None, "--margin", help="Collision checking: the least distance (m) an answer keeps "
+                                           "between checked bodies (default the checkpoint's arm.collision.margin, else 0)."),
+    self_collision: Optional[bool] = typer.Option(
+        None, "--self-collision/--no-self-collision", help="Check the arm against itself (default the checkpoint's "
+                                                           "arm.collision.self_collision)."),
     as_json: bool = typer.Option(False, "--json", help="Print one JSON object (with q for every target)."),
 ):
     """Inverse kinematics with the trained network (one target, a file of targets, or a path).
 
     Every result says its status (reachable, unreachable, z_not_attained,
-    not_converged), the position error (m) and the z error apart, and
+    not_converged, in_collision), the position error (m) and the z error apart, and
     in_domain: whether the target lies in the region and z range the
     network was trained on (outside it the answer is an extrapolation).
 
@@ -362,14 +384,31 @@ def solve_cmd(
     solver = load_network_ik(ckpt)
     _check_target_for_task(solver.arm.task, x, p, quat)
     locks = _check_lock(solver.arm, lock, z)
+    collision = _check_collision(solver, scene, margin, self_collision)
     refine = refine or locks is not None
     if solutions and locks is None and (solver.arm.task == "planar" or not (solver.seeded or seed or seeds is not None)):
         raise UsageFailure("--solutions is for seeded solves of a URDF arm: give --seed (or --seeds), or use a seeded network")
     if input_ is None:
         _solve_one(solver, list(x) if x is not None else list(p) + list(quat or []), z, refine, tol, as_json, seed, solutions,
-                   locks)
+                   locks, collision)
     else:
-        _solve_file(solver, input_, out, refine, tol, as_json, seeds, solutions, locks)
+        _solve_file(solver, input_, out, refine, tol, as_json, seeds, solutions, locks, collision)
+
+
+def _check_collision(solver, scene: Optional[Path], margin: Optional[float], self_collision: Optional[bool]) -> dict:
+    """The solve() keywords of --scene, --margin and --self-collision, the scene read and the
+    checker built once; UsageFailure for a bad scene, margin or geometry."""
+    if scene is None and margin is None and self_collision is None:
+        return {}
+    if margin is not None and not (margin >= 0 and math.isfinite(margin)):
+        raise UsageFailure(f"--margin must be >= 0 (m), got {margin:g}")
+    try:
+        checker = solver.collision_model(scene, margin, self_collision)
+    except ValueError as e:  # SceneError, CollisionError
+        raise UsageFailure(str(e)) from None
+    if checker is None:
+        raise UsageFailure("--margin checks collisions: give --scene FILE or --self-collision")
+    return {"scene": checker.scene, "margin": checker.margin, "self_collision": checker.self_collision}
 
 
 def _check_lock(arm, lock, z) -> Optional[dict]:
@@ -529,6 +568,9 @@ def bench_cmd(
                                "ours beside TRAC-IK Distance seeded with the answer before."),
     paths_ckpt: Optional[Path] = typer.Option(None, "--paths-ckpt", help="Seeded Panda checkpoint for the paths section "
                                               "(default: --workspace-ckpt's, else one trained; implies --paths)."),
+    collision: bool = typer.Option(False, "--collision", help="Add the collision section: whole-workspace targets in the "
+                                   "Panda cell with self-collision on, ours beside TRAC-IK Speed with rejection "
+                                   "(the network: --paths-ckpt's, else --workspace-ckpt's, else one trained)."),
     as_json: bool = typer.Option(False, "--json", help="Print one JSON object."),
 ):
     """Recurrence, batched IK, hybrid Newton, streaming latency and dataset build timings."""
@@ -537,13 +579,14 @@ def bench_cmd(
     for path in (ckpt, spatial_ckpt, workspace_ckpt, paths_ckpt, *(criteria_ckpt or ())):
         if path is not None:
             check_checkpoint_path(path)
-    if not planar and not (spatial or spatial_ckpt or workspace or workspace_ckpt or criteria or criteria_ckpt or paths or paths_ckpt):
-        raise UsageFailure("--no-planar leaves nothing to run: add --spatial, --workspace, --criteria or --paths")
+    if not planar and not (spatial or spatial_ckpt or workspace or workspace_ckpt or criteria or criteria_ckpt or paths or paths_ckpt
+                           or collision):
+        raise UsageFailure("--no-planar leaves nothing to run: add --spatial, --workspace, --criteria, --paths or --collision")
     say = (lambda name: typer.echo(f"bench: {name} ...", err=True)) if not as_json else None
     rep = run_bench(quick=quick, ckpt=ckpt, progress=say, threads=threads, spatial=spatial,
                     spatial_ckpt=spatial_ckpt, planar=planar, workspace=workspace, workspace_ckpt=workspace_ckpt,
                     criteria=criteria, criteria_ckpts=tuple(criteria_ckpt or ()), paths=paths,
-                    paths_ckpt=paths_ckpt)
+                    paths_ckpt=paths_ckpt, collision=collision)
     if as_json:
         print_json(rep)
         return

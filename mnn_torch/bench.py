@@ -105,8 +105,8 @@ from .kinematics.chain import SerialChain
 from .kinematics.urdf import panda_urdf_path
 from .nn.memory import memory_loop, memory_scan
 from .network_ik import RETRY_STALL, network_pass, query, resolve_static_mode, static_map
-from .peers import (TRACIK_EPSILON, TRACIK_SKIPPED, TRACIK_TIMEOUT_S, FdToStderr, tracik_available,  # noqa: F401
-                    tracik_solver, workspace_solved)
+from .peers import (TRACIK_EPSILON, TRACIK_SKIPPED, TRACIK_TIMEOUT_S, FdToStderr, one_call_latency,  # noqa: F401
+                    tracik_available, tracik_solver, workspace_solved)
 from .solve.newton import solve_extended
 
 __all__ = ["SIZES", "WORKSPACE_SIZES", "WORKSPACE_TOLS", "bench_animate", "bench_batch_ik", "bench_ddp", "bench_latency",
@@ -460,7 +460,7 @@ def run_bench(quick: bool = False, ckpt: Optional[str | Path] = None,
               spatial: bool = False, spatial_ckpt: Optional[str | Path] = None, planar: bool = True,
               workspace: bool = False, workspace_ckpt: Optional[str | Path] = None, criteria: bool = False,
               criteria_ckpts: Sequence[str | Path] = (), paths: bool = False,
-              paths_ckpt: Optional[str | Path] = None) -> dict:
+              paths_ckpt: Optional[str | Path] = None, collision: bool = False) -> dict:
     """All figures of the module docstring in one run. Returns one flat-ish dict.
 
     ``threads`` sets torch's intra-op thread count for the run (restored
@@ -474,7 +474,8 @@ def run_bench(quick: bool = False, ckpt: Optional[str | Path] = None,
     ``criteria`` (or ``criteria_ckpts``, box pose networks trained with joint_limits or
     manipulability) the ``criteria`` section (:func:`bench_criteria`); ``paths`` the ``paths``
     section (:func:`mnn_torch.bench_paths.bench_paths`; ``paths_ckpt`` its seeded Panda network,
-    else the workspace checkpoint's, else one trained as the workspace section's).
+    else the workspace checkpoint's, else one trained as the workspace section's); ``collision``
+    the ``collision`` section (:func:`mnn_torch.bench_collision.bench_collision`, on the same network).
     """
     if threads is not None and (isinstance(threads, bool) or not isinstance(threads, int) or threads < 1):
         raise ValueError(f"threads must be a positive int, got {threads!r}")
@@ -495,6 +496,8 @@ def run_bench(quick: bool = False, ckpt: Optional[str | Path] = None,
             result.update(_workspace_section(quick, workspace_ckpt, progress or (lambda name: None)))
         if paths or paths_ckpt is not None:
             result["paths"] = _paths_section(quick, paths_ckpt or workspace_ckpt, progress or (lambda name: None))
+        if collision:
+            result["collision"] = _collision_section(quick, paths_ckpt or workspace_ckpt, progress or (lambda name: None))
         if criteria or criteria_ckpts:
             (progress or (lambda name: None))("criteria")
             result["criteria"] = bench_criteria(24 if quick else 1000, ckpts=criteria_ckpts)
@@ -608,6 +611,10 @@ def figures(result: dict) -> dict:
         from .bench_paths import paths_figures
 
         out.update(paths_figures(result["paths"]))
+    if isinstance(result.get("collision"), dict):
+        from .bench_collision import collision_figures
+
+        out.update(collision_figures(result["collision"]))
     return out
 
 
@@ -936,25 +943,6 @@ def _rows(seed: np.ndarray, n: int) -> np.ndarray:
     return np.ascontiguousarray(np.broadcast_to(seed, (n, seed.shape[-1])) if seed.ndim == 1 else seed)
 
 
-def one_call_latency(ik, x: np.ndarray, seeds: np.ndarray, tol: float = 1e-10, **kw) -> dict:
-    """``ik.solve(x[i], seed=seeds[i], refine=True, **kw)`` one target per call on one thread (torch
-    and numba), after one untimed call: p50, p99 and mean milliseconds per call, and the calls."""
-    from .solve.fast import one_thread
-
-    ms = np.empty(len(x))
-    with one_thread():
-        if len(x):
-            ik.solve(x[0], seed=seeds[0], refine=True, tol=tol, **kw)
-        for i in range(len(x)):
-            t0 = time.perf_counter()
-            ik.solve(x[i], seed=seeds[i], refine=True, tol=tol, **kw)
-            ms[i] = 1e3 * (time.perf_counter() - t0)
-    if not len(x):
-        return {"calls": 0, "p50_ms": None, "p99_ms": None, "mean_ms": None}
-    return {"calls": int(len(x)), "p50_ms": float(np.percentile(ms, 50)), "p99_ms": float(np.percentile(ms, 99)),
-            "mean_ms": float(ms.mean())}
-
-
 #: The routes whose answers start from a network (the seeded one's or the starts network's).
 NETWORK_ROUTES = ("direct", "steps", "proposal")
 
@@ -1097,11 +1085,14 @@ def bench_workspace(ik, n_targets: int = 2000, loop_targets: int = 200, peer_tar
     ``solutions=8`` beside :func:`reference_solutions` (:func:`bench_solutions`).
 
     ``arrays``: a dict filled with the targets (:func:`workspace_targets`) and every answer q
-    (keys ``"<set>/<solver>"``), for checks; the returned dict is JSON-ready.
+    (keys ``"<set>/<solver>"``), for checks; the returned dict is JSON-ready. Collision checking
+    is off here whatever the checkpoint's config says (TRAC-IK checks none; the collision section
+    measures it: :mod:`mnn_torch.bench_collision`).
     """
     from .seeded import ROUTES
 
     say = say or (lambda name: None)
+    ik = ik.unchecked()
     arm = ik.arm
     if arm.task != "pose":
         raise ValueError(f"the workspace bench needs a pose-task network, got task {arm.task!r}")
@@ -1318,6 +1309,20 @@ def _paths_section(quick: bool, ckpt, say) -> dict:
         say("paths model")
         ik, src = train_workspace_network()
     out = bench_paths(ik, quick=quick, say=say)
+    out["model"] = src
+    return out
+
+
+def _collision_section(quick: bool, ckpt, say) -> dict:
+    from .bench_collision import bench_collision
+    from .network_ik import load_network_ik
+
+    if ckpt is not None:
+        ik, src = load_network_ik(ckpt), {"source": str(ckpt)}
+    else:
+        say("collision model")
+        ik, src = train_workspace_network()
+    out = bench_collision(ik, quick=quick, say=say)
     out["model"] = src
     return out
 

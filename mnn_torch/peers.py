@@ -1,16 +1,18 @@
 """The peers the benches run beside ours: TRAC-IK through ``pytracik`` (the ``peers`` extra)
-with its defaults, and the one check of an answer, whoever gave it (:func:`workspace_solved`)."""
+with its defaults, the one check of an answer, whoever gave it (:func:`workspace_solved`), and
+the one-call timing of ours (:func:`one_call_latency`)."""
 
 from __future__ import annotations
 
 import os
+import time
 from pathlib import Path
 
 import numpy as np
 import torch
 
 __all__ = ["TRACIK_TIMEOUT_S", "TRACIK_EPSILON", "TRACIK_SKIPPED", "workspace_solved", "FdToStderr", "tracik_available",
-           "tracik_solver"]
+           "tracik_solver", "one_call_latency"]
 
 #: TRAC-IK's settings: its defaults (5 ms timeout, epsilon 1e-5).
 TRACIK_TIMEOUT_S = 0.005
@@ -79,3 +81,22 @@ def tracik_solver(mode: str, urdf: Path, base: str, tip: str):
 
     with FdToStderr():
         return TracIK(base, tip, str(urdf), TRACIK_TIMEOUT_S, TRACIK_EPSILON, mode)
+
+
+def one_call_latency(ik, x: np.ndarray, seeds: np.ndarray, tol: float = 1e-10, **kw) -> dict:
+    """``ik.solve(x[i], seed=seeds[i], refine=True, **kw)`` one target per call on one thread (torch
+    and numba), after one untimed call: p50, p99 and mean milliseconds per call, and the calls."""
+    from .solve.fast import one_thread
+
+    ms = np.empty(len(x))
+    with one_thread():
+        if len(x):
+            ik.solve(x[0], seed=seeds[0], refine=True, tol=tol, **kw)
+        for i in range(len(x)):
+            t0 = time.perf_counter()
+            ik.solve(x[i], seed=seeds[i], refine=True, tol=tol, **kw)
+            ms[i] = 1e3 * (time.perf_counter() - t0)
+    if not len(x):
+        return {"calls": 0, "p50_ms": None, "p99_ms": None, "mean_ms": None}
+    return {"calls": int(len(x)), "p50_ms": float(np.percentile(ms, 50)), "p99_ms": float(np.percentile(ms, 99)),
+            "mean_ms": float(ms.mean())}
