@@ -44,13 +44,16 @@ PAPER_SEEDED_EVAL ?= $(firstword $(wildcard docs/bench/paper-seeded-*.json))
 CRITERIA_BENCH ?= $(firstword $(wildcard docs/bench/criteria-*.json))
 # the paths bench (`mnn bench --no-planar --paths-ckpt ... --json`) behind docs/paths.md's table
 PATHS_BENCH ?= $(firstword $(wildcard docs/bench/paths-*.json))
+# the collision bench (`mnn bench --no-planar --collision-ckpt ... --json`) behind docs/collision.md's table
+COLLISION_BENCH ?= $(firstword $(wildcard docs/bench/collision-*.json))
 docs: install
 	$(PY) -m mnn_torch.paper.tables $(foreach r,$(REPORTS),--report $(r)) --results docs/results.md --readme README.md \
 		$(if $(WORKSPACE_BENCH),--workspace $(WORKSPACE_BENCH) --workspace-doc docs/workspace.md) \
 		$(if $(TRACK_EVAL),--track $(TRACK_EVAL) --track-doc docs/control.md) \
 		$(if $(PAPER_SEEDED_EVAL),--paper-seeded $(PAPER_SEEDED_EVAL) --paper-seeded-doc docs/readings.md) \
 		$(if $(CRITERIA_BENCH),--criteria $(CRITERIA_BENCH) --criteria-doc docs/criteria.md) \
-		$(if $(PATHS_BENCH),--paths $(PATHS_BENCH) --paths-doc docs/paths.md)
+		$(if $(PATHS_BENCH),--paths $(PATHS_BENCH) --paths-doc docs/paths.md) \
+		$(if $(COLLISION_BENCH),--collision $(COLLISION_BENCH) --collision-doc docs/collision.md)
 
 # configs/reproduce-band.json from every run in docs/reports/
 band: install

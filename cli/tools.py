@@ -569,24 +569,25 @@ def bench_cmd(
     paths_ckpt: Optional[Path] = typer.Option(None, "--paths-ckpt", help="Seeded Panda checkpoint for the paths section "
                                               "(default: --workspace-ckpt's, else one trained; implies --paths)."),
     collision: bool = typer.Option(False, "--collision", help="Add the collision section: whole-workspace targets in the "
-                                   "Panda cell with self-collision on, ours beside TRAC-IK Speed with rejection "
-                                   "(the network: --paths-ckpt's, else --workspace-ckpt's, else one trained)."),
+                                   "Panda cell with self-collision on, ours beside TRAC-IK Speed with rejection."),
+    collision_ckpt: Optional[Path] = typer.Option(None, "--collision-ckpt", help="Seeded Panda checkpoint for the collision "
+                                                  "section (default: one trained; implies --collision)."),
     as_json: bool = typer.Option(False, "--json", help="Print one JSON object."),
 ):
     """Recurrence, batched IK, hybrid Newton, streaming latency and dataset build timings."""
     from mnn_torch.bench import run_bench
 
-    for path in (ckpt, spatial_ckpt, workspace_ckpt, paths_ckpt, *(criteria_ckpt or ())):
+    for path in (ckpt, spatial_ckpt, workspace_ckpt, paths_ckpt, collision_ckpt, *(criteria_ckpt or ())):
         if path is not None:
             check_checkpoint_path(path)
     if not planar and not (spatial or spatial_ckpt or workspace or workspace_ckpt or criteria or criteria_ckpt or paths or paths_ckpt
-                           or collision):
+                           or collision or collision_ckpt):
         raise UsageFailure("--no-planar leaves nothing to run: add --spatial, --workspace, --criteria, --paths or --collision")
     say = (lambda name: typer.echo(f"bench: {name} ...", err=True)) if not as_json else None
     rep = run_bench(quick=quick, ckpt=ckpt, progress=say, threads=threads, spatial=spatial,
                     spatial_ckpt=spatial_ckpt, planar=planar, workspace=workspace, workspace_ckpt=workspace_ckpt,
                     criteria=criteria, criteria_ckpts=tuple(criteria_ckpt or ()), paths=paths,
-                    paths_ckpt=paths_ckpt, collision=collision)
+                    paths_ckpt=paths_ckpt, collision=collision, collision_ckpt=collision_ckpt)
     if as_json:
         print_json(rep)
         return

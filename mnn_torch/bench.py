@@ -460,7 +460,8 @@ def run_bench(quick: bool = False, ckpt: Optional[str | Path] = None,
               spatial: bool = False, spatial_ckpt: Optional[str | Path] = None, planar: bool = True,
               workspace: bool = False, workspace_ckpt: Optional[str | Path] = None, criteria: bool = False,
               criteria_ckpts: Sequence[str | Path] = (), paths: bool = False,
-              paths_ckpt: Optional[str | Path] = None, collision: bool = False) -> dict:
+              paths_ckpt: Optional[str | Path] = None, collision: bool = False,
+              collision_ckpt: Optional[str | Path] = None) -> dict:
     """All figures of the module docstring in one run. Returns one flat-ish dict.
 
     ``threads`` sets torch's intra-op thread count for the run (restored
@@ -474,8 +475,9 @@ def run_bench(quick: bool = False, ckpt: Optional[str | Path] = None,
     ``criteria`` (or ``criteria_ckpts``, box pose networks trained with joint_limits or
     manipulability) the ``criteria`` section (:func:`bench_criteria`); ``paths`` the ``paths``
     section (:func:`mnn_torch.bench_paths.bench_paths`; ``paths_ckpt`` its seeded Panda network,
-    else the workspace checkpoint's, else one trained as the workspace section's); ``collision``
-    the ``collision`` section (:func:`mnn_torch.bench_collision.bench_collision`, on the same network).
+    else the workspace checkpoint's, else one trained as the workspace section's); ``collision`` (or
+    ``collision_ckpt``, a seeded Panda network) the ``collision`` section
+    (:func:`mnn_torch.bench_collision.bench_collision`; else one trained as the workspace section's).
     """
     if threads is not None and (isinstance(threads, bool) or not isinstance(threads, int) or threads < 1):
         raise ValueError(f"threads must be a positive int, got {threads!r}")
@@ -496,8 +498,8 @@ def run_bench(quick: bool = False, ckpt: Optional[str | Path] = None,
             result.update(_workspace_section(quick, workspace_ckpt, progress or (lambda name: None)))
         if paths or paths_ckpt is not None:
             result["paths"] = _paths_section(quick, paths_ckpt or workspace_ckpt, progress or (lambda name: None))
-        if collision:
-            result["collision"] = _collision_section(quick, paths_ckpt or workspace_ckpt, progress or (lambda name: None))
+        if collision or collision_ckpt is not None:
+            result["collision"] = _collision_section(quick, collision_ckpt, progress or (lambda name: None))
         if criteria or criteria_ckpts:
             (progress or (lambda name: None))("criteria")
             result["criteria"] = bench_criteria(24 if quick else 1000, ckpts=criteria_ckpts)

@@ -14,6 +14,7 @@ it can find besides the posture they came from (all of them do).
 from __future__ import annotations
 
 import time
+from pathlib import Path
 from typing import Callable, Optional
 
 import numpy as np
@@ -26,6 +27,9 @@ SCENE = "package://mnn_torch/robots/panda-cell.yaml"
 #: Targets, one-call targets, TRAC-IK targets and reference targets (full, quick).
 SIZES = {"full": {"targets": 2000, "loop": 200, "peer": 300, "reference": 300},
          "quick": {"targets": 24, "loop": 4, "peer": 4, "reference": 4}}
+#: The preset whose ``arm.collision`` (self-collision and its ignore list) a checkpoint without
+#: one is measured with.
+PRESET = str(Path(__file__).resolve().parents[1] / "configs" / "panda-workspace.yaml")
 #: Random starts per target of the reference.
 REFERENCE_STARTS = 512
 #: TRAC-IK's time per target for its re-seeds (s): its own 5 ms timeout per call, re-seeded
@@ -100,6 +104,10 @@ def bench_collision(ik, quick: bool = False, seed: int = 0, tracik: bool = True,
 
     say = say or (lambda name: None)
     sizes = SIZES["quick" if quick else "full"]
+    if ik.cfg is None or not ik.cfg.arm.collision.active():  # the preset's self pairs where the checkpoint has none
+        from .config import CollisionConfig, load_config
+
+        ik = ik.with_collision(load_config(PRESET).arm.collision if Path(PRESET).is_file() else CollisionConfig(True))
     checker = ik.collision_model(resolve_urdf(scene), margin, True)
     arm = ik.arm
     rng = np.random.default_rng(seed)
@@ -133,7 +141,7 @@ def bench_collision(ik, quick: bool = False, seed: int = 0, tracik: bool = True,
         "reachable_but_colliding": int((reach & ~checker.free(q)).sum()),
         "one_call": one_call_latency(ik, x[:sizes["loop"]], seeds[:sizes["loop"]], **kw),
     }
-    plain = ik.solve(x, seed=seeds, refine=True)
+    plain = ik.unchecked().solve(x, seed=seeds, refine=True)
     out["ours"]["without_checking_colliding"] = float((plain.reachable.numpy() & ~checker.free(plain.q.numpy())).mean())
 
     say("collision: reference")
@@ -180,3 +188,30 @@ def collision_figures(c: dict) -> dict:
                    collision_ours_free_solved_on_tracik_subset=tk["ours_free_solved_on_subset"],
                    collision_ours_vs_tracik_free_solves_per_s=tk["ours_vs_tracik_free_solves_per_s"])
     return {k: v for k, v in out.items() if isinstance(v, (int, float)) and not isinstance(v, bool)}
+
+
+def collision_table(c: dict) -> list:
+    """The markdown lines of the collision section."""
+    o, ref, t = c["ours"], c["reference"], c.get("trac_ik", {})
+    pct = lambda v: "-" if v is None else f"{100 * v:.1f}%"  # noqa: E731
+    status = ", ".join(f"{k} {v}" for k, v in o["status"].items())
+    L = [f"{c['targets']} whole-workspace pose targets (the poses of collision-free postures uniform inside the limits) "
+         f"from collision-free random seeds, in `{c['scene']}` with self-collision on ({c['bodies']} bodies, "
+         f"{c['pairs']['self']} self pairs, {c['pairs']['world']} body-obstacle pairs, margin {c['margin']:g} m). Solved "
+         "collision-free: the pose to 1e-10 (TRAC-IK: its 1e-5) inside the limits, every checked pair apart.", "",
+         "| | solved collision-free | collision-free solves/s | one call p50 / p99 (ms) |", "|---|---|---|---|",
+         f"| ours (`solve(..., scene, self_collision=True)`) | {pct(o['free_solved'])} (reachable: {pct(o['reachable'])}) | "
+         f"{o['free_solves_per_s']:,.0f} | {o['one_call']['p50_ms']:.3g} / {o['one_call']['p99_ms']:.3g} |"]
+    if "skipped" in t:
+        L.append(f"| TRAC-IK Speed with rejection | skipped: {t['skipped']} | | |")
+    else:
+        L.append(f"| TRAC-IK Speed with rejection (first {t['targets']} targets; re-seeded at random up to "
+                 f"{1e3 * t['budget_s']:.0f} ms per target, {t['calls_mean']:.2g} calls on average) | {pct(t['free_solved'])} "
+                 f"(ours on them: {pct(t['ours_free_solved_on_subset'])}) | {t['free_solves_per_s']:,.0f} "
+                 f"(ours on them: {t['ours_free_solves_per_s_on_subset']:,.0f}, {t['ours_vs_tracik_free_solves_per_s']:.3g}x) | - |")
+    L += ["", f"Statuses: {status}. Answers marked reachable that collide: {o['reachable_but_colliding']}. Without checking, "
+          f"{pct(o['without_checking_colliding'])} of the answers marked reachable collide. The reference (the pose alone "
+          f"from {ref['starts']} random starts on the first {ref['targets']} targets) finds a collision-free solution for "
+          f"{pct(ref['has_free'])}; ours solves {pct(ref['ours_free_solved_where_it_has'])} of those collision-free. "
+          f"The check alone: {c['checks_per_s']:,.0f} postures/s (2 threads)."]
+    return L

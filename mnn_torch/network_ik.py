@@ -778,13 +778,14 @@ class NetworkIK:
             xt = torch.from_numpy(np.ascontiguousarray(x))
             zt = torch.zeros(len(x), self.arm.r, dtype=torch.float64) if z is None else torch.as_tensor(
                 np.asarray(z.cpu() if isinstance(z, Tensor) else z, dtype=np.float64)).expand(len(x), self.arm.r)
-            opts = {k: kwargs[k] for k in ("tol", "max_iter") if k in kwargs}
+            learned = self.starts if self.starts is not None and kwargs.get("learned_starts", True) else None
 
-            def solve_set(rows: Tensor, k: int) -> NetworkIKResult:
-                return self._answer(x[rows.numpy()], zt[rows], out.q0[rows].to("cpu", torch.float64), True, None,
-                                    solutions=k, **opts)
+            def proposals(xr: Tensor) -> Tensor:
+                from .starts import propose
 
-            avoid(out, checker, xt, zt, None if kwargs.get("lock") is not None else solve_set,
+                return propose(learned, self.arm, xr)
+
+            avoid(out, checker, xt, zt, search=kwargs.get("lock") is None, proposals=None if learned is None else proposals,
                   tol=kwargs.get("tol", REFINE_TOL))
         return out
 
@@ -827,16 +828,24 @@ class NetworkIK:
     def unchecked(self) -> "NetworkIK":
         """This network with the config's collision checking off (its answers as without
         ``arm.collision``; a call's ``scene`` or ``self_collision`` still checks)."""
-        import copy
-        import dataclasses
-
         from .config import CollisionConfig
 
         if self.cfg is None or not self.cfg.arm.collision.active():
             return self
+        return self.with_collision(CollisionConfig())
+
+    def with_collision(self, collision) -> "NetworkIK":
+        """This network (sharing its model) with ``collision`` (a
+        :class:`~mnn_torch.config.CollisionConfig`) in place of the config's ``arm.collision``."""
+        import copy
+        import dataclasses
+
+        from .config import Config
+
         out = copy.copy(self)
         out.__dict__.pop("_collision", None)
-        out.cfg = dataclasses.replace(self.cfg, arm=dataclasses.replace(self.cfg.arm, collision=CollisionConfig()))
+        cfg = self.cfg if self.cfg is not None else Config(arm=dataclasses.replace(Config().arm, lengths=None))
+        out.cfg = dataclasses.replace(cfg, arm=dataclasses.replace(cfg.arm, collision=collision))
         return out
 
     def _answer(self, x: np.ndarray, z: Any, seed: Any, refine: bool, q0: Any, **kwargs) -> NetworkIKResult:

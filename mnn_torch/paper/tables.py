@@ -534,6 +534,18 @@ def _write_paths(path: Path, targets: Sequence[Path]) -> None:
                      "a bench output with a paths section", PATHS_BEGIN, PATHS_END)
 
 
+COLLISION_BEGIN = "<!-- collision:begin -->"
+COLLISION_END = "<!-- collision:end -->"
+
+
+def _write_collision(path: Path, targets: Sequence[Path]) -> None:
+    """The collision table of a bench output (``mnn bench --collision --json``, its ``collision`` part) into each target file."""
+    from ..bench_collision import collision_table
+
+    _write_generated(path, targets, lambda d: "\n".join(collision_table(d["collision"] if "collision" in d else d)) + "\n",
+                     "a bench output with a collision section", COLLISION_BEGIN, COLLISION_END)
+
+
 PS_BEGIN = "<!-- paper-seeded:begin -->"
 PS_END = "<!-- paper-seeded:end -->"
 
@@ -601,6 +613,9 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     p.add_argument("--paths", type=Path, help="an `mnn bench --paths --json` output: its table goes between the paths "
                    "markers of docs/paths.md (--paths-doc)")
     p.add_argument("--paths-doc", type=Path, help="docs/paths.md")
+    p.add_argument("--collision", type=Path, help="an `mnn bench --collision --json` output: its table goes between the "
+                   "collision markers of docs/collision.md (--collision-doc)")
+    p.add_argument("--collision-doc", type=Path, help="docs/collision.md")
     a = p.parse_args(argv)
     try:
         if a.workspace is not None:
@@ -611,6 +626,8 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
             _write_criteria(a.criteria, [f for f in (a.readme, a.criteria_doc) if f is not None])
         if a.paths is not None and a.paths_doc is not None:
             _write_paths(a.paths, [a.paths_doc])
+        if a.collision is not None and a.collision_doc is not None:
+            _write_collision(a.collision, [a.collision_doc])
         runs = [load_run(r) for r in a.report]
         if a.paper_seeded is not None:
             _write_paper_seeded(a.paper_seeded, runs[0], [f for f in (a.readme, a.paper_seeded_doc) if f is not None])
