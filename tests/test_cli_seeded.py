@@ -604,3 +604,66 @@ def test_a_preset_with_starts_trains_them_into_best_ckpt(tmp_path, tmp_path_fact
     # a box preset refuses the key with one line naming it
     one_error(*call(["train", "configs/panda-pose.yaml", "--out", tmp_path / "box", "--set", "model.starts.time_s=5"]),
               "model.starts.time_s", "seeded")
+
+
+# ------------------------------------------------------------ collisions
+CELL = ROOT / "mnn_torch" / "robots" / "panda-cell.yaml"
+
+
+def test_a_scene_gives_every_answer_its_clearance_and_coal_agrees(ckpt, problem, tmp_path):
+    from test_collision import _coal_distances
+
+    from mnn_torch.collision import CollisionModel, load_scene
+    from mnn_torch.kinematics.chain import SerialChain
+
+    targets, seeds = problem
+    np.savetxt(tmp_path / "t.csv", targets, delimiter=",")
+    np.savetxt(tmp_path / "s.csv", seeds, delimiter=",")
+    code, out, err = call(["solve", ckpt, "--input", tmp_path / "t.csv", "--seeds", tmp_path / "s.csv", "--refine",
+                           "--scene", CELL, "--self-collision", "--out", tmp_path / "r.json", "--json"])
+    assert code == 0, err
+    res = json.loads((tmp_path / "r.json").read_text())["results"]
+    check = CollisionModel(SerialChain(str(URDF), "panda_link8", task="pose"), scene=load_scene(CELL))
+    q = np.array([r["q"] for r in res])
+    ref = _coal_distances(check, q, from_urdf=True).min(-1)
+    for r, d in zip(res, ref):
+        assert (r["clearance"] >= 0) == (d > 0)
+        assert d <= 0 or abs(r["clearance"] - d) < 1e-9  # (apart: both exact)
+        assert r["status"] != "reachable" or d > 0
+        assert (r["contact"] == "") == (r["clearance"] >= 0)
+    code, out, err = call(["solve", ckpt, "--p", *targets[0][:3], "--quat", *targets[0][3:], "--seed", *seeds[0],
+                           "--refine", "--scene", CELL, "--json"])
+    rep = json.loads(out)
+    assert "clearance_m" in rep and "contact" in rep and (code == 0) == (rep["status"] == "reachable")
+
+
+@pytest.mark.parametrize("body, words", [
+    ("obstacles:\n  - cone: {radius: 1}\n", ["obstacles[0]", "needs one shape key"]),
+    ("obstacles:\n  - box: {size: [1, 0, 1]}\n", ["obstacles[0]", "positive"]),
+    ("obstacles: [\n", ["not valid YAML"]),
+])
+def test_a_bad_scene_is_one_error_line(ckpt, tmp_path, body, words):
+    (tmp_path / "bad.yaml").write_text(body)
+    one_error(*call(["solve", ckpt, "--p", 0.4, 0.0, 0.5, "--quat", 0, 1, 0, 0, "--scene", tmp_path / "bad.yaml"]), *words)
+
+
+def test_collision_options_that_do_not_go_are_one_error_line(ckpt, tmp_path):
+    target = ["solve", ckpt, "--p", 0.4, 0.0, 0.5, "--quat", 0, 1, 0, 0]
+    one_error(*call([*target, "--scene", tmp_path / "none.yaml"]), "scene file not found")
+    one_error(*call([*target, "--scene", CELL, "--margin", -0.1]), "--margin", ">= 0")
+    one_error(*call([*target, "--margin", 0.01]), "--scene", "--self-collision")
+
+
+def test_collision_pairs_prints_the_ignore_list_of_its_sample():
+    import yaml
+
+    code, out, err = call(["collision-pairs", "configs/panda-workspace.yaml", "--samples", 3000, "--json"])
+    assert code == 0, err
+    rep = json.loads(out)
+    assert rep["samples"] == 3000 and sum(rep["counts"].values()) > 0
+    assert all(rep["counts"][f"{a}|{b}"] == 0 for a, b in rep["never"])
+    code, text, err = call(["collision-pairs", "configs/panda-workspace.yaml", "--samples", 3000])
+    assert code == 0, err
+    listed = yaml.safe_load("\n".join(line for line in text.splitlines() if not line.startswith("#")))["ignore_pairs"]
+    assert listed == rep["never"] + rep["always"]
+    one_error(*call(["collision-pairs", "configs/paper.yaml"]), "URDF arms")

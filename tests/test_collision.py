@@ -394,3 +394,16 @@ def test_a_planar_arm_or_a_bad_scene_is_refused(seeded_ik):
     planar = NetworkIK(torch.nn.Linear(3, 3), PlanarArm([1.0, 1.0, 1.0]))
     with pytest.raises(ValueError, match="URDF arms"):
         planar.collision_model(None, None, True)
+
+
+def test_the_collision_bench_counts_what_coal_counts(seeded_ik):
+    from mnn_torch.bench_collision import bench_collision, collision_figures, collision_table, free_postures
+
+    r = bench_collision(seeded_ik, quick=True)
+    figs = collision_figures(r)
+    assert all(math.isfinite(v) for v in figs.values()) and r["ours"]["reachable_but_colliding"] == 0
+    assert r["pairs"]["world"] == 8 * 3 and "collision-free" in "\n".join(collision_table(r))
+    # the postures the targets come from are free by coal too
+    model = CollisionModel(seeded_ik.arm, scene=load_scene(CELL))
+    q = free_postures(model, np.random.default_rng(0), 20)
+    assert (_coal_distances(model, q, from_urdf=True) > 0).all()
