@@ -806,8 +806,14 @@ class NetworkIK:
             return None
         if self.arm.task == "planar":
             raise ValueError("collision checking is for URDF arms, whose links have collision geometry")
-        if isinstance(scene, (str, Path)):
-            scene = load_scene(scene)
+        if isinstance(scene, (str, Path)):  # (read again only when the file changed)
+            st = Path(scene).stat() if Path(scene).is_file() else None
+            files = self.__dict__.setdefault("_scene_files", {})
+            key = (str(scene), st and st.st_mtime_ns, st and st.st_size)
+            if key not in files:
+                files.clear()
+                files[key] = load_scene(scene)
+            scene = files[key]
         elif isinstance(scene, dict):
             scene = scene_from_dict(scene)
         elif scene is not None and not isinstance(scene, Scene):
@@ -844,6 +850,7 @@ class NetworkIK:
 
         out = copy.copy(self)
         out.__dict__.pop("_collision", None)
+        out.__dict__.pop("_scene_files", None)
         cfg = self.cfg if self.cfg is not None else Config(arm=dataclasses.replace(Config().arm, lengths=None))
         out.cfg = dataclasses.replace(cfg, arm=dataclasses.replace(cfg.arm, collision=collision))
         return out

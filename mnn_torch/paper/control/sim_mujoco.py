@@ -171,7 +171,8 @@ class MujocoPlant:
         Every hinge joint gets a motor (gear 1, no control limit) and ``armature``;
         an ``end_effector`` site sits at the origin of ``tip_link``. Gravity
         (when on) is along -z, the URDF convention; the URDF's joint limits are
-        kept (MuJoCo enforces them as soft constraints); contacts are off, the
+        kept (MuJoCo enforces them as soft constraints); the masses are the inertials alone
+        (not the collision geometry's); contacts are off, the
         integrator is Euler with step dt. Static links are not fused, so every
         URDF link is a body. A URDF link that moves but has no inertial (MuJoCo
         would refuse a massless moving body) is one ValueError naming it.
@@ -184,6 +185,9 @@ class MujocoPlant:
         except Exception as e:  # noqa: BLE001 - MuJoCo's parser errors become one ValueError
             raise ValueError(f"{urdf}: MuJoCo cannot read it ({str(e).strip().splitlines()[0]})") from None
         spec.compiler.fusestatic = False
+        # the masses are the <inertial> elements alone: a link's collision geometry (the Panda's
+        # capsules, a hand without an inertial) adds none
+        spec.compiler.inertiafromgeom = mj.mjtInertiaFromGeom.mjINERTIAFROMGEOM_FALSE
         spec.option.timestep = float(dt)
         spec.option.integrator = mj.mjtIntegrator.mjINT_EULER
         spec.option.gravity = [0.0, 0.0, -GRAVITY if gravity else 0.0]
