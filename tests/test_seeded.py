@@ -289,4 +289,5 @@ def test_reach_keys_are_refused_outside_a_seeded_region():
 
 
 def test_the_status_list_is_unchanged():
-    assert STATUS == ("reachable", "unreachable", "z_not_attained", "not_converged")
+    # the indices results carry keep their meaning; collision checking appended its own
+    assert STATUS == ("reachable", "unreachable", "z_not_attained", "not_converged", "in_collision")
