@@ -31,7 +31,7 @@ __all__ = ["TABLE_STARTS", "avoid"]
 TABLE_STARTS = 32
 #: Newton's iterations per start of the search, and its stall patience (a start creeping
 #: towards no solution is given up: :func:`~mnn_torch.solve.newton.solve_extended`)
-SEARCH_ITER, SEARCH_STALL = 30, 4
+SEARCH_ITER, SEARCH_STALL = 20, 3
 #: position scale (m) of the pose key that orders the table: 1 rad of rotation code weighs as much
 POSE_KEY_M = 0.1
 
