@@ -6,7 +6,9 @@ from the seed (default: the checkpoint's home). Output by the extension of --out
 (q, status, route, step, residual, break_index, break_reason, alternatives (A, T, n),
 alternative_motion, alternative_anchor), ``.csv`` (one row per point: index, x, z, q, status,
 route, step, residual, break) or ``.json`` ({"summary": ..., "points": [...], "alternatives":
-[...]}). Exit 1 where the path breaks (one line naming the first break), after the output.
+[...]}); with collision checking (``--scene``, ``--self-collision``) also each point's clearance
+and contact, points that collide marked in_collision. Exit 1 where the path breaks (one line
+naming the first break), after the output.
 """
 
 from __future__ import annotations
@@ -35,9 +37,11 @@ def _points(x, z, res) -> list:
     names, broken = res.status_names(), {b.index: b.reason for b in res.breaks}
     from mnn_torch.seeded import ROUTES
 
+    checked = res.clearance is not None
     return [{"index": t, "x": x[t].tolist(), "z": z[t].tolist(), "q": res.q[t].tolist(), "status": names[t],
              "route": ROUTES[int(res.route[t])], "step": float(res.step[t]), "residual": float(res.residual[t]),
-             "break": broken.get(t)} for t in range(len(x))]
+             "break": broken.get(t),
+             **({"clearance": float(res.clearance[t]), "contact": res.contact[t]} if checked else {})} for t in range(len(x))]
 
 
 def _write(out: Path, x, z, res, summary: dict) -> None:
@@ -53,6 +57,8 @@ def _write(out: Path, x, z, res, summary: dict) -> None:
                       break_reason=np.array([b.reason for b in res.breaks], dtype="<U16"), alternatives=alts,
                       alternative_motion=np.array([a.motion for a in res.alternatives]),
                       alternative_anchor=np.array([a.anchor for a in res.alternatives], np.int64))
+        if res.clearance is not None:
+            arrays.update(clearance=res.clearance.numpy(), contact=np.array(res.contact))
         atomic_write(out, lambda f: np.savez(f, **arrays))
     elif suffix == ".json":
         doc = {"summary": summary, "points": _points(x, z, res),
@@ -61,27 +67,30 @@ def _write(out: Path, x, z, res, summary: dict) -> None:
     else:
         n = res.q.shape[1]
         header = ["index", *[f"x{j + 1}" for j in range(x.shape[1])], *[f"z{j + 1}" for j in range(z.shape[1])],
-                  *[f"q{j + 1}" for j in range(n)], "status", "route", "step", "residual", "break"]
+                  *[f"q{j + 1}" for j in range(n)], "status", "route", "step", "residual", "break",
+                  *(["clearance", "contact"] if res.clearance is not None else [])]
 
         def write(f):
             w = csv.writer(f, lineterminator="\n")
             w.writerow(header)
             for p in _points(x, z, res):
                 w.writerow([p["index"], *map(repr, p["x"]), *map(repr, p["z"]), *map(repr, p["q"]), p["status"], p["route"],
-                            repr(p["step"]), repr(p["residual"]), p["break"] or ""])
+                            repr(p["step"]), repr(p["residual"]), p["break"] or "",
+                            *([repr(p["clearance"]), p["contact"]] if "clearance" in p else [])])
 
         atomic_write(out, write, mode="w")
 
 
 def solve_path_file(solver, path: Path, seed: Optional[list], out: Optional[Path], max_joint_step: Optional[float],
-                    tol: float, as_json: bool) -> None:
+                    tol: float, as_json: bool, collision: Optional[dict] = None) -> None:
     """Solve the path in ``path``, write --out, print the summary; RuntimeFailure on a break."""
     if solver.arm.task == "planar" or not solver.seeded:
         raise UsageFailure("--path needs a seeded network of a URDF arm (data.region.kind: seeded)")
     if max_joint_step is not None and not (np.isfinite(max_joint_step) and max_joint_step > 0):
         raise UsageFailure(f"--max-joint-step must be a finite number > 0 (rad), got {max_joint_step:g}")
     x, z = read_targets(path, solver.arm.r, solver.arm)
-    res = solver.solve_path(x, z, seed=None if seed is None else np.array(seed), max_joint_step=max_joint_step, tol=tol)
+    res = solver.solve_path(x, z, seed=None if seed is None else np.array(seed), max_joint_step=max_joint_step, tol=tol,
+                            **(collision or {}))
     summary = _summary(path, out, res)
     if out is not None:
         _write(out, x, z, res, summary)

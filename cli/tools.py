@@ -373,7 +373,8 @@ def solve_cmd(
         _check_path_options(x, p, input_, seeds, solutions, out, tol)
         check_checkpoint_path(ckpt)
         solver = load_network_ik(ckpt)
-        solve_path_file(solver, path, _check_seed(solver.arm, seed), out, max_joint_step, tol, as_json)
+        solve_path_file(solver, path, _check_seed(solver.arm, seed), out, max_joint_step, tol, as_json,
+                        _check_collision(solver, scene, margin, self_collision))
         return
     if max_joint_step is not None:
         raise UsageFailure("--max-joint-step goes with --path FILE")

@@ -922,12 +922,15 @@ class NetworkIK:
 
     def solve_path(self, x: Any, z: Any = None, seed: Any = None, *, max_joint_step: Optional[float] = None,
                    tol: float = REFINE_TOL, max_iter: int = 100, alternatives: Optional[int] = None,
-                   centre: Optional[float] = None):
+                   centre: Optional[float] = None, scene: Any = None, margin: Optional[float] = None,
+                   self_collision: Optional[bool] = None):
         """A path of targets x (T, x_dim), z (T, r), (r,) or None (0) from ``seed`` (n,) (default
         :attr:`home`) as a joint trajectory: each point seeded by the answer before it, no joint
         moving more than ``max_joint_step`` rad between points (default from the path's spacing),
         breaks named, continuous alternatives on a break (:func:`mnn_torch.path.solve_path`; a
-        seeded network on a URDF arm). Returns a :class:`~mnn_torch.path.PathResult`."""
+        seeded network on a URDF arm). Returns a :class:`~mnn_torch.path.PathResult`. With
+        collision checking (as :meth:`solve`) every point is checked and marked, not searched: its
+        ``clearance`` and ``contact``, and ``in_collision`` for a reachable point that collides."""
         from .path import ALTERNATIVES, CENTRE, solve_path
 
         if not self.seeded or self.arm.task == "planar":
@@ -937,9 +940,15 @@ class NetworkIK:
         x, z, s = _query_rows(self.model, self.arm, x, z, self.home if seed is None else seed, "auto", 1, tol, name="seed")
         if not len(x):
             raise ValueError("the path has no point")
-        return solve_path(self.model, self.arm, x.cpu(), z.cpu(), s[0].cpu(), reach=self.reach, max_joint_step=max_joint_step,
-                          tol=tol, max_iter=max_iter, alternatives=ALTERNATIVES if alternatives is None else alternatives,
-                          centre=CENTRE if centre is None else centre)
+        checker = self.collision_model(scene, margin, self_collision)
+        out = solve_path(self.model, self.arm, x.cpu(), z.cpu(), s[0].cpu(), reach=self.reach, max_joint_step=max_joint_step,
+                         tol=tol, max_iter=max_iter, alternatives=ALTERNATIVES if alternatives is None else alternatives,
+                         centre=CENTRE if centre is None else centre)
+        if checker is not None:
+            from .collision.avoid import flag
+
+            flag(out, checker)
+        return out
 
     def init_state(self, batch: int = 1):
         """The zero memory state for :meth:`step` (a sequence start)."""

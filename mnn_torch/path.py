@@ -106,7 +106,9 @@ class PathResult:
     residual: (T,) |F(q_t; s_t) - (x_t, z_t)|, s_t the point's seed (:func:`point_seeds`);
     centre: (T, n) the fraction each point's seed was moved toward the middle of each joint's range;
     breaks: the :class:`PathBreak` of every point that moved a joint more than
-    ``max_joint_step``; alternatives: walks without a break, least motion first.
+    ``max_joint_step``; alternatives: walks without a break, least motion first;
+    clearance (T,) / contact (T,): with collision checking, each point's least signed distance
+    (m) and the pair closer than the margin ("" where free), else None.
     """
 
     q: Tensor
@@ -120,6 +122,8 @@ class PathResult:
     max_joint_step: float
     breaks: list = field(default_factory=list)
     alternatives: list = field(default_factory=list)
+    clearance: Optional[Tensor] = None
+    contact: Optional[list] = None
 
     @property
     def continuous(self) -> bool:

@@ -667,3 +667,30 @@ def test_collision_pairs_prints_the_ignore_list_of_its_sample():
     listed = yaml.safe_load("\n".join(line for line in text.splitlines() if not line.startswith("#")))["ignore_pairs"]
     assert listed == rep["never"] + rep["always"]
     one_error(*call(["collision-pairs", "configs/paper.yaml"]), "URDF arms")
+
+
+@pytest.mark.parametrize("ext", [".json", ".csv"])
+def test_a_path_with_a_scene_marks_each_point_as_the_api_does(ckpt, path_rows, tmp_path, ext):
+    from mnn_torch.network_ik import load_network_ik
+
+    rows, q0 = path_rows
+    src = _csv(tmp_path / "path.csv", rows, header=["x", "y", "z", "qw", "qx", "qy", "qz"])
+    (tmp_path / "ball.yaml").write_text(f"obstacles:\n  - sphere: {{radius: 0.03, xyz: {rows[30][:3].tolist()}}}\n")
+    out = tmp_path / f"traj{ext}"
+    code, stdout, err = call(["solve", ckpt, "--path", src, "--seed", *q0, "--scene", tmp_path / "ball.yaml", "--out", out])
+    assert "Traceback" not in err
+    from mnn_cli.targets import read_targets
+
+    ik = load_network_ik(ckpt)
+    x, z = read_targets(src, ik.arm.r, ik.arm)
+    api = ik.solve_path(x, z, seed=q0, scene=tmp_path / "ball.yaml")
+    if ext == ".json":
+        pts = json.loads(out.read_text())["points"]
+        got, contact, status = [p["clearance"] for p in pts], [p["contact"] for p in pts], [p["status"] for p in pts]
+    else:
+        import csv
+
+        recs = list(csv.DictReader(out.open()))
+        got, contact, status = [float(r["clearance"]) for r in recs], [r["contact"] for r in recs], [r["status"] for r in recs]
+    assert got == api.clearance.tolist() and contact == api.contact and status == api.status_names()
+    assert any(c for c in contact) and "in_collision" in status  # the ball on the flange at point 30

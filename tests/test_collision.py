@@ -407,3 +407,22 @@ def test_the_collision_bench_counts_what_coal_counts(seeded_ik):
     model = CollisionModel(seeded_ik.arm, scene=load_scene(CELL))
     q = free_postures(model, np.random.default_rng(0), 20)
     assert (_coal_distances(model, q, from_urdf=True) > 0).all()
+
+
+def test_a_path_is_checked_point_by_point(seeded_ik):
+    from mnn_torch.bench_paths import random_paths
+
+    arm = seeded_ik.arm
+    P = random_paths(arm, np.random.default_rng(4), 1, knots=2)[0][:40]
+    x = arm.fk(torch.as_tensor(P)).numpy()
+    ball = {"obstacles": [{"sphere": {"radius": 0.03, "xyz": x[20, :3].tolist()}}]}  # on the flange at point 20
+    plain = seeded_ik.solve_path(x, seed=P[0])
+    out = seeded_ik.solve_path(x, seed=P[0], scene=ball, self_collision=False)
+    assert plain.clearance is None and np.array_equal(out.q.numpy(), plain.q.numpy())  # marked, not searched
+    check = CollisionModel(arm, self_collision=False, scene=scene_from_dict(ball))
+    ref = _coal_distances(check, out.q.numpy(), from_urdf=True).min(-1)
+    assert np.array_equal(out.clearance.numpy() >= 0, ref > 0)
+    names, before = out.status_names(), plain.status_names()
+    for s, b, d, c in zip(names, before, ref, out.contact):
+        assert s == ("in_collision" if b == "reachable" and d <= 0 else b) and (c == "") == (d > 0)
+    assert (ref > 0).any() and (ref <= 0).any()

@@ -24,7 +24,7 @@ import torch
 from ..solve.newton import STATUS, solve_extended
 from .model import CollisionModel
 
-__all__ = ["TABLE_STARTS", "avoid"]
+__all__ = ["TABLE_STARTS", "avoid", "flag"]
 
 #: restart-table postures (nearest poses first) a colliding answer's search starts from,
 #: after the learned starts
@@ -69,6 +69,19 @@ def avoid(out, checker: CollisionModel, x: torch.Tensor, z: torch.Tensor, search
     idx = torch.from_numpy(still)
     out.status[idx.to(out.status.device)] = STATUS.index("in_collision")
     out.reachable[idx.to(out.reachable.device)] = False
+    out.clearance = torch.from_numpy(clear).to(out.q.device)
+    out.contact = [checker.pair_name(int(p)) if not c >= checker.margin else "" for c, p in zip(clear, pair)]
+
+
+def flag(out, checker: CollisionModel) -> None:
+    """Check ``out`` (anything with q (B, n), status (B,) STATUS indices) in place, without a
+    search: its ``clearance`` and ``contact`` filled, a reachable answer that collides marked
+    ``in_collision``."""
+    clear, pair = checker.clearance(out.q.detach().to("cpu", torch.float64).numpy())
+    hit = np.nonzero((out.status.cpu().numpy() == STATUS.index("reachable")) & ~(clear >= checker.margin))[0]
+    out.status[torch.from_numpy(hit).to(out.status.device)] = STATUS.index("in_collision")
+    if hasattr(out, "reachable"):
+        out.reachable[torch.from_numpy(hit).to(out.reachable.device)] = False
     out.clearance = torch.from_numpy(clear).to(out.q.device)
     out.contact = [checker.pair_name(int(p)) if not c >= checker.margin else "" for c, p in zip(clear, pair)]
 
