@@ -1302,28 +1302,27 @@ def train_workspace_network():
 
 def _paths_section(quick: bool, ckpt, say) -> dict:
     from .bench_paths import bench_paths
-    from .network_ik import load_network_ik
 
-    if ckpt is not None:
-        ik = load_network_ik(ckpt)
-        src = {"source": str(ckpt)}
-    else:
-        say("paths model")
-        ik, src = train_workspace_network()
+    ik, src = _seeded_network(ckpt, say, "paths")
     out = bench_paths(ik, quick=quick, say=say)
     out["model"] = src
     return out
 
 
-def _collision_section(quick: bool, ckpt, say) -> dict:
-    from .bench_collision import bench_collision
+def _seeded_network(ckpt, say, section: str):
+    """(the NetworkIK of ``ckpt``, else of a tiny seeded network trained here; its source)."""
     from .network_ik import load_network_ik
 
     if ckpt is not None:
-        ik, src = load_network_ik(ckpt), {"source": str(ckpt)}
-    else:
-        say("collision model")
-        ik, src = train_workspace_network()
+        return load_network_ik(ckpt), {"source": str(ckpt)}
+    say(f"{section} model")
+    return train_workspace_network()
+
+
+def _collision_section(quick: bool, ckpt, say) -> dict:
+    from .bench_collision import bench_collision
+
+    ik, src = _seeded_network(ckpt, say, "collision")
     out = bench_collision(ik, quick=quick, say=say)
     out["model"] = src
     return out

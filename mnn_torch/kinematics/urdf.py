@@ -137,11 +137,7 @@ class ChainModel:
 def parse_urdf(path: str | Path, tip_link: str, base_link: Optional[str] = None) -> ChainModel:
     """Read the chain base_link -> tip_link of a URDF file. Raises :class:`URDFError`."""
     path = Path(path)
-    raw, root = _read_robot(path)
-    links = _link_names(path, root)
-    parent_joint = _parent_joints(path, root, set(links))
-    _check_end_links(path, links, parent_joint, tip_link, base_link)
-    path_joints, base_link = _joints_from_base(path, parent_joint, tip_link, base_link)
+    raw, root, _, _, path_joints, base_link = _read_chain(path, tip_link, base_link)
     chain = _fold_joints(path, path_joints)
     if not chain["names"]:
         raise URDFError(f"{path}: no movable (revolute or continuous) joint between {base_link!r} and {tip_link!r}")
@@ -161,6 +157,17 @@ def parse_urdf(path: str | Path, tip_link: str, base_link: Optional[str] = None)
         tip_rot=tuple(tuple(r) for r in chain["tip"][0]),
         tip_trans=tuple(chain["tip"][1]),
     )
+
+def _read_chain(path: Path, tip_link: str, base_link: Optional[str]):
+    """(bytes, <robot> root, link names, child link -> joint above, the joints from the base to
+    the tip, the base link) of a URDF file, every check of :func:`parse_urdf` made."""
+    raw, root = _read_robot(path)
+    links = _link_names(path, root)
+    parent_joint = _parent_joints(path, root, set(links))
+    _check_end_links(path, links, parent_joint, tip_link, base_link)
+    path_joints, base_link = _joints_from_base(path, parent_joint, tip_link, base_link)
+    return raw, root, links, parent_joint, path_joints, base_link
+
 
 def _read_robot(path: Path) -> tuple[bytes, ET.Element]:
     """The file's bytes and its <robot> root element."""
@@ -340,11 +347,7 @@ def parse_collision(path: str | Path, tip_link: str, base_link: Optional[str] = 
     links; the links below a joint off the chain that moves (a gripper's fingers), which are not
     read; the link pairs a joint joins (frozensets of two names)."""
     path = Path(path)
-    _, root = _read_robot(path)
-    links = _link_names(path, root)
-    parent_joint = _parent_joints(path, root, set(links))
-    _check_end_links(path, links, parent_joint, tip_link, base_link)
-    path_joints, base_link = _joints_from_base(path, parent_joint, tip_link, base_link)
+    _, root, links, parent_joint, path_joints, base_link = _read_chain(path, tip_link, base_link)
     place = {base_link: (-1, _IDENT)}
     k = 0
     for j in path_joints:
