@@ -426,3 +426,32 @@ def test_a_path_is_checked_point_by_point(seeded_ik):
     for s, b, d, c in zip(names, before, ref, out.contact):
         assert s == ("in_collision" if b == "reachable" and d <= 0 else b) and (c == "") == (d > 0)
     assert (ref > 0).any() and (ref <= 0).any()
+
+
+def test_the_tracking_law_counts_the_ticks_in_collision(panda):
+    from mnn_torch.paper.control.plant import IdealPlant
+    from mnn_torch.paper.control.track import LoopPath, SeededRate, exact_answers, run_track
+
+    home = torch.tensor([0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785], dtype=torch.float64)
+    _, R0 = panda.fk_pose(home)
+    short = LoopPath([0.4, 0.0, 0.5], (0.03, 0.05), [0, 0, 1], [0, 1, 0], 10.0, 0.5, 0.05, R0)
+
+    def run(check):
+        law = {"exact": SeededRate(exact_answers(panda), 20.0, 40.0, 2e-3)}
+        return run_track(panda, short, law, home, IdealPlant(7, 2e-3), collision=check)
+
+    def wall(y):  # a wall whose face is the plane y = const, beyond the loop
+        return CollisionModel(panda, self_collision=False,
+                              scene=scene_from_dict({"obstacles": [{"box": {"size": [2, 0.1, 2], "xyz": [0.4, y + 0.05, 0.5]}}]}))
+
+    q = run(None).traces["exact"].q
+    lo, hi = 0.0, 1.0  # the face where about half the ticks touch
+    for _ in range(30):
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if (~wall(mid).free(q)).mean() > 0.5 else (lo, mid)
+    check = wall(lo)
+    res = run(check)
+    m, sim = res.metrics["exact"], res.traces["exact"]
+    ref = _coal_distances(check, sim.q, from_urdf=True).min(-1)
+    assert m["ticks_in_collision"] == int((ref <= 0).sum()) and 0 < m["ticks_in_collision"] < len(sim.q)
+    assert (m["clearance_min_m"] < 0) == (ref.min() <= 0)

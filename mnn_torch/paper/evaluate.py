@@ -497,6 +497,18 @@ def _circle(model, cfg: Config, arm, home: list, out: Optional[Path], report: di
     return result
 
 
+def _collision_model(cfg: Config, arm):
+    """The checker of the config's ``arm.collision`` (None where it asks for none)."""
+    col = cfg.arm.collision
+    if not col.active():
+        return None
+    from ..collision import CollisionModel, load_scene
+    from ..kinematics.urdf import resolve_urdf
+
+    scene = None if col.scene is None else load_scene(resolve_urdf(col.scene))
+    return CollisionModel(arm, self_collision=col.self_collision, ignore_pairs=col.ignore_pairs, scene=scene, margin=col.margin)
+
+
 def _track(model, cfg: Config, arm, home: list, out: Optional[Path], report: dict, animate: bool = False) -> dict:
     """The tracking across the workspace (eval.track): per plant, every controller's metrics; the path info."""
     from .control.circle import make_circle_plant
@@ -518,7 +530,7 @@ def _track(model, cfg: Config, arm, home: list, out: Optional[Path], report: dic
                 answer = network_answers(model, arm) if name == "neural" else exact_answers(arm)
                 controllers[name] = SeededRate(answer, c.kp, c.kv, c.dt, c.lookahead)
         res = run_track(arm, path, controllers, q_home, plant, c.compensation, c.gain_scaling, c.speed_limit,
-                        c.osc_amplitude, c.osc_max_hz)
+                        c.osc_amplitude, c.osc_max_hz, _collision_model(cfg, arm))
         d = res.to_dict()
         result["path"] = d.pop("path")
         info = {"gravity": plant.gravity_on, "compensation": c.compensation, "gain_scaling": c.gain_scaling, "dt": plant.dt}

@@ -296,12 +296,14 @@ def path_deviation(p: np.ndarray, path: LoopPath, s: np.ndarray, window: float =
 
 
 def track_metrics(arm: Kinematics, sim: SimResult, path: LoopPath, osc_amplitude: float = 0.05, osc_max_hz: float = 2.0,
-                  max_command_step: Optional[float] = None) -> dict:
+                  max_command_step: Optional[float] = None, collision=None) -> dict:
     """Per-run metrics of one run along the path, JSON-able (module docstring): max_dev_m,
     rms_dev_m, max_track_err_m, final_error_m; pose tasks: max/rms_orient_err_deg,
     final_orient_error_deg; max_joint_step_rad (measured, per tick), max_command_step_rad
     (seeded laws), joint_limit_margin_rad / _joint / _crossed, max_joint_speed,
-    oscillation_hz, t_stop_s, unstable, reason."""
+    oscillation_hz, t_stop_s, unstable, reason; with ``collision`` (a CollisionModel) the
+    measured posture of every tick checked: clearance_min_m and ticks_in_collision (closer
+    than its margin)."""
     p = sim.x[:, :3]
     s = path.param(torch.as_tensor(sim.t)).numpy()
     dev = path_deviation(p, path, s)
@@ -316,6 +318,9 @@ def track_metrics(arm: Kinematics, sim: SimResult, path: LoopPath, osc_amplitude
     out.update(max_joint_step_rad=float(steps.max()) if steps.size else 0.0,
                max_command_step_rad=None if max_command_step is None else float(max_command_step))
     out.update(run_flags(arm, sim, osc_amplitude, osc_max_hz))
+    if collision is not None:
+        c = collision.clearance(sim.q)[0]
+        out.update(clearance_min_m=float(c.min()) if c.size else None, ticks_in_collision=int((~(c >= collision.margin)).sum()))
     return out
 
 
@@ -331,9 +336,12 @@ def run_track(
     speed_limit: float = math.inf,
     osc_amplitude: float = 0.05,
     osc_max_hz: float = 2.0,
+    collision=None,
 ) -> CircleResult:
     """Every controller along the path from rest at the exact IK of its start pose (Newton from
-    ``q_home``, phi measured from it). Returns a :class:`~mnn_torch.paper.control.circle.CircleResult`."""
+    ``q_home``, phi measured from it); ``collision``: a CollisionModel each tick's measured
+    posture is checked with (:func:`track_metrics`). Returns a
+    :class:`~mnn_torch.paper.control.circle.CircleResult`."""
     q_home = as_vector(q_home, "q_home", arm.n)
     sol = solve_extended(arm, path(0.0), q_home, q0=q_home)
     q_start = sol.q
@@ -345,7 +353,7 @@ def run_track(
         law = Compensated(ctl, plant, compensation, gain_scaling)
         sim = simulate(arm, law, q_start, path, path.t_end, plant.dt, speed_limit, plant=plant)
         step = ctl.max_command_step if isinstance(ctl, SeededRate) else None
-        result.metrics[name] = track_metrics(arm, sim, path, osc_amplitude, osc_max_hz, step)
+        result.metrics[name] = track_metrics(arm, sim, path, osc_amplitude, osc_max_hz, step, collision)
         if isinstance(ctl, SeededRate) and isinstance(ctl.answer, exact_answers):
             result.metrics[name]["newton_failed"] = ctl.answer.failed
         result.traces[name] = sim
