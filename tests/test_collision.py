@@ -455,3 +455,12 @@ def test_the_tracking_law_counts_the_ticks_in_collision(panda):
     ref = _coal_distances(check, sim.q, from_urdf=True).min(-1)
     assert m["ticks_in_collision"] == int((ref <= 0).sum()) and 0 < m["ticks_in_collision"] < len(sim.q)
     assert (m["clearance_min_m"] < 0) == (ref.min() <= 0)
+
+
+def test_a_urdf_without_collision_geometry_is_one_line(tmp_path):
+    text = re.sub(r"<collision>.*?</collision>", "", panda_urdf_path().read_text(), flags=re.S)
+    (tmp_path / "bare.urdf").write_text(text)
+    arm = SerialChain(str(tmp_path / "bare.urdf"), "panda_link8")
+    with pytest.raises(CollisionError, match="no link from panda_link0 to panda_link8 has <collision> geometry"):
+        CollisionModel(arm)
+    assert not CollisionModel(arm, self_collision=False).active  # (nothing asked, nothing to say)

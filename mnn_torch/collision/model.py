@@ -120,6 +120,9 @@ class CollisionModel:
         for el in elements:
             self.bodies.append(_body(el, counts.get(el.link, 0)))
             counts[el.link] = counts.get(el.link, 0) + 1
+        if not self.bodies and (self_collision or (scene is not None and len(scene))):
+            raise CollisionError(f"{md.urdf}: no link from {md.base_link} to {md.tip_link} has <collision> geometry: "
+                                 "nothing to check (add <collision> elements to the URDF)")
         self.arm, self.margin, self.scene = arm, float(margin), scene if scene is not None else Scene(())
         self.self_collision = bool(self_collision)
         self.ignore_pairs = self._ignored(ignore_pairs)
