@@ -1,5 +1,5 @@
 # Franka Panda, position task (m = 3, r = 4): learned, redundancy-resolving IK
-# beyond the paper (issue 13; docs/paper.md section 5). Keys left out take the
+# beyond the paper (docs/paper.md section 5). Keys left out take the
 # defaults documented in mnn_torch/config.py.
 name: panda-position
 arm:
@@ -10,6 +10,27 @@ arm:
   tip_link: panda_link8      # the flange
   task: position
   weights: null              # phi = 1/2 sum (q_i - q0_i)^2
+  # Self-collision on (docs/collision.md): an answer is reachable only when its links keep
+  # clear of each other (the URDF's capsules). The pairs never in collision in 10^5 postures
+  # uniform inside the limits are not checked (`mnn collision-pairs configs/panda-position.yaml`,
+  # seed 0; none was in collision in all of them); links joined by a joint never are.
+  collision:
+    self_collision: true
+    ignore_pairs:
+      - [panda_link0, panda_link2]
+      - [panda_link0, panda_link3]
+      - [panda_link0, panda_link4]
+      - [panda_link1, panda_link3]
+      - [panda_link1, panda_link4]
+      - [panda_link2, panda_link4]
+      - [panda_link3, panda_link5]
+      - [panda_link3, panda_link6]
+      - [panda_link3, panda_link7]
+      - [panda_link3, panda_hand]
+      - [panda_link4, panda_link6]
+      - [panda_link4, panda_link7]
+      - [panda_link4, panda_hand]
+      - [panda_link6, panda_hand]
 data:
   region:
     kind: box

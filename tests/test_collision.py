@@ -299,10 +299,11 @@ def test_the_ignore_list_is_the_pairs_never_or_always_in_collision(panda):
 def test_the_presets_ignore_list_is_the_sampled_one(panda):
     from mnn_torch.config import load_config
 
-    cfg = load_config("configs/panda-workspace.yaml")
-    assert cfg.arm.collision.self_collision
     rep = sampled_pairs(panda, samples=100_000, seed=0)
-    assert sorted(map(sorted, cfg.arm.collision.ignore_pairs)) == sorted(map(sorted, rep["never"] + rep["always"]))
+    for preset in ("panda-workspace", "panda-pose", "panda-position"):  # (one arm, one list)
+        cfg = load_config(f"configs/{preset}.yaml")
+        assert cfg.arm.collision.self_collision, preset
+        assert sorted(map(sorted, cfg.arm.collision.ignore_pairs)) == sorted(map(sorted, rep["never"] + rep["always"])), preset
 
 
 # ------------------------------------------------------------ solving
