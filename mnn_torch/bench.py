@@ -1566,7 +1566,7 @@ def bench_criteria(n_targets: int = 1000, seed: int = 0, arrays: Optional[dict] 
     x = pose_code(torch.as_tensor(P), torch.as_tensor(R))
     nets = {}
     for path in ckpts:
-        ik = load_network_ik(path, dtype="float64")
+        ik = load_network_ik(path, dtype="float64").unchecked()  # (TRAC-IK checks no collision)
         names = [c for c, _ in getattr(ik.arm, "criteria", ())]
         if len(names) != 1 or names[0] not in CRITERIA_PEERS or ik.arm.task != "pose" or ik.seeded:
             raise ValueError(f"{path}: the criteria bench takes box pose networks trained with one of "

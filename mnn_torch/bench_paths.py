@@ -77,9 +77,11 @@ def _tracik_path(tk, arm, x: np.ndarray, seed: np.ndarray, bound: float) -> dict
 
 def bench_paths(ik, quick: bool = False, seed: int = 0, tracik: bool = True,
                 say: Optional[Callable[[str], None]] = None) -> dict:
-    """Ours and TRAC-IK Distance on :data:`SIZES`' random paths (module docstring)."""
+    """Ours and TRAC-IK Distance on :data:`SIZES`' random paths (module docstring), collision
+    checking off whatever the checkpoint's config says (TRAC-IK checks none)."""
     say = say or (lambda name: None)
     size = SIZES["quick" if quick else "full"]
+    ik = ik.unchecked()
     arm = ik.arm
     paths = random_paths(arm, np.random.default_rng(seed), size["paths"], size["knots"])
     xs = [arm.fk(torch.as_tensor(P)).numpy() for P in paths]
