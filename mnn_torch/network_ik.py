@@ -84,7 +84,7 @@ from .kinematics.base import Kinematics
 from .kinematics.chain import DEFAULT_CRITERIA
 from .kinematics.urdf import resolve_urdf
 from .nn.model import MNN, StaticMLP
-from .solve.newton import STATUS, nearest_reachable, solve_extended
+from .solve.newton import STATUS, nearest_reachable, residual_figures, solve_extended
 
 __all__ = ["NET_BLOCK", "OPTIMUM", "STATIC_MODES", "STATUS", "NetworkIKResult", "SolutionSet", "NetworkIK", "load_network_ik", "network_pass", "query",
            "query_seeded", "resolve_static_mode", "static_map"]
@@ -664,11 +664,8 @@ def _pose_of_failed(arm: Kinematics, out: NetworkIKResult, s: int, xs, zs, q0s, 
 
 
 def _residual_figures(arm: Kinematics, out: NetworkIKResult, sl: slice | Tensor, F: Tensor) -> None:
-    """|F|, the position error and the z error of the rows ``sl`` from F (R, n) (non-finite entries as inf)."""
-    F = torch.where(torch.isfinite(F), F, torch.full_like(F, math.inf))
-    out.residual[sl] = torch.linalg.vector_norm(F, dim=-1)
-    out.position_error[sl] = torch.linalg.vector_norm(F[:, : min(arm.m, 3)], dim=-1)
-    out.z_error[sl] = F[:, arm.m :].abs().amax(-1) if arm.r else torch.zeros_like(out.residual[sl])
+    """|F|, the position error and the z error of the rows ``sl`` from F (R, n) (:func:`residual_figures`)."""
+    out.residual[sl], out.position_error[sl], out.z_error[sl] = residual_figures(arm, F)
 
 
 class NetworkIK:

@@ -15,13 +15,12 @@ docs/decisions.md gives the alternatives measured.
 
 from __future__ import annotations
 
-import math
 from typing import Callable, Optional
 
 import numpy as np
 import torch
 
-from ..solve.newton import STATUS, solve_extended
+from ..solve.newton import STATUS, residual_figures, solve_extended
 from .model import CollisionModel
 
 __all__ = ["TABLE_STARTS", "avoid", "flag"]
@@ -66,11 +65,7 @@ def avoid(out, checker: CollisionModel, x: torch.Tensor, z: torch.Tensor, search
             _place(out, checker, rows[left[got2]], qp, c, a, clear, pair, x, z, "z_not_attained")
             left = left[np.setdiff1d(np.arange(len(left)), got2)]
         still = rows[left]
-    idx = torch.from_numpy(still)
-    out.status[idx.to(out.status.device)] = STATUS.index("in_collision")
-    out.reachable[idx.to(out.reachable.device)] = False
-    out.clearance = torch.from_numpy(clear).to(out.q.device)
-    out.contact = [checker.pair_name(int(p)) if not c >= checker.margin else "" for c, p in zip(clear, pair)]
+    _mark(out, checker, still, clear, pair)
 
 
 def flag(out, checker: CollisionModel) -> None:
@@ -79,9 +74,16 @@ def flag(out, checker: CollisionModel) -> None:
     ``in_collision``."""
     clear, pair = checker.clearance(out.q.detach().to("cpu", torch.float64).numpy())
     hit = np.nonzero((out.status.cpu().numpy() == STATUS.index("reachable")) & ~(clear >= checker.margin))[0]
-    out.status[torch.from_numpy(hit).to(out.status.device)] = STATUS.index("in_collision")
-    if hasattr(out, "reachable"):
-        out.reachable[torch.from_numpy(hit).to(out.reachable.device)] = False
+    _mark(out, checker, hit, clear, pair)
+
+
+def _mark(out, checker: CollisionModel, hit: np.ndarray, clear: np.ndarray, pair: np.ndarray) -> None:
+    """Rows ``hit`` of ``out`` become ``in_collision`` (not reachable); every row gets its
+    ``clearance`` and ``contact``."""
+    idx = torch.from_numpy(hit)
+    out.status[idx.to(out.status.device)] = STATUS.index("in_collision")
+    if hasattr(out, "reachable"):  # (a PathResult has none)
+        out.reachable[idx.to(out.reachable.device)] = False
     out.clearance = torch.from_numpy(clear).to(out.q.device)
     out.contact = [checker.pair_name(int(p)) if not c >= checker.margin else "" for c, p in zip(clear, pair)]
 
@@ -100,7 +102,10 @@ def _place(out, checker, idx: np.ndarray, q: np.ndarray, c, a, clear, pair, x, z
 def _starts(arm, x: torch.Tensor, proposals: Optional[Callable]) -> torch.Tensor:
     """(R, S, n): the learned starts' postures of each target (non-finite ones dropped to the
     table's), then the :data:`TABLE_STARTS` table postures whose poses lie nearest."""
-    table, codes = _table(arm)
+    from ..seeded import restart_table
+
+    table, codes = restart_table(arm)
+    codes = codes.numpy()
     xs = x.numpy()
     scale = np.ones(codes.shape[1])
     scale[:3] = 1.0 / POSE_KEY_M
@@ -146,28 +151,9 @@ def _nearest_free(checker: CollisionModel, x, z, seed, starts, tol: float, pose_
 
 def _take(out, arm, idx: torch.Tensor, q: torch.Tensor, x: torch.Tensor, z: torch.Tensor) -> None:
     """Rows idx of ``out`` take the postures q (R, n), their residual figures and poses measured there."""
-    dev = out.q.device
-    idx = idx.to(dev)
+    idx = idx.to(out.q.device)
     q = q.to(out.q)
     out.q[idx] = q
-    q0 = out.q0[idx].to(q)
-    F = arm.extended_residual(q, q0, x[idx].to(q), z[idx].to(q))
-    F = torch.where(torch.isfinite(F), F, torch.full_like(F, math.inf))
-    out.residual[idx] = torch.linalg.vector_norm(F, dim=-1).to(out.residual)
-    out.position_error[idx] = torch.linalg.vector_norm(F[:, :min(arm.m, 3)], dim=-1).to(out.residual)
-    out.z_error[idx] = (F[:, arm.m:].abs().amax(-1) if arm.r else torch.zeros(len(q))).to(out.residual)
+    F = arm.extended_residual(q, out.q0[idx].to(q), x[idx].to(q), z[idx].to(q))
+    out.residual[idx], out.position_error[idx], out.z_error[idx] = (v.to(out.residual) for v in residual_figures(arm, F))
     out.nearest[idx] = arm.fk(q).to(out.nearest)
-
-
-_TABLES: dict = {}
-
-
-def _table(arm) -> tuple[torch.Tensor, np.ndarray]:
-    """The restart table and its pose codes (cached per arm)."""
-    from ..seeded import restart_postures
-
-    got = _TABLES.get(id(arm))
-    if got is None or got[0] is not arm:
-        table = restart_postures(arm)
-        got = _TABLES[id(arm)] = (arm, table, arm.fk(table).numpy())
-    return got[1], got[2]

@@ -22,6 +22,7 @@ limit and is reported not converged (``NewtonResult.at_limit`` says which).
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Optional
 
@@ -36,6 +37,7 @@ __all__ = [
     "solve_extended",
     "solve_sequences",
     "nearest_reachable",
+    "residual_figures",
     "STATUS",
 ]
 
@@ -526,3 +528,11 @@ def nearest_reachable(arm: PlanarArm, x: torch.Tensor, margin: float = 0.0) -> t
         e[..., 0] = lo
         out = torch.where(at0[..., None], e, out)
     return out
+
+
+def residual_figures(arm: Kinematics, F: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """(|F|, the position error |F[:min(m, 3)]|, the z error max |F[m:]|) of rows F (R, n), non-finite
+    entries counted as inf (a result's ``residual``, ``position_error`` and ``z_error``)."""
+    F = torch.where(torch.isfinite(F), F, torch.full_like(F, math.inf))
+    z_error = F[:, arm.m :].abs().amax(-1) if arm.r else torch.zeros(len(F), dtype=F.dtype, device=F.device)
+    return torch.linalg.vector_norm(F, dim=-1), torch.linalg.vector_norm(F[:, : min(arm.m, 3)], dim=-1), z_error
