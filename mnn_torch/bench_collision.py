@@ -104,7 +104,7 @@ def bench_collision(ik, quick: bool = False, seed: int = 0, tracik: bool = True,
 
     say = say or (lambda name: None)
     sizes = SIZES["quick" if quick else "full"]
-    if ik.cfg is None or not ik.cfg.arm.collision.active():  # the preset's self pairs where the checkpoint has none
+    if not ik.collision_config.active():  # the preset's self pairs where the checkpoint has none
         from .config import CollisionConfig, load_config
 
         ik = ik.with_collision(load_config(PRESET).arm.collision if Path(PRESET).is_file() else CollisionConfig(True))

@@ -793,9 +793,8 @@ class NetworkIK:
         or None where nothing is checked. ValueError (CollisionError, SceneError) for a bad scene
         or geometry."""
         from .collision import CollisionModel, Scene, load_scene, scene_from_dict
-        from .config import CollisionConfig
 
-        cfg = self.cfg.arm.collision if self.cfg is not None else CollisionConfig()
+        cfg = self.collision_config
         want_self = cfg.self_collision if self_collision is None else bool(self_collision)
         if scene is None and cfg.scene is not None:
             scene = resolve_urdf(cfg.scene)
@@ -828,28 +827,33 @@ class NetworkIK:
             cache[key] = base.with_scene(scene, margin)
         return cache[key]
 
+    @property
+    def collision_config(self):
+        """The :class:`~mnn_torch.config.CollisionConfig` a solve checks with by default: the one
+        given to :meth:`with_collision`, else the config's ``arm.collision`` (none without a config)."""
+        from .config import CollisionConfig
+
+        given = self.__dict__.get("_collision_config")
+        if given is not None:
+            return given
+        return self.cfg.arm.collision if self.cfg is not None else CollisionConfig()
+
     def unchecked(self) -> "NetworkIK":
-        """This network with the config's collision checking off (its answers as without
+        """This network with collision checking off by default (its answers as without
         ``arm.collision``; a call's ``scene`` or ``self_collision`` still checks)."""
         from .config import CollisionConfig
 
-        if self.cfg is None or not self.cfg.arm.collision.active():
-            return self
-        return self.with_collision(CollisionConfig())
+        return self.with_collision(CollisionConfig()) if self.collision_config.active() else self
 
     def with_collision(self, collision) -> "NetworkIK":
-        """This network (sharing its model) with ``collision`` (a
-        :class:`~mnn_torch.config.CollisionConfig`) in place of the config's ``arm.collision``."""
+        """This network (sharing its model) checking with ``collision`` (a
+        :class:`~mnn_torch.config.CollisionConfig`) in place of :attr:`collision_config`."""
         import copy
-        import dataclasses
-
-        from .config import Config
 
         out = copy.copy(self)
         out.__dict__.pop("_collision", None)
         out.__dict__.pop("_scene_files", None)
-        cfg = self.cfg if self.cfg is not None else Config(arm=dataclasses.replace(Config().arm, lengths=None))
-        out.cfg = dataclasses.replace(cfg, arm=dataclasses.replace(cfg.arm, collision=collision))
+        out._collision_config = collision
         return out
 
     def _answer(self, x: np.ndarray, z: Any, seed: Any, refine: bool, q0: Any, **kwargs) -> NetworkIKResult:
