@@ -113,8 +113,6 @@ class CollisionModel:
             elements, self.unread_links, self._adjacent = parse_collision(md.urdf, md.tip_link, md.base_link)
         except URDFError as e:
             raise CollisionError(str(e)) from None
-        if not (margin >= 0 and math.isfinite(margin)):
-            raise CollisionError(f"the collision margin must be >= 0 m, got {margin}")
         counts: dict = {}
         self.bodies = []
         for el in elements:
@@ -123,11 +121,12 @@ class CollisionModel:
         if not self.bodies and (self_collision or (scene is not None and len(scene))):
             raise CollisionError(f"{md.urdf}: no link from {md.base_link} to {md.tip_link} has <collision> geometry: "
                                  "nothing to check (add <collision> elements to the URDF)")
-        self.arm, self.margin, self.scene = arm, float(margin), scene if scene is not None else Scene(())
+        self.arm, self.margin, self.scene = arm, _margin(margin), scene if scene is not None else Scene(())
         self.self_collision = bool(self_collision)
         self.ignore_pairs = self._ignored(ignore_pairs)
         self.pairs = self._pairs()
-        self._arrays = self._pack(fast.chain_constants(arm)[:2], arm.axis_frames().numpy())
+        self._bodies = self._body_arrays(*fast.chain_constants(arm)[:2], arm.axis_frames().numpy())
+        self._arrays = self._bodies + self._scene_arrays()
 
     # ------------------------------------------------------------ pairs
     @property
@@ -183,29 +182,26 @@ class CollisionModel:
         out.__dict__.update(self.__dict__)
         out.scene = scene if scene is not None else Scene(())
         if margin is not None:
-            if not (margin >= 0 and math.isfinite(margin)):
-                raise CollisionError(f"the collision margin must be >= 0 m, got {margin}")
-            out.margin = float(margin)
+            out.margin = _margin(margin)
         out.pairs = out._pairs()
-        A, t = self._arrays[:2]
-        out._arrays = out._pack((A, t), None)
+        out._arrays = out._bodies + out._scene_arrays()
         return out
 
     # ------------------------------------------------------------ arrays
-    def _pack(self, At, U: Optional[np.ndarray]) -> tuple:
-        """The kernel's arrays: chain constants, body frames and local ends (in the constants'
-        axis-aligned frames), radii, pairs, obstacles and the pair bounds (both reaches; a box's
-        pairs the body's alone: :func:`_kernel.clearance_row`)."""
-        A, t = At
-        if U is None:
-            frame, local, rad = self._arrays[2:5]
-        else:
-            frame = np.array([b.frame for b in self.bodies], dtype=np.int64)
-            local = np.zeros((len(self.bodies), 2, 3))
-            for k, b in enumerate(self.bodies):
-                e = b.ends()
-                local[k] = e if b.frame < 0 else e @ U[b.frame]  # U^T e, row-wise
-            rad = np.array([b.radius for b in self.bodies])
+    def _body_arrays(self, A: np.ndarray, t: np.ndarray, U: np.ndarray) -> tuple:
+        """The kernel's arrays of the arm (the same for every scene): chain constants, body frames,
+        local ends (in the constants' axis-aligned frames, U_i^T folded in) and radii."""
+        frame = np.array([b.frame for b in self.bodies], dtype=np.int64)
+        local = np.zeros((len(self.bodies), 2, 3))
+        for k, b in enumerate(self.bodies):
+            e = b.ends()
+            local[k] = e if b.frame < 0 else e @ U[b.frame]  # U^T e, row-wise
+        rad = np.array([b.radius for b in self.bodies])
+        return np.ascontiguousarray(A), np.ascontiguousarray(t), frame, local, rad
+
+    def _scene_arrays(self) -> tuple:
+        """The kernel's arrays of the pairs and the obstacles: pairs, obstacles and the pair bounds
+        (both reaches; a box's pairs the body's alone: :func:`_kernel.clearance_row`)."""
         M = len(self.scene.obstacles)
         okind = np.array([{"sphere": 0, "capsule": 1, "box": 2}[o.shape] for o in self.scene.obstacles], dtype=np.int64)
         oR = np.array([o.rot for o in self.scene.obstacles]).reshape(M, 3, 3)
@@ -218,8 +214,7 @@ class CollisionModel:
         world = np.array([p[2] for p in self.pairs], dtype=np.bool_)
         reach = np.array([b.half + b.radius for b in self.bodies])
         bound = np.array([reach[i] + (oreach[j] if w else reach[j]) for i, j, w in self.pairs])
-        return (np.ascontiguousarray(A), np.ascontiguousarray(t), frame, local, rad, pa, pb, world, okind,
-                oR, ot, odim, oseg, bound)
+        return pa, pb, world, okind, oR, ot, odim, oseg, bound
 
     # ------------------------------------------------------------ queries
     def _rows(self, q: Any) -> np.ndarray:
@@ -289,3 +284,10 @@ def sampled_pairs(arm, samples: int = 100_000, seed: int = 0, chunk: int = 20_00
     out["checked"] = [list(keys[c]) for c in np.nonzero(~(groups["never"] | groups["always"]))[0]]
     out["counts"] = {f"{a}|{b}": int(h) for (a, b), h in zip(keys, hits)}
     return out
+
+
+def _margin(margin: float) -> float:
+    """A margin (m) >= 0 and finite, else CollisionError."""
+    if not (margin >= 0 and math.isfinite(margin)):
+        raise CollisionError(f"the collision margin must be >= 0 m, got {margin}")
+    return float(margin)
