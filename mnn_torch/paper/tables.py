@@ -602,13 +602,13 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
                    "workspace markers of --readme, its full tables between those of docs/workspace.md (--workspace-doc)")
     p.add_argument("--workspace-doc", type=Path, help="docs/workspace.md")
     p.add_argument("--track", type=Path, help="an `mnn eval --json` report of a seeded network: its tracking across the "
-                   "workspace goes between the track markers of --readme and of docs/control.md (--track-doc)")
+                   "workspace goes between the track markers of docs/control.md (--track-doc)")
     p.add_argument("--track-doc", type=Path, help="docs/control.md")
     p.add_argument("--paper-seeded", type=Path, help="an `mnn eval --json` report of configs/paper-seeded.yaml: its Table 1 "
-                   "beside run 1's goes between the paper-seeded markers of --readme and of docs/readings.md (--paper-seeded-doc)")
+                   "beside run 1's goes between the paper-seeded markers of docs/readings.md (--paper-seeded-doc)")
     p.add_argument("--paper-seeded-doc", type=Path, help="docs/readings.md")
     p.add_argument("--criteria", type=Path, help="an `mnn bench --criteria --json` output: its table goes between the "
-                   "criteria markers of --readme and of docs/criteria.md (--criteria-doc)")
+                   "criteria markers of docs/criteria.md (--criteria-doc)")
     p.add_argument("--criteria-doc", type=Path, help="docs/criteria.md")
     p.add_argument("--paths", type=Path, help="an `mnn bench --paths --json` output: its table goes between the paths "
                    "markers of docs/paths.md (--paths-doc)")
@@ -621,16 +621,16 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         if a.workspace is not None:
             _write_workspace(a.workspace, a.readme, a.workspace_doc)
         if a.track is not None:
-            _write_track(a.track, [f for f in (a.readme, a.track_doc) if f is not None])
+            _write_track(a.track, [f for f in (a.track_doc,) if f is not None])
         if a.criteria is not None:
-            _write_criteria(a.criteria, [f for f in (a.readme, a.criteria_doc) if f is not None])
+            _write_criteria(a.criteria, [f for f in (a.criteria_doc,) if f is not None])
         if a.paths is not None and a.paths_doc is not None:
             _write_paths(a.paths, [a.paths_doc])
         if a.collision is not None and a.collision_doc is not None:
             _write_collision(a.collision, [a.collision_doc])
         runs = [load_run(r) for r in a.report]
         if a.paper_seeded is not None:
-            _write_paper_seeded(a.paper_seeded, runs[0], [f for f in (a.readme, a.paper_seeded_doc) if f is not None])
+            _write_paper_seeded(a.paper_seeded, runs[0], [f for f in (a.paper_seeded_doc,) if f is not None])
         if a.results is None and a.readme is None:
             print(results_section(runs))
             return 0
