@@ -796,7 +796,9 @@ def validate(cfg: Config) -> None:
         need(cfg.data.sequence_length == 1, "data.sequence_length", "a seeded set draws each target with its own seed: set 1")
     if cfg.model.heads > 1:
         need(cfg.train.gradient == "autograd", "train.gradient", "several heads train by autograd (winner-takes-all loss)")
-    if cfg.data.region.kind == "seeded" or cfg.model.seed_input:
+    from .nn.coding import coding_for
+
+    if coding_for(cfg).takes_seed:
         need(cfg.model.heads == 1, "model.heads", "a seeded network (one that takes the seed) has one head")
         need(cfg.train.gradient == "autograd", "train.gradient",
              "a seeded network is anchored (its output is 0 at the seed's own pose): use autograd")

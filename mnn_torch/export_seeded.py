@@ -73,8 +73,9 @@ from torch import Tensor, nn
 
 from .export import DTYPES, ExportError, ExportInfo, NumpyStep, cpu_copy, export_metadata, onnx_session
 from .io import atomic_write
+from .nn.coding import SEEDED
 from .nn.model import StaticMLP
-from .nn.seeded import LAMBDA, MAX_STEP, seeded_inputs
+from .nn.seeded import LAMBDA, MAX_STEP
 
 __all__ = [
     "SEEDED_INPUTS",
@@ -624,9 +625,9 @@ def seeded_reference(model: nn.Module, arm, x, z, seed, dtype: str = "float64") 
     the model in ``dtype``: q = base + model(u). x (B, x_dim), z (B, r), seed (B, n). Returns (B, n)."""
     m = cpu_copy(model, dtype)
     t = lambda a: torch.as_tensor(np.asarray(a), dtype=F64)  # noqa: E731
-    u, base = seeded_inputs(arm, t(seed), t(x), t(z))
+    u, base = SEEDED.encode(arm, t(x), t(z), t(seed))
     y, _ = m.step(u.to(DTYPES[dtype]), ())
-    return (base + y.to(F64)).numpy()
+    return SEEDED.decode(y, base).numpy()
 
 
 def run_seeded_export(info: ExportInfo, x, z, seed) -> np.ndarray:

@@ -83,6 +83,7 @@ from .kinematics.arms import make_arm
 from .kinematics.base import Kinematics
 from .kinematics.chain import DEFAULT_CRITERIA
 from .kinematics.urdf import resolve_urdf
+from .nn.coding import PLAIN, SEEDED, Coding, coding_for
 from .nn.model import MNN, StaticMLP
 from .solve.newton import STATUS, nearest_reachable, residual_figures, solve_extended
 
@@ -365,7 +366,7 @@ def query(
     static: str = "auto",
     fallback: bool = True,
     backend: str = "auto",
-    seed_input: bool = False,
+    coding: Coding = PLAIN,
 ) -> NetworkIKResult:
     """Inverse kinematics for B independent targets with the trained network.
 
@@ -398,21 +399,15 @@ def query(
             the better of the two; ``NetworkIKResult.fallback`` marks them.
         backend: :func:`solve_extended`'s (``auto``: the compiled loop for a
             URDF chain where numba is installed, else the torch loop).
-        seed_input: the model takes the seeded coding of (q0, x, z)
-            (:mod:`mnn_torch.nn.seeded`), q0 the seed, instead of (x, z).
+        coding: the model's input coding (:mod:`mnn_torch.nn.coding`); with the seeded one,
+            q0 is the seed.
     Returns:
         :class:`NetworkIKResult`.
     """
     x, z, q0 = _query_rows(model, arm, x, z, q0, static, chunk, tol)
-    if seed_input:
-        from .nn.seeded import seeded_inputs
-
-        u, base = seeded_inputs(arm, q0, x, z)
-        q = base + network_pass(model, u, static).to(torch.float64)
-    else:
-        q = network_pass(model, torch.cat([x, z], -1), static).to(torch.float64)
+    u, base = coding.encode(arm, x, z, q0)
     # a non-finite network output (never seen in practice) falls back to q0.
-    out = _empty_result(arm, torch.where(torch.isfinite(q).all(-1, keepdim=True), q, q0), q0)
+    out = _empty_result(arm, coding.decode(network_pass(model, u, static), base, fallback=q0), q0)
     solve = dict(tol=tol, max_iter=max_iter, backend=backend)
     for s in range(0, x.shape[0], chunk):
         _query_chunk(arm, out, slice(s, min(s + chunk, x.shape[0])), x, z, q0, refine, fallback, solve)
@@ -430,7 +425,7 @@ def query_seeded(
     max_iter: int = 100,
     static: str = "auto",
     backend: str = "auto",
-    seeded_net: bool = False,
+    coding: Coding = PLAIN,
     reach=None,
     restarts: Optional[int] = None,
     solutions: int = 0,
@@ -441,10 +436,10 @@ def query_seeded(
     (:mod:`mnn_torch.seeded`: direct, in steps, or from restarts), phi measured from the seed.
 
     x: (B, x_dim) targets; seed: (B, n) or (n,) postures inside the joint limits (ValueError
-    naming the row otherwise); z: (B, r), (r,) or None (0). ``seeded_net``: the model takes the
-    seed as an input (:mod:`mnn_torch.nn.seeded`), ``reach`` its
-    :class:`~mnn_torch.data.regions.Reach`; else it maps (x, z) (a box network) and the steps
-    are Newton's from the seed. ``restarts``: postures of the restart table to try (default
+    naming the row otherwise); z: (B, r), (r,) or None (0). ``coding``: the model's input coding
+    (:mod:`mnn_torch.nn.coding`); with the seeded one, ``reach`` is its
+    :class:`~mnn_torch.data.regions.Reach`; with the plain one it maps (x, z) (a box network) and
+    the steps are Newton's from the seed. ``restarts``: postures of the restart table to try (default
     :data:`mnn_torch.seeded.RESTARTS`; 0 none). ``solutions`` K > 0 (with ``refine``): also up to
     K distinct solutions per target, ordered by phi (:func:`mnn_torch.seeded.solution_set`; the
     result's ``solutions``). ``starts``: a starts network (:mod:`mnn_torch.starts`) whose
@@ -473,7 +468,7 @@ def query_seeded(
     starts = starts if refine else None
     o = solve_compiled(model, arm, x, z, seed, reach=reach, tol=tol, max_iter=max_iter, restarts=restarts, static=static,
                        net_pass=network_pass, solutions=solutions, starts=starts,
-                       place=proposals) if refine and seeded_net and backend != "torch" else None
+                       place=proposals) if refine and coding.takes_seed and backend != "torch" else None
     if o is not None:
         return _seeded_result(arm, o, seed)
     prop = None
@@ -481,7 +476,7 @@ def query_seeded(
         from .starts import propose
 
         prop = propose(starts, arm, x).to(seed.device)
-    o = solve_seeded(model, arm, x, z, seed, seeded_net=seeded_net, reach=reach, refine=refine, tol=tol,
+    o = solve_seeded(model, arm, x, z, seed, coding=coding, reach=reach, refine=refine, tol=tol,
                      max_iter=max_iter, static=static, backend=backend, restarts=restarts, net_pass=network_pass,
                      proposals=prop, place=proposals)
     o.update(F=arm.extended_residual(o["q"], seed, x, z), fk=arm.fk(o["q"]))
@@ -696,10 +691,12 @@ class NetworkIK:
         return self.domain is not None and self.domain["region"].get("kind") == "seeded"
 
     @property
-    def takes_seed(self) -> bool:
-        """Whether the network's inputs are the seeded coding: a seeded network, or one trained with
-        model.seed_input (its seed each point's q0)."""
-        return self.seeded or bool(self.cfg is not None and getattr(self.cfg.model, "seed_input", False))
+    def coding(self) -> Coding:
+        """The network's input coding (:mod:`mnn_torch.nn.coding`): the seeded one for a seeded network
+        or one trained with model.seed_input (its seed each point's q0), else the plain one."""
+        if self.seeded or (self.cfg is not None and coding_for(self.cfg).takes_seed):
+            return SEEDED
+        return PLAIN
 
     @property
     def reach(self):
@@ -869,12 +866,12 @@ class NetworkIK:
             raise ValueError("solutions=K is for seeded solves of a URDF arm: give seed=..., or use a seeded network")
         learned = kwargs.pop("learned_starts", True)
         if seed is not None and self.arm.task != "planar":
-            out = query_seeded(self.model, self.arm, x, seed, z=z, refine=refine, seeded_net=self.seeded,
+            out = query_seeded(self.model, self.arm, x, seed, z=z, refine=refine, coding=self.coding,
                                reach=self.reach, starts=self.starts if learned and self.seeded else None, **kwargs)
         else:
             q0 = seed if seed is not None else q0
             out = query(self.model, self.arm, x, z=z, q0=self.home if q0 is None else q0, refine=refine,
-                        seed_input=self.takes_seed, **kwargs)
+                        coding=self.coding, **kwargs)
         z_np = None if z is None else np.asarray(z.cpu() if isinstance(z, Tensor) else z, dtype=np.float64)
         z_rows = None if z is None else out.q.new_tensor(z_np).expand(len(x), self.arm.r)
         if self.seeded and out.within_reach is not None:  # (the seeds were checked inside the limits)
@@ -968,20 +965,21 @@ class NetworkIK:
         x = torch.as_tensor(np.atleast_2d(np.asarray(x, dtype=np.float64)), dtype=torch.float64)
         z = torch.zeros(len(x), self.arm.r, dtype=torch.float64) if z is None else \
             torch.as_tensor(np.asarray(z, dtype=np.float64), dtype=torch.float64).expand(len(x), self.arm.r)
-        if self.takes_seed:
-            from .nn.seeded import seeded_answer
+        if self.coding.takes_seed:
+            from .nn.coding import answer
             from .seeded import check_seeds
 
             s = _as_rows("seed", self.home if seed is None else seed, self.arm.n, len(x), "cpu")
             check_seeds(self.arm, s)
-            return seeded_answer(self.model, self.arm, s, x, z), ()
+            return answer(self.model, self.coding, self.arm, x, z, s), ()
         if seed is not None:
             raise ValueError("this network does not take a seed (it was not trained on a seeded region)")
         x, z = x.to(device=p.device, dtype=p.dtype), z.to(device=p.device, dtype=p.dtype)
         if state is None:
             state = self.model.init_state(len(x))
-        y, state = self.model.step(torch.cat([x, z], -1), state)
-        return y.to(torch.float64), state
+        u, base = self.coding.encode(self.arm, x, z)
+        y, state = self.model.step(u, state)
+        return self.coding.decode(y, base), state
 
     def export(self, path: str | Path, fmt: Optional[str] = None, dtype: str = "float32", check: bool = True):
         """Write the network (``fmt``: onnx, torchscript or numpy; default from the extension) with
@@ -997,7 +995,7 @@ class NetworkIK:
         from .export_seeded import check_seeded_export, export_seeded, seeded_metadata
 
         fmt = fmt or format_for(path)
-        if self.takes_seed and not self.seeded:
+        if self.coding.takes_seed and not self.seeded:
             # its inputs are the seeded coding of (q0, x, z); the seeded exports cover URDF arms
             raise ExportError(f"{path}: this network takes the seed as an input; exports of such a planar network "
                               "are not written (use NetworkIK.solve(x, seed=...) or step(x, seed=...))")

@@ -62,7 +62,7 @@ from torch import Tensor, nn
 
 from .data.regions import Reach, uniform_postures
 from .kinematics.base import Kinematics
-from .nn.seeded import seeded_inputs
+from .nn.coding import SEEDED, Coding
 from .solve import route
 from .solve.newton import solve_extended
 from .solve.pose import pose_near
@@ -124,24 +124,20 @@ def check_seeds(arm: Kinematics, seed: Tensor, name: str = "seed") -> None:
 class _Solver:
     """The pieces the routes share: the predictors, the Newton corrector and the bookkeeping."""
 
-    def __init__(self, model: nn.Module, arm: Kinematics, seeded_net: bool, reach: Reach, static: str, tol: float,
+    def __init__(self, model: nn.Module, arm: Kinematics, coding: Coding, reach: Reach, static: str, tol: float,
                  max_iter: int, backend: str, net_pass: Callable):
-        self.model, self.arm, self.seeded_net, self.reach = model, arm, seeded_net, reach
+        self.model, self.arm, self.coding, self.reach = model, arm, coding, reach
         self.static, self.tol, self.max_iter, self.backend = static, tol, max_iter, backend
         self.net_pass = net_pass
 
     def network(self, q_from: Tensor, x: Tensor, z: Tensor) -> Tensor:
         """The network's answer (R, n) for targets (x, z) near q_from (a box network ignores q_from)."""
-        if self.seeded_net:
-            u, base = seeded_inputs(self.arm, q_from, x, z)
-            q = base + self.net_pass(self.model, u, self.static).to(torch.float64)
-        else:
-            q = self.net_pass(self.model, torch.cat([x, z], -1), self.static).to(torch.float64)
-        return torch.where(torch.isfinite(q).all(-1, keepdim=True), q, q_from)
+        u, base = self.coding.encode(self.arm, x, z, q_from)
+        return self.coding.decode(self.net_pass(self.model, u, self.static), base, fallback=q_from)
 
     def step_prediction(self, q_from: Tensor, x: Tensor) -> Tensor:
         """Where the next step starts: a seeded network's answer, else the last posture."""
-        if self.seeded_net:
+        if self.coding.takes_seed:
             return self.network(q_from, x, torch.zeros(len(x), self.arm.r, dtype=x.dtype, device=x.device))
         return q_from
 
@@ -191,7 +187,7 @@ def solve_seeded(
     z: Tensor,
     seed: Tensor,
     *,
-    seeded_net: bool,
+    coding: Coding,
     reach: Optional[Reach],
     refine: bool,
     tol: float,
@@ -210,7 +206,7 @@ def solve_seeded(
     Without ``refine`` the network alone: its answer where the target lies within the reach, else
     its answers chained along the steps (no Newton); statuses then say only whether q is inside
     the limits (0) or not (3)."""
-    s = _Solver(model, arm, seeded_net, reach or BOX_REACH, static, tol, max_iter, backend, net_pass)
+    s = _Solver(model, arm, coding, reach or BOX_REACH, static, tol, max_iter, backend, net_pass)
     B, dev = len(x), x.device
     out = {
         "q": seed.clone(),
@@ -221,7 +217,7 @@ def solve_seeded(
         "status": torch.full((B,), 3, dtype=torch.int64, device=dev),
         "proposals": torch.zeros(B, dtype=torch.int64, device=dev),
     }
-    within = s.reach.contains(arm.fk(seed), x) if seeded_net else torch.ones(B, dtype=torch.bool, device=dev)
+    within = s.reach.contains(arm.fk(seed), x) if coding.takes_seed else torch.ones(B, dtype=torch.bool, device=dev)
     out["within_reach"] = within
     if not refine:
         _network_only(s, out, seed, x, z, within)
@@ -282,7 +278,7 @@ def solve_compiled(model: nn.Module, arm: Kinematics, x: Tensor, z: Tensor, seed
             from .starts import propose
 
             sub = propose(starts, arm, x[ids])
-        o = solve_seeded(model, arm, x[ids], z[ids], seed[ids], seeded_net=True, reach=reach, refine=True, tol=tol,
+        o = solve_seeded(model, arm, x[ids], z[ids], seed[ids], coding=SEEDED, reach=reach, refine=True, tol=tol,
                          max_iter=max_iter, static=static, backend="torch", restarts=restarts, net_pass=net_pass,
                          proposals=sub, place=place)
         for k in ("q", "within_reach", *keys):
@@ -387,7 +383,7 @@ def _network_only(s: _Solver, out: dict, seed: Tensor, x: Tensor, z: Tensor, wit
     """Without refine: the network's answer (chained along the steps for targets beyond the reach)."""
     q = s.network(seed, x, z)
     far = torch.nonzero(~within)[:, 0]
-    if len(far) and s.seeded_net:
+    if len(far) and s.coding.takes_seed:
         x_s = s.arm.fk(seed[far])
         K = torch.clamp(s.reach.steps(x_s, x[far]), max=MAX_STEPS)
         qf = seed[far].clone()

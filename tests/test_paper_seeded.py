@@ -41,7 +41,7 @@ def test_the_preset_loads_and_a_seed_input_needs_a_static_network():
 
 def test_answers_from_the_seed_are_refined_to_the_optimum_measured_from_it(run):
     ik = load_network_ik(run)
-    assert ik.takes_seed and not ik.seeded
+    assert ik.coding.takes_seed and not ik.seeded
     rng = np.random.default_rng(5)
     home = ik.home
     seeds = home + torch.as_tensor(rng.uniform(-0.3, 0.3, size=(20, 3)))

@@ -20,6 +20,7 @@ from mnn_torch.data.regions import Reach, uniform_postures
 from mnn_torch.kinematics.arms import make_arm
 from mnn_torch.kinematics.rotations import code_rotation, rotation_angle, so3_exp, so3_log
 from mnn_torch.network_ik import NetworkIK, STATUS
+from mnn_torch.nn.coding import SEEDED
 from mnn_torch.nn.model import StaticMLP
 from mnn_torch.nn.seeded import LAMBDA, MAX_STEP, seeded_inputs, seeded_width
 from mnn_torch.seeded import ROUTES, check_seeds, restart_postures, solve_seeded
@@ -234,7 +235,7 @@ def test_without_refine_far_targets_chain_the_network_along_the_steps(arm, ik):
     q = torch.as_tensor(uniform_postures(arm, np.random.default_rng(11), 4))
     x = arm.fk(q)
     seed = torch.as_tensor(HOME, dtype=torch.float64).expand(4, arm.n).contiguous()
-    out = solve_seeded(ik.model, arm, x, torch.zeros(4, 1, dtype=torch.float64), seed, seeded_net=True,
+    out = solve_seeded(ik.model, arm, x, torch.zeros(4, 1, dtype=torch.float64), seed, coding=SEEDED,
                        reach=ik.reach, refine=False, tol=1e-10, max_iter=100, static="auto", backend="auto",
                        restarts=0, net_pass=lambda m, u, s: torch.zeros(len(u), arm.n, dtype=torch.float64))
     K = ik.reach.steps(arm.fk(seed), x)

@@ -17,7 +17,8 @@ from scipy.spatial.transform import Rotation
 from mnn_torch.config import ConfigError
 from mnn_torch.kinematics.arms import make_arm
 from mnn_torch.nn.model import StaticMLP
-from mnn_torch.nn.seeded import anchored_inputs, seeded_answer, seeded_width
+from mnn_torch.nn.coding import SEEDED, answer
+from mnn_torch.nn.seeded import anchored_inputs, seeded_width
 from mnn_torch.paper.config import TrackConfig, eval_config, load_config
 from mnn_torch.paper.control.plant import IdealPlant
 from mnn_torch.paper.control.track import (LoopPath, SeededRate, TaskDLSFeedForward, exact_answers, network_answers,
@@ -111,7 +112,7 @@ def test_the_feed_forward_is_the_paths_joint_velocity(arm, path):
 def test_an_anchored_network_answers_the_seed_for_its_own_pose_and_the_loop_runs_on_it(arm):
     model = StaticMLP(seeded_width(7), [16], 7, init_range=None, activation="silu", anchor=anchored_inputs(7)).double()
     seeds = torch.tensor(HOME, dtype=torch.float64) + 0.1 * torch.randn(5, 7, dtype=torch.float64, generator=torch.Generator().manual_seed(1))
-    q = seeded_answer(model, arm, seeds, arm.fk(seeds), torch.zeros(5, 1, dtype=torch.float64))
+    q = answer(model, SEEDED, arm, arm.fk(seeds), torch.zeros(5, 1, dtype=torch.float64), seeds)
     assert float((q - seeds).abs().max()) < 1e-12
     # a short loop on the ideal plant with the output layer small: the answers are the coding's base
     # (the damped Newton step) plus a little of the network, the run completes without a jump

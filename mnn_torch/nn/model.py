@@ -570,11 +570,9 @@ def model_for_config(cfg: Any, n_in: int, n_out: Optional[int] = None) -> nn.Mod
             init_range=m.init_range,
             output_memory=m.output_memory,
         )
-    anchor = None
-    from .seeded import anchored_inputs, takes_seed
+    from .coding import coding_for
 
-    if takes_seed(cfg):
-        anchor = anchored_inputs(n_out)
+    anchor = coding_for(cfg).anchored(n_out)
     return model_from_spec("mlp", n_in=n_in, hidden=list(m.hidden), n_out=n_out, init_range=m.init_range,
                            activation=m.activation, anchor=anchor, heads=m.heads)
 

@@ -42,8 +42,7 @@ from __future__ import annotations
 
 import torch
 
-__all__ = ["LAMBDA", "MAX_STEP", "seeded_width", "anchored_inputs", "seeded_inputs", "seeded_answer", "takes_seed", "is_seeded",
-           "coded_dataset"]
+__all__ = ["LAMBDA", "MAX_STEP", "seeded_width", "anchored_inputs", "seeded_inputs", "is_seeded", "coded_dataset"]
 
 #: Damping of the first-order step (units of J_F's rows: metres, radians, z).
 LAMBDA = 1e-2
@@ -78,22 +77,6 @@ def seeded_inputs(arm, seed: torch.Tensor, x: torch.Tensor, z: torch.Tensor) -> 
     r = torch.where(torch.isfinite(r), r, torch.zeros_like(r))
     u = torch.cat([seed, dq, torch.sin(seed), torch.cos(seed), r], -1)
     return u, seed + dq
-
-
-@torch.no_grad()
-def seeded_answer(model, arm, seed: torch.Tensor, x: torch.Tensor, z: torch.Tensor) -> torch.Tensor:
-    """The network's answer q (B, n) float64 = base + model(u) for seeds (B, n), targets x and z
-    (the model in its own dtype and device, the coding in float64)."""
-    u, base = seeded_inputs(arm, seed, x, z)
-    p = next(model.parameters())
-    y, _ = model.step(u.to(device=p.device, dtype=p.dtype), ())
-    return base + y.to(device=base.device, dtype=torch.float64)
-
-
-def takes_seed(cfg) -> bool:
-    """Whether a config's network takes the seed as an input: a seeded region, or model.seed_input
-    (the seed = each point's q0)."""
-    return cfg.data.region.kind == "seeded" or bool(getattr(cfg.model, "seed_input", False))
 
 
 def is_seeded(region: dict | None) -> bool:

@@ -50,7 +50,7 @@ from ..kinematics.arms import make_arm, same_arm
 from ..kinematics.base import Kinematics
 from ..kinematics.planar import PlanarArm
 from ..nn.model import sse_loss
-from ..nn.seeded import seeded_answer, takes_seed
+from ..nn.coding import SEEDED, answer, coding_for
 from .config import eval_config
 
 __all__ = ["point_metrics", "line_tracking", "evaluate_checkpoint", "path_ik"]
@@ -116,14 +116,14 @@ def predict(model, cfg: Config, ds: Dataset) -> np.ndarray:
     """The network's answers q (K, n) over a dataset, sequences as in training (a seeded
     network: from each point's seed, its coding and base added back)."""
     p = next(model.parameters())
-    if takes_seed(cfg):
+    coding = coding_for(cfg)
+    if coding.takes_seed:
         from ..network_ik import network_pass
-        from ..nn.seeded import seeded_inputs
 
         arm = make_arm(cfg.arm)
         xz = torch.as_tensor(ds.inputs, dtype=torch.float64)
-        u, base = seeded_inputs(arm, torch.as_tensor(ds.q0, dtype=torch.float64), xz[:, : arm.x_dim], xz[:, arm.x_dim :])
-        return (base + network_pass(model, u).to(torch.float64)).numpy()
+        u, base = coding.encode(arm, xz[:, : arm.x_dim], xz[:, arm.x_dim :], torch.as_tensor(ds.q0, dtype=torch.float64))
+        return coding.decode(network_pass(model, u), base).numpy()
     u, _, _ = ds.padded(dtype=p.dtype, device=p.device, single_sequence=cfg.model.carry_state)
     out, _ = model(u)
     return ds.unpad(out.double(), single_sequence=cfg.model.carry_state)
@@ -157,7 +157,7 @@ def seeded_path_ik(model, arm, home):
         x = torch.as_tensor(x, dtype=torch.float64)
         seed, out = h[None], []
         for k in range(x.shape[0]):
-            seed = seeded_answer(model, arm, seed, x[k:k + 1], z)
+            seed = answer(model, SEEDED, arm, x[k:k + 1], z, seed)
             out.append(seed[0])
         return torch.stack(out)
 
@@ -167,7 +167,7 @@ def seeded_path_ik(model, arm, home):
 def network_path_ik(model, cfg: Config, arm, home):
     """The path IK of the line and the controllers: :func:`seeded_path_ik` for a network that
     takes the seed, else :func:`path_ik`."""
-    return seeded_path_ik(model, arm, home) if takes_seed(cfg) else path_ik(model, arm.n, arm.r)
+    return seeded_path_ik(model, arm, home) if coding_for(cfg).takes_seed else path_ik(model, arm.n, arm.r)
 
 
 #: The sampling steps of the E2 / E3 sweeps, as multiples of the training step data.step.
@@ -229,7 +229,7 @@ def error_map(model, arm: PlanarArm, points: int = 121, seed=None):
     x = torch.as_tensor(np.stack([X1.ravel(), X2.ravel()], 1))
     zeros = torch.zeros(len(x), arm.r, dtype=x.dtype)
     if seed is not None:
-        q = seeded_answer(model, arm, torch.as_tensor(seed, dtype=torch.float64).expand(len(x), arm.n), x, zeros).cpu()
+        q = answer(model, SEEDED, arm, x, zeros, torch.as_tensor(seed, dtype=torch.float64).expand(len(x), arm.n)).cpu()
     else:
         q = static_map(model, torch.cat([x, zeros], -1)).to(torch.float64).cpu()
     err = torch.linalg.vector_norm(arm.fk(q) - x, dim=-1).numpy()
@@ -385,7 +385,7 @@ def evaluate_checkpoint(
 
         title = run_title(cfg.name, arm.lengths)
         region = train_ds.meta.get("region")
-        grid = error_map(model, arm, seed=home if takes_seed(cfg) else None)
+        grid = error_map(model, arm, seed=home if coding_for(cfg).takes_seed else None)
         inside = _in_sector(region, grid[0], grid[1]) if region else np.isfinite(grid[2])
         e = grid[2]
         report["error_map"] = {

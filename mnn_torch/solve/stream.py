@@ -31,7 +31,7 @@ import numpy as np
 import torch
 
 from ..network_ik import NetworkIK, static_map
-from ..nn.seeded import seeded_inputs
+from ..nn.coding import SEEDED
 from . import fast, route
 from .newton import limit_flags, solve_extended
 
@@ -174,7 +174,8 @@ class SeededStream:
                 u, base = sk.views(F, I, *self._dims)[11:13]
                 return u.copy(), base.copy()
         self._check(x, seed, z)
-        u, base = seeded_inputs(self.ik.arm, *(torch.from_numpy(v)[None] for v in (seed, x, z)))
+        seed_t, x_t, z_t = (torch.from_numpy(v)[None] for v in (seed, x, z))
+        u, base = SEEDED.encode(self.ik.arm, x_t, z_t, seed_t)
         return u[0].numpy(), base[0].numpy()
 
     def _check(self, x: np.ndarray, seed: np.ndarray, z: np.ndarray) -> None:
@@ -202,13 +203,12 @@ class SeededStream:
         raise RuntimeError(f"unknown status {status} of the compiled stream call")
 
     def _torch_call(self, x, seed, z, refine: bool):
-        """seeded_inputs, the model and (refine) solve_extended, as NetworkIK.solve's direct route runs them."""
+        """The seeded coding, the model and (refine) solve_extended, as NetworkIK.solve's direct route runs them."""
         self._check(x, seed, z)
         arm = self.ik.arm
         seed_t, x_t, z_t = (torch.from_numpy(v)[None] for v in (seed, x, z))
-        u, base = seeded_inputs(arm, seed_t, x_t, z_t)
-        q = base + static_map(self.ik.model, u).to(torch.float64)
-        q = torch.where(torch.isfinite(q).all(-1, keepdim=True), q, seed_t)
+        u, base = SEEDED.encode(arm, x_t, z_t, seed_t)
+        q = SEEDED.decode(static_map(self.ik.model, u), base, fallback=seed_t)
         if refine:
             return self._torch_refine(q, x, seed, z)
         res = float(torch.linalg.vector_norm(arm.extended_residual(q, seed_t, x_t, z_t)))

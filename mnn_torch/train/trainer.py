@@ -54,7 +54,8 @@ from ..kinematics.arms import make_arm, same_arm
 from ..io import TEMP_GLOB, atomic_write, write_json
 from .distributed import SINGLE, Comm, fetch_for_all, shard_dataset
 from ..nn.model import DTYPES, adjoint_gradients, heads_loss, model_for_config, sse_loss
-from ..nn.seeded import coded_dataset, is_seeded, seeded_width, takes_seed
+from ..nn.coding import coding_for
+from ..nn.seeded import is_seeded
 from .optim import Goldstein
 
 __all__ = ["TrainError", "TrainResult", "train", "evaluate_sse"]
@@ -211,12 +212,13 @@ class _Trainer:
                 raise TrainError("the dataset was built for another arm than the config's arm (urdf, tip_link, task, weights)")
             if is_seeded(train_ds.meta.get("region")) != (cfg.data.region.kind == "seeded"):
                 raise TrainError("the dataset's region kind (seeded or not) is not the config's data.region.kind")
-        if takes_seed(cfg):
+        coding = coding_for(cfg)
+        if coding.takes_seed:
             # the network sees the seeded coding (mnn_torch.nn.seeded) of each point's q0; the loss weights stay at q*
             arm = make_arm(cfg.arm)
             self.absolute = (train_ds, test_ds)
-            self.train_ds, self.test_ds = train_ds, test_ds = coded_dataset(arm, train_ds), coded_dataset(arm, test_ds)
-            n_in = seeded_width(n)
+            self.train_ds, self.test_ds = train_ds, test_ds = coding.dataset(arm, train_ds), coding.dataset(arm, test_ds)
+            n_in = coding.width(arm)
         torch.manual_seed(t.seed)
         # cast first, so the normalisation statistics are stored in the training
         # dtype (not rounded to float32 and overflowing above 3e38).

@@ -179,13 +179,13 @@ AnswerFn = Callable[[torch.Tensor, torch.Tensor], torch.Tensor]
 
 def network_answers(model, arm: Kinematics) -> AnswerFn:
     """The seeded network's answers: ``fn(q (n,), X (K, x_dim)) -> Q (K, n)``, the seed q for every row."""
-    from ...nn.seeded import seeded_answer
+    from ...nn.coding import SEEDED, answer
 
     z = torch.zeros(1, arm.r, dtype=DTYPE)
 
     def fn(q: torch.Tensor, X: torch.Tensor) -> torch.Tensor:
         K = X.shape[0]
-        return seeded_answer(model, arm, q.expand(K, arm.n), X, z.expand(K, arm.r))
+        return answer(model, SEEDED, arm, X, z.expand(K, arm.r), q.expand(K, arm.n))
 
     return fn
 
