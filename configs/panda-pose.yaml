@@ -76,7 +76,7 @@ train:
   task_null_weight: 0.25     # the self-motion error weighs a quarter
   max_iter: 100000           # iterations; the time budget ends the run first
   patience: 100000
-  time_limit_s: 540          # with the data build: within the issue's 10 minutes
+  time_limit_s: 540          # with the data build: within 10 minutes
   dtype: float32             # 2x faster than float64 and far below the error floor
   checkpoint_every: 4        # iterations (20 epochs)
 eval:

@@ -67,7 +67,7 @@ train:
   batch_points: 512
   max_iter: 100000           # epochs; the time budget ends the run first
   patience: 100000
-  time_limit_s: 540          # with the data build: within the issue's 10 minutes
+  time_limit_s: 540          # with the data build: within 10 minutes
   dtype: float32             # 2x faster than float64 and far below the error floor
   checkpoint_every: 20
 eval:

@@ -168,8 +168,8 @@ def load_model(ckpt_path: str | Path, device: str = "cpu", dtype: str | None = N
 
 def _check_criterion_form(path, cfg, info: dict) -> None:
     """CheckpointError where the network was trained for another joint_limits criterion than this
-    version's (its training set's arm record holds the soft minimum's p; one without it was trained
-    with an earlier barrier): its answers would resolve the redundancy by another phi."""
+    version's (its training set's arm record holds the soft minimum's p; a record without p is of a
+    joint_limits phi other than the soft minimum): its answers would resolve the redundancy by another phi."""
     from .kinematics.chain import criterion_record
 
     want = criterion_record(cfg.arm.criterion).get("joint_limits_power")
@@ -178,7 +178,7 @@ def _check_criterion_form(path, cfg, info: dict) -> None:
     train = info.get("dataset", {}).get("train") if isinstance(info.get("dataset"), dict) else None
     have = (train.get("arm") or {}).get("joint_limits_power") if isinstance(train, dict) else None
     if have != want:
-        was = "an earlier barrier" if have is None else f"the soft minimum with p = {have}"
+        was = "a joint_limits phi without the soft minimum's p" if have is None else f"the soft minimum with p = {have}"
         raise CheckpointError(f"{path}: trained with another joint_limits criterion ({was}; this version's "
                               f"is the soft minimum with p = {want:g}): retrain it")
 

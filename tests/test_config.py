@@ -427,3 +427,27 @@ def test_config_from_dict_returns_config_or_raises_config_error(data):
     assert isinstance(cfg, C.Config)
     C.validate(cfg)  # what was returned is valid
     eval_config(cfg)
+
+
+# ------------------------------------------------------------ criterion presets
+# The criterion presets are configs/panda-pose.yaml with these --set overrides (docs/criteria.md);
+# each file must load to the same config as the base with its overrides, so the two cannot drift.
+_CRITERION_PRESET_OVERRIDES = {
+    "panda-pose-manipulability": ["arm.criterion=manipulability", "data.z_range=[-0.005, 0.005]"],
+    "panda-pose-joint-limits": ["arm.criterion=joint_limits", "data.z_range=[-0.002, 0.002]"],
+}
+_CRITERION_PRESET_COMMON = ["model.heads=8", "train.loss_robust=0.002",
+                            "model.hidden=[256, 256, 256, 256]", "train.time_limit_s=1080"]
+
+
+@pytest.mark.parametrize("preset", sorted(_CRITERION_PRESET_OVERRIDES))
+def test_criterion_preset_is_the_pose_preset_with_the_documented_overrides(preset):
+    configs = Path(__file__).resolve().parents[1] / "configs"
+    overrides = [*_CRITERION_PRESET_OVERRIDES[preset], *_CRITERION_PRESET_COMMON, f"name={preset}"]
+    cfg = load_config(configs / f"{preset}.yaml")
+    assert cfg == load_config(configs / "panda-pose.yaml", overrides)
+    assert cfg.name == preset
+    assert cfg.arm.collision.self_collision and cfg.arm.collision.ignore_pairs  # as every Panda preset
+    # the docs' commands train these files
+    doc = (configs.parent / "docs" / "criteria.md").read_text(encoding="utf-8")
+    assert f"mnn train configs/{preset}.yaml --out runs/{preset}" in doc

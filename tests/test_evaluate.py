@@ -323,7 +323,7 @@ def test_eval_reports_sset_inside_and_sset_outside_whichever_test_region_trained
 
 @pytest.mark.slow
 def test_e2_and_e3_are_queried_at_the_training_step_by_default_and_swept_over_steps(tmp_path, debug_run):
-    """Issue 14: a memory network depends on its input history, so E2 / E3
+    """A memory network depends on its input history, so E2 / E3
     query it at data.step unless the config says otherwise, and the report
     gives the tracking figures at 0.25-2x that step, each equal to a separate
     run at that sample count."""

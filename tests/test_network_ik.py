@@ -35,7 +35,7 @@ def tiny_config():
         {
             "name": "tiny",
             "data": {"train_points": 120, "test_points": 40, "sequence_length": 10},
-            # d = 1, the paper's equation (the config default is now 0): the
+            # d = 1, the paper's equation (the config default is 0): the
             # steady-state checks below are written for it
             "model": {"hidden": [8], "memory_delay": 1},
             "train": {"direction": "lbfgs", "max_iter": 40, "checkpoint_every": 40},

@@ -1,5 +1,5 @@
 """The arm interface every consumer uses: task map, extended model F = (f, g) and its
-Jacobian (paper section 2, ``shared/docs/paper.md`` sections 1 and 5).
+Jacobian (paper section 2, ``docs/paper.md`` sections 1 and 5).
 """
 
 from __future__ import annotations

@@ -1,6 +1,6 @@
 """Serial chains read from a URDF: the paper's extended model for spatial arms.
 
-Implements ``shared/docs/paper.md`` section 5 (the paper's section 2
+Implements ``docs/paper.md`` section 5 (the paper's section 2
 construction for any serial arm): task map f (position, m = 3, or pose,
 m = 6), geometric Jacobian J, a smooth null-space basis N (n x r, r = n - m),
 phi = 1/2 sum a_i (q_i - q0_i)^2, g = N^T grad phi (eq. 6) and the extended

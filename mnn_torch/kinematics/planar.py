@@ -1,7 +1,7 @@
 """Planar redundant arm with the paper's null-space optimality constraint.
 
 Implements section 2 of Daachi et al. (ICAR 2003), summarised in
-``shared/docs/paper.md`` section 1:
+``docs/paper.md`` section 1:
 
     th_i = q_1 + ... + q_i
     f(q) = (sum l_i cos th_i, sum l_i sin th_i)                       (7)
