@@ -87,7 +87,7 @@ def test_a_config_with_only_the_arm_takes_the_presets_readings_and_the_literal_o
 
 @pytest.mark.slow
 def test_the_default_readings_train_far_better_than_the_literal_ones_on_a_4_link_arm(tmp_path):
-    """A short version of the issue's measurement (SSE 21.3 -> 0.51 at 1500 iterations)."""
+    """A short version of the readings' measurement (docs/readings.md: SSE 21.3 with the literal readings, 0.51 with the defaults, at 1500 iterations)."""
     base = {"arm": {"lengths": [1.0, 0.8, 0.6, 0.4]}, "data": {"train_points": 200, "test_points": 100}, "train": {"max_iter": 150}}
     literal = {**base, "data": {**base["data"], "q0_mode": "previous"}, "model": {"memory_delay": 1},
                "train": {**base["train"], "direction": "sd"}}
