@@ -1,76 +1,12 @@
-"""Inverse-kinematics queries with a trained network, optionally refined by Newton.
-
-Names: this module is the *network* side (:func:`query`, :class:`NetworkIK`,
-:class:`NetworkIKResult`, :func:`load_network_ik`); the numerical Newton
-solver it refines with is :mod:`mnn_torch.solve.newton` (:func:`solve_extended`
-returning a :class:`~mnn_torch.solve.newton.NewtonResult`, and
-:func:`solve_sequences` returning a :class:`~mnn_torch.solve.newton.PathSolution`).
-
-The trained MNN answers "which q puts the end effector at x with the
-optimality condition at value z?" (paper section 4, E2: "the trained network as
-a static map"). :func:`query` asks it for a batch of independent targets and,
-with ``refine=True``, uses its answer as the warm start of the constrained
-Newton solver (:func:`mnn_torch.solve.newton.solve_extended`) on the extended model
-F(q; q0) = (f(q), g(q; q0)) = (x, z), eq. (2), so the result satisfies F to
-``tol`` in float64 and stays on the IK branch the network chose (the solver
-clips every step to 0.5 rad).
-
-How a dynamic network becomes a static map. The natural reading is "each
-target one time step from the zero state" (a batch of sequences of length 1).
-For the literal paper network that map does not depend on the target:
-with memory delay d = 1 and W^0 = 0 the first hidden layer sees the input only
-through Vm^0(0) = M Vm^0(-1) + (I - M) V^0(-1), which is 0 from the zero state,
-so every target gets the same q. For that network the default
-(``static="auto"``) is the network's
-*steady state for a held input* (``static="steady"``): the limit of
-``model(u repeated T times)`` as T -> infinity. At that fixed point every
-memory neuron equals its layer's output (Vm^c = V^c), so the map is the
-closed-form static network
-
-    V^0 = u,   V^(c+1) = sigmoid((Wm^c + W^c) V^c + B^(c+1)),   y = (Wm^N-1 + W^N-1) V^N-1 + B^N
-
-evaluated in one batched pass (no recurrence). Both static modes are
-:meth:`mnn_torch.nn.model.MNN.static`, built on the model's one layer map. ``static="first_step"`` is the
-one-step-from-zero-state reading: the trained behaviour for the first point of
-each training sequence, and ``auto``'s choice whenever the network sees its
-input at that step (d = 0 or a direct input, as in every preset) — it is 2-20x
-more accurate there than the never-trained steady state. A :class:`~mnn_torch.nn.model.StaticMLP` has no state,
-so both modes are its plain forward pass; any other module is run as a batch
-of sequences of length 1.
-
-The reference posture q0 of phi (eq. 5) is, unless given, the posture the
-model was trained around: the ``home`` recorded in the checkpoint's dataset
-metadata (:class:`NetworkIK` / :func:`load_network_ik` fill it in), else
-:func:`mnn_torch.data.regions.default_home`.
-
-A poor network answer can lie in the basin of a singular point of F (e.g. the
-folded arm q2 = pi, q3 = -pi, where N = 0 and Newton stalls at |F - X| > 0).
-With ``refine`` such targets are retried once from q0, as a cold solve would
-(``fallback=True``, the default; ``NetworkIKResult.fallback`` marks them), so the
-network's branch is kept wherever its start converges.
-
-Spatial (URDF) arms (paper.md section 5) work the same way: x is the task
-code (position x, y, z; pose x, y, z, R[:, 0], R[:, 1]), the residual is
-``arm.extended_residual`` (task error, for a pose (p - p_d, log(R_d^T R)),
-then g - z) and Newton keeps every joint inside its limits. There is no
-closed-form workspace: a spatial target is ``reachable`` when (with
-``refine``) Newton converges to ``tol`` inside the joint limits, or (without)
-when the network's q is inside them; ``nearest`` is the task code the
-returned q reaches (fk(q)).
-
-Planar targets outside the workspace annulus [r_min, r_max], or (with ``refine``)
-where Newton does not reach ``tol`` from either start, are reported ``reachable=False``; they
-still get a finite q (with ``refine``, the solution at the nearest reachable
-point when that one converges), the residual |F(q; q0) - (x, z)| against the
-requested target, and ``nearest``, the nearest point of the annulus. Work is
-done in chunks of ``chunk`` targets, so memory beyond the outputs is bounded.
+"""The trained network as a solver: :class:`NetworkIK` holds the network, its arm, its home
+posture and its training domain, and answers :meth:`NetworkIK.solve` (independent targets, from a
+seed or from q0), :meth:`NetworkIK.solve_path`, :meth:`NetworkIK.step` (one streaming query) and
+:meth:`NetworkIK.export`; :func:`load_network_ik` builds one from a checkpoint. The queries
+themselves are :mod:`mnn_torch.query`'s; the result is :class:`~mnn_torch.result.NetworkIKResult`.
 """
 
 from __future__ import annotations
 
-import itertools
-import math
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Optional
 
@@ -78,62 +14,16 @@ import numpy as np
 import torch
 from torch import Tensor, nn
 
-from .data.regions import default_home
 from .kinematics.arms import make_arm
 from .kinematics.base import Kinematics
 from .kinematics.chain import DEFAULT_CRITERIA
 from .kinematics.urdf import resolve_urdf
 from .nn.coding import PLAIN, SEEDED, Coding, coding_for
-from .nn.model import MNN, StaticMLP
-from .solve.newton import STATUS, nearest_reachable, residual_figures, solve_extended
+from .query import REFINE_TOL, as_rows, default_posture, model_param, query, query_rows, query_seeded
+from .result import NetworkIKResult, SolutionSet
+from .solve.newton import REFINE_STALL, residual_figures, solve_extended
 
-__all__ = ["NET_BLOCK", "OPTIMUM", "STATIC_MODES", "STATUS", "NetworkIKResult", "SolutionSet", "NetworkIK", "load_network_ik", "network_pass", "query",
-           "query_seeded", "resolve_static_mode", "static_map"]
-
-STATIC_MODES = ("auto", "steady", "first_step")
-
-
-def _worst_if_nan(r: torch.Tensor) -> torch.Tensor:
-    """Residuals with NaN read as +inf, so that a comparison ranks them last."""
-    return torch.nan_to_num(r, nan=math.inf)
-
-
-def resolve_static_mode(model: nn.Module, mode: str) -> str:
-    """``auto``: ``first_step`` when the network sees its input at the first
-    step from the zero state (memory_delay 0 or a direct input), else ``steady``.
-
-    Measured on the presets (20000 targets of the paper region, median / p95
-    position error): paper net first_step 0.0117 / 0.025 m vs steady
-    0.0221 / 0.27 m; large net 0.0016 / 0.0042 m vs 0.030 / 0.12 m. The first
-    step from the zero state is what training fits for the first point of
-    every sequence; the held-input fixed point is never trained.
-    """
-    if mode != "auto":
-        return mode
-    if isinstance(model, MNN) and model.memory_delay == 1 and not model.direct_input:
-        return "steady"
-    return "first_step"
-
-
-#: Targets per network pass (fixed, see :func:`query`). Small enough that a
-#: block's activations stay in the CPU cache: measured on the Panda pose preset
-#: (SiLU 256-256, float32, 2 threads, 100k targets) the network pass takes
-#: 0.10 s in blocks of 4096 against 0.20-0.23 s in blocks of 5000-65536 (the
-#: same bits), the refined query 1.25x faster.
-NET_BLOCK = 4096
-
-#: ``solve_extended(stall_patience=...)`` of the refinement: from the network's
-#: answer (Newton steps) a row is given up after 4 accepted steps in a row that
-#: neither halved its residual nor were clipped to max_step, in the cold retry
-#: and the z = 0 check (damped steps from q0) after 8. Measured on 100k Panda
-#: pose targets (`mnn bench`'s): the converged rows converge in 2-5 iterations,
-#: the same statuses and solutions as without the rule, and the 1.4% that cannot
-#: be solved stop after at most 51 (cold retry 34) iterations instead of creeping
-#: on to max_iter: 57.9k -> 69.7k solves/s.
-REFINE_STALL = 4
-RETRY_STALL = 8
-#: The refinement's default tolerance on |F(q; q0) - (x, z)|.
-REFINE_TOL = 1e-10
+__all__ = ["NetworkIK", "load_network_ik"]
 
 #: The walk of a refined answer that is no minimum of phi (:func:`_descend`): its step and its
 #: length each way along the self-motion manifold (rad). Measured on the manipulability preset's
@@ -142,525 +32,6 @@ REFINE_TOL = 1e-10
 #: (the minima lie 1 rad and more from the maximum). docs/criteria.md.
 DESCENT_STEP = 0.3
 DESCENT_LENGTH = 3.0
-
-
-#: Names of NetworkIKResult.optimum's values.
-OPTIMUM = {1: "minimum", -1: "not_minimum", 0: "undecided"}
-
-
-@dataclass
-class SolutionSet:
-    """Every solution of each target found on request (``solve(..., solutions=K)``); B targets.
-
-    q: (B, K, n) the distinct solutions of F(q; seed) = (x, z) inside the joint limits (two within
-        1e-6 rad of each other are one), in order of phi measured from the seed; NaN past ``count``;
-    phi: (B, K) their phi(q; seed) (NaN past ``count``);
-    optimum: (B, K) int64, +1 a minimum of phi along the self-motion manifold, 0 undecided (phi
-        flat to rounding there, or z != 0: no stationary point to classify); solutions shown to be
-        no minimum (a maximum or a saddle) are left out;
-    count: (B,) int64, how many each target has (0 to K).
-    """
-
-    q: Tensor
-    phi: Tensor
-    optimum: Tensor
-    count: Tensor
-
-    def optimum_names(self) -> list:
-        """(B, count) :data:`OPTIMUM` names, one list per target."""
-        return [[OPTIMUM[int(v)] for v in row[:c]] for row, c in zip(self.optimum.tolist(), self.count.tolist())]
-
-
-@dataclass
-class NetworkIKResult:
-    """Per-target result of :func:`query`; B targets, n joints.
-
-    q: (B, n) float64 joint solution (finite for every target);
-    q0: (B, n) float64 reference posture of phi used (a broadcast view when one
-        posture was given for all);
-    residual: (B,) float64 |F(q; q0) - (x, z)|, against the requested target;
-    reachable: (B,) bool, inside the annulus and (with refine) converged to tol;
-    iterations: (B,) int64 Newton iterations (0 without refine);
-    nearest: (B, x_dim) float64 nearest reachable point (planar: the target
-        itself when it lies in the annulus; spatial: fk(q), what q reaches);
-    fallback: (B,) bool, q comes from the cold retry from q0, not from the
-        network's start (refine only; see :func:`query`);
-    position_error: (B,) float64 |f(q) - x| (m);
-    z_error: (B,) float64 max_j |g_j(q; q0) - z_j| (units of z);
-    status: (B,) int64 index into :data:`STATUS`;
-    in_domain: (B,) bool, the target lies in the trained region and z range
-        (set by :meth:`NetworkIK.solve` from the checkpoint's dataset metadata;
-        None from :func:`query`, which knows no training domain).
-    optimum: (B,) int64, refined solves with a criterion other than the
-        displacement (``arm.criterion``): +1 where q is a minimum of phi on the
-        self-motion manifold, -1 where it is a stationary point that is not (g = 0
-        holds at maxima and saddles too), 0 undecided or not solved
-        (:func:`~mnn_torch.solve.pose.optimum_kind`; names: :data:`OPTIMUM`); else None.
-    descended: (B,) bool with ``optimum``: q comes from the walk down the self-motion
-        manifold from a refined answer that was no minimum (:func:`_descend`); else None.
-    within_reach: (B,) bool, seeded solves (:func:`query_seeded`): the target lies within the
-        network's reach of the seed's pose (the direct route's condition); else None.
-    proposals: (B,) int64, seeded solves: the learned starts tried (:mod:`mnn_torch.starts`); else None.
-    clearance: (B,) float64 with collision checking (:mod:`mnn_torch.collision`): the least signed
-        distance (m) over the checked pairs, negative where bodies overlap; else None.
-    contact: with collision checking, per target the pair (``link|link`` or ``link|obstacle``)
-        closer than the margin, "" where collision-free.
-    solutions: a :class:`SolutionSet` where asked for (``solutions=K``), else None.
-    """
-
-    q: Tensor
-    q0: Tensor
-    residual: Tensor
-    reachable: Tensor
-    iterations: Tensor
-    nearest: Tensor
-    fallback: Tensor
-    position_error: Tensor
-    z_error: Tensor
-    status: Tensor
-    in_domain: Optional[Tensor] = None
-    route: Optional[Tensor] = None
-    steps: Optional[Tensor] = None
-    restarts: Optional[Tensor] = None
-    optimum: Optional[Tensor] = None
-    descended: Optional[Tensor] = None
-    within_reach: Optional[Tensor] = None
-    solutions: Optional[SolutionSet] = None
-    proposals: Optional[Tensor] = None
-    clearance: Optional[Tensor] = None
-    contact: Optional[list] = None
-
-    @property
-    def seed(self) -> Tensor:
-        """(B, n): the seed posture phi is measured from (the same as ``q0``)."""
-        return self.q0
-
-    @property
-    def displacement(self) -> Tensor:
-        """(B,) |q - seed| (rad, Euclidean over the joints)."""
-        return torch.linalg.vector_norm(self.q - self.q0, dim=-1)
-
-    @property
-    def max_joint_move(self) -> Tensor:
-        """(B,) the largest single-joint move max_i |q_i - seed_i| (rad)."""
-        return (self.q - self.q0).abs().amax(-1)
-
-    def route_names(self) -> Optional[list]:
-        """:data:`mnn_torch.seeded.ROUTES` name of every target (seeded solves), else None."""
-        from .seeded import ROUTES
-
-        return None if self.route is None else [ROUTES[i] for i in self.route.tolist()]
-
-    def status_names(self) -> list:
-        """:data:`STATUS` name of every target."""
-        return [STATUS[i] for i in self.status.tolist()]
-
-    def __len__(self) -> int:
-        return int(self.q.shape[0])
-
-    def to_numpy(self) -> dict:
-        """The fields as numpy arrays (the ``--output`` npz layout)."""
-        return {
-            "q": self.q.detach().cpu().numpy(),
-            "q0": np.ascontiguousarray(self.q0.detach().cpu().numpy()),
-            "residual": self.residual.detach().cpu().numpy(),
-            "reachable": self.reachable.detach().cpu().numpy(),
-            "iterations": self.iterations.detach().cpu().numpy(),
-            "nearest": self.nearest.detach().cpu().numpy(),
-            "fallback": self.fallback.detach().cpu().numpy(),
-            "position_error": self.position_error.detach().cpu().numpy(),
-            "z_error": self.z_error.detach().cpu().numpy(),
-            "status": np.array(self.status_names()),
-            **({} if self.in_domain is None else {"in_domain": self.in_domain.detach().cpu().numpy()}),
-            "seed": np.ascontiguousarray(self.q0.detach().cpu().numpy()),
-            "displacement": self.displacement.detach().cpu().numpy(),
-            "max_joint_move": self.max_joint_move.detach().cpu().numpy(),
-            **({} if self.optimum is None else {"optimum": np.array([OPTIMUM[int(v)] for v in self.optimum.tolist()])}),
-            **({} if self.descended is None else {"descended": self.descended.detach().cpu().numpy()}),
-            **({} if self.route is None else {"route": np.array(self.route_names()),
-                                               "steps": self.steps.detach().cpu().numpy(),
-                                               "restarts": self.restarts.detach().cpu().numpy()}),
-            **({} if self.clearance is None else {"clearance": self.clearance.detach().cpu().numpy(),
-                                                   "contact": np.array(self.contact)}),
-            **({} if self.solutions is None else {
-                "solutions": self.solutions.q.detach().cpu().numpy(),
-                "solution_phi": self.solutions.phi.detach().cpu().numpy(),
-                "solution_optimum": np.array([[OPTIMUM[int(v)] for v in row] for row in self.solutions.optimum.tolist()]),
-                "solution_count": self.solutions.count.detach().cpu().numpy()}),
-        }
-
-
-def _model_param(model: nn.Module) -> Tensor:
-    """The model's first parameter (else buffer): its dtype and device are the model's."""
-    for t in itertools.chain(model.parameters(), model.buffers()):
-        return t
-    return torch.zeros((), dtype=torch.float32)
-
-
-@torch.no_grad()
-def static_map(model: nn.Module, u: Tensor, mode: str = "auto") -> Tensor:
-    """The network as a map from independent inputs to outputs (see the module docstring).
-
-    Args:
-        model: an :class:`MNN`, a :class:`StaticMLP`, or any module with the
-            ``forward(u (B, T, n_in), state) -> (y, state)`` interface.
-        u: (B, n_in) raw inputs (x1, x2, z...), any dtype (cast to the model's).
-        mode: ``"steady"`` (held-input fixed point), ``"first_step"`` (one
-            step from the zero state, a batch of sequences of length 1) or
-            ``"auto"`` (see :func:`resolve_static_mode`).
-    Returns:
-        (B, n_out) raw outputs in the model's dtype.
-    """
-    if mode not in STATIC_MODES:
-        raise ValueError(f"static mode must be one of {STATIC_MODES}, got {mode!r}")
-    mode = resolve_static_mode(model, mode)
-    p = _model_param(model)
-    u = u.to(dtype=p.dtype, device=p.device)
-    if isinstance(model, (MNN, StaticMLP)):
-        return model.static(u, mode)  # both modes in closed form, one batched pass
-    y, _ = model(u[:, None, :])
-    return y[:, 0]
-
-
-def _as_rows(name: str, value: Any, width: int, batch: Optional[int], device) -> Tensor:
-    """A float64 (B, width) tensor from an array-like; (width,) broadcasts to B rows. ValueError
-    for another shape, or naming the first row that is not finite."""
-    tensor = isinstance(value, Tensor)
-    # (an array is checked in numpy: a few microseconds for the one-target call)
-    a = value.to(dtype=torch.float64, device=device) if tensor else np.asarray(value, dtype=np.float64)
-    one = a.ndim == 1 and batch is not None and a.shape[0] == width
-    rows = (batch, width) if one else tuple(a.shape)
-    if len(rows) != 2 or rows[1] != width or (batch is not None and rows[0] != batch):
-        want = f"({batch if batch is not None else 'B'}, {width})"
-        raise ValueError(f"{name} must have shape {want}, got {rows}")
-    ok = (torch.isfinite(a).cpu().numpy() if tensor else np.isfinite(a)).reshape(-1, width).all(-1)
-    if not ok.all():
-        i = int(np.flatnonzero(~ok)[0])
-        raise ValueError(f"{name} row {i} is not finite: {(a if one else a[i]).tolist()}")
-    t = a if tensor else torch.from_numpy(a if a.flags.writeable else a.copy()).to(device)
-    return t.expand(batch, width) if one else t
-
-
-def network_pass(model: nn.Module, u: Tensor, static: str = "auto") -> Tensor:
-    """:func:`static_map` over u (B, n_in) in fixed blocks of :data:`NET_BLOCK` rows, the pass
-    :func:`query` runs: vectorised kernels round the tail of a tensor differently from its
-    body, so fixed blocks keep the result independent of query's ``chunk``. Returns (B, n_out)."""
-    blocks = [static_map(model, u[s:s + NET_BLOCK], static) for s in range(0, u.shape[0], NET_BLOCK)]
-    return torch.cat(blocks) if blocks else static_map(model, u, static)
-
-
-def _default_home(arm: Kinematics) -> list:
-    return default_home(arm.n) if arm.task == "planar" else [float(v) for v in arm.home_default()]
-
-
-def query(
-    model: nn.Module,
-    arm: Kinematics,
-    x: Any,
-    z: Any = None,
-    q0: Any = None,
-    refine: bool = False,
-    tol: float = REFINE_TOL,
-    chunk: int = 262144,
-    max_iter: int = 100,
-    static: str = "auto",
-    fallback: bool = True,
-    backend: str = "auto",
-    coding: Coding = PLAIN,
-) -> NetworkIKResult:
-    """Inverse kinematics for B independent targets with the trained network.
-
-    Each target is its own query: the network is used as a static map
-    (:func:`static_map`; default ``static="auto"``, see :func:`resolve_static_mode`; ``"steady"`` is the fixed point of the
-    network for the target held constant; ``"first_step"`` is one time step
-    from the zero state, a batch of sequences of length 1, which for the
-    paper's memory delay 1 does not depend on the target).
-
-    Args:
-        model: trained network, inputs (x1, x2, z), outputs q (raw units).
-        arm: the arm it was trained for.
-        x: (B, x_dim) task targets (array-like), finite: planar (x1, x2),
-            position (x, y, z), pose (x, y, z, R[:, 0], R[:, 1]).
-        z: (B, r) or (r,) constraint values; default 0 (phi optimal).
-        q0: (B, n) or (n,) reference posture of phi; default the arm's
-            :func:`default_home` (spatial: the centre of the joint ranges;
-            use :class:`NetworkIK` to get the checkpoint's).
-        refine: warm-start :func:`solve_extended` (float64) from the network's
-            q and solve F(q; q0) = (x, z) to ``tol`` (plain Newton steps,
-            ``newton=True``; the cold retry uses the damped default).
-        tol: convergence threshold on |F(q; q0) - (x, z)| for ``refine``.
-        chunk: targets per Newton batch (bounds the working memory; the
-            result is the same for every chunk size).
-        max_iter: Newton iterations per target for ``refine`` (a row that
-            stalls stops earlier: :data:`REFINE_STALL`, :data:`RETRY_STALL`).
-        static: see :func:`static_map`.
-        fallback: with ``refine``, retry the targets Newton could not solve
-            from the network's q once more from q0 (a cold start), keeping
-            the better of the two; ``NetworkIKResult.fallback`` marks them.
-        backend: :func:`solve_extended`'s (``auto``: the compiled loop for a
-            URDF chain where numba is installed, else the torch loop).
-        coding: the model's input coding (:mod:`mnn_torch.nn.coding`); with the seeded one,
-            q0 is the seed.
-    Returns:
-        :class:`NetworkIKResult`.
-    """
-    x, z, q0 = _query_rows(model, arm, x, z, q0, static, chunk, tol)
-    u, base = coding.encode(arm, x, z, q0)
-    # a non-finite network output (never seen in practice) falls back to q0.
-    out = _empty_result(arm, coding.decode(network_pass(model, u, static), base, fallback=q0), q0)
-    solve = dict(tol=tol, max_iter=max_iter, backend=backend)
-    for s in range(0, x.shape[0], chunk):
-        _query_chunk(arm, out, slice(s, min(s + chunk, x.shape[0])), x, z, q0, refine, fallback, solve)
-    return out
-
-
-def query_seeded(
-    model: nn.Module,
-    arm: Kinematics,
-    x: Any,
-    seed: Any,
-    z: Any = None,
-    refine: bool = False,
-    tol: float = REFINE_TOL,
-    max_iter: int = 100,
-    static: str = "auto",
-    backend: str = "auto",
-    coding: Coding = PLAIN,
-    reach=None,
-    restarts: Optional[int] = None,
-    solutions: int = 0,
-    starts: Optional[nn.Module] = None,
-    proposals: str = "before_steps",
-) -> NetworkIKResult:
-    """Inverse kinematics from a seed posture per target, anywhere in the workspace of a URDF arm
-    (:mod:`mnn_torch.seeded`: direct, in steps, or from restarts), phi measured from the seed.
-
-    x: (B, x_dim) targets; seed: (B, n) or (n,) postures inside the joint limits (ValueError
-    naming the row otherwise); z: (B, r), (r,) or None (0). ``coding``: the model's input coding
-    (:mod:`mnn_torch.nn.coding`); with the seeded one, ``reach`` is its
-    :class:`~mnn_torch.data.regions.Reach`; with the plain one it maps (x, z) (a box network) and
-    the steps are Newton's from the seed. ``restarts``: postures of the restart table to try (default
-    :data:`mnn_torch.seeded.RESTARTS`; 0 none). ``solutions`` K > 0 (with ``refine``): also up to
-    K distinct solutions per target, ordered by phi (:func:`mnn_torch.seeded.solution_set`; the
-    result's ``solutions``). ``starts``: a starts network (:mod:`mnn_torch.starts`) whose
-    proposals the routes try (with ``refine``) where ``proposals`` says: ``before_steps`` (the
-    targets beyond the reach), ``after_steps``; both before the table. Returns a
-    :class:`NetworkIKResult` with q0 = the seed and ``route``, ``steps``, ``restarts`` per target."""
-    from .seeded import BOX_REACH, RESTARTS, check_seeds, solution_set, solve_compiled, solve_seeded
-
-    if arm.task == "planar":
-        raise ValueError("seeded solving is for URDF arms; a planar arm takes q0 (query)")
-    if restarts is None:
-        restarts = RESTARTS
-    if isinstance(restarts, bool) or not isinstance(restarts, int) or restarts < 0:
-        raise ValueError(f"restarts must be an int >= 0, got {restarts!r}")
-    if isinstance(solutions, bool) or not isinstance(solutions, int) or solutions < 0:
-        raise ValueError(f"solutions must be an int >= 0, got {solutions!r}")
-    if solutions and not refine:
-        raise ValueError("solutions=K needs refine=True (every solution is one Newton reaches to tol)")
-    from .solve.route import PROPOSAL_PLACES
-
-    if proposals not in PROPOSAL_PLACES:
-        raise ValueError(f"proposals must be one of {', '.join(PROPOSAL_PLACES)}, got {proposals!r}")
-    x, z, seed = _query_rows(model, arm, x, z, seed, static, 1, tol, name="seed")
-    check_seeds(arm, seed)
-    seed = seed.contiguous()
-    starts = starts if refine else None
-    o = solve_compiled(model, arm, x, z, seed, reach=reach, tol=tol, max_iter=max_iter, restarts=restarts, static=static,
-                       net_pass=network_pass, solutions=solutions, starts=starts,
-                       place=proposals) if refine and coding.takes_seed and backend != "torch" else None
-    if o is not None:
-        return _seeded_result(arm, o, seed)
-    prop = None
-    if starts is not None:
-        from .starts import propose
-
-        prop = propose(starts, arm, x).to(seed.device)
-    o = solve_seeded(model, arm, x, z, seed, coding=coding, reach=reach, refine=refine, tol=tol,
-                     max_iter=max_iter, static=static, backend=backend, restarts=restarts, net_pass=network_pass,
-                     proposals=prop, place=proposals)
-    o.update(F=arm.extended_residual(o["q"], seed, x, z), fk=arm.fk(o["q"]))
-    if solutions:
-        reachable = o["status"] == STATUS.index("reachable")
-        o.update(solution_set(arm, x, z, seed, o["q"], reachable, solutions, reach=reach or BOX_REACH, tol=tol,
-                              max_iter=max_iter, backend=backend, proposals=prop))
-    return _seeded_result(arm, o, seed)
-
-
-def _seeded_result(arm: Kinematics, o: dict, seed: Tensor) -> NetworkIKResult:
-    """The result of a seeded solve from :func:`mnn_torch.seeded.solve_seeded`'s tensors or
-    ``solve_compiled``'s numpy arrays, with F, fk and, where asked for, the solutions. The residual
-    figures are :func:`_residual_figures`'; the compiled call's are computed in numpy (for one
-    target about 40 us less than through the result's tensors, a fifth of the call)."""
-    # the flags before the conversion: numpy's for the compiled call (a few microseconds for one target)
-    o = {**o, "reachable": o["status"] == STATUS.index("reachable"), "fallback": o["route"] == 2}
-    t = {k: torch.from_numpy(v) if isinstance(v, np.ndarray) else v for k, v in o.items()}
-    if isinstance(o["F"], np.ndarray):
-        F = np.where(np.isfinite(o["F"]), o["F"], np.inf)
-        F2 = F * F
-        z_error = np.abs(F[:, arm.m:]).max(-1) if arm.r else np.zeros(len(F))
-        fig = {"residual": np.sqrt(F2.sum(-1)), "position_error": np.sqrt(F2[:, :min(arm.m, 3)].sum(-1)), "z_error": z_error}
-        fig = {k: torch.from_numpy(v) for k, v in fig.items()}
-    else:
-        out = _empty_result(arm, t["q"], seed)
-        _residual_figures(arm, out, slice(0, len(seed)), t["F"])
-        fig = {"residual": out.residual, "position_error": out.position_error, "z_error": out.z_error}
-    return NetworkIKResult(
-        q=t["q"], q0=seed, reachable=t["reachable"], iterations=t["iterations"], nearest=t["fk"], fallback=t["fallback"],
-        status=t["status"], route=t["route"], steps=t["steps"], restarts=t["restarts"],
-        within_reach=t["within_reach"], proposals=t.get("proposals"), **fig,
-        solutions=SolutionSet(t["solutions"], t["phi"], t["optimum"], t["count"]) if "solutions" in t else None)
-
-
-def _query_rows(model: nn.Module, arm: Kinematics, x, z, q0, static: str, chunk, tol: float, name: str = "q0"):
-    """:func:`query`'s options checked and its inputs as float64 rows on the model's device:
-    x (B, x_dim), z (B, r), q0 (B, n) (z and q0 broadcast or defaulted)."""
-    if static not in STATIC_MODES:
-        raise ValueError(f"static mode must be one of {STATIC_MODES}, got {static!r}")
-    if isinstance(chunk, bool) or not isinstance(chunk, int) or chunk < 1:
-        raise ValueError(f"chunk must be a positive int, got {chunk!r}")
-    if not tol > 0:
-        raise ValueError(f"tol must be > 0, got {tol!r}")
-    device = _model_param(model).device
-    x = _as_rows("x", x, arm.x_dim, None, device)
-    B = x.shape[0]
-    z = torch.zeros(B, arm.r, dtype=torch.float64, device=device) if z is None else _as_rows("z", z, arm.r, B, device)
-    if q0 is None:
-        q0 = _default_home(arm)
-    return x, z, _as_rows(name, q0, arm.n, B, device)
-
-
-def _empty_result(arm: Kinematics, q: Tensor, q0: Tensor) -> NetworkIKResult:
-    """The result :func:`query` fills chunk by chunk: q (B, n) the network's start, the rest unset."""
-    B, device = q.shape[0], q.device
-    return NetworkIKResult(
-        q=q, q0=q0,
-        residual=torch.empty(B, dtype=torch.float64, device=device),
-        reachable=torch.empty(B, dtype=torch.bool, device=device),
-        iterations=torch.zeros(B, dtype=torch.int64, device=device),
-        nearest=torch.empty(B, arm.x_dim, dtype=torch.float64, device=device),
-        fallback=torch.zeros(B, dtype=torch.bool, device=device),
-        position_error=torch.empty(B, dtype=torch.float64, device=device),
-        z_error=torch.empty(B, dtype=torch.float64, device=device),
-        status=torch.zeros(B, dtype=torch.int64, device=device),
-    )
-
-
-def _query_chunk(arm: Kinematics, out: NetworkIKResult, sl: slice, x, z, q0, refine: bool, fallback: bool,
-                 solve: dict) -> None:
-    """:func:`query` on the rows ``sl``: workspace, refinement, status and residual figures into ``out``."""
-    xs, zs, q0s, q = x[sl], z[sl], q0[sl], out.q[sl]
-    planar = arm.task == "planar"
-    inside, near = _workspace(arm, xs)
-    ok = inside if planar else arm.within_limits(q)
-    F = reached = None
-    if refine:
-        q_net = q.clone()
-        q, its, conv, F, reached = _refine(arm, out, sl.start, near, q, q0s, zs, fallback, solve)
-        out.q[sl] = q
-        out.iterations[sl] = its
-        ok = inside & conv
-        _status_of_failed(arm, out, sl.start, xs, zs, q0s, inside & ~conv, fallback, solve)
-        if not planar:
-            q, F, reached = _pose_of_failed(arm, out, sl.start, xs, zs, q0s, q_net, F, reached, solve["tol"])
-    out.status[sl] = torch.where(inside, out.status[sl], STATUS.index("unreachable"))
-    # (task error: position, then for pose log(R_d^T R); then g - z) at the reported q: with
-    # refine on a spatial arm the solver's own (it solved for x itself); a planar target
-    # outside the annulus was solved at its nearest point, so its residual is taken against x
-    if not refine or planar:
-        F = arm.extended_residual(q, q0s, xs, zs)
-    if not planar:  # the task code q reaches (the solver's own with refine)
-        near = reached if refine else arm.fk(q)
-    _residual_figures(arm, out, sl, F)
-    out.reachable[sl] = ok
-    out.nearest[sl] = near
-
-
-def _workspace(arm: Kinematics, xs: Tensor) -> tuple[Tensor, Tensor]:
-    """(inside (R,) bool, the point to solve for (R, x_dim)): planar, the annulus and its nearest
-    point; spatial, every row inside and the target itself."""
-    if arm.task == "planar":
-        inside = arm.boundary_distance(xs) >= 0
-        return inside, torch.where(inside[:, None], xs, nearest_reachable(arm, xs))
-    # no closed-form workspace: Newton (or the limits) decides
-    return torch.ones(xs.shape[0], dtype=torch.bool, device=xs.device), xs
-
-
-def _refine(arm: Kinematics, out: NetworkIKResult, s: int, near, q, q0s, zs, fallback: bool, solve: dict):
-    """Newton from the network's answer q (R, n), and (``fallback``) the cold retry of the rows it
-    does not solve, marked in ``out.fallback``. Returns q, iterations, converged, F (R, n), fk(q)."""
-    # Out-of-reach targets are solved at their nearest point: the
-    # closest the arm can get, still reported unreachable.
-    # From the network's answer the damping is negligible: plain Newton steps (the damped
-    # ones after a rejected step), one square LU per step instead of J_F^T J_F.
-    sol = solve_extended(arm, near, q, q0=q0s, z=zs, newton=True, stall_patience=REFINE_STALL, **solve)
-    q, its, conv, F, reached = sol.q, sol.iterations, sol.converged, sol.F, sol.fk
-    retry = ~conv if fallback else torch.zeros_like(conv)
-    if not bool(retry.any()):
-        return q, its, conv, F, reached
-    idx = torch.nonzero(retry)[:, 0]
-    cold = solve_extended(arm, near[idx], q0s[idx], q0=q0s[idx], z=zs[idx], stall_patience=RETRY_STALL, **solve)
-    # a NaN residual (a start where the basis is undefined) is the worst, never kept over a finite one
-    take = cold.converged | (_worst_if_nan(cold.residual) < _worst_if_nan(sol.residual[idx]))
-    q = q.clone()
-    q[idx] = torch.where(take[:, None], cold.q, q[idx])
-    its = its.clone()
-    its[idx] += cold.iterations
-    conv = conv.clone()
-    conv[idx] = cold.converged | conv[idx]
-    F = F.clone()
-    F[idx] = torch.where(take[:, None], cold.F, F[idx])
-    reached = reached.clone()
-    reached[idx] = torch.where(take[:, None], cold.fk, reached[idx])
-    out.fallback[s + idx] = take
-    return q, its, conv, F, reached
-
-
-def _status_of_failed(arm: Kinematics, out: NetworkIKResult, s: int, xs, zs, q0s, failed_rows, fallback: bool,
-                      solve: dict) -> None:
-    """Status of the in-reach rows Newton did not solve (failed_rows (R,) bool): z_not_attained
-    where the position solves with z = 0, else not_converged."""
-    failed = torch.nonzero(failed_rows)[:, 0]
-    if not len(failed):
-        return
-    # does the position solve with z = 0? then only z is out of reach. Where z is 0
-    # already and the cold retry ran, that retry was this very solve (same start q0,
-    # same x, z = 0) and did not converge: not_converged without solving it again.
-    out.status[s + failed] = STATUS.index("not_converged")
-    ask = failed[(zs[failed] != 0).any(-1)] if fallback else failed
-    if len(ask):
-        zero = solve_extended(arm, xs[ask], q0s[ask], q0=q0s[ask], z=torch.zeros_like(zs[ask]),
-                              stall_patience=RETRY_STALL, **solve)
-        out.status[s + ask] = torch.where(zero.converged, STATUS.index("z_not_attained"), STATUS.index("not_converged"))
-
-
-def _pose_of_failed(arm: Kinematics, out: NetworkIKResult, s: int, xs, zs, q0s, q_net, F, reached, tol: float):
-    """The URDF-arm rows left ``not_converged``: the pose alone from the network's answer q_net
-    (:func:`~mnn_torch.solve.pose.pose_near`, inside the limits); where it is reached, that pose
-    solution is the answer, ``z_not_attained`` (the optimum was not found; the pose holds). Updates
-    ``out``'s q, status and iterations; returns the chunk's q, F and fk(q) with those rows replaced."""
-    from .solve.pose import pose_near
-
-    rows = torch.nonzero(out.status[s:s + len(xs)] == STATUS.index("not_converged"))[:, 0]
-    q = out.q[s:s + len(xs)]
-    if not len(rows):
-        return q, F, reached
-    qp, conv, its = pose_near(arm, xs[rows], q_net[rows], tol)
-    out.iterations[s + rows] += its
-    ids = rows[conv]
-    if not len(ids):
-        return q, F, reached
-    out.q[s + ids] = qp[conv]
-    out.status[s + ids] = STATUS.index("z_not_attained")
-    F, reached = F.clone(), reached.clone()
-    F[ids] = arm.extended_residual(qp[conv], q0s[ids], xs[ids], zs[ids])
-    reached[ids] = arm.fk(qp[conv])
-    return out.q[s:s + len(xs)], F, reached
-
-
-def _residual_figures(arm: Kinematics, out: NetworkIKResult, sl: slice | Tensor, F: Tensor) -> None:
-    """|F|, the position error and the z error of the rows ``sl`` from F (R, n) (:func:`residual_figures`)."""
-    out.residual[sl], out.position_error[sl], out.z_error[sl] = residual_figures(arm, F)
 
 
 class NetworkIK:
@@ -678,7 +49,7 @@ class NetworkIK:
         #: the starts network (:mod:`mnn_torch.starts`) the seeded routes try before the table, or None
         self.starts = starts
         self.arm = arm
-        self.home = torch.as_tensor(_default_home(arm) if home is None else home, dtype=torch.float64)
+        self.home = torch.as_tensor(default_posture(arm) if home is None else home, dtype=torch.float64)
         if self.home.shape != (arm.n,):
             raise ValueError(f"home must have {arm.n} entries, got {tuple(self.home.shape)}")
         self.info = info
@@ -714,14 +85,14 @@ class NetworkIK:
         the solver knows no domain."""
         from .data.regions import Box, Sector
 
-        x = _as_rows("x", x, self.arm.x_dim, None, "cpu")
-        z = torch.zeros(len(x), self.arm.r, dtype=torch.float64) if z is None else _as_rows("z", z, self.arm.r, len(x), "cpu")
+        x = as_rows("x", x, self.arm.x_dim, None, "cpu")
+        z = torch.zeros(len(x), self.arm.r, dtype=torch.float64) if z is None else as_rows("z", z, self.arm.r, len(x), "cpu")
         if self.domain is None:
             return torch.ones(len(x), dtype=torch.bool)
         reg = self.domain["region"]
         lo, hi = self.domain["z_range"]
         if self.seeded:
-            s = _as_rows("seed", self.home if seed is None else seed, self.arm.n, len(x), "cpu")
+            s = as_rows("seed", self.home if seed is None else seed, self.arm.n, len(x), "cpu")
             inside = self.reach.contains(self.arm.fk(s), x) & self.arm.within_limits(s)
         elif reg.get("kind", "sector") == "box":
             box = Box(np.asarray(reg["center"], dtype=np.float64), np.asarray(reg["half_size"], dtype=np.float64))
@@ -935,7 +306,7 @@ class NetworkIK:
             raise ValueError("paths are solved by a seeded network of a URDF arm (data.region.kind: seeded)")
         if seed is not None and np.ndim(seed.cpu() if isinstance(seed, Tensor) else seed) != 1:
             raise ValueError(f"seed must be one posture of {self.arm.n} joints (the arm at the path's start)")
-        x, z, s = _query_rows(self.model, self.arm, x, z, self.home if seed is None else seed, "auto", 1, tol, name="seed")
+        x, z, s = query_rows(self.model, self.arm, x, z, self.home if seed is None else seed, "auto", 1, tol, name="seed")
         if not len(x):
             raise ValueError("the path has no point")
         checker = self.collision_model(scene, margin, self_collision)
@@ -961,7 +332,7 @@ class NetworkIK:
         takes ``seed`` instead, (B, n) or (n,): the measured posture, phi measured from it
         (default :attr:`home`); its state stays empty. Returns ``(q (B, n) float64, state)``.
         """
-        p = _model_param(self.model)
+        p = model_param(self.model)
         x = torch.as_tensor(np.atleast_2d(np.asarray(x, dtype=np.float64)), dtype=torch.float64)
         z = torch.zeros(len(x), self.arm.r, dtype=torch.float64) if z is None else \
             torch.as_tensor(np.asarray(z, dtype=np.float64), dtype=torch.float64).expand(len(x), self.arm.r)
@@ -969,7 +340,7 @@ class NetworkIK:
             from .nn.coding import answer
             from .seeded import check_seeds
 
-            s = _as_rows("seed", self.home if seed is None else seed, self.arm.n, len(x), "cpu")
+            s = as_rows("seed", self.home if seed is None else seed, self.arm.n, len(x), "cpu")
             check_seeds(self.arm, s)
             return answer(self.model, self.coding, self.arm, x, z, s), ()
         if seed is not None:
@@ -1051,7 +422,7 @@ def _descend(arm, out: NetworkIKResult, x: np.ndarray, z: Optional[Tensor], tol:
     out.descended[at] = True
     out.iterations[at] += sol.iterations[take].to(out.iterations)
     out.nearest[at] = sol.fk[take].to(out.nearest)
-    _residual_figures(arm, out, at, sol.F[take].to(out.residual))
+    out.residual[at], out.position_error[at], out.z_error[at] = residual_figures(arm, sol.F[take].to(out.residual))
 
 
 def _optimum(arm, out: NetworkIKResult, x: np.ndarray) -> Tensor:

@@ -42,7 +42,7 @@ in the way: the pose with the limited joints pinned (:func:`pose_near` from
 the direct attempt), then F(q; seed) = (x, z) from there, before the
 restarts; a target no route reaches gets the same from where its steps ended.
 
-Statuses stay honest (:data:`mnn_torch.network_ik.STATUS`): ``reachable`` only
+Statuses stay honest (:data:`mnn_torch.solve.newton.STATUS`): ``reachable`` only
 where F(q; seed) = (x, z) holds to ``tol`` inside the limits;
 ``z_not_attained`` where the pose is reached to ``tol`` inside the limits but
 the optimality condition measured from the seed is not (its optimum lies
@@ -64,7 +64,7 @@ from .data.regions import Reach, uniform_postures
 from .kinematics.base import Kinematics
 from .nn.coding import SEEDED, Coding
 from .solve import route
-from .solve.newton import solve_extended
+from .solve.newton import REFINE_STALL, RETRY_STALL, solve_extended
 from .solve.pose import pose_near
 
 __all__ = ["ROUTES", "STEP_TOL", "MAX_STEPS", "MAX_JUMP", "RESTARTS", "BOX_REACH", "restart_postures",
@@ -99,9 +99,6 @@ ROUTE_PROPOSALS = 8
 #: The steps of a box network (no seeded reach): position metres, orientation radians.
 BOX_REACH = Reach(0.1, math.radians(20.0))
 
-#: Newton options of the refinement (as :func:`mnn_torch.network_ik.query`'s).
-_REFINE_STALL = 4
-_RETRY_STALL = 8
 
 
 def restart_postures(arm: Kinematics, count: int = TABLE_SIZE) -> Tensor:
@@ -145,7 +142,7 @@ class _Solver:
                damped: bool = False):
         return solve_extended(self.arm, x, q_start, q0=q0, z=z, tol=self.tol if tol is None else tol,
                               max_iter=self.max_iter, newton=not damped,
-                              stall_patience=_RETRY_STALL if damped else _REFINE_STALL, backend=self.backend)
+                              stall_patience=RETRY_STALL if damped else REFINE_STALL, backend=self.backend)
 
     def march(self, q_start: Tensor, q0: Tensor, x: Tensor, z: Tensor, min_steps: int = 1):
         """Steps from q_start to the targets (rows), phi measured from q0. Returns (q, converged,
@@ -369,7 +366,7 @@ def route_options(tol: float, max_iter: int, restarts: int, reach: Reach, place:
     """The compiled route's options (:meth:`mnn_torch.solve.route.CompiledRoute.options`) for these
     settings and this module's constants."""
     return dict(tol=tol, max_iter=max_iter, restarts=restarts, reach=reach, step_tol=max(STEP_TOL, tol), max_jump=MAX_JUMP,
-                max_steps=MAX_STEPS, refine_stall=_REFINE_STALL, retry_stall=_RETRY_STALL, proposals=place,
+                max_steps=MAX_STEPS, refine_stall=REFINE_STALL, retry_stall=RETRY_STALL, proposals=place,
                 near=PROPOSAL_NEAR, route_proposals=ROUTE_PROPOSALS)
 
 

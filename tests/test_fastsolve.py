@@ -228,12 +228,12 @@ def test_kernel_residual_and_jacobian_equal_the_chains(case, tmp_path):
     Rd, rv = np.empty((3, 3)), np.empty(chain.n)
     for i in range(50):
         if chain.task == "pose":
-            k._rotation_from_code(x[i].numpy(), Rd)
-        singular = k._residual(q[i].numpy(), q0[i].numpy(), x[i].numpy(), z[i].numpy(), Rd, chain.task == "pose",
+            k.rotation_from_code(x[i].numpy(), Rd)
+        singular = k.residual(q[i].numpy(), q0[i].numpy(), x[i].numpy(), z[i].numpy(), Rd, chain.task == "pose",
                                chain.m, C, S, rv)
         assert not singular
         assert np.abs(rv - r_ref[i].numpy()).max() < 1e-13 * (1 + np.abs(r_ref[i].numpy()).max())  # g reaches 100 here
-        assert k._jacobian(chain.task == "pose", chain.m, C, S)
+        assert k.jacobian(chain.task == "pose", chain.m, C, S)
         JF = S[17]
         assert np.abs(JF - J_ref[i].numpy()).max() < 1e-11 * (1 + np.abs(J_ref[i].numpy()).max())
 
@@ -253,7 +253,7 @@ def test_kernel_rotation_log_equals_so3_log_in_all_three_regimes():
     ref = so3_log(E)
     w = np.empty(3)
     for i in range(60):
-        k._so3_log(np.ascontiguousarray(E[i].numpy()), w)
+        k.so3_log(np.ascontiguousarray(E[i].numpy()), w)
         assert np.abs(w - ref[i].numpy()).max() < 1e-12
         assert abs(np.linalg.norm(w) - float(angles[i])) < 1e-7
 

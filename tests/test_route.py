@@ -217,7 +217,7 @@ def test_the_result_layout_names_the_kernels_columns_and_handoffs():
 
     defaults = {k: p.default for k, p in inspect.signature(pose_near).parameters.items()}
     assert (rk.POSE_MAX_ITER, rk.POSE_MAX_STEP) == (defaults["max_iter"], defaults["max_step"])
-    from mnn_torch.network_ik import STATUS
+    from mnn_torch.solve.newton import STATUS
     from mnn_torch.seeded import ROUTES
 
     assert (rk.REACHABLE, rk.Z_NOT_ATTAINED, rk.NOT_CONVERGED) == tuple(STATUS.index(k) for k in

@@ -19,7 +19,8 @@ from mnn_torch.config import ConfigError, load_config
 from mnn_torch.data.regions import Reach, uniform_postures
 from mnn_torch.kinematics.arms import make_arm
 from mnn_torch.kinematics.rotations import code_rotation, rotation_angle, so3_exp, so3_log
-from mnn_torch.network_ik import NetworkIK, STATUS
+from mnn_torch.network_ik import NetworkIK
+from mnn_torch.solve.newton import STATUS
 from mnn_torch.nn.coding import SEEDED
 from mnn_torch.nn.model import StaticMLP
 from mnn_torch.nn.seeded import LAMBDA, MAX_STEP, seeded_inputs, seeded_width

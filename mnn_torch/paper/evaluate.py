@@ -118,7 +118,7 @@ def predict(model, cfg: Config, ds: Dataset) -> np.ndarray:
     p = next(model.parameters())
     coding = coding_for(cfg)
     if coding.takes_seed:
-        from ..network_ik import network_pass
+        from ..query import network_pass
 
         arm = make_arm(cfg.arm)
         xz = torch.as_tensor(ds.inputs, dtype=torch.float64)
@@ -221,7 +221,7 @@ def error_map(model, arm: PlanarArm, points: int = 121, seed=None):
     (the static map of ``mnn solve``; a network that takes the seed: from ``seed``
     for every x). Returns (x1 (W,), x2 (H,), error (H, W)),
     NaN outside the workspace annulus, inf where the network's answer is not finite."""
-    from ..network_ik import static_map
+    from ..query import static_map
 
     r_min, r_max = arm.reach()
     g = np.linspace(-1.02 * r_max, 1.02 * r_max, points)

@@ -1,5 +1,6 @@
 """The per-row Newton loop of :func:`mnn_torch.solve.newton.solve_extended` for a
-URDF chain, compiled with numba (imported only by :mod:`mnn_torch.solve.fast`).
+URDF chain, compiled with numba (imported by :mod:`mnn_torch.solve.fast`; the stream, route
+and path kernels of this package compose its functions into their calls).
 
 Every function here works on one target at a time, on arrays of a few
 numbers (a 7 x 7 J_F, a 7 x 6 factor), so its intermediates stay in registers
@@ -23,7 +24,7 @@ import numpy as np
 from numba import njit, prange
 
 # error_model="numpy": a division by zero gives inf/nan (as torch does), never an exception.
-_JIT = dict(cache=True, error_model="numpy", nogil=True)
+JIT = dict(cache=True, error_model="numpy", nogil=True)
 
 #: rows per block of parallel work: enough blocks for the threads to balance
 #: rows that iterate longer than others, few enough that the per-block
@@ -31,7 +32,7 @@ _JIT = dict(cache=True, error_model="numpy", nogil=True)
 BLOCK = 256
 
 
-@njit(**_JIT)
+@njit(**JIT)
 def _fk(q, A, t, Rtip, ttip, P, Zx, ptip, Rt, R, Rn):
     """Joint origins P (n, 3), axes Zx (n, 3), tip position ptip (3,) and rotation Rt (3, 3)
     (SerialChain._forward: axis-aligned joint frames, one constant product per joint)."""
@@ -67,8 +68,8 @@ def _fk(q, A, t, Rtip, ttip, P, Zx, ptip, Rt, R, Rn):
             Rt[a, b] = R[a, 0] * Rtip[0, b] + R[a, 1] * Rtip[1, b] + R[a, 2] * Rtip[2, b]
 
 
-@njit(**_JIT)
-def _so3_log(E, w):
+@njit(**JIT)
+def so3_log(E, w):
     """Rotation vector of E (robot.so3_log's three regimes) into w (3,)."""
     v0 = 0.5 * (E[2, 1] - E[1, 2])
     v1 = 0.5 * (E[0, 2] - E[2, 0])
@@ -99,8 +100,8 @@ def _so3_log(E, w):
         w[0], w[1], w[2] = f * v0, f * v1, f * v2
 
 
-@njit(**_JIT)
-def _rotation_from_code(x, Rd):
+@njit(**JIT)
+def rotation_from_code(x, Rd):
     """Gram-Schmidt of the code's columns x[3:6], x[6:9] (robot.rotation_from_code) into Rd (3, 3)."""
     n1 = math.sqrt(x[3] * x[3] + x[4] * x[4] + x[5] * x[5])
     b10, b11, b12 = x[3] / n1, x[4] / n1, x[5] / n1
@@ -115,8 +116,8 @@ def _rotation_from_code(x, Rd):
     Rd[2, 2] = b10 * b21 - b11 * b20
 
 
-@njit(**_JIT)
-def _lu(W, perm, rows, cols):
+@njit(**JIT)
+def lu(W, perm, rows, cols):
     """In-place partially pivoted LU of W[:rows, :cols] (rows >= cols), the pivot rows
     recorded in perm (which must start as the identity). Returns (row swaps, det U,
     a zero pivot met)."""
@@ -148,9 +149,9 @@ def _lu(W, perm, rows, cols):
     return swaps, det, zero
 
 
-@njit(**_JIT)
-def _lu_solve(LU, perm, b, out, k):
-    """Solve (P^T L U) out = b for the k x k factor of :func:`_lu` (rows of b taken by perm)."""
+@njit(**JIT)
+def lu_solve(LU, perm, b, out, k):
+    """Solve (P^T L U) out = b for the k x k factor of :func:`lu` (rows of b taken by perm)."""
     for i in range(k):
         s = b[perm[i]]
         for j in range(i):
@@ -163,9 +164,9 @@ def _lu_solve(LU, perm, b, out, k):
         out[i] = s / LU[i, i]
 
 
-@njit(**_JIT)
+@njit(**JIT)
 def _lu_solve_t(LU, w, y, k):
-    """Solve (L U)^T y = w for the k x k factor of :func:`_lu`, without its row permutation
+    """Solve (L U)^T y = w for the k x k factor of :func:`lu`, without its row permutation
     (the callers scatter y by perm): U^T w' = w forward, in place in w, then L^T y = w'."""
     for i in range(k):
         s = w[i]
@@ -179,10 +180,10 @@ def _lu_solve_t(LU, w, y, k):
         y[i] = s
 
 
-@njit(**_JIT)
-def _residual(q, q0, x, zt, Rd, pose, m, C, S, rv):
+@njit(**JIT)
+def residual(q, q0, x, zt, Rd, pose, m, C, S, rv):
     """The extended residual (task error, g - z) of one row into rv (n,), leaving in the
-    scratch S what :func:`_jacobian` needs. Returns True where rank J < m exactly for
+    scratch S what :func:`jacobian` needs. Returns True where rank J < m exactly for
     n - m = 1 (N = 0 there, and J_F needs the slow exact path)."""
     A, t, Rtip, ttip, a, lo, hi, prim, sec = C
     P, Zx, ptip, Rt, R, Rn, Jv, J, W, perm, N, gphi, g, X, col, w3, E, JF, M2, v1, v2 = S
@@ -206,7 +207,7 @@ def _residual(q, q0, x, zt, Rd, pose, m, C, S, rv):
         for i in range(3):
             for k in range(3):
                 E[i, k] = Rd[0, i] * Rt[0, k] + Rd[1, i] * Rt[1, k] + Rd[2, i] * Rt[2, k]
-        _so3_log(E, w3)
+        so3_log(E, w3)
         rv[3], rv[4], rv[5] = w3[0], w3[1], w3[2]
     singular = False
     if r == 1:
@@ -214,7 +215,7 @@ def _residual(q, q0, x, zt, Rd, pose, m, C, S, rv):
             perm[i] = i
             for j in range(m):
                 W[i, j] = J[j, i]
-        swaps, detU, zero = _lu(W, perm, n, m)
+        swaps, detU, zero = lu(W, perm, n, m)
         s = perm[m]
         if detU == 0.0:
             singular = True
@@ -239,11 +240,11 @@ def _residual(q, q0, x, zt, Rd, pose, m, C, S, rv):
             perm[i] = i
             for j in range(m):
                 W[i, j] = J[i, prim[j]]
-        _lu(W, perm, m, m)
+        lu(W, perm, m, m)
         for c in range(r):
             for i in range(m):
                 v1[i] = J[i, sec[c]]
-            _lu_solve(W, perm, v1, v2, m)
+            lu_solve(W, perm, v1, v2, m)
             for i in range(n):
                 N[i, c] = 0.0
             for b in range(m):
@@ -259,9 +260,9 @@ def _residual(q, q0, x, zt, Rd, pose, m, C, S, rv):
     return singular
 
 
-@njit(**_JIT)
-def _jacobian(pose, m, C, S):
-    """J_F (n, n) into S's JF at the point of the last :func:`_residual` (SerialChain._jacobian_stage).
+@njit(**JIT)
+def jacobian(pose, m, C, S):
+    """J_F (n, n) into S's JF at the point of the last :func:`residual` (SerialChain._jacobian_stage).
     Returns False where that J_F is not finite (the caller hands the row to the slow exact path)."""
     A, t, Rtip, ttip, a, lo, hi, prim, sec = C
     P, Zx, ptip, Rt, R, Rn, Jv, J, W, perm, N, gphi, g, X, col, w3, E, JF, M2, v1, v2 = S
@@ -281,7 +282,7 @@ def _jacobian(pose, m, C, S):
             for i in range(n):
                 v1[i] = 0.0
             v1[perm[c]] = 1.0
-            _lu_solve(W, perm, v1, v2, m)
+            lu_solve(W, perm, v1, v2, m)
             for i in range(m):
                 X[i, c] = v2[i]
         # mu (n x m): J mu = I, 0 at s, mu[P_b, j] = X[j, b]; lam = mu^T gphi;
@@ -380,21 +381,21 @@ def _jacobian(pose, m, C, S):
     return ok
 
 
-@njit(**_JIT)
+@njit(**JIT)
 def _solve_square(JF, b, LU, piv, out, n):
     """out = JF^-1 b by a partially pivoted LU (copy of JF into LU). Returns False on a zero pivot."""
     for i in range(n):
         piv[i] = i
         for j in range(n):
             LU[i, j] = JF[i, j]
-    _, _, zero = _lu(LU, piv, n, n)
+    _, _, zero = lu(LU, piv, n, n)
     if zero:
         return False
-    _lu_solve(LU, piv, b, out, n)
+    lu_solve(LU, piv, b, out, n)
     return True
 
 
-@njit(**_JIT)
+@njit(**JIT)
 def _damped(JF, rv, lam, LU, piv, tmp, dq, n):
     """dq = -(J^T J + lam (I + diag J^T J))^-1 J^T r (solvers._damped_step)."""
     for i in range(n):
@@ -410,29 +411,29 @@ def _damped(JF, rv, lam, LU, piv, tmp, dq, n):
     for i in range(n):
         LU[i, i] += lam * (1.0 + LU[i, i])
         piv[i] = i
-    _lu(LU, piv, n, n)
-    _lu_solve(LU, piv, tmp, dq, n)
+    lu(LU, piv, n, n)
+    lu_solve(LU, piv, tmp, dq, n)
     for i in range(n):
         dq[i] = -dq[i]
 
 
-@njit(**_JIT)
-def _at_limit(q, lo, hi):
+@njit(**JIT)
+def at_limit(q, lo, hi):
     for i in range(q.shape[0]):
         if abs(q[i] - lo[i]) <= 1e-9 or abs(hi[i] - q[i]) <= 1e-9:
             return True
     return False
 
 
-@njit(**_JIT)
-def _norm(v):
+@njit(**JIT)
+def norm(v):
     acc = 0.0
     for i in range(v.shape[0]):
         acc += v[i] * v[i]
     return math.sqrt(acc)
 
 
-@njit(**_JIT)
+@njit(**JIT)
 def _scratch(n, m):
     r = n - m
     return (np.empty((n, 3)), np.empty((n, 3)), np.empty(3), np.empty((3, 3)), np.empty((3, 3)), np.empty((3, 3)),
@@ -441,8 +442,8 @@ def _scratch(n, m):
             np.empty((n, n)), np.empty((n, 6)), np.empty(n), np.empty(n))
 
 
-@njit(**_JIT)
-def _reached(q, pose, C, S, at_q, xo):
+@njit(**JIT)
+def reached(q, pose, C, S, at_q, xo):
     """The task code fk(q) into xo (position; pose: p, R[:, 0], R[:, 1]), from the scratch
     when its last evaluation was at q (``at_q``), else from a fresh forward pass."""
     P, Zx, ptip, Rt, R, Rn = S[0], S[1], S[2], S[3], S[4], S[5]
@@ -455,8 +456,8 @@ def _reached(q, pose, C, S, at_q, xo):
             xo[6 + a] = Rt[a, 1]
 
 
-@njit(**_JIT)
-def _solve_row(q, q0, x, zt, pose, m, C, S, Rd, rv, rn, qn, dq, LU, piv, tmp, xo,
+@njit(**JIT)
+def solve_row(q, q0, x, zt, pose, m, C, S, Rd, rv, rn, qn, dq, LU, piv, tmp, xo,
                tol, max_iter, max_step, damping, clamp, limit_patience, newton, stall_patience):
     """solve_extended's loop for one row; q, rv and xo (fk(q), the task code reached) are
     written in place. Returns (residual norm, iterations, needs the slow path)."""
@@ -464,13 +465,13 @@ def _solve_row(q, q0, x, zt, pose, m, C, S, Rd, rv, rn, qn, dq, LU, piv, tmp, xo
     JF = S[17]
     n = q.shape[0]
     if pose:
-        _rotation_from_code(x, Rd)
-    singular = _residual(q, q0, x, zt, Rd, pose, m, C, S, rv)
-    res = _norm(rv)
+        rotation_from_code(x, Rd)
+    singular = residual(q, q0, x, zt, Rd, pose, m, C, S, rv)
+    res = norm(rv)
     if not (res > tol and math.isfinite(res)):
-        _reached(q, pose, C, S, True, xo)
+        reached(q, pose, C, S, True, xo)
         return res, 0, False
-    if singular or not _jacobian(pose, m, C, S):
+    if singular or not jacobian(pose, m, C, S):
         return res, 0, True
     lam = damping
     lm = not newton
@@ -501,8 +502,8 @@ def _solve_row(q, q0, x, zt, pose, m, C, S, Rd, rv, rn, qn, dq, LU, piv, tmp, xo
             if clamp:
                 v = min(max(v, lo[i]), hi[i])
             qn[i] = v
-        singular = _residual(qn, q0, x, zt, Rd, pose, m, C, S, rn)
-        res_new = _norm(rn)
+        singular = residual(qn, q0, x, zt, Rd, pose, m, C, S, rn)
+        res_new = norm(rn)
         better = res_new < res and math.isfinite(res_new)
         at_q = better  # the scratch holds qn's evaluation, which becomes q's if accepted
         res_old = res
@@ -520,7 +521,7 @@ def _solve_row(q, q0, x, zt, pose, m, C, S, Rd, rv, rn, qn, dq, LU, piv, tmp, xo
         keep = res > tol and lam < 1e12 and math.isfinite(res)
         halved = res <= 0.5 * res_old
         if clamp:
-            if _at_limit(q, lo, hi) and not halved:
+            if at_limit(q, lo, hi) and not halved:
                 stall += 1
             else:
                 stall = 0
@@ -535,13 +536,13 @@ def _solve_row(q, q0, x, zt, pose, m, C, S, Rd, rv, rn, qn, dq, LU, piv, tmp, xo
             break
         # J_F at an accepted iterate that goes on (from its residual's scratch); a rejected
         # step keeps the J_F of q, which lives apart in JF.
-        if better and (singular or not _jacobian(pose, m, C, S)):
+        if better and (singular or not jacobian(pose, m, C, S)):
             return res, it, True
-    _reached(q, pose, C, S, at_q, xo)
+    reached(q, pose, C, S, at_q, xo)
     return res, it, False
 
 
-@njit(parallel=True, **_JIT)
+@njit(parallel=True, **JIT)
 def solve_rows(Q, Q0, X, Z, pose, m, A, t, Rtip, ttip, a, lo, hi, prim, sec,
                tol, max_iter, max_step, damping, clamp, limit_patience, newton, stall_patience,
                F, Xo, res, iters, slow):
@@ -562,15 +563,8 @@ def solve_rows(Q, Q0, X, Z, pose, m, A, t, Rtip, ttip, a, lo, hi, prim, sec,
         piv = np.empty(n, np.int64)
         tmp = np.empty(n)
         for row in range(blk * BLOCK, min(B, (blk + 1) * BLOCK)):
-            rr, it, sl = _solve_row(Q[row], Q0[row], X[row], Z[row], pose, m, C, S, Rd, F[row], rn, qn, dq, LU, piv, tmp,
+            rr, it, sl = solve_row(Q[row], Q0[row], X[row], Z[row], pose, m, C, S, Rd, F[row], rn, qn, dq, LU, piv, tmp,
                                     Xo[row], tol, max_iter, max_step, damping, clamp, limit_patience, newton, stall_patience)
             res[row] = rr
             iters[row] = it
             slow[row] = sl
-
-
-# The building blocks :mod:`mnn_torch.solve._stream_kernel` and :mod:`mnn_torch.solve._route_kernel`
-# compose into their calls (the same compiled functions, under the names they import).
-JIT = _JIT
-residual, jacobian, solve_row, lu, lu_solve = _residual, _jacobian, _solve_row, _lu, _lu_solve
-norm, at_limit, rotation_from_code, reached, so3_log = _norm, _at_limit, _rotation_from_code, _reached, _so3_log

@@ -22,7 +22,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit, prange
 
-from ._kernel import JIT as _JIT
+from ._kernel import JIT
 from ._route_kernel import (DONE, FOUND, I_HANDOFF, I_ITERATIONS, I_ROUTE, I_STATUS, INFO_SIZE, NOT_CONVERGED, POSE_ONLY,
                             REACHABLE, STEPS, Z_NOT_ATTAINED, block_scratch, largest_move, pose_from, proposal_scratch,
                             route_row)
@@ -33,7 +33,7 @@ from ._stream_kernel import chain_views
 NEAR_LIMIT = 0.1
 
 
-@njit(**_JIT)
+@njit(**JIT)
 def _point(X, Z, t, d, gain, bound, centre, P, L, F, I, W, PN, TK, table, codes, fpath, ipath, Q, INFO, CU, seed, qtry):
     """Point t from the posture Q[t - d] within the bound: the route without restarts from the
     seed (Q[t - d] moved toward the middle of the ranges, joint i by min(gain[i] x centre[t], 0.5)),
@@ -61,7 +61,7 @@ def _point(X, Z, t, d, gain, bound, centre, P, L, F, I, W, PN, TK, table, codes,
     return False
 
 
-@njit(**_JIT)
+@njit(**JIT)
 def _backtrack(X, Z, t0, t, d, back, bound, centre, P, L, F, I, W, PN, TK, table, codes, fpath, ipath, Q, INFO, CU, seed,
                qtry, QB, IB, CB):
     """Point t broke: the last ``back[j, 0]`` points before it walked again with the centring of
@@ -94,7 +94,7 @@ def _backtrack(X, Z, t0, t, d, back, bound, centre, P, L, F, I, W, PN, TK, table
     return False
 
 
-@njit(**_JIT)
+@njit(**JIT)
 def _walk(X, Z, t0, t1, resume, bound, centre, back, P, L, F, I, W, PN, TK, table, codes, fpath, ipath, ffull, ifull, Q,
           INFO, BREAK, CU, seed, qtry, QB, IB, CB):
     """Points t0 +- 1 .. t1 (toward t1) from the posture Q[t0]; into Q, INFO (T, INFO_SIZE) and
@@ -136,7 +136,7 @@ def _walk(X, Z, t0, t1, resume, bound, centre, back, P, L, F, I, W, PN, TK, tabl
     return first
 
 
-@njit(**_JIT)
+@njit(**JIT)
 def path_walk(X, Z, start, t0, t1, resume, bound, centre, back, P, L, size, table, codes, fpath, ipath, ffull, ifull, Q, INFO,
               BREAK, CU):
     """One walk from ``start`` at point t0 to t1 (:func:`_walk`)."""
@@ -148,7 +148,7 @@ def path_walk(X, Z, start, t0, t1, resume, bound, centre, back, P, L, size, tabl
                  Q, INFO, BREAK, CU, np.empty(n), np.empty(n), np.empty_like(Q), np.empty_like(INFO), np.empty_like(CU))
 
 
-@njit(parallel=True, **_JIT)
+@njit(parallel=True, **JIT)
 def path_walks(X, Z, STARTS, T0, bound, centre, back, P, L, size, table, codes, fpath, ipath, ffull, ifull, Q, INFO, BREAK, CU, FIRST):
     """Walks from STARTS (A, n) at points T0 (A,), parallel over the starts, each backward to point 0
     and then (where that had no break) forward to the last point, stopping at the first break, into

@@ -22,21 +22,14 @@ import math
 import numpy as np
 from numba import njit, prange
 
-from ._kernel import JIT as _JIT
-from ._kernel import lu as _lu
-from ._kernel import lu_solve as _lu_solve
-from ._kernel import reached as _reached
-from ._kernel import residual as _residual
-from ._kernel import rotation_from_code as _rotation_from_code
-from ._kernel import so3_log as _so3_log
-from ._kernel import solve_row as _solve_row
+from ._kernel import JIT, lu, lu_solve, reached, residual, rotation_from_code, so3_log, solve_row
 from ._stream_kernel import H_M, H_POSE, H_WIDEST, H_XDIM, P_CODING_STEP, P_LAMBDA
 from ._stream_kernel import chain_views as _chain
 from ._stream_kernel import coding as _coding
 from ._stream_kernel import mlp as _mlp
 from ._stream_kernel import views as _views
 
-#: Routes (mnn_torch.seeded.ROUTES' order) and statuses (mnn_torch.network_ik.STATUS' indices).
+#: Routes (mnn_torch.seeded.ROUTES' order) and statuses (mnn_torch.solve.newton.STATUS' indices).
 DIRECT, STEPS, RESTART, NONE, PROPOSAL = 0, 1, 2, 3, 4
 REACHABLE, Z_NOT_ATTAINED, NOT_CONVERGED = 0, 2, 3
 #: handoff: the row is finished; the whole row needs the torch route (a J_F on the way that
@@ -56,12 +49,12 @@ AFTER_STEPS, BEFORE_STEPS = 0, 1
 BLOCK = 4
 
 
-@njit(**_JIT)
+@njit(**JIT)
 def _code_rotation(x, R):
-    _rotation_from_code(x, R)
+    rotation_from_code(x, R)
 
 
-@njit(**_JIT)
+@njit(**JIT)
 def _so3_exp(w, R):
     """Rodrigues (rotations.so3_exp): R = I + a K + b K^2, the series near 0."""
     th2 = w[0] * w[0] + w[1] * w[1] + w[2] * w[2]
@@ -85,7 +78,7 @@ def _so3_exp(w, R):
     R[2, 1] = a * w0 + b * w1 * w2
 
 
-@njit(**_JIT)
+@njit(**JIT)
 def _distance(xs, x, pose, Ra, Rb):
     """(position distance, rotation angle) from code xs to code x (Reach.distance)."""
     dp = math.sqrt((x[0] - xs[0]) ** 2 + (x[1] - xs[1]) ** 2 + (x[2] - xs[2]) ** 2)
@@ -100,7 +93,7 @@ def _distance(xs, x, pose, Ra, Rb):
     return dp, 2.0 * math.asin(min(math.sqrt(d) / (2.0 * math.sqrt(2.0)), 1.0))
 
 
-@njit(**_JIT)
+@njit(**JIT)
 def _within(xs, x, pose, reach_m, reach_rad, Ra, Rb):
     """Reach.contains."""
     dp, ang = _distance(xs, x, pose, Ra, Rb)
@@ -110,7 +103,7 @@ def _within(xs, x, pose, reach_m, reach_rad, Ra, Rb):
     return ok
 
 
-@njit(**_JIT)
+@njit(**JIT)
 def _step_count(xs, x, pose, reach_m, reach_rad, Ra, Rb):
     """Reach.steps: the fewest equal steps within the reach (a non-finite distance: 1)."""
     dp, ang = _distance(xs, x, pose, Ra, Rb)
@@ -122,7 +115,7 @@ def _step_count(xs, x, pose, reach_m, reach_rad, Ra, Rb):
     return max(int(math.ceil(k - 1e-9)), 1)
 
 
-@njit(**_JIT)
+@njit(**JIT)
 def _along(xs, x, t, pose, Ra, Rb, E, w, Ex, R, out):
     """Reach.along: the code at fraction t of the segment xs -> x (t >= 1: x itself)."""
     if t >= 1.0:
@@ -138,7 +131,7 @@ def _along(xs, x, t, pose, Ra, Rb, E, w, Ex, R, out):
     for i in range(3):
         for j in range(3):
             E[i, j] = Ra[0, i] * Rb[0, j] + Ra[1, i] * Rb[1, j] + Ra[2, i] * Rb[2, j]
-    _so3_log(E, w)
+    so3_log(E, w)
     for i in range(3):
         w[i] *= t
     _so3_exp(w, Ex)
@@ -155,7 +148,7 @@ def _along(xs, x, t, pose, Ra, Rb, E, w, Ex, R, out):
 LAZY = 16
 
 
-@njit(**_JIT)
+@njit(**JIT)
 def _table_keys(x, codes, reach_m, reach_rad, keys):
     """seeded._restart_order's keys of every table posture for target x into keys (T,) int64:
     |p - p_t|^2 / reach_m^2 + |c - c_t|^2 / reach_rad^2 rounded to 1e-6, times T plus the index
@@ -165,7 +158,7 @@ def _table_keys(x, codes, reach_m, reach_rad, keys):
         keys[j] = _key(_pose_distance(x, codes[j], reach_m, reach_rad), T, j)
 
 
-@njit(**_JIT)
+@njit(**JIT)
 def _pose_distance(x, c, reach_m, reach_rad):
     """|p - p_c|^2 / reach_m^2 + |c - c_c|^2 / reach_rad^2 between target x and code c (x_dim,)."""
     w_p = 1.0 / reach_m
@@ -179,13 +172,13 @@ def _pose_distance(x, c, reach_m, reach_rad):
     return d
 
 
-@njit(**_JIT)
+@njit(**JIT)
 def _key(d, T, j):
     """An order key: d rounded to 1e-6 (at most 1e9), times T plus the index j (unique)."""
     return np.int64(np.rint(min(d, 1e9) * 1e6)) * T + j
 
 
-@njit(**_JIT)
+@njit(**JIT)
 def propose_row(x, P2, L2, lo, hi, SP, prop):
     """The starts network packed in (P2, L2) (a StaticMLP with K heads, its output normalisation
     repeated per head: route.pack_starts) on the target code x, in float64: every head's posture
@@ -203,7 +196,7 @@ def propose_row(x, P2, L2, lo, hi, SP, prop):
             prop[k, i] = min(max(y[k * n + i], lo[i]), hi[i]) if fin else np.nan
 
 
-@njit(**_JIT)
+@njit(**JIT)
 def _proposal_keys(x, seed, prop, pose, C, S, reach_m, reach_rad, near, pcodes, keys):
     """The learned starts prop (K, n)'s keys: :func:`_table_keys`' on their poses (into pcodes
     (K, x_dim)) plus ``near`` |prop_j - seed|^2 (rad^-2), rounded to 1e-6 as the table's; a start
@@ -214,7 +207,7 @@ def _proposal_keys(x, seed, prop, pose, C, S, reach_m, reach_rad, near, pcodes, 
         for i in range(prop.shape[1]):
             fin = fin and math.isfinite(prop[j, i])
         if fin:
-            _reached(prop[j], pose, C, S, False, pcodes[j])
+            reached(prop[j], pose, C, S, False, pcodes[j])
         for i in range(pcodes.shape[1]):
             fin = fin and math.isfinite(pcodes[j, i])
         if not fin:
@@ -228,7 +221,7 @@ def _proposal_keys(x, seed, prop, pose, C, S, reach_m, reach_rad, near, pcodes, 
         keys[j] = _key(d, K, j)
 
 
-@njit(**_JIT)
+@njit(**JIT)
 def _start(keys, order, b):
     """The table index of the b-th smallest key (b = 0, 1, ... in turn), ``order`` (T,) its memory:
     the first :data:`LAZY` by a scan for the smallest key above the last one, then all by one sort."""
@@ -245,7 +238,7 @@ def _start(keys, order, b):
     return order[b]
 
 
-@njit(**_JIT)
+@njit(**JIT)
 def route_row(x, z, seed, P, L, F, I, table, codes, opts, iopts, q, info, W, PN, TK, P2, L2, prop, PK, SP):
     """The route of one target (module docstring) into q (n,) and info (INFO_SIZE,); W and PN scratch.
     The learned starts: the starts network packed in (P2, L2) gives ``prop`` (K, n) (K = 0: none)
@@ -279,7 +272,7 @@ def route_row(x, z, seed, P, L, F, I, table, codes, opts, iopts, q, info, W, PN,
     for i in range(n):
         q[i] = seed[i]
         last[i] = seed[i]
-    _reached(seed, pose, C, S, False, xs)
+    reached(seed, pose, C, S, False, xs)
     within = _within(xs, x, pose, reach_m, reach_rad, Ra, Rb)
     info[I_WITHIN] = 1 if within else 0
     # direct
@@ -289,7 +282,7 @@ def route_row(x, z, seed, P, L, F, I, table, codes, opts, iopts, q, info, W, PN,
             return
         _mlp(P, o_net, L, u, h0, h1, g0, g1, tmp)
         _answer(base, tmp, seed, q, lo, hi, clamp)
-        res, it, slow = _solve_row(q, seed, x, z, pose, m, C, S, Rd, rv, rn, qn, dq, LU, piv, tmp, xo, tol,
+        res, it, slow = solve_row(q, seed, x, z, pose, m, C, S, Rd, rv, rn, qn, dq, LU, piv, tmp, xo, tol,
                                    max_iter, max_step, damping, clamp, limit_patience, True, refine_stall)
         if slow:
             _finish(info, its, NOT_CONVERGED, NONE, 0, 0, SLOW)
@@ -321,7 +314,7 @@ def route_row(x, z, seed, P, L, F, I, table, codes, opts, iopts, q, info, W, PN,
             return
         _mlp(P, o_net, L, u, h0, h1, g0, g1, tmp)
         _answer(base, tmp, qc, qp, lo, hi, clamp)
-        res, it, slow = _solve_row(qp, seed, xk, zk, pose, m, C, S, Rd, rv, rn, qn, dq, LU, piv, tmp, xo,
+        res, it, slow = solve_row(qp, seed, xk, zk, pose, m, C, S, Rd, rv, rn, qn, dq, LU, piv, tmp, xo,
                                    tol if k == K else max(step_tol, tol), max_iter, max_step, damping, clamp,
                                    limit_patience, True, refine_stall)
         if slow:
@@ -386,7 +379,7 @@ def route_row(x, z, seed, P, L, F, I, table, codes, opts, iopts, q, info, W, PN,
         _finish(info, its, REACHABLE if got == FOUND else Z_NOT_ATTAINED, STEPS, 1, count, SLOW if got == GOT_SLOW else DONE)
 
 
-@njit(**_JIT)
+@njit(**JIT)
 def _proposals(x, z, seed, prop, PK, zero, pose, m, C, S, Rd, rv, rn, qn, dq, LU, piv, tmp, xo, tol, max_iter, max_step,
                damping, clamp, limit_patience, retry_stall, reach_m, reach_rad, near, cap, qp, qc, q, keep):
     """The learned starts prop (K, n) in the order of :func:`_proposal_keys`: first damped Newton on
@@ -410,7 +403,7 @@ def _proposals(x, z, seed, prop, PK, zero, pose, m, C, S, Rd, rv, rn, qn, dq, LU
             break
         for i in range(n):
             q[i] = min(max(prop[j, i], lo[i]), hi[i]) if clamp else prop[j, i]
-        res, it, slow = _solve_row(q, seed, x, z, pose, m, C, S, Rd, rv, rn, qn, dq, LU, piv, tmp, xo, tol, max_iter,
+        res, it, slow = solve_row(q, seed, x, z, pose, m, C, S, Rd, rv, rn, qn, dq, LU, piv, tmp, xo, tol, max_iter,
                                    max_step, damping, clamp, limit_patience, False, retry_stall)
         its += it
         tried += 1
@@ -439,7 +432,7 @@ def _proposals(x, z, seed, prop, PK, zero, pose, m, C, S, Rd, rv, rn, qn, dq, LU
     return NOT_FOUND, its, tried
 
 
-@njit(**_JIT)
+@njit(**JIT)
 def _learned(x, z, seed, P2, L2, SP, prop, PK, zero, pose, m, C, S, Rd, rv, rn, qn, dq, LU, piv, tmp, xo, tol, max_iter,
              max_step, damping, clamp, limit_patience, retry_stall, reach_m, reach_rad, near, cap, qp, qc, q, keep, info, its):
     """The learned starts' stage of :func:`route_row`: the starts network's postures
@@ -453,7 +446,7 @@ def _learned(x, z, seed, P2, L2, SP, prop, PK, zero, pose, m, C, S, Rd, rv, rn, 
     return _proposal_end(info, its, got, tried, qp, q), its
 
 
-@njit(**_JIT)
+@njit(**JIT)
 def _proposal_end(info, its, got, tried, qp, q):
     """Whether the learned starts ended the route (:func:`_finish` then called): the optimum
     (reachable), the pose alone (z_not_attained, q the pose solution) or a J_F for the torch route."""
@@ -471,7 +464,7 @@ def _proposal_end(info, its, got, tried, qp, q):
     return True
 
 
-@njit(**_JIT)
+@njit(**JIT)
 def pose_from(start, x, z, seed, P, L, F, I, opts, iopts, W, PN, q):
     """:func:`_pose_then` from ``start`` for one target (the pose alone, joints a limit stops pinned,
     then F(q; seed) = (x, z) from it, kept within opts' max_jump of the pose) into q, with the
@@ -492,7 +485,7 @@ def pose_from(start, x, z, seed, P, L, F, I, opts, iopts, W, PN, q):
 NOT_FOUND, FOUND, POSE_ONLY, GOT_SLOW = 0, 1, 2, 3
 
 
-@njit(**_JIT)
+@njit(**JIT)
 def _table_start(j, x, z, seed, table, zero, pose, m, C, S, Rd, rv, rn, qn, dq, LU, piv, tmp, xo, tol, max_iter, max_step,
                  damping, clamp, limit_patience, retry_stall, qp, q0, q):
     """Damped Newton from table posture j: the pose, phi measured from the start (q0 its copy), into
@@ -503,7 +496,7 @@ def _table_start(j, x, z, seed, table, zero, pose, m, C, S, Rd, rv, rn, qn, dq, 
     for i in range(n):
         qp[i] = min(max(table[j, i], lo[i]), hi[i]) if clamp else table[j, i]
         q0[i] = table[j, i]
-    res, its, slow = _solve_row(qp, q0, x, zero, pose, m, C, S, Rd, rv, rn, qn, dq, LU, piv, tmp, xo, tol, max_iter,
+    res, its, slow = solve_row(qp, q0, x, zero, pose, m, C, S, Rd, rv, rn, qn, dq, LU, piv, tmp, xo, tol, max_iter,
                                 max_step, damping, clamp, limit_patience, False, retry_stall)
     if slow:
         return GOT_SLOW, 0
@@ -516,18 +509,18 @@ def _table_start(j, x, z, seed, table, zero, pose, m, C, S, Rd, rv, rn, qn, dq, 
     return (FOUND if converged(res, tol, q, lo, hi) else POSE_ONLY), its + it
 
 
-@njit(**_JIT)
+@njit(**JIT)
 def _to_optimum(qp, q, x, z, seed, pose, m, C, S, Rd, rv, rn, qn, dq, LU, piv, tmp, xo, tol, max_iter, max_step, damping,
                 clamp, limit_patience, retry_stall):
     """Damped Newton on F(q; seed) = (x, z) from the pose solution qp, into q. Returns solve_row's
     (residual, iterations, slow)."""
     for i in range(q.shape[0]):
         q[i] = qp[i]
-    return _solve_row(q, seed, x, z, pose, m, C, S, Rd, rv, rn, qn, dq, LU, piv, tmp, xo, tol, max_iter, max_step, damping,
+    return solve_row(q, seed, x, z, pose, m, C, S, Rd, rv, rn, qn, dq, LU, piv, tmp, xo, tol, max_iter, max_step, damping,
                       clamp, limit_patience, False, retry_stall)
 
 
-@njit(**_JIT)
+@njit(**JIT)
 def _pose_then(start, x, z, seed, zero, pose, m, C, S, Rd, rv, rn, qn, dq, LU, piv, tmp, xo, tol, max_iter, max_step,
                damping, clamp, limit_patience, retry_stall, max_jump, qp, q, PN):
     """seeded._pose_then_optimum for one row: the pose alone from ``start`` (:func:`_pose_near`, joints a
@@ -553,13 +546,13 @@ def _pose_then(start, x, z, seed, zero, pose, m, C, S, Rd, rv, rn, qn, dq, LU, p
     return POSE_ONLY, its
 
 
-@njit(**_JIT)
+@njit(**JIT)
 def _task(q, x, zero, pose, m, C, S, Rd, e, Jt):
     """The task rows alone at q (pose.task_error_and_jacobian): the error e (m,) and its Jacobian
     Jt (m, n) (J_v; for a pose R^T J_w), from the residual's forward pass. Returns |e|."""
     Zx, Rt, Jv = S[1], S[3], S[6]
     n = q.shape[0]
-    _residual(q, q, x, zero, Rd, pose, m, C, S, e)
+    residual(q, q, x, zero, Rd, pose, m, C, S, e)
     acc = 0.0
     for i in range(m):
         acc += e[i] * e[i]
@@ -571,7 +564,7 @@ def _task(q, x, zero, pose, m, C, S, Rd, e, Jt):
     return math.sqrt(acc)
 
 
-@njit(**_JIT)
+@njit(**JIT)
 def _pose_near(q, x, zero, pose, m, C, S, Rd, tol, max_iter, max_step, PN):
     """:func:`mnn_torch.solve.pose.pose_near` for one row, q (n,) the start, in place: damped
     least-squares steps on the task alone, a joint on a limit whose step points out of the range
@@ -582,7 +575,7 @@ def _pose_near(q, x, zero, pose, m, C, S, Rd, tol, max_iter, max_step, PN):
     for i in range(n):
         q[i] = min(max(q[i], lo[i]), hi[i])
     if pose:
-        _rotation_from_code(x, Rd)
+        rotation_from_code(x, Rd)
     err = _task(q, x, zero, pose, m, C, S, Rd, e, Jt)
     lam = 1e-3
     its = 0
@@ -600,8 +593,8 @@ def _pose_near(q, x, zero, pose, m, C, S, Rd, tol, max_iter, max_step, PN):
                             acc += Jt[a, k] * Jt[b, k]
                     A[a, b] = acc
                 A[a, a] += lam * lam
-            _lu(A, piv, m, m)
-            _lu_solve(A, piv, e, y, m)
+            lu(A, piv, m, m)
+            lu_solve(A, piv, e, y, m)
             out = False
             for k in range(n):
                 if p == 1 and ((q[k] <= lo[k] and dq[k] < 0) or (q[k] >= hi[k] and dq[k] > 0)):
@@ -644,7 +637,7 @@ def _pose_near(q, x, zero, pose, m, C, S, Rd, tol, max_iter, max_step, PN):
     return converged(err, tol, q, lo, hi), its
 
 
-@njit(**_JIT)
+@njit(**JIT)
 def _finish(info, its, status, route, steps, restarts, handoff):
     info[I_STATUS], info[I_ROUTE], info[I_STEPS] = status, route, steps
     info[I_ITERATIONS] += its
@@ -652,7 +645,7 @@ def _finish(info, its, status, route, steps, restarts, handoff):
     info[I_HANDOFF] = handoff
 
 
-@njit(**_JIT)
+@njit(**JIT)
 def _answer(base, y, q_from, out, lo, hi, clamp):
     """out = base + y, q_from where that is not finite, clamped into the limits (solve_extended's start)."""
     n = base.shape[0]
@@ -666,7 +659,7 @@ def _answer(base, y, q_from, out, lo, hi, clamp):
         out[i] = min(max(v, lo[i]), hi[i]) if clamp else v
 
 
-@njit(**_JIT)
+@njit(**JIT)
 def largest_move(a, b):
     """max_i |a_i - b_i|: the largest joint move between two postures (n,)."""
     d = 0.0
@@ -675,7 +668,7 @@ def largest_move(a, b):
     return d
 
 
-@njit(**_JIT)
+@njit(**JIT)
 def converged(res, tol, q, lo, hi):
     """NewtonResult.converged: residual <= tol with q inside the limits."""
     if not res <= tol:
@@ -686,7 +679,7 @@ def converged(res, tol, q, lo, hi):
     return True
 
 
-@njit(**_JIT)
+@njit(**JIT)
 def residual_at(q, seed, x, z, P, L, F, I, Fout, xout):
     """The extended residual F(q; seed) - (x, z) into Fout (n,) and fk(q) into xout (x_dim,)."""
     n = seed.shape[0]
@@ -694,12 +687,12 @@ def residual_at(q, seed, x, z, P, L, F, I, Fout, xout):
     C, _ = _chain(P, L, n)
     S, Rd = _views(F, I, n, m, x_dim, L[H_WIDEST])[:2]
     if pose:
-        _rotation_from_code(x, Rd)
-    _residual(q, seed, x, z, Rd, pose, m, C, S, Fout)
-    _reached(q, pose, C, S, True, xout)
+        rotation_from_code(x, Rd)
+    residual(q, seed, x, z, Rd, pose, m, C, S, Fout)
+    reached(q, pose, C, S, True, xout)
 
 
-@njit(**_JIT)
+@njit(**JIT)
 def block_scratch(size, n, m, T):
     """One block's working memory: the stream's float and int scratch (F, I), the route's rows W,
     the pose search's arrays PN and the table keys and order TK."""
@@ -708,14 +701,14 @@ def block_scratch(size, n, m, T):
     return np.zeros(size), np.zeros(2 * n, np.int64), np.zeros((14, max(n, 9))), PN, np.empty((2, T), np.int64)
 
 
-@njit(**_JIT)
+@njit(**JIT)
 def proposal_scratch(K, n, x_dim, widest):
     """The learned starts' scratch of :func:`route_row`: prop (K, n), PK (their poses (K, x_dim),
     keys and order (2, K)) and SP (5, widest) the starts network's layers."""
     return np.empty((K, n)), (np.empty((K, x_dim)), np.empty((2, K), np.int64)), np.zeros((5, max(widest, 1)))
 
 
-@njit(parallel=True, **_JIT)
+@njit(parallel=True, **JIT)
 def route_rows(X, Z, SEED, P, L, size, table, codes, opts, iopts, P2, L2, K, Q, INFO, FV, XO):
     """The route of every row of X (B, x_dim), Z (B, r), SEED (B, n) into Q (B, n) and INFO
     (B, INFO_SIZE) int64, with the residual FV (B, n) and fk(q) XO (B, x_dim) at the answer;
@@ -734,7 +727,7 @@ def route_rows(X, Z, SEED, P, L, size, table, codes, opts, iopts, P2, L2, K, Q, 
                 residual_at(Q[b], SEED[b], X[b], Z[b], P, L, F, I, FV[b], XO[b])
 
 
-@njit(**_JIT)
+@njit(**JIT)
 def route_one(X, Z, SEED, P, L, size, table, codes, opts, iopts, P2, L2, K, Q, INFO, FV, XO):
     """:func:`route_rows` for one row (B = 1), without the parallel region's start-up: the same
     arithmetic, the same answer."""
@@ -754,7 +747,7 @@ MINIMUM, UNDECIDED, NOT_MINIMUM = 1, 0, -1
 KIND_STEP, KIND_TOL = 1e-3, 1e-12
 
 
-@njit(**_JIT)
+@njit(**JIT)
 def _phi(q, seed, a):
     acc = 0.0
     for i in range(q.shape[0]):
@@ -763,7 +756,7 @@ def _phi(q, seed, a):
     return 0.5 * acc
 
 
-@njit(**_JIT)
+@njit(**JIT)
 def _kind(q, seed, x, zero, pose, m, C, S, Rd, PN, Nt, qs):
     """pose.optimum_kind for one stationary point q of phi(.; seed): along each column of an
     orthonormal basis Nt (n, r) of the null space at q, the points q +- KIND_STEP t projected back
@@ -771,8 +764,8 @@ def _kind(q, seed, x, zero, pose, m, C, S, Rd, PN, Nt, qs):
     a = C[4]
     n, r = q.shape[0], q.shape[0] - m
     if pose:
-        _rotation_from_code(x, Rd)
-    _residual(q, q, x, zero, Rd, pose, m, C, S, PN[5])
+        rotation_from_code(x, Rd)
+    residual(q, q, x, zero, Rd, pose, m, C, S, PN[5])
     N = S[10]
     for c in range(r):  # Gram-Schmidt of N's columns (QR's Q up to signs)
         for i in range(n):
@@ -808,7 +801,7 @@ def _kind(q, seed, x, zero, pose, m, C, S, Rd, PN, Nt, qs):
     return kind
 
 
-@njit(parallel=True, **_JIT)
+@njit(parallel=True, **JIT)
 def solution_rows(X, Z, SEED, P, L, size, table, codes, opts, iopts, P2, L2, KP, starts, Q, INFO, FV, XO, QS, PHI, KIND,
                   COUNT):
     """The route of every row (as :func:`route_rows`) and then its distinct solutions: the route's
@@ -881,7 +874,7 @@ def solution_rows(X, Z, SEED, P, L, size, table, codes, opts, iopts, P2, L2, KP,
                 KIND[b, k] = kinds[c]
 
 
-@njit(**_JIT)
+@njit(**JIT)
 def _collect(x, z, seed, q, reachable, P, L, F, I, table, codes, opts, iopts, starts, W, PN, TK, cand, kinds, prop):
     """The distinct solutions of one target into cand (count, n): q where ``reachable``, then from
     every finite learned start prop (K, n) in its order Newton on F(q; seed) = (x, z), then the
@@ -915,7 +908,7 @@ def _collect(x, z, seed, q, reachable, P, L, F, I, table, codes, opts, iopts, st
         if b < K:
             for i in range(n):
                 qp[i] = min(max(prop[j, i], lo[i]), hi[i]) if clamp else prop[j, i]
-            res, _, slow = _solve_row(qp, seed, x, z, pose, m, C, S, Rd, rv, rn, qn, dq, LU, piv, tmp, xo, tol, max_iter,
+            res, _, slow = solve_row(qp, seed, x, z, pose, m, C, S, Rd, rv, rn, qn, dq, LU, piv, tmp, xo, tol, max_iter,
                                       max_step, damping, clamp, limit_patience, False, retry_stall)
             got = GOT_SLOW if slow else (FOUND if converged(res, tol, qp, lo, hi) else NOT_FOUND)
         elif b < 2 * K:

@@ -11,7 +11,7 @@ read once per call:
 
 1. the coding of :func:`mnn_torch.nn.seeded.seeded_inputs`: the extended
    residual r and J_F at the seed (q0 = seed) by the Newton kernel's
-   :func:`~mnn_torch.solve._kernel._residual` and ``_jacobian``, the damped step
+   :func:`~mnn_torch.solve._kernel._residual` and ``jacobian``, the damped step
    dq = -J_F^T (J_F J_F^T + LAMBDA^2 I)^-1 r scaled to inf-norm <= MAX_STEP,
    u = (seed, dq, sin seed, cos seed, r) and base = seed + dq;
 2. the :class:`~mnn_torch.nn.model.StaticMLP` forward pass in float64
@@ -37,15 +37,7 @@ import math
 import numpy as np
 from numba import njit
 
-from ._kernel import JIT as _JIT
-from ._kernel import at_limit as _at_limit
-from ._kernel import jacobian as _jacobian
-from ._kernel import lu as _lu
-from ._kernel import lu_solve as _lu_solve
-from ._kernel import norm as _norm
-from ._kernel import residual as _residual
-from ._kernel import rotation_from_code as _rotation_from_code
-from ._kernel import solve_row as _solve_row
+from ._kernel import JIT, at_limit, jacobian, lu, lu_solve, norm, residual, rotation_from_code, solve_row
 
 #: Activation codes of the hidden layers (``StaticMLP.activation``).
 ACTIVATION_CODES = {"sigmoid": 0, "tanh": 1, "silu": 2}
@@ -111,17 +103,17 @@ def scratch(n: int, m: int, x_dim: int, widest: int) -> tuple:
     return np.zeros(views(probe, I, n, m, x_dim, widest)[-1]), I
 
 
-@njit(**_JIT)
+@njit(**JIT)
 def _vec(F, o, k):
     return F[o:o + k], o + k
 
 
-@njit(**_JIT)
+@njit(**JIT)
 def _mat(F, o, a, b):
     return F[o:o + a * b].reshape((a, b)), o + a * b
 
 
-@njit(**_JIT)
+@njit(**JIT)
 def views(F, I, n, m, x_dim, widest):
     """The scratch tuple S of the Newton kernel (the shapes of ``_kernel._scratch``), then
     Rd (3, 3); rv, rn, qn, dq (n,); LU (n, n); tmp (n,); xo (x_dim,); piv (n,) int; AJ (n, n);
@@ -173,7 +165,7 @@ def views(F, I, n, m, x_dim, widest):
     return S, Rd, rv, rn, qn, dq, LU, tmp, xo, piv, AJ, u, base, start, h0, h1, g0, g1, o
 
 
-@njit(**_JIT)
+@njit(**JIT)
 def chain_views(P, L, n):
     """The Newton kernel's constants tuple C = (A, t, Rtip, ttip, a, lo, hi, prim, sec), views of P and L,
     and the offset in P where the normalisation starts."""
@@ -192,7 +184,7 @@ def chain_views(P, L, n):
     return (A, t, Rtip, ttip, a, lo, hi, prim, sec), o
 
 
-@njit(**_JIT)
+@njit(**JIT)
 def _activate(a, act):
     if act == 0:
         return 1.0 / (1.0 + math.exp(-a))
@@ -201,7 +193,7 @@ def _activate(a, act):
     return a / (1.0 + math.exp(-a))  # silu: a sigmoid(a)
 
 
-@njit(**_JIT)
+@njit(**JIT)
 def _affine(Wt, b, h, out, g, gout, both):
     """out = b + W h (and with ``both`` gout = b + W g) for Wt = W^T (k_in, k_out): the rows of
     Wt added eight at a time, an inner loop over contiguous outputs that the compiler
@@ -236,7 +228,7 @@ def _affine(Wt, b, h, out, g, gout, both):
         j += 1
 
 
-@njit(**_JIT)
+@njit(**JIT)
 def mlp(P, o, L, u, h0, h1, g0, g1, y):
     """The StaticMLP's forward pass on raw inputs u (n_in,) into y (n_out,), raw units; its
     parameters in P from offset o: in_mean, in_std, out_mean, out_std, keep, then per layer
@@ -278,15 +270,15 @@ def mlp(P, o, L, u, h0, h1, g0, g1, y):
         y[i] = size * out_std[i] * (src[i] - gsrc[i]) if anchored else out_mean[i] + out_std[i] * src[i]
 
 
-@njit(**_JIT)
+@njit(**JIT)
 def coding(seed, x, z, pose, m, C, S, Rd, rv, AJ, piv, tmp, y, lam, coding_step, u, base):
     """seeded_inputs for one row into u (5 n,) and base (n,). Returns False where J_F at the seed
     needs the torch path's exact formula (rank J < m exactly)."""
     n = seed.shape[0]
     if pose:
-        _rotation_from_code(x, Rd)
-    singular = _residual(seed, seed, x, z, Rd, pose, m, C, S, rv)
-    if singular or not _jacobian(pose, m, C, S):
+        rotation_from_code(x, Rd)
+    singular = residual(seed, seed, x, z, Rd, pose, m, C, S, rv)
+    if singular or not jacobian(pose, m, C, S):
         return False
     JF = S[17]
     # (J_F J_F^T + LAMBDA^2 I) y = r, dq = -J_F^T y
@@ -298,8 +290,8 @@ def coding(seed, x, z, pose, m, C, S, Rd, rv, AJ, piv, tmp, y, lam, coding_step,
                 acc += JF[i, k] * JF[j, k]
             AJ[i, j] = acc
         AJ[i, i] += lam * lam
-    _lu(AJ, piv, n, n)
-    _lu_solve(AJ, piv, rv, y, n)
+    lu(AJ, piv, n, n)
+    lu_solve(AJ, piv, rv, y, n)
     big = 0.0
     for i in range(n):
         acc = 0.0
@@ -322,7 +314,7 @@ def coding(seed, x, z, pose, m, C, S, Rd, rv, AJ, piv, tmp, y, lam, coding_step,
     return True
 
 
-@njit(**_JIT)
+@njit(**JIT)
 def _finite(v):
     for i in range(v.shape[0]):
         if not math.isfinite(v[i]):
@@ -330,18 +322,18 @@ def _finite(v):
     return True
 
 
-@njit(**_JIT)
+@njit(**JIT)
 def _limit_flags(q, lo, hi, info):
     within = True
     for i in range(q.shape[0]):
         if not (q[i] >= lo[i] and q[i] <= hi[i]):
             within = False
     info[INFO_WITHIN] = 1.0 if within else 0.0
-    info[INFO_AT_LIMIT] = 1.0 if _at_limit(q, lo, hi) else 0.0
+    info[INFO_AT_LIMIT] = 1.0 if at_limit(q, lo, hi) else 0.0
     return within
 
 
-@njit(**_JIT)
+@njit(**JIT)
 def stream_row(x, seed, z, P, L, F, I, q, info, stage):
     """The seeded answer q (n,) for one target x (x_dim,), z (r,) from the posture seed (n,),
     written into q; info (:data:`INFO_SIZE`,) as the INFO_* indices say.
@@ -378,10 +370,10 @@ def stream_row(x, seed, z, P, L, F, I, q, info, stage):
     tol = P[P_TOL]
     if stage == NETWORK:
         # (Rd holds the target's rotation from the coding)
-        if _residual(q, seed, x, z, Rd, pose, m, C, S, rv):
+        if residual(q, seed, x, z, Rd, pose, m, C, S, rv):
             info[INFO_STATUS] = SLOW
             return
-        res = _norm(rv)
+        res = norm(rv)
         info[INFO_RESIDUAL] = res
         within = _limit_flags(q, lo, hi, info)
         info[INFO_CONVERGED] = 1.0 if (res <= tol and within) else 0.0
@@ -391,7 +383,7 @@ def stream_row(x, seed, z, P, L, F, I, q, info, stage):
         if clamp:
             q[i] = min(max(q[i], lo[i]), hi[i])
         start[i] = q[i]
-    res, it, slow = _solve_row(q, seed, x, z, pose, m, C, S, Rd, rv, rn, qn, dq, LU, piv, tmp, xo,
+    res, it, slow = solve_row(q, seed, x, z, pose, m, C, S, Rd, rv, rn, qn, dq, LU, piv, tmp, xo,
                                tol, L[H_MAX_ITER], P[P_MAX_STEP], P[P_DAMPING], clamp, L[H_LIMIT_PATIENCE],
                                L[H_NEWTON] != 0, L[H_STALL_PATIENCE])
     if slow:

@@ -39,6 +39,8 @@ __all__ = [
     "nearest_reachable",
     "residual_figures",
     "STATUS",
+    "REFINE_STALL",
+    "RETRY_STALL",
 ]
 
 
@@ -96,6 +98,17 @@ def _targets(arm: Kinematics, x: torch.Tensor, z: torch.Tensor | None) -> tuple[
 #: :mod:`mnn_torch.collision`): the pose and the condition are met, but every solution found
 #: collides (q is the solver's answer).
 STATUS = ("reachable", "unreachable", "z_not_attained", "not_converged", "in_collision")
+
+#: ``solve_extended(stall_patience=...)`` of the refinement: from the network's
+#: answer (Newton steps) a row is given up after 4 accepted steps in a row that
+#: neither halved its residual nor were clipped to max_step, in the cold retry
+#: and the z = 0 check (damped steps from q0) after 8. Measured on 100k Panda
+#: pose targets (`mnn bench`'s): the converged rows converge in 2-5 iterations,
+#: the same statuses and solutions as without the rule, and the 1.4% that cannot
+#: be solved stop after at most 51 (cold retry 34) iterations instead of creeping
+#: on to max_iter: 69.7k solves/s with the rule, 57.9k without.
+REFINE_STALL = 4
+RETRY_STALL = 8
 
 #: Rows per block of work in :func:`solve_extended`: the intermediates of a
 #: block of 8192 (7 x 7 Jacobians, 7 x 6 factors) stay in a CPU's L2/L3 cache
@@ -187,7 +200,7 @@ def solve_extended(
             J_F, no J_F^T J_F) while they reduce the residual; a row whose
             Newton step is rejected (or singular) goes on with the damped
             steps above. Off by default (the datasets are built with the
-            damped steps); ``network_ik.query(refine=True)`` turns it on.
+            damped steps); ``query.query(refine=True)`` turns it on.
         backend: ``auto`` (default) runs the compiled per-row loop of
             :mod:`mnn_torch.solve.fast` where it applies (a URDF chain, float64
             on the CPU, numba installed) and this torch loop elsewhere;

@@ -30,7 +30,8 @@ from typing import Optional
 import numpy as np
 import torch
 
-from ..network_ik import NetworkIK, static_map
+from ..network_ik import NetworkIK
+from ..query import static_map
 from ..nn.coding import SEEDED
 from . import fast, route
 from .newton import limit_flags, solve_extended
