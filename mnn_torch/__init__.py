@@ -7,6 +7,9 @@ The Python API in three lines::
     solver = mnn_torch.load("runs/paper/best.ckpt")      # network + arm + home + domain
     out = solver.solve([[1.0, 1.5]], refine=True)        # NetworkIKResult: q, position_error, status, in_domain
 
+A pose task's target is the 9-value code of :func:`pose`:
+``solver.solve(mnn_torch.pose([0.4, 0.1, 0.5], rpy=[3.14, 0, 0]), seed=q, refine=True)``.
+
 ``solver.step(u, state)`` is the streaming (memory-carrying) call of a
 control loop; ``solver.export(path, fmt)`` writes ONNX, TorchScript or a
 numpy step with its metadata. See :mod:`mnn_torch.network_ik`.
@@ -14,7 +17,7 @@ numpy step with its metadata. See :mod:`mnn_torch.network_ik`.
 
 from __future__ import annotations
 
-__all__ = ["__version__", "load"]
+__all__ = ["__version__", "load", "pose"]
 
 
 def _version() -> str:
@@ -43,3 +46,11 @@ def load(ckpt, device: str = "cpu", dtype=None):
     from .network_ik import load_network_ik
 
     return load_network_ik(ckpt, device=device, dtype=dtype)
+
+
+def pose(position, rotation=None, *, quaternion=None, rpy=None):
+    """The 9-value pose code of a pose-task target (:func:`mnn_torch.kinematics.rotations.pose`):
+    position (..., 3) and one of ``rotation`` (..., 3, 3), ``quaternion`` (w, x, y, z) or ``rpy``."""
+    from .kinematics.rotations import pose as _pose
+
+    return _pose(position, rotation, quaternion=quaternion, rpy=rpy)

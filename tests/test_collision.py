@@ -15,7 +15,7 @@ import torch
 
 from mnn_torch.collision import CollisionError, CollisionModel, SceneError, load_scene, scene_from_dict
 from mnn_torch.collision.model import sampled_pairs
-from mnn_torch.collision.scene import rpy_matrix
+from mnn_torch.kinematics.rotations import rpy_matrix
 from mnn_torch.data.regions import uniform_postures
 from mnn_torch.kinematics.chain import SerialChain
 from mnn_torch.kinematics.urdf import URDFError, panda_urdf_path, parse_collision
@@ -185,7 +185,7 @@ def test_a_scene_reads_its_obstacles_in_urdf_conventions(tmp_path):
     box, ball = s.obstacles
     assert box.name == "crate" and box.dims == (0.5, 1.0, 1.5) and ball.name == "sphere 1" and ball.xyz == (0.0, 0.0, 0.0)
     # rpy: Rz(y) Ry(p) Rx(r), against pinocchio's own
-    assert np.allclose(rpy_matrix([0.1, 0.2, 0.3]), pin.rpy.rpyToMatrix(0.1, 0.2, 0.3), atol=1e-15)
+    assert np.allclose(rpy_matrix(0.1, 0.2, 0.3), pin.rpy.rpyToMatrix(0.1, 0.2, 0.3), atol=1e-15)
 
 
 @pytest.mark.parametrize("entry, msg", [
@@ -398,7 +398,8 @@ def test_a_planar_arm_or_a_bad_scene_is_refused(seeded_ik):
 
 
 def test_the_collision_bench_counts_what_coal_counts(seeded_ik):
-    from mnn_torch.bench_collision import bench_collision, collision_figures, collision_table, free_postures
+    from mnn_cli.bench.collision import bench_collision, collision_figures, free_postures
+    from mnn_cli.bench.tables import collision_table
 
     r = bench_collision(seeded_ik, quick=True)
     figs = collision_figures(r)
@@ -411,7 +412,7 @@ def test_the_collision_bench_counts_what_coal_counts(seeded_ik):
 
 
 def test_a_path_is_checked_point_by_point(seeded_ik):
-    from mnn_torch.bench_paths import random_paths
+    from mnn_cli.bench.paths import random_paths
 
     arm = seeded_ik.arm
     P = random_paths(arm, np.random.default_rng(4), 1, knots=2)[0][:40]

@@ -21,10 +21,11 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 import yaml
 
-__all__ = ["SHAPES", "Obstacle", "Scene", "SceneError", "load_scene", "scene_from_dict", "rpy_matrix"]
+from ..kinematics.rotations import rpy_matrix
+
+__all__ = ["SHAPES", "Obstacle", "Scene", "SceneError", "load_scene", "scene_from_dict"]
 
 #: obstacle shapes and the size keys each takes
 SHAPES = {"box": ("size",), "sphere": ("radius",), "capsule": ("radius", "length")}
@@ -55,15 +56,6 @@ class Scene:
 
     def __len__(self) -> int:
         return len(self.obstacles)
-
-
-def rpy_matrix(rpy) -> np.ndarray:
-    """R = Rz(yaw) Ry(pitch) Rx(roll), the URDF convention (3, 3) float64."""
-    r, p, y = (float(v) for v in rpy)
-    cr, sr, cp, sp, cy, sy = math.cos(r), math.sin(r), math.cos(p), math.sin(p), math.cos(y), math.sin(y)
-    return np.array([[cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
-                     [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
-                     [-sp, cp * sr, cp * cr]])
 
 
 def load_scene(path: str | Path) -> Scene:
@@ -125,7 +117,7 @@ def _obstacle(entry: Any, where: str, index: int) -> Obstacle:
     name = entry.get("name", f"{shape} {index}")
     if not isinstance(name, str) or not name:
         raise SceneError(f"{where}: name must be a non-empty string, got {name!r}")
-    return Obstacle(name, shape, dims, tuple(map(tuple, rpy_matrix(rpy))), xyz)
+    return Obstacle(name, shape, dims, tuple(map(tuple, rpy_matrix(*(float(v) for v in rpy)))), xyz)
 
 
 def _numbers(value: Any, count: int, what: str) -> tuple:

@@ -29,7 +29,9 @@ import numpy as np
 from scipy.optimize import minimize
 from scipy.spatial import ConvexHull, QhullError
 
-__all__ = ["Capsule", "read_mesh_points", "fit_capsule", "fit_capsules", "capsule_collision_xml", "rpy_matrix"]
+from .rotations import rpy_matrix
+
+__all__ = ["Capsule", "read_mesh_points", "fit_capsule", "fit_capsules", "capsule_collision_xml"]
 
 
 # ------------------------------------------------------------------ the capsule
@@ -408,11 +410,6 @@ def fit_capsules(points, k: int = 1, grid: int = 24, refine: int = 3) -> list[Ca
 
 
 # ------------------------------------------------------------------ URDF output
-def rpy_matrix(roll: float, pitch: float, yaw: float) -> np.ndarray:
-    """URDF fixed-axis roll-pitch-yaw: R = Rz(yaw) Ry(pitch) Rx(roll)."""
-    return _axis_angle((0, 0, 1), yaw) @ _axis_angle((0, 1, 0), pitch) @ _axis_angle((1, 0, 0), roll)
-
-
 def _g(x: float) -> str:
     return f"{float(x) + 0.0:.10g}"
 
@@ -464,7 +461,7 @@ def _placed_mesh(spec: str) -> np.ndarray:
                 raise ValueError(f"{spec}: the transform after '@' needs 3 or 6 numbers (x,y,z[,roll,pitch,yaw])")
             path, xf = head, vals + [0.0] * (6 - len(vals))
     P = read_mesh_points(path)
-    return P @ rpy_matrix(*xf[3:]).T + np.asarray(xf[:3])
+    return P @ np.array(rpy_matrix(*xf[3:])).T + np.asarray(xf[:3])
 
 
 def main(argv=None) -> int:

@@ -9,8 +9,8 @@ from typing import Optional
 
 import torch
 
-__all__ = ["pose_code", "code_rotation", "rotation_angle", "quat_to_rotation", "rotation_to_quat", "cross3",
-           "rotation_from_code", "so3_log", "so3_exp"]
+__all__ = ["pose", "pose_code", "code_rotation", "rotation_angle", "quat_to_rotation", "rotation_to_quat", "cross3",
+           "rotation_from_code", "so3_log", "so3_exp", "rpy_matrix"]
 
 
 # ------------------------------------------------------------ pose helpers
@@ -18,6 +18,49 @@ def pose_code(p: torch.Tensor, R: torch.Tensor) -> torch.Tensor:
     """The pose code the network and files use: (p, R[:, 0], R[:, 1]).
     p: (..., 3), R: (..., 3, 3). Returns: (..., 9)."""
     return torch.cat([p, R[..., :, 0], R[..., :, 1]], dim=-1)
+
+
+def rpy_matrix(roll: float, pitch: float, yaw: float) -> list[list[float]]:
+    """URDF fixed-axis roll-pitch-yaw: R = Rz(yaw) Ry(pitch) Rx(roll), rows of floats."""
+    cr, sr, cp, sp, cy, sy = math.cos(roll), math.sin(roll), math.cos(pitch), math.sin(pitch), math.cos(yaw), math.sin(yaw)
+    return [
+        [cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
+        [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
+        [-sp, cp * sr, cp * cr],
+    ]
+
+
+def pose(position, rotation=None, *, quaternion=None, rpy=None) -> torch.Tensor:
+    """The 9-value pose code a pose-task network and ``solve`` take, from a position and one
+    orientation form: ``rotation`` (..., 3, 3) matrices, ``quaternion`` (..., 4) as (w, x, y, z)
+    (normalised here), or ``rpy`` (..., 3) URDF roll-pitch-yaw (rad); none of them: the identity.
+    position: (..., 3) (m). Returns (..., 9) float64: (p, R[:, 0], R[:, 1]). ValueError for more
+    than one orientation form, a wrong shape or a value that is not finite."""
+    p = torch.as_tensor(position, dtype=torch.float64)
+    given = [(k, v) for k, v in (("rotation", rotation), ("quaternion", quaternion), ("rpy", rpy)) if v is not None]
+    if len(given) > 1:
+        raise ValueError(f"give one orientation form, not {' and '.join(k for k, _ in given)}")
+    if p.shape[-1:] != (3,):
+        raise ValueError(f"position must have 3 values per row, got shape {tuple(p.shape)}")
+    if not given:
+        R = torch.eye(3, dtype=torch.float64).expand(*p.shape[:-1], 3, 3)
+    else:
+        kind, v = given[0]
+        v = torch.as_tensor(v, dtype=torch.float64)
+        width = {"rotation": (3, 3), "quaternion": (4,), "rpy": (3,)}[kind]
+        if tuple(v.shape[v.dim() - len(width):]) != width:
+            raise ValueError(f"{kind} must have shape (..., {', '.join(map(str, width))}), got {tuple(v.shape)}")
+        if kind == "rotation":
+            R = v
+        elif kind == "quaternion":
+            R = quat_to_rotation(v)
+        else:
+            flat = v.reshape(-1, 3).tolist()
+            R = torch.tensor([rpy_matrix(*row) for row in flat], dtype=torch.float64).reshape(*v.shape[:-1], 3, 3)
+    if not (torch.isfinite(p).all() and torch.isfinite(R).all()):
+        raise ValueError("the pose is not finite")
+    p, R = torch.broadcast_tensors(p[..., None], R)
+    return pose_code(p[..., 0], R)
 
 
 def code_rotation(x: torch.Tensor) -> torch.Tensor:

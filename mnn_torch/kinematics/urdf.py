@@ -29,6 +29,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Optional, Sequence
 
+from .rotations import rpy_matrix
+
 __all__ = ["PANDA_HOME", "PACKAGE_PREFIX", "URDFError", "ChainModel", "LinkCollision", "parse_urdf", "parse_collision",
            "panda_urdf_path", "resolve_urdf"]
 
@@ -74,15 +76,6 @@ def _floats(text: Optional[str], count: int, what: str, default: Sequence[float]
     if not all(math.isfinite(v) for v in vals):
         raise URDFError(f"{what}: not finite: {text!r}")
     return vals
-
-def _rpy_matrix(r: float, p: float, y: float) -> list[list[float]]:
-    """URDF fixed-axis roll-pitch-yaw: R = Rz(y) Ry(p) Rx(r)."""
-    cr, sr, cp, sp, cy, sy = math.cos(r), math.sin(r), math.cos(p), math.sin(p), math.cos(y), math.sin(y)
-    return [
-        [cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
-        [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
-        [-sp, cp * sr, cp * cr],
-    ]
 
 def _mat_mul(A, B):
     return [[sum(A[i][k] * B[k][j] for k in range(3)) for j in range(3)] for i in range(3)]
@@ -373,7 +366,7 @@ def _origin(path: Path, el: ET.Element, what: str):
     org = el.find("origin")
     xyz = _floats(org.get("xyz") if org is not None else None, 3, f"{what} origin xyz", (0, 0, 0))
     rpy = _floats(org.get("rpy") if org is not None else None, 3, f"{what} origin rpy", (0, 0, 0))
-    return _rpy_matrix(*rpy), list(xyz)
+    return rpy_matrix(*rpy), list(xyz)
 
 
 def _hang_fixed(path: Path, parent_joint: dict, place: dict, on_chain: set) -> list:
