@@ -66,13 +66,15 @@ PLANTS = ("ideal", "mujoco")
 
 @dataclass
 class LineConfig:
-    # E2 / Fig. 5: the line x2 = -x1 + 2, z = 0.
+    # E2 / Fig. 5: the line x2 = -x1 + 2, z = 0, from this point [x1, x2] (m).
     start: list[float] = field(default_factory=lambda: [0.0, 2.0])
+    # The line's end point [x1, x2] (m).
     end: list[float] = field(default_factory=lambda: [2.0, 0.0])
     # Points at which the network is queried along the line (one memory step
     # each). null = at the training step data.step (a memory network depends
-    # on its input history, so it is queried as it was trained); the paper's
-    # Fig. 5 has 60 (every 0.047 m), which configs/paper.yaml keeps.
+    # on its input history, so it is queried as it was trained; 30 points on the
+    # default line); the paper's Fig. 5 has 60 (every 0.047 m), which
+    # configs/paper.yaml keeps.
     samples: Optional[int] = None
 
     def check(self) -> None:
@@ -85,8 +87,11 @@ class LineConfig:
 
 @dataclass
 class CaseConfig:
+    # The case's name in the report and the figures.
     name: str = "X1"
+    # The straight segment's start point [x1, x2] (m).
     start: list[float] = field(default_factory=lambda: [0.71, 0.71])
+    # Its end point [x1, x2] (m).
     end: list[float] = field(default_factory=lambda: [0.9, 0.9])
 
 
@@ -109,10 +114,12 @@ class PlantGains:
     # with step dt (the paper gives no dynamics, gains or step; this isolates
     # the control laws). "mujoco": the arm in MuJoCo (planar: uniform-rod links
     # of arm.masses; URDF: its inertials, gravity along -z), same step
-    # (mnn_torch/paper/control/sim_mujoco.py).
+    # (mnn_torch/paper/control/sim_mujoco.py). eval.track leaves it out: it runs on
+    # every plant of eval.track.plants.
     plant: str = "ideal"
-    # Gravity along -x2 (the arm in a vertical plane, x2 up); null = the
-    # plant's own: off for ideal (it has no gravity), on for mujoco.
+    # Gravity on the MuJoCo plant (a planar arm in a vertical plane: along -x2,
+    # x2 up; a URDF arm: along -z); null = the plant's own: off for ideal (it has
+    # no gravity, true is an error), on for mujoco.
     gravity: Optional[bool] = None
     # How a law's output u reaches the motors: "none" (tau = u), "gravity"
     # (tau = u + g(q)) or "computed_torque" (tau = M(q) u + c + g, which turns
@@ -128,27 +135,40 @@ class PlantGains:
     # plant M = I, so both give the same run.
     gain_scaling: str = "inertia"
     # MuJoCo plant: reflected rotor inertia of each joint's drive (kg m^2),
-    # added to the diagonal of M(q). 1 = the ideal plant's unit inertia, so the
-    # MuJoCo arm is today's plant plus the links' inertia, coupling and
+    # added to the diagonal of M(q). E3's 1 = the ideal plant's unit inertia, so
+    # the MuJoCo arm is the ideal plant plus the links' inertia, coupling and
     # gravity. With 0 (bare links) every law, tuned for unit inertia, is
     # unstable at dt = 1 ms: the last link's inertia about its joint is
     # 0.04 kg m^2, and kd dt / I > 1.
     armature: float = 1.0
+    # Control and integration step (s): the laws run and the plant steps every dt.
     dt: float = 0.001
-    # Extra time holding the end point, to see settling or drift (s).
+    # Extra time holding the path's last point (s; the circle's and the track's is
+    # their start point), to see settling or drift.
     hold: float = 0.5
-    # Eq. (11): tau = Kv (J^-1 Kp (X_d - X) - q_dot); scalar diagonal gains.
+    # Position-loop gain (scalar diagonal) of the rate laws: eq. (11) tau = Kv
+    # (J^-1 Kp (X_d - X) - q_dot) of E3's rmrc, the same with E3's dls and pinv and
+    # the circle's dls; eval.track: every law's feedback (docs/control.md).
     kp: float = 20.0
+    # Velocity-loop gain Kv of the same laws (eq. 11).
     kv: float = 40.0
-    # Joint PD of the neural controller: tau = kp_joint (q_d - q) - kd_joint q_dot.
+    # Joint PD of the neural controller (and the circle's exact-IK one): tau =
+    # kp_joint (q_d - q) - kd_joint q_dot; eval.track does not use it.
     kp_joint: float = 400.0
+    # The joint PD's damping kd_joint (kp_joint above); eval.track does not use it.
     kd_joint: float = 40.0
+    # lam of damped least squares q_dot = J^T (J J^T + lam^2 I)^-1 x_dot (the dls
+    # controller), in the units of J.
     dls_damping: float = 0.05
+    # The controllers run, in this order: E3's rmrc (eq. 11), neural (the network's
+    # answers + joint PD), dls (damped least squares) and pinv (the pseudo-inverse,
+    # eq. 1); the circle's and track's: neural, exact, dls (their sections).
     controllers: list[str] = field(default_factory=lambda: ["rmrc", "neural", "dls", "pinv"])
     # Points of the desired path at which the neural controller queries the
     # network (one memory step each, in path order); q_d is interpolated
     # linearly in time between them. null = at the training step data.step
-    # along the path; configs/singular.yaml keeps 20 per path.
+    # along the path (the circle: along the arc); configs/singular.yaml keeps 20
+    # per path. eval.track does not use it (its controllers answer every tick).
     samples: Optional[int] = None
     # Joint speed (rad/s) above which a run counts as unstable (blow-up).
     speed_limit: float = 50.0
@@ -184,6 +204,8 @@ class ControlConfig(PlantGains):
 
     # Time to traverse a case's path (s); the desired point moves linearly.
     duration: float = 2.0
+    # The straight-line cases [{name, start, end}]; the default is the paper's X1,
+    # X2 and X3 (Figs. 6-8) for the arm l = (2, 0.5, 0.5) of configs/singular.yaml.
     cases: list[CaseConfig] = field(default_factory=_default_cases)
 
     def check(self) -> None:
@@ -213,18 +235,19 @@ class CircleConfig(PlantGains):
     # Normal of the circle's plane; [0, 0, 1] = horizontal (URDF z up).
     normal: list[float] = field(default_factory=lambda: [0.0, 0.0, 1.0])
     # Seconds per revolution (constant speed, 0.16 m/s for r = 0.1 m, well
-    # below the Panda's joint speed limits) and the number of revolutions.
+    # below the Panda's joint speed limits).
     period: float = 4.0
+    # The number of revolutions (may be fractional).
     revolutions: float = 1.0
     # Reflected rotor inertia per joint (kg m^2, MuJoCo): 0.1, the order of
     # the Panda's drives (MuJoCo Menagerie's Panda model uses 0.1); the
-    # README gives the circle with 0 and 1 too. (hold: at the start point.)
+    # README gives the circle with 0 and 1 too.
     armature: float = 0.1
     # lam of DLS (units of J: m per rad); small, the circle stays far from
     # singular postures.
     dls_damping: float = 0.01
-    # (samples: the network / exact-IK queries around the circle; null = spaced
-    # at the training step data.step along the arc.)
+    # The controllers run, in this order: neural (the network's IK + joint PD),
+    # exact (the exact IK + the same PD) and dls (task-space DLS rate control).
     controllers: list[str] = field(default_factory=lambda: ["neural", "exact", "dls"])
 
     def check(self, urdf: Optional[bool]) -> None:
@@ -262,9 +285,11 @@ class TrackConfig(PlantGains):
     center: Optional[list[float]] = None
     # Semi-axes (m): along the plane's first axis (base x projected) and the second.
     semi_axes: list[float] = field(default_factory=lambda: [0.15, 0.32])
+    # Normal of the ellipse's plane (base frame); [0, 0, 1] = horizontal (URDF z up).
     normal: list[float] = field(default_factory=lambda: [0.0, 0.0, 1.0])
     # The flange turns about this base-frame axis, to tilt_deg halfway and back.
     tilt_axis: list[float] = field(default_factory=lambda: [0.0, 1.0, 0.0])
+    # The flange's turn halfway round (degrees; the pose task's orientation path).
     tilt_deg: float = 90.0
     # Seconds once round (at rest at both ends; the peak speed is twice the mean).
     period: float = 6.0
@@ -272,8 +297,15 @@ class TrackConfig(PlantGains):
     # one tick (the network's share of an answer vanishes with the step squared:
     # 0.043 mm max deviation at 1 ms, 0.047 at 2 ms, 0.088 at 10 ms on the Panda preset).
     lookahead: float = 0.001
+    # Reflected rotor inertia per joint (kg m^2, MuJoCo): the circle's 0.1, the
+    # order of the Panda's drives.
     armature: float = 0.1
+    # lam of DLS (units of J), the circle's 0.01.
     dls_damping: float = 0.01
+    # The controllers run on each plant, in this order: neural (the seeded network
+    # queried every tick from the measured posture), exact (the exact seeded IK:
+    # Newton from the measured posture) and dls (task-space DLS with the path's
+    # feed-forward).
     controllers: list[str] = field(default_factory=lambda: ["neural", "exact", "dls"])
 
     def check(self, urdf: Optional[bool]) -> None:
@@ -305,9 +337,20 @@ class TrackConfig(PlantGains):
 
 @dataclass
 class EvalConfig:
+    # E2 (Fig. 5, planar arms): the network along a line (LineConfig); null skips E2.
     line: Optional[LineConfig] = field(default_factory=LineConfig)
+    # E3 (Figs. 6-8, planar arms): the controllers on straight-line cases on the
+    # ideal or MuJoCo plant (ControlConfig; see configs/singular.yaml); null: off.
     control: Optional[ControlConfig] = None
+    # URDF arms: the tip around a Cartesian circle under the learned IK + joint PD,
+    # the exact IK + PD and DLS (CircleConfig; mnn_torch/paper/control/circle.py); on
+    # by default, null: off; planar arms must leave it out. A seeded network skips it
+    # (its controller queries a box network with (x, z) alone).
     circle: Optional[CircleConfig] = field(default_factory=CircleConfig)
+    # URDF arms: the flange along a long closed pose path across the workspace
+    # (TrackConfig; mnn_torch/paper/control/track.py, docs/control.md); on by default,
+    # null: off; planar arms must leave it out. Runs for seeded networks; a box
+    # network skips it (its box does not hold the path).
     track: Optional[TrackConfig] = field(default_factory=TrackConfig)
 
     def check(self, urdf: Optional[bool]) -> None:
