@@ -36,24 +36,27 @@ check: install
 REPORTS ?= $(sort $(wildcard docs/reports/reproduce-*.json)) $(wildcard docs/reports/figures-*.json)
 # the whole-workspace tables (README, docs/workspace.md) from an `mnn bench --workspace --json` output
 WORKSPACE_BENCH ?= $(firstword $(wildcard docs/bench/workspace-*.json))
-# the tracking table (README, docs/control.md) from an `mnn eval --json` report of the seeded network
+# the tracking table (docs/control.md) from an `mnn eval --json` report of the seeded network
 TRACK_EVAL ?= $(firstword $(wildcard docs/bench/track-*.json))
-# the paper's reading q0 = previous, learnable (README, docs/readings.md) from `mnn eval --json` of configs/paper-seeded.yaml
+# the paper's reading q0 = previous, learnable (docs/readings.md) from `mnn eval --json` of configs/paper-seeded.yaml
 PAPER_SEEDED_EVAL ?= $(firstword $(wildcard docs/bench/paper-seeded-*.json))
-# the criteria bench (`mnn bench --no-planar --criteria-ckpt ... --json`) behind README's and docs/criteria.md's table
+# the criteria bench (`mnn bench --no-planar --criteria-ckpt ... --json`) behind docs/criteria.md's table
 CRITERIA_BENCH ?= $(firstword $(wildcard docs/bench/criteria-*.json))
 # the paths bench (`mnn bench --no-planar --paths-ckpt ... --json`) behind docs/paths.md's table
 PATHS_BENCH ?= $(firstword $(wildcard docs/bench/paths-*.json))
 # the collision bench (`mnn bench --no-planar --collision-ckpt ... --json`) behind docs/collision.md's table
 COLLISION_BENCH ?= $(firstword $(wildcard docs/bench/collision-*.json))
+# the paper's tables (the lab), then the bench's (mnn_cli.bench.tables), then docs/config.md's keys from the config's field comments
 docs: install
 	$(PY) -m mnn_torch.paper.tables $(foreach r,$(REPORTS),--report $(r)) --results docs/results.md --readme README.md \
-		$(if $(WORKSPACE_BENCH),--workspace $(WORKSPACE_BENCH) --workspace-doc docs/workspace.md) \
 		$(if $(TRACK_EVAL),--track $(TRACK_EVAL) --track-doc docs/control.md) \
-		$(if $(PAPER_SEEDED_EVAL),--paper-seeded $(PAPER_SEEDED_EVAL) --paper-seeded-doc docs/readings.md) \
+		$(if $(PAPER_SEEDED_EVAL),--paper-seeded $(PAPER_SEEDED_EVAL) --paper-seeded-doc docs/readings.md)
+	$(PY) -m mnn_cli.bench.tables --readme README.md \
+		$(if $(WORKSPACE_BENCH),--workspace $(WORKSPACE_BENCH) --workspace-doc docs/workspace.md) \
 		$(if $(CRITERIA_BENCH),--criteria $(CRITERIA_BENCH) --criteria-doc docs/criteria.md) \
 		$(if $(PATHS_BENCH),--paths $(PATHS_BENCH) --paths-doc docs/paths.md) \
 		$(if $(COLLISION_BENCH),--collision $(COLLISION_BENCH) --collision-doc docs/collision.md)
+	$(PY) -m mnn_cli.config_doc --doc docs/config.md
 
 # configs/reproduce-band.json from every run in docs/reports/
 band: install

@@ -576,7 +576,7 @@ def bench_cmd(
     as_json: bool = typer.Option(False, "--json", help="Print one JSON object."),
 ):
     """Recurrence, batched IK, hybrid Newton, streaming latency and dataset build timings."""
-    from mnn_torch.bench import run_bench
+    from mnn_cli.bench.run import run_bench
 
     for path in (ckpt, spatial_ckpt, workspace_ckpt, paths_ckpt, collision_ckpt, *(criteria_ckpt or ())):
         if path is not None:
@@ -603,7 +603,7 @@ def bench_cmd(
 
 def _bench_rows(rep: dict) -> list:
     """The (quantity, value) rows of `mnn bench`'s table from the bench report."""
-    from mnn_torch.bench import figures
+    from mnn_cli.bench.run import figures
 
     m = rep["machine"]
     rows = [("machine", f"{m['cpu']}, {m['cores']} cores, torch {m['torch']}, {m['torch_threads']} threads")]

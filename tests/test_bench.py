@@ -1,4 +1,4 @@
-"""Tests for mnn_torch.bench and `mnn bench`: every figure is produced and finite.
+"""Tests for mnn_cli.bench and `mnn bench`: every figure is produced and finite.
 
 No timing assertions: the numbers depend on the machine. The quick run uses
 tiny sizes so it fits in CI.
@@ -12,9 +12,11 @@ import pytest
 import torch
 from typer.testing import CliRunner
 
-import mnn_torch.bench as bench_mod
+import mnn_cli.bench.workspace as workspace_mod
+from mnn_cli.bench.common import SIZES, machine_info
+from mnn_cli.bench.ddp import NETWORK_10GBE
+from mnn_cli.bench.planar import bench_recurrence
 from mnn_cli.main import app
-from mnn_torch.bench import SIZES, bench_recurrence, machine_info
 
 REQUIRED = [
     "recurrence_speedup",
@@ -98,7 +100,7 @@ def test_bench_quick_json_reports_every_figure_finite(tmp_path, monkeypatch):
     assert compute_1 == pytest.approx(2 * t2 * (1 - ddp["allreduce_share"]))
     loopback = (ddp["allreduce_latency_us"] / 1e6 / 2, ddp["allreduce_bandwidth_GBps"] * 1e9)  # one 2-message ring
     assumed = proj["10GbE"]["assumed"]
-    assert assumed == bench_mod.NETWORK_10GBE
+    assert assumed == NETWORK_10GBE
     for net, (latency, bandwidth) in (("loopback", loopback), ("10GbE", (assumed["latency_s"], assumed["bandwidth_Bps"]))):
         t8 = (compute_1 / 8 + ddp["evaluations_per_iteration"] * _ring_s(ddp["set"]["allreduce_bytes"], latency, bandwidth)
               + 3 * _ring_s(8, latency, bandwidth))
@@ -131,10 +133,10 @@ def test_batch_ik_figures_match_their_definitions_recomputed_independently():
     import numpy as np
 
     import reference_numpy as ref
-    from mnn_torch.bench import bench_batch_ik
+    from mnn_cli.bench.planar import bench_batch_ik
     from mnn_torch.kinematics.planar import PlanarArm
     from mnn_torch.nn.model import MNN
-    from mnn_torch.network_ik import query
+    from mnn_torch.query import query
     from mnn_torch.solve.newton import solve_extended
 
     torch.manual_seed(0)
@@ -272,7 +274,7 @@ class _PinPanda:
 @pytest.fixture(scope="module")
 def ws_quick():
     """The tiny seeded network of the quick run and its workspace section at the quick sizes, with the answers."""
-    from mnn_torch.bench import WORKSPACE_SIZES, bench_workspace, train_workspace_network
+    from mnn_cli.bench.workspace import WORKSPACE_SIZES, bench_workspace, train_workspace_network
 
     ik, src = train_workspace_network()
     s = WORKSPACE_SIZES["quick"]
@@ -291,7 +293,8 @@ def _tracik_importable() -> bool:
 
 
 def test_workspace_solved_checks_pose_orientation_and_limits():
-    from mnn_torch.bench import _workspace_config, workspace_solved
+    from mnn_cli.bench.common import workspace_solved
+    from mnn_cli.bench.workspace import _workspace_config
     from mnn_torch.data.regions import uniform_postures
     from mnn_torch.kinematics.arms import make_arm
 
@@ -314,13 +317,14 @@ def test_workspace_solved_checks_pose_orientation_and_limits():
 def test_workspace_tracik_part_says_skipped_without_pytracik(monkeypatch):
     import sys
 
-    from mnn_torch.bench import TRACIK_SKIPPED, _workspace_tracik
+    from mnn_cli.bench.peers import TRACIK_SKIPPED
+    from mnn_cli.bench.workspace import _workspace_tracik
 
     monkeypatch.setitem(sys.modules, "pytracik", None)  # import pytracik -> ImportError
     res = _workspace_tracik(None, {}, {}, {}, 10, lambda name: None)
     assert res == {"skipped": "pytracik is not installed (pip install 'mnn-torch[peers]')"} == {"skipped": TRACIK_SKIPPED}
     # figures leave TRAC-IK out rather than fail
-    from mnn_torch.bench import workspace_figures
+    from mnn_cli.bench.workspace import workspace_figures
 
     ws = {"targets": 1, "seed_sets": {}, "trac_ik": res,
           "seeded_steps": {"network_position_error_mm_median": 1.0, "network_orientation_error_deg_median": 1.0,
@@ -333,7 +337,7 @@ def test_workspace_tracik_part_says_skipped_without_pytracik(monkeypatch):
 def test_workspace_tracik_part_runs_the_arms_own_chain_or_says_why_not(monkeypatch):
     """TRAC-IK is built on the arm's own URDF, base and tip (not the Panda's): on another chain its
     FK agrees with ours to rounding, or the part says why it was skipped instead of scoring it."""
-    from mnn_torch import bench as b
+    from mnn_cli.bench import workspace as b
     from mnn_torch.config import ArmConfig
     from mnn_torch.kinematics.arms import make_arm
 
@@ -359,7 +363,9 @@ def test_workspace_tracik_part_runs_the_arms_own_chain_or_says_why_not(monkeypat
 
 @pytest.mark.slow
 def test_workspace_section_quick_figures_match_an_independent_fk_check(ws_quick):
-    from mnn_torch.bench import WORKSPACE_SIZES, WORKSPACE_TOLS, figures
+    from mnn_cli.bench.common import WORKSPACE_TOLS
+    from mnn_cli.bench.run import figures
+    from mnn_cli.bench.workspace import WORKSPACE_SIZES
 
     ik, src, ws, arrays = ws_quick
     json.dumps(ws)  # JSON-ready
@@ -483,8 +489,8 @@ def test_workspace_section_quick_figures_match_an_independent_fk_check(ws_quick)
 @pytest.mark.slow
 def test_bench_workspace_option_adds_the_section_to_json_and_table(ws_quick, monkeypatch):
     ik, src, _, _ = ws_quick
-    monkeypatch.setattr(bench_mod, "train_workspace_network", lambda: (ik, src))
-    monkeypatch.setitem(bench_mod.WORKSPACE_SIZES, "quick", {"targets": 3, "loop": 1, "peer": 3})
+    monkeypatch.setattr(workspace_mod, "train_workspace_network", lambda: (ik, src))
+    monkeypatch.setitem(workspace_mod.WORKSPACE_SIZES, "quick", {"targets": 3, "loop": 1, "peer": 3})
     res = CliRunner().invoke(app, ["bench", "--quick", "--workspace", "--no-planar", "--json"])
     assert res.exit_code == 0, res.output
     rep = json.loads(res.stdout)
@@ -509,7 +515,7 @@ def test_criteria_section_figures_match_pinocchio_and_each_answer_is_its_criteri
     pytest.importorskip("pinocchio")
     from conftest import train_run
 
-    from mnn_torch.bench import bench_criteria
+    from mnn_cli.bench.criteria import bench_criteria
     from mnn_torch.config import load_config
     from mnn_torch.kinematics.arms import make_arm
     from mnn_torch.solve.pose import optimum_kind
@@ -563,7 +569,7 @@ def test_criteria_section_figures_match_pinocchio_and_each_answer_is_its_criteri
 def test_the_criteria_bench_refuses_a_network_without_a_criterion_it_compares(tmp_path_factory):
     from conftest import train_run
 
-    from mnn_torch.bench import bench_criteria
+    from mnn_cli.bench.criteria import bench_criteria
     from mnn_torch.config import load_config
 
     run = train_run(tmp_path_factory, "crit_bench_plain", load_config("configs/debug-spatial.yaml"))
@@ -575,7 +581,8 @@ def test_the_control_tick_section_converges_on_its_path_and_the_table_quotes_it(
     """bench_stream on the quick network: every refined call converges (the answers of the stream
     are checked against Newton in tests/test_stream.py); the percentiles are ordered, TRAC-IK runs
     the same calls when it imports, and the workspace table quotes the run's figures."""
-    from mnn_torch.bench import bench_stream, workspace_table
+    from mnn_cli.bench.stream import bench_stream
+    from mnn_cli.bench.tables import workspace_table
 
     ik, _, ws, _ = ws_quick
     sm = bench_stream(ik, 60)
@@ -602,10 +609,11 @@ def test_the_paths_section_counts_what_the_trajectories_show(ws_quick, monkeypat
     """`mnn bench --paths` at the quick size: the splines stay STEP apart inside the limits less the
     margin; the counts of ours are those of solve_path's results on the same paths (recomputed
     here from the joint steps), TRAC-IK's flips are the steps over the same bound plus the misses."""
-    from mnn_torch import bench_paths as bp
+    from mnn_cli.bench import paths as bp
+    from mnn_cli.bench.tables import paths_table
 
     ik, src, _, _ = ws_quick
-    monkeypatch.setattr(bench_mod, "train_workspace_network", lambda: (ik, src))
+    monkeypatch.setattr(workspace_mod, "train_workspace_network", lambda: (ik, src))
     res = CliRunner().invoke(app, ["bench", "--quick", "--paths", "--no-planar", "--json"])
     assert res.exit_code == 0, res.output
     p = json.loads(res.stdout)["paths"]
@@ -621,7 +629,7 @@ def test_the_paths_section_counts_what_the_trajectories_show(ws_quick, monkeypat
     assert p["ours"]["continuous"] == sum(o + m == 0 for o, m in zip(over, lost))
     assert p["ours"]["breaks"] == sum(over) + sum(lost)
     assert ("skipped" in p["trac_ik"]) != _tracik_importable()
-    md = "\n".join(bp.paths_table(p))
+    md = "\n".join(paths_table(p))
     assert f"{p['ours']['us_per_point']:.0f}" in md and f"{p['paths']} paths, {p['points']} points" in md
     rows = dict(__import__("mnn_cli.tools", fromlist=["_bench_rows"])._bench_rows(json.loads(res.stdout)))
     assert rows["paths_continuous"] == p["ours"]["continuous"]

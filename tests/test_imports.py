@@ -1,17 +1,18 @@
 """The import graph: no module of mnn_torch or cli imports another in a cycle
 (counting the imports inside functions too); the library never imports the
-paper's lab (mnn_torch.paper); no module imports another module's private
-(_underscore) names; no library module imports the trainer except those that
-train; and using a trained network (load, solve with refinement, export), run
-in a fresh interpreter, imports neither the trainer, the dataset build, the lab,
-nor matplotlib, mujoco or typer.
+paper's lab (mnn_torch.paper); neither the library nor the lab imports cli
+(mnn_cli, the benchmark mnn_cli.bench included); no module imports another
+module's private (_underscore) names; no library module imports the trainer
+except those that train; and using a trained network (load, solve with
+refinement, export), run in a fresh interpreter, imports neither the trainer,
+the dataset build, the lab, nor matplotlib, mujoco or typer.
 
 The graph is read from the source with ``ast`` (every ``import`` and
 ``from ... import`` statement, at any depth), so a lazy import inside a
 function counts like a top-level one.
 
-The library is every mnn_torch module except mnn_torch.paper.* and
-mnn_torch.bench (the benchmark, which like cli may use both).
+The library is every mnn_torch module except mnn_torch.paper.*; cli (and the
+benchmark, mnn_cli.bench) may use both.
 
 Private names: ``from X import _y`` of a name of another project module, and
 ``X._y`` where X names an imported project module, are refused. One kind of
@@ -37,7 +38,7 @@ ROOT = Path(__file__).resolve().parents[1]
 # import name -> folder (the cli/ folder installs as the package mnn_cli)
 FOLDERS = {"mnn_torch": "mnn_torch", "mnn_cli": "cli"}
 PACKAGES = tuple(FOLDERS)
-TRAINERS = {"mnn_torch.paper.reproduce", "mnn_torch.bench", "mnn_torch.train.launch"}
+TRAINERS = {"mnn_torch.paper.reproduce", "mnn_torch.train.launch"}
 TRAINER = "mnn_torch.train.trainer"
 LAB = "mnn_torch.paper"
 
@@ -141,7 +142,7 @@ def test_no_library_module_imports_the_trainer_except_those_that_train():
 
 
 def _is_library(m: str) -> bool:
-    return m.startswith("mnn_torch") and not (m == LAB or m.startswith(LAB + ".") or m == "mnn_torch.bench")
+    return m.startswith("mnn_torch") and not (m == LAB or m.startswith(LAB + "."))
 
 
 def test_no_library_module_imports_the_lab():
@@ -149,6 +150,22 @@ def test_no_library_module_imports_the_lab():
     bad = sorted(f"{m} -> {d}" for m, deps in graph.items() if _is_library(m)
                  for d in deps if d == LAB or d.startswith(LAB + "."))
     assert bad == []
+
+
+def test_neither_the_library_nor_the_lab_imports_cli():
+    graph = import_graph()
+    bad = sorted(f"{m} -> {d}" for m, deps in graph.items() if m.startswith("mnn_torch")
+                 for d in deps if d == "mnn_cli" or d.startswith("mnn_cli."))
+    assert bad == []
+
+
+def test_the_walk_sees_the_bench_and_its_uses_of_library_and_lab():
+    graph = import_graph()
+    assert {"mnn_cli.bench.run", "mnn_cli.bench.tables", "mnn_cli.bench.peers"} <= set(graph)
+    assert "mnn_cli.bench.run" in graph["mnn_cli.tools"]
+    assert "mnn_torch.paper.tables" in graph["mnn_cli.bench.tables"]  # cli may use the lab
+    assert "mnn_torch.network_ik" in graph["mnn_cli.bench.planar"]  # and the library
+    assert not [m for m in graph if m.startswith("mnn_torch.") and ("bench" in m or m.endswith(".peers"))]
 
 
 def _private(name: str) -> bool:

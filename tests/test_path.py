@@ -14,9 +14,10 @@ import numpy as np
 import pytest
 import torch
 
-from mnn_torch.bench_paths import random_paths
+from mnn_cli.bench.paths import random_paths
 from mnn_torch.data.regions import Reach
-from mnn_torch.network_ik import STATUS, NetworkIK
+from mnn_torch.network_ik import NetworkIK
+from mnn_torch.solve.newton import STATUS
 from mnn_torch.path import BACKTRACK, CENTRE, STEP_LEVER, point_seeds
 
 import test_route

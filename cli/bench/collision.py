@@ -20,7 +20,8 @@ from typing import Callable, Optional
 import numpy as np
 import torch
 
-from .peers import TRACIK_EPSILON, TRACIK_SKIPPED, one_call_latency, tracik_available, tracik_solver, workspace_solved
+from .common import one_call_latency, workspace_solved
+from .peers import TRACIK_EPSILON, TRACIK_SKIPPED, tracik_available, tracik_solver
 
 #: The cell of the bench (package path, read through the arm's config conventions).
 SCENE = "package://mnn_torch/robots/panda-cell.yaml"
@@ -39,7 +40,7 @@ REJECTION_BUDGET_S = 0.05
 
 def free_postures(checker, rng: np.random.Generator, count: int) -> np.ndarray:
     """``count`` collision-free postures uniform inside the limits (rejection from uniform draws)."""
-    from .data.regions import uniform_postures
+    from mnn_torch.data.regions import uniform_postures
 
     out = []
     have = 0
@@ -54,8 +55,8 @@ def free_postures(checker, rng: np.random.Generator, count: int) -> np.ndarray:
 def _tracik_rejection(tk, checker, x: np.ndarray, seeds: np.ndarray, rng: np.random.Generator) -> tuple[dict, np.ndarray]:
     """TRAC-IK Speed per target: from the seed, then random postures inside the limits, until an
     answer is free (pose to its 1e-5 and the margin kept) or :data:`REJECTION_BUDGET_S` is spent."""
-    from .data.regions import uniform_postures
-    from .kinematics.rotations import code_rotation
+    from mnn_torch.data.regions import uniform_postures
+    from mnn_torch.kinematics.rotations import code_rotation
 
     arm = checker.arm
     P, R = np.ascontiguousarray(x[:, :3]), code_rotation(torch.as_tensor(x)).numpy()
@@ -83,8 +84,8 @@ def _tracik_rejection(tk, checker, x: np.ndarray, seeds: np.ndarray, rng: np.ran
 
 def _reference(checker, x: np.ndarray, rng: np.random.Generator, starts: int) -> np.ndarray:
     """(R,) bool: the pose alone from ``starts`` random postures found a free solution."""
-    from .data.regions import uniform_postures
-    from .solve.pose import pose_near
+    from mnn_torch.data.regions import uniform_postures
+    from mnn_torch.solve.pose import pose_near
 
     arm = checker.arm
     has = np.zeros(len(x), dtype=bool)
@@ -100,12 +101,12 @@ def bench_collision(ik, quick: bool = False, seed: int = 0, tracik: bool = True,
                     say: Optional[Callable[[str], None]] = None) -> dict:
     """The collision section: ours (``ik.solve(..., scene, self_collision=True)``) batched and one
     call at a time, the reference and TRAC-IK Speed with rejection. Returns a dict of figures."""
-    from .kinematics.urdf import resolve_urdf
+    from mnn_torch.kinematics.urdf import resolve_urdf
 
     say = say or (lambda name: None)
     sizes = SIZES["quick" if quick else "full"]
     if not ik.collision_config.active():  # the preset's self pairs where the checkpoint has none
-        from .config import CollisionConfig, load_config
+        from mnn_torch.config import CollisionConfig, load_config
 
         ik = ik.with_collision(load_config(PRESET).arm.collision if Path(PRESET).is_file() else CollisionConfig(True))
     checker = ik.collision_model(resolve_urdf(scene), margin, True)
@@ -126,23 +127,7 @@ def bench_collision(ik, quick: bool = False, seed: int = 0, tracik: bool = True,
     out["checks_per_s"] = len(Q) / (time.perf_counter() - t0)
 
     say("collision: ours")
-    ik.solve(x[:8], seed=seeds[:8], refine=True, **kw)  # warm-up
-    t0 = time.perf_counter()
-    res = ik.solve(x, seed=seeds, refine=True, **kw)
-    batch_s = time.perf_counter() - t0
-    q = res.q.numpy()
-    ok = workspace_solved(arm, q, x) & checker.free(q)
-    reach = res.reachable.numpy()
-    names = res.status_names()
-    out["ours"] = {
-        "free_solved": float(ok.mean()), "reachable": float(reach.mean()), "batch_s": batch_s,
-        "free_solves_per_s": float(ok.sum() / batch_s),
-        "status": {s: names.count(s) for s in sorted(set(names))},
-        "reachable_but_colliding": int((reach & ~checker.free(q)).sum()),
-        "one_call": one_call_latency(ik, x[:sizes["loop"]], seeds[:sizes["loop"]], **kw),
-    }
-    plain = ik.unchecked().solve(x, seed=seeds, refine=True)
-    out["ours"]["without_checking_colliding"] = float((plain.reachable.numpy() & ~checker.free(plain.q.numpy())).mean())
+    out["ours"], ok = _collision_ours(ik, checker, x, seeds, kw, sizes["loop"])
 
     say("collision: reference")
     Rn = sizes["reference"]
@@ -157,19 +142,50 @@ def bench_collision(ik, quick: bool = False, seed: int = 0, tracik: bool = True,
         out["trac_ik"] = {"skipped": TRACIK_SKIPPED}
     else:
         say("collision: TRAC-IK with rejection")
-        md = arm.model
-        tk = tracik_solver("Speed", md.urdf, md.base_link, md.tip_link)
-        t0 = time.perf_counter()
-        sub = ik.solve(x[:Pn], seed=seeds[:Pn], refine=True, **kw)
-        sub_s = time.perf_counter() - t0
-        sub_ok = workspace_solved(arm, sub.q.numpy(), x[:Pn]) & checker.free(sub.q.numpy())
-        r, _ = _tracik_rejection(tk, checker, x[:Pn], seeds[:Pn], np.random.default_rng(seed + 2))
-        r["ours_free_solved_on_subset"] = float(sub_ok.mean())
-        r["ours_free_solves_per_s_on_subset"] = float(sub_ok.sum() / sub_s)
-        r["ours_vs_tracik_free_solves_per_s"] = (r["ours_free_solves_per_s_on_subset"] / r["free_solves_per_s"]
-                                                 if r["free_solves_per_s"] else None)
-        out["trac_ik"] = r
+        out["trac_ik"] = _collision_tracik(ik, checker, x[:Pn], seeds[:Pn], kw, np.random.default_rng(seed + 2))
     return out
+
+
+def _collision_ours(ik, checker, x: np.ndarray, seeds: np.ndarray, kw: dict, loop: int) -> tuple[dict, np.ndarray]:
+    """Ours (``ik.solve(..., **kw)``) on the targets x from the seeds, batched and the first ``loop``
+    one call each, and the same solve without checking; (figures, solved collision-free per target)."""
+    arm = ik.arm
+    ik.solve(x[:8], seed=seeds[:8], refine=True, **kw)  # warm-up
+    t0 = time.perf_counter()
+    res = ik.solve(x, seed=seeds, refine=True, **kw)
+    batch_s = time.perf_counter() - t0
+    q = res.q.numpy()
+    ok = workspace_solved(arm, q, x) & checker.free(q)
+    reach = res.reachable.numpy()
+    names = res.status_names()
+    ours = {
+        "free_solved": float(ok.mean()), "reachable": float(reach.mean()), "batch_s": batch_s,
+        "free_solves_per_s": float(ok.sum() / batch_s),
+        "status": {s: names.count(s) for s in sorted(set(names))},
+        "reachable_but_colliding": int((reach & ~checker.free(q)).sum()),
+        "one_call": one_call_latency(ik, x[:loop], seeds[:loop], **kw),
+    }
+    plain = ik.unchecked().solve(x, seed=seeds, refine=True)
+    ours["without_checking_colliding"] = float((plain.reachable.numpy() & ~checker.free(plain.q.numpy())).mean())
+    return ours, ok
+
+
+def _collision_tracik(ik, checker, x: np.ndarray, seeds: np.ndarray, kw: dict, rng: np.random.Generator) -> dict:
+    """TRAC-IK Speed with rejection on the targets x from the seeds (:func:`_tracik_rejection`, its
+    re-seeds drawn from ``rng``), beside ours (``ik.solve(..., **kw)``) on the same targets."""
+    arm = ik.arm
+    md = arm.model
+    tk = tracik_solver("Speed", md.urdf, md.base_link, md.tip_link)
+    t0 = time.perf_counter()
+    sub = ik.solve(x, seed=seeds, refine=True, **kw)
+    sub_s = time.perf_counter() - t0
+    sub_ok = workspace_solved(arm, sub.q.numpy(), x) & checker.free(sub.q.numpy())
+    r, _ = _tracik_rejection(tk, checker, x, seeds, rng)
+    r["ours_free_solved_on_subset"] = float(sub_ok.mean())
+    r["ours_free_solves_per_s_on_subset"] = float(sub_ok.sum() / sub_s)
+    r["ours_vs_tracik_free_solves_per_s"] = (r["ours_free_solves_per_s_on_subset"] / r["free_solves_per_s"]
+                                             if r["free_solves_per_s"] else None)
+    return r
 
 
 def collision_figures(c: dict) -> dict:
@@ -188,30 +204,3 @@ def collision_figures(c: dict) -> dict:
                    collision_ours_free_solved_on_tracik_subset=tk["ours_free_solved_on_subset"],
                    collision_ours_vs_tracik_free_solves_per_s=tk["ours_vs_tracik_free_solves_per_s"])
     return {k: v for k, v in out.items() if isinstance(v, (int, float)) and not isinstance(v, bool)}
-
-
-def collision_table(c: dict) -> list:
-    """The markdown lines of the collision section."""
-    o, ref, t = c["ours"], c["reference"], c.get("trac_ik", {})
-    pct = lambda v: "-" if v is None else f"{100 * v:.1f}%"  # noqa: E731
-    status = ", ".join(f"{k} {v}" for k, v in o["status"].items())
-    L = [f"{c['targets']} whole-workspace pose targets (the poses of collision-free postures uniform inside the limits) "
-         f"from collision-free random seeds, in `{c['scene']}` with self-collision on ({c['bodies']} bodies, "
-         f"{c['pairs']['self']} self pairs, {c['pairs']['world']} body-obstacle pairs, margin {c['margin']:g} m). Solved "
-         "collision-free: the pose to 1e-10 (TRAC-IK: its 1e-5) inside the limits, every checked pair apart.", "",
-         "| | solved collision-free | collision-free solves/s | one call p50 / p99 (ms) |", "|---|---|---|---|",
-         f"| ours (`solve(..., scene, self_collision=True)`) | {pct(o['free_solved'])} (reachable: {pct(o['reachable'])}) | "
-         f"{o['free_solves_per_s']:,.0f} | {o['one_call']['p50_ms']:.3g} / {o['one_call']['p99_ms']:.3g} |"]
-    if "skipped" in t:
-        L.append(f"| TRAC-IK Speed with rejection | skipped: {t['skipped']} | | |")
-    else:
-        L.append(f"| TRAC-IK Speed with rejection (first {t['targets']} targets; re-seeded at random up to "
-                 f"{1e3 * t['budget_s']:.0f} ms per target, {t['calls_mean']:.2g} calls on average) | {pct(t['free_solved'])} "
-                 f"(ours on them: {pct(t['ours_free_solved_on_subset'])}) | {t['free_solves_per_s']:,.0f} "
-                 f"(ours on them: {t['ours_free_solves_per_s_on_subset']:,.0f}, {t['ours_vs_tracik_free_solves_per_s']:.3g}x) | - |")
-    L += ["", f"Statuses: {status}. Answers marked reachable that collide: {o['reachable_but_colliding']}. Without checking, "
-          f"{pct(o['without_checking_colliding'])} of the answers marked reachable collide. The reference (the pose alone "
-          f"from {ref['starts']} random starts on the first {ref['targets']} targets) finds a collision-free solution for "
-          f"{pct(ref['has_free'])}; ours solves {pct(ref['ours_free_solved_where_it_has'])} of those collision-free. "
-          f"The check alone: {c['checks_per_s']:,.0f} postures/s (2 threads)."]
-    return L

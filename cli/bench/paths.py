@@ -18,8 +18,10 @@ import numpy as np
 import torch
 from scipy.interpolate import CubicSpline
 
-from .path import joint_motion
-from .peers import TRACIK_EPSILON, TRACIK_SKIPPED, tracik_available, tracik_solver, workspace_solved
+from mnn_torch.path import joint_motion
+
+from .common import workspace_solved
+from .peers import TRACIK_EPSILON, TRACIK_SKIPPED, tracik_available, tracik_solver
 
 
 #: Paths per run and knots per path (full, quick).
@@ -50,7 +52,7 @@ def _tracik_path(tk, arm, x: np.ndarray, seed: np.ndarray, bound: float) -> dict
     """TRAC-IK point by point, each seeded by the last answer (the seed before a point without
     one): the flips are the steps over the bound and the points without an answer; ``inexact``
     counts the answers off by more than TRAC-IK's own epsilon (1e-5, kept in the trajectory)."""
-    from .kinematics.rotations import code_rotation
+    from mnn_torch.kinematics.rotations import code_rotation
 
     P, R = np.ascontiguousarray(x[:, :3]), code_rotation(torch.as_tensor(x)).numpy()
     q = np.full((len(x), arm.n), np.nan)
@@ -141,28 +143,3 @@ def paths_figures(p: dict) -> dict:
         out.update(paths_tracik_distance_continuous=t["continuous"], paths_tracik_distance_flips=t["flips"],
                    paths_tracik_distance_us_per_point=t["us_per_point"], paths_vs_tracik_rate=p["ours_vs_tracik_rate"])
     return out
-
-
-def paths_table(p: dict) -> list:
-    """The markdown lines of the paths section."""
-    o, t = p["ours"], p.get("trac_ik", {})
-    L = [f"{p['paths']} paths, {p['points']} points (median {p['points_per_path_median']:.0f} per path): joint-space "
-         f"splines through {p['knots']} random postures {p['margin_rad']} rad inside the limits, {p['step_rad']} rad "
-         f"per point at most, as poses. Each has a continuous solution (its spline). Bound on a joint's step: median "
-         f"{p['bound_median_rad']:.3g} rad.", "",
-         "| | paths without a flip | flips | total joint motion, median (rad) | per point (us) |",
-         "|---|---|---|---|---|",
-         f"| ours (`solve_path`) | {o['continuous']} (with an alternative: {o['continuous_or_alternative']}) | "
-         f"{o['breaks']} ({', '.join(f'{k} {v}' for k, v in sorted(o['break_reasons'].items())) or 'none'}) | "
-         f"{o['motion_median']:.3g} | {o['us_per_point']:.0f} |"]
-    if "skipped" in t:
-        L.append(f"| TRAC-IK Distance | skipped: {t['skipped']} | | | |")
-    else:
-        L.append(f"| TRAC-IK Distance, seeded with the answer before | {t['continuous']} | {t['flips']} "
-                 f"(no answer {t['misses']}) | {t['motion_median']:.3g} | {t['us_per_point']:.0f} |")
-        L += ["", f"Ours answers a point {p['ours_vs_tracik_rate']:.3g}x as fast as TRAC-IK Distance in this run. Of ours, "
-              f"{p['ours']['exact_points']} of {p['points']} points reach their pose to 1e-10 inside the limits; "
-              f"{t['inexact']} of TRAC-IK's "
-              f"({100 * t['inexact'] / max(p['points'], 1):.1f}%) are off by more than its epsilon 1e-5."]
-    L.append(f"The splines themselves move {p['reference_motion_median']:.3g} rad (median).")
-    return L
