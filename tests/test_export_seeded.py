@@ -3,9 +3,10 @@ and numpy, the input coding inside the file.
 
 Each property is checked against an independent computation: the coding's pieces against the
 chain's own extended residual, extended Jacobian and null space (LU-based, a different
-factorisation from the export's QR and Cholesky), and :func:`seeded_inputs`; every format's q
-against the torch path computed here (seeded_inputs, then the model); the trained network's
-file against ``NetworkIK.solve``. Two networks: a seeded MLP with random weights (its correction
+factorisation from the export's QR and Cholesky), and :func:`seeded_inputs`; every format's q for the shipped pose arm against the torch path is
+tests/test_conformance.py's; here Baillieul's basis, singular seeds and half turns against the
+torch path computed here (seeded_inputs, then the model), and the trained network's file against
+``NetworkIK.solve``. Two networks: a seeded MLP with random weights (its correction
 is far from zero, so the network's part of q is tested, not only the coding's) and a tiny one
 trained through ``mnn train``.
 """
@@ -28,7 +29,6 @@ from mnn_torch.config import load_config
 from mnn_torch.data.regions import Reach, uniform_postures
 from mnn_torch.export import ExportError, ExportInfo, NumpyStep
 from mnn_torch.export_seeded import (
-    SEEDED_INPUTS,
     NumpySeededStep,
     SeededCoding,
     _so3_log,
@@ -205,24 +205,6 @@ def test_the_rotation_log_agrees_with_so3_log_in_all_three_regimes():
 
 
 # ------------------------------------------------------------ every format against the torch path
-@pytest.mark.parametrize("fmt, ext, dtype", FORMATS)
-def test_each_format_answers_the_torch_path_for_targets_near_random_seeds(arm, fmt, ext, dtype, tmp_path):
-    if fmt == "onnx":
-        pytest.importorskip("onnxruntime")
-    model = random_net(arm)
-    info = export_seeded(model, arm, fmt, tmp_path / f"seeded{ext}", dtype)
-    assert info.inputs == list(SEEDED_INPUTS) and info.outputs == ["q"]
-    x, z, s = rounded(dtype, *near_targets(arm, 200, 3))
-    ref, base = torch_path(model, arm, x, z, s, torch.float32 if dtype == "float32" else F64)
-    got = run_seeded_export(info, x.numpy(), z.numpy(), s.numpy())
-    assert got.shape == (200, arm.n)
-    assert np.abs(got - ref).max() <= LIMIT[dtype] / 10
-    assert np.abs(ref - base).max() > 1e-3  # the network's part of q is not negligible here
-    # one target at a time (the batch is a dynamic axis)
-    one = run_seeded_export(info, x[:1].numpy(), z[:1].numpy(), s[:1].numpy())
-    assert np.abs(one - ref[:1]).max() <= LIMIT[dtype] / 10
-
-
 @pytest.mark.parametrize("fmt, ext", [("onnx", ".onnx"), ("torchscript", ".pt"), ("numpy", ".npz")])
 def test_baillieuls_basis_and_the_weights_are_exported_too(position_arm, fmt, ext, tmp_path):
     if fmt == "onnx":

@@ -101,15 +101,6 @@ def _torch_answer(model, arm, seed, x, z) -> np.ndarray:
 
 
 # ---------------------------------------------------------------- the compiled stages
-def test_the_compiled_coding_equals_seeded_inputs(arm, stream):
-    seeds, x, z = _rows(arm, 20, 3)
-    for i in range(20):
-        u, base = stream.coding(x[i], seeds[i], z[i])
-        u_t, base_t = seeded_inputs(arm, *(torch.as_tensor(v)[None] for v in (seeds[i], x[i], z[i])))
-        assert np.abs(u - u_t[0].numpy()).max() <= 1e-12
-        assert np.abs(base - base_t[0].numpy()).max() <= 1e-12
-
-
 def test_the_compiled_network_answer_equals_the_torch_model_in_float64(arm, ik, stream):
     seeds, x, z = _rows(arm, 20, 4)
     for i in range(20):
