@@ -66,8 +66,9 @@ bench: install
 	$(VENV)/bin/mnn bench
 
 lint: install
-	$(PIP) install -q ruff
+	$(PIP) install -q ruff 'mypy==2.5.0'
 	$(VENV)/bin/ruff check mnn_torch cli tests
+	$(VENV)/bin/mypy
 
 clean:
 	rm -rf $(VENV) $(OUT)

@@ -170,7 +170,7 @@ def _check_criterion_form(path, cfg, info: dict) -> None:
     """CheckpointError where the network was trained for another joint_limits criterion than this
     version's (its training set's arm record holds the soft minimum's p; a record without p is of a
     joint_limits phi other than the soft minimum): its answers would resolve the redundancy by another phi."""
-    from .kinematics.chain import criterion_record
+    from .kinematics.criteria import criterion_record
 
     want = criterion_record(cfg.arm.criterion).get("joint_limits_power")
     if want is None:

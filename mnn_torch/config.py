@@ -19,7 +19,7 @@ import types
 import typing
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Optional, Union
+from typing import Any, Optional, Union, cast
 
 import yaml
 
@@ -144,7 +144,7 @@ class ArmConfig:
 
 
     def _check_criterion(self) -> None:
-        from .kinematics.chain import CRITERIA  # the criteria the chain implements
+        from .kinematics.criteria import CRITERIA  # the criteria the chain implements
 
         if self.criterion is None:
             need(self.criterion_weights is None, "arm.criterion_weights", "goes with arm.criterion")
@@ -165,6 +165,7 @@ class ArmConfig:
         once); the weights. Returns the joint count n."""
         if self.urdf is None:
             need(self.lengths is not None, "arm.lengths", "a value is required (got null): give arm.lengths (planar) or arm.urdf (spatial)")
+            assert self.lengths is not None  # need() above raised otherwise
             for key in ("tip_link", "base_link", "task", "primary_joints", "criterion", "criterion_weights"):
                 need(getattr(self, key) is None, f"arm.{key}", "is for URDF arms (arm.urdf); a planar arm has only lengths and weights")
             need(self.collision == CollisionConfig(), "arm.collision", "is for URDF arms (arm.urdf), whose links have collision geometry")
@@ -247,9 +248,11 @@ class RegionConfig:
         for key in ("center", "half_size", "max_angle_deg"):
             need(getattr(self, key) is None, f"data.region.{key}", "is for box regions (data.region.kind: box)")
         need(self.reach_m is not None, "data.region.reach_m", "a seeded region needs the reach from the seed (metres)")
+        assert self.reach_m is not None  # need() above raised otherwise
         need(self.reach_m > 0, "data.region.reach_m", f"must be positive, got {self.reach_m}")
         if (arm.task or "position") == "pose":
             need(self.reach_deg is not None, "data.region.reach_deg", "a pose task needs the orientation reach (degrees)")
+            assert self.reach_deg is not None  # need() above raised otherwise
             need(0 < self.reach_deg <= 90, "data.region.reach_deg", f"must be in (0, 90], got {self.reach_deg}")
         else:
             need(self.reach_deg is None, "data.region.reach_deg", "is for pose tasks (arm.task: pose)")
@@ -273,6 +276,7 @@ class RegionConfig:
     def _check_box(self, arm: ArmConfig) -> None:
         need(self.kind == "box", "data.region.kind", "a URDF arm's region must be a box or seeded (data.region.kind: box)")
         need(self.half_size is not None, "data.region.half_size", "a box needs half_size [hx, hy, hz] (metres)")
+        assert self.half_size is not None  # need() above raised otherwise
         need(len(self.half_size) == 3, "data.region.half_size", f"must be [hx, hy, hz], got {self.half_size}")
         for i, v in enumerate(self.half_size):
             need(v >= 0, f"data.region.half_size[{i}]", f"must be >= 0, got {v}")
@@ -281,6 +285,7 @@ class RegionConfig:
             need(len(self.center) == 3, "data.region.center", f"must be [x, y, z] or null, got {self.center}")
         if (arm.task or "position") == "pose":
             need(self.max_angle_deg is not None, "data.region.max_angle_deg", "a pose task needs the orientation range (degrees)")
+            assert self.max_angle_deg is not None  # need() above raised otherwise
             need(0 <= self.max_angle_deg <= 180, "data.region.max_angle_deg", f"must be in [0, 180], got {self.max_angle_deg}")
         else:
             need(self.max_angle_deg is None, "data.region.max_angle_deg", "is for pose tasks (arm.task: pose)")
@@ -880,7 +885,7 @@ def validate(cfg: Config) -> None:
 def _arm(a: ArmConfig):
     from .kinematics.planar import PlanarArm
 
-    return PlanarArm(a.lengths, a.weights)
+    return PlanarArm(cast("list[float]", a.lengths), a.weights)  # a planar arm's config (arm.urdf null)
 
 
 def _check_urdf_arm(a: ArmConfig) -> int:
@@ -889,6 +894,7 @@ def _check_urdf_arm(a: ArmConfig) -> int:
     need(a.tip_link is not None and a.tip_link != "", "arm.tip_link", "a URDF arm needs the end-effector link name")
     if a.task is not None:
         choice(a.task, "arm.task", ("position", "pose"))
+    assert a.urdf is not None  # called for URDF arms only (ArmConfig.check)
     path = Path(resolve_urdf(a.urdf))
     need(path.is_file(), "arm.urdf", f"file not found: {path}")
     from .kinematics.arms import make_arm

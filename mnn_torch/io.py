@@ -28,7 +28,7 @@ __all__ = ["atomic_write", "write_json", "write_text", "json_text", "finite_for_
 TEMP_GLOB = ".*.tmp"
 
 
-def atomic_write(path: str | Path, write: Callable[[IO], None], mode: str = "wb") -> Path:
+def atomic_write(path: str | Path, write: Callable[[IO], object], mode: str = "wb") -> Path:
     """Write a file so that readers see the old or the new version, never a part.
 
     ``write(f)`` fills a temporary file ``.NAME.XXXX.tmp`` in the same folder,
@@ -44,7 +44,8 @@ def atomic_write(path: str | Path, write: Callable[[IO], None], mode: str = "wb"
     os.umask(umask)
     try:
         os.chmod(tmp, 0o666 & ~umask)  # as open() would create it, not mkstemp's 0600
-        with os.fdopen(fd, mode, **({} if "b" in mode else {"newline": "", "encoding": "utf-8"})) as f:
+        text_args: dict[str, Any] = {} if "b" in mode else {"newline": "", "encoding": "utf-8"}
+        with os.fdopen(fd, mode, **text_args) as f:
             write(f)
             f.flush()
             os.fsync(f.fileno())

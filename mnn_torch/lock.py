@@ -89,7 +89,7 @@ def _rotation(axis, v: float) -> list:
 def locked_model(model: ChainModel, lock: dict) -> ChainModel:
     """The :class:`ChainModel` of the free joints: each locked joint's (pre-transform, rotation by
     its value) folded into the next free joint's pre-transform, or into the tip."""
-    keep = {k: [] for k in ("joint_names", "joint_types", "pre_rot", "pre_trans", "axes", "lower", "upper")}
+    keep: dict[str, list] = {k: [] for k in ("joint_names", "joint_types", "pre_rot", "pre_trans", "axes", "lower", "upper")}
     acc = ([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]], [0.0, 0.0, 0.0])
     for i in range(model.n):
         pre = compose(acc, ([list(r) for r in model.pre_rot[i]], list(model.pre_trans[i])))
@@ -194,6 +194,8 @@ def solve_locked(arm: SerialChain, lock: dict, x: Tensor, q_start: Tensor, seed:
         end = min(end, len(tab))
         if not len(need) or begin >= end:
             break
+        # order is None only when every row is solved and no solutions are asked for: need is then empty
+        assert order is not None
         qt, found, pfound, poses, tits = _from_table(chain, x[need], s_f[need], tab, order[need, begin:end], tol, max_iter)
         out["iterations"][need] += tits
         for j, b in enumerate(need.tolist()):

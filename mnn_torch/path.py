@@ -254,7 +254,7 @@ def _alternatives(arm: Kinematics, compiled, walk: route.PathWalk, out: PathResu
     if not starts:
         return []
     Q, first = walk.many(np.array(starts), np.array(at))
-    found = []
+    found: list[PathAlternative] = []
     for a in np.flatnonzero(first < 0):
         if all(np.abs(Q[a] - f.q.numpy()).max() > SOLUTION_TOL for f in found):
             found.append(PathAlternative(torch.from_numpy(Q[a]), int(at[a]), joint_motion(Q[a], seed),

@@ -24,7 +24,7 @@ import time
 import weakref
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable, Optional, Sequence
+from typing import Any, Callable, Optional, Sequence, cast
 
 import numpy as np
 import torch
@@ -139,6 +139,7 @@ def propose(model: StaticMLP, arm: Kinematics, x: Tensor) -> Tensor:
     run in numpy on the network's weights (:class:`_Numpy`: for one target about 50 us less than
     torch's call), the rest in torch (whose threads, unlike numpy's BLAS threads, leave the
     compiled route's threads the cores); both in the network's dtype."""
+    cand: np.ndarray | Tensor
     if x.device.type == "cpu" and len(x) <= NUMPY_ROWS:
         lo, hi = arm.joint_limits_np()
         cand = _numpy_net(model).candidates(x.detach().numpy())
@@ -154,7 +155,7 @@ class _Numpy:
     """A :class:`~mnn_torch.nn.model.StaticMLP`'s candidates in numpy: the same layers and
     normalisation, in the network's dtype (tested against ``model.candidates``)."""
 
-    ACT = {"sigmoid": lambda a: 1.0 / (1.0 + np.exp(-a)), "tanh": np.tanh, "silu": lambda a: a / (1.0 + np.exp(-a))}
+    ACT: dict[str, Callable[[Any], Any]] = {"sigmoid": lambda a: 1.0 / (1.0 + np.exp(-a)), "tanh": np.tanh, "silu": lambda a: a / (1.0 + np.exp(-a))}
 
     def __init__(self, model: StaticMLP) -> None:
         def arr(t):
@@ -216,7 +217,7 @@ def starts_from_state(info: dict, state: dict, arm: Kinematics) -> StaticMLP:
         raise ValueError(f"the starts network maps {mc.get('n_in')} -> {mc.get('n_out')}, the arm {arm.x_dim} -> {arm.n}")
     model = model_from_spec(**mc)
     model.load_state_dict(state)
-    return model.eval()
+    return cast(StaticMLP, model.eval())  # kind mlp: a StaticMLP
 
 
 def add_starts(ckpt: str, out: str, settings: Optional[StartsSettings] = None, *, force: bool = False,

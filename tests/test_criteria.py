@@ -40,7 +40,7 @@ def _inside(arm, count, seed, margin=0.1):
 
 
 def test_the_soft_minimum_is_minus_log_of_the_smallest_margin_within_its_bound(jl):
-    from mnn_torch.kinematics.chain import JOINT_LIMITS_POWER as p
+    from mnn_torch.kinematics.criteria import JOINT_LIMITS_POWER as p
 
     lo, hi = (t.numpy() for t in jl.joint_limits())
     q = _inside(jl, 20, 0, margin=1e-3)
@@ -64,7 +64,7 @@ def test_the_optimum_keeps_the_smallest_margin_of_slsqps_max_min_within_the_boun
     between (2 n)^(-1/p) t and t."""
     from scipy.optimize import minimize
 
-    from mnn_torch.kinematics.chain import JOINT_LIMITS_POWER as p
+    from mnn_torch.kinematics.criteria import JOINT_LIMITS_POWER as p
 
     home = torch.as_tensor(load_config(POSE).data.home, dtype=torch.float64)
     q_t = home + 0.2 * torch.as_tensor(np.random.default_rng(7).uniform(-1, 1, (6, jl.n)))
@@ -159,7 +159,7 @@ def test_the_compiled_loop_declines_other_criteria_and_the_torch_loop_solves(jl)
 
 
 def test_the_criterion_is_recorded_with_the_arm_and_the_default_record_is_unchanged(jl):
-    from mnn_torch.kinematics.chain import JOINT_LIMITS_POWER
+    from mnn_torch.kinematics.criteria import JOINT_LIMITS_POWER
 
     d = jl.to_dict()
     assert d["criterion"] == ["joint_limits"] and d["criterion_weights"] == [1.0]
@@ -199,7 +199,7 @@ def test_a_joint_limits_dataset_holds_its_optimum(tmp_path, monkeypatch):
     assert ds.meta["arm"]["criterion"] == ["joint_limits"]
     assert data_hash(cfg) != data_hash(load_config("configs/panda-pose.yaml"))
     key = data_hash(cfg)
-    monkeypatch.setattr("mnn_torch.kinematics.chain.JOINT_LIMITS_POWER", 16.0)  # another soft minimum, another set
+    monkeypatch.setattr("mnn_torch.kinematics.criteria.JOINT_LIMITS_POWER", 16.0)  # another soft minimum, another set
     assert data_hash(cfg) != key
     assert not math.isnan(float(arm.criterion(q, q0).max()))
 

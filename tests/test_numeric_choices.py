@@ -15,7 +15,8 @@ import torch
 
 from mnn_torch.kinematics import chain as robot
 from mnn_torch.kinematics.base import SINGULAR_RCOND
-from mnn_torch.kinematics.chain import SerialChain, choose_primary_joints, rank_by_keys, rcond_summary
+from mnn_torch.kinematics.chain import SerialChain
+from mnn_torch.kinematics.primary import choose_primary_joints, rank_by_keys, rcond_summary
 from mnn_torch.kinematics.urdf import panda_urdf_path
 
 # Five revolute joints whose first three axes meet in one point (a spherical

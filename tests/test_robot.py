@@ -12,7 +12,8 @@ import pytest
 import torch
 
 from mnn_torch.kinematics.urdf import PANDA_HOME, URDFError, panda_urdf_path, parse_urdf
-from mnn_torch.kinematics.chain import SerialChain, choose_primary_joints
+from mnn_torch.kinematics.chain import SerialChain
+from mnn_torch.kinematics.primary import choose_primary_joints
 from mnn_cli.bench.spatial import bench_chain
 from mnn_torch.kinematics.rotations import rotation_from_code, so3_log
 

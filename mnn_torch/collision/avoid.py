@@ -104,6 +104,7 @@ def _starts(arm, x: torch.Tensor, proposals: Optional[Callable]) -> torch.Tensor
     table's), then the :data:`TABLE_STARTS` table postures whose poses lie nearest."""
     from ..seeded import restart_table
 
+    codes: torch.Tensor | np.ndarray
     table, codes = restart_table(arm)
     codes = codes.numpy()
     xs = x.numpy()

@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Any, Optional, Sequence
+from typing import Any, Optional, Sequence, cast
 
 import numpy as np
 
@@ -125,7 +125,7 @@ class CollisionModel:
         self.self_collision = bool(self_collision)
         self.ignore_pairs = self._ignored(ignore_pairs)
         self.pairs = self._pairs()
-        self._bodies = self._body_arrays(*fast.chain_constants(arm)[:2], arm.axis_frames().numpy())
+        self._bodies = self._body_arrays(*cast("tuple[np.ndarray, np.ndarray]", fast.chain_constants(arm)[:2]), arm.axis_frames().numpy())
         self._arrays = self._bodies + self._scene_arrays()
 
     # ------------------------------------------------------------ pairs
@@ -278,7 +278,7 @@ def sampled_pairs(arm, samples: int = 100_000, seed: int = 0, chunk: int = 20_00
             per_link[:, c] = inside[:, column == c].any(-1)
         hits += per_link.sum(0)
     groups = {"never": hits == 0, "always": hits == samples}
-    out = {"samples": int(samples), "seed": int(seed)}
+    out: dict[str, Any] = {"samples": int(samples), "seed": int(seed)}
     for name, mask in groups.items():
         out[name] = [list(keys[c]) for c in np.nonzero(mask)[0]]
     out["checked"] = [list(keys[c]) for c in np.nonzero(~(groups["never"] | groups["always"]))[0]]

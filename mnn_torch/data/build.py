@@ -18,7 +18,7 @@ import math
 import shutil
 import time
 from pathlib import Path
-from typing import Callable, Optional
+from typing import TYPE_CHECKING, Callable, Optional, cast
 
 import numpy as np
 import torch
@@ -27,7 +27,7 @@ from ..config import Config, config_to_dict, content_hash, resolve_urdf
 from ..io import atomic_write
 from ..kinematics.arms import make_arm
 from ..kinematics.base import Kinematics
-from ..kinematics.chain import DEFAULT_CRITERIA, criterion_names, criterion_record
+from ..kinematics.criteria import DEFAULT_CRITERIA, criterion_names, criterion_record
 from ..kinematics.rotations import pose_code
 from ..solve import fast
 from ..solve.newton import PathSolution, solve_extended, solve_sequences
@@ -36,6 +36,10 @@ from ..solve.selfmotion import trace_best
 from .paths import box_paths, random_paths, raster_path
 from .regions import Box, OutsideBand, Reach, Sector, default_home, home_posture, uniform_postures
 from .store import FORMAT_VERSION, Dataset, DatasetError, default_cache_dir, load_dataset, save_dataset
+
+if TYPE_CHECKING:
+    from ..kinematics.chain import SerialChain
+    from ..kinematics.planar import PlanarArm
 
 __all__ = ["build_split", "build_datasets", "data_hash"]
 
@@ -51,7 +55,7 @@ def _sequence_z(rng: np.random.Generator, sequences: int, r: int, cfg: Config) -
 def _layout(cfg: Config, split: str, rng: np.random.Generator) -> list:
     """List of (K_s, 2) point arrays, one per sequence."""
     d = cfg.data
-    sector = Sector.from_config(cfg)
+    sector: Sector | OutsideBand = Sector.from_config(cfg)
     count = d.train_points if split == "train" else d.test_points
     L = d.sequence_length
     turn = math.radians(d.turn_deg)
@@ -62,7 +66,7 @@ def _layout(cfg: Config, split: str, rng: np.random.Generator) -> list:
     n_random = count - n_raster
     seqs = []
     if n_raster:
-        path = raster_path(sector, n_raster)
+        path = raster_path(cast(Sector, sector), n_raster)  # rasters are train-only, the band test-only
         seqs += [path[i : i + L] for i in range(0, n_raster, L)]
     if n_random:
         S = math.ceil(n_random / L)
@@ -78,7 +82,8 @@ def _angle_step(cfg: Config) -> float:
     d, r = cfg.data, cfg.data.region
     if d.angle_step_deg is not None:
         return math.radians(d.angle_step_deg)
-    return math.radians(r.max_angle_deg) * d.step / max(r.half_size)
+    # a pose box: both set (RegionConfig.check)
+    return math.radians(cast(float, r.max_angle_deg)) * d.step / max(cast("list[float]", r.half_size))
 
 
 def _layout_box(cfg: Config, split: str, rng: np.random.Generator, box: Box) -> np.ndarray:
@@ -148,7 +153,7 @@ def build_split(
     res = sol.residual.numpy()[kept]
     meta = _meta(
         cfg, split, home, res, build_s,
-        {"arm": {"lengths": list(arm.lengths), "weights": list(arm.weights)}},
+        {"arm": {"lengths": list(cast("PlanarArm", arm).lengths), "weights": list(cast("PlanarArm", arm).weights)}},  # task planar
         {
             "region": {**config_to_dict(cfg)["data"]["region"], "r_min": sector.r_min, "r_max": sector.r_max},
             "paths": d.paths if split == "train" else "random",
@@ -250,7 +255,7 @@ def _build_spatial(cfg: Config, split: str, progress, arm: Kinematics, comm=None
             "dropped_not_converged": int(not_conv.sum()),
             "dropped_joint_limits": int(limit.sum()),
             "dropped_branch_jump": int((flips & ~not_min).sum()),
-            **({"dropped_not_minimum": int((not_min & valid).sum())} if arm.criteria != DEFAULT_CRITERIA else {}),
+            **({"dropped_not_minimum": int((not_min & valid).sum())} if cast("SerialChain", arm).criteria != DEFAULT_CRITERIA else {}),  # a URDF arm
             "sequences": int(S),
         },
     )
@@ -349,7 +354,7 @@ def _build_seeded(cfg: Config, split: str, progress, arm: Kinematics, comm=None)
             "dropped_not_converged": int((~conv & ~at_lim).sum()),
             "dropped_joint_limits": int((~conv & at_lim).sum()),
             "dropped_branch_jump": int((conv & jump).sum()),
-            **({"dropped_not_minimum": int(not_min.sum())} if arm.criteria != DEFAULT_CRITERIA else {}),
+            **({"dropped_not_minimum": int(not_min.sum())} if cast("SerialChain", arm).criteria != DEFAULT_CRITERIA else {}),  # a URDF arm
             "sequences": int(kept.sum()),
         },
     )
@@ -430,6 +435,7 @@ def build_datasets(
                 save_dataset(test, entry / "test.npz")
             except OSError:
                 pass  # a read-only cache is not an error
+    assert test is not None  # loaded, reset and built together with train
     if out_dir is not None and (comm is None or comm.rank == 0):
         out = Path(out_dir)
         out.mkdir(parents=True, exist_ok=True)

@@ -14,11 +14,11 @@ solution would lie beyond a joint limit are dropped and counted.
 from __future__ import annotations
 
 import math
-from typing import Optional
+from typing import Any, Optional
 
 import numpy as np
 
-from .regions import Box, Sector, rodrigues, random_unit_vectors
+from .regions import Box, OutsideBand, Sector, rodrigues, random_unit_vectors
 
 __all__ = ["box_paths", "raster_path", "random_paths"]
 
@@ -87,7 +87,7 @@ def raster_path(sector: Sector, count: int) -> np.ndarray:
     h = math.sqrt(sector.area / count)
     rows = max(1, int(round((sector.r_max - sector.r_min) / h)))
     radii = sector.r_min + (np.arange(rows) + 0.5) * (sector.r_max - sector.r_min) / rows
-    poly = []
+    poly: Any = []  # the rows' points, then them joined
     for i, rad in enumerate(radii):
         m = max(2, int(math.ceil(rad * (sector.a1 - sector.a0) / (h / 4))))
         ang = np.linspace(sector.a0, sector.a1, m)
@@ -103,7 +103,7 @@ def raster_path(sector: Sector, count: int) -> np.ndarray:
 
 
 def random_paths(
-    sector: Sector, rng: np.random.Generator, sequences: int, length: int, step: float, turn: float
+    sector: Sector | OutsideBand, rng: np.random.Generator, sequences: int, length: int, step: float, turn: float
 ) -> np.ndarray:
     """Smooth random walks inside the sector: constant step, heading perturbed by
     N(0, turn) each step; a step that would leave the region is retried with

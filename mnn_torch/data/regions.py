@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Optional
+from typing import Optional, cast
 
 import numpy as np
 import torch
@@ -144,7 +144,7 @@ class Box:
         R_home = max_angle = None
         if arm.task == "pose":
             R_home = np.stack([y[3:6], y[6:9], np.cross(y[3:6], y[6:9])], -1)
-            max_angle = math.radians(r.max_angle_deg)
+            max_angle = math.radians(cast(float, r.max_angle_deg))  # set for pose tasks (RegionConfig.check)
         return cls(center, np.asarray(r.half_size, dtype=np.float64), R_home, max_angle)
 
     def contains(self, p: np.ndarray) -> np.ndarray:
@@ -155,7 +155,7 @@ class Box:
         """R: (..., 3, 3). Returns (...) bool (always True for position tasks)."""
         if self.R_home is None:
             return np.ones(R.shape[:-2], dtype=bool)
-        return _rot_angle(np.swapaxes(self.R_home, -1, -2) @ R) <= self.max_angle + 1e-12
+        return _rot_angle(np.swapaxes(self.R_home, -1, -2) @ R) <= cast(float, self.max_angle) + 1e-12  # set with R_home
 
     def sample(self, rng: np.random.Generator, size: int) -> np.ndarray:
         """Uniform positions in the box. Returns (size, 3)."""
@@ -163,7 +163,7 @@ class Box:
 
     def sample_rotation(self, rng: np.random.Generator, size: int) -> np.ndarray:
         """R_home exp(w), w uniform in the ball |w| <= max_angle. Returns (size, 3, 3)."""
-        w = random_unit_vectors(rng, size) * (self.max_angle * rng.uniform(size=size) ** (1 / 3))[:, None]
+        w = random_unit_vectors(rng, size) * (cast(float, self.max_angle) * rng.uniform(size=size) ** (1 / 3))[:, None]  # pose box
         return self.R_home @ rodrigues(w)
 
 
@@ -183,7 +183,8 @@ class Reach:
     @classmethod
     def from_config(cls, cfg: Config) -> "Reach":
         r = cfg.data.region
-        return cls(float(r.reach_m), None if r.reach_deg is None else math.radians(r.reach_deg))
+        # reach_m: set for seeded regions (RegionConfig.check)
+        return cls(float(cast(float, r.reach_m)), None if r.reach_deg is None else math.radians(r.reach_deg))
 
     @classmethod
     def from_meta(cls, region: dict) -> "Reach":
@@ -245,7 +246,7 @@ class Reach:
         c0 = x_seed[:, 3:6]
         c1 = x_seed[:, 6:9]
         Rs = np.stack([c0, c1, np.cross(c0, c1)], -1)
-        w = random_unit_vectors(rng, B) * (self.reach_rad * rng.uniform(size=B))[:, None]
+        w = random_unit_vectors(rng, B) * (cast(float, self.reach_rad) * rng.uniform(size=B))[:, None]  # pose: set
         R = Rs @ rodrigues(w)
         return np.concatenate([p, R[:, :, 0], R[:, :, 1]], 1)
 

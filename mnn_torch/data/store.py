@@ -20,6 +20,7 @@ import math
 import os
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import torch
@@ -95,7 +96,7 @@ class Dataset:
 
 def save_dataset(ds: Dataset, path: Path) -> None:
     """Atomic write of one split (temp file + rename)."""
-    arrays = dict(inputs=ds.inputs, targets=ds.targets, q0=ds.q0, sequence=ds.sequence, meta=np.array(json.dumps(ds.meta)))
+    arrays: dict[str, Any] = dict(inputs=ds.inputs, targets=ds.targets, q0=ds.q0, sequence=ds.sequence, meta=np.array(json.dumps(ds.meta)))
     atomic_write(path, lambda f: np.savez(f, **arrays))
 
 

@@ -174,9 +174,9 @@ def _read_dae(data: bytes) -> np.ndarray:
         if mesh is None:
             return np.zeros((0, 3))
         sources = {s.get("id"): s for s in mesh.findall("source")}
-        inp = [i for i in mesh.find("vertices").findall("input") if i.get("semantic") == "POSITION"][0]
-        src = sources[inp.get("source").lstrip("#")]
-        vals = np.array(src.find("float_array").text.split(), dtype=float)
+        inp = [i for i in mesh.find("vertices").findall("input") if i.get("semantic") == "POSITION"][0]  # type: ignore[union-attr]  # a missing element: AttributeError, reported by read_mesh_points
+        src = sources[inp.get("source").lstrip("#")]  # type: ignore[union-attr]  # a missing element: AttributeError, reported by read_mesh_points
+        vals = np.array(src.find("float_array").text.split(), dtype=float)  # type: ignore[union-attr]  # a missing element: AttributeError, reported by read_mesh_points
         acc = src.find("technique_common/accessor")
         stride = int(acc.get("stride", "3")) if acc is not None else 3
         return vals.reshape(-1, stride)[:, :3]
@@ -186,7 +186,7 @@ def _read_dae(data: bytes) -> np.ndarray:
     def walk(node: ET.Element, T: np.ndarray) -> None:
         T = T @ _dae_local(node)
         for ig in node.findall("instance_geometry"):
-            P = positions(geoms[ig.get("url").lstrip("#")])
+            P = positions(geoms[ig.get("url").lstrip("#")])  # type: ignore[union-attr]  # a missing element: AttributeError, reported by read_mesh_points
             parts.append(P @ T[:3, :3].T + T[:3, 3])
         for child in node.findall("node"):
             walk(child, T)
@@ -264,6 +264,7 @@ def _line_fit(t: np.ndarray, d2: np.ndarray) -> tuple[float, float, float, float
         lo, hi = rs[max(k - 1, 0)], rs[min(k + 1, _GRID - 1)]
         if hi - lo <= 1e-15 * r_hi:
             break
+    assert best is not None  # the loop runs at least once and sets it
     return best
 
 
@@ -383,6 +384,8 @@ def fit_capsules(points, k: int = 1, grid: int = 24, refine: int = 3) -> list[Ca
         return [fit_capsule(points)]
     if k != 2:
         raise ValueError(f"fit_capsules: k must be 1 or 2, got {k}")
+    if grid < 1 or refine < 1:
+        raise ValueError(f"fit_capsules: grid and refine must be at least 1, got {grid} and {refine}")
     X, m, s, E = _normalise(points)
     V, edges = _hull((X - m) / s)
     t = V @ E[0]
@@ -398,6 +401,7 @@ def fit_capsules(points, k: int = 1, grid: int = 24, refine: int = 3) -> list[Ca
         total = sum(c.volume for c in caps)
         if best is None or total < best[0]:
             best = (total, caps)
+    assert best is not None  # grid, refine >= 1: at least one cut was fitted
     caps = best[1]
     # the hull is qhull's, exact up to rounding: widen a capsule to cover any point left out
     D = np.stack([c.distance(X) - c.radius for c in caps])

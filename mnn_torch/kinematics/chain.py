@@ -3,8 +3,10 @@
 Implements ``docs/paper.md`` section 5 (the paper's section 2
 construction for any serial arm): task map f (position, m = 3, or pose,
 m = 6), geometric Jacobian J, a smooth null-space basis N (n x r, r = n - m),
-phi = 1/2 sum a_i (q_i - q0_i)^2, g = N^T grad phi (eq. 6) and the extended
-model F = (f, g) (eq. 2) with its analytic Jacobian.
+g = N^T grad phi (eq. 6) for the redundancy criteria phi of
+:mod:`mnn_torch.kinematics.criteria` (default 1/2 sum a_i (q_i - q0_i)^2, eq. 5) and the
+extended model F = (f, g) (eq. 2) with its analytic Jacobian
+(:mod:`mnn_torch.kinematics.staged`, which Newton evaluates).
 
 Conventions.
 - Each movable joint i has a constant transform (R0_i, t_i) from the previous
@@ -36,41 +38,27 @@ Conventions.
   joints a (``primary_joints``), rows placed in joint order (N[a] =
   -J_a^-1 J_b, N[b] = I). Smooth wherever J_a is invertible. Default: the
   m-subset with the best 5th-percentile s_min / s_max of J_a over 1024 seeded postures
-  around :meth:`SerialChain.home_default` (see :func:`choose_primary_joints`).
-- dg/dq is analytic: for revolute joints dJ_v[:, i]/dq_k = z_min(i,k) x
-  J_v[:, max(i,k)] and dz_i/dq_k = z_k x z_i (k < i), so with
-  lam = J_a^-T grad(phi)_a: dg_c/dq_k = -lam^T (dJ/dq_k) N_c + a_k N_kc
-  (+ g tr(J_a^-1 dJ_a/dq_k) for the cofactor, from d det = det tr(A^-1 dA)).
-  The lam term is two small batched matmuls (an n x n table per sample),
-  the trace term prefix/suffix sums over the joints; dJ/dq (m x n x n) is
-  never formed and nothing loops over the batch. Where J is exactly rank
-  deficient (a zero LU pivot, e.g. a stretched arm at q = 0) every cofactor
-  is 0, N = 0 is returned and those rows of dg/dq take a slow exact path
-  (multilinearity of det, no inverse). Baillieul's basis (r > 1) is
-  undefined where J_a is singular (non-finite there), as its formula says.
-- Speed: :meth:`SerialChain.extended_residual_staged` splits a
-  Newton evaluation in two: the residual (one forward pass, J, the LU, g)
-  and, on request and for chosen rows only, J_F from the same tensors, so a
-  solver forms J_F only where it goes on iterating. Without autograd the
-  hot loops write into preallocated tensors (forward pass, cross products,
-  J_F) and the LU input is built column-major; under autograd the same
-  arithmetic runs through torch.stack / torch.cat.
+  around :meth:`SerialChain.home_default` (see :func:`~mnn_torch.kinematics.primary.choose_primary_joints`).
+- dg/dq (analytic, from the same forward pass and factorisation) and the staged
+  evaluation Newton uses: :mod:`mnn_torch.kinematics.staged`.
 """
 
 from __future__ import annotations
 
-import itertools
 import math
 from pathlib import Path
 from typing import Optional, Sequence
 
 import torch
 
-from .base import SINGULAR_RCOND, Kinematics, check_positive_finite
+from . import criteria, staged
+from .base import Kinematics, check_positive_finite
+from .criteria import DEFAULT_CRITERIA, criterion_record, parse_criteria
+from .primary import choose_primary_joints
 from .urdf import ChainModel, URDFError, parse_urdf
 from .rotations import cross3, rotation_from_code, so3_log
 
-__all__ = ["CRITERIA", "DEFAULT_CRITERIA", "SerialChain", "choose_primary_joints", "criterion_names", "criterion_record", "rank_by_keys", "rcond_summary", "TIE_REL"]
+__all__ = ["SerialChain"]
 
 # the task's dimension m and its code's size x_dim
 
@@ -79,57 +67,6 @@ _TASK_M = {"position": 3, "pose": 6}
 
 
 _TASK_XDIM = {"position": 3, "pose": 9}
-
-
-#: The joint step (rad) of the manipulability Hessian's central differences of its analytic gradient.
-HESSIAN_STEP = 1e-5
-
-#: p of the joint-limit criterion's soft minimum of the margins, (1/p) log sum m^-p: within
-#: log(2 n) / p of -log of the smallest margin. Measured on the Panda box preset's pose targets
-#: (docs/criteria.md): the smallest margin at least TRAC-IK Distance's on 67 / 91 / 95 / 97.5 / 99%
-#: of them at p = 1 / 8 / 16 / 32 / 64, with Newton's convergence slower the larger p (the
-#: curvature of the soft minimum grows with p where the nearest limit changes joint).
-JOINT_LIMITS_POWER = 32.0
-
-#: The redundancy criteria phi of a URDF chain (``arm.criterion``): see :meth:`SerialChain.criterion`.
-CRITERIA = ("displacement", "joint_limits", "manipulability")
-DEFAULT_CRITERIA = (("displacement", 1.0),)
-
-
-def criterion_names(names) -> list:
-    """``arm.criterion`` (None, a name or a list of names) as a list (None: [])."""
-    return [] if names is None else [names] if isinstance(names, str) else list(names)
-
-
-def criterion_record(names) -> dict:
-    """What a set or checkpoint records of the criteria ``names`` (:func:`criterion_names`) beyond
-    their names: the joint-limit soft minimum's p (``joint_limits_power``), as one made with
-    another p resolves the redundancy by another phi; {} without joint_limits."""
-    return {"joint_limits_power": JOINT_LIMITS_POWER} if "joint_limits" in criterion_names(names) else {}
-
-
-def _criteria(names, weights) -> tuple:
-    """((name, weight), ...) from ``arm.criterion`` (a name or a list) and ``criterion_weights``."""
-    if names is None:
-        if weights is not None:
-            raise URDFError("criterion_weights goes with criterion (a list of names)")
-        return DEFAULT_CRITERIA
-    names = criterion_names(names)
-    if not names or any(c not in CRITERIA for c in names) or len(set(names)) != len(names):
-        raise URDFError(f"criterion must be one or more distinct of {', '.join(CRITERIA)}, got {names}")
-    weights = [1.0] * len(names) if weights is None else list(weights)
-    if len(weights) != len(names):
-        raise URDFError(f"criterion_weights needs one weight per criterion ({len(names)}), got {len(weights)}")
-    weights = check_positive_finite("criterion_weights", weights, URDFError)
-    return tuple((c, float(w)) for c, w in zip(names, weights))
-
-
-def _dot(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
-    """Dot product over a last dim of size 3 (broadcasting), as three products and two sums
-    (a reduction over a dimension of 3 is measured 3x slower). Returns: (...)."""
-    a0, a1, a2 = a.unbind(-1)
-    b0, b1, b2 = b.unbind(-1)
-    return a0 * b0 + a1 * b1 + a2 * b2
 
 
 def _frame_with_z(a: Sequence[float]) -> torch.Tensor:
@@ -210,7 +147,7 @@ class SerialChain(Kinematics):
         if len(weights) != self.n:
             raise URDFError(f"weights must have one entry per movable joint ({self.n}: {', '.join(model.joint_names)}), got {len(weights)}")
         self.weights = check_positive_finite("weights", weights, URDFError)
-        self.criteria = _criteria(criterion, criterion_weights)
+        self.criteria = parse_criteria(criterion, criterion_weights)
         self._cache: dict = {}
         if self.r == 0:
             self.primary_joints = None
@@ -463,149 +400,24 @@ class SerialChain(Kinematics):
         """Smooth null-space basis (cofactor for r = 1, Baillieul for r > 1), J N = 0. Returns: (..., n, r)."""
         return self._null(self.jacobian(q))[0]
 
-    # ------------------------------------------------------------ criterion
-    def _margin_parts(self, q: torch.Tensor):
-        """(m, w, lse) of the joint-limit criterion: the margins m (..., n, 2) to the lower and the
-        upper limit (q held a hair inside, 1e-9 of the range, so a clamped iterate on a limit stays
-        finite; dm/dq is +1 and -1), the weights w (..., n, 2) = softmax of -p log m over the finite
-        margins (0 for a joint without finite limits), and lse (...) = log sum m^-p (phi = lse / p).
-        An arm with no finite limit has w = 0 and lse = 0."""
-        lo, hi = self.joint_limits(q.dtype, q.device)
-        finite = torch.isfinite(lo) & torch.isfinite(hi)
-        lo_f, hi_f = torch.where(finite, lo, -1.0), torch.where(finite, hi, 1.0)
-        span = hi_f - lo_f
-        qc = torch.minimum(torch.maximum(q, lo_f + 1e-9 * span), hi_f - 1e-9 * span)
-        m = torch.stack([qc - lo_f, hi_f - qc], -1)
-        if not bool(finite.any()):
-            return m, torch.zeros_like(m), torch.zeros(q.shape[:-1], dtype=q.dtype, device=q.device)
-        s = torch.where(finite[:, None], -JOINT_LIMITS_POWER * torch.log(m), -math.inf)
-        lse = torch.logsumexp(s.flatten(-2), -1)
-        return m, torch.exp(s - lse[..., None, None]), lse
-
-    def _margin_grad(self, m: torch.Tensor, w: torch.Tensor) -> torch.Tensor:
-        """dphi/dq of the joint-limit criterion from :meth:`_margin_parts`: sum over the two
-        margins of w (-dm/dq) / m. Returns: (..., n)."""
-        return w[..., 1] / m[..., 1] - w[..., 0] / m[..., 0]
-
-    def _manipulability_phi(self, q: torch.Tensor) -> torch.Tensor:
-        """-log sqrt(det(J J^T)) of the task Jacobian (J_v, and J_w for a pose): small where the
-        arm is far from singular; +inf where J J^T is singular. Returns: (...)."""
-        J = self.jacobian(q)
-        L, info = torch.linalg.cholesky_ex(J @ J.transpose(-1, -2))
-        d = torch.diagonal(L, dim1=-2, dim2=-1)
-        phi = -torch.log(torch.clamp(d, min=1e-300)).sum(-1)
-        return torch.where(info == 0, phi, torch.full_like(phi, math.inf))
-
-    def _manipulability_grad(self, q: torch.Tensor, axes_jv: Optional[tuple] = None) -> torch.Tensor:
-        """d phi / dq of :meth:`_manipulability_phi`, analytic: d log det(A) = tr(A^-1 dA), A = J J^T,
-        so dphi/dq_k = -sum_i M_i . dJ[:, i]/dq_k with M = (A^-1 J)^T (n, m), contracted with the
-        chain's first derivatives of J (:meth:`_contract_hessian`; no autograd). NaN where J J^T
-        is singular. ``axes_jv``: the axes z and J_v (..., n, 3) of q's forward pass where the
-        caller has them (Newton's stage), else computed. Returns: (..., n)."""
-        if axes_jv is None:
-            pj, z, p_tip, _ = self._forward(q)
-            Jv = self._jv(pj, z, p_tip)
-        else:
-            z, Jv = axes_jv
-        J = Jv.transpose(-1, -2) if self.task == "position" else torch.cat([Jv, z], -1).transpose(-1, -2)
-        L, info = torch.linalg.cholesky_ex(J @ J.transpose(-1, -2))
-        M = torch.cholesky_solve(J, L).transpose(-1, -2)
-        grad = -self._contract_hessian(M, z, Jv)[..., 0, :]
-        return torch.where((info == 0)[..., None] & torch.isfinite(grad), grad, torch.full_like(grad, math.nan))
-
-    def _manipulability_grad_change(self, q: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
-        """d grad phi / ds along each direction (rows of u (..., k, n)) of :meth:`_manipulability_phi`,
-        by central differences of the analytic gradient (step :data:`HESSIAN_STEP`, all 2k points
-        in one batched call): truncation ~ step^2 |phi'''| and rounding ~ 1e-16 |grad| / step, both
-        near 1e-10 of the entries; Newton on F then still converges to 1e-10 (the residual F
-        itself is exact). (The analytic form would need the chain's second derivatives of J.)
-        Returns: (..., k, n)."""
-        k = u.shape[-2]
-        g = self._manipulability_grad(torch.cat([q[..., None, :] + HESSIAN_STEP * u, q[..., None, :] - HESSIAN_STEP * u], -2))
-        return (g[..., :k, :] - g[..., k:, :]) / (2.0 * HESSIAN_STEP)
-
-    def _manipulability_hessian(self, q: torch.Tensor) -> torch.Tensor:
-        """d^2 phi / dq^2 of :meth:`_manipulability_phi`: the gradient's change along each joint
-        (:meth:`_manipulability_grad_change`), symmetrised. Returns: (..., n, n)."""
-        H = self._manipulability_grad_change(q, torch.eye(self.n, dtype=q.dtype, device=q.device))  # row l: d grad / dq_l
-        return 0.5 * (H + H.transpose(-1, -2))
-
+    # ------------------------------------------------------------ criterion (mnn_torch.kinematics.criteria)
     def criterion(self, q: torch.Tensor, q0: torch.Tensor) -> torch.Tensor:
-        """phi = sum_k w_k phi_k over ``arm.criterion`` (:data:`CRITERIA`): displacement
-        1/2 sum a_i (q_i - q0_i)^2; joint_limits (1/p) log sum m^-p over the 2 n margins m to the
-        joints' limits, p = :data:`JOINT_LIMITS_POWER` (a soft minimum: -log of the smallest margin
-        to within log(2 n) / p, +inf on a limit; its minimum keeps the arm as far from its nearest
-        limit as the pose allows); manipulability -log sqrt(det(J J^T)) (its minimum is the
-        manipulability's maximum). q, q0: (..., n). Returns: (...)."""
-        self._check(q)
-        self._check(q0, "q0")
-        out = torch.zeros(q.shape[:-1], dtype=q.dtype, device=q.device)
-        for name, w in self.criteria:
-            if name == "displacement":
-                out = out + w * 0.5 * (self.constants(q.dtype, q.device)["a"] * (q - q0) ** 2).sum(-1)
-            elif name == "joint_limits":
-                out = out + w * self._margin_parts(q)[2] / JOINT_LIMITS_POWER
-            else:
-                out = out + w * self._manipulability_phi(q)
-        return out
+        """phi = sum_k w_k phi_k over ``arm.criterion``: :func:`mnn_torch.kinematics.criteria.criterion`. Returns: (...)."""
+        return criteria.criterion(self, q, q0)
 
     def criterion_grad(self, q: torch.Tensor, q0: torch.Tensor, axes_jv: Optional[tuple] = None) -> torch.Tensor:
-        """dphi/dq: displacement a_i (q_i - q0_i), joint_limits (:meth:`_margin_grad`), manipulability
-        (:meth:`_manipulability_grad`, given ``axes_jv`` from the caller's forward pass). Returns: (..., n)."""
-        self._check(q)
-        self._check(q0, "q0")
-        out = torch.zeros_like(q)
-        for name, w in self.criteria:
-            if name == "displacement":
-                out = out + w * self.constants(q.dtype, q.device)["a"] * (q - q0.to(q))
-            elif name == "joint_limits":
-                m, wt, _ = self._margin_parts(q)
-                out = out + w * self._margin_grad(m, wt)
-            else:
-                out = out + w * self._manipulability_grad(q, axes_jv)
-        return out
-
-    def _hessian_parts(self, q: torch.Tensor):
-        """phi's Hessian as diag(d) - sum_k c_k v_k v_k^T + manipulability's weight times its own:
-        (d (..., n), [(c_k, v_k (..., n)), ...], that weight or None where it is not a criterion).
-        Displacement: d = a. joint_limits: d = (1 + p) sum w / m^2, one rank-one term c = p with
-        v its gradient (the soft minimum's p (diag w - w w^T) on -log m)."""
-        diag, outer, manip = torch.zeros_like(q), [], None
-        for name, w in self.criteria:
-            if name == "displacement":
-                diag = diag + w * self.constants(q.dtype, q.device)["a"]
-            elif name == "joint_limits":
-                m, wt, _ = self._margin_parts(q)
-                diag = diag + w * (1.0 + JOINT_LIMITS_POWER) * (wt / m**2).sum(-1)
-                outer.append((w * JOINT_LIMITS_POWER, self._margin_grad(m, wt)))
-            else:
-                manip = w
-        return diag, outer, manip
+        """dphi/dq (``axes_jv``: z, J_v of q's forward pass where the caller has them):
+        :func:`mnn_torch.kinematics.criteria.criterion_grad`. Returns: (..., n)."""
+        return criteria.criterion_grad(self, q, q0, axes_jv)
 
     def criterion_hessian(self, q: torch.Tensor) -> torch.Tensor:
-        """d^2 phi / dq^2 (..., n, n) (:meth:`_hessian_parts`; manipulability's by differences of
-        its analytic gradient)."""
-        diag, outer, manip = self._hessian_parts(q)
-        H = torch.diag_embed(diag)
-        for c, v in outer:
-            H = H - c * v[..., :, None] * v[..., None, :]
-        return H if manip is None else H + manip * self._manipulability_hessian(q)
+        """d^2 phi / dq^2: :func:`mnn_torch.kinematics.criteria.criterion_hessian`. Returns: (..., n, n)."""
+        return criteria.criterion_hessian(self, q)
 
     def criterion_hessian_along(self, q: torch.Tensor, N: torch.Tensor) -> torch.Tensor:
-        """H N, phi's Hessian at q times the columns of N (..., n, r): what J_F's optimality rows
-        need (N^T H = (H N)^T, H symmetric). The diagonal and rank-one parts multiply;
-        manipulability takes the directional central difference of its analytic gradient along
-        each unit column, 2 r gradients instead of the full Hessian's 2 n. Returns: (..., n, r)."""
-        diag, outer, manip = self._hessian_parts(q)
-        out = diag[..., :, None] * N
-        for c, v in outer:
-            out = out - c * v[..., :, None] * (v[..., :, None] * N).sum(-2, keepdim=True)
-        if manip is not None:
-            size = torch.linalg.vector_norm(N, dim=-2, keepdim=True)  # (..., 1, r)
-            u = (N / torch.clamp(size, min=1e-300)).transpose(-1, -2)  # (..., r, n) unit directions
-            Hu = self._manipulability_grad_change(q, u).transpose(-1, -2)  # (..., n, r)
-            out = out + manip * Hu * size
-        return out
+        """H N, phi's Hessian times the columns of N (..., n, r):
+        :func:`mnn_torch.kinematics.criteria.criterion_hessian_along`. Returns: (..., n, r)."""
+        return criteria.criterion_hessian_along(self, q, N)
 
     def constraint(self, q: torch.Tensor, q0: torch.Tensor) -> torch.Tensor:
         """g = N^T grad phi (eq. 6). Returns: (..., r)."""
@@ -650,12 +462,9 @@ class SerialChain(Kinematics):
         return x, self._jac_from(pj, z, p_tip)
 
     def extended_jacobian(self, q: torch.Tensor, q0: torch.Tensor) -> torch.Tensor:
-        """d(task_error, g)/dq, analytic. q, q0: (..., n). Returns: (..., n, n).
-
-        Task rows: J_v (position) or [J_v; R^T J_w] (pose; exact at zero
-        orientation error). Constraint rows: dg/dq exactly (module docstring).
-        """
-        return self._jacobian_stage(self._stage(q, q0)[3])
+        """d(task_error, g)/dq, analytic (:func:`mnn_torch.kinematics.staged.extended_jacobian`).
+        q, q0: (..., n). Returns: (..., n, n)."""
+        return staged.extended_jacobian(self, q, q0)
 
     def extended_residual(self, q: torch.Tensor, q0: torch.Tensor, x: torch.Tensor, z: torch.Tensor) -> torch.Tensor:
         """(task_error(q, x), g(q; q0) - z) from one forward pass. Returns: (..., n)."""
@@ -669,212 +478,6 @@ class SerialChain(Kinematics):
         return r, jacobian()
 
     def extended_residual_staged(self, q: torch.Tensor, q0: torch.Tensor, x: torch.Tensor, z: torch.Tensor):
-        """The extended residual (..., n) and ``jacobian(rows=None)``, a function that returns
-        extended_jacobian at q[rows] ((R, n, n); rows: an index tensor into the first batch
-        dimension, None for every row) from this evaluation's forward pass and factorisation.
-        For a solver that needs J_F only at the rows that go on iterating."""
-        p, R, g, parts = self._stage(q, q0)
-        r = torch.cat([self._task_error_from(p, R, x), g - z.to(g)], dim=-1)
-
-        def jacobian(rows: Optional[torch.Tensor] = None) -> torch.Tensor:
-            return self._jacobian_stage(parts if rows is None else tuple(t[rows] for t in parts))
-
-        return r, jacobian
-
-    def _stage(self, q: torch.Tensor, q0: torch.Tensor):
-        """One forward pass and one null-space factorisation. Returns tip p, R, g and the
-        tuple of tensors _jacobian_stage reads (each batch-first)."""
-        self._check(q0, "q0")
-        pj, z, p_tip, R = self._forward(q)
-        Jv = self._jv(pj, z, p_tip)  # (..., n, 3)
-        padded = None
-        if torch.is_grad_enabled() and q.requires_grad:
-            J = Jv.transpose(-1, -2) if self.task == "position" else torch.cat([Jv, z], -1).transpose(-1, -2)
-        else:
-            # J (..., m, n) as the first m rows of one buffer; for r = 1 its last row is the LU's
-            # padding column, so the buffer's transpose is [J^T, (1..n)], column-major.
-            n, m = self.n, self.m
-            buf = torch.empty(*q.shape[:-1], m + 1 if self.r == 1 else m, n, dtype=q.dtype, device=q.device)
-            buf[..., :3, :] = Jv.transpose(-1, -2)
-            if self.task == "pose":
-                buf[..., 3:6, :] = z.transpose(-1, -2)
-            J = buf[..., :m, :]
-            if self.r == 1:
-                buf[..., m, :] = self._pad_column(q.dtype, q.device)
-                padded = buf.transpose(-1, -2)
-        N, fac = self._null(J, padded)
-        gphi = self.criterion_grad(q, q0, (z, Jv))
-        g = (N * gphi[..., :, None]).sum(-2)  # (..., r)
-        # q last: phi's Hessian term is formed in _jacobian_stage, only at the rows that need J_F
-        return p_tip, R, g, (z, Jv, J, R, N, g, gphi) + fac + (q,)
-
-    def _jacobian_stage(self, parts) -> torch.Tensor:
-        """J_F (..., n, n) from the tensors of _stage. See extended_jacobian."""
-        z, Jv, J, R, N, g, gphi, LU, piv, q = parts
-        n, m = self.n, self.m
-        NtH = self.criterion_hessian_along(q, N).transpose(-1, -2)
-        if self.r == 1:
-            # dg_k = sum_i M_i . dJ[:, i]/dq_k + a_k N_k with M_i = -N_i lam + g mu_i, mu_i the row of
-            # J_P^-1 that belongs to joint i (0 for s): the g mu term is g tr(J_P^-1 dJ_P/dq_k).
-            eye = torch.eye(n, dtype=z.dtype, device=z.device).expand(*LU.shape[:-2], n, n)
-            mu = torch.linalg.lu_solve(LU, piv, eye)[..., :m, :].transpose(-1, -2)  # (..., n, m)
-            lam = (mu * gphi[..., :, None]).sum(-2)  # J_P^-T gphi_P
-            M = -N * lam[..., None, :] + g[..., None] * mu
-            dg = self._contract_hessian(M, z, Jv) + NtH
-            singular = ~torch.isfinite(dg).all(-1).all(-1)
-            if bool(singular.any()):  # rank J < m exactly (e.g. a stretched arm): the slow exact path
-                dg = dg.clone()
-                dg[singular] = self._dg_cofactor_by_minors(z[singular], Jv[singular], gphi[singular])
-        else:
-            lam = torch.linalg.lu_solve(LU, piv, gphi[..., self._prim, None], adjoint=True)[..., 0]  # (..., m)
-            # G[i, k] = lam . dJ[:, i]/dq_k = w_i . Jv_k (i <= k), u_i . z_k (i > k), with
-            # w_i = lam_v x z_i and u_i = Jv_i x lam_v (+ z_i x lam_w): two small batched matmuls.
-            lam_v = lam[..., None, :3]
-            u = cross3(Jv, lam_v)
-            if self.task == "pose":
-                u = u + cross3(z, lam[..., None, 3:])
-            up, low = self._masks(z.dtype, z.device)
-            G = (cross3(lam_v, z) @ Jv.transpose(-1, -2)) * up + (u @ z.transpose(-1, -2)) * low
-            dg = NtH - N.transpose(-1, -2) @ G
-        JF = torch.empty(*Jv.shape[:-2], n, n, dtype=Jv.dtype, device=Jv.device)
-        JF[..., :3, :] = J[..., :3, :]
-        if self.task == "pose":
-            JF[..., 3:6, :] = R.transpose(-1, -2) @ J[..., 3:6, :]
-        JF[..., m:, :] = dg
-        return JF
-
-    def _dg_cofactor_by_minors(self, z: torch.Tensor, Jv: torch.Tensor, gphi: torch.Tensor) -> torch.Tensor:
-        """dg/dq for r = 1 where N = 0 (rank J < m): sum_i gphi_i dN_i/dq_k with d det(A)/dq_k =
-        sum_c det(A, column c replaced by dA[:, c]/dq_k) (multilinearity; no inverse). Rows: (R, n, 3).
-        Returns: (R, 1, n). O(n^2 m) determinants per row: only for the rare exactly singular rows."""
-        n, m = self.n, self.m
-        up = self._masks(z.dtype, z.device)[0].bool()
-        zi, Ji = z[:, :, None, :], Jv[:, :, None, :]  # index i
-        zk, Jk = z[:, None, :, :], Jv[:, None, :, :]  # index k
-        Hv = torch.where(up[..., None], cross3(zi, Jk), cross3(zk, Ji))  # (R, i, k, 3)
-        if self.task == "pose":
-            Hw = torch.where(up[..., None], torch.zeros_like(Hv), cross3(zk, zi))
-            H = torch.cat([Hv, Hw], -1)
-        else:
-            H = Hv
-        J = torch.cat([Jv, z], -1).transpose(-1, -2)[:, :m] if self.task == "pose" else Jv.transpose(-1, -2)
-        out = torch.zeros(z.shape[0], 1, n, dtype=z.dtype, device=z.device)
-        for i in range(n):
-            cols = [j for j in range(n) if j != i]
-            A = J[:, :, cols]  # (R, m, m)
-            dA = H[:, cols].permute(0, 2, 3, 1)  # (R, k, m rows, m cols)
-            total = torch.zeros(z.shape[0], n, dtype=z.dtype, device=z.device)
-            for c in range(m):
-                Ac = A[:, None].expand(-1, n, -1, -1).clone()
-                Ac[..., c] = dA[..., c]
-                total = total + torch.linalg.det(Ac)
-            out[:, 0] += (-1) ** i * gphi[:, i, None] * total
-        return out
-
-    def _masks(self, dtype, device):
-        """(i <= k) and (i > k) as (n, n) 0/1 tensors."""
-        key = ("masks", dtype, torch.device(device))
-        if key not in self._cache:
-            up = torch.triu(torch.ones(self.n, self.n, dtype=dtype, device=device))
-            self._cache[key] = (up, 1.0 - up)
-        return self._cache[key]
-
-    def _contract_hessian(self, M: torch.Tensor, z: torch.Tensor, Jv: torch.Tensor) -> torch.Tensor:
-        """T[k] = sum_i M_i . dJ[:, i]/dq_k without forming dJ/dq. M: (..., n, m). Returns: (..., 1, n).
-
-        dJ_v[:, i]/dq_k = z_i x Jv_k (i <= k), z_k x Jv_i (i > k); dJ_w[:, i]/dq_k = z_k x z_i (k < i), so
-        T[k] = Jv_k . sum_{i<=k} (Mv_i x z_i) + z_k . sum_{i>k} (Jv_i x Mv_i + z_i x Mw_i).
-        """
-        Mv = M[..., :3]
-        pre = torch.cumsum(cross3(Mv, z), dim=-2)
-        u = cross3(Jv, Mv)
-        if self.task == "pose":
-            u = u + cross3(z, M[..., 3:])
-        suf = u.sum(-2, keepdim=True) - torch.cumsum(u, dim=-2)  # sum over i > k
-        return (_dot(Jv, pre) + _dot(z, suf))[..., None, :]
-
-
-#: Figures within this relative distance are a tie (broken by the next key,
-#: then by the joint indices): a last-bit difference between CPUs never flips an order.
-TIE_REL = 1e-9
-
-
-def rank_by_keys(rows: list, keys: Sequence[str], rel: float = TIE_REL) -> list:
-    """``rows`` (dicts) sorted best first by the finite, larger-is-better
-    figures ``keys`` in turn, figures within ``rel`` (relative) of the row
-    ahead counting as equal, the remaining ties by ``row["joints"]``.
-
-    NaN counts as the worst value (never a winner). The order is the same
-    for any input order and for perturbations far below ``rel``: the values
-    of a key, sorted, are grouped into runs that lie within ``rel`` of the
-    run's largest value, and every row takes its run's largest value."""
-    def clean(v):
-        v = float(v)
-        return -math.inf if math.isnan(v) else v
-
-    def snapped(key):
-        vals = sorted({clean(r[key]) for r in rows}, reverse=True)
-        head, out = None, {}
-        for v in vals:
-            if head is None or not (head == v or (math.isfinite(head) and math.isfinite(v)
-                                                  and abs(head - v) <= rel * max(abs(head), abs(v)))):
-                head = v
-            out[v] = head
-        return {id(r): out[clean(r[key])] for r in rows}
-
-    snaps = [snapped(k) for k in keys]
-    return sorted(rows, key=lambda r: tuple(-s[id(r)] for s in snaps) + (tuple(r["joints"]),))
-
-
-def choose_primary_joints(chain: SerialChain, home: Optional[Sequence[float]] = None, spread: float = 0.6,
-                          samples: int = 1024, seed: int = 0) -> tuple[tuple[int, ...], list[dict]]:
-    """Pick the m primary joints of Baillieul's basis (r > 1) by the conditioning of J_a.
-
-    Postures: home (default: chain.home_default()) plus uniform noise of
-    +-spread rad per joint, clipped to the limits, ``samples`` of them from a
-    seeded generator (deterministic). For every m-subset, the reciprocal
-    condition number rcond = s_min / s_max of J_a (in [0, 1], 0 where J_a is
-    singular: below :data:`SINGULAR_RCOND`, or not finite) over the postures:
-    the subset with the largest 5th percentile of rcond wins, ties (within
-    :data:`TIE_REL`) by the median, then by the joint indices
-    (:func:`rank_by_keys`). The table also gives cond = 1 / rcond (median,
-    95th percentile, max; inf where singular).
-    Returns: (subset, table sorted best first).
-
-    Panda, position task (measured with 1024 postures): around the preset
-    home (0, -0.785, 0, -2.356, 0, 1.571, 0.785) +-0.3 rad the best subset is
-    joints (1, 2, 3) (0-based; Franka's joints 2-4): cond median 2.67, p95
-    2.91, max 3.01; next (0, 1, 3) 2.72 / 3.05 / 4.22. Around the limits'
-    mid-range +-0.6 rad (this default) it is also (1, 2, 3): 4.34 / 8.13 /
-    10.88, ahead of (0, 1, 3) 4.37 / 8.65 / 38.75. Joints (0, 1, 2) are
-    singular everywhere (the shoulder axes meet in one point).
-    """
-    gen = torch.Generator().manual_seed(seed)
-    h = chain.home_default() if home is None else torch.as_tensor(home, dtype=torch.float64)
-    lo, hi = chain.joint_limits()
-    q = h + spread * (2 * torch.rand(samples, chain.n, generator=gen, dtype=torch.float64) - 1)
-    q = torch.maximum(torch.minimum(q, hi), lo)
-    pj, z, p_tip, _ = chain._forward(q)
-    J = chain._jac_from(pj, z, p_tip)
-    rows = []
-    for sub in itertools.combinations(range(chain.n), chain.m):
-        rows.append({"joints": sub, **rcond_summary(torch.linalg.svdvals(J[..., list(sub)]))})
-    rows = rank_by_keys(rows, ("rcond_p05", "rcond_median"))
-    return rows[0]["joints"], rows
-
-
-def rcond_summary(s: torch.Tensor) -> dict:
-    """Singular values s (samples, m), descending -> the figures
-    :func:`choose_primary_joints` ranks by: rcond 5th percentile and median,
-    cond median / 95th percentile / max. rcond is s_min / s_max, set to 0
-    where it is below :data:`SINGULAR_RCOND` or not finite (a NaN or inf
-    singular value, an all-zero J_a), so every figure is well defined."""
-    rcond = s[..., -1] / s[..., 0]
-    rcond = torch.where(torch.isfinite(rcond) & (rcond >= SINGULAR_RCOND), rcond, torch.zeros_like(rcond))
-    cond = torch.where(rcond > 0, 1.0 / rcond, torch.full_like(rcond, math.inf))
-    # the 95th percentile of cond is 1 / the 5th of rcond (lower interpolation keeps inf as inf)
-    return {"rcond_p05": float(torch.quantile(rcond, 0.05, interpolation="lower")),
-            "rcond_median": float(rcond.median()),
-            "cond_median": float(cond.median()),
-            "cond_p95": float(torch.quantile(cond, 0.95, interpolation="higher")),
-            "cond_max": float(cond.max())}
+        """The extended residual (..., n) and ``jacobian(rows=None)`` (J_F at q[rows]) from one
+        forward pass and factorisation: :func:`mnn_torch.kinematics.staged.extended_residual_staged`."""
+        return staged.extended_residual_staged(self, q, q0, x, z)

@@ -27,7 +27,7 @@ import math
 import xml.etree.ElementTree as ET
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Optional, Sequence
+from typing import Optional, Sequence, cast
 
 from .rotations import rpy_matrix
 
@@ -212,7 +212,7 @@ def _parent_joints(path: Path, root: ET.Element, link_set: set) -> dict[str, ET.
         for role, ln in (("parent", par.get("link")), ("child", chi.get("link"))):
             if ln not in link_set:
                 raise URDFError(f"{path}: joint {jname!r} names {role} link {ln!r}, which is not a <link>")
-        child = chi.get("link")
+        child = cast(str, chi.get("link"))  # checked non-empty above
         if child in parent_joint:
             other = parent_joint[child].get("name")
             raise URDFError(
@@ -292,7 +292,7 @@ def _joint_axis(path: Path, j: ET.Element, jname: str) -> tuple[float, float, fl
     norm = math.sqrt(sum(a * a for a in axis))
     if norm < 1e-12:
         raise URDFError(f"{path}: joint {jname!r} has a zero axis {axis}")
-    return tuple(a / norm for a in axis)
+    return cast("tuple[float, float, float]", tuple(a / norm for a in axis))  # _floats gave 3
 
 def _joint_range(path: Path, j: ET.Element, jname: str, jtype: str) -> tuple[float, float]:
     """(lower, upper) of a revolute joint's <limit>; +-inf for a continuous joint."""

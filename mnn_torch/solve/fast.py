@@ -52,7 +52,8 @@ def available() -> bool:
 
 def why_unsupported(arm, x: torch.Tensor) -> str | None:
     """None when the fast path can solve for ``arm`` on ``x``'s dtype and device, else why not."""
-    from ..kinematics.chain import DEFAULT_CRITERIA, SerialChain
+    from ..kinematics.chain import SerialChain
+    from ..kinematics.criteria import DEFAULT_CRITERIA
 
     if not isinstance(arm, SerialChain):
         return f"the compiled solver covers URDF chains only, not {type(arm).__name__}"

@@ -24,7 +24,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Optional
+from typing import Any, Optional, cast
 
 import torch
 
@@ -282,7 +282,7 @@ def _newton_result(arm: Kinematics, batch, q, r, fk, res, iters, tol: float) -> 
 def _evaluate(arm: Kinematics, staged: bool, q, q0, x, z):
     """The residual (R, n) at q and, for a staged arm, J_F's builder (else None)."""
     if staged:
-        return arm.extended_residual_staged(q, q0, x, z)
+        return cast(Any, arm).extended_residual_staged(q, q0, x, z)  # staged: the arm has it (hasattr)
     return arm.extended_residual(q, q0, x, z), None
 
 

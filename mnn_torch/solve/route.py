@@ -19,7 +19,7 @@ from __future__ import annotations
 import inspect
 import math
 import weakref
-from typing import Optional
+from typing import Optional, Sequence, cast
 
 import numpy as np
 import torch
@@ -39,6 +39,11 @@ PROPOSAL_PLACES = ("after_steps", "before_steps")
 REFINE_DEFAULTS = {name: p.default for name, p in inspect.signature(solve_extended).parameters.items()
                    if name in ("tol", "max_iter", "max_step", "damping", "limit_patience", "newton", "stall_patience")}
 _ENFORCE_LIMITS = inspect.signature(solve_extended).parameters["enforce_limits"].default
+
+
+# What a StaticMLP's buffers and layers are (torch types a Module's attributes Tensor | Module).
+_Buffers = tuple[torch.Tensor, ...]
+_Layers = Sequence[torch.nn.Linear]
 
 
 def why_unsupported(model, arm) -> Optional[str]:
@@ -63,9 +68,9 @@ def pack_network(model: StaticMLP, arm) -> tuple:
     from . import _stream_kernel as sk
 
     as64 = [t.detach().to("cpu", torch.float64).numpy() for t in
-            (model.in_mean, model.in_std, model.out_mean, model.out_std)]
-    weights = [layer.weight.detach().to("cpu", torch.float64).numpy() for layer in model.layers]
-    biases = [layer.bias.detach().to("cpu", torch.float64).numpy() for layer in model.layers]
+            cast(_Buffers, (model.in_mean, model.in_std, model.out_mean, model.out_std))]
+    weights = [layer.weight.detach().to("cpu", torch.float64).numpy() for layer in cast(_Layers, model.layers)]
+    biases = [layer.bias.detach().to("cpu", torch.float64).numpy() for layer in cast(_Layers, model.layers)]
     keep = getattr(model, "anchor_keep", None) if getattr(model, "anchor", None) is not None else None
     keep = None if keep is None else keep.detach().to("cpu", torch.float64).numpy()
     return sk.pack(fast.chain_constants(arm), arm.x_dim, arm.m, arm.task == "pose", weights, biases, tuple(as64),
@@ -80,11 +85,12 @@ def pack_starts(model: StaticMLP, arm) -> tuple:
     from . import _stream_kernel as sk
 
     K = model.heads
-    f64 = [t.detach().to("cpu", torch.float64).numpy() for t in (model.in_mean, model.in_std, model.out_mean, model.out_std)]
+    f64 = [t.detach().to("cpu", torch.float64).numpy() for t in
+           cast(_Buffers, (model.in_mean, model.in_std, model.out_mean, model.out_std))]
     out_mean = np.concatenate([np.tile(f64[2], K), np.zeros(K)])
     out_std = np.concatenate([np.tile(f64[3], K), np.ones(K)])
-    weights = [layer.weight.detach().to("cpu", torch.float64).numpy() for layer in model.layers]
-    biases = [layer.bias.detach().to("cpu", torch.float64).numpy() for layer in model.layers]
+    weights = [layer.weight.detach().to("cpu", torch.float64).numpy() for layer in cast(_Layers, model.layers)]
+    biases = [layer.bias.detach().to("cpu", torch.float64).numpy() for layer in cast(_Layers, model.layers)]
     P2, L2 = sk.pack(fast.chain_constants(arm), arm.x_dim, arm.m, arm.task == "pose", weights, biases,
                      (f64[0], f64[1], out_mean, out_std), model.activation, None, LAMBDA, MAX_STEP, clamp=clamps(arm),
                      **REFINE_DEFAULTS)

@@ -8,7 +8,7 @@ vector of J), each step projected back onto f(q) = x (Gauss-Newton, minimum norm
 joint limit, a failed projection, the walk's length or a closed loop ends it, and keeps the
 sample of least phi. Newton on F from that sample then gives the best stationary point of the
 manifold's component (to within a step of its basin). A choice between samples whose phi
-agree to :data:`~mnn_torch.kinematics.chain.TIE_REL` keeps the earlier one: the pick does not
+agree to :data:`~mnn_torch.kinematics.primary.TIE_REL` keeps the earlier one: the pick does not
 flip with the last bits of a CPU.
 """
 
@@ -20,7 +20,7 @@ import torch
 from torch import Tensor
 
 from ..kinematics.base import Kinematics
-from ..kinematics.chain import TIE_REL
+from ..kinematics.primary import TIE_REL
 from .pose import pose_near, task_error_and_jacobian
 
 __all__ = ["TraceResult", "trace_best", "TRACE_STEP", "TRACE_LENGTH"]

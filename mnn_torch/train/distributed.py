@@ -41,7 +41,7 @@ import os
 import tempfile
 import time
 from pathlib import Path
-from typing import Any, Callable, Optional, Sequence
+from typing import Any, Callable, Optional, Sequence, cast
 
 import numpy as np
 import torch
@@ -99,14 +99,15 @@ class Comm:
         for p in params:
             if p.grad is None:  # a weight the loss does not reach on this rank
                 p.grad = torch.zeros_like(p)
-        flat = torch.cat([loss.detach().reshape(1), *(p.grad.reshape(-1) for p in params)]).to(self.device)
+        # every p.grad is set: the loop above fills the missing ones
+        flat = torch.cat([loss.detach().reshape(1), *(cast(torch.Tensor, p.grad).reshape(-1) for p in params)]).to(self.device)
         t0 = time.perf_counter()
         self._collective(lambda: dist.all_reduce(flat))
         self.reduce_s += time.perf_counter() - t0
         self.reduce_calls += 1
         offset = 1
         for p in params:
-            p.grad.copy_(flat[offset : offset + p.numel()].view_as(p))
+            cast(torch.Tensor, p.grad).copy_(flat[offset : offset + p.numel()].view_as(p))
             offset += p.numel()
         return flat[0].to(loss.device)
 
@@ -141,15 +142,16 @@ class Comm:
 
     def broadcast_bytes(self, data: Optional[bytes]) -> bytes:
         """Rank 0's ``data`` on every rank (the others pass None)."""
+        # rank 0 (the only rank when not distributed) passes bytes
         if not self.distributed:
-            return data
-        n = torch.tensor([len(data) if self.rank == 0 else 0], dtype=torch.int64, device=self.device)
+            return cast(bytes, data)
+        n = torch.tensor([len(cast(bytes, data)) if self.rank == 0 else 0], dtype=torch.int64, device=self.device)
         self._collective(lambda: dist.broadcast(n, src=0))
         if int(n[0]) == 0:
             return b""
         buf = torch.zeros(int(n[0]), dtype=torch.uint8, device=self.device)
         if self.rank == 0:
-            buf.copy_(torch.frombuffer(bytearray(data), dtype=torch.uint8))
+            buf.copy_(torch.frombuffer(bytearray(cast(bytes, data)), dtype=torch.uint8))
         self._collective(lambda: dist.broadcast(buf, src=0))
         return buf.cpu().numpy().tobytes()
 

@@ -38,7 +38,7 @@ from __future__ import annotations
 import math
 import numbers
 from dataclasses import dataclass
-from typing import Any, Callable, Optional
+from typing import Any, Callable, Optional, cast
 
 import torch
 from torch import Tensor
@@ -351,6 +351,7 @@ class Goldstein(Optimizer):
     def _direction(self, g: Tensor, state: dict, group: dict) -> tuple:
         """Return (P, g'(0) as float, restarted) for the flat gradient ``g``."""
         method = group["direction"]
+        d: Optional[Tensor]
         if method == "sd":
             d = g.neg()
             return d, float(g.dot(d)), False
@@ -489,6 +490,7 @@ class Goldstein(Optimizer):
                 evals += 1
 
         moved = result is not None and result.condition_9
+        found = cast(_SearchResult, result)  # read below only where moved, so not None
         state["func_evals"] += evals
         state["evals"] = evals
         state["ls_evals"] = 0 if result is None else result.evals
@@ -496,20 +498,20 @@ class Goldstein(Optimizer):
         state["dg0"] = dg0
         state["restarted"] = restarted
         state["moved"] = moved
-        state["eta"] = result.eta if moved else 0.0
-        state["loss"] = result.loss if moved else g0
+        state["eta"] = found.eta if moved else 0.0
+        state["loss"] = found.loss if moved else g0
         state["condition_9"] = moved
-        state["condition_10"] = moved and result.condition_10
+        state["condition_10"] = moved and found.condition_10
         state["goldstein_ok"] = state["condition_10"]
-        state["at_upper_bound"] = moved and result.at_upper_bound
+        state["at_upper_bound"] = moved and found.at_upper_bound
         state["hit_max_evals"] = result is not None and result.hit_cap
-        if moved and not result.condition_10:
+        if moved and not found.condition_10:
             # accepted although (10) fails: the bracket's upper end or the cap
             state["accepted_without_10"] += 1
-            state["accepted_at_upper_bound"] += int(result.at_upper_bound)
-            state["accepted_at_cap"] += int(not result.at_upper_bound)
+            state["accepted_at_upper_bound"] += int(found.at_upper_bound)
+            state["accepted_at_cap"] += int(not found.at_upper_bound)
         if moved:
-            state["eta_prev"] = result.eta
+            state["eta_prev"] = found.eta
             state["dg0_prev"] = dg0
             state["prev_flat_grad"] = flat_grad  # torch.cat made a fresh tensor
             state["cg_steps"] = 1 if restarted else state["cg_steps"] + 1

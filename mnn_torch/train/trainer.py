@@ -42,7 +42,7 @@ import signal
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable, Optional
+from typing import TYPE_CHECKING, Callable, Optional, cast
 
 import numpy as np
 import torch
@@ -57,6 +57,9 @@ from ..nn.model import DTYPES, adjoint_gradients, heads_loss, model_for_config, 
 from ..nn.coding import coding_for
 from ..nn.seeded import is_seeded
 from .optim import Goldstein
+
+if TYPE_CHECKING:
+    from ..nn.model import MNN, StaticMLP
 
 __all__ = ["TrainError", "TrainResult", "train", "evaluate_sse"]
 
@@ -97,7 +100,7 @@ class _Counters:
     wall_before: float = 0.0  # wall time of the run before this process resumed it
 
 
-def set_normalization(model: torch.nn.Module, ds: Dataset) -> None:
+def set_normalization(model: MNN | StaticMLP, ds: Dataset) -> None:
     """Inputs and targets scaled to zero mean, unit std (a constant column keeps std 1)."""
     def stats(a):
         with np.errstate(over="ignore", invalid="ignore"):  # overflow is reported by set_normalization
@@ -204,7 +207,8 @@ class _Trainer:
         n = train_ds.targets.shape[1]
         n_in = train_ds.inputs.shape[1]
         if cfg.arm.urdf is None:
-            if len(cfg.arm.lengths) != n or train_ds.meta.get("arm", {}).get("lengths") != list(cfg.arm.lengths):
+            lengths = cast("list[float]", cfg.arm.lengths)  # a planar arm's (ArmConfig.check)
+            if len(lengths) != n or train_ds.meta.get("arm", {}).get("lengths") != list(lengths):
                 raise TrainError("the dataset was built for another arm than the config's arm.lengths")
         else:
             arm = make_arm(cfg.arm)
@@ -222,7 +226,8 @@ class _Trainer:
         torch.manual_seed(t.seed)
         # cast first, so the normalisation statistics are stored in the training
         # dtype (not rounded to float32 and overflowing above 3e38).
-        self.model = model_for_config(cfg, n_in, n).to(device=self.device, dtype=self.dtype)
+        # (model_for_config builds one of the two kinds)
+        self.model = cast("MNN | StaticMLP", model_for_config(cfg, n_in, n).to(device=self.device, dtype=self.dtype))
         try:
             set_normalization(self.model, train_ds)
         except ValueError:
@@ -360,7 +365,7 @@ class _Trainer:
         elif self.bu is None:
             u = None
         else:
-            u, y = self.bu[rows], self.by[rows]
+            u, y = self.bu[rows], cast(torch.Tensor, self.by)[rows]  # set with self.bu
             mask = None if self.bmask is None else self.bmask[rows]
             w = None if self.bw is None else self.bw[rows]
         if u is None:  # no sequences on this rank
@@ -372,7 +377,7 @@ class _Trainer:
             for name, p in zip(self.names, self.params):
                 p.grad = grads[name].to(p)
         elif self.model.heads > 1:
-            q, logit = self.model.candidates(u)
+            q, logit = cast("StaticMLP", self.model).candidates(u)  # heads > 1: a StaticMLP
             relax = HEADS_RELAX * max(0.0, 1.0 - self.progress_at / HEADS_RELAX_UNTIL)
             loss = heads_loss(q, logit, y, mask, w, relax=relax, gate_weight=HEADS_GATE_WEIGHT,
                               robust=self.cfg.train.loss_robust)
