@@ -37,6 +37,7 @@ from typing import Any, List, NamedTuple, Optional
 import yaml
 
 from mnn_torch.config import Config
+from mnn_torch.io import atomic_write
 from mnn_torch.paper.config import EvalConfig
 
 __all__ = ["BEGIN", "END", "GENERATED", "DocError", "Row", "field_comment", "rows", "config_rows",
@@ -283,7 +284,7 @@ def main(argv: Optional[List[str]] = None) -> int:
             return 1
         return 0
     if new != old:
-        args.doc.write_text(new, encoding="utf-8")
+        atomic_write(args.doc, lambda f: f.write(new.encode("utf-8")))
     return 0
 
 

@@ -16,7 +16,7 @@ from torch import Tensor, nn
 
 from .kinematics.arms import make_arm
 from .kinematics.base import Kinematics
-from .kinematics.chain import DEFAULT_CRITERIA
+from .kinematics.criteria import DEFAULT_CRITERIA
 from .kinematics.urdf import resolve_urdf
 from .nn.coding import PLAIN, SEEDED, Coding, coding_for
 from .query import REFINE_TOL, as_rows, default_posture, model_param, query, query_rows, query_seeded
@@ -237,7 +237,7 @@ class NetworkIK:
             raise ValueError("solutions=K is for seeded solves of a URDF arm: give seed=..., or use a seeded network")
         learned = kwargs.pop("learned_starts", True)
         if seed is not None and self.arm.task != "planar":
-            out = query_seeded(self.model, self.arm, x, seed, z=z, refine=refine, coding=self.coding,
+            out = query_seeded(self.model, self.arm, x, z, seed=seed, refine=refine, coding=self.coding,
                                reach=self.reach, starts=self.starts if learned and self.seeded else None, **kwargs)
         else:
             q0 = seed if seed is not None else q0
@@ -324,7 +324,7 @@ class NetworkIK:
         return self.model.init_state(batch)
 
     @torch.no_grad()
-    def step(self, x: Any, z: Any = None, state=None, seed: Any = None):
+    def step(self, x: Any, z: Any = None, *, seed: Any = None, state=None):
         """One streaming query (a control loop's call): the network alone, no refinement.
 
         x: (B, x_dim) or (x_dim,), z: (B, r), (r,) or None (0). A memory network carries
@@ -359,11 +359,11 @@ class NetworkIK:
         A box or planar network is the single step (inputs u and the memory state,
         :mod:`mnn_torch.export`); ``check`` runs 50 steps against ``model.step``. A seeded network
         answers q from (x, z, seed), its input coding inside the file
-        (:mod:`mnn_torch.export_seeded`; ExportError for a criterion other than displacement);
+        (:mod:`mnn_torch.export.seeded`; ExportError for a criterion other than displacement);
         ``check`` compares 64 seeds inside the limits and targets within the reach of their poses
         with the torch path (the coding, then the model). ExportError beyond 1e-4 (float32) / 1e-9."""
-        from .export import ExportError, check_export, export_metadata, export_model, format_for
-        from .export_seeded import check_seeded_export, export_seeded, seeded_metadata
+        from .export.step import ExportError, check_export, export_metadata, export_model, format_for
+        from .export.seeded import check_seeded_export, export_seeded, seeded_metadata
 
         fmt = fmt or format_for(path)
         if self.coding.takes_seed and not self.seeded:

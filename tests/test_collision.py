@@ -380,10 +380,10 @@ def test_the_stream_flags_each_tick(seeded_ik, solved):
     x, seeds, _, _, check = solved
     stream = SeededStream(seeded_ik, collision=check)
     for i in range(6):
-        q, info = stream(x[i], seeds[i])
+        q, info = stream(x[i], seed=seeds[i])
         c = check.clearance(q[None])[0][0]
         assert info.clearance == c and info.collision_free == (c >= 0)
-    assert SeededStream(seeded_ik)(x[0], seeds[0])[1].clearance is None
+    assert SeededStream(seeded_ik)(x[0], seed=seeds[0])[1].clearance is None
 
 
 def test_a_planar_arm_or_a_bad_scene_is_refused(seeded_ik):

@@ -17,7 +17,7 @@ Quantities (:data:`REFERENCE`, each the torch float64 reference):
   g and the terms of dg/dq that carry grad phi far from 0; x_far the pose code of an independent
   posture: orientation errors up to pi); ``residual_at_seed``, ``J_F_at_seed``: F(seed; seed) - (x, z)
   and dF/dq there (what the seeded coding evaluates);
-- ``coding_u``, ``coding_base``: the seeded coding (u, base) = seeded_inputs(seed, x, z);
+- ``coding_u``, ``coding_base``: the seeded coding (u, base) = seeded_inputs(x, z, seed);
 - ``network``: the MLP alone, y = net(u) on the reference's u;
 - ``answer``: the seeded network's answer q = base + net(u);
 - ``newton_step``, ``newton_step_plain``: q after one iteration of solve_extended (its default
@@ -81,7 +81,7 @@ class Rows:
     @functools.cached_property
     def coded(self) -> tuple[np.ndarray, np.ndarray]:
         """The reference's (u, base): the input ``network`` feeds every MLP, and the reference answer's."""
-        u, base = seeded_inputs(self.arm, *self.t("seed", "x", "z"))
+        u, base = seeded_inputs(self.arm, *self.t("x", "z", "seed"))
         return u.numpy(), base.numpy()
 
     @functools.cached_property
@@ -201,9 +201,9 @@ def numba_stream(rows: Rows, quantity: str) -> np.ndarray:
     stream = SeededStream(rows.ik, backend="numba")
     B = len(rows.seed)
     if quantity in ("coding_u", "coding_base"):
-        return np.stack([stream.coding(rows.x[i], rows.seed[i], rows.z[i])[quantity == "coding_base"] for i in range(B)])
+        return np.stack([stream.coding(rows.x[i], rows.z[i], seed=rows.seed[i])[quantity == "coding_base"] for i in range(B)])
     if quantity == "answer":
-        return np.stack([stream(rows.x[i], rows.seed[i], rows.z[i], refine=False)[0] for i in range(B)])
+        return np.stack([stream(rows.x[i], rows.z[i], seed=rows.seed[i], refine=False)[0] for i in range(B)])
     P, L = route.pack_network(rows.model, rows.arm)
     n, widest = rows.arm.n, int(L[sk.H_WIDEST])
     if quantity == "network":
@@ -231,8 +231,9 @@ def _own_jacobian(ps, zs, p, cross, cat):
 def torch_unrolled(rows: Rows, quantity: str) -> np.ndarray:
     """export_seeded's ONNX-safe torch modules in memory, float64: SeededCoding (its forward
     kinematics, null space, residual and J_F at the seed, coding) and SeededStepModule (the answer)."""
-    from mnn_torch.export import cpu_copy
-    from mnn_torch.export_seeded import SeededCoding, SeededStepModule, _cross, seeded_constants
+    from mnn_torch.export.step import cpu_copy
+    from mnn_torch.export.ops import cross
+    from mnn_torch.export.seeded import SeededCoding, SeededStepModule, seeded_constants
 
     constants = seeded_constants(rows.arm)
     seed, x, z = rows.t("seed", "x", "z")
@@ -247,14 +248,14 @@ def torch_unrolled(rows: Rows, quantity: str) -> np.ndarray:
         ps, zs, p, R = coding.forward_kinematics(seed)
         if quantity == "fk":
             return torch.cat([p, R[..., 0], R[..., 1]], -1).numpy()
-        J = torch.stack(_own_jacobian(ps, zs, p, _cross, lambda ab: torch.cat(ab, -1)), -1)
+        J = torch.stack(_own_jacobian(ps, zs, p, cross, lambda ab: torch.cat(ab, -1)), -1)
         return (J if quantity == "jacobian" else coding.null_space(J)).numpy()
 
 
 def numpy_seeded(rows: Rows, quantity: str) -> np.ndarray:
     """export_seeded.NumpySeededStep in memory (numpy's determinants and solves): its forward
     kinematics, null space, residual and J_F at the seed, coding and answer."""
-    from mnn_torch.export_seeded import NumpySeededStep
+    from mnn_torch.export.seeded import NumpySeededStep
 
     ns = NumpySeededStep.from_model(rows.model, rows.arm)
     if quantity == "answer":
@@ -282,7 +283,7 @@ def seeded_file(fmt: str, dtype: str) -> Callable[[Rows, str], np.ndarray]:
     ext = {"onnx": ".onnx", "torchscript": ".pt", "numpy": ".npz"}[fmt]
 
     def adapter(rows: Rows, quantity: str) -> np.ndarray:
-        from mnn_torch.export_seeded import run_seeded_export
+        from mnn_torch.export.seeded import run_seeded_export
 
         assert quantity == "answer"
         info = rows.ik.export(rows.tmp / f"seeded-{dtype}{ext}", fmt=fmt, dtype=dtype)
@@ -300,7 +301,7 @@ def step_file(fmt: str, dtype: str) -> Callable[[Rows, str], np.ndarray]:
     def adapter(rows: Rows, quantity: str) -> np.ndarray:
         import warnings
 
-        from mnn_torch.export import NumpyStep, StepModule, cpu_copy, export_onnx, export_torchscript, onnx_session
+        from mnn_torch.export.step import NumpyStep, StepModule, cpu_copy, export_onnx, export_torchscript, onnx_session
 
         assert quantity == "network"
         u = rows.coded[0].astype(np.float32 if dtype == "float32" else np.float64)

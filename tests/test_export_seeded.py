@@ -1,4 +1,4 @@
-"""Exports of a seeded network (mnn_torch.export_seeded): q from (x, z, seed) in ONNX, TorchScript
+"""Exports of a seeded network (mnn_torch.export.seeded): q from (x, z, seed) in ONNX, TorchScript
 and numpy, the input coding inside the file.
 
 Each property is checked against an independent computation: the coding's pieces against the
@@ -28,10 +28,10 @@ from mnn_torch.checkpoint import load_checkpoint, save_checkpoint
 from mnn_torch.config import load_config
 from mnn_torch.data.regions import Reach, uniform_postures
 from mnn_torch.export import ExportError, ExportInfo, NumpyStep
-from mnn_torch.export_seeded import (
+from mnn_torch.export.ops import so3_log as export_so3_log
+from mnn_torch.export.seeded import (
     NumpySeededStep,
     SeededCoding,
-    _so3_log,
     export_seeded,
     run_seeded_export,
     seeded_constants,
@@ -100,7 +100,7 @@ def random_net(arm, seed: int = 0) -> StaticMLP:
     model = StaticMLP(5 * arm.n, [16, 16], arm.n, init_range=None, activation="silu", anchor=anchored_inputs(arm.n))
     model.reset_parameters(torch.Generator().manual_seed(seed))
     x, z, seeds = near_targets(arm, 256, 100 + seed)
-    u, _ = seeded_inputs(arm, seeds, x, z)
+    u, _ = seeded_inputs(arm, x, z, seeds)
     with torch.no_grad():
         model.in_mean.copy_(u.mean(0))
         model.in_std.copy_(u.std(0).clamp(min=1e-3))
@@ -111,7 +111,7 @@ def random_net(arm, seed: int = 0) -> StaticMLP:
 @torch.no_grad()
 def torch_path(model, arm, x, z, seeds, dtype=F64):
     """q = base + model(u) with u, base = seeded_inputs (float64), the model in ``dtype``."""
-    u, base = seeded_inputs(arm, seeds, x, z)
+    u, base = seeded_inputs(arm, x, z, seeds)
     y, _ = copy.deepcopy(model).to(dtype).step(u.to(dtype), ())
     return (base + y.to(F64)).numpy(), base.numpy()
 
@@ -176,7 +176,7 @@ def test_the_coding_at_the_seed_is_the_chains_residual_extended_jacobian_and_nul
     ns = NumpySeededStep(NumpyStep.from_model(random_net(arm)), {"seeded": seeded_constants(arm)})
     r_ref, JF_ref = arm.extended_residual_and_jacobian(s, s, x, z)
     N_ref = arm.null_space(s)
-    u_ref, base_ref = seeded_inputs(arm, s, x, z)
+    u_ref, base_ref = seeded_inputs(arm, x, z, s)
     scale = lambda t: 1.0 + t.abs().amax((-1, -2), keepdim=True)  # noqa: E731 - per posture
     r, JF = coding.residual_and_jacobian(x, z, s)
     rn, JFn = (torch.as_tensor(a) for a in ns.residual_and_jacobian(x.numpy(), z.numpy(), s.numpy()))
@@ -200,7 +200,7 @@ def test_the_rotation_log_agrees_with_so3_log_in_all_three_regimes():
                                             rng.uniform(2.1, math.pi, 290), np.full(10, math.pi)]))
     E = so3_exp(axis * angle[:, None])
     ref = so3_log(E)
-    assert torch.allclose(_so3_log(E), ref, rtol=0, atol=1e-12)
+    assert torch.allclose(export_so3_log(E), ref, rtol=0, atol=1e-12)
     assert torch.allclose(torch.linalg.vector_norm(ref, dim=-1), angle, atol=1e-7)
 
 
@@ -238,7 +238,7 @@ def test_singular_seeds_and_half_turns_give_the_torch_paths_answer(arm, tmp_path
 def test_the_anchored_numpy_network_is_the_torch_network_and_zero_at_the_seeds_own_pose(arm):
     model = random_net(arm)
     x, z, s = near_targets(arm, 50, 6)
-    u, _ = seeded_inputs(arm, s, x, z)
+    u, _ = seeded_inputs(arm, x, z, s)
     step = NumpyStep.from_model(model)
     with torch.no_grad():
         ref = model.step(u, ())[0].numpy()
@@ -269,7 +269,7 @@ def test_network_ik_writes_a_checked_file_whose_metadata_round_trips(trained, fm
     # the metadata alone rebuilds the coding
     x, z, s = near_targets(trained.arm, 20, 7)
     u, base = SeededCoding(block)(x, z, s)
-    u_ref, base_ref = seeded_inputs(trained.arm, s, x, z)
+    u_ref, base_ref = seeded_inputs(trained.arm, x, z, s)
     assert torch.allclose(u, u_ref, rtol=0, atol=1e-11) and torch.allclose(base, base_ref, rtol=0, atol=1e-11)
 
 

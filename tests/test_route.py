@@ -185,7 +185,7 @@ def test_solve_called_from_threads_at_once_answers_as_alone(ik, both):
 def test_a_stream_shared_by_threads_answers_each_call_as_alone(arm, ik):
     stream = SeededStream(ik)
     x, seeds, z = (v[80:160] for v in _targets(arm, 80, 5))
-    alone = [stream(x[i], seeds[i], z[i])[0] for i in range(len(x))]
+    alone = [stream(x[i], z[i], seed=seeds[i])[0] for i in range(len(x))]
     got = [[None] * len(x) for _ in range(4)]
     start = threading.Barrier(4)
 
@@ -193,7 +193,7 @@ def test_a_stream_shared_by_threads_answers_each_call_as_alone(arm, ik):
         start.wait()
         for rep in range(3):
             for i in range(len(x)):
-                got[k][i] = stream(x[i], seeds[i], z[i])[0]
+                got[k][i] = stream(x[i], z[i], seed=seeds[i])[0]
 
     threads = [threading.Thread(target=work, args=(k,)) for k in range(4)]
     for t in threads:
@@ -357,8 +357,8 @@ def _fitted_for(arm) -> NetworkIK:
     seeds = torch.as_tensor(uniform_postures(arm, rng, 300))
     x = torch.as_tensor(Reach(0.05, math.radians(10)).sample(rng, arm.fk(seeds).numpy()))
     sol = solve_extended(arm, x, seeds, q0=seeds)
-    u, base = seeded_inputs(arm, seeds[sol.converged], x[sol.converged], torch.zeros(int(sol.converged.sum()), arm.r,
-                                                                                        dtype=torch.float64))
+    ok = sol.converged
+    u, base = seeded_inputs(arm, x[ok], torch.zeros(int(ok.sum()), arm.r, dtype=torch.float64), seeds[ok])
     y = sol.q[sol.converged] - base
     torch.manual_seed(0)
     model = StaticMLP(seeded_width(arm.n), [16], arm.n, init_range=None, activation="silu").double()

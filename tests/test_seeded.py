@@ -105,7 +105,7 @@ def test_the_coding_holds_the_damped_newton_step_of_autograds_jacobian(arm):
     seeds, x = _near_targets(arm, 6, 1)
     s, xt = torch.as_tensor(seeds), torch.as_tensor(x)
     z = torch.full((6, 1), 0.003, dtype=torch.float64)
-    u, base = seeded_inputs(arm, s, xt, z)
+    u, base = seeded_inputs(arm, xt, z, s)
     n = arm.n
     assert u.shape == (6, seeded_width(n))
     for i in range(6):
@@ -247,7 +247,7 @@ def test_without_refine_far_targets_chain_the_network_along_the_steps(arm, ik):
         qi = seed[i:i + 1].clone()
         for k in range(1, int(K[i]) + 1):
             xk = Reach.along(arm.fk(seed[i:i + 1]), x[i:i + 1], torch.tensor([k / int(K[i])], dtype=torch.float64))
-            qi = seeded_inputs(arm, qi, xk, torch.zeros(1, 1, dtype=torch.float64))[1]
+            qi = seeded_inputs(arm, xk, torch.zeros(1, 1, dtype=torch.float64), qi)[1]
         qk[i] = qi[0]
     assert torch.allclose(out["q"], qk, atol=1e-12)
 

@@ -52,7 +52,7 @@ def _fitted_mlp(arm, activation: str = "silu") -> StaticMLP:
     seeds, x, z = (torch.as_tensor(a) for a in _rows(arm, 300, 0))
     sol = solve_extended(arm, x, seeds, q0=seeds, z=z)
     ok = sol.converged
-    u, base = seeded_inputs(arm, seeds[ok], x[ok], z[ok])
+    u, base = seeded_inputs(arm, x[ok], z[ok], seeds[ok])
     y = sol.q[ok] - base
     torch.manual_seed(0)
     model = StaticMLP(seeded_width(arm.n), [16], arm.n, init_range=None, activation=activation).double()
@@ -95,7 +95,7 @@ def _random_mlp(arm, activation: str, **kwargs) -> StaticMLP:
 
 def _torch_answer(model, arm, seed, x, z) -> np.ndarray:
     """base + model(u) in float64, the torch way."""
-    u, base = seeded_inputs(arm, *(torch.as_tensor(v)[None] for v in (seed, x, z)))
+    u, base = seeded_inputs(arm, *(torch.as_tensor(v)[None] for v in (x, z, seed)))
     with torch.no_grad():
         return (base + model(u)[0])[0].numpy()
 
@@ -104,7 +104,7 @@ def _torch_answer(model, arm, seed, x, z) -> np.ndarray:
 def test_the_compiled_network_answer_equals_the_torch_model_in_float64(arm, ik, stream):
     seeds, x, z = _rows(arm, 20, 4)
     for i in range(20):
-        q, info = stream(x[i], seeds[i], z[i], refine=False)
+        q, info = stream(x[i], z[i], seed=seeds[i], refine=False)
         assert np.abs(q - _torch_answer(ik.model, arm, seeds[i], x[i], z[i])).max() <= 1e-12
         assert info.iterations == 0 and info.backend == "numba"
         F = arm.extended_residual(*(torch.as_tensor(v)[None] for v in (q, seeds[i], x[i], z[i])))
@@ -118,7 +118,7 @@ def test_every_activation_of_the_mlp_runs_compiled_as_the_torch_model(arm, activ
     assert stream.backend == "numba"
     seeds, x, z = _rows(arm, 5, 5)
     for i in range(5):
-        q, _ = stream(x[i], seeds[i], z[i], refine=False)
+        q, _ = stream(x[i], z[i], seed=seeds[i], refine=False)
         assert np.abs(q - _torch_answer(model, arm, seeds[i], x[i], z[i])).max() <= 1e-12
 
 
@@ -133,11 +133,11 @@ def test_an_anchored_network_runs_compiled_as_the_torch_model(arm):
     stream = SeededStream(NetworkIK(model, arm, home=HOME, domain=DOMAIN))
     seeds, x, z = _rows(arm, 5, 6)
     for i in range(5):
-        q, _ = stream(x[i], seeds[i], z[i], refine=False)
+        q, _ = stream(x[i], z[i], seed=seeds[i], refine=False)
         assert np.abs(q - _torch_answer(model, arm, seeds[i], x[i], z[i])).max() <= 1e-12
     # at the seed's own pose (z = 0) an anchored answer is the seed
     pose = arm.fk(torch.as_tensor(seeds[0])[None])[0].numpy()
-    q, _ = stream(pose, seeds[0], refine=False)
+    q, _ = stream(pose, seed=seeds[0], refine=False)
     assert np.abs(q - seeds[0]).max() <= 1e-12
 
 
@@ -155,8 +155,8 @@ def test_the_scratch_the_newton_kernel_is_handed_has_its_own_scratch_shapes(stre
 def test_the_refined_answer_is_solve_extendeds_from_the_same_start_and_solves_f(arm, stream):
     seeds, x, z = _rows(arm, 20, 7)
     for i in range(20):
-        start, _ = stream(x[i], seeds[i], z[i], refine=False)
-        q, info = stream(x[i], seeds[i], z[i])
+        start, _ = stream(x[i], z[i], seed=seeds[i], refine=False)
+        q, info = stream(x[i], z[i], seed=seeds[i])
         ref = solve_extended(arm, *(torch.as_tensor(v)[None] for v in (x[i], start)), q0=torch.as_tensor(seeds[i])[None],
                              z=torch.as_tensor(z[i])[None], backend="torch")
         assert bool(ref.converged[0]) and info.converged
@@ -171,12 +171,12 @@ def test_the_torch_path_gives_the_compiled_calls_answer(arm, ik, stream):
     assert slow.backend == "torch"
     seeds, x, z = _rows(arm, 5, 8)
     for i in range(5):
-        q, info = stream(x[i], seeds[i], z[i])
-        q_t, info_t = slow(x[i], seeds[i], z[i])
+        q, info = stream(x[i], z[i], seed=seeds[i])
+        q_t, info_t = slow(x[i], z[i], seed=seeds[i])
         assert info.converged and info_t.converged and info_t.backend == "torch"
         assert np.abs(q - q_t).max() <= 1e-9
-        u, base = slow.coding(x[i], seeds[i], z[i])
-        assert np.abs(u - stream.coding(x[i], seeds[i], z[i])[0]).max() <= 1e-12
+        u, base = slow.coding(x[i], z[i], seed=seeds[i])
+        assert np.abs(u - stream.coding(x[i], z[i], seed=seeds[i])[0]).max() <= 1e-12
 
 
 def test_without_numba_the_stream_runs_the_torch_path(arm, ik, stream, monkeypatch):
@@ -188,16 +188,16 @@ def test_without_numba_the_stream_runs_the_torch_path(arm, ik, stream, monkeypat
     with pytest.raises(ValueError, match="backend='numba': numba is not installed"):
         SeededStream(ik, backend="numba")
     seeds, x, z = _rows(arm, 2, 9)
-    q, info = fallback(x[0], seeds[0], z[0])
-    assert info.converged and np.abs(q - stream(x[0], seeds[0], z[0])[0]).max() <= 1e-9
+    q, info = fallback(x[0], z[0], seed=seeds[0])
+    assert info.converged and np.abs(q - stream(x[0], z[0], seed=seeds[0])[0]).max() <= 1e-9
 
 
 def test_a_row_the_compiled_loop_hands_back_is_refined_by_the_torch_loop_from_the_same_start(arm, stream, monkeypatch):
     from mnn_torch.solve import _stream_kernel as sk
 
     seeds, x, z = _rows(arm, 1, 10)
-    want, _ = stream(x[0], seeds[0], z[0])
-    start, _ = stream(x[0], seeds[0], z[0], refine=False)
+    want, _ = stream(x[0], z[0], seed=seeds[0])
+    start, _ = stream(x[0], z[0], seed=seeds[0], refine=False)
     row = sk.stream_row
 
     def handed_back(*args):
@@ -205,7 +205,7 @@ def test_a_row_the_compiled_loop_hands_back_is_refined_by_the_torch_loop_from_th
         args[8][sk.INFO_STATUS] = sk.SLOW_REFINE  # (as where J_F at an iterate needs the exact formula)
 
     monkeypatch.setattr(sk, "stream_row", handed_back)
-    q, info = stream(x[0], seeds[0], z[0])
+    q, info = stream(x[0], z[0], seed=seeds[0])
     assert info.backend == "torch" and info.converged
     assert np.abs(q - want).max() <= 1e-9
     ref = solve_extended(arm, *(torch.as_tensor(v)[None] for v in (x[0], start)), q0=torch.as_tensor(seeds[0])[None],
@@ -218,7 +218,7 @@ def test_a_call_whose_null_space_needs_the_exact_formula_is_answered_by_the_torc
     from mnn_torch.solve import _stream_kernel as sk
 
     seeds, x, z = _rows(arm, 1, 15)
-    want, _ = stream(x[0], seeds[0], z[0])
+    want, _ = stream(x[0], z[0], seed=seeds[0])
     row = sk.stream_row
 
     def singular(*args):
@@ -226,10 +226,10 @@ def test_a_call_whose_null_space_needs_the_exact_formula_is_answered_by_the_torc
         args[8][sk.INFO_STATUS] = sk.SLOW  # (as where rank J < m exactly at the seed)
 
     monkeypatch.setattr(sk, "stream_row", singular)
-    q, info = stream(x[0], seeds[0], z[0])
+    q, info = stream(x[0], z[0], seed=seeds[0])
     assert info.backend == "torch" and info.converged and np.abs(q - want).max() <= 1e-9
-    u, base = stream.coding(x[0], seeds[0], z[0])
-    u_t, _ = seeded_inputs(arm, *(torch.as_tensor(v)[None] for v in (seeds[0], x[0], z[0])))
+    u, base = stream.coding(x[0], z[0], seed=seeds[0])
+    u_t, _ = seeded_inputs(arm, *(torch.as_tensor(v)[None] for v in (x[0], z[0], seeds[0])))
     assert np.array_equal(u, u_t[0].numpy())
 
 
@@ -237,7 +237,7 @@ def test_a_target_out_of_reach_is_reported_not_converged(arm, stream):
     seeds, x, z = _rows(arm, 1, 11)
     far = x[0].copy()
     far[:3] += np.array([2.0, 0.0, 0.0])  # 2 m beyond: the Panda reaches about 0.9 m
-    q, info = stream(far, seeds[0], z[0])
+    q, info = stream(far, z[0], seed=seeds[0])
     assert not info.converged and info.residual > 1e-3
     assert np.isfinite(q).all() and info.within_limits
     F = arm.extended_residual(*(torch.as_tensor(v)[None] for v in (q, seeds[0], far, z[0])))
@@ -247,46 +247,46 @@ def test_a_target_out_of_reach_is_reported_not_converged(arm, stream):
 def test_a_non_finite_input_a_wrong_shape_or_a_seed_outside_the_limits_is_a_value_error(arm, stream):
     seeds, x, z = _rows(arm, 1, 12)
     s, t, c = seeds[0], x[0], z[0]
-    for name, args in (("x", (np.where(np.arange(t.size) == 2, np.nan, t), s, c)),
-                       ("seed", (t, np.where(np.arange(s.size) == 0, np.inf, s), c)),
-                       ("z", (t, s, np.full(arm.r, np.nan)))):
+    for name, (a, b, c_) in (("x", (np.where(np.arange(t.size) == 2, np.nan, t), s, c)),
+                             ("seed", (t, np.where(np.arange(s.size) == 0, np.inf, s), c)),
+                             ("z", (t, s, np.full(arm.r, np.nan)))):
         with pytest.raises(ValueError, match=f"{name} is not finite"):
-            stream(*args)
+            stream(a, c_, seed=b)
         with pytest.raises(ValueError, match=f"{name} is not finite"):
-            stream(*args, refine=False)
+            stream(a, c_, seed=b, refine=False)
     with pytest.raises(ValueError, match=r"x must be a 1-D array of 9 values, got shape \(1, 9\)"):
-        stream(t[None], s, c)
+        stream(t[None], c, seed=s)
     with pytest.raises(ValueError, match="seed must be a 1-D array of 7 values"):
-        stream(t, s[:6], c)
+        stream(t, c, seed=s[:6])
     outside = s.copy()
     outside[3] = 0.5  # the Panda's joint 4 range is [-3.07, -0.07]
     with pytest.raises(ValueError, match="seed is outside the joint limits: joint 3"):
-        stream(t, outside, c)
+        stream(t, c, seed=outside)
 
 
 def test_the_torch_paths_refuse_what_the_compiled_call_refuses(arm, ik):
     slow = SeededStream(ik, backend="torch")
     seeds, x, z = _rows(arm, 1, 12)
     with pytest.raises(ValueError, match="x is not finite"):
-        slow(np.full(arm.x_dim, np.nan), seeds[0], z[0])
+        slow(np.full(arm.x_dim, np.nan), z[0], seed=seeds[0])
     with pytest.raises(ValueError, match="z is not finite"):
-        slow.coding(x[0], seeds[0], np.full(arm.r, np.inf))
+        slow.coding(x[0], np.full(arm.r, np.inf), seed=seeds[0])
     outside = seeds[0].copy()
     outside[3] = 0.5
     with pytest.raises(ValueError, match="seed is outside the joint limits: joint 3"):
-        slow(x[0], outside, z[0], refine=False)
+        slow(x[0], z[0], seed=outside, refine=False)
 
 
 def test_a_read_only_or_strided_input_runs_the_compiled_call_already_there(arm, stream):
     from mnn_torch.solve import _stream_kernel as sk
 
     seeds, x, z = _rows(arm, 1, 14)
-    want, _ = stream(x[0], seeds[0], z[0])
+    want, _ = stream(x[0], z[0], seed=seeds[0])
     compiled = len(sk.stream_row.signatures)
     frozen = x[0].copy()
     frozen.flags.writeable = False
     strided = np.repeat(seeds[0], 2)[::2]
-    q, info = stream(frozen, strided, list(z[0]))
+    q, info = stream(frozen, list(z[0]), seed=strided)
     assert np.array_equal(q, want) and info.converged
     assert len(sk.stream_row.signatures) == compiled
 
@@ -303,8 +303,8 @@ def test_a_network_that_is_not_seeded_is_refused(arm, ik):
 def test_a_call_returns_a_fresh_q_and_leaves_its_inputs_as_they_were(arm, stream):
     seeds, x, z = _rows(arm, 1, 13)
     seed, target = seeds[0].copy(), x[0].copy()
-    q1, info1 = stream(target, seed)
-    q2, info2 = stream(target, q1)  # the seed following the answer, as in a control loop
+    q1, info1 = stream(target, seed=seed)
+    q2, info2 = stream(target, seed=q1)  # the seed following the answer, as in a control loop
     assert np.array_equal(seed, seeds[0]) and np.array_equal(target, x[0])
     assert q1 is not q2 and isinstance(info2, StreamInfo)
     assert info1.converged and info2.converged

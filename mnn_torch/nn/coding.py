@@ -46,7 +46,7 @@ class Coding:
         """(u (B, width), base (B, n) or None) for targets x (B, x_dim), z (B, r) and seeds (B, n)
         (float64; the plain coding ignores the seed and has no base)."""
         if self.takes_seed:
-            return seeded_inputs(arm, seed, x, z)
+            return seeded_inputs(arm, x, z, seed)
         return torch.cat([x, z], -1), None
 
     @staticmethod

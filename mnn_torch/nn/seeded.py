@@ -61,8 +61,8 @@ def anchored_inputs(n: int) -> list[int]:
 
 
 @torch.no_grad()
-def seeded_inputs(arm, seed: torch.Tensor, x: torch.Tensor, z: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-    """(u (B, 5 n), base (B, n)) for seeds (B, n), targets x (B, x_dim) and z (B, r), float64.
+def seeded_inputs(arm, x: torch.Tensor, z: torch.Tensor, seed: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """(u (B, 5 n), base (B, n)) for targets x (B, x_dim) and z (B, r) and seeds (B, n), float64.
 
     The network's answer is ``base + network(u)``; base = seed + dq (module docstring)."""
     seed, x, z = seed.to(torch.float64), x.to(torch.float64), z.to(torch.float64)
@@ -91,5 +91,5 @@ def coded_dataset(arm, ds):
     import dataclasses
 
     xz = torch.as_tensor(ds.inputs, dtype=torch.float64)
-    u, base = seeded_inputs(arm, torch.as_tensor(ds.q0, dtype=torch.float64), xz[:, : arm.x_dim], xz[:, arm.x_dim :])
+    u, base = seeded_inputs(arm, xz[:, : arm.x_dim], xz[:, arm.x_dim :], torch.as_tensor(ds.q0, dtype=torch.float64))
     return dataclasses.replace(ds, inputs=u.numpy(), targets=ds.targets - base.numpy())

@@ -262,7 +262,7 @@ def residual(q, q0, x, zt, Rd, pose, m, C, S, rv):
 
 @njit(**JIT)
 def jacobian(pose, m, C, S):
-    """J_F (n, n) into S's JF at the point of the last :func:`residual` (SerialChain._jacobian_stage).
+    """J_F (n, n) into S's JF at the point of the last :func:`residual` (mnn_torch.kinematics.staged's J_F stage).
     Returns False where that J_F is not finite (the caller hands the row to the slow exact path)."""
     A, t, Rtip, ttip, a, lo, hi, prim, sec = C
     P, Zx, ptip, Rt, R, Rn, Jv, J, W, perm, N, gphi, g, X, col, w3, E, JF, M2, v1, v2 = S

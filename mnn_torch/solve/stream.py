@@ -74,7 +74,7 @@ class SeededStream:
     """The seeded answer for one target at a time, from the arm's posture (a control loop's call).
 
     Built from a :class:`~mnn_torch.network_ik.NetworkIK` of a seeded network
-    (``ik.seeded``); ValueError for any other. ``stream(x, seed, z=None, refine=True)``
+    (``ik.seeded``); ValueError for any other. ``stream(x, z=None, *, seed, refine=True)``
     returns ``(q (n,) float64, StreamInfo)`` for x (x_dim,) the target's task code, seed (n,)
     the posture the arm is in (phi measured from it, q0 = seed; inside the joint limits),
     z (r,) the constraint values (default 0). With ``refine`` q solves F(q; seed) = (x, z) to
@@ -139,8 +139,8 @@ class SeededStream:
             v = v.copy()
         return v
 
-    def __call__(self, x, seed, z=None, refine: bool = True) -> tuple[np.ndarray, StreamInfo]:
-        """(q (n,), StreamInfo) for one target x (x_dim,) from the posture seed (n,), z (r,) or None (0).
+    def __call__(self, x, z=None, *, seed, refine: bool = True) -> tuple[np.ndarray, StreamInfo]:
+        """(q (n,), StreamInfo) for one target x (x_dim,), z (r,) or None (0), from the posture seed (n,).
         ValueError for a wrong shape, a non-finite value or a seed outside the joint limits."""
         q, info = self._answer(x, seed, z, refine)
         if self.collision is not None:
@@ -162,7 +162,7 @@ class SeededStream:
             return self._unusual(int(status), x, seed, z, refine, F, I)
         return q.copy(), StreamInfo(converged != 0.0, res, int(iterations), within != 0.0, at != 0.0, "numba")
 
-    def coding(self, x, seed, z=None) -> tuple[np.ndarray, np.ndarray]:
+    def coding(self, x, z=None, *, seed) -> tuple[np.ndarray, np.ndarray]:
         """(u (5 n,), base (n,)): the seeded coding of one target (:func:`seeded_inputs`'s row)."""
         x, seed = self._vector("x", x, self._x_dim), self._vector("seed", seed, self._n)
         z = self._z0 if z is None else self._vector("z", z, self._r)
@@ -278,7 +278,7 @@ def stream_latency(ik: NetworkIK, calls: int = 2000, seed: int = 0, backend: str
     with fast.one_thread():
         q = start.copy()
         for k in range(min(warmup, calls)):
-            q, _ = stream(x[k], q, refine=refine)
+            q, _ = stream(x[k], seed=q, refine=refine)
         q = start.copy()
         times = np.empty(calls)
         ok = np.zeros(calls, dtype=bool)
@@ -287,7 +287,7 @@ def stream_latency(ik: NetworkIK, calls: int = 2000, seed: int = 0, backend: str
         for k in range(calls):
             target = x[k]
             t0 = clock()
-            q, info = stream(target, q, refine=refine)
+            q, info = stream(target, seed=q, refine=refine)
             times[k] = clock() - t0
             ok[k], iters[k] = info.converged, info.iterations
     us = times / 1e3

@@ -19,43 +19,8 @@ alone). B is a dynamic axis; the metadata (``meta["inputs"]`` = x, z, seed and
 the ``seeded`` block of :func:`seeded_constants`) sits where
 :mod:`mnn_torch.export` puts it for every export.
 
-Why the coding needs only kinematics. With the displacement criterion
-phi = 1/2 sum w a_i (q_i - seed_i)^2 (paper eq. 5, q0 = the seed),
-grad phi = 0 at q = seed, so g(seed; seed) = N^T grad phi = 0 (eq. 6) and
-every term of dg/dq that carries grad phi vanishes there
-(:class:`~mnn_torch.kinematics.chain.SerialChain`'s lambda and g terms), leaving
-
-    r   = (task error at the seed, -z)
-    J_F = [J_task; N^T diag(w a)]      J_task = J_v (position), [J_v; R^T J_w] (pose)
-
-Any other criterion has grad phi != 0 at the seed, needs the whole of dg/dq,
-and is refused (:class:`~mnn_torch.export.ExportError`).
-
-Why these operations. torch's TorchScript-based ONNX exporter has no
-``linalg.solve`` or ``lu``, and onnxruntime runs Det and Atan in float32
-only, so the graph is written in products, sums, quotients, square roots
-and selections, unrolled for the arm's fixed sizes:
-
-- null space, r = 1: the cofactor vector N_i = (-1)^(i+1) det(J without column i)
-  from a Householder QR J^T = Q [R; 0] (m reflections, no pivoting, no
-  determinant): N is orthogonal to the rows of J, so N = (N . q_n) q_n with
-  q_n Q's last column; expanding det [J^T, q_n] along its last column gives
-  (-1)^(n-1) N . q_n, and det [J^T, q_n] = det Q det R = (-1)^m prod R_kk,
-  so with n - 1 = m, N = (prod_k R_kk) q_n;
-- null space, r > 1: Baillieul's N[a] = -J_a^-1 J_b, N[b] = I, by the QR of J_a
-  and back substitution;
-- the damped step: an unrolled Cholesky of J_F J_F^T + LAMBDA^2 I (symmetric
-  positive definite);
-- so3_log's atan2: Cephes' rational atan on [0, 1] (within an ulp or two).
-
-The coding runs in float64 whatever the export's dtype, as
-:func:`~mnn_torch.nn.seeded.seeded_inputs` does; the MLP runs in the export's
-dtype. Near a singular seed the damped system's condition number reaches
-|J_F|^2 / LAMBDA^2 (1e4 and more): the same coding in float32, measured on
-20000 Panda pose seeds inside the limits with targets within 0.1 m and 20
-degrees, puts base = seed + dq up to 7e-4 rad off (99th percentile 8e-5),
-beyond the 1e-4 an export is held to. :class:`NumpySeededStep` is the same
-coding written with numpy's own determinants and solves.
+Why the coding needs only kinematics (the displacement criterion), why it is written in these
+operations, and its precision in float32: docs/decisions.md, "Seeded exports".
 """
 
 from __future__ import annotations
@@ -71,11 +36,12 @@ import numpy as np
 import torch
 from torch import Tensor, nn
 
-from .export import DTYPES, ExportError, ExportInfo, NumpyStep, cpu_copy, export_metadata, onnx_session
-from .io import atomic_write
-from .nn.coding import SEEDED
-from .nn.model import StaticMLP
-from .nn.seeded import LAMBDA, MAX_STEP
+from ..io import atomic_write
+from ..nn.coding import SEEDED
+from ..nn.model import StaticMLP
+from ..nn.seeded import LAMBDA, MAX_STEP
+from .ops import cross, householder, norm, so3_log
+from .step import DTYPES, ExportError, ExportInfo, NumpyStep, cpu_copy, export_metadata, onnx_session
 
 __all__ = [
     "SEEDED_INPUTS",
@@ -147,99 +113,6 @@ def seeded_metadata(model: nn.Module, arm, info: Optional[dict] = None) -> dict:
 
 
 # ------------------------------------------------------------ torch coding
-def _cross(a: Tensor, b: Tensor) -> Tensor:
-    a0, a1, a2 = a.unbind(-1)
-    b0, b1, b2 = b.unbind(-1)
-    return torch.stack([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0], -1)
-
-
-def _norm(v: Tensor) -> Tensor:
-    return torch.sqrt((v * v).sum(-1, keepdim=True))
-
-
-# Cephes atan (double): atan(t) = t + t^3 P(t^2) / Q(t^2) on |t| <= 0.66, and
-# pi/4 + atan((t - 1) / (t + 1)) above; MOREBITS the low bits of pi/4.
-_ATAN_P = (-8.750608600031904122785e-1, -1.615753718733365076637e1, -7.500855792314704667340e1,
-           -1.228866684490136173410e2, -6.485021904942025371773e1)
-_ATAN_Q = (2.485846490142306297962e1, 1.650270098316988542046e2, 4.328810604912902668951e2,
-           4.853903996359136964868e2, 1.945506571482613964425e2)
-_MOREBITS = 6.123233995736765886130e-17
-
-
-def _atan01(t: Tensor) -> Tensor:
-    """atan(t) for t in [0, 1] (Cephes' rational form)."""
-    big = t > 0.66
-    x = torch.where(big, (t - 1.0) / (t + 1.0), t)
-    zz = x * x
-    p = zz * _ATAN_P[0] + _ATAN_P[1]
-    for c in _ATAN_P[2:]:
-        p = p * zz + c
-    q = zz + _ATAN_Q[0]
-    for c in _ATAN_Q[1:]:
-        q = q * zz + c
-    w = x * (zz * p / q) + x
-    return torch.where(big, (math.pi / 4) + (w + 0.5 * _MOREBITS), w)
-
-
-def _atan2(y: Tensor, x: Tensor) -> Tensor:
-    """atan2(y, x) for y >= 0 (the angle in [0, pi]) from :func:`_atan01` of min / max."""
-    ax = x.abs()
-    lo, hi = torch.minimum(y, ax), torch.maximum(y, ax)
-    a = _atan01(lo / torch.where(hi > 0, hi, torch.ones_like(hi)))
-    a = torch.where(y > ax, (math.pi / 2) - a, a)
-    return torch.where(x < 0, math.pi - a, a)
-
-
-def _so3_log(E: Tensor) -> Tensor:
-    """:func:`~mnn_torch.kinematics.rotations.so3_log` without data-dependent branches: its
-    three regimes (small angle, middle, near pi) computed for every row and selected."""
-    v = 0.5 * torch.stack([E[..., 2, 1] - E[..., 1, 2], E[..., 0, 2] - E[..., 2, 0], E[..., 1, 0] - E[..., 0, 1]], -1)
-    c = 0.5 * (E[..., 0, 0] + E[..., 1, 1] + E[..., 2, 2] - 1.0)
-    s2 = (v * v).sum(-1)
-    one = torch.ones_like(s2)
-    small = (s2 < 1e-6) & (c > 0)
-    near_pi = c < -0.5
-    mid = ~small & ~near_pi
-    f_small = 1.0 + s2 / 6.0 + 3.0 * s2 * s2 / 40.0
-    s_mid = torch.sqrt(torch.where(mid, s2, one))
-    f_mid = _atan2(s_mid, torch.where(mid, c, torch.zeros_like(c))) / s_mid
-    w = torch.where(small[..., None], f_small[..., None] * v, f_mid[..., None] * v)
-    # near pi: the axis is the largest column of (E + E^T)/2 - c I = (1 - c) u u^T, its sign v's
-    eye = torch.eye(3, dtype=E.dtype)
-    S = 0.5 * (E + E.transpose(-1, -2)) - c[..., None, None] * eye
-    k = torch.stack([S[..., 0, 0], S[..., 1, 1], S[..., 2, 2]], -1).argmax(-1)
-    pick = (k[..., None] == torch.arange(3)).to(E.dtype)  # one-hot column k
-    col = (S * pick[..., None, :]).sum(-1)
-    col_n = _norm(col)
-    u = col / torch.where(near_pi[..., None], col_n, torch.ones_like(col_n))
-    sign = torch.where((u * v).sum(-1, keepdim=True) < 0, -one[..., None], one[..., None])
-    s_pi = torch.sqrt(torch.where(near_pi, s2, one))
-    theta_pi = _atan2(s_pi, torch.where(near_pi, c, -one))
-    return torch.where(near_pi[..., None], sign * u * theta_pi[..., None], w)
-
-
-def _householder(M: Tensor, k: int):
-    """Householder QR of the first k columns of M (B, d, c), every column reflected along.
-    Returns (the reflected M: R in its first k columns, Q^T times the rest; R_jj (B,) each;
-    the reflectors (v (B, d), beta (B,)), H_j = I - beta v v^T)."""
-    d = M.shape[-2]
-    diag, refl = [], []
-    for j in range(k):
-        below = torch.tensor([0.0] * j + [1.0] * (d - j), dtype=M.dtype)
-        ej = torch.tensor([1.0 if i == j else 0.0 for i in range(d)], dtype=M.dtype)
-        x = M[..., :, j] * below
-        one = torch.ones_like(x[..., 0])
-        alpha = -torch.where(M[..., j, j] >= 0, one, -one) * _norm(x)[..., 0]
-        v = x - alpha[..., None] * ej
-        vv = (v * v).sum(-1)
-        # v = 0 only where the column is 0 below the diagonal (rank lost): no reflection
-        beta = torch.where(vv > 0, 2.0 / torch.where(vv > 0, vv, torch.ones_like(vv)), torch.zeros_like(vv))
-        M = M - (beta[..., None] * v)[..., :, None] * (v[..., None, :] @ M)
-        diag.append(alpha)
-        refl.append((v, beta))
-    return M, diag, refl
-
-
 class SeededCoding(nn.Module):
     """``forward(x, z, seed) -> (u (B, 5 n), base (B, n))``: :func:`~mnn_torch.nn.seeded.seeded_inputs`
     in operations torch.jit and torch.onnx export (module docstring), float64.
@@ -279,7 +152,7 @@ class SeededCoding(nn.Module):
         """N (B, n, r) of the task Jacobian J (B, m, n): SerialChain's basis (module docstring)."""
         n, m = self.n, self.m
         if self.r == 1:
-            _, diag, refl = _householder(J.transpose(-1, -2), m)
+            _, diag, refl = householder(J.transpose(-1, -2), m)
             qn = torch.zeros_like(J[..., 0, :]) + torch.tensor([0.0] * (n - 1) + [1.0], dtype=J.dtype)
             for v, beta in reversed(refl):  # q_n = H_0 H_1 ... H_(m-1) e_n
                 qn = qn - (beta * (v * qn).sum(-1))[..., None] * v
@@ -288,7 +161,7 @@ class SeededCoding(nn.Module):
                 scale = scale * d
             return (scale[..., None] * qn)[..., None]
         # [J_a, J_b], the columns picked one by one (a fixed gather in the graph)
-        M, diag, _ = _householder(torch.stack([J[..., i] for i in self.primary + self.secondary], -1), m)
+        M, diag, _ = householder(torch.stack([J[..., i] for i in self.primary + self.secondary], -1), m)
         Rm, Y = M[..., :m], M[..., m:]  # R, Q^T J_b
         X = [None] * m  # rows of J_a^-1 J_b, by back substitution
         for i in reversed(range(m)):
@@ -308,17 +181,17 @@ class SeededCoding(nn.Module):
         """(r (B, n), J_F (B, n, n)) at q = q0 = seed: ``SerialChain.extended_residual_and_jacobian``
         for the displacement criterion (module docstring)."""
         ps, zs, p, R = self.forward_kinematics(seed)
-        Jv = [_cross(zi, p - pi) for zi, pi in zip(zs, ps)]
+        Jv = [cross(zi, p - pi) for zi, pi in zip(zs, ps)]
         if self.task == "position":
             J = torch.stack(Jv, -1)
             err = p - x
         else:
             J = torch.stack([torch.cat([jv, zi], -1) for jv, zi in zip(Jv, zs)], -1)
-            b1 = x[..., 3:6] / _norm(x[..., 3:6])
+            b1 = x[..., 3:6] / norm(x[..., 3:6])
             u2 = x[..., 6:9] - (b1 * x[..., 6:9]).sum(-1, keepdim=True) * b1
-            b2 = u2 / _norm(u2)
-            Rd = torch.stack([b1, b2, _cross(b1, b2)], -1)
-            err = torch.cat([p - x[..., :3], _so3_log(Rd.transpose(-1, -2) @ R)], -1)
+            b2 = u2 / norm(u2)
+            Rd = torch.stack([b1, b2, cross(b1, b2)], -1)
+            err = torch.cat([p - x[..., :3], so3_log(Rd.transpose(-1, -2) @ R)], -1)
         N = self.null_space(J)
         # g(seed; seed) = N^T 0: 0, or NaN where N is not finite, as the chain computes it
         g = (N * 0.0).sum(-2)
@@ -652,7 +525,7 @@ def seeded_check_inputs(arm, count: int = 64, seed: int = 0, reach=None, z_range
     """(x (count, x_dim), z (count, r), seeds (count, n)): seeds uniform inside the joint limits,
     targets within ``reach`` (a :class:`~mnn_torch.data.regions.Reach`, default 0.1 m and
     20 degrees) of their poses, z uniform in ``z_range``."""
-    from .data.regions import Reach, uniform_postures
+    from ..data.regions import Reach, uniform_postures
 
     rng = np.random.default_rng(seed)
     reach = Reach(0.1, math.radians(20.0)) if reach is None else reach

@@ -35,7 +35,7 @@ the TorchScript extra file ``mnn_meta.json``, the numpy ``.npz`` array
 ``meta`` (:attr:`NumpyStep.meta`), each as one JSON object.
 
 A seeded network (its input the coding of a seed posture and a target) is
-exported by :mod:`mnn_torch.export_seeded` instead: inputs x, z and seed,
+exported by :mod:`mnn_torch.export.seeded` instead: inputs x, z and seed,
 output q, the coding inside the file.
 """
 
@@ -53,8 +53,8 @@ import numpy as np
 import torch
 from torch import Tensor, nn
 
-from .io import atomic_write
-from .nn.model import ACTIVATIONS, GATE_TIE, MNN, StaticMLP
+from ..io import atomic_write
+from ..nn.model import ACTIVATIONS, GATE_TIE, MNN, StaticMLP
 
 __all__ = [
     "EXTENSIONS",
@@ -104,7 +104,7 @@ def export_metadata(model: nn.Module, info: Optional[dict] = None) -> dict:
     ``info``: the checkpoint's info (its training set's metadata gives the
     arm, home, region, z range and q0 mode); without it only the model part.
     """
-    from . import __version__
+    from .. import __version__
 
     f = lambda t: t.detach().cpu().double().tolist()  # noqa: E731
     meta = {
@@ -472,7 +472,7 @@ class NumpyStep:
             meta = json.loads(str(f["meta"])) if "meta" in f.files else None
             if isinstance(meta, dict) and "seeded" in meta:
                 raise ExportError(f"{path}: a seeded export (inputs x, z, seed): load it with "
-                                  "mnn_torch.export_seeded.NumpySeededStep")
+                                  "mnn_torch.export.seeded.NumpySeededStep")
             return cls({k: f[k] for k in f.files if k != "meta"}, meta=meta)
 
     def _static(self, u: np.ndarray) -> np.ndarray:
