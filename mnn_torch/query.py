@@ -224,22 +224,9 @@ def query_seeded(
     proposals the routes try (with ``refine``) where ``proposals`` says: ``before_steps`` (the
     targets beyond the reach), ``after_steps``; both before the table. Returns a
     :class:`NetworkIKResult` with q0 = the seed and ``route``, ``steps``, ``restarts`` per target."""
-    from .seeded import BOX_REACH, RESTARTS, check_seeds, solution_set, solve_compiled, solve_seeded
+    from .seeded import BOX_REACH, check_seeds, solution_set, solve_compiled, solve_seeded
 
-    if arm.task == "planar":
-        raise ValueError("seeded solving is for URDF arms; a planar arm takes q0 (query)")
-    if restarts is None:
-        restarts = RESTARTS
-    if isinstance(restarts, bool) or not isinstance(restarts, int) or restarts < 0:
-        raise ValueError(f"restarts must be an int >= 0, got {restarts!r}")
-    if isinstance(solutions, bool) or not isinstance(solutions, int) or solutions < 0:
-        raise ValueError(f"solutions must be an int >= 0, got {solutions!r}")
-    if solutions and not refine:
-        raise ValueError("solutions=K needs refine=True (every solution is one Newton reaches to tol)")
-    from .solve.route import PROPOSAL_PLACES
-
-    if proposals not in PROPOSAL_PLACES:
-        raise ValueError(f"proposals must be one of {', '.join(PROPOSAL_PLACES)}, got {proposals!r}")
+    restarts = _seeded_options(arm, refine, restarts, solutions, proposals)
     x, z, seed = query_rows(model, arm, x, z, seed, static, 1, tol, name="seed")
     check_seeds(arm, seed)
     seed = seed.contiguous()
@@ -263,6 +250,27 @@ def query_seeded(
         o.update(solution_set(arm, x, z, seed, o["q"], reachable, solutions, reach=reach or BOX_REACH, tol=tol,
                               max_iter=max_iter, backend=backend, proposals=prop))
     return _seeded_result(arm, o, seed)
+
+
+def _seeded_options(arm: Kinematics, refine: bool, restarts: Optional[int], solutions: int, proposals: str) -> int:
+    """ValueError for options :func:`query_seeded` refuses; returns the restarts to try
+    (default :data:`mnn_torch.seeded.RESTARTS`)."""
+    from .seeded import RESTARTS
+    from .solve.route import PROPOSAL_PLACES
+
+    if arm.task == "planar":
+        raise ValueError("seeded solving is for URDF arms; a planar arm takes q0 (query)")
+    if restarts is None:
+        restarts = RESTARTS
+    if isinstance(restarts, bool) or not isinstance(restarts, int) or restarts < 0:
+        raise ValueError(f"restarts must be an int >= 0, got {restarts!r}")
+    if isinstance(solutions, bool) or not isinstance(solutions, int) or solutions < 0:
+        raise ValueError(f"solutions must be an int >= 0, got {solutions!r}")
+    if solutions and not refine:
+        raise ValueError("solutions=K needs refine=True (every solution is one Newton reaches to tol)")
+    if proposals not in PROPOSAL_PLACES:
+        raise ValueError(f"proposals must be one of {', '.join(PROPOSAL_PLACES)}, got {proposals!r}")
+    return restarts
 
 
 def _seeded_result(arm: Kinematics, o: dict, seed: Tensor) -> NetworkIKResult:
