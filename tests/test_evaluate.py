@@ -1,5 +1,6 @@
 """Evaluation: point metrics on hand-made predictions, E2 line
-tracking with an exact inverse, and the eval report's schema and plots."""
+tracking with an exact inverse, the eval report's schema and plots, and the
+library's report (mnn_torch.evaluate) as the part of the lab's that is not an experiment."""
 
 from __future__ import annotations
 
@@ -13,7 +14,8 @@ import torch
 from mnn_torch.paper.config import config_from_dict, eval_config, load_config
 from mnn_torch.data.build import build_datasets
 from mnn_torch.data.regions import default_home
-from mnn_torch.paper.evaluate import evaluate_checkpoint, line_tracking, point_metrics
+from mnn_torch.evaluate import evaluate_checkpoint as library_evaluation, point_metrics
+from mnn_torch.paper.evaluate import SECTIONS, evaluate_checkpoint, line_tracking
 from mnn_torch.kinematics.planar import PlanarArm
 from mnn_torch.solve.newton import solve_sequences
 from mnn_torch.train.trainer import train
@@ -359,3 +361,49 @@ def test_e2_and_e3_are_queried_at_the_training_step_by_default_and_swept_over_st
             max(2, math.ceil(length / (f * cfg.data.step) - 1e-9) + 1) for f in STEP_FACTORS]
         at_train = next(s for s in path["neural_steps"] if s["step_factor"] == 1.0)
         assert at_train["max_dev_m"] == rep["tracking"][case.name]["neural"]["max_dev_m"]
+
+
+# ------------------------------------- the library's report and the lab's sections
+LAB_KEYS = {"tracking", "skipped", "plots", "error_map", "plant", "animations"}
+
+
+def _restricted(lab: dict, library: dict) -> dict:
+    return {k: v for k, v in lab.items() if k in library}
+
+
+@pytest.mark.slow
+def test_the_library_report_of_a_planar_checkpoint_is_the_labs_without_its_sections(tmp_path, debug_run):
+    run_dir, _ = debug_run
+    lab = evaluate_checkpoint(run_dir / "best.ckpt", control=False)
+    lib = library_evaluation(run_dir / "best.ckpt", out_dir=tmp_path)
+    assert not LAB_KEYS & set(lib)
+    assert set(lab) - set(lib) == {"tracking", "skipped", "plots", "error_map"}
+    # the same numbers, and in the same order (json.dumps text)
+    assert json.dumps(lib) == json.dumps(_restricted(lab, lib))
+    assert json.loads((tmp_path / "eval.json").read_text()) == json.loads(json.dumps(lib))
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["eval.json"]  # no figure
+
+
+@pytest.mark.slow
+def test_the_library_report_of_a_urdf_checkpoint_is_the_labs_without_its_sections(tmp_path):
+    cfg = load_config(Path(DEBUG).parent / "debug-spatial.yaml", ["data.train_points=40", "data.test_points=20", "train.max_iter=3"])
+    tr, te, _ = build_datasets(cfg)
+    train(cfg, tr, te, tmp_path / "run", make_plot=False)
+    ckpt = tmp_path / "run" / "best.ckpt"
+    lab = evaluate_checkpoint(ckpt)
+    lib = library_evaluation(ckpt)
+    assert not LAB_KEYS & set(lib)
+    assert {"orientation_error_deg", "joint_limit_violations", "limit_margin_rad", "joint_limit_violations_train"} <= set(lib)
+    assert lib["sset_outside"] is None and lib["n_test_outside"] == 0  # a box region has no outside band
+    assert json.dumps(lib) == json.dumps(_restricted(lab, lib))
+    # the lab added its sections: the circle ran, the planar ones and the box network's track are skipped
+    assert set(lab) - set(lib) == {"tracking", "skipped", "plots"}
+    assert set(lab["tracking"]) == {"circle"} and lab["skipped"] == ["track"]
+    # and its slots sit after "task", where they always were
+    keys = list(lab)
+    assert keys[keys.index("task") + 1: keys.index("task") + 4] == ["tracking", "skipped", "plots"]
+
+
+def test_the_sections_run_in_the_order_of_the_report():
+    assert list(SECTIONS) == ["planar_only", "error_map", "line", "circle", "track", "control"]
+    assert all(callable(s.applies) and callable(s.run) for s in SECTIONS.values())

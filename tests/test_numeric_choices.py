@@ -195,7 +195,7 @@ def test_json_outputs_are_strict_with_null_for_non_finite(tmp_path, capsys):
 
 
 def test_stats_p95_of_errors_with_an_inf_is_not_nan():
-    from mnn_torch.paper.evaluate import _stats
+    from mnn_torch.evaluate import stats as _stats
 
     v = np.array([1.0, 2.0, 3.0, np.inf])
     s = _stats(v)

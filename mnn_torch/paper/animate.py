@@ -97,6 +97,32 @@ def _title(name: str, unstable: Mapping) -> tuple:
     return name + " (unstable" + (f": {flag})" if isinstance(flag, str) else ")"), "tab:red"
 
 
+def _case_artists(ax, name: str, xd: np.ndarray, full: tuple, zoom: tuple, unstable: Mapping) -> tuple:
+    """One controller's panel of :func:`animate_case`, the static parts drawn: returns its moving
+    lines (the links, the trace, and the same two in the zoomed inset)."""
+    (fx, fy), (zx, zy) = full, zoom
+    ax.set_xlim(fx)
+    ax.set_ylim(fy)
+    ax.set_aspect("equal")
+    ax.set_xticks([])
+    ax.set_yticks([])
+    text, color = _title(name, unstable)
+    ax.set_title(text, color=color, fontsize=9)
+    ax.plot(xd[:, 0], xd[:, 1], "k--", lw=1)
+    link, = ax.plot([], [], "-o", color="tab:gray", lw=2, ms=3)
+    trace, = ax.plot([], [], color="tab:blue", lw=1)
+    inset = ax.inset_axes([0.02, 0.58, 0.4, 0.4])  # upper left: the arm reaches up and right
+    inset.set_xlim(zx)
+    inset.set_ylim(zy)
+    inset.set_aspect("equal")
+    inset.set_xticks([])
+    inset.set_yticks([])
+    inset.plot(xd[:, 0], xd[:, 1], "k--", lw=1)
+    zlink, = inset.plot([], [], "-", color="tab:gray", lw=1.5)
+    ztrace, = inset.plot([], [], color="tab:blue", lw=1)
+    return link, trace, zlink, ztrace
+
+
 def animate_case(
     arm: PlanarArm,
     traces: Mapping,
@@ -116,32 +142,14 @@ def animate_case(
     unstable = dict(unstable or {})
     names, pts, xd, times = _prepare(arm, traces)
     idx = frame_indices(len(times), max_frames)
-    (fx, fy), (zx, zy) = _boxes(arm, xd, pts)
+    full, zoom = _boxes(arm, xd, pts)
     rows, cols = _grid(len(names))
     fig, axes = plt.subplots(rows, cols, figsize=(3.2 * cols, 3.4 * rows), dpi=dpi, squeeze=False, layout="constrained")
     for ax in axes.flat[len(names):]:
         ax.set_visible(False)
     links, traces_l, zlinks, ztraces = {}, {}, {}, {}
     for ax, name in zip(axes.flat, names):
-        ax.set_xlim(fx)
-        ax.set_ylim(fy)
-        ax.set_aspect("equal")
-        ax.set_xticks([])
-        ax.set_yticks([])
-        text, color = _title(name, unstable)
-        ax.set_title(text, color=color, fontsize=9)
-        ax.plot(xd[:, 0], xd[:, 1], "k--", lw=1)
-        links[name], = ax.plot([], [], "-o", color="tab:gray", lw=2, ms=3)
-        traces_l[name], = ax.plot([], [], color="tab:blue", lw=1)
-        inset = ax.inset_axes([0.02, 0.58, 0.4, 0.4])  # upper left: the arm reaches up and right
-        inset.set_xlim(zx)
-        inset.set_ylim(zy)
-        inset.set_aspect("equal")
-        inset.set_xticks([])
-        inset.set_yticks([])
-        inset.plot(xd[:, 0], xd[:, 1], "k--", lw=1)
-        zlinks[name], = inset.plot([], [], "-", color="tab:gray", lw=1.5)
-        ztraces[name], = inset.plot([], [], color="tab:blue", lw=1)
+        links[name], traces_l[name], zlinks[name], ztraces[name] = _case_artists(ax, name, xd, full, zoom, unstable)
     clock = fig.suptitle(title, fontsize=10)
 
     def draw(k: int):

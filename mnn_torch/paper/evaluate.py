@@ -1,30 +1,19 @@
-"""Evaluation: Table 1 (SSE / SSET), the E2 line tracking (Fig. 5) and the E3
-singularity runs (Figs. 6-8), from a checkpoint alone.
+"""The paper's experiments in ``mnn eval``: E2 line tracking (Fig. 5), the E3 singularity
+runs (Figs. 6-8), the circle and the tracking of URDF arms, the error map of the planar
+arm, from a checkpoint alone.
 
-Definitions used in every report:
+:func:`evaluate_checkpoint` is the library's evaluation (:mod:`mnn_torch.evaluate`: Table 1's
+SSE / SSET and the point metrics, whose definitions are there) followed by every section of
+:data:`SECTIONS` that applies to the checkpoint, in the registry's order.
 
-- SSE / SSET: the paper's J (section 3.1) on the training / test set, the
-  network run over each sequence with its memory state reset per sequence
-  (or carried, when the model was trained that way), exactly as in training.
-  ``sset`` is on test paths inside the training region (interpolation),
-  ``sset_outside`` on test paths in the band just beyond it
-  (:class:`mnn_torch.data.regions.OutsideBand`, the paper's "out of the range of the
-  learning set interval"), whichever ``data.test_region`` trained with.
-- joint RMS error: sqrt(mean over points and joints of (q_hat - q)^2), rad.
-- position error: |x - f(q_hat)| per point, metres (the arm's fk).
-- spatial arms (URDF): position error |p_d - p(q_hat)| (m); pose tasks also
-  the orientation error, the rotation angle between R_d and R(q_hat)
-  (degrees, from |R_d - R|_F, accurate at small angles);
-  ``joint_limit_violations``: points whose q_hat has a joint outside its
-  limits. The E2 line and E3 control experiments are planar (the paper's
-  arm): for a spatial checkpoint they are skipped and listed in ``skipped``
-  (so is ``animate``: the animations draw planar arms).
+- The E2 line and E3 control experiments are planar (the paper's arm): for a
+  spatial checkpoint they are skipped and listed in ``skipped`` (so is
+  ``animate``: the animations draw planar arms, or a URDF arm's tracking runs).
 - circle (spatial arms, ``eval.circle``): the tip around a Cartesian circle
   under the network + joint PD, the exact IK + the same PD and DLS rate
   control (:mod:`mnn_torch.paper.control.circle`), under ``tracking.circle``.
-- |z| at the outputs: |g(q_hat; q0)| with the dataset's q0 for that point;
-  z error: |g(q_hat; q0) - z| against the z the input asked for (half the
-  test paths ask for z != 0, so |z| alone mixes request and error).
+- track (spatial arms that take the seed, ``eval.track``): the flange along a
+  closed pose path across the workspace (:mod:`mnn_torch.paper.control.track`).
 - E2 line: the network queried along the line with z = 0 and its memory
   carried along the path; the position loop below it is taken as perfect, so
   the arm is at q_hat(k). ex = x_d - f(q_hat); z = N^T dphi/dq at q_hat with
@@ -35,98 +24,23 @@ Definitions used in every report:
 from __future__ import annotations
 
 import dataclasses
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Optional
+from typing import Callable, Optional
 
 import numpy as np
 import torch
 
 from ..checkpoint import CheckpointError, load_model
-from ..config import Config, ConfigError, config_from_dict, config_to_dict
-from ..data.store import Dataset, load_dataset
-from ..data.build import build_datasets
+from ..config import Config, ConfigError
+from ..evaluate import evaluate_model
 from ..io import write_json
-from ..kinematics.arms import make_arm, same_arm
 from ..kinematics.base import Kinematics
 from ..kinematics.planar import PlanarArm
-from ..nn.model import sse_loss
 from ..nn.coding import SEEDED, answer, coding_for
-from .config import eval_config
+from .config import EvalConfig, eval_config
 
-__all__ = ["point_metrics", "line_tracking", "evaluate_checkpoint", "path_ik"]
-
-
-def _stats(v: np.ndarray) -> dict:
-    # linear interpolation turns an inf neighbour into NaN: then the next value up
-    p95 = np.percentile(v, 95, method="linear" if np.isfinite(v).all() else "higher")
-    return {"median": float(np.median(v)), "p95": float(p95), "max": float(v.max())}
-
-
-def _stats_low(v: np.ndarray) -> dict:
-    """median, 5th percentile and min (for figures where small is bad: a limit margin)."""
-    p5 = np.percentile(v, 5, method="linear" if np.isfinite(v).all() else "lower")
-    return {"median": float(np.median(v)), "p5": float(p5), "min": float(v.min())}
-
-
-def point_metrics(arm: Kinematics, inputs: np.ndarray, targets: np.ndarray, q0: np.ndarray, q_hat: np.ndarray) -> dict:
-    """Per-set metrics of predictions ``q_hat`` (K, n) against ``targets`` (K, n).
-
-    ``inputs`` (K, x_dim + r): the task coordinates then z."""
-    qh = torch.as_tensor(q_hat, dtype=torch.float64)
-    q0t = torch.as_tensor(q0, dtype=torch.float64)
-    xd = arm.x_dim
-    extra = {}
-    if arm.task == "planar":
-        F = arm.extended(qh, q0t).numpy()  # (f, g) at q_hat
-        pos = np.linalg.norm(inputs[:, :2] - F[:, :2], axis=1)
-        z = F[:, 2:]
-    else:
-        errs = arm.task_errors(qh, torch.as_tensor(inputs[:, :xd], dtype=torch.float64))
-        pos = errs["position"].numpy()
-        z = arm.constraint(qh, q0t).numpy()
-        if "orientation" in errs:
-            extra["orientation_error_deg"] = _stats(np.degrees(errs["orientation"].numpy()))
-        extra["joint_limit_violations"] = int((~arm.within_limits(qh)).sum())
-        # the criterion phi at the answers, and each answer's smallest distance to a joint limit
-        lo, hi = arm.joint_limits(qh.dtype)
-        margin = torch.minimum(qh - lo, hi - qh).amin(-1).numpy()
-        extra["limit_margin_rad"] = _stats_low(margin)
-        if getattr(arm, "criteria", None) is not None:
-            extra["criterion"] = {"names": [c for c, _ in arm.criteria], "weights": [w for _, w in arm.criteria],
-                                  **_stats(arm.criterion(qh, q0t).numpy())}
-            if any(c == "manipulability" for c, _ in arm.criteria):
-                sv = torch.linalg.svdvals(arm.jacobian(qh))
-                extra["manipulability"] = _stats_low(sv.prod(-1).numpy())
-                extra["smallest_singular_value"] = _stats_low(sv[..., -1].numpy())
-    z_err = np.abs(z - inputs[:, xd:]).max(1)
-    err = q_hat - targets
-    return {**extra,
-        "points": int(len(targets)),
-        "sse": float(sse_loss(qh, torch.as_tensor(targets, dtype=torch.float64))),
-        "joint_rms_rad": float(np.sqrt((err**2).mean())),
-        "joint_max_rad": float(np.abs(err).max()),
-        "position_error_m": _stats(pos),
-        "abs_z": {"median": float(np.median(np.abs(z))), "max": float(np.abs(z).max())},
-        "z_error": {"median": float(np.median(z_err)), "max": float(z_err.max())},
-    }
-
-
-@torch.no_grad()
-def predict(model, cfg: Config, ds: Dataset) -> np.ndarray:
-    """The network's answers q (K, n) over a dataset, sequences as in training (a seeded
-    network: from each point's seed, its coding and base added back)."""
-    p = next(model.parameters())
-    coding = coding_for(cfg)
-    if coding.takes_seed:
-        from ..query import network_pass
-
-        arm = make_arm(cfg.arm)
-        xz = torch.as_tensor(ds.inputs, dtype=torch.float64)
-        u, base = coding.encode(arm, xz[:, : arm.x_dim], xz[:, arm.x_dim :], torch.as_tensor(ds.q0, dtype=torch.float64))
-        return coding.decode(network_pass(model, u), base).numpy()
-    u, _, _ = ds.padded(dtype=p.dtype, device=p.device, single_sequence=cfg.model.carry_state)
-    out, _ = model(u)
-    return ds.unpad(out.double(), single_sequence=cfg.model.carry_state)
+__all__ = ["line_tracking", "evaluate_checkpoint", "path_ik", "Run", "Section", "SECTIONS"]
 
 
 def path_ik(model, n: int, r: Optional[int] = None):
@@ -260,43 +174,146 @@ def line_outside_reach(cfg: Config, arm: PlanarArm) -> Optional[str]:
     return (f"the E2 line {line.start} -> {line.end} leaves this arm's workspace annulus [{r_min:g}, {r_max:g}] m "
             f"at {int(out.sum())} of {count} samples; set eval.line to a segment inside it (or null)")
 
+@dataclass
+class Run:
+    """What the sections of one evaluation read, and the report they fill.
 
-def _datasets_for(cfg: Config, info: dict, data_dir: Optional[Path]):
-    """The checkpoint's sets: rebuilt from its config (deterministic, cached) or
-    loaded from ``data_dir``; refused if they belong to another arm or config."""
-    if data_dir is not None:
-        train_ds = load_dataset(Path(data_dir) / "train.npz")
-        test_ds = load_dataset(Path(data_dir) / "test.npz")
-    else:
-        train_ds, test_ds, _ = build_datasets(cfg)
-    trained_on = (info.get("dataset") or {}).get("train") or {}
-    want_arm = trained_on.get("arm")
-    if not isinstance(want_arm, dict):
-        raise CheckpointError("the checkpoint does not record the arm of its training set")
-    for ds in (train_ds, test_ds):
-        have = ds.meta.get("arm") or {}
-        if not same_arm(have, want_arm):
-            diff = "; ".join(f"{k} {have.get(k)} vs {want_arm.get(k)}" for k in sorted(set(have) | set(want_arm)) if have.get(k) != want_arm.get(k))
-            raise CheckpointError(
-                f"the dataset's arm {have.get('lengths', have.get('urdf'))} does not match the checkpoint's arm {want_arm.get('lengths', want_arm.get('urdf'))} ({diff}, dataset vs checkpoint)"
-            )
-        for key in ("q0_mode", "home"):
-            if key in trained_on and ds.meta.get(key) != trained_on[key]:
-                raise CheckpointError(
-                    f"the dataset was built with {key} {ds.meta.get(key)}, the checkpoint was trained with {trained_on[key]}: "
-                    "its targets answer another question; rebuild with the checkpoint's config (omit --data)"
-                )
-    if data_dir is None and train_ds.meta.get("data_hash") != trained_on.get("data_hash"):
-        raise CheckpointError("rebuilt datasets differ from the ones the checkpoint was trained on")
-    return train_ds, test_ds
+    out: the folder for eval.json, the figures and animations (None: none written);
+    plots, control, animate: :func:`evaluate_checkpoint`'s flags; title: the planar
+    arm's figure title ("" for a URDF arm)."""
+
+    model: torch.nn.Module
+    cfg: Config
+    ev: EvalConfig
+    arm: Kinematics
+    home: list
+    region: Optional[dict]  # the training set's region (planar arms: the sector)
+    out: Optional[Path]
+    plots: bool
+    control: bool
+    animate: bool
+    report: dict
+    title: str = ""
+
+    @property
+    def planar(self) -> bool:
+        return self.arm.task == "planar"
+
+    @property
+    def seeded(self) -> bool:
+        """The network was trained on the seeded region (it takes the seed as an input)."""
+        return self.cfg.data.region.kind == "seeded"
+
+    @property
+    def figures(self) -> Optional[Path]:
+        """The folder for figures: ``out`` when plots are on, else None."""
+        return self.out if self.plots else None
 
 
-def _test_set(cfg: Config, region: str) -> Dataset:
-    """The test split of ``cfg`` laid out ``inside`` the training region or in
-    the band ``outside`` it (``data.test_region``; deterministic, cached)."""
-    d = config_to_dict(cfg)
-    d["data"]["test_region"] = region
-    return build_datasets(config_from_dict(d))[1]
+@dataclass(frozen=True)
+class Section:
+    """One of the paper's experiments in ``mnn eval``.
+
+    applies(run): whether it runs for this checkpoint and these flags. run(run): the
+    entries it adds to ``report["tracking"]`` ({} for none); it may also add its own
+    keys to ``run.report`` (``error_map``, ``plant``, ``animations``) and append to
+    the report's ``plots`` and ``skipped`` lists."""
+
+    applies: Callable[[Run], bool]
+    run: Callable[[Run], dict]
+
+
+def _skip_planar_only(r: Run) -> dict:
+    """A URDF arm: the planar experiments its config names are listed in ``skipped``."""
+    # E2 (line) and E3 (controllers) are the paper's planar experiments.
+    r.report["skipped"] = [k for k, v in (("line", r.ev.line), ("control", r.ev.control)) if v is not None]
+    if r.animate and not (r.control and r.ev.track is not None and r.seeded):
+        r.report["skipped"].append("animate")  # the URDF animations draw the tracking runs
+    return {}
+
+
+def _error_map_section(r: Run) -> dict:
+    """The planar arm's position error over the workspace (z = 0): ``report["error_map"]``."""
+    grid = error_map(r.model, r.arm, seed=r.home if coding_for(r.cfg).takes_seed else None)
+    inside = _in_sector(r.region, grid[0], grid[1]) if r.region else np.isfinite(grid[2])
+    e = grid[2]
+    r.report["error_map"] = {
+        "grid": int(len(grid[0])),
+        "median_in_region_m": float(np.nanmedian(e[inside])) if inside.any() else None,
+        "max_in_region_m": float(np.nanmax(e[inside])) if inside.any() else None,
+        "median_outside_region_m": float(np.nanmedian(e[~inside & np.isfinite(e)])) if (~inside & np.isfinite(e)).any() else None,
+    }
+    if r.out is not None and r.plots:
+        from .plots import plot_error_map
+
+        r.report["plots"].append(str(plot_error_map(*grid, r.out / "fig_error_map.png", reach=r.arm.reach(), region=r.region,
+                                                    title=r.title)))
+    return {}
+
+
+def _line_section(r: Run) -> dict:
+    """E2 / Fig. 5: the line, and the same line at the spacings of :data:`STEP_FACTORS`
+    (or why this arm cannot reach it)."""
+    skip = line_outside_reach(r.cfg, r.arm)
+    if skip is not None:
+        return {"line": {"skipped": skip}}
+    cfg = r.cfg
+    lt = line_tracking(r.model, cfg, r.home, cfg.data.q0_mode)
+    steps = []
+    for f in STEP_FACTORS:  # the same line queried at other spacings (a memory network depends on it)
+        m = line_tracking(r.model, cfg, r.home, cfg.data.q0_mode, samples=line_samples(cfg, f * cfg.data.step))["metrics"]
+        steps.append({"step_factor": f, **m})
+    if r.out is not None and r.plots:
+        from .plots import plot_postures, plot_tracking
+
+        along = np.linalg.norm(lt["x_d"] - lt["x_d"][0], axis=1)  # position along the line (m)
+        plot = r.report["plots"]
+        plot.append(str(plot_tracking(lt["e"][:, 0], lt["e"][:, 1], lt["z"], r.out / "fig5_tracking.png", s=along, title=r.title)))
+        plot.append(str(plot_postures(r.arm, lt["q"], lt["x_d"], r.out / "fig5_postures.png", s=along, title=r.title)))
+    return {"line": {"neural": lt["metrics"], "steps": steps}}
+
+
+def _circle_section(r: Run) -> dict:
+    """The Cartesian circle of a URDF arm; skipped for a network that takes the seed."""
+    if r.seeded:
+        # the circle's controller queries a box network with (x, z) alone
+        r.report["skipped"].append("circle")
+        return {}
+    return {"circle": _circle(r.model, r.cfg, r.arm, r.home, r.figures, r.report)}
+
+
+def _track_section(r: Run) -> dict:
+    """The tracking across the workspace of a URDF arm; skipped for a box network."""
+    if not r.seeded:
+        # the path spans the workspace; a box network answers inside its box only
+        r.report["skipped"].append("track")
+        return {}
+    return {"track": _track(r.model, r.cfg, r.arm, r.home, r.figures, r.report, r.animate and r.out is not None)}
+
+
+def _control_section(r: Run) -> dict:
+    """E3 / Figs. 6-8: every controller on every case of eval.control."""
+    return _control_cases(r.model, r.cfg, r.arm, r.home, r.figures, r.report, r.title, r.animate and r.out is not None)
+
+
+#: The paper's experiments of ``mnn eval``, run in this order (the report's key order).
+SECTIONS: dict[str, Section] = {
+    "planar_only": Section(lambda r: not r.planar, _skip_planar_only),
+    "error_map": Section(lambda r: r.planar, _error_map_section),
+    "line": Section(lambda r: r.planar and r.ev.line is not None, _line_section),
+    "circle": Section(lambda r: r.control and r.ev.circle is not None and (r.seeded or not r.planar), _circle_section),
+    "track": Section(lambda r: r.control and r.ev.track is not None and not r.planar, _track_section),
+    "control": Section(lambda r: r.control and r.ev.control is not None and r.planar, _control_section),
+}
+
+
+def _lab_config(ckpt, cfg: Config, plant: Optional[str], compensation: Optional[str]) -> Config:
+    """The checkpoint's config with its eval section checked and the plant overrides applied."""
+    try:
+        eval_config(cfg)
+    except ConfigError as e:
+        raise CheckpointError(f"{ckpt}: the checkpoint's config is not usable here: {e}") from None
+    return _with_control_overrides(cfg, plant, compensation)
 
 
 def evaluate_checkpoint(
@@ -310,126 +327,34 @@ def evaluate_checkpoint(
     compensation: Optional[str] = None,
     animate: bool = False,
 ) -> dict:
-    """Everything ``mnn eval`` reports, as one JSON-able dict (plots into out_dir).
+    """Everything ``mnn eval`` reports, as one JSON-able dict (plots into out_dir): the
+    library's :func:`~mnn_torch.evaluate.evaluate_model`, then every applicable section of
+    :data:`SECTIONS`.
 
     plant, compensation: override the checkpoint's ``eval.control.plant`` /
     ``compensation`` (E3). animate: also write an animated GIF and a
     filmstrip PNG per E3 case into out_dir.
     """
     model, info, cfg = load_model(ckpt, device=device)
-    try:
-        eval_config(cfg)
-    except ConfigError as e:
-        raise CheckpointError(f"{ckpt}: the checkpoint's config is not usable here: {e}") from None
-    cfg = _with_control_overrides(cfg, plant, compensation)
-    ev = eval_config(cfg)
-    arm = make_arm(cfg.arm)
-    train_ds, test_ds = _datasets_for(cfg, info, Path(data_dir) if data_dir else None)
-    planar = arm.task == "planar"
-    sets = {test_ds.meta.get("test_region", "inside"): test_ds}
-    # the outside band is a widened sector: planar arms only (a URDF arm's
-    # box region has no outside reading yet)
-    for region in ("inside", "outside") if planar else ():
-        if region not in sets:
-            sets[region] = _test_set(cfg, region)
-    test_ds = sets["inside"]
-    q_train = predict(model, cfg, train_ds)
-    q_test = predict(model, cfg, test_ds)
-    tr = point_metrics(arm, train_ds.inputs, train_ds.targets, train_ds.q0, q_train)
-    te = point_metrics(arm, test_ds.inputs, test_ds.targets, test_ds.q0, q_test)
-    out_ds = sets.get("outside")
-    empty = {"sse": None, "points": 0, "position_error_m": None, "joint_rms_rad": None}
-    to = point_metrics(arm, out_ds.inputs, out_ds.targets, out_ds.q0, predict(model, cfg, out_ds)) if out_ds is not None else empty
-    report = {
-        "checkpoint": str(ckpt),
-        "name": cfg.name,
-        "sse": tr["sse"],
-        "sset": te["sse"],
-        "sset_outside": to["sse"],
-        "n_train": tr["points"],
-        "n_test": te["points"],
-        "n_test_outside": to["points"],
-        "position_error_outside_m": to["position_error_m"],
-        "joint_rms_outside_rad": to["joint_rms_rad"],
-        "joint_rms_rad": {"train": tr["joint_rms_rad"], "test": te["joint_rms_rad"]},
-        "position_error_m": te["position_error_m"],
-        "position_error_train_m": tr["position_error_m"],
-        "abs_z": te["abs_z"],
-        "z_error": te["z_error"],
-        "iteration": info.get("iteration"),
-        "model": info.get("model_config"),
-        "q0_mode": cfg.data.q0_mode,
-        "task": arm.task,
-        "tracking": {},
-        "skipped": [],
-        "plots": [],
-    }
-    for key in ("orientation_error_deg", "joint_limit_violations", "limit_margin_rad", "criterion", "manipulability",
-                "smallest_singular_value"):
-        if key in te:
-            report[key] = te[key]
-    if "joint_limit_violations" in tr:
-        report["joint_limit_violations_train"] = tr["joint_limit_violations"]
+    cfg = _lab_config(ckpt, cfg, plant, compensation)
+    done = evaluate_model(model, info, cfg, ckpt, data_dir, slots={"tracking": {}, "skipped": [], "plots": []})
     out = Path(out_dir) if out_dir is not None else None
     if out is not None:
         out.mkdir(parents=True, exist_ok=True)
-    home = train_ds.meta["home"]
-    title, skip = "", None
-    if arm.task != "planar":
-        # E2 (line) and E3 (controllers) are the paper's planar experiments.
-        report["skipped"] = [k for k, v in (("line", ev.line), ("control", ev.control)) if v is not None]
-        if animate and not (control and ev.track is not None and cfg.data.region.kind == "seeded"):
-            report["skipped"].append("animate")  # the URDF animations draw the tracking runs
-    else:
+    arm = done.arm
+    title = ""
+    if arm.task == "planar":
         from .plots import run_title
 
         title = run_title(cfg.name, arm.lengths)
-        region = train_ds.meta.get("region")
-        grid = error_map(model, arm, seed=home if coding_for(cfg).takes_seed else None)
-        inside = _in_sector(region, grid[0], grid[1]) if region else np.isfinite(grid[2])
-        e = grid[2]
-        report["error_map"] = {
-            "grid": int(len(grid[0])),
-            "median_in_region_m": float(np.nanmedian(e[inside])) if inside.any() else None,
-            "max_in_region_m": float(np.nanmax(e[inside])) if inside.any() else None,
-            "median_outside_region_m": float(np.nanmedian(e[~inside & np.isfinite(e)])) if (~inside & np.isfinite(e)).any() else None,
-        }
-        if out is not None and plots:
-            from .plots import plot_error_map
-
-            report["plots"].append(str(plot_error_map(*grid, out / "fig_error_map.png", reach=arm.reach(), region=region, title=title)))
-        skip = line_outside_reach(cfg, arm) if ev.line is not None else None
-    if skip is not None:
-        report["tracking"]["line"] = {"skipped": skip}
-    elif arm.task == "planar" and ev.line is not None:
-        lt = line_tracking(model, cfg, home, cfg.data.q0_mode)
-        steps = []
-        for f in STEP_FACTORS:  # the same line queried at other spacings (a memory network depends on it)
-            m = line_tracking(model, cfg, home, cfg.data.q0_mode, samples=line_samples(cfg, f * cfg.data.step))["metrics"]
-            steps.append({"step_factor": f, **m})
-        report["tracking"]["line"] = {"neural": lt["metrics"], "steps": steps}
-        if out is not None and plots:
-            from .plots import plot_postures, plot_tracking
-
-            along = np.linalg.norm(lt["x_d"] - lt["x_d"][0], axis=1)  # position along the line (m)
-            report["plots"].append(str(plot_tracking(lt["e"][:, 0], lt["e"][:, 1], lt["z"], out / "fig5_tracking.png", s=along, title=title)))
-            report["plots"].append(str(plot_postures(arm, lt["q"], lt["x_d"], out / "fig5_postures.png", s=along, title=title)))
-    if control and ev.circle is not None and cfg.data.region.kind == "seeded":
-        # the circle's controller queries a box network with (x, z) alone
-        report["skipped"].append("circle")
-    elif control and ev.circle is not None and arm.task != "planar":
-        report["tracking"]["circle"] = _circle(model, cfg, arm, home, out if plots else None, report)
-    if control and ev.track is not None and arm.task != "planar":
-        if cfg.data.region.kind == "seeded":
-            report["tracking"]["track"] = _track(model, cfg, arm, home, out if plots else None, report, animate and out is not None)
-        else:
-            # the path spans the workspace; a box network answers inside its box only
-            report["skipped"].append("track")
-    if control and ev.control is not None and arm.task == "planar":
-        report["tracking"].update(_control_cases(model, cfg, arm, home, out if plots else None, report, title, animate and out is not None))
+    r = Run(model, cfg, eval_config(cfg), arm, done.train_ds.meta["home"], done.train_ds.meta.get("region"), out, plots,
+            control, animate, done.report, title)
+    for section in SECTIONS.values():
+        if section.applies(r):
+            r.report["tracking"].update(section.run(r))
     if out is not None:
-        write_json(out / "eval.json", report)
-    return report
+        write_json(out / "eval.json", r.report)
+    return r.report
 
 
 def _with_control_overrides(cfg: Config, plant: Optional[str], compensation: Optional[str]) -> Config:

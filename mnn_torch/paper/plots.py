@@ -147,6 +147,55 @@ def axis_limits(xd: np.ndarray, xs: list) -> tuple:
     return (center[0] - half, center[0] + half), (center[1] - half, center[1] + half)
 
 
+def _case_panel(ax, name: str, xd: np.ndarray, x: np.ndarray, t: np.ndarray, norm, limits: tuple, reach: Optional[tuple],
+                unstable: Mapping):
+    """One controller's panel of :func:`plot_case`: the desired path and the end effector's,
+    coloured by ``t``; returns the end effector's LineCollection."""
+    xlim, ylim = limits
+    ax.set_visible(True)
+    _reach_circles(ax, reach)
+    ax.plot(xd[:, 0], xd[:, 1], **DESIRED)
+    lc = _timed_line(ax, x, t, norm)
+    ax.set_xlim(*xlim)
+    ax.set_ylim(*ylim)
+    ax.set_aspect("equal", adjustable="box")
+    flag = unstable.get(name)
+    head = name + (" (unstable" + (f": {flag})" if isinstance(flag, str) else ")") if flag else "")
+    ax.set_title(head, color="tab:red" if flag else "black")
+    ax.set_xlabel("$x_1$ (m)")
+    ax.set_ylabel("$x_2$ (m)")
+    ax.grid(True, alpha=0.3)
+    return lc
+
+
+def _speed_panel(sx, speed: tuple, speed_limit: Optional[float], t_max: float) -> None:
+    """The joint speeds |qd_i| (``speed``: (t (T,), qd (T, n))) over time, log scale, under a panel of :func:`plot_case`."""
+    sx.set_visible(True)
+    t, qd = _np(speed[0]), np.abs(_np(speed[1]))
+    for j in range(qd.shape[1]):
+        sx.semilogy(t, np.maximum(qd[:, j], 1e-6), lw=1.1, label=f"$|\\dot q_{j + 1}|$")
+    if speed_limit is not None:
+        sx.axhline(speed_limit, color="tab:red", ls="--", lw=1.0, label="limit")
+    sx.set_xlim(0.0, t_max)
+    sx.set_ylim(1e-4, max(1.0, float(np.nanmax(qd)) if np.isfinite(qd).any() else 1.0, speed_limit or 0) * 2)
+    sx.set_xlabel("time (s)")
+    sx.set_ylabel("joint speed (rad/s)")
+    sx.grid(True, which="major", alpha=0.3)
+
+
+def _case_axes(count: int, speeds: bool) -> tuple:
+    """The figure of :func:`plot_case` for ``count`` controllers, every axis hidden: (fig, axes, cols, per)."""
+    cols = 1 if count == 1 else 2
+    rows = (count + cols - 1) // cols
+    per = 2 if speeds else 1
+    ratios = [3.0, 1.4] * rows if speeds else [1.0] * rows
+    fig, axes = plt.subplots(rows * per, cols, figsize=(4.6 * cols, (4.0 + (1.9 if speeds else 0.0)) * rows),
+                             squeeze=False, layout="constrained", gridspec_kw={"height_ratios": ratios})
+    for ax in axes.flat:
+        ax.set_visible(False)
+    return fig, axes, cols, per
+
+
 @_styled
 def plot_case(
     case_name: str,
@@ -177,49 +226,18 @@ def plot_case(
     data = {k: (_np(traces[k][0]), _np(traces[k][1])) for k in names}
     xd_all = np.concatenate([d[0] for d in data.values()])
     xd_all = xd_all[np.isfinite(xd_all).all(-1)]
-    xlim, ylim = axis_limits(xd_all, [d[1] for d in data.values()])
+    limits = axis_limits(xd_all, [d[1] for d in data.values()])
     times = {k: (_np(speeds[k][0]) if k in speeds else np.arange(len(data[k][1]), dtype=float)) for k in names}
     t_max = max(float(t.max()) if len(t) else 1.0 for t in times.values())
     norm = plt.Normalize(0.0, t_max if t_max > 0 else 1.0)
-    cols = 1 if len(names) == 1 else 2
-    rows = (len(names) + cols - 1) // cols
-    per = 2 if speeds else 1
-    ratios = [3.0, 1.4] * rows if speeds else [1.0] * rows
-    fig, axes = plt.subplots(rows * per, cols, figsize=(4.6 * cols, (4.0 + (1.9 if speeds else 0.0)) * rows),
-                             squeeze=False, layout="constrained", gridspec_kw={"height_ratios": ratios})
-    for ax in axes.flat:
-        ax.set_visible(False)
+    fig, axes, cols, per = _case_axes(len(names), bool(speeds))
     lc = None
     for i, name in enumerate(names):
         r, c = divmod(i, cols)
-        ax = axes[r * per, c]
-        ax.set_visible(True)
         xd, x = data[name]
-        _reach_circles(ax, reach)
-        ax.plot(xd[:, 0], xd[:, 1], **DESIRED)
-        lc = _timed_line(ax, x, times[name][: len(x)], norm)
-        ax.set_xlim(*xlim)
-        ax.set_ylim(*ylim)
-        ax.set_aspect("equal", adjustable="box")
-        flag = unstable.get(name)
-        head = name + (" (unstable" + (f": {flag})" if isinstance(flag, str) else ")") if flag else "")
-        ax.set_title(head, color="tab:red" if flag else "black")
-        ax.set_xlabel("$x_1$ (m)")
-        ax.set_ylabel("$x_2$ (m)")
-        ax.grid(True, alpha=0.3)
+        lc = _case_panel(axes[r * per, c], name, xd, x, times[name][: len(x)], norm, limits, reach, unstable)
         if name in speeds:
-            sx = axes[r * per + 1, c]
-            sx.set_visible(True)
-            t, qd = _np(speeds[name][0]), np.abs(_np(speeds[name][1]))
-            for j in range(qd.shape[1]):
-                sx.semilogy(t, np.maximum(qd[:, j], 1e-6), lw=1.1, label=f"$|\\dot q_{j + 1}|$")
-            if speed_limit is not None:
-                sx.axhline(speed_limit, color="tab:red", ls="--", lw=1.0, label="limit")
-            sx.set_xlim(0.0, t_max)
-            sx.set_ylim(1e-4, max(1.0, float(np.nanmax(qd)) if np.isfinite(qd).any() else 1.0, speed_limit or 0) * 2)
-            sx.set_xlabel("time (s)")
-            sx.set_ylabel("joint speed (rad/s)")
-            sx.grid(True, which="major", alpha=0.3)
+            _speed_panel(axes[r * per + 1, c], speeds[name], speed_limit, t_max)
     axes[0, 0].legend(loc="best", fontsize=9)
     if speeds:
         axes[1, 0].legend(loc="lower right", fontsize=8, ncol=2)

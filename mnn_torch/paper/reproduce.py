@@ -144,6 +144,40 @@ def _fmt(v, digits=4) -> str:
     return str(v)
 
 
+def _presets(configs_dir: str | Path, quick: bool, seed: int) -> tuple:
+    """The paper, singular and seeded presets as config mappings: train.seed moved by ``seed``, and
+    ``quick``: cut to a smoke run."""
+    cdir = Path(configs_dir)
+    paper = load_config_dict(cdir / "paper.yaml")
+    singular = load_config_dict(cdir / "singular.yaml")
+    seeded = load_config_dict(cdir / "paper-seeded.yaml")
+    if seed:
+        paper, singular, seeded = (apply_overrides(c, [f"train.seed={c.get('train', {}).get('seed', 0) + seed}"])
+                                   for c in (paper, singular, seeded))
+    if quick:
+        # a smoke run of the whole pipeline (tests): tiny sets, few iterations.
+        small = ["data.train_points=80", "data.test_points=40", "data.sequence_length=10", "model.hidden=[6]", "train.max_iter=15"]
+        paper = apply_overrides(paper, small)
+        seeded = apply_overrides(seeded, small)
+        singular = apply_overrides(singular, small + ["eval.control.duration=0.3", "eval.control.hold=0.1", "eval.control.dt=0.004"])
+    return paper, singular, seeded
+
+
+def _evaluate_presets(by_name: dict, out: Path) -> dict:
+    """``mnn eval`` of the paper, seeded and singular runs (the singular one also on the MuJoCo plant)."""
+    from .evaluate import evaluate_checkpoint
+
+    evals = {}
+    evals["paper"] = evaluate_checkpoint(Path(by_name["paper"]["out"]) / "best.ckpt", out_dir=out / "paper")
+    evals["paper_seeded"] = evaluate_checkpoint(Path(by_name["paper_seeded"]["out"]) / "best.ckpt", out_dir=out / "paper_seeded")
+    singular_ckpt = Path(by_name["singular"]["out"]) / "best.ckpt"
+    evals["singular"] = evaluate_checkpoint(singular_ckpt, out_dir=out / "singular", animate=True)
+    # E3 again on the arm in MuJoCo (gravity on, gravity compensation): the same
+    # laws and gains on an arm with inertia, coupling and gravity.
+    evals["singular_mujoco"] = evaluate_checkpoint(singular_ckpt, out_dir=out / "singular_mujoco", plant="mujoco", animate=True)
+    return evals
+
+
 def reproduce(
     out: str | Path,
     configs_dir: str | Path,
@@ -158,25 +192,11 @@ def reproduce(
     initial weights and the training's random draws; the datasets stay those
     of the presets): the reports of several seeds give the spread
     that :func:`make_band` turns into the reproduction band."""
-    from .evaluate import evaluate_checkpoint
-
     t_start = time.perf_counter()
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    cdir = Path(configs_dir)
-    paper = load_config_dict(cdir / "paper.yaml")
-    singular = load_config_dict(cdir / "singular.yaml")
-    seeded = load_config_dict(cdir / "paper-seeded.yaml")
+    paper, singular, seeded = _presets(configs_dir, quick, seed)
     workers = workers or min(2, os.cpu_count() or 1)
-    if seed:
-        paper, singular, seeded = (apply_overrides(c, [f"train.seed={c.get('train', {}).get('seed', 0) + seed}"])
-                                   for c in (paper, singular, seeded))
-    if quick:
-        # a smoke run of the whole pipeline (tests): tiny sets, few iterations.
-        small = ["data.train_points=80", "data.test_points=40", "data.sequence_length=10", "model.hidden=[6]", "train.max_iter=15"]
-        paper = apply_overrides(paper, small)
-        seeded = apply_overrides(seeded, small)
-        singular = apply_overrides(singular, small + ["eval.control.duration=0.3", "eval.control.hold=0.1", "eval.control.dt=0.004"])
     abl_iter = 20 if quick else 3000
     opt_time = 5.0 if quick else 60.0
     jobs = [
@@ -188,14 +208,7 @@ def reproduce(
     jobs += optimizer_jobs(paper, out / "optimizers", 0.05, opt_time, 100000)
     results = run_jobs(jobs, workers, progress)
     by_name = {r["name"]: r for r in results}
-    evals = {}
-    evals["paper"] = evaluate_checkpoint(Path(by_name["paper"]["out"]) / "best.ckpt", out_dir=out / "paper")
-    evals["paper_seeded"] = evaluate_checkpoint(Path(by_name["paper_seeded"]["out"]) / "best.ckpt", out_dir=out / "paper_seeded")
-    singular_ckpt = Path(by_name["singular"]["out"]) / "best.ckpt"
-    evals["singular"] = evaluate_checkpoint(singular_ckpt, out_dir=out / "singular", animate=True)
-    # E3 again on the arm in MuJoCo (gravity on, gravity compensation): the same
-    # laws and gains on an arm with inertia, coupling and gravity.
-    evals["singular_mujoco"] = evaluate_checkpoint(singular_ckpt, out_dir=out / "singular_mujoco", plant="mujoco", animate=True)
+    evals = _evaluate_presets(by_name, out)
     wall = time.perf_counter() - t_start
     report = {
         "paper": PAPER,
@@ -207,15 +220,21 @@ def reproduce(
         "wall_s": round(wall, 1),
         "quick": quick,
         "seed": seed,
-        "machine": {"cpus": os.cpu_count(), "cpu": cpu_model(), "python": platform.python_version(), "platform": platform.platform()},
+        "machine": _machine(workers),
     }
-    import torch
-
-    report["machine"]["torch"] = torch.__version__
-    report["machine"]["workers"] = workers
     write_json(out / "report.json", report, default=str)
     write_text(out / "report.md", render_report(report, out))
     return report
+
+
+def _machine(workers: int) -> dict:
+    """The machine that made a report: CPUs, CPU model, Python, platform, torch, the worker processes."""
+    import torch
+
+    machine = {"cpus": os.cpu_count(), "cpu": cpu_model(), "python": platform.python_version(), "platform": platform.platform()}
+    machine["torch"] = torch.__version__
+    machine["workers"] = workers
+    return machine
 
 
 def _plant_line(info: dict) -> str:
@@ -338,9 +357,9 @@ def check_report(report: dict, band: dict) -> list:
     return bad
 
 
-def render_report(rep: dict, out: Path) -> str:
-    p, o = rep["paper"], rep["ours"]
-    pe, se = o["paper"], o.get("singular")
+def _table1_lines(rep: dict, out: Path) -> list:
+    """The title, the run's line and Table 1 (E1) of the paper preset."""
+    p, pe = rep["paper"], rep["ours"]["paper"]
     L = []
     L.append("# mnn-torch reproduction of Daachi et al. (ICAR 2003), section 4\n")
     L.append(f"Made by `mnn reproduce --out {out}` in {rep['wall_s']} s on {rep['machine']['cpus']} CPU(s), "
@@ -361,91 +380,121 @@ def render_report(rep: dict, out: Path) -> str:
              f"{tp['optimizer']}{'/' + tp['direction'] if tp.get('direction') else ''}, {tp['iterations']} iterations, "
              f"{tp['evaluations']} evaluations, {tp['wall_s']} s, stopped because {tp['stopped_because']}. "
              "Command: `mnn train configs/paper.yaml --out runs/paper && mnn eval runs/paper/best.ckpt`.\n")
-    if "neural" in pe["tracking"].get("line", {}):
-        m = pe["tracking"]["line"]["neural"]
-        L.append("## Fig. 5 (E2): tracking the line x2 = -x1 + 2 (60 samples, z = 0)\n")
-        L.append("| quantity | paper | ours |\n|---|---|---|")
-        L.append(f"| max Cartesian error (m) | about 0.03 | {_fmt(m['max_error_m'])} |")
-        L.append(f"| RMS Cartesian error (m) | - | {_fmt(m['rms_error_m'])} |")
-        L.append(f"| max abs z = N^T dphi/dq | about 0.15 (at the start) | {_fmt(m['max_abs_z'])} |")
-        L.append(f"\nPaper: {p['fig5']}.\n")
-        steps = pe["tracking"]["line"].get("steps")
-        if steps:
-            L.append("The same line queried at other spacings (the network is a memory network: training paths are "
-                     "`data.step` apart; the paper's 60 samples are every 0.047 m):\n")
-            L.append("| step / data.step | spacing (m) | samples | max error (m) | RMS error (m) | max abs z |\n|---|---|---|---|---|---|")
-            for st in steps:
-                L.append(f"| {_fmt(st['step_factor'])} | {_fmt(st['step_m'])} | {st['samples']} | {_fmt(st['max_error_m'])} | "
-                         f"{_fmt(st['rms_error_m'])} | {_fmt(st['max_abs_z'])} |")
-            L.append("")
-        L.append("![Fig. 5](paper/fig5_tracking.png)\n\n![postures](paper/fig5_postures.png)\n")
-    em = pe.get("error_map")
-    if em:
-        L.append("## Beyond the paper: the network's position error over the workspace (z = 0)\n")
-        L.append(f"Median {_fmt(em['median_in_region_m'])} m inside the trained region (max {_fmt(em['max_in_region_m'])} m), "
-                 f"{_fmt(em['median_outside_region_m'])} m outside it: `mnn solve` flags targets outside as `in_domain: false`.\n")
-        L.append("![error map](paper/fig_error_map.png)\n")
-    if se is not None:
-        sm = o.get("singular_mujoco")
-        runs = [("ideal", "singular", se)] + ([("mujoco", "singular_mujoco", sm)] if sm is not None else [])
-        L.append("## Figs. 6-8 (E3): RMRC vs neural near singularities (arm l = (2, 0.5, 0.5))\n")
-        L.append(f"Singular preset: SSE {_fmt(se['sse'])}, SSET {_fmt(se['sset'])}. Command: "
-                 "`mnn train configs/singular.yaml --out runs/singular && mnn eval runs/singular/best.ckpt --out runs/singular --animate`"
-                 " (`--plant mujoco` for the MuJoCo rows).\n")
-        for kind, _, ev in runs:
-            L.append(f"- plant `{kind}`: {_plant_line(ev.get('plant', {}))}")
+    return L
+
+
+def _fig5_lines(p: dict, pe: dict) -> list:
+    """Fig. 5 (E2) of the paper preset: the line, and the same line at other spacings."""
+    L = []
+    m = pe["tracking"]["line"]["neural"]
+    L.append("## Fig. 5 (E2): tracking the line x2 = -x1 + 2 (60 samples, z = 0)\n")
+    L.append("| quantity | paper | ours |\n|---|---|---|")
+    L.append(f"| max Cartesian error (m) | about 0.03 | {_fmt(m['max_error_m'])} |")
+    L.append(f"| RMS Cartesian error (m) | - | {_fmt(m['rms_error_m'])} |")
+    L.append(f"| max abs z = N^T dphi/dq | about 0.15 (at the start) | {_fmt(m['max_abs_z'])} |")
+    L.append(f"\nPaper: {p['fig5']}.\n")
+    steps = pe["tracking"]["line"].get("steps")
+    if steps:
+        L.append("The same line queried at other spacings (the network is a memory network: training paths are "
+                 "`data.step` apart; the paper's 60 samples are every 0.047 m):\n")
+        L.append("| step / data.step | spacing (m) | samples | max error (m) | RMS error (m) | max abs z |\n|---|---|---|---|---|---|")
+        for st in steps:
+            L.append(f"| {_fmt(st['step_factor'])} | {_fmt(st['step_m'])} | {st['samples']} | {_fmt(st['max_error_m'])} | "
+                     f"{_fmt(st['rms_error_m'])} | {_fmt(st['max_abs_z'])} |")
         L.append("")
-        for case in se["tracking"]:
-            if case == "line":
+    L.append("![Fig. 5](paper/fig5_tracking.png)\n\n![postures](paper/fig5_postures.png)\n")
+    return L
+
+
+def _error_map_lines(em: dict) -> list:
+    """The paper network's position error over the workspace."""
+    return ["## Beyond the paper: the network's position error over the workspace (z = 0)\n",
+            f"Median {_fmt(em['median_in_region_m'])} m inside the trained region (max {_fmt(em['max_in_region_m'])} m), "
+            f"{_fmt(em['median_outside_region_m'])} m outside it: `mnn solve` flags targets outside as `in_domain: false`.\n",
+            "![error map](paper/fig_error_map.png)\n"]
+
+
+def _e3_case_lines(p: dict, se: dict, case: str, runs: list, out: Path) -> list:
+    """One E3 case: every controller on every plant, the step sweep, cond(J_F) and the figures."""
+    L = []
+    L.append(f"### {case}\n\nPaper: {p.get(case, '-')}.\n")
+    L.append("| controller | plant | max dev (m) | RMS dev (m) | final error (m) | max joint speed (rad/s) | oscillation (Hz) | unstable | reason |")
+    L.append("|---|---|---|---|---|---|---|---|---|")
+    for name, m in se["tracking"][case].items():
+        if not isinstance(m, dict) or "max_dev_m" not in m:
+            continue
+        for kind, _, ev in runs:
+            mm = ev["tracking"].get(case, {}).get(name)
+            if mm is None:
                 continue
-            L.append(f"### {case}\n\nPaper: {p.get(case, '-')}.\n")
-            L.append("| controller | plant | max dev (m) | RMS dev (m) | final error (m) | max joint speed (rad/s) | oscillation (Hz) | unstable | reason |")
-            L.append("|---|---|---|---|---|---|---|---|---|")
-            for name, m in se["tracking"][case].items():
-                if not isinstance(m, dict) or "max_dev_m" not in m:
-                    continue
-                for kind, _, ev in runs:
-                    mm = ev["tracking"].get(case, {}).get(name)
-                    if mm is None:
-                        continue
-                    L.append(f"| {name} | {kind} | {_fmt(mm['max_dev_m'])} | {_fmt(mm['rms_dev_m'])} | {_fmt(mm['final_error_m'])} | "
-                             f"{_fmt(mm['max_joint_speed'])} | {_fmt(mm['oscillation_hz'])} | {_fmt(mm['unstable'])} | {mm.get('reason') or '-'} |")
-            pc = se["tracking"][case].get("path", {})
-            if pc.get("neural_steps"):
-                L.append("\nNeural controller (ideal plant) with the network queried at other spacings along the path: " + "; ".join(
-                    f"{_fmt(st['step_factor'])} x data.step ({st['samples']} samples): max dev {_fmt(st['max_dev_m'])} m"
-                    + (" (unstable)" if st.get("unstable") else "") for st in pc["neural_steps"]) + ".")
-            L.append(f"\ncond(J_F) along the desired path: max {_fmt(pc.get('cond_JF_max'))}, at the end {_fmt(pc.get('cond_JF_end'))}"
-                     f" (None = exactly singular); end point outside the workspace by {_fmt(pc.get('end_outside_m'))} m.\n")
-            for kind, folder, ev in runs:
-                L.append(f"\n![{case} {kind}]({folder}/fig_{case}.png)\n")
-                if (out / folder / f"anim_{case}.gif").exists():
-                    L.append(f"![{case} {kind} animation]({folder}/anim_{case}.gif)\n\n![{case} {kind} filmstrip]({folder}/filmstrip_{case}.png)\n")
-    ps = o.get("paper_seeded")
-    if ps is not None:
-        L.append("## The paper's reading q0 = previous, learnable: the previous posture as an input\n")
-        L.append("With q0 = the previous configuration (eq. 5's \"minimum displacement between two successive points\") the "
-                 "target q depends on the whole path; given the previous posture as an input (the seeded coding, "
-                 "`model.seed_input`, `configs/paper-seeded.yaml`: a 15-cell sigmoid MLP on it) it is a plain map.\n")
-        L.append("| run | q0 | previous posture an input | SSE | SSET | SSET outside |\n|---|---|---|---|---|---|")
-        L.append(f"| paper (Table 1) | - | - | {p['sse']} | {p['sset']} | {p['sset']} |")
-        L.append(f"| configs/paper.yaml | fixed | no | {_fmt(pe['sse'])} | {_fmt(pe['sset'])} | {_fmt(pe['sset_outside'])} |")
-        for r in rep["ablation"]:
-            if r["label"]["q0_mode"] == "previous":
-                lb = r["label"]
-                what = "static MLP" if lb["model"] == "mlp" else (
-                    f"MNN, memory_delay {_fmt(lb['memory_delay'])}, direct_input {_fmt(lb['direct_input'])}"
-                    + (", output memory" if lb.get("output_memory") else ""))
-                L.append(f"| ablation: {what} | previous | no | {_fmt(r['sse'])} | {_fmt(r['sset'])} | - |")
-        L.append(f"| configs/paper-seeded.yaml | previous | yes | {_fmt(ps['sse'])} | {_fmt(ps['sset'])} | {_fmt(ps['sset_outside'])} |")
-        m = ps["tracking"].get("line", {}).get("neural")
-        if m:
-            L.append(f"\nFig. 5's line with the network's own previous answer fed back as the seed: max error {_fmt(m['max_error_m'])} m, "
-                     f"RMS {_fmt(m['rms_error_m'])} m, max abs z {_fmt(m['max_abs_z'])} (z measured from the previous answer).\n")
-            L.append("![Fig. 5, previous posture fed back](paper_seeded/fig5_tracking.png)\n")
-        tq = rep["training"].get("paper_seeded", {})
-        L.append(f"Training: {tq.get('iterations')} iterations, {tq.get('wall_s')} s, stopped because {tq.get('stopped_because')}. "
-                 "Command: `mnn train configs/paper-seeded.yaml --out runs/paper-seeded && mnn eval runs/paper-seeded/best.ckpt`.\n")
+            L.append(f"| {name} | {kind} | {_fmt(mm['max_dev_m'])} | {_fmt(mm['rms_dev_m'])} | {_fmt(mm['final_error_m'])} | "
+                     f"{_fmt(mm['max_joint_speed'])} | {_fmt(mm['oscillation_hz'])} | {_fmt(mm['unstable'])} | {mm.get('reason') or '-'} |")
+    pc = se["tracking"][case].get("path", {})
+    if pc.get("neural_steps"):
+        L.append("\nNeural controller (ideal plant) with the network queried at other spacings along the path: " + "; ".join(
+            f"{_fmt(st['step_factor'])} x data.step ({st['samples']} samples): max dev {_fmt(st['max_dev_m'])} m"
+            + (" (unstable)" if st.get("unstable") else "") for st in pc["neural_steps"]) + ".")
+    L.append(f"\ncond(J_F) along the desired path: max {_fmt(pc.get('cond_JF_max'))}, at the end {_fmt(pc.get('cond_JF_end'))}"
+             f" (None = exactly singular); end point outside the workspace by {_fmt(pc.get('end_outside_m'))} m.\n")
+    for kind, folder, ev in runs:
+        L.append(f"\n![{case} {kind}]({folder}/fig_{case}.png)\n")
+        if (out / folder / f"anim_{case}.gif").exists():
+            L.append(f"![{case} {kind} animation]({folder}/anim_{case}.gif)\n\n![{case} {kind} filmstrip]({folder}/filmstrip_{case}.png)\n")
+    return L
+
+
+def _e3_lines(p: dict, o: dict, se: dict, out: Path) -> list:
+    """Figs. 6-8 (E3) of the singular preset: the plants, then each case."""
+    L = []
+    sm = o.get("singular_mujoco")
+    runs = [("ideal", "singular", se)] + ([("mujoco", "singular_mujoco", sm)] if sm is not None else [])
+    L.append("## Figs. 6-8 (E3): RMRC vs neural near singularities (arm l = (2, 0.5, 0.5))\n")
+    L.append(f"Singular preset: SSE {_fmt(se['sse'])}, SSET {_fmt(se['sset'])}. Command: "
+             "`mnn train configs/singular.yaml --out runs/singular && mnn eval runs/singular/best.ckpt --out runs/singular --animate`"
+             " (`--plant mujoco` for the MuJoCo rows).\n")
+    for kind, _, ev in runs:
+        L.append(f"- plant `{kind}`: {_plant_line(ev.get('plant', {}))}")
+    L.append("")
+    for case in se["tracking"]:
+        if case == "line":
+            continue
+        L.extend(_e3_case_lines(p, se, case, runs, out))
+    return L
+
+
+def _seeded_lines(rep: dict, ps: dict) -> list:
+    """The seeded preset (q0 = previous, the previous posture an input) beside the paper preset and the ablation."""
+    p, pe = rep["paper"], rep["ours"]["paper"]
+    L = []
+    L.append("## The paper's reading q0 = previous, learnable: the previous posture as an input\n")
+    L.append("With q0 = the previous configuration (eq. 5's \"minimum displacement between two successive points\") the "
+             "target q depends on the whole path; given the previous posture as an input (the seeded coding, "
+             "`model.seed_input`, `configs/paper-seeded.yaml`: a 15-cell sigmoid MLP on it) it is a plain map.\n")
+    L.append("| run | q0 | previous posture an input | SSE | SSET | SSET outside |\n|---|---|---|---|---|---|")
+    L.append(f"| paper (Table 1) | - | - | {p['sse']} | {p['sset']} | {p['sset']} |")
+    L.append(f"| configs/paper.yaml | fixed | no | {_fmt(pe['sse'])} | {_fmt(pe['sset'])} | {_fmt(pe['sset_outside'])} |")
+    for r in rep["ablation"]:
+        if r["label"]["q0_mode"] == "previous":
+            lb = r["label"]
+            what = "static MLP" if lb["model"] == "mlp" else (
+                f"MNN, memory_delay {_fmt(lb['memory_delay'])}, direct_input {_fmt(lb['direct_input'])}"
+                + (", output memory" if lb.get("output_memory") else ""))
+            L.append(f"| ablation: {what} | previous | no | {_fmt(r['sse'])} | {_fmt(r['sset'])} | - |")
+    L.append(f"| configs/paper-seeded.yaml | previous | yes | {_fmt(ps['sse'])} | {_fmt(ps['sset'])} | {_fmt(ps['sset_outside'])} |")
+    m = ps["tracking"].get("line", {}).get("neural")
+    if m:
+        L.append(f"\nFig. 5's line with the network's own previous answer fed back as the seed: max error {_fmt(m['max_error_m'])} m, "
+                 f"RMS {_fmt(m['rms_error_m'])} m, max abs z {_fmt(m['max_abs_z'])} (z measured from the previous answer).\n")
+        L.append("![Fig. 5, previous posture fed back](paper_seeded/fig5_tracking.png)\n")
+    tq = rep["training"].get("paper_seeded", {})
+    L.append(f"Training: {tq.get('iterations')} iterations, {tq.get('wall_s')} s, stopped because {tq.get('stopped_because')}. "
+             "Command: `mnn train configs/paper-seeded.yaml --out runs/paper-seeded && mnn eval runs/paper-seeded/best.ckpt`.\n")
+    return L
+
+
+def _ablation_and_optimizer_lines(rep: dict) -> list:
+    """The ablation over the paper's ambiguous readings and the optimizer comparison."""
+    L = []
     L.append("## Ablation: the paper's ambiguous readings (paper preset, same seed)\n")
     L.append("| q0 mode | model | memory_delay | direct_input | output memory | SSE | SSET | iterations | wall (s) |")
     L.append("|---|---|---|---|---|---|---|---|---|")
@@ -461,4 +510,23 @@ def render_report(rep: dict, out: Path) -> str:
         L.append(f"| {r['label']['optimizer']} | {_fmt(r['stopped_because'] == 'target_sse')} | {r['iterations']} | "
                  f"{r['evaluations']} | {_fmt(r['wall_s'])} | {_fmt(r['sse'])} | {_fmt(r['sset'])} |")
     L.append("\nCommand: `mnn optimizers configs/paper.yaml --out runs/optimizers`.\n")
+    return L
+
+
+def render_report(rep: dict, out: Path) -> str:
+    """report.md: the paper's tables and figures beside ours, from the report :func:`reproduce` made."""
+    p, o = rep["paper"], rep["ours"]
+    pe, se = o["paper"], o.get("singular")
+    L = _table1_lines(rep, out)
+    if "neural" in pe["tracking"].get("line", {}):
+        L.extend(_fig5_lines(p, pe))
+    em = pe.get("error_map")
+    if em:
+        L.extend(_error_map_lines(em))
+    if se is not None:
+        L.extend(_e3_lines(p, o, se, out))
+    ps = o.get("paper_seeded")
+    if ps is not None:
+        L.extend(_seeded_lines(rep, ps))
+    L.extend(_ablation_and_optimizer_lines(rep))
     return "\n".join(L) + "\n"

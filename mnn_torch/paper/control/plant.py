@@ -113,27 +113,9 @@ class SimResult:
         return self.reason is not None
 
 
-@torch.no_grad()
-def simulate(
-    arm: Kinematics,
-    controller: Callable,
-    q_init: torch.Tensor,
-    desired_fn: Callable[[float], torch.Tensor],
-    t_end: float,
-    dt: float,
-    speed_limit: float = math.inf,
-    qd_init: Optional[torch.Tensor] = None,
-    plant=None,
-) -> SimResult:
-    """Run ``controller`` on ``plant`` from (q_init, qd_init) for t_end s.
-
-    ``plant`` defaults to :class:`IdealPlant` (arm.n, dt); another plant must
-    use the same step dt. ``controller.reset(q_init, desired_fn)`` is called
-    first when it exists; ``controller(t, q, qd, x_des) -> tau`` at every
-    step, x_des = desired_fn(t) (arm.x_dim,). Stops after recording a state with max
-    |qd| > speed_limit, or before a non-finite torque or state.
-    q_init, qd_init: (n,). Returns: :class:`SimResult`.
-    """
+def _start(arm: Kinematics, controller: Callable, q_init, desired_fn: Callable, dt: float, qd_init, plant) -> tuple:
+    """The run's plant (default :class:`IdealPlant`) reset to (q_init, qd_init), and the controller
+    reset when it can be: returns (plant, q, qd)."""
     if not (dt > 0 and math.isfinite(dt)):
         raise ValueError(f"dt must be a positive number of seconds, got {dt}")
     n = arm.n
@@ -147,11 +129,14 @@ def simulate(
     reset = getattr(controller, "reset", None)
     if reset is not None:
         reset(q.clone(), desired_fn)
-    steps = int(round(t_end / dt))
-    Q = torch.empty(steps + 1, n, dtype=DTYPE)
-    QD = torch.empty_like(Q)
-    TAU = torch.full_like(Q, math.nan)
-    XD = torch.empty(steps + 1, arm.x_dim, dtype=DTYPE)
+    return plant, q, qd
+
+
+def _closed_loop(arm: Kinematics, controller: Callable, plant, q, qd, desired_fn: Callable, dt: float, steps: int,
+                 speed_limit: float, rec: tuple) -> tuple:
+    """Steps the loop from (q, qd), state k into row k of ``rec`` = (Q, QD, TAU, XD), until
+    ``steps`` or a stop: returns (k of the last state recorded, reason or None)."""
+    Q, QD, TAU, XD = rec
     reason = None
     k = 0
     while True:
@@ -173,6 +158,38 @@ def simulate(
             reason = "non-finite"
             break
         k += 1
+    return k, reason
+
+
+@torch.no_grad()
+def simulate(
+    arm: Kinematics,
+    controller: Callable,
+    q_init: torch.Tensor,
+    desired_fn: Callable[[float], torch.Tensor],
+    t_end: float,
+    dt: float,
+    speed_limit: float = math.inf,
+    qd_init: Optional[torch.Tensor] = None,
+    plant=None,
+) -> SimResult:
+    """Run ``controller`` on ``plant`` from (q_init, qd_init) for t_end s.
+
+    ``plant`` defaults to :class:`IdealPlant` (arm.n, dt); another plant must
+    use the same step dt. ``controller.reset(q_init, desired_fn)`` is called
+    first when it exists; ``controller(t, q, qd, x_des) -> tau`` at every
+    step, x_des = desired_fn(t) (arm.x_dim,). Stops after recording a state with max
+    |qd| > speed_limit, or before a non-finite torque or state.
+    q_init, qd_init: (n,). Returns: :class:`SimResult`.
+    """
+    plant, q, qd = _start(arm, controller, q_init, desired_fn, dt, qd_init, plant)
+    n = arm.n
+    steps = int(round(t_end / dt))
+    Q = torch.empty(steps + 1, n, dtype=DTYPE)
+    QD = torch.empty_like(Q)
+    TAU = torch.full_like(Q, math.nan)
+    XD = torch.empty(steps + 1, arm.x_dim, dtype=DTYPE)
+    k, reason = _closed_loop(arm, controller, plant, q, qd, desired_fn, dt, steps, speed_limit, (Q, QD, TAU, XD))
     T = k + 1
     times = torch.arange(T, dtype=DTYPE) * dt
     return SimResult(
