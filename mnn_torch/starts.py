@@ -33,7 +33,8 @@ from torch import Tensor
 from .config import StartsConfig
 from .data.regions import uniform_postures
 from .kinematics.base import Kinematics
-from .nn.model import StaticMLP, heads_loss, model_from_spec
+from .nn.loss import heads_loss
+from .nn.model import StaticMLP, model_from_spec
 
 __all__ = ["HEADS", "HIDDEN", "POINTS", "TIME_S", "StartsSettings", "train_starts", "propose", "starts_from_state",
            "starts_state", "proposal_error", "add_starts", "add_run_starts"]

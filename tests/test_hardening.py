@@ -25,7 +25,9 @@ import mnn_cli.main as cli_main
 from mnn_torch.checkpoint import load_checkpoint
 from mnn_torch.config import load_config
 from mnn_torch.data.build import build_datasets
-from mnn_torch.nn.model import MNN, adjoint_gradients, sse_loss
+from mnn_torch.nn.adjoint import adjoint_gradients
+from mnn_torch.nn.loss import sse_loss
+from mnn_torch.nn.model import MNN
 from mnn_torch.train.trainer import train
 from train_events import HANG_S, Events
 from conftest import DEBUG, ROOT

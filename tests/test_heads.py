@@ -11,7 +11,8 @@ import pytest
 import torch
 
 from mnn_torch.config import ConfigError, load_config
-from mnn_torch.nn.model import GATE_TIE, StaticMLP, heads_loss, model_from_spec, pick_head
+from mnn_torch.nn.loss import heads_loss
+from mnn_torch.nn.model import GATE_TIE, StaticMLP, model_from_spec, pick_head
 
 
 def _net(heads=3, n_in=4, n_out=3, seed=0):
@@ -77,7 +78,7 @@ def test_heads_loss_is_the_best_heads_sse_term_plus_the_relaxation_and_the_gates
     if robust is not None:
         return
     # one head, no relaxation, no gate: the plain SSE
-    from mnn_torch.nn.model import sse_loss
+    from mnn_torch.nn.loss import sse_loss
 
     assert float(heads_loss(q[:, :1], logit[:, :1], y)) == pytest.approx(float(sse_loss(q[:, 0], y)), rel=1e-12)
 

@@ -5,7 +5,9 @@ import json
 import pytest
 import torch
 
-from mnn_torch.nn.model import MNN, StaticMLP, adjoint_gradients, model_from_spec, sse_loss
+from mnn_torch.nn.adjoint import adjoint_gradients
+from mnn_torch.nn.loss import sse_loss
+from mnn_torch.nn.model import MNN, StaticMLP, model_from_spec
 
 F64 = torch.float64
 TOL = dict(rtol=1e-12, atol=1e-12)

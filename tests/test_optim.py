@@ -500,7 +500,7 @@ def _mnn_problem(seed=0):
 
 
 def _loss_and_grad(model, u, y):
-    from mnn_torch.nn.model import sse_loss
+    from mnn_torch.nn.loss import sse_loss
 
     params = list(model.parameters())
     with torch.enable_grad():
@@ -520,7 +520,7 @@ def test_every_accepted_step_on_the_network_loss_satisfies_9_and_10_or_is_counte
     old weights by autograd, J at the new weights by a fresh forward pass. (9)
     must hold at every step that moved; (10) at every step except those the
     optimizer counts as accepted without it (bracket end or evaluation cap)."""
-    from mnn_torch.nn.model import sse_loss
+    from mnn_torch.nn.loss import sse_loss
 
     model, u, y = _mnn_problem()
     xi1, xi2 = 1e-4, 0.9

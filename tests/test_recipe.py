@@ -15,7 +15,9 @@ import torch
 from mnn_torch.kinematics.arms import same_arm
 from mnn_torch.checkpoint import load_checkpoint
 from mnn_torch.config import ConfigError
-from mnn_torch.nn.model import StaticMLP, adjoint_gradients, sse_loss
+from mnn_torch.nn.adjoint import adjoint_gradients
+from mnn_torch.nn.loss import sse_loss
+from mnn_torch.nn.model import StaticMLP
 from mnn_torch.train.trainer import train
 from conftest import debug_config as cfg_of
 

@@ -12,7 +12,7 @@ import pytest
 import torch
 
 from mnn_torch.config import ConfigError
-from mnn_torch.nn.model import robust_terms, sse_loss
+from mnn_torch.nn.loss import robust_terms, sse_loss
 from mnn_torch.train.trainer import train, training_loss
 from conftest import debug_config as cfg_of
 

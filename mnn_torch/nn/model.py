@@ -35,23 +35,31 @@ M = sigmoid(theta)), ``stages.{c}.wm`` (Wm^c), ``stages.{c}.w`` (W^c) and
 ``nn.Linear``.
 
 The network sees normalised data; the normalisation is stored with the model
-(buffers ``in_mean``, ``in_std``, ``out_mean``, ``out_std``) and ``forward``
-takes and returns raw units.
+(buffers ``in_mean``, ``in_std``, ``out_mean``, ``out_std``; the base class
+:class:`mnn_torch.nn.base.Normalized`) and ``forward`` takes and returns raw units.
+The training loss is in :mod:`mnn_torch.nn.loss`, the paper's adjoint gradient
+("double back-propagation") in :mod:`mnn_torch.nn.adjoint`.
 """
 
 from __future__ import annotations
 
-import operator
 from typing import Any, Dict, List, Optional, Sequence, Tuple
 
 import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
+from mnn_torch.nn.base import Normalized, State, check_sizes, uniform_
 from mnn_torch.nn.memory import MemoryNeurons, memory_loop, memory_scan
 
-__all__ = ["ACTIVATIONS", "DTYPES", "LOSSES", "MNN", "StaticMLP", "model_from_spec", "model_for_config", "pick_head",
-           "sse_loss", "robust_terms", "heads_loss", "adjoint_gradients"]
+# Compatibility: names that moved to mnn_torch.nn.loss / mnn_torch.nn.adjoint, still imported from
+# here by mnn_torch.config, mnn_torch.evaluate and mnn_torch.train.trainer (to go once those import
+# them from their new modules).
+from mnn_torch.nn.adjoint import adjoint_gradients  # noqa: F401
+from mnn_torch.nn.loss import LOSSES, heads_loss, sse_loss  # noqa: F401
+
+__all__ = ["ACTIVATIONS", "DTYPES", "GATE_TIE", "MNN", "MODEL_KINDS", "StaticMLP", "model_from_spec", "model_for_config",
+           "pick_head"]
 
 #: The training/inference dtypes by their config names.
 DTYPES = {"float32": torch.float32, "float64": torch.float64}
@@ -61,81 +69,6 @@ DTYPES = {"float32": torch.float32, "float64": torch.float64}
 #: of the URDF presets. The MNN keeps the paper's sigmoid.
 _ACT = {"sigmoid": torch.sigmoid, "tanh": torch.tanh, "silu": F.silu}
 ACTIVATIONS = tuple(_ACT)
-
-State = Tuple[Tensor, ...]
-
-
-def _uniform_(param: Tensor, bound: float, generator: Optional[torch.Generator]) -> None:
-    """Fill ``param`` with U[-bound, bound] draws from ``generator`` (or the global RNG)."""
-    device = generator.device if generator is not None else param.device
-    values = torch.empty(param.shape, dtype=param.dtype, device=device)
-    values.uniform_(-bound, bound, generator=generator)
-    param.copy_(values)
-
-
-def _check_sizes(n_in: int, hidden: Sequence[int], n_out: int) -> List[int]:
-    """[n_in, *hidden, n_out] as ints, or a ValueError naming the bad size."""
-    named = [("n_in", n_in), *((f"hidden[{i}]", h) for i, h in enumerate(hidden)), ("n_out", n_out)]
-    sizes = []
-    for name, value in named:
-        try:
-            size = operator.index(value)
-        except TypeError:
-            size = 0
-        if isinstance(value, bool) or size < 1:
-            raise ValueError(f"{name} must be a positive int, got {value!r}")
-        sizes.append(size)
-    return sizes
-
-
-class _Normalized(nn.Module):
-    """Input/output normalisation buffers shared by :class:`MNN` and :class:`StaticMLP`."""
-
-    def __init__(self, n_in: int, n_out: int) -> None:
-        super().__init__()
-        self.register_buffer("in_mean", torch.zeros(n_in))
-        self.register_buffer("in_std", torch.ones(n_in))
-        self.register_buffer("out_mean", torch.zeros(n_out))
-        self.register_buffer("out_std", torch.ones(n_out))
-
-    @classmethod
-    def from_config(cls, d: Dict[str, Any]):
-        """Inverse of ``config()`` (parameters freshly initialised; load a state_dict after)."""
-        d = dict(d)
-        kind = d.pop("kind", cls.kind)
-        if kind != cls.kind:
-            raise ValueError(f"config is for kind {kind!r}, not {cls.kind!r}")
-        return cls(**d)
-
-    @torch.no_grad()
-    def set_normalization(self, in_mean, in_std, out_mean, out_std) -> None:
-        """Store the data normalisation used by ``forward`` and ``step``.
-
-        The net sees ``x = (u - in_mean) / in_std`` and returns
-        ``y = out_mean + out_std * V^N``. Args: array-likes of shape (n_in,),
-        (n_in,), (n_out,), (n_out,) (or scalars); the stds must be > 0.
-        """
-        for name, value in [
-            ("in_mean", in_mean),
-            ("in_std", in_std),
-            ("out_mean", out_mean),
-            ("out_std", out_std),
-        ]:
-            buffer = getattr(self, name)
-            tensor = torch.as_tensor(value, dtype=buffer.dtype, device=buffer.device)
-            if tensor.dim() > 1 or (tensor.dim() == 1 and tensor.shape != buffer.shape):
-                raise ValueError(f"{name} must have shape {tuple(buffer.shape)}, got {tuple(tensor.shape)}")
-            if not torch.isfinite(tensor).all():
-                raise ValueError(f"{name} must be finite")
-            if name.endswith("std") and not (tensor > 0).all():
-                raise ValueError(f"{name} must be > 0 everywhere, got {tensor.tolist()}")
-            buffer.copy_(tensor)
-
-    def _normalize(self, u: Tensor) -> Tensor:
-        return (u - self.in_mean) / self.in_std
-
-    def _denormalize(self, v: Tensor) -> Tensor:
-        return torch.addcmul(self.out_mean, self.out_std, v)
 
 
 class _Stage(nn.Module):
@@ -152,7 +85,7 @@ class _Stage(nn.Module):
         self.bias = nn.Parameter(torch.empty(n_to))
 
 
-class MNN(_Normalized):
+class MNN(Normalized):
     """Memory Neural Network (paper section 3), batch-first.
 
     Args:
@@ -196,7 +129,7 @@ class MNN(_Normalized):
         init_range: float = 1.0,
         output_memory: bool = False,
     ) -> None:
-        sizes = _check_sizes(n_in, list(hidden), n_out)
+        sizes = check_sizes(n_in, list(hidden), n_out)
         if memory_delay not in (0, 1):
             raise ValueError(f"memory_delay must be 0 or 1, got {memory_delay!r}")
         if not init_range > 0:
@@ -234,10 +167,10 @@ class MNN(_Normalized):
             stage.memory.reset_parameters(generator)
             for param in (stage.wm, stage.w, stage.bias):
                 if param is not None:
-                    _uniform_(param, self.init_range, generator)
+                    uniform_(param, self.init_range, generator)
         if self.out_memory is not None:  # after the stages: the other draws do not move
             self.out_memory.reset_parameters(generator)
-            _uniform_(self.out_feedback, self.init_range, generator)
+            uniform_(self.out_feedback, self.init_range, generator)
 
     def init_state(
         self,
@@ -397,7 +330,7 @@ class MNN(_Normalized):
         }
 
 
-class StaticMLP(_Normalized):
+class StaticMLP(Normalized):
     """Static multilayer perceptron: the MNN without memory neurons (ablation baseline).
 
     ``V^(c+1) = f(W^c V^c + B^(c+1))`` for hidden layers (f = ``activation``,
@@ -418,7 +351,7 @@ class StaticMLP(_Normalized):
 
     def __init__(self, n_in: int, hidden: Sequence[int], n_out: int, init_range: Optional[float] = 1.0,
                  activation: str = "sigmoid", anchor: Optional[Sequence[int]] = None, heads: int = 1) -> None:
-        sizes = _check_sizes(n_in, list(hidden), n_out)
+        sizes = check_sizes(n_in, list(hidden), n_out)
         if isinstance(heads, bool) or not isinstance(heads, int) or heads < 1:
             raise ValueError(f"heads must be a positive int, got {heads!r}")
         if heads > 1 and anchor is not None:
@@ -454,8 +387,8 @@ class StaticMLP(_Normalized):
         bound, used for the weights too)."""
         for layer in self.layers:
             bound = self.init_range if self.init_range is not None else layer.in_features ** -0.5
-            _uniform_(layer.weight, bound, generator)
-            _uniform_(layer.bias, bound, generator)
+            uniform_(layer.weight, bound, generator)
+            uniform_(layer.bias, bound, generator)
 
     def init_state(
         self,
@@ -575,228 +508,3 @@ def model_for_config(cfg: Any, n_in: int, n_out: Optional[int] = None) -> nn.Mod
     anchor = coding_for(cfg).anchored(n_out)
     return model_from_spec("mlp", n_in=n_in, hidden=list(m.hidden), n_out=n_out, init_range=m.init_range,
                            activation=m.activation, anchor=anchor, heads=m.heads)
-
-
-#: The training loss (``train.loss``): ``joint`` the paper's SSE on the joint
-#: angles; ``task`` the same sum on W(q*) (q - q*) (train.task_space_weights).
-LOSSES = ("joint", "task")
-
-
-def sse_loss(y: Tensor, y_target: Tensor, mask: Optional[Tensor] = None, robust: Optional[float] = None) -> Tensor:
-    """The paper's training criterion (Table 1 "SSE").
-
-        J = 1/NBC(N) sum_s J_s,   J_s = 1/2 sum_{b,k} mask[b,k] (y_s[b,k] - y_s^d[b,k])^2
-
-    Args:
-        y, y_target: (..., n_out) outputs and targets (raw units).
-        mask: (...) weights, 0/1 for padding; None means all ones.
-        robust: None for the squares; else each point's term goes through
-            :func:`robust_terms` with this error scale (``train.loss_robust``).
-
-    Returns:
-        Scalar J.
-    """
-    sq = (y - y_target).square()
-    if robust is not None:
-        per = robust_terms(0.5 * sq.sum(-1) / y.shape[-1], robust, y.shape[-1])
-        return per.sum() if mask is None else (per * mask.to(per.dtype)).sum()
-    if mask is not None:
-        sq = sq * mask.unsqueeze(-1).to(sq.dtype)
-    return 0.5 * sq.sum() / y.shape[-1]
-
-
-def robust_terms(e: Tensor, scale: float, n: int) -> Tensor:
-    """Pseudo-Huber of per-point loss terms e = 1/2 |d|^2 / n (``train.loss_robust``).
-
-        rho(e) = 2 c (sqrt(1 + e / c) - 1),   c = 1/2 scale^2 / n
-
-    rho(e) = e - e^2 / (4 c) + ... for |d| << scale (the squares, so the optimum of a fit
-    that reaches the targets is unchanged) and 2 sqrt(c e) = |d| scale / n for |d| >> scale
-    (linear in the error): the few points whose error is far above the rest (the targets
-    beside a jump of the map, a rare branch) no longer dominate the gradient, which
-    then goes to the bulk's accuracy. Computed as 2 e / (1 + sqrt(1 + e / c)), the same
-    value without the cancellation of sqrt(1 + e / c) - 1 for small e in float32.
-    """
-    c = 0.5 * scale * scale / n
-    return 2.0 * e / (1.0 + torch.sqrt(1.0 + e / c))
-
-
-def heads_loss(q: Tensor, logit: Tensor, y_target: Tensor, mask: Optional[Tensor] = None,
-               w: Optional[Tensor] = None, relax: float = 0.0, gate_weight: float = 0.0,
-               robust: Optional[float] = None) -> Tensor:
-    """The winner-takes-all loss of a network with k heads (``StaticMLP(heads=k)``).
-
-    Each target's loss is that of its best head (:func:`sse_loss`'s per-point term, on
-    W (q - y) with ``w``), so each head learns one branch of a map with jumps instead of
-    their average; ``relax`` (0..1) moves that much of the weight onto the mean over the
-    heads (so no head starts dead); the gate learns, by cross-entropy weighted by
-    ``gate_weight``, which head wins.
-
-    Args:
-        q: (..., k, n) every head's raw answer; logit: (..., k) the gate's.
-        y_target: (..., n); mask: (...) weights, None all ones; w: (..., n, n) or None.
-        robust: None, or each head's term through :func:`robust_terms` with this scale.
-    Returns:
-        Scalar loss.
-    """
-    d = q - y_target.unsqueeze(-2)
-    if w is not None:
-        d = d @ w.transpose(-1, -2)  # (W d_k) for every head k, one batched product
-    e = 0.5 * d.square().sum(-1) / q.shape[-1]  # (..., k)
-    if robust is not None:
-        e = robust_terms(e, robust, q.shape[-1])  # increasing in e: the same winner
-    best, win = e.min(-1)
-    per = (1.0 - relax) * best + relax * e.mean(-1)
-    if gate_weight:
-        k = logit.shape[-1]
-        ce = F.cross_entropy(logit.reshape(-1, k), win.reshape(-1), reduction="none").reshape(win.shape)
-        per = per + gate_weight * ce
-    if mask is not None:
-        per = per * mask.to(per.dtype)
-    return per.sum()
-
-
-def _output_adjoint(model: _Normalized, v_out: Tensor, y_target: Tensor, mask: Optional[Tensor]):
-    """Loss J and psi^N = dJ/dV^N = out_std * mask * (y - y^d) / NBC(N), (..., n_out)."""
-    y = model._denormalize(v_out)
-    err = y - y_target
-    if mask is not None:
-        err = err * mask.unsqueeze(-1).to(err.dtype)
-    loss = sse_loss(y, y_target, mask)
-    return loss, err * (model.out_std / y.shape[-1])
-
-
-def _output_memory_adjoint(model: "MNN", g: Tensor, v: Tensor, vm: Tensor, start, grads: Dict[str, Tensor]) -> Tensor:
-    """Adjoint of the output memory (``MNN._output_memory``); returns dJ/dA^N.
-
-    With g_k = dJ/dV^N(k) from the loss alone and lam_k = dJ/dVm^N(k) (total):
-
-        lam_k    = (M + (I - M) beta) lam_(k+1) + beta g_k,   lam_T = 0    (reverse scan)
-        dJ/dA_k  = dJ/dV^N(k) = g_k + (I - M) lam_(k+1)
-        dJ/dbeta = sum_k dJ/dV^N(k) Vm^N(k),   dJ/dM = sum_k (Vm^N(k-1) - V^N(k-1)) lam_k
-    """
-    m, beta = model.out_memory.coefficient, model.out_feedback
-    vm_start, v_start = start
-    zeros = torch.zeros_like(vm_start)
-    scan = memory_scan if model.parallel else memory_loop
-    lam = scan(model.output_coefficient, beta * g, zeros, reverse=True)
-    lam_next = torch.cat([lam[:, 1:], torch.zeros_like(lam[:, :1])], dim=1)
-    delta = g + (1.0 - m) * lam_next
-    grads["out_feedback"] = (delta * vm).sum((0, 1))
-    vm_prev = torch.cat([vm_start.unsqueeze(1), vm[:, :-1]], dim=1)
-    v_prev = torch.cat([v_start.unsqueeze(1), v[:, :-1]], dim=1)
-    grads["out_memory.theta"] = ((vm_prev - v_prev) * lam).sum((0, 1)) * m * (1.0 - m)
-    return delta
-
-
-def _act_slope(activation: str, v: Tensor) -> Tensor:
-    """f'(a) from v = f(a), for the activations whose slope v determines (the adjoint's F^c)."""
-    if activation == "sigmoid":
-        return v * (1.0 - v)
-    if activation == "tanh":
-        return 1.0 - v * v
-    raise ValueError(f"the adjoint gradient supports the sigmoid and tanh activations, not {activation!r}")
-
-
-def _outer_sum(psi: Tensor, v: Tensor) -> Tensor:
-    """sum over all leading dims of psi_k v_k^T: (..., n) x (..., m) -> (n, m)."""
-    return psi.reshape(-1, psi.shape[-1]).T @ v.reshape(-1, v.shape[-1])
-
-
-@torch.no_grad()
-def adjoint_gradients(
-    model: nn.Module,
-    u: Tensor,
-    y_target: Tensor,
-    mask: Optional[Tensor] = None,
-    state: Optional[State] = None,
-) -> Tuple[Tensor, Dict[str, Tensor]]:
-    """The paper's "double back-propagation": J and dJ/dparameters without autograd.
-
-    Spatial recursion over layers c = N down to 0, temporal recursion over
-    k = K down to 1 (here k = T-1 down to 0). Names as in the paper:
-    psi^c_k is the multiplier of V^c(k), psi^mc_k that of Vm^c(k), and
-    F^c_k = diag(f'(A^c(k))) = diag(V^c(k) (1 - V^c(k))) (F^N = I, linear
-    output). The paper's Lagrangian L = J + sum psi^T (V - f(...)) makes its
-    psi = -dJ/dV, hence its minus signs; here psi^c_k = dJ/dV^c(k) and
-    psi^mc_k = dJ/dVm^c(k) (total derivatives), so every sign is +::
-
-        psi^N_k   = out_std mask(k) (y(k) - y^d(k)) / NBC(N)             output layer
-        psi^mc_k  = M^c psi^mc_(k+1) + Wm^cT F^(c+1)_k psi^(c+1)_k        temporal, psi^mc_T = 0
-        psi^c_k   = (I - M^c) psi^mc_(k+d) + W^cT F^(c+1)_k psi^(c+1)_k   spatial (W^0 = 0)
-        dJ/dWm^c  = sum_k F^(c+1)_k psi^(c+1)_k Vm^c(k)^T
-        dJ/dW^c   = sum_k F^(c+1)_k psi^(c+1)_k V^c(k)^T
-        dJ/dB^c   = sum_k F^c_k psi^c_k
-        dJ/dM^c   = sum_k (Vm^c(k-1) - V^c(k-d)) psi^mc_k,   dJ/dtheta^c = M^c (1 - M^c) dJ/dM^c
-
-    With d = 1, psi^mc_T = 0 in the spatial line: V^c(T-1) only feeds the
-    next, unseen chunk. The temporal recursion is the memory recurrence run
-    backwards, evaluated by :func:`memory_scan` (``reverse=True``), or by the
-    loop if ``model.parallel`` is False. For a :class:`StaticMLP` only the
-    spatial recursion remains.
-
-    Args:
-        model: an :class:`MNN` (or :class:`StaticMLP`).
-        u: (B, T, n_in) raw inputs ((..., n_in) for a StaticMLP).
-        y_target: (B, T, n_out) raw targets.
-        mask: (B, T) 0/1 (padding at the end of sequences), None for all ones.
-        state: initial state (no gradient flows to it); zeros when None.
-
-    Returns:
-        ``(loss, grads)``: J as in :func:`sse_loss` and a dict name -> tensor
-        in the order and shapes of ``model.named_parameters()``.
-    """
-    grads: Dict[str, Tensor] = {}
-    if getattr(model, "anchor", None) is not None:
-        raise ValueError("the adjoint gradient covers plain networks; an anchored MLP takes autograd")
-    if isinstance(model, StaticMLP):
-        vs = model._run(model._normalize(u))
-        loss, delta = _output_adjoint(model, vs[-1], y_target, mask)
-        for c in range(len(model.layers) - 1, -1, -1):
-            layer = model.layers[c]
-            grads[f"layers.{c}.weight"] = _outer_sum(delta, vs[c])
-            grads[f"layers.{c}.bias"] = delta.reshape(-1, delta.shape[-1]).sum(0)
-            if c > 0:
-                delta = (delta @ layer.weight) * _act_slope(model.activation, vs[c])
-        return loss, {name: grads[name] for name, _ in model.named_parameters()}
-    if not isinstance(model, MNN):
-        raise TypeError(f"adjoint_gradients supports MNN and StaticMLP, not {type(model).__name__}")
-
-    if state is None:
-        state = model.init_state(u.shape[0], u.dtype, u.device)
-    vs, vms, _ = model._run(model._normalize(u), state)
-    # delta = F^(c+1)_k psi^(c+1)_k, starting at the linear output layer N.
-    loss, delta = _output_adjoint(model, vs[-1], y_target, mask)
-    if model.out_memory is not None:
-        delta = _output_memory_adjoint(model, delta, vs[-1], vms[-1], state[-2:], grads)
-    delay = model.memory_delay
-    for c in range(len(model.stages) - 1, -1, -1):
-        stage = model.stages[c]
-        vm, v = vms[c], vs[c]
-        vm_start, v_start = state[2 * c], state[2 * c + 1]
-        m = stage.memory.coefficient
-        grads[f"stages.{c}.wm"] = _outer_sum(delta, vm)
-        grads[f"stages.{c}.bias"] = delta.sum((0, 1))
-        if stage.w is not None:
-            grads[f"stages.{c}.w"] = _outer_sum(delta, v)
-        # Temporal: psi^mc_k = M^c psi^mc_(k+1) + Wm^cT delta_k.
-        drive = delta @ stage.wm
-        zeros = torch.zeros_like(vm_start)
-        if model.parallel:
-            psi_m = memory_scan(m, drive, zeros, reverse=True)
-        else:
-            psi_m = memory_loop(m, drive, zeros, reverse=True)
-        vm_prev = torch.cat([vm_start.unsqueeze(1), vm[:, :-1]], dim=1)
-        v_source = torch.cat([v_start.unsqueeze(1), v[:, :-1]], dim=1) if delay == 1 else v
-        grad_m = ((vm_prev - v_source) * psi_m).sum((0, 1))
-        grads[f"stages.{c}.memory.theta"] = grad_m * m * (1.0 - m)
-        if c == 0:
-            break
-        # Spatial: psi^c_k = (I - M^c) psi^mc_(k+d) + W^cT delta_k, then delta = F^c_k psi^c_k.
-        if delay == 1:
-            psi_m = torch.cat([psi_m[:, 1:], torch.zeros_like(psi_m[:, :1])], dim=1)
-        psi = (1.0 - m) * psi_m
-        if stage.w is not None:
-            psi = psi + delta @ stage.w
-        delta = psi * v * (1.0 - v)
-    return loss, {name: grads[name] for name, _ in model.named_parameters()}
