@@ -4,7 +4,7 @@ A seeded network answers within its reach of the seed; farther, its answers are 
 the task-space segment (the ``steps`` route), and where that fails the fixed restart table
 gives the starts. The starts network is a :class:`~mnn_torch.nn.model.StaticMLP` with k heads
 on the target's code alone, (x_dim) -> k postures, trained winner-takes-all
-(:func:`~mnn_torch.nn.model.heads_loss`) on postures drawn uniformly inside the joint limits
+(:func:`~mnn_torch.nn.loss.heads_loss`) on postures drawn uniformly inside the joint limits
 and their forward kinematics. Each head learns one part of the map from a pose to the postures
 that reach it (a pose has a whole self-motion manifold of them, in several parts), so the
 heads together propose starts on several parts, anywhere in the workspace.
