@@ -22,7 +22,8 @@ model:
   hidden: [16]
 train:
   optimizer: goldstein
-  direction: lbfgs
+  goldstein:
+    direction: lbfgs
   max_iter: 20
   checkpoint_every: 5
 eval:

@@ -22,8 +22,10 @@ model:
   direct_input: true       # best of the ablation for q0 fixed
 train:
   optimizer: goldstein
-  direction: lbfgs
-  history_size: 20
+  goldstein:
+    direction: lbfgs
+  lbfgs:
+    history_size: 20
   max_iter: 25000
   patience: 3000
   checkpoint_every: 500

@@ -1,7 +1,7 @@
 # Franka Panda, pose task (m = 6, r = 1), the redundancy resolved by the
 # manipulability instead of the displacement from home (docs/criteria.md):
 # configs/panda-pose.yaml with the keys commented below changed (tests/test_config.py
-# holds it to that). Keys left out take the defaults documented in mnn_torch/config.py.
+# holds it to that). Keys left out take the defaults documented in mnn_torch/config/sections.py.
 name: panda-pose-manipulability
 arm:
   # The Panda URDF shipped with the package (Franka's published kinematic
@@ -73,21 +73,23 @@ model:
 train:
   # Minibatch Adam with a cosine learning rate that reaches lr_end when the
   # time budget ends: 43x more accurate (position) than the paper's full-batch Goldstein
-  # rule on the same net and budget (README, "Spatial arms"); the Goldstein trainer
-  # stays available (--set train.optimizer=goldstein --set train.batch_points=null
-  # --set train.epochs_per_iteration=1).
+  # rule on the same net and budget (docs/decisions.md, "Training the Panda presets"); the Goldstein trainer
+  # stays available (--set train.optimizer=goldstein --set train.adam.batch_points=null
+  # --set train.adam.epochs_per_iteration=1).
   optimizer: adam
-  lr: 0.006
-  lr_schedule: cosine
-  lr_end: 1.0e-5
-  batch_points: 512
-  epochs_per_iteration: 5    # the full-set SSE (a quarter of an epoch's time) every 5 epochs
-  # The loss on the tip's error (W(q*) (q - q*): position / task_length, orientation in
-  # radians, the self-motion in radians) instead of the joint angles' (README, "Spatial arms").
+  adam:
+    lr: 0.006
+    lr_schedule: cosine
+    lr_end: 1.0e-5
+    batch_points: 512
+    epochs_per_iteration: 5  # the full-set SSE (a quarter of an epoch's time) every 5 epochs
+  # The loss on the tip's error (W(q*) (q - q*): position / task_loss.length, orientation in
+  # radians, the self-motion in radians) instead of the joint angles' (docs/decisions.md, "Training the Panda presets").
   loss: task
-  task_length: 0.3
-  task_null_weight: 0.25     # the self-motion error weighs a quarter
-  # A pseudo-Huber of each point's term, squares below 0.002 (0.6 mm at task_length 0.3),
+  task_loss:
+    length: 0.3
+    null_weight: 0.25        # the self-motion error weighs a quarter
+  # A pseudo-Huber of each point's term, squares below 0.002 (0.6 mm at task_loss.length 0.3),
   # linear above: the few points beside a jump pull with a bounded force and do not steer
   # the fit (docs/criteria.md, "A robust loss": 0.81 mm against the squares' 1.02 mm).
   loss_robust: 0.002

@@ -1,6 +1,6 @@
 # Franka Panda, position task (m = 3, r = 4): learned, redundancy-resolving IK
 # beyond the paper (docs/paper.md section 5). Keys left out take the
-# defaults documented in mnn_torch/config.py.
+# defaults documented in mnn_torch/config/sections.py.
 name: panda-position
 arm:
   # The Panda URDF shipped with the package (Franka's published kinematic
@@ -58,13 +58,14 @@ model:
 train:
   # Minibatch Adam with a cosine learning rate that reaches lr_end when the
   # time budget ends: 43x more accurate (position) than the paper's full-batch Goldstein
-  # rule on the same net and budget (README, "Spatial arms"); the Goldstein trainer
-  # stays available (--set train.optimizer=goldstein --set train.batch_points=null).
+  # rule on the same net and budget (docs/decisions.md, "Training the Panda presets"); the Goldstein trainer
+  # stays available (--set train.optimizer=goldstein --set train.adam.batch_points=null).
   optimizer: adam
-  lr: 0.006
-  lr_schedule: cosine
-  lr_end: 1.0e-5
-  batch_points: 512
+  adam:
+    lr: 0.006
+    lr_schedule: cosine
+    lr_end: 1.0e-5
+    batch_points: 512
   max_iter: 100000           # epochs; the time budget ends the run first
   patience: 100000
   time_limit_s: 540          # with the data build: within 10 minutes

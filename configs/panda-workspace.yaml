@@ -4,7 +4,7 @@
 # points") and the network takes the seed as an input, so it answers anywhere
 # inside the joint limits. Targets farther than the reach are reached in
 # steps (docs/workspace.md). Keys left out take the defaults documented in
-# mnn_torch/config.py.
+# mnn_torch/config/sections.py.
 name: panda-workspace
 arm:
   urdf: package://mnn_torch/robots/panda.urdf
@@ -53,20 +53,22 @@ model:
   hidden: [256, 256]
   activation: silu
   init_range: null
-  # learned starts for the targets beyond the reach (mnn_torch/starts.py): a network on the
+  # learned starts for the targets beyond the reach (mnn_torch/runtime/starts.py): a network on the
   # target alone, 16 heads, trained for 5 more minutes after the seeded one, into best.ckpt
   starts:
     time_s: 300
 train:
   optimizer: adam
-  lr: 0.003
-  lr_schedule: cosine
-  lr_end: 1.0e-5
-  batch_points: 1024
-  epochs_per_iteration: 2
+  adam:
+    lr: 0.003
+    lr_schedule: cosine
+    lr_end: 1.0e-5
+    batch_points: 1024
+    epochs_per_iteration: 2
   loss: task                 # the tip's error, as the box presets
-  task_length: 0.3
-  task_null_weight: 0.25
+  task_loss:
+    length: 0.3
+    null_weight: 0.25
   max_iter: 100000
   patience: 100000
   time_limit_s: 480          # with the data build and the starts: within 15 minutes on 2 cores

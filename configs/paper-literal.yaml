@@ -36,7 +36,8 @@ model:
   carry_state: false
 train:
   optimizer: goldstein
-  direction: sd            # the paper's steepest descent
+  goldstein:
+    direction: sd          # the paper's steepest descent
   max_iter: 15000
   patience: 2000
   dtype: float64

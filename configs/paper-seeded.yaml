@@ -36,7 +36,8 @@ model:
   seed_input: true         # the previous posture is an input
 train:
   optimizer: goldstein
-  direction: lbfgs
+  goldstein:
+    direction: lbfgs
   max_iter: 15000
   patience: 2000
   dtype: float64

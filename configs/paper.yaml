@@ -2,7 +2,7 @@
 # Arm l = (2, 1, 0.5) m, MNN 3-15-3 (inputs x1, x2, z; outputs q1, q2, q3),
 # 1000 training points over the first quadrant of the workspace, 500 test
 # points not in the training set, Goldstein step size. Keys left out take the
-# defaults documented in mnn_torch/config.py.
+# defaults documented in mnn_torch/config/sections.py.
 name: paper
 arm:
   lengths: [2.0, 1.0, 0.5]
@@ -36,9 +36,10 @@ model:
   carry_state: false
 train:
   optimizer: goldstein     # the paper's step-size rule, eqs. (9)-(10)
-  # The paper's steepest descent stalls near SSE 0.36 after 150 s (optimizer
-  # table); the same Goldstein step along L-BFGS directions reaches Table 1.
-  direction: lbfgs
+  goldstein:
+    # The paper's steepest descent stalls near SSE 0.36 after 150 s (optimizer
+    # table); the same Goldstein step along L-BFGS directions reaches Table 1.
+    direction: lbfgs
   max_iter: 15000
   patience: 2000
   dtype: float64

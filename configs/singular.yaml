@@ -27,7 +27,8 @@ model:
   direct_input: false
 train:
   optimizer: goldstein
-  direction: lbfgs
+  goldstein:
+    direction: lbfgs
   max_iter: 10000
   patience: 2000
   dtype: float64

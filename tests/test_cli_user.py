@@ -75,10 +75,10 @@ def test_a_config_with_only_the_arm_takes_the_presets_readings_and_the_literal_o
     only_arm = config_from_dict({"arm": {"lengths": [1.0, 0.8, 0.6, 0.4]}})
     paper = load_config(ROOT / "configs" / "paper.yaml")
     for section, key in [("data", "q0_mode"), ("model", "memory_delay"), ("model", "direct_input"),
-                         ("train", "optimizer"), ("train", "direction")]:
+                         ("train", "optimizer"), ("train", "goldstein")]:
         assert getattr(getattr(only_arm, section), key) == getattr(getattr(paper, section), key), key
     literal = load_config(ROOT / "configs" / "paper-literal.yaml")
-    assert (literal.data.q0_mode, literal.model.memory_delay, literal.model.direct_input, literal.train.direction) == \
+    assert (literal.data.q0_mode, literal.model.memory_delay, literal.model.direct_input, literal.train.goldstein.direction) == \
         ("previous", 1, False, "sd")
     # the same experiment otherwise: only the readings differ from paper.yaml
     for section in ("arm", "eval"):

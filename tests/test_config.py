@@ -2,6 +2,7 @@
 YAML -> typed dataclasses -> one validation, and every error a ConfigError that
 names the offending key."""
 
+import copy
 import dataclasses
 import hashlib
 import json
@@ -63,7 +64,7 @@ def test_load_config_reads_yaml_file(tmp_path):
         "name: small\n"
         "arm:\n  lengths: [2, 0.5, 0.5]\n"
         "data:\n  train_points: 100\n  region:\n    angle_max_deg: 45\n"
-        "train:\n  optimizer: adam\n  lr: 0.001\n"
+        "train:\n  optimizer: adam\n  adam:\n    lr: 0.001\n"
         "eval:\n  control:\n    dt: 0.002\n    cases:\n      - {name: A, start: [1.5, 1.5], end: [1.6, 1.6]}\n"
     )
     cfg = load_config(p)
@@ -71,7 +72,7 @@ def test_load_config_reads_yaml_file(tmp_path):
     assert cfg.arm.lengths == [2.0, 0.5, 0.5] and all(type(v) is float for v in cfg.arm.lengths)
     assert cfg.data.train_points == 100 and cfg.data.test_points == 500
     assert cfg.data.region.angle_max_deg == 45.0
-    assert cfg.train.optimizer == "adam" and cfg.train.lr == 0.001
+    assert cfg.train.optimizer == "adam" and cfg.train.adam.lr == 0.001
     assert eval_config(cfg).control.dt == 0.002
     assert eval_config(cfg).control.cases == [P.CaseConfig("A", [1.5, 1.5], [1.6, 1.6])]
 
@@ -116,7 +117,7 @@ def test_unknown_key_raises_naming_the_key(data, key):
         ({"data": {"train_points": "1000"}}, "data.train_points"),  # string for int
         ({"data": {"train_points": 10.5}}, "data.train_points"),  # fractional for int
         ({"data": {"seed": True}}, "data.seed"),  # bool for int
-        ({"train": {"xi1": True}}, "train.xi1"),  # bool for float
+        ({"train": {"goldstein": {"xi1": True}}}, "train.goldstein.xi1"),  # bool for float
         ({"data": {"step": "fast"}}, "data.step"),  # non-numeric string for float
         ({"data": {"step": "nan"}}, "data.step"),  # numeric string, but not finite
         ({"data": {"step": [0.1]}}, "data.step"),  # list for scalar
@@ -130,8 +131,9 @@ def test_unknown_key_raises_naming_the_key(data, key):
         ({"arm": {"lengths": None}}, "arm.lengths"),  # null for a required value
         ({"data": 5}, "data"),  # scalar for a section
         ({"data": {"region": [1, 2]}}, "data.region"),
-        ({"train": {"lr": float("nan")}}, "train.lr"),  # non-finite
-        ({"train": {"lr": float("inf")}}, "train.lr"),
+        ({"train": {"adam": {"lr": float("nan")}}}, "train.adam.lr"),  # non-finite
+        ({"train": {"adam": {"lr": float("inf")}}}, "train.adam.lr"),
+        ({"train": {"goldstein": 5}}, "train.goldstein"),  # scalar for a group
         ({"eval": {"control": {"cases": [5]}}}, "eval.control.cases[0]"),
     ],
 )
@@ -186,12 +188,15 @@ def test_the_library_keeps_eval_as_given_and_the_lab_checks_it():
         ({"arm": {"lengths": [2.0, 1.0]}}, "arm.lengths"),
         ({"arm": {"weights": [1.0, 1.0]}}, "arm.weights"),
         ({"arm": {"weights": [1.0, 0.0, 1.0]}}, "arm.weights[1]"),
-        ({"train": {"xi1": 0.9, "xi2": 0.9}}, "train.xi1"),
-        ({"train": {"xi1": 0.95, "xi2": 0.9}}, "train.xi1"),
-        ({"train": {"xi1": 0.0}}, "train.xi1"),
-        ({"train": {"xi2": 1.0}}, "train.xi1"),
-        ({"train": {"eta_min": 10.0}}, "train.eta_max"),
-        ({"train": {"eta_init": 11.0}}, "train.eta_init"),
+        ({"train": {"goldstein": {"xi1": 0.9, "xi2": 0.9}}}, "train.goldstein.xi1"),
+        ({"train": {"goldstein": {"xi1": 0.95, "xi2": 0.9}}}, "train.goldstein.xi1"),
+        ({"train": {"goldstein": {"xi1": 0.0}}}, "train.goldstein.xi1"),
+        ({"train": {"goldstein": {"xi2": 1.0}}}, "train.goldstein.xi1"),
+        ({"train": {"goldstein": {"eta_min": 10.0}}}, "train.goldstein.eta_max"),
+        ({"train": {"goldstein": {"eta_init": 11.0}}}, "train.goldstein.eta_init"),
+        ({"train": {"goldstein": {"direction": "newton"}}}, "train.goldstein.direction"),
+        ({"train": {"goldstein": {"max_evals": 0}}}, "train.goldstein.max_evals"),
+        ({"train": {"lbfgs": {"history_size": 0}}}, "train.lbfgs.history_size"),
         ({"data": {"region": {"r_min": 2.0, "r_max": 2.0}}}, "data.region"),
         ({"data": {"region": {"r_min": 3.0, "r_max": 2.0}}}, "data.region"),
         ({"data": {"region": {"margin": 2.0}}}, "data.region"),  # margins eat the whole annulus
@@ -216,7 +221,9 @@ def test_the_library_keeps_eval_as_given_and_the_lab_checks_it():
         ({"train": {"optimizer": "sgd"}}, "train.optimizer"),
         ({"train": {"dtype": "float16"}}, "train.dtype"),
         ({"train": {"device": "tpu"}}, "train.device"),
-        ({"train": {"lr": 0.0}}, "train.lr"),
+        ({"train": {"adam": {"lr": 0.0}}}, "train.adam.lr"),
+        ({"train": {"task_loss": {"length": 0.0}}}, "train.task_loss.length"),
+        ({"train": {"task_loss": {"null_weight": -1.0}}}, "train.task_loss.null_weight"),
         ({"train": {"time_limit_s": 0}}, "train.time_limit_s"),
         ({"eval": {"line": {"samples": 1}}}, "eval.line.samples"),
         ({"eval": {"line": {"start": [0.0]}}}, "eval.line.start"),
@@ -233,11 +240,11 @@ def test_out_of_range_value_raises_naming_the_key(data, key):
 
 # ------------------------------------------------------------------- overrides
 def test_apply_overrides_sets_existing_and_new_nested_paths_without_mutating_input():
-    base = {"train": {"max_iter": 100, "lr": 0.1}}
+    base = {"train": {"max_iter": 100, "adam": {"lr": 0.1}}}
     out = apply_overrides(base, ["train.max_iter=5", "eval.control.dt=0.01", "arm.lengths=[1, 1, 1]", "name=x"])
-    assert out == {"train": {"max_iter": 5, "lr": 0.1}, "eval": {"control": {"dt": 0.01}},
+    assert out == {"train": {"max_iter": 5, "adam": {"lr": 0.1}}, "eval": {"control": {"dt": 0.01}},
                    "arm": {"lengths": [1, 1, 1]}, "name": "x"}
-    assert base == {"train": {"max_iter": 100, "lr": 0.1}}
+    assert base == {"train": {"max_iter": 100, "adam": {"lr": 0.1}}}
     cfg = config_from_dict(out)
     assert cfg.train.max_iter == 5 and eval_config(cfg).control.dt == 0.01 and cfg.arm.lengths == [1.0, 1.0, 1.0]
 
@@ -260,6 +267,106 @@ def test_later_override_wins_and_value_is_parsed_as_yaml():
 def test_bad_override_raises_config_error(item, fragment):
     with pytest.raises(ConfigError, match=fragment):
         apply_overrides({"train": {"max_iter": 3}}, [item])
+
+
+# ------------------------------------------------------------ older key names
+# A value per OLD_KEYS key, none its default, all valid together (with train.optimizer adam).
+_OLD_VALUES = {
+    "train.direction": "cg", "train.eta_init": 2.0, "train.eta_min": 0.5, "train.eta_max": 5.0, "train.xi1": 1e-3,
+    "train.xi2": 0.8, "train.max_evals": 7, "train.history_size": 5, "train.lr": 0.02, "train.lr_schedule": "cosine",
+    "train.lr_end": 1e-4, "train.batch_points": 16, "train.epochs_per_iteration": 2, "train.task_length": 0.5,
+    "train.task_null_weight": 0.5,
+}
+
+
+def _put(d: dict, dotted: str, value) -> dict:
+    *sections, name = dotted.split(".")
+    node = d
+    for part in sections:
+        node = node.setdefault(part, {})
+    node[name] = value
+    return d
+
+
+def _get(obj, dotted: str):
+    for part in dotted.split("."):
+        obj = obj[part] if isinstance(obj, dict) else getattr(obj, part)
+    return obj
+
+
+def test_old_values_cover_every_old_key_and_each_new_key_exists():
+    assert set(_OLD_VALUES) == set(C.OLD_KEYS)
+    defaults = config_to_dict(C.Config())
+    for old, new in C.OLD_KEYS.items():
+        assert _get(defaults, new) != _OLD_VALUES[old], old  # so the tests below see the value move
+        assert old.rpartition(".")[2] not in defaults["train"], old  # the old spelling is no field
+
+
+def test_an_old_style_dict_loads_to_the_same_config_as_the_new_style_one():
+    old = {"train": {"optimizer": "adam", **{k.split(".", 1)[1]: v for k, v in _OLD_VALUES.items()}}}
+    new = {"train": {"optimizer": "adam"}}
+    for k, v in _OLD_VALUES.items():
+        _put(new, C.OLD_KEYS[k], v)
+    cfg = config_from_dict(old)
+    assert cfg == config_from_dict(new) != C.Config()
+    assert old["train"]["lr"] == 0.02 and "adam" not in old["train"]  # the caller's dict is left as it is
+    d = config_to_dict(cfg)  # written in the new form
+    assert all(_get(d, C.OLD_KEYS[k]) == v for k, v in _OLD_VALUES.items())
+    assert not set(d["train"]) & {k.split(".", 1)[1] for k in C.OLD_KEYS}
+
+
+@pytest.mark.parametrize("old", sorted(C.OLD_KEYS))
+def test_each_old_key_alone_is_read_as_its_new_key(old):
+    # minibatch keys need Adam, more than one epoch per iteration needs minibatches
+    base = {"optimizer": "adam", "adam": {"batch_points": 16}} if old == "train.epochs_per_iteration" else {"optimizer": "adam"}
+    value = _OLD_VALUES[old]
+    if old == "train.lr_schedule":
+        base = {**base, "adam": {"lr_end": 1e-4}}
+    want = config_from_dict(_put({"train": copy.deepcopy(base)}, C.OLD_KEYS[old], value))
+    assert _get(want, C.OLD_KEYS[old]) == value
+    assert config_from_dict(_put({"train": copy.deepcopy(base)}, old, value)) == want
+    # --set: either spelling sets the new key, on a file that holds the key (the default value)
+    # under either spelling or not at all
+    default = _get(config_to_dict(C.Config()), C.OLD_KEYS[old])
+    starts = [_put({"train": copy.deepcopy(base)}, spelling, default) for spelling in (old, C.OLD_KEYS[old])]
+    for key in (old, C.OLD_KEYS[old]):
+        for start in [*starts, {"train": copy.deepcopy(base)}]:
+            out = apply_overrides(start, [f"{key}={json.dumps(value)}"])
+            assert config_from_dict(out) == want, (key, start)
+            assert _get(out, C.OLD_KEYS[old]) == value and old.rpartition(".")[2] not in out["train"]
+
+
+@pytest.mark.parametrize("old", sorted(C.OLD_KEYS))
+def test_an_old_key_and_its_new_key_together_is_one_error_naming_both(old):
+    new = C.OLD_KEYS[old]
+    data = _put(_put({"train": {"optimizer": "adam"}}, old, _OLD_VALUES[old]), new, _OLD_VALUES[old])
+    msg = _raises_naming(f"{old}, {new}", data)
+    assert msg.count(new) >= 2  # and says which to keep
+
+
+def test_an_old_key_beside_a_group_that_is_not_a_mapping_raises_naming_the_group():
+    _raises_naming("train.goldstein", {"train": {"direction": "sd", "goldstein": [1]}})
+    assert config_from_dict({"train": {"direction": "sd", "goldstein": None}}).train.goldstein.direction == "sd"
+
+
+def test_a_checkpoints_stored_config_in_the_old_form_loads(tmp_path):
+    import torch
+
+    from mnn_torch.checkpoint import Checkpoint, load_model, save_checkpoint
+    from mnn_torch.nn.model import model_from_spec
+
+    model = model_from_spec("mnn", n_in=3, hidden=[15], n_out=3).double()
+    old = config_to_dict(C.Config())
+    for k, new in C.OLD_KEYS.items():  # the flat train section of a checkpoint written before the groups
+        *sections, name = new.split(".")
+        old["train"][k.split(".", 1)[1]] = old["train"][sections[1]].pop(name)
+    for group in ("goldstein", "lbfgs", "adam", "task_loss"):
+        assert old["train"].pop(group) == {}
+    old["train"]["direction"] = "sd"
+    info = {"kind": "train", "config": old, "model_config": model.config()}
+    save_checkpoint(tmp_path / "old.ckpt", Checkpoint(info, model.state_dict(), None, torch.get_rng_state()))
+    _, _, cfg = load_model(tmp_path / "old.ckpt")
+    assert cfg == config_from_dict({"train": {"goldstein": {"direction": "sd"}}})
 
 
 # ------------------------------------------------------------------ bad files
@@ -327,7 +434,7 @@ def test_content_hash_is_the_same_in_another_process():
     assert out.stdout.strip() == content_hash(d)
 
 
-@pytest.mark.parametrize("override", ["data.seed=1", "train.lr=0.02", "arm.lengths=[2, 1, 0.6]", "name=x",
+@pytest.mark.parametrize("override", ["data.seed=1", "train.adam.lr=0.02", "arm.lengths=[2, 1, 0.6]", "name=x",
                                       "eval.control={}"])
 def test_content_hash_changes_when_a_value_changes(override):
     base = content_hash(config_to_dict(C.Config()))
@@ -346,7 +453,7 @@ def test_huge_integer_for_float_key_raises_config_error():
 def _all_keys():
     keys = set()
     for cls in (C.Config, C.ArmConfig, C.RegionConfig, C.DataConfig, C.ModelConfig, C.TrainConfig,
-                P.LineConfig, P.CaseConfig, P.ControlConfig, P.EvalConfig):
+                C.GoldsteinConfig, C.LbfgsConfig, C.AdamConfig, C.TaskLossConfig, P.LineConfig, P.CaseConfig, P.ControlConfig, P.EvalConfig):
         keys |= {f.name for f in dataclasses.fields(cls)}
     return sorted(keys)
 

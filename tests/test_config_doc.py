@@ -162,6 +162,6 @@ def test_a_field_without_a_comment_is_an_error_naming_it():
 
 
 def test_cells_link_repository_paths_and_escape_markdown():
-    cell = D.markdown_cell("see docs/collision.md and mnn_torch/starts.py; |q| < 1, `a|b`, package://mnn_torch/robots/x")
-    assert "[collision.md](collision.md)" in cell and "[mnn_torch/starts.py](../mnn_torch/starts.py)" in cell
+    cell = D.markdown_cell("see docs/collision.md and mnn_torch/runtime/starts.py; |q| < 1, `a|b`, package://mnn_torch/robots/x")
+    assert "[collision.md](collision.md)" in cell and "[mnn_torch/runtime/starts.py](../mnn_torch/runtime/starts.py)" in cell
     assert "\\|q\\| &lt; 1" in cell and "package://mnn_torch/robots/x" in cell

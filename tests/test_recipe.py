@@ -37,7 +37,7 @@ def rows(run_dir):
 
 
 MLP = ["model.kind=mlp", "model.hidden=[8, 8]", "model.activation=silu", "model.init_range=null", "train.optimizer=adam",
-       "train.lr=0.01"]
+       "train.adam.lr=0.01"]
 
 
 # ------------------------------------------------------------------ model
@@ -91,11 +91,11 @@ def test_mlp_rejects_an_unknown_activation_and_a_bad_range():
     (["model.activation=relu"], "model.activation"),
     (["model.activation=tanh"], "model.activation"),  # the mnn stays sigmoid
     (["model.init_range=null"], "model.init_range"),  # the mnn needs a range
-    (["train.batch_points=64"], "train.batch_points"),  # goldstein takes the full batch
-    (["train.optimizer=adam", "train.batch_points=0"], "train.batch_points"),
-    (["train.lr_schedule=linear"], "train.lr_schedule"),
-    (["train.lr=0.01", "train.lr_end=0.1", "train.lr_schedule=cosine"], "train.lr_end"),
-    (["train.lr_end=0"], "train.lr_end"),
+    (["train.adam.batch_points=64"], "train.adam.batch_points"),  # goldstein takes the full batch
+    (["train.optimizer=adam", "train.adam.batch_points=0"], "train.adam.batch_points"),
+    (["train.adam.lr_schedule=linear"], "train.adam.lr_schedule"),
+    (["train.adam.lr=0.01", "train.adam.lr_end=0.1", "train.adam.lr_schedule=cosine"], "train.adam.lr_end"),
+    (["train.adam.lr_end=0"], "train.adam.lr_end"),
     (["model.kind=mlp", "model.activation=silu", "train.gradient=adjoint"], "train.gradient"),
 ])
 def test_bad_recipe_values_are_config_errors_naming_the_key(overrides, key):
@@ -109,7 +109,7 @@ def test_an_adam_epoch_over_one_batch_of_every_point_is_the_full_batch_step(sets
     """A batch at least as large as the set is the full batch: the same Adam
     steps, up to summation order (points vs padded sequences)."""
     full = run(sets, tmp_path / "full", *MLP, "train.max_iter=5", "train.dtype=float64")
-    mini = run(sets, tmp_path / "mini", *MLP, "train.max_iter=5", "train.dtype=float64", "train.batch_points=100000")
+    mini = run(sets, tmp_path / "mini", *MLP, "train.max_iter=5", "train.dtype=float64", "train.adam.batch_points=100000")
     assert mini.summary["evaluations"] == full.summary["evaluations"] == 5
     for a, b in zip(full.model.parameters(), mini.model.parameters()):
         torch.testing.assert_close(a, b, rtol=1e-10, atol=1e-12)
@@ -117,7 +117,7 @@ def test_an_adam_epoch_over_one_batch_of_every_point_is_the_full_batch_step(sets
 
 def test_an_epoch_takes_ceil_points_over_batch_steps_and_trains(sets, tmp_path):
     points = len(sets[0])
-    res = run(sets, tmp_path / "r", *MLP, "train.max_iter=6", "train.batch_points=16")
+    res = run(sets, tmp_path / "r", *MLP, "train.max_iter=6", "train.adam.batch_points=16")
     assert res.summary["iterations"] == 6
     assert res.summary["evaluations"] == 6 * math.ceil(points / 16)
     sse = [float(r["sse"]) for r in rows(tmp_path / "r")]
@@ -127,14 +127,14 @@ def test_an_epoch_takes_ceil_points_over_batch_steps_and_trains(sets, tmp_path):
 def test_mnn_minibatches_hold_whole_sequences(sets, tmp_path):
     seqs = len(sets[0].sequence_slices())
     # sequence_length 10: 25 points -> 2 sequences per batch
-    res = run(sets, tmp_path / "m", "train.optimizer=adam", "train.lr=0.05", "train.max_iter=3", "train.batch_points=25")
+    res = run(sets, tmp_path / "m", "train.optimizer=adam", "train.adam.lr=0.05", "train.max_iter=3", "train.adam.batch_points=25")
     assert res.summary["evaluations"] == 3 * math.ceil(seqs / 2)
 
 
 def test_cosine_rate_follows_the_half_cosine_over_max_iter(sets, tmp_path):
     E, lr, end = 8, 0.02, 1e-4
-    run(sets, tmp_path / "c", *MLP, f"train.max_iter={E}", f"train.lr={lr}", f"train.lr_end={end}",
-        "train.lr_schedule=cosine", "train.batch_points=16")
+    run(sets, tmp_path / "c", *MLP, f"train.max_iter={E}", f"train.adam.lr={lr}", f"train.adam.lr_end={end}",
+        "train.adam.lr_schedule=cosine", "train.adam.batch_points=16")
     steps = math.ceil(len(sets[0]) / 16)
     for r in rows(tmp_path / "c"):
         e = int(r["iteration"]) - 1  # the row holds the rate of the epoch's last step
@@ -144,7 +144,7 @@ def test_cosine_rate_follows_the_half_cosine_over_max_iter(sets, tmp_path):
 
 
 def test_constant_schedule_keeps_lr(sets, tmp_path):
-    run(sets, tmp_path / "k", *MLP, "train.max_iter=3", "train.lr=0.007", "train.batch_points=16")
+    run(sets, tmp_path / "k", *MLP, "train.max_iter=3", "train.adam.lr=0.007", "train.adam.batch_points=16")
     assert {float(r["eta"]) for r in rows(tmp_path / "k")} == {0.007}
 
 
@@ -152,7 +152,7 @@ def test_constant_schedule_keeps_lr(sets, tmp_path):
 def test_minibatch_run_resumes_bit_for_bit(sets, tmp_path):
     """Each epoch's batches are drawn from (seed, epoch): a run cut at 4 and
     resumed to 8 is the straight 8-epoch run, weights and trajectory."""
-    opts = [*MLP, "train.batch_points=16", "train.checkpoint_every=2"]
+    opts = [*MLP, "train.adam.batch_points=16", "train.checkpoint_every=2"]
     straight = run(sets, tmp_path / "a", *opts, "train.max_iter=8")
     run(sets, tmp_path / "b", *opts, "train.max_iter=4")
     resumed = run(sets, tmp_path / "b", *opts, "train.max_iter=8", resume=tmp_path / "b" / "last.ckpt")
@@ -169,23 +169,23 @@ def test_k_epochs_per_iteration_train_as_k_iterations_of_one_epoch(sets, tmp_pat
     """With a constant rate, 3 iterations of 2 epochs draw the batches of epochs 0..5
     in order: the 6-iteration one-epoch run's weights bit for bit, with half the
     SSE evaluations (the rows of every second iteration)."""
-    one = run(sets, tmp_path / "one", *MLP, "train.max_iter=6", "train.batch_points=16")
-    two = run(sets, tmp_path / "two", *MLP, "train.max_iter=3", "train.batch_points=16", "train.epochs_per_iteration=2")
+    one = run(sets, tmp_path / "one", *MLP, "train.max_iter=6", "train.adam.batch_points=16")
+    two = run(sets, tmp_path / "two", *MLP, "train.max_iter=3", "train.adam.batch_points=16", "train.adam.epochs_per_iteration=2")
     assert two.summary["iterations"] == 3 and two.summary["evaluations"] == one.summary["evaluations"]
     assert all(torch.equal(a, b) for a, b in zip(one.model.parameters(), two.model.parameters()))
     assert [r["sse"] for r in rows(tmp_path / "two")] == [r["sse"] for r in rows(tmp_path / "one")][1::2]
 
 
-@pytest.mark.parametrize("overrides", [["train.epochs_per_iteration=0", "train.batch_points=16"],
-                                       ["train.epochs_per_iteration=2"]])
+@pytest.mark.parametrize("overrides", [["train.adam.epochs_per_iteration=0", "train.adam.batch_points=16"],
+                                       ["train.adam.epochs_per_iteration=2"]])
 def test_epochs_per_iteration_needs_a_positive_count_and_minibatches(sets, tmp_path, overrides):
-    with pytest.raises(ConfigError, match="train.epochs_per_iteration"):
+    with pytest.raises(ConfigError, match="train.adam.epochs_per_iteration"):
         run(sets, tmp_path / "e", *MLP, "train.max_iter=2", *overrides)
 
 
 def test_another_seed_draws_other_batches(sets, tmp_path):
-    a = run(sets, tmp_path / "a", *MLP, "train.max_iter=3", "train.batch_points=16")
-    b = run(sets, tmp_path / "b", *MLP, "train.max_iter=3", "train.batch_points=16", "train.seed=1")
+    a = run(sets, tmp_path / "a", *MLP, "train.max_iter=3", "train.adam.batch_points=16")
+    b = run(sets, tmp_path / "b", *MLP, "train.max_iter=3", "train.adam.batch_points=16", "train.seed=1")
     assert a.summary["sse"] != b.summary["sse"]
 
 
@@ -234,12 +234,12 @@ def test_task_space_weights_give_the_tip_error_over_length_the_orientation_and_t
     assert torch.equal(task_space_weights(arm, bad, 0.3)[0], torch.zeros(arm.n, arm.n, dtype=torch.float64))
 
 
-@pytest.mark.parametrize("batch", [[], ["train.batch_points=16"]])
+@pytest.mark.parametrize("batch", [[], ["train.adam.batch_points=16"]])
 def test_the_task_loss_run_reports_the_task_space_sse_at_its_final_weights(sets, tmp_path, batch):
     from mnn_torch.kinematics.arms import make_arm
 
     res = run(sets, tmp_path / "t", *MLP, "train.max_iter=4", "train.dtype=float64", "train.loss=task",
-              "train.task_length=0.5", "train.task_null_weight=0.5", *batch)
+              "train.task_loss.length=0.5", "train.task_loss.null_weight=0.5", *batch)
     cfg, ds = cfg_of(), sets[0]
     arm = make_arm(cfg.arm)
     u, q = torch.as_tensor(ds.inputs, dtype=torch.float64), torch.as_tensor(ds.targets, dtype=torch.float64)
@@ -252,8 +252,8 @@ def test_the_task_loss_run_reports_the_task_space_sse_at_its_final_weights(sets,
     assert abs(want - joint) > 1e-3 * joint  # the two losses differ: the test tells them apart
 
 
-@pytest.mark.parametrize("overrides,key", [(["train.loss=tip"], "train.loss"), (["train.task_length=0"], "train.task_length"),
-                                           (["train.task_null_weight=-1"], "train.task_null_weight"),
+@pytest.mark.parametrize("overrides,key", [(["train.loss=tip"], "train.loss"), (["train.task_loss.length=0"], "train.task_loss.length"),
+                                           (["train.task_loss.null_weight=-1"], "train.task_loss.null_weight"),
                                            (["train.loss=task", "train.gradient=adjoint"], "train.loss")])
 def test_bad_task_loss_settings_are_config_errors_naming_the_key(overrides, key):
     with pytest.raises(ConfigError, match=key):

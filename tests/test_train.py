@@ -61,7 +61,7 @@ OPTIMIZERS = [
 @pytest.mark.slow
 @pytest.mark.parametrize("optimizer, direction", OPTIMIZERS)
 def test_resume_from_last_ckpt_reaches_the_same_sse_and_weights_bit_for_bit(sets, tmp_path, optimizer, direction):
-    opts = [f"train.optimizer={optimizer}", f"train.direction={direction}", "train.checkpoint_every=5"]
+    opts = [f"train.optimizer={optimizer}", f"train.goldstein.direction={direction}", "train.checkpoint_every=5"]
     straight = run(sets, tmp_path / "a", *opts, "train.max_iter=20")
     first = run(sets, tmp_path / "b", *opts, "train.max_iter=10")
     assert first.summary["iterations"] == 10
@@ -104,6 +104,29 @@ def test_resume_drops_a_metrics_row_cut_short_by_a_crash(sets, tmp_path):
     rows = metric_rows(tmp_path)
     assert [r["iteration"] for r in rows] == [str(i) for i in range(1, 13)]
     assert all(r["sse"] for r in rows)
+
+
+def test_resume_from_a_checkpoint_whose_config_has_the_flat_train_keys(sets, tmp_path):
+    """A checkpoint's stored config with the optimizer settings as flat train keys (OLD_KEYS)
+    resumes as the same run."""
+    from mnn_torch.checkpoint import save_checkpoint
+    from mnn_torch.config import OLD_KEYS
+
+    opts = ["train.optimizer=adam", "train.adam.lr=0.02", "train.checkpoint_every=2"]
+    straight = run(sets, tmp_path / "a", *opts, "train.max_iter=4")
+    run(sets, tmp_path / "b", *opts, "train.max_iter=2")
+    ck = load_checkpoint(tmp_path / "b" / "last.ckpt")
+    flat = ck.info["config"]["train"]
+    for old, new in OLD_KEYS.items():
+        _, group, name = new.split(".")
+        flat[old.split(".", 1)[1]] = flat[group].pop(name)
+    for group in {new.split(".")[1] for new in OLD_KEYS.values()}:
+        assert flat.pop(group) == {}
+    assert flat["lr"] == 0.02
+    save_checkpoint(tmp_path / "b" / "last.ckpt", ck)
+    resumed = run(sets, tmp_path / "b", *opts, "train.max_iter=4", resume=tmp_path / "b" / "last.ckpt")
+    assert resumed.summary["sse"] == straight.summary["sse"] and resumed.summary["iterations"] == 4
+    assert_same_weights(weights(tmp_path / "a" / "last.ckpt"), weights(tmp_path / "b" / "last.ckpt"))
 
 
 def test_resume_with_a_different_model_config_is_refused(sets, tmp_path):
@@ -185,7 +208,7 @@ def test_target_sse_stops_once_reached(sets, tmp_path):
 
 def test_patience_stops_after_that_many_iterations_without_gain(sets, tmp_path):
     # Adam with a vanishing step leaves the SSE unchanged: every iteration after the first is stale.
-    res = run(sets, tmp_path, "train.optimizer=adam", "train.lr=1e-300", "train.patience=3", "train.max_iter=50")
+    res = run(sets, tmp_path, "train.optimizer=adam", "train.adam.lr=1e-300", "train.patience=3", "train.max_iter=50")
     assert res.summary["stopped_because"] == "patience"
     assert res.summary["iterations"] == 4
 
@@ -239,7 +262,7 @@ def test_non_finite_loss_stops_with_non_finite_and_keeps_a_finite_loadable_last_
 
 
 def test_diverging_optimizer_stops_with_non_finite_and_restores_the_last_good_weights(sets, tmp_path):
-    res = run(sets, tmp_path, "train.optimizer=adam", "train.lr=1e300", "train.max_iter=10")
+    res = run(sets, tmp_path, "train.optimizer=adam", "train.adam.lr=1e300", "train.max_iter=10")
     assert res.summary["stopped_because"] == "non_finite"
     assert res.summary["iterations"] == 0
     start = load_checkpoint(tmp_path / "last.ckpt")
@@ -298,7 +321,7 @@ def test_best_checkpoint_holds_the_lowest_sse_among_checkpoint_times(sets, tmp_p
     # Adam with a large step is not monotone: best.ckpt must still be the
     # lowest SSE seen at a checkpoint time (or the end), not the last one.
     out = tmp_path / "adam"
-    run(sets, out, "train.optimizer=adam", "train.lr=3.0", "train.max_iter=60", "train.checkpoint_every=5",
+    run(sets, out, "train.optimizer=adam", "train.adam.lr=3.0", "train.max_iter=60", "train.checkpoint_every=5",
         "train.patience=1000")
     rows = metric_rows(out)
     at_ckpt = [float(r["sse"]) for r in rows if int(r["iteration"]) % 5 == 0]
@@ -315,7 +338,7 @@ def test_solve_export_evaluate_and_the_cli_import_no_trainer():
     import sys
 
     code = (
-        "import sys; import mnn_torch.network_ik, mnn_torch.export, mnn_torch.paper.evaluate, mnn_torch.checkpoint, mnn_cli.main; "
+        "import sys; import mnn_torch.runtime.network_ik, mnn_torch.export, mnn_torch.paper.evaluate, mnn_torch.checkpoint, mnn_cli.main; "
         "print('mnn_torch.train.trainer' in sys.modules)"
     )
     root = Path(__file__).resolve().parents[1]

@@ -90,9 +90,10 @@ def train_model(cfg: Config, train_ds, test_ds, iterations: int):
     from mnn_torch.train.trainer import train
 
     d = config_to_dict(cfg)
-    d["train"].update(optimizer="goldstein", direction="lbfgs", max_iter=iterations, dtype="float64",
-                      checkpoint_every=max(iterations, 1), patience=max(iterations, 1), batch_points=None,
-                      epochs_per_iteration=1, time_limit_s=None)
+    d["train"].update(optimizer="goldstein", max_iter=iterations, dtype="float64",
+                      checkpoint_every=max(iterations, 1), patience=max(iterations, 1), time_limit_s=None)
+    d["train"]["goldstein"]["direction"] = "lbfgs"
+    d["train"]["adam"].update(batch_points=None, epochs_per_iteration=1)
     tcfg = config_from_dict(d)
     with tempfile.TemporaryDirectory() as tmp:
         result = train(tcfg, train_ds, test_ds, tmp, make_plot=False)

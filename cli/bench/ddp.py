@@ -42,8 +42,9 @@ def _ddp_config(cfg: Config, points: Optional[int], iterations: int) -> Config:
     d = config_to_dict(cfg)
     if points is not None:
         d["data"]["train_points"] = points
-    d["train"].update(optimizer="goldstein", direction="lbfgs", dtype="float64", device="cpu", max_iter=iterations,
+    d["train"].update(optimizer="goldstein", dtype="float64", device="cpu", max_iter=iterations,
                       checkpoint_every=iterations, patience=iterations + 1, target_sse=None, time_limit_s=None)
+    d["train"]["goldstein"]["direction"] = "lbfgs"
     return config_from_dict(d)
 
 

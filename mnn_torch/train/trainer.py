@@ -4,9 +4,9 @@
 
 over all training sequences at once (padded, masked), with the Goldstein step
 (paper, default), L-BFGS or Adam; Adam also on minibatches
-(``train.batch_points``: an iteration is then
-``train.epochs_per_iteration`` epochs, default one) with a constant or
-cosine learning rate (``train.lr_schedule``). Writes into the run folder:
+(``train.adam.batch_points``: an iteration is then
+``train.adam.epochs_per_iteration`` epochs, default one) with a constant or
+cosine learning rate (``train.adam.lr_schedule``). Writes into the run folder:
 
     metrics.csv    one row per iteration: iteration, sse, sset, eta, evals, wall_s,
                    accepted_without_10 (Goldstein: steps so far accepted although
@@ -53,7 +53,9 @@ from ..data.store import Dataset
 from ..kinematics.arms import make_arm, same_arm
 from ..io import TEMP_GLOB, atomic_write, write_json
 from .distributed import SINGLE, Comm, fetch_for_all, shard_dataset
-from ..nn.model import DTYPES, adjoint_gradients, heads_loss, model_for_config, sse_loss
+from ..nn.adjoint import adjoint_gradients
+from ..nn.loss import heads_loss, sse_loss
+from ..nn.model import DTYPES, model_for_config
 from ..nn.coding import coding_for
 from ..nn.seeded import is_seeded
 from .optim import Goldstein
@@ -63,7 +65,7 @@ if TYPE_CHECKING:
 
 __all__ = ["TrainError", "TrainResult", "train", "evaluate_sse"]
 
-#: A network with several heads (``model.heads``) trains on :func:`mnn_torch.nn.model.heads_loss`:
+#: A network with several heads (``model.heads``) trains on :func:`mnn_torch.nn.loss.heads_loss`:
 #: the relaxed part starts at HEADS_RELAX and falls to 0 by HEADS_RELAX_UNTIL of the run (a
 #: fixed relaxation pulls the losing heads, and the shared layers, towards every target);
 #: the gate's cross-entropy weighs HEADS_GATE_WEIGHT per point.
@@ -161,21 +163,22 @@ def evaluate_sse(model, u, y, mask, w: Optional[torch.Tensor] = None) -> float:
 def _make_optimizer(cfg: Config, params):
     t = cfg.train
     if t.optimizer == "goldstein":
+        g = t.goldstein
         return Goldstein(
             params,
-            eta_init=t.eta_init,
-            eta_min=t.eta_min,
-            eta_max=t.eta_max,
-            xi1=t.xi1,
-            xi2=t.xi2,
-            max_evals=t.max_evals,
-            direction=t.direction,
-            history_size=t.history_size,
+            eta_init=g.eta_init,
+            eta_min=g.eta_min,
+            eta_max=g.eta_max,
+            xi1=g.xi1,
+            xi2=g.xi2,
+            max_evals=g.max_evals,
+            direction=g.direction,
+            history_size=t.lbfgs.history_size,
         )
     if t.optimizer == "lbfgs":
         # one L-BFGS iteration per trainer iteration, so iterations compare.
         return torch.optim.LBFGS(
-            params, lr=1.0, max_iter=1, history_size=t.history_size, line_search_fn="strong_wolfe",
+            params, lr=1.0, max_iter=1, history_size=t.lbfgs.history_size, line_search_fn="strong_wolfe",
             tolerance_grad=0.0, tolerance_change=0.0,
         )
     # The fused kernel (one pass over each parameter instead of some ten
@@ -183,9 +186,9 @@ def _make_optimizer(cfg: Config, params):
     # minibatch step of the Panda pose preset on 2 threads. torch < 2.4 has
     # no fused CPU Adam: the loop then.
     try:
-        return torch.optim.Adam(params, lr=t.lr, fused=True)
+        return torch.optim.Adam(params, lr=t.adam.lr, fused=True)
     except (RuntimeError, TypeError, ValueError):
-        return torch.optim.Adam(params, lr=t.lr)
+        return torch.optim.Adam(params, lr=t.adam.lr)
 
 
 def _resolve_device(name: str) -> torch.device:
@@ -302,7 +305,7 @@ class _Trainer:
         self.w = self.wt = None
         if self.cfg.train.loss == "task":
             t = self.cfg.train
-            arm, length, nw = make_arm(self.cfg.arm), t.task_length, t.task_null_weight
+            arm, length, nw = make_arm(self.cfg.arm), t.task_loss.length, t.task_loss.null_weight
             y, yt = self.y, self.yt
             if self.absolute is not None:  # W at the constrained optimum q*, not at the coded target
                 y, yt = tensors(self.absolute[0])[1], tensors(self.absolute[1])[1]
@@ -324,13 +327,13 @@ class _Trainer:
         return self.counters.wall_before + time.perf_counter() - self.t0
 
     def _setup_minibatches(self) -> None:
-        """The rows minibatches are drawn from (``train.batch_points``): single
+        """The rows minibatches are drawn from (``train.adam.batch_points``): single
         points for the static mlp (flattened, padding dropped), whole padded
         sequences for the mnn; rows per batch and batches per epoch, the same
         on every rank (each draws from its own shard)."""
-        t = self.cfg.train
+        a = self.cfg.train.adam
         self.batch_rows = None
-        if t.batch_points is None:
+        if a.batch_points is None:
             return
         self.bw = None
         if self.u is None:
@@ -348,7 +351,7 @@ class _Trainer:
             self.bu, self.by, self.bmask, self.bw = self.u, self.y, self.mask, self.w
             rows = self.u.shape[0]
         per_row = 1 if self.cfg.model.kind == "mlp" else self.cfg.data.sequence_length
-        self.batch_rows = max(1, t.batch_points // per_row)
+        self.batch_rows = max(1, a.batch_points // per_row)
         self.local_rows = rows
         total = int(round(self.comm.sum(float(rows))))
         self.batches_per_epoch = max(1, math.ceil(total / self.comm.world_size / self.batch_rows))
@@ -400,19 +403,19 @@ class _Trainer:
         return float(v)
 
     def _set_lr(self, progress: float) -> None:
-        """Adam's rate at this progress under ``train.lr_schedule``."""
-        t = self.cfg.train
-        if t.lr_schedule == "constant":
-            lr = t.lr
+        """Adam's rate at this progress under ``train.adam.lr_schedule``."""
+        a = self.cfg.train.adam
+        if a.lr_schedule == "constant":
+            lr = a.lr
         else:
-            lr = t.lr_end + 0.5 * (t.lr - t.lr_end) * (1.0 + math.cos(math.pi * min(max(progress, 0.0), 1.0)))
+            lr = a.lr_end + 0.5 * (a.lr - a.lr_end) * (1.0 + math.cos(math.pi * min(max(progress, 0.0), 1.0)))
         for group in self.optimizer.param_groups:
             group["lr"] = lr
         self.lr, self.progress_at = lr, progress
 
     def _step(self) -> None:
         """One trainer iteration: one optimizer step on the full batch, or
-        ``train.epochs_per_iteration`` epochs of minibatch steps (``train.batch_points``)."""
+        ``train.adam.epochs_per_iteration`` epochs of minibatch steps (``train.adam.batch_points``)."""
         t = self.cfg.train
         if t.optimizer != "adam":
             self.progress_at = self._progress()
@@ -430,7 +433,7 @@ class _Trainer:
             per_iter = max(per_iter, getattr(self, "_iter_progress", 0.0))
         n = max(self.local_rows, 1)
         b = min(self.batch_rows, n)  # a batch never holds a row twice
-        k, bpe = t.epochs_per_iteration, self.batches_per_epoch
+        k, bpe = t.adam.epochs_per_iteration, self.batches_per_epoch
         for e in range(k):
             g = torch.Generator().manual_seed(int(t.seed) * 1_000_003 + self.counters.iteration * k + e)
             perm = torch.randperm(n, generator=g).to(self.device)
@@ -554,7 +557,7 @@ class _Trainer:
             "wall_s": round(wall, 3),
             "stopped_because": stopped,
             "optimizer": t.optimizer,
-            "direction": t.direction if t.optimizer == "goldstein" else None,
+            "direction": t.goldstein.direction if t.optimizer == "goldstein" else None,
             "goldstein": _goldstein_counts(self.optimizer) or None,
             "model": self.model.config(),
             "n_train": len(self.train_ds),
@@ -656,7 +659,7 @@ def train(
 
     summary = run.finish(stopped)
     if run.writer and cfg.model.starts.time_s > 0 and stopped not in ("interrupted", "non_finite"):
-        from ..starts import add_run_starts
+        from ..runtime.starts import add_run_starts
 
         summary["starts"] = add_run_starts(cfg, out / "best.ckpt")
         write_json(out / "summary.json", summary)
