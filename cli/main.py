@@ -467,7 +467,7 @@ def starts_cmd(
 ):
     """Learned starts: train a network that proposes where Newton starts for any target of the
     arm, and write the checkpoint with it (the seeded routes try its postures before the table)."""
-    from mnn_torch.starts import StartsSettings, add_starts
+    from mnn_torch.runtime.starts import StartsSettings, add_starts
 
     check_checkpoint_path(ckpt)
     try:

@@ -35,7 +35,7 @@ def _summary(path: Path, out: Optional[Path], res) -> dict:
 
 def _points(x, z, res) -> list:
     names, broken = res.status_names(), {b.index: b.reason for b in res.breaks}
-    from mnn_torch.seeded import ROUTES
+    from mnn_torch.runtime.seeded import ROUTES
 
     checked = res.clearance is not None
     return [{"index": t, "x": x[t].tolist(), "z": z[t].tolist(), "q": res.q[t].tolist(), "status": names[t],

@@ -367,7 +367,7 @@ def solve_cmd(
     of the wrong length, not finite or outside the joint limits is refused
     with one error line naming the row.
     """
-    from mnn_torch.network_ik import load_network_ik
+    from mnn_torch.runtime.network_ik import load_network_ik
 
     if path is not None:
         _check_path_options(x, p, input_, seeds, solutions, out, tol)
@@ -415,7 +415,7 @@ def _check_collision(solver, scene: Optional[Path], margin: Optional[float], sel
 def _check_lock(arm, lock, z) -> Optional[dict]:
     """The --lock NAME=VALUE entries as {name or index: value}, checked against the arm (None
     without --lock); UsageFailure for a bad entry."""
-    from mnn_torch.lock import parse_lock
+    from mnn_torch.runtime.lock import parse_lock
 
     if not lock:
         return None
@@ -498,7 +498,7 @@ def export_cmd(
     input coding inside the file. The file carries its metadata (arm,
     weights, home, region, z range, normalisation, version).
     """
-    from mnn_torch.network_ik import load_network_ik
+    from mnn_torch.runtime.network_ik import load_network_ik
 
     want = _export_format(out, fmt, dtype)
     check_checkpoint_path(ckpt)

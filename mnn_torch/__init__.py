@@ -12,7 +12,7 @@ A pose task's target is the 9-value code of :func:`pose`:
 
 ``solver.step(u, state)`` is the streaming (memory-carrying) call of a
 control loop; ``solver.export(path, fmt)`` writes ONNX, TorchScript or a
-numpy step with its metadata. See :mod:`mnn_torch.network_ik`.
+numpy step with its metadata. See :mod:`mnn_torch.runtime.network_ik`.
 """
 
 from __future__ import annotations
@@ -42,8 +42,8 @@ __version__ = _version()
 
 
 def load(ckpt, device: str = "cpu", dtype=None):
-    """A :class:`mnn_torch.network_ik.NetworkIK` from a training checkpoint (see :func:`mnn_torch.network_ik.load_network_ik`)."""
-    from .network_ik import load_network_ik
+    """A :class:`mnn_torch.runtime.network_ik.NetworkIK` from a training checkpoint (see :func:`mnn_torch.runtime.network_ik.load_network_ik`)."""
+    from .runtime.network_ik import load_network_ik
 
     return load_network_ik(ckpt, device=device, dtype=dtype)
 

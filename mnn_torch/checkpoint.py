@@ -10,7 +10,7 @@ tensors, numbers, strings, lists and dicts:
     model             model state_dict (weights, memory coefficients, normalisation)
     optimizer         optimizer state_dict (or None)
     rng               torch CPU RNG state (uint8 tensor)
-    starts            optional: the state_dict of a starts network (mnn_torch.starts), its
+    starts            optional: the state_dict of a starts network (mnn_torch.runtime.starts), its
                       config and training under info["starts"]; absent in older files
 
 Loading uses ``torch.load(weights_only=True)``, whose restricted unpickler

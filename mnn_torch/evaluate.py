@@ -124,7 +124,7 @@ def predict(model, cfg: Config, ds: Dataset) -> np.ndarray:
     p = next(model.parameters())
     coding = coding_for(cfg)
     if coding.takes_seed:
-        from .query import network_pass
+        from .runtime.query import network_pass
 
         arm = make_arm(cfg.arm)
         xz = torch.as_tensor(ds.inputs, dtype=torch.float64)

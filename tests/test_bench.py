@@ -136,7 +136,7 @@ def test_batch_ik_figures_match_their_definitions_recomputed_independently():
     from mnn_cli.bench.planar import bench_batch_ik
     from mnn_torch.kinematics.planar import PlanarArm
     from mnn_torch.nn.model import MNN
-    from mnn_torch.query import query
+    from mnn_torch.runtime.query import query
     from mnn_torch.solve.newton import solve_extended
 
     torch.manual_seed(0)

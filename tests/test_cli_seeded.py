@@ -448,7 +448,7 @@ def path_rows(panda):
 
 @pytest.mark.parametrize("ext", [".npz", ".csv", ".json"])
 def test_a_path_file_becomes_the_trajectory_the_api_gives_in_every_format(ckpt, panda, path_rows, tmp_path, ext):
-    from mnn_torch.network_ik import load_network_ik
+    from mnn_torch.runtime.network_ik import load_network_ik
 
     rows, q0 = path_rows
     src = _csv(tmp_path / "path.csv", rows, header=["x", "y", "z", "qw", "qx", "qy", "qz"])
@@ -564,7 +564,7 @@ def test_far_targets_are_solved_from_the_learned_starts_and_reach_the_target(sta
         routes.append(rep["route"])
     assert len(routes) >= 3 and "proposal" in routes
     # the file written carries the starts network beside the seeded one, which it leaves as it was
-    from mnn_torch.network_ik import load_network_ik
+    from mnn_torch.runtime.network_ik import load_network_ik
 
     plain, with_starts = load_network_ik(ckpt), load_network_ik(starts_ckpt)
     assert plain.starts is None and with_starts.starts is not None and with_starts.starts.heads == 4
@@ -597,7 +597,7 @@ def test_a_preset_with_starts_trains_them_into_best_ckpt(tmp_path, tmp_path_fact
     rep = json.loads(out)
     assert rep["starts"]["heads"] == 2 and rep["starts"]["steps"] >= 1 and rep["starts"]["out"].endswith("best.ckpt")
     assert json.loads((tmp_path / "run" / "summary.json").read_text())["starts"] == rep["starts"]
-    from mnn_torch.network_ik import load_network_ik
+    from mnn_torch.runtime.network_ik import load_network_ik
 
     ik = load_network_ik(tmp_path / "run" / "best.ckpt")
     assert ik.starts is not None and ik.starts.heads == 2 and list(ik.starts.hidden) == [16]
@@ -671,7 +671,7 @@ def test_collision_pairs_prints_the_ignore_list_of_its_sample():
 
 @pytest.mark.parametrize("ext", [".json", ".csv"])
 def test_a_path_with_a_scene_marks_each_point_as_the_api_does(ckpt, path_rows, tmp_path, ext):
-    from mnn_torch.network_ik import load_network_ik
+    from mnn_torch.runtime.network_ik import load_network_ik
 
     rows, q0 = path_rows
     src = _csv(tmp_path / "path.csv", rows, header=["x", "y", "z", "qw", "qx", "qy", "qz"])

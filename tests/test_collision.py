@@ -375,7 +375,7 @@ def test_a_margin_keeps_every_reachable_answer_that_far(seeded_ik, solved):
 
 
 def test_the_stream_flags_each_tick(seeded_ik, solved):
-    from mnn_torch.solve.stream import SeededStream
+    from mnn_torch.runtime.stream import SeededStream
 
     x, seeds, _, _, check = solved
     stream = SeededStream(seeded_ik, collision=check)
@@ -389,7 +389,7 @@ def test_the_stream_flags_each_tick(seeded_ik, solved):
 def test_a_planar_arm_or_a_bad_scene_is_refused(seeded_ik):
     with pytest.raises(SceneError, match="obstacles\\[0\\]"):
         seeded_ik.solve(np.zeros((1, 9)), seed=np.zeros(7), scene={"obstacles": [{"cone": {}}]})
-    from mnn_torch.network_ik import NetworkIK
+    from mnn_torch.runtime.network_ik import NetworkIK
     from mnn_torch.kinematics.planar import PlanarArm
 
     planar = NetworkIK(torch.nn.Linear(3, 3), PlanarArm([1.0, 1.0, 1.0]))

@@ -43,7 +43,7 @@ import torch
 from mnn_torch.config import load_config
 from mnn_torch.data.regions import uniform_postures
 from mnn_torch.kinematics.arms import make_arm
-from mnn_torch.network_ik import NetworkIK
+from mnn_torch.runtime.network_ik import NetworkIK
 from mnn_torch.nn.model import StaticMLP
 from mnn_torch.nn.seeded import anchored_inputs, seeded_inputs, seeded_width
 from mnn_torch.solve.newton import solve_extended
@@ -196,7 +196,7 @@ def numba_stream(rows: Rows, quantity: str) -> np.ndarray:
     its ``mlp`` on the reference's u, and its ``stream_row`` refinement packed with max_iter = 1."""
     from mnn_torch.solve import _stream_kernel as sk
     from mnn_torch.solve import route
-    from mnn_torch.solve.stream import SeededStream
+    from mnn_torch.runtime.stream import SeededStream
 
     stream = SeededStream(rows.ik, backend="numba")
     B = len(rows.seed)

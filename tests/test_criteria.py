@@ -301,7 +301,7 @@ def test_a_network_trained_with_joint_limits_is_refined_to_its_optimum_and_recor
     (tiny: the debug-spatial preset)."""
     from conftest import train_run
 
-    from mnn_torch.network_ik import load_network_ik
+    from mnn_torch.runtime.network_ik import load_network_ik
 
     cfg = load_config("configs/debug-spatial.yaml", ["arm.criterion=joint_limits"])
     out = train_run(tmp_path_factory, "crit", cfg)

@@ -41,7 +41,7 @@ from mnn_torch.kinematics.arms import make_arm
 from mnn_torch.kinematics.chain import SerialChain
 from mnn_torch.kinematics.rotations import pose_code, so3_exp, so3_log
 from mnn_torch.kinematics.urdf import panda_urdf_path
-from mnn_torch.network_ik import NetworkIK, load_network_ik
+from mnn_torch.runtime.network_ik import NetworkIK, load_network_ik
 from mnn_torch.nn.model import StaticMLP
 from mnn_torch.nn.seeded import LAMBDA, MAX_STEP, anchored_inputs, seeded_inputs
 

@@ -147,8 +147,8 @@ def test_a_network_with_heads_trains_loads_and_is_refined(tmp_path_factory):
     checkpoint rebuilds the heads, its answers are the gate's pick, refinement reaches 1e-9."""
     from conftest import train_run
 
-    from mnn_torch.network_ik import load_network_ik
-    from mnn_torch.query import static_map
+    from mnn_torch.runtime.network_ik import load_network_ik
+    from mnn_torch.runtime.query import static_map
 
     cfg = load_config("configs/debug-spatial.yaml", ["arm.criterion=manipulability", "model.heads=3",
                                                      "train.optimizer=adam", "train.batch_points=64",

@@ -164,7 +164,7 @@ def test_the_walk_sees_the_bench_and_its_uses_of_library_and_lab():
     assert {"mnn_cli.bench.run", "mnn_cli.bench.tables", "mnn_cli.bench.peers"} <= set(graph)
     assert "mnn_cli.bench.run" in graph["mnn_cli.tools"]
     assert "mnn_torch.paper.tables" in graph["mnn_cli.bench.tables"]  # cli may use the lab
-    assert "mnn_torch.network_ik" in graph["mnn_cli.bench.planar"]  # and the library
+    assert "mnn_torch.runtime.network_ik" in graph["mnn_cli.bench.planar"]  # and the library
     assert not [m for m in graph if m.startswith("mnn_torch.") and ("bench" in m or m.endswith(".peers"))]
 
 

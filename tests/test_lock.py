@@ -1,4 +1,4 @@
-"""Locked joints (mnn_torch.lock, solve(..., lock=...)): the locked joints come back exactly at
+"""Locked joints (mnn_torch.runtime.lock, solve(..., lock=...)): the locked joints come back exactly at
 their values, the pose is reached (the full chain's FK, not the locked chain's), the optimality
 condition holds over the free joints (their columns of the full Jacobian, the null space by
 SVD, phi's gradient by hand), and the solver finds a solution wherever random-start
@@ -19,8 +19,8 @@ from mnn_torch.data.regions import uniform_postures
 from mnn_torch.kinematics.arms import make_arm
 from mnn_torch.kinematics.chain import SerialChain
 from mnn_torch.kinematics.urdf import panda_urdf_path
-from mnn_torch.lock import locked_chain, parse_lock
-from mnn_torch.network_ik import NetworkIK
+from mnn_torch.runtime.lock import locked_chain, parse_lock
+from mnn_torch.runtime.network_ik import NetworkIK
 from mnn_torch.nn.model import StaticMLP
 
 from test_stream import CONFIG, DOMAIN, HOME, _fitted_mlp

@@ -1,4 +1,4 @@
-"""Tests for mnn_torch.network_ik (network IK queries, Newton refinement) and `mnn solve`.
+"""Tests for mnn_torch.runtime.network_ik (network IK queries, Newton refinement) and `mnn solve`.
 
 A tiny network is trained once per module on a small paper-region set (cache
 in a temporary folder). Every solution is re-checked with the arm's extended
@@ -20,8 +20,8 @@ from mnn_torch.data.regions import Sector
 from mnn_torch.data.build import build_datasets
 from mnn_torch.kinematics.planar import PlanarArm
 from mnn_torch.nn.model import MNN, StaticMLP
-from mnn_torch.network_ik import NetworkIK, load_network_ik
-from mnn_torch.query import query, static_map
+from mnn_torch.runtime.network_ik import NetworkIK, load_network_ik
+from mnn_torch.runtime.query import query, static_map
 from mnn_torch.solve.newton import solve_extended
 from mnn_torch.train.trainer import train
 
@@ -177,7 +177,7 @@ def test_a_nan_warm_residual_never_beats_a_finite_cold_one(monkeypatch):
     """Where the warm Newton start has a NaN residual (a basis undefined at the
     network's q) and the cold retry does not converge but ends finite, the cold
     answer is kept: NaN ranks last, as inf does."""
-    import mnn_torch.query as nik
+    import mnn_torch.runtime.query as nik
 
     arm = PlanarArm([2.0, 1.0, 0.5])
     home = torch.tensor([0.3, 1.2, 0.8], dtype=F64)
@@ -351,7 +351,7 @@ def test_cli_solve_wrong_number_of_z_values_is_a_usage_error(trained):
 
 def test_auto_static_mode_uses_first_step_only_when_the_first_step_sees_the_input():
     from mnn_torch.nn.model import MNN
-    from mnn_torch.query import resolve_static_mode
+    from mnn_torch.runtime.query import resolve_static_mode
 
     torch.manual_seed(0)
     u = torch.randn(7, 3, dtype=torch.float64)

@@ -17,7 +17,7 @@ from conftest import ROOT, debug_config, train_run
 from mnn_torch.config import ConfigError, load_config
 from mnn_torch.data.build import build_datasets
 from mnn_torch.export import ExportError
-from mnn_torch.network_ik import load_network_ik
+from mnn_torch.runtime.network_ik import load_network_ik
 from mnn_torch.paper.evaluate import evaluate_checkpoint, seeded_path_ik
 from mnn_torch.solve.newton import solve_extended
 

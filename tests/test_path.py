@@ -1,4 +1,4 @@
-"""Paths (mnn_torch.path, NetworkIK.solve_path): each point the seeded route from the answer
+"""Paths (mnn_torch.runtime.path, NetworkIK.solve_path): each point the seeded route from the answer
 before it, checked against the torch route point by point, against an independent FK, and the
 breaks against the joint steps recomputed from the answers.
 
@@ -16,9 +16,9 @@ import torch
 
 from mnn_cli.bench.paths import random_paths
 from mnn_torch.data.regions import Reach
-from mnn_torch.network_ik import NetworkIK
+from mnn_torch.runtime.network_ik import NetworkIK
 from mnn_torch.solve.newton import STATUS
-from mnn_torch.path import BACKTRACK, CENTRE, STEP_LEVER, point_seeds
+from mnn_torch.runtime.path import BACKTRACK, CENTRE, STEP_LEVER, point_seeds
 
 import test_route
 from test_stream import DOMAIN, HOME

@@ -1,6 +1,6 @@
 """The compiled seeded route (mnn_torch.solve.route): the direct answer, the steps, the
 restarts and the pose search with a pinned joint in one numba call, against the torch route it
-replaces (mnn_torch.seeded with backend="torch", the reference), on whole-workspace targets from
+replaces (mnn_torch.runtime.seeded with backend="torch", the reference), on whole-workspace targets from
 random seeds, targets within the reach, and seeds on a joint limit (optima beyond the limit).
 
 The network is test_stream's tiny seeded MLP fitted in float64, so both routes evaluate the same
@@ -17,10 +17,10 @@ import pytest
 import torch
 
 from mnn_torch.data.regions import Reach, uniform_postures
-from mnn_torch.network_ik import NetworkIK
-from mnn_torch.seeded import restart_postures
+from mnn_torch.runtime.network_ik import NetworkIK
+from mnn_torch.runtime.seeded import restart_postures
 from mnn_torch.solve import route
-from mnn_torch.solve.stream import SeededStream
+from mnn_torch.runtime.stream import SeededStream
 
 from mnn_torch.config import load_config
 from mnn_torch.kinematics.arms import make_arm
@@ -218,7 +218,7 @@ def test_the_result_layout_names_the_kernels_columns_and_handoffs():
     defaults = {k: p.default for k, p in inspect.signature(pose_near).parameters.items()}
     assert (rk.POSE_MAX_ITER, rk.POSE_MAX_STEP) == (defaults["max_iter"], defaults["max_step"])
     from mnn_torch.solve.newton import STATUS
-    from mnn_torch.seeded import ROUTES
+    from mnn_torch.runtime.seeded import ROUTES
 
     assert (rk.REACHABLE, rk.Z_NOT_ATTAINED, rk.NOT_CONVERGED) == tuple(STATUS.index(k) for k in
                                                                      ("reachable", "z_not_attained", "not_converged"))

@@ -1,4 +1,4 @@
-"""Seeded solving (mnn_torch.seeded, NetworkIK.solve(seed=...)) and the seeded data and coding.
+"""Seeded solving (mnn_torch.runtime.seeded, NetworkIK.solve(seed=...)) and the seeded data and coding.
 
 Each property is checked against an independent computation: the constrained optimum by
 scipy's SLSQP, one Newton solve, autograd's Jacobian, scipy's rotations, pinocchio's FK.
@@ -19,12 +19,12 @@ from mnn_torch.config import ConfigError, load_config
 from mnn_torch.data.regions import Reach, uniform_postures
 from mnn_torch.kinematics.arms import make_arm
 from mnn_torch.kinematics.rotations import code_rotation, rotation_angle, so3_exp, so3_log
-from mnn_torch.network_ik import NetworkIK
+from mnn_torch.runtime.network_ik import NetworkIK
 from mnn_torch.solve.newton import STATUS
 from mnn_torch.nn.coding import SEEDED
 from mnn_torch.nn.model import StaticMLP
 from mnn_torch.nn.seeded import LAMBDA, MAX_STEP, seeded_inputs, seeded_width
-from mnn_torch.seeded import ROUTES, check_seeds, restart_postures, solve_seeded
+from mnn_torch.runtime.seeded import ROUTES, check_seeds, restart_postures, solve_seeded
 from mnn_torch.solve.newton import solve_extended
 
 CONFIG = "configs/panda-workspace.yaml"

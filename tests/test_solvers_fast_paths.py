@@ -231,7 +231,7 @@ class _Oracle(torch.nn.Module):
 def test_refined_query_reports_the_residual_at_the_q_it_returns():
     # The refinement reports the solver's own residual vector (NewtonResult.F, with the cold
     # retry's where it was taken) instead of evaluating it again: it must be the residual at q.
-    from mnn_torch.query import query
+    from mnn_torch.runtime.query import query
 
     chain, x, q_init, q0, z = _panda_targets("pose", 120, seed=8, noise=0.02)
     q_init[:5] = torch.tensor(PANDA_HOME, dtype=F64) + 1.5  # far starts: some take the cold retry

@@ -198,7 +198,7 @@ def test_query_status_of_a_target_beyond_a_limit_is_the_explicit_z_zero_check(mo
     that is reached inside the limits, z_not_attained."""
     from mnn_torch.solve.pose import pose_near
 
-    import mnn_torch.query as nik
+    import mnn_torch.runtime.query as nik
 
     narrow = _NarrowChain(panda_urdf_path(), "panda_link8", task="position")
     home = torch.tensor(HOME, dtype=F64)

@@ -1,4 +1,4 @@
-"""Learned starts (mnn_torch.starts): the network that proposes where Newton starts, its numpy
+"""Learned starts (mnn_torch.runtime.starts): the network that proposes where Newton starts, its numpy
 forward pass against the torch one, its training, the proposal route of the compiled kernel
 against the torch route it must equal, the honesty of its answers, and the checkpoint it
 travels in.
@@ -19,9 +19,9 @@ import torch
 
 from mnn_torch.checkpoint import Checkpoint, CheckpointError, load_checkpoint, save_checkpoint
 from mnn_torch.data.regions import uniform_postures
-from mnn_torch.network_ik import NetworkIK
-from mnn_torch.seeded import ROUTES
-from mnn_torch.starts import (StartsSettings, _Numpy, add_starts, proposal_error, propose, starts_from_state,
+from mnn_torch.runtime.network_ik import NetworkIK
+from mnn_torch.runtime.seeded import ROUTES
+from mnn_torch.runtime.starts import (StartsSettings, _Numpy, add_starts, proposal_error, propose, starts_from_state,
                               starts_state, train_starts)
 
 import test_route
@@ -219,7 +219,7 @@ def test_mnn_starts_refuses_a_checkpoint_that_is_not_seeded(arm, tmp_path):
 
 
 def test_a_route_tries_only_the_first_proposals_in_its_order(with_starts, far, monkeypatch):
-    import mnn_torch.seeded as sd
+    import mnn_torch.runtime.seeded as sd
 
     x, seeds, z = far
     monkeypatch.setattr(sd, "ROUTE_PROPOSALS", 2)

@@ -1,4 +1,4 @@
-"""The one-target seeded call (mnn_torch.solve.stream): the compiled coding, network and refinement
+"""The one-target seeded call (mnn_torch.runtime.stream): the compiled coding, network and refinement
 against the torch path they replace (seeded_inputs, the model in float64, solve_extended's
 torch loop), and the call's failures said, never hidden.
 
@@ -18,11 +18,11 @@ import torch
 from mnn_torch.config import load_config
 from mnn_torch.data.regions import Reach
 from mnn_torch.kinematics.arms import make_arm
-from mnn_torch.network_ik import NetworkIK
+from mnn_torch.runtime.network_ik import NetworkIK
 from mnn_torch.nn.model import StaticMLP
 from mnn_torch.nn.seeded import seeded_inputs, seeded_width
 from mnn_torch.solve.newton import solve_extended
-from mnn_torch.solve.stream import SeededStream, StreamInfo, stream_latency
+from mnn_torch.runtime.stream import SeededStream, StreamInfo, stream_latency
 
 pytest.importorskip("numba")  # the `fast` extra: the compiled call is what these tests compare
 
@@ -145,8 +145,8 @@ def test_the_scratch_the_newton_kernel_is_handed_has_its_own_scratch_shapes(stre
     from mnn_torch.solve import _kernel, _stream_kernel
 
     F, I = stream._scratch()[:2]
-    S = _stream_kernel.views(F, I, *stream._dims)[0]
-    n, m = stream._dims[:2]
+    S = _stream_kernel.views(F, I, *stream._tick.dims)[0]
+    n, m = stream._tick.dims[:2]
     assert [a.shape for a in S] == [a.shape for a in _kernel._scratch(n, m)]
     assert [a.dtype for a in S] == [a.dtype for a in _kernel._scratch(n, m)]
 

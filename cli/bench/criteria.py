@@ -41,7 +41,7 @@ def bench_criteria(n_targets: int = 1000, seed: int = 0, arrays: Optional[dict] 
     least the peer's. ``arrays`` gets the targets and the answers (keys ``criterion/solver``)."""
     from mnn_torch.data.regions import Box
     from mnn_torch.kinematics.rotations import pose_code
-    from mnn_torch.network_ik import load_network_ik
+    from mnn_torch.runtime.network_ik import load_network_ik
 
     base = load_config(REPO_PANDA_POSE)
     home = torch.as_tensor(base.data.home, dtype=torch.float64)

@@ -1,12 +1,12 @@
 """`mnn bench --paths`: smooth pose paths across the workspace solved as joint trajectories,
-ours (:meth:`mnn_torch.network_ik.NetworkIK.solve_path`) beside TRAC-IK Distance seeded with
+ours (:meth:`mnn_torch.runtime.network_ik.NetworkIK.solve_path`) beside TRAC-IK Distance seeded with
 the answer at the point before (the classic way), on the same paths in one run.
 
 Each path is the FK of a joint-space cubic spline through random knots inside the limits
 (:data:`MARGIN` rad away), resampled so that no joint moves more than :data:`STEP` rad
 between points: a continuous solution from its first posture exists by construction (the
 spline itself, the reference). A flip is a point where a joint moves more than the path's
-bound (:func:`mnn_torch.path.step_bound`, the same for both) or where no answer came.
+bound (:func:`mnn_torch.runtime.path.step_bound`, the same for both) or where no answer came.
 """
 
 from __future__ import annotations
@@ -18,7 +18,7 @@ import numpy as np
 import torch
 from scipy.interpolate import CubicSpline
 
-from mnn_torch.path import joint_motion
+from mnn_torch.runtime.path import joint_motion
 
 from .common import workspace_solved
 from .peers import TRACIK_EPSILON, TRACIK_SKIPPED, tracik_available, tracik_solver

@@ -9,12 +9,12 @@ this runs on (:func:`run_planar`; machine info is part of the result).
 - batched IK: 100k targets drawn area-uniformly from the paper's region
   (first quadrant of the annulus, ``Sector.from_config``), z = 0, q0 = the
   model's home posture. The network (float32, one batched static-map pass,
-  :func:`mnn_torch.query.static_map`) against batched
+  :func:`mnn_torch.runtime.query.static_map`) against batched
   :func:`solve_extended` from the fixed start q = home (float64, tol 1e-10):
   ``batch_ik_speedup`` = solver time / network time, ``queries_per_s`` of the
   network.
 - hybrid vs cold Newton on the same targets: the network's q refined by
-  Newton (:func:`mnn_torch.query.query` with ``refine=True``) against the
+  Newton (:func:`mnn_torch.runtime.query.query` with ``refine=True``) against the
   cold start from home. Iteration medians, the fraction converged to 1e-10,
   and ``hybrid_solves_per_s`` (network + refinement, batched).
 - streaming latency of one query at B = 1 with the memory state carried:
@@ -52,7 +52,7 @@ from mnn_torch.config import config_from_dict, load_config
 from mnn_torch.data.build import build_datasets
 from mnn_torch.data.regions import Sector, default_home
 from mnn_torch.kinematics.planar import PlanarArm
-from mnn_torch.query import query, resolve_static_mode, static_map
+from mnn_torch.runtime.query import query, resolve_static_mode, static_map
 from mnn_torch.nn.memory import memory_loop, memory_scan
 from mnn_torch.solve.newton import solve_extended
 
@@ -218,7 +218,7 @@ def _planar_model(ckpt, cfg, train_ds, test_ds, iterations: int):
     """(model, arm, home, the config of the targets' region, the model's source record): the
     checkpoint's where one is given, else a model trained in-process on the paper config."""
     if ckpt is not None:
-        from mnn_torch.network_ik import load_network_ik
+        from mnn_torch.runtime.network_ik import load_network_ik
 
         solver = load_network_ik(ckpt, dtype="float64")
         model, arm, home = solver.model, solver.arm, solver.home

@@ -21,10 +21,10 @@ def reference_solutions(arm, x: np.ndarray, seeds: np.ndarray, starts: int, seed
     """The distinct minima of phi(.; seed) among the solutions of F(q; seed) = (x, 0) that damped Newton
     reaches from ``starts`` postures uniform inside the limits per target (the pose, phi measured
     from the start, then F from it; inside the limits to 1e-10), those within
-    :data:`~mnn_torch.seeded.SOLUTION_TOL` of one another counted once, classified by
+    :data:`~mnn_torch.runtime.seeded.SOLUTION_TOL` of one another counted once, classified by
     :func:`~mnn_torch.solve.pose.optimum_kind`. Returns, per target, an (M, n) array in order of phi."""
     from mnn_torch.data.regions import uniform_postures
-    from mnn_torch.seeded import SOLUTION_TOL
+    from mnn_torch.runtime.seeded import SOLUTION_TOL
     from mnn_torch.solve.pose import optimum_kind
 
     rng = np.random.default_rng(seed)

@@ -4,12 +4,12 @@ pose task (configs/panda-pose.yaml, m = 6, r = 1).
 100k targets (quick: 2000) drawn from the preset's region (position uniform in the box,
 orientation uniform in the 30 degree axis-angle ball), z = 0, q0 = home. Exact
 redundancy-resolved solves: the network's q refined by Newton to 1e-10
-(:func:`mnn_torch.query.query`, ``refine=True``: plain Newton steps, damped after a
+(:func:`mnn_torch.runtime.query.query`, ``refine=True``: plain Newton steps, damped after a
 rejection; the cold retry from home included) against the batched damped Newton
 (:func:`solve_extended`'s default) cold from home: ``spatial_hybrid_solves_per_s``,
 ``spatial_cold_solves_per_s``, their ratio, iteration medians and success fractions (converged
 to 1e-10 inside the joint limits; targets whose solution lies beyond a limit fail both).
-``spatial_network_s`` is the network pass alone, in query's blocks of ``mnn_torch.query.NET_BLOCK``
+``spatial_network_s`` is the network pass alone, in query's blocks of ``mnn_torch.runtime.query.NET_BLOCK``
 targets. ``spatial_solver`` says which Newton loop ran (``numba``, the compiled one of
 :mod:`mnn_torch.solve.fast`, where installed); with it, the torch loop runs on the same targets
 too (``spatial_torch_*``) and ``spatial_compiled_vs_torch_hybrid_speedup`` / ``..._cold_speedup``
@@ -35,7 +35,7 @@ from mnn_torch.config import Config, config_from_dict, load_config
 from mnn_torch.data.build import build_datasets
 from mnn_torch.kinematics.chain import SerialChain
 from mnn_torch.kinematics.urdf import panda_urdf_path
-from mnn_torch.query import network_pass
+from mnn_torch.runtime.query import network_pass
 
 from .common import REPO_PANDA_POSE, SIZES, timeit, train_model
 from .planar import cold_and_hybrid
@@ -116,7 +116,7 @@ def spatial_section(quick: bool, spatial_ckpt, say) -> dict:
 
     sizes = SIZES["quick" if quick else "full"]
     if spatial_ckpt is not None:
-        from mnn_torch.network_ik import load_network_ik
+        from mnn_torch.runtime.network_ik import load_network_ik
 
         solver = load_network_ik(spatial_ckpt, dtype="float64")
         model, arm, home, cfg = solver.model, solver.arm, solver.home, solver.cfg

@@ -13,11 +13,11 @@ from .peers import TRACIK_EPSILON, TRACIK_TIMEOUT_S, tracik_available, tracik_so
 
 
 def bench_stream(ik, calls: int = 5000, seed: int = 0) -> dict:
-    """One control-tick call on one thread (:func:`~mnn_torch.solve.stream.stream_latency`): the
+    """One control-tick call on one thread (:func:`~mnn_torch.runtime.stream.stream_latency`): the
     compiled network + Newton to 1e-10, the network alone, and TRAC-IK Speed on the same path
     from the previous answer (one call per target, when pytracik imports; Speed returns at its
     first solution, Distance always runs to its timeout)."""
-    from mnn_torch.solve.stream import stream_latency, stream_path
+    from mnn_torch.runtime.stream import stream_latency, stream_path
 
     out = {"refined": stream_latency(ik, calls, seed, refine=True), "network": stream_latency(ik, calls, seed, refine=False)}
     if not tracik_available() or getattr(ik.arm, "model", None) is None:

@@ -80,7 +80,7 @@ def _ours(ik, x: np.ndarray, seed: np.ndarray, loop: int, **kw) -> tuple[dict, n
     q = res.q.cpu().numpy()
     ok = workspace_solved(arm, q, x)
     routes = res.route_names() or []
-    from mnn_torch.seeded import ROUTES
+    from mnn_torch.runtime.seeded import ROUTES
 
     return {
         "solved": float(ok.mean()),
@@ -148,7 +148,7 @@ def _seed_sets(ik, t: dict, loop: int, keep: dict, say) -> dict:
 def _seeded_steps(ik, t: dict, N: int, loop: int, keep: dict, say) -> dict:
     """The seeded steps: the network alone's errors, ours refined and Newton from the seed alone on
     the targets near their seeds (``t["step_x"]``, ``t["step_seed"]``); the answers into ``keep``."""
-    from mnn_torch.seeded import ROUTES
+    from mnn_torch.runtime.seeded import ROUTES
 
     arm = ik.arm
     say("workspace: seeded steps")
@@ -289,8 +289,8 @@ QUICK_STARTS = dict(heads=4, hidden=[64, 64], points=20000, max_steps=300)
 def train_workspace_network():
     """A tiny seeded Panda network trained in-process (:func:`_workspace_config`) with a small
     starts network (:data:`QUICK_STARTS`), as a NetworkIK, and its source record."""
-    from mnn_torch.network_ik import load_network_ik
-    from mnn_torch.starts import StartsSettings, train_starts
+    from mnn_torch.runtime.network_ik import load_network_ik
+    from mnn_torch.runtime.starts import StartsSettings, train_starts
     from mnn_torch.train.trainer import train
 
     cfg = _workspace_config()
@@ -310,7 +310,7 @@ def train_workspace_network():
 
 def seeded_network(ckpt, say, section: str):
     """(the NetworkIK of ``ckpt``, else of a tiny seeded network trained here; its source)."""
-    from mnn_torch.network_ik import load_network_ik
+    from mnn_torch.runtime.network_ik import load_network_ik
 
     if ckpt is not None:
         return load_network_ik(ckpt), {"source": str(ckpt)}
@@ -321,7 +321,7 @@ def seeded_network(ckpt, say, section: str):
 def workspace_section(quick: bool, workspace_ckpt, say) -> dict:
     sizes = WORKSPACE_SIZES["quick" if quick else "full"]
     if workspace_ckpt is not None:
-        from mnn_torch.network_ik import load_network_ik
+        from mnn_torch.runtime.network_ik import load_network_ik
 
         ik = load_network_ik(workspace_ckpt)  # as mnn_torch.load: the stored dtype
         src = {"source": str(workspace_ckpt), "sse": ik.info.get("sse"), "sset": ik.info.get("sset"),

@@ -4,7 +4,7 @@ another solution of the same target where one is free.
 An answer is ``reachable`` only when it is also collision-free (every checked pair at
 least the margin apart). A reachable answer that collides is replaced by the free solution
 of F(q; seed) = (x, z) nearest the seed (least phi) among those damped Newton reaches from
-the learned starts' postures (:mod:`mnn_torch.starts`, where the network has them) and the
+the learned starts' postures (:mod:`mnn_torch.runtime.starts`, where the network has them) and the
 restart table's postures whose poses lie nearest the target, so the answer stays exact and
 meets the optimality condition (the learned starts first; the table's only for the targets
 they left without a free one); where none is free, the free solution of the pose alone
@@ -102,7 +102,7 @@ def _place(out, checker, idx: np.ndarray, q: np.ndarray, c, a, clear, pair, x, z
 def _starts(arm, x: torch.Tensor, proposals: Optional[Callable]) -> torch.Tensor:
     """(R, S, n): the learned starts' postures of each target (non-finite ones dropped to the
     table's), then the :data:`TABLE_STARTS` table postures whose poses lie nearest."""
-    from ..seeded import restart_table
+    from ..runtime.seeded import restart_table
 
     codes: torch.Tensor | np.ndarray
     table, codes = restart_table(arm)

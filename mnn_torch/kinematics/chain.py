@@ -120,7 +120,7 @@ class SerialChain(Kinematics):
                    criterion: Optional[Sequence[str] | str] = None, criterion_weights: Optional[Sequence[float]] = None,
                    square: bool = False) -> "SerialChain":
         """A chain over a parsed :class:`ChainModel` (e.g. one with joints held fixed,
-        :func:`mnn_torch.lock.locked_chain`). ``square``: n = m is allowed (no redundancy: the task
+        :func:`mnn_torch.runtime.lock.locked_chain`). ``square``: n = m is allowed (no redundancy: the task
         functions work, the null space and phi's condition do not apply)."""
         chain = cls.__new__(cls)
         chain._setup(model, task, weights, None, criterion, criterion_weights, square=square)

@@ -52,12 +52,6 @@ from torch import Tensor, nn
 from mnn_torch.nn.base import Normalized, State, check_sizes, uniform_
 from mnn_torch.nn.memory import MemoryNeurons, memory_loop, memory_scan
 
-# Compatibility: names that moved to mnn_torch.nn.loss / mnn_torch.nn.adjoint, still imported from
-# here by mnn_torch.config, mnn_torch.evaluate and mnn_torch.train.trainer (to go once those import
-# them from their new modules).
-from mnn_torch.nn.adjoint import adjoint_gradients  # noqa: F401
-from mnn_torch.nn.loss import LOSSES, heads_loss, sse_loss  # noqa: F401
-
 __all__ = ["ACTIVATIONS", "DTYPES", "GATE_TIE", "MNN", "MODEL_KINDS", "StaticMLP", "model_from_spec", "model_for_config",
            "pick_head"]
 

@@ -135,7 +135,7 @@ def error_map(model, arm: PlanarArm, points: int = 121, seed=None):
     (the static map of ``mnn solve``; a network that takes the seed: from ``seed``
     for every x). Returns (x1 (W,), x2 (H,), error (H, W)),
     NaN outside the workspace annulus, inf where the network's answer is not finite."""
-    from ..query import static_map
+    from ..runtime.query import static_map
 
     r_min, r_max = arm.reach()
     g = np.linspace(-1.02 * r_max, 1.02 * r_max, points)

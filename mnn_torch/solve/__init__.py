@@ -5,6 +5,10 @@
     rates.py    the resolved-rate laws of eq. (1) (pseudo-inverse) and damped least squares
     fast.py     the compiled (numba) per-row Newton loop for URDF chains, when numba imports
     _kernel.py  that loop's kernel (private to this package; imports numba)
+    tick.py     the compiled one-target call of a seeded network (one control tick), its stages and statuses
+
+Numerics only: the solvers that run a trained network (mnn_torch.runtime) build on these and
+are never imported here.
 """
 
 from .fast import BACKENDS

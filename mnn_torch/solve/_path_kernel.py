@@ -1,5 +1,5 @@
 """A path of targets walked point by point in compiled code (imported only by
-:mod:`mnn_torch.solve.route`; :mod:`mnn_torch.path` is what a user calls).
+:mod:`mnn_torch.solve.route`; :mod:`mnn_torch.runtime.path` is what a user calls).
 
 Each point is the seeded route of :mod:`~mnn_torch.solve._route_kernel` from the answer at
 the point before (phi measured from it; that seed moved toward the middle of the joint ranges

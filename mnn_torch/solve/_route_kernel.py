@@ -1,4 +1,4 @@
-"""The seeded routes of :func:`mnn_torch.seeded.solve_seeded` for a batch of targets, compiled
+"""The seeded routes of :func:`mnn_torch.runtime.seeded.solve_seeded` for a batch of targets, compiled
 with numba (imported only by :mod:`mnn_torch.solve.route`).
 
 One target at a time, parallel over blocks of targets, every stage in compiled code: the
@@ -29,7 +29,7 @@ from ._stream_kernel import coding as _coding
 from ._stream_kernel import mlp as _mlp
 from ._stream_kernel import views as _views
 
-#: Routes (mnn_torch.seeded.ROUTES' order) and statuses (mnn_torch.solve.newton.STATUS' indices).
+#: Routes (mnn_torch.runtime.seeded.ROUTES' order) and statuses (mnn_torch.solve.newton.STATUS' indices).
 DIRECT, STEPS, RESTART, NONE, PROPOSAL = 0, 1, 2, 3, 4
 REACHABLE, Z_NOT_ATTAINED, NOT_CONVERGED = 0, 2, 3
 #: handoff: the row is finished; the whole row needs the torch route (a J_F on the way that

@@ -1,6 +1,7 @@
 """One seeded inverse-kinematics call for one target, compiled with numba: the seeded
-coding, the MLP and the Newton refinement in one function (imported only by
-:mod:`mnn_torch.solve.stream`).
+coding, the MLP and the Newton refinement in one function (private to this package:
+:mod:`mnn_torch.solve.tick` is its public face, which
+:class:`mnn_torch.runtime.stream.SeededStream` calls).
 
 A control loop asks for one posture per tick, for a target a few millimetres
 from where the arm is. Batched torch calls pay some fifty kernel launches and
@@ -17,7 +18,7 @@ read once per call:
 2. the :class:`~mnn_torch.nn.model.StaticMLP` forward pass in float64
    (normalise, hidden layers with the network's activation, linear output,
    denormalise): q = base + network(u), the seed where that is not finite
-   (as :mod:`mnn_torch.seeded` does);
+   (as :mod:`mnn_torch.runtime.seeded` does);
 3. :func:`mnn_torch.solve.newton.solve_extended`'s per-row loop
    (:func:`~mnn_torch.solve._kernel._solve_row`) from q, clamped into the
    limits, with q0 = seed.

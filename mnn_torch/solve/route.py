@@ -1,6 +1,6 @@
 """The compiled seeded route: when it applies, the network packed for it, the call.
 
-:func:`mnn_torch.seeded.solve_seeded` runs its routes (direct, steps, restarts) for a batch in
+:func:`mnn_torch.runtime.seeded.solve_seeded` runs its routes (direct, steps, restarts) for a batch in
 one compiled call (:mod:`mnn_torch.solve._route_kernel`, numba), parallel over the targets, when
 the arm is a URDF chain with the displacement criterion, the network a
 :class:`~mnn_torch.nn.model.StaticMLP` on the seeded coding, the tensors float64 on the CPU and
@@ -9,7 +9,7 @@ against (tests/test_route.py). The network runs in float64 there (its weights ca
 float32 network's answers differ from the torch route's by the float32 rounding of the network
 alone, and Newton takes both to the same solution.
 
-:func:`pack_network` is also the packing :class:`~mnn_torch.solve.stream.SeededStream` uses; a
+:func:`pack_network` is also the packing of the one-target call (:class:`mnn_torch.solve.tick.Tick`); a
 :class:`CompiledRoute` is built once per network and kept while the network's parameters are
 not changed in place (:func:`compiled_route`).
 """
@@ -78,7 +78,7 @@ def pack_network(model: StaticMLP, arm) -> tuple:
 
 
 def pack_starts(model: StaticMLP, arm) -> tuple:
-    """(P2, L2, K): a starts network (:mod:`mnn_torch.starts`, a StaticMLP with K heads on the
+    """(P2, L2, K): a starts network (:mod:`mnn_torch.runtime.starts`, a StaticMLP with K heads on the
     target code) packed as :func:`pack_network` packs the seeded one, its output normalisation
     repeated for every head (the gate's logits left raw), so the kernel's MLP gives every head's
     posture (:func:`mnn_torch.solve._route_kernel.propose_row`)."""
@@ -142,8 +142,8 @@ class CompiledRoute:
               learned=None, **opts) -> "RouteRows":
         """The whole route of every row of x (B, x_dim), z (B, r), seed (B, n) (float64, contiguous).
         ``opts``: tol, max_iter, restarts, reach, step_tol, max_jump, max_steps, refine_stall,
-        retry_stall, proposals (:mod:`mnn_torch.seeded`'s). ``learned``: the starts network
-        (:mod:`mnn_torch.starts`) whose postures the kernel computes for the rows that need
+        retry_stall, proposals (:mod:`mnn_torch.runtime.seeded`'s). ``learned``: the starts network
+        (:mod:`mnn_torch.runtime.starts`) whose postures the kernel computes for the rows that need
         them, None none. ``solutions`` K > 0: also up to K distinct
         solutions per row from the route's answer, the learned starts and ``starts`` table
         postures (arrays solutions (B, K, n), phi (B, K), optimum (B, K), count (B,); count -1 on
@@ -193,7 +193,7 @@ class RouteRows:
 
 class PathWalk:
     """The arrays and options of the walks of one path on a :class:`CompiledRoute`
-    (:mod:`mnn_torch.path` is what a user calls): X (T, x_dim), Z (T, r) float64; ``full`` the
+    (:mod:`mnn_torch.runtime.path` is what a user calls): X (T, x_dim), Z (T, r) float64; ``full`` the
     route's options (:meth:`CompiledRoute.options`' keywords) for a break's point; inside the path
     no restarts, the steps and direct answers within ``bound``; ``centre`` (T,) each point's
     centring fraction, ``back`` the backtracking's (points, strength) rows."""

@@ -10,7 +10,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from .solve.newton import STATUS
+from ..solve.newton import STATUS
 
 __all__ = ["OPTIMUM", "SolutionSet", "NetworkIKResult"]
 
@@ -43,7 +43,7 @@ class SolutionSet:
 
 @dataclass
 class NetworkIKResult:
-    """Per-target result of :func:`mnn_torch.query.query`; B targets, n joints.
+    """Per-target result of :func:`mnn_torch.runtime.query.query`; B targets, n joints.
 
     q: (B, n) float64 joint solution (finite for every target);
     q0: (B, n) float64 reference posture of phi used (a broadcast view when one
@@ -54,7 +54,7 @@ class NetworkIKResult:
     nearest: (B, x_dim) float64 nearest reachable point (planar: the target
         itself when it lies in the annulus; spatial: fk(q), what q reaches);
     fallback: (B,) bool, q comes from the cold retry from q0, not from the
-        network's start (refine only; see :func:`mnn_torch.query.query`);
+        network's start (refine only; see :func:`mnn_torch.runtime.query.query`);
     position_error: (B,) float64 |f(q) - x| (m);
     z_error: (B,) float64 max_j |g_j(q; q0) - z_j| (units of z);
     status: (B,) int64 index into :data:`STATUS`;
@@ -67,10 +67,10 @@ class NetworkIKResult:
         holds at maxima and saddles too), 0 undecided or not solved
         (:func:`~mnn_torch.solve.pose.optimum_kind`; names: :data:`OPTIMUM`); else None.
     descended: (B,) bool with ``optimum``: q comes from the walk down the self-motion
-        manifold from a refined answer that was no minimum (:func:`mnn_torch.network_ik.NetworkIK.solve`'s descent); else None.
-    within_reach: (B,) bool, seeded solves (:func:`mnn_torch.query.query_seeded`): the target lies within the
+        manifold from a refined answer that was no minimum (:func:`mnn_torch.runtime.network_ik.NetworkIK.solve`'s descent); else None.
+    within_reach: (B,) bool, seeded solves (:func:`mnn_torch.runtime.query.query_seeded`): the target lies within the
         network's reach of the seed's pose (the direct route's condition); else None.
-    proposals: (B,) int64, seeded solves: the learned starts tried (:mod:`mnn_torch.starts`); else None.
+    proposals: (B,) int64, seeded solves: the learned starts tried (:mod:`mnn_torch.runtime.starts`); else None.
     clearance: (B,) float64 with collision checking (:mod:`mnn_torch.collision`): the least signed
         distance (m) over the checked pairs, negative where bodies overlap; else None.
     contact: with collision checking, per target the pair (``link|link`` or ``link|obstacle``)
@@ -116,7 +116,7 @@ class NetworkIKResult:
         return (self.q - self.q0).abs().amax(-1)
 
     def route_names(self) -> Optional[list]:
-        """:data:`mnn_torch.seeded.ROUTES` name of every target (seeded solves), else None."""
+        """:data:`mnn_torch.runtime.seeded.ROUTES` name of every target (seeded solves), else None."""
         from .seeded import ROUTES
 
         return None if self.route is None else [ROUTES[i] for i in self.route.tolist()]

@@ -2,7 +2,7 @@
 posture and its training domain, and answers :meth:`NetworkIK.solve` (independent targets, from a
 seed or from q0), :meth:`NetworkIK.solve_path`, :meth:`NetworkIK.step` (one streaming query) and
 :meth:`NetworkIK.export`; :func:`load_network_ik` builds one from a checkpoint. The queries
-themselves are :mod:`mnn_torch.query`'s; the result is :class:`~mnn_torch.result.NetworkIKResult`.
+themselves are :mod:`mnn_torch.runtime.query`'s; the result is :class:`~mnn_torch.runtime.result.NetworkIKResult`.
 """
 
 from __future__ import annotations
@@ -14,14 +14,14 @@ import numpy as np
 import torch
 from torch import Tensor, nn
 
-from .kinematics.arms import make_arm
-from .kinematics.base import Kinematics
-from .kinematics.criteria import DEFAULT_CRITERIA
-from .kinematics.urdf import resolve_urdf
-from .nn.coding import PLAIN, SEEDED, Coding, coding_for
+from ..kinematics.arms import make_arm
+from ..kinematics.base import Kinematics
+from ..kinematics.criteria import DEFAULT_CRITERIA
+from ..kinematics.urdf import resolve_urdf
+from ..nn.coding import PLAIN, SEEDED, Coding, coding_for
 from .query import REFINE_TOL, as_rows, default_posture, model_param, query, query_rows, query_seeded
 from .result import NetworkIKResult, SolutionSet
-from .solve.newton import REFINE_STALL, residual_figures, solve_extended
+from ..solve.newton import REFINE_STALL, residual_figures, solve_extended
 
 __all__ = ["NetworkIK", "load_network_ik"]
 
@@ -46,7 +46,7 @@ class NetworkIK:
     def __init__(self, model: nn.Module, arm: Kinematics, home=None, info: Optional[dict] = None, cfg=None,
                  domain: Optional[dict] = None, starts: Optional[nn.Module] = None):
         self.model = model
-        #: the starts network (:mod:`mnn_torch.starts`) the seeded routes try before the table, or None
+        #: the starts network (:mod:`mnn_torch.runtime.starts`) the seeded routes try before the table, or None
         self.starts = starts
         self.arm = arm
         self.home = torch.as_tensor(default_posture(arm) if home is None else home, dtype=torch.float64)
@@ -72,7 +72,7 @@ class NetworkIK:
     @property
     def reach(self):
         """The seeded network's :class:`~mnn_torch.data.regions.Reach` (None for other networks)."""
-        from .data.regions import Reach
+        from ..data.regions import Reach
 
         return Reach.from_meta(self.domain["region"]) if self.seeded else None
 
@@ -83,7 +83,7 @@ class NetworkIK:
         seed's pose (seed (B, n) or (n,), default :attr:`home`), the seed inside
         the limits) and every z (B, r) in the trained z range. All True when
         the solver knows no domain."""
-        from .data.regions import Box, Sector
+        from ..data.regions import Box, Sector
 
         x = as_rows("x", x, self.arm.x_dim, None, "cpu")
         z = torch.zeros(len(x), self.arm.r, dtype=torch.float64) if z is None else as_rows("z", z, self.arm.r, len(x), "cpu")
@@ -98,7 +98,7 @@ class NetworkIK:
             box = Box(np.asarray(reg["center"], dtype=np.float64), np.asarray(reg["half_size"], dtype=np.float64))
             inside = box.contains(x[:, :3].numpy())
             if self.arm.task == "pose" and reg.get("max_angle_deg") is not None:
-                from .kinematics.rotations import code_rotation
+                from ..kinematics.rotations import code_rotation
 
                 R = code_rotation(x[:, :9]).numpy()
                 R_home = code_rotation(self.arm.fk(self.home)).numpy()
@@ -138,7 +138,7 @@ class NetworkIK:
         checker = self.collision_model(scene, margin, self_collision)
         out = self._answer(x, z, seed, refine, q0, **kwargs)
         if checker is not None:
-            from .collision.avoid import avoid
+            from ..collision.avoid import avoid
 
             xt = torch.from_numpy(np.ascontiguousarray(x))
             zt = torch.zeros(len(x), self.arm.r, dtype=torch.float64) if z is None else torch.as_tensor(
@@ -160,7 +160,7 @@ class NetworkIK:
         """The :class:`~mnn_torch.collision.CollisionModel` a solve checks with (see :meth:`solve`),
         or None where nothing is checked. ValueError (CollisionError, SceneError) for a bad scene
         or geometry."""
-        from .collision import CollisionModel, Scene, load_scene, scene_from_dict
+        from ..collision import CollisionModel, Scene, load_scene, scene_from_dict
 
         cfg = self.collision_config
         want_self = cfg.self_collision if self_collision is None else bool(self_collision)
@@ -199,7 +199,7 @@ class NetworkIK:
     def collision_config(self):
         """The :class:`~mnn_torch.config.CollisionConfig` a solve checks with by default: the one
         given to :meth:`with_collision`, else the config's ``arm.collision`` (none without a config)."""
-        from .config import CollisionConfig
+        from ..config import CollisionConfig
 
         given = self.__dict__.get("_collision_config")
         if given is not None:
@@ -209,7 +209,7 @@ class NetworkIK:
     def unchecked(self) -> "NetworkIK":
         """This network with collision checking off by default (its answers as without
         ``arm.collision``; a call's ``scene`` or ``self_collision`` still checks)."""
-        from .config import CollisionConfig
+        from ..config import CollisionConfig
 
         return self.with_collision(CollisionConfig()) if self.collision_config.active() else self
 
@@ -260,7 +260,7 @@ class NetworkIK:
 
     def _solve_locked(self, x: np.ndarray, z: Any, seed: Any, q0: Any, lock: Any, tol: float = REFINE_TOL,
                       max_iter: int = 100, solutions: int = 0, refine: bool = True) -> NetworkIKResult:
-        """solve() with joints locked (:mod:`mnn_torch.lock`): the network's answer from the seed (or
+        """solve() with joints locked (:mod:`mnn_torch.runtime.lock`): the network's answer from the seed (or
         q0, default :attr:`home`) with its locked joints set, then Newton over the free joints, phi
         and its condition over them measured from the seed; the locked joints exactly at their values."""
         from .lock import parse_lock, solve_locked
@@ -296,8 +296,8 @@ class NetworkIK:
         """A path of targets x (T, x_dim), z (T, r), (r,) or None (0) from ``seed`` (n,) (default
         :attr:`home`) as a joint trajectory: each point seeded by the answer before it, no joint
         moving more than ``max_joint_step`` rad between points (default from the path's spacing),
-        breaks named, continuous alternatives on a break (:func:`mnn_torch.path.solve_path`; a
-        seeded network on a URDF arm). Returns a :class:`~mnn_torch.path.PathResult`. With
+        breaks named, continuous alternatives on a break (:func:`mnn_torch.runtime.path.solve_path`; a
+        seeded network on a URDF arm). Returns a :class:`~mnn_torch.runtime.path.PathResult`. With
         collision checking (as :meth:`solve`) every point is checked and marked, not searched: its
         ``clearance`` and ``contact``, and ``in_collision`` for a reachable point that collides."""
         from .path import ALTERNATIVES, CENTRE, solve_path
@@ -314,7 +314,7 @@ class NetworkIK:
                          tol=tol, max_iter=max_iter, alternatives=ALTERNATIVES if alternatives is None else alternatives,
                          centre=CENTRE if centre is None else centre)
         if checker is not None:
-            from .collision.avoid import flag
+            from ..collision.avoid import flag
 
             flag(out, checker)
         return out
@@ -337,7 +337,7 @@ class NetworkIK:
         z = torch.zeros(len(x), self.arm.r, dtype=torch.float64) if z is None else \
             torch.as_tensor(np.asarray(z, dtype=np.float64), dtype=torch.float64).expand(len(x), self.arm.r)
         if self.coding.takes_seed:
-            from .nn.coding import answer
+            from ..nn.coding import answer
             from .seeded import check_seeds
 
             s = as_rows("seed", self.home if seed is None else seed, self.arm.n, len(x), "cpu")
@@ -362,8 +362,8 @@ class NetworkIK:
         (:mod:`mnn_torch.export.seeded`; ExportError for a criterion other than displacement);
         ``check`` compares 64 seeds inside the limits and targets within the reach of their poses
         with the torch path (the coding, then the model). ExportError beyond 1e-4 (float32) / 1e-9."""
-        from .export.step import ExportError, check_export, export_metadata, export_model, format_for
-        from .export.seeded import check_seeded_export, export_seeded, seeded_metadata
+        from ..export.step import ExportError, check_export, export_metadata, export_model, format_for
+        from ..export.seeded import check_seeded_export, export_seeded, seeded_metadata
 
         fmt = fmt or format_for(path)
         if self.coding.takes_seed and not self.seeded:
@@ -396,8 +396,8 @@ def _descend(arm, out: NetworkIKResult, x: np.ndarray, z: Optional[Tensor], tol:
     and Newton (the refinement's stall rule) starts again from the walk's best sample. The new
     answer replaces the old where it converged inside the limits to a minimum of lower phi; its
     iterations are added, ``out.descended`` marks it."""
-    from .solve.pose import optimum_kind
-    from .solve.selfmotion import trace_best
+    from ..solve.pose import optimum_kind
+    from ..solve.selfmotion import trace_best
 
     out.descended = torch.zeros(len(out), dtype=torch.bool, device=out.q.device)
     optimum = out.optimum.cpu()
@@ -427,7 +427,7 @@ def _descend(arm, out: NetworkIKResult, x: np.ndarray, z: Optional[Tensor], tol:
 
 def _optimum(arm, out: NetworkIKResult, x: np.ndarray) -> Tensor:
     """:func:`~mnn_torch.solve.pose.optimum_kind` of the reachable rows of a refined result (0 elsewhere)."""
-    from .solve.pose import optimum_kind
+    from ..solve.pose import optimum_kind
 
     kind = torch.zeros(len(out), dtype=torch.int64)
     ok = out.reachable.cpu()
@@ -443,7 +443,7 @@ def load_network_ik(ckpt: str | Path, device: str = "cpu", dtype: Optional[str] 
     ``dtype`` ("float32"/"float64") overrides the stored one for the network;
     the Newton refinement is always float64.
     """
-    from .checkpoint import load_model
+    from ..checkpoint import load_model
 
     model, info, cfg, starts = load_model(ckpt, device=device, dtype=dtype, with_starts=True)
     arm = make_arm(cfg.arm)
@@ -451,7 +451,7 @@ def load_network_ik(ckpt: str | Path, device: str = "cpu", dtype: Optional[str] 
     home = meta.get("home") or cfg.data.home
     domain = {"region": meta["region"], "z_range": meta["z_range"]} if "region" in meta and "z_range" in meta else None
     if starts is not None:
-        from .checkpoint import CheckpointError
+        from ..checkpoint import CheckpointError
         from .starts import starts_from_state
 
         try:

@@ -6,7 +6,7 @@
 so the result satisfies F to ``tol`` in float64 on the branch the network chose; a target
 Newton cannot solve from the network's answer is retried once from q0 (``fallback``).
 :func:`query_seeded` answers targets anywhere in a URDF arm's workspace from a seed posture per
-target (:mod:`mnn_torch.seeded`'s routes). The reference posture q0 of phi is, unless given, the
+target (:mod:`mnn_torch.runtime.seeded`'s routes). The reference posture q0 of phi is, unless given, the
 posture the network was trained around. How a dynamic network becomes a static map, and how
 unreachable targets are reported: docs/decisions.md, "The network as a static map".
 """
@@ -21,12 +21,12 @@ import numpy as np
 import torch
 from torch import Tensor, nn
 
-from .data.regions import default_home
-from .kinematics.base import Kinematics
-from .nn.coding import PLAIN, Coding
-from .nn.model import MNN, StaticMLP
+from ..data.regions import default_home
+from ..kinematics.base import Kinematics
+from ..nn.coding import PLAIN, Coding
+from ..nn.model import MNN, StaticMLP
 from .result import NetworkIKResult, SolutionSet
-from .solve.newton import REFINE_STALL, RETRY_STALL, STATUS, nearest_reachable, residual_figures, solve_extended
+from ..solve.newton import REFINE_STALL, RETRY_STALL, STATUS, nearest_reachable, residual_figures, solve_extended
 
 __all__ = ["NET_BLOCK", "REFINE_TOL", "STATIC_MODES", "as_rows", "default_posture", "model_param", "network_pass", "query", "query_rows",
            "query_seeded", "resolve_static_mode", "static_map"]
@@ -211,16 +211,16 @@ def query_seeded(
     proposals: str = "before_steps",
 ) -> NetworkIKResult:
     """Inverse kinematics from a seed posture per target, anywhere in the workspace of a URDF arm
-    (:mod:`mnn_torch.seeded`: direct, in steps, or from restarts), phi measured from the seed.
+    (:mod:`mnn_torch.runtime.seeded`: direct, in steps, or from restarts), phi measured from the seed.
 
     x: (B, x_dim) targets; seed: (B, n) or (n,) postures inside the joint limits (ValueError
     naming the row otherwise); z: (B, r), (r,) or None (0). ``coding``: the model's input coding
     (:mod:`mnn_torch.nn.coding`); with the seeded one, ``reach`` is its
     :class:`~mnn_torch.data.regions.Reach`; with the plain one it maps (x, z) (a box network) and
     the steps are Newton's from the seed. ``restarts``: postures of the restart table to try (default
-    :data:`mnn_torch.seeded.RESTARTS`; 0 none). ``solutions`` K > 0 (with ``refine``): also up to
-    K distinct solutions per target, ordered by phi (:func:`mnn_torch.seeded.solution_set`; the
-    result's ``solutions``). ``starts``: a starts network (:mod:`mnn_torch.starts`) whose
+    :data:`mnn_torch.runtime.seeded.RESTARTS`; 0 none). ``solutions`` K > 0 (with ``refine``): also up to
+    K distinct solutions per target, ordered by phi (:func:`mnn_torch.runtime.seeded.solution_set`; the
+    result's ``solutions``). ``starts``: a starts network (:mod:`mnn_torch.runtime.starts`) whose
     proposals the routes try (with ``refine``) where ``proposals`` says: ``before_steps`` (the
     targets beyond the reach), ``after_steps``; both before the table. Returns a
     :class:`NetworkIKResult` with q0 = the seed and ``route``, ``steps``, ``restarts`` per target."""
@@ -254,9 +254,9 @@ def query_seeded(
 
 def _seeded_options(arm: Kinematics, refine: bool, restarts: Optional[int], solutions: int, proposals: str) -> int:
     """ValueError for options :func:`query_seeded` refuses; returns the restarts to try
-    (default :data:`mnn_torch.seeded.RESTARTS`)."""
+    (default :data:`mnn_torch.runtime.seeded.RESTARTS`)."""
     from .seeded import RESTARTS
-    from .solve.route import PROPOSAL_PLACES
+    from ..solve.route import PROPOSAL_PLACES
 
     if arm.task == "planar":
         raise ValueError("seeded solving is for URDF arms; a planar arm takes q0 (query)")
@@ -274,7 +274,7 @@ def _seeded_options(arm: Kinematics, refine: bool, restarts: Optional[int], solu
 
 
 def _seeded_result(arm: Kinematics, o: dict, seed: Tensor) -> NetworkIKResult:
-    """The result of a seeded solve from :func:`mnn_torch.seeded.solve_seeded`'s tensors or
+    """The result of a seeded solve from :func:`mnn_torch.runtime.seeded.solve_seeded`'s tensors or
     ``solve_compiled``'s numpy arrays, with F, fk and, where asked for, the solutions. The residual
     figures are :func:`_residual_figures`'; the compiled call's are computed in numpy (for one
     target about 40 us less than through the result's tensors, a fifth of the call)."""
@@ -425,7 +425,7 @@ def _pose_of_failed(arm: Kinematics, out: NetworkIKResult, s: int, xs, zs, q0s, 
     (:func:`~mnn_torch.solve.pose.pose_near`, inside the limits); where it is reached, that pose
     solution is the answer, ``z_not_attained`` (the optimum was not found; the pose holds). Updates
     ``out``'s q, status and iterations; returns the chunk's q, F and fk(q) with those rows replaced."""
-    from .solve.pose import pose_near
+    from ..solve.pose import pose_near
 
     rows = torch.nonzero(out.status[s:s + len(xs)] == STATUS.index("not_converged"))[:, 0]
     q = out.q[s:s + len(xs)]

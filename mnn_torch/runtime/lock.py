@@ -24,11 +24,11 @@ from typing import Any
 import torch
 from torch import Tensor
 
-from .kinematics.chain import SerialChain
-from .kinematics.urdf import ChainModel, compose
+from ..kinematics.chain import SerialChain
+from ..kinematics.urdf import ChainModel, compose
 from .seeded import SOLUTION_TOL
-from .solve.newton import solve_extended
-from .solve.pose import pose_near
+from ..solve.newton import solve_extended
+from ..solve.pose import pose_near
 
 __all__ = ["LOCK_ROUNDS", "parse_lock", "locked_model", "locked_chain", "solve_locked"]
 

@@ -22,7 +22,7 @@ does it for a batch, by one of three routes per target
     does not converge inside the limits, or moves a joint more than
     :data:`MAX_JUMP` rad (another branch), ends the route.
 ``proposal``
-    A learned start (:mod:`mnn_torch.starts`, where the checkpoint carries a starts network):
+    A learned start (:mod:`mnn_torch.runtime.starts`, where the checkpoint carries a starts network):
     the network's k postures for the target alone, in the order of their own pose error plus
     :data:`PROPOSAL_NEAR` |start - seed|^2: Newton on F(q; seed) = (x, z) from each, the first
     that converges wins; where none does, each again as a restart posture (below), the first
@@ -60,12 +60,12 @@ import numpy as np
 import torch
 from torch import Tensor, nn
 
-from .data.regions import Reach, uniform_postures
-from .kinematics.base import Kinematics
-from .nn.coding import SEEDED, Coding
-from .solve import route
-from .solve.newton import REFINE_STALL, RETRY_STALL, solve_extended
-from .solve.pose import pose_near
+from ..data.regions import Reach, uniform_postures
+from ..kinematics.base import Kinematics
+from ..nn.coding import SEEDED, Coding
+from ..solve import route
+from ..solve.newton import REFINE_STALL, RETRY_STALL, solve_extended
+from ..solve.pose import pose_near
 
 __all__ = ["ROUTES", "STEP_TOL", "MAX_STEPS", "MAX_JUMP", "RESTARTS", "BOX_REACH", "restart_postures",
            "SOLUTION_STARTS", "SOLUTION_TOL", "check_seeds", "restart_table", "route_options", "solve_seeded", "solve_compiled", "solution_set"]
@@ -306,7 +306,7 @@ def solution_set(arm: Kinematics, x: Tensor, z: Tensor, seed: Tensor, q: Tensor,
     are dropped. In order of phi measured from the seed (integer keys rint(phi 1e12), ties in the
     order found). Returns tensors solutions (R, k, n) and phi (R, k) (NaN past the count), optimum
     (R, k) int64 (1 minimum, 0 undecided), count (R,) int64."""
-    from .solve.pose import optimum_kind
+    from ..solve.pose import optimum_kind
 
     R, n = seed.shape
     s = _Solver(None, arm, True, reach, "auto", tol, max_iter, backend, None)

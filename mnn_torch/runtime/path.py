@@ -1,6 +1,6 @@
 """Paths: a sequence of targets becomes a joint trajectory that stays on its branch.
 
-Point t is solved by the seeded route (:mod:`mnn_torch.seeded`) from the answer at point
+Point t is solved by the seeded route (:mod:`mnn_torch.runtime.seeded`) from the answer at point
 t - 1: phi is the joint displacement measured from it (the paper's "minimum joint
 displacement between two successive points", eq. 5), that seed moved a little toward the
 middle of the joint ranges (:data:`CENTRE`), the network answers, Newton corrects to ``tol``;
@@ -43,11 +43,11 @@ import numpy as np
 import torch
 from torch import Tensor, nn
 
-from .data.regions import Reach
-from .kinematics.base import Kinematics
+from ..data.regions import Reach
+from ..kinematics.base import Kinematics
 from .seeded import MAX_JUMP, RESTARTS, SOLUTION_STARTS, SOLUTION_TOL, check_seeds, restart_table, route_options
-from .solve import route
-from .solve.newton import STATUS
+from ..solve import route
+from ..solve.newton import STATUS
 
 __all__ = ["REASONS", "MIN_STEP_BOUND", "STEP_LEVER", "STEP_FACTOR", "SINGULAR", "CENTRE", "BACKTRACK", "ALTERNATIVES", "PathBreak",
            "PathAlternative", "PathResult", "joint_motion", "point_seeds", "step_bound", "solve_path"]
@@ -101,7 +101,7 @@ class PathResult:
     """A path of T targets solved from ``seed`` (n,).
 
     q: (T, n) float64; status: (T,) int64 :data:`mnn_torch.solve.newton.STATUS` index per point;
-    route: (T,) int64 :data:`mnn_torch.seeded.ROUTES` index; iterations: (T,) int64;
+    route: (T,) int64 :data:`mnn_torch.runtime.seeded.ROUTES` index; iterations: (T,) int64;
     step: (T,) float64 the largest joint move into each point (point 0: from the seed);
     residual: (T,) |F(q_t; s_t) - (x_t, z_t)|, s_t the point's seed (:func:`point_seeds`);
     centre: (T, n) the fraction each point's seed was moved toward the middle of each joint's range;
@@ -169,7 +169,7 @@ def point_seeds(arm: Kinematics, before: np.ndarray, centre: np.ndarray) -> np.n
 def step_bound(arm: Kinematics, x: Tensor) -> float:
     """The default ``max_joint_step`` of path x (T, x_dim): max(:data:`MIN_STEP_BOUND`,
     :data:`STEP_FACTOR` x the path's largest step), a step counted as max(|dp| / :data:`STEP_LEVER`,
-    the rotation angle), at most :data:`mnn_torch.seeded.MAX_JUMP` (the route's branch bound)."""
+    the rotation angle), at most :data:`mnn_torch.runtime.seeded.MAX_JUMP` (the route's branch bound)."""
     return _bound(_spacing(np.asarray(x, dtype=np.float64)))
 
 

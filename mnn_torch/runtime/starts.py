@@ -9,7 +9,7 @@ and their forward kinematics. Each head learns one part of the map from a pose t
 that reach it (a pose has a whole self-motion manifold of them, in several parts), so the
 heads together propose starts on several parts, anywhere in the workspace.
 
-The routes (:mod:`mnn_torch.seeded`) try them in the order of their own pose error (and
+The routes (:mod:`mnn_torch.runtime.seeded`) try them in the order of their own pose error (and
 nearness to the seed): Newton on F(q; seed) = (x, z) from each, then, where none converges,
 each as a restart-table posture (the pose with phi measured from the start, then F); the
 table stays the last fallback. The compiled route runs the network itself, in float64, for
@@ -30,11 +30,11 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from .config import StartsConfig
-from .data.regions import uniform_postures
-from .kinematics.base import Kinematics
-from .nn.loss import heads_loss
-from .nn.model import StaticMLP, model_from_spec
+from ..config import StartsConfig
+from ..data.regions import uniform_postures
+from ..kinematics.base import Kinematics
+from ..nn.loss import heads_loss
+from ..nn.model import StaticMLP, model_from_spec
 
 __all__ = ["HEADS", "HIDDEN", "POINTS", "TIME_S", "StartsSettings", "train_starts", "propose", "starts_from_state",
            "starts_state", "proposal_error", "add_starts", "add_run_starts"]
@@ -188,7 +188,7 @@ _NUMPY: "weakref.WeakKeyDictionary" = weakref.WeakKeyDictionary()
 def _numpy_net(model: StaticMLP) -> _Numpy:
     """The :class:`_Numpy` copy of ``model``, rebuilt when a parameter or buffer is changed in place
     or given new data (their version counters and data pointers are its key)."""
-    from .solve.fast import model_cached
+    from ..solve.fast import model_cached
 
     return model_cached(_NUMPY, model, None, lambda: _Numpy(model))
 
@@ -228,8 +228,8 @@ def add_starts(ckpt: str, out: str, settings: Optional[StartsSettings] = None, *
     training report (:attr:`StartsSettings.report`) with the file written. ValueError for a
     checkpoint that is not seeded (its routes are the ones that take starts); FileExistsError
     for an ``out`` in the way."""
-    from .checkpoint import Checkpoint, load_checkpoint, load_model, save_checkpoint
-    from .kinematics.arms import make_arm
+    from ..checkpoint import Checkpoint, load_checkpoint, load_model, save_checkpoint
+    from ..kinematics.arms import make_arm
 
     s = settings or StartsSettings()
     s.check()

@@ -8,7 +8,7 @@ F(q; seed) = (x, z) with q0 = seed (paper section 2, eq. 2; :func:`solve_extende
 default options). Through torch that one row costs milliseconds (tensor set-up and some fifty
 kernel launches per Newton iteration); :class:`SeededStream` runs the coding, the MLP and the
 Newton loop as one numba-compiled function on preallocated scratch
-(:mod:`mnn_torch.solve._stream_kernel`), with the torch path as its fallback where numba is
+(:class:`mnn_torch.solve.tick.Tick`), with the torch path as its fallback where numba is
 missing, so a call always works and says whether it converged. On the Panda pose network
 (35-256-256-7, SiLU, anchored: two passes) most of a call is the MLP; the torch path with the
 compiled Newton loop takes milliseconds (figures: ``mnn bench --workspace``, its ``stream``
@@ -30,11 +30,11 @@ from typing import Optional
 import numpy as np
 import torch
 
-from ..network_ik import NetworkIK
-from ..query import static_map
 from ..nn.coding import SEEDED
-from . import fast, route
-from .newton import limit_flags, solve_extended
+from ..solve import fast, route, tick
+from ..solve.newton import limit_flags, solve_extended
+from .network_ik import NetworkIK
+from .query import static_map
 
 __all__ = ["StreamInfo", "SeededStream", "stream_path", "stream_latency", "STREAM_BACKENDS"]
 
@@ -73,7 +73,7 @@ class StreamInfo:
 class SeededStream:
     """The seeded answer for one target at a time, from the arm's posture (a control loop's call).
 
-    Built from a :class:`~mnn_torch.network_ik.NetworkIK` of a seeded network
+    Built from a :class:`~mnn_torch.runtime.network_ik.NetworkIK` of a seeded network
     (``ik.seeded``); ValueError for any other. ``stream(x, z=None, *, seed, refine=True)``
     returns ``(q (n,) float64, StreamInfo)`` for x (x_dim,) the target's task code, seed (n,)
     the posture the arm is in (phi measured from it, q0 = seed; inside the joint limits),
@@ -115,20 +115,14 @@ class SeededStream:
         return route.why_unsupported(self.ik.model, self.ik.arm)
 
     def _build_kernel(self) -> None:
-        from . import _stream_kernel as sk
-
-        arm = self.ik.arm
-        self._P, self._L = route.pack_network(self.ik.model, arm)
-        self._dims = (arm.n, arm.m, arm.x_dim, int(self._L[sk.H_WIDEST]))
+        self._tick = tick.Tick(self.ik.model, self.ik.arm)
         self._local = threading.local()
-        self._sk = sk
 
     def _scratch(self) -> tuple:
         """(F, I, q, info): this thread's working memory of the compiled call, made on its first call."""
         mem = getattr(self._local, "mem", None)
         if mem is None:
-            F, I = self._sk.scratch(*self._dims)
-            mem = self._local.mem = (F, I, np.zeros(self._n), np.zeros(self._sk.INFO_SIZE))
+            mem = self._local.mem = self._tick.scratch()
         return mem
 
     def _vector(self, name: str, value, size: int) -> np.ndarray:
@@ -154,11 +148,10 @@ class SeededStream:
         z = self._z0 if z is None else self._vector("z", z, self._r)
         if self.backend == "torch":
             return self._torch_call(x, seed, z, refine)
-        sk = self._sk
         F, I, q, info = self._scratch()
-        sk.stream_row(x, seed, z, self._P, self._L, F, I, q, info, sk.REFINE if refine else sk.NETWORK)
+        self._tick(x, seed, z, F, I, q, info, tick.REFINE if refine else tick.NETWORK)
         res, iterations, converged, within, at, status = info.tolist()  # (the INFO_* order)
-        if status != sk.OK:
+        if status != tick.OK:
             return self._unusual(int(status), x, seed, z, refine, F, I)
         return q.copy(), StreamInfo(converged != 0.0, res, int(iterations), within != 0.0, at != 0.0, "numba")
 
@@ -167,12 +160,11 @@ class SeededStream:
         x, seed = self._vector("x", x, self._x_dim), self._vector("seed", seed, self._n)
         z = self._z0 if z is None else self._vector("z", z, self._r)
         if self.backend == "numba":
-            sk = self._sk
             F, I, q, info = self._scratch()
-            sk.stream_row(x, seed, z, self._P, self._L, F, I, q, info, sk.CODING)
-            status = int(info[sk.INFO_STATUS])
-            if status == sk.OK:
-                u, base = sk.views(F, I, *self._dims)[11:13]
+            self._tick(x, seed, z, F, I, q, info, tick.CODING)
+            status = int(info[tick.INFO_STATUS])
+            if status == tick.OK:
+                u, base = self._tick.coding(F, I)
                 return u.copy(), base.copy()
         self._check(x, seed, z)
         seed_t, x_t, z_t = (torch.from_numpy(v)[None] for v in (seed, x, z))
@@ -194,11 +186,10 @@ class SeededStream:
     def _unusual(self, status: int, x, seed, z, refine: bool, F: np.ndarray, I: np.ndarray):
         """A compiled call that did not finish: an input error, or a null space that needs the torch
         path's exact formula (rank J < m exactly), which then answers this call."""
-        sk = self._sk
-        if status == sk.SLOW:
+        if status == tick.SLOW:
             return self._torch_call(x, seed, z, refine)
-        if status == sk.SLOW_REFINE:
-            start = sk.views(F, I, *self._dims)[13]
+        if status == tick.SLOW_REFINE:
+            start = self._tick.start(F, I)
             return self._torch_refine(torch.from_numpy(start.copy())[None], x, seed, z)
         self._check(x, seed, z)  # (NONFINITE, SEED_OUTSIDE: raises)
         raise RuntimeError(f"unknown status {status} of the compiled stream call")
