@@ -17,7 +17,7 @@ import sys
 from pathlib import Path
 from typing import Optional, Sequence
 
-from mnn_torch.paper.tables import ReportError, rewrite_block, write_generated
+from mnn_torch.paper.tables import ReportError, exit_code, rewrite_block, write_generated
 
 from .common import ratio
 
@@ -373,7 +373,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
                    "collision markers of docs/collision.md (--collision-doc)")
     p.add_argument("--collision-doc", type=Path, help="docs/collision.md")
     a = p.parse_args(argv)
-    try:
+    def write() -> None:
         if a.workspace is not None:
             _write_workspace(a.workspace, a.readme, a.workspace_doc)
         if a.criteria is not None:
@@ -382,13 +382,8 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
             _write_paths(a.paths, [a.paths_doc])
         if a.collision is not None and a.collision_doc is not None:
             _write_collision(a.collision, [a.collision_doc])
-    except ReportError as e:
-        print(f"error: {e}", file=sys.stderr)
-        return 2
-    except OSError as e:
-        print(f"error: {getattr(e, 'filename', None) or ''}: {e.strerror or e}", file=sys.stderr)
-        return 2
-    return 0
+
+    return exit_code(write)
 
 
 if __name__ == "__main__":

@@ -31,7 +31,7 @@ import math
 import sys
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Optional, Sequence
+from typing import Callable, Optional, Sequence
 
 from ..io import write_text
 
@@ -502,7 +502,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
                    "beside run 1's goes between the paper-seeded markers of docs/readings.md (--paper-seeded-doc)")
     p.add_argument("--paper-seeded-doc", type=Path, help="docs/readings.md")
     a = p.parse_args(argv)
-    try:
+    def write() -> None:
         if a.track is not None:
             _write_track(a.track, [f for f in (a.track_doc,) if f is not None])
         runs = [load_run(r) for r in a.report]
@@ -510,11 +510,20 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
             _write_paper_seeded(a.paper_seeded, runs[0], [f for f in (a.paper_seeded_doc,) if f is not None])
         if a.results is None and a.readme is None:
             print(results_section(runs))
-            return 0
+            return
         if a.results is not None:
             rewrite_block(a.results, results_section(runs), create=True)
         if a.readme is not None:
             rewrite_block(a.readme, headline(runs), create=False)
+
+    return exit_code(write)
+
+
+def exit_code(write: Callable[[], None]) -> int:
+    """Run ``write``: 0, or 2 with one error line on stderr for a bad input file (ReportError,
+    OSError) -- the exit status of the table commands."""
+    try:
+        write()
     except ReportError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
