@@ -60,7 +60,7 @@ data:
   seed: 0
 model:
   # q0 fixed makes the map static: the static MLP is as good as the MNN
-  # (README ablation) and cheaper. SiLU, fan-in scaled initial weights.
+  # (docs/results.md, "Ablation") and cheaper. SiLU, fan-in scaled initial weights.
   kind: mlp
   # 4 hidden layers, not 2: the map from target to best point bends faster than the
   # displacement's (dq*/dx changes 4.1 per task unit between path points, median, against

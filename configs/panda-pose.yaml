@@ -52,7 +52,7 @@ data:
   seed: 0
 model:
   # q0 fixed makes the map static: the static MLP is as good as the MNN
-  # (README ablation) and cheaper. SiLU, fan-in scaled initial weights.
+  # (docs/results.md, "Ablation") and cheaper. SiLU, fan-in scaled initial weights.
   kind: mlp
   hidden: [256, 256]
   activation: silu

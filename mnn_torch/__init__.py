@@ -10,8 +10,8 @@ The Python API in three lines::
 A pose task's target is the 9-value code of :func:`pose`:
 ``solver.solve(mnn_torch.pose([0.4, 0.1, 0.5], rpy=[3.14, 0, 0]), seed=q, refine=True)``.
 
-``solver.step(u, state)`` is the streaming (memory-carrying) call of a
-control loop; ``solver.export(path, fmt)`` writes ONNX, TorchScript or a
+``solver.step(x, state=state)`` (a seeded network: ``solver.step(x, seed=q)``) is the streaming
+call of a control loop; ``solver.export(path, fmt)`` writes ONNX, TorchScript or a
 numpy step with its metadata. See :mod:`mnn_torch.runtime.network_ik`.
 """
 

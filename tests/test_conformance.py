@@ -357,7 +357,7 @@ AT_SEED = dict(residual_at_seed=1e-14, J_F_at_seed=1e-14)
 CODING = dict(coding_u=2e-13, coding_base=2e-13)
 #: float32 exports: the MLP in float32, q rounded to float32 (measured 4e-8). An export is held to
 #: 1e-4 by its own check (NetworkIK.export); this one so that |q - the float32 torch path| <= 1e-5
-#: follows (what tests/test_export_seeded.py held the files to).
+#: follows.
 F32 = 2e-6
 
 RUNTIMES = [

@@ -1,8 +1,8 @@
-"""Reading a config: YAML, ``--set`` overrides, older key names, the typed sections.
+"""Reading a config: YAML, ``--set`` overrides, the flat aliases of grouped keys, the typed sections.
 
 No other module reads YAML or the command line. A mapping becomes a
 :class:`~mnn_torch.config.sections.Config` in :func:`config_from_dict`: keys of
-:data:`OLD_KEYS` moved to their new place, each section built from its
+:data:`OLD_KEYS` read as their grouped keys, each section built from its
 dataclass (every value converted to its field's type), then validated once
 (:func:`mnn_torch.config.validate.validate`).
 """
@@ -29,8 +29,8 @@ from .validate import ConfigError, validate
 __all__ = ["OLD_KEYS", "move_old_keys", "build_section", "config_from_dict", "config_to_dict", "load_config",
            "load_config_dict", "apply_overrides", "content_hash"]
 
-#: Keys that a config written for an earlier layout (a YAML file, a checkpoint's stored
-#: config, a ``--set``) may hold, each with the key its value is read as: the optimizers'
+#: The flat aliases a config (a YAML file, a checkpoint's stored config, a ``--set``) may
+#: hold, each with the key its value is read as: the optimizers'
 #: settings and the task loss's weights grouped under train.goldstein, train.lbfgs,
 #: train.adam and train.task_loss. Both spellings of one key in one config are an error.
 OLD_KEYS: dict[str, str] = {

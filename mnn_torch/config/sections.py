@@ -187,7 +187,7 @@ class DataConfig:
     # "previous": q0 = the previous configuration of the sequence (the paper's
     # "joint displacement between two successive points"); "fixed": q0 = home.
     # Default fixed, as every preset: with "previous" the target q depends on
-    # the whole path and no network reaches Table 1 (README ablation: SSET
+    # the whole path and no network reaches Table 1 (docs/results.md, "Ablation": SSET
     # >= 19.5 vs 0.042). configs/paper-literal.yaml keeps the paper's reading.
     q0_mode: str = "fixed"
     # "inside": the test paths lie in the training region (interpolation);
@@ -259,7 +259,7 @@ class ModelConfig:
     activation: str = "sigmoid"
     # A memory neuron on each output neuron too, fed back with a learnable
     # coefficient (the paper's prose, Sastry et al. 1994); false: the paper's
-    # equations, whose output layer is memoryless (see README, docs/readings.md).
+    # equations, whose output layer is memoryless (docs/readings.md).
     output_memory: bool = False
     # The network takes the seed as an input: the seeded coding of
     # mnn_torch/nn/seeded.py with the seed = each point's q0 (data.q0_mode
@@ -282,7 +282,7 @@ class ModelConfig:
 class GoldsteinConfig:
     # Search direction: "sd" (paper), "cg" or "lbfgs" (its memory is
     # train.lbfgs.history_size). Default lbfgs, as the presets: the paper's steepest
-    # descent stalls near SSE 0.4 (README optimizer table); the same Goldstein step
+    # descent stalls near SSE 0.4 (docs/results.md, "Optimizers"); the same Goldstein step
     # along L-BFGS directions reaches Table 1.
     direction: str = "lbfgs"
     # The Goldstein rule (paper section 3.1): the first trial step eta, inside the

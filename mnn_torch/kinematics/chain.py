@@ -363,7 +363,7 @@ class SerialChain(Kinematics):
         J^T and equals 1 at s, so it is N / N_s (one solve with C^T); expanding det C
         along its last column gives N_s = (-1)^s det(J without column s) =
         (-1)^(n-1+swaps) det U. The first m rows of C^-1 are J_P^-1 with row b at the
-        column of joint P_b and 0 at s: what dg/dq needs (_jacobian_stage).
+        column of joint P_b and 0 at s: what dg/dq needs (kinematics.staged's _jacobian_stage).
         ``padded``: [J^T, (1..n)] when the caller has it (column-major, so the LU needs
         no transposing copy). Returns: N (..., n, 1) and (LU, pivots) of C.
         """

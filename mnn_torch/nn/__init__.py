@@ -5,6 +5,8 @@
     model.py    MNN / StaticMLP, model_from_spec / model_for_config
     loss.py     the training criteria: sse_loss, robust_terms, heads_loss
     adjoint.py  the paper's adjoint gradients (double back-propagation)
+    coding.py   the input codings (plain, seeded): what a network is given and how its answer is read
+    seeded.py   the seeded coding's formula (the damped step from the seed)
 """
 
 from .loss import sse_loss

@@ -15,7 +15,7 @@ from torch import Tensor
 __all__ = ["LOSSES", "sse_loss", "robust_terms", "heads_loss"]
 
 #: The training loss (``train.loss``): ``joint`` the paper's SSE on the joint
-#: angles; ``task`` the same sum on W(q*) (q - q*) (train.task_space_weights).
+#: angles; ``task`` the same sum on W(q*) (q - q*) (mnn_torch.train.trainer.task_space_weights).
 LOSSES = ("joint", "task")
 
 

@@ -18,7 +18,7 @@ out (the curvature of the constrained solution), a small and smooth
 correction, instead of the whole answer over the joint range: on the Panda
 pose task with targets within 0.1 m and 20 degrees of the seed, the step alone
 is off by a few millimetres, the network's correction brings the median under
-a tenth of that (docs/decisions.md, "The seeded network").
+a tenth of that (docs/decisions.md, "Seeded solving, the whole workspace").
 
 The raw seed angles give the network the joint-limit position, sin/cos the
 kinematics (periodic in each angle).

@@ -240,8 +240,8 @@ class CircleConfig(PlantGains):
     # The number of revolutions (may be fractional).
     revolutions: float = 1.0
     # Reflected rotor inertia per joint (kg m^2, MuJoCo): 0.1, the order of
-    # the Panda's drives (MuJoCo Menagerie's Panda model uses 0.1); the
-    # README gives the circle with 0 and 1 too.
+    # the Panda's drives (MuJoCo Menagerie's Panda model uses 0.1); docs/control.md
+    # gives the circle with 0 and 1 too.
     armature: float = 0.1
     # lam of DLS (units of J: m per rad); small, the circle stays far from
     # singular postures.

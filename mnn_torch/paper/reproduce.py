@@ -107,9 +107,9 @@ def ablation_jobs(base: dict, out: Path, max_iter: int) -> list:
 def optimizer_jobs(base: dict, out: Path, target: float, time_limit: float, max_iter: int) -> list:
     """Iterations, evaluations and wall time to reach SSE ``target``, same config and seed."""
     variants = [
-        ("goldstein-sd", ["train.optimizer=goldstein", "train.direction=sd"]),
-        ("goldstein-cg", ["train.optimizer=goldstein", "train.direction=cg"]),
-        ("goldstein-lbfgs", ["train.optimizer=goldstein", "train.direction=lbfgs"]),
+        ("goldstein-sd", ["train.optimizer=goldstein", "train.goldstein.direction=sd"]),
+        ("goldstein-cg", ["train.optimizer=goldstein", "train.goldstein.direction=cg"]),
+        ("goldstein-lbfgs", ["train.optimizer=goldstein", "train.goldstein.direction=lbfgs"]),
         ("torch-lbfgs", ["train.optimizer=lbfgs"]),
         ("adam", ["train.optimizer=adam"]),
     ]

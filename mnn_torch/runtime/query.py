@@ -231,7 +231,7 @@ def query_seeded(
     check_seeds(arm, seed)
     seed = seed.contiguous()
     starts = starts if refine else None
-    o = solve_compiled(model, arm, x, z, seed, reach=reach, tol=tol, max_iter=max_iter, restarts=restarts, static=static,
+    o = solve_compiled(model, arm, x, z, seed, reach=reach or BOX_REACH, tol=tol, max_iter=max_iter, restarts=restarts, static=static,
                        net_pass=network_pass, solutions=solutions, starts=starts,
                        place=proposals) if refine and coding.takes_seed and backend != "torch" else None
     if o is not None:

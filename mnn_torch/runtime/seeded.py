@@ -309,7 +309,7 @@ def solution_set(arm: Kinematics, x: Tensor, z: Tensor, seed: Tensor, q: Tensor,
     from ..solve.pose import optimum_kind
 
     R, n = seed.shape
-    s = _Solver(None, arm, True, reach, "auto", tol, max_iter, backend, None)
+    s = _Solver(None, arm, SEEDED, reach, "auto", tol, max_iter, backend, None)
     table = restart_postures(arm).to(seed)
     C = min(starts, len(table))
     dev = seed.device

@@ -6,7 +6,7 @@ Every function here works on one target at a time, on arrays of a few
 numbers (a 7 x 7 J_F, a 7 x 6 factor), so its intermediates stay in registers
 and the L1 cache; :func:`solve_rows` runs the rows in parallel blocks. The
 arithmetic is that of the torch reference path (``SerialChain._forward``,
-``_stage``, ``_jacobian_stage``, ``so3_log``, ``rotation_from_code`` and the
+``kinematics.staged``'s ``_stage`` and ``_jacobian_stage``, ``so3_log``, ``rotation_from_code`` and the
 loop of ``solve_extended``), step by step, so the two agree to rounding; the
 tests hold them to each other.
 

@@ -12,7 +12,7 @@ read once per call:
 
 1. the coding of :func:`mnn_torch.nn.seeded.seeded_inputs`: the extended
    residual r and J_F at the seed (q0 = seed) by the Newton kernel's
-   :func:`~mnn_torch.solve._kernel._residual` and ``jacobian``, the damped step
+   :func:`~mnn_torch.solve._kernel.residual` and ``jacobian``, the damped step
    dq = -J_F^T (J_F J_F^T + LAMBDA^2 I)^-1 r scaled to inf-norm <= MAX_STEP,
    u = (seed, dq, sin seed, cos seed, r) and base = seed + dq;
 2. the :class:`~mnn_torch.nn.model.StaticMLP` forward pass in float64
@@ -20,7 +20,7 @@ read once per call:
    denormalise): q = base + network(u), the seed where that is not finite
    (as :mod:`mnn_torch.runtime.seeded` does);
 3. :func:`mnn_torch.solve.newton.solve_extended`'s per-row loop
-   (:func:`~mnn_torch.solve._kernel._solve_row`) from q, clamped into the
+   (:func:`~mnn_torch.solve._kernel.solve_row`) from q, clamped into the
    limits, with q0 = seed.
 
 Everything a call reads and writes beside its inputs and outputs lies in four flat arrays,
