@@ -210,7 +210,7 @@ def test_bench_quick_spatial_section_reports_every_figure_finite(tmp_path, monke
         rep["chain_fk_jacobian_rows_per_s"] / rep["pytorch_kinematics_rows_per_s"])
     assert "recurrence_speedup" not in rep  # --no-planar
     # numba is installed (the fast extra): the compiled loop ran, and the torch loop beside it on the same
-    # targets solved the same fraction (the two agree to rounding: tests/test_fastsolve.py)
+    # targets solved the same fraction (the two agree to rounding: tests/test_fast.py)
     assert rep["spatial_solver"] == "numba"
     assert rep["spatial_torch_hybrid_success"] == rep["spatial_hybrid_success"]
     ratio = rep["spatial_hybrid_solves_per_s"] / rep["spatial_torch_hybrid_solves_per_s"]

@@ -2,8 +2,8 @@
 recurrence of a whole network at coefficients exactly 0 and 1.
 
 The kinematics and solver at exact singularities (q2 = 0, q2 = pi, targets on
-the workspace boundary, unreachable targets) are covered in test_kinematics.py
-and test_solvers.py, and memory_scan vs memory_loop at a = 0 and a = 1 in
+the workspace boundary, unreachable targets) are covered in test_planar.py
+and test_newton.py, and memory_scan vs memory_loop at a = 0 and a = 1 in
 test_memory.py; they are not repeated here.
 """
 

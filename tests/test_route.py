@@ -339,7 +339,7 @@ def _other_arm(name: str, tmp_path):
     from mnn_torch.kinematics.chain import SerialChain
 
     from conftest import ROOT
-    from test_fastsolve import _chain_urdf
+    from test_fast import _chain_urdf
 
     data = ROOT / "tests" / "data"
     return {"mixed-pose": lambda: SerialChain(data / "mixed_axes.urdf", "tool", task="pose"),

@@ -1,7 +1,7 @@
 """The fast paths of the Newton solve against their references.
 
 - :func:`solve_extended`'s torch loop (``backend="torch"``; the compiled one is
-  held to it in tests/test_fastsolve.py) (active rows compacted, blocks of ``chunk`` rows, J_F
+  held to it in tests/test_fast.py) (active rows compacted, blocks of ``chunk`` rows, J_F
   formed only at accepted unconverged iterates) against the plain full-batch
   Levenberg-Marquardt loop it replaced (``_reference_solve`` below, the
   previous code of solve_extended kept here as the reference): the same q,

@@ -14,7 +14,7 @@ Used by ``solve_extended(..., backend="auto")`` (the default) when the arm is
 a :class:`~mnn_torch.kinematics.chain.SerialChain`, the tensors are float64 on the CPU
 and numba imports (the ``fast`` extra; ``make install`` installs it);
 otherwise the torch path runs. ``backend="torch"`` forces the reference path,
-``"numba"`` requires this one. The two agree to rounding (tests/test_fastsolve.py):
+``"numba"`` requires this one. The two agree to rounding (tests/test_fast.py):
 the same rows converge, with the same iteration counts where no step
 decision sits within rounding of its threshold. A row where J_F is not
 finite (rank J < m exactly, a measure-zero set) is handed back to the torch

@@ -210,7 +210,7 @@ def test_backend_choice_and_its_errors():
 def test_kernel_residual_and_jacobian_equal_the_chains(case, tmp_path):
     # One row at a time through the compiled residual and J_F, against SerialChain's batched
     # extended_residual and extended_jacobian (themselves checked against pinocchio and autograd
-    # in test_robot.py), at random postures anywhere in the joint ranges.
+    # in test_chain.py), at random postures anywhere in the joint ranges.
     from mnn_torch.solve import _kernel as k
 
     chain = CASES[case](tmp_path)
