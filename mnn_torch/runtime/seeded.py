@@ -1,54 +1,17 @@
 """Seeded inverse kinematics anywhere in the workspace, from where the arm is.
 
-Each target comes with a seed posture (the arm's current one); phi is measured
-from it (q0 = seed, the paper's "minimum joint displacement between two
-successive points", eq. 5), and the answer is the constrained optimum
-F(q; seed) = (x, z) reached continuously from the seed. :func:`solve_seeded`
-does it for a batch, by one of three routes per target
-(``NetworkIKResult.route`` indexes :data:`ROUTES`):
-
-``direct``
-    The target lies within the network's reach of the seed's pose (a seeded
-    network, ``data.region.kind: seeded``; a box network answers for any
-    target): the network's answer, refined by Newton with q0 = seed.
-``steps``
-    Farther (or the direct refinement failed): the task-space segment from the
-    seed's pose to the target (position straight, orientation along the
-    geodesic, z scaled along it) cut into the fewest equal steps within the
-    reach (:class:`mnn_torch.data.regions.Reach`), each step predicted from
-    the last step's posture (a seeded network's answer; for a box network the
-    last posture itself) and corrected by Newton with q0 = seed, the
-    intermediate steps to :data:`STEP_TOL`, the last to ``tol``. A step that
-    does not converge inside the limits, or moves a joint more than
-    :data:`MAX_JUMP` rad (another branch), ends the route.
-``proposal``
-    A learned start (:mod:`mnn_torch.runtime.starts`, where the checkpoint carries a starts network):
-    the network's k postures for the target alone, in the order of their own pose error plus
-    :data:`PROPOSAL_NEAR` |start - seed|^2: Newton on F(q; seed) = (x, z) from each, the first
-    that converges wins; where none does, each again as a restart posture (below), the first
-    that reaches the optimum wins, else the first pose solution (z_not_attained). For the
-    targets beyond the reach before the steps (``proposals="before_steps"``, the default) or
-    after them; within the reach, before the table.
-``restart``
-    The steps failed (the segment leaves the workspace, or a joint pins on a
-    limit): starts from a fixed table of postures drawn uniformly inside the
-    limits (:func:`restart_postures`, the same on every machine), those whose
-    poses lie nearest the target first: Newton on the pose from each (phi
-    measured from the start), then Newton on F(q; seed) = (x, z) from the
-    pose reached. The first start in that order that reaches the pose wins.
-
-A target within the reach that neither route solves is mostly a joint limit
-in the way: the pose with the limited joints pinned (:func:`pose_near` from
-the direct attempt), then F(q; seed) = (x, z) from there, before the
-restarts; a target no route reaches gets the same from where its steps ended.
-
-Statuses stay honest (:data:`mnn_torch.solve.newton.STATUS`): ``reachable`` only
-where F(q; seed) = (x, z) holds to ``tol`` inside the limits;
-``z_not_attained`` where the pose is reached to ``tol`` inside the limits but
-the optimality condition measured from the seed is not (its optimum lies
-beyond a limit, or on a part of the self-motion manifold the routes did not
-reach): q is then that pose solution; ``not_converged`` elsewhere (q: the
-last attempt).
+Each target comes with a seed posture (the arm's current one); phi is measured from it
+(q0 = seed, the paper's "minimum joint displacement between two successive points", eq. 5),
+and the answer is the constrained optimum F(q; seed) = (x, z) reached continuously from the
+seed. :func:`solve_seeded` does it for a batch (the torch route; :func:`solve_compiled` the
+same routes compiled), by one route per target (``NetworkIKResult.route`` indexes
+:data:`ROUTES`): ``direct`` (the network's answer within its reach, refined by Newton),
+``proposal`` (the learned starts, :mod:`mnn_torch.runtime.starts`), ``steps`` (the segment
+from the seed's pose cut into steps within the reach, each predicted and corrected, no joint
+moving more than :data:`MAX_JUMP`) and ``restart`` (the fixed table of postures, nearest pose
+first). Statuses stay honest (:data:`mnn_torch.solve.newton.STATUS`): ``reachable`` only where
+F holds to ``tol`` inside the limits, ``z_not_attained`` where only the pose does. Each route
+and why: docs/workspace.md, "What the answer is".
 """
 
 from __future__ import annotations
