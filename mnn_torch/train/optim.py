@@ -51,7 +51,15 @@ __all__ = ["Goldstein"]
 
 @dataclass(frozen=True)
 class _SearchResult:
-    """Outcome of one Goldstein line search.
+    """Outcome of one Goldstein line search (:func:`_goldstein_search`).
+
+    The first eta where (9) and (10) both hold is accepted. If (9) holds at the
+    initial eta_hi and (10) fails there, that eta is accepted with
+    ``at_upper_bound``. If the cap is reached (or the bracket collapses) the
+    tried eta with the lowest g among those satisfying (9) is accepted with
+    ``hit_cap`` and ``condition_10=False``; if no tried eta satisfies (9) the
+    result is ``eta=0`` with ``condition_9=False``: a failure, the caller must
+    not move.
 
     Attributes:
         eta: accepted step size; 0.0 when the search failed (do not move).
@@ -107,13 +115,7 @@ def _goldstein_search(
             initial upper bound.
 
     Returns:
-        ``_SearchResult``. The first eta where (9) and (10) both hold is
-        accepted. If (9) holds at the initial eta_hi and (10) fails there, that
-        eta is accepted with ``at_upper_bound``. If the cap is reached (or the
-        bracket collapses) the tried eta with the lowest g among those
-        satisfying (9) is accepted with ``hit_cap`` and ``condition_10=False``;
-        if no tried eta satisfies (9) the result is ``eta=0`` with
-        ``condition_9=False``: a failure, the caller must not move.
+        ``_SearchResult``, which says which eta is accepted.
     """
     eta_top = eta_hi
     eta = min(max(eta, eta_lo), eta_hi)
@@ -136,16 +138,25 @@ def _goldstein_search(
         else:
             eta_hi = eta
             hi_lowered = True
-        # (d): bisect once (9) has lowered the upper end, else extrapolate.
-        if hi_lowered:
-            eta = 0.5 * (eta_lo + eta_hi)
-            if not eta_lo < eta < eta_hi:
-                break  # bracket narrower than floating point resolution
-        else:
-            eta = min(eta * grow, eta_hi)
+        next_eta = _next_eta(eta, eta_lo, eta_hi, hi_lowered, grow)
+        if next_eta is None:
+            break  # bracket narrower than floating point resolution
+        eta = next_eta
     if best is not None:
         return _SearchResult(best[0], best[1], evals, last_eta, True, False, False, True)
     return _SearchResult(0.0, g0, evals, last_eta, False, False, False, True)
+
+
+def _next_eta(eta: float, eta_lo: float, eta_hi: float, hi_lowered: bool, grow: float) -> Optional[float]:
+    """Step (d): bisect once (9) has lowered the upper end, else extrapolate
+    (``eta * grow`` capped at eta_hi). None when the midpoint is not inside the
+    bracket (narrower than floating point resolution)."""
+    if hi_lowered:
+        eta = 0.5 * (eta_lo + eta_hi)
+        if not eta_lo < eta < eta_hi:
+            return None
+        return eta
+    return min(eta * grow, eta_hi)
 
 
 def _as_float(loss: Any) -> float:
@@ -442,14 +453,7 @@ class Goldstein(Optimizer):
         # As in LBFGS, the global state lives under the first param so that
         # load_state_dict casts its tensors to the params' device and dtype.
         state = self.state[self._params[0]]
-        state.setdefault("n_iter", 0)
-        state.setdefault("func_evals", 0)
-        state.setdefault("cg_steps", 0)
-        state.setdefault("old_dirs", [])
-        state.setdefault("old_stps", [])
-        state.setdefault("ro", [])
-        for counter in ("accepted_without_10", "accepted_at_upper_bound", "accepted_at_cap"):
-            state.setdefault(counter, 0)
+        self._init_state(state)
 
         orig_loss = closure()
         g0 = _as_float(orig_loss)
@@ -460,35 +464,64 @@ class Goldstein(Optimizer):
         d, dg0, restarted = self._direction(flat_grad, state, group)
         result = None
         if math.isfinite(g0) and dg0 < 0:
-            base = [p.clone(memory_format=torch.contiguous_format) for p in self._params]
+            result, search_evals = self._search(closure, state, group, g0, d, dg0, restarted)
+            evals += search_evals
+        self._record(state, result, evals, g0, d, dg0, restarted)
+        self._update_memory(state, result, dg0, flat_grad, restarted)
+        return orig_loss
 
-            def phi(eta: float) -> float:
-                self._set_params(base, eta, d)
-                return _as_float(closure())
+    @staticmethod
+    def _init_state(state: dict) -> None:
+        """The counters and the direction memory of a first step."""
+        state.setdefault("n_iter", 0)
+        state.setdefault("func_evals", 0)
+        state.setdefault("cg_steps", 0)
+        state.setdefault("old_dirs", [])
+        state.setdefault("old_stps", [])
+        state.setdefault("ro", [])
+        for counter in ("accepted_without_10", "accepted_at_upper_bound", "accepted_at_cap"):
+            state.setdefault(counter, 0)
 
-            result = _goldstein_search(
-                phi,
-                g0,
-                dg0,
-                self._initial_eta(state, group, dg0, restarted),
-                group["eta_min"],
-                group["eta_max"],
-                group["xi1"],
-                group["xi2"],
-                group["max_evals"],
-                group["grow"],
-            )
-            evals += result.evals
-            if result.condition_9:
-                if result.last_eta != result.eta:
-                    self._set_params(base, result.eta, d)
-                    closure()
-                    evals += 1
-            else:
-                self._restore_params(base)
+    def _search(self, closure: Callable[[], Tensor], state: dict, group: dict, g0: float, d: Tensor, dg0: float,
+                restarted: bool) -> tuple[_SearchResult, int]:
+        """The line search along ``d`` from the current parameters W; returns
+        (its ``_SearchResult``, closure calls). Leaves the parameters at the accepted
+        W + eta d, or at W when the search failed, with their ``.grad`` there (one more
+        closure call, counted, where that point was not the last one evaluated)."""
+        base = [p.clone(memory_format=torch.contiguous_format) for p in self._params]
+
+        def phi(eta: float) -> float:
+            self._set_params(base, eta, d)
+            return _as_float(closure())
+
+        result = _goldstein_search(
+            phi,
+            g0,
+            dg0,
+            self._initial_eta(state, group, dg0, restarted),
+            group["eta_min"],
+            group["eta_max"],
+            group["xi1"],
+            group["xi2"],
+            group["max_evals"],
+            group["grow"],
+        )
+        evals = result.evals
+        if result.condition_9:
+            if result.last_eta != result.eta:
+                self._set_params(base, result.eta, d)
                 closure()
                 evals += 1
+        else:
+            self._restore_params(base)
+            closure()
+            evals += 1
+        return result, evals
 
+    @staticmethod
+    def _record(state: dict, result: Optional[_SearchResult], evals: int, g0: float, d: Tensor, dg0: float,
+                restarted: bool) -> None:
+        """The step's counters and flags in ``state`` (``result`` None: no search was made)."""
         moved = result is not None and result.condition_9
         found = cast(_SearchResult, result)  # read below only where moved, so not None
         state["func_evals"] += evals
@@ -510,8 +543,13 @@ class Goldstein(Optimizer):
             state["accepted_without_10"] += 1
             state["accepted_at_upper_bound"] += int(found.at_upper_bound)
             state["accepted_at_cap"] += int(not found.at_upper_bound)
-        if moved:
-            state["eta_prev"] = found.eta
+
+    @staticmethod
+    def _update_memory(state: dict, result: Optional[_SearchResult], dg0: float, flat_grad: Tensor,
+                       restarted: bool) -> None:
+        """What the next step's initial eta and direction start from."""
+        if result is not None and result.condition_9:  # moved
+            state["eta_prev"] = result.eta
             state["dg0_prev"] = dg0
             state["prev_flat_grad"] = flat_grad  # torch.cat made a fresh tensor
             state["cg_steps"] = 1 if restarted else state["cg_steps"] + 1
@@ -522,4 +560,3 @@ class Goldstein(Optimizer):
             state["cg_steps"] = 0
             state["old_dirs"], state["old_stps"], state["ro"] = [], [], []
             state["H_diag"] = None
-        return orig_loss

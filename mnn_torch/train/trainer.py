@@ -6,16 +6,9 @@ over all training sequences at once (padded, masked), with the Goldstein step
 (paper, default), L-BFGS or Adam; Adam also on minibatches
 (``train.adam.batch_points``: an iteration is then
 ``train.adam.epochs_per_iteration`` epochs, default one) with a constant or
-cosine learning rate (``train.adam.lr_schedule``). Writes into the run folder:
-
-    metrics.csv    one row per iteration: iteration, sse, sset, eta, evals, wall_s,
-                   accepted_without_10 (Goldstein: steps so far accepted although
-                   condition (10) failed, at the bracket's upper end or the cap)
-    last.ckpt      every ``checkpoint_every`` iterations and at the end
-    best.ckpt      the lowest training SSE among the checkpoint times and the end
-    sse.png        SSE vs iteration, log scale, as in the paper
-    summary.json   sse, sset, iterations, evaluations, wall_s, stopped_because,
-                   goldstein {accepted_without_10, accepted_at_upper_bound, accepted_at_cap}, ...
+cosine learning rate (``train.adam.lr_schedule``). Writes metrics.csv,
+last.ckpt, best.ckpt, sse.png and summary.json into the run folder
+(:mod:`mnn_torch.train.run_folder`).
 
 A run resumed from ``last.ckpt`` continues bit for bit: the weights, the
 optimizer state, the RNG, the counters and the patience bookkeeping are all in
@@ -30,7 +23,8 @@ The parts of a run, in order: :class:`_Trainer` (setup, and resume from a
 checkpoint), :meth:`_Trainer.stop_reason` (the stop criteria, checked before
 each iteration), :meth:`_Trainer.iterate` (one optimizer step and its
 bookkeeping), :meth:`_Trainer.save` and :meth:`_Trainer.finish` (checkpoints,
-summary.json, the plot); :func:`train` strings them together.
+summary.json); :func:`train` strings them together with the metrics file and
+the plot.
 """
 
 from __future__ import annotations
@@ -42,23 +36,25 @@ import signal
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Callable, Optional, cast
+from typing import TYPE_CHECKING, Callable, Optional, TextIO, cast
 
 import numpy as np
 import torch
 
-from ..checkpoint import Checkpoint, CheckpointError, load_checkpoint, save_checkpoint
-from ..config import Config, config_from_dict, config_to_dict
+from ..checkpoint import Checkpoint, save_checkpoint
+from ..config import Config
 from ..data.store import Dataset
 from ..kinematics.arms import make_arm, same_arm
-from ..io import TEMP_GLOB, atomic_write, write_json
-from .distributed import SINGLE, Comm, fetch_for_all, shard_dataset
+from ..io import write_json
+from .distributed import SINGLE, Comm, shard_dataset
 from ..nn.adjoint import adjoint_gradients
 from ..nn.loss import heads_loss, sse_loss
 from ..nn.model import DTYPES, model_for_config
 from ..nn.coding import coding_for
 from ..nn.seeded import is_seeded
 from .optim import Goldstein
+from .run_folder import (Counters, TrainError, checkpoint_info, goldstein_counts, last_eta, plot_metrics,
+                         read_metrics, read_train_checkpoint, remove_stale_temps, run_summary, write_metrics)
 
 if TYPE_CHECKING:
     from ..nn.model import MNN, StaticMLP
@@ -73,33 +69,12 @@ HEADS_RELAX = 0.01
 HEADS_RELAX_UNTIL = 0.5
 HEADS_GATE_WEIGHT = 1e-5
 
-METRIC_FIELDS = ["iteration", "sse", "sset", "eta", "evals", "wall_s", "accepted_without_10"]
-#: Columns every kept row must have (accepted_without_10 is blank for other optimizers).
-_REQUIRED_FIELDS = METRIC_FIELDS[:6]
-
-
-class TrainError(RuntimeError):
-    """Training could not start or continue (bad resume file, device, ...)."""
-
 
 @dataclass
 class TrainResult:
     summary: dict
     model: torch.nn.Module
     out_dir: Path
-
-
-@dataclass
-class _Counters:
-    """The bookkeeping a checkpoint carries besides weights, optimizer state and RNG."""
-
-    iteration: int = 0
-    evaluations: int = 0
-    best_sse: float = math.inf
-    best_iter: int = -1
-    stale: int = 0  # iterations since the last relative SSE gain of 1e-9 (patience)
-    best_saved: float = math.inf  # training SSE held by best.ckpt
-    wall_before: float = 0.0  # wall time of the run before this process resumed it
 
 
 def set_normalization(model: MNN | StaticMLP, ds: Dataset) -> None:
@@ -236,7 +211,7 @@ class _Trainer:
         except ValueError:
             raise TrainError("the dataset's inputs or targets are too large to normalise (non-finite mean or std)") from None
         self.optimizer = _make_optimizer(cfg, self.model.parameters())
-        self.counters = _Counters()
+        self.counters = Counters()
         self.params = list(self.model.parameters())
         self.names = [name for name, _ in self.model.named_parameters()]
         self.step_evals = 0  # closure calls in the current iteration
@@ -247,40 +222,14 @@ class _Trainer:
     # ------------------------------------------------------- setup and resume
     def resume(self, path: str | Path) -> None:
         """Weights, optimizer state, RNG and counters from a training checkpoint of the same arm/data/model."""
-        local = fetch_for_all(Path(path), self.comm)
-        try:
-            ck = load_checkpoint(local, map_location=self.device)
-        except CheckpointError as e:
-            raise TrainError(str(e).replace(str(local), str(path))) from None
-        finally:
-            if local != Path(path):
-                local.unlink()
-        info = ck.info
-        if info.get("kind") != "train":
-            raise TrainError(f"{path}: not a training checkpoint")
-        try:
-            saved_cfg = config_to_dict(config_from_dict(info["config"]))
-        except (KeyError, ValueError):
-            raise TrainError(f"{path}: checkpoint holds no valid config; cannot resume") from None
-        mine = config_to_dict(self.cfg)
-        for section in ("arm", "data", "model"):
-            if saved_cfg[section] != mine[section]:
-                raise TrainError(f"{path}: checkpoint was made with a different '{section}' config; cannot resume")
+        ck = read_train_checkpoint(path, self.cfg, self.device, self.comm)
         try:
             self.model.load_state_dict(ck.model)
             if ck.optimizer is not None:
                 self.optimizer.load_state_dict(ck.optimizer)
             if ck.rng is not None:
                 torch.set_rng_state(ck.rng)
-            self.counters = _Counters(
-                iteration=int(info["iteration"]),
-                evaluations=int(info["evaluations"]),
-                best_sse=float(info["best_sse"]),
-                best_iter=int(info["best_iter"]),
-                stale=int(info["stale"]),
-                best_saved=float(info.get("best_saved_sse", math.inf)),
-                wall_before=float(info["wall_s"]),
-            )
+            self.counters = Counters.from_info(ck.info)
         except (RuntimeError, KeyError, ValueError, TypeError, IndexError) as e:
             raise TrainError(f"{path}: checkpoint does not match the model/optimizer ({e.__class__.__name__})") from None
 
@@ -468,9 +417,9 @@ class _Trainer:
         return True
 
     def metrics_row(self) -> list:
-        eta = _last_eta(self.optimizer)
+        eta = last_eta(self.optimizer)
         return [self.counters.iteration, repr(self.sse), repr(self.sset), repr(eta), self.step_evals, f"{self.wall():.4f}",
-                _goldstein_counts(self.optimizer).get("accepted_without_10", "")]
+                goldstein_counts(self.optimizer).get("accepted_without_10", "")]
 
     # ------------------------------------------------------------- stopping
     def stop_reason(self, interrupted: bool) -> Optional[str]:
@@ -495,24 +444,8 @@ class _Trainer:
 
     # --------------------------------------------------------------- saving
     def info(self, stopped: Optional[str], wall: float) -> dict:
-        c = self.counters
-        return {
-            "kind": "train",
-            "config": config_to_dict(self.cfg),
-            "model_config": self.model.config(),
-            "dataset": {"train": self.train_ds.meta, "test": self.test_ds.meta},
-            "iteration": c.iteration,
-            "evaluations": c.evaluations,
-            "sse": self.sse,
-            "sset": self.sset,
-            "best_sse": c.best_sse,
-            "best_iter": c.best_iter,
-            "stale": c.stale,
-            "best_saved_sse": c.best_saved,
-            "wall_s": wall,
-            "stopped_because": stopped,
-            "torch": torch.__version__,
-        }
+        return checkpoint_info(self.cfg, self.model, self.train_ds, self.test_ds, self.counters, self.sse, self.sset,
+                               stopped, wall)
 
     def save(self, name: str, stopped: Optional[str] = None, wall: float = 0.0) -> None:
         if not self.writer:
@@ -546,25 +479,8 @@ class _Trainer:
             # after a NaN/Inf the optimizer state is spoilt: the last good
             # checkpoint on disk stays as it is.
             self.save("last.ckpt", stopped, wall)
-        t = self.cfg.train
-        summary = {
-            "name": self.cfg.name,
-            "sse": self.sse,
-            "sset": self.sset,
-            "best_sse": min(c.best_sse, self.sse),
-            "iterations": c.iteration,
-            "evaluations": c.evaluations,
-            "wall_s": round(wall, 3),
-            "stopped_because": stopped,
-            "optimizer": t.optimizer,
-            "direction": t.goldstein.direction if t.optimizer == "goldstein" else None,
-            "goldstein": _goldstein_counts(self.optimizer) or None,
-            "model": self.model.config(),
-            "n_train": len(self.train_ds),
-            "n_test": len(self.test_ds),
-            "parameters": sum(p.numel() for p in self.params),
-            "ranks": self.comm.world_size,
-        }
+        summary = run_summary(self.cfg, self.model, self.optimizer, self.train_ds, self.test_ds, c, self.sse, self.sset,
+                              stopped, wall, self.comm.world_size)
         if self.writer:
             write_json(self.out / "summary.json", summary)
         return summary
@@ -592,15 +508,6 @@ class _StopSignals:
     def __exit__(self, *exc) -> None:
         for sig, handler in self._old.items():
             signal.signal(sig, handler)
-
-
-def _remove_stale_temps(out: Path) -> None:
-    """Temp files of a save that a kill -9 interrupted (atomic_write's names)."""
-    for tmp_file in out.glob(TEMP_GLOB):
-        try:
-            tmp_file.unlink()
-        except OSError:
-            pass
 
 
 def train(
@@ -631,31 +538,13 @@ def train(
 
     metrics_path = out / "metrics.csv"
     with contextlib.ExitStack() as stack:
-        writer = None
+        mf = None
         if run.writer:
-            _write_metrics(metrics_path, _read_metrics(metrics_path, run.counters.iteration) if resume is not None else [])
+            write_metrics(metrics_path, read_metrics(metrics_path, run.counters.iteration) if resume is not None else [])
             mf = stack.enter_context(open(metrics_path, "a", newline=""))
-            writer = csv.writer(mf)
-            _remove_stale_temps(out)
+            remove_stale_temps(out)
         signals = stack.enter_context(_StopSignals())
-        run.t0 = time.perf_counter()
-        if resume is None:
-            run.save("last.ckpt", wall=0.0)
-        while True:
-            stopped = run.stop_reason(signals.requested)
-            if stopped is not None:
-                break
-            if not run.iterate():
-                stopped = "non_finite"
-                break
-            if writer is not None:
-                writer.writerow(run.metrics_row())
-            if progress is not None:
-                progress(run.counters.iteration, cfg.train.max_iter, run.sse)
-            if run.counters.iteration % cfg.train.checkpoint_every == 0:
-                if writer is not None:
-                    mf.flush()
-                run.checkpoint(run.wall())
+        stopped = _iterations(run, mf, signals, progress, fresh=resume is None)
 
     summary = run.finish(stopped)
     if run.writer and cfg.model.starts.time_s > 0 and stopped not in ("interrupted", "non_finite"):
@@ -664,66 +553,32 @@ def train(
         summary["starts"] = add_run_starts(cfg, out / "best.ckpt")
         write_json(out / "summary.json", summary)
     if make_plot and run.writer:
-        _plot(metrics_path, run.counters.iteration, out / "sse.png", cfg)
+        plot_metrics(metrics_path, run.counters.iteration, out / "sse.png", cfg)
     return TrainResult(summary=summary, model=run.model, out_dir=out)
 
 
-def _plot(metrics_path: Path, upto: int, png: Path, cfg: Config) -> None:
-    from .curve import plot_sse, run_title
-
-    rows = _read_metrics(metrics_path, upto)
-    if rows:
-        plot_sse(
-            [int(r["iteration"]) for r in rows],
-            [float(r["sse"]) for r in rows],
-            png,
-            sset=[float(r["sset"]) for r in rows],
-            title=run_title(cfg.name, cfg.arm.lengths),
-        )
-
-
-def _last_eta(optimizer) -> float:
-    if isinstance(optimizer, Goldstein):
-        st = optimizer.state[optimizer.param_groups[0]["params"][0]]
-        return float(st.get("eta", float("nan")))
-    if isinstance(optimizer, torch.optim.LBFGS):
-        st = optimizer.state[optimizer.param_groups[0]["params"][0]]
-        return float(st.get("t", float("nan")))
-    return float(optimizer.param_groups[0]["lr"])
-
-
-def _read_metrics(path: Path, upto: int) -> list:
-    """Complete rows with iteration <= upto. A row cut short by a crash (kill -9
-    mid-write) or any other unparsable row is dropped, not kept or fatal."""
-    if not path.exists():
-        return []
-    rows = []
-    with open(path, newline="") as f:
-        for r in csv.DictReader(f):
-            if any(not r.get(k) for k in _REQUIRED_FIELDS):
-                continue
-            try:
-                k = int(r["iteration"])
-            except ValueError:
-                continue
-            if k <= upto:
-                rows.append(r)
-    return rows
-
-
-def _write_metrics(path: Path, rows: list) -> None:
-    def write(f):
-        w = csv.DictWriter(f, fieldnames=METRIC_FIELDS)
-        w.writeheader()
-        for r in rows:
-            w.writerow({k: r.get(k) or "" for k in METRIC_FIELDS})
-
-    atomic_write(path, write, mode="w")
-
-
-def _goldstein_counts(optimizer) -> dict:
-    """Accepted steps where condition (10) failed, over the whole run (resumes included)."""
-    if not isinstance(optimizer, Goldstein):
-        return {}
-    st = optimizer.state[optimizer.param_groups[0]["params"][0]]
-    return {k: int(st.get(k, 0)) for k in ("accepted_without_10", "accepted_at_upper_bound", "accepted_at_cap")}
+def _iterations(run: _Trainer, mf: Optional[TextIO], signals: _StopSignals,
+                progress: Optional[Callable[[int, int, float], None]], fresh: bool) -> str:
+    """The run's iterations until it stops; returns why (:meth:`_Trainer.stop_reason`, or
+    "non_finite"). A fresh run (not a resume) first saves last.ckpt at iteration 0; after
+    each iteration its row goes to ``mf`` (rank 0's metrics.csv, open for append; None on
+    the other ranks), then ``progress``, then every ``checkpoint_every`` a checkpoint."""
+    t = run.cfg.train
+    writer = None if mf is None else csv.writer(mf)
+    run.t0 = time.perf_counter()
+    if fresh:
+        run.save("last.ckpt", wall=0.0)
+    while True:
+        stopped = run.stop_reason(signals.requested)
+        if stopped is not None:
+            return stopped
+        if not run.iterate():
+            return "non_finite"
+        if writer is not None:
+            writer.writerow(run.metrics_row())
+        if progress is not None:
+            progress(run.counters.iteration, t.max_iter, run.sse)
+        if run.counters.iteration % t.checkpoint_every == 0:
+            if mf is not None:
+                mf.flush()
+            run.checkpoint(run.wall())
