@@ -3,12 +3,12 @@
 Each command parses its options, calls one library function and prints a
 short table (or one JSON object with --json). Shared helpers, the failure
 classes and the one mapping from exceptions to exit codes are in
-:mod:`cli.common`; `mnn solve`, `mnn export` and `mnn bench` are in
-:mod:`cli.tools`. A user error is one line on stderr: exit 2 for usage, config
-and bad input files, 1 for runtime failures; `mnn --debug ...` shows the
-traceback instead. Ctrl-C during `mnn train` finishes the iteration, saves
-last.ckpt and exits 0 with stopped_because "interrupted"; Ctrl-C elsewhere
-exits 130.
+:mod:`cli.common`; `mnn solve` is in :mod:`cli.solve`, `mnn export` and
+`mnn bench` in :mod:`cli.tools`. A user error is one line on stderr: exit 2
+for usage, config and bad input files, 1 for runtime failures;
+`mnn --debug ...` shows the traceback instead. Ctrl-C during `mnn train`
+finishes the iteration, saves last.ckpt and exits 0 with stopped_because
+"interrupted"; Ctrl-C elsewhere exits 130.
 """
 
 from __future__ import annotations
@@ -23,7 +23,7 @@ from typing import List, Optional
 
 import typer
 
-from mnn_cli import tools
+from mnn_cli import solve, tools
 from mnn_cli.common import (
     STATE,
     RuntimeFailure,
@@ -175,39 +175,56 @@ def train_cmd(
     or --force replaces it. An interrupted run (Ctrl-C, SIGTERM) saves and
     prints the command that resumes it.
     """
-    from mnn_torch.checkpoint import load_checkpoint
-    from mnn_torch.train.distributed import in_torchrun
-
     overrides = _train_overrides(set_, seed, device, dtype)
     cfg = load_config(config, overrides)
     check_device("--device" if device is not None else "train.device", cfg.train.device)
     check_out_dir("--out", out)
     if os.environ.get("RANK", "0") == "0":
-        if resume is not None:
-            load_checkpoint(resume)  # a missing or corrupt file is a usage error (exit 2), as in `mnn eval`
-        elif existing_run(out) and not force:
-            raise UsageFailure(f"--out {out}: holds a run already; continue it with --resume {out / 'last.ckpt'}, or replace it with --force")
-        elif force:
-            clear_run(out)
+        _check_run_folder(out, resume, force)
+    s = _train(cfg, out, resume, nproc)
+    if s is None:  # not rank 0: rank 0 reports
+        return
+    _train_report(s, config, out, overrides, as_json)
+
+
+def _check_run_folder(out: Path, resume: Optional[Path], force: bool) -> None:
+    """Rank 0's check of --resume (a readable checkpoint) and of a run already in --out (refused
+    without --force; cleared with it)."""
+    from mnn_torch.checkpoint import load_checkpoint
+
+    if resume is not None:
+        load_checkpoint(resume)  # a missing or corrupt file is a usage error (exit 2), as in `mnn eval`
+    elif existing_run(out) and not force:
+        raise UsageFailure(f"--out {out}: holds a run already; continue it with --resume {out / 'last.ckpt'}, or replace it with --force")
+    elif force:
+        clear_run(out)
+
+
+def _train(cfg, out: Path, resume: Optional[Path], nproc: int) -> Optional[dict]:
+    """The run's summary: over --nproc ranks (or under torchrun; None on the ranks but 0), else in
+    this process with the datasets built (or reused) first."""
+    from mnn_torch.train.distributed import in_torchrun
+
     if nproc > 1 or in_torchrun():
         from mnn_torch.config import config_to_dict
         from mnn_torch.train.launch import LaunchFailed, train_ranks
 
         try:
-            s = train_ranks(config_to_dict(cfg), out, resume, nproc)
+            return train_ranks(config_to_dict(cfg), out, resume, nproc)
         except LaunchFailed as e:
             raise (UsageFailure if e.usage else RuntimeFailure)(str(e)) from None
-        if s is None:  # not rank 0: rank 0 reports
-            return
-    else:
-        from mnn_torch.data.build import build_datasets
-        from mnn_torch.train.trainer import train
+    from mnn_torch.data.build import build_datasets
+    from mnn_torch.train.trainer import train
 
-        with progress("solving") as bar:
-            train_ds, test_ds, _ = build_datasets(cfg, progress=lambda k, K: bar.update(k, K))
-        with progress("training", total=cfg.train.max_iter) as bar:
-            s = train(cfg, train_ds, test_ds, out, resume=resume,
-                      progress=lambda it, total, sse: bar.update(it, extra=f"SSE {sse:.5g}")).summary
+    with progress("solving") as bar:
+        train_ds, test_ds, _ = build_datasets(cfg, progress=lambda k, K: bar.update(k, K))
+    with progress("training", total=cfg.train.max_iter) as bar:
+        return train(cfg, train_ds, test_ds, out, resume=resume,
+                     progress=lambda it, total, sse: bar.update(it, extra=f"SSE {sse:.5g}")).summary
+
+
+def _train_report(s: dict, config: Path, out: Path, overrides: List[str], as_json: bool) -> None:
+    """`mnn train`'s output: the resume command of an interrupted run (stderr), then the summary."""
     if s["stopped_because"] == "interrupted":
         again = ["mnn", "train", str(config), "--out", str(out), *[a for kv in overrides for a in ("--set", kv)], "--resume", str(out / "last.ckpt")]
         typer.echo(f"interrupted at iteration {s['iterations']}: resume with: {shlex.join(again)}", err=True)
@@ -526,6 +543,7 @@ def collision_pairs_cmd(
         typer.echo(f"      - [{a}, {b}]")
 
 
+solve.register(app)
 tools.register(app)
 
 

@@ -117,11 +117,12 @@ def build_split(
         if cfg.data.region.kind == "seeded":
             return _build_seeded(cfg, split, progress, arm, comm)
         return _build_spatial(cfg, split, progress, arm, comm)
-    d = cfg.data
-    sector = Sector.from_config(cfg)
-    # Independent streams per split so the test set never reuses training draws.
-    rng = np.random.default_rng([d.seed, 0 if split == "train" else 1])
-    seqs = _layout(cfg, split, rng)
+    return _build_planar(cfg, split, progress, arm, comm)
+
+
+def _padded_paths(seqs: list) -> tuple[np.ndarray, np.ndarray]:
+    """The sequences of (K_s, 2) points as x (S, K, 2), each padded with its last point to the
+    longest K, and the (S, K) mask of the points given."""
     S = len(seqs)
     K = max(len(s) for s in seqs)
     x = np.zeros((S, K, 2))
@@ -130,6 +131,17 @@ def build_split(
         x[i, : len(s)] = s
         x[i, len(s) :] = s[-1]
         valid[i, : len(s)] = True
+    return x, valid
+
+
+def _build_planar(cfg: Config, split: str, progress, arm: Kinematics, comm=None) -> Dataset:
+    """:func:`build_split` for the planar arm: sector region, raster and random paths."""
+    d = cfg.data
+    sector = Sector.from_config(cfg)
+    # Independent streams per split so the test set never reuses training draws.
+    rng = np.random.default_rng([d.seed, 0 if split == "train" else 1])
+    x, valid = _padded_paths(_layout(cfg, split, rng))
+    S, K = valid.shape
     z = _sequence_z(rng, S, arm.r, cfg)
     zk = np.repeat(z[:, None, :], K, axis=1)
     home = torch.tensor(d.home if d.home is not None else default_home(arm.n), dtype=torch.float64)
@@ -209,21 +221,8 @@ def _build_spatial(cfg: Config, split: str, progress, arm: Kinematics, comm=None
     home = torch.tensor(home_list, dtype=torch.float64)
     t0 = time.perf_counter()
     traced = _traces_starts(arm)
-
-    def solve(xs, zs):
-        starts = None
-        if traced and d.q0_mode == "fixed":
-            return _solve_traced_points(arm, xs, zs, home, d, progress)
-        if traced:  # each path from the best point of phi on its first target's self-motion manifold
-            h = home.to(xs).expand(len(xs), arm.n)
-            starts = trace_best(arm, xs[:, 0], h, h).q
-        return solve_sequences(
-            arm, xs, zs, home, q0_mode=d.q0_mode, tol=d.tol,
-            max_iter=d.max_iter, max_joint_step=d.max_joint_step, progress=progress, starts=starts,
-        )
-
     xt, zt = torch.as_tensor(x), torch.as_tensor(zk)
-    sol = solve(xt, zt) if comm is None else comm.map_rows(solve, xt, zt)
+    sol = _solve_box_paths(arm, xt, zt, home, d, progress, comm, traced)
     build_s = time.perf_counter() - t0
     conv, kept_all, at_lim = sol.converged_mask.numpy(), sol.kept.numpy(), sol.at_limit.numpy()
     not_min = _not_minimum(arm, sol.q.reshape(-1, arm.n), sol.q0.reshape(-1, arm.n), xt.reshape(-1, arm.x_dim),
@@ -261,6 +260,26 @@ def _build_spatial(cfg: Config, split: str, progress, arm: Kinematics, comm=None
     )
     seq_id = np.broadcast_to(np.arange(S)[:, None], (S, K))[kept].astype(np.int64)
     return Dataset(inputs, sol.q.numpy()[kept], sol.q0.numpy()[kept], seq_id, meta)
+
+
+def _solve_box_paths(arm: Kinematics, xt: torch.Tensor, zt: torch.Tensor, home: torch.Tensor, d, progress, comm,
+                     traced: bool) -> PathSolution:
+    """The paths xt (S, K, x_dim), zt (S, K, r) of a box set solved (the rows shared by ``comm``'s
+    ranks): by continuation along each path from home, or with ``traced`` from the best point of phi
+    on the self-motion manifold (q0 fixed: every point its own, :func:`_solve_traced_points`)."""
+    def solve(xs, zs):
+        starts = None
+        if traced and d.q0_mode == "fixed":
+            return _solve_traced_points(arm, xs, zs, home, d, progress)
+        if traced:  # each path from the best point of phi on its first target's self-motion manifold
+            h = home.to(xs).expand(len(xs), arm.n)
+            starts = trace_best(arm, xs[:, 0], h, h).q
+        return solve_sequences(
+            arm, xs, zs, home, q0_mode=d.q0_mode, tol=d.tol,
+            max_iter=d.max_iter, max_joint_step=d.max_joint_step, progress=progress, starts=starts,
+        )
+
+    return solve(xt, zt) if comm is None else comm.map_rows(solve, xt, zt)
 
 
 def _traces_starts(arm: Kinematics) -> bool:

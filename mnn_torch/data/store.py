@@ -20,7 +20,7 @@ import math
 import os
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable
 
 import numpy as np
 import torch
@@ -112,6 +112,21 @@ def load_dataset(path: Path) -> Dataset:
     def bad(reason: str) -> DatasetError:
         return DatasetError(f"{path}: not a readable mnn-torch dataset ({reason})")
 
+    arrays = _read_arrays(path, bad)
+    meta = _read_meta(arrays, bad)
+    n, n_in = _sizes(meta, bad)
+    _check_arrays(arrays, n, n_in, bad)
+    return Dataset(
+        arrays["inputs"].astype(np.float64),
+        arrays["targets"].astype(np.float64),
+        arrays["q0"].astype(np.float64),
+        arrays["sequence"].astype(np.int64),
+        meta,
+    )
+
+
+def _read_arrays(path: Path, bad: Callable[[str], DatasetError]) -> dict:
+    """The five arrays of the archive (nothing unpickled); ``bad(reason)`` for a file that is not one."""
     names = ("inputs", "targets", "q0", "sequence", "meta")
     try:
         loaded = np.load(path, allow_pickle=False)
@@ -129,6 +144,11 @@ def load_dataset(path: Path) -> Dataset:
         raise
     except Exception as e:  # noqa: BLE001 - a damaged member, an object array (pickle refused), ...
         raise bad(f"corrupt archive member: {e.__class__.__name__}") from None
+    return arrays
+
+
+def _read_meta(arrays: dict, bad: Callable[[str], DatasetError]) -> dict:
+    """The metadata dict of the 'meta' array, of this format version."""
     try:
         meta = json.loads(str(arrays["meta"])) if arrays["meta"].shape == () else None
     except (ValueError, RecursionError):
@@ -137,6 +157,11 @@ def load_dataset(path: Path) -> Dataset:
         raise bad("corrupt metadata")
     if meta.get("format_version") != FORMAT_VERSION:
         raise bad(f"format version {meta.get('format_version')!r} is not supported, expected {FORMAT_VERSION}")
+    return meta
+
+
+def _sizes(meta: dict, bad: Callable[[str], DatasetError]) -> tuple[int, int]:
+    """(n, n_in): the joints and the network inputs the metadata's arm implies, its home checked."""
     arm = meta.get("arm")
     if "x_dim" in meta:  # a spatial arm: sizes recorded in the metadata
         n, x_dim = meta.get("n"), meta.get("x_dim")
@@ -151,6 +176,11 @@ def load_dataset(path: Path) -> Dataset:
     home = meta.get("home")
     if not isinstance(home, list) or len(home) != n or not all(_is_number(v) for v in home):
         raise bad("corrupt metadata: home")
+    return n, n_in
+
+
+def _check_arrays(arrays: dict, n: int, n_in: int, bad: Callable[[str], DatasetError]) -> None:
+    """The arrays' dtypes, shapes (K points of n_in inputs, n joints) and finiteness."""
     inp, tgt, q0, seq = arrays["inputs"], arrays["targets"], arrays["q0"], arrays["sequence"]
     for k in ("inputs", "targets", "q0"):
         if arrays[k].dtype.kind not in "fi":
@@ -164,13 +194,6 @@ def load_dataset(path: Path) -> Dataset:
     for k in ("inputs", "targets", "q0"):
         if not np.isfinite(arrays[k]).all():
             raise bad(f"non-finite values in '{k}'")
-    return Dataset(
-        arrays["inputs"].astype(np.float64),
-        arrays["targets"].astype(np.float64),
-        arrays["q0"].astype(np.float64),
-        arrays["sequence"].astype(np.int64),
-        meta,
-    )
 
 
 def _is_number(v) -> bool:

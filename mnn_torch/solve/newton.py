@@ -18,6 +18,14 @@ J_F only for the rows that need it.
 Joint limits are enforced by projection: every iterate is clamped into
 [lower, upper], so a target whose solution lies beyond a limit stalls on the
 limit and is reported not converged (``NewtonResult.at_limit`` says which).
+
+Cost of :func:`solve_extended`: only the rows still iterating are carried
+(solved rows drop out of the batch), each iteration runs over them in blocks
+of ``chunk`` rows (the intermediates of a block stay in the CPU cache), and
+where the arm offers ``extended_residual_staged`` (SerialChain) J_F is formed
+only at the accepted iterates that have not converged, from the forward pass
+and factorisation of their residual. Every row's arithmetic is the same
+whatever ``chunk`` is.
 """
 
 from __future__ import annotations
@@ -140,20 +148,9 @@ def limit_flags(arm: Kinematics, q: torch.Tensor, eps: float = 1e-9) -> tuple[to
 
 @torch.no_grad()
 def solve_extended(
-    arm: Kinematics,
-    x: torch.Tensor,
-    q_init: torch.Tensor,
-    q0: torch.Tensor | None = None,
-    z: torch.Tensor | None = None,
-    tol: float = 1e-10,
-    max_iter: int = 100,
-    max_step: float = 0.5,
-    damping: float = 1e-9,
-    enforce_limits: bool = True,
-    limit_patience: int = 8,
-    chunk: Optional[int] = None,
-    newton: bool = False,
-    stall_patience: Optional[int] = None,
+    arm: Kinematics, x: torch.Tensor, q_init: torch.Tensor, q0: torch.Tensor | None = None, z: torch.Tensor | None = None,
+    tol: float = 1e-10, max_iter: int = 100, max_step: float = 0.5, damping: float = 1e-9, enforce_limits: bool = True,
+    limit_patience: int = 8, chunk: Optional[int] = None, newton: bool = False, stall_patience: Optional[int] = None,
     backend: str = "auto",
 ) -> NewtonResult:
     """Solve F(q; q0) = (x, z) for a batch of targets.
@@ -175,14 +172,6 @@ def solve_extended(
     travelling towards its target from far away, do not count): Newton converges
     quadratically near a regular solution, so such a row is creeping towards a
     target it cannot reach (a singular or out-of-reach one).
-
-    Cost: only the rows still iterating are carried (solved rows drop out of
-    the batch), each iteration runs over them in blocks of ``chunk`` rows
-    (the intermediates of a block stay in the CPU cache), and where the arm
-    offers ``extended_residual_staged`` (SerialChain) J_F is formed only at
-    the accepted iterates that have not converged, from the forward pass and
-    factorisation of their residual. Every row's arithmetic is the same
-    whatever ``chunk`` is.
 
     Args:
         x: (..., x_dim) task targets (planar (x1, x2); position (x, y, z);
