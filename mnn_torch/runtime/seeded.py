@@ -188,15 +188,7 @@ def solve_seeded(
     order = None if proposals is None or not proposals.shape[1] else _proposal_order(s, x, seed, proposals)
     if order is not None and place == "before_steps":
         _proposals(s, out, done, pose_found, seed, x, z, proposals, order, ~within)
-    todo = torch.nonzero(~done & ~pose_found)[:, 0]
-    if len(todo):
-        q, conv, its, K = s.march(seed[todo], seed[todo], x[todo], z[todo], min_steps=2)
-        out["iterations"][todo] += its
-        out["q"][todo] = torch.where(conv[:, None], q, out["q"][todo])
-        last[todo] = torch.where(within[todo, None], last[todo], q)
-        out["steps"][todo] = torch.where(conv, K, out["steps"][todo])
-        out["route"][todo[conv]] = ROUTES.index("steps")
-        done[todo] = conv
+    _steps(s, out, done, torch.nonzero(~done & ~pose_found)[:, 0], last, seed, x, z, within)
     # near the seed a failure is mostly a joint limit in the way: the pose with that joint pinned
     pose_found = _pose_then_optimum(s, out, done, within & ~done, last, seed, x, z, "direct", pose_found)
     if order is not None:
@@ -269,8 +261,6 @@ def solution_set(arm: Kinematics, x: Tensor, z: Tensor, seed: Tensor, q: Tensor,
     are dropped. In order of phi measured from the seed (integer keys rint(phi 1e12), ties in the
     order found). Returns tensors solutions (R, k, n) and phi (R, k) (NaN past the count), optimum
     (R, k) int64 (1 minimum, 0 undecided), count (R,) int64."""
-    from ..solve.pose import optimum_kind
-
     R, n = seed.shape
     s = _Solver(None, arm, SEEDED, reach, "auto", tol, max_iter, backend, None)
     table = restart_postures(arm).to(seed)
@@ -281,10 +271,30 @@ def solution_set(arm: Kinematics, x: Tensor, z: Tensor, seed: Tensor, q: Tensor,
            "optimum": torch.zeros(R, k, dtype=torch.int64, device=dev), "count": torch.zeros(R, dtype=torch.int64, device=dev)}
     if not R:
         return out
-    order = (_restart_order(s, x, C) if C else torch.zeros(R, 0, dtype=torch.int64)).to(dev)
+    ok, qf = _solution_starts(s, x, z, seed, table, C, proposals)
+    found, rows = [], []
+    for b in range(R):
+        cands = [q[b]] if bool(reachable[b]) else []
+        for c in torch.nonzero(ok[b])[:, 0].tolist():
+            if all(float((qf[b, c] - e).abs().max()) > SOLUTION_TOL for e in cands):
+                cands.append(qf[b, c])
+        found += cands
+        rows += [b] * len(cands)
+    if found:
+        _keep_in_phi_order(arm, out, torch.stack(found), torch.tensor(rows, device=dev), x, z, seed, k)
+    return out
+
+
+def _solution_starts(s: _Solver, x: Tensor, z: Tensor, seed: Tensor, table: Tensor, C: int,
+                     proposals: Optional[Tensor]) -> tuple[Tensor, Tensor]:
+    """:func:`solution_set`'s Newton from every start: (converged inside the limits (R, C'), the
+    answers (R, C', n)), the learned starts first (F directly, then the pose first and F from it),
+    then the ``C`` table postures nearest the target (the pose, then F)."""
+    R, n = seed.shape
+    order = (_restart_order(s, x, C) if C else torch.zeros(R, 0, dtype=torch.int64)).to(seed.device)
     start = table[order]  # (R, C, n): the pose first, then F, from each
     K = 0 if proposals is None else proposals.shape[1]
-    if K:
+    if proposals is not None and K:
         start = torch.cat([proposals.to(start), start], 1)
         C = start.shape[1]
     finite = torch.isfinite(start).all(-1)
@@ -299,30 +309,27 @@ def solution_set(arm: Kinematics, x: Tensor, z: Tensor, seed: Tensor, q: Tensor,
         direct = s.newton(first(xs), first(flat), first(ss), first(zs), damped=True)
         ok = torch.cat([direct.converged.reshape(R, K) & finite[:, :K], ok], 1)
         qf = torch.cat([direct.q.reshape(R, K, n), qf], 1)
-    found, rows = [], []
-    for b in range(R):
-        cands = [q[b]] if bool(reachable[b]) else []
-        for c in torch.nonzero(ok[b])[:, 0].tolist():
-            if all(float((qf[b, c] - e).abs().max()) > SOLUTION_TOL for e in cands):
-                cands.append(qf[b, c])
-        found += cands
-        rows += [b] * len(cands)
-    if not found:
-        return out
-    Q, rows = torch.stack(found), torch.tensor(rows, device=dev)
-    kind = torch.zeros(len(Q), dtype=torch.int64, device=dev)
+    return ok, qf
+
+
+def _keep_in_phi_order(arm: Kinematics, out: dict, Q: Tensor, rows: Tensor, x: Tensor, z: Tensor, seed: Tensor,
+                       k: int) -> None:
+    """Fill :func:`solution_set`'s ``out`` from the distinct solutions Q (S, n) of the rows ``rows``
+    (S,): those that are no minimum (z = 0) dropped, the rest in order of phi, at most ``k`` a row."""
+    from ..solve.pose import optimum_kind
+
+    kind = torch.zeros(len(Q), dtype=torch.int64, device=Q.device)
     flat = (z[rows] == 0).all(-1)
     if bool(flat.any()):
         kind[flat] = optimum_kind(arm, Q[flat], seed[rows][flat], x[rows][flat])
     phi = arm.criterion(Q, seed[rows])
     key = torch.round(torch.clamp(phi, max=1e6) * 1e12).to(torch.int64)
-    for b in range(R):
+    for b in range(len(seed)):
         idx = torch.nonzero((rows == b) & (kind != -1))[:, 0]
         idx = idx[torch.sort(key[idx], stable=True).indices][:k]
         m = len(idx)
         out["solutions"][b, :m], out["phi"][b, :m], out["optimum"][b, :m] = Q[idx], phi[idx], kind[idx]
         out["count"][b] = m
-    return out
 
 
 def route_options(tol: float, max_iter: int, restarts: int, reach: Reach, place: str = "before_steps") -> dict:
@@ -337,6 +344,21 @@ def restart_table(arm: Kinematics) -> tuple[Tensor, Tensor]:
     """The restart table and its poses (:func:`restart_postures`, :func:`_table_codes`)."""
     table = restart_postures(arm)
     return table, _table_codes(arm, table)
+
+
+def _steps(s: _Solver, out: dict, done: Tensor, todo: Tensor, last: Tensor, seed: Tensor, x: Tensor, z: Tensor,
+           within: Tensor) -> None:
+    """The steps route for the rows ``todo``: the segment from the seed's pose marched in steps
+    within the reach (updates ``out``, ``done`` and, beyond the reach, ``last`` in place)."""
+    if not len(todo):
+        return
+    q, conv, its, K = s.march(seed[todo], seed[todo], x[todo], z[todo], min_steps=2)
+    out["iterations"][todo] += its
+    out["q"][todo] = torch.where(conv[:, None], q, out["q"][todo])
+    last[todo] = torch.where(within[todo, None], last[todo], q)
+    out["steps"][todo] = torch.where(conv, K, out["steps"][todo])
+    out["route"][todo[conv]] = ROUTES.index("steps")
+    done[todo] = conv
 
 
 def _network_only(s: _Solver, out: dict, seed: Tensor, x: Tensor, z: Tensor, within: Tensor) -> None:
@@ -468,9 +490,18 @@ def _proposals(s: _Solver, out: dict, done: Tensor, pose_found: Tensor, seed: Te
     if not len(rows):
         return
     order = order[:, :ROUTE_PROPOSALS]  # (the first in that order)
-    R, K, n = len(rows), order.shape[1], s.arm.n
     st = prop[rows[:, None], order[rows]]  # (R, K, n)
     fin = torch.isfinite(st).all(-1)
+    keep = _proposals_direct(s, out, done, rows, st, fin, seed, x, z)
+    if bool(keep.any()):
+        _proposals_via_pose(s, out, done, pose_found, rows[keep], st[keep], fin[keep], seed, x, z)
+
+
+def _proposals_direct(s: _Solver, out: dict, done: Tensor, rows: Tensor, st: Tensor, fin: Tensor, seed: Tensor,
+                      x: Tensor, z: Tensor) -> Tensor:
+    """:func:`_proposals`' first pass: the optimum directly from each start st (R, K, n) of the
+    rows ``rows``; returns the rows (R,) bool that no start solved."""
+    R, K, n = st.shape
     flat = torch.where(fin[..., None], st, torch.zeros_like(st)).reshape(R * K, n)
     xs, ss, zs = (t[rows].repeat_interleave(K, 0) for t in (x, seed, z))
     pos = torch.arange(K, device=x.device)[None]
@@ -487,12 +518,15 @@ def _proposals(s: _Solver, out: dict, done: Tensor, pose_found: Tensor, seed: Te
     out["q"][ids] = direct.q.reshape(R, K, n)[r[hit], first[hit]]
     out["route"][ids], out["steps"][ids] = ROUTES.index("proposal"), 1
     done[ids] = True
-    # the rest: the pose from each start, then the optimum from the pose
-    keep = ~hit
-    if not bool(keep.any()):
-        return
-    rows, st, fin = rows[keep], st[keep], fin[keep]
-    R = len(rows)
+    return ~hit
+
+
+def _proposals_via_pose(s: _Solver, out: dict, done: Tensor, pose_found: Tensor, rows: Tensor, st: Tensor,
+                        fin: Tensor, seed: Tensor, x: Tensor, z: Tensor) -> None:
+    """:func:`_proposals`' second pass for the rows no start solved directly: the pose from each
+    start, then the optimum from the pose; else the first pose solution (z_not_attained)."""
+    R, K, n = st.shape
+    pos = torch.arange(K, device=x.device)[None]
     r = torch.arange(R, device=x.device)
     flat = torch.where(fin[..., None], st, torch.zeros_like(st)).reshape(R * K, n)
     xs, ss, zs = (t[rows].repeat_interleave(K, 0) for t in (x, seed, z))

@@ -180,6 +180,7 @@ def _lu_solve_t(LU, w, y, k):
         y[i] = s
 
 
+# Over 60 lines: FK, the task error and g for one row in one pass over the joints, written as the torch reference is.
 @njit(**JIT)
 def residual(q, q0, x, zt, Rd, pose, m, C, S, rv):
     """The extended residual (task error, g - z) of one row into rv (n,), leaving in the
@@ -260,6 +261,7 @@ def residual(q, q0, x, zt, Rd, pose, m, C, S, rv):
     return singular
 
 
+# Over 60 lines: J_F unrolled over the chain (task rows, then dg/dq by minors) on one scratch, as the torch stage computes it.
 @njit(**JIT)
 def jacobian(pose, m, C, S):
     """J_F (n, n) into S's JF at the point of the last :func:`residual` (mnn_torch.kinematics.staged's J_F stage).
@@ -456,6 +458,7 @@ def reached(q, pose, C, S, at_q, xo):
             xo[6 + a] = Rt[a, 1]
 
 
+# Over 60 lines: solve_extended's loop for one row, step for step; its state lives in locals across iterations.
 @njit(**JIT)
 def solve_row(q, q0, x, zt, pose, m, C, S, Rd, rv, rn, qn, dq, LU, piv, tmp, xo,
                tol, max_iter, max_step, damping, clamp, limit_patience, newton, stall_patience):

@@ -238,6 +238,7 @@ def _start(keys, order, b):
     return order[b]
 
 
+# Over 60 lines: one target's whole route; its stages share some twenty scratch arrays and options a split would pass along.
 @njit(**JIT)
 def route_row(x, z, seed, P, L, F, I, table, codes, opts, iopts, q, info, W, PN, TK, P2, L2, prop, PK, SP):
     """The route of one target (module docstring) into q (n,) and info (INFO_SIZE,); W and PN scratch.
@@ -564,6 +565,7 @@ def _task(q, x, zero, pose, m, C, S, Rd, e, Jt):
     return math.sqrt(acc)
 
 
+# Over 60 lines: the pinned-joint Newton loop of pose_near, its state in locals the loop reuses each iteration.
 @njit(**JIT)
 def _pose_near(q, x, zero, pose, m, C, S, Rd, tol, max_iter, max_step, PN):
     """:func:`mnn_torch.solve.pose.pose_near` for one row, q (n,) the start, in place: damped
@@ -801,6 +803,7 @@ def _kind(q, seed, x, zero, pose, m, C, S, Rd, PN, Nt, qs):
     return kind
 
 
+# Over 60 lines: the parallel loop over targets with its per-thread scratch; a helper would take every array as an argument.
 @njit(parallel=True, **JIT)
 def solution_rows(X, Z, SEED, P, L, size, table, codes, opts, iopts, P2, L2, KP, starts, Q, INFO, FV, XO, QS, PHI, KIND,
                   COUNT):
