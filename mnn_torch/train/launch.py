@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import logging
 import os
+import signal
 import sys
 import time
 from pathlib import Path
@@ -83,6 +84,8 @@ PEER_LOST_EXIT = 3
 #: Set (to "1") in the workers of :func:`launch_training`: they leave the
 #: one-line report to the launcher (through torchelastic's error file).
 LAUNCHED_ENV = "MNN_LAUNCHED"
+#: Where torchelastic tells a worker to write its error report (and reads it back in the launcher).
+ERROR_FILE_ENV = "TORCHELASTIC_ERROR_FILE"
 
 
 def _worker_main(argv: Sequence[str]) -> int:
@@ -105,12 +108,29 @@ def _worker_main(argv: Sequence[str]) -> int:
     except Exception as e:  # noqa: BLE001 - every error becomes one line
         code = PEER_LOST_EXIT if isinstance(e, PeerLost) else 2 if isinstance(e, (ConfigError, DatasetError, CheckpointError)) else 1
         if os.environ.get(LAUNCHED_ENV) == "1":
-            from torch.distributed.elastic.multiprocessing.errors import get_error_handler
-
-            get_error_handler().record_exception(e)  # read by the launcher
+            _record(e)  # read by the launcher
         else:
             print(f"error: rank {os.environ.get('RANK', '?')}: {first_line(e)}", file=sys.stderr, flush=True)
         return code
+
+
+def _record(e: BaseException) -> None:
+    """torchelastic's error file for ``e``, whole or absent: written beside its path and renamed
+    onto it, so a launcher that ends this rank (SIGTERM) while it writes never reads half a file."""
+    from torch.distributed.elastic.multiprocessing.errors import get_error_handler
+
+    path = os.environ.get(ERROR_FILE_ENV)
+    if not path:
+        get_error_handler().record_exception(e)
+        return
+    part = f"{path}.{os.getpid()}.part"
+    os.environ[ERROR_FILE_ENV] = part
+    try:
+        get_error_handler().record_exception(e)
+    finally:
+        os.environ[ERROR_FILE_ENV] = path
+    if os.path.exists(part):
+        os.replace(part, path)
 
 
 def _failure_text(f) -> str:
@@ -126,7 +146,8 @@ def _lost_peer(f) -> bool:
     recorded PeerLost and was then ended on its way out by the launcher's SIGTERM
     to the survivors (exit code -15, not PEER_LOST_EXIT)."""
     msg = f.message.get("message", "") if isinstance(f.message, dict) else ""
-    return f.exitcode == PEER_LOST_EXIT or msg.startswith(f"{PeerLost.__name__}: ")
+    ended = f.exitcode == -signal.SIGTERM and not msg  # ended by the launcher before its error file was whole
+    return f.exitcode == PEER_LOST_EXIT or ended or msg.startswith(f"{PeerLost.__name__}: ")
 
 
 def _describe(failures: dict) -> "LaunchFailed":
