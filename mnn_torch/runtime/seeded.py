@@ -504,21 +504,27 @@ def _proposals_direct(s: _Solver, out: dict, done: Tensor, rows: Tensor, st: Ten
     R, K, n = st.shape
     flat = torch.where(fin[..., None], st, torch.zeros_like(st)).reshape(R * K, n)
     xs, ss, zs = (t[rows].repeat_interleave(K, 0) for t in (x, seed, z))
-    pos = torch.arange(K, device=x.device)[None]
-    r = torch.arange(R, device=x.device)
     # the optimum directly from each start
     direct = s.newton(xs, flat, ss, zs, damped=True)
     found = direct.converged.reshape(R, K) & fin
+    return ~_take_first(out, done, rows, found, fin, direct.iterations.reshape(R, K), direct.q.reshape(R, K, n))
+
+
+def _take_first(out: dict, done: Tensor, rows: Tensor, found: Tensor, fin: Tensor, its: Tensor, Q: Tensor) -> Tensor:
+    """The proposal route's winner per row: the first start in order that ``found`` (R, K) marks,
+    its answer Q (R, K, n) taken; the finite starts up to it counted as made, with their
+    iterations ``its`` (R, K). Returns the rows (R,) bool that have one."""
+    R, K = found.shape
     hit = found.any(1)
-    first = torch.where(hit, found.to(torch.int64).argmax(1), torch.full((R,), K, device=x.device))
-    upto = (pos <= first[:, None]) & fin
+    first = torch.where(hit, found.to(torch.int64).argmax(1), torch.full((R,), K, device=found.device))
+    upto = (torch.arange(K, device=found.device)[None] <= first[:, None]) & fin
     out["proposals"][rows] += upto.sum(1)
-    out["iterations"][rows] += (direct.iterations.reshape(R, K) * upto).sum(1)
+    out["iterations"][rows] += (its * upto).sum(1)
     ids = rows[hit]
-    out["q"][ids] = direct.q.reshape(R, K, n)[r[hit], first[hit]]
+    out["q"][ids] = Q[torch.arange(R, device=found.device)[hit], first[hit]]
     out["route"][ids], out["steps"][ids] = ROUTES.index("proposal"), 1
     done[ids] = True
-    return ~hit
+    return hit
 
 
 def _proposals_via_pose(s: _Solver, out: dict, done: Tensor, pose_found: Tensor, rows: Tensor, st: Tensor,
@@ -526,7 +532,6 @@ def _proposals_via_pose(s: _Solver, out: dict, done: Tensor, pose_found: Tensor,
     """:func:`_proposals`' second pass for the rows no start solved directly: the pose from each
     start, then the optimum from the pose; else the first pose solution (z_not_attained)."""
     R, K, n = st.shape
-    pos = torch.arange(K, device=x.device)[None]
     r = torch.arange(R, device=x.device)
     flat = torch.where(fin[..., None], st, torch.zeros_like(st)).reshape(R * K, n)
     xs, ss, zs = (t[rows].repeat_interleave(K, 0) for t in (x, seed, z))
@@ -535,15 +540,7 @@ def _proposals_via_pose(s: _Solver, out: dict, done: Tensor, pose_found: Tensor,
     pconv = pose.converged.reshape(R, K) & fin
     found = pconv & fine.converged.reshape(R, K)
     its = torch.where(fin, pose.iterations.reshape(R, K) + torch.where(pconv, fine.iterations.reshape(R, K), 0), 0)
-    hit = found.any(1)
-    first = torch.where(hit, found.to(torch.int64).argmax(1), torch.full((R,), K, device=x.device))
-    upto = pos <= first[:, None]
-    out["proposals"][rows] += (upto & fin).sum(1)
-    out["iterations"][rows] += (its * upto).sum(1)
-    ids = rows[hit]
-    out["q"][ids] = fine.q.reshape(R, K, n)[r[hit], first[hit]]
-    out["route"][ids], out["steps"][ids] = ROUTES.index("proposal"), 1
-    done[ids] = True
+    hit = _take_first(out, done, rows, found, fin, its, fine.q.reshape(R, K, n))
     po = ~hit & pconv.any(1)
     if bool(po.any()):
         ids = rows[po]
